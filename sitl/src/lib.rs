@@ -1,0 +1,11 @@
+//! quadpilot-sitl: a software-in-the-loop CrazyFlie 2.0.
+//!
+//! Pure model code (parameters, rigid body, motors, onboard attitude controller) with no I/O,
+//! plus the MAVLink vehicle link that puts it on UDP.
+
+pub mod frames;
+pub mod state;
+pub mod units;
+
+pub use state::{AttitudeTarget, VehicleState};
+pub use units::{Newtons, NormThrust, SimTime};
