@@ -164,9 +164,10 @@ mod tests {
 
     #[test]
     fn roll_right_is_positive_in_both() {
-        // A right-wing-down roll: FLU rotation of -a about x (left wing up), FRD roll of +a.
+        // +a about the forward axis lifts the left wing in FLU (y→z) and drops the right wing in
+        // FRD (y→z): the same physical motion, so the same sign of roll.
         let a = 0.3;
-        let q = UnitQuaternion::from_euler_angles(-a, 0.0, 0.0);
+        let q = UnitQuaternion::from_euler_angles(a, 0.0, 0.0);
         let (roll, _, _) = enu_flu_to_ned_frd(&q).0.euler_angles();
         assert!((roll - a).abs() < 1e-12);
     }
