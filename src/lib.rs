@@ -2,6 +2,11 @@
 //!
 //! See ARCHITECTURE.md for the map of the code.
 
+pub mod occupancy;
+pub mod planner;
+pub mod trajectory;
+pub mod vehicle;
+pub mod vehicle_link;
 pub mod world;
 
 pub use qp_sitl as sitl;
