@@ -1,1 +1,400 @@
-//! (placeholder: being written)
+//! Minimum-jerk trajectories through waypoints: the smooth reference the position loop tracks.
+//!
+//! A trajectory is a chain of quintic pieces p_i(t), one per segment between consecutive
+//! waypoints, meeting the seed report's 6m constraints (§III): position, velocity and
+//! acceleration given at both ends (rest-to-rest by default), every waypoint hit at both ends of
+//! its segments, and derivatives 1–4 continuous at interior knots. That C⁴ quintic spline is the
+//! exact minimiser of ∫|p'''|² dt for the given waypoints and times.
+//!
+//! The seed solved this as a dense 6m×6m system. Here ([`solve`]) each piece is written as a
+//! quintic Hermite interpolant of (position, velocity, acceleration) at its two ends, so
+//! waypoints and continuity of derivatives 0–2 hold by construction; the unknowns are the
+//! velocity and acceleration at the m−1 interior knots, and jerk/snap continuity gives a
+//! block-tridiagonal system with 2×2 blocks. It is factored once and solved for x, y and z as
+//! three right-hand sides in O(m) time and memory. Each piece uses a local, normalised time
+//! s = t/T_i ∈ [0, 1], and each knot's unknowns are scaled by a local time scale, so the system
+//! is as well conditioned for T_i = 0.01 s as for 100 s.
+//!
+//! The module is split by responsibility:
+//! - this file: the [`Trajectory`] type, its pieces and sampling ([`FlatOutput`]);
+//! - [`solve`]: the O(m) block-tridiagonal minimum-jerk solve;
+//! - [`timing`]: time allocation (the seed's rule and a limit-respecting default) and retiming;
+//! - [`fit`]: the pipeline the planner calls, with clearance repair against the exact [`World`].
+//!
+//! [`World`]: crate::world::World
+
+use nalgebra::Vector3;
+
+pub mod fit;
+pub mod solve;
+pub mod timing;
+
+pub use fit::{fit, FitReport, Fitted, TrajectoryOptions};
+pub use timing::{
+    allocate, seed_durations, trapezoid_durations, KinematicLimits, RetimeReport, ThrustLimit,
+    TimeAllocation,
+};
+
+/// The differentially flat output of a quadrotor at one instant: what the SE(3) controller
+/// tracks. ENU metres and seconds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlatOutput {
+    pub pos: Vector3<f64>,
+    pub vel: Vector3<f64>,
+    pub acc: Vector3<f64>,
+    pub jerk: Vector3<f64>,
+    pub snap: Vector3<f64>,
+    /// Yaw (rad, ENU: 0 = facing +x, counter-clockwise positive).
+    pub yaw: f64,
+    /// Yaw rate (rad/s).
+    pub yaw_rate: f64,
+}
+
+impl FlatOutput {
+    /// At rest at `pos` with the given yaw.
+    pub fn hold(pos: Vector3<f64>, yaw: f64) -> Self {
+        FlatOutput {
+            pos,
+            vel: Vector3::zeros(),
+            acc: Vector3::zeros(),
+            jerk: Vector3::zeros(),
+            snap: Vector3::zeros(),
+            yaw,
+            yaw_rate: 0.0,
+        }
+    }
+}
+
+/// Why a trajectory could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrajectoryError {
+    #[error("a trajectory needs at least 2 waypoints, got {got}")]
+    TooFewWaypoints { got: usize },
+    #[error("{waypoints} waypoints need {} durations, got {durations}", waypoints.saturating_sub(1))]
+    DurationCount { waypoints: usize, durations: usize },
+    #[error("segment {segment} has duration {value} s; durations must be finite and > 0")]
+    InvalidDuration { segment: usize, value: f64 },
+    #[error("{what} {index} is not finite")]
+    NonFinite { what: &'static str, index: usize },
+    #[error("invalid option `{name}`: {reason}")]
+    InvalidOption { name: &'static str, reason: String },
+    #[error("the minimum-jerk system is singular at knot {knot}")]
+    Singular { knot: usize },
+    #[error(
+        "clearance not repaired after {iterations} iterations: {min_clearance:.4} m < \
+         {required:.4} m on segment {segment} near {at:?}"
+    )]
+    NotRepaired {
+        iterations: usize,
+        min_clearance: f64,
+        required: f64,
+        segment: usize,
+        at: [f64; 3],
+    },
+}
+
+/// Velocity and acceleration imposed at the two ends of a trajectory.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoundaryConditions {
+    pub start_vel: Vector3<f64>,
+    pub start_acc: Vector3<f64>,
+    pub end_vel: Vector3<f64>,
+    pub end_acc: Vector3<f64>,
+}
+
+impl BoundaryConditions {
+    /// Rest-to-rest: zero velocity and acceleration at both ends.
+    pub fn rest() -> Self {
+        BoundaryConditions {
+            start_vel: Vector3::zeros(),
+            start_acc: Vector3::zeros(),
+            end_vel: Vector3::zeros(),
+            end_acc: Vector3::zeros(),
+        }
+    }
+
+    pub fn is_rest(&self) -> bool {
+        *self == Self::rest()
+    }
+}
+
+impl Default for BoundaryConditions {
+    fn default() -> Self {
+        Self::rest()
+    }
+}
+
+/// One quintic piece, stored in its normalised local time s = (t − start) / duration ∈ [0, 1]:
+/// p(s) = Σ c_k s^k.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Segment {
+    start: f64,
+    duration: f64,
+    inv_duration: f64,
+    c: [Vector3<f64>; 6],
+}
+
+impl Segment {
+    /// A quintic Hermite piece from (position, velocity, acceleration) at both ends.
+    /// `from` and `to` are `[position, velocity, acceleration]` in physical units.
+    pub fn hermite(
+        start: f64,
+        duration: f64,
+        from: [Vector3<f64>; 3],
+        to: [Vector3<f64>; 3],
+    ) -> Self {
+        let [p0, v0, a0] = from;
+        let [p1, v1, a1] = to;
+        let t = duration;
+        let (vv0, vv1) = (v0 * t, v1 * t);
+        let (aa0, aa1) = (a0 * (t * t), a1 * (t * t));
+        let d = p1 - p0;
+        let c3 = d * 10.0 - vv0 * 6.0 - vv1 * 4.0 - aa0 * 1.5 + aa1 * 0.5;
+        let c4 = d * -15.0 + vv0 * 8.0 + vv1 * 7.0 + aa0 * 1.5 - aa1;
+        let c5 = d * 6.0 - vv0 * 3.0 - vv1 * 3.0 - aa0 * 0.5 + aa1 * 0.5;
+        Segment {
+            start,
+            duration,
+            inv_duration: 1.0 / duration,
+            c: [p0, vv0, aa0 * 0.5, c3, c4, c5],
+        }
+    }
+
+    /// Trajectory time at which this piece starts.
+    pub fn start_time(&self) -> f64 {
+        self.start
+    }
+
+    pub fn duration(&self) -> f64 {
+        self.duration
+    }
+
+    pub fn end_time(&self) -> f64 {
+        self.start + self.duration
+    }
+
+    /// Coefficients in normalised time: p(s) = Σ c_k s^k with s = τ / T, τ the local time.
+    pub fn normalized_coefficients(&self) -> &[Vector3<f64>; 6] {
+        &self.c
+    }
+
+    /// Coefficients in local time τ ∈ [0, T] (seconds): p(τ) = Σ a_k τ^k. Poorly scaled for
+    /// long pieces; prefer [`Segment::eval`].
+    pub fn coefficients(&self) -> [Vector3<f64>; 6] {
+        let mut out = self.c;
+        let mut f = 1.0;
+        for c in out.iter_mut() {
+            *c *= f;
+            f *= self.inv_duration;
+        }
+        out
+    }
+
+    /// Position and derivatives 1–4 at local time `tau` (seconds from the piece's start; not
+    /// clamped, so left/right limits at knots can be taken).
+    #[inline]
+    pub fn eval(&self, tau: f64) -> [Vector3<f64>; 5] {
+        let s = tau * self.inv_duration;
+        let c = &self.c;
+        let p = ((((c[5] * s + c[4]) * s + c[3]) * s + c[2]) * s + c[1]) * s + c[0];
+        let d1 = (((c[5] * (5.0 * s) + c[4] * 4.0) * s + c[3] * 3.0) * s + c[2] * 2.0) * s + c[1];
+        let d2 = ((c[5] * (20.0 * s) + c[4] * 12.0) * s + c[3] * 6.0) * s + c[2] * 2.0;
+        let d3 = (c[5] * (60.0 * s) + c[4] * 24.0) * s + c[3] * 6.0;
+        let d4 = c[5] * (120.0 * s) + c[4] * 24.0;
+        let k = self.inv_duration;
+        let k2 = k * k;
+        [p, d1 * k, d2 * k2, d3 * (k2 * k), d4 * (k2 * k2)]
+    }
+
+    /// Position only, at local time `tau`.
+    #[inline]
+    pub fn position(&self, tau: f64) -> Vector3<f64> {
+        let s = tau * self.inv_duration;
+        let c = &self.c;
+        ((((c[5] * s + c[4]) * s + c[3]) * s + c[2]) * s + c[1]) * s + c[0]
+    }
+}
+
+/// A piecewise-quintic trajectory over [0, duration()].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trajectory {
+    waypoints: Vec<Vector3<f64>>,
+    knots: Vec<f64>,
+    segments: Vec<Segment>,
+    yaw: f64,
+}
+
+impl Trajectory {
+    /// Rest-to-rest minimum-jerk trajectory through `waypoints` (m + 1 of them) with segment
+    /// durations `durations` (m of them, seconds).
+    pub fn min_jerk(
+        waypoints: &[Vector3<f64>],
+        durations: &[f64],
+    ) -> Result<Trajectory, TrajectoryError> {
+        Self::min_jerk_with_boundary(waypoints, durations, &BoundaryConditions::rest())
+    }
+
+    /// Minimum-jerk trajectory with explicit boundary velocity and acceleration.
+    pub fn min_jerk_with_boundary(
+        waypoints: &[Vector3<f64>],
+        durations: &[f64],
+        bc: &BoundaryConditions,
+    ) -> Result<Trajectory, TrajectoryError> {
+        let segments = solve::min_jerk_segments(waypoints, durations, bc)?;
+        let mut knots = Vec::with_capacity(segments.len() + 1);
+        knots.push(0.0);
+        knots.extend(segments.iter().map(Segment::end_time));
+        Ok(Trajectory {
+            waypoints: waypoints.to_vec(),
+            knots,
+            segments,
+            yaw: 0.0,
+        })
+    }
+
+    /// A zero-length trajectory that holds `p` (start = goal).
+    pub fn hold(p: Vector3<f64>) -> Trajectory {
+        Trajectory {
+            waypoints: vec![p],
+            knots: vec![0.0],
+            segments: Vec::new(),
+            yaw: 0.0,
+        }
+    }
+
+    /// The same trajectory with a constant yaw (rad). Default 0.
+    pub fn with_yaw(mut self, yaw: f64) -> Self {
+        self.yaw = yaw;
+        self
+    }
+
+    pub fn yaw(&self) -> f64 {
+        self.yaw
+    }
+
+    /// Total duration (s).
+    pub fn duration(&self) -> f64 {
+        *self.knots.last().expect("at least one knot")
+    }
+
+    pub fn waypoints(&self) -> &[Vector3<f64>] {
+        &self.waypoints
+    }
+
+    /// Times at which the waypoints are reached: 0, T_0, T_0 + T_1, …, duration().
+    pub fn knot_times(&self) -> &[f64] {
+        &self.knots
+    }
+
+    pub fn segments(&self) -> &[Segment] {
+        &self.segments
+    }
+
+    /// Segment durations T_i.
+    pub fn durations(&self) -> Vec<f64> {
+        self.segments.iter().map(Segment::duration).collect()
+    }
+
+    /// Index of the piece that covers time `t` (clamped to the valid range). Panics on a
+    /// zero-length trajectory.
+    #[inline]
+    pub fn segment_index(&self, t: f64) -> usize {
+        let m = self.segments.len();
+        // knots[0] = 0 ≤ t: the first knot strictly greater than t ends the piece.
+        let i = self.knots[1..m].partition_point(|&k| k <= t);
+        i.min(m - 1)
+    }
+
+    /// The flat output at time `t`. Before 0 and after the end it holds the endpoint with zero
+    /// derivatives.
+    #[inline]
+    pub fn sample(&self, t: f64) -> FlatOutput {
+        if self.segments.is_empty() || t <= 0.0 || t.is_nan() {
+            if !self.segments.is_empty() && t == 0.0 {
+                return self.sample_in(0, 0.0);
+            }
+            return FlatOutput::hold(self.waypoints[0], self.yaw);
+        }
+        if t >= self.duration() {
+            return FlatOutput::hold(*self.waypoints.last().unwrap(), self.yaw);
+        }
+        let i = self.segment_index(t);
+        self.sample_in(i, t - self.segments[i].start)
+    }
+
+    #[inline]
+    fn sample_in(&self, i: usize, tau: f64) -> FlatOutput {
+        let [pos, vel, acc, jerk, snap] = self.segments[i].eval(tau);
+        FlatOutput {
+            pos,
+            vel,
+            acc,
+            jerk,
+            snap,
+            yaw: self.yaw,
+            yaw_rate: 0.0,
+        }
+    }
+
+    /// Position only at time `t` (same clamping as [`Trajectory::sample`]).
+    pub fn position(&self, t: f64) -> Vector3<f64> {
+        if self.segments.is_empty() || t <= 0.0 || t.is_nan() {
+            return self.waypoints[0];
+        }
+        if t >= self.duration() {
+            return *self.waypoints.last().unwrap();
+        }
+        let i = self.segment_index(t);
+        self.segments[i].position(t - self.segments[i].start)
+    }
+
+    /// Length of the straight polyline through the waypoints (m).
+    pub fn polyline_length(&self) -> f64 {
+        self.waypoints
+            .windows(2)
+            .map(|w| (w[1] - w[0]).norm())
+            .sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rest_to_rest_single_segment_is_the_closed_form() {
+        let a = Vector3::new(1.0, -2.0, 0.5);
+        let b = Vector3::new(3.0, 1.0, 1.5);
+        let t = 2.5;
+        let traj = Trajectory::min_jerk(&[a, b], &[t]).unwrap();
+        for k in 0..=20 {
+            let tt = t * k as f64 / 20.0;
+            let s = tt / t;
+            let f = 10.0 * s.powi(3) - 15.0 * s.powi(4) + 6.0 * s.powi(5);
+            let expect = a + (b - a) * f;
+            assert!((traj.sample(tt).pos - expect).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn hold_outside_the_time_range() {
+        let w = [Vector3::zeros(), Vector3::x(), Vector3::new(1.0, 1.0, 0.0)];
+        let traj = Trajectory::min_jerk(&w, &[1.0, 1.0]).unwrap();
+        let before = traj.sample(-1.0);
+        let after = traj.sample(5.0);
+        assert_eq!(before.pos, w[0]);
+        assert_eq!(after.pos, w[2]);
+        assert_eq!(after.vel, Vector3::zeros());
+        assert_eq!(traj.segment_index(1.0), 1);
+        assert_eq!(traj.segment_index(0.5), 0);
+        assert_eq!(traj.segment_index(2.0), 1);
+    }
+
+    #[test]
+    fn hold_trajectory_has_zero_length() {
+        let p = Vector3::new(1.0, 2.0, 3.0);
+        let t = Trajectory::hold(p);
+        assert_eq!(t.duration(), 0.0);
+        assert_eq!(t.sample(0.3).pos, p);
+    }
+}

@@ -1,0 +1,330 @@
+//! The planner-facing pipeline: waypoints → timed minimum-jerk trajectory that keeps its
+//! clearance from the exact world.
+//!
+//! A minimum-jerk curve through a collision-free polyline can still bulge into a block at a
+//! tight turn. [`fit`] samples the trajectory by arc length (≤ `sample_step` apart), and wherever
+//! the clearance ([`World::clearance`]: blocks *and* bounds) drops below `min_clearance` it inserts
+//! the midpoint of the offending segment's straight line, re-times and checks again. The input
+//! polyline is collision-free with a larger inflation, so the curve converges towards it.
+//! Near-duplicate waypoints are merged first so no segment gets a degenerate duration.
+
+use nalgebra::Vector3;
+
+use super::timing::{allocate, retime, KinematicLimits, RetimeReport, TimeAllocation};
+use super::{BoundaryConditions, Trajectory, TrajectoryError};
+use crate::world::World;
+
+/// Default minimum clearance (m): the course grader's robot radius 0.25 m plus a 2 cm tracking
+/// budget. The planner's inflation must be larger for the repair to converge.
+pub const DEFAULT_MIN_CLEARANCE: f64 = 0.27;
+
+/// Options for [`fit`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrajectoryOptions {
+    /// Initial time allocation. With [`TimeAllocation::Limits`] the trajectory is then retimed
+    /// against `max_speed`, `max_accel`, `max_jerk` and `thrust`.
+    pub allocation: TimeAllocation,
+    /// Jerk limit (m/s³) used when retiming under [`TimeAllocation::Limits`]; `None`: off.
+    pub max_jerk: Option<f64>,
+    /// Thrust-fraction limit used when retiming under [`TimeAllocation::Limits`]; `None`: off.
+    pub thrust: Option<super::ThrustLimit>,
+    /// Required clearance of every sampled point to the blocks and bounds (m).
+    pub min_clearance: f64,
+    /// Arc-length spacing of the clearance samples (m); DESIGN §5 asks for ≤ 0.01.
+    pub sample_step: f64,
+    /// Maximum number of repair rounds (each inserts midpoints and re-times).
+    pub max_iterations: usize,
+    /// Local retiming passes per round (see [`retime`]).
+    pub retime_passes: usize,
+    /// Interior waypoints closer than this to the previous kept one are dropped (m).
+    pub min_segment_length: f64,
+    /// Boundary velocity/acceleration (default rest-to-rest).
+    pub boundary: BoundaryConditions,
+    /// Constant yaw of the trajectory (rad).
+    pub yaw: f64,
+}
+
+impl Default for TrajectoryOptions {
+    fn default() -> Self {
+        TrajectoryOptions {
+            allocation: TimeAllocation::default(),
+            max_jerk: Some(super::timing::CRAZYFLIE_MAX_JERK),
+            thrust: Some(super::ThrustLimit::crazyflie()),
+            min_clearance: DEFAULT_MIN_CLEARANCE,
+            sample_step: 0.01,
+            max_iterations: 20,
+            retime_passes: 6,
+            min_segment_length: 0.01,
+            boundary: BoundaryConditions::rest(),
+            yaw: 0.0,
+        }
+    }
+}
+
+impl TrajectoryOptions {
+    /// The retiming limits implied by these options (`None` under [`TimeAllocation::Seed`]).
+    pub fn limits(&self) -> Option<KinematicLimits> {
+        match self.allocation {
+            TimeAllocation::Seed => None,
+            TimeAllocation::Limits {
+                max_speed,
+                max_accel,
+            } => Some(KinematicLimits {
+                max_speed,
+                max_accel,
+                max_jerk: self.max_jerk,
+                thrust: self.thrust,
+            }),
+        }
+    }
+
+    fn validate(&self) -> Result<(), TrajectoryError> {
+        let bad = |name, reason: String| Err(TrajectoryError::InvalidOption { name, reason });
+        if !(self.min_clearance.is_finite() && self.min_clearance >= 0.0) {
+            return bad(
+                "min_clearance",
+                format!("must be ≥ 0, got {}", self.min_clearance),
+            );
+        }
+        if !(self.sample_step.is_finite() && self.sample_step > 0.0) {
+            return bad(
+                "sample_step",
+                format!("must be > 0, got {}", self.sample_step),
+            );
+        }
+        if !(self.min_segment_length.is_finite() && self.min_segment_length >= 0.0) {
+            return bad(
+                "min_segment_length",
+                format!("must be ≥ 0, got {}", self.min_segment_length),
+            );
+        }
+        if !self.yaw.is_finite() {
+            return bad("yaw", "must be finite".into());
+        }
+        if let Some(l) = self.limits() {
+            l.validate()?;
+        }
+        Ok(())
+    }
+}
+
+/// What [`fit`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FitReport {
+    /// Repair rounds run (1 = the first trajectory was already clear).
+    pub iterations: usize,
+    /// Midpoints inserted, in insertion order.
+    pub inserted: Vec<Vector3<f64>>,
+    /// Input waypoints dropped as near-duplicates.
+    pub merged: usize,
+    /// Minimum sampled clearance of the final trajectory (m).
+    pub min_clearance: f64,
+    /// Time at which it occurs (s).
+    pub min_clearance_time: f64,
+    /// Number of clearance samples of the final trajectory.
+    pub samples: usize,
+    /// The last retiming (None under [`TimeAllocation::Seed`]).
+    pub retime: Option<RetimeReport>,
+}
+
+/// A trajectory together with how it was obtained.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fitted {
+    pub trajectory: Trajectory,
+    pub report: FitReport,
+}
+
+/// Drop interior waypoints closer than `min_len` to the previous kept one; the endpoints are
+/// kept exactly (the last interior point is dropped instead if it crowds the goal).
+pub fn merge_short(waypoints: &[Vector3<f64>], min_len: f64) -> Vec<Vector3<f64>> {
+    let mut out: Vec<Vector3<f64>> = Vec::with_capacity(waypoints.len());
+    let Some((&last, rest)) = waypoints.split_last() else {
+        return out;
+    };
+    for &p in rest {
+        match out.last() {
+            Some(q) if (p - q).norm() < min_len.max(1e-12) => {}
+            _ => out.push(p),
+        }
+    }
+    while out.len() > 1 && (last - out.last().unwrap()).norm() < min_len.max(1e-12) {
+        out.pop();
+    }
+    if out.len() == 1 && (last - out[0]).norm() < 1e-12 {
+        return out; // start = goal
+    }
+    out.push(last);
+    out
+}
+
+/// Minimum clearance of each segment, sampled by arc length ≤ `step` apart; returns the
+/// per-segment minima (value, time) and the number of samples. O(samples · blocks).
+pub fn sampled_clearance(
+    world: &World,
+    traj: &Trajectory,
+    step: f64,
+    per_segment: &mut Vec<(f64, f64)>,
+) -> usize {
+    per_segment.clear();
+    let mut samples = 0;
+    for seg in traj.segments() {
+        // Bound the arc length by peak speed × duration from a coarse pass (speed is smooth;
+        // 1.25 covers the peak falling between coarse samples).
+        let coarse = 16;
+        let mut vmax: f64 = 0.0;
+        for k in 0..=coarse {
+            vmax = vmax.max(seg.eval(seg.duration() * k as f64 / coarse as f64)[1].norm());
+        }
+        let bound = 1.25 * vmax * seg.duration();
+        let n = ((bound / step).ceil() as usize).max(1);
+        let mut best = (f64::INFINITY, seg.start_time());
+        for k in 0..=n {
+            let tau = seg.duration() * (k as f64 / n as f64);
+            let c = world.clearance(&seg.position(tau));
+            if c < best.0 {
+                best = (c, seg.start_time() + tau);
+            }
+        }
+        samples += n + 1;
+        per_segment.push(best);
+    }
+    samples
+}
+
+/// Fit a timed minimum-jerk trajectory through `waypoints` that keeps `opts.min_clearance` from
+/// the blocks and bounds of `world`, inserting midpoints where it does not.
+pub fn fit(
+    world: &World,
+    waypoints: &[Vector3<f64>],
+    opts: &TrajectoryOptions,
+) -> Result<Fitted, TrajectoryError> {
+    opts.validate()?;
+    if waypoints.is_empty() {
+        return Err(TrajectoryError::TooFewWaypoints { got: 0 });
+    }
+    if let Some(i) = waypoints
+        .iter()
+        .position(|p| !p.iter().all(|x| x.is_finite()))
+    {
+        return Err(TrajectoryError::NonFinite {
+            what: "waypoint",
+            index: i,
+        });
+    }
+    let mut pts = merge_short(waypoints, opts.min_segment_length);
+    let merged = waypoints.len() - pts.len();
+    if pts.len() == 1 {
+        let trajectory = Trajectory::hold(pts[0]).with_yaw(opts.yaw);
+        let c = world.clearance(&pts[0]);
+        return Ok(Fitted {
+            trajectory,
+            report: FitReport {
+                iterations: 1,
+                inserted: Vec::new(),
+                merged,
+                min_clearance: c,
+                min_clearance_time: 0.0,
+                samples: 1,
+                retime: None,
+            },
+        });
+    }
+    let limits = opts.limits();
+    let mut inserted = Vec::new();
+    let mut per_segment = Vec::new();
+    let mut worst = (f64::INFINITY, 0.0, 0usize);
+    let mut worst_at = pts[0];
+    for iteration in 1..=opts.max_iterations.max(1) {
+        let durations = allocate(&pts, &opts.allocation);
+        let (traj, retime_report) = match limits {
+            Some(l) => {
+                let (t, r) = retime(&pts, &durations, &opts.boundary, &l, opts.retime_passes)?;
+                (t, Some(r))
+            }
+            None => (
+                Trajectory::min_jerk_with_boundary(&pts, &durations, &opts.boundary)?,
+                None,
+            ),
+        };
+        let samples = sampled_clearance(world, &traj, opts.sample_step, &mut per_segment);
+        worst = per_segment
+            .iter()
+            .enumerate()
+            .fold(
+                (f64::INFINITY, 0.0, 0),
+                |w, (i, &(c, t))| {
+                    if c < w.0 {
+                        (c, t, i)
+                    } else {
+                        w
+                    }
+                },
+            );
+        worst_at = traj.position(worst.1);
+        if worst.0 >= opts.min_clearance {
+            return Ok(Fitted {
+                trajectory: traj.with_yaw(opts.yaw),
+                report: FitReport {
+                    iterations: iteration,
+                    inserted,
+                    merged,
+                    min_clearance: worst.0,
+                    min_clearance_time: worst.1,
+                    samples,
+                    retime: retime_report,
+                },
+            });
+        }
+        if iteration == opts.max_iterations.max(1) {
+            break;
+        }
+        // Insert midpoints of every offending segment that is still long enough to split.
+        let mut next = Vec::with_capacity(pts.len() * 2);
+        let mut split_any = false;
+        for (i, &(c, _)) in per_segment.iter().enumerate() {
+            next.push(pts[i]);
+            let (a, b) = (pts[i], pts[i + 1]);
+            if c < opts.min_clearance && (b - a).norm() >= 2.0 * opts.min_segment_length {
+                let mid = (a + b) * 0.5;
+                next.push(mid);
+                inserted.push(mid);
+                split_any = true;
+            }
+        }
+        next.push(*pts.last().unwrap());
+        if !split_any {
+            break;
+        }
+        pts = next;
+    }
+    let (c, _, seg) = worst;
+    let at = [worst_at.x, worst_at.y, worst_at.z];
+    Err(TrajectoryError::NotRepaired {
+        iterations: opts.max_iterations,
+        min_clearance: c,
+        required: opts.min_clearance,
+        segment: seg,
+        at,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn merge_keeps_endpoints() {
+        let a = Vector3::zeros();
+        let b = Vector3::new(1.0, 0.0, 0.0);
+        let w = [
+            a,
+            a,
+            Vector3::new(0.5, 0.0, 0.0),
+            b - Vector3::new(1e-4, 0.0, 0.0),
+            b,
+        ];
+        let m = merge_short(&w, 0.01);
+        assert_eq!(m, vec![a, Vector3::new(0.5, 0.0, 0.0), b]);
+        assert_eq!(merge_short(&[a, a], 0.01), vec![a]);
+    }
+}

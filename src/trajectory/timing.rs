@@ -1,0 +1,390 @@
+//! Time allocation: how long each segment takes.
+//!
+//! Two rules:
+//! - [`TimeAllocation::Seed`] is the seed report's rule verbatim (§III, eq. 7): an average speed
+//!   per segment, t_i = d_i / v̄_i. It ignores the vehicle's limits.
+//! - [`TimeAllocation::Limits`] (the default) starts from a trapezoidal velocity profile along the
+//!   polyline (rest at both ends, speed capped at sharp corners) and then retimes the
+//!   minimum-jerk trajectory until its sampled speed, acceleration (and optionally jerk and
+//!   thrust) stay within [`KinematicLimits`] everywhere: a few local passes that stretch or
+//!   shrink individual segments, then one global time scaling, which for a rest-to-rest
+//!   trajectory scales v by 1/λ, a by 1/λ² and jerk by 1/λ³ exactly.
+//!
+//! ## CrazyFlie defaults and why
+//! The tracking budget (RMS ≤ 1–2 cm on the maze with a ~0.06 s motor lag) dominates, not speed.
+//! A first-order thrust lag τ turns the trajectory's jerk j into an acceleration error of about
+//! τ·j, which a position loop with K_p ≈ 10–15 s⁻² turns into a position error of about
+//! τ·j / K_p: 5 m/s³ → ≈ 2–3 cm peak, well under that in RMS. Acceleration 1.5 m/s² is a tilt of
+//! ≈ 9° and uses ≈ 52 % of a CrazyFlie's 0.575 N (T/m ≈ 19.2 m/s²), leaving the rest for feedback;
+//! the thrust-fraction limit 0.7 keeps |a + g e3| ≤ 13.4 m/s² even when a tight corner combines
+//! with climbing. 1.0 m/s cruise is what the seed flew (0.7–1.0 m/s) with ≈ 2 cm error on hardware
+//! and what Crazyswarm's < 2 cm figure-8 used (0.76 m/s average). All are plain numbers in
+//! [`KinematicLimits::crazyflie`]; raise them for speed, lower them for accuracy.
+
+use nalgebra::Vector3;
+
+use super::{BoundaryConditions, Trajectory, TrajectoryError};
+
+/// Standard gravity (m/s²).
+pub const GRAVITY: f64 = 9.81;
+
+/// Default cruise speed limit for a CrazyFlie 2.0 (m/s); see the module docs.
+pub const CRAZYFLIE_MAX_SPEED: f64 = 1.0;
+/// Default acceleration limit (m/s²).
+pub const CRAZYFLIE_MAX_ACCEL: f64 = 1.5;
+/// Default jerk limit (m/s³).
+pub const CRAZYFLIE_MAX_JERK: f64 = 5.0;
+/// CrazyFlie 2.0 maximum thrust over mass: 0.575 N / 0.030 kg (m/s²), DESIGN §6.
+pub const CRAZYFLIE_THRUST_TO_MASS: f64 = 0.575 / 0.030;
+/// Default usable fraction of the maximum thrust.
+pub const CRAZYFLIE_THRUST_FRACTION: f64 = 0.7;
+
+/// How segment durations are chosen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TimeAllocation {
+    /// The seed's rule: v̄ = 0.7 m/s on the first and last three segments, otherwise 0.8 / 0.9 /
+    /// 1.0 m/s for d ≤ 0.24, 0.24 < d < 0.35, d ≥ 0.35 m; t_i = d_i / v̄_i.
+    Seed,
+    /// Respect the vehicle's limits (m/s, m/s²); optional jerk and thrust limits come from
+    /// [`KinematicLimits`] (see [`super::TrajectoryOptions`]).
+    Limits { max_speed: f64, max_accel: f64 },
+}
+
+impl Default for TimeAllocation {
+    fn default() -> Self {
+        TimeAllocation::Limits {
+            max_speed: CRAZYFLIE_MAX_SPEED,
+            max_accel: CRAZYFLIE_MAX_ACCEL,
+        }
+    }
+}
+
+/// A limit on the total specific thrust: |a + g e3| ≤ fraction · thrust_to_mass.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ThrustLimit {
+    /// Maximum thrust over mass, T_max / m (m/s²).
+    pub thrust_to_mass: f64,
+    /// Usable fraction of it, in (g / thrust_to_mass, 1].
+    pub fraction: f64,
+}
+
+impl ThrustLimit {
+    pub fn crazyflie() -> Self {
+        ThrustLimit {
+            thrust_to_mass: CRAZYFLIE_THRUST_TO_MASS,
+            fraction: CRAZYFLIE_THRUST_FRACTION,
+        }
+    }
+
+    /// Usable specific thrust (m/s²).
+    pub fn max_specific_thrust(&self) -> f64 {
+        self.thrust_to_mass * self.fraction
+    }
+}
+
+/// The limits a retimed trajectory respects when sampled.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KinematicLimits {
+    pub max_speed: f64,
+    pub max_accel: f64,
+    pub max_jerk: Option<f64>,
+    pub thrust: Option<ThrustLimit>,
+}
+
+impl KinematicLimits {
+    /// The CrazyFlie defaults (module docs).
+    pub fn crazyflie() -> Self {
+        KinematicLimits {
+            max_speed: CRAZYFLIE_MAX_SPEED,
+            max_accel: CRAZYFLIE_MAX_ACCEL,
+            max_jerk: Some(CRAZYFLIE_MAX_JERK),
+            thrust: Some(ThrustLimit::crazyflie()),
+        }
+    }
+
+    /// Speed and acceleration only.
+    pub fn speed_accel(max_speed: f64, max_accel: f64) -> Self {
+        KinematicLimits {
+            max_speed,
+            max_accel,
+            max_jerk: None,
+            thrust: None,
+        }
+    }
+
+    pub(crate) fn validate(&self) -> Result<(), TrajectoryError> {
+        let pos = |name: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(TrajectoryError::InvalidOption {
+                    name,
+                    reason: format!("must be finite and > 0, got {v}"),
+                })
+            }
+        };
+        pos("max_speed", self.max_speed)?;
+        pos("max_accel", self.max_accel)?;
+        if let Some(j) = self.max_jerk {
+            pos("max_jerk", j)?;
+        }
+        if let Some(th) = self.thrust {
+            pos("thrust_to_mass", th.thrust_to_mass)?;
+            if !(th.max_specific_thrust() > GRAVITY && th.fraction <= 1.0) {
+                return Err(TrajectoryError::InvalidOption {
+                    name: "thrust fraction",
+                    reason: format!(
+                        "{} · {} m/s² must exceed g and the fraction be ≤ 1",
+                        th.fraction, th.thrust_to_mass
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Time-scale factor λ this flat state needs so that, after t → λt (v/λ, a/λ², j/λ³), it is
+    /// within the limits. ≤ 1 means it is already within them.
+    #[inline]
+    pub fn required_scale(
+        &self,
+        vel: &Vector3<f64>,
+        acc: &Vector3<f64>,
+        jerk: &Vector3<f64>,
+    ) -> f64 {
+        let mut r = (vel.norm() / self.max_speed).max((acc.norm() / self.max_accel).sqrt());
+        if let Some(j) = self.max_jerk {
+            r = r.max((jerk.norm() / j).cbrt());
+        }
+        if let Some(th) = self.thrust {
+            // Largest u = 1/λ² with |u a + g e3| ≤ L: u²|a|² + 2u a_z g + g² − L² ≤ 0.
+            let l = th.max_specific_thrust();
+            let a2 = acc.norm_squared();
+            if a2 > 0.0 {
+                let b = acc.z * GRAVITY;
+                let disc = b * b - a2 * (GRAVITY * GRAVITY - l * l);
+                let u = (-b + disc.sqrt()) / a2;
+                r = r.max(1.0 / u.sqrt());
+            }
+        }
+        r
+    }
+}
+
+impl Default for KinematicLimits {
+    fn default() -> Self {
+        Self::crazyflie()
+    }
+}
+
+fn lengths(waypoints: &[Vector3<f64>]) -> impl Iterator<Item = f64> + '_ {
+    waypoints.windows(2).map(|w| (w[1] - w[0]).norm())
+}
+
+/// The seed's rule, exactly (see [`TimeAllocation::Seed`]). A zero-length segment gets 0 s,
+/// which [`Trajectory::min_jerk`] rejects; [`super::fit`] merges such points first.
+pub fn seed_durations(waypoints: &[Vector3<f64>]) -> Vec<f64> {
+    let m = waypoints.len().saturating_sub(1);
+    lengths(waypoints)
+        .enumerate()
+        .map(|(i, d)| {
+            let v = if i < 3 || i + 3 >= m {
+                0.7
+            } else if d <= 0.24 {
+                0.8
+            } else if d < 0.35 {
+                0.9
+            } else {
+                1.0
+            };
+            d / v
+        })
+        .collect()
+}
+
+/// Initial durations from a trapezoidal velocity profile along the polyline: rest at both ends,
+/// acceleration ≤ `max_accel`, speed ≤ `max_speed`, and at each interior waypoint at most the
+/// speed at which the turn (angle θ between segments of length d) can be rounded with
+/// `max_accel` over half the shorter adjacent segment: v² ≤ a · min(d)/2 / sin(θ/2).
+pub fn trapezoid_durations(waypoints: &[Vector3<f64>], max_speed: f64, max_accel: f64) -> Vec<f64> {
+    let m = waypoints.len().saturating_sub(1);
+    if m == 0 {
+        return Vec::new();
+    }
+    let d: Vec<f64> = lengths(waypoints).collect();
+    let a = max_accel;
+    // Junction speed caps.
+    let mut v = vec![max_speed; m + 1];
+    v[0] = 0.0;
+    v[m] = 0.0;
+    for k in 1..m {
+        let u0 = (waypoints[k] - waypoints[k - 1]) / d[k - 1].max(f64::MIN_POSITIVE);
+        let u1 = (waypoints[k + 1] - waypoints[k]) / d[k].max(f64::MIN_POSITIVE);
+        let half_sin = ((u1 - u0).norm() / 2.0).clamp(0.0, 1.0); // sin(θ/2)
+        if half_sin > 1e-9 {
+            let cap = (a * 0.5 * d[k - 1].min(d[k]) / half_sin).sqrt();
+            v[k] = v[k].min(cap);
+        }
+    }
+    // Forward and backward passes: reachable with |accel| ≤ a.
+    for k in 0..m {
+        v[k + 1] = v[k + 1].min((v[k] * v[k] + 2.0 * a * d[k]).sqrt());
+    }
+    for k in (0..m).rev() {
+        v[k] = v[k].min((v[k + 1] * v[k + 1] + 2.0 * a * d[k]).sqrt());
+    }
+    (0..m)
+        .map(|k| {
+            let (vs, ve, dk) = (v[k], v[k + 1], d[k]);
+            let peak = max_speed
+                .min(((2.0 * a * dk + vs * vs + ve * ve) / 2.0).sqrt())
+                .max(vs.max(ve));
+            if peak <= 0.0 {
+                return 0.0;
+            }
+            let ramp = (2.0 * peak * peak - vs * vs - ve * ve) / (2.0 * a);
+            (peak - vs) / a + (peak - ve) / a + (dk - ramp).max(0.0) / peak
+        })
+        .collect()
+}
+
+/// Initial durations for `allocation` (before any retiming).
+pub fn allocate(waypoints: &[Vector3<f64>], allocation: &TimeAllocation) -> Vec<f64> {
+    match *allocation {
+        TimeAllocation::Seed => seed_durations(waypoints),
+        TimeAllocation::Limits {
+            max_speed,
+            max_accel,
+        } => trapezoid_durations(waypoints, max_speed, max_accel),
+    }
+}
+
+/// What [`retime`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RetimeReport {
+    /// Local passes performed.
+    pub local_passes: usize,
+    /// The final global time scale applied.
+    pub global_scale: f64,
+    /// Peak ratio (λ) of the final trajectory (≤ 1 within the limits).
+    pub peak_ratio: f64,
+}
+
+/// Samples per segment used to find the peaks of v, a, j when retiming.
+pub const RETIME_SAMPLES_PER_SEGMENT: usize = 32;
+/// The retimed trajectory aims for this fraction of each limit, covering what the sampling
+/// between samples can miss.
+pub const RETIME_MARGIN: f64 = 0.98;
+
+/// Per-segment required time scale (max over samples of [`KinematicLimits::required_scale`],
+/// with the margin applied).
+pub fn segment_ratios(traj: &Trajectory, limits: &KinematicLimits, out: &mut Vec<f64>) {
+    out.clear();
+    let n = RETIME_SAMPLES_PER_SEGMENT;
+    for seg in traj.segments() {
+        let mut r: f64 = 0.0;
+        for k in 0..=n {
+            let tau = seg.duration() * (k as f64 / n as f64);
+            let [_, v, a, j, _] = seg.eval(tau);
+            r = r.max(limits.required_scale(&v, &a, &j));
+        }
+        out.push(r / RETIME_MARGIN);
+    }
+}
+
+/// Retime a minimum-jerk trajectory through `waypoints`, starting from `durations`, until it
+/// respects `limits` when sampled. `local_passes` (e.g. 6) local passes balance the segments;
+/// a final global scaling makes the tightest limit active (it may also *speed up* a trajectory
+/// that is slower than it needs to be).
+pub fn retime(
+    waypoints: &[Vector3<f64>],
+    durations: &[f64],
+    bc: &BoundaryConditions,
+    limits: &KinematicLimits,
+    local_passes: usize,
+) -> Result<(Trajectory, RetimeReport), TrajectoryError> {
+    limits.validate()?;
+    let mut t = durations.to_vec();
+    let mut ratios = Vec::with_capacity(t.len());
+    let mut traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+    let mut passes = 0;
+    for _ in 0..local_passes {
+        segment_ratios(&traj, limits, &mut ratios);
+        let worst = ratios.iter().cloned().fold(0.0, f64::max);
+        let best = ratios.iter().cloned().fold(f64::INFINITY, f64::min);
+        if worst <= 1.0 && best >= 0.9 {
+            break;
+        }
+        // Stretch violators, shrink the ones well inside (bounded steps: a segment's peak also
+        // depends on its neighbours).
+        for (ti, r) in t.iter_mut().zip(&ratios) {
+            *ti *= r.clamp(0.8, 2.0);
+        }
+        traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+        passes += 1;
+    }
+    // Global scaling; exact for rest-to-rest, repeated for other boundary conditions.
+    let mut global = 1.0;
+    let mut peak = 0.0;
+    for _ in 0..4 {
+        segment_ratios(&traj, limits, &mut ratios);
+        let lambda = ratios.iter().cloned().fold(0.0, f64::max);
+        peak = lambda;
+        if (0.999..=1.0).contains(&lambda) || lambda == 0.0 {
+            break;
+        }
+        let lambda = if lambda < 1.0 {
+            lambda
+        } else {
+            lambda * 1.0001
+        };
+        for ti in t.iter_mut() {
+            *ti *= lambda;
+        }
+        global *= lambda;
+        traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+        segment_ratios(&traj, limits, &mut ratios);
+        peak = ratios.iter().cloned().fold(0.0, f64::max);
+        if peak <= 1.0 {
+            break;
+        }
+    }
+    Ok((
+        traj,
+        RetimeReport {
+            local_passes: passes,
+            global_scale: global,
+            peak_ratio: peak * RETIME_MARGIN,
+        },
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seed_rule() {
+        // 8 segments: 0..3 and 5..8 at 0.7 m/s; segments 3, 4 by distance.
+        let d = [0.5, 0.5, 0.5, 0.2, 0.3, 0.5, 0.5, 0.5];
+        let mut w = vec![Vector3::zeros()];
+        for di in d {
+            let last = *w.last().unwrap();
+            w.push(last + Vector3::new(di, 0.0, 0.0));
+        }
+        let t = seed_durations(&w);
+        let expect = [0.5 / 0.7, 0.5 / 0.7, 0.5 / 0.7, 0.2 / 0.8, 0.3 / 0.9];
+        for (a, b) in t.iter().zip(expect) {
+            assert!((a - b).abs() < 1e-12);
+        }
+        assert!((t[5] - 0.5 / 0.7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn trapezoid_long_straight() {
+        let w = [Vector3::zeros(), Vector3::new(10.0, 0.0, 0.0)];
+        let t = trapezoid_durations(&w, 1.0, 1.0);
+        // 1 s up, 1 s down (1 m), 9 m cruise.
+        assert!((t[0] - 11.0).abs() < 1e-12);
+    }
+}
