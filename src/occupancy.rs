@@ -1,1 +1,427 @@
-//! (placeholder: being written)
+//! A conservative voxel discretisation of a [`World`] for the grid planner.
+//!
+//! Why it exists: A* needs a constant-time "may the robot's centre be anywhere in this cell?"
+//! query. The answer is computed once per map (and per inflation) and reused by every leg.
+//!
+//! Invariant (the whole point of the module): a cell is marked **free only if every point of its
+//! closed box has clearance ≥ `inflation`** — it is at least `inflation` (Euclidean) from every
+//! block and at least `inflation` from every bound face (the bounds count as walls). So any path
+//! that stays inside the union of free cell boxes is collision-free against the exact map. Cells
+//! that stick out of the bounds (the last cell of an axis whose size is not a multiple of the
+//! resolution) are therefore never free.
+//!
+//! Construction is by rasterisation: every cell starts free unless it is too close to a bound
+//! face (a few index slabs); then for each block only the index range overlapping the block
+//! inflated as a box is visited, and a cell of that range is marked occupied when its exact
+//! box-to-box Euclidean distance to the block is `< inflation` (so cells near the rounded edges
+//! and corners of the Minkowski sum stay free). Cost is O(cells + Σ block footprints), not
+//! O(cells × blocks).
+//!
+//! Storage is one bit per cell in a grid padded by one occupied cell on every side, so a planner
+//! can step to any of the 26 neighbours of an interior cell by adding a constant offset, without
+//! bounds checks.
+
+use crate::world::{Aabb, World};
+use nalgebra::Vector3;
+
+/// Slack added to `inflation` when marking cells free, so floating-point rounding in cell
+/// coordinates can only make the grid more conservative, never less.
+const FREE_EPS: f64 = 1e-9;
+
+/// A bit-packed, padded, conservative occupancy grid. See the module doc for the invariant.
+#[derive(Debug, Clone)]
+pub struct OccupancyGrid {
+    origin: Vector3<f64>,
+    resolution: Vector3<f64>,
+    inflation: f64,
+    dims: [usize; 3],
+    /// `dims + 2` per axis (one occupied layer of padding each side).
+    pdims: [usize; 3],
+    /// Bit set: 1 = free. Indexed by the padded linear id.
+    bits: Vec<u64>,
+    free_count: usize,
+}
+
+impl OccupancyGrid {
+    /// Rasterise `world` at `resolution` (per axis, metres) with every block and bound face
+    /// inflated by `inflation` metres (robot radius + margin).
+    ///
+    /// # Panics
+    /// If a resolution component is not finite and positive, `inflation` is negative or not
+    /// finite, or the grid would exceed `u32::MAX` cells. [`crate::planner::plan`] validates these
+    /// first and returns an error instead.
+    pub fn build(world: &World, resolution: Vector3<f64>, inflation: f64) -> OccupancyGrid {
+        assert!(
+            resolution.iter().all(|r| r.is_finite() && *r > 0.0),
+            "resolution must be finite and positive, got {resolution:?}"
+        );
+        assert!(
+            inflation.is_finite() && inflation >= 0.0,
+            "inflation must be finite and non-negative, got {inflation}"
+        );
+        let dims = Self::dims_for(&world.bounds, &resolution)
+            .expect("occupancy grid too large (more than u32::MAX cells)");
+        let pdims = [dims[0] + 2, dims[1] + 2, dims[2] + 2];
+        let ncells = pdims[0] * pdims[1] * pdims[2];
+        let mut grid = OccupancyGrid {
+            origin: world.bounds.min,
+            resolution,
+            inflation,
+            dims,
+            pdims,
+            bits: vec![0u64; ncells.div_ceil(64)],
+            free_count: 0,
+        };
+        let need = inflation + FREE_EPS;
+
+        // 1. Bounds as walls: along each axis, the index range whose whole cell lies at least
+        //    `need` inside both faces. The free set starts as the product of the three ranges.
+        let mut lo = [0usize; 3];
+        let mut hi = [0usize; 3]; // exclusive
+        for a in 0..3 {
+            let (bmin, bmax) = (world.bounds.min[a], world.bounds.max[a]);
+            let free_axis =
+                |i: usize| grid.cell_min(a, i) - bmin >= need && bmax - grid.cell_max(a, i) >= need;
+            let first = (0..dims[a]).find(|&i| free_axis(i));
+            match first {
+                None => return grid, // nothing free at all
+                Some(f) => {
+                    let mut l = f;
+                    while l < dims[a] && free_axis(l) {
+                        l += 1;
+                    }
+                    lo[a] = f;
+                    hi[a] = l;
+                }
+            }
+        }
+        for k in lo[2]..hi[2] {
+            for j in lo[1]..hi[1] {
+                let row = grid.plin([lo[0], j, k]);
+                grid.set_range(row, row + (hi[0] - lo[0]));
+            }
+        }
+
+        // 2. Blocks: visit only the index range of the box-inflated block, and clear the cells
+        //    whose exact box-to-box distance to the block is below `need`.
+        let mut gap = [Vec::new(), Vec::new(), Vec::new()];
+        for block in &world.blocks {
+            let inflated = block.inflated(need);
+            let mut r = [(0usize, 0usize); 3];
+            let mut empty = false;
+            for a in 0..3 {
+                // Cells whose closed box overlaps the closed inflated interval.
+                let l = ((inflated.min[a] - grid.origin[a]) / resolution[a]).floor() - 1.0;
+                let h = ((inflated.max[a] - grid.origin[a]) / resolution[a]).floor() + 1.0;
+                let l = l.max(lo[a] as f64) as usize;
+                let h = (h.min(hi[a] as f64 - 1.0)).max(-1.0);
+                if h < l as f64 {
+                    empty = true;
+                    break;
+                }
+                r[a] = (l, h as usize + 1);
+                // Squared per-axis gaps between each cell and the block (separable).
+                gap[a].clear();
+                gap[a].extend((r[a].0..r[a].1).map(|i| {
+                    let g = (block.min[a] - grid.cell_max(a, i))
+                        .max(grid.cell_min(a, i) - block.max[a])
+                        .max(0.0);
+                    g * g
+                }));
+            }
+            if empty {
+                continue;
+            }
+            let need2 = need * need;
+            for (kk, gz) in gap[2].iter().enumerate() {
+                if *gz >= need2 {
+                    continue;
+                }
+                for (jj, gy) in gap[1].iter().enumerate() {
+                    let gyz = gz + gy;
+                    if gyz >= need2 {
+                        continue;
+                    }
+                    let base = grid.plin([r[0].0, r[1].0 + jj, r[2].0 + kk]);
+                    for (ii, gx) in gap[0].iter().enumerate() {
+                        if gyz + gx < need2 {
+                            let id = base + ii;
+                            grid.bits[id >> 6] &= !(1u64 << (id & 63));
+                        }
+                    }
+                }
+            }
+        }
+        grid.free_count = grid.bits.iter().map(|w| w.count_ones() as usize).sum();
+        grid
+    }
+
+    /// Cells per axis for `bounds` at `resolution`: `ceil(size / res)` (at least 1), or `None`
+    /// when the padded grid would not fit `u32` ids.
+    pub fn dims_for(bounds: &Aabb, resolution: &Vector3<f64>) -> Option<[usize; 3]> {
+        let mut d = [0usize; 3];
+        let mut total: u128 = 1;
+        for a in 0..3 {
+            let n = (bounds.size()[a] / resolution[a] - 1e-9).ceil().max(1.0);
+            if !n.is_finite() || n > 1e9 {
+                return None;
+            }
+            d[a] = n as usize;
+            total *= (d[a] + 2) as u128;
+        }
+        (total < u32::MAX as u128).then_some(d)
+    }
+
+    /// Cells per axis (unpadded).
+    pub fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+
+    /// Cell size per axis, metres.
+    pub fn resolution(&self) -> Vector3<f64> {
+        self.resolution
+    }
+
+    /// The inflation (robot radius + margin) this grid was built with.
+    pub fn inflation(&self) -> f64 {
+        self.inflation
+    }
+
+    /// Minimum corner of cell `[0,0,0]` (= the bounds' minimum corner).
+    pub fn origin(&self) -> Vector3<f64> {
+        self.origin
+    }
+
+    /// Total number of cells (unpadded).
+    pub fn cell_count(&self) -> usize {
+        self.dims[0] * self.dims[1] * self.dims[2]
+    }
+
+    /// The cell containing `p`, or `None` when `p` is outside the grid (or not finite). Points on
+    /// an interior cell face belong to the higher cell.
+    pub fn index_of(&self, p: &Vector3<f64>) -> Option<[usize; 3]> {
+        let mut idx = [0usize; 3];
+        for a in 0..3 {
+            let t = (p[a] - self.origin[a]) / self.resolution[a];
+            if t.is_nan() || t < 0.0 {
+                return None;
+            }
+            let i = t.floor() as usize;
+            if t > self.dims[a] as f64 {
+                return None;
+            }
+            idx[a] = i.min(self.dims[a] - 1);
+        }
+        Some(idx)
+    }
+
+    /// Centre of cell `idx`.
+    pub fn center(&self, idx: [usize; 3]) -> Vector3<f64> {
+        Vector3::new(
+            self.origin.x + (idx[0] as f64 + 0.5) * self.resolution.x,
+            self.origin.y + (idx[1] as f64 + 0.5) * self.resolution.y,
+            self.origin.z + (idx[2] as f64 + 0.5) * self.resolution.z,
+        )
+    }
+
+    /// The closed box of cell `idx`.
+    pub fn cell_box(&self, idx: [usize; 3]) -> Aabb {
+        Aabb {
+            min: Vector3::new(
+                self.cell_min(0, idx[0]),
+                self.cell_min(1, idx[1]),
+                self.cell_min(2, idx[2]),
+            ),
+            max: Vector3::new(
+                self.cell_max(0, idx[0]),
+                self.cell_max(1, idx[1]),
+                self.cell_max(2, idx[2]),
+            ),
+        }
+    }
+
+    /// True when the whole cell has clearance ≥ inflation. Out-of-range indices are not free.
+    pub fn is_free(&self, idx: [usize; 3]) -> bool {
+        if (0..3).any(|a| idx[a] >= self.dims[a]) {
+            return false;
+        }
+        self.is_free_padded(self.plin(idx))
+    }
+
+    /// Number of free cells.
+    pub fn free_count(&self) -> usize {
+        self.free_count
+    }
+
+    /// Heap and inline bytes held by the grid.
+    pub fn memory_bytes(&self) -> usize {
+        std::mem::size_of::<Self>() + self.bits.capacity() * std::mem::size_of::<u64>()
+    }
+
+    // ---- padded-id interface for the planner's hot loop -------------------------------------
+
+    /// Dimensions of the padded grid (`dims + 2`).
+    pub(crate) fn padded_dims(&self) -> [usize; 3] {
+        self.pdims
+    }
+
+    /// Number of padded cells (the length search arrays must have).
+    pub(crate) fn padded_len(&self) -> usize {
+        self.pdims[0] * self.pdims[1] * self.pdims[2]
+    }
+
+    /// Padded linear id of unpadded index `idx`.
+    #[inline]
+    pub(crate) fn plin(&self, idx: [usize; 3]) -> usize {
+        (idx[0] + 1) + self.pdims[0] * ((idx[1] + 1) + self.pdims[1] * (idx[2] + 1))
+    }
+
+    /// Unpadded index of an interior padded id.
+    #[inline]
+    pub(crate) fn unplin(&self, id: usize) -> [usize; 3] {
+        let x = id % self.pdims[0];
+        let yz = id / self.pdims[0];
+        [x - 1, yz % self.pdims[1] - 1, yz / self.pdims[1] - 1]
+    }
+
+    /// Free test by padded id (padding cells are never free).
+    #[inline]
+    pub(crate) fn is_free_padded(&self, id: usize) -> bool {
+        (self.bits[id >> 6] >> (id & 63)) & 1 == 1
+    }
+
+    // ---- private -----------------------------------------------------------------------------
+
+    fn cell_min(&self, axis: usize, i: usize) -> f64 {
+        self.origin[axis] + i as f64 * self.resolution[axis]
+    }
+
+    fn cell_max(&self, axis: usize, i: usize) -> f64 {
+        self.origin[axis] + (i + 1) as f64 * self.resolution[axis]
+    }
+
+    /// Set bits `[from, to)`.
+    fn set_range(&mut self, from: usize, to: usize) {
+        let mut i = from;
+        while i < to {
+            if i & 63 == 0 && to - i >= 64 {
+                self.bits[i >> 6] = u64::MAX;
+                i += 64;
+            } else {
+                self.bits[i >> 6] |= 1u64 << (i & 63);
+                i += 1;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn world(blocks: &[[f64; 6]]) -> World {
+        World {
+            bounds: Aabb::from_extents([0.0, 4.0, 0.0, 3.0, 0.0, 2.0]),
+            blocks: blocks.iter().map(|e| Aabb::from_extents(*e)).collect(),
+        }
+    }
+
+    /// Reference: test every cell box against every block and the bounds, exactly.
+    fn brute_free(w: &World, g: &OccupancyGrid, idx: [usize; 3]) -> bool {
+        let b = g.cell_box(idx);
+        let r = g.inflation() + FREE_EPS;
+        for a in 0..3 {
+            if b.min[a] - w.bounds.min[a] < r || w.bounds.max[a] - b.max[a] < r {
+                return false;
+            }
+        }
+        w.blocks.iter().all(|blk| {
+            let mut s = 0.0;
+            for a in 0..3 {
+                let gap = (blk.min[a] - b.max[a]).max(b.min[a] - blk.max[a]).max(0.0);
+                s += gap * gap;
+            }
+            s >= r * r
+        })
+    }
+
+    #[test]
+    fn rasterisation_matches_brute_force() {
+        let w = world(&[
+            [1.0, 1.5, 0.0, 3.0, 0.0, 1.2],
+            [2.2, 2.3, 1.0, 1.7, 0.5, 2.0],
+            [3.9, 5.0, -1.0, 0.5, -1.0, 0.7], // sticks out of the bounds
+        ]);
+        for (res, infl) in [
+            (Vector3::new(0.1, 0.1, 0.1), 0.25),
+            (Vector3::new(0.13, 0.07, 0.3), 0.2),
+            (Vector3::new(0.3, 0.3, 0.5), 0.0),
+            (Vector3::new(0.25, 0.5, 0.11), 0.35),
+        ] {
+            let g = OccupancyGrid::build(&w, res, infl);
+            let d = g.dims();
+            let mut n = 0;
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let f = brute_free(&w, &g, [i, j, k]);
+                        assert_eq!(g.is_free([i, j, k]), f, "cell {:?} res {res:?}", [i, j, k]);
+                        n += f as usize;
+                    }
+                }
+            }
+            assert_eq!(n, g.free_count());
+        }
+    }
+
+    #[test]
+    fn free_cells_are_clear_everywhere() {
+        let w = world(&[[1.0, 1.5, 0.0, 3.0, 0.0, 1.2]]);
+        let g = OccupancyGrid::build(&w, Vector3::new(0.1, 0.2, 0.15), 0.3);
+        let d = g.dims();
+        for k in 0..d[2] {
+            for j in 0..d[1] {
+                for i in 0..d[0] {
+                    if !g.is_free([i, j, k]) {
+                        continue;
+                    }
+                    let b = g.cell_box([i, j, k]);
+                    for c in 0..8 {
+                        let p = Vector3::new(
+                            if c & 1 == 0 { b.min.x } else { b.max.x },
+                            if c & 2 == 0 { b.min.y } else { b.max.y },
+                            if c & 4 == 0 { b.min.z } else { b.max.z },
+                        );
+                        assert!(w.clearance(&p) >= 0.3, "corner {p:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn indexing_round_trips() {
+        let w = world(&[]);
+        let g = OccupancyGrid::build(&w, Vector3::new(0.3, 0.3, 0.5), 0.1);
+        assert_eq!(g.dims(), [14, 10, 4]);
+        assert_eq!(g.index_of(&Vector3::new(0.0, 0.0, 0.0)), Some([0, 0, 0]));
+        assert_eq!(g.index_of(&Vector3::new(4.0, 3.0, 2.0)), Some([13, 9, 3]));
+        assert_eq!(g.index_of(&Vector3::new(-0.01, 0.0, 0.0)), None);
+        assert_eq!(g.index_of(&Vector3::new(f64::NAN, 0.0, 0.0)), None);
+        assert_eq!(g.index_of(&Vector3::new(4.3, 0.0, 0.0)), None);
+        for idx in [[0, 0, 0], [5, 7, 2], [13, 9, 3]] {
+            assert_eq!(g.index_of(&g.center(idx)), Some(idx));
+            assert_eq!(g.unplin(g.plin(idx)), idx);
+        }
+        // The last x cell [3.9, 4.2] sticks out of the bounds: never free.
+        assert!(!g.is_free([13, 5, 2]));
+        assert!(g.is_free([11, 5, 2]));
+    }
+
+    #[test]
+    fn everything_occupied_when_bounds_too_thin() {
+        let w = world(&[]);
+        let g = OccupancyGrid::build(&w, Vector3::new(0.1, 0.1, 5.0), 0.35);
+        assert_eq!(g.free_count(), 0);
+    }
+}
