@@ -1,1 +1,297 @@
-//! (placeholder: being written)
+//! The SITL's tick logic: [`Sim`] + the setpoint fault model + the mocap model, advanced one
+//! control period at a time.
+//!
+//! Why it exists: the UDP server ([`crate::link`]) and the in-process path
+//! (`quadpilot::vehicle_link::InProcessVehicle`) must fly *identically*. Both do only this:
+//! read [`Harness::observation`], hand setpoints to [`Harness::deliver`], call
+//! [`Harness::advance_tick`]. Everything that shapes what the vehicle sees and feels lives here,
+//! in simulated time, so a run is a pure function of its inputs and seed.
+//!
+//! Time is kept as integer milliseconds (the physics step is 1 ms); the tick stamp is
+//! `SimTime(ms / 1000)`, which is also exactly what a `time_boot_ms` decodes to on the wire.
+
+use crate::faults::{secs_to_ms, FaultStats, FaultyChannel, LinkFaults, Mocap, MocapConfig};
+use crate::params::VehicleParams;
+use crate::sim::{ImuSample, Sim, Watchdog, PHYSICS_DT};
+use crate::state::{AttitudeTarget, VehicleState};
+use crate::units::SimTime;
+use serde::{Deserialize, Serialize};
+
+/// How the harness runs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HarnessConfig {
+    /// Control period, seconds (a whole number of 1 ms physics steps; 0.01 = 100 Hz).
+    pub control_period: f64,
+    /// Faults on the setpoint path (applied on arrival at the vehicle).
+    pub faults: LinkFaults,
+    /// The mocap model for the state path.
+    pub mocap: MocapConfig,
+    /// Seed for the fault and mocap generators.
+    pub seed: u64,
+}
+
+impl Default for HarnessConfig {
+    fn default() -> Self {
+        HarnessConfig {
+            control_period: 0.01,
+            faults: LinkFaults::none(),
+            mocap: MocapConfig::default(),
+            seed: 0,
+        }
+    }
+}
+
+impl HarnessConfig {
+    pub fn validate(&self) -> Result<(), HarnessError> {
+        let steps = self.control_period / PHYSICS_DT;
+        if !self.control_period.is_finite()
+            || self.control_period < PHYSICS_DT
+            || self.control_period > 1.0
+            || (steps - steps.round()).abs() > 1e-6
+        {
+            return Err(HarnessError::Config(format!(
+                "control_period must be a whole number of {PHYSICS_DT} s steps in [0.001, 1] s, \
+                 got {}",
+                self.control_period
+            )));
+        }
+        self.faults.validate().map_err(HarnessError::Config)?;
+        self.mocap.validate().map_err(HarnessError::Config)?;
+        Ok(())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum HarnessError {
+    #[error("invalid harness configuration: {0}")]
+    Config(String),
+}
+
+/// Something worth reporting that happened during a tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HarnessEvent {
+    /// The commander watchdog changed state.
+    Watchdog { from: Watchdog, to: Watchdog },
+}
+
+/// Sim + faults + mocap + tick logic. See the module doc.
+#[derive(Debug, Clone)]
+pub struct Harness {
+    sim: Sim,
+    cfg: HarnessConfig,
+    period_ms: u64,
+    now_ms: u64,
+    setpoints: FaultyChannel<AttitudeTarget>,
+    mocap: Mocap,
+    last_watchdog: Watchdog,
+    events: Vec<HarnessEvent>,
+}
+
+/// Distinct, fixed generator seeds derived from one user seed.
+fn derive_seed(seed: u64, stream: u64) -> u64 {
+    // splitmix64 finaliser
+    let mut z = seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl Harness {
+    /// A disarmed vehicle in `initial` (see [`Sim::new`]); call `sim_mut().arm_in_air()` or
+    /// `sim_mut().set_ground_height(..)` before the first tick to choose the start.
+    pub fn new(
+        params: VehicleParams,
+        initial: VehicleState,
+        cfg: HarnessConfig,
+    ) -> Result<Harness, HarnessError> {
+        cfg.validate()?;
+        let sim = Sim::new(params, initial);
+        let mocap = Mocap::new(cfg.mocap, derive_seed(cfg.seed, 2), &sim.state(), 0);
+        Ok(Harness {
+            period_ms: secs_to_ms(cfg.control_period).max(1),
+            now_ms: 0,
+            setpoints: FaultyChannel::new(cfg.faults, derive_seed(cfg.seed, 1)),
+            mocap,
+            last_watchdog: sim.watchdog(),
+            events: Vec::new(),
+            sim,
+            cfg,
+        })
+    }
+
+    pub fn config(&self) -> &HarnessConfig {
+        &self.cfg
+    }
+
+    /// Simulated time of the current tick.
+    pub fn time(&self) -> SimTime {
+        SimTime(self.now_ms as f64 / 1e3)
+    }
+
+    /// Simulated time of the current tick, whole milliseconds (= `time_boot_ms` on the wire).
+    pub fn now_ms(&self) -> u64 {
+        self.now_ms
+    }
+
+    /// Control period, whole milliseconds.
+    pub fn period_ms(&self) -> u64 {
+        self.period_ms
+    }
+
+    /// What the offboard computer sees this tick: the mocap view (delayed, noisy) stamped with
+    /// the tick time, and the current rotor speeds (telemetry, not mocap).
+    pub fn observation(&self) -> VehicleState {
+        let mut s = self.mocap.view(self.now_ms);
+        s.time = self.time();
+        s.rotor_speeds = self.sim.state().rotor_speeds;
+        s
+    }
+
+    /// A setpoint arrives at the vehicle now. It goes through the fault model (lost, duplicated,
+    /// delayed from *now*) and reaches the attitude controller when due. `sent_for_tick` is the
+    /// tick it answers; lockstep matching happens before this call, so it is informational.
+    pub fn deliver(&mut self, target: AttitudeTarget, sent_for_tick: SimTime) {
+        let _ = sent_for_tick;
+        self.setpoints.push(target, self.now_ms);
+    }
+
+    /// Run the physics for one control period, applying setpoints as they fall due and sampling
+    /// the mocap, then note watchdog changes.
+    pub fn advance_tick(&mut self) {
+        for _ in 0..self.period_ms {
+            while let Some(t) = self.setpoints.pop_due(self.now_ms) {
+                self.sim.set_target(t);
+            }
+            self.sim.step();
+            self.now_ms += 1;
+            self.mocap.record(&self.sim.state(), self.now_ms);
+        }
+        let wd = self.sim.watchdog();
+        if wd != self.last_watchdog {
+            self.events.push(HarnessEvent::Watchdog {
+                from: self.last_watchdog,
+                to: wd,
+            });
+            self.last_watchdog = wd;
+        }
+    }
+
+    /// Ground truth now.
+    pub fn truth(&self) -> VehicleState {
+        self.sim.state()
+    }
+
+    pub fn imu(&self) -> ImuSample {
+        self.sim.imu()
+    }
+
+    pub fn sim(&self) -> &Sim {
+        &self.sim
+    }
+
+    pub fn sim_mut(&mut self) -> &mut Sim {
+        &mut self.sim
+    }
+
+    /// What the setpoint fault model has done so far.
+    pub fn fault_stats(&self) -> FaultStats {
+        self.setpoints.stats()
+    }
+
+    /// Events since the last call.
+    pub fn take_events(&mut self) -> Vec<HarnessEvent> {
+        std::mem::take(&mut self.events)
+    }
+}
+
+/// A one-line human description of an event (STATUSTEXT, logs).
+pub fn describe_event(e: &HarnessEvent, params: &VehicleParams) -> String {
+    match e {
+        HarnessEvent::Watchdog { to, .. } => match to {
+            Watchdog::Nominal => "watchdog: setpoints back, nominal".to_string(),
+            Watchdog::Levelling => format!(
+                "watchdog: no setpoint for {:.1} s, levelling",
+                params.watchdog.level_s
+            ),
+            Watchdog::Landing => format!(
+                "watchdog: no setpoint for {:.1} s, landing",
+                params.watchdog.land_s
+            ),
+            Watchdog::Cut => "watchdog: landed, motors cut".to_string(),
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::units::NormThrust;
+    use nalgebra::Vector3;
+
+    fn hover_harness(cfg: HarnessConfig) -> Harness {
+        let p = VehicleParams::preset("crazyflie").unwrap();
+        let mut h =
+            Harness::new(p, VehicleState::at_rest(Vector3::new(0.0, 0.0, 1.0)), cfg).unwrap();
+        h.sim_mut().arm_in_air();
+        h
+    }
+
+    #[test]
+    fn ticks_are_whole_milliseconds() {
+        let mut h = hover_harness(HarnessConfig::default());
+        for _ in 0..100 {
+            h.advance_tick();
+        }
+        assert_eq!(h.now_ms(), 1000);
+        assert_eq!(h.time(), SimTime(1.0));
+        assert_eq!(h.observation().time, SimTime(1.0));
+    }
+
+    #[test]
+    fn deterministic_with_faults() {
+        let cfg = HarnessConfig {
+            faults: LinkFaults::with_latency_loss(0.02, 0.005, 0.05),
+            seed: 42,
+            ..HarnessConfig::default()
+        };
+        let run = || {
+            let mut h = hover_harness(cfg);
+            let hover = h.sim().params().hover_thrust();
+            let mut out = Vec::new();
+            for k in 0..300 {
+                let obs = h.observation();
+                let u = NormThrust(hover.0 + 0.3 * (1.0 - obs.position.z));
+                h.deliver(AttitudeTarget::level(0.0, u), h.time());
+                h.advance_tick();
+                if k % 10 == 0 {
+                    out.push(h.truth());
+                }
+            }
+            (out, h.fault_stats())
+        };
+        let (a, sa) = run();
+        let (b, sb) = run();
+        assert_eq!(a, b);
+        assert_eq!(sa, sb);
+        assert!(sa.lost > 0);
+    }
+
+    #[test]
+    fn watchdog_events_reported() {
+        let mut h = hover_harness(HarnessConfig::default());
+        for _ in 0..600 {
+            h.advance_tick();
+        }
+        let ev = h.take_events();
+        let tos: Vec<_> = ev
+            .iter()
+            .map(|e| match e {
+                HarnessEvent::Watchdog { to, .. } => *to,
+            })
+            .collect();
+        assert_eq!(
+            tos,
+            vec![Watchdog::Levelling, Watchdog::Landing, Watchdog::Cut]
+        );
+    }
+}
