@@ -1,1 +1,513 @@
-//! (placeholder: being written)
+//! The autopilot's side of the vehicle link: two implementations of
+//! [`VehicleLink`](crate::vehicle::VehicleLink) that fly the same way.
+//!
+//! * [`UdpVehicle`] talks MAVLink over UDP to the SITL (`qp_sitl::link`), as component 191
+//!   (onboard computer) of system 1: it assembles `LOCAL_POSITION_NED` + `ATTITUDE_QUATERNION`
+//!   (+ `ACTUATOR_OUTPUT_STATUS`) of one tick into a [`VehicleState`], sends setpoints as
+//!   `SET_ATTITUDE_TARGET` with `time_boot_ms` = the tick they answer (the lockstep echo), and
+//!   arms/disarms by `COMMAND_LONG` with `COMMAND_ACK` wait and retries. Every wait has a
+//!   timeout and a clear error; nothing blocks forever.
+//! * [`InProcessVehicle`] drives a [`Harness`] directly — the same harness the UDP server
+//!   runs — with the same tick protocol, so `fly --in-process` and `fly` differ only by the
+//!   float32 wire quantisation (and not at all with [`InProcessVehicle::wire_exact`]).
+//!
+//! Tick protocol, both paths: `next_state` returns the state of the vehicle's current tick;
+//! `send_target(t, state.time)` answers it. If `next_state` is called again without an answer,
+//! the tick passes with no new setpoint (the vehicle holds the last one and its watchdog keeps
+//! counting) — over UDP this is an all-ignore `SET_ATTITUDE_TARGET`.
+//!
+//! The UDP socket is a blocking `std` socket: the lockstep ping-pong is latency-bound and has a
+//! single peer, so a blocking `recv` (woken straight by the kernel) beats an async reactor; see
+//! `qp_sitl::link` for the measurements.
+
+use crate::vehicle::VehicleLink;
+use anyhow::{anyhow, bail, Context};
+use mavlink::dialects::common as mav;
+use qp_sitl::harness::{describe_event, Harness};
+use qp_sitl::link::SitlConfig;
+use qp_sitl::wire::{self, Counters, Encoder, MavMessage};
+use qp_sitl::{AttitudeTarget, SimTime, VehicleState};
+use std::io::ErrorKind;
+use std::net::{SocketAddr, UdpSocket};
+use std::time::{Duration, Instant};
+
+/// Timeouts and retries of the UDP vehicle link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UdpVehicleConfig {
+    /// How long [`UdpVehicle::connect`] waits for the SITL's HEARTBEAT.
+    pub connect_timeout: Duration,
+    /// How long `next_state` waits for a state before giving up.
+    pub state_timeout: Duration,
+    /// How long to wait for each COMMAND_ACK.
+    pub ack_timeout: Duration,
+    /// Extra attempts after the first for arm/disarm.
+    pub retries: u32,
+}
+
+impl Default for UdpVehicleConfig {
+    fn default() -> Self {
+        UdpVehicleConfig {
+            connect_timeout: Duration::from_secs(5),
+            state_timeout: Duration::from_secs(5),
+            ack_timeout: Duration::from_millis(300),
+            retries: 4,
+        }
+    }
+}
+
+/// The SITL over MAVLink/UDP. See the module doc.
+pub struct UdpVehicle {
+    socket: UdpSocket,
+    sitl: SocketAddr,
+    cfg: UdpVehicleConfig,
+    enc: Encoder,
+    counters: Counters,
+    rx: Vec<u8>,
+    frames: Vec<MavMessage>,
+    tx: Vec<u8>,
+    // Partial state of the newest tick seen.
+    lpn: Option<mav::LOCAL_POSITION_NED_DATA>,
+    aq: Option<mav::ATTITUDE_QUATERNION_DATA>,
+    act: Option<mav::ACTUATOR_OUTPUT_STATUS_DATA>,
+    /// A complete state newer than the last one returned.
+    ready: Option<VehicleState>,
+    /// Tick (ms) of the last state returned by `next_state`, and whether it was answered.
+    returned: Option<u32>,
+    answered: bool,
+    /// The last setpoint datagram and when it went out (re-sent when the SITL repeats a tick).
+    last_setpoint: Vec<u8>,
+    last_setpoint_tick: Option<u32>,
+    last_setpoint_sent: Instant,
+    acks: Vec<mav::COMMAND_ACK_DATA>,
+    armed: bool,
+    status_texts: Vec<String>,
+    last_heartbeat: Instant,
+}
+
+/// Minimum wall time between two re-sends of the same setpoint.
+const RESEND_MIN: Duration = Duration::from_millis(50);
+
+impl UdpVehicle {
+    /// Open a socket, greet the SITL at `sitl` with a HEARTBEAT and wait for its HEARTBEAT.
+    pub fn connect(sitl: SocketAddr, cfg: UdpVehicleConfig) -> anyhow::Result<UdpVehicle> {
+        let local: SocketAddr = if sitl.ip().is_loopback() {
+            if sitl.is_ipv4() {
+                "127.0.0.1:0".parse()?
+            } else {
+                "[::1]:0".parse()?
+            }
+        } else if sitl.is_ipv4() {
+            "0.0.0.0:0".parse()?
+        } else {
+            "[::]:0".parse()?
+        };
+        let socket = UdpSocket::bind(local).context("binding the vehicle-link socket")?;
+        // Connected: the kernel drops datagrams from anyone else, and send needs no address.
+        socket
+            .connect(sitl)
+            .with_context(|| format!("connecting the vehicle-link socket to {sitl}"))?;
+        let mut v = UdpVehicle {
+            socket,
+            sitl,
+            cfg,
+            enc: Encoder::autopilot(),
+            counters: Counters::default(),
+            rx: vec![0u8; 65536],
+            frames: Vec::with_capacity(8),
+            tx: Vec::with_capacity(128),
+            lpn: None,
+            aq: None,
+            act: None,
+            ready: None,
+            returned: None,
+            answered: true,
+            last_setpoint: Vec::new(),
+            last_setpoint_tick: None,
+            last_setpoint_sent: Instant::now(),
+            acks: Vec::new(),
+            armed: false,
+            status_texts: Vec::new(),
+            last_heartbeat: Instant::now(),
+        };
+        let deadline = Instant::now() + cfg.connect_timeout;
+        let mut got_heartbeat = false;
+        while !got_heartbeat {
+            v.send_heartbeat()?;
+            let until = (Instant::now() + Duration::from_millis(250)).min(deadline);
+            while Instant::now() < until {
+                if let Some(n) = v.recv_until(until)? {
+                    got_heartbeat |= n.heartbeat;
+                    if got_heartbeat {
+                        break;
+                    }
+                }
+            }
+            if !got_heartbeat && Instant::now() >= deadline {
+                bail!(
+                    "no HEARTBEAT from the SITL at {sitl} within {:.1} s: is `quadpilot sitl` \
+                     running there?",
+                    cfg.connect_timeout.as_secs_f64()
+                );
+            }
+        }
+        Ok(v)
+    }
+
+    /// The SITL's address.
+    pub fn peer(&self) -> SocketAddr {
+        self.sitl
+    }
+
+    pub fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    /// Parsing counters of the upward link.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// Armed flag from the SITL's last HEARTBEAT.
+    pub fn is_armed(&self) -> bool {
+        self.armed
+    }
+
+    /// STATUSTEXTs received since the last call (watchdog, lockstep events).
+    pub fn take_status_texts(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.status_texts)
+    }
+
+    fn send_heartbeat(&mut self) -> anyhow::Result<()> {
+        let msg = MavMessage::HEARTBEAT(wire::heartbeat_companion());
+        self.tx.clear();
+        self.enc.push(&mut self.tx, &msg);
+        self.last_heartbeat = Instant::now();
+        send(&self.socket, &self.tx)
+    }
+
+    /// Receive one datagram, waiting until `deadline` at most. `None` on timeout.
+    fn recv_until(&mut self, deadline: Instant) -> anyhow::Result<Option<Noted>> {
+        let now = Instant::now();
+        if now >= deadline {
+            return Ok(None);
+        }
+        let wait = (deadline - now).max(Duration::from_micros(100));
+        self.socket.set_read_timeout(Some(wait))?;
+        let n = match self.socket.recv(&mut self.rx) {
+            Ok(n) => n,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
+                ) =>
+            {
+                return Ok(None)
+            }
+            // ICMP port unreachable from an earlier send: nobody there (yet).
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    ErrorKind::ConnectionRefused | ErrorKind::ConnectionReset
+                ) =>
+            {
+                std::thread::sleep(Duration::from_millis(5).min(wait));
+                return Ok(None);
+            }
+            Err(e) => return Err(e).context("receiving from the SITL"),
+        };
+        Ok(Some(self.handle_datagram(n)))
+    }
+
+    fn handle_datagram(&mut self, n: usize) -> Noted {
+        let mut frames = std::mem::take(&mut self.frames);
+        frames.clear();
+        wire::parse_datagram(&self.rx[..n], &mut self.counters, |h, m| {
+            if h.system_id == wire::SITL_SYSTEM as u32 && h.component_id == wire::SITL_COMPONENT {
+                frames.push(m)
+            }
+        });
+        let mut noted = Noted::default();
+        for m in frames.drain(..) {
+            match m {
+                MavMessage::LOCAL_POSITION_NED(m) => self.lpn = Some(m),
+                MavMessage::ATTITUDE_QUATERNION(m) => self.aq = Some(m),
+                MavMessage::ACTUATOR_OUTPUT_STATUS(m) => self.act = Some(m),
+                MavMessage::HEARTBEAT(h) => {
+                    self.armed = wire::heartbeat_armed(&h);
+                    noted.heartbeat = true;
+                }
+                MavMessage::COMMAND_ACK(a) => self.acks.push(a),
+                MavMessage::STATUSTEXT(s) => {
+                    let text = wire::statustext_str(&s);
+                    tracing::warn!(target: "vehicle", "SITL: {text}");
+                    self.status_texts.push(text);
+                }
+                _ => {}
+            }
+        }
+        self.frames = frames;
+        self.assemble();
+        noted
+    }
+
+    /// If position and attitude of the same tick are in, make a state of them.
+    fn assemble(&mut self) {
+        let (Some(lpn), Some(aq)) = (&self.lpn, &self.aq) else {
+            return;
+        };
+        if lpn.time_boot_ms != aq.time_boot_ms {
+            return;
+        }
+        let t = lpn.time_boot_ms;
+        let act = self.act.as_ref().filter(|a| a.time_usec == t as u64 * 1000);
+        let state = wire::state_from_wire(lpn, aq, act, &mut self.counters);
+        self.lpn = None;
+        self.aq = None;
+        self.act = None;
+        let Some(state) = state else { return };
+        match self.returned {
+            Some(r) if t == r => {
+                // The SITL repeats a tick we answered: our setpoint was lost. Say it again.
+                if self.last_setpoint_tick == Some(r)
+                    && self.last_setpoint_sent.elapsed() >= RESEND_MIN
+                {
+                    let _ = send(&self.socket, &self.last_setpoint);
+                    self.last_setpoint_sent = Instant::now();
+                }
+            }
+            Some(r) if t < r => {}
+            _ => {
+                if self.ready.is_none_or(|s| s.time.millis() <= t) {
+                    self.ready = Some(state);
+                }
+            }
+        }
+    }
+
+    fn send_setpoint(&mut self, msg: mav::SET_ATTITUDE_TARGET_DATA) -> anyhow::Result<()> {
+        let tick = msg.time_boot_ms;
+        self.last_setpoint.clear();
+        self.enc.push(
+            &mut self.last_setpoint,
+            &MavMessage::SET_ATTITUDE_TARGET(msg),
+        );
+        self.last_setpoint_tick = Some(tick);
+        self.last_setpoint_sent = Instant::now();
+        if self.returned == Some(tick) {
+            self.answered = true;
+        }
+        send(&self.socket, &self.last_setpoint)
+    }
+
+    fn command(&mut self, arm: bool) -> anyhow::Result<()> {
+        let what = if arm { "arm" } else { "disarm" };
+        let attempts = self.cfg.retries + 1;
+        for attempt in 0..attempts {
+            let cmd = wire::arm_disarm_command(arm, attempt.min(255) as u8);
+            self.tx.clear();
+            self.enc.push(&mut self.tx, &MavMessage::COMMAND_LONG(cmd));
+            send(&self.socket, &self.tx)?;
+            let deadline = Instant::now() + self.cfg.ack_timeout;
+            loop {
+                if let Some(i) = self.acks.iter().position(|a| {
+                    a.command == mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
+                        && (a.target_component == 0
+                            || a.target_component == wire::AUTOPILOT_COMPONENT)
+                }) {
+                    let ack = self.acks.remove(i);
+                    match ack.result {
+                        mav::MavResult::MAV_RESULT_ACCEPTED => return Ok(()),
+                        mav::MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                        | mav::MavResult::MAV_RESULT_IN_PROGRESS => break,
+                        r => bail!("the SITL at {} refused to {what}: {r:?}", self.sitl),
+                    }
+                }
+                if self.recv_until(deadline)?.is_none() && Instant::now() >= deadline {
+                    break;
+                }
+            }
+        }
+        Err(anyhow!(
+            "no COMMAND_ACK to {what} from the SITL at {} after {attempts} tries ({:.1} s each)",
+            self.sitl,
+            self.cfg.ack_timeout.as_secs_f64()
+        ))
+    }
+}
+
+#[derive(Default)]
+struct Noted {
+    heartbeat: bool,
+}
+
+fn send(socket: &UdpSocket, buf: &[u8]) -> anyhow::Result<()> {
+    match socket.send(buf) {
+        Ok(_) => Ok(()),
+        // Refused: an ICMP error from an earlier datagram; this one may still get through.
+        Err(e)
+            if matches!(
+                e.kind(),
+                ErrorKind::ConnectionRefused | ErrorKind::WouldBlock | ErrorKind::Interrupted
+            ) =>
+        {
+            Ok(())
+        }
+        Err(e) => Err(e).context("sending to the SITL"),
+    }
+}
+
+impl VehicleLink for UdpVehicle {
+    fn arm(&mut self) -> anyhow::Result<()> {
+        self.command(true)
+    }
+
+    fn disarm(&mut self) -> anyhow::Result<()> {
+        self.command(false)
+    }
+
+    fn next_state(&mut self) -> anyhow::Result<VehicleState> {
+        if let (Some(t), false) = (self.returned, self.answered) {
+            // Let the unanswered tick pass without a new setpoint.
+            self.send_setpoint(wire::empty_attitude_target(wire::time_from_millis(t)))?;
+        }
+        if self.last_heartbeat.elapsed() >= Duration::from_secs(1) {
+            self.send_heartbeat()?;
+        }
+        let deadline = Instant::now() + self.cfg.state_timeout;
+        loop {
+            if let Some(s) = self.ready.take() {
+                self.returned = Some(s.time.millis());
+                self.answered = false;
+                return Ok(s);
+            }
+            if self.recv_until(deadline)?.is_none() && Instant::now() >= deadline {
+                bail!(
+                    "no state from the SITL at {} for {:.1} s (last tick {}): the link is down \
+                     or the SITL stopped",
+                    self.sitl,
+                    self.cfg.state_timeout.as_secs_f64(),
+                    match self.returned {
+                        Some(t) => format!("{:.3} s", t as f64 / 1e3),
+                        None => "none".into(),
+                    }
+                );
+            }
+        }
+    }
+
+    fn send_target(&mut self, target: &AttitudeTarget, for_tick: SimTime) -> anyhow::Result<()> {
+        self.send_setpoint(wire::encode_attitude_target(target, for_tick))
+    }
+}
+
+/// The SITL harness in this process, flown with the same tick protocol as [`UdpVehicle`].
+pub struct InProcessVehicle {
+    harness: Harness,
+    /// The state of the current tick has been returned (so the next `next_state` advances).
+    returned: bool,
+    /// ... and answered (a second answer is stale, as over UDP).
+    answered: bool,
+    wire_exact: bool,
+    stale: u64,
+    status_texts: Vec<String>,
+}
+
+impl InProcessVehicle {
+    /// Drive `harness` directly, in f64 (no wire quantisation).
+    pub fn new(harness: Harness) -> Self {
+        InProcessVehicle {
+            harness,
+            returned: false,
+            answered: false,
+            wire_exact: false,
+            stale: 0,
+            status_texts: Vec::new(),
+        }
+    }
+
+    /// Like [`Self::new`], but states and setpoints go through their float32 MAVLink images, so
+    /// the flight is bit-identical to the UDP path in lockstep.
+    pub fn wire_exact(harness: Harness) -> Self {
+        InProcessVehicle {
+            wire_exact: true,
+            ..Self::new(harness)
+        }
+    }
+
+    /// The harness the UDP SITL would run for `config`.
+    pub fn from_config(config: &SitlConfig) -> anyhow::Result<Self> {
+        Ok(Self::new(config.build_harness()?))
+    }
+
+    pub fn harness(&self) -> &Harness {
+        &self.harness
+    }
+
+    pub fn harness_mut(&mut self) -> &mut Harness {
+        &mut self.harness
+    }
+
+    pub fn into_harness(self) -> Harness {
+        self.harness
+    }
+
+    /// Setpoints whose `for_tick` was not the current tick (dropped, as lockstep does).
+    pub fn stale_setpoints(&self) -> u64 {
+        self.stale
+    }
+
+    /// Watchdog events since the last call, worded as the SITL's STATUSTEXTs.
+    pub fn take_status_texts(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.status_texts)
+    }
+}
+
+impl VehicleLink for InProcessVehicle {
+    fn arm(&mut self) -> anyhow::Result<()> {
+        // As the SITL does: arming an armed vehicle is a no-op.
+        if !self.harness.sim().is_armed() {
+            self.harness.sim_mut().arm();
+        }
+        Ok(())
+    }
+
+    fn disarm(&mut self) -> anyhow::Result<()> {
+        if self.harness.sim().is_armed() {
+            self.harness.sim_mut().disarm();
+        }
+        Ok(())
+    }
+
+    fn next_state(&mut self) -> anyhow::Result<VehicleState> {
+        if self.returned {
+            self.harness.advance_tick();
+            for e in self.harness.take_events() {
+                let text = describe_event(&e, self.harness.sim().params());
+                self.status_texts.push(text);
+            }
+        }
+        self.returned = true;
+        self.answered = false;
+        let obs = self.harness.observation();
+        Ok(if self.wire_exact {
+            wire::quantise_state(&obs)
+        } else {
+            obs
+        })
+    }
+
+    fn send_target(&mut self, target: &AttitudeTarget, for_tick: SimTime) -> anyhow::Result<()> {
+        if !self.returned || self.answered || for_tick.millis() as u64 != self.harness.now_ms() {
+            self.stale += 1;
+            return Ok(());
+        }
+        let t = if self.wire_exact {
+            wire::quantise_target(target)
+        } else {
+            *target
+        };
+        self.harness.deliver(t, for_tick);
+        self.answered = true;
+        Ok(())
+    }
+}

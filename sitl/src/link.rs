@@ -1,1 +1,712 @@
-//! (placeholder: being written)
+//! The SITL as a MAVLink vehicle on UDP (system 1, component 1; default `127.0.0.1:14560`).
+//!
+//! Up, per control tick, one datagram: `LOCAL_POSITION_NED` + `ATTITUDE_QUATERNION` +
+//! `ACTUATOR_OUTPUT_STATUS` (rotor speeds, rad/s) of the same tick (the 100 Hz mocap stream,
+//! `time_boot_ms` = the tick), plus whatever is due on the simulated-time schedule: `HEARTBEAT`
+//! 1 Hz, `HIGHRES_IMU` 50 Hz, `SYS_STATUS` 2 Hz, `BATTERY_STATUS` and `EXTENDED_SYS_STATE` 1 Hz,
+//! and `STATUSTEXT` for watchdog and lockstep events. Down: `SET_ATTITUDE_TARGET` and
+//! `COMMAND_LONG` arm/disarm (`MAV_CMD_COMPONENT_ARM_DISARM`), answered by `COMMAND_ACK`. Replies
+//! go to the last peer that sent a valid frame; nothing is sent before a peer has talked.
+//!
+//! # Pacing
+//! * **Lockstep** ([`Pacing::Lockstep`]): the SITL sends the state of tick `k` and advances only
+//!   once a `SET_ATTITUDE_TARGET` with `time_boot_ms == k` arrives (an all-ignore one releases
+//!   the tick without a new setpoint). Stamps of other ticks are stale and dropped. Until the
+//!   first setpoint ever arrives, time stays frozen (the autopilot may be planning). If no
+//!   setpoint arrives within the wall-clock `grace` after that, the SITL **free-runs in real
+//!   time** so the vehicle's watchdog (level, then land — in [`crate::sim::Sim`]) can act, and
+//!   says so by `STATUSTEXT`; a setpoint stamped with the current tick resumes lockstep. If the
+//!   state datagram of a tick is lost, it is re-sent every 100 ms wall while waiting; the
+//!   autopilot answers a repeated state by re-sending its setpoint.
+//! * **Real time** ([`Pacing::RealTime`]): one tick per control period of wall time; setpoints
+//!   are applied when they arrive, whatever their stamp.
+//!
+//! Either way the vehicle is a [`Harness`]: the setpoint fault model and the mocap model run in
+//! simulated time, so a lockstep run is a pure function of its inputs — flown twice, it gives a
+//! bit-identical log.
+//!
+//! # Why blocking `std` sockets and one thread
+//! The lockstep hot path is a strict ping-pong: send one datagram, wait for one. Each tick must
+//! cost ≲ 50 µs of wall time (200× real time at 100 Hz). A blocking `recv` on a loopback socket
+//! wakes the thread directly from the kernel; tokio would add a reactor (epoll) round and a task
+//! wake-up per datagram, for no concurrency we need — there is one peer and one state machine.
+//! So the server is a single thread with a blocking socket and read timeouts (to check the stop
+//! flag, re-send state and time the grace). tokio stays at the GCS edge of quadpilot.
+
+use crate::faults::FaultStats;
+use crate::harness::{describe_event, Harness, HarnessConfig, HarnessError, HarnessEvent};
+use crate::params::VehicleParams;
+use crate::sim::Watchdog;
+use crate::state::{AttitudeTarget, VehicleState};
+use crate::units::SimTime;
+use crate::wire::{self, Counters, Encoder, MavMessage, Setpoint, VehicleCommand};
+use mavlink::dialects::common as mav;
+use mavlink::MavHeader;
+use std::io::ErrorKind;
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Default SITL address on the vehicle link.
+pub const DEFAULT_SITL_ADDR: &str = "127.0.0.1:14560";
+
+/// How simulated time relates to wall time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pacing {
+    /// Advance only when the setpoint for the current tick has arrived; free-run in real time
+    /// after `grace` of wall time without one.
+    Lockstep { grace: Duration },
+    /// One tick per control period of wall time.
+    RealTime,
+}
+
+impl Default for Pacing {
+    fn default() -> Self {
+        Pacing::Lockstep {
+            grace: Duration::from_millis(500),
+        }
+    }
+}
+
+/// Telemetry rates on the simulated-time schedule, Hz (0 = off). The state stream goes out
+/// every control tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StreamRates {
+    pub heartbeat: f64,
+    pub highres_imu: f64,
+    pub sys_status: f64,
+    pub battery_status: f64,
+    pub extended_sys_state: f64,
+}
+
+impl Default for StreamRates {
+    fn default() -> Self {
+        StreamRates {
+            heartbeat: 1.0,
+            highres_imu: 50.0,
+            sys_status: 2.0,
+            battery_status: 1.0,
+            extended_sys_state: 1.0,
+        }
+    }
+}
+
+/// Everything that defines one SITL run.
+#[derive(Debug, Clone)]
+pub struct SitlConfig {
+    /// Address to listen on (port 0: any free port; see [`SitlHandle::local_addr`]).
+    pub bind: SocketAddr,
+    pub params: VehicleParams,
+    /// Initial state (position, attitude; at rest normally).
+    pub initial: VehicleState,
+    /// Start airborne at rest, armed with rotors at hover (`fly`); otherwise disarmed.
+    pub start_in_air: bool,
+    /// Floor height (ENU z, m); `None` keeps the Sim's default.
+    pub ground_height: Option<f64>,
+    pub harness: HarnessConfig,
+    pub pacing: Pacing,
+    pub rates: StreamRates,
+    /// Keep the ground-truth state of every tick in [`SitlReport::truth_log`] (tests).
+    pub record_truth: bool,
+}
+
+impl SitlConfig {
+    /// The defaults for `vehicle` starting at rest at `initial`: 127.0.0.1:14560, lockstep with a
+    /// 0.5 s grace, default harness (100 Hz, realistic mocap, no link faults).
+    pub fn new(params: VehicleParams, initial: VehicleState) -> Self {
+        SitlConfig {
+            bind: DEFAULT_SITL_ADDR.parse().expect("valid default address"),
+            params,
+            initial,
+            start_in_air: false,
+            ground_height: None,
+            harness: HarnessConfig::default(),
+            pacing: Pacing::default(),
+            rates: StreamRates::default(),
+            record_truth: false,
+        }
+    }
+
+    /// The harness this configuration describes, set up for the start (ground height, armed in
+    /// the air or not). The UDP server and the in-process path both build it here.
+    pub fn build_harness(&self) -> Result<Harness, HarnessError> {
+        let mut h = Harness::new(self.params.clone(), self.initial, self.harness)?;
+        if let Some(z) = self.ground_height {
+            h.sim_mut().set_ground_height(z);
+        }
+        if self.start_in_air {
+            h.sim_mut().arm_in_air();
+        }
+        Ok(h)
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("socket error on the vehicle link: {0}")]
+    Io(#[from] std::io::Error),
+    #[error(transparent)]
+    Harness(#[from] HarnessError),
+    #[error("the SITL thread panicked")]
+    Panicked,
+}
+
+/// What a SITL run did.
+#[derive(Debug, Clone, Default)]
+pub struct SitlReport {
+    /// Parsing and sanitising counters of the downward link.
+    pub counters: Counters,
+    /// What the setpoint fault model did.
+    pub faults: FaultStats,
+    /// Control ticks simulated.
+    pub ticks: u64,
+    pub sim_time: SimTime,
+    pub wall_time: Duration,
+    /// Times lockstep gave up waiting and free-ran.
+    pub free_runs: u64,
+    /// STATUSTEXTs sent (or that would have been, without a peer).
+    pub status_texts: Vec<String>,
+    /// Ground truth at the end.
+    pub truth: Option<VehicleState>,
+    /// Ground truth after every tick (with [`SitlConfig::record_truth`]).
+    pub truth_log: Vec<VehicleState>,
+}
+
+/// A SITL running on its own thread. Dropping it stops the thread too.
+pub struct SitlHandle {
+    addr: SocketAddr,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<Result<SitlReport, LinkError>>>,
+}
+
+impl SitlHandle {
+    /// Where the SITL listens.
+    pub fn local_addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Whether the thread has ended (it only ends on stop or on a socket error).
+    pub fn is_finished(&self) -> bool {
+        self.thread.as_ref().is_none_or(|t| t.is_finished())
+    }
+
+    /// Stop the SITL and collect its report.
+    pub fn stop(mut self) -> Result<SitlReport, LinkError> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.thread.take() {
+            Some(t) => t.join().map_err(|_| LinkError::Panicked)?,
+            None => Err(LinkError::Panicked),
+        }
+    }
+}
+
+impl Drop for SitlHandle {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Bind `config.bind` now (errors surface here) and run the SITL on a new thread.
+pub fn spawn_sitl(config: SitlConfig) -> Result<SitlHandle, LinkError> {
+    let socket = bind(config.bind)?;
+    let addr = socket.local_addr()?;
+    let harness = config.build_harness()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let thread = std::thread::Builder::new()
+        .name("qp-sitl".into())
+        .spawn(move || Server::new(socket, harness, &config).run(&flag))?;
+    Ok(SitlHandle {
+        addr,
+        stop,
+        thread: Some(thread),
+    })
+}
+
+/// Run the SITL on this thread until `stop` is set (e.g. by a Ctrl-C handler).
+pub fn run_sitl(config: SitlConfig, stop: Arc<AtomicBool>) -> Result<SitlReport, LinkError> {
+    let socket = bind(config.bind)?;
+    let harness = config.build_harness()?;
+    Server::new(socket, harness, &config).run(&stop)
+}
+
+fn bind(addr: SocketAddr) -> Result<UdpSocket, LinkError> {
+    UdpSocket::bind(addr).map_err(|source| LinkError::Bind { addr, source })
+}
+
+/// How long to block in one `recv` at most (stop-flag latency).
+const POLL: Duration = Duration::from_millis(50);
+/// Re-send the current state this often while waiting in lockstep.
+const RESEND: Duration = Duration::from_millis(100);
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    /// Lockstep, no setpoint received yet: time frozen.
+    Frozen,
+    Lockstep,
+    /// Lockstep timed out: real time until a setpoint for the current tick arrives.
+    FreeRun,
+    RealTime,
+}
+
+/// Period in whole milliseconds for a rate (0 = off).
+fn period_ms(hz: f64) -> Option<u64> {
+    (hz.is_finite() && hz > 0.0).then(|| ((1000.0 / hz).round() as u64).max(1))
+}
+
+struct Schedule {
+    period: Option<u64>,
+    next: u64,
+}
+
+impl Schedule {
+    fn new(hz: f64) -> Self {
+        Schedule {
+            period: period_ms(hz),
+            next: 0,
+        }
+    }
+    fn due(&mut self, now: u64) -> bool {
+        match self.period {
+            Some(p) if now >= self.next => {
+                self.next = (now / p + 1) * p;
+                true
+            }
+            _ => false,
+        }
+    }
+}
+
+struct Server {
+    socket: UdpSocket,
+    harness: Harness,
+    enc: Encoder,
+    peer: Option<SocketAddr>,
+    counters: Counters,
+    last_target: Option<AttitudeTarget>,
+    mode: Mode,
+    grace: Duration,
+    period: Duration,
+    out: Vec<u8>,
+    rx: Vec<u8>,
+    frames: Vec<(MavHeader, MavMessage)>,
+    hb: Schedule,
+    imu: Schedule,
+    sys: Schedule,
+    batt: Schedule,
+    ext: Schedule,
+    pending_text: Vec<(mav::MavSeverity, String)>,
+    report: SitlReport,
+    record_truth: bool,
+    read_timeout: Option<Duration>,
+    released: bool,
+}
+
+/// What happened to one received datagram, as far as the tick loop cares.
+#[derive(Default)]
+struct Rx {
+    /// A setpoint for the current tick arrived (lockstep release).
+    release: bool,
+    /// A new peer talked (send it the state right away).
+    new_peer: bool,
+}
+
+impl Server {
+    fn new(socket: UdpSocket, harness: Harness, cfg: &SitlConfig) -> Self {
+        let (mode, grace) = match cfg.pacing {
+            Pacing::Lockstep { grace } => (Mode::Frozen, grace),
+            Pacing::RealTime => (Mode::RealTime, Duration::ZERO),
+        };
+        let period = Duration::from_millis(harness.period_ms());
+        Server {
+            socket,
+            harness,
+            enc: Encoder::sitl(),
+            peer: None,
+            counters: Counters::default(),
+            last_target: None,
+            mode,
+            grace,
+            period,
+            out: Vec::with_capacity(1024),
+            rx: vec![0u8; 65536],
+            frames: Vec::with_capacity(8),
+            hb: Schedule::new(cfg.rates.heartbeat),
+            imu: Schedule::new(cfg.rates.highres_imu),
+            sys: Schedule::new(cfg.rates.sys_status),
+            batt: Schedule::new(cfg.rates.battery_status),
+            ext: Schedule::new(cfg.rates.extended_sys_state),
+            pending_text: Vec::new(),
+            report: SitlReport::default(),
+            record_truth: cfg.record_truth,
+            read_timeout: None,
+            released: false,
+        }
+    }
+
+    fn run(mut self, stop: &AtomicBool) -> Result<SitlReport, LinkError> {
+        let started = Instant::now();
+        let mut tick_wall = Instant::now();
+        while !stop.load(Ordering::Relaxed) {
+            self.build_tick_datagram();
+            self.send_out()?;
+            self.released = false;
+            match self.mode {
+                Mode::Frozen | Mode::Lockstep => {
+                    if !self.wait_lockstep(stop)? {
+                        break;
+                    }
+                    tick_wall = Instant::now();
+                }
+                Mode::FreeRun | Mode::RealTime => {
+                    let deadline = tick_wall + self.period;
+                    self.wait_until(deadline, stop)?;
+                    let now = Instant::now();
+                    // Keep the schedule absolute, but never try to catch up a backlog.
+                    tick_wall = if now.duration_since(deadline) > 10 * self.period {
+                        now
+                    } else {
+                        deadline
+                    };
+                }
+            }
+            self.advance();
+        }
+        self.report.counters = self.counters;
+        self.report.faults = self.harness.fault_stats();
+        self.report.sim_time = self.harness.time();
+        self.report.wall_time = started.elapsed();
+        self.report.truth = Some(self.harness.truth());
+        Ok(self.report)
+    }
+
+    fn advance(&mut self) {
+        self.harness.advance_tick();
+        self.report.ticks += 1;
+        if self.record_truth {
+            self.report.truth_log.push(self.harness.truth());
+        }
+        for e in self.harness.take_events() {
+            let sev = match e {
+                HarnessEvent::Watchdog { to, .. } => match to {
+                    Watchdog::Nominal => mav::MavSeverity::MAV_SEVERITY_NOTICE,
+                    Watchdog::Levelling => mav::MavSeverity::MAV_SEVERITY_WARNING,
+                    Watchdog::Landing | Watchdog::Cut => mav::MavSeverity::MAV_SEVERITY_CRITICAL,
+                },
+            };
+            let text = describe_event(&e, self.harness.sim().params());
+            self.say(sev, text);
+        }
+    }
+
+    fn say(&mut self, severity: mav::MavSeverity, text: String) {
+        tracing::info!(target: "sitl", "{text}");
+        self.report.status_texts.push(text.clone());
+        self.pending_text.push((severity, text));
+    }
+
+    fn set_timeout(&mut self, t: Duration) -> std::io::Result<()> {
+        let t = t.max(Duration::from_micros(100));
+        if self.read_timeout != Some(t) {
+            self.socket.set_read_timeout(Some(t))?;
+            self.read_timeout = Some(t);
+        }
+        Ok(())
+    }
+
+    /// Wait for the setpoint of the current tick. Returns false when told to stop.
+    fn wait_lockstep(&mut self, stop: &AtomicBool) -> Result<bool, LinkError> {
+        let tick_start = Instant::now();
+        let mut last_send = tick_start;
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(false);
+            }
+            let now = Instant::now();
+            let waited = now.duration_since(tick_start);
+            if self.mode == Mode::Lockstep && waited >= self.grace {
+                self.mode = Mode::FreeRun;
+                self.report.free_runs += 1;
+                if self.harness.sim().is_armed() {
+                    let text = format!(
+                        "lockstep: no setpoint for {:.1} s, free-running",
+                        self.grace.as_secs_f64()
+                    );
+                    self.say(mav::MavSeverity::MAV_SEVERITY_WARNING, text);
+                }
+                return Ok(true);
+            }
+            // Lost state datagram, or a peer still busy: say it again (with a heartbeat, once
+            // a second of wall time, while frozen).
+            let resend = if self.mode == Mode::Frozen {
+                Duration::from_secs(1)
+            } else {
+                RESEND
+            };
+            if now.duration_since(last_send) >= resend && self.peer.is_some() {
+                if self.mode == Mode::Frozen {
+                    self.build_tick_datagram_with_heartbeat();
+                } else {
+                    self.build_tick_datagram();
+                }
+                self.send_out()?;
+                last_send = now;
+            }
+            let mut timeout = POLL.min(resend);
+            if self.mode == Mode::Lockstep {
+                timeout = timeout.min(self.grace.saturating_sub(waited));
+            }
+            self.set_timeout(timeout)?;
+            if let Some(rx) = self.recv_one()? {
+                if rx.release {
+                    if self.mode == Mode::Frozen {
+                        self.mode = Mode::Lockstep;
+                    }
+                    return Ok(true);
+                }
+                if rx.new_peer {
+                    self.build_tick_datagram_with_heartbeat();
+                    self.send_out()?;
+                    last_send = Instant::now();
+                }
+            }
+        }
+    }
+
+    /// Free-run / real time: process datagrams until the wall-clock deadline.
+    fn wait_until(&mut self, deadline: Instant, stop: &AtomicBool) -> Result<(), LinkError> {
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(());
+            }
+            self.set_timeout((deadline - now).min(POLL))?;
+            if let Some(rx) = self.recv_one()? {
+                if rx.new_peer {
+                    self.build_tick_datagram_with_heartbeat();
+                    self.send_out()?;
+                }
+                if rx.release && self.mode == Mode::FreeRun {
+                    self.mode = Mode::Lockstep;
+                    self.say(
+                        mav::MavSeverity::MAV_SEVERITY_NOTICE,
+                        "lockstep: setpoints back, resumed".into(),
+                    );
+                    return Ok(());
+                }
+            }
+        }
+    }
+
+    /// Receive and handle one datagram; `None` on timeout.
+    fn recv_one(&mut self) -> Result<Option<Rx>, LinkError> {
+        let (n, src) = match self.socket.recv_from(&mut self.rx) {
+            Ok(x) => x,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    ErrorKind::WouldBlock
+                        | ErrorKind::TimedOut
+                        | ErrorKind::Interrupted
+                        | ErrorKind::ConnectionRefused
+                        | ErrorKind::ConnectionReset
+                ) =>
+            {
+                return Ok(None)
+            }
+            Err(e) => return Err(e.into()),
+        };
+        let mut frames = std::mem::take(&mut self.frames);
+        frames.clear();
+        wire::parse_datagram(&self.rx[..n], &mut self.counters, |h, m| {
+            frames.push((h, m))
+        });
+        let mut rx = Rx::default();
+        if !frames.is_empty() && self.peer != Some(src) {
+            tracing::info!(target: "sitl", "peer {src}");
+            self.peer = Some(src);
+            rx.new_peer = true;
+        }
+        for (header, msg) in frames.drain(..) {
+            self.handle(&header, msg, src, &mut rx)?;
+        }
+        self.frames = frames;
+        Ok(Some(rx))
+    }
+
+    fn handle(
+        &mut self,
+        header: &MavHeader,
+        msg: MavMessage,
+        src: SocketAddr,
+        rx: &mut Rx,
+    ) -> Result<(), LinkError> {
+        match msg {
+            MavMessage::SET_ATTITUDE_TARGET(m) => {
+                if !wire::addressed_to_sitl(m.target_system, m.target_component) {
+                    self.counters.not_for_us += 1;
+                    return Ok(());
+                }
+                let current = m.time_boot_ms as u64 == self.harness.now_ms();
+                let lockstep = matches!(self.mode, Mode::Frozen | Mode::Lockstep);
+                if lockstep && (!current || self.released) {
+                    self.counters.stale += 1;
+                    return Ok(());
+                }
+                match wire::decode_attitude_target(
+                    &m,
+                    self.last_target.as_ref(),
+                    &mut self.counters,
+                ) {
+                    Setpoint::Target(t) => {
+                        self.last_target = Some(t);
+                        let stamp = wire::time_from_millis(m.time_boot_ms);
+                        self.harness.deliver(t, stamp);
+                    }
+                    Setpoint::Empty | Setpoint::Rejected => {}
+                }
+                if current {
+                    rx.release = true;
+                    self.released = true;
+                }
+            }
+            MavMessage::COMMAND_LONG(m) => {
+                let result = match wire::decode_command(&m, &mut self.counters) {
+                    Ok(VehicleCommand::Arm) => {
+                        // Arming an armed vehicle is a no-op (Sim::arm would zero the thrust).
+                        if !self.harness.sim().is_armed() {
+                            self.harness.sim_mut().arm();
+                            self.say(mav::MavSeverity::MAV_SEVERITY_INFO, "armed".into());
+                        }
+                        Some(mav::MavResult::MAV_RESULT_ACCEPTED)
+                    }
+                    Ok(VehicleCommand::Disarm) => {
+                        if self.harness.sim().is_armed() {
+                            self.harness.sim_mut().disarm();
+                            self.say(mav::MavSeverity::MAV_SEVERITY_INFO, "disarmed".into());
+                        }
+                        Some(mav::MavResult::MAV_RESULT_ACCEPTED)
+                    }
+                    Err(r) => r,
+                };
+                if let Some(result) = result {
+                    let ack = wire::command_ack(m.command, result, header);
+                    let frame = self.enc.frame(&MavMessage::COMMAND_ACK(ack));
+                    send_ignoring_refused(&self.socket, &frame, src)?;
+                }
+            }
+            MavMessage::HEARTBEAT(_) => {}
+            _ => self.counters.ignored += 1,
+        }
+        Ok(())
+    }
+
+    fn build_tick_datagram_with_heartbeat(&mut self) {
+        self.build_tick_datagram();
+        let hb = heartbeat(self.harness.sim());
+        self.enc.push(&mut self.out, &MavMessage::HEARTBEAT(hb));
+    }
+
+    /// The datagram for the current tick: state + what is due + pending STATUSTEXTs.
+    fn build_tick_datagram(&mut self) {
+        self.out.clear();
+        let obs = self.harness.observation();
+        let now = self.harness.now_ms();
+        let enc = &mut self.enc;
+        let out = &mut self.out;
+        enc.push(
+            out,
+            &MavMessage::LOCAL_POSITION_NED(wire::local_position_ned(&obs)),
+        );
+        enc.push(
+            out,
+            &MavMessage::ATTITUDE_QUATERNION(wire::attitude_quaternion(&obs)),
+        );
+        enc.push(
+            out,
+            &MavMessage::ACTUATOR_OUTPUT_STATUS(wire::actuator_output_status(&obs)),
+        );
+        let sim = self.harness.sim();
+        if self.hb.due(now) {
+            enc.push(out, &MavMessage::HEARTBEAT(heartbeat(sim)));
+        }
+        if self.imu.due(now) {
+            let imu = sim.imu();
+            let m = wire::highres_imu(obs.time, &imu.accel_body, &imu.gyro_body);
+            enc.push(out, &MavMessage::HIGHRES_IMU(m));
+        }
+        if self.sys.due(now) {
+            let healthy = sim.watchdog() == Watchdog::Nominal;
+            let m = wire::sys_status(
+                sim.battery_voltage(),
+                sim.battery_remaining(),
+                healthy,
+                &self.counters,
+            );
+            enc.push(out, &MavMessage::SYS_STATUS(m));
+        }
+        if self.batt.due(now) {
+            let m = wire::battery_status(sim.battery_voltage(), sim.battery_remaining());
+            enc.push(out, &MavMessage::BATTERY_STATUS(m));
+        }
+        if self.ext.due(now) {
+            let m = wire::extended_sys_state(sim.is_landed(), sim.watchdog() == Watchdog::Landing);
+            enc.push(out, &MavMessage::EXTENDED_SYS_STATE(m));
+        }
+        if self.peer.is_some() {
+            for (sev, text) in self.pending_text.drain(..) {
+                enc.push(out, &MavMessage::STATUSTEXT(wire::statustext(sev, &text)));
+            }
+        }
+    }
+
+    fn send_out(&mut self) -> Result<(), LinkError> {
+        if let Some(peer) = self.peer {
+            send_ignoring_refused(&self.socket, &self.out, peer)?;
+        }
+        Ok(())
+    }
+}
+
+/// The vehicle's heartbeat: armed flag, and CRITICAL while the watchdog is acting.
+fn heartbeat(sim: &crate::sim::Sim) -> mav::HEARTBEAT_DATA {
+    let status = match (sim.is_armed(), sim.watchdog()) {
+        (_, Watchdog::Levelling | Watchdog::Landing) => mav::MavState::MAV_STATE_CRITICAL,
+        (true, _) => mav::MavState::MAV_STATE_ACTIVE,
+        (false, _) => mav::MavState::MAV_STATE_STANDBY,
+    };
+    wire::heartbeat_vehicle(sim.is_armed(), status)
+}
+
+/// Send, treating "nobody listening" (ICMP port unreachable reported on a later call) and a
+/// full buffer as a lost datagram, which is what UDP is.
+fn send_ignoring_refused(socket: &UdpSocket, buf: &[u8], to: SocketAddr) -> std::io::Result<()> {
+    match socket.send_to(buf, to) {
+        Ok(_) => Ok(()),
+        Err(e)
+            if matches!(
+                e.kind(),
+                ErrorKind::ConnectionRefused
+                    | ErrorKind::ConnectionReset
+                    | ErrorKind::WouldBlock
+                    | ErrorKind::Interrupted
+            ) =>
+        {
+            Ok(())
+        }
+        Err(e) => Err(e),
+    }
+}

@@ -520,6 +520,21 @@ pub fn heartbeat_vehicle(armed: bool, status: mav::MavState) -> mav::HEARTBEAT_D
     }
 }
 
+/// EXTENDED_SYS_STATE: on the ground, in the air, or landing (the watchdog's descent).
+pub fn extended_sys_state(landed: bool, landing: bool) -> mav::EXTENDED_SYS_STATE_DATA {
+    use mav::MavLandedState as L;
+    mav::EXTENDED_SYS_STATE_DATA {
+        vtol_state: mav::MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+        landed_state: if landed {
+            L::MAV_LANDED_STATE_ON_GROUND
+        } else if landing {
+            L::MAV_LANDED_STATE_LANDING
+        } else {
+            L::MAV_LANDED_STATE_IN_AIR
+        },
+    }
+}
+
 /// The autopilot's heartbeat on the vehicle link (an onboard controller, not a vehicle).
 pub fn heartbeat_companion() -> mav::HEARTBEAT_DATA {
     mav::HEARTBEAT_DATA {
