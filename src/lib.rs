@@ -2,7 +2,11 @@
 //!
 //! See ARCHITECTURE.md for the map of the code.
 
+pub mod cli;
+pub mod control;
+pub mod mission;
 pub mod occupancy;
+pub mod runner;
 pub mod planner;
 pub mod trajectory;
 pub mod vehicle;

@@ -1,0 +1,368 @@
+//! Command implementations behind `src/main.rs`: argument types, output formatting and exit
+//! codes. Flight logic lives in [`crate::runner`]; this module only wires it to the terminal.
+
+use crate::control::Gains;
+use crate::mission::{self, Mission};
+use crate::runner::{self, FlyConfig, Metrics, PrepareError};
+use crate::trajectory::TimeAllocation;
+use clap::Args;
+use nalgebra::Vector3;
+use qp_sitl::params::VehicleParams;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// An error with the exit code it maps to: 2 for bad input, 1 for a failed run.
+#[derive(Debug)]
+pub enum CliError {
+    BadInput(anyhow::Error),
+    Failed(anyhow::Error),
+}
+
+impl CliError {
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            CliError::BadInput(_) => 2,
+            CliError::Failed(_) => 1,
+        }
+    }
+}
+
+impl std::fmt::Display for CliError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CliError::BadInput(e) | CliError::Failed(e) => {
+                if f.alternate() {
+                    write!(f, "{e:#}")
+                } else {
+                    write!(f, "{e}")
+                }
+            }
+        }
+    }
+}
+
+impl From<mission::MissionError> for CliError {
+    fn from(e: mission::MissionError) -> Self {
+        CliError::BadInput(e.into())
+    }
+}
+
+impl From<PrepareError> for CliError {
+    fn from(e: PrepareError) -> Self {
+        CliError::BadInput(e.into())
+    }
+}
+
+pub type CliResult = Result<ExitCode, CliError>;
+
+/// Options shared by every command that plans or flies.
+#[derive(Args, Debug, Clone, Default)]
+pub struct CommonArgs {
+    /// Vehicle preset (`crazyflie`, `flightsim`) or a vehicle JSON file. Default: the mission's
+    /// `vehicle`, else `crazyflie`.
+    #[arg(long)]
+    pub vehicle: Option<String>,
+    /// Controller gain preset: tuned (default), seed (the lab report's hardware gains), aggressive.
+    #[arg(long)]
+    pub gains: Option<String>,
+    /// Override K_p as x,y,z (1/s²).
+    #[arg(long, value_parser = parse_vec3)]
+    pub kp: Option<Vector3<f64>>,
+    /// Override K_d as x,y,z (1/s).
+    #[arg(long, value_parser = parse_vec3)]
+    pub kd: Option<Vector3<f64>>,
+    /// Override K_i as x,y,z (1/s³); 0,0,0 disables the integrator.
+    #[arg(long, value_parser = parse_vec3)]
+    pub ki: Option<Vector3<f64>>,
+    /// Time allocation: `limits` (default: respect speed/acceleration limits) or `seed` (the lab
+    /// report's per-segment average speeds).
+    #[arg(long, value_parser = ["limits", "seed"])]
+    pub time_alloc: Option<String>,
+    /// Speed limit for time allocation, m/s (overrides the mission's `max_speed`).
+    #[arg(long)]
+    pub max_speed: Option<f64>,
+    /// Acceleration limit for time allocation, m/s² (overrides the mission's `max_accel`).
+    #[arg(long)]
+    pub max_accel: Option<f64>,
+}
+
+fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("{x:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(Vector3::new(*x, *y, *z)),
+        [k] if k.is_finite() => Ok(Vector3::repeat(*k)),
+        _ => Err("expected x,y,z (three finite numbers) or one number".into()),
+    }
+}
+
+/// Load a vehicle preset name or file.
+pub fn load_vehicle(spec: &str) -> Result<VehicleParams, CliError> {
+    if Path::new(spec).is_file() {
+        VehicleParams::from_file(spec).map_err(|e| CliError::BadInput(e.into()))
+    } else {
+        VehicleParams::preset(spec).ok_or_else(|| {
+            CliError::BadInput(anyhow::anyhow!(
+                "--vehicle: {spec:?} is neither a vehicle file nor a preset (flightsim, crazyflie)"
+            ))
+        })
+    }
+}
+
+impl CommonArgs {
+    /// Load the mission and build the flight configuration these options describe.
+    pub fn load(&self, path: &Path) -> Result<(Mission, FlyConfig), CliError> {
+        let mut mission = mission::load(path)?;
+        let vehicle_spec = self
+            .vehicle
+            .clone()
+            .or_else(|| mission.vehicle.clone())
+            .unwrap_or_else(|| "crazyflie".into());
+        let vehicle = load_vehicle(&vehicle_spec)?;
+        let mut gains = match &self.gains {
+            None => Gains::tuned(),
+            Some(name) => Gains::preset(name).ok_or_else(|| {
+                CliError::BadInput(anyhow::anyhow!(
+                    "--gains: unknown preset {name:?} (known: {})",
+                    Gains::PRESETS.join(", ")
+                ))
+            })?,
+        };
+        if let Some(kp) = self.kp {
+            gains.kp = kp;
+        }
+        if let Some(kd) = self.kd {
+            gains.kd = kd;
+        }
+        if let Some(ki) = self.ki {
+            gains.ki = ki;
+        }
+        for (name, v) in [("--max-speed", self.max_speed), ("--max-accel", self.max_accel)] {
+            if let Some(x) = v {
+                if !(x.is_finite() && x > 0.0) {
+                    return Err(CliError::BadInput(anyhow::anyhow!(
+                        "{name} must be a positive number, got {x}"
+                    )));
+                }
+            }
+        }
+        if self.max_speed.is_some() {
+            mission.max_speed = self.max_speed;
+        }
+        if self.max_accel.is_some() {
+            mission.max_accel = self.max_accel;
+        }
+        let allocation = match self.time_alloc.as_deref() {
+            Some("seed") => Some(TimeAllocation::Seed),
+            _ => None,
+        };
+        let cfg = FlyConfig {
+            vehicle,
+            gains,
+            allocation,
+            ..FlyConfig::default()
+        };
+        Ok((mission, cfg))
+    }
+}
+
+/// `quadpilot plan`.
+pub fn plan(path: &Path, common: &CommonArgs, json: bool) -> CliResult {
+    let (mission, cfg) = common.load(path)?;
+    let prep = runner::prepare(&mission, &cfg)?;
+    let dense: usize = prep.legs.iter().map(|l| l.dense_path.len()).sum();
+    let expanded: usize = prep.legs.iter().map(|l| l.expanded).sum();
+    if json {
+        let v = serde_json::json!({
+            "mission": mission.name,
+            "path_length_m": prep.path_length(),
+            "expected_path_length_m": mission.expected_path_length,
+            "dense_points": dense,
+            "waypoints": prep.waypoints.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>(),
+            "expanded": expanded,
+            "grid_dims": prep.legs.first().map(|l| l.grid_dims),
+            "planning_ms": prep.planning_ms,
+            "trajectory_ms": prep.trajectory_ms,
+            "trajectory_duration_s": prep.trajectory.duration(),
+            "trajectory_segments": prep.trajectory.segments().len(),
+            "min_trajectory_clearance_m": prep.fit.min_clearance,
+        });
+        println!("{v}");
+    } else {
+        println!(
+            "{}: path {:.2} m through {} waypoints ({} A* cells, {} expanded){}",
+            mission.name,
+            prep.path_length(),
+            prep.waypoints.len(),
+            dense,
+            expanded,
+            mission
+                .expected_path_length
+                .map(|e| format!("; the course expects {e:.2} m"))
+                .unwrap_or_default()
+        );
+        println!(
+            "  trajectory: {} segments, {:.2} s, min clearance {:.3} m",
+            prep.trajectory.segments().len(),
+            prep.trajectory.duration(),
+            prep.fit.min_clearance
+        );
+        println!(
+            "  planning {:.2} ms, trajectory {:.3} ms",
+            prep.planning_ms, prep.trajectory_ms
+        );
+        for p in &prep.waypoints {
+            println!("  [{:.3}, {:.3}, {:.3}]", p.x, p.y, p.z);
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Print the human summary of a flight.
+pub fn print_summary(m: &Metrics, robot_radius: f64) {
+    let verdict = match (m.reached_goal, m.collided) {
+        (true, false) => "reached the goal, no collision".to_string(),
+        (true, true) => "reached the goal but COLLIDED".to_string(),
+        (false, c) => format!(
+            "did NOT reach the goal ({:?}){}",
+            m.ending,
+            if c { ", COLLIDED" } else { "" }
+        ),
+    };
+    println!("{}: {verdict}", m.mission);
+    println!(
+        "  path {:.2} m planned, {:.2} m flown, flight time {:.2} s",
+        m.path_length_m, m.flown_path_m, m.flight_time_s
+    );
+    println!(
+        "  tracking error RMS {:.2} cm, max {:.2} cm; min clearance {:.3} m (robot radius {robot_radius} m)",
+        m.rms_error_m * 100.0,
+        m.max_error_m * 100.0,
+        m.min_clearance_m
+    );
+    println!(
+        "  planning {:.2} ms, trajectory {:.3} ms; {:.2} s simulated in {:.3} s wall ({:.0}× real time); saturated {:.1} % of ticks",
+        m.planning_ms,
+        m.trajectory_ms,
+        m.sim_time_s,
+        m.wall_time_s,
+        m.real_time_factor,
+        m.saturated_fraction * 100.0
+    );
+}
+
+/// Set up tracing: `-q` errors only, default warnings, `-v` info, `-vv` debug; `RUST_LOG` wins.
+pub fn init_logging(verbose: u8, quiet: bool) {
+    let level = if quiet {
+        "error"
+    } else {
+        match verbose {
+            0 => "warn",
+            1 => "info",
+            2 => "debug",
+            _ => "trace",
+        }
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// Where `fly --out` writes.
+pub fn ensure_dir(dir: &PathBuf) -> Result<(), CliError> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| CliError::Failed(anyhow::anyhow!("cannot create {}: {e}", dir.display())))
+}
+
+/// Options of the vehicle link and the simulated world that `fly` and `sitl` share.
+#[derive(Args, Debug, Clone, Default)]
+pub struct SimArgs {
+    /// Seed for every random process (faults, mocap noise, gusts).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Setpoint-link latency, ms (one way, autopilot → vehicle).
+    #[arg(long, default_value_t = 0.0)]
+    pub latency_ms: f64,
+    /// Half-width of uniform jitter on the setpoint latency, ms.
+    #[arg(long, default_value_t = 0.0)]
+    pub jitter_ms: f64,
+    /// Probability of losing a setpoint, 0..1.
+    #[arg(long, default_value_t = 0.0)]
+    pub loss: f64,
+    /// Probability of duplicating a setpoint, 0..1.
+    #[arg(long, default_value_t = 0.0)]
+    pub duplicate: f64,
+    /// Probability of reordering a setpoint, 0..1.
+    #[arg(long, default_value_t = 0.0)]
+    pub reorder: f64,
+    /// Motion-capture latency, ms (Vicon + network: 10–30 ms).
+    #[arg(long, default_value_t = 0.0)]
+    pub mocap_latency_ms: f64,
+    /// Motion-capture position noise (standard deviation), mm (Vicon: ≤ 2 mm).
+    #[arg(long, default_value_t = 0.0)]
+    pub mocap_noise_mm: f64,
+}
+
+impl SimArgs {
+    /// The harness configuration these options describe (control period from `cfg`).
+    pub fn harness(&self, control_period: f64) -> Result<qp_sitl::harness::HarnessConfig, CliError> {
+        use qp_sitl::faults::{LinkFaults, MocapConfig};
+        let faults = LinkFaults {
+            latency: self.latency_ms / 1e3,
+            jitter: self.jitter_ms / 1e3,
+            loss: self.loss,
+            duplicate: self.duplicate,
+            reorder: self.reorder,
+            ..LinkFaults::none()
+        };
+        let noise = self.mocap_noise_mm / 1e3;
+        let mocap = MocapConfig {
+            latency: self.mocap_latency_ms / 1e3,
+            rate_hz: 100.0,
+            position_noise: noise,
+            // The onboard estimate's velocity/attitude noise scales with the position noise.
+            velocity_noise: noise * 5.0,
+            attitude_noise: noise,
+            rate_noise: noise * 5.0,
+        };
+        let cfg = qp_sitl::harness::HarnessConfig {
+            control_period,
+            faults,
+            mocap,
+            seed: self.seed,
+        };
+        cfg.validate().map_err(|e| CliError::BadInput(e.into()))?;
+        Ok(cfg)
+    }
+}
+
+/// `quadpilot fly` options.
+#[derive(Args, Debug, Clone)]
+pub struct FlyArgs {
+    /// The mission file (JSON world format with start and goal).
+    pub mission: PathBuf,
+    /// Print one JSON object (DESIGN §5 fields) instead of a summary.
+    #[arg(long)]
+    pub json: bool,
+    /// Write plots, logs and summary.json into this directory.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Pace the simulation to the wall clock (for a human watching in a GCS).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Fly the SITL in this process instead of over MAVLink UDP.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Connect to an already-running SITL at this address instead of starting one.
+    #[arg(long)]
+    pub sitl: Option<String>,
+    #[command(flatten)]
+    pub common: CommonArgs,
+    #[command(flatten)]
+    pub sim: SimArgs,
+}

@@ -1,0 +1,354 @@
+//! The geometric SE(3) position controller (Lee, Leok & McClamroch; Mellinger & Kumar), as in the
+//! seed report's eqs. 1–4, running offboard at the control rate:
+//!
+//! ```text
+//! r̈_des = r̈_T − K_d (ṙ − ṙ_T) − K_p (r − r_T) − K_i ∫(r − r_T)      (1, + integral)
+//! F_des = m r̈_des + m g e3                                           (2)
+//! b3    = R e3                                                        (3)
+//! u1    = b3ᵀ F_des                                                   (4)
+//! ```
+//! The desired attitude has b3_des ∥ F_des and the trajectory's yaw; the feed-forward body rates
+//! come from the reference jerk (differential flatness). The output is exactly what
+//! `SET_ATTITUDE_TARGET` carries: attitude, body rates, normalised thrust.
+//!
+//! Pure: no I/O, no clock. The caller passes `dt`.
+
+use crate::trajectory::FlatOutput;
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use qp_sitl::{AttitudeTarget, Newtons, NormThrust, VehicleState};
+use serde::{Deserialize, Serialize};
+
+/// Gravity, m/s² (the SITL uses the same value).
+pub const GRAVITY: f64 = 9.81;
+
+/// Position-loop gains, per axis (x, y, z in ENU).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Gains {
+    /// Proportional, 1/s².
+    pub kp: Vector3<f64>,
+    /// Derivative, 1/s.
+    pub kd: Vector3<f64>,
+    /// Integral, 1/s³. Zero disables the integrator.
+    pub ki: Vector3<f64>,
+    /// Anti-windup: the largest acceleration the integrator may contribute per axis, m/s².
+    pub integral_limit: Vector3<f64>,
+}
+
+impl Gains {
+    /// Tuned for the SITL CrazyFlie (motor lag 60 ms, 500 Hz attitude loop, 100 Hz position
+    /// loop): critically damped (ζ ≈ 1), natural frequency 5 rad/s horizontally and 5.5 rad/s
+    /// in z, with a slow integrator that removes model mismatch. Measured on the maze
+    /// (in-process, `crazyflie` preset): K_p 12/K_d 6 gives 1.20 cm RMS, 2.83 cm max; these
+    /// give 0.66 cm RMS, 1.22 cm max.
+    pub fn tuned() -> Self {
+        Gains {
+            kp: Vector3::new(25.0, 25.0, 30.0),
+            kd: Vector3::new(10.0, 10.0, 11.0),
+            ki: Vector3::new(4.0, 4.0, 8.0),
+            integral_limit: Vector3::new(2.0, 2.0, 4.0),
+        }
+    }
+
+    /// The seed report's final hardware gains: K_p = [1.8, 1.8, 2.5], K_d = [4, 4, 3], no
+    /// integral (they used a hand-made z offset instead).
+    pub fn seed_hardware() -> Self {
+        Gains {
+            kp: Vector3::new(1.8, 1.8, 2.5),
+            kd: Vector3::new(4.0, 4.0, 3.0),
+            ki: Vector3::zeros(),
+            integral_limit: Vector3::zeros(),
+        }
+    }
+
+    /// Aggressive gains of the kind the seed team started with in simulation (the ones that
+    /// saturated and went unstable in the lab with delay).
+    pub fn aggressive() -> Self {
+        Gains {
+            kp: Vector3::new(60.0, 60.0, 60.0),
+            kd: Vector3::new(14.0, 14.0, 14.0),
+            ki: Vector3::zeros(),
+            integral_limit: Vector3::zeros(),
+        }
+    }
+
+    /// Look a preset up by name: `tuned` (default), `seed`, `aggressive`.
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "tuned" | "default" | "sim" => Some(Self::tuned()),
+            "seed" | "seed_hardware" | "hardware" => Some(Self::seed_hardware()),
+            "aggressive" => Some(Self::aggressive()),
+            _ => None,
+        }
+    }
+
+    pub const PRESETS: &'static [&'static str] = &["tuned", "seed", "aggressive"];
+}
+
+impl Default for Gains {
+    fn default() -> Self {
+        Self::tuned()
+    }
+}
+
+/// What the controller believes about the vehicle. May differ from the simulated truth; that
+/// difference is the seed's "model mismatch".
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct VehicleBelief {
+    /// kg.
+    pub mass: f64,
+    /// Collective thrust at normalised thrust 1.
+    pub max_thrust: Newtons,
+}
+
+impl VehicleBelief {
+    pub fn from_params(p: &qp_sitl::params::VehicleParams) -> Self {
+        VehicleBelief {
+            mass: p.mass,
+            max_thrust: p.max_thrust(),
+        }
+    }
+}
+
+/// Limits the controller enforces on its own commands.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ControlLimits {
+    /// Largest commanded tilt of b3 from vertical, radians.
+    pub max_tilt: f64,
+    /// Smallest commanded vertical force as a fraction of weight (never command free fall).
+    pub min_lift_fraction: f64,
+}
+
+impl Default for ControlLimits {
+    fn default() -> Self {
+        ControlLimits {
+            max_tilt: 40f64.to_radians(),
+            min_lift_fraction: 0.2,
+        }
+    }
+}
+
+/// One controller output, with the intermediate quantities worth logging.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlOutput {
+    pub target: AttitudeTarget,
+    /// Desired force, ENU, newtons (after tilt limiting).
+    pub force: Vector3<f64>,
+    /// Commanded collective thrust before normalisation and clamping.
+    pub thrust: Newtons,
+    /// True when the normalised thrust had to be clamped or the tilt limited.
+    pub saturated: bool,
+    /// The integrator's current contribution to the commanded acceleration, m/s².
+    pub integral_accel: Vector3<f64>,
+}
+
+/// The SE(3) position controller with integral action.
+#[derive(Debug, Clone)]
+pub struct PositionController {
+    pub gains: Gains,
+    pub belief: VehicleBelief,
+    pub limits: ControlLimits,
+    integral: Vector3<f64>,
+}
+
+impl PositionController {
+    pub fn new(gains: Gains, belief: VehicleBelief) -> Self {
+        PositionController {
+            gains,
+            belief,
+            limits: ControlLimits::default(),
+            integral: Vector3::zeros(),
+        }
+    }
+
+    /// Forget the integrator (e.g. on a mode change).
+    pub fn reset(&mut self) {
+        self.integral = Vector3::zeros();
+    }
+
+    /// The integrated position error, m·s.
+    pub fn integral(&self) -> Vector3<f64> {
+        self.integral
+    }
+
+    /// Compute the attitude/thrust setpoint for `state` tracking `reference`; `dt` is the time
+    /// since the previous call (for the integrator).
+    pub fn update(&mut self, state: &VehicleState, reference: &FlatOutput, dt: f64) -> ControlOutput {
+        let g = &self.gains;
+        let m = self.belief.mass;
+        let e_p = state.position - reference.pos;
+        let e_v = state.velocity - reference.vel;
+
+        let integral_accel = g.ki.component_mul(&self.integral);
+        let mut a_des = reference.acc - g.kd.component_mul(&e_v) - g.kp.component_mul(&e_p) - integral_accel;
+
+        // Eq. 2 with the tilt and minimum-lift limits: keep the vertical component (altitude
+        // first), shrink the horizontal one.
+        let mut saturated = false;
+        let min_fz = self.limits.min_lift_fraction * GRAVITY;
+        let mut fz = a_des.z + GRAVITY;
+        if fz < min_fz {
+            fz = min_fz;
+            saturated = true;
+        }
+        let horiz = Vector3::new(a_des.x, a_des.y, 0.0);
+        let max_h = fz * self.limits.max_tilt.tan();
+        let h = horiz.norm();
+        let horiz = if h > max_h {
+            saturated = true;
+            horiz * (max_h / h)
+        } else {
+            horiz
+        };
+        a_des = Vector3::new(horiz.x, horiz.y, fz - GRAVITY);
+        let force = m * (a_des + Vector3::z() * GRAVITY);
+
+        // Desired attitude: b3 along the force, b1 toward the yaw heading.
+        let b3_des = force.normalize();
+        let b1_c = Vector3::new(reference.yaw.cos(), reference.yaw.sin(), 0.0);
+        let b2_des = b3_des.cross(&b1_c).normalize();
+        let b1_des = b2_des.cross(&b3_des);
+        let r_des = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[b1_des, b2_des, b3_des]));
+        let q_des = UnitQuaternion::from_rotation_matrix(&r_des);
+
+        // Eqs. 3–4: project onto the current body z axis.
+        let b3 = state.attitude * Vector3::z();
+        let u1 = force.dot(&b3).max(0.0);
+        let u_raw = u1 / self.belief.max_thrust.0;
+        let thrust = NormThrust(u_raw).clamped();
+        if u_raw > 1.0 || u_raw <= 0.0 {
+            saturated = true;
+        }
+
+        // Feed-forward body rates from jerk (Mellinger & Kumar 2011): ḃ3 = ω × b3.
+        let c = force.norm() / m;
+        let j = reference.jerk;
+        let h_w = (j - b3_des * b3_des.dot(&j)) / c;
+        let body_rates = Vector3::new(
+            -h_w.dot(&b2_des),
+            h_w.dot(&b1_des),
+            reference.yaw_rate * b3_des.z,
+        );
+
+        // Anti-windup: integrate only when the command is not saturated, or when the error
+        // would unwind the integrator; clamp the contribution either way.
+        if dt > 0.0 && dt.is_finite() {
+            for i in 0..3 {
+                let unwinding = e_p[i] * self.integral[i] < 0.0;
+                if !saturated || unwinding {
+                    self.integral[i] += e_p[i] * dt;
+                }
+                if g.ki[i] > 0.0 {
+                    let lim = g.integral_limit[i] / g.ki[i];
+                    self.integral[i] = self.integral[i].clamp(-lim, lim);
+                } else {
+                    self.integral[i] = 0.0;
+                }
+            }
+        }
+
+        ControlOutput {
+            target: AttitudeTarget {
+                attitude: Some(q_des),
+                body_rates: Some(body_rates),
+                thrust,
+            },
+            force,
+            thrust: Newtons(u1),
+            saturated,
+            integral_accel,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn belief() -> VehicleBelief {
+        VehicleBelief {
+            mass: 0.03,
+            max_thrust: Newtons(0.575),
+        }
+    }
+
+    fn hold(p: Vector3<f64>) -> FlatOutput {
+        FlatOutput {
+            pos: p,
+            vel: Vector3::zeros(),
+            acc: Vector3::zeros(),
+            jerk: Vector3::zeros(),
+            snap: Vector3::zeros(),
+            yaw: 0.0,
+            yaw_rate: 0.0,
+        }
+    }
+
+    #[test]
+    fn hover_command_is_weight_and_level() {
+        let mut c = PositionController::new(Gains::tuned(), belief());
+        let s = VehicleState::at_rest(Vector3::new(1.0, 2.0, 1.0));
+        let out = c.update(&s, &hold(s.position), 0.01);
+        assert!((out.thrust.0 - 0.03 * GRAVITY).abs() < 1e-12);
+        assert!((out.target.thrust.0 - 0.03 * GRAVITY / 0.575).abs() < 1e-12);
+        assert!(out.target.attitude.unwrap().angle() < 1e-12);
+        assert!(!out.saturated);
+    }
+
+    #[test]
+    fn position_error_tilts_toward_the_target() {
+        let mut c = PositionController::new(Gains::tuned(), belief());
+        let s = VehicleState::at_rest(Vector3::zeros());
+        let out = c.update(&s, &hold(Vector3::new(0.1, 0.0, 0.0)), 0.01);
+        let b3 = out.target.attitude.unwrap() * Vector3::z();
+        assert!(b3.x > 0.0 && b3.y.abs() < 1e-12);
+    }
+
+    #[test]
+    fn tilt_is_limited_and_flagged() {
+        let mut c = PositionController::new(Gains::tuned(), belief());
+        let s = VehicleState::at_rest(Vector3::zeros());
+        let out = c.update(&s, &hold(Vector3::new(100.0, 0.0, 0.0)), 0.01);
+        let b3 = out.target.attitude.unwrap() * Vector3::z();
+        let tilt = b3.z.acos();
+        assert!((tilt - c.limits.max_tilt).abs() < 1e-9, "{tilt}");
+        assert!(out.saturated);
+    }
+
+    #[test]
+    fn integrator_winds_and_is_clamped() {
+        let g = Gains::tuned();
+        let mut c = PositionController::new(g, belief());
+        let s = VehicleState::at_rest(Vector3::new(0.0, 0.0, 0.9));
+        for _ in 0..100_000 {
+            c.update(&s, &hold(Vector3::new(0.0, 0.0, 1.0)), 0.01);
+        }
+        let ia = g.ki.component_mul(&c.integral());
+        assert!((ia.z + g.integral_limit.z).abs() < 1e-9, "{ia}");
+        c.reset();
+        assert_eq!(c.integral(), Vector3::zeros());
+    }
+
+    #[test]
+    fn yaw_reference_is_followed() {
+        let mut c = PositionController::new(Gains::tuned(), belief());
+        let s = VehicleState::at_rest(Vector3::zeros());
+        let mut r = hold(Vector3::zeros());
+        r.yaw = 0.7;
+        let out = c.update(&s, &r, 0.01);
+        let (_, _, yaw) = out.target.attitude.unwrap().euler_angles();
+        assert!((yaw - 0.7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn jerk_feed_forward_has_the_right_sign() {
+        // Jerk +x at hover: b3 must start tipping toward +x, i.e. a positive pitch rate about
+        // body y (FLU: +y rotation tips z toward +x).
+        let mut c = PositionController::new(Gains::tuned(), belief());
+        let s = VehicleState::at_rest(Vector3::zeros());
+        let mut r = hold(Vector3::zeros());
+        r.jerk = Vector3::new(1.0, 0.0, 0.0);
+        let w = c.update(&s, &r, 0.01).target.body_rates.unwrap();
+        assert!(w.y > 0.0 && w.x.abs() < 1e-12, "{w}");
+        assert!((w.y - 1.0 / GRAVITY).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,602 @@
+//! Mission files: the MEAM620 / RotorPy world format plus start, goal and flight options.
+//!
+//! Loading is strict, because a mission that loads wrong flies wrong: every problem is reported
+//! with the file, the field and what is wrong, before anything is planned or flown. The course's
+//! `Infinity` literal (not JSON) is accepted wherever a number is.
+
+use crate::world::{Aabb, World};
+use nalgebra::Vector3;
+use serde::Deserialize;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+/// The keys a mission file may have. Unknown keys that are a small edit away from one of these
+/// are rejected as typos; other unknown keys are ignored with a warning (map files carry tooling
+/// keys of their own).
+pub const KNOWN_KEYS: &[&str] = &[
+    "name",
+    "description",
+    "bounds",
+    "blocks",
+    "start",
+    "goal",
+    "waypoints",
+    "resolution",
+    "margin",
+    "robot_radius",
+    "max_speed",
+    "max_accel",
+    "origin",
+    "vehicle",
+    "expected_path_length",
+    "timeout",
+    "algorithms",
+];
+
+/// Default voxel size when the file gives none (the course's maze resolution).
+pub const DEFAULT_RESOLUTION: f64 = 0.1;
+/// Default extra planning margin beyond the robot radius, metres.
+pub const DEFAULT_MARGIN: f64 = 0.1;
+/// The course grader's collision radius, metres.
+pub const DEFAULT_ROBOT_RADIUS: f64 = 0.25;
+
+/// A geodetic origin for the local ENU frame (for GCSs that plan in lat/lon).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeoOrigin {
+    pub lat: f64,
+    pub lon: f64,
+    pub alt: f64,
+}
+
+impl Default for GeoOrigin {
+    /// Fallback origin when a mission names none: the University of Pennsylvania's Singh Center
+    /// (where the course's lab flew), 0 m above the ellipsoid. Documented in README.
+    fn default() -> Self {
+        GeoOrigin {
+            lat: 39.952_02,
+            lon: -75.190_41,
+            alt: 0.0,
+        }
+    }
+}
+
+/// A validated mission.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mission {
+    /// The file it came from (for messages).
+    pub source: PathBuf,
+    pub name: String,
+    pub world: World,
+    /// Block colours as in the file (for plots), default grey.
+    pub colors: Vec<[f64; 3]>,
+    pub start: Vector3<f64>,
+    pub goal: Vector3<f64>,
+    /// Intermediate waypoints to visit in order between start and goal.
+    pub waypoints: Vec<Vector3<f64>>,
+    pub resolution: Vector3<f64>,
+    pub margin: f64,
+    pub robot_radius: f64,
+    pub max_speed: Option<f64>,
+    pub max_accel: Option<f64>,
+    pub origin: GeoOrigin,
+    /// Vehicle preset name or vehicle-file path.
+    pub vehicle: Option<String>,
+    pub expected_path_length: Option<f64>,
+    /// Flight timeout in simulated seconds, if the file sets one.
+    pub timeout: Option<f64>,
+}
+
+impl Mission {
+    /// Planning inflation: robot radius plus margin.
+    pub fn inflation(&self) -> f64 {
+        self.robot_radius + self.margin
+    }
+
+    /// Start, waypoints and goal in order.
+    pub fn route(&self) -> Vec<Vector3<f64>> {
+        let mut r = Vec::with_capacity(self.waypoints.len() + 2);
+        r.push(self.start);
+        r.extend(self.waypoints.iter().copied());
+        r.push(self.goal);
+        r
+    }
+}
+
+/// What is wrong with a mission file, and where.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}: {field}: {problem}")]
+pub struct MissionError {
+    pub file: String,
+    pub field: String,
+    pub problem: String,
+}
+
+/// Load and validate a mission file.
+pub fn load(path: impl AsRef<Path>) -> Result<Mission, MissionError> {
+    let path = path.as_ref();
+    let text = std::fs::read_to_string(path).map_err(|e| MissionError {
+        file: path.display().to_string(),
+        field: "(file)".into(),
+        problem: format!("cannot read: {e}"),
+    })?;
+    parse(&text, path)
+}
+
+/// Parse and validate mission text; `source` is used in messages only.
+pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
+    let file = source.display().to_string();
+    let err = |field: &str, problem: String| MissionError {
+        file: file.clone(),
+        field: field.to_string(),
+        problem,
+    };
+    let json = replace_infinity(text);
+    let value: Value = serde_json::from_str(&json).map_err(|e| {
+        err(
+            "(syntax)",
+            format!("not valid JSON at line {}, column {}: {e}", e.line(), e.column()),
+        )
+    })?;
+    let obj = value
+        .as_object()
+        .ok_or_else(|| err("(top level)", "expected a JSON object".into()))?;
+
+    for key in obj.keys() {
+        if KNOWN_KEYS.contains(&key.as_str()) {
+            continue;
+        }
+        if let Some(near) = closest_key(key) {
+            return Err(err(
+                key,
+                format!("unknown field; did you mean \"{near}\"?"),
+            ));
+        }
+        tracing::warn!("{file}: ignoring unknown field \"{key}\"");
+    }
+
+    let bounds_v = obj
+        .get("bounds")
+        .ok_or_else(|| err("bounds", "missing (required: {\"extents\": [xmin, xmax, ymin, ymax, zmin, zmax]})".into()))?;
+    let bounds = extents(bounds_v, "bounds", &err)?;
+    if bounds.iter().any(|v| !v.is_finite()) {
+        return Err(err("bounds.extents", "must be finite".into()));
+    }
+    let bounds = Aabb::from_extents(bounds);
+    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+        if bounds.min[i] >= bounds.max[i] {
+            return Err(err(
+                "bounds.extents",
+                format!(
+                    "{axis} range is empty or negative ({} .. {})",
+                    bounds.min[i], bounds.max[i]
+                ),
+            ));
+        }
+    }
+
+    let mut blocks = Vec::new();
+    let mut colors = Vec::new();
+    match obj.get("blocks") {
+        None => return Err(err("blocks", "missing (use [] for an empty map)".into())),
+        Some(Value::Array(items)) => {
+            for (i, b) in items.iter().enumerate() {
+                let field = format!("blocks[{i}]");
+                let e = extents(b, &field, &err)?;
+                let mut bx = Aabb::from_extents(e);
+                for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+                    if bx.min[k] > bx.max[k] {
+                        return Err(err(
+                            &format!("{field}.extents"),
+                            format!(
+                                "negative size along {axis} ({} .. {})",
+                                bx.min[k], bx.max[k]
+                            ),
+                        ));
+                    }
+                }
+                // Infinite extents (the course's `Infinity`) mean "to the bounds and beyond";
+                // clip to a little past the bounds so the geometry stays finite.
+                let pad = Vector3::repeat(1.0);
+                bx.min = bx.min.sup(&(bounds.min - pad));
+                bx.max = bx.max.inf(&(bounds.max + pad));
+                blocks.push(bx);
+                let color = match b.get("color") {
+                    None => [0.5, 0.5, 0.5],
+                    Some(c) => {
+                        let v = numbers(c, &format!("{field}.color"), 3, &err)?;
+                        [v[0], v[1], v[2]]
+                    }
+                };
+                colors.push(color);
+                if let Some(o) = b.as_object() {
+                    for k in o.keys() {
+                        if k != "extents" && k != "color" {
+                            return Err(err(
+                                &format!("{field}.{k}"),
+                                "unknown field (a block has \"extents\" and optional \"color\")"
+                                    .into(),
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        Some(_) => return Err(err("blocks", "expected an array of blocks".into())),
+    }
+    let world = World { bounds, blocks };
+
+    let point = |key: &str| -> Result<Option<Vector3<f64>>, MissionError> {
+        match obj.get(key) {
+            None => Ok(None),
+            Some(v) => {
+                let n = numbers(v, key, 3, &err)?;
+                let p = Vector3::new(n[0], n[1], n[2]);
+                check_point(&world, &p, key, &err)?;
+                Ok(Some(p))
+            }
+        }
+    };
+    let start = point("start")?.ok_or_else(|| err("start", "missing (required: [x, y, z])".into()))?;
+    let goal = point("goal")?.ok_or_else(|| err("goal", "missing (required: [x, y, z])".into()))?;
+    let mut waypoints = Vec::new();
+    if let Some(w) = obj.get("waypoints") {
+        let arr = w
+            .as_array()
+            .ok_or_else(|| err("waypoints", "expected an array of [x, y, z]".into()))?;
+        for (i, v) in arr.iter().enumerate() {
+            let field = format!("waypoints[{i}]");
+            let n = numbers(v, &field, 3, &err)?;
+            let p = Vector3::new(n[0], n[1], n[2]);
+            check_point(&world, &p, &field, &err)?;
+            waypoints.push(p);
+        }
+    }
+
+    let resolution = match obj.get("resolution") {
+        None => Vector3::repeat(DEFAULT_RESOLUTION),
+        Some(Value::Number(_)) => {
+            let r = positive(obj.get("resolution"), "resolution", &err)?.unwrap();
+            Vector3::repeat(r)
+        }
+        Some(v) => {
+            let n = numbers(v, "resolution", 3, &err)?;
+            for (i, r) in n.iter().enumerate() {
+                if !(r.is_finite() && *r > 0.0) {
+                    return Err(err(
+                        "resolution",
+                        format!("component {i} must be a positive finite number, got {r}"),
+                    ));
+                }
+            }
+            Vector3::new(n[0], n[1], n[2])
+        }
+    };
+    let size = world.bounds.size();
+    for i in 0..3 {
+        if resolution[i] > size[i] {
+            tracing::debug!("{file}: resolution[{i}] is larger than the map");
+        }
+    }
+    let margin = non_negative(obj.get("margin"), "margin", &err)?.unwrap_or(DEFAULT_MARGIN);
+    let robot_radius =
+        positive(obj.get("robot_radius"), "robot_radius", &err)?.unwrap_or(DEFAULT_ROBOT_RADIUS);
+    let max_speed = positive(obj.get("max_speed"), "max_speed", &err)?;
+    let max_accel = positive(obj.get("max_accel"), "max_accel", &err)?;
+    let expected_path_length =
+        positive(obj.get("expected_path_length"), "expected_path_length", &err)?;
+    let timeout = positive(obj.get("timeout"), "timeout", &err)?;
+    let origin = match obj.get("origin") {
+        None => GeoOrigin::default(),
+        Some(v) => {
+            let o: GeoOrigin = serde_json::from_value(v.clone())
+                .map_err(|e| err("origin", format!("expected {{\"lat\", \"lon\", \"alt\"}}: {e}")))?;
+            if !(o.lat.is_finite() && o.lat.abs() <= 90.0) {
+                return Err(err("origin.lat", format!("must be within ±90°, got {}", o.lat)));
+            }
+            if !(o.lon.is_finite() && o.lon.abs() <= 180.0) {
+                return Err(err("origin.lon", format!("must be within ±180°, got {}", o.lon)));
+            }
+            if !o.alt.is_finite() {
+                return Err(err("origin.alt", "must be finite".into()));
+            }
+            o
+        }
+    };
+    let vehicle = match obj.get("vehicle") {
+        None => None,
+        Some(Value::String(s)) => Some(s.clone()),
+        Some(_) => {
+            return Err(err(
+                "vehicle",
+                "expected a preset name or a vehicle-file path (string)".into(),
+            ))
+        }
+    };
+    let name = match obj.get("name") {
+        Some(Value::String(s)) => s.clone(),
+        Some(_) => return Err(err("name", "expected a string".into())),
+        None => source
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "mission".into()),
+    };
+
+    Ok(Mission {
+        source: source.to_path_buf(),
+        name,
+        world,
+        colors,
+        start,
+        goal,
+        waypoints,
+        resolution,
+        margin,
+        robot_radius,
+        max_speed,
+        max_accel,
+        origin,
+        vehicle,
+        expected_path_length,
+        timeout,
+    })
+}
+
+type ErrFn<'a> = dyn Fn(&str, String) -> MissionError + 'a;
+
+fn extents(v: &Value, field: &str, err: &ErrFn) -> Result<[f64; 6], MissionError> {
+    let e = v
+        .get("extents")
+        .ok_or_else(|| err(field, "missing \"extents\": [xmin, xmax, ymin, ymax, zmin, zmax]".into()))?;
+    let n = numbers(e, &format!("{field}.extents"), 6, err)?;
+    Ok([n[0], n[1], n[2], n[3], n[4], n[5]])
+}
+
+fn numbers(v: &Value, field: &str, len: usize, err: &ErrFn) -> Result<Vec<f64>, MissionError> {
+    let arr = v
+        .as_array()
+        .ok_or_else(|| err(field, format!("expected an array of {len} numbers")))?;
+    if arr.len() != len {
+        return Err(err(
+            field,
+            format!("expected {len} numbers, got {}", arr.len()),
+        ));
+    }
+    arr.iter()
+        .enumerate()
+        .map(|(i, x)| {
+            let n = x
+                .as_f64()
+                .ok_or_else(|| err(field, format!("element {i} is not a number: {x}")))?;
+            Ok(from_sentinel(n))
+        })
+        .collect()
+}
+
+fn scalar(v: Option<&Value>, field: &str, err: &ErrFn) -> Result<Option<f64>, MissionError> {
+    match v {
+        None => Ok(None),
+        Some(x) => {
+            let n = x
+                .as_f64()
+                .ok_or_else(|| err(field, format!("expected a number, got {x}")))?;
+            Ok(Some(from_sentinel(n)))
+        }
+    }
+}
+
+fn positive(v: Option<&Value>, field: &str, err: &ErrFn) -> Result<Option<f64>, MissionError> {
+    let n = scalar(v, field, err)?;
+    if let Some(x) = n {
+        if !(x.is_finite() && x > 0.0) {
+            return Err(err(field, format!("must be a positive finite number, got {x}")));
+        }
+    }
+    Ok(n)
+}
+
+fn non_negative(v: Option<&Value>, field: &str, err: &ErrFn) -> Result<Option<f64>, MissionError> {
+    let n = scalar(v, field, err)?;
+    if let Some(x) = n {
+        if !(x.is_finite() && x >= 0.0) {
+            return Err(err(field, format!("must be a finite number ≥ 0, got {x}")));
+        }
+    }
+    Ok(n)
+}
+
+fn check_point(world: &World, p: &Vector3<f64>, field: &str, err: &ErrFn) -> Result<(), MissionError> {
+    if p.iter().any(|c| !c.is_finite()) {
+        return Err(err(field, format!("must be finite, got [{}, {}, {}]", p.x, p.y, p.z)));
+    }
+    if !world.bounds.contains(p) {
+        let b = world.bounds.extents();
+        return Err(err(
+            field,
+            format!(
+                "[{}, {}, {}] is outside the bounds [{}, {}, {}, {}, {}, {}]",
+                p.x, p.y, p.z, b[0], b[1], b[2], b[3], b[4], b[5]
+            ),
+        ));
+    }
+    for (i, b) in world.blocks.iter().enumerate() {
+        if b.contains(p) {
+            return Err(err(
+                field,
+                format!("[{}, {}, {}] is inside blocks[{i}]", p.x, p.y, p.z),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The course writes `Infinity` / `-Infinity`, which JSON lacks. Outside string literals, replace
+/// them with a sentinel that serde_json can parse and that [`from_sentinel`] maps back.
+fn replace_infinity(text: &str) -> String {
+    const SENTINEL: &str = "1.0e308";
+    let mut out = String::with_capacity(text.len());
+    let mut in_string = false;
+    let mut escaped = false;
+    let mut rest = text;
+    while let Some(c) = rest.chars().next() {
+        if in_string {
+            out.push(c);
+            if escaped {
+                escaped = false;
+            } else if c == '\\' {
+                escaped = true;
+            } else if c == '"' {
+                in_string = false;
+            }
+            rest = &rest[c.len_utf8()..];
+            continue;
+        }
+        if c == '"' {
+            in_string = true;
+            out.push(c);
+            rest = &rest[1..];
+        } else if rest.starts_with("Infinity") {
+            out.push_str(SENTINEL);
+            rest = &rest["Infinity".len()..];
+        } else if rest.starts_with("NaN") {
+            // Keep NaN detectable: a string makes the numeric check fail with a clear message.
+            out.push_str("\"NaN\"");
+            rest = &rest[3..];
+        } else {
+            out.push(c);
+            rest = &rest[c.len_utf8()..];
+        }
+    }
+    out
+}
+
+fn from_sentinel(x: f64) -> f64 {
+    if x >= 1.0e308 {
+        f64::INFINITY
+    } else if x <= -1.0e308 {
+        f64::NEG_INFINITY
+    } else {
+        x
+    }
+}
+
+fn closest_key(key: &str) -> Option<&'static str> {
+    let lower = key.to_ascii_lowercase();
+    KNOWN_KEYS
+        .iter()
+        .map(|k| (levenshtein(&lower, k), *k))
+        .filter(|(d, k)| *d <= 2.min(k.len() / 3).max(1) || lower == **k)
+        .min()
+        .map(|(_, k)| k)
+}
+
+fn levenshtein(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut cur = vec![i + 1; b.len() + 1];
+        for (j, cb) in b.iter().enumerate() {
+            let sub = prev[j] + usize::from(ca != *cb);
+            cur[j + 1] = sub.min(prev[j + 1] + 1).min(cur[j] + 1);
+        }
+        prev = cur;
+    }
+    prev[b.len()]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MAZE_LIKE: &str = r#"{"bounds": {"extents": [0, 10, 0, 10, 0, 3]},
+        "blocks": [{"extents": [4, 5, 0, 10, 0, 3], "color": [1, 0, 0]}],
+        "start": [1, 5, 1.5], "goal": [9, 5, 1.5]}"#;
+
+    fn p(text: &str) -> Result<Mission, MissionError> {
+        parse(text, Path::new("m.json"))
+    }
+
+    #[test]
+    fn loads_minimal() {
+        let m = p(MAZE_LIKE).unwrap();
+        assert_eq!(m.world.blocks.len(), 1);
+        assert_eq!(m.resolution, Vector3::repeat(0.1));
+        assert_eq!(m.robot_radius, 0.25);
+        assert_eq!(m.name, "m");
+    }
+
+    #[test]
+    fn infinity_literal_loads() {
+        let t = MAZE_LIKE.replace("[4, 5, 0, 10, 0, 3]", "[4, 5, -Infinity, Infinity, 0, 3]");
+        let m = p(&t).unwrap();
+        assert!(m.world.blocks[0].min.y.is_finite());
+        assert!(m.world.blocks[0].min.y < 0.0);
+        let t = MAZE_LIKE.replace("\"goal\": [9, 5, 1.5]", "\"goal\": [Infinity, 5, 1.5]");
+        let e = p(&t).unwrap_err();
+        assert_eq!(e.field, "goal");
+        assert!(e.problem.contains("finite"), "{e}");
+    }
+
+    #[test]
+    fn infinity_inside_strings_is_left_alone() {
+        let t = MAZE_LIKE.replace("\"start\"", "\"name\": \"Infinity and NaN\", \"start\"");
+        assert_eq!(p(&t).unwrap().name, "Infinity and NaN");
+    }
+
+    #[test]
+    fn rejects_with_file_field_problem() {
+        let cases = [
+            (MAZE_LIKE.replace("\"goal\": [9, 5, 1.5]", "\"goal\": [4.5, 5, 1.5]"), "goal", "inside blocks[0]"),
+            (MAZE_LIKE.replace("\"start\": [1, 5, 1.5]", "\"start\": [-1, 5, 1.5]"), "start", "outside the bounds"),
+            (MAZE_LIKE.replace("[4, 5, 0, 10, 0, 3]", "[5, 4, 0, 10, 0, 3]"), "blocks[0].extents", "negative size"),
+            (MAZE_LIKE.replace("\"goal\"", "\"goall\""), "goall", "did you mean \"goal\""),
+            (MAZE_LIKE.replace("\"start\": [1, 5, 1.5],", ""), "start", "missing"),
+            (MAZE_LIKE.replace("[1, 5, 1.5]", "[1, NaN, 1.5]"), "start", "not a number"),
+            (MAZE_LIKE.replace("[1, 5, 1.5]", "[1, 5]"), "start", "expected 3"),
+            (MAZE_LIKE.replace("\"start\"", "\"margin\": -1, \"start\""), "margin", "≥ 0"),
+            (MAZE_LIKE.replace("\"start\"", "\"resolution\": [0.1, 0, 0.1], \"start\""), "resolution", "positive"),
+            (MAZE_LIKE.replace("[0, 10, 0, 10, 0, 3]", "[0, 10, 0, 10, 3, 3]"), "bounds.extents", "z range"),
+            (MAZE_LIKE.replace("\"color\"", "\"colour\""), "blocks[0].colour", "unknown field"),
+            ("[1, 2]".to_string(), "(top level)", "object"),
+            ("{\"bounds\": ".to_string(), "(syntax)", "line 1"),
+        ];
+        for (text, field, needle) in cases {
+            let e = p(&text).expect_err(field);
+            assert_eq!(e.field, field, "{e}");
+            assert!(e.problem.contains(needle), "{e}");
+            assert!(e.to_string().starts_with("m.json: "), "{e}");
+        }
+    }
+
+    #[test]
+    fn unrelated_unknown_keys_are_ignored() {
+        let t = MAZE_LIKE.replace("\"start\"", "\"grader_notes\": \"x\", \"start\"");
+        assert!(p(&t).is_ok());
+    }
+
+    #[test]
+    fn course_maps_load_unchanged() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/maps");
+        let entries = std::fs::read_dir(&dir).expect("../shared/maps beside the checkout");
+        let mut n = 0;
+        for e in entries {
+            n += 1;
+            let path = e.unwrap().path();
+            let text = std::fs::read_to_string(&path).unwrap();
+            let text = if text.contains("\"start\"") {
+                text
+            } else {
+                // Maps without start/goal: the world part must still parse.
+                let mut v: Value = serde_json::from_str(&replace_infinity(&text)).unwrap();
+                let b = v["bounds"]["extents"].clone();
+                let mid = |i: usize| (b[i].as_f64().unwrap() + b[i + 1].as_f64().unwrap()) / 2.0;
+                v["start"] = serde_json::json!([b[0].as_f64().unwrap() + 0.01, b[2].as_f64().unwrap() + 0.01, mid(4)]);
+                v["goal"] = v["start"].clone();
+                v.to_string()
+            };
+            let r = parse(&text, &path);
+            assert!(r.is_ok(), "{}: {:?}", path.display(), r.err());
+        }
+        assert!(n >= 8, "expected the eight course maps, found {n}");
+    }
+}
