@@ -1,0 +1,123 @@
+//! Lockstep control-tick round trips per second: MAVLink over UDP loopback vs in-process.
+//!
+//! One tick = `next_state` + a trivial hover controller + `send_target`, i.e. the SITL sends the
+//! tick's state datagram, the autopilot answers with `SET_ATTITUDE_TARGET`, the SITL simulates
+//! 10 ms (10 physics steps, 5 attitude-controller steps) — everything but the autopilot's real
+//! position controller. At 100 Hz, `ticks/s ÷ 100` is the real-time factor.
+//!
+//! Besides the criterion groups, a plain timed run of both paths back to back prints the
+//! ticks/s and their ratio in the same run (`cargo bench --bench vehicle_link`).
+
+use criterion::{Criterion, Throughput};
+use nalgebra::{UnitQuaternion, Vector3};
+use qp_sitl::link::{spawn_sitl, SitlConfig, SitlHandle};
+use qp_sitl::params::VehicleParams;
+use qp_sitl::{AttitudeTarget, Newtons, VehicleState};
+use quadpilot::vehicle::VehicleLink;
+use quadpilot::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+fn params() -> VehicleParams {
+    let mut p = VehicleParams::preset("crazyflie").unwrap();
+    // Hover forever, however many iterations criterion asks for.
+    p.battery.enabled = false;
+    p
+}
+
+fn config() -> SitlConfig {
+    let mut cfg = SitlConfig::new(params(), VehicleState::at_rest(Vector3::new(0.0, 0.0, 1.0)));
+    cfg.bind = "127.0.0.1:0".parse().unwrap();
+    cfg.start_in_air = true;
+    cfg.ground_height = Some(0.0);
+    cfg
+}
+
+fn hover(p: &VehicleParams, s: &VehicleState) -> AttitudeTarget {
+    let e = Vector3::new(0.0, 0.0, 1.0) - s.position;
+    let a = 4.0 * e - 3.0 * s.velocity;
+    let f = p.mass * (a + Vector3::new(0.0, 0.0, 9.81));
+    AttitudeTarget {
+        attitude: Some(
+            UnitQuaternion::rotation_between(&Vector3::z(), &f.normalize())
+                .unwrap_or_else(UnitQuaternion::identity),
+        ),
+        body_rates: None,
+        thrust: p.normalised_from_thrust(Newtons(f.dot(&(s.attitude * Vector3::z())))),
+    }
+}
+
+fn tick(v: &mut dyn VehicleLink, p: &VehicleParams) {
+    let s = v.next_state().unwrap();
+    v.send_target(&hover(p, &s), s.time).unwrap();
+    black_box(s);
+}
+
+fn udp() -> (SitlHandle, UdpVehicle) {
+    let sitl = spawn_sitl(config()).unwrap();
+    let v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    (sitl, v)
+}
+
+fn in_process() -> InProcessVehicle {
+    InProcessVehicle::from_config(&config()).unwrap()
+}
+
+fn ticks_per_second(v: &mut dyn VehicleLink, p: &VehicleParams, dur: Duration) -> f64 {
+    for _ in 0..500 {
+        tick(v, p);
+    }
+    let t0 = Instant::now();
+    let mut n = 0u64;
+    while t0.elapsed() < dur {
+        for _ in 0..100 {
+            tick(v, p);
+        }
+        n += 100;
+    }
+    n as f64 / t0.elapsed().as_secs_f64()
+}
+
+fn bench(c: &mut Criterion) {
+    let p = params();
+    let mut g = c.benchmark_group("lockstep_tick");
+    g.throughput(Throughput::Elements(1));
+    {
+        let (sitl, mut v) = udp();
+        g.bench_function("udp", |b| b.iter(|| tick(&mut v, &p)));
+        drop(v);
+        sitl.stop().unwrap();
+    }
+    {
+        let mut v = in_process();
+        g.bench_function("in_process", |b| b.iter(|| tick(&mut v, &p)));
+    }
+    g.finish();
+}
+
+fn ratio() {
+    let p = params();
+    let dur = Duration::from_secs(3);
+    let (sitl, mut v) = udp();
+    let udp_tps = ticks_per_second(&mut v, &p, dur);
+    drop(v);
+    sitl.stop().unwrap();
+    let mut v = in_process();
+    let inproc_tps = ticks_per_second(&mut v, &p, dur);
+    println!(
+        "lockstep control ticks/s: UDP {udp_tps:.0} ({:.0}x real time at 100 Hz, {:.1} us/tick), \
+         in-process {inproc_tps:.0} ({:.0}x, {:.1} us/tick); in-process/UDP = {:.2}",
+        udp_tps / 100.0,
+        1e6 / udp_tps,
+        inproc_tps / 100.0,
+        1e6 / inproc_tps,
+        inproc_tps / udp_tps
+    );
+}
+
+fn main() {
+    let mut c = Criterion::default().configure_from_args();
+    bench(&mut c);
+    c.final_summary();
+    ratio();
+}

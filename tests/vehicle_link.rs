@@ -1,0 +1,246 @@
+//! The autopilot side of the vehicle link: `UdpVehicle` against the real SITL over loopback,
+//! `InProcessVehicle` on the same harness, and how the two compare.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use qp_sitl::faults::{LinkFaults, MocapConfig};
+use qp_sitl::link::{spawn_sitl, SitlConfig, SitlReport};
+use qp_sitl::params::VehicleParams;
+use qp_sitl::{AttitudeTarget, Newtons, SimTime, VehicleState};
+use quadpilot::vehicle::VehicleLink;
+use quadpilot::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
+use std::net::UdpSocket;
+use std::time::{Duration, Instant};
+
+fn params() -> VehicleParams {
+    VehicleParams::preset("crazyflie").unwrap()
+}
+
+/// PD position hover, yaw 0 (ENU).
+fn hover_target(p: &VehicleParams, s: &VehicleState, goal: &Vector3<f64>) -> AttitudeTarget {
+    let e = goal - s.position;
+    let a = Vector3::new(4.0, 4.0, 6.0).component_mul(&e)
+        - Vector3::new(3.0, 3.0, 4.0).component_mul(&s.velocity);
+    let f = p.mass * (a + Vector3::new(0.0, 0.0, 9.81));
+    let q = UnitQuaternion::rotation_between(&Vector3::z(), &f.normalize())
+        .unwrap_or_else(UnitQuaternion::identity);
+    let thrust = f.dot(&(s.attitude * Vector3::z())).max(0.0);
+    AttitudeTarget {
+        attitude: Some(q),
+        body_rates: None,
+        thrust: p.normalised_from_thrust(Newtons(thrust)),
+    }
+}
+
+fn config(start: Vector3<f64>) -> SitlConfig {
+    let mut cfg = SitlConfig::new(params(), VehicleState::at_rest(start));
+    cfg.bind = "127.0.0.1:0".parse().unwrap();
+    cfg.start_in_air = true;
+    cfg.ground_height = Some(0.0);
+    cfg.record_truth = true;
+    cfg
+}
+
+/// Fly a goal sequence through any VehicleLink, the way the runner does.
+fn fly(v: &mut dyn VehicleLink, p: &VehicleParams, ticks: usize) -> Vec<VehicleState> {
+    v.arm().unwrap();
+    let mut seen = Vec::with_capacity(ticks);
+    for k in 0..ticks {
+        let s = v.next_state().unwrap();
+        let goal = if k < ticks / 2 {
+            Vector3::new(0.5, 0.0, 1.0)
+        } else {
+            Vector3::new(0.5, 0.5, 1.3)
+        };
+        v.send_target(&hover_target(p, &s, &goal), s.time).unwrap();
+        seen.push(s);
+    }
+    seen
+}
+
+fn fly_udp(cfg: SitlConfig, ticks: usize) -> (Vec<VehicleState>, SitlReport) {
+    let p = cfg.params.clone();
+    let sitl = spawn_sitl(cfg).unwrap();
+    let mut v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    let seen = fly(&mut v, &p, ticks);
+    // Answer the last tick and wait for the next state, so the SITL has simulated all ticks.
+    let _ = v.next_state().unwrap();
+    (seen, sitl.stop().unwrap())
+}
+
+#[test]
+fn udp_vehicle_flies_in_lockstep_and_is_deterministic() {
+    let start = Vector3::new(0.0, 0.0, 1.0);
+    let t0 = Instant::now();
+    let (a, ra) = fly_udp(config(start), 1000);
+    let wall = t0.elapsed();
+    let (b, rb) = fly_udp(config(start), 1000);
+    eprintln!(
+        "UDP lockstep: 10 s simulated in {wall:?} ({:.0}x)",
+        10.0 / wall.as_secs_f64()
+    );
+    assert_eq!(a, b, "same mission twice: bit-identical states");
+    assert_eq!(ra.truth_log, rb.truth_log);
+    // Time stamps are the ticks, 10 ms apart.
+    for (k, s) in a.iter().enumerate() {
+        assert_eq!(s.time, SimTime(k as f64 * 10.0 / 1e3));
+    }
+    let end = ra.truth.unwrap();
+    assert!(
+        (end.position - Vector3::new(0.5, 0.5, 1.3)).norm() < 0.03,
+        "{:?}",
+        end.position
+    );
+    assert_eq!(ra.counters.dropped(), 0, "{:?}", ra.counters);
+    assert_eq!(ra.free_runs, 0);
+}
+
+#[test]
+fn udp_and_in_process_agree() {
+    let start = Vector3::new(0.0, 0.0, 1.0);
+    let cfg = config(start);
+    let p = cfg.params.clone();
+    let ticks = 1000;
+    let (udp, _) = fly_udp(cfg.clone(), ticks);
+
+    // Direct f64 path: the same within float32 wire quantisation.
+    let mut direct = InProcessVehicle::from_config(&cfg).unwrap();
+    let inproc = fly(&mut direct, &p, ticks);
+    let mut max_dp: f64 = 0.0;
+    let mut max_da: f64 = 0.0;
+    for (u, i) in udp.iter().zip(inproc.iter()) {
+        assert_eq!(u.time, i.time);
+        max_dp = max_dp.max((u.position - i.position).norm());
+        max_da = max_da.max(u.attitude.angle_to(&i.attitude));
+    }
+    eprintln!("UDP vs in-process: max |dp| {max_dp:.2e} m, max attitude {max_da:.2e} rad");
+    assert!(max_dp < 1e-4, "{max_dp}");
+    assert!(max_da < 1e-4, "{max_da}");
+
+    // Wire-exact in-process path: bit for bit.
+    let mut exact = InProcessVehicle::wire_exact(cfg.build_harness().unwrap());
+    let exact_seen = fly(&mut exact, &p, ticks);
+    assert_eq!(udp, exact_seen);
+}
+
+#[test]
+fn udp_with_link_faults_still_hovers_deterministically() {
+    let mut cfg = config(Vector3::new(0.0, 0.0, 1.0));
+    cfg.harness.faults = LinkFaults::with_latency_loss(0.020, 0.005, 0.05);
+    cfg.harness.mocap = MocapConfig::default();
+    cfg.harness.seed = 5;
+    let (a, ra) = fly_udp(cfg.clone(), 800);
+    let (b, _) = fly_udp(cfg, 800);
+    assert_eq!(a, b);
+    assert!(ra.faults.lost > 0);
+    let end = ra.truth.unwrap();
+    assert!(
+        (end.position - Vector3::new(0.5, 0.5, 1.3)).norm() < 0.08,
+        "{:?}",
+        end.position
+    );
+}
+
+#[test]
+fn connect_without_sitl_fails_clearly_and_fast() {
+    // A port nobody listens on.
+    let addr = UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap();
+    let t0 = Instant::now();
+    let err = UdpVehicle::connect(
+        addr,
+        UdpVehicleConfig {
+            connect_timeout: Duration::from_millis(300),
+            ..UdpVehicleConfig::default()
+        },
+    )
+    .err()
+    .expect("no SITL there");
+    let msg = format!("{err:#}");
+    assert!(msg.contains("no HEARTBEAT"), "{msg}");
+    assert!(t0.elapsed() < Duration::from_secs(2));
+}
+
+#[test]
+fn next_state_times_out_when_the_sitl_stops() {
+    let sitl = spawn_sitl(config(Vector3::new(0.0, 0.0, 1.0))).unwrap();
+    let mut v = UdpVehicle::connect(
+        sitl.local_addr(),
+        UdpVehicleConfig {
+            state_timeout: Duration::from_millis(300),
+            ..UdpVehicleConfig::default()
+        },
+    )
+    .unwrap();
+    let s = v.next_state().unwrap();
+    sitl.stop().unwrap();
+    v.send_target(&AttitudeTarget::level(0.0, params().hover_thrust()), s.time)
+        .unwrap();
+    let t0 = Instant::now();
+    let err = v.next_state().err().expect("SITL gone");
+    assert!(
+        format!("{err:#}").contains("no state from the SITL"),
+        "{err:#}"
+    );
+    assert!(t0.elapsed() < Duration::from_secs(2));
+    let err = v.arm().err().expect("no ack");
+    assert!(format!("{err:#}").contains("no COMMAND_ACK"), "{err:#}");
+}
+
+#[test]
+fn arm_disarm_over_udp() {
+    let mut cfg = config(Vector3::zeros());
+    cfg.start_in_air = false;
+    let sitl = spawn_sitl(cfg).unwrap();
+    let mut v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    assert!(!v.is_armed());
+    v.arm().unwrap();
+    v.arm().unwrap(); // idempotent
+    let s = v.next_state().unwrap();
+    v.send_target(
+        &AttitudeTarget::level(0.0, qp_sitl::NormThrust(0.3)),
+        s.time,
+    )
+    .unwrap();
+    let _ = v.next_state().unwrap();
+    v.disarm().unwrap();
+    let report = sitl.stop().unwrap();
+    assert!(report.status_texts.iter().any(|t| t == "armed"));
+    assert!(report.status_texts.iter().any(|t| t == "disarmed"));
+}
+
+#[test]
+fn unanswered_ticks_pass_without_a_setpoint_and_the_watchdog_acts() {
+    // Both paths: calling next_state without send_target lets time pass; the watchdog sees no
+    // setpoint and levels, then lands. Same sequence in both paths.
+    let cfg = config(Vector3::new(0.0, 0.0, 0.5));
+    let sitl = spawn_sitl(cfg.clone()).unwrap();
+    let mut udp = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    let mut inproc = InProcessVehicle::wire_exact(cfg.build_harness().unwrap());
+    let mut last = None;
+    for _ in 0..500 {
+        let a = udp.next_state().unwrap();
+        let b = inproc.next_state().unwrap();
+        assert_eq!(a, b);
+        last = Some(a);
+    }
+    assert!(
+        last.unwrap().position.z < 0.05,
+        "landed: {:?}",
+        last.unwrap().position
+    );
+    let texts_udp = udp.take_status_texts();
+    let texts_in = inproc.take_status_texts();
+    assert!(
+        texts_udp.iter().any(|t| t.contains("landing")),
+        "{texts_udp:?}"
+    );
+    assert!(
+        texts_in.iter().any(|t| t.contains("landing")),
+        "{texts_in:?}"
+    );
+    let r = sitl.stop().unwrap();
+    assert_eq!(r.free_runs, 0, "lockstep all along");
+    assert_eq!(r.counters.setpoints_empty, 499);
+}
