@@ -139,7 +139,10 @@ impl CommonArgs {
         if let Some(ki) = self.ki {
             gains.ki = ki;
         }
-        for (name, v) in [("--max-speed", self.max_speed), ("--max-accel", self.max_accel)] {
+        for (name, v) in [
+            ("--max-speed", self.max_speed),
+            ("--max-accel", self.max_accel),
+        ] {
             if let Some(x) = v {
                 if !(x.is_finite() && x > 0.0) {
                     return Err(CliError::BadInput(anyhow::anyhow!(
@@ -310,7 +313,10 @@ pub struct SimArgs {
 
 impl SimArgs {
     /// The harness configuration these options describe (control period from `cfg`).
-    pub fn harness(&self, control_period: f64) -> Result<qp_sitl::harness::HarnessConfig, CliError> {
+    pub fn harness(
+        &self,
+        control_period: f64,
+    ) -> Result<qp_sitl::harness::HarnessConfig, CliError> {
         use qp_sitl::faults::{LinkFaults, MocapConfig};
         let faults = LinkFaults {
             latency: self.latency_ms / 1e3,
@@ -365,4 +371,230 @@ pub struct FlyArgs {
     pub common: CommonArgs,
     #[command(flatten)]
     pub sim: SimArgs,
+}
+
+/// `quadpilot sitl` options.
+#[derive(Args, Debug, Clone)]
+pub struct SitlArgs {
+    /// Address to listen on.
+    #[arg(long, default_value = qp_sitl::link::DEFAULT_SITL_ADDR)]
+    pub bind: String,
+    /// Vehicle preset or file.
+    #[arg(long, default_value = "crazyflie")]
+    pub vehicle: String,
+    /// Start at this mission's start point (floor at its lowest bound).
+    #[arg(long)]
+    pub mission: Option<PathBuf>,
+    /// Start position x,y,z (ENU, m) when no mission is given.
+    #[arg(long, value_parser = parse_vec3, default_value = "0,0,0")]
+    pub start: Vector3<f64>,
+    /// Start airborne at rest with rotors at hover (the `fly` convention) instead of landed.
+    #[arg(long)]
+    pub in_air: bool,
+    /// Pace to the wall clock instead of lockstep.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Control period the lockstep tick follows, Hz.
+    #[arg(long, default_value_t = 100.0)]
+    pub control_rate: f64,
+    #[command(flatten)]
+    pub sim: SimArgs,
+}
+
+/// A [`VehicleLink`] that keeps simulated time no faster than the wall clock.
+struct Paced<V> {
+    inner: V,
+    start: Option<(std::time::Instant, f64)>,
+}
+
+impl<V: crate::vehicle::VehicleLink> crate::vehicle::VehicleLink for Paced<V> {
+    fn arm(&mut self) -> anyhow::Result<()> {
+        self.inner.arm()
+    }
+    fn disarm(&mut self) -> anyhow::Result<()> {
+        self.inner.disarm()
+    }
+    fn next_state(&mut self) -> anyhow::Result<qp_sitl::VehicleState> {
+        let s = self.inner.next_state()?;
+        let (wall0, sim0) = *self
+            .start
+            .get_or_insert((std::time::Instant::now(), s.time.secs()));
+        let ahead = (s.time.secs() - sim0) - wall0.elapsed().as_secs_f64();
+        if ahead > 0.0 {
+            std::thread::sleep(std::time::Duration::from_secs_f64(ahead));
+        }
+        Ok(s)
+    }
+    fn send_target(
+        &mut self,
+        target: &qp_sitl::AttitudeTarget,
+        for_tick: qp_sitl::SimTime,
+    ) -> anyhow::Result<()> {
+        self.inner.send_target(target, for_tick)
+    }
+}
+
+fn resolve_addr(s: &str) -> Result<std::net::SocketAddr, CliError> {
+    use std::net::ToSocketAddrs;
+    let s = s.strip_prefix("udp:").unwrap_or(s);
+    s.to_socket_addrs()
+        .ok()
+        .and_then(|mut a| a.next())
+        .ok_or_else(|| {
+            CliError::BadInput(anyhow::anyhow!("not a UDP address: {s:?} (use HOST:PORT)"))
+        })
+}
+
+/// The SITL configuration `fly` starts for a mission: at rest at the start point, in the air.
+pub fn sitl_config_for(
+    mission: &Mission,
+    cfg: &FlyConfig,
+    harness: qp_sitl::harness::HarnessConfig,
+    realtime: bool,
+) -> qp_sitl::link::SitlConfig {
+    use qp_sitl::link::{Pacing, SitlConfig};
+    let mut sc = SitlConfig::new(
+        cfg.vehicle.clone(),
+        qp_sitl::VehicleState::at_rest(mission.start),
+    );
+    // An ephemeral port: several `fly` runs (e.g. `batch`, tests) can run side by side.
+    sc.bind = "127.0.0.1:0".parse().expect("literal address");
+    sc.start_in_air = true;
+    sc.ground_height = Some(mission.world.bounds.min.z);
+    sc.harness = harness;
+    if realtime {
+        sc.pacing = Pacing::RealTime;
+    }
+    sc
+}
+
+/// Fly a prepared mission on the vehicle these options choose (in-process, a SITL started
+/// here on loopback, or an external SITL) and return the flight.
+pub fn fly_prepared(
+    prep: &runner::Prepared,
+    cfg: &FlyConfig,
+    a: &FlyArgs,
+) -> Result<runner::Flight, CliError> {
+    use crate::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
+    let harness = a.sim.harness(cfg.control_period())?;
+    let sc = sitl_config_for(&prep.mission, cfg, harness, a.realtime);
+    let failed = |e: anyhow::Error| CliError::Failed(e);
+    if a.in_process {
+        let v = InProcessVehicle::from_config(&sc).map_err(CliError::BadInput)?;
+        return if a.realtime {
+            let mut p = Paced {
+                inner: v,
+                start: None,
+            };
+            runner::fly(prep, &mut p, cfg).map_err(failed)
+        } else {
+            let mut v = v;
+            runner::fly(prep, &mut v, cfg).map_err(failed)
+        };
+    }
+    if let Some(addr) = &a.sitl {
+        let addr = resolve_addr(addr)?;
+        let mut v = UdpVehicle::connect(addr, UdpVehicleConfig::default()).map_err(failed)?;
+        return runner::fly(prep, &mut v, cfg).map_err(failed);
+    }
+    let handle = qp_sitl::link::spawn_sitl(sc).map_err(|e| failed(e.into()))?;
+    let result = UdpVehicle::connect(handle.local_addr(), UdpVehicleConfig::default())
+        .and_then(|mut v| runner::fly(prep, &mut v, cfg));
+    let report = handle.stop();
+    let flight = result.map_err(failed)?;
+    match report {
+        Ok(r) => {
+            for t in &r.status_texts {
+                tracing::info!("SITL: {t}");
+            }
+            tracing::debug!(
+                "SITL: {} ticks, {:.2} s simulated, counters {:?}",
+                r.ticks,
+                r.sim_time.secs(),
+                r.counters
+            );
+        }
+        Err(e) => tracing::warn!("SITL ended with an error: {e}"),
+    }
+    Ok(flight)
+}
+
+/// `quadpilot fly`.
+pub fn fly(a: &FlyArgs) -> CliResult {
+    let (mission, cfg) = a.common.load(&a.mission)?;
+    let prep = runner::prepare(&mission, &cfg)?;
+    let flight = fly_prepared(&prep, &cfg, a)?;
+    let m = runner::metrics(&prep, &flight);
+    if let Some(dir) = &a.out {
+        ensure_dir(dir)?;
+        let summary = serde_json::to_string_pretty(&m).expect("metrics serialise");
+        std::fs::write(dir.join("summary.json"), summary + "\n").map_err(|e| {
+            CliError::Failed(anyhow::anyhow!("cannot write {}: {e}", dir.display()))
+        })?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&m).expect("metrics serialise"));
+    } else {
+        print_summary(&m, mission.robot_radius);
+    }
+    Ok(if m.reached_goal && !m.collided {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+/// `quadpilot sitl`: run the vehicle alone until Ctrl-C.
+pub fn sitl(a: &SitlArgs) -> CliResult {
+    use qp_sitl::link::{run_sitl, Pacing, SitlConfig};
+    let params = load_vehicle(&a.vehicle)?;
+    let (start, ground) = match &a.mission {
+        Some(p) => {
+            let m = mission::load(p)?;
+            (m.start, Some(m.world.bounds.min.z))
+        }
+        None => (a.start, None),
+    };
+    if !(a.control_rate.is_finite() && a.control_rate > 0.0) {
+        return Err(CliError::BadInput(anyhow::anyhow!(
+            "--control-rate must be positive"
+        )));
+    }
+    let mut sc = SitlConfig::new(params, qp_sitl::VehicleState::at_rest(start));
+    sc.bind = resolve_addr(&a.bind)?;
+    sc.start_in_air = a.in_air;
+    sc.ground_height = ground.or(Some(start.z.min(0.0)));
+    sc.harness = a.sim.harness(1.0 / a.control_rate)?;
+    if a.realtime {
+        sc.pacing = Pacing::RealTime;
+    }
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        let _ = ctrlc_handler(move || stop.store(true, std::sync::atomic::Ordering::SeqCst));
+    }
+    eprintln!("SITL listening on {} (Ctrl-C to stop)", sc.bind);
+    let report = run_sitl(sc, stop).map_err(|e| CliError::Failed(e.into()))?;
+    eprintln!(
+        "SITL stopped: {} ticks, {:.1} s simulated; dropped/clamped {:?}",
+        report.ticks,
+        report.sim_time.secs(),
+        report.counters
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Install a Ctrl-C handler on a tokio signal task (no extra dependency).
+fn ctrlc_handler(f: impl FnOnce() + Send + 'static) -> std::io::Result<()> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    std::thread::spawn(move || {
+        rt.block_on(async {
+            if tokio::signal::ctrl_c().await.is_ok() {
+                f();
+            }
+        })
+    });
+    Ok(())
 }

@@ -172,14 +172,20 @@ impl PositionController {
 
     /// Compute the attitude/thrust setpoint for `state` tracking `reference`; `dt` is the time
     /// since the previous call (for the integrator).
-    pub fn update(&mut self, state: &VehicleState, reference: &FlatOutput, dt: f64) -> ControlOutput {
+    pub fn update(
+        &mut self,
+        state: &VehicleState,
+        reference: &FlatOutput,
+        dt: f64,
+    ) -> ControlOutput {
         let g = &self.gains;
         let m = self.belief.mass;
         let e_p = state.position - reference.pos;
         let e_v = state.velocity - reference.vel;
 
         let integral_accel = g.ki.component_mul(&self.integral);
-        let mut a_des = reference.acc - g.kd.component_mul(&e_v) - g.kp.component_mul(&e_p) - integral_accel;
+        let mut a_des =
+            reference.acc - g.kd.component_mul(&e_v) - g.kp.component_mul(&e_p) - integral_accel;
 
         // Eq. 2 with the tilt and minimum-lift limits: keep the vertical component (altitude
         // first), shrink the horizontal one.
@@ -207,7 +213,8 @@ impl PositionController {
         let b1_c = Vector3::new(reference.yaw.cos(), reference.yaw.sin(), 0.0);
         let b2_des = b3_des.cross(&b1_c).normalize();
         let b1_des = b2_des.cross(&b3_des);
-        let r_des = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[b1_des, b2_des, b3_des]));
+        let r_des =
+            Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[b1_des, b2_des, b3_des]));
         let q_des = UnitQuaternion::from_rotation_matrix(&r_des);
 
         // Eqs. 3–4: project onto the current body z axis.

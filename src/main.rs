@@ -1,1 +1,61 @@
-fn main() {}
+//! The `quadpilot` command line (DESIGN §5). Exit codes: 0 success, 1 the flight failed,
+//! 2 bad input.
+
+use clap::{Args, Parser, Subcommand};
+use quadpilot::cli;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "quadpilot",
+    version,
+    about = "MAVLink quadrotor autopilot with a CrazyFlie SITL"
+)]
+struct Cli {
+    /// More log output (-v, -vv).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    /// Only errors.
+    #[arg(short, long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Plan and fly a mission on the SITL (over MAVLink UDP on loopback by default).
+    Fly(cli::FlyArgs),
+    /// Plan only: path length, waypoints and timings.
+    Plan(PlanArgs),
+    /// Run the CrazyFlie SITL alone as a MAVLink vehicle.
+    Sitl(cli::SitlArgs),
+}
+
+#[derive(Args, Debug)]
+struct PlanArgs {
+    mission: PathBuf,
+    /// Print one JSON object instead of a summary.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    common: cli::CommonArgs,
+}
+
+fn main() -> ExitCode {
+    let args = Cli::parse();
+    cli::init_logging(args.verbose, args.quiet);
+    let result = match args.command {
+        Command::Fly(a) => cli::fly(&a),
+        Command::Plan(a) => cli::plan(&a.mission, &a.common, a.json),
+        Command::Sitl(a) => cli::sitl(&a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}

@@ -135,7 +135,11 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
     let value: Value = serde_json::from_str(&json).map_err(|e| {
         err(
             "(syntax)",
-            format!("not valid JSON at line {}, column {}: {e}", e.line(), e.column()),
+            format!(
+                "not valid JSON at line {}, column {}: {e}",
+                e.line(),
+                e.column()
+            ),
         )
     })?;
     let obj = value
@@ -147,17 +151,17 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
             continue;
         }
         if let Some(near) = closest_key(key) {
-            return Err(err(
-                key,
-                format!("unknown field; did you mean \"{near}\"?"),
-            ));
+            return Err(err(key, format!("unknown field; did you mean \"{near}\"?")));
         }
         tracing::warn!("{file}: ignoring unknown field \"{key}\"");
     }
 
-    let bounds_v = obj
-        .get("bounds")
-        .ok_or_else(|| err("bounds", "missing (required: {\"extents\": [xmin, xmax, ymin, ymax, zmin, zmax]})".into()))?;
+    let bounds_v = obj.get("bounds").ok_or_else(|| {
+        err(
+            "bounds",
+            "missing (required: {\"extents\": [xmin, xmax, ymin, ymax, zmin, zmax]})".into(),
+        )
+    })?;
     let bounds = extents(bounds_v, "bounds", &err)?;
     if bounds.iter().any(|v| !v.is_finite()) {
         return Err(err("bounds.extents", "must be finite".into()));
@@ -237,7 +241,8 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
             }
         }
     };
-    let start = point("start")?.ok_or_else(|| err("start", "missing (required: [x, y, z])".into()))?;
+    let start =
+        point("start")?.ok_or_else(|| err("start", "missing (required: [x, y, z])".into()))?;
     let goal = point("goal")?.ok_or_else(|| err("goal", "missing (required: [x, y, z])".into()))?;
     let mut waypoints = Vec::new();
     if let Some(w) = obj.get("waypoints") {
@@ -283,19 +288,32 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
         positive(obj.get("robot_radius"), "robot_radius", &err)?.unwrap_or(DEFAULT_ROBOT_RADIUS);
     let max_speed = positive(obj.get("max_speed"), "max_speed", &err)?;
     let max_accel = positive(obj.get("max_accel"), "max_accel", &err)?;
-    let expected_path_length =
-        positive(obj.get("expected_path_length"), "expected_path_length", &err)?;
+    let expected_path_length = positive(
+        obj.get("expected_path_length"),
+        "expected_path_length",
+        &err,
+    )?;
     let timeout = positive(obj.get("timeout"), "timeout", &err)?;
     let origin = match obj.get("origin") {
         None => GeoOrigin::default(),
         Some(v) => {
-            let o: GeoOrigin = serde_json::from_value(v.clone())
-                .map_err(|e| err("origin", format!("expected {{\"lat\", \"lon\", \"alt\"}}: {e}")))?;
+            let o: GeoOrigin = serde_json::from_value(v.clone()).map_err(|e| {
+                err(
+                    "origin",
+                    format!("expected {{\"lat\", \"lon\", \"alt\"}}: {e}"),
+                )
+            })?;
             if !(o.lat.is_finite() && o.lat.abs() <= 90.0) {
-                return Err(err("origin.lat", format!("must be within ±90°, got {}", o.lat)));
+                return Err(err(
+                    "origin.lat",
+                    format!("must be within ±90°, got {}", o.lat),
+                ));
             }
             if !(o.lon.is_finite() && o.lon.abs() <= 180.0) {
-                return Err(err("origin.lon", format!("must be within ±180°, got {}", o.lon)));
+                return Err(err(
+                    "origin.lon",
+                    format!("must be within ±180°, got {}", o.lon),
+                ));
             }
             if !o.alt.is_finite() {
                 return Err(err("origin.alt", "must be finite".into()));
@@ -345,9 +363,12 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
 type ErrFn<'a> = dyn Fn(&str, String) -> MissionError + 'a;
 
 fn extents(v: &Value, field: &str, err: &ErrFn) -> Result<[f64; 6], MissionError> {
-    let e = v
-        .get("extents")
-        .ok_or_else(|| err(field, "missing \"extents\": [xmin, xmax, ymin, ymax, zmin, zmax]".into()))?;
+    let e = v.get("extents").ok_or_else(|| {
+        err(
+            field,
+            "missing \"extents\": [xmin, xmax, ymin, ymax, zmin, zmax]".into(),
+        )
+    })?;
     let n = numbers(e, &format!("{field}.extents"), 6, err)?;
     Ok([n[0], n[1], n[2], n[3], n[4], n[5]])
 }
@@ -389,7 +410,10 @@ fn positive(v: Option<&Value>, field: &str, err: &ErrFn) -> Result<Option<f64>, 
     let n = scalar(v, field, err)?;
     if let Some(x) = n {
         if !(x.is_finite() && x > 0.0) {
-            return Err(err(field, format!("must be a positive finite number, got {x}")));
+            return Err(err(
+                field,
+                format!("must be a positive finite number, got {x}"),
+            ));
         }
     }
     Ok(n)
@@ -405,9 +429,17 @@ fn non_negative(v: Option<&Value>, field: &str, err: &ErrFn) -> Result<Option<f6
     Ok(n)
 }
 
-fn check_point(world: &World, p: &Vector3<f64>, field: &str, err: &ErrFn) -> Result<(), MissionError> {
+fn check_point(
+    world: &World,
+    p: &Vector3<f64>,
+    field: &str,
+    err: &ErrFn,
+) -> Result<(), MissionError> {
     if p.iter().any(|c| !c.is_finite()) {
-        return Err(err(field, format!("must be finite, got [{}, {}, {}]", p.x, p.y, p.z)));
+        return Err(err(
+            field,
+            format!("must be finite, got [{}, {}, {}]", p.x, p.y, p.z),
+        ));
     }
     if !world.bounds.contains(p) {
         let b = world.bounds.extents();
@@ -485,7 +517,7 @@ fn closest_key(key: &str) -> Option<&'static str> {
     KNOWN_KEYS
         .iter()
         .map(|k| (levenshtein(&lower, k), *k))
-        .filter(|(d, k)| *d <= 2.min(k.len() / 3).max(1) || lower == **k)
+        .filter(|(d, k)| *d <= if k.len() >= 4 { 2 } else { 1 })
         .min()
         .map(|(_, k)| k)
 }
@@ -546,17 +578,61 @@ mod tests {
     #[test]
     fn rejects_with_file_field_problem() {
         let cases = [
-            (MAZE_LIKE.replace("\"goal\": [9, 5, 1.5]", "\"goal\": [4.5, 5, 1.5]"), "goal", "inside blocks[0]"),
-            (MAZE_LIKE.replace("\"start\": [1, 5, 1.5]", "\"start\": [-1, 5, 1.5]"), "start", "outside the bounds"),
-            (MAZE_LIKE.replace("[4, 5, 0, 10, 0, 3]", "[5, 4, 0, 10, 0, 3]"), "blocks[0].extents", "negative size"),
-            (MAZE_LIKE.replace("\"goal\"", "\"goall\""), "goall", "did you mean \"goal\""),
-            (MAZE_LIKE.replace("\"start\": [1, 5, 1.5],", ""), "start", "missing"),
-            (MAZE_LIKE.replace("[1, 5, 1.5]", "[1, NaN, 1.5]"), "start", "not a number"),
-            (MAZE_LIKE.replace("[1, 5, 1.5]", "[1, 5]"), "start", "expected 3"),
-            (MAZE_LIKE.replace("\"start\"", "\"margin\": -1, \"start\""), "margin", "≥ 0"),
-            (MAZE_LIKE.replace("\"start\"", "\"resolution\": [0.1, 0, 0.1], \"start\""), "resolution", "positive"),
-            (MAZE_LIKE.replace("[0, 10, 0, 10, 0, 3]", "[0, 10, 0, 10, 3, 3]"), "bounds.extents", "z range"),
-            (MAZE_LIKE.replace("\"color\"", "\"colour\""), "blocks[0].colour", "unknown field"),
+            (
+                MAZE_LIKE.replace("\"goal\": [9, 5, 1.5]", "\"goal\": [4.5, 5, 1.5]"),
+                "goal",
+                "inside blocks[0]",
+            ),
+            (
+                MAZE_LIKE.replace("\"start\": [1, 5, 1.5]", "\"start\": [-1, 5, 1.5]"),
+                "start",
+                "outside the bounds",
+            ),
+            (
+                MAZE_LIKE.replace("[4, 5, 0, 10, 0, 3]", "[5, 4, 0, 10, 0, 3]"),
+                "blocks[0].extents",
+                "negative size",
+            ),
+            (
+                MAZE_LIKE.replace("\"goal\"", "\"goall\""),
+                "goall",
+                "did you mean \"goal\"",
+            ),
+            (
+                MAZE_LIKE.replace("\"start\": [1, 5, 1.5],", ""),
+                "start",
+                "missing",
+            ),
+            (
+                MAZE_LIKE.replace("[1, 5, 1.5]", "[1, NaN, 1.5]"),
+                "start",
+                "not a number",
+            ),
+            (
+                MAZE_LIKE.replace("[1, 5, 1.5]", "[1, 5]"),
+                "start",
+                "expected 3",
+            ),
+            (
+                MAZE_LIKE.replace("\"start\"", "\"margin\": -1, \"start\""),
+                "margin",
+                "≥ 0",
+            ),
+            (
+                MAZE_LIKE.replace("\"start\"", "\"resolution\": [0.1, 0, 0.1], \"start\""),
+                "resolution",
+                "positive",
+            ),
+            (
+                MAZE_LIKE.replace("[0, 10, 0, 10, 0, 3]", "[0, 10, 0, 10, 3, 3]"),
+                "bounds.extents",
+                "z range",
+            ),
+            (
+                MAZE_LIKE.replace("\"color\"", "\"colour\""),
+                "blocks[0].colour",
+                "unknown field",
+            ),
             ("[1, 2]".to_string(), "(top level)", "object"),
             ("{\"bounds\": ".to_string(), "(syntax)", "line 1"),
         ];
@@ -590,7 +666,11 @@ mod tests {
                 let mut v: Value = serde_json::from_str(&replace_infinity(&text)).unwrap();
                 let b = v["bounds"]["extents"].clone();
                 let mid = |i: usize| (b[i].as_f64().unwrap() + b[i + 1].as_f64().unwrap()) / 2.0;
-                v["start"] = serde_json::json!([b[0].as_f64().unwrap() + 0.01, b[2].as_f64().unwrap() + 0.01, mid(4)]);
+                v["start"] = serde_json::json!([
+                    b[0].as_f64().unwrap() + 0.01,
+                    b[2].as_f64().unwrap() + 0.01,
+                    mid(4)
+                ]);
                 v["goal"] = v["start"].clone();
                 v.to_string()
             };

@@ -63,7 +63,7 @@ impl FlyConfig {
 /// Why a mission could not be prepared: all of these are "bad input" (exit code 2).
 #[derive(Debug, thiserror::Error)]
 pub enum PrepareError {
-    #[error("{file}: planning leg {leg} ({from:?} → {to:?}): {source}")]
+    #[error("{file}: planning leg {leg} ({from:?} → {to:?})")]
     Plan {
         file: String,
         leg: usize,
@@ -72,7 +72,7 @@ pub enum PrepareError {
         #[source]
         source: PlanError,
     },
-    #[error("{file}: trajectory: {source}")]
+    #[error("{file}: trajectory")]
     Trajectory {
         file: String,
         #[source]
@@ -214,7 +214,11 @@ impl Flight {
 
 /// Fly the prepared trajectory: start at rest at the start point (the course convention), track
 /// the trajectory, and hold the goal until the vehicle has stopped there.
-pub fn fly(prep: &Prepared, vehicle: &mut dyn VehicleLink, cfg: &FlyConfig) -> anyhow::Result<Flight> {
+pub fn fly(
+    prep: &Prepared,
+    vehicle: &mut dyn VehicleLink,
+    cfg: &FlyConfig,
+) -> anyhow::Result<Flight> {
     let wall = Instant::now();
     let dt = cfg.control_period();
     let mut ctrl = PositionController::new(cfg.gains, cfg.belief());
@@ -247,7 +251,11 @@ pub fn fly(prep: &Prepared, vehicle: &mut dyn VehicleLink, cfg: &FlyConfig) -> a
             reference,
             output,
         });
-        let finite = state.position.iter().chain(state.velocity.iter()).all(|c| c.is_finite());
+        let finite = state
+            .position
+            .iter()
+            .chain(state.velocity.iter())
+            .all(|c| c.is_finite());
         if !finite || (state.position - reference.pos).norm() > 5.0 {
             break Ending::Diverged;
         }
