@@ -44,8 +44,16 @@ pub struct AttitudeController {
 
 /// `½ (R_dᵀR − RᵀR_d)^∨`.
 pub fn attitude_error(r: &Matrix3<f64>, rd: &Matrix3<f64>) -> Vector3<f64> {
-    let e = rd.transpose() * r - r.transpose() * rd;
-    0.5 * Vector3::new(e[(2, 1)], e[(0, 2)], e[(1, 0)])
+    error_from_relative(&rd.tr_mul(r))
+}
+
+/// `½ (A − Aᵀ)^∨` for `A = R_dᵀR`.
+fn error_from_relative(a: &Matrix3<f64>) -> Vector3<f64> {
+    0.5 * Vector3::new(
+        a[(2, 1)] - a[(1, 2)],
+        a[(0, 2)] - a[(2, 0)],
+        a[(1, 0)] - a[(0, 1)],
+    )
 }
 
 impl AttitudeController {
@@ -83,8 +91,9 @@ impl AttitudeController {
             Some(qd) => {
                 let r = state.attitude.to_rotation_matrix().into_inner();
                 let rd = qd.to_rotation_matrix().into_inner();
-                let e = attitude_error(&r, &rd);
-                -Vector3::from(g.kp_att).component_mul(&e) + r.transpose() * rd * ff
+                let a = rd.tr_mul(&r); // R_dᵀR; its transpose RᵀR_d maps ff into the body
+                let e = error_from_relative(&a);
+                -Vector3::from(g.kp_att).component_mul(&e) + a.tr_mul(&ff)
             }
             None => ff,
         };

@@ -16,7 +16,7 @@
 
 use crate::params::{RotorLayout, VehicleParams, GRAVITY};
 use crate::state::VehicleState;
-use nalgebra::{Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
+use nalgebra::{Matrix3, Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
 
 /// Collective thrust (N, along body +z) and body moments (N·m, FLU).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -227,10 +227,14 @@ const FLOOR_FRICTION_TAU: f64 = 0.05;
 #[derive(Debug, Clone)]
 pub struct Dynamics {
     mass: f64,
+    inv_mass: f64,
     inertia: Vector3<f64>,
+    inv_inertia: Vector3<f64>,
     k_thrust: f64,
     tau: f64,
+    inv_tau: f64,
     linear_drag: Vector3<f64>,
+    has_drag: bool,
     rotor_max: f64,
     mixer: Mixer,
     /// z of the floor (the centre of mass when resting), m.
@@ -243,10 +247,18 @@ impl Dynamics {
     pub fn new(p: &VehicleParams) -> Dynamics {
         Dynamics {
             mass: p.mass,
+            inv_mass: 1.0 / p.mass,
             inertia: Vector3::from(p.inertia),
+            inv_inertia: Vector3::from(p.inertia.map(|j| 1.0 / j)),
             k_thrust: p.k_thrust,
             tau: p.motor_time_constant,
+            inv_tau: if p.motor_time_constant > 0.0 {
+                1.0 / p.motor_time_constant
+            } else {
+                0.0
+            },
             linear_drag: Vector3::from(p.linear_drag),
+            has_drag: p.linear_drag.iter().any(|&c| c != 0.0),
             rotor_max: p.rotor_speed_max,
             mixer: Mixer::new(p),
             ground_height: 0.0,
@@ -259,6 +271,11 @@ impl Dynamics {
     }
 
     /// The wrench the rotors produce at the given speeds.
+    /// Collective rotor thrust at the given speeds, N.
+    pub fn collective_thrust(&self, rotor_speeds: &[f64; 4]) -> f64 {
+        self.k_thrust * rotor_speeds.iter().map(|w| w * w).sum::<f64>()
+    }
+
     pub fn wrench(&self, rotor_speeds: &[f64; 4]) -> Wrench {
         let f = rotor_speeds.map(|w| self.k_thrust * w * w);
         self.mixer.to_wrench(&f)
@@ -276,30 +293,29 @@ impl Dynamics {
         })
     }
 
-    /// Non-gravitational force on the body (rotors, drag, external), world frame.
-    fn applied_force(
-        &self,
-        q: &UnitQuaternion<f64>,
-        v: &Vector3<f64>,
-        thrust: f64,
-    ) -> Vector3<f64> {
-        let v_body = q.inverse_transform_vector(v);
-        let drag_body = -self.linear_drag.component_mul(&v_body);
-        q.transform_vector(&(Vector3::new(0.0, 0.0, thrust) + drag_body)) + self.external_force
+    /// Non-gravitational force on the body (rotors, drag, external), world frame; `r` is the
+    /// body → world rotation matrix.
+    fn applied_force(&self, r: &Matrix3<f64>, v: &Vector3<f64>, thrust: f64) -> Vector3<f64> {
+        let mut f_body = Vector3::new(0.0, 0.0, thrust);
+        if self.has_drag {
+            let v_body = r.tr_mul(v);
+            f_body -= self.linear_drag.component_mul(&v_body);
+        }
+        r * f_body + self.external_force
     }
 
     fn derivative(&self, x: &X, cmd: &[f64; 4]) -> X {
-        let q = UnitQuaternion::new_unchecked(x.q);
+        let r = quat_to_matrix(&x.q);
         let wr = self.wrench(&x.r);
-        let a =
-            self.applied_force(&q, &x.v, wr.thrust) / self.mass - Vector3::new(0.0, 0.0, GRAVITY);
+        let a = self.applied_force(&r, &x.v, wr.thrust) * self.inv_mass
+            - Vector3::new(0.0, 0.0, GRAVITY);
         let jw = self.inertia.component_mul(&x.w);
-        let wdot = (wr.moment - x.w.cross(&jw)).component_div(&self.inertia);
+        let wdot = (wr.moment - x.w.cross(&jw)).component_mul(&self.inv_inertia);
         let qdot = x.q * Quaternion::from_parts(0.0, x.w) * 0.5;
         let mut rdot = [0.0; 4];
         if self.tau > 0.0 {
             for i in 0..4 {
-                rdot[i] = (cmd[i] - x.r[i]) / self.tau;
+                rdot[i] = (cmd[i] - x.r[i]) * self.inv_tau;
             }
         }
         X {
@@ -313,8 +329,10 @@ impl Dynamics {
 
     /// Net upward force (N) on the body excluding the floor's reaction.
     pub fn net_vertical_force(&self, s: &VehicleState) -> f64 {
-        let t = self.wrench(&s.rotor_speeds).thrust;
-        self.applied_force(&s.attitude, &s.velocity, t).z - self.mass * GRAVITY
+        let r = s.attitude.to_rotation_matrix().into_inner();
+        self.applied_force(&r, &s.velocity, self.collective_thrust(&s.rotor_speeds))
+            .z
+            - self.mass * GRAVITY
     }
 
     /// Whether `s` sits on the floor without the force to lift off.
@@ -366,8 +384,8 @@ impl Dynamics {
     fn rest(&self, s: &mut VehicleState, cmd: &[f64; 4], dt: f64) {
         if self.tau > 0.0 {
             let k = 1.0 - (-dt / self.tau).exp();
-            for i in 0..4 {
-                s.rotor_speeds[i] += (cmd[i] - s.rotor_speeds[i]) * k;
+            for (w, c) in s.rotor_speeds.iter_mut().zip(cmd) {
+                *w += (c - *w) * k;
             }
         }
         let damp = (-dt / FLOOR_FRICTION_TAU).exp();
@@ -388,11 +406,29 @@ impl Dynamics {
                 .attitude
                 .inverse_transform_vector(&Vector3::new(0.0, 0.0, GRAVITY));
         }
-        let t = self.wrench(&s.rotor_speeds).thrust;
-        s.attitude
-            .inverse_transform_vector(&self.applied_force(&s.attitude, &s.velocity, t))
-            / self.mass
+        let r = s.attitude.to_rotation_matrix().into_inner();
+        let f = self.applied_force(&r, &s.velocity, self.collective_thrust(&s.rotor_speeds));
+        r.tr_mul(&f) * self.inv_mass
     }
+}
+
+/// Rotation matrix of a (nearly) unit quaternion, without normalising.
+fn quat_to_matrix(q: &Quaternion<f64>) -> Matrix3<f64> {
+    let (w, x, y, z) = (q.w, q.i, q.j, q.k);
+    let (xx, yy, zz) = (x * x, y * y, z * z);
+    let (xy, xz, yz) = (x * y, x * z, y * z);
+    let (wx, wy, wz) = (w * x, w * y, w * z);
+    Matrix3::new(
+        1.0 - 2.0 * (yy + zz),
+        2.0 * (xy - wz),
+        2.0 * (xz + wy),
+        2.0 * (xy + wz),
+        1.0 - 2.0 * (xx + zz),
+        2.0 * (yz - wx),
+        2.0 * (xz - wy),
+        2.0 * (yz + wx),
+        1.0 - 2.0 * (xx + yy),
+    )
 }
 
 /// Heading (ENU yaw, radians from +x counter-clockwise) of an attitude: the direction of the

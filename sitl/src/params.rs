@@ -84,7 +84,7 @@ pub struct WatchdogParams {
     pub land_s: f64,
     /// Descent rate while landing, m/s (positive).
     pub land_descent_rate: f64,
-    /// Vertical-speed loop gain while landing, 1/s.
+    /// Vertical-speed loop gain of the watchdog (levelling holds 0, landing the descent), 1/s.
     pub land_speed_gain: f64,
 }
 
@@ -259,10 +259,10 @@ impl VehicleParams {
     fn flightsim() -> VehicleParams {
         let mut p = Self::common();
         p.name = "flightsim".into();
-        // No motor lag: per axis s² + kp_rate s + kp_rate kp_att (a critically damped pair at
-        // −25 rad/s for roll/pitch).
-        p.attitude.kp_att = [12.5, 12.5, 5.0];
-        p.attitude.kp_rate = [50.0, 50.0, 20.0];
+        // No motor lag: per axis s² + kp_rate s + kp_rate kp_att, a critically damped pair at
+        // −30 rad/s (roll/pitch) and −15 rad/s (yaw). Measured 30° steps: see tests/model.rs.
+        p.attitude.kp_att = [15.0, 15.0, 7.5];
+        p.attitude.kp_rate = [60.0, 60.0, 30.0];
         p.attitude.kd_rate = [0.0, 0.0, 0.0];
         p
     }
@@ -273,11 +273,12 @@ impl VehicleParams {
         p.motor_time_constant = 0.06;
         p.layout = RotorLayout::X;
         p.linear_drag = [0.01, 0.01, 0.02];
-        // With τ = 0.06 s: a triple pole at −p gives kd = 3pτ − 1, kp_rate = 3p²τ,
-        // kp_att = p/3 (roll/pitch p = 25, yaw p = 8). Verified by simulation in the tests.
-        p.attitude.kp_att = [8.33, 8.33, 2.67];
-        p.attitude.kp_rate = [112.5, 112.5, 11.5];
-        p.attitude.kd_rate = [3.5, 3.5, 0.44];
+        // With τ = 0.06 s, a triple pole at −p: kd = 3pτ − 1, kp_rate = 3p²τ, kp_att = p/3;
+        // roll/pitch p = 30, yaw p = 15. Robust (no overshoot) for τ from 0.045 to 0.088 s.
+        // Measured 30° steps: see tests/model.rs.
+        p.attitude.kp_att = [10.0, 10.0, 5.0];
+        p.attitude.kp_rate = [162.0, 162.0, 40.5];
+        p.attitude.kd_rate = [4.4, 4.4, 1.7];
         p.battery.enabled = true;
         p
     }
@@ -571,7 +572,8 @@ mod tests {
 
     #[test]
     fn validate_rejects_nonsense() {
-        let cases: Vec<(&str, Box<dyn Fn(&mut VehicleParams)>)> = vec![
+        type Breaker = Box<dyn Fn(&mut VehicleParams)>;
+        let cases: Vec<(&str, Breaker)> = vec![
             ("mass", Box::new(|p| p.mass = 0.0)),
             ("mass", Box::new(|p| p.mass = f64::NAN)),
             ("inertia[1]", Box::new(|p| p.inertia[1] = -1e-5)),

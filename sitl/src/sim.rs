@@ -3,7 +3,8 @@
 //!
 //! Watchdog (simulated time, like the CrazyFlie commander and PX4's offboard loss): while armed,
 //! no accepted target for `watchdog.level_s` → [`Watchdog::Levelling`] (level at the held
-//! heading, hover thrust); for `watchdog.land_s` → [`Watchdog::Landing`] (level, vertical speed
+//! heading, hover thrust with the vertical speed held at zero, so it neither climbs nor sinks
+//! away); for `watchdog.land_s` → [`Watchdog::Landing`] (level, vertical speed
 //! controlled to `−land_descent_rate` from the vehicle's own state), and on touchdown the
 //! motors are cut and the vehicle disarms ([`Watchdog::Cut`], until the next [`Sim::arm`]). A
 //! new target returns an armed vehicle to [`Watchdog::Nominal`]. On the ground the watchdog
@@ -37,7 +38,7 @@ pub struct ImuSample {
 pub enum Watchdog {
     /// Targets are arriving (or the vehicle is disarmed).
     Nominal,
-    /// No target for `level_s`: level, hover thrust.
+    /// No target for `level_s`: level, hover thrust (vertical speed held at zero).
     Levelling,
     /// No target for `land_s`: controlled descent.
     Landing,
@@ -197,7 +198,7 @@ impl Sim {
     /// One physics step; the controller and watchdog run first on every
     /// [`ATTITUDE_DIVIDER`]-th step.
     pub fn step(&mut self) {
-        if self.steps % ATTITUDE_DIVIDER as u64 == 0 {
+        if self.steps.is_multiple_of(ATTITUDE_DIVIDER as u64) {
             self.control_tick();
         }
         let factor = self.battery_factor();
@@ -247,7 +248,7 @@ impl Sim {
             if self.watchdog == Watchdog::Nominal {
                 self.hold_heading = heading(&self.state.attitude);
             }
-            if next == Watchdog::Landing {
+            if self.watchdog == Watchdog::Nominal {
                 self.land_integral = 0.0;
             }
             self.watchdog = next;
@@ -260,7 +261,7 @@ impl Sim {
                 let thrust = if landed {
                     NormThrust(self.target.thrust.0.min(hover.0))
                 } else {
-                    hover
+                    self.vertical_speed_thrust(0.0)
                 };
                 AttitudeTarget::level(self.hold_heading, thrust)
             }
@@ -270,7 +271,10 @@ impl Sim {
                     self.watchdog = Watchdog::Cut;
                     return;
                 }
-                AttitudeTarget::level(self.hold_heading, self.landing_thrust())
+                AttitudeTarget::level(
+                    self.hold_heading,
+                    self.vertical_speed_thrust(-self.params.watchdog.land_descent_rate),
+                )
             }
             Watchdog::Cut => {
                 // Unreachable while armed (Cut disarms); stay safe.
@@ -285,11 +289,11 @@ impl Sim {
         self.saturated = out.allocation.saturated;
     }
 
-    /// Vertical-speed PI loop for the watchdog landing, from the vehicle's own state.
-    fn landing_thrust(&mut self) -> NormThrust {
-        let wd = &self.params.watchdog;
-        let k = wd.land_speed_gain;
-        let err = -wd.land_descent_rate - self.state.velocity.z;
+    /// The watchdog's vertical-speed PI loop (hover thrust plus correction, tilt-compensated),
+    /// from the vehicle's own state (a real flight controller has baro/flow for this).
+    fn vertical_speed_thrust(&mut self, vz_setpoint: f64) -> NormThrust {
+        let k = self.params.watchdog.land_speed_gain;
+        let err = vz_setpoint - self.state.velocity.z;
         self.land_integral = (self.land_integral + err * ATTITUDE_DT).clamp(-1.0, 1.0);
         let accel = k * err + 0.25 * k * k * self.land_integral;
         let tilt_cos = self
@@ -337,7 +341,7 @@ impl Sim {
 
     /// Actual collective rotor thrust now.
     pub fn thrust(&self) -> Newtons {
-        Newtons(self.dynamics.wrench(&self.state.rotor_speeds).thrust)
+        Newtons(self.dynamics.collective_thrust(&self.state.rotor_speeds))
     }
 
     /// The speeds the motors are being driven towards, rad/s (battery factor applied, zero
