@@ -1,0 +1,112 @@
+//! The command line as users and scripts run it: the real binary, the real UDP SITL.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_quadpilot"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn fly_json(args: &[&str]) -> (i32, Value) {
+    let out = bin().arg("fly").args(args).arg("--json").output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout.lines().last().unwrap_or_else(|| {
+        panic!("no output; stderr: {}", String::from_utf8_lossy(&out.stderr))
+    });
+    (out.status.code().unwrap(), serde_json::from_str(line).unwrap())
+}
+
+#[test]
+fn fly_maze_over_udp_prints_the_design_fields() {
+    let (code, v) = fly_json(&["missions/maze.json"]);
+    assert_eq!(code, 0, "{v}");
+    for f in [
+        "mission",
+        "reached_goal",
+        "collided",
+        "min_clearance_m",
+        "rms_error_m",
+        "max_error_m",
+        "flight_time_s",
+        "path_length_m",
+        "planning_ms",
+        "trajectory_ms",
+        "sim_time_s",
+        "wall_time_s",
+        "real_time_factor",
+    ] {
+        assert!(v.get(f).is_some(), "missing {f} in {v}");
+    }
+    assert_eq!(v["mission"], "maze");
+    assert_eq!(v["reached_goal"], true);
+    assert_eq!(v["collided"], false);
+    assert!(v["rms_error_m"].as_f64().unwrap() <= 0.02);
+    println!("maze over UDP: {v}");
+}
+
+#[test]
+fn udp_and_in_process_give_the_same_flight() {
+    // Tolerance: the wire carries float32; over a 20 s flight that moves the metrics by far less
+    // than a millimetre, and the flight time by at most one control tick.
+    let (c1, udp) = fly_json(&["missions/maze.json"]);
+    let (c2, inproc) = fly_json(&["missions/maze.json", "--in-process"]);
+    assert_eq!((c1, c2), (0, 0));
+    for f in ["rms_error_m", "max_error_m", "min_clearance_m", "path_length_m"] {
+        let (a, b) = (udp[f].as_f64().unwrap(), inproc[f].as_f64().unwrap());
+        assert!((a - b).abs() < 1e-4, "{f}: UDP {a} vs in-process {b}");
+    }
+    let (a, b) = (udp["flight_time_s"].as_f64().unwrap(), inproc["flight_time_s"].as_f64().unwrap());
+    assert!((a - b).abs() <= 0.0101, "flight time: UDP {a} vs in-process {b}");
+}
+
+#[test]
+fn human_summary_and_plan() {
+    let out = bin().args(["fly", "missions/double_pillar.json"]).output().unwrap();
+    assert!(out.status.success());
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(s.contains("double_pillar: reached the goal, no collision"), "{s}");
+    assert!(s.contains("tracking error RMS"), "{s}");
+
+    let out = bin().args(["plan", "missions/maze.json", "--json"]).output().unwrap();
+    assert!(out.status.success());
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["path_length_m"].as_f64().unwrap() > 8.0);
+    assert!(v["waypoints"].as_array().unwrap().len() >= 2);
+}
+
+#[test]
+fn bad_input_exits_2_naming_file_field_and_problem() {
+    let cases = [
+        ("tests/fixtures/typo.json", "gaol", "did you mean \"goal\""),
+        ("tests/fixtures/truncated.json", "(syntax)", "line 3"),
+        ("tests/fixtures/negative_block.json", "blocks[0].extents", "negative size"),
+        ("tests/fixtures/goal_in_block.json", "goal", "inside blocks[0]"),
+        ("tests/fixtures/goal_in_margin.json", "goal", "too close to block"),
+        ("tests/fixtures/impossible.json", "planning leg 0", "no collision-free path"),
+        ("tests/fixtures/does_not_exist.json", "(file)", "cannot read"),
+    ];
+    for (file, field, problem) in cases {
+        let t = std::time::Instant::now();
+        let out = bin().args(["fly", file]).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{file}: {err}");
+        assert!(err.contains(file), "{file}: message must name the file: {err}");
+        assert!(err.contains(field), "{file}: message must name {field}: {err}");
+        assert!(err.contains(problem), "{file}: message must say {problem}: {err}");
+        assert!(!err.contains("panicked"), "{file}: {err}");
+        assert!(t.elapsed().as_secs() < 20, "{file}: took {:?}", t.elapsed());
+    }
+    let out = bin().args(["fly", "missions/maze.json", "--kp", "1,2"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn shared_course_maps_fly_unchanged() {
+    // The hook and users fly the course's own files directly.
+    let maze = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/maps/test_maze.json");
+    let (code, v) = fly_json(&[maze.to_str().unwrap(), "--in-process"]);
+    assert_eq!(code, 0, "{v}");
+}

@@ -1,0 +1,110 @@
+//! Every mission in `missions/` flown end to end through the real code path (mission file →
+//! A* → min-jerk → SE(3) → SITL harness), in process, with the default (realistic CrazyFlie)
+//! vehicle. The UDP path is exercised by tests/cli.rs.
+//!
+//! Acceptance (issue #2): goal reached, no collision at the mission's robot radius, RMS tracking
+//! error ≤ 2 cm (the seed report's hardware figure).
+
+use quadpilot::mission;
+use quadpilot::runner::{self, FlyConfig, Metrics};
+use quadpilot::vehicle_link::InProcessVehicle;
+use std::path::{Path, PathBuf};
+
+fn missions_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("missions")
+}
+
+fn fly(name: &str) -> Metrics {
+    let path = missions_dir().join(format!("{name}.json"));
+    let m = mission::load(&path).unwrap_or_else(|e| panic!("{e}"));
+    let cfg = FlyConfig::default();
+    let prep = runner::prepare(&m, &cfg).unwrap_or_else(|e| panic!("{e:#}"));
+    let harness = quadpilot::cli::SimArgs::default()
+        .harness(cfg.control_period())
+        .unwrap();
+    let sc = quadpilot::cli::sitl_config_for(&m, &cfg, harness, false);
+    let mut v = InProcessVehicle::from_config(&sc).unwrap();
+    let flight = runner::fly(&prep, &mut v, &cfg).unwrap();
+    let met = runner::metrics(&prep, &flight);
+    println!(
+        "{name:>15}: reached {} collided {} clearance {:.3} m  RMS {:.2} cm  max {:.2} cm  flight {:.2} s  path {:.2} m  plan {:.1} ms  traj {:.2} ms  {:.0}x real time",
+        met.reached_goal,
+        met.collided,
+        met.min_clearance_m,
+        met.rms_error_m * 100.0,
+        met.max_error_m * 100.0,
+        met.flight_time_s,
+        met.path_length_m,
+        met.planning_ms,
+        met.trajectory_ms,
+        met.real_time_factor
+    );
+    assert!(met.reached_goal, "{name}: did not reach the goal: {met:?}");
+    assert!(
+        !met.collided && met.min_clearance_m >= m.robot_radius,
+        "{name}: collided (clearance {:.3} m < robot radius {} m)",
+        met.min_clearance_m,
+        m.robot_radius
+    );
+    assert!(met.rms_error_m <= 0.02, "{name}: RMS {:.3} m > 2 cm", met.rms_error_m);
+    // The trajectory and the flight must both be real: a flight that did not move is no flight.
+    assert!(met.flown_path_m >= (m.goal - m.start).norm());
+    met
+}
+
+macro_rules! mission_tests {
+    ($($name:ident),* $(,)?) => {
+        $( #[test] fn $name() { fly(stringify!($name)); } )*
+        const LISTED: &[&str] = &[$(stringify!($name)),*];
+    };
+}
+
+mission_tests!(
+    maze,
+    window,
+    over_under,
+    forest,
+    saw,
+    grid_forest,
+    double_pillar,
+    custom_pillars
+);
+
+#[test]
+fn every_mission_file_is_flown_here() {
+    let mut on_disk: Vec<String> = std::fs::read_dir(missions_dir())
+        .unwrap()
+        .filter_map(|e| {
+            let p = e.unwrap().path();
+            (p.extension()? == "json").then(|| p.file_stem().unwrap().to_string_lossy().into_owned())
+        })
+        .collect();
+    on_disk.sort();
+    let mut listed: Vec<String> = LISTED.iter().map(|s| s.to_string()).collect();
+    listed.sort();
+    assert_eq!(on_disk, listed, "add new missions to mission_tests!");
+}
+
+#[test]
+fn seed_hardware_gains_track_worse_than_tuned() {
+    // The seed's gains are soft (ω_n ≈ 1.3 rad/s); on the same trajectory they must still fly the
+    // maze, but with a visibly larger error than the tuned default.
+    let path = missions_dir().join("maze.json");
+    let m = mission::load(&path).unwrap();
+    let run = |gains| {
+        let cfg = FlyConfig {
+            gains,
+            ..FlyConfig::default()
+        };
+        let prep = runner::prepare(&m, &cfg).unwrap();
+        let h = quadpilot::cli::SimArgs::default().harness(0.01).unwrap();
+        let sc = quadpilot::cli::sitl_config_for(&m, &cfg, h, false);
+        let mut v = InProcessVehicle::from_config(&sc).unwrap();
+        let f = runner::fly(&prep, &mut v, &cfg).unwrap();
+        runner::metrics(&prep, &f)
+    };
+    let tuned = run(quadpilot::control::Gains::tuned());
+    let seed = run(quadpilot::control::Gains::seed_hardware());
+    println!("tuned RMS {:.3} m, seed RMS {:.3} m", tuned.rms_error_m, seed.rms_error_m);
+    assert!(seed.rms_error_m > 2.0 * tuned.rms_error_m);
+}
