@@ -487,15 +487,16 @@ mod tests {
 
     #[test]
     fn layouts_have_the_documented_signs() {
-        // Plus: speeding up the left rotor (2) rolls right-wing-down... i.e. +Mx; front rotor
-        // (1) pitches nose up: −My (FLU: +My pitches nose down).
+        // FLU: +Mx lifts the left side, +My drops the nose, +Mz yaws left.
+        // Plus: the left rotor (2, CCW) gives +Mx and −Mz; the front rotor (1, CW) lifts the
+        // nose (−My) and gives +Mz.
         let mut p = params("flightsim");
         let m = Mixer::new(&p);
         let w = m.to_wrench(&[0.0, 0.1, 0.0, 0.0]);
         assert!(w.moment.x > 0.0 && w.moment.y.abs() < 1e-15 && w.moment.z < 0.0);
         let w = m.to_wrench(&[0.1, 0.0, 0.0, 0.0]);
         assert!(w.moment.y < 0.0 && w.moment.z > 0.0);
-        // X: M1 front-right: −Mx (right side lifts → rolls left wing down), −My, +Mz.
+        // X: M1 front-right (CW) lifts the right side (−Mx) and the nose (−My), +Mz.
         p.layout = RotorLayout::X;
         let m = Mixer::new(&p);
         let w = m.to_wrench(&[0.1, 0.0, 0.0, 0.0]);

@@ -117,12 +117,14 @@ impl Sim {
         self.dynamics.ground_height
     }
 
-    /// Arm: motors live, thrust zero until a target arrives; the watchdog starts timing now.
+    /// Arm: motors live, thrust zero until a target arrives; the watchdog starts timing now
+    /// and a previous [`Watchdog::Cut`] is cleared. Arming an armed vehicle changes nothing.
     pub fn arm(&mut self) {
-        if !self.armed {
-            self.controller.reset();
-            self.land_integral = 0.0;
+        if self.armed {
+            return;
         }
+        self.controller.reset();
+        self.land_integral = 0.0;
         self.armed = true;
         self.watchdog = Watchdog::Nominal;
         self.hold_heading = heading(&self.state.attitude);
@@ -147,9 +149,12 @@ impl Sim {
 
     /// Start in the air at rest as the course simulator does: armed, rotors at hover speed,
     /// holding level at the current heading with hover thrust (as if that target had just
-    /// arrived).
+    /// arrived). Works on an armed vehicle too.
     pub fn arm_in_air(&mut self) {
         self.arm();
+        self.watchdog = Watchdog::Nominal;
+        self.hold_heading = heading(&self.state.attitude);
+        self.last_target = self.time();
         let w = self.params.hover_rotor_speed() / self.battery_factor();
         let w = w.min(self.params.rotor_speed_max);
         self.state.rotor_speeds = [w; 4];

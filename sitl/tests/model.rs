@@ -409,6 +409,10 @@ fn watchdog_levels_then_lands_and_cuts() {
         assert!(sim.is_landed() && !sim.is_armed() && sim.watchdog() == Watchdog::Cut);
         sim.arm();
         assert_eq!(sim.watchdog(), Watchdog::Nominal);
+        // Arming an armed vehicle changes nothing.
+        sim.set_target(AttitudeTarget::level(0.0, NormThrust(0.3)));
+        sim.arm();
+        assert_eq!(sim.target().thrust, NormThrust(0.3));
     }
 }
 
