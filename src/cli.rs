@@ -531,6 +531,8 @@ pub fn fly(a: &FlyArgs) -> CliResult {
         std::fs::write(dir.join("summary.json"), summary + "\n").map_err(|e| {
             CliError::Failed(anyhow::anyhow!("cannot write {}: {e}", dir.display()))
         })?;
+        crate::report::write_flight_report(dir, &prep, &flight, &m)
+            .map_err(CliError::Failed)?;
     }
     if a.json {
         println!("{}", serde_json::to_string(&m).expect("metrics serialise"));

@@ -4,10 +4,13 @@
 
 pub mod cli;
 pub mod control;
+pub mod gcs;
 pub mod mission;
 pub mod occupancy;
-pub mod runner;
+pub mod plan_formats;
 pub mod planner;
+pub mod report;
+pub mod runner;
 pub mod trajectory;
 pub mod vehicle;
 pub mod vehicle_link;
