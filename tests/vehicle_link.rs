@@ -178,13 +178,13 @@ fn next_state_times_out_when_the_sitl_stops() {
     v.send_target(&AttitudeTarget::level(0.0, params().hover_thrust()), s.time)
         .unwrap();
     let t0 = Instant::now();
-    let err = v.next_state().err().expect("SITL gone");
+    let err = v.next_state().expect_err("SITL gone");
     assert!(
         format!("{err:#}").contains("no state from the SITL"),
         "{err:#}"
     );
     assert!(t0.elapsed() < Duration::from_secs(2));
-    let err = v.arm().err().expect("no ack");
+    let err = v.arm().expect_err("no ack");
     assert!(format!("{err:#}").contains("no COMMAND_ACK"), "{err:#}");
 }
 

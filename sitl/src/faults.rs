@@ -97,7 +97,7 @@ impl LinkFaults {
             ("reorder_delay", self.reorder_delay),
         ];
         for (name, v) in times {
-            if !v.is_finite() || v < 0.0 || v > 10.0 {
+            if !(0.0..=10.0).contains(&v) {
                 return Err(format!("{name} must be in [0, 10] s, got {v}"));
             }
         }
@@ -374,7 +374,7 @@ impl Mocap {
         s.velocity += Self::draw(&mut self.rng, &self.vel);
         if self.att.is_some() {
             let e = Self::draw(&mut self.rng, &self.att);
-            s.attitude = s.attitude * UnitQuaternion::from_scaled_axis(e);
+            s.attitude *= UnitQuaternion::from_scaled_axis(e);
         }
         s.body_rates += Self::draw(&mut self.rng, &self.rate);
         s
@@ -383,7 +383,7 @@ impl Mocap {
     /// Ground truth at simulated time `now_ms` (call at every physics step; only sample
     /// instants are kept).
     pub fn record(&mut self, truth: &VehicleState, now_ms: u64) {
-        if now_ms % self.period_ms != 0 {
+        if !now_ms.is_multiple_of(self.period_ms) {
             return;
         }
         if self.samples.back().is_some_and(|s| s.captured_ms >= now_ms) {

@@ -149,6 +149,8 @@ const CRC_LEN: usize = 2;
 const SIGNATURE_LEN: usize = 13;
 const IFLAG_SIGNED: u8 = 0x01;
 
+// A short-lived return value: boxing the message would cost an allocation per frame.
+#[allow(clippy::large_enum_variant)]
 enum Candidate {
     /// A valid frame of this many bytes.
     Frame(usize, MavHeader, MavMessage),
@@ -477,11 +479,9 @@ pub fn sys_status(
         present & !S::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
     };
     let received = counters.frames + counters.frames_dropped();
-    let drop_rate = if received > 0 {
-        (counters.frames_dropped() * 10_000 / received).min(10_000) as u16
-    } else {
-        0
-    };
+    let drop_rate = (counters.frames_dropped() * 10_000)
+        .checked_div(received)
+        .map_or(0, |r| r.min(10_000) as u16);
     mav::SYS_STATUS_DATA {
         onboard_control_sensors_present: present,
         onboard_control_sensors_enabled: present,

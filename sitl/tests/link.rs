@@ -379,6 +379,7 @@ fn still_flies_after_hostile_input() {
         let s = c.state();
         c.target(&hover_target(&p, &s, &goal), s.time);
     }
+    let _ = c.state();
     let r = sitl.stop().unwrap();
     assert!(r.ticks >= 100);
     // Whatever the garbage armed/disarmed, the vehicle is where a vehicle can be.
