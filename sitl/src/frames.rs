@@ -99,7 +99,7 @@ pub fn ned_quat_from_wire(q: [f32; 4]) -> Option<NedQuat> {
     }
     let raw = Quaternion::new(q[0] as f64, q[1] as f64, q[2] as f64, q[3] as f64);
     let n = raw.norm();
-    if !(n > 1e-6) {
+    if n.is_nan() || n <= 1e-6 {
         return None;
     }
     Some(NedQuat(UnitQuaternion::from_quaternion(raw)))
