@@ -79,6 +79,8 @@ pub struct StreamRates {
     pub sys_status: f64,
     pub battery_status: f64,
     pub extended_sys_state: f64,
+    /// `ODOMETRY` (the same mocap view as the state stream, one message); off by default.
+    pub odometry: f64,
 }
 
 impl Default for StreamRates {
@@ -89,6 +91,7 @@ impl Default for StreamRates {
             sys_status: 2.0,
             battery_status: 1.0,
             extended_sys_state: 1.0,
+            odometry: 0.0,
         }
     }
 }
@@ -305,6 +308,7 @@ struct Server {
     sys: Schedule,
     batt: Schedule,
     ext: Schedule,
+    odom: Schedule,
     pending_text: Vec<(mav::MavSeverity, String)>,
     report: SitlReport,
     record_truth: bool,
@@ -346,6 +350,7 @@ impl Server {
             sys: Schedule::new(cfg.rates.sys_status),
             batt: Schedule::new(cfg.rates.battery_status),
             ext: Schedule::new(cfg.rates.extended_sys_state),
+            odom: Schedule::new(cfg.rates.odometry),
             pending_text: Vec::new(),
             report: SitlReport::default(),
             record_truth: cfg.record_truth,
@@ -665,6 +670,9 @@ impl Server {
         if self.ext.due(now) {
             let m = wire::extended_sys_state(sim.is_landed(), sim.watchdog() == Watchdog::Landing);
             enc.push(out, &MavMessage::EXTENDED_SYS_STATE(m));
+        }
+        if self.odom.due(now) {
+            enc.push(out, &MavMessage::ODOMETRY(wire::odometry(&obs)));
         }
         if self.peer.is_some() {
             for (sev, text) in self.pending_text.drain(..) {

@@ -697,3 +697,61 @@ fn stop_is_prompt_and_handle_reports() {
     assert!(t0.elapsed() < Duration::from_millis(500));
     assert_eq!(r.ticks, 0, "frozen until the first setpoint");
 }
+
+#[test]
+fn real_time_pacing_follows_the_wall_clock() {
+    let mut cfg = sitl_config(Vector3::new(0.0, 0.0, 1.0));
+    cfg.pacing = Pacing::RealTime;
+    cfg.rates.odometry = 100.0;
+    let p = cfg.params.clone();
+    let sitl = spawn_sitl(cfg).unwrap();
+    let mut c = Client::new(sitl.local_addr());
+    c.hello();
+    let goal = Vector3::new(0.0, 0.0, 1.0);
+    let first = c.state();
+    let t0 = Instant::now();
+    let mut last = first;
+    while t0.elapsed() < Duration::from_millis(600) {
+        last = c.state();
+        c.target(&hover_target(&p, &last, &goal), last.time);
+    }
+    let sim = last.time.0 - first.time.0;
+    let wall = t0.elapsed().as_secs_f64();
+    assert!((sim - wall).abs() < 0.1, "sim {sim} s vs wall {wall} s");
+    let r = sitl.stop().unwrap();
+    assert!((r.truth.unwrap().position - goal).norm() < 0.05);
+    assert_eq!(r.free_runs, 0);
+}
+
+#[test]
+fn lockstep_resumes_after_a_free_run() {
+    let mut cfg = sitl_config(Vector3::new(0.0, 0.0, 1.0));
+    cfg.pacing = Pacing::Lockstep {
+        grace: Duration::from_millis(100),
+    };
+    let p = cfg.params.clone();
+    let sitl = spawn_sitl(cfg).unwrap();
+    let mut c = Client::new(sitl.local_addr());
+    c.hello();
+    let goal = Vector3::new(0.0, 0.0, 1.0);
+    for _ in 0..50 {
+        let s = c.state();
+        c.target(&hover_target(&p, &s, &goal), s.time);
+    }
+    // A 250 ms stall of the autopilot (shorter than the 0.5 s watchdog level time).
+    std::thread::sleep(Duration::from_millis(250));
+    // Catch up: answer every state; the stale ones are dropped until one matches the tick.
+    for _ in 0..300 {
+        let s = c.state();
+        c.target(&hover_target(&p, &s, &goal), s.time);
+    }
+    let _ = c.state();
+    let r = sitl.stop().unwrap();
+    assert_eq!(r.free_runs, 1);
+    assert!(
+        r.status_texts.iter().any(|t| t.contains("resumed")),
+        "{:?}",
+        r.status_texts
+    );
+    assert!((r.truth.unwrap().position - goal).norm() < 0.05);
+}
