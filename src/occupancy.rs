@@ -284,6 +284,11 @@ impl OccupancyGrid {
         [x - 1, yz % self.pdims[1] - 1, yz / self.pdims[1] - 1]
     }
 
+    /// The free bits by padded id (bit `id & 63` of word `id >> 6`; 1 = free).
+    pub(crate) fn free_bits(&self) -> &[u64] {
+        &self.bits
+    }
+
     /// Free test by padded id (padding cells are never free).
     #[inline]
     pub(crate) fn is_free_padded(&self, id: usize) -> bool {

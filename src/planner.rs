@@ -26,7 +26,7 @@
 use crate::occupancy::OccupancyGrid;
 use crate::world::{Aabb, World};
 use nalgebra::Vector3;
-use std::cmp::Ordering;
+use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::fmt;
 use std::time::Instant;
@@ -423,41 +423,140 @@ fn connect(grid: &OccupancyGrid, world: &World, p: &Vector3<f64>, r: f64) -> Opt
 
 // ---- A* ----------------------------------------------------------------------------------------
 
-/// An open-list entry: min-heap on `f`, ties to the larger `g`.
-#[derive(Clone, Copy)]
-struct Node {
-    f: f64,
-    g: f64,
-    id: u32,
+/// Quantum of `f` in the open-list order, metres. Equal-cost grid paths are everywhere on a
+/// 26-connected grid (every cell of a whole parallelepiped between two points lies on one), and
+/// their `f` values differ only by rounding noise (~1e-14 m); without quantising, that noise —
+/// not the `g` tie-break — would decide the order and A* would flood the whole region. With
+/// the quantum, A* can only close a cell with a `g` at most `F_QUANTUM` per step above optimal,
+/// so the returned cost is optimal to well under a micrometre.
+const F_QUANTUM: f64 = 1e-10;
+
+/// An open-list entry packed in a `u128` so heap comparisons are one integer compare:
+/// bits 64..128 = `f` in units of [`F_QUANTUM`], bits 32..64 = the complement of `g` as `f32`
+/// bits (ties on `f` go to the larger `g`, i.e. deeper), bits 0..32 = the padded cell id.
+/// Wrapped in `Reverse` for a min-heap.
+#[inline]
+fn pack(f: f64, g: f64, id: usize) -> Reverse<u128> {
+    let fq = (f * (1.0 / F_QUANTUM) + 0.5) as u64; // f ≥ 0: rounds to nearest
+    let tie = !(g as f32).to_bits();
+    Reverse(((fq as u128) << 64) | ((tie as u128) << 32) | id as u128)
 }
 
-impl PartialEq for Node {
-    fn eq(&self, o: &Self) -> bool {
-        self.cmp(o) == Ordering::Equal
-    }
+#[inline]
+fn unpack_id(k: Reverse<u128>) -> usize {
+    (k.0 as u32) as usize
 }
-impl Eq for Node {}
-impl PartialOrd for Node {
-    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-        Some(self.cmp(o))
-    }
+
+/// The open list: an exact two-level bucket queue. Keys are bucketed by `f` in windows of
+/// `width` quanta; the lowest non-empty bucket lives in a small binary heap, later buckets
+/// (up to `RING` ahead) are unsorted vectors in a ring, and anything farther waits in an
+/// overflow vector that is redistributed when the ring runs dry. Every entry outside the heap
+/// has a strictly larger `f` than every entry in it, so `pop` returns the global minimum (same
+/// order as one big heap) while heap operations touch only a cache-sized working set.
+struct OpenList {
+    heap: BinaryHeap<Reverse<u128>>,
+    ring: Vec<Vec<Reverse<u128>>>,
+    overflow: Vec<Reverse<u128>>,
+    /// Absolute bucket number held in `heap`.
+    cur: u64,
+    /// `f` quantum count of bucket 0's lower edge.
+    base: u64,
+    /// Bucket width in `f` quanta.
+    width: u64,
+    /// Largest simultaneous number of entries (for memory reporting).
+    peak: usize,
+    len: usize,
 }
-impl Ord for Node {
-    fn cmp(&self, o: &Self) -> Ordering {
-        o.f.total_cmp(&self.f).then(self.g.total_cmp(&o.g))
+
+const RING: u64 = 1024;
+
+impl OpenList {
+    fn new(f0: f64, width_m: f64) -> Self {
+        OpenList {
+            heap: BinaryHeap::new(),
+            ring: (0..RING).map(|_| Vec::new()).collect(),
+            overflow: Vec::new(),
+            cur: 0,
+            base: (f0 / F_QUANTUM).round() as u64,
+            width: ((width_m / F_QUANTUM) as u64).max(1),
+            peak: 0,
+            len: 0,
+        }
+    }
+
+    #[inline]
+    fn bucket(&self, key: Reverse<u128>) -> u64 {
+        ((key.0 >> 64) as u64).saturating_sub(self.base) / self.width
+    }
+
+    #[inline]
+    fn push(&mut self, key: Reverse<u128>) {
+        self.len += 1;
+        self.peak = self.peak.max(self.len);
+        let b = self.bucket(key);
+        if b <= self.cur {
+            self.heap.push(key);
+        } else if b < self.cur + RING {
+            self.ring[(b % RING) as usize].push(key);
+        } else {
+            self.overflow.push(key);
+        }
+    }
+
+    #[inline]
+    fn pop(&mut self) -> Option<Reverse<u128>> {
+        loop {
+            if let Some(k) = self.heap.pop() {
+                self.len -= 1;
+                return Some(k);
+            }
+            if self.len == 0 {
+                return None;
+            }
+            // Advance to the next non-empty ring bucket, or re-base from the overflow.
+            let mut found = false;
+            for _ in 1..RING {
+                self.cur += 1;
+                let slot = (self.cur % RING) as usize;
+                if !self.ring[slot].is_empty() {
+                    let v = std::mem::take(&mut self.ring[slot]);
+                    let spare = std::mem::replace(&mut self.heap, BinaryHeap::from(v));
+                    self.ring[slot] = spare.into_vec(); // empty, keeps its allocation
+                    found = true;
+                    break;
+                }
+            }
+            if !found {
+                let min_b = self.overflow.iter().map(|k| self.bucket(*k)).min()?;
+                self.cur = min_b;
+                let ov = std::mem::take(&mut self.overflow);
+                self.len -= ov.len();
+                for k in ov {
+                    self.push(k);
+                }
+            }
+        }
+    }
+
+    fn memory_bytes(&self) -> usize {
+        // Entries are moved between containers, so count the peak live set once plus the
+        // container headers; the containers' spare capacity is bounded by the same peak.
+        self.peak * std::mem::size_of::<Reverse<u128>>()
+            + self.ring.capacity() * std::mem::size_of::<Vec<Reverse<u128>>>()
     }
 }
 
 const NO_PARENT: u32 = u32::MAX;
 
-/// A* state over the padded ids of one grid: flat `g`, `parent` and closed-bit arrays, a binary
-/// heap with lazy deletion. No hashing in the loop; neighbour ids are `id + offset`.
+/// A* state over the padded ids of one grid: flat `g`, `parent` and open-able-bit arrays, a
+/// bucketed heap ([`OpenList`]) with lazy deletion. No hashing in the loop; neighbour ids are `id + offset`.
 struct AStar<'g> {
     grid: &'g OccupancyGrid,
     g: Vec<f64>,
     parent: Vec<u32>,
-    closed: Vec<u64>,
-    heap: BinaryHeap<Node>,
+    /// 1 = free and not yet closed: one bit test rejects both obstacles and closed cells.
+    openable: Vec<u64>,
+    open: OpenList,
     expanded: usize,
     /// Neighbour (padded-id offset, (dx,dy,dz), edge cost).
     nbrs: Vec<(isize, [i64; 3], f64)>,
@@ -539,8 +638,8 @@ impl<'g> AStar<'g> {
             grid,
             g: vec![f64::INFINITY; n],
             parent: vec![NO_PARENT; n],
-            closed: vec![0u64; n.div_ceil(64)],
-            heap: BinaryHeap::new(),
+            openable: grid.free_bits().to_vec(),
+            open: OpenList::new(0.0, 1.0),
             expanded: 0,
             nbrs,
             octile: Octile::new(&res),
@@ -550,8 +649,8 @@ impl<'g> AStar<'g> {
     fn memory_bytes(&self) -> usize {
         self.g.capacity() * 8
             + self.parent.capacity() * 4
-            + self.closed.capacity() * 8
-            + self.heap.capacity() * std::mem::size_of::<Node>()
+            + self.openable.capacity() * 8
+            + self.open.memory_bytes()
             + self.nbrs.capacity() * std::mem::size_of::<(isize, [i64; 3], f64)>()
     }
 
@@ -570,20 +669,21 @@ impl<'g> AStar<'g> {
         let oct = self.octile;
         let h = |c: [i64; 3]| oct.dist([c[0] - tc[0], c[1] - tc[1], c[2] - tc[2]]);
         self.g[s] = 0.0;
-        self.heap.push(Node {
-            f: h(self.coords(s)),
-            g: 0.0,
-            id: s as u32,
-        });
-        let grid = self.grid;
-        while let Some(Node { g, id, .. }) = self.heap.pop() {
-            let id = id as usize;
+        let h0 = h(self.coords(s));
+        let res = self.grid.resolution();
+        self.open = OpenList::new(h0, res.min() / 4.0);
+        self.open.push(pack(h0, 0.0, s));
+        while let Some(key) = self.open.pop() {
+            let id = unpack_id(key);
             let (w, bit) = (id >> 6, 1u64 << (id & 63));
-            if self.closed[w] & bit != 0 {
+            if self.openable[w] & bit == 0 {
                 continue; // stale entry (lazy deletion)
             }
-            self.closed[w] |= bit;
+            self.openable[w] &= !bit;
             self.expanded += 1;
+            // The first (non-stale) pop of a cell carries its smallest f = g + h(cell), i.e.
+            // its current g.
+            let g = self.g[id];
             if id == t {
                 let mut path = vec![t];
                 let mut c = t;
@@ -597,7 +697,7 @@ impl<'g> AStar<'g> {
             let c = self.coords(id);
             for &(off, d, cost) in &self.nbrs {
                 let n = (id as isize + off) as usize;
-                if !grid.is_free_padded(n) || self.closed[n >> 6] & (1u64 << (n & 63)) != 0 {
+                if self.openable[n >> 6] & (1u64 << (n & 63)) == 0 {
                     continue;
                 }
                 let ng = g + cost;
@@ -605,11 +705,7 @@ impl<'g> AStar<'g> {
                     self.g[n] = ng;
                     self.parent[n] = id as u32;
                     let f = ng + h([c[0] + d[0], c[1] + d[1], c[2] + d[2]]);
-                    self.heap.push(Node {
-                        f,
-                        g: ng,
-                        id: n as u32,
-                    });
+                    self.open.push(pack(f, ng, n));
                 }
             }
         }
@@ -798,17 +894,15 @@ mod tests {
         let mut dist = vec![f64::INFINITY; size];
         let mut heap = BinaryHeap::new();
         dist[idx([0, 0, 0])] = 0.0;
-        heap.push(Node {
-            f: 0.0,
-            g: 0.0,
-            id: idx([0, 0, 0]) as u32,
-        });
+        heap.push(pack(0.0, 0.0, idx([0, 0, 0])));
         let mut done = vec![false; size];
-        while let Some(Node { g, id, .. }) = heap.pop() {
-            if done[id as usize] {
+        while let Some(key) = heap.pop() {
+            let id = unpack_id(key);
+            let g = dist[id];
+            if done[id] {
                 continue;
             }
-            done[id as usize] = true;
+            done[id] = true;
             let id = id as i64;
             let w = 2 * n + 1;
             let c = [id % w - n, (id / w) % w - n, id / (w * w) - n];
@@ -825,11 +919,7 @@ mod tests {
                         let k = idx(m);
                         if g + cost < dist[k] {
                             dist[k] = g + cost;
-                            heap.push(Node {
-                                f: g + cost,
-                                g: g + cost,
-                                id: k as u32,
-                            });
+                            heap.push(pack(g + cost, g + cost, k));
                         }
                     }
                 }
