@@ -305,8 +305,9 @@ impl Trajectory {
         i.min(m - 1)
     }
 
-    /// The flat output at time `t`. Before 0 and after the end it holds the endpoint with zero
-    /// derivatives.
+    /// The flat output at time `t`. On [0, duration()] it is the polynomial (at the end time the
+    /// last piece's value, derivatives included); before 0 and after the end it holds the
+    /// endpoint with zero derivatives.
     #[inline]
     pub fn sample(&self, t: f64) -> FlatOutput {
         if self.segments.is_empty() || t <= 0.0 || t.is_nan() {
@@ -315,7 +316,7 @@ impl Trajectory {
             }
             return FlatOutput::hold(self.waypoints[0], self.yaw);
         }
-        if t >= self.duration() {
+        if t > self.duration() {
             return FlatOutput::hold(*self.waypoints.last().unwrap(), self.yaw);
         }
         let i = self.segment_index(t);
@@ -341,7 +342,7 @@ impl Trajectory {
         if self.segments.is_empty() || t <= 0.0 || t.is_nan() {
             return self.waypoints[0];
         }
-        if t >= self.duration() {
+        if t > self.duration() {
             return *self.waypoints.last().unwrap();
         }
         let i = self.segment_index(t);

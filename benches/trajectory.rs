@@ -1,0 +1,134 @@
+//! Minimum-jerk solve cost: the O(m) block-tridiagonal solve (three axes) at 10/100/1000
+//! segments against the seed's dense 6m×6m nalgebra LU at 100 segments, in the same run; and the
+//! cost of sampling.
+//!
+//! `cargo bench --bench trajectory`
+
+use std::hint::black_box;
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use nalgebra::{DMatrix, Vector3};
+use quadpilot::trajectory::Trajectory;
+
+fn case(m: usize) -> (Vec<Vector3<f64>>, Vec<f64>) {
+    // Deterministic, irregular: a 3D zigzag with varying segment lengths and durations.
+    let w = (0..=m)
+        .map(|i| {
+            let f = i as f64;
+            Vector3::new(0.3 * f, (0.7 * f).sin(), 1.0 + 0.3 * (1.3 * f).cos())
+        })
+        .collect();
+    let t = (0..m)
+        .map(|i| 0.4 + 0.3 * (i as f64 * 0.9).sin().abs())
+        .collect();
+    (w, t)
+}
+
+/// The seed's formulation: 6m normalised coefficients, 6m equations, dense LU, 3 RHS.
+fn dense_solve(w: &[Vector3<f64>], t: &[f64]) -> DMatrix<f64> {
+    let m = t.len();
+    let n = 6 * m;
+    let mut a = DMatrix::<f64>::zeros(n, n);
+    let mut c = DMatrix::<f64>::zeros(n, 3);
+    let falling = |k: usize, j: usize| -> f64 { ((k - j + 1)..=k).map(|x| x as f64).product() };
+    let mut r = 0;
+    a[(r, 0)] = 1.0;
+    for j in 0..3 {
+        c[(r, j)] = w[0][j];
+    }
+    r += 1;
+    a[(r, 1)] = 1.0 / t[0];
+    r += 1;
+    a[(r, 2)] = 2.0 / (t[0] * t[0]);
+    r += 1;
+    let last = 6 * (m - 1);
+    for k in 0..6 {
+        a[(r, last + k)] = 1.0;
+    }
+    for j in 0..3 {
+        c[(r, j)] = w[m][j];
+    }
+    r += 1;
+    for k in 1..6 {
+        a[(r, last + k)] = k as f64 / t[m - 1];
+    }
+    r += 1;
+    for k in 2..6 {
+        a[(r, last + k)] = falling(k, 2) / (t[m - 1] * t[m - 1]);
+    }
+    r += 1;
+    for i in 0..m {
+        if i > 0 {
+            a[(r, 6 * i)] = 1.0;
+            for j in 0..3 {
+                c[(r, j)] = w[i][j];
+            }
+            r += 1;
+        }
+        if i + 1 < m {
+            for k in 0..6 {
+                a[(r, 6 * i + k)] = 1.0;
+            }
+            for j in 0..3 {
+                c[(r, j)] = w[i + 1][j];
+            }
+            r += 1;
+        }
+    }
+    for i in 0..m - 1 {
+        for j in 1..=4 {
+            for k in j..6 {
+                a[(r, 6 * i + k)] = falling(k, j);
+            }
+            a[(r, 6 * (i + 1) + j)] = -falling(j, j) * (t[i] / t[i + 1]).powi(j as i32);
+            r += 1;
+        }
+    }
+    a.lu().solve(&c).expect("regular")
+}
+
+fn solve(c: &mut Criterion) {
+    let mut g = c.benchmark_group("min_jerk_solve_3axes");
+    for m in [10usize, 100, 1000] {
+        let (w, t) = case(m);
+        g.bench_with_input(BenchmarkId::new("banded", m), &m, |b, _| {
+            b.iter(|| Trajectory::min_jerk(black_box(&w), black_box(&t)).unwrap())
+        });
+    }
+    let (w, t) = case(100);
+    g.sample_size(10);
+    g.bench_function(BenchmarkId::new("dense_lu", 100), |b| {
+        b.iter(|| dense_solve(black_box(&w), black_box(&t)))
+    });
+    g.finish();
+}
+
+fn sample(c: &mut Criterion) {
+    let (w, t) = case(100);
+    let traj = Trajectory::min_jerk(&w, &t).unwrap();
+    let end = traj.duration();
+    let mut g = c.benchmark_group("sample");
+    // 1000 samples spread over the whole trajectory (binary search + Horner, all derivatives).
+    g.bench_function("flat_output_x1000_m100", |b| {
+        b.iter(|| {
+            let mut acc = Vector3::zeros();
+            for k in 0..1000 {
+                acc += traj.sample(black_box(end * k as f64 / 1000.0)).snap;
+            }
+            acc
+        })
+    });
+    g.bench_function("position_x1000_m100", |b| {
+        b.iter(|| {
+            let mut acc = Vector3::zeros();
+            for k in 0..1000 {
+                acc += traj.position(black_box(end * k as f64 / 1000.0));
+            }
+            acc
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, solve, sample);
+criterion_main!(benches);
