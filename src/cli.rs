@@ -312,6 +312,14 @@ pub struct SimArgs {
 }
 
 impl SimArgs {
+    /// The delays these options inject, as the controller may know them.
+    pub fn known_latency(&self) -> runner::LatencyCompensation {
+        runner::LatencyCompensation {
+            mocap: self.mocap_latency_ms / 1e3,
+            radio: self.latency_ms / 1e3,
+        }
+    }
+
     /// The harness configuration these options describe (control period from `cfg`).
     pub fn harness(
         &self,
@@ -367,6 +375,9 @@ pub struct FlyArgs {
     /// Connect to an already-running SITL at this address instead of starting one.
     #[arg(long)]
     pub sitl: Option<String>,
+    /// Do not predict over the known mocap and radio latencies (see the seed's lesson 1).
+    #[arg(long)]
+    pub no_latency_compensation: bool,
     #[command(flatten)]
     pub common: CommonArgs,
     #[command(flatten)]
@@ -497,13 +508,16 @@ pub fn fly_prepared(
         let mut v = UdpVehicle::connect(addr, UdpVehicleConfig::default()).map_err(failed)?;
         return runner::fly(prep, &mut v, cfg).map_err(failed);
     }
+    let mut sc = sc;
+    sc.record_truth = true;
     let handle = qp_sitl::link::spawn_sitl(sc).map_err(|e| failed(e.into()))?;
     let result = UdpVehicle::connect(handle.local_addr(), UdpVehicleConfig::default())
         .and_then(|mut v| runner::fly(prep, &mut v, cfg));
     let report = handle.stop();
-    let flight = result.map_err(failed)?;
+    let mut flight = result.map_err(failed)?;
     match report {
         Ok(r) => {
+            flight.attach_truth(&r.truth_log);
             for t in &r.status_texts {
                 tracing::info!("SITL: {t}");
             }
@@ -521,7 +535,10 @@ pub fn fly_prepared(
 
 /// `quadpilot fly`.
 pub fn fly(a: &FlyArgs) -> CliResult {
-    let (mission, cfg) = a.common.load(&a.mission)?;
+    let (mission, mut cfg) = a.common.load(&a.mission)?;
+    if !a.no_latency_compensation {
+        cfg.latency = a.sim.known_latency();
+    }
     let prep = runner::prepare(&mission, &cfg)?;
     let flight = fly_prepared(&prep, &cfg, a)?;
     let m = runner::metrics(&prep, &flight);
@@ -531,8 +548,7 @@ pub fn fly(a: &FlyArgs) -> CliResult {
         std::fs::write(dir.join("summary.json"), summary + "\n").map_err(|e| {
             CliError::Failed(anyhow::anyhow!("cannot write {}: {e}", dir.display()))
         })?;
-        crate::report::write_flight_report(dir, &prep, &flight, &m)
-            .map_err(CliError::Failed)?;
+        crate::report::write_flight_report(dir, &prep, &flight, &m).map_err(CliError::Failed)?;
     }
     if a.json {
         println!("{}", serde_json::to_string(&m).expect("metrics serialise"));

@@ -359,3 +359,106 @@ mod tests {
         assert!((w.y - 1.0 / GRAVITY).abs() < 1e-9);
     }
 }
+
+/// Latency compensation: predict the vehicle state over a known delay from the measured (old)
+/// state and the accelerations the controller commanded since it was measured.
+///
+/// With motion-capture latency `d_m` the state is `d_m` old when it arrives; with radio latency
+/// `d_r` a command acts `d_r` after it is sent. The controller should act on the state at
+/// `t + d_r` from a measurement of `t − d_m`: the commands that shape that interval are the last
+/// `(d_m + d_r) / dt` ones. Position and velocity are integrated through those commanded
+/// accelerations (exact for piecewise-constant acceleration); attitude is rotated by the measured
+/// body rates. With zero delay it is the identity.
+#[derive(Debug, Clone)]
+pub struct StatePredictor {
+    /// Total delay to predict over, s.
+    pub horizon: f64,
+    dt: f64,
+    history: std::collections::VecDeque<Vector3<f64>>,
+}
+
+impl StatePredictor {
+    pub fn new(horizon: f64, dt: f64) -> Self {
+        StatePredictor {
+            horizon: horizon.max(0.0),
+            dt,
+            history: std::collections::VecDeque::new(),
+        }
+    }
+
+    fn steps(&self) -> usize {
+        if self.dt > 0.0 {
+            (self.horizon / self.dt).round() as usize
+        } else {
+            0
+        }
+    }
+
+    /// Remember the acceleration just commanded (F_des/m − g e3).
+    pub fn record(&mut self, commanded_accel: Vector3<f64>) {
+        let n = self.steps();
+        if n == 0 {
+            return;
+        }
+        self.history.push_back(commanded_accel);
+        while self.history.len() > n {
+            self.history.pop_front();
+        }
+    }
+
+    /// The predicted state `horizon` seconds after `measured`.
+    pub fn predict(&self, measured: &VehicleState) -> VehicleState {
+        let n = self.steps();
+        if n == 0 {
+            return *measured;
+        }
+        let mut p = measured.position;
+        let mut v = measured.velocity;
+        // Before the history fills (start of flight) assume the missing commands were hover.
+        let missing = n.saturating_sub(self.history.len());
+        let zeros = std::iter::repeat_n(Vector3::zeros(), missing);
+        for a in zeros.chain(self.history.iter().copied()) {
+            p += v * self.dt + a * (0.5 * self.dt * self.dt);
+            v += a * self.dt;
+        }
+        let h = n as f64 * self.dt;
+        let attitude =
+            measured.attitude * UnitQuaternion::from_scaled_axis(measured.body_rates * h);
+        VehicleState {
+            position: p,
+            velocity: v,
+            attitude,
+            ..*measured
+        }
+    }
+}
+
+#[cfg(test)]
+mod predictor_tests {
+    use super::*;
+
+    #[test]
+    fn zero_horizon_is_identity() {
+        let p = StatePredictor::new(0.0, 0.01);
+        let mut s = VehicleState::at_rest(Vector3::new(1.0, 2.0, 3.0));
+        s.velocity = Vector3::new(1.0, 0.0, 0.0);
+        assert_eq!(p.predict(&s), s);
+    }
+
+    #[test]
+    fn constant_acceleration_is_exact() {
+        let dt = 0.01;
+        let mut p = StatePredictor::new(0.04, dt);
+        let a = Vector3::new(0.5, -1.0, 2.0);
+        for _ in 0..10 {
+            p.record(a);
+        }
+        let mut s = VehicleState::at_rest(Vector3::zeros());
+        s.velocity = Vector3::new(1.0, 0.0, 0.0);
+        let out = p.predict(&s);
+        let h = 0.04;
+        let want = s.velocity * h + a * (0.5 * h * h);
+        assert!((out.position - want).norm() < 1e-12, "{}", out.position);
+        assert!((out.velocity - (s.velocity + a * h)).norm() < 1e-12);
+    }
+}

@@ -3,7 +3,7 @@
 //! The runner owns the order of things and the metrics of DESIGN §5; it decides nothing about
 //! transport. The same `fly` drives the in-process harness and the MAVLink UDP vehicle.
 
-use crate::control::{Gains, PositionController, VehicleBelief};
+use crate::control::{Gains, PositionController, StatePredictor, VehicleBelief, GRAVITY};
 use crate::mission::Mission;
 use crate::occupancy::OccupancyGrid;
 use crate::planner::{self, Plan, PlanError, PlanOptions};
@@ -34,6 +34,17 @@ pub struct FlyConfig {
     pub allocation: Option<TimeAllocation>,
     /// How long to wait after the trajectory ends for the vehicle to settle at the goal, s.
     pub settle_timeout_s: f64,
+    /// Known delays the position loop compensates by prediction (zero: off).
+    pub latency: LatencyCompensation,
+}
+
+/// The delays the controller knows about and predicts over, seconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct LatencyCompensation {
+    /// Age of the state when it arrives (motion capture + network).
+    pub mocap: f64,
+    /// Delay from sending a setpoint to the vehicle acting on it (radio).
+    pub radio: f64,
 }
 
 impl Default for FlyConfig {
@@ -45,6 +56,7 @@ impl Default for FlyConfig {
             control_rate_hz: 100.0,
             allocation: None,
             settle_timeout_s: 10.0,
+            latency: LatencyCompensation::default(),
         }
     }
 }
@@ -180,7 +192,11 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
 pub struct Tick {
     /// Time since the flight started, s (simulated).
     pub t: f64,
+    /// What the controller was told (the observed state: delayed and noisy with mocap faults).
     pub state: VehicleState,
+    /// The simulator's ground truth at this tick, where the link exposes it.
+    pub truth: Option<VehicleState>,
+    /// The reference at this tick's time (what tracking error is measured against).
     pub reference: FlatOutput,
     pub output: crate::control::ControlOutput,
 }
@@ -190,6 +206,8 @@ pub struct Tick {
 #[serde(rename_all = "snake_case")]
 pub enum Ending {
     ReachedGoal,
+    /// A fixed-duration run (step or hover test) ran its course.
+    Completed,
     /// The vehicle did not settle at the goal within the timeout.
     Timeout,
     /// Tracking error grew beyond any recovery (or the state went non-finite).
@@ -210,6 +228,27 @@ impl Flight {
     pub fn sim_time_s(&self) -> f64 {
         self.ticks.last().map(|t| t.t).unwrap_or(0.0)
     }
+
+    /// Fill in ground truth from a log of true states (e.g. the UDP SITL's), matched by time
+    /// stamp to the millisecond.
+    pub fn attach_truth(&mut self, truth_log: &[VehicleState]) {
+        let by_ms: std::collections::HashMap<u64, &VehicleState> = truth_log
+            .iter()
+            .map(|s| (s.time.micros() / 1000, s))
+            .collect();
+        for tick in &mut self.ticks {
+            if let Some(s) = by_ms.get(&(tick.state.time.micros() / 1000)) {
+                tick.truth = Some(**s);
+            }
+        }
+    }
+}
+
+impl Tick {
+    /// Where the vehicle really was: ground truth if known, else the observation.
+    pub fn position(&self) -> Vector3<f64> {
+        self.truth.as_ref().unwrap_or(&self.state).position
+    }
 }
 
 /// Fly the prepared trajectory: start at rest at the start point (the course convention), track
@@ -219,9 +258,6 @@ pub fn fly(
     vehicle: &mut dyn VehicleLink,
     cfg: &FlyConfig,
 ) -> anyhow::Result<Flight> {
-    let wall = Instant::now();
-    let dt = cfg.control_period();
-    let mut ctrl = PositionController::new(cfg.gains, cfg.belief());
     let traj = &prep.trajectory;
     let goal = prep.mission.goal;
     let t_end = traj.duration();
@@ -230,27 +266,69 @@ pub fn fly(
         .timeout
         .map(|t| t.max(t_end))
         .unwrap_or(t_end + cfg.settle_timeout_s);
+    let mut reached_at = None;
+    let mut flight = track(traj, vehicle, cfg, |tick| {
+        let real = tick.truth.as_ref().unwrap_or(&tick.state);
+        if tick.t >= t_end
+            && (real.position - goal).norm() <= GOAL_TOLERANCE
+            && real.velocity.norm() <= STOPPED_SPEED
+        {
+            reached_at = Some(tick.t);
+            Some(Ending::ReachedGoal)
+        } else if tick.t > timeout {
+            Some(Ending::Timeout)
+        } else {
+            None
+        }
+    })?;
+    flight.reached_at = reached_at;
+    Ok(flight)
+}
+
+/// The position loop: track `traj` one control tick at a time until `stop` returns an ending
+/// (or the vehicle diverges). Shared by [`fly`], step tests and hover tests.
+pub fn track(
+    traj: &Trajectory,
+    vehicle: &mut dyn VehicleLink,
+    cfg: &FlyConfig,
+    mut stop: impl FnMut(&Tick) -> Option<Ending>,
+) -> anyhow::Result<Flight> {
+    let wall = Instant::now();
+    let dt = cfg.control_period();
+    let mut ctrl = PositionController::new(cfg.gains, cfg.belief());
+    let mut predictor = StatePredictor::new(cfg.latency.mocap + cfg.latency.radio, dt);
+    let mass = ctrl.belief.mass;
 
     vehicle.arm()?;
-    let mut ticks = Vec::with_capacity(((timeout / dt) as usize + 16).min(1 << 22));
+    let mut ticks = Vec::with_capacity(((traj.duration() / dt) as usize + 1024).min(1 << 22));
     let mut t0 = None;
     let mut last_t = None;
-    let mut reached_at = None;
     let ending = loop {
         let state = vehicle.next_state()?;
         let t_abs = state.time.secs();
         let t = t_abs - *t0.get_or_insert(t_abs);
         let step = last_t.map(|lt| t - lt).unwrap_or(0.0);
         last_t = Some(t);
+        let truth = vehicle.truth();
         let reference = traj.sample(t);
-        let output = ctrl.update(&state, &reference, step);
+        // Act on where the vehicle will be when the command takes effect.
+        let predicted = predictor.predict(&state);
+        let command_ref = if cfg.latency.radio > 0.0 {
+            traj.sample(t + cfg.latency.radio)
+        } else {
+            reference
+        };
+        let output = ctrl.update(&predicted, &command_ref, step);
+        predictor.record(output.force / mass - Vector3::z() * GRAVITY);
         vehicle.send_target(&output.target, state.time)?;
-        ticks.push(Tick {
+        let tick = Tick {
             t,
             state,
+            truth,
             reference,
             output,
-        });
+        };
+        ticks.push(tick);
         let finite = state
             .position
             .iter()
@@ -259,21 +337,14 @@ pub fn fly(
         if !finite || (state.position - reference.pos).norm() > 5.0 {
             break Ending::Diverged;
         }
-        if t >= t_end
-            && (state.position - goal).norm() <= GOAL_TOLERANCE
-            && state.velocity.norm() <= STOPPED_SPEED
-        {
-            reached_at = Some(t);
-            break Ending::ReachedGoal;
-        }
-        if t > timeout {
-            break Ending::Timeout;
+        if let Some(e) = stop(&tick) {
+            break e;
         }
     };
     Ok(Flight {
         ticks,
         ending,
-        reached_at,
+        reached_at: None,
         wall_time_s: wall.elapsed().as_secs_f64(),
     })
 }
@@ -305,18 +376,19 @@ pub struct Metrics {
 
 /// Score a flight. Tracking error is sampled every control tick over the trajectory's duration;
 /// clearance along the flown path sampled ≤ 1 cm apart; collided = clearance < robot radius.
+/// Both use ground truth where the flight has it (the observed state otherwise).
 pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
     let t_end = prep.trajectory.duration();
     let mut sq = 0.0;
     let mut n = 0usize;
     let mut max_err: f64 = 0.0;
     for tick in flight.ticks.iter().filter(|k| k.t <= t_end + 1e-9) {
-        let e = (tick.state.position - tick.reference.pos).norm();
+        let e = (tick.position() - tick.reference.pos).norm();
         sq += e * e;
         n += 1;
         max_err = max_err.max(e);
     }
-    let positions: Vec<Vector3<f64>> = flight.ticks.iter().map(|k| k.state.position).collect();
+    let positions: Vec<Vector3<f64>> = flight.ticks.iter().map(Tick::position).collect();
     let min_clearance = path_clearance(&prep.mission.world, &positions, 0.01);
     let saturated = flight.ticks.iter().filter(|k| k.output.saturated).count();
     let sim_time = flight.sim_time_s();

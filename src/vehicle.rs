@@ -18,4 +18,10 @@ pub trait VehicleLink {
     /// Send the setpoint computed from the state stamped `for_tick`. In lockstep the vehicle
     /// advances once the setpoint for its current tick has arrived.
     fn send_target(&mut self, target: &AttitudeTarget, for_tick: SimTime) -> anyhow::Result<()>;
+    /// The simulator's ground truth for the tick `next_state` last returned, where the link can
+    /// see it (in-process). Metrics prefer it: with mocap latency or noise the observed state is
+    /// not where the vehicle is.
+    fn truth(&self) -> Option<VehicleState> {
+        None
+    }
 }
