@@ -115,5 +115,10 @@ fn large(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, maze, large);
+criterion_group! {
+    name = benches;
+    // No plots: the plotters backend needs system fonts this machine may not have.
+    config = Criterion::default().without_plots();
+    targets = maze, large
+}
 criterion_main!(benches);
