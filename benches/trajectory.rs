@@ -130,5 +130,42 @@ fn sample(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, solve, sample);
+/// The whole planner-facing pipeline on a 20 m staircase (40 segments, a turn every 2 m) in a
+/// world with a row of blocks: allocation, retiming against the CrazyFlie limits and the
+/// clearance check at 1 cm.
+fn fit(c: &mut Criterion) {
+    use quadpilot::trajectory::{fit, TrajectoryOptions};
+    use quadpilot::world::{Aabb, World};
+    let mut w = vec![Vector3::new(0.0, 0.0, 1.0)];
+    for k in 0..10 {
+        for _ in 0..4 {
+            let l = *w.last().unwrap();
+            let step = if k % 2 == 0 {
+                Vector3::new(0.5, 0.0, 0.0)
+            } else {
+                Vector3::new(0.0, 0.5, 0.0)
+            };
+            w.push(l + step);
+        }
+    }
+    let blocks = (0..20)
+        .map(|i| {
+            let x = -3.0 - 0.5 * i as f64;
+            Aabb::from_extents([x, x + 0.2, 0.0, 10.0, 0.0, 3.0])
+        })
+        .collect();
+    let world = World {
+        bounds: Aabb::from_extents([-15.0, 20.0, -1.0, 20.0, 0.0, 3.0]),
+        blocks,
+    };
+    let opts = TrajectoryOptions {
+        min_clearance: 0.25,
+        ..Default::default()
+    };
+    c.bench_function("fit/staircase_40seg_20blocks", |b| {
+        b.iter(|| fit(black_box(&world), black_box(&w), &opts).unwrap())
+    });
+}
+
+criterion_group!(benches, solve, sample, fit);
 criterion_main!(benches);
