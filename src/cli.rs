@@ -56,7 +56,7 @@ impl From<PrepareError> for CliError {
 pub type CliResult = Result<ExitCode, CliError>;
 
 /// Options shared by every command that plans or flies.
-#[derive(Args, Debug, Clone, Default)]
+#[derive(Args, Debug, Clone)]
 pub struct CommonArgs {
     /// Vehicle preset (`crazyflie`, `flightsim`) or a vehicle JSON file. Default: the mission's
     /// `vehicle`, else `crazyflie`.
@@ -84,6 +84,40 @@ pub struct CommonArgs {
     /// Acceleration limit for time allocation, m/s² (overrides the mission's `max_accel`).
     #[arg(long)]
     pub max_accel: Option<f64>,
+    /// Model mismatch: the simulated vehicle's mass is this times the nominal one, while the
+    /// controller keeps believing the nominal mass (1.2 = 20 % heavier).
+    #[arg(long, default_value_t = 1.0)]
+    pub mass_scale: f64,
+    /// Model mismatch: the simulated thrust coefficient is this times the nominal one, while the
+    /// controller believes the nominal (0.85 = 15 % weaker motors).
+    #[arg(long, default_value_t = 1.0)]
+    pub thrust_scale: f64,
+    /// Motor time constant of the simulated vehicle, s (overrides the vehicle's).
+    #[arg(long)]
+    pub motor_lag: Option<f64>,
+    /// Enable battery sag with this hover endurance on a full pack, s (the voltage factor falls
+    /// as the charge drains, lowering the maximum thrust over the flight).
+    #[arg(long)]
+    pub battery_endurance: Option<f64>,
+}
+
+impl Default for CommonArgs {
+    fn default() -> Self {
+        CommonArgs {
+            vehicle: None,
+            gains: None,
+            kp: None,
+            kd: None,
+            ki: None,
+            time_alloc: None,
+            max_speed: None,
+            max_accel: None,
+            mass_scale: 1.0,
+            thrust_scale: 1.0,
+            motor_lag: None,
+            battery_endurance: None,
+        }
+    }
 }
 
 fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
@@ -157,12 +191,39 @@ impl CommonArgs {
         if self.max_accel.is_some() {
             mission.max_accel = self.max_accel;
         }
+        let nominal = vehicle.clone();
+        let mut vehicle = vehicle;
+        for (name, v) in [
+            ("--mass-scale", self.mass_scale),
+            ("--thrust-scale", self.thrust_scale),
+        ] {
+            if !(v.is_finite() && (0.2..=5.0).contains(&v)) {
+                return Err(CliError::BadInput(anyhow::anyhow!(
+                    "{name} must be between 0.2 and 5, got {v}"
+                )));
+            }
+        }
+        vehicle.mass *= self.mass_scale;
+        vehicle.k_thrust *= self.thrust_scale;
+        if let Some(tau) = self.motor_lag {
+            vehicle.motor_time_constant = tau;
+        }
+        if let Some(e) = self.battery_endurance {
+            vehicle.battery.enabled = true;
+            vehicle.battery.endurance_s = e;
+        }
+        vehicle
+            .validate()
+            .map_err(|e| CliError::BadInput(anyhow::anyhow!("vehicle: {e}")))?;
+        let belief = (self.mass_scale != 1.0 || self.thrust_scale != 1.0)
+            .then(|| crate::control::VehicleBelief::from_params(&nominal));
         let allocation = match self.time_alloc.as_deref() {
             Some("seed") => Some(TimeAllocation::Seed),
             _ => None,
         };
         let cfg = FlyConfig {
             vehicle,
+            belief,
             gains,
             allocation,
             ..FlyConfig::default()
@@ -309,6 +370,12 @@ pub struct SimArgs {
     /// Motion-capture position noise (standard deviation), mm (Vicon: ≤ 2 mm).
     #[arg(long, default_value_t = 0.0)]
     pub mocap_noise_mm: f64,
+    /// Constant wind x,y,z (ENU), m/s.
+    #[arg(long, value_parser = parse_vec3)]
+    pub wind: Option<Vector3<f64>>,
+    /// Random gusts: standard deviation of the gust speed per axis, m/s (1 s correlation).
+    #[arg(long, default_value_t = 0.0)]
+    pub gust_std: f64,
 }
 
 impl SimArgs {
@@ -349,6 +416,11 @@ impl SimArgs {
             faults,
             mocap,
             seed: self.seed,
+            wind: qp_sitl::environment::WindConfig {
+                mean: self.wind.map(|w| [w.x, w.y, w.z]).unwrap_or_default(),
+                gust_std: self.gust_std,
+                ..Default::default()
+            },
         };
         cfg.validate().map_err(|e| CliError::BadInput(e.into()))?;
         Ok(cfg)

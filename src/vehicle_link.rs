@@ -463,6 +463,10 @@ impl InProcessVehicle {
 }
 
 impl VehicleLink for InProcessVehicle {
+    fn truth(&self) -> Option<VehicleState> {
+        Some(self.harness.truth())
+    }
+
     fn arm(&mut self) -> anyhow::Result<()> {
         // As the SITL does: arming an armed vehicle is a no-op.
         if !self.harness.sim().is_armed() {

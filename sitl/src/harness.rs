@@ -10,6 +10,7 @@
 //! Time is kept as integer milliseconds (the physics step is 1 ms); the tick stamp is
 //! `SimTime(ms / 1000)`, which is also exactly what a `time_boot_ms` decodes to on the wire.
 
+use crate::environment::{Wind, WindConfig};
 use crate::faults::{secs_to_ms, FaultStats, FaultyChannel, LinkFaults, Mocap, MocapConfig};
 use crate::params::VehicleParams;
 use crate::sim::{ImuSample, Sim, Watchdog, PHYSICS_DT};
@@ -28,6 +29,9 @@ pub struct HarnessConfig {
     pub mocap: MocapConfig,
     /// Seed for the fault and mocap generators.
     pub seed: u64,
+    /// Wind and gusts.
+    #[serde(default)]
+    pub wind: WindConfig,
 }
 
 impl Default for HarnessConfig {
@@ -37,6 +41,7 @@ impl Default for HarnessConfig {
             faults: LinkFaults::none(),
             mocap: MocapConfig::default(),
             seed: 0,
+            wind: WindConfig::default(),
         }
     }
 }
@@ -57,6 +62,7 @@ impl HarnessConfig {
         }
         self.faults.validate().map_err(HarnessError::Config)?;
         self.mocap.validate().map_err(HarnessError::Config)?;
+        self.wind.validate().map_err(HarnessError::Config)?;
         Ok(())
     }
 }
@@ -83,6 +89,7 @@ pub struct Harness {
     now_ms: u64,
     setpoints: FaultyChannel<AttitudeTarget>,
     mocap: Mocap,
+    wind: Wind,
     last_watchdog: Watchdog,
     events: Vec<HarnessEvent>,
 }
@@ -112,6 +119,7 @@ impl Harness {
             now_ms: 0,
             setpoints: FaultyChannel::new(cfg.faults, derive_seed(cfg.seed, 1)),
             mocap,
+            wind: Wind::new(cfg.wind, derive_seed(cfg.seed, 3)),
             last_watchdog: sim.watchdog(),
             events: Vec::new(),
             sim,
@@ -158,6 +166,13 @@ impl Harness {
     /// Run the physics for one control period, applying setpoints as they fall due and sampling
     /// the mocap, then note watchdog changes.
     pub fn advance_tick(&mut self) {
+        if !self.cfg.wind.is_calm() {
+            self.wind.step(self.period_ms as f64 * PHYSICS_DT);
+            let f = self
+                .wind
+                .force(&self.sim.state().attitude, &self.sim.params().linear_drag);
+            self.sim.set_external_force(f);
+        }
         for _ in 0..self.period_ms {
             while let Some(t) = self.setpoints.pop_due(self.now_ms) {
                 self.sim.set_target(t);

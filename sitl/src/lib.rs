@@ -5,6 +5,7 @@
 
 pub mod attitude;
 pub mod dynamics;
+pub mod environment;
 pub mod faults;
 pub mod frames;
 pub mod harness;

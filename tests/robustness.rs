@@ -1,0 +1,161 @@
+//! Issue #6: the seed report's sim-to-lab problems reproduced in the SITL and handled by the
+//! stack: model mismatch (integral action), latency (prediction), and the seed's gain lesson.
+
+use nalgebra::Vector3;
+use quadpilot::cli::{sitl_config_for, CommonArgs, SimArgs};
+use quadpilot::control::Gains;
+use quadpilot::mission;
+use quadpilot::runner::{self, Ending, FlyConfig, Metrics};
+use quadpilot::trajectory::Trajectory;
+use quadpilot::vehicle_link::InProcessVehicle;
+use std::path::Path;
+
+fn mission(name: &str) -> mission::Mission {
+    mission::load(Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("missions/{name}.json")))
+        .unwrap()
+}
+
+/// Hover at a point for `secs` with the given options; returns (t, z error) samples (truth).
+fn hover(common: &CommonArgs, secs: f64) -> Vec<(f64, f64)> {
+    let m = mission("double_pillar");
+    let (_, cfg) = common.load(&m.source).unwrap();
+    let h = SimArgs::default().harness(cfg.control_period()).unwrap();
+    let sc = sitl_config_for(&m, &cfg, h, false);
+    let mut v = InProcessVehicle::from_config(&sc).unwrap();
+    let traj = Trajectory::hold(m.start);
+    let f = runner::track(&traj, &mut v, &cfg, |t| {
+        (t.t >= secs).then_some(Ending::Completed)
+    })
+    .unwrap();
+    assert_eq!(f.ending, Ending::Completed);
+    f.ticks
+        .iter()
+        .map(|k| (k.t, k.position().z - m.start.z))
+        .collect()
+}
+
+fn worst_after(samples: &[(f64, f64)], t0: f64) -> f64 {
+    samples
+        .iter()
+        .filter(|(t, _)| *t >= t0)
+        .map(|(_, e)| e.abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn integral_action_removes_model_mismatch_in_hover() {
+    for (mass, thrust) in [(1.2, 1.0), (1.0, 0.85)] {
+        let common = CommonArgs {
+            mass_scale: mass,
+            thrust_scale: thrust,
+            ..CommonArgs::default()
+        };
+        let with = hover(&common, 6.0);
+        let e = worst_after(&with, 3.0);
+        println!(
+            "mass ×{mass}, thrust ×{thrust}: worst |z error| after 3 s = {:.2} mm (peak {:.1} mm)",
+            e * 1e3,
+            worst_after(&with, 0.0) * 1e3
+        );
+        assert!(
+            e <= 0.01,
+            "mass ×{mass} thrust ×{thrust}: z error {e} m after 3 s"
+        );
+
+        // Without the integrator the seed's steady-state error is back (Δa / K_p).
+        let no_i = CommonArgs {
+            ki: Some(Vector3::zeros()),
+            ..common.clone()
+        };
+        let e0 = worst_after(&hover(&no_i, 6.0), 3.0);
+        println!("   without integral: {:.1} mm", e0 * 1e3);
+        assert!(
+            e0 > 0.04,
+            "without integral the error should be several cm, got {e0}"
+        );
+    }
+}
+
+fn fly_maze(gains: Gains, sim: SimArgs, compensate: bool) -> Metrics {
+    let m = mission("maze");
+    let mut cfg = FlyConfig {
+        gains,
+        ..FlyConfig::default()
+    };
+    if compensate {
+        cfg.latency = sim.known_latency();
+    }
+    let prep = runner::prepare(&m, &cfg).unwrap();
+    let h = sim.harness(cfg.control_period()).unwrap();
+    let sc = sitl_config_for(&m, &cfg, h, false);
+    let mut v = InProcessVehicle::from_config(&sc).unwrap();
+    let f = runner::fly(&prep, &mut v, &cfg).unwrap();
+    runner::metrics(&prep, &f)
+}
+
+fn lab_latency() -> SimArgs {
+    SimArgs {
+        mocap_latency_ms: 30.0,
+        latency_ms: 10.0,
+        mocap_noise_mm: 1.0,
+        seed: 7,
+        ..SimArgs::default()
+    }
+}
+
+#[test]
+fn maze_with_lab_latency_is_flown_safely_by_prediction() {
+    let m = fly_maze(Gains::tuned(), lab_latency(), true);
+    println!("maze, 30 ms mocap + 10 ms radio + 1 mm noise, predicted: RMS {:.2} cm, max {:.2} cm, clearance {:.3} m",
+        m.rms_error_m * 100.0, m.max_error_m * 100.0, m.min_clearance_m);
+    assert!(m.reached_goal && !m.collided, "{m:?}");
+    assert!(m.rms_error_m <= 0.03, "{m:?}");
+}
+
+#[test]
+fn the_seed_gain_lesson() {
+    // With delay and no prediction, the aggressive initial gains saturate and go unstable;
+    // the tuned gains fly the same maze.
+    let aggressive = fly_maze(Gains::aggressive(), lab_latency(), false);
+    let tuned = fly_maze(Gains::tuned(), lab_latency(), false);
+    println!(
+        "aggressive: RMS {:.2} cm, saturated {:.0} %, {:?}; tuned: RMS {:.2} cm, saturated {:.0} %",
+        aggressive.rms_error_m * 100.0,
+        aggressive.saturated_fraction * 100.0,
+        aggressive.ending,
+        tuned.rms_error_m * 100.0,
+        tuned.saturated_fraction * 100.0
+    );
+    assert!(tuned.reached_goal && !tuned.collided);
+    assert!(aggressive.saturated_fraction > 0.2);
+    assert!(
+        !aggressive.reached_goal
+            || aggressive.collided
+            || aggressive.rms_error_m > 5.0 * tuned.rms_error_m
+    );
+    // And without delay the aggressive gains were fine: it is the delay that breaks them.
+    let no_delay = fly_maze(Gains::aggressive(), SimArgs::default(), false);
+    assert!(
+        no_delay.reached_goal && !no_delay.collided && no_delay.saturated_fraction < 0.05,
+        "{no_delay:?}"
+    );
+}
+
+#[test]
+fn link_faults_do_not_stop_the_maze() {
+    // Issue #3: 20 ± 5 ms latency and 5 % loss on the setpoint link.
+    let sim = SimArgs {
+        latency_ms: 20.0,
+        jitter_ms: 5.0,
+        loss: 0.05,
+        seed: 3,
+        ..SimArgs::default()
+    };
+    let m = fly_maze(Gains::tuned(), sim, true);
+    println!(
+        "maze, 20±5 ms, 5 % loss: RMS {:.2} cm, clearance {:.3} m",
+        m.rms_error_m * 100.0,
+        m.min_clearance_m
+    );
+    assert!(m.reached_goal && !m.collided, "{m:?}");
+}
