@@ -3,6 +3,7 @@
 //! See ARCHITECTURE.md for the map of the code.
 
 pub mod cli;
+pub mod commander;
 pub mod control;
 pub mod gcs;
 pub mod mission;
@@ -11,6 +12,7 @@ pub mod plan_formats;
 pub mod planner;
 pub mod report;
 pub mod runner;
+pub mod serve;
 pub mod trajectory;
 pub mod vehicle;
 pub mod vehicle_link;

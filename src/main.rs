@@ -31,6 +31,8 @@ enum Command {
     Plan(PlanArgs),
     /// Run the CrazyFlie SITL alone as a MAVLink vehicle.
     Sitl(cli::SitlArgs),
+    /// Serve a mission to ground control stations (the vehicle waits landed for a GCS).
+    Serve(quadpilot::serve::ServeArgs),
 }
 
 #[derive(Args, Debug)]
@@ -50,6 +52,7 @@ fn main() -> ExitCode {
         Command::Fly(a) => cli::fly(&a),
         Command::Plan(a) => cli::plan(&a.mission, &a.common, a.json),
         Command::Sitl(a) => cli::sitl(&a),
+        Command::Serve(a) => quadpilot::serve::serve(&a),
     };
     match result {
         Ok(code) => code,

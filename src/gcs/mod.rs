@@ -1,3 +1,328 @@
 //! The GCS link: quadpilot as the vehicle a ground control station sees (DESIGN §3).
+//!
+//! Map of the module (each file one microservice, each a small state machine or a pure
+//! translation, tested by feeding it messages):
+//! - [`link`]: UDP transport with a peer table per socket (udpout like PX4 SITL, udpin).
+//! - [`heartbeat`]: HEARTBEAT and PX4 custom modes.
+//! - [`streams`]: telemetry schedule (SET_MESSAGE_INTERVAL) and message builders.
+//! - [`commands`]: COMMAND_LONG / COMMAND_INT → commander requests, COMMAND_ACK.
+//! - [`params`]: the parameter protocol over the commander's tuning.
+//! - [`offboard`]: SET_POSITION_TARGET_LOCAL_NED → offboard setpoints.
+//! - [`mission_service`]: the mission protocol state machine; [`mission_items`] validates
+//!   items against the map and turns them into navigator steps (through [`geo`]).
+//!
+//! [`Gcs`] is the one async task that routes messages between the link, the services and the
+//! commander; it holds no flight state of its own. tokio lives here and in `link` only.
 
+pub mod commands;
+pub mod geo;
+pub mod heartbeat;
+pub mod link;
 pub mod mission_service;
+pub mod offboard;
+pub mod params;
+pub mod streams;
+
+use crate::commander::{CommanderHandle, Event, Request, Severity, Snapshot};
+use link::{Endpoint, GcsLink, Inbound, PeerId, COMPONENT_ID, SYSTEM_ID};
+use mavlink::dialects::common as mav;
+use mavlink::MavHeader;
+use qp_sitl::wire::{self, MavMessage};
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::mpsc;
+
+/// How often the GCS task looks at its schedules.
+const TICK: Duration = Duration::from_millis(10);
+
+/// The GCS side of `serve`.
+pub struct Gcs {
+    link: GcsLink,
+    handle: CommanderHandle,
+    streams: streams::Streams,
+    /// The peer each (system, component) last talked from, for replies by header.
+    peers_by_header: HashMap<(u32, u8), PeerId>,
+    last_expire: Instant,
+    last_mission_current: Option<(u16, u16)>,
+}
+
+fn severity(s: Severity) -> mav::MavSeverity {
+    match s {
+        Severity::Info => mav::MavSeverity::MAV_SEVERITY_INFO,
+        Severity::Notice => mav::MavSeverity::MAV_SEVERITY_NOTICE,
+        Severity::Warning => mav::MavSeverity::MAV_SEVERITY_WARNING,
+        Severity::Critical => mav::MavSeverity::MAV_SEVERITY_CRITICAL,
+    }
+}
+
+impl Gcs {
+    /// Bind the link's endpoints.
+    pub async fn bind(
+        endpoints: &[Endpoint],
+        handle: CommanderHandle,
+    ) -> std::io::Result<(Gcs, mpsc::Receiver<Inbound>)> {
+        let (link, rx) = GcsLink::bind(endpoints).await?;
+        Ok((
+            Gcs {
+                link,
+                handle,
+                streams: streams::Streams::new(Instant::now()),
+                peers_by_header: HashMap::new(),
+                last_expire: Instant::now(),
+                last_mission_current: None,
+            },
+            rx,
+        ))
+    }
+
+    pub fn link(&self) -> &GcsLink {
+        &self.link
+    }
+
+    /// Route messages until `stop` is set.
+    pub async fn run(
+        mut self,
+        mut rx: mpsc::Receiver<Inbound>,
+        mut events: mpsc::UnboundedReceiver<Event>,
+        stop: Arc<AtomicBool>,
+    ) {
+        let mut tick = tokio::time::interval(TICK);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            tokio::select! {
+                m = rx.recv() => match m {
+                    Some(m) => self.on_message(m),
+                    None => break,
+                },
+                e = events.recv() => {
+                    if let Some(e) = e {
+                        self.on_event(e);
+                    }
+                }
+                _ = tick.tick() => self.on_tick(),
+            }
+        }
+    }
+
+    fn context(&self) -> streams::Context {
+        let c = self.link.counters();
+        let dropped = c.rx.frames_dropped();
+        let total = c.rx.frames + dropped;
+        streams::Context {
+            uptime: self.handle.uptime(),
+            drop_rate_comm: (dropped * 10_000)
+                .checked_div(total)
+                .map_or(0, |r| r.min(10_000) as u16),
+            errors_comm: (dropped + c.rx.not_for_us).min(u16::MAX as u64) as u16,
+        }
+    }
+
+    fn on_tick(&mut self) {
+        let now = Instant::now();
+        let snap = self.handle.snapshot();
+        let ctx = self.context();
+        for id in self.streams.due(now) {
+            if let Some(m) = streams::build(id, &snap, &ctx) {
+                self.link.broadcast(&m);
+            }
+        }
+        // MISSION_CURRENT also goes out as soon as it changes.
+        let mc = (snap.mission_current, snap.mission_total);
+        if self.last_mission_current != Some(mc) {
+            self.last_mission_current = Some(mc);
+            self.link
+                .broadcast(&MavMessage::MISSION_CURRENT(streams::mission_current(
+                    &snap,
+                )));
+        }
+        if now.duration_since(self.last_expire) > Duration::from_secs(1) {
+            self.link.expire_peers(now);
+            self.last_expire = now;
+        }
+    }
+
+    fn on_event(&mut self, e: Event) {
+        match e {
+            Event::Text(sev, text) => self.say(sev, &text),
+            Event::ItemReached(seq) => {
+                self.link.broadcast(&MavMessage::MISSION_ITEM_REACHED(
+                    mav::MISSION_ITEM_REACHED_DATA { seq },
+                ));
+            }
+        }
+    }
+
+    fn say(&self, sev: Severity, text: &str) {
+        self.link
+            .broadcast(&MavMessage::STATUSTEXT(wire::statustext(
+                severity(sev),
+                text,
+            )));
+    }
+
+    fn ack(&self, to: PeerId, header: &MavHeader, cmd: mav::MavCmd, r: mav::MavResult) {
+        self.link
+            .send_to(to, &MavMessage::COMMAND_ACK(commands::ack(cmd, r, header)));
+    }
+
+    fn on_message(&mut self, m: Inbound) {
+        let Inbound { from, header, msg } = m;
+        self.peers_by_header
+            .insert((header.system_id, header.component_id), from);
+        match msg {
+            MavMessage::COMMAND_LONG(c) => {
+                self.on_command(from, header, commands::CommandIn::from_long(&c))
+            }
+            MavMessage::COMMAND_INT(c) => {
+                self.on_command(from, header, commands::CommandIn::from_int(&c))
+            }
+            MavMessage::PARAM_REQUEST_LIST(p) => {
+                if for_us(p.target_system, p.target_component) {
+                    let t = self.handle.snapshot().tuning;
+                    for v in params::list(&t) {
+                        self.link.send_to(from, &v);
+                    }
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(p) => {
+                if for_us(p.target_system, p.target_component) {
+                    let t = self.handle.snapshot().tuning;
+                    if let Some(v) = params::read(&t, &p) {
+                        self.link.send_to(from, &v);
+                    }
+                }
+            }
+            MavMessage::PARAM_SET(p) => {
+                if for_us(p.target_system, p.target_component) {
+                    self.on_param_set(&p);
+                }
+            }
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
+                match offboard::decode(&sp, SYSTEM_ID, COMPONENT_ID) {
+                    Ok(sp) => self.handle.tell(Request::Offboard(sp)),
+                    Err(offboard::Refused::NotForUs) => {}
+                    Err(e) => tracing::debug!(target: "gcs", "offboard setpoint refused: {e:?}"),
+                }
+            }
+            #[allow(deprecated)]
+            MavMessage::SET_MODE(m) => {
+                if m.target_system == SYSTEM_ID || m.target_system == 0 {
+                    if let Some(mode) = heartbeat::mode_from_custom(m.custom_mode) {
+                        let h = self.handle.clone();
+                        tokio::spawn(async move {
+                            let _ = h.request(Request::SetMode(mode)).await;
+                        });
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn on_param_set(&mut self, p: &mav::PARAM_SET_DATA) {
+        let t = self.handle.snapshot().tuning;
+        match params::prepare_set(&t, p) {
+            params::SetOutcome::Unknown(name) => {
+                tracing::info!(target: "gcs", "PARAM_SET of unknown parameter {name:?}");
+            }
+            params::SetOutcome::Rejected { reply, reason } => {
+                self.say(Severity::Warning, &format!("param rejected: {reason}"));
+                self.link.broadcast(&reply);
+            }
+            params::SetOutcome::Apply { tuning, index } => {
+                let h = self.handle.clone();
+                let link = self.link.clone();
+                tokio::spawn(async move {
+                    let r = h.request(Request::Tune(tuning)).await;
+                    // The snapshot lags a tick behind the answer: report what was decided.
+                    let now = if r.is_ok() { tuning } else { t };
+                    if let Err(e) = &r {
+                        link.broadcast(&MavMessage::STATUSTEXT(wire::statustext(
+                            mav::MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("param rejected: {e}"),
+                        )));
+                    }
+                    link.broadcast(&params::value(&now, index));
+                });
+            }
+        }
+    }
+
+    fn on_command(&mut self, from: PeerId, header: MavHeader, c: commands::CommandIn) {
+        if !c.for_us(SYSTEM_ID, COMPONENT_ID) {
+            return;
+        }
+        let snap = self.handle.snapshot();
+        let frames = commands::Frames {
+            origin: snap.origin,
+            home: snap.home,
+        };
+        use mav::MavResult as R;
+        match commands::decode(&c, &frames) {
+            commands::Decoded::Commander(req) => {
+                let h = self.handle.clone();
+                let link = self.link.clone();
+                let cmd = c.command;
+                tokio::spawn(async move {
+                    let r = h.request(req).await;
+                    let result = commands::result_of(&r);
+                    link.send_to(
+                        from,
+                        &MavMessage::COMMAND_ACK(commands::ack(cmd, result, &header)),
+                    );
+                    if let Err(e) = r {
+                        link.broadcast(&MavMessage::STATUSTEXT(wire::statustext(
+                            mav::MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("{cmd:?}: {e}").replace("MAV_CMD_", ""),
+                        )));
+                    }
+                });
+            }
+            commands::Decoded::RequestMessage(id) => {
+                match streams::build(id, &snap, &self.context()) {
+                    Some(m) => {
+                        self.ack(from, &header, c.command, R::MAV_RESULT_ACCEPTED);
+                        self.link.send_to(from, &m);
+                    }
+                    None if streams::BUILDABLE.contains(&id) => {
+                        self.ack(from, &header, c.command, R::MAV_RESULT_TEMPORARILY_REJECTED)
+                    }
+                    None => self.ack(from, &header, c.command, R::MAV_RESULT_UNSUPPORTED),
+                }
+            }
+            commands::Decoded::SetInterval { id, interval_us } => {
+                let r = match self.streams.set_interval(id, interval_us, Instant::now()) {
+                    Ok(()) => R::MAV_RESULT_ACCEPTED,
+                    Err(streams::IntervalError::Unknown) => R::MAV_RESULT_UNSUPPORTED,
+                    Err(streams::IntervalError::Invalid) => R::MAV_RESULT_DENIED,
+                };
+                self.ack(from, &header, c.command, r);
+            }
+            commands::Decoded::GetInterval(id) => {
+                self.ack(from, &header, c.command, R::MAV_RESULT_ACCEPTED);
+                self.link.send_to(
+                    from,
+                    &MavMessage::MESSAGE_INTERVAL(mav::MESSAGE_INTERVAL_DATA {
+                        interval_us: self.streams.interval_us(id),
+                        message_id: id.min(u16::MAX as u32) as u16,
+                    }),
+                );
+            }
+            commands::Decoded::Ack(r) => self.ack(from, &header, c.command, r),
+        }
+    }
+
+    /// The latest snapshot (for tests).
+    pub fn snapshot(&self) -> Snapshot {
+        self.handle.snapshot()
+    }
+}
+
+fn for_us(system: u8, component: u8) -> bool {
+    (system == SYSTEM_ID || system == 0) && (component == COMPONENT_ID || component == 0)
+}

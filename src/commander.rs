@@ -1,0 +1,1661 @@
+//! The commander: arming, flight modes, failsafes and the navigator, as PX4's commander +
+//! navigator + mc_pos_control would be for an offboard lab computer.
+//!
+//! Why it exists: every decision about the flight lives here, so the MAVLink layer
+//! (`crate::gcs`) only translates wire messages into [`Request`]s and snapshots back into wire
+//! messages. [`Commander`] is a pure state machine — no sockets, no clock of its own: it is fed
+//! requests ([`Commander::handle`]) and vehicle states ([`Commander::step`]) with the wall time,
+//! and answers with the setpoint to send and the arm/disarm action to take. [`run`] is the
+//! 100 Hz loop that drives a [`VehicleLink`] with it, on its own thread.
+//!
+//! Flight phases: landed (disarmed or armed idle) → takeoff (vertical climb) → mission /
+//! offboard / loiter / reposition → land (vertical descent, touchdown detection, disarm) or RTL
+//! (planned flight to above home, then land). Every planned flight goes leg by leg through the
+//! voxel A* on the mission's map (never a straight line through a wall), and all legs of a
+//! stage are fused into one smooth minimum-jerk trajectory by [`trajectory::fit`]. Vertical
+//! climbs and descents (next to the floor, where the planner's inflation forbids points) are
+//! checked against the blocks with the robot radius.
+//!
+//! Failsafes: offboard setpoint loss (no setpoint for `offboard_loss_s` → hold, then land after
+//! `offboard_hold_s`), vehicle link loss (no state → no arming; in flight the SITL's own
+//! watchdog levels and lands), auto-disarm after landing and when armed idle on the ground.
+
+use crate::control::{Gains, PositionController, VehicleBelief};
+use crate::mission::{GeoOrigin, Mission};
+use crate::occupancy::OccupancyGrid;
+use crate::planner::{self, PlanOptions};
+use crate::trajectory::{self, FlatOutput, TimeAllocation, Trajectory, TrajectoryOptions};
+use crate::vehicle::VehicleLink;
+use nalgebra::{UnitQuaternion, Vector3};
+use qp_sitl::params::VehicleParams;
+use qp_sitl::{AttitudeTarget, NormThrust, VehicleState};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Flight modes, named as PX4 names them (the GCS link encodes them as PX4 custom modes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FlightMode {
+    /// AUTO.TAKEOFF: climb vertically to the takeoff altitude, then loiter.
+    Takeoff,
+    /// AUTO.MISSION: fly the mission.
+    Mission,
+    /// AUTO.LOITER (Hold): hold position (on the ground: stay landed).
+    Loiter,
+    /// AUTO.LAND: descend vertically, touch down, disarm.
+    Land,
+    /// AUTO.RTL: fly to above home through the map, then land.
+    Rtl,
+    /// OFFBOARD: track setpoints streamed by a GCS / API.
+    Offboard,
+}
+
+/// What the vehicle is physically doing (MAV_LANDED_STATE).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LandedState {
+    OnGround,
+    TakingOff,
+    InAir,
+    Landing,
+}
+
+/// Severity of a status message (mapped to MAV_SEVERITY by the GCS link).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Severity {
+    Info,
+    Notice,
+    Warning,
+    Critical,
+}
+
+/// Something the GCS link should tell the ground.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    Text(Severity, String),
+    /// A mission item was reached (MISSION_ITEM_REACHED).
+    ItemReached(u16),
+}
+
+/// One navigation item of a mission, already in the map frame (ENU metres).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum NavItem {
+    /// Climb vertically to this height (ENU z); `None`: the default takeoff altitude.
+    Takeoff { z: Option<f64> },
+    /// Fly (planned) to this point and hold it `hold_s` seconds.
+    Waypoint { pos: Vector3<f64>, hold_s: f64 },
+    /// Land at this x, y (`None`: where the vehicle is).
+    Land { xy: Option<[f64; 2]> },
+    /// Return to launch and land.
+    ReturnToLaunch,
+    /// Speed limit for the following legs, m/s.
+    ChangeSpeed { speed: f64 },
+}
+
+/// A mission item with its sequence number on the wire.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MissionStep {
+    pub seq: u16,
+    pub item: NavItem,
+}
+
+/// An offboard setpoint in the map frame. Fields that are `None` were ignored by the type_mask.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OffboardSetpoint {
+    pub pos: Option<Vector3<f64>>,
+    pub vel: Option<Vector3<f64>>,
+    pub acc: Option<Vector3<f64>>,
+    /// ENU yaw, rad.
+    pub yaw: Option<f64>,
+}
+
+/// Requests from the ground. Everything except `Offboard` is answered with `Result`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Request {
+    Arm {
+        force: bool,
+    },
+    Disarm {
+        force: bool,
+    },
+    /// Take off to this ENU z (`None`: default altitude).
+    Takeoff {
+        z: Option<f64>,
+    },
+    Land,
+    ReturnToLaunch,
+    /// Start (or resume) the mission at `first` (`None`: the current item).
+    MissionStart {
+        first: Option<u16>,
+    },
+    SetMode(FlightMode),
+    /// Fly to a new goal through the map and hold there. `None` components: keep the current.
+    Reposition {
+        target: [Option<f64>; 3],
+    },
+    Offboard(OffboardSetpoint),
+    /// Replace the mission (already validated).
+    SetMission(Vec<MissionStep>),
+    SetCurrent(u16),
+    Tune(Tuning),
+}
+
+/// Why a request was refused, in terms the GCS link maps to MAV_RESULT.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Rejection {
+    /// Not now, maybe later (MAV_RESULT_TEMPORARILY_REJECTED).
+    #[error("temporarily rejected: {0}")]
+    Temporarily(String),
+    /// Never in this state / with these parameters (MAV_RESULT_DENIED).
+    #[error("denied: {0}")]
+    Denied(String),
+    /// Accepted but could not be carried out (MAV_RESULT_FAILED).
+    #[error("failed: {0}")]
+    Failed(String),
+}
+
+/// Everything a GCS may tune live (the parameter protocol's table maps onto this).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tuning {
+    pub gains: Gains,
+    /// Largest commanded tilt, rad.
+    pub max_tilt: f64,
+    /// Trajectory speed limit, m/s.
+    pub max_speed: f64,
+    /// Trajectory acceleration limit, m/s².
+    pub max_accel: f64,
+    /// Vertical speed of takeoff and landing, m/s.
+    pub climb_speed: f64,
+    pub land_speed: f64,
+    /// Planner voxel size, m (all axes).
+    pub plan_resolution: f64,
+    /// Planner margin beyond the robot radius, m.
+    pub plan_margin: f64,
+    /// Offboard: no setpoint for this long → failsafe, s (PX4 COM_OF_LOSS_T).
+    pub offboard_loss_s: f64,
+    /// Offboard failsafe: hold this long, then land, s.
+    pub offboard_hold_s: f64,
+    /// Offboard loss action: 0 = land at once, 1 = hold then land (PX4 COM_OBL_ACT-like).
+    pub offboard_loss_action: i32,
+    /// Disarm when armed idle on the ground this long, s (0: never).
+    pub disarm_preflight_s: f64,
+    /// Disarm this long after touchdown, s.
+    pub disarm_land_s: f64,
+    /// Mission item acceptance radius, m.
+    pub acceptance_radius: f64,
+    /// Default takeoff height above home, m.
+    pub takeoff_height: f64,
+}
+
+impl Tuning {
+    /// Defaults for a mission: speed/accel from the mission file or the CrazyFlie limits.
+    pub fn for_mission(mission: &Mission, gains: Gains, home: &Vector3<f64>) -> Self {
+        Tuning {
+            gains,
+            max_tilt: crate::control::ControlLimits::default().max_tilt,
+            max_speed: mission
+                .max_speed
+                .unwrap_or(trajectory::timing::CRAZYFLIE_MAX_SPEED),
+            max_accel: mission
+                .max_accel
+                .unwrap_or(trajectory::timing::CRAZYFLIE_MAX_ACCEL),
+            climb_speed: 0.5,
+            land_speed: 0.4,
+            plan_resolution: mission.resolution.min(),
+            plan_margin: mission.margin,
+            offboard_loss_s: 1.0,
+            offboard_hold_s: 3.0,
+            offboard_loss_action: 1,
+            disarm_preflight_s: 10.0,
+            disarm_land_s: 0.5,
+            acceptance_radius: 0.2,
+            takeoff_height: (mission.start.z - home.z).max(0.5),
+        }
+    }
+
+    /// Check every value is usable; the parameter service also range-checks per parameter.
+    pub fn validate(&self) -> Result<(), String> {
+        let g = &self.gains;
+        let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite() && *x >= 0.0);
+        if !(finite(&g.kp) && finite(&g.kd) && finite(&g.ki) && finite(&g.integral_limit)) {
+            return Err("gains must be finite and non-negative".into());
+        }
+        for (name, v) in [
+            ("max_tilt", self.max_tilt),
+            ("max_speed", self.max_speed),
+            ("max_accel", self.max_accel),
+            ("climb_speed", self.climb_speed),
+            ("land_speed", self.land_speed),
+            ("plan_resolution", self.plan_resolution),
+            ("offboard_loss_s", self.offboard_loss_s),
+            ("acceptance_radius", self.acceptance_radius),
+            ("takeoff_height", self.takeoff_height),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} must be positive, got {v}"));
+            }
+        }
+        for (name, v) in [
+            ("plan_margin", self.plan_margin),
+            ("offboard_hold_s", self.offboard_hold_s),
+            ("disarm_preflight_s", self.disarm_preflight_s),
+            ("disarm_land_s", self.disarm_land_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be non-negative, got {v}"));
+            }
+        }
+        if self.max_tilt >= std::f64::consts::FRAC_PI_2 {
+            return Err("max_tilt must be below 90°".into());
+        }
+        if !(0..=1).contains(&self.offboard_loss_action) {
+            return Err("offboard_loss_action must be 0 or 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// What the commander tells the loop to do this tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Output {
+    /// The setpoint to send (`None`: let the tick pass without one).
+    pub target: Option<AttitudeTarget>,
+    /// The reference being tracked (for POSITION_TARGET_LOCAL_NED).
+    pub reference: Option<FlatOutput>,
+}
+
+/// Arm/disarm actions the loop carries out on the vehicle link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    Arm,
+    Disarm,
+}
+
+/// A published view of the commander, for telemetry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    pub state: Option<VehicleState>,
+    pub armed: bool,
+    pub mode: FlightMode,
+    pub landed: LandedState,
+    pub reference: Option<FlatOutput>,
+    pub home: Vector3<f64>,
+    pub origin: GeoOrigin,
+    pub mission_current: u16,
+    pub mission_total: u16,
+    pub mission_active: bool,
+    pub mission_finished: bool,
+    pub link_alive: bool,
+    pub prearm_ok: bool,
+    pub failsafe: bool,
+    pub tuning: Tuning,
+    /// Mission steps as the commander holds them.
+    pub mission: Vec<MissionStep>,
+}
+
+/// A trajectory being flown, with the mission items it reaches.
+#[derive(Debug, Clone)]
+struct Stage {
+    kind: StageKind,
+    traj: Trajectory,
+    /// Sim time the stage started (set when it becomes active).
+    t0: Option<f64>,
+    /// (seq, time along traj, position) of mission items reached in this stage.
+    marks: Vec<(u16, f64, Vector3<f64>)>,
+    /// Hold at the end this long, s.
+    hold_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum StageKind {
+    Climb,
+    Fly,
+    /// Vertical descent ending in touchdown; the mark (if any) is the LAND item.
+    Descend,
+}
+
+/// The navigator's current job.
+#[derive(Debug, Clone)]
+enum Nav {
+    /// On the ground: no thrust (armed idle) or nothing (disarmed).
+    Ground,
+    /// Hold a point.
+    Hold(FlatOutput),
+    /// Fly stages in order.
+    Stages(Vec<Stage>),
+    /// Track offboard setpoints (rate-limited reference).
+    Offboard(FlatOutput),
+    /// Touched down: thrust off, disarm after `disarm_land_s`.
+    TouchedDown { since: f64 },
+}
+
+/// The map context the navigator plans in.
+#[derive(Debug, Clone)]
+struct MapContext {
+    mission: Mission,
+    grid: OccupancyGrid,
+    opts: PlanOptions,
+}
+
+impl MapContext {
+    fn new(mission: &Mission, tuning: &Tuning) -> Self {
+        let opts = PlanOptions {
+            resolution: Vector3::repeat(tuning.plan_resolution),
+            inflation: mission.robot_radius + tuning.plan_margin,
+        };
+        let grid = OccupancyGrid::build(&mission.world, opts.resolution, opts.inflation);
+        MapContext {
+            mission: mission.clone(),
+            grid,
+            opts,
+        }
+    }
+}
+
+/// The commander state machine. See the module doc.
+pub struct Commander {
+    map: MapContext,
+    vehicle: VehicleParams,
+    tuning: Tuning,
+    ctrl: PositionController,
+    home: Vector3<f64>,
+    ground_z: f64,
+    armed: bool,
+    mode: FlightMode,
+    nav: Nav,
+    mission: Vec<MissionStep>,
+    mission_current: u16,
+    mission_finished: bool,
+    last_state: Option<VehicleState>,
+    last_state_wall: Option<Instant>,
+    last_step_sim: Option<f64>,
+    armed_idle_since: Option<f64>,
+    /// Offboard setpoint arrival times (wall) and the last setpoint.
+    offboard_times: Vec<Instant>,
+    offboard_sp: Option<OffboardSetpoint>,
+    /// Offboard loss failsafe: when the hold started (sim time).
+    failsafe_hold_since: Option<f64>,
+    failsafe: bool,
+    events: Vec<Event>,
+    actions: Vec<Action>,
+    reference: Option<FlatOutput>,
+}
+
+/// The state of the vehicle link counts as alive while states are this fresh.
+pub const LINK_TIMEOUT: Duration = Duration::from_millis(500);
+/// Touchdown: within this height of the floor…
+const TOUCHDOWN_HEIGHT: f64 = 0.03;
+/// … and slower than this, m/s.
+const TOUCHDOWN_SPEED: f64 = 0.15;
+/// A landing reference ends this far below the floor, so the vehicle really sits down.
+const LAND_UNDERSHOOT: f64 = 0.05;
+
+impl Commander {
+    /// A commander for `mission`, with the vehicle landed at `home` (ENU) on a floor at
+    /// `ground_z`. `steps` is the initial onboard mission.
+    pub fn new(
+        mission: &Mission,
+        vehicle: VehicleParams,
+        tuning: Tuning,
+        home: Vector3<f64>,
+        ground_z: f64,
+        steps: Vec<MissionStep>,
+    ) -> Self {
+        let map = MapContext::new(mission, &tuning);
+        let mut ctrl = PositionController::new(tuning.gains, VehicleBelief::from_params(&vehicle));
+        ctrl.limits.max_tilt = tuning.max_tilt;
+        Commander {
+            map,
+            vehicle,
+            tuning,
+            ctrl,
+            home,
+            ground_z,
+            armed: false,
+            mode: FlightMode::Loiter,
+            nav: Nav::Ground,
+            mission: steps,
+            mission_current: 0,
+            mission_finished: false,
+            last_state: None,
+            last_state_wall: None,
+            last_step_sim: None,
+            armed_idle_since: None,
+            offboard_times: Vec::new(),
+            offboard_sp: None,
+            failsafe_hold_since: None,
+            failsafe: false,
+            events: Vec::new(),
+            actions: Vec::new(),
+            reference: None,
+        }
+    }
+
+    /// The default onboard mission of a mission file: take off to the start height, fly the
+    /// waypoints and the goal, land there.
+    pub fn file_mission(mission: &Mission) -> Vec<MissionStep> {
+        let mut items = vec![NavItem::Takeoff {
+            z: Some(mission.start.z),
+        }];
+        for w in &mission.waypoints {
+            items.push(NavItem::Waypoint {
+                pos: *w,
+                hold_s: 0.0,
+            });
+        }
+        items.push(NavItem::Waypoint {
+            pos: mission.goal,
+            hold_s: 0.0,
+        });
+        items.push(NavItem::Land { xy: None });
+        items
+            .into_iter()
+            .enumerate()
+            .map(|(i, item)| MissionStep {
+                seq: i as u16,
+                item,
+            })
+            .collect()
+    }
+
+    pub fn mode(&self) -> FlightMode {
+        self.mode
+    }
+
+    pub fn is_armed(&self) -> bool {
+        self.armed
+    }
+
+    pub fn tuning(&self) -> &Tuning {
+        &self.tuning
+    }
+
+    pub fn home(&self) -> Vector3<f64> {
+        self.home
+    }
+
+    pub fn mission_current(&self) -> u16 {
+        self.mission_current
+    }
+
+    /// Events since the last call.
+    pub fn take_events(&mut self) -> Vec<Event> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Arm/disarm actions since the last call (the loop carries them out).
+    pub fn take_actions(&mut self) -> Vec<Action> {
+        std::mem::take(&mut self.actions)
+    }
+
+    /// The vehicle link confirmed (or refused) an action.
+    pub fn action_done(&mut self, action: Action, ok: bool) {
+        match (action, ok) {
+            (Action::Arm, true) => {
+                self.armed = true;
+                self.say(Severity::Info, "armed");
+            }
+            (Action::Disarm, true) => {
+                self.armed = false;
+                self.armed_idle_since = None;
+                if !matches!(self.nav, Nav::Ground) {
+                    self.nav = Nav::Ground;
+                }
+                self.say(Severity::Info, "disarmed");
+            }
+            (a, false) => self.say(Severity::Critical, format!("vehicle refused {a:?}")),
+        }
+    }
+
+    fn say(&mut self, sev: Severity, text: impl Into<String>) {
+        let text = text.into();
+        tracing::info!(target: "commander", "{text}");
+        self.events.push(Event::Text(sev, text));
+    }
+
+    fn link_alive(&self, now: Instant) -> bool {
+        self.last_state_wall
+            .is_some_and(|t| now.duration_since(t) <= LINK_TIMEOUT)
+    }
+
+    fn landed(&self) -> bool {
+        matches!(self.nav, Nav::Ground | Nav::TouchedDown { .. })
+    }
+
+    /// Prearm checks: the reasons arming would be refused now.
+    pub fn prearm_failures(&self, now: Instant) -> Vec<String> {
+        let mut out = Vec::new();
+        if !self.link_alive(now) {
+            out.push("no state from the vehicle".to_string());
+        }
+        if let Err(e) = self.check_mission(&self.mission) {
+            out.push(format!("mission invalid: {e}"));
+        }
+        if let Some(s) = &self.last_state {
+            if !s.position.iter().all(|x| x.is_finite()) {
+                out.push("vehicle position not finite".into());
+            }
+        }
+        out
+    }
+
+    /// The current position (state, or home before any state).
+    fn position(&self) -> Vector3<f64> {
+        self.last_state.map(|s| s.position).unwrap_or(self.home)
+    }
+
+    /// Where the reference is now (to start new trajectories without a jump).
+    fn reference_position(&self) -> Vector3<f64> {
+        self.reference
+            .map(|r| r.pos)
+            .unwrap_or_else(|| self.position())
+    }
+
+    fn sim_now(&self) -> f64 {
+        self.last_state.map(|s| s.time.secs()).unwrap_or(0.0)
+    }
+
+    /// Handle one request from the ground.
+    pub fn handle(&mut self, req: Request, now: Instant) -> Result<(), Rejection> {
+        match req {
+            Request::Arm { force } => {
+                if self.armed {
+                    return Ok(());
+                }
+                if !force {
+                    let fails = self.prearm_failures(now);
+                    if !fails.is_empty() {
+                        let text = format!("Preflight Fail: {}", fails.join("; "));
+                        self.say(Severity::Critical, text.clone());
+                        return Err(Rejection::Denied(text));
+                    }
+                }
+                if !self.link_alive(now) {
+                    return Err(Rejection::Temporarily("no vehicle link".into()));
+                }
+                if !self.landed() {
+                    return Err(Rejection::Denied("not landed".into()));
+                }
+                self.actions.push(Action::Arm);
+                self.armed_idle_since = Some(self.sim_now());
+                Ok(())
+            }
+            Request::Disarm { force } => {
+                if !self.armed {
+                    return Ok(());
+                }
+                if !force && !self.landed() {
+                    return Err(Rejection::Denied("in the air: land first".into()));
+                }
+                self.actions.push(Action::Disarm);
+                Ok(())
+            }
+            Request::Takeoff { z } => {
+                if !self.armed {
+                    return Err(Rejection::Temporarily("arm first".into()));
+                }
+                if !self.landed() {
+                    return Err(Rejection::Denied("already in the air".into()));
+                }
+                let stage = self.climb_stage(z).map_err(Rejection::Denied)?;
+                self.nav = Nav::Stages(vec![stage]);
+                self.set_mode(FlightMode::Takeoff);
+                Ok(())
+            }
+            Request::Land => {
+                if self.landed() {
+                    if self.armed {
+                        self.actions.push(Action::Disarm);
+                    }
+                    self.set_mode(FlightMode::Land);
+                    return Ok(());
+                }
+                let p = self.reference_position();
+                let stage = self.descend_stage(p, None).map_err(Rejection::Denied)?;
+                self.nav = Nav::Stages(vec![stage]);
+                self.set_mode(FlightMode::Land);
+                Ok(())
+            }
+            Request::ReturnToLaunch => {
+                if self.landed() {
+                    return Err(Rejection::Denied("landed".into()));
+                }
+                let stages = self.rtl_stages(None).map_err(Rejection::Denied)?;
+                self.nav = Nav::Stages(stages);
+                self.set_mode(FlightMode::Rtl);
+                Ok(())
+            }
+            Request::MissionStart { first } => {
+                if let Some(f) = first {
+                    if (f as usize) >= self.mission.len() {
+                        return Err(Rejection::Denied(format!("no mission item {f}")));
+                    }
+                    self.mission_current = f;
+                } else if self.mission_finished {
+                    self.mission_current = 0;
+                }
+                self.start_mission()
+            }
+            Request::SetMode(mode) => self.request_mode(mode, now),
+            Request::Reposition { target } => {
+                if self.landed() {
+                    return Err(Rejection::Temporarily("take off first".into()));
+                }
+                let p = self.reference_position();
+                let goal = Vector3::new(
+                    target[0].unwrap_or(p.x),
+                    target[1].unwrap_or(p.y),
+                    target[2].unwrap_or(p.z),
+                );
+                let stage = self
+                    .fly_stage(p, &[(None, goal)], self.tuning.max_speed)
+                    .map_err(Rejection::Denied)?;
+                self.say(
+                    Severity::Info,
+                    format!(
+                        "reposition to [{:.2}, {:.2}, {:.2}]: {:.1} s",
+                        goal.x,
+                        goal.y,
+                        goal.z,
+                        stage.traj.duration()
+                    ),
+                );
+                self.nav = Nav::Stages(vec![stage]);
+                self.set_mode(FlightMode::Loiter);
+                Ok(())
+            }
+            Request::Offboard(sp) => {
+                self.offboard_times.push(now);
+                let cutoff = now.checked_sub(Duration::from_secs(2)).unwrap_or(now);
+                self.offboard_times.retain(|t| *t >= cutoff);
+                self.offboard_sp = Some(sp);
+                Ok(())
+            }
+            Request::SetMission(steps) => {
+                self.check_mission(&steps).map_err(Rejection::Denied)?;
+                if self.mode == FlightMode::Mission && !self.landed() {
+                    // PX4: a new mission while flying one: hold, the GCS restarts it.
+                    self.hold_here();
+                    self.set_mode(FlightMode::Loiter);
+                }
+                self.mission = steps;
+                self.mission_current = 0;
+                self.mission_finished = false;
+                self.say(
+                    Severity::Info,
+                    format!("mission replaced: {} items", self.mission.len()),
+                );
+                Ok(())
+            }
+            Request::SetCurrent(seq) => {
+                if (seq as usize) >= self.mission.len().max(1) {
+                    return Err(Rejection::Denied(format!("no mission item {seq}")));
+                }
+                self.mission_current = seq;
+                if self.mode == FlightMode::Mission && !self.landed() {
+                    return self.start_mission();
+                }
+                Ok(())
+            }
+            Request::Tune(t) => {
+                t.validate().map_err(Rejection::Denied)?;
+                self.apply_tuning(t);
+                Ok(())
+            }
+        }
+    }
+
+    fn apply_tuning(&mut self, t: Tuning) {
+        let replan = t.plan_resolution != self.tuning.plan_resolution
+            || t.plan_margin != self.tuning.plan_margin;
+        self.tuning = t;
+        self.ctrl.gains = t.gains;
+        self.ctrl.limits.max_tilt = t.max_tilt;
+        if replan {
+            self.map = MapContext::new(&self.map.mission, &t);
+        }
+    }
+
+    fn set_mode(&mut self, mode: FlightMode) {
+        if self.mode != mode {
+            tracing::info!(target: "commander", "mode {:?} → {mode:?}", self.mode);
+        }
+        self.mode = mode;
+        if mode != FlightMode::Loiter {
+            self.failsafe_hold_since = None;
+            self.failsafe = false;
+        }
+    }
+
+    fn request_mode(&mut self, mode: FlightMode, now: Instant) -> Result<(), Rejection> {
+        match mode {
+            FlightMode::Loiter => {
+                if !self.landed() {
+                    self.hold_here();
+                }
+                self.set_mode(FlightMode::Loiter);
+                Ok(())
+            }
+            FlightMode::Mission => {
+                if self.landed() && !self.armed {
+                    // PX4 allows selecting mission on the ground; it starts when armed + started.
+                    self.set_mode(FlightMode::Mission);
+                    return Ok(());
+                }
+                self.start_mission()
+            }
+            FlightMode::Takeoff => self.handle(Request::Takeoff { z: None }, now),
+            FlightMode::Land => self.handle(Request::Land, now),
+            FlightMode::Rtl => self.handle(Request::ReturnToLaunch, now),
+            FlightMode::Offboard => {
+                if !self.offboard_stream_ok(now) {
+                    return Err(Rejection::Denied(
+                        "offboard needs a setpoint stream above 2 Hz first".into(),
+                    ));
+                }
+                let p = self.reference_position();
+                let yaw = self.reference.map(|r| r.yaw).unwrap_or(0.0);
+                self.nav = Nav::Offboard(FlatOutput::hold(p, yaw));
+                self.set_mode(FlightMode::Offboard);
+                Ok(())
+            }
+        }
+    }
+
+    /// PX4's proof of life: setpoints arriving at more than 2 Hz.
+    fn offboard_stream_ok(&self, now: Instant) -> bool {
+        let recent = self
+            .offboard_times
+            .iter()
+            .filter(|t| now.duration_since(**t) <= Duration::from_secs(1))
+            .count();
+        let fresh = self
+            .offboard_times
+            .last()
+            .is_some_and(|t| now.duration_since(*t) < Duration::from_millis(500));
+        recent > 2 && fresh
+    }
+
+    fn hold_here(&mut self) {
+        let p = self.reference_position();
+        let yaw = self.reference.map(|r| r.yaw).unwrap_or(0.0);
+        self.nav = Nav::Hold(FlatOutput::hold(p, yaw));
+    }
+
+    fn start_mission(&mut self) -> Result<(), Rejection> {
+        if self.mission.is_empty() {
+            return Err(Rejection::Denied("no mission".into()));
+        }
+        if !self.armed {
+            return Err(Rejection::Temporarily("arm first".into()));
+        }
+        let from = self.mission_current as usize;
+        let steps: Vec<MissionStep> = self.mission[from.min(self.mission.len())..].to_vec();
+        let stages = self.mission_stages(&steps).map_err(|e| {
+            self.say(Severity::Critical, format!("mission plan failed: {e}"));
+            Rejection::Denied(e)
+        })?;
+        let total: f64 = stages.iter().map(|s| s.traj.duration() + s.hold_s).sum();
+        self.say(
+            Severity::Info,
+            format!("mission planned: {} stages, {:.1} s", stages.len(), total),
+        );
+        self.mission_finished = false;
+        self.nav = Nav::Stages(stages);
+        self.set_mode(FlightMode::Mission);
+        Ok(())
+    }
+
+    /// Validate a mission against the map: every point inside the bounds with clearance,
+    /// vertical descents clear of blocks.
+    pub fn check_mission(&self, steps: &[MissionStep]) -> Result<(), String> {
+        let infl = self.map.opts.inflation;
+        for s in steps {
+            match s.item {
+                NavItem::Waypoint { pos, hold_s } => {
+                    if !pos.iter().all(|x| x.is_finite()) || !hold_s.is_finite() || hold_s < 0.0 {
+                        return Err(format!("item {}: not finite", s.seq));
+                    }
+                    let c = self.map.mission.world.clearance(&pos);
+                    if c < infl {
+                        return Err(format!(
+                            "item {}: [{:.2}, {:.2}, {:.2}] has clearance {:.2} m < {:.2} m \
+                             (inside a block, too close to one or outside the bounds)",
+                            s.seq, pos.x, pos.y, pos.z, c, infl
+                        ));
+                    }
+                }
+                NavItem::Takeoff { z: Some(z) } => {
+                    let b = &self.map.mission.world.bounds;
+                    if !(z.is_finite() && z > b.min.z + infl && z < b.max.z - infl) {
+                        return Err(format!("item {}: takeoff altitude out of bounds", s.seq));
+                    }
+                }
+                NavItem::ChangeSpeed { speed } => {
+                    if !(speed.is_finite() && speed > 0.0) {
+                        return Err(format!("item {}: bad speed {speed}", s.seq));
+                    }
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    // ---------------------------------------------------------------------------------------
+    // Navigator: stages from items
+    // ---------------------------------------------------------------------------------------
+
+    fn default_takeoff_z(&self) -> f64 {
+        self.home.z + self.tuning.takeoff_height
+    }
+
+    /// A vertical climb from the current position to `z` (default altitude).
+    fn climb_stage(&self, z: Option<f64>) -> Result<Stage, String> {
+        let p0 = self.position();
+        let from = Vector3::new(p0.x, p0.y, p0.z.max(self.ground_z));
+        let z = z.unwrap_or_else(|| self.default_takeoff_z());
+        let to = Vector3::new(from.x, from.y, z);
+        let b = &self.map.mission.world.bounds;
+        if !(z > from.z && z < b.max.z - self.map.mission.robot_radius) {
+            return Err(format!("takeoff altitude {z:.2} m is out of range"));
+        }
+        self.check_vertical(&from, &to)?;
+        let traj = vertical(from, to, self.tuning.climb_speed, self.tuning.max_accel)?;
+        Ok(Stage {
+            kind: StageKind::Climb,
+            traj,
+            t0: None,
+            marks: Vec::new(),
+            hold_s: 0.0,
+        })
+    }
+
+    /// A vertical descent from `p` to the floor.
+    fn descend_stage(&self, p: Vector3<f64>, seq: Option<u16>) -> Result<Stage, String> {
+        let to = Vector3::new(p.x, p.y, self.ground_z - LAND_UNDERSHOOT);
+        self.check_vertical(&Vector3::new(p.x, p.y, self.ground_z), &p)?;
+        let traj = vertical(p, to, self.tuning.land_speed, self.tuning.max_accel)?;
+        let end = traj.duration();
+        Ok(Stage {
+            kind: StageKind::Descend,
+            traj,
+            t0: None,
+            marks: seq.map(|s| vec![(s, end, to)]).unwrap_or_default(),
+            hold_s: 0.0,
+        })
+    }
+
+    /// The vertical segment a → b must keep the robot radius from every block.
+    fn check_vertical(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> Result<(), String> {
+        let r = self.map.mission.robot_radius;
+        let n = (((b - a).norm() / 0.01).ceil() as usize).max(1);
+        for i in 0..=n {
+            let p = a + (b - a) * (i as f64 / n as f64);
+            if self.map.mission.world.block_clearance(&p) < r {
+                return Err(format!(
+                    "a block is in the way of the vertical path at [{:.2}, {:.2}, {:.2}]",
+                    p.x, p.y, p.z
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// A planned flight from `from` through `points` (seq, point), fused into one trajectory.
+    fn fly_stage(
+        &self,
+        from: Vector3<f64>,
+        points: &[(Option<u16>, Vector3<f64>)],
+        speed: f64,
+    ) -> Result<Stage, String> {
+        let world = &self.map.mission.world;
+        let mut waypoints: Vec<Vector3<f64>> = vec![from];
+        let mut prev = from;
+        for (_, p) in points {
+            if (p - prev).norm() < 1e-3 {
+                continue;
+            }
+            let plan = planner::plan_on_grid(&self.map.grid, world, prev, *p, &self.map.opts)
+                .map_err(|e| format!("no path to [{:.2}, {:.2}, {:.2}]: {e}", p.x, p.y, p.z))?;
+            waypoints.extend(plan.waypoints.iter().skip(1).copied());
+            prev = *p;
+        }
+        let traj = if waypoints.len() < 2 {
+            Trajectory::hold(from)
+        } else {
+            let opts = TrajectoryOptions {
+                allocation: TimeAllocation::Limits {
+                    max_speed: speed.min(self.tuning.max_speed.max(speed)),
+                    max_accel: self.tuning.max_accel,
+                },
+                thrust: Some(trajectory::ThrustLimit {
+                    thrust_to_mass: self.vehicle.max_thrust().0 / self.vehicle.mass,
+                    fraction: trajectory::timing::CRAZYFLIE_THRUST_FRACTION,
+                }),
+                min_clearance: self.map.mission.robot_radius + 0.5 * self.tuning.plan_margin,
+                ..TrajectoryOptions::default()
+            };
+            trajectory::fit(world, &waypoints, &opts)
+                .map_err(|e| format!("trajectory: {e}"))?
+                .trajectory
+        };
+        let marks = item_times(&traj, points);
+        Ok(Stage {
+            kind: StageKind::Fly,
+            traj,
+            t0: None,
+            marks,
+            hold_s: 0.0,
+        })
+    }
+
+    /// Fly to above home at the current height (or the takeoff height), then land.
+    fn rtl_stages(&self, seq: Option<u16>) -> Result<Vec<Stage>, String> {
+        let p = self.reference_position();
+        let z = if p.z > self.ground_z + self.map.opts.inflation {
+            p.z
+        } else {
+            self.default_takeoff_z()
+        };
+        let above_home = Vector3::new(self.home.x, self.home.y, z);
+        let fly = self.fly_stage(p, &[(None, above_home)], self.tuning.max_speed)?;
+        let land = self.descend_stage(above_home, seq)?;
+        Ok(vec![fly, land])
+    }
+
+    /// Turn mission steps into stages, starting from where the vehicle is.
+    fn mission_stages(&self, steps: &[MissionStep]) -> Result<Vec<Stage>, String> {
+        let mut stages = Vec::new();
+        let mut pos = self.reference_position();
+        let mut airborne = !self.landed();
+        let mut speed = self.tuning.max_speed;
+        let mut pending: Vec<(Option<u16>, Vector3<f64>)> = Vec::new();
+        let mut instant_marks: Vec<u16> = Vec::new();
+        let flush = |stages: &mut Vec<Stage>,
+                     pending: &mut Vec<(Option<u16>, Vector3<f64>)>,
+                     pos: &mut Vector3<f64>,
+                     speed: f64,
+                     hold_s: f64,
+                     instant: &mut Vec<u16>|
+         -> Result<(), String> {
+            if pending.is_empty() {
+                return Ok(());
+            }
+            let mut st = self.fly_stage(*pos, pending, speed)?;
+            st.hold_s = hold_s;
+            for (i, m) in instant.drain(..).enumerate() {
+                st.marks.insert(i, (m, 0.0, *pos));
+            }
+            *pos = pending.last().unwrap().1;
+            pending.clear();
+            stages.push(st);
+            Ok(())
+        };
+        for s in steps {
+            match s.item {
+                NavItem::Takeoff { z } => {
+                    flush(
+                        &mut stages,
+                        &mut pending,
+                        &mut pos,
+                        speed,
+                        0.0,
+                        &mut instant_marks,
+                    )?;
+                    if airborne {
+                        // Already flying: a takeoff item is reached at once (PX4 does the same).
+                        instant_marks.push(s.seq);
+                        continue;
+                    }
+                    let mut st = self.climb_stage(z)?;
+                    st.marks
+                        .push((s.seq, st.traj.duration(), st.traj.sample(1e9).pos));
+                    pos = st.traj.sample(1e9).pos;
+                    for m in instant_marks.drain(..) {
+                        st.marks.insert(0, (m, 0.0, pos));
+                    }
+                    stages.push(st);
+                    airborne = true;
+                }
+                NavItem::Waypoint { pos: p, hold_s } => {
+                    if !airborne {
+                        // No takeoff item: climb to the waypoint's height first.
+                        let mut st = self.climb_stage(Some(p.z.max(self.default_takeoff_z())))?;
+                        pos = st.traj.sample(1e9).pos;
+                        for m in instant_marks.drain(..) {
+                            st.marks.push((m, 0.0, pos));
+                        }
+                        stages.push(st);
+                        airborne = true;
+                    }
+                    pending.push((Some(s.seq), p));
+                    if hold_s > 0.0 {
+                        flush(
+                            &mut stages,
+                            &mut pending,
+                            &mut pos,
+                            speed,
+                            hold_s,
+                            &mut instant_marks,
+                        )?;
+                    }
+                }
+                NavItem::ChangeSpeed { speed: v } => {
+                    flush(
+                        &mut stages,
+                        &mut pending,
+                        &mut pos,
+                        speed,
+                        0.0,
+                        &mut instant_marks,
+                    )?;
+                    speed = v;
+                    instant_marks.push(s.seq);
+                }
+                NavItem::Land { xy } => {
+                    if let Some([x, y]) = xy {
+                        if !airborne {
+                            return Err(format!("item {}: land before takeoff", s.seq));
+                        }
+                        pending.push((None, Vector3::new(x, y, pos.z)));
+                    }
+                    flush(
+                        &mut stages,
+                        &mut pending,
+                        &mut pos,
+                        speed,
+                        0.0,
+                        &mut instant_marks,
+                    )?;
+                    let st = self.descend_stage(pos, Some(s.seq))?;
+                    stages.push(st);
+                    break;
+                }
+                NavItem::ReturnToLaunch => {
+                    flush(
+                        &mut stages,
+                        &mut pending,
+                        &mut pos,
+                        speed,
+                        0.0,
+                        &mut instant_marks,
+                    )?;
+                    let z = pos.z.max(self.ground_z + self.map.opts.inflation + 0.05);
+                    let above_home = Vector3::new(self.home.x, self.home.y, z);
+                    let fly = self.fly_stage(pos, &[(None, above_home)], speed)?;
+                    stages.push(fly);
+                    stages.push(self.descend_stage(above_home, Some(s.seq))?);
+                    break;
+                }
+            }
+        }
+        flush(
+            &mut stages,
+            &mut pending,
+            &mut pos,
+            speed,
+            0.0,
+            &mut instant_marks,
+        )?;
+        if let Some(last) = stages.last_mut() {
+            let end = last.traj.duration();
+            for m in instant_marks.drain(..) {
+                last.marks.push((m, end, pos));
+            }
+        }
+        // Marks of items folded into a later stage keep their order.
+        for st in &mut stages {
+            st.marks.sort_by(|a, b| a.1.total_cmp(&b.1));
+        }
+        if stages.is_empty() {
+            return Err("nothing to fly".into());
+        }
+        Ok(stages)
+    }
+
+    // ---------------------------------------------------------------------------------------
+    // The 100 Hz step
+    // ---------------------------------------------------------------------------------------
+
+    /// One control tick: the vehicle's state arrived at wall time `now`.
+    pub fn step(&mut self, state: &VehicleState, now: Instant) -> Output {
+        let t = state.time.secs();
+        let dt = self.last_step_sim.map(|lt| t - lt).unwrap_or(0.0).max(0.0);
+        self.last_step_sim = Some(t);
+        self.last_state = Some(*state);
+        self.last_state_wall = Some(now);
+
+        self.offboard_failsafe(now, t);
+
+        let reference = match &mut self.nav {
+            Nav::Ground => None,
+            Nav::TouchedDown { .. } => None,
+            Nav::Hold(r) => Some(*r),
+            Nav::Offboard(r) => {
+                if let Some(sp) = self.offboard_sp {
+                    *r = offboard_reference(r, &sp, dt, self.tuning.max_speed);
+                }
+                Some(*r)
+            }
+            Nav::Stages(stages) => {
+                let st = &mut stages[0];
+                let t0 = *st.t0.get_or_insert(t);
+                Some(st.traj.sample(t - t0))
+            }
+        };
+        self.advance_stages(state, t);
+
+        // Touchdown and disarm.
+        if let Nav::TouchedDown { since } = self.nav {
+            if self.armed && t - since >= self.tuning.disarm_land_s {
+                self.actions.push(Action::Disarm);
+                self.nav = Nav::Ground;
+                self.mode_after_landing();
+            }
+        }
+        // Armed idle on the ground too long.
+        if self.armed && matches!(self.nav, Nav::Ground) && self.mode != FlightMode::Offboard {
+            let since = *self.armed_idle_since.get_or_insert(t);
+            if self.tuning.disarm_preflight_s > 0.0 && t - since >= self.tuning.disarm_preflight_s {
+                self.say(Severity::Notice, "disarming: idle on the ground");
+                self.actions.push(Action::Disarm);
+                self.armed_idle_since = None;
+            }
+        } else {
+            self.armed_idle_since = None;
+        }
+        // Offboard from the ground: start tracking once armed.
+        if self.mode == FlightMode::Offboard && self.armed && matches!(self.nav, Nav::Ground) {
+            let p = self.position();
+            self.nav = Nav::Offboard(FlatOutput::hold(p, 0.0));
+            self.ctrl.reset();
+        }
+
+        self.reference = reference;
+        let target = match (self.armed, reference) {
+            (true, Some(r)) => Some(self.ctrl.update(state, &r, dt).target),
+            (true, None) => {
+                self.ctrl.reset();
+                Some(AttitudeTarget::level(0.0, NormThrust(0.0)))
+            }
+            (false, _) => None,
+        };
+        Output { target, reference }
+    }
+
+    fn mode_after_landing(&mut self) {
+        if self.mode == FlightMode::Mission {
+            self.mission_finished = true;
+        }
+    }
+
+    /// Move through stages: item marks, stage ends, touchdown.
+    fn advance_stages(&mut self, state: &VehicleState, t: f64) {
+        let Nav::Stages(stages) = &mut self.nav else {
+            return;
+        };
+        let acc = self.tuning.acceptance_radius;
+        let st = &mut stages[0];
+        let Some(t0) = st.t0 else { return };
+        let tau = t - t0;
+        let mut reached = Vec::new();
+        while let Some(&(seq, tm, p)) = st.marks.first() {
+            let close = (state.position - p).norm() <= acc;
+            let descend = st.kind == StageKind::Descend;
+            if tau >= tm && (close || tau >= tm + 3.0) && !descend {
+                reached.push(seq);
+                st.marks.remove(0);
+            } else {
+                break;
+            }
+        }
+        let end = st.traj.duration();
+        let kind = st.kind;
+        let done = match kind {
+            StageKind::Descend => {
+                let low = state.position.z <= self.ground_z + TOUCHDOWN_HEIGHT;
+                let slow = state.velocity.norm() <= TOUCHDOWN_SPEED;
+                (low && slow && tau >= 0.5 * end) || tau >= end + 5.0
+            }
+            _ => {
+                tau >= end + st.hold_s
+                    && st.marks.is_empty()
+                    && (state.position - st.traj.sample(1e9).pos).norm() <= acc.max(0.1)
+                    || tau >= end + st.hold_s + 5.0
+            }
+        };
+        let leftover: Vec<u16> = if done {
+            st.marks.iter().map(|m| m.0).collect()
+        } else {
+            Vec::new()
+        };
+        let mut finished_all = false;
+        let mut end_hold = None;
+        if done {
+            let last = stages.remove(0);
+            if stages.is_empty() {
+                finished_all = true;
+                end_hold = Some(last.traj.sample(1e9));
+            }
+        }
+        for seq in reached.into_iter().chain(leftover) {
+            self.item_reached(seq);
+        }
+        if done && kind == StageKind::Descend {
+            self.nav = Nav::TouchedDown { since: t };
+            self.ctrl.reset();
+            self.say(Severity::Info, "landed");
+            return;
+        }
+        if finished_all {
+            let r = end_hold.unwrap();
+            self.nav = Nav::Hold(FlatOutput::hold(r.pos, r.yaw));
+            match self.mode {
+                FlightMode::Mission => {
+                    self.mission_finished = true;
+                    self.say(Severity::Info, "mission finished, holding");
+                    self.set_mode(FlightMode::Loiter);
+                }
+                FlightMode::Takeoff => self.set_mode(FlightMode::Loiter),
+                _ => {}
+            }
+        }
+    }
+
+    fn item_reached(&mut self, seq: u16) {
+        self.events.push(Event::ItemReached(seq));
+        if self.mode == FlightMode::Mission {
+            let next = seq.saturating_add(1);
+            if (next as usize) < self.mission.len() {
+                self.mission_current = next;
+            } else {
+                self.mission_current = seq;
+            }
+        }
+    }
+
+    /// Offboard setpoint loss: hold, then land.
+    fn offboard_failsafe(&mut self, now: Instant, t: f64) {
+        if self.mode == FlightMode::Offboard && !self.landed() {
+            let last = self.offboard_times.last().copied();
+            let lost = last
+                .is_none_or(|l| now.duration_since(l).as_secs_f64() > self.tuning.offboard_loss_s);
+            if lost {
+                self.say(Severity::Critical, "Failsafe: offboard setpoints lost");
+                if self.tuning.offboard_loss_action == 0 {
+                    let p = self.reference_position();
+                    match self.descend_stage(p, None) {
+                        Ok(st) => self.nav = Nav::Stages(vec![st]),
+                        Err(_) => self.hold_here(),
+                    }
+                    self.set_mode(FlightMode::Land);
+                } else {
+                    self.hold_here();
+                    self.set_mode(FlightMode::Loiter);
+                    self.failsafe = true;
+                    self.failsafe_hold_since = Some(t);
+                }
+            }
+        }
+        if let Some(since) = self.failsafe_hold_since {
+            if self.mode == FlightMode::Loiter && t - since >= self.tuning.offboard_hold_s {
+                self.failsafe_hold_since = None;
+                self.say(Severity::Critical, "Failsafe: landing");
+                let p = self.reference_position();
+                match self.descend_stage(p, None) {
+                    Ok(st) => {
+                        self.nav = Nav::Stages(vec![st]);
+                        self.set_mode(FlightMode::Land);
+                    }
+                    Err(e) => self.say(Severity::Critical, format!("cannot land here: {e}")),
+                }
+            }
+        }
+    }
+
+    /// The telemetry view.
+    pub fn snapshot(&self, now: Instant) -> Snapshot {
+        let landed = match &self.nav {
+            Nav::Ground | Nav::TouchedDown { .. } => LandedState::OnGround,
+            Nav::Stages(s) => match s.first().map(|s| s.kind) {
+                Some(StageKind::Climb) => LandedState::TakingOff,
+                Some(StageKind::Descend) => LandedState::Landing,
+                _ => LandedState::InAir,
+            },
+            _ => LandedState::InAir,
+        };
+        Snapshot {
+            state: self.last_state,
+            armed: self.armed,
+            mode: self.mode,
+            landed,
+            reference: self.reference,
+            home: self.home,
+            origin: self.map.mission.origin,
+            mission_current: self.mission_current,
+            mission_total: self.mission.len() as u16,
+            mission_active: self.mode == FlightMode::Mission && !self.landed(),
+            mission_finished: self.mission_finished,
+            link_alive: self.link_alive(now),
+            prearm_ok: self.prearm_failures(now).is_empty(),
+            failsafe: self.failsafe,
+            tuning: self.tuning,
+            mission: self.mission.clone(),
+        }
+    }
+}
+
+/// Times along `traj` at which it passes each of `points` (those with a seq), in order.
+fn item_times(
+    traj: &Trajectory,
+    points: &[(Option<u16>, Vector3<f64>)],
+) -> Vec<(u16, f64, Vector3<f64>)> {
+    let knots = traj.knot_times();
+    let wps = traj.waypoints();
+    let mut out = Vec::new();
+    let mut k = 0usize;
+    for (seq, p) in points {
+        // The trajectory passes exactly through every planned leg end at a knot.
+        let found = (k..wps.len()).find(|&i| (wps[i] - p).norm() < 1e-6);
+        let t = match found {
+            Some(i) => {
+                k = i;
+                knots[i]
+            }
+            None => {
+                // Merged away: the closest approach after the previous item.
+                let t_prev = knots.get(k).copied().unwrap_or(0.0);
+                closest_time(traj, p, t_prev)
+            }
+        };
+        if let Some(s) = seq {
+            out.push((*s, t, *p));
+        }
+    }
+    out
+}
+
+fn closest_time(traj: &Trajectory, p: &Vector3<f64>, from: f64) -> f64 {
+    let end = traj.duration();
+    let n = (((end - from) / 0.01).ceil() as usize).max(1);
+    (0..=n)
+        .map(|i| from + (end - from) * i as f64 / n as f64)
+        .min_by(|a, b| {
+            (traj.sample(*a).pos - p)
+                .norm()
+                .total_cmp(&(traj.sample(*b).pos - p).norm())
+        })
+        .unwrap_or(end)
+}
+
+/// A rest-to-rest vertical (or any straight) min-jerk move within speed/accel limits.
+fn vertical(
+    from: Vector3<f64>,
+    to: Vector3<f64>,
+    speed: f64,
+    accel: f64,
+) -> Result<Trajectory, String> {
+    let d = (to - from).norm();
+    if d < 1e-6 {
+        return Ok(Trajectory::hold(to));
+    }
+    // Min-jerk rest-to-rest: peak speed 1.875 d/T, peak acceleration 5.77 d/T².
+    let t = (1.875 * d / speed).max((5.774 * d / accel).sqrt()).max(0.5);
+    Trajectory::min_jerk(&[from, to], &[t]).map_err(|e| e.to_string())
+}
+
+/// Move the offboard reference toward the setpoint: position targets are approached at most at
+/// `max_speed` (a straight, unplanned move, as PX4 offboard does), velocity targets integrate.
+fn offboard_reference(
+    r: &FlatOutput,
+    sp: &OffboardSetpoint,
+    dt: f64,
+    max_speed: f64,
+) -> FlatOutput {
+    let mut out = *r;
+    let ff_vel = sp.vel.unwrap_or_else(Vector3::zeros);
+    match sp.pos {
+        Some(p) => {
+            let err = p - r.pos;
+            let step = max_speed * dt;
+            let mv = if err.norm() > step && step > 0.0 {
+                err * (step / err.norm())
+            } else {
+                err
+            };
+            out.pos = r.pos + mv;
+            out.vel = if err.norm() > step && dt > 0.0 {
+                mv / dt
+            } else {
+                ff_vel
+            };
+        }
+        None => {
+            let v = if ff_vel.norm() > max_speed {
+                ff_vel * (max_speed / ff_vel.norm())
+            } else {
+                ff_vel
+            };
+            out.pos = r.pos + v * dt;
+            out.vel = v;
+        }
+    }
+    out.acc = sp.acc.unwrap_or_else(Vector3::zeros);
+    out.jerk = Vector3::zeros();
+    out.snap = Vector3::zeros();
+    if let Some(y) = sp.yaw {
+        out.yaw = y;
+    }
+    out.yaw_rate = 0.0;
+    out
+}
+
+// ---------------------------------------------------------------------------------------------
+// The loop
+// ---------------------------------------------------------------------------------------------
+
+/// A request with the channel its answer goes back on.
+pub struct Envelope {
+    pub request: Request,
+    pub reply: Option<tokio::sync::oneshot::Sender<Result<(), Rejection>>>,
+}
+
+/// The GCS side's handle on a running commander.
+#[derive(Clone)]
+pub struct CommanderHandle {
+    tx: mpsc::Sender<Envelope>,
+    snapshot: Arc<Mutex<Snapshot>>,
+    started: Instant,
+}
+
+impl CommanderHandle {
+    /// Send a request and wait (async) for its answer.
+    pub async fn request(&self, request: Request) -> Result<(), Rejection> {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        self.tx
+            .send(Envelope {
+                request,
+                reply: Some(tx),
+            })
+            .map_err(|_| Rejection::Failed("the commander has stopped".into()))?;
+        rx.await
+            .unwrap_or_else(|_| Err(Rejection::Failed("the commander has stopped".into())))
+    }
+
+    /// Send a request without waiting for an answer (offboard setpoints).
+    pub fn tell(&self, request: Request) {
+        let _ = self.tx.send(Envelope {
+            request,
+            reply: None,
+        });
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        self.snapshot.lock().expect("snapshot lock").clone()
+    }
+
+    /// Wall time since the commander started (time_boot_ms).
+    pub fn uptime(&self) -> Duration {
+        self.started.elapsed()
+    }
+}
+
+/// How the loop paces simulated time against the wall clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopConfig {
+    /// Simulated seconds per wall second; `None`: as fast as the vehicle goes (lockstep).
+    pub speedup: Option<f64>,
+}
+
+/// A running commander thread.
+pub struct CommanderThread {
+    pub handle: CommanderHandle,
+    pub events: tokio::sync::mpsc::UnboundedReceiver<Event>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<anyhow::Result<()>>>,
+}
+
+impl CommanderThread {
+    pub fn stop(mut self) -> anyhow::Result<()> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.thread.take() {
+            Some(t) => t
+                .join()
+                .map_err(|_| anyhow::anyhow!("the commander thread panicked"))?,
+            None => Ok(()),
+        }
+    }
+
+    pub fn is_finished(&self) -> bool {
+        self.thread.as_ref().is_none_or(|t| t.is_finished())
+    }
+}
+
+impl Drop for CommanderThread {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Run `commander` against `vehicle` on a new thread, one control tick per vehicle state.
+pub fn spawn(
+    mut commander: Commander,
+    mut vehicle: Box<dyn VehicleLink + Send>,
+    cfg: LoopConfig,
+) -> std::io::Result<CommanderThread> {
+    let started = Instant::now();
+    let snapshot = Arc::new(Mutex::new(commander.snapshot(started)));
+    let (tx, rx) = mpsc::channel::<Envelope>();
+    let (etx, erx) = tokio::sync::mpsc::unbounded_channel();
+    let stop = Arc::new(AtomicBool::new(false));
+    let handle = CommanderHandle {
+        tx,
+        snapshot: snapshot.clone(),
+        started,
+    };
+    let flag = stop.clone();
+    let thread = std::thread::Builder::new()
+        .name("qp-commander".into())
+        .spawn(move || -> anyhow::Result<()> {
+            let mut pace: Option<(Instant, f64)> = None;
+            let mut link_errors = 0u32;
+            while !flag.load(Ordering::Relaxed) {
+                let state = match vehicle.next_state() {
+                    Ok(s) => {
+                        link_errors = 0;
+                        s
+                    }
+                    Err(e) => {
+                        link_errors += 1;
+                        if link_errors == 1 {
+                            tracing::error!(target: "commander", "vehicle link: {e:#}");
+                            let _ = etx
+                                .send(Event::Text(Severity::Critical, "vehicle link lost".into()));
+                        }
+                        serve_requests(&mut commander, &rx, &mut *vehicle, &etx);
+                        *snapshot.lock().expect("snapshot lock") =
+                            commander.snapshot(Instant::now());
+                        std::thread::sleep(Duration::from_millis(20));
+                        continue;
+                    }
+                };
+                if let Some(speedup) = cfg.speedup {
+                    let (w0, s0) = *pace.get_or_insert((Instant::now(), state.time.secs()));
+                    let ahead = (state.time.secs() - s0) / speedup - w0.elapsed().as_secs_f64();
+                    if ahead > 0.0 {
+                        std::thread::sleep(Duration::from_secs_f64(ahead.min(0.5)));
+                    } else if ahead < -1.0 {
+                        pace = None; // fell behind (planning, a stall): restart the schedule
+                    }
+                }
+                serve_requests(&mut commander, &rx, &mut *vehicle, &etx);
+                let out = commander.step(&state, Instant::now());
+                run_actions(&mut commander, &mut *vehicle);
+                if let Some(t) = out.target {
+                    vehicle.send_target(&t, state.time)?;
+                }
+                for e in commander.take_events() {
+                    let _ = etx.send(e);
+                }
+                *snapshot.lock().expect("snapshot lock") = commander.snapshot(Instant::now());
+            }
+            if commander.is_armed() {
+                let _ = vehicle.disarm();
+            }
+            Ok(())
+        })?;
+    Ok(CommanderThread {
+        handle,
+        events: erx,
+        stop,
+        thread: Some(thread),
+    })
+}
+
+fn serve_requests(
+    commander: &mut Commander,
+    rx: &mpsc::Receiver<Envelope>,
+    vehicle: &mut dyn VehicleLink,
+    etx: &tokio::sync::mpsc::UnboundedSender<Event>,
+) {
+    while let Ok(env) = rx.try_recv() {
+        let mut result = commander.handle(env.request, Instant::now());
+        // Arming/disarming is only done once the vehicle says so.
+        let actions = commander.take_actions();
+        for a in actions {
+            let ok = match a {
+                Action::Arm => vehicle.arm(),
+                Action::Disarm => vehicle.disarm(),
+            };
+            if let Err(e) = &ok {
+                result = Err(Rejection::Failed(format!("vehicle: {e:#}")));
+            }
+            commander.action_done(a, ok.is_ok());
+        }
+        for e in commander.take_events() {
+            let _ = etx.send(e);
+        }
+        if let Some(reply) = env.reply {
+            let _ = reply.send(result);
+        }
+    }
+}
+
+fn run_actions(commander: &mut Commander, vehicle: &mut dyn VehicleLink) {
+    for a in commander.take_actions() {
+        let ok = match a {
+            Action::Arm => vehicle.arm(),
+            Action::Disarm => vehicle.disarm(),
+        };
+        commander.action_done(a, ok.is_ok());
+    }
+}
+
+/// Level attitude for a heading (helper for tests and telemetry).
+pub fn level(yaw: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)
+}

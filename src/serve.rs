@@ -1,0 +1,225 @@
+//! `quadpilot serve MISSION.json`: the autopilot as a MAVLink vehicle waiting for a GCS.
+//!
+//! Why it exists: it wires the pieces for a GCS user — the SITL (started here on loopback, or
+//! an external one with `--sitl ADDR`), the vehicle link, the [`commander`](crate::commander)
+//! thread and the [`gcs`](crate::gcs) task — and nothing else. The vehicle starts landed on the
+//! surface below the mission's start point, with home there; the onboard mission is the
+//! file's (take off to the start height, fly the waypoints and the goal, land), until a GCS
+//! uploads another.
+
+use crate::cli::{CliError, CliResult, CommonArgs};
+use crate::commander::{self, Commander, LoopConfig, Tuning};
+use crate::gcs::link::Endpoint;
+use crate::gcs::Gcs;
+use crate::mission::Mission;
+use crate::vehicle_link::{UdpVehicle, UdpVehicleConfig};
+use clap::Args;
+use nalgebra::Vector3;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// `quadpilot serve` options.
+#[derive(Args, Debug, Clone)]
+pub struct ServeArgs {
+    /// The mission file: map, start (home is on the surface below it), waypoints, goal.
+    pub mission: PathBuf,
+    /// Connect to an already-running SITL at this address instead of starting one.
+    #[arg(long, conflicts_with = "sitl_local")]
+    pub sitl: Option<String>,
+    /// Start the SITL in this process on loopback (the default).
+    #[arg(long)]
+    pub sitl_local: bool,
+    /// GCS port that telemetry is sent to (QGroundControl listens on 14550).
+    #[arg(long, default_value_t = 14550)]
+    pub gcs_port: u16,
+    /// API port that telemetry is sent to (MAVSDK listens on 14540).
+    #[arg(long, default_value_t = 14540)]
+    pub api_port: u16,
+    /// Local port of the GCS link (PX4 SITL: 18570; 0 = any free port).
+    #[arg(long, default_value_t = 18570)]
+    pub gcs_local_port: u16,
+    /// Local port of the API link (PX4 SITL: 14580; 0 = any free port).
+    #[arg(long, default_value_t = 14580)]
+    pub api_local_port: u16,
+    /// Host the GCS and API ports are on.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub gcs_host: String,
+    /// Do not send to the GCS/API ports; serve only `--udpin` listeners.
+    #[arg(long)]
+    pub no_udpout: bool,
+    /// Also listen here for remote GCSs (`udpin`), e.g. 0.0.0.0:14555. Repeatable.
+    #[arg(long)]
+    pub udpin: Vec<String>,
+    /// Simulated seconds per wall second (1 = real time, the default; 0 = as fast as the
+    /// SITL runs, for tests).
+    #[arg(long, default_value_t = 1.0)]
+    pub speedup: f64,
+    /// Exit after this many wall seconds (tests, demos); default: until Ctrl-C.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
+impl ServeArgs {
+    /// The GCS link endpoints these options describe.
+    pub fn endpoints(&self) -> Result<Vec<Endpoint>, CliError> {
+        let bad = |e: String| CliError::BadInput(anyhow::anyhow!(e));
+        let mut eps = Vec::new();
+        if !self.no_udpout {
+            let host: std::net::IpAddr = self
+                .gcs_host
+                .parse()
+                .map_err(|e| bad(format!("--gcs-host {:?}: {e}", self.gcs_host)))?;
+            let any: std::net::IpAddr = if host.is_loopback() {
+                host
+            } else if host.is_ipv4() {
+                "0.0.0.0".parse().unwrap()
+            } else {
+                "::".parse().unwrap()
+            };
+            eps.push(Endpoint::UdpOut {
+                local: SocketAddr::new(any, self.gcs_local_port),
+                remote: SocketAddr::new(host, self.gcs_port),
+            });
+            eps.push(Endpoint::UdpOut {
+                local: SocketAddr::new(any, self.api_local_port),
+                remote: SocketAddr::new(host, self.api_port),
+            });
+        }
+        for u in &self.udpin {
+            let s = u.strip_prefix("udpin:").unwrap_or(u);
+            eps.push(Endpoint::parse(&format!("udpin:{s}")).map_err(bad)?);
+        }
+        if eps.is_empty() {
+            return Err(bad(
+                "no GCS link: --no-udpout needs at least one --udpin".into()
+            ));
+        }
+        Ok(eps)
+    }
+}
+
+/// The surface below `p`: the top of the highest block under it, else the map floor.
+pub fn surface_below(mission: &Mission, p: &Vector3<f64>) -> f64 {
+    mission
+        .world
+        .blocks
+        .iter()
+        .filter(|b| {
+            p.x >= b.min.x && p.x <= b.max.x && p.y >= b.min.y && p.y <= b.max.y && b.max.z <= p.z
+        })
+        .map(|b| b.max.z)
+        .fold(mission.world.bounds.min.z, f64::max)
+}
+
+fn resolve(s: &str) -> Result<SocketAddr, CliError> {
+    use std::net::ToSocketAddrs;
+    let s = s.strip_prefix("udp:").unwrap_or(s);
+    s.to_socket_addrs()
+        .ok()
+        .and_then(|mut a| a.next())
+        .ok_or_else(|| CliError::BadInput(anyhow::anyhow!("not a UDP address: {s:?}")))
+}
+
+/// `quadpilot serve`.
+pub fn serve(a: &ServeArgs) -> CliResult {
+    let (mission, cfg) = a.common.load(&a.mission)?;
+    if !(a.speedup.is_finite() && a.speedup >= 0.0) {
+        return Err(CliError::BadInput(anyhow::anyhow!(
+            "--speedup must be ≥ 0, got {}",
+            a.speedup
+        )));
+    }
+    let endpoints = a.endpoints()?;
+    let ground = surface_below(&mission, &mission.start);
+    let home = Vector3::new(mission.start.x, mission.start.y, ground);
+    let tuning = Tuning::for_mission(&mission, cfg.gains, &home);
+    let steps = Commander::file_mission(&mission);
+    let commander = Commander::new(&mission, cfg.vehicle.clone(), tuning, home, ground, steps);
+    if let Err(e) = commander.check_mission(&Commander::file_mission(&mission)) {
+        return Err(CliError::BadInput(anyhow::anyhow!(
+            "{}: {e}",
+            a.mission.display()
+        )));
+    }
+    let failed = |e: anyhow::Error| CliError::Failed(e);
+
+    // The vehicle: landed at home, lockstep (the commander paces it to the wall clock).
+    let mut sitl_handle = None;
+    let sitl_addr = match &a.sitl {
+        Some(s) => resolve(s)?,
+        None => {
+            let mut sc = qp_sitl::link::SitlConfig::new(
+                cfg.vehicle.clone(),
+                qp_sitl::VehicleState::at_rest(home),
+            );
+            sc.bind = "127.0.0.1:0".parse().expect("literal address");
+            sc.start_in_air = false;
+            sc.ground_height = Some(ground);
+            let h = qp_sitl::link::spawn_sitl(sc).map_err(|e| failed(e.into()))?;
+            let addr = h.local_addr();
+            sitl_handle = Some(h);
+            addr
+        }
+    };
+    let vehicle = UdpVehicle::connect(sitl_addr, UdpVehicleConfig::default()).map_err(failed)?;
+    let speedup = (a.speedup > 0.0).then_some(a.speedup);
+    let mut thread = commander::spawn(commander, Box::new(vehicle), LoopConfig { speedup })
+        .map_err(|e| failed(e.into()))?;
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| failed(e.into()))?;
+    let handle = thread.handle.clone();
+    let events = std::mem::replace(&mut thread.events, tokio::sync::mpsc::unbounded_channel().1);
+    let result: anyhow::Result<()> = rt.block_on(async {
+        let (gcs, rx) = Gcs::bind(&endpoints, handle).await?;
+        for (i, ep) in endpoints.iter().enumerate() {
+            let local = gcs.link().local_addr(i);
+            match ep {
+                Endpoint::UdpOut { remote, .. } => {
+                    eprintln!("GCS link: {} → {remote}", fmt_addr(local))
+                }
+                Endpoint::UdpIn { .. } => eprintln!("GCS link: listening on {}", fmt_addr(local)),
+            }
+        }
+        eprintln!(
+            "quadpilot serving {} (home [{:.2}, {:.2}, {:.2}], SITL at {sitl_addr}); Ctrl-C to stop",
+            mission.name, home.x, home.y, home.z
+        );
+        let flag = stop.clone();
+        tokio::spawn(async move {
+            let _ = tokio::signal::ctrl_c().await;
+            flag.store(true, Ordering::Relaxed);
+        });
+        if let Some(d) = a.duration {
+            let flag = stop.clone();
+            tokio::spawn(async move {
+                tokio::time::sleep(std::time::Duration::from_secs_f64(d.max(0.0))).await;
+                flag.store(true, Ordering::Relaxed);
+            });
+        }
+        let counters = gcs.link().clone();
+        gcs.run(rx, events, stop.clone()).await;
+        tracing::info!("GCS link counters: {:?}", counters.counters());
+        Ok(())
+    });
+    let stopped = thread.stop();
+    if let Some(h) = sitl_handle {
+        let _ = h.stop();
+    }
+    result.map_err(failed)?;
+    stopped.map_err(failed)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn fmt_addr(a: Option<SocketAddr>) -> String {
+    a.map(|a| a.to_string()).unwrap_or_else(|| "?".into())
+}
