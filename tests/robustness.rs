@@ -159,3 +159,86 @@ fn link_faults_do_not_stop_the_maze() {
     );
     assert!(m.reached_goal && !m.collided, "{m:?}");
 }
+
+/// The robustness batch of issue #6: maze, window and over_under × six conditions. Every run
+/// must reach the goal without collision. Prints the Markdown table that README shows.
+#[test]
+fn robustness_batch() {
+    let scenarios: Vec<(&str, CommonArgs, SimArgs)> = vec![
+        ("nominal", CommonArgs::default(), SimArgs::default()),
+        (
+            "latency 30+10 ms, 1 mm noise",
+            CommonArgs::default(),
+            lab_latency(),
+        ),
+        (
+            "+20 % mass",
+            CommonArgs {
+                mass_scale: 1.2,
+                ..CommonArgs::default()
+            },
+            SimArgs::default(),
+        ),
+        (
+            "battery sag (60 s pack)",
+            CommonArgs {
+                battery_endurance: Some(60.0),
+                ..CommonArgs::default()
+            },
+            SimArgs::default(),
+        ),
+        (
+            "wind 1.1 m/s + 0.3 m/s gusts",
+            CommonArgs::default(),
+            SimArgs {
+                wind: Some(Vector3::new(1.0, 0.5, 0.0)),
+                gust_std: 0.3,
+                seed: 11,
+                ..SimArgs::default()
+            },
+        ),
+        (
+            "5 % setpoint loss",
+            CommonArgs::default(),
+            SimArgs {
+                loss: 0.05,
+                seed: 5,
+                ..SimArgs::default()
+            },
+        ),
+    ];
+    let mut rows = Vec::new();
+    let mut failures = Vec::new();
+    for name in ["maze", "window", "over_under"] {
+        let m = mission(name);
+        for (label, common, sim) in &scenarios {
+            let (mission, mut cfg) = common.load(&m.source).unwrap();
+            cfg.latency = sim.known_latency();
+            let prep = runner::prepare(&mission, &cfg).unwrap();
+            let h = sim.harness(cfg.control_period()).unwrap();
+            let sc = sitl_config_for(&mission, &cfg, h, false);
+            let mut v = InProcessVehicle::from_config(&sc).unwrap();
+            let f = runner::fly(&prep, &mut v, &cfg).unwrap();
+            let r = runner::metrics(&prep, &f);
+            rows.push(format!(
+                "| {name} | {label} | {} | {} | {:.3} | {:.2} | {:.2} | {:.2} | {:.1} |",
+                if r.reached_goal { "yes" } else { "NO" },
+                if r.collided { "YES" } else { "no" },
+                r.min_clearance_m,
+                r.rms_error_m * 100.0,
+                r.max_error_m * 100.0,
+                r.flight_time_s,
+                r.saturated_fraction * 100.0
+            ));
+            if !r.reached_goal || r.collided {
+                failures.push(format!("{name} / {label}: {r:?}"));
+            }
+        }
+    }
+    println!("| mission | condition | reached | collided | clearance m | RMS cm | max cm | flight s | saturated % |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        println!("{r}");
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
