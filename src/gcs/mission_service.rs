@@ -1,1 +1,1219 @@
-//! (placeholder: being written)
+//! The mavlink.io mission microservice (<https://mavlink.io/en/services/mission.html>) as a pure
+//! state machine: messages in, replies out, no sockets and no clock of its own (every call takes
+//! `now`). The GCS link feeds it every mission message it receives with [`MissionService::handle`]
+//! and sends the replies back to the sender; it calls [`MissionService::poll`] every few tens of
+//! milliseconds for retries and timeouts. The mission executor takes new missions with
+//! [`MissionService::take_new_mission`] and reports progress with
+//! [`MissionService::set_current`].
+//!
+//! # Invariant
+//! The stored mission changes only when an upload is **complete and validated** (or on a clear /
+//! an upload of zero items, which the spec treats as a clear). Every other ending — an unsupported
+//! frame or command, an invalid item, the validator's rejection, too many items, an impossible
+//! sequence number, a cancel from the GCS, a second GCS, a GCS that goes silent — leaves it as it
+//! was, and ends with a `MISSION_ACK` carrying the reason.
+//!
+//! # Spec choices (checked against the mavlink.io mission page and common.xml)
+//! * **Timeouts and retries**: the page's recommended values — "Timeout (default): 1500 ms;
+//!   Timeout (mission items): 250 ms; Retries (max): 5". During an upload the vehicle re-requests
+//!   the expected item after [`ITEM_TIMEOUT`] and gives up after [`MAX_RETRIES`] re-requests
+//!   with `MISSION_ACK(MAV_MISSION_OPERATION_CANCELLED)`, dropping the partial upload ("if no
+//!   response is received after a number of retries then the client must cancel the operation
+//!   and return to an idle state").
+//! * **Out of order**: "If an item is received out-of-sequence the expected item should be
+//!   re-requested by the vehicle (the out-of-sequence item is dropped)" and "Out-of-sequence
+//!   messages ... are recoverable, and are not treated as errors". An item *ahead* of the expected
+//!   one is dropped and the expected one re-requested. A *duplicate* of an item already stored is
+//!   dropped silently — its request is already in flight and the retry timer covers a loss;
+//!   re-requesting on every duplicate would make a GCS that answers every request send every item
+//!   twice for the rest of the upload. A sequence number that cannot exist (`seq >= count`) is an
+//!   error: `MAV_MISSION_INVALID_SEQUENCE` and the upload ends.
+//! * **Errors end the operation**: "Errors are considered unrecoverable. In an error is sent,
+//!   both ends of the system should reset themselves to the idle state and the current state of
+//!   the mission on the vehicle should be unaltered." A `MISSION_ACK` with any error code from
+//!   the uploading GCS (normally `MAV_MISSION_OPERATION_CANCELLED`, the page's "Canceling
+//!   Operations") cancels its upload; no reply is sent.
+//! * **Legacy messages**: "Protocol implementations must also support MISSION_ITEM and
+//!   MISSION_REQUEST in the same way." Uploads are answered in kind: a GCS that sends
+//!   `MISSION_ITEM` is asked with `MISSION_REQUEST` for the rest of that upload and the next
+//!   ones. For download, common.xml's definition of `MISSION_REQUEST` ("The response of the
+//!   system to this message should be a MISSION_ITEM message") is followed, as PX4 does, rather
+//!   than the page's newer advice to answer it with `MISSION_ITEM_INT`: legacy scripts wait for
+//!   `MISSION_ITEM`. A GCS that ignores `MISSION_REQUEST_INT` would never send the first item, so
+//!   while no item has arrived the re-requests alternate between `MISSION_REQUEST_INT` (first
+//!   request and odd retries) and `MISSION_REQUEST` (even retries).
+//! * **Coordinates** (the page's "Frames & Positional Information"): in `MISSION_ITEM_INT`, global
+//!   frames carry degrees × 1e7 and local frames "position in meters x 1E4"; `MAV_FRAME_MISSION`
+//!   values are sent as-is; since 2024 common.xml makes `MAV_FRAME_GLOBAL` in `*_INT` messages a
+//!   synonym of `MAV_FRAME_GLOBAL_INT`, so every global frame is degE7 there. `MISSION_ITEM`
+//!   (float) carries every value as-is. [`MissionItem`]
+//!   holds decoded values: degrees, or metres as on the wire (NED for `MAV_FRAME_LOCAL_NED`).
+//! * **Mission types**: only `MAV_MISSION_TYPE_MISSION` is stored. Fence and rally behave as
+//!   PX4 does for a plan type it does not store: a download is an empty list (`MISSION_COUNT` 0),
+//!   a clear or an upload of zero items is accepted, an upload of one or more items is refused
+//!   with `MAV_MISSION_UNSUPPORTED`. `MISSION_CLEAR_ALL` with `MAV_MISSION_TYPE_ALL` clears the
+//!   mission.
+//! * **Plan ids**: `MISSION_ACK.opaque_id`, `MISSION_COUNT.opaque_id` and
+//!   `MISSION_CURRENT.mission_id` carry a 32-bit FNV-1a hash of the stored items (never 0 for a
+//!   non-empty mission; 0 when there is none, as common.xml asks).
+//! * **One upload at a time**: while one GCS uploads, another GCS's `MISSION_COUNT`, items or
+//!   `MISSION_CLEAR_ALL` get `MAV_MISSION_DENIED`. The same GCS sending `MISSION_COUNT` again
+//!   restarts its upload. Downloads never block anything: each downloading GCS reads a snapshot
+//!   of the mission taken at its `MISSION_REQUEST_LIST`.
+//! * **Set current**: `MISSION_SET_CURRENT` is answered with `MISSION_CURRENT` on success and a
+//!   `STATUSTEXT` on failure ("On success, the Drone must broadcast a MISSION_CURRENT ... On
+//!   failure ... a STATUSTEXT"). The link should broadcast `MISSION_CURRENT` replies.
+//! * **Partial lists** (`MISSION_REQUEST_PARTIAL_LIST`, `MISSION_WRITE_PARTIAL_LIST`, "not an
+//!   official/standardised part of the mission service"): `MAV_MISSION_UNSUPPORTED`.
+//! * **Addressing**: messages whose target system is neither ours nor 0 (broadcast), or whose
+//!   target component is neither ours nor 0, are ignored and counted.
+//! * A rejection's reason is also returned as a `STATUSTEXT` after the `MISSION_ACK`, so the GCS
+//!   operator sees *why* (QGC shows STATUSTEXT).
+//!
+//! Commands the `mavlink` crate does not know fail to parse before they reach this module, so
+//! `MAV_MISSION_UNSUPPORTED` here means a known `MAV_CMD` that quadpilot does not fly
+//! ([`SUPPORTED_COMMANDS`]).
+
+// The legacy MISSION_ITEM / MISSION_REQUEST (deprecated in common.xml since 2020) and the `_INT`
+// frame names (superseded in 2024) are part of what this service must speak.
+#![allow(deprecated)]
+
+use mavlink::dialects::common::{
+    MavCmd, MavFrame, MavMessage, MavMissionResult, MavMissionType, MavSeverity, MissionState,
+    MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_DATA,
+    MISSION_ITEM_INT_DATA, MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA, STATUSTEXT_DATA,
+};
+use mavlink::MavHeader;
+use std::collections::{HashMap, HashSet};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// The spec's default timeout (operations other than item transfer).
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_millis(1500);
+/// The spec's timeout for mission items: how long the vehicle waits for a requested item.
+pub const ITEM_TIMEOUT: Duration = Duration::from_millis(250);
+/// The spec's maximum number of retries.
+pub const MAX_RETRIES: u32 = 5;
+/// Default mission capacity; a larger `MISSION_COUNT` gets `MAV_MISSION_NO_SPACE`.
+pub const DEFAULT_MAX_ITEMS: u16 = 512;
+
+/// The mission items quadpilot flies.
+pub const SUPPORTED_COMMANDS: &[MavCmd] = &[
+    MavCmd::MAV_CMD_NAV_WAYPOINT,
+    MavCmd::MAV_CMD_NAV_TAKEOFF,
+    MavCmd::MAV_CMD_NAV_LAND,
+    MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+];
+
+/// The frames a mission item may use. Global frames are mapped through the mission's geodetic
+/// origin; `MAV_FRAME_MISSION` is for items without a position (speed changes, RTL).
+pub const SUPPORTED_FRAMES: &[MavFrame] = &[
+    MavFrame::MAV_FRAME_MISSION,
+    MavFrame::MAV_FRAME_GLOBAL,
+    MavFrame::MAV_FRAME_GLOBAL_INT,
+    MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    MavFrame::MAV_FRAME_LOCAL_NED,
+];
+
+/// Our identity on the GCS link (DESIGN §3: system 1, component 1).
+pub const VEHICLE_SYSTEM: u8 = 1;
+pub const VEHICLE_COMPONENT: u8 = 1;
+
+/// Whether `frame` carries latitude/longitude (degrees × 1e7 in `MISSION_ITEM_INT`).
+pub fn is_global(frame: MavFrame) -> bool {
+    use MavFrame::*;
+    matches!(
+        frame,
+        MAV_FRAME_GLOBAL
+            | MAV_FRAME_GLOBAL_INT
+            | MAV_FRAME_GLOBAL_RELATIVE_ALT
+            | MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+            | MAV_FRAME_GLOBAL_TERRAIN_ALT
+            | MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
+    )
+}
+
+/// Whether `frame` is a local (metric) frame (metres × 1e4 in `MISSION_ITEM_INT`).
+pub fn is_local(frame: MavFrame) -> bool {
+    use MavFrame::*;
+    matches!(
+        frame,
+        MAV_FRAME_LOCAL_NED
+            | MAV_FRAME_LOCAL_ENU
+            | MAV_FRAME_LOCAL_OFFSET_NED
+            | MAV_FRAME_BODY_NED
+            | MAV_FRAME_BODY_OFFSET_NED
+            | MAV_FRAME_BODY_FRD
+            | MAV_FRAME_LOCAL_FRD
+            | MAV_FRAME_LOCAL_FLU
+    )
+}
+
+/// One mission item, decoded from the wire.
+///
+/// `x`/`y`: latitude/longitude in degrees for global frames (from `*_INT`: degE7 / 1e7), metres
+/// as on the wire for local frames (north/east for `MAV_FRAME_LOCAL_NED`), raw param5/param6
+/// otherwise. `z`: altitude (global frames) or z as on the wire (down for `LOCAL_NED`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MissionItem {
+    pub seq: u16,
+    pub frame: MavFrame,
+    pub command: MavCmd,
+    pub current: bool,
+    pub autocontinue: bool,
+    pub params: [f32; 4],
+    pub x: f64,
+    pub y: f64,
+    pub z: f32,
+}
+
+impl MissionItem {
+    /// Decode a `MISSION_ITEM_INT` (degE7 for global frames, metres × 1e4 for local ones).
+    pub fn from_item_int(d: &MISSION_ITEM_INT_DATA) -> Self {
+        let scale = int_scale(d.frame);
+        MissionItem {
+            seq: d.seq,
+            frame: d.frame,
+            command: d.command,
+            current: d.current != 0,
+            autocontinue: d.autocontinue != 0,
+            params: [d.param1, d.param2, d.param3, d.param4],
+            x: d.x as f64 / scale,
+            y: d.y as f64 / scale,
+            z: d.z,
+        }
+    }
+
+    /// Decode a legacy `MISSION_ITEM` (every value as-is).
+    pub fn from_item(d: &MISSION_ITEM_DATA) -> Self {
+        MissionItem {
+            seq: d.seq,
+            frame: d.frame,
+            command: d.command,
+            current: d.current != 0,
+            autocontinue: d.autocontinue != 0,
+            params: [d.param1, d.param2, d.param3, d.param4],
+            x: d.x as f64,
+            y: d.y as f64,
+            z: d.z,
+        }
+    }
+
+    /// Encode as `MISSION_ITEM_INT` addressed to `target`.
+    pub fn to_item_int(&self, target_system: u8, target_component: u8) -> MISSION_ITEM_INT_DATA {
+        let scale = int_scale(self.frame);
+        // `as` saturates out-of-range values and maps NaN to 0; both are caught by the
+        // receiver's range checks rather than wrapping silently.
+        MISSION_ITEM_INT_DATA {
+            param1: self.params[0],
+            param2: self.params[1],
+            param3: self.params[2],
+            param4: self.params[3],
+            x: (self.x * scale).round() as i32,
+            y: (self.y * scale).round() as i32,
+            z: self.z,
+            seq: self.seq,
+            command: self.command,
+            target_system,
+            target_component,
+            frame: self.frame,
+            current: self.current as u8,
+            autocontinue: self.autocontinue as u8,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        }
+    }
+
+    /// Encode as a legacy `MISSION_ITEM` (float coordinates: ~0.5 m resolution in latitude).
+    pub fn to_item(&self, target_system: u8, target_component: u8) -> MISSION_ITEM_DATA {
+        MISSION_ITEM_DATA {
+            param1: self.params[0],
+            param2: self.params[1],
+            param3: self.params[2],
+            param4: self.params[3],
+            x: self.x as f32,
+            y: self.y as f32,
+            z: self.z,
+            seq: self.seq,
+            command: self.command,
+            target_system,
+            target_component,
+            frame: self.frame,
+            current: self.current as u8,
+            autocontinue: self.autocontinue as u8,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        }
+    }
+}
+
+fn int_scale(frame: MavFrame) -> f64 {
+    if is_global(frame) {
+        1e7
+    } else if is_local(frame) {
+        1e4
+    } else {
+        1.0
+    }
+}
+
+/// Why a mission (or one item) is refused: the `MISSION_ACK` result and a human reason.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{reason} ({result:?})")]
+pub struct MissionRejection {
+    pub result: MavMissionResult,
+    pub reason: String,
+}
+
+impl MissionRejection {
+    pub fn new(result: MavMissionResult, reason: impl Into<String>) -> Self {
+        MissionRejection {
+            result,
+            reason: reason.into(),
+        }
+    }
+}
+
+/// The validator the owner supplies: checks a complete mission (e.g. waypoints inside the
+/// bounds and outside every block) before it replaces the stored one.
+pub type Validator = Box<dyn Fn(&[MissionItem]) -> Result<(), MissionRejection> + Send>;
+
+/// What happened, by cause (for STATUS reports and tests).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct MissionCounters {
+    /// `MISSION_COUNT` (mission type, count ≥ 1) that started an upload.
+    pub uploads_started: u64,
+    /// Uploads that completed, validated and replaced the mission.
+    pub uploads_accepted: u64,
+    /// Uploads we ended with an error ACK: unsupported frame/command, invalid item, validator
+    /// rejection, no space, impossible sequence number, unsupported mission type.
+    pub rejected: u64,
+    /// Of `rejected`: the validator's rejections.
+    pub validator_rejections: u64,
+    /// Of `rejected`: `MAV_MISSION_NO_SPACE`.
+    pub no_space: u64,
+    /// Uploads the GCS cancelled (error `MISSION_ACK` mid-upload, or a clear).
+    pub cancelled: u64,
+    /// Uploads given up after the retries (the GCS went silent).
+    pub timeouts: u64,
+    /// Item re-requests sent by the retry timer.
+    pub retries: u64,
+    /// Uploads restarted by a second `MISSION_COUNT` from the same GCS.
+    pub restarts: u64,
+    /// `MAV_MISSION_DENIED` answers to a second GCS.
+    pub denied: u64,
+    /// Items ahead of the expected one (dropped, expected one re-requested).
+    pub out_of_sequence: u64,
+    /// Items already stored (dropped silently).
+    pub duplicates: u64,
+    /// Items with no upload in progress (answered `MAV_MISSION_ERROR`, or the final ACK again
+    /// for a repeat of the last item).
+    pub unexpected_items: u64,
+    /// `MISSION_REQUEST_LIST` answered.
+    pub downloads_started: u64,
+    /// Downloads the GCS finished with `MISSION_ACK(ACCEPTED)`.
+    pub downloads_completed: u64,
+    /// Download sessions dropped for inactivity.
+    pub download_timeouts: u64,
+    /// Mission clears (`MISSION_CLEAR_ALL` or an upload of zero items).
+    pub clears: u64,
+    /// `MISSION_SET_CURRENT` accepted.
+    pub set_current: u64,
+    /// Messages addressed to another system or component.
+    pub wrong_target: u64,
+    /// Well-addressed mission messages that fit no operation (ignored or answered with an error).
+    pub ignored: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+struct Peer {
+    system: u32,
+    component: u8,
+}
+
+impl Peer {
+    fn of(h: &MavHeader) -> Self {
+        Peer {
+            system: h.system_id,
+            component: h.component_id,
+        }
+    }
+    fn header(&self) -> MavHeader {
+        MavHeader {
+            system_id: self.system,
+            component_id: self.component,
+            sequence: 0,
+        }
+    }
+    fn sys(&self) -> u8 {
+        self.system as u8
+    }
+}
+
+#[derive(Debug)]
+struct Upload {
+    peer: Peer,
+    count: u16,
+    items: Vec<MissionItem>,
+    /// Ask with `MISSION_REQUEST` instead of `MISSION_REQUEST_INT`.
+    legacy: bool,
+    got_item: bool,
+    last_request: Instant,
+    retries: u32,
+}
+
+impl Upload {
+    fn expected(&self) -> u16 {
+        self.items.len() as u16
+    }
+}
+
+#[derive(Debug)]
+struct Download {
+    snapshot: Arc<[MissionItem]>,
+    last_activity: Instant,
+}
+
+/// How the last upload ended, to answer a GCS that repeats its last item because our final
+/// ACK was lost.
+#[derive(Debug, Clone, Copy)]
+struct Finished {
+    peer: Peer,
+    last_seq: u16,
+    result: MavMissionResult,
+    opaque_id: u32,
+}
+
+/// At most this many peers are remembered (download sessions, legacy peers).
+const MAX_PEERS: usize = 32;
+
+/// The mission microservice. See the module documentation.
+pub struct MissionService {
+    validate: Validator,
+    system: u8,
+    component: u8,
+    max_items: u16,
+    item_timeout: Duration,
+    max_retries: u32,
+    download_timeout: Duration,
+    mission: Arc<[MissionItem]>,
+    opaque_id: u32,
+    current: u16,
+    state: Option<(MissionState, u8)>,
+    new_mission: Option<Vec<MissionItem>>,
+    upload: Option<Upload>,
+    downloads: HashMap<Peer, Download>,
+    legacy_peers: HashSet<Peer>,
+    finished: Option<Finished>,
+    last_rejection: Option<MissionRejection>,
+    counters: MissionCounters,
+}
+
+impl std::fmt::Debug for MissionService {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MissionService")
+            .field("items", &self.mission.len())
+            .field("current", &self.current)
+            .field("upload", &self.upload)
+            .field("counters", &self.counters)
+            .finish_non_exhaustive()
+    }
+}
+
+impl MissionService {
+    /// A service for system 1 component 1 with the spec's timeouts, an empty mission and
+    /// `validate` as the last check before a complete upload replaces the mission.
+    pub fn new(
+        validate: Box<dyn Fn(&[MissionItem]) -> Result<(), MissionRejection> + Send>,
+    ) -> Self {
+        MissionService {
+            validate,
+            system: VEHICLE_SYSTEM,
+            component: VEHICLE_COMPONENT,
+            max_items: DEFAULT_MAX_ITEMS,
+            item_timeout: ITEM_TIMEOUT,
+            max_retries: MAX_RETRIES,
+            download_timeout: DEFAULT_TIMEOUT * (MAX_RETRIES + 1),
+            mission: Arc::from(Vec::new()),
+            opaque_id: 0,
+            current: 0,
+            state: None,
+            new_mission: None,
+            upload: None,
+            downloads: HashMap::new(),
+            legacy_peers: HashSet::new(),
+            finished: None,
+            last_rejection: None,
+            counters: MissionCounters::default(),
+        }
+    }
+
+    /// Answer as another system/component.
+    pub fn with_ids(mut self, system: u8, component: u8) -> Self {
+        self.system = system;
+        self.component = component;
+        self
+    }
+
+    /// Mission capacity (a larger `MISSION_COUNT` gets `MAV_MISSION_NO_SPACE`).
+    pub fn with_max_items(mut self, max_items: u16) -> Self {
+        self.max_items = max_items;
+        self
+    }
+
+    /// Item timeout and retry count for uploads (defaults: the spec's 250 ms and 5).
+    pub fn with_timeouts(mut self, item_timeout: Duration, max_retries: u32) -> Self {
+        self.item_timeout = item_timeout;
+        self.max_retries = max_retries;
+        self
+    }
+
+    /// Start with this mission (e.g. from the mission file), without validation.
+    pub fn with_mission(mut self, items: Vec<MissionItem>) -> Self {
+        self.install(items);
+        self.new_mission = None;
+        self
+    }
+
+    /// The stored mission.
+    pub fn mission(&self) -> &[MissionItem] {
+        &self.mission
+    }
+
+    /// The mission stored since the last call, once: after a validated upload, or an empty
+    /// list after a clear.
+    pub fn take_new_mission(&mut self) -> Option<Vec<MissionItem>> {
+        self.new_mission.take()
+    }
+
+    /// The executor reports the item it is on (`seq == len` marks the end of the mission).
+    /// Larger values are ignored.
+    pub fn set_current(&mut self, seq: u16) {
+        if (seq as usize) <= self.mission.len() {
+            self.current = seq;
+        }
+    }
+
+    pub fn current(&self) -> u16 {
+        self.current
+    }
+
+    pub fn counters(&self) -> &MissionCounters {
+        &self.counters
+    }
+
+    /// The plan id of the stored mission (0: none).
+    pub fn opaque_id(&self) -> u32 {
+        self.opaque_id
+    }
+
+    /// The last rejection of an upload (for STATUSTEXT and logs).
+    pub fn last_rejection(&self) -> Option<&MissionRejection> {
+        self.last_rejection.as_ref()
+    }
+
+    /// Whether an upload is in progress.
+    pub fn upload_in_progress(&self) -> bool {
+        self.upload.is_some()
+    }
+
+    /// The executor's state for `MISSION_CURRENT` (`mission_state`, `mission_mode`: 1 in
+    /// mission mode, 2 suspended). Reset to "not started" when a new mission is stored.
+    pub fn set_mission_state(&mut self, state: MissionState, mission_mode: u8) {
+        self.state = Some((state, mission_mode));
+    }
+
+    /// `MISSION_CURRENT` for the telemetry stream (and the answer to `MISSION_SET_CURRENT`).
+    pub fn mission_current(&self) -> MISSION_CURRENT_DATA {
+        let (state, mode) = match (self.state, self.mission.is_empty()) {
+            (_, true) => (MissionState::MISSION_STATE_NO_MISSION, 0),
+            (Some(s), false) => s,
+            (None, false) => (MissionState::MISSION_STATE_NOT_STARTED, 0),
+        };
+        MISSION_CURRENT_DATA {
+            seq: self.current,
+            total: if self.mission.is_empty() {
+                u16::MAX
+            } else {
+                self.mission.len() as u16
+            },
+            mission_state: state,
+            mission_mode: mode,
+            mission_id: self.opaque_id,
+            fence_id: 0,
+            rally_points_id: 0,
+        }
+    }
+
+    /// Handle one message from `from`; returns the replies to send back to `from`.
+    pub fn handle(&mut self, now: Instant, from: MavHeader, msg: &MavMessage) -> Vec<MavMessage> {
+        let peer = Peer::of(&from);
+        let Some((ts, tc)) = mission_target(msg) else {
+            return Vec::new();
+        };
+        if !((ts == self.system || ts == 0) && (tc == self.component || tc == 0)) {
+            self.counters.wrong_target += 1;
+            return Vec::new();
+        }
+        match msg {
+            MavMessage::MISSION_COUNT(d) => self.on_count(now, peer, d.count, d.mission_type),
+            MavMessage::MISSION_ITEM_INT(d) => {
+                let item = MissionItem::from_item_int(d);
+                self.on_item(now, peer, item, d.mission_type, false)
+            }
+            MavMessage::MISSION_ITEM(d) => {
+                let item = MissionItem::from_item(d);
+                self.on_item(now, peer, item, d.mission_type, true)
+            }
+            MavMessage::MISSION_REQUEST_LIST(d) => self.on_request_list(now, peer, d.mission_type),
+            MavMessage::MISSION_REQUEST_INT(d) => {
+                self.on_request(now, peer, d.seq, d.mission_type, false)
+            }
+            MavMessage::MISSION_REQUEST(d) => {
+                self.on_request(now, peer, d.seq, d.mission_type, true)
+            }
+            MavMessage::MISSION_ACK(d) => self.on_ack(peer, d.mavtype, d.mission_type),
+            MavMessage::MISSION_CLEAR_ALL(d) => self.on_clear(peer, d.mission_type),
+            MavMessage::MISSION_SET_CURRENT(d) => self.on_set_current(d.seq),
+            MavMessage::MISSION_REQUEST_PARTIAL_LIST(d) => {
+                self.counters.ignored += 1;
+                vec![self.ack(
+                    peer,
+                    MavMissionResult::MAV_MISSION_UNSUPPORTED,
+                    d.mission_type,
+                    0,
+                )]
+            }
+            MavMessage::MISSION_WRITE_PARTIAL_LIST(d) => {
+                self.counters.ignored += 1;
+                vec![self.ack(
+                    peer,
+                    MavMissionResult::MAV_MISSION_UNSUPPORTED,
+                    d.mission_type,
+                    0,
+                )]
+            }
+            _ => Vec::new(),
+        }
+    }
+
+    /// Retries and timeouts due at `now`, each with the peer to send it to.
+    pub fn poll(&mut self, now: Instant) -> Vec<(MavHeader, MavMessage)> {
+        let mut out = Vec::new();
+        let give_up = match &mut self.upload {
+            Some(up) if now.saturating_duration_since(up.last_request) >= self.item_timeout => {
+                if up.retries >= self.max_retries {
+                    true
+                } else {
+                    up.retries += 1;
+                    if !up.got_item {
+                        // A GCS that ignores MISSION_REQUEST_INT never sends the first item:
+                        // alternate the request kind until one arrives (module docs).
+                        up.legacy = up.retries % 2 == 0;
+                    }
+                    up.last_request = now;
+                    self.counters.retries += 1;
+                    let (peer, seq, legacy) = (up.peer, up.expected(), up.legacy);
+                    out.push((peer.header(), self.request(peer, seq, legacy)));
+                    false
+                }
+            }
+            _ => false,
+        };
+        if give_up {
+            if let Some(up) = self.upload.take() {
+                self.counters.timeouts += 1;
+                let reason = format!(
+                    "mission upload timed out waiting for item {} of {}; old mission kept",
+                    up.expected(),
+                    up.count
+                );
+                tracing::warn!("{reason}");
+                let ack = self.ack(
+                    up.peer,
+                    MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
+                    MavMissionType::MAV_MISSION_TYPE_MISSION,
+                    0,
+                );
+                out.push((up.peer.header(), ack));
+                out.push((
+                    up.peer.header(),
+                    statustext(MavSeverity::MAV_SEVERITY_WARNING, &reason),
+                ));
+            }
+        }
+        let timeout = self.download_timeout;
+        let before = self.downloads.len();
+        self.downloads
+            .retain(|_, d| now.saturating_duration_since(d.last_activity) < timeout);
+        self.counters.download_timeouts += (before - self.downloads.len()) as u64;
+        out
+    }
+
+    // ------------------------------------------------------------------------------------------
+    // Upload
+    // ------------------------------------------------------------------------------------------
+
+    fn on_count(
+        &mut self,
+        now: Instant,
+        peer: Peer,
+        count: u16,
+        mission_type: MavMissionType,
+    ) -> Vec<MavMessage> {
+        use MavMissionResult::*;
+        if mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
+            if count == 0 {
+                return vec![self.ack(peer, MAV_MISSION_ACCEPTED, mission_type, 0)];
+            }
+            self.counters.rejected += 1;
+            return self.reject(
+                peer,
+                mission_type,
+                MissionRejection::new(
+                    MAV_MISSION_UNSUPPORTED,
+                    format!("{mission_type:?} is not supported: only flight-plan missions"),
+                ),
+            );
+        }
+        if let Some(up) = &self.upload {
+            if up.peer != peer {
+                self.counters.denied += 1;
+                return vec![self.ack(peer, MAV_MISSION_DENIED, mission_type, 0)];
+            }
+            // The same GCS starts over: drop its partial upload.
+            self.counters.restarts += 1;
+            self.upload = None;
+        }
+        if count > self.max_items {
+            self.counters.rejected += 1;
+            self.counters.no_space += 1;
+            let max = self.max_items;
+            return self.reject(
+                peer,
+                mission_type,
+                MissionRejection::new(
+                    MAV_MISSION_NO_SPACE,
+                    format!("mission of {count} items exceeds the capacity of {max}"),
+                ),
+            );
+        }
+        if count == 0 {
+            // "Uploading an empty mission ... has the same effect as clearing the mission."
+            self.clear();
+            self.finished = None;
+            return vec![self.ack(peer, MAV_MISSION_ACCEPTED, mission_type, 0)];
+        }
+        self.counters.uploads_started += 1;
+        let legacy = self.legacy_peers.contains(&peer);
+        self.upload = Some(Upload {
+            peer,
+            count,
+            items: Vec::with_capacity(count as usize),
+            legacy,
+            got_item: false,
+            last_request: now,
+            retries: 0,
+        });
+        vec![self.request(peer, 0, legacy)]
+    }
+
+    fn on_item(
+        &mut self,
+        now: Instant,
+        peer: Peer,
+        item: MissionItem,
+        mission_type: MavMissionType,
+        legacy: bool,
+    ) -> Vec<MavMessage> {
+        use MavMissionResult::*;
+        let Some(up) = self.upload.as_mut() else {
+            return self.item_without_upload(peer, item, mission_type);
+        };
+        if up.peer != peer {
+            self.counters.denied += 1;
+            return vec![self.ack(peer, MAV_MISSION_DENIED, mission_type, 0)];
+        }
+        if mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
+            // Not part of the transfer in progress (which is a flight plan).
+            self.counters.ignored += 1;
+            return Vec::new();
+        }
+        up.legacy = legacy;
+        up.got_item = true;
+        if legacy {
+            self.legacy_peers.insert(peer);
+            trim(&mut self.legacy_peers);
+        } else {
+            self.legacy_peers.remove(&peer);
+        }
+        let expected = up.expected();
+        if item.seq >= up.count {
+            let count = up.count;
+            self.upload = None;
+            self.counters.rejected += 1;
+            return self.reject(
+                peer,
+                mission_type,
+                MissionRejection::new(
+                    MAV_MISSION_INVALID_SEQUENCE,
+                    format!(
+                        "mission item {} does not exist in a mission of {count}",
+                        item.seq
+                    ),
+                ),
+            );
+        }
+        if item.seq < expected {
+            self.counters.duplicates += 1;
+            return Vec::new();
+        }
+        if item.seq > expected {
+            self.counters.out_of_sequence += 1;
+            up.last_request = now;
+            return vec![self.request(peer, expected, legacy)];
+        }
+        if let Err(rej) = check_item(&item) {
+            self.upload = None;
+            self.counters.rejected += 1;
+            return self.finish_rejected(peer, item.seq, rej);
+        }
+        up.items.push(item);
+        up.retries = 0;
+        up.last_request = now;
+        if up.items.len() < up.count as usize {
+            return vec![self.request(peer, expected + 1, legacy)];
+        }
+        // Complete: validate, then replace the mission.
+        let Some(up) = self.upload.take() else {
+            return Vec::new();
+        };
+        let last_seq = item.seq;
+        if let Err(rej) = (self.validate)(&up.items) {
+            self.counters.rejected += 1;
+            self.counters.validator_rejections += 1;
+            return self.finish_rejected(peer, last_seq, rej);
+        }
+        self.install(up.items);
+        self.counters.uploads_accepted += 1;
+        let id = self.opaque_id;
+        self.finished = Some(Finished {
+            peer,
+            last_seq,
+            result: MAV_MISSION_ACCEPTED,
+            opaque_id: id,
+        });
+        vec![self.ack(peer, MAV_MISSION_ACCEPTED, mission_type, id)]
+    }
+
+    fn item_without_upload(
+        &mut self,
+        peer: Peer,
+        item: MissionItem,
+        mission_type: MavMissionType,
+    ) -> Vec<MavMessage> {
+        self.counters.unexpected_items += 1;
+        if let Some(f) = self.finished {
+            if f.peer == peer && f.last_seq == item.seq {
+                // Our final ACK was lost and the GCS repeats its last item: ACK again.
+                return vec![self.ack(peer, f.result, mission_type, f.opaque_id)];
+            }
+        }
+        vec![self.ack(peer, MavMissionResult::MAV_MISSION_ERROR, mission_type, 0)]
+    }
+
+    fn finish_rejected(
+        &mut self,
+        peer: Peer,
+        last_seq: u16,
+        rej: MissionRejection,
+    ) -> Vec<MavMessage> {
+        self.finished = Some(Finished {
+            peer,
+            last_seq,
+            result: rej.result,
+            opaque_id: 0,
+        });
+        self.reject(peer, MavMissionType::MAV_MISSION_TYPE_MISSION, rej)
+    }
+
+    fn reject(
+        &mut self,
+        peer: Peer,
+        mission_type: MavMissionType,
+        rej: MissionRejection,
+    ) -> Vec<MavMessage> {
+        tracing::warn!("mission upload rejected: {rej}");
+        let out = vec![
+            self.ack(peer, rej.result, mission_type, 0),
+            statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("Mission rejected: {}", rej.reason),
+            ),
+        ];
+        self.last_rejection = Some(rej);
+        out
+    }
+
+    fn install(&mut self, mut items: Vec<MissionItem>) {
+        for it in &mut items {
+            it.current = false;
+        }
+        self.opaque_id = plan_id(&items);
+        self.mission = Arc::from(items.clone());
+        self.new_mission = Some(items);
+        self.current = 0;
+        self.state = None;
+    }
+
+    fn clear(&mut self) {
+        self.counters.clears += 1;
+        self.install(Vec::new());
+    }
+
+    // ------------------------------------------------------------------------------------------
+    // Download
+    // ------------------------------------------------------------------------------------------
+
+    fn on_request_list(
+        &mut self,
+        now: Instant,
+        peer: Peer,
+        mission_type: MavMissionType,
+    ) -> Vec<MavMessage> {
+        let (count, opaque_id) = match mission_type {
+            MavMissionType::MAV_MISSION_TYPE_MISSION => {
+                self.counters.downloads_started += 1;
+                if !self.downloads.contains_key(&peer) && self.downloads.len() >= MAX_PEERS {
+                    // Forget the least recently active session.
+                    if let Some(oldest) = self
+                        .downloads
+                        .iter()
+                        .min_by_key(|(_, d)| d.last_activity)
+                        .map(|(p, _)| *p)
+                    {
+                        self.downloads.remove(&oldest);
+                    }
+                }
+                self.downloads.insert(
+                    peer,
+                    Download {
+                        snapshot: self.mission.clone(),
+                        last_activity: now,
+                    },
+                );
+                (self.mission.len() as u16, self.opaque_id)
+            }
+            MavMissionType::MAV_MISSION_TYPE_ALL => {
+                self.counters.ignored += 1;
+                return vec![self.ack(peer, MavMissionResult::MAV_MISSION_ERROR, mission_type, 0)];
+            }
+            // Fence and rally are not stored: an empty list.
+            _ => (0, 0),
+        };
+        vec![MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count,
+            target_system: peer.sys(),
+            target_component: peer.component,
+            mission_type,
+            opaque_id,
+        })]
+    }
+
+    fn on_request(
+        &mut self,
+        now: Instant,
+        peer: Peer,
+        seq: u16,
+        mission_type: MavMissionType,
+        legacy: bool,
+    ) -> Vec<MavMessage> {
+        if mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
+            self.counters.ignored += 1;
+            return vec![self.ack(
+                peer,
+                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
+                mission_type,
+                0,
+            )];
+        }
+        // A GCS that asks without MISSION_REQUEST_LIST reads the stored mission.
+        let items = match self.downloads.get_mut(&peer) {
+            Some(d) => {
+                d.last_activity = now;
+                d.snapshot.clone()
+            }
+            None => self.mission.clone(),
+        };
+        let Some(item) = items.get(seq as usize) else {
+            self.counters.ignored += 1;
+            return vec![self.ack(
+                peer,
+                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
+                mission_type,
+                0,
+            )];
+        };
+        let mut item = *item;
+        item.seq = seq;
+        item.current = seq == self.current;
+        if legacy {
+            self.legacy_peers.insert(peer);
+            trim(&mut self.legacy_peers);
+            vec![MavMessage::MISSION_ITEM(
+                item.to_item(peer.sys(), peer.component),
+            )]
+        } else {
+            vec![MavMessage::MISSION_ITEM_INT(
+                item.to_item_int(peer.sys(), peer.component),
+            )]
+        }
+    }
+
+    fn on_ack(
+        &mut self,
+        peer: Peer,
+        result: MavMissionResult,
+        mission_type: MavMissionType,
+    ) -> Vec<MavMessage> {
+        if mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
+            return Vec::new();
+        }
+        if let Some(up) = &self.upload {
+            if up.peer == peer && result != MavMissionResult::MAV_MISSION_ACCEPTED {
+                tracing::info!(
+                    "mission upload cancelled by the GCS ({result:?}); old mission kept"
+                );
+                self.upload = None;
+                self.counters.cancelled += 1;
+                return Vec::new();
+            }
+        }
+        match self.downloads.remove(&peer) {
+            Some(_) if result == MavMissionResult::MAV_MISSION_ACCEPTED => {
+                self.counters.downloads_completed += 1;
+            }
+            Some(_) => {}
+            None => self.counters.ignored += 1,
+        }
+        Vec::new()
+    }
+
+    // ------------------------------------------------------------------------------------------
+    // Clear, set current
+    // ------------------------------------------------------------------------------------------
+
+    fn on_clear(&mut self, peer: Peer, mission_type: MavMissionType) -> Vec<MavMessage> {
+        use MavMissionResult::*;
+        match mission_type {
+            MavMissionType::MAV_MISSION_TYPE_MISSION | MavMissionType::MAV_MISSION_TYPE_ALL => {}
+            // Nothing stored for fence and rally: cleared already.
+            _ => return vec![self.ack(peer, MAV_MISSION_ACCEPTED, mission_type, 0)],
+        }
+        if let Some(up) = &self.upload {
+            if up.peer != peer {
+                self.counters.denied += 1;
+                return vec![self.ack(peer, MAV_MISSION_DENIED, mission_type, 0)];
+            }
+            self.upload = None;
+            self.counters.cancelled += 1;
+        }
+        self.clear();
+        self.finished = None;
+        vec![self.ack(peer, MAV_MISSION_ACCEPTED, mission_type, 0)]
+    }
+
+    fn on_set_current(&mut self, seq: u16) -> Vec<MavMessage> {
+        if (seq as usize) < self.mission.len() {
+            self.current = seq;
+            self.counters.set_current += 1;
+            vec![MavMessage::MISSION_CURRENT(self.mission_current())]
+        } else {
+            self.counters.ignored += 1;
+            let text = if self.mission.is_empty() {
+                format!("Cannot set current item {seq}: no mission")
+            } else {
+                format!(
+                    "Cannot set current item {seq}: mission has {} items",
+                    self.mission.len()
+                )
+            };
+            vec![statustext(MavSeverity::MAV_SEVERITY_WARNING, &text)]
+        }
+    }
+
+    // ------------------------------------------------------------------------------------------
+    // Messages
+    // ------------------------------------------------------------------------------------------
+
+    fn ack(
+        &self,
+        peer: Peer,
+        result: MavMissionResult,
+        mission_type: MavMissionType,
+        opaque_id: u32,
+    ) -> MavMessage {
+        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            target_system: peer.sys(),
+            target_component: peer.component,
+            mavtype: result,
+            mission_type,
+            opaque_id,
+        })
+    }
+
+    fn request(&self, peer: Peer, seq: u16, legacy: bool) -> MavMessage {
+        let mission_type = MavMissionType::MAV_MISSION_TYPE_MISSION;
+        if legacy {
+            MavMessage::MISSION_REQUEST(MISSION_REQUEST_DATA {
+                seq,
+                target_system: peer.sys(),
+                target_component: peer.component,
+                mission_type,
+            })
+        } else {
+            MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                seq,
+                target_system: peer.sys(),
+                target_component: peer.component,
+                mission_type,
+            })
+        }
+    }
+}
+
+/// Target (system, component) of a mission-protocol message; `None` for other messages.
+fn mission_target(msg: &MavMessage) -> Option<(u8, u8)> {
+    use MavMessage::*;
+    Some(match msg {
+        MISSION_COUNT(d) => (d.target_system, d.target_component),
+        MISSION_ITEM_INT(d) => (d.target_system, d.target_component),
+        MISSION_ITEM(d) => (d.target_system, d.target_component),
+        MISSION_REQUEST_LIST(d) => (d.target_system, d.target_component),
+        MISSION_REQUEST_INT(d) => (d.target_system, d.target_component),
+        MISSION_REQUEST(d) => (d.target_system, d.target_component),
+        MISSION_ACK(d) => (d.target_system, d.target_component),
+        MISSION_CLEAR_ALL(d) => (d.target_system, d.target_component),
+        MISSION_SET_CURRENT(d) => (d.target_system, d.target_component),
+        MISSION_REQUEST_PARTIAL_LIST(d) => (d.target_system, d.target_component),
+        MISSION_WRITE_PARTIAL_LIST(d) => (d.target_system, d.target_component),
+        _ => return None,
+    })
+}
+
+/// The checks every item passes on arrival, before the owner's validator sees the mission.
+pub fn check_item(item: &MissionItem) -> Result<(), MissionRejection> {
+    use MavMissionResult::*;
+    let seq = item.seq;
+    if !SUPPORTED_FRAMES.contains(&item.frame) {
+        return Err(MissionRejection::new(
+            MAV_MISSION_UNSUPPORTED_FRAME,
+            format!("item {seq}: frame {:?} is not supported", item.frame),
+        ));
+    }
+    if !SUPPORTED_COMMANDS.contains(&item.command) {
+        return Err(MissionRejection::new(
+            MAV_MISSION_UNSUPPORTED,
+            format!("item {seq}: command {:?} is not supported", item.command),
+        ));
+    }
+    let positional = matches!(
+        item.command,
+        MavCmd::MAV_CMD_NAV_WAYPOINT | MavCmd::MAV_CMD_NAV_TAKEOFF | MavCmd::MAV_CMD_NAV_LAND
+    );
+    if !positional {
+        return Ok(());
+    }
+    if item.command == MavCmd::MAV_CMD_NAV_WAYPOINT && item.frame == MavFrame::MAV_FRAME_MISSION {
+        return Err(MissionRejection::new(
+            MAV_MISSION_UNSUPPORTED_FRAME,
+            format!("item {seq}: a waypoint needs a position frame, not MAV_FRAME_MISSION"),
+        ));
+    }
+    // Takeoff and land may leave x/y unset (NaN in MISSION_ITEM, 0 in MISSION_ITEM_INT):
+    // "here". A waypoint must be a place.
+    let need_xy = item.command == MavCmd::MAV_CMD_NAV_WAYPOINT;
+    if is_global(item.frame) {
+        if !(item.x.abs() <= 90.0) && (need_xy || item.x.is_finite()) {
+            return Err(MissionRejection::new(
+                MAV_MISSION_INVALID_PARAM5_X,
+                format!("item {seq}: latitude {} is not within ±90°", item.x),
+            ));
+        }
+        if !(item.y.abs() <= 180.0) && (need_xy || item.y.is_finite()) {
+            return Err(MissionRejection::new(
+                MAV_MISSION_INVALID_PARAM6_Y,
+                format!("item {seq}: longitude {} is not within ±180°", item.y),
+            ));
+        }
+    } else if need_xy {
+        if !item.x.is_finite() {
+            return Err(MissionRejection::new(
+                MAV_MISSION_INVALID_PARAM5_X,
+                format!("item {seq}: x is not finite"),
+            ));
+        }
+        if !item.y.is_finite() {
+            return Err(MissionRejection::new(
+                MAV_MISSION_INVALID_PARAM6_Y,
+                format!("item {seq}: y is not finite"),
+            ));
+        }
+    }
+    if item.command != MavCmd::MAV_CMD_NAV_LAND && !item.z.is_finite() {
+        return Err(MissionRejection::new(
+            MAV_MISSION_INVALID_PARAM7,
+            format!("item {seq}: altitude/z is not finite"),
+        ));
+    }
+    Ok(())
+}
+
+/// A plan id: FNV-1a over the items' content; 0 only for an empty mission.
+pub fn plan_id(items: &[MissionItem]) -> u32 {
+    if items.is_empty() {
+        return 0;
+    }
+    let mut h: u32 = 0x811c_9dc5;
+    let mut eat = |bytes: &[u8]| {
+        for b in bytes {
+            h ^= *b as u32;
+            h = h.wrapping_mul(0x0100_0193);
+        }
+    };
+    for it in items {
+        eat(&it.seq.to_le_bytes());
+        eat(&(it.frame as u8).to_le_bytes());
+        eat(&(it.command as u16).to_le_bytes());
+        eat(&[it.autocontinue as u8]);
+        for p in it.params {
+            eat(&p.to_bits().to_le_bytes());
+        }
+        eat(&it.x.to_bits().to_le_bytes());
+        eat(&it.y.to_bits().to_le_bytes());
+        eat(&it.z.to_bits().to_le_bytes());
+    }
+    h.max(1)
+}
+
+/// A `STATUSTEXT`, cut to the 50 bytes the message holds (on a character boundary).
+pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
+    let mut end = text.len().min(50);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity,
+        text: text[..end].into(),
+        id: 0,
+        chunk_seq: 0,
+    })
+}
+
+fn trim(set: &mut HashSet<Peer>) {
+    if set.len() > MAX_PEERS {
+        if let Some(p) = set.iter().next().copied() {
+            set.remove(&p);
+        }
+    }
+}
