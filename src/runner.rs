@@ -82,7 +82,7 @@ pub enum PrepareError {
         from: [f64; 3],
         to: [f64; 3],
         #[source]
-        source: PlanError,
+        source: Box<PlanError>,
     },
     #[error("{file}: trajectory")]
     Trajectory {
@@ -147,7 +147,7 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
                 leg: i,
                 from: pair[0].into(),
                 to: pair[1].into(),
-                source,
+                source: Box::new(source),
             },
         )?;
         let skip = usize::from(!waypoints.is_empty());
@@ -160,7 +160,6 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
     let t1 = Instant::now();
     let allocation = cfg
         .allocation
-        .clone()
         .unwrap_or_else(|| default_allocation(mission));
     let topts = TrajectoryOptions {
         allocation,
