@@ -2,6 +2,7 @@
 //!
 //! See ARCHITECTURE.md for the map of the code.
 
+pub mod batch;
 pub mod cli;
 pub mod commander;
 pub mod control;
@@ -13,6 +14,8 @@ pub mod planner;
 pub mod report;
 pub mod runner;
 pub mod serve;
+pub mod step;
+pub mod tlog;
 pub mod trajectory;
 pub mod vehicle;
 pub mod vehicle_link;

@@ -31,6 +31,10 @@ enum Command {
     Plan(PlanArgs),
     /// Run the CrazyFlie SITL alone as a MAVLink vehicle.
     Sitl(cli::SitlArgs),
+    /// Step-response test on the SITL (the seed's Lab 1): rise, settling, overshoot, delay.
+    Step(quadpilot::step::StepArgs),
+    /// Fly many missions (× seeds) in parallel and tabulate the results.
+    Batch(quadpilot::batch::BatchArgs),
     /// Serve a mission to ground control stations (the vehicle waits landed for a GCS).
     Serve(quadpilot::serve::ServeArgs),
 }
@@ -52,6 +56,8 @@ fn main() -> ExitCode {
         Command::Fly(a) => cli::fly(&a),
         Command::Plan(a) => cli::plan(&a.mission, &a.common, a.json),
         Command::Sitl(a) => cli::sitl(&a),
+        Command::Step(a) => quadpilot::step::run(&a, args.quiet),
+        Command::Batch(a) => quadpilot::batch::run(&a, args.quiet),
         Command::Serve(a) => quadpilot::serve::serve(&a),
     };
     match result {

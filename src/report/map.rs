@@ -1,0 +1,559 @@
+//! The map pictures (the seed's figs. 2–4): blocks, the A* path, the pruned waypoints, the
+//! reference trajectory and the flown path, seen from above (x–y), from the side (x–z and y–z)
+//! and in 3D.
+//!
+//! Block faces are shaded by their orientation to a light from above-left (3D) or by height
+//! (top view), so the shape of the world reads at a glance; side views are translucent, so walls
+//! behind walls show darker.
+
+use super::plot::{self, DrawResult, Figure};
+use crate::runner::{Flight, Prepared};
+use crate::world::{Aabb, World};
+use nalgebra::Vector3;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+/// Everything the map pictures show.
+#[derive(Debug, Clone)]
+pub struct MapScene {
+    pub title: String,
+    pub world: World,
+    /// Per-block colour, `[r, g, b]` in 0–1 (grey when missing).
+    pub colors: Vec<[f64; 3]>,
+    pub dense: Vec<Vector3<f64>>,
+    pub waypoints: Vec<Vector3<f64>>,
+    pub trajectory: Vec<Vector3<f64>>,
+    pub flown: Vec<Vector3<f64>>,
+    pub start: Vector3<f64>,
+    pub goal: Vector3<f64>,
+}
+
+impl MapScene {
+    /// The scene of a flown mission (trajectory sampled every 20 ms).
+    pub fn from_flight(prep: &Prepared, flight: &Flight) -> Self {
+        let traj = &prep.trajectory;
+        let n = ((traj.duration() / 0.02).ceil() as usize).clamp(2, 20_000);
+        let trajectory = (0..=n)
+            .map(|i| traj.sample(traj.duration() * i as f64 / n as f64).pos)
+            .collect();
+        let flown: Vec<Vector3<f64>> = flight.ticks.iter().map(|k| k.position()).collect();
+        MapScene {
+            title: prep.mission.name.clone(),
+            world: prep.mission.world.clone(),
+            colors: prep.mission.colors.clone(),
+            dense: prep.dense_path.clone(),
+            waypoints: prep.waypoints.clone(),
+            trajectory,
+            flown: plot::decimate(&flown, 5000),
+            start: prep.mission.start,
+            goal: prep.mission.goal,
+        }
+    }
+
+    fn color(&self, i: usize) -> [f64; 3] {
+        self.colors.get(i).copied().unwrap_or([0.62, 0.66, 0.76])
+    }
+}
+
+const AXES: [&str; 3] = ["x", "y", "z"];
+
+/// One entry of a legend drawn beside a plot.
+enum Key {
+    Line(ShapeStyle, &'static str),
+    Dashed(RGBColor, &'static str),
+    Dot(RGBColor, u32, &'static str),
+    Cross(RGBColor, &'static str),
+    Block(RGBColor, &'static str),
+}
+
+fn scene_keys() -> Vec<Key> {
+    vec![
+        Key::Block(RGBColor(158, 168, 194), "blocks"),
+        Key::Dashed(plot::ASTAR, "A* path (dense)"),
+        Key::Dot(plot::DARK, 4, "pruned waypoints"),
+        Key::Line(plot::REFERENCE.stroke_width(4), "trajectory (reference)"),
+        Key::Line(plot::FLOWN.stroke_width(2), "flown path"),
+        Key::Dot(plot::GREEN, 7, "start"),
+        Key::Cross(plot::PURPLE, "goal"),
+    ]
+}
+
+fn draw_keys<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    keys: &[Key],
+    top: i32,
+) -> DrawResult<DB> {
+    let font = plot::label_font();
+    let x0 = 8;
+    for (i, k) in keys.iter().enumerate() {
+        let y = top + 24 * i as i32;
+        let (x1, xm) = (x0 + 26, x0 + 13);
+        match k {
+            Key::Line(style, _) => {
+                area.draw(&PathElement::new(vec![(x0, y), (x1, y)], *style))?;
+            }
+            Key::Dashed(c, _) => {
+                for s in 0..3 {
+                    let a = x0 + 10 * s;
+                    area.draw(&PathElement::new(
+                        vec![(a, y), (a + 6, y)],
+                        c.stroke_width(2),
+                    ))?;
+                }
+            }
+            Key::Dot(c, r, _) => {
+                area.draw(&Circle::new((xm, y), *r as i32, c.filled()))?;
+            }
+            Key::Cross(c, _) => {
+                area.draw(&Cross::new((xm, y), 6, c.stroke_width(3)))?;
+            }
+            Key::Block(c, _) => {
+                area.draw(&Rectangle::new(
+                    [(x0 + 2, y - 7), (x1 - 2, y + 7)],
+                    c.mix(0.8).filled(),
+                ))?;
+                area.draw(&Rectangle::new(
+                    [(x0 + 2, y - 7), (x1 - 2, y + 7)],
+                    plot::DARK.stroke_width(1),
+                ))?;
+            }
+        }
+        let label = match k {
+            Key::Line(_, l) | Key::Dashed(_, l) | Key::Dot(_, _, l) | Key::Cross(_, l) => l,
+            Key::Block(_, l) => l,
+        };
+        area.draw(&Text::new(label.to_string(), (x1 + 8, y - 8), font.clone()))?;
+    }
+    Ok(())
+}
+
+/// Width of the legend column beside the maps.
+const LEGEND_W: u32 = 210;
+/// Room for axis labels and margins around a projection panel.
+const PANEL_PAD_X: u32 = 85;
+const PANEL_PAD_Y: u32 = 75;
+
+/// A projection of the scene onto the plane of world axes `(a, b)`, seen from the side opposite
+/// to axis `d` (the remaining one).
+struct Projection {
+    a: usize,
+    b: usize,
+    scale: f64,
+}
+
+impl Projection {
+    fn depth_axis(&self) -> usize {
+        3 - self.a - self.b
+    }
+
+    fn plot_size(&self, world: &World) -> (u32, u32) {
+        let s = world.bounds.size();
+        (
+            (s[self.a] * self.scale).round() as u32,
+            (s[self.b] * self.scale).round() as u32,
+        )
+    }
+
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+        scene: &MapScene,
+        caption: &str,
+    ) -> DrawResult<DB> {
+        let (a, b, d) = (self.a, self.b, self.depth_axis());
+        let bounds = &scene.world.bounds;
+        let mut chart = ChartBuilder::on(area)
+            .caption(caption, plot::caption_font())
+            .margin(8)
+            .margin_right(16)
+            .x_label_area_size(40)
+            .y_label_area_size(55)
+            .build_cartesian_2d(bounds.min[a]..bounds.max[a], bounds.min[b]..bounds.max[b])?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("{} (m)", AXES[a]))
+            .y_desc(format!("{} (m)", AXES[b]))
+            .label_style(plot::label_font())
+            .axis_desc_style(plot::label_font())
+            .light_line_style(plot::GREY.mix(0.08))
+            .bold_line_style(plot::GREY.mix(0.25))
+            .draw()?;
+
+        // Blocks: top view, lower first and lighter; side views, farthest first, translucent.
+        let top_view = d == 2;
+        let mut order: Vec<usize> = (0..scene.world.blocks.len()).collect();
+        if top_view {
+            order.sort_by(|&i, &j| {
+                scene.world.blocks[i]
+                    .max
+                    .z
+                    .total_cmp(&scene.world.blocks[j].max.z)
+            });
+        } else {
+            order.sort_by(|&i, &j| {
+                scene.world.blocks[j].min[d].total_cmp(&scene.world.blocks[i].min[d])
+            });
+        }
+        let zspan = bounds.size().z.max(1e-9);
+        for i in order {
+            let blk: &Aabb = &scene.world.blocks[i];
+            let rect = [(blk.min[a], blk.min[b]), (blk.max[a], blk.max[b])];
+            let (fill, alpha) = if top_view {
+                let h = ((blk.max.z - bounds.min.z) / zspan).clamp(0.0, 1.0);
+                (plot::shaded(scene.color(i), 1.05 - 0.45 * h), 0.9)
+            } else {
+                (plot::shaded(scene.color(i), 0.85), 0.3)
+            };
+            chart.draw_series(std::iter::once(Rectangle::new(
+                rect,
+                fill.mix(alpha).filled(),
+            )))?;
+            chart.draw_series(std::iter::once(Rectangle::new(
+                rect,
+                plot::DARK.mix(0.45).stroke_width(1),
+            )))?;
+        }
+
+        let pr = |p: &Vector3<f64>| (p[a], p[b]);
+        chart.draw_series(DashedLineSeries::new(
+            scene.dense.iter().map(pr),
+            6,
+            4,
+            plot::ASTAR.stroke_width(2),
+        ))?;
+        chart.draw_series(LineSeries::new(
+            scene.trajectory.iter().map(pr),
+            plot::REFERENCE.stroke_width(4),
+        ))?;
+        chart.draw_series(LineSeries::new(
+            scene.flown.iter().map(pr),
+            plot::FLOWN.stroke_width(2),
+        ))?;
+        chart.draw_series(
+            scene
+                .waypoints
+                .iter()
+                .map(|p| Circle::new(pr(p), 4, plot::DARK.filled())),
+        )?;
+        chart.draw_series(std::iter::once(Circle::new(
+            pr(&scene.start),
+            7,
+            plot::GREEN.filled(),
+        )))?;
+        chart.draw_series(std::iter::once(Cross::new(
+            pr(&scene.goal),
+            7,
+            plot::PURPLE.stroke_width(3),
+        )))?;
+        Ok(())
+    }
+}
+
+fn fit_scale(spans: &[(f64, f64)], max_w: f64, max_h: f64) -> f64 {
+    let w = spans.iter().map(|s| s.0).fold(0.0, f64::max).max(1e-6);
+    let h: f64 = spans.iter().map(|s| s.1).sum::<f64>().max(1e-6);
+    (max_w / w).min(max_h / h)
+}
+
+/// Top view (x–y): the seed's map figures.
+pub struct TopView<'a>(pub &'a MapScene);
+
+impl TopView<'_> {
+    fn projection(&self) -> Projection {
+        let s = self.0.world.bounds.size();
+        Projection {
+            a: 0,
+            b: 1,
+            scale: fit_scale(&[(s.x, s.y)], 760.0, 700.0),
+        }
+    }
+}
+
+impl Figure for TopView<'_> {
+    fn size(&self) -> (u32, u32) {
+        let (w, h) = self.projection().plot_size(&self.0.world);
+        (w + PANEL_PAD_X + LEGEND_W, h + PANEL_PAD_Y + 40)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+        root.fill(&WHITE)?;
+        let (w, _) = self.size();
+        let root = root.titled(
+            &format!("{}: top view (x–y)", self.0.title),
+            plot::title_font(),
+        )?;
+        let (left, right) = root.split_horizontally(w - LEGEND_W);
+        self.projection()
+            .draw(&left, self.0, "looking down; blocks darker = taller")?;
+        draw_keys(&right, &scene_keys(), 60)
+    }
+}
+
+/// Side views: x–z (looking along +y) above y–z (looking along −x).
+pub struct SideView<'a>(pub &'a MapScene);
+
+impl SideView<'_> {
+    fn projections(&self) -> [Projection; 2] {
+        let s = self.0.world.bounds.size();
+        let scale = fit_scale(&[(s.x, s.z), (s.y, s.z)], 900.0, 620.0);
+        [
+            Projection { a: 0, b: 2, scale },
+            Projection { a: 1, b: 2, scale },
+        ]
+    }
+}
+
+impl Figure for SideView<'_> {
+    fn size(&self) -> (u32, u32) {
+        let [p, q] = self.projections();
+        let (w1, h1) = p.plot_size(&self.0.world);
+        let (w2, h2) = q.plot_size(&self.0.world);
+        (
+            w1.max(w2) + PANEL_PAD_X + LEGEND_W,
+            h1 + h2 + 2 * PANEL_PAD_Y + 40,
+        )
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+        root.fill(&WHITE)?;
+        let (w, _) = self.size();
+        let root = root.titled(&format!("{}: side views", self.0.title), plot::title_font())?;
+        let (left, right) = root.split_horizontally(w - LEGEND_W);
+        let [p, q] = self.projections();
+        let (_, h1) = p.plot_size(&self.0.world);
+        let (upper, lower) = left.split_vertically(h1 + PANEL_PAD_Y);
+        p.draw(&upper, self.0, "x–z (from −y; translucent blocks)")?;
+        q.draw(&lower, self.0, "y–z (from +x; translucent blocks)")?;
+        draw_keys(&right, &scene_keys(), 60)
+    }
+}
+
+/// The 3D view.
+pub struct View3d<'a> {
+    pub scene: &'a MapScene,
+    /// Rotation about the vertical axis, radians (plotters' convention).
+    pub yaw: f64,
+    /// Elevation, radians.
+    pub pitch: f64,
+}
+
+impl<'a> View3d<'a> {
+    pub fn new(scene: &'a MapScene) -> Self {
+        View3d {
+            scene,
+            yaw: 0.6,
+            pitch: 0.75,
+        }
+    }
+}
+
+/// World (ENU) point → plotters' 3D guest coordinates (x, up, −y): plotters' second axis is
+/// vertical and its third points towards the viewer, so y is negated to keep the picture
+/// right-handed (x right, y away, z up), not mirrored.
+fn g(p: &Vector3<f64>) -> (f64, f64, f64) {
+    (p.x, p.z, -p.y)
+}
+
+/// A block face ready to draw: projected depth, corners (guest coordinates), colour.
+type Face3d = (i32, Vec<(f64, f64, f64)>, RGBColor);
+
+/// The six faces of a box: corner loops (outward winding) and outward normals.
+fn faces(b: &Aabb) -> [([Vector3<f64>; 4], Vector3<f64>); 6] {
+    let (l, h) = (b.min, b.max);
+    let v = |x: f64, y: f64, z: f64| Vector3::new(x, y, z);
+    [
+        (
+            [
+                v(l.x, l.y, l.z),
+                v(l.x, h.y, l.z),
+                v(l.x, h.y, h.z),
+                v(l.x, l.y, h.z),
+            ],
+            -Vector3::x(),
+        ),
+        (
+            [
+                v(h.x, l.y, l.z),
+                v(h.x, l.y, h.z),
+                v(h.x, h.y, h.z),
+                v(h.x, h.y, l.z),
+            ],
+            Vector3::x(),
+        ),
+        (
+            [
+                v(l.x, l.y, l.z),
+                v(l.x, l.y, h.z),
+                v(h.x, l.y, h.z),
+                v(h.x, l.y, l.z),
+            ],
+            -Vector3::y(),
+        ),
+        (
+            [
+                v(l.x, h.y, l.z),
+                v(h.x, h.y, l.z),
+                v(h.x, h.y, h.z),
+                v(l.x, h.y, h.z),
+            ],
+            Vector3::y(),
+        ),
+        (
+            [
+                v(l.x, l.y, l.z),
+                v(h.x, l.y, l.z),
+                v(h.x, h.y, l.z),
+                v(l.x, h.y, l.z),
+            ],
+            -Vector3::z(),
+        ),
+        (
+            [
+                v(l.x, l.y, h.z),
+                v(l.x, h.y, h.z),
+                v(h.x, h.y, h.z),
+                v(h.x, l.y, h.z),
+            ],
+            Vector3::z(),
+        ),
+    ]
+}
+
+impl Figure for View3d<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1000 + LEGEND_W, 800)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+        let scene = self.scene;
+        root.fill(&WHITE)?;
+        let root = root.titled(&format!("{}: 3D view", scene.title), plot::title_font())?;
+        let (left, right) = root.split_horizontally(1000);
+        let bounds = &scene.world.bounds;
+        let s = bounds.size();
+        let mut chart = ChartBuilder::on(&left).margin(20).build_cartesian_3d(
+            bounds.min.x..bounds.max.x,
+            bounds.min.z..bounds.max.z,
+            -bounds.max.y..-bounds.min.y,
+        )?;
+        // Equal metres on every axis (before the projection: setting the range resets it).
+        let longest = s.x.max(s.y).max(s.z).max(1e-9);
+        let px = |v: f64| ((v / longest) * 600.0).round().max(1.0) as i32;
+        chart.set_3d_pixel_range((px(s.x), px(s.z), px(s.y)));
+        let (yaw, pitch) = (self.yaw, self.pitch);
+        chart.with_projection(|mut pb| {
+            pb.yaw = yaw;
+            pb.pitch = pitch;
+            pb.scale = 0.85;
+            pb.into_matrix()
+        });
+        let neg = |v: &f64| format!("{:.1}", -v + 0.0);
+        let pos = |v: &f64| format!("{v:.1}");
+        chart
+            .configure_axes()
+            .x_formatter(&pos)
+            .y_formatter(&pos)
+            .z_formatter(&neg)
+            .label_style(plot::small_font())
+            .light_grid_style(plot::GREY.mix(0.12))
+            .bold_grid_style(plot::GREY.mix(0.3))
+            .axis_panel_style(RGBColor(245, 245, 248).mix(0.9))
+            .max_light_lines(2)
+            .draw()?;
+
+        // Axis names at the middle of three bounding-box edges.
+        let (lo, hi) = (bounds.min, bounds.max);
+        let font = plot::label_font();
+        for (text, p) in [
+            ("x (m)", Vector3::new(0.5 * (lo.x + hi.x), lo.y, lo.z)),
+            ("y (m)", Vector3::new(hi.x, 0.5 * (lo.y + hi.y), lo.z)),
+            ("z (m)", Vector3::new(lo.x, hi.y, 0.5 * (lo.z + hi.z))),
+        ] {
+            chart.draw_series(std::iter::once(Text::new(text, g(&p), font.clone())))?;
+        }
+
+        // Block faces: drop the ones facing away, draw far to near, shade by the light.
+        let light = Vector3::new(-0.35, -0.55, 1.0).normalize();
+        let coord = chart.as_coord_spec();
+        let depth = |p: &Vector3<f64>| {
+            let (x, y, z) = g(p);
+            coord.projected_depth(&x, &y, &z)
+        };
+        let mut polys: Vec<Face3d> = Vec::new();
+        for (i, blk) in scene.world.blocks.iter().enumerate() {
+            for (corners, n) in faces(blk) {
+                let c = corners.iter().fold(Vector3::zeros(), |acc, p| acc + p) / 4.0;
+                let probe = 0.05 * longest;
+                // Facing the viewer: stepping out along the normal comes nearer.
+                if depth(&(c + n * probe)) >= depth(&c) {
+                    continue;
+                }
+                let shade = 0.4 + 0.6 * n.dot(&light).max(0.0);
+                polys.push((
+                    depth(&c),
+                    corners.iter().map(g).collect(),
+                    plot::shaded(scene.color(i), shade),
+                ));
+            }
+        }
+        polys.sort_by_key(|p| std::cmp::Reverse(p.0));
+        for (_, pts, color) in &polys {
+            chart.draw_series(std::iter::once(Polygon::new(
+                pts.clone(),
+                color.mix(0.7).filled(),
+            )))?;
+            let mut edge = pts.clone();
+            edge.push(pts[0]);
+            chart.draw_series(std::iter::once(PathElement::new(
+                edge,
+                plot::DARK.mix(0.35).stroke_width(1),
+            )))?;
+        }
+
+        // Shadow of the flown path on the floor, then the paths.
+        chart.draw_series(LineSeries::new(
+            scene.flown.iter().map(|p| g(&Vector3::new(p.x, p.y, lo.z))),
+            plot::GREY.mix(0.5).stroke_width(1),
+        ))?;
+        chart.draw_series(DashedLineSeries::new(
+            scene.dense.iter().map(g),
+            6,
+            4,
+            plot::ASTAR.stroke_width(2),
+        ))?;
+        // Thick 3D lines of many tiny segments render ragged: fewer, longer segments.
+        chart.draw_series(LineSeries::new(
+            plot::decimate(&scene.trajectory, 400).iter().map(g),
+            plot::REFERENCE.stroke_width(4),
+        ))?;
+        chart.draw_series(LineSeries::new(
+            scene.flown.iter().map(g),
+            plot::FLOWN.stroke_width(2),
+        ))?;
+        chart.draw_series(
+            scene
+                .waypoints
+                .iter()
+                .map(|p| Circle::new(g(p), 4, plot::DARK.filled())),
+        )?;
+        chart.draw_series(std::iter::once(Circle::new(
+            g(&scene.start),
+            7,
+            plot::GREEN.filled(),
+        )))?;
+        chart.draw_series(std::iter::once(Cross::new(
+            g(&scene.goal),
+            7,
+            plot::PURPLE.stroke_width(3),
+        )))?;
+        let mut keys = scene_keys();
+        keys.insert(
+            5,
+            Key::Line(
+                plot::GREY.mix(0.5).stroke_width(1),
+                "flown path, floor shadow",
+            ),
+        );
+        draw_keys(&right, &keys, 60)
+    }
+}

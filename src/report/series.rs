@@ -1,0 +1,450 @@
+//! Time-series pictures: position tracking per axis with the reference and the error (the
+//! seed's fig. 5), and rotor speeds and collective thrust with their saturation limits
+//! (figs. 7–8).
+
+use super::plot::{self, DrawResult, Figure};
+use crate::runner::{Flight, Metrics, Prepared};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use qp_sitl::params::VehicleParams;
+
+/// Position tracking of one flight.
+pub struct Tracking {
+    pub title: String,
+    pub t: Vec<f64>,
+    pub pos: Vec<[f64; 3]>,
+    pub reference: Vec<[f64; 3]>,
+    /// End of the trajectory (the hold at the goal follows), s.
+    pub t_end: f64,
+    pub rms_m: f64,
+    pub max_m: f64,
+}
+
+impl Tracking {
+    pub fn from_flight(prep: &Prepared, flight: &Flight, m: &Metrics) -> Self {
+        let ticks = plot::decimate(&flight.ticks, 1500);
+        Tracking {
+            title: prep.mission.name.clone(),
+            t: ticks.iter().map(|k| k.t).collect(),
+            pos: ticks.iter().map(|k| k.position().into()).collect(),
+            reference: ticks.iter().map(|k| k.reference.pos.into()).collect(),
+            t_end: prep.trajectory.duration(),
+            rms_m: m.rms_error_m,
+            max_m: m.max_error_m,
+        }
+    }
+}
+
+const AXES: [&str; 3] = ["x", "y", "z"];
+
+fn time_range(t: &[f64]) -> std::ops::Range<f64> {
+    let end = t.last().copied().unwrap_or(1.0).max(1e-3);
+    t.first().copied().unwrap_or(0.0).min(0.0)..end
+}
+
+/// A dashed vertical marker from `lo` to `hi` at `x`.
+fn vline<DB: DrawingBackend, X, Y>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<X, Y>>,
+    x: f64,
+    lo: f64,
+    hi: f64,
+    color: RGBColor,
+) -> DrawResult<DB>
+where
+    X: plotters::coord::ranged1d::Ranged<ValueType = f64>,
+    Y: plotters::coord::ranged1d::Ranged<ValueType = f64>,
+{
+    chart.draw_series(DashedLineSeries::new(
+        [(x, lo), (x, hi)],
+        5,
+        4,
+        color.stroke_width(1),
+    ))?;
+    Ok(())
+}
+
+impl Figure for Tracking {
+    fn size(&self) -> (u32, u32) {
+        (1400, 900)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+        root.fill(&WHITE)?;
+        let root = root.titled(
+            &format!(
+                "{}: position tracking (RMS error {:.2} cm, max {:.2} cm over the trajectory)",
+                self.title,
+                self.rms_m * 100.0,
+                self.max_m * 100.0
+            ),
+            plot::title_font(),
+        )?;
+        let cells = root.split_evenly((3, 2));
+        let tr = time_range(&self.t);
+        for axis in 0..3 {
+            // Left: position and reference.
+            let yr = plot::padded_range(
+                self.pos
+                    .iter()
+                    .chain(self.reference.iter())
+                    .map(|p| p[axis]),
+                0.08,
+                0.05,
+            );
+            let mut chart = ChartBuilder::on(&cells[2 * axis])
+                .margin(10)
+                .x_label_area_size(38)
+                .y_label_area_size(60)
+                .caption(format!("{} position", AXES[axis]), plot::caption_font())
+                .build_cartesian_2d(tr.clone(), yr.clone())?;
+            let (xf, yf) = (plot::tick_format(&tr), plot::tick_format(&yr));
+            chart
+                .configure_mesh()
+                .x_label_formatter(&xf)
+                .y_label_formatter(&yf)
+                .x_desc("time (s)")
+                .y_desc(format!("{} (m)", AXES[axis]))
+                .label_style(plot::label_font())
+                .axis_desc_style(plot::label_font())
+                .light_line_style(plot::GREY.mix(0.08))
+                .draw()?;
+            vline(&mut chart, self.t_end, yr.start, yr.end, plot::GREY)?;
+            chart
+                .draw_series(LineSeries::new(
+                    self.t
+                        .iter()
+                        .zip(&self.reference)
+                        .map(|(t, p)| (*t, p[axis])),
+                    plot::REFERENCE.mix(0.6).stroke_width(4),
+                ))?
+                .label("reference")
+                .legend(plot::legend_line(plot::REFERENCE.mix(0.6).stroke_width(4)));
+            chart
+                .draw_series(LineSeries::new(
+                    self.t.iter().zip(&self.pos).map(|(t, p)| (*t, p[axis])),
+                    plot::FLOWN.stroke_width(1),
+                ))?
+                .label("flown")
+                .legend(plot::legend_line(plot::FLOWN.stroke_width(2)));
+            chart
+                .configure_series_labels()
+                .label_font(plot::small_font())
+                .background_style(WHITE.mix(0.85))
+                .border_style(plot::GREY)
+                .position(SeriesLabelPosition::UpperLeft)
+                .draw()?;
+
+            // Right: error in cm.
+            let err: Vec<(f64, f64)> = self
+                .t
+                .iter()
+                .zip(self.pos.iter().zip(&self.reference))
+                .map(|(t, (p, r))| (*t, (p[axis] - r[axis]) * 100.0))
+                .collect();
+            let er = plot::padded_range(err.iter().map(|e| e.1).chain([0.0]), 0.1, 0.5);
+            let mut chart = ChartBuilder::on(&cells[2 * axis + 1])
+                .margin(10)
+                .x_label_area_size(38)
+                .y_label_area_size(60)
+                .caption(
+                    format!("{} error (flown − reference)", AXES[axis]),
+                    plot::caption_font(),
+                )
+                .build_cartesian_2d(tr.clone(), er.clone())?;
+            let (xf, yf) = (plot::tick_format(&tr), plot::tick_format(&er));
+            chart
+                .configure_mesh()
+                .x_label_formatter(&xf)
+                .y_label_formatter(&yf)
+                .x_desc("time (s)")
+                .y_desc(format!("e_{} (cm)", AXES[axis]))
+                .label_style(plot::label_font())
+                .axis_desc_style(plot::label_font())
+                .light_line_style(plot::GREY.mix(0.08))
+                .draw()?;
+            chart.draw_series(LineSeries::new(
+                [(tr.start, 0.0), (tr.end, 0.0)],
+                plot::DARK.mix(0.5).stroke_width(1),
+            ))?;
+            vline(&mut chart, self.t_end, er.start, er.end, plot::GREY)?;
+            chart
+                .draw_series(LineSeries::new(err, plot::RED.stroke_width(1)))?
+                .label("error")
+                .legend(plot::legend_line(plot::RED.stroke_width(2)));
+            chart
+                .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
+                .label("end of trajectory (dashed)")
+                .legend(plot::legend_line(plot::GREY.stroke_width(1)));
+            chart
+                .configure_series_labels()
+                .label_font(plot::small_font())
+                .background_style(WHITE.mix(0.85))
+                .border_style(plot::GREY)
+                .position(SeriesLabelPosition::UpperRight)
+                .draw()?;
+        }
+        Ok(())
+    }
+}
+
+/// Rotor speeds and collective thrust of one flight, with the vehicle's limits.
+pub struct Actuators {
+    pub title: String,
+    pub t: Vec<f64>,
+    /// Rotor speeds, rad/s; `None` when the link did not carry them.
+    pub rotors: Option<Vec<[f64; 4]>>,
+    /// Commanded collective thrust before clamping, N.
+    pub thrust_cmd: Vec<f64>,
+    /// Thrust the rotors produced (k_thrust Σω²), N, when rotor speeds are known.
+    pub thrust_rotors: Option<Vec<f64>>,
+    pub rotor_min: f64,
+    pub rotor_max: f64,
+    pub rotor_hover: f64,
+    pub max_thrust: f64,
+    pub weight: f64,
+    pub saturated_fraction: f64,
+}
+
+impl Actuators {
+    pub fn from_flight(
+        prep: &Prepared,
+        flight: &Flight,
+        m: &Metrics,
+        vehicle: &VehicleParams,
+    ) -> Self {
+        let ticks = plot::decimate(&flight.ticks, 4000);
+        // Rotor speeds: the simulator's truth if the link exposed it, else what the wire carried.
+        let rotor_speeds =
+            |k: &crate::runner::Tick| k.truth.as_ref().unwrap_or(&k.state).rotor_speeds;
+        let have_rotors = flight
+            .ticks
+            .iter()
+            .any(|k| rotor_speeds(k).iter().any(|w| *w != 0.0));
+        let rotors: Option<Vec<[f64; 4]>> =
+            have_rotors.then(|| ticks.iter().map(rotor_speeds).collect());
+        let thrust_rotors = rotors.as_ref().map(|r| {
+            r.iter()
+                .map(|w| vehicle.k_thrust * w.iter().map(|x| x * x).sum::<f64>())
+                .collect()
+        });
+        Actuators {
+            title: prep.mission.name.clone(),
+            t: ticks.iter().map(|k| k.t).collect(),
+            rotors,
+            thrust_cmd: ticks.iter().map(|k| k.output.thrust.0).collect(),
+            thrust_rotors,
+            rotor_min: vehicle.rotor_speed_min,
+            rotor_max: vehicle.rotor_speed_max,
+            rotor_hover: vehicle.hover_rotor_speed(),
+            max_thrust: vehicle.max_thrust().0,
+            weight: vehicle.mass * crate::control::GRAVITY,
+            saturated_fraction: m.saturated_fraction,
+        }
+    }
+}
+
+impl Actuators {
+    /// Rotor speeds on `yr`; `limits`: the full range with the saturation limits, else a zoom.
+    fn rotor_panel<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+        yr: std::ops::Range<f64>,
+        limits: bool,
+    ) -> DrawResult<DB> {
+        let tr = time_range(&self.t);
+        let hline = |y: f64| [(tr.start, y), (tr.end, y)];
+        let caption = if limits {
+            "rotor speeds and their limits"
+        } else {
+            "rotor speeds, zoomed"
+        };
+        let mut chart = ChartBuilder::on(area)
+            .margin(10)
+            .x_label_area_size(36)
+            .y_label_area_size(70)
+            .caption(caption, plot::caption_font())
+            .build_cartesian_2d(tr.clone(), yr.clone())?;
+        let (xf, yf) = (plot::tick_format(&tr), plot::tick_format(&yr));
+        chart
+            .configure_mesh()
+            .x_label_formatter(&xf)
+            .y_label_formatter(&yf)
+            .x_desc("time (s)")
+            .y_desc("rotor speed (rad/s)")
+            .label_style(plot::label_font())
+            .axis_desc_style(plot::label_font())
+            .light_line_style(plot::GREY.mix(0.08))
+            .draw()?;
+        if limits {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    hline(self.rotor_max),
+                    8,
+                    5,
+                    plot::RED.stroke_width(2),
+                ))?
+                .label(format!(
+                    "limits {:.0} / {:.0} rad/s",
+                    self.rotor_min, self.rotor_max
+                ))
+                .legend(plot::legend_line(plot::RED.stroke_width(2)));
+            chart.draw_series(DashedLineSeries::new(
+                hline(self.rotor_min.max(yr.end * 0.003)),
+                8,
+                5,
+                plot::RED.stroke_width(2),
+            ))?;
+        }
+        chart
+            .draw_series(DashedLineSeries::new(
+                hline(self.rotor_hover),
+                4,
+                4,
+                plot::DARK.stroke_width(1),
+            ))?
+            .label(format!("hover {:.0} rad/s", self.rotor_hover))
+            .legend(plot::legend_line(plot::DARK.stroke_width(1)));
+        match &self.rotors {
+            Some(r) => {
+                for i in 0..4 {
+                    let c = plot::ROTORS[i];
+                    chart
+                        .draw_series(LineSeries::new(
+                            self.t.iter().zip(r).map(|(t, w)| (*t, w[i])),
+                            c.stroke_width(if limits { 2 } else { 1 }),
+                        ))?
+                        .label(format!("rotor {}", i + 1))
+                        .legend(plot::legend_line(c.stroke_width(2)));
+                }
+            }
+            None => {
+                chart.draw_series(std::iter::once(Text::new(
+                    "rotor speeds not carried by this link (see the thrust below)",
+                    (
+                        tr.start + 0.05 * (tr.end - tr.start),
+                        yr.start + 0.3 * (yr.end - yr.start),
+                    ),
+                    plot::caption_font(),
+                )))?;
+            }
+        }
+        if limits {
+            chart
+                .configure_series_labels()
+                .label_font(plot::small_font())
+                .background_style(WHITE.mix(0.85))
+                .border_style(plot::GREY)
+                .position(SeriesLabelPosition::LowerRight)
+                .draw()?;
+        }
+        Ok(())
+    }
+}
+
+impl Figure for Actuators {
+    fn size(&self) -> (u32, u32) {
+        (1200, 900)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> DrawResult<DB> {
+        root.fill(&WHITE)?;
+        let root = root.titled(
+            &format!(
+                "{}: actuators (command saturated on {:.1} % of control ticks)",
+                self.title,
+                self.saturated_fraction * 100.0
+            ),
+            plot::title_font(),
+        )?;
+        let (upper, lower) = root.split_vertically(560);
+        let (full, zoom) = upper.split_vertically(280);
+        let tr = time_range(&self.t);
+        let hline = |y: f64| [(tr.start, y), (tr.end, y)];
+
+        // Rotor speeds against their limits, then zoomed on what they did.
+        self.rotor_panel(&full, 0.0..self.rotor_max * 1.08, true)?;
+        let zr = match &self.rotors {
+            Some(r) => plot::padded_range(
+                r.iter()
+                    .flat_map(|w| w.iter().copied())
+                    .chain([self.rotor_hover]),
+                0.1,
+                20.0,
+            ),
+            None => (self.rotor_hover - 100.0)..(self.rotor_hover + 100.0),
+        };
+        self.rotor_panel(&zoom, zr, false)?;
+
+        // Collective thrust.
+        let hi = self
+            .thrust_cmd
+            .iter()
+            .copied()
+            .fold(self.max_thrust, f64::max)
+            * 1.1;
+        let mut chart = ChartBuilder::on(&lower)
+            .margin(12)
+            .x_label_area_size(38)
+            .y_label_area_size(70)
+            .caption("collective thrust", plot::caption_font())
+            .build_cartesian_2d(tr.clone(), 0.0..hi)?;
+        let (xf, yf) = (plot::tick_format(&tr), plot::tick_format(&(0.0..hi)));
+        chart
+            .configure_mesh()
+            .x_label_formatter(&xf)
+            .y_label_formatter(&yf)
+            .x_desc("time (s)")
+            .y_desc("thrust (N)")
+            .label_style(plot::label_font())
+            .axis_desc_style(plot::label_font())
+            .light_line_style(plot::GREY.mix(0.08))
+            .draw()?;
+        chart
+            .draw_series(DashedLineSeries::new(
+                hline(self.max_thrust),
+                8,
+                5,
+                plot::RED.stroke_width(2),
+            ))?
+            .label(format!("max thrust {:.3} N", self.max_thrust))
+            .legend(plot::legend_line(plot::RED.stroke_width(2)));
+        chart
+            .draw_series(DashedLineSeries::new(
+                hline(self.weight),
+                4,
+                4,
+                plot::GREY.stroke_width(1),
+            ))?
+            .label(format!("weight m·g {:.3} N", self.weight))
+            .legend(plot::legend_line(plot::GREY.stroke_width(1)));
+        let cmd_label = if self.rotors.is_some() {
+            "commanded (before clamping)"
+        } else {
+            "commanded (rotor speeds not on the wire: command vs max thrust)"
+        };
+        chart
+            .draw_series(LineSeries::new(
+                self.t.iter().zip(&self.thrust_cmd).map(|(t, f)| (*t, *f)),
+                plot::BLUE.stroke_width(2),
+            ))?
+            .label(cmd_label)
+            .legend(plot::legend_line(plot::BLUE.stroke_width(2)));
+        if let Some(f) = &self.thrust_rotors {
+            chart
+                .draw_series(LineSeries::new(
+                    self.t.iter().zip(f).map(|(t, f)| (*t, *f)),
+                    plot::ORANGE.stroke_width(1),
+                ))?
+                .label("produced by the rotors (k_T Σω²)")
+                .legend(plot::legend_line(plot::ORANGE.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .label_font(plot::small_font())
+            .background_style(WHITE.mix(0.85))
+            .border_style(plot::GREY)
+            .position(SeriesLabelPosition::LowerRight)
+            .draw()?;
+        Ok(())
+    }
+}
