@@ -1470,17 +1470,27 @@ pub struct CommanderHandle {
 }
 
 impl CommanderHandle {
+    /// Queue a request now (requests are handled in the order queued) and return a future of
+    /// its answer.
+    pub fn send(
+        &self,
+        request: Request,
+    ) -> impl std::future::Future<Output = Result<(), Rejection>> + Send + 'static {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let queued = self.tx.send(Envelope {
+            request,
+            reply: Some(tx),
+        });
+        async move {
+            queued.map_err(|_| Rejection::Failed("the commander has stopped".into()))?;
+            rx.await
+                .unwrap_or_else(|_| Err(Rejection::Failed("the commander has stopped".into())))
+        }
+    }
+
     /// Send a request and wait (async) for its answer.
     pub async fn request(&self, request: Request) -> Result<(), Rejection> {
-        let (tx, rx) = tokio::sync::oneshot::channel();
-        self.tx
-            .send(Envelope {
-                request,
-                reply: Some(tx),
-            })
-            .map_err(|_| Rejection::Failed("the commander has stopped".into()))?;
-        rx.await
-            .unwrap_or_else(|_| Err(Rejection::Failed("the commander has stopped".into())))
+        self.send(request).await
     }
 
     /// Send a request without waiting for an answer (offboard setpoints).
@@ -1658,4 +1668,186 @@ fn run_actions(commander: &mut Commander, vehicle: &mut dyn VehicleLink) {
 /// Level attitude for a heading (helper for tests and telemetry).
 pub fn level(yaw: f64) -> UnitQuaternion<f64> {
     UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vehicle_link::InProcessVehicle;
+    use qp_sitl::link::SitlConfig;
+
+    fn maze() -> Mission {
+        crate::mission::load(concat!(env!("CARGO_MANIFEST_DIR"), "/missions/maze.json")).unwrap()
+    }
+
+    /// A commander and an in-process vehicle landed below the maze's start.
+    fn setup() -> (Commander, InProcessVehicle) {
+        let m = maze();
+        let params = VehicleParams::preset("crazyflie").unwrap();
+        let ground = m.world.bounds.min.z;
+        let home = Vector3::new(m.start.x, m.start.y, ground);
+        let mut sc = SitlConfig::new(params.clone(), VehicleState::at_rest(home));
+        sc.ground_height = Some(ground);
+        let v = InProcessVehicle::from_config(&sc).unwrap();
+        let t = Tuning::for_mission(&m, Gains::tuned(), &home);
+        let c = Commander::new(&m, params, t, home, ground, Commander::file_mission(&m));
+        (c, v)
+    }
+
+    /// Run `ticks` control ticks; `now` advances with simulated time.
+    fn run(c: &mut Commander, v: &mut InProcessVehicle, t0: Instant, ticks: usize) -> Vec<Event> {
+        let mut events = Vec::new();
+        for _ in 0..ticks {
+            let s = v.next_state().unwrap();
+            let now = t0 + Duration::from_secs_f64(s.time.secs());
+            let out = c.step(&s, now);
+            run_actions(c, v);
+            if let Some(t) = out.target {
+                v.send_target(&t, s.time).unwrap();
+            }
+            events.extend(c.take_events());
+        }
+        events
+    }
+
+    fn request(
+        c: &mut Commander,
+        v: &mut InProcessVehicle,
+        t0: Instant,
+        r: Request,
+    ) -> Result<(), Rejection> {
+        let s = c.last_state.unwrap();
+        let now = t0 + Duration::from_secs_f64(s.time.secs());
+        let res = c.handle(r, now);
+        run_actions(c, v);
+        res
+    }
+
+    #[test]
+    fn arm_takeoff_hold_land_disarm() {
+        let (mut c, mut v) = setup();
+        let t0 = Instant::now();
+        run(&mut c, &mut v, t0, 10);
+        assert_eq!(
+            request(&mut c, &mut v, t0, Request::Takeoff { z: None }),
+            Err(Rejection::Temporarily("arm first".into()))
+        );
+        request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+        assert!(c.is_armed());
+        request(&mut c, &mut v, t0, Request::Takeoff { z: Some(1.2) }).unwrap();
+        assert_eq!(c.mode(), FlightMode::Takeoff);
+        run(&mut c, &mut v, t0, 800);
+        assert_eq!(c.mode(), FlightMode::Loiter);
+        let s = c.last_state.unwrap();
+        assert!((s.position.z - 1.2).abs() < 0.05, "{}", s.position);
+        assert!(request(&mut c, &mut v, t0, Request::Disarm { force: false }).is_err());
+        request(&mut c, &mut v, t0, Request::Land).unwrap();
+        run(&mut c, &mut v, t0, 1500);
+        assert!(!c.is_armed(), "disarmed after touchdown");
+        assert!(c.last_state.unwrap().position.z < 0.01);
+    }
+
+    #[test]
+    fn prearm_fails_without_vehicle_state() {
+        let (mut c, _v) = setup();
+        let r = c.handle(Request::Arm { force: false }, Instant::now());
+        assert!(matches!(r, Err(Rejection::Denied(_))), "{r:?}");
+    }
+
+    #[test]
+    fn file_mission_flies_the_maze_and_reaches_every_item() {
+        let (mut c, mut v) = setup();
+        let t0 = Instant::now();
+        run(&mut c, &mut v, t0, 5);
+        request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+        request(&mut c, &mut v, t0, Request::MissionStart { first: None }).unwrap();
+        let mut reached = Vec::new();
+        let world = maze().world;
+        let mut min_clear = f64::INFINITY;
+        for _ in 0..60 {
+            for e in run(&mut c, &mut v, t0, 100) {
+                if let Event::ItemReached(s) = e {
+                    reached.push(s);
+                }
+            }
+            let p = c.last_state.unwrap().position;
+            if p.z > 0.5 {
+                min_clear = min_clear.min(world.clearance(&p));
+            }
+            if !c.is_armed() {
+                break;
+            }
+        }
+        let n = c.mission.len() as u16;
+        assert_eq!(reached, (0..n).collect::<Vec<_>>());
+        assert!(!c.is_armed());
+        let g = maze().goal;
+        let p = c.last_state.unwrap().position;
+        assert!((p.xy() - g.xy()).norm() < 0.1, "landed at {p}, goal {g}");
+        assert!(min_clear > 0.25, "clearance {min_clear}");
+    }
+
+    #[test]
+    fn offboard_needs_a_stream_and_loss_holds_then_lands() {
+        let (mut c, mut v) = setup();
+        let t0 = Instant::now();
+        run(&mut c, &mut v, t0, 5);
+        request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+        request(&mut c, &mut v, t0, Request::Takeoff { z: Some(1.0) }).unwrap();
+        run(&mut c, &mut v, t0, 600);
+        assert!(request(&mut c, &mut v, t0, Request::SetMode(FlightMode::Offboard)).is_err());
+        let home = c.home();
+        let sp = OffboardSetpoint {
+            pos: Some(Vector3::new(home.x + 0.5, home.y, 1.3)),
+            vel: None,
+            acc: None,
+            yaw: None,
+        };
+        for _ in 0..5 {
+            request(&mut c, &mut v, t0, Request::Offboard(sp)).unwrap();
+            run(&mut c, &mut v, t0, 10);
+        }
+        request(&mut c, &mut v, t0, Request::SetMode(FlightMode::Offboard)).unwrap();
+        for _ in 0..300 {
+            request(&mut c, &mut v, t0, Request::Offboard(sp)).unwrap();
+            run(&mut c, &mut v, t0, 1);
+        }
+        let p = c.last_state.unwrap().position;
+        assert!((p - sp.pos.unwrap()).norm() < 0.05, "{p}");
+        // Stop streaming: hold after COM_OF_LOSS_T, then land and disarm.
+        run(&mut c, &mut v, t0, 150);
+        assert_eq!(c.mode(), FlightMode::Loiter);
+        run(&mut c, &mut v, t0, 2500);
+        assert!(!c.is_armed());
+    }
+
+    #[test]
+    fn tuning_is_validated_and_live() {
+        let (mut c, _v) = setup();
+        let mut t = *c.tuning();
+        t.gains.kp.x = 12.0;
+        c.handle(Request::Tune(t), Instant::now()).unwrap();
+        assert_eq!(c.ctrl.gains.kp.x, 12.0);
+        t.max_speed = -1.0;
+        assert!(c.handle(Request::Tune(t), Instant::now()).is_err());
+        assert_eq!(c.tuning().gains.kp.x, 12.0);
+    }
+
+    #[test]
+    fn a_waypoint_in_a_block_is_refused_and_the_old_mission_kept() {
+        let (mut c, _v) = setup();
+        let old = c.mission.clone();
+        let m = maze();
+        let b = m.world.blocks[0];
+        let inside = (b.min + b.max) / 2.0;
+        let bad = vec![MissionStep {
+            seq: 0,
+            item: NavItem::Waypoint {
+                pos: inside,
+                hold_s: 0.0,
+            },
+        }];
+        assert!(c.handle(Request::SetMission(bad), Instant::now()).is_err());
+        assert_eq!(c.mission, old);
+    }
 }

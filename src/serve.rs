@@ -180,7 +180,15 @@ pub fn serve(a: &ServeArgs) -> CliResult {
     let handle = thread.handle.clone();
     let events = std::mem::replace(&mut thread.events, tokio::sync::mpsc::unbounded_channel().1);
     let result: anyhow::Result<()> = rt.block_on(async {
-        let (gcs, rx) = Gcs::bind(&endpoints, handle).await?;
+        let items = crate::gcs::mission_items::ItemContext {
+            world: mission.world.clone(),
+            origin: mission.origin,
+            home,
+            inflation: mission.robot_radius + tuning.plan_margin,
+            default_speed: tuning.max_speed,
+        };
+        let land_xy = [mission.goal.x, mission.goal.y];
+        let (gcs, rx) = Gcs::bind(&endpoints, handle, items, land_xy).await?;
         for (i, ep) in endpoints.iter().enumerate() {
             let local = gcs.link().local_addr(i);
             match ep {

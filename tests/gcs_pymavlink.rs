@@ -153,3 +153,15 @@ fn pymavlink_connect_params_arm_takeoff_land_disarm() {
         &mut server,
     );
 }
+
+#[test]
+fn pymavlink_mission_upload_download_clear_fly_reach_every_item_land() {
+    let port = free_udp_port();
+    let mut server = serve("missions/maze.json", port, &["--speedup", "4"]);
+    run_script(
+        "gcs_mission.py",
+        &[format!("udpin:127.0.0.1:{port}")],
+        Duration::from_secs(180),
+        &mut server,
+    );
+}

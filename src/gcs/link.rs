@@ -110,6 +110,7 @@ struct PeerInfo {
 
 struct Socket {
     sock: Arc<UdpSocket>,
+    tx: std::net::UdpSocket,
     peers: Mutex<HashMap<SocketAddr, PeerInfo>>,
 }
 
@@ -147,9 +148,14 @@ impl GcsLink {
                 Endpoint::UdpOut { local, remote } => (local, Some(remote)),
                 Endpoint::UdpIn { local } => (local, None),
             };
-            let sock = UdpSocket::bind(local).await.map_err(|e| {
+            let std_sock = std::net::UdpSocket::bind(local).map_err(|e| {
                 std::io::Error::new(e.kind(), format!("GCS link: cannot bind {local}: {e}"))
             })?;
+            std_sock.set_nonblocking(true)?;
+            // Sends go through a plain non-blocking clone: tokio's try_send_to refuses until
+            // the reactor has seen the socket writable, which would drop the first datagrams.
+            let tx = std_sock.try_clone()?;
+            let sock = UdpSocket::from_std(std_sock)?;
             let mut peers = HashMap::new();
             if let Some(r) = fixed {
                 peers.insert(
@@ -162,6 +168,7 @@ impl GcsLink {
             }
             sockets.push(Socket {
                 sock: Arc::new(sock),
+                tx,
                 peers: Mutex::new(peers),
             });
         }
@@ -223,7 +230,7 @@ impl GcsLink {
         let Some(s) = self.inner.sockets.get(peer.socket) else {
             return;
         };
-        let ok = s.sock.try_send_to(bytes, peer.addr).is_ok();
+        let ok = s.tx.send_to(bytes, peer.addr).is_ok();
         let mut c = self.inner.counters.lock().expect("counters lock");
         if ok {
             c.sent += 1;

@@ -18,6 +18,7 @@ pub mod commands;
 pub mod geo;
 pub mod heartbeat;
 pub mod link;
+pub mod mission_items;
 pub mod mission_service;
 pub mod offboard;
 pub mod params;
@@ -27,6 +28,8 @@ use crate::commander::{CommanderHandle, Event, Request, Severity, Snapshot};
 use link::{Endpoint, GcsLink, Inbound, PeerId, COMPONENT_ID, SYSTEM_ID};
 use mavlink::dialects::common as mav;
 use mavlink::MavHeader;
+use mission_items::{ItemContext, WireItem};
+use mission_service::{MissionItem, MissionRejection, MissionService};
 use qp_sitl::wire::{self, MavMessage};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -46,6 +49,44 @@ pub struct Gcs {
     peers_by_header: HashMap<(u32, u8), PeerId>,
     last_expire: Instant,
     last_mission_current: Option<(u16, u16)>,
+    mission: MissionService,
+    items: ItemContext,
+}
+
+fn to_wire(m: &MissionItem) -> WireItem {
+    WireItem {
+        seq: m.seq,
+        frame: m.frame,
+        command: m.command,
+        params: m.params,
+        x: m.x,
+        y: m.y,
+        z: m.z,
+    }
+}
+
+fn from_wire(w: &WireItem) -> MissionItem {
+    MissionItem {
+        seq: w.seq,
+        frame: w.frame,
+        command: w.command,
+        current: w.seq == 0,
+        autocontinue: true,
+        params: w.params,
+        x: w.x,
+        y: w.y,
+        z: w.z,
+    }
+}
+
+/// The mission validator: every item flyable on the map (see [`mission_items`]).
+fn validator(ctx: ItemContext) -> mission_service::Validator {
+    Box::new(move |items: &[MissionItem]| {
+        let wire: Vec<WireItem> = items.iter().map(to_wire).collect();
+        mission_items::to_steps(&wire, &ctx)
+            .map(|_| ())
+            .map_err(|e| MissionRejection::new(e.result(), e.to_string()))
+    })
 }
 
 fn severity(s: Severity) -> mav::MavSeverity {
@@ -58,12 +99,19 @@ fn severity(s: Severity) -> mav::MavSeverity {
 }
 
 impl Gcs {
-    /// Bind the link's endpoints.
+    /// Bind the link's endpoints. `items` is the map context missions are checked against;
+    /// `land_xy` where the file mission's LAND lands (for its download as items).
     pub async fn bind(
         endpoints: &[Endpoint],
         handle: CommanderHandle,
+        items: ItemContext,
+        land_xy: [f64; 2],
     ) -> std::io::Result<(Gcs, mpsc::Receiver<Inbound>)> {
         let (link, rx) = GcsLink::bind(endpoints).await?;
+        let onboard = mission_items::steps_to_items(&handle.snapshot().mission, land_xy);
+        let mission = MissionService::new(validator(items.clone()))
+            .with_ids(SYSTEM_ID, COMPONENT_ID)
+            .with_mission(onboard.iter().map(from_wire).collect());
         Ok((
             Gcs {
                 link,
@@ -72,6 +120,8 @@ impl Gcs {
                 peers_by_header: HashMap::new(),
                 last_expire: Instant::now(),
                 last_mission_current: None,
+                mission,
+                items,
             },
             rx,
         ))
@@ -126,23 +176,65 @@ impl Gcs {
         let now = Instant::now();
         let snap = self.handle.snapshot();
         let ctx = self.context();
+        // The executor's progress, for MISSION_CURRENT.
+        let mc = streams::mission_current(&snap);
+        self.mission.set_current(snap.mission_current);
+        self.mission
+            .set_mission_state(mc.mission_state, mc.mission_mode);
         for id in self.streams.due(now) {
-            if let Some(m) = streams::build(id, &snap, &ctx) {
+            let m = if id == streams::ID_MISSION_CURRENT {
+                Some(MavMessage::MISSION_CURRENT(self.mission.mission_current()))
+            } else {
+                streams::build(id, &snap, &ctx)
+            };
+            if let Some(m) = m {
                 self.link.broadcast(&m);
             }
         }
         // MISSION_CURRENT also goes out as soon as it changes.
-        let mc = (snap.mission_current, snap.mission_total);
-        if self.last_mission_current != Some(mc) {
-            self.last_mission_current = Some(mc);
+        let key = (snap.mission_current, snap.mission_total);
+        if self.last_mission_current != Some(key) {
+            self.last_mission_current = Some(key);
             self.link
-                .broadcast(&MavMessage::MISSION_CURRENT(streams::mission_current(
-                    &snap,
-                )));
+                .broadcast(&MavMessage::MISSION_CURRENT(self.mission.mission_current()));
         }
+        // Mission protocol retries and timeouts.
+        for (header, msg) in self.mission.poll(now) {
+            match self
+                .peers_by_header
+                .get(&(header.system_id, header.component_id))
+            {
+                Some(p) => self.link.send_to(*p, &msg),
+                None => self.link.broadcast(&msg),
+            }
+        }
+        self.take_new_mission();
         if now.duration_since(self.last_expire) > Duration::from_secs(1) {
             self.link.expire_peers(now);
             self.last_expire = now;
+        }
+    }
+
+    /// A complete, validated upload (or a clear) goes to the navigator, queued before any
+    /// command that arrives after it.
+    fn take_new_mission(&mut self) {
+        if let Some(items) = self.mission.take_new_mission() {
+            let wire: Vec<WireItem> = items.iter().map(to_wire).collect();
+            match mission_items::to_steps(&wire, &self.items) {
+                Ok(steps) => {
+                    let answer = self.handle.send(Request::SetMission(steps));
+                    let link = self.link.clone();
+                    tokio::spawn(async move {
+                        if let Err(e) = answer.await {
+                            link.broadcast(&MavMessage::STATUSTEXT(wire::statustext(
+                                mav::MavSeverity::MAV_SEVERITY_WARNING,
+                                &format!("mission not taken: {e}"),
+                            )));
+                        }
+                    });
+                }
+                Err(e) => self.say(Severity::Warning, &format!("mission: {e}")),
+            }
         }
     }
 
@@ -170,6 +262,7 @@ impl Gcs {
             .send_to(to, &MavMessage::COMMAND_ACK(commands::ack(cmd, r, header)));
     }
 
+    #[allow(deprecated)] // legacy MISSION_ITEM / MISSION_REQUEST are still spoken
     fn on_message(&mut self, m: Inbound) {
         let Inbound { from, header, msg } = m;
         self.peers_by_header
@@ -202,6 +295,35 @@ impl Gcs {
                     self.on_param_set(&p);
                 }
             }
+            MavMessage::MISSION_COUNT(_)
+            | MavMessage::MISSION_ITEM_INT(_)
+            | MavMessage::MISSION_ITEM(_)
+            | MavMessage::MISSION_REQUEST_LIST(_)
+            | MavMessage::MISSION_REQUEST_INT(_)
+            | MavMessage::MISSION_REQUEST(_)
+            | MavMessage::MISSION_ACK(_)
+            | MavMessage::MISSION_CLEAR_ALL(_)
+            | MavMessage::MISSION_SET_CURRENT(_)
+            | MavMessage::MISSION_REQUEST_PARTIAL_LIST(_)
+            | MavMessage::MISSION_WRITE_PARTIAL_LIST(_) => {
+                let set_current = match &msg {
+                    MavMessage::MISSION_SET_CURRENT(d) => Some(d.seq),
+                    _ => None,
+                };
+                for reply in self.mission.handle(Instant::now(), header, &msg) {
+                    match reply {
+                        // MISSION_CURRENT is news for every GCS.
+                        MavMessage::MISSION_CURRENT(_) => {
+                            self.link.broadcast(&reply);
+                            if let Some(seq) = set_current {
+                                self.handle.tell(Request::SetCurrent(seq));
+                            }
+                        }
+                        _ => self.link.send_to(from, &reply),
+                    }
+                }
+                self.take_new_mission();
+            }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
                 match offboard::decode(&sp, SYSTEM_ID, COMPONENT_ID) {
                     Ok(sp) => self.handle.tell(Request::Offboard(sp)),
@@ -213,9 +335,9 @@ impl Gcs {
             MavMessage::SET_MODE(m) => {
                 if m.target_system == SYSTEM_ID || m.target_system == 0 {
                     if let Some(mode) = heartbeat::mode_from_custom(m.custom_mode) {
-                        let h = self.handle.clone();
+                        let answer = self.handle.send(Request::SetMode(mode));
                         tokio::spawn(async move {
-                            let _ = h.request(Request::SetMode(mode)).await;
+                            let _ = answer.await;
                         });
                     }
                 }
@@ -235,10 +357,10 @@ impl Gcs {
                 self.link.broadcast(&reply);
             }
             params::SetOutcome::Apply { tuning, index } => {
-                let h = self.handle.clone();
+                let answer = self.handle.send(Request::Tune(tuning));
                 let link = self.link.clone();
                 tokio::spawn(async move {
-                    let r = h.request(Request::Tune(tuning)).await;
+                    let r = answer.await;
                     // The snapshot lags a tick behind the answer: report what was decided.
                     let now = if r.is_ok() { tuning } else { t };
                     if let Err(e) = &r {
@@ -265,11 +387,11 @@ impl Gcs {
         use mav::MavResult as R;
         match commands::decode(&c, &frames) {
             commands::Decoded::Commander(req) => {
-                let h = self.handle.clone();
+                let answer = self.handle.send(req);
                 let link = self.link.clone();
                 let cmd = c.command;
                 tokio::spawn(async move {
-                    let r = h.request(req).await;
+                    let r = answer.await;
                     let result = commands::result_of(&r);
                     link.send_to(
                         from,

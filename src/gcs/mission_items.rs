@@ -1,0 +1,521 @@
+//! Mission items on the wire → navigator steps in the map frame, and their validation.
+//!
+//! Why it exists: the mission protocol service stores whatever a GCS uploads; whether a
+//! mission can be flown is decided against the map: supported frames (local NED/ENU, global
+//! AMSL and relative-altitude, MISSION for DO_ items), supported commands (NAV_TAKEOFF,
+//! NAV_WAYPOINT, NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED), every position inside the
+//! bounds and clear of the blocks by the planning inflation. Local NED goes through
+//! `qp_sitl::frames` (the one place frames convert); global positions through the mission's
+//! origin ([`geo`](super::geo)). Each problem names the item and maps onto the MISSION_ACK
+//! result the spec has for it.
+
+use super::geo::{self, LatLonAlt};
+use crate::commander::{MissionStep, NavItem};
+use crate::mission::GeoOrigin;
+use crate::world::World;
+use mavlink::dialects::common as mav;
+use nalgebra::Vector3;
+use qp_sitl::frames::{ned_to_enu, Ned};
+
+/// One item as the protocol carries it (x/y: local metres, or lat/lon degrees for global
+/// frames — already scaled from degE7 for MISSION_ITEM_INT).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WireItem {
+    pub seq: u16,
+    pub frame: mav::MavFrame,
+    pub command: mav::MavCmd,
+    pub params: [f32; 4],
+    pub x: f64,
+    pub y: f64,
+    pub z: f32,
+}
+
+/// What items are checked and converted against.
+#[derive(Debug, Clone)]
+pub struct ItemContext {
+    pub world: World,
+    pub origin: GeoOrigin,
+    /// Home, ENU (relative altitudes are above it).
+    pub home: Vector3<f64>,
+    /// Required clearance of every waypoint (robot radius + margin), m.
+    pub inflation: f64,
+    /// Speed DO_CHANGE_SPEED −1 ("default") goes back to, m/s.
+    pub default_speed: f64,
+}
+
+/// Why a mission cannot be flown.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ItemError {
+    #[error("item {seq}: frame {frame:?} is not supported")]
+    UnsupportedFrame { seq: u16, frame: mav::MavFrame },
+    #[error("item {seq}: command {command:?} is not supported")]
+    UnsupportedCommand { seq: u16, command: mav::MavCmd },
+    #[error("item {seq}: {what}")]
+    InvalidParam {
+        seq: u16,
+        what: String,
+        result: mav::MavMissionResult,
+    },
+    #[error("item {seq}: [{:.2}, {:.2}, {:.2}] is outside the map bounds", p[0], p[1], p[2])]
+    OutOfBounds { seq: u16, p: [f64; 3] },
+    #[error(
+        "item {seq}: [{:.2}, {:.2}, {:.2}] is inside or too close to a block ({clearance:.2} m < {required:.2} m)",
+        p[0], p[1], p[2]
+    )]
+    InBlock {
+        seq: u16,
+        p: [f64; 3],
+        clearance: f64,
+        required: f64,
+    },
+}
+
+impl ItemError {
+    /// The MISSION_ACK type for this problem.
+    pub fn result(&self) -> mav::MavMissionResult {
+        use mav::MavMissionResult as R;
+        match self {
+            ItemError::UnsupportedFrame { .. } => R::MAV_MISSION_UNSUPPORTED_FRAME,
+            ItemError::UnsupportedCommand { .. } => R::MAV_MISSION_UNSUPPORTED,
+            ItemError::InvalidParam { result, .. } => *result,
+            ItemError::OutOfBounds { .. } => R::MAV_MISSION_INVALID_PARAM5_X,
+            ItemError::InBlock { .. } => R::MAV_MISSION_DENIED,
+        }
+    }
+
+    pub fn seq(&self) -> u16 {
+        match self {
+            ItemError::UnsupportedFrame { seq, .. }
+            | ItemError::UnsupportedCommand { seq, .. }
+            | ItemError::InvalidParam { seq, .. }
+            | ItemError::OutOfBounds { seq, .. }
+            | ItemError::InBlock { seq, .. } => *seq,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Alt {
+    /// Local NED (z down).
+    LocalNed,
+    /// Local ENU (z up).
+    LocalEnu,
+    Amsl,
+    RelativeHome,
+}
+
+#[allow(deprecated)] // the *_INT frames are still what GCSs send in MISSION_ITEM_INT
+fn frame_kind(frame: mav::MavFrame) -> Option<Alt> {
+    use mav::MavFrame as F;
+    match frame {
+        F::MAV_FRAME_LOCAL_NED => Some(Alt::LocalNed),
+        F::MAV_FRAME_LOCAL_ENU => Some(Alt::LocalEnu),
+        F::MAV_FRAME_GLOBAL | F::MAV_FRAME_GLOBAL_INT => Some(Alt::Amsl),
+        F::MAV_FRAME_GLOBAL_RELATIVE_ALT | F::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => {
+            Some(Alt::RelativeHome)
+        }
+        _ => None,
+    }
+}
+
+fn invalid(seq: u16, what: impl Into<String>, result: mav::MavMissionResult) -> ItemError {
+    ItemError::InvalidParam {
+        seq,
+        what: what.into(),
+        result,
+    }
+}
+
+/// The ENU position of an item (x, y optional for TAKEOFF/LAND: `None` when unset).
+fn position(it: &WireItem, ctx: &ItemContext) -> Result<[Option<f64>; 3], ItemError> {
+    use mav::MavMissionResult as R;
+    let kind = frame_kind(it.frame).ok_or(ItemError::UnsupportedFrame {
+        seq: it.seq,
+        frame: it.frame,
+    })?;
+    let z = it.z as f64;
+    if !z.is_finite() {
+        return Err(invalid(
+            it.seq,
+            "altitude is not finite",
+            R::MAV_MISSION_INVALID_PARAM7,
+        ));
+    }
+    let xy_set = it.x.is_finite() && it.y.is_finite();
+    Ok(match kind {
+        Alt::LocalNed => {
+            let p = ned_to_enu(&Ned(Vector3::new(
+                if xy_set { it.x } else { 0.0 },
+                if xy_set { it.y } else { 0.0 },
+                z,
+            )));
+            [xy_set.then_some(p.x), xy_set.then_some(p.y), Some(p.z)]
+        }
+        Alt::LocalEnu => [xy_set.then_some(it.x), xy_set.then_some(it.y), Some(z)],
+        Alt::Amsl | Alt::RelativeHome => {
+            let zz = if kind == Alt::Amsl {
+                z - ctx.origin.alt
+            } else {
+                ctx.home.z + z
+            };
+            // Global frames: (0, 0) means "not given" for TAKEOFF/LAND (QGC sends that).
+            let given = xy_set && !(it.x == 0.0 && it.y == 0.0);
+            if given && (it.x.abs() > 90.0 || it.y.abs() > 180.0) {
+                return Err(invalid(
+                    it.seq,
+                    "latitude/longitude out of range",
+                    R::MAV_MISSION_INVALID_PARAM5_X,
+                ));
+            }
+            let p = geo::global_to_enu(
+                &ctx.origin,
+                &LatLonAlt {
+                    lat: it.x,
+                    lon: it.y,
+                    alt: 0.0,
+                },
+            );
+            [given.then_some(p.x), given.then_some(p.y), Some(zz)]
+        }
+    })
+}
+
+fn check_point(seq: u16, p: &Vector3<f64>, ctx: &ItemContext) -> Result<(), ItemError> {
+    if !ctx.world.bounds.contains(p) {
+        return Err(ItemError::OutOfBounds {
+            seq,
+            p: [p.x, p.y, p.z],
+        });
+    }
+    let c = ctx.world.clearance(p);
+    if c < ctx.inflation {
+        return Err(ItemError::InBlock {
+            seq,
+            p: [p.x, p.y, p.z],
+            clearance: c,
+            required: ctx.inflation,
+        });
+    }
+    Ok(())
+}
+
+/// Check and convert a whole mission.
+pub fn to_steps(items: &[WireItem], ctx: &ItemContext) -> Result<Vec<MissionStep>, ItemError> {
+    use mav::MavCmd as C;
+    use mav::MavMissionResult as R;
+    let mut out = Vec::with_capacity(items.len());
+    for it in items {
+        let item = match it.command {
+            C::MAV_CMD_NAV_WAYPOINT => {
+                let [x, y, z] = position(it, ctx)?;
+                let (Some(x), Some(y), Some(z)) = (x, y, z) else {
+                    return Err(invalid(
+                        it.seq,
+                        "waypoint without a position",
+                        R::MAV_MISSION_INVALID_PARAM5_X,
+                    ));
+                };
+                let p = Vector3::new(x, y, z);
+                check_point(it.seq, &p, ctx)?;
+                let hold = it.params[0];
+                let hold_s = if hold.is_finite() && hold > 0.0 {
+                    hold as f64
+                } else {
+                    0.0
+                };
+                NavItem::Waypoint { pos: p, hold_s }
+            }
+            C::MAV_CMD_NAV_TAKEOFF => {
+                let [_, _, z] = position(it, ctx)?;
+                let z = z.expect("altitude checked");
+                let b = &ctx.world.bounds;
+                if !(z > b.min.z + ctx.inflation && z < b.max.z - ctx.inflation) {
+                    return Err(invalid(
+                        it.seq,
+                        format!("takeoff altitude {z:.2} m (map z) is out of the flyable range"),
+                        R::MAV_MISSION_INVALID_PARAM7,
+                    ));
+                }
+                NavItem::Takeoff { z: Some(z) }
+            }
+            C::MAV_CMD_NAV_LAND => {
+                let [x, y, _] = position(it, ctx)?;
+                match (x, y) {
+                    (Some(x), Some(y)) => {
+                        let p = Vector3::new(x, y, ctx.home.z);
+                        if !ctx
+                            .world
+                            .bounds
+                            .contains(&Vector3::new(x, y, ctx.world.bounds.min.z))
+                        {
+                            return Err(ItemError::OutOfBounds {
+                                seq: it.seq,
+                                p: [p.x, p.y, p.z],
+                            });
+                        }
+                        NavItem::Land { xy: Some([x, y]) }
+                    }
+                    _ => NavItem::Land { xy: None },
+                }
+            }
+            C::MAV_CMD_NAV_RETURN_TO_LAUNCH => NavItem::ReturnToLaunch,
+            C::MAV_CMD_DO_CHANGE_SPEED => {
+                let v = it.params[1];
+                let speed = if v.is_finite() && v > 0.0 {
+                    v as f64
+                } else if v == -1.0 || v == 0.0 {
+                    ctx.default_speed
+                } else {
+                    return Err(invalid(
+                        it.seq,
+                        format!("speed {v}"),
+                        R::MAV_MISSION_INVALID_PARAM2,
+                    ));
+                };
+                NavItem::ChangeSpeed { speed }
+            }
+            command => {
+                return Err(ItemError::UnsupportedCommand {
+                    seq: it.seq,
+                    command,
+                })
+            }
+        };
+        out.push(MissionStep { seq: it.seq, item });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::Aabb;
+
+    fn ctx() -> ItemContext {
+        ItemContext {
+            world: World {
+                bounds: Aabb::from_extents([0.0, 10.0, 0.0, 10.0, 0.0, 3.0]),
+                blocks: vec![Aabb::from_extents([4.0, 5.0, 0.0, 10.0, 0.0, 3.0])],
+            },
+            origin: GeoOrigin::default(),
+            home: Vector3::new(1.0, 5.0, 0.0),
+            inflation: 0.35,
+            default_speed: 1.0,
+        }
+    }
+
+    fn item(seq: u16, frame: mav::MavFrame, cmd: mav::MavCmd, x: f64, y: f64, z: f32) -> WireItem {
+        WireItem {
+            seq,
+            frame,
+            command: cmd,
+            params: [0.0; 4],
+            x,
+            y,
+            z,
+        }
+    }
+
+    #[test]
+    fn local_ned_and_global_agree() {
+        let c = ctx();
+        let enu = Vector3::new(2.0, 3.0, 1.5);
+        let g = geo::enu_to_global(&c.origin, &enu);
+        let wp = mav::MavCmd::MAV_CMD_NAV_WAYPOINT;
+        let items = [
+            item(0, mav::MavFrame::MAV_FRAME_LOCAL_NED, wp, 3.0, 2.0, -1.5),
+            item(
+                1,
+                mav::MavFrame::MAV_FRAME_GLOBAL,
+                wp,
+                g.lat,
+                g.lon,
+                g.alt as f32,
+            ),
+            item(
+                2,
+                mav::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                wp,
+                g.lat,
+                g.lon,
+                1.5,
+            ),
+            item(3, mav::MavFrame::MAV_FRAME_LOCAL_ENU, wp, 2.0, 3.0, 1.5),
+        ];
+        let steps = to_steps(&items, &c).unwrap();
+        for s in steps {
+            let NavItem::Waypoint { pos, .. } = s.item else {
+                panic!()
+            };
+            assert!((pos - enu).norm() < 1e-6, "{s:?}");
+        }
+    }
+
+    #[test]
+    fn errors_map_to_mission_results() {
+        use mav::MavMissionResult as R;
+        let c = ctx();
+        let wp = mav::MavCmd::MAV_CMD_NAV_WAYPOINT;
+        let ned = mav::MavFrame::MAV_FRAME_LOCAL_NED;
+        // Inside the block (x 4..5 east = NED y).
+        let e = to_steps(&[item(0, ned, wp, 5.0, 4.5, -1.5)], &c).unwrap_err();
+        assert_eq!(e.result(), R::MAV_MISSION_DENIED);
+        assert_eq!(e.seq(), 0);
+        // Outside the bounds.
+        let e = to_steps(&[item(3, ned, wp, 5.0, 20.0, -1.5)], &c).unwrap_err();
+        assert!(matches!(e, ItemError::OutOfBounds { seq: 3, .. }));
+        // Unsupported frame and command.
+        let e = to_steps(
+            &[item(
+                0,
+                mav::MavFrame::MAV_FRAME_BODY_FRD,
+                wp,
+                1.0,
+                1.0,
+                -1.0,
+            )],
+            &c,
+        )
+        .unwrap_err();
+        assert_eq!(e.result(), R::MAV_MISSION_UNSUPPORTED_FRAME);
+        let e = to_steps(
+            &[item(
+                0,
+                ned,
+                mav::MavCmd::MAV_CMD_DO_SET_SERVO,
+                0.0,
+                0.0,
+                0.0,
+            )],
+            &c,
+        )
+        .unwrap_err();
+        assert_eq!(e.result(), R::MAV_MISSION_UNSUPPORTED);
+        // Takeoff above the ceiling.
+        let e = to_steps(
+            &[item(
+                0,
+                ned,
+                mav::MavCmd::MAV_CMD_NAV_TAKEOFF,
+                0.0,
+                0.0,
+                -5.0,
+            )],
+            &c,
+        )
+        .unwrap_err();
+        assert_eq!(e.result(), R::MAV_MISSION_INVALID_PARAM7);
+    }
+
+    #[test]
+    fn takeoff_land_rtl_speed() {
+        let c = ctx();
+        let rel = mav::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+        let mut speed = item(
+            2,
+            mav::MavFrame::MAV_FRAME_MISSION,
+            mav::MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+            0.0,
+            0.0,
+            0.0,
+        );
+        speed.params[1] = 0.7;
+        let items = [
+            item(0, rel, mav::MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 1.2),
+            item(1, rel, mav::MavCmd::MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0),
+            speed,
+            item(
+                3,
+                rel,
+                mav::MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                0.0,
+                0.0,
+                0.0,
+            ),
+        ];
+        let s = to_steps(&items, &c).unwrap();
+        assert_eq!(
+            s[0].item,
+            NavItem::Takeoff {
+                z: Some(1.2f32 as f64)
+            }
+        );
+        assert_eq!(s[1].item, NavItem::Land { xy: None });
+        assert_eq!(
+            s[2].item,
+            NavItem::ChangeSpeed {
+                speed: 0.7f32 as f64
+            }
+        );
+        assert_eq!(s[3].item, NavItem::ReturnToLaunch);
+    }
+}
+
+/// Navigator steps → items in `MAV_FRAME_LOCAL_NED` (the onboard mission from a mission file,
+/// as a GCS downloads it). `land_xy` is where a LAND without a position lands (the goal).
+pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<WireItem> {
+    use mav::MavCmd as C;
+    use qp_sitl::frames::enu_to_ned;
+    let ned = mav::MavFrame::MAV_FRAME_LOCAL_NED;
+    steps
+        .iter()
+        .map(|s| {
+            let (frame, command, params, p) = match s.item {
+                NavItem::Takeoff { z } => (
+                    ned,
+                    C::MAV_CMD_NAV_TAKEOFF,
+                    [0.0; 4],
+                    Vector3::new(f64::NAN, f64::NAN, z.unwrap_or(1.0)),
+                ),
+                NavItem::Waypoint { pos, hold_s } => (
+                    ned,
+                    C::MAV_CMD_NAV_WAYPOINT,
+                    [hold_s as f32, 0.0, 0.0, f32::NAN],
+                    pos,
+                ),
+                NavItem::Land { xy } => {
+                    let [x, y] = xy.unwrap_or(land_xy);
+                    (
+                        ned,
+                        C::MAV_CMD_NAV_LAND,
+                        [0.0, 0.0, 0.0, f32::NAN],
+                        Vector3::new(x, y, 0.0),
+                    )
+                }
+                NavItem::ReturnToLaunch => (
+                    mav::MavFrame::MAV_FRAME_MISSION,
+                    C::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                    [0.0; 4],
+                    Vector3::zeros(),
+                ),
+                NavItem::ChangeSpeed { speed } => (
+                    mav::MavFrame::MAV_FRAME_MISSION,
+                    C::MAV_CMD_DO_CHANGE_SPEED,
+                    [1.0, speed as f32, -1.0, 0.0],
+                    Vector3::zeros(),
+                ),
+            };
+            let (x, y, z) = if frame == ned {
+                let n = enu_to_ned(&p).0;
+                // Takeoff has no horizontal position: keep x/y at 0 on the wire.
+                let (x, y) = if n.x.is_finite() && n.y.is_finite() {
+                    (n.x, n.y)
+                } else {
+                    (0.0, 0.0)
+                };
+                (x, y, n.z as f32)
+            } else {
+                (0.0, 0.0, 0.0)
+            };
+            WireItem {
+                seq: s.seq,
+                frame,
+                command,
+                params,
+                x,
+                y,
+                z,
+            }
+        })
+        .collect()
+}
