@@ -69,8 +69,8 @@ pub struct StepArgs {
     /// Hover this long before the step, s.
     #[arg(long, default_value_t = 1.0)]
     pub settle: f64,
-    /// Record this long after the step, s.
-    #[arg(long, default_value_t = 5.0)]
+    /// Record this long after the step, s (the final value is the mean of the last 10 %).
+    #[arg(long, default_value_t = 8.0)]
     pub duration: f64,
     /// Fly over MAVLink UDP (a SITL started on loopback) instead of in this process.
     #[arg(long)]
@@ -623,6 +623,7 @@ impl Figure for StepFigure<'_> {
             .margin(12)
             .x_label_area_size(38)
             .y_label_area_size(70)
+            .right_y_label_area_size(60)
             .build_cartesian_2d(t0..t1, yr.clone())?;
         chart
             .configure_mesh()
@@ -631,6 +632,7 @@ impl Figure for StepFigure<'_> {
             .label_style(plot::label_font())
             .axis_desc_style(plot::label_font())
             .light_line_style(plot::GREY.mix(0.08))
+            .max_light_lines(2)
             .draw()?;
         // 2 % band around the final value.
         let f = m.final_value - y0;
@@ -638,7 +640,7 @@ impl Figure for StepFigure<'_> {
         chart
             .draw_series(std::iter::once(Rectangle::new(
                 [(0.0, m.final_value - band), (t1, m.final_value + band)],
-                plot::GREEN.mix(0.15).filled(),
+                plot::GREEN.mix(0.3).filled(),
             )))?
             .label("±2 % of the final value")
             .legend(|(x, y)| {
@@ -651,10 +653,10 @@ impl Figure for StepFigure<'_> {
                     .zip(&rec.reference)
                     .filter(|(t, _)| **t >= t0)
                     .map(|(t, r)| (*t, r[i])),
-                plot::REFERENCE.stroke_width(2),
+                plot::REFERENCE.stroke_width(1),
             ))?
             .label("reference (step)")
-            .legend(plot::legend_line(plot::REFERENCE.stroke_width(2)));
+            .legend(plot::legend_line(plot::REFERENCE.stroke_width(1)));
         chart
             .draw_series(LineSeries::new(pts.clone(), plot::FLOWN.stroke_width(2)))?
             .label("response")
@@ -682,25 +684,25 @@ impl Figure for StepFigure<'_> {
         }
         for (t, label, c) in &marks {
             let y = at(*t);
-            chart.draw_series(std::iter::once(Circle::new((*t, y), 5, c.filled())))?;
-            chart.draw_series(std::iter::once(Text::new(
-                label.to_string(),
-                (*t, y),
-                plot::small_font().color(c),
-            )))?;
+            // Labels right of the mark; the delay's below it (it sits near the 10 % mark).
+            let dy = if *label == "delay" { 6 } else { -16 };
+            chart.draw_series(std::iter::once(
+                EmptyElement::at((*t, y))
+                    + Circle::new((0, 0), 5, c.filled())
+                    + Text::new(label.to_string(), (9, dy), plot::small_font().color(c)),
+            ))?;
         }
         if m.overshoot > 0.0 {
             let y = y0 + f * (1.0 + m.overshoot);
-            chart.draw_series(std::iter::once(Cross::new(
-                (m.peak_time_s, y),
-                6,
-                plot::RED.stroke_width(2),
-            )))?;
-            chart.draw_series(std::iter::once(Text::new(
-                format!("peak, overshoot {:.1} %", m.overshoot * 100.0),
-                (m.peak_time_s, y),
-                plot::small_font(),
-            )))?;
+            chart.draw_series(std::iter::once(
+                EmptyElement::at((m.peak_time_s, y))
+                    + Cross::new((0, 0), 6, plot::RED.stroke_width(2))
+                    + Text::new(
+                        format!("peak: overshoot {:.1} %", m.overshoot * 100.0),
+                        (10, -18),
+                        plot::small_font(),
+                    ),
+            ))?;
         }
         chart
             .configure_series_labels()
@@ -724,7 +726,7 @@ impl Figure for StepFigure<'_> {
         for (k, l) in lines.iter().enumerate() {
             upper.draw(&Text::new(
                 l.clone(),
-                (760, 40 + 20 * k as i32),
+                (700, 280 + 20 * k as i32),
                 font.clone(),
             ))?;
         }
@@ -750,6 +752,7 @@ impl Figure for StepFigure<'_> {
             .label_style(plot::label_font())
             .axis_desc_style(plot::label_font())
             .light_line_style(plot::GREY.mix(0.08))
+            .max_light_lines(2)
             .draw()?;
         chart
             .configure_secondary_axes()

@@ -176,6 +176,7 @@ impl Projection {
             .label_style(plot::label_font())
             .axis_desc_style(plot::label_font())
             .light_line_style(plot::GREY.mix(0.08))
+            .max_light_lines(2)
             .bold_line_style(plot::GREY.mix(0.25))
             .draw()?;
 

@@ -52,13 +52,29 @@ pub fn render(dir: &Path, stem: &str, fig: &impl Figure) -> anyhow::Result<Vec<P
     Ok(vec![png, svg])
 }
 
-/// Draw `fig` as a PNG at `path`.
+/// Draw `fig` as a PNG at `path` (best zlib compression with adaptive filters: plots are mostly
+/// flat colour, so this keeps them small enough to commit).
 pub fn render_png(path: &Path, fig: &impl Figure) -> anyhow::Result<()> {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder;
     init_fonts();
-    let root = BitMapBackend::new(path, fig.size()).into_drawing_area();
-    fig.draw(&root)
-        .and_then(|_| root.present())
-        .map_err(|e| anyhow!("drawing {}: {e}", path.display()))
+    let (w, h) = fig.size();
+    let mut buf = vec![0u8; w as usize * h as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        fig.draw(&root)
+            .and_then(|_| root.present())
+            .map_err(|e| anyhow!("drawing {}: {e}", path.display()))?;
+    }
+    let file = std::fs::File::create(path)
+        .map_err(|e| anyhow!("cannot create {}: {e}", path.display()))?;
+    PngEncoder::new_with_quality(
+        std::io::BufWriter::new(file),
+        CompressionType::Best,
+        FilterType::Adaptive,
+    )
+    .write_image(&buf, w, h, image::ColorType::Rgb8)
+    .map_err(|e| anyhow!("writing {}: {e}", path.display()))
 }
 
 /// Draw `fig` as an SVG at `path`.

@@ -107,6 +107,7 @@ impl Figure for Tracking {
                 .label_style(plot::label_font())
                 .axis_desc_style(plot::label_font())
                 .light_line_style(plot::GREY.mix(0.08))
+                .max_light_lines(2)
                 .draw()?;
             vline(&mut chart, self.t_end, yr.start, yr.end, plot::GREY)?;
             chart
@@ -161,6 +162,7 @@ impl Figure for Tracking {
                 .label_style(plot::label_font())
                 .axis_desc_style(plot::label_font())
                 .light_line_style(plot::GREY.mix(0.08))
+                .max_light_lines(2)
                 .draw()?;
             chart.draw_series(LineSeries::new(
                 [(tr.start, 0.0), (tr.end, 0.0)],
@@ -274,6 +276,7 @@ impl Actuators {
             .label_style(plot::label_font())
             .axis_desc_style(plot::label_font())
             .light_line_style(plot::GREY.mix(0.08))
+            .max_light_lines(2)
             .draw()?;
         if limits {
             chart
@@ -398,6 +401,7 @@ impl Figure for Actuators {
             .label_style(plot::label_font())
             .axis_desc_style(plot::label_font())
             .light_line_style(plot::GREY.mix(0.08))
+            .max_light_lines(2)
             .draw()?;
         chart
             .draw_series(DashedLineSeries::new(
