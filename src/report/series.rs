@@ -452,3 +452,35 @@ impl Figure for Actuators {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Over a link that carries no rotor speeds, the figure says so and still shows the thrust.
+    #[test]
+    fn actuators_without_rotor_speeds_render() {
+        let v = VehicleParams::default();
+        let t: Vec<f64> = (0..500).map(|i| i as f64 * 0.01).collect();
+        let fig = Actuators {
+            title: "no rotors".into(),
+            thrust_cmd: t.iter().map(|t| 0.3 + 0.4 * (-t).exp()).collect(),
+            t,
+            rotors: None,
+            thrust_rotors: None,
+            rotor_min: v.rotor_speed_min,
+            rotor_max: v.rotor_speed_max,
+            rotor_hover: v.hover_rotor_speed(),
+            max_thrust: v.max_thrust().0,
+            weight: v.mass * crate::control::GRAVITY,
+            saturated_fraction: 0.1,
+        };
+        let dir = std::env::var_os("QUADPILOT_KEEP_PLOTS")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(std::env::temp_dir);
+        let files = plot::render(&dir, "actuators_no_rotors", &fig).unwrap();
+        let svg = std::fs::read_to_string(&files[1]).unwrap();
+        assert!(svg.contains("not carried by this link"));
+        assert!(svg.contains("rotor speeds not on the wire"));
+    }
+}
