@@ -575,16 +575,32 @@ pub fn fly_prepared(
             runner::fly(prep, &mut v, cfg).map_err(failed)
         };
     }
+    // With --out, keep the real bytes of the vehicle link as a telemetry log.
+    let wire_log = |v: &mut UdpVehicle| -> anyhow::Result<()> {
+        if let Some(dir) = &a.out {
+            std::fs::create_dir_all(dir)?;
+            v.record_tlog(crate::tlog::TlogWriter::create(
+                dir.join("vehicle_wire.tlog"),
+            )?);
+        }
+        Ok(())
+    };
+    let fly_udp = |mut v: UdpVehicle| -> anyhow::Result<runner::Flight> {
+        wire_log(&mut v)?;
+        let f = runner::fly(prep, &mut v, cfg)?;
+        v.finish_tlog()?;
+        Ok(f)
+    };
     if let Some(addr) = &a.sitl {
         let addr = resolve_addr(addr)?;
-        let mut v = UdpVehicle::connect(addr, UdpVehicleConfig::default()).map_err(failed)?;
-        return runner::fly(prep, &mut v, cfg).map_err(failed);
+        let v = UdpVehicle::connect(addr, UdpVehicleConfig::default()).map_err(failed)?;
+        return fly_udp(v).map_err(failed);
     }
     let mut sc = sc;
     sc.record_truth = true;
     let handle = qp_sitl::link::spawn_sitl(sc).map_err(|e| failed(e.into()))?;
-    let result = UdpVehicle::connect(handle.local_addr(), UdpVehicleConfig::default())
-        .and_then(|mut v| runner::fly(prep, &mut v, cfg));
+    let result =
+        UdpVehicle::connect(handle.local_addr(), UdpVehicleConfig::default()).and_then(fly_udp);
     let report = handle.stop();
     let mut flight = result.map_err(failed)?;
     match report {
@@ -620,7 +636,12 @@ pub fn fly(a: &FlyArgs) -> CliResult {
         std::fs::write(dir.join("summary.json"), summary + "\n").map_err(|e| {
             CliError::Failed(anyhow::anyhow!("cannot write {}: {e}", dir.display()))
         })?;
-        crate::report::write_flight_report(dir, &prep, &flight, &m).map_err(CliError::Failed)?;
+        let opts = crate::report::ReportOptions {
+            vehicle: cfg.vehicle.clone(),
+            quiet: a.json,
+        };
+        crate::report::write_flight_report_with(dir, &prep, &flight, &m, &opts)
+            .map_err(CliError::Failed)?;
     }
     if a.json {
         println!("{}", serde_json::to_string(&m).expect("metrics serialise"));

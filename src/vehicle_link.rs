@@ -20,6 +20,7 @@
 //! single peer, so a blocking `recv` (woken straight by the kernel) beats an async reactor; see
 //! `qp_sitl::link` for the measurements.
 
+use crate::tlog::TlogWriter;
 use crate::vehicle::VehicleLink;
 use anyhow::{anyhow, bail, Context};
 use mavlink::dialects::common as mav;
@@ -27,7 +28,8 @@ use qp_sitl::harness::{describe_event, Harness};
 use qp_sitl::link::SitlConfig;
 use qp_sitl::wire::{self, Counters, Encoder, MavMessage};
 use qp_sitl::{AttitudeTarget, SimTime, VehicleState};
-use std::io::ErrorKind;
+use std::fs::File;
+use std::io::{BufWriter, ErrorKind};
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
@@ -82,6 +84,10 @@ pub struct UdpVehicle {
     armed: bool,
     status_texts: Vec<String>,
     last_heartbeat: Instant,
+    /// Every datagram sent and received, as a MAVLink telemetry log (see [`Self::record_tlog`]).
+    tlog: Option<TlogWriter<BufWriter<File>>>,
+    /// Time stamp for tlog records: the newest state's sim time, µs.
+    tlog_us: u64,
 }
 
 /// Minimum wall time between two re-sends of the same setpoint.
@@ -128,6 +134,8 @@ impl UdpVehicle {
             armed: false,
             status_texts: Vec::new(),
             last_heartbeat: Instant::now(),
+            tlog: None,
+            tlog_us: 0,
         };
         let deadline = Instant::now() + cfg.connect_timeout;
         let mut got_heartbeat = false;
@@ -177,11 +185,35 @@ impl UdpVehicle {
         std::mem::take(&mut self.status_texts)
     }
 
+    /// Record every datagram of this link from now on into `w` (stamped with simulated time),
+    /// so `fly --out` can keep the real bytes of the vehicle link.
+    pub fn record_tlog(&mut self, w: TlogWriter<BufWriter<File>>) {
+        self.tlog = Some(w);
+    }
+
+    /// Flush and close the tlog, if any.
+    pub fn finish_tlog(&mut self) -> std::io::Result<()> {
+        match self.tlog.take() {
+            Some(w) => w.finish().map(|_| ()),
+            None => Ok(()),
+        }
+    }
+
+    fn log(tlog: &mut Option<TlogWriter<BufWriter<File>>>, t_us: u64, bytes: &[u8]) {
+        if let Some(w) = tlog {
+            if let Err(e) = w.record_datagram(t_us, bytes) {
+                tracing::warn!("vehicle tlog: {e}; recording stopped");
+                *tlog = None;
+            }
+        }
+    }
+
     fn send_heartbeat(&mut self) -> anyhow::Result<()> {
         let msg = MavMessage::HEARTBEAT(wire::heartbeat_companion());
         self.tx.clear();
         self.enc.push(&mut self.tx, &msg);
         self.last_heartbeat = Instant::now();
+        Self::log(&mut self.tlog, self.tlog_us, &self.tx);
         send(&self.socket, &self.tx)
     }
 
@@ -215,6 +247,7 @@ impl UdpVehicle {
             }
             Err(e) => return Err(e).context("receiving from the SITL"),
         };
+        Self::log(&mut self.tlog, self.tlog_us, &self.rx[..n]);
         Ok(Some(self.handle_datagram(n)))
     }
 
@@ -271,6 +304,7 @@ impl UdpVehicle {
                 if self.last_setpoint_tick == Some(r)
                     && self.last_setpoint_sent.elapsed() >= RESEND_MIN
                 {
+                    Self::log(&mut self.tlog, self.tlog_us, &self.last_setpoint);
                     let _ = send(&self.socket, &self.last_setpoint);
                     self.last_setpoint_sent = Instant::now();
                 }
@@ -296,6 +330,7 @@ impl UdpVehicle {
         if self.returned == Some(tick) {
             self.answered = true;
         }
+        Self::log(&mut self.tlog, self.tlog_us, &self.last_setpoint);
         send(&self.socket, &self.last_setpoint)
     }
 
@@ -306,6 +341,7 @@ impl UdpVehicle {
             let cmd = wire::arm_disarm_command(arm, attempt.min(255) as u8);
             self.tx.clear();
             self.enc.push(&mut self.tx, &MavMessage::COMMAND_LONG(cmd));
+            Self::log(&mut self.tlog, self.tlog_us, &self.tx);
             send(&self.socket, &self.tx)?;
             let deadline = Instant::now() + self.cfg.ack_timeout;
             loop {
@@ -376,6 +412,7 @@ impl VehicleLink for UdpVehicle {
         let deadline = Instant::now() + self.cfg.state_timeout;
         loop {
             if let Some(s) = self.ready.take() {
+                self.tlog_us = s.time.micros();
                 self.returned = Some(s.time.millis());
                 self.answered = false;
                 return Ok(s);

@@ -14,9 +14,15 @@ fn fly_json(args: &[&str]) -> (i32, Value) {
     let out = bin().arg("fly").args(args).arg("--json").output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     let line = stdout.lines().last().unwrap_or_else(|| {
-        panic!("no output; stderr: {}", String::from_utf8_lossy(&out.stderr))
+        panic!(
+            "no output; stderr: {}",
+            String::from_utf8_lossy(&out.stderr)
+        )
     });
-    (out.status.code().unwrap(), serde_json::from_str(line).unwrap())
+    (
+        out.status.code().unwrap(),
+        serde_json::from_str(line).unwrap(),
+    )
 }
 
 #[test]
@@ -54,23 +60,43 @@ fn udp_and_in_process_give_the_same_flight() {
     let (c1, udp) = fly_json(&["missions/maze.json"]);
     let (c2, inproc) = fly_json(&["missions/maze.json", "--in-process"]);
     assert_eq!((c1, c2), (0, 0));
-    for f in ["rms_error_m", "max_error_m", "min_clearance_m", "path_length_m"] {
+    for f in [
+        "rms_error_m",
+        "max_error_m",
+        "min_clearance_m",
+        "path_length_m",
+    ] {
         let (a, b) = (udp[f].as_f64().unwrap(), inproc[f].as_f64().unwrap());
         assert!((a - b).abs() < 1e-4, "{f}: UDP {a} vs in-process {b}");
     }
-    let (a, b) = (udp["flight_time_s"].as_f64().unwrap(), inproc["flight_time_s"].as_f64().unwrap());
-    assert!((a - b).abs() <= 0.0101, "flight time: UDP {a} vs in-process {b}");
+    let (a, b) = (
+        udp["flight_time_s"].as_f64().unwrap(),
+        inproc["flight_time_s"].as_f64().unwrap(),
+    );
+    assert!(
+        (a - b).abs() <= 0.0101,
+        "flight time: UDP {a} vs in-process {b}"
+    );
 }
 
 #[test]
 fn human_summary_and_plan() {
-    let out = bin().args(["fly", "missions/double_pillar.json"]).output().unwrap();
+    let out = bin()
+        .args(["fly", "missions/double_pillar.json"])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     let s = String::from_utf8_lossy(&out.stdout);
-    assert!(s.contains("double_pillar: reached the goal, no collision"), "{s}");
+    assert!(
+        s.contains("double_pillar: reached the goal, no collision"),
+        "{s}"
+    );
     assert!(s.contains("tracking error RMS"), "{s}");
 
-    let out = bin().args(["plan", "missions/maze.json", "--json"]).output().unwrap();
+    let out = bin()
+        .args(["plan", "missions/maze.json", "--json"])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(v["path_length_m"].as_f64().unwrap() > 8.0);
@@ -82,24 +108,56 @@ fn bad_input_exits_2_naming_file_field_and_problem() {
     let cases = [
         ("tests/fixtures/typo.json", "gaol", "did you mean \"goal\""),
         ("tests/fixtures/truncated.json", "(syntax)", "line 3"),
-        ("tests/fixtures/negative_block.json", "blocks[0].extents", "negative size"),
-        ("tests/fixtures/goal_in_block.json", "goal", "inside blocks[0]"),
-        ("tests/fixtures/goal_in_margin.json", "goal", "too close to block"),
-        ("tests/fixtures/impossible.json", "planning leg 0", "no collision-free path"),
-        ("tests/fixtures/does_not_exist.json", "(file)", "cannot read"),
+        (
+            "tests/fixtures/negative_block.json",
+            "blocks[0].extents",
+            "negative size",
+        ),
+        (
+            "tests/fixtures/goal_in_block.json",
+            "goal",
+            "inside blocks[0]",
+        ),
+        (
+            "tests/fixtures/goal_in_margin.json",
+            "goal",
+            "too close to block",
+        ),
+        (
+            "tests/fixtures/impossible.json",
+            "planning leg 0",
+            "no collision-free path",
+        ),
+        (
+            "tests/fixtures/does_not_exist.json",
+            "(file)",
+            "cannot read",
+        ),
     ];
     for (file, field, problem) in cases {
         let t = std::time::Instant::now();
         let out = bin().args(["fly", file]).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{file}: {err}");
-        assert!(err.contains(file), "{file}: message must name the file: {err}");
-        assert!(err.contains(field), "{file}: message must name {field}: {err}");
-        assert!(err.contains(problem), "{file}: message must say {problem}: {err}");
+        assert!(
+            err.contains(file),
+            "{file}: message must name the file: {err}"
+        );
+        assert!(
+            err.contains(field),
+            "{file}: message must name {field}: {err}"
+        );
+        assert!(
+            err.contains(problem),
+            "{file}: message must say {problem}: {err}"
+        );
         assert!(!err.contains("panicked"), "{file}: {err}");
         assert!(t.elapsed().as_secs() < 20, "{file}: took {:?}", t.elapsed());
     }
-    let out = bin().args(["fly", "missions/maze.json", "--kp", "1,2"]).output().unwrap();
+    let out = bin()
+        .args(["fly", "missions/maze.json", "--kp", "1,2"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
 
@@ -109,4 +167,78 @@ fn shared_course_maps_fly_unchanged() {
     let maze = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/maps/test_maze.json");
     let (code, v) = fly_json(&[maze.to_str().unwrap(), "--in-process"]);
     assert_eq!(code, 0, "{v}");
+}
+
+#[test]
+fn maze_over_udp_with_link_faults_and_determinism() {
+    // Issue #3: 20 ± 5 ms latency and 5 % loss on the vehicle link, over real UDP, still reaches
+    // the goal without collision; and lockstep makes the flight a pure function of its inputs:
+    // two runs give identical figures (all but the wall-clock ones).
+    let args = [
+        "missions/maze.json",
+        "--latency-ms",
+        "20",
+        "--jitter-ms",
+        "5",
+        "--loss",
+        "0.05",
+        "--seed",
+        "9",
+    ];
+    let (c1, a) = fly_json(&args);
+    let (c2, b) = fly_json(&args);
+    assert_eq!((c1, c2), (0, 0), "{a}");
+    assert_eq!(a["reached_goal"], true);
+    assert_eq!(a["collided"], false);
+    for f in [
+        "rms_error_m",
+        "max_error_m",
+        "min_clearance_m",
+        "flight_time_s",
+        "sim_time_s",
+        "flown_path_m",
+    ] {
+        assert_eq!(
+            a[f], b[f],
+            "{f} differs between two identical lockstep runs"
+        );
+    }
+    println!("maze over UDP, 20±5 ms, 5 % loss: {a}");
+}
+
+#[test]
+fn fly_out_keeps_the_real_vehicle_link_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = bin()
+        .args(["fly", "missions/grid_forest.json", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
+            .unwrap();
+    let ticks = (summary["sim_time_s"].as_f64().unwrap() / 0.01).round() as usize;
+    let mut r = quadpilot::tlog::TlogReader::open(dir.path().join("vehicle_wire.tlog")).unwrap();
+    let (mut n, mut setpoints, mut last_t) = (0usize, 0usize, 0u64);
+    while let Some(rec) = r.next_record().unwrap() {
+        assert!(rec.time_us >= last_t, "tlog time stamps go backwards");
+        last_t = rec.time_us;
+        n += 1;
+        if matches!(
+            rec.message,
+            mavlink::dialects::common::MavMessage::SET_ATTITUDE_TARGET(_)
+        ) {
+            setpoints += 1;
+        }
+    }
+    assert!(n > 3 * ticks, "{n} records for {ticks} ticks");
+    assert!(
+        setpoints >= ticks,
+        "{setpoints} setpoints for {ticks} ticks"
+    );
 }
