@@ -1,1 +1,1090 @@
-//! (placeholder: being written)
+//! The mission files a GCS user has — QGroundControl `.plan` JSON and `QGC WPL 110` text — and
+//! the mapping between a quadpilot [`Mission`] (ENU metres) and MAVLink mission items (WGS84)
+//! through the mission's [`GeoOrigin`] (DESIGN §2, §4).
+//!
+//! # Geodesy
+//! [`enu_to_geodetic`] / [`geodetic_to_enu`] are a flat-earth tangent plane at the origin, using
+//! the WGS84 meridian and prime-vertical radii of curvature at the origin's latitude. They are
+//! exact inverses of each other (linear maps), and differ from the true ellipsoidal ENU by
+//! second-order terms, about `d²/2R` and more at high latitude (the tests measure < 0.1 mm at
+//! 14 m and < 1 mm at 50 m from the origin up to 64° latitude) — mm-accurate over a lab, which
+//! is all a mission file spans. (Not for kilometre-scale maps.)
+//!
+//! # Export
+//! A mission becomes `NAV_TAKEOFF` to the start (at the start's altitude), `NAV_WAYPOINT` for
+//! every waypoint and the goal, and optionally `NAV_LAND` at the surface below the goal. Items use
+//! `MAV_FRAME_GLOBAL` (altitude above the origin's datum: `alt = origin.alt + z`), which needs no
+//! agreement about where home is; `plannedHomePosition` (`.plan`) and line 0 (WPL, the home line
+//! that QGC and Mission Planner write) are the surface below the start, where `serve` puts home.
+//!
+//! # Import
+//! [`parse_plan`] and [`parse_wpl`] produce [`MissionItem`]s ready for upload, in the file's own
+//! frames. Items whose command quadpilot does not fly, whose frame it does not support, or that
+//! are not `SimpleItem`s are rejected, naming the item (`.plan`) or line (WPL). `null` params in
+//! a `.plan` (QGC writes them for "unset", e.g. yaw) are NaN. In a WPL file line 0 is the home
+//! position (the QGC / Mission Planner convention) and is not uploaded; relative-altitude items
+//! are relative to it, as they are to `plannedHomePosition` in a `.plan`. [`item_positions`]
+//! maps items back to ENU positions.
+
+// MAV_FRAME_GLOBAL_INT and friends are superseded in common.xml but are what files carry.
+#![allow(deprecated)]
+
+use crate::gcs::mission_service::{MissionItem, SUPPORTED_COMMANDS, SUPPORTED_FRAMES};
+use crate::mission::{GeoOrigin, Mission};
+use mavlink::dialects::common::{MavCmd, MavFrame, MISSION_ITEM_INT_DATA};
+use mavlink::{MavlinkVersion, MessageData};
+use nalgebra::Vector3;
+use serde_json::{json, Value};
+use std::path::Path;
+
+/// WGS84 semi-major axis, metres.
+pub const WGS84_A: f64 = 6_378_137.0;
+/// WGS84 flattening.
+pub const WGS84_F: f64 = 1.0 / 298.257_223_563;
+
+/// Radii of curvature at `lat_deg`: (meridian, prime vertical), metres.
+fn radii(lat_deg: f64) -> (f64, f64) {
+    let e2 = WGS84_F * (2.0 - WGS84_F);
+    let s = lat_deg.to_radians().sin();
+    let w = (1.0 - e2 * s * s).sqrt();
+    let prime = WGS84_A / w;
+    let meridian = WGS84_A * (1.0 - e2) / (w * w * w);
+    (meridian, prime)
+}
+
+/// Local ENU metres → (latitude °, longitude °, altitude m) on the tangent plane at `origin`.
+/// Altitude is `origin.alt + up`.
+pub fn enu_to_geodetic(origin: &GeoOrigin, enu: &Vector3<f64>) -> (f64, f64, f64) {
+    let (rm, rn) = radii(origin.lat);
+    let h = origin.alt;
+    let lat = origin.lat + (enu.y / (rm + h)).to_degrees();
+    let lon = origin.lon + (enu.x / ((rn + h) * origin.lat.to_radians().cos())).to_degrees();
+    (lat, lon, origin.alt + enu.z)
+}
+
+/// The inverse of [`enu_to_geodetic`].
+pub fn geodetic_to_enu(origin: &GeoOrigin, lat: f64, lon: f64, alt: f64) -> Vector3<f64> {
+    let (rm, rn) = radii(origin.lat);
+    let h = origin.alt;
+    let mut dlon = lon - origin.lon;
+    // Across the antimeridian, take the short way round.
+    if dlon > 180.0 {
+        dlon -= 360.0;
+    } else if dlon < -180.0 {
+        dlon += 360.0;
+    }
+    Vector3::new(
+        dlon.to_radians() * (rn + h) * origin.lat.to_radians().cos(),
+        (lat - origin.lat).to_radians() * (rm + h),
+        alt - origin.alt,
+    )
+}
+
+/// What is wrong with a plan file, and where (`mission.items[3]`, `line 5`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}: {location}: {problem}")]
+pub struct PlanError {
+    pub file: String,
+    pub location: String,
+    pub problem: String,
+}
+
+/// A plan read from a file: the mission items (seq 0..) and the home position if the file
+/// gives one (`plannedHomePosition`, WPL line 0), as (lat °, lon °, alt m).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanFile {
+    pub home: Option<(f64, f64, f64)>,
+    pub items: Vec<MissionItem>,
+}
+
+/// Export options.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ExportOptions {
+    /// End with `NAV_LAND` at the surface below the goal.
+    pub land: bool,
+}
+
+/// The highest surface at or below `p`: the top of a block under it, or the floor of the bounds.
+pub fn surface_below(m: &Mission, p: &Vector3<f64>) -> Vector3<f64> {
+    let mut z = m.world.bounds.min.z;
+    for b in &m.world.blocks {
+        let over = p.x >= b.min.x && p.x <= b.max.x && p.y >= b.min.y && p.y <= b.max.y;
+        if over && b.max.z <= p.z && b.max.z > z {
+            z = b.max.z;
+        }
+    }
+    Vector3::new(p.x, p.y, z)
+}
+
+/// The home position `serve` uses: the surface below the start, as (lat °, lon °, alt m).
+pub fn home_of(m: &Mission) -> (f64, f64, f64) {
+    enu_to_geodetic(&m.origin, &surface_below(m, &m.start))
+}
+
+fn global_item(seq: u16, command: MavCmd, origin: &GeoOrigin, p: &Vector3<f64>) -> MissionItem {
+    let (lat, lon, alt) = enu_to_geodetic(origin, p);
+    MissionItem {
+        seq,
+        frame: MavFrame::MAV_FRAME_GLOBAL,
+        command,
+        current: seq == 0,
+        autocontinue: true,
+        // Takeoff: pitch, -, -, yaw; waypoint: hold, acceptance radius, pass radius, yaw;
+        // land: abort altitude, precision mode, -, yaw. Yaw NaN: the vehicle's choice.
+        params: [0.0, 0.0, 0.0, f32::NAN],
+        x: lat,
+        y: lon,
+        z: alt as f32,
+    }
+}
+
+/// A mission's start/waypoints/goal as mission items (module docs: Export).
+pub fn mission_to_items(m: &Mission, opts: &ExportOptions) -> Vec<MissionItem> {
+    let mut items = vec![global_item(
+        0,
+        MavCmd::MAV_CMD_NAV_TAKEOFF,
+        &m.origin,
+        &m.start,
+    )];
+    for p in m.waypoints.iter().chain(std::iter::once(&m.goal)) {
+        let seq = items.len() as u16;
+        items.push(global_item(seq, MavCmd::MAV_CMD_NAV_WAYPOINT, &m.origin, p));
+    }
+    if opts.land {
+        let seq = items.len() as u16;
+        let ground = surface_below(m, &m.goal);
+        items.push(global_item(
+            seq,
+            MavCmd::MAV_CMD_NAV_LAND,
+            &m.origin,
+            &ground,
+        ));
+    }
+    items
+}
+
+/// ENU positions of the positional items (takeoff, waypoint, land), with their commands.
+/// Relative-altitude frames are relative to `home_alt` (or the origin's altitude without one).
+pub fn item_positions(
+    items: &[MissionItem],
+    origin: &GeoOrigin,
+    home_alt: Option<f64>,
+) -> Vec<(MavCmd, Vector3<f64>)> {
+    use MavFrame::*;
+    items
+        .iter()
+        .filter(|it| {
+            matches!(
+                it.command,
+                MavCmd::MAV_CMD_NAV_TAKEOFF
+                    | MavCmd::MAV_CMD_NAV_WAYPOINT
+                    | MavCmd::MAV_CMD_NAV_LAND
+            )
+        })
+        .filter_map(|it| {
+            let p = match it.frame {
+                MAV_FRAME_GLOBAL | MAV_FRAME_GLOBAL_INT => {
+                    geodetic_to_enu(origin, it.x, it.y, it.z as f64)
+                }
+                MAV_FRAME_GLOBAL_RELATIVE_ALT | MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => {
+                    let base = home_alt.unwrap_or(origin.alt);
+                    geodetic_to_enu(origin, it.x, it.y, base + it.z as f64)
+                }
+                MAV_FRAME_LOCAL_NED => Vector3::new(it.y, it.x, -(it.z as f64)),
+                MAV_FRAME_LOCAL_ENU => Vector3::new(it.x, it.y, it.z as f64),
+                _ => return None,
+            };
+            Some((it.command, p))
+        })
+        .collect()
+}
+
+// ----------------------------------------------------------------------------------------------
+// QGroundControl .plan
+// ----------------------------------------------------------------------------------------------
+
+fn num_or_null(x: f64) -> Value {
+    if x.is_finite() {
+        json!(x)
+    } else {
+        Value::Null
+    }
+}
+
+/// A mission as a QGroundControl `.plan` document.
+pub fn to_plan(m: &Mission, opts: &ExportOptions) -> String {
+    let items: Vec<Value> = mission_to_items(m, opts)
+        .iter()
+        .map(|it| {
+            json!({
+                "AMSLAltAboveTerrain": null,
+                "Altitude": it.z as f64,
+                // QGC's AltitudeMode: 2 = absolute (AMSL), matching MAV_FRAME_GLOBAL.
+                "AltitudeMode": 2,
+                "autoContinue": it.autocontinue,
+                "command": it.command as u16,
+                "doJumpId": it.seq + 1,
+                "frame": it.frame as u8,
+                "params": [
+                    num_or_null(it.params[0] as f64),
+                    num_or_null(it.params[1] as f64),
+                    num_or_null(it.params[2] as f64),
+                    num_or_null(it.params[3] as f64),
+                    it.x,
+                    it.y,
+                    it.z as f64,
+                ],
+                "type": "SimpleItem",
+            })
+        })
+        .collect();
+    let (hlat, hlon, halt) = home_of(m);
+    let speed = m.max_speed.unwrap_or(1.0);
+    let doc = json!({
+        "fileType": "Plan",
+        "version": 1,
+        "groundStation": "quadpilot",
+        "mission": {
+            "version": 2,
+            "firmwareType": 12,   // MAV_AUTOPILOT_PX4: quadpilot speaks PX4's dialect of modes
+            "vehicleType": 2,     // MAV_TYPE_QUADROTOR
+            "cruiseSpeed": speed,
+            "hoverSpeed": speed,
+            "plannedHomePosition": [hlat, hlon, halt],
+            "items": items,
+        },
+        "geoFence": {"circles": [], "polygons": [], "version": 2},
+        "rallyPoints": {"points": [], "version": 2},
+    });
+    let mut s = serde_json::to_string_pretty(&doc).unwrap_or_default();
+    s.push('\n');
+    s
+}
+
+/// Parse a QGroundControl `.plan` document; `file` names it in errors.
+pub fn parse_plan(text: &str, file: &str) -> Result<PlanFile, PlanError> {
+    let err = |location: &str, problem: String| PlanError {
+        file: file.to_string(),
+        location: location.to_string(),
+        problem,
+    };
+    let doc: Value = serde_json::from_str(text).map_err(|e| {
+        err(
+            "(syntax)",
+            format!(
+                "not valid JSON at line {}, column {}: {e}",
+                e.line(),
+                e.column()
+            ),
+        )
+    })?;
+    match doc.get("fileType").and_then(Value::as_str) {
+        Some("Plan") => {}
+        Some(other) => {
+            return Err(err(
+                "fileType",
+                format!("expected \"Plan\", got \"{other}\""),
+            ))
+        }
+        None => return Err(err("fileType", "missing: not a QGroundControl plan".into())),
+    }
+    if let Some(v) = doc.get("version").and_then(Value::as_i64) {
+        if v != 1 {
+            return Err(err(
+                "version",
+                format!("plan file version {v} is not supported (1 is)"),
+            ));
+        }
+    }
+    let mission = doc
+        .get("mission")
+        .ok_or_else(|| err("mission", "missing".into()))?;
+    let home = match mission.get("plannedHomePosition") {
+        None | Some(Value::Null) => None,
+        Some(v) => {
+            let a = v.as_array().filter(|a| a.len() == 3).ok_or_else(|| {
+                err(
+                    "mission.plannedHomePosition",
+                    "expected [lat, lon, alt]".into(),
+                )
+            })?;
+            let n: Vec<f64> = a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect();
+            if n.iter().any(|x| !x.is_finite()) {
+                return Err(err(
+                    "mission.plannedHomePosition",
+                    "expected three numbers".into(),
+                ));
+            }
+            Some((n[0], n[1], n[2]))
+        }
+    };
+    let raw = mission
+        .get("items")
+        .and_then(Value::as_array)
+        .ok_or_else(|| err("mission.items", "missing or not an array".into()))?;
+    let mut items = Vec::with_capacity(raw.len());
+    for (i, v) in raw.iter().enumerate() {
+        let loc = format!("mission.items[{i}]");
+        let seq = items.len() as u16;
+        items.push(plan_item(v, seq).map_err(|p| err(&loc, p))?);
+    }
+    Ok(PlanFile { home, items })
+}
+
+fn plan_item(v: &Value, seq: u16) -> Result<MissionItem, String> {
+    let kind = v.get("type").and_then(Value::as_str).unwrap_or("(none)");
+    if kind != "SimpleItem" {
+        let what = v
+            .get("complexItemType")
+            .and_then(Value::as_str)
+            .map(|c| format!(" ({c})"))
+            .unwrap_or_default();
+        return Err(format!(
+            "item type \"{kind}\"{what} is not supported: only SimpleItem (re-save the \
+             pattern as waypoints)"
+        ));
+    }
+    let command = v
+        .get("command")
+        .and_then(Value::as_u64)
+        .ok_or("missing \"command\" (a MAV_CMD number)")?;
+    let frame = v
+        .get("frame")
+        .and_then(Value::as_u64)
+        .ok_or("missing \"frame\" (a MAV_FRAME number)")?;
+    let (command, frame) = decode_command_frame(command, frame)?;
+    let params = v
+        .get("params")
+        .and_then(Value::as_array)
+        .filter(|a| a.len() == 7)
+        .ok_or("\"params\" must be an array of 7 numbers (null for unset)")?;
+    let mut p = [f64::NAN; 7];
+    for (k, x) in params.iter().enumerate() {
+        p[k] = match x {
+            Value::Null => f64::NAN,
+            _ => x
+                .as_f64()
+                .ok_or_else(|| format!("params[{k}] is not a number: {x}"))?,
+        };
+    }
+    let autocontinue = match v.get("autoContinue") {
+        None => true,
+        Some(b) => b
+            .as_bool()
+            .ok_or("\"autoContinue\" must be true or false")?,
+    };
+    Ok(MissionItem {
+        seq,
+        frame,
+        command,
+        current: seq == 0,
+        autocontinue,
+        params: [p[0] as f32, p[1] as f32, p[2] as f32, p[3] as f32],
+        x: p[4],
+        y: p[5],
+        z: p[6] as f32,
+    })
+}
+
+// ----------------------------------------------------------------------------------------------
+// QGC WPL 110
+// ----------------------------------------------------------------------------------------------
+
+fn wpl_num(x: f64) -> String {
+    // Rust's shortest round-trip representation; NaN as QGC and MAVProxy read it.
+    if x.is_nan() {
+        "nan".into()
+    } else {
+        format!("{x}")
+    }
+}
+
+fn wpl_line(index: usize, it: &MissionItem) -> String {
+    format!(
+        "{index}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{}",
+        u8::from(index == 0),
+        it.frame as u8,
+        it.command as u16,
+        wpl_num(it.params[0] as f64),
+        wpl_num(it.params[1] as f64),
+        wpl_num(it.params[2] as f64),
+        // MAVProxy and Mission Planner read numbers only: an unset yaw is 0 in WPL.
+        wpl_num(if it.params[3].is_nan() {
+            0.0
+        } else {
+            it.params[3] as f64
+        }),
+        wpl_num(it.x),
+        wpl_num(it.y),
+        wpl_num(it.z as f64),
+        u8::from(it.autocontinue),
+    )
+}
+
+/// A mission as `QGC WPL 110` text: line 0 the home position, then the items.
+pub fn to_wpl(m: &Mission, opts: &ExportOptions) -> String {
+    let (lat, lon, alt) = home_of(m);
+    let home = MissionItem {
+        seq: 0,
+        frame: MavFrame::MAV_FRAME_GLOBAL,
+        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+        current: true,
+        autocontinue: true,
+        params: [0.0; 4],
+        x: lat,
+        y: lon,
+        z: alt as f32,
+    };
+    let mut out = String::from("QGC WPL 110\n");
+    out.push_str(&wpl_line(0, &home));
+    out.push('\n');
+    for (i, it) in mission_to_items(m, opts).iter().enumerate() {
+        out.push_str(&wpl_line(i + 1, it));
+        out.push('\n');
+    }
+    out
+}
+
+/// Parse `QGC WPL 110` text; `file` names it in errors. Line 0 is the home position.
+pub fn parse_wpl(text: &str, file: &str) -> Result<PlanFile, PlanError> {
+    let err = |line: usize, problem: String| PlanError {
+        file: file.to_string(),
+        location: format!("line {line}"),
+        problem,
+    };
+    let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim()));
+    let header = lines.by_ref().find(|(_, l)| !l.is_empty()).map(|(_, l)| l);
+    match header {
+        Some(h) if h.split_whitespace().collect::<Vec<_>>() == ["QGC", "WPL", "110"] => {}
+        Some(h) if h.starts_with("QGC WPL") => {
+            return Err(err(1, format!("\"{h}\": only version 110 is supported")))
+        }
+        _ => return Err(err(1, "missing the \"QGC WPL 110\" header".into())),
+    }
+    let mut home = None;
+    let mut items = Vec::new();
+    let mut expected_index = 0usize;
+    for (n, line) in lines {
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        // Tabs per the format; MAVProxy also writes and reads spaces.
+        let f: Vec<&str> = line.split_whitespace().collect();
+        if f.len() != 12 {
+            return Err(err(
+                n,
+                format!(
+                    "expected 12 tab-separated fields (index, current, frame, command, p1..p4, \
+                     x/lat, y/lon, z/alt, autocontinue), got {}",
+                    f.len()
+                ),
+            ));
+        }
+        let int = |k: usize, what: &str| -> Result<u64, PlanError> {
+            f[k].parse::<u64>()
+                .map_err(|_| err(n, format!("{what} \"{}\" is not a whole number", f[k])))
+        };
+        let real = |k: usize, what: &str| -> Result<f64, PlanError> {
+            f[k].parse::<f64>()
+                .map_err(|_| err(n, format!("{what} \"{}\" is not a number", f[k])))
+        };
+        let index = int(0, "index")? as usize;
+        if index != expected_index {
+            return Err(err(
+                n,
+                format!("index {index} out of order (expected {expected_index})"),
+            ));
+        }
+        expected_index += 1;
+        let mut p = [0.0f64; 7];
+        for (k, name) in [
+            "param1", "param2", "param3", "param4", "x/lat", "y/lon", "z/alt",
+        ]
+        .iter()
+        .enumerate()
+        {
+            p[k] = real(4 + k, name)?;
+        }
+        let autocontinue = int(11, "autocontinue")? != 0;
+        if index == 0 {
+            home = Some((p[4], p[5], p[6]));
+            continue;
+        }
+        let frame_n = int(2, "frame")?;
+        let command_n = int(3, "command")?;
+        let (command, frame) = decode_command_frame(command_n, frame_n).map_err(|e| err(n, e))?;
+        let seq = items.len() as u16;
+        items.push(MissionItem {
+            seq,
+            frame,
+            command,
+            current: seq == 0,
+            autocontinue,
+            params: [p[0] as f32, p[1] as f32, p[2] as f32, p[3] as f32],
+            x: p[4],
+            y: p[5],
+            z: p[6] as f32,
+        });
+    }
+    Ok(PlanFile { home, items })
+}
+
+// ----------------------------------------------------------------------------------------------
+// Loading any mission file
+// ----------------------------------------------------------------------------------------------
+
+/// The kinds of file [`load_items`] reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FileKind {
+    /// A quadpilot mission JSON (start/waypoints/goal).
+    Mission,
+    Plan,
+    Wpl,
+}
+
+/// Tell the kind from the content: a `QGC WPL` header, a JSON object with `"fileType"`, or a
+/// mission JSON.
+pub fn sniff(text: &str) -> FileKind {
+    let t = text.trim_start();
+    if t.starts_with("QGC WPL") {
+        FileKind::Wpl
+    } else if t.starts_with('{') && t.contains("\"fileType\"") {
+        FileKind::Plan
+    } else {
+        FileKind::Mission
+    }
+}
+
+/// A mission file of any kind as mission items for upload: a mission JSON's start/waypoints/goal
+/// (as [`mission_to_items`]), a `.plan` or a WPL file.
+pub fn load_items(path: &Path, opts: &ExportOptions) -> Result<(FileKind, PlanFile), PlanError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| PlanError {
+        file: file.clone(),
+        location: "(file)".into(),
+        problem: format!("cannot read: {e}"),
+    })?;
+    let kind = sniff(&text);
+    let plan = match kind {
+        FileKind::Wpl => parse_wpl(&text, &file)?,
+        FileKind::Plan => parse_plan(&text, &file)?,
+        FileKind::Mission => {
+            let m = crate::mission::parse(&text, path).map_err(|e| PlanError {
+                file: e.file,
+                location: e.field,
+                problem: e.problem,
+            })?;
+            PlanFile {
+                home: Some(home_of(&m)),
+                items: mission_to_items(&m, opts),
+            }
+        }
+    };
+    Ok((kind, plan))
+}
+
+/// Number → (command, frame), or why not: unknown to MAVLink, or not flown / not supported by
+/// quadpilot.
+fn decode_command_frame(command: u64, frame: u64) -> Result<(MavCmd, MavFrame), String> {
+    let (Ok(c), Ok(f)) = (u16::try_from(command), u8::try_from(frame)) else {
+        return Err(format!("command {command} / frame {frame} out of range"));
+    };
+    // The crate's own decoder is the authority on which numbers exist: decode a MISSION_ITEM_INT
+    // payload carrying them (command at bytes 30..32, frame at byte 34).
+    let mut buf = [0u8; MISSION_ITEM_INT_DATA::ENCODED_LEN];
+    buf[30..32].copy_from_slice(&c.to_le_bytes());
+    let mut known_frame = None;
+    let mut known_command = None;
+    if let Ok(d) = MISSION_ITEM_INT_DATA::deser(MavlinkVersion::V2, &buf) {
+        known_command = Some(d.command);
+    }
+    buf[30..32].copy_from_slice(&(MavCmd::MAV_CMD_NAV_WAYPOINT as u16).to_le_bytes());
+    buf[34] = f;
+    if let Ok(d) = MISSION_ITEM_INT_DATA::deser(MavlinkVersion::V2, &buf) {
+        known_frame = Some(d.frame);
+    }
+    let command = known_command.ok_or_else(|| format!("unknown command {c} (not a MAV_CMD)"))?;
+    let frame = known_frame.ok_or_else(|| format!("unknown frame {f} (not a MAV_FRAME)"))?;
+    if !SUPPORTED_COMMANDS.contains(&command) {
+        return Err(format!(
+            "command {c} ({command:?}) is not supported; quadpilot flies {}",
+            SUPPORTED_COMMANDS
+                .iter()
+                .map(|c| format!("{c:?}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
+    if !SUPPORTED_FRAMES.contains(&frame) {
+        return Err(format!(
+            "frame {f} ({frame:?}) is not supported; use a global frame (0, 3, 5, 6), \
+             MAV_FRAME_LOCAL_NED (1) or MAV_FRAME_MISSION (2)"
+        ));
+    }
+    Ok((command, frame))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn origin(lat: f64, lon: f64, alt: f64) -> GeoOrigin {
+        GeoOrigin { lat, lon, alt }
+    }
+
+    /// Exact WGS84 geodetic → ECEF.
+    fn ecef(lat: f64, lon: f64, h: f64) -> Vector3<f64> {
+        let e2 = WGS84_F * (2.0 - WGS84_F);
+        let (sl, cl) = lat.to_radians().sin_cos();
+        let (so, co) = lon.to_radians().sin_cos();
+        let n = WGS84_A / (1.0 - e2 * sl * sl).sqrt();
+        Vector3::new(
+            (n + h) * cl * co,
+            (n + h) * cl * so,
+            (n * (1.0 - e2) + h) * sl,
+        )
+    }
+
+    /// Exact ENU of a geodetic point relative to `o` (ECEF difference rotated).
+    fn exact_enu(o: &GeoOrigin, lat: f64, lon: f64, alt: f64) -> Vector3<f64> {
+        let d = ecef(lat, lon, alt) - ecef(o.lat, o.lon, o.alt);
+        let (sl, cl) = o.lat.to_radians().sin_cos();
+        let (so, co) = o.lon.to_radians().sin_cos();
+        Vector3::new(
+            -so * d.x + co * d.y,
+            -sl * co * d.x - sl * so * d.y + cl * d.z,
+            cl * co * d.x + cl * so * d.y + sl * d.z,
+        )
+    }
+
+    fn origins() -> Vec<GeoOrigin> {
+        vec![
+            GeoOrigin::default(),
+            origin(0.0, 0.0, 0.0),
+            origin(-33.86, 151.21, 40.0),
+            origin(64.13, -21.9, 15.0),
+            origin(47.397, 8.545, 488.0),
+            origin(10.0, 179.9999, 0.0),
+        ]
+    }
+
+    fn grid(span: f64) -> Vec<Vector3<f64>> {
+        let mut v = Vec::new();
+        for i in -2..=2 {
+            for j in -2..=2 {
+                for k in 0..=2 {
+                    v.push(Vector3::new(
+                        i as f64 * span / 2.0 + 0.123,
+                        j as f64 * span / 2.0 - 0.456,
+                        k as f64 * span / 10.0,
+                    ));
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn enu_geodetic_round_trip() {
+        for o in origins() {
+            for p in grid(200.0) {
+                let (lat, lon, alt) = enu_to_geodetic(&o, &p);
+                let back = geodetic_to_enu(&o, lat, lon, alt);
+                assert!((back - p).norm() < 1e-8, "{o:?} {p} → {back}");
+            }
+        }
+    }
+
+    #[test]
+    fn tangent_plane_is_mm_accurate_over_a_lab() {
+        for o in origins() {
+            // grid(s) spans ±s horizontally: 14 m and 49 m from the origin at the corners.
+            for (span, tol) in [(10.0, 1e-4), (35.0, 1e-3)] {
+                for p in grid(span) {
+                    let (lat, lon, alt) = enu_to_geodetic(&o, &p);
+                    let exact = exact_enu(&o, lat, lon, alt);
+                    assert!(
+                        (exact - p).norm() < tol,
+                        "{o:?} {p}: exact {exact}, off by {}",
+                        (exact - p).norm()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn directions_are_enu() {
+        let o = GeoOrigin::default();
+        let (lat, lon, alt) = enu_to_geodetic(&o, &Vector3::new(0.0, 111.0, 2.0));
+        assert!(lat > o.lat && (lat - o.lat - 0.001).abs() < 1e-5, "{lat}");
+        assert!((lon - o.lon).abs() < 1e-12);
+        assert_eq!(alt, o.alt + 2.0);
+        let (_, lon, _) = enu_to_geodetic(&o, &Vector3::new(10.0, 0.0, 0.0));
+        assert!(lon > o.lon, "east is +lon");
+        // Across the antimeridian, the short way round.
+        let o = origin(0.0, 179.99999, 0.0);
+        let (lat, lon, alt) = enu_to_geodetic(&o, &Vector3::new(5.0, 0.0, 0.0));
+        let lon = if lon > 180.0 { lon - 360.0 } else { lon };
+        let back = geodetic_to_enu(&o, lat, lon, alt);
+        assert!((back.x - 5.0).abs() < 1e-6, "{back}");
+    }
+
+    fn missions() -> Vec<Mission> {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions");
+        let mut out = Vec::new();
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.extension().is_some_and(|x| x == "json") {
+                out.push(crate::mission::load(&p).unwrap());
+            }
+        }
+        assert!(out.len() >= 3);
+        out
+    }
+
+    fn check_route(m: &Mission, plan: &PlanFile, land: bool) {
+        let home_alt = plan.home.map(|h| h.2);
+        let pos = item_positions(&plan.items, &m.origin, home_alt);
+        let route = m.route();
+        assert_eq!(pos.len(), route.len() + usize::from(land), "{}", m.name);
+        assert_eq!(pos[0].0, MavCmd::MAV_CMD_NAV_TAKEOFF);
+        for (k, want) in route.iter().enumerate() {
+            let err = (pos[k].1 - want).norm();
+            assert!(err < 1e-3, "{} point {k}: off by {err} m", m.name);
+            if k > 0 {
+                assert_eq!(pos[k].0, MavCmd::MAV_CMD_NAV_WAYPOINT);
+            }
+        }
+        if land {
+            let (cmd, p) = pos.last().unwrap();
+            assert_eq!(*cmd, MavCmd::MAV_CMD_NAV_LAND);
+            let ground = surface_below(m, &m.goal);
+            assert!((p - ground).norm() < 1e-3);
+        }
+        for (i, it) in plan.items.iter().enumerate() {
+            assert_eq!(it.seq as usize, i);
+            assert!(crate::gcs::mission_service::check_item(it).is_ok());
+        }
+        let home = plan.home.expect("home");
+        let h = geodetic_to_enu(&m.origin, home.0, home.1, home.2);
+        assert!((h - surface_below(m, &m.start)).norm() < 1e-3);
+    }
+
+    #[test]
+    fn mission_to_plan_and_back_within_a_millimetre() {
+        for m in missions() {
+            for land in [false, true] {
+                let text = to_plan(&m, &ExportOptions { land });
+                assert_eq!(sniff(&text), FileKind::Plan);
+                let plan = parse_plan(&text, "x.plan").unwrap();
+                check_route(&m, &plan, land);
+            }
+        }
+    }
+
+    #[test]
+    fn mission_to_wpl_and_back_within_a_millimetre() {
+        for m in missions() {
+            for land in [false, true] {
+                let text = to_wpl(&m, &ExportOptions { land });
+                assert_eq!(sniff(&text), FileKind::Wpl);
+                assert!(text.lines().skip(1).all(|l| l.split('\t').count() == 12));
+                let plan = parse_wpl(&text, "x.waypoints").unwrap();
+                check_route(&m, &plan, land);
+            }
+        }
+    }
+
+    #[test]
+    fn plan_shape_is_what_qgc_expects() {
+        let m = &missions()[0];
+        let v: Value = serde_json::from_str(&to_plan(m, &ExportOptions::default())).unwrap();
+        assert_eq!(v["fileType"], "Plan");
+        assert_eq!(v["version"], 1);
+        assert_eq!(v["mission"]["version"], 2);
+        assert_eq!(
+            v["mission"]["plannedHomePosition"]
+                .as_array()
+                .unwrap()
+                .len(),
+            3
+        );
+        assert_eq!(v["geoFence"]["polygons"], json!([]));
+        assert_eq!(v["rallyPoints"]["points"], json!([]));
+        let it = &v["mission"]["items"][0];
+        assert_eq!(it["type"], "SimpleItem");
+        assert_eq!(it["command"], 22);
+        assert_eq!(it["params"].as_array().unwrap().len(), 7);
+        assert!(
+            it["params"][3].is_null(),
+            "unset yaw is null, as QGC writes it"
+        );
+        assert_eq!(it["autoContinue"], true);
+    }
+
+    /// A plan as QGroundControl 4.x saves it (relative altitudes, null params, a speed change
+    /// and RTL in MAV_FRAME_MISSION, QGC's extra keys).
+    const QGC_PLAN: &str = r#"{
+    "fileType": "Plan",
+    "geoFence": {
+        "circles": [],
+        "polygons": [],
+        "version": 2
+    },
+    "groundStation": "QGroundControl",
+    "mission": {
+        "cruiseSpeed": 15,
+        "firmwareType": 12,
+        "globalPlanAltitudeMode": 1,
+        "hoverSpeed": 5,
+        "items": [
+            {
+                "AMSLAltAboveTerrain": null,
+                "Altitude": 2,
+                "AltitudeMode": 1,
+                "autoContinue": true,
+                "command": 22,
+                "doJumpId": 1,
+                "frame": 3,
+                "params": [0, 0, 0, null, 39.95202, -75.19041, 2],
+                "type": "SimpleItem"
+            },
+            {
+                "autoContinue": true,
+                "command": 178,
+                "doJumpId": 2,
+                "frame": 2,
+                "params": [1, 0.5, -1, 0, 0, 0, 0],
+                "type": "SimpleItem"
+            },
+            {
+                "AMSLAltAboveTerrain": null,
+                "Altitude": 3,
+                "AltitudeMode": 1,
+                "autoContinue": true,
+                "command": 16,
+                "doJumpId": 3,
+                "frame": 3,
+                "params": [0, 0, 0, null, 39.95205, -75.19035, 3],
+                "type": "SimpleItem"
+            },
+            {
+                "autoContinue": true,
+                "command": 20,
+                "doJumpId": 4,
+                "frame": 2,
+                "params": [0, 0, 0, 0, 0, 0, 0],
+                "type": "SimpleItem"
+            }
+        ],
+        "plannedHomePosition": [39.95202, -75.19041, 12.5],
+        "vehicleType": 2,
+        "version": 2
+    },
+    "rallyPoints": {
+        "points": [],
+        "version": 2
+    },
+    "version": 1
+}
+"#;
+
+    #[test]
+    fn qgc_written_plan_parses() {
+        let plan = parse_plan(QGC_PLAN, "qgc.plan").unwrap();
+        assert_eq!(plan.home, Some((39.95202, -75.19041, 12.5)));
+        let cmds: Vec<_> = plan.items.iter().map(|i| i.command).collect();
+        assert_eq!(
+            cmds,
+            [
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+                MavCmd::MAV_CMD_NAV_WAYPOINT,
+                MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH
+            ]
+        );
+        assert!(plan.items[0].params[3].is_nan());
+        assert_eq!(plan.items[1].params[1], 0.5);
+        assert_eq!(plan.items[1].frame, MavFrame::MAV_FRAME_MISSION);
+        assert_eq!(plan.items[2].frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT);
+        for it in &plan.items {
+            assert!(
+                crate::gcs::mission_service::check_item(it).is_ok(),
+                "{it:?}"
+            );
+        }
+        // Relative altitudes are above plannedHomePosition.
+        let o = origin(39.95202, -75.19041, 10.0);
+        let pos = item_positions(&plan.items, &o, plan.home.map(|h| h.2));
+        assert_eq!(pos.len(), 2);
+        assert!((pos[0].1 - Vector3::new(0.0, 0.0, 4.5)).norm() < 1e-9);
+        assert!((pos[1].1.z - 5.5).abs() < 1e-9);
+        assert!(pos[1].1.x > 5.0 && pos[1].1.y > 3.0, "{}", pos[1].1);
+    }
+
+    #[test]
+    fn plan_errors_name_the_item() {
+        let cases = [
+            (
+                QGC_PLAN.replace("\"command\": 178", "\"command\": 12345"),
+                "mission.items[1]",
+                "unknown command 12345",
+            ),
+            (
+                QGC_PLAN.replace("\"command\": 178", "\"command\": 183"),
+                "mission.items[1]",
+                "MAV_CMD_DO_SET_SERVO",
+            ),
+            (
+                QGC_PLAN.replace(
+                    "\"frame\": 2,\n                \"params\": [0, 0, 0, 0",
+                    "\"frame\": 12,\n                \"params\": [0, 0, 0, 0",
+                ),
+                "mission.items[3]",
+                "MAV_FRAME_BODY_FRD",
+            ),
+            (
+                QGC_PLAN.replace(
+                    "\"frame\": 3,\n                \"params\": [0, 0, 0, null, 39.95205",
+                    "\"frame\": 99,\n                \"params\": [0, 0, 0, null, 39.95205",
+                ),
+                "mission.items[2]",
+                "unknown frame 99",
+            ),
+            (
+                QGC_PLAN.replacen(
+                    "\"type\": \"SimpleItem\"",
+                    "\"type\": \"ComplexItem\", \"complexItemType\": \"survey\"",
+                    1,
+                ),
+                "mission.items[0]",
+                "survey",
+            ),
+            (
+                QGC_PLAN.replace(
+                    "[0, 0, 0, null, 39.95205, -75.19035, 3]",
+                    "[0, 0, 0, 39.95205, -75.19035, 3]",
+                ),
+                "mission.items[2]",
+                "7 numbers",
+            ),
+            (
+                QGC_PLAN.replace("\"fileType\": \"Plan\"", "\"fileType\": \"GeoFence\""),
+                "fileType",
+                "expected \"Plan\"",
+            ),
+            (
+                QGC_PLAN.replace("\"version\": 1\n}", "\"version\": 7\n}"),
+                "version",
+                "not supported",
+            ),
+            ("{\"fileType\": \"Plan\",".to_string(), "(syntax)", "line 1"),
+        ];
+        for (text, loc, needle) in cases {
+            assert_ne!(text, QGC_PLAN, "{needle}: replacement did not apply");
+            let e = parse_plan(&text, "bad.plan").expect_err(needle);
+            assert_eq!(e.location, loc, "{e}");
+            assert!(e.problem.contains(needle), "{e}");
+            assert!(e.to_string().starts_with("bad.plan: "), "{e}");
+        }
+    }
+
+    const WPL: &str = "QGC WPL 110\n\
+        0\t1\t0\t16\t0\t0\t0\t0\t39.95202\t-75.19041\t12.5\t1\n\
+        1\t0\t3\t22\t0\t0\t0\t0\t39.95202\t-75.19041\t2\t1\n\
+        2\t0\t3\t16\t0\t0\t0\t0\t39.95205\t-75.19035\t3\t1\n\
+        3\t0\t2\t20\t0\t0\t0\t0\t0\t0\t0\t1\n";
+
+    #[test]
+    fn wpl_parses_with_home_on_line_zero() {
+        let plan = parse_wpl(WPL, "w.waypoints").unwrap();
+        assert_eq!(plan.home, Some((39.95202, -75.19041, 12.5)));
+        assert_eq!(plan.items.len(), 3);
+        assert_eq!(plan.items[0].seq, 0);
+        assert_eq!(plan.items[0].command, MavCmd::MAV_CMD_NAV_TAKEOFF);
+        assert!(plan.items[0].current);
+        // Spaces instead of tabs (MAVProxy) and CRLF line ends are fine too.
+        let spaced = WPL.replace('\t', "  ").replace('\n', "\r\n");
+        assert_eq!(parse_wpl(&spaced, "w").unwrap(), plan);
+    }
+
+    #[test]
+    fn wpl_errors_name_the_line() {
+        let cases = [
+            (
+                WPL.replace("\t3\t16\t", "\t3\t183\t"),
+                "line 4",
+                "not supported",
+            ),
+            (
+                WPL.replace("\t3\t16\t", "\t3\t12345\t"),
+                "line 4",
+                "unknown command",
+            ),
+            (
+                WPL.replace("2\t0\t3\t16", "2\t0\t12\t16"),
+                "line 4",
+                "MAV_FRAME_BODY_FRD",
+            ),
+            (
+                WPL.replace("\t-75.19035\t3\t1", "\t-75.19035\t3"),
+                "line 4",
+                "12 tab-separated",
+            ),
+            (
+                WPL.replace("39.95205", "north"),
+                "line 4",
+                "x/lat \"north\"",
+            ),
+            (
+                WPL.replace("3\t0\t2\t20", "5\t0\t2\t20"),
+                "line 5",
+                "out of order",
+            ),
+            (
+                WPL.replace("QGC WPL 110", "QGC WPL 100"),
+                "line 1",
+                "only version 110",
+            ),
+            (WPL.replace("QGC WPL 110", "hello"), "line 1", "header"),
+        ];
+        for (text, loc, needle) in cases {
+            assert_ne!(text, WPL, "{needle}: replacement did not apply");
+            let e = parse_wpl(&text, "bad.waypoints").expect_err(needle);
+            assert_eq!(e.location, loc, "{e}");
+            assert!(e.problem.contains(needle), "{e}");
+        }
+    }
+
+    #[test]
+    fn sniffing_and_loading_any_kind() {
+        assert_eq!(sniff(WPL), FileKind::Wpl);
+        assert_eq!(sniff(QGC_PLAN), FileKind::Plan);
+        assert_eq!(sniff("{\"bounds\": {}}"), FileKind::Mission);
+        let dir = tempfile::tempdir().unwrap();
+        let mission = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/window.json");
+        let (kind, from_mission) = load_items(&mission, &ExportOptions::default()).unwrap();
+        assert_eq!(kind, FileKind::Mission);
+        let m = crate::mission::load(&mission).unwrap();
+        assert_eq!(from_mission.items.len(), m.route().len());
+        let p = dir.path().join("w.plan");
+        std::fs::write(&p, to_plan(&m, &ExportOptions::default())).unwrap();
+        let (kind, from_plan) = load_items(&p, &ExportOptions::default()).unwrap();
+        assert_eq!(kind, FileKind::Plan);
+        assert_eq!(from_plan.items.len(), from_mission.items.len());
+        let e =
+            load_items(&dir.path().join("missing.plan"), &ExportOptions::default()).unwrap_err();
+        assert!(e.problem.contains("cannot read"), "{e}");
+    }
+
+    #[test]
+    fn surface_below_finds_block_tops() {
+        let text = r#"{"bounds": {"extents": [0, 10, 0, 10, 0, 5]},
+            "blocks": [{"extents": [2, 4, 2, 4, 0, 1]}, {"extents": [2, 4, 2, 4, 3, 5]}],
+            "start": [3, 3, 2], "goal": [8, 8, 1]}"#;
+        let m = crate::mission::parse(text, Path::new("m.json")).unwrap();
+        assert_eq!(surface_below(&m, &m.start).z, 1.0);
+        assert_eq!(surface_below(&m, &m.goal).z, 0.0);
+    }
+}
