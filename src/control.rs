@@ -118,6 +118,11 @@ pub struct ControlLimits {
     pub max_tilt: f64,
     /// Smallest commanded vertical force as a fraction of weight (never command free fall).
     pub min_lift_fraction: f64,
+    /// Conditional integration: an axis integrates only while its position error is within this
+    /// band, m. Large transients (a step, a reposition) are the PD loop's job; integrating them
+    /// only winds the integrator up and overshoots. Model mismatch produces errors of a few cm,
+    /// well inside the band.
+    pub integral_zone: f64,
 }
 
 impl Default for ControlLimits {
@@ -125,6 +130,7 @@ impl Default for ControlLimits {
         ControlLimits {
             max_tilt: 40f64.to_radians(),
             min_lift_fraction: 0.2,
+            integral_zone: 0.1,
         }
     }
 }
@@ -243,7 +249,8 @@ impl PositionController {
         if dt > 0.0 && dt.is_finite() {
             for i in 0..3 {
                 let unwinding = e_p[i] * self.integral[i] < 0.0;
-                if !saturated || unwinding {
+                let in_zone = e_p[i].abs() <= self.limits.integral_zone;
+                if in_zone && (!saturated || unwinding) {
                     self.integral[i] += e_p[i] * dt;
                 }
                 if g.ki[i] > 0.0 {
@@ -462,5 +469,28 @@ mod predictor_tests {
         let want = s.velocity * h + a * (0.5 * h * h);
         assert!((out.position - want).norm() < 1e-12, "{}", out.position);
         assert!((out.velocity - (s.velocity + a * h)).norm() < 1e-12);
+    }
+}
+
+#[cfg(test)]
+mod integral_zone_tests {
+    use super::*;
+
+    #[test]
+    fn large_errors_are_not_integrated() {
+        let belief = VehicleBelief {
+            mass: 0.03,
+            max_thrust: Newtons(0.575),
+        };
+        let mut c = PositionController::new(Gains::tuned(), belief);
+        let s = VehicleState::at_rest(Vector3::zeros());
+        let far = FlatOutput::hold(Vector3::new(0.0, 0.0, 0.5), 0.0);
+        for _ in 0..100 {
+            c.update(&s, &far, 0.01);
+        }
+        assert_eq!(c.integral(), Vector3::zeros());
+        let near = FlatOutput::hold(Vector3::new(0.0, 0.0, 0.05), 0.0);
+        c.update(&s, &near, 0.01);
+        assert!((c.integral().z + 0.05 * 0.01).abs() < 1e-15);
     }
 }
