@@ -831,10 +831,8 @@ impl Commander {
                         return Err(format!("item {}: takeoff altitude out of bounds", s.seq));
                     }
                 }
-                NavItem::ChangeSpeed { speed } => {
-                    if !(speed.is_finite() && speed > 0.0) {
-                        return Err(format!("item {}: bad speed {speed}", s.seq));
-                    }
+                NavItem::ChangeSpeed { speed } if !(speed.is_finite() && speed > 0.0) => {
+                    return Err(format!("item {}: bad speed {speed}", s.seq));
                 }
                 _ => {}
             }

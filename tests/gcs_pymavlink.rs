@@ -165,3 +165,24 @@ fn pymavlink_mission_upload_download_clear_fly_reach_every_item_land() {
         &mut server,
     );
 }
+
+#[test]
+fn pymavlink_offboard_two_gcss_udpin_loss_holds_then_lands() {
+    let port = free_udp_port();
+    let udpin = free_udp_port();
+    let listen = format!("127.0.0.1:{udpin}");
+    let mut server = serve(
+        "missions/maze.json",
+        port,
+        &["--speedup", "4", "--udpin", &listen],
+    );
+    run_script(
+        "gcs_offboard.py",
+        &[
+            format!("udpin:127.0.0.1:{port}"),
+            format!("udpout:127.0.0.1:{udpin}"),
+        ],
+        Duration::from_secs(120),
+        &mut server,
+    );
+}

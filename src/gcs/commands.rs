@@ -78,6 +78,7 @@ impl CommandIn {
 
 /// What a command asks for.
 #[derive(Debug, Clone, PartialEq)]
+#[allow(clippy::large_enum_variant)] // short-lived: decoded and routed at once
 pub enum Decoded {
     /// Ask the commander; ACK with its answer.
     Commander(Request),
@@ -139,8 +140,8 @@ fn target(c: &CommandIn, f: &Frames) -> Result<[Option<f64>; 3], mav::MavResult>
                 }
                 F::MAV_FRAME_LOCAL_NED => {
                     // x north, y east in metres × 1e4; z down.
-                    let n = (!int_unset(x)).then(|| x as f64 * 1e-4);
-                    let e = (!int_unset(y)).then(|| y as f64 * 1e-4);
+                    let n = (!int_unset(x)).then_some(x as f64 * 1e-4);
+                    let e = (!int_unset(y)).then_some(y as f64 * 1e-4);
                     Ok([e, n, zf.map(|d| -d)])
                 }
                 _ => Err(mav::MavResult::MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME),
@@ -175,8 +176,8 @@ pub fn decode(c: &CommandIn, f: &Frames) -> Decoded {
         C::MAV_CMD_COMPONENT_ARM_DISARM => {
             let force = c.p(2) == Some(FORCE_MAGIC);
             match c.p(1) {
-                Some(v) if v == 1.0 => Decoded::Commander(Request::Arm { force }),
-                Some(v) if v == 0.0 => Decoded::Commander(Request::Disarm { force }),
+                Some(1.0) => Decoded::Commander(Request::Arm { force }),
+                Some(0.0) => Decoded::Commander(Request::Disarm { force }),
                 _ => denied,
             }
         }
@@ -357,6 +358,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(deprecated)] // GCSs still send the *_INT frame names
     fn reposition_long_and_int_agree() {
         let f = frames();
         let target = Vector3::new(3.0, 6.0, 1.2);

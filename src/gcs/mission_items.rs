@@ -286,6 +286,75 @@ pub fn to_steps(items: &[WireItem], ctx: &ItemContext) -> Result<Vec<MissionStep
     Ok(out)
 }
 
+/// Navigator steps → items in `MAV_FRAME_LOCAL_NED` (the onboard mission from a mission file,
+/// as a GCS downloads it). `land_xy` is where a LAND without a position lands (the goal).
+pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<WireItem> {
+    use mav::MavCmd as C;
+    use qp_sitl::frames::enu_to_ned;
+    let ned = mav::MavFrame::MAV_FRAME_LOCAL_NED;
+    steps
+        .iter()
+        .map(|s| {
+            let (frame, command, params, p) = match s.item {
+                NavItem::Takeoff { z } => (
+                    ned,
+                    C::MAV_CMD_NAV_TAKEOFF,
+                    [0.0; 4],
+                    Vector3::new(f64::NAN, f64::NAN, z.unwrap_or(1.0)),
+                ),
+                NavItem::Waypoint { pos, hold_s } => (
+                    ned,
+                    C::MAV_CMD_NAV_WAYPOINT,
+                    [hold_s as f32, 0.0, 0.0, f32::NAN],
+                    pos,
+                ),
+                NavItem::Land { xy } => {
+                    let [x, y] = xy.unwrap_or(land_xy);
+                    (
+                        ned,
+                        C::MAV_CMD_NAV_LAND,
+                        [0.0, 0.0, 0.0, f32::NAN],
+                        Vector3::new(x, y, 0.0),
+                    )
+                }
+                NavItem::ReturnToLaunch => (
+                    mav::MavFrame::MAV_FRAME_MISSION,
+                    C::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                    [0.0; 4],
+                    Vector3::zeros(),
+                ),
+                NavItem::ChangeSpeed { speed } => (
+                    mav::MavFrame::MAV_FRAME_MISSION,
+                    C::MAV_CMD_DO_CHANGE_SPEED,
+                    [1.0, speed as f32, -1.0, 0.0],
+                    Vector3::zeros(),
+                ),
+            };
+            let (x, y, z) = if frame == ned {
+                let n = enu_to_ned(&p).0;
+                // Takeoff has no horizontal position: keep x/y at 0 on the wire.
+                let (x, y) = if n.x.is_finite() && n.y.is_finite() {
+                    (n.x, n.y)
+                } else {
+                    (0.0, 0.0)
+                };
+                (x, y, n.z as f32)
+            } else {
+                (0.0, 0.0, 0.0)
+            };
+            WireItem {
+                seq: s.seq,
+                frame,
+                command,
+                params,
+                x,
+                y,
+                z,
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -449,73 +518,4 @@ mod tests {
         );
         assert_eq!(s[3].item, NavItem::ReturnToLaunch);
     }
-}
-
-/// Navigator steps → items in `MAV_FRAME_LOCAL_NED` (the onboard mission from a mission file,
-/// as a GCS downloads it). `land_xy` is where a LAND without a position lands (the goal).
-pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<WireItem> {
-    use mav::MavCmd as C;
-    use qp_sitl::frames::enu_to_ned;
-    let ned = mav::MavFrame::MAV_FRAME_LOCAL_NED;
-    steps
-        .iter()
-        .map(|s| {
-            let (frame, command, params, p) = match s.item {
-                NavItem::Takeoff { z } => (
-                    ned,
-                    C::MAV_CMD_NAV_TAKEOFF,
-                    [0.0; 4],
-                    Vector3::new(f64::NAN, f64::NAN, z.unwrap_or(1.0)),
-                ),
-                NavItem::Waypoint { pos, hold_s } => (
-                    ned,
-                    C::MAV_CMD_NAV_WAYPOINT,
-                    [hold_s as f32, 0.0, 0.0, f32::NAN],
-                    pos,
-                ),
-                NavItem::Land { xy } => {
-                    let [x, y] = xy.unwrap_or(land_xy);
-                    (
-                        ned,
-                        C::MAV_CMD_NAV_LAND,
-                        [0.0, 0.0, 0.0, f32::NAN],
-                        Vector3::new(x, y, 0.0),
-                    )
-                }
-                NavItem::ReturnToLaunch => (
-                    mav::MavFrame::MAV_FRAME_MISSION,
-                    C::MAV_CMD_NAV_RETURN_TO_LAUNCH,
-                    [0.0; 4],
-                    Vector3::zeros(),
-                ),
-                NavItem::ChangeSpeed { speed } => (
-                    mav::MavFrame::MAV_FRAME_MISSION,
-                    C::MAV_CMD_DO_CHANGE_SPEED,
-                    [1.0, speed as f32, -1.0, 0.0],
-                    Vector3::zeros(),
-                ),
-            };
-            let (x, y, z) = if frame == ned {
-                let n = enu_to_ned(&p).0;
-                // Takeoff has no horizontal position: keep x/y at 0 on the wire.
-                let (x, y) = if n.x.is_finite() && n.y.is_finite() {
-                    (n.x, n.y)
-                } else {
-                    (0.0, 0.0)
-                };
-                (x, y, n.z as f32)
-            } else {
-                (0.0, 0.0, 0.0)
-            };
-            WireItem {
-                seq: s.seq,
-                frame,
-                command,
-                params,
-                x,
-                y,
-                z,
-            }
-        })
-        .collect()
 }

@@ -274,26 +274,20 @@ impl Gcs {
             MavMessage::COMMAND_INT(c) => {
                 self.on_command(from, header, commands::CommandIn::from_int(&c))
             }
-            MavMessage::PARAM_REQUEST_LIST(p) => {
-                if for_us(p.target_system, p.target_component) {
-                    let t = self.handle.snapshot().tuning;
-                    for v in params::list(&t) {
-                        self.link.send_to(from, &v);
-                    }
+            MavMessage::PARAM_REQUEST_LIST(p) if for_us(p.target_system, p.target_component) => {
+                let t = self.handle.snapshot().tuning;
+                for v in params::list(&t) {
+                    self.link.send_to(from, &v);
                 }
             }
-            MavMessage::PARAM_REQUEST_READ(p) => {
-                if for_us(p.target_system, p.target_component) {
-                    let t = self.handle.snapshot().tuning;
-                    if let Some(v) = params::read(&t, &p) {
-                        self.link.send_to(from, &v);
-                    }
+            MavMessage::PARAM_REQUEST_READ(p) if for_us(p.target_system, p.target_component) => {
+                let t = self.handle.snapshot().tuning;
+                if let Some(v) = params::read(&t, &p) {
+                    self.link.send_to(from, &v);
                 }
             }
-            MavMessage::PARAM_SET(p) => {
-                if for_us(p.target_system, p.target_component) {
-                    self.on_param_set(&p);
-                }
+            MavMessage::PARAM_SET(p) if for_us(p.target_system, p.target_component) => {
+                self.on_param_set(&p);
             }
             MavMessage::MISSION_COUNT(_)
             | MavMessage::MISSION_ITEM_INT(_)
@@ -332,14 +326,12 @@ impl Gcs {
                 }
             }
             #[allow(deprecated)]
-            MavMessage::SET_MODE(m) => {
-                if m.target_system == SYSTEM_ID || m.target_system == 0 {
-                    if let Some(mode) = heartbeat::mode_from_custom(m.custom_mode) {
-                        let answer = self.handle.send(Request::SetMode(mode));
-                        tokio::spawn(async move {
-                            let _ = answer.await;
-                        });
-                    }
+            MavMessage::SET_MODE(m) if m.target_system == SYSTEM_ID || m.target_system == 0 => {
+                if let Some(mode) = heartbeat::mode_from_custom(m.custom_mode) {
+                    let answer = self.handle.send(Request::SetMode(mode));
+                    tokio::spawn(async move {
+                        let _ = answer.await;
+                    });
                 }
             }
             _ => {}

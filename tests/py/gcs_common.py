@@ -18,6 +18,10 @@ class Fail(Exception):
     pass
 
 
+# Every STATUSTEXT seen by recv(), in order.
+TEXTS = []
+
+
 def check(cond, what):
     if not cond:
         raise Fail(what)
@@ -26,7 +30,11 @@ def check(cond, what):
 def connect(url, timeout=15):
     m = mavutil.mavlink_connection(url, source_system=255, source_component=190, dialect="common")
     t0 = time.time()
-    hb = m.wait_heartbeat(timeout=timeout)
+    send_heartbeat(m)  # a udpout client must talk first; harmless for udpin
+    hb = None
+    while hb is None and time.time() - t0 < timeout:
+        hb = m.wait_heartbeat(timeout=1)
+        send_heartbeat(m)
     check(hb is not None, f"no HEARTBEAT on {url} within {timeout} s")
     check(hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1,
           f"heartbeat from {hb.get_srcSystem()}/{hb.get_srcComponent()}, expected 1/1")
@@ -47,10 +55,14 @@ def recv(m, types, timeout=5.0, cond=None):
         if time.time() - last_hb > 1.0:
             send_heartbeat(m)
             last_hb = time.time()
-        msg = m.recv_match(type=types, blocking=True, timeout=0.1)
+        msg = m.recv_match(type=list(types) + ["STATUSTEXT"], blocking=True, timeout=0.1)
         if msg is None:
             continue
         if msg.get_srcSystem() != 1:
+            continue
+        if msg.get_type() == "STATUSTEXT":
+            TEXTS.append(msg.text)
+        if msg.get_type() not in types:
             continue
         if cond is None or cond(msg):
             return msg
