@@ -98,7 +98,7 @@ impl OccupancyGrid {
         for k in lo[2]..hi[2] {
             for j in lo[1]..hi[1] {
                 let row = grid.plin([lo[0], j, k]);
-                grid.set_range(row, row + (hi[0] - lo[0]));
+                grid.fill_range(row, row + (hi[0] - lo[0]), true);
             }
         }
 
@@ -142,13 +142,17 @@ impl OccupancyGrid {
                     if gyz >= need2 {
                         continue;
                     }
+                    // `gyz + gx` is quasi-convex in the x index (the gap shrinks towards the
+                    // block, is 0 across it, then grows; adding `gyz` and rounding are
+                    // monotone), so the occupied cells of the row are one interval: find its
+                    // ends from both sides and clear it a word at a time.
+                    let inside = |gx: &f64| gyz + gx < need2;
+                    let Some(first) = gap[0].iter().position(inside) else {
+                        continue;
+                    };
+                    let last = gap[0].iter().rposition(inside).expect("first exists");
                     let base = grid.plin([r[0].0, r[1].0 + jj, r[2].0 + kk]);
-                    for (ii, gx) in gap[0].iter().enumerate() {
-                        if gyz + gx < need2 {
-                            let id = base + ii;
-                            grid.bits[id >> 6] &= !(1u64 << (id & 63));
-                        }
-                    }
+                    grid.fill_range(base + first, base + last + 1, false);
                 }
             }
         }
@@ -305,17 +309,30 @@ impl OccupancyGrid {
         self.origin[axis] + (i + 1) as f64 * self.resolution[axis]
     }
 
-    /// Set bits `[from, to)`.
-    fn set_range(&mut self, from: usize, to: usize) {
-        let mut i = from;
-        while i < to {
-            if i & 63 == 0 && to - i >= 64 {
-                self.bits[i >> 6] = u64::MAX;
-                i += 64;
+    /// Set (`value`) or clear (`!value`) bits `[from, to)`, a whole word at a time.
+    fn fill_range(&mut self, from: usize, to: usize, value: bool) {
+        if from >= to {
+            return;
+        }
+        let (fw, lw) = (from >> 6, (to - 1) >> 6);
+        let head = u64::MAX << (from & 63);
+        let tail = u64::MAX >> (63 - ((to - 1) & 63));
+        let bits = &mut self.bits;
+        let mut apply = |w: usize, m: u64| {
+            if value {
+                bits[w] |= m;
             } else {
-                self.bits[i >> 6] |= 1u64 << (i & 63);
-                i += 1;
+                bits[w] &= !m;
             }
+        };
+        if fw == lw {
+            apply(fw, head & tail);
+        } else {
+            apply(fw, head);
+            for w in fw + 1..lw {
+                apply(w, u64::MAX);
+            }
+            apply(lw, tail);
         }
     }
 }
@@ -421,6 +438,30 @@ mod tests {
         // The last x cell [3.9, 4.2] sticks out of the bounds: never free.
         assert!(!g.is_free([13, 5, 2]));
         assert!(g.is_free([11, 5, 2]));
+    }
+
+    #[test]
+    fn fill_range_matches_bit_by_bit() {
+        let w = world(&[]);
+        let mut g = OccupancyGrid::build(&w, Vector3::new(0.3, 0.3, 0.5), 0.1);
+        let n = g.bits.len() * 64;
+        let mut reference: Vec<bool> = (0..n).map(|i| g.is_free_padded(i)).collect();
+        let mut s = 7u64;
+        for _ in 0..500 {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let a = (s >> 33) as usize % n;
+            let len = [0, 1, 2, 63, 64, 65, 130, (s >> 20) as usize % 300][(s >> 8) as usize % 8];
+            let b = (a + len).min(n);
+            let value = s & 1 == 1;
+            g.fill_range(a, b, value);
+            reference[a..b].fill(value);
+            assert!(
+                (0..n).all(|i| g.is_free_padded(i) == reference[i]),
+                "[{a}, {b}) {value}"
+            );
+        }
     }
 
     #[test]

@@ -26,8 +26,7 @@
 use crate::occupancy::OccupancyGrid;
 use crate::world::{Aabb, World};
 use nalgebra::Vector3;
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
+use std::cell::RefCell;
 use std::fmt;
 use std::time::Instant;
 
@@ -198,7 +197,31 @@ pub fn plan(
 
 /// Plan `start → goal` on a grid built earlier (with the same `world`, resolution and
 /// inflation as `opts`), so multi-leg missions rasterise the map once.
+///
+/// The search's working memory is a per-thread [`SearchScratch`], reused by every call on the
+/// same thread (see [`plan_on_grid_with`] to manage it explicitly).
 pub fn plan_on_grid(
+    grid: &OccupancyGrid,
+    world: &World,
+    start: Vector3<f64>,
+    goal: Vector3<f64>,
+    opts: &PlanOptions,
+) -> Result<Plan, PlanError> {
+    thread_local! {
+        static SCRATCH: RefCell<SearchScratch> = RefCell::new(SearchScratch::new());
+    }
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut scratch) => plan_on_grid_with(&mut scratch, grid, world, start, goal, opts),
+        // Only reachable if a caller re-enters the planner from inside it; stay correct.
+        Err(_) => plan_on_grid_with(&mut SearchScratch::new(), grid, world, start, goal, opts),
+    })
+}
+
+/// [`plan_on_grid`] with caller-owned search memory: `scratch` may be reused across calls, grids
+/// and maps; it is reset (in time proportional to what the previous search touched, not to the
+/// grid) at the start of every search.
+pub fn plan_on_grid_with(
+    scratch: &mut SearchScratch,
     grid: &OccupancyGrid,
     world: &World,
     start: Vector3<f64>,
@@ -223,20 +246,14 @@ pub fn plan_on_grid(
         connect(grid, world, &start, r).ok_or(PlanError::StartIsolated { point: arr(&start) })?;
     let g_idx =
         connect(grid, world, &goal, r).ok_or(PlanError::GoalIsolated { point: arr(&goal) })?;
-    let mut search = AStar::new(grid);
-    let result = search.run(grid.plin(s_idx), grid.plin(g_idx));
+    let result = scratch.run(grid, grid.plin(s_idx), grid.plin(g_idx));
     let search_ms = ms_since(t0);
-    let memory_bytes = grid.memory_bytes() + search.memory_bytes();
+    let memory_bytes = grid.memory_bytes() + scratch.search_bytes();
+    let expanded = scratch.expanded;
     let (cells, grid_cost) = match result {
         Some(x) => x,
-        None => {
-            return Err(PlanError::NoPath {
-                expanded: search.expanded,
-            })
-        }
+        None => return Err(PlanError::NoPath { expanded }),
     };
-    let expanded = search.expanded;
-    drop(search);
 
     let mut dense_path = Vec::with_capacity(cells.len() + 2);
     dense_path.push(start);
@@ -426,141 +443,294 @@ fn connect(grid: &OccupancyGrid, world: &World, p: &Vector3<f64>, r: f64) -> Opt
 /// Quantum of `f` in the open-list order, metres. Equal-cost grid paths are everywhere on a
 /// 26-connected grid (every cell of a whole parallelepiped between two points lies on one), and
 /// their `f` values differ only by rounding noise (~1e-14 m); without quantising, that noise —
-/// not the `g` tie-break — would decide the order and A* would flood the whole region. With
-/// the quantum, A* can only close a cell with a `g` at most `F_QUANTUM` per step above optimal,
-/// so the returned cost is optimal to well under a micrometre.
+/// not the tie-break — would decide the order and A* would flood the whole region. With the
+/// quantum, A* can only close a cell with a `g` at most `F_QUANTUM` per step above optimal, so
+/// the returned cost is optimal to well under a micrometre.
 const F_QUANTUM: f64 = 1e-10;
 
-/// An open-list entry packed in a `u128` so heap comparisons are one integer compare:
-/// bits 64..128 = `f` in units of [`F_QUANTUM`], bits 32..64 = the complement of `g` as `f32`
-/// bits (ties on `f` go to the larger `g`, i.e. deeper), bits 0..32 = the padded cell id.
-/// Wrapped in `Reverse` for a min-heap.
+/// `f` in units of [`F_QUANTUM`], rounded to nearest (`f ≥ 0`).
 #[inline]
-fn pack(f: f64, g: f64, id: usize) -> Reverse<u128> {
-    let fq = (f * (1.0 / F_QUANTUM) + 0.5) as u64; // f ≥ 0: rounds to nearest
-    let tie = !(g as f32).to_bits();
-    Reverse(((fq as u128) << 64) | ((tie as u128) << 32) | id as u128)
+fn quantize(f: f64) -> u64 {
+    (f * (1.0 / F_QUANTUM) + 0.5) as u64
 }
 
-#[inline]
-fn unpack_id(k: Reverse<u128>) -> usize {
-    (k.0 as u32) as usize
-}
-
-/// The open list: an exact two-level bucket queue. Keys are bucketed by `f` in windows of
-/// `width` quanta; the lowest non-empty bucket lives in a small binary heap, later buckets
-/// (up to `RING` ahead) are unsorted vectors in a ring, and anything farther waits in an
-/// overflow vector that is redistributed when the ring runs dry. Every entry outside the heap
-/// has a strictly larger `f` than every entry in it, so `pop` returns the global minimum (same
-/// order as one big heap) while heap operations touch only a cache-sized working set.
-struct OpenList {
-    heap: BinaryHeap<Reverse<u128>>,
-    ring: Vec<Vec<Reverse<u128>>>,
-    overflow: Vec<Reverse<u128>>,
-    /// Absolute bucket number held in `heap`.
-    cur: u64,
-    /// `f` quantum count of bucket 0's lower edge.
-    base: u64,
-    /// Bucket width in `f` quanta.
-    width: u64,
+/// The open list: a monotone radix heap on quantised `f`, popping equal keys last-in first-out.
+///
+/// Why a monotone queue is enough: the heuristic is consistent, so a cell pushed while
+/// expanding `c` has `f ≥ f(c)`, and `f(c)` is the last key popped — the keys popped are
+/// non-decreasing. Floating-point rounding can put a child's key one quantum *below* its
+/// parent's; [`RadixHeap::push`] clamps it up to the last popped key, which changes the order by
+/// at most that one quantum (within the tolerance [`F_QUANTUM`] already grants).
+///
+/// How it works: bucket `b > 0` holds keys whose highest bit differing from `last` (the last
+/// popped key) is bit `b − 1`; bucket 0 holds keys equal to `last`. Popping from an empty bucket
+/// 0 takes the lowest non-empty bucket, makes its minimum the new `last` and redistributes it —
+/// each entry then lands strictly lower, so an entry moves at most 64 times and usually a few:
+/// push is O(1), pop amortised O(log of the key spread), with no comparisons of whole keys.
+///
+/// Why LIFO among equal keys: on the plateaus of equal `f` (every cell of an equal-cost
+/// parallelepiped), popping the newest entry first continues from the cell just expanded — a
+/// depth-first run towards the goal instead of a breadth-first flood of the plateau. Only the
+/// order among equal `f` is affected, so optimality is not.
+struct RadixHeap {
+    buckets: [Vec<(u64, u32)>; 65],
+    last: u64,
+    len: usize,
     /// Largest simultaneous number of entries (for memory reporting).
     peak: usize,
-    len: usize,
 }
 
-const RING: u64 = 1024;
-
-impl OpenList {
-    fn new(f0: f64, width_m: f64) -> Self {
-        OpenList {
-            heap: BinaryHeap::new(),
-            ring: (0..RING).map(|_| Vec::new()).collect(),
-            overflow: Vec::new(),
-            cur: 0,
-            base: (f0 / F_QUANTUM).round() as u64,
-            width: ((width_m / F_QUANTUM) as u64).max(1),
-            peak: 0,
+impl RadixHeap {
+    fn new() -> Self {
+        RadixHeap {
+            buckets: std::array::from_fn(|_| Vec::new()),
+            last: 0,
             len: 0,
+            peak: 0,
         }
     }
 
-    #[inline]
-    fn bucket(&self, key: Reverse<u128>) -> u64 {
-        ((key.0 >> 64) as u64).saturating_sub(self.base) / self.width
+    /// Empty the heap, keeping its allocations.
+    fn reset(&mut self) {
+        for b in &mut self.buckets {
+            b.clear();
+        }
+        self.last = 0;
+        self.len = 0;
+        self.peak = 0;
     }
 
     #[inline]
-    fn push(&mut self, key: Reverse<u128>) {
+    fn bucket(last: u64, key: u64) -> usize {
+        (64 - (key ^ last).leading_zeros()) as usize
+    }
+
+    #[inline]
+    fn push(&mut self, key: u64, id: u32) {
+        let key = key.max(self.last);
+        self.buckets[Self::bucket(self.last, key)].push((key, id));
         self.len += 1;
         self.peak = self.peak.max(self.len);
-        let b = self.bucket(key);
-        if b <= self.cur {
-            self.heap.push(key);
-        } else if b < self.cur + RING {
-            self.ring[(b % RING) as usize].push(key);
-        } else {
-            self.overflow.push(key);
-        }
     }
 
     #[inline]
-    fn pop(&mut self) -> Option<Reverse<u128>> {
-        loop {
-            if let Some(k) = self.heap.pop() {
-                self.len -= 1;
-                return Some(k);
+    fn pop(&mut self) -> Option<(u64, u32)> {
+        if self.buckets[0].is_empty() {
+            let i = (1..65).find(|&i| !self.buckets[i].is_empty())?;
+            let mut from = std::mem::take(&mut self.buckets[i]);
+            let last = from.iter().map(|e| e.0).min().expect("non-empty bucket");
+            self.last = last;
+            for &e in &from {
+                self.buckets[Self::bucket(last, e.0)].push(e);
             }
-            if self.len == 0 {
-                return None;
-            }
-            // Advance to the next non-empty ring bucket, or re-base from the overflow.
-            let mut found = false;
-            for _ in 1..RING {
-                self.cur += 1;
-                let slot = (self.cur % RING) as usize;
-                if !self.ring[slot].is_empty() {
-                    let v = std::mem::take(&mut self.ring[slot]);
-                    let spare = std::mem::replace(&mut self.heap, BinaryHeap::from(v));
-                    self.ring[slot] = spare.into_vec(); // empty, keeps its allocation
-                    found = true;
-                    break;
-                }
-            }
-            if !found {
-                let min_b = self.overflow.iter().map(|k| self.bucket(*k)).min()?;
-                self.cur = min_b;
-                let ov = std::mem::take(&mut self.overflow);
-                self.len -= ov.len();
-                for k in ov {
-                    self.push(k);
-                }
-            }
+            from.clear();
+            self.buckets[i] = from; // keep the allocation
         }
+        self.len -= 1;
+        self.buckets[0].pop()
     }
 
+    /// Bytes of the largest live entry set of the last search plus the bucket headers.
     fn memory_bytes(&self) -> usize {
-        // Entries are moved between containers, so count the peak live set once plus the
-        // container headers; the containers' spare capacity is bounded by the same peak.
-        self.peak * std::mem::size_of::<Reverse<u128>>()
-            + self.ring.capacity() * std::mem::size_of::<Vec<Reverse<u128>>>()
+        // Entries move between buckets, so count the peak live set once; the buckets' spare
+        // capacity is bounded by the same peak.
+        self.peak * std::mem::size_of::<(u64, u32)>() + std::mem::size_of::<Self>()
     }
 }
 
-const NO_PARENT: u32 = u32::MAX;
-
-/// A* state over the padded ids of one grid: flat `g`, `parent` and open-able-bit arrays, a
-/// bucketed heap ([`OpenList`]) with lazy deletion. No hashing in the loop; neighbour ids are `id + offset`.
-struct AStar<'g> {
-    grid: &'g OccupancyGrid,
+/// Per-cell search state (`g` and how the cell was entered), stored in pages of [`PAGE`]
+/// consecutive padded ids that are handed out on first touch.
+///
+/// Why paged: an A* search touches a region around the optimal path, usually a small part of
+/// the grid (17 % of the 12M-voxel window map), so dense `g`/`parent` arrays over the whole grid
+/// wasted most of their bytes and had to be re-initialised on every call. Here a search costs
+/// memory for the pages it touches only, and resetting is clearing the page table (one `u32` per
+/// page) — no per-cell clearing, because a recycled page's `via` bytes are zeroed when it is
+/// handed out again and `g` is only read where `via != 0`.
+///
+/// Why `via` instead of a parent id: a cell's parent is `id − offset[via − 1]`, so one byte
+/// replaces a 4-byte parent index, and `via == 0` doubles as "not reached in this search".
+struct CellStore {
+    /// Page number of each page of padded ids, or [`NO_PAGE`].
+    table: Vec<u32>,
+    /// `g` (metres) by slot; valid only where `via != 0`.
     g: Vec<f64>,
-    parent: Vec<u32>,
+    /// 0 = not reached; `k + 1` = entered by move `k` (of [`Moves::all`]); [`VIA_ROOT`] = start.
+    via: Vec<u8>,
+    /// Pages handed out in the current search.
+    used: usize,
+}
+
+const PAGE_SHIFT: usize = 12;
+/// Cells per page: 4096 (36 KB of state), a few x-rows of a typical grid.
+const PAGE: usize = 1 << PAGE_SHIFT;
+const NO_PAGE: u32 = u32::MAX;
+/// `via` of the start cell.
+const VIA_ROOT: u8 = 27;
+
+impl CellStore {
+    fn new() -> Self {
+        CellStore {
+            table: Vec::new(),
+            g: Vec::new(),
+            via: Vec::new(),
+            used: 0,
+        }
+    }
+
+    /// Forget every cell (keeping the pages for reuse) and cover `cells` padded ids.
+    fn reset(&mut self, cells: usize) {
+        self.table.clear();
+        self.table.resize(cells.div_ceil(PAGE), NO_PAGE);
+        self.used = 0;
+    }
+
+    /// Slot of a cell whose page exists.
+    #[inline]
+    fn slot(&self, id: usize) -> Option<usize> {
+        let p = self.table[id >> PAGE_SHIFT];
+        (p != NO_PAGE).then_some(((p as usize) << PAGE_SHIFT) | (id & (PAGE - 1)))
+    }
+
+    /// Slot of a cell, handing out (and clearing the `via` bytes of) its page if needed.
+    #[inline]
+    fn slot_or_alloc(&mut self, id: usize) -> usize {
+        let t = id >> PAGE_SHIFT;
+        let mut p = self.table[t];
+        if p == NO_PAGE {
+            p = self.used as u32;
+            self.used += 1;
+            let end = self.used * PAGE;
+            if self.via.len() < end {
+                self.via.resize(end, 0);
+                self.g.resize(end, 0.0);
+            } else {
+                self.via[end - PAGE..end].fill(0);
+            }
+            self.table[t] = p;
+        }
+        ((p as usize) << PAGE_SHIFT) | (id & (PAGE - 1))
+    }
+
+    /// Bytes of the current search's working set (pages handed out plus the page table).
+    fn memory_bytes(&self) -> usize {
+        self.used * PAGE * (std::mem::size_of::<f64>() + 1) + self.table.len() * 4
+    }
+}
+
+/// One of the 26 moves: padded-id offset, cell delta, edge cost (metres).
+#[derive(Clone, Copy)]
+struct Move {
+    off: isize,
+    d: [i64; 3],
+    cost: f64,
+}
+
+/// The 26 moves of a grid and, for each way a cell can have been entered, the moves worth
+/// trying out of it.
+///
+/// Why the pruning is exact: let cell `c` be expanded with final parent `p` (closed earlier)
+/// and let `n = c + e` be adjacent to `p` (or `p` itself). When `p` was expanded, `n` got
+/// `g(n) ≤ g(p) + |pn|` (by induction: `p` either relaxed `n`, or pruned it by this same rule
+/// via its own parent, or `n` was already closed with its optimal `g`). The cell centres `p, c, n`
+/// are never collinear for such `n ≠ p` (that would need `e = d`, i.e. `n = p + 2d`, which is not
+/// adjacent to `p`), so the triangle inequality is strict: `g(p) + |pn| < g(p) + |pc| + |cn| =
+/// g(c) + |cn|`, and relaxing `n` from `c` could never lower its `g`. Hence the invariant A*'s
+/// optimality proof needs — every free neighbour `n` of a closed cell `c` has
+/// `g(n) ≤ g(c) + |cn|` — still holds, and the closed `g` values are unchanged. What remains
+/// is the moves with `‖d + e‖∞ = 2`: 9 after a face move, 15 after an edge move, 19 after a
+/// corner move (26 from the start), about 15 on average instead of 26.
+struct Moves {
+    all: [Move; 26],
+    /// `succ[via − 1][..succ_len[via − 1]]`: indices into `all`.
+    succ: [[u8; 26]; 27],
+    succ_len: [u8; 27],
+}
+
+impl Moves {
+    fn new(grid: &OccupancyGrid) -> Self {
+        let pd = grid.padded_dims();
+        let res = grid.resolution();
+        let mut all = [Move {
+            off: 0,
+            d: [0; 3],
+            cost: 0.0,
+        }; 26];
+        let mut k = 0;
+        for dz in -1i64..=1 {
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    if dx == 0 && dy == 0 && dz == 0 {
+                        continue;
+                    }
+                    let off = dx + pd[0] as i64 * (dy + pd[1] as i64 * dz);
+                    let cost =
+                        Vector3::new(dx as f64 * res.x, dy as f64 * res.y, dz as f64 * res.z)
+                            .norm();
+                    all[k] = Move {
+                        off: off as isize,
+                        d: [dx, dy, dz],
+                        cost,
+                    };
+                    k += 1;
+                }
+            }
+        }
+        let mut succ = [[0u8; 26]; 27];
+        let mut succ_len = [0u8; 27];
+        for v in 0..27 {
+            for (j, e) in all.iter().enumerate() {
+                let keep = v == 26 || {
+                    let d = all[v].d;
+                    (0..3).any(|a| (d[a] + e.d[a]).abs() > 1)
+                };
+                if keep {
+                    succ[v][succ_len[v] as usize] = j as u8;
+                    succ_len[v] += 1;
+                }
+            }
+        }
+        Moves {
+            all,
+            succ,
+            succ_len,
+        }
+    }
+
+    /// Moves to try out of a cell entered with `via` (see [`CellStore::via`]).
+    #[inline]
+    fn after(&self, via: u8) -> &[u8] {
+        let v = via as usize - 1;
+        &self.succ[v][..self.succ_len[v] as usize]
+    }
+}
+
+/// Reusable A* working memory: the open-able bit set, the paged per-cell state
+/// ([`CellStore`]) and the open list. Keep one per thread (as [`plan_on_grid`] does) or pass
+/// your own to [`plan_on_grid_with`]; it grows to the largest search it has served and is
+/// never shrunk, so drop it to give the memory back.
+pub struct SearchScratch {
     /// 1 = free and not yet closed: one bit test rejects both obstacles and closed cells.
     openable: Vec<u64>,
-    open: OpenList,
+    cells: CellStore,
+    open: RadixHeap,
+    /// Cells expanded (closed) by the last search.
     expanded: usize,
-    /// Neighbour (padded-id offset, (dx,dy,dz), edge cost).
-    nbrs: Vec<(isize, [i64; 3], f64)>,
-    octile: Octile,
+}
+
+impl Default for SearchScratch {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl fmt::Debug for SearchScratch {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("SearchScratch")
+            .field("pages", &(self.cells.via.len() / PAGE))
+            .field("expanded", &self.expanded)
+            .finish_non_exhaustive()
+    }
 }
 
 /// The exact 26-connected grid distance for per-axis cell sizes `r`. For a cell offset with
@@ -614,99 +784,99 @@ impl Octile {
     }
 }
 
-impl<'g> AStar<'g> {
-    fn new(grid: &'g OccupancyGrid) -> Self {
-        let n = grid.padded_len();
-        let pd = grid.padded_dims();
-        let res = grid.resolution();
-        let mut nbrs = Vec::with_capacity(26);
-        for dz in -1i64..=1 {
-            for dy in -1i64..=1 {
-                for dx in -1i64..=1 {
-                    if dx == 0 && dy == 0 && dz == 0 {
-                        continue;
-                    }
-                    let off = dx + pd[0] as i64 * (dy + pd[1] as i64 * dz);
-                    let cost =
-                        Vector3::new(dx as f64 * res.x, dy as f64 * res.y, dz as f64 * res.z)
-                            .norm();
-                    nbrs.push((off as isize, [dx, dy, dz], cost));
-                }
-            }
-        }
-        AStar {
-            grid,
-            g: vec![f64::INFINITY; n],
-            parent: vec![NO_PARENT; n],
-            openable: grid.free_bits().to_vec(),
-            open: OpenList::new(0.0, 1.0),
+impl SearchScratch {
+    /// Empty scratch; it allocates on first use.
+    pub fn new() -> Self {
+        SearchScratch {
+            openable: Vec::new(),
+            cells: CellStore::new(),
+            open: RadixHeap::new(),
             expanded: 0,
-            nbrs,
-            octile: Octile::new(&res),
         }
     }
 
-    fn memory_bytes(&self) -> usize {
-        self.g.capacity() * 8
-            + self.parent.capacity() * 4
-            + self.openable.capacity() * 8
-            + self.open.memory_bytes()
-            + self.nbrs.capacity() * std::mem::size_of::<(isize, [i64; 3], f64)>()
+    /// Bytes the last search used: open-able bits, touched pages, page table, open list.
+    fn search_bytes(&self) -> usize {
+        self.openable.len() * 8 + self.cells.memory_bytes() + self.open.memory_bytes()
     }
 
-    #[inline]
-    fn coords(&self, id: usize) -> [i64; 3] {
-        let pd = self.grid.padded_dims();
-        let x = id % pd[0];
-        let yz = id / pd[0];
-        [x as i64, (yz % pd[1]) as i64, (yz / pd[1]) as i64]
-    }
+    /// Search `grid` from padded id `s` to `t`; returns the cell ids `s..=t` and the cost, or
+    /// `None` once the component of `s` is exhausted. Ties on `f` go to the newest entry.
+    fn run(&mut self, grid: &OccupancyGrid, s: usize, t: usize) -> Option<(Vec<usize>, f64)> {
+        let pd = grid.padded_dims();
+        let coords = |id: usize| -> [i64; 3] {
+            let x = id % pd[0];
+            let yz = id / pd[0];
+            [x as i64, (yz % pd[1]) as i64, (yz / pd[1]) as i64]
+        };
+        let moves = Moves::new(grid);
+        let res = grid.resolution();
+        let oct = Octile::new(&res);
+        let tc = coords(t);
+        let h0 = {
+            let c = coords(s);
+            oct.dist([c[0] - tc[0], c[1] - tc[1], c[2] - tc[2]])
+        };
 
-    /// Search from padded id `s` to `t`; returns the cell ids `s..=t` and the cost, or `None`
-    /// once the component of `s` is exhausted.
-    fn run(&mut self, s: usize, t: usize) -> Option<(Vec<usize>, f64)> {
-        let tc = self.coords(t);
-        let oct = self.octile;
-        let h = |c: [i64; 3]| oct.dist([c[0] - tc[0], c[1] - tc[1], c[2] - tc[2]]);
-        self.g[s] = 0.0;
-        let h0 = h(self.coords(s));
-        let res = self.grid.resolution();
-        self.open = OpenList::new(h0, res.min() / 4.0);
-        self.open.push(pack(h0, 0.0, s));
-        while let Some(key) = self.open.pop() {
-            let id = unpack_id(key);
+        let SearchScratch {
+            openable,
+            cells,
+            open,
+            expanded,
+        } = self;
+        openable.clear();
+        openable.extend_from_slice(grid.free_bits());
+        cells.reset(grid.padded_len());
+        open.reset();
+        *expanded = 0;
+
+        let slot = cells.slot_or_alloc(s);
+        cells.g[slot] = 0.0;
+        cells.via[slot] = VIA_ROOT;
+        open.push(quantize(h0), s as u32);
+        while let Some((_, id)) = open.pop() {
+            let id = id as usize;
             let (w, bit) = (id >> 6, 1u64 << (id & 63));
-            if self.openable[w] & bit == 0 {
+            if openable[w] & bit == 0 {
                 continue; // stale entry (lazy deletion)
             }
-            self.openable[w] &= !bit;
-            self.expanded += 1;
+            openable[w] &= !bit;
+            *expanded += 1;
             // The first (non-stale) pop of a cell carries its smallest f = g + h(cell), i.e.
             // its current g.
-            let g = self.g[id];
+            let slot = cells.slot(id).expect("an open cell has been reached");
+            let (g, via) = (cells.g[slot], cells.via[slot]);
             if id == t {
                 let mut path = vec![t];
                 let mut c = t;
-                while self.parent[c] != NO_PARENT {
-                    c = self.parent[c] as usize;
+                loop {
+                    let v = cells.via[cells.slot(c).expect("path cells are reached")];
+                    if v == VIA_ROOT {
+                        break;
+                    }
+                    c = (c as isize - moves.all[v as usize - 1].off) as usize;
                     path.push(c);
                 }
                 path.reverse();
                 return Some((path, g));
             }
-            let c = self.coords(id);
-            for &(off, d, cost) in &self.nbrs {
-                let n = (id as isize + off) as usize;
-                if self.openable[n >> 6] & (1u64 << (n & 63)) == 0 {
+            let c = coords(id);
+            let dc = [c[0] - tc[0], c[1] - tc[1], c[2] - tc[2]];
+            for &k in moves.after(via) {
+                let m = &moves.all[k as usize];
+                let n = (id as isize + m.off) as usize;
+                if openable[n >> 6] & (1u64 << (n & 63)) == 0 {
                     continue;
                 }
-                let ng = g + cost;
-                if ng < self.g[n] {
-                    self.g[n] = ng;
-                    self.parent[n] = id as u32;
-                    let f = ng + h([c[0] + d[0], c[1] + d[1], c[2] + d[2]]);
-                    self.open.push(pack(f, ng, n));
+                let ng = g + m.cost;
+                let ns = cells.slot_or_alloc(n);
+                if cells.via[ns] != 0 && ng >= cells.g[ns] {
+                    continue;
                 }
+                cells.g[ns] = ng;
+                cells.via[ns] = k + 1;
+                let f = ng + oct.dist([dc[0] + m.d[0], dc[1] + m.d[1], dc[2] + m.d[2]]);
+                open.push(quantize(f), n as u32);
             }
         }
         None
@@ -850,6 +1020,8 @@ fn prune(world: &World, dense: &[Vector3<f64>], r: f64) -> Vec<Vector3<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::cmp::Reverse;
+    use std::collections::BinaryHeap;
 
     fn sampled_box_distance(a: &Vector3<f64>, b: &Vector3<f64>, bx: &Aabb) -> f64 {
         (0..=20000)
@@ -894,10 +1066,9 @@ mod tests {
         let mut dist = vec![f64::INFINITY; size];
         let mut heap = BinaryHeap::new();
         dist[idx([0, 0, 0])] = 0.0;
-        heap.push(pack(0.0, 0.0, idx([0, 0, 0])));
+        heap.push(Reverse((0u64, idx([0, 0, 0]))));
         let mut done = vec![false; size];
-        while let Some(key) = heap.pop() {
-            let id = unpack_id(key);
+        while let Some(Reverse((_, id))) = heap.pop() {
             let g = dist[id];
             if done[id] {
                 continue;
@@ -919,7 +1090,7 @@ mod tests {
                         let k = idx(m);
                         if g + cost < dist[k] {
                             dist[k] = g + cost;
-                            heap.push(pack(g + cost, g + cost, k));
+                            heap.push(Reverse(((g + cost).to_bits(), k)));
                         }
                     }
                 }
