@@ -17,6 +17,7 @@ pub mod serve;
 pub mod step;
 pub mod tlog;
 pub mod trajectory;
+pub mod upload;
 pub mod vehicle;
 pub mod vehicle_link;
 pub mod world;

@@ -37,6 +37,10 @@ enum Command {
     Batch(quadpilot::batch::BatchArgs),
     /// Serve a mission to ground control stations (the vehicle waits landed for a GCS).
     Serve(quadpilot::serve::ServeArgs),
+    /// Upload a mission file (mission JSON, QGC .plan or WPL) to a vehicle over MAVLink.
+    Upload(quadpilot::upload::UploadArgs),
+    /// Write a mission as a QGroundControl .plan and/or a QGC WPL 110 file.
+    Export(quadpilot::upload::ExportArgs),
 }
 
 #[derive(Args, Debug)]
@@ -59,6 +63,8 @@ fn main() -> ExitCode {
         Command::Step(a) => quadpilot::step::run(&a, args.quiet),
         Command::Batch(a) => quadpilot::batch::run(&a, args.quiet),
         Command::Serve(a) => quadpilot::serve::serve(&a),
+        Command::Upload(a) => quadpilot::upload::upload(&a),
+        Command::Export(a) => quadpilot::upload::export(&a),
     };
     match result {
         Ok(code) => code,
