@@ -60,6 +60,15 @@ pub struct ServeArgs {
     /// Exit after this many wall seconds (tests, demos); default: until Ctrl-C.
     #[arg(long)]
     pub duration: Option<f64>,
+    /// MAVLink 2 signing on the GCS link: a file holding the 32-byte secret key as 64 hex
+    /// characters. Every frame sent is signed; commands, mission and parameter writes, mode
+    /// changes and setpoints must be signed with it (HEARTBEAT and reads may stay unsigned).
+    #[arg(long, value_name = "FILE")]
+    pub signing_key: Option<PathBuf>,
+    /// Record every datagram sent and received on the GCS link(s) to this `.tlog`
+    /// (wall-clock µs since 1970, as QGroundControl and MAVProxy write).
+    #[arg(long, value_name = "FILE")]
+    pub tlog: Option<PathBuf>,
     #[command(flatten)]
     pub common: CommonArgs,
 }
@@ -135,6 +144,16 @@ pub fn serve(a: &ServeArgs) -> CliResult {
         )));
     }
     let endpoints = a.endpoints()?;
+    let link_opts = crate::gcs::link::LinkOptions {
+        signing_key: match &a.signing_key {
+            Some(p) => Some(
+                crate::gcs::signing::SigningKey::from_file(p)
+                    .map_err(|e| CliError::BadInput(anyhow::anyhow!(e)))?,
+            ),
+            None => None,
+        },
+        tlog: a.tlog.clone(),
+    };
     let ground = surface_below(&mission, &mission.start);
     let home = Vector3::new(mission.start.x, mission.start.y, ground);
     let tuning = Tuning::for_mission(&mission, cfg.gains, &home);
@@ -188,7 +207,11 @@ pub fn serve(a: &ServeArgs) -> CliResult {
             default_speed: tuning.max_speed,
         };
         let land_xy = [mission.goal.x, mission.goal.y];
-        let (gcs, rx) = Gcs::bind(&endpoints, handle, items, land_xy).await?;
+        let signing = link_opts.signing_key.is_some();
+        let (gcs, rx) = Gcs::bind_with(&endpoints, link_opts, handle, items, land_xy).await?;
+        if signing {
+            eprintln!("GCS link: MAVLink 2 signing on");
+        }
         for (i, ep) in endpoints.iter().enumerate() {
             let local = gcs.link().local_addr(i);
             match ep {

@@ -6,18 +6,26 @@
 //! peers and telemetry goes to all of them. Like PX4 SITL, the default links *send first*: from
 //! a fixed local port to 127.0.0.1:14550 (GCS) and 127.0.0.1:14540 (API), so a GCS that only
 //! listens sees the vehicle at once. A `udpin` endpoint listens on an address and serves
-//! whoever talks to it. The crate does the framing (through `qp_sitl::wire::parse_datagram`,
-//! which walks datagrams itself to count every garbage byte and never panics).
+//! whoever talks to it. The crate checks CRCs and decodes; [`walk_datagram`] walks datagrams
+//! itself (the rules of `qp_sitl::wire::parse_datagram`) to count every garbage byte, hand each
+//! frame's bytes to the signature check and never panic.
+//!
+//! With a key ([`LinkOptions::signing_key`]) every frame sent is signed (link id = socket
+//! index) and every frame received gets a verdict from [`super::signing`], counted in
+//! [`AuthCounters`]; refused frames are delivered flagged so the GCS task can say so, never
+//! acted on. With a tlog ([`LinkOptions::tlog`]) every datagram sent or received is recorded.
 //!
 //! Peers that stop talking are forgotten after [`PEER_TIMEOUT`] (the fixed remotes of `udpout`
 //! endpoints never are).
 
-use mavlink::MavHeader;
-use qp_sitl::wire::{self, Counters, Encoder, MavMessage};
+use super::signing::{self, Auth, Refusal, Signer, SigningKey};
+use crate::tlog::TlogWriter;
+use mavlink::{MavHeader, MavlinkVersion, Message};
+use qp_sitl::wire::{Counters, MavMessage};
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
@@ -99,6 +107,9 @@ pub struct Inbound {
     pub from: PeerId,
     pub header: MavHeader,
     pub msg: MavMessage,
+    /// Signing verdict. Refused messages are delivered only so the GCS task can say so; they
+    /// must not be acted on.
+    pub auth: Auth,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -114,20 +125,248 @@ struct Socket {
     peers: Mutex<HashMap<SocketAddr, PeerInfo>>,
 }
 
-/// Counters of the GCS link (framing ones from `wire`, plus sends).
+/// Signing verdicts on received frames. With signing on, every frame that passed framing is
+/// in exactly one of `signed`, `unsigned_accepted` and the three refusals; with it off, in
+/// `unchecked`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct AuthCounters {
+    pub unchecked: u64,
+    pub signed: u64,
+    pub unsigned_accepted: u64,
+    pub unsigned_refused: u64,
+    pub bad_signature: u64,
+    pub replayed: u64,
+}
+
+impl AuthCounters {
+    pub fn refused(&self) -> u64 {
+        self.unsigned_refused + self.bad_signature + self.replayed
+    }
+
+    /// Every frame given a verdict.
+    pub fn total(&self) -> u64 {
+        self.unchecked + self.signed + self.unsigned_accepted + self.refused()
+    }
+
+    fn count(&mut self, a: Auth) {
+        match a {
+            Auth::Unchecked => self.unchecked += 1,
+            Auth::Signed => self.signed += 1,
+            Auth::UnsignedAccepted => self.unsigned_accepted += 1,
+            Auth::Refused(Refusal::Unsigned) => self.unsigned_refused += 1,
+            Auth::Refused(Refusal::BadSignature) => self.bad_signature += 1,
+            Auth::Refused(Refusal::Replayed) => self.replayed += 1,
+        }
+    }
+}
+
+/// Counters of the GCS link (framing ones as `wire` counts them, signing, sends).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LinkCounters {
     pub rx: Counters,
+    pub auth: AuthCounters,
     pub sent: u64,
     /// Sends the kernel refused (buffer full, nobody listening).
     pub send_errors: u64,
     pub peers_seen: u64,
+    /// Tlog records that could not be written.
+    pub tlog_errors: u64,
+}
+
+/// Options of the link beyond its endpoints.
+#[derive(Debug, Clone, Default)]
+pub struct LinkOptions {
+    /// Sign every outgoing frame and demand signatures on incoming control traffic.
+    pub signing_key: Option<SigningKey>,
+    /// Record every datagram sent and received here (`.tlog`, wall-clock µs since 1970).
+    pub tlog: Option<std::path::PathBuf>,
+}
+
+// ----------------------------------------------------------------------------------------------
+// The receive path (pure)
+// ----------------------------------------------------------------------------------------------
+
+const STX_V1: u8 = 0xFE;
+const STX_V2: u8 = 0xFD;
+const V1_HEADER: usize = 6;
+const V2_HEADER: usize = 10;
+const SIGNATURE_LEN: usize = 13;
+const IFLAG_SIGNED: u8 = 0x01;
+
+enum Candidate {
+    Frame(usize, MavHeader, Box<MavMessage>),
+    Reject,
+    Truncated,
+}
+
+/// The framing rules of `qp_sitl::wire::parse_datagram`, counted the same way, but handing
+/// out each frame's bytes too (the signature covers them). Never panics.
+fn candidate(buf: &[u8], c: &mut Counters) -> Candidate {
+    let v2 = buf[0] == STX_V2;
+    let header_len = if v2 { V2_HEADER } else { V1_HEADER };
+    if buf.len() < header_len {
+        return Candidate::Truncated;
+    }
+    let payload_len = buf[1] as usize;
+    let (sig_len, id, seq, sys, comp) = if v2 {
+        let incompat = buf[2];
+        if incompat & !IFLAG_SIGNED != 0 {
+            c.bad_flags += 1;
+            return Candidate::Reject;
+        }
+        let sig = if incompat & IFLAG_SIGNED != 0 {
+            SIGNATURE_LEN
+        } else {
+            0
+        };
+        (
+            sig,
+            u32::from_le_bytes([buf[7], buf[8], buf[9], 0]),
+            buf[4],
+            buf[5],
+            buf[6],
+        )
+    } else {
+        (0, buf[5] as u32, buf[2], buf[3], buf[4])
+    };
+    let crc_at = header_len + payload_len;
+    let frame_len = crc_at + 2 + sig_len;
+    if buf.len() < frame_len {
+        return Candidate::Truncated;
+    }
+    let expected = u16::from_le_bytes([buf[crc_at], buf[crc_at + 1]]);
+    let known = MavMessage::default_message_from_id(id).is_some();
+    if !known {
+        c.unknown_id += 1;
+        return Candidate::Reject;
+    }
+    if mavlink::calculate_crc(&buf[1..crc_at], MavMessage::extra_crc(id)) != expected {
+        c.bad_crc += 1;
+        return Candidate::Reject;
+    }
+    let version = if v2 {
+        MavlinkVersion::V2
+    } else {
+        MavlinkVersion::V1
+    };
+    match MavMessage::parse(version, id, &buf[header_len..crc_at]) {
+        Ok(msg) => Candidate::Frame(
+            frame_len,
+            MavHeader {
+                system_id: sys as u32,
+                component_id: comp,
+                sequence: seq,
+            },
+            Box::new(msg),
+        ),
+        Err(mavlink::error::ParserError::UnknownMessage { .. }) => {
+            c.unknown_id += 1;
+            Candidate::Reject
+        }
+        Err(_) => {
+            c.bad_payload += 1;
+            Candidate::Reject
+        }
+    }
+}
+
+/// Walk one datagram: every valid frame (its bytes, header, message) goes to `on_frame`, in
+/// order; everything else is skipped and counted. Never panics.
+pub fn walk_datagram(
+    buf: &[u8],
+    counters: &mut Counters,
+    mut on_frame: impl FnMut(&[u8], MavHeader, MavMessage),
+) {
+    counters.datagrams += 1;
+    let mut i = 0;
+    while i < buf.len() {
+        let rest = &buf[i..];
+        let Some(off) = rest.iter().position(|&b| b == STX_V1 || b == STX_V2) else {
+            counters.junk_bytes += rest.len() as u64;
+            return;
+        };
+        counters.junk_bytes += off as u64;
+        i += off;
+        match candidate(&buf[i..], counters) {
+            Candidate::Frame(len, header, msg) => {
+                counters.frames += 1;
+                on_frame(&buf[i..i + len], header, *msg);
+                i += len;
+            }
+            Candidate::Reject => {
+                counters.junk_bytes += 1;
+                i += 1;
+            }
+            Candidate::Truncated => {
+                counters.truncated += 1;
+                counters.junk_bytes += (buf.len() - i) as u64;
+                return;
+            }
+        }
+    }
+}
+
+/// The receive path of the link without the socket: framing, then the signing verdict.
+/// Pure apart from the clock stamp it is given; the fuzz tests drive it directly.
+#[derive(Debug, Clone, Default)]
+pub struct RxPath {
+    signer: Option<Signer>,
+    pub counters: LinkCounters,
+}
+
+impl RxPath {
+    pub fn new(key: Option<SigningKey>) -> RxPath {
+        RxPath {
+            signer: key.map(Signer::new),
+            counters: LinkCounters::default(),
+        }
+    }
+
+    /// Parse one datagram; every framed message, with its verdict, goes to `on_frame`.
+    /// `now`: the local clock as a signing stamp ([`signing::now_timestamp`]).
+    pub fn receive(
+        &mut self,
+        buf: &[u8],
+        now: u64,
+        mut on_frame: impl FnMut(MavHeader, MavMessage, Auth),
+    ) {
+        let RxPath { signer, counters } = self;
+        let LinkCounters { rx, auth, .. } = counters;
+        walk_datagram(buf, rx, |bytes, h, m| {
+            let verdict = match signer.as_mut() {
+                None => Auth::Unchecked,
+                Some(s) => s.check(bytes, &m, now),
+            };
+            auth.count(verdict);
+            on_frame(h, m, verdict);
+        });
+    }
+}
+
+// ----------------------------------------------------------------------------------------------
+// The link
+// ----------------------------------------------------------------------------------------------
+
+/// The send side: sequence numbers and, with a key, signatures.
+struct TxPath {
+    sequence: u8,
+    signer: Option<Signer>,
 }
 
 struct Inner {
     sockets: Vec<Socket>,
-    enc: Mutex<Encoder>,
+    tx: Mutex<TxPath>,
+    rx: Mutex<RxPath>,
     counters: Mutex<LinkCounters>,
+    tlog: Option<Mutex<TlogWriter<std::fs::File>>>,
+}
+
+/// Wall-clock µs since the UNIX epoch (the tlog stamp QGC and MAVProxy write).
+pub fn unix_us() -> u64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
 }
 
 /// The GCS link. Cheap to clone; sends never block.
@@ -141,6 +380,14 @@ impl GcsLink {
     /// Must be called inside a tokio runtime.
     pub async fn bind(
         endpoints: &[Endpoint],
+    ) -> std::io::Result<(GcsLink, mpsc::Receiver<Inbound>)> {
+        Self::bind_with(endpoints, LinkOptions::default()).await
+    }
+
+    /// [`GcsLink::bind`] with signing and/or a tlog.
+    pub async fn bind_with(
+        endpoints: &[Endpoint],
+        opts: LinkOptions,
     ) -> std::io::Result<(GcsLink, mpsc::Receiver<Inbound>)> {
         let mut sockets = Vec::new();
         for ep in endpoints {
@@ -172,13 +419,7 @@ impl GcsLink {
                 peers: Mutex::new(peers),
             });
         }
-        let link = GcsLink {
-            inner: Arc::new(Inner {
-                sockets,
-                enc: Mutex::new(Encoder::new(SYSTEM_ID, COMPONENT_ID)),
-                counters: Mutex::new(LinkCounters::default()),
-            }),
-        };
+        let link = Self::from_sockets(sockets, opts)?;
         let (tx, rx) = mpsc::channel(1024);
         for i in 0..link.inner.sockets.len() {
             let l = link.clone();
@@ -188,13 +429,52 @@ impl GcsLink {
         Ok((link, rx))
     }
 
+    /// A link with no sockets: sends go nowhere (but are signed, counted and logged) and
+    /// datagrams come in through [`GcsLink::ingest`] only. For tests and fuzzing.
+    pub fn detached(opts: LinkOptions) -> std::io::Result<GcsLink> {
+        Self::from_sockets(Vec::new(), opts)
+    }
+
+    fn from_sockets(sockets: Vec<Socket>, opts: LinkOptions) -> std::io::Result<GcsLink> {
+        let tlog = match &opts.tlog {
+            Some(p) => {
+                let f = std::fs::File::create(p).map_err(|e| {
+                    std::io::Error::new(e.kind(), format!("tlog {}: {e}", p.display()))
+                })?;
+                Some(Mutex::new(TlogWriter::new(f)))
+            }
+            None => None,
+        };
+        Ok(GcsLink {
+            inner: Arc::new(Inner {
+                sockets,
+                tx: Mutex::new(TxPath {
+                    sequence: 0,
+                    signer: opts.signing_key.clone().map(Signer::new),
+                }),
+                rx: Mutex::new(RxPath::new(opts.signing_key)),
+                counters: Mutex::new(LinkCounters::default()),
+                tlog,
+            }),
+        })
+    }
+
+    /// Signing is on.
+    pub fn signing(&self) -> bool {
+        self.inner.tx.lock().expect("tx lock").signer.is_some()
+    }
+
     /// The local address of socket `i`.
     pub fn local_addr(&self, i: usize) -> Option<SocketAddr> {
         self.inner.sockets.get(i)?.sock.local_addr().ok()
     }
 
     pub fn counters(&self) -> LinkCounters {
-        *self.inner.counters.lock().expect("counters lock")
+        let mut c = *self.inner.counters.lock().expect("counters lock");
+        let r = self.inner.rx.lock().expect("rx lock").counters;
+        c.rx = r.rx;
+        c.auth = r.auth;
+        c
     }
 
     /// Every peer known now (fixed remotes included), per socket.
@@ -222,8 +502,53 @@ impl GcsLink {
         }
     }
 
-    fn encode(&self, msg: &MavMessage) -> Vec<u8> {
-        self.inner.enc.lock().expect("encoder lock").frame(msg)
+    /// Frame `msg` once per socket in `sockets` (same sequence number; the signature differs
+    /// only by link id, which is the socket index).
+    fn encode_for(&self, msg: &MavMessage, sockets: &[usize]) -> Vec<(usize, Vec<u8>)> {
+        let mut tx = self.inner.tx.lock().expect("tx lock");
+        let header = MavHeader {
+            system_id: SYSTEM_ID as u32,
+            component_id: COMPONENT_ID,
+            sequence: tx.sequence,
+        };
+        tx.sequence = tx.sequence.wrapping_add(1);
+        let TxPath { signer, .. } = &mut *tx;
+        match signer {
+            None => {
+                let raw = signing::serialise(header, msg, None);
+                let bytes = raw.raw_bytes().to_vec();
+                sockets.iter().map(|&s| (s, bytes.clone())).collect()
+            }
+            Some(signer) => {
+                let mut raw = mavlink::MAVLinkV2MessageRaw::new();
+                raw.serialize_message_for_signing(header, msg);
+                let now = signing::now_timestamp();
+                sockets
+                    .iter()
+                    .map(|&s| {
+                        let ts = signer.next_timestamp(now);
+                        signer.sign(&mut raw, s.min(255) as u8, ts);
+                        (s, raw.raw_bytes().to_vec())
+                    })
+                    .collect()
+            }
+        }
+    }
+
+    fn record(&self, bytes: &[u8]) {
+        if let Some(t) = &self.inner.tlog {
+            let r = t
+                .lock()
+                .expect("tlog lock")
+                .record_datagram(unix_us(), bytes);
+            if r.is_err() {
+                self.inner
+                    .counters
+                    .lock()
+                    .expect("counters lock")
+                    .tlog_errors += 1;
+            }
+        }
     }
 
     fn send_bytes(&self, peer: PeerId, bytes: &[u8]) {
@@ -231,6 +556,9 @@ impl GcsLink {
             return;
         };
         let ok = s.tx.send_to(bytes, peer.addr).is_ok();
+        if ok {
+            self.record(bytes);
+        }
         let mut c = self.inner.counters.lock().expect("counters lock");
         if ok {
             c.sent += 1;
@@ -241,16 +569,69 @@ impl GcsLink {
 
     /// Send to one peer.
     pub fn send_to(&self, peer: PeerId, msg: &MavMessage) {
-        let bytes = self.encode(msg);
-        self.send_bytes(peer, &bytes);
+        for (_, bytes) in self.encode_for(msg, &[peer.socket]) {
+            self.send_bytes(peer, &bytes);
+        }
     }
 
     /// Send to every peer of every socket.
     pub fn broadcast(&self, msg: &MavMessage) {
-        let bytes = self.encode(msg);
-        for p in self.peers() {
-            self.send_bytes(p, &bytes);
+        let peers = self.peers();
+        if peers.is_empty() {
+            return;
         }
+        let mut sockets: Vec<usize> = peers.iter().map(|p| p.socket).collect();
+        sockets.dedup();
+        for (s, bytes) in self.encode_for(msg, &sockets) {
+            for p in peers.iter().filter(|p| p.socket == s) {
+                self.send_bytes(*p, &bytes);
+            }
+        }
+    }
+
+    /// Take in one datagram received on socket `socket` from `src`: log it, frame it, check
+    /// signatures, note the peer. Returns the messages, refused ones included (flagged).
+    pub fn ingest(&self, socket: usize, src: SocketAddr, bytes: &[u8]) -> Vec<Inbound> {
+        self.record(bytes);
+        let from = PeerId { socket, addr: src };
+        let mut out = Vec::new();
+        self.inner.rx.lock().expect("rx lock").receive(
+            bytes,
+            signing::now_timestamp(),
+            |header, msg, auth| {
+                out.push(Inbound {
+                    from,
+                    header,
+                    msg,
+                    auth,
+                })
+            },
+        );
+        if out.is_empty() {
+            return out;
+        }
+        let Some(s) = self.inner.sockets.get(socket) else {
+            return out;
+        };
+        let new = {
+            let mut peers = s.peers.lock().expect("peers lock");
+            let e = peers.entry(src).or_insert(PeerInfo {
+                last_heard: None,
+                fixed: false,
+            });
+            let new = e.last_heard.is_none();
+            e.last_heard = Some(Instant::now());
+            new
+        };
+        if new {
+            tracing::info!(target: "gcs", "GCS peer {src} on socket {socket}");
+            self.inner
+                .counters
+                .lock()
+                .expect("counters lock")
+                .peers_seen += 1;
+        }
+        out
     }
 
     async fn read_loop(self, i: usize, tx: mpsc::Sender<Inbound>) {
@@ -277,38 +658,8 @@ impl GcsLink {
                     continue;
                 }
             };
-            let mut frames = Vec::new();
-            {
-                let mut c = self.inner.counters.lock().expect("counters lock");
-                wire::parse_datagram(&buf[..n], &mut c.rx, |h, m| frames.push((h, m)));
-            }
-            if frames.is_empty() {
-                continue;
-            }
-            let new = {
-                let mut peers = self.inner.sockets[i].peers.lock().expect("peers lock");
-                let e = peers.entry(src).or_insert(PeerInfo {
-                    last_heard: None,
-                    fixed: false,
-                });
-                let new = e.last_heard.is_none();
-                e.last_heard = Some(Instant::now());
-                new
-            };
-            if new {
-                tracing::info!(target: "gcs", "GCS peer {src} on socket {i}");
-                self.inner
-                    .counters
-                    .lock()
-                    .expect("counters lock")
-                    .peers_seen += 1;
-            }
-            for (header, msg) in frames {
-                let from = PeerId {
-                    socket: i,
-                    addr: src,
-                };
-                if tx.send(Inbound { from, header, msg }).await.is_err() {
+            for m in self.ingest(i, src, &buf[..n]) {
+                if tx.send(m).await.is_err() {
                     return;
                 }
             }
@@ -320,6 +671,7 @@ impl GcsLink {
 mod tests {
     use super::*;
     use mavlink::dialects::common as mav;
+    use qp_sitl::wire::{self, Encoder};
 
     fn hb() -> MavMessage {
         MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA::default())
@@ -401,5 +753,132 @@ mod tests {
             .unwrap();
         assert!(n > 0);
         assert_eq!(from, link.local_addr(0).unwrap());
+    }
+
+    fn signed_frame(key: [u8; 32], link: u8, ts: u64, msg: &MavMessage) -> Vec<u8> {
+        let s = Signer::new(SigningKey(key));
+        let h = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        signing::serialise(h, msg, Some((&s, link, ts)))
+            .raw_bytes()
+            .to_vec()
+    }
+
+    #[test]
+    fn receive_path_counts_signed_unsigned_wrong_key_and_replayed() {
+        let key = [3u8; 32];
+        let mut rx = RxPath::new(Some(SigningKey(key)));
+        let cmd = MavMessage::COMMAND_LONG(mav::COMMAND_LONG_DATA::default());
+        let now = signing::now_timestamp();
+        let good = signed_frame(key, 0, now, &cmd);
+        let wrong = signed_frame([4u8; 32], 0, now + 1, &cmd);
+        let unsigned = Encoder::new(255, 190).frame(&cmd);
+        let unsigned_hb = Encoder::new(255, 190).frame(&hb());
+        let mut verdicts = Vec::new();
+        for d in [&good, &wrong, &unsigned, &good, &unsigned_hb] {
+            rx.receive(d, now, |_, _, a| verdicts.push(a));
+        }
+        // Two frames in one datagram, the second a fresh signed one.
+        let mut two = signed_frame(key, 0, now + 2, &cmd);
+        two.extend(signed_frame(key, 0, now + 3, &hb()));
+        rx.receive(&two, now, |_, _, a| verdicts.push(a));
+        use signing::Refusal as R;
+        assert_eq!(
+            verdicts,
+            vec![
+                Auth::Signed,
+                Auth::Refused(R::BadSignature),
+                Auth::Refused(R::Unsigned),
+                Auth::Refused(R::Replayed),
+                Auth::UnsignedAccepted,
+                Auth::Signed,
+                Auth::Signed,
+            ]
+        );
+        let c = rx.counters;
+        assert_eq!(c.rx.frames, 7);
+        assert_eq!(c.auth.total(), 7);
+        assert_eq!(
+            (
+                c.auth.signed,
+                c.auth.bad_signature,
+                c.auth.unsigned_refused,
+                c.auth.replayed
+            ),
+            (3, 1, 1, 1)
+        );
+        assert_eq!(c.auth.unsigned_accepted, 1);
+    }
+
+    #[test]
+    fn walk_counts_like_wire_parse_datagram() {
+        // A deterministic xorshift: random bytes, valid frames, cut and flipped ones.
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let mut enc = Encoder::new(255, 190);
+        let mut a = Counters::default();
+        let mut b = Counters::default();
+        for _ in 0..20_000 {
+            let mut d = Vec::new();
+            for _ in 0..(next() % 3) {
+                d.extend(enc.frame(&hb()));
+            }
+            for _ in 0..(next() % 16) {
+                d.push(next() as u8);
+            }
+            if !d.is_empty() && next() % 2 == 0 {
+                let i = (next() as usize) % d.len();
+                d[i] ^= 1 << (next() % 8);
+            }
+            if !d.is_empty() && next() % 4 == 0 {
+                d.truncate((next() as usize) % d.len());
+            }
+            let mut n1 = 0;
+            let mut n2 = 0;
+            walk_datagram(&d, &mut a, |_, _, _| n1 += 1);
+            wire::parse_datagram(&d, &mut b, |_, _| n2 += 1);
+            assert_eq!(n1, n2);
+        }
+        assert_eq!(a, b);
+    }
+
+    #[tokio::test]
+    async fn signed_link_sends_signed_frames_with_socket_link_id() {
+        let gcs = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let key = [5u8; 32];
+        let (link, _rx) = GcsLink::bind_with(
+            &[Endpoint::UdpOut {
+                local: "127.0.0.1:0".parse().unwrap(),
+                remote: gcs.local_addr().unwrap(),
+            }],
+            LinkOptions {
+                signing_key: Some(SigningKey(key)),
+                tlog: None,
+            },
+        )
+        .await
+        .unwrap();
+        link.broadcast(&hb());
+        link.broadcast(&hb());
+        let mut check = RxPath::new(Some(SigningKey(key)));
+        let mut buf = [0u8; 512];
+        for _ in 0..2 {
+            let (n, _) = tokio::time::timeout(Duration::from_secs(2), gcs.recv_from(&mut buf))
+                .await
+                .unwrap()
+                .unwrap();
+            assert_eq!(buf[2] & 1, 1, "signed flag");
+            let mut v = Vec::new();
+            check.receive(&buf[..n], signing::now_timestamp(), |_, _, a| v.push(a));
+            assert_eq!(v, vec![Auth::Signed]);
+        }
     }
 }

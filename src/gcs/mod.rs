@@ -2,7 +2,9 @@
 //!
 //! Map of the module (each file one microservice, each a small state machine or a pure
 //! translation, tested by feeding it messages):
-//! - [`link`]: UDP transport with a peer table per socket (udpout like PX4 SITL, udpin).
+//! - [`link`]: UDP transport with a peer table per socket (udpout like PX4 SITL, udpin),
+//!   signing verdicts and counters, the GCS tlog.
+//! - [`signing`]: MAVLink 2 message signing (keys, stamps, replay, accept-unsigned policy).
 //! - [`heartbeat`]: HEARTBEAT and PX4 custom modes.
 //! - [`streams`]: telemetry schedule (SET_MESSAGE_INTERVAL) and message builders.
 //! - [`commands`]: COMMAND_LONG / COMMAND_INT → commander requests, COMMAND_ACK.
@@ -22,12 +24,13 @@ pub mod mission_items;
 pub mod mission_service;
 pub mod offboard;
 pub mod params;
+pub mod signing;
 pub mod streams;
 
 use crate::commander::{CommanderHandle, Event, Request, Severity, Snapshot};
-use link::{Endpoint, GcsLink, Inbound, PeerId, COMPONENT_ID, SYSTEM_ID};
+use link::{Endpoint, GcsLink, Inbound, LinkOptions, PeerId, COMPONENT_ID, SYSTEM_ID};
 use mavlink::dialects::common as mav;
-use mavlink::MavHeader;
+use mavlink::{MavHeader, Message as _};
 use mission_items::{ItemContext, WireItem};
 use mission_service::{MissionItem, MissionRejection, MissionService};
 use qp_sitl::wire::{self, MavMessage};
@@ -51,7 +54,12 @@ pub struct Gcs {
     last_mission_current: Option<(u16, u16)>,
     mission: MissionService,
     items: ItemContext,
+    /// When the last "refused" STATUSTEXT went out (they are rate-limited).
+    last_refusal_text: Option<Instant>,
 }
+
+/// At most one STATUSTEXT about refused (unsigned, wrong-key, replayed) traffic per this.
+const REFUSAL_TEXT_INTERVAL: Duration = Duration::from_secs(1);
 
 fn to_wire(m: &MissionItem) -> WireItem {
     WireItem {
@@ -107,24 +115,75 @@ impl Gcs {
         items: ItemContext,
         land_xy: [f64; 2],
     ) -> std::io::Result<(Gcs, mpsc::Receiver<Inbound>)> {
-        let (link, rx) = GcsLink::bind(endpoints).await?;
+        Self::bind_with(endpoints, LinkOptions::default(), handle, items, land_xy).await
+    }
+
+    /// [`Gcs::bind`] with link options (signing key, tlog).
+    pub async fn bind_with(
+        endpoints: &[Endpoint],
+        opts: LinkOptions,
+        handle: CommanderHandle,
+        items: ItemContext,
+        land_xy: [f64; 2],
+    ) -> std::io::Result<(Gcs, mpsc::Receiver<Inbound>)> {
+        let (link, rx) = GcsLink::bind_with(endpoints, opts).await?;
+        Ok((Self::with_link(link, handle, items, land_xy), rx))
+    }
+
+    /// A GCS task on a socketless link ([`GcsLink::detached`]), fed by [`Gcs::feed`]: the
+    /// whole receive and dispatch path without UDP, for fuzzing. Needs a tokio runtime
+    /// context (answers are awaited on spawned tasks).
+    pub fn detached(
+        opts: LinkOptions,
+        handle: CommanderHandle,
+        items: ItemContext,
+        land_xy: [f64; 2],
+    ) -> std::io::Result<Gcs> {
+        Ok(Self::with_link(
+            GcsLink::detached(opts)?,
+            handle,
+            items,
+            land_xy,
+        ))
+    }
+
+    fn with_link(
+        link: GcsLink,
+        handle: CommanderHandle,
+        items: ItemContext,
+        land_xy: [f64; 2],
+    ) -> Gcs {
         let onboard = mission_items::steps_to_items(&handle.snapshot().mission, land_xy);
         let mission = MissionService::new(validator(items.clone()))
             .with_ids(SYSTEM_ID, COMPONENT_ID)
             .with_mission(onboard.iter().map(from_wire).collect());
-        Ok((
-            Gcs {
-                link,
-                handle,
-                streams: streams::Streams::new(Instant::now()),
-                peers_by_header: HashMap::new(),
-                last_expire: Instant::now(),
-                last_mission_current: None,
-                mission,
-                items,
-            },
-            rx,
-        ))
+        Gcs {
+            link,
+            handle,
+            streams: streams::Streams::new(Instant::now()),
+            peers_by_header: HashMap::new(),
+            last_expire: Instant::now(),
+            last_mission_current: None,
+            mission,
+            items,
+            last_refusal_text: None,
+        }
+    }
+
+    /// One datagram as if received on socket `from.socket` from `from.addr`: framing,
+    /// signing, dispatch. Returns how many messages it carried.
+    pub fn feed(&mut self, from: PeerId, bytes: &[u8]) -> usize {
+        let msgs = self.link.ingest(from.socket, from.addr, bytes);
+        let n = msgs.len();
+        for m in msgs {
+            self.on_message(m);
+        }
+        n
+    }
+
+    /// Run the periodic work once (telemetry due, mission retries), as the loop does.
+    pub fn tick(&mut self) {
+        self.on_tick();
     }
 
     pub fn link(&self) -> &GcsLink {
@@ -264,7 +323,35 @@ impl Gcs {
 
     #[allow(deprecated)] // legacy MISSION_ITEM / MISSION_REQUEST are still spoken
     fn on_message(&mut self, m: Inbound) {
-        let Inbound { from, header, msg } = m;
+        let Inbound {
+            from,
+            header,
+            msg,
+            auth,
+        } = m;
+        if let signing::Auth::Refused(why) = auth {
+            // The link refused it (and counted it): say so, now and then; never act on it.
+            let now = Instant::now();
+            let due = self
+                .last_refusal_text
+                .is_none_or(|t| now.duration_since(t) >= REFUSAL_TEXT_INTERVAL);
+            if due {
+                self.last_refusal_text = Some(now);
+                let c = self.link.counters().auth;
+                self.say(
+                    Severity::Warning,
+                    &format!(
+                        "signing: refused {} {} from {}/{} ({} refused)",
+                        why.as_str(),
+                        msg.message_name(),
+                        header.system_id,
+                        header.component_id,
+                        c.refused()
+                    ),
+                );
+            }
+            return;
+        }
         self.peers_by_header
             .insert((header.system_id, header.component_id), from);
         match msg {
