@@ -2,15 +2,15 @@
 //! the mavlink.io mission protocol, and mission files to the formats a GCS user has.
 //!
 //! The uploader is the GCS side of the protocol ([`crate::gcs::mission_service`] is the vehicle
-//! side): `MISSION_COUNT`, then each item the vehicle requests — `MISSION_ITEM_INT` for
-//! `MISSION_REQUEST_INT`, a legacy `MISSION_ITEM` for `MISSION_REQUEST` — until its
-//! `MISSION_ACK`. It speaks as system 255, component 190 (MAV_COMP_ID_MISSIONPLANNER, as QGC
+//! side): `MISSION_COUNT`, then each item the vehicle requests as `MISSION_ITEM_INT` (also when
+//! asked with a legacy `MISSION_REQUEST`, as the spec now advises: float coordinates would cost
+//! half a metre), until its `MISSION_ACK`. It speaks as system 255, component 190 (MAV_COMP_ID_MISSIONPLANNER, as QGC
 //! does). Whatever it last sent is resent after the spec's default timeout (1500 ms) when the
 //! vehicle says nothing, at most 5 times; a vehicle that still says nothing, or answers with an
 //! error `MISSION_ACK`, ends the upload with an error that names the result and the vehicle's
 //! `STATUSTEXT` reason, and exit code 1 (2 for a bad file).
 
-// The legacy MISSION_ITEM answers a legacy MISSION_REQUEST.
+// The legacy MISSION_REQUEST is understood.
 #![allow(deprecated)]
 
 use crate::cli::{CliError, CliResult};
@@ -265,13 +265,15 @@ pub fn upload_items(
             };
             let mut item = *item;
             item.seq = seq;
-            let reply = if legacy {
-                MavMessage::MISSION_ITEM(item.to_item(cfg.target_system, cfg.target_component))
-            } else {
-                MavMessage::MISSION_ITEM_INT(
-                    item.to_item_int(cfg.target_system, cfg.target_component),
-                )
-            };
+            if legacy {
+                tracing::debug!("answering MISSION_REQUEST {seq} with MISSION_ITEM_INT");
+            }
+            // Always MISSION_ITEM_INT, also for a legacy MISSION_REQUEST (the mavlink.io page:
+            // "If MISSION_REQUEST is received the system should instead respond with
+            // MISSION_ITEM_INT"): MISSION_ITEM's float latitude would cost ~0.5 m.
+            let reply = MavMessage::MISSION_ITEM_INT(
+                item.to_item_int(cfg.target_system, cfg.target_component),
+            );
             send(&reply, &mut enc)?;
             last_msg = reply;
             waiting = Waiting::Next { last_sent: seq };
