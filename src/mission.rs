@@ -451,8 +451,10 @@ fn check_point(
             ),
         ));
     }
+    // Strictly inside: a point on a block's surface loads (the course's saw map starts on a
+    // block corner) and is then refused by the planner for lack of clearance, with the numbers.
     for (i, b) in world.blocks.iter().enumerate() {
-        if b.contains(p) {
+        if (0..3).all(|k| p[k] > b.min[k] && p[k] < b.max[k]) {
             return Err(err(
                 field,
                 format!("[{}, {}, {}] is inside blocks[{i}]", p.x, p.y, p.z),
@@ -662,16 +664,46 @@ mod tests {
             let text = if text.contains("\"start\"") {
                 text
             } else {
-                // Maps without start/goal: the world part must still parse.
+                // Maps without start/goal: the world part must still parse; give it a start and
+                // goal at the first lattice point that lies in no block.
                 let mut v: Value = serde_json::from_str(&replace_infinity(&text)).unwrap();
-                let b = v["bounds"]["extents"].clone();
-                let mid = |i: usize| (b[i].as_f64().unwrap() + b[i + 1].as_f64().unwrap()) / 2.0;
-                v["start"] = serde_json::json!([
-                    b[0].as_f64().unwrap() + 0.01,
-                    b[2].as_f64().unwrap() + 0.01,
-                    mid(4)
-                ]);
-                v["goal"] = v["start"].clone();
+                let b: Vec<f64> = v["bounds"]["extents"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap())
+                    .collect();
+                let blocks: Vec<Vec<f64>> = v["blocks"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|bl| {
+                        bl["extents"]
+                            .as_array()
+                            .unwrap()
+                            .iter()
+                            .map(|x| x.as_f64().unwrap())
+                            .collect()
+                    })
+                    .collect();
+                let lerp = |lo: f64, hi: f64, f: f64| lo + (hi - lo) * f;
+                let free = (1..10)
+                    .flat_map(|i| (1..10).map(move |j| (i, j)))
+                    .map(|(i, j)| {
+                        [
+                            lerp(b[0], b[1], i as f64 / 10.0),
+                            lerp(b[2], b[3], j as f64 / 10.0),
+                            lerp(b[4], b[5], 0.5),
+                        ]
+                    })
+                    .find(|p| {
+                        !blocks
+                            .iter()
+                            .any(|e| (0..3).all(|k| p[k] >= e[2 * k] && p[k] <= e[2 * k + 1]))
+                    })
+                    .expect("a free point");
+                v["start"] = serde_json::json!(free);
+                v["goal"] = serde_json::json!(free);
                 v.to_string()
             };
             let r = parse(&text, &path);
