@@ -133,6 +133,12 @@ fn bad_input_exits_2_naming_file_field_and_problem() {
             "(file)",
             "cannot read",
         ),
+        // The course's own saw map starts on a block corner: it loads, and planning says why not.
+        (
+            "../shared/maps/test_saw.json",
+            "start (1.000, 1.000, 1.000)",
+            "clearance 0.000 m",
+        ),
     ];
     for (file, field, problem) in cases {
         let t = std::time::Instant::now();
