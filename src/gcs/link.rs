@@ -359,7 +359,15 @@ struct Inner {
     rx: Mutex<RxPath>,
     counters: Mutex<LinkCounters>,
     tlog: Option<Mutex<TlogWriter<std::fs::File>>>,
+    /// Detached links keep their last sends here instead ([`GcsLink::take_outbox`]).
+    outbox: Option<Mutex<Outbox>>,
 }
+
+/// The sends a detached link keeps.
+type Outbox = std::collections::VecDeque<(PeerId, Vec<u8>)>;
+
+/// A detached link keeps at most this many sends.
+pub const OUTBOX_LEN: usize = 256;
 
 /// Wall-clock µs since the UNIX epoch (the tlog stamp QGC and MAVProxy write).
 pub fn unix_us() -> u64 {
@@ -432,7 +440,19 @@ impl GcsLink {
     /// A link with no sockets: sends go nowhere (but are signed, counted and logged) and
     /// datagrams come in through [`GcsLink::ingest`] only. For tests and fuzzing.
     pub fn detached(opts: LinkOptions) -> std::io::Result<GcsLink> {
-        Self::from_sockets(Vec::new(), opts)
+        let mut link = Self::from_sockets(Vec::new(), opts)?;
+        if let Some(inner) = Arc::get_mut(&mut link.inner) {
+            inner.outbox = Some(Mutex::new(std::collections::VecDeque::new()));
+        }
+        Ok(link)
+    }
+
+    /// The last [`OUTBOX_LEN`] sends of a detached link (empty for a bound one), oldest first.
+    pub fn take_outbox(&self) -> Vec<(PeerId, Vec<u8>)> {
+        match &self.inner.outbox {
+            Some(o) => o.lock().expect("outbox lock").drain(..).collect(),
+            None => Vec::new(),
+        }
     }
 
     fn from_sockets(sockets: Vec<Socket>, opts: LinkOptions) -> std::io::Result<GcsLink> {
@@ -455,6 +475,7 @@ impl GcsLink {
                 rx: Mutex::new(RxPath::new(opts.signing_key)),
                 counters: Mutex::new(LinkCounters::default()),
                 tlog,
+                outbox: None,
             }),
         })
     }
@@ -553,6 +574,15 @@ impl GcsLink {
 
     fn send_bytes(&self, peer: PeerId, bytes: &[u8]) {
         let Some(s) = self.inner.sockets.get(peer.socket) else {
+            if let Some(o) = &self.inner.outbox {
+                let mut o = o.lock().expect("outbox lock");
+                if o.len() >= OUTBOX_LEN {
+                    o.pop_front();
+                }
+                o.push_back((peer, bytes.to_vec()));
+                self.record(bytes);
+                self.inner.counters.lock().expect("counters lock").sent += 1;
+            }
             return;
         };
         let ok = s.tx.send_to(bytes, peer.addr).is_ok();
