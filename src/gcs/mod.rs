@@ -341,7 +341,7 @@ impl Gcs {
                 self.say(
                     Severity::Warning,
                     &format!(
-                        "signing: refused {} {} from {}/{} ({} refused)",
+                        "refused {} {} {}/{} #{}",
                         why.as_str(),
                         msg.message_name(),
                         header.system_id,

@@ -1,0 +1,112 @@
+"""pymavlink against `quadpilot serve --signing-key`: an unsigned client and a wrong-key client
+cannot set a parameter or arm; a client signing with the key can.
+
+Usage: gcs_signing.py URL KEYHEX   (URL e.g. udpout:127.0.0.1:14555; each client gets its own
+local port, so the server sees three peers)."""
+import os
+import sys
+import time
+
+# MAVLink 2 from the start: otherwise mavutil swaps its parser on the first v2 frame and the
+# signing set up on the old one is lost.
+os.environ["MAVLINK20"] = "1"
+
+from gcs_common import TEXTS, armed, check, command, done, mavlink, recv, send_heartbeat
+from pymavlink import mavutil
+
+
+def client(url, key=None, sysid=255):
+    m = mavutil.mavlink_connection(url, source_system=sysid, source_component=190,
+                                   dialect="common")
+    if key is not None:
+        m.mav.signing.link_id = 1
+        m.setup_signing(key, sign_outgoing=True)
+    return m
+
+
+def wait_hb(m, timeout=15):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        send_heartbeat(m)
+        hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        if hb is not None and hb.get_srcSystem() == 1:
+            return hb
+    raise Exception(f"no HEARTBEAT within {timeout} s")
+
+
+def read_kp(m):
+    m.mav.param_request_read_send(1, 1, b"QP_KP_X", -1)
+    return recv(m, ["PARAM_VALUE"], 3, cond=lambda p: p.param_id == "QP_KP_X").param_value
+
+
+def no_ack(m, cmd, p1, wait=2.0):
+    m.mav.command_long_send(1, 1, cmd, 0, p1, 0, 0, 0, 0, 0, 0)
+    t0 = time.time()
+    while time.time() - t0 < wait:
+        a = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+        if a is not None and a.command == cmd:
+            check(a.result != mavlink.MAV_RESULT_ACCEPTED, f"command {cmd} accepted unsigned")
+            return
+    # No answer at all: refused frames are not acted on.
+
+
+def saw_text(m, needle, timeout=5):
+    """A STATUSTEXT containing `needle`: already seen by any recv(), or the next ones."""
+    if any(needle in t for t in TEXTS):
+        return
+    recv(m, ["STATUSTEXT"], timeout, cond=lambda t: needle in t.text)
+
+
+def main(url, keyhex):
+    key = bytes.fromhex(keyhex)
+    fig = {}
+    signed = client(url, key, sysid=250)
+    hb = wait_hb(signed)
+    check(getattr(hb, "_signed", False), "the vehicle's HEARTBEAT is not signed")
+    kp0 = read_kp(signed)
+
+    # 1. Unsigned client: hears the (signed) vehicle, may read, may not write or arm.
+    un = client(url, None, sysid=251)
+    wait_hb(un)
+    check(abs(read_kp(un) - kp0) < 1e-6, "unsigned read differs")
+    un.mav.param_set_send(1, 1, b"QP_KP_X", kp0 + 3.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    no_ack(un, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    time.sleep(0.5)
+    check(abs(read_kp(signed) - kp0) < 1e-6, "unsigned PARAM_SET took effect")
+    check(not armed(wait_hb(signed)), "unsigned arm took effect")
+    # The refusal is said in a STATUSTEXT (to every GCS).
+    saw_text(signed, "refused unsigned")
+    fig["unsigned_refused"] = True
+
+    # 2. Wrong key: cannot even read our heartbeats (pymavlink drops them), and its writes
+    # and commands are refused.
+    wrong = client(url, bytes(32), sysid=252)
+    for _ in range(3):
+        send_heartbeat(wrong)
+        wrong.mav.param_set_send(1, 1, b"QP_KP_X", kp0 + 4.0, mavlink.MAV_PARAM_TYPE_REAL32)
+        wrong.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                    1, 0, 0, 0, 0, 0, 0)
+        time.sleep(0.3)
+    check(abs(read_kp(signed) - kp0) < 1e-6, "wrong-key PARAM_SET took effect")
+    check(not armed(wait_hb(signed)), "wrong-key arm took effect")
+    time.sleep(1.1)  # the refusal texts are rate-limited to one a second
+    wrong.mav.param_set_send(1, 1, b"QP_KP_X", kp0 + 4.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    saw_text(signed, "refused bad signature")
+    fig["wrong_key_refused"] = True
+
+    # 3. The signed client sets a parameter and arms.
+    t0 = time.time()
+    signed.mav.param_set_send(1, 1, b"QP_KP_X", kp0 + 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    v = recv(signed, ["PARAM_VALUE"], 3,
+             cond=lambda p: p.param_id == "QP_KP_X" and abs(p.param_value - (kp0 + 1.0)) < 1e-4)
+    fig["signed_param_set_s"] = time.time() - t0
+    _, fig["signed_arm_ack_s"] = command(signed, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1])
+    recv(signed, ["HEARTBEAT"], 3, cond=armed)
+    command(signed, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [0])
+    recv(signed, ["HEARTBEAT"], 3, cond=lambda h: not armed(h))
+    fig["texts"] = [t for t in TEXTS if "refused" in t][:3]
+    done(fig)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2])
