@@ -15,4 +15,4 @@ fi
 
 # Release build for everything: SITL flights are only meaningful (and fast) optimised.
 cargo build --release --workspace --all-targets
-cargo test --release --workspace --all-targets "$@"
+cargo test --release --workspace --all-targets --no-fail-fast "$@"

@@ -120,7 +120,8 @@ impl Default for CommonArgs {
     }
 }
 
-fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
+/// Parse `x,y,z` (or one number for all three axes) from the command line.
+pub fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
     let v: Vec<f64> = s
         .split(',')
         .map(|x| x.trim().parse::<f64>().map_err(|e| format!("{x:?}: {e}")))

@@ -64,7 +64,7 @@ pub struct StepArgs {
     #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
     pub size: f64,
     /// Hover point x,y,z (ENU, m) the step starts from.
-    #[arg(long, value_parser = parse_vec3, default_value = "0,0,1")]
+    #[arg(long, value_parser = crate::cli::parse_vec3, default_value = "0,0,1")]
     pub at: Vector3<f64>,
     /// Hover this long before the step, s.
     #[arg(long, default_value_t = 1.0)]
@@ -88,31 +88,19 @@ pub struct StepArgs {
     #[arg(long, default_value = "tuned")]
     pub gains: String,
     /// Override K_p as x,y,z (1/s²).
-    #[arg(long, value_parser = parse_vec3)]
+    #[arg(long, value_parser = crate::cli::parse_vec3)]
     pub kp: Option<Vector3<f64>>,
     /// Override K_d as x,y,z (1/s).
-    #[arg(long, value_parser = parse_vec3)]
+    #[arg(long, value_parser = crate::cli::parse_vec3)]
     pub kd: Option<Vector3<f64>>,
     /// Override K_i as x,y,z (1/s³); 0 disables the integrator.
-    #[arg(long, value_parser = parse_vec3)]
+    #[arg(long, value_parser = crate::cli::parse_vec3)]
     pub ki: Option<Vector3<f64>>,
     /// Do not predict over the known mocap and radio latencies.
     #[arg(long)]
     pub no_latency_compensation: bool,
     #[command(flatten)]
     pub sim: SimArgs,
-}
-
-fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("{x:?}: {e}")))
-        .collect::<Result<_, _>>()?;
-    match v.as_slice() {
-        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(Vector3::new(*x, *y, *z)),
-        [k] if k.is_finite() => Ok(Vector3::repeat(*k)),
-        _ => Err("expected x,y,z (three finite numbers) or one number".into()),
-    }
 }
 
 /// The figures of the seed's Table I for one step response (definitions in the module doc).
