@@ -1,0 +1,46 @@
+//! Interop: MAVProxy (`MAVProxy` from tests/requirements.txt) against the real
+//! `quadpilot serve`, as a GCS on the GCS link (free ports, so tests run in parallel).
+//!
+//! `mavproxy_fly.py` runs the real `mavproxy.py` non-interactively (commands on its stdin):
+//! `wp load` of a `QGC WPL 110` file written by quadpilot's own exporter
+//! ([`quadpilot::plan_formats::to_wpl`], home line + TAKEOFF + goal + LAND), `wp list`,
+//! `arm throttle`, `mode MISSION`; a pymavlink watcher on MAVProxy's `--out` port sees the
+//! mission flown (MISSION_CURRENT, MISSION_ITEM_REACHED up to the last item, the position
+//! moving) and the vehicle land at the goal and disarm.
+
+mod interop;
+
+use interop::{free_udp_port, python_with, root, run_script, Server};
+use quadpilot::plan_formats::{to_wpl, ExportOptions};
+use std::time::Duration;
+
+#[test]
+fn mavproxy_wp_load_wpl_arm_mode_mission_flies_to_the_goal_and_lands() {
+    let py = python_with("MAVProxy", "MAVProxy");
+    let mission = quadpilot::mission::load(root().join("missions/maze.json")).unwrap();
+    let gcs = free_udp_port();
+    let api = free_udp_port();
+    let wpl = std::env::temp_dir().join(format!(
+        "quadpilot-mavproxy-{}-{gcs}.waypoints",
+        std::process::id()
+    ));
+    std::fs::write(&wpl, to_wpl(&mission, &ExportOptions { land: true })).unwrap();
+    // Speedup 2, not 4: the vehicle disarms after 10 s (simulated) idle on the ground once
+    // armed, and MAVProxy needs a second command to change mode on PX4 (see the script).
+    let mut server = Server::start("missions/maze.json", gcs, api, &["--speedup", "2"]);
+    // Local NED of the goal: north = ENU y, east = ENU x.
+    let (goal_n, goal_e) = (mission.goal.y, mission.goal.x);
+    run_script(
+        &py,
+        "mavproxy_fly.py",
+        &[
+            gcs.to_string(),
+            wpl.display().to_string(),
+            goal_n.to_string(),
+            goal_e.to_string(),
+        ],
+        Duration::from_secs(90),
+        &mut server,
+    );
+    let _ = std::fs::remove_file(&wpl);
+}
