@@ -388,6 +388,25 @@ impl SimArgs {
         }
     }
 
+    /// These options with the vehicle file's `realism` section filling in every value the
+    /// command line left at zero (a flag given on the command line wins).
+    pub fn with_vehicle_realism(&self, vehicle: &VehicleParams) -> SimArgs {
+        let r = &vehicle.realism;
+        let or = |flag: f64, file: f64| if flag != 0.0 { flag } else { file };
+        SimArgs {
+            mocap_latency_ms: or(self.mocap_latency_ms, r.mocap_latency_s * 1e3),
+            mocap_noise_mm: or(self.mocap_noise_mm, r.mocap_noise_m * 1e3),
+            latency_ms: or(self.latency_ms, r.radio_latency_s * 1e3),
+            jitter_ms: or(self.jitter_ms, r.radio_jitter_s * 1e3),
+            loss: or(self.loss, r.radio_loss),
+            wind: self
+                .wind
+                .or_else(|| (r.wind != [0.0; 3]).then(|| Vector3::from(r.wind))),
+            gust_std: or(self.gust_std, r.gust_std),
+            ..self.clone()
+        }
+    }
+
     /// The harness configuration these options describe (control period from `cfg`).
     pub fn harness(
         &self,
@@ -625,6 +644,9 @@ pub fn fly_prepared(
 /// `quadpilot fly`.
 pub fn fly(a: &FlyArgs) -> CliResult {
     let (mission, mut cfg) = a.common.load(&a.mission)?;
+    let mut a = a.clone();
+    a.sim = a.sim.with_vehicle_realism(&cfg.vehicle);
+    let a = &a;
     if !a.no_latency_compensation {
         cfg.latency = a.sim.known_latency();
     }
@@ -676,7 +698,10 @@ pub fn sitl(a: &SitlArgs) -> CliResult {
     sc.bind = resolve_addr(&a.bind)?;
     sc.start_in_air = a.in_air;
     sc.ground_height = ground.or(Some(start.z.min(0.0)));
-    sc.harness = a.sim.harness(1.0 / a.control_rate)?;
+    sc.harness = a
+        .sim
+        .with_vehicle_realism(&sc.params)
+        .harness(1.0 / a.control_rate)?;
     if a.realtime {
         sc.pacing = Pacing::RealTime;
     }

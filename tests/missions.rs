@@ -46,7 +46,11 @@ fn fly(name: &str) -> Metrics {
         met.min_clearance_m,
         m.robot_radius
     );
-    assert!(met.rms_error_m <= 0.02, "{name}: RMS {:.3} m > 2 cm", met.rms_error_m);
+    assert!(
+        met.rms_error_m <= 0.02,
+        "{name}: RMS {:.3} m > 2 cm",
+        met.rms_error_m
+    );
     // The trajectory and the flight must both be real: a flight that did not move is no flight.
     assert!(met.flown_path_m >= (m.goal - m.start).norm());
     met
@@ -76,7 +80,8 @@ fn every_mission_file_is_flown_here() {
         .unwrap()
         .filter_map(|e| {
             let p = e.unwrap().path();
-            (p.extension()? == "json").then(|| p.file_stem().unwrap().to_string_lossy().into_owned())
+            (p.extension()? == "json")
+                .then(|| p.file_stem().unwrap().to_string_lossy().into_owned())
         })
         .collect();
     on_disk.sort();
@@ -105,6 +110,9 @@ fn seed_hardware_gains_track_worse_than_tuned() {
     };
     let tuned = run(quadpilot::control::Gains::tuned());
     let seed = run(quadpilot::control::Gains::seed_hardware());
-    println!("tuned RMS {:.3} m, seed RMS {:.3} m", tuned.rms_error_m, seed.rms_error_m);
+    println!(
+        "tuned RMS {:.3} m, seed RMS {:.3} m",
+        tuned.rms_error_m, seed.rms_error_m
+    );
     assert!(seed.rms_error_m > 2.0 * tuned.rms_error_m);
 }

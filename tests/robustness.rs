@@ -242,3 +242,40 @@ fn robustness_batch() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+#[test]
+fn a_lab_is_one_vehicle_file_and_flags_override_it() {
+    let lab = Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/vehicles/crazyflie_lab.json");
+    let v = qp_sitl::params::VehicleParams::from_file(&lab).unwrap();
+    let merged = SimArgs::default().with_vehicle_realism(&v);
+    assert_eq!(merged.mocap_latency_ms, 20.0);
+    assert_eq!(merged.latency_ms, 10.0);
+    assert!((merged.mocap_noise_mm - 1.0).abs() < 1e-12);
+    let flagged = SimArgs {
+        mocap_latency_ms: 30.0,
+        ..SimArgs::default()
+    }
+    .with_vehicle_realism(&v);
+    assert_eq!(flagged.mocap_latency_ms, 30.0);
+    assert_eq!(flagged.latency_ms, 10.0);
+
+    // And `fly` honours it: the lab's latency and noise change the flight, which still succeeds.
+    let fly = |extra: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_quadpilot"))
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .args(["fly", "missions/grid_forest.json", "--in-process", "--json"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v["rms_error_m"].as_f64().unwrap()
+    };
+    let nominal = fly(&[]);
+    let in_lab = fly(&["--vehicle", lab.to_str().unwrap()]);
+    assert_ne!(nominal, in_lab);
+}

@@ -151,6 +151,29 @@ pub struct VehicleParams {
     pub attitude: AttitudeGains,
     pub watchdog: WatchdogParams,
     pub battery: BatteryParams,
+    /// The lab this vehicle flies in: mocap, radio and air (all off unless a vehicle file says
+    /// so; the `fly`/`sitl` flags override each value they set).
+    pub realism: Realism,
+}
+
+/// Motion-capture, radio and wind conditions a vehicle file can carry, so a "lab" is one file.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Realism {
+    /// Motion-capture latency, s (Vicon + network: 0.010–0.030).
+    pub mocap_latency_s: f64,
+    /// Motion-capture position noise (standard deviation per axis), m (Vicon: ≤ 0.002).
+    pub mocap_noise_m: f64,
+    /// Setpoint radio latency, s.
+    pub radio_latency_s: f64,
+    /// Half-width of uniform jitter on the radio latency, s.
+    pub radio_jitter_s: f64,
+    /// Probability of losing a setpoint, 0..1.
+    pub radio_loss: f64,
+    /// Mean wind, ENU, m/s.
+    pub wind: [f64; 3],
+    /// Gust standard deviation per axis, m/s.
+    pub gust_std: f64,
 }
 
 impl Default for VehicleParams {
@@ -253,6 +276,7 @@ impl VehicleParams {
                 voltage_full: 4.2,
                 voltage_empty: 3.5,
             },
+            realism: Realism::default(),
         }
     }
 
@@ -413,6 +437,18 @@ impl VehicleParams {
         }
         positive("battery.voltage_full", b.voltage_full)?;
         positive("battery.voltage_empty", b.voltage_empty)?;
+        let r = &self.realism;
+        non_negative("realism.mocap_latency_s", r.mocap_latency_s)?;
+        non_negative("realism.mocap_noise_m", r.mocap_noise_m)?;
+        non_negative("realism.radio_latency_s", r.radio_latency_s)?;
+        non_negative("realism.radio_jitter_s", r.radio_jitter_s)?;
+        non_negative("realism.gust_std", r.gust_std)?;
+        if !(0.0..=1.0).contains(&r.radio_loss) {
+            return Err(field_err("realism.radio_loss", "must be within [0, 1]"));
+        }
+        if r.wind.iter().any(|w| !w.is_finite()) {
+            return Err(field_err("realism.wind", "must be finite"));
+        }
         let weight = self.mass * GRAVITY;
         if self.max_thrust().0 <= weight {
             return Err(field_err(
