@@ -90,6 +90,9 @@ pub enum NavItem {
     ReturnToLaunch,
     /// Speed limit for the following legs, m/s.
     ChangeSpeed { speed: f64 },
+    /// The home slot: a seq-0 waypoint on the surface at home, as ArduPilot-style GCSs
+    /// (MAVProxy, Mission Planner, WPL files) upload it. Reached at once, never flown.
+    Home { pos: Vector3<f64> },
 }
 
 /// A mission item with its sequence number on the wire.
@@ -748,9 +751,16 @@ impl Commander {
             FlightMode::Land => self.handle(Request::Land, now),
             FlightMode::Rtl => self.handle(Request::ReturnToLaunch, now),
             FlightMode::Offboard => {
-                if !self.offboard_stream_ok(now) {
+                // Entry as PX4 implements it (HealthAndArmingChecks offboardCheck.cpp): a setpoint
+                // younger than the >2 Hz period is enough, so MAVSDK's "one setpoint, then
+                // start" works; staying in offboard needs the stream (see the loss failsafe).
+                let fresh = self
+                    .offboard_times
+                    .last()
+                    .is_some_and(|t| now.duration_since(*t) < Duration::from_millis(500));
+                if !fresh {
                     return Err(Rejection::Denied(
-                        "offboard needs a setpoint stream above 2 Hz first".into(),
+                        "offboard needs a setpoint stream (none in the last 0.5 s)".into(),
                     ));
                 }
                 let p = self.reference_position();
@@ -760,20 +770,6 @@ impl Commander {
                 Ok(())
             }
         }
-    }
-
-    /// PX4's proof of life: setpoints arriving at more than 2 Hz.
-    fn offboard_stream_ok(&self, now: Instant) -> bool {
-        let recent = self
-            .offboard_times
-            .iter()
-            .filter(|t| now.duration_since(**t) <= Duration::from_secs(1))
-            .count();
-        let fresh = self
-            .offboard_times
-            .last()
-            .is_some_and(|t| now.duration_since(*t) < Duration::from_millis(500));
-        recent > 2 && fresh
     }
 
     fn hold_here(&mut self) {
@@ -1039,6 +1035,7 @@ impl Commander {
                         )?;
                     }
                 }
+                NavItem::Home { .. } => instant_marks.push(s.seq),
                 NavItem::ChangeSpeed { speed: v } => {
                     flush(
                         &mut stages,

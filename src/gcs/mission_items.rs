@@ -216,6 +216,16 @@ pub fn to_steps(items: &[WireItem], ctx: &ItemContext) -> Result<Vec<MissionStep
                     ));
                 };
                 let p = Vector3::new(x, y, z);
+                // ArduPilot's convention (MAVProxy, Mission Planner, WPL line 0): seq 0 is home.
+                // Other autopilots don't store it, but accept it where it stands (within 0.1 m
+                // of home; degE7 rounds to ~1 cm) so such missions upload and round-trip.
+                if it.seq == 0 && (p - ctx.home).norm() <= 0.1 {
+                    out.push(MissionStep {
+                        seq: it.seq,
+                        item: NavItem::Home { pos: p },
+                    });
+                    continue;
+                }
                 check_point(it.seq, &p, ctx)?;
                 let hold = it.params[0];
                 let hold_s = if hold.is_finite() && hold > 0.0 {
@@ -308,6 +318,9 @@ pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<WireItem>
                     [hold_s as f32, 0.0, 0.0, f32::NAN],
                     pos,
                 ),
+                NavItem::Home { pos } => {
+                    (ned, C::MAV_CMD_NAV_WAYPOINT, [0.0, 0.0, 0.0, f32::NAN], pos)
+                }
                 NavItem::Land { xy } => {
                     let [x, y] = xy.unwrap_or(land_xy);
                     (
@@ -517,5 +530,41 @@ mod tests {
             }
         );
         assert_eq!(s[3].item, NavItem::ReturnToLaunch);
+    }
+
+    #[test]
+    fn seq_0_on_home_is_the_home_slot_not_a_waypoint() {
+        use mav::MavCmd as C;
+        use mav::MavFrame as F;
+        // LOCAL_NED: x north = y_enu 5, y east = x_enu 1, z down 0 → home (1, 5, 0).
+        let home = item(
+            0,
+            F::MAV_FRAME_LOCAL_NED,
+            C::MAV_CMD_NAV_WAYPOINT,
+            5.0,
+            1.0,
+            0.0,
+        );
+        let wp = item(
+            1,
+            F::MAV_FRAME_LOCAL_NED,
+            C::MAV_CMD_NAV_WAYPOINT,
+            5.0,
+            2.0,
+            -1.5,
+        );
+        let steps = to_steps(&[home, wp], &ctx()).unwrap();
+        assert!(matches!(steps[0].item, NavItem::Home { .. }), "{steps:?}");
+        assert!(matches!(steps[1].item, NavItem::Waypoint { .. }));
+        // Elsewhere, a seq-0 waypoint on the floor is still refused (no clearance).
+        let floor = item(
+            0,
+            F::MAV_FRAME_LOCAL_NED,
+            C::MAV_CMD_NAV_WAYPOINT,
+            5.0,
+            2.0,
+            0.0,
+        );
+        assert!(to_steps(&[floor], &ctx()).is_err());
     }
 }

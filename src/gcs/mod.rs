@@ -56,6 +56,10 @@ pub struct Gcs {
     items: ItemContext,
     /// When the last "refused" STATUSTEXT went out (they are rate-limited).
     last_refusal_text: Option<Instant>,
+    /// A tuning sent to the commander whose effect the snapshot may not show yet (it lags a
+    /// tick). PARAM_SETs in quick succession must build on it, and a refused set must answer
+    /// the value just set, not the one before. Cleared when the commander refuses it.
+    tuning_in_flight: std::sync::Arc<std::sync::Mutex<Option<crate::commander::Tuning>>>,
 }
 
 /// At most one STATUSTEXT about refused (unsigned, wrong-key, replayed) traffic per this.
@@ -167,6 +171,7 @@ impl Gcs {
             mission,
             items,
             last_refusal_text: None,
+            tuning_in_flight: Default::default(),
         }
     }
 
@@ -425,8 +430,24 @@ impl Gcs {
         }
     }
 
+    /// The tuning PARAM_SET decisions build on: the commander's, or one sent but not yet seen.
+    fn current_tuning(&self) -> crate::commander::Tuning {
+        let snap = self.handle.snapshot().tuning;
+        let mut pending = self
+            .tuning_in_flight
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        match *pending {
+            Some(t) if t != snap => t,
+            _ => {
+                *pending = None;
+                snap
+            }
+        }
+    }
+
     fn on_param_set(&mut self, p: &mav::PARAM_SET_DATA) {
-        let t = self.handle.snapshot().tuning;
+        let t = self.current_tuning();
         match params::prepare_set(&t, p) {
             params::SetOutcome::Unknown(name) => {
                 tracing::info!(target: "gcs", "PARAM_SET of unknown parameter {name:?}");
@@ -436,10 +457,18 @@ impl Gcs {
                 self.link.broadcast(&reply);
             }
             params::SetOutcome::Apply { tuning, index } => {
+                *self
+                    .tuning_in_flight
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner()) = Some(tuning);
+                let in_flight = self.tuning_in_flight.clone();
                 let answer = self.handle.send(Request::Tune(tuning));
                 let link = self.link.clone();
                 tokio::spawn(async move {
                     let r = answer.await;
+                    if r.is_err() {
+                        *in_flight.lock().unwrap_or_else(|e| e.into_inner()) = None;
+                    }
                     // The snapshot lags a tick behind the answer: report what was decided.
                     let now = if r.is_ok() { tuning } else { t };
                     if let Err(e) = &r {

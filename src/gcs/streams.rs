@@ -301,6 +301,11 @@ fn sys_status(s: &Snapshot, ctx: &Context) -> mav::SYS_STATUS_DATA {
         | S::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
         | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         | S::MAV_SYS_STATUS_SENSOR_BATTERY
+        // Motion capture mapped through the mission's origin is this vehicle's global position
+        // and heading source; GCSs know those as GPS and magnetometer (MAVSDK's
+        // is_global_position_ok needs the GPS bit present and healthy, telemetry_impl.cpp).
+        | S::MAV_SYS_STATUS_SENSOR_GPS
+        | S::MAV_SYS_STATUS_SENSOR_3D_MAG
         | S::MAV_SYS_STATUS_PREARM_CHECK;
     let mut health = present;
     if !s.prearm_ok {
