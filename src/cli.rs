@@ -685,7 +685,16 @@ pub fn sitl(a: &SitlArgs) -> CliResult {
     let (start, ground) = match &a.mission {
         Some(p) => {
             let m = mission::load(p)?;
-            (m.start, Some(m.world.bounds.min.z))
+            // Landed on the surface below the start (as `serve` expects), or at the start in
+            // the air (as `fly` expects).
+            // The SITL's floor is flat: in the air it is the map's floor; landed on a block top
+            // it is that top (a known limit of the flat-floor model).
+            if a.in_air {
+                (m.start, Some(m.world.bounds.min.z))
+            } else {
+                let ground = crate::plan_formats::surface_below(&m, &m.start);
+                (ground, Some(ground.z))
+            }
         }
         None => (a.start, None),
     };
