@@ -54,7 +54,7 @@ pub fn free_udp_port() -> u16 {
 
 /// A running `quadpilot serve`, killed on drop.
 pub struct Server {
-    child: Child,
+    pub child: Child,
 }
 
 impl Drop for Server {
