@@ -6,6 +6,7 @@
 #[path = "../interop/mod.rs"]
 mod interop;
 
+#[allow(unused_imports)]
 pub use interop::{free_udp_port, root, Server};
 use std::path::PathBuf;
 use std::time::Duration;
