@@ -294,6 +294,8 @@ pub struct Snapshot {
     pub tuning: Tuning,
     /// Mission steps as the commander holds them.
     pub mission: Vec<MissionStep>,
+    /// The vehicle's latest battery report.
+    pub battery: Option<crate::vehicle::Battery>,
 }
 
 /// A trajectory being flown, with the mission items it reaches.
@@ -357,6 +359,8 @@ impl MapContext {
 
 /// The commander state machine. See the module doc.
 pub struct Commander {
+    /// The vehicle's latest battery report (telemetry only).
+    pub battery: Option<crate::vehicle::Battery>,
     map: MapContext,
     vehicle: VehicleParams,
     tuning: Tuning,
@@ -408,6 +412,7 @@ impl Commander {
         let mut ctrl = PositionController::new(tuning.gains, VehicleBelief::from_params(&vehicle));
         ctrl.limits.max_tilt = tuning.max_tilt;
         Commander {
+            battery: None,
             map,
             vehicle,
             tuning,
@@ -1337,6 +1342,7 @@ impl Commander {
             failsafe: self.failsafe,
             tuning: self.tuning,
             mission: self.mission.clone(),
+            battery: self.battery,
         }
     }
 }
@@ -1572,6 +1578,7 @@ pub fn spawn(
                 let state = match vehicle.next_state() {
                     Ok(s) => {
                         link_errors = 0;
+                        commander.battery = vehicle.battery();
                         s
                     }
                     Err(e) => {

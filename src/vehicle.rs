@@ -24,4 +24,17 @@ pub trait VehicleLink {
     fn truth(&self) -> Option<VehicleState> {
         None
     }
+    /// The vehicle's latest battery report, where the link carries one.
+    fn battery(&self) -> Option<Battery> {
+        None
+    }
+}
+
+/// A battery report: pack voltage and remaining charge.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Battery {
+    /// Volts.
+    pub voltage: f64,
+    /// Remaining charge, 0..1.
+    pub remaining: f64,
 }

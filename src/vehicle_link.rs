@@ -88,6 +88,8 @@ pub struct UdpVehicle {
     tlog: Option<TlogWriter<BufWriter<File>>>,
     /// Time stamp for tlog records: the newest state's sim time, µs.
     tlog_us: u64,
+    /// The SITL's latest BATTERY_STATUS.
+    battery: Option<crate::vehicle::Battery>,
 }
 
 /// Minimum wall time between two re-sends of the same setpoint.
@@ -136,6 +138,7 @@ impl UdpVehicle {
             last_heartbeat: Instant::now(),
             tlog: None,
             tlog_us: 0,
+            battery: None,
         };
         let deadline = Instant::now() + cfg.connect_timeout;
         let mut got_heartbeat = false;
@@ -270,6 +273,20 @@ impl UdpVehicle {
                     noted.heartbeat = true;
                 }
                 MavMessage::COMMAND_ACK(a) => self.acks.push(a),
+                MavMessage::BATTERY_STATUS(b) => {
+                    let cells: f64 = b
+                        .voltages
+                        .iter()
+                        .filter(|&&mv| mv != u16::MAX)
+                        .map(|&mv| mv as f64 / 1000.0)
+                        .sum();
+                    if cells > 0.0 && b.battery_remaining >= 0 {
+                        self.battery = Some(crate::vehicle::Battery {
+                            voltage: cells,
+                            remaining: b.battery_remaining as f64 / 100.0,
+                        });
+                    }
+                }
                 MavMessage::STATUSTEXT(s) => {
                     let text = wire::statustext_str(&s);
                     tracing::warn!(target: "vehicle", "SITL: {text}");
@@ -393,6 +410,10 @@ fn send(socket: &UdpSocket, buf: &[u8]) -> anyhow::Result<()> {
 }
 
 impl VehicleLink for UdpVehicle {
+    fn battery(&self) -> Option<crate::vehicle::Battery> {
+        self.battery
+    }
+
     fn arm(&mut self) -> anyhow::Result<()> {
         self.command(true)
     }
@@ -500,6 +521,14 @@ impl InProcessVehicle {
 }
 
 impl VehicleLink for InProcessVehicle {
+    fn battery(&self) -> Option<crate::vehicle::Battery> {
+        let sim = self.harness.sim();
+        Some(crate::vehicle::Battery {
+            voltage: sim.battery_voltage(),
+            remaining: sim.battery_remaining(),
+        })
+    }
+
     fn truth(&self) -> Option<VehicleState> {
         Some(self.harness.truth())
     }

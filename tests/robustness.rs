@@ -279,3 +279,34 @@ fn a_lab_is_one_vehicle_file_and_flags_override_it() {
     let in_lab = fly(&["--vehicle", lab.to_str().unwrap()]);
     assert_ne!(nominal, in_lab);
 }
+
+#[test]
+fn battery_sag_reaches_the_autopilot_over_udp() {
+    // The SITL's BATTERY_STATUS is what the autopilot (and through it a GCS) sees of the pack.
+    use quadpilot::vehicle::VehicleLink;
+    use quadpilot::vehicle_link::{UdpVehicle, UdpVehicleConfig};
+    let m = mission("double_pillar");
+    let common = CommonArgs {
+        battery_endurance: Some(30.0),
+        ..CommonArgs::default()
+    };
+    let (_, cfg) = common.load(&m.source).unwrap();
+    let h = SimArgs::default().harness(cfg.control_period()).unwrap();
+    let handle = qp_sitl::link::spawn_sitl(sitl_config_for(&m, &cfg, h, false)).unwrap();
+    let mut v = UdpVehicle::connect(handle.local_addr(), UdpVehicleConfig::default()).unwrap();
+    let traj = Trajectory::hold(m.start);
+    runner::track(&traj, &mut v, &cfg, |t| {
+        (t.t >= 10.0).then_some(Ending::Completed)
+    })
+    .unwrap();
+    let b = v.battery().expect("BATTERY_STATUS arrived");
+    drop(v);
+    handle.stop().unwrap();
+    println!(
+        "after 10 s of hover on a 30 s pack: {:.3} V, {:.0} %",
+        b.voltage,
+        b.remaining * 100.0
+    );
+    assert!(b.remaining < 0.8 && b.remaining > 0.4, "{b:?}");
+    assert!(b.voltage < 4.1 && b.voltage > 3.5, "{b:?}");
+}

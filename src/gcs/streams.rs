@@ -272,7 +272,10 @@ pub fn build(id: u32, s: &Snapshot, ctx: &Context) -> Option<MavMessage> {
                 coordinate_frame: mav::MavFrame::MAV_FRAME_LOCAL_NED,
             })
         }
-        ID_BATTERY_STATUS => MavMessage::BATTERY_STATUS(wire::battery_status(4.1, 1.0)),
+        ID_BATTERY_STATUS => {
+            let (v, r) = battery(s);
+            MavMessage::BATTERY_STATUS(wire::battery_status(v, r))
+        }
         ID_AUTOPILOT_VERSION => MavMessage::AUTOPILOT_VERSION(autopilot_version()),
         ID_HOME_POSITION => MavMessage::HOME_POSITION(home_position(s, ctx)),
         ID_EXTENDED_SYS_STATE => {
@@ -289,6 +292,14 @@ pub fn build(id: u32, s: &Snapshot, ctx: &Context) -> Option<MavMessage> {
         }
         _ => return None,
     })
+}
+
+/// Pack voltage (V) and remaining charge (0..1) as the vehicle reports them; a fresh pack until
+/// it has reported.
+fn battery(s: &Snapshot) -> (f64, f64) {
+    s.battery
+        .map(|b| (b.voltage, b.remaining))
+        .unwrap_or((4.2, 1.0))
 }
 
 fn sys_status(s: &Snapshot, ctx: &Context) -> mav::SYS_STATUS_DATA {
@@ -320,9 +331,9 @@ fn sys_status(s: &Snapshot, ctx: &Context) -> mav::SYS_STATUS_DATA {
         onboard_control_sensors_enabled: present,
         onboard_control_sensors_health: health,
         load: 0,
-        voltage_battery: 4100,
+        voltage_battery: (battery(s).0 * 1000.0).round().clamp(0.0, 65534.0) as u16,
         current_battery: -1,
-        battery_remaining: 100,
+        battery_remaining: (battery(s).1 * 100.0).round().clamp(0.0, 100.0) as i8,
         drop_rate_comm: ctx.drop_rate_comm,
         errors_comm: ctx.errors_comm,
         errors_count1: 0,
