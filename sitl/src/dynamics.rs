@@ -7,9 +7,15 @@
 //! and an external world-frame force (wind, gusts). Moments: rotor thrust lever arms per layout
 //! and the rotor reaction torques `±k_drag ω²`.
 //!
-//! The floor is flat at `ground_height` (z of the centre of mass when resting). A body at or
-//! below it that cannot lift off rests: z clamped, vertical velocity zeroed, horizontal velocity
-//! damped by friction, attitude levelled (heading kept), rates zeroed. It never sinks or bounces.
+//! The floor is flat at `ground_height` (z of the centre of mass when resting); [`Platform`]s
+//! (the tops of a map's blocks) are raised floors over their footprint, so a vehicle can take
+//! off from and land on a block while the ground beside it stays low. The support under a body
+//! is the highest surface under its centre of mass that is not above it ([`Dynamics::ground_below`]);
+//! the body is a point for contact (a CrazyFlie's 46 mm arms are ignored) and block *sides* are
+//! not walls here — flying into one is a collision the flight metrics report, not physics. A
+//! body at or below its support that cannot lift off rests: z clamped, vertical velocity
+//! zeroed, horizontal velocity damped by friction, attitude levelled (heading kept), rates
+//! zeroed. It never sinks or bounces.
 //!
 //! [`Mixer`] maps a wrench (collective thrust + body moments) to per-rotor thrusts and back,
 //! with the saturation policy of [`Mixer::allocate`].
@@ -220,8 +226,26 @@ impl X {
     }
 }
 
+/// How far (m) at or below its support a body counts as touching it.
+const CONTACT_TOLERANCE: f64 = 1e-9;
+
 /// Time-friction constant for horizontal sliding on the floor, s.
 const FLOOR_FRICTION_TAU: f64 = 0.05;
+
+/// A horizontal surface a body can rest on: the top of a block, `min`/`max` its footprint
+/// (x, y), `z` the resting height of the centre of mass on it (the floor's convention).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Platform {
+    pub min: [f64; 2],
+    pub max: [f64; 2],
+    pub z: f64,
+}
+
+impl Platform {
+    fn under(&self, p: &Vector3<f64>) -> bool {
+        p.x >= self.min[0] && p.x <= self.max[0] && p.y >= self.min[1] && p.y <= self.max[1]
+    }
+}
 
 /// The physical model of one vehicle. Cheap to step: no allocation.
 #[derive(Debug, Clone)]
@@ -239,6 +263,8 @@ pub struct Dynamics {
     mixer: Mixer,
     /// z of the floor (the centre of mass when resting), m.
     pub ground_height: f64,
+    /// Raised floors above `ground_height` (block tops); empty: the floor is flat.
+    pub platforms: Vec<Platform>,
     /// External world-frame force (wind, gusts), N.
     pub external_force: Vector3<f64>,
 }
@@ -262,6 +288,7 @@ impl Dynamics {
             rotor_max: p.rotor_speed_max,
             mixer: Mixer::new(p),
             ground_height: 0.0,
+            platforms: Vec::new(),
             external_force: Vector3::zeros(),
         }
     }
@@ -335,10 +362,22 @@ impl Dynamics {
             - self.mass * GRAVITY
     }
 
-    /// Whether `s` sits on the floor without the force to lift off.
+    /// The support under `p`: the highest of the floor and the platforms under `p` that are
+    /// not above it (a body inside a block's footprint but below its top falls to the floor).
+    pub fn ground_below(&self, p: &Vector3<f64>) -> f64 {
+        let mut g = self.ground_height;
+        for pl in &self.platforms {
+            if pl.z > g && pl.z <= p.z + CONTACT_TOLERANCE && pl.under(p) {
+                g = pl.z;
+            }
+        }
+        g
+    }
+
+    /// Whether `s` sits on its support without the force to lift off.
     pub fn is_resting(&self, s: &VehicleState) -> bool {
-        s.position.z <= self.ground_height + 1e-9
-            && s.velocity.z <= 1e-9
+        s.position.z <= self.ground_below(&s.position) + CONTACT_TOLERANCE
+            && s.velocity.z <= CONTACT_TOLERANCE
             && self.net_vertical_force(s) <= 0.0
     }
 
@@ -349,8 +388,12 @@ impl Dynamics {
         if self.tau <= 0.0 {
             s.rotor_speeds = cmd;
         }
-        if self.is_resting(s) {
-            self.rest(s, &cmd, dt);
+        let ground = self.ground_below(&s.position);
+        if s.position.z <= ground + CONTACT_TOLERANCE
+            && s.velocity.z <= CONTACT_TOLERANCE
+            && self.net_vertical_force(s) <= 0.0
+        {
+            self.rest(s, &cmd, dt, ground);
             return Contact::Resting;
         }
         let x0 = X {
@@ -374,14 +417,16 @@ impl Dynamics {
         s.attitude = UnitQuaternion::from_quaternion(x.q);
         s.body_rates = x.w;
         s.rotor_speeds = x.r.map(|w| w.clamp(0.0, self.rotor_max));
-        if s.position.z < self.ground_height {
-            s.position.z = self.ground_height;
+        // The support is the one under the body at the start of the step: a descent through a
+        // block's top within this step lands on it.
+        if s.position.z < ground {
+            s.position.z = ground;
             s.velocity.z = s.velocity.z.max(0.0);
         }
         Contact::Airborne
     }
 
-    fn rest(&self, s: &mut VehicleState, cmd: &[f64; 4], dt: f64) {
+    fn rest(&self, s: &mut VehicleState, cmd: &[f64; 4], dt: f64, ground: f64) {
         if self.tau > 0.0 {
             let k = 1.0 - (-dt / self.tau).exp();
             for (w, c) in s.rotor_speeds.iter_mut().zip(cmd) {
@@ -394,7 +439,8 @@ impl Dynamics {
         s.velocity.z = 0.0;
         s.position.x += s.velocity.x * dt;
         s.position.y += s.velocity.y * dt;
-        s.position.z = self.ground_height;
+        // Sliding off a platform's edge: the next step finds the lower support and falls.
+        s.position.z = ground;
         s.attitude = level(&s.attitude);
         s.body_rates = Vector3::zeros();
     }
@@ -673,5 +719,53 @@ mod tests {
             d.step(&mut s, &[2500.0; 4], DT);
         }
         assert!(s.position.z > 0.3, "{}", s.position.z);
+    }
+
+    #[test]
+    fn platforms_are_raised_floors_over_their_footprint_only() {
+        let p = params("crazyflie");
+        let mut d = Dynamics::new(&p);
+        d.ground_height = 0.0;
+        d.platforms = vec![Platform {
+            min: [1.0, 1.0],
+            max: [2.0, 2.0],
+            z: 0.5,
+        }];
+        // Support: the top over the footprint from above, the floor beside it and beneath it
+        // (a body inside the block is not lifted onto the top).
+        assert_eq!(d.ground_below(&Vector3::new(1.5, 1.5, 0.8)), 0.5);
+        assert_eq!(d.ground_below(&Vector3::new(1.5, 1.5, 0.5)), 0.5);
+        assert_eq!(d.ground_below(&Vector3::new(1.5, 1.5, 0.3)), 0.0);
+        assert_eq!(d.ground_below(&Vector3::new(2.5, 1.5, 0.8)), 0.0);
+        // A dropped body lands on the top and rests there with the motors off...
+        let mut s = VehicleState::at_rest(Vector3::new(1.5, 1.5, 1.0));
+        let mut min_z = f64::INFINITY;
+        for _ in 0..2000 {
+            d.step(&mut s, &[0.0; 4], DT);
+            min_z = min_z.min(s.position.z);
+        }
+        assert_eq!(s.position.z, 0.5);
+        assert!(min_z >= 0.5, "never sinks into the block: {min_z}");
+        assert!(d.is_resting(&s));
+        // ...beside it, the same drop reaches the floor.
+        let mut s = VehicleState::at_rest(Vector3::new(2.5, 1.5, 1.0));
+        for _ in 0..2000 {
+            d.step(&mut s, &[0.0; 4], DT);
+        }
+        assert_eq!(s.position.z, 0.0);
+        // Sliding off the edge: the body falls to the floor.
+        let mut s = VehicleState::at_rest(Vector3::new(1.99, 1.5, 0.5));
+        s.velocity = Vector3::new(1.0, 0.0, 0.0);
+        for _ in 0..2000 {
+            d.step(&mut s, &[0.0; 4], DT);
+        }
+        assert!(s.position.x > 2.0, "{}", s.position.x);
+        assert_eq!(s.position.z, 0.0);
+        // Full thrust lifts off the top as off the floor.
+        let mut s = VehicleState::at_rest(Vector3::new(1.5, 1.5, 0.5));
+        for _ in 0..500 {
+            d.step(&mut s, &[2500.0; 4], DT);
+        }
+        assert!(s.position.z > 0.6, "{}", s.position.z);
     }
 }
