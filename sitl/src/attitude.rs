@@ -8,7 +8,8 @@
 //!   difference of the gyro between ticks (the CrazyFlie rate PID's D term on measurement). The
 //!   `ω̇` term is what makes a fast loop possible through τ = 60 ms of motor lag: per axis the
 //!   closed loop is `τ s³ + (1 + kd) s² + kp_rate s + kp_rate kp_att`, and without it the poles
-//!   must sum to `1/τ ≈ 17 rad/s`.
+//!   must sum to `1/τ ≈ 17 rad/s`. [`AttitudeGains::loop_radius`] checks this loop (in discrete
+//!   time, as it runs) before a live gain change is accepted.
 //! * Thrust: the collective from the documented curve `T = u T_max` (no tilt compensation, as on
 //!   the real vehicle — the offboard loop owns that).
 //! * Allocation: [`crate::dynamics::Mixer::allocate`] — roll/pitch first, then collective
@@ -70,6 +71,12 @@ impl AttitudeController {
 
     pub fn gains(&self) -> &AttitudeGains {
         &self.gains
+    }
+
+    /// New gains from the next [`Self::update`] on. The gyro history is kept, so the D term
+    /// sees no step (validation is the caller's: [`AttitudeGains::validate_for`]).
+    pub fn set_gains(&mut self, gains: AttitudeGains) {
+        self.gains = gains;
     }
 
     /// Forget the derivative history (after disarm or a state jump).

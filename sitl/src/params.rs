@@ -55,7 +55,7 @@ impl RotorLayout {
 /// `ω_sp = kp_att · e_att + ff` (clamped to `max_rate`); `M = J (kp_rate (ω_sp − ω) − kd_rate ω̇)
 /// + ω × Jω`. Per axis with a first-order motor lag `τ` the closed loop is
 /// `τ s³ + (1 + kd_rate) s² + kp_rate s + kp_rate kp_att`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AttitudeGains {
     /// Attitude error → rate setpoint, 1/s.
@@ -72,6 +72,245 @@ impl Default for AttitudeGains {
     fn default() -> Self {
         VehicleParams::crazyflie().attitude
     }
+}
+
+/// Which [`AttitudeGains`] field a parameter carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GainKind {
+    KpAtt,
+    KpRate,
+    KdRate,
+    MaxRate,
+}
+
+/// One onboard attitude gain as a named parameter (the vehicle link's parameter service).
+///
+/// Names are PX4's (`mc_att_control` / `mc_rate_control`); values are in *wire units*: ours
+/// where PX4's gains are normalised differently (see [`ATTITUDE_PARAMS`]), deg/s for the rate
+/// limits as in PX4.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GainParam {
+    /// PX4 name, at most 16 characters.
+    pub name: &'static str,
+    pub kind: GainKind,
+    /// 0 roll, 1 pitch, 2 yaw.
+    pub axis: usize,
+    /// Accepted range in wire units, inclusive.
+    pub min: f64,
+    pub max: f64,
+    /// Wire unit, for humans.
+    pub unit: &'static str,
+}
+
+impl GainParam {
+    /// The value in wire units.
+    pub fn get(&self, g: &AttitudeGains) -> f64 {
+        let a = self.axis;
+        match self.kind {
+            GainKind::KpAtt => g.kp_att[a],
+            GainKind::KpRate => g.kp_rate[a],
+            GainKind::KdRate => g.kd_rate[a],
+            GainKind::MaxRate => g.max_rate[a].to_degrees(),
+        }
+    }
+
+    /// Store `v` (wire units) without any check; see [`AttitudeGains::with_param`].
+    pub fn put(&self, g: &mut AttitudeGains, v: f64) {
+        let a = self.axis;
+        match self.kind {
+            GainKind::KpAtt => g.kp_att[a] = v,
+            GainKind::KpRate => g.kp_rate[a] = v,
+            GainKind::KdRate => g.kd_rate[a] = v,
+            GainKind::MaxRate => g.max_rate[a] = v.to_radians(),
+        }
+    }
+
+    /// `Ok` if `v` is finite and in range.
+    pub fn check(&self, v: f64) -> Result<(), GainsError> {
+        if !v.is_finite() {
+            return Err(GainsError::NotFinite { name: self.name });
+        }
+        if !(self.min..=self.max).contains(&v) {
+            return Err(GainsError::OutOfRange {
+                name: self.name,
+                value: v,
+                min: self.min,
+                max: self.max,
+            });
+        }
+        Ok(())
+    }
+}
+
+const fn gp(
+    name: &'static str,
+    kind: GainKind,
+    axis: usize,
+    min: f64,
+    max: f64,
+    unit: &'static str,
+) -> GainParam {
+    GainParam {
+        name,
+        kind,
+        axis,
+        min,
+        max,
+        unit,
+    }
+}
+
+/// Highest rate limit a parameter may set, deg/s (the gyro range, [`crate::wire::MAX_BODY_RATE`]
+/// ≈ 2005 deg/s, rounded down).
+const RATE_MAX_DEG: f64 = 2000.0;
+
+/// The attitude gains as parameters, in index order (sorted by name, as PX4 lists them).
+///
+/// | name | field | wire unit | range |
+/// |---|---|---|---|
+/// | `MC_ROLL_P`, `MC_PITCH_P`, `MC_YAW_P` | `kp_att` | 1/s (rad/s of rate setpoint per rad of error; PX4's unit too) | 0–50 |
+/// | `MC_ROLLRATE_P`, `MC_PITCHRATE_P`, `MC_YAWRATE_P` | `kp_rate` | 1/s (rad/s² per rad/s; PX4's is normalised torque, ours is angular acceleration) | 0–2000 |
+/// | `MC_ROLLRATE_D`, `MC_PITCHRATE_D`, `MC_YAWRATE_D` | `kd_rate` | dimensionless: multiplies the *measured* ω̇ (D on measurement, [`crate::attitude`]) | 0–20 |
+/// | `MC_ROLLRATE_MAX`, `MC_PITCHRATE_MAX`, `MC_YAWRATE_MAX` | `max_rate` | deg/s, as PX4 (stored in rad/s) | 10–2000 |
+///
+/// A set is accepted only if the value is finite, in range, and the resulting gains keep the
+/// linearised attitude loop stable ([`AttitudeGains::check_stability`]).
+pub const ATTITUDE_PARAMS: [GainParam; 12] = {
+    use GainKind::*;
+    [
+        gp("MC_PITCHRATE_D", KdRate, 1, 0.0, 20.0, ""),
+        gp("MC_PITCHRATE_MAX", MaxRate, 1, 10.0, RATE_MAX_DEG, "deg/s"),
+        gp("MC_PITCHRATE_P", KpRate, 1, 0.0, 2000.0, "1/s"),
+        gp("MC_PITCH_P", KpAtt, 1, 0.0, 50.0, "1/s"),
+        gp("MC_ROLLRATE_D", KdRate, 0, 0.0, 20.0, ""),
+        gp("MC_ROLLRATE_MAX", MaxRate, 0, 10.0, RATE_MAX_DEG, "deg/s"),
+        gp("MC_ROLLRATE_P", KpRate, 0, 0.0, 2000.0, "1/s"),
+        gp("MC_ROLL_P", KpAtt, 0, 0.0, 50.0, "1/s"),
+        gp("MC_YAWRATE_D", KdRate, 2, 0.0, 20.0, ""),
+        gp("MC_YAWRATE_MAX", MaxRate, 2, 10.0, RATE_MAX_DEG, "deg/s"),
+        gp("MC_YAWRATE_P", KpRate, 2, 0.0, 2000.0, "1/s"),
+        gp("MC_YAW_P", KpAtt, 2, 0.0, 50.0, "1/s"),
+    ]
+};
+
+/// Why a set of attitude gains (or one of them) was refused. Short texts: they go out as
+/// STATUSTEXT (50 characters).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GainsError {
+    #[error("{name}: not a number")]
+    NotFinite { name: &'static str },
+    #[error("{name}: {value} not in {min}..{max}")]
+    OutOfRange {
+        name: &'static str,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+    #[error("{name}: wrong type (REAL32 expected)")]
+    WrongType { name: &'static str },
+    #[error("{axis} loop unstable (|z| = {radius:.4})")]
+    Unstable { axis: &'static str, radius: f64 },
+}
+
+const AXES: [&str; 3] = ["roll", "pitch", "yaw"];
+
+impl AttitudeGains {
+    /// Index of the parameter called `name` in [`ATTITUDE_PARAMS`] (exact, case-sensitive).
+    pub fn param_index(name: &str) -> Option<usize> {
+        ATTITUDE_PARAMS.iter().position(|p| p.name == name)
+    }
+
+    /// These gains with parameter `index` set to `v` (wire units), if `v` is finite and in
+    /// range. Stability is the caller's check (it needs the vehicle: [`Self::validate_for`]).
+    pub fn with_param(&self, index: usize, v: f64) -> Result<AttitudeGains, GainsError> {
+        let p = &ATTITUDE_PARAMS[index.min(ATTITUDE_PARAMS.len() - 1)];
+        p.check(v)?;
+        let mut g = *self;
+        p.put(&mut g, v);
+        Ok(g)
+    }
+
+    /// Every parameter in range and the loop stable on vehicle `p` with the controller period
+    /// `dt` (s): the rule for a live change.
+    pub fn validate_for(&self, p: &VehicleParams, dt: f64) -> Result<(), GainsError> {
+        for param in &ATTITUDE_PARAMS {
+            param.check(param.get(self))?;
+        }
+        self.check_stability(p.motor_time_constant, dt)
+    }
+
+    /// Spectral radius of each axis' closed attitude loop, linearised about hover and
+    /// unsaturated, in discrete time exactly as it runs: the controller every `dt` seconds (ω̇
+    /// the backward difference of the gyro) holding its command over a first-order motor lag
+    /// `tau` and the rigid body (`τ s³ + (1 + kd) s² + kp_rate s + kp_rate kp_att` in
+    /// continuous time, [`crate::attitude`]). Below 1: stable.
+    pub fn loop_radius(&self, tau: f64, dt: f64) -> [f64; 3] {
+        let mut out = [f64::INFINITY; 3];
+        for (axis, r) in out.iter_mut().enumerate() {
+            *r = axis_radius(
+                self.kp_att[axis],
+                self.kp_rate[axis],
+                self.kd_rate[axis],
+                tau,
+                dt,
+            );
+        }
+        out
+    }
+
+    /// `Err` if any axis' loop (see [`Self::loop_radius`]) is not asymptotically stable.
+    /// (With `kp_att = 0` or `kp_rate = 0` the attitude is only marginally held: refused.)
+    pub fn check_stability(&self, tau: f64, dt: f64) -> Result<(), GainsError> {
+        for (axis, r) in self.loop_radius(tau, dt).into_iter().enumerate() {
+            if !(r < 1.0 - 1e-9) {
+                return Err(GainsError::Unstable {
+                    axis: AXES[axis],
+                    radius: r,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One axis of [`AttitudeGains::loop_radius`]. State `[θ, ω, a, ω_prev]` (`a` the angular
+/// acceleration the motors deliver; dropped when `tau` = 0), exact zero-order-hold step.
+fn axis_radius(kp_att: f64, kp_rate: f64, kd: f64, tau: f64, dt: f64) -> f64 {
+    use nalgebra::DMatrix;
+    if ![kp_att, kp_rate, kd, tau, dt].iter().all(|v| v.is_finite()) || dt <= 0.0 {
+        return f64::INFINITY;
+    }
+    let lag = tau > 1e-9;
+    let n = if lag { 3 } else { 2 };
+    // Continuous plant x' = A x + B u.
+    let mut m = DMatrix::<f64>::zeros(n + 1, n + 1);
+    m[(0, 1)] = 1.0;
+    if lag {
+        m[(1, 2)] = 1.0;
+        m[(2, 2)] = -1.0 / tau;
+        m[(2, 3)] = 1.0 / tau;
+    } else {
+        m[(1, 2)] = 1.0;
+    }
+    let e = (m * dt).exp();
+    let phi = e.view((0, 0), (n, n)).into_owned();
+    let gamma = e.view((0, n), (n, 1)).into_owned();
+    // u = −kp_rate kp_att θ − kp_rate ω − kd (ω − ω_prev)/dt; closed loop on [x, ω_prev].
+    let mut k = DMatrix::<f64>::zeros(1, n + 1);
+    k[(0, 0)] = -kp_rate * kp_att;
+    k[(0, 1)] = -kp_rate - kd / dt;
+    k[(0, n)] = kd / dt;
+    let mut cl = DMatrix::<f64>::zeros(n + 1, n + 1);
+    cl.view_mut((0, 0), (n, n)).copy_from(&phi);
+    cl.view_mut((0, 0), (n, n + 1))
+        .iter_mut()
+        .zip((&gamma * &k).iter())
+        .for_each(|(c, gk)| *c += gk);
+    cl[(n, 1)] = 1.0;
+    cl.complex_eigenvalues()
+        .iter()
+        .map(|z| z.norm())
+        .fold(0.0, f64::max)
 }
 
 /// Commander watchdog like the CrazyFlie's (and PX4's offboard loss): all in simulated time.
@@ -701,5 +940,84 @@ mod tests {
         let e = VehicleParams::from_file(dir.join("missing.json")).unwrap_err();
         assert!(matches!(e, ParamsError::Io { .. }), "{e}");
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn gain_params_are_sorted_unique_short_and_round_trip() {
+        let names: Vec<_> = ATTITUDE_PARAMS.iter().map(|p| p.name).collect();
+        let mut sorted = names.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        assert_eq!(names, sorted, "index order is name order, no duplicates");
+        assert!(names.iter().all(|n| n.len() <= 16 && n.is_ascii()));
+        assert!(names.contains(&"MC_PITCHRATE_MAX") && "MC_PITCHRATE_MAX".len() == 16);
+        for name in VehicleParams::PRESETS {
+            let p = VehicleParams::preset(name).unwrap();
+            let g = p.attitude;
+            for (i, param) in ATTITUDE_PARAMS.iter().enumerate() {
+                assert_eq!(AttitudeGains::param_index(param.name), Some(i));
+                let v = param.get(&g);
+                param.check(v).unwrap_or_else(|e| panic!("{name}: {e}"));
+                let back = g.with_param(i, v).unwrap();
+                assert!((param.get(&back) - v).abs() < 1e-9);
+            }
+            // Defaults are stable (and well inside).
+            let r = g.loop_radius(p.motor_time_constant, 0.002);
+            assert!(r.iter().all(|&r| r < 0.99), "{name}: {r:?}");
+            g.validate_for(&p, 0.002).unwrap();
+        }
+        // Rate limits travel in deg/s.
+        let g = VehicleParams::preset("crazyflie").unwrap().attitude;
+        let i = AttitudeGains::param_index("MC_ROLLRATE_MAX").unwrap();
+        assert!((ATTITUDE_PARAMS[i].get(&g) - 12f64.to_degrees()).abs() < 1e-9);
+        let g2 = g.with_param(i, 180.0).unwrap();
+        assert!((g2.max_rate[0] - std::f64::consts::PI).abs() < 1e-12);
+        assert_eq!(AttitudeGains::param_index("mc_roll_p"), None);
+    }
+
+    #[test]
+    fn out_of_range_and_nan_gains_are_refused() {
+        let g = VehicleParams::preset("crazyflie").unwrap().attitude;
+        let i = AttitudeGains::param_index("MC_ROLLRATE_P").unwrap();
+        for bad in [f64::NAN, f64::INFINITY, -1.0, 2000.5] {
+            assert!(g.with_param(i, bad).is_err(), "{bad}");
+        }
+        assert!(matches!(
+            g.with_param(i, f64::NAN),
+            Err(GainsError::NotFinite { .. })
+        ));
+        let j = AttitudeGains::param_index("MC_YAWRATE_MAX").unwrap();
+        assert!(matches!(
+            g.with_param(j, 5.0),
+            Err(GainsError::OutOfRange { .. })
+        ));
+    }
+
+    #[test]
+    fn stability_check_matches_the_closed_loop_theory() {
+        // Continuous Routh–Hurwitz for τ s³ + (1 + kd) s² + kp s + kp ka: stable iff
+        // 1 + kd > τ ka. With τ = 0.06, kd = 0: the boundary is ka = 16.7. The discrete loop
+        // (500 Hz, ω̇ by backward difference) is a little less stable than the continuous one.
+        let r = |ka: f64, kp: f64, kd: f64, tau: f64| axis_radius(ka, kp, kd, tau, 0.002);
+        assert!(r(14.0, 100.0, 0.0, 0.06) < 1.0);
+        assert!(r(19.0, 100.0, 0.0, 0.06) > 1.0);
+        // Damping on measured ω̇ buys the margin back (the crazyflie preset's trick).
+        assert!(r(19.0, 100.0, 1.0, 0.06) < 1.0);
+        // Without motor lag, D on the measured ω̇ through a backward difference diverges at
+        // kd ≥ 1 (ω_{k+1} − ω_k = −kd (ω_k − ω_{k−1}) + …).
+        assert!(r(15.0, 60.0, 0.5, 0.0) < 1.0);
+        assert!(r(15.0, 60.0, 1.2, 0.0) > 1.0);
+        // No attitude or no rate gain: marginal, refused.
+        let mut g = VehicleParams::preset("crazyflie").unwrap().attitude;
+        g.kp_att[0] = 0.0;
+        assert!(matches!(
+            g.check_stability(0.06, 0.002),
+            Err(GainsError::Unstable { axis: "roll", .. })
+        ));
+        // A too-hot rate gain at 500 Hz.
+        let mut g = VehicleParams::preset("flightsim").unwrap().attitude;
+        g.kp_rate[1] = 1500.0;
+        assert!(g.check_stability(0.0, 0.002).is_err());
+        assert!(r(f64::NAN, 1.0, 0.0, 0.06).is_infinite());
     }
 }

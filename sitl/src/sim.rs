@@ -12,7 +12,7 @@
 
 use crate::attitude::AttitudeController;
 use crate::dynamics::{heading, Dynamics};
-use crate::params::{VehicleParams, GRAVITY};
+use crate::params::{AttitudeGains, GainsError, VehicleParams, GRAVITY};
 use crate::state::{AttitudeTarget, VehicleState};
 use crate::units::{Newtons, NormThrust, SimTime};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -103,6 +103,22 @@ impl Sim {
 
     pub fn params(&self) -> &VehicleParams {
         &self.params
+    }
+
+    /// The onboard attitude gains in force.
+    pub fn attitude_gains(&self) -> &AttitudeGains {
+        self.controller.gains()
+    }
+
+    /// Change the onboard attitude gains live: refused (nothing changes) unless every value is
+    /// in range and the loop stays stable on this vehicle ([`AttitudeGains::validate_for`]).
+    /// Takes effect on the next attitude tick; the controller keeps its state (gyro history),
+    /// and [`Sim::params`] reports the new gains.
+    pub fn set_attitude_gains(&mut self, gains: AttitudeGains) -> Result<(), GainsError> {
+        gains.validate_for(&self.params, ATTITUDE_DT)?;
+        self.params.attitude = gains;
+        self.controller.set_gains(gains);
+        Ok(())
     }
 
     pub fn dynamics(&self) -> &Dynamics {
