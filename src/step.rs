@@ -613,15 +613,7 @@ impl Figure for StepFigure<'_> {
             .y_label_area_size(70)
             .right_y_label_area_size(60)
             .build_cartesian_2d(t0..t1, yr.clone())?;
-        chart
-            .configure_mesh()
-            .x_desc("time from the step (s)")
-            .y_desc(format!("{name} (m)"))
-            .label_style(plot::label_font())
-            .axis_desc_style(plot::label_font())
-            .light_line_style(plot::GREY.mix(0.08))
-            .max_light_lines(2)
-            .draw()?;
+        plot::mesh(&mut chart, "time from the step (s)", &format!("{name} (m)"))?;
         // 2 % band around the final value.
         let f = m.final_value - y0;
         let band = 0.02 * f.abs();
@@ -692,13 +684,7 @@ impl Figure for StepFigure<'_> {
                     ),
             ))?;
         }
-        chart
-            .configure_series_labels()
-            .label_font(plot::small_font())
-            .background_style(WHITE.mix(0.9))
-            .border_style(plot::GREY)
-            .position(SeriesLabelPosition::LowerRight)
-            .draw()?;
+        plot::legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         // The figures, as text.
         let lines = [
             format!("rise time 10–90 %: {}", opt_s(m.rise_time_s)),
@@ -733,15 +719,7 @@ impl Figure for StepFigure<'_> {
             .right_y_label_area_size(60)
             .build_cartesian_2d(t0..t1, 0.0..hi)?
             .set_secondary_coord(t0..t1, 0.0..45.0);
-        chart
-            .configure_mesh()
-            .x_desc("time from the step (s)")
-            .y_desc("thrust (N)")
-            .label_style(plot::label_font())
-            .axis_desc_style(plot::label_font())
-            .light_line_style(plot::GREY.mix(0.08))
-            .max_light_lines(2)
-            .draw()?;
+        plot::mesh(&mut chart, "time from the step (s)", "thrust (N)")?;
         chart
             .configure_secondary_axes()
             .y_desc("tilt (°)")
@@ -780,13 +758,7 @@ impl Figure for StepFigure<'_> {
             ))?
             .label("tilt from vertical (right axis)")
             .legend(plot::legend_line(plot::ORANGE.stroke_width(2)));
-        chart
-            .configure_series_labels()
-            .label_font(plot::small_font())
-            .background_style(WHITE.mix(0.9))
-            .border_style(plot::GREY)
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()?;
+        plot::legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         Ok(())
     }
 }

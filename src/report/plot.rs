@@ -6,6 +6,7 @@
 //! machine and need no system font library.
 
 use anyhow::anyhow;
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
@@ -121,6 +122,44 @@ pub fn label_font() -> TextStyle<'static> {
 
 pub fn small_font() -> TextStyle<'static> {
     (FONT, 13).into_font().color(&DARK)
+}
+
+/// A time-series style chart (both axes f64).
+pub type Chart2d<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Draw `chart`'s grid in the house style: axis descriptions, tick labels with as many
+/// decimals as the ranges need ([`tick_format`]), a faint light grid.
+pub fn mesh<DB: DrawingBackend>(
+    chart: &mut Chart2d<'_, DB>,
+    x_desc: &str,
+    y_desc: &str,
+) -> DrawResult<DB> {
+    let (xf, yf) = (tick_format(&chart.x_range()), tick_format(&chart.y_range()));
+    chart
+        .configure_mesh()
+        .x_label_formatter(&xf)
+        .y_label_formatter(&yf)
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style(label_font())
+        .axis_desc_style(label_font())
+        .light_line_style(GREY.mix(0.08))
+        .max_light_lines(2)
+        .draw()
+}
+
+/// Draw `chart`'s legend box in the house style at `pos`.
+pub fn legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    pos: SeriesLabelPosition,
+) -> DrawResult<DB> {
+    chart
+        .configure_series_labels()
+        .label_font(small_font())
+        .background_style(WHITE.mix(0.85))
+        .border_style(GREY)
+        .position(pos)
+        .draw()
 }
 
 /// A legend entry's sample: a short line in `style`.

@@ -97,18 +97,7 @@ impl Figure for Tracking {
                 .y_label_area_size(60)
                 .caption(format!("{} position", AXES[axis]), plot::caption_font())
                 .build_cartesian_2d(tr.clone(), yr.clone())?;
-            let (xf, yf) = (plot::tick_format(&tr), plot::tick_format(&yr));
-            chart
-                .configure_mesh()
-                .x_label_formatter(&xf)
-                .y_label_formatter(&yf)
-                .x_desc("time (s)")
-                .y_desc(format!("{} (m)", AXES[axis]))
-                .label_style(plot::label_font())
-                .axis_desc_style(plot::label_font())
-                .light_line_style(plot::GREY.mix(0.08))
-                .max_light_lines(2)
-                .draw()?;
+            plot::mesh(&mut chart, "time (s)", &format!("{} (m)", AXES[axis]))?;
             vline(&mut chart, self.t_end, yr.start, yr.end, plot::GREY)?;
             chart
                 .draw_series(LineSeries::new(
@@ -127,13 +116,7 @@ impl Figure for Tracking {
                 ))?
                 .label("flown")
                 .legend(plot::legend_line(plot::FLOWN.stroke_width(2)));
-            chart
-                .configure_series_labels()
-                .label_font(plot::small_font())
-                .background_style(WHITE.mix(0.85))
-                .border_style(plot::GREY)
-                .position(SeriesLabelPosition::UpperLeft)
-                .draw()?;
+            plot::legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
 
             // Right: error in cm.
             let err: Vec<(f64, f64)> = self
@@ -152,18 +135,7 @@ impl Figure for Tracking {
                     plot::caption_font(),
                 )
                 .build_cartesian_2d(tr.clone(), er.clone())?;
-            let (xf, yf) = (plot::tick_format(&tr), plot::tick_format(&er));
-            chart
-                .configure_mesh()
-                .x_label_formatter(&xf)
-                .y_label_formatter(&yf)
-                .x_desc("time (s)")
-                .y_desc(format!("e_{} (cm)", AXES[axis]))
-                .label_style(plot::label_font())
-                .axis_desc_style(plot::label_font())
-                .light_line_style(plot::GREY.mix(0.08))
-                .max_light_lines(2)
-                .draw()?;
+            plot::mesh(&mut chart, "time (s)", &format!("e_{} (cm)", AXES[axis]))?;
             chart.draw_series(LineSeries::new(
                 [(tr.start, 0.0), (tr.end, 0.0)],
                 plot::DARK.mix(0.5).stroke_width(1),
@@ -177,13 +149,7 @@ impl Figure for Tracking {
                 .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
                 .label("end of trajectory (dashed)")
                 .legend(plot::legend_line(plot::GREY.stroke_width(1)));
-            chart
-                .configure_series_labels()
-                .label_font(plot::small_font())
-                .background_style(WHITE.mix(0.85))
-                .border_style(plot::GREY)
-                .position(SeriesLabelPosition::UpperRight)
-                .draw()?;
+            plot::legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
         Ok(())
     }
@@ -266,18 +232,7 @@ impl Actuators {
             .y_label_area_size(70)
             .caption(caption, plot::caption_font())
             .build_cartesian_2d(tr.clone(), yr.clone())?;
-        let (xf, yf) = (plot::tick_format(&tr), plot::tick_format(&yr));
-        chart
-            .configure_mesh()
-            .x_label_formatter(&xf)
-            .y_label_formatter(&yf)
-            .x_desc("time (s)")
-            .y_desc("rotor speed (rad/s)")
-            .label_style(plot::label_font())
-            .axis_desc_style(plot::label_font())
-            .light_line_style(plot::GREY.mix(0.08))
-            .max_light_lines(2)
-            .draw()?;
+        plot::mesh(&mut chart, "time (s)", "rotor speed (rad/s)")?;
         if limits {
             chart
                 .draw_series(DashedLineSeries::new(
@@ -332,13 +287,7 @@ impl Actuators {
             }
         }
         if limits {
-            chart
-                .configure_series_labels()
-                .label_font(plot::small_font())
-                .background_style(WHITE.mix(0.85))
-                .border_style(plot::GREY)
-                .position(SeriesLabelPosition::LowerRight)
-                .draw()?;
+            plot::legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         }
         Ok(())
     }
@@ -391,18 +340,7 @@ impl Figure for Actuators {
             .y_label_area_size(70)
             .caption("collective thrust", plot::caption_font())
             .build_cartesian_2d(tr.clone(), 0.0..hi)?;
-        let (xf, yf) = (plot::tick_format(&tr), plot::tick_format(&(0.0..hi)));
-        chart
-            .configure_mesh()
-            .x_label_formatter(&xf)
-            .y_label_formatter(&yf)
-            .x_desc("time (s)")
-            .y_desc("thrust (N)")
-            .label_style(plot::label_font())
-            .axis_desc_style(plot::label_font())
-            .light_line_style(plot::GREY.mix(0.08))
-            .max_light_lines(2)
-            .draw()?;
+        plot::mesh(&mut chart, "time (s)", "thrust (N)")?;
         chart
             .draw_series(DashedLineSeries::new(
                 hline(self.max_thrust),
@@ -442,13 +380,7 @@ impl Figure for Actuators {
                 .label("produced by the rotors (k_T Σω²)")
                 .legend(plot::legend_line(plot::ORANGE.stroke_width(2)));
         }
-        chart
-            .configure_series_labels()
-            .label_font(plot::small_font())
-            .background_style(WHITE.mix(0.85))
-            .border_style(plot::GREY)
-            .position(SeriesLabelPosition::LowerRight)
-            .draw()?;
+        plot::legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         Ok(())
     }
 }
