@@ -61,7 +61,7 @@ impl AttitudeController {
     /// `dt`: the controller period, s.
     pub fn new(p: &VehicleParams, dt: f64) -> AttitudeController {
         AttitudeController {
-            gains: p.attitude.clone(),
+            gains: p.attitude,
             inertia: Vector3::from(p.inertia),
             max_thrust: p.max_thrust().0,
             dt,

@@ -9,10 +9,21 @@
 //!
 //! Time is kept as integer milliseconds (the physics step is 1 ms); the tick stamp is
 //! `SimTime(ms / 1000)`, which is also exactly what a `time_boot_ms` decodes to on the wire.
+//!
+//! # Parameters
+//! The onboard attitude gains are parameters ([`crate::params::ATTITUDE_PARAMS`]). A request
+//! ([`ParamRequest`], already resolved from its MAVLink name by [`crate::wire`]) arrives with
+//! [`Harness::deliver_param`] and travels the same radio as the setpoints: the link's
+//! [`LinkFaults`] apply to it on arrival and to each reply ([`ParamReply`]) on the way back, from
+//! their own seeded generators (so param traffic never shifts the setpoint faults). With no
+//! latency a request is answered at once — even while lockstep time is frozen — otherwise when
+//! it falls due inside [`Harness::advance_tick`]. Param traffic never advances time. A set takes
+//! effect on the next attitude tick ([`Sim::set_attitude_gains`]) or is refused, and either way
+//! the reply carries the value now in force (the protocol's rule), plus the reason on refusal.
 
 use crate::environment::{Wind, WindConfig};
 use crate::faults::{secs_to_ms, FaultStats, FaultyChannel, LinkFaults, Mocap, MocapConfig};
-use crate::params::VehicleParams;
+use crate::params::{GainsError, VehicleParams, ATTITUDE_PARAMS};
 use crate::sim::{ImuSample, Sim, Watchdog, PHYSICS_DT};
 use crate::state::{AttitudeTarget, VehicleState};
 use crate::units::SimTime;
@@ -80,6 +91,42 @@ pub enum HarnessEvent {
     Watchdog { from: Watchdog, to: Watchdog },
 }
 
+/// A parameter request as it reaches the vehicle; `index` is into
+/// [`crate::params::ATTITUDE_PARAMS`], values are in wire units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ParamRequest {
+    /// PARAM_REQUEST_LIST: every parameter.
+    List,
+    /// PARAM_REQUEST_READ (by name or index).
+    Read(usize),
+    /// PARAM_SET.
+    Set { index: usize, value: f64 },
+    /// A PARAM_SET already refused by the decoder (wrong type, not a number): answered with
+    /// the current value and the reason.
+    Refused { index: usize, error: GainsError },
+}
+
+/// One PARAM_VALUE on its way to the autopilot: the value of `index` now in force (wire
+/// units), and why a set was refused, if it was.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParamReply {
+    pub index: usize,
+    pub value: f64,
+    pub error: Option<GainsError>,
+}
+
+/// What the parameter service has done.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ParamStats {
+    /// Requests that reached the vehicle (after the fault model).
+    pub requests: u64,
+    pub sets_applied: u64,
+    pub sets_refused: u64,
+    /// Faults on the requests and on the replies.
+    pub request_faults: FaultStats,
+    pub reply_faults: FaultStats,
+}
+
 /// Sim + faults + mocap + tick logic. See the module doc.
 #[derive(Debug, Clone)]
 pub struct Harness {
@@ -88,6 +135,10 @@ pub struct Harness {
     period_ms: u64,
     now_ms: u64,
     setpoints: FaultyChannel<AttitudeTarget>,
+    param_requests: FaultyChannel<ParamRequest>,
+    param_replies: FaultyChannel<ParamReply>,
+    param_out: Vec<ParamReply>,
+    param_stats: ParamStats,
     mocap: Mocap,
     wind: Wind,
     last_watchdog: Watchdog,
@@ -118,6 +169,10 @@ impl Harness {
             period_ms: secs_to_ms(cfg.control_period).max(1),
             now_ms: 0,
             setpoints: FaultyChannel::new(cfg.faults, derive_seed(cfg.seed, 1)),
+            param_requests: FaultyChannel::new(cfg.faults, derive_seed(cfg.seed, 4)),
+            param_replies: FaultyChannel::new(cfg.faults, derive_seed(cfg.seed, 5)),
+            param_out: Vec::new(),
+            param_stats: ParamStats::default(),
             mocap,
             wind: Wind::new(cfg.wind, derive_seed(cfg.seed, 3)),
             last_watchdog: sim.watchdog(),
@@ -177,10 +232,12 @@ impl Harness {
             while let Some(t) = self.setpoints.pop_due(self.now_ms) {
                 self.sim.set_target(t);
             }
+            self.service_params();
             self.sim.step();
             self.now_ms += 1;
             self.mocap.record(&self.sim.state(), self.now_ms);
         }
+        self.service_params();
         let wd = self.sim.watchdog();
         if wd != self.last_watchdog {
             self.events.push(HarnessEvent::Watchdog {
@@ -188,6 +245,79 @@ impl Harness {
                 to: wd,
             });
             self.last_watchdog = wd;
+        }
+    }
+
+    /// A parameter request arrives at the vehicle now (see the module doc): through the fault
+    /// model, answered at once if it is due now, else during [`Self::advance_tick`]. Collect the
+    /// answers with [`Self::take_param_replies`].
+    pub fn deliver_param(&mut self, request: ParamRequest) {
+        self.param_requests.push(request, self.now_ms);
+        self.service_params();
+    }
+
+    /// Replies that have reached the autopilot's side of the radio, in order.
+    pub fn take_param_replies(&mut self) -> Vec<ParamReply> {
+        std::mem::take(&mut self.param_out)
+    }
+
+    /// Set parameter `index` to `value` (wire units) directly, bypassing the radio (the
+    /// in-process link): the same rule and the same answer as a PARAM_SET.
+    pub fn apply_param(&mut self, index: usize, value: f64) -> ParamReply {
+        let current = *self.sim.attitude_gains();
+        let result = current
+            .with_param(index, value)
+            .and_then(|g| self.sim.set_attitude_gains(g));
+        match result {
+            Ok(()) => self.param_stats.sets_applied += 1,
+            Err(_) => self.param_stats.sets_refused += 1,
+        }
+        self.reply(index, result.err())
+    }
+
+    pub fn param_stats(&self) -> ParamStats {
+        ParamStats {
+            request_faults: self.param_requests.stats(),
+            reply_faults: self.param_replies.stats(),
+            ..self.param_stats
+        }
+    }
+
+    fn reply(&self, index: usize, error: Option<GainsError>) -> ParamReply {
+        let value = ATTITUDE_PARAMS
+            .get(index)
+            .map_or(f64::NAN, |p| p.get(self.sim.attitude_gains()));
+        ParamReply {
+            index,
+            value,
+            error,
+        }
+    }
+
+    /// Handle the requests due now; move the replies due now to the outbox.
+    fn service_params(&mut self) {
+        while let Some(r) = self.param_requests.pop_due(self.now_ms) {
+            self.param_stats.requests += 1;
+            let replies: Vec<ParamReply> = match r {
+                ParamRequest::List => (0..ATTITUDE_PARAMS.len())
+                    .map(|i| self.reply(i, None))
+                    .collect(),
+                ParamRequest::Read(i) if i < ATTITUDE_PARAMS.len() => vec![self.reply(i, None)],
+                ParamRequest::Set { index, value } if index < ATTITUDE_PARAMS.len() => {
+                    vec![self.apply_param(index, value)]
+                }
+                ParamRequest::Refused { index, error } if index < ATTITUDE_PARAMS.len() => {
+                    self.param_stats.sets_refused += 1;
+                    vec![self.reply(index, Some(error))]
+                }
+                _ => Vec::new(),
+            };
+            for reply in replies {
+                self.param_replies.push(reply, self.now_ms);
+            }
+        }
+        while let Some(r) = self.param_replies.pop_due(self.now_ms) {
+            self.param_out.push(r);
         }
     }
 
@@ -308,5 +438,49 @@ mod tests {
             tos,
             vec![Watchdog::Levelling, Watchdog::Landing, Watchdog::Cut]
         );
+    }
+
+    #[test]
+    fn params_answer_at_once_without_latency_and_in_sim_time_with_it() {
+        let mut h = hover_harness(HarnessConfig::default());
+        let i = crate::params::AttitudeGains::param_index("MC_ROLLRATE_P").unwrap();
+        h.deliver_param(ParamRequest::List);
+        let all = h.take_param_replies();
+        assert_eq!(all.len(), 12);
+        assert_eq!(all[i].value, 162.0);
+        assert_eq!(h.now_ms(), 0, "param traffic does not advance time");
+        h.deliver_param(ParamRequest::Set {
+            index: i,
+            value: 40.0,
+        });
+        let r = h.take_param_replies();
+        assert_eq!((r[0].index, r[0].value, r[0].error), (i, 40.0, None));
+        assert_eq!(h.sim().attitude_gains().kp_rate[0], 40.0);
+        assert_eq!(h.sim().params().attitude.kp_rate[0], 40.0);
+        // Refused: answered with the value in force, and why.
+        h.deliver_param(ParamRequest::Set {
+            index: i,
+            value: 5000.0,
+        });
+        let r = h.take_param_replies();
+        assert_eq!(r[0].value, 40.0);
+        assert!(matches!(r[0].error, Some(GainsError::OutOfRange { .. })));
+        assert_eq!(h.param_stats().sets_refused, 1);
+
+        // 20 ms each way: the answer comes 40 ms of simulated time later.
+        let cfg = HarnessConfig {
+            faults: LinkFaults::with_latency_loss(0.020, 0.0, 0.0),
+            ..HarnessConfig::default()
+        };
+        let mut h = hover_harness(cfg);
+        h.deliver_param(ParamRequest::Read(i));
+        let mut at = None;
+        for _ in 0..10 {
+            h.advance_tick();
+            if !h.take_param_replies().is_empty() && at.is_none() {
+                at = Some(h.now_ms());
+            }
+        }
+        assert_eq!(at, Some(40));
     }
 }

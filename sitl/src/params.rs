@@ -195,7 +195,7 @@ pub const ATTITUDE_PARAMS: [GainParam; 12] = {
 
 /// Why a set of attitude gains (or one of them) was refused. Short texts: they go out as
 /// STATUSTEXT (50 characters).
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum GainsError {
     #[error("{name}: not a number")]
     NotFinite { name: &'static str },
@@ -208,6 +208,8 @@ pub enum GainsError {
     },
     #[error("{name}: wrong type (REAL32 expected)")]
     WrongType { name: &'static str },
+    #[error("no parameter #{0}")]
+    NoSuchParam(usize),
     #[error("{axis} loop unstable (|z| = {radius:.4})")]
     Unstable { axis: &'static str, radius: f64 },
 }
@@ -223,7 +225,9 @@ impl AttitudeGains {
     /// These gains with parameter `index` set to `v` (wire units), if `v` is finite and in
     /// range. Stability is the caller's check (it needs the vehicle: [`Self::validate_for`]).
     pub fn with_param(&self, index: usize, v: f64) -> Result<AttitudeGains, GainsError> {
-        let p = &ATTITUDE_PARAMS[index.min(ATTITUDE_PARAMS.len() - 1)];
+        let p = ATTITUDE_PARAMS
+            .get(index)
+            .ok_or(GainsError::NoSuchParam(index))?;
         p.check(v)?;
         let mut g = *self;
         p.put(&mut g, v);
