@@ -29,10 +29,10 @@ pub mod fit;
 pub mod solve;
 pub mod timing;
 
-pub use fit::{fit, FitReport, Fitted, TrajectoryOptions};
+pub use fit::{fit, fit_zoned, FitReport, Fitted, TrajectoryOptions};
 pub use timing::{
-    allocate, seed_durations, trapezoid_durations, KinematicLimits, RetimeReport, ThrustLimit,
-    TimeAllocation,
+    allocate, seed_durations, trapezoid_durations, trapezoid_durations_zoned, KinematicLimits,
+    RetimeReport, ThrustLimit, TimeAllocation,
 };
 
 /// The differentially flat output of a quadrotor at one instant: what the SE(3) controller

@@ -10,7 +10,10 @@
 
 use nalgebra::Vector3;
 
-use super::timing::{allocate, retime, KinematicLimits, RetimeReport, TimeAllocation};
+use super::timing::{
+    allocate, retime_zoned, trapezoid_durations_zoned, validate_speeds, KinematicLimits,
+    RetimeReport, TimeAllocation,
+};
 use super::{BoundaryConditions, Trajectory, TrajectoryError};
 use crate::world::World;
 
@@ -125,6 +128,9 @@ pub struct FitReport {
     pub samples: usize,
     /// The last retiming (None under [`TimeAllocation::Seed`]).
     pub retime: Option<RetimeReport>,
+    /// [`fit_zoned`] only: the speed limit of each segment of the final trajectory (its zone's,
+    /// after merging and insertion). `None` for [`fit`].
+    pub segment_speeds: Option<Vec<f64>>,
 }
 
 /// A trajectory together with how it was obtained.
@@ -137,24 +143,73 @@ pub struct Fitted {
 /// Drop interior waypoints closer than `min_len` to the previous kept one; the endpoints are
 /// kept exactly (the last interior point is dropped instead if it crowds the goal).
 pub fn merge_short(waypoints: &[Vector3<f64>], min_len: f64) -> Vec<Vector3<f64>> {
+    merge_impl(waypoints, min_len, None).0
+}
+
+/// [`merge_short`] that also carries one speed per segment (`speeds[i]` for waypoints[i] →
+/// waypoints[i + 1]): a kept segment that absorbs dropped points takes the lowest speed of the
+/// input segments it covers. Returns the kept points and their segments' speeds.
+///
+/// Panics if `speeds.len()` is not `waypoints.len() − 1` (for ≥ 1 waypoint).
+pub fn merge_short_zoned(
+    waypoints: &[Vector3<f64>],
+    speeds: &[f64],
+    min_len: f64,
+) -> (Vec<Vector3<f64>>, Vec<f64>) {
+    assert_eq!(
+        speeds.len(),
+        waypoints.len().saturating_sub(1),
+        "one speed per segment"
+    );
+    merge_impl(waypoints, min_len, Some(speeds))
+}
+
+fn merge_impl(
+    waypoints: &[Vector3<f64>],
+    min_len: f64,
+    speeds: Option<&[f64]>,
+) -> (Vec<Vector3<f64>>, Vec<f64>) {
     let mut out: Vec<Vector3<f64>> = Vec::with_capacity(waypoints.len());
+    let mut out_speed: Vec<f64> = Vec::with_capacity(speeds.map_or(0, <[f64]>::len));
     let Some((&last, rest)) = waypoints.split_last() else {
-        return out;
+        return (out, out_speed);
     };
-    for &p in rest {
+    // Lowest speed of the input segments since the last kept point.
+    let mut open = f64::INFINITY;
+    for (j, &p) in rest.iter().enumerate() {
+        if let (Some(s), true) = (speeds, j > 0) {
+            open = open.min(s[j - 1]);
+        }
         match out.last() {
             Some(q) if (p - q).norm() < min_len.max(1e-12) => {}
-            _ => out.push(p),
+            _ => {
+                if speeds.is_some() && j > 0 {
+                    out_speed.push(open);
+                    open = f64::INFINITY;
+                }
+                out.push(p);
+            }
+        }
+    }
+    if let Some(s) = speeds {
+        if let Some(&v) = s.last() {
+            open = open.min(v);
         }
     }
     while out.len() > 1 && (last - out.last().unwrap()).norm() < min_len.max(1e-12) {
         out.pop();
+        if let Some(v) = out_speed.pop() {
+            open = open.min(v);
+        }
     }
     if out.len() == 1 && (last - out[0]).norm() < 1e-12 {
-        return out; // start = goal
+        return (out, Vec::new()); // start = goal
     }
     out.push(last);
-    out
+    if speeds.is_some() && out.len() > 1 {
+        out_speed.push(open);
+    }
+    (out, out_speed)
 }
 
 /// Minimum clearance of each segment, sampled by arc length ≤ `step` apart; returns the
@@ -198,6 +253,44 @@ pub fn fit(
     waypoints: &[Vector3<f64>],
     opts: &TrajectoryOptions,
 ) -> Result<Fitted, TrajectoryError> {
+    fit_impl(world, waypoints, None, opts)
+}
+
+/// [`fit`] with speed zones: ONE trajectory through all `waypoints` (C⁴ at every interior knot,
+/// no stop at a zone boundary) in which the segment waypoints[i] → waypoints[i + 1] is flown at
+/// most at `zone_speed[i]` (m/s; `zone_speed.len()` = `waypoints.len() − 1`). The zone speeds
+/// replace the `max_speed` of `opts.allocation`, which must be [`TimeAllocation::Limits`];
+/// acceleration, jerk and thrust limits stay global.
+///
+/// Time allocation caps the speed at a zone boundary at the lower of the two zones' speeds (the
+/// vehicle has slowed down before it enters a slow zone and speeds up only after leaving it),
+/// and retiming checks every segment against its own zone's speed, so the sampled speed
+/// respects each zone's limit up to the retiming's sampling ([`super::timing::RETIME_MARGIN`]);
+/// the whole speed change happens inside the faster zone. A midpoint inserted by the clearance
+/// repair inherits its segment's zone; segments merged by [`merge_short_zoned`] take the lowest
+/// speed. With all zone speeds equal to `max_speed` the result equals [`fit`]'s bit for bit.
+pub fn fit_zoned(
+    world: &World,
+    waypoints: &[Vector3<f64>],
+    zone_speed: &[f64],
+    opts: &TrajectoryOptions,
+) -> Result<Fitted, TrajectoryError> {
+    if opts.allocation == TimeAllocation::Seed {
+        return Err(TrajectoryError::InvalidOption {
+            name: "allocation",
+            reason: "speed zones need TimeAllocation::Limits (the seed rule ignores limits)".into(),
+        });
+    }
+    validate_speeds(zone_speed, waypoints.len().saturating_sub(1))?;
+    fit_impl(world, waypoints, Some(zone_speed), opts)
+}
+
+fn fit_impl(
+    world: &World,
+    waypoints: &[Vector3<f64>],
+    zone_speed: Option<&[f64]>,
+    opts: &TrajectoryOptions,
+) -> Result<Fitted, TrajectoryError> {
     opts.validate()?;
     if waypoints.is_empty() {
         return Err(TrajectoryError::TooFewWaypoints { got: 0 });
@@ -211,7 +304,7 @@ pub fn fit(
             index: i,
         });
     }
-    let mut pts = merge_short(waypoints, opts.min_segment_length);
+    let (mut pts, mut speeds) = merge_impl(waypoints, opts.min_segment_length, zone_speed);
     let merged = waypoints.len() - pts.len();
     if pts.len() == 1 {
         let trajectory = Trajectory::hold(pts[0]).with_yaw(opts.yaw);
@@ -226,6 +319,7 @@ pub fn fit(
                 min_clearance_time: 0.0,
                 samples: 1,
                 retime: None,
+                segment_speeds: zone_speed.map(|_| Vec::new()),
             },
         });
     }
@@ -235,10 +329,21 @@ pub fn fit(
     let mut worst = (f64::INFINITY, 0.0, 0usize);
     let mut worst_at = pts[0];
     for iteration in 1..=opts.max_iterations.max(1) {
-        let durations = allocate(&pts, &opts.allocation);
+        let zoned = zone_speed.map(|_| &speeds[..]);
+        let durations = match (zoned, limits) {
+            (Some(s), Some(l)) => trapezoid_durations_zoned(&pts, s, l.max_accel),
+            _ => allocate(&pts, &opts.allocation),
+        };
         let (traj, retime_report) = match limits {
             Some(l) => {
-                let (t, r) = retime(&pts, &durations, &opts.boundary, &l, opts.retime_passes)?;
+                let (t, r) = retime_zoned(
+                    &pts,
+                    &durations,
+                    &opts.boundary,
+                    &l,
+                    zoned,
+                    opts.retime_passes,
+                )?;
                 (t, Some(r))
             }
             None => (
@@ -272,6 +377,7 @@ pub fn fit(
                     min_clearance_time: worst.1,
                     samples,
                     retime: retime_report,
+                    segment_speeds: zoned.map(<[f64]>::to_vec),
                 },
             });
         }
@@ -279,7 +385,9 @@ pub fn fit(
             break;
         }
         // Insert midpoints of every offending segment that is still long enough to split.
+        // Both halves of a split segment keep its zone's speed.
         let mut next = Vec::with_capacity(pts.len() * 2);
+        let mut next_speeds = Vec::with_capacity(speeds.len() * 2);
         let mut split_any = false;
         for (i, &(c, _)) in per_segment.iter().enumerate() {
             next.push(pts[i]);
@@ -289,6 +397,12 @@ pub fn fit(
                 next.push(mid);
                 inserted.push(mid);
                 split_any = true;
+                if zoned.is_some() {
+                    next_speeds.push(speeds[i]);
+                }
+            }
+            if zoned.is_some() {
+                next_speeds.push(speeds[i]);
             }
         }
         next.push(*pts.last().unwrap());
@@ -296,6 +410,7 @@ pub fn fit(
             break;
         }
         pts = next;
+        speeds = next_speeds;
     }
     let (c, _, seg) = worst;
     let at = [worst_at.x, worst_at.y, worst_at.z];
@@ -326,5 +441,37 @@ mod tests {
         let m = merge_short(&w, 0.01);
         assert_eq!(m, vec![a, Vector3::new(0.5, 0.0, 0.0), b]);
         assert_eq!(merge_short(&[a, a], 0.01), vec![a]);
+    }
+
+    #[test]
+    fn merge_zoned_keeps_the_lowest_speed_of_merged_segments() {
+        let x = |v: f64| Vector3::new(v, 0.0, 0.0);
+        // 0 → 0.5 (2.0), 0.5 → 0.505 (0.5, dropped point), 0.505 → 1.0 (3.0), 1.0 → 1.0001 (1.0,
+        // crowds the goal: the last interior point goes), 1.0001 → 2.0 (4.0).
+        let w = [x(0.0), x(0.5), x(0.505), x(1.0), x(1.0001), x(2.0)];
+        let s = [2.0, 0.5, 3.0, 1.0, 4.0];
+        let (p, v) = merge_short_zoned(&w, &s, 0.01);
+        assert_eq!(p, vec![x(0.0), x(0.5), x(1.0), x(2.0)]);
+        assert_eq!(v, vec![2.0, 0.5, 1.0]);
+        assert_eq!(p, merge_short(&w, 0.01));
+        // Crowding the goal: the popped segment's speed joins the last one.
+        let w = [x(0.0), x(1.0), x(1.005)];
+        let (p, v) = merge_short_zoned(&w, &[2.0, 0.7], 0.01);
+        assert_eq!((p, v), (vec![x(0.0), x(1.005)], vec![0.7]));
+        let (p, v) = merge_short_zoned(&[x(0.0), x(1.0), x(1.005)], &[0.6, 2.0], 0.01);
+        assert_eq!((p, v), (vec![x(0.0), x(1.005)], vec![0.6]));
+        // Nothing to merge: unchanged; degenerate inputs.
+        let w = [x(0.0), x(1.0), x(2.0)];
+        assert_eq!(
+            merge_short_zoned(&w, &[1.0, 2.0], 0.01),
+            (w.to_vec(), vec![1.0, 2.0])
+        );
+        assert!(merge_short_zoned(&[x(0.0), x(0.0)], &[1.0], 0.01)
+            .1
+            .is_empty());
+        assert_eq!(
+            merge_short_zoned(&[x(3.0)], &[], 0.01),
+            (vec![x(3.0)], vec![])
+        );
     }
 }

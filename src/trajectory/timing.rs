@@ -207,16 +207,50 @@ pub fn seed_durations(waypoints: &[Vector3<f64>]) -> Vec<f64> {
 /// speed at which the turn (angle θ between segments of length d) can be rounded with
 /// `max_accel` over half the shorter adjacent segment: v² ≤ a · min(d)/2 / sin(θ/2).
 pub fn trapezoid_durations(waypoints: &[Vector3<f64>], max_speed: f64, max_accel: f64) -> Vec<f64> {
+    trapezoid_impl(waypoints, |_| max_speed, max_accel)
+}
+
+/// [`trapezoid_durations`] with a speed limit per segment (`speeds[i]` for waypoints[i] →
+/// waypoints[i + 1]; `speeds.len()` = segments). A junction between two segments is capped at
+/// the lower of their speeds, so the profile has slowed to a slow zone's speed *before* it
+/// enters it and only speeds up after leaving it. With all speeds equal to `v` this is
+/// `trapezoid_durations(waypoints, v, max_accel)` bit for bit.
+///
+/// Panics if `speeds.len()` is not the number of segments.
+pub fn trapezoid_durations_zoned(
+    waypoints: &[Vector3<f64>],
+    speeds: &[f64],
+    max_accel: f64,
+) -> Vec<f64> {
+    assert_eq!(
+        speeds.len(),
+        waypoints.len().saturating_sub(1),
+        "one speed per segment"
+    );
+    trapezoid_impl(waypoints, |i| speeds[i], max_accel)
+}
+
+fn trapezoid_impl(
+    waypoints: &[Vector3<f64>],
+    speed: impl Fn(usize) -> f64,
+    max_accel: f64,
+) -> Vec<f64> {
     let m = waypoints.len().saturating_sub(1);
     if m == 0 {
         return Vec::new();
     }
     let d: Vec<f64> = lengths(waypoints).collect();
     let a = max_accel;
-    // Junction speed caps.
-    let mut v = vec![max_speed; m + 1];
-    v[0] = 0.0;
-    v[m] = 0.0;
+    // Junction speed caps: the slower adjacent segment's limit, then the turn.
+    let mut v: Vec<f64> = (0..=m)
+        .map(|k| {
+            if k == 0 || k == m {
+                0.0
+            } else {
+                speed(k - 1).min(speed(k))
+            }
+        })
+        .collect();
     for k in 1..m {
         let u0 = (waypoints[k] - waypoints[k - 1]) / d[k - 1].max(f64::MIN_POSITIVE);
         let u1 = (waypoints[k + 1] - waypoints[k]) / d[k].max(f64::MIN_POSITIVE);
@@ -236,7 +270,7 @@ pub fn trapezoid_durations(waypoints: &[Vector3<f64>], max_speed: f64, max_accel
     (0..m)
         .map(|k| {
             let (vs, ve, dk) = (v[k], v[k + 1], d[k]);
-            let peak = max_speed
+            let peak = speed(k)
                 .min(((2.0 * a * dk + vs * vs + ve * ve) / 2.0).sqrt())
                 .max(vs.max(ve));
             if peak <= 0.0 {
@@ -279,14 +313,29 @@ pub const RETIME_MARGIN: f64 = 0.98;
 /// Per-segment required time scale (max over samples of [`KinematicLimits::required_scale`],
 /// with the margin applied).
 pub fn segment_ratios(traj: &Trajectory, limits: &KinematicLimits, out: &mut Vec<f64>) {
+    segment_ratios_zoned(traj, limits, None, out)
+}
+
+/// [`segment_ratios`] where segment i's speed limit is `speeds[i]` instead of
+/// `limits.max_speed` (the other limits stay global). `None`: `limits.max_speed` everywhere.
+pub fn segment_ratios_zoned(
+    traj: &Trajectory,
+    limits: &KinematicLimits,
+    speeds: Option<&[f64]>,
+    out: &mut Vec<f64>,
+) {
     out.clear();
     let n = RETIME_SAMPLES_PER_SEGMENT;
-    for seg in traj.segments() {
+    for (i, seg) in traj.segments().iter().enumerate() {
+        let mut lim = *limits;
+        if let Some(s) = speeds {
+            lim.max_speed = s[i];
+        }
         let mut r: f64 = 0.0;
         for k in 0..=n {
             let tau = seg.duration() * (k as f64 / n as f64);
             let [_, v, a, j, _] = seg.eval(tau);
-            r = r.max(limits.required_scale(&v, &a, &j));
+            r = r.max(lim.required_scale(&v, &a, &j));
         }
         out.push(r / RETIME_MARGIN);
     }
@@ -303,13 +352,30 @@ pub fn retime(
     limits: &KinematicLimits,
     local_passes: usize,
 ) -> Result<(Trajectory, RetimeReport), TrajectoryError> {
+    retime_zoned(waypoints, durations, bc, limits, None, local_passes)
+}
+
+/// [`retime`] with a speed limit per segment: segment i must keep its sampled speed ≤
+/// `speeds[i]` (replacing `limits.max_speed`); acceleration, jerk and thrust limits stay global.
+/// `None` is exactly [`retime`].
+pub fn retime_zoned(
+    waypoints: &[Vector3<f64>],
+    durations: &[f64],
+    bc: &BoundaryConditions,
+    limits: &KinematicLimits,
+    speeds: Option<&[f64]>,
+    local_passes: usize,
+) -> Result<(Trajectory, RetimeReport), TrajectoryError> {
     limits.validate()?;
+    if let Some(s) = speeds {
+        validate_speeds(s, durations.len())?;
+    }
     let mut t = durations.to_vec();
     let mut ratios = Vec::with_capacity(t.len());
     let mut traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
     let mut passes = 0;
     for _ in 0..local_passes {
-        segment_ratios(&traj, limits, &mut ratios);
+        segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
         let worst = ratios.iter().cloned().fold(0.0, f64::max);
         let best = ratios.iter().cloned().fold(f64::INFINITY, f64::min);
         if worst <= 1.0 && best >= 0.9 {
@@ -327,7 +393,7 @@ pub fn retime(
     let mut global = 1.0;
     let mut peak = 0.0;
     for _ in 0..4 {
-        segment_ratios(&traj, limits, &mut ratios);
+        segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
         let lambda = ratios.iter().cloned().fold(0.0, f64::max);
         peak = lambda;
         if (0.999..=1.0).contains(&lambda) || lambda == 0.0 {
@@ -343,7 +409,7 @@ pub fn retime(
         }
         global *= lambda;
         traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
-        segment_ratios(&traj, limits, &mut ratios);
+        segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
         peak = ratios.iter().cloned().fold(0.0, f64::max);
         if peak <= 1.0 {
             break;
@@ -357,6 +423,30 @@ pub fn retime(
             peak_ratio: peak * RETIME_MARGIN,
         },
     ))
+}
+
+/// One finite, positive speed per segment.
+pub(crate) fn validate_speeds(speeds: &[f64], segments: usize) -> Result<(), TrajectoryError> {
+    if speeds.len() != segments {
+        return Err(TrajectoryError::InvalidOption {
+            name: "zone_speed",
+            reason: format!(
+                "{segments} segments need {segments} speeds, got {}",
+                speeds.len()
+            ),
+        });
+    }
+    if let Some((i, v)) = speeds
+        .iter()
+        .enumerate()
+        .find(|(_, v)| !(v.is_finite() && **v > 0.0))
+    {
+        return Err(TrajectoryError::InvalidOption {
+            name: "zone_speed",
+            reason: format!("speed {i} must be finite and > 0, got {v}"),
+        });
+    }
+    Ok(())
 }
 
 #[cfg(test)]
