@@ -366,6 +366,8 @@ pub struct Commander {
     tuning: Tuning,
     ctrl: PositionController,
     home: Vector3<f64>,
+    /// The floor where no block is under the vehicle (block tops are floors too:
+    /// [`Commander::surface_below`]).
     ground_z: f64,
     armed: bool,
     mode: FlightMode,
@@ -398,8 +400,9 @@ const TOUCHDOWN_SPEED: f64 = 0.15;
 const LAND_UNDERSHOOT: f64 = 0.05;
 
 impl Commander {
-    /// A commander for `mission`, with the vehicle landed at `home` (ENU) on a floor at
-    /// `ground_z`. `steps` is the initial onboard mission.
+    /// A commander for `mission`, with the vehicle landed at `home` (ENU); `ground_z` is the
+    /// floor where no block is (normally the bounds' floor; block tops under the vehicle are
+    /// floors as well). `steps` is the initial onboard mission.
     pub fn new(
         mission: &Mission,
         vehicle: VehicleParams,
@@ -845,6 +848,12 @@ impl Commander {
     // Navigator: stages from items
     // ---------------------------------------------------------------------------------------
 
+    /// What the vehicle at `p` stands on or would land on: the highest block top under it (not
+    /// above it) or the floor.
+    fn surface_below(&self, p: &Vector3<f64>) -> f64 {
+        self.map.mission.world.surface_below(p).max(self.ground_z)
+    }
+
     fn default_takeoff_z(&self) -> f64 {
         self.home.z + self.tuning.takeoff_height
     }
@@ -852,7 +861,7 @@ impl Commander {
     /// A vertical climb from the current position to `z` (default altitude).
     fn climb_stage(&self, z: Option<f64>) -> Result<Stage, String> {
         let p0 = self.position();
-        let from = Vector3::new(p0.x, p0.y, p0.z.max(self.ground_z));
+        let from = Vector3::new(p0.x, p0.y, p0.z.max(self.surface_below(&p0)));
         let z = z.unwrap_or_else(|| self.default_takeoff_z());
         let to = Vector3::new(from.x, from.y, z);
         let b = &self.map.mission.world.bounds;
@@ -870,10 +879,11 @@ impl Commander {
         })
     }
 
-    /// A vertical descent from `p` to the floor.
+    /// A vertical descent from `p` to the surface below it (a block top or the floor).
     fn descend_stage(&self, p: Vector3<f64>, seq: Option<u16>) -> Result<Stage, String> {
-        let to = Vector3::new(p.x, p.y, self.ground_z - LAND_UNDERSHOOT);
-        self.check_vertical(&Vector3::new(p.x, p.y, self.ground_z), &p)?;
+        let ground = self.surface_below(&p);
+        let to = Vector3::new(p.x, p.y, ground - LAND_UNDERSHOOT);
+        self.check_vertical(&Vector3::new(p.x, p.y, ground), &p)?;
         let traj = vertical(p, to, self.tuning.land_speed, self.tuning.max_accel)?;
         let end = traj.duration();
         Ok(Stage {
@@ -885,13 +895,17 @@ impl Commander {
         })
     }
 
-    /// The vertical segment a → b must keep the robot radius from every block.
+    /// The vertical segment a → b must keep the robot radius from every block but the one it
+    /// stands on (taking off from or landing on a block top touches that block by definition).
     fn check_vertical(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> Result<(), String> {
         let r = self.map.mission.robot_radius;
+        let world = &self.map.mission.world;
+        let low = if a.z <= b.z { a } else { b };
+        let support = world.support_below(low).1;
         let n = (((b - a).norm() / 0.01).ceil() as usize).max(1);
         for i in 0..=n {
             let p = a + (b - a) * (i as f64 / n as f64);
-            if self.map.mission.world.block_clearance(&p) < r {
+            if world.block_clearance_except(&p, support) < r {
                 return Err(format!(
                     "a block is in the way of the vertical path at [{:.2}, {:.2}, {:.2}]",
                     p.x, p.y, p.z
@@ -952,7 +966,7 @@ impl Commander {
     /// Fly to above home at the current height (or the takeoff height), then land.
     fn rtl_stages(&self, seq: Option<u16>) -> Result<Vec<Stage>, String> {
         let p = self.reference_position();
-        let z = if p.z > self.ground_z + self.map.opts.inflation {
+        let z = if p.z > self.surface_below(&p) + self.map.opts.inflation {
             p.z
         } else {
             self.default_takeoff_z()
@@ -1081,7 +1095,7 @@ impl Commander {
                         0.0,
                         &mut instant_marks,
                     )?;
-                    let z = pos.z.max(self.ground_z + self.map.opts.inflation + 0.05);
+                    let z = pos.z.max(self.home.z + self.map.opts.inflation + 0.05);
                     let above_home = Vector3::new(self.home.x, self.home.y, z);
                     let fly = self.fly_stage(pos, &[(None, above_home)], speed)?;
                     stages.push(fly);
@@ -1214,7 +1228,14 @@ impl Commander {
         let kind = st.kind;
         let done = match kind {
             StageKind::Descend => {
-                let low = state.position.z <= self.ground_z + TOUCHDOWN_HEIGHT;
+                let probe = state.position + Vector3::new(0.0, 0.0, TOUCHDOWN_HEIGHT);
+                let below = self
+                    .map
+                    .mission
+                    .world
+                    .surface_below(&probe)
+                    .max(self.ground_z);
+                let low = state.position.z <= below + TOUCHDOWN_HEIGHT;
                 let slow = state.velocity.norm() <= TOUCHDOWN_SPEED;
                 (low && slow && tau >= 0.5 * end) || tau >= end + 5.0
             }

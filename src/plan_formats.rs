@@ -106,14 +106,7 @@ pub struct ExportOptions {
 
 /// The highest surface at or below `p`: the top of a block under it, or the floor of the bounds.
 pub fn surface_below(m: &Mission, p: &Vector3<f64>) -> Vector3<f64> {
-    let mut z = m.world.bounds.min.z;
-    for b in &m.world.blocks {
-        let over = p.x >= b.min.x && p.x <= b.max.x && p.y >= b.min.y && p.y <= b.max.y;
-        if over && b.max.z <= p.z && b.max.z > z {
-            z = b.max.z;
-        }
-    }
-    Vector3::new(p.x, p.y, z)
+    Vector3::new(p.x, p.y, m.world.surface_below(p))
 }
 
 /// The home position `serve` uses: the surface below the start, as (lat °, lon °, alt m).

@@ -100,6 +100,51 @@ impl World {
             .fold(f64::INFINITY, f64::min)
     }
 
+    /// The surface a body at `p` would come to rest on: the highest block top under `p` (x, y
+    /// within the block's footprint) that is not above `p`, or the floor of the bounds; with the
+    /// index of that block (`None`: the floor).
+    pub fn support_below(&self, p: &Vector3<f64>) -> (f64, Option<usize>) {
+        let mut z = self.bounds.min.z;
+        let mut which = None;
+        for (i, b) in self.blocks.iter().enumerate() {
+            let over = p.x >= b.min.x && p.x <= b.max.x && p.y >= b.min.y && p.y <= b.max.y;
+            if over && b.max.z <= p.z && b.max.z > z {
+                z = b.max.z;
+                which = Some(i);
+            }
+        }
+        (z, which)
+    }
+
+    /// z of [`World::support_below`].
+    pub fn surface_below(&self, p: &Vector3<f64>) -> f64 {
+        self.support_below(p).0
+    }
+
+    /// Clearance to the blocks other than `skip`.
+    pub fn block_clearance_except(&self, p: &Vector3<f64>, skip: Option<usize>) -> f64 {
+        self.blocks
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| Some(*i) != skip)
+            .map(|(_, b)| b.distance(p))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The block tops above the floor as resting surfaces for the simulator, so that landing
+    /// on a block and on the floor beside it are both modelled.
+    pub fn platforms(&self) -> Vec<qp_sitl::dynamics::Platform> {
+        self.blocks
+            .iter()
+            .filter(|b| b.max.z > self.bounds.min.z)
+            .map(|b| qp_sitl::dynamics::Platform {
+                min: [b.min.x, b.min.y],
+                max: [b.max.x, b.max.y],
+                z: b.max.z,
+            })
+            .collect()
+    }
+
     /// True when `p` is inside the bounds and at least `r` from every block and bound face.
     pub fn is_free(&self, p: &Vector3<f64>, r: f64) -> bool {
         self.clearance(p) >= r
@@ -125,6 +170,25 @@ mod tests {
         assert!((b.distance(&Vector3::new(2.0, 0.5, 0.5)) - 1.0).abs() < 1e-12);
         assert!((b.distance(&Vector3::new(2.0, 2.0, 0.5)) - 2f64.sqrt()).abs() < 1e-12);
         assert!((b.depth(&Vector3::new(0.2, 0.5, 0.5)) - 0.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn support_is_the_highest_top_not_above() {
+        let w = World {
+            bounds: Aabb::from_extents([0.0, 10.0, 0.0, 10.0, 0.0, 5.0]),
+            blocks: vec![
+                Aabb::from_extents([2.0, 4.0, 2.0, 4.0, 0.0, 1.0]),
+                Aabb::from_extents([2.0, 4.0, 2.0, 4.0, 3.0, 5.0]),
+            ],
+        };
+        assert_eq!(
+            w.support_below(&Vector3::new(3.0, 3.0, 2.0)),
+            (1.0, Some(0))
+        );
+        assert_eq!(w.support_below(&Vector3::new(3.0, 3.0, 0.5)), (0.0, None));
+        assert_eq!(w.support_below(&Vector3::new(8.0, 8.0, 2.0)), (0.0, None));
+        assert!(w.block_clearance_except(&Vector3::new(3.0, 3.0, 1.0), Some(0)) >= 2.0);
+        assert_eq!(w.platforms().len(), 2);
     }
 
     #[test]
