@@ -27,6 +27,13 @@
 //! quaternion → rejected; a non-unit quaternion → normalised; NaN/inf body rates → rejected;
 //! body rates clamped to ±[`MAX_BODY_RATE`]. Every rejection, clamp and normalisation is counted.
 //!
+//! # Parameters
+//! The onboard attitude gains are a parameter service ([`crate::params::ATTITUDE_PARAMS`],
+//! PX4 names): [`decode_param_request`] turns `PARAM_REQUEST_LIST` / `PARAM_REQUEST_READ` /
+//! `PARAM_SET` into a [`ParamRequest`] (names matched exactly, unterminated 16-byte ids
+//! handled, wrong type and NaN refused), [`param_value`] / [`param_error`] answer it. All values
+//! are REAL32, so PX4's bytewise encoding and the C-cast one are the same bytes.
+//!
 //! # Thrust curve
 //! `thrust` ∈ `[0, 1]` is collective thrust normalised by the vehicle's maximum:
 //! `T [N] = thrust · T_max`, `T_max = 4 k_thrust ω_max²` (0.575 N for the CrazyFlie), the curve
@@ -37,9 +44,12 @@ use crate::frames::{
     enu_flu_to_ned_frd, enu_to_ned, flu_to_frd, frd_to_flu, ned_frd_to_enu_flu, ned_quat_from_wire,
     ned_quat_to_wire, ned_to_enu, Frd, Ned,
 };
+use crate::harness::{ParamReply, ParamRequest};
+use crate::params::{AttitudeGains, GainsError, ATTITUDE_PARAMS};
 use crate::state::{AttitudeTarget, VehicleState};
 use crate::units::{NormThrust, SimTime};
 use mavlink::dialects::common as mav;
+use mavlink::types::CharArray;
 use mavlink::{MavHeader, MavlinkVersion, Message};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -104,6 +114,14 @@ pub struct Counters {
     pub commands_rejected: u64,
     /// State messages (autopilot side) rejected for non-finite values.
     pub state_rejected: u64,
+    /// Parameter requests (PARAM_REQUEST_LIST / _READ, PARAM_SET) decoded.
+    pub params: u64,
+    /// ... naming no parameter we have (unknown or garbled name, index out of range).
+    pub params_unknown: u64,
+    /// PARAM_SETs refused by the decoder: wrong type, NaN / infinite value.
+    pub params_malformed: u64,
+    /// PARAM_VALUEs (autopilot side) dropped: unknown name, wrong type, not finite.
+    pub param_values_rejected: u64,
 }
 
 impl Counters {
@@ -121,7 +139,7 @@ impl Counters {
     }
 
     /// Everything dropped: frames, rejected setpoints, stale setpoints, foreign messages,
-    /// rejected commands and states.
+    /// rejected commands, states and parameter messages.
     pub fn dropped(&self) -> u64 {
         self.frames_dropped()
             + self.setpoints_rejected()
@@ -129,6 +147,9 @@ impl Counters {
             + self.not_for_us
             + self.commands_rejected
             + self.state_rejected
+            + self.params_unknown
+            + self.params_malformed
+            + self.param_values_rejected
     }
 
     /// Values repaired instead of dropped.
@@ -901,6 +922,201 @@ pub fn command_ack(
     }
 }
 
+// ----------------------------------------------------------------------------------------------
+// Parameters (both ways): the onboard attitude gains
+// ----------------------------------------------------------------------------------------------
+
+/// The id of a parameter message as text: the bytes up to the first NUL, or all 16 when there is
+/// none (the spec's unterminated 16-character case); `None` if that is not UTF-8.
+pub fn param_id_str(id: &[u8; 16]) -> Option<&str> {
+    let end = id.iter().position(|&b| b == 0).unwrap_or(id.len());
+    std::str::from_utf8(&id[..end]).ok()
+}
+
+fn param_id(index: usize) -> CharArray<16> {
+    ATTITUDE_PARAMS.get(index).map_or("", |p| p.name).into()
+}
+
+/// A parameter request that names no parameter of ours: answered by `PARAM_ERROR`
+/// (`MAV_PARAM_ERROR_DOES_NOT_EXIST`) echoing what was asked.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UnknownParam {
+    pub param_id: [u8; 16],
+    pub param_index: i16,
+}
+
+/// What a parameter-protocol message addressed to the SITL asks for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ParamDecoded {
+    /// Not a parameter request (or not for us: counted as such).
+    None,
+    Request(ParamRequest),
+    Unknown(UnknownParam),
+}
+
+/// Decode `PARAM_REQUEST_LIST`, `PARAM_REQUEST_READ` (by index when `param_index ≥ 0`, else by
+/// name, as the spec says) and `PARAM_SET` addressed to the SITL. A `PARAM_SET` of a known
+/// parameter with a type other than `REAL32` or a NaN/infinite value becomes
+/// [`ParamRequest::Refused`] (answered with the unchanged value); range and stability are the
+/// vehicle's decision. Names match exactly (PX4 is case-sensitive). Never panics.
+pub fn decode_param_request(msg: &MavMessage, c: &mut Counters) -> ParamDecoded {
+    let (target, id, index) = match msg {
+        MavMessage::PARAM_REQUEST_LIST(m) => ((m.target_system, m.target_component), None, -1),
+        MavMessage::PARAM_REQUEST_READ(m) => (
+            (m.target_system, m.target_component),
+            Some(*m.param_id),
+            m.param_index,
+        ),
+        MavMessage::PARAM_SET(m) => ((m.target_system, m.target_component), Some(*m.param_id), -1),
+        _ => return ParamDecoded::None,
+    };
+    if !addressed_to_sitl(target.0, target.1) {
+        c.not_for_us += 1;
+        return ParamDecoded::None;
+    }
+    c.params += 1;
+    let Some(id) = id else {
+        return ParamDecoded::Request(ParamRequest::List);
+    };
+    let found = if index >= 0 {
+        let i = index as usize;
+        (i < ATTITUDE_PARAMS.len()).then_some(i)
+    } else {
+        param_id_str(&id).and_then(AttitudeGains::param_index)
+    };
+    let Some(i) = found else {
+        c.params_unknown += 1;
+        return ParamDecoded::Unknown(UnknownParam {
+            param_id: id,
+            param_index: index,
+        });
+    };
+    let MavMessage::PARAM_SET(m) = msg else {
+        return ParamDecoded::Request(ParamRequest::Read(i));
+    };
+    let name = ATTITUDE_PARAMS[i].name;
+    let refused = |c: &mut Counters, error| {
+        c.params_malformed += 1;
+        ParamDecoded::Request(ParamRequest::Refused { index: i, error })
+    };
+    if m.param_type != mav::MavParamType::MAV_PARAM_TYPE_REAL32 {
+        return refused(c, GainsError::WrongType { name });
+    }
+    if !m.param_value.is_finite() {
+        return refused(c, GainsError::NotFinite { name });
+    }
+    ParamDecoded::Request(ParamRequest::Set {
+        index: i,
+        value: m.param_value as f64,
+    })
+}
+
+/// `PARAM_VALUE` for a reply: REAL32 (bytewise and C-cast encodings agree for floats),
+/// `param_count` = all parameters, `param_index` = its index.
+pub fn param_value(r: &ParamReply) -> mav::PARAM_VALUE_DATA {
+    mav::PARAM_VALUE_DATA {
+        param_value: r.value as f32,
+        param_count: ATTITUDE_PARAMS.len() as u16,
+        param_index: r.index.min(u16::MAX as usize) as u16,
+        param_id: param_id(r.index),
+        param_type: mav::MavParamType::MAV_PARAM_TYPE_REAL32,
+    }
+}
+
+fn param_error_code(e: &GainsError) -> mav::MavParamError {
+    use mav::MavParamError as E;
+    match e {
+        GainsError::WrongType { .. } => E::MAV_PARAM_ERROR_TYPE_MISMATCH,
+        GainsError::NoSuchParam(_) => E::MAV_PARAM_ERROR_DOES_NOT_EXIST,
+        GainsError::NotFinite { .. }
+        | GainsError::OutOfRange { .. }
+        | GainsError::Unstable { .. } => E::MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+    }
+}
+
+/// `PARAM_ERROR` (the protocol's newer error report, sent alongside the `PARAM_VALUE` with the
+/// unchanged value) for a refused set, to the requester `to`.
+pub fn param_error(r: &ParamReply, to: &MavHeader) -> Option<mav::PARAM_ERROR_DATA> {
+    let e = r.error.as_ref()?;
+    Some(mav::PARAM_ERROR_DATA {
+        param_index: r.index.min(i16::MAX as usize) as i16,
+        target_system: to.system_id.min(255) as u8,
+        target_component: to.component_id,
+        param_id: param_id(r.index),
+        error: param_error_code(e),
+    })
+}
+
+/// `PARAM_ERROR` `DOES_NOT_EXIST` for a request naming no parameter of ours.
+pub fn param_error_unknown(u: &UnknownParam, to: &MavHeader) -> mav::PARAM_ERROR_DATA {
+    mav::PARAM_ERROR_DATA {
+        param_index: u.param_index,
+        target_system: to.system_id.min(255) as u8,
+        target_component: to.component_id,
+        param_id: u.param_id.into(),
+        error: mav::MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
+    }
+}
+
+/// `PARAM_REQUEST_LIST` to the SITL (autopilot side).
+pub fn param_request_list() -> mav::PARAM_REQUEST_LIST_DATA {
+    mav::PARAM_REQUEST_LIST_DATA {
+        target_system: SITL_SYSTEM,
+        target_component: SITL_COMPONENT,
+    }
+}
+
+/// `PARAM_REQUEST_READ` of parameter `index` (by index; the name rides along for logs).
+pub fn param_request_read(index: usize) -> mav::PARAM_REQUEST_READ_DATA {
+    mav::PARAM_REQUEST_READ_DATA {
+        param_index: index.min(i16::MAX as usize) as i16,
+        target_system: SITL_SYSTEM,
+        target_component: SITL_COMPONENT,
+        param_id: param_id(index),
+    }
+}
+
+/// `PARAM_SET` of parameter `index` to `value` (wire units), REAL32.
+pub fn param_set(index: usize, value: f64) -> mav::PARAM_SET_DATA {
+    mav::PARAM_SET_DATA {
+        param_value: value as f32,
+        target_system: SITL_SYSTEM,
+        target_component: SITL_COMPONENT,
+        param_id: param_id(index),
+        param_type: mav::MavParamType::MAV_PARAM_TYPE_REAL32,
+    }
+}
+
+/// A `PARAM_VALUE` (autopilot side) → `(index, value in wire units)`, keyed by name as the
+/// spec says (the index is only a hint). `None`, counted: unknown name, not REAL32, not finite.
+pub fn decode_param_value(m: &mav::PARAM_VALUE_DATA, c: &mut Counters) -> Option<(usize, f64)> {
+    let i = param_id_str(&m.param_id).and_then(AttitudeGains::param_index);
+    match i {
+        Some(i)
+            if m.param_type == mav::MavParamType::MAV_PARAM_TYPE_REAL32
+                && m.param_value.is_finite() =>
+        {
+            Some((i, m.param_value as f64))
+        }
+        _ => {
+            c.param_values_rejected += 1;
+            None
+        }
+    }
+}
+
+/// A `PARAM_ERROR` addressed to the autopilot → the parameter it is about (by name, else by
+/// index) and the error.
+pub fn decode_param_error(m: &mav::PARAM_ERROR_DATA) -> Option<(usize, mav::MavParamError)> {
+    if m.target_component != AUTOPILOT_COMPONENT && m.target_component != 0 {
+        return None;
+    }
+    let by_name = param_id_str(&m.param_id).and_then(AttitudeGains::param_index);
+    let by_index = (m.param_index >= 0 && (m.param_index as usize) < ATTITUDE_PARAMS.len())
+        .then_some(m.param_index as usize);
+    by_name.or(by_index).map(|i| (i, m.error))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1067,5 +1283,142 @@ mod tests {
         assert!((q.body_rates - s.body_rates).norm() < 1e-6);
         assert_eq!(q.rotor_speeds, s.rotor_speeds);
         assert_eq!(q.time, s.time);
+    }
+
+    fn set_msg(id: [u8; 16], v: f32, ty: mav::MavParamType) -> MavMessage {
+        MavMessage::PARAM_SET(mav::PARAM_SET_DATA {
+            param_value: v,
+            target_system: 1,
+            target_component: 1,
+            param_id: id.into(),
+            param_type: ty,
+        })
+    }
+
+    fn id16(s: &str) -> [u8; 16] {
+        let mut b = [0u8; 16];
+        b[..s.len()].copy_from_slice(s.as_bytes());
+        b
+    }
+
+    #[test]
+    fn param_requests_decode_and_hostile_ones_are_refused_or_counted() {
+        use mav::MavParamType as T;
+        let mut c = Counters::default();
+        let i = AttitudeGains::param_index("MC_PITCHRATE_MAX").unwrap();
+        // A 16-character name has no NUL: still found.
+        let m = set_msg(id16("MC_PITCHRATE_MAX"), 360.0, T::MAV_PARAM_TYPE_REAL32);
+        assert_eq!(
+            decode_param_request(&m, &mut c),
+            ParamDecoded::Request(ParamRequest::Set {
+                index: i,
+                value: 360.0
+            })
+        );
+        // Bytes after the NUL are ignored.
+        let mut b = id16("MC_ROLL_P");
+        b[12] = 0xFF;
+        let m = set_msg(b, 7.0, T::MAV_PARAM_TYPE_REAL32);
+        assert!(matches!(
+            decode_param_request(&m, &mut c),
+            ParamDecoded::Request(ParamRequest::Set { value: 7.0, .. })
+        ));
+        // Garbage: 16 bytes of junk, invalid UTF-8, a prefix, wrong case.
+        for bad in [[0xAB; 16], id16("MC_ROLL"), id16("mc_roll_p"), [b'M'; 16]] {
+            let m = set_msg(bad, 1.0, T::MAV_PARAM_TYPE_REAL32);
+            assert!(matches!(
+                decode_param_request(&m, &mut c),
+                ParamDecoded::Unknown(_)
+            ));
+        }
+        assert_eq!(c.params_unknown, 4);
+        // NaN, infinity, wrong type: refused with a reason (answered with the old value).
+        for (v, ty) in [
+            (f32::NAN, T::MAV_PARAM_TYPE_REAL32),
+            (f32::NEG_INFINITY, T::MAV_PARAM_TYPE_REAL32),
+            (7.0, T::MAV_PARAM_TYPE_INT32),
+            (7.0, T::MAV_PARAM_TYPE_REAL64),
+        ] {
+            let m = set_msg(id16("MC_ROLL_P"), v, ty);
+            assert!(matches!(
+                decode_param_request(&m, &mut c),
+                ParamDecoded::Request(ParamRequest::Refused { .. })
+            ));
+        }
+        assert_eq!(c.params_malformed, 4);
+        // Reads: by index (the id ignored), by name with -1, out of range.
+        let read = |index: i16, id: [u8; 16]| {
+            MavMessage::PARAM_REQUEST_READ(mav::PARAM_REQUEST_READ_DATA {
+                param_index: index,
+                target_system: 1,
+                target_component: 0,
+                param_id: id.into(),
+            })
+        };
+        assert_eq!(
+            decode_param_request(&read(3, [0xFF; 16]), &mut c),
+            ParamDecoded::Request(ParamRequest::Read(3))
+        );
+        assert_eq!(
+            decode_param_request(&read(-1, id16("MC_YAW_P")), &mut c),
+            ParamDecoded::Request(ParamRequest::Read(11))
+        );
+        assert!(matches!(
+            decode_param_request(&read(12, id16("MC_YAW_P")), &mut c),
+            ParamDecoded::Unknown(_)
+        ));
+        assert!(matches!(
+            decode_param_request(&read(i16::MIN, [0; 16]), &mut c),
+            ParamDecoded::Unknown(_)
+        ));
+        // Someone else's parameters.
+        let m = MavMessage::PARAM_REQUEST_LIST(mav::PARAM_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 190,
+        });
+        assert_eq!(decode_param_request(&m, &mut c), ParamDecoded::None);
+        assert_eq!(c.not_for_us, 1);
+    }
+
+    #[test]
+    fn param_value_round_trip_through_frames() {
+        let r = ParamReply {
+            index: 5,
+            value: 12f64.to_degrees(),
+            error: None,
+        };
+        let out = roundtrip(&MavMessage::PARAM_VALUE(param_value(&r)));
+        let MavMessage::PARAM_VALUE(v) = &out[0] else {
+            panic!()
+        };
+        assert_eq!((v.param_count, v.param_index), (12, 5));
+        assert_eq!(param_id_str(&v.param_id), Some("MC_ROLLRATE_MAX"));
+        let mut c = Counters::default();
+        let (i, x) = decode_param_value(v, &mut c).unwrap();
+        assert_eq!(i, 5);
+        assert!((x - 687.5494).abs() < 1e-3);
+        let bad = mav::PARAM_VALUE_DATA {
+            param_value: f32::NAN,
+            ..*v
+        };
+        assert_eq!(decode_param_value(&bad, &mut c), None);
+        assert_eq!(c.param_values_rejected, 1);
+        let refused = ParamReply {
+            error: Some(GainsError::WrongType {
+                name: "MC_ROLLRATE_MAX",
+            }),
+            ..r
+        };
+        let to = MavHeader {
+            system_id: 1,
+            component_id: AUTOPILOT_COMPONENT,
+            sequence: 0,
+        };
+        let e = param_error(&refused, &to).unwrap();
+        assert_eq!(
+            decode_param_error(&e),
+            Some((5, mav::MavParamError::MAV_PARAM_ERROR_TYPE_MISMATCH))
+        );
+        assert!(param_error(&r, &to).is_none());
     }
 }
