@@ -8,6 +8,17 @@
 //! `COMMAND_LONG` arm/disarm (`MAV_CMD_COMPONENT_ARM_DISARM`), answered by `COMMAND_ACK`. Replies
 //! go to the last peer that sent a valid frame; nothing is sent before a peer has talked.
 //!
+//! # Parameters
+//! The onboard attitude gains are parameters (mavlink.io parameter protocol; PX4 names, see
+//! [`crate::params::ATTITUDE_PARAMS`]): `PARAM_REQUEST_LIST` → every `PARAM_VALUE`,
+//! `PARAM_REQUEST_READ` (by index, or by name with index −1) → one, `PARAM_SET` → the value in
+//! force afterwards — the new one, or on refusal (range, stability, type, NaN) the unchanged
+//! old one, preceded by a `PARAM_ERROR` with the reason and said in a `STATUSTEXT`. An unknown
+//! name or index gets only `PARAM_ERROR` `DOES_NOT_EXIST` (older PX4 stays silent). Requests
+//! and replies cross the simulated radio ([`Harness::deliver_param`]): answered at once without
+//! latency, else in simulated time. They never release or advance a lockstep tick, so a run with
+//! a set in it is still a pure function of its inputs. Both pacings answer.
+//!
 //! # Pacing
 //! * **Lockstep** ([`Pacing::Lockstep`]): the SITL sends the state of tick `k` and advances only
 //!   once a `SET_ATTITUDE_TARGET` with `time_boot_ms == k` arrives (an all-ignore one releases
@@ -34,12 +45,14 @@
 //! flag, re-send state and time the grace). tokio stays at the GCS edge of quadpilot.
 
 use crate::faults::FaultStats;
-use crate::harness::{describe_event, Harness, HarnessConfig, HarnessError, HarnessEvent};
+use crate::harness::{
+    describe_event, Harness, HarnessConfig, HarnessError, HarnessEvent, ParamStats,
+};
 use crate::params::VehicleParams;
 use crate::sim::Watchdog;
 use crate::state::{AttitudeTarget, VehicleState};
 use crate::units::SimTime;
-use crate::wire::{self, Counters, Encoder, MavMessage, Setpoint, VehicleCommand};
+use crate::wire::{self, Counters, Encoder, MavMessage, ParamDecoded, Setpoint, VehicleCommand};
 use mavlink::dialects::common as mav;
 use mavlink::MavHeader;
 use std::io::ErrorKind;
@@ -180,6 +193,8 @@ pub struct SitlReport {
     pub truth: Option<VehicleState>,
     /// Ground truth after every tick (with [`SitlConfig::record_truth`]).
     pub truth_log: Vec<VehicleState>,
+    /// What the parameter service did.
+    pub params: ParamStats,
 }
 
 /// A SITL running on its own thread. Dropping it stops the thread too.
@@ -314,6 +329,9 @@ struct Server {
     record_truth: bool,
     read_timeout: Option<Duration>,
     released: bool,
+    /// Who asked for parameters last (PARAM_ERROR is addressed to them).
+    param_requester: MavHeader,
+    param_out: Vec<u8>,
 }
 
 /// What happened to one received datagram, as far as the tick loop cares.
@@ -356,6 +374,12 @@ impl Server {
             record_truth: cfg.record_truth,
             read_timeout: None,
             released: false,
+            param_requester: MavHeader {
+                system_id: wire::SITL_SYSTEM as u32,
+                component_id: wire::AUTOPILOT_COMPONENT,
+                sequence: 0,
+            },
+            param_out: Vec::with_capacity(512),
         }
     }
 
@@ -385,18 +409,23 @@ impl Server {
                     };
                 }
             }
-            self.advance();
+            self.advance()?;
         }
         self.report.counters = self.counters;
         self.report.faults = self.harness.fault_stats();
         self.report.sim_time = self.harness.time();
         self.report.wall_time = started.elapsed();
         self.report.truth = Some(self.harness.truth());
+        self.report.params = self.harness.param_stats();
         Ok(self.report)
     }
 
-    fn advance(&mut self) {
+    fn advance(&mut self) -> Result<(), LinkError> {
         self.harness.advance_tick();
+        // Parameter replies that fell due during the tick (radio latency) go out first.
+        if let Some(peer) = self.peer {
+            self.send_param_replies(peer)?;
+        }
         self.report.ticks += 1;
         if self.record_truth {
             self.report.truth_log.push(self.harness.truth());
@@ -412,6 +441,32 @@ impl Server {
             let text = describe_event(&e, self.harness.sim().params());
             self.say(sev, text);
         }
+        Ok(())
+    }
+
+    /// Send the parameter replies that have reached our side of the radio (one datagram:
+    /// `PARAM_ERROR` before its `PARAM_VALUE`, so a client sees the reason first).
+    fn send_param_replies(&mut self, to: SocketAddr) -> Result<(), LinkError> {
+        let replies = self.harness.take_param_replies();
+        if replies.is_empty() {
+            return Ok(());
+        }
+        self.param_out.clear();
+        for r in &replies {
+            if let Some(e) = wire::param_error(r, &self.param_requester) {
+                self.enc
+                    .push(&mut self.param_out, &MavMessage::PARAM_ERROR(e));
+            }
+            self.enc.push(
+                &mut self.param_out,
+                &MavMessage::PARAM_VALUE(wire::param_value(r)),
+            );
+        }
+        send_ignoring_refused(&self.socket, &self.param_out, to)?;
+        for e in replies.iter().filter_map(|r| r.error) {
+            self.say(mav::MavSeverity::MAV_SEVERITY_WARNING, format!("param {e}"));
+        }
+        Ok(())
     }
 
     fn say(&mut self, severity: mav::MavSeverity, text: String) {
@@ -614,6 +669,22 @@ impl Server {
                 }
             }
             MavMessage::HEARTBEAT(_) => {}
+            m @ (MavMessage::PARAM_REQUEST_LIST(_)
+            | MavMessage::PARAM_REQUEST_READ(_)
+            | MavMessage::PARAM_SET(_)) => match wire::decode_param_request(&m, &mut self.counters)
+            {
+                ParamDecoded::Request(request) => {
+                    self.param_requester = *header;
+                    self.harness.deliver_param(request);
+                    self.send_param_replies(src)?;
+                }
+                ParamDecoded::Unknown(u) => {
+                    let e = wire::param_error_unknown(&u, header);
+                    let frame = self.enc.frame(&MavMessage::PARAM_ERROR(e));
+                    send_ignoring_refused(&self.socket, &frame, src)?;
+                }
+                ParamDecoded::None => {}
+            },
             _ => self.counters.ignored += 1,
         }
         Ok(())
