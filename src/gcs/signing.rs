@@ -20,9 +20,35 @@
 //! The crate's own `SigningData` folds every failure into one `false` and accepts either all or
 //! no unsigned frames; this module keeps the causes apart so the link can count them.
 //!
-//! Key file (`serve --signing-key FILE`): the 32-byte secret as 64 hexadecimal characters
-//! (whitespace around it ignored), the form MAVProxy's `signing key` and pymavlink take as
-//! bytes. Passphrases are not accepted (hash one with `sha256sum` to make a key).
+//! Where a key comes from (`serve`):
+//! - a key file (`--signing-key FILE`): the 32-byte secret as 64 hexadecimal characters
+//!   (whitespace around it ignored), the form pymavlink's `setup_signing` takes as bytes;
+//! - a passphrase (`--signing-passphrase`, or `QUADPILOT_SIGNING_PASSPHRASE` to keep it off
+//!   the command line): key = SHA-256 of its UTF-8 bytes, exactly as MAVProxy's
+//!   `signing setup PASSPHRASE` and Mission Planner derive it ([`SigningKey::from_passphrase`]);
+//! - SETUP_SIGNING (msg 256) at runtime, [`setup_verdict`];
+//! - the persisted state (`--signing-state FILE`, [`SigningState`]): key + last stamp.
+//!
+//! SETUP_SIGNING rule (PX4's `MavlinkSignControl` and ArduPilot's `handle_setup_signing`,
+//! minus their USB exception, which a UDP-only vehicle has no equivalent of):
+//! - it must be addressed to us: target system ours (never the broadcast 0), component ours
+//!   or 0 (MAVProxy sends 0); otherwise it is ignored;
+//! - with signing off, it is accepted unsigned (whoever can command an unsigned vehicle can
+//!   also give it a key); with a key set, it must itself be signed with the current key and
+//!   fresh (it is not on the accept-unsigned list) — an unsigned, wrong-key or replayed one is
+//!   refused, counted and said in a STATUSTEXT, and the key stays;
+//! - an all-zero secret key disables signing (the message definition's "all zero key and
+//!   timestamp", PX4 and ArduPilot; we disable on a zero key whatever the stamp: a zero key is
+//!   no secret);
+//! - an initial timestamp of 2^48 or more is refused (it does not fit the 48-bit field);
+//!   otherwise the local stamp becomes `max(local, initial, now)` — it never goes back, so a
+//!   peer that saw our earlier stamps keeps accepting us (PX4 keeps the larger too);
+//! - the new key applies from the next frame on; the link persists it at once.
+//!
+//! Timestamps across restarts (the spec's "Timestamp handling"): the state file is written
+//! when a key changes, every [`STATE_WRITE_PERIOD`] and at clean shutdown; on start the local
+//! stamp is at least the stored one plus [`RESTART_MARGIN`] (which covers what was sent after
+//! the last periodic write if the process died), and never behind the wall clock.
 
 use mavlink::dialects::common::MavMessage;
 use mavlink::MAVLinkV2MessageRaw;
@@ -38,6 +64,16 @@ pub const MAX_STREAMS: usize = 1024;
 
 const IFLAG_SIGNED: u8 = 0x01;
 const SIGNATURE_LEN: usize = 13;
+
+/// The largest 48-bit timestamp.
+pub const MAX_TIMESTAMP: u64 = 0xFFFF_FFFF_FFFF;
+/// How often the link writes the signing state file (the spec asks for at least once a
+/// minute).
+pub const STATE_WRITE_PERIOD: std::time::Duration = std::time::Duration::from_secs(10);
+/// Added to the stored stamp on start (10 µs units: twice the write period). Stamps advance
+/// at most as fast as the wall clock, or one per frame sent when ahead of it — both far below
+/// 100 000 units a second — so whatever went out after the last periodic write is behind this.
+pub const RESTART_MARGIN: u64 = 2 * STATE_WRITE_PERIOD.as_secs() * 100_000;
 
 /// The shared secret.
 #[derive(Clone, PartialEq, Eq)]
@@ -71,6 +107,118 @@ impl SigningKey {
         let text = std::fs::read_to_string(path)
             .map_err(|e| format!("signing key {}: {e}", path.display()))?;
         Self::parse(&text).map_err(|e| format!("signing key {}: {e}", path.display()))
+    }
+
+    /// The key MAVProxy (`signing setup PASSPHRASE`) and Mission Planner derive from a
+    /// passphrase: SHA-256 of its UTF-8 bytes, taken as given (no trimming).
+    pub fn from_passphrase(passphrase: &str) -> Result<SigningKey, String> {
+        use sha2::Digest;
+        if passphrase.is_empty() {
+            return Err("the signing passphrase is empty".into());
+        }
+        let digest = sha2::Sha256::digest(passphrase.as_bytes());
+        let mut k = [0u8; 32];
+        k.copy_from_slice(&digest);
+        Ok(SigningKey(k))
+    }
+
+    /// All zero: "no key" (SETUP_SIGNING with it disables signing).
+    pub fn is_zero(&self) -> bool {
+        self.0.iter().all(|&b| b == 0)
+    }
+}
+
+/// What the signing state file holds: PX4's `mavlink-signing-key.bin` layout, 40 bytes —
+/// the 32-byte key, then the last timestamp as a little-endian u64. An all-zero key means
+/// signing off (PX4 would read "zero key, non-zero stamp" as a zero key; we never sign with
+/// one). Written atomically (temporary file, fsync, rename), mode 0600 on unix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SigningState {
+    pub key: Option<SigningKey>,
+    pub timestamp: u64,
+}
+
+/// Length of the state file.
+pub const STATE_LEN: usize = 40;
+
+impl SigningState {
+    pub fn to_bytes(&self) -> [u8; STATE_LEN] {
+        let mut b = [0u8; STATE_LEN];
+        if let Some(k) = &self.key {
+            b[..32].copy_from_slice(&k.0);
+        }
+        b[32..].copy_from_slice(&self.timestamp.to_le_bytes());
+        b
+    }
+
+    /// Parse the file's bytes; anything but 40 bytes with a 48-bit stamp is an error.
+    pub fn from_bytes(b: &[u8]) -> Result<SigningState, String> {
+        if b.len() != STATE_LEN {
+            return Err(format!(
+                "not a signing state file: {} bytes, expected {STATE_LEN} (32-byte key + \
+                 little-endian u64 timestamp, PX4's mavlink-signing-key.bin layout)",
+                b.len()
+            ));
+        }
+        let mut k = [0u8; 32];
+        k.copy_from_slice(&b[..32]);
+        let mut t = [0u8; 8];
+        t.copy_from_slice(&b[32..]);
+        let timestamp = u64::from_le_bytes(t);
+        if timestamp > MAX_TIMESTAMP {
+            return Err(format!(
+                "not a signing state file: timestamp {timestamp:#x} does not fit 48 bits"
+            ));
+        }
+        let key = SigningKey(k);
+        Ok(SigningState {
+            key: (!key.is_zero()).then_some(key),
+            timestamp,
+        })
+    }
+
+    /// Load `path`: `Ok(None)` if it does not exist, an error naming the file if it cannot be
+    /// read or is corrupt.
+    pub fn load(path: &std::path::Path) -> Result<Option<SigningState>, String> {
+        match std::fs::read(path) {
+            Ok(b) => Self::from_bytes(&b)
+                .map(Some)
+                .map_err(|e| format!("signing state {}: {e}", path.display())),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(format!("signing state {}: {e}", path.display())),
+        }
+    }
+
+    /// Write `path` atomically: `PATH.tmp` (created 0600 on unix), fsync, rename.
+    pub fn save(&self, path: &std::path::Path) -> std::io::Result<()> {
+        use std::io::Write;
+        let mut tmp = path.as_os_str().to_owned();
+        tmp.push(".tmp");
+        let tmp = std::path::PathBuf::from(tmp);
+        let mut opts = std::fs::OpenOptions::new();
+        opts.write(true).create(true).truncate(true);
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::OpenOptionsExt;
+            opts.mode(0o600);
+        }
+        let result = (|| {
+            let mut f = opts.open(&tmp)?;
+            // A pre-existing temporary file keeps its mode through `open`: force it.
+            #[cfg(unix)]
+            {
+                use std::os::unix::fs::PermissionsExt;
+                f.set_permissions(std::fs::Permissions::from_mode(0o600))?;
+            }
+            f.write_all(&self.to_bytes())?;
+            f.sync_all()?;
+            drop(f);
+            std::fs::rename(&tmp, path)
+        })();
+        if result.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        result.map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))
     }
 }
 
@@ -157,10 +305,31 @@ impl Signer {
         }
     }
 
-    /// The next outgoing stamp: `max(now, last + 1)`.
+    /// The next outgoing stamp: `max(now, last + 1)`, saturating at 2^48 − 1 (never wraps
+    /// back to small stamps).
     pub fn next_timestamp(&mut self, now: u64) -> u64 {
-        self.local = now.max(self.local + 1) & 0xFFFF_FFFF_FFFF;
+        self.local = now.max(self.local + 1).min(MAX_TIMESTAMP);
         self.local
+    }
+
+    /// The last stamp sent or accepted.
+    pub fn timestamp(&self) -> u64 {
+        self.local
+    }
+
+    /// Never stamp below `ts` from now on.
+    pub fn advance_to(&mut self, ts: u64) {
+        self.local = self.local.max(ts.min(MAX_TIMESTAMP));
+    }
+
+    pub fn key(&self) -> &SigningKey {
+        &self.key
+    }
+
+    /// Sign and verify with `key` from now on, keeping the local stamp and the replay table
+    /// (streams' stamps only ever rise, whatever the key).
+    pub fn rekey(&mut self, key: SigningKey) {
+        self.key = key;
     }
 
     /// Sign `raw` (serialised with the signed flag) for link `link_id` at stamp `ts`.
@@ -225,6 +394,70 @@ impl Signer {
     }
 }
 
+/// What to do with a SETUP_SIGNING (see the module's rule).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Setup {
+    /// Not addressed to us: ignored, like any message for another system.
+    NotForUs,
+    /// Install this key; the local stamp becomes at least `initial`.
+    Install { key: SigningKey, initial: u64 },
+    /// Turn signing off (all-zero key).
+    Disable,
+    /// Refused: the key (or its absence) stays.
+    Refused(SetupRefusal),
+}
+
+/// Why a SETUP_SIGNING was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SetupRefusal {
+    /// A key is set and the frame did not pass the signature check (unsigned, wrong key,
+    /// replayed).
+    NotSigned(Refusal),
+    /// The initial timestamp does not fit 48 bits.
+    BadTimestamp,
+}
+
+impl SetupRefusal {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SetupRefusal::NotSigned(r) => r.as_str(),
+            SetupRefusal::BadTimestamp => "initial timestamp beyond 48 bits",
+        }
+    }
+}
+
+/// The SETUP_SIGNING rule: `auth` is the frame's verdict on this link (Unchecked with signing
+/// off), `system`/`component` our ids. Pure.
+pub fn setup_verdict(
+    d: &mavlink::dialects::common::SETUP_SIGNING_DATA,
+    auth: Auth,
+    system: u8,
+    component: u8,
+) -> Setup {
+    if d.target_system != system || (d.target_component != component && d.target_component != 0) {
+        return Setup::NotForUs;
+    }
+    match auth {
+        Auth::Refused(r) => return Setup::Refused(SetupRefusal::NotSigned(r)),
+        // Unsigned but on the accept-unsigned list: SETUP_SIGNING never is; stay strict.
+        Auth::UnsignedAccepted => {
+            return Setup::Refused(SetupRefusal::NotSigned(Refusal::Unsigned))
+        }
+        Auth::Unchecked | Auth::Signed => {}
+    }
+    let key = SigningKey(d.secret_key);
+    if key.is_zero() {
+        return Setup::Disable;
+    }
+    if d.initial_timestamp > MAX_TIMESTAMP {
+        return Setup::Refused(SetupRefusal::BadTimestamp);
+    }
+    Setup::Install {
+        key,
+        initial: d.initial_timestamp,
+    }
+}
+
 /// Serialise `msg` as one MAVLink 2 frame; signed (link `link_id`, stamp `ts`) when `signer`
 /// is given. Returns the raw buffer (its `raw_bytes()` are the frame).
 pub fn serialise(
@@ -277,6 +510,131 @@ mod tests {
         assert!(SigningKey::parse("secret passphrase").is_err());
         assert!(SigningKey::parse(&"zz".repeat(32)).is_err());
         assert!(format!("{k:?}").contains("secret"));
+    }
+
+    #[test]
+    fn passphrase_key_is_sha256_of_its_bytes() {
+        // FIPS 180-2's "abc" vector.
+        let k = SigningKey::from_passphrase("abc").unwrap();
+        assert_eq!(
+            k,
+            SigningKey::parse("ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad")
+                .unwrap()
+        );
+        // Taken as given: no trimming.
+        assert_ne!(SigningKey::from_passphrase("abc ").unwrap(), k);
+        assert!(SigningKey::from_passphrase("").is_err());
+        assert!(SigningKey([0; 32]).is_zero() && !k.is_zero());
+    }
+
+    #[test]
+    fn state_file_is_px4_layout_atomic_0600_and_corruption_is_an_error() {
+        let st = SigningState {
+            key: Some(SigningKey(KEY)),
+            timestamp: 0x0102_0304_0506,
+        };
+        let b = st.to_bytes();
+        assert_eq!(&b[..32], &KEY);
+        assert_eq!(&b[32..], &[6, 5, 4, 3, 2, 1, 0, 0]);
+        assert_eq!(SigningState::from_bytes(&b).unwrap(), st);
+        let off = SigningState {
+            key: None,
+            timestamp: 9,
+        };
+        assert_eq!(SigningState::from_bytes(&off.to_bytes()).unwrap(), off);
+        for bad in [&b[..39], &[b.as_slice(), &[0]].concat()[..], &[][..]] {
+            let e = SigningState::from_bytes(bad).unwrap_err();
+            assert!(e.contains("40"), "{e}");
+        }
+        let mut huge = b;
+        huge[38] = 1;
+        assert!(SigningState::from_bytes(&huge)
+            .unwrap_err()
+            .contains("48 bits"));
+
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("signing.bin");
+        assert_eq!(SigningState::load(&p).unwrap(), None);
+        st.save(&p).unwrap();
+        assert_eq!(SigningState::load(&p).unwrap(), Some(st.clone()));
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(&p).unwrap().permissions().mode();
+            assert_eq!(mode & 0o777, 0o600, "{mode:o}");
+        }
+        off.save(&p).unwrap();
+        assert_eq!(SigningState::load(&p).unwrap(), Some(off));
+        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+        assert_eq!(names.len(), 1, "no temporary file left behind");
+        std::fs::write(&p, b"not a key").unwrap();
+        let e = SigningState::load(&p).unwrap_err();
+        assert!(e.contains("signing.bin") && e.contains("9 bytes"), "{e}");
+    }
+
+    #[test]
+    fn setup_signing_rule() {
+        let d = |sys, comp, key: [u8; 32], ts| mav::SETUP_SIGNING_DATA {
+            initial_timestamp: ts,
+            target_system: sys,
+            target_component: comp,
+            secret_key: key,
+        };
+        let install = Setup::Install {
+            key: SigningKey(KEY),
+            initial: 5,
+        };
+        // Signing off: accepted unsigned; component 0 (MAVProxy) or ours.
+        assert_eq!(
+            setup_verdict(&d(1, 1, KEY, 5), Auth::Unchecked, 1, 1),
+            install
+        );
+        assert_eq!(
+            setup_verdict(&d(1, 0, KEY, 5), Auth::Unchecked, 1, 1),
+            install
+        );
+        // Not ours (another system, the broadcast system 0, another component).
+        for (s, c) in [(2, 1), (0, 1), (0, 0), (1, 2)] {
+            assert_eq!(
+                setup_verdict(&d(s, c, KEY, 5), Auth::Signed, 1, 1),
+                Setup::NotForUs
+            );
+        }
+        // A key set: only a frame signed with it.
+        assert_eq!(setup_verdict(&d(1, 1, KEY, 5), Auth::Signed, 1, 1), install);
+        for r in [Refusal::Unsigned, Refusal::BadSignature, Refusal::Replayed] {
+            assert_eq!(
+                setup_verdict(&d(1, 1, KEY, 5), Auth::Refused(r), 1, 1),
+                Setup::Refused(SetupRefusal::NotSigned(r))
+            );
+        }
+        assert_eq!(
+            setup_verdict(&d(1, 1, KEY, 5), Auth::UnsignedAccepted, 1, 1),
+            Setup::Refused(SetupRefusal::NotSigned(Refusal::Unsigned))
+        );
+        // All-zero key: off, whatever the stamp; a stamp beyond 48 bits: refused.
+        assert_eq!(
+            setup_verdict(&d(1, 1, [0; 32], 0), Auth::Signed, 1, 1),
+            Setup::Disable
+        );
+        assert_eq!(
+            setup_verdict(&d(1, 1, [0; 32], 77), Auth::Unchecked, 1, 1),
+            Setup::Disable
+        );
+        assert_eq!(
+            setup_verdict(&d(1, 1, KEY, 1 << 48), Auth::Signed, 1, 1),
+            Setup::Refused(SetupRefusal::BadTimestamp)
+        );
+    }
+
+    #[test]
+    fn outgoing_stamps_saturate_instead_of_wrapping() {
+        let mut s = Signer::new(SigningKey(KEY));
+        s.advance_to(MAX_TIMESTAMP - 1);
+        assert_eq!(s.next_timestamp(0), MAX_TIMESTAMP);
+        assert_eq!(s.next_timestamp(0), MAX_TIMESTAMP);
+        s.advance_to(u64::MAX);
+        assert_eq!(s.timestamp(), MAX_TIMESTAMP);
     }
 
     #[test]
