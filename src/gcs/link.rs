@@ -15,10 +15,19 @@
 //! [`AuthCounters`]; refused frames are delivered flagged so the GCS task can say so, never
 //! acted on. With a tlog ([`LinkOptions::tlog`]) every datagram sent or received is recorded.
 //!
+//! One [`Signer`] serves both directions (the spec's single local stamp: outgoing stamps
+//! follow the newest accepted incoming one). SETUP_SIGNING is handled here, in the receive
+//! path, by the rule in [`super::signing`]: an accepted one switches the key (or turns signing
+//! off) from the next frame on, a refused one is counted in [`SetupCounters`]; either way the
+//! link says so in a STATUSTEXT and, with [`GcsLink::persist_signing`], writes the state file
+//! (key + stamp) at once, every [`signing::STATE_WRITE_PERIOD`] and on
+//! [`GcsLink::save_signing_state`] (clean shutdown). The frame itself still goes to the GCS
+//! task, which ignores it (or says "refused" like any refused frame).
+//!
 //! Peers that stop talking are forgotten after [`PEER_TIMEOUT`] (the fixed remotes of `udpout`
 //! endpoints never are).
 
-use super::signing::{self, Auth, Refusal, Signer, SigningKey};
+use super::signing::{self, Auth, Refusal, Setup, SetupRefusal, Signer, SigningKey, SigningState};
 use crate::tlog::TlogWriter;
 use mavlink::{MavHeader, MavlinkVersion, Message};
 use qp_sitl::wire::{Counters, MavMessage};
@@ -160,11 +169,25 @@ impl AuthCounters {
     }
 }
 
+/// SETUP_SIGNING messages addressed to us, by outcome (ones for other systems are not
+/// counted).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SetupCounters {
+    pub installed: u64,
+    pub disabled: u64,
+    /// Unsigned / wrong-key / replayed while a key is set, or a bad initial timestamp.
+    pub refused: u64,
+}
+
 /// Counters of the GCS link (framing ones as `wire` counts them, signing, sends).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LinkCounters {
     pub rx: Counters,
     pub auth: AuthCounters,
+    pub setup_signing: SetupCounters,
+    /// Signing state file writes, and the ones that failed.
+    pub state_writes: u64,
+    pub state_write_errors: u64,
     pub sent: u64,
     /// Sends the kernel refused (buffer full, nobody listening).
     pub send_errors: u64,
@@ -306,19 +329,38 @@ pub fn walk_datagram(
     }
 }
 
-/// The receive path of the link without the socket: framing, then the signing verdict.
-/// Pure apart from the clock stamp it is given; the fuzz tests drive it directly.
+/// A change of the signing key made by a SETUP_SIGNING (or a refusal to make one), for the
+/// link to announce and persist.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KeyEvent {
+    /// A key was installed by (system, component).
+    Installed(u8, u8),
+    /// Signing was turned off by (system, component).
+    Disabled(u8, u8),
+    /// A SETUP_SIGNING from (system, component) was refused.
+    Refused(SetupRefusal, u8, u8),
+}
+
+/// The receive path of the link without the socket: framing, then the signing verdict, then
+/// SETUP_SIGNING. Pure apart from the clock stamp it is given; the fuzz tests drive it
+/// directly.
 #[derive(Debug, Clone, Default)]
 pub struct RxPath {
     signer: Option<Signer>,
+    /// The signer of a key turned off by SETUP_SIGNING: its stamp and replay table carry
+    /// over to the next key (a key switched back on must not accept old frames again).
+    parked: Option<Signer>,
+    /// Never stamp below this (the persisted stamp on start).
+    floor: u64,
     pub counters: LinkCounters,
+    events: Vec<KeyEvent>,
 }
 
 impl RxPath {
     pub fn new(key: Option<SigningKey>) -> RxPath {
         RxPath {
             signer: key.map(Signer::new),
-            counters: LinkCounters::default(),
+            ..RxPath::default()
         }
     }
 
@@ -330,16 +372,92 @@ impl RxPath {
         now: u64,
         mut on_frame: impl FnMut(MavHeader, MavMessage, Auth),
     ) {
-        let RxPath { signer, counters } = self;
-        let LinkCounters { rx, auth, .. } = counters;
+        let RxPath {
+            signer,
+            parked,
+            floor,
+            counters,
+            events,
+        } = self;
+        let LinkCounters {
+            rx,
+            auth,
+            setup_signing,
+            ..
+        } = counters;
         walk_datagram(buf, rx, |bytes, h, m| {
             let verdict = match signer.as_mut() {
                 None => Auth::Unchecked,
                 Some(s) => s.check(bytes, &m, now),
             };
             auth.count(verdict);
+            if let MavMessage::SETUP_SIGNING(d) = &m {
+                let (sys, comp) = (h.system_id as u8, h.component_id);
+                match signing::setup_verdict(d, verdict, SYSTEM_ID, COMPONENT_ID) {
+                    Setup::NotForUs => {}
+                    Setup::Install { key, initial } => {
+                        let mut s = match (signer.take(), parked.take()) {
+                            (Some(mut s), _) | (None, Some(mut s)) => {
+                                s.rekey(key);
+                                s
+                            }
+                            (None, None) => Signer::new(key),
+                        };
+                        s.advance_to(initial.max(now).max(*floor));
+                        *signer = Some(s);
+                        setup_signing.installed += 1;
+                        events.push(KeyEvent::Installed(sys, comp));
+                    }
+                    Setup::Disable => {
+                        if let Some(s) = signer.take() {
+                            *parked = Some(s);
+                        }
+                        setup_signing.disabled += 1;
+                        events.push(KeyEvent::Disabled(sys, comp));
+                    }
+                    Setup::Refused(r) => {
+                        setup_signing.refused += 1;
+                        events.push(KeyEvent::Refused(r, sys, comp));
+                    }
+                }
+            }
             on_frame(h, m, verdict);
         });
+    }
+
+    /// Key changes (and refusals) since the last call, oldest first.
+    pub fn take_events(&mut self) -> Vec<KeyEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// The key in use (None: signing off).
+    pub fn key(&self) -> Option<&SigningKey> {
+        self.signer.as_ref().map(|s| s.key())
+    }
+
+    /// The local stamp: the last sent or accepted (or the floor).
+    pub fn timestamp(&self) -> u64 {
+        self.signer
+            .as_ref()
+            .or(self.parked.as_ref())
+            .map_or(0, |s| s.timestamp())
+            .max(self.floor)
+    }
+
+    /// Never stamp below `ts` from now on (the persisted stamp on start).
+    pub fn advance_to(&mut self, ts: u64) {
+        self.floor = self.floor.max(ts.min(signing::MAX_TIMESTAMP));
+        for s in [&mut self.signer, &mut self.parked].into_iter().flatten() {
+            s.advance_to(ts);
+        }
+    }
+
+    /// What the state file should hold now.
+    pub fn state(&self) -> SigningState {
+        SigningState {
+            key: self.key().cloned(),
+            timestamp: self.timestamp(),
+        }
     }
 }
 
@@ -347,18 +465,22 @@ impl RxPath {
 // The link
 // ----------------------------------------------------------------------------------------------
 
-/// The send side: sequence numbers and, with a key, signatures.
+/// The send side: sequence numbers (signatures use the receive path's [`Signer`]).
 struct TxPath {
     sequence: u8,
-    signer: Option<Signer>,
 }
 
 struct Inner {
     sockets: Vec<Socket>,
+    /// Lock order: `tx` before `rx`.
     tx: Mutex<TxPath>,
     rx: Mutex<RxPath>,
     counters: Mutex<LinkCounters>,
     tlog: Option<Mutex<TlogWriter<std::fs::File>>>,
+    /// The signing state file; its lock also serialises writes.
+    state_file: Mutex<Option<std::path::PathBuf>>,
+    /// When the last "SETUP_SIGNING refused" STATUSTEXT went out.
+    last_setup_text: Mutex<Option<Instant>>,
     /// Detached links keep their last sends here instead ([`GcsLink::take_outbox`]).
     outbox: Option<Mutex<Outbox>>,
 }
@@ -468,13 +590,12 @@ impl GcsLink {
         Ok(GcsLink {
             inner: Arc::new(Inner {
                 sockets,
-                tx: Mutex::new(TxPath {
-                    sequence: 0,
-                    signer: opts.signing_key.clone().map(Signer::new),
-                }),
+                tx: Mutex::new(TxPath { sequence: 0 }),
                 rx: Mutex::new(RxPath::new(opts.signing_key)),
                 counters: Mutex::new(LinkCounters::default()),
                 tlog,
+                state_file: Mutex::new(None),
+                last_setup_text: Mutex::new(None),
                 outbox: None,
             }),
         })
@@ -482,7 +603,115 @@ impl GcsLink {
 
     /// Signing is on.
     pub fn signing(&self) -> bool {
-        self.inner.tx.lock().expect("tx lock").signer.is_some()
+        self.inner.rx.lock().expect("rx lock").signer.is_some()
+    }
+
+    /// The signing state now: key in use (None: off) and the local stamp.
+    pub fn signing_state(&self) -> SigningState {
+        self.inner.rx.lock().expect("rx lock").state()
+    }
+
+    /// Keep the signing state in `path` (PX4's key file layout, see [`SigningState`]).
+    /// `stored`: what the file held at start — the local stamp is raised to its stamp plus
+    /// [`signing::RESTART_MARGIN`]. Writes the file now (errors surface here), then every
+    /// [`signing::STATE_WRITE_PERIOD`] (when called inside a tokio runtime) and on every key
+    /// change; call [`GcsLink::save_signing_state`] at shutdown.
+    pub fn persist_signing(
+        &self,
+        path: std::path::PathBuf,
+        stored: Option<&SigningState>,
+    ) -> std::io::Result<()> {
+        if let Some(st) = stored {
+            self.inner
+                .rx
+                .lock()
+                .expect("rx lock")
+                .advance_to(st.timestamp.saturating_add(signing::RESTART_MARGIN));
+        }
+        *self.inner.state_file.lock().expect("state lock") = Some(path);
+        self.save_signing_state()?;
+        if tokio::runtime::Handle::try_current().is_ok() {
+            let l = self.clone();
+            tokio::spawn(async move {
+                let mut t = tokio::time::interval(signing::STATE_WRITE_PERIOD);
+                t.tick().await; // the first tick is immediate: written above
+                loop {
+                    t.tick().await;
+                    if let Err(e) = l.save_signing_state() {
+                        tracing::warn!(target: "gcs", "signing state not saved: {e}");
+                    }
+                }
+            });
+        }
+        Ok(())
+    }
+
+    /// Write the signing state file now (no-op without [`GcsLink::persist_signing`]).
+    pub fn save_signing_state(&self) -> std::io::Result<()> {
+        let path = self.inner.state_file.lock().expect("state lock");
+        let Some(p) = path.as_ref() else {
+            return Ok(());
+        };
+        let r = self.signing_state().save(p);
+        let mut c = self.inner.counters.lock().expect("counters lock");
+        match &r {
+            Ok(()) => c.state_writes += 1,
+            Err(_) => c.state_write_errors += 1,
+        }
+        r
+    }
+
+    /// Announce and persist what SETUP_SIGNING did (after the rx lock is released).
+    fn on_key_events(&self, from: PeerId, events: Vec<KeyEvent>) {
+        // Every GCS hears it; a detached link (no peer table) tells the sender.
+        let announce = |m: &MavMessage| {
+            if self.inner.sockets.is_empty() {
+                self.send_to(from, m)
+            } else {
+                self.broadcast(m)
+            }
+        };
+        use mavlink::dialects::common::MavSeverity as S;
+        for e in events {
+            let (sev, text) = match e {
+                KeyEvent::Installed(s, c) => (
+                    S::MAV_SEVERITY_NOTICE,
+                    format!("signing key set by {s}/{c}"),
+                ),
+                KeyEvent::Disabled(s, c) => {
+                    (S::MAV_SEVERITY_WARNING, format!("signing off, by {s}/{c}"))
+                }
+                KeyEvent::Refused(why, s, c) => {
+                    let now = Instant::now();
+                    let mut last = self.inner.last_setup_text.lock().expect("text lock");
+                    if last.is_some_and(|t| now.duration_since(t) < Duration::from_secs(1)) {
+                        continue;
+                    }
+                    *last = Some(now);
+                    let n = self.counters().setup_signing.refused;
+                    (
+                        S::MAV_SEVERITY_WARNING,
+                        format!(
+                            "SETUP_SIGNING refused ({}) {s}/{c}, key kept #{n}",
+                            why.as_str()
+                        ),
+                    )
+                }
+            };
+            if !matches!(e, KeyEvent::Refused(..)) {
+                tracing::info!(target: "gcs", "{text}");
+                if let Err(err) = self.save_signing_state() {
+                    tracing::warn!(target: "gcs", "signing state not saved: {err}");
+                    announce(&MavMessage::STATUSTEXT(qp_sitl::wire::statustext(
+                        S::MAV_SEVERITY_CRITICAL,
+                        "signing key not saved: see the vehicle's log",
+                    )));
+                }
+            }
+            announce(&MavMessage::STATUSTEXT(qp_sitl::wire::statustext(
+                sev, &text,
+            )));
+        }
     }
 
     /// The local address of socket `i`.
@@ -495,6 +724,7 @@ impl GcsLink {
         let r = self.inner.rx.lock().expect("rx lock").counters;
         c.rx = r.rx;
         c.auth = r.auth;
+        c.setup_signing = r.setup_signing;
         c
     }
 
@@ -533,8 +763,8 @@ impl GcsLink {
             sequence: tx.sequence,
         };
         tx.sequence = tx.sequence.wrapping_add(1);
-        let TxPath { signer, .. } = &mut *tx;
-        match signer {
+        let mut rx = self.inner.rx.lock().expect("rx lock");
+        match rx.signer.as_mut() {
             None => {
                 let raw = signing::serialise(header, msg, None);
                 let bytes = raw.raw_bytes().to_vec();
@@ -625,23 +855,31 @@ impl GcsLink {
         self.record(bytes);
         let from = PeerId { socket, addr: src };
         let mut out = Vec::new();
-        self.inner.rx.lock().expect("rx lock").receive(
-            bytes,
-            signing::now_timestamp(),
-            |header, msg, auth| {
+        let events = {
+            let mut rx = self.inner.rx.lock().expect("rx lock");
+            rx.receive(bytes, signing::now_timestamp(), |header, msg, auth| {
                 out.push(Inbound {
                     from,
                     header,
                     msg,
                     auth,
                 })
-            },
-        );
-        if out.is_empty() {
-            return out;
+            });
+            rx.take_events()
+        };
+        if !out.is_empty() {
+            self.note_peer(socket, src);
         }
+        // After the peer is known, so the sender hears the outcome too.
+        if !events.is_empty() {
+            self.on_key_events(from, events);
+        }
+        out
+    }
+
+    fn note_peer(&self, socket: usize, src: SocketAddr) {
         let Some(s) = self.inner.sockets.get(socket) else {
-            return out;
+            return;
         };
         let new = {
             let mut peers = s.peers.lock().expect("peers lock");
@@ -661,7 +899,6 @@ impl GcsLink {
                 .expect("counters lock")
                 .peers_seen += 1;
         }
-        out
     }
 
     async fn read_loop(self, i: usize, tx: mpsc::Sender<Inbound>) {
@@ -841,6 +1078,205 @@ mod tests {
             (3, 1, 1, 1)
         );
         assert_eq!(c.auth.unsigned_accepted, 1);
+    }
+
+    fn setup(key: [u8; 32], ts: u64, target: u8) -> MavMessage {
+        MavMessage::SETUP_SIGNING(mav::SETUP_SIGNING_DATA {
+            initial_timestamp: ts,
+            target_system: target,
+            target_component: 0,
+            secret_key: key,
+        })
+    }
+
+    fn verdicts(rx: &mut RxPath, d: &[u8], now: u64) -> Vec<Auth> {
+        let mut v = Vec::new();
+        rx.receive(d, now, |_, _, a| v.push(a));
+        v
+    }
+
+    #[test]
+    fn setup_signing_on_an_unsigned_link_installs_the_key_for_the_next_frames() {
+        let key = [0x42u8; 32];
+        let now = signing::now_timestamp();
+        let mut rx = RxPath::new(None);
+        let cmd = MavMessage::COMMAND_LONG(mav::COMMAND_LONG_DATA::default());
+        let mut enc = Encoder::new(255, 190);
+        // Not for us: nothing happens.
+        assert_eq!(
+            verdicts(&mut rx, &enc.frame(&setup(key, now, 2)), now),
+            vec![Auth::Unchecked]
+        );
+        assert!(rx.key().is_none());
+        assert_eq!(rx.counters.setup_signing, SetupCounters::default());
+        // SETUP_SIGNING then an unsigned command in the same datagram: the key applies to
+        // the command already.
+        let mut d = enc.frame(&setup(key, now + 1_000_000, 1));
+        d.extend(enc.frame(&cmd));
+        assert_eq!(
+            verdicts(&mut rx, &d, now),
+            vec![Auth::Unchecked, Auth::Refused(Refusal::Unsigned)]
+        );
+        assert_eq!(rx.key(), Some(&SigningKey(key)));
+        assert_eq!(rx.counters.setup_signing.installed, 1);
+        assert_eq!(rx.take_events(), vec![KeyEvent::Installed(255, 190)]);
+        // The initial timestamp (ahead of the clock) raised the local stamp.
+        assert!(rx.timestamp() >= now + 1_000_000);
+        let good = signed_frame(key, 0, now + 2_000_000, &cmd);
+        assert_eq!(verdicts(&mut rx, &good, now), vec![Auth::Signed]);
+    }
+
+    #[test]
+    fn setup_signing_with_a_key_set_must_be_signed_with_it() {
+        let (k1, k2, k3) = ([1u8; 32], [2u8; 32], [3u8; 32]);
+        let now = signing::now_timestamp();
+        let mut rx = RxPath::new(Some(SigningKey(k1)));
+        let cmd = MavMessage::COMMAND_LONG(mav::COMMAND_LONG_DATA::default());
+        // Unsigned, and signed with a wrong key: refused, counted, key kept.
+        let unsigned = Encoder::new(255, 190).frame(&setup(k2, now, 1));
+        assert_eq!(
+            verdicts(&mut rx, &unsigned, now),
+            vec![Auth::Refused(Refusal::Unsigned)]
+        );
+        let wrong = signed_frame(k3, 0, now + 1, &setup(k2, now, 1));
+        assert_eq!(
+            verdicts(&mut rx, &wrong, now),
+            vec![Auth::Refused(Refusal::BadSignature)]
+        );
+        assert_eq!(rx.counters.setup_signing.refused, 2);
+        assert_eq!(
+            rx.take_events(),
+            vec![
+                KeyEvent::Refused(SetupRefusal::NotSigned(Refusal::Unsigned), 255, 190),
+                KeyEvent::Refused(SetupRefusal::NotSigned(Refusal::BadSignature), 255, 190),
+            ]
+        );
+        assert_eq!(rx.key(), Some(&SigningKey(k1)));
+        let old_cmd = signed_frame(k1, 0, now + 2, &cmd);
+        assert_eq!(verdicts(&mut rx, &old_cmd, now), vec![Auth::Signed]);
+        // Signed with the current key: k2 from the next frame on.
+        let ok = signed_frame(k1, 0, now + 3, &setup(k2, 0, 1));
+        assert_eq!(verdicts(&mut rx, &ok, now), vec![Auth::Signed]);
+        assert_eq!(rx.key(), Some(&SigningKey(k2)));
+        assert_eq!(
+            verdicts(&mut rx, &signed_frame(k1, 0, now + 4, &cmd), now),
+            vec![Auth::Refused(Refusal::BadSignature)]
+        );
+        assert_eq!(
+            verdicts(&mut rx, &signed_frame(k2, 0, now + 5, &cmd), now),
+            vec![Auth::Signed]
+        );
+        // A replay of the accepted SETUP_SIGNING (old key, old stamp) changes nothing.
+        assert_eq!(
+            verdicts(&mut rx, &ok, now),
+            vec![Auth::Refused(Refusal::BadSignature)]
+        );
+        // All-zero key, signed with k2: signing off.
+        let off = signed_frame(k2, 0, now + 6, &setup([0; 32], 0, 1));
+        assert_eq!(verdicts(&mut rx, &off, now), vec![Auth::Signed]);
+        assert!(rx.key().is_none());
+        assert_eq!(rx.counters.setup_signing.disabled, 1);
+        let unsigned_cmd = Encoder::new(255, 190).frame(&cmd);
+        assert_eq!(verdicts(&mut rx, &unsigned_cmd, now), vec![Auth::Unchecked]);
+        // Back on with k2 (unsigned: signing is off): the replay table survived, so the old
+        // k2 command is still a replay.
+        let on = Encoder::new(255, 190).frame(&setup(k2, 0, 1));
+        verdicts(&mut rx, &on, now);
+        assert_eq!(rx.key(), Some(&SigningKey(k2)));
+        assert_eq!(
+            verdicts(&mut rx, &signed_frame(k2, 0, now + 5, &cmd), now),
+            vec![Auth::Refused(Refusal::Replayed)]
+        );
+        assert_eq!(rx.counters.setup_signing.installed, 2);
+    }
+
+    #[tokio::test]
+    async fn setup_signing_is_persisted_and_a_restart_never_stamps_behind() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("signing.bin");
+        let key = [9u8; 32];
+        let link = GcsLink::detached(LinkOptions::default()).unwrap();
+        link.persist_signing(path.clone(), None).unwrap();
+        assert_eq!(
+            SigningState::load(&path).unwrap().unwrap().key,
+            None,
+            "written at once, signing off"
+        );
+        let peer: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        // A key 100 s ahead of the clock, set over the link.
+        let ahead = signing::now_timestamp() + 10_000_000;
+        let msgs = link.ingest(
+            0,
+            peer,
+            &Encoder::new(255, 190).frame(&setup(key, ahead, 1)),
+        );
+        assert_eq!(msgs.len(), 1);
+        assert!(link.signing());
+        let st = SigningState::load(&path).unwrap().unwrap();
+        assert_eq!(st.key, Some(SigningKey(key)));
+        assert!(st.timestamp >= ahead);
+        // Sends are signed with it, stamped ahead, and announced.
+        link.send_to(
+            PeerId {
+                socket: 0,
+                addr: peer,
+            },
+            &hb(),
+        );
+        let sent = link.take_outbox();
+        assert_eq!(sent.len(), 2, "the announcement and the heartbeat");
+        let mut check = RxPath::new(Some(SigningKey(key)));
+        let mut last = 0;
+        for (_, bytes) in &sent {
+            assert_eq!(verdicts(&mut check, bytes, 0), vec![Auth::Signed]);
+            let n = bytes.len();
+            let mut ts = [0u8; 8];
+            ts[..6].copy_from_slice(&bytes[n - 12..n - 6]);
+            last = u64::from_le_bytes(ts);
+            assert!(last >= ahead);
+        }
+        link.save_signing_state().unwrap();
+        let stored = SigningState::load(&path).unwrap().unwrap();
+        assert!(stored.timestamp >= last);
+        // "Restart": a new link with the stored key and stamp.
+        let again = GcsLink::detached(LinkOptions {
+            signing_key: stored.key.clone(),
+            tlog: None,
+        })
+        .unwrap();
+        again.persist_signing(path.clone(), Some(&stored)).unwrap();
+        assert!(again.signing_state().timestamp >= stored.timestamp + signing::RESTART_MARGIN);
+        let c = again.counters();
+        assert_eq!((c.state_writes, c.state_write_errors), (1, 0));
+        // A refused SETUP_SIGNING is counted and said, and the key stays.
+        let msgs = again.ingest(
+            0,
+            peer,
+            &Encoder::new(255, 190).frame(&setup([7; 32], 0, 1)),
+        );
+        assert_eq!(msgs[0].auth, Auth::Refused(Refusal::Unsigned));
+        assert_eq!(again.counters().setup_signing.refused, 1);
+        assert_eq!(again.signing_state().key, Some(SigningKey(key)));
+        let texts: Vec<String> = again
+            .take_outbox()
+            .iter()
+            .filter_map(|(_, b)| {
+                let mut c = Counters::default();
+                let mut t = None;
+                wire::parse_datagram(b, &mut c, |_, m| {
+                    if let MavMessage::STATUSTEXT(s) = m {
+                        t = Some(String::from_utf8_lossy(&s.text.to_vec()).to_string());
+                    }
+                });
+                t
+            })
+            .collect();
+        assert!(
+            texts
+                .iter()
+                .any(|t| t.contains("SETUP_SIGNING refused (unsigned)")),
+            "{texts:?}"
+        );
     }
 
     #[test]
