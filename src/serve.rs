@@ -63,8 +63,21 @@ pub struct ServeArgs {
     /// MAVLink 2 signing on the GCS link: a file holding the 32-byte secret key as 64 hex
     /// characters. Every frame sent is signed; commands, mission and parameter writes, mode
     /// changes and setpoints must be signed with it (HEARTBEAT and reads may stay unsigned).
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", conflicts_with = "signing_passphrase")]
     pub signing_key: Option<PathBuf>,
+    /// Signing key from a passphrase, as MAVProxy's `signing setup PASSPHRASE` makes it:
+    /// SHA-256 of the passphrase. Visible to other users in the process list: prefer the
+    /// environment variable QUADPILOT_SIGNING_PASSPHRASE (used when neither this nor
+    /// --signing-key is given).
+    #[arg(long, value_name = "PASSPHRASE")]
+    pub signing_passphrase: Option<String>,
+    /// Keep the signing key and the last signing timestamp in this file (PX4's
+    /// mavlink-signing-key.bin layout: 32-byte key + little-endian u64), written with mode
+    /// 0600 at start, on every SETUP_SIGNING, every 10 s and at shutdown. On start the key
+    /// from --signing-key / a passphrase wins over the stored one; without those, the stored
+    /// key is used. Outgoing stamps resume after the stored one either way.
+    #[arg(long, value_name = "FILE")]
+    pub signing_state: Option<PathBuf>,
     /// Record every datagram sent and received on the GCS link(s) to this `.tlog`
     /// (wall-clock µs since 1970, as QGroundControl and MAVProxy write).
     #[arg(long, value_name = "FILE")]
@@ -73,7 +86,51 @@ pub struct ServeArgs {
     pub common: CommonArgs,
 }
 
+/// The environment variable a signing passphrase may come from.
+pub const PASSPHRASE_ENV: &str = "QUADPILOT_SIGNING_PASSPHRASE";
+
+/// Where the signing key came from, for the log (never the key).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KeySource {
+    File,
+    Passphrase,
+    PassphraseEnv,
+    StateFile,
+}
+
 impl ServeArgs {
+    /// The configured signing key: `--signing-key`, `--signing-passphrase`, else
+    /// `QUADPILOT_SIGNING_PASSPHRASE` (`env` is how it is read, for tests).
+    pub fn signing_key_with(
+        &self,
+        env: impl Fn(&str) -> Option<std::ffi::OsString>,
+    ) -> Result<Option<(crate::gcs::signing::SigningKey, KeySource)>, CliError> {
+        use crate::gcs::signing::SigningKey;
+        let bad = |e: String| CliError::BadInput(anyhow::anyhow!(e));
+        if let Some(p) = &self.signing_key {
+            return Ok(Some((
+                SigningKey::from_file(p).map_err(bad)?,
+                KeySource::File,
+            )));
+        }
+        if let Some(p) = &self.signing_passphrase {
+            let k = SigningKey::from_passphrase(p)
+                .map_err(|e| bad(format!("--signing-passphrase: {e}")))?;
+            return Ok(Some((k, KeySource::Passphrase)));
+        }
+        match env(PASSPHRASE_ENV) {
+            Some(v) => {
+                let v = v
+                    .into_string()
+                    .map_err(|_| bad(format!("{PASSPHRASE_ENV} is not valid UTF-8")))?;
+                let k = SigningKey::from_passphrase(&v)
+                    .map_err(|e| bad(format!("{PASSPHRASE_ENV}: {e}")))?;
+                Ok(Some((k, KeySource::PassphraseEnv)))
+            }
+            None => Ok(None),
+        }
+    }
+
     /// The GCS link endpoints these options describe.
     pub fn endpoints(&self) -> Result<Vec<Endpoint>, CliError> {
         let bad = |e: String| CliError::BadInput(anyhow::anyhow!(e));
@@ -144,14 +201,19 @@ pub fn serve(a: &ServeArgs) -> CliResult {
         )));
     }
     let endpoints = a.endpoints()?;
+    let configured = a.signing_key_with(|k| std::env::var_os(k))?;
+    let stored = match &a.signing_state {
+        Some(p) => crate::gcs::signing::SigningState::load(p)
+            .map_err(|e| CliError::BadInput(anyhow::anyhow!(e)))?,
+        None => None,
+    };
+    let (key, source) = match (configured, &stored) {
+        (Some((k, s)), _) => (Some(k), Some(s)),
+        (None, Some(st)) if st.key.is_some() => (st.key.clone(), Some(KeySource::StateFile)),
+        _ => (None, None),
+    };
     let link_opts = crate::gcs::link::LinkOptions {
-        signing_key: match &a.signing_key {
-            Some(p) => Some(
-                crate::gcs::signing::SigningKey::from_file(p)
-                    .map_err(|e| CliError::BadInput(anyhow::anyhow!(e)))?,
-            ),
-            None => None,
-        },
+        signing_key: key,
         tlog: a.tlog.clone(),
     };
     let ground = surface_below(&mission, &mission.start);
@@ -207,10 +269,26 @@ pub fn serve(a: &ServeArgs) -> CliResult {
             default_speed: tuning.max_speed,
         };
         let land_xy = [mission.goal.x, mission.goal.y];
-        let signing = link_opts.signing_key.is_some();
         let (gcs, rx) = Gcs::bind_with(&endpoints, link_opts, handle, items, land_xy).await?;
-        if signing {
-            eprintln!("GCS link: MAVLink 2 signing on");
+        if let Some(p) = &a.signing_state {
+            gcs.link()
+                .persist_signing(p.clone(), stored.as_ref())
+                .map_err(|e| anyhow::anyhow!("signing state: {e}"))?;
+        }
+        match source {
+            Some(s) => eprintln!(
+                "GCS link: MAVLink 2 signing on (key from {})",
+                match s {
+                    KeySource::File => "--signing-key",
+                    KeySource::Passphrase => "--signing-passphrase",
+                    KeySource::PassphraseEnv => PASSPHRASE_ENV,
+                    KeySource::StateFile => "--signing-state",
+                }
+            ),
+            None => eprintln!("GCS link: signing off (a GCS may set a key with SETUP_SIGNING)"),
+        }
+        if let Some(p) = &a.signing_state {
+            eprintln!("GCS link: signing state kept in {}", p.display());
         }
         for (i, ep) in endpoints.iter().enumerate() {
             let local = gcs.link().local_addr(i);
@@ -230,6 +308,18 @@ pub fn serve(a: &ServeArgs) -> CliResult {
             let _ = tokio::signal::ctrl_c().await;
             flag.store(true, Ordering::Relaxed);
         });
+        // SIGTERM (kill, systemd) is a clean stop too: the signing state gets written.
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{signal, SignalKind};
+            if let Ok(mut term) = signal(SignalKind::terminate()) {
+                let flag = stop.clone();
+                tokio::spawn(async move {
+                    term.recv().await;
+                    flag.store(true, Ordering::Relaxed);
+                });
+            }
+        }
         if let Some(d) = a.duration {
             let flag = stop.clone();
             tokio::spawn(async move {
@@ -239,7 +329,28 @@ pub fn serve(a: &ServeArgs) -> CliResult {
         }
         let counters = gcs.link().clone();
         gcs.run(rx, events, stop.clone()).await;
-        tracing::info!("GCS link counters: {:?}", counters.counters());
+        if a.signing_state.is_some() {
+            counters
+                .save_signing_state()
+                .map_err(|e| anyhow::anyhow!("signing state at shutdown: {e}"))?;
+        }
+        let c = counters.counters();
+        tracing::info!("GCS link counters: {c:?}");
+        if counters.signing() || c.setup_signing != Default::default() {
+            let (a, s) = (c.auth, c.setup_signing);
+            eprintln!(
+                "GCS link signing: {} signed, {} unsigned accepted, refused {} unsigned / {} bad \
+                 signature / {} replayed; SETUP_SIGNING {} installed, {} disabled, {} refused",
+                a.signed,
+                a.unsigned_accepted,
+                a.unsigned_refused,
+                a.bad_signature,
+                a.replayed,
+                s.installed,
+                s.disabled,
+                s.refused
+            );
+        }
         Ok(())
     });
     let stopped = thread.stop();
