@@ -4,6 +4,7 @@
 //! MAVLink UDP vehicle link (the default path of `quadpilot fly`). The runner is written against
 //! this trait only, so both paths fly the same code.
 
+use qp_sitl::params::AttitudeGains;
 use qp_sitl::{AttitudeTarget, SimTime, VehicleState};
 
 /// A vehicle that the position loop drives one control tick at a time.
@@ -28,6 +29,57 @@ pub trait VehicleLink {
     fn battery(&self) -> Option<Battery> {
         None
     }
+
+    /// Ask the vehicle to fly with these onboard attitude gains. Never blocks: only the values
+    /// that differ from the confirmed ones are queued, as one set per parameter
+    /// (`qp_sitl::params::ATTITUDE_PARAMS`, PX4 names), and confirmed or refused later — see
+    /// [`Self::take_gain_reports`]. The vehicle checks each set on its own against its current
+    /// other gains (range, loop stability), as PX4 does; sets go out damping first, then rate
+    /// gains, attitude gains and limits, so raising damping before gain works. Over MAVLink a
+    /// set is resent until its `PARAM_VALUE` echo arrives (a few tries, with a timeout in vehicle
+    /// time); the new value acts from the vehicle's next attitude tick. `Err` only if this link
+    /// has no parameter service or cannot send.
+    fn set_attitude_gains(&mut self, gains: AttitudeGains) -> anyhow::Result<()> {
+        let _ = gains;
+        anyhow::bail!("this vehicle link has no parameter service")
+    }
+
+    /// The gains the vehicle has confirmed (read at connect, updated by every `PARAM_VALUE`);
+    /// `None` until all of them are known, or on links without a parameter service.
+    fn attitude_gains(&self) -> Option<AttitudeGains> {
+        None
+    }
+
+    /// Parameter sets (and connect-time reads) still waiting for their answer.
+    fn gains_pending(&self) -> usize {
+        0
+    }
+
+    /// The outcome of each parameter set since the last call, in the order they were decided.
+    fn take_gain_reports(&mut self) -> Vec<GainReport> {
+        Vec::new()
+    }
+}
+
+/// What became of one parameter set of [`VehicleLink::set_attitude_gains`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GainReport {
+    /// The PX4 parameter name (`qp_sitl::params::ATTITUDE_PARAMS`).
+    pub name: &'static str,
+    /// The value asked for, wire units (deg/s for the `*RATE_MAX`).
+    pub requested: f64,
+    pub outcome: GainOutcome,
+}
+
+/// See [`GainReport`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GainOutcome {
+    /// The vehicle echoed the requested value: in force from its next attitude tick.
+    Accepted,
+    /// The vehicle refused and keeps `current` (wire units).
+    Refused { current: f64 },
+    /// No echo after every retry; the vehicle's value is unknown until the next `PARAM_VALUE`.
+    NoAnswer,
 }
 
 /// A battery report: pack voltage and remaining charge.

@@ -16,16 +16,31 @@
 //! the tick passes with no new setpoint (the vehicle holds the last one and its watchdog keeps
 //! counting) — over UDP this is an all-ignore `SET_ATTITUDE_TARGET`.
 //!
+//! Onboard attitude gains ([`VehicleLink::set_attitude_gains`]): [`UdpVehicle`] reads them at
+//! connect (`PARAM_REQUEST_LIST`, then reads by index for gaps, within
+//! [`UdpVehicleConfig::param_connect_timeout`]; whatever is missing keeps being asked for in
+//! flight) and sets them with `PARAM_SET`, resent every [`UdpVehicleConfig::param_timeout`] of
+//! *vehicle* time until the `PARAM_VALUE` echo — never waiting for it: the retries ride on
+//! `next_state`, so the control loop is never held up, and in lockstep a run with a set in it
+//! (even over a lossy radio) stays a pure function of its inputs. The bookkeeping is the pure
+//! [`param_client::ParamClient`]. [`InProcessVehicle`] applies sets directly to its harness by
+//! the same per-parameter rule ([`Harness::apply_param`]), so both paths end up with the same
+//! gains at the same tick.
+//!
 //! The UDP socket is a blocking `std` socket: the lockstep ping-pong is latency-bound and has a
 //! single peer, so a blocking `recv` (woken straight by the kernel) beats an async reactor; see
 //! `qp_sitl::link` for the measurements.
 
+pub mod param_client;
+
 use crate::tlog::TlogWriter;
-use crate::vehicle::VehicleLink;
+use crate::vehicle::{GainOutcome, GainReport, VehicleLink};
 use anyhow::{anyhow, bail, Context};
 use mavlink::dialects::common as mav;
+use param_client::ParamClient;
 use qp_sitl::harness::{describe_event, Harness};
 use qp_sitl::link::SitlConfig;
+use qp_sitl::params::{AttitudeGains, ATTITUDE_PARAMS};
 use qp_sitl::wire::{self, Counters, Encoder, MavMessage};
 use qp_sitl::{AttitudeTarget, SimTime, VehicleState};
 use std::fs::File;
@@ -44,6 +59,14 @@ pub struct UdpVehicleConfig {
     pub ack_timeout: Duration,
     /// Extra attempts after the first for arm/disarm.
     pub retries: u32,
+    /// Wait between tries of a parameter set or read, in *vehicle* time (the SITL's simulated
+    /// clock, so lockstep stays deterministic).
+    pub param_timeout: Duration,
+    /// Extra tries of a parameter set or read after the first.
+    pub param_retries: u32,
+    /// How long [`UdpVehicle::connect`] spends (wall clock) reading the gains; what is still
+    /// missing is asked for again in flight.
+    pub param_connect_timeout: Duration,
 }
 
 impl Default for UdpVehicleConfig {
@@ -53,6 +76,9 @@ impl Default for UdpVehicleConfig {
             state_timeout: Duration::from_secs(5),
             ack_timeout: Duration::from_millis(300),
             retries: 4,
+            param_timeout: Duration::from_millis(200),
+            param_retries: 8,
+            param_connect_timeout: Duration::from_secs(1),
         }
     }
 }
@@ -90,6 +116,12 @@ pub struct UdpVehicle {
     tlog_us: u64,
     /// The SITL's latest BATTERY_STATUS.
     battery: Option<crate::vehicle::Battery>,
+    /// The parameter client (attitude gains).
+    params: ParamClient,
+    /// While connecting, parameter time is wall time since this instant; after, vehicle time.
+    param_wall_clock: Option<Instant>,
+    /// Parameter messages to send once the current datagram is handled.
+    param_tx: Vec<MavMessage>,
 }
 
 /// Minimum wall time between two re-sends of the same setpoint.
@@ -139,6 +171,12 @@ impl UdpVehicle {
             tlog: None,
             tlog_us: 0,
             battery: None,
+            params: ParamClient::new(
+                cfg.param_timeout.as_millis().min(u64::MAX as u128) as u64,
+                cfg.param_retries,
+            ),
+            param_wall_clock: None,
+            param_tx: Vec::new(),
         };
         let deadline = Instant::now() + cfg.connect_timeout;
         let mut got_heartbeat = false;
@@ -161,7 +199,61 @@ impl UdpVehicle {
                 );
             }
         }
+        v.read_params_at_connect()?;
         Ok(v)
+    }
+
+    /// Read the attitude gains, on the wall clock, for at most `param_connect_timeout`.
+    fn read_params_at_connect(&mut self) -> anyhow::Result<()> {
+        let start = Instant::now();
+        self.param_wall_clock = Some(start);
+        let msgs = self.params.read_all(0);
+        self.send_params(&msgs)?;
+        let deadline = start + self.cfg.param_connect_timeout;
+        let step = self.cfg.param_timeout.max(Duration::from_millis(1));
+        while self.params.reads_pending() > 0 && Instant::now() < deadline {
+            let _ = self.recv_until((Instant::now() + step).min(deadline))?;
+            self.flush_param_tx()?;
+            let msgs = self.params.poll(self.param_now());
+            self.send_params(&msgs)?;
+        }
+        if self.params.reads_pending() > 0 {
+            tracing::warn!(
+                target: "vehicle",
+                "{} attitude gain(s) unread after {:.1} s; asking again in flight",
+                self.params.reads_pending(),
+                self.cfg.param_connect_timeout.as_secs_f64()
+            );
+        }
+        self.param_wall_clock = None;
+        self.params.rebase(self.param_now());
+        Ok(())
+    }
+
+    /// "Now" for the parameter client, ms: wall time while connecting, else the tick of the
+    /// last state returned (vehicle time).
+    fn param_now(&self) -> u64 {
+        match self.param_wall_clock {
+            Some(t0) => t0.elapsed().as_millis().min(u64::MAX as u128) as u64,
+            None => self.returned.unwrap_or(0) as u64,
+        }
+    }
+
+    fn send_params(&mut self, msgs: &[MavMessage]) -> anyhow::Result<()> {
+        if msgs.is_empty() {
+            return Ok(());
+        }
+        self.tx.clear();
+        for m in msgs {
+            self.enc.push(&mut self.tx, m);
+        }
+        Self::log(&mut self.tlog, self.tlog_us, &self.tx);
+        send(&self.socket, &self.tx)
+    }
+
+    fn flush_param_tx(&mut self) -> anyhow::Result<()> {
+        let msgs = std::mem::take(&mut self.param_tx);
+        self.send_params(&msgs)
     }
 
     /// The SITL's address.
@@ -251,7 +343,9 @@ impl UdpVehicle {
             Err(e) => return Err(e).context("receiving from the SITL"),
         };
         Self::log(&mut self.tlog, self.tlog_us, &self.rx[..n]);
-        Ok(Some(self.handle_datagram(n)))
+        let noted = self.handle_datagram(n);
+        self.flush_param_tx()?;
+        Ok(Some(noted))
     }
 
     fn handle_datagram(&mut self, n: usize) -> Noted {
@@ -285,6 +379,18 @@ impl UdpVehicle {
                             voltage: cells,
                             remaining: b.battery_remaining as f64 / 100.0,
                         });
+                    }
+                }
+                MavMessage::PARAM_VALUE(p) => {
+                    if let Some((i, v)) = wire::decode_param_value(&p, &mut self.counters) {
+                        let now = self.param_now();
+                        let resend = self.params.on_value(i, v, now);
+                        self.param_tx.extend(resend);
+                    }
+                }
+                MavMessage::PARAM_ERROR(e) => {
+                    if let Some((i, _)) = wire::decode_param_error(&e) {
+                        self.params.on_error(i);
                     }
                 }
                 MavMessage::STATUSTEXT(s) => {
@@ -436,6 +542,9 @@ impl VehicleLink for UdpVehicle {
                 self.tlog_us = s.time.micros();
                 self.returned = Some(s.time.millis());
                 self.answered = false;
+                // Parameter retries ride on the tick: vehicle time, never a wait.
+                let msgs = self.params.poll(self.param_now());
+                self.send_params(&msgs)?;
                 return Ok(s);
             }
             if self.recv_until(deadline)?.is_none() && Instant::now() >= deadline {
@@ -456,6 +565,23 @@ impl VehicleLink for UdpVehicle {
     fn send_target(&mut self, target: &AttitudeTarget, for_tick: SimTime) -> anyhow::Result<()> {
         self.send_setpoint(wire::encode_attitude_target(target, for_tick))
     }
+
+    fn set_attitude_gains(&mut self, gains: AttitudeGains) -> anyhow::Result<()> {
+        let msgs = self.params.set(&gains, self.param_now());
+        self.send_params(&msgs)
+    }
+
+    fn attitude_gains(&self) -> Option<AttitudeGains> {
+        self.params.gains()
+    }
+
+    fn gains_pending(&self) -> usize {
+        self.params.pending()
+    }
+
+    fn take_gain_reports(&mut self) -> Vec<GainReport> {
+        self.params.take_reports()
+    }
 }
 
 /// The SITL harness in this process, flown with the same tick protocol as [`UdpVehicle`].
@@ -468,6 +594,7 @@ pub struct InProcessVehicle {
     wire_exact: bool,
     stale: u64,
     status_texts: Vec<String>,
+    gain_reports: Vec<GainReport>,
 }
 
 impl InProcessVehicle {
@@ -480,6 +607,7 @@ impl InProcessVehicle {
             wire_exact: false,
             stale: 0,
             status_texts: Vec::new(),
+            gain_reports: Vec::new(),
         }
     }
 
@@ -564,6 +692,52 @@ impl VehicleLink for InProcessVehicle {
         } else {
             obs
         })
+    }
+
+    /// Applied at once, parameter by parameter in the UDP order, by the vehicle's rule
+    /// ([`Harness::apply_param`]; no radio faults). With [`Self::wire_exact`] the values are
+    /// their float32 wire images, as over UDP.
+    fn set_attitude_gains(&mut self, gains: AttitudeGains) -> anyhow::Result<()> {
+        use qp_sitl::params::GainKind::*;
+        for kind in [KdRate, KpRate, KpAtt, MaxRate] {
+            for (i, p) in ATTITUDE_PARAMS.iter().enumerate() {
+                if p.kind != kind {
+                    continue;
+                }
+                let mut v = p.get(&gains);
+                if self.wire_exact {
+                    v = v as f32 as f64;
+                }
+                let now = p.get(self.harness.sim().attitude_gains());
+                if v == now || (self.wire_exact && v == now as f32 as f64) {
+                    continue;
+                }
+                let reply = self.harness.apply_param(i, v);
+                let outcome = match reply.error {
+                    None => GainOutcome::Accepted,
+                    Some(e) => {
+                        self.status_texts.push(format!("param {e}"));
+                        GainOutcome::Refused {
+                            current: reply.value,
+                        }
+                    }
+                };
+                self.gain_reports.push(GainReport {
+                    name: p.name,
+                    requested: v,
+                    outcome,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn attitude_gains(&self) -> Option<AttitudeGains> {
+        Some(*self.harness.sim().attitude_gains())
+    }
+
+    fn take_gain_reports(&mut self) -> Vec<GainReport> {
+        std::mem::take(&mut self.gain_reports)
     }
 
     fn send_target(&mut self, target: &AttitudeTarget, for_tick: SimTime) -> anyhow::Result<()> {
