@@ -244,3 +244,200 @@ fn unanswered_ticks_pass_without_a_setpoint_and_the_watchdog_acts() {
     assert_eq!(r.free_runs, 0, "lockstep all along");
     assert_eq!(r.counters.setpoints_empty, 499);
 }
+
+// ----------------------------------------------------------------------------------------------
+// Onboard attitude gains over the parameter protocol
+// ----------------------------------------------------------------------------------------------
+
+use qp_sitl::params::AttitudeGains;
+use quadpilot::vehicle::GainOutcome;
+
+/// Softer roll/pitch gains (stable on the crazyflie model) used mid-flight.
+fn soft_gains() -> AttitudeGains {
+    let mut g = params().attitude;
+    g.kp_att = [6.0, 6.0, 5.0];
+    g.kp_rate = [80.0, 80.0, 40.5];
+    g.max_rate[0] = 300f64.to_radians();
+    g
+}
+
+/// `fly`, but asking for `gains` at tick `at`; returns the states and the gain reports.
+fn fly_with_set(
+    v: &mut dyn VehicleLink,
+    p: &VehicleParams,
+    ticks: usize,
+    at: usize,
+    gains: AttitudeGains,
+) -> (Vec<VehicleState>, Vec<quadpilot::vehicle::GainReport>) {
+    v.arm().unwrap();
+    let mut seen = Vec::with_capacity(ticks);
+    let mut reports = Vec::new();
+    for k in 0..ticks {
+        let s = v.next_state().unwrap();
+        if k == at {
+            v.set_attitude_gains(gains).unwrap();
+        }
+        let goal = if k < ticks / 2 {
+            Vector3::new(0.5, 0.0, 1.0)
+        } else {
+            Vector3::new(0.5, 0.5, 1.3)
+        };
+        v.send_target(&hover_target(p, &s, &goal), s.time).unwrap();
+        reports.extend(v.take_gain_reports());
+        seen.push(s);
+    }
+    (seen, reports)
+}
+
+fn fly_udp_with_set(cfg: SitlConfig, ticks: usize, at: usize) -> (Vec<VehicleState>, SitlReport) {
+    let p = cfg.params.clone();
+    let sitl = spawn_sitl(cfg).unwrap();
+    let mut v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    assert_eq!(
+        v.attitude_gains(),
+        Some(wire_image(&p.attitude)),
+        "read at connect"
+    );
+    let (seen, reports) = fly_with_set(&mut v, &p, ticks, at, soft_gains());
+    assert_eq!(v.gains_pending(), 0);
+    assert!(reports.iter().all(|r| r.outcome == GainOutcome::Accepted));
+    assert_eq!(reports.len(), 5, "only the changed parameters: {reports:?}");
+    let _ = v.next_state().unwrap();
+    (seen, sitl.stop().unwrap())
+}
+
+#[test]
+fn gains_set_mid_flight_keep_lockstep_bit_identical_and_match_in_process() {
+    let cfg = config(Vector3::new(0.0, 0.0, 1.0));
+    let (a, ra) = fly_udp_with_set(cfg.clone(), 600, 150);
+    let (b, rb) = fly_udp_with_set(cfg.clone(), 600, 150);
+    assert_eq!(
+        a, b,
+        "two identical runs with a set mid-flight: bit-identical"
+    );
+    assert_eq!(ra.truth_log, rb.truth_log);
+    assert_eq!(ra.params.sets_applied, 5);
+    assert_eq!(ra.free_runs, 0);
+    assert_eq!(ra.counters.dropped(), 0, "{:?}", ra.counters);
+    // The set changed the flight (so the comparison above can fail) ...
+    let (plain, _) = fly_udp(cfg.clone(), 600);
+    assert_eq!(plain[..151], a[..151], "nothing changes before the set");
+    assert_ne!(plain[151..], a[151..], "the set acts from the next tick");
+    // ... exactly as the in-process path applies it (same tick, same float32 values).
+    let p = cfg.params.clone();
+    let mut exact = InProcessVehicle::wire_exact(cfg.build_harness().unwrap());
+    let (inproc, reports) = fly_with_set(&mut exact, &p, 600, 150, soft_gains());
+    assert_eq!(reports.len(), 5);
+    assert_eq!(a, inproc, "UDP = wire-exact in-process, set included");
+    let g = exact.attitude_gains().unwrap();
+    assert_eq!(g.kp_rate[0], 80.0);
+}
+
+#[test]
+fn gains_set_through_a_lossy_radio_are_still_confirmed() {
+    // 20 % of every radio message is lost: setpoints, parameter requests and replies alike.
+    let mut cfg = config(Vector3::new(0.0, 0.0, 1.0));
+    cfg.harness.faults = LinkFaults::with_latency_loss(0.0, 0.0, 0.2);
+    cfg.harness.seed = 11;
+    let p = cfg.params.clone();
+    let sitl = spawn_sitl(cfg).unwrap();
+    let t0 = Instant::now();
+    let mut v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    let connect = t0.elapsed();
+    v.arm().unwrap();
+    let mut worst_tick = Duration::ZERO;
+    let mut reports = Vec::new();
+    // Back and forth between two gain sets, four times; each batch must be confirmed.
+    let mut delays = Vec::new();
+    let mut asked = 0;
+    for k in 0..800 {
+        let t = Instant::now();
+        let s = v.next_state().unwrap();
+        if k % 200 == 20 {
+            let g = if k % 400 == 20 {
+                soft_gains()
+            } else {
+                p.attitude
+            };
+            v.set_attitude_gains(g).unwrap();
+            assert_eq!(v.gains_pending(), 5);
+            asked = k;
+        }
+        v.send_target(&hover_target(&p, &s, &Vector3::new(0.0, 0.0, 1.0)), s.time)
+            .unwrap();
+        worst_tick = worst_tick.max(t.elapsed());
+        reports.extend(v.take_gain_reports());
+        if asked > 0 && v.gains_pending() == 0 {
+            delays.push(k - asked);
+            asked = 0;
+        }
+    }
+    let _ = v.next_state().unwrap();
+    let r = sitl.stop().unwrap();
+    eprintln!(
+        "20 % loss: connect {connect:?}, sets confirmed after {delays:?} ticks, worst tick \
+         {worst_tick:?}, radio: requests {:?}, replies {:?}",
+        r.params.request_faults, r.params.reply_faults
+    );
+    assert_eq!(delays.len(), 4, "every batch confirmed: {delays:?}");
+    assert!(delays.iter().any(|&d| d > 0), "some set needed a retry");
+    assert!(
+        r.params.request_faults.lost + r.params.reply_faults.lost > 0,
+        "the radio did lose parameter traffic"
+    );
+    assert_eq!(
+        v.attitude_gains(),
+        Some(wire_image(&p.attitude)),
+        "confirmed"
+    );
+    assert_eq!(reports.len(), 20, "{reports:?}");
+    assert!(reports.iter().all(|r| r.outcome == GainOutcome::Accepted));
+    assert!(
+        worst_tick < Duration::from_millis(10),
+        "never blocks a 100 Hz tick"
+    );
+}
+
+/// Gains as the vehicle confirms them: every value through float32 (and deg/s).
+fn wire_image(gains: &AttitudeGains) -> AttitudeGains {
+    let mut g = AttitudeGains::default();
+    for p in qp_sitl::params::ATTITUDE_PARAMS.iter() {
+        p.put(&mut g, p.get(gains) as f32 as f64);
+    }
+    g
+}
+
+#[test]
+fn refused_gains_are_reported_with_the_value_kept() {
+    let sitl = spawn_sitl(config(Vector3::new(0.0, 0.0, 1.0))).unwrap();
+    let mut v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    let mut bad = params().attitude;
+    bad.kd_rate[0] = 0.0;
+    bad.kp_att[0] = 40.0; // 1 + kd < τ kp_att: the roll loop would diverge
+    v.set_attitude_gains(bad).unwrap();
+    let mut reports = Vec::new();
+    for _ in 0..5 {
+        let s = v.next_state().unwrap();
+        v.send_target(&AttitudeTarget::level(0.0, params().hover_thrust()), s.time)
+            .unwrap();
+        reports.extend(v.take_gain_reports());
+    }
+    // MC_ROLLRATE_D = 0 alone is still stable and is taken; MC_ROLL_P = 40 then is not.
+    let by_name = |n: &str| reports.iter().find(|r| r.name == n).map(|r| r.outcome);
+    assert_eq!(by_name("MC_ROLLRATE_D"), Some(GainOutcome::Accepted));
+    assert_eq!(
+        by_name("MC_ROLL_P"),
+        Some(GainOutcome::Refused { current: 10.0 })
+    );
+    let g = v.attitude_gains().unwrap();
+    assert_eq!((g.kd_rate[0], g.kp_att[0]), (0.0, 10.0));
+    let _ = v.next_state().unwrap();
+    let r = sitl.stop().unwrap();
+    assert!(
+        r.status_texts
+            .iter()
+            .any(|t| t.contains("roll loop unstable")),
+        "{:?}",
+        r.status_texts
+    );
+}
