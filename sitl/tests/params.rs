@@ -1,0 +1,474 @@
+//! The SITL's parameter service on a real UDP socket: list / read / set, refusals answered with
+//! the old value, hostile parameter packets, the live effect of a gain on the flown attitude,
+//! and lockstep: parameter traffic never advances or perturbs simulated time.
+
+use mavlink::dialects::common as mav;
+use nalgebra::{UnitQuaternion, Vector3};
+use qp_sitl::link::{spawn_sitl, Pacing, SitlConfig, SitlReport};
+use qp_sitl::params::{AttitudeGains, VehicleParams, ATTITUDE_PARAMS};
+use qp_sitl::wire::{self, Counters, Encoder, MavMessage};
+use qp_sitl::{AttitudeTarget, NormThrust, VehicleState};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::net::{SocketAddr, UdpSocket};
+use std::time::Duration;
+
+fn params() -> VehicleParams {
+    VehicleParams::preset("crazyflie").unwrap()
+}
+
+fn sitl_config() -> SitlConfig {
+    let mut cfg = SitlConfig::new(params(), VehicleState::at_rest(Vector3::new(0.0, 0.0, 1.0)));
+    cfg.bind = "127.0.0.1:0".parse().unwrap();
+    cfg.start_in_air = true;
+    cfg.ground_height = Some(0.0);
+    cfg.record_truth = true;
+    cfg
+}
+
+/// A raw MAVLink peer that keeps every message it has seen.
+struct Peer {
+    sock: UdpSocket,
+    enc: Encoder,
+    counters: Counters,
+    buf: Vec<u8>,
+    values: Vec<mav::PARAM_VALUE_DATA>,
+    errors: Vec<mav::PARAM_ERROR_DATA>,
+    texts: Vec<String>,
+    /// Newest state tick seen (ms).
+    tick: Option<u32>,
+}
+
+impl Peer {
+    fn new(sitl: SocketAddr) -> Peer {
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        sock.connect(sitl).unwrap();
+        sock.set_read_timeout(Some(Duration::from_millis(300)))
+            .unwrap();
+        Peer {
+            sock,
+            enc: Encoder::autopilot(),
+            counters: Counters::default(),
+            buf: vec![0; 65536],
+            values: Vec::new(),
+            errors: Vec::new(),
+            texts: Vec::new(),
+            tick: None,
+        }
+    }
+
+    fn send(&mut self, m: &MavMessage) {
+        let f = self.enc.frame(m);
+        self.sock.send(&f).unwrap();
+    }
+
+    /// Receive one datagram (false on timeout).
+    fn pump(&mut self) -> bool {
+        let Ok(n) = self.sock.recv(&mut self.buf) else {
+            return false;
+        };
+        let mut msgs = Vec::new();
+        wire::parse_datagram(&self.buf[..n], &mut self.counters, |_, m| msgs.push(m));
+        for m in msgs {
+            match m {
+                MavMessage::PARAM_VALUE(v) => self.values.push(v),
+                MavMessage::PARAM_ERROR(e) => self.errors.push(e),
+                MavMessage::STATUSTEXT(s) => self.texts.push(wire::statustext_str(&s)),
+                MavMessage::LOCAL_POSITION_NED(l) => self.tick = Some(l.time_boot_ms),
+                _ => {}
+            }
+        }
+        true
+    }
+
+    /// Pump until `n` PARAM_VALUEs have arrived (or a timeout); returns them.
+    fn values(&mut self, n: usize) -> Vec<mav::PARAM_VALUE_DATA> {
+        for _ in 0..50 {
+            if self.values.len() >= n {
+                break;
+            }
+            if !self.pump() {
+                break;
+            }
+        }
+        std::mem::take(&mut self.values)
+    }
+
+    /// Drain whatever is queued without waiting long.
+    fn drain(&mut self) {
+        self.sock
+            .set_read_timeout(Some(Duration::from_millis(30)))
+            .unwrap();
+        while self.pump() {}
+        self.sock
+            .set_read_timeout(Some(Duration::from_millis(300)))
+            .unwrap();
+    }
+
+    fn hello(&mut self) {
+        self.send(&MavMessage::HEARTBEAT(wire::heartbeat_companion()));
+        self.drain();
+    }
+
+    fn set(&mut self, name: &str, v: f32, ty: mav::MavParamType) {
+        self.send(&MavMessage::PARAM_SET(mav::PARAM_SET_DATA {
+            param_value: v,
+            target_system: 1,
+            target_component: 1,
+            param_id: name.into(),
+            param_type: ty,
+        }));
+    }
+
+    fn set_real(&mut self, name: &str, v: f32) -> mav::PARAM_VALUE_DATA {
+        self.set(name, v, mav::MavParamType::MAV_PARAM_TYPE_REAL32);
+        let mut got = self.values(1);
+        assert_eq!(got.len(), 1, "one PARAM_VALUE for the set of {name}");
+        got.remove(0)
+    }
+}
+
+fn name(v: &mav::PARAM_VALUE_DATA) -> &str {
+    wire::param_id_str(&v.param_id).unwrap()
+}
+
+#[test]
+fn list_read_and_set_over_udp() {
+    let sitl = spawn_sitl(sitl_config()).unwrap();
+    let mut c = Peer::new(sitl.local_addr());
+    c.hello();
+    let tick0 = c.tick;
+    // List: all twelve, param_count and param_index right, REAL32, the preset's values.
+    c.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
+    let all = c.values(12);
+    assert_eq!(all.len(), 12);
+    let g = params().attitude;
+    for (i, v) in all.iter().enumerate() {
+        assert_eq!((v.param_count, v.param_index as usize), (12, i));
+        assert_eq!(name(v), ATTITUDE_PARAMS[i].name);
+        assert_eq!(v.param_type, mav::MavParamType::MAV_PARAM_TYPE_REAL32);
+        assert_eq!(v.param_value, ATTITUDE_PARAMS[i].get(&g) as f32);
+    }
+    let by = |n: &str| all.iter().find(|v| name(v) == n).unwrap().param_value;
+    assert_eq!(by("MC_ROLLRATE_P"), 162.0);
+    assert_eq!(by("MC_ROLL_P"), 10.0);
+    assert_eq!(by("MC_YAWRATE_D"), 1.7);
+    assert!((by("MC_ROLLRATE_MAX") - 687.549_4).abs() < 1e-3, "deg/s");
+    // Read by name (index −1) and by index (the id ignored).
+    c.send(&MavMessage::PARAM_REQUEST_READ(
+        mav::PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: 1,
+            target_component: 1,
+            param_id: "MC_PITCHRATE_MAX".into(), // 16 characters, no NUL
+        },
+    ));
+    let v = c.values(1);
+    assert_eq!((name(&v[0]), v[0].param_index), ("MC_PITCHRATE_MAX", 1));
+    c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(
+        11,
+    )));
+    assert_eq!(name(&c.values(1)[0]), "MC_YAW_P");
+    // Set: echoed with the new value, in force on the vehicle.
+    let v = c.set_real("MC_ROLLRATE_MAX", 360.0);
+    assert_eq!(
+        (name(&v), v.param_value, v.param_index),
+        ("MC_ROLLRATE_MAX", 360.0, 5)
+    );
+    c.set_real("MC_ROLLRATE_P", 120.0);
+    c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(6)));
+    assert_eq!(c.values(1)[0].param_value, 120.0);
+    c.drain();
+    assert_eq!(
+        c.tick, tick0,
+        "parameter traffic does not advance lockstep time"
+    );
+    let r = sitl.stop().unwrap();
+    assert_eq!(r.ticks, 0);
+    assert_eq!(r.params.sets_applied, 2);
+    assert_eq!(r.counters.dropped(), 0, "{:?}", r.counters);
+}
+
+#[test]
+fn refused_sets_answer_the_old_value_with_param_error() {
+    use mav::MavParamError as E;
+    use mav::MavParamType as T;
+    let sitl = spawn_sitl(sitl_config()).unwrap();
+    let mut c = Peer::new(sitl.local_addr());
+    c.hello();
+    let cases: [(&str, f32, T, E); 6] = [
+        (
+            "MC_ROLLRATE_P",
+            5000.0,
+            T::MAV_PARAM_TYPE_REAL32,
+            E::MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+        ),
+        (
+            "MC_ROLLRATE_P",
+            -1.0,
+            T::MAV_PARAM_TYPE_REAL32,
+            E::MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+        ),
+        (
+            "MC_ROLLRATE_P",
+            f32::NAN,
+            T::MAV_PARAM_TYPE_REAL32,
+            E::MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+        ),
+        (
+            "MC_ROLLRATE_P",
+            100.0,
+            T::MAV_PARAM_TYPE_INT32,
+            E::MAV_PARAM_ERROR_TYPE_MISMATCH,
+        ),
+        // In range but destabilising once MC_ROLLRATE_D = 0: 1 + kd < τ kp_att.
+        (
+            "MC_ROLL_P",
+            30.0,
+            T::MAV_PARAM_TYPE_REAL32,
+            E::MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+        ),
+        (
+            "MC_ROLL_P",
+            0.0,
+            T::MAV_PARAM_TYPE_REAL32,
+            E::MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+        ),
+    ];
+    assert_eq!(c.set_real("MC_ROLLRATE_D", 0.0).param_value, 0.0);
+    assert!(c.errors.is_empty());
+    for (n, v, ty, err) in cases {
+        c.set(n, v, ty);
+        let got = c.values(1);
+        assert_eq!(got.len(), 1, "{n} {v}: answered");
+        let old = if n == "MC_ROLL_P" { 10.0 } else { 162.0 };
+        assert_eq!(
+            (name(&got[0]), got[0].param_value),
+            (n, old),
+            "{n} {v}: the old value"
+        );
+        let e = c.errors.pop().expect("PARAM_ERROR with the reason");
+        assert_eq!((wire::param_id_str(&e.param_id), e.error), (Some(n), err));
+        assert_eq!(e.target_component, wire::AUTOPILOT_COMPONENT);
+    }
+    // Unknown names and indices: PARAM_ERROR DOES_NOT_EXIST only, no PARAM_VALUE.
+    c.set("MC_ROLL_Q", 1.0, T::MAV_PARAM_TYPE_REAL32);
+    c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(
+        99,
+    )));
+    c.drain();
+    assert!(c.values.is_empty());
+    assert_eq!(c.errors.len(), 2);
+    assert!(c
+        .errors
+        .iter()
+        .all(|e| e.error == E::MAV_PARAM_ERROR_DOES_NOT_EXIST));
+    assert!(c.texts.is_empty() || c.texts.iter().all(|t| t.starts_with("param ")));
+    let r = sitl.stop().unwrap();
+    assert_eq!(r.params.sets_applied, 1);
+    assert_eq!(r.params.sets_refused, 6);
+    assert!(
+        r.status_texts
+            .iter()
+            .any(|t| t.contains("roll loop unstable")),
+        "{:?}",
+        r.status_texts
+    );
+    assert_eq!(
+        (r.counters.params_unknown, r.counters.params_malformed),
+        (2, 2)
+    );
+}
+
+#[test]
+fn hostile_param_packets_never_panic_and_the_service_still_answers() {
+    let sitl = spawn_sitl(sitl_config()).unwrap();
+    let mut c = Peer::new(sitl.local_addr());
+    c.hello();
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let names: Vec<&str> = ATTITUDE_PARAMS.iter().map(|p| p.name).collect();
+    for k in 0..3000 {
+        let mut id = [0u8; 16];
+        match k % 4 {
+            0 => rng.fill(&mut id[..]), // random bytes, usually no NUL
+            1 => {
+                let n = names[rng.random_range(0..names.len())].as_bytes();
+                id[..n.len()].copy_from_slice(n);
+                id[rng.random_range(0..16)] = rng.random(); // one byte flipped
+            }
+            2 => id = [b'M'; 16],
+            _ => {
+                let n = names[rng.random_range(0..names.len())].as_bytes();
+                id[..n.len()].copy_from_slice(n);
+            }
+        }
+        let value = match rng.random_range(0..5) {
+            0 => f32::NAN,
+            1 => f32::INFINITY,
+            2 => f32::from_bits(rng.random()),
+            3 => rng.random_range(-1e4..1e4),
+            _ => rng.random_range(0.0..50.0),
+        };
+        let ty: mav::MavParamType = num_type(rng.random_range(1..=10));
+        let msg = match rng.random_range(0..3) {
+            0 => MavMessage::PARAM_SET(mav::PARAM_SET_DATA {
+                param_value: value,
+                target_system: rng.random_range(0..3),
+                target_component: rng.random_range(0..3),
+                param_id: id.into(),
+                param_type: ty,
+            }),
+            1 => MavMessage::PARAM_REQUEST_READ(mav::PARAM_REQUEST_READ_DATA {
+                param_index: rng.random(),
+                target_system: 1,
+                target_component: 1,
+                param_id: id.into(),
+            }),
+            _ => MavMessage::PARAM_REQUEST_LIST(mav::PARAM_REQUEST_LIST_DATA {
+                target_system: rng.random_range(0..3),
+                target_component: rng.random_range(0..3),
+            }),
+        };
+        let mut frame = c.enc.frame(&msg);
+        if k % 7 == 0 {
+            // Truncate or corrupt the frame itself.
+            let cut = rng.random_range(1..frame.len());
+            frame.truncate(cut);
+        }
+        c.sock.send(&frame).unwrap();
+        if k % 100 == 0 {
+            c.drain();
+        }
+    }
+    c.drain();
+    c.values.clear();
+    assert!(!sitl.is_finished(), "the SITL thread is alive");
+    // Still answers, and whatever was accepted is a valid, stable set of gains.
+    c.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
+    let all = c.values(12);
+    assert_eq!(all.len(), 12);
+    let mut g = AttitudeGains::default();
+    for (p, v) in ATTITUDE_PARAMS.iter().zip(all.iter()) {
+        assert!(v.param_value.is_finite());
+        p.put(&mut g, v.param_value as f64);
+    }
+    g.validate_for(&params(), qp_sitl::sim::ATTITUDE_DT)
+        .unwrap();
+    let r = sitl.stop().unwrap();
+    eprintln!("hostile params: {:?}, {:?}", r.params, r.counters);
+    assert!(r.counters.params_unknown > 0 && r.counters.params_malformed > 0);
+    assert!(r.params.sets_refused > 0);
+}
+
+fn num_type(v: u32) -> mav::MavParamType {
+    use mav::MavParamType as T;
+    match v {
+        1 => T::MAV_PARAM_TYPE_UINT8,
+        2 => T::MAV_PARAM_TYPE_INT8,
+        6 => T::MAV_PARAM_TYPE_INT32,
+        10 => T::MAV_PARAM_TYPE_REAL64,
+        _ => T::MAV_PARAM_TYPE_REAL32,
+    }
+}
+
+/// Hover 0.2 s, then a 20° roll step; optionally set `MC_ROLLRATE_P` first. Returns the
+/// roll angle of every tick and the report.
+fn roll_step(rate_p: Option<f32>, spam: bool) -> (Vec<f64>, SitlReport) {
+    let p = params();
+    let sitl = spawn_sitl(sitl_config()).unwrap();
+    let mut c = Peer::new(sitl.local_addr());
+    c.hello();
+    if let Some(v) = rate_p {
+        assert_eq!(c.set_real("MC_ROLLRATE_P", v).param_value, v);
+    }
+    let step = 20f64.to_radians();
+    for k in 0..80u32 {
+        // Wait for the state of tick k.
+        while c.tick != Some(k * 10) {
+            assert!(c.pump(), "state of tick {k}");
+        }
+        if spam {
+            c.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
+            c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(3)));
+        }
+        let roll = if k >= 20 { step } else { 0.0 };
+        let thrust = p.hover_thrust().0 / roll.cos();
+        let t = AttitudeTarget {
+            attitude: Some(UnitQuaternion::from_euler_angles(roll, 0.0, 0.0)),
+            body_rates: None,
+            thrust: NormThrust(thrust),
+        };
+        let tick = wire::time_from_millis(k * 10);
+        c.send(&MavMessage::SET_ATTITUDE_TARGET(
+            wire::encode_attitude_target(&t, tick),
+        ));
+    }
+    while c.tick != Some(800) {
+        assert!(c.pump());
+    }
+    let r = sitl.stop().unwrap();
+    let rolls = r
+        .truth_log
+        .iter()
+        .map(|s| s.attitude.euler_angles().0)
+        .collect();
+    (rolls, r)
+}
+
+/// Ticks after the step until the roll first reaches 90 % of 20°.
+fn rise_ticks(rolls: &[f64]) -> usize {
+    let target = 0.9 * 20f64.to_radians();
+    rolls[20..]
+        .iter()
+        .position(|&r| r >= target)
+        .unwrap_or(usize::MAX)
+}
+
+#[test]
+fn a_lower_roll_rate_gain_measurably_slows_the_roll_step_and_spam_changes_nothing() {
+    let (base, rb) = roll_step(None, false);
+    let (soft, rs) = roll_step(Some(20.0), false);
+    let (_, rp) = roll_step(None, true);
+    let t_base = rise_ticks(&base);
+    let t_soft = rise_ticks(&soft);
+    let err = |r: &[f64]| (r[25] - 20f64.to_radians()).abs().to_degrees();
+    eprintln!(
+        "roll step 20°: 90 % rise {} ms with MC_ROLLRATE_P 162, {} ms with 20; \
+         error 50 ms after the step {:.1}° vs {:.1}°",
+        t_base * 10,
+        t_soft * 10,
+        err(&base),
+        err(&soft)
+    );
+    assert!(t_base < 20, "default reaches 90 % within 0.2 s: {t_base}");
+    assert!(2 * t_soft >= 3 * t_base, "{t_soft} vs {t_base}");
+    assert!(err(&soft) > err(&base) + 3.0);
+    assert_eq!(
+        base[..20],
+        soft[..20],
+        "the same until the step (level hover)"
+    );
+    assert_eq!(rs.params.sets_applied, 1);
+    // Parameter traffic every tick: not one bit of the flight changes.
+    assert_eq!(rb.truth_log, rp.truth_log);
+    assert_eq!(rp.ticks, rb.ticks);
+    assert!(rp.params.requests >= 160);
+}
+
+#[test]
+fn real_time_pacing_answers_parameters_too() {
+    let mut cfg = sitl_config();
+    cfg.pacing = Pacing::RealTime;
+    let sitl = spawn_sitl(cfg).unwrap();
+    let mut c = Peer::new(sitl.local_addr());
+    c.hello();
+    c.values.clear();
+    assert_eq!(c.set_real("MC_YAW_P", 4.0).param_value, 4.0);
+    c.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
+    let all = c.values(12);
+    assert_eq!(all.len(), 12);
+    assert_eq!(all[11].param_value, 4.0);
+    let r = sitl.stop().unwrap();
+    assert!(r.ticks > 0, "time ran on its own");
+    assert_eq!(r.params.sets_applied, 1);
+}
