@@ -266,7 +266,7 @@ impl AttitudeGains {
     /// (With `kp_att = 0` or `kp_rate = 0` the attitude is only marginally held: refused.)
     pub fn check_stability(&self, tau: f64, dt: f64) -> Result<(), GainsError> {
         for (axis, r) in self.loop_radius(tau, dt).into_iter().enumerate() {
-            if !(r < 1.0 - 1e-9) {
+            if r.is_nan() || r >= 1.0 - 1e-9 {
                 return Err(GainsError::Unstable {
                     axis: AXES[axis],
                     radius: r,
