@@ -691,10 +691,7 @@ impl GcsLink {
                     let n = self.counters().setup_signing.refused;
                     (
                         S::MAV_SEVERITY_WARNING,
-                        format!(
-                            "SETUP_SIGNING refused ({}) {s}/{c}, key kept #{n}",
-                            why.as_str()
-                        ),
+                        format!("SETUP_SIGNING refused ({}) {s}/{c} #{n}", why.as_str()),
                     )
                 }
             };

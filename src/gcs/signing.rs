@@ -421,7 +421,7 @@ impl SetupRefusal {
     pub fn as_str(self) -> &'static str {
         match self {
             SetupRefusal::NotSigned(r) => r.as_str(),
-            SetupRefusal::BadTimestamp => "initial timestamp beyond 48 bits",
+            SetupRefusal::BadTimestamp => "stamp beyond 48 bits",
         }
     }
 }
