@@ -1,11 +1,127 @@
 //! Security and logging of the GCS link against the real `quadpilot serve`, with pymavlink:
-//! MAVLink 2 signing (`--signing-key`) and the GCS tlog (`--tlog`, read back by pymavlink's
+//! MAVLink 2 signing (`--signing-key`, a passphrase, SETUP_SIGNING at runtime, the persisted
+//! `--signing-state` across restarts) and the GCS tlog (`--tlog`, read back by pymavlink's
 //! `mavlogdump.py`). Python as in `gcs_pymavlink.rs` (`QUADPILOT_PYTHON` or `.venv`).
 
 mod pymavlink_harness;
 use pymavlink_harness::*;
-use std::process::Command;
+use quadpilot::gcs::signing::{self, Signer, SigningKey, SigningState};
+use std::net::{SocketAddr, UdpSocket};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+
+/// `serve` as the harness starts it, with extra environment variables.
+fn serve_env(gcs_port: u16, extra: &[&str], env: &[(&str, &str)]) -> Server {
+    let child = Command::new(env!("CARGO_BIN_EXE_quadpilot"))
+        .current_dir(root())
+        .args(["serve", "missions/maze.json"])
+        .args(["--gcs-port", &gcs_port.to_string()])
+        .args(["--api-port", &free_udp_port().to_string()])
+        .args(["--gcs-local-port", "0", "--api-local-port", "0"])
+        .args(extra)
+        .env_remove(quadpilot::serve::PASSPHRASE_ENV)
+        .envs(env.iter().copied())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start quadpilot serve");
+    Server { child }
+}
+
+/// SIGTERM (a clean stop: the state file is written), wait for the exit; its stderr.
+fn stop_clean(server: &mut Server) -> String {
+    let pid = server.child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = server.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "serve did not stop on SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let err = server.stderr();
+    assert!(status.success(), "serve exited with {status}: {err}");
+    err
+}
+
+/// The signing timestamp of a signed MAVLink 2 frame (one frame per datagram, as the link
+/// sends them).
+fn stamp_of(d: &[u8]) -> Option<u64> {
+    let n = d.len();
+    if n < 12 + 13 || d[0] != 0xFD || d[2] & 1 == 0 {
+        return None;
+    }
+    let mut b = [0u8; 8];
+    b[..6].copy_from_slice(&d[n - 12..n - 6]);
+    Some(u64::from_le_bytes(b))
+}
+
+/// The stamps of the signed datagrams received within `dur` (an unsigned one fails), and
+/// where they came from.
+fn stamps_for(sock: &UdpSocket, dur: Duration) -> (Vec<u64>, Option<SocketAddr>) {
+    sock.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let mut buf = [0u8; 2048];
+    let (mut out, mut from) = (Vec::new(), None);
+    let t0 = Instant::now();
+    while t0.elapsed() < dur {
+        if let Ok((n, src)) = sock.recv_from(&mut buf) {
+            out.push(stamp_of(&buf[..n]).expect("an unsigned frame from a signing vehicle"));
+            from = Some(src);
+        }
+    }
+    (out, from)
+}
+
+/// The first signed datagram's stamp (waits for serve to start) and its source.
+fn first_stamp(sock: &UdpSocket) -> (u64, SocketAddr) {
+    sock.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let mut buf = [0u8; 2048];
+    let t0 = Instant::now();
+    loop {
+        assert!(t0.elapsed() < Duration::from_secs(60), "serve never sent");
+        if let Ok((n, src)) = sock.recv_from(&mut buf) {
+            return (stamp_of(&buf[..n]).expect("unsigned first frame"), src);
+        }
+    }
+}
+
+fn drain(sock: &UdpSocket) {
+    sock.set_read_timeout(Some(Duration::from_millis(300)))
+        .unwrap();
+    let mut buf = [0u8; 2048];
+    while sock.recv_from(&mut buf).is_ok() {}
+}
+
+/// A signed HEARTBEAT from 255/190 (link 0) stamped `ts`.
+fn signed_heartbeat(key: [u8; 32], ts: u64) -> Vec<u8> {
+    use mavlink::dialects::common as mav;
+    let s = Signer::new(SigningKey(key));
+    let h = mavlink::MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence: 0,
+    };
+    let hb = mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA::default());
+    signing::serialise(h, &hb, Some((&s, 0, ts)))
+        .raw_bytes()
+        .to_vec()
+}
+
+#[cfg(unix)]
+fn mode_of(p: &std::path::Path) -> u32 {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::metadata(p).unwrap().permissions().mode() & 0o777
+}
 
 #[test]
 fn pymavlink_signing_only_the_key_holder_sets_params_and_arms() {
@@ -145,4 +261,238 @@ fn gcs_tlog_reads_back_with_mavlogdump() {
         "{:?}",
         &stamps[..3.min(stamps.len())]
     );
+}
+
+#[test]
+fn pymavlink_setup_signing_gives_an_unsigned_vehicle_a_key_that_is_persisted() {
+    let port = free_udp_port();
+    let udpin = free_udp_port();
+    let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("signing.bin");
+    let key = "5c".repeat(8) + &"e7".repeat(24);
+    let other = "11".repeat(32);
+    let listen = format!("127.0.0.1:{udpin}");
+    let t_start = signing::now_timestamp();
+    let mut server = serve(
+        "missions/maze.json",
+        port,
+        &[
+            "--speedup",
+            "4",
+            "--udpin",
+            &listen,
+            "--signing-state",
+            state.to_str().unwrap(),
+        ],
+    );
+    run_script(
+        "gcs_setup_signing.py",
+        &[format!("udpout:127.0.0.1:{udpin}"), key.clone(), other],
+        Duration::from_secs(120),
+        &mut server,
+    );
+    let err = stop_clean(&mut server);
+    // Two keys installed (setup, re-enable), one disable, two refusals (unsigned, wrong key).
+    assert!(
+        err.contains("SETUP_SIGNING 2 installed, 1 disabled, 2 refused"),
+        "{err}"
+    );
+    assert!(!err.contains(&key), "the key was printed: {err}");
+    // The key set over the link is in the state file, with a stamp at least the first
+    // SETUP_SIGNING's initial one (an hour ahead of the clock).
+    let st = SigningState::load(&state).unwrap().expect("state file");
+    assert_eq!(st.key, Some(SigningKey::parse(&key).unwrap()));
+    assert!(
+        st.timestamp >= t_start + 3500 * 100_000,
+        "stored stamp {} not an hour ahead of {t_start}",
+        st.timestamp
+    );
+    #[cfg(unix)]
+    assert_eq!(mode_of(&state), 0o600);
+}
+
+#[test]
+fn pymavlink_signing_with_a_passphrase_key_from_the_environment() {
+    let port = free_udp_port();
+    let udpin = free_udp_port();
+    let passphrase = "correct horse battery staple";
+    let listen = format!("127.0.0.1:{udpin}");
+    let mut server = serve_env(
+        port,
+        &["--speedup", "4", "--udpin", &listen],
+        &[(quadpilot::serve::PASSPHRASE_ENV, passphrase)],
+    );
+    // pymavlink derives the key itself (hashlib.sha256), as MAVProxy's `signing setup` does.
+    run_script(
+        "gcs_signing.py",
+        &[
+            format!("udpout:127.0.0.1:{udpin}"),
+            format!("passphrase:{passphrase}"),
+        ],
+        Duration::from_secs(120),
+        &mut server,
+    );
+    let err = stop_clean(&mut server);
+    assert!(
+        err.contains("signing on (key from QUADPILOT_SIGNING_PASSPHRASE)"),
+        "{err}"
+    );
+    assert!(
+        !err.contains(passphrase),
+        "the passphrase was printed: {err}"
+    );
+}
+
+#[test]
+fn restart_with_the_signing_state_never_stamps_behind_clean_or_killed() {
+    let port = free_udp_port();
+    let sock = UdpSocket::bind(("127.0.0.1", port)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let key = [0x6Bu8; 32];
+    let key_file = dir.path().join("gcs.key");
+    std::fs::write(&key_file, hex(&key)).unwrap();
+    let state = dir.path().join("signing.bin");
+    let args = [
+        "--speedup",
+        "4",
+        "--signing-key",
+        key_file.to_str().unwrap(),
+        "--signing-state",
+        state.to_str().unwrap(),
+    ];
+    // Run 1: a peer an hour ahead of the clock pulls our stamps ahead (the local stamp follows
+    // the newest accepted one); without the state file a restart would fall back to the clock.
+    let mut run1 = serve("missions/maze.json", port, &args);
+    let (_, vehicle) = first_stamp(&sock);
+    let ahead = signing::now_timestamp() + 3600 * 100_000;
+    sock.send_to(&signed_heartbeat(key, ahead), vehicle)
+        .unwrap();
+    let (s1, _) = stamps_for(&sock, Duration::from_millis(1500));
+    let last1 = *s1.iter().max().unwrap();
+    assert!(
+        last1 >= ahead,
+        "our stamps did not follow the peer's: {last1} < {ahead}"
+    );
+    assert!(s1.windows(2).all(|w| w[0] < w[1]), "stamps not increasing");
+    stop_clean(&mut run1);
+    let st = SigningState::load(&state).unwrap().unwrap();
+    assert!(
+        st.timestamp >= last1,
+        "stored {} < sent {last1}",
+        st.timestamp
+    );
+    assert_eq!(st.key, Some(SigningKey(key)));
+    #[cfg(unix)]
+    assert_eq!(mode_of(&state), 0o600);
+    drain(&sock);
+
+    // Run 2 after a clean stop: the very first frame is stamped after the last one sent.
+    let mut run2 = serve("missions/maze.json", port, &args);
+    let (first2, vehicle) = first_stamp(&sock);
+    assert!(
+        first2 > last1,
+        "first stamp after restart {first2} <= last before {last1}"
+    );
+    eprintln!(
+        "clean restart: first stamp {:.1} s after the last before",
+        (first2 - last1) as f64 / 1e5
+    );
+    // Pulled ahead once more, then killed (SIGKILL: no shutdown write) after the periodic
+    // write has run: the stamps sent since are covered by the restart margin.
+    let ahead2 = signing::now_timestamp() + 7200 * 100_000;
+    sock.send_to(&signed_heartbeat(key, ahead2), vehicle)
+        .unwrap();
+    let (s2, _) = stamps_for(
+        &sock,
+        signing::STATE_WRITE_PERIOD + Duration::from_millis(1500),
+    );
+    let last2 = *s2.iter().max().unwrap();
+    assert!(last2 >= ahead2);
+    run2.child.kill().unwrap();
+    run2.child.wait().unwrap();
+    drain(&sock);
+    let st2 = SigningState::load(&state).unwrap().unwrap();
+    assert!(
+        st2.timestamp >= ahead2,
+        "the periodic write did not store the new stamp: {} < {ahead2}",
+        st2.timestamp
+    );
+
+    // Run 3 after the kill.
+    let mut run3 = serve("missions/maze.json", port, &args);
+    let (first3, _) = first_stamp(&sock);
+    assert!(
+        first3 > last2,
+        "first stamp after a kill {first3} <= last before {last2}"
+    );
+    eprintln!(
+        "killed restart: stored stamp {} units (10 us) behind the last sent, first stamp {:.1} s \
+         after it",
+        last2.saturating_sub(st2.timestamp),
+        (first3 - last2) as f64 / 1e5
+    );
+    stop_clean(&mut run3);
+}
+
+#[test]
+fn serve_rejects_a_corrupt_signing_state_and_conflicting_key_options() {
+    let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("signing.bin");
+    std::fs::write(&state, b"0123456789").unwrap();
+    let run = |extra: &[&str], env: Option<&str>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_quadpilot"));
+        c.current_dir(root())
+            .args(["serve", "missions/maze.json", "--no-udpout"])
+            .args(["--udpin", "127.0.0.1:0", "--duration", "1"])
+            .args(extra)
+            .env_remove(quadpilot::serve::PASSPHRASE_ENV);
+        if let Some(v) = env {
+            c.env(quadpilot::serve::PASSPHRASE_ENV, v);
+        }
+        let out = c.output().unwrap();
+        (out.status, String::from_utf8_lossy(&out.stderr).to_string())
+    };
+    let (status, err) = run(&["--signing-state", state.to_str().unwrap()], None);
+    assert!(!status.success());
+    assert!(
+        err.contains("signing state") && err.contains("10 bytes, expected 40"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    // The corrupt file is left alone for the operator to look at.
+    assert_eq!(std::fs::read(&state).unwrap(), b"0123456789");
+
+    let key_file = dir.path().join("gcs.key");
+    std::fs::write(&key_file, "ab".repeat(32)).unwrap();
+    let (status, err) = run(
+        &[
+            "--signing-key",
+            key_file.to_str().unwrap(),
+            "--signing-passphrase",
+            "x",
+        ],
+        None,
+    );
+    assert!(!status.success());
+    assert!(err.contains("cannot be used with"), "{err}");
+    let (status, err) = run(&[], Some(""));
+    assert!(!status.success());
+    assert!(
+        err.contains("QUADPILOT_SIGNING_PASSPHRASE") && err.contains("empty"),
+        "{err}"
+    );
+    // A good state file with a key: serve signs with it without any key option.
+    SigningState {
+        key: Some(SigningKey([3; 32])),
+        timestamp: 5,
+    }
+    .save(&state)
+    .unwrap();
+    let (status, err) = run(&["--signing-state", state.to_str().unwrap()], None);
+    assert!(status.success(), "{err}");
+    assert!(err.contains("key from --signing-state"), "{err}");
+}
+
+fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
 }

@@ -1,8 +1,11 @@
 """pymavlink against `quadpilot serve --signing-key`: an unsigned client and a wrong-key client
 cannot set a parameter or arm; a client signing with the key can.
 
-Usage: gcs_signing.py URL KEYHEX   (URL e.g. udpout:127.0.0.1:14555; each client gets its own
-local port, so the server sees three peers)."""
+Usage: gcs_signing.py URL KEY   (URL e.g. udpout:127.0.0.1:14555; each client gets its own
+local port, so the server sees three peers). KEY is 64 hex characters, or `passphrase:TEXT`
+for the key MAVProxy's `signing setup TEXT` uses, SHA-256(TEXT), derived here with hashlib.
+"""
+import hashlib
 import os
 import sys
 import time
@@ -57,8 +60,14 @@ def saw_text(m, needle, timeout=5):
     recv(m, ["STATUSTEXT"], timeout, cond=lambda t: needle in t.text)
 
 
-def main(url, keyhex):
-    key = bytes.fromhex(keyhex)
+def key_of(arg):
+    if arg.startswith("passphrase:"):
+        return hashlib.sha256(arg[len("passphrase:"):].encode("utf-8")).digest()
+    return bytes.fromhex(arg)
+
+
+def main(url, keyarg):
+    key = key_of(keyarg)
     fig = {}
     signed = client(url, key, sysid=250)
     hb = wait_hb(signed)
