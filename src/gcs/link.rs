@@ -341,6 +341,27 @@ pub enum KeyEvent {
     Refused(SetupRefusal, u8, u8),
 }
 
+/// SETUP_SIGNING's message id.
+const SETUP_SIGNING_ID: u32 = 256;
+
+/// A datagram may hold a SETUP_SIGNING frame (cheap pre-check: a v2 marker followed, at the
+/// message id's place, by id 256; [`without_setup_signing`] decides exactly).
+fn carries_setup_signing(buf: &[u8]) -> bool {
+    buf.windows(V2_HEADER)
+        .any(|w| w[0] == STX_V2 && u32::from_le_bytes([w[7], w[8], w[9], 0]) == SETUP_SIGNING_ID)
+}
+
+/// The valid frames of `buf` except SETUP_SIGNING ones, concatenated (for the tlog).
+fn without_setup_signing(buf: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(buf.len());
+    walk_datagram(buf, &mut Counters::default(), |bytes, _, m| {
+        if !matches!(m, MavMessage::SETUP_SIGNING(_)) {
+            out.extend_from_slice(bytes);
+        }
+    });
+    out
+}
+
 /// The receive path of the link without the socket: framing, then the signing verdict, then
 /// SETUP_SIGNING. Pure apart from the clock stamp it is given; the fuzz tests drive it
 /// directly.
@@ -848,8 +869,16 @@ impl GcsLink {
 
     /// Take in one datagram received on socket `socket` from `src`: log it, frame it, check
     /// signatures, note the peer. Returns the messages, refused ones included (flagged).
+    ///
+    /// A SETUP_SIGNING carries a secret key in clear, and the spec says keys must not reach
+    /// log files: a datagram holding one is logged without it (its other frames kept).
     pub fn ingest(&self, socket: usize, src: SocketAddr, bytes: &[u8]) -> Vec<Inbound> {
-        self.record(bytes);
+        let secret = self.inner.tlog.is_some() && carries_setup_signing(bytes);
+        if secret {
+            self.record(&without_setup_signing(bytes));
+        } else {
+            self.record(bytes);
+        }
         let from = PeerId { socket, addr: src };
         let mut out = Vec::new();
         let events = {
@@ -1274,6 +1303,42 @@ mod tests {
                 .any(|t| t.contains("SETUP_SIGNING refused (unsigned)")),
             "{texts:?}"
         );
+    }
+
+    #[tokio::test]
+    async fn the_tlog_never_holds_a_setup_signing_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let tlog = dir.path().join("gcs.tlog");
+        let link = GcsLink::detached(LinkOptions {
+            signing_key: None,
+            tlog: Some(tlog.clone()),
+        })
+        .unwrap();
+        let secret = [0xC3u8; 32];
+        let mut enc = Encoder::new(255, 190);
+        let mut d = enc.frame(&hb());
+        d.extend(enc.frame(&setup(secret, 0, 1)));
+        d.extend(enc.frame(&hb()));
+        // Also one for another system: a key is a key.
+        let other = enc.frame(&setup(secret, 0, 7));
+        let peer: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        assert_eq!(link.ingest(0, peer, &d).len(), 3);
+        assert_eq!(link.ingest(0, peer, &other).len(), 1);
+        assert!(link.signing());
+        drop(link);
+        let bytes = std::fs::read(&tlog).unwrap();
+        assert!(
+            !bytes.windows(32).any(|w| w == secret),
+            "the secret key is in the tlog"
+        );
+        // The heartbeats around it are kept.
+        let mut c = Counters::default();
+        let mut n = 0;
+        wire::parse_datagram(&bytes, &mut c, |_, m| {
+            n += matches!(m, MavMessage::HEARTBEAT(_)) as usize;
+        });
+        assert!(n >= 2, "{n} heartbeats in the tlog");
+        assert!(carries_setup_signing(&other) && !carries_setup_signing(&enc.frame(&hb())));
     }
 
     #[test]
