@@ -212,6 +212,161 @@ fn merge_impl(
     (out, out_speed)
 }
 
+/// Knots inserted across the speed ramp on the faster side of a zone boundary by
+/// [`refine_zone_boundaries`].
+pub const ZONE_RAMP_KNOTS: usize = 4;
+/// Fraction of a segment kept free of inserted knots at an end that is a corner.
+pub const ZONE_CORNER_MARGIN: f64 = 0.25;
+/// Beyond the ramp, each knot is this factor further (in time) from the previous one.
+pub const ZONE_KNOT_GROWTH: f64 = 1.5;
+
+/// Add knots along the polyline around every zone boundary (a waypoint where the speed of the
+/// segments before and after differs), so the spline can change speed over a short stretch.
+///
+/// Why: a minimum-jerk spline is "soft" across long segments: jerk in a piece of duration T costs
+/// ∝ T⁻⁵, so the solve parks any velocity mismatch in the longest neighbour (a slow zone's
+/// segment is long), which then overshoots the zone's speed, and stretching it makes that worse.
+/// With neighbouring durations within a factor [`ZONE_KNOT_GROWTH`] the spline follows the
+/// allocated speed profile closely.
+///
+/// Knot times are those of the allocation's profile: on the faster side
+/// [`ZONE_RAMP_KNOTS`] equal steps Δt across the ramp from the slow to the fast speed (constant
+/// acceleration, the ramp lengthened by the jerk limit's a/j), then steps growing by
+/// [`ZONE_KNOT_GROWTH`]; on the slower side growing steps from Δt at the slow speed. Knots
+/// follow the polyline through its corners, stay inside their zone and keep ≥ 2·`min_len` from
+/// every other point, so nothing is merged later. Every inserted knot inherits the zone of the
+/// segment it splits. Zones without a speed change get nothing.
+pub fn refine_zone_boundaries(
+    pts: &[Vector3<f64>],
+    speeds: &[f64],
+    limits: &KinematicLimits,
+    min_len: f64,
+) -> (Vec<Vector3<f64>>, Vec<f64>) {
+    let m = speeds.len();
+    let gap = (2.0 * min_len).max(1e-6);
+    let len: Vec<f64> = pts.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
+    // Length of the zone each segment belongs to, split at that segment: (before, after).
+    let zone_len = |b: usize, forward: bool| -> f64 {
+        let v = speeds[b];
+        if forward {
+            (b..m).take_while(|&i| speeds[i] == v).map(|i| len[i]).sum()
+        } else {
+            (0..=b)
+                .rev()
+                .take_while(|&i| speeds[i] == v)
+                .map(|i| len[i])
+                .sum()
+        }
+    };
+    // Fractions along each segment where a knot goes.
+    let mut cuts: Vec<Vec<f64>> = vec![Vec::new(); m];
+    let a = limits.max_accel;
+    for b in 1..m {
+        let (s0, s1) = (speeds[b - 1], speeds[b]);
+        if s0 == s1 {
+            continue;
+        }
+        let (lo, hi) = (s0.min(s1), s0.max(s1));
+        let ramp_time = (hi - lo) / a + limits.max_jerk.map_or(0.0, |j| a / j);
+        let dt = ramp_time / ZONE_RAMP_KNOTS as f64;
+        // Distance from the boundary reached after time t on the faster side (ramp, then cruise).
+        let ramp_a = (hi - lo) / ramp_time; // the ramp's mean deceleration
+        let ramp_len = (hi * hi - lo * lo) / (2.0 * ramp_a);
+        let fast_at = |t: f64| {
+            if t <= ramp_time {
+                lo * t + 0.5 * ramp_a * t * t
+            } else {
+                ramp_len + hi * (t - ramp_time)
+            }
+        };
+        // Knot times: Δt steps over the ramp (fast side only), then growing steps.
+        let targets = |fast: bool, extent: f64| -> Vec<f64> {
+            let mut out = Vec::new();
+            let (mut t, mut step, mut k) = (0.0, dt, 0);
+            loop {
+                t += step;
+                k += 1;
+                if !fast || k >= ZONE_RAMP_KNOTS {
+                    step *= ZONE_KNOT_GROWTH;
+                }
+                let x = if fast { fast_at(t) } else { lo * t };
+                if x >= extent || out.len() > 10_000 {
+                    return out;
+                }
+                out.push(x);
+            }
+        };
+        let (ext0, ext1) = (zone_len(b - 1, false), zone_len(b, true));
+        let (before, after) = if s0 > s1 {
+            (targets(true, ext0), targets(false, ext1))
+        } else {
+            (targets(false, ext0), targets(true, ext1))
+        };
+        // Walk backwards from knot b through the zone of segment b − 1.
+        let mut seg = b - 1;
+        let mut walked = 0.0; // distance from b to the end (knot seg + 1) of `seg`
+        for x in before {
+            while seg > 0 && x > walked + len[seg] - gap && speeds[seg - 1] == speeds[b - 1] {
+                walked += len[seg];
+                seg -= 1;
+            }
+            let into = x - walked; // distance back from knot seg + 1
+            if into < gap || into > len[seg] - gap {
+                continue;
+            }
+            cuts[seg].push(1.0 - into / len[seg]);
+        }
+        // Forwards through the zone of segment b.
+        let mut seg = b;
+        let mut walked = 0.0; // distance from b to the start (knot seg) of `seg`
+        for x in after {
+            while seg + 1 < m && x > walked + len[seg] - gap && speeds[seg + 1] == speeds[b] {
+                walked += len[seg];
+                seg += 1;
+            }
+            let into = x - walked;
+            if into < gap || into > len[seg] - gap {
+                continue;
+            }
+            cuts[seg].push(into / len[seg]);
+        }
+    }
+    let mut out = Vec::with_capacity(pts.len() + cuts.iter().map(Vec::len).sum::<usize>());
+    let mut out_speed = Vec::with_capacity(out.capacity());
+    // A knot next to a corner would let the curve hug the corner (a sharper turn, so a slower
+    // one): keep ZONE_CORNER_MARGIN of the segment free at a corner end.
+    let corner = |k: usize| -> bool {
+        k > 0 && k < m && {
+            let (u, w) = (pts[k] - pts[k - 1], pts[k + 1] - pts[k]);
+            u.dot(&w) < 0.995 * u.norm() * w.norm()
+        }
+    };
+    for i in 0..m {
+        out.push(pts[i]);
+        let c = &mut cuts[i];
+        c.sort_by(f64::total_cmp);
+        let lo_f = if corner(i) { ZONE_CORNER_MARGIN } else { 0.0 };
+        let hi_f = if corner(i + 1) {
+            1.0 - ZONE_CORNER_MARGIN
+        } else {
+            1.0
+        };
+        let mut last = 0.0;
+        for &f in c.iter() {
+            // Two boundaries' knots can crowd each other inside one segment.
+            if (f - last) * len[i] < gap || (1.0 - f) * len[i] < gap || f < lo_f || f > hi_f {
+                continue;
+            }
+            out.push(pts[i] + (pts[i + 1] - pts[i]) * f);
+            out_speed.push(speeds[i]);
+            last = f;
+        }
+        out_speed.push(speeds[i]);
+    }
+    out.push(pts[m]);
+    (out, out_speed)
+}
+
 /// Minimum clearance of each segment, sampled by arc length ≤ `step` apart; returns the
 /// per-segment minima (value, time) and the number of samples. O(samples · blocks).
 pub fn sampled_clearance(
@@ -306,6 +461,9 @@ fn fit_impl(
     }
     let (mut pts, mut speeds) = merge_impl(waypoints, opts.min_segment_length, zone_speed);
     let merged = waypoints.len() - pts.len();
+    if let (Some(_), Some(l)) = (zone_speed, opts.limits()) {
+        (pts, speeds) = refine_zone_boundaries(&pts, &speeds, &l, opts.min_segment_length);
+    }
     if pts.len() == 1 {
         let trajectory = Trajectory::hold(pts[0]).with_yaw(opts.yaw);
         let c = world.clearance(&pts[0]);
@@ -441,6 +599,45 @@ mod tests {
         let m = merge_short(&w, 0.01);
         assert_eq!(m, vec![a, Vector3::new(0.5, 0.0, 0.0), b]);
         assert_eq!(merge_short(&[a, a], 0.01), vec![a]);
+    }
+
+    #[test]
+    fn refinement_adds_knots_on_the_polyline_inside_their_zones() {
+        let x = |v: f64, y: f64| Vector3::new(v, y, 1.0);
+        let pts = [x(0.0, 0.0), x(4.0, 0.0), x(4.0, 3.0), x(9.0, 3.0)];
+        let limits = KinematicLimits::crazyflie();
+        // No speed change: nothing to do.
+        let same = refine_zone_boundaries(&pts, &[1.0; 3], &limits, 0.01);
+        assert_eq!(same, (pts.to_vec(), vec![1.0; 3]));
+        let (p, s) = refine_zone_boundaries(&pts, &[1.0, 0.3, 0.3], &limits, 0.01);
+        assert_eq!(s.len() + 1, p.len());
+        assert!(p.len() > pts.len() + 4, "{p:?}");
+        for q in &pts {
+            assert!(p.contains(q));
+        }
+        // Each new point is on its input segment and carries that segment's speed; knots stay
+        // clear of the corner at (4, 3) and are ordered along the path.
+        let mut arc = 0.0;
+        for (k, w) in p.windows(2).enumerate() {
+            let on = pts.windows(2).position(|seg| {
+                let d = seg[1] - seg[0];
+                let u0 = (w[0] - seg[0]).dot(&d) / d.norm_squared();
+                let u1 = (w[1] - seg[0]).dot(&d) / d.norm_squared();
+                (0.0..=1.0).contains(&u0)
+                    && (0.0..=1.0).contains(&u1)
+                    && u1 > u0
+                    && (w[0] - (seg[0] + d * u0)).norm() < 1e-12
+                    && (w[1] - (seg[0] + d * u1)).norm() < 1e-12
+            });
+            let i = on.expect("sub-segment of an input segment");
+            assert_eq!(s[k], [1.0, 0.3, 0.3][i]);
+            arc += (w[1] - w[0]).norm();
+            if w[1] != x(4.0, 3.0) && w[0] != x(4.0, 3.0) {
+                continue;
+            }
+            assert!((w[1] - w[0]).norm() >= 0.25 * 3.0 - 1e-12 || pts.contains(&w[0]));
+        }
+        assert!((arc - 12.0).abs() < 1e-9);
     }
 
     #[test]

@@ -326,18 +326,39 @@ pub fn segment_ratios_zoned(
 ) {
     out.clear();
     let n = RETIME_SAMPLES_PER_SEGMENT;
+    // Ratios at each segment's two ends (zoned only).
+    let mut ends: Vec<(f64, f64)> = Vec::new();
     for (i, seg) in traj.segments().iter().enumerate() {
         let mut lim = *limits;
         if let Some(s) = speeds {
             lim.max_speed = s[i];
         }
         let mut r: f64 = 0.0;
+        let mut first = 0.0;
         for k in 0..=n {
             let tau = seg.duration() * (k as f64 / n as f64);
             let [_, v, a, j, _] = seg.eval(tau);
             r = r.max(lim.required_scale(&v, &a, &j));
+            if k == 0 {
+                first = r;
+            }
+        }
+        if speeds.is_some() {
+            let [_, v, a, j, _] = seg.eval(seg.duration());
+            ends.push((first, lim.required_scale(&v, &a, &j)));
         }
         out.push(r / RETIME_MARGIN);
+    }
+    // At a zone boundary the knot's velocity is shared: a slow segment that starts too fast is
+    // fixed by slowing down the end of the fast one too, so the knot's ratio applies to both.
+    if let Some(s) = speeds {
+        for i in 0..out.len().saturating_sub(1) {
+            if s[i] != s[i + 1] {
+                let knot = ends[i].1.max(ends[i + 1].0) / RETIME_MARGIN;
+                out[i] = out[i].max(knot);
+                out[i + 1] = out[i + 1].max(knot);
+            }
+        }
     }
 }
 
@@ -370,6 +391,18 @@ pub fn retime_zoned(
     if let Some(s) = speeds {
         validate_speeds(s, durations.len())?;
     }
+    // One speed everywhere is no zoning: the plain retiming at that speed, bit for bit.
+    let mut limits = *limits;
+    let speeds = match speeds {
+        Some(s) if s.windows(2).all(|w| w[0] == w[1]) => {
+            if let Some(&v) = s.first() {
+                limits.max_speed = v;
+            }
+            None
+        }
+        other => other,
+    };
+    let limits = &limits;
     let mut t = durations.to_vec();
     let mut ratios = Vec::with_capacity(t.len());
     let mut traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
@@ -383,6 +416,9 @@ pub fn retime_zoned(
         }
         // Stretch violators, shrink the ones well inside (bounded steps: a segment's peak also
         // depends on its neighbours).
+        if speeds.is_some() {
+            smooth_stretch(&mut ratios);
+        }
         for (ti, r) in t.iter_mut().zip(&ratios) {
             *ti *= r.clamp(0.8, 2.0);
         }
@@ -423,6 +459,35 @@ pub fn retime_zoned(
             peak_ratio: peak * RETIME_MARGIN,
         },
     ))
+}
+
+/// Neighbours a stretch spreads to (each one [`STRETCH_SPREAD`] of the previous in log scale).
+const STRETCH_RADIUS: usize = 3;
+/// Decay of a stretch per neighbour, in log scale.
+const STRETCH_SPREAD: f64 = 0.5;
+
+/// Zoned retiming's local step: with short knots around a zone boundary, a single stretched
+/// segment changes its neighbours' durations *ratio*, which is what shapes a minimum-jerk spline,
+/// and the peaks move instead of shrinking. So a stretch spreads to the neighbours (decaying in
+/// log scale), and a segment shrinks only as much as the least-shrinking of its neighbourhood:
+/// the update is locally close to a uniform time scaling, which scales v, a, j exactly.
+fn smooth_stretch(ratios: &mut [f64]) {
+    let n = ratios.len();
+    let logs: Vec<f64> = ratios.iter().map(|r| r.clamp(0.8, 2.0).ln()).collect();
+    for (i, r) in ratios.iter_mut().enumerate() {
+        let (a, b) = (
+            i.saturating_sub(STRETCH_RADIUS),
+            (i + STRETCH_RADIUS).min(n - 1),
+        );
+        let mut stretch: f64 = 0.0;
+        let mut shrink = f64::NEG_INFINITY;
+        for (j, &l) in logs.iter().enumerate().take(b + 1).skip(a) {
+            let w = STRETCH_SPREAD.powi(i.abs_diff(j) as i32);
+            stretch = stretch.max(l * w);
+            shrink = shrink.max(l);
+        }
+        *r = if stretch > 0.0 { stretch } else { shrink }.exp();
+    }
 }
 
 /// One finite, positive speed per segment.
@@ -468,6 +533,30 @@ mod tests {
             assert!((a - b).abs() < 1e-12);
         }
         assert!((t[5] - 0.5 / 0.7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn trapezoid_zoned_caps_the_junction_at_the_slower_zone() {
+        let w: Vec<_> = (0..=4).map(|i| Vector3::new(i as f64, 0.0, 0.0)).collect();
+        let uniform = trapezoid_durations(&w, 1.3, 2.0);
+        assert_eq!(trapezoid_durations_zoned(&w, &[1.3; 4], 2.0), uniform);
+        // 1 m at 0.5 m/s between fast segments: at least 2 s, and the fast neighbours are slower
+        // than in the uniform profile (they ramp down to 0.5 m/s).
+        let z = trapezoid_durations_zoned(&w, &[1.3, 1.3, 0.5, 1.3], 2.0);
+        assert!((z[2] - 2.0).abs() < 1e-12, "{z:?}");
+        assert!(z[1] > uniform[1] && z[3] > uniform[3]);
+        assert_eq!(z[0], uniform[0]);
+    }
+
+    #[test]
+    fn smooth_stretch_spreads_and_shrinks_only_with_the_neighbourhood() {
+        let mut r = vec![0.9, 0.9, 0.9, 0.9, 1.6, 0.9, 0.9, 0.9, 0.9, 0.5];
+        smooth_stretch(&mut r);
+        assert!((r[4] - 1.6).abs() < 1e-12);
+        assert!((r[3] - 1.6f64.sqrt()).abs() < 1e-12 && (r[5] - 1.6f64.sqrt()).abs() < 1e-12);
+        assert!(r[1] > 1.0 && r[7] > 1.0); // three neighbours away: 1.6^(1/8)
+        assert!((r[0] - 0.9).abs() < 1e-12); // four away: untouched
+        assert!((r[9] - 0.9).abs() < 1e-12); // shrinks only as much as its neighbours allow
     }
 
     #[test]
