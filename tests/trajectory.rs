@@ -571,3 +571,572 @@ fn yaw_is_constant_and_configurable() {
         assert_eq!((s.yaw, s.yaw_rate), (0.5, 0.0));
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Speed zones: one fused trajectory, a speed limit per waypoint interval.
+
+/// A fused, zoned path: its waypoints, each interval's speed, and where each zone starts (input
+/// waypoint indices).
+struct ZonedPath {
+    name: &'static str,
+    waypoints: Vec<Vector3<f64>>,
+    speeds: Vec<f64>,
+}
+
+impl ZonedPath {
+    /// Zones as (polyline through these points, speed); consecutive zones share their joint.
+    fn new(name: &'static str, zones: &[(&[Vector3<f64>], f64)]) -> Self {
+        let mut waypoints = vec![zones[0].0[0]];
+        let mut speeds = Vec::new();
+        for (pts, v) in zones {
+            assert_eq!(pts[0], *waypoints.last().unwrap(), "zones must join");
+            for p in &pts[1..] {
+                waypoints.push(*p);
+                speeds.push(*v);
+            }
+        }
+        ZonedPath {
+            name,
+            waypoints,
+            speeds,
+        }
+    }
+
+    /// Input waypoint indices where the speed changes.
+    fn boundaries(&self) -> Vec<usize> {
+        (1..self.speeds.len())
+            .filter(|&i| self.speeds[i] != self.speeds[i - 1])
+            .collect()
+    }
+
+    /// The input waypoints' polylines per zone (for cut-and-stop).
+    fn zones(&self) -> Vec<(Vec<Vector3<f64>>, f64)> {
+        let mut out: Vec<(Vec<Vector3<f64>>, f64)> = Vec::new();
+        for (i, &v) in self.speeds.iter().enumerate() {
+            match out.last_mut() {
+                Some((pts, s)) if *s == v => pts.push(self.waypoints[i + 1]),
+                _ => out.push((vec![self.waypoints[i], self.waypoints[i + 1]], v)),
+            }
+        }
+        out
+    }
+}
+
+/// Knot time of an input waypoint in a fitted trajectory (it is kept exactly).
+fn knot_time_of(traj: &Trajectory, p: &Vector3<f64>) -> f64 {
+    let i = traj
+        .waypoints()
+        .iter()
+        .position(|q| q == p)
+        .expect("input waypoint kept");
+    traj.knot_times()[i]
+}
+
+/// Per-zone measurements of a zoned trajectory, sampled every millisecond.
+#[derive(Debug)]
+struct ZoneStats {
+    /// Max sampled speed / zone speed, per zone.
+    peak_ratio: Vec<f64>,
+    /// Minimum speed within ±`window` s of each boundary (m/s).
+    min_boundary_speed: Vec<f64>,
+    /// For each boundary: the arc length on the faster side between the boundary and the
+    /// nearest point at ≥ 0.9 × the faster zone's speed, i.e. where the speed change happens
+    /// (None: that speed is not reached in the zone).
+    transition_len: Vec<Option<f64>>,
+}
+
+fn zone_stats(path: &ZonedPath, traj: &Trajectory, window: f64) -> ZoneStats {
+    let zones = path.zones();
+    // Zone time intervals from the knots of the joints.
+    let mut edges = vec![0.0];
+    let mut joint = 0;
+    for (pts, _) in &zones {
+        joint += pts.len() - 1;
+        edges.push(knot_time_of(traj, &path.waypoints[joint]));
+    }
+    let dt = 1e-3;
+    let n = (traj.duration() / dt).ceil() as usize;
+    let samples: Vec<(f64, f64)> = (0..=n)
+        .map(|k| {
+            let t = (k as f64 * dt).min(traj.duration());
+            (t, traj.sample(t).vel.norm())
+        })
+        .collect();
+    let zone_of = |t: f64| edges[1..].partition_point(|&e| e < t).min(zones.len() - 1);
+    let mut peak = vec![0.0f64; zones.len()];
+    for &(t, v) in &samples {
+        let z = zone_of(t);
+        peak[z] = peak[z].max(v / zones[z].1);
+    }
+    let mut min_b = Vec::new();
+    let mut trans = Vec::new();
+    for b in 0..zones.len() - 1 {
+        let tb = edges[b + 1];
+        min_b.push(
+            samples
+                .iter()
+                .filter(|(t, _)| (t - tb).abs() <= window)
+                .map(|s| s.1)
+                .fold(f64::INFINITY, f64::min),
+        );
+        let fast = if zones[b].1 > zones[b + 1].1 {
+            b
+        } else {
+            b + 1
+        };
+        let vf = zones[fast].1;
+        let k0 = samples.partition_point(|s| s.0 < tb);
+        let mut len = 0.0;
+        let mut found = None;
+        let mut k = k0;
+        while k < samples.len() && zone_of(samples[k].0) == fast || k == k0 {
+            if samples[k].1 >= 0.9 * vf {
+                found = Some(len);
+                break;
+            }
+            len += samples[k].1 * dt;
+            if fast == b {
+                if k == 0 {
+                    break;
+                }
+                k -= 1;
+            } else {
+                k += 1;
+            }
+        }
+        trans.push(found);
+    }
+    ZoneStats {
+        peak_ratio: peak,
+        min_boundary_speed: min_b,
+        transition_len: trans,
+    }
+}
+
+fn open_world() -> World {
+    World {
+        bounds: Aabb::from_extents([-20.0, 40.0, -20.0, 40.0, 0.0, 10.0]),
+        blocks: vec![],
+    }
+}
+
+/// Test paths; `corner` says whether the speed changes at a turn.
+fn zoned_paths() -> Vec<(ZonedPath, bool)> {
+    let x = |a: f64, y: f64| Vector3::new(a, y, 1.0);
+    let stair: Vec<Vector3<f64>> = (0..=12)
+        .map(|i| x(0.5 * ((i + 1) / 2) as f64, 0.5 * (i / 2) as f64))
+        .collect();
+    let line = |a: usize, b: usize| (a..=b).map(|i| x(i as f64, 0.0)).collect::<Vec<_>>();
+    vec![
+        (
+            ZonedPath::new(
+                "straight, one segment per zone, 1.0/0.3/1.0",
+                &[
+                    (&[x(0.0, 0.0), x(4.0, 0.0)], 1.0),
+                    (&[x(4.0, 0.0), x(7.0, 0.0)], 0.3),
+                    (&[x(7.0, 0.0), x(10.0, 0.0)], 1.0),
+                ],
+            ),
+            false,
+        ),
+        (
+            ZonedPath::new(
+                "straight, 1 m segments, 2.0/0.5/2.0",
+                &[(&line(0, 6), 2.0), (&line(6, 9), 0.5), (&line(9, 15), 2.0)],
+            ),
+            false,
+        ),
+        (
+            ZonedPath::new(
+                "long straight 1.5 then 0.4",
+                &[
+                    (&[x(0.0, 0.0), x(12.0, 0.0)], 1.5),
+                    (&[x(12.0, 0.0), x(16.0, 0.0)], 0.4),
+                ],
+            ),
+            false,
+        ),
+        (
+            ZonedPath::new(
+                "L-turn 1.5 then 0.5",
+                &[
+                    (&[x(0.0, 0.0), x(5.0, 0.0)], 1.5),
+                    (&[x(5.0, 0.0), x(5.0, 5.0)], 0.5),
+                ],
+            ),
+            true,
+        ),
+        (
+            ZonedPath::new(
+                "staircase, 0.5 m steps, 1.0/0.4",
+                &[(&stair[..7], 1.0), (&stair[6..], 0.4)],
+            ),
+            true,
+        ),
+        (
+            ZonedPath::new(
+                "climb 0.4 then cruise 1.2",
+                &[
+                    (&[x(0.0, 0.0), Vector3::new(1.0, 0.0, 3.0)], 0.4),
+                    (
+                        &[Vector3::new(1.0, 0.0, 3.0), Vector3::new(9.0, 2.0, 3.0)],
+                        1.2,
+                    ),
+                ],
+            ),
+            true,
+        ),
+    ]
+}
+
+/// The option sets the zone tests run with: the CrazyFlie defaults and a more agile vehicle.
+fn zone_option_sets() -> Vec<TrajectoryOptions> {
+    vec![
+        TrajectoryOptions::default(),
+        TrajectoryOptions {
+            allocation: TimeAllocation::Limits {
+                max_speed: 1.0,
+                max_accel: 4.0,
+            },
+            max_jerk: Some(20.0),
+            ..Default::default()
+        },
+    ]
+}
+
+fn with_speed(opts: &TrajectoryOptions, v: f64) -> TrajectoryOptions {
+    match opts.allocation {
+        TimeAllocation::Limits { max_accel, .. } => TrajectoryOptions {
+            allocation: TimeAllocation::Limits {
+                max_speed: v,
+                max_accel,
+            },
+            ..*opts
+        },
+        TimeAllocation::Seed => panic!("zones need limits"),
+    }
+}
+
+/// Today's approach: one rest-to-rest trajectory per zone.
+fn cut_and_stop_duration(world: &World, path: &ZonedPath, opts: &TrajectoryOptions) -> f64 {
+    path.zones()
+        .iter()
+        .map(|(pts, v)| {
+            fit(world, pts, &with_speed(opts, *v))
+                .unwrap()
+                .trajectory
+                .duration()
+        })
+        .sum()
+}
+
+#[test]
+fn zoned_fit_with_one_zone_at_the_global_speed_is_fit_bit_for_bit() {
+    let (corridor, l) = l_corridor();
+    let open = open_world();
+    let mut stair = vec![Vector3::new(0.0, 0.0, 1.0)];
+    for k in 0..12 {
+        let last = *stair.last().unwrap();
+        stair.push(
+            last + if k % 2 == 0 {
+                Vector3::x()
+            } else {
+                Vector3::y()
+            } * 0.5,
+        );
+    }
+    let cases: Vec<(&World, Vec<Vector3<f64>>, f64)> = vec![
+        (&corridor, l, 0.3), // clearance repair inserts midpoints
+        (&open, zigzag(10), 0.2),
+        (&open, stair, 0.2),
+        (
+            &open,
+            // with near-duplicates that are merged
+            vec![
+                Vector3::new(0.0, 0.0, 1.0),
+                Vector3::new(0.0, 0.0, 1.0),
+                Vector3::new(1.0, 0.0, 1.0),
+                Vector3::new(1.0, 0.001, 1.0),
+                Vector3::new(2.0, 0.0, 1.0),
+            ],
+            0.2,
+        ),
+    ];
+    for (world, w, clearance) in cases {
+        for base in zone_option_sets() {
+            for v in [0.5, 1.0, 2.0] {
+                let opts = TrajectoryOptions {
+                    min_clearance: clearance,
+                    ..with_speed(&base, v)
+                };
+                let plain = fit(world, &w, &opts).unwrap();
+                let zoned = trajectory::fit_zoned(world, &w, &vec![v; w.len() - 1], &opts).unwrap();
+                assert_eq!(zoned.trajectory, plain.trajectory, "v = {v}");
+                assert_eq!(zoned.report.inserted, plain.report.inserted);
+                assert_eq!(zoned.report.retime, plain.report.retime);
+                let speeds = zoned.report.segment_speeds.unwrap();
+                assert_eq!(speeds.len(), zoned.trajectory.segments().len());
+                assert!(speeds.iter().all(|&s| s == v));
+                assert_eq!(plain.report.segment_speeds, None);
+            }
+        }
+    }
+}
+
+#[test]
+fn zoned_fit_is_continuous_to_snap_at_zone_boundaries() {
+    let world = open_world();
+    for opts in zone_option_sets() {
+        for (path, _) in zoned_paths() {
+            let f = trajectory::fit_zoned(&world, &path.waypoints, &path.speeds, &opts).unwrap();
+            let traj = &f.trajectory;
+            let segs = traj.segments();
+            let boundary_knots: Vec<usize> = path
+                .boundaries()
+                .iter()
+                .map(|&b| {
+                    let p = path.waypoints[b];
+                    traj.waypoints().iter().position(|q| *q == p).unwrap()
+                })
+                .collect();
+            assert!(!boundary_knots.is_empty());
+            // Every interior knot, the boundaries among them: derivatives 0–4 agree.
+            for i in 1..segs.len() {
+                let left = segs[i - 1].eval(segs[i - 1].duration());
+                let right = segs[i].eval(0.0);
+                for j in 0..5 {
+                    // Jerk and snap carry 1/T³, 1/T⁴ of short transition knots: 1e-8.
+                    let scale = 1.0 + left[j].norm().max(right[j].norm());
+                    let tol = if j < 3 { 1e-9 } else { 1e-8 };
+                    assert!(
+                        (left[j] - right[j]).norm() < tol * scale,
+                        "{}: knot {i} (boundary: {}) derivative {j}: {:?} vs {:?}",
+                        path.name,
+                        boundary_knots.contains(&i),
+                        left[j],
+                        right[j]
+                    );
+                }
+            }
+            // The boundary speed is not zero: a real pass-through.
+            for &k in &boundary_knots {
+                assert!(traj.sample(traj.knot_times()[k]).vel.norm() > 0.05);
+            }
+        }
+    }
+}
+
+#[test]
+fn zoned_fit_respects_each_zones_speed_and_the_global_limits() {
+    let world = open_world();
+    for opts in zone_option_sets() {
+        let limits = opts.limits().unwrap();
+        for (path, _) in zoned_paths() {
+            let f = trajectory::fit_zoned(&world, &path.waypoints, &path.speeds, &opts).unwrap();
+            let st = zone_stats(&path, &f.trajectory, 0.5);
+            for (z, r) in st.peak_ratio.iter().enumerate() {
+                assert!(
+                    *r <= 1.0 + 1e-3,
+                    "{}: zone {z} at {r} of its speed",
+                    path.name
+                );
+            }
+            // Acceleration, jerk, thrust: global, as without zones (speed checked per zone).
+            let lim = KinematicLimits {
+                max_speed: f64::INFINITY,
+                ..limits
+            };
+            let r = peak_ratios(&f.trajectory, &lim);
+            assert!(
+                r[1..].iter().all(|&x| x <= 1.0 + 1e-3),
+                "{}: {r:?}",
+                path.name
+            );
+            // The report's per-segment speeds agree with the zones: every segment lies in one
+            // zone (knots of the zone joints are kept).
+            let speeds = f.report.segment_speeds.as_ref().unwrap();
+            assert_eq!(speeds.len(), f.trajectory.segments().len());
+            for (seg, s) in f.trajectory.segments().iter().zip(speeds) {
+                let mid = seg.start_time() + 0.5 * seg.duration();
+                let p = f.trajectory.position(mid);
+                // The input interval nearest to the midpoint carries the same speed.
+                let (i, _) = path
+                    .waypoints
+                    .windows(2)
+                    .map(|w| {
+                        let d = w[1] - w[0];
+                        let u = ((p - w[0]).dot(&d) / d.norm_squared()).clamp(0.0, 1.0);
+                        (p - (w[0] + d * u)).norm()
+                    })
+                    .enumerate()
+                    .fold(
+                        (0, f64::INFINITY),
+                        |a, (i, d)| if d < a.1 { (i, d) } else { a },
+                    );
+                assert_eq!(*s, path.speeds[i], "{}", path.name);
+            }
+        }
+    }
+}
+
+#[test]
+fn zoned_fit_passes_through_a_speed_change_without_stopping_and_beats_cut_and_stop() {
+    let world = open_world();
+    for opts in zone_option_sets() {
+        let (a, j) = match opts.allocation {
+            TimeAllocation::Limits { max_accel, .. } => (max_accel, opts.max_jerk.unwrap()),
+            _ => unreachable!(),
+        };
+        for (path, corner) in zoned_paths() {
+            let f = trajectory::fit_zoned(&world, &path.waypoints, &path.speeds, &opts).unwrap();
+            let st = zone_stats(&path, &f.trajectory, 1.0);
+            let cut = cut_and_stop_duration(&world, &path, &opts);
+            let fused = f.trajectory.duration();
+            println!(
+                "a = {a}, j = {j}: {:<44} fused {fused:6.2} s, cut-and-stop {cut:6.2} s                  ({:+5.1} %); peak/zone speed {:?}; min speed ±1 s of boundary {:?};                  transition {:?} m",
+                path.name,
+                100.0 * (fused / cut - 1.0),
+                st.peak_ratio
+                    .iter()
+                    .map(|x| (x * 1e3).round() / 1e3)
+                    .collect::<Vec<_>>(),
+                st.min_boundary_speed
+                    .iter()
+                    .map(|x| (x * 1e3).round() / 1e3)
+                    .collect::<Vec<_>>(),
+                st.transition_len
+                    .iter()
+                    .map(|x| x.map(|x| (x * 1e3).round() / 1e3))
+                    .collect::<Vec<_>>(),
+            );
+            assert!(fused < cut, "{}: fused {fused} s ≥ cut {cut} s", path.name);
+            let zones = path.zones();
+            for (b, vmin) in st.min_boundary_speed.iter().enumerate() {
+                let lo = zones[b].1.min(zones[b + 1].1);
+                let frac = if corner { 0.15 } else { 0.5 };
+                assert!(
+                    *vmin > frac * lo,
+                    "{}: boundary {b}: min speed {vmin} ≤ {frac} × {lo}",
+                    path.name
+                );
+            }
+            // Where the faster zone is long enough to reach (0.9 of) its speed, it does so within
+            // a bounded distance of the boundary: twice the constant-acceleration ramp plus the
+            // distance covered during the jerk limit's a/j, plus 0.5 m.
+            for (b, len) in st.transition_len.iter().enumerate() {
+                let (v0, v1) = (zones[b].1, zones[b + 1].1);
+                let (lo, hi) = (v0.min(v1), v0.max(v1));
+                let bound = 2.0 * ((hi * hi - lo * lo) / (2.0 * a) + hi * a / j) + 0.5;
+                let fast_len: f64 = {
+                    let pts = &zones[if v0 > v1 { b } else { b + 1 }].0;
+                    pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+                };
+                // (At a turn the turn itself slows the vehicle further: printed, not bounded.)
+                if !corner && fast_len > 2.0 * bound {
+                    let len = len.unwrap_or_else(|| panic!("{}: never at speed", path.name));
+                    assert!(
+                        len <= bound,
+                        "{}: transition {len} m > {bound} m",
+                        path.name
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn zoned_fit_keeps_clearance_on_a_map() {
+    // The L corridor: fast down the first leg, slow round the corner and along the second; the
+    // fused curve bulges at the corner and is repaired by inserting midpoints, which inherit
+    // their segment's zone.
+    // The speed changes on the second leg, after the corner (which bulges).
+    let (world, mut w) = l_corridor();
+    w.insert(2, Vector3::new(3.0, 0.4, 1.0));
+    let speeds = [1.0, 1.0, 0.4];
+    let path = ZonedPath {
+        name: "L corridor",
+        waypoints: w.clone(),
+        speeds: speeds.to_vec(),
+    };
+    for base in zone_option_sets() {
+        let opts = TrajectoryOptions {
+            min_clearance: 0.3,
+            ..base
+        };
+        let f = trajectory::fit_zoned(&world, &w, &speeds, &opts).unwrap();
+        let r = &f.report;
+        assert!(r.iterations > 1 && !r.inserted.is_empty(), "{r:?}");
+        assert!(r.min_clearance >= 0.3);
+        let tr = &f.trajectory;
+        let n = 50_000;
+        let min = (0..=n)
+            .map(|k| world.clearance(&tr.position(tr.duration() * k as f64 / n as f64)))
+            .fold(f64::INFINITY, f64::min);
+        assert!(min >= 0.3 - 1e-4, "dense min clearance {min}");
+        for p in &w {
+            assert!(tr.waypoints().contains(p));
+        }
+        let st = zone_stats(&path, tr, 1.0);
+        assert!(st.peak_ratio.iter().all(|&x| x <= 1.0 + 1e-3), "{st:?}");
+        assert!(st.min_boundary_speed.iter().all(|&v| v > 0.1), "{st:?}");
+        // Each inserted midpoint lies on an input interval; the segments on either side of it
+        // carry that interval's speed.
+        let speeds_out = r.segment_speeds.as_ref().unwrap();
+        for m in &r.inserted {
+            let k = tr.waypoints().iter().position(|q| q == m).unwrap();
+            let i = w
+                .windows(2)
+                .position(|s| {
+                    let d = s[1] - s[0];
+                    let u = (m - s[0]).dot(&d) / d.norm_squared();
+                    (0.0..=1.0).contains(&u) && (m - (s[0] + d * u)).norm() < 1e-9
+                })
+                .expect("on the polyline");
+            assert_eq!((speeds_out[k - 1], speeds_out[k]), (speeds[i], speeds[i]));
+        }
+    }
+}
+
+#[test]
+fn zoned_fit_rejects_bad_zones() {
+    let world = open_world();
+    let w = [
+        Vector3::new(0.0, 0.0, 1.0),
+        Vector3::new(1.0, 0.0, 1.0),
+        Vector3::new(2.0, 0.0, 1.0),
+    ];
+    let opts = TrajectoryOptions::default();
+    for zones in [
+        &[1.0][..],
+        &[1.0, 0.0],
+        &[1.0, f64::NAN],
+        &[1.0, -1.0],
+        &[1.0; 3],
+    ] {
+        assert!(
+            matches!(
+                trajectory::fit_zoned(&world, &w, zones, &opts),
+                Err(TrajectoryError::InvalidOption {
+                    name: "zone_speed",
+                    ..
+                })
+            ),
+            "{zones:?}"
+        );
+    }
+    let seed = TrajectoryOptions {
+        allocation: TimeAllocation::Seed,
+        ..opts
+    };
+    assert!(matches!(
+        trajectory::fit_zoned(&world, &w, &[1.0, 0.5], &seed),
+        Err(TrajectoryError::InvalidOption {
+            name: "allocation",
+            ..
+        })
+    ));
+    // Start = goal: a hold, no segments.
+    let h = trajectory::fit_zoned(&world, &[w[0], w[0]], &[1.0], &opts).unwrap();
+    assert_eq!(h.trajectory.duration(), 0.0);
+}
