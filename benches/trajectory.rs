@@ -165,6 +165,16 @@ fn fit(c: &mut Criterion) {
     c.bench_function("fit/staircase_40seg_20blocks", |b| {
         b.iter(|| fit(black_box(&world), black_box(&w), &opts).unwrap())
     });
+    // The same path in two speed zones (1.0 then 0.4 m/s from the middle): one fused trajectory.
+    let zones: Vec<f64> = (0..w.len() - 1)
+        .map(|i| if i < 20 { 1.0 } else { 0.4 })
+        .collect();
+    c.bench_function("fit_zoned/staircase_40seg_20blocks_2zones", |b| {
+        b.iter(|| {
+            quadpilot::trajectory::fit_zoned(black_box(&world), black_box(&w), &zones, &opts)
+                .unwrap()
+        })
+    });
 }
 
 criterion_group!(benches, solve, sample, fit);
