@@ -37,7 +37,7 @@ pub struct TrajectoryOptions {
     pub sample_step: f64,
     /// Maximum number of repair rounds (each inserts midpoints and re-times).
     pub max_iterations: usize,
-    /// Local retiming passes per round (see [`retime`]).
+    /// Local retiming passes per round (see [`retime`](super::timing::retime)).
     pub retime_passes: usize,
     /// Interior waypoints closer than this to the previous kept one are dropped (m).
     pub min_segment_length: f64,
@@ -146,8 +146,8 @@ pub fn merge_short(waypoints: &[Vector3<f64>], min_len: f64) -> Vec<Vector3<f64>
     merge_impl(waypoints, min_len, None).0
 }
 
-/// [`merge_short`] that also carries one speed per segment (`speeds[i]` for waypoints[i] →
-/// waypoints[i + 1]): a kept segment that absorbs dropped points takes the lowest speed of the
+/// [`merge_short`] that also carries one speed per segment (`speeds[i]` for `waypoints[i]` →
+/// `waypoints[i + 1]`): a kept segment that absorbs dropped points takes the lowest speed of the
 /// input segments it covers. Returns the kept points and their segments' speeds.
 ///
 /// Panics if `speeds.len()` is not `waypoints.len() − 1` (for ≥ 1 waypoint).
@@ -412,7 +412,7 @@ pub fn fit(
 }
 
 /// [`fit`] with speed zones: ONE trajectory through all `waypoints` (C⁴ at every interior knot,
-/// no stop at a zone boundary) in which the segment waypoints[i] → waypoints[i + 1] is flown at
+/// no stop at a zone boundary) in which the segment `waypoints[i]` → `waypoints[i + 1]` is flown at
 /// most at `zone_speed[i]` (m/s; `zone_speed.len()` = `waypoints.len() − 1`). The zone speeds
 /// replace the `max_speed` of `opts.allocation`, which must be [`TimeAllocation::Limits`];
 /// acceleration, jerk and thrust limits stay global.

@@ -210,8 +210,8 @@ pub fn trapezoid_durations(waypoints: &[Vector3<f64>], max_speed: f64, max_accel
     trapezoid_impl(waypoints, |_| max_speed, max_accel)
 }
 
-/// [`trapezoid_durations`] with a speed limit per segment (`speeds[i]` for waypoints[i] →
-/// waypoints[i + 1]; `speeds.len()` = segments). A junction between two segments is capped at
+/// [`trapezoid_durations`] with a speed limit per segment (`speeds[i]` for `waypoints[i]` →
+/// `waypoints[i + 1]`; `speeds.len()` = segments). A junction between two segments is capped at
 /// the lower of their speeds, so the profile has slowed to a slow zone's speed *before* it
 /// enters it and only speeds up after leaving it. With all speeds equal to `v` this is
 /// `trapezoid_durations(waypoints, v, max_accel)` bit for bit.
