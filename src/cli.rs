@@ -535,6 +535,24 @@ impl<V: crate::vehicle::VehicleLink> crate::vehicle::VehicleLink for Paced<V> {
     ) -> anyhow::Result<()> {
         self.inner.send_target(target, for_tick)
     }
+    fn truth(&self) -> Option<qp_sitl::VehicleState> {
+        self.inner.truth()
+    }
+    fn battery(&self) -> Option<crate::vehicle::Battery> {
+        self.inner.battery()
+    }
+    fn set_attitude_gains(&mut self, gains: qp_sitl::params::AttitudeGains) -> anyhow::Result<()> {
+        self.inner.set_attitude_gains(gains)
+    }
+    fn attitude_gains(&self) -> Option<qp_sitl::params::AttitudeGains> {
+        self.inner.attitude_gains()
+    }
+    fn gains_pending(&self) -> usize {
+        self.inner.gains_pending()
+    }
+    fn take_gain_reports(&mut self) -> Vec<crate::vehicle::GainReport> {
+        self.inner.take_gain_reports()
+    }
 }
 
 fn resolve_addr(s: &str) -> Result<std::net::SocketAddr, CliError> {

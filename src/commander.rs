@@ -27,7 +27,7 @@ use crate::planner::{self, PlanOptions};
 use crate::trajectory::{self, FlatOutput, TimeAllocation, Trajectory, TrajectoryOptions};
 use crate::vehicle::VehicleLink;
 use nalgebra::{UnitQuaternion, Vector3};
-use qp_sitl::params::VehicleParams;
+use qp_sitl::params::{AttitudeGains, VehicleParams};
 use qp_sitl::{AttitudeTarget, NormThrust, VehicleState};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -75,6 +75,9 @@ pub enum Event {
     Text(Severity, String),
     /// A mission item was reached (MISSION_ITEM_REACHED).
     ItemReached(u16),
+    /// The onboard attitude gains changed other than by the GCS's own set (the vehicle refused
+    /// a set or reported different gains): the GCS re-sends their PARAM_VALUEs.
+    AttitudeGains(AttitudeGains),
 }
 
 /// One navigation item of a mission, already in the map frame (ENU metres).
@@ -188,6 +191,9 @@ pub struct Tuning {
     pub acceptance_radius: f64,
     /// Default takeoff height above home, m.
     pub takeoff_height: f64,
+    /// The onboard attitude/rate gains (they live on the vehicle: a change is sent over the
+    /// vehicle link's parameter service; the vehicle's confirmed values win).
+    pub attitude: AttitudeGains,
 }
 
 impl Tuning {
@@ -213,6 +219,7 @@ impl Tuning {
             disarm_land_s: 0.5,
             acceptance_radius: 0.2,
             takeoff_height: (mission.start.z - home.z).max(0.5),
+            attitude: AttitudeGains::default(),
         }
     }
 
@@ -268,10 +275,12 @@ pub struct Output {
 }
 
 /// Arm/disarm actions the loop carries out on the vehicle link.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Action {
     Arm,
     Disarm,
+    /// Send these attitude gains to the vehicle (only the changed parameters travel).
+    SetAttitudeGains(AttitudeGains),
 }
 
 /// A published view of the commander, for telemetry.
@@ -388,6 +397,15 @@ pub struct Commander {
     events: Vec<Event>,
     actions: Vec<Action>,
     reference: Option<FlatOutput>,
+    /// The vehicle's attitude gains as it last confirmed them.
+    attitude_confirmed: Option<AttitudeGains>,
+}
+
+/// Equal as PARAM_VALUEs (float32): the vehicle reports its gains in wire precision.
+fn same_on_the_wire(a: &AttitudeGains, b: &AttitudeGains) -> bool {
+    qp_sitl::params::ATTITUDE_PARAMS
+        .iter()
+        .all(|p| p.get(a) as f32 == p.get(b) as f32)
 }
 
 /// The state of the vehicle link counts as alive while states are this fresh.
@@ -406,11 +424,13 @@ impl Commander {
     pub fn new(
         mission: &Mission,
         vehicle: VehicleParams,
-        tuning: Tuning,
+        mut tuning: Tuning,
         home: Vector3<f64>,
         ground_z: f64,
         steps: Vec<MissionStep>,
     ) -> Self {
+        // The onboard gains start as the vehicle's own (its file), until it reports them.
+        tuning.attitude = vehicle.attitude;
         let map = MapContext::new(mission, &tuning);
         let mut ctrl = PositionController::new(tuning.gains, VehicleBelief::from_params(&vehicle));
         ctrl.limits.max_tilt = tuning.max_tilt;
@@ -439,6 +459,7 @@ impl Commander {
             events: Vec::new(),
             actions: Vec::new(),
             reference: None,
+            attitude_confirmed: None,
         }
     }
 
@@ -514,7 +535,53 @@ impl Commander {
                 }
                 self.say(Severity::Info, "disarmed");
             }
+            (Action::SetAttitudeGains(_), true) => {}
+            (Action::SetAttitudeGains(_), false) => {
+                // Nothing was sent: the vehicle keeps what it has.
+                let back = self.attitude_confirmed.unwrap_or(self.vehicle.attitude);
+                self.tuning.attitude = back;
+                self.say(
+                    Severity::Warning,
+                    "attitude gains not sent: no parameter service",
+                );
+                self.events.push(Event::AttitudeGains(back));
+            }
             (a, false) => self.say(Severity::Critical, format!("vehicle refused {a:?}")),
+        }
+    }
+
+    /// What the vehicle link says of the onboard gains: its confirmed values (`None`: not all
+    /// known yet), how many requests still wait, and the answers to the sets since last time.
+    /// Refusals are told to the ground; once nothing waits, the vehicle's values are the
+    /// tuning (a refused or unanswered set falls back to what the vehicle really flies with).
+    pub fn vehicle_gains(
+        &mut self,
+        confirmed: Option<AttitudeGains>,
+        pending: usize,
+        reports: &[crate::vehicle::GainReport],
+    ) {
+        use crate::vehicle::GainOutcome;
+        for r in reports {
+            match r.outcome {
+                GainOutcome::Accepted => {}
+                GainOutcome::Refused { current } => self.say(
+                    Severity::Warning,
+                    format!(
+                        "vehicle refused {} = {} (kept {current})",
+                        r.name, r.requested
+                    ),
+                ),
+                GainOutcome::NoAnswer => self.say(
+                    Severity::Warning,
+                    format!("vehicle did not answer {} = {}", r.name, r.requested),
+                ),
+            }
+        }
+        let Some(g) = confirmed else { return };
+        self.attitude_confirmed = Some(g);
+        if pending == 0 && !same_on_the_wire(&g, &self.tuning.attitude) {
+            self.tuning.attitude = g;
+            self.events.push(Event::AttitudeGains(g));
         }
     }
 
@@ -659,7 +726,7 @@ impl Commander {
                     target[2].unwrap_or(p.z),
                 );
                 let stage = self
-                    .fly_stage(p, &[(None, goal)], self.tuning.max_speed)
+                    .fly_stage(p, &self.leg(goal))
                     .map_err(Rejection::Denied)?;
                 self.say(
                     Severity::Info,
@@ -710,6 +777,12 @@ impl Commander {
             }
             Request::Tune(t) => {
                 t.validate().map_err(Rejection::Denied)?;
+                if t.attitude != self.tuning.attitude {
+                    // The vehicle applies the same rule; refusing here answers at once.
+                    t.attitude
+                        .validate_for(&self.vehicle, qp_sitl::sim::ATTITUDE_DT)
+                        .map_err(|e| Rejection::Denied(format!("attitude gains: {e}")))?;
+                }
                 self.apply_tuning(t);
                 Ok(())
             }
@@ -719,6 +792,9 @@ impl Commander {
     fn apply_tuning(&mut self, t: Tuning) {
         let replan = t.plan_resolution != self.tuning.plan_resolution
             || t.plan_margin != self.tuning.plan_margin;
+        if t.attitude != self.tuning.attitude {
+            self.actions.push(Action::SetAttitudeGains(t.attitude));
+        }
         self.tuning = t;
         self.ctrl.gains = t.gains;
         self.ctrl.limits.max_tilt = t.max_tilt;
@@ -915,31 +991,34 @@ impl Commander {
         Ok(())
     }
 
-    /// A planned flight from `from` through `points` (seq, point), fused into one trajectory.
-    fn fly_stage(
-        &self,
-        from: Vector3<f64>,
-        points: &[(Option<u16>, Vector3<f64>)],
-        speed: f64,
-    ) -> Result<Stage, String> {
+    /// A planned flight from `from` through `legs`, each planned by A* and flown at its own
+    /// cruise speed, all fused into one trajectory (no stop between legs, also where the speed
+    /// changes: [`trajectory::fit_zoned`]).
+    fn fly_stage(&self, from: Vector3<f64>, legs: &[Leg]) -> Result<Stage, String> {
         let world = &self.map.mission.world;
         let mut waypoints: Vec<Vector3<f64>> = vec![from];
+        let mut zone_speed: Vec<f64> = Vec::new();
         let mut prev = from;
-        for (_, p) in points {
-            if (p - prev).norm() < 1e-3 {
+        for leg in legs {
+            if (leg.to - prev).norm() < 1e-3 {
                 continue;
             }
-            let plan = planner::plan_on_grid(&self.map.grid, world, prev, *p, &self.map.opts)
-                .map_err(|e| format!("no path to [{:.2}, {:.2}, {:.2}]: {e}", p.x, p.y, p.z))?;
+            let plan = planner::plan_on_grid(&self.map.grid, world, prev, leg.to, &self.map.opts)
+                .map_err(|e| {
+                let p = leg.to;
+                format!("no path to [{:.2}, {:.2}, {:.2}]: {e}", p.x, p.y, p.z)
+            })?;
+            let before = waypoints.len();
             waypoints.extend(plan.waypoints.iter().skip(1).copied());
-            prev = *p;
+            zone_speed.resize(zone_speed.len() + waypoints.len() - before, leg.speed);
+            prev = leg.to;
         }
         let traj = if waypoints.len() < 2 {
             Trajectory::hold(from)
         } else {
             let opts = TrajectoryOptions {
                 allocation: TimeAllocation::Limits {
-                    max_speed: speed.min(self.tuning.max_speed.max(speed)),
+                    max_speed: self.tuning.max_speed,
                     max_accel: self.tuning.max_accel,
                 },
                 thrust: Some(trajectory::ThrustLimit {
@@ -949,11 +1028,11 @@ impl Commander {
                 min_clearance: self.map.mission.robot_radius + 0.5 * self.tuning.plan_margin,
                 ..TrajectoryOptions::default()
             };
-            trajectory::fit(world, &waypoints, &opts)
+            trajectory::fit_zoned(world, &waypoints, &zone_speed, &opts)
                 .map_err(|e| format!("trajectory: {e}"))?
                 .trajectory
         };
-        let marks = item_times(&traj, points);
+        let marks = item_times(&traj, legs);
         Ok(Stage {
             kind: StageKind::Fly,
             traj,
@@ -961,6 +1040,15 @@ impl Commander {
             marks,
             hold_s: 0.0,
         })
+    }
+
+    /// One leg at the default cruise speed.
+    fn leg(&self, to: Vector3<f64>) -> [Leg; 1] {
+        [Leg {
+            seq: None,
+            to,
+            speed: self.tuning.max_speed,
+        }]
     }
 
     /// Fly to above home at the current height (or the takeoff height), then land.
@@ -972,146 +1060,112 @@ impl Commander {
             self.default_takeoff_z()
         };
         let above_home = Vector3::new(self.home.x, self.home.y, z);
-        let fly = self.fly_stage(p, &[(None, above_home)], self.tuning.max_speed)?;
+        let fly = self.fly_stage(p, &self.leg(above_home))?;
         let land = self.descend_stage(above_home, seq)?;
         Ok(vec![fly, land])
     }
 
-    /// Turn mission steps into stages, starting from where the vehicle is.
+    /// Turn mission steps into stages, starting from where the vehicle is. Consecutive
+    /// waypoints — across DO_CHANGE_SPEED and into a return to launch — are one flight stage;
+    /// a new stage starts only where the vehicle really stops (takeoff, a hold, landing).
     fn mission_stages(&self, steps: &[MissionStep]) -> Result<Vec<Stage>, String> {
-        let mut stages = Vec::new();
-        let mut pos = self.reference_position();
+        let mut b = StageBuilder {
+            commander: self,
+            stages: Vec::new(),
+            pending: Vec::new(),
+            pos: self.reference_position(),
+            instant_marks: Vec::new(),
+        };
         let mut airborne = !self.landed();
         let mut speed = self.tuning.max_speed;
-        let mut pending: Vec<(Option<u16>, Vector3<f64>)> = Vec::new();
-        let mut instant_marks: Vec<u16> = Vec::new();
-        let flush = |stages: &mut Vec<Stage>,
-                     pending: &mut Vec<(Option<u16>, Vector3<f64>)>,
-                     pos: &mut Vector3<f64>,
-                     speed: f64,
-                     hold_s: f64,
-                     instant: &mut Vec<u16>|
-         -> Result<(), String> {
-            if pending.is_empty() {
-                return Ok(());
-            }
-            let mut st = self.fly_stage(*pos, pending, speed)?;
-            st.hold_s = hold_s;
-            for (i, m) in instant.drain(..).enumerate() {
-                st.marks.insert(i, (m, 0.0, *pos));
-            }
-            *pos = pending.last().unwrap().1;
-            pending.clear();
-            stages.push(st);
-            Ok(())
-        };
         for s in steps {
             match s.item {
                 NavItem::Takeoff { z } => {
-                    flush(
-                        &mut stages,
-                        &mut pending,
-                        &mut pos,
-                        speed,
-                        0.0,
-                        &mut instant_marks,
-                    )?;
+                    b.flush(0.0)?;
                     if airborne {
                         // Already flying: a takeoff item is reached at once (PX4 does the same).
-                        instant_marks.push(s.seq);
+                        b.instant_marks.push(s.seq);
                         continue;
                     }
                     let mut st = self.climb_stage(z)?;
                     st.marks
                         .push((s.seq, st.traj.duration(), st.traj.sample(1e9).pos));
-                    pos = st.traj.sample(1e9).pos;
-                    for m in instant_marks.drain(..) {
-                        st.marks.insert(0, (m, 0.0, pos));
+                    b.pos = st.traj.sample(1e9).pos;
+                    for m in b.instant_marks.drain(..) {
+                        st.marks.insert(0, (m, 0.0, b.pos));
                     }
-                    stages.push(st);
+                    b.stages.push(st);
                     airborne = true;
                 }
                 NavItem::Waypoint { pos: p, hold_s } => {
                     if !airborne {
                         // No takeoff item: climb to the waypoint's height first.
                         let mut st = self.climb_stage(Some(p.z.max(self.default_takeoff_z())))?;
-                        pos = st.traj.sample(1e9).pos;
-                        for m in instant_marks.drain(..) {
-                            st.marks.push((m, 0.0, pos));
+                        b.pos = st.traj.sample(1e9).pos;
+                        for m in b.instant_marks.drain(..) {
+                            st.marks.push((m, 0.0, b.pos));
                         }
-                        stages.push(st);
+                        b.stages.push(st);
                         airborne = true;
                     }
-                    pending.push((Some(s.seq), p));
+                    b.pending.push(Leg {
+                        seq: Some(s.seq),
+                        to: p,
+                        speed,
+                    });
                     if hold_s > 0.0 {
-                        flush(
-                            &mut stages,
-                            &mut pending,
-                            &mut pos,
-                            speed,
-                            hold_s,
-                            &mut instant_marks,
-                        )?;
+                        b.flush(hold_s)?;
                     }
                 }
-                NavItem::Home { .. } => instant_marks.push(s.seq),
+                NavItem::Home { .. } => b.instant_marks.push(s.seq),
                 NavItem::ChangeSpeed { speed: v } => {
-                    flush(
-                        &mut stages,
-                        &mut pending,
-                        &mut pos,
-                        speed,
-                        0.0,
-                        &mut instant_marks,
-                    )?;
+                    // Reached where the legs before it end; the legs after it fly at `v`.
                     speed = v;
-                    instant_marks.push(s.seq);
+                    let at = b.end();
+                    b.pending.push(Leg {
+                        seq: Some(s.seq),
+                        to: at,
+                        speed,
+                    });
                 }
                 NavItem::Land { xy } => {
                     if let Some([x, y]) = xy {
                         if !airborne {
                             return Err(format!("item {}: land before takeoff", s.seq));
                         }
-                        pending.push((None, Vector3::new(x, y, pos.z)));
+                        let z = b.end().z;
+                        b.pending.push(Leg {
+                            seq: None,
+                            to: Vector3::new(x, y, z),
+                            speed,
+                        });
                     }
-                    flush(
-                        &mut stages,
-                        &mut pending,
-                        &mut pos,
-                        speed,
-                        0.0,
-                        &mut instant_marks,
-                    )?;
-                    let st = self.descend_stage(pos, Some(s.seq))?;
-                    stages.push(st);
+                    b.flush(0.0)?;
+                    let st = self.descend_stage(b.pos, Some(s.seq))?;
+                    b.stages.push(st);
                     break;
                 }
                 NavItem::ReturnToLaunch => {
-                    flush(
-                        &mut stages,
-                        &mut pending,
-                        &mut pos,
-                        speed,
-                        0.0,
-                        &mut instant_marks,
-                    )?;
-                    let z = pos.z.max(self.home.z + self.map.opts.inflation + 0.05);
+                    let z = b.end().z.max(self.home.z + self.map.opts.inflation + 0.05);
                     let above_home = Vector3::new(self.home.x, self.home.y, z);
-                    let fly = self.fly_stage(pos, &[(None, above_home)], speed)?;
-                    stages.push(fly);
-                    stages.push(self.descend_stage(above_home, Some(s.seq))?);
+                    b.pending.push(Leg {
+                        seq: None,
+                        to: above_home,
+                        speed,
+                    });
+                    b.flush(0.0)?;
+                    b.stages.push(self.descend_stage(above_home, Some(s.seq))?);
                     break;
                 }
             }
         }
-        flush(
-            &mut stages,
-            &mut pending,
-            &mut pos,
-            speed,
-            0.0,
-            &mut instant_marks,
-        )?;
+        b.flush(0.0)?;
+        let StageBuilder {
+            mut stages,
+            pos,
+            mut instant_marks,
+            ..
+        } = b;
         if let Some(last) = stages.last_mut() {
             let end = last.traj.duration();
             for m in instant_marks.drain(..) {
@@ -1369,15 +1423,55 @@ impl Commander {
 }
 
 /// Times along `traj` at which it passes each of `points` (those with a seq), in order.
-fn item_times(
-    traj: &Trajectory,
-    points: &[(Option<u16>, Vector3<f64>)],
-) -> Vec<(u16, f64, Vector3<f64>)> {
+/// One leg of a flight stage: fly to `to` at cruise speed `speed`; `seq` is the mission item
+/// reached there (None: a leg of the navigator's own).
+#[derive(Debug, Clone, Copy)]
+struct Leg {
+    seq: Option<u16>,
+    to: Vector3<f64>,
+    speed: f64,
+}
+
+/// Mission items → stages: legs collect in `pending` until the vehicle must stop.
+struct StageBuilder<'c> {
+    commander: &'c Commander,
+    stages: Vec<Stage>,
+    pending: Vec<Leg>,
+    /// Where the last flushed stage ends.
+    pos: Vector3<f64>,
+    /// Items reached at the start of the next stage (or the end of the last).
+    instant_marks: Vec<u16>,
+}
+
+impl StageBuilder<'_> {
+    /// Where the legs so far end.
+    fn end(&self) -> Vector3<f64> {
+        self.pending.last().map_or(self.pos, |l| l.to)
+    }
+
+    /// Fly the pending legs as one stage, then hold `hold_s` seconds.
+    fn flush(&mut self, hold_s: f64) -> Result<(), String> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let mut st = self.commander.fly_stage(self.pos, &self.pending)?;
+        st.hold_s = hold_s;
+        for (i, m) in self.instant_marks.drain(..).enumerate() {
+            st.marks.insert(i, (m, 0.0, self.pos));
+        }
+        self.pos = self.end();
+        self.pending.clear();
+        self.stages.push(st);
+        Ok(())
+    }
+}
+
+fn item_times(traj: &Trajectory, legs: &[Leg]) -> Vec<(u16, f64, Vector3<f64>)> {
     let knots = traj.knot_times();
     let wps = traj.waypoints();
     let mut out = Vec::new();
     let mut k = 0usize;
-    for (seq, p) in points {
+    for Leg { seq, to: p, .. } in legs {
         // The trajectory passes exactly through every planned leg end at a knot.
         let found = (k..wps.len()).find(|&i| (wps[i] - p).norm() < 1e-6);
         let t = match found {
@@ -1660,10 +1754,7 @@ fn serve_requests(
         // Arming/disarming is only done once the vehicle says so.
         let actions = commander.take_actions();
         for a in actions {
-            let ok = match a {
-                Action::Arm => vehicle.arm(),
-                Action::Disarm => vehicle.disarm(),
-            };
+            let ok = perform(vehicle, a);
             if let Err(e) = &ok {
                 result = Err(Rejection::Failed(format!("vehicle: {e:#}")));
             }
@@ -1678,14 +1769,22 @@ fn serve_requests(
     }
 }
 
+/// Carry out one action on the vehicle.
+fn perform(vehicle: &mut dyn VehicleLink, a: Action) -> anyhow::Result<()> {
+    match a {
+        Action::Arm => vehicle.arm(),
+        Action::Disarm => vehicle.disarm(),
+        Action::SetAttitudeGains(g) => vehicle.set_attitude_gains(g),
+    }
+}
+
 fn run_actions(commander: &mut Commander, vehicle: &mut dyn VehicleLink) {
     for a in commander.take_actions() {
-        let ok = match a {
-            Action::Arm => vehicle.arm(),
-            Action::Disarm => vehicle.disarm(),
-        };
+        let ok = perform(vehicle, a);
         commander.action_done(a, ok.is_ok());
     }
+    let reports = vehicle.take_gain_reports();
+    commander.vehicle_gains(vehicle.attitude_gains(), vehicle.gains_pending(), &reports);
 }
 
 /// Level attitude for a heading (helper for tests and telemetry).
@@ -1872,5 +1971,129 @@ mod tests {
         }];
         assert!(c.handle(Request::SetMission(bad), Instant::now()).is_err());
         assert_eq!(c.mission, old);
+    }
+
+    /// DO_CHANGE_SPEED between waypoints: one flight stage (no stop at the change), the legs
+    /// after it at the new speed, every item reached in order.
+    #[test]
+    fn a_speed_change_does_not_stop_the_vehicle() {
+        let (mut c, mut v) = setup();
+        let m = maze();
+        let plan =
+            planner::plan_on_grid(&c.map.grid, &m.world, m.start, m.goal, &c.map.opts).unwrap();
+        let a = plan.waypoints[plan.waypoints.len() / 2];
+        let slow = 0.3;
+        let steps: Vec<MissionStep> = [
+            NavItem::Takeoff { z: Some(m.start.z) },
+            NavItem::Waypoint {
+                pos: a,
+                hold_s: 0.0,
+            },
+            NavItem::ChangeSpeed { speed: slow },
+            NavItem::Waypoint {
+                pos: m.goal,
+                hold_s: 0.0,
+            },
+            NavItem::Land { xy: None },
+        ]
+        .into_iter()
+        .enumerate()
+        .map(|(i, item)| MissionStep {
+            seq: i as u16,
+            item,
+        })
+        .collect();
+        let t0 = Instant::now();
+        run(&mut c, &mut v, t0, 5);
+        request(&mut c, &mut v, t0, Request::SetMission(steps.clone())).unwrap();
+        let kinds: Vec<StageKind> = c
+            .mission_stages(&steps)
+            .unwrap()
+            .iter()
+            .map(|s| s.kind)
+            .collect();
+        assert_eq!(
+            kinds,
+            [StageKind::Climb, StageKind::Fly, StageKind::Descend],
+            "waypoints on both sides of the speed change are one stage"
+        );
+        request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+        request(&mut c, &mut v, t0, Request::MissionStart { first: None }).unwrap();
+        let mut reached = Vec::new();
+        // (time, speed, last item reached) of every tick.
+        let mut log: Vec<(f64, f64, Option<u16>)> = Vec::new();
+        for _ in 0..9000 {
+            for e in run(&mut c, &mut v, t0, 1) {
+                if let Event::ItemReached(s) = e {
+                    reached.push(s);
+                }
+            }
+            let s = v.truth().unwrap();
+            log.push((s.time.secs(), s.velocity.norm(), reached.last().copied()));
+            if !c.is_armed() {
+                break;
+            }
+        }
+        assert_eq!(reached, [0, 1, 2, 3, 4]);
+        let fast = c.tuning().max_speed;
+        let zone = |item: u16| log.iter().filter(move |l| l.2 == Some(item));
+        let v_fast = zone(0).map(|l| l.1).fold(0.0, f64::max);
+        let v_slow = zone(2).map(|l| l.1).fold(0.0, f64::max);
+        assert!(
+            v_fast > 0.8 * fast,
+            "first leg at cruise speed: {v_fast:.3} m/s"
+        );
+        assert!(
+            v_slow <= slow * 1.15,
+            "after the change ≤ {slow}: {v_slow:.3} m/s"
+        );
+        assert!(v_slow >= slow * 0.8, "and at about it: {v_slow:.3} m/s");
+        // At the change (item 1 and 2 reached at the same waypoint) the vehicle keeps moving.
+        let t_a = zone(1).chain(zone(2)).next().unwrap().0;
+        let v_min = log
+            .iter()
+            .filter(|l| (l.0 - t_a).abs() < 0.5)
+            .map(|l| l.1)
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            v_min > 0.5 * slow,
+            "no stop at the speed change: {v_min:.3} m/s"
+        );
+    }
+
+    /// A GCS change of the onboard gains reaches the vehicle; one its attitude loop could not
+    /// stand is refused before anything is sent.
+    #[test]
+    fn attitude_gains_reach_the_vehicle_and_unstable_ones_are_refused() {
+        let (mut c, mut v) = setup();
+        let t0 = Instant::now();
+        run(&mut c, &mut v, t0, 5);
+        let start = c.tuning().attitude;
+        assert!(same_on_the_wire(&v.attitude_gains().unwrap(), &start));
+        let mut t = *c.tuning();
+        t.attitude.kp_rate[0] = 0.6 * start.kp_rate[0];
+        request(&mut c, &mut v, t0, Request::Tune(t)).unwrap();
+        run(&mut c, &mut v, t0, 3);
+        let on_vehicle = v.attitude_gains().unwrap();
+        assert_eq!(on_vehicle.kp_rate[0] as f32, t.attitude.kp_rate[0] as f32);
+        assert_eq!(on_vehicle.kp_rate[1], start.kp_rate[1]);
+        assert!(same_on_the_wire(&c.tuning().attitude, &t.attitude));
+        let mut bad = *c.tuning();
+        bad.attitude.kd_rate = [0.0; 3];
+        bad.attitude.kp_rate = [2000.0; 3];
+        assert!(matches!(
+            request(&mut c, &mut v, t0, Request::Tune(bad)),
+            Err(Rejection::Denied(_))
+        ));
+        run(&mut c, &mut v, t0, 3);
+        assert_eq!(
+            v.attitude_gains().unwrap().kp_rate[0] as f32,
+            t.attitude.kp_rate[0] as f32
+        );
+        assert_eq!(
+            c.tuning().attitude.kd_rate,
+            start.kd_rate,
+            "the refused tuning is not applied"
+        );
     }
 }

@@ -310,6 +310,14 @@ impl Gcs {
                     mav::MISSION_ITEM_REACHED_DATA { seq },
                 ));
             }
+            Event::AttitudeGains(g) => {
+                // The vehicle's gains, now the tuning's: tell every GCS what they are.
+                let mut t = self.handle.snapshot().tuning;
+                t.attitude = g;
+                for i in params::attitude_indices() {
+                    self.link.broadcast(&params::value(&t, i));
+                }
+            }
         }
     }
 

@@ -7,12 +7,17 @@
 //! refuses. Per the protocol, PARAM_VALUE is broadcast after every PARAM_SET — the new value on
 //! success, the unchanged old value on failure.
 //!
+//! The `MC_*` attitude gains live on the vehicle (its onboard attitude loop): a set here
+//! becomes a [`Tuning`] whose `attitude` the commander sends over the vehicle link's parameter
+//! service, after checking the loop stays stable with the same rule the vehicle applies.
+//!
 //! Encoding is PX4's bytewise one (AUTOPILOT_VERSION says MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_
 //! BYTEWISE): a REAL32 travels as itself, an INT32's four bytes are copied into the float field.
 
 use crate::commander::Tuning;
 use mavlink::dialects::common as mav;
 use mavlink::types::CharArray;
+use qp_sitl::params::ATTITUDE_PARAMS;
 use qp_sitl::wire::MavMessage;
 
 /// The wire type of a parameter.
@@ -45,13 +50,40 @@ macro_rules! p {
     };
 }
 
-/// The parameter table, in index order.
+/// One onboard attitude gain (`qp_sitl::params::ATTITUDE_PARAMS[$i]`, PX4's name, range and
+/// wire unit): the commander forwards a change to the vehicle.
+macro_rules! att {
+    ($i:literal) => {
+        ParamDef {
+            name: ATTITUDE_PARAMS[$i].name,
+            kind: Kind::Real32,
+            min: ATTITUDE_PARAMS[$i].min,
+            max: ATTITUDE_PARAMS[$i].max,
+            get: |t: &Tuning| ATTITUDE_PARAMS[$i].get(&t.attitude),
+            set: |t: &mut Tuning, v: f64| ATTITUDE_PARAMS[$i].put(&mut t.attitude, v),
+        }
+    };
+}
+
+/// The parameter table, in index order (sorted by name, as PX4 lists them).
 pub static PARAMS: &[ParamDef] = &[
     p!("COM_DISARM_LAND", Real32, 0.0, 20.0, |t| t.disarm_land_s),
     p!("COM_DISARM_PRFLT", Real32, 0.0, 60.0, |t| t
         .disarm_preflight_s),
     p!("COM_OBL_ACT", Int32, 0.0, 1.0, |t| t.offboard_loss_action),
     p!("COM_OF_LOSS_T", Real32, 0.1, 60.0, |t| t.offboard_loss_s),
+    att!(0),
+    att!(1),
+    att!(2),
+    att!(3),
+    att!(4),
+    att!(5),
+    att!(6),
+    att!(7),
+    att!(8),
+    att!(9),
+    att!(10),
+    att!(11),
     p!("MIS_TAKEOFF_ALT", Real32, 0.3, 20.0, |t| t.takeoff_height),
     p!("MPC_ACC_HOR_MAX", Real32, 0.1, 10.0, |t| t.max_accel),
     p!("MPC_LAND_SPEED", Real32, 0.05, 2.0, |t| t.land_speed),
@@ -91,6 +123,15 @@ fn set_value(def: &ParamDef, t: &mut Tuning, v: f64) {
     } else {
         (def.set)(t, v);
     }
+}
+
+/// Indices of the onboard attitude gains in [`PARAMS`].
+pub fn attitude_indices() -> impl Iterator<Item = usize> {
+    PARAMS
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| ATTITUDE_PARAMS.iter().any(|a| a.name == p.name))
+        .map(|(i, _)| i)
 }
 
 pub fn index_of(name: &str) -> Option<usize> {
@@ -229,6 +270,7 @@ mod tests {
             disarm_land_s: 0.5,
             acceptance_radius: 0.2,
             takeoff_height: 1.0,
+            attitude: qp_sitl::params::AttitudeGains::default(),
         }
     }
 
@@ -331,5 +373,37 @@ mod tests {
             }
             o => panic!("{o:?}"),
         }
+    }
+
+    #[test]
+    fn attitude_gains_are_px4_parameters_in_wire_units() {
+        let t = tuning();
+        let real = mav::MavParamType::MAV_PARAM_TYPE_REAL32;
+        let i = index_of("MC_ROLLRATE_P").expect("listed");
+        let MavMessage::PARAM_VALUE(v) = value(&t, i) else {
+            panic!()
+        };
+        assert_eq!(v.param_value, t.attitude.kp_rate[0] as f32);
+        match prepare_set(&t, &set("MC_ROLLRATE_P", 80.0, real)) {
+            SetOutcome::Apply { tuning, .. } => {
+                assert_eq!(
+                    tuning.attitude.kp_rate,
+                    [80.0, t.attitude.kp_rate[1], t.attitude.kp_rate[2]]
+                );
+                assert_eq!(tuning.gains, t.gains, "nothing else changes");
+            }
+            o => panic!("{o:?}"),
+        }
+        // Rate limits in deg/s on the wire, rad/s inside.
+        match prepare_set(&t, &set("MC_YAWRATE_MAX", 90.0, real)) {
+            SetOutcome::Apply { tuning, .. } => {
+                assert!((tuning.attitude.max_rate[2] - 90f64.to_radians()).abs() < 1e-9)
+            }
+            o => panic!("{o:?}"),
+        }
+        assert!(matches!(
+            prepare_set(&t, &set("MC_PITCH_P", -1.0, real)),
+            SetOutcome::Rejected { .. }
+        ));
     }
 }

@@ -75,6 +75,31 @@ def main(url):
     m.mav.param_set_send(1, 1, b"QP_KP_X", params["QP_KP_X"], mavlink.MAV_PARAM_TYPE_REAL32)
     recv(m, ["PARAM_VALUE"], 3, cond=lambda p: p.param_id == "QP_KP_X")
 
+    # Onboard attitude gains (PX4 names) travel on to the vehicle's parameter service: the set
+    # answers at once and, once the vehicle confirmed it, still reads back the new value (an
+    # unconfirmed one would fall back to the vehicle's, with a new PARAM_VALUE).
+    for name in ["MC_ROLL_P", "MC_PITCHRATE_P", "MC_YAWRATE_D", "MC_ROLLRATE_MAX"]:
+        check(name in params, f"param {name} missing")
+    old = params["MC_ROLLRATE_P"]
+    new = round(old * 0.6, 3)
+    m.mav.param_set_send(1, 1, b"MC_ROLLRATE_P", new, mavlink.MAV_PARAM_TYPE_REAL32)
+    v = recv(m, ["PARAM_VALUE"], 3, cond=lambda p: p.param_id == "MC_ROLLRATE_P")
+    check(abs(v.param_value - new) < 1e-3, f"MC_ROLLRATE_P = {v.param_value} after set {new}")
+    time.sleep(2.5)
+    m.mav.param_request_read_send(1, 1, b"MC_ROLLRATE_P", -1)
+    v = recv(m, ["PARAM_VALUE"], 3, cond=lambda p: p.param_id == "MC_ROLLRATE_P")
+    check(abs(v.param_value - new) < 1e-3, f"the vehicle kept MC_ROLLRATE_P = {v.param_value}")
+    fig["attitude_gain_set"] = [old, new]
+    # A rate gain the loop cannot stand (no damping, huge P): refused, old value answered.
+    m.mav.param_set_send(1, 1, b"MC_ROLLRATE_D", 0.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    recv(m, ["PARAM_VALUE"], 3, cond=lambda p: p.param_id == "MC_ROLLRATE_D")
+    m.mav.param_set_send(1, 1, b"MC_ROLLRATE_P", 2000.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    v = recv(m, ["PARAM_VALUE"], 3, cond=lambda p: p.param_id == "MC_ROLLRATE_P")
+    check(abs(v.param_value - new) < 1e-3, f"unstable MC_ROLLRATE_P answered {v.param_value}")
+    for name in ["MC_ROLLRATE_D", "MC_ROLLRATE_P"]:
+        m.mav.param_set_send(1, 1, name.encode(), params[name], mavlink.MAV_PARAM_TYPE_REAL32)
+        recv(m, ["PARAM_VALUE"], 3, cond=lambda p, n=name: p.param_id == n)
+
     # Takeoff before arming is refused; disarm on the ground; arm.
     command(m, mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, float("nan"), float("nan"), float("nan"),
                                              float("nan")],
