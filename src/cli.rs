@@ -582,6 +582,7 @@ pub fn sitl_config_for(
     sc.bind = "127.0.0.1:0".parse().expect("literal address");
     sc.start_in_air = true;
     sc.ground_height = Some(mission.world.bounds.min.z);
+    sc.platforms = mission.world.platforms();
     sc.harness = harness;
     if realtime {
         sc.pacing = Pacing::RealTime;
@@ -700,21 +701,19 @@ pub fn fly(a: &FlyArgs) -> CliResult {
 pub fn sitl(a: &SitlArgs) -> CliResult {
     use qp_sitl::link::{run_sitl, Pacing, SitlConfig};
     let params = load_vehicle(&a.vehicle)?;
-    let (start, ground) = match &a.mission {
+    let (start, ground, platforms) = match &a.mission {
         Some(p) => {
             let m = mission::load(p)?;
             // Landed on the surface below the start (as `serve` expects), or at the start in
-            // the air (as `fly` expects).
-            // The SITL's floor is flat: in the air it is the map's floor; landed on a block top
-            // it is that top (a known limit of the flat-floor model).
-            if a.in_air {
-                (m.start, Some(m.world.bounds.min.z))
+            // the air (as `fly` expects); the map's floor and block tops are the ground.
+            let start = if a.in_air {
+                m.start
             } else {
-                let ground = crate::plan_formats::surface_below(&m, &m.start);
-                (ground, Some(ground.z))
-            }
+                crate::plan_formats::surface_below(&m, &m.start)
+            };
+            (start, Some(m.world.bounds.min.z), m.world.platforms())
         }
-        None => (a.start, None),
+        None => (a.start, None, Vec::new()),
     };
     if !(a.control_rate.is_finite() && a.control_rate > 0.0) {
         return Err(CliError::BadInput(anyhow::anyhow!(
@@ -725,6 +724,7 @@ pub fn sitl(a: &SitlArgs) -> CliResult {
     sc.bind = resolve_addr(&a.bind)?;
     sc.start_in_air = a.in_air;
     sc.ground_height = ground.or(Some(start.z.min(0.0)));
+    sc.platforms = platforms;
     sc.harness = a
         .sim
         .with_vehicle_realism(&sc.params)

@@ -2096,4 +2096,91 @@ mod tests {
             "the refused tuning is not applied"
         );
     }
+
+    /// Home on a block top: the vehicle takes off from the block, lands beside it on the floor
+    /// (not in mid-air at the block's height), takes off again and returns to land on the block.
+    #[test]
+    fn takes_off_from_and_returns_to_a_block_top_landing_on_the_floor_between() {
+        let m = crate::mission::parse(
+            r#"{"bounds": {"extents": [0, 6, 0, 4, 0, 3]},
+                "blocks": [{"extents": [1, 2, 1, 3, 0, 1]}],
+                "start": [1.5, 2.0, 1.6], "goal": [4.5, 2.0, 1.6]}"#,
+            std::path::Path::new("table.json"),
+        )
+        .unwrap();
+        let params = VehicleParams::preset("crazyflie").unwrap();
+        let floor = m.world.bounds.min.z;
+        let home = Vector3::new(m.start.x, m.start.y, m.world.surface_below(&m.start));
+        assert_eq!(home.z, 1.0, "home is the table top");
+        let mut sc = SitlConfig::new(params.clone(), VehicleState::at_rest(home));
+        sc.ground_height = Some(floor);
+        sc.platforms = m.world.platforms();
+        let mut v = InProcessVehicle::from_config(&sc).unwrap();
+        let t = Tuning::for_mission(&m, Gains::tuned(), &home);
+        let mut c = Commander::new(&m, params, t, home, floor, Commander::file_mission(&m));
+        let t0 = Instant::now();
+        let fly_until_disarmed = |c: &mut Commander, v: &mut InProcessVehicle| {
+            for _ in 0..40 {
+                run(c, v, t0, 100);
+                if !c.is_armed() {
+                    return;
+                }
+            }
+            panic!("still armed at {}", c.last_state.unwrap().position);
+        };
+        run(&mut c, &mut v, t0, 20);
+        assert!(
+            (v.truth().unwrap().position.z - 1.0).abs() < 1e-9,
+            "resting on the table"
+        );
+        // Out to the goal over the floor and land there.
+        let out = vec![
+            MissionStep {
+                seq: 0,
+                item: NavItem::Takeoff { z: None },
+            },
+            MissionStep {
+                seq: 1,
+                item: NavItem::Waypoint {
+                    pos: m.goal,
+                    hold_s: 0.0,
+                },
+            },
+            MissionStep {
+                seq: 2,
+                item: NavItem::Land { xy: None },
+            },
+        ];
+        request(&mut c, &mut v, t0, Request::SetMission(out)).unwrap();
+        request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+        request(&mut c, &mut v, t0, Request::MissionStart { first: Some(0) }).unwrap();
+        fly_until_disarmed(&mut c, &mut v);
+        let p = v.truth().unwrap().position;
+        assert!((p.xy() - m.goal.xy()).norm() < 0.1, "landed at {p}");
+        assert!(
+            (p.z - floor).abs() < 1e-9,
+            "on the floor beside the table: {p}"
+        );
+        // Back home: takeoff, return to launch, land on the table.
+        let back = vec![
+            MissionStep {
+                seq: 0,
+                item: NavItem::Takeoff { z: Some(1.6) },
+            },
+            MissionStep {
+                seq: 1,
+                item: NavItem::ReturnToLaunch,
+            },
+        ];
+        request(&mut c, &mut v, t0, Request::SetMission(back)).unwrap();
+        request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+        request(&mut c, &mut v, t0, Request::MissionStart { first: Some(0) }).unwrap();
+        fly_until_disarmed(&mut c, &mut v);
+        let p = v.truth().unwrap().position;
+        assert!(
+            (p.xy() - home.xy()).norm() < 0.1,
+            "landed at {p}, home {home}"
+        );
+        assert!((p.z - 1.0).abs() < 1e-9, "on the table top again: {p}");
+    }
 }

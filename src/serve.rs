@@ -11,7 +11,6 @@ use crate::cli::{CliError, CliResult, CommonArgs};
 use crate::commander::{self, Commander, LoopConfig, Tuning};
 use crate::gcs::link::Endpoint;
 use crate::gcs::Gcs;
-use crate::mission::Mission;
 use crate::vehicle_link::{UdpVehicle, UdpVehicleConfig};
 use clap::Args;
 use nalgebra::Vector3;
@@ -169,19 +168,6 @@ impl ServeArgs {
     }
 }
 
-/// The surface below `p`: the top of the highest block under it, else the map floor.
-pub fn surface_below(mission: &Mission, p: &Vector3<f64>) -> f64 {
-    mission
-        .world
-        .blocks
-        .iter()
-        .filter(|b| {
-            p.x >= b.min.x && p.x <= b.max.x && p.y >= b.min.y && p.y <= b.max.y && b.max.z <= p.z
-        })
-        .map(|b| b.max.z)
-        .fold(mission.world.bounds.min.z, f64::max)
-}
-
 fn resolve(s: &str) -> Result<SocketAddr, CliError> {
     use std::net::ToSocketAddrs;
     let s = s.strip_prefix("udp:").unwrap_or(s);
@@ -216,11 +202,17 @@ pub fn serve(a: &ServeArgs) -> CliResult {
         signing_key: key,
         tlog: a.tlog.clone(),
     };
-    let ground = surface_below(&mission, &mission.start);
-    let home = Vector3::new(mission.start.x, mission.start.y, ground);
+    // Home is the surface below the start (a block top or the floor); the floor where no
+    // block is stays the map's.
+    let floor = mission.world.bounds.min.z;
+    let home = Vector3::new(
+        mission.start.x,
+        mission.start.y,
+        mission.world.surface_below(&mission.start),
+    );
     let tuning = Tuning::for_mission(&mission, cfg.gains, &home);
     let steps = Commander::file_mission(&mission);
-    let commander = Commander::new(&mission, cfg.vehicle.clone(), tuning, home, ground, steps);
+    let commander = Commander::new(&mission, cfg.vehicle.clone(), tuning, home, floor, steps);
     if let Err(e) = commander.check_mission(&Commander::file_mission(&mission)) {
         return Err(CliError::BadInput(anyhow::anyhow!(
             "{}: {e}",
@@ -240,7 +232,8 @@ pub fn serve(a: &ServeArgs) -> CliResult {
             );
             sc.bind = "127.0.0.1:0".parse().expect("literal address");
             sc.start_in_air = false;
-            sc.ground_height = Some(ground);
+            sc.ground_height = Some(floor);
+            sc.platforms = mission.world.platforms();
             let h = qp_sitl::link::spawn_sitl(sc).map_err(|e| failed(e.into()))?;
             let addr = h.local_addr();
             sitl_handle = Some(h);

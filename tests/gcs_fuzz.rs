@@ -256,7 +256,7 @@ fn setup() -> (
 ) {
     let mission = quadpilot::mission::load(root().join("missions/maze.json")).unwrap();
     let params = qp_sitl::params::VehicleParams::preset("crazyflie").unwrap();
-    let ground = quadpilot::serve::surface_below(&mission, &mission.start);
+    let ground = mission.world.surface_below(&mission.start);
     let home = Vector3::new(mission.start.x, mission.start.y, ground);
     let tuning = Tuning::for_mission(&mission, Gains::tuned(), &home);
     let mut sc =

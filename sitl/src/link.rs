@@ -121,6 +121,8 @@ pub struct SitlConfig {
     pub start_in_air: bool,
     /// Floor height (ENU z, m); `None` keeps the Sim's default.
     pub ground_height: Option<f64>,
+    /// Raised floors (block tops) the vehicle can rest on; empty: a flat floor.
+    pub platforms: Vec<crate::dynamics::Platform>,
     pub harness: HarnessConfig,
     pub pacing: Pacing,
     pub rates: StreamRates,
@@ -138,6 +140,7 @@ impl SitlConfig {
             initial,
             start_in_air: false,
             ground_height: None,
+            platforms: Vec::new(),
             harness: HarnessConfig::default(),
             pacing: Pacing::default(),
             rates: StreamRates::default(),
@@ -152,6 +155,7 @@ impl SitlConfig {
         if let Some(z) = self.ground_height {
             h.sim_mut().set_ground_height(z);
         }
+        h.sim_mut().set_platforms(self.platforms.clone());
         if self.start_in_air {
             h.sim_mut().arm_in_air();
         }

@@ -129,6 +129,16 @@ impl Sim {
         self.dynamics.ground_height = z;
     }
 
+    /// Block tops to rest on besides the floor ([`crate::dynamics::Platform`]).
+    pub fn set_platforms(&mut self, platforms: Vec<crate::dynamics::Platform>) {
+        self.dynamics.platforms = platforms;
+    }
+
+    /// The surface under the vehicle now: a platform or the floor.
+    pub fn ground_below(&self) -> f64 {
+        self.dynamics.ground_below(&self.state.position)
+    }
+
     pub fn ground_height(&self) -> f64 {
         self.dynamics.ground_height
     }
