@@ -263,8 +263,9 @@ pub struct Dynamics {
     mixer: Mixer,
     /// z of the floor (the centre of mass when resting), m.
     pub ground_height: f64,
-    /// Raised floors above `ground_height` (block tops); empty: the floor is flat.
-    pub platforms: Vec<Platform>,
+    /// Raised floors above `ground_height` (block tops), sorted by `z`; empty: the floor is
+    /// flat. Set with [`Dynamics::set_platforms`].
+    platforms: Vec<Platform>,
     /// External world-frame force (wind, gusts), N.
     pub external_force: Vector3<f64>,
 }
@@ -362,16 +363,44 @@ impl Dynamics {
             - self.mass * GRAVITY
     }
 
+    /// The block tops to rest on (any order; kept sorted by height).
+    pub fn set_platforms(&mut self, mut platforms: Vec<Platform>) {
+        platforms.retain(|p| p.z.is_finite());
+        platforms.sort_by(|a, b| a.z.total_cmp(&b.z));
+        self.platforms = platforms;
+    }
+
+    pub fn platforms(&self) -> &[Platform] {
+        &self.platforms
+    }
+
+    /// The highest platform top in `[lo, hi]` whose footprint holds `p`'s x, y. A binary search
+    /// on height, then only the tops inside the band are looked at: the physics step asks for a
+    /// band about one step of travel wide, so a map's many blocks cost nothing in flight.
+    fn top_in(&self, p: &Vector3<f64>, lo: f64, hi: f64) -> Option<f64> {
+        let end = self.platforms.partition_point(|pl| pl.z <= hi);
+        self.platforms[..end]
+            .iter()
+            .rev()
+            .take_while(|pl| pl.z >= lo)
+            .find(|pl| pl.under(p))
+            .map(|pl| pl.z)
+    }
+
     /// The support under `p`: the highest of the floor and the platforms under `p` that are
     /// not above it (a body inside a block's footprint but below its top falls to the floor).
     pub fn ground_below(&self, p: &Vector3<f64>) -> f64 {
-        let mut g = self.ground_height;
-        for pl in &self.platforms {
-            if pl.z > g && pl.z <= p.z + CONTACT_TOLERANCE && pl.under(p) {
-                g = pl.z;
-            }
-        }
-        g
+        let g = self.ground_height;
+        self.top_in(p, g, p.z + CONTACT_TOLERANCE)
+            .map_or(g, |z| z.max(g))
+    }
+
+    /// The support within `tol` of `p` (touching it), if any: a platform top or the floor.
+    fn support_touching(&self, p: &Vector3<f64>) -> Option<f64> {
+        let (lo, hi) = (p.z - CONTACT_TOLERANCE, p.z + CONTACT_TOLERANCE);
+        self.top_in(p, lo.max(self.ground_height), hi)
+            .or((self.ground_height >= lo || p.z <= self.ground_height)
+                .then_some(self.ground_height))
     }
 
     /// Whether `s` sits on its support without the force to lift off.
@@ -388,13 +417,14 @@ impl Dynamics {
         if self.tau <= 0.0 {
             s.rotor_speeds = cmd;
         }
-        let ground = self.ground_below(&s.position);
-        if s.position.z <= ground + CONTACT_TOLERANCE
-            && s.velocity.z <= CONTACT_TOLERANCE
-            && self.net_vertical_force(s) <= 0.0
-        {
-            self.rest(s, &cmd, dt, ground);
-            return Contact::Resting;
+        let p0 = s.position;
+        if s.velocity.z <= CONTACT_TOLERANCE {
+            if let Some(ground) = self.support_touching(&p0) {
+                if self.net_vertical_force(s) <= 0.0 {
+                    self.rest(s, &cmd, dt, ground);
+                    return Contact::Resting;
+                }
+            }
         }
         let x0 = X {
             p: s.position,
@@ -419,9 +449,13 @@ impl Dynamics {
         s.rotor_speeds = x.r.map(|w| w.clamp(0.0, self.rotor_max));
         // The support is the one under the body at the start of the step: a descent through a
         // block's top within this step lands on it.
-        if s.position.z < ground {
-            s.position.z = ground;
-            s.velocity.z = s.velocity.z.max(0.0);
+        if s.position.z < p0.z {
+            let top = self.top_in(&p0, s.position.z, p0.z + CONTACT_TOLERANCE);
+            let ground = top.map_or(self.ground_height, |z| z.max(self.ground_height));
+            if s.position.z < ground {
+                s.position.z = ground;
+                s.velocity.z = s.velocity.z.max(0.0);
+            }
         }
         Contact::Airborne
     }
@@ -726,11 +760,27 @@ mod tests {
         let p = params("crazyflie");
         let mut d = Dynamics::new(&p);
         d.ground_height = 0.0;
-        d.platforms = vec![Platform {
-            min: [1.0, 1.0],
-            max: [2.0, 2.0],
-            z: 0.5,
-        }];
+        d.set_platforms(vec![
+            Platform {
+                min: [1.0, 1.0],
+                max: [2.0, 2.0],
+                z: 0.5,
+            },
+            // A lower top elsewhere and a higher one overlapping: the highest not above wins.
+            Platform {
+                min: [5.0, 5.0],
+                max: [6.0, 6.0],
+                z: 0.2,
+            },
+            Platform {
+                min: [1.0, 1.0],
+                max: [1.2, 1.2],
+                z: 2.0,
+            },
+        ]);
+        assert_eq!(d.ground_below(&Vector3::new(1.1, 1.1, 2.5)), 2.0);
+        assert_eq!(d.ground_below(&Vector3::new(1.1, 1.1, 1.5)), 0.5);
+        assert_eq!(d.ground_below(&Vector3::new(5.5, 5.5, 1.5)), 0.2);
         // Support: the top over the footprint from above, the floor beside it and beneath it
         // (a body inside the block is not lifted onto the top).
         assert_eq!(d.ground_below(&Vector3::new(1.5, 1.5, 0.8)), 0.5);

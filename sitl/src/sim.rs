@@ -131,7 +131,7 @@ impl Sim {
 
     /// Block tops to rest on besides the floor ([`crate::dynamics::Platform`]).
     pub fn set_platforms(&mut self, platforms: Vec<crate::dynamics::Platform>) {
-        self.dynamics.platforms = platforms;
+        self.dynamics.set_platforms(platforms);
     }
 
     /// The surface under the vehicle now: a platform or the floor.
