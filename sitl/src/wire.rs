@@ -10,7 +10,9 @@
 //! bytes, validates each candidate with the `mavlink` crate's CRC and message tables, decodes it
 //! with the crate's generated parsers, and counts every byte or frame it drops in [`Counters`]
 //! (the crate's own readers skip bad frames silently, so we do the walk ourselves to count).
-//! It never panics, whatever the input.
+//! It never panics, whatever the input. [`walk_frames`] is the same walk handing out each
+//! frame's bytes too: the GCS link (`quadpilot::gcs::link`) checks MAVLink 2 signatures on them.
+//! It is the only framing walk of both crates.
 //!
 //! # Setpoints (`SET_ATTITUDE_TARGET`)
 //! [`decode_attitude_target`] honours `type_mask`:
@@ -162,10 +164,14 @@ impl Counters {
 // Framing
 // ----------------------------------------------------------------------------------------------
 
-const STX_V1: u8 = 0xFE;
-const STX_V2: u8 = 0xFD;
+/// The MAVLink 1 start marker.
+pub const STX_V1: u8 = 0xFE;
+/// The MAVLink 2 start marker.
+pub const STX_V2: u8 = 0xFD;
 const V1_HEADER: usize = 6; // stx, len, seq, sys, comp, msgid
-const V2_HEADER: usize = 10; // stx, len, incompat, compat, seq, sys, comp, msgid[3]
+/// A MAVLink 2 header: stx, len, incompat, compat, seq, sys, comp, msgid\[3\] (the message
+/// id is little-endian at bytes 7..10).
+pub const V2_HEADER: usize = 10;
 const CRC_LEN: usize = 2;
 const SIGNATURE_LEN: usize = 13;
 const IFLAG_SIGNED: u8 = 0x01;
@@ -256,6 +262,19 @@ pub fn parse_datagram(
     counters: &mut Counters,
     mut on_frame: impl FnMut(MavHeader, MavMessage),
 ) {
+    walk_frames(buf, counters, |_, header, msg| on_frame(header, msg));
+}
+
+/// [`parse_datagram`] handing out each frame's bytes too (header to signature, e.g. for a
+/// MAVLink 2 signature check): `on_frame(raw, header, msg)` for every valid frame, in order,
+/// called before the walk goes on (so what it changes applies to the next frames of the same
+/// datagram). Every byte of `buf` is either in a frame handed out or counted in
+/// `junk_bytes`. Never panics, never allocates.
+pub fn walk_frames(
+    buf: &[u8],
+    counters: &mut Counters,
+    mut on_frame: impl FnMut(&[u8], MavHeader, MavMessage),
+) {
     counters.datagrams += 1;
     let mut i = 0;
     while i < buf.len() {
@@ -270,8 +289,8 @@ pub fn parse_datagram(
         match candidate(&buf[i..], counters) {
             Candidate::Frame(len, header, msg) => {
                 counters.frames += 1;
+                on_frame(&buf[i..i + len], header, msg);
                 i += len;
-                on_frame(header, msg);
             }
             Candidate::Reject => {
                 counters.junk_bytes += 1;
@@ -1264,6 +1283,80 @@ mod tests {
         u[crc_at..].copy_from_slice(&crc.to_le_bytes());
         parse_datagram(&u, &mut c, |_, _| n += 1);
         assert_eq!((n, c.unknown_id), (1, 1));
+    }
+
+    #[test]
+    fn walk_frames_hands_out_each_frames_bytes_and_accounts_for_every_byte() {
+        // A deterministic xorshift: valid v1/v2 frames, random bytes, flipped and cut ones.
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let hb = MavMessage::HEARTBEAT(heartbeat_vehicle(true, mav::MavState::MAV_STATE_ACTIVE));
+        let mut enc = Encoder::new(255, 190);
+        let v1 = {
+            let mut out = Vec::new();
+            let h = MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: 0,
+            };
+            mavlink::write_versioned_msg(&mut out, MavlinkVersion::V1, h, &hb).unwrap();
+            out
+        };
+        let mut c = Counters::default();
+        let mut by_parse = Counters::default();
+        let mut framed = 0;
+        for _ in 0..20_000 {
+            let mut d = Vec::new();
+            let mut clean = Vec::new();
+            for _ in 0..(next() % 3) {
+                let f = if next() % 3 == 0 {
+                    v1.clone()
+                } else {
+                    enc.frame(&hb)
+                };
+                clean.push(f.clone());
+                d.extend(f);
+            }
+            let untouched = d.clone();
+            for _ in 0..(next() % 16) {
+                d.push(next() as u8);
+            }
+            if !d.is_empty() && next() % 2 == 0 {
+                let i = (next() as usize) % d.len();
+                d[i] ^= 1 << (next() % 8);
+            }
+            if !d.is_empty() && next() % 4 == 0 {
+                d.truncate((next() as usize) % d.len());
+            }
+            let junk_before = c.junk_bytes;
+            let (mut raws, mut msgs) = (Vec::new(), Vec::new());
+            walk_frames(&d, &mut c, |raw, h, m| {
+                raws.push(raw.to_vec());
+                msgs.push((h, m));
+            });
+            let total: usize = raws.iter().map(Vec::len).sum();
+            assert_eq!(total as u64 + c.junk_bytes - junk_before, d.len() as u64);
+            for (raw, (_, m)) in raws.iter().zip(&msgs) {
+                // Each frame's bytes are that frame alone.
+                let mut one = Vec::new();
+                parse_datagram(raw, &mut Counters::default(), |_, m| one.push(m));
+                assert_eq!(one, vec![m.clone()]);
+            }
+            if d.starts_with(&untouched) {
+                assert_eq!(&raws[..clean.len()], &clean[..]);
+            }
+            let mut parsed = Vec::new();
+            parse_datagram(&d, &mut by_parse, |h, m| parsed.push((h, m)));
+            assert_eq!(parsed, msgs);
+            framed += msgs.len();
+        }
+        assert_eq!(c, by_parse);
+        assert!(framed > 10_000 && c.bad_crc > 0 && c.truncated > 0 && c.junk_bytes > 0);
     }
 
     #[test]

@@ -6,9 +6,9 @@
 //! peers and telemetry goes to all of them. Like PX4 SITL, the default links *send first*: from
 //! a fixed local port to 127.0.0.1:14550 (GCS) and 127.0.0.1:14540 (API), so a GCS that only
 //! listens sees the vehicle at once. A `udpin` endpoint listens on an address and serves
-//! whoever talks to it. The crate checks CRCs and decodes; [`walk_datagram`] walks datagrams
-//! itself (the rules of `qp_sitl::wire::parse_datagram`) to count every garbage byte, hand each
-//! frame's bytes to the signature check and never panic.
+//! whoever talks to it. The crate checks CRCs and decodes; datagrams are walked by
+//! [`qp_sitl::wire::walk_frames`] (the SITL's own walk), which counts every garbage byte, hands
+//! each frame's bytes to the signature check and never panics.
 //!
 //! With a key ([`LinkOptions::signing_key`]) every frame sent is signed (link id = socket
 //! index) and every frame received gets a verdict from [`super::signing`], counted in
@@ -29,8 +29,8 @@
 
 use super::signing::{self, Auth, Refusal, Setup, SetupRefusal, Signer, SigningKey, SigningState};
 use crate::tlog::TlogWriter;
-use mavlink::{MavHeader, MavlinkVersion, Message};
-use qp_sitl::wire::{Counters, MavMessage};
+use mavlink::MavHeader;
+use qp_sitl::wire::{self, Counters, MavMessage};
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -209,126 +209,6 @@ pub struct LinkOptions {
 // The receive path (pure)
 // ----------------------------------------------------------------------------------------------
 
-const STX_V1: u8 = 0xFE;
-const STX_V2: u8 = 0xFD;
-const V1_HEADER: usize = 6;
-const V2_HEADER: usize = 10;
-const SIGNATURE_LEN: usize = 13;
-const IFLAG_SIGNED: u8 = 0x01;
-
-enum Candidate {
-    Frame(usize, MavHeader, Box<MavMessage>),
-    Reject,
-    Truncated,
-}
-
-/// The framing rules of `qp_sitl::wire::parse_datagram`, counted the same way, but handing
-/// out each frame's bytes too (the signature covers them). Never panics.
-fn candidate(buf: &[u8], c: &mut Counters) -> Candidate {
-    let v2 = buf[0] == STX_V2;
-    let header_len = if v2 { V2_HEADER } else { V1_HEADER };
-    if buf.len() < header_len {
-        return Candidate::Truncated;
-    }
-    let payload_len = buf[1] as usize;
-    let (sig_len, id, seq, sys, comp) = if v2 {
-        let incompat = buf[2];
-        if incompat & !IFLAG_SIGNED != 0 {
-            c.bad_flags += 1;
-            return Candidate::Reject;
-        }
-        let sig = if incompat & IFLAG_SIGNED != 0 {
-            SIGNATURE_LEN
-        } else {
-            0
-        };
-        (
-            sig,
-            u32::from_le_bytes([buf[7], buf[8], buf[9], 0]),
-            buf[4],
-            buf[5],
-            buf[6],
-        )
-    } else {
-        (0, buf[5] as u32, buf[2], buf[3], buf[4])
-    };
-    let crc_at = header_len + payload_len;
-    let frame_len = crc_at + 2 + sig_len;
-    if buf.len() < frame_len {
-        return Candidate::Truncated;
-    }
-    let expected = u16::from_le_bytes([buf[crc_at], buf[crc_at + 1]]);
-    let known = MavMessage::default_message_from_id(id).is_some();
-    if !known {
-        c.unknown_id += 1;
-        return Candidate::Reject;
-    }
-    if mavlink::calculate_crc(&buf[1..crc_at], MavMessage::extra_crc(id)) != expected {
-        c.bad_crc += 1;
-        return Candidate::Reject;
-    }
-    let version = if v2 {
-        MavlinkVersion::V2
-    } else {
-        MavlinkVersion::V1
-    };
-    match MavMessage::parse(version, id, &buf[header_len..crc_at]) {
-        Ok(msg) => Candidate::Frame(
-            frame_len,
-            MavHeader {
-                system_id: sys as u32,
-                component_id: comp,
-                sequence: seq,
-            },
-            Box::new(msg),
-        ),
-        Err(mavlink::error::ParserError::UnknownMessage { .. }) => {
-            c.unknown_id += 1;
-            Candidate::Reject
-        }
-        Err(_) => {
-            c.bad_payload += 1;
-            Candidate::Reject
-        }
-    }
-}
-
-/// Walk one datagram: every valid frame (its bytes, header, message) goes to `on_frame`, in
-/// order; everything else is skipped and counted. Never panics.
-pub fn walk_datagram(
-    buf: &[u8],
-    counters: &mut Counters,
-    mut on_frame: impl FnMut(&[u8], MavHeader, MavMessage),
-) {
-    counters.datagrams += 1;
-    let mut i = 0;
-    while i < buf.len() {
-        let rest = &buf[i..];
-        let Some(off) = rest.iter().position(|&b| b == STX_V1 || b == STX_V2) else {
-            counters.junk_bytes += rest.len() as u64;
-            return;
-        };
-        counters.junk_bytes += off as u64;
-        i += off;
-        match candidate(&buf[i..], counters) {
-            Candidate::Frame(len, header, msg) => {
-                counters.frames += 1;
-                on_frame(&buf[i..i + len], header, *msg);
-                i += len;
-            }
-            Candidate::Reject => {
-                counters.junk_bytes += 1;
-                i += 1;
-            }
-            Candidate::Truncated => {
-                counters.truncated += 1;
-                counters.junk_bytes += (buf.len() - i) as u64;
-                return;
-            }
-        }
-    }
-}
-
 /// A change of the signing key made by a SETUP_SIGNING (or a refusal to make one), for the
 /// link to announce and persist.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -347,14 +227,15 @@ const SETUP_SIGNING_ID: u32 = 256;
 /// A datagram may hold a SETUP_SIGNING frame (cheap pre-check: a v2 marker followed, at the
 /// message id's place, by id 256; [`without_setup_signing`] decides exactly).
 fn carries_setup_signing(buf: &[u8]) -> bool {
-    buf.windows(V2_HEADER)
-        .any(|w| w[0] == STX_V2 && u32::from_le_bytes([w[7], w[8], w[9], 0]) == SETUP_SIGNING_ID)
+    buf.windows(wire::V2_HEADER).any(|w| {
+        w[0] == wire::STX_V2 && u32::from_le_bytes([w[7], w[8], w[9], 0]) == SETUP_SIGNING_ID
+    })
 }
 
 /// The valid frames of `buf` except SETUP_SIGNING ones, concatenated (for the tlog).
 fn without_setup_signing(buf: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(buf.len());
-    walk_datagram(buf, &mut Counters::default(), |bytes, _, m| {
+    wire::walk_frames(buf, &mut Counters::default(), |bytes, _, m| {
         if !matches!(m, MavMessage::SETUP_SIGNING(_)) {
             out.extend_from_slice(bytes);
         }
@@ -406,7 +287,7 @@ impl RxPath {
             setup_signing,
             ..
         } = counters;
-        walk_datagram(buf, rx, |bytes, h, m| {
+        wire::walk_frames(buf, rx, |bytes, h, m| {
             let verdict = match signer.as_mut() {
                 None => Auth::Unchecked,
                 Some(s) => s.check(bytes, &m, now),
@@ -720,15 +601,13 @@ impl GcsLink {
                 tracing::info!(target: "gcs", "{text}");
                 if let Err(err) = self.save_signing_state() {
                     tracing::warn!(target: "gcs", "signing state not saved: {err}");
-                    announce(&MavMessage::STATUSTEXT(qp_sitl::wire::statustext(
+                    announce(&MavMessage::STATUSTEXT(wire::statustext(
                         S::MAV_SEVERITY_CRITICAL,
                         "signing key not saved: see the vehicle's log",
                     )));
                 }
             }
-            announce(&MavMessage::STATUSTEXT(qp_sitl::wire::statustext(
-                sev, &text,
-            )));
+            announce(&MavMessage::STATUSTEXT(wire::statustext(sev, &text)));
         }
     }
 
@@ -964,7 +843,7 @@ impl GcsLink {
 mod tests {
     use super::*;
     use mavlink::dialects::common as mav;
-    use qp_sitl::wire::{self, Encoder};
+    use qp_sitl::wire::Encoder;
 
     fn hb() -> MavMessage {
         MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA::default())
@@ -1339,43 +1218,6 @@ mod tests {
         });
         assert!(n >= 2, "{n} heartbeats in the tlog");
         assert!(carries_setup_signing(&other) && !carries_setup_signing(&enc.frame(&hb())));
-    }
-
-    #[test]
-    fn walk_counts_like_wire_parse_datagram() {
-        // A deterministic xorshift: random bytes, valid frames, cut and flipped ones.
-        let mut x = 0x9E37_79B9_7F4A_7C15u64;
-        let mut next = move || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
-        let mut enc = Encoder::new(255, 190);
-        let mut a = Counters::default();
-        let mut b = Counters::default();
-        for _ in 0..20_000 {
-            let mut d = Vec::new();
-            for _ in 0..(next() % 3) {
-                d.extend(enc.frame(&hb()));
-            }
-            for _ in 0..(next() % 16) {
-                d.push(next() as u8);
-            }
-            if !d.is_empty() && next() % 2 == 0 {
-                let i = (next() as usize) % d.len();
-                d[i] ^= 1 << (next() % 8);
-            }
-            if !d.is_empty() && next() % 4 == 0 {
-                d.truncate((next() as usize) % d.len());
-            }
-            let mut n1 = 0;
-            let mut n2 = 0;
-            walk_datagram(&d, &mut a, |_, _, _| n1 += 1);
-            wire::parse_datagram(&d, &mut b, |_, _| n2 += 1);
-            assert_eq!(n1, n2);
-        }
-        assert_eq!(a, b);
     }
 
     #[tokio::test]
