@@ -15,7 +15,6 @@ use super::geo::{self, LatLonAlt};
 use crate::commander::{Rejection, Request};
 use crate::mission::GeoOrigin;
 use mavlink::dialects::common as mav;
-use mavlink::MavHeader;
 use nalgebra::Vector3;
 
 /// MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (PX4/ArduPilot).
@@ -248,17 +247,9 @@ pub fn result_of(r: &Result<(), Rejection>) -> mav::MavResult {
     }
 }
 
-/// COMMAND_ACK to the sender.
-pub fn ack(command: mav::MavCmd, result: mav::MavResult, to: &MavHeader) -> mav::COMMAND_ACK_DATA {
-    mav::COMMAND_ACK_DATA {
-        command,
-        result,
-        progress: 0,
-        result_param2: 0,
-        target_system: to.system_id.min(255) as u8,
-        target_component: to.component_id,
-    }
-}
+/// COMMAND_ACK to the sender: the vehicle link's ([`qp_sitl::wire::command_ack`]), the same
+/// message on both links.
+pub use qp_sitl::wire::command_ack as ack;
 
 #[cfg(test)]
 mod tests {
