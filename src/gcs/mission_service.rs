@@ -81,7 +81,8 @@
 use mavlink::dialects::common::{
     MavCmd, MavFrame, MavMessage, MavMissionResult, MavMissionType, MavSeverity, MissionState,
     MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_DATA,
-    MISSION_ITEM_INT_DATA, MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA, STATUSTEXT_DATA,
+    MISSION_ITEM_INT_DATA, MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA,
+    MISSION_REQUEST_PARTIAL_LIST_DATA, MISSION_WRITE_PARTIAL_LIST_DATA, STATUSTEXT_DATA,
 };
 use mavlink::MavHeader;
 use std::collections::{HashMap, HashSet};
@@ -575,23 +576,17 @@ impl MissionService {
             MavMessage::MISSION_ACK(d) => self.on_ack(peer, d.mavtype, d.mission_type),
             MavMessage::MISSION_CLEAR_ALL(d) => self.on_clear(peer, d.mission_type),
             MavMessage::MISSION_SET_CURRENT(d) => self.on_set_current(d.seq),
-            MavMessage::MISSION_REQUEST_PARTIAL_LIST(d) => {
+            MavMessage::MISSION_REQUEST_PARTIAL_LIST(MISSION_REQUEST_PARTIAL_LIST_DATA {
+                mission_type,
+                ..
+            })
+            | MavMessage::MISSION_WRITE_PARTIAL_LIST(MISSION_WRITE_PARTIAL_LIST_DATA {
+                mission_type,
+                ..
+            }) => {
                 self.counters.ignored += 1;
-                vec![self.ack(
-                    peer,
-                    MavMissionResult::MAV_MISSION_UNSUPPORTED,
-                    d.mission_type,
-                    0,
-                )]
-            }
-            MavMessage::MISSION_WRITE_PARTIAL_LIST(d) => {
-                self.counters.ignored += 1;
-                vec![self.ack(
-                    peer,
-                    MavMissionResult::MAV_MISSION_UNSUPPORTED,
-                    d.mission_type,
-                    0,
-                )]
+                let unsupported = MavMissionResult::MAV_MISSION_UNSUPPORTED;
+                vec![self.ack(peer, unsupported, *mission_type, 0)]
             }
             _ => Vec::new(),
         }
@@ -928,24 +923,19 @@ impl MissionService {
         mission_type: MavMissionType,
         legacy: bool,
     ) -> Vec<MavMessage> {
-        if mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
-            self.counters.ignored += 1;
-            return vec![self.ack(
-                peer,
-                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
-                mission_type,
-                0,
-            )];
-        }
-        // A GCS that asks without MISSION_REQUEST_LIST reads the stored mission.
-        let items = match self.downloads.get_mut(&peer) {
+        // Only flight plans are stored (fence and rally lists are empty). A GCS that asks
+        // without MISSION_REQUEST_LIST reads the stored mission.
+        let items = (mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION).then(|| match self
+            .downloads
+            .get_mut(&peer)
+        {
             Some(d) => {
                 d.last_activity = now;
                 d.snapshot.clone()
             }
             None => self.mission.clone(),
-        };
-        let Some(item) = items.get(seq as usize) else {
+        });
+        let Some(mut item) = items.and_then(|items| items.get(seq as usize).copied()) else {
             self.counters.ignored += 1;
             return vec![self.ack(
                 peer,
@@ -954,7 +944,6 @@ impl MissionService {
                 0,
             )];
         };
-        let mut item = *item;
         item.seq = seq;
         item.current = seq == self.current;
         if legacy {
@@ -1931,6 +1920,53 @@ mod tests {
         }
         assert!(same_positions(s.mission(), &mission_a()));
         assert!(s.take_new_mission().is_none());
+    }
+
+    #[test]
+    fn partial_lists_and_requests_past_the_end_or_of_other_types_are_refused() {
+        let t = Instant::now();
+        let mut s = with_a(t);
+        let n = mission_a().len() as u16;
+        let partial = [
+            MavMessage::MISSION_REQUEST_PARTIAL_LIST(MISSION_REQUEST_PARTIAL_LIST_DATA {
+                start_index: 0,
+                end_index: 1,
+                target_system: 1,
+                target_component: 1,
+                mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+            }),
+            MavMessage::MISSION_WRITE_PARTIAL_LIST(MISSION_WRITE_PARTIAL_LIST_DATA {
+                start_index: 0,
+                end_index: 1,
+                target_system: 1,
+                target_component: 1,
+                mission_type: MISSION,
+            }),
+        ];
+        for (m, ty) in partial
+            .iter()
+            .zip([MavMissionType::MAV_MISSION_TYPE_FENCE, MISSION])
+        {
+            let a = acked(&s.handle(t, GCS, m));
+            assert_eq!((a.mavtype, a.mission_type), (MAV_MISSION_UNSUPPORTED, ty));
+        }
+        let fence_item = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+            seq: 0,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+        });
+        for m in [fence_item, request_int(n), request_legacy(n)] {
+            let a = acked(&s.handle(t, GCS, &m));
+            assert_eq!(a.mavtype, MAV_MISSION_INVALID_SEQUENCE, "{m:?}");
+        }
+        assert_eq!(s.counters().ignored, 5);
+        // The stored mission is still there to read.
+        assert!(matches!(
+            s.handle(t, GCS, &request_int(n - 1))[..],
+            [MavMessage::MISSION_ITEM_INT(_)]
+        ));
+        assert_eq!(s.counters().ignored, 5);
     }
 
     #[test]
