@@ -927,7 +927,15 @@ impl Commander {
     /// What the vehicle at `p` stands on or would land on: the highest block top under it (not
     /// above it) or the floor.
     fn surface_below(&self, p: &Vector3<f64>) -> f64 {
-        self.map.mission.world.surface_below(p).max(self.ground_z)
+        // Probe a little above `p`: a vehicle resting on a block top is measured (mocap noise)
+        // a millimetre below it as often as above. (The touchdown check in `step` does the same
+        // inline: there `self` is borrowed by the stage.)
+        let probe = p + Vector3::new(0.0, 0.0, TOUCHDOWN_HEIGHT);
+        self.map
+            .mission
+            .world
+            .surface_below(&probe)
+            .max(self.ground_z)
     }
 
     fn default_takeoff_z(&self) -> f64 {
@@ -977,7 +985,9 @@ impl Commander {
         let r = self.map.mission.robot_radius;
         let world = &self.map.mission.world;
         let low = if a.z <= b.z { a } else { b };
-        let support = world.support_below(low).1;
+        let support = world
+            .support_below(&(low + Vector3::new(0.0, 0.0, TOUCHDOWN_HEIGHT)))
+            .1;
         let n = (((b - a).norm() / 0.01).ceil() as usize).max(1);
         for i in 0..=n {
             let p = a + (b - a) * (i as f64 / n as f64);
@@ -2101,6 +2111,13 @@ mod tests {
     /// (not in mid-air at the block's height), takes off again and returns to land on the block.
     #[test]
     fn takes_off_from_and_returns_to_a_block_top_landing_on_the_floor_between() {
+        // Several mocap-noise seeds: resting on the top is measured just above or below it.
+        for seed in 0..6 {
+            block_top_round_trip(seed);
+        }
+    }
+
+    fn block_top_round_trip(seed: u64) {
         let m = crate::mission::parse(
             r#"{"bounds": {"extents": [0, 6, 0, 4, 0, 3]},
                 "blocks": [{"extents": [1, 2, 1, 3, 0, 1]}],
@@ -2115,6 +2132,7 @@ mod tests {
         let mut sc = SitlConfig::new(params.clone(), VehicleState::at_rest(home));
         sc.ground_height = Some(floor);
         sc.platforms = m.world.platforms();
+        sc.harness.seed = seed;
         let mut v = InProcessVehicle::from_config(&sc).unwrap();
         let t = Tuning::for_mission(&m, Gains::tuned(), &home);
         let mut c = Commander::new(&m, params, t, home, floor, Commander::file_mission(&m));
