@@ -172,9 +172,12 @@ const V1_HEADER: usize = 6; // stx, len, seq, sys, comp, msgid
 /// A MAVLink 2 header: stx, len, incompat, compat, seq, sys, comp, msgid\[3\] (the message
 /// id is little-endian at bytes 7..10).
 pub const V2_HEADER: usize = 10;
-const CRC_LEN: usize = 2;
-const SIGNATURE_LEN: usize = 13;
-const IFLAG_SIGNED: u8 = 0x01;
+/// The checksum after the payload.
+pub const CRC_LEN: usize = 2;
+/// A MAVLink 2 signature after the checksum: link id, 48-bit timestamp, 48-bit signature.
+pub const SIGNATURE_LEN: usize = 13;
+/// The MAVLink 2 incompatibility flag of a signed frame (header byte 2).
+pub const IFLAG_SIGNED: u8 = 0x01;
 
 // A short-lived return value: boxing the message would cost an allocation per frame.
 #[allow(clippy::large_enum_variant)]

@@ -52,6 +52,7 @@
 
 use mavlink::dialects::common::MavMessage;
 use mavlink::MAVLinkV2MessageRaw;
+use qp_sitl::wire::{CRC_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX_V2, V2_HEADER};
 use std::collections::HashMap;
 use std::time::SystemTime;
 
@@ -61,9 +62,6 @@ pub const SIGNING_EPOCH_UNIX_S: u64 = 1_420_070_400;
 pub const NEW_STREAM_WINDOW: u64 = 60 * 100_000;
 /// At most this many incoming streams are remembered (only valid signatures create one).
 pub const MAX_STREAMS: usize = 1024;
-
-const IFLAG_SIGNED: u8 = 0x01;
-const SIGNATURE_LEN: usize = 13;
 
 /// The largest 48-bit timestamp.
 pub const MAX_TIMESTAMP: u64 = 0xFFFF_FFFF_FFFF;
@@ -346,7 +344,7 @@ impl Signer {
     /// `msg`. `now`: the local clock as a signing stamp.
     pub fn check(&mut self, frame: &[u8], msg: &MavMessage, now: u64) -> Auth {
         let signed =
-            frame.first() == Some(&0xFD) && frame.len() > 2 && frame[2] & IFLAG_SIGNED != 0;
+            frame.first() == Some(&STX_V2) && frame.len() > 2 && frame[2] & IFLAG_SIGNED != 0;
         if !signed {
             return if accept_unsigned(msg) {
                 Auth::UnsignedAccepted
@@ -356,7 +354,7 @@ impl Signer {
         }
         let mut raw = MAVLinkV2MessageRaw::new();
         let buf = raw.as_mut_slice();
-        if frame.len() > buf.len() || frame.len() < 10 + 2 + SIGNATURE_LEN {
+        if frame.len() > buf.len() || frame.len() < V2_HEADER + CRC_LEN + SIGNATURE_LEN {
             return Auth::Refused(Refusal::BadSignature);
         }
         buf[..frame.len()].copy_from_slice(frame);
