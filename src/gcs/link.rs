@@ -733,7 +733,24 @@ impl GcsLink {
 
     /// Send to every peer of every socket.
     pub fn broadcast(&self, msg: &MavMessage) {
-        let peers = self.peers();
+        self.broadcast_where(msg, |_| true);
+    }
+
+    /// Send to every peer of socket `socket` only (one MAVLink link: one sequence number for
+    /// all its peers, as [`GcsLink::broadcast`] does per socket).
+    pub fn broadcast_on(&self, socket: usize, msg: &MavMessage) {
+        self.broadcast_where(msg, |s| s == socket);
+    }
+
+    /// The sockets that have peers now, in order.
+    pub fn active_sockets(&self) -> Vec<usize> {
+        let mut sockets: Vec<usize> = self.peers().iter().map(|p| p.socket).collect();
+        sockets.dedup();
+        sockets
+    }
+
+    fn broadcast_where(&self, msg: &MavMessage, on: impl Fn(usize) -> bool) {
+        let peers: Vec<PeerId> = self.peers().into_iter().filter(|p| on(p.socket)).collect();
         if peers.is_empty() {
             return;
         }

@@ -47,7 +47,10 @@ const TICK: Duration = Duration::from_millis(10);
 pub struct Gcs {
     link: GcsLink,
     handle: CommanderHandle,
-    streams: streams::Streams,
+    /// Telemetry schedules, one per link (socket), as PX4 keeps one per MAVLink instance:
+    /// SET_MESSAGE_INTERVAL changes the rates of the link it came in on only, so a GCS on
+    /// 14550 turning a stream up does not flood the API client on 14540.
+    streams: HashMap<usize, streams::Streams>,
     /// The peer each (system, component) last talked from, for replies by header.
     peers_by_header: HashMap<(u32, u8), PeerId>,
     last_expire: Instant,
@@ -164,7 +167,7 @@ impl Gcs {
         Gcs {
             link,
             handle,
-            streams: streams::Streams::new(Instant::now()),
+            streams: HashMap::new(),
             peers_by_header: HashMap::new(),
             last_expire: Instant::now(),
             last_mission_current: None,
@@ -245,14 +248,24 @@ impl Gcs {
         self.mission.set_current(snap.mission_current);
         self.mission
             .set_mission_state(mc.mission_state, mc.mission_mode);
-        for id in self.streams.due(now) {
-            let m = if id == streams::ID_MISSION_CURRENT {
-                Some(MavMessage::MISSION_CURRENT(self.mission.mission_current()))
-            } else {
-                streams::build(id, &snap, &ctx)
-            };
-            if let Some(m) = m {
-                self.link.broadcast(&m);
+        // Each message is built once per tick, whichever links want it.
+        let mut built: HashMap<u32, Option<MavMessage>> = HashMap::new();
+        for socket in self.link.active_sockets() {
+            let schedule = self
+                .streams
+                .entry(socket)
+                .or_insert_with(|| streams::Streams::new(now));
+            for id in schedule.due(now) {
+                let m = built.entry(id).or_insert_with(|| {
+                    if id == streams::ID_MISSION_CURRENT {
+                        Some(MavMessage::MISSION_CURRENT(self.mission.mission_current()))
+                    } else {
+                        streams::build(id, &snap, &ctx)
+                    }
+                });
+                if let Some(m) = m {
+                    self.link.broadcast_on(socket, m);
+                }
             }
         }
         // MISSION_CURRENT also goes out as soon as it changes.
@@ -534,7 +547,12 @@ impl Gcs {
                 }
             }
             commands::Decoded::SetInterval { id, interval_us } => {
-                let r = match self.streams.set_interval(id, interval_us, Instant::now()) {
+                let now = Instant::now();
+                let schedule = self
+                    .streams
+                    .entry(from.socket)
+                    .or_insert_with(|| streams::Streams::new(now));
+                let r = match schedule.set_interval(id, interval_us, now) {
                     Ok(()) => R::MAV_RESULT_ACCEPTED,
                     Err(streams::IntervalError::Unknown) => R::MAV_RESULT_UNSUPPORTED,
                     Err(streams::IntervalError::Invalid) => R::MAV_RESULT_DENIED,
@@ -546,7 +564,11 @@ impl Gcs {
                 self.link.send_to(
                     from,
                     &MavMessage::MESSAGE_INTERVAL(mav::MESSAGE_INTERVAL_DATA {
-                        interval_us: self.streams.interval_us(id),
+                        interval_us: self
+                            .streams
+                            .entry(from.socket)
+                            .or_insert_with(|| streams::Streams::new(Instant::now()))
+                            .interval_us(id),
                         message_id: id.min(u16::MAX as u32) as u16,
                     }),
                 );

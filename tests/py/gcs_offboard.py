@@ -40,6 +40,29 @@ def main(url1, url2):
     g2, _ = connect(url2)   # a second GCS on the same vehicle
     OTHERS.append(g2)
     recv(g2, ["ATTITUDE"], 3)
+    # Message rates are per link (PX4: per MAVLink instance): ATTITUDE at 50 Hz on this link
+    # leaves the second GCS's link at the default 20 Hz.
+    command(m, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [30, 20000])
+    counts = {"m": 0, "g2": 0}
+    t0 = time.time()
+    while time.time() - t0 < 2.0:
+        got = False
+        while m.recv_match(type="ATTITUDE", blocking=False):
+            counts["m"] += 1
+            got = True
+        while g2.recv_match(type="ATTITUDE", blocking=False):
+            counts["g2"] += 1
+            got = True
+        if not got:
+            time.sleep(0.002)
+    hz = {k: v / 2.0 for k, v in counts.items()}
+    fig["attitude_hz_per_link"] = hz
+    check(40 <= hz["m"] <= 60, f"ATTITUDE at 50 Hz on the link that asked: {hz}")
+    check(14 <= hz["g2"] <= 26, f"ATTITUDE stays at 20 Hz on the other link: {hz}")
+    command(g2, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, [30])
+    iv = recv(g2, ["MESSAGE_INTERVAL"], 3, cond=lambda v: v.message_id == 30)
+    check(iv.interval_us == 50000, f"the other link's ATTITUDE interval: {iv.interval_us} us")
+    command(m, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [30, 0])   # back to the default
     lp0 = recv(m, ["LOCAL_POSITION_NED"], 3)
     command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1])
     nan = float("nan")
