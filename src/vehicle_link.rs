@@ -27,9 +27,13 @@
 //! the same per-parameter rule ([`Harness::apply_param`]), so both paths end up with the same
 //! gains at the same tick.
 //!
-//! The UDP socket is a blocking `std` socket: the lockstep ping-pong is latency-bound and has a
-//! single peer, so a blocking `recv` (woken straight by the kernel) beats an async reactor; see
-//! `qp_sitl::link` for the measurements.
+//! The UDP socket is a `std` socket: the lockstep ping-pong is latency-bound and has a single
+//! peer, so a plain `recv` beats an async reactor. While waiting for a state, `next_state`
+//! spin-polls a fast-answering SITL for up to [`UdpVehicleConfig::lockstep_spin`] before it
+//! blocks ([`qp_sitl::link::SpinRecv`]; the same as the SITL's side, see `qp_sitl::link`): the
+//! blocking hand-over's wake-up, not the work, was most of a lockstep tick. A SITL that paces
+//! in real time keeps the link cold, so no spinning; every other wait (connect, ACKs,
+//! parameters at connect) blocks.
 
 pub mod param_client;
 
@@ -39,7 +43,7 @@ use anyhow::{anyhow, bail, Context};
 use mavlink::dialects::common as mav;
 use param_client::ParamClient;
 use qp_sitl::harness::{describe_event, Harness};
-use qp_sitl::link::SitlConfig;
+use qp_sitl::link::{SitlConfig, SpinRecv};
 use qp_sitl::params::{AttitudeGains, ATTITUDE_PARAMS};
 use qp_sitl::wire::{self, Counters, Encoder, MavMessage};
 use qp_sitl::{AttitudeTarget, SimTime, VehicleState};
@@ -67,6 +71,9 @@ pub struct UdpVehicleConfig {
     /// How long [`UdpVehicle::connect`] spends (wall clock) reading the gains; what is still
     /// missing is asked for again in flight.
     pub param_connect_timeout: Duration,
+    /// How long `next_state` spin-polls for a state before blocking, while the SITL answers
+    /// within that time (lockstep; see [`qp_sitl::link::SpinRecv`]); zero: always block.
+    pub lockstep_spin: Duration,
 }
 
 impl Default for UdpVehicleConfig {
@@ -79,6 +86,7 @@ impl Default for UdpVehicleConfig {
             param_timeout: Duration::from_millis(200),
             param_retries: 8,
             param_connect_timeout: Duration::from_secs(1),
+            lockstep_spin: qp_sitl::link::DEFAULT_LOCKSTEP_SPIN,
         }
     }
 }
@@ -86,6 +94,8 @@ impl Default for UdpVehicleConfig {
 /// The SITL over MAVLink/UDP. See the module doc.
 pub struct UdpVehicle {
     socket: UdpSocket,
+    /// Receive waits: spin-polled in `next_state` while the SITL answers fast.
+    rx_wait: SpinRecv,
     sitl: SocketAddr,
     cfg: UdpVehicleConfig,
     enc: Encoder,
@@ -148,6 +158,7 @@ impl UdpVehicle {
             .with_context(|| format!("connecting the vehicle-link socket to {sitl}"))?;
         let mut v = UdpVehicle {
             socket,
+            rx_wait: SpinRecv::new(cfg.lockstep_spin),
             sitl,
             cfg,
             enc: Encoder::autopilot(),
@@ -314,13 +325,20 @@ impl UdpVehicle {
 
     /// Receive one datagram, waiting until `deadline` at most. `None` on timeout.
     fn recv_until(&mut self, deadline: Instant) -> anyhow::Result<Option<Noted>> {
+        self.recv_until_spin(deadline, false)
+    }
+
+    /// [`Self::recv_until`]; with `spin` (the lockstep state wait), a fast SITL is spin-polled
+    /// before blocking.
+    fn recv_until_spin(&mut self, deadline: Instant, spin: bool) -> anyhow::Result<Option<Noted>> {
         let now = Instant::now();
         if now >= deadline {
             return Ok(None);
         }
         let wait = (deadline - now).max(Duration::from_micros(100));
-        self.socket.set_read_timeout(Some(wait))?;
-        let n = match self.socket.recv(&mut self.rx) {
+        let rx = &mut self.rx;
+        let got = self.rx_wait.recv(&self.socket, wait, spin, |s| s.recv(rx));
+        let n = match got {
             Ok(n) => n,
             Err(e)
                 if matches!(
@@ -547,7 +565,7 @@ impl VehicleLink for UdpVehicle {
                 self.send_params(&msgs)?;
                 return Ok(s);
             }
-            if self.recv_until(deadline)?.is_none() && Instant::now() >= deadline {
+            if self.recv_until_spin(deadline, true)?.is_none() && Instant::now() >= deadline {
                 bail!(
                     "no state from the SITL at {} for {:.1} s (last tick {}): the link is down \
                      or the SITL stopped",
