@@ -1,12 +1,16 @@
 //! Lockstep control-tick round trips per second: MAVLink over UDP loopback vs in-process.
 //!
+//! UDP twice: `udp` as shipped (both ends spin-poll a fast peer before blocking,
+//! `qp_sitl::link::SpinRecv`), and `udp_blocking` with the spin off on both ends (every
+//! hand-over a blocking `recv` and a wake-up), so their ratio is the spin's gain.
+//!
 //! One tick = `next_state` + a trivial hover controller + `send_target`, i.e. the SITL sends the
 //! tick's state datagram, the autopilot answers with `SET_ATTITUDE_TARGET`, the SITL simulates
 //! 10 ms (10 physics steps, 5 attitude-controller steps) — everything but the autopilot's real
 //! position controller. At 100 Hz, `ticks/s ÷ 100` is the real-time factor.
 //!
-//! Besides the criterion groups, a plain timed run of both paths back to back prints the
-//! ticks/s and their ratio in the same run (`cargo bench --bench vehicle_link`).
+//! Besides the criterion groups, a plain timed run of the three back to back prints the ticks/s
+//! and their ratios in the same run (`cargo bench --bench vehicle_link -- --noplot`).
 
 use criterion::{Criterion, Throughput};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -25,11 +29,14 @@ fn params() -> VehicleParams {
     p
 }
 
-fn config() -> SitlConfig {
+fn config(spin: bool) -> SitlConfig {
     let mut cfg = SitlConfig::new(params(), VehicleState::at_rest(Vector3::new(0.0, 0.0, 1.0)));
     cfg.bind = "127.0.0.1:0".parse().unwrap();
     cfg.start_in_air = true;
     cfg.ground_height = Some(0.0);
+    if !spin {
+        cfg.lockstep_spin = Duration::ZERO;
+    }
     cfg
 }
 
@@ -53,14 +60,19 @@ fn tick(v: &mut dyn VehicleLink, p: &VehicleParams) {
     black_box(s);
 }
 
-fn udp() -> (SitlHandle, UdpVehicle) {
-    let sitl = spawn_sitl(config()).unwrap();
-    let v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+/// A SITL and a vehicle on loopback; `spin`: as shipped, else both ends always block.
+fn udp(spin: bool) -> (SitlHandle, UdpVehicle) {
+    let sitl = spawn_sitl(config(spin)).unwrap();
+    let mut vc = UdpVehicleConfig::default();
+    if !spin {
+        vc.lockstep_spin = Duration::ZERO;
+    }
+    let v = UdpVehicle::connect(sitl.local_addr(), vc).unwrap();
     (sitl, v)
 }
 
 fn in_process() -> InProcessVehicle {
-    InProcessVehicle::from_config(&config()).unwrap()
+    InProcessVehicle::from_config(&config(true)).unwrap()
 }
 
 fn ticks_per_second(v: &mut dyn VehicleLink, p: &VehicleParams, dur: Duration) -> f64 {
@@ -82,9 +94,9 @@ fn bench(c: &mut Criterion) {
     let p = params();
     let mut g = c.benchmark_group("lockstep_tick");
     g.throughput(Throughput::Elements(1));
-    {
-        let (sitl, mut v) = udp();
-        g.bench_function("udp", |b| b.iter(|| tick(&mut v, &p)));
+    for (name, spin) in [("udp", true), ("udp_blocking", false)] {
+        let (sitl, mut v) = udp(spin);
+        g.bench_function(name, |b| b.iter(|| tick(&mut v, &p)));
         drop(v);
         sitl.stop().unwrap();
     }
@@ -95,23 +107,41 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
+fn udp_ticks_per_second(spin: bool, p: &VehicleParams, dur: Duration) -> f64 {
+    let (sitl, mut v) = udp(spin);
+    let tps = ticks_per_second(&mut v, p, dur);
+    drop(v);
+    sitl.stop().unwrap();
+    tps
+}
+
 fn ratio() {
     let p = params();
     let dur = Duration::from_secs(3);
-    let (sitl, mut v) = udp();
-    let udp_tps = ticks_per_second(&mut v, &p, dur);
-    drop(v);
-    sitl.stop().unwrap();
+    let line = |name: &str, tps: f64| {
+        format!(
+            "{name} {tps:.0} ({:.0}x real time at 100 Hz, {:.1} us/tick)",
+            tps / 100.0,
+            1e6 / tps
+        )
+    };
+    // Alternate the two UDP variants so that load changes on the machine hit both alike.
+    let (mut spin, mut block) = (Vec::new(), Vec::new());
+    for _ in 0..3 {
+        spin.push(udp_ticks_per_second(true, &p, dur / 3));
+        block.push(udp_ticks_per_second(false, &p, dur / 3));
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (spin, block) = (mean(&spin), mean(&block));
     let mut v = in_process();
-    let inproc_tps = ticks_per_second(&mut v, &p, dur);
+    let inproc = ticks_per_second(&mut v, &p, dur);
     println!(
-        "lockstep control ticks/s: UDP {udp_tps:.0} ({:.0}x real time at 100 Hz, {:.1} us/tick), \
-         in-process {inproc_tps:.0} ({:.0}x, {:.1} us/tick); in-process/UDP = {:.2}",
-        udp_tps / 100.0,
-        1e6 / udp_tps,
-        inproc_tps / 100.0,
-        1e6 / inproc_tps,
-        inproc_tps / udp_tps
+        "lockstep control ticks/s: {}; {}; {}; UDP spin/blocking = {:.2}, in-process/UDP = {:.2}",
+        line("UDP", spin),
+        line("UDP blocking", block),
+        line("in-process", inproc),
+        spin / block,
+        inproc / spin
     );
 }
 
