@@ -72,9 +72,13 @@ pub struct ServeArgs {
     pub signing_passphrase: Option<String>,
     /// Keep the signing key and the last signing timestamp in this file (PX4's
     /// mavlink-signing-key.bin layout: 32-byte key + little-endian u64), written with mode
-    /// 0600 at start, on every SETUP_SIGNING, every 10 s and at shutdown. On start the key
+    /// 0600 at start, on every SETUP_SIGNING, every 10 s, at once when a GCS ahead of our clock
+    /// pulls the stamp up, and at shutdown. On start the key
     /// from --signing-key / a passphrase wins over the stored one; without those, the stored
-    /// key is used. Outgoing stamps resume after the stored one either way.
+    /// key is used. Outgoing stamps resume after the stored one either way — except that a
+    /// stored stamp more than a day ahead of the clock is ignored when the key is given on
+    /// the command line (it can only come from an older version, a hand-made file or a clock
+    /// set back).
     #[arg(long, value_name = "FILE")]
     pub signing_state: Option<PathBuf>,
     /// Record every datagram sent and received on the GCS link(s) to this `.tlog`
@@ -193,6 +197,31 @@ pub fn serve(a: &ServeArgs) -> CliResult {
             .map_err(|e| CliError::BadInput(anyhow::anyhow!(e)))?,
         None => None,
     };
+    // A stored stamp more than a day ahead of the clock cannot come from the signing rules
+    // (an older version, a hand-made file, a clock set back): with the key given here it is
+    // ignored and the stamps start from the clock; with the key from the file it is kept.
+    let far_ahead = if configured.is_some() {
+        crate::gcs::signing::FarAhead::Ignore
+    } else {
+        crate::gcs::signing::FarAhead::Keep
+    };
+    if let Some(st) = &stored {
+        let now = crate::gcs::signing::now_timestamp();
+        if crate::gcs::signing::far_ahead(st.timestamp, now) {
+            let days = (st.timestamp - now) as f64 / (86_400.0 * 100_000.0);
+            match far_ahead {
+                crate::gcs::signing::FarAhead::Ignore => eprintln!(
+                    "GCS link: the stored signing timestamp is {days:.1} days ahead of the \
+                     clock: ignored (key given at start), stamps start from the clock"
+                ),
+                crate::gcs::signing::FarAhead::Keep => eprintln!(
+                    "GCS link: the stored signing timestamp is {days:.1} days ahead of the \
+                     clock: kept (key from the state file); give the key with --signing-key \
+                     or a passphrase to start from the clock"
+                ),
+            }
+        }
+    }
     let (key, source) = match (configured, &stored) {
         (Some((k, s)), _) => (Some(k), Some(s)),
         (None, Some(st)) if st.key.is_some() => (st.key.clone(), Some(KeySource::StateFile)),
@@ -265,7 +294,7 @@ pub fn serve(a: &ServeArgs) -> CliResult {
         let (gcs, rx) = Gcs::bind_with(&endpoints, link_opts, handle, items, land_xy).await?;
         if let Some(p) = &a.signing_state {
             gcs.link()
-                .persist_signing(p.clone(), stored.as_ref())
+                .persist_signing(p.clone(), stored.as_ref(), far_ahead)
                 .map_err(|e| anyhow::anyhow!("signing state: {e}"))?;
         }
         match source {

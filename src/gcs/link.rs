@@ -33,6 +33,7 @@ use mavlink::MavHeader;
 use qp_sitl::wire::{self, Counters, MavMessage};
 use std::collections::HashMap;
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 use tokio::net::UdpSocket;
@@ -187,6 +188,10 @@ pub struct LinkCounters {
     pub setup_signing: SetupCounters,
     /// Signing state file writes, and the ones that failed.
     pub state_writes: u64,
+    /// Of `state_writes`, those made early (not on the period) because the local stamp rose
+    /// more than [`signing::EARLY_WRITE_RISE`] above the stored one: a jump, or the clock just
+    /// ahead of the periodic tick.
+    pub state_writes_early: u64,
     pub state_write_errors: u64,
     pub sent: u64,
     /// Sends the kernel refused (buffer full, nobody listening).
@@ -295,7 +300,7 @@ impl RxPath {
             auth.count(verdict);
             if let MavMessage::SETUP_SIGNING(d) = &m {
                 let (sys, comp) = (h.system_id as u8, h.component_id);
-                match signing::setup_verdict(d, verdict, SYSTEM_ID, COMPONENT_ID) {
+                match signing::setup_verdict(d, verdict, SYSTEM_ID, COMPONENT_ID, now) {
                     Setup::NotForUs => {}
                     Setup::Install { key, initial } => {
                         let mut s = match (signer.take(), parked.take()) {
@@ -381,6 +386,11 @@ struct Inner {
     tlog: Option<Mutex<TlogWriter<std::fs::File>>>,
     /// The signing state file; its lock also serialises writes.
     state_file: Mutex<Option<std::path::PathBuf>>,
+    /// The stamp last written to the state file (`u64::MAX` before the first write: nothing
+    /// to compare with).
+    on_disk: AtomicU64,
+    /// Wakes the periodic writer for an early write (the receive path never writes itself).
+    write_now: tokio::sync::Notify,
     /// When the last "SETUP_SIGNING refused" STATUSTEXT went out.
     last_setup_text: Mutex<Option<Instant>>,
     /// Detached links keep their last sends here instead ([`GcsLink::take_outbox`]).
@@ -497,6 +507,8 @@ impl GcsLink {
                 counters: Mutex::new(LinkCounters::default()),
                 tlog,
                 state_file: Mutex::new(None),
+                on_disk: AtomicU64::new(u64::MAX),
+                write_now: tokio::sync::Notify::new(),
                 last_setup_text: Mutex::new(None),
                 outbox: None,
             }),
@@ -514,21 +526,23 @@ impl GcsLink {
     }
 
     /// Keep the signing state in `path` (PX4's key file layout, see [`SigningState`]).
-    /// `stored`: what the file held at start — the local stamp is raised to its stamp plus
-    /// [`signing::RESTART_MARGIN`]. Writes the file now (errors surface here), then every
-    /// [`signing::STATE_WRITE_PERIOD`] (when called inside a tokio runtime) and on every key
-    /// change; call [`GcsLink::save_signing_state`] at shutdown.
+    /// `stored`: what the file held at start — the local stamp is raised to
+    /// [`signing::start_stamp`] of its stamp (plus [`signing::RESTART_MARGIN`]; one more than
+    /// [`signing::FUTURE_WINDOW`] ahead of the clock is ignored under
+    /// [`signing::FarAhead::Ignore`]). Writes the file now (errors surface here), then every
+    /// [`signing::STATE_WRITE_PERIOD`] and at once when the local stamp rises more than
+    /// [`signing::EARLY_WRITE_RISE`] above the written one (both when called inside a tokio
+    /// runtime: a writer task, woken by the receive path), and on every key change; call
+    /// [`GcsLink::save_signing_state`] at shutdown.
     pub fn persist_signing(
         &self,
         path: std::path::PathBuf,
         stored: Option<&SigningState>,
+        far_ahead: signing::FarAhead,
     ) -> std::io::Result<()> {
         if let Some(st) = stored {
-            self.inner
-                .rx
-                .lock()
-                .expect("rx lock")
-                .advance_to(st.timestamp.saturating_add(signing::RESTART_MARGIN));
+            let start = signing::start_stamp(st.timestamp, signing::now_timestamp(), far_ahead);
+            self.inner.rx.lock().expect("rx lock").advance_to(start);
         }
         *self.inner.state_file.lock().expect("state lock") = Some(path);
         self.save_signing_state()?;
@@ -538,14 +552,41 @@ impl GcsLink {
                 let mut t = tokio::time::interval(signing::STATE_WRITE_PERIOD);
                 t.tick().await; // the first tick is immediate: written above
                 loop {
-                    t.tick().await;
-                    if let Err(e) = l.save_signing_state() {
-                        tracing::warn!(target: "gcs", "signing state not saved: {e}");
+                    let early = tokio::select! {
+                        _ = t.tick() => false,
+                        _ = l.inner.write_now.notified() => true,
+                    };
+                    // A stale wake-up (a key change wrote the file meanwhile) writes nothing.
+                    if early && !l.needs_early_write(l.signing_state().timestamp) {
+                        continue;
                     }
+                    match l.save_signing_state() {
+                        Ok(()) if early => {
+                            l.inner
+                                .counters
+                                .lock()
+                                .expect("counters lock")
+                                .state_writes_early += 1;
+                        }
+                        Ok(()) => {}
+                        Err(e) => tracing::warn!(target: "gcs", "signing state not saved: {e}"),
+                    }
+                    // The next periodic write is a full period after this one, whatever
+                    // caused it.
+                    t.reset();
                 }
             });
         }
         Ok(())
+    }
+
+    /// The local stamp `ts` is more than [`signing::EARLY_WRITE_RISE`] above the stored one.
+    fn needs_early_write(&self, ts: u64) -> bool {
+        ts > self
+            .inner
+            .on_disk
+            .load(Ordering::Relaxed)
+            .saturating_add(signing::EARLY_WRITE_RISE)
     }
 
     /// Write the signing state file now (no-op without [`GcsLink::persist_signing`]).
@@ -554,10 +595,14 @@ impl GcsLink {
         let Some(p) = path.as_ref() else {
             return Ok(());
         };
-        let r = self.signing_state().save(p);
+        let st = self.signing_state();
+        let r = st.save(p);
         let mut c = self.inner.counters.lock().expect("counters lock");
         match &r {
-            Ok(()) => c.state_writes += 1,
+            Ok(()) => {
+                c.state_writes += 1;
+                self.inner.on_disk.store(st.timestamp, Ordering::Relaxed);
+            }
             Err(_) => c.state_write_errors += 1,
         }
         r
@@ -777,7 +822,7 @@ impl GcsLink {
         }
         let from = PeerId { socket, addr: src };
         let mut out = Vec::new();
-        let events = {
+        let (events, ts) = {
             let mut rx = self.inner.rx.lock().expect("rx lock");
             rx.receive(bytes, signing::now_timestamp(), |header, msg, auth| {
                 out.push(Inbound {
@@ -787,8 +832,14 @@ impl GcsLink {
                     auth,
                 })
             });
-            rx.take_events()
+            (rx.take_events(), rx.timestamp())
         };
+        // An incoming stamp ahead of our clock pulled the local one up: the restart margin
+        // covers wall-clock progress between periodic writes, not such a jump, so the writer
+        // stores it now (a stored wake-up if it is busy; never a write on this path).
+        if self.needs_early_write(ts) {
+            self.inner.write_now.notify_one();
+        }
         if !out.is_empty() {
             self.note_peer(socket, src);
         }
@@ -1118,7 +1169,8 @@ mod tests {
         let path = dir.path().join("signing.bin");
         let key = [9u8; 32];
         let link = GcsLink::detached(LinkOptions::default()).unwrap();
-        link.persist_signing(path.clone(), None).unwrap();
+        link.persist_signing(path.clone(), None, signing::FarAhead::Keep)
+            .unwrap();
         assert_eq!(
             SigningState::load(&path).unwrap().unwrap().key,
             None,
@@ -1166,7 +1218,9 @@ mod tests {
             tlog: None,
         })
         .unwrap();
-        again.persist_signing(path.clone(), Some(&stored)).unwrap();
+        again
+            .persist_signing(path.clone(), Some(&stored), signing::FarAhead::Keep)
+            .unwrap();
         assert!(again.signing_state().timestamp >= stored.timestamp + signing::RESTART_MARGIN);
         let c = again.counters();
         assert_eq!((c.state_writes, c.state_write_errors), (1, 0));
@@ -1267,5 +1321,141 @@ mod tests {
             check.receive(&buf[..n], signing::now_timestamp(), |_, _, a| v.push(a));
             assert_eq!(v, vec![Auth::Signed]);
         }
+    }
+
+    /// The STATUSTEXTs among `sent`.
+    fn texts_of(sent: &[(PeerId, Vec<u8>)]) -> Vec<String> {
+        let mut out = Vec::new();
+        for (_, b) in sent {
+            wire::parse_datagram(b, &mut Counters::default(), |_, m| {
+                if let MavMessage::STATUSTEXT(s) = m {
+                    out.push(wire::statustext_str(&s));
+                }
+            });
+        }
+        out
+    }
+
+    #[test]
+    fn setup_signing_far_ahead_of_the_clock_is_refused_even_unsigned_with_signing_off() {
+        let key = [0x5Au8; 32];
+        let now = signing::now_timestamp();
+        let link = GcsLink::detached(LinkOptions::default()).unwrap();
+        let peer: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        let mut enc = Encoder::new(255, 190);
+        // The 48-bit ceiling, and just over a day ahead: refused, counted, said; signing stays
+        // off and the local stamp is not raised.
+        for ts in [
+            signing::MAX_TIMESTAMP,
+            now + signing::FUTURE_WINDOW + 100_000,
+        ] {
+            let msgs = link.ingest(0, peer, &enc.frame(&setup(key, ts, 1)));
+            assert_eq!(msgs[0].auth, Auth::Unchecked);
+            assert!(!link.signing());
+            assert!(link.signing_state().timestamp < now + signing::FUTURE_WINDOW);
+        }
+        let c = link.counters().setup_signing;
+        assert_eq!((c.installed, c.refused), (0, 2));
+        let texts = texts_of(&link.take_outbox());
+        assert!(
+            texts
+                .iter()
+                .any(|t| t == "SETUP_SIGNING refused (stamp ahead) 255/190 #1"),
+            "{texts:?}"
+        );
+        // A GCS sending "now" (MAVProxy, Mission Planner) still sets the key; an hour ahead too.
+        link.ingest(0, peer, &enc.frame(&setup(key, now + 360_000_000, 1)));
+        assert!(link.signing());
+        assert!(link.signing_state().timestamp >= now + 360_000_000);
+        // Signed with the key now, a far-ahead SETUP_SIGNING is refused all the same.
+        let far = signed_frame(key, 0, now + 1, &setup([6; 32], signing::MAX_TIMESTAMP, 1));
+        link.ingest(0, peer, &far);
+        assert_eq!(link.counters().setup_signing.refused, 3);
+        assert_eq!(link.signing_state().key, Some(SigningKey(key)));
+        // Outgoing stamps are not at the ceiling.
+        let hb_peer = PeerId {
+            socket: 0,
+            addr: peer,
+        };
+        link.take_outbox();
+        link.send_to(hb_peer, &hb());
+        let (_, bytes) = link.take_outbox().pop().unwrap();
+        let n = bytes.len();
+        let mut ts = [0u8; 8];
+        ts[..6].copy_from_slice(&bytes[n - 12..n - 6]);
+        assert!(u64::from_le_bytes(ts) < now + signing::FUTURE_WINDOW);
+    }
+
+    #[test]
+    fn a_poisoned_stored_stamp_is_ignored_when_the_key_is_given_at_start() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("signing.bin");
+        let key = SigningKey([0x21; 32]);
+        let poisoned = SigningState {
+            key: Some(key.clone()),
+            timestamp: signing::MAX_TIMESTAMP,
+        };
+        let now = signing::now_timestamp();
+        let opts = || LinkOptions {
+            signing_key: Some(key.clone()),
+            ..LinkOptions::default()
+        };
+        // Key given at start: the stamps start from the clock, and the file is repaired.
+        let link = GcsLink::detached(opts()).unwrap();
+        link.persist_signing(path.clone(), Some(&poisoned), signing::FarAhead::Ignore)
+            .unwrap();
+        let ts = link.signing_state().timestamp;
+        assert!(ts < now + signing::FUTURE_WINDOW, "{ts}");
+        assert!(SigningState::load(&path).unwrap().unwrap().timestamp < signing::MAX_TIMESTAMP);
+        // A new GCS stream at the clock is accepted (it was "over a minute behind" before).
+        let fresh = signed_frame(key.0, 0, signing::now_timestamp(), &hb());
+        let peer: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        assert_eq!(link.ingest(0, peer, &fresh)[0].auth, Auth::Signed);
+        // Key from the file: the file is the only authority, kept.
+        let kept = GcsLink::detached(opts()).unwrap();
+        kept.persist_signing(path, Some(&poisoned), signing::FarAhead::Keep)
+            .unwrap();
+        assert_eq!(kept.signing_state().timestamp, signing::MAX_TIMESTAMP);
+    }
+
+    #[tokio::test]
+    async fn a_jump_ahead_is_written_at_once_not_at_the_next_period() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("signing.bin");
+        let key = [0x77u8; 32];
+        let link = GcsLink::detached(LinkOptions {
+            signing_key: Some(SigningKey(key)),
+            ..LinkOptions::default()
+        })
+        .unwrap();
+        link.persist_signing(path.clone(), None, signing::FarAhead::Keep)
+            .unwrap();
+        let stored = || SigningState::load(&path).unwrap().unwrap().timestamp;
+        let peer: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        // A small step (within half the margin) is left to the periodic writer.
+        let now = signing::now_timestamp();
+        let small = now + signing::EARLY_WRITE_RISE / 2;
+        link.ingest(0, peer, &signed_frame(key, 0, small, &hb()));
+        for _ in 0..50 {
+            tokio::task::yield_now().await;
+        }
+        assert!(stored() < small);
+        assert_eq!(link.counters().state_writes_early, 0);
+        // A GCS an hour ahead pulls the local stamp up: the writer (woken, not the receive
+        // path) stores it before the period is out. This test runs on one thread and the
+        // period's first tick is 10 s away, so only the wake-up can have written it.
+        let ahead = now + 3600 * 100_000;
+        link.ingest(0, peer, &signed_frame(key, 0, ahead, &hb()));
+        let mut yields = 0;
+        while stored() < ahead {
+            yields += 1;
+            assert!(yields < 10_000, "the jump was never written");
+            tokio::task::yield_now().await;
+        }
+        let c = link.counters();
+        assert_eq!(c.state_writes_early, 1, "{c:?}");
+        assert_eq!(c.state_write_errors, 0);
+        // A restart after a SIGKILL now never stamps behind what was sent after the jump.
+        assert!(signing::start_stamp(stored(), now, signing::FarAhead::Ignore) > ahead + 1000);
     }
 }

@@ -7,7 +7,12 @@
 //!   timestamp); computed by the `mavlink` crate's `MAVLinkV2MessageRaw::calculate_signature`;
 //! - timestamp: 48 bits, 10 µs units since 2015-01-01 00:00 GMT (UNIX 1420070400 s); outgoing
 //!   stamps are `max(now, last + 1)` and never repeat; the local stamp follows the newest
-//!   accepted incoming one;
+//!   accepted incoming one, but no further than [`FUTURE_WINDOW`] (one day) ahead of our wall
+//!   clock. That bound is ours, not the spec's: an accepted frame proves only that its sender
+//!   holds the key, not that its clock is sane, and one key holder with a broken clock (or a
+//!   unit mix-up) must not drag the vehicle to the 48-bit ceiling for good. The frame itself is
+//!   still accepted and its stream remembers its real stamp (replay protection is unchanged);
+//!   only a peer whose clock is more than a day fast may then find our stamps behind its own;
 //! - replay: per stream (system id, component id, link id) an incoming stamp must be strictly
 //!   newer than the last accepted; a *new* stream more than one minute behind the local stamp is
 //!   rejected too;
@@ -40,15 +45,30 @@
 //! - an all-zero secret key disables signing (the message definition's "all zero key and
 //!   timestamp", PX4 and ArduPilot; we disable on a zero key whatever the stamp: a zero key is
 //!   no secret);
-//! - an initial timestamp of 2^48 or more is refused (it does not fit the 48-bit field);
-//!   otherwise the local stamp becomes `max(local, initial, now)` — it never goes back, so a
-//!   peer that saw our earlier stamps keeps accepting us (PX4 keeps the larger too);
+//! - an initial timestamp of 2^48 or more is refused (it does not fit the 48-bit field), and so
+//!   is one more than [`FUTURE_WINDOW`] (one day) ahead of our wall clock: MAVProxy, pymavlink
+//!   and Mission Planner send "now", and one unsigned frame must not push every later stamp to
+//!   the 48-bit ceiling (saturated stamps are refused by every peer as replays, every new GCS
+//!   stream would be "more than a minute behind", and the stamp would be persisted); otherwise
+//!   the local stamp becomes `max(local, initial, now)` — it never goes back, so a peer that saw
+//!   our earlier stamps keeps accepting us (PX4 keeps the larger too);
 //! - the new key applies from the next frame on; the link persists it at once.
 //!
 //! Timestamps across restarts (the spec's "Timestamp handling"): the state file is written
-//! when a key changes, every [`STATE_WRITE_PERIOD`] and at clean shutdown; on start the local
-//! stamp is at least the stored one plus [`RESTART_MARGIN`] (which covers what was sent after
-//! the last periodic write if the process died), and never behind the wall clock.
+//! when a key changes, every [`STATE_WRITE_PERIOD`], at once when the local stamp has risen
+//! more than [`EARLY_WRITE_RISE`] (half the margin) above the stored one (an incoming stamp
+//! ahead of our clock pulled it: wall-clock progress alone never outruns the periodic write),
+//! and at clean shutdown; on start the local stamp is at least the stored one plus
+//! [`RESTART_MARGIN`] (which covers what was sent after the last write if the process died),
+//! and never behind the wall clock ([`start_stamp`]).
+//!
+//! A stored stamp more than [`FUTURE_WINDOW`] ahead of the wall clock cannot come from these
+//! rules (every jump ahead is bounded by the window, and stamps run ahead of the clock only by
+//! one unit a frame); it comes from an older version, a hand-made file or a clock set back.
+//! With the key given at start (`--signing-key`, a passphrase) it is ignored and the stamps
+//! start from the clock ([`FarAhead::Ignore`]): the operator restating the key is the way out
+//! of a poisoned file, short of deleting it. With the key taken from the state file itself it
+//! is honoured ([`FarAhead::Keep`]; `serve` warns), since then the file is the only authority.
 
 use mavlink::dialects::common::MavMessage;
 use mavlink::MAVLinkV2MessageRaw;
@@ -68,10 +88,46 @@ pub const MAX_TIMESTAMP: u64 = 0xFFFF_FFFF_FFFF;
 /// How often the link writes the signing state file (the spec asks for at least once a
 /// minute).
 pub const STATE_WRITE_PERIOD: std::time::Duration = std::time::Duration::from_secs(10);
-/// Added to the stored stamp on start (10 µs units: twice the write period). Stamps advance
-/// at most as fast as the wall clock, or one per frame sent when ahead of it — both far below
-/// 100 000 units a second — so whatever went out after the last periodic write is behind this.
+/// Added to the stored stamp on start (10 µs units: twice the write period). Between writes
+/// stamps advance at most as fast as the wall clock, or one per frame sent when ahead of it —
+/// both far below 100 000 units a second — and a jump (an incoming stamp ahead of our clock)
+/// of more than [`EARLY_WRITE_RISE`] is written at once, so whatever went out after the last
+/// write is behind this.
 pub const RESTART_MARGIN: u64 = 2 * STATE_WRITE_PERIOD.as_secs() * 100_000;
+/// The state file is written at once (by the periodic writer, woken) when the local stamp is
+/// this much (half the margin) above the stored one: a jump the margin alone might not cover.
+pub const EARLY_WRITE_RISE: u64 = RESTART_MARGIN / 2;
+/// How far ahead of the wall clock a stamp may take us (10 µs units: one day): the bound on a
+/// SETUP_SIGNING initial timestamp and on how far an accepted incoming stamp pulls the local
+/// one. GCSs send "now"; a day is far beyond any real clock error.
+pub const FUTURE_WINDOW: u64 = 24 * 3600 * 100_000;
+
+/// What to do on start with a stored stamp more than [`FUTURE_WINDOW`] ahead of the clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FarAhead {
+    /// Resume after it anyway (the key came from the state file).
+    Keep,
+    /// Do not believe it: start from the clock (the key was given at start).
+    Ignore,
+}
+
+/// The stored stamp is more than [`FUTURE_WINDOW`] ahead of `now`.
+pub fn far_ahead(stored: u64, now: u64) -> bool {
+    stored > now.saturating_add(FUTURE_WINDOW)
+}
+
+/// The lowest local stamp on start, from the stored one (see the module's rule): the stored
+/// stamp plus [`RESTART_MARGIN`], at least the clock; a far-ahead stored stamp is ignored under
+/// [`FarAhead::Ignore`].
+pub fn start_stamp(stored: u64, now: u64, policy: FarAhead) -> u64 {
+    if policy == FarAhead::Ignore && far_ahead(stored, now) {
+        return now.min(MAX_TIMESTAMP);
+    }
+    stored
+        .saturating_add(RESTART_MARGIN)
+        .max(now)
+        .min(MAX_TIMESTAMP)
+}
 
 /// The shared secret.
 #[derive(Clone, PartialEq, Eq)]
@@ -387,7 +443,8 @@ impl Signer {
             _ => {}
         }
         self.streams.insert(key, ts);
-        self.local = self.local.max(ts);
+        // Follow the newest accepted stamp, at most a day ahead of the clock (module docs).
+        self.local = self.local.max(ts.min(now.saturating_add(FUTURE_WINDOW)));
         Auth::Signed
     }
 }
@@ -413,6 +470,8 @@ pub enum SetupRefusal {
     NotSigned(Refusal),
     /// The initial timestamp does not fit 48 bits.
     BadTimestamp,
+    /// The initial timestamp is more than [`FUTURE_WINDOW`] ahead of our clock.
+    TooFarAhead,
 }
 
 impl SetupRefusal {
@@ -420,17 +479,19 @@ impl SetupRefusal {
         match self {
             SetupRefusal::NotSigned(r) => r.as_str(),
             SetupRefusal::BadTimestamp => "stamp beyond 48 bits",
+            SetupRefusal::TooFarAhead => "stamp ahead",
         }
     }
 }
 
 /// The SETUP_SIGNING rule: `auth` is the frame's verdict on this link (Unchecked with signing
-/// off), `system`/`component` our ids. Pure.
+/// off), `system`/`component` our ids, `now` the wall clock as a signing stamp. Pure.
 pub fn setup_verdict(
     d: &mavlink::dialects::common::SETUP_SIGNING_DATA,
     auth: Auth,
     system: u8,
     component: u8,
+    now: u64,
 ) -> Setup {
     if d.target_system != system || (d.target_component != component && d.target_component != 0) {
         return Setup::NotForUs;
@@ -449,6 +510,9 @@ pub fn setup_verdict(
     }
     if d.initial_timestamp > MAX_TIMESTAMP {
         return Setup::Refused(SetupRefusal::BadTimestamp);
+    }
+    if far_ahead(d.initial_timestamp, now) {
+        return Setup::Refused(SetupRefusal::TooFarAhead);
     }
     Setup::Install {
         key,
@@ -578,50 +642,76 @@ mod tests {
             target_component: comp,
             secret_key: key,
         };
+        let n = now_timestamp();
         let install = Setup::Install {
             key: SigningKey(KEY),
             initial: 5,
         };
         // Signing off: accepted unsigned; component 0 (MAVProxy) or ours.
         assert_eq!(
-            setup_verdict(&d(1, 1, KEY, 5), Auth::Unchecked, 1, 1),
+            setup_verdict(&d(1, 1, KEY, 5), Auth::Unchecked, 1, 1, n),
             install
         );
         assert_eq!(
-            setup_verdict(&d(1, 0, KEY, 5), Auth::Unchecked, 1, 1),
+            setup_verdict(&d(1, 0, KEY, 5), Auth::Unchecked, 1, 1, n),
             install
         );
         // Not ours (another system, the broadcast system 0, another component).
         for (s, c) in [(2, 1), (0, 1), (0, 0), (1, 2)] {
             assert_eq!(
-                setup_verdict(&d(s, c, KEY, 5), Auth::Signed, 1, 1),
+                setup_verdict(&d(s, c, KEY, 5), Auth::Signed, 1, 1, n),
                 Setup::NotForUs
             );
         }
         // A key set: only a frame signed with it.
-        assert_eq!(setup_verdict(&d(1, 1, KEY, 5), Auth::Signed, 1, 1), install);
+        assert_eq!(
+            setup_verdict(&d(1, 1, KEY, 5), Auth::Signed, 1, 1, n),
+            install
+        );
         for r in [Refusal::Unsigned, Refusal::BadSignature, Refusal::Replayed] {
             assert_eq!(
-                setup_verdict(&d(1, 1, KEY, 5), Auth::Refused(r), 1, 1),
+                setup_verdict(&d(1, 1, KEY, 5), Auth::Refused(r), 1, 1, n),
                 Setup::Refused(SetupRefusal::NotSigned(r))
             );
         }
         assert_eq!(
-            setup_verdict(&d(1, 1, KEY, 5), Auth::UnsignedAccepted, 1, 1),
+            setup_verdict(&d(1, 1, KEY, 5), Auth::UnsignedAccepted, 1, 1, n),
             Setup::Refused(SetupRefusal::NotSigned(Refusal::Unsigned))
         );
         // All-zero key: off, whatever the stamp; a stamp beyond 48 bits: refused.
         assert_eq!(
-            setup_verdict(&d(1, 1, [0; 32], 0), Auth::Signed, 1, 1),
+            setup_verdict(&d(1, 1, [0; 32], 0), Auth::Signed, 1, 1, n),
             Setup::Disable
         );
         assert_eq!(
-            setup_verdict(&d(1, 1, [0; 32], 77), Auth::Unchecked, 1, 1),
+            setup_verdict(&d(1, 1, [0; 32], 77), Auth::Unchecked, 1, 1, n),
             Setup::Disable
         );
         assert_eq!(
-            setup_verdict(&d(1, 1, KEY, 1 << 48), Auth::Signed, 1, 1),
+            setup_verdict(&d(1, 1, KEY, 1 << 48), Auth::Signed, 1, 1, n),
             Setup::Refused(SetupRefusal::BadTimestamp)
+        );
+        // More than a day ahead of our clock: refused, signed or not (the 48-bit ceiling would
+        // otherwise be one unsigned packet away). Up to a day ahead: installed.
+        for ts in [n + FUTURE_WINDOW + 1, MAX_TIMESTAMP] {
+            for a in [Auth::Unchecked, Auth::Signed] {
+                assert_eq!(
+                    setup_verdict(&d(1, 1, KEY, ts), a, 1, 1, n),
+                    Setup::Refused(SetupRefusal::TooFarAhead)
+                );
+            }
+        }
+        assert_eq!(
+            setup_verdict(&d(1, 1, KEY, n + FUTURE_WINDOW), Auth::Unchecked, 1, 1, n),
+            Setup::Install {
+                key: SigningKey(KEY),
+                initial: n + FUTURE_WINDOW
+            }
+        );
+        // A zero key still turns signing off, whatever the stamp.
+        assert_eq!(
+            setup_verdict(&d(1, 1, [0; 32], MAX_TIMESTAMP), Auth::Signed, 1, 1, n),
+            Setup::Disable
         );
     }
 
@@ -689,5 +779,67 @@ mod tests {
         // A wrong-key heartbeat is refused: signed frames must verify.
         let bh = signed([9u8; 32], 0, now + 20, &hb);
         assert_eq!(v.check(&bh, &hb, now), Auth::Refused(Refusal::BadSignature));
+    }
+
+    #[test]
+    fn an_accepted_stamp_pulls_the_local_one_at_most_a_day_ahead() {
+        let now = now_timestamp();
+        let mut v = Signer::new(SigningKey(KEY));
+        // Within the window: the spec's rule, the local stamp follows the incoming one.
+        let hour = now + 3600 * 100_000;
+        assert_eq!(
+            v.check(&signed(KEY, 0, hour, &cmd()), &cmd(), now),
+            Auth::Signed
+        );
+        assert_eq!(v.timestamp(), hour);
+        // A key holder with a broken clock: the frame is accepted (it is authentic and fresh),
+        // but the local stamp stops a day ahead of our clock instead of at the 48-bit ceiling.
+        let crazy = MAX_TIMESTAMP - 10;
+        assert_eq!(
+            v.check(&signed(KEY, 1, crazy, &cmd()), &cmd(), now),
+            Auth::Signed
+        );
+        assert_eq!(v.timestamp(), now + FUTURE_WINDOW);
+        // Its stream keeps its real stamp: a replay is still one.
+        assert_eq!(
+            v.check(&signed(KEY, 1, crazy - 1, &cmd()), &cmd(), now),
+            Auth::Refused(Refusal::Replayed)
+        );
+        // Outgoing stamps are not saturated, and repeated far-ahead frames do not ratchet.
+        assert!(v.next_timestamp(now) < MAX_TIMESTAMP - FUTURE_WINDOW);
+        assert_eq!(
+            v.check(&signed(KEY, 1, crazy + 5, &cmd()), &cmd(), now),
+            Auth::Signed
+        );
+        assert_eq!(v.timestamp(), now + FUTURE_WINDOW + 1);
+    }
+
+    #[test]
+    fn restart_stamp_resumes_after_the_stored_one_unless_absurdly_ahead_and_keyed() {
+        let now = now_timestamp();
+        let ignore = FarAhead::Ignore;
+        let keep = FarAhead::Keep;
+        for p in [keep, ignore] {
+            // Stored + margin, at least the clock (also ahead of it, up to a day).
+            assert_eq!(start_stamp(now - 5, now, p), now - 5 + RESTART_MARGIN);
+            assert_eq!(start_stamp(now - 3 * RESTART_MARGIN, now, p), now);
+            assert_eq!(start_stamp(0, now, p), now);
+            let hour = now + 3600 * 100_000;
+            assert_eq!(start_stamp(hour, now, p), hour + RESTART_MARGIN);
+            let day = now + FUTURE_WINDOW;
+            assert_eq!(start_stamp(day, now, p), day + RESTART_MARGIN);
+        }
+        // More than a day ahead (a poisoned file): ignored with the key given at start, kept
+        // (saturating, never wrapping) with the key from the file.
+        for stored in [now + FUTURE_WINDOW + 1, MAX_TIMESTAMP] {
+            assert!(far_ahead(stored, now));
+            assert_eq!(start_stamp(stored, now, ignore), now);
+        }
+        assert_eq!(start_stamp(MAX_TIMESTAMP, now, keep), MAX_TIMESTAMP);
+        assert_eq!(
+            start_stamp(now + FUTURE_WINDOW + 1, now, keep),
+            now + FUTURE_WINDOW + 1 + RESTART_MARGIN
+        );
+        assert!(!far_ahead(now + FUTURE_WINDOW, now));
     }
 }
