@@ -292,9 +292,10 @@ fn pymavlink_setup_signing_gives_an_unsigned_vehicle_a_key_that_is_persisted() {
         &mut server,
     );
     let err = stop_clean(&mut server);
-    // Two keys installed (setup, re-enable), one disable, two refusals (unsigned, wrong key).
+    // Two keys installed (setup, re-enable), one disable, three refusals (a stamp at the
+    // 48-bit ceiling, unsigned, wrong key).
     assert!(
-        err.contains("SETUP_SIGNING 2 installed, 1 disabled, 2 refused"),
+        err.contains("SETUP_SIGNING 2 installed, 1 disabled, 3 refused"),
         "{err}"
     );
     assert!(!err.contains(&key), "the key was printed: {err}");
@@ -397,25 +398,40 @@ fn restart_with_the_signing_state_never_stamps_behind_clean_or_killed() {
         "clean restart: first stamp {:.1} s after the last before",
         (first2 - last1) as f64 / 1e5
     );
-    // Pulled ahead once more, then killed (SIGKILL: no shutdown write) after the periodic
-    // write has run: the stamps sent since are covered by the restart margin.
+    // Pulled ahead once more (far more than the restart margin), then killed (SIGKILL: no
+    // shutdown write) as soon as the jump is on disk: it is written at once, not at the next
+    // periodic write. The poll's bound is half the write period: run 2's first periodic write
+    // is a full period after its start, so only the early write can satisfy it.
     let ahead2 = signing::now_timestamp() + 7200 * 100_000;
+    let t_jump = Instant::now();
     sock.send_to(&signed_heartbeat(key, ahead2), vehicle)
         .unwrap();
-    let (s2, _) = stamps_for(
-        &sock,
-        signing::STATE_WRITE_PERIOD + Duration::from_millis(1500),
-    );
-    let last2 = *s2.iter().max().unwrap();
-    assert!(last2 >= ahead2);
+    let stored_now = || {
+        SigningState::load(&state)
+            .ok()
+            .flatten()
+            .map_or(0, |s| s.timestamp)
+    };
+    while stored_now() < ahead2 {
+        assert!(
+            t_jump.elapsed() < signing::STATE_WRITE_PERIOD / 2,
+            "the jump to {ahead2} was not written at once (file: {})",
+            stored_now()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let written_after = t_jump.elapsed();
     run2.child.kill().unwrap();
     run2.child.wait().unwrap();
-    drain(&sock);
+    // Everything run 2 sent after the jump, up to the kill, is in the socket's buffer.
+    let (s2, _) = stamps_for(&sock, Duration::from_millis(500));
+    let last2 = *s2.iter().max().unwrap();
+    assert!(last2 >= ahead2, "our stamps did not follow the peer's");
     let st2 = SigningState::load(&state).unwrap().unwrap();
-    assert!(
-        st2.timestamp >= ahead2,
-        "the periodic write did not store the new stamp: {} < {ahead2}",
-        st2.timestamp
+    assert!(st2.timestamp >= ahead2);
+    eprintln!(
+        "jump written {:.0} ms after it was sent",
+        written_after.as_secs_f64() * 1e3
     );
 
     // Run 3 after the kill.
@@ -491,6 +507,63 @@ fn serve_rejects_a_corrupt_signing_state_and_conflicting_key_options() {
     let (status, err) = run(&["--signing-state", state.to_str().unwrap()], None);
     assert!(status.success(), "{err}");
     assert!(err.contains("key from --signing-state"), "{err}");
+}
+
+#[test]
+fn a_poisoned_signing_state_does_not_outlive_a_restart_with_the_key_given() {
+    // A state file at the 48-bit ceiling (an older version took one unsigned SETUP_SIGNING):
+    // with the key given on the command line it is ignored, stamps start from the clock, and a
+    // GCS joining with a correct clock is accepted (before, every new stream was "more than a
+    // minute behind" and every outgoing stamp was the ceiling).
+    let port = free_udp_port();
+    let sock = UdpSocket::bind(("127.0.0.1", port)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let key = [0x3Cu8; 32];
+    let key_file = dir.path().join("gcs.key");
+    std::fs::write(&key_file, hex(&key)).unwrap();
+    let state = dir.path().join("signing.bin");
+    SigningState {
+        key: Some(SigningKey(key)),
+        timestamp: signing::MAX_TIMESTAMP - 5,
+    }
+    .save(&state)
+    .unwrap();
+    let mut server = serve(
+        "missions/maze.json",
+        port,
+        &[
+            "--speedup",
+            "4",
+            "--signing-key",
+            key_file.to_str().unwrap(),
+            "--signing-state",
+            state.to_str().unwrap(),
+        ],
+    );
+    let (first, vehicle) = first_stamp(&sock);
+    let now = signing::now_timestamp();
+    assert!(
+        first < now + signing::FUTURE_WINDOW,
+        "first stamp {first} still poisoned (clock {now})"
+    );
+    // A GCS stream at the clock (a HEARTBEAT: its verdict is counted either way).
+    sock.send_to(&signed_heartbeat(key, now), vehicle).unwrap();
+    let (later, _) = stamps_for(&sock, Duration::from_millis(500));
+    assert!(later
+        .iter()
+        .all(|&t| t > first && t < signing::MAX_TIMESTAMP - 5));
+    let err = stop_clean(&mut server);
+    assert!(err.contains("days ahead of the clock: ignored"), "{err}");
+    assert!(
+        err.contains("GCS link signing: 1 signed") && err.contains("0 replayed"),
+        "{err}"
+    );
+    let st = SigningState::load(&state).unwrap().unwrap();
+    assert!(
+        st.timestamp < now + signing::FUTURE_WINDOW,
+        "{}",
+        st.timestamp
+    );
 }
 
 fn hex(b: &[u8]) -> String {

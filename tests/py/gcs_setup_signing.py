@@ -1,6 +1,8 @@
 """pymavlink gives an unsigned `quadpilot serve` a key with SETUP_SIGNING, the way MAVProxy's
 `signing setup` does (send SETUP_SIGNING, then sign with the key locally):
-- before: an unsigned client sets a parameter;
+- before: an unsigned client sets a parameter; a SETUP_SIGNING whose initial timestamp is the
+  48-bit ceiling (more than a day ahead of the vehicle's clock) is refused and said, and signing
+  stays off;
 - after: unsigned commands are refused, the key holder's are accepted, and the vehicle's stamps
   follow the SETUP_SIGNING initial timestamp (one hour ahead of the clock here);
 - SETUP_SIGNING unsigned, or signed with another key, while a key is set: refused, said in a
@@ -61,6 +63,14 @@ def main(url, keyhex, otherhex):
     kp0 = read_kp(admin)
     set_kp(admin, kp0 + 1.0)
 
+    # 0b. One unsigned packet at the 48-bit ceiling would otherwise saturate every later stamp,
+    # for good (persisted): refused, said, and signing stays off.
+    del TEXTS[:]
+    admin.mav.setup_signing_send(1, 0, list(key), 2**48 - 1)
+    expect_text(admin, "SETUP_SIGNING refused (stamp ahead) 250/190 #1")
+    check(not wait_hb(admin).get_signed(), "a far-ahead SETUP_SIGNING set the key")
+    set_kp(admin, kp0 + 1.5)
+
     # 1. SETUP_SIGNING (unsigned: signing is off), then sign with the key, as MAVProxy does.
     t0 = time.time()
     initial = now_ts() + AHEAD
@@ -94,7 +104,7 @@ def main(url, keyhex, otherhex):
     time.sleep(1.1)  # the refusal texts are rate-limited to one a second
     del TEXTS[:]
     un.mav.setup_signing_send(1, 0, list(other), now_ts())
-    expect_text(admin, "SETUP_SIGNING refused (unsigned) 251/190 #1")
+    expect_text(admin, "SETUP_SIGNING refused (unsigned) 251/190 #2")
     set_kp(admin, kp0 + 3.0)  # the old key still works
     kp_unchanged(admin, un, kp0 + 3.0, "unsigned PARAM_SET took effect after a refused SETUP")
 
@@ -103,7 +113,7 @@ def main(url, keyhex, otherhex):
     wrong = client(url, other, sysid=252)
     del TEXTS[:]
     wrong.mav.setup_signing_send(1, 0, [0] * 32, 0)
-    expect_text(admin, "SETUP_SIGNING refused (bad signature) 252/190 #2")
+    expect_text(admin, "SETUP_SIGNING refused (bad signature) 252/190 #3")
     set_kp(admin, kp0 + 4.0)
     kp_unchanged(admin, un, kp0 + 4.0, "signing went off on a wrong-key SETUP_SIGNING")
 

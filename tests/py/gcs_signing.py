@@ -1,5 +1,7 @@
 """pymavlink against `quadpilot serve --signing-key`: an unsigned client and a wrong-key client
-cannot set a parameter or arm; a client signing with the key can.
+cannot set a parameter or arm; a client signing with the key can. A key holder whose clock is at
+the 48-bit ceiling is heard, but does not drag the vehicle's stamps there: a client joining
+afterwards with a correct clock is still heard and obeyed.
 
 Usage: gcs_signing.py URL KEY   (URL e.g. udpout:127.0.0.1:14555; each client gets its own
 local port, so the server sees three peers). KEY is 64 hex characters, or `passphrase:TEXT`
@@ -60,6 +62,14 @@ def saw_text(m, needle, timeout=5):
     recv(m, ["STATUSTEXT"], timeout, cond=lambda t: needle in t.text)
 
 
+EPOCH_OFFSET = 1420070400
+DAY = 86400 * 100_000  # 10 us units
+
+
+def now_ts():
+    return int((time.time() - EPOCH_OFFSET) * 100_000)
+
+
 def key_of(arg):
     if arg.startswith("passphrase:"):
         return hashlib.sha256(arg[len("passphrase:"):].encode("utf-8")).digest()
@@ -114,6 +124,25 @@ def main(url, keyarg):
     command(signed, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [0])
     recv(signed, ["HEARTBEAT"], 3, cond=lambda h: not armed(h))
     fig["texts"] = [t for t in TEXTS if "refused" in t][:3]
+
+    # 4. A key holder with a broken clock (stamps at the 48-bit ceiling): authentic, so heard,
+    # but the vehicle's stamp follows it at most a day ahead of the vehicle's clock. Were it
+    # at the ceiling, a client joining now would follow it there and its own stamps would
+    # wrap to zero (refused as replays), and the vehicle would stamp every frame alike.
+    skew = client(url, key, sysid=253)
+    skew.mav.signing.timestamp = 2**48 - 1000
+    for _ in range(3):
+        send_heartbeat(skew)
+        time.sleep(0.1)
+    late = client(url, key, sysid=254)
+    wait_hb(late)
+    ahead = late.mav.signing.timestamp - now_ts()
+    check(ahead < DAY + 60 * 100_000,
+          f"the vehicle's stamps followed a broken clock: {ahead / 1e5:.0f} s ahead")
+    fig["vehicle_ahead_after_skewed_peer_s"] = ahead / 1e5
+    late.mav.param_set_send(1, 1, b"QP_KP_X", kp0 + 2.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    recv(late, ["PARAM_VALUE"], 3,
+         cond=lambda p: p.param_id == "QP_KP_X" and abs(p.param_value - (kp0 + 2.0)) < 1e-4)
     done(fig)
 
 
