@@ -21,7 +21,10 @@
 //! off) from the next frame on, a refused one is counted in [`SetupCounters`]; either way the
 //! link says so in a STATUSTEXT and, with [`GcsLink::persist_signing`], writes the state file
 //! (key + stamp) at once, every [`signing::STATE_WRITE_PERIOD`] and on
-//! [`GcsLink::save_signing_state`] (clean shutdown). The frame itself still goes to the GCS
+//! [`GcsLink::save_signing_state`] (clean shutdown). When an accepted incoming stamp pulls the
+//! local one more than [`signing::EARLY_WRITE_RISE`] above the stored one, the receive path
+//! wakes the periodic writer, which writes at once (the restart margin covers wall-clock
+//! progress between writes, not a jump); the receive path itself never writes for this. The frame itself still goes to the GCS
 //! task, which ignores it (or says "refused" like any refused frame).
 //!
 //! Peers that stop talking are forgotten after [`PEER_TIMEOUT`] (the fixed remotes of `udpout`
