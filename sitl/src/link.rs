@@ -52,6 +52,9 @@
 //! non-blocking for that long before the blocking `recv` with the usual timeout. Real-time
 //! pacing and the free run never spin, and neither does lockstep behind a slow peer (e.g. the
 //! commander of `serve`, paced by the wall clock): only a peer that answers fast gets a spin.
+//! Measured (`benches/vehicle_link.rs`, 2-vCPU KVM guest otherwise idle): 9.2 µs per lockstep
+//! tick spinning, 80 µs with both ends blocking; the maze's first `fly` after 10 s idle went
+//! from ~110× to 270–1150× real time (the rest: both threads sharing one CPU, see [`SpinRecv`]).
 
 use crate::faults::FaultStats;
 use crate::harness::{
@@ -306,6 +309,10 @@ pub const DEFAULT_LOCKSTEP_SPIN: Duration = Duration::from_micros(200);
 /// work — where a spinning thread is time-sliced against it and the hand-over then waits a
 /// whole slice — the link settles to blocking, as it was before the spin. A zero budget always
 /// blocks.
+///
+/// Still open: the scheduler often keeps the two threads on one CPU for a whole short run (the
+/// balancer leaves a cache-hot pair alone), where each hand-over is a `yield_now` context switch
+/// (~11–14 µs a tick instead of ~9); only CPU affinity would settle that.
 ///
 /// The socket is left non-blocking while the peer is hot; a send on it then reports a full
 /// buffer as `WouldBlock`, which both ends already count as a lost datagram (on loopback a
