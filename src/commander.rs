@@ -2065,6 +2065,9 @@ mod tests {
             .filter(|l| (l.0 - t_a).abs() < 0.5)
             .map(|l| l.1)
             .fold(f64::INFINITY, f64::min);
+        eprintln!(
+            "speed change: fast leg {v_fast:.3}, slow leg {v_slow:.3}, at the change {v_min:.3} m/s"
+        );
         assert!(
             v_min > 0.5 * slow,
             "no stop at the speed change: {v_min:.3} m/s"
