@@ -135,9 +135,10 @@ pub struct Harness {
     period_ms: u64,
     now_ms: u64,
     setpoints: FaultyChannel<AttitudeTarget>,
-    param_requests: FaultyChannel<ParamRequest>,
-    param_replies: FaultyChannel<ParamReply>,
-    param_out: Vec<ParamReply>,
+    /// Requests and replies, each with the token of whoever asked ([`Self::deliver_param_from`]).
+    param_requests: FaultyChannel<(ParamRequest, u32)>,
+    param_replies: FaultyChannel<(ParamReply, u32)>,
+    param_out: Vec<(u32, ParamReply)>,
     param_stats: ParamStats,
     mocap: Mocap,
     wind: Wind,
@@ -252,13 +253,33 @@ impl Harness {
     /// model, answered at once if it is due now, else during [`Self::advance_tick`]. Collect the
     /// answers with [`Self::take_param_replies`].
     pub fn deliver_param(&mut self, request: ParamRequest) {
-        self.param_requests.push(request, self.now_ms);
+        self.deliver_param_from(request, 0);
+    }
+
+    /// [`Self::deliver_param`] from the requester `origin` (a token of the caller's choosing,
+    /// e.g. a peer-table slot): every reply to it carries the same token, so a reply that falls
+    /// due later still goes back to whoever asked ([`Self::take_param_replies_from`]).
+    pub fn deliver_param_from(&mut self, request: ParamRequest, origin: u32) {
+        self.param_requests.push((request, origin), self.now_ms);
         self.service_params();
     }
 
     /// Replies that have reached the autopilot's side of the radio, in order.
     pub fn take_param_replies(&mut self) -> Vec<ParamReply> {
         std::mem::take(&mut self.param_out)
+            .into_iter()
+            .map(|(_, r)| r)
+            .collect()
+    }
+
+    /// [`Self::take_param_replies`], each with the token of the request it answers.
+    pub fn take_param_replies_from(&mut self) -> Vec<(u32, ParamReply)> {
+        std::mem::take(&mut self.param_out)
+    }
+
+    /// Parameter replies waiting for the caller ([`Self::take_param_replies`]).
+    pub fn param_replies_waiting(&self) -> usize {
+        self.param_out.len()
     }
 
     /// Set parameter `index` to `value` (wire units) directly, bypassing the radio (the
@@ -296,7 +317,7 @@ impl Harness {
 
     /// Handle the requests due now; move the replies due now to the outbox.
     fn service_params(&mut self) {
-        while let Some(r) = self.param_requests.pop_due(self.now_ms) {
+        while let Some((r, origin)) = self.param_requests.pop_due(self.now_ms) {
             self.param_stats.requests += 1;
             let replies: Vec<ParamReply> = match r {
                 ParamRequest::List => (0..ATTITUDE_PARAMS.len())
@@ -313,11 +334,11 @@ impl Harness {
                 _ => Vec::new(),
             };
             for reply in replies {
-                self.param_replies.push(reply, self.now_ms);
+                self.param_replies.push((reply, origin), self.now_ms);
             }
         }
-        while let Some(r) = self.param_replies.pop_due(self.now_ms) {
-            self.param_out.push(r);
+        while let Some((r, origin)) = self.param_replies.pop_due(self.now_ms) {
+            self.param_out.push((origin, r));
         }
     }
 

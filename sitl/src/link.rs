@@ -19,6 +19,13 @@
 //! latency, else in simulated time. They never release or advance a lockstep tick, so a run with
 //! a set in it is still a pure function of its inputs. Both pacings answer.
 //!
+//! Hostile or careless parameter traffic is bounded: a reply goes to whoever asked (even when it
+//! falls due ticks later), a `PARAM_REQUEST_LIST` is answered at most once per
+//! [`SitlConfig::param_list_interval`] per peer, refusal STATUSTEXTs are rate-limited
+//! ([`REFUSAL_TEXTS_PER_S`], then one "+k more"), the text queues are capped, no datagram is
+//! built over [`MAX_DATAGRAM`] bytes (the rest goes in the next), and a failed send is a lost
+//! datagram, never the end of the SITL.
+//!
 //! # Pacing
 //! * **Lockstep** ([`Pacing::Lockstep`]): the SITL sends the state of tick `k` and advances only
 //!   once a `SET_ATTITUDE_TARGET` with `time_boot_ms == k` arrives (an all-ignore one releases
@@ -58,7 +65,7 @@
 
 use crate::faults::FaultStats;
 use crate::harness::{
-    describe_event, Harness, HarnessConfig, HarnessError, HarnessEvent, ParamStats,
+    describe_event, Harness, HarnessConfig, HarnessError, HarnessEvent, ParamRequest, ParamStats,
 };
 use crate::params::VehicleParams;
 use crate::sim::Watchdog;
@@ -143,6 +150,12 @@ pub struct SitlConfig {
     /// In lockstep, how long to spin-poll for the setpoint before blocking (see [`SpinRecv`]);
     /// zero: always block.
     pub lockstep_spin: Duration,
+    /// A `PARAM_REQUEST_LIST` (14 bytes in, every `PARAM_VALUE` out) is answered at most once
+    /// per this much wall time per peer, and at most ten times as often over all peers; the
+    /// rest are dropped and counted ([`SitlReport::param_lists_dropped`]). Wall time, not
+    /// simulated: a list must still be answered while lockstep time is frozen. The autopilot
+    /// lists once, at connect, so this never changes a lockstep run of it.
+    pub param_list_interval: Duration,
 }
 
 impl SitlConfig {
@@ -161,6 +174,7 @@ impl SitlConfig {
             rates: StreamRates::default(),
             record_truth: false,
             lockstep_spin: DEFAULT_LOCKSTEP_SPIN,
+            param_list_interval: DEFAULT_LIST_INTERVAL,
         }
     }
 
@@ -215,7 +229,34 @@ pub struct SitlReport {
     pub truth_log: Vec<VehicleState>,
     /// What the parameter service did.
     pub params: ParamStats,
+    /// STATUSTEXTs not kept in [`Self::status_texts`] (it keeps the first
+    /// [`MAX_REPORT_TEXTS`]) or never sent (the send queue holds [`MAX_PENDING_TEXTS`]; refusal
+    /// texts beyond [`REFUSAL_TEXTS_PER_S`] a second are coalesced into one "+k more").
+    pub status_texts_dropped: u64,
+    /// Datagrams whose send failed (other than "nobody listening" / full buffer): logged and
+    /// dropped, as a lost datagram; the SITL keeps running.
+    pub send_errors: u64,
+    /// `PARAM_REQUEST_LIST`s ignored because the same peer (or any peer) listed less than
+    /// [`SitlConfig::param_list_interval`] before (each would answer with every value).
+    pub param_lists_dropped: u64,
+    /// Parameter replies dropped because their requester had left the peer table.
+    pub param_replies_unrouted: u64,
 }
+
+/// The largest datagram the SITL builds: below a 1500-byte Ethernet MTU with IP/UDP headers
+/// and room to spare; what does not fit goes in the next datagram.
+pub const MAX_DATAGRAM: usize = 1400;
+/// STATUSTEXTs queued for sending at most; beyond that new ones are dropped (and counted).
+pub const MAX_PENDING_TEXTS: usize = 32;
+/// STATUSTEXTs kept in [`SitlReport::status_texts`] at most.
+pub const MAX_REPORT_TEXTS: usize = 256;
+/// Parameter-refusal STATUSTEXTs per second of simulated time at most; the rest are counted
+/// and said as one "param: +k more refused" when the next second starts.
+pub const REFUSAL_TEXTS_PER_S: u32 = 5;
+/// Default of [`SitlConfig::param_list_interval`].
+pub const DEFAULT_LIST_INTERVAL: Duration = Duration::from_millis(100);
+/// Parameter requesters remembered (address, header, last list) for routing replies.
+const MAX_REQUESTERS: usize = 8;
 
 /// A SITL running on its own thread. Dropping it stops the thread too.
 pub struct SitlHandle {
@@ -504,9 +545,27 @@ struct Server {
     record_truth: bool,
     rx_wait: SpinRecv,
     released: bool,
-    /// Who asked for parameters last (PARAM_ERROR is addressed to them).
-    param_requester: MavHeader,
+    /// Who asked for parameters lately, newest last: a reply goes back to the address (and its
+    /// PARAM_ERROR to the system/component) of the request it answers, even when it falls due
+    /// ticks later.
+    requesters: Vec<Requester>,
+    next_origin: u32,
+    list_interval: Duration,
+    last_list: Option<Instant>,
     param_out: Vec<u8>,
+    /// Refusal STATUSTEXTs in the current second of simulated time, and those held back.
+    refusal_window_ms: u64,
+    refusals_said: u32,
+    refusals_held: u64,
+}
+
+/// One peer of the parameter service (see `Server::requesters`).
+#[derive(Debug, Clone, Copy)]
+struct Requester {
+    origin: u32,
+    addr: SocketAddr,
+    header: MavHeader,
+    last_list: Option<Instant>,
 }
 
 /// What happened to one received datagram, as far as the tick loop cares.
@@ -549,12 +608,14 @@ impl Server {
             record_truth: cfg.record_truth,
             rx_wait: SpinRecv::new(cfg.lockstep_spin),
             released: false,
-            param_requester: MavHeader {
-                system_id: wire::SITL_SYSTEM as u32,
-                component_id: wire::AUTOPILOT_COMPONENT,
-                sequence: 0,
-            },
-            param_out: Vec::with_capacity(512),
+            requesters: Vec::with_capacity(MAX_REQUESTERS),
+            next_origin: 0,
+            list_interval: cfg.param_list_interval,
+            last_list: None,
+            param_out: Vec::with_capacity(MAX_DATAGRAM),
+            refusal_window_ms: 0,
+            refusals_said: 0,
+            refusals_held: 0,
         }
     }
 
@@ -598,9 +659,8 @@ impl Server {
     fn advance(&mut self) -> Result<(), LinkError> {
         self.harness.advance_tick();
         // Parameter replies that fell due during the tick (radio latency) go out first.
-        if let Some(peer) = self.peer {
-            self.send_param_replies(peer)?;
-        }
+        self.send_param_replies();
+        self.roll_refusal_window();
         self.report.ticks += 1;
         if self.record_truth {
             self.report.truth_log.push(self.harness.truth());
@@ -619,35 +679,119 @@ impl Server {
         Ok(())
     }
 
-    /// Send the parameter replies that have reached our side of the radio (one datagram:
-    /// `PARAM_ERROR` before its `PARAM_VALUE`, so a client sees the reason first).
-    fn send_param_replies(&mut self, to: SocketAddr) -> Result<(), LinkError> {
-        let replies = self.harness.take_param_replies();
-        if replies.is_empty() {
-            return Ok(());
+    /// Send the parameter replies that have reached our side of the radio, each to the peer
+    /// whose request it answers: `PARAM_ERROR` right before its `PARAM_VALUE` (so a client sees
+    /// the reason first, and can pair them), packed into datagrams of at most [`MAX_DATAGRAM`]
+    /// bytes.
+    fn send_param_replies(&mut self) {
+        if self.harness.param_replies_waiting() == 0 {
+            return;
         }
+        let replies = self.harness.take_param_replies_from();
+        let mut pair = Vec::with_capacity(128);
+        let mut to: Option<SocketAddr> = None;
         self.param_out.clear();
-        for r in &replies {
-            if let Some(e) = wire::param_error(r, &self.param_requester) {
-                self.enc
-                    .push(&mut self.param_out, &MavMessage::PARAM_ERROR(e));
+        for (origin, r) in &replies {
+            let Some(req) = self
+                .requesters
+                .iter()
+                .find(|q| q.origin == *origin)
+                .copied()
+            else {
+                self.report.param_replies_unrouted += 1;
+                continue;
+            };
+            pair.clear();
+            if let Some(e) = wire::param_error(r, &req.header) {
+                self.enc.push(&mut pair, &MavMessage::PARAM_ERROR(e));
             }
-            self.enc.push(
-                &mut self.param_out,
-                &MavMessage::PARAM_VALUE(wire::param_value(r)),
-            );
+            self.enc
+                .push(&mut pair, &MavMessage::PARAM_VALUE(wire::param_value(r)));
+            let full = self.param_out.len() + pair.len() > MAX_DATAGRAM;
+            if !self.param_out.is_empty() && (full || to != Some(req.addr)) {
+                if let Some(addr) = to {
+                    send_dgram(&self.socket, &self.param_out, addr, &mut self.report);
+                }
+                self.param_out.clear();
+            }
+            to = Some(req.addr);
+            self.param_out.extend_from_slice(&pair);
         }
-        send_ignoring_refused(&self.socket, &self.param_out, to)?;
-        for e in replies.iter().filter_map(|r| r.error) {
-            self.say(mav::MavSeverity::MAV_SEVERITY_WARNING, format!("param {e}"));
+        if let (Some(addr), false) = (to, self.param_out.is_empty()) {
+            send_dgram(&self.socket, &self.param_out, addr, &mut self.report);
         }
-        Ok(())
+        for e in replies.iter().filter_map(|(_, r)| r.error) {
+            self.say_refusal(format!("param {e}"));
+        }
     }
 
+    /// The requester slot for a parameter request from `src` with `header` (new, or refreshed).
+    fn requester(&mut self, src: SocketAddr, header: &MavHeader) -> usize {
+        if let Some(i) = self.requesters.iter().position(|q| q.addr == src) {
+            self.requesters[i].header = *header;
+            return i;
+        }
+        if self.requesters.len() >= MAX_REQUESTERS {
+            self.requesters.remove(0);
+        }
+        self.requesters.push(Requester {
+            origin: self.next_origin,
+            addr: src,
+            header: *header,
+            last_list: None,
+        });
+        self.next_origin = self.next_origin.wrapping_add(1);
+        self.requesters.len() - 1
+    }
+
+    /// A refusal STATUSTEXT, at most [`REFUSAL_TEXTS_PER_S`] a second of simulated time; the
+    /// rest are counted and said as one line when the second is over.
+    fn say_refusal(&mut self, text: String) {
+        self.roll_refusal_window();
+        if self.refusals_said < REFUSAL_TEXTS_PER_S {
+            self.refusals_said += 1;
+            self.say(mav::MavSeverity::MAV_SEVERITY_WARNING, text);
+        } else {
+            self.refusals_held += 1;
+            tracing::debug!(target: "sitl", "{text}");
+        }
+    }
+
+    /// Start a new refusal-text second if one has passed; say what was held back.
+    fn roll_refusal_window(&mut self) {
+        let now = self.harness.now_ms();
+        if now < self.refusal_window_ms + 1000 {
+            return;
+        }
+        self.refusal_window_ms = now;
+        self.refusals_said = 0;
+        if self.refusals_held > 0 {
+            let text = format!("param: +{} more refused", self.refusals_held);
+            self.report.status_texts_dropped += self.refusals_held;
+            self.refusals_held = 0;
+            self.refusals_said = 1;
+            self.say(mav::MavSeverity::MAV_SEVERITY_WARNING, text);
+        }
+    }
+
+    /// Queue a STATUSTEXT (sent with the next state datagrams) and note it in the report; both
+    /// are bounded ([`MAX_PENDING_TEXTS`], [`MAX_REPORT_TEXTS`]).
     fn say(&mut self, severity: mav::MavSeverity, text: String) {
         tracing::info!(target: "sitl", "{text}");
-        self.report.status_texts.push(text.clone());
-        self.pending_text.push((severity, text));
+        let mut dropped = false;
+        if self.report.status_texts.len() < MAX_REPORT_TEXTS {
+            self.report.status_texts.push(text.clone());
+        } else {
+            dropped = true;
+        }
+        if self.pending_text.len() < MAX_PENDING_TEXTS {
+            self.pending_text.push((severity, text));
+        } else {
+            dropped = true;
+        }
+        if dropped {
+            self.report.status_texts_dropped += 1;
+        }
     }
 
     /// Wait for the setpoint of the current tick. Returns false when told to stop.
@@ -835,7 +979,7 @@ impl Server {
                 if let Some(result) = result {
                     let ack = wire::command_ack(m.command, result, header);
                     let frame = self.enc.frame(&MavMessage::COMMAND_ACK(ack));
-                    send_ignoring_refused(&self.socket, &frame, src)?;
+                    send_dgram(&self.socket, &frame, src, &mut self.report);
                 }
             }
             MavMessage::HEARTBEAT(_) => {}
@@ -844,14 +988,29 @@ impl Server {
             | MavMessage::PARAM_SET(_)) => match wire::decode_param_request(&m, &mut self.counters)
             {
                 ParamDecoded::Request(request) => {
-                    self.param_requester = *header;
-                    self.harness.deliver_param(request);
-                    self.send_param_replies(src)?;
+                    let slot = self.requester(src, header);
+                    if request == ParamRequest::List {
+                        let now = Instant::now();
+                        let soon = |t: Option<Instant>, d: Duration| {
+                            t.is_some_and(|t| now.duration_since(t) < d)
+                        };
+                        if soon(self.requesters[slot].last_list, self.list_interval)
+                            || soon(self.last_list, self.list_interval / 10)
+                        {
+                            self.report.param_lists_dropped += 1;
+                            return Ok(());
+                        }
+                        self.requesters[slot].last_list = Some(now);
+                        self.last_list = Some(now);
+                    }
+                    let origin = self.requesters[slot].origin;
+                    self.harness.deliver_param_from(request, origin);
+                    self.send_param_replies();
                 }
                 ParamDecoded::Unknown(u) => {
                     let e = wire::param_error_unknown(&u, header);
                     let frame = self.enc.frame(&MavMessage::PARAM_ERROR(e));
-                    send_ignoring_refused(&self.socket, &frame, src)?;
+                    send_dgram(&self.socket, &frame, src, &mut self.report);
                 }
                 ParamDecoded::None => {}
             },
@@ -916,15 +1075,29 @@ impl Server {
             enc.push(out, &MavMessage::ODOMETRY(wire::odometry(&obs)));
         }
         if self.peer.is_some() {
-            for (sev, text) in self.pending_text.drain(..) {
-                enc.push(out, &MavMessage::STATUSTEXT(wire::statustext(sev, &text)));
+            // As many as fit in one datagram; the rest go with the next ones.
+            let mut sent = 0;
+            let mut frame = Vec::with_capacity(80);
+            for (sev, text) in &self.pending_text {
+                frame.clear();
+                enc.push(
+                    &mut frame,
+                    &MavMessage::STATUSTEXT(wire::statustext(*sev, text)),
+                );
+                if out.len() + frame.len() > MAX_DATAGRAM {
+                    break;
+                }
+                out.extend_from_slice(&frame);
+                sent += 1;
             }
+            self.pending_text.drain(..sent);
         }
     }
 
+    /// Send the state datagram to the peer. Never fails: a failed send is a lost datagram.
     fn send_out(&mut self) -> Result<(), LinkError> {
         if let Some(peer) = self.peer {
-            send_ignoring_refused(&self.socket, &self.out, peer)?;
+            send_dgram(&self.socket, &self.out, peer, &mut self.report);
         }
         Ok(())
     }
@@ -940,11 +1113,13 @@ fn heartbeat(sim: &crate::sim::Sim) -> mav::HEARTBEAT_DATA {
     wire::heartbeat_vehicle(sim.is_armed(), status)
 }
 
-/// Send, treating "nobody listening" (ICMP port unreachable reported on a later call) and a
-/// full buffer as a lost datagram, which is what UDP is.
-fn send_ignoring_refused(socket: &UdpSocket, buf: &[u8], to: SocketAddr) -> std::io::Result<()> {
+/// Send one datagram; a failure is a lost datagram, which is what UDP is, and never ends the
+/// SITL. "Nobody listening" (ICMP port unreachable reported on a later call), a full buffer and
+/// an interrupted call are silent; anything else (too long, no route, ...) is counted in
+/// [`SitlReport::send_errors`] and logged (the first few).
+fn send_dgram(socket: &UdpSocket, buf: &[u8], to: SocketAddr, report: &mut SitlReport) {
     match socket.send_to(buf, to) {
-        Ok(_) => Ok(()),
+        Ok(_) => {}
         Err(e)
             if matches!(
                 e.kind(),
@@ -952,11 +1127,17 @@ fn send_ignoring_refused(socket: &UdpSocket, buf: &[u8], to: SocketAddr) -> std:
                     | ErrorKind::ConnectionReset
                     | ErrorKind::WouldBlock
                     | ErrorKind::Interrupted
-            ) =>
-        {
-            Ok(())
+            ) => {}
+        Err(e) => {
+            report.send_errors += 1;
+            if report.send_errors <= 10 {
+                tracing::warn!(
+                    target: "sitl",
+                    "send of {} bytes to {to} failed: {e}; dropped",
+                    buf.len()
+                );
+            }
         }
-        Err(e) => Err(e),
     }
 }
 

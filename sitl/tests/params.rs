@@ -37,6 +37,8 @@ struct Peer {
     texts: Vec<String>,
     /// Newest state tick seen (ms).
     tick: Option<u32>,
+    /// Largest datagram received, bytes.
+    max_len: usize,
 }
 
 impl Peer {
@@ -54,6 +56,7 @@ impl Peer {
             errors: Vec::new(),
             texts: Vec::new(),
             tick: None,
+            max_len: 0,
         }
     }
 
@@ -67,6 +70,7 @@ impl Peer {
         let Ok(n) = self.sock.recv(&mut self.buf) else {
             return false;
         };
+        self.max_len = self.max_len.max(n);
         let mut msgs = Vec::new();
         wire::parse_datagram(&self.buf[..n], &mut self.counters, |_, m| msgs.push(m));
         for m in msgs {
@@ -452,7 +456,8 @@ fn a_lower_roll_rate_gain_measurably_slows_the_roll_step_and_spam_changes_nothin
     // Parameter traffic every tick: not one bit of the flight changes.
     assert_eq!(rb.truth_log, rp.truth_log);
     assert_eq!(rp.ticks, rb.ticks);
-    assert!(rp.params.requests >= 160);
+    // Every read is answered; lists at most one per peer per `param_list_interval`.
+    assert!(rp.params.requests >= 81, "{:?}", rp.params);
 }
 
 #[test]
@@ -471,4 +476,134 @@ fn real_time_pacing_answers_parameters_too() {
     let r = sitl.stop().unwrap();
     assert!(r.ticks > 0, "time ran on its own");
     assert_eq!(r.params.sets_applied, 1);
+}
+
+/// Answer the state of ticks `from..to` (×10 ms) with a level hover setpoint.
+fn fly_ticks(c: &mut Peer, from: u32, to: u32) {
+    let p = params();
+    for k in from..to {
+        while c.tick != Some(k * 10) {
+            assert!(c.pump(), "state of tick {k}");
+        }
+        let t = AttitudeTarget::level(0.0, p.hover_thrust());
+        let tick = wire::time_from_millis(k * 10);
+        c.send(&MavMessage::SET_ATTITUDE_TARGET(
+            wire::encode_attitude_target(&t, tick),
+        ));
+    }
+}
+
+fn nan_set(enc: &mut Encoder, out: &mut Vec<u8>, k: usize) {
+    let name = ATTITUDE_PARAMS[k % ATTITUDE_PARAMS.len()].name;
+    enc.push(
+        out,
+        &MavMessage::PARAM_SET(mav::PARAM_SET_DATA {
+            param_value: f32::NAN,
+            target_system: 1,
+            target_component: 1,
+            param_id: name.into(),
+            param_type: mav::MavParamType::MAV_PARAM_TYPE_REAL32,
+        }),
+    );
+}
+
+#[test]
+fn a_flood_of_refused_sets_never_kills_the_sitl_and_its_queues_stay_bounded() {
+    let sitl = spawn_sitl(sitl_config()).unwrap();
+    let mut c = Peer::new(sitl.local_addr());
+    c.hello();
+    // The reviewer's datagram: ~63 KB of NaN PARAM_SETs, every one refused with a STATUSTEXT.
+    let mut big = Vec::new();
+    let mut k = 0;
+    while big.len() < 63_000 {
+        nan_set(&mut c.enc, &mut big, k);
+        k += 1;
+    }
+    assert!(k >= 1500, "{k} frames");
+    c.sock.send(&big).unwrap();
+    c.drain();
+    fly_ticks(&mut c, 0, 30);
+    // Then many datagrams of them, while flying.
+    for round in 0..200 {
+        let mut d = Vec::new();
+        for j in 0..30 {
+            nan_set(&mut c.enc, &mut d, round * 30 + j);
+        }
+        c.sock.send(&d).unwrap();
+        if round % 20 == 0 {
+            c.drain();
+        }
+    }
+    c.drain();
+    fly_ticks(&mut c, 30, 250);
+    assert!(!sitl.is_finished(), "the SITL thread is alive");
+    // Still answers.
+    c.values.clear();
+    c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(3)));
+    assert_eq!(c.values(1).len(), 1);
+    assert!(
+        c.max_len <= qp_sitl::link::MAX_DATAGRAM,
+        "a datagram of {} bytes",
+        c.max_len
+    );
+    let r = sitl.stop().expect("the SITL ends cleanly");
+    assert!(r.ticks >= 250, "it kept flying: {} ticks", r.ticks);
+    assert_eq!(r.send_errors, 0);
+    assert!(r.params.sets_refused >= k as u64 + 6000);
+    assert!(
+        r.status_texts.len() <= qp_sitl::link::MAX_REPORT_TEXTS,
+        "{}",
+        r.status_texts.len()
+    );
+    // Refusal texts are rate-limited: a few a second of simulated time, plus the "+k more".
+    let refusals = c.texts.iter().filter(|t| t.starts_with("param")).count();
+    assert!(
+        refusals <= 5 * 4,
+        "{refusals} refusal texts: {:?}",
+        &c.texts[..5]
+    );
+    assert!(
+        c.texts.iter().any(|t| t.contains("more refused")),
+        "{:?}",
+        c.texts
+    );
+    assert!(r.status_texts_dropped > 7000);
+    let truth = r.truth.unwrap();
+    assert!(
+        (truth.position.z - 1.0).abs() < 0.2,
+        "still hovering: {truth:?}"
+    );
+}
+
+#[test]
+fn delayed_replies_go_to_whoever_asked_and_lists_are_rate_limited() {
+    let mut cfg = sitl_config();
+    cfg.harness.faults = qp_sitl::faults::LinkFaults::with_latency_loss(0.02, 0.0, 0.0);
+    cfg.param_list_interval = Duration::from_secs(3600);
+    let sitl = spawn_sitl(cfg).unwrap();
+    let mut flyer = Peer::new(sitl.local_addr());
+    let mut asker = Peer::new(sitl.local_addr());
+    flyer.hello();
+    fly_ticks(&mut flyer, 0, 2);
+    asker.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(3)));
+    // The flyer's setpoints make it the SITL's peer again; the reply falls due 40 ms later.
+    fly_ticks(&mut flyer, 2, 12);
+    flyer.drain();
+    assert!(
+        flyer.values.is_empty(),
+        "not to the flyer: {:?}",
+        flyer.values
+    );
+    let got = asker.values(1);
+    assert_eq!(got.len(), 1, "to the asker");
+    assert_eq!(got[0].param_index, 3);
+    // 100 lists within the interval: one is answered.
+    for _ in 0..100 {
+        asker.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
+    }
+    fly_ticks(&mut flyer, 12, 30);
+    asker.drain();
+    assert_eq!(asker.values.len(), 12, "one list answered");
+    let r = sitl.stop().unwrap();
+    assert_eq!(r.param_lists_dropped, 99);
 }
