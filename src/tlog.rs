@@ -15,26 +15,28 @@
 
 use crate::runner::Flight;
 use mavlink::MavHeader;
-use qp_sitl::wire::{self, Encoder, MavMessage};
+use qp_sitl::wire::{
+    self, Encoder, MavMessage, CRC_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX_V1, STX_V2, V2_HEADER,
+};
 use qp_sitl::SimTime;
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::Path;
 
-/// MAVLink v2 start-of-frame marker.
-const STX_V2: u8 = 0xFD;
-/// MAVLink v1 start-of-frame marker.
-const STX_V1: u8 = 0xFE;
+/// MAVLink 1 header length (marker, len, seq, sys, comp, msgid).
+const V1_HEADER: usize = 6;
 
 /// Length of the complete frame starting at `buf[0]`, if `buf` starts with a frame header.
-/// Lengths come from the header alone (the CRC is the reader's business).
+/// Lengths come from the header alone (the CRC is the reader's business; the frame layout
+/// constants are `qp_sitl::wire`'s, the one framing module).
 pub fn frame_len(buf: &[u8]) -> Option<usize> {
     match *buf.first()? {
         STX_V2 if buf.len() >= 3 => {
-            let signed = buf[2] & 0x01 != 0;
-            Some(10 + buf[1] as usize + 2 + if signed { 13 } else { 0 })
+            let signed = buf[2] & IFLAG_SIGNED != 0;
+            let sig = if signed { SIGNATURE_LEN } else { 0 };
+            Some(V2_HEADER + buf[1] as usize + CRC_LEN + sig)
         }
-        STX_V1 if buf.len() >= 2 => Some(6 + buf[1] as usize + 2),
+        STX_V1 if buf.len() >= 2 => Some(V1_HEADER + buf[1] as usize + CRC_LEN),
         _ => None,
     }
 }
