@@ -17,15 +17,19 @@
 //! counting) — over UDP this is an all-ignore `SET_ATTITUDE_TARGET`.
 //!
 //! Onboard attitude gains ([`VehicleLink::set_attitude_gains`]): [`UdpVehicle`] reads them at
-//! connect (`PARAM_REQUEST_LIST`, then reads by index for gaps, within
-//! [`UdpVehicleConfig::param_connect_timeout`]; whatever is missing keeps being asked for in
-//! flight) and sets them with `PARAM_SET`, resent every [`UdpVehicleConfig::param_timeout`] of
-//! *vehicle* time until the `PARAM_VALUE` echo — never waiting for it: the retries ride on
-//! `next_state`, so the control loop is never held up, and in lockstep a run with a set in it
-//! (even over a lossy radio) stays a pure function of its inputs. The bookkeeping is the pure
-//! [`param_client::ParamClient`]. [`InProcessVehicle`] applies sets directly to its harness by
-//! the same per-parameter rule ([`Harness::apply_param`]), so both paths end up with the same
-//! gains at the same tick.
+//! connect with one `PARAM_REQUEST_LIST`, sent once and waited for at most
+//! [`UdpVehicleConfig::param_connect_timeout`] — a wait that only decides *when* the answers are
+//! taken in, never what is sent: gaps are read by index from vehicle time in `next_state`, like
+//! every retry, so the radio's seeded generators see the same requests whatever the scheduling
+//! (with latency no answer can come while lockstep time is frozen; they arrive with the first
+//! ticks). Sets go out as `PARAM_SET`, one at a time in a stability-safe order, each resent every
+//! [`UdpVehicleConfig::param_timeout`] of *vehicle* time until its `PARAM_VALUE` echo — never
+//! waiting for it: the retries ride on `next_state`, so the control loop is never held up, and
+//! in lockstep a run with a set in it (even over a lossy radio) stays a pure function of its
+//! inputs. The bookkeeping is the pure [`param_client::ParamClient`]. [`InProcessVehicle`]
+//! applies sets directly to its harness by the same per-parameter rule
+//! ([`Harness::apply_param`]), in the same order and one per tick as the UDP echoes allow
+//! without latency, so both paths end up with the same gains at the same tick.
 //!
 //! The UDP socket is a `std` socket: the lockstep ping-pong is latency-bound and has a single
 //! peer, so a plain `recv` beats an async reactor. While waiting for a state, `next_state`
@@ -38,7 +42,7 @@
 pub mod param_client;
 
 use crate::tlog::TlogWriter;
-use crate::vehicle::{GainOutcome, GainReport, VehicleLink};
+use crate::vehicle::{GainReport, VehicleLink};
 use anyhow::{anyhow, bail, Context};
 use mavlink::dialects::common as mav;
 use param_client::ParamClient;
@@ -68,9 +72,13 @@ pub struct UdpVehicleConfig {
     pub param_timeout: Duration,
     /// Extra tries of a parameter set or read after the first.
     pub param_retries: u32,
-    /// How long [`UdpVehicle::connect`] spends (wall clock) reading the gains; what is still
-    /// missing is asked for again in flight.
+    /// How long [`UdpVehicle::connect`] waits (wall clock) for the answers to its one
+    /// `PARAM_REQUEST_LIST`; nothing is re-sent on this clock, so it never changes what the
+    /// vehicle sees. What is still missing is read by index in flight, in vehicle time.
     pub param_connect_timeout: Duration,
+    /// The vehicle model the order of gain sets is checked against (the vehicle refuses a set
+    /// that leaves its loop unstable; see [`param_client::safe_order`]).
+    pub stability: param_client::StabilityModel,
     /// How long `next_state` spin-polls for a state before blocking, while the SITL answers
     /// within that time (lockstep; see [`qp_sitl::link::SpinRecv`]); zero: always block.
     pub lockstep_spin: Duration,
@@ -85,7 +93,8 @@ impl Default for UdpVehicleConfig {
             retries: 4,
             param_timeout: Duration::from_millis(200),
             param_retries: 8,
-            param_connect_timeout: Duration::from_secs(1),
+            param_connect_timeout: Duration::from_millis(50),
+            stability: param_client::StabilityModel::default(),
             lockstep_spin: qp_sitl::link::DEFAULT_LOCKSTEP_SPIN,
         }
     }
@@ -128,10 +137,10 @@ pub struct UdpVehicle {
     battery: Option<crate::vehicle::Battery>,
     /// The parameter client (attitude gains).
     params: ParamClient,
-    /// While connecting, parameter time is wall time since this instant; after, vehicle time.
-    param_wall_clock: Option<Instant>,
     /// Parameter messages to send once the current datagram is handled.
     param_tx: Vec<MavMessage>,
+    /// `PARAM_REQUEST_LIST`s and `PARAM_REQUEST_READ`s sent during connect.
+    param_list_requests: u32,
 }
 
 /// Minimum wall time between two re-sends of the same setpoint.
@@ -185,8 +194,9 @@ impl UdpVehicle {
             params: ParamClient::new(
                 cfg.param_timeout.as_millis().min(u64::MAX as u128) as u64,
                 cfg.param_retries,
-            ),
-            param_wall_clock: None,
+            )
+            .with_model(cfg.stability),
+            param_list_requests: 0,
             param_tx: Vec::new(),
         };
         let deadline = Instant::now() + cfg.connect_timeout;
@@ -214,40 +224,36 @@ impl UdpVehicle {
         Ok(v)
     }
 
-    /// Read the attitude gains, on the wall clock, for at most `param_connect_timeout`.
+    /// Ask for the attitude gains once (vehicle time 0) and take in the answers that come within
+    /// `param_connect_timeout` (see the module doc: nothing is re-sent on the wall clock).
     fn read_params_at_connect(&mut self) -> anyhow::Result<()> {
-        let start = Instant::now();
-        self.param_wall_clock = Some(start);
-        let msgs = self.params.read_all(0);
+        let msgs = self.params.read_all(self.param_now());
+        self.param_list_requests += msgs.len() as u32;
         self.send_params(&msgs)?;
-        let deadline = start + self.cfg.param_connect_timeout;
-        let step = self.cfg.param_timeout.max(Duration::from_millis(1));
+        let deadline = Instant::now() + self.cfg.param_connect_timeout;
         while self.params.reads_pending() > 0 && Instant::now() < deadline {
-            let _ = self.recv_until((Instant::now() + step).min(deadline))?;
-            self.flush_param_tx()?;
-            let msgs = self.params.poll(self.param_now());
-            self.send_params(&msgs)?;
+            let _ = self.recv_until(deadline)?;
         }
         if self.params.reads_pending() > 0 {
-            tracing::warn!(
+            tracing::debug!(
                 target: "vehicle",
-                "{} attitude gain(s) unread after {:.1} s; asking again in flight",
-                self.params.reads_pending(),
-                self.cfg.param_connect_timeout.as_secs_f64()
+                "{} attitude gain(s) not in yet at connect; they come with the first ticks",
+                self.params.reads_pending()
             );
         }
-        self.param_wall_clock = None;
-        self.params.rebase(self.param_now());
         Ok(())
     }
 
-    /// "Now" for the parameter client, ms: wall time while connecting, else the tick of the
-    /// last state returned (vehicle time).
+    /// Parameter requests (list and reads) sent by [`Self::connect`]: one list, whatever the
+    /// scheduling.
+    pub fn connect_param_requests(&self) -> u32 {
+        self.param_list_requests
+    }
+
+    /// "Now" for the parameter client, ms: the tick of the last state returned (vehicle time;
+    /// 0 before the first).
     fn param_now(&self) -> u64 {
-        match self.param_wall_clock {
-            Some(t0) => t0.elapsed().as_millis().min(u64::MAX as u128) as u64,
-            None => self.returned.unwrap_or(0) as u64,
-        }
+        self.returned.unwrap_or(0) as u64
     }
 
     fn send_params(&mut self, msgs: &[MavMessage]) -> anyhow::Result<()> {
@@ -410,6 +416,7 @@ impl UdpVehicle {
                     if let Some((i, _)) = wire::decode_param_error(&e) {
                         self.params.on_error(i);
                     }
+                    continue;
                 }
                 MavMessage::STATUSTEXT(s) => {
                     let text = wire::statustext_str(&s);
@@ -418,7 +425,10 @@ impl UdpVehicle {
                 }
                 _ => {}
             }
+            // A PARAM_ERROR pairs only with the PARAM_VALUE right after it.
+            self.params.end_datagram();
         }
+        self.params.end_datagram();
         self.frames = frames;
         self.assemble();
         noted
@@ -612,29 +622,72 @@ pub struct InProcessVehicle {
     wire_exact: bool,
     stale: u64,
     status_texts: Vec<String>,
-    gain_reports: Vec<GainReport>,
+    /// The same client as over UDP, answered directly by the harness (no radio).
+    params: ParamClient,
+    /// The gains last asked for (f64; their float32 images with `wire_exact`).
+    gain_target: AttitudeGains,
+    /// Sets the client has released for the next tick (as over UDP: one set per echo).
+    param_tx: Vec<MavMessage>,
 }
 
 impl InProcessVehicle {
     /// Drive `harness` directly, in f64 (no wire quantisation).
     pub fn new(harness: Harness) -> Self {
-        InProcessVehicle {
-            harness,
-            returned: false,
-            answered: false,
-            wire_exact: false,
-            stale: 0,
-            status_texts: Vec::new(),
-            gain_reports: Vec::new(),
-        }
+        Self::build(harness, false)
     }
 
     /// Like [`Self::new`], but states and setpoints go through their float32 MAVLink images, so
     /// the flight is bit-identical to the UDP path in lockstep.
     pub fn wire_exact(harness: Harness) -> Self {
+        Self::build(harness, true)
+    }
+
+    fn build(harness: Harness, wire_exact: bool) -> Self {
+        let model = param_client::StabilityModel::for_vehicle(harness.sim().params());
+        let mut params = ParamClient::new(1, 0).with_model(model);
+        let gains = *harness.sim().attitude_gains();
+        for (i, p) in ATTITUDE_PARAMS.iter().enumerate() {
+            let v = p.get(&gains);
+            let _ = params.on_value(i, if wire_exact { v as f32 as f64 } else { v }, 0);
+        }
         InProcessVehicle {
-            wire_exact: true,
-            ..Self::new(harness)
+            harness,
+            returned: false,
+            answered: false,
+            wire_exact,
+            stale: 0,
+            status_texts: Vec::new(),
+            params,
+            gain_target: gains,
+            param_tx: Vec::new(),
+        }
+    }
+
+    /// Apply the released sets to the harness and feed its answers to the client (which
+    /// releases the next set for the next tick).
+    fn apply_param_sets(&mut self, msgs: Vec<MavMessage>) {
+        let now = self.harness.now_ms();
+        for m in msgs {
+            let MavMessage::PARAM_SET(set) = m else {
+                continue;
+            };
+            let Some(i) = wire::param_id_str(&set.param_id)
+                .and_then(qp_sitl::params::AttitudeGains::param_index)
+            else {
+                continue;
+            };
+            let mut v = ATTITUDE_PARAMS[i].get(&self.gain_target);
+            if self.wire_exact {
+                v = v as f32 as f64;
+            }
+            let reply = self.harness.apply_param(i, v);
+            if let Some(e) = reply.error {
+                self.status_texts.push(format!("param {e}"));
+                self.params.on_error(i);
+            }
+            let next = self.params.on_value(i, reply.value, now);
+            self.params.end_datagram();
+            self.param_tx.extend(next);
         }
     }
 
@@ -701,6 +754,10 @@ impl VehicleLink for InProcessVehicle {
                 let text = describe_event(&e, self.harness.sim().params());
                 self.status_texts.push(text);
             }
+            if !self.param_tx.is_empty() {
+                let msgs = std::mem::take(&mut self.param_tx);
+                self.apply_param_sets(msgs);
+            }
         }
         self.returned = true;
         self.answered = false;
@@ -712,42 +769,19 @@ impl VehicleLink for InProcessVehicle {
         })
     }
 
-    /// Applied at once, parameter by parameter in the UDP order, by the vehicle's rule
-    /// ([`Harness::apply_param`]; no radio faults). With [`Self::wire_exact`] the values are
-    /// their float32 wire images, as over UDP.
+    /// Applied parameter by parameter by the vehicle's rule ([`Harness::apply_param`]; no radio
+    /// faults), by the same client and in the same order as over UDP: the first now, each next
+    /// one on the next tick (when its predecessor's echo would have arrived over a link without
+    /// latency). With [`Self::wire_exact`] the values are their float32 wire images, as over UDP.
     fn set_attitude_gains(&mut self, gains: AttitudeGains) -> anyhow::Result<()> {
-        use qp_sitl::params::GainKind::*;
-        for kind in [KdRate, KpRate, KpAtt, MaxRate] {
-            for (i, p) in ATTITUDE_PARAMS.iter().enumerate() {
-                if p.kind != kind {
-                    continue;
-                }
-                let mut v = p.get(&gains);
-                if self.wire_exact {
-                    v = v as f32 as f64;
-                }
-                let now = p.get(self.harness.sim().attitude_gains());
-                if v == now || (self.wire_exact && v == now as f32 as f64) {
-                    continue;
-                }
-                let reply = self.harness.apply_param(i, v);
-                let outcome = match reply.error {
-                    None => GainOutcome::Accepted,
-                    Some(e) => {
-                        self.status_texts.push(format!("param {e}"));
-                        GainOutcome::Refused {
-                            current: reply.value,
-                        }
-                    }
-                };
-                self.gain_reports.push(GainReport {
-                    name: p.name,
-                    requested: v,
-                    outcome,
-                });
-            }
-        }
+        self.gain_target = gains;
+        let msgs = self.params.set(&gains, self.harness.now_ms());
+        self.apply_param_sets(msgs);
         Ok(())
+    }
+
+    fn gains_pending(&self) -> usize {
+        self.params.sets_pending()
     }
 
     fn attitude_gains(&self) -> Option<AttitudeGains> {
@@ -755,7 +789,7 @@ impl VehicleLink for InProcessVehicle {
     }
 
     fn take_gain_reports(&mut self) -> Vec<GainReport> {
-        std::mem::take(&mut self.gain_reports)
+        self.params.take_reports()
     }
 
     fn send_target(&mut self, target: &AttitudeTarget, for_tick: SimTime) -> anyhow::Result<()> {

@@ -440,3 +440,120 @@ fn refused_gains_are_reported_with_the_value_kept() {
         r.status_texts
     );
 }
+
+/// One lockstep run over a radio with latency, jitter, loss and duplication, with a gain set
+/// mid-flight: the truth log, what connect sent, and the SITL's report.
+fn fly_faulty_with_set(ticks: usize, at: usize) -> (Vec<VehicleState>, u32, usize, SitlReport) {
+    let mut cfg = config(Vector3::new(0.0, 0.0, 1.0));
+    cfg.harness.faults = LinkFaults {
+        duplicate: 0.05,
+        ..LinkFaults::with_latency_loss(0.02, 0.005, 0.2)
+    };
+    cfg.harness.seed = 5;
+    let p = cfg.params.clone();
+    let sitl = spawn_sitl(cfg).unwrap();
+    let mut v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    let connect_requests = v.connect_param_requests();
+    // With latency no answer can come while lockstep time is frozen: connect did not wait for
+    // them (nor retry on the wall clock); they come with the first ticks.
+    let unread_at_connect = v.gains_pending();
+    let (seen, reports) = fly_with_set(&mut v, &p, ticks, at, soft_gains());
+    assert!(
+        reports.iter().all(|r| r.outcome == GainOutcome::Accepted),
+        "{reports:?}"
+    );
+    assert_eq!(v.gains_pending(), 0, "every set decided, every gain read");
+    assert_eq!(v.attitude_gains(), Some(wire_image(&soft_gains())));
+    let _ = v.next_state().unwrap();
+    let r = sitl.stop().unwrap();
+    (seen, connect_requests, unread_at_connect, r)
+}
+
+#[test]
+fn lockstep_with_latency_loss_jitter_and_dup_and_a_gain_set_is_bit_identical() {
+    let (a, ca, ua, ra) = fly_faulty_with_set(700, 100);
+    let (b, cb, ub, rb) = fly_faulty_with_set(700, 100);
+    assert_eq!(
+        (ca, cb),
+        (1, 1),
+        "connect sends one PARAM_REQUEST_LIST, no wall-clock retries"
+    );
+    assert_eq!(
+        (ua, ub),
+        (12, 12),
+        "connect did not wait for answers that cannot come"
+    );
+    assert_eq!(ra.truth_log, rb.truth_log, "bit-identical truth");
+    assert_eq!(a, b);
+    assert_eq!(
+        ra.params, rb.params,
+        "the same parameter traffic, fault for fault"
+    );
+    assert!(ra.params.request_faults.lost + ra.params.reply_faults.lost > 0);
+    // Five changed parameters; a set whose echo was lost is applied again by its retry.
+    assert!(ra.params.sets_applied >= 5, "{:?}", ra.params);
+    assert_eq!(ra.free_runs, 0);
+}
+
+#[test]
+fn lowering_damping_and_gain_together_over_a_lossy_radio_ends_on_the_target() {
+    let mut cfg = config(Vector3::new(0.0, 0.0, 1.0));
+    cfg.harness.faults = LinkFaults::with_latency_loss(0.01, 0.0, 0.25);
+    cfg.harness.seed = 3;
+    let p = cfg.params.clone();
+    let sitl = spawn_sitl(cfg).unwrap();
+    let mut v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    v.arm().unwrap();
+    // Stiff roll and pitch first, then back to soft ones with less damping than before: sent
+    // damping first (or all at once, reordered by loss), the damping would be refused.
+    let mut stiff = p.attitude;
+    stiff.kp_att[0] = 40.0;
+    stiff.kp_att[1] = 40.0;
+    let mut soft = p.attitude;
+    soft.kd_rate = [0.5, 0.5, p.attitude.kd_rate[2]];
+    let dt = qp_sitl::sim::ATTITUDE_DT;
+    let mut damping_first = stiff;
+    damping_first.kd_rate = soft.kd_rate;
+    assert!(damping_first.validate_for(&p, dt).is_err());
+    soft.validate_for(&p, dt).unwrap();
+    let mut reports = Vec::new();
+    for k in 0..1500 {
+        let s = v.next_state().unwrap();
+        if k == 5 {
+            v.set_attitude_gains(stiff).unwrap();
+        }
+        if k == 700 {
+            assert_eq!(v.gains_pending(), 0, "stiff gains decided");
+            v.set_attitude_gains(soft).unwrap();
+        }
+        v.send_target(&hover_target(&p, &s, &Vector3::new(0.0, 0.0, 1.0)), s.time)
+            .unwrap();
+        reports.extend(v.take_gain_reports());
+    }
+    let _ = v.next_state().unwrap();
+    let r = sitl.stop().unwrap();
+    assert!(
+        r.params.request_faults.lost + r.params.reply_faults.lost > 0,
+        "the radio lost some"
+    );
+    assert!(
+        reports.iter().all(|r| r.outcome == GainOutcome::Accepted),
+        "{reports:?}"
+    );
+    // (Gains not yet read when the first set went out are set too, to the same value.)
+    let pos = |n: &str, v: f64| reports.iter().position(|r| r.name == n && r.requested == v);
+    assert!(
+        pos("MC_ROLL_P", 10.0) < pos("MC_ROLLRATE_D", 0.5),
+        "{reports:?}"
+    );
+    assert!(
+        pos("MC_PITCH_P", 10.0) < pos("MC_PITCHRATE_D", 0.5),
+        "{reports:?}"
+    );
+    assert!(pos("MC_ROLLRATE_D", 0.5).is_some());
+    assert_eq!(
+        v.attitude_gains(),
+        Some(wire_image(&soft)),
+        "on the target, not a mix"
+    );
+}
