@@ -34,11 +34,13 @@ pub trait VehicleLink {
     /// that differ from the confirmed ones are queued, as one set per parameter
     /// (`qp_sitl::params::ATTITUDE_PARAMS`, PX4 names), and confirmed or refused later — see
     /// [`Self::take_gain_reports`]. The vehicle checks each set on its own against its current
-    /// other gains (range, loop stability), as PX4 does; sets go out damping first, then rate
-    /// gains, attitude gains and limits, so raising damping before gain works. Over MAVLink a
-    /// set is resent until its `PARAM_VALUE` echo arrives (a few tries, with a timeout in vehicle
-    /// time); the new value acts from the vehicle's next attitude tick. `Err` only if this link
-    /// has no parameter service or cannot send.
+    /// other gains (range, loop stability), as PX4 does; so sets go out one at a time, the next
+    /// only once the previous is decided, in an order that keeps every intermediate set of gains
+    /// stable (`vehicle_link::param_client::safe_order`: e.g. lowering damping and gain
+    /// together, the gain goes first), and a later call replaces what is still queued. Over
+    /// MAVLink a set is resent until its `PARAM_VALUE` echo arrives (a few tries, with a timeout
+    /// in vehicle time); the new value acts from the vehicle's next attitude tick. `Err` only if
+    /// this link has no parameter service or cannot send.
     fn set_attitude_gains(&mut self, gains: AttitudeGains) -> anyhow::Result<()> {
         let _ = gains;
         anyhow::bail!("this vehicle link has no parameter service")
