@@ -14,7 +14,7 @@
 
 use criterion::{Criterion, Throughput};
 use nalgebra::{UnitQuaternion, Vector3};
-use qp_sitl::link::{spawn_sitl, SitlConfig, SitlHandle};
+use qp_sitl::link::{affinity, spawn_sitl, SitlConfig, SitlHandle};
 use qp_sitl::params::VehicleParams;
 use qp_sitl::{AttitudeTarget, Newtons, VehicleState};
 use quadpilot::vehicle::VehicleLink;
@@ -61,6 +61,27 @@ fn tick(v: &mut dyn VehicleLink, p: &VehicleParams) {
 }
 
 /// A SITL and a vehicle on loopback; `spin`: as shipped, else both ends always block.
+/// CPUs for the pinned variant: (autopilot, SITL), if at least two are allowed.
+fn two_cpus() -> Option<(usize, usize)> {
+    let c = affinity::allowed_cpus();
+    (c.len() >= 2).then(|| (c[0], c[1]))
+}
+
+/// Run `f` with the SITL and this thread pinned to two CPUs (as `quadpilot fly` does); this
+/// thread's affinity is restored afterwards. `None` with fewer than two CPUs.
+fn pinned<T>(f: impl FnOnce(SitlHandle, UdpVehicle) -> T) -> Option<T> {
+    let (me, sitl_cpu) = two_cpus()?;
+    let mut cfg = config(true);
+    cfg.pin_cpu = Some(sitl_cpu);
+    let sitl = spawn_sitl(cfg).unwrap();
+    let saved = affinity::current_thread()?;
+    affinity::pin_current_thread(me);
+    let v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    let out = f(sitl, v);
+    affinity::restore_current_thread(&saved);
+    Some(out)
+}
+
 fn udp(spin: bool) -> (SitlHandle, UdpVehicle) {
     let sitl = spawn_sitl(config(spin)).unwrap();
     let mut vc = UdpVehicleConfig::default();
@@ -100,6 +121,11 @@ fn bench(c: &mut Criterion) {
         drop(v);
         sitl.stop().unwrap();
     }
+    pinned(|sitl, mut v| {
+        g.bench_function("udp_pinned", |b| b.iter(|| tick(&mut v, &p)));
+        drop(v);
+        sitl.stop().unwrap();
+    });
     {
         let mut v = in_process();
         g.bench_function("in_process", |b| b.iter(|| tick(&mut v, &p)));
@@ -125,14 +151,30 @@ fn ratio() {
             1e6 / tps
         )
     };
-    // Alternate the two UDP variants so that load changes on the machine hit both alike.
-    let (mut spin, mut block) = (Vec::new(), Vec::new());
+    // Alternate the UDP variants so that load changes on the machine hit them alike.
+    let (mut spin, mut block, mut pin) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..3 {
         spin.push(udp_ticks_per_second(true, &p, dur / 3));
         block.push(udp_ticks_per_second(false, &p, dur / 3));
+        if let Some(t) = pinned(|sitl, mut v| {
+            let t = ticks_per_second(&mut v, &p, dur / 3);
+            drop(v);
+            sitl.stop().unwrap();
+            t
+        }) {
+            pin.push(t);
+        }
     }
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let (spin, block) = (mean(&spin), mean(&block));
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let (spin, block, pin) = (mean(&spin), mean(&block), mean(&pin));
+    if pin > 0.0 {
+        println!(
+            "lockstep control ticks/s, both threads pinned to two CPUs: {}; pinned/unpinned = \
+             {:.2}",
+            line("UDP pinned", pin),
+            pin / spin
+        );
+    }
     let mut v = in_process();
     let inproc = ticks_per_second(&mut v, &p, dur);
     println!(

@@ -597,6 +597,20 @@ pub fn fly_prepared(
     cfg: &FlyConfig,
     a: &FlyArgs,
 ) -> Result<runner::Flight, CliError> {
+    fly_prepared_with(prep, cfg, a, false)
+}
+
+/// [`fly_prepared`]; with `pin`, a lockstep flight against a SITL started here puts the SITL
+/// thread and this (the autopilot's) thread on two different CPUs, if at least two are allowed,
+/// and restores this thread's affinity right after the flight (so what follows — metrics,
+/// report, any thread pool started later — runs on every CPU again). Only for a single flight
+/// (`fly`): runs side by side (`batch`) must stay free to spread.
+fn fly_prepared_with(
+    prep: &runner::Prepared,
+    cfg: &FlyConfig,
+    a: &FlyArgs,
+    pin: bool,
+) -> Result<runner::Flight, CliError> {
     use crate::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
     let harness = a.sim.harness(cfg.control_period())?;
     let sc = sitl_config_for(&prep.mission, cfg, harness, a.realtime);
@@ -637,9 +651,26 @@ pub fn fly_prepared(
     }
     let mut sc = sc;
     sc.record_truth = true;
+    use qp_sitl::link::affinity;
+    let cpus = if pin && !a.realtime {
+        affinity::allowed_cpus()
+    } else {
+        Vec::new()
+    };
+    let pinned = cpus.len() >= 2;
+    if pinned {
+        sc.pin_cpu = Some(cpus[1]);
+    }
     let handle = qp_sitl::link::spawn_sitl(sc).map_err(|e| failed(e.into()))?;
+    let saved = pinned
+        .then(affinity::current_thread)
+        .flatten()
+        .filter(|_| affinity::pin_current_thread(cpus[0]));
     let result =
         UdpVehicle::connect(handle.local_addr(), UdpVehicleConfig::default()).and_then(fly_udp);
+    if let Some(s) = &saved {
+        affinity::restore_current_thread(s);
+    }
     let report = handle.stop();
     let mut flight = result.map_err(failed)?;
     match report {
@@ -670,7 +701,8 @@ pub fn fly(a: &FlyArgs) -> CliResult {
         cfg.latency = a.sim.known_latency();
     }
     let prep = runner::prepare(&mission, &cfg)?;
-    let flight = fly_prepared(&prep, &cfg, a)?;
+    // A single lockstep flight: its two threads on two CPUs (see `fly_prepared_with`).
+    let flight = fly_prepared_with(&prep, &cfg, a, true)?;
     let m = runner::metrics(&prep, &flight);
     if let Some(dir) = &a.out {
         ensure_dir(dir)?;

@@ -156,6 +156,13 @@ pub struct SitlConfig {
     /// simulated: a list must still be answered while lockstep time is frozen. The autopilot
     /// lists once, at connect, so this never changes a lockstep run of it.
     pub param_list_interval: Duration,
+    /// With lockstep pacing, pin the SITL thread to this CPU (an index as
+    /// [`affinity::allowed_cpus`] gives them; it stays pinned through a free run); `None` (the
+    /// default), or real-time pacing: leave it to the scheduler. Opt-in for a
+    /// single lockstep flight, whose two threads hand over to each other every tick: the
+    /// scheduler tends to keep such a pair on one CPU, where every hand-over is a context
+    /// switch, while another CPU idles. Never for runs side by side (`batch`) or real time.
+    pub pin_cpu: Option<usize>,
 }
 
 impl SitlConfig {
@@ -175,6 +182,7 @@ impl SitlConfig {
             record_truth: false,
             lockstep_spin: DEFAULT_LOCKSTEP_SPIN,
             param_list_interval: DEFAULT_LIST_INTERVAL,
+            pin_cpu: None,
         }
     }
 
@@ -304,7 +312,14 @@ pub fn spawn_sitl(config: SitlConfig) -> Result<SitlHandle, LinkError> {
     let flag = stop.clone();
     let thread = std::thread::Builder::new()
         .name("qp-sitl".into())
-        .spawn(move || Server::new(socket, harness, &config).run(&flag))?;
+        .spawn(move || {
+            if let (Some(cpu), Pacing::Lockstep { .. }) = (config.pin_cpu, config.pacing) {
+                if !affinity::pin_current_thread(cpu) {
+                    tracing::debug!(target: "sitl", "could not pin the SITL thread to CPU {cpu}");
+                }
+            }
+            Server::new(socket, harness, &config).run(&flag)
+        })?;
     Ok(SitlHandle {
         addr,
         stop,
@@ -317,6 +332,82 @@ pub fn run_sitl(config: SitlConfig, stop: Arc<AtomicBool>) -> Result<SitlReport,
     let socket = bind(config.bind)?;
     let harness = config.build_harness()?;
     Server::new(socket, harness, &config).run(&stop)
+}
+
+/// CPU affinity of the calling thread (Linux `sched_{get,set}affinity`; elsewhere nothing is
+/// pinned and every call reports failure). Used to put the two lockstep threads of one flight
+/// on different CPUs ([`SitlConfig::pin_cpu`]).
+pub mod affinity {
+    /// A thread's allowed CPUs, to put back with [`restore_current_thread`].
+    #[derive(Clone)]
+    pub struct Saved(#[cfg(target_os = "linux")] libc::cpu_set_t);
+
+    /// The CPUs the calling thread may run on, ascending.
+    pub fn allowed_cpus() -> Vec<usize> {
+        #[cfg(target_os = "linux")]
+        if let Some(Saved(set)) = current_thread() {
+            let n = libc::CPU_SETSIZE as usize;
+            // SAFETY: CPU_ISSET reads a bit of a valid, initialised cpu_set_t within its size.
+            return (0..n)
+                .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+                .collect();
+        }
+        Vec::new()
+    }
+
+    /// The calling thread's affinity now.
+    pub fn current_thread() -> Option<Saved> {
+        #[cfg(target_os = "linux")]
+        {
+            // SAFETY: a zeroed cpu_set_t is a valid empty set; the kernel writes at most its
+            // size; pid 0 is the calling thread.
+            unsafe {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                let r =
+                    libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set);
+                (r == 0).then_some(Saved(set))
+            }
+        }
+        #[cfg(not(target_os = "linux"))]
+        None
+    }
+
+    /// Pin the calling thread to CPU `cpu`; false if that failed (or is not supported).
+    pub fn pin_current_thread(cpu: usize) -> bool {
+        #[cfg(target_os = "linux")]
+        {
+            if cpu >= libc::CPU_SETSIZE as usize {
+                return false;
+            }
+            // SAFETY: as above; CPU_SET writes a bit within the set.
+            unsafe {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(cpu, &mut set);
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+            }
+        }
+        #[cfg(not(target_os = "linux"))]
+        {
+            let _ = cpu;
+            false
+        }
+    }
+
+    /// Put back an affinity saved by [`current_thread`].
+    pub fn restore_current_thread(saved: &Saved) -> bool {
+        #[cfg(target_os = "linux")]
+        {
+            // SAFETY: a valid cpu_set_t of the right size; pid 0 is the calling thread.
+            unsafe {
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &saved.0) == 0
+            }
+        }
+        #[cfg(not(target_os = "linux"))]
+        {
+            let _ = saved;
+            false
+        }
+    }
 }
 
 fn bind(addr: SocketAddr) -> Result<UdpSocket, LinkError> {
@@ -353,7 +444,8 @@ pub const DEFAULT_LOCKSTEP_SPIN: Duration = Duration::from_micros(200);
 ///
 /// Still open: the scheduler often keeps the two threads on one CPU for a whole short run (the
 /// balancer leaves a cache-hot pair alone), where each hand-over is a `yield_now` context switch
-/// (~11–14 µs a tick instead of ~9); only CPU affinity would settle that.
+/// (~11–14 µs a tick instead of ~9); CPU affinity settles that ([`SitlConfig::pin_cpu`],
+/// which `quadpilot fly` sets for its single lockstep flight).
 ///
 /// The socket is left non-blocking while the peer is hot; a send on it then reports a full
 /// buffer as `WouldBlock`, which both ends already count as a lost datagram (on loopback a
