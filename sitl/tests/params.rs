@@ -607,3 +607,34 @@ fn delayed_replies_go_to_whoever_asked_and_lists_are_rate_limited() {
     let r = sitl.stop().unwrap();
     assert_eq!(r.param_lists_dropped, 99);
 }
+
+#[test]
+fn a_pinned_lockstep_sitl_flies_bit_identically_and_affinity_round_trips() {
+    use qp_sitl::link::affinity;
+    let cpus = affinity::allowed_cpus();
+    assert!(!cpus.is_empty());
+    // Pin and restore on a thread of our own (not the test harness's).
+    let c = cpus.clone();
+    std::thread::spawn(move || {
+        let saved = affinity::current_thread().unwrap();
+        assert!(affinity::pin_current_thread(*c.last().unwrap()));
+        assert_eq!(affinity::allowed_cpus(), vec![*c.last().unwrap()]);
+        assert!(affinity::restore_current_thread(&saved));
+        assert_eq!(affinity::allowed_cpus(), c);
+    })
+    .join()
+    .unwrap();
+    let run = |pin: Option<usize>| {
+        let mut cfg = sitl_config();
+        cfg.pin_cpu = pin;
+        let sitl = spawn_sitl(cfg).unwrap();
+        let mut c = Peer::new(sitl.local_addr());
+        c.hello();
+        fly_ticks(&mut c, 0, 100);
+        sitl.stop().unwrap()
+    };
+    let free = run(None);
+    let pinned = run(Some(*cpus.last().unwrap()));
+    assert_eq!(free.truth_log, pinned.truth_log);
+    assert_eq!(pinned.ticks, free.ticks);
+}
