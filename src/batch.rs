@@ -86,6 +86,7 @@ pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
         in_process: !a.udp,
         sitl: None,
         no_latency_compensation: false,
+        pin_cpus: false,
         common: a.common.clone(),
         sim: SimArgs {
             seed,

@@ -470,6 +470,12 @@ pub struct FlyArgs {
     /// Do not predict over the known mocap and radio latencies (see the seed's lesson 1).
     #[arg(long)]
     pub no_latency_compensation: bool,
+    /// Pin the SITL thread and the autopilot thread to two different CPUs for a lockstep UDP
+    /// flight against a SITL started here. Off by default: on a 2-vCPU VM it removed the
+    /// context switches but not the time (and twice made a run much slower); it may help on
+    /// bare metal.
+    #[arg(long)]
+    pub pin_cpus: bool,
     #[command(flatten)]
     pub common: CommonArgs,
     #[command(flatten)]
@@ -646,7 +652,8 @@ fn fly_prepared_with(
     };
     if let Some(addr) = &a.sitl {
         let addr = resolve_addr(addr)?;
-        let v = UdpVehicle::connect(addr, UdpVehicleConfig::default()).map_err(failed)?;
+        let v = UdpVehicle::connect(addr, UdpVehicleConfig::for_vehicle(&cfg.vehicle))
+            .map_err(failed)?;
         return fly_udp(v).map_err(failed);
     }
     let mut sc = sc;
@@ -666,8 +673,11 @@ fn fly_prepared_with(
         .then(affinity::current_thread)
         .flatten()
         .filter(|_| affinity::pin_current_thread(cpus[0]));
-    let result =
-        UdpVehicle::connect(handle.local_addr(), UdpVehicleConfig::default()).and_then(fly_udp);
+    let result = UdpVehicle::connect(
+        handle.local_addr(),
+        UdpVehicleConfig::for_vehicle(&cfg.vehicle),
+    )
+    .and_then(fly_udp);
     if let Some(s) = &saved {
         affinity::restore_current_thread(s);
     }
@@ -702,7 +712,7 @@ pub fn fly(a: &FlyArgs) -> CliResult {
     }
     let prep = runner::prepare(&mission, &cfg)?;
     // A single lockstep flight: its two threads on two CPUs (see `fly_prepared_with`).
-    let flight = fly_prepared_with(&prep, &cfg, a, true)?;
+    let flight = fly_prepared_with(&prep, &cfg, a, a.pin_cpus)?;
     let m = runner::metrics(&prep, &flight);
     if let Some(dir) = &a.out {
         ensure_dir(dir)?;

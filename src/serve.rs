@@ -269,7 +269,8 @@ pub fn serve(a: &ServeArgs) -> CliResult {
             addr
         }
     };
-    let vehicle = UdpVehicle::connect(sitl_addr, UdpVehicleConfig::default()).map_err(failed)?;
+    let vehicle = UdpVehicle::connect(sitl_addr, UdpVehicleConfig::for_vehicle(&cfg.vehicle))
+        .map_err(failed)?;
     let speedup = (a.speedup > 0.0).then_some(a.speedup);
     let mut thread = commander::spawn(commander, Box::new(vehicle), LoopConfig { speedup })
         .map_err(|e| failed(e.into()))?;

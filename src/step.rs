@@ -445,8 +445,9 @@ fn fly_udp(
 ) -> Result<StepRecord, CliError> {
     use crate::vehicle_link::{UdpVehicle, UdpVehicleConfig};
     sc.record_truth = true;
+    let link_cfg = UdpVehicleConfig::for_vehicle(&sc.params);
     let handle = qp_sitl::link::spawn_sitl(sc).map_err(|e| CliError::Failed(e.into()))?;
-    let result = UdpVehicle::connect(handle.local_addr(), UdpVehicleConfig::default())
+    let result = UdpVehicle::connect(handle.local_addr(), link_cfg)
         .and_then(|mut v| fly_step(&mut v, cfg, quiet));
     let report = handle.stop();
     let mut rec = result.map_err(CliError::Failed)?;

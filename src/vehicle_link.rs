@@ -84,6 +84,16 @@ pub struct UdpVehicleConfig {
     pub lockstep_spin: Duration,
 }
 
+impl UdpVehicleConfig {
+    /// The defaults, with gain sets ordered against `vehicle`'s own model (motor lag).
+    pub fn for_vehicle(vehicle: &qp_sitl::params::VehicleParams) -> Self {
+        UdpVehicleConfig {
+            stability: param_client::StabilityModel::for_vehicle(vehicle),
+            ..Default::default()
+        }
+    }
+}
+
 impl Default for UdpVehicleConfig {
     fn default() -> Self {
         UdpVehicleConfig {
