@@ -401,6 +401,23 @@ pub struct Commander {
     attitude_confirmed: Option<AttitudeGains>,
 }
 
+/// What a vehicle at `p` stands on or would land on: the highest block top under it (not above
+/// it) or the floor `floor`, with that block's index. Probes a little above `p`: a vehicle
+/// resting on a block top is measured (mocap noise) a millimetre below it as often as above.
+fn support_under(
+    world: &crate::world::World,
+    floor: f64,
+    p: &Vector3<f64>,
+) -> (f64, Option<usize>) {
+    let probe = p + Vector3::new(0.0, 0.0, TOUCHDOWN_HEIGHT);
+    let (z, block) = world.support_below(&probe);
+    if z >= floor {
+        (z, block)
+    } else {
+        (floor, None)
+    }
+}
+
 /// Equal as PARAM_VALUEs (float32): the vehicle reports its gains in wire precision.
 fn same_on_the_wire(a: &AttitudeGains, b: &AttitudeGains) -> bool {
     qp_sitl::params::ATTITUDE_PARAMS
@@ -927,15 +944,7 @@ impl Commander {
     /// What the vehicle at `p` stands on or would land on: the highest block top under it (not
     /// above it) or the floor.
     fn surface_below(&self, p: &Vector3<f64>) -> f64 {
-        // Probe a little above `p`: a vehicle resting on a block top is measured (mocap noise)
-        // a millimetre below it as often as above. (The touchdown check in `step` does the same
-        // inline: there `self` is borrowed by the stage.)
-        let probe = p + Vector3::new(0.0, 0.0, TOUCHDOWN_HEIGHT);
-        self.map
-            .mission
-            .world
-            .surface_below(&probe)
-            .max(self.ground_z)
+        support_under(&self.map.mission.world, self.ground_z, p).0
     }
 
     fn default_takeoff_z(&self) -> f64 {
@@ -985,9 +994,7 @@ impl Commander {
         let r = self.map.mission.robot_radius;
         let world = &self.map.mission.world;
         let low = if a.z <= b.z { a } else { b };
-        let support = world
-            .support_below(&(low + Vector3::new(0.0, 0.0, TOUCHDOWN_HEIGHT)))
-            .1;
+        let support = support_under(world, self.ground_z, low).1;
         let n = (((b - a).norm() / 0.01).ceil() as usize).max(1);
         for i in 0..=n {
             let p = a + (b - a) * (i as f64 / n as f64);
@@ -1292,13 +1299,9 @@ impl Commander {
         let kind = st.kind;
         let done = match kind {
             StageKind::Descend => {
-                let probe = state.position + Vector3::new(0.0, 0.0, TOUCHDOWN_HEIGHT);
-                let below = self
-                    .map
-                    .mission
-                    .world
-                    .surface_below(&probe)
-                    .max(self.ground_z);
+                // (Not `self.surface_below`: the stage borrows `self.nav` here.)
+                let below =
+                    support_under(&self.map.mission.world, self.ground_z, &state.position).0;
                 let low = state.position.z <= below + TOUCHDOWN_HEIGHT;
                 let slow = state.velocity.norm() <= TOUCHDOWN_SPEED;
                 (low && slow && tau >= 0.5 * end) || tau >= end + 5.0
