@@ -399,7 +399,8 @@ fn restart_with_the_signing_state_never_stamps_behind_clean_or_killed() {
         (first2 - last1) as f64 / 1e5
     );
     // Pulled ahead once more (far more than the restart margin), then killed (SIGKILL: no
-    // shutdown write) as soon as the jump is on disk: it is written at once, not at the next
+    // shutdown write) as soon as the jump is on disk and a frame past it was sent: the jump is
+    // written at once, not at the next
     // periodic write. The poll's bound is half the write period: run 2's first periodic write
     // is a full period after its start, so only the early write can satisfy it.
     let ahead2 = signing::now_timestamp() + 7200 * 100_000;
@@ -421,12 +422,24 @@ fn restart_with_the_signing_state_never_stamps_behind_clean_or_killed() {
         std::thread::sleep(Duration::from_millis(5));
     }
     let written_after = t_jump.elapsed();
+    // The file may be on disk before any frame stamped after the jump has left (the write
+    // happens on receipt); wait for the first such frame so the kill comes after stamps beyond
+    // the jump were really sent, then kill.
+    let mut s2 = Vec::new();
+    let t_follow = Instant::now();
+    while s2.iter().all(|&t| t < ahead2) {
+        assert!(
+            t_follow.elapsed() < Duration::from_secs(10),
+            "our stamps did not follow the peer's: {:?}",
+            s2.iter().max()
+        );
+        s2.extend(stamps_for(&sock, Duration::from_millis(20)).0);
+    }
     run2.child.kill().unwrap();
     run2.child.wait().unwrap();
-    // Everything run 2 sent after the jump, up to the kill, is in the socket's buffer.
-    let (s2, _) = stamps_for(&sock, Duration::from_millis(500));
+    // Everything run 2 sent up to the kill is in the socket's buffer.
+    s2.extend(stamps_for(&sock, Duration::from_millis(500)).0);
     let last2 = *s2.iter().max().unwrap();
-    assert!(last2 >= ahead2, "our stamps did not follow the peer's");
     let st2 = SigningState::load(&state).unwrap().unwrap();
     assert!(st2.timestamp >= ahead2);
     eprintln!(
