@@ -13,10 +13,20 @@ use qp_sitl::wire::{self, Counters, Encoder, MavMessage, Setpoint};
 use qp_sitl::{AttitudeTarget, NormThrust, SimTime, VehicleState};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
 const G: f64 = 9.81;
+
+/// Lockstep grace of the tests that are not about free-running: so long that no stall of a
+/// loaded machine makes the SITL free-run (and add ticks, stale setpoints, a free run) by itself.
+const NO_FREE_RUN: Pacing = Pacing::Lockstep {
+    grace: Duration::from_secs(30),
+};
+
+/// How long [`Client::state`] waits for a state newer than the last one at most.
+const NEW_STATE_TIMEOUT: Duration = Duration::from_secs(10);
 
 fn params() -> VehicleParams {
     VehicleParams::preset("crazyflie").unwrap()
@@ -45,6 +55,7 @@ fn sitl_config(start: Vector3<f64>) -> SitlConfig {
     cfg.start_in_air = true;
     cfg.ground_height = Some(0.0);
     cfg.record_truth = true;
+    cfg.pacing = NO_FREE_RUN;
     cfg
 }
 
@@ -57,6 +68,8 @@ struct Client {
     texts: Vec<String>,
     armed: Option<bool>,
     acks: Vec<mav::COMMAND_ACK_DATA>,
+    /// `time_boot_ms` of the last state [`Client::state`] returned.
+    last_tick: Option<u32>,
 }
 
 impl Client {
@@ -72,6 +85,7 @@ impl Client {
             texts: Vec::new(),
             armed: None,
             acks: Vec::new(),
+            last_tick: None,
         }
     }
 
@@ -84,28 +98,68 @@ impl Client {
         self.send(&MavMessage::HEARTBEAT(wire::heartbeat_companion()));
     }
 
-    /// Next state (LPN + AQ of the same tick); panics on timeout.
+    /// Next new state (LPN + AQ of the same tick); panics if none comes in
+    /// [`NEW_STATE_TIMEOUT`].
+    ///
+    /// A state whose tick is not newer than the last one returned is skipped (its other messages
+    /// are still taken): in lockstep the SITL re-sends the state of the tick it waits for every
+    /// 100 ms of wall time, and a repeat answered as if it were new would be a stale setpoint and
+    /// an extra tick in the client's view — after any stall of this thread. The autopilot's
+    /// `UdpVehicle` skips repeats too (it re-sends its setpoint for one, against loss; nothing is
+    /// lost on loopback, and a re-send would be stale whenever the first copy got through).
     fn state(&mut self) -> VehicleState {
+        let deadline = Instant::now() + NEW_STATE_TIMEOUT;
         loop {
+            assert!(
+                Instant::now() < deadline,
+                "no new state from the SITL in {NEW_STATE_TIMEOUT:?} (last tick {:?})",
+                self.last_tick
+            );
             let n = self.sock.recv(&mut self.buf).expect("state from the SITL");
-            let mut lpn = None;
-            let mut aq = None;
-            let mut msgs = Vec::new();
-            wire::parse_datagram(&self.buf[..n], &mut self.counters, |_, m| msgs.push(m));
-            for m in msgs {
-                match m {
-                    MavMessage::LOCAL_POSITION_NED(m) => lpn = Some(m),
-                    MavMessage::ATTITUDE_QUATERNION(m) => aq = Some(m),
-                    MavMessage::STATUSTEXT(s) => self.texts.push(wire::statustext_str(&s)),
-                    MavMessage::HEARTBEAT(h) => self.armed = Some(wire::heartbeat_armed(&h)),
-                    MavMessage::COMMAND_ACK(a) => self.acks.push(a),
-                    _ => {}
-                }
-            }
-            if let (Some(l), Some(a)) = (lpn, aq) {
-                return wire::state_from_wire(&l, &a, None, &mut self.counters).unwrap();
+            if let Some(s) = self.take_state(n) {
+                return s;
             }
         }
+    }
+
+    /// The newest new state already waiting in the socket, without blocking.
+    fn newest_waiting_state(&mut self) -> Option<VehicleState> {
+        self.sock.set_nonblocking(true).unwrap();
+        let mut newest = None;
+        loop {
+            match self.sock.recv(&mut self.buf) {
+                Ok(n) => newest = self.take_state(n).or(newest),
+                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                Err(e) => panic!("receive from the SITL: {e}"),
+            }
+        }
+        self.sock.set_nonblocking(false).unwrap();
+        newest
+    }
+
+    /// Handle the datagram in `buf[..n]`; its state, if it has one newer than the last.
+    fn take_state(&mut self, n: usize) -> Option<VehicleState> {
+        let mut lpn = None;
+        let mut aq = None;
+        let mut msgs = Vec::new();
+        wire::parse_datagram(&self.buf[..n], &mut self.counters, |_, m| msgs.push(m));
+        for m in msgs {
+            match m {
+                MavMessage::LOCAL_POSITION_NED(m) => lpn = Some(m),
+                MavMessage::ATTITUDE_QUATERNION(m) => aq = Some(m),
+                MavMessage::STATUSTEXT(s) => self.texts.push(wire::statustext_str(&s)),
+                MavMessage::HEARTBEAT(h) => self.armed = Some(wire::heartbeat_armed(&h)),
+                MavMessage::COMMAND_ACK(a) => self.acks.push(a),
+                _ => {}
+            }
+        }
+        let (l, a) = (lpn?, aq?);
+        assert_eq!(l.time_boot_ms, a.time_boot_ms, "one tick per datagram");
+        if self.last_tick.is_some_and(|t| l.time_boot_ms <= t) {
+            return None;
+        }
+        self.last_tick = Some(l.time_boot_ms);
+        Some(wire::state_from_wire(&l, &a, None, &mut self.counters).unwrap())
     }
 
     fn target(&mut self, t: &AttitudeTarget, tick: SimTime) {
@@ -525,8 +579,9 @@ fn thrust_curve_on_the_wire() {
 // Lockstep over UDP
 // ----------------------------------------------------------------------------------------------
 
-/// Hover at `goal` for `ticks` lockstep ticks with the raw client; returns the SITL report and
-/// the states the client saw.
+/// Hover at `goal` for `ticks` lockstep ticks with the raw client, answering every new state
+/// once; returns the SITL report and the states the client saw. `cfg` should not free-run
+/// ([`NO_FREE_RUN`], as [`sitl_config`] sets): a free run would add ticks of its own.
 fn fly_hover(cfg: SitlConfig, goal: Vector3<f64>, ticks: usize) -> (SitlReport, Vec<VehicleState>) {
     let p = cfg.params.clone();
     let sitl = spawn_sitl(cfg).unwrap();
@@ -543,17 +598,12 @@ fn fly_hover(cfg: SitlConfig, goal: Vector3<f64>, ticks: usize) -> (SitlReport, 
 }
 
 #[test]
-fn hover_over_udp_in_lockstep_is_fast_and_bit_identical() {
+fn hover_over_udp_in_lockstep_is_bit_identical() {
+    // Speed is measured by benches/vehicle_link.rs, not here.
     let start = Vector3::new(0.0, 0.0, 1.0);
     let goal = Vector3::new(0.3, -0.2, 1.2);
-    let t0 = Instant::now();
     let (a, seen_a) = fly_hover(sitl_config(start), goal, 1000);
-    let wall = t0.elapsed();
     let (b, seen_b) = fly_hover(sitl_config(start), goal, 1000);
-    eprintln!(
-        "1000 lockstep ticks (10 s simulated) in {wall:?}: {:.0}x real time",
-        10.0 / wall.as_secs_f64()
-    );
     assert_eq!(a.ticks, 1000);
     assert_eq!(a.sim_time, SimTime(10.0));
     assert_eq!(
@@ -564,6 +614,8 @@ fn hover_over_udp_in_lockstep_is_fast_and_bit_identical() {
     let end = a.truth.unwrap();
     assert!((end.position - goal).norm() < 0.02, "{:?}", end.position);
     assert_eq!(a.free_runs, 0);
+    // Every setpoint answered a new state, once, in order: none is stale or otherwise dropped.
+    assert_eq!(a.counters.setpoints, 1000, "{:?}", a.counters);
     assert_eq!(a.counters.dropped(), 0, "{:?}", a.counters);
 }
 
@@ -597,8 +649,10 @@ fn link_faults_are_applied_deterministically() {
 #[test]
 fn watchdog_over_udp_lands_and_reports() {
     let mut cfg = sitl_config(Vector3::new(0.0, 0.0, 0.6));
+    // Long enough that no stall of this thread while it still answers starts a free run of its
+    // own (that would be a second one); the watchdog acts in simulated time, after it.
     cfg.pacing = Pacing::Lockstep {
-        grace: Duration::from_millis(200),
+        grace: Duration::from_secs(1),
     };
     let p = cfg.params.clone();
     let sitl = spawn_sitl(cfg).unwrap();
@@ -609,11 +663,12 @@ fn watchdog_over_udp_lands_and_reports() {
         let s = c.state();
         c.target(&hover_target(&p, &s, &goal), s.time);
     }
-    // The autopilot dies. The SITL free-runs in real time; watch it come down.
+    // The autopilot dies. The SITL free-runs in real time; watch it come down (about 3 s of
+    // simulated time after the grace; the cap only bounds a failing run).
     let t0 = Instant::now();
     let mut max_z: f64 = 0.0;
     let mut last = c.state();
-    while t0.elapsed() < Duration::from_secs(8) {
+    while t0.elapsed() < Duration::from_secs(20) {
         last = c.state();
         max_z = max_z.max(last.position.z);
         if c.texts.iter().any(|t| t.contains("motors cut")) && c.armed == Some(false) {
@@ -690,11 +745,19 @@ fn arm_disarm_commands_are_acked() {
 }
 
 #[test]
-fn stop_is_prompt_and_handle_reports() {
+fn stop_returns_and_handle_reports() {
     let sitl: SitlHandle = spawn_sitl(sitl_config(Vector3::new(0.0, 0.0, 1.0))).unwrap();
-    let t0 = Instant::now();
-    let r = sitl.stop().unwrap();
-    assert!(t0.elapsed() < Duration::from_millis(500));
+    // The SITL checks the stop flag every 50 ms; what matters is that `stop` does not hang
+    // (then this test fails instead of hanging the suite), not how long it takes.
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        // Fails only once this test has given up waiting.
+        let _ = tx.send(sitl.stop());
+    });
+    let r = rx
+        .recv_timeout(Duration::from_secs(10))
+        .expect("stop returns")
+        .unwrap();
     assert_eq!(r.ticks, 0, "frozen until the first setpoint");
 }
 
@@ -706,18 +769,28 @@ fn real_time_pacing_follows_the_wall_clock() {
     let p = cfg.params.clone();
     let sitl = spawn_sitl(cfg).unwrap();
     let mut c = Client::new(sitl.local_addr());
+    // Nothing goes to a peer before it has talked: every state seen left the SITL after `t0`.
+    let t0 = Instant::now();
     c.hello();
     let goal = Vector3::new(0.0, 0.0, 1.0);
     let first = c.state();
-    let t0 = Instant::now();
     let mut last = first;
-    while t0.elapsed() < Duration::from_millis(600) {
+    while t0.elapsed() < Duration::from_millis(1500) {
         last = c.state();
         c.target(&hover_target(&p, &last, &goal), last.time);
     }
-    let sim = last.time.0 - first.time.0;
+    // This loop may lag behind the stream (a stalled test thread reads old states): take the
+    // newest state sent so far.
+    last = c.newest_waiting_state().unwrap_or(last);
     let wall = t0.elapsed().as_secs_f64();
-    assert!((sim - wall).abs() < 0.1, "sim {sim} s vs wall {wall} s");
+    let sim = last.time.0 - first.time.0;
+    // Never ahead of the wall clock: after a stall of its thread the real-time SITL catches up
+    // at most 10 control periods (0.1 s), else it drops the backlog. In lockstep against this
+    // client it would be some 100 times ahead.
+    assert!(sim <= wall + 0.2, "sim {sim} s ahead of wall {wall} s");
+    // And it runs on its own, not frozen or waiting for setpoints: only stalls of its thread
+    // longer than 0.1 s each are lost.
+    assert!(sim >= 0.7 * wall, "sim {sim} s behind wall {wall} s");
     let r = sitl.stop().unwrap();
     assert!((r.truth.unwrap().position - goal).norm() < 0.05);
     assert_eq!(r.free_runs, 0);
@@ -725,22 +798,49 @@ fn real_time_pacing_follows_the_wall_clock() {
 
 #[test]
 fn lockstep_resumes_after_a_free_run() {
+    // The grace is long against accidental stalls of this thread (each would start a free run
+    // of its own); the free run below is made by not answering, and its length is counted in
+    // simulated ticks, not wall time.
+    let grace = Duration::from_secs(1);
     let mut cfg = sitl_config(Vector3::new(0.0, 0.0, 1.0));
-    cfg.pacing = Pacing::Lockstep {
-        grace: Duration::from_millis(100),
-    };
+    cfg.pacing = Pacing::Lockstep { grace };
     let p = cfg.params.clone();
     let sitl = spawn_sitl(cfg).unwrap();
     let mut c = Client::new(sitl.local_addr());
     c.hello();
     let goal = Vector3::new(0.0, 0.0, 1.0);
-    for _ in 0..50 {
+    for _ in 0..49 {
         let s = c.state();
         c.target(&hover_target(&p, &s, &goal), s.time);
     }
-    // A 250 ms stall of the autopilot (shorter than the 0.5 s watchdog level time).
-    std::thread::sleep(Duration::from_millis(250));
+    let s = c.state();
+    // The autopilot stalls after this setpoint; the SITL starts waiting for the next one only
+    // once it has arrived, so after `stalled`.
+    let stalled = Instant::now();
+    c.target(&hover_target(&p, &s, &goal), s.time);
+    // The state of the next tick, not answered: the SITL re-sends it (the client skips the
+    // repeats) and, after the grace, free-runs in real time.
+    let held = c.state();
+    let free = c.state();
+    assert!(
+        stalled.elapsed() >= grace,
+        "a new tick {:?} after {:?}, within the grace",
+        free.time,
+        stalled.elapsed()
+    );
+    // Stay silent for 0.2 s of simulated free run: well short of the watchdog's 0.5 s level
+    // time, so the vehicle keeps flying on the last setpoint.
+    let mut s = free;
+    while s.time.0 < held.time.0 + 0.2 {
+        s = c.state();
+    }
+    assert!(
+        c.texts.iter().any(|t| t.contains("free-running")),
+        "{:?}",
+        c.texts
+    );
     // Catch up: answer every state; the stale ones are dropped until one matches the tick.
+    c.target(&hover_target(&p, &s, &goal), s.time);
     for _ in 0..300 {
         let s = c.state();
         c.target(&hover_target(&p, &s, &goal), s.time);

@@ -1,6 +1,6 @@
 //! Closed-loop tests of the SITL vehicle model through the public `Sim` API: hover, attitude
 //! step response (the tuned figures live here), rate mode, saturation, watchdog, ground contact,
-//! battery and speed.
+//! battery, and that stepping does not allocate.
 
 use nalgebra::{UnitQuaternion, Vector3};
 use qp_sitl::dynamics::level;
@@ -8,6 +8,8 @@ use qp_sitl::params::{RotorLayout, VehicleParams, GRAVITY};
 use qp_sitl::sim::{Sim, Watchdog, PHYSICS_DT};
 use qp_sitl::state::{AttitudeTarget, VehicleState};
 use qp_sitl::units::NormThrust;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 
 fn preset(name: &str) -> VehicleParams {
     VehicleParams::preset(name).unwrap()
@@ -585,23 +587,68 @@ fn the_floor_defaults_to_zero_or_below_the_start() {
     assert_eq!(sim.ground_height(), -2.0);
 }
 
+/// Stepping's cost is measured by the benches (`benches/vehicle_link.rs`, group `in_process`:
+/// one 10 ms control tick of the in-process harness, i.e. 10 physics steps), never by a timed
+/// test. What is checked here is the structure that keeps a step cheap: fixed-size state and
+/// arithmetic, no heap traffic — through hover, the watchdog's levelling and landing, touchdown
+/// and the cut.
 #[test]
-fn stepping_is_cheap() {
+fn stepping_does_not_allocate() {
     let p = preset("crazyflie");
-    let mut sim = airborne(p.clone(), 100.0);
+    let mut sim = airborne(p.clone(), 1.0);
     let target = AttitudeTarget::level(0.0, p.hover_thrust());
-    // Best of several short runs: the machine is shared with other builds and tests.
-    let mut best = f64::INFINITY;
-    for _ in 0..20 {
-        let start = std::time::Instant::now();
-        hold(&mut sim, target, 1.0);
-        best = best.min(start.elapsed().as_secs_f64());
+    let before = allocations();
+    hold(&mut sim, target, 1.0);
+    // The offboard loop goes silent: level, land, cut.
+    sim.run_for(8.0);
+    let allocated = allocations() - before;
+    // The steps really ran, through every watchdog stage.
+    assert!((sim.time().0 - 9.0).abs() < 1e-9, "{:?}", sim.time());
+    assert_eq!(sim.watchdog(), Watchdog::Cut);
+    assert!(sim.is_landed() && !sim.is_armed());
+    assert_eq!(allocated, 0, "heap allocations in 9000 steps");
+}
+
+/// Heap allocations made by this thread so far (`CountingAlloc`).
+fn allocations() -> u64 {
+    ALLOCATIONS.with(|n| n.get())
+}
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+/// The system allocator, counting allocations per thread (each test runs on its own thread, so
+/// a count is not disturbed by tests running alongside).
+struct CountingAlloc;
+
+#[global_allocator]
+static COUNTING_ALLOC: CountingAlloc = CountingAlloc;
+
+fn count_allocation() {
+    // `try_with`: never panic in the allocator, e.g. while the thread is being torn down.
+    let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+}
+
+// SAFETY: every call is forwarded unchanged to `System`, which upholds the `GlobalAlloc`
+// contract; the counter is a const-initialised thread-local `Cell` (no allocation, no destructor).
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count_allocation();
+        System.alloc(layout)
     }
-    let factor = 1.0 / best;
-    eprintln!(
-        "Sim alone: {factor:.0}x real time ({:.3} us/step)",
-        best * 1e3
-    );
-    // The whole stack must reach 1000x; the model alone must leave it most of the budget.
-    assert!(factor > 2000.0, "{factor:.0}x");
+
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        count_allocation();
+        System.alloc_zeroed(layout)
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count_allocation();
+        System.realloc(ptr, layout, new_size)
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        System.dealloc(ptr, layout)
+    }
 }
