@@ -658,6 +658,16 @@ fn fly_prepared_with(
     }
     let mut sc = sc;
     sc.record_truth = true;
+    if let qp_sitl::link::Pacing::Lockstep { grace } = &mut sc.pacing {
+        // This SITL serves the autopilot in this very process, so a setpoint later than the
+        // default 0.5 s grace is not a lost autopilot (one that fails ends the flight, and
+        // stops this SITL, below) but the machine stalling us: a loaded CI box, a busy laptop.
+        // Free-running then would fly the vehicle in real time against a stalled autopilot and
+        // make the flight depend on the load; waiting keeps a lockstep `fly` (and `batch`) a
+        // pure function of its inputs. Still finite, so a real hang ends in a free run and the
+        // vehicle's watchdog. An external SITL (`--sitl`) keeps its own grace.
+        *grace = (*grace).max(std::time::Duration::from_secs(10));
+    }
     use qp_sitl::link::affinity;
     let cpus = if pin && !a.realtime {
         affinity::allowed_cpus()
