@@ -3,12 +3,15 @@
 
 use nalgebra::Vector3;
 use quadpilot::occupancy::OccupancyGrid;
-use quadpilot::planner::{plan, plan_on_grid, polyline_length, Obstacle, PlanError, PlanOptions};
+use quadpilot::planner::{
+    plan, plan_on_grid, plan_on_grid_with, polyline_length, Obstacle, PlanError, PlanOptions,
+    SearchScratch,
+};
 use quadpilot::world::{Aabb, World};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 const INFLATION: f64 = 0.25 + 0.1;
 
@@ -278,7 +281,6 @@ fn start_or_goal_in_obstacle_says_which_and_by_how_much() {
     let w = box_world();
     let opts = PlanOptions::uniform(0.1, INFLATION);
     let free = Vector3::new(1.0, 5.0, 1.5);
-    let t = Instant::now();
     let e = plan(&w, Vector3::new(3.8, 5.0, 1.0), free, &opts).unwrap_err();
     match &e {
         PlanError::StartInObstacle {
@@ -312,10 +314,40 @@ fn start_or_goal_in_obstacle_says_which_and_by_how_much() {
     assert!(e.to_string().contains("map bound z = 3.000"), "{e}");
     let e = plan(&w, free, Vector3::new(4.5, 5.0, 1.0), &opts).unwrap_err();
     assert!(matches!(e, PlanError::GoalInObstacle { clearance, .. } if clearance == 0.0));
-    assert!(
-        t.elapsed() < Duration::from_millis(50),
-        "errors must be immediate"
-    );
+
+    // The errors are immediate: they come from the endpoint check, before any search. Shown on
+    // the search's own memory (not the wall clock): after a real search has left its mark on a
+    // scratch, the same scratch comes back from all three errors exactly as it was.
+    let grid = OccupancyGrid::build(&w, opts.resolution, opts.inflation);
+    let mut scratch = SearchScratch::new();
+    let fresh = format!("{scratch:?}");
+    let p = plan_on_grid_with(
+        &mut scratch,
+        &grid,
+        &w,
+        free,
+        Vector3::new(8.0, 5.0, 1.0),
+        &opts,
+    )
+    .unwrap();
+    assert!(p.expanded > 0);
+    let searched = format!("{scratch:?}");
+    assert_ne!(searched, fresh, "a search shows in the scratch");
+    for (s, g) in [
+        (Vector3::new(3.8, 5.0, 1.0), free),
+        (free, Vector3::new(1.0, 5.0, 2.9)),
+        (free, Vector3::new(4.5, 5.0, 1.0)),
+    ] {
+        let e = plan_on_grid_with(&mut scratch, &grid, &w, s, g, &opts).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                PlanError::StartInObstacle { .. } | PlanError::GoalInObstacle { .. }
+            ),
+            "{e:?}"
+        );
+        assert_eq!(format!("{scratch:?}"), searched, "no search for {e}");
+    }
 }
 
 #[test]
@@ -377,11 +409,12 @@ fn walled_off_goal_is_no_path_fast() {
         other => panic!("{other:?}"),
     }
     assert!(e.to_string().contains("no collision-free path"));
+    // "Fast" is the structural bound above (it stops once the start's component is exhausted);
+    // its speed is a benchmark's business, so the wall time is printed, not asserted.
     println!(
         "walled-off goal: NoPath after {dt:?} ({} free cells)",
         grid.free_count()
     );
-    assert!(dt < Duration::from_secs(5), "took {dt:?}");
 }
 
 // ---- the course maps -----------------------------------------------------------------------

@@ -5,7 +5,9 @@
 
 use mavlink::dialects::common::{MavCmd, MavMessage, MavMissionResult};
 use qp_sitl::wire::{parse_datagram, Counters, Encoder};
-use quadpilot::gcs::mission_service::{MissionItem, MissionRejection, MissionService};
+use quadpilot::gcs::mission_service::{
+    MissionItem, MissionRejection, MissionService, ITEM_TIMEOUT,
+};
 use quadpilot::plan_formats::{self, item_positions, ExportOptions};
 use quadpilot::upload::{upload_items, UploadConfig, UploadError};
 use std::collections::HashMap;
@@ -130,6 +132,31 @@ fn fast() -> UploadConfig {
     }
 }
 
+/// For tests that count retries exactly: a retry timer fires on silence, and a loaded machine
+/// can keep either end silent for a while, which would add a retry the test did not provoke.
+/// So the timer that is *not* under test waits far longer than any stall we expect, and the one
+/// under test long enough that a stall does not fire it twice; the test waits it out once.
+const PATIENT: Duration = Duration::from_secs(2);
+
+/// The client, resending after [`PATIENT`].
+fn patient() -> UploadConfig {
+    UploadConfig {
+        timeout: PATIENT,
+        ..UploadConfig::default()
+    }
+}
+
+/// A vehicle that re-requests an item only after `item_timeout`.
+fn service_retrying_after(item_timeout: Duration) -> MissionService {
+    service().with_timeouts(item_timeout, 5)
+}
+
+/// A vehicle whose own item re-requests (250 ms by the spec) would need a 10 s stall: tests of
+/// the client's resends, where a vehicle retry answered twice would change what is counted.
+fn patient_service() -> MissionService {
+    service_retrying_after(Duration::from_secs(10))
+}
+
 /// The uploaded mission's positions equal the mission's route within MISSION_ITEM_INT's
 /// resolution (1e-7° ≈ 1.1 cm).
 fn assert_route(svc: &MissionService, mission: &Path, land: bool) {
@@ -186,31 +213,47 @@ fn uploads_a_mission_file_a_plan_and_a_wpl() {
 fn client_resends_when_the_vehicle_loses_the_count() {
     let drop_first_count: Fault =
         Box::new(|n, m| n == 1 && matches!(m, MavMessage::MISSION_COUNT(_)));
-    let v = Vehicle::start(service(), drop_first_count, no_faults());
+    let v = Vehicle::start(patient_service(), drop_first_count, no_faults());
     let (_, plan) =
         plan_formats::load_items(&mission_path("maze.json"), &ExportOptions::default()).unwrap();
-    let out = upload_items(v.addr, &plan.items, &fast()).unwrap();
+    let out = upload_items(v.addr, &plan.items, &patient()).unwrap();
     assert_eq!(out.resends, 1);
     assert_eq!(out.items, plan.items.len());
     let svc = v.finish();
+    assert_eq!(
+        svc.counters().retries,
+        0,
+        "the client's resend, not the vehicle's"
+    );
     assert_eq!(svc.opaque_id(), out.opaque_id);
     assert_ne!(out.opaque_id, 0);
 }
 
 #[test]
 fn a_lost_request_is_re_requested_by_the_vehicle() {
-    // The vehicle's request for item 1 never arrives; its retry timer (250 ms) asks again.
+    // The vehicle's request for item 1 never arrives; its retry timer asks again, well before
+    // the client's would resend item 0 (the spec's 250 ms and 1.5 s, stretched so that no
+    // stall fires either one more time than the loss does).
+    let item_timeout = Duration::from_secs(1);
+    let client = UploadConfig {
+        timeout: item_timeout + 2 * PATIENT,
+        ..UploadConfig::default()
+    };
     let mut dropped = false;
     let drop_request_1: Fault = Box::new(move |_, m| {
         let hit = !dropped && matches!(m, MavMessage::MISSION_REQUEST_INT(r) if r.seq == 1);
         dropped |= hit;
         hit
     });
-    let v = Vehicle::start(service(), no_faults(), drop_request_1);
+    let v = Vehicle::start(
+        service_retrying_after(item_timeout),
+        no_faults(),
+        drop_request_1,
+    );
     let (_, plan) =
         plan_formats::load_items(&mission_path("window.json"), &ExportOptions { land: true })
             .unwrap();
-    let out = upload_items(v.addr, &plan.items, &UploadConfig::default()).unwrap();
+    let out = upload_items(v.addr, &plan.items, &client).unwrap();
     assert_eq!(out.resends, 0);
     let svc = v.finish();
     assert_eq!(svc.counters().retries, 1);
@@ -227,19 +270,25 @@ fn a_lost_final_ack_is_recovered_by_resending_the_last_item() {
             hit
         }
     });
-    let v = Vehicle::start(service(), no_faults(), drop_first_ack);
+    // Patient vehicle: a re-request of the last item, answered twice, would bring the ACK
+    // again without the client's resend.
+    let v = Vehicle::start(patient_service(), no_faults(), drop_first_ack);
     let (_, plan) =
         plan_formats::load_items(&mission_path("maze.json"), &ExportOptions::default()).unwrap();
-    let out = upload_items(v.addr, &plan.items, &fast()).unwrap();
+    let out = upload_items(v.addr, &plan.items, &patient()).unwrap();
     assert_eq!(out.resends, 1);
     let svc = v.finish();
     assert_eq!(svc.counters().uploads_accepted, 1);
+    assert_eq!(svc.counters().retries, 0);
 }
 
 #[test]
 fn lossy_link_in_both_directions_still_uploads() {
+    // The spec's timers, but more retries on both ends: which messages the count-based faults
+    // hit depends on who times out first, and a stall on a loaded machine must not turn a few
+    // consecutive losses into giving up.
     let v = Vehicle::start(
-        service(),
+        service().with_timeouts(ITEM_TIMEOUT, 20),
         Box::new(|n, _| n % 4 == 0),
         Box::new(|n, _| n % 3 == 0),
     );
@@ -256,9 +305,24 @@ fn lossy_link_in_both_directions_still_uploads() {
             z: -1.0,
         })
         .collect();
-    let out = upload_items(v.addr, &items, &fast()).unwrap();
-    assert!(out.resends > 0);
+    let out = upload_items(
+        v.addr,
+        &items,
+        &UploadConfig {
+            retries: 20,
+            ..fast()
+        },
+    )
+    .unwrap();
     let svc = v.finish();
+    // Every loss was made good by a retry: the client's resend or the vehicle's re-request,
+    // whichever timer fired first (that race is the scheduler's; the exact counts are the
+    // business of the tests above).
+    assert!(
+        out.resends + svc.counters().retries as u32 > 0,
+        "{out:?} {:?}",
+        svc.counters()
+    );
     assert_eq!(svc.mission().len(), 12);
     for (a, b) in svc.mission().iter().zip(&items) {
         assert!(
@@ -325,11 +389,16 @@ fn a_silent_vehicle_times_out_with_a_clear_error() {
         "--retries",
         "2",
     ]);
-    assert!(started.elapsed() < Duration::from_secs(5));
+    let waited = started.elapsed();
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("no answer from the vehicle"), "{stderr}");
     assert!(stderr.contains("first item request"), "{stderr}");
+    // It gave up after the tries and timeout asked for (the defaults would take 6 × 1.5 s);
+    // the wall clock only guards against a hang, as a loaded machine may stall the process.
+    assert!(stderr.contains("3 tries, 100ms apart"), "{stderr}");
+    assert!(waited >= Duration::from_millis(300), "{waited:?}");
+    assert!(waited < Duration::from_secs(30), "{waited:?}");
     drop(silent);
 }
 

@@ -3,8 +3,9 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 use qp_sitl::faults::{LinkFaults, MocapConfig};
-use qp_sitl::link::{spawn_sitl, SitlConfig, SitlReport};
+use qp_sitl::link::{spawn_sitl, Pacing, SitlConfig, SitlReport};
 use qp_sitl::params::VehicleParams;
+use qp_sitl::wire::Counters;
 use qp_sitl::{AttitudeTarget, Newtons, SimTime, VehicleState};
 use quadpilot::vehicle::VehicleLink;
 use quadpilot::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
@@ -31,13 +32,49 @@ fn hover_target(p: &VehicleParams, s: &VehicleState, goal: &Vector3<f64>) -> Att
     }
 }
 
+/// Lockstep grace of the tests' SITLs. None of these tests is about free-running (the SITL's own
+/// tests are), and a loaded CI machine can stall either thread for longer than the default
+/// 0.5 s: the SITL would then free-run and the flight stop being a pure function of its inputs.
+const GRACE: Duration = Duration::from_secs(30);
+
 fn config(start: Vector3<f64>) -> SitlConfig {
     let mut cfg = SitlConfig::new(params(), VehicleState::at_rest(start));
     cfg.bind = "127.0.0.1:0".parse().unwrap();
     cfg.start_in_air = true;
     cfg.ground_height = Some(0.0);
     cfg.record_truth = true;
+    cfg.pacing = Pacing::Lockstep { grace: GRACE };
     cfg
+}
+
+/// A link whose connect waits (wall clock) until all twelve attitude gains are in, as they
+/// are at once over a radio without latency or loss: connect returns as soon as they are, and
+/// the default 50 ms is a scheduling bet a loaded machine can lose. Only where every answer can
+/// come while lockstep time is frozen — otherwise connect would sit out the whole wait.
+fn reading_gains_at_connect() -> UdpVehicleConfig {
+    UdpVehicleConfig {
+        param_connect_timeout: Duration::from_secs(10),
+        ..UdpVehicleConfig::default()
+    }
+}
+
+/// What the SITL dropped of what it received, leaving out `stale` setpoints: a stall of either
+/// thread longer than the SITL's 100 ms re-send makes it repeat a state the autopilot already
+/// answered, which the autopilot answers again with the same setpoint, and that late duplicate
+/// is (rightly) dropped as stale. Everything else must be zero on a clean loopback link.
+fn dropped_but_stale(c: &Counters) -> u64 {
+    Counters { stale: 0, ..*c }.dropped()
+}
+
+/// Nothing lost or refused on a clean link: every tick was released by exactly one accepted
+/// setpoint (no free run, no tick without its answer), and nothing but late duplicates dropped.
+fn assert_clean_lockstep(r: &SitlReport) {
+    assert_eq!(r.free_runs, 0, "lockstep all along");
+    assert_eq!(r.counters.setpoints, r.ticks, "{:?}", r.counters);
+    assert_eq!(dropped_but_stale(&r.counters), 0, "{:?}", r.counters);
+    if r.counters.stale > 0 {
+        eprintln!("{} late duplicate setpoint(s) (a stall)", r.counters.stale);
+    }
 }
 
 /// Fly a goal sequence through any VehicleLink, the way the runner does.
@@ -90,8 +127,9 @@ fn udp_vehicle_flies_in_lockstep_and_is_deterministic() {
         "{:?}",
         end.position
     );
-    assert_eq!(ra.counters.dropped(), 0, "{:?}", ra.counters);
-    assert_eq!(ra.free_runs, 0);
+    assert_eq!(ra.ticks, 1000);
+    assert_clean_lockstep(&ra);
+    assert_clean_lockstep(&rb);
 }
 
 #[test]
@@ -147,28 +185,37 @@ fn connect_without_sitl_fails_clearly_and_fast() {
         .unwrap()
         .local_addr()
         .unwrap();
+    let timeout = Duration::from_millis(300);
     let t0 = Instant::now();
     let err = UdpVehicle::connect(
         addr,
         UdpVehicleConfig {
-            connect_timeout: Duration::from_millis(300),
+            connect_timeout: timeout,
             ..UdpVehicleConfig::default()
         },
     )
     .err()
     .expect("no SITL there");
+    let waited = t0.elapsed();
     let msg = format!("{err:#}");
     assert!(msg.contains("no HEARTBEAT"), "{msg}");
-    assert!(t0.elapsed() < Duration::from_secs(2));
+    // Fast = bounded by the configured timeout (not the default 5 s), which the error names;
+    // the wall-clock bound only catches a hang: a loaded machine may stall us for a while.
+    assert!(msg.contains("within 0.3 s"), "{msg}");
+    assert!(waited >= timeout, "gave up after {waited:?}");
+    assert!(waited < Duration::from_secs(30), "{waited:?}");
 }
 
 #[test]
 fn next_state_times_out_when_the_sitl_stops() {
     let sitl = spawn_sitl(config(Vector3::new(0.0, 0.0, 1.0))).unwrap();
+    // Long enough for the first state to come on a loaded machine, short against the 5 s
+    // default (which the error message would name).
+    let timeout = Duration::from_secs(1);
     let mut v = UdpVehicle::connect(
         sitl.local_addr(),
         UdpVehicleConfig {
-            state_timeout: Duration::from_millis(300),
+            state_timeout: timeout,
             ..UdpVehicleConfig::default()
         },
     )
@@ -179,11 +226,13 @@ fn next_state_times_out_when_the_sitl_stops() {
         .unwrap();
     let t0 = Instant::now();
     let err = v.next_state().expect_err("SITL gone");
-    assert!(
-        format!("{err:#}").contains("no state from the SITL"),
-        "{err:#}"
-    );
-    assert!(t0.elapsed() < Duration::from_secs(2));
+    let waited = t0.elapsed();
+    let msg = format!("{err:#}");
+    assert!(msg.contains("no state from the SITL"), "{msg}");
+    assert!(msg.contains("for 1.0 s"), "{msg}");
+    assert!(waited >= timeout, "gave up after {waited:?}");
+    // Only a hang bound: a stall of this thread can stretch the wait, never shorten it.
+    assert!(waited < Duration::from_secs(30), "{waited:?}");
     let err = v.arm().expect_err("no ack");
     assert!(format!("{err:#}").contains("no COMMAND_ACK"), "{err:#}");
 }
@@ -242,6 +291,7 @@ fn unanswered_ticks_pass_without_a_setpoint_and_the_watchdog_acts() {
     );
     let r = sitl.stop().unwrap();
     assert_eq!(r.free_runs, 0, "lockstep all along");
+    // One empty setpoint per unanswered tick (a re-sent one would be stale, not counted here).
     assert_eq!(r.counters.setpoints_empty, 499);
 }
 
@@ -292,12 +342,13 @@ fn fly_with_set(
 fn fly_udp_with_set(cfg: SitlConfig, ticks: usize, at: usize) -> (Vec<VehicleState>, SitlReport) {
     let p = cfg.params.clone();
     let sitl = spawn_sitl(cfg).unwrap();
-    let mut v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    let mut v = UdpVehicle::connect(sitl.local_addr(), reading_gains_at_connect()).unwrap();
     assert_eq!(
         v.attitude_gains(),
         Some(wire_image(&p.attitude)),
         "read at connect"
     );
+    assert_eq!(v.connect_param_requests(), 1, "one PARAM_REQUEST_LIST");
     let (seen, reports) = fly_with_set(&mut v, &p, ticks, at, soft_gains());
     assert_eq!(v.gains_pending(), 0);
     assert!(reports.iter().all(|r| r.outcome == GainOutcome::Accepted));
@@ -317,8 +368,8 @@ fn gains_set_mid_flight_keep_lockstep_bit_identical_and_match_in_process() {
     );
     assert_eq!(ra.truth_log, rb.truth_log);
     assert_eq!(ra.params.sets_applied, 5);
-    assert_eq!(ra.free_runs, 0);
-    assert_eq!(ra.counters.dropped(), 0, "{:?}", ra.counters);
+    assert_clean_lockstep(&ra);
+    assert_clean_lockstep(&rb);
     // The set changed the flight (so the comparison above can fail) ...
     let (plain, _) = fly_udp(cfg.clone(), 600);
     assert_eq!(plain[..151], a[..151], "nothing changes before the set");
@@ -409,7 +460,10 @@ fn wire_image(gains: &AttitudeGains) -> AttitudeGains {
 #[test]
 fn refused_gains_are_reported_with_the_value_kept() {
     let sitl = spawn_sitl(config(Vector3::new(0.0, 0.0, 1.0))).unwrap();
-    let mut v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
+    // The gains must be known before the set (else every unread one is set too, one per tick,
+    // and five ticks might not reach MC_ROLL_P).
+    let mut v = UdpVehicle::connect(sitl.local_addr(), reading_gains_at_connect()).unwrap();
+    assert_eq!(v.attitude_gains(), Some(wire_image(&params().attitude)));
     let mut bad = params().attitude;
     bad.kd_rate[0] = 0.0;
     bad.kp_att[0] = 40.0; // 1 + kd < τ kp_att: the roll loop would diverge
