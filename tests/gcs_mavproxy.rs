@@ -25,8 +25,10 @@ fn mavproxy_wp_load_wpl_arm_mode_mission_flies_to_the_goal_and_lands() {
         std::process::id()
     ));
     std::fs::write(&wpl, to_wpl(&mission, &ExportOptions { land: true })).unwrap();
-    // Speedup 2, not 4: the vehicle disarms after 10 s (simulated) idle on the ground once
-    // armed, and MAVProxy needs a second command to change mode on PX4 (see the script).
+    // Speedup 2, half the other interop tests': everything checked comes through MAVProxy's
+    // relay, whose delays then cost less simulated time. The armed-idle auto-disarm (10 s
+    // simulated) the script turns off before arming: MAVProxy may need a second command to
+    // change mode on PX4 (see the script).
     let mut server = Server::start("missions/maze.json", gcs, api, &["--speedup", "2"]);
     // Local NED of the goal: north = ENU y, east = ENU x.
     let (goal_n, goal_e) = (mission.goal.y, mission.goal.x);

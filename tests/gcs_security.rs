@@ -102,19 +102,54 @@ fn drain(sock: &UdpSocket) {
     while sock.recv_from(&mut buf).is_ok() {}
 }
 
-/// A signed HEARTBEAT from 255/190 (link 0) stamped `ts`.
-fn signed_heartbeat(key: [u8; 32], ts: u64) -> Vec<u8> {
-    use mavlink::dialects::common as mav;
+/// `msg` signed from 255/190 (link 0) stamped `ts`.
+fn signed(key: [u8; 32], ts: u64, msg: &mavlink::dialects::common::MavMessage) -> Vec<u8> {
     let s = Signer::new(SigningKey(key));
     let h = mavlink::MavHeader {
         system_id: 255,
         component_id: 190,
         sequence: 0,
     };
-    let hb = mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA::default());
-    signing::serialise(h, &hb, Some((&s, 0, ts)))
+    signing::serialise(h, msg, Some((&s, 0, ts)))
         .raw_bytes()
         .to_vec()
+}
+
+/// A signed HEARTBEAT from 255/190 (link 0) stamped `ts`.
+fn signed_heartbeat(key: [u8; 32], ts: u64) -> Vec<u8> {
+    use mavlink::dialects::common as mav;
+    signed(
+        key,
+        ts,
+        &mav::MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA::default()),
+    )
+}
+
+/// A signed PARAM_REQUEST_READ of `name` to 1/1 from 255/190 (link 0) stamped `ts`.
+fn signed_param_request(key: [u8; 32], ts: u64, name: &str) -> Vec<u8> {
+    use mavlink::dialects::common as mav;
+    let req = mav::PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: 1,
+        target_component: 1,
+        param_id: name.into(),
+    };
+    signed(key, ts, &mav::MavMessage::PARAM_REQUEST_READ(req))
+}
+
+/// The message id of a MAVLink 2 frame.
+fn msg_id(d: &[u8]) -> Option<u32> {
+    (d.len() >= 10 && d[0] == 0xFD).then(|| u32::from_le_bytes([d[7], d[8], d[9], 0]))
+}
+
+const PARAM_VALUE_ID: u32 = 22;
+
+/// A socket bound to a loopback port of the kernel's choosing, and the port: serve is pointed
+/// at a socket that already exists (no window for a parallel test to take the port).
+fn gcs_socket() -> (UdpSocket, u16) {
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = sock.local_addr().unwrap().port();
+    (sock, port)
 }
 
 #[cfg(unix)]
@@ -191,26 +226,23 @@ fn gcs_tlog_reads_back_with_mavlogdump() {
     let mut server = serve(
         "missions/maze.json",
         port,
-        &[
-            "--speedup",
-            "4",
-            "--tlog",
-            tlog.to_str().unwrap(),
-            "--duration",
-            "8",
-        ],
+        &["--speedup", "4", "--tlog", tlog.to_str().unwrap()],
     );
+    let started = Instant::now();
     run_script(
         "gcs_tlog_client.py",
         &[format!("udpin:127.0.0.1:{port}")],
         Duration::from_secs(60),
         &mut server,
     );
-    // Let serve finish on its own (--duration), so the file is complete.
-    let t0 = Instant::now();
-    while server.child.try_wait().unwrap().is_none() && t0.elapsed() < Duration::from_secs(20) {
-        std::thread::sleep(Duration::from_millis(100));
+    // Running 5 s (its 1 Hz HEARTBEATs, besides the client's, for the count below), then a
+    // clean stop: SIGTERM ends serve as --duration does (the same stop flag), and every record
+    // is written to the file as it happens, so the file is complete either way. No --duration:
+    // a wall-clock budget that python's start, the connect and the command must fit in.
+    if let Some(rest) = Duration::from_secs(5).checked_sub(started.elapsed()) {
+        std::thread::sleep(rest);
     }
+    stop_clean(&mut server);
     let py = python();
     let dump = py.parent().unwrap().join("mavlogdump.py");
     assert!(dump.exists(), "{} missing", dump.display());
@@ -346,8 +378,7 @@ fn pymavlink_signing_with_a_passphrase_key_from_the_environment() {
 
 #[test]
 fn restart_with_the_signing_state_never_stamps_behind_clean_or_killed() {
-    let port = free_udp_port();
-    let sock = UdpSocket::bind(("127.0.0.1", port)).unwrap();
+    let (sock, port) = gcs_socket();
     let dir = tempfile::tempdir().unwrap();
     let key = [0x6Bu8; 32];
     let key_file = dir.path().join("gcs.key");
@@ -368,12 +399,19 @@ fn restart_with_the_signing_state_never_stamps_behind_clean_or_killed() {
     let ahead = signing::now_timestamp() + 3600 * 100_000;
     sock.send_to(&signed_heartbeat(key, ahead), vehicle)
         .unwrap();
-    let (s1, _) = stamps_for(&sock, Duration::from_millis(1500));
+    // Until a frame stamped at or past the peer's has come (not a fixed window: on a loaded
+    // machine serve may take a while to get to the heartbeat).
+    let mut s1 = Vec::new();
+    let t_follow = Instant::now();
+    while s1.iter().all(|&t| t < ahead) {
+        assert!(
+            t_follow.elapsed() < Duration::from_secs(10),
+            "our stamps did not follow the peer's: {:?} < {ahead}",
+            s1.iter().max()
+        );
+        s1.extend(stamps_for(&sock, Duration::from_millis(20)).0);
+    }
     let last1 = *s1.iter().max().unwrap();
-    assert!(
-        last1 >= ahead,
-        "our stamps did not follow the peer's: {last1} < {ahead}"
-    );
     assert!(s1.windows(2).all(|w| w[0] < w[1]), "stamps not increasing");
     stop_clean(&mut run1);
     let st = SigningState::load(&state).unwrap().unwrap();
@@ -528,8 +566,7 @@ fn a_poisoned_signing_state_does_not_outlive_a_restart_with_the_key_given() {
     // with the key given on the command line it is ignored, stamps start from the clock, and a
     // GCS joining with a correct clock is accepted (before, every new stream was "more than a
     // minute behind" and every outgoing stamp was the ceiling).
-    let port = free_udp_port();
-    let sock = UdpSocket::bind(("127.0.0.1", port)).unwrap();
+    let (sock, port) = gcs_socket();
     let dir = tempfile::tempdir().unwrap();
     let key = [0x3Cu8; 32];
     let key_file = dir.path().join("gcs.key");
@@ -559,16 +596,45 @@ fn a_poisoned_signing_state_does_not_outlive_a_restart_with_the_key_given() {
         first < now + signing::FUTURE_WINDOW,
         "first stamp {first} still poisoned (clock {now})"
     );
-    // A GCS stream at the clock (a HEARTBEAT: its verdict is counted either way).
+    // A GCS stream at the clock: a HEARTBEAT (its verdict is counted either way), then on the
+    // same stream, stamped later, a PARAM_REQUEST_READ. Its PARAM_VALUE is the evidence that
+    // serve took both (in order, from one socket) before it is stopped; it comes only if the
+    // request was accepted as signed.
     sock.send_to(&signed_heartbeat(key, now), vehicle).unwrap();
-    let (later, _) = stamps_for(&sock, Duration::from_millis(500));
-    assert!(later
-        .iter()
-        .all(|&t| t > first && t < signing::MAX_TIMESTAMP - 5));
+    sock.send_to(
+        &signed_param_request(key, now + 100, "COM_OF_LOSS_T"),
+        vehicle,
+    )
+    .unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let mut buf = [0u8; 2048];
+    let mut later = Vec::new();
+    let t_ask = Instant::now();
+    loop {
+        assert!(
+            t_ask.elapsed() < Duration::from_secs(10),
+            "no PARAM_VALUE for the signed PARAM_REQUEST_READ within 10 s"
+        );
+        if let Ok((n, _)) = sock.recv_from(&mut buf) {
+            let d = &buf[..n];
+            later.push(stamp_of(d).expect("an unsigned frame from a signing vehicle"));
+            if msg_id(d) == Some(PARAM_VALUE_ID) {
+                break;
+            }
+        }
+    }
+    assert!(
+        later
+            .iter()
+            .all(|&t| t > first && t < signing::MAX_TIMESTAMP - 5),
+        "stamps after the first {first}: {later:?}"
+    );
     let err = stop_clean(&mut server);
     assert!(err.contains("days ahead of the clock: ignored"), "{err}");
+    // Both frames, and nothing else, were received signed; neither was taken for a replay.
     assert!(
-        err.contains("GCS link signing: 1 signed") && err.contains("0 replayed"),
+        err.contains("GCS link signing: 2 signed") && err.contains("0 replayed"),
         "{err}"
     );
     let st = SigningState::load(&state).unwrap().unwrap();

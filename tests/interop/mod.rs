@@ -44,13 +44,43 @@ pub fn python_with(module: &str, requirement: &str) -> PathBuf {
     );
 }
 
+/// A loopback UDP port free now, for a socket bound later by someone else (a python client's
+/// `udpin`, serve's `--udpin`).
+///
+/// Not one the kernel hands out for port 0 (the old way): until the late bind that port is
+/// free again, and parallel tests bind port 0 all the time (serve's local ports, the clients'
+/// sockets, mavsdk_server), so one could take it. Ports are taken from the
+/// [`RESERVED_SPAN`] ports just below the kernel's ephemeral range
+/// (`/proc/sys/net/ipv4/ip_local_port_range`), which port-0 binds never use; from a start
+/// that differs by process, never the same one twice in a process, and only one that binds
+/// now. Falls back to port 0 where there is no room below the ephemeral range.
 pub fn free_udp_port() -> u16 {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let ephemeral_low = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<u32>().ok())
+        .unwrap_or(32768);
+    if ephemeral_low >= 1024 + RESERVED_SPAN {
+        let base = ephemeral_low - RESERVED_SPAN;
+        let start = std::process::id().wrapping_mul(2_654_435_761) % RESERVED_SPAN;
+        for _ in 0..RESERVED_SPAN {
+            let i = NEXT.fetch_add(1, Ordering::Relaxed);
+            let port = (base + (start + i) % RESERVED_SPAN) as u16;
+            if UdpSocket::bind(("127.0.0.1", port)).is_ok() {
+                return port;
+            }
+        }
+    }
     UdpSocket::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
         .unwrap()
         .port()
 }
+
+/// How many ports below the ephemeral range [`free_udp_port`] takes from.
+pub const RESERVED_SPAN: u32 = 8000;
 
 /// A running `quadpilot serve`, killed on drop.
 pub struct Server {

@@ -3,8 +3,8 @@ land, disarm.  Usage: gcs_basic.py URL"""
 import sys
 import time
 
-from gcs_common import (Fail, check, command, connect, done, int_as_float, mavlink, mode_of,
-                        armed, param_value_float, recv, send_heartbeat)
+from gcs_common import (check, command, connect, done, drain, int_as_float, mavlink, mode_of,
+                        armed, param_value_float, recv, stream_period_ms)
 
 
 def main(url):
@@ -34,15 +34,13 @@ def main(url):
     check(ss.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK,
           "prearm check not healthy")
 
-    # SET_MESSAGE_INTERVAL: ATTITUDE at 50 Hz, measure.
+    # SET_MESSAGE_INTERVAL: ATTITUDE at 50 Hz, measured on the vehicle's time_boot_ms (the
+    # default 20 Hz would be 50 ms).
     command(m, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [30, 20000])
-    t0 = time.time()
-    n = 0
-    while time.time() - t0 < 1.0:
-        if m.recv_match(type="ATTITUDE", blocking=True, timeout=0.2):
-            n += 1
-    fig["attitude_hz_at_50"] = n
-    check(35 <= n <= 65, f"ATTITUDE at {n} Hz after asking 50 Hz")
+    drain(m)
+    period, n = stream_period_ms({"m": m})["m"]
+    fig["attitude_period_ms_at_50_hz"] = [period, n]
+    check(18 <= period <= 22, f"ATTITUDE every {period} ms ({n} messages) after asking 50 Hz")
     command(m, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [30, 0])
 
     # Parameters: list, set (live), refuse with the old value, INT32 bytewise.
@@ -99,6 +97,13 @@ def main(url):
     for name in ["MC_ROLLRATE_D", "MC_ROLLRATE_P"]:
         m.mav.param_set_send(1, 1, name.encode(), params[name], mavlink.MAV_PARAM_TYPE_REAL32)
         recv(m, ["PARAM_VALUE"], 3, cond=lambda p, n=name: p.param_id == n)
+
+    # Armed idle on the ground the vehicle disarms itself after COM_DISARM_PRFLT s of simulated
+    # time (10 s: 2.5 s of wall time at --speedup 4), which a loaded machine can spend between
+    # the arm and the takeoff below; that is not what this tests, so turn it off (0: never).
+    m.mav.param_set_send(1, 1, b"COM_DISARM_PRFLT", 0.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    v = recv(m, ["PARAM_VALUE"], 3, cond=lambda p: p.param_id == "COM_DISARM_PRFLT")
+    check(v.param_value == 0.0, f"COM_DISARM_PRFLT = {v.param_value} after set 0")
 
     # Takeoff before arming is refused; disarm on the ground; arm.
     command(m, mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, float("nan"), float("nan"), float("nan"),

@@ -7,6 +7,7 @@ import json
 import math
 import struct
 import sys
+import threading
 import time
 
 from pymavlink import mavutil
@@ -20,6 +21,10 @@ class Fail(Exception):
 
 # Every STATUSTEXT seen by recv(), in order.
 TEXTS = []
+
+# Held around every send here, so a script that also sends from a thread (gcs_offboard.py's
+# setpoint stream) never interleaves two sends on one connection.
+SEND_LOCK = threading.RLock()
 
 
 def check(cond, what):
@@ -44,7 +49,8 @@ def connect(url, timeout=15):
 
 
 def send_heartbeat(m):
-    m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    with SEND_LOCK:
+        m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
 
 def recv(m, types, timeout=5.0, cond=None):
@@ -72,12 +78,62 @@ def recv(m, types, timeout=5.0, cond=None):
 def command(m, cmd, params=(0, 0, 0, 0, 0, 0, 0), timeout=5.0, expect=mavlink.MAV_RESULT_ACCEPTED):
     p = list(params) + [0] * (7 - len(params))
     t0 = time.time()
-    m.mav.command_long_send(1, 1, cmd, 0, *p)
+    with SEND_LOCK:
+        m.mav.command_long_send(1, 1, cmd, 0, *p)
     ack = recv(m, ["COMMAND_ACK"], timeout, cond=lambda a: a.command == cmd)
     dt = time.time() - t0
     if expect is not None:
         check(ack.result == expect, f"command {cmd}: result {ack.result}, expected {expect}")
     return ack, dt
+
+
+def drain(m):
+    """Drop what is already waiting on the connection (STATUSTEXTs still go to TEXTS)."""
+    while True:
+        msg = m.recv_match(blocking=False)
+        if msg is None:
+            return
+        if msg.get_type() == "STATUSTEXT" and msg.get_srcSystem() == 1:
+            TEXTS.append(msg.text)
+
+
+def stream_period_ms(conns, msg_type="ATTITUDE", span_ms=2000, timeout=30.0, k=10):
+    """The period of `msg_type` on each connection of `conns` (a dict), in ms of the vehicle's
+    own clock: `time_boot_ms` (serve's wall time since start, whatever --speedup) over at least
+    `span_ms` of consecutive messages, as the median over i of (t[i+k] - t[i]) / k.
+
+    Not arrivals counted against our clock: a stalled server skips the ticks it missed (it
+    never catches up a backlog), a stalled client reads late; either only lengthens the k
+    windows around one gap and leaves the median alone. Averaging over k messages absorbs the
+    stream's 10 ms tick jitter (a message due just at a tick goes out on that tick or the next).
+    Returns {name: (period_ms, n_messages)}."""
+    stamps = {name: [] for name in conns}
+    deadline = time.time() + timeout
+    last_hb = 0
+    while any(len(s) <= k or s[-1] - s[0] < span_ms for s in stamps.values()):
+        check(time.time() < deadline,
+              f"{msg_type} over {span_ms} ms not received within {timeout} s: "
+              f"{ {n: len(s) for n, s in stamps.items()} } messages")
+        if time.time() - last_hb > 1.0:
+            for m in conns.values():
+                send_heartbeat(m)
+            last_hb = time.time()
+        got = False
+        for name, m in conns.items():
+            while True:
+                msg = m.recv_match(type=msg_type, blocking=False)
+                if msg is None:
+                    break
+                if msg.get_srcSystem() == 1:
+                    stamps[name].append(msg.time_boot_ms)
+                    got = True
+        if not got:
+            time.sleep(0.002)
+    out = {}
+    for name, s in stamps.items():
+        w = sorted((s[i + k] - s[i]) / k for i in range(len(s) - k))
+        out[name] = (w[len(w) // 2], len(s))
+    return out
 
 
 def mode_of(hb):

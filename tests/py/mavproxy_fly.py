@@ -55,15 +55,6 @@ def without_home_line(path):
     return new
 
 
-def free_udp_port():
-    import socket
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
-
-
 class MavProxy:
     """mavproxy.py as a child process: commands on stdin, its console on stdout."""
 
@@ -119,8 +110,11 @@ def armed(hb):
 class Watcher:
     """What MAVProxy forwards to its --out port."""
 
-    def __init__(self, port):
-        self.m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+    def __init__(self):
+        # Bound to a port of the kernel's choosing, then MAVProxy is told it: no window in
+        # which a parallel test's socket could take a port picked beforehand.
+        self.m = mavutil.mavlink_connection("udpin:127.0.0.1:0", dialect="common")
+        self.port = self.m.port.getsockname()[1]
         self.texts = []
         self.last = {}
 
@@ -143,6 +137,29 @@ class Watcher:
         raise Fail(f"no {types} forwarded by MAVProxy within {timeout} s")
 
 
+def set_param(mp, w, name, value, timeout=30):
+    """`param fetch NAME`, `param set NAME VALUE` until the vehicle's PARAM_VALUE with that
+    value is forwarded; seconds. MAVProxy refuses to set a parameter it has not seen ("Unable
+    to find parameter"), and its own list fetch waits for an FTP attempt to time out first
+    (~10 s), so fetch the one."""
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        mp.cmd(f"param fetch {name}")
+        try:
+            w.recv(["PARAM_VALUE"], 3, cond=lambda p: p.param_id == name)
+        except Fail:
+            continue
+        mp.cmd(f"param set {name} {value}")
+        try:
+            w.recv(["PARAM_VALUE"], 3,
+                   cond=lambda p: p.param_id == name and abs(p.param_value - value) < 1e-6)
+            return round(time.time() - t0, 2)
+        except Fail:
+            pass
+    raise Fail(f"`param set {name} {value}`: no PARAM_VALUE {name} = {value} forwarded "
+               f"within {timeout} s")
+
+
 def wpl_items(path):
     with open(path) as f:
         lines = [ln.split("\t") for ln in f.read().splitlines()[1:] if ln.strip()]
@@ -153,8 +170,8 @@ def main(master_port, wpl, goal_n, goal_e):
     fig = {}
     items = wpl_items(wpl)
     fig["wpl_items"] = items
-    out_port = free_udp_port()
-    w = Watcher(out_port)
+    w = Watcher()
+    out_port = w.port
     mp = MavProxy(f"udpin:127.0.0.1:{master_port}", f"udp:127.0.0.1:{out_port}")
     try:
         t0 = time.time()
@@ -195,8 +212,12 @@ def main(master_port, wpl, goal_n, goal_e):
         mp.wait_line(f"Requesting {len(items)} waypoints", 10)
 
         # PX4: arm (in HOLD), then switch to MISSION, which takes off and flies the mission.
-        # The vehicle disarms itself after PX4's COM_DISARM_PRFLT-style idle time on the
-        # ground, so answer on the COMMAND_ACKs (forwarded at once), not 1 Hz heartbeats.
+        # Armed idle on the ground the vehicle disarms itself after COM_DISARM_PRFLT (10 s
+        # simulated, 5 s of wall time at --speedup 2), and between the arm and the mode MAVProxy
+        # may need a second command (below) on a loaded machine: not what this tests, so turn
+        # it off first (0: never), as a user would with `param set`. Still answer on the
+        # COMMAND_ACKs (forwarded at once), not 1 Hz heartbeats.
+        fig["disarm_prflt_set_s"] = set_param(mp, w, "COM_DISARM_PRFLT", 0.0)
         mp.cmd("arm throttle")
         ack = w.recv(["COMMAND_ACK"], 5, cond=lambda a: a.command == 400)
         check(ack.result == mavlink.MAV_RESULT_ACCEPTED, f"arm throttle: result {ack.result}")
