@@ -11,7 +11,11 @@ use qp_sitl::{AttitudeTarget, NormThrust, VehicleState};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::net::{SocketAddr, UdpSocket};
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+/// How long a reply that must come may take: generous, a loaded CI machine can stall for
+/// seconds; a passing test never waits it out.
+const PATIENCE: Duration = Duration::from_secs(10);
 
 fn params() -> VehicleParams {
     VehicleParams::preset("crazyflie").unwrap()
@@ -23,6 +27,10 @@ fn sitl_config() -> SitlConfig {
     cfg.start_in_air = true;
     cfg.ground_height = Some(0.0);
     cfg.record_truth = true;
+    // None of these tests is about free-running: a stalled test thread must not start one.
+    cfg.pacing = Pacing::Lockstep {
+        grace: Duration::from_secs(30),
+    };
     cfg
 }
 
@@ -39,14 +47,20 @@ struct Peer {
     tick: Option<u32>,
     /// Largest datagram received, bytes.
     max_len: usize,
+    /// Sync reads sent (each one an unknown parameter to the SITL).
+    syncs: usize,
+    /// Sync markers used.
+    sync_marks: usize,
 }
+
+/// First parameter index [`Peer::sync`] asks for.
+const SYNC_INDEX: i16 = 30_000;
 
 impl Peer {
     fn new(sitl: SocketAddr) -> Peer {
         let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
         sock.connect(sitl).unwrap();
-        sock.set_read_timeout(Some(Duration::from_millis(300)))
-            .unwrap();
+        sock.set_read_timeout(Some(PATIENCE)).unwrap();
         Peer {
             sock,
             enc: Encoder::autopilot(),
@@ -57,6 +71,8 @@ impl Peer {
             texts: Vec::new(),
             tick: None,
             max_len: 0,
+            syncs: 0,
+            sync_marks: 0,
         }
     }
 
@@ -85,33 +101,95 @@ impl Peer {
         true
     }
 
-    /// Pump until `n` PARAM_VALUEs have arrived (or a timeout); returns them.
+    /// Pump until `n` PARAM_VALUEs have arrived (or [`PATIENCE`] passed); returns them.
     fn values(&mut self, n: usize) -> Vec<mav::PARAM_VALUE_DATA> {
-        for _ in 0..50 {
-            if self.values.len() >= n {
-                break;
-            }
-            if !self.pump() {
-                break;
-            }
+        self.values_within(n, PATIENCE)
+    }
+
+    /// Pump until `n` PARAM_VALUEs have arrived or `within` passed; returns them.
+    fn values_within(&mut self, n: usize, within: Duration) -> Vec<mav::PARAM_VALUE_DATA> {
+        let t0 = Instant::now();
+        while self.values.len() < n && t0.elapsed() < within {
+            let left = within
+                .saturating_sub(t0.elapsed())
+                .max(Duration::from_millis(1));
+            self.sock.set_read_timeout(Some(left)).unwrap();
+            self.pump();
         }
+        self.sock.set_read_timeout(Some(PATIENCE)).unwrap();
         std::mem::take(&mut self.values)
     }
 
-    /// Drain whatever is queued without waiting long.
+    /// Take whatever is already queued, without waiting.
     fn drain(&mut self) {
-        self.sock
-            .set_read_timeout(Some(Duration::from_millis(30)))
-            .unwrap();
+        self.sock.set_nonblocking(true).unwrap();
         while self.pump() {}
-        self.sock
-            .set_read_timeout(Some(Duration::from_millis(300)))
-            .unwrap();
+        self.sock.set_nonblocking(false).unwrap();
     }
 
+    /// Pump until the state of `ms` has arrived (lockstep: time waits for our setpoints).
+    fn await_tick(&mut self, ms: u32) {
+        let t0 = Instant::now();
+        while self.tick != Some(ms) {
+            assert!(
+                self.tick.is_none_or(|t| t < ms),
+                "time ran past {ms} ms to {:?}",
+                self.tick
+            );
+            assert!(t0.elapsed() < PATIENCE, "no state of {ms} ms");
+            self.pump();
+        }
+    }
+
+    /// Announce ourselves and wait for the first state (the SITL sends to whoever it heard).
     fn hello(&mut self) {
         self.send(&MavMessage::HEARTBEAT(wire::heartbeat_companion()));
+        let t0 = Instant::now();
+        while self.tick.is_none() {
+            assert!(t0.elapsed() < PATIENCE, "no state from the SITL");
+            self.pump();
+        }
         self.drain();
+    }
+
+    /// Everything the SITL sent in answer to what we sent so far has arrived: it handles
+    /// datagrams in order, so once the answer to a read sent now is here, so is the rest. The
+    /// read asks for an index no vehicle has (a marker of its own, answered with PARAM_ERROR
+    /// DOES_NOT_EXIST carrying that index; counted as unknown by the SITL, see `syncs`) and
+    /// its error is taken out of `errors`. The read is repeated every 200 ms: after a flood
+    /// our own socket buffer may have overflowed with the SITL's answers, taking it along.
+    fn sync(&mut self) {
+        let marker = SYNC_INDEX + self.sync_marks as i16;
+        self.sync_marks += 1;
+        let t0 = Instant::now();
+        let mut sent: Option<Instant> = None;
+        loop {
+            if sent.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
+                self.send(&MavMessage::PARAM_REQUEST_READ(
+                    mav::PARAM_REQUEST_READ_DATA {
+                        param_index: marker,
+                        target_system: 1,
+                        target_component: 1,
+                        param_id: "".into(),
+                    },
+                ));
+                self.syncs += 1;
+                sent = Some(Instant::now());
+                self.sock
+                    .set_read_timeout(Some(Duration::from_millis(50)))
+                    .unwrap();
+            }
+            if let Some(i) = self.errors.iter().position(|e| e.param_index == marker) {
+                self.errors.remove(i);
+                break;
+            }
+            assert!(t0.elapsed() < PATIENCE, "the sync read was not answered");
+            self.pump();
+        }
+        self.sock.set_read_timeout(Some(PATIENCE)).unwrap();
+        self.drain();
+        // Answers to repeated reads that came after ours.
+        self.errors.retain(|e| e.param_index != marker);
     }
 
     fn set(&mut self, name: &str, v: f32, ty: mav::MavParamType) {
@@ -182,7 +260,7 @@ fn list_read_and_set_over_udp() {
     c.set_real("MC_ROLLRATE_P", 120.0);
     c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(6)));
     assert_eq!(c.values(1)[0].param_value, 120.0);
-    c.drain();
+    c.sync();
     assert_eq!(
         c.tick, tick0,
         "parameter traffic does not advance lockstep time"
@@ -190,7 +268,14 @@ fn list_read_and_set_over_udp() {
     let r = sitl.stop().unwrap();
     assert_eq!(r.ticks, 0);
     assert_eq!(r.params.sets_applied, 2);
-    assert_eq!(r.counters.dropped(), 0, "{:?}", r.counters);
+    // Nothing dropped but the sync read's unknown index.
+    assert_eq!(r.counters.params_unknown, c.syncs as u64);
+    assert_eq!(
+        r.counters.dropped(),
+        r.counters.params_unknown,
+        "{:?}",
+        r.counters
+    );
 }
 
 #[test]
@@ -260,8 +345,8 @@ fn refused_sets_answer_the_old_value_with_param_error() {
     c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(
         99,
     )));
-    c.drain();
-    assert!(c.values.is_empty());
+    c.sync();
+    assert!(c.values.is_empty(), "{:?}", c.values);
     assert_eq!(c.errors.len(), 2);
     assert!(c
         .errors
@@ -280,7 +365,7 @@ fn refused_sets_answer_the_old_value_with_param_error() {
     );
     assert_eq!(
         (r.counters.params_unknown, r.counters.params_malformed),
-        (2, 2)
+        (2 + c.syncs as u64, 2)
     );
 }
 
@@ -340,17 +425,30 @@ fn hostile_param_packets_never_panic_and_the_service_still_answers() {
             frame.truncate(cut);
         }
         c.sock.send(&frame).unwrap();
-        if k % 100 == 0 {
-            c.drain();
+        if k % 100 == 99 {
+            c.sync();
         }
     }
-    c.drain();
-    c.values.clear();
+    c.sync();
     assert!(!sitl.is_finished(), "the SITL thread is alive");
-    // Still answers, and whatever was accepted is a valid, stable set of gains.
-    c.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
-    let all = c.values(12);
-    assert_eq!(all.len(), 12);
+    // Still answers, and whatever was accepted is a valid, stable set of gains. Lists are
+    // rate-limited per peer on the wall clock and the flood asked for many: ask again until
+    // one is answered in full.
+    let t0 = Instant::now();
+    let all = loop {
+        assert!(
+            t0.elapsed() < PATIENCE,
+            "no full list answered after the flood"
+        );
+        std::thread::sleep(qp_sitl::link::DEFAULT_LIST_INTERVAL + Duration::from_millis(20));
+        c.drain();
+        c.values.clear();
+        c.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
+        let got = c.values_within(12, Duration::from_millis(500));
+        if got.len() == 12 {
+            break got;
+        }
+    };
     let mut g = AttitudeGains::default();
     for (p, v) in ATTITUDE_PARAMS.iter().zip(all.iter()) {
         assert!(v.param_value.is_finite());
@@ -388,9 +486,7 @@ fn roll_step(rate_p: Option<f32>, spam: bool) -> (Vec<f64>, SitlReport) {
     let step = 20f64.to_radians();
     for k in 0..80u32 {
         // Wait for the state of tick k.
-        while c.tick != Some(k * 10) {
-            assert!(c.pump(), "state of tick {k}");
-        }
+        c.await_tick(k * 10);
         if spam {
             c.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
             c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(3)));
@@ -407,9 +503,7 @@ fn roll_step(rate_p: Option<f32>, spam: bool) -> (Vec<f64>, SitlReport) {
             wire::encode_attitude_target(&t, tick),
         ));
     }
-    while c.tick != Some(800) {
-        assert!(c.pump());
-    }
+    c.await_tick(800);
     let r = sitl.stop().unwrap();
     let rolls = r
         .truth_log
@@ -479,11 +573,14 @@ fn real_time_pacing_answers_parameters_too() {
 }
 
 /// Answer the state of ticks `from..to` (×10 ms) with a level hover setpoint.
+/// Answer the states of ticks `from..to` with a level hover, and wait for the state of `to`
+/// (so the last setpoint has been consumed before the caller goes on or stops the SITL).
 fn fly_ticks(c: &mut Peer, from: u32, to: u32) {
     let p = params();
-    for k in from..to {
-        while c.tick != Some(k * 10) {
-            assert!(c.pump(), "state of tick {k}");
+    for k in from..=to {
+        c.await_tick(k * 10);
+        if k == to {
+            break;
         }
         let t = AttitudeTarget::level(0.0, p.hover_thrust());
         let tick = wire::time_from_millis(k * 10);
@@ -521,7 +618,7 @@ fn a_flood_of_refused_sets_never_kills_the_sitl_and_its_queues_stay_bounded() {
     }
     assert!(k >= 1500, "{k} frames");
     c.sock.send(&big).unwrap();
-    c.drain();
+    c.sync();
     fly_ticks(&mut c, 0, 30);
     // Then many datagrams of them, while flying.
     for round in 0..200 {
@@ -530,11 +627,12 @@ fn a_flood_of_refused_sets_never_kills_the_sitl_and_its_queues_stay_bounded() {
             nan_set(&mut c.enc, &mut d, round * 30 + j);
         }
         c.sock.send(&d).unwrap();
-        if round % 20 == 0 {
-            c.drain();
+        if round % 20 == 19 {
+            // Let the SITL take them in before sending more: a burst beyond its socket
+            // buffer would be dropped by the kernel, not refused by the vehicle.
+            c.sync();
         }
     }
-    c.drain();
     fly_ticks(&mut c, 30, 250);
     assert!(!sitl.is_finished(), "the SITL thread is alive");
     // Still answers.
@@ -549,7 +647,12 @@ fn a_flood_of_refused_sets_never_kills_the_sitl_and_its_queues_stay_bounded() {
     let r = sitl.stop().expect("the SITL ends cleanly");
     assert!(r.ticks >= 250, "it kept flying: {} ticks", r.ticks);
     assert_eq!(r.send_errors, 0);
-    assert!(r.params.sets_refused >= k as u64 + 6000);
+    assert!(
+        r.params.sets_refused >= k as u64 + 6000,
+        "{} refused of {k} + 6000 sent: {:?}",
+        r.params.sets_refused,
+        r.counters
+    );
     assert!(
         r.status_texts.len() <= qp_sitl::link::MAX_REPORT_TEXTS,
         "{}",
