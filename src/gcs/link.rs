@@ -1284,13 +1284,18 @@ mod tests {
             !bytes.windows(32).any(|w| w == secret),
             "the secret key is in the tlog"
         );
-        // The heartbeats around it are kept.
-        let mut c = Counters::default();
-        let mut n = 0;
-        wire::parse_datagram(&bytes, &mut c, |_, m| {
-            n += matches!(m, MavMessage::HEARTBEAT(_)) as usize;
-        });
-        assert!(n >= 2, "{n} heartbeats in the tlog");
+        // The heartbeats around it are kept, and the file is a well-formed tlog record by
+        // record (read as one datagram instead, a timestamp byte that looks like a frame
+        // marker can swallow the rest: the test then failed on some wall-clock times).
+        let records = crate::tlog::TlogReader::new(&bytes[..]).read_all().unwrap();
+        let n = records
+            .iter()
+            .filter(|r| matches!(r.message, MavMessage::HEARTBEAT(_)))
+            .count();
+        assert_eq!(n, 2, "heartbeats in the tlog: {records:?}");
+        assert!(records
+            .iter()
+            .all(|r| !matches!(r.message, MavMessage::SETUP_SIGNING(_))));
         assert!(carries_setup_signing(&other) && !carries_setup_signing(&enc.frame(&hb())));
     }
 
