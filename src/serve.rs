@@ -10,6 +10,7 @@
 use crate::cli::{CliError, CliResult, CommonArgs};
 use crate::commander::{self, Commander, LoopConfig, Tuning};
 use crate::gcs::link::Endpoint;
+use crate::gcs::signing::SetupPolicy;
 use crate::gcs::Gcs;
 use crate::vehicle_link::{UdpVehicle, UdpVehicleConfig};
 use clap::Args;
@@ -81,6 +82,13 @@ pub struct ServeArgs {
     /// set back).
     #[arg(long, value_name = "FILE")]
     pub signing_state: Option<PathBuf>,
+    /// Which SETUP_SIGNING messages a GCS may set the signing key with. `open`: any GCS while
+    /// signing is off (MAVProxy's `signing setup`), once a key is set only a frame signed with
+    /// it; `signed`: only a frame signed with the current key (a key holder rotates it, nobody
+    /// on the network can give an unsigned vehicle a key and lock its operator out); `refuse`:
+    /// never, the key comes only from --signing-key, a passphrase or --signing-state.
+    #[arg(long, value_enum, value_name = "POLICY", default_value = "open")]
+    pub setup_signing: crate::gcs::signing::SetupPolicy,
     /// Record every datagram sent and received on the GCS link(s) to this `.tlog`
     /// (wall-clock µs since 1970, as QGroundControl and MAVProxy write).
     #[arg(long, value_name = "FILE")]
@@ -230,6 +238,7 @@ pub fn serve(a: &ServeArgs) -> CliResult {
     let link_opts = crate::gcs::link::LinkOptions {
         signing_key: key,
         tlog: a.tlog.clone(),
+        setup_signing: a.setup_signing,
     };
     // Home is the surface below the start (a block top or the floor); the floor where no
     // block is stays the map's.
@@ -308,7 +317,13 @@ pub fn serve(a: &ServeArgs) -> CliResult {
                     KeySource::StateFile => "--signing-state",
                 }
             ),
-            None => eprintln!("GCS link: signing off (a GCS may set a key with SETUP_SIGNING)"),
+            None => eprintln!(
+                "GCS link: signing off{}",
+                match a.setup_signing {
+                    SetupPolicy::Open => " (a GCS may set a key with SETUP_SIGNING)",
+                    SetupPolicy::Signed | SetupPolicy::Refuse => " (SETUP_SIGNING not taken)",
+                }
+            ),
         }
         if let Some(p) = &a.signing_state {
             eprintln!("GCS link: signing state kept in {}", p.display());

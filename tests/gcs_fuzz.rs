@@ -344,6 +344,7 @@ fn a_million_hostile_frames_through_receive_and_dispatch() {
         LinkOptions {
             signing_key: Some(key.clone()),
             tlog: None,
+            ..LinkOptions::default()
         },
         handle.clone(),
         items,

@@ -648,3 +648,142 @@ fn a_poisoned_signing_state_does_not_outlive_a_restart_with_the_key_given() {
 fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
 }
+
+/// An unsigned SETUP_SIGNING from 255/190 for 1/1 carrying `key`.
+fn unsigned_setup(key: [u8; 32]) -> Vec<u8> {
+    use mavlink::dialects::common as mav;
+    let m = mav::MavMessage::SETUP_SIGNING(mav::SETUP_SIGNING_DATA {
+        initial_timestamp: signing::now_timestamp(),
+        target_system: 1,
+        target_component: 1,
+        secret_key: key,
+    });
+    qp_sitl::wire::Encoder::new(255, 190).frame(&m)
+}
+
+/// Receive until a STATUSTEXT containing `needle` arrives (10 s at most); whether every
+/// datagram on the way was unsigned.
+fn await_text(sock: &UdpSocket, needle: &str) -> bool {
+    use qp_sitl::wire::{self, Counters, MavMessage};
+    sock.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let mut buf = [0u8; 2048];
+    let mut all_unsigned = true;
+    let t0 = Instant::now();
+    loop {
+        assert!(t0.elapsed() < Duration::from_secs(10), "no {needle:?}");
+        let Ok(n) = sock.recv(&mut buf) else { continue };
+        all_unsigned &= stamp_of(&buf[..n]).is_none();
+        let mut found = false;
+        wire::parse_datagram(&buf[..n], &mut Counters::default(), |_, m| {
+            if let MavMessage::STATUSTEXT(t) = m {
+                found |= wire::statustext_str(&t).contains(needle);
+            }
+        });
+        if found {
+            return all_unsigned;
+        }
+    }
+}
+
+#[test]
+fn setup_signing_policy_signed_keeps_an_unsigned_vehicle_out_of_a_strangers_hands() {
+    let (sock, port) = gcs_socket();
+    let mut server = serve(
+        "missions/maze.json",
+        port,
+        &["--speedup", "4", "--setup-signing", "signed"],
+    );
+    let (_, vehicle) = {
+        sock.set_read_timeout(Some(Duration::from_secs(30)))
+            .unwrap();
+        let mut buf = [0u8; 2048];
+        sock.recv_from(&mut buf).expect("serve never sent")
+    };
+    // A stranger on the network tries to give the vehicle a key (and lock its operator out).
+    sock.send_to(&unsigned_setup([0x77; 32]), vehicle).unwrap();
+    assert!(await_text(
+        &sock,
+        "SETUP_SIGNING refused (policy: signed) 255/190 #1"
+    ));
+    // The vehicle still sends unsigned (HEARTBEAT arrives at 1 Hz; 1.5 s sees one).
+    let (mut unsigned, t0) = (0, Instant::now());
+    let mut buf = [0u8; 2048];
+    while t0.elapsed() < Duration::from_millis(1500) {
+        if let Ok(n) = sock.recv(&mut buf) {
+            assert!(
+                stamp_of(&buf[..n]).is_none(),
+                "a signed frame after a refusal"
+            );
+            unsigned += 1;
+        }
+    }
+    assert!(unsigned > 0);
+    let err = stop_clean(&mut server);
+    assert!(
+        err.contains("signing off (SETUP_SIGNING not taken)"),
+        "{err}"
+    );
+    assert!(
+        err.contains("SETUP_SIGNING 0 installed, 0 disabled, 1 refused"),
+        "{err}"
+    );
+}
+
+#[test]
+fn setup_signing_policy_refuse_keeps_the_configured_key() {
+    let (sock, port) = gcs_socket();
+    let dir = tempfile::tempdir().unwrap();
+    let key = [0x3Cu8; 32];
+    let key_file = dir.path().join("gcs.key");
+    std::fs::write(&key_file, hex(&key)).unwrap();
+    let mut server = serve(
+        "missions/maze.json",
+        port,
+        &[
+            "--speedup",
+            "4",
+            "--signing-key",
+            key_file.to_str().unwrap(),
+            "--setup-signing",
+            "refuse",
+        ],
+    );
+    let (_, vehicle) = first_stamp(&sock);
+    // The key holder itself may not turn signing off: the key is the operator's, on the
+    // command line.
+    use mavlink::dialects::common as mav;
+    let off = mav::MavMessage::SETUP_SIGNING(mav::SETUP_SIGNING_DATA {
+        initial_timestamp: 0,
+        target_system: 1,
+        target_component: 1,
+        secret_key: [0; 32],
+    });
+    sock.send_to(&signed(key, signing::now_timestamp(), &off), vehicle)
+        .unwrap();
+    // Still signing: every frame after the refusal is signed with the key.
+    let t0 = Instant::now();
+    let mut seen_refusal = false;
+    let mut buf = [0u8; 2048];
+    sock.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    while !seen_refusal {
+        assert!(t0.elapsed() < Duration::from_secs(10), "no refusal said");
+        let Ok(n) = sock.recv(&mut buf) else { continue };
+        assert!(stamp_of(&buf[..n]).is_some(), "an unsigned frame");
+        qp_sitl::wire::parse_datagram(
+            &buf[..n],
+            &mut qp_sitl::wire::Counters::default(),
+            |_, m| {
+                if let qp_sitl::wire::MavMessage::STATUSTEXT(t) = m {
+                    seen_refusal |= qp_sitl::wire::statustext_str(&t)
+                        .contains("SETUP_SIGNING refused (policy: refuse)");
+                }
+            },
+        );
+    }
+    let (after, _) = stamps_for(&sock, Duration::from_millis(1200));
+    assert!(!after.is_empty(), "signed frames after the refusal");
+    let err = stop_clean(&mut server);
+    assert!(err.contains("1 refused"), "{err}");
+}

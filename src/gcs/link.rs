@@ -211,6 +211,8 @@ pub struct LinkOptions {
     pub signing_key: Option<SigningKey>,
     /// Record every datagram sent and received here (`.tlog`, wall-clock µs since 1970).
     pub tlog: Option<std::path::PathBuf>,
+    /// Which SETUP_SIGNING messages are taken.
+    pub setup_signing: signing::SetupPolicy,
 }
 
 // ----------------------------------------------------------------------------------------------
@@ -262,6 +264,8 @@ pub struct RxPath {
     parked: Option<Signer>,
     /// Never stamp below this (the persisted stamp on start).
     floor: u64,
+    /// Which SETUP_SIGNING messages are taken.
+    policy: signing::SetupPolicy,
     pub counters: LinkCounters,
     events: Vec<KeyEvent>,
 }
@@ -271,6 +275,14 @@ impl RxPath {
         RxPath {
             signer: key.map(Signer::new),
             ..RxPath::default()
+        }
+    }
+
+    /// [`RxPath::new`] taking SETUP_SIGNING by `policy`.
+    pub fn with_policy(key: Option<SigningKey>, policy: signing::SetupPolicy) -> RxPath {
+        RxPath {
+            policy,
+            ..RxPath::new(key)
         }
     }
 
@@ -286,6 +298,7 @@ impl RxPath {
             signer,
             parked,
             floor,
+            policy,
             counters,
             events,
         } = self;
@@ -303,7 +316,7 @@ impl RxPath {
             auth.count(verdict);
             if let MavMessage::SETUP_SIGNING(d) = &m {
                 let (sys, comp) = (h.system_id as u8, h.component_id);
-                match signing::setup_verdict(d, verdict, SYSTEM_ID, COMPONENT_ID, now) {
+                match signing::setup_verdict(d, verdict, SYSTEM_ID, COMPONENT_ID, now, *policy) {
                     Setup::NotForUs => {}
                     Setup::Install { key, initial } => {
                         let mut s = match (signer.take(), parked.take()) {
@@ -506,7 +519,7 @@ impl GcsLink {
             inner: Arc::new(Inner {
                 sockets,
                 tx: Mutex::new(TxPath { sequence: 0 }),
-                rx: Mutex::new(RxPath::new(opts.signing_key)),
+                rx: Mutex::new(RxPath::with_policy(opts.signing_key, opts.setup_signing)),
                 counters: Mutex::new(LinkCounters::default()),
                 tlog,
                 state_file: Mutex::new(None),
@@ -1219,6 +1232,7 @@ mod tests {
         let again = GcsLink::detached(LinkOptions {
             signing_key: stored.key.clone(),
             tlog: None,
+            ..LinkOptions::default()
         })
         .unwrap();
         again
@@ -1265,6 +1279,7 @@ mod tests {
         let link = GcsLink::detached(LinkOptions {
             signing_key: None,
             tlog: Some(tlog.clone()),
+            ..LinkOptions::default()
         })
         .unwrap();
         let secret = [0xC3u8; 32];
@@ -1311,6 +1326,7 @@ mod tests {
             LinkOptions {
                 signing_key: Some(SigningKey(key)),
                 tlog: None,
+                ..LinkOptions::default()
             },
         )
         .await
@@ -1342,6 +1358,60 @@ mod tests {
             });
         }
         out
+    }
+
+    #[test]
+    fn setup_signing_policies_decide_who_may_set_the_key() {
+        use signing::SetupPolicy;
+        let (k1, k2) = ([0x11u8; 32], [0x22u8; 32]);
+        let now = signing::now_timestamp();
+        let peer: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        let mut enc = Encoder::new(255, 190);
+        let link = |key: Option<[u8; 32]>, p| {
+            GcsLink::detached(LinkOptions {
+                signing_key: key.map(SigningKey),
+                setup_signing: p,
+                ..LinkOptions::default()
+            })
+            .unwrap()
+        };
+        // Signed, no key: an unsigned SETUP_SIGNING (anyone on the network) is refused and
+        // said; the vehicle stays unsigned and keeps taking unsigned commands.
+        let l = link(None, SetupPolicy::Signed);
+        l.ingest(0, peer, &enc.frame(&setup(k1, now, 1)));
+        assert!(!l.signing());
+        assert_eq!(l.counters().setup_signing.refused, 1);
+        let texts = texts_of(&l.take_outbox());
+        assert!(
+            texts
+                .iter()
+                .any(|t| t == "SETUP_SIGNING refused (policy: signed) 255/190 #1"),
+            "{texts:?}"
+        );
+        let cmd = MavMessage::COMMAND_LONG(mav::COMMAND_LONG_DATA::default());
+        assert_eq!(l.ingest(0, peer, &enc.frame(&cmd))[0].auth, Auth::Unchecked);
+        // Signed, a key set: the key holder rotates it; the new key is in force.
+        let l = link(Some(k1), SetupPolicy::Signed);
+        l.ingest(0, peer, &signed_frame(k1, 0, now + 1, &setup(k2, now, 1)));
+        assert_eq!(l.signing_state().key, Some(SigningKey(k2)));
+        assert_eq!(l.counters().setup_signing.installed, 1);
+        // Refuse: not from anyone, not even the key holder, not even "off".
+        let l = link(Some(k1), SetupPolicy::Refuse);
+        l.ingest(0, peer, &signed_frame(k1, 0, now + 1, &setup(k2, now, 1)));
+        l.ingest(
+            0,
+            peer,
+            &signed_frame(k1, 0, now + 2, &setup([0; 32], 0, 1)),
+        );
+        assert_eq!(l.signing_state().key, Some(SigningKey(k1)));
+        assert_eq!(l.counters().setup_signing.refused, 2);
+        let l = link(None, SetupPolicy::Refuse);
+        l.ingest(0, peer, &enc.frame(&setup(k1, now, 1)));
+        assert!(!l.signing());
+        // Open (the default): as before, an unsigned vehicle takes a key.
+        let l = link(None, SetupPolicy::default());
+        l.ingest(0, peer, &enc.frame(&setup(k1, now, 1)));
+        assert_eq!(l.signing_state().key, Some(SigningKey(k1)));
     }
 
     #[test]

@@ -472,6 +472,27 @@ pub enum SetupRefusal {
     BadTimestamp,
     /// The initial timestamp is more than [`FUTURE_WINDOW`] ahead of our clock.
     TooFarAhead,
+    /// [`SetupPolicy::Refuse`]: no SETUP_SIGNING is taken at all.
+    PolicyRefuse,
+    /// [`SetupPolicy::Signed`] and signing is off: nobody holds a key to sign it with.
+    PolicyNeedsKey,
+}
+
+/// Which SETUP_SIGNING messages a vehicle takes (`serve --setup-signing`).
+///
+/// PX4 and ArduPilot take SETUP_SIGNING only over USB, where whoever holds the cable owns the
+/// vehicle; a UDP link has no such place, so the choice is the operator's:
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum SetupPolicy {
+    /// While signing is off any GCS may set a key (MAVProxy's `signing setup` works); once a
+    /// key is set, only a frame signed with it may change or remove it.
+    #[default]
+    Open,
+    /// Only a frame signed with the current key: a key holder may rotate or remove it, and a
+    /// vehicle without a key stays without one (nobody on the network can lock it).
+    Signed,
+    /// Never: the key comes only from --signing-key, a passphrase or the state file.
+    Refuse,
 }
 
 impl SetupRefusal {
@@ -480,21 +501,32 @@ impl SetupRefusal {
             SetupRefusal::NotSigned(r) => r.as_str(),
             SetupRefusal::BadTimestamp => "stamp beyond 48 bits",
             SetupRefusal::TooFarAhead => "stamp ahead",
+            SetupRefusal::PolicyRefuse => "policy: refuse",
+            SetupRefusal::PolicyNeedsKey => "policy: signed",
         }
     }
 }
 
 /// The SETUP_SIGNING rule: `auth` is the frame's verdict on this link (Unchecked with signing
-/// off), `system`/`component` our ids, `now` the wall clock as a signing stamp. Pure.
+/// off), `system`/`component` our ids, `now` the wall clock as a signing stamp, `policy` the
+/// operator's [`SetupPolicy`]. Pure.
 pub fn setup_verdict(
     d: &mavlink::dialects::common::SETUP_SIGNING_DATA,
     auth: Auth,
     system: u8,
     component: u8,
     now: u64,
+    policy: SetupPolicy,
 ) -> Setup {
     if d.target_system != system || (d.target_component != component && d.target_component != 0) {
         return Setup::NotForUs;
+    }
+    match (policy, auth) {
+        (SetupPolicy::Refuse, _) => return Setup::Refused(SetupRefusal::PolicyRefuse),
+        (SetupPolicy::Signed, Auth::Unchecked) => {
+            return Setup::Refused(SetupRefusal::PolicyNeedsKey)
+        }
+        _ => {}
     }
     match auth {
         Auth::Refused(r) => return Setup::Refused(SetupRefusal::NotSigned(r)),
@@ -649,46 +681,95 @@ mod tests {
         };
         // Signing off: accepted unsigned; component 0 (MAVProxy) or ours.
         assert_eq!(
-            setup_verdict(&d(1, 1, KEY, 5), Auth::Unchecked, 1, 1, n),
+            setup_verdict(
+                &d(1, 1, KEY, 5),
+                Auth::Unchecked,
+                1,
+                1,
+                n,
+                SetupPolicy::Open
+            ),
             install
         );
         assert_eq!(
-            setup_verdict(&d(1, 0, KEY, 5), Auth::Unchecked, 1, 1, n),
+            setup_verdict(
+                &d(1, 0, KEY, 5),
+                Auth::Unchecked,
+                1,
+                1,
+                n,
+                SetupPolicy::Open
+            ),
             install
         );
         // Not ours (another system, the broadcast system 0, another component).
         for (s, c) in [(2, 1), (0, 1), (0, 0), (1, 2)] {
             assert_eq!(
-                setup_verdict(&d(s, c, KEY, 5), Auth::Signed, 1, 1, n),
+                setup_verdict(&d(s, c, KEY, 5), Auth::Signed, 1, 1, n, SetupPolicy::Open),
                 Setup::NotForUs
             );
         }
         // A key set: only a frame signed with it.
         assert_eq!(
-            setup_verdict(&d(1, 1, KEY, 5), Auth::Signed, 1, 1, n),
+            setup_verdict(&d(1, 1, KEY, 5), Auth::Signed, 1, 1, n, SetupPolicy::Open),
             install
         );
         for r in [Refusal::Unsigned, Refusal::BadSignature, Refusal::Replayed] {
             assert_eq!(
-                setup_verdict(&d(1, 1, KEY, 5), Auth::Refused(r), 1, 1, n),
+                setup_verdict(
+                    &d(1, 1, KEY, 5),
+                    Auth::Refused(r),
+                    1,
+                    1,
+                    n,
+                    SetupPolicy::Open
+                ),
                 Setup::Refused(SetupRefusal::NotSigned(r))
             );
         }
         assert_eq!(
-            setup_verdict(&d(1, 1, KEY, 5), Auth::UnsignedAccepted, 1, 1, n),
+            setup_verdict(
+                &d(1, 1, KEY, 5),
+                Auth::UnsignedAccepted,
+                1,
+                1,
+                n,
+                SetupPolicy::Open
+            ),
             Setup::Refused(SetupRefusal::NotSigned(Refusal::Unsigned))
         );
         // All-zero key: off, whatever the stamp; a stamp beyond 48 bits: refused.
         assert_eq!(
-            setup_verdict(&d(1, 1, [0; 32], 0), Auth::Signed, 1, 1, n),
+            setup_verdict(
+                &d(1, 1, [0; 32], 0),
+                Auth::Signed,
+                1,
+                1,
+                n,
+                SetupPolicy::Open
+            ),
             Setup::Disable
         );
         assert_eq!(
-            setup_verdict(&d(1, 1, [0; 32], 77), Auth::Unchecked, 1, 1, n),
+            setup_verdict(
+                &d(1, 1, [0; 32], 77),
+                Auth::Unchecked,
+                1,
+                1,
+                n,
+                SetupPolicy::Open
+            ),
             Setup::Disable
         );
         assert_eq!(
-            setup_verdict(&d(1, 1, KEY, 1 << 48), Auth::Signed, 1, 1, n),
+            setup_verdict(
+                &d(1, 1, KEY, 1 << 48),
+                Auth::Signed,
+                1,
+                1,
+                n,
+                SetupPolicy::Open
+            ),
             Setup::Refused(SetupRefusal::BadTimestamp)
         );
         // More than a day ahead of our clock: refused, signed or not (the 48-bit ceiling would
@@ -696,13 +777,20 @@ mod tests {
         for ts in [n + FUTURE_WINDOW + 1, MAX_TIMESTAMP] {
             for a in [Auth::Unchecked, Auth::Signed] {
                 assert_eq!(
-                    setup_verdict(&d(1, 1, KEY, ts), a, 1, 1, n),
+                    setup_verdict(&d(1, 1, KEY, ts), a, 1, 1, n, SetupPolicy::Open),
                     Setup::Refused(SetupRefusal::TooFarAhead)
                 );
             }
         }
         assert_eq!(
-            setup_verdict(&d(1, 1, KEY, n + FUTURE_WINDOW), Auth::Unchecked, 1, 1, n),
+            setup_verdict(
+                &d(1, 1, KEY, n + FUTURE_WINDOW),
+                Auth::Unchecked,
+                1,
+                1,
+                n,
+                SetupPolicy::Open
+            ),
             Setup::Install {
                 key: SigningKey(KEY),
                 initial: n + FUTURE_WINDOW
@@ -710,9 +798,66 @@ mod tests {
         );
         // A zero key still turns signing off, whatever the stamp.
         assert_eq!(
-            setup_verdict(&d(1, 1, [0; 32], MAX_TIMESTAMP), Auth::Signed, 1, 1, n),
+            setup_verdict(
+                &d(1, 1, [0; 32], MAX_TIMESTAMP),
+                Auth::Signed,
+                1,
+                1,
+                n,
+                SetupPolicy::Open
+            ),
             Setup::Disable
         );
+    }
+
+    #[test]
+    fn setup_signing_policies() {
+        let d = |key: [u8; 32]| mav::SETUP_SIGNING_DATA {
+            initial_timestamp: 5,
+            target_system: 1,
+            target_component: 1,
+            secret_key: key,
+        };
+        let n = now_timestamp();
+        let v = |key, auth, p| setup_verdict(&d(key), auth, 1, 1, n, p);
+        let install = Setup::Install {
+            key: SigningKey(KEY),
+            initial: 5,
+        };
+        use SetupPolicy::{Open, Refuse, Signed};
+        // Signed: a key holder may rotate or remove the key; nobody may bootstrap one.
+        assert_eq!(v(KEY, Auth::Signed, Signed), install);
+        assert_eq!(v([0; 32], Auth::Signed, Signed), Setup::Disable);
+        for key in [KEY, [0; 32]] {
+            assert_eq!(
+                v(key, Auth::Unchecked, Signed),
+                Setup::Refused(SetupRefusal::PolicyNeedsKey)
+            );
+        }
+        assert_eq!(
+            v(KEY, Auth::Refused(Refusal::Unsigned), Signed),
+            Setup::Refused(SetupRefusal::NotSigned(Refusal::Unsigned))
+        );
+        // Refuse: nothing, not even from the key holder, not even "off".
+        for auth in [Auth::Unchecked, Auth::Signed, Auth::UnsignedAccepted] {
+            for key in [KEY, [0; 32]] {
+                assert_eq!(
+                    v(key, auth, Refuse),
+                    Setup::Refused(SetupRefusal::PolicyRefuse)
+                );
+            }
+        }
+        // Never about other vehicles, whatever the policy.
+        for p in [Open, Signed, Refuse] {
+            let other = mav::SETUP_SIGNING_DATA {
+                target_system: 2,
+                ..d(KEY)
+            };
+            assert_eq!(
+                setup_verdict(&other, Auth::Unchecked, 1, 1, n, p),
+                Setup::NotForUs
+            );
+        }
     }
 
     #[test]
