@@ -418,13 +418,6 @@ fn support_under(
     }
 }
 
-/// Equal as PARAM_VALUEs (float32): the vehicle reports its gains in wire precision.
-fn same_on_the_wire(a: &AttitudeGains, b: &AttitudeGains) -> bool {
-    qp_sitl::params::ATTITUDE_PARAMS
-        .iter()
-        .all(|p| p.get(a) as f32 == p.get(b) as f32)
-}
-
 /// The state of the vehicle link counts as alive while states are this fresh.
 pub const LINK_TIMEOUT: Duration = Duration::from_millis(500);
 /// Touchdown: within this height of the floor…
@@ -596,7 +589,7 @@ impl Commander {
         }
         let Some(g) = confirmed else { return };
         self.attitude_confirmed = Some(g);
-        if pending == 0 && !same_on_the_wire(&g, &self.tuning.attitude) {
+        if pending == 0 && !g.same_as(&self.tuning.attitude) {
             self.tuning.attitude = g;
             self.events.push(Event::AttitudeGains(g));
         }
@@ -2085,7 +2078,7 @@ mod tests {
         let t0 = Instant::now();
         run(&mut c, &mut v, t0, 5);
         let start = c.tuning().attitude;
-        assert!(same_on_the_wire(&v.attitude_gains().unwrap(), &start));
+        assert!(v.attitude_gains().unwrap().same_as(&start));
         let mut t = *c.tuning();
         t.attitude.kp_rate[0] = 0.6 * start.kp_rate[0];
         request(&mut c, &mut v, t0, Request::Tune(t)).unwrap();
@@ -2093,7 +2086,7 @@ mod tests {
         let on_vehicle = v.attitude_gains().unwrap();
         assert_eq!(on_vehicle.kp_rate[0] as f32, t.attitude.kp_rate[0] as f32);
         assert_eq!(on_vehicle.kp_rate[1], start.kp_rate[1]);
-        assert!(same_on_the_wire(&c.tuning().attitude, &t.attitude));
+        assert!(c.tuning().attitude.same_as(&t.attitude));
         let mut bad = *c.tuning();
         bad.attitude.kd_rate = [0.0; 3];
         bad.attitude.kp_rate = [2000.0; 3];

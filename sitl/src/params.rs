@@ -216,7 +216,21 @@ pub enum GainsError {
 
 const AXES: [&str; 3] = ["roll", "pitch", "yaw"];
 
+/// The same parameter value as far as the wire can tell: PARAM_VALUE carries float32, and the
+/// vehicle converts rate limits deg/s ↔ rad/s, so a value read back is equal only to within a
+/// few float32 ulps. The one notion of "the vehicle has this value" for both ends.
+pub fn same_value(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-6 * b.abs().max(1.0)
+}
+
 impl AttitudeGains {
+    /// Every parameter [`same_value`] as in `other`.
+    pub fn same_as(&self, other: &AttitudeGains) -> bool {
+        ATTITUDE_PARAMS
+            .iter()
+            .all(|p| same_value(p.get(self), p.get(other)))
+    }
+
     /// Index of the parameter called `name` in [`ATTITUDE_PARAMS`] (exact, case-sensitive).
     pub fn param_index(name: &str) -> Option<usize> {
         ATTITUDE_PARAMS.iter().position(|p| p.name == name)

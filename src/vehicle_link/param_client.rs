@@ -34,7 +34,9 @@
 //! the rate limits).
 
 use crate::vehicle::{GainOutcome, GainReport};
-use qp_sitl::params::{AttitudeGains, GainKind, VehicleParams, ATTITUDE_PARAMS};
+use qp_sitl::params::{
+    same_value as same, AttitudeGains, GainKind, VehicleParams, ATTITUDE_PARAMS,
+};
 use qp_sitl::wire::{self, MavMessage};
 
 const N: usize = ATTITUDE_PARAMS.len();
@@ -218,11 +220,6 @@ pub struct ParamClient {
 /// The float32 wire image of a value.
 fn wire_value(v: f64) -> f64 {
     v as f32 as f64
-}
-
-/// Equal as far as float32 (and a deg ↔ rad round trip on the vehicle) can tell.
-fn same(a: f64, b: f64) -> bool {
-    (a - b).abs() <= 1e-6 * b.abs().max(1.0)
 }
 
 impl ParamClient {
