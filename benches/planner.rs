@@ -1,16 +1,18 @@
-//! Planner benchmarks: A* on the course maze at 0.1 m (grid + search, search alone, grid alone)
-//! and on a large map (test_window.json at 0.05 m, 12M voxels) with its peak planning memory.
+//! Planner benchmarks: A* on the course maze at 0.1 m (grid + search, search alone, grid alone),
+//! the no-path answer for a walled-off goal at 0.1 m right after it (so its cost reads as a
+//! multiple of a maze plan from the same run), and a large map (test_window.json at 0.05 m, 12M
+//! voxels) with its peak planning memory.
 //!
 //! Run with `cargo bench --bench planner`.
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, Criterion, SamplingMode};
 use nalgebra::Vector3;
 use quadpilot::occupancy::OccupancyGrid;
-use quadpilot::planner::{plan, plan_on_grid, PlanOptions};
+use quadpilot::planner::{plan, plan_on_grid, Plan, PlanError, PlanOptions};
 use quadpilot::world::{Aabb, World};
 use std::hint::black_box;
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 fn load(name: &str) -> (World, Vector3<f64>, Vector3<f64>) {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -98,6 +100,112 @@ fn maze(c: &mut Criterion) {
     group.finish();
 }
 
+/// The walled-off-goal case of `tests/planner.rs`: a sealed room (walls 0.2 m thick) around the
+/// goal in a 20 x 20 x 3 m map; A* must exhaust the start's component (most of the free space)
+/// before it can answer `NoPath`.
+fn walled_off() -> (World, Vector3<f64>, Vector3<f64>) {
+    let mut world = World {
+        bounds: Aabb::from_extents([0.0, 20.0, 0.0, 20.0, 0.0, 3.0]),
+        blocks: vec![],
+    };
+    for e in [
+        [14.0, 18.0, 14.0, 14.2, 0.0, 3.0],
+        [14.0, 18.0, 17.8, 18.0, 0.0, 3.0],
+        [14.0, 14.2, 14.0, 18.0, 0.0, 3.0],
+        [17.8, 18.0, 14.0, 18.0, 0.0, 3.0],
+    ] {
+        world.blocks.push(Aabb::from_extents(e));
+    }
+    (
+        world,
+        Vector3::new(1.0, 1.0, 1.5),
+        Vector3::new(16.0, 16.0, 1.5),
+    )
+}
+
+/// The answer must be `NoPath` (else the bench would time something else).
+fn no_path(r: Result<Plan, PlanError>) -> usize {
+    match r {
+        Err(PlanError::NoPath { expanded }) => expanded,
+        other => panic!("walled-off goal: expected NoPath, got {other:?}"),
+    }
+}
+
+/// Back-to-back rounds of a maze plan and the walled-off no-path answer (grid + A* each), so
+/// that load changes on the machine hit both alike: the median of the per-round ratios. Only
+/// with `--bench` (not when `cargo test` runs this binary).
+fn no_path_vs_maze() {
+    if !std::env::args().any(|a| a == "--bench") {
+        return;
+    }
+    let (maze, ms, mg) = load("test_maze.json");
+    let (walled, ws, wg) = walled_off();
+    let opts = PlanOptions::uniform(0.1, 0.35);
+    let time = |f: &dyn Fn()| {
+        let t = Instant::now();
+        f();
+        t.elapsed().as_secs_f64()
+    };
+    let (mut maze_s, mut walled_s, mut ratio) = (vec![], vec![], vec![]);
+    for _ in 0..9 {
+        let m = time(&|| {
+            for _ in 0..10 {
+                black_box(plan(&maze, ms, mg, &opts).unwrap());
+            }
+        }) / 10.0;
+        let w = time(&|| {
+            black_box(no_path(plan(&walled, ws, wg, &opts)));
+        });
+        maze_s.push(m);
+        walled_s.push(w);
+        ratio.push(w / m);
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    println!(
+        "walled-off no-path vs maze plan (grid + A*), median of 9 interleaved rounds: maze \
+         {:.2} ms, no-path {:.1} ms, no-path / maze = {:.0}x",
+        median(maze_s) * 1e3,
+        median(walled_s) * 1e3,
+        median(ratio)
+    );
+}
+
+fn walled_off_goal(c: &mut Criterion) {
+    no_path_vs_maze();
+    // Same resolution and inflation as the maze, so the two groups compare.
+    let (world, s, g) = walled_off();
+    let opts = PlanOptions::uniform(0.1, 0.35);
+    let grid = OccupancyGrid::build(&world, opts.resolution, opts.inflation);
+    let d = grid.dims();
+    let expanded = no_path(plan_on_grid(&grid, &world, s, g, &opts));
+    println!(
+        "walled-off goal 0.1 m: {}x{}x{} = {} voxels, {} free, NoPath after expanding {expanded}",
+        d[0],
+        d[1],
+        d[2],
+        d[0] * d[1] * d[2],
+        grid.free_count()
+    );
+    let mut group = c.benchmark_group("walled_off_0.1m");
+    // A search expands most of 1.2M voxels: flat sampling (the same few iterations per sample)
+    // and 20 samples keep the group to seconds.
+    group.sampling_mode(SamplingMode::Flat);
+    group.sample_size(20);
+    group.bench_function("grid+astar_no_path", |b| {
+        b.iter(|| no_path(plan(black_box(&world), s, g, &opts)))
+    });
+    group.bench_function("astar_no_path_on_prebuilt_grid", |b| {
+        b.iter(|| no_path(plan_on_grid(black_box(&grid), &world, s, g, &opts)))
+    });
+    group.bench_function("grid_build", |b| {
+        b.iter(|| OccupancyGrid::build(black_box(&world), opts.resolution, opts.inflation))
+    });
+    group.finish();
+}
+
 fn large(c: &mut Criterion) {
     let (world, s, g) = load("test_window.json");
     let opts = PlanOptions::uniform(0.05, 0.35);
@@ -119,6 +227,6 @@ criterion_group! {
     name = benches;
     // No plots: the plotters backend needs system fonts this machine may not have.
     config = Criterion::default().without_plots();
-    targets = maze, large
+    targets = maze, walled_off_goal, large
 }
 criterion_main!(benches);
