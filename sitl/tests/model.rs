@@ -587,9 +587,9 @@ fn the_floor_defaults_to_zero_or_below_the_start() {
     assert_eq!(sim.ground_height(), -2.0);
 }
 
-/// Stepping's cost is measured by the benches (`benches/vehicle_link.rs`, group `in_process`:
-/// one 10 ms control tick of the in-process harness, i.e. 10 physics steps), never by a timed
-/// test. What is checked here is the structure that keeps a step cheap: fixed-size state and
+/// Stepping's cost is measured by the benches (`benches/sim.rs`, group `sim_hover`: one step
+/// and one 10 ms tick against a bare RK4 step in the same run; `benches/vehicle_link.rs`,
+/// group `in_process`: a tick of the whole in-process harness), never by a timed test. What is checked here is the structure that keeps a step cheap: fixed-size state and
 /// arithmetic, no heap traffic — through hover, the watchdog's levelling and landing, touchdown
 /// and the cut.
 #[test]
