@@ -381,8 +381,7 @@ fn restart_with_the_signing_state_never_stamps_behind_clean_or_killed() {
     let (sock, port) = gcs_socket();
     let dir = tempfile::tempdir().unwrap();
     let key = [0x6Bu8; 32];
-    let key_file = dir.path().join("gcs.key");
-    std::fs::write(&key_file, hex(&key)).unwrap();
+    let key_file = write_key(dir.path(), &key);
     let state = dir.path().join("signing.bin");
     let args = [
         "--speedup",
@@ -569,8 +568,7 @@ fn a_poisoned_signing_state_does_not_outlive_a_restart_with_the_key_given() {
     let (sock, port) = gcs_socket();
     let dir = tempfile::tempdir().unwrap();
     let key = [0x3Cu8; 32];
-    let key_file = dir.path().join("gcs.key");
-    std::fs::write(&key_file, hex(&key)).unwrap();
+    let key_file = write_key(dir.path(), &key);
     let state = dir.path().join("signing.bin");
     SigningState {
         key: Some(SigningKey(key)),
@@ -643,6 +641,13 @@ fn a_poisoned_signing_state_does_not_outlive_a_restart_with_the_key_given() {
         "{}",
         st.timestamp
     );
+}
+
+/// `key` as 64 hex characters in `dir/gcs.key` (the `--signing-key` file); its path.
+fn write_key(dir: &std::path::Path, key: &[u8; 32]) -> std::path::PathBuf {
+    let p = dir.join("gcs.key");
+    std::fs::write(&p, hex(key)).unwrap();
+    p
 }
 
 fn hex(b: &[u8]) -> String {
@@ -735,8 +740,7 @@ fn setup_signing_policy_refuse_keeps_the_configured_key() {
     let (sock, port) = gcs_socket();
     let dir = tempfile::tempdir().unwrap();
     let key = [0x3Cu8; 32];
-    let key_file = dir.path().join("gcs.key");
-    std::fs::write(&key_file, hex(&key)).unwrap();
+    let key_file = write_key(dir.path(), &key);
     let mut server = serve(
         "missions/maze.json",
         port,

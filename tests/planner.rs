@@ -375,7 +375,7 @@ fn out_of_bounds_and_bad_options() {
 }
 
 #[test]
-fn walled_off_goal_is_no_path_fast() {
+fn walled_off_goal_is_no_path() {
     // A sealed room (walls 0.2 m thick) around the goal in a 20 x 20 x 3 m map.
     let mut w = World {
         bounds: Aabb::from_extents([0.0, 20.0, 0.0, 20.0, 0.0, 3.0]),
