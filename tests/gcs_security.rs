@@ -235,12 +235,32 @@ fn gcs_tlog_reads_back_with_mavlogdump() {
         Duration::from_secs(60),
         &mut server,
     );
-    // Running 5 s (its 1 Hz HEARTBEATs, besides the client's, for the count below), then a
-    // clean stop: SIGTERM ends serve as --duration does (the same stop flag), and every record
-    // is written to the file as it happens, so the file is complete either way. No --duration:
-    // a wall-clock budget that python's start, the connect and the command must fit in.
-    if let Some(rest) = Duration::from_secs(5).checked_sub(started.elapsed()) {
-        std::thread::sleep(rest);
+    // Running until its own 1 Hz HEARTBEATs (system 1) are in the file four times, for the
+    // count below, then a clean stop: SIGTERM ends serve as --duration does (the same stop
+    // flag), and every record is written to the file as it happens. No --duration and no
+    // fixed wait: wall-clock budgets that python's start and the connect must fit in.
+    let vehicle_heartbeats = || {
+        let Ok(f) = std::fs::File::open(&tlog) else {
+            return 0;
+        };
+        let mut r = quadpilot::tlog::TlogReader::new(std::io::BufReader::new(f));
+        let mut n = 0;
+        // The last record may be half-written: stop at the first that does not read.
+        while let Ok(Some(rec)) = r.next_record() {
+            n += (rec.header.system_id == 1
+                && matches!(
+                    rec.message,
+                    mavlink::dialects::common::MavMessage::HEARTBEAT(_)
+                )) as usize;
+        }
+        n
+    };
+    while vehicle_heartbeats() < 4 {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "serve's heartbeats did not reach the tlog"
+        );
+        std::thread::sleep(Duration::from_millis(100));
     }
     stop_clean(&mut server);
     let py = python();
@@ -425,6 +445,7 @@ fn restart_with_the_signing_state_never_stamps_behind_clean_or_killed() {
     drain(&sock);
 
     // Run 2 after a clean stop: the very first frame is stamped after the last one sent.
+    let run2_start = Instant::now();
     let mut run2 = serve("missions/maze.json", port, &args);
     let (first2, vehicle) = first_stamp(&sock);
     assert!(
@@ -437,9 +458,9 @@ fn restart_with_the_signing_state_never_stamps_behind_clean_or_killed() {
     );
     // Pulled ahead once more (far more than the restart margin), then killed (SIGKILL: no
     // shutdown write) as soon as the jump is on disk and a frame past it was sent: the jump is
-    // written at once, not at the next
-    // periodic write. The poll's bound is half the write period: run 2's first periodic write
-    // is a full period after its start, so only the early write can satisfy it.
+    // written at once, not at the next periodic write. The poll's bound is run 2's start plus
+    // one write period: its first periodic write is a full period after it started, so only
+    // the early write can land before that.
     let ahead2 = signing::now_timestamp() + 7200 * 100_000;
     let t_jump = Instant::now();
     sock.send_to(&signed_heartbeat(key, ahead2), vehicle)
@@ -452,7 +473,7 @@ fn restart_with_the_signing_state_never_stamps_behind_clean_or_killed() {
     };
     while stored_now() < ahead2 {
         assert!(
-            t_jump.elapsed() < signing::STATE_WRITE_PERIOD / 2,
+            run2_start.elapsed() < signing::STATE_WRITE_PERIOD,
             "the jump to {ahead2} was not written at once (file: {})",
             stored_now()
         );

@@ -234,7 +234,7 @@ fn a_lost_request_is_re_requested_by_the_vehicle() {
     // The vehicle's request for item 1 never arrives; its retry timer asks again, well before
     // the client's would resend item 0 (the spec's 250 ms and 1.5 s, stretched so that no
     // stall fires either one more time than the loss does).
-    let item_timeout = Duration::from_secs(1);
+    let item_timeout = Duration::from_secs(3);
     let client = UploadConfig {
         timeout: item_timeout + 2 * PATIENT,
         ..UploadConfig::default()

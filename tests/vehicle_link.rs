@@ -72,6 +72,15 @@ fn assert_clean_lockstep(r: &SitlReport) {
     assert_eq!(r.free_runs, 0, "lockstep all along");
     assert_eq!(r.counters.setpoints, r.ticks, "{:?}", r.counters);
     assert_eq!(dropped_but_stale(&r.counters), 0, "{:?}", r.counters);
+    // Each late duplicate needs a re-send, and a re-send 100 ms of waiting: an autopilot that
+    // answered every re-sent state would show far more.
+    let resends_possible = r.wall_time.as_millis() as u64 / 100 + 1;
+    assert!(
+        r.counters.stale <= resends_possible,
+        "{} stale setpoints in {:?} of wall time",
+        r.counters.stale,
+        r.wall_time
+    );
     if r.counters.stale > 0 {
         eprintln!("{} late duplicate setpoint(s) (a stall)", r.counters.stale);
     }

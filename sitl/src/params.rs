@@ -220,7 +220,9 @@ const AXES: [&str; 3] = ["roll", "pitch", "yaw"];
 /// vehicle converts rate limits deg/s ↔ rad/s, so a value read back is equal only to within a
 /// few float32 ulps. The one notion of "the vehicle has this value" for both ends.
 pub fn same_value(a: f64, b: f64) -> bool {
-    (a - b).abs() <= 1e-6 * b.abs().max(1.0)
+    // Relative only: a small gain (a rate D of 0.01) differs from its float32 self by far
+    // less than any absolute floor would allow.
+    (a - b).abs() <= 8.0 * f32::EPSILON as f64 * a.abs().max(b.abs())
 }
 
 impl AttitudeGains {

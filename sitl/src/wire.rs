@@ -596,9 +596,12 @@ pub fn heartbeat_armed(hb: &mav::HEARTBEAT_DATA) -> bool {
         .contains(mav::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
 }
 
+/// The characters a STATUSTEXT holds (bytes; longer texts are cut at a char boundary).
+pub const STATUSTEXT_LEN: usize = 50;
+
 /// STATUSTEXT (text cut to the 50-byte field).
 pub fn statustext(severity: mav::MavSeverity, text: &str) -> mav::STATUSTEXT_DATA {
-    let mut cut = text.len().min(50);
+    let mut cut = text.len().min(STATUSTEXT_LEN);
     while !text.is_char_boundary(cut) {
         cut -= 1;
     }

@@ -269,7 +269,8 @@ fn list_read_and_set_over_udp() {
     assert_eq!(r.ticks, 0);
     assert_eq!(r.params.sets_applied, 2);
     // Nothing dropped but the sync read's unknown index.
-    assert_eq!(r.counters.params_unknown, c.syncs as u64);
+    // (A sync read repeated after a stall may still be unanswered at the stop.)
+    assert!((c.sync_marks as u64..=c.syncs as u64).contains(&r.counters.params_unknown));
     assert_eq!(
         r.counters.dropped(),
         r.counters.params_unknown,
@@ -363,9 +364,13 @@ fn refused_sets_answer_the_old_value_with_param_error() {
         "{:?}",
         r.status_texts
     );
-    assert_eq!(
-        (r.counters.params_unknown, r.counters.params_malformed),
-        (2 + c.syncs as u64, 2)
+    // Unknown: the two above, plus the sync reads (one repeated after a stall may still be
+    // unanswered at the stop).
+    assert_eq!(r.counters.params_malformed, 2);
+    let syncs = r.counters.params_unknown - 2;
+    assert!(
+        (c.sync_marks as u64..=c.syncs as u64).contains(&syncs),
+        "{syncs}"
     );
 }
 
@@ -572,7 +577,6 @@ fn real_time_pacing_answers_parameters_too() {
     assert_eq!(r.params.sets_applied, 1);
 }
 
-/// Answer the state of ticks `from..to` (×10 ms) with a level hover setpoint.
 /// Answer the states of ticks `from..to` with a level hover, and wait for the state of `to`
 /// (so the last setpoint has been consumed before the caller goes on or stops the SITL).
 fn fly_ticks(c: &mut Peer, from: u32, to: u32) {

@@ -179,7 +179,8 @@ impl AuthCounters {
 pub struct SetupCounters {
     pub installed: u64,
     pub disabled: u64,
-    /// Unsigned / wrong-key / replayed while a key is set, or a bad initial timestamp.
+    /// Unsigned / wrong-key / replayed while a key is set, a bad initial timestamp, or not
+    /// taken under the operator's [`signing::SetupPolicy`].
     pub refused: u64,
 }
 
@@ -229,6 +230,19 @@ pub enum KeyEvent {
     Disabled(u8, u8),
     /// A SETUP_SIGNING from (system, component) was refused.
     Refused(SetupRefusal, u8, u8),
+}
+
+/// The STATUSTEXT of a refused SETUP_SIGNING: reason, sender, running count —
+/// `SETUP_SIGNING refused (unsigned) 255/190 #3`. STATUSTEXT holds 50 characters; where the
+/// whole does not fit (a long reason, a large count) the sender is left out, so the reason
+/// and the count are never cut.
+fn setup_refusal_text(why: signing::SetupRefusal, s: u8, c: u8, n: u64) -> String {
+    let full = format!("SETUP_SIGNING refused ({}) {s}/{c} #{n}", why.as_str());
+    if full.len() <= wire::STATUSTEXT_LEN {
+        full
+    } else {
+        format!("SETUP_SIGNING refused ({}) #{n}", why.as_str())
+    }
 }
 
 /// SETUP_SIGNING's message id.
@@ -652,10 +666,7 @@ impl GcsLink {
                     }
                     *last = Some(now);
                     let n = self.counters().setup_signing.refused;
-                    (
-                        S::MAV_SEVERITY_WARNING,
-                        format!("SETUP_SIGNING refused ({}) {s}/{c} #{n}", why.as_str()),
-                    )
+                    (S::MAV_SEVERITY_WARNING, setup_refusal_text(why, s, c, n))
                 }
             };
             if !matches!(e, KeyEvent::Refused(..)) {
@@ -1358,6 +1369,35 @@ mod tests {
             });
         }
         out
+    }
+
+    #[test]
+    fn setup_refusal_texts_fit_a_statustext_with_reason_and_count_whole() {
+        use signing::{Refusal, SetupRefusal as R};
+        let all = [
+            R::NotSigned(Refusal::Unsigned),
+            R::NotSigned(Refusal::BadSignature),
+            R::NotSigned(Refusal::Replayed),
+            R::BadTimestamp,
+            R::TooFarAhead,
+            R::PolicyRefuse,
+            R::PolicyNeedsKey,
+        ];
+        for why in all {
+            // Whole for every count below 10^8 (a refusal a microsecond for 100 s).
+            for n in [1, 99, 100, 123_456, 99_999_999] {
+                let t = setup_refusal_text(why, 255, 255, n);
+                assert!(t.len() <= wire::STATUSTEXT_LEN, "{t:?}");
+                assert!(
+                    t.contains(why.as_str()) && t.ends_with(&format!(" #{n}")),
+                    "{t:?}"
+                );
+            }
+        }
+        assert_eq!(
+            setup_refusal_text(R::NotSigned(Refusal::Unsigned), 255, 190, 3),
+            "SETUP_SIGNING refused (unsigned) 255/190 #3"
+        );
     }
 
     #[test]

@@ -38,8 +38,10 @@
 //! minus their USB exception, which a UDP-only vehicle has no equivalent of):
 //! - it must be addressed to us: target system ours (never the broadcast 0), component ours
 //!   or 0 (MAVProxy sends 0); otherwise it is ignored;
-//! - with signing off, it is accepted unsigned (whoever can command an unsigned vehicle can
-//!   also give it a key); with a key set, it must itself be signed with the current key and
+//! - who may send one is the operator's [`SetupPolicy`] (`serve --setup-signing`): with the
+//!   default `open`, while signing is off it is accepted unsigned (whoever can command an
+//!   unsigned vehicle can also give it a key); `signed` takes only a frame signed with the
+//!   current key, `refuse` none at all. With a key set, it must itself be signed with the current key and
 //!   fresh (it is not on the accept-unsigned list) — an unsigned, wrong-key or replayed one is
 //!   refused, counted and said in a STATUSTEXT, and the key stays;
 //! - an all-zero secret key disables signing (the message definition's "all zero key and
@@ -499,7 +501,7 @@ impl SetupRefusal {
     pub fn as_str(self) -> &'static str {
         match self {
             SetupRefusal::NotSigned(r) => r.as_str(),
-            SetupRefusal::BadTimestamp => "stamp beyond 48 bits",
+            SetupRefusal::BadTimestamp => "stamp > 48 bits",
             SetupRefusal::TooFarAhead => "stamp ahead",
             SetupRefusal::PolicyRefuse => "policy: refuse",
             SetupRefusal::PolicyNeedsKey => "policy: signed",
