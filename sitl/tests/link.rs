@@ -839,7 +839,9 @@ fn lockstep_resumes_after_a_free_run() {
         "{:?}",
         c.texts
     );
-    // Catch up: answer every state; the stale ones are dropped until one matches the tick.
+    // Catch up from the newest state waiting (the free run went on in real time while we
+    // read the backlog); any stale answers are dropped until one matches the tick.
+    let s = c.newest_waiting_state().unwrap_or(s);
     c.target(&hover_target(&p, &s, &goal), s.time);
     for _ in 0..300 {
         let s = c.state();
