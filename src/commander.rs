@@ -2106,6 +2106,45 @@ mod tests {
         );
     }
 
+    /// The vehicle reports its gains through PARAM_VALUE: float32, rate limits in deg/s. What
+    /// comes back from that round trip is the commander's own tuning — no adoption, no event —
+    /// while a value the vehicle really changed is adopted and told.
+    #[test]
+    fn gains_back_from_the_wire_are_the_same_gains_and_a_real_change_is_adopted() {
+        let (mut c, _) = setup();
+        let mine = c.tuning().attitude;
+        let mut wire = mine;
+        for p in qp_sitl::params::ATTITUDE_PARAMS {
+            // What the parameter protocol gives back: the value in wire units (deg/s for rate
+            // limits) through float32, stored again in the vehicle's units.
+            p.put(&mut wire, p.get(&mine) as f32 as f64);
+        }
+        assert_ne!(wire, mine, "the round trip changes bits");
+        c.take_events();
+        c.vehicle_gains(Some(wire), 0, &[]);
+        assert!(
+            !c.take_events()
+                .iter()
+                .any(|e| matches!(e, Event::AttitudeGains(_))),
+            "a wire round trip is no change"
+        );
+        assert_eq!(c.tuning().attitude, mine);
+        // A small gain changed by the vehicle (a D of 0.01 by 5·10^-7, hundreds of float32
+        // steps there) is a change.
+        let mut changed = mine;
+        changed.kd_rate[2] = 0.010_000_5;
+        let mut small = mine;
+        small.kd_rate[2] = 0.01;
+        c.vehicle_gains(Some(small), 0, &[]);
+        c.take_events();
+        c.vehicle_gains(Some(changed), 0, &[]);
+        assert!(c
+            .take_events()
+            .iter()
+            .any(|e| matches!(e, Event::AttitudeGains(g) if g.kd_rate[2] == 0.010_000_5)));
+        assert_eq!(c.tuning().attitude.kd_rate[2], 0.010_000_5);
+    }
+
     /// Home on a block top: the vehicle takes off from the block, lands beside it on the floor
     /// (not in mid-air at the block's height), takes off again and returns to land on the block.
     #[test]
