@@ -687,19 +687,23 @@ fn unsigned_setup(key: [u8; 32]) -> Vec<u8> {
     qp_sitl::wire::Encoder::new(255, 190).frame(&m)
 }
 
-/// Receive until a STATUSTEXT containing `needle` arrives (10 s at most); whether every
-/// datagram on the way was unsigned.
-fn await_text(sock: &UdpSocket, needle: &str) -> bool {
+/// Receive until a STATUSTEXT containing `needle` arrives (10 s at most); how many datagrams
+/// on the way (that one included) were (unsigned, signed).
+fn await_text(sock: &UdpSocket, needle: &str) -> (usize, usize) {
     use qp_sitl::wire::{self, Counters, MavMessage};
     sock.set_read_timeout(Some(Duration::from_millis(200)))
         .unwrap();
     let mut buf = [0u8; 2048];
-    let mut all_unsigned = true;
+    let mut seen = (0, 0);
     let t0 = Instant::now();
     loop {
         assert!(t0.elapsed() < Duration::from_secs(10), "no {needle:?}");
         let Ok(n) = sock.recv(&mut buf) else { continue };
-        all_unsigned &= stamp_of(&buf[..n]).is_none();
+        if stamp_of(&buf[..n]).is_some() {
+            seen.1 += 1;
+        } else {
+            seen.0 += 1;
+        }
         let mut found = false;
         wire::parse_datagram(&buf[..n], &mut Counters::default(), |_, m| {
             if let MavMessage::STATUSTEXT(t) = m {
@@ -707,7 +711,7 @@ fn await_text(sock: &UdpSocket, needle: &str) -> bool {
             }
         });
         if found {
-            return all_unsigned;
+            return seen;
         }
     }
 }
@@ -728,10 +732,8 @@ fn setup_signing_policy_signed_keeps_an_unsigned_vehicle_out_of_a_strangers_hand
     };
     // A stranger on the network tries to give the vehicle a key (and lock its operator out).
     sock.send_to(&unsigned_setup([0x77; 32]), vehicle).unwrap();
-    assert!(await_text(
-        &sock,
-        "SETUP_SIGNING refused (policy: signed) 255/190 #1"
-    ));
+    let (_, signed) = await_text(&sock, "SETUP_SIGNING refused (policy: signed) 255/190 #1");
+    assert_eq!(signed, 0, "signed frames from a vehicle without a key");
     // The vehicle still sends unsigned (HEARTBEAT arrives at 1 Hz; 1.5 s sees one).
     let (mut unsigned, t0) = (0, Instant::now());
     let mut buf = [0u8; 2048];
@@ -786,27 +788,9 @@ fn setup_signing_policy_refuse_keeps_the_configured_key() {
     });
     sock.send_to(&signed(key, signing::now_timestamp(), &off), vehicle)
         .unwrap();
-    // Still signing: every frame after the refusal is signed with the key.
-    let t0 = Instant::now();
-    let mut seen_refusal = false;
-    let mut buf = [0u8; 2048];
-    sock.set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
-    while !seen_refusal {
-        assert!(t0.elapsed() < Duration::from_secs(10), "no refusal said");
-        let Ok(n) = sock.recv(&mut buf) else { continue };
-        assert!(stamp_of(&buf[..n]).is_some(), "an unsigned frame");
-        qp_sitl::wire::parse_datagram(
-            &buf[..n],
-            &mut qp_sitl::wire::Counters::default(),
-            |_, m| {
-                if let qp_sitl::wire::MavMessage::STATUSTEXT(t) = m {
-                    seen_refusal |= qp_sitl::wire::statustext_str(&t)
-                        .contains("SETUP_SIGNING refused (policy: refuse)");
-                }
-            },
-        );
-    }
+    // Still signing: every frame up to the refusal and after it is signed with the key.
+    let (unsigned, _) = await_text(&sock, "SETUP_SIGNING refused (policy: refuse)");
+    assert_eq!(unsigned, 0, "an unsigned frame");
     let (after, _) = stamps_for(&sock, Duration::from_millis(1200));
     assert!(!after.is_empty(), "signed frames after the refusal");
     let err = stop_clean(&mut server);
