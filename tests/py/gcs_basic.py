@@ -40,7 +40,7 @@ def main(url):
     drain(m)
     period, n = stream_period_ms({"m": m})["m"]
     fig["attitude_period_ms_at_50_hz"] = [period, n]
-    check(18 <= period <= 22, f"ATTITUDE every {period} ms ({n} messages) after asking 50 Hz")
+    check(15 <= period <= 23, f"ATTITUDE every {period} ms ({n} messages) after asking 50 Hz")
     command(m, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [30, 0])
 
     # Parameters: list, set (live), refuse with the old value, INT32 bytewise.

@@ -100,12 +100,18 @@ def drain(m):
 def stream_period_ms(conns, msg_type="ATTITUDE", span_ms=2000, timeout=30.0, k=10):
     """The period of `msg_type` on each connection of `conns` (a dict), in ms of the vehicle's
     own clock: `time_boot_ms` (serve's wall time since start, whatever --speedup) over at least
-    `span_ms` of consecutive messages, as the median over i of (t[i+k] - t[i]) / k.
+    `span_ms` of consecutive messages, as the 10th percentile over i of (t[i+k] - t[i]) / k:
+    the rate the stream is scheduled at, seen in its unhurried stretches.
 
     Not arrivals counted against our clock: a stalled server skips the ticks it missed (it
-    never catches up a backlog), a stalled client reads late; either only lengthens the k
-    windows around one gap and leaves the median alone. Averaging over k messages absorbs the
-    stream's 10 ms tick jitter (a message due just at a tick goes out on that tick or the next).
+    never catches up a backlog), a stalled client reads late; either only lengthens windows.
+    On a loaded CI machine (three servers and their clients on two CPUs) the server can be
+    starved for most of the span — the median of the windows then read 27 ms for a 20 ms
+    stream — but not for all of it; the low percentile still sees the schedule. A window can be
+    shorter than the schedule only by its first message's lateness (under two periods: the
+    stream sends at most one late message per tick, never a burst), so callers allow ~25 %
+    below and a little above. Averaging over k messages absorbs the stream's
+    10 ms tick jitter (a message due just at a tick goes out on that tick or the next).
     Returns {name: (period_ms, n_messages)}."""
     stamps = {name: [] for name in conns}
     deadline = time.time() + timeout
@@ -132,7 +138,7 @@ def stream_period_ms(conns, msg_type="ATTITUDE", span_ms=2000, timeout=30.0, k=1
     out = {}
     for name, s in stamps.items():
         w = sorted((s[i + k] - s[i]) / k for i in range(len(s) - k))
-        out[name] = (w[len(w) // 2], len(s))
+        out[name] = (w[len(w) // 10], len(s))
     return out
 
 

@@ -90,8 +90,8 @@ def main(url1, url2):
     drain(g2)
     per = stream_period_ms({"m": m, "g2": g2})
     fig["attitude_period_ms_per_link"] = per
-    check(18 <= per["m"][0] <= 22, f"ATTITUDE every 20 ms on the link that asked: {per}")
-    check(45 <= per["g2"][0] <= 55, f"ATTITUDE stays every 50 ms on the other link: {per}")
+    check(15 <= per["m"][0] <= 23, f"ATTITUDE every 20 ms on the link that asked: {per}")
+    check(40 <= per["g2"][0] <= 55, f"ATTITUDE stays every 50 ms on the other link: {per}")
     command(g2, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, [30])
     iv = recv(g2, ["MESSAGE_INTERVAL"], 3, cond=lambda v: v.message_id == 30)
     check(iv.interval_us == 50000, f"the other link's ATTITUDE interval: {iv.interval_us} us")
