@@ -398,10 +398,8 @@ fn pymavlink_signing_with_a_passphrase_key_from_the_environment() {
 
 #[test]
 fn restart_with_the_signing_state_never_stamps_behind_clean_or_killed() {
-    let (sock, port) = gcs_socket();
-    let dir = tempfile::tempdir().unwrap();
     let key = [0x6Bu8; 32];
-    let key_file = write_key(dir.path(), &key);
+    let (sock, port, dir, key_file) = signing_setup(&key);
     let state = dir.path().join("signing.bin");
     let args = [
         "--speedup",
@@ -586,10 +584,8 @@ fn a_poisoned_signing_state_does_not_outlive_a_restart_with_the_key_given() {
     // with the key given on the command line it is ignored, stamps start from the clock, and a
     // GCS joining with a correct clock is accepted (before, every new stream was "more than a
     // minute behind" and every outgoing stamp was the ceiling).
-    let (sock, port) = gcs_socket();
-    let dir = tempfile::tempdir().unwrap();
     let key = [0x3Cu8; 32];
-    let key_file = write_key(dir.path(), &key);
+    let (sock, port, dir, key_file) = signing_setup(&key);
     let state = dir.path().join("signing.bin");
     SigningState {
         key: Some(SigningKey(key)),
@@ -662,6 +658,15 @@ fn a_poisoned_signing_state_does_not_outlive_a_restart_with_the_key_given() {
         "{}",
         st.timestamp
     );
+}
+
+/// What a test of a signing vehicle starts from: a GCS socket and its port, a temporary
+/// directory, and `key` written there as the `--signing-key` file.
+fn signing_setup(key: &[u8; 32]) -> (UdpSocket, u16, tempfile::TempDir, std::path::PathBuf) {
+    let (sock, port) = gcs_socket();
+    let dir = tempfile::tempdir().unwrap();
+    let key_file = write_key(dir.path(), key);
+    (sock, port, dir, key_file)
 }
 
 /// `key` as 64 hex characters in `dir/gcs.key` (the `--signing-key` file); its path.
@@ -760,10 +765,8 @@ fn setup_signing_policy_signed_keeps_an_unsigned_vehicle_out_of_a_strangers_hand
 
 #[test]
 fn setup_signing_policy_refuse_keeps_the_configured_key() {
-    let (sock, port) = gcs_socket();
-    let dir = tempfile::tempdir().unwrap();
     let key = [0x3Cu8; 32];
-    let key_file = write_key(dir.path(), &key);
+    let (sock, port, _dir, key_file) = signing_setup(&key);
     let mut server = serve(
         "missions/maze.json",
         port,
