@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 fn load(name: &str) -> (World, Vector3<f64>, Vector3<f64>) {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/maps")
+        .join("missions/course")
         .join(name);
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();

@@ -16,3 +16,25 @@ fi
 # Release build for everything: SITL flights are only meaningful (and fast) optimised.
 cargo build --release --workspace --all-targets
 cargo test --release --workspace --all-targets --no-fail-fast "$@"
+
+# A clone stands on its own: the tests and benches that read maps, run again from a copy of the
+# checkout that has nothing beside it (a user's clone has no ../shared). Skipped when the caller
+# picked tests by name (`./scripts/test.sh some_test`).
+if [ "$#" -eq 0 ]; then
+  echo "== the map-reading tests and benches, from a copy of the checkout with no siblings"
+  repo="$PWD"
+  alone="$(mktemp -d)"
+  trap 'rm -rf "$alone"' EXIT
+  mkdir "$alone/quadpilot"
+  if git rev-parse --is-inside-work-tree >/dev/null 2>&1; then
+    git ls-files -z --cached --others --exclude-standard |
+      (cd "$repo" && xargs -0 cp --parents -t "$alone/quadpilot" 2>/dev/null || true)
+  else
+    tar -C "$repo" --exclude=./target --exclude=./.venv -cf - . | tar -C "$alone/quadpilot" -xf -
+  fi
+  # The copy shares the build directory, so only the workspace crates build again.
+  (cd "$alone/quadpilot" &&
+    CARGO_TARGET_DIR="$repo/target" cargo test --release -p quadpilot --no-fail-fast \
+      --lib --test cli --test planner --test self_contained &&
+    CARGO_TARGET_DIR="$repo/target" cargo bench -p quadpilot --bench planner -- --test)
+fi

@@ -654,12 +654,15 @@ mod tests {
 
     #[test]
     fn course_maps_load_unchanged() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/maps");
-        let entries = std::fs::read_dir(&dir).expect("../shared/maps beside the checkout");
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/course");
+        let entries = std::fs::read_dir(&dir).expect("missions/course");
         let mut n = 0;
         for e in entries {
-            n += 1;
             let path = e.unwrap().path();
+            if path.extension().is_none_or(|x| x != "json") {
+                continue;
+            }
+            n += 1;
             let text = std::fs::read_to_string(&path).unwrap();
             let text = if text.contains("\"start\"") {
                 text

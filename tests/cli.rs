@@ -135,7 +135,7 @@ fn bad_input_exits_2_naming_file_field_and_problem() {
         ),
         // The course's own saw map starts on a block corner: it loads, and planning says why not.
         (
-            "../shared/maps/test_saw.json",
+            "missions/course/test_saw.json",
             "start (1.000, 1.000, 1.000)",
             "clearance 0.000 m",
         ),
@@ -168,9 +168,9 @@ fn bad_input_exits_2_naming_file_field_and_problem() {
 }
 
 #[test]
-fn shared_course_maps_fly_unchanged() {
+fn course_maps_fly_unchanged() {
     // The hook and users fly the course's own files directly.
-    let maze = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/maps/test_maze.json");
+    let maze = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/course/test_maze.json");
     let (code, v) = fly_json(&[maze.to_str().unwrap(), "--in-process"]);
     assert_eq!(code, 0, "{v}");
 }

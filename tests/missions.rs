@@ -53,7 +53,70 @@ fn fly(name: &str) -> Metrics {
     );
     // The trajectory and the flight must both be real: a flight that did not move is no flight.
     assert!(met.flown_path_m >= (m.goal - m.start).norm());
+    golden::check(name, &met);
     met
+}
+
+/// The README's figures, kept to full precision in `tests/golden/missions/NAME.json`: a flight
+/// is a pure function of its inputs, so a change of the stack that is meant to leave behaviour
+/// alone (a restructure, a faster planner) must reproduce them exactly. A change meant to alter
+/// behaviour re-blesses them (`QUADPILOT_BLESS=1 cargo test --release --test missions`) and the
+/// diff of the golden files shows, figure by figure, what it changed.
+mod golden {
+    use quadpilot::runner::Metrics;
+    use std::path::PathBuf;
+
+    /// The figures that depend only on the inputs (not planning or wall time).
+    fn figures(m: &Metrics) -> serde_json::Value {
+        serde_json::json!({
+            "reached_goal": m.reached_goal,
+            "collided": m.collided,
+            "ending": m.ending,
+            "min_clearance_m": m.min_clearance_m,
+            "rms_error_m": m.rms_error_m,
+            "max_error_m": m.max_error_m,
+            "flight_time_s": m.flight_time_s,
+            "path_length_m": m.path_length_m,
+            "flown_path_m": m.flown_path_m,
+            "sim_time_s": m.sim_time_s,
+            "saturated_fraction": m.saturated_fraction,
+        })
+    }
+
+    pub fn check(name: &str, m: &Metrics) {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/golden/missions")
+            .join(format!("{name}.json"));
+        let now = figures(m);
+        if std::env::var_os("QUADPILOT_BLESS").is_some() {
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            let text = serde_json::to_string_pretty(&now).unwrap() + "\n";
+            std::fs::write(&path, text).unwrap();
+            return;
+        }
+        let text = std::fs::read_to_string(&path)
+            .unwrap_or_else(|e| panic!("{}: {e} (bless with QUADPILOT_BLESS=1)", path.display()));
+        let want: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let (want, now) = (want.as_object().unwrap(), now.as_object().unwrap());
+        assert_eq!(
+            want.keys().collect::<Vec<_>>(),
+            now.keys().collect::<Vec<_>>(),
+            "{name}: golden fields"
+        );
+        for (k, w) in want {
+            let n = &now[k];
+            match (w.as_f64(), n.as_f64()) {
+                // Bit-identical on one machine; 1e-9 relative leaves room only for a libm that
+                // rounds a last bit differently on another CPU, never for a change of behaviour.
+                (Some(w), Some(n)) => assert!(
+                    (w - n).abs() <= 1e-9 * w.abs().max(1e-3),
+                    "{name}: {k} = {n:?}, golden {w:?} ({})",
+                    path.display()
+                ),
+                _ => assert_eq!(w, n, "{name}: {k} ({})", path.display()),
+            }
+        }
+    }
 }
 
 macro_rules! mission_tests {

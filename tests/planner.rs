@@ -429,7 +429,7 @@ struct MapFile {
 }
 
 fn maps_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/maps")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("missions/course")
 }
 
 fn load_map(name: &str) -> MapFile {
