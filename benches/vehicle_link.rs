@@ -1,7 +1,7 @@
 //! Lockstep control-tick round trips per second: MAVLink over UDP loopback vs in-process.
 //!
 //! UDP twice: `udp` as shipped (both ends spin-poll a fast peer before blocking,
-//! `qp_sitl::link::SpinRecv`), and `udp_blocking` with the spin off on both ends (every
+//! `qp_wire::spin::SpinRecv`), and `udp_blocking` with the spin off on both ends (every
 //! hand-over a blocking `recv` and a wake-up), so their ratio is the spin's gain.
 //!
 //! One tick = `next_state` + a trivial hover controller + `send_target`, i.e. the SITL sends the
@@ -14,12 +14,14 @@
 
 use criterion::{Criterion, Throughput};
 use nalgebra::{UnitQuaternion, Vector3};
-use qp_sitl::link::{affinity, spawn_sitl, SitlConfig, SitlHandle};
+use qp_sitl::link::{spawn_sitl, SitlConfig, SitlHandle};
 use qp_sitl::params::VehicleParams;
-use qp_sitl::{AttitudeTarget, Newtons, VehicleState};
+use qp_wire::affinity;
+use qp_wire::{AttitudeTarget, Newtons, VehicleState};
 use quadpilot::vehicle::VehicleLink;
 use quadpilot::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
 use std::hint::black_box;
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 fn params() -> VehicleParams {
@@ -67,19 +69,58 @@ fn two_cpus() -> Option<(usize, usize)> {
     (c.len() >= 2).then(|| (c[0], c[1]))
 }
 
-/// Run `f` with the SITL and this thread pinned to two CPUs (as `quadpilot fly` does); this
-/// thread's affinity is restored afterwards. `None` with fewer than two CPUs.
-fn pinned<T>(f: impl FnOnce(SitlHandle, UdpVehicle) -> T) -> Option<T> {
-    let (me, sitl_cpu) = two_cpus()?;
-    let mut cfg = config(true);
-    cfg.pin_cpu = Some(sitl_cpu);
-    let sitl = spawn_sitl(cfg).unwrap();
-    let saved = affinity::current_thread()?;
-    affinity::pin_current_thread(me);
-    let v = UdpVehicle::connect(sitl.local_addr(), UdpVehicleConfig::default()).unwrap();
-    let out = f(sitl, v);
-    affinity::restore_current_thread(&saved);
-    Some(out)
+/// A lockstep flight with both ends pinned, as `quadpilot fly --pin-cpus` flies it: the SITL
+/// on one CPU, the autopilot end on a thread of its own on the other (nothing is ever pinned
+/// back, so the bench thread itself stays unpinned). [`PinnedLink::run`] flies `n` ticks there
+/// and returns their wall time.
+struct PinnedLink {
+    jobs: mpsc::Sender<u64>,
+    done: mpsc::Receiver<Duration>,
+    flyer: Option<std::thread::JoinHandle<()>>,
+    sitl: Option<SitlHandle>,
+}
+
+impl PinnedLink {
+    /// `None` with fewer than two CPUs.
+    fn start() -> Option<PinnedLink> {
+        let (me, sitl_cpu) = two_cpus()?;
+        let mut cfg = config(true);
+        cfg.pin_cpu = Some(sitl_cpu);
+        let sitl = spawn_sitl(cfg).unwrap();
+        let addr = sitl.local_addr();
+        let (jobs, rx) = mpsc::channel::<u64>();
+        let (tx, done) = mpsc::channel();
+        let flyer = std::thread::spawn(move || {
+            affinity::pin_current_thread(me);
+            let p = params();
+            let mut v = UdpVehicle::connect(addr, UdpVehicleConfig::default()).unwrap();
+            for n in rx {
+                let t0 = Instant::now();
+                for _ in 0..n {
+                    tick(&mut v, &p);
+                }
+                tx.send(t0.elapsed()).unwrap();
+            }
+        });
+        Some(PinnedLink {
+            jobs,
+            done,
+            flyer: Some(flyer),
+            sitl: Some(sitl),
+        })
+    }
+
+    fn run(&self, n: u64) -> Duration {
+        self.jobs.send(n).unwrap();
+        self.done.recv().unwrap()
+    }
+
+    fn stop(mut self) {
+        let (jobs, _) = mpsc::channel();
+        drop(std::mem::replace(&mut self.jobs, jobs));
+        self.flyer.take().unwrap().join().unwrap();
+        self.sitl.take().unwrap().stop().unwrap();
+    }
 }
 
 fn udp(spin: bool) -> (SitlHandle, UdpVehicle) {
@@ -111,6 +152,17 @@ fn ticks_per_second(v: &mut dyn VehicleLink, p: &VehicleParams, dur: Duration) -
     n as f64 / t0.elapsed().as_secs_f64()
 }
 
+/// [`ticks_per_second`] for the pinned link: the same warm-up and blocks of 100 ticks.
+fn pinned_ticks_per_second(link: &PinnedLink, dur: Duration) -> f64 {
+    link.run(500);
+    let (mut n, mut t) = (0u64, Duration::ZERO);
+    while t < dur {
+        t += link.run(100);
+        n += 100;
+    }
+    n as f64 / t.as_secs_f64()
+}
+
 fn bench(c: &mut Criterion) {
     let p = params();
     let mut g = c.benchmark_group("lockstep_tick");
@@ -121,11 +173,10 @@ fn bench(c: &mut Criterion) {
         drop(v);
         sitl.stop().unwrap();
     }
-    pinned(|sitl, mut v| {
-        g.bench_function("udp_pinned", |b| b.iter(|| tick(&mut v, &p)));
-        drop(v);
-        sitl.stop().unwrap();
-    });
+    if let Some(link) = PinnedLink::start() {
+        g.bench_function("udp_pinned", |b| b.iter_custom(|n| link.run(n)));
+        link.stop();
+    }
     {
         let mut v = in_process();
         g.bench_function("in_process", |b| b.iter(|| tick(&mut v, &p)));
@@ -156,13 +207,9 @@ fn ratio() {
     for _ in 0..3 {
         spin.push(udp_ticks_per_second(true, &p, dur / 3));
         block.push(udp_ticks_per_second(false, &p, dur / 3));
-        if let Some(t) = pinned(|sitl, mut v| {
-            let t = ticks_per_second(&mut v, &p, dur / 3);
-            drop(v);
-            sitl.stop().unwrap();
-            t
-        }) {
-            pin.push(t);
+        if let Some(link) = PinnedLink::start() {
+            pin.push(pinned_ticks_per_second(&link, dur / 3));
+            link.stop();
         }
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;

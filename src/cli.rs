@@ -607,10 +607,10 @@ pub fn fly_prepared(
 }
 
 /// [`fly_prepared`]; with `pin`, a lockstep flight against a SITL started here puts the SITL
-/// thread and this (the autopilot's) thread on two different CPUs, if at least two are allowed,
-/// and restores this thread's affinity right after the flight (so what follows — metrics,
-/// report, any thread pool started later — runs on every CPU again). Only for a single flight
-/// (`fly`): runs side by side (`batch`) must stay free to spread.
+/// thread and the autopilot's flight loop on two different CPUs, if at least two are allowed:
+/// the flight loop then runs on a thread of its own, pinned, so this thread keeps every CPU
+/// (what follows — metrics, report, any thread pool started later — runs anywhere). Only for a
+/// single flight (`fly`): runs side by side (`batch`) must stay free to spread.
 fn fly_prepared_with(
     prep: &runner::Prepared,
     cfg: &FlyConfig,
@@ -668,9 +668,8 @@ fn fly_prepared_with(
         // vehicle's watchdog. An external SITL (`--sitl`) keeps its own grace.
         *grace = (*grace).max(std::time::Duration::from_secs(10));
     }
-    use qp_sitl::link::affinity;
     let cpus = if pin && !a.realtime {
-        affinity::allowed_cpus()
+        qp_wire::affinity::allowed_cpus()
     } else {
         Vec::new()
     };
@@ -679,18 +678,20 @@ fn fly_prepared_with(
         sc.pin_cpu = Some(cpus[1]);
     }
     let handle = qp_sitl::link::spawn_sitl(sc).map_err(|e| failed(e.into()))?;
-    let saved = pinned
-        .then(affinity::current_thread)
-        .flatten()
-        .filter(|_| affinity::pin_current_thread(cpus[0]));
-    let result = UdpVehicle::connect(
-        handle.local_addr(),
-        UdpVehicleConfig::for_vehicle(&cfg.vehicle),
-    )
-    .and_then(fly_udp);
-    if let Some(s) = &saved {
-        affinity::restore_current_thread(s);
-    }
+    let sitl_addr = handle.local_addr();
+    let fly_here = || {
+        UdpVehicle::connect(sitl_addr, UdpVehicleConfig::for_vehicle(&cfg.vehicle))
+            .and_then(fly_udp)
+    };
+    // Pinned: the flight loop runs on a thread of its own on the other CPU, so this thread is
+    // never pinned (nothing to restore for what follows).
+    let result = if pinned {
+        qp_wire::affinity::run_pinned("qp-flight", cpus[0], fly_here)
+            .map_err(anyhow::Error::from)
+            .and_then(|r| r)
+    } else {
+        fly_here()
+    };
     let report = handle.stop();
     let mut flight = result.map_err(failed)?;
     match report {

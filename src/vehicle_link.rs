@@ -34,7 +34,7 @@
 //! The UDP socket is a `std` socket: the lockstep ping-pong is latency-bound and has a single
 //! peer, so a plain `recv` beats an async reactor. While waiting for a state, `next_state`
 //! spin-polls a fast-answering SITL for up to [`UdpVehicleConfig::lockstep_spin`] before it
-//! blocks ([`qp_sitl::link::SpinRecv`]; the same as the SITL's side, see `qp_sitl::link`): the
+//! blocks ([`qp_wire::spin::SpinRecv`]; the same as the SITL's side, see `qp_sitl::link`): the
 //! blocking hand-over's wake-up, not the work, was most of a lockstep tick. A SITL that paces
 //! in real time keeps the link cold, so no spinning; every other wait (connect, ACKs,
 //! parameters at connect) blocks.
@@ -47,10 +47,11 @@ use anyhow::{anyhow, bail, Context};
 use mavlink::dialects::common as mav;
 use param_client::ParamClient;
 use qp_sitl::harness::{describe_event, Harness};
-use qp_sitl::link::{SitlConfig, SpinRecv};
+use qp_sitl::link::SitlConfig;
 use qp_sitl::params::{AttitudeGains, ATTITUDE_PARAMS};
 use qp_sitl::wire::{self, Counters, Encoder, MavMessage};
 use qp_sitl::{AttitudeTarget, SimTime, VehicleState};
+use qp_wire::spin::SpinRecv;
 use std::fs::File;
 use std::io::{BufWriter, ErrorKind};
 use std::net::{SocketAddr, UdpSocket};
@@ -80,7 +81,7 @@ pub struct UdpVehicleConfig {
     /// that leaves its loop unstable; see [`param_client::safe_order`]).
     pub stability: param_client::StabilityModel,
     /// How long `next_state` spin-polls for a state before blocking, while the SITL answers
-    /// within that time (lockstep; see [`qp_sitl::link::SpinRecv`]); zero: always block.
+    /// within that time (lockstep; see [`qp_wire::spin::SpinRecv`]); zero: always block.
     pub lockstep_spin: Duration,
 }
 
@@ -105,7 +106,7 @@ impl Default for UdpVehicleConfig {
             param_retries: 8,
             param_connect_timeout: Duration::from_millis(50),
             stability: param_client::StabilityModel::default(),
-            lockstep_spin: qp_sitl::link::DEFAULT_LOCKSTEP_SPIN,
+            lockstep_spin: qp_wire::spin::DEFAULT_LOCKSTEP_SPIN,
         }
     }
 }

@@ -16,9 +16,10 @@
 //!   (shifted only as far as needed), yaw last.
 
 use crate::dynamics::{Allocation, Mixer, Wrench};
-use crate::params::{AttitudeGains, VehicleParams};
-use crate::state::{AttitudeTarget, VehicleState};
+use crate::params::VehicleParams;
 use nalgebra::{Matrix3, Vector3};
+use qp_wire::gains::AttitudeGains;
+use qp_wire::state::{AttitudeTarget, VehicleState};
 
 /// One controller tick's result.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -160,6 +161,6 @@ mod tests {
         let out = c.update(&t, &s, &mixer);
         assert_eq!(out.rate_setpoint, Vector3::new(1.0, -0.5, 0.2));
         assert!(out.wrench.moment.x > 0.0 && out.wrench.moment.y < 0.0);
-        assert!((out.wrench.thrust - p.mass * crate::params::GRAVITY).abs() < 1e-12);
+        assert!((out.wrench.thrust - p.mass * qp_wire::units::GRAVITY).abs() < 1e-12);
     }
 }

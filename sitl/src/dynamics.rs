@@ -20,9 +20,10 @@
 //! [`Mixer`] maps a wrench (collective thrust + body moments) to per-rotor thrusts and back,
 //! with the saturation policy of [`Mixer::allocate`].
 
-use crate::params::{RotorLayout, VehicleParams, GRAVITY};
-use crate::state::VehicleState;
+use crate::params::{RotorLayout, VehicleParams};
 use nalgebra::{Matrix3, Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
+use qp_wire::state::VehicleState;
+use qp_wire::units::GRAVITY;
 
 /// Collective thrust (N, along body +z) and body moments (N·m, FLU).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

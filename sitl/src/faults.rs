@@ -13,8 +13,8 @@
 //! Time here is integer simulated milliseconds (`u64`): the physics step is 1 ms, so every event
 //! lands exactly on a step and nothing depends on floating-point accumulation.
 
-use crate::state::VehicleState;
 use nalgebra::{UnitQuaternion, Vector3};
+use qp_wire::state::VehicleState;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};

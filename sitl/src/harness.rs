@@ -11,8 +11,8 @@
 //! `SimTime(ms / 1000)`, which is also exactly what a `time_boot_ms` decodes to on the wire.
 //!
 //! # Parameters
-//! The onboard attitude gains are parameters ([`crate::params::ATTITUDE_PARAMS`]). A request
-//! ([`ParamRequest`], already resolved from its MAVLink name by [`crate::wire`]) arrives with
+//! The onboard attitude gains are parameters ([`ATTITUDE_PARAMS`]). A request
+//! ([`ParamRequest`], already resolved from its MAVLink name by [`qp_wire::codec`]) arrives with
 //! [`Harness::deliver_param`] and travels the same radio as the setpoints: the link's
 //! [`LinkFaults`] apply to it on arrival and to each reply ([`ParamReply`]) on the way back, from
 //! their own seeded generators (so param traffic never shifts the setpoint faults). With no
@@ -23,10 +23,11 @@
 
 use crate::environment::{Wind, WindConfig};
 use crate::faults::{secs_to_ms, FaultStats, FaultyChannel, LinkFaults, Mocap, MocapConfig};
-use crate::params::{GainsError, VehicleParams, ATTITUDE_PARAMS};
+use crate::params::VehicleParams;
 use crate::sim::{ImuSample, Sim, Watchdog, PHYSICS_DT};
-use crate::state::{AttitudeTarget, VehicleState};
-use crate::units::SimTime;
+use qp_wire::gains::{GainsError, ParamReply, ParamRequest, ATTITUDE_PARAMS};
+use qp_wire::state::{AttitudeTarget, VehicleState};
+use qp_wire::units::SimTime;
 use serde::{Deserialize, Serialize};
 
 /// How the harness runs.
@@ -89,30 +90,6 @@ pub enum HarnessError {
 pub enum HarnessEvent {
     /// The commander watchdog changed state.
     Watchdog { from: Watchdog, to: Watchdog },
-}
-
-/// A parameter request as it reaches the vehicle; `index` is into
-/// [`crate::params::ATTITUDE_PARAMS`], values are in wire units.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ParamRequest {
-    /// PARAM_REQUEST_LIST: every parameter.
-    List,
-    /// PARAM_REQUEST_READ (by name or index).
-    Read(usize),
-    /// PARAM_SET.
-    Set { index: usize, value: f64 },
-    /// A PARAM_SET already refused by the decoder (wrong type, not a number): answered with
-    /// the current value and the reason.
-    Refused { index: usize, error: GainsError },
-}
-
-/// One PARAM_VALUE on its way to the autopilot: the value of `index` now in force (wire
-/// units), and why a set was refused, if it was.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ParamReply {
-    pub index: usize,
-    pub value: f64,
-    pub error: Option<GainsError>,
 }
 
 /// What the parameter service has done.
@@ -391,8 +368,8 @@ pub fn describe_event(e: &HarnessEvent, params: &VehicleParams) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::units::NormThrust;
     use nalgebra::Vector3;
+    use qp_wire::units::NormThrust;
 
     fn hover_harness(cfg: HarnessConfig) -> Harness {
         let p = VehicleParams::preset("crazyflie").unwrap();
@@ -464,7 +441,7 @@ mod tests {
     #[test]
     fn params_answer_at_once_without_latency_and_in_sim_time_with_it() {
         let mut h = hover_harness(HarnessConfig::default());
-        let i = crate::params::AttitudeGains::param_index("MC_ROLLRATE_P").unwrap();
+        let i = qp_wire::gains::AttitudeGains::param_index("MC_ROLLRATE_P").unwrap();
         h.deliver_param(ParamRequest::List);
         let all = h.take_param_replies();
         assert_eq!(all.len(), 12);

@@ -10,7 +10,7 @@
 //!
 //! # Parameters
 //! The onboard attitude gains are parameters (mavlink.io parameter protocol; PX4 names, see
-//! [`crate::params::ATTITUDE_PARAMS`]): `PARAM_REQUEST_LIST` → every `PARAM_VALUE`,
+//! [`qp_wire::gains::ATTITUDE_PARAMS`]): `PARAM_REQUEST_LIST` → every `PARAM_VALUE`,
 //! `PARAM_REQUEST_READ` (by index, or by name with index −1) → one, `PARAM_SET` → the value in
 //! force afterwards — the new one, or on refusal (range, stability, type, NaN) the unchanged
 //! old one, preceded by a `PARAM_ERROR` with the reason and said in a `STATUSTEXT`. An unknown
@@ -65,15 +65,19 @@
 
 use crate::faults::FaultStats;
 use crate::harness::{
-    describe_event, Harness, HarnessConfig, HarnessError, HarnessEvent, ParamRequest, ParamStats,
+    describe_event, Harness, HarnessConfig, HarnessError, HarnessEvent, ParamStats,
 };
 use crate::params::VehicleParams;
 use crate::sim::Watchdog;
-use crate::state::{AttitudeTarget, VehicleState};
-use crate::units::SimTime;
-use crate::wire::{self, Counters, Encoder, MavMessage, ParamDecoded, Setpoint, VehicleCommand};
 use mavlink::dialects::common as mav;
 use mavlink::MavHeader;
+use qp_wire::codec::{self, MavMessage, ParamDecoded, Setpoint, VehicleCommand};
+use qp_wire::framing::{self, Encoder};
+use qp_wire::gains::ParamRequest;
+use qp_wire::spin::{SpinRecv, DEFAULT_LOCKSTEP_SPIN};
+use qp_wire::state::{AttitudeTarget, VehicleState};
+use qp_wire::units::SimTime;
+use qp_wire::{affinity, Counters};
 use std::io::ErrorKind;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -334,82 +338,6 @@ pub fn run_sitl(config: SitlConfig, stop: Arc<AtomicBool>) -> Result<SitlReport,
     Server::new(socket, harness, &config).run(&stop)
 }
 
-/// CPU affinity of the calling thread (Linux `sched_{get,set}affinity`; elsewhere nothing is
-/// pinned and every call reports failure). Used to put the two lockstep threads of one flight
-/// on different CPUs ([`SitlConfig::pin_cpu`]).
-pub mod affinity {
-    /// A thread's allowed CPUs, to put back with [`restore_current_thread`].
-    #[derive(Clone)]
-    pub struct Saved(#[cfg(target_os = "linux")] libc::cpu_set_t);
-
-    /// The CPUs the calling thread may run on, ascending.
-    pub fn allowed_cpus() -> Vec<usize> {
-        #[cfg(target_os = "linux")]
-        if let Some(Saved(set)) = current_thread() {
-            let n = libc::CPU_SETSIZE as usize;
-            // SAFETY: CPU_ISSET reads a bit of a valid, initialised cpu_set_t within its size.
-            return (0..n)
-                .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
-                .collect();
-        }
-        Vec::new()
-    }
-
-    /// The calling thread's affinity now.
-    pub fn current_thread() -> Option<Saved> {
-        #[cfg(target_os = "linux")]
-        {
-            // SAFETY: a zeroed cpu_set_t is a valid empty set; the kernel writes at most its
-            // size; pid 0 is the calling thread.
-            unsafe {
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                let r =
-                    libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set);
-                (r == 0).then_some(Saved(set))
-            }
-        }
-        #[cfg(not(target_os = "linux"))]
-        None
-    }
-
-    /// Pin the calling thread to CPU `cpu`; false if that failed (or is not supported).
-    pub fn pin_current_thread(cpu: usize) -> bool {
-        #[cfg(target_os = "linux")]
-        {
-            if cpu >= libc::CPU_SETSIZE as usize {
-                return false;
-            }
-            // SAFETY: as above; CPU_SET writes a bit within the set.
-            unsafe {
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                libc::CPU_SET(cpu, &mut set);
-                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
-            }
-        }
-        #[cfg(not(target_os = "linux"))]
-        {
-            let _ = cpu;
-            false
-        }
-    }
-
-    /// Put back an affinity saved by [`current_thread`].
-    pub fn restore_current_thread(saved: &Saved) -> bool {
-        #[cfg(target_os = "linux")]
-        {
-            // SAFETY: a valid cpu_set_t of the right size; pid 0 is the calling thread.
-            unsafe {
-                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &saved.0) == 0
-            }
-        }
-        #[cfg(not(target_os = "linux"))]
-        {
-            let _ = saved;
-            false
-        }
-    }
-}
-
 fn bind(addr: SocketAddr) -> Result<UdpSocket, LinkError> {
     UdpSocket::bind(addr).map_err(|source| LinkError::Bind { addr, source })
 }
@@ -418,162 +346,6 @@ fn bind(addr: SocketAddr) -> Result<UdpSocket, LinkError> {
 const POLL: Duration = Duration::from_millis(50);
 /// Re-send the current state this often while waiting in lockstep.
 const RESEND: Duration = Duration::from_millis(100);
-
-/// Default spin of a lockstep wait before it blocks: well above a tick's work on either side
-/// (a few µs) and a loopback hand-over (~1 µs), short against a control period (10 ms).
-pub const DEFAULT_LOCKSTEP_SPIN: Duration = Duration::from_micros(200);
-
-/// A receive that spin-polls the socket for a bounded time before it blocks — the lockstep
-/// ping-pong's hand-over without a sleep and wake-up (see the module doc). Both ends of the
-/// vehicle link use it.
-///
-/// A receive with [`SpinRecv::recv`] and `spin` set first polls non-blocking for up to the
-/// budget if the peer is *hot*, then blocks for what is left of `timeout`; it returns a datagram
-/// or the error a blocking receive with that timeout would (`WouldBlock`/`TimedOut` when it runs
-/// out), by the same deadline. The peer is hot once a receive got its datagram within the
-/// budget, and cold again when a spin runs out: a peer that keeps us waiting longer than the
-/// budget (real-time pacing, a wall-clock paced autopilot) costs no spinning at all.
-///
-/// A spin that runs out, or gets its datagram only after the budget (the thread was preempted
-/// while spinning), doubles a back-off (1, 2, 4, … up to [`SPIN_BACKOFF_MAX`] receives that
-/// block before the next spin); every [`SPIN_DECAY`] timely spins halve it. So one slow answer
-/// in a lockstep run costs one blocking wait, while on a machine whose CPUs are busy with other
-/// work — where a spinning thread is time-sliced against it and the hand-over then waits a
-/// whole slice — the link settles to blocking, as it was before the spin. A zero budget always
-/// blocks.
-///
-/// Still open: the scheduler often keeps the two threads on one CPU for a whole short run (the
-/// balancer leaves a cache-hot pair alone), where each hand-over is a `yield_now` context switch
-/// (~11–14 µs a tick instead of ~9); CPU affinity settles that ([`SitlConfig::pin_cpu`],
-/// which `quadpilot fly` sets for its single lockstep flight).
-///
-/// The socket is left non-blocking while the peer is hot; a send on it then reports a full
-/// buffer as `WouldBlock`, which both ends already count as a lost datagram (on loopback a
-/// UDP send does not wait for the receiver anyway).
-#[derive(Debug)]
-pub struct SpinRecv {
-    budget: Duration,
-    /// The last receive got its datagram within the budget.
-    hot: bool,
-    /// Spinning receives left to block before spinning again, the next such pause, and the
-    /// timely spins since it last changed.
-    skip: u32,
-    backoff: u32,
-    streak: u32,
-    nonblocking: bool,
-    read_timeout: Option<Duration>,
-}
-
-/// The longest pause of [`SpinRecv`] after spins ran out, in receives.
-pub const SPIN_BACKOFF_MAX: u32 = 1024;
-/// Timely spins of [`SpinRecv`] that halve its back-off.
-pub const SPIN_DECAY: u32 = 256;
-
-impl SpinRecv {
-    /// For a socket in its default (blocking, no read timeout) state.
-    pub fn new(budget: Duration) -> Self {
-        SpinRecv {
-            budget,
-            hot: false,
-            skip: 0,
-            backoff: 0,
-            streak: 0,
-            nonblocking: false,
-            read_timeout: None,
-        }
-    }
-
-    /// Whether the next spinning receive will spin.
-    pub fn is_hot(&self) -> bool {
-        self.hot && self.skip == 0 && !self.budget.is_zero()
-    }
-
-    /// Receive by `op` (`recv`, `recv_from`), waiting at most `timeout` (at least 1 µs is
-    /// waited in the blocking call). Spins first only if `spin` is set and the peer is hot.
-    pub fn recv<T>(
-        &mut self,
-        socket: &UdpSocket,
-        timeout: Duration,
-        spin: bool,
-        mut op: impl FnMut(&UdpSocket) -> std::io::Result<T>,
-    ) -> std::io::Result<T> {
-        let spin = spin && !self.budget.is_zero();
-        let start = Instant::now();
-        if spin && self.skip > 0 {
-            self.skip -= 1;
-        } else if spin && self.hot {
-            self.set_nonblocking(socket, true)?;
-            let limit = self.budget.min(timeout);
-            loop {
-                match op(socket) {
-                    Err(e) if e.kind() == ErrorKind::WouldBlock => {}
-                    // An error the blocking call would have reported too.
-                    Err(e) => return Err(e),
-                    Ok(x) => {
-                        // Late (we were preempted while spinning: the CPUs are contended)
-                        // counts as a spin that ran out.
-                        if start.elapsed() <= self.budget {
-                            self.streak += 1;
-                            if self.streak >= SPIN_DECAY {
-                                self.backoff /= 2;
-                                self.streak = 0;
-                            }
-                        } else {
-                            self.back_off();
-                        }
-                        return Ok(x);
-                    }
-                }
-                let spun = start.elapsed();
-                if spun >= limit {
-                    // Out of budget (not merely of this call's timeout): the peer is slow.
-                    if spun >= self.budget {
-                        self.back_off();
-                    }
-                    break;
-                }
-                // The peer may be on this CPU (blocking ping-pongs wake each other onto the
-                // waker's CPU): let it run. On an idle CPU this returns at once.
-                std::thread::yield_now();
-            }
-        }
-        let rest = timeout.saturating_sub(start.elapsed());
-        if rest.is_zero() {
-            return Err(ErrorKind::WouldBlock.into());
-        }
-        self.set_nonblocking(socket, false)?;
-        self.set_read_timeout(socket, rest)?;
-        let r = op(socket);
-        if spin && r.is_ok() && start.elapsed() <= self.budget {
-            self.hot = true;
-        }
-        r
-    }
-
-    /// A spin ran out (or came back late): block for the next 1, 2, 4, … receives.
-    fn back_off(&mut self) {
-        self.hot = false;
-        self.backoff = (self.backoff * 2).clamp(1, SPIN_BACKOFF_MAX);
-        self.skip = self.backoff;
-        self.streak = 0;
-    }
-
-    fn set_nonblocking(&mut self, socket: &UdpSocket, on: bool) -> std::io::Result<()> {
-        if self.nonblocking != on {
-            socket.set_nonblocking(on)?;
-            self.nonblocking = on;
-        }
-        Ok(())
-    }
-
-    fn set_read_timeout(&mut self, socket: &UdpSocket, t: Duration) -> std::io::Result<()> {
-        if self.read_timeout != Some(t) {
-            socket.set_read_timeout(Some(t))?;
-            self.read_timeout = Some(t);
-        }
-        Ok(())
-    }
-}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Mode {
@@ -794,11 +566,11 @@ impl Server {
                 continue;
             };
             pair.clear();
-            if let Some(e) = wire::param_error(r, &req.header) {
+            if let Some(e) = codec::param_error(r, &req.header) {
                 self.enc.push(&mut pair, &MavMessage::PARAM_ERROR(e));
             }
             self.enc
-                .push(&mut pair, &MavMessage::PARAM_VALUE(wire::param_value(r)));
+                .push(&mut pair, &MavMessage::PARAM_VALUE(codec::param_value(r)));
             let full = self.param_out.len() + pair.len() > MAX_DATAGRAM;
             if !self.param_out.is_empty() && (full || to != Some(req.addr)) {
                 if let Some(addr) = to {
@@ -997,7 +769,7 @@ impl Server {
         };
         let mut frames = std::mem::take(&mut self.frames);
         frames.clear();
-        wire::parse_datagram(&self.rx[..n], &mut self.counters, |h, m| {
+        framing::parse_datagram(&self.rx[..n], &mut self.counters, |h, m| {
             frames.push((h, m))
         });
         let mut rx = Rx::default();
@@ -1022,7 +794,7 @@ impl Server {
     ) -> Result<(), LinkError> {
         match msg {
             MavMessage::SET_ATTITUDE_TARGET(m) => {
-                if !wire::addressed_to_sitl(m.target_system, m.target_component) {
+                if !codec::addressed_to_sitl(m.target_system, m.target_component) {
                     self.counters.not_for_us += 1;
                     return Ok(());
                 }
@@ -1032,14 +804,14 @@ impl Server {
                     self.counters.stale += 1;
                     return Ok(());
                 }
-                match wire::decode_attitude_target(
+                match codec::decode_attitude_target(
                     &m,
                     self.last_target.as_ref(),
                     &mut self.counters,
                 ) {
                     Setpoint::Target(t) => {
                         self.last_target = Some(t);
-                        let stamp = wire::time_from_millis(m.time_boot_ms);
+                        let stamp = codec::time_from_millis(m.time_boot_ms);
                         self.harness.deliver(t, stamp);
                     }
                     Setpoint::Empty | Setpoint::Rejected => {}
@@ -1050,7 +822,7 @@ impl Server {
                 }
             }
             MavMessage::COMMAND_LONG(m) => {
-                let result = match wire::decode_command(&m, &mut self.counters) {
+                let result = match codec::decode_command(&m, &mut self.counters) {
                     Ok(VehicleCommand::Arm) => {
                         // Arming an armed vehicle is a no-op (Sim::arm would zero the thrust).
                         if !self.harness.sim().is_armed() {
@@ -1069,7 +841,7 @@ impl Server {
                     Err(r) => r,
                 };
                 if let Some(result) = result {
-                    let ack = wire::command_ack(m.command, result, header);
+                    let ack = codec::command_ack(m.command, result, header);
                     let frame = self.enc.frame(&MavMessage::COMMAND_ACK(ack));
                     send_dgram(&self.socket, &frame, src, &mut self.report);
                 }
@@ -1077,35 +849,36 @@ impl Server {
             MavMessage::HEARTBEAT(_) => {}
             m @ (MavMessage::PARAM_REQUEST_LIST(_)
             | MavMessage::PARAM_REQUEST_READ(_)
-            | MavMessage::PARAM_SET(_)) => match wire::decode_param_request(&m, &mut self.counters)
-            {
-                ParamDecoded::Request(request) => {
-                    let slot = self.requester(src, header);
-                    if request == ParamRequest::List {
-                        let now = Instant::now();
-                        let soon = |t: Option<Instant>, d: Duration| {
-                            t.is_some_and(|t| now.duration_since(t) < d)
-                        };
-                        if soon(self.requesters[slot].last_list, self.list_interval)
-                            || soon(self.last_list, self.list_interval / 10)
-                        {
-                            self.report.param_lists_dropped += 1;
-                            return Ok(());
+            | MavMessage::PARAM_SET(_)) => {
+                match codec::decode_param_request(&m, &mut self.counters) {
+                    ParamDecoded::Request(request) => {
+                        let slot = self.requester(src, header);
+                        if request == ParamRequest::List {
+                            let now = Instant::now();
+                            let soon = |t: Option<Instant>, d: Duration| {
+                                t.is_some_and(|t| now.duration_since(t) < d)
+                            };
+                            if soon(self.requesters[slot].last_list, self.list_interval)
+                                || soon(self.last_list, self.list_interval / 10)
+                            {
+                                self.report.param_lists_dropped += 1;
+                                return Ok(());
+                            }
+                            self.requesters[slot].last_list = Some(now);
+                            self.last_list = Some(now);
                         }
-                        self.requesters[slot].last_list = Some(now);
-                        self.last_list = Some(now);
+                        let origin = self.requesters[slot].origin;
+                        self.harness.deliver_param_from(request, origin);
+                        self.send_param_replies();
                     }
-                    let origin = self.requesters[slot].origin;
-                    self.harness.deliver_param_from(request, origin);
-                    self.send_param_replies();
+                    ParamDecoded::Unknown(u) => {
+                        let e = codec::param_error_unknown(&u, header);
+                        let frame = self.enc.frame(&MavMessage::PARAM_ERROR(e));
+                        send_dgram(&self.socket, &frame, src, &mut self.report);
+                    }
+                    ParamDecoded::None => {}
                 }
-                ParamDecoded::Unknown(u) => {
-                    let e = wire::param_error_unknown(&u, header);
-                    let frame = self.enc.frame(&MavMessage::PARAM_ERROR(e));
-                    send_dgram(&self.socket, &frame, src, &mut self.report);
-                }
-                ParamDecoded::None => {}
-            },
+            }
             _ => self.counters.ignored += 1,
         }
         Ok(())
@@ -1126,15 +899,15 @@ impl Server {
         let out = &mut self.out;
         enc.push(
             out,
-            &MavMessage::LOCAL_POSITION_NED(wire::local_position_ned(&obs)),
+            &MavMessage::LOCAL_POSITION_NED(codec::local_position_ned(&obs)),
         );
         enc.push(
             out,
-            &MavMessage::ATTITUDE_QUATERNION(wire::attitude_quaternion(&obs)),
+            &MavMessage::ATTITUDE_QUATERNION(codec::attitude_quaternion(&obs)),
         );
         enc.push(
             out,
-            &MavMessage::ACTUATOR_OUTPUT_STATUS(wire::actuator_output_status(&obs)),
+            &MavMessage::ACTUATOR_OUTPUT_STATUS(codec::actuator_output_status(&obs)),
         );
         let sim = self.harness.sim();
         if self.hb.due(now) {
@@ -1142,12 +915,12 @@ impl Server {
         }
         if self.imu.due(now) {
             let imu = sim.imu();
-            let m = wire::highres_imu(obs.time, &imu.accel_body, &imu.gyro_body);
+            let m = codec::highres_imu(obs.time, &imu.accel_body, &imu.gyro_body);
             enc.push(out, &MavMessage::HIGHRES_IMU(m));
         }
         if self.sys.due(now) {
             let healthy = sim.watchdog() == Watchdog::Nominal;
-            let m = wire::sys_status(
+            let m = codec::sys_status(
                 sim.battery_voltage(),
                 sim.battery_remaining(),
                 healthy,
@@ -1156,15 +929,15 @@ impl Server {
             enc.push(out, &MavMessage::SYS_STATUS(m));
         }
         if self.batt.due(now) {
-            let m = wire::battery_status(sim.battery_voltage(), sim.battery_remaining());
+            let m = codec::battery_status(sim.battery_voltage(), sim.battery_remaining());
             enc.push(out, &MavMessage::BATTERY_STATUS(m));
         }
         if self.ext.due(now) {
-            let m = wire::extended_sys_state(sim.is_landed(), sim.watchdog() == Watchdog::Landing);
+            let m = codec::extended_sys_state(sim.is_landed(), sim.watchdog() == Watchdog::Landing);
             enc.push(out, &MavMessage::EXTENDED_SYS_STATE(m));
         }
         if self.odom.due(now) {
-            enc.push(out, &MavMessage::ODOMETRY(wire::odometry(&obs)));
+            enc.push(out, &MavMessage::ODOMETRY(codec::odometry(&obs)));
         }
         if self.peer.is_some() {
             // As many as fit in one datagram; the rest go with the next ones.
@@ -1174,7 +947,7 @@ impl Server {
                 frame.clear();
                 enc.push(
                     &mut frame,
-                    &MavMessage::STATUSTEXT(wire::statustext(*sev, text)),
+                    &MavMessage::STATUSTEXT(codec::statustext(*sev, text)),
                 );
                 if out.len() + frame.len() > MAX_DATAGRAM {
                     break;
@@ -1202,7 +975,7 @@ fn heartbeat(sim: &crate::sim::Sim) -> mav::HEARTBEAT_DATA {
         (true, _) => mav::MavState::MAV_STATE_ACTIVE,
         (false, _) => mav::MavState::MAV_STATE_STANDBY,
     };
-    wire::heartbeat_vehicle(sim.is_armed(), status)
+    codec::heartbeat_vehicle(sim.is_armed(), status)
 }
 
 /// Send one datagram; a failure is a lost datagram, which is what UDP is, and never ends the
@@ -1229,54 +1002,6 @@ fn send_dgram(socket: &UdpSocket, buf: &[u8], to: SocketAddr, report: &mut SitlR
                     buf.len()
                 );
             }
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn pair() -> (UdpSocket, UdpSocket) {
-        let a = UdpSocket::bind("127.0.0.1:0").unwrap();
-        let b = UdpSocket::bind("127.0.0.1:0").unwrap();
-        b.connect(a.local_addr().unwrap()).unwrap();
-        (a, b)
-    }
-
-    #[test]
-    fn spin_recv_returns_datagrams_and_times_out_like_a_blocking_recv() {
-        for budget in [Duration::ZERO, DEFAULT_LOCKSTEP_SPIN] {
-            let (a, b) = pair();
-            let mut w = SpinRecv::new(budget);
-            let mut buf = [0u8; 64];
-            for spin in [false, true, true, true] {
-                b.send(b"tick").unwrap();
-                let n = w
-                    .recv(&a, Duration::from_secs(5), spin, |s| s.recv(&mut buf))
-                    .unwrap();
-                assert_eq!(&buf[..n], b"tick");
-            }
-            for spin in [false, true] {
-                let e = w
-                    .recv(&a, Duration::from_millis(2), spin, |s| s.recv(&mut buf))
-                    .unwrap_err();
-                assert!(
-                    matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut),
-                    "{e}"
-                );
-            }
-            assert!(!w.is_hot(), "a spin that ran out cools the peer");
-            // Blocking again afterwards: a datagram sent later is still waited for.
-            let t = std::thread::spawn(move || {
-                std::thread::sleep(Duration::from_millis(20));
-                b.send(b"late").unwrap();
-            });
-            let n = w
-                .recv(&a, Duration::from_secs(5), true, |s| s.recv(&mut buf))
-                .unwrap();
-            assert_eq!(&buf[..n], b"late");
-            t.join().unwrap();
         }
     }
 }

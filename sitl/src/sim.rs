@@ -12,10 +12,12 @@
 
 use crate::attitude::AttitudeController;
 use crate::dynamics::{heading, Dynamics};
-use crate::params::{AttitudeGains, GainsError, VehicleParams, GRAVITY};
-use crate::state::{AttitudeTarget, VehicleState};
-use crate::units::{Newtons, NormThrust, SimTime};
+use crate::params::VehicleParams;
 use nalgebra::{UnitQuaternion, Vector3};
+use qp_wire::gains::{AttitudeGains, GainsError};
+use qp_wire::state::{AttitudeTarget, VehicleState};
+use qp_wire::units::GRAVITY;
+use qp_wire::units::{Newtons, NormThrust, SimTime};
 
 /// Physics step, s (1 kHz).
 pub const PHYSICS_DT: f64 = 0.001;

@@ -1,6 +1,6 @@
 //! The SITL's MAVLink vehicle link: hostile input, wire conventions, lockstep, watchdog, faults.
 //!
-//! The clients here are deliberately minimal raw-socket MAVLink peers built from `qp_sitl::wire`
+//! The clients here are deliberately minimal raw-socket MAVLink peers built from `qp_wire`
 //! (the autopilot's `UdpVehicle` is tested in the root crate's `tests/vehicle_link.rs`).
 
 use mavlink::dialects::common as mav;
@@ -9,8 +9,10 @@ use qp_sitl::faults::{LinkFaults, MocapConfig};
 use qp_sitl::harness::{Harness, HarnessConfig};
 use qp_sitl::link::{spawn_sitl, Pacing, SitlConfig, SitlHandle, SitlReport};
 use qp_sitl::params::VehicleParams;
-use qp_sitl::wire::{self, Counters, Encoder, MavMessage, Setpoint};
-use qp_sitl::{AttitudeTarget, NormThrust, SimTime, VehicleState};
+use qp_wire::codec::{self, MavMessage, Setpoint};
+use qp_wire::framing::{self, Encoder};
+use qp_wire::Counters;
+use qp_wire::{AttitudeTarget, NormThrust, SimTime, VehicleState};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::io::ErrorKind;
@@ -45,7 +47,7 @@ fn hover_target(p: &VehicleParams, s: &VehicleState, goal: &Vector3<f64>) -> Att
     AttitudeTarget {
         attitude: Some(q),
         body_rates: None,
-        thrust: p.normalised_from_thrust(qp_sitl::Newtons(thrust)),
+        thrust: p.normalised_from_thrust(qp_wire::Newtons(thrust)),
     }
 }
 
@@ -95,7 +97,7 @@ impl Client {
     }
 
     fn hello(&mut self) {
-        self.send(&MavMessage::HEARTBEAT(wire::heartbeat_companion()));
+        self.send(&MavMessage::HEARTBEAT(codec::heartbeat_companion()));
     }
 
     /// Next new state (LPN + AQ of the same tick); panics if none comes in
@@ -142,13 +144,13 @@ impl Client {
         let mut lpn = None;
         let mut aq = None;
         let mut msgs = Vec::new();
-        wire::parse_datagram(&self.buf[..n], &mut self.counters, |_, m| msgs.push(m));
+        framing::parse_datagram(&self.buf[..n], &mut self.counters, |_, m| msgs.push(m));
         for m in msgs {
             match m {
                 MavMessage::LOCAL_POSITION_NED(m) => lpn = Some(m),
                 MavMessage::ATTITUDE_QUATERNION(m) => aq = Some(m),
-                MavMessage::STATUSTEXT(s) => self.texts.push(wire::statustext_str(&s)),
-                MavMessage::HEARTBEAT(h) => self.armed = Some(wire::heartbeat_armed(&h)),
+                MavMessage::STATUSTEXT(s) => self.texts.push(codec::statustext_str(&s)),
+                MavMessage::HEARTBEAT(h) => self.armed = Some(codec::heartbeat_armed(&h)),
                 MavMessage::COMMAND_ACK(a) => self.acks.push(a),
                 _ => {}
             }
@@ -159,12 +161,12 @@ impl Client {
             return None;
         }
         self.last_tick = Some(l.time_boot_ms);
-        Some(wire::state_from_wire(&l, &a, None, &mut self.counters).unwrap())
+        Some(codec::state_from_wire(&l, &a, None, &mut self.counters).unwrap())
     }
 
     fn target(&mut self, t: &AttitudeTarget, tick: SimTime) {
         self.send(&MavMessage::SET_ATTITUDE_TARGET(
-            wire::encode_attitude_target(t, tick),
+            codec::encode_attitude_target(t, tick),
         ));
     }
 }
@@ -229,7 +231,7 @@ fn valid_frame(rng: &mut ChaCha8Rng, enc: &mut Encoder) -> Vec<u8> {
             target_component: 1,
             ..mav::COMMAND_LONG_DATA::DEFAULT
         }),
-        _ => MavMessage::HEARTBEAT(wire::heartbeat_companion()),
+        _ => MavMessage::HEARTBEAT(codec::heartbeat_companion()),
     };
     enc.frame(&msg)
 }
@@ -243,7 +245,11 @@ fn hostile_datagram(rng: &mut ChaCha8Rng, enc: &mut Encoder) -> Vec<u8> {
             let n = rng.random_range(0..300);
             let mut g: Vec<u8> = (0..n).map(|_| rng.random()).collect();
             if n > 0 && rng.random_bool(0.5) {
-                g[0] = if rng.random_bool(0.5) { 0xFD } else { 0xFE };
+                g[0] = if rng.random_bool(0.5) {
+                    framing::STX_V2
+                } else {
+                    framing::STX_V1
+                };
             }
             g
         }
@@ -261,9 +267,9 @@ fn hostile_datagram(rng: &mut ChaCha8Rng, enc: &mut Encoder) -> Vec<u8> {
         }
         // unknown id
         3 => {
-            f[7] = rng.random();
-            f[8] = rng.random();
-            f[9] = rng.random();
+            for i in framing::V2_MSG_ID {
+                f[i] = rng.random();
+            }
             f
         }
         // random byte mutations
@@ -285,7 +291,7 @@ fn hostile_datagram(rng: &mut ChaCha8Rng, enc: &mut Encoder) -> Vec<u8> {
         }
         // length byte lies
         6 => {
-            f[1] = rng.random();
+            f[framing::PAYLOAD_LEN_AT] = rng.random();
             f
         }
         // valid (hostile only in content)
@@ -296,11 +302,11 @@ fn hostile_datagram(rng: &mut ChaCha8Rng, enc: &mut Encoder) -> Vec<u8> {
 /// What the SITL does with a datagram, minus the socket: parse, sanitise.
 fn parse_and_sanitise(d: &[u8], c: &mut Counters, prev: &mut Option<AttitudeTarget>) {
     let mut msgs = Vec::new();
-    wire::parse_datagram(d, c, |_, m| msgs.push(m));
+    framing::parse_datagram(d, c, |_, m| msgs.push(m));
     for m in msgs {
         match m {
             MavMessage::SET_ATTITUDE_TARGET(m) => {
-                if let Setpoint::Target(t) = wire::decode_attitude_target(&m, prev.as_ref(), c) {
+                if let Setpoint::Target(t) = codec::decode_attitude_target(&m, prev.as_ref(), c) {
                     assert!(t.thrust.0.is_finite() && (0.0..=1.0).contains(&t.thrust.0));
                     if let Some(q) = t.attitude {
                         assert!(q.coords.iter().all(|x| x.is_finite()));
@@ -309,13 +315,13 @@ fn parse_and_sanitise(d: &[u8], c: &mut Counters, prev: &mut Option<AttitudeTarg
                     if let Some(w) = t.body_rates {
                         assert!(w
                             .iter()
-                            .all(|x| x.is_finite() && x.abs() <= wire::MAX_BODY_RATE));
+                            .all(|x| x.is_finite() && x.abs() <= codec::MAX_BODY_RATE));
                     }
                     *prev = Some(t);
                 }
             }
             MavMessage::COMMAND_LONG(m) => {
-                let _ = wire::decode_command(&m, c);
+                let _ = codec::decode_command(&m, c);
             }
             _ => {}
         }
@@ -390,7 +396,7 @@ fn hostile_datagrams_through_the_real_socket() {
             let mut synced = false;
             while !synced {
                 let k = raw.recv(&mut buf).expect("the SITL answers");
-                wire::parse_datagram(&buf[..k], &mut scratch, |_, m| {
+                framing::parse_datagram(&buf[..k], &mut scratch, |_, m| {
                     if let MavMessage::COMMAND_ACK(a) = m {
                         synced |= a.command == mav::MavCmd::MAV_CMD_REQUEST_MESSAGE;
                     }
@@ -476,15 +482,15 @@ fn known_attitude_and_position_read_with_pymavlink_conventions() {
     let mut d = Vec::new();
     enc.push(
         &mut d,
-        &MavMessage::LOCAL_POSITION_NED(wire::local_position_ned(&s)),
+        &MavMessage::LOCAL_POSITION_NED(codec::local_position_ned(&s)),
     );
     enc.push(
         &mut d,
-        &MavMessage::ATTITUDE_QUATERNION(wire::attitude_quaternion(&s)),
+        &MavMessage::ATTITUDE_QUATERNION(codec::attitude_quaternion(&s)),
     );
     let mut c = Counters::default();
     let mut msgs = Vec::new();
-    wire::parse_datagram(&d, &mut c, |h, m| {
+    framing::parse_datagram(&d, &mut c, |h, m| {
         assert_eq!((h.system_id, h.component_id), (1, 1));
         msgs.push(m)
     });
@@ -506,7 +512,7 @@ fn known_attitude_and_position_read_with_pymavlink_conventions() {
     // FRD rates: yawing left = negative yawspeed.
     assert!((a.yawspeed + 0.3).abs() < 1e-6 && a.rollspeed.abs() < 1e-7);
     // And back.
-    let back = wire::state_from_wire(l, a, None, &mut c).unwrap();
+    let back = codec::state_from_wire(l, a, None, &mut c).unwrap();
     assert!((back.position - s.position).norm() < 1e-6);
     assert!(back.attitude.angle_to(&s.attitude) < 1e-6);
     assert!((back.body_rates - s.body_rates).norm() < 1e-6);
@@ -515,7 +521,7 @@ fn known_attitude_and_position_read_with_pymavlink_conventions() {
 #[test]
 fn level_facing_east_is_ned_yaw_90_on_the_wire() {
     let s = VehicleState::at_rest(Vector3::zeros());
-    let a = wire::attitude_quaternion(&s);
+    let a = codec::attitude_quaternion(&s);
     let (r, p, y) = pymavlink_euler([a.q1, a.q2, a.q3, a.q4]);
     assert!(r.abs() < 1e-6 && p.abs() < 1e-6);
     assert!((y.to_degrees() - 90.0).abs() < 1e-4);
@@ -546,18 +552,18 @@ fn thrust_curve_on_the_wire() {
             let m = mav::SET_ATTITUDE_TARGET_DATA {
                 time_boot_ms: h.now_ms() as u32,
                 thrust: u,
-                ..wire::encode_attitude_target(
+                ..codec::encode_attitude_target(
                     &AttitudeTarget::level(0.0, NormThrust(0.0)),
                     h.time(),
                 )
             };
             let bytes = enc.frame(&MavMessage::SET_ATTITUDE_TARGET(m));
             let mut got = None;
-            wire::parse_datagram(&bytes, &mut c, |_, m| got = Some(m));
+            framing::parse_datagram(&bytes, &mut c, |_, m| got = Some(m));
             let Some(MavMessage::SET_ATTITUDE_TARGET(m)) = got else {
                 panic!()
             };
-            let Setpoint::Target(t) = wire::decode_attitude_target(&m, None, &mut c) else {
+            let Setpoint::Target(t) = codec::decode_attitude_target(&m, None, &mut c) else {
                 panic!()
             };
             h.deliver(t, h.time());
@@ -702,12 +708,12 @@ fn arm_disarm_commands_are_acked() {
     c.hello();
     let _ = c.state();
     for (arm, expect) in [(true, true), (true, true), (false, false)] {
-        c.send(&MavMessage::COMMAND_LONG(wire::arm_disarm_command(arm, 0)));
+        c.send(&MavMessage::COMMAND_LONG(codec::arm_disarm_command(arm, 0)));
         let t0 = Instant::now();
         while c.acks.is_empty() && t0.elapsed() < Duration::from_secs(2) {
             let n = c.sock.recv(&mut c.buf).unwrap();
             let mut msgs = Vec::new();
-            wire::parse_datagram(&c.buf[..n], &mut c.counters, |_, m| msgs.push(m));
+            framing::parse_datagram(&c.buf[..n], &mut c.counters, |_, m| msgs.push(m));
             for m in msgs {
                 if let MavMessage::COMMAND_ACK(a) = m {
                     c.acks.push(a)
@@ -731,7 +737,7 @@ fn arm_disarm_commands_are_acked() {
     let mut result = None;
     while result.is_none() && t0.elapsed() < Duration::from_secs(2) {
         let n = c.sock.recv(&mut c.buf).unwrap();
-        wire::parse_datagram(&c.buf[..n], &mut c.counters, |_, m| {
+        framing::parse_datagram(&c.buf[..n], &mut c.counters, |_, m| {
             if let MavMessage::COMMAND_ACK(a) = m {
                 result = Some(a.result)
             }

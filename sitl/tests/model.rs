@@ -4,10 +4,11 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 use qp_sitl::dynamics::level;
-use qp_sitl::params::{RotorLayout, VehicleParams, GRAVITY};
+use qp_sitl::params::{RotorLayout, VehicleParams};
 use qp_sitl::sim::{Sim, Watchdog, PHYSICS_DT};
-use qp_sitl::state::{AttitudeTarget, VehicleState};
-use qp_sitl::units::NormThrust;
+use qp_wire::state::{AttitudeTarget, VehicleState};
+use qp_wire::units::NormThrust;
+use qp_wire::units::GRAVITY;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
@@ -258,7 +259,7 @@ fn rates_only_mode_tracks_a_rate() {
         let yaw_before = qp_sitl::dynamics::heading(&sim.state().attitude);
         hold(&mut sim, target, 0.5);
         let yaw_after = qp_sitl::dynamics::heading(&sim.state().attitude);
-        let turned = qp_sitl::frames::wrap_pi(yaw_after - yaw_before);
+        let turned = qp_wire::frames::wrap_pi(yaw_after - yaw_before);
         assert!(
             (turned - 1.0).abs() < 1e-3,
             "{name}: turned {turned} rad in 0.5 s"

@@ -5,9 +5,12 @@
 use mavlink::dialects::common as mav;
 use nalgebra::{UnitQuaternion, Vector3};
 use qp_sitl::link::{spawn_sitl, Pacing, SitlConfig, SitlReport};
-use qp_sitl::params::{AttitudeGains, VehicleParams, ATTITUDE_PARAMS};
-use qp_sitl::wire::{self, Counters, Encoder, MavMessage};
-use qp_sitl::{AttitudeTarget, NormThrust, VehicleState};
+use qp_sitl::params::VehicleParams;
+use qp_wire::codec::{self, MavMessage};
+use qp_wire::framing::{self, Encoder};
+use qp_wire::gains::{AttitudeGains, ATTITUDE_PARAMS};
+use qp_wire::Counters;
+use qp_wire::{AttitudeTarget, NormThrust, VehicleState};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::net::{SocketAddr, UdpSocket};
@@ -88,12 +91,12 @@ impl Peer {
         };
         self.max_len = self.max_len.max(n);
         let mut msgs = Vec::new();
-        wire::parse_datagram(&self.buf[..n], &mut self.counters, |_, m| msgs.push(m));
+        framing::parse_datagram(&self.buf[..n], &mut self.counters, |_, m| msgs.push(m));
         for m in msgs {
             match m {
                 MavMessage::PARAM_VALUE(v) => self.values.push(v),
                 MavMessage::PARAM_ERROR(e) => self.errors.push(e),
-                MavMessage::STATUSTEXT(s) => self.texts.push(wire::statustext_str(&s)),
+                MavMessage::STATUSTEXT(s) => self.texts.push(codec::statustext_str(&s)),
                 MavMessage::LOCAL_POSITION_NED(l) => self.tick = Some(l.time_boot_ms),
                 _ => {}
             }
@@ -143,7 +146,7 @@ impl Peer {
 
     /// Announce ourselves and wait for the first state (the SITL sends to whoever it heard).
     fn hello(&mut self) {
-        self.send(&MavMessage::HEARTBEAT(wire::heartbeat_companion()));
+        self.send(&MavMessage::HEARTBEAT(codec::heartbeat_companion()));
         let t0 = Instant::now();
         while self.tick.is_none() {
             assert!(t0.elapsed() < PATIENCE, "no state from the SITL");
@@ -211,7 +214,7 @@ impl Peer {
 }
 
 fn name(v: &mav::PARAM_VALUE_DATA) -> &str {
-    wire::param_id_str(&v.param_id).unwrap()
+    codec::param_id_str(&v.param_id).unwrap()
 }
 
 #[test]
@@ -221,7 +224,7 @@ fn list_read_and_set_over_udp() {
     c.hello();
     let tick0 = c.tick;
     // List: all twelve, param_count and param_index right, REAL32, the preset's values.
-    c.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
+    c.send(&MavMessage::PARAM_REQUEST_LIST(codec::param_request_list()));
     let all = c.values(12);
     assert_eq!(all.len(), 12);
     let g = params().attitude;
@@ -247,7 +250,7 @@ fn list_read_and_set_over_udp() {
     ));
     let v = c.values(1);
     assert_eq!((name(&v[0]), v[0].param_index), ("MC_PITCHRATE_MAX", 1));
-    c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(
+    c.send(&MavMessage::PARAM_REQUEST_READ(codec::param_request_read(
         11,
     )));
     assert_eq!(name(&c.values(1)[0]), "MC_YAW_P");
@@ -258,7 +261,9 @@ fn list_read_and_set_over_udp() {
         ("MC_ROLLRATE_MAX", 360.0, 5)
     );
     c.set_real("MC_ROLLRATE_P", 120.0);
-    c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(6)));
+    c.send(&MavMessage::PARAM_REQUEST_READ(codec::param_request_read(
+        6,
+    )));
     assert_eq!(c.values(1)[0].param_value, 120.0);
     c.sync();
     assert_eq!(
@@ -338,12 +343,12 @@ fn refused_sets_answer_the_old_value_with_param_error() {
             "{n} {v}: the old value"
         );
         let e = c.errors.pop().expect("PARAM_ERROR with the reason");
-        assert_eq!((wire::param_id_str(&e.param_id), e.error), (Some(n), err));
-        assert_eq!(e.target_component, wire::AUTOPILOT_COMPONENT);
+        assert_eq!((codec::param_id_str(&e.param_id), e.error), (Some(n), err));
+        assert_eq!(e.target_component, codec::AUTOPILOT_COMPONENT);
     }
     // Unknown names and indices: PARAM_ERROR DOES_NOT_EXIST only, no PARAM_VALUE.
     c.set("MC_ROLL_Q", 1.0, T::MAV_PARAM_TYPE_REAL32);
-    c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(
+    c.send(&MavMessage::PARAM_REQUEST_READ(codec::param_request_read(
         99,
     )));
     c.sync();
@@ -448,7 +453,7 @@ fn hostile_param_packets_never_panic_and_the_service_still_answers() {
         std::thread::sleep(qp_sitl::link::DEFAULT_LIST_INTERVAL + Duration::from_millis(20));
         c.drain();
         c.values.clear();
-        c.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
+        c.send(&MavMessage::PARAM_REQUEST_LIST(codec::param_request_list()));
         let got = c.values_within(12, Duration::from_millis(500));
         if got.len() == 12 {
             break got;
@@ -493,8 +498,10 @@ fn roll_step(rate_p: Option<f32>, spam: bool) -> (Vec<f64>, SitlReport) {
         // Wait for the state of tick k.
         c.await_tick(k * 10);
         if spam {
-            c.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
-            c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(3)));
+            c.send(&MavMessage::PARAM_REQUEST_LIST(codec::param_request_list()));
+            c.send(&MavMessage::PARAM_REQUEST_READ(codec::param_request_read(
+                3,
+            )));
         }
         let roll = if k >= 20 { step } else { 0.0 };
         let thrust = p.hover_thrust().0 / roll.cos();
@@ -503,9 +510,9 @@ fn roll_step(rate_p: Option<f32>, spam: bool) -> (Vec<f64>, SitlReport) {
             body_rates: None,
             thrust: NormThrust(thrust),
         };
-        let tick = wire::time_from_millis(k * 10);
+        let tick = codec::time_from_millis(k * 10);
         c.send(&MavMessage::SET_ATTITUDE_TARGET(
-            wire::encode_attitude_target(&t, tick),
+            codec::encode_attitude_target(&t, tick),
         ));
     }
     c.await_tick(800);
@@ -568,7 +575,7 @@ fn real_time_pacing_answers_parameters_too() {
     c.hello();
     c.values.clear();
     assert_eq!(c.set_real("MC_YAW_P", 4.0).param_value, 4.0);
-    c.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
+    c.send(&MavMessage::PARAM_REQUEST_LIST(codec::param_request_list()));
     let all = c.values(12);
     assert_eq!(all.len(), 12);
     assert_eq!(all[11].param_value, 4.0);
@@ -587,9 +594,9 @@ fn fly_ticks(c: &mut Peer, from: u32, to: u32) {
             break;
         }
         let t = AttitudeTarget::level(0.0, p.hover_thrust());
-        let tick = wire::time_from_millis(k * 10);
+        let tick = codec::time_from_millis(k * 10);
         c.send(&MavMessage::SET_ATTITUDE_TARGET(
-            wire::encode_attitude_target(&t, tick),
+            codec::encode_attitude_target(&t, tick),
         ));
     }
 }
@@ -641,7 +648,9 @@ fn a_flood_of_refused_sets_never_kills_the_sitl_and_its_queues_stay_bounded() {
     assert!(!sitl.is_finished(), "the SITL thread is alive");
     // Still answers.
     c.values.clear();
-    c.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(3)));
+    c.send(&MavMessage::PARAM_REQUEST_READ(codec::param_request_read(
+        3,
+    )));
     assert_eq!(c.values(1).len(), 1);
     assert!(
         c.max_len <= qp_sitl::link::MAX_DATAGRAM,
@@ -692,7 +701,9 @@ fn delayed_replies_go_to_whoever_asked_and_lists_are_rate_limited() {
     let mut asker = Peer::new(sitl.local_addr());
     flyer.hello();
     fly_ticks(&mut flyer, 0, 2);
-    asker.send(&MavMessage::PARAM_REQUEST_READ(wire::param_request_read(3)));
+    asker.send(&MavMessage::PARAM_REQUEST_READ(codec::param_request_read(
+        3,
+    )));
     // The flyer's setpoints make it the SITL's peer again; the reply falls due 40 ms later.
     fly_ticks(&mut flyer, 2, 12);
     flyer.drain();
@@ -706,7 +717,7 @@ fn delayed_replies_go_to_whoever_asked_and_lists_are_rate_limited() {
     assert_eq!(got[0].param_index, 3);
     // 100 lists within the interval: one is answered.
     for _ in 0..100 {
-        asker.send(&MavMessage::PARAM_REQUEST_LIST(wire::param_request_list()));
+        asker.send(&MavMessage::PARAM_REQUEST_LIST(codec::param_request_list()));
     }
     fly_ticks(&mut flyer, 12, 30);
     asker.drain();
@@ -716,21 +727,16 @@ fn delayed_replies_go_to_whoever_asked_and_lists_are_rate_limited() {
 }
 
 #[test]
-fn a_pinned_lockstep_sitl_flies_bit_identically_and_affinity_round_trips() {
-    use qp_sitl::link::affinity;
+fn a_pinned_lockstep_sitl_flies_bit_identically_and_a_pin_holds_for_its_thread_only() {
+    use qp_wire::affinity;
     let cpus = affinity::allowed_cpus();
     assert!(!cpus.is_empty());
-    // Pin and restore on a thread of our own (not the test harness's).
-    let c = cpus.clone();
-    std::thread::spawn(move || {
-        let saved = affinity::current_thread().unwrap();
-        assert!(affinity::pin_current_thread(*c.last().unwrap()));
-        assert_eq!(affinity::allowed_cpus(), vec![*c.last().unwrap()]);
-        assert!(affinity::restore_current_thread(&saved));
-        assert_eq!(affinity::allowed_cpus(), c);
-    })
-    .join()
-    .unwrap();
+    // Pinned on a thread of its own (nothing is ever restored): that thread sees one CPU, the
+    // thread that asked for it keeps them all.
+    let last = *cpus.last().unwrap();
+    let seen = affinity::run_pinned("qp-test-pin", last, affinity::allowed_cpus).unwrap();
+    assert_eq!(seen, vec![last]);
+    assert_eq!(affinity::allowed_cpus(), cpus);
     let run = |pin: Option<usize>| {
         let mut cfg = sitl_config();
         cfg.pin_cpu = pin;

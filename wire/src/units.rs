@@ -1,7 +1,11 @@
 //! Newtypes for quantities that are easy to mix up: newtons vs normalised thrust, simulated vs
-//! wall-clock time. A bare `f64` crossing a module boundary is a bug waiting to happen.
+//! wall-clock time. A bare `f64` crossing a module boundary is a bug waiting to happen. Also the
+//! one value of gravity both ends use.
 
 use serde::{Deserialize, Serialize};
+
+/// Standard gravity, m/s², acting along −z (ENU): the vehicle model's and the autopilot's.
+pub const GRAVITY: f64 = 9.81;
 
 /// A force in newtons.
 #[derive(Debug, Clone, Copy, PartialEq, PartialOrd, Default, Serialize, Deserialize)]
@@ -10,7 +14,7 @@ pub struct Newtons(pub f64);
 /// Collective thrust normalised to `[0, 1]`, as carried by MAVLink `SET_ATTITUDE_TARGET.thrust`.
 ///
 /// The curve from normalised thrust to newtons is linear in force (see
-/// [`crate::params::VehicleParams::thrust_from_normalised`]): `T = u * T_max`, with
+/// `qp_sitl::params::VehicleParams::thrust_from_normalised`): `T = u * T_max`, with
 /// `T_max = 4 k_thrust omega_max^2`. Linear in force means the offboard controller can
 /// invert it exactly with nothing but `T_max`.
 #[derive(Debug, Clone, Copy, PartialEq, PartialOrd, Default, Serialize, Deserialize)]
