@@ -8,61 +8,19 @@
 //! lockstep flight's log replay deterministically.
 //!
 //! [`TlogWriter`] is what the links call for every datagram they send or receive
-//! ([`TlogWriter::record_datagram`] splits a datagram holding several frames into one record per
-//! frame, as the format requires). [`write_flight_tlog`] writes the vehicle link of a flown
-//! [`Flight`] (state up, setpoints down) from the runner's log, so every `fly --out` has a tlog
-//! even where the link itself does not record. [`TlogReader`] reads one back (tests, replay).
+//! ([`TlogWriter::record_datagram`] cuts a datagram holding several frames into one record per
+//! frame, as the format requires, through the one framer [`qp_wire::framing`]: only valid
+//! frames are recorded, so every record reads back). [`TlogReader`] reads one back (tests,
+//! replay). The codec knows nothing of flights: `crate::report::flight_tlog` writes a flown
+//! flight as a tlog.
 
-use crate::runner::Flight;
 use mavlink::MavHeader;
-use qp_sitl::wire::{
-    self, Encoder, MavMessage, CRC_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX_V1, STX_V2, V2_HEADER,
-};
-use qp_sitl::SimTime;
+use qp_wire::codec::MavMessage;
+use qp_wire::framing::{self, Encoder};
+use qp_wire::{Counters, SimTime};
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::Path;
-
-/// MAVLink 1 header length (marker, len, seq, sys, comp, msgid).
-const V1_HEADER: usize = 6;
-
-/// Length of the complete frame starting at `buf[0]`, if `buf` starts with a frame header.
-/// Lengths come from the header alone (the CRC is the reader's business; the frame layout
-/// constants are `qp_sitl::wire`'s, the one framing module).
-pub fn frame_len(buf: &[u8]) -> Option<usize> {
-    match *buf.first()? {
-        STX_V2 if buf.len() >= 3 => {
-            let signed = buf[2] & IFLAG_SIGNED != 0;
-            let sig = if signed { SIGNATURE_LEN } else { 0 };
-            Some(V2_HEADER + buf[1] as usize + CRC_LEN + sig)
-        }
-        STX_V1 if buf.len() >= 2 => Some(V1_HEADER + buf[1] as usize + CRC_LEN),
-        _ => None,
-    }
-}
-
-/// Split a datagram into its MAVLink frames (bytes before a start marker and a truncated tail
-/// are skipped).
-pub fn split_frames(mut buf: &[u8]) -> Vec<&[u8]> {
-    let mut out = Vec::new();
-    while !buf.is_empty() {
-        match frame_len(buf) {
-            Some(n) if n <= buf.len() => {
-                out.push(&buf[..n]);
-                buf = &buf[n..];
-            }
-            Some(_) => break,
-            None => {
-                // Resynchronise on the next start marker.
-                match buf[1..].iter().position(|b| *b == STX_V2 || *b == STX_V1) {
-                    Some(i) => buf = &buf[i + 1..],
-                    None => break,
-                }
-            }
-        }
-    }
-    out
-}
 
 /// Writes a `.tlog`. Buffered; call [`TlogWriter::finish`] (or drop it) to flush.
 pub struct TlogWriter<W: Write = BufWriter<File>> {
@@ -107,12 +65,26 @@ impl<W: Write> TlogWriter<W> {
         Ok(())
     }
 
-    /// Append every frame of a datagram as it went on (or came off) the wire.
+    /// Append every valid frame of a datagram as it went on (or came off) the wire (junk,
+    /// truncated and corrupt frames are left out: the framer drops them).
     pub fn record_datagram(&mut self, time_us: u64, datagram: &[u8]) -> std::io::Result<()> {
-        for f in split_frames(datagram) {
-            self.record_frame(time_us, f)?;
-        }
-        Ok(())
+        self.record_datagram_where(time_us, datagram, |_| true)
+    }
+
+    /// [`Self::record_datagram`], keeping only the frames whose message `keep` takes.
+    pub fn record_datagram_where(
+        &mut self,
+        time_us: u64,
+        datagram: &[u8],
+        keep: impl Fn(&MavMessage) -> bool,
+    ) -> std::io::Result<()> {
+        let mut result = Ok(());
+        framing::walk_frames(datagram, &mut Counters::default(), |raw, _, msg| {
+            if result.is_ok() && keep(&msg) {
+                result = self.record_frame(time_us, raw);
+            }
+        });
+        result
     }
 
     /// Encode `msg` with `enc` (keeping its sequence numbers) and append it.
@@ -131,51 +103,6 @@ impl<W: Write> TlogWriter<W> {
         self.out.flush()?;
         Ok(self.out)
     }
-}
-
-/// Write the vehicle link of `flight` as a tlog: per control tick, the SITL's
-/// `LOCAL_POSITION_NED` + `ATTITUDE_QUATERNION` (+ `ACTUATOR_OUTPUT_STATUS` when rotor speeds
-/// are known) up, and the autopilot's `SET_ATTITUDE_TARGET` down, plus the vehicle's HEARTBEAT
-/// once a second; stamped with the tick's simulated time. Returns the number of records.
-pub fn write_flight_tlog(path: &Path, flight: &Flight) -> anyhow::Result<u64> {
-    let mut w = TlogWriter::create(path)?;
-    let mut up = Encoder::sitl();
-    let mut down = Encoder::autopilot();
-    let mut next_heartbeat = f64::NEG_INFINITY;
-    for tick in &flight.ticks {
-        let s = &tick.state;
-        let us = s.time.micros();
-        if s.time.secs() >= next_heartbeat {
-            let hb = wire::heartbeat_vehicle(
-                true,
-                mavlink::dialects::common::MavState::MAV_STATE_ACTIVE,
-            );
-            w.record_message(us, &mut up, &MavMessage::HEARTBEAT(hb))?;
-            next_heartbeat = s.time.secs() + 1.0;
-        }
-        w.record_message(
-            us,
-            &mut up,
-            &MavMessage::LOCAL_POSITION_NED(wire::local_position_ned(s)),
-        )?;
-        w.record_message(
-            us,
-            &mut up,
-            &MavMessage::ATTITUDE_QUATERNION(wire::attitude_quaternion(s)),
-        )?;
-        if s.rotor_speeds.iter().any(|w| *w != 0.0) {
-            w.record_message(
-                us,
-                &mut up,
-                &MavMessage::ACTUATOR_OUTPUT_STATUS(wire::actuator_output_status(s)),
-            )?;
-        }
-        let sp = wire::encode_attitude_target(&tick.output.target, s.time);
-        w.record_message(us, &mut down, &MavMessage::SET_ATTITUDE_TARGET(sp))?;
-    }
-    let n = w.records();
-    w.finish()?;
-    Ok(n)
 }
 
 /// One record read back from a tlog.
@@ -221,14 +148,14 @@ impl<R: Read> TlogReader<R> {
         let time_us = u64::from_be_bytes(ts);
         let mut head = [0u8; 3];
         self.input.read_exact(&mut head)?;
-        let n = frame_len(&head)
+        let n = framing::frame_len(&head)
             .ok_or_else(|| anyhow::anyhow!("tlog: no MAVLink frame after timestamp {time_us}"))?;
         let mut frame = head.to_vec();
         frame.resize(n, 0);
         self.input.read_exact(&mut frame[3..])?;
-        let mut counters = wire::Counters::default();
+        let mut counters = Counters::default();
         let mut got = None;
-        wire::parse_datagram(&frame, &mut counters, |h, m| {
+        framing::parse_datagram(&frame, &mut counters, |h, m| {
             got.get_or_insert((h, m));
         });
         let (header, message) = got.ok_or_else(|| {
@@ -255,17 +182,22 @@ impl<R: Read> TlogReader<R> {
 mod tests {
     use super::*;
 
+    use qp_wire::codec;
+
     #[test]
     fn splits_concatenated_frames() {
         let mut enc = Encoder::sitl();
         let mut buf = vec![0x00, 0x42];
-        let a = MavMessage::HEARTBEAT(wire::heartbeat_companion());
+        let a = MavMessage::HEARTBEAT(codec::heartbeat_companion());
         enc.push(&mut buf, &a);
         enc.push(&mut buf, &a);
-        let frames = split_frames(&buf);
-        assert_eq!(frames.len(), 2);
+        // A corrupt third frame is not recorded (it would not read back).
+        let mut bad = enc.frame(&a);
+        bad[framing::V2_HEADER] ^= 0x40;
+        buf.extend(bad);
         let mut w = TlogWriter::new(Vec::new());
         w.record_datagram(5, &buf).unwrap();
+        assert_eq!(w.records(), 2);
         let bytes = w.finish().unwrap();
         let recs = TlogReader::new(bytes.as_slice()).read_all().unwrap();
         assert_eq!(recs.len(), 2);

@@ -16,6 +16,7 @@
 //! [`progress`] (indicatif bars that stay quiet when nobody is watching).
 
 pub mod csv;
+pub mod flight_tlog;
 pub mod map;
 pub mod plot;
 pub mod progress;
@@ -90,7 +91,7 @@ pub fn write_flight_report_with(
 
     bar.set_message("vehicle.tlog");
     let tlog_path = dir.join("vehicle.tlog");
-    crate::tlog::write_flight_tlog(&tlog_path, flight)?;
+    flight_tlog::write_flight_tlog(&tlog_path, flight)?;
     files.push(tlog_path);
     bar.inc(1);
 
