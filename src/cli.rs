@@ -617,7 +617,8 @@ fn fly_prepared_with(
     a: &FlyArgs,
     pin: bool,
 ) -> Result<runner::Flight, CliError> {
-    use crate::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
+    use crate::vehicle::in_process::InProcessVehicle;
+    use crate::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
     let harness = a.sim.harness(cfg.control_period())?;
     let sc = sitl_config_for(&prep.mission, cfg, harness, a.realtime);
     let failed = |e: anyhow::Error| CliError::Failed(e);

@@ -5,10 +5,10 @@ use nalgebra::{UnitQuaternion, Vector3};
 use qp_sitl::faults::{LinkFaults, MocapConfig};
 use qp_sitl::link::{spawn_sitl, Pacing, SitlConfig, SitlReport};
 use qp_sitl::params::VehicleParams;
-use qp_sitl::wire::Counters;
-use qp_sitl::{AttitudeTarget, Newtons, SimTime, VehicleState};
+use qp_wire::{AttitudeTarget, Counters, Newtons, SimTime, VehicleState};
+use quadpilot::vehicle::in_process::InProcessVehicle;
+use quadpilot::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
 use quadpilot::vehicle::VehicleLink;
-use quadpilot::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
@@ -257,7 +257,7 @@ fn arm_disarm_over_udp() {
     v.arm().unwrap(); // idempotent
     let s = v.next_state().unwrap();
     v.send_target(
-        &AttitudeTarget::level(0.0, qp_sitl::NormThrust(0.3)),
+        &AttitudeTarget::level(0.0, qp_wire::NormThrust(0.3)),
         s.time,
     )
     .unwrap();
@@ -308,7 +308,7 @@ fn unanswered_ticks_pass_without_a_setpoint_and_the_watchdog_acts() {
 // Onboard attitude gains over the parameter protocol
 // ----------------------------------------------------------------------------------------------
 
-use qp_sitl::params::AttitudeGains;
+use qp_wire::gains::AttitudeGains;
 use quadpilot::vehicle::GainOutcome;
 
 /// Softer roll/pitch gains (stable on the crazyflie model) used mid-flight.
@@ -460,7 +460,7 @@ fn gains_set_through_a_lossy_radio_are_still_confirmed() {
 /// Gains as the vehicle confirms them: every value through float32 (and deg/s).
 fn wire_image(gains: &AttitudeGains) -> AttitudeGains {
     let mut g = AttitudeGains::default();
-    for p in qp_sitl::params::ATTITUDE_PARAMS.iter() {
+    for p in qp_wire::gains::ATTITUDE_PARAMS.iter() {
         p.put(&mut g, p.get(gains) as f32 as f64);
     }
     g

@@ -1,11 +1,22 @@
 //! The autopilot's view of the vehicle: whatever carries setpoints down and state up.
 //!
-//! Two implementations: the in-process SITL harness (fast batch runs, unit tests) and the
-//! MAVLink UDP vehicle link (the default path of `quadpilot fly`). The runner is written against
-//! this trait only, so both paths fly the same code.
+//! [`VehicleLink`] is the trait the flight loop is written against, so every vehicle flies the
+//! same code. Two implementations: [`udp::UdpVehicle`] (MAVLink over UDP to the SITL, the
+//! default path of `quadpilot fly`) and [`in_process::InProcessVehicle`] (the SITL harness in
+//! this process: fast batch runs, unit tests); [`param_client`] is their shared, pure client of
+//! the parameter protocol for the onboard gains.
+//!
+//! Tick protocol, both: `next_state` returns the state of the vehicle's current tick;
+//! `send_target(t, state.time)` answers it. If `next_state` is called again without an answer,
+//! the tick passes with no new setpoint (the vehicle holds the last one and its watchdog keeps
+//! counting) — over UDP this is an all-ignore `SET_ATTITUDE_TARGET`.
 
-use qp_sitl::params::AttitudeGains;
-use qp_sitl::{AttitudeTarget, SimTime, VehicleState};
+pub mod in_process;
+pub mod param_client;
+pub mod udp;
+
+use qp_wire::gains::AttitudeGains;
+use qp_wire::{AttitudeTarget, SimTime, VehicleState};
 
 /// A vehicle that the position loop drives one control tick at a time.
 pub trait VehicleLink {
@@ -32,11 +43,11 @@ pub trait VehicleLink {
 
     /// Ask the vehicle to fly with these onboard attitude gains. Never blocks: only the values
     /// that differ from the confirmed ones are queued, as one set per parameter
-    /// (`qp_sitl::params::ATTITUDE_PARAMS`, PX4 names), and confirmed or refused later — see
+    /// (`qp_wire::gains::ATTITUDE_PARAMS`, PX4 names), and confirmed or refused later — see
     /// [`Self::take_gain_reports`]. The vehicle checks each set on its own against its current
     /// other gains (range, loop stability), as PX4 does; so sets go out one at a time, the next
     /// only once the previous is decided, in an order that keeps every intermediate set of gains
-    /// stable (`vehicle_link::param_client::safe_order`: e.g. lowering damping and gain
+    /// stable ([`param_client::safe_order`]: e.g. lowering damping and gain
     /// together, the gain goes first), and a later call replaces what is still queued. Over
     /// MAVLink a set is resent until its `PARAM_VALUE` echo arrives (a few tries, with a timeout
     /// in vehicle time); the new value acts from the vehicle's next attitude tick. `Err` only if
@@ -66,7 +77,7 @@ pub trait VehicleLink {
 /// What became of one parameter set of [`VehicleLink::set_attitude_gains`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GainReport {
-    /// The PX4 parameter name (`qp_sitl::params::ATTITUDE_PARAMS`).
+    /// The PX4 parameter name (`qp_wire::gains::ATTITUDE_PARAMS`).
     pub name: &'static str,
     /// The value asked for, wire units (deg/s for the `*RATE_MAX`).
     pub requested: f64,

@@ -1,6 +1,6 @@
 //! The autopilot's half of the parameter protocol for the vehicle's onboard attitude gains.
 //!
-//! Why it exists: [`super::UdpVehicle`] must read the gains at connect and change them in
+//! Why it exists: [`super::udp::UdpVehicle`] must read the gains at connect and change them in
 //! flight over a lossy radio without ever blocking the 100 Hz loop. This is that bookkeeping as
 //! a pure state machine — no socket, no clock: every call takes "now" in milliseconds and
 //! returns the messages to send — so the vehicle link drives it with *vehicle* (simulated)
@@ -33,11 +33,10 @@
 //! arrive. Values are keyed by name, as the spec says, and kept in wire units (float32, deg/s for
 //! the rate limits).
 
-use crate::vehicle::{GainOutcome, GainReport};
-use qp_sitl::params::{
-    same_value as same, AttitudeGains, GainKind, VehicleParams, ATTITUDE_PARAMS,
-};
-use qp_sitl::wire::{self, MavMessage};
+use super::{GainOutcome, GainReport};
+use qp_sitl::params::VehicleParams;
+use qp_wire::codec::{self, MavMessage};
+use qp_wire::gains::{same_value as same, AttitudeGains, GainKind, ATTITUDE_PARAMS};
 
 const N: usize = ATTITUDE_PARAMS.len();
 
@@ -258,7 +257,7 @@ impl ParamClient {
                 });
             }
         }
-        vec![MavMessage::PARAM_REQUEST_LIST(wire::param_request_list())]
+        vec![MavMessage::PARAM_REQUEST_LIST(codec::param_request_list())]
     }
 
     /// Queue the sets that take the vehicle to `gains` (see [`crate::vehicle::VehicleLink::
@@ -330,7 +329,7 @@ impl ParamClient {
             attempts: 1,
             mismatches: 0,
         });
-        vec![MavMessage::PARAM_SET(wire::param_set(next, v))]
+        vec![MavMessage::PARAM_SET(codec::param_set(next, v))]
     }
 
     /// The set in flight is decided: report it, note how many of its tries may still be
@@ -392,7 +391,7 @@ impl ParamClient {
         p.attempts += 1;
         p.sent_ms = now_ms;
         self.current = Some(p);
-        vec![MavMessage::PARAM_SET(wire::param_set(i, p.value))]
+        vec![MavMessage::PARAM_SET(codec::param_set(i, p.value))]
     }
 
     /// A `PARAM_ERROR` about parameter `i` arrived: it refers to the `PARAM_VALUE` of `i` that
@@ -418,7 +417,7 @@ impl ParamClient {
                     p.attempts += 1;
                     p.sent_ms = now_ms;
                     self.current = Some(p);
-                    out.push(MavMessage::PARAM_SET(wire::param_set(p.index, p.value)));
+                    out.push(MavMessage::PARAM_SET(codec::param_set(p.index, p.value)));
                 }
             }
         }
@@ -431,7 +430,7 @@ impl ParamClient {
                         r.attempts += 1;
                         r.sent_ms = now_ms;
                         self.reads[i] = Some(r);
-                        out.push(MavMessage::PARAM_REQUEST_READ(wire::param_request_read(i)));
+                        out.push(MavMessage::PARAM_REQUEST_READ(codec::param_request_read(i)));
                     }
                 }
             }
@@ -504,7 +503,7 @@ mod tests {
         msgs.iter()
             .filter_map(|m| match m {
                 MavMessage::PARAM_SET(s) => Some((
-                    wire::param_id_str(&s.param_id).unwrap().to_string(),
+                    codec::param_id_str(&s.param_id).unwrap().to_string(),
                     s.param_value,
                 )),
                 _ => None,
@@ -646,7 +645,7 @@ mod tests {
                     if lost() {
                         continue;
                     }
-                    let i = AttitudeGains::param_index(wire::param_id_str(&s.param_id).unwrap())
+                    let i = AttitudeGains::param_index(codec::param_id_str(&s.param_id).unwrap())
                         .unwrap();
                     let refused = match vehicle.with_param(i, s.param_value as f64) {
                         Ok(g) if g.validate_for(&p, dt).is_ok() => {

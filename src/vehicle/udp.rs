@@ -1,23 +1,13 @@
-//! The autopilot's side of the vehicle link: two implementations of
-//! [`VehicleLink`](crate::vehicle::VehicleLink) that fly the same way.
+//! [`UdpVehicle`]: the vehicle over MAVLink/UDP — the SITL (`qp_sitl::link`) or anything that
+//! speaks its link. The autopilot is component 191 (onboard computer) of system 1: it
+//! assembles `LOCAL_POSITION_NED` + `ATTITUDE_QUATERNION` (+ `ACTUATOR_OUTPUT_STATUS`) of one
+//! tick into a [`VehicleState`], sends setpoints as `SET_ATTITUDE_TARGET` with `time_boot_ms` =
+//! the tick they answer (the lockstep echo), and arms/disarms by `COMMAND_LONG` with
+//! `COMMAND_ACK` wait and retries. Every wait has a timeout and a clear error; nothing blocks
+//! forever. Messages are the shared codec's ([`qp_wire::codec`]), framed by [`qp_wire::framing`].
 //!
-//! * [`UdpVehicle`] talks MAVLink over UDP to the SITL (`qp_sitl::link`), as component 191
-//!   (onboard computer) of system 1: it assembles `LOCAL_POSITION_NED` + `ATTITUDE_QUATERNION`
-//!   (+ `ACTUATOR_OUTPUT_STATUS`) of one tick into a [`VehicleState`], sends setpoints as
-//!   `SET_ATTITUDE_TARGET` with `time_boot_ms` = the tick they answer (the lockstep echo), and
-//!   arms/disarms by `COMMAND_LONG` with `COMMAND_ACK` wait and retries. Every wait has a
-//!   timeout and a clear error; nothing blocks forever.
-//! * [`InProcessVehicle`] drives a [`Harness`] directly — the same harness the UDP server
-//!   runs — with the same tick protocol, so `fly --in-process` and `fly` differ only by the
-//!   float32 wire quantisation (and not at all with [`InProcessVehicle::wire_exact`]).
-//!
-//! Tick protocol, both paths: `next_state` returns the state of the vehicle's current tick;
-//! `send_target(t, state.time)` answers it. If `next_state` is called again without an answer,
-//! the tick passes with no new setpoint (the vehicle holds the last one and its watchdog keeps
-//! counting) — over UDP this is an all-ignore `SET_ATTITUDE_TARGET`.
-//!
-//! Onboard attitude gains ([`VehicleLink::set_attitude_gains`]): [`UdpVehicle`] reads them at
-//! connect with one `PARAM_REQUEST_LIST`, sent once and waited for at most
+//! Onboard attitude gains ([`VehicleLink::set_attitude_gains`]): read at connect with one
+//! `PARAM_REQUEST_LIST`, sent once and waited for at most
 //! [`UdpVehicleConfig::param_connect_timeout`] — a wait that only decides *when* the answers are
 //! taken in, never what is sent: gaps are read by index from vehicle time in `next_state`, like
 //! every retry, so the radio's seeded generators see the same requests whatever the scheduling
@@ -26,32 +16,25 @@
 //! [`UdpVehicleConfig::param_timeout`] of *vehicle* time until its `PARAM_VALUE` echo — never
 //! waiting for it: the retries ride on `next_state`, so the control loop is never held up, and
 //! in lockstep a run with a set in it (even over a lossy radio) stays a pure function of its
-//! inputs. The bookkeeping is the pure [`param_client::ParamClient`]. [`InProcessVehicle`]
-//! applies sets directly to its harness by the same per-parameter rule
-//! ([`Harness::apply_param`]), in the same order and one per tick as the UDP echoes allow
-//! without latency, so both paths end up with the same gains at the same tick.
+//! inputs. The bookkeeping is the pure [`ParamClient`].
 //!
 //! The UDP socket is a `std` socket: the lockstep ping-pong is latency-bound and has a single
 //! peer, so a plain `recv` beats an async reactor. While waiting for a state, `next_state`
 //! spin-polls a fast-answering SITL for up to [`UdpVehicleConfig::lockstep_spin`] before it
-//! blocks ([`qp_wire::spin::SpinRecv`]; the same as the SITL's side, see `qp_sitl::link`): the
-//! blocking hand-over's wake-up, not the work, was most of a lockstep tick. A SITL that paces
-//! in real time keeps the link cold, so no spinning; every other wait (connect, ACKs,
-//! parameters at connect) blocks.
+//! blocks ([`qp_wire::spin::SpinRecv`], the same as the SITL's side): the blocking hand-over's
+//! wake-up, not the work, was most of a lockstep tick. A SITL that paces in real time keeps the
+//! link cold, so no spinning; every other wait (connect, ACKs, parameters at connect) blocks.
 
-pub mod param_client;
-
+use super::param_client::{self, ParamClient};
+use super::{Battery, GainReport, VehicleLink};
 use crate::tlog::TlogWriter;
-use crate::vehicle::{GainReport, VehicleLink};
 use anyhow::{anyhow, bail, Context};
 use mavlink::dialects::common as mav;
-use param_client::ParamClient;
-use qp_sitl::harness::{describe_event, Harness};
-use qp_sitl::link::SitlConfig;
-use qp_sitl::params::{AttitudeGains, ATTITUDE_PARAMS};
-use qp_sitl::wire::{self, Counters, Encoder, MavMessage};
-use qp_sitl::{AttitudeTarget, SimTime, VehicleState};
+use qp_wire::codec::{self, MavMessage};
+use qp_wire::framing::{self, Encoder};
+use qp_wire::gains::AttitudeGains;
 use qp_wire::spin::SpinRecv;
+use qp_wire::{AttitudeTarget, Counters, SimTime, VehicleState};
 use std::fs::File;
 use std::io::{BufWriter, ErrorKind};
 use std::net::{SocketAddr, UdpSocket};
@@ -81,7 +64,7 @@ pub struct UdpVehicleConfig {
     /// that leaves its loop unstable; see [`param_client::safe_order`]).
     pub stability: param_client::StabilityModel,
     /// How long `next_state` spin-polls for a state before blocking, while the SITL answers
-    /// within that time (lockstep; see [`qp_wire::spin::SpinRecv`]); zero: always block.
+    /// within that time (lockstep; see [`SpinRecv`]); zero: always block.
     pub lockstep_spin: Duration,
 }
 
@@ -145,7 +128,7 @@ pub struct UdpVehicle {
     /// Time stamp for tlog records: the newest state's sim time, µs.
     tlog_us: u64,
     /// The SITL's latest BATTERY_STATUS.
-    battery: Option<crate::vehicle::Battery>,
+    battery: Option<Battery>,
     /// The parameter client (attitude gains).
     params: ParamClient,
     /// Parameter messages to send once the current datagram is handled.
@@ -332,7 +315,7 @@ impl UdpVehicle {
     }
 
     fn send_heartbeat(&mut self) -> anyhow::Result<()> {
-        let msg = MavMessage::HEARTBEAT(wire::heartbeat_companion());
+        let msg = MavMessage::HEARTBEAT(codec::heartbeat_companion());
         self.tx.clear();
         self.enc.push(&mut self.tx, &msg);
         self.last_heartbeat = Instant::now();
@@ -341,13 +324,17 @@ impl UdpVehicle {
     }
 
     /// Receive one datagram, waiting until `deadline` at most. `None` on timeout.
-    fn recv_until(&mut self, deadline: Instant) -> anyhow::Result<Option<Noted>> {
+    fn recv_until(&mut self, deadline: Instant) -> anyhow::Result<Option<Arrived>> {
         self.recv_until_spin(deadline, false)
     }
 
     /// [`Self::recv_until`]; with `spin` (the lockstep state wait), a fast SITL is spin-polled
     /// before blocking.
-    fn recv_until_spin(&mut self, deadline: Instant, spin: bool) -> anyhow::Result<Option<Noted>> {
+    fn recv_until_spin(
+        &mut self,
+        deadline: Instant,
+        spin: bool,
+    ) -> anyhow::Result<Option<Arrived>> {
         let now = Instant::now();
         if now >= deadline {
             return Ok(None);
@@ -378,28 +365,28 @@ impl UdpVehicle {
             Err(e) => return Err(e).context("receiving from the SITL"),
         };
         Self::log(&mut self.tlog, self.tlog_us, &self.rx[..n]);
-        let noted = self.handle_datagram(n);
+        let arrived = self.handle_datagram(n);
         self.flush_param_tx()?;
-        Ok(Some(noted))
+        Ok(Some(arrived))
     }
 
-    fn handle_datagram(&mut self, n: usize) -> Noted {
+    fn handle_datagram(&mut self, n: usize) -> Arrived {
         let mut frames = std::mem::take(&mut self.frames);
         frames.clear();
-        wire::parse_datagram(&self.rx[..n], &mut self.counters, |h, m| {
-            if h.system_id == wire::SITL_SYSTEM as u32 && h.component_id == wire::SITL_COMPONENT {
+        framing::parse_datagram(&self.rx[..n], &mut self.counters, |h, m| {
+            if h.system_id == codec::SITL_SYSTEM as u32 && h.component_id == codec::SITL_COMPONENT {
                 frames.push(m)
             }
         });
-        let mut noted = Noted::default();
+        let mut arrived = Arrived::default();
         for m in frames.drain(..) {
             match m {
                 MavMessage::LOCAL_POSITION_NED(m) => self.lpn = Some(m),
                 MavMessage::ATTITUDE_QUATERNION(m) => self.aq = Some(m),
                 MavMessage::ACTUATOR_OUTPUT_STATUS(m) => self.act = Some(m),
                 MavMessage::HEARTBEAT(h) => {
-                    self.armed = wire::heartbeat_armed(&h);
-                    noted.heartbeat = true;
+                    self.armed = codec::heartbeat_armed(&h);
+                    arrived.heartbeat = true;
                 }
                 MavMessage::COMMAND_ACK(a) => self.acks.push(a),
                 MavMessage::BATTERY_STATUS(b) => {
@@ -410,27 +397,27 @@ impl UdpVehicle {
                         .map(|&mv| mv as f64 / 1000.0)
                         .sum();
                     if cells > 0.0 && b.battery_remaining >= 0 {
-                        self.battery = Some(crate::vehicle::Battery {
+                        self.battery = Some(Battery {
                             voltage: cells,
                             remaining: b.battery_remaining as f64 / 100.0,
                         });
                     }
                 }
                 MavMessage::PARAM_VALUE(p) => {
-                    if let Some((i, v)) = wire::decode_param_value(&p, &mut self.counters) {
+                    if let Some((i, v)) = codec::decode_param_value(&p, &mut self.counters) {
                         let now = self.param_now();
                         let resend = self.params.on_value(i, v, now);
                         self.param_tx.extend(resend);
                     }
                 }
                 MavMessage::PARAM_ERROR(e) => {
-                    if let Some((i, _)) = wire::decode_param_error(&e) {
+                    if let Some((i, _)) = codec::decode_param_error(&e) {
                         self.params.on_error(i);
                     }
                     continue;
                 }
                 MavMessage::STATUSTEXT(s) => {
-                    let text = wire::statustext_str(&s);
+                    let text = codec::statustext_str(&s);
                     tracing::warn!(target: "vehicle", "SITL: {text}");
                     self.status_texts.push(text);
                 }
@@ -442,7 +429,7 @@ impl UdpVehicle {
         self.params.end_datagram();
         self.frames = frames;
         self.assemble();
-        noted
+        arrived
     }
 
     /// If position and attitude of the same tick are in, make a state of them.
@@ -455,7 +442,7 @@ impl UdpVehicle {
         }
         let t = lpn.time_boot_ms;
         let act = self.act.as_ref().filter(|a| a.time_usec == t as u64 * 1000);
-        let state = wire::state_from_wire(lpn, aq, act, &mut self.counters);
+        let state = codec::state_from_wire(lpn, aq, act, &mut self.counters);
         self.lpn = None;
         self.aq = None;
         self.act = None;
@@ -500,7 +487,7 @@ impl UdpVehicle {
         let what = if arm { "arm" } else { "disarm" };
         let attempts = self.cfg.retries + 1;
         for attempt in 0..attempts {
-            let cmd = wire::arm_disarm_command(arm, attempt.min(255) as u8);
+            let cmd = codec::arm_disarm_command(arm, attempt.min(255) as u8);
             self.tx.clear();
             self.enc.push(&mut self.tx, &MavMessage::COMMAND_LONG(cmd));
             Self::log(&mut self.tlog, self.tlog_us, &self.tx);
@@ -510,7 +497,7 @@ impl UdpVehicle {
                 if let Some(i) = self.acks.iter().position(|a| {
                     a.command == mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
                         && (a.target_component == 0
-                            || a.target_component == wire::AUTOPILOT_COMPONENT)
+                            || a.target_component == codec::AUTOPILOT_COMPONENT)
                 }) {
                     let ack = self.acks.remove(i);
                     match ack.result {
@@ -533,8 +520,10 @@ impl UdpVehicle {
     }
 }
 
+/// What one received datagram brought that a waiting caller cares about.
 #[derive(Default)]
-struct Noted {
+struct Arrived {
+    /// A HEARTBEAT from the SITL (what [`UdpVehicle::connect`] waits for).
     heartbeat: bool,
 }
 
@@ -555,7 +544,7 @@ fn send(socket: &UdpSocket, buf: &[u8]) -> anyhow::Result<()> {
 }
 
 impl VehicleLink for UdpVehicle {
-    fn battery(&self) -> Option<crate::vehicle::Battery> {
+    fn battery(&self) -> Option<Battery> {
         self.battery
     }
 
@@ -570,7 +559,7 @@ impl VehicleLink for UdpVehicle {
     fn next_state(&mut self) -> anyhow::Result<VehicleState> {
         if let (Some(t), false) = (self.returned, self.answered) {
             // Let the unanswered tick pass without a new setpoint.
-            self.send_setpoint(wire::empty_attitude_target(wire::time_from_millis(t)))?;
+            self.send_setpoint(codec::empty_attitude_target(codec::time_from_millis(t)))?;
         }
         if self.last_heartbeat.elapsed() >= Duration::from_secs(1) {
             self.send_heartbeat()?;
@@ -602,7 +591,7 @@ impl VehicleLink for UdpVehicle {
     }
 
     fn send_target(&mut self, target: &AttitudeTarget, for_tick: SimTime) -> anyhow::Result<()> {
-        self.send_setpoint(wire::encode_attitude_target(target, for_tick))
+        self.send_setpoint(codec::encode_attitude_target(target, for_tick))
     }
 
     fn set_attitude_gains(&mut self, gains: AttitudeGains) -> anyhow::Result<()> {
@@ -620,201 +609,5 @@ impl VehicleLink for UdpVehicle {
 
     fn take_gain_reports(&mut self) -> Vec<GainReport> {
         self.params.take_reports()
-    }
-}
-
-/// The SITL harness in this process, flown with the same tick protocol as [`UdpVehicle`].
-pub struct InProcessVehicle {
-    harness: Harness,
-    /// The state of the current tick has been returned (so the next `next_state` advances).
-    returned: bool,
-    /// ... and answered (a second answer is stale, as over UDP).
-    answered: bool,
-    wire_exact: bool,
-    stale: u64,
-    status_texts: Vec<String>,
-    /// The same client as over UDP, answered directly by the harness (no radio).
-    params: ParamClient,
-    /// The gains last asked for (f64; their float32 images with `wire_exact`).
-    gain_target: AttitudeGains,
-    /// Sets the client has released for the next tick (as over UDP: one set per echo).
-    param_tx: Vec<MavMessage>,
-}
-
-impl InProcessVehicle {
-    /// Drive `harness` directly, in f64 (no wire quantisation).
-    pub fn new(harness: Harness) -> Self {
-        Self::build(harness, false)
-    }
-
-    /// Like [`Self::new`], but states and setpoints go through their float32 MAVLink images, so
-    /// the flight is bit-identical to the UDP path in lockstep.
-    pub fn wire_exact(harness: Harness) -> Self {
-        Self::build(harness, true)
-    }
-
-    fn build(harness: Harness, wire_exact: bool) -> Self {
-        let model = param_client::StabilityModel::for_vehicle(harness.sim().params());
-        let mut params = ParamClient::new(1, 0).with_model(model);
-        let gains = *harness.sim().attitude_gains();
-        for (i, p) in ATTITUDE_PARAMS.iter().enumerate() {
-            let v = p.get(&gains);
-            let _ = params.on_value(i, if wire_exact { v as f32 as f64 } else { v }, 0);
-        }
-        InProcessVehicle {
-            harness,
-            returned: false,
-            answered: false,
-            wire_exact,
-            stale: 0,
-            status_texts: Vec::new(),
-            params,
-            gain_target: gains,
-            param_tx: Vec::new(),
-        }
-    }
-
-    /// Apply the released sets to the harness and feed its answers to the client (which
-    /// releases the next set for the next tick).
-    fn apply_param_sets(&mut self, msgs: Vec<MavMessage>) {
-        let now = self.harness.now_ms();
-        for m in msgs {
-            let MavMessage::PARAM_SET(set) = m else {
-                continue;
-            };
-            let Some(i) = wire::param_id_str(&set.param_id)
-                .and_then(qp_sitl::params::AttitudeGains::param_index)
-            else {
-                continue;
-            };
-            let mut v = ATTITUDE_PARAMS[i].get(&self.gain_target);
-            if self.wire_exact {
-                v = v as f32 as f64;
-            }
-            let reply = self.harness.apply_param(i, v);
-            if let Some(e) = reply.error {
-                self.status_texts.push(format!("param {e}"));
-                self.params.on_error(i);
-            }
-            let next = self.params.on_value(i, reply.value, now);
-            self.params.end_datagram();
-            self.param_tx.extend(next);
-        }
-    }
-
-    /// The harness the UDP SITL would run for `config`.
-    pub fn from_config(config: &SitlConfig) -> anyhow::Result<Self> {
-        Ok(Self::new(config.build_harness()?))
-    }
-
-    pub fn harness(&self) -> &Harness {
-        &self.harness
-    }
-
-    pub fn harness_mut(&mut self) -> &mut Harness {
-        &mut self.harness
-    }
-
-    pub fn into_harness(self) -> Harness {
-        self.harness
-    }
-
-    /// Setpoints whose `for_tick` was not the current tick (dropped, as lockstep does).
-    pub fn stale_setpoints(&self) -> u64 {
-        self.stale
-    }
-
-    /// Watchdog events since the last call, worded as the SITL's STATUSTEXTs.
-    pub fn take_status_texts(&mut self) -> Vec<String> {
-        std::mem::take(&mut self.status_texts)
-    }
-}
-
-impl VehicleLink for InProcessVehicle {
-    fn battery(&self) -> Option<crate::vehicle::Battery> {
-        let sim = self.harness.sim();
-        Some(crate::vehicle::Battery {
-            voltage: sim.battery_voltage(),
-            remaining: sim.battery_remaining(),
-        })
-    }
-
-    fn truth(&self) -> Option<VehicleState> {
-        Some(self.harness.truth())
-    }
-
-    fn arm(&mut self) -> anyhow::Result<()> {
-        // As the SITL does: arming an armed vehicle is a no-op.
-        if !self.harness.sim().is_armed() {
-            self.harness.sim_mut().arm();
-        }
-        Ok(())
-    }
-
-    fn disarm(&mut self) -> anyhow::Result<()> {
-        if self.harness.sim().is_armed() {
-            self.harness.sim_mut().disarm();
-        }
-        Ok(())
-    }
-
-    fn next_state(&mut self) -> anyhow::Result<VehicleState> {
-        if self.returned {
-            self.harness.advance_tick();
-            for e in self.harness.take_events() {
-                let text = describe_event(&e, self.harness.sim().params());
-                self.status_texts.push(text);
-            }
-            if !self.param_tx.is_empty() {
-                let msgs = std::mem::take(&mut self.param_tx);
-                self.apply_param_sets(msgs);
-            }
-        }
-        self.returned = true;
-        self.answered = false;
-        let obs = self.harness.observation();
-        Ok(if self.wire_exact {
-            wire::quantise_state(&obs)
-        } else {
-            obs
-        })
-    }
-
-    /// Applied parameter by parameter by the vehicle's rule ([`Harness::apply_param`]; no radio
-    /// faults), by the same client and in the same order as over UDP: the first now, each next
-    /// one on the next tick (when its predecessor's echo would have arrived over a link without
-    /// latency). With [`Self::wire_exact`] the values are their float32 wire images, as over UDP.
-    fn set_attitude_gains(&mut self, gains: AttitudeGains) -> anyhow::Result<()> {
-        self.gain_target = gains;
-        let msgs = self.params.set(&gains, self.harness.now_ms());
-        self.apply_param_sets(msgs);
-        Ok(())
-    }
-
-    fn gains_pending(&self) -> usize {
-        self.params.sets_pending()
-    }
-
-    fn attitude_gains(&self) -> Option<AttitudeGains> {
-        Some(*self.harness.sim().attitude_gains())
-    }
-
-    fn take_gain_reports(&mut self) -> Vec<GainReport> {
-        self.params.take_reports()
-    }
-
-    fn send_target(&mut self, target: &AttitudeTarget, for_tick: SimTime) -> anyhow::Result<()> {
-        if !self.returned || self.answered || for_tick.millis() as u64 != self.harness.now_ms() {
-            self.stale += 1;
-            return Ok(());
-        }
-        let t = if self.wire_exact {
-            wire::quantise_target(target)
-        } else {
-            *target
-        };
-        self.harness.deliver(t, for_tick);
-        self.answered = true;
-        Ok(())
     }
 }
