@@ -17,13 +17,15 @@
 use mavlink::dialects::common as mav;
 use mavlink::{MavHeader, MavlinkVersion, Message};
 use nalgebra::Vector3;
-use qp_sitl::wire::{self, Counters, Encoder, MavMessage};
+use qp_wire::codec::MavMessage;
+use qp_wire::framing::{self, Encoder};
+use qp_wire::Counters;
 use quadpilot::commander::{self, Commander, LoopConfig, Tuning};
 use quadpilot::control::Gains;
 use quadpilot::gcs::link::{LinkOptions, PeerId};
 use quadpilot::gcs::signing::{self, Signer, SigningKey};
 use quadpilot::gcs::Gcs;
-use quadpilot::vehicle_link::InProcessVehicle;
+use quadpilot::vehicle::in_process::InProcessVehicle;
 use std::net::UdpSocket;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -224,7 +226,11 @@ impl Gen {
                 let n = self.rng.below(300);
                 d = self.rng.bytes(n);
                 if !d.is_empty() && self.rng.chance(0.5) {
-                    d[0] = if self.rng.chance(0.5) { 0xFD } else { 0xFE };
+                    d[0] = if self.rng.chance(0.5) {
+                        framing::STX_V2
+                    } else {
+                        framing::STX_V1
+                    };
                 }
                 intact = 0;
             }
@@ -260,7 +266,7 @@ fn setup() -> (
     let home = Vector3::new(mission.start.x, mission.start.y, ground);
     let tuning = Tuning::for_mission(&mission, Gains::tuned(), &home);
     let mut sc =
-        qp_sitl::link::SitlConfig::new(params.clone(), qp_sitl::VehicleState::at_rest(home));
+        qp_sitl::link::SitlConfig::new(params.clone(), qp_wire::VehicleState::at_rest(home));
     sc.ground_height = Some(ground);
     sc.start_in_air = false;
     let v = InProcessVehicle::from_config(&sc).unwrap();
@@ -309,7 +315,7 @@ fn answers_param_read(gcs: &mut Gcs, from: PeerId) -> bool {
     let mut c = Counters::default();
     let mut ok = false;
     for (_, bytes) in gcs.link().take_outbox() {
-        wire::parse_datagram(&bytes, &mut c, |_, m| {
+        framing::parse_datagram(&bytes, &mut c, |_, m| {
             ok |= matches!(m, MavMessage::PARAM_VALUE(v) if v.param_index == 0)
         });
     }
@@ -550,7 +556,7 @@ fn thousands_of_hostile_datagrams_at_a_running_server() {
         while t1.elapsed() < Duration::from_millis(500) && !answered {
             if let Ok((k, _)) = sock.recv_from(&mut buf) {
                 let mut c = Counters::default();
-                wire::parse_datagram(&buf[..k], &mut c, |h, m| {
+                framing::parse_datagram(&buf[..k], &mut c, |h, m| {
                     answered |= h.system_id == 1
                         && matches!(m, MavMessage::PARAM_VALUE(v) if v.param_index == 0)
                 });

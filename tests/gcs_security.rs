@@ -5,6 +5,9 @@
 
 mod pymavlink_harness;
 use pymavlink_harness::*;
+use qp_wire::codec::{self, MavMessage};
+use qp_wire::framing::{self, Encoder};
+use qp_wire::Counters;
 use quadpilot::gcs::signing::{self, Signer, SigningKey, SigningState};
 use std::net::{SocketAddr, UdpSocket};
 use std::process::{Command, Stdio};
@@ -53,15 +56,13 @@ fn stop_clean(server: &mut Server) -> String {
 }
 
 /// The signing timestamp of a signed MAVLink 2 frame (one frame per datagram, as the link
-/// sends them).
+/// sends them; `None`: the first frame is unsigned, or there is none).
 fn stamp_of(d: &[u8]) -> Option<u64> {
-    let n = d.len();
-    if n < 12 + 13 || d[0] != 0xFD || d[2] & 1 == 0 {
-        return None;
-    }
-    let mut b = [0u8; 8];
-    b[..6].copy_from_slice(&d[n - 12..n - 6]);
-    Some(u64::from_le_bytes(b))
+    let mut first = None;
+    framing::walk_frames(d, &mut Counters::default(), |raw, _, _| {
+        first.get_or_insert(framing::signature(raw).map(|s| s.timestamp));
+    });
+    first.flatten()
 }
 
 /// The stamps of the signed datagrams received within `dur` (an unsigned one fails), and
@@ -137,12 +138,12 @@ fn signed_param_request(key: [u8; 32], ts: u64, name: &str) -> Vec<u8> {
     signed(key, ts, &mav::MavMessage::PARAM_REQUEST_READ(req))
 }
 
-/// The message id of a MAVLink 2 frame.
-fn msg_id(d: &[u8]) -> Option<u32> {
-    (d.len() >= 10 && d[0] == 0xFD).then(|| u32::from_le_bytes([d[7], d[8], d[9], 0]))
+/// The messages of a datagram.
+fn messages_of(d: &[u8]) -> Vec<MavMessage> {
+    let mut out = Vec::new();
+    framing::parse_datagram(d, &mut Counters::default(), |_, m| out.push(m));
+    out
 }
-
-const PARAM_VALUE_ID: u32 = 22;
 
 /// A socket bound to a loopback port of the kernel's choosing, and the port: serve is pointed
 /// at a socket that already exists (no window for a parallel test to take the port).
@@ -634,7 +635,10 @@ fn a_poisoned_signing_state_does_not_outlive_a_restart_with_the_key_given() {
         if let Ok((n, _)) = sock.recv_from(&mut buf) {
             let d = &buf[..n];
             later.push(stamp_of(d).expect("an unsigned frame from a signing vehicle"));
-            if msg_id(d) == Some(PARAM_VALUE_ID) {
+            if messages_of(d)
+                .iter()
+                .any(|m| matches!(m, MavMessage::PARAM_VALUE(_)))
+            {
                 break;
             }
         }
@@ -689,13 +693,12 @@ fn unsigned_setup(key: [u8; 32]) -> Vec<u8> {
         target_component: 1,
         secret_key: key,
     });
-    qp_sitl::wire::Encoder::new(255, 190).frame(&m)
+    Encoder::new(255, 190).frame(&m)
 }
 
 /// Receive until a STATUSTEXT containing `needle` arrives (10 s at most); how many datagrams
 /// on the way (that one included) were (unsigned, signed).
 fn await_text(sock: &UdpSocket, needle: &str) -> (usize, usize) {
-    use qp_sitl::wire::{self, Counters, MavMessage};
     sock.set_read_timeout(Some(Duration::from_millis(200)))
         .unwrap();
     let mut buf = [0u8; 2048];
@@ -710,9 +713,9 @@ fn await_text(sock: &UdpSocket, needle: &str) -> (usize, usize) {
             seen.0 += 1;
         }
         let mut found = false;
-        wire::parse_datagram(&buf[..n], &mut Counters::default(), |_, m| {
+        framing::parse_datagram(&buf[..n], &mut Counters::default(), |_, m| {
             if let MavMessage::STATUSTEXT(t) = m {
-                found |= wire::statustext_str(&t).contains(needle);
+                found |= codec::statustext_str(&t).contains(needle);
             }
         });
         if found {
