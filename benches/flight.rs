@@ -8,7 +8,8 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use quadpilot::cli::{sitl_config_for, SimArgs};
 use quadpilot::mission;
 use quadpilot::runner::{self, FlyConfig, Prepared};
-use quadpilot::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
+use quadpilot::vehicle::in_process::InProcessVehicle;
+use quadpilot::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
 use std::path::Path;
 use std::time::Instant;
 

@@ -1801,7 +1801,7 @@ pub fn level(yaw: f64) -> UnitQuaternion<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vehicle_link::InProcessVehicle;
+    use crate::vehicle::in_process::InProcessVehicle;
     use qp_sitl::link::SitlConfig;
 
     fn maze() -> Mission {

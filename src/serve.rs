@@ -12,7 +12,7 @@ use crate::commander::{self, Commander, LoopConfig, Tuning};
 use crate::gcs::link::Endpoint;
 use crate::gcs::signing::SetupPolicy;
 use crate::gcs::Gcs;
-use crate::vehicle_link::{UdpVehicle, UdpVehicleConfig};
+use crate::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
 use clap::Args;
 use nalgebra::Vector3;
 use std::net::SocketAddr;

@@ -403,8 +403,8 @@ pub fn run(a: &StepArgs, quiet: bool) -> CliResult {
     let rec = if a.udp {
         fly_udp(sc, &cfg, quiet)?
     } else {
-        let mut v =
-            crate::vehicle_link::InProcessVehicle::from_config(&sc).map_err(CliError::BadInput)?;
+        let mut v = crate::vehicle::in_process::InProcessVehicle::from_config(&sc)
+            .map_err(CliError::BadInput)?;
         fly_step(&mut v, &cfg, quiet).map_err(CliError::Failed)?
     };
     let m = rec.metrics(&cfg);
@@ -443,7 +443,7 @@ fn fly_udp(
     cfg: &StepConfig,
     quiet: bool,
 ) -> Result<StepRecord, CliError> {
-    use crate::vehicle_link::{UdpVehicle, UdpVehicleConfig};
+    use crate::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
     sc.record_truth = true;
     let link_cfg = UdpVehicleConfig::for_vehicle(&sc.params);
     let handle = qp_sitl::link::spawn_sitl(sc).map_err(|e| CliError::Failed(e.into()))?;

@@ -7,7 +7,7 @@
 
 use quadpilot::mission;
 use quadpilot::runner::{self, FlyConfig, Metrics};
-use quadpilot::vehicle_link::InProcessVehicle;
+use quadpilot::vehicle::in_process::InProcessVehicle;
 use std::path::{Path, PathBuf};
 
 fn missions_dir() -> PathBuf {

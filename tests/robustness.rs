@@ -7,7 +7,7 @@ use quadpilot::control::Gains;
 use quadpilot::mission;
 use quadpilot::runner::{self, Ending, FlyConfig, Metrics};
 use quadpilot::trajectory::Trajectory;
-use quadpilot::vehicle_link::InProcessVehicle;
+use quadpilot::vehicle::in_process::InProcessVehicle;
 use std::path::Path;
 
 fn mission(name: &str) -> mission::Mission {
@@ -283,8 +283,8 @@ fn a_lab_is_one_vehicle_file_and_flags_override_it() {
 #[test]
 fn battery_sag_reaches_the_autopilot_over_udp() {
     // The SITL's BATTERY_STATUS is what the autopilot (and through it a GCS) sees of the pack.
+    use quadpilot::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
     use quadpilot::vehicle::VehicleLink;
-    use quadpilot::vehicle_link::{UdpVehicle, UdpVehicleConfig};
     let m = mission("double_pillar");
     let common = CommonArgs {
         battery_endurance: Some(30.0),
