@@ -23,7 +23,7 @@ use qp_sitl::attitude::AttitudeController;
 use qp_sitl::dynamics::Dynamics;
 use qp_sitl::params::VehicleParams;
 use qp_sitl::sim::{Sim, Watchdog, ATTITUDE_DT, PHYSICS_DT};
-use qp_sitl::{AttitudeTarget, VehicleState};
+use qp_wire::{AttitudeTarget, VehicleState};
 use std::hint::black_box;
 use std::time::Instant;
 

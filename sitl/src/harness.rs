@@ -2,7 +2,7 @@
 //! control period at a time.
 //!
 //! Why it exists: the UDP server ([`crate::link`]) and the in-process path
-//! (`quadpilot::vehicle_link::InProcessVehicle`) must fly *identically*. Both do only this:
+//! (`quadpilot::vehicle::in_process::InProcessVehicle`) must fly *identically*. Both do only this:
 //! read [`Harness::observation`], hand setpoints to [`Harness::deliver`], call
 //! [`Harness::advance_tick`]. Everything that shapes what the vehicle sees and feels lives here,
 //! in simulated time, so a run is a pure function of its inputs and seed.

@@ -108,62 +108,19 @@ pub fn decode_attitude_target(
         return Setpoint::Empty;
     }
 
-    // Thrust.
-    let thrust = if ignore_thr {
-        match previous {
-            Some(p) => p.thrust,
-            None => {
-                c.setpoint_unsupported += 1;
-                return Setpoint::Rejected;
-            }
-        }
-    } else {
-        let u = m.thrust;
-        if !u.is_finite() {
-            c.thrust_rejected += 1;
-            return Setpoint::Rejected;
-        }
-        let clamped = (u as f64).clamp(0.0, 1.0);
-        if clamped != u as f64 {
-            c.thrust_clamped += 1;
-        }
-        NormThrust(clamped)
+    let Some(thrust) = decode_thrust(m, ignore_thr, previous, c) else {
+        return Setpoint::Rejected;
     };
-
-    // Body rates (FRD on the wire).
-    let raw = [m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate];
-    let mut frd = Vector3::zeros();
-    let mut clamped_any = false;
-    for i in 0..3 {
-        if ignore_rate[i] {
-            continue;
-        }
-        let r = raw[i];
-        if !r.is_finite() {
-            c.rates_rejected += 1;
-            return Setpoint::Rejected;
-        }
-        let v = (r as f64).clamp(-MAX_BODY_RATE, MAX_BODY_RATE);
-        clamped_any |= v != r as f64;
-        frd[i] = v;
-    }
+    let Some((frd, clamped_any)) = decode_rates(m, ignore_rate, c) else {
+        return Setpoint::Rejected;
+    };
     let rates = (!all_rates_ignored).then(|| frd_to_flu(&Frd(frd)));
 
     let (attitude, body_rates) = if !ignore_att {
-        let q = m.q;
-        let Some(nq) = ned_quat_from_wire(q) else {
-            c.quaternion_rejected += 1;
+        let Some(q) = decode_attitude(m, c) else {
             return Setpoint::Rejected;
         };
-        let norm = q
-            .iter()
-            .map(|x| (*x as f64) * (*x as f64))
-            .sum::<f64>()
-            .sqrt();
-        if (norm - 1.0).abs() > 1e-3 {
-            c.quaternion_normalised += 1;
-        }
-        (Some(ned_frd_to_enu_flu(&nq)), rates)
+        (Some(q), rates)
     } else if !all_rates_ignored {
         (None, rates)
     } else {
@@ -185,6 +142,80 @@ pub fn decode_attitude_target(
         body_rates,
         thrust,
     })
+}
+
+/// The thrust of a setpoint: the previous one's if ignored (none: unsupported), else finite
+/// and clamped into `[0, 1]`; `None` (counted) if rejected.
+fn decode_thrust(
+    m: &mav::SET_ATTITUDE_TARGET_DATA,
+    ignore: bool,
+    previous: Option<&AttitudeTarget>,
+    c: &mut Counters,
+) -> Option<NormThrust> {
+    if ignore {
+        if previous.is_none() {
+            c.setpoint_unsupported += 1;
+        }
+        return previous.map(|p| p.thrust);
+    }
+    let u = m.thrust;
+    if !u.is_finite() {
+        c.thrust_rejected += 1;
+        return None;
+    }
+    let clamped = (u as f64).clamp(0.0, 1.0);
+    if clamped != u as f64 {
+        c.thrust_clamped += 1;
+    }
+    Some(NormThrust(clamped))
+}
+
+/// The body rates of a setpoint, FRD as on the wire (ignored axes zero), clamped to
+/// ±[`MAX_BODY_RATE`], and whether any was clamped; `None` (counted) if one is not finite.
+fn decode_rates(
+    m: &mav::SET_ATTITUDE_TARGET_DATA,
+    ignore: [bool; 3],
+    c: &mut Counters,
+) -> Option<(Vector3<f64>, bool)> {
+    let raw = [m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate];
+    let mut frd = Vector3::zeros();
+    let mut clamped_any = false;
+    for i in 0..3 {
+        if ignore[i] {
+            continue;
+        }
+        let r = raw[i];
+        if !r.is_finite() {
+            c.rates_rejected += 1;
+            return None;
+        }
+        let v = (r as f64).clamp(-MAX_BODY_RATE, MAX_BODY_RATE);
+        clamped_any |= v != r as f64;
+        frd[i] = v;
+    }
+    Some((frd, clamped_any))
+}
+
+/// The attitude of a setpoint (FLU → ENU), normalised (counted when it was not a unit
+/// quaternion); `None` (counted) for a zero, NaN or infinite one.
+fn decode_attitude(
+    m: &mav::SET_ATTITUDE_TARGET_DATA,
+    c: &mut Counters,
+) -> Option<nalgebra::UnitQuaternion<f64>> {
+    let q = m.q;
+    let Some(nq) = ned_quat_from_wire(q) else {
+        c.quaternion_rejected += 1;
+        return None;
+    };
+    let norm = q
+        .iter()
+        .map(|x| (*x as f64) * (*x as f64))
+        .sum::<f64>()
+        .sqrt();
+    if (norm - 1.0).abs() > 1e-3 {
+        c.quaternion_normalised += 1;
+    }
+    Some(ned_frd_to_enu_flu(&nq))
 }
 
 /// The f32 wire image of a setpoint: what the SITL applies after a round trip through
