@@ -65,7 +65,7 @@
 //! from ~110× to 270–1150× real time (the rest: both threads sharing one CPU, which CPU
 //! affinity settles: [`SitlConfig::pin_cpu`]).
 //!
-//! The rooms: this file holds the configuration, the report and the handle; [`server`] the
+//! The rooms: this file holds the configuration, the report and the handle; `server` the
 //! server's tick loop, datagrams and message handling; its `params` the parameter service.
 
 mod server;

@@ -29,15 +29,15 @@
 //! # Parameters
 //! The onboard attitude gains are a parameter service ([`crate::gains::ATTITUDE_PARAMS`],
 //! PX4 names): [`decode_param_request`] turns `PARAM_REQUEST_LIST` / `PARAM_REQUEST_READ` /
-//! `PARAM_SET` into a [`ParamRequest`] (names matched exactly, unterminated 16-byte ids
+//! `PARAM_SET` into a [`crate::gains::ParamRequest`] (names matched exactly, unterminated 16-byte ids
 //! handled, wrong type and NaN refused), [`param_value`] / [`param_error`] answer it. All values
 //! are REAL32, so PX4's bytewise encoding and the C-cast one are the same bytes.
 //!
 //! # Thrust curve
 //! `thrust` ∈ `[0, 1]` is collective thrust normalised by the vehicle's maximum:
 //! `T [N] = thrust · T_max`, `T_max = 4 k_thrust ω_max²` (0.575 N for the CrazyFlie), the curve
-//! of `qp_sitl::params::VehicleParams::thrust_from_normalised`. Linear in force, so the autopilot inverts it with
-//! nothing but `T_max`: hover is `m g / T_max` ≈ 0.51.
+//! of `qp_sitl::params::VehicleParams::thrust_from_normalised`. Linear in force, so the
+//! autopilot inverts it with nothing but `T_max`: hover is `m g / T_max` ≈ 0.51.
 
 pub mod command;
 pub mod param;

@@ -313,7 +313,7 @@ pub fn time_from_millis(ms: u32) -> SimTime {
     SimTime(ms as f64 / 1e3)
 }
 
-/// The f32 wire image of a state (see [`quantise_target`]).
+/// The f32 wire image of a state (see [`super::quantise_target`]).
 pub fn quantise_state(s: &VehicleState) -> VehicleState {
     let mut c = Counters::default();
     let mut out = state_from_wire(
