@@ -7,27 +7,159 @@
 //! bounds and clear of the blocks by the planning inflation. Local NED goes through
 //! `qp_sitl::frames` (the one place frames convert); global positions through the mission's
 //! origin ([`geo`](super::geo)). Each problem names the item and maps onto the MISSION_ACK
-//! result the spec has for it.
+//! result the spec has for it. [`MissionItem`] is the one mission-item type: decoded from and
+//! encoded to `MISSION_ITEM_INT`/`MISSION_ITEM` here, stored by the mission service, read and
+//! written by the plan files, turned into navigator steps and back.
+
+// The legacy MISSION_ITEM and the `_INT` frame names (superseded in 2024) are what GCSs send.
+#![allow(deprecated)]
 
 use super::geo::{self, LatLonAlt};
 use crate::commander::{MissionStep, NavItem};
 use crate::mission::GeoOrigin;
 use crate::world::World;
 use mavlink::dialects::common as mav;
+use mavlink::dialects::common::{
+    MavCmd, MavFrame, MavMissionType, MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA,
+};
 use nalgebra::Vector3;
 use qp_sitl::frames::{ned_to_enu, Ned};
 
-/// One item as the protocol carries it (x/y: local metres, or lat/lon degrees for global
-/// frames — already scaled from degE7 for MISSION_ITEM_INT).
+/// Whether `frame` carries latitude/longitude (degrees × 1e7 in `MISSION_ITEM_INT`).
+pub fn is_global(frame: MavFrame) -> bool {
+    use MavFrame::*;
+    matches!(
+        frame,
+        MAV_FRAME_GLOBAL
+            | MAV_FRAME_GLOBAL_INT
+            | MAV_FRAME_GLOBAL_RELATIVE_ALT
+            | MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+            | MAV_FRAME_GLOBAL_TERRAIN_ALT
+            | MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
+    )
+}
+
+/// Whether `frame` is a local (metric) frame (metres × 1e4 in `MISSION_ITEM_INT`).
+pub fn is_local(frame: MavFrame) -> bool {
+    use MavFrame::*;
+    matches!(
+        frame,
+        MAV_FRAME_LOCAL_NED
+            | MAV_FRAME_LOCAL_ENU
+            | MAV_FRAME_LOCAL_OFFSET_NED
+            | MAV_FRAME_BODY_NED
+            | MAV_FRAME_BODY_OFFSET_NED
+            | MAV_FRAME_BODY_FRD
+            | MAV_FRAME_LOCAL_FRD
+            | MAV_FRAME_LOCAL_FLU
+    )
+}
+
+/// One mission item, decoded from the wire: the one type for items on the wire, in files
+/// ([`crate::plan_formats`]) and in the mission service's store.
+///
+/// `x`/`y`: latitude/longitude in degrees for global frames (from `*_INT`: degE7 / 1e7), metres
+/// as on the wire for local frames (north/east for `MAV_FRAME_LOCAL_NED`), raw param5/param6
+/// otherwise. `z`: altitude (global frames) or z as on the wire (down for `LOCAL_NED`).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct WireItem {
+pub struct MissionItem {
     pub seq: u16,
-    pub frame: mav::MavFrame,
-    pub command: mav::MavCmd,
+    pub frame: MavFrame,
+    pub command: MavCmd,
+    pub current: bool,
+    pub autocontinue: bool,
     pub params: [f32; 4],
     pub x: f64,
     pub y: f64,
     pub z: f32,
+}
+
+impl MissionItem {
+    /// Decode a `MISSION_ITEM_INT` (degE7 for global frames, metres × 1e4 for local ones).
+    pub fn from_item_int(d: &MISSION_ITEM_INT_DATA) -> Self {
+        let scale = int_scale(d.frame);
+        MissionItem {
+            seq: d.seq,
+            frame: d.frame,
+            command: d.command,
+            current: d.current != 0,
+            autocontinue: d.autocontinue != 0,
+            params: [d.param1, d.param2, d.param3, d.param4],
+            x: d.x as f64 / scale,
+            y: d.y as f64 / scale,
+            z: d.z,
+        }
+    }
+
+    /// Decode a legacy `MISSION_ITEM` (every value as-is).
+    pub fn from_item(d: &MISSION_ITEM_DATA) -> Self {
+        MissionItem {
+            seq: d.seq,
+            frame: d.frame,
+            command: d.command,
+            current: d.current != 0,
+            autocontinue: d.autocontinue != 0,
+            params: [d.param1, d.param2, d.param3, d.param4],
+            x: d.x as f64,
+            y: d.y as f64,
+            z: d.z,
+        }
+    }
+
+    /// Encode as `MISSION_ITEM_INT` addressed to `target`.
+    pub fn to_item_int(&self, target_system: u8, target_component: u8) -> MISSION_ITEM_INT_DATA {
+        let scale = int_scale(self.frame);
+        // `as` saturates out-of-range values and maps NaN to 0; both are caught by the
+        // receiver's range checks rather than wrapping silently.
+        MISSION_ITEM_INT_DATA {
+            param1: self.params[0],
+            param2: self.params[1],
+            param3: self.params[2],
+            param4: self.params[3],
+            x: (self.x * scale).round() as i32,
+            y: (self.y * scale).round() as i32,
+            z: self.z,
+            seq: self.seq,
+            command: self.command,
+            target_system,
+            target_component,
+            frame: self.frame,
+            current: self.current as u8,
+            autocontinue: self.autocontinue as u8,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        }
+    }
+
+    /// Encode as a legacy `MISSION_ITEM` (float coordinates: ~0.5 m resolution in latitude).
+    pub fn to_item(&self, target_system: u8, target_component: u8) -> MISSION_ITEM_DATA {
+        MISSION_ITEM_DATA {
+            param1: self.params[0],
+            param2: self.params[1],
+            param3: self.params[2],
+            param4: self.params[3],
+            x: self.x as f32,
+            y: self.y as f32,
+            z: self.z,
+            seq: self.seq,
+            command: self.command,
+            target_system,
+            target_component,
+            frame: self.frame,
+            current: self.current as u8,
+            autocontinue: self.autocontinue as u8,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        }
+    }
+}
+
+fn int_scale(frame: MavFrame) -> f64 {
+    if is_global(frame) {
+        1e7
+    } else if is_local(frame) {
+        1e4
+    } else {
+        1.0
+    }
 }
 
 /// What items are checked and converted against.
@@ -104,7 +236,6 @@ enum Alt {
     RelativeHome,
 }
 
-#[allow(deprecated)] // the *_INT frames are still what GCSs send in MISSION_ITEM_INT
 fn frame_kind(frame: mav::MavFrame) -> Option<Alt> {
     use mav::MavFrame as F;
     match frame {
@@ -127,7 +258,7 @@ fn invalid(seq: u16, what: impl Into<String>, result: mav::MavMissionResult) -> 
 }
 
 /// The ENU position of an item (x, y optional for TAKEOFF/LAND: `None` when unset).
-fn position(it: &WireItem, ctx: &ItemContext) -> Result<[Option<f64>; 3], ItemError> {
+fn position(it: &MissionItem, ctx: &ItemContext) -> Result<[Option<f64>; 3], ItemError> {
     use mav::MavMissionResult as R;
     let kind = frame_kind(it.frame).ok_or(ItemError::UnsupportedFrame {
         seq: it.seq,
@@ -200,7 +331,7 @@ fn check_point(seq: u16, p: &Vector3<f64>, ctx: &ItemContext) -> Result<(), Item
 }
 
 /// Check and convert a whole mission.
-pub fn to_steps(items: &[WireItem], ctx: &ItemContext) -> Result<Vec<MissionStep>, ItemError> {
+pub fn to_steps(items: &[MissionItem], ctx: &ItemContext) -> Result<Vec<MissionStep>, ItemError> {
     use mav::MavCmd as C;
     use mav::MavMissionResult as R;
     let mut out = Vec::with_capacity(items.len());
@@ -298,7 +429,7 @@ pub fn to_steps(items: &[WireItem], ctx: &ItemContext) -> Result<Vec<MissionStep
 
 /// Navigator steps → items in `MAV_FRAME_LOCAL_NED` (the onboard mission from a mission file,
 /// as a GCS downloads it). `land_xy` is where a LAND without a position lands (the goal).
-pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<WireItem> {
+pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<MissionItem> {
     use mav::MavCmd as C;
     use qp_sitl::frames::enu_to_ned;
     let ned = mav::MavFrame::MAV_FRAME_LOCAL_NED;
@@ -355,10 +486,12 @@ pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<WireItem>
             } else {
                 (0.0, 0.0, 0.0)
             };
-            WireItem {
+            MissionItem {
                 seq: s.seq,
                 frame,
                 command,
+                current: s.seq == 0,
+                autocontinue: true,
                 params,
                 x,
                 y,
@@ -386,11 +519,20 @@ mod tests {
         }
     }
 
-    fn item(seq: u16, frame: mav::MavFrame, cmd: mav::MavCmd, x: f64, y: f64, z: f32) -> WireItem {
-        WireItem {
+    fn item(
+        seq: u16,
+        frame: mav::MavFrame,
+        cmd: mav::MavCmd,
+        x: f64,
+        y: f64,
+        z: f32,
+    ) -> MissionItem {
+        MissionItem {
             seq,
             frame,
             command: cmd,
+            current: seq == 0,
+            autocontinue: true,
             params: [0.0; 4],
             x,
             y,

@@ -80,9 +80,9 @@
 
 use mavlink::dialects::common::{
     MavCmd, MavFrame, MavMessage, MavMissionResult, MavMissionType, MavSeverity, MissionState,
-    MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_DATA,
-    MISSION_ITEM_INT_DATA, MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA,
-    MISSION_REQUEST_PARTIAL_LIST_DATA, MISSION_WRITE_PARTIAL_LIST_DATA, STATUSTEXT_DATA,
+    MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_CURRENT_DATA, MISSION_REQUEST_DATA,
+    MISSION_REQUEST_INT_DATA, MISSION_REQUEST_PARTIAL_LIST_DATA, MISSION_WRITE_PARTIAL_LIST_DATA,
+    STATUSTEXT_DATA,
 };
 use mavlink::MavHeader;
 use std::collections::{HashMap, HashSet};
@@ -122,141 +122,8 @@ pub const SUPPORTED_FRAMES: &[MavFrame] = &[
 pub const VEHICLE_SYSTEM: u8 = 1;
 pub const VEHICLE_COMPONENT: u8 = 1;
 
-/// Whether `frame` carries latitude/longitude (degrees × 1e7 in `MISSION_ITEM_INT`).
-pub fn is_global(frame: MavFrame) -> bool {
-    use MavFrame::*;
-    matches!(
-        frame,
-        MAV_FRAME_GLOBAL
-            | MAV_FRAME_GLOBAL_INT
-            | MAV_FRAME_GLOBAL_RELATIVE_ALT
-            | MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-            | MAV_FRAME_GLOBAL_TERRAIN_ALT
-            | MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
-    )
-}
-
-/// Whether `frame` is a local (metric) frame (metres × 1e4 in `MISSION_ITEM_INT`).
-pub fn is_local(frame: MavFrame) -> bool {
-    use MavFrame::*;
-    matches!(
-        frame,
-        MAV_FRAME_LOCAL_NED
-            | MAV_FRAME_LOCAL_ENU
-            | MAV_FRAME_LOCAL_OFFSET_NED
-            | MAV_FRAME_BODY_NED
-            | MAV_FRAME_BODY_OFFSET_NED
-            | MAV_FRAME_BODY_FRD
-            | MAV_FRAME_LOCAL_FRD
-            | MAV_FRAME_LOCAL_FLU
-    )
-}
-
-/// One mission item, decoded from the wire.
-///
-/// `x`/`y`: latitude/longitude in degrees for global frames (from `*_INT`: degE7 / 1e7), metres
-/// as on the wire for local frames (north/east for `MAV_FRAME_LOCAL_NED`), raw param5/param6
-/// otherwise. `z`: altitude (global frames) or z as on the wire (down for `LOCAL_NED`).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MissionItem {
-    pub seq: u16,
-    pub frame: MavFrame,
-    pub command: MavCmd,
-    pub current: bool,
-    pub autocontinue: bool,
-    pub params: [f32; 4],
-    pub x: f64,
-    pub y: f64,
-    pub z: f32,
-}
-
-impl MissionItem {
-    /// Decode a `MISSION_ITEM_INT` (degE7 for global frames, metres × 1e4 for local ones).
-    pub fn from_item_int(d: &MISSION_ITEM_INT_DATA) -> Self {
-        let scale = int_scale(d.frame);
-        MissionItem {
-            seq: d.seq,
-            frame: d.frame,
-            command: d.command,
-            current: d.current != 0,
-            autocontinue: d.autocontinue != 0,
-            params: [d.param1, d.param2, d.param3, d.param4],
-            x: d.x as f64 / scale,
-            y: d.y as f64 / scale,
-            z: d.z,
-        }
-    }
-
-    /// Decode a legacy `MISSION_ITEM` (every value as-is).
-    pub fn from_item(d: &MISSION_ITEM_DATA) -> Self {
-        MissionItem {
-            seq: d.seq,
-            frame: d.frame,
-            command: d.command,
-            current: d.current != 0,
-            autocontinue: d.autocontinue != 0,
-            params: [d.param1, d.param2, d.param3, d.param4],
-            x: d.x as f64,
-            y: d.y as f64,
-            z: d.z,
-        }
-    }
-
-    /// Encode as `MISSION_ITEM_INT` addressed to `target`.
-    pub fn to_item_int(&self, target_system: u8, target_component: u8) -> MISSION_ITEM_INT_DATA {
-        let scale = int_scale(self.frame);
-        // `as` saturates out-of-range values and maps NaN to 0; both are caught by the
-        // receiver's range checks rather than wrapping silently.
-        MISSION_ITEM_INT_DATA {
-            param1: self.params[0],
-            param2: self.params[1],
-            param3: self.params[2],
-            param4: self.params[3],
-            x: (self.x * scale).round() as i32,
-            y: (self.y * scale).round() as i32,
-            z: self.z,
-            seq: self.seq,
-            command: self.command,
-            target_system,
-            target_component,
-            frame: self.frame,
-            current: self.current as u8,
-            autocontinue: self.autocontinue as u8,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        }
-    }
-
-    /// Encode as a legacy `MISSION_ITEM` (float coordinates: ~0.5 m resolution in latitude).
-    pub fn to_item(&self, target_system: u8, target_component: u8) -> MISSION_ITEM_DATA {
-        MISSION_ITEM_DATA {
-            param1: self.params[0],
-            param2: self.params[1],
-            param3: self.params[2],
-            param4: self.params[3],
-            x: self.x as f32,
-            y: self.y as f32,
-            z: self.z,
-            seq: self.seq,
-            command: self.command,
-            target_system,
-            target_component,
-            frame: self.frame,
-            current: self.current as u8,
-            autocontinue: self.autocontinue as u8,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        }
-    }
-}
-
-fn int_scale(frame: MavFrame) -> f64 {
-    if is_global(frame) {
-        1e7
-    } else if is_local(frame) {
-        1e4
-    } else {
-        1.0
-    }
-}
+/// The one mission-item type and its wire codec live with the item checks ([`super::mission_items`]).
+pub use super::mission_items::{is_global, is_local, MissionItem};
 
 /// Why a mission (or one item) is refused: the `MISSION_ACK` result and a human reason.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -10,8 +10,9 @@
 //! - [`commands`]: COMMAND_LONG / COMMAND_INT → commander requests, COMMAND_ACK.
 //! - [`params`]: the parameter protocol over the commander's tuning.
 //! - [`offboard`]: SET_POSITION_TARGET_LOCAL_NED → offboard setpoints.
-//! - [`mission_service`]: the mission protocol state machine; [`mission_items`] validates
-//!   items against the map and turns them into navigator steps (through [`geo`]).
+//! - [`mission_service`]: the mission protocol state machine; [`mission_items`] holds the one
+//!   mission-item type ([`mission_items::MissionItem`]), validates items against the map and
+//!   turns them into navigator steps (through [`geo`]).
 //!
 //! [`Gcs`] is the one async task that routes messages between the link, the services and the
 //! commander; it holds no flight state of its own. tokio lives here and in `link` only.
@@ -31,7 +32,7 @@ use crate::commander::{CommanderHandle, Event, Request, Severity, Snapshot};
 use link::{Endpoint, GcsLink, Inbound, LinkOptions, PeerId, COMPONENT_ID, SYSTEM_ID};
 use mavlink::dialects::common as mav;
 use mavlink::{MavHeader, Message as _};
-use mission_items::{ItemContext, WireItem};
+use mission_items::ItemContext;
 use mission_service::{MissionItem, MissionRejection, MissionService};
 use qp_sitl::wire::{self, MavMessage};
 use std::collections::HashMap;
@@ -68,37 +69,10 @@ pub struct Gcs {
 /// At most one STATUSTEXT about refused (unsigned, wrong-key, replayed) traffic per this.
 const REFUSAL_TEXT_INTERVAL: Duration = Duration::from_secs(1);
 
-fn to_wire(m: &MissionItem) -> WireItem {
-    WireItem {
-        seq: m.seq,
-        frame: m.frame,
-        command: m.command,
-        params: m.params,
-        x: m.x,
-        y: m.y,
-        z: m.z,
-    }
-}
-
-fn from_wire(w: &WireItem) -> MissionItem {
-    MissionItem {
-        seq: w.seq,
-        frame: w.frame,
-        command: w.command,
-        current: w.seq == 0,
-        autocontinue: true,
-        params: w.params,
-        x: w.x,
-        y: w.y,
-        z: w.z,
-    }
-}
-
 /// The mission validator: every item flyable on the map (see [`mission_items`]).
 fn validator(ctx: ItemContext) -> mission_service::Validator {
     Box::new(move |items: &[MissionItem]| {
-        let wire: Vec<WireItem> = items.iter().map(to_wire).collect();
-        mission_items::to_steps(&wire, &ctx)
+        mission_items::to_steps(items, &ctx)
             .map(|_| ())
             .map_err(|e| MissionRejection::new(e.result(), e.to_string()))
     })
@@ -163,7 +137,7 @@ impl Gcs {
         let onboard = mission_items::steps_to_items(&handle.snapshot().mission, land_xy);
         let mission = MissionService::new(validator(items.clone()))
             .with_ids(SYSTEM_ID, COMPONENT_ID)
-            .with_mission(onboard.iter().map(from_wire).collect());
+            .with_mission(onboard);
         Gcs {
             link,
             handle,
@@ -296,8 +270,7 @@ impl Gcs {
     /// command that arrives after it.
     fn take_new_mission(&mut self) {
         if let Some(items) = self.mission.take_new_mission() {
-            let wire: Vec<WireItem> = items.iter().map(to_wire).collect();
-            match mission_items::to_steps(&wire, &self.items) {
+            match mission_items::to_steps(&items, &self.items) {
                 Ok(steps) => {
                     let answer = self.handle.send(Request::SetMission(steps));
                     let link = self.link.clone();
