@@ -7,6 +7,7 @@ pub mod cli;
 pub mod commander;
 pub mod control;
 pub mod gcs;
+pub mod geo;
 pub mod mission;
 pub mod occupancy;
 pub mod plan_formats;

@@ -6,7 +6,6 @@
 
 use crate::world::{Aabb, World};
 use nalgebra::Vector3;
-use serde::Deserialize;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -40,26 +39,8 @@ pub const DEFAULT_MARGIN: f64 = 0.1;
 /// The course grader's collision radius, metres.
 pub const DEFAULT_ROBOT_RADIUS: f64 = 0.25;
 
-/// A geodetic origin for the local ENU frame (for GCSs that plan in lat/lon).
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GeoOrigin {
-    pub lat: f64,
-    pub lon: f64,
-    pub alt: f64,
-}
-
-impl Default for GeoOrigin {
-    /// Fallback origin when a mission names none: the University of Pennsylvania's Singh Center
-    /// (where the course's lab flew), 0 m above the ellipsoid. Documented in README.
-    fn default() -> Self {
-        GeoOrigin {
-            lat: 39.952_02,
-            lon: -75.190_41,
-            alt: 0.0,
-        }
-    }
-}
+/// The geodetic origin lives with the one geodesy ([`crate::geo`]); re-exported for callers.
+pub use crate::geo::GeoOrigin;
 
 /// A validated mission.
 #[derive(Debug, Clone, PartialEq)]

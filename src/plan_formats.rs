@@ -1,14 +1,8 @@
 //! The mission files a GCS user has — QGroundControl `.plan` JSON and `QGC WPL 110` text — and
 //! the mapping between a quadpilot [`Mission`] (ENU metres) and MAVLink mission items (WGS84)
-//! through the mission's [`GeoOrigin`] (DESIGN §2, §4).
-//!
-//! # Geodesy
-//! [`enu_to_geodetic`] / [`geodetic_to_enu`] are a flat-earth tangent plane at the origin, using
-//! the WGS84 meridian and prime-vertical radii of curvature at the origin's latitude. They are
-//! exact inverses of each other (linear maps), and differ from the true ellipsoidal ENU by
-//! second-order terms, about `d²/2R` and more at high latitude (the tests measure < 0.1 mm at
-//! 14 m and < 1 mm at 50 m from the origin up to 64° latitude) — mm-accurate over a lab, which
-//! is all a mission file spans. (Not for kilometre-scale maps.)
+//! through the mission's [`GeoOrigin`] (DESIGN §2, §4). Lat/lon go through [`crate::geo`], the
+//! one geodesy (PX4's projection), so a file and the same positions uploaded as
+//! `MISSION_ITEM_INT` decode to the same local points.
 //!
 //! # Export
 //! A mission becomes `NAV_TAKEOFF` to the start (at the start's altitude), `NAV_WAYPOINT` for
@@ -30,55 +24,13 @@
 #![allow(deprecated)]
 
 use crate::gcs::mission_service::{MissionItem, SUPPORTED_COMMANDS, SUPPORTED_FRAMES};
-use crate::mission::{GeoOrigin, Mission};
+use crate::geo::{enu_to_global, global_to_enu, GeoOrigin, LatLonAlt};
+use crate::mission::Mission;
 use mavlink::dialects::common::{MavCmd, MavFrame, MISSION_ITEM_INT_DATA};
 use mavlink::{MavlinkVersion, MessageData};
 use nalgebra::Vector3;
 use serde_json::{json, Value};
 use std::path::Path;
-
-/// WGS84 semi-major axis, metres.
-pub const WGS84_A: f64 = 6_378_137.0;
-/// WGS84 flattening.
-pub const WGS84_F: f64 = 1.0 / 298.257_223_563;
-
-/// Radii of curvature at `lat_deg`: (meridian, prime vertical), metres.
-fn radii(lat_deg: f64) -> (f64, f64) {
-    let e2 = WGS84_F * (2.0 - WGS84_F);
-    let s = lat_deg.to_radians().sin();
-    let w = (1.0 - e2 * s * s).sqrt();
-    let prime = WGS84_A / w;
-    let meridian = WGS84_A * (1.0 - e2) / (w * w * w);
-    (meridian, prime)
-}
-
-/// Local ENU metres → (latitude °, longitude °, altitude m) on the tangent plane at `origin`.
-/// Altitude is `origin.alt + up`.
-pub fn enu_to_geodetic(origin: &GeoOrigin, enu: &Vector3<f64>) -> (f64, f64, f64) {
-    let (rm, rn) = radii(origin.lat);
-    let h = origin.alt;
-    let lat = origin.lat + (enu.y / (rm + h)).to_degrees();
-    let lon = origin.lon + (enu.x / ((rn + h) * origin.lat.to_radians().cos())).to_degrees();
-    (lat, lon, origin.alt + enu.z)
-}
-
-/// The inverse of [`enu_to_geodetic`].
-pub fn geodetic_to_enu(origin: &GeoOrigin, lat: f64, lon: f64, alt: f64) -> Vector3<f64> {
-    let (rm, rn) = radii(origin.lat);
-    let h = origin.alt;
-    let mut dlon = lon - origin.lon;
-    // Across the antimeridian, take the short way round.
-    if dlon > 180.0 {
-        dlon -= 360.0;
-    } else if dlon < -180.0 {
-        dlon += 360.0;
-    }
-    Vector3::new(
-        dlon.to_radians() * (rn + h) * origin.lat.to_radians().cos(),
-        (lat - origin.lat).to_radians() * (rm + h),
-        alt - origin.alt,
-    )
-}
 
 /// What is wrong with a plan file, and where (`mission.items[3]`, `line 5`).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -90,10 +42,10 @@ pub struct PlanError {
 }
 
 /// A plan read from a file: the mission items (seq 0..) and the home position if the file
-/// gives one (`plannedHomePosition`, WPL line 0), as (lat °, lon °, alt m).
+/// gives one (`plannedHomePosition`, WPL line 0).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanFile {
-    pub home: Option<(f64, f64, f64)>,
+    pub home: Option<LatLonAlt>,
     pub items: Vec<MissionItem>,
 }
 
@@ -109,13 +61,13 @@ pub fn surface_below(m: &Mission, p: &Vector3<f64>) -> Vector3<f64> {
     Vector3::new(p.x, p.y, m.world.surface_below(p))
 }
 
-/// The home position `serve` uses: the surface below the start, as (lat °, lon °, alt m).
-pub fn home_of(m: &Mission) -> (f64, f64, f64) {
-    enu_to_geodetic(&m.origin, &surface_below(m, &m.start))
+/// The home position `serve` uses: the surface below the start.
+pub fn home_of(m: &Mission) -> LatLonAlt {
+    enu_to_global(&m.origin, &surface_below(m, &m.start))
 }
 
 fn global_item(seq: u16, command: MavCmd, origin: &GeoOrigin, p: &Vector3<f64>) -> MissionItem {
-    let (lat, lon, alt) = enu_to_geodetic(origin, p);
+    let LatLonAlt { lat, lon, alt } = enu_to_global(origin, p);
     MissionItem {
         seq,
         frame: MavFrame::MAV_FRAME_GLOBAL,
@@ -175,13 +127,20 @@ pub fn item_positions(
             )
         })
         .filter_map(|it| {
+            let global = |alt: f64| {
+                global_to_enu(
+                    origin,
+                    &LatLonAlt {
+                        lat: it.x,
+                        lon: it.y,
+                        alt,
+                    },
+                )
+            };
             let p = match it.frame {
-                MAV_FRAME_GLOBAL | MAV_FRAME_GLOBAL_INT => {
-                    geodetic_to_enu(origin, it.x, it.y, it.z as f64)
-                }
+                MAV_FRAME_GLOBAL | MAV_FRAME_GLOBAL_INT => global(it.z as f64),
                 MAV_FRAME_GLOBAL_RELATIVE_ALT | MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => {
-                    let base = home_alt.unwrap_or(origin.alt);
-                    geodetic_to_enu(origin, it.x, it.y, base + it.z as f64)
+                    global(home_alt.unwrap_or(origin.alt) + it.z as f64)
                 }
                 MAV_FRAME_LOCAL_NED => Vector3::new(it.y, it.x, -(it.z as f64)),
                 MAV_FRAME_LOCAL_ENU => Vector3::new(it.x, it.y, it.z as f64),
@@ -231,7 +190,7 @@ pub fn to_plan(m: &Mission, opts: &ExportOptions) -> String {
             })
         })
         .collect();
-    let (hlat, hlon, halt) = home_of(m);
+    let home = home_of(m);
     let speed = m.max_speed.unwrap_or(1.0);
     let doc = json!({
         "fileType": "Plan",
@@ -243,7 +202,7 @@ pub fn to_plan(m: &Mission, opts: &ExportOptions) -> String {
             "vehicleType": 2,     // MAV_TYPE_QUADROTOR
             "cruiseSpeed": speed,
             "hoverSpeed": speed,
-            "plannedHomePosition": [hlat, hlon, halt],
+            "plannedHomePosition": [home.lat, home.lon, home.alt],
             "items": items,
         },
         "geoFence": {"circles": [], "polygons": [], "version": 2},
@@ -308,7 +267,11 @@ pub fn parse_plan(text: &str, file: &str) -> Result<PlanFile, PlanError> {
                     "expected three numbers".into(),
                 ));
             }
-            Some((n[0], n[1], n[2]))
+            Some(LatLonAlt {
+                lat: n[0],
+                lon: n[1],
+                alt: n[2],
+            })
         }
     };
     let raw = mission
@@ -416,7 +379,7 @@ fn wpl_line(index: usize, it: &MissionItem) -> String {
 
 /// A mission as `QGC WPL 110` text: line 0 the home position, then the items.
 pub fn to_wpl(m: &Mission, opts: &ExportOptions) -> String {
-    let (lat, lon, alt) = home_of(m);
+    let LatLonAlt { lat, lon, alt } = home_of(m);
     let home = MissionItem {
         seq: 0,
         frame: MavFrame::MAV_FRAME_GLOBAL,
@@ -500,7 +463,11 @@ pub fn parse_wpl(text: &str, file: &str) -> Result<PlanFile, PlanError> {
         }
         let autocontinue = int(11, "autocontinue")? != 0;
         if index == 0 {
-            home = Some((p[4], p[5], p[6]));
+            home = Some(LatLonAlt {
+                lat: p[4],
+                lon: p[5],
+                alt: p[6],
+            });
             continue;
         }
         let frame_n = int(2, "frame")?;
@@ -625,102 +592,8 @@ mod tests {
         GeoOrigin { lat, lon, alt }
     }
 
-    /// Exact WGS84 geodetic → ECEF.
-    fn ecef(lat: f64, lon: f64, h: f64) -> Vector3<f64> {
-        let e2 = WGS84_F * (2.0 - WGS84_F);
-        let (sl, cl) = lat.to_radians().sin_cos();
-        let (so, co) = lon.to_radians().sin_cos();
-        let n = WGS84_A / (1.0 - e2 * sl * sl).sqrt();
-        Vector3::new(
-            (n + h) * cl * co,
-            (n + h) * cl * so,
-            (n * (1.0 - e2) + h) * sl,
-        )
-    }
-
-    /// Exact ENU of a geodetic point relative to `o` (ECEF difference rotated).
-    fn exact_enu(o: &GeoOrigin, lat: f64, lon: f64, alt: f64) -> Vector3<f64> {
-        let d = ecef(lat, lon, alt) - ecef(o.lat, o.lon, o.alt);
-        let (sl, cl) = o.lat.to_radians().sin_cos();
-        let (so, co) = o.lon.to_radians().sin_cos();
-        Vector3::new(
-            -so * d.x + co * d.y,
-            -sl * co * d.x - sl * so * d.y + cl * d.z,
-            cl * co * d.x + cl * so * d.y + sl * d.z,
-        )
-    }
-
-    fn origins() -> Vec<GeoOrigin> {
-        vec![
-            GeoOrigin::default(),
-            origin(0.0, 0.0, 0.0),
-            origin(-33.86, 151.21, 40.0),
-            origin(64.13, -21.9, 15.0),
-            origin(47.397, 8.545, 488.0),
-            origin(10.0, 179.9999, 0.0),
-        ]
-    }
-
-    fn grid(span: f64) -> Vec<Vector3<f64>> {
-        let mut v = Vec::new();
-        for i in -2..=2 {
-            for j in -2..=2 {
-                for k in 0..=2 {
-                    v.push(Vector3::new(
-                        i as f64 * span / 2.0 + 0.123,
-                        j as f64 * span / 2.0 - 0.456,
-                        k as f64 * span / 10.0,
-                    ));
-                }
-            }
-        }
-        v
-    }
-
-    #[test]
-    fn enu_geodetic_round_trip() {
-        for o in origins() {
-            for p in grid(200.0) {
-                let (lat, lon, alt) = enu_to_geodetic(&o, &p);
-                let back = geodetic_to_enu(&o, lat, lon, alt);
-                assert!((back - p).norm() < 1e-8, "{o:?} {p} → {back}");
-            }
-        }
-    }
-
-    #[test]
-    fn tangent_plane_is_mm_accurate_over_a_lab() {
-        for o in origins() {
-            // grid(s) spans ±s horizontally: 14 m and 49 m from the origin at the corners.
-            for (span, tol) in [(10.0, 1e-4), (35.0, 1e-3)] {
-                for p in grid(span) {
-                    let (lat, lon, alt) = enu_to_geodetic(&o, &p);
-                    let exact = exact_enu(&o, lat, lon, alt);
-                    assert!(
-                        (exact - p).norm() < tol,
-                        "{o:?} {p}: exact {exact}, off by {}",
-                        (exact - p).norm()
-                    );
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn directions_are_enu() {
-        let o = GeoOrigin::default();
-        let (lat, lon, alt) = enu_to_geodetic(&o, &Vector3::new(0.0, 111.0, 2.0));
-        assert!(lat > o.lat && (lat - o.lat - 0.001).abs() < 1e-5, "{lat}");
-        assert!((lon - o.lon).abs() < 1e-12);
-        assert_eq!(alt, o.alt + 2.0);
-        let (_, lon, _) = enu_to_geodetic(&o, &Vector3::new(10.0, 0.0, 0.0));
-        assert!(lon > o.lon, "east is +lon");
-        // Across the antimeridian, the short way round.
-        let o = origin(0.0, 179.99999, 0.0);
-        let (lat, lon, alt) = enu_to_geodetic(&o, &Vector3::new(5.0, 0.0, 0.0));
-        let lon = if lon > 180.0 { lon - 360.0 } else { lon };
-        let back = geodetic_to_enu(&o, lat, lon, alt);
-        assert!((back.x - 5.0).abs() < 1e-6, "{back}");
+    fn home(lat: f64, lon: f64, alt: f64) -> LatLonAlt {
+        LatLonAlt { lat, lon, alt }
     }
 
     fn missions() -> Vec<Mission> {
@@ -737,7 +610,7 @@ mod tests {
     }
 
     fn check_route(m: &Mission, plan: &PlanFile, land: bool) {
-        let home_alt = plan.home.map(|h| h.2);
+        let home_alt = plan.home.map(|h| h.alt);
         let pos = item_positions(&plan.items, &m.origin, home_alt);
         let route = m.route();
         assert_eq!(pos.len(), route.len() + usize::from(land), "{}", m.name);
@@ -760,7 +633,7 @@ mod tests {
             assert!(crate::gcs::mission_service::check_item(it).is_ok());
         }
         let home = plan.home.expect("home");
-        let h = geodetic_to_enu(&m.origin, home.0, home.1, home.2);
+        let h = global_to_enu(&m.origin, &home);
         assert!((h - surface_below(m, &m.start)).norm() < 1e-3);
     }
 
@@ -886,7 +759,7 @@ mod tests {
     #[test]
     fn qgc_written_plan_parses() {
         let plan = parse_plan(QGC_PLAN, "qgc.plan").unwrap();
-        assert_eq!(plan.home, Some((39.95202, -75.19041, 12.5)));
+        assert_eq!(plan.home, Some(home(39.95202, -75.19041, 12.5)));
         let cmds: Vec<_> = plan.items.iter().map(|i| i.command).collect();
         assert_eq!(
             cmds,
@@ -909,7 +782,7 @@ mod tests {
         }
         // Relative altitudes are above plannedHomePosition.
         let o = origin(39.95202, -75.19041, 10.0);
-        let pos = item_positions(&plan.items, &o, plan.home.map(|h| h.2));
+        let pos = item_positions(&plan.items, &o, plan.home.map(|h| h.alt));
         assert_eq!(pos.len(), 2);
         assert!((pos[0].1 - Vector3::new(0.0, 0.0, 4.5)).norm() < 1e-9);
         assert!((pos[1].1.z - 5.5).abs() < 1e-9);
@@ -992,7 +865,7 @@ mod tests {
     #[test]
     fn wpl_parses_with_home_on_line_zero() {
         let plan = parse_wpl(WPL, "w.waypoints").unwrap();
-        assert_eq!(plan.home, Some((39.95202, -75.19041, 12.5)));
+        assert_eq!(plan.home, Some(home(39.95202, -75.19041, 12.5)));
         assert_eq!(plan.items.len(), 3);
         assert_eq!(plan.items[0].seq, 0);
         assert_eq!(plan.items[0].command, MavCmd::MAV_CMD_NAV_TAKEOFF);

@@ -11,9 +11,8 @@
 //! COMMAND_INT the frame says (GLOBAL*: AMSL, *RELATIVE_ALT*: above home, LOCAL_NED: metres ×1e4
 //! in x/y and z down).
 
-use super::geo::{self, LatLonAlt};
 use crate::commander::{Rejection, Request};
-use crate::mission::GeoOrigin;
+use crate::geo::{self, GeoOrigin, LatLonAlt};
 use mavlink::dialects::common as mav;
 use nalgebra::Vector3;
 

@@ -6,7 +6,7 @@
 //! NAV_WAYPOINT, NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED), every position inside the
 //! bounds and clear of the blocks by the planning inflation. Local NED goes through
 //! `qp_sitl::frames` (the one place frames convert); global positions through the mission's
-//! origin ([`geo`](super::geo)). Each problem names the item and maps onto the MISSION_ACK
+//! origin ([`crate::geo`], the one geodesy). Each problem names the item and maps onto the MISSION_ACK
 //! result the spec has for it. [`MissionItem`] is the one mission-item type: decoded from and
 //! encoded to `MISSION_ITEM_INT`/`MISSION_ITEM` here, stored by the mission service, read and
 //! written by the plan files, turned into navigator steps and back.
@@ -14,9 +14,8 @@
 // The legacy MISSION_ITEM and the `_INT` frame names (superseded in 2024) are what GCSs send.
 #![allow(deprecated)]
 
-use super::geo::{self, LatLonAlt};
 use crate::commander::{MissionStep, NavItem};
-use crate::mission::GeoOrigin;
+use crate::geo::{self, GeoOrigin, LatLonAlt};
 use crate::world::World;
 use mavlink::dialects::common as mav;
 use mavlink::dialects::common::{

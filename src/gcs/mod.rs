@@ -12,13 +12,12 @@
 //! - [`offboard`]: SET_POSITION_TARGET_LOCAL_NED → offboard setpoints.
 //! - [`mission_service`]: the mission protocol state machine; [`mission_items`] holds the one
 //!   mission-item type ([`mission_items::MissionItem`]), validates items against the map and
-//!   turns them into navigator steps (through [`geo`]).
+//!   turns them into navigator steps (lat/lon through [`crate::geo`]).
 //!
 //! [`Gcs`] is the one async task that routes messages between the link, the services and the
 //! commander; it holds no flight state of its own. tokio lives here and in `link` only.
 
 pub mod commands;
-pub mod geo;
 pub mod heartbeat;
 pub mod link;
 pub mod mission_items;

@@ -9,8 +9,8 @@
 //! state machine fed the wall time; [`build`] translates the snapshot into wire messages (frames
 //! through `qp_sitl::frames`, the only place frames convert).
 
-use super::geo;
 use crate::commander::{FlightMode, LandedState, Snapshot};
+use crate::geo;
 use mavlink::dialects::common as mav;
 use qp_sitl::frames::{enu_flu_to_ned_frd, enu_to_ned, flu_to_frd, yaw_enu_to_ned};
 use qp_sitl::wire::{self, MavMessage};
@@ -226,16 +226,16 @@ pub fn build(id: u32, s: &Snapshot, ctx: &Context) -> Option<MavMessage> {
         }
         ID_GLOBAL_POSITION_INT => {
             let st = state?;
-            let g = geo::enu_to_global(&s.origin, &st.position);
+            let global = geo::enu_to_global(&s.origin, &st.position);
             let v = enu_to_ned(&st.velocity).0;
             let q = enu_flu_to_ned_frd(&st.attitude);
             let yaw = q.0.euler_angles().2.to_degrees().rem_euclid(360.0);
             let cms = |x: f64| (x * 100.0).round().clamp(-32768.0, 32767.0) as i16;
             MavMessage::GLOBAL_POSITION_INT(mav::GLOBAL_POSITION_INT_DATA {
                 time_boot_ms,
-                lat: geo::to_e7(g.lat),
-                lon: geo::to_e7(g.lon),
-                alt: (g.alt * 1000.0).round() as i32,
+                lat: geo::to_e7(global.lat),
+                lon: geo::to_e7(global.lon),
+                alt: (global.alt * 1000.0).round() as i32,
                 relative_alt: ((st.position.z - s.home.z) * 1000.0).round() as i32,
                 vx: cms(v.x),
                 vy: cms(v.y),
@@ -246,7 +246,7 @@ pub fn build(id: u32, s: &Snapshot, ctx: &Context) -> Option<MavMessage> {
         ID_MISSION_CURRENT => MavMessage::MISSION_CURRENT(mission_current(s)),
         ID_GPS_GLOBAL_ORIGIN => MavMessage::GPS_GLOBAL_ORIGIN(mav::GPS_GLOBAL_ORIGIN_DATA {
             latitude: geo::to_e7(s.origin.lat),
-            longitude: geo::to_e7(s.origin.lon),
+            longitude: geo::to_e7(geo::wrap_lon(s.origin.lon)),
             altitude: (s.origin.alt * 1000.0).round() as i32,
             time_usec: ctx.uptime.as_micros() as u64,
         }),
@@ -395,12 +395,12 @@ pub fn autopilot_version() -> mav::AUTOPILOT_VERSION_DATA {
 }
 
 pub fn home_position(s: &Snapshot, ctx: &Context) -> mav::HOME_POSITION_DATA {
-    let g = geo::enu_to_global(&s.origin, &s.home);
+    let global = geo::enu_to_global(&s.origin, &s.home);
     let p = enu_to_ned(&s.home).0;
     mav::HOME_POSITION_DATA {
-        latitude: geo::to_e7(g.lat),
-        longitude: geo::to_e7(g.lon),
-        altitude: (g.alt * 1000.0).round() as i32,
+        latitude: geo::to_e7(global.lat),
+        longitude: geo::to_e7(global.lon),
+        altitude: (global.alt * 1000.0).round() as i32,
         x: p.x as f32,
         y: p.y as f32,
         z: p.z as f32,
