@@ -761,7 +761,8 @@ pub fn sitl(a: &SitlArgs) -> CliResult {
             let start = if a.in_air {
                 m.start
             } else {
-                crate::plan_formats::surface_below(&m, &m.start)
+                let ground = m.world.surface_below(&m.start);
+                Vector3::new(m.start.x, m.start.y, ground)
             };
             (start, Some(m.world.bounds.min.z), m.world.platforms())
         }

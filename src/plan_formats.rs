@@ -2,7 +2,8 @@
 //! the mapping between a quadpilot [`Mission`] (ENU metres) and MAVLink mission items (WGS84)
 //! through the mission's [`GeoOrigin`] (DESIGN §2, §4). Lat/lon go through [`crate::geo`], the
 //! one geodesy (PX4's projection), so a file and the same positions uploaded as
-//! `MISSION_ITEM_INT` decode to the same local points.
+//! `MISSION_ITEM_INT` decode to the same local points; `MAV_FRAME_LOCAL_NED` through
+//! `qp_sitl::frames`.
 //!
 //! # Export
 //! A mission becomes `NAV_TAKEOFF` to the start (at the start's altitude), `NAV_WAYPOINT` for
@@ -29,6 +30,7 @@ use crate::mission::Mission;
 use mavlink::dialects::common::{MavCmd, MavFrame, MISSION_ITEM_INT_DATA};
 use mavlink::{MavlinkVersion, MessageData};
 use nalgebra::Vector3;
+use qp_sitl::frames::{ned_to_enu, Ned};
 use serde_json::{json, Value};
 use std::path::Path;
 
@@ -56,14 +58,14 @@ pub struct ExportOptions {
     pub land: bool,
 }
 
-/// The highest surface at or below `p`: the top of a block under it, or the floor of the bounds.
-pub fn surface_below(m: &Mission, p: &Vector3<f64>) -> Vector3<f64> {
+/// `p` lowered onto the surface below it (a block top or the floor: [`crate::world::World`]).
+fn on_surface_below(m: &Mission, p: &Vector3<f64>) -> Vector3<f64> {
     Vector3::new(p.x, p.y, m.world.surface_below(p))
 }
 
 /// The home position `serve` uses: the surface below the start.
 pub fn home_of(m: &Mission) -> LatLonAlt {
-    enu_to_global(&m.origin, &surface_below(m, &m.start))
+    enu_to_global(&m.origin, &on_surface_below(m, &m.start))
 }
 
 fn global_item(seq: u16, command: MavCmd, origin: &GeoOrigin, p: &Vector3<f64>) -> MissionItem {
@@ -97,7 +99,7 @@ pub fn mission_to_items(m: &Mission, opts: &ExportOptions) -> Vec<MissionItem> {
     }
     if opts.land {
         let seq = items.len() as u16;
-        let ground = surface_below(m, &m.goal);
+        let ground = on_surface_below(m, &m.goal);
         items.push(global_item(
             seq,
             MavCmd::MAV_CMD_NAV_LAND,
@@ -142,7 +144,7 @@ pub fn item_positions(
                 MAV_FRAME_GLOBAL_RELATIVE_ALT | MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => {
                     global(home_alt.unwrap_or(origin.alt) + it.z as f64)
                 }
-                MAV_FRAME_LOCAL_NED => Vector3::new(it.y, it.x, -(it.z as f64)),
+                MAV_FRAME_LOCAL_NED => ned_to_enu(&Ned(Vector3::new(it.x, it.y, it.z as f64))),
                 MAV_FRAME_LOCAL_ENU => Vector3::new(it.x, it.y, it.z as f64),
                 _ => return None,
             };
@@ -425,24 +427,26 @@ pub fn parse_wpl(text: &str, file: &str) -> Result<PlanFile, PlanError> {
             continue;
         }
         // Tabs per the format; MAVProxy also writes and reads spaces.
-        let f: Vec<&str> = line.split_whitespace().collect();
-        if f.len() != 12 {
+        let fields: Vec<&str> = line.split_whitespace().collect();
+        if fields.len() != 12 {
             return Err(err(
                 n,
                 format!(
                     "expected 12 tab-separated fields (index, current, frame, command, p1..p4, \
                      x/lat, y/lon, z/alt, autocontinue), got {}",
-                    f.len()
+                    fields.len()
                 ),
             ));
         }
         let int = |k: usize, what: &str| -> Result<u64, PlanError> {
-            f[k].parse::<u64>()
-                .map_err(|_| err(n, format!("{what} \"{}\" is not a whole number", f[k])))
+            fields[k]
+                .parse::<u64>()
+                .map_err(|_| err(n, format!("{what} \"{}\" is not a whole number", fields[k])))
         };
         let real = |k: usize, what: &str| -> Result<f64, PlanError> {
-            f[k].parse::<f64>()
-                .map_err(|_| err(n, format!("{what} \"{}\" is not a number", f[k])))
+            fields[k]
+                .parse::<f64>()
+                .map_err(|_| err(n, format!("{what} \"{}\" is not a number", fields[k])))
         };
         let index = int(0, "index")? as usize;
         if index != expected_index {
@@ -625,7 +629,7 @@ mod tests {
         if land {
             let (cmd, p) = pos.last().unwrap();
             assert_eq!(*cmd, MavCmd::MAV_CMD_NAV_LAND);
-            let ground = surface_below(m, &m.goal);
+            let ground = on_surface_below(m, &m.goal);
             assert!((p - ground).norm() < 1e-3);
         }
         for (i, it) in plan.items.iter().enumerate() {
@@ -634,7 +638,7 @@ mod tests {
         }
         let home = plan.home.expect("home");
         let h = global_to_enu(&m.origin, &home);
-        assert!((h - surface_below(m, &m.start)).norm() < 1e-3);
+        assert!((h - on_surface_below(m, &m.start)).norm() < 1e-3);
     }
 
     #[test]
@@ -847,12 +851,23 @@ mod tests {
             ),
             ("{\"fileType\": \"Plan\",".to_string(), "(syntax)", "line 1"),
         ];
+        assert_each_names_its_place(QGC_PLAN, parse_plan, "bad.plan", &cases);
+    }
+
+    /// Every case — `base` with one change, where the error must point, a word of the problem —
+    /// fails to parse, as `file: location: problem`.
+    fn assert_each_names_its_place(
+        base: &str,
+        parse: fn(&str, &str) -> Result<PlanFile, PlanError>,
+        file: &str,
+        cases: &[(String, &str, &str)],
+    ) {
         for (text, loc, needle) in cases {
-            assert_ne!(text, QGC_PLAN, "{needle}: replacement did not apply");
-            let e = parse_plan(&text, "bad.plan").expect_err(needle);
-            assert_eq!(e.location, loc, "{e}");
+            assert_ne!(text, base, "{needle}: replacement did not apply");
+            let e = parse(text, file).expect_err(needle);
+            assert_eq!(e.location, *loc, "{e}");
             assert!(e.problem.contains(needle), "{e}");
-            assert!(e.to_string().starts_with("bad.plan: "), "{e}");
+            assert!(e.to_string().starts_with(&format!("{file}: ")), "{e}");
         }
     }
 
@@ -915,12 +930,7 @@ mod tests {
             ),
             (WPL.replace("QGC WPL 110", "hello"), "line 1", "header"),
         ];
-        for (text, loc, needle) in cases {
-            assert_ne!(text, WPL, "{needle}: replacement did not apply");
-            let e = parse_wpl(&text, "bad.waypoints").expect_err(needle);
-            assert_eq!(e.location, loc, "{e}");
-            assert!(e.problem.contains(needle), "{e}");
-        }
+        assert_each_names_its_place(WPL, parse_wpl, "bad.waypoints", &cases);
     }
 
     #[test]
@@ -950,7 +960,7 @@ mod tests {
             "blocks": [{"extents": [2, 4, 2, 4, 0, 1]}, {"extents": [2, 4, 2, 4, 3, 5]}],
             "start": [3, 3, 2], "goal": [8, 8, 1]}"#;
         let m = crate::mission::parse(text, Path::new("m.json")).unwrap();
-        assert_eq!(surface_below(&m, &m.start).z, 1.0);
-        assert_eq!(surface_below(&m, &m.goal).z, 0.0);
+        assert_eq!(on_surface_below(&m, &m.start).z, 1.0);
+        assert_eq!(on_surface_below(&m, &m.goal).z, 0.0);
     }
 }

@@ -9,12 +9,13 @@
 //!
 //! Altitudes: COMMAND_LONG takeoff/reposition altitudes are AMSL (as PX4 reads them); with
 //! COMMAND_INT the frame says (GLOBAL*: AMSL, *RELATIVE_ALT*: above home, LOCAL_NED: metres ×1e4
-//! in x/y and z down).
+//! in x/y and z down). Lat/lon go through [`crate::geo`], NED through `qp_sitl::frames`.
 
 use crate::commander::{Rejection, Request};
 use crate::geo::{self, GeoOrigin, LatLonAlt};
 use mavlink::dialects::common as mav;
 use nalgebra::Vector3;
+use qp_sitl::frames::{ned_to_enu, Ned};
 
 /// MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (PX4/ArduPilot).
 pub const FORCE_MAGIC: f32 = 21196.0;
@@ -91,15 +92,16 @@ pub enum Decoded {
     Ack(mav::MavResult),
 }
 
-/// The map context that positions are converted with.
+/// What command positions are relative to: the geodetic origin of the map (lat/lon, AMSL) and
+/// home (relative altitudes).
 #[derive(Debug, Clone, Copy)]
-pub struct Frames {
+pub struct Reference {
     pub origin: GeoOrigin,
     /// Home, ENU.
     pub home: Vector3<f64>,
 }
 
-impl Frames {
+impl Reference {
     /// ENU z of an AMSL altitude.
     fn z_amsl(&self, alt: f64) -> f64 {
         alt - self.origin.alt
@@ -113,16 +115,16 @@ fn int_unset(v: i32) -> bool {
 /// A target position [x, y, z] (ENU, `None` = keep) from params 5–7 (COMMAND_LONG, global
 /// AMSL) or COMMAND_INT's frame and x/y/z.
 #[allow(deprecated)] // the *_INT frames are still sent by GCSs
-fn target(c: &CommandIn, f: &Frames) -> Result<[Option<f64>; 3], mav::MavResult> {
+fn target(c: &CommandIn, reference: &Reference) -> Result<[Option<f64>; 3], mav::MavResult> {
     use mav::MavFrame as F;
     match c.int {
         None => {
             let (lat, lon, alt) = (c.p(5), c.p(6), c.p(7));
             Ok(global_target(
-                f,
+                reference,
                 lat.map(f64::from),
                 lon.map(f64::from),
-                alt.map(|a| f.z_amsl(a as f64)),
+                alt.map(|a| reference.z_amsl(a as f64)),
             ))
         }
         Some((frame, x, y, z)) => {
@@ -130,17 +132,32 @@ fn target(c: &CommandIn, f: &Frames) -> Result<[Option<f64>; 3], mav::MavResult>
             let lon = (!int_unset(y)).then(|| geo::from_e7(y));
             let zf = z.is_finite().then_some(z as f64);
             match frame {
-                F::MAV_FRAME_GLOBAL | F::MAV_FRAME_GLOBAL_INT => {
-                    Ok(global_target(f, lat, lon, zf.map(|a| f.z_amsl(a))))
-                }
-                F::MAV_FRAME_GLOBAL_RELATIVE_ALT | F::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => {
-                    Ok(global_target(f, lat, lon, zf.map(|a| f.home.z + a)))
-                }
+                F::MAV_FRAME_GLOBAL | F::MAV_FRAME_GLOBAL_INT => Ok(global_target(
+                    reference,
+                    lat,
+                    lon,
+                    zf.map(|a| reference.z_amsl(a)),
+                )),
+                F::MAV_FRAME_GLOBAL_RELATIVE_ALT | F::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => Ok(
+                    global_target(reference, lat, lon, zf.map(|a| reference.home.z + a)),
+                ),
                 F::MAV_FRAME_LOCAL_NED => {
-                    // x north, y east in metres × 1e4; z down.
-                    let n = (!int_unset(x)).then_some(x as f64 * 1e-4);
-                    let e = (!int_unset(y)).then_some(y as f64 * 1e-4);
-                    Ok([e, n, zf.map(|d| -d)])
+                    // x north, y east in metres × 1e4; z down. Unset axes ride through the
+                    // frame change as NaN.
+                    let metres = |v: i32| {
+                        if int_unset(v) {
+                            f64::NAN
+                        } else {
+                            v as f64 * 1e-4
+                        }
+                    };
+                    let enu = ned_to_enu(&Ned(Vector3::new(
+                        metres(x),
+                        metres(y),
+                        zf.unwrap_or(f64::NAN),
+                    )));
+                    let set = |v: f64| v.is_finite().then_some(v);
+                    Ok([set(enu.x), set(enu.y), set(enu.z)])
                 }
                 _ => Err(mav::MavResult::MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME),
             }
@@ -149,14 +166,14 @@ fn target(c: &CommandIn, f: &Frames) -> Result<[Option<f64>; 3], mav::MavResult>
 }
 
 fn global_target(
-    f: &Frames,
+    reference: &Reference,
     lat: Option<f64>,
     lon: Option<f64>,
     z: Option<f64>,
 ) -> [Option<f64>; 3] {
     let (x, y) = match (lat, lon) {
         (Some(lat), Some(lon)) => {
-            let p = geo::global_to_enu(&f.origin, &LatLonAlt { lat, lon, alt: 0.0 });
+            let p = geo::global_to_enu(&reference.origin, &LatLonAlt { lat, lon, alt: 0.0 });
             (Some(p.x), Some(p.y))
         }
         _ => (None, None),
@@ -166,7 +183,7 @@ fn global_target(
 
 /// Decode a command addressed to us.
 #[allow(deprecated)] // REQUEST_AUTOPILOT_CAPABILITIES, GET_MESSAGE_INTERVAL: still in use
-pub fn decode(c: &CommandIn, f: &Frames) -> Decoded {
+pub fn decode(c: &CommandIn, reference: &Reference) -> Decoded {
     use mav::MavCmd as C;
     use mav::MavResult as R;
     let denied = Decoded::Ack(R::MAV_RESULT_DENIED);
@@ -181,8 +198,8 @@ pub fn decode(c: &CommandIn, f: &Frames) -> Decoded {
         }
         C::MAV_CMD_NAV_TAKEOFF => {
             let z = match c.int {
-                None => c.p(7).map(|a| f.z_amsl(a as f64)),
-                Some(_) => match target(c, f) {
+                None => c.p(7).map(|a| reference.z_amsl(a as f64)),
+                Some(_) => match target(c, reference) {
                     Ok(t) => t[2],
                     Err(r) => return Decoded::Ack(r),
                 },
@@ -210,7 +227,7 @@ pub fn decode(c: &CommandIn, f: &Frames) -> Decoded {
                 None => denied,
             }
         }
-        C::MAV_CMD_DO_REPOSITION => match target(c, f) {
+        C::MAV_CMD_DO_REPOSITION => match target(c, reference) {
             Ok(t) => Decoded::Commander(Request::Reposition { target: t }),
             Err(r) => Decoded::Ack(r),
         },
@@ -255,8 +272,8 @@ mod tests {
     use super::*;
     use crate::commander::FlightMode;
 
-    fn frames() -> Frames {
-        Frames {
+    fn reference() -> Reference {
+        Reference {
             origin: GeoOrigin::default(),
             home: Vector3::new(1.0, 5.0, 0.0),
         }
@@ -282,13 +299,13 @@ mod tests {
 
     #[test]
     fn arm_disarm_and_force() {
-        let f = frames();
+        let reference = reference();
         let c = long(
             mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             [1.0, 0.0, N, N, N, N, N],
         );
         assert_eq!(
-            decode(&c, &f),
+            decode(&c, &reference),
             Decoded::Commander(Request::Arm { force: false })
         );
         let c = long(
@@ -296,40 +313,40 @@ mod tests {
             [0.0, FORCE_MAGIC, 0.0, 0.0, 0.0, 0.0, 0.0],
         );
         assert_eq!(
-            decode(&c, &f),
+            decode(&c, &reference),
             Decoded::Commander(Request::Disarm { force: true })
         );
         let c = long(mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [N; 7]);
         assert_eq!(
-            decode(&c, &f),
+            decode(&c, &reference),
             Decoded::Ack(mav::MavResult::MAV_RESULT_DENIED)
         );
     }
 
     #[test]
     fn takeoff_altitude_nan_is_default() {
-        let f = frames();
+        let reference = reference();
         let c = long(mav::MavCmd::MAV_CMD_NAV_TAKEOFF, [N; 7]);
         assert_eq!(
-            decode(&c, &f),
+            decode(&c, &reference),
             Decoded::Commander(Request::Takeoff { z: None })
         );
         let c = long(mav::MavCmd::MAV_CMD_NAV_TAKEOFF, [0., 0., 0., N, N, N, 1.5]);
         assert_eq!(
-            decode(&c, &f),
+            decode(&c, &reference),
             Decoded::Commander(Request::Takeoff { z: Some(1.5) })
         );
     }
 
     #[test]
     fn set_mode_uses_px4_custom_modes() {
-        let f = frames();
+        let reference = reference();
         let c = long(
             mav::MavCmd::MAV_CMD_DO_SET_MODE,
             [1.0, 4.0, 4.0, N, N, N, N],
         );
         assert_eq!(
-            decode(&c, &f),
+            decode(&c, &reference),
             Decoded::Commander(Request::SetMode(FlightMode::Mission))
         );
         let c = long(
@@ -337,27 +354,36 @@ mod tests {
             [1.0, 6.0, 0.0, N, N, N, N],
         );
         assert_eq!(
-            decode(&c, &f),
+            decode(&c, &reference),
             Decoded::Commander(Request::SetMode(FlightMode::Offboard))
         );
         let c = long(
             mav::MavCmd::MAV_CMD_DO_SET_MODE,
             [0.0, 4.0, 4.0, N, N, N, N],
         );
-        assert!(matches!(decode(&c, &f), Decoded::Ack(_)));
+        assert!(matches!(decode(&c, &reference), Decoded::Ack(_)));
     }
 
     #[test]
     #[allow(deprecated)] // GCSs still send the *_INT frame names
     fn reposition_long_and_int_agree() {
-        let f = frames();
+        let reference = reference();
         let target = Vector3::new(3.0, 6.0, 1.2);
-        let g = geo::enu_to_global(&f.origin, &target);
+        let global = geo::enu_to_global(&reference.origin, &target);
         let c = long(
             mav::MavCmd::MAV_CMD_DO_REPOSITION,
-            [-1.0, 0.0, 0.0, N, g.lat as f32, g.lon as f32, g.alt as f32],
+            [
+                -1.0,
+                0.0,
+                0.0,
+                N,
+                global.lat as f32,
+                global.lon as f32,
+                global.alt as f32,
+            ],
         );
-        let Decoded::Commander(Request::Reposition { target: t_long }) = decode(&c, &f) else {
+        let Decoded::Commander(Request::Reposition { target: t_long }) = decode(&c, &reference)
+        else {
             panic!()
         };
         let ci = CommandIn::from_int(&mav::COMMAND_INT_DATA {
@@ -365,8 +391,8 @@ mod tests {
             param2: 0.0,
             param3: 0.0,
             param4: N,
-            x: geo::to_e7(g.lat),
-            y: geo::to_e7(g.lon),
+            x: geo::to_e7(global.lat),
+            y: geo::to_e7(global.lon),
             z: 1.2,
             command: mav::MavCmd::MAV_CMD_DO_REPOSITION,
             target_system: 1,
@@ -375,7 +401,8 @@ mod tests {
             current: 0,
             autocontinue: 0,
         });
-        let Decoded::Commander(Request::Reposition { target: t_int }) = decode(&ci, &f) else {
+        let Decoded::Commander(Request::Reposition { target: t_int }) = decode(&ci, &reference)
+        else {
             panic!()
         };
         for t in [t_long, t_int] {
@@ -390,7 +417,7 @@ mod tests {
             [-1.0, 0.0, 0.0, N, N, N, 2.0],
         );
         assert_eq!(
-            decode(&c, &f),
+            decode(&c, &reference),
             Decoded::Commander(Request::Reposition {
                 target: [None, None, Some(2.0)]
             })
@@ -399,10 +426,10 @@ mod tests {
 
     #[test]
     fn unknown_commands_are_unsupported_and_results_map() {
-        let f = frames();
+        let reference = reference();
         let c = long(mav::MavCmd::MAV_CMD_DO_SET_SERVO, [N; 7]);
         assert_eq!(
-            decode(&c, &f),
+            decode(&c, &reference),
             Decoded::Ack(mav::MavResult::MAV_RESULT_UNSUPPORTED)
         );
         assert_eq!(result_of(&Ok(())), mav::MavResult::MAV_RESULT_ACCEPTED);

@@ -6,10 +6,10 @@
 //! NAV_WAYPOINT, NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED), every position inside the
 //! bounds and clear of the blocks by the planning inflation. Local NED goes through
 //! `qp_sitl::frames` (the one place frames convert); global positions through the mission's
-//! origin ([`crate::geo`], the one geodesy). Each problem names the item and maps onto the MISSION_ACK
-//! result the spec has for it. [`MissionItem`] is the one mission-item type: decoded from and
-//! encoded to `MISSION_ITEM_INT`/`MISSION_ITEM` here, stored by the mission service, read and
-//! written by the plan files, turned into navigator steps and back.
+//! origin ([`crate::geo`], the one geodesy). Each problem names the item and maps onto the
+//! MISSION_ACK result the spec has for it. [`MissionItem`] is the one mission-item type: decoded
+//! from and encoded to `MISSION_ITEM_INT`/`MISSION_ITEM` here, stored by the mission service,
+//! read and written by the plan files, turned into navigator steps and back.
 
 // The legacy MISSION_ITEM and the `_INT` frame names (superseded in 2024) are what GCSs send.
 #![allow(deprecated)]
@@ -317,12 +317,12 @@ fn check_point(seq: u16, p: &Vector3<f64>, ctx: &ItemContext) -> Result<(), Item
             p: [p.x, p.y, p.z],
         });
     }
-    let c = ctx.world.clearance(p);
-    if c < ctx.inflation {
+    let clearance = ctx.world.clearance(p);
+    if clearance < ctx.inflation {
         return Err(ItemError::InBlock {
             seq,
             p: [p.x, p.y, p.z],
-            clearance: c,
+            clearance,
             required: ctx.inflation,
         });
     }
@@ -368,8 +368,8 @@ pub fn to_steps(items: &[MissionItem], ctx: &ItemContext) -> Result<Vec<MissionS
             C::MAV_CMD_NAV_TAKEOFF => {
                 let [_, _, z] = position(it, ctx)?;
                 let z = z.expect("altitude checked");
-                let b = &ctx.world.bounds;
-                if !(z > b.min.z + ctx.inflation && z < b.max.z - ctx.inflation) {
+                let bounds = &ctx.world.bounds;
+                if !(z > bounds.min.z + ctx.inflation && z < bounds.max.z - ctx.inflation) {
                     return Err(invalid(
                         it.seq,
                         format!("takeoff altitude {z:.2} m (map z) is out of the flyable range"),
@@ -541,9 +541,9 @@ mod tests {
 
     #[test]
     fn local_ned_and_global_agree() {
-        let c = ctx();
+        let ctx = ctx();
         let enu = Vector3::new(2.0, 3.0, 1.5);
-        let g = geo::enu_to_global(&c.origin, &enu);
+        let global = geo::enu_to_global(&ctx.origin, &enu);
         let wp = mav::MavCmd::MAV_CMD_NAV_WAYPOINT;
         let items = [
             item(0, mav::MavFrame::MAV_FRAME_LOCAL_NED, wp, 3.0, 2.0, -1.5),
@@ -551,21 +551,21 @@ mod tests {
                 1,
                 mav::MavFrame::MAV_FRAME_GLOBAL,
                 wp,
-                g.lat,
-                g.lon,
-                g.alt as f32,
+                global.lat,
+                global.lon,
+                global.alt as f32,
             ),
             item(
                 2,
                 mav::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
                 wp,
-                g.lat,
-                g.lon,
+                global.lat,
+                global.lon,
                 1.5,
             ),
             item(3, mav::MavFrame::MAV_FRAME_LOCAL_ENU, wp, 2.0, 3.0, 1.5),
         ];
-        let steps = to_steps(&items, &c).unwrap();
+        let steps = to_steps(&items, &ctx).unwrap();
         for s in steps {
             let NavItem::Waypoint { pos, .. } = s.item else {
                 panic!()
@@ -577,15 +577,15 @@ mod tests {
     #[test]
     fn errors_map_to_mission_results() {
         use mav::MavMissionResult as R;
-        let c = ctx();
+        let ctx = ctx();
         let wp = mav::MavCmd::MAV_CMD_NAV_WAYPOINT;
         let ned = mav::MavFrame::MAV_FRAME_LOCAL_NED;
         // Inside the block (x 4..5 east = NED y).
-        let e = to_steps(&[item(0, ned, wp, 5.0, 4.5, -1.5)], &c).unwrap_err();
+        let e = to_steps(&[item(0, ned, wp, 5.0, 4.5, -1.5)], &ctx).unwrap_err();
         assert_eq!(e.result(), R::MAV_MISSION_DENIED);
         assert_eq!(e.seq(), 0);
         // Outside the bounds.
-        let e = to_steps(&[item(3, ned, wp, 5.0, 20.0, -1.5)], &c).unwrap_err();
+        let e = to_steps(&[item(3, ned, wp, 5.0, 20.0, -1.5)], &ctx).unwrap_err();
         assert!(matches!(e, ItemError::OutOfBounds { seq: 3, .. }));
         // Unsupported frame and command.
         let e = to_steps(
@@ -597,7 +597,7 @@ mod tests {
                 1.0,
                 -1.0,
             )],
-            &c,
+            &ctx,
         )
         .unwrap_err();
         assert_eq!(e.result(), R::MAV_MISSION_UNSUPPORTED_FRAME);
@@ -610,7 +610,7 @@ mod tests {
                 0.0,
                 0.0,
             )],
-            &c,
+            &ctx,
         )
         .unwrap_err();
         assert_eq!(e.result(), R::MAV_MISSION_UNSUPPORTED);
@@ -624,7 +624,7 @@ mod tests {
                 0.0,
                 -5.0,
             )],
-            &c,
+            &ctx,
         )
         .unwrap_err();
         assert_eq!(e.result(), R::MAV_MISSION_INVALID_PARAM7);
@@ -632,7 +632,7 @@ mod tests {
 
     #[test]
     fn takeoff_land_rtl_speed() {
-        let c = ctx();
+        let ctx = ctx();
         let rel = mav::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT;
         let mut speed = item(
             2,
@@ -656,7 +656,7 @@ mod tests {
                 0.0,
             ),
         ];
-        let s = to_steps(&items, &c).unwrap();
+        let s = to_steps(&items, &ctx).unwrap();
         assert_eq!(
             s[0].item,
             NavItem::Takeoff {

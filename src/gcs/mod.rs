@@ -481,12 +481,12 @@ impl Gcs {
             return;
         }
         let snap = self.handle.snapshot();
-        let frames = commands::Frames {
+        let reference = commands::Reference {
             origin: snap.origin,
             home: snap.home,
         };
         use mav::MavResult as R;
-        match commands::decode(&c, &frames) {
+        match commands::decode(&c, &reference) {
             commands::Decoded::Commander(req) => {
                 let answer = self.handle.send(req);
                 let link = self.link.clone();
