@@ -109,13 +109,13 @@ pub fn enu_to_global(origin: &GeoOrigin, enu: &Vector3<f64>) -> LatLonAlt {
 }
 
 /// Geodetic → ENU metres relative to the origin (PX4's `project`).
-pub fn global_to_enu(origin: &GeoOrigin, g: &LatLonAlt) -> Vector3<f64> {
+pub fn global_to_enu(origin: &GeoOrigin, global: &LatLonAlt) -> Vector3<f64> {
     let (sin0, cos0) = origin.lat.to_radians().sin_cos();
-    let (sin1, cos1) = g.lat.to_radians().sin_cos();
-    let dlon = wrap_lon(g.lon - origin.lon).to_radians();
+    let (sin1, cos1) = global.lat.to_radians().sin_cos();
+    let dlon = wrap_lon(global.lon - origin.lon).to_radians();
     let half = (dlon / 2.0).sin();
     // PX4's cos0·sin1 − sin0·cos1·cos(dlon), without the cancellation of two near-equal terms.
-    let north = (g.lat - origin.lat).to_radians().sin() + 2.0 * sin0 * cos1 * half * half;
+    let north = (global.lat - origin.lat).to_radians().sin() + 2.0 * sin0 * cos1 * half * half;
     let east = cos1 * dlon.sin();
     let cos_c = sin0 * sin1 + cos0 * cos1 * dlon.cos();
     let sin_c = north.hypot(east);
@@ -125,7 +125,7 @@ pub fn global_to_enu(origin: &GeoOrigin, g: &LatLonAlt) -> Vector3<f64> {
     Vector3::new(
         k * east * EARTH_RADIUS,
         k * north * EARTH_RADIUS,
-        g.alt - origin.alt,
+        global.alt - origin.alt,
     )
 }
 

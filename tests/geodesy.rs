@@ -115,18 +115,18 @@ fn it_is_px4s_projection() {
     let (mut worst_fwd, mut worst_inv) = (0.0f64, 0.0f64);
     for o in origins() {
         for p in points() {
-            let g = enu_to_global(&o, &p);
+            let global = enu_to_global(&o, &p);
             let (lat, lon) = px4_reproject(&o, p.y, p.x);
             let theirs = LatLonAlt {
                 lat,
                 lon,
-                alt: g.alt,
+                alt: global.alt,
             };
-            worst_inv = worst_inv.max(apart(&g, &theirs));
-            let (n, e) = px4_project(&o, g.lat, g.lon);
-            let ours = global_to_enu(&o, &g);
+            worst_inv = worst_inv.max(apart(&global, &theirs));
+            let (n, e) = px4_project(&o, global.lat, global.lon);
+            let ours = global_to_enu(&o, &global);
             worst_fwd = worst_fwd.max((ours.y - n).hypot(ours.x - e));
-            assert_eq!(g.alt, o.alt + p.z);
+            assert_eq!(global.alt, o.alt + p.z);
             assert!((ours.z - p.z).abs() < 1e-9);
         }
     }
@@ -179,9 +179,12 @@ impl Rng {
 #[test]
 fn origin_maps_to_origin_and_axes_are_enu() {
     for o in origins() {
-        let g = enu_to_global(&o, &Vector3::zeros());
-        assert_eq!((g.lat, g.lon, g.alt), (o.lat, wrap_lon(o.lon), o.alt));
-        assert_eq!(global_to_enu(&o, &g), Vector3::zeros());
+        let global = enu_to_global(&o, &Vector3::zeros());
+        assert_eq!(
+            (global.lat, global.lon, global.alt),
+            (o.lat, wrap_lon(o.lon), o.alt)
+        );
+        assert_eq!(global_to_enu(&o, &global), Vector3::zeros());
         let north = enu_to_global(&o, &Vector3::new(0.0, 100.0, 0.0));
         assert!(north.lat > o.lat, "{o:?}");
         let east = global_to_enu(&o, &enu_to_global(&o, &Vector3::new(100.0, 0.0, 0.0)));
@@ -238,16 +241,16 @@ fn enu_geodetic_round_trip() {
 #[test]
 fn directions_are_enu() {
     let o = GeoOrigin::default();
-    let g = enu_to_global(&o, &Vector3::new(0.0, 111.0, 2.0));
+    let global = enu_to_global(&o, &Vector3::new(0.0, 111.0, 2.0));
     assert!(
-        g.lat > o.lat && (g.lat - o.lat - 0.001).abs() < 1e-5,
+        global.lat > o.lat && (global.lat - o.lat - 0.001).abs() < 1e-5,
         "{}",
-        g.lat
+        global.lat
     );
-    assert!((g.lon - o.lon).abs() < 1e-12);
-    assert_eq!(g.alt, o.alt + 2.0);
-    let g = enu_to_global(&o, &Vector3::new(10.0, 0.0, 0.0));
-    assert!(g.lon > o.lon, "east is +lon");
+    assert!((global.lon - o.lon).abs() < 1e-12);
+    assert_eq!(global.alt, o.alt + 2.0);
+    let global = enu_to_global(&o, &Vector3::new(10.0, 0.0, 0.0));
+    assert!(global.lon > o.lon, "east is +lon");
     // Across the antimeridian, the short way round.
     let o = origin(0.0, 179.99999, 0.0);
     let back = global_to_enu(&o, &enu_to_global(&o, &Vector3::new(5.0, 0.0, 0.0)));
@@ -265,13 +268,17 @@ fn longitudes_wrap_into_minus_180_to_180() {
     assert!((-180.0..180.0).contains(&wrap_lon(-180.0 - 1e-14)));
     // East of an origin at 179.9999° is beyond the antimeridian.
     let o = origin(0.0, 179.999_9, 0.0);
-    let g = enu_to_global(&o, &Vector3::new(50.0, 0.0, 0.0));
-    assert!(g.lon < -179.999 && g.lon >= -180.0, "{}", g.lon);
-    assert!((global_to_enu(&o, &g).x - 50.0).abs() < 1e-8);
+    let global = enu_to_global(&o, &Vector3::new(50.0, 0.0, 0.0));
+    assert!(
+        global.lon < -179.999 && global.lon >= -180.0,
+        "{}",
+        global.lon
+    );
+    assert!((global_to_enu(&o, &global).x - 50.0).abs() < 1e-8);
     // And the same place written as +180.0004° is the same point.
     let same = LatLonAlt {
-        lon: g.lon + 360.0,
-        ..g
+        lon: global.lon + 360.0,
+        ..global
     };
     assert!((global_to_enu(&o, &same).x - 50.0).abs() < 1e-6);
 }
@@ -285,12 +292,12 @@ fn e7_helpers_and_bound() {
     assert!((e7_error_bound(0.0) - 0.007_862).abs() < 1e-5);
     assert!((e7_error_bound(90.0) - 0.005_560).abs() < 1e-5);
     // Quantising a point moves it by at most the bound; the worst case is half a step in both.
-    let g = LatLonAlt {
+    let global = LatLonAlt {
         lat: 0.000_000_05,
         lon: 0.000_000_05,
         alt: 0.0,
     };
-    let moved = apart(&g, &g.through_e7());
+    let moved = apart(&global, &global.through_e7());
     assert!(moved <= e7_error_bound(0.0) && moved > 0.99 * e7_error_bound(0.0));
 }
 
@@ -331,11 +338,11 @@ proptest! {
 
     #[test]
     fn local_global_local_within_a_millimetre(o in any_origin(), p in local_point()) {
-        let g = enu_to_global(&o, &p);
-        prop_assert!((-180.0..180.0).contains(&g.lon), "{g:?}");
-        prop_assert!(g.lat.abs() <= 90.0);
-        let back = global_to_enu(&o, &g);
-        prop_assert!((back - p).norm() < 1e-3, "{o:?} {p} → {g:?} → {back}");
+        let global = enu_to_global(&o, &p);
+        prop_assert!((-180.0..180.0).contains(&global.lon), "{global:?}");
+        prop_assert!(global.lat.abs() <= 90.0);
+        let back = global_to_enu(&o, &global);
+        prop_assert!((back - p).norm() < 1e-3, "{o:?} {p} → {global:?} → {back}");
     }
 
     #[test]
@@ -346,12 +353,12 @@ proptest! {
     ) {
         let lat = o.lat + dlat;
         let dlon = east_fraction * 0.09 / lat.to_radians().cos();
-        let g = LatLonAlt { lat, lon: wrap_lon(o.lon + dlon), alt };
-        let p = global_to_enu(&o, &g);
+        let global = LatLonAlt { lat, lon: wrap_lon(o.lon + dlon), alt };
+        let p = global_to_enu(&o, &global);
         prop_assert!(p.x.abs() < 10_200.0 && p.y.abs() < 10_200.0, "{p}");
         let back = enu_to_global(&o, &p);
-        prop_assert!(apart(&back, &g) < 1e-3, "{o:?} {g:?} → {p} → {back:?}");
-        prop_assert!((back.alt - g.alt).abs() < 1e-6);
+        prop_assert!(apart(&back, &global) < 1e-3, "{o:?} {global:?} → {p} → {back:?}");
+        prop_assert!((back.alt - global.alt).abs() < 1e-6);
         prop_assert!((-180.0..180.0).contains(&back.lon));
     }
 
@@ -359,9 +366,9 @@ proptest! {
     /// local point comes back within e7_error_bound of the point's latitude (≤ 7.9 mm).
     #[test]
     fn through_deg_e7_within_the_quantisation_bound(o in any_origin(), p in local_point()) {
-        let g = enu_to_global(&o, &p).through_e7();
-        let back = global_to_enu(&o, &g);
-        let bound = e7_error_bound(g.lat);
+        let global = enu_to_global(&o, &p).through_e7();
+        let back = global_to_enu(&o, &global);
+        let bound = e7_error_bound(global.lat);
         prop_assert!(horizontal(&(back - p)) <= bound, "{o:?} {p}: off {}", horizontal(&(back - p)));
         prop_assert!((back.z - p.z).abs() < 1e-9);
         // The same through the mission item's own codec.
@@ -377,7 +384,7 @@ proptest! {
             z: 0.0,
         };
         let wire = MissionItem::from_item_int(&item.to_item_int(1, 1));
-        prop_assert_eq!((wire.x, wire.y), (g.lat, g.lon));
+        prop_assert_eq!((wire.x, wire.y), (global.lat, global.lon));
     }
 }
 
@@ -397,10 +404,10 @@ fn pyproj_agrees_to_a_millimetre() {
     }
     let input: String = cases
         .iter()
-        .map(|(o, p, g)| {
+        .map(|(o, p, global)| {
             format!(
                 "{:?} {:?} {:?} {:?} {:?} {:?}\n",
-                o.lat, o.lon, p.x, p.y, g.lat, g.lon
+                o.lat, o.lon, p.x, p.y, global.lat, global.lon
             )
         })
         .collect();
@@ -424,7 +431,7 @@ fn pyproj_agrees_to_a_millimetre() {
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines.len(), cases.len(), "{text}");
     let (mut worst_inv, mut worst_fwd) = (0.0f64, 0.0f64);
-    for ((o, p, g), line) in cases.iter().zip(&lines) {
+    for ((o, p, global), line) in cases.iter().zip(&lines) {
         let v: Vec<f64> = line
             .split_whitespace()
             .map(|x| x.parse().unwrap())
@@ -432,14 +439,17 @@ fn pyproj_agrees_to_a_millimetre() {
         let theirs = LatLonAlt {
             lat: v[0],
             lon: v[1],
-            alt: g.alt,
+            alt: global.alt,
         };
-        let inv = apart(g, &theirs);
+        let inv = apart(global, &theirs);
         let fwd = (v[2] - p.x).hypot(v[3] - p.y);
-        assert!(inv < 1e-3, "{o:?} {p}: PROJ inverse {theirs:?}, ours {g:?}");
+        assert!(
+            inv < 1e-3,
+            "{o:?} {p}: PROJ inverse {theirs:?}, ours {global:?}"
+        );
         assert!(
             fwd < 1e-3,
-            "{o:?} {g:?}: PROJ forward ({}, {}), ours {p}",
+            "{o:?} {global:?}: PROJ forward ({}, {}), ours {p}",
             v[2],
             v[3]
         );

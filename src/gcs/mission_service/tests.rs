@@ -776,20 +776,20 @@ fn set_current() {
 #[test]
 fn wire_encoding_of_coordinates() {
     // Global frames: degE7; local frames: metres × 1e4; MAV_FRAME_MISSION: as-is.
-    let g = global(0, 39.952_021_3, -75.190_412_7, 12.5);
-    let d = g.to_item_int(1, 1);
-    assert_eq!((d.x, d.y), (399_520_213, -751_904_127));
-    let back = MissionItem::from_item_int(&d);
-    assert!((back.x - g.x).abs() < 1e-9 && (back.y - g.y).abs() < 1e-9);
-    let l = wp(0, 1.2345, -6.789, -1.5);
-    let d = l.to_item_int(1, 1);
-    assert_eq!((d.x, d.y), (12_345, -67_890));
-    let m = MissionItem {
+    let global_item = global(0, 39.952_021_3, -75.190_412_7, 12.5);
+    let wire = global_item.to_item_int(1, 1);
+    assert_eq!((wire.x, wire.y), (399_520_213, -751_904_127));
+    let back = MissionItem::from_item_int(&wire);
+    assert!((back.x - global_item.x).abs() < 1e-9 && (back.y - global_item.y).abs() < 1e-9);
+    let local_item = wp(0, 1.2345, -6.789, -1.5);
+    let wire = local_item.to_item_int(1, 1);
+    assert_eq!((wire.x, wire.y), (12_345, -67_890));
+    let speed_item = MissionItem {
         frame: MavFrame::MAV_FRAME_MISSION,
         command: MavCmd::MAV_CMD_DO_CHANGE_SPEED,
         ..wp(0, 3.0, 4.0, 0.0)
     };
-    assert_eq!(m.to_item_int(1, 1).x, 3);
+    assert_eq!(speed_item.to_item_int(1, 1).x, 3);
 }
 
 #[test]
