@@ -5,7 +5,8 @@
 //! path and the UDP/in-process ratio.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use quadpilot::cli::{sitl_config_for, SimArgs};
+use quadpilot::app::orchestrate::sitl_config_for;
+use quadpilot::app::SimArgs;
 use quadpilot::mission;
 use quadpilot::runner::{self, FlyConfig, Prepared};
 use quadpilot::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};

@@ -2,8 +2,7 @@
 //!
 //! See ARCHITECTURE.md for the map of the code.
 
-pub mod batch;
-pub mod cli;
+pub mod app;
 pub mod commander;
 pub mod control;
 pub mod gcs;
@@ -13,11 +12,9 @@ pub mod plan_formats;
 pub mod planner;
 pub mod report;
 pub mod runner;
-pub mod serve;
-pub mod step;
+pub mod step_response;
 pub mod tlog;
 pub mod trajectory;
-pub mod upload;
 pub mod vehicle;
 pub mod vehicle_link;
 pub mod world;

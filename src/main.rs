@@ -1,9 +1,8 @@
-//! The `quadpilot` command line (DESIGN §5). Exit codes: 0 success, 1 the flight failed,
-//! 2 bad input.
+//! The `quadpilot` command line (DESIGN §5): the clap tree, dispatching to [`quadpilot::app`].
+//! Exit codes: 0 success, 1 the flight failed, 2 bad input.
 
-use clap::{Args, Parser, Subcommand};
-use quadpilot::cli;
-use std::path::PathBuf;
+use clap::{Parser, Subcommand};
+use quadpilot::app;
 use std::process::ExitCode;
 
 #[derive(Parser, Debug)]
@@ -26,45 +25,35 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Plan and fly a mission on the SITL (over MAVLink UDP on loopback by default).
-    Fly(cli::FlyArgs),
+    Fly(app::FlyArgs),
     /// Plan only: path length, waypoints and timings.
-    Plan(PlanArgs),
+    Plan(app::plan::PlanArgs),
     /// Run the CrazyFlie SITL alone as a MAVLink vehicle.
-    Sitl(cli::SitlArgs),
+    Sitl(app::SitlArgs),
     /// Step-response test on the SITL (the seed's Lab 1): rise, settling, overshoot, delay.
-    Step(quadpilot::step::StepArgs),
+    Step(app::step::StepArgs),
     /// Fly many missions (× seeds) in parallel and tabulate the results.
-    Batch(quadpilot::batch::BatchArgs),
+    Batch(app::batch::BatchArgs),
     /// Serve a mission to ground control stations (the vehicle waits landed for a GCS).
-    Serve(quadpilot::serve::ServeArgs),
+    Serve(app::serve::ServeArgs),
     /// Upload a mission file (mission JSON, QGC .plan or WPL) to a vehicle over MAVLink.
-    Upload(quadpilot::upload::UploadArgs),
+    Upload(app::upload::UploadArgs),
     /// Write a mission as a QGroundControl .plan and/or a QGC WPL 110 file.
-    Export(quadpilot::upload::ExportArgs),
-}
-
-#[derive(Args, Debug)]
-struct PlanArgs {
-    mission: PathBuf,
-    /// Print one JSON object instead of a summary.
-    #[arg(long)]
-    json: bool,
-    #[command(flatten)]
-    common: cli::CommonArgs,
+    Export(app::upload::ExportArgs),
 }
 
 fn main() -> ExitCode {
     let args = Cli::parse();
-    cli::init_logging(args.verbose, args.quiet);
+    app::init_logging(args.verbose, args.quiet);
     let result = match args.command {
-        Command::Fly(a) => cli::fly(&a),
-        Command::Plan(a) => cli::plan(&a.mission, &a.common, a.json),
-        Command::Sitl(a) => cli::sitl(&a),
-        Command::Step(a) => quadpilot::step::run(&a, args.quiet),
-        Command::Batch(a) => quadpilot::batch::run(&a, args.quiet),
-        Command::Serve(a) => quadpilot::serve::serve(&a),
-        Command::Upload(a) => quadpilot::upload::upload(&a),
-        Command::Export(a) => quadpilot::upload::export(&a),
+        Command::Fly(a) => app::fly::fly(&a),
+        Command::Plan(a) => app::plan::plan(&a),
+        Command::Sitl(a) => app::sitl::sitl(&a),
+        Command::Step(a) => app::step::run(&a, args.quiet),
+        Command::Batch(a) => app::batch::run(&a, args.quiet),
+        Command::Serve(a) => app::serve::serve(&a),
+        Command::Upload(a) => app::upload::upload(&a),
+        Command::Export(a) => app::upload::export(&a),
     };
     match result {
         Ok(code) => code,

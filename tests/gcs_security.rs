@@ -19,7 +19,7 @@ fn serve_env(gcs_port: u16, extra: &[&str], env: &[(&str, &str)]) -> Server {
         .args(["--api-port", &free_udp_port().to_string()])
         .args(["--gcs-local-port", "0", "--api-local-port", "0"])
         .args(extra)
-        .env_remove(quadpilot::serve::PASSPHRASE_ENV)
+        .env_remove(quadpilot::app::serve::PASSPHRASE_ENV)
         .envs(env.iter().copied())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -373,7 +373,7 @@ fn pymavlink_signing_with_a_passphrase_key_from_the_environment() {
     let mut server = serve_env(
         port,
         &["--speedup", "4", "--udpin", &listen],
-        &[(quadpilot::serve::PASSPHRASE_ENV, passphrase)],
+        &[(quadpilot::app::serve::PASSPHRASE_ENV, passphrase)],
     );
     // pymavlink derives the key itself (hashlib.sha256), as MAVProxy's `signing setup` does.
     run_script(
@@ -530,9 +530,9 @@ fn serve_rejects_a_corrupt_signing_state_and_conflicting_key_options() {
             .args(["serve", "missions/maze.json", "--no-udpout"])
             .args(["--udpin", "127.0.0.1:0", "--duration", "1"])
             .args(extra)
-            .env_remove(quadpilot::serve::PASSPHRASE_ENV);
+            .env_remove(quadpilot::app::serve::PASSPHRASE_ENV);
         if let Some(v) = env {
-            c.env(quadpilot::serve::PASSPHRASE_ENV, v);
+            c.env(quadpilot::app::serve::PASSPHRASE_ENV, v);
         }
         let out = c.output().unwrap();
         (out.status, String::from_utf8_lossy(&out.stderr).to_string())

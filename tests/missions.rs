@@ -19,10 +19,10 @@ fn fly(name: &str) -> Metrics {
     let m = mission::load(&path).unwrap_or_else(|e| panic!("{e}"));
     let cfg = FlyConfig::default();
     let prep = runner::prepare(&m, &cfg).unwrap_or_else(|e| panic!("{e:#}"));
-    let harness = quadpilot::cli::SimArgs::default()
+    let harness = quadpilot::app::SimArgs::default()
         .harness(cfg.control_period())
         .unwrap();
-    let sc = quadpilot::cli::sitl_config_for(&m, &cfg, harness, false);
+    let sc = quadpilot::app::orchestrate::sitl_config_for(&m, &cfg, harness, false);
     let mut v = InProcessVehicle::from_config(&sc).unwrap();
     let flight = runner::fly(&prep, &mut v, &cfg).unwrap();
     let met = runner::metrics(&prep, &flight);
@@ -165,8 +165,8 @@ fn seed_hardware_gains_track_worse_than_tuned() {
             ..FlyConfig::default()
         };
         let prep = runner::prepare(&m, &cfg).unwrap();
-        let h = quadpilot::cli::SimArgs::default().harness(0.01).unwrap();
-        let sc = quadpilot::cli::sitl_config_for(&m, &cfg, h, false);
+        let h = quadpilot::app::SimArgs::default().harness(0.01).unwrap();
+        let sc = quadpilot::app::orchestrate::sitl_config_for(&m, &cfg, h, false);
         let mut v = InProcessVehicle::from_config(&sc).unwrap();
         let f = runner::fly(&prep, &mut v, &cfg).unwrap();
         runner::metrics(&prep, &f)

@@ -3,7 +3,7 @@
 
 use mavlink::dialects::common::MavMessage;
 use quadpilot::report::csv::COLUMNS;
-use quadpilot::step::step_metrics;
+use quadpilot::step_response::step_metrics;
 use quadpilot::tlog::TlogReader;
 use serde_json::Value;
 use std::path::{Path, PathBuf};

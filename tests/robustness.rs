@@ -2,7 +2,8 @@
 //! stack: model mismatch (integral action), latency (prediction), and the seed's gain lesson.
 
 use nalgebra::Vector3;
-use quadpilot::cli::{sitl_config_for, CommonArgs, SimArgs};
+use quadpilot::app::orchestrate::sitl_config_for;
+use quadpilot::app::{CommonArgs, SimArgs};
 use quadpilot::control::Gains;
 use quadpilot::mission;
 use quadpilot::runner::{self, Ending, FlyConfig, Metrics};

@@ -5,11 +5,11 @@
 
 use mavlink::dialects::common::{MavCmd, MavMessage, MavMissionResult};
 use qp_sitl::wire::{parse_datagram, Counters, Encoder};
+use quadpilot::app::upload::{upload_items, UploadConfig, UploadError};
 use quadpilot::gcs::mission_service::{
     MissionItem, MissionRejection, MissionService, ITEM_TIMEOUT,
 };
 use quadpilot::plan_formats::{self, item_positions, ExportOptions};
-use quadpilot::upload::{upload_items, UploadConfig, UploadError};
 use std::collections::HashMap;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};

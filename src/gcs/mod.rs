@@ -20,6 +20,7 @@ pub mod commands;
 pub mod geo;
 pub mod heartbeat;
 pub mod link;
+pub mod mission_client;
 pub mod mission_items;
 pub mod mission_service;
 pub mod offboard;

@@ -35,43 +35,10 @@ pub struct ReportOptions {
     pub quiet: bool,
 }
 
-impl ReportOptions {
-    /// The vehicle the mission names (preset or file), else the `crazyflie` preset.
-    pub fn for_mission(prep: &Prepared) -> Self {
-        let vehicle = prep
-            .mission
-            .vehicle
-            .as_deref()
-            .and_then(|v| crate::cli::load_vehicle(v).ok())
-            .unwrap_or_default();
-        ReportOptions {
-            vehicle,
-            quiet: false,
-        }
-    }
-}
-
 /// Write everything a person wants to look at after a flight into `dir` (summary.json is
-/// already there). The vehicle limits come from the mission's `vehicle` (else `crazyflie`);
-/// callers that know the flown vehicle use [`write_flight_report_with`].
+/// already there); returns the files written. The caller passes the flown vehicle (for the
+/// rotor-speed and thrust limits) in `opts`.
 pub fn write_flight_report(
-    dir: &Path,
-    prep: &Prepared,
-    flight: &Flight,
-    metrics: &Metrics,
-) -> anyhow::Result<()> {
-    write_flight_report_with(
-        dir,
-        prep,
-        flight,
-        metrics,
-        &ReportOptions::for_mission(prep),
-    )
-    .map(|_| ())
-}
-
-/// [`write_flight_report`] with explicit options; returns the files written.
-pub fn write_flight_report_with(
     dir: &Path,
     prep: &Prepared,
     flight: &Flight,

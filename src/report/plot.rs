@@ -167,6 +167,60 @@ pub fn legend_line(style: ShapeStyle) -> impl Fn((i32, i32)) -> PathElement<(i32
     move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style)
 }
 
+/// Draw `points` as a line in `style`, with a legend entry `label` whose sample is drawn in
+/// `key` (often the same style; thin lines get a bolder sample so the legend reads).
+pub fn labelled_line<DB: DrawingBackend>(
+    chart: &mut Chart2d<'_, DB>,
+    points: impl IntoIterator<Item = (f64, f64)>,
+    style: ShapeStyle,
+    label: impl Into<String>,
+    key: ShapeStyle,
+) -> DrawResult<DB> {
+    chart
+        .draw_series(LineSeries::new(points, style))?
+        .label(label)
+        .legend(legend_line(key));
+    Ok(())
+}
+
+/// A dashed horizontal line at `y` across `x` (a limit, a hover value): `dash` pixels on,
+/// `gap` off; with a `label`, a legend entry in the same style.
+pub fn dashed_hline<DB: DrawingBackend>(
+    chart: &mut Chart2d<'_, DB>,
+    x: &Range<f64>,
+    y: f64,
+    (dash, gap): (i32, i32),
+    style: ShapeStyle,
+    label: Option<String>,
+) -> DrawResult<DB> {
+    let series = chart.draw_series(DashedLineSeries::new(
+        [(x.start, y), (x.end, y)],
+        dash,
+        gap,
+        style,
+    ))?;
+    if let Some(label) = label {
+        series.label(label).legend(legend_line(style));
+    }
+    Ok(())
+}
+
+/// A dashed vertical marker at `x` from `y.start` to `y.end`.
+pub fn dashed_vline<DB: DrawingBackend>(
+    chart: &mut Chart2d<'_, DB>,
+    x: f64,
+    y: &Range<f64>,
+    color: RGBColor,
+) -> DrawResult<DB> {
+    chart.draw_series(DashedLineSeries::new(
+        [(x, y.start), (x, y.end)],
+        5,
+        4,
+        color.stroke_width(1),
+    ))?;
+    Ok(())
+}
+
 /// A legend entry's sample: a marker.
 pub fn legend_dot(color: RGBColor) -> impl Fn((i32, i32)) -> Circle<(i32, i32), i32> + 'static {
     move |(x, y)| Circle::new((x + 11, y), 4, color.filled())

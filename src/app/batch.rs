@@ -5,10 +5,14 @@
 //! does not load or plan is a row with its error, never the end of the batch. The table goes to
 //! stdout and to `batch.csv` and `batch.md` in `--out` (default `out/batch`). Exit 1 if any run
 //! failed (error, collision, or goal not reached).
+//!
+//! All of it is command: a run is `fly` with these options, and the rows are this command's
+//! output format, so it lives with the commands rather than as a library module.
 
-use crate::cli::{self, CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
+use super::orchestrate::fly_prepared;
+use super::{ensure_dir, CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
 use crate::report::progress;
-use crate::runner;
+use crate::runner::{self, Metrics};
 use clap::Args;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -44,7 +48,7 @@ pub struct BatchArgs {
     pub sim: SimArgs,
 }
 
-/// One row of the batch table.
+/// One row of the batch table (also a row of `batch.csv`: the field names are its columns).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct BatchRow {
     pub mission: String,
@@ -66,6 +70,45 @@ pub struct BatchRow {
 impl BatchRow {
     pub fn ok(&self) -> bool {
         self.status == "ok"
+    }
+
+    /// The row of a run that did not fly (yet): every figure empty.
+    fn error(path: &Path, seed: u64) -> Self {
+        BatchRow {
+            mission: mission_name(path),
+            file: path.display().to_string(),
+            seed,
+            status: "error".into(),
+            reached_goal: None,
+            collided: None,
+            min_clearance_m: None,
+            rms_error_m: None,
+            max_error_m: None,
+            flight_time_s: None,
+            planning_ms: None,
+            wall_time_s: 0.0,
+            error: None,
+        }
+    }
+
+    /// Fill in a flown run's figures.
+    fn flown(&mut self, m: &Metrics) {
+        self.mission = m.mission.clone();
+        self.status = if m.reached_goal && !m.collided {
+            "ok".into()
+        } else {
+            "failed".into()
+        };
+        self.reached_goal = Some(m.reached_goal);
+        self.collided = Some(m.collided);
+        self.min_clearance_m = Some(m.min_clearance_m);
+        self.rms_error_m = Some(m.rms_error_m);
+        self.max_error_m = Some(m.max_error_m);
+        self.flight_time_s = Some(m.flight_time_s);
+        self.planning_ms = Some(m.planning_ms);
+        if !m.reached_goal {
+            self.error = Some(format!("{:?}", m.ending).to_lowercase());
+        }
     }
 }
 
@@ -93,50 +136,17 @@ pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
             ..a.sim.clone()
         },
     };
-    let mut row = BatchRow {
-        mission: mission_name(path),
-        file: path.display().to_string(),
-        seed,
-        status: "error".into(),
-        reached_goal: None,
-        collided: None,
-        min_clearance_m: None,
-        rms_error_m: None,
-        max_error_m: None,
-        flight_time_s: None,
-        planning_ms: None,
-        wall_time_s: 0.0,
-        error: None,
-    };
-    let result = (|| -> Result<runner::Metrics, CliError> {
+    let mut row = BatchRow::error(path, seed);
+    let result = (|| -> Result<Metrics, CliError> {
         let (mission, mut cfg) = fly.common.load(&fly.mission)?;
         cfg.latency = fly.sim.known_latency();
         let prep = runner::prepare(&mission, &cfg)?;
-        let flight = cli::fly_prepared(&prep, &cfg, &fly)?;
+        let flight = fly_prepared(&prep, &cfg, &fly)?;
         Ok(runner::metrics(&prep, &flight))
     })();
     match result {
-        Ok(m) => {
-            row.mission = m.mission.clone();
-            row.status = if m.reached_goal && !m.collided {
-                "ok".into()
-            } else {
-                "failed".into()
-            };
-            row.reached_goal = Some(m.reached_goal);
-            row.collided = Some(m.collided);
-            row.min_clearance_m = Some(m.min_clearance_m);
-            row.rms_error_m = Some(m.rms_error_m);
-            row.max_error_m = Some(m.max_error_m);
-            row.flight_time_s = Some(m.flight_time_s);
-            row.planning_ms = Some(m.planning_ms);
-            if !m.reached_goal {
-                row.error = Some(format!("{:?}", m.ending).to_lowercase());
-            }
-        }
-        Err(e) => {
-            row.error = Some(format!("{e:#}").replace('\n', " "));
-        }
+        Ok(m) => row.flown(&m),
+        Err(e) => row.error = Some(format!("{e:#}").replace('\n', " ")),
     }
     row.wall_time_s = wall.elapsed().as_secs_f64();
     row
@@ -172,12 +182,13 @@ pub fn run_all(a: &BatchArgs, quiet: bool) -> anyhow::Result<Vec<BatchRow>> {
     Ok(rows)
 }
 
-fn f(v: Option<f64>, scale: f64, digits: usize) -> String {
+/// A figure scaled and rounded for the tables, or `–` for a run that did not fly.
+fn number(v: Option<f64>, scale: f64, digits: usize) -> String {
     v.map(|x| format!("{:.*}", digits, x * scale))
         .unwrap_or_else(|| "–".into())
 }
 
-fn b(v: Option<bool>) -> &'static str {
+fn yes_no(v: Option<bool>) -> &'static str {
     match v {
         Some(true) => "yes",
         Some(false) => "no",
@@ -205,13 +216,13 @@ fn cells(r: &BatchRow) -> [String; 11] {
         r.mission.clone(),
         r.seed.to_string(),
         r.status.clone(),
-        b(r.reached_goal).into(),
-        b(r.collided).into(),
-        f(r.min_clearance_m, 1.0, 3),
-        f(r.rms_error_m, 100.0, 2),
-        f(r.max_error_m, 100.0, 2),
-        f(r.flight_time_s, 1.0, 2),
-        f(r.planning_ms, 1.0, 1),
+        yes_no(r.reached_goal).into(),
+        yes_no(r.collided).into(),
+        number(r.min_clearance_m, 1.0, 3),
+        number(r.rms_error_m, 100.0, 2),
+        number(r.max_error_m, 100.0, 2),
+        number(r.flight_time_s, 1.0, 2),
+        number(r.planning_ms, 1.0, 1),
         r.error.clone().unwrap_or_default(),
     ]
 }
@@ -258,52 +269,18 @@ pub fn markdown_table(rows: &[BatchRow]) -> String {
     out
 }
 
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
-}
-
-/// The table as CSV (SI units; empty cells where a run did not fly).
-pub fn csv_table(rows: &[BatchRow]) -> String {
-    let mut out = String::from(
-        "mission,file,seed,status,reached_goal,collided,min_clearance_m,rms_error_m,max_error_m,flight_time_s,planning_ms,wall_time_s,error\n",
-    );
-    let o = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
-    let ob = |v: Option<bool>| v.map(|x| x.to_string()).unwrap_or_default();
+/// The table as CSV (SI units; empty cells where a run did not fly), one [`BatchRow`] a line.
+pub fn csv_table(rows: &[BatchRow]) -> anyhow::Result<String> {
+    let mut w = csv::Writer::from_writer(Vec::new());
     for r in rows {
-        let fields = [
-            csv_field(&r.mission),
-            csv_field(&r.file),
-            r.seed.to_string(),
-            r.status.clone(),
-            ob(r.reached_goal),
-            ob(r.collided),
-            o(r.min_clearance_m),
-            o(r.rms_error_m),
-            o(r.max_error_m),
-            o(r.flight_time_s),
-            o(r.planning_ms),
-            r.wall_time_s.to_string(),
-            csv_field(r.error.as_deref().unwrap_or("")),
-        ];
-        out.push_str(&fields.join(","));
-        out.push('\n');
+        w.serialize(r)?;
     }
-    out
+    Ok(String::from_utf8(w.into_inner()?)?)
 }
 
 /// `quadpilot batch`.
 pub fn run(a: &BatchArgs, quiet: bool) -> CliResult {
-    if a.seeds > 1
-        && a.sim.mocap_noise_mm == 0.0
-        && a.sim.jitter_ms == 0.0
-        && a.sim.loss == 0.0
-        && a.sim.duplicate == 0.0
-        && a.sim.reorder == 0.0
-    {
+    if a.seeds > 1 && !a.sim.seeded() {
         tracing::warn!(
             "--seeds {} without noise or faults: every seed flies the same (add e.g. --mocap-noise-mm 1)",
             a.seeds
@@ -311,13 +288,13 @@ pub fn run(a: &BatchArgs, quiet: bool) -> CliResult {
     }
     let wall = Instant::now();
     let rows = run_all(a, quiet).map_err(CliError::Failed)?;
-    cli::ensure_dir(&a.out)?;
+    ensure_dir(&a.out)?;
     let write = |name: &str, text: String| {
         let p = a.out.join(name);
         std::fs::write(&p, text)
-            .map_err(|e| CliError::Failed(anyhow::anyhow!("cannot write {}: {e}", p.display())))
+            .map_err(|e| CliError::failed(format!("cannot write {}: {e}", p.display())))
     };
-    write("batch.csv", csv_table(&rows))?;
+    write("batch.csv", csv_table(&rows).map_err(CliError::Failed)?)?;
     write("batch.md", markdown_table(&rows))?;
     if a.json {
         for r in &rows {

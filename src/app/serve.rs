@@ -5,13 +5,15 @@
 //! thread and the [`gcs`](crate::gcs) task — and nothing else. The vehicle starts landed on the
 //! surface below the mission's start point, with home there; the onboard mission is the
 //! file's (take off to the start height, fly the waypoints and the goal, land), until a GCS
-//! uploads another.
+//! uploads another. It runs until Ctrl-C or SIGTERM ([`super::signal`]) or `--duration`, and
+//! then writes the signing state (`--signing-state`) before it exits.
 
-use crate::cli::{CliError, CliResult, CommonArgs};
+use super::{parse_udp_addr, signal, CliError, CliResult, CommonArgs};
 use crate::commander::{self, Commander, LoopConfig, Tuning};
-use crate::gcs::link::Endpoint;
-use crate::gcs::signing::SetupPolicy;
+use crate::gcs::link::{Endpoint, GcsLink, LinkOptions};
+use crate::gcs::signing::{self, FarAhead, SetupPolicy, SigningKey, SigningState};
 use crate::gcs::Gcs;
+use crate::mission::Mission;
 use crate::vehicle_link::{UdpVehicle, UdpVehicleConfig};
 use clap::Args;
 use nalgebra::Vector3;
@@ -180,134 +182,243 @@ impl ServeArgs {
     }
 }
 
-fn resolve(s: &str) -> Result<SocketAddr, CliError> {
-    use std::net::ToSocketAddrs;
-    let s = s.strip_prefix("udp:").unwrap_or(s);
-    s.to_socket_addrs()
-        .ok()
-        .and_then(|mut a| a.next())
-        .ok_or_else(|| CliError::BadInput(anyhow::anyhow!("not a UDP address: {s:?}")))
+/// The signing set-up `serve` starts with: the key and where it came from, and the state file's
+/// contents with how far to trust its stamp.
+struct Signing {
+    key: Option<SigningKey>,
+    source: Option<KeySource>,
+    stored: Option<SigningState>,
+    far_ahead: FarAhead,
+}
+
+impl Signing {
+    /// The key from the command line or the environment, else from `--signing-state`.
+    fn from_args(a: &ServeArgs) -> Result<Signing, CliError> {
+        let configured = a.signing_key_with(|k| std::env::var_os(k))?;
+        let stored = match &a.signing_state {
+            Some(p) => SigningState::load(p).map_err(CliError::bad)?,
+            None => None,
+        };
+        // A stored stamp more than a day ahead of the clock cannot come from the signing rules
+        // (an older version, a hand-made file, a clock set back): with the key given here it is
+        // ignored and the stamps start from the clock; with the key from the file it is kept.
+        let far_ahead = if configured.is_some() {
+            FarAhead::Ignore
+        } else {
+            FarAhead::Keep
+        };
+        if let Some(st) = &stored {
+            warn_far_ahead(st, far_ahead);
+        }
+        let (key, source) = match (configured, &stored) {
+            (Some((k, s)), _) => (Some(k), Some(s)),
+            (None, Some(st)) if st.key.is_some() => (st.key.clone(), Some(KeySource::StateFile)),
+            _ => (None, None),
+        };
+        Ok(Signing {
+            key,
+            source,
+            stored,
+            far_ahead,
+        })
+    }
+}
+
+/// Say so when the stored signing stamp is more than a day ahead of the clock, and what is done.
+fn warn_far_ahead(st: &SigningState, far_ahead: FarAhead) {
+    let now = signing::now_timestamp();
+    if !signing::far_ahead(st.timestamp, now) {
+        return;
+    }
+    let days = (st.timestamp - now) as f64 / (86_400.0 * 100_000.0);
+    match far_ahead {
+        FarAhead::Ignore => eprintln!(
+            "GCS link: the stored signing timestamp is {days:.1} days ahead of the \
+             clock: ignored (key given at start), stamps start from the clock"
+        ),
+        FarAhead::Keep => eprintln!(
+            "GCS link: the stored signing timestamp is {days:.1} days ahead of the \
+             clock: kept (key from the state file); give the key with --signing-key \
+             or a passphrase to start from the clock"
+        ),
+    }
+}
+
+/// The vehicle as `serve` flies it: its commander, and where home is.
+struct Vehicle {
+    commander: Commander,
+    tuning: Tuning,
+    home: Vector3<f64>,
+    floor: f64,
+}
+
+impl Vehicle {
+    /// Home is the surface below the start (a block top or the floor); the floor where no
+    /// block is stays the map's. The file's own mission must pass the commander's checks.
+    fn for_mission(
+        a: &ServeArgs,
+        mission: &Mission,
+        cfg: &crate::runner::FlyConfig,
+    ) -> Result<Vehicle, CliError> {
+        let floor = mission.world.bounds.min.z;
+        let home = Vector3::new(
+            mission.start.x,
+            mission.start.y,
+            mission.world.surface_below(&mission.start),
+        );
+        let tuning = Tuning::for_mission(mission, cfg.gains, &home);
+        let steps = Commander::file_mission(mission);
+        let commander = Commander::new(mission, cfg.vehicle.clone(), tuning, home, floor, steps);
+        if let Err(e) = commander.check_mission(&Commander::file_mission(mission)) {
+            return Err(CliError::bad(format!("{}: {e}", a.mission.display())));
+        }
+        Ok(Vehicle {
+            commander,
+            tuning,
+            home,
+            floor,
+        })
+    }
+}
+
+/// The SITL `serve` flies: the one at `--sitl`, else one spawned here, landed at home,
+/// lockstep (the commander paces it to the wall clock).
+fn start_sitl(
+    a: &ServeArgs,
+    mission: &Mission,
+    vehicle: &qp_sitl::params::VehicleParams,
+    home: Vector3<f64>,
+    floor: f64,
+) -> Result<(SocketAddr, Option<qp_sitl::link::SitlHandle>), CliError> {
+    if let Some(s) = &a.sitl {
+        return Ok((parse_udp_addr(s)?, None));
+    }
+    let mut sc =
+        qp_sitl::link::SitlConfig::new(vehicle.clone(), qp_sitl::VehicleState::at_rest(home));
+    sc.bind = "127.0.0.1:0".parse().expect("literal address");
+    sc.start_in_air = false;
+    sc.ground_height = Some(floor);
+    sc.platforms = mission.world.platforms();
+    let h = qp_sitl::link::spawn_sitl(sc).map_err(|e| CliError::Failed(e.into()))?;
+    Ok((h.local_addr(), Some(h)))
 }
 
 /// `quadpilot serve`.
 pub fn serve(a: &ServeArgs) -> CliResult {
     let (mission, cfg) = a.common.load(&a.mission)?;
     if !(a.speedup.is_finite() && a.speedup >= 0.0) {
-        return Err(CliError::BadInput(anyhow::anyhow!(
+        return Err(CliError::bad(format!(
             "--speedup must be ≥ 0, got {}",
             a.speedup
         )));
     }
     let endpoints = a.endpoints()?;
-    let configured = a.signing_key_with(|k| std::env::var_os(k))?;
-    let stored = match &a.signing_state {
-        Some(p) => crate::gcs::signing::SigningState::load(p)
-            .map_err(|e| CliError::BadInput(anyhow::anyhow!(e)))?,
-        None => None,
-    };
-    // A stored stamp more than a day ahead of the clock cannot come from the signing rules
-    // (an older version, a hand-made file, a clock set back): with the key given here it is
-    // ignored and the stamps start from the clock; with the key from the file it is kept.
-    let far_ahead = if configured.is_some() {
-        crate::gcs::signing::FarAhead::Ignore
-    } else {
-        crate::gcs::signing::FarAhead::Keep
-    };
-    if let Some(st) = &stored {
-        let now = crate::gcs::signing::now_timestamp();
-        if crate::gcs::signing::far_ahead(st.timestamp, now) {
-            let days = (st.timestamp - now) as f64 / (86_400.0 * 100_000.0);
-            match far_ahead {
-                crate::gcs::signing::FarAhead::Ignore => eprintln!(
-                    "GCS link: the stored signing timestamp is {days:.1} days ahead of the \
-                     clock: ignored (key given at start), stamps start from the clock"
-                ),
-                crate::gcs::signing::FarAhead::Keep => eprintln!(
-                    "GCS link: the stored signing timestamp is {days:.1} days ahead of the \
-                     clock: kept (key from the state file); give the key with --signing-key \
-                     or a passphrase to start from the clock"
-                ),
-            }
-        }
-    }
-    let (key, source) = match (configured, &stored) {
-        (Some((k, s)), _) => (Some(k), Some(s)),
-        (None, Some(st)) if st.key.is_some() => (st.key.clone(), Some(KeySource::StateFile)),
-        _ => (None, None),
-    };
-    let link_opts = crate::gcs::link::LinkOptions {
-        signing_key: key,
-        tlog: a.tlog.clone(),
-        setup_signing: a.setup_signing,
-    };
-    // Home is the surface below the start (a block top or the floor); the floor where no
-    // block is stays the map's.
-    let floor = mission.world.bounds.min.z;
-    let home = Vector3::new(
-        mission.start.x,
-        mission.start.y,
-        mission.world.surface_below(&mission.start),
-    );
-    let tuning = Tuning::for_mission(&mission, cfg.gains, &home);
-    let steps = Commander::file_mission(&mission);
-    let commander = Commander::new(&mission, cfg.vehicle.clone(), tuning, home, floor, steps);
-    if let Err(e) = commander.check_mission(&Commander::file_mission(&mission)) {
-        return Err(CliError::BadInput(anyhow::anyhow!(
-            "{}: {e}",
-            a.mission.display()
-        )));
-    }
+    let signing = Signing::from_args(a)?;
+    let v = Vehicle::for_mission(a, &mission, &cfg)?;
     let failed = |e: anyhow::Error| CliError::Failed(e);
 
-    // The vehicle: landed at home, lockstep (the commander paces it to the wall clock).
-    let mut sitl_handle = None;
-    let sitl_addr = match &a.sitl {
-        Some(s) => resolve(s)?,
-        None => {
-            let mut sc = qp_sitl::link::SitlConfig::new(
-                cfg.vehicle.clone(),
-                qp_sitl::VehicleState::at_rest(home),
-            );
-            sc.bind = "127.0.0.1:0".parse().expect("literal address");
-            sc.start_in_air = false;
-            sc.ground_height = Some(floor);
-            sc.platforms = mission.world.platforms();
-            let h = qp_sitl::link::spawn_sitl(sc).map_err(|e| failed(e.into()))?;
-            let addr = h.local_addr();
-            sitl_handle = Some(h);
-            addr
-        }
-    };
+    let (sitl_addr, sitl_handle) = start_sitl(a, &mission, &cfg.vehicle, v.home, v.floor)?;
     let vehicle = UdpVehicle::connect(sitl_addr, UdpVehicleConfig::for_vehicle(&cfg.vehicle))
         .map_err(failed)?;
     let speedup = (a.speedup > 0.0).then_some(a.speedup);
-    let mut thread = commander::spawn(commander, Box::new(vehicle), LoopConfig { speedup })
+    let mut thread = commander::spawn(v.commander, Box::new(vehicle), LoopConfig { speedup })
         .map_err(|e| failed(e.into()))?;
 
     let stop = Arc::new(AtomicBool::new(false));
+    // Ctrl-C and SIGTERM (kill, systemd) are a clean stop: the signing state gets written.
+    signal::stop_on_signal(&stop);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .map_err(|e| failed(e.into()))?;
+    let run = GcsRun {
+        a,
+        mission: &mission,
+        home: v.home,
+        tuning: &v.tuning,
+        endpoints: &endpoints,
+        signing,
+        sitl_addr,
+    };
     let handle = thread.handle.clone();
     let events = std::mem::replace(&mut thread.events, tokio::sync::mpsc::unbounded_channel().1);
-    let result: anyhow::Result<()> = rt.block_on(async {
+    let result = rt.block_on(run.run(handle, events, stop));
+    let stopped = thread.stop();
+    if let Some(h) = sitl_handle {
+        let _ = h.stop();
+    }
+    result.map_err(failed)?;
+    stopped.map_err(failed)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The GCS side of a `serve` run, inside the tokio runtime.
+struct GcsRun<'a> {
+    a: &'a ServeArgs,
+    mission: &'a Mission,
+    home: Vector3<f64>,
+    tuning: &'a Tuning,
+    endpoints: &'a [Endpoint],
+    signing: Signing,
+    sitl_addr: SocketAddr,
+}
+
+impl GcsRun<'_> {
+    /// Bind the GCS link, announce it, and route messages until `stop` (a signal, or
+    /// `--duration`); then write the signing state and report the signing counters.
+    async fn run(
+        self,
+        handle: commander::CommanderHandle,
+        events: tokio::sync::mpsc::UnboundedReceiver<commander::Event>,
+        stop: Arc<AtomicBool>,
+    ) -> anyhow::Result<()> {
+        let (a, mission) = (self.a, self.mission);
         let items = crate::gcs::mission_items::ItemContext {
             world: mission.world.clone(),
             origin: mission.origin,
-            home,
-            inflation: mission.robot_radius + tuning.plan_margin,
-            default_speed: tuning.max_speed,
+            home: self.home,
+            inflation: mission.robot_radius + self.tuning.plan_margin,
+            default_speed: self.tuning.max_speed,
+        };
+        let link_opts = LinkOptions {
+            signing_key: self.signing.key.clone(),
+            tlog: a.tlog.clone(),
+            setup_signing: a.setup_signing,
         };
         let land_xy = [mission.goal.x, mission.goal.y];
-        let (gcs, rx) = Gcs::bind_with(&endpoints, link_opts, handle, items, land_xy).await?;
+        let (gcs, rx) = Gcs::bind_with(self.endpoints, link_opts, handle, items, land_xy).await?;
         if let Some(p) = &a.signing_state {
             gcs.link()
-                .persist_signing(p.clone(), stored.as_ref(), far_ahead)
+                .persist_signing(
+                    p.clone(),
+                    self.signing.stored.as_ref(),
+                    self.signing.far_ahead,
+                )
                 .map_err(|e| anyhow::anyhow!("signing state: {e}"))?;
         }
-        match source {
+        self.announce(gcs.link());
+        if let Some(d) = a.duration {
+            let flag = stop.clone();
+            tokio::spawn(async move {
+                tokio::time::sleep(std::time::Duration::from_secs_f64(d.max(0.0))).await;
+                flag.store(true, Ordering::Relaxed);
+            });
+        }
+        let link = gcs.link().clone();
+        gcs.run(rx, events, stop).await;
+        if a.signing_state.is_some() {
+            link.save_signing_state()
+                .map_err(|e| anyhow::anyhow!("signing state at shutdown: {e}"))?;
+        }
+        report_signing(&link);
+        Ok(())
+    }
+
+    /// What the operator should know once the link is up: signing, where it sends and listens.
+    fn announce(&self, link: &GcsLink) {
+        let a = self.a;
+        match self.signing.source {
             Some(s) => eprintln!(
                 "GCS link: MAVLink 2 signing on (key from {})",
                 match s {
@@ -328,8 +439,8 @@ pub fn serve(a: &ServeArgs) -> CliResult {
         if let Some(p) = &a.signing_state {
             eprintln!("GCS link: signing state kept in {}", p.display());
         }
-        for (i, ep) in endpoints.iter().enumerate() {
-            let local = gcs.link().local_addr(i);
+        for (i, ep) in self.endpoints.iter().enumerate() {
+            let local = link.local_addr(i);
             match ep {
                 Endpoint::UdpOut { remote, .. } => {
                     eprintln!("GCS link: {} → {remote}", fmt_addr(local))
@@ -337,67 +448,34 @@ pub fn serve(a: &ServeArgs) -> CliResult {
                 Endpoint::UdpIn { .. } => eprintln!("GCS link: listening on {}", fmt_addr(local)),
             }
         }
+        let home = self.home;
         eprintln!(
-            "quadpilot serving {} (home [{:.2}, {:.2}, {:.2}], SITL at {sitl_addr}); Ctrl-C to stop",
-            mission.name, home.x, home.y, home.z
+            "quadpilot serving {} (home [{:.2}, {:.2}, {:.2}], SITL at {}); Ctrl-C to stop",
+            self.mission.name, home.x, home.y, home.z, self.sitl_addr
         );
-        let flag = stop.clone();
-        tokio::spawn(async move {
-            let _ = tokio::signal::ctrl_c().await;
-            flag.store(true, Ordering::Relaxed);
-        });
-        // SIGTERM (kill, systemd) is a clean stop too: the signing state gets written.
-        #[cfg(unix)]
-        {
-            use tokio::signal::unix::{signal, SignalKind};
-            if let Ok(mut term) = signal(SignalKind::terminate()) {
-                let flag = stop.clone();
-                tokio::spawn(async move {
-                    term.recv().await;
-                    flag.store(true, Ordering::Relaxed);
-                });
-            }
-        }
-        if let Some(d) = a.duration {
-            let flag = stop.clone();
-            tokio::spawn(async move {
-                tokio::time::sleep(std::time::Duration::from_secs_f64(d.max(0.0))).await;
-                flag.store(true, Ordering::Relaxed);
-            });
-        }
-        let counters = gcs.link().clone();
-        gcs.run(rx, events, stop.clone()).await;
-        if a.signing_state.is_some() {
-            counters
-                .save_signing_state()
-                .map_err(|e| anyhow::anyhow!("signing state at shutdown: {e}"))?;
-        }
-        let c = counters.counters();
-        tracing::info!("GCS link counters: {c:?}");
-        if counters.signing() || c.setup_signing != Default::default() {
-            let (a, s) = (c.auth, c.setup_signing);
-            eprintln!(
-                "GCS link signing: {} signed, {} unsigned accepted, refused {} unsigned / {} bad \
-                 signature / {} replayed; SETUP_SIGNING {} installed, {} disabled, {} refused",
-                a.signed,
-                a.unsigned_accepted,
-                a.unsigned_refused,
-                a.bad_signature,
-                a.replayed,
-                s.installed,
-                s.disabled,
-                s.refused
-            );
-        }
-        Ok(())
-    });
-    let stopped = thread.stop();
-    if let Some(h) = sitl_handle {
-        let _ = h.stop();
     }
-    result.map_err(failed)?;
-    stopped.map_err(failed)?;
-    Ok(ExitCode::SUCCESS)
+}
+
+/// The GCS link's counters in the log, and its signing verdicts on stderr when signing was in
+/// play.
+fn report_signing(link: &GcsLink) {
+    let c = link.counters();
+    tracing::info!("GCS link counters: {c:?}");
+    if link.signing() || c.setup_signing != Default::default() {
+        let (a, s) = (c.auth, c.setup_signing);
+        eprintln!(
+            "GCS link signing: {} signed, {} unsigned accepted, refused {} unsigned / {} bad \
+             signature / {} replayed; SETUP_SIGNING {} installed, {} disabled, {} refused",
+            a.signed,
+            a.unsigned_accepted,
+            a.unsigned_refused,
+            a.bad_signature,
+            a.replayed,
+            s.installed,
+            s.disabled,
+            s.refused
+        );
+    }
 }
 
 fn fmt_addr(a: Option<SocketAddr>) -> String {

@@ -1,0 +1,115 @@
+//! `quadpilot fly MISSION.json`: plan and fly one mission, print the DESIGN §5 summary (or its
+//! JSON), and with `--out` write `summary.json` and the flight report. Exit 0 when the goal was
+//! reached without collision, 1 when the flight failed, 2 for bad input.
+
+use super::orchestrate::fly_prepared_with;
+use super::{ensure_dir, CliError, CliResult, CommonArgs, SimArgs};
+use crate::runner::{self, Metrics};
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// `quadpilot fly` options.
+#[derive(Args, Debug, Clone)]
+pub struct FlyArgs {
+    /// The mission file (JSON world format with start and goal).
+    pub mission: PathBuf,
+    /// Print one JSON object (DESIGN §5 fields) instead of a summary.
+    #[arg(long)]
+    pub json: bool,
+    /// Write plots, logs and summary.json into this directory.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Pace the simulation to the wall clock (for a human watching in a GCS).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Fly the SITL in this process instead of over MAVLink UDP.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Connect to an already-running SITL at this address instead of starting one.
+    #[arg(long)]
+    pub sitl: Option<String>,
+    /// Do not predict over the known mocap and radio latencies (see the seed's lesson 1).
+    #[arg(long)]
+    pub no_latency_compensation: bool,
+    /// Pin the SITL thread and the autopilot thread to two different CPUs for a lockstep UDP
+    /// flight against a SITL started here. Off by default: on a 2-vCPU VM it removed the
+    /// context switches but not the time (and twice made a run much slower); it may help on
+    /// bare metal.
+    #[arg(long)]
+    pub pin_cpus: bool,
+    #[command(flatten)]
+    pub common: CommonArgs,
+    #[command(flatten)]
+    pub sim: SimArgs,
+}
+
+/// `quadpilot fly`.
+pub fn fly(a: &FlyArgs) -> CliResult {
+    let (mission, mut cfg) = a.common.load(&a.mission)?;
+    let mut a = a.clone();
+    a.sim = a.sim.with_vehicle_realism(&cfg.vehicle);
+    let a = &a;
+    if !a.no_latency_compensation {
+        cfg.latency = a.sim.known_latency();
+    }
+    let prep = runner::prepare(&mission, &cfg)?;
+    // A single lockstep flight: its two threads on two CPUs (see `fly_prepared_with`).
+    let flight = fly_prepared_with(&prep, &cfg, a, a.pin_cpus)?;
+    let m = runner::metrics(&prep, &flight);
+    if let Some(dir) = &a.out {
+        ensure_dir(dir)?;
+        let summary = serde_json::to_string_pretty(&m).expect("metrics serialise");
+        std::fs::write(dir.join("summary.json"), summary + "\n")
+            .map_err(|e| CliError::failed(format!("cannot write {}: {e}", dir.display())))?;
+        let opts = crate::report::ReportOptions {
+            vehicle: cfg.vehicle.clone(),
+            quiet: a.json,
+        };
+        crate::report::write_flight_report(dir, &prep, &flight, &m, &opts)
+            .map_err(CliError::Failed)?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&m).expect("metrics serialise"));
+    } else {
+        print_summary(&m, mission.robot_radius);
+    }
+    Ok(if m.reached_goal && !m.collided {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+/// Print the human summary of a flight.
+pub fn print_summary(m: &Metrics, robot_radius: f64) {
+    let verdict = match (m.reached_goal, m.collided) {
+        (true, false) => "reached the goal, no collision".to_string(),
+        (true, true) => "reached the goal but COLLIDED".to_string(),
+        (false, c) => format!(
+            "did NOT reach the goal ({:?}){}",
+            m.ending,
+            if c { ", COLLIDED" } else { "" }
+        ),
+    };
+    println!("{}: {verdict}", m.mission);
+    println!(
+        "  path {:.2} m planned, {:.2} m flown, flight time {:.2} s",
+        m.path_length_m, m.flown_path_m, m.flight_time_s
+    );
+    println!(
+        "  tracking error RMS {:.2} cm, max {:.2} cm; min clearance {:.3} m (robot radius {robot_radius} m)",
+        m.rms_error_m * 100.0,
+        m.max_error_m * 100.0,
+        m.min_clearance_m
+    );
+    println!(
+        "  planning {:.2} ms, trajectory {:.3} ms; {:.2} s simulated in {:.3} s wall ({:.0}× real time); saturated {:.1} % of ticks",
+        m.planning_ms,
+        m.trajectory_ms,
+        m.sim_time_s,
+        m.wall_time_s,
+        m.real_time_factor,
+        m.saturated_fraction * 100.0
+    );
+}

@@ -1,0 +1,440 @@
+//! The command line behind `src/main.rs` (DESIGN §5): one small file per command, and here what
+//! they share — the options of everything that plans or flies ([`CommonArgs`]) and of the
+//! simulated link and world ([`SimArgs`]), turning them into a flight configuration, and the
+//! parsers of vehicles, vectors and UDP addresses. Flight logic lives in [`crate::runner`]; this
+//! module only wires it to the terminal, and nothing outside `app/` imports it.
+
+pub mod batch;
+pub mod error;
+pub mod fly;
+pub mod orchestrate;
+pub mod paced;
+pub mod plan;
+pub mod serve;
+pub mod signal;
+pub mod sitl;
+pub mod step;
+pub mod upload;
+
+pub use error::{CliError, CliResult};
+pub use fly::FlyArgs;
+pub use sitl::SitlArgs;
+
+use crate::control::{Gains, VehicleBelief};
+use crate::mission::{self, Mission};
+use crate::runner::{self, FlyConfig};
+use crate::trajectory::TimeAllocation;
+use clap::Args;
+use nalgebra::Vector3;
+use qp_sitl::params::VehicleParams;
+use std::net::SocketAddr;
+use std::path::Path;
+
+/// Options shared by every command that plans or flies.
+#[derive(Args, Debug, Clone)]
+pub struct CommonArgs {
+    /// Vehicle preset (`crazyflie`, `flightsim`) or a vehicle JSON file. Default: the mission's
+    /// `vehicle`, else `crazyflie`.
+    #[arg(long)]
+    pub vehicle: Option<String>,
+    /// Controller gain preset: tuned (default), seed (the lab report's hardware gains), aggressive.
+    #[arg(long)]
+    pub gains: Option<String>,
+    /// Override K_p as x,y,z (1/s²).
+    #[arg(long, value_parser = parse_vec3)]
+    pub kp: Option<Vector3<f64>>,
+    /// Override K_d as x,y,z (1/s).
+    #[arg(long, value_parser = parse_vec3)]
+    pub kd: Option<Vector3<f64>>,
+    /// Override K_i as x,y,z (1/s³); 0,0,0 disables the integrator.
+    #[arg(long, value_parser = parse_vec3)]
+    pub ki: Option<Vector3<f64>>,
+    /// Time allocation: `limits` (default: respect speed/acceleration limits) or `seed` (the lab
+    /// report's per-segment average speeds).
+    #[arg(long, value_parser = ["limits", "seed"])]
+    pub time_alloc: Option<String>,
+    /// Speed limit for time allocation, m/s (overrides the mission's `max_speed`).
+    #[arg(long)]
+    pub max_speed: Option<f64>,
+    /// Acceleration limit for time allocation, m/s² (overrides the mission's `max_accel`).
+    #[arg(long)]
+    pub max_accel: Option<f64>,
+    /// Model mismatch: the simulated vehicle's mass is this times the nominal one, while the
+    /// controller keeps believing the nominal mass (1.2 = 20 % heavier).
+    #[arg(long, default_value_t = 1.0)]
+    pub mass_scale: f64,
+    /// Model mismatch: the simulated thrust coefficient is this times the nominal one, while the
+    /// controller believes the nominal (0.85 = 15 % weaker motors).
+    #[arg(long, default_value_t = 1.0)]
+    pub thrust_scale: f64,
+    /// Motor time constant of the simulated vehicle, s (overrides the vehicle's).
+    #[arg(long)]
+    pub motor_lag: Option<f64>,
+    /// Enable battery sag with this hover endurance on a full pack, s (the voltage factor falls
+    /// as the charge drains, lowering the maximum thrust over the flight).
+    #[arg(long)]
+    pub battery_endurance: Option<f64>,
+}
+
+impl Default for CommonArgs {
+    fn default() -> Self {
+        CommonArgs {
+            vehicle: None,
+            gains: None,
+            kp: None,
+            kd: None,
+            ki: None,
+            time_alloc: None,
+            max_speed: None,
+            max_accel: None,
+            mass_scale: 1.0,
+            thrust_scale: 1.0,
+            motor_lag: None,
+            battery_endurance: None,
+        }
+    }
+}
+
+impl CommonArgs {
+    /// Load the mission and build the flight configuration these options describe. Checks run
+    /// in a fixed order (mission, vehicle, gains, limits, model mismatch), so the first problem
+    /// reported is always the same one.
+    pub fn load(&self, path: &Path) -> Result<(Mission, FlyConfig), CliError> {
+        let mut mission = mission::load(path)?;
+        let spec = self
+            .vehicle
+            .clone()
+            .or_else(|| mission.vehicle.clone())
+            .unwrap_or_else(|| "crazyflie".into());
+        let nominal = load_vehicle(&spec)?;
+        let gains = gains_from(self.gains.as_deref(), self.kp, self.kd, self.ki)?;
+        self.apply_limits(&mut mission)?;
+        let vehicle = self.simulated(&nominal)?;
+        let belief = (self.mass_scale != 1.0 || self.thrust_scale != 1.0)
+            .then(|| VehicleBelief::from_params(&nominal));
+        let allocation = match self.time_alloc.as_deref() {
+            Some("seed") => Some(TimeAllocation::Seed),
+            _ => None,
+        };
+        let cfg = FlyConfig {
+            vehicle,
+            belief,
+            gains,
+            allocation,
+            ..FlyConfig::default()
+        };
+        Ok((mission, cfg))
+    }
+
+    /// `--max-speed` / `--max-accel` over the mission's own limits.
+    fn apply_limits(&self, mission: &mut Mission) -> Result<(), CliError> {
+        for (name, v) in [
+            ("--max-speed", self.max_speed),
+            ("--max-accel", self.max_accel),
+        ] {
+            if let Some(x) = v {
+                if !(x.is_finite() && x > 0.0) {
+                    return Err(CliError::bad(format!(
+                        "{name} must be a positive number, got {x}"
+                    )));
+                }
+            }
+        }
+        if self.max_speed.is_some() {
+            mission.max_speed = self.max_speed;
+        }
+        if self.max_accel.is_some() {
+            mission.max_accel = self.max_accel;
+        }
+        Ok(())
+    }
+
+    /// The vehicle the simulator flies: the nominal one with the model-mismatch options.
+    fn simulated(&self, nominal: &VehicleParams) -> Result<VehicleParams, CliError> {
+        for (name, v) in [
+            ("--mass-scale", self.mass_scale),
+            ("--thrust-scale", self.thrust_scale),
+        ] {
+            if !(v.is_finite() && (0.2..=5.0).contains(&v)) {
+                return Err(CliError::bad(format!(
+                    "{name} must be between 0.2 and 5, got {v}"
+                )));
+            }
+        }
+        let mut vehicle = nominal.clone();
+        vehicle.mass *= self.mass_scale;
+        vehicle.k_thrust *= self.thrust_scale;
+        if let Some(tau) = self.motor_lag {
+            vehicle.motor_time_constant = tau;
+        }
+        if let Some(e) = self.battery_endurance {
+            vehicle.battery.enabled = true;
+            vehicle.battery.endurance_s = e;
+        }
+        vehicle
+            .validate()
+            .map_err(|e| CliError::bad(format!("vehicle: {e}")))?;
+        Ok(vehicle)
+    }
+}
+
+/// Options of the vehicle link and the simulated world that `fly` and `sitl` share.
+#[derive(Args, Debug, Clone, Default)]
+pub struct SimArgs {
+    /// Seed for every random process (faults, mocap noise, gusts).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Setpoint-link latency, ms (one way, autopilot → vehicle).
+    #[arg(long, default_value_t = 0.0)]
+    pub latency_ms: f64,
+    /// Half-width of uniform jitter on the setpoint latency, ms.
+    #[arg(long, default_value_t = 0.0)]
+    pub jitter_ms: f64,
+    /// Probability of losing a setpoint, 0..1.
+    #[arg(long, default_value_t = 0.0)]
+    pub loss: f64,
+    /// Probability of duplicating a setpoint, 0..1.
+    #[arg(long, default_value_t = 0.0)]
+    pub duplicate: f64,
+    /// Probability of reordering a setpoint, 0..1.
+    #[arg(long, default_value_t = 0.0)]
+    pub reorder: f64,
+    /// Motion-capture latency, ms (Vicon + network: 10–30 ms).
+    #[arg(long, default_value_t = 0.0)]
+    pub mocap_latency_ms: f64,
+    /// Motion-capture position noise (standard deviation), mm (Vicon: ≤ 2 mm).
+    #[arg(long, default_value_t = 0.0)]
+    pub mocap_noise_mm: f64,
+    /// Constant wind x,y,z (ENU), m/s.
+    #[arg(long, value_parser = parse_vec3)]
+    pub wind: Option<Vector3<f64>>,
+    /// Random gusts: standard deviation of the gust speed per axis, m/s (1 s correlation).
+    #[arg(long, default_value_t = 0.0)]
+    pub gust_std: f64,
+}
+
+impl SimArgs {
+    /// The delays these options inject, as the controller may know them.
+    pub fn known_latency(&self) -> runner::LatencyCompensation {
+        runner::LatencyCompensation {
+            mocap: self.mocap_latency_ms / 1e3,
+            radio: self.latency_ms / 1e3,
+        }
+    }
+
+    /// These options with the vehicle file's `realism` section filling in every value the
+    /// command line left at zero (a flag given on the command line wins).
+    pub fn with_vehicle_realism(&self, vehicle: &VehicleParams) -> SimArgs {
+        let r = &vehicle.realism;
+        let or = |flag: f64, file: f64| if flag != 0.0 { flag } else { file };
+        SimArgs {
+            mocap_latency_ms: or(self.mocap_latency_ms, r.mocap_latency_s * 1e3),
+            mocap_noise_mm: or(self.mocap_noise_mm, r.mocap_noise_m * 1e3),
+            latency_ms: or(self.latency_ms, r.radio_latency_s * 1e3),
+            jitter_ms: or(self.jitter_ms, r.radio_jitter_s * 1e3),
+            loss: or(self.loss, r.radio_loss),
+            wind: self
+                .wind
+                .or_else(|| (r.wind != [0.0; 3]).then(|| Vector3::from(r.wind))),
+            gust_std: or(self.gust_std, r.gust_std),
+            ..self.clone()
+        }
+    }
+
+    /// Whether a different seed can change a flight (noise or faults are on).
+    pub fn seeded(&self) -> bool {
+        self.mocap_noise_mm != 0.0
+            || self.jitter_ms != 0.0
+            || self.loss != 0.0
+            || self.duplicate != 0.0
+            || self.reorder != 0.0
+    }
+
+    /// The harness configuration these options describe (control period from `cfg`).
+    pub fn harness(
+        &self,
+        control_period: f64,
+    ) -> Result<qp_sitl::harness::HarnessConfig, CliError> {
+        use qp_sitl::faults::{LinkFaults, MocapConfig};
+        let faults = LinkFaults {
+            latency: self.latency_ms / 1e3,
+            jitter: self.jitter_ms / 1e3,
+            loss: self.loss,
+            duplicate: self.duplicate,
+            reorder: self.reorder,
+            ..LinkFaults::none()
+        };
+        let noise = self.mocap_noise_mm / 1e3;
+        let mocap = MocapConfig {
+            latency: self.mocap_latency_ms / 1e3,
+            rate_hz: 100.0,
+            position_noise: noise,
+            // The onboard estimate's velocity/attitude noise scales with the position noise.
+            velocity_noise: noise * 5.0,
+            attitude_noise: noise,
+            rate_noise: noise * 5.0,
+        };
+        let cfg = qp_sitl::harness::HarnessConfig {
+            control_period,
+            faults,
+            mocap,
+            seed: self.seed,
+            wind: qp_sitl::environment::WindConfig {
+                mean: self.wind.map(|w| [w.x, w.y, w.z]).unwrap_or_default(),
+                gust_std: self.gust_std,
+                ..Default::default()
+            },
+        };
+        cfg.validate().map_err(|e| CliError::BadInput(e.into()))?;
+        Ok(cfg)
+    }
+}
+
+/// Load a vehicle preset name or file (what `--vehicle` and a mission's `vehicle` name).
+pub fn load_vehicle(spec: &str) -> Result<VehicleParams, CliError> {
+    if Path::new(spec).is_file() {
+        VehicleParams::from_file(spec).map_err(|e| CliError::BadInput(e.into()))
+    } else {
+        VehicleParams::preset(spec).ok_or_else(|| {
+            CliError::bad(format!(
+                "--vehicle: {spec:?} is neither a vehicle file nor a preset (flightsim, crazyflie)"
+            ))
+        })
+    }
+}
+
+/// The controller gains of `--gains PRESET` (default: tuned) with `--kp/--kd/--ki` over them.
+pub fn gains_from(
+    preset: Option<&str>,
+    kp: Option<Vector3<f64>>,
+    kd: Option<Vector3<f64>>,
+    ki: Option<Vector3<f64>>,
+) -> Result<Gains, CliError> {
+    let mut gains = match preset {
+        None => Gains::tuned(),
+        Some(name) => Gains::preset(name).ok_or_else(|| {
+            CliError::bad(format!(
+                "--gains: unknown preset {name:?} (known: {})",
+                Gains::PRESETS.join(", ")
+            ))
+        })?,
+    };
+    if let Some(kp) = kp {
+        gains.kp = kp;
+    }
+    if let Some(kd) = kd {
+        gains.kd = kd;
+    }
+    if let Some(ki) = ki {
+        gains.ki = ki;
+    }
+    Ok(gains)
+}
+
+/// Parse `x,y,z` (or one number for all three axes) from the command line.
+pub fn parse_vec3(s: &str) -> Result<Vector3<f64>, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("{x:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(Vector3::new(*x, *y, *z)),
+        [k] if k.is_finite() => Ok(Vector3::repeat(*k)),
+        _ => Err("expected x,y,z (three finite numbers) or one number".into()),
+    }
+}
+
+/// The one UDP-address parser, for every address a command is given (`fly --sitl`,
+/// `sitl --bind`, `serve --sitl`, `upload --to`): `udp:HOST:PORT`, `udpout:HOST:PORT` (as
+/// MAVProxy and QGC write a link) or a bare `HOST:PORT`; HOST may be a name. Other link kinds
+/// (`tcp:`, `serial:`, `udpin:`) are refused by name rather than looked up as host names.
+pub fn parse_udp_addr(s: &str) -> Result<SocketAddr, CliError> {
+    use std::net::ToSocketAddrs;
+    if ["tcp:", "serial:", "udpin:"]
+        .iter()
+        .any(|p| s.starts_with(p))
+    {
+        return Err(CliError::bad(format!(
+            "{s:?}: only UDP addresses are supported (udp:HOST:PORT or HOST:PORT)"
+        )));
+    }
+    let rest = s
+        .strip_prefix("udpout:")
+        .or_else(|| s.strip_prefix("udp:"))
+        .unwrap_or(s);
+    let not_udp = |why: String| {
+        CliError::bad(format!(
+            "not a UDP address: {s:?} (use udp:HOST:PORT or HOST:PORT; {why})"
+        ))
+    };
+    rest.to_socket_addrs()
+        .map_err(|e| not_udp(e.to_string()))?
+        .next()
+        .ok_or_else(|| not_udp("the name resolves to no address".into()))
+}
+
+/// Set up tracing: `-q` errors only, default warnings, `-v` info, `-vv` debug; `RUST_LOG` wins.
+pub fn init_logging(verbose: u8, quiet: bool) {
+    let level = if quiet {
+        "error"
+    } else {
+        match verbose {
+            0 => "warn",
+            1 => "info",
+            2 => "debug",
+            _ => "trace",
+        }
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// Create an output directory (`--out`), or fail the run saying which.
+pub fn ensure_dir(dir: &Path) -> Result<(), CliError> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| CliError::failed(format!("cannot create {}: {e}", dir.display())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn udp_addresses_in_every_spelling_the_commands_took() {
+        let a: SocketAddr = "127.0.0.1:18570".parse().unwrap();
+        for s in [
+            "udp:127.0.0.1:18570",
+            "udpout:127.0.0.1:18570",
+            "127.0.0.1:18570",
+        ] {
+            assert_eq!(parse_udp_addr(s).unwrap(), a, "{s}");
+        }
+        assert_eq!(parse_udp_addr("udp:[::1]:9").unwrap().port(), 9);
+        assert_eq!(parse_udp_addr("localhost:9").unwrap().port(), 9);
+        for s in [
+            "tcp:127.0.0.1:5760",
+            "serial:/dev/ttyUSB0",
+            "udpin:0.0.0.0:14550",
+        ] {
+            let e = parse_udp_addr(s).unwrap_err().to_string();
+            assert!(e.contains("only UDP"), "{s}: {e}");
+        }
+        for s in ["udp:nowhere", "127.0.0.1", ""] {
+            let e = parse_udp_addr(s).unwrap_err();
+            assert_eq!(e.exit_code(), 2);
+            assert!(e.to_string().contains("HOST:PORT"), "{s}: {e}");
+        }
+    }
+
+    #[test]
+    fn vectors_take_three_numbers_or_one() {
+        assert_eq!(parse_vec3("1, 2,3").unwrap(), Vector3::new(1.0, 2.0, 3.0));
+        assert_eq!(parse_vec3("2").unwrap(), Vector3::repeat(2.0));
+        assert!(parse_vec3("1,2").is_err());
+        assert!(parse_vec3("1,inf,2").is_err());
+    }
+}
