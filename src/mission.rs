@@ -145,138 +145,14 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
     let obj = value
         .as_object()
         .ok_or_else(|| err("(top level)", "expected a JSON object".into()))?;
+    check_keys(obj, &file, &err)?;
 
-    for key in obj.keys() {
-        if KNOWN_KEYS.contains(&key.as_str()) {
-            continue;
-        }
-        if let Some(near) = closest_key(key) {
-            return Err(err(key, format!("unknown field; did you mean \"{near}\"?")));
-        }
-        tracing::warn!("{file}: ignoring unknown field \"{key}\"");
-    }
-
-    let bounds_v = obj.get("bounds").ok_or_else(|| {
-        err(
-            "bounds",
-            "missing (required: {\"extents\": [xmin, xmax, ymin, ymax, zmin, zmax]})".into(),
-        )
-    })?;
-    let bounds = extents(bounds_v, "bounds", &err)?;
-    if bounds.iter().any(|v| !v.is_finite()) {
-        return Err(err("bounds.extents", "must be finite".into()));
-    }
-    let bounds = Aabb::from_extents(bounds);
-    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
-        if bounds.min[i] >= bounds.max[i] {
-            return Err(err(
-                "bounds.extents",
-                format!(
-                    "{axis} range is empty or negative ({} .. {})",
-                    bounds.min[i], bounds.max[i]
-                ),
-            ));
-        }
-    }
-
-    let mut blocks = Vec::new();
-    let mut colors = Vec::new();
-    match obj.get("blocks") {
-        None => return Err(err("blocks", "missing (use [] for an empty map)".into())),
-        Some(Value::Array(items)) => {
-            for (i, b) in items.iter().enumerate() {
-                let field = format!("blocks[{i}]");
-                let e = extents(b, &field, &err)?;
-                let mut bx = Aabb::from_extents(e);
-                for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-                    if bx.min[k] > bx.max[k] {
-                        return Err(err(
-                            &format!("{field}.extents"),
-                            format!(
-                                "negative size along {axis} ({} .. {})",
-                                bx.min[k], bx.max[k]
-                            ),
-                        ));
-                    }
-                }
-                // Infinite extents (the course's `Infinity`) mean "to the bounds and beyond";
-                // clip to a little past the bounds so the geometry stays finite.
-                let pad = Vector3::repeat(1.0);
-                bx.min = bx.min.sup(&(bounds.min - pad));
-                bx.max = bx.max.inf(&(bounds.max + pad));
-                blocks.push(bx);
-                let color = match b.get("color") {
-                    None => [0.5, 0.5, 0.5],
-                    Some(c) => {
-                        let v = numbers(c, &format!("{field}.color"), 3, &err)?;
-                        [v[0], v[1], v[2]]
-                    }
-                };
-                colors.push(color);
-                if let Some(o) = b.as_object() {
-                    for k in o.keys() {
-                        if k != "extents" && k != "color" {
-                            return Err(err(
-                                &format!("{field}.{k}"),
-                                "unknown field (a block has \"extents\" and optional \"color\")"
-                                    .into(),
-                            ));
-                        }
-                    }
-                }
-            }
-        }
-        Some(_) => return Err(err("blocks", "expected an array of blocks".into())),
-    }
+    let bounds = parse_bounds(obj, &err)?;
+    let (blocks, colors) = parse_blocks(obj, &bounds, &err)?;
     let world = World { bounds, blocks };
+    let (start, goal, waypoints) = parse_route(obj, &world, &err)?;
 
-    let point = |key: &str| -> Result<Option<Vector3<f64>>, MissionError> {
-        match obj.get(key) {
-            None => Ok(None),
-            Some(v) => {
-                let n = numbers(v, key, 3, &err)?;
-                let p = Vector3::new(n[0], n[1], n[2]);
-                check_point(&world, &p, key, &err)?;
-                Ok(Some(p))
-            }
-        }
-    };
-    let start =
-        point("start")?.ok_or_else(|| err("start", "missing (required: [x, y, z])".into()))?;
-    let goal = point("goal")?.ok_or_else(|| err("goal", "missing (required: [x, y, z])".into()))?;
-    let mut waypoints = Vec::new();
-    if let Some(w) = obj.get("waypoints") {
-        let arr = w
-            .as_array()
-            .ok_or_else(|| err("waypoints", "expected an array of [x, y, z]".into()))?;
-        for (i, v) in arr.iter().enumerate() {
-            let field = format!("waypoints[{i}]");
-            let n = numbers(v, &field, 3, &err)?;
-            let p = Vector3::new(n[0], n[1], n[2]);
-            check_point(&world, &p, &field, &err)?;
-            waypoints.push(p);
-        }
-    }
-
-    let resolution = match obj.get("resolution") {
-        None => Vector3::repeat(DEFAULT_RESOLUTION),
-        Some(Value::Number(_)) => {
-            let r = positive(obj.get("resolution"), "resolution", &err)?.unwrap();
-            Vector3::repeat(r)
-        }
-        Some(v) => {
-            let n = numbers(v, "resolution", 3, &err)?;
-            for (i, r) in n.iter().enumerate() {
-                if !(r.is_finite() && *r > 0.0) {
-                    return Err(err(
-                        "resolution",
-                        format!("component {i} must be a positive finite number, got {r}"),
-                    ));
-                }
-            }
-            Vector3::new(n[0], n[1], n[2])
-        }
-    };
+    let resolution = parse_resolution(obj, &err)?;
     let size = world.bounds.size();
     for i in 0..3 {
         if resolution[i] > size[i] {
@@ -294,33 +170,7 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
         &err,
     )?;
     let timeout = positive(obj.get("timeout"), "timeout", &err)?;
-    let origin = match obj.get("origin") {
-        None => GeoOrigin::default(),
-        Some(v) => {
-            let o: GeoOrigin = serde_json::from_value(v.clone()).map_err(|e| {
-                err(
-                    "origin",
-                    format!("expected {{\"lat\", \"lon\", \"alt\"}}: {e}"),
-                )
-            })?;
-            if !(o.lat.is_finite() && o.lat.abs() <= 90.0) {
-                return Err(err(
-                    "origin.lat",
-                    format!("must be within ±90°, got {}", o.lat),
-                ));
-            }
-            if !(o.lon.is_finite() && o.lon.abs() <= 180.0) {
-                return Err(err(
-                    "origin.lon",
-                    format!("must be within ±180°, got {}", o.lon),
-                ));
-            }
-            if !o.alt.is_finite() {
-                return Err(err("origin.alt", "must be finite".into()));
-            }
-            o
-        }
-    };
+    let origin = parse_origin(obj, &err)?;
     let vehicle = match obj.get("vehicle") {
         None => None,
         Some(Value::String(s)) => Some(s.clone()),
@@ -357,6 +207,202 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
         vehicle,
         expected_path_length,
         timeout,
+    })
+}
+
+type Object = serde_json::Map<String, Value>;
+
+/// Unknown keys: a typo of a known one is an error, anything else a warning.
+fn check_keys(obj: &Object, file: &str, err: &ErrFn) -> Result<(), MissionError> {
+    for key in obj.keys() {
+        if KNOWN_KEYS.contains(&key.as_str()) {
+            continue;
+        }
+        if let Some(near) = closest_key(key) {
+            return Err(err(key, format!("unknown field; did you mean \"{near}\"?")));
+        }
+        tracing::warn!("{file}: ignoring unknown field \"{key}\"");
+    }
+    Ok(())
+}
+
+/// `bounds`: finite, and not empty along any axis.
+fn parse_bounds(obj: &Object, err: &ErrFn) -> Result<Aabb, MissionError> {
+    let bounds_v = obj.get("bounds").ok_or_else(|| {
+        err(
+            "bounds",
+            "missing (required: {\"extents\": [xmin, xmax, ymin, ymax, zmin, zmax]})".into(),
+        )
+    })?;
+    let bounds = extents(bounds_v, "bounds", err)?;
+    if bounds.iter().any(|v| !v.is_finite()) {
+        return Err(err("bounds.extents", "must be finite".into()));
+    }
+    let bounds = Aabb::from_extents(bounds);
+    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+        if bounds.min[i] >= bounds.max[i] {
+            return Err(err(
+                "bounds.extents",
+                format!(
+                    "{axis} range is empty or negative ({} .. {})",
+                    bounds.min[i], bounds.max[i]
+                ),
+            ));
+        }
+    }
+    Ok(bounds)
+}
+
+/// `blocks` and their colours (grey by default).
+fn parse_blocks(
+    obj: &Object,
+    bounds: &Aabb,
+    err: &ErrFn,
+) -> Result<(Vec<Aabb>, Vec<[f64; 3]>), MissionError> {
+    let items = match obj.get("blocks") {
+        None => return Err(err("blocks", "missing (use [] for an empty map)".into())),
+        Some(Value::Array(items)) => items,
+        Some(_) => return Err(err("blocks", "expected an array of blocks".into())),
+    };
+    let mut blocks = Vec::new();
+    let mut colors = Vec::new();
+    for (i, b) in items.iter().enumerate() {
+        let (block, color) = parse_block(b, &format!("blocks[{i}]"), bounds, err)?;
+        blocks.push(block);
+        colors.push(color);
+    }
+    Ok((blocks, colors))
+}
+
+/// One block: `extents` (clipped a little past the bounds) and an optional `color`.
+fn parse_block(
+    b: &Value,
+    field: &str,
+    bounds: &Aabb,
+    err: &ErrFn,
+) -> Result<(Aabb, [f64; 3]), MissionError> {
+    let e = extents(b, field, err)?;
+    let mut bx = Aabb::from_extents(e);
+    for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+        if bx.min[k] > bx.max[k] {
+            return Err(err(
+                &format!("{field}.extents"),
+                format!(
+                    "negative size along {axis} ({} .. {})",
+                    bx.min[k], bx.max[k]
+                ),
+            ));
+        }
+    }
+    // Infinite extents (the course's `Infinity`) mean "to the bounds and beyond";
+    // clip to a little past the bounds so the geometry stays finite.
+    let pad = Vector3::repeat(1.0);
+    bx.min = bx.min.sup(&(bounds.min - pad));
+    bx.max = bx.max.inf(&(bounds.max + pad));
+    let color = match b.get("color") {
+        None => [0.5, 0.5, 0.5],
+        Some(c) => {
+            let v = numbers(c, &format!("{field}.color"), 3, err)?;
+            [v[0], v[1], v[2]]
+        }
+    };
+    if let Some(o) = b.as_object() {
+        for k in o.keys() {
+            if k != "extents" && k != "color" {
+                return Err(err(
+                    &format!("{field}.{k}"),
+                    "unknown field (a block has \"extents\" and optional \"color\")".into(),
+                ));
+            }
+        }
+    }
+    Ok((bx, color))
+}
+
+/// `start`, `goal` and the optional `waypoints`, each inside the bounds and outside the blocks.
+#[allow(clippy::type_complexity)]
+fn parse_route(
+    obj: &Object,
+    world: &World,
+    err: &ErrFn,
+) -> Result<(Vector3<f64>, Vector3<f64>, Vec<Vector3<f64>>), MissionError> {
+    let point = |v: &Value, field: &str| -> Result<Vector3<f64>, MissionError> {
+        let n = numbers(v, field, 3, err)?;
+        let p = Vector3::new(n[0], n[1], n[2]);
+        check_point(world, &p, field, err)?;
+        Ok(p)
+    };
+    let required = |key: &str| -> Result<Vector3<f64>, MissionError> {
+        match obj.get(key) {
+            None => Err(err(key, "missing (required: [x, y, z])".into())),
+            Some(v) => point(v, key),
+        }
+    };
+    let start = required("start")?;
+    let goal = required("goal")?;
+    let mut waypoints = Vec::new();
+    if let Some(w) = obj.get("waypoints") {
+        let arr = w
+            .as_array()
+            .ok_or_else(|| err("waypoints", "expected an array of [x, y, z]".into()))?;
+        for (i, v) in arr.iter().enumerate() {
+            waypoints.push(point(v, &format!("waypoints[{i}]"))?);
+        }
+    }
+    Ok((start, goal, waypoints))
+}
+
+/// `resolution`: one positive number, or one per axis.
+fn parse_resolution(obj: &Object, err: &ErrFn) -> Result<Vector3<f64>, MissionError> {
+    Ok(match obj.get("resolution") {
+        None => Vector3::repeat(DEFAULT_RESOLUTION),
+        Some(Value::Number(_)) => {
+            let r = positive(obj.get("resolution"), "resolution", err)?.unwrap();
+            Vector3::repeat(r)
+        }
+        Some(v) => {
+            let n = numbers(v, "resolution", 3, err)?;
+            for (i, r) in n.iter().enumerate() {
+                if !(r.is_finite() && *r > 0.0) {
+                    return Err(err(
+                        "resolution",
+                        format!("component {i} must be a positive finite number, got {r}"),
+                    ));
+                }
+            }
+            Vector3::new(n[0], n[1], n[2])
+        }
+    })
+}
+
+/// `origin`: the geodetic origin of the local frame (default: [`GeoOrigin::default`]).
+fn parse_origin(obj: &Object, err: &ErrFn) -> Result<GeoOrigin, MissionError> {
+    Ok(match obj.get("origin") {
+        None => GeoOrigin::default(),
+        Some(v) => {
+            let o: GeoOrigin = serde_json::from_value(v.clone()).map_err(|e| {
+                err(
+                    "origin",
+                    format!("expected {{\"lat\", \"lon\", \"alt\"}}: {e}"),
+                )
+            })?;
+            if !(o.lat.is_finite() && o.lat.abs() <= 90.0) {
+                return Err(err(
+                    "origin.lat",
+                    format!("must be within ±90°, got {}", o.lat),
+                ));
+            }
+            if !(o.lon.is_finite() && o.lon.abs() <= 180.0) {
+                return Err(err(
+                    "origin.lon",
+                    format!("must be within ±180°, got {}", o.lon),
+                ));
+            }
+            if !o.alt.is_finite() {
+                return Err(err("origin.alt", "must be finite".into()));
+            }
+            o
+        }
     })
 }
 
