@@ -10,6 +10,8 @@ use super::plot::{self, DrawResult, Figure};
 use crate::runner::{Flight, Prepared};
 use crate::world::{Aabb, World};
 use nalgebra::Vector3;
+use plotters::coord::ranged3d::Cartesian3d;
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -351,73 +353,46 @@ impl<'a> View3d<'a> {
 /// World (ENU) point → plotters' 3D guest coordinates (x, up, −y): plotters' second axis is
 /// vertical and its third points towards the viewer, so y is negated to keep the picture
 /// right-handed (x right, y away, z up), not mirrored.
-fn g(p: &Vector3<f64>) -> (f64, f64, f64) {
+fn to_guest(p: &Vector3<f64>) -> (f64, f64, f64) {
     (p.x, p.z, -p.y)
 }
 
 /// A block face ready to draw: projected depth, corners (guest coordinates), colour.
 type Face3d = (i32, Vec<(f64, f64, f64)>, RGBColor);
 
-/// The six faces of a box: corner loops (outward winding) and outward normals.
+/// The 3D chart (guest coordinates, see [`to_guest`]).
+type Chart3d<'a, DB> =
+    ChartContext<'a, DB, Cartesian3d<RangedCoordf64, RangedCoordf64, RangedCoordf64>>;
+
+/// The six faces of a box, low then high side along x, y, z: each face's corners as a loop
+/// around it, and its outward normal.
 fn faces(b: &Aabb) -> [([Vector3<f64>; 4], Vector3<f64>); 6] {
-    let (l, h) = (b.min, b.max);
-    let v = |x: f64, y: f64, z: f64| Vector3::new(x, y, z);
-    [
-        (
-            [
-                v(l.x, l.y, l.z),
-                v(l.x, h.y, l.z),
-                v(l.x, h.y, h.z),
-                v(l.x, l.y, h.z),
-            ],
-            -Vector3::x(),
-        ),
-        (
-            [
-                v(h.x, l.y, l.z),
-                v(h.x, l.y, h.z),
-                v(h.x, h.y, h.z),
-                v(h.x, h.y, l.z),
-            ],
-            Vector3::x(),
-        ),
-        (
-            [
-                v(l.x, l.y, l.z),
-                v(l.x, l.y, h.z),
-                v(h.x, l.y, h.z),
-                v(h.x, l.y, l.z),
-            ],
-            -Vector3::y(),
-        ),
-        (
-            [
-                v(l.x, h.y, l.z),
-                v(h.x, h.y, l.z),
-                v(h.x, h.y, h.z),
-                v(l.x, h.y, h.z),
-            ],
-            Vector3::y(),
-        ),
-        (
-            [
-                v(l.x, l.y, l.z),
-                v(h.x, l.y, l.z),
-                v(h.x, h.y, l.z),
-                v(l.x, h.y, l.z),
-            ],
-            -Vector3::z(),
-        ),
-        (
-            [
-                v(l.x, l.y, h.z),
-                v(l.x, h.y, h.z),
-                v(h.x, h.y, h.z),
-                v(h.x, l.y, h.z),
-            ],
-            Vector3::z(),
-        ),
-    ]
+    std::array::from_fn(|f| {
+        let (k, high) = (f / 2, f % 2 == 1);
+        // The two in-plane axes, in increasing order; the loop starts along the first of them
+        // on the low x and z faces and the high y face, along the second on the others.
+        let (u, v) = match k {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        };
+        let loop_uv = if high == (k == 1) {
+            [(false, false), (true, false), (true, true), (false, true)]
+        } else {
+            [(false, false), (false, true), (true, true), (true, false)]
+        };
+        let pick = |hi: bool, axis: usize| if hi { b.max[axis] } else { b.min[axis] };
+        let corners = loop_uv.map(|(hu, hv)| {
+            let mut c = Vector3::zeros();
+            c[k] = pick(high, k);
+            c[u] = pick(hu, u);
+            c[v] = pick(hv, v);
+            c
+        });
+        let mut normal = Vector3::zeros();
+        normal[k] = if high { 1.0 } else { -1.0 };
+        (corners, normal)
+    })
 }
 
 impl Figure for View3d<'_> {
@@ -448,105 +423,9 @@ impl Figure for View3d<'_> {
             pb.scale = 0.85;
             pb.into_matrix()
         });
-        let neg = |v: &f64| format!("{:.1}", -v + 0.0);
-        let pos = |v: &f64| format!("{v:.1}");
-        chart
-            .configure_axes()
-            .x_formatter(&pos)
-            .y_formatter(&pos)
-            .z_formatter(&neg)
-            .label_style(plot::small_font())
-            .light_grid_style(plot::GREY.mix(0.12))
-            .bold_grid_style(plot::GREY.mix(0.3))
-            .axis_panel_style(RGBColor(245, 245, 248).mix(0.9))
-            .max_light_lines(2)
-            .draw()?;
-
-        // Axis names at the middle of three bounding-box edges.
-        let (lo, hi) = (bounds.min, bounds.max);
-        let font = plot::label_font();
-        for (text, p) in [
-            ("x (m)", Vector3::new(0.5 * (lo.x + hi.x), lo.y, lo.z)),
-            ("y (m)", Vector3::new(hi.x, 0.5 * (lo.y + hi.y), lo.z)),
-            ("z (m)", Vector3::new(lo.x, hi.y, 0.5 * (lo.z + hi.z))),
-        ] {
-            chart.draw_series(std::iter::once(Text::new(text, g(&p), font.clone())))?;
-        }
-
-        // Block faces: drop the ones facing away, draw far to near, shade by the light.
-        let light = Vector3::new(-0.35, -0.55, 1.0).normalize();
-        let coord = chart.as_coord_spec();
-        let depth = |p: &Vector3<f64>| {
-            let (x, y, z) = g(p);
-            coord.projected_depth(&x, &y, &z)
-        };
-        let mut polys: Vec<Face3d> = Vec::new();
-        for (i, blk) in scene.world.blocks.iter().enumerate() {
-            for (corners, n) in faces(blk) {
-                let c = corners.iter().fold(Vector3::zeros(), |acc, p| acc + p) / 4.0;
-                let probe = 0.05 * longest;
-                // Facing the viewer: stepping out along the normal comes nearer.
-                if depth(&(c + n * probe)) >= depth(&c) {
-                    continue;
-                }
-                let shade = 0.4 + 0.6 * n.dot(&light).max(0.0);
-                polys.push((
-                    depth(&c),
-                    corners.iter().map(g).collect(),
-                    plot::shaded(scene.color(i), shade),
-                ));
-            }
-        }
-        polys.sort_by_key(|p| std::cmp::Reverse(p.0));
-        for (_, pts, color) in &polys {
-            chart.draw_series(std::iter::once(Polygon::new(
-                pts.clone(),
-                color.mix(0.7).filled(),
-            )))?;
-            let mut edge = pts.clone();
-            edge.push(pts[0]);
-            chart.draw_series(std::iter::once(PathElement::new(
-                edge,
-                plot::DARK.mix(0.35).stroke_width(1),
-            )))?;
-        }
-
-        // Shadow of the flown path on the floor, then the paths.
-        chart.draw_series(LineSeries::new(
-            scene.flown.iter().map(|p| g(&Vector3::new(p.x, p.y, lo.z))),
-            plot::GREY.mix(0.5).stroke_width(1),
-        ))?;
-        chart.draw_series(DashedLineSeries::new(
-            scene.dense.iter().map(g),
-            6,
-            4,
-            plot::ASTAR.stroke_width(2),
-        ))?;
-        // Thick 3D lines of many tiny segments render ragged: fewer, longer segments.
-        chart.draw_series(LineSeries::new(
-            plot::decimate(&scene.trajectory, 400).iter().map(g),
-            plot::REFERENCE.stroke_width(4),
-        ))?;
-        chart.draw_series(LineSeries::new(
-            scene.flown.iter().map(g),
-            plot::FLOWN.stroke_width(2),
-        ))?;
-        chart.draw_series(
-            scene
-                .waypoints
-                .iter()
-                .map(|p| Circle::new(g(p), 4, plot::DARK.filled())),
-        )?;
-        chart.draw_series(std::iter::once(Circle::new(
-            g(&scene.start),
-            7,
-            plot::GREEN.filled(),
-        )))?;
-        chart.draw_series(std::iter::once(Cross::new(
-            g(&scene.goal),
-            7,
-            plot::PURPLE.stroke_width(3),
-        )))?;
+        draw_axes_3d(&mut chart, bounds)?;
+        draw_blocks_3d(&mut chart, scene, 0.05 * longest)?;
+        draw_paths_3d(&mut chart, scene)?;
         let mut keys = scene_keys();
         keys.insert(
             5,
@@ -557,4 +436,122 @@ impl Figure for View3d<'_> {
         );
         draw_keys(&right, &keys, 60)
     }
+}
+
+/// The 3D axes, grid and panels, with the axis names at the middle of three bounding-box edges.
+fn draw_axes_3d<DB: DrawingBackend>(chart: &mut Chart3d<'_, DB>, bounds: &Aabb) -> DrawResult<DB> {
+    let neg = |v: &f64| format!("{:.1}", -v + 0.0);
+    let pos = |v: &f64| format!("{v:.1}");
+    chart
+        .configure_axes()
+        .x_formatter(&pos)
+        .y_formatter(&pos)
+        .z_formatter(&neg)
+        .label_style(plot::small_font())
+        .light_grid_style(plot::GREY.mix(0.12))
+        .bold_grid_style(plot::GREY.mix(0.3))
+        .axis_panel_style(RGBColor(245, 245, 248).mix(0.9))
+        .max_light_lines(2)
+        .draw()?;
+    let (lo, hi) = (bounds.min, bounds.max);
+    let font = plot::label_font();
+    for (text, p) in [
+        ("x (m)", Vector3::new(0.5 * (lo.x + hi.x), lo.y, lo.z)),
+        ("y (m)", Vector3::new(hi.x, 0.5 * (lo.y + hi.y), lo.z)),
+        ("z (m)", Vector3::new(lo.x, hi.y, 0.5 * (lo.z + hi.z))),
+    ] {
+        chart.draw_series(std::iter::once(Text::new(text, to_guest(&p), font.clone())))?;
+    }
+    Ok(())
+}
+
+/// Block faces: drop the ones facing away (stepping `probe` out along the normal must come
+/// nearer), draw far to near, shade by a light from above-left.
+fn draw_blocks_3d<DB: DrawingBackend>(
+    chart: &mut Chart3d<'_, DB>,
+    scene: &MapScene,
+    probe: f64,
+) -> DrawResult<DB> {
+    let light = Vector3::new(-0.35, -0.55, 1.0).normalize();
+    let coord = chart.as_coord_spec();
+    let depth = |p: &Vector3<f64>| {
+        let (x, y, z) = to_guest(p);
+        coord.projected_depth(&x, &y, &z)
+    };
+    let mut polys: Vec<Face3d> = Vec::new();
+    for (i, blk) in scene.world.blocks.iter().enumerate() {
+        for (corners, n) in faces(blk) {
+            let c = corners.iter().fold(Vector3::zeros(), |acc, p| acc + p) / 4.0;
+            if depth(&(c + n * probe)) >= depth(&c) {
+                continue;
+            }
+            let shade = 0.4 + 0.6 * n.dot(&light).max(0.0);
+            polys.push((
+                depth(&c),
+                corners.iter().map(to_guest).collect(),
+                plot::shaded(scene.color(i), shade),
+            ));
+        }
+    }
+    polys.sort_by_key(|p| std::cmp::Reverse(p.0));
+    for (_, pts, color) in &polys {
+        chart.draw_series(std::iter::once(Polygon::new(
+            pts.clone(),
+            color.mix(0.7).filled(),
+        )))?;
+        let mut edge = pts.clone();
+        edge.push(pts[0]);
+        chart.draw_series(std::iter::once(PathElement::new(
+            edge,
+            plot::DARK.mix(0.35).stroke_width(1),
+        )))?;
+    }
+    Ok(())
+}
+
+/// The shadow of the flown path on the floor, then the paths, waypoints, start and goal.
+fn draw_paths_3d<DB: DrawingBackend>(
+    chart: &mut Chart3d<'_, DB>,
+    scene: &MapScene,
+) -> DrawResult<DB> {
+    let floor = scene.world.bounds.min.z;
+    chart.draw_series(LineSeries::new(
+        scene
+            .flown
+            .iter()
+            .map(|p| to_guest(&Vector3::new(p.x, p.y, floor))),
+        plot::GREY.mix(0.5).stroke_width(1),
+    ))?;
+    chart.draw_series(DashedLineSeries::new(
+        scene.dense.iter().map(to_guest),
+        6,
+        4,
+        plot::ASTAR.stroke_width(2),
+    ))?;
+    // Thick 3D lines of many tiny segments render ragged: fewer, longer segments.
+    chart.draw_series(LineSeries::new(
+        plot::decimate(&scene.trajectory, 400).iter().map(to_guest),
+        plot::REFERENCE.stroke_width(4),
+    ))?;
+    chart.draw_series(LineSeries::new(
+        scene.flown.iter().map(to_guest),
+        plot::FLOWN.stroke_width(2),
+    ))?;
+    chart.draw_series(
+        scene
+            .waypoints
+            .iter()
+            .map(|p| Circle::new(to_guest(p), 4, plot::DARK.filled())),
+    )?;
+    chart.draw_series(std::iter::once(Circle::new(
+        to_guest(&scene.start),
+        7,
+        plot::GREEN.filled(),
+    )))?;
+    chart.draw_series(std::iter::once(Cross::new(
+        to_guest(&scene.goal),
+        7,
+        plot::PURPLE.stroke_width(3),
+    )))?;
+    Ok(())
 }

@@ -42,27 +42,6 @@ fn time_range(t: &[f64]) -> std::ops::Range<f64> {
     t.first().copied().unwrap_or(0.0).min(0.0)..end
 }
 
-/// A dashed vertical marker from `lo` to `hi` at `x`.
-fn vline<DB: DrawingBackend, X, Y>(
-    chart: &mut ChartContext<'_, DB, Cartesian2d<X, Y>>,
-    x: f64,
-    lo: f64,
-    hi: f64,
-    color: RGBColor,
-) -> DrawResult<DB>
-where
-    X: plotters::coord::ranged1d::Ranged<ValueType = f64>,
-    Y: plotters::coord::ranged1d::Ranged<ValueType = f64>,
-{
-    chart.draw_series(DashedLineSeries::new(
-        [(x, lo), (x, hi)],
-        5,
-        4,
-        color.stroke_width(1),
-    ))?;
-    Ok(())
-}
-
 impl Figure for Tracking {
     fn size(&self) -> (u32, u32) {
         (1400, 900)
@@ -98,24 +77,17 @@ impl Figure for Tracking {
                 .caption(format!("{} position", AXES[axis]), plot::caption_font())
                 .build_cartesian_2d(tr.clone(), yr.clone())?;
             plot::mesh(&mut chart, "time (s)", &format!("{} (m)", AXES[axis]))?;
-            vline(&mut chart, self.t_end, yr.start, yr.end, plot::GREY)?;
-            chart
-                .draw_series(LineSeries::new(
-                    self.t
-                        .iter()
-                        .zip(&self.reference)
-                        .map(|(t, p)| (*t, p[axis])),
-                    plot::REFERENCE.mix(0.6).stroke_width(4),
-                ))?
-                .label("reference")
-                .legend(plot::legend_line(plot::REFERENCE.mix(0.6).stroke_width(4)));
-            chart
-                .draw_series(LineSeries::new(
-                    self.t.iter().zip(&self.pos).map(|(t, p)| (*t, p[axis])),
-                    plot::FLOWN.stroke_width(1),
-                ))?
-                .label("flown")
-                .legend(plot::legend_line(plot::FLOWN.stroke_width(2)));
+            plot::dashed_vline(&mut chart, self.t_end, &yr, plot::GREY)?;
+            let reference = plot::REFERENCE.mix(0.6).stroke_width(4);
+            let points = self
+                .t
+                .iter()
+                .zip(&self.reference)
+                .map(|(t, p)| (*t, p[axis]));
+            plot::labelled_line(&mut chart, points, reference, "reference", reference)?;
+            let points = self.t.iter().zip(&self.pos).map(|(t, p)| (*t, p[axis]));
+            let (flown, key) = (plot::FLOWN.stroke_width(1), plot::FLOWN.stroke_width(2));
+            plot::labelled_line(&mut chart, points, flown, "flown", key)?;
             plot::legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
 
             // Right: error in cm.
@@ -140,11 +112,9 @@ impl Figure for Tracking {
                 [(tr.start, 0.0), (tr.end, 0.0)],
                 plot::DARK.mix(0.5).stroke_width(1),
             ))?;
-            vline(&mut chart, self.t_end, er.start, er.end, plot::GREY)?;
-            chart
-                .draw_series(LineSeries::new(err, plot::RED.stroke_width(1)))?
-                .label("error")
-                .legend(plot::legend_line(plot::RED.stroke_width(2)));
+            plot::dashed_vline(&mut chart, self.t_end, &er, plot::GREY)?;
+            let (error, key) = (plot::RED.stroke_width(1), plot::RED.stroke_width(2));
+            plot::labelled_line(&mut chart, err, error, "error", key)?;
             chart
                 .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
                 .label("end of trajectory (dashed)")
@@ -220,7 +190,6 @@ impl Actuators {
         limits: bool,
     ) -> DrawResult<DB> {
         let tr = time_range(&self.t);
-        let hline = |y: f64| [(tr.start, y), (tr.end, y)];
         let caption = if limits {
             "rotor speeds and their limits"
         } else {
@@ -234,45 +203,30 @@ impl Actuators {
             .build_cartesian_2d(tr.clone(), yr.clone())?;
         plot::mesh(&mut chart, "time (s)", "rotor speed (rad/s)")?;
         if limits {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    hline(self.rotor_max),
-                    8,
-                    5,
-                    plot::RED.stroke_width(2),
-                ))?
-                .label(format!(
-                    "limits {:.0} / {:.0} rad/s",
-                    self.rotor_min, self.rotor_max
-                ))
-                .legend(plot::legend_line(plot::RED.stroke_width(2)));
-            chart.draw_series(DashedLineSeries::new(
-                hline(self.rotor_min.max(yr.end * 0.003)),
-                8,
-                5,
-                plot::RED.stroke_width(2),
-            ))?;
+            let limit = plot::RED.stroke_width(2);
+            let label = format!("limits {:.0} / {:.0} rad/s", self.rotor_min, self.rotor_max);
+            plot::dashed_hline(&mut chart, &tr, self.rotor_max, (8, 5), limit, Some(label))?;
+            let low = self.rotor_min.max(yr.end * 0.003);
+            plot::dashed_hline(&mut chart, &tr, low, (8, 5), limit, None)?;
         }
-        chart
-            .draw_series(DashedLineSeries::new(
-                hline(self.rotor_hover),
-                4,
-                4,
-                plot::DARK.stroke_width(1),
-            ))?
-            .label(format!("hover {:.0} rad/s", self.rotor_hover))
-            .legend(plot::legend_line(plot::DARK.stroke_width(1)));
+        let hover = format!("hover {:.0} rad/s", self.rotor_hover);
+        let style = plot::DARK.stroke_width(1);
+        plot::dashed_hline(
+            &mut chart,
+            &tr,
+            self.rotor_hover,
+            (4, 4),
+            style,
+            Some(hover),
+        )?;
         match &self.rotors {
             Some(r) => {
                 for i in 0..4 {
                     let c = plot::ROTORS[i];
-                    chart
-                        .draw_series(LineSeries::new(
-                            self.t.iter().zip(r).map(|(t, w)| (*t, w[i])),
-                            c.stroke_width(if limits { 2 } else { 1 }),
-                        ))?
-                        .label(format!("rotor {}", i + 1))
-                        .legend(plot::legend_line(c.stroke_width(2)));
+                    let points = self.t.iter().zip(r).map(|(t, w)| (*t, w[i]));
+                    let style = c.stroke_width(if limits { 2 } else { 1 });
+                    let label = format!("rotor {}", i + 1);
+                    plot::labelled_line(&mut chart, points, style, label, c.stroke_width(2))?;
                 }
             }
             None => {
@@ -311,7 +265,6 @@ impl Figure for Actuators {
         let (upper, lower) = root.split_vertically(560);
         let (full, zoom) = upper.split_vertically(280);
         let tr = time_range(&self.t);
-        let hline = |y: f64| [(tr.start, y), (tr.end, y)];
 
         // Rotor speeds against their limits, then zoomed on what they did.
         self.rotor_panel(&full, 0.0..self.rotor_max * 1.08, true)?;
@@ -341,44 +294,25 @@ impl Figure for Actuators {
             .caption("collective thrust", plot::caption_font())
             .build_cartesian_2d(tr.clone(), 0.0..hi)?;
         plot::mesh(&mut chart, "time (s)", "thrust (N)")?;
-        chart
-            .draw_series(DashedLineSeries::new(
-                hline(self.max_thrust),
-                8,
-                5,
-                plot::RED.stroke_width(2),
-            ))?
-            .label(format!("max thrust {:.3} N", self.max_thrust))
-            .legend(plot::legend_line(plot::RED.stroke_width(2)));
-        chart
-            .draw_series(DashedLineSeries::new(
-                hline(self.weight),
-                4,
-                4,
-                plot::GREY.stroke_width(1),
-            ))?
-            .label(format!("weight m·g {:.3} N", self.weight))
-            .legend(plot::legend_line(plot::GREY.stroke_width(1)));
+        let max = format!("max thrust {:.3} N", self.max_thrust);
+        let limit = plot::RED.stroke_width(2);
+        plot::dashed_hline(&mut chart, &tr, self.max_thrust, (8, 5), limit, Some(max))?;
+        let weight = format!("weight m·g {:.3} N", self.weight);
+        let style = plot::GREY.stroke_width(1);
+        plot::dashed_hline(&mut chart, &tr, self.weight, (4, 4), style, Some(weight))?;
         let cmd_label = if self.rotors.is_some() {
             "commanded (before clamping)"
         } else {
             "commanded (rotor speeds not on the wire: command vs max thrust)"
         };
-        chart
-            .draw_series(LineSeries::new(
-                self.t.iter().zip(&self.thrust_cmd).map(|(t, f)| (*t, *f)),
-                plot::BLUE.stroke_width(2),
-            ))?
-            .label(cmd_label)
-            .legend(plot::legend_line(plot::BLUE.stroke_width(2)));
+        let commanded = self.t.iter().zip(&self.thrust_cmd).map(|(t, f)| (*t, *f));
+        let style = plot::BLUE.stroke_width(2);
+        plot::labelled_line(&mut chart, commanded, style, cmd_label, style)?;
         if let Some(f) = &self.thrust_rotors {
-            chart
-                .draw_series(LineSeries::new(
-                    self.t.iter().zip(f).map(|(t, f)| (*t, *f)),
-                    plot::ORANGE.stroke_width(1),
-                ))?
-                .label("produced by the rotors (k_T Σω²)")
-                .legend(plot::legend_line(plot::ORANGE.stroke_width(2)));
+            let produced = self.t.iter().zip(f).map(|(t, f)| (*t, *f));
+            let (style, key) = (plot::ORANGE.stroke_width(1), plot::ORANGE.stroke_width(2));
+            let label = "produced by the rotors (k_T Σω²)";
+            plot::labelled_line(&mut chart, produced, style, label, key)?;
         }
         plot::legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         Ok(())
