@@ -1,7 +1,7 @@
 //! The GCS side of the mavlink.io mission protocol (upload) as a pure state machine, the
 //! counterpart of the vehicle's [`MissionService`](super::mission_service): messages and a
 //! clock value in, what to send and when it is over out; no socket and no clock of its own.
-//! `quadpilot upload` ([`crate::app::upload`]) drives it over UDP.
+//! `quadpilot upload` (`app/upload.rs`) drives it over UDP; nothing here knows the command line.
 //!
 //! [`MissionClient::start`] gives the `MISSION_COUNT` to send; then every message the vehicle
 //! sends goes to [`MissionClient::handle`], and [`MissionClient::poll`] is called every few tens

@@ -218,38 +218,55 @@ impl Projection {
         }
 
         let pr = |p: &Vector3<f64>| (p[a], p[b]);
-        chart.draw_series(DashedLineSeries::new(
-            scene.dense.iter().map(pr),
-            6,
-            4,
-            plot::ASTAR.stroke_width(2),
-        ))?;
-        chart.draw_series(LineSeries::new(
-            scene.trajectory.iter().map(pr),
-            plot::REFERENCE.stroke_width(4),
-        ))?;
-        chart.draw_series(LineSeries::new(
-            scene.flown.iter().map(pr),
-            plot::FLOWN.stroke_width(2),
-        ))?;
-        chart.draw_series(
-            scene
-                .waypoints
-                .iter()
-                .map(|p| Circle::new(pr(p), 4, plot::DARK.filled())),
-        )?;
-        chart.draw_series(std::iter::once(Circle::new(
-            pr(&scene.start),
-            7,
-            plot::GREEN.filled(),
-        )))?;
-        chart.draw_series(std::iter::once(Cross::new(
-            pr(&scene.goal),
-            7,
-            plot::PURPLE.stroke_width(3),
-        )))?;
+        draw_route(&mut chart, scene, &scene.trajectory, pr)?;
         Ok(())
     }
+}
+
+/// The route over the map, in any projection `at`: the dense A* path (dashed), `trajectory`
+/// (the reference), the flown path, the waypoints, the start and the goal.
+fn draw_route<'a, DB, CT, C>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    scene: &MapScene,
+    trajectory: &[Vector3<f64>],
+    at: impl Fn(&Vector3<f64>) -> C,
+) -> DrawResult<DB>
+where
+    DB: DrawingBackend + 'a,
+    CT: CoordTranslate<From = C>,
+    C: Clone + 'static,
+{
+    chart.draw_series(DashedLineSeries::new(
+        scene.dense.iter().map(&at),
+        6,
+        4,
+        plot::ASTAR.stroke_width(2),
+    ))?;
+    chart.draw_series(LineSeries::new(
+        trajectory.iter().map(&at),
+        plot::REFERENCE.stroke_width(4),
+    ))?;
+    chart.draw_series(LineSeries::new(
+        scene.flown.iter().map(&at),
+        plot::FLOWN.stroke_width(2),
+    ))?;
+    chart.draw_series(
+        scene
+            .waypoints
+            .iter()
+            .map(|p| Circle::new(at(p), 4, plot::DARK.filled())),
+    )?;
+    chart.draw_series(std::iter::once(Circle::new(
+        at(&scene.start),
+        7,
+        plot::GREEN.filled(),
+    )))?;
+    chart.draw_series(std::iter::once(Cross::new(
+        at(&scene.goal),
+        7,
+        plot::PURPLE.stroke_width(3),
+    )))?;
+    Ok(())
 }
 
 fn fit_scale(spans: &[(f64, f64)], max_w: f64, max_h: f64) -> f64 {
@@ -510,8 +527,8 @@ fn draw_blocks_3d<DB: DrawingBackend>(
 }
 
 /// The shadow of the flown path on the floor, then the paths, waypoints, start and goal.
-fn draw_paths_3d<DB: DrawingBackend>(
-    chart: &mut Chart3d<'_, DB>,
+fn draw_paths_3d<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart3d<'a, DB>,
     scene: &MapScene,
 ) -> DrawResult<DB> {
     let floor = scene.world.bounds.min.z;
@@ -522,36 +539,7 @@ fn draw_paths_3d<DB: DrawingBackend>(
             .map(|p| to_guest(&Vector3::new(p.x, p.y, floor))),
         plot::GREY.mix(0.5).stroke_width(1),
     ))?;
-    chart.draw_series(DashedLineSeries::new(
-        scene.dense.iter().map(to_guest),
-        6,
-        4,
-        plot::ASTAR.stroke_width(2),
-    ))?;
     // Thick 3D lines of many tiny segments render ragged: fewer, longer segments.
-    chart.draw_series(LineSeries::new(
-        plot::decimate(&scene.trajectory, 400).iter().map(to_guest),
-        plot::REFERENCE.stroke_width(4),
-    ))?;
-    chart.draw_series(LineSeries::new(
-        scene.flown.iter().map(to_guest),
-        plot::FLOWN.stroke_width(2),
-    ))?;
-    chart.draw_series(
-        scene
-            .waypoints
-            .iter()
-            .map(|p| Circle::new(to_guest(p), 4, plot::DARK.filled())),
-    )?;
-    chart.draw_series(std::iter::once(Circle::new(
-        to_guest(&scene.start),
-        7,
-        plot::GREEN.filled(),
-    )))?;
-    chart.draw_series(std::iter::once(Cross::new(
-        to_guest(&scene.goal),
-        7,
-        plot::PURPLE.stroke_width(3),
-    )))?;
-    Ok(())
+    let trajectory = plot::decimate(&scene.trajectory, 400);
+    draw_route(chart, scene, &trajectory, to_guest)
 }
