@@ -2,8 +2,7 @@
 //!
 //! See ARCHITECTURE.md for the map of the code.
 
-pub mod batch;
-pub mod cli;
+pub mod app;
 pub mod commander;
 pub mod control;
 pub mod gcs;
@@ -14,11 +13,9 @@ pub mod plan_formats;
 pub mod planner;
 pub mod report;
 pub mod runner;
-pub mod serve;
-pub mod step;
+pub mod step_response;
 pub mod tlog;
 pub mod trajectory;
-pub mod upload;
 pub mod vehicle;
 /// transitional: removed after the house merge (the implementations moved to `vehicle::udp`,
 /// `vehicle::in_process`, `vehicle::param_client`; other streams' branches still name them here).
