@@ -1,7 +1,9 @@
 //! The exact geometry of a block map: axis-aligned boxes inside axis-aligned bounds, ENU metres.
 //!
 //! The voxel grid ([`crate::occupancy`]) is a conservative discretisation of this; every
-//! collision verdict about a *flown* or *sampled* path is made here, against the exact boxes.
+//! collision verdict about a *flown* or *sampled* path is made here, against the exact boxes, and
+//! so is the one "surface below a point" query ([`World::support_below`] and its measured-vehicle
+//! form [`World::support_under`]). [`polyline_length`] is the one length of a path.
 
 use nalgebra::Vector3;
 
@@ -121,6 +123,24 @@ impl World {
         self.support_below(p).0
     }
 
+    /// What a vehicle *measured* at `p` stands on or would land on: [`World::support_below`]
+    /// probed `probe` metres above `p`, never below `floor`; with the supporting block's index
+    /// (`None`: the floor).
+    ///
+    /// Why the probe: a vehicle resting on a block top is measured (mocap noise) a millimetre
+    /// below the top as often as above it, and [`World::support_below`] of a point just under a
+    /// top is the surface under the block. Why `floor`: the ground where no block is may lie above
+    /// the bounds' bottom (a floor the vehicle was placed on); a block top lower than it is
+    /// buried and supports nothing.
+    pub fn support_under(&self, p: &Vector3<f64>, floor: f64, probe: f64) -> (f64, Option<usize>) {
+        let (z, block) = self.support_below(&(p + Vector3::new(0.0, 0.0, probe)));
+        if z >= floor {
+            (z, block)
+        } else {
+            (floor, None)
+        }
+    }
+
     /// Clearance to the blocks other than `skip`.
     pub fn block_clearance_except(&self, p: &Vector3<f64>, skip: Option<usize>) -> f64 {
         self.blocks
@@ -159,6 +179,11 @@ impl World {
     }
 }
 
+/// Length of the polyline through `points`, m (0 for fewer than two points).
+pub fn polyline_length(points: &[Vector3<f64>]) -> f64 {
+    points.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -188,6 +213,12 @@ mod tests {
         assert_eq!(w.support_below(&Vector3::new(3.0, 3.0, 0.5)), (0.0, None));
         assert_eq!(w.support_below(&Vector3::new(8.0, 8.0, 2.0)), (0.0, None));
         assert!(w.block_clearance_except(&Vector3::new(3.0, 3.0, 1.0), Some(0)) >= 2.0);
+        // Measured a millimetre under the top, a vehicle still stands on it; a floor above the
+        // bottom of the bounds buries lower tops.
+        let on_top = Vector3::new(3.0, 3.0, 0.999);
+        assert_eq!(w.support_below(&on_top), (0.0, None));
+        assert_eq!(w.support_under(&on_top, 0.0, 0.03), (1.0, Some(0)));
+        assert_eq!(w.support_under(&on_top, 1.5, 0.03), (1.5, None));
         assert_eq!(w.platforms().len(), 2);
     }
 
