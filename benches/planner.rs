@@ -8,7 +8,7 @@
 use criterion::{criterion_group, criterion_main, Criterion, SamplingMode};
 use nalgebra::Vector3;
 use quadpilot::occupancy::OccupancyGrid;
-use quadpilot::planner::{plan, plan_on_grid, Plan, PlanError, PlanOptions};
+use quadpilot::planner::{plan, plan_on_grid, prune, Plan, PlanError, PlanOptions};
 use quadpilot::world::{Aabb, World};
 use std::hint::black_box;
 use std::path::PathBuf;
@@ -60,12 +60,22 @@ fn vm_hwm_kb() -> Option<u64> {
 }
 
 fn report(label: &str, world: &World, s: Vector3<f64>, g: Vector3<f64>, opts: &PlanOptions) {
-    let p = plan(world, s, g, opts).expect("plan");
+    // The planner reads no clock: its phases are timed here, one call each.
+    let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+    let t0 = Instant::now();
+    let grid = OccupancyGrid::build(world, opts.resolution, opts.inflation);
+    let grid_ms = ms(t0);
+    let t1 = Instant::now();
+    let p = plan_on_grid(&grid, world, s, g, opts).expect("plan");
+    let search_ms = ms(t1);
+    let t2 = Instant::now();
+    black_box(prune(world, &p.dense_path, opts.inflation));
+    let prune_ms = ms(t2);
     let d = p.grid_dims;
     println!(
         "{label}: {}x{}x{} = {} voxels, expanded {}, dense {} pts, {} waypoints, length {:.3} m; \
-         grid {:.2} ms, A* {:.2} ms, prune {:.3} ms; planning memory {:.1} MB (grid + A* arrays \
-         + open list); process VmHWM {:.1} MB",
+         grid {:.2} ms, A* + prune {:.2} ms (prune alone {:.3} ms); planning memory {:.1} MB \
+         (grid + A* arrays + open list); process VmHWM {:.1} MB",
         d[0],
         d[1],
         d[2],
@@ -74,9 +84,9 @@ fn report(label: &str, world: &World, s: Vector3<f64>, g: Vector3<f64>, opts: &P
         p.dense_path.len(),
         p.waypoints.len(),
         p.path_length,
-        p.grid_ms,
-        p.search_ms,
-        p.prune_ms,
+        grid_ms,
+        search_ms,
+        prune_ms,
         p.memory_bytes as f64 / 1e6,
         vm_hwm_kb().unwrap_or(0) as f64 / 1e3
     );

@@ -22,13 +22,15 @@
 //! exact check. Every other segment of the output passed the exact check. So every segment of
 //! `dense_path` and `waypoints` has clearance ≥ `inflation` (up to floating-point rounding; the
 //! grid adds 1e-9 m of slack to absorb it).
+//!
+//! Pure: no clock, no I/O — a [`Plan`] is a function of its inputs alone. Callers that want
+//! timings measure around the calls (`flight::prepare` does, for `planning_ms`).
 
 use crate::occupancy::OccupancyGrid;
-use crate::world::{Aabb, World};
+use crate::world::{polyline_length, Aabb, World};
 use nalgebra::Vector3;
 use std::cell::RefCell;
 use std::fmt;
-use std::time::Instant;
 
 /// Planner settings. `inflation` is the robot radius plus the safety margin, computed by the
 /// caller (the course's default is 0.25 + 0.1 = 0.35 m).
@@ -71,12 +73,6 @@ pub struct Plan {
     pub grid_cost: f64,
     /// Cells expanded (closed) by A*.
     pub expanded: usize,
-    /// Time to build the occupancy grid (0 for [`plan_on_grid`]).
-    pub grid_ms: f64,
-    /// Time in A* (including start/goal connection).
-    pub search_ms: f64,
-    /// Time in pruning.
-    pub prune_ms: f64,
     /// Cells per axis of the grid used.
     pub grid_dims: [usize; 3],
     /// Peak bytes held while planning: the grid plus A*'s arrays and open list.
@@ -187,12 +183,8 @@ pub fn plan(
 ) -> Result<Plan, PlanError> {
     validate_options(world, opts)?;
     check_endpoints(world, &start, &goal, opts.inflation)?;
-    let t0 = Instant::now();
     let grid = OccupancyGrid::build(world, opts.resolution, opts.inflation);
-    let grid_ms = ms_since(t0);
-    let mut p = plan_on_grid(&grid, world, start, goal, opts)?;
-    p.grid_ms = grid_ms;
-    Ok(p)
+    plan_on_grid(&grid, world, start, goal, opts)
 }
 
 /// Plan `start → goal` on a grid built earlier (with the same `world`, resolution and
@@ -240,14 +232,12 @@ pub fn plan_on_grid_with(
     }
     check_endpoints(world, &start, &goal, opts.inflation)?;
 
-    let t0 = Instant::now();
     let r = opts.inflation;
     let s_idx =
         connect(grid, world, &start, r).ok_or(PlanError::StartIsolated { point: arr(&start) })?;
     let g_idx =
         connect(grid, world, &goal, r).ok_or(PlanError::GoalIsolated { point: arr(&goal) })?;
     let result = scratch.run(grid, grid.plin(s_idx), grid.plin(g_idx));
-    let search_ms = ms_since(t0);
     let memory_bytes = grid.memory_bytes() + scratch.search_bytes();
     let expanded = scratch.expanded;
     let (cells, grid_cost) = match result {
@@ -265,9 +255,7 @@ pub fn plan_on_grid_with(
         dense_path.push(goal); // start == goal: keep a two-point path
     }
 
-    let t1 = Instant::now();
     let waypoints = prune(world, &dense_path, r);
-    let prune_ms = ms_since(t1);
     let path_length = polyline_length(&waypoints);
 
     Ok(Plan {
@@ -276,21 +264,9 @@ pub fn plan_on_grid_with(
         path_length,
         grid_cost,
         expanded,
-        grid_ms: 0.0,
-        search_ms,
-        prune_ms,
         grid_dims: grid.dims(),
         memory_bytes,
     })
-}
-
-/// Length of a polyline.
-pub fn polyline_length(p: &[Vector3<f64>]) -> f64 {
-    p.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
-}
-
-fn ms_since(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
 }
 
 fn push_dedup(v: &mut Vec<Vector3<f64>>, p: Vector3<f64>) {
@@ -472,6 +448,16 @@ fn quantize(f: f64) -> u64 {
 /// parallelepiped), popping the newest entry first continues from the cell just expanded — a
 /// depth-first run towards the goal instead of a breadth-first flood of the plateau. Only the
 /// order among equal `f` is affected, so optimality is not.
+///
+/// Both the LIFO ties and the key clamp are deliberate, and the reason this heap is hand-written
+/// rather than taken from a crate. LIFO is exact, not approximate: equal keys always share a
+/// bucket, a bucket keeps push order (redistribution moves a whole bucket, in order, into
+/// buckets that are empty at that moment), and [`RadixHeap::pop`] takes the *last* entry of
+/// bucket 0. `std`'s `BinaryHeap` orders ties arbitrarily, and the expanded-cell counts (and the
+/// path A* returns among equal-cost ones) depend on this order. The clamp keeps the heap
+/// monotone: the bucket index assumes every key ≥ `last`, and a rounding-low child key (below
+/// `last`) has no correct bucket — popped later, it would lower `last` under entries filed
+/// against the old one and break the order. The `radix-heap` crate panics on such a key. Changing either changes which of the equal-cost paths is returned — and every flight.
 struct RadixHeap {
     buckets: [Vec<(u64, u32)>; 65],
     last: u64,
@@ -987,8 +973,9 @@ pub fn segment_clearance_exact(world: &World, a: &Vector3<f64>, b: &Vector3<f64>
 /// Shortcut the dense path. Pass 1: from each anchor, walk forward while the straight segment
 /// stays clear (consecutive dense points are always kept: they are clear by construction).
 /// Pass 2: over the pass-1 waypoints, jump from each to the farthest later one that is visible.
-/// Both ends are kept exactly.
-fn prune(world: &World, dense: &[Vector3<f64>], r: f64) -> Vec<Vector3<f64>> {
+/// Both ends are kept exactly. Every segment of the result has exact clearance ≥ `r` if every
+/// segment of `dense` has (as [`plan_on_grid`]'s dense path does).
+pub fn prune(world: &World, dense: &[Vector3<f64>], r: f64) -> Vec<Vector3<f64>> {
     let n = dense.len();
     if n <= 2 {
         return dense.to_vec();

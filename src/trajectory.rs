@@ -353,10 +353,7 @@ impl Trajectory {
 
     /// Length of the straight polyline through the waypoints (m).
     pub fn polyline_length(&self) -> f64 {
-        self.waypoints
-            .windows(2)
-            .map(|w| (w[1] - w[0]).norm())
-            .sum()
+        crate::world::polyline_length(&self.waypoints)
     }
 }
 

@@ -4,10 +4,9 @@
 use nalgebra::Vector3;
 use quadpilot::occupancy::OccupancyGrid;
 use quadpilot::planner::{
-    plan, plan_on_grid, plan_on_grid_with, polyline_length, Obstacle, PlanError, PlanOptions,
-    SearchScratch,
+    plan, plan_on_grid, plan_on_grid_with, prune, Obstacle, PlanError, PlanOptions, SearchScratch,
 };
-use quadpilot::world::{Aabb, World};
+use quadpilot::world::{polyline_length, Aabb, World};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::path::PathBuf;
@@ -522,7 +521,7 @@ fn all_course_maps_plan() {
         "wps",
         "expanded",
         "grid ms",
-        "A* ms",
+        "A*+pr ms",
         "prune ms"
     );
     for name in MAPS {
@@ -535,7 +534,18 @@ fn all_course_maps_plan() {
         let p = plan(&m.world, s, g, &opts).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_valid(&m.world, &p, s, g, opts.inflation);
         let d = p.grid_dims;
+        // The planner reads no clock: time its phases here.
+        let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+        let t0 = Instant::now();
         let grid = OccupancyGrid::build(&m.world, opts.resolution, opts.inflation);
+        let grid_ms = ms(t0);
+        let t1 = Instant::now();
+        let again = plan_on_grid(&grid, &m.world, s, g, &opts).unwrap();
+        let search_ms = ms(t1);
+        assert_eq!(again, p, "{name}: a plan is a function of its inputs");
+        let t2 = Instant::now();
+        assert_eq!(prune(&m.world, &p.dense_path, opts.inflation), p.waypoints);
+        let prune_ms = ms(t2);
         println!(
             "{:<22} {:>5.2} {:>16} {:>9} {:>9.3} {:>9.3} {:>5} {:>9} {:>8.2} {:>8.2} {:>8.2}",
             name,
@@ -546,9 +556,9 @@ fn all_course_maps_plan() {
             p.path_length,
             p.waypoints.len(),
             p.expanded,
-            p.grid_ms,
-            p.search_ms,
-            p.prune_ms
+            grid_ms,
+            search_ms,
+            prune_ms
         );
     }
 }
