@@ -245,6 +245,77 @@ pub fn refine_zone_boundaries(
     let m = speeds.len();
     let gap = (2.0 * min_len).max(1e-6);
     let len: Vec<f64> = pts.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
+    // Fractions along each segment where a knot goes.
+    let mut cuts: Vec<Vec<f64>> = vec![Vec::new(); m];
+    for b in 1..m {
+        if speeds[b - 1] != speeds[b] {
+            cut_around_boundary(b, speeds, &len, limits, gap, &mut cuts);
+        }
+    }
+    insert_cuts(pts, speeds, &len, cuts, gap)
+}
+
+/// Distances from the zone boundary at knot `b` to the knots on each side (before, after): on
+/// the faster side Δt steps across the ramp, then steps growing by [`ZONE_KNOT_GROWTH`]; on the
+/// slower side growing steps from Δt at the slow speed. `extent` bounds each side (its zone's
+/// length).
+fn boundary_knot_distances(
+    s0: f64,
+    s1: f64,
+    limits: &KinematicLimits,
+    extent: (f64, f64),
+) -> (Vec<f64>, Vec<f64>) {
+    let a = limits.max_accel;
+    let (lo, hi) = (s0.min(s1), s0.max(s1));
+    let ramp_time = (hi - lo) / a + limits.max_jerk.map_or(0.0, |j| a / j);
+    let dt = ramp_time / ZONE_RAMP_KNOTS as f64;
+    // Distance from the boundary reached after time t on the faster side (ramp, then cruise).
+    let ramp_a = (hi - lo) / ramp_time; // the ramp's mean deceleration
+    let ramp_len = (hi * hi - lo * lo) / (2.0 * ramp_a);
+    let fast_at = |t: f64| {
+        if t <= ramp_time {
+            lo * t + 0.5 * ramp_a * t * t
+        } else {
+            ramp_len + hi * (t - ramp_time)
+        }
+    };
+    // Knot times: Δt steps over the ramp (fast side only), then growing steps.
+    let targets = |fast: bool, extent: f64| -> Vec<f64> {
+        let mut out = Vec::new();
+        let (mut t, mut step, mut k) = (0.0, dt, 0);
+        loop {
+            t += step;
+            k += 1;
+            if !fast || k >= ZONE_RAMP_KNOTS {
+                step *= ZONE_KNOT_GROWTH;
+            }
+            let x = if fast { fast_at(t) } else { lo * t };
+            if x >= extent || out.len() > 10_000 {
+                return out;
+            }
+            out.push(x);
+        }
+    };
+    let (ext0, ext1) = extent;
+    if s0 > s1 {
+        (targets(true, ext0), targets(false, ext1))
+    } else {
+        (targets(false, ext0), targets(true, ext1))
+    }
+}
+
+/// Cut fractions for the knots around the zone boundary at knot `b`, walked along the polyline
+/// from the boundary through the zones on either side (never past them), each ≥ `gap` from a
+/// segment's ends.
+fn cut_around_boundary(
+    b: usize,
+    speeds: &[f64],
+    len: &[f64],
+    limits: &KinematicLimits,
+    gap: f64,
+    cuts: &mut [Vec<f64>],
+) {
+    let m = speeds.len();
     // Length of the zone each segment belongs to, split at that segment: (before, after).
     let zone_len = |b: usize, forward: bool| -> f64 {
         let v = speeds[b];
@@ -258,79 +329,48 @@ pub fn refine_zone_boundaries(
                 .sum()
         }
     };
-    // Fractions along each segment where a knot goes.
-    let mut cuts: Vec<Vec<f64>> = vec![Vec::new(); m];
-    let a = limits.max_accel;
-    for b in 1..m {
-        let (s0, s1) = (speeds[b - 1], speeds[b]);
-        if s0 == s1 {
+    let extent = (zone_len(b - 1, false), zone_len(b, true));
+    let (before, after) = boundary_knot_distances(speeds[b - 1], speeds[b], limits, extent);
+    // Walk backwards from knot b through the zone of segment b − 1.
+    let mut seg = b - 1;
+    let mut walked = 0.0; // distance from b to the end (knot seg + 1) of `seg`
+    for x in before {
+        while seg > 0 && x > walked + len[seg] - gap && speeds[seg - 1] == speeds[b - 1] {
+            walked += len[seg];
+            seg -= 1;
+        }
+        let into = x - walked; // distance back from knot seg + 1
+        if into < gap || into > len[seg] - gap {
             continue;
         }
-        let (lo, hi) = (s0.min(s1), s0.max(s1));
-        let ramp_time = (hi - lo) / a + limits.max_jerk.map_or(0.0, |j| a / j);
-        let dt = ramp_time / ZONE_RAMP_KNOTS as f64;
-        // Distance from the boundary reached after time t on the faster side (ramp, then cruise).
-        let ramp_a = (hi - lo) / ramp_time; // the ramp's mean deceleration
-        let ramp_len = (hi * hi - lo * lo) / (2.0 * ramp_a);
-        let fast_at = |t: f64| {
-            if t <= ramp_time {
-                lo * t + 0.5 * ramp_a * t * t
-            } else {
-                ramp_len + hi * (t - ramp_time)
-            }
-        };
-        // Knot times: Δt steps over the ramp (fast side only), then growing steps.
-        let targets = |fast: bool, extent: f64| -> Vec<f64> {
-            let mut out = Vec::new();
-            let (mut t, mut step, mut k) = (0.0, dt, 0);
-            loop {
-                t += step;
-                k += 1;
-                if !fast || k >= ZONE_RAMP_KNOTS {
-                    step *= ZONE_KNOT_GROWTH;
-                }
-                let x = if fast { fast_at(t) } else { lo * t };
-                if x >= extent || out.len() > 10_000 {
-                    return out;
-                }
-                out.push(x);
-            }
-        };
-        let (ext0, ext1) = (zone_len(b - 1, false), zone_len(b, true));
-        let (before, after) = if s0 > s1 {
-            (targets(true, ext0), targets(false, ext1))
-        } else {
-            (targets(false, ext0), targets(true, ext1))
-        };
-        // Walk backwards from knot b through the zone of segment b − 1.
-        let mut seg = b - 1;
-        let mut walked = 0.0; // distance from b to the end (knot seg + 1) of `seg`
-        for x in before {
-            while seg > 0 && x > walked + len[seg] - gap && speeds[seg - 1] == speeds[b - 1] {
-                walked += len[seg];
-                seg -= 1;
-            }
-            let into = x - walked; // distance back from knot seg + 1
-            if into < gap || into > len[seg] - gap {
-                continue;
-            }
-            cuts[seg].push(1.0 - into / len[seg]);
-        }
-        // Forwards through the zone of segment b.
-        let mut seg = b;
-        let mut walked = 0.0; // distance from b to the start (knot seg) of `seg`
-        for x in after {
-            while seg + 1 < m && x > walked + len[seg] - gap && speeds[seg + 1] == speeds[b] {
-                walked += len[seg];
-                seg += 1;
-            }
-            let into = x - walked;
-            if into < gap || into > len[seg] - gap {
-                continue;
-            }
-            cuts[seg].push(into / len[seg]);
-        }
+        cuts[seg].push(1.0 - into / len[seg]);
     }
+    // Forwards through the zone of segment b.
+    let mut seg = b;
+    let mut walked = 0.0; // distance from b to the start (knot seg) of `seg`
+    for x in after {
+        while seg + 1 < m && x > walked + len[seg] - gap && speeds[seg + 1] == speeds[b] {
+            walked += len[seg];
+            seg += 1;
+        }
+        let into = x - walked;
+        if into < gap || into > len[seg] - gap {
+            continue;
+        }
+        cuts[seg].push(into / len[seg]);
+    }
+}
+
+/// The polyline with a knot at every cut (in order along each segment, ≥ `gap` apart), each
+/// inheriting its segment's speed.
+fn insert_cuts(
+    pts: &[Vector3<f64>],
+    speeds: &[f64],
+    len: &[f64],
+    mut cuts: Vec<Vec<f64>>,
+    gap: f64,
+) -> (Vec<Vector3<f64>>, Vec<f64>) {
+    let m = speeds.len();
     let mut out = Vec::with_capacity(pts.len() + cuts.iter().map(Vec::len).sum::<usize>());
     let mut out_speed = Vec::with_capacity(out.capacity());
     // A knot next to a corner would let the curve hug the corner (a sharper turn, so a slower
@@ -447,6 +487,64 @@ fn fit_impl(
     opts: &TrajectoryOptions,
 ) -> Result<Fitted, TrajectoryError> {
     opts.validate()?;
+    check_waypoints(waypoints)?;
+    let (mut pts, mut speeds) = merge_impl(waypoints, opts.min_segment_length, zone_speed);
+    let merged = waypoints.len() - pts.len();
+    if let (Some(_), Some(l)) = (zone_speed, opts.limits()) {
+        (pts, speeds) = refine_zone_boundaries(&pts, &speeds, &l, opts.min_segment_length);
+    }
+    let zoned = zone_speed.is_some();
+    if pts.len() == 1 {
+        return Ok(hold_fit(world, pts[0], merged, zoned, opts));
+    }
+    let rounds = opts.max_iterations.max(1);
+    let mut inserted = Vec::new();
+    let mut per_segment = Vec::new();
+    let mut worst = Worst::none(pts[0]);
+    for iteration in 1..=rounds {
+        let speeds_now = zoned.then_some(&speeds[..]);
+        let (traj, retime) = timed(&pts, speeds_now, opts)?;
+        let samples = sampled_clearance(world, &traj, opts.sample_step, &mut per_segment);
+        worst = Worst::of(&per_segment, &traj);
+        if worst.clearance >= opts.min_clearance {
+            return Ok(Fitted {
+                trajectory: traj.with_yaw(opts.yaw),
+                report: FitReport {
+                    iterations: iteration,
+                    inserted,
+                    merged,
+                    min_clearance: worst.clearance,
+                    min_clearance_time: worst.time,
+                    samples,
+                    retime,
+                    segment_speeds: speeds_now.map(<[f64]>::to_vec),
+                },
+            });
+        }
+        if iteration == rounds
+            || !split_offending(
+                &mut pts,
+                &mut speeds,
+                zoned,
+                &per_segment,
+                &mut inserted,
+                opts,
+            )
+        {
+            break;
+        }
+    }
+    Err(TrajectoryError::NotRepaired {
+        iterations: opts.max_iterations,
+        min_clearance: worst.clearance,
+        required: opts.min_clearance,
+        segment: worst.segment,
+        at: [worst.at.x, worst.at.y, worst.at.z],
+    })
+}
+
+/// At least one waypoint, all finite.
+fn check_waypoints(waypoints: &[Vector3<f64>]) -> Result<(), TrajectoryError> {
     if waypoints.is_empty() {
         return Err(TrajectoryError::TooFewWaypoints { got: 0 });
     }
@@ -459,126 +557,142 @@ fn fit_impl(
             index: i,
         });
     }
-    let (mut pts, mut speeds) = merge_impl(waypoints, opts.min_segment_length, zone_speed);
-    let merged = waypoints.len() - pts.len();
-    if let (Some(_), Some(l)) = (zone_speed, opts.limits()) {
-        (pts, speeds) = refine_zone_boundaries(&pts, &speeds, &l, opts.min_segment_length);
+    Ok(())
+}
+
+/// Everything merged into one point: hold it.
+fn hold_fit(
+    world: &World,
+    p: Vector3<f64>,
+    merged: usize,
+    zoned: bool,
+    opts: &TrajectoryOptions,
+) -> Fitted {
+    Fitted {
+        trajectory: Trajectory::hold(p).with_yaw(opts.yaw),
+        report: FitReport {
+            iterations: 1,
+            inserted: Vec::new(),
+            merged,
+            min_clearance: world.clearance(&p),
+            min_clearance_time: 0.0,
+            samples: 1,
+            retime: None,
+            segment_speeds: zoned.then(Vec::new),
+        },
     }
-    if pts.len() == 1 {
-        let trajectory = Trajectory::hold(pts[0]).with_yaw(opts.yaw);
-        let c = world.clearance(&pts[0]);
-        return Ok(Fitted {
-            trajectory,
-            report: FitReport {
-                iterations: 1,
-                inserted: Vec::new(),
-                merged,
-                min_clearance: c,
-                min_clearance_time: 0.0,
-                samples: 1,
-                retime: None,
-                segment_speeds: zone_speed.map(|_| Vec::new()),
-            },
-        });
-    }
+}
+
+/// The timed trajectory through `pts`: initial durations (trapezoidal per zone when zoned),
+/// then retiming against the limits (none under the seed rule).
+fn timed(
+    pts: &[Vector3<f64>],
+    zoned: Option<&[f64]>,
+    opts: &TrajectoryOptions,
+) -> Result<(Trajectory, Option<RetimeReport>), TrajectoryError> {
     let limits = opts.limits();
-    let mut inserted = Vec::new();
-    let mut per_segment = Vec::new();
-    let mut worst = (f64::INFINITY, 0.0, 0usize);
-    let mut worst_at = pts[0];
-    for iteration in 1..=opts.max_iterations.max(1) {
-        let zoned = zone_speed.map(|_| &speeds[..]);
-        let durations = match (zoned, limits) {
-            (Some(s), Some(l)) => trapezoid_durations_zoned(&pts, s, l.max_accel),
-            _ => allocate(&pts, &opts.allocation),
-        };
-        let (traj, retime_report) = match limits {
-            Some(l) => {
-                let (t, r) = retime_zoned(
-                    &pts,
-                    &durations,
-                    &opts.boundary,
-                    &l,
-                    zoned,
-                    opts.retime_passes,
-                )?;
-                (t, Some(r))
-            }
-            None => (
-                Trajectory::min_jerk_with_boundary(&pts, &durations, &opts.boundary)?,
-                None,
-            ),
-        };
-        let samples = sampled_clearance(world, &traj, opts.sample_step, &mut per_segment);
-        worst = per_segment
-            .iter()
-            .enumerate()
-            .fold(
-                (f64::INFINITY, 0.0, 0),
-                |w, (i, &(c, t))| {
-                    if c < w.0 {
-                        (c, t, i)
-                    } else {
-                        w
-                    }
-                },
-            );
-        worst_at = traj.position(worst.1);
-        if worst.0 >= opts.min_clearance {
-            return Ok(Fitted {
-                trajectory: traj.with_yaw(opts.yaw),
-                report: FitReport {
-                    iterations: iteration,
-                    inserted,
-                    merged,
-                    min_clearance: worst.0,
-                    min_clearance_time: worst.1,
-                    samples,
-                    retime: retime_report,
-                    segment_speeds: zoned.map(<[f64]>::to_vec),
-                },
-            });
+    let durations = match (zoned, limits) {
+        (Some(s), Some(l)) => trapezoid_durations_zoned(pts, s, l.max_accel),
+        _ => allocate(pts, &opts.allocation),
+    };
+    match limits {
+        Some(l) => {
+            let (t, r) = retime_zoned(
+                pts,
+                &durations,
+                &opts.boundary,
+                &l,
+                zoned,
+                opts.retime_passes,
+            )?;
+            Ok((t, Some(r)))
         }
-        if iteration == opts.max_iterations.max(1) {
-            break;
+        None => Ok((
+            Trajectory::min_jerk_with_boundary(pts, &durations, &opts.boundary)?,
+            None,
+        )),
+    }
+}
+
+/// The lowest sampled clearance of a trajectory: where, when, on which segment.
+struct Worst {
+    clearance: f64,
+    time: f64,
+    segment: usize,
+    at: Vector3<f64>,
+}
+
+impl Worst {
+    fn none(at: Vector3<f64>) -> Self {
+        Worst {
+            clearance: f64::INFINITY,
+            time: 0.0,
+            segment: 0,
+            at,
         }
-        // Insert midpoints of every offending segment that is still long enough to split.
-        // Both halves of a split segment keep its zone's speed.
-        let mut next = Vec::with_capacity(pts.len() * 2);
-        let mut next_speeds = Vec::with_capacity(speeds.len() * 2);
-        let mut split_any = false;
-        for (i, &(c, _)) in per_segment.iter().enumerate() {
-            next.push(pts[i]);
-            let (a, b) = (pts[i], pts[i + 1]);
-            if c < opts.min_clearance && (b - a).norm() >= 2.0 * opts.min_segment_length {
-                let mid = (a + b) * 0.5;
-                next.push(mid);
-                inserted.push(mid);
-                split_any = true;
-                if zoned.is_some() {
-                    next_speeds.push(speeds[i]);
-                }
-            }
-            if zoned.is_some() {
+    }
+
+    /// From the per-segment minima (value, time) of [`sampled_clearance`]; the first of equal
+    /// minima.
+    fn of(per_segment: &[(f64, f64)], traj: &Trajectory) -> Self {
+        let (clearance, time, segment) =
+            per_segment
+                .iter()
+                .enumerate()
+                .fold(
+                    (f64::INFINITY, 0.0, 0),
+                    |w, (i, &(c, t))| {
+                        if c < w.0 {
+                            (c, t, i)
+                        } else {
+                            w
+                        }
+                    },
+                );
+        Worst {
+            clearance,
+            time,
+            segment,
+            at: traj.position(time),
+        }
+    }
+}
+
+/// Insert the midpoint of every segment whose clearance is short and that is still long enough
+/// to split; both halves keep the segment's zone speed. Returns whether anything was split.
+fn split_offending(
+    pts: &mut Vec<Vector3<f64>>,
+    speeds: &mut Vec<f64>,
+    zoned: bool,
+    per_segment: &[(f64, f64)],
+    inserted: &mut Vec<Vector3<f64>>,
+    opts: &TrajectoryOptions,
+) -> bool {
+    let mut next = Vec::with_capacity(pts.len() * 2);
+    let mut next_speeds = Vec::with_capacity(speeds.len() * 2);
+    let mut split_any = false;
+    for (i, &(c, _)) in per_segment.iter().enumerate() {
+        next.push(pts[i]);
+        let (a, b) = (pts[i], pts[i + 1]);
+        if c < opts.min_clearance && (b - a).norm() >= 2.0 * opts.min_segment_length {
+            let mid = (a + b) * 0.5;
+            next.push(mid);
+            inserted.push(mid);
+            split_any = true;
+            if zoned {
                 next_speeds.push(speeds[i]);
             }
         }
-        next.push(*pts.last().unwrap());
-        if !split_any {
-            break;
+        if zoned {
+            next_speeds.push(speeds[i]);
         }
-        pts = next;
-        speeds = next_speeds;
     }
-    let (c, _, seg) = worst;
-    let at = [worst_at.x, worst_at.y, worst_at.z];
-    Err(TrajectoryError::NotRepaired {
-        iterations: opts.max_iterations,
-        min_clearance: c,
-        required: opts.min_clearance,
-        segment: seg,
-        at,
-    })
+    next.push(*pts.last().unwrap());
+    if split_any {
+        *pts = next;
+        *speeds = next_speeds;
+    }
+    split_any
 }
 
 #[cfg(test)]

@@ -79,6 +79,57 @@ fn row3(v: &Vector3<f64>) -> nalgebra::RowVector3<f64> {
     v.transpose()
 }
 
+/// Time scale τ_k of knot `k` of `m = t.len()` segments: the shorter adjacent duration.
+fn knot_scale(t: &[f64], k: usize) -> f64 {
+    let m = t.len();
+    if k == 0 {
+        t[0]
+    } else if k == m {
+        t[m - 1]
+    } else {
+        t[k - 1].min(t[k])
+    }
+}
+
+/// The block row of interior knot `k`: snap (row 0) and jerk (row 1) continuity between the
+/// pieces before and after it, in the scaled unknowns of knots k − 1, k, k + 1.
+fn continuity_row(p: &[Vector3<f64>], t: &[f64], k: usize) -> Row {
+    let tk = knot_scale(t, k);
+    let (ta, tb) = (t[k - 1], t[k]);
+    let (ra, rb) = (tk / ta, tk / tb);
+    let (sl, sr) = (tk / knot_scale(t, k - 1), tk / knot_scale(t, k + 1));
+    let da = p[k] - p[k - 1];
+    let db = p[k + 1] - p[k];
+    let mut row = Row {
+        b: Matrix2::zeros(),
+        d: Matrix2::zeros(),
+        c: Matrix2::zeros(),
+        r: Matrix2x3::zeros(),
+    };
+    // Equation e (0: snap, order 4; 1: jerk, order 3): Q_end(a) − Q_start(b) = 0.
+    for (e, (end, start, j)) in [(SNAP_END, SNAP_START, 4), (JERK_END, JERK_START, 3)]
+        .into_iter()
+        .enumerate()
+    {
+        let pa = ra.powi(j - 2); // ρ_a^{j−2}
+        let pb = rb.powi(j - 2);
+        // Segment a: its start knot is k−1 (B), its end knot is k (D).
+        row.b[(e, 0)] += end[1] * pa * ra * sl;
+        row.b[(e, 1)] += end[3] * pa * sl * sl;
+        row.d[(e, 0)] += end[2] * pa * ra;
+        row.d[(e, 1)] += end[4] * pa;
+        // Segment b (subtracted): its start knot is k (D), its end knot is k+1 (C).
+        row.d[(e, 0)] -= start[1] * pb * rb;
+        row.d[(e, 1)] -= start[3] * pb;
+        row.c[(e, 0)] -= start[2] * pb * rb * sr;
+        row.c[(e, 1)] -= start[4] * pb * sr * sr;
+        // Right-hand side: −(α_end ρa^j Δa − α_start ρb^j Δb).
+        let rhs = -(da * (end[0] * pa * ra * ra) - db * (start[0] * pb * rb * rb));
+        row.r.set_row(e, &row3(&rhs));
+    }
+    row
+}
+
 /// Solve for the knot velocities and accelerations (physical units), m + 1 of each, and build the
 /// pieces. O(m) time, three O(m) vectors.
 pub fn min_jerk_segments(
@@ -100,16 +151,7 @@ pub fn min_jerk_segments(
     }
     let t = durations;
     let p = waypoints;
-    // Knot time scales τ_k.
-    let tau = |k: usize| -> f64 {
-        if k == 0 {
-            t[0]
-        } else if k == m {
-            t[m - 1]
-        } else {
-            t[k - 1].min(t[k])
-        }
-    };
+    let tau = |k: usize| knot_scale(t, k);
     // Scaled known boundary unknowns x_0, x_m (rows: ṽ, ã; columns: x, y, z).
     let scaled = |v: &Vector3<f64>, a: &Vector3<f64>, s: f64| -> Matrix2x3<f64> {
         let mut x = Matrix2x3::zeros();
@@ -120,42 +162,9 @@ pub fn min_jerk_segments(
     let x0 = scaled(&bc.start_vel, &bc.start_acc, tau(0));
     let xm = scaled(&bc.end_vel, &bc.end_acc, tau(m));
 
-    let n = m - 1;
-    let mut rows: Vec<Row> = Vec::with_capacity(n);
+    let mut rows: Vec<Row> = Vec::with_capacity(m - 1);
     for k in 1..m {
-        let tk = tau(k);
-        let (ta, tb) = (t[k - 1], t[k]);
-        let (ra, rb) = (tk / ta, tk / tb);
-        let (sl, sr) = (tk / tau(k - 1), tk / tau(k + 1));
-        let da = p[k] - p[k - 1];
-        let db = p[k + 1] - p[k];
-        let mut row = Row {
-            b: Matrix2::zeros(),
-            d: Matrix2::zeros(),
-            c: Matrix2::zeros(),
-            r: Matrix2x3::zeros(),
-        };
-        // Equation e (0: snap, order 4; 1: jerk, order 3): Q_end(a) − Q_start(b) = 0.
-        for (e, (end, start, j)) in [(SNAP_END, SNAP_START, 4), (JERK_END, JERK_START, 3)]
-            .into_iter()
-            .enumerate()
-        {
-            let pa = ra.powi(j - 2); // ρ_a^{j−2}
-            let pb = rb.powi(j - 2);
-            // Segment a: its start knot is k−1 (B), its end knot is k (D).
-            row.b[(e, 0)] += end[1] * pa * ra * sl;
-            row.b[(e, 1)] += end[3] * pa * sl * sl;
-            row.d[(e, 0)] += end[2] * pa * ra;
-            row.d[(e, 1)] += end[4] * pa;
-            // Segment b (subtracted): its start knot is k (D), its end knot is k+1 (C).
-            row.d[(e, 0)] -= start[1] * pb * rb;
-            row.d[(e, 1)] -= start[3] * pb;
-            row.c[(e, 0)] -= start[2] * pb * rb * sr;
-            row.c[(e, 1)] -= start[4] * pb * sr * sr;
-            // Right-hand side: −(α_end ρa^j Δa − α_start ρb^j Δb).
-            let rhs = -(da * (end[0] * pa * ra * ra) - db * (start[0] * pb * rb * rb));
-            row.r.set_row(e, &row3(&rhs));
-        }
+        let mut row = continuity_row(p, t, k);
         if k == 1 {
             row.r -= row.b * x0;
             row.b = Matrix2::zeros();
