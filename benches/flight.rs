@@ -6,8 +6,8 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use quadpilot::cli::{sitl_config_for, SimArgs};
+use quadpilot::flight::{self, FlyConfig, Prepared};
 use quadpilot::mission;
-use quadpilot::runner::{self, FlyConfig, Prepared};
 use quadpilot::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
 use std::path::Path;
 use std::time::Instant;
@@ -16,7 +16,7 @@ fn prepared() -> (Prepared, FlyConfig) {
     let m =
         mission::load(Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/maze.json")).unwrap();
     let cfg = FlyConfig::default();
-    let prep = runner::prepare(&m, &cfg).unwrap();
+    let prep = flight::prepare(&m, &cfg).unwrap();
     (prep, cfg)
 }
 
@@ -24,8 +24,8 @@ fn in_process(prep: &Prepared, cfg: &FlyConfig) -> f64 {
     let h = SimArgs::default().harness(cfg.control_period()).unwrap();
     let sc = sitl_config_for(&prep.mission, cfg, h, false);
     let mut v = InProcessVehicle::from_config(&sc).unwrap();
-    let f = runner::fly(prep, &mut v, cfg).unwrap();
-    assert_eq!(f.ending, runner::Ending::ReachedGoal);
+    let f = flight::fly(prep, &mut v, cfg).unwrap();
+    assert_eq!(f.ending, flight::Ending::ReachedGoal);
     f.sim_time_s()
 }
 
@@ -34,10 +34,10 @@ fn over_udp(prep: &Prepared, cfg: &FlyConfig) -> f64 {
     let sc = sitl_config_for(&prep.mission, cfg, h, false);
     let handle = qp_sitl::link::spawn_sitl(sc).unwrap();
     let mut v = UdpVehicle::connect(handle.local_addr(), UdpVehicleConfig::default()).unwrap();
-    let f = runner::fly(prep, &mut v, cfg).unwrap();
+    let f = flight::fly(prep, &mut v, cfg).unwrap();
     drop(v);
     handle.stop().unwrap();
-    assert_eq!(f.ending, runner::Ending::ReachedGoal);
+    assert_eq!(f.ending, flight::Ending::ReachedGoal);
     f.sim_time_s()
 }
 
@@ -71,7 +71,7 @@ fn benches(c: &mut Criterion) {
     g.finish();
     let m = prep.mission.clone();
     c.bench_function("prepare_maze (plan + trajectory)", |b| {
-        b.iter(|| runner::prepare(&m, &cfg).unwrap())
+        b.iter(|| flight::prepare(&m, &cfg).unwrap())
     });
 }
 

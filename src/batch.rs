@@ -7,8 +7,8 @@
 //! failed (error, collision, or goal not reached).
 
 use crate::cli::{self, CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
+use crate::flight;
 use crate::report::progress;
-use crate::runner;
 use clap::Args;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -108,12 +108,12 @@ pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
         wall_time_s: 0.0,
         error: None,
     };
-    let result = (|| -> Result<runner::Metrics, CliError> {
+    let result = (|| -> Result<flight::Metrics, CliError> {
         let (mission, mut cfg) = fly.common.load(&fly.mission)?;
         cfg.latency = fly.sim.known_latency();
-        let prep = runner::prepare(&mission, &cfg)?;
+        let prep = flight::prepare(&mission, &cfg)?;
         let flight = cli::fly_prepared(&prep, &cfg, &fly)?;
-        Ok(runner::metrics(&prep, &flight))
+        Ok(flight::metrics(&prep, &flight))
     })();
     match result {
         Ok(m) => {

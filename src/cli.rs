@@ -1,9 +1,9 @@
 //! Command implementations behind `src/main.rs`: argument types, output formatting and exit
-//! codes. Flight logic lives in [`crate::runner`]; this module only wires it to the terminal.
+//! codes. Flight logic lives in [`crate::flight`]; this module only wires it to the terminal.
 
 use crate::control::Gains;
+use crate::flight::{self, FlyConfig, Metrics, PrepareError};
 use crate::mission::{self, Mission};
-use crate::runner::{self, FlyConfig, Metrics, PrepareError};
 use crate::trajectory::TimeAllocation;
 use clap::Args;
 use nalgebra::Vector3;
@@ -236,7 +236,7 @@ impl CommonArgs {
 /// `quadpilot plan`.
 pub fn plan(path: &Path, common: &CommonArgs, json: bool) -> CliResult {
     let (mission, cfg) = common.load(path)?;
-    let prep = runner::prepare(&mission, &cfg)?;
+    let prep = flight::prepare(&mission, &cfg)?;
     let dense: usize = prep.legs.iter().map(|l| l.dense_path.len()).sum();
     let expanded: usize = prep.legs.iter().map(|l| l.expanded).sum();
     if json {
@@ -381,8 +381,8 @@ pub struct SimArgs {
 
 impl SimArgs {
     /// The delays these options inject, as the controller may know them.
-    pub fn known_latency(&self) -> runner::LatencyCompensation {
-        runner::LatencyCompensation {
+    pub fn known_latency(&self) -> flight::LatencyCompensation {
+        flight::LatencyCompensation {
             mocap: self.mocap_latency_ms / 1e3,
             radio: self.latency_ms / 1e3,
         }
@@ -599,10 +599,10 @@ pub fn sitl_config_for(
 /// Fly a prepared mission on the vehicle these options choose (in-process, a SITL started
 /// here on loopback, or an external SITL) and return the flight.
 pub fn fly_prepared(
-    prep: &runner::Prepared,
+    prep: &flight::Prepared,
     cfg: &FlyConfig,
     a: &FlyArgs,
-) -> Result<runner::Flight, CliError> {
+) -> Result<flight::Flight, CliError> {
     fly_prepared_with(prep, cfg, a, false)
 }
 
@@ -612,11 +612,11 @@ pub fn fly_prepared(
 /// report, any thread pool started later — runs on every CPU again). Only for a single flight
 /// (`fly`): runs side by side (`batch`) must stay free to spread.
 fn fly_prepared_with(
-    prep: &runner::Prepared,
+    prep: &flight::Prepared,
     cfg: &FlyConfig,
     a: &FlyArgs,
     pin: bool,
-) -> Result<runner::Flight, CliError> {
+) -> Result<flight::Flight, CliError> {
     use crate::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
     let harness = a.sim.harness(cfg.control_period())?;
     let sc = sitl_config_for(&prep.mission, cfg, harness, a.realtime);
@@ -628,10 +628,10 @@ fn fly_prepared_with(
                 inner: v,
                 start: None,
             };
-            runner::fly(prep, &mut p, cfg).map_err(failed)
+            flight::fly(prep, &mut p, cfg).map_err(failed)
         } else {
             let mut v = v;
-            runner::fly(prep, &mut v, cfg).map_err(failed)
+            flight::fly(prep, &mut v, cfg).map_err(failed)
         };
     }
     // With --out, keep the real bytes of the vehicle link as a telemetry log.
@@ -644,9 +644,9 @@ fn fly_prepared_with(
         }
         Ok(())
     };
-    let fly_udp = |mut v: UdpVehicle| -> anyhow::Result<runner::Flight> {
+    let fly_udp = |mut v: UdpVehicle| -> anyhow::Result<flight::Flight> {
         wire_log(&mut v)?;
-        let f = runner::fly(prep, &mut v, cfg)?;
+        let f = flight::fly(prep, &mut v, cfg)?;
         v.finish_tlog()?;
         Ok(f)
     };
@@ -720,10 +720,10 @@ pub fn fly(a: &FlyArgs) -> CliResult {
     if !a.no_latency_compensation {
         cfg.latency = a.sim.known_latency();
     }
-    let prep = runner::prepare(&mission, &cfg)?;
+    let prep = flight::prepare(&mission, &cfg)?;
     // A single lockstep flight: its two threads on two CPUs (see `fly_prepared_with`).
     let flight = fly_prepared_with(&prep, &cfg, a, a.pin_cpus)?;
-    let m = runner::metrics(&prep, &flight);
+    let m = flight::metrics(&prep, &flight);
     if let Some(dir) = &a.out {
         ensure_dir(dir)?;
         let summary = serde_json::to_string_pretty(&m).expect("metrics serialise");

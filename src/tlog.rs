@@ -13,7 +13,7 @@
 //! [`Flight`] (state up, setpoints down) from the runner's log, so every `fly --out` has a tlog
 //! even where the link itself does not record. [`TlogReader`] reads one back (tests, replay).
 
-use crate::runner::Flight;
+use crate::flight::Flight;
 use mavlink::MavHeader;
 use qp_sitl::wire::{
     self, Encoder, MavMessage, CRC_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX_V1, STX_V2, V2_HEADER,

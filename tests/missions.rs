@@ -5,8 +5,8 @@
 //! Acceptance (issue #2): goal reached, no collision at the mission's robot radius, RMS tracking
 //! error ≤ 2 cm (the seed report's hardware figure).
 
+use quadpilot::flight::{self, FlyConfig, Metrics};
 use quadpilot::mission;
-use quadpilot::runner::{self, FlyConfig, Metrics};
 use quadpilot::vehicle_link::InProcessVehicle;
 use std::path::{Path, PathBuf};
 
@@ -18,14 +18,14 @@ fn fly(name: &str) -> Metrics {
     let path = missions_dir().join(format!("{name}.json"));
     let m = mission::load(&path).unwrap_or_else(|e| panic!("{e}"));
     let cfg = FlyConfig::default();
-    let prep = runner::prepare(&m, &cfg).unwrap_or_else(|e| panic!("{e:#}"));
+    let prep = flight::prepare(&m, &cfg).unwrap_or_else(|e| panic!("{e:#}"));
     let harness = quadpilot::cli::SimArgs::default()
         .harness(cfg.control_period())
         .unwrap();
     let sc = quadpilot::cli::sitl_config_for(&m, &cfg, harness, false);
     let mut v = InProcessVehicle::from_config(&sc).unwrap();
-    let flight = runner::fly(&prep, &mut v, &cfg).unwrap();
-    let met = runner::metrics(&prep, &flight);
+    let flight = flight::fly(&prep, &mut v, &cfg).unwrap();
+    let met = flight::metrics(&prep, &flight);
     println!(
         "{name:>15}: reached {} collided {} clearance {:.3} m  RMS {:.2} cm  max {:.2} cm  flight {:.2} s  path {:.2} m  plan {:.1} ms  traj {:.2} ms  {:.0}x real time",
         met.reached_goal,
@@ -63,7 +63,7 @@ fn fly(name: &str) -> Metrics {
 /// behaviour re-blesses them (`QUADPILOT_BLESS=1 cargo test --release --test missions`) and the
 /// diff of the golden files shows, figure by figure, what it changed.
 mod golden {
-    use quadpilot::runner::Metrics;
+    use quadpilot::flight::Metrics;
     use std::path::PathBuf;
 
     /// The figures that depend only on the inputs (not planning or wall time).
@@ -164,12 +164,12 @@ fn seed_hardware_gains_track_worse_than_tuned() {
             gains,
             ..FlyConfig::default()
         };
-        let prep = runner::prepare(&m, &cfg).unwrap();
+        let prep = flight::prepare(&m, &cfg).unwrap();
         let h = quadpilot::cli::SimArgs::default().harness(0.01).unwrap();
         let sc = quadpilot::cli::sitl_config_for(&m, &cfg, h, false);
         let mut v = InProcessVehicle::from_config(&sc).unwrap();
-        let f = runner::fly(&prep, &mut v, &cfg).unwrap();
-        runner::metrics(&prep, &f)
+        let f = flight::fly(&prep, &mut v, &cfg).unwrap();
+        flight::metrics(&prep, &f)
     };
     let tuned = run(quadpilot::control::Gains::tuned());
     let seed = run(quadpilot::control::Gains::seed_hardware());

@@ -4,8 +4,8 @@
 use nalgebra::Vector3;
 use quadpilot::cli::{sitl_config_for, CommonArgs, SimArgs};
 use quadpilot::control::Gains;
+use quadpilot::flight::{self, Ending, FlyConfig, Metrics};
 use quadpilot::mission;
-use quadpilot::runner::{self, Ending, FlyConfig, Metrics};
 use quadpilot::trajectory::Trajectory;
 use quadpilot::vehicle_link::InProcessVehicle;
 use std::path::Path;
@@ -23,7 +23,7 @@ fn hover(common: &CommonArgs, secs: f64) -> Vec<(f64, f64)> {
     let sc = sitl_config_for(&m, &cfg, h, false);
     let mut v = InProcessVehicle::from_config(&sc).unwrap();
     let traj = Trajectory::hold(m.start);
-    let f = runner::track(&traj, &mut v, &cfg, |t| {
+    let f = flight::track(&traj, &mut v, &cfg, |t| {
         (t.t >= secs).then_some(Ending::Completed)
     })
     .unwrap();
@@ -85,12 +85,12 @@ fn fly_maze(gains: Gains, sim: SimArgs, compensate: bool) -> Metrics {
     if compensate {
         cfg.latency = sim.known_latency();
     }
-    let prep = runner::prepare(&m, &cfg).unwrap();
+    let prep = flight::prepare(&m, &cfg).unwrap();
     let h = sim.harness(cfg.control_period()).unwrap();
     let sc = sitl_config_for(&m, &cfg, h, false);
     let mut v = InProcessVehicle::from_config(&sc).unwrap();
-    let f = runner::fly(&prep, &mut v, &cfg).unwrap();
-    runner::metrics(&prep, &f)
+    let f = flight::fly(&prep, &mut v, &cfg).unwrap();
+    flight::metrics(&prep, &f)
 }
 
 fn lab_latency() -> SimArgs {
@@ -214,12 +214,12 @@ fn robustness_batch() {
         for (label, common, sim) in &scenarios {
             let (mission, mut cfg) = common.load(&m.source).unwrap();
             cfg.latency = sim.known_latency();
-            let prep = runner::prepare(&mission, &cfg).unwrap();
+            let prep = flight::prepare(&mission, &cfg).unwrap();
             let h = sim.harness(cfg.control_period()).unwrap();
             let sc = sitl_config_for(&mission, &cfg, h, false);
             let mut v = InProcessVehicle::from_config(&sc).unwrap();
-            let f = runner::fly(&prep, &mut v, &cfg).unwrap();
-            let r = runner::metrics(&prep, &f);
+            let f = flight::fly(&prep, &mut v, &cfg).unwrap();
+            let r = flight::metrics(&prep, &f);
             rows.push(format!(
                 "| {name} | {label} | {} | {} | {:.3} | {:.2} | {:.2} | {:.2} | {:.1} |",
                 if r.reached_goal { "yes" } else { "NO" },
@@ -295,7 +295,7 @@ fn battery_sag_reaches_the_autopilot_over_udp() {
     let handle = qp_sitl::link::spawn_sitl(sitl_config_for(&m, &cfg, h, false)).unwrap();
     let mut v = UdpVehicle::connect(handle.local_addr(), UdpVehicleConfig::default()).unwrap();
     let traj = Trajectory::hold(m.start);
-    runner::track(&traj, &mut v, &cfg, |t| {
+    flight::track(&traj, &mut v, &cfg, |t| {
         (t.t >= 10.0).then_some(Ending::Completed)
     })
     .unwrap();

@@ -5,7 +5,7 @@
 //! observation, delayed and noisy with mocap faults); `*_true_m` is the simulator's ground truth
 //! where the link exposes it (else the observation again).
 
-use crate::runner::Flight;
+use crate::flight::Flight;
 use std::io::Write;
 use std::path::Path;
 

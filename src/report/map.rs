@@ -7,7 +7,7 @@
 //! behind walls show darker.
 
 use super::plot::{self, DrawResult, Figure};
-use crate::runner::{Flight, Prepared};
+use crate::flight::{Flight, Prepared};
 use crate::world::{Aabb, World};
 use nalgebra::Vector3;
 use plotters::coord::Shift;

@@ -21,7 +21,7 @@ pub mod plot;
 pub mod progress;
 pub mod series;
 
-use crate::runner::{Flight, Metrics, Prepared};
+use crate::flight::{Flight, Metrics, Prepared};
 use anyhow::Context;
 use qp_sitl::params::VehicleParams;
 use std::path::{Path, PathBuf};

@@ -3,7 +3,7 @@
 //! (figs. 7–8).
 
 use super::plot::{self, DrawResult, Figure};
-use crate::runner::{Flight, Metrics, Prepared};
+use crate::flight::{Flight, Metrics, Prepared};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use qp_sitl::params::VehicleParams;
@@ -183,7 +183,7 @@ impl Actuators {
         let ticks = plot::decimate(&flight.ticks, 4000);
         // Rotor speeds: the simulator's truth if the link exposed it, else what the wire carried.
         let rotor_speeds =
-            |k: &crate::runner::Tick| k.truth.as_ref().unwrap_or(&k.state).rotor_speeds;
+            |k: &crate::flight::Tick| k.truth.as_ref().unwrap_or(&k.state).rotor_speeds;
         let have_rotors = flight
             .ticks
             .iter()

@@ -1,0 +1,92 @@
+//! The figures of DESIGN §5 for a flown mission: goal reached, collision, clearance, tracking
+//! error, flight time, path lengths, timings — scored on ground truth where the link has it.
+
+use super::prepare::Prepared;
+use super::track::{Ending, Flight, Tick};
+use crate::world::{polyline_length, World};
+use nalgebra::Vector3;
+use serde::Serialize;
+
+/// The figures of DESIGN §5, as `fly --json` prints them.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Metrics {
+    pub mission: String,
+    pub reached_goal: bool,
+    pub collided: bool,
+    pub min_clearance_m: f64,
+    pub rms_error_m: f64,
+    pub max_error_m: f64,
+    /// Time from the start until the vehicle stood still at the goal (or the flight's end).
+    pub flight_time_s: f64,
+    /// Length of the planned (pruned) path.
+    pub path_length_m: f64,
+    /// Length of the path actually flown.
+    pub flown_path_m: f64,
+    pub planning_ms: f64,
+    pub trajectory_ms: f64,
+    pub sim_time_s: f64,
+    pub wall_time_s: f64,
+    pub real_time_factor: f64,
+    /// Fraction of control ticks whose command saturated (thrust clamp or tilt limit).
+    pub saturated_fraction: f64,
+    pub ending: Ending,
+}
+
+/// Score a flight. Tracking error is sampled every control tick over the trajectory's duration;
+/// clearance along the flown path sampled ≤ 1 cm apart; collided = clearance < robot radius.
+/// Both use ground truth where the flight has it (the observed state otherwise).
+pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
+    let t_end = prep.trajectory.duration();
+    let mut sq = 0.0;
+    let mut n = 0usize;
+    let mut max_err: f64 = 0.0;
+    for tick in flight.ticks.iter().filter(|k| k.t <= t_end + 1e-9) {
+        let e = (tick.position() - tick.reference.pos).norm();
+        sq += e * e;
+        n += 1;
+        max_err = max_err.max(e);
+    }
+    let positions: Vec<Vector3<f64>> = flight.ticks.iter().map(Tick::position).collect();
+    let min_clearance = path_clearance(&prep.mission.world, &positions, 0.01);
+    let saturated = flight.ticks.iter().filter(|k| k.output.saturated).count();
+    let sim_time = flight.sim_time_s();
+    let reached = flight.ending == Ending::ReachedGoal;
+    Metrics {
+        mission: prep.mission.name.clone(),
+        reached_goal: reached,
+        collided: min_clearance < prep.mission.robot_radius,
+        min_clearance_m: min_clearance,
+        rms_error_m: if n > 0 { (sq / n as f64).sqrt() } else { 0.0 },
+        max_error_m: max_err,
+        flight_time_s: flight.reached_at.unwrap_or(sim_time),
+        path_length_m: prep.path_length(),
+        flown_path_m: polyline_length(&positions),
+        planning_ms: prep.planning_ms,
+        trajectory_ms: prep.trajectory_ms,
+        sim_time_s: sim_time,
+        wall_time_s: flight.wall_time_s,
+        real_time_factor: if flight.wall_time_s > 0.0 {
+            sim_time / flight.wall_time_s
+        } else {
+            f64::INFINITY
+        },
+        saturated_fraction: if flight.ticks.is_empty() {
+            0.0
+        } else {
+            saturated as f64 / flight.ticks.len() as f64
+        },
+        ending: flight.ending,
+    }
+}
+
+/// Minimum clearance along a polyline, sampled at most `step` apart.
+pub fn path_clearance(world: &World, points: &[Vector3<f64>], step: f64) -> f64 {
+    match points {
+        [] => f64::INFINITY,
+        [p] => world.clearance(p),
+        _ => points
+            .windows(2)
+            .map(|w| world.segment_clearance(&w[0], &w[1], step))
+            .fold(f64::INFINITY, f64::min),
+    }
+}

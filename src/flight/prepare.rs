@@ -1,0 +1,283 @@
+//! From a map and a route to one trajectory: the grid, the legs planned on it, and the one
+//! trajectory fitted and fused through them.
+//!
+//! Why it exists: this is the part of the flight pipeline `quadpilot fly` ([`prepare`]) and the
+//! commander's navigator (its fly stages) share, so it is written once. The steps are:
+//! 1. [`PlanningGrid::build`] — rasterise the map once, at the planner's resolution and inflation;
+//! 2. [`plan_route`] — A* per [`Leg`] on that grid, the legs joined into one path, each waypoint
+//!    interval carrying its leg's speed limit;
+//! 3. [`fit_route`] — one minimum-jerk trajectory through the whole route with clearance repair
+//!    ([`trajectory::fit`]); where legs have their own speeds (a mission's DO_CHANGE_SPEED) they
+//!    are speed zones of the same trajectory ([`trajectory::fit_zoned`]), never a stop;
+//!    [`trajectory_options`] are the options both callers fit with.
+//!
+//! These steps are pure (no clock, no I/O). Only [`prepare`], the orchestrator for `fly`, reads
+//! the clock, to report `planning_ms` and `trajectory_ms`.
+
+use super::track::FlyConfig;
+use crate::mission::Mission;
+use crate::occupancy::OccupancyGrid;
+use crate::planner::{self, Plan, PlanError, PlanOptions};
+use crate::trajectory::{
+    self, timing, FitReport, Fitted, ThrustLimit, TimeAllocation, Trajectory, TrajectoryError,
+    TrajectoryOptions,
+};
+use crate::world::{polyline_length, World};
+use nalgebra::Vector3;
+use qp_sitl::params::VehicleParams;
+use std::time::Instant;
+
+/// The conservative voxel grid of a map with the planner options it was built with: build it
+/// once, plan every leg on it.
+#[derive(Debug, Clone)]
+pub struct PlanningGrid {
+    pub grid: OccupancyGrid,
+    pub opts: PlanOptions,
+}
+
+impl PlanningGrid {
+    pub fn build(world: &World, opts: PlanOptions) -> Self {
+        PlanningGrid {
+            grid: OccupancyGrid::build(world, opts.resolution, opts.inflation),
+            opts,
+        }
+    }
+
+    /// Plan `from → to` on this grid (`world` must be the map it was built from).
+    pub fn plan(
+        &self,
+        world: &World,
+        from: Vector3<f64>,
+        to: Vector3<f64>,
+    ) -> Result<Plan, PlanError> {
+        planner::plan_on_grid(&self.grid, world, from, to, &self.opts)
+    }
+}
+
+/// One leg of a route: plan to `to` and fly it at most at `speed` m/s (`None`: the time
+/// allocation's own speed limit).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Leg {
+    pub to: Vector3<f64>,
+    pub speed: Option<f64>,
+}
+
+/// Legs planned and joined into one path.
+#[derive(Debug, Clone)]
+pub struct Route {
+    /// One plan per leg, in order.
+    pub legs: Vec<Plan>,
+    /// The legs' dense A* paths joined (each junction once), from the route's start.
+    pub dense_path: Vec<Vector3<f64>>,
+    /// The legs' pruned waypoints joined (each junction once), from the route's start.
+    pub waypoints: Vec<Vector3<f64>>,
+    /// The speed limit of each waypoint interval (`waypoints.len() − 1` of them): its leg's.
+    pub zone_speed: Vec<Option<f64>>,
+}
+
+/// A leg with no path.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("leg {leg} ({from:?} → {to:?})")]
+pub struct LegError {
+    /// Index of the leg in the route.
+    pub leg: usize,
+    pub from: Vector3<f64>,
+    pub to: Vector3<f64>,
+    #[source]
+    pub source: Box<PlanError>,
+}
+
+/// Plan every leg of a route starting at `from` on `grid`, each from the end of the one before.
+/// No legs: the route is its start alone.
+pub fn plan_route(
+    world: &World,
+    grid: &PlanningGrid,
+    from: Vector3<f64>,
+    legs: &[Leg],
+) -> Result<Route, LegError> {
+    let mut route = Route {
+        legs: Vec::with_capacity(legs.len()),
+        dense_path: vec![from],
+        waypoints: vec![from],
+        zone_speed: Vec::new(),
+    };
+    let mut prev = from;
+    for (i, leg) in legs.iter().enumerate() {
+        let plan = grid.plan(world, prev, leg.to).map_err(|source| LegError {
+            leg: i,
+            from: prev,
+            to: leg.to,
+            source: Box::new(source),
+        })?;
+        // A plan's paths start exactly at its start, the end of the route so far.
+        route
+            .dense_path
+            .extend(plan.dense_path.iter().skip(1).copied());
+        let before = route.waypoints.len();
+        route
+            .waypoints
+            .extend(plan.waypoints.iter().skip(1).copied());
+        let intervals = route.zone_speed.len() + route.waypoints.len() - before;
+        route.zone_speed.resize(intervals, leg.speed);
+        route.legs.push(plan);
+        prev = leg.to;
+    }
+    Ok(route)
+}
+
+/// The trajectory options of every planned flight: `allocation`, the vehicle's thrust limit at
+/// the CrazyFlie usable fraction, and a required clearance of the robot radius plus half the
+/// planner's `margin` (the planned polyline keeps the whole margin, so the clearance repair has
+/// room to converge).
+pub fn trajectory_options(
+    allocation: TimeAllocation,
+    vehicle: &VehicleParams,
+    robot_radius: f64,
+    margin: f64,
+) -> TrajectoryOptions {
+    TrajectoryOptions {
+        allocation,
+        thrust: Some(ThrustLimit {
+            thrust_to_mass: vehicle.max_thrust().0 / vehicle.mass,
+            fraction: timing::CRAZYFLIE_THRUST_FRACTION,
+        }),
+        min_clearance: robot_radius + 0.5 * margin,
+        ..TrajectoryOptions::default()
+    }
+}
+
+/// Fit ONE trajectory through the whole route, with clearance repair against `world`. Legs
+/// without a speed of their own fly at the allocation's limit: a route with no leg speeds is
+/// [`trajectory::fit`]; one with leg speeds is [`trajectory::fit_zoned`] with them as speed
+/// zones (which needs [`TimeAllocation::Limits`]).
+pub fn fit_route(
+    world: &World,
+    route: &Route,
+    opts: &TrajectoryOptions,
+) -> Result<Fitted, TrajectoryError> {
+    if route.zone_speed.iter().all(Option::is_none) {
+        return trajectory::fit(world, &route.waypoints, opts);
+    }
+    // Under the seed rule there is no speed to fall back on; fit_zoned refuses it first.
+    let fallback = opts.limits().map_or(f64::NAN, |l| l.max_speed);
+    let speeds: Vec<f64> = route
+        .zone_speed
+        .iter()
+        .map(|s| s.unwrap_or(fallback))
+        .collect();
+    trajectory::fit_zoned(world, &route.waypoints, &speeds, opts)
+}
+
+/// A mission's speed and acceleration limits, (m/s, m/s²): its own, else the CrazyFlie defaults.
+pub fn mission_limits(mission: &Mission) -> (f64, f64) {
+    (
+        mission.max_speed.unwrap_or(timing::CRAZYFLIE_MAX_SPEED),
+        mission.max_accel.unwrap_or(timing::CRAZYFLIE_MAX_ACCEL),
+    )
+}
+
+/// The time allocation used when the config does not set one: the mission's limits.
+pub fn default_allocation(mission: &Mission) -> TimeAllocation {
+    let (max_speed, max_accel) = mission_limits(mission);
+    TimeAllocation::Limits {
+        max_speed,
+        max_accel,
+    }
+}
+
+/// Why a mission could not be prepared: all of these are "bad input" (exit code 2).
+#[derive(Debug, thiserror::Error)]
+pub enum PrepareError {
+    #[error("{file}: planning leg {leg} ({from:?} → {to:?})")]
+    Plan {
+        file: String,
+        leg: usize,
+        from: [f64; 3],
+        to: [f64; 3],
+        #[source]
+        source: Box<PlanError>,
+    },
+    #[error("{file}: trajectory")]
+    Trajectory {
+        file: String,
+        #[source]
+        source: TrajectoryError,
+    },
+}
+
+/// A mission with its plan and trajectory, ready to fly.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    pub mission: Mission,
+    /// One plan per leg (start → waypoints… → goal).
+    pub legs: Vec<Plan>,
+    /// Dense A* path of all legs, for plots.
+    pub dense_path: Vec<Vector3<f64>>,
+    /// Pruned waypoints of all legs.
+    pub waypoints: Vec<Vector3<f64>>,
+    pub trajectory: Trajectory,
+    pub fit: FitReport,
+    pub planning_ms: f64,
+    pub trajectory_ms: f64,
+}
+
+impl Prepared {
+    /// Length of the pruned path, m.
+    pub fn path_length(&self) -> f64 {
+        polyline_length(&self.waypoints)
+    }
+}
+
+/// Plan every leg of the mission's route (start → waypoints… → goal) on one grid at the
+/// mission's resolution and inflation, and fit one trajectory through all of them at the
+/// config's allocation (default: the mission's limits).
+pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareError> {
+    let file = mission.source.display().to_string();
+    let t0 = Instant::now();
+    let grid = PlanningGrid::build(
+        &mission.world,
+        PlanOptions {
+            resolution: mission.resolution,
+            inflation: mission.inflation(),
+        },
+    );
+    let points = mission.route();
+    let legs: Vec<Leg> = points[1..]
+        .iter()
+        .map(|&to| Leg { to, speed: None })
+        .collect();
+    let route =
+        plan_route(&mission.world, &grid, points[0], &legs).map_err(|e| PrepareError::Plan {
+            file: file.clone(),
+            leg: e.leg,
+            from: e.from.into(),
+            to: e.to.into(),
+            source: e.source,
+        })?;
+    let planning_ms = t0.elapsed().as_secs_f64() * 1e3;
+
+    let t1 = Instant::now();
+    let allocation = cfg
+        .allocation
+        .unwrap_or_else(|| default_allocation(mission));
+    let opts = trajectory_options(
+        allocation,
+        &cfg.vehicle,
+        mission.robot_radius,
+        mission.margin,
+    );
+    let fitted = fit_route(&mission.world, &route, &opts)
+        .map_err(|source| PrepareError::Trajectory { file, source })?;
+    let trajectory_ms = t1.elapsed().as_secs_f64() * 1e3;
+
+    Ok(Prepared {
+        mission: mission.clone(),
+        legs: route.legs,
+        dense_path: route.dense_path,
+        waypoints: route.waypoints,
+        trajectory: fitted.trajectory,
+        fit: fitted.report,
+        planning_ms,
+        trajectory_ms,
+    })
+}

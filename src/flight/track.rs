@@ -1,0 +1,237 @@
+//! The position loop: track a trajectory against a [`VehicleLink`] one control tick at a time
+//! (100 Hz by default), logging every tick, until the caller's stop rule or divergence ends it.
+//!
+//! Why it exists: the same loop flies a prepared mission ([`fly`]: hold the goal until the
+//! vehicle has stopped there), the step and hover tests, over the in-process harness and the
+//! MAVLink UDP vehicle alike. It owns the order of things per tick — state in, prediction over
+//! known latency, SE(3) control, setpoint out — and decides nothing about transport. It reads
+//! the wall clock only for the flight's `wall_time_s`.
+
+use super::prepare::Prepared;
+use crate::control::{Gains, PositionController, StatePredictor, VehicleBelief};
+use crate::trajectory::{FlatOutput, TimeAllocation, Trajectory};
+use crate::vehicle::VehicleLink;
+use nalgebra::Vector3;
+use qp_sitl::params::{VehicleParams, GRAVITY};
+use qp_sitl::VehicleState;
+use serde::Serialize;
+use std::time::Instant;
+
+/// Speed at which a vehicle counts as stopped at the goal, m/s (DESIGN §5).
+pub const STOPPED_SPEED: f64 = 0.03;
+/// Distance within which the goal counts as reached, m (DESIGN §5).
+pub const GOAL_TOLERANCE: f64 = 0.05;
+
+/// Everything that shapes a flight besides the mission.
+#[derive(Debug, Clone)]
+pub struct FlyConfig {
+    /// The simulated vehicle (truth).
+    pub vehicle: VehicleParams,
+    /// What the controller believes; `None` = the truth (no model mismatch).
+    pub belief: Option<VehicleBelief>,
+    pub gains: Gains,
+    /// Position-loop rate, Hz.
+    pub control_rate_hz: f64,
+    /// `None`: respect the vehicle limits (mission `max_speed`/`max_accel` or defaults).
+    pub allocation: Option<TimeAllocation>,
+    /// How long to wait after the trajectory ends for the vehicle to settle at the goal, s.
+    pub settle_timeout_s: f64,
+    /// Known delays the position loop compensates by prediction (zero: off).
+    pub latency: LatencyCompensation,
+}
+
+/// The delays the controller knows about and predicts over, seconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct LatencyCompensation {
+    /// Age of the state when it arrives (motion capture + network).
+    pub mocap: f64,
+    /// Delay from sending a setpoint to the vehicle acting on it (radio).
+    pub radio: f64,
+}
+
+impl Default for FlyConfig {
+    fn default() -> Self {
+        FlyConfig {
+            vehicle: VehicleParams::preset("crazyflie").expect("built-in preset"),
+            belief: None,
+            gains: Gains::tuned(),
+            control_rate_hz: 100.0,
+            allocation: None,
+            settle_timeout_s: 10.0,
+            latency: LatencyCompensation::default(),
+        }
+    }
+}
+
+impl FlyConfig {
+    pub fn belief(&self) -> VehicleBelief {
+        self.belief
+            .unwrap_or_else(|| VehicleBelief::from_params(&self.vehicle))
+    }
+
+    pub fn control_period(&self) -> f64 {
+        1.0 / self.control_rate_hz
+    }
+}
+
+/// One control tick as flown.
+#[derive(Debug, Clone, Copy)]
+pub struct Tick {
+    /// Time since the flight started, s (simulated).
+    pub t: f64,
+    /// What the controller was told (the observed state: delayed and noisy with mocap faults).
+    pub state: VehicleState,
+    /// The simulator's ground truth at this tick, where the link exposes it.
+    pub truth: Option<VehicleState>,
+    /// The reference at this tick's time (what tracking error is measured against).
+    pub reference: FlatOutput,
+    pub output: crate::control::ControlOutput,
+}
+
+/// How a flight ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ending {
+    ReachedGoal,
+    /// A fixed-duration run (step or hover test) ran its course.
+    Completed,
+    /// The vehicle did not settle at the goal within the timeout.
+    Timeout,
+    /// Tracking error grew beyond any recovery (or the state went non-finite).
+    Diverged,
+}
+
+/// A flown mission: the log and how it ended.
+#[derive(Debug, Clone)]
+pub struct Flight {
+    pub ticks: Vec<Tick>,
+    pub ending: Ending,
+    /// Time at which the vehicle first stood still within tolerance of the goal.
+    pub reached_at: Option<f64>,
+    pub wall_time_s: f64,
+}
+
+impl Flight {
+    pub fn sim_time_s(&self) -> f64 {
+        self.ticks.last().map(|t| t.t).unwrap_or(0.0)
+    }
+
+    /// Fill in ground truth from a log of true states (e.g. the UDP SITL's), matched by time
+    /// stamp to the millisecond.
+    pub fn attach_truth(&mut self, truth_log: &[VehicleState]) {
+        let by_ms: std::collections::HashMap<u64, &VehicleState> = truth_log
+            .iter()
+            .map(|s| (s.time.micros() / 1000, s))
+            .collect();
+        for tick in &mut self.ticks {
+            if let Some(s) = by_ms.get(&(tick.state.time.micros() / 1000)) {
+                tick.truth = Some(**s);
+            }
+        }
+    }
+}
+
+impl Tick {
+    /// Where the vehicle really was: ground truth if known, else the observation.
+    pub fn position(&self) -> Vector3<f64> {
+        self.truth.as_ref().unwrap_or(&self.state).position
+    }
+}
+
+/// Fly the prepared trajectory: start at rest at the start point (the course convention), track
+/// the trajectory, and hold the goal until the vehicle has stopped there.
+pub fn fly(
+    prep: &Prepared,
+    vehicle: &mut dyn VehicleLink,
+    cfg: &FlyConfig,
+) -> anyhow::Result<Flight> {
+    let traj = &prep.trajectory;
+    let goal = prep.mission.goal;
+    let t_end = traj.duration();
+    let timeout = prep
+        .mission
+        .timeout
+        .map(|t| t.max(t_end))
+        .unwrap_or(t_end + cfg.settle_timeout_s);
+    let mut reached_at = None;
+    let mut flight = track(traj, vehicle, cfg, |tick| {
+        let real = tick.truth.as_ref().unwrap_or(&tick.state);
+        if tick.t >= t_end
+            && (real.position - goal).norm() <= GOAL_TOLERANCE
+            && real.velocity.norm() <= STOPPED_SPEED
+        {
+            reached_at = Some(tick.t);
+            Some(Ending::ReachedGoal)
+        } else if tick.t > timeout {
+            Some(Ending::Timeout)
+        } else {
+            None
+        }
+    })?;
+    flight.reached_at = reached_at;
+    Ok(flight)
+}
+
+/// The position loop: track `traj` one control tick at a time until `stop` returns an ending
+/// (or the vehicle diverges). Shared by [`fly`], step tests and hover tests.
+pub fn track(
+    traj: &Trajectory,
+    vehicle: &mut dyn VehicleLink,
+    cfg: &FlyConfig,
+    mut stop: impl FnMut(&Tick) -> Option<Ending>,
+) -> anyhow::Result<Flight> {
+    let wall = Instant::now();
+    let dt = cfg.control_period();
+    let mut ctrl = PositionController::new(cfg.gains, cfg.belief());
+    let mut predictor = StatePredictor::new(cfg.latency.mocap + cfg.latency.radio, dt);
+    let mass = ctrl.belief.mass;
+
+    vehicle.arm()?;
+    let mut ticks = Vec::with_capacity(((traj.duration() / dt) as usize + 1024).min(1 << 22));
+    let mut t0 = None;
+    let mut last_t = None;
+    let ending = loop {
+        let state = vehicle.next_state()?;
+        let t_abs = state.time.secs();
+        let t = t_abs - *t0.get_or_insert(t_abs);
+        let step = last_t.map(|lt| t - lt).unwrap_or(0.0);
+        last_t = Some(t);
+        let truth = vehicle.truth();
+        let reference = traj.sample(t);
+        // Act on where the vehicle will be when the command takes effect.
+        let predicted = predictor.predict(&state);
+        let command_ref = if cfg.latency.radio > 0.0 {
+            traj.sample(t + cfg.latency.radio)
+        } else {
+            reference
+        };
+        let output = ctrl.update(&predicted, &command_ref, step);
+        predictor.record(output.force / mass - Vector3::z() * GRAVITY);
+        vehicle.send_target(&output.target, state.time)?;
+        let tick = Tick {
+            t,
+            state,
+            truth,
+            reference,
+            output,
+        };
+        ticks.push(tick);
+        let finite = state
+            .position
+            .iter()
+            .chain(state.velocity.iter())
+            .all(|c| c.is_finite());
+        if !finite || (state.position - reference.pos).norm() > 5.0 {
+            break Ending::Diverged;
+        }
+        if let Some(e) = stop(&tick) {
+            break e;
+        }
+    };
+    Ok(Flight {
+        ticks,
+        ending,
+        reached_at: None,
+        wall_time_s: wall.elapsed().as_secs_f64(),
+    })
+}
