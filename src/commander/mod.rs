@@ -1,0 +1,763 @@
+//! The commander: arming, flight modes and failsafes over a navigator, as PX4's commander +
+//! navigator + mc_pos_control would be for an offboard lab computer.
+//!
+//! Why it exists: every decision about the flight lives here, so the MAVLink layer
+//! (`crate::gcs`) only translates wire messages into [`Request`]s and [`Snapshot`]s back into
+//! wire messages. [`Commander`] is a pure state machine — no sockets, no clock, no tokio: it is
+//! fed requests ([`Commander::handle`]) and vehicle states ([`Commander::tick`], one control
+//! tick) with the [`WallTime`] they arrived at, and answers with the setpoint to send and the
+//! [`Action`]s (arm, disarm, attitude gains) for the vehicle link. [`spawn`] starts the 100 Hz
+//! loop that drives a [`VehicleLink`](crate::vehicle::VehicleLink) with it on its own thread; that
+//! loop (`thread.rs`) is the only part that reads the clock.
+//!
+//! The rooms, split as PX4 splits them:
+//! - this file: the public types, modes and requests, the control tick;
+//! - `arming.rs`: prearm checks, arm and disarm, auto-disarm on the ground;
+//! - `failsafe.rs`: vehicle-link freshness and offboard setpoint loss;
+//! - `tuning.rs`: [`Tuning`] (what a GCS sets live) and the onboard attitude gains the vehicle
+//!   confirms;
+//! - `navigator/`: stages built from mission items and requests (one file per mode: mission,
+//!   takeoff, land, RTL, offboard) and stage following — building is a pure function of the
+//!   map, tuning, vehicle, home, start and steps, so it can move to a planning thread;
+//! - `thread.rs`: the loop, [`CommanderHandle`] and [`CommanderThread`].
+//!
+//! Flight phases: landed (disarmed or armed idle) → takeoff (vertical climb) → mission /
+//! offboard / loiter / reposition → land (vertical descent, touchdown detection, disarm) or RTL
+//! (planned flight to above home, then land). Every planned flight goes leg by leg through the
+//! voxel A* on the mission's map (never a straight line through a wall), and all legs of a
+//! stage are fused into one smooth minimum-jerk trajectory by the flight pipeline
+//! ([`crate::flight::prepare`](mod@crate::flight::prepare), the same as `quadpilot fly`'s). Vertical climbs and descents
+//! (next to the floor, where the planner's inflation forbids points) are checked against the
+//! blocks with the robot radius.
+//!
+//! Failsafes: offboard setpoint loss (no setpoint for `offboard_loss_s` → hold, then land after
+//! `offboard_hold_s`), vehicle link loss (no state → no arming; in flight the SITL's own
+//! watchdog levels and lands), auto-disarm after landing and when armed idle on the ground.
+
+mod arming;
+mod failsafe;
+mod navigator;
+#[cfg(test)]
+mod tests;
+mod thread;
+mod tuning;
+
+pub use failsafe::LINK_TIMEOUT;
+pub use thread::{spawn, CommanderHandle, CommanderThread, Envelope, LoopConfig};
+pub use tuning::Tuning;
+
+use crate::control::{PositionController, VehicleBelief};
+use crate::mission::{GeoOrigin, Mission};
+use crate::trajectory::FlatOutput;
+use nalgebra::Vector3;
+use navigator::{Job, MapContext, NavContext, Stage, StageEnd, Start};
+use qp_sitl::params::{AttitudeGains, VehicleParams};
+use qp_sitl::{AttitudeTarget, NormThrust, VehicleState};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Wall-clock time on the commander loop's clock (the time since it started). Link freshness
+/// and the offboard setpoint stream are timed in it, because a GCS streams in wall time whatever
+/// the simulation's speed-up; everything else runs on the vehicle's simulated time. The loop
+/// reads the clock and hands the state machine the reading, so the machine stays a pure function
+/// of its inputs (and tests drive it with any time they like).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default)]
+pub struct WallTime(Duration);
+
+impl WallTime {
+    /// The loop's start.
+    pub const ZERO: WallTime = WallTime(Duration::ZERO);
+
+    /// `since` the loop's start.
+    pub fn from_start(since: Duration) -> Self {
+        WallTime(since)
+    }
+
+    /// Time since the loop's start.
+    pub fn since_start(self) -> Duration {
+        self.0
+    }
+
+    /// Time from `earlier` to `self` (zero if `earlier` is later).
+    pub fn since(self, earlier: WallTime) -> Duration {
+        self.0.saturating_sub(earlier.0)
+    }
+}
+
+impl std::ops::Add<Duration> for WallTime {
+    type Output = WallTime;
+    fn add(self, d: Duration) -> WallTime {
+        WallTime(self.0 + d)
+    }
+}
+
+/// Flight modes, named as PX4 names them (the GCS link encodes them as PX4 custom modes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FlightMode {
+    /// AUTO.TAKEOFF: climb vertically to the takeoff altitude, then loiter.
+    Takeoff,
+    /// AUTO.MISSION: fly the mission.
+    Mission,
+    /// AUTO.LOITER (Hold): hold position (on the ground: stay landed).
+    Loiter,
+    /// AUTO.LAND: descend vertically, touch down, disarm.
+    Land,
+    /// AUTO.RTL: fly to above home through the map, then land.
+    Rtl,
+    /// OFFBOARD: track setpoints streamed by a GCS / API.
+    Offboard,
+}
+
+/// What the vehicle is physically doing (MAV_LANDED_STATE).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LandedState {
+    OnGround,
+    TakingOff,
+    InAir,
+    Landing,
+}
+
+/// Severity of a status message (mapped to MAV_SEVERITY by the GCS link).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Severity {
+    Info,
+    Notice,
+    Warning,
+    Critical,
+}
+
+/// Something the GCS link should tell the ground.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    Text(Severity, String),
+    /// A mission item was reached (MISSION_ITEM_REACHED).
+    ItemReached(u16),
+    /// The onboard attitude gains changed other than by the GCS's own set (the vehicle refused
+    /// a set or reported different gains): the GCS re-sends their PARAM_VALUEs.
+    AttitudeGains(AttitudeGains),
+}
+
+/// One navigation item of a mission, already in the map frame (ENU metres).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum NavItem {
+    /// Climb vertically to this height (ENU z); `None`: the default takeoff altitude.
+    Takeoff { z: Option<f64> },
+    /// Fly (planned) to this point and hold it `hold_s` seconds.
+    Waypoint { pos: Vector3<f64>, hold_s: f64 },
+    /// Land at this x, y (`None`: where the vehicle is).
+    Land { xy: Option<[f64; 2]> },
+    /// Return to launch and land.
+    ReturnToLaunch,
+    /// Speed limit for the following legs, m/s.
+    ChangeSpeed { speed: f64 },
+    /// The home slot: a seq-0 waypoint on the surface at home, as ArduPilot-style GCSs
+    /// (MAVProxy, Mission Planner, WPL files) upload it. Reached at once, never flown.
+    Home { pos: Vector3<f64> },
+}
+
+/// A mission item with its sequence number on the wire.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MissionStep {
+    pub seq: u16,
+    pub item: NavItem,
+}
+
+/// An offboard setpoint in the map frame. Fields that are `None` were ignored by the type_mask.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OffboardSetpoint {
+    pub pos: Option<Vector3<f64>>,
+    pub vel: Option<Vector3<f64>>,
+    pub acc: Option<Vector3<f64>>,
+    /// ENU yaw, rad.
+    pub yaw: Option<f64>,
+}
+
+/// Requests from the ground. Everything except `Offboard` is answered with `Result`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Request {
+    Arm {
+        force: bool,
+    },
+    Disarm {
+        force: bool,
+    },
+    /// Take off to this ENU z (`None`: default altitude).
+    Takeoff {
+        z: Option<f64>,
+    },
+    Land,
+    ReturnToLaunch,
+    /// Start (or resume) the mission at `first` (`None`: the current item).
+    MissionStart {
+        first: Option<u16>,
+    },
+    SetMode(FlightMode),
+    /// Fly to a new goal through the map and hold there. `None` components: keep the current.
+    Reposition {
+        target: [Option<f64>; 3],
+    },
+    Offboard(OffboardSetpoint),
+    /// Replace the mission (already validated).
+    SetMission(Vec<MissionStep>),
+    SetCurrent(u16),
+    Tune(Tuning),
+}
+
+/// Why a request was refused, in terms the GCS link maps to MAV_RESULT.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Rejection {
+    /// Not now, maybe later (MAV_RESULT_TEMPORARILY_REJECTED).
+    #[error("temporarily rejected: {0}")]
+    Temporarily(String),
+    /// Never in this state / with these parameters (MAV_RESULT_DENIED).
+    #[error("denied: {0}")]
+    Denied(String),
+    /// Accepted but could not be carried out (MAV_RESULT_FAILED).
+    #[error("failed: {0}")]
+    Failed(String),
+}
+
+/// What the commander tells the loop to do this tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Output {
+    /// The setpoint to send (`None`: let the tick pass without one).
+    pub target: Option<AttitudeTarget>,
+    /// The reference being tracked (for POSITION_TARGET_LOCAL_NED).
+    pub reference: Option<FlatOutput>,
+}
+
+/// Arm/disarm actions the loop carries out on the vehicle link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    Arm,
+    Disarm,
+    /// Send these attitude gains to the vehicle (only the changed parameters travel).
+    SetAttitudeGains(AttitudeGains),
+}
+
+/// A published view of the commander, for telemetry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    pub state: Option<VehicleState>,
+    pub armed: bool,
+    pub mode: FlightMode,
+    pub landed: LandedState,
+    pub reference: Option<FlatOutput>,
+    pub home: Vector3<f64>,
+    pub origin: GeoOrigin,
+    pub mission_current: u16,
+    pub mission_total: u16,
+    pub mission_active: bool,
+    pub mission_finished: bool,
+    pub link_alive: bool,
+    pub prearm_ok: bool,
+    pub failsafe: bool,
+    pub tuning: Tuning,
+    /// Mission steps as the commander holds them.
+    pub mission: Vec<MissionStep>,
+    /// The vehicle's latest battery report.
+    pub battery: Option<crate::vehicle::Battery>,
+}
+
+/// The commander state machine. See the module doc.
+pub struct Commander {
+    /// The vehicle's latest battery report (telemetry only).
+    pub battery: Option<crate::vehicle::Battery>,
+    /// The map the navigator plans in (shared, so a planning thread can hold it too).
+    map: Arc<MapContext>,
+    vehicle: VehicleParams,
+    tuning: Tuning,
+    ctrl: PositionController,
+    home: Vector3<f64>,
+    armed: bool,
+    mode: FlightMode,
+    /// What the navigator is doing now.
+    job: Job,
+    mission: Vec<MissionStep>,
+    mission_current: u16,
+    mission_finished: bool,
+    last_state: Option<VehicleState>,
+    last_state_wall: Option<WallTime>,
+    last_tick_sim: Option<f64>,
+    armed_idle_since: Option<f64>,
+    /// When the last offboard setpoint arrived, and the setpoint.
+    last_offboard: Option<WallTime>,
+    offboard_sp: Option<OffboardSetpoint>,
+    /// Offboard loss failsafe: when the hold started (sim time).
+    failsafe_hold_since: Option<f64>,
+    failsafe: bool,
+    events: Vec<Event>,
+    actions: Vec<Action>,
+    reference: Option<FlatOutput>,
+    /// The vehicle's attitude gains as it last confirmed them.
+    attitude_confirmed: Option<AttitudeGains>,
+}
+
+impl Commander {
+    /// A commander for `mission`, with the vehicle landed at `home` (ENU); `ground_z` is the
+    /// floor where no block is (normally the bounds' floor; block tops under the vehicle are
+    /// floors as well). `steps` is the initial onboard mission.
+    pub fn new(
+        mission: &Mission,
+        vehicle: VehicleParams,
+        mut tuning: Tuning,
+        home: Vector3<f64>,
+        ground_z: f64,
+        steps: Vec<MissionStep>,
+    ) -> Self {
+        // The onboard gains start as the vehicle's own (its file), until it reports them.
+        tuning.attitude = vehicle.attitude;
+        let map = Arc::new(MapContext::new(mission, &tuning, ground_z));
+        let mut ctrl = PositionController::new(tuning.gains, VehicleBelief::from_params(&vehicle));
+        ctrl.limits.max_tilt = tuning.max_tilt;
+        Commander {
+            battery: None,
+            map,
+            vehicle,
+            tuning,
+            ctrl,
+            home,
+            armed: false,
+            mode: FlightMode::Loiter,
+            job: Job::Ground,
+            mission: steps,
+            mission_current: 0,
+            mission_finished: false,
+            last_state: None,
+            last_state_wall: None,
+            last_tick_sim: None,
+            armed_idle_since: None,
+            last_offboard: None,
+            offboard_sp: None,
+            failsafe_hold_since: None,
+            failsafe: false,
+            events: Vec::new(),
+            actions: Vec::new(),
+            reference: None,
+            attitude_confirmed: None,
+        }
+    }
+
+    /// The default onboard mission of a mission file: take off to the start height, fly the
+    /// waypoints and the goal, land there.
+    pub fn file_mission(mission: &Mission) -> Vec<MissionStep> {
+        let mut items = vec![NavItem::Takeoff {
+            z: Some(mission.start.z),
+        }];
+        for w in &mission.waypoints {
+            items.push(NavItem::Waypoint {
+                pos: *w,
+                hold_s: 0.0,
+            });
+        }
+        items.push(NavItem::Waypoint {
+            pos: mission.goal,
+            hold_s: 0.0,
+        });
+        items.push(NavItem::Land { xy: None });
+        items
+            .into_iter()
+            .enumerate()
+            .map(|(i, item)| MissionStep {
+                seq: i as u16,
+                item,
+            })
+            .collect()
+    }
+
+    pub fn mode(&self) -> FlightMode {
+        self.mode
+    }
+
+    pub fn is_armed(&self) -> bool {
+        self.armed
+    }
+
+    pub fn tuning(&self) -> &Tuning {
+        &self.tuning
+    }
+
+    pub fn home(&self) -> Vector3<f64> {
+        self.home
+    }
+
+    pub fn mission_current(&self) -> u16 {
+        self.mission_current
+    }
+
+    /// Events since the last call.
+    pub fn take_events(&mut self) -> Vec<Event> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Actions since the last call (the loop carries them out and answers [`Self::action_done`]).
+    pub fn take_actions(&mut self) -> Vec<Action> {
+        std::mem::take(&mut self.actions)
+    }
+
+    fn say(&mut self, sev: Severity, text: impl Into<String>) {
+        let text = text.into();
+        tracing::info!(target: "commander", "{text}");
+        self.events.push(Event::Text(sev, text));
+    }
+
+    fn landed(&self) -> bool {
+        self.job.is_landed()
+    }
+
+    /// The current position (state, or home before any state).
+    fn position(&self) -> Vector3<f64> {
+        self.last_state.map(|s| s.position).unwrap_or(self.home)
+    }
+
+    /// Where the reference is now (to start new trajectories without a jump).
+    fn reference_position(&self) -> Vector3<f64> {
+        self.reference
+            .map(|r| r.pos)
+            .unwrap_or_else(|| self.position())
+    }
+
+    fn sim_now(&self) -> f64 {
+        self.last_state.map(|s| s.time.secs()).unwrap_or(0.0)
+    }
+
+    /// What stage building needs of the commander, borrowed.
+    fn nav(&self) -> NavContext<'_> {
+        NavContext {
+            map: &self.map,
+            tuning: &self.tuning,
+            vehicle: &self.vehicle,
+            home: self.home,
+        }
+    }
+
+    /// Where new stages start from now.
+    fn start(&self) -> Start {
+        Start {
+            position: self.position(),
+            reference: self.reference_position(),
+            airborne: !self.landed(),
+        }
+    }
+
+    // ---------------------------------------------------------------------------------------
+    // Requests
+    // ---------------------------------------------------------------------------------------
+
+    /// Handle one request from the ground, received at wall time `now`.
+    pub fn handle(&mut self, req: Request, now: WallTime) -> Result<(), Rejection> {
+        match req {
+            Request::Arm { force } => self.arm(force, now),
+            Request::Disarm { force } => self.disarm(force),
+            Request::Takeoff { z } => self.takeoff(z),
+            Request::Land => self.land(),
+            Request::ReturnToLaunch => self.return_to_launch(),
+            Request::MissionStart { first } => self.mission_start(first),
+            Request::SetMode(mode) => self.request_mode(mode, now),
+            Request::Reposition { target } => self.reposition(target),
+            Request::Offboard(sp) => {
+                self.offboard_setpoint(sp, now);
+                Ok(())
+            }
+            Request::SetMission(steps) => self.set_mission(steps),
+            Request::SetCurrent(seq) => self.set_current(seq),
+            Request::Tune(t) => self.tune(t),
+        }
+    }
+
+    fn takeoff(&mut self, z: Option<f64>) -> Result<(), Rejection> {
+        if !self.armed {
+            return Err(Rejection::Temporarily("arm first".into()));
+        }
+        if !self.landed() {
+            return Err(Rejection::Denied("already in the air".into()));
+        }
+        let stage = self
+            .nav()
+            .climb(self.position(), z)
+            .map_err(Rejection::Denied)?;
+        self.job = Job::Stages(vec![stage]);
+        self.set_mode(FlightMode::Takeoff);
+        Ok(())
+    }
+
+    fn land(&mut self) -> Result<(), Rejection> {
+        if self.landed() {
+            if self.armed {
+                self.actions.push(Action::Disarm);
+            }
+            self.set_mode(FlightMode::Land);
+            return Ok(());
+        }
+        let stage = self
+            .nav()
+            .descend(self.reference_position(), None)
+            .map_err(Rejection::Denied)?;
+        self.job = Job::Stages(vec![stage]);
+        self.set_mode(FlightMode::Land);
+        Ok(())
+    }
+
+    fn return_to_launch(&mut self) -> Result<(), Rejection> {
+        if self.landed() {
+            return Err(Rejection::Denied("landed".into()));
+        }
+        let stages = self
+            .nav()
+            .rtl(self.reference_position())
+            .map_err(Rejection::Denied)?;
+        self.job = Job::Stages(stages);
+        self.set_mode(FlightMode::Rtl);
+        Ok(())
+    }
+
+    fn mission_start(&mut self, first: Option<u16>) -> Result<(), Rejection> {
+        if let Some(f) = first {
+            if (f as usize) >= self.mission.len() {
+                return Err(Rejection::Denied(format!("no mission item {f}")));
+            }
+            self.mission_current = f;
+        } else if self.mission_finished {
+            self.mission_current = 0;
+        }
+        self.start_mission()
+    }
+
+    /// Fly to a new goal through the map and hold there (`None` components: keep the current).
+    fn reposition(&mut self, target: [Option<f64>; 3]) -> Result<(), Rejection> {
+        if self.landed() {
+            return Err(Rejection::Temporarily("take off first".into()));
+        }
+        let p = self.reference_position();
+        let goal = Vector3::new(
+            target[0].unwrap_or(p.x),
+            target[1].unwrap_or(p.y),
+            target[2].unwrap_or(p.z),
+        );
+        let nav = self.nav();
+        let stage = nav.fly(p, &nav.leg(goal)).map_err(Rejection::Denied)?;
+        self.say(
+            Severity::Info,
+            format!(
+                "reposition to [{:.2}, {:.2}, {:.2}]: {:.1} s",
+                goal.x,
+                goal.y,
+                goal.z,
+                stage.traj.duration()
+            ),
+        );
+        self.job = Job::Stages(vec![stage]);
+        self.set_mode(FlightMode::Loiter);
+        Ok(())
+    }
+
+    fn set_mission(&mut self, steps: Vec<MissionStep>) -> Result<(), Rejection> {
+        self.check_mission(&steps).map_err(Rejection::Denied)?;
+        if self.mode == FlightMode::Mission && !self.landed() {
+            // PX4: a new mission while flying one: hold, the GCS restarts it.
+            self.hold_here();
+            self.set_mode(FlightMode::Loiter);
+        }
+        self.mission = steps;
+        self.mission_current = 0;
+        self.mission_finished = false;
+        self.say(
+            Severity::Info,
+            format!("mission replaced: {} items", self.mission.len()),
+        );
+        Ok(())
+    }
+
+    fn set_current(&mut self, seq: u16) -> Result<(), Rejection> {
+        if (seq as usize) >= self.mission.len().max(1) {
+            return Err(Rejection::Denied(format!("no mission item {seq}")));
+        }
+        self.mission_current = seq;
+        if self.mode == FlightMode::Mission && !self.landed() {
+            return self.start_mission();
+        }
+        Ok(())
+    }
+
+    fn set_mode(&mut self, mode: FlightMode) {
+        if self.mode != mode {
+            tracing::info!(target: "commander", "mode {:?} → {mode:?}", self.mode);
+        }
+        self.mode = mode;
+        if mode != FlightMode::Loiter {
+            self.failsafe_hold_since = None;
+            self.failsafe = false;
+        }
+    }
+
+    fn request_mode(&mut self, mode: FlightMode, now: WallTime) -> Result<(), Rejection> {
+        match mode {
+            FlightMode::Loiter => {
+                if !self.landed() {
+                    self.hold_here();
+                }
+                self.set_mode(FlightMode::Loiter);
+                Ok(())
+            }
+            FlightMode::Mission => {
+                if self.landed() && !self.armed {
+                    // PX4 allows selecting mission on the ground; it starts when armed + started.
+                    self.set_mode(FlightMode::Mission);
+                    return Ok(());
+                }
+                self.start_mission()
+            }
+            FlightMode::Takeoff => self.takeoff(None),
+            FlightMode::Land => self.land(),
+            FlightMode::Rtl => self.return_to_launch(),
+            FlightMode::Offboard => self.enter_offboard(now),
+        }
+    }
+
+    fn hold_here(&mut self) {
+        let p = self.reference_position();
+        let yaw = self.reference.map(|r| r.yaw).unwrap_or(0.0);
+        self.job = Job::Hold(FlatOutput::hold(p, yaw));
+    }
+
+    /// Stages for `steps` from where the vehicle is now.
+    fn mission_stages(&self, steps: &[MissionStep]) -> Result<Vec<Stage>, String> {
+        self.nav().mission(&self.start(), steps)
+    }
+
+    fn start_mission(&mut self) -> Result<(), Rejection> {
+        if self.mission.is_empty() {
+            return Err(Rejection::Denied("no mission".into()));
+        }
+        if !self.armed {
+            return Err(Rejection::Temporarily("arm first".into()));
+        }
+        let from = self.mission_current as usize;
+        let steps: Vec<MissionStep> = self.mission[from.min(self.mission.len())..].to_vec();
+        let stages = self.mission_stages(&steps).map_err(|e| {
+            self.say(Severity::Critical, format!("mission plan failed: {e}"));
+            Rejection::Denied(e)
+        })?;
+        let total: f64 = stages.iter().map(|s| s.traj.duration() + s.hold_s).sum();
+        self.say(
+            Severity::Info,
+            format!("mission planned: {} stages, {:.1} s", stages.len(), total),
+        );
+        self.mission_finished = false;
+        self.job = Job::Stages(stages);
+        self.set_mode(FlightMode::Mission);
+        Ok(())
+    }
+
+    /// Validate a mission against the map: every point inside the bounds with clearance,
+    /// vertical descents clear of blocks.
+    pub fn check_mission(&self, steps: &[MissionStep]) -> Result<(), String> {
+        navigator::check_mission(&self.map, steps)
+    }
+
+    // ---------------------------------------------------------------------------------------
+    // The control tick
+    // ---------------------------------------------------------------------------------------
+
+    /// One control tick: the vehicle's state arrived at wall time `now`. Returns the setpoint
+    /// to send for this tick.
+    pub fn tick(&mut self, state: &VehicleState, now: WallTime) -> Output {
+        let t = state.time.secs();
+        let dt = self.last_tick_sim.map(|lt| t - lt).unwrap_or(0.0).max(0.0);
+        self.last_tick_sim = Some(t);
+        self.last_state = Some(*state);
+        self.last_state_wall = Some(now);
+
+        self.offboard_failsafe(now, t);
+        let reference = self
+            .job
+            .reference(t, dt, self.offboard_sp.as_ref(), self.tuning.max_speed);
+        self.advance_stages(state, t);
+        self.auto_disarm(t);
+        // Offboard from the ground: start tracking once armed.
+        if self.mode == FlightMode::Offboard && self.armed && matches!(self.job, Job::Ground) {
+            let p = self.position();
+            self.job = Job::Offboard(FlatOutput::hold(p, 0.0));
+            self.ctrl.reset();
+        }
+
+        self.reference = reference;
+        let target = match (self.armed, reference) {
+            (true, Some(r)) => Some(self.ctrl.update(state, &r, dt).target),
+            (true, None) => {
+                self.ctrl.reset();
+                Some(AttitudeTarget::level(0.0, NormThrust(0.0)))
+            }
+            (false, _) => None,
+        };
+        Output { target, reference }
+    }
+
+    /// Follow the stages one tick: report the items reached, and at the end of the last stage
+    /// hold there (or, after a descent, stand touched down).
+    fn advance_stages(&mut self, state: &VehicleState, t: f64) {
+        let Job::Stages(stages) = &mut self.job else {
+            return;
+        };
+        let progress =
+            navigator::follow(stages, &self.map, state, t, self.tuning.acceptance_radius);
+        for seq in progress.reached {
+            self.item_reached(seq);
+        }
+        match progress.end {
+            None | Some(StageEnd::Next) => {}
+            Some(StageEnd::TouchedDown) => {
+                self.job = Job::TouchedDown { since: t };
+                self.ctrl.reset();
+                self.say(Severity::Info, "landed");
+            }
+            Some(StageEnd::Finished(r)) => {
+                self.job = Job::Hold(FlatOutput::hold(r.pos, r.yaw));
+                match self.mode {
+                    FlightMode::Mission => {
+                        self.mission_finished = true;
+                        self.say(Severity::Info, "mission finished, holding");
+                        self.set_mode(FlightMode::Loiter);
+                    }
+                    FlightMode::Takeoff => self.set_mode(FlightMode::Loiter),
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    fn item_reached(&mut self, seq: u16) {
+        self.events.push(Event::ItemReached(seq));
+        if self.mode == FlightMode::Mission {
+            let next = seq.saturating_add(1);
+            if (next as usize) < self.mission.len() {
+                self.mission_current = next;
+            } else {
+                self.mission_current = seq;
+            }
+        }
+    }
+
+    /// The telemetry view at wall time `now`.
+    pub fn snapshot(&self, now: WallTime) -> Snapshot {
+        Snapshot {
+            state: self.last_state,
+            armed: self.armed,
+            mode: self.mode,
+            landed: self.job.landed_state(),
+            reference: self.reference,
+            home: self.home,
+            origin: self.map.mission.origin,
+            mission_current: self.mission_current,
+            mission_total: self.mission.len() as u16,
+            mission_active: self.mode == FlightMode::Mission && !self.landed(),
+            mission_finished: self.mission_finished,
+            link_alive: self.link_alive(now),
+            prearm_ok: self.prearm_failures(now).is_empty(),
+            failsafe: self.failsafe,
+            tuning: self.tuning,
+            mission: self.mission.clone(),
+            battery: self.battery,
+        }
+    }
+}

@@ -1,0 +1,446 @@
+//! The commander's state machine flown against an in-process vehicle: arming and takeoff,
+//! prearm, the maze mission, offboard and its loss, tuning, mission checks, speed zones, the
+//! onboard gains and a block-top round trip. Wall time advances with simulated time.
+
+use super::navigator::StageKind;
+use super::thread::run_actions;
+use super::*;
+use crate::control::Gains;
+use crate::vehicle::VehicleLink;
+use crate::vehicle_link::InProcessVehicle;
+use qp_sitl::link::SitlConfig;
+
+fn maze() -> Mission {
+    crate::mission::load(concat!(env!("CARGO_MANIFEST_DIR"), "/missions/maze.json")).unwrap()
+}
+
+/// A commander and an in-process vehicle landed below the maze's start.
+fn setup() -> (Commander, InProcessVehicle) {
+    let m = maze();
+    let params = VehicleParams::preset("crazyflie").unwrap();
+    let ground = m.world.bounds.min.z;
+    let home = Vector3::new(m.start.x, m.start.y, ground);
+    let mut sc = SitlConfig::new(params.clone(), VehicleState::at_rest(home));
+    sc.ground_height = Some(ground);
+    let v = InProcessVehicle::from_config(&sc).unwrap();
+    let t = Tuning::for_mission(&m, Gains::tuned(), &home);
+    let c = Commander::new(&m, params, t, home, ground, Commander::file_mission(&m));
+    (c, v)
+}
+
+/// Run `ticks` control ticks; `now` advances with simulated time.
+fn run(c: &mut Commander, v: &mut InProcessVehicle, t0: WallTime, ticks: usize) -> Vec<Event> {
+    let mut events = Vec::new();
+    for _ in 0..ticks {
+        let s = v.next_state().unwrap();
+        let now = t0 + Duration::from_secs_f64(s.time.secs());
+        let out = c.tick(&s, now);
+        run_actions(c, v);
+        if let Some(t) = out.target {
+            v.send_target(&t, s.time).unwrap();
+        }
+        events.extend(c.take_events());
+    }
+    events
+}
+
+fn request(
+    c: &mut Commander,
+    v: &mut InProcessVehicle,
+    t0: WallTime,
+    r: Request,
+) -> Result<(), Rejection> {
+    let s = c.last_state.unwrap();
+    let now = t0 + Duration::from_secs_f64(s.time.secs());
+    let res = c.handle(r, now);
+    run_actions(c, v);
+    res
+}
+
+#[test]
+fn arm_takeoff_hold_land_disarm() {
+    let (mut c, mut v) = setup();
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 10);
+    assert_eq!(
+        request(&mut c, &mut v, t0, Request::Takeoff { z: None }),
+        Err(Rejection::Temporarily("arm first".into()))
+    );
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    assert!(c.is_armed());
+    request(&mut c, &mut v, t0, Request::Takeoff { z: Some(1.2) }).unwrap();
+    assert_eq!(c.mode(), FlightMode::Takeoff);
+    run(&mut c, &mut v, t0, 800);
+    assert_eq!(c.mode(), FlightMode::Loiter);
+    let s = c.last_state.unwrap();
+    assert!((s.position.z - 1.2).abs() < 0.05, "{}", s.position);
+    assert!(request(&mut c, &mut v, t0, Request::Disarm { force: false }).is_err());
+    request(&mut c, &mut v, t0, Request::Land).unwrap();
+    run(&mut c, &mut v, t0, 1500);
+    assert!(!c.is_armed(), "disarmed after touchdown");
+    assert!(c.last_state.unwrap().position.z < 0.01);
+}
+
+#[test]
+fn prearm_fails_without_vehicle_state() {
+    let (mut c, _v) = setup();
+    let r = c.handle(Request::Arm { force: false }, WallTime::ZERO);
+    assert!(matches!(r, Err(Rejection::Denied(_))), "{r:?}");
+}
+
+#[test]
+fn file_mission_flies_the_maze_and_reaches_every_item() {
+    let (mut c, mut v) = setup();
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 5);
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    request(&mut c, &mut v, t0, Request::MissionStart { first: None }).unwrap();
+    let mut reached = Vec::new();
+    let world = maze().world;
+    let mut min_clear = f64::INFINITY;
+    for _ in 0..60 {
+        for e in run(&mut c, &mut v, t0, 100) {
+            if let Event::ItemReached(s) = e {
+                reached.push(s);
+            }
+        }
+        let p = c.last_state.unwrap().position;
+        if p.z > 0.5 {
+            min_clear = min_clear.min(world.clearance(&p));
+        }
+        if !c.is_armed() {
+            break;
+        }
+    }
+    let n = c.mission.len() as u16;
+    assert_eq!(reached, (0..n).collect::<Vec<_>>());
+    assert!(!c.is_armed());
+    let g = maze().goal;
+    let p = c.last_state.unwrap().position;
+    assert!((p.xy() - g.xy()).norm() < 0.1, "landed at {p}, goal {g}");
+    assert!(min_clear > 0.25, "clearance {min_clear}");
+}
+
+#[test]
+fn offboard_needs_a_stream_and_loss_holds_then_lands() {
+    let (mut c, mut v) = setup();
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 5);
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    request(&mut c, &mut v, t0, Request::Takeoff { z: Some(1.0) }).unwrap();
+    run(&mut c, &mut v, t0, 600);
+    assert!(request(&mut c, &mut v, t0, Request::SetMode(FlightMode::Offboard)).is_err());
+    let home = c.home();
+    let sp = OffboardSetpoint {
+        pos: Some(Vector3::new(home.x + 0.5, home.y, 1.3)),
+        vel: None,
+        acc: None,
+        yaw: None,
+    };
+    for _ in 0..5 {
+        request(&mut c, &mut v, t0, Request::Offboard(sp)).unwrap();
+        run(&mut c, &mut v, t0, 10);
+    }
+    request(&mut c, &mut v, t0, Request::SetMode(FlightMode::Offboard)).unwrap();
+    for _ in 0..300 {
+        request(&mut c, &mut v, t0, Request::Offboard(sp)).unwrap();
+        run(&mut c, &mut v, t0, 1);
+    }
+    let p = c.last_state.unwrap().position;
+    assert!((p - sp.pos.unwrap()).norm() < 0.05, "{p}");
+    // Stop streaming: hold after COM_OF_LOSS_T, then land and disarm.
+    run(&mut c, &mut v, t0, 150);
+    assert_eq!(c.mode(), FlightMode::Loiter);
+    run(&mut c, &mut v, t0, 2500);
+    assert!(!c.is_armed());
+}
+
+#[test]
+fn tuning_is_validated_and_live() {
+    let (mut c, _v) = setup();
+    let mut t = *c.tuning();
+    t.gains.kp.x = 12.0;
+    c.handle(Request::Tune(t), WallTime::ZERO).unwrap();
+    assert_eq!(c.ctrl.gains.kp.x, 12.0);
+    t.max_speed = -1.0;
+    assert!(c.handle(Request::Tune(t), WallTime::ZERO).is_err());
+    assert_eq!(c.tuning().gains.kp.x, 12.0);
+}
+
+#[test]
+fn a_waypoint_in_a_block_is_refused_and_the_old_mission_kept() {
+    let (mut c, _v) = setup();
+    let old = c.mission.clone();
+    let m = maze();
+    let b = m.world.blocks[0];
+    let inside = (b.min + b.max) / 2.0;
+    let bad = vec![MissionStep {
+        seq: 0,
+        item: NavItem::Waypoint {
+            pos: inside,
+            hold_s: 0.0,
+        },
+    }];
+    assert!(c.handle(Request::SetMission(bad), WallTime::ZERO).is_err());
+    assert_eq!(c.mission, old);
+}
+
+/// DO_CHANGE_SPEED between waypoints: one flight stage (no stop at the change), the legs
+/// after it at the new speed, every item reached in order.
+#[test]
+fn a_speed_change_does_not_stop_the_vehicle() {
+    let (mut c, mut v) = setup();
+    let m = maze();
+    let plan = c.map.grid.plan(&m.world, m.start, m.goal).unwrap();
+    let a = plan.waypoints[plan.waypoints.len() / 2];
+    let slow = 0.3;
+    let steps: Vec<MissionStep> = [
+        NavItem::Takeoff { z: Some(m.start.z) },
+        NavItem::Waypoint {
+            pos: a,
+            hold_s: 0.0,
+        },
+        NavItem::ChangeSpeed { speed: slow },
+        NavItem::Waypoint {
+            pos: m.goal,
+            hold_s: 0.0,
+        },
+        NavItem::Land { xy: None },
+    ]
+    .into_iter()
+    .enumerate()
+    .map(|(i, item)| MissionStep {
+        seq: i as u16,
+        item,
+    })
+    .collect();
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 5);
+    request(&mut c, &mut v, t0, Request::SetMission(steps.clone())).unwrap();
+    let kinds: Vec<StageKind> = c
+        .mission_stages(&steps)
+        .unwrap()
+        .iter()
+        .map(|s| s.kind)
+        .collect();
+    assert_eq!(
+        kinds,
+        [StageKind::Climb, StageKind::Fly, StageKind::Descend],
+        "waypoints on both sides of the speed change are one stage"
+    );
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    request(&mut c, &mut v, t0, Request::MissionStart { first: None }).unwrap();
+    let mut reached = Vec::new();
+    // (time, speed, last item reached) of every tick.
+    let mut log: Vec<(f64, f64, Option<u16>)> = Vec::new();
+    for _ in 0..9000 {
+        for e in run(&mut c, &mut v, t0, 1) {
+            if let Event::ItemReached(s) = e {
+                reached.push(s);
+            }
+        }
+        let s = v.truth().unwrap();
+        log.push((s.time.secs(), s.velocity.norm(), reached.last().copied()));
+        if !c.is_armed() {
+            break;
+        }
+    }
+    assert_eq!(reached, [0, 1, 2, 3, 4]);
+    let fast = c.tuning().max_speed;
+    let zone = |item: u16| log.iter().filter(move |l| l.2 == Some(item));
+    let v_fast = zone(0).map(|l| l.1).fold(0.0, f64::max);
+    let v_slow = zone(2).map(|l| l.1).fold(0.0, f64::max);
+    assert!(
+        v_fast > 0.8 * fast,
+        "first leg at cruise speed: {v_fast:.3} m/s"
+    );
+    assert!(
+        v_slow <= slow * 1.15,
+        "after the change ≤ {slow}: {v_slow:.3} m/s"
+    );
+    assert!(v_slow >= slow * 0.8, "and at about it: {v_slow:.3} m/s");
+    // At the change (item 1 and 2 reached at the same waypoint) the vehicle keeps moving.
+    let t_a = zone(1).chain(zone(2)).next().unwrap().0;
+    let v_min = log
+        .iter()
+        .filter(|l| (l.0 - t_a).abs() < 0.5)
+        .map(|l| l.1)
+        .fold(f64::INFINITY, f64::min);
+    eprintln!(
+        "speed change: fast leg {v_fast:.3}, slow leg {v_slow:.3}, at the change {v_min:.3} m/s"
+    );
+    assert!(
+        v_min > 0.5 * slow,
+        "no stop at the speed change: {v_min:.3} m/s"
+    );
+}
+
+/// A GCS change of the onboard gains reaches the vehicle; one its attitude loop could not
+/// stand is refused before anything is sent.
+#[test]
+fn attitude_gains_reach_the_vehicle_and_unstable_ones_are_refused() {
+    let (mut c, mut v) = setup();
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 5);
+    let start = c.tuning().attitude;
+    assert!(v.attitude_gains().unwrap().same_as(&start));
+    let mut t = *c.tuning();
+    t.attitude.kp_rate[0] = 0.6 * start.kp_rate[0];
+    request(&mut c, &mut v, t0, Request::Tune(t)).unwrap();
+    run(&mut c, &mut v, t0, 3);
+    let on_vehicle = v.attitude_gains().unwrap();
+    assert_eq!(on_vehicle.kp_rate[0] as f32, t.attitude.kp_rate[0] as f32);
+    assert_eq!(on_vehicle.kp_rate[1], start.kp_rate[1]);
+    assert!(c.tuning().attitude.same_as(&t.attitude));
+    let mut bad = *c.tuning();
+    bad.attitude.kd_rate = [0.0; 3];
+    bad.attitude.kp_rate = [2000.0; 3];
+    assert!(matches!(
+        request(&mut c, &mut v, t0, Request::Tune(bad)),
+        Err(Rejection::Denied(_))
+    ));
+    run(&mut c, &mut v, t0, 3);
+    assert_eq!(
+        v.attitude_gains().unwrap().kp_rate[0] as f32,
+        t.attitude.kp_rate[0] as f32
+    );
+    assert_eq!(
+        c.tuning().attitude.kd_rate,
+        start.kd_rate,
+        "the refused tuning is not applied"
+    );
+}
+
+/// The vehicle reports its gains through PARAM_VALUE: float32, rate limits in deg/s. What
+/// comes back from that round trip is the commander's own tuning — no adoption, no event —
+/// while a value the vehicle really changed is adopted and told.
+#[test]
+fn gains_back_from_the_wire_are_the_same_gains_and_a_real_change_is_adopted() {
+    let (mut c, _) = setup();
+    let mine = c.tuning().attitude;
+    let mut wire = mine;
+    for p in qp_sitl::params::ATTITUDE_PARAMS {
+        // What the parameter protocol gives back: the value in wire units (deg/s for rate
+        // limits) through float32, stored again in the vehicle's units.
+        p.put(&mut wire, p.get(&mine) as f32 as f64);
+    }
+    assert_ne!(wire, mine, "the round trip changes bits");
+    c.take_events();
+    c.vehicle_gains(Some(wire), 0, &[]);
+    assert!(
+        !c.take_events()
+            .iter()
+            .any(|e| matches!(e, Event::AttitudeGains(_))),
+        "a wire round trip is no change"
+    );
+    assert_eq!(c.tuning().attitude, mine);
+    // A small gain changed by the vehicle (a D of 0.01 by 5·10^-7, hundreds of float32
+    // steps there) is a change.
+    let mut changed = mine;
+    changed.kd_rate[2] = 0.010_000_5;
+    let mut small = mine;
+    small.kd_rate[2] = 0.01;
+    c.vehicle_gains(Some(small), 0, &[]);
+    c.take_events();
+    c.vehicle_gains(Some(changed), 0, &[]);
+    assert!(c
+        .take_events()
+        .iter()
+        .any(|e| matches!(e, Event::AttitudeGains(g) if g.kd_rate[2] == 0.010_000_5)));
+    assert_eq!(c.tuning().attitude.kd_rate[2], 0.010_000_5);
+}
+
+/// Home on a block top: the vehicle takes off from the block, lands beside it on the floor
+/// (not in mid-air at the block's height), takes off again and returns to land on the block.
+#[test]
+fn takes_off_from_and_returns_to_a_block_top_landing_on_the_floor_between() {
+    // Several mocap-noise seeds: resting on the top is measured just above or below it.
+    for seed in 0..6 {
+        block_top_round_trip(seed);
+    }
+}
+
+fn block_top_round_trip(seed: u64) {
+    let m = crate::mission::parse(
+        r#"{"bounds": {"extents": [0, 6, 0, 4, 0, 3]},
+            "blocks": [{"extents": [1, 2, 1, 3, 0, 1]}],
+            "start": [1.5, 2.0, 1.6], "goal": [4.5, 2.0, 1.6]}"#,
+        std::path::Path::new("table.json"),
+    )
+    .unwrap();
+    let params = VehicleParams::preset("crazyflie").unwrap();
+    let floor = m.world.bounds.min.z;
+    let home = Vector3::new(m.start.x, m.start.y, m.world.surface_below(&m.start));
+    assert_eq!(home.z, 1.0, "home is the table top");
+    let mut sc = SitlConfig::new(params.clone(), VehicleState::at_rest(home));
+    sc.ground_height = Some(floor);
+    sc.platforms = m.world.platforms();
+    sc.harness.seed = seed;
+    let mut v = InProcessVehicle::from_config(&sc).unwrap();
+    let t = Tuning::for_mission(&m, Gains::tuned(), &home);
+    let mut c = Commander::new(&m, params, t, home, floor, Commander::file_mission(&m));
+    let t0 = WallTime::ZERO;
+    let fly_until_disarmed = |c: &mut Commander, v: &mut InProcessVehicle| {
+        for _ in 0..40 {
+            run(c, v, t0, 100);
+            if !c.is_armed() {
+                return;
+            }
+        }
+        panic!("still armed at {}", c.last_state.unwrap().position);
+    };
+    run(&mut c, &mut v, t0, 20);
+    assert!(
+        (v.truth().unwrap().position.z - 1.0).abs() < 1e-9,
+        "resting on the table"
+    );
+    // Out to the goal over the floor and land there.
+    let out = vec![
+        MissionStep {
+            seq: 0,
+            item: NavItem::Takeoff { z: None },
+        },
+        MissionStep {
+            seq: 1,
+            item: NavItem::Waypoint {
+                pos: m.goal,
+                hold_s: 0.0,
+            },
+        },
+        MissionStep {
+            seq: 2,
+            item: NavItem::Land { xy: None },
+        },
+    ];
+    request(&mut c, &mut v, t0, Request::SetMission(out)).unwrap();
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    request(&mut c, &mut v, t0, Request::MissionStart { first: Some(0) }).unwrap();
+    fly_until_disarmed(&mut c, &mut v);
+    let p = v.truth().unwrap().position;
+    assert!((p.xy() - m.goal.xy()).norm() < 0.1, "landed at {p}");
+    assert!(
+        (p.z - floor).abs() < 1e-9,
+        "on the floor beside the table: {p}"
+    );
+    // Back home: takeoff, return to launch, land on the table.
+    let back = vec![
+        MissionStep {
+            seq: 0,
+            item: NavItem::Takeoff { z: Some(1.6) },
+        },
+        MissionStep {
+            seq: 1,
+            item: NavItem::ReturnToLaunch,
+        },
+    ];
+    request(&mut c, &mut v, t0, Request::SetMission(back)).unwrap();
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    request(&mut c, &mut v, t0, Request::MissionStart { first: Some(0) }).unwrap();
+    fly_until_disarmed(&mut c, &mut v);
+    let p = v.truth().unwrap().position;
+    assert!(
+        (p.xy() - home.xy()).norm() < 0.1,
+        "landed at {p}, home {home}"
+    );
+    assert!((p.z - 1.0).abs() < 1e-9, "on the table top again: {p}");
+}

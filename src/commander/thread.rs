@@ -1,0 +1,242 @@
+//! The commander's loop on its own thread, and the handle the GCS side holds.
+//!
+//! [`spawn`] runs one control tick per vehicle state: it serves the queued requests, ticks the
+//! [`Commander`], carries out its [`Action`]s on the vehicle link, sends the setpoint, and
+//! publishes events and a [`Snapshot`]. This file is the only part of the commander that reads
+//! the clock (a [`WallTime`] since the loop started, and the `--speedup` pacing) or touches
+//! threads and channels.
+//!
+//! The thread itself is plain `std`: it blocks on the vehicle link and never awaits. tokio
+//! appears only at the hand-over to the async GCS side, as channel types the GCS awaits: each
+//! request's reply is a `tokio::sync::oneshot` ([`CommanderHandle::send`] returns its future),
+//! and events go out on a `tokio::sync::mpsc` unbounded channel. Sending on either needs no
+//! runtime, so the loop runs the same with or without one. Requests come in on a `std` channel,
+//! handled in arrival order.
+
+use super::{Action, Commander, Event, Rejection, Request, Severity, Snapshot, WallTime};
+use crate::vehicle::VehicleLink;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// A request with the channel its answer goes back on.
+pub struct Envelope {
+    pub request: Request,
+    pub reply: Option<tokio::sync::oneshot::Sender<Result<(), Rejection>>>,
+}
+
+/// The GCS side's handle on a running commander.
+#[derive(Clone)]
+pub struct CommanderHandle {
+    tx: mpsc::Sender<Envelope>,
+    snapshot: Arc<Mutex<Snapshot>>,
+    started: Instant,
+}
+
+impl CommanderHandle {
+    /// Queue a request now (requests are handled in the order queued) and return a future of
+    /// its answer.
+    pub fn send(
+        &self,
+        request: Request,
+    ) -> impl std::future::Future<Output = Result<(), Rejection>> + Send + 'static {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let queued = self.tx.send(Envelope {
+            request,
+            reply: Some(tx),
+        });
+        async move {
+            queued.map_err(|_| Rejection::Failed("the commander has stopped".into()))?;
+            rx.await
+                .unwrap_or_else(|_| Err(Rejection::Failed("the commander has stopped".into())))
+        }
+    }
+
+    /// Send a request and wait (async) for its answer.
+    pub async fn request(&self, request: Request) -> Result<(), Rejection> {
+        self.send(request).await
+    }
+
+    /// Send a request without waiting for an answer (offboard setpoints).
+    pub fn tell(&self, request: Request) {
+        let _ = self.tx.send(Envelope {
+            request,
+            reply: None,
+        });
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        self.snapshot.lock().expect("snapshot lock").clone()
+    }
+
+    /// Wall time since the commander started (time_boot_ms).
+    pub fn uptime(&self) -> Duration {
+        self.started.elapsed()
+    }
+}
+
+/// How the loop paces simulated time against the wall clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopConfig {
+    /// Simulated seconds per wall second; `None`: as fast as the vehicle goes (lockstep).
+    pub speedup: Option<f64>,
+}
+
+/// A running commander thread.
+pub struct CommanderThread {
+    pub handle: CommanderHandle,
+    pub events: tokio::sync::mpsc::UnboundedReceiver<Event>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<anyhow::Result<()>>>,
+}
+
+impl CommanderThread {
+    pub fn stop(mut self) -> anyhow::Result<()> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.thread.take() {
+            Some(t) => t
+                .join()
+                .map_err(|_| anyhow::anyhow!("the commander thread panicked"))?,
+            None => Ok(()),
+        }
+    }
+
+    pub fn is_finished(&self) -> bool {
+        self.thread.as_ref().is_none_or(|t| t.is_finished())
+    }
+}
+
+impl Drop for CommanderThread {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Run `commander` against `vehicle` on a new thread, one control tick per vehicle state, until
+/// [`CommanderThread::stop`] (or drop); a vehicle still armed then is disarmed.
+pub fn spawn(
+    mut commander: Commander,
+    mut vehicle: Box<dyn VehicleLink + Send>,
+    cfg: LoopConfig,
+) -> std::io::Result<CommanderThread> {
+    let started = Instant::now();
+    let clock = move || WallTime::from_start(started.elapsed());
+    let snapshot = Arc::new(Mutex::new(commander.snapshot(WallTime::ZERO)));
+    let (tx, rx) = mpsc::channel::<Envelope>();
+    let (etx, erx) = tokio::sync::mpsc::unbounded_channel();
+    let stop = Arc::new(AtomicBool::new(false));
+    let handle = CommanderHandle {
+        tx,
+        snapshot: snapshot.clone(),
+        started,
+    };
+    let flag = stop.clone();
+    let thread = std::thread::Builder::new()
+        .name("qp-commander".into())
+        .spawn(move || -> anyhow::Result<()> {
+            let mut pace: Option<(Instant, f64)> = None;
+            let mut link_errors = 0u32;
+            while !flag.load(Ordering::Relaxed) {
+                let state = match vehicle.next_state() {
+                    Ok(s) => {
+                        link_errors = 0;
+                        commander.battery = vehicle.battery();
+                        s
+                    }
+                    Err(e) => {
+                        link_errors += 1;
+                        if link_errors == 1 {
+                            tracing::error!(target: "commander", "vehicle link: {e:#}");
+                            let _ = etx
+                                .send(Event::Text(Severity::Critical, "vehicle link lost".into()));
+                        }
+                        serve_requests(&mut commander, &rx, &mut *vehicle, &etx, clock);
+                        *snapshot.lock().expect("snapshot lock") = commander.snapshot(clock());
+                        std::thread::sleep(Duration::from_millis(20));
+                        continue;
+                    }
+                };
+                if let Some(speedup) = cfg.speedup {
+                    let (w0, s0) = *pace.get_or_insert((Instant::now(), state.time.secs()));
+                    let ahead = (state.time.secs() - s0) / speedup - w0.elapsed().as_secs_f64();
+                    if ahead > 0.0 {
+                        std::thread::sleep(Duration::from_secs_f64(ahead.min(0.5)));
+                    } else if ahead < -1.0 {
+                        pace = None; // fell behind (planning, a stall): restart the schedule
+                    }
+                }
+                serve_requests(&mut commander, &rx, &mut *vehicle, &etx, clock);
+                let out = commander.tick(&state, clock());
+                run_actions(&mut commander, &mut *vehicle);
+                if let Some(t) = out.target {
+                    vehicle.send_target(&t, state.time)?;
+                }
+                for e in commander.take_events() {
+                    let _ = etx.send(e);
+                }
+                *snapshot.lock().expect("snapshot lock") = commander.snapshot(clock());
+            }
+            if commander.is_armed() {
+                let _ = vehicle.disarm();
+            }
+            Ok(())
+        })?;
+    Ok(CommanderThread {
+        handle,
+        events: erx,
+        stop,
+        thread: Some(thread),
+    })
+}
+
+/// Handle every queued request in arrival order, each at the wall time it is handled, and carry
+/// out its actions at once: its answer waits for the vehicle's.
+fn serve_requests(
+    commander: &mut Commander,
+    rx: &mpsc::Receiver<Envelope>,
+    vehicle: &mut dyn VehicleLink,
+    etx: &tokio::sync::mpsc::UnboundedSender<Event>,
+    clock: impl Fn() -> WallTime,
+) {
+    while let Ok(env) = rx.try_recv() {
+        let mut result = commander.handle(env.request, clock());
+        // Arming/disarming is only done once the vehicle says so.
+        let actions = commander.take_actions();
+        for a in actions {
+            let ok = perform(vehicle, a);
+            if let Err(e) = &ok {
+                result = Err(Rejection::Failed(format!("vehicle: {e:#}")));
+            }
+            commander.action_done(a, ok.is_ok());
+        }
+        for e in commander.take_events() {
+            let _ = etx.send(e);
+        }
+        if let Some(reply) = env.reply {
+            let _ = reply.send(result);
+        }
+    }
+}
+
+/// Carry out one action on the vehicle.
+fn perform(vehicle: &mut dyn VehicleLink, a: Action) -> anyhow::Result<()> {
+    match a {
+        Action::Arm => vehicle.arm(),
+        Action::Disarm => vehicle.disarm(),
+        Action::SetAttitudeGains(g) => vehicle.set_attitude_gains(g),
+    }
+}
+
+/// Carry out the tick's actions, then tell the commander what the vehicle says of its gains.
+pub(super) fn run_actions(commander: &mut Commander, vehicle: &mut dyn VehicleLink) {
+    for a in commander.take_actions() {
+        let ok = perform(vehicle, a);
+        commander.action_done(a, ok.is_ok());
+    }
+    let reports = vehicle.take_gain_reports();
+    commander.vehicle_gains(vehicle.attitude_gains(), vehicle.gains_pending(), &reports);
+}
