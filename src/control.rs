@@ -15,11 +15,9 @@
 
 use crate::trajectory::FlatOutput;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use qp_sitl::params::GRAVITY;
 use qp_sitl::{AttitudeTarget, Newtons, NormThrust, VehicleState};
 use serde::{Deserialize, Serialize};
-
-/// Gravity, m/s² (the SITL uses the same value).
-pub const GRAVITY: f64 = 9.81;
 
 /// Position-loop gains, per axis (x, y, z in ENU).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -16,7 +16,7 @@
 //! Crossing times are interpolated linearly between samples.
 
 use crate::cli::{self, CliError, CliResult, SimArgs};
-use crate::control::{Gains, PositionController, StatePredictor, VehicleBelief, GRAVITY};
+use crate::control::{Gains, PositionController, StatePredictor, VehicleBelief};
 use crate::report::plot::{self, DrawResult, Figure};
 use crate::report::progress;
 use crate::trajectory::FlatOutput;
@@ -304,7 +304,7 @@ pub fn fly_step(
         let command_ref = FlatOutput::hold(reference_at(t_rel + cfg.latency.1), 0.0);
         let predicted = predictor.predict(&state);
         let out = ctrl.update(&predicted, &command_ref, dt_tick);
-        predictor.record(out.force / cfg.belief.mass - Vector3::z() * GRAVITY);
+        predictor.record(out.force / cfg.belief.mass - Vector3::z() * qp_sitl::params::GRAVITY);
         vehicle.send_target(&out.target, state.time)?;
         let real: VehicleState = vehicle.truth().unwrap_or(state);
         if !real.position.iter().all(|c| c.is_finite())

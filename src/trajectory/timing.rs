@@ -24,9 +24,7 @@
 use nalgebra::Vector3;
 
 use super::{BoundaryConditions, Trajectory, TrajectoryError};
-
-/// Standard gravity (m/s²).
-pub const GRAVITY: f64 = 9.81;
+use qp_sitl::params::GRAVITY;
 
 /// Default cruise speed limit for a CrazyFlie 2.0 (m/s); see the module docs.
 pub const CRAZYFLIE_MAX_SPEED: f64 = 1.0;
@@ -182,7 +180,7 @@ fn lengths(waypoints: &[Vector3<f64>]) -> impl Iterator<Item = f64> + '_ {
 }
 
 /// The seed's rule, exactly (see [`TimeAllocation::Seed`]). A zero-length segment gets 0 s,
-/// which [`Trajectory::min_jerk`] rejects; [`super::fit`] merges such points first.
+/// which [`Trajectory::min_jerk`] rejects; [`super::fit()`] merges such points first.
 pub fn seed_durations(waypoints: &[Vector3<f64>]) -> Vec<f64> {
     let m = waypoints.len().saturating_sub(1);
     lengths(waypoints)
