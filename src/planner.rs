@@ -692,7 +692,7 @@ impl Moves {
 }
 
 /// Reusable A* working memory: the open-able bit set, the paged per-cell state
-/// ([`CellStore`]) and the open list. Keep one per thread (as [`plan_on_grid`] does) or pass
+/// (`CellStore`) and the open list. Keep one per thread (as [`plan_on_grid`] does) or pass
 /// your own to [`plan_on_grid_with`]; it grows to the largest search it has served and is
 /// never shrunk, so drop it to give the memory back.
 pub struct SearchScratch {

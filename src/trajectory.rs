@@ -19,7 +19,7 @@
 //! - this file: the [`Trajectory`] type, its pieces and sampling ([`FlatOutput`]);
 //! - [`solve`]: the O(m) block-tridiagonal minimum-jerk solve;
 //! - [`timing`]: time allocation (the seed's rule and a limit-respecting default) and retiming;
-//! - [`fit`]: the pipeline the planner calls, with clearance repair against the exact [`World`];
+//! - [`fit`](mod@fit): the pipeline the planner calls, with clearance repair against the exact [`World`];
 //!   [`fit_zoned`] is the same with a speed limit per waypoint interval (a mission's
 //!   DO_CHANGE_SPEED), fused into one trajectory that passes through each speed change.
 //!

@@ -7,7 +7,7 @@
 //! 2. [`plan_route`] — A* per [`Leg`] on that grid, the legs joined into one path, each waypoint
 //!    interval carrying its leg's speed limit;
 //! 3. [`fit_route`] — one minimum-jerk trajectory through the whole route with clearance repair
-//!    ([`trajectory::fit`]); where legs have their own speeds (a mission's DO_CHANGE_SPEED) they
+//!    ([`trajectory::fit()`]); where legs have their own speeds (a mission's DO_CHANGE_SPEED) they
 //!    are speed zones of the same trajectory ([`trajectory::fit_zoned`]), never a stop;
 //!    [`trajectory_options`] are the options both callers fit with.
 //!
@@ -148,7 +148,7 @@ pub fn trajectory_options(
 
 /// Fit ONE trajectory through the whole route, with clearance repair against `world`. Legs
 /// without a speed of their own fly at the allocation's limit: a route with no leg speeds is
-/// [`trajectory::fit`]; one with leg speeds is [`trajectory::fit_zoned`] with them as speed
+/// [`trajectory::fit()`]; one with leg speeds is [`trajectory::fit_zoned`] with them as speed
 /// zones (which needs [`TimeAllocation::Limits`]).
 pub fn fit_route(
     world: &World,
