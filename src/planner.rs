@@ -457,7 +457,8 @@ fn quantize(f: f64) -> u64 {
 /// path A* returns among equal-cost ones) depend on this order. The clamp keeps the heap
 /// monotone: the bucket index assumes every key ≥ `last`, and a rounding-low child key (below
 /// `last`) has no correct bucket — popped later, it would lower `last` under entries filed
-/// against the old one and break the order. The `radix-heap` crate panics on such a key. Changing either changes which of the equal-cost paths is returned — and every flight.
+/// against the old one and break the order. The `radix-heap` crate panics on such a key.
+/// Changing either changes which of the equal-cost paths is returned — and every flight.
 struct RadixHeap {
     buckets: [Vec<(u64, u32)>; 65],
     last: u64,

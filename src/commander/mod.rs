@@ -3,7 +3,7 @@
 //!
 //! Why it exists: every decision about the flight lives here, so the MAVLink layer
 //! (`crate::gcs`) only translates wire messages into [`Request`]s and [`Snapshot`]s back into
-//! wire messages. [`Commander`] is a pure state machine — no sockets, no clock, no tokio: it is
+//! wire messages. [`Commander`] is a pure state machine — no I/O, no clock, no async runtime: it is
 //! fed requests ([`Commander::handle`]) and vehicle states ([`Commander::tick`], one control
 //! tick) with the [`WallTime`] they arrived at, and answers with the setpoint to send and the
 //! [`Action`]s (arm, disarm, attitude gains) for the vehicle link. [`spawn`] starts the 100 Hz
@@ -26,9 +26,9 @@
 //! (planned flight to above home, then land). Every planned flight goes leg by leg through the
 //! voxel A* on the mission's map (never a straight line through a wall), and all legs of a
 //! stage are fused into one smooth minimum-jerk trajectory by the flight pipeline
-//! ([`crate::flight::prepare`](mod@crate::flight::prepare), the same as `quadpilot fly`'s). Vertical climbs and descents
-//! (next to the floor, where the planner's inflation forbids points) are checked against the
-//! blocks with the robot radius.
+//! ([`flight::prepare`](mod@crate::flight::prepare), the same as `quadpilot fly`'s). Vertical
+//! climbs and descents (next to the floor, where the planner's inflation forbids points) are
+//! checked against the blocks with the robot radius.
 //!
 //! Failsafes: offboard setpoint loss (no setpoint for `offboard_loss_s` → hold, then land after
 //! `offboard_hold_s`), vehicle link loss (no state → no arming; in flight the SITL's own
@@ -71,11 +71,6 @@ impl WallTime {
     /// `since` the loop's start.
     pub fn from_start(since: Duration) -> Self {
         WallTime(since)
-    }
-
-    /// Time since the loop's start.
-    pub fn since_start(self) -> Duration {
-        self.0
     }
 
     /// Time from `earlier` to `self` (zero if `earlier` is later).

@@ -3,11 +3,12 @@
 //! Why it exists: `quadpilot fly` and the commander's navigator (`serve`) do the same job — build
 //! the conservative grid of a map, plan each leg by A*, and fuse the legs into one minimum-jerk
 //! trajectory that keeps its clearance, each leg at its own speed limit — and a change to time
-//! allocation or replanning must be made once. [`prepare`](mod@prepare) holds those steps (the navigator's
-//! fly stages call the same [`prepare::plan_route`] and [`prepare::fit_route`]); [`track`](mod@track) is
-//! the 100 Hz position loop against any [`VehicleLink`](crate::vehicle::VehicleLink), and
-//! [`metrics`](mod@metrics) scores a flown mission (DESIGN §5). It decides nothing about transport: the same
-//! [`fly`] drives the in-process harness and the MAVLink UDP vehicle.
+//! allocation or replanning must be made once. [`prepare`](mod@prepare) holds those steps (the
+//! navigator's fly stages call the same [`prepare::plan_route`] and [`prepare::fit_route`]);
+//! [`track`](mod@track) is the 100 Hz position loop against any
+//! [`VehicleLink`](crate::vehicle::VehicleLink), and [`metrics`](mod@metrics) scores a flown
+//! mission (DESIGN §5). It decides nothing about transport: the same [`fly`] drives the
+//! in-process harness and the MAVLink UDP vehicle.
 
 pub mod metrics;
 pub mod prepare;
