@@ -8,6 +8,7 @@ pub mod commander;
 pub mod control;
 pub mod flight;
 pub mod gcs;
+pub mod geo;
 pub mod mission;
 pub mod occupancy;
 pub mod plan_formats;
