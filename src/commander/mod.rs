@@ -47,7 +47,8 @@ pub use thread::{spawn, CommanderHandle, CommanderThread, Envelope, LoopConfig};
 pub use tuning::Tuning;
 
 use crate::control::{PositionController, VehicleBelief};
-use crate::mission::{GeoOrigin, Mission};
+use crate::geo::GeoOrigin;
+use crate::mission::Mission;
 use crate::trajectory::FlatOutput;
 use nalgebra::Vector3;
 use navigator::{Job, MapContext, NavContext, Stage, StageEnd, Start};
