@@ -11,8 +11,8 @@
 
 use super::orchestrate::fly_prepared;
 use super::{ensure_dir, CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
+use crate::flight::{self, Metrics};
 use crate::report::progress;
-use crate::runner::{self, Metrics};
 use clap::Args;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -140,9 +140,9 @@ pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
     let result = (|| -> Result<Metrics, CliError> {
         let (mission, mut cfg) = fly.common.load(&fly.mission)?;
         cfg.latency = fly.sim.known_latency();
-        let prep = runner::prepare(&mission, &cfg)?;
+        let prep = flight::prepare(&mission, &cfg)?;
         let flight = fly_prepared(&prep, &cfg, &fly)?;
-        Ok(runner::metrics(&prep, &flight))
+        Ok(flight::metrics(&prep, &flight))
     })();
     match result {
         Ok(m) => row.flown(&m),

@@ -1,7 +1,7 @@
 //! The command line behind `src/main.rs` (DESIGN §5): one small file per command, and here what
 //! they share — the options of everything that plans or flies ([`CommonArgs`]) and of the
 //! simulated link and world ([`SimArgs`]), turning them into a flight configuration, and the
-//! parsers of vehicles, vectors and UDP addresses. Flight logic lives in [`crate::runner`]; this
+//! parsers of vehicles, vectors and UDP addresses. Flight logic lives in [`crate::flight`]; this
 //! module only wires it to the terminal, and nothing outside `app/` imports it.
 
 pub mod batch;
@@ -21,8 +21,8 @@ pub use fly::FlyArgs;
 pub use sitl::SitlArgs;
 
 use crate::control::{Gains, VehicleBelief};
+use crate::flight::{self, FlyConfig};
 use crate::mission::{self, Mission};
-use crate::runner::{self, FlyConfig};
 use crate::trajectory::TimeAllocation;
 use clap::Args;
 use nalgebra::Vector3;
@@ -215,8 +215,8 @@ pub struct SimArgs {
 
 impl SimArgs {
     /// The delays these options inject, as the controller may know them.
-    pub fn known_latency(&self) -> runner::LatencyCompensation {
-        runner::LatencyCompensation {
+    pub fn known_latency(&self) -> flight::LatencyCompensation {
+        flight::LatencyCompensation {
             mocap: self.mocap_latency_ms / 1e3,
             radio: self.latency_ms / 1e3,
         }

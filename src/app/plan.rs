@@ -3,7 +3,7 @@
 //! object. Nothing flies.
 
 use super::{CliResult, CommonArgs};
-use crate::runner;
+use crate::flight;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -22,7 +22,7 @@ pub struct PlanArgs {
 /// `quadpilot plan`.
 pub fn plan(a: &PlanArgs) -> CliResult {
     let (mission, cfg) = a.common.load(&a.mission)?;
-    let prep = runner::prepare(&mission, &cfg)?;
+    let prep = flight::prepare(&mission, &cfg)?;
     let dense: usize = prep.legs.iter().map(|l| l.dense_path.len()).sum();
     let expanded: usize = prep.legs.iter().map(|l| l.expanded).sum();
     if a.json {

@@ -258,7 +258,7 @@ impl Vehicle {
     fn for_mission(
         a: &ServeArgs,
         mission: &Mission,
-        cfg: &crate::runner::FlyConfig,
+        cfg: &crate::flight::FlyConfig,
     ) -> Result<Vehicle, CliError> {
         let floor = mission.world.bounds.min.z;
         let home = Vector3::new(

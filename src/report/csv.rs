@@ -5,7 +5,7 @@
 //! observation, delayed and noisy with mocap faults); `*_true_m` is the simulator's ground truth
 //! where the link exposes it (else the observation again).
 
-use crate::runner::{Flight, Tick};
+use crate::flight::{Flight, Tick};
 use serde::Serialize;
 use std::path::Path;
 
