@@ -5,6 +5,7 @@
 pub mod app;
 pub mod commander;
 pub mod control;
+pub mod flight;
 pub mod gcs;
 pub mod geo;
 pub mod mission;
@@ -12,7 +13,6 @@ pub mod occupancy;
 pub mod plan_formats;
 pub mod planner;
 pub mod report;
-pub mod runner;
 pub mod step_response;
 pub mod tlog;
 pub mod trajectory;

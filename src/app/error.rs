@@ -3,8 +3,8 @@
 //! failed). It lives apart from the commands so that each of them, and nothing outside
 //! `app/`, needs only this.
 
+use crate::flight::PrepareError;
 use crate::mission::MissionError;
-use crate::runner::PrepareError;
 use std::process::ExitCode;
 
 /// An error with the exit code it maps to: 2 for bad input, 1 for a failed run.

@@ -4,7 +4,7 @@
 
 use super::orchestrate::fly_prepared_with;
 use super::{ensure_dir, CliError, CliResult, CommonArgs, SimArgs};
-use crate::runner::{self, Metrics};
+use crate::flight::{self, Metrics};
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -53,10 +53,10 @@ pub fn fly(a: &FlyArgs) -> CliResult {
     if !a.no_latency_compensation {
         cfg.latency = a.sim.known_latency();
     }
-    let prep = runner::prepare(&mission, &cfg)?;
+    let prep = flight::prepare(&mission, &cfg)?;
     // A single lockstep flight: its two threads on two CPUs (see `fly_prepared_with`).
     let flight = fly_prepared_with(&prep, &cfg, a, a.pin_cpus)?;
-    let m = runner::metrics(&prep, &flight);
+    let m = flight::metrics(&prep, &flight);
     if let Some(dir) = &a.out {
         ensure_dir(dir)?;
         let summary = serde_json::to_string_pretty(&m).expect("metrics serialise");

@@ -1,12 +1,12 @@
 //! SITL orchestration for `fly` and `batch`: choose the vehicle a flight runs on (in process,
 //! a SITL spawned here on loopback, or an external SITL at `--sitl ADDR`), connect to it, fly a
 //! prepared mission, and attach the spawned SITL's ground truth to the flight. The flight
-//! itself is [`crate::runner::fly`]; this is the part of `fly` that owns processes and sockets.
+//! itself is [`crate::flight::fly`]; this is the part of `fly` that owns processes and sockets.
 
 use super::paced::Paced;
 use super::{parse_udp_addr, CliError, FlyArgs};
+use crate::flight::{self, FlyConfig};
 use crate::mission::Mission;
-use crate::runner::{self, FlyConfig};
 use crate::vehicle::in_process::InProcessVehicle;
 use crate::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
 
@@ -37,10 +37,10 @@ pub fn sitl_config_for(
 /// Fly a prepared mission on the vehicle these options choose (in-process, a SITL started
 /// here on loopback, or an external SITL) and return the flight.
 pub fn fly_prepared(
-    prep: &runner::Prepared,
+    prep: &flight::Prepared,
     cfg: &FlyConfig,
     a: &FlyArgs,
-) -> Result<runner::Flight, CliError> {
+) -> Result<flight::Flight, CliError> {
     fly_prepared_with(prep, cfg, a, false)
 }
 
@@ -50,20 +50,20 @@ pub fn fly_prepared(
 /// (what follows — metrics, report, any thread pool started later — runs anywhere). Only for a
 /// single flight (`fly`): runs side by side (`batch`) must stay free to spread.
 pub(super) fn fly_prepared_with(
-    prep: &runner::Prepared,
+    prep: &flight::Prepared,
     cfg: &FlyConfig,
     a: &FlyArgs,
     pin: bool,
-) -> Result<runner::Flight, CliError> {
+) -> Result<flight::Flight, CliError> {
     let harness = a.sim.harness(cfg.control_period())?;
     let sc = sitl_config_for(&prep.mission, cfg, harness, a.realtime);
     let failed = |e: anyhow::Error| CliError::Failed(e);
     if a.in_process {
         let mut v = InProcessVehicle::from_config(&sc).map_err(CliError::BadInput)?;
         return if a.realtime {
-            runner::fly(prep, &mut Paced::new(v), cfg).map_err(failed)
+            flight::fly(prep, &mut Paced::new(v), cfg).map_err(failed)
         } else {
-            runner::fly(prep, &mut v, cfg).map_err(failed)
+            flight::fly(prep, &mut v, cfg).map_err(failed)
         };
     }
     if let Some(addr) = &a.sitl {
@@ -78,30 +78,30 @@ pub(super) fn fly_prepared_with(
 /// Fly over a connected UDP link; with `--out`, keep the real bytes of the vehicle link as a
 /// telemetry log (`vehicle_wire.tlog`).
 fn fly_udp(
-    prep: &runner::Prepared,
+    prep: &flight::Prepared,
     cfg: &FlyConfig,
     a: &FlyArgs,
     mut v: UdpVehicle,
-) -> anyhow::Result<runner::Flight> {
+) -> anyhow::Result<flight::Flight> {
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir)?;
         v.record_tlog(crate::tlog::TlogWriter::create(
             dir.join("vehicle_wire.tlog"),
         )?);
     }
-    let f = runner::fly(prep, &mut v, cfg)?;
+    let f = flight::fly(prep, &mut v, cfg)?;
     v.finish_tlog()?;
     Ok(f)
 }
 
 /// Spawn a SITL for this flight on loopback, fly against it, stop it and attach its truth.
 fn fly_spawned(
-    prep: &runner::Prepared,
+    prep: &flight::Prepared,
     cfg: &FlyConfig,
     a: &FlyArgs,
     mut sc: qp_sitl::link::SitlConfig,
     pin: bool,
-) -> Result<runner::Flight, CliError> {
+) -> Result<flight::Flight, CliError> {
     let failed = |e: anyhow::Error| CliError::Failed(e);
     sc.record_truth = true;
     if let qp_sitl::link::Pacing::Lockstep { grace } = &mut sc.pacing {

@@ -3,7 +3,7 @@
 //! itself did not record. It lives with the reports, not in `crate::tlog`: the tlog codec knows
 //! nothing of flights.
 
-use crate::runner::Flight;
+use crate::flight::Flight;
 use crate::tlog::TlogWriter;
 use qp_wire::codec::{self, MavMessage};
 use qp_wire::framing::Encoder;

@@ -3,7 +3,7 @@
 //! (figs. 7–8).
 
 use super::plot::{self, DrawResult, Figure};
-use crate::runner::{Flight, Metrics, Prepared};
+use crate::flight::{Flight, Metrics, Prepared};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use qp_sitl::params::VehicleParams;
@@ -153,7 +153,7 @@ impl Actuators {
         let ticks = plot::decimate(&flight.ticks, 4000);
         // Rotor speeds: the simulator's truth if the link exposed it, else what the wire carried.
         let rotor_speeds =
-            |k: &crate::runner::Tick| k.truth.as_ref().unwrap_or(&k.state).rotor_speeds;
+            |k: &crate::flight::Tick| k.truth.as_ref().unwrap_or(&k.state).rotor_speeds;
         let have_rotors = flight
             .ticks
             .iter()
@@ -175,7 +175,7 @@ impl Actuators {
             rotor_max: vehicle.rotor_speed_max,
             rotor_hover: vehicle.hover_rotor_speed(),
             max_thrust: vehicle.max_thrust().0,
-            weight: vehicle.mass * crate::control::GRAVITY,
+            weight: vehicle.mass * qp_sitl::params::GRAVITY,
             saturated_fraction: m.saturated_fraction,
         }
     }
@@ -338,7 +338,7 @@ mod tests {
             rotor_max: v.rotor_speed_max,
             rotor_hover: v.hover_rotor_speed(),
             max_thrust: v.max_thrust().0,
-            weight: v.mass * crate::control::GRAVITY,
+            weight: v.mass * qp_sitl::params::GRAVITY,
             saturated_fraction: 0.1,
         };
         let dir = std::env::var_os("QUADPILOT_KEEP_PLOTS")

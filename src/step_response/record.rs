@@ -3,11 +3,12 @@
 //! (`step_<axis>.csv`, one row per control tick).
 
 use super::{step_metrics, Axis, StepMetrics};
-use crate::control::{Gains, PositionController, StatePredictor, VehicleBelief, GRAVITY};
+use crate::control::{Gains, PositionController, StatePredictor, VehicleBelief};
 use crate::report::progress;
 use crate::trajectory::FlatOutput;
 use crate::vehicle::VehicleLink;
 use nalgebra::Vector3;
+use qp_sitl::params::GRAVITY;
 use qp_sitl::VehicleState;
 use serde::Serialize;
 use std::path::Path;
