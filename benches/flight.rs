@@ -9,7 +9,8 @@ use quadpilot::app::orchestrate::sitl_config_for;
 use quadpilot::app::SimArgs;
 use quadpilot::flight::{self, FlyConfig, Prepared};
 use quadpilot::mission;
-use quadpilot::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
+use quadpilot::vehicle::in_process::InProcessVehicle;
+use quadpilot::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
 use std::path::Path;
 use std::time::Instant;
 

@@ -14,7 +14,7 @@ use crate::gcs::link::{Endpoint, GcsLink, LinkOptions};
 use crate::gcs::signing::{self, FarAhead, SetupPolicy, SigningKey, SigningState};
 use crate::gcs::Gcs;
 use crate::mission::Mission;
-use crate::vehicle_link::{UdpVehicle, UdpVehicleConfig};
+use crate::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
 use clap::Args;
 use nalgebra::Vector3;
 use std::net::SocketAddr;

@@ -9,7 +9,8 @@ use crate::step_response::{
     fly_step, format_time, seed_table, write_csv, Axis, SeedRow, StepConfig, StepFigure,
     StepMetrics, StepRecord,
 };
-use crate::vehicle_link::{InProcessVehicle, UdpVehicle, UdpVehicleConfig};
+use crate::vehicle::in_process::InProcessVehicle;
+use crate::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
 use clap::Args;
 use nalgebra::Vector3;
 use qp_sitl::params::VehicleParams;

@@ -6,8 +6,8 @@ use super::navigator::StageKind;
 use super::thread::run_actions;
 use super::*;
 use crate::control::Gains;
+use crate::vehicle::in_process::InProcessVehicle;
 use crate::vehicle::VehicleLink;
-use crate::vehicle_link::InProcessVehicle;
 use qp_sitl::link::SitlConfig;
 
 fn maze() -> Mission {
