@@ -1,29 +1,10 @@
 //! The command line as users and scripts run it: the real binary, the real UDP SITL.
 
+mod common;
+
+use common::{bin, fly_json};
 use serde_json::Value;
 use std::path::Path;
-use std::process::Command;
-
-fn bin() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_quadpilot"));
-    c.current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
-
-fn fly_json(args: &[&str]) -> (i32, Value) {
-    let out = bin().arg("fly").args(args).arg("--json").output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let line = stdout.lines().last().unwrap_or_else(|| {
-        panic!(
-            "no output; stderr: {}",
-            String::from_utf8_lossy(&out.stderr)
-        )
-    });
-    (
-        out.status.code().unwrap(),
-        serde_json::from_str(line).unwrap(),
-    )
-}
 
 #[test]
 fn fly_maze_over_udp_prints_the_design_fields() {
