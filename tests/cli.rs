@@ -2,7 +2,15 @@
 
 mod common;
 
-use common::{bin, fly_json};
+use common::{assert_near_golden, bin, fly_json, Near};
+
+/// The maze's measured figures over UDP (README: RMS 0.43 cm, max 1.21 cm; the golden ones in
+/// tests/golden/missions/maze.json) with room for the link's float32, not the seed report's 2 cm.
+const MAZE: Near = Near {
+    rms_m: 0.006,
+    max_m: 0.015,
+    rel: 0.02,
+};
 use serde_json::Value;
 use std::path::Path;
 
@@ -28,9 +36,7 @@ fn fly_maze_over_udp_prints_the_design_fields() {
         assert!(v.get(f).is_some(), "missing {f} in {v}");
     }
     assert_eq!(v["mission"], "maze");
-    assert_eq!(v["reached_goal"], true);
-    assert_eq!(v["collided"], false);
-    assert!(v["rms_error_m"].as_f64().unwrap() <= 0.02);
+    assert_near_golden("maze", &v, MAZE);
     println!("maze over UDP: {v}");
 }
 
@@ -154,6 +160,21 @@ fn course_maps_fly_unchanged() {
     let maze = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/course/test_maze.json");
     let (code, v) = fly_json(&[maze.to_str().unwrap(), "--in-process"]);
     assert_eq!(code, 0, "{v}");
+    // The course's file is the maze mission's map: the same flight as the golden one (to the
+    // 1e-9 that tests/missions.rs leaves for another CPU's libm).
+    let golden = common::golden("maze");
+    for f in [
+        "rms_error_m",
+        "max_error_m",
+        "flight_time_s",
+        "path_length_m",
+    ] {
+        let (got, want) = (common::num(&v, f), common::num(&golden, f));
+        assert!(
+            (got - want).abs() <= 1e-9 * want,
+            "{f}: {got} vs golden {want}"
+        );
+    }
 }
 
 #[test]
@@ -175,8 +196,16 @@ fn maze_over_udp_with_link_faults_and_determinism() {
     let (c1, a) = fly_json(&args);
     let (c2, b) = fly_json(&args);
     assert_eq!((c1, c2), (0, 0), "{a}");
-    assert_eq!(a["reached_goal"], true);
-    assert_eq!(a["collided"], false);
+    // Measured: RMS 0.52 cm, max 1.46 cm, the nominal flight time and path.
+    assert_near_golden(
+        "maze",
+        &a,
+        Near {
+            rms_m: 0.006,
+            max_m: 0.017,
+            rel: 0.02,
+        },
+    );
     for f in [
         "rms_error_m",
         "max_error_m",
