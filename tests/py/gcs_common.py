@@ -12,6 +12,8 @@ import time
 
 from pymavlink import mavutil
 
+from px4_geo import E7_ERROR_M, enu_to_global, global_to_enu  # noqa: F401 (re-exported)
+
 mavlink = mavutil.mavlink
 
 
@@ -159,6 +161,26 @@ def wait_heartbeat_where(m, cond, timeout, what):
 def done(figures):
     print(json.dumps(figures))
     sys.stdout.flush()
+
+
+def set_param(m, name, value, kind=mavlink.MAV_PARAM_TYPE_REAL32, timeout=5.0):
+    """PARAM_SET `name` (REAL32, or INT32 sent bytewise as PX4 expects) and wait for the
+    vehicle's PARAM_VALUE with that value; raise if it answers another (a refusal) or none."""
+    raw = int_as_float(value) if kind == mavlink.MAV_PARAM_TYPE_INT32 else float(value)
+    with SEND_LOCK:
+        m.mav.param_set_send(1, 1, name.encode(), raw, kind)
+    v = recv(m, ["PARAM_VALUE"], timeout, cond=lambda p: p.param_id == name)
+    got = param_value_float(v)
+    check(abs(got - value) <= 1e-6 * max(1.0, abs(value)),
+          f"{name} = {got} after PARAM_SET {value}")
+    return v
+
+
+def gps_origin(m):
+    """The vehicle's GPS_GLOBAL_ORIGIN as (lat, lon, alt) in degrees, degrees, metres AMSL."""
+    command(m, mavlink.MAV_CMD_REQUEST_MESSAGE, [49])
+    o = recv(m, ["GPS_GLOBAL_ORIGIN"], 3)
+    return o.latitude * 1e-7, o.longitude * 1e-7, o.altitude * 1e-3
 
 
 def param_value_float(msg):

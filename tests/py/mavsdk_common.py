@@ -9,7 +9,6 @@ run shows every interop gap at once.
 import asyncio
 import json
 import logging
-import math
 import socket
 import sys
 import time
@@ -20,9 +19,8 @@ warnings.filterwarnings("ignore", category=FutureWarning)
 
 from mavsdk import System  # noqa: E402
 
-# WGS84 flat-earth tangent plane at the origin (as src/gcs/geo.rs).
-A = 6378137.0
-E2 = 6.69437999014e-3
+# The vehicle's projection (PX4's, src/geo.rs) through PROJ, and MAVLink's degE7 resolution.
+from px4_geo import E7_ERROR_M, enu_to_global, global_to_enu  # noqa: E402,F401 (re-exported)
 
 PROBLEMS = []
 DRONES = []  # every System started, so run() can stop its mavsdk_server
@@ -55,22 +53,6 @@ def free_tcp_port():
     p = s.getsockname()[1]
     s.close()
     return p
-
-
-def radii(lat0):
-    phi = math.radians(lat0)
-    w = math.sqrt(1 - E2 * math.sin(phi) ** 2)
-    return A * (1 - E2) / w ** 3, A / w * math.cos(phi)
-
-
-def enu_to_global(origin, e, n):
-    m, nc = radii(origin[0])
-    return origin[0] + math.degrees(n / m), origin[1] + math.degrees(e / nc)
-
-
-def global_to_enu(origin, lat, lon):
-    m, nc = radii(origin[0])
-    return math.radians(lon - origin[1]) * nc, math.radians(lat - origin[0]) * m
 
 
 async def within(aw, timeout, what):
@@ -119,6 +101,17 @@ async def wait_health(tel, fig, timeout=5):
         expect(False, f"{err}; last {h}")
     fig["health"] = str(h)
     fig["health_all_ok"] = await first(tel.health_all_ok(), lambda h: True, 3, "health_all_ok")
+
+
+async def set_params(drone, fig, **values):
+    """Set float parameters through MAVSDK's param plugin (PARAM_SET, answered by PARAM_VALUE)
+    and read each back; seconds into fig["param_set_s"]."""
+    t0 = time.time()
+    for name, v in values.items():
+        await within(drone.param.set_param_float(name, v), 10, f"param.set_param_float {name}")
+        got = await within(drone.param.get_param_float(name), 10, f"param.get_param_float {name}")
+        check(abs(got - v) < 1e-6 * max(1.0, abs(v)), f"{name} = {got} after set {v}")
+    fig["param_set_s"] = round(time.time() - t0, 3)
 
 
 def finish(figures):
