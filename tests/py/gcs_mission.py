@@ -1,28 +1,20 @@
 """pymavlink mission round trip against `quadpilot serve missions/maze.json`:
 download the onboard mission; upload a new one (global and local frames, with a dropped and a
-reordered reply); download and compare; a rejected upload (waypoint in a wall) leaves it intact;
-clear; legacy MISSION_ITEM upload; re-upload; arm; MISSION_START; MISSION_ITEM_REACHED for
-every item up to the last; land; disarm.   Usage: gcs_mission.py URL"""
+reordered reply); download and compare item by item, positions included; a rejected upload
+(waypoint in a wall, outside the bounds) leaves it intact, position for position; clear; legacy
+MISSION_ITEM upload; re-upload; arm; MISSION_START; MISSION_ITEM_REACHED for every item up to
+the last; land at the LAND item; disarm; GLOBAL_POSITION_INT agrees with LOCAL_POSITION_NED
+through PX4's projection.   Usage: gcs_mission.py URL"""
 import math
 import sys
 import time
 
-from gcs_common import Fail, armed, check, command, connect, done, mavlink, mode_of, recv
+from gcs_common import (E7_ERROR_M, armed, check, command, connect, done, enu_to_global,
+                        global_to_enu, gps_origin, mavlink, mode_of, recv, set_param)
 
 MT = mavlink.MAV_MISSION_TYPE_MISSION
-
-# WGS84 flat-earth tangent plane at the origin (as src/gcs/geo.rs).
-A = 6378137.0
-E2 = 6.69437999014e-3
-
-
-def enu_to_global(origin, e, n):
-    lat0, lon0 = origin
-    phi = math.radians(lat0)
-    w = math.sqrt(1 - E2 * math.sin(phi) ** 2)
-    m = A * (1 - E2) / w ** 3
-    nc = A / w * math.cos(phi)
-    return lat0 + math.degrees(n / m), lon0 + math.degrees(e / nc)
+GLOBAL_FRAMES = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_INT,
+                 mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT)
 
 
 def item_int(seq, frame, cmd, x, y, z, p=(0, 0, 0, 0)):
@@ -34,12 +26,34 @@ def send_item(m, it, legacy=False):
         m.mav.mission_item_send(1, 1, it["seq"], it["frame"], it["cmd"], int(it["seq"] == 0), 1,
                                 *it["p"], it["x"], it["y"], it["z"], MT)
         return
-    g = it["frame"] in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_INT,
-                        mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT)
-    scale = 1e7 if g else (1e4 if it["frame"] == mavlink.MAV_FRAME_LOCAL_NED else 1)
+    x, y = wire_xy(it)
     m.mav.mission_item_int_send(1, 1, it["seq"], it["frame"], it["cmd"], int(it["seq"] == 0), 1,
-                                *it["p"], int(round(it["x"] * scale)), int(round(it["y"] * scale)),
-                                it["z"], MT)
+                                *it["p"], x, y, it["z"], MT)
+
+
+def wire_xy(it):
+    """MISSION_ITEM_INT's x, y integers for an item: degE7 in global frames, 1e-4 m in local."""
+    g = it["frame"] in GLOBAL_FRAMES
+    scale = 1e7 if g else (1e4 if it["frame"] == mavlink.MAV_FRAME_LOCAL_NED else 1)
+    return int(round(it["x"] * scale)), int(round(it["y"] * scale))
+
+
+def differences(items, back):
+    """Where the downloaded MISSION_ITEM_INTs `back` are not the uploaded `items`: command,
+    frame, position (x/y to the integer, z to float32) and params; [] when they are the same."""
+    out = []
+    if len(back) != len(items):
+        out.append(f"{len(back)} items, uploaded {len(items)}")
+    for a, b in zip(items, back):
+        x, y = wire_xy(a)
+        same = (a["cmd"] == b.command and a["frame"] == b.frame and abs(b.x - x) <= 1
+                and abs(b.y - y) <= 1 and abs(b.z - a["z"]) < 1e-4
+                and all(abs(u - v) < 1e-4 for u, v in zip(a["p"], (b.param1, b.param2,
+                                                                 b.param3, b.param4))))
+        if not same:
+            out.append(f"item {a['seq']}: uploaded cmd {a['cmd']} frame {a['frame']} x {x} y {y} "
+                       f"z {a['z']} p {a['p']}, downloaded {b}")
+    return out
 
 
 def upload(m, items, drop=(), reorder=(), legacy=False, timeout=10):
@@ -84,9 +98,7 @@ def download(m, legacy=False):
 def main(url):
     fig = {}
     m, _ = connect(url)
-    command(m, mavlink.MAV_CMD_REQUEST_MESSAGE, [49])
-    o = recv(m, ["GPS_GLOBAL_ORIGIN"], 3)
-    origin = (o.latitude * 1e-7, o.longitude * 1e-7)
+    origin = gps_origin(m)
 
     onboard = download(m)
     fig["onboard_items"] = len(onboard)
@@ -111,10 +123,8 @@ def main(url):
     check(fig["upload_requests"] >= len(items) + 2, "the dropped/reordered items were re-requested")
 
     back = download(m)
-    check(len(back) == len(items), f"downloaded {len(back)} items")
-    for a, b in zip(items, back):
-        check(a["cmd"] == b.command and a["frame"] == b.frame, f"item {a['seq']} differs: {b}")
-    check(abs(back[2].x - round(lat2 * 1e7)) <= 1, "global item lat changed")
+    diff = differences(items, back)
+    check(not diff, f"the downloaded mission is not the uploaded one: {diff}")
 
     # A waypoint inside a wall: rejected, mission intact.
     bad = list(items)
@@ -122,11 +132,15 @@ def main(url):
     ack, _, _ = upload(m, bad)
     check(ack.type != mavlink.MAV_MISSION_ACCEPTED, "a waypoint in a wall was accepted")
     fig["in_wall_result"] = ack.type
+    diff = differences(items, download(m))
+    check(not diff, f"the old mission was not kept after the in-wall upload: {diff}")
     # Outside the bounds.
     bad[4] = item_int(4, ned, mavlink.MAV_CMD_NAV_WAYPOINT, 5.0, 50.0, -1.5)
     ack, _, _ = upload(m, bad)
     check(ack.type != mavlink.MAV_MISSION_ACCEPTED, "a waypoint outside the bounds was accepted")
-    check(len(download(m)) == len(items), "the old mission was not kept")
+    # The same six items, one of them elsewhere: only positions tell the two missions apart.
+    diff = differences(items, download(m))
+    check(not diff, f"the old mission was not kept after the out-of-bounds upload: {diff}")
 
     # Clear, then a legacy MISSION_ITEM upload, then the real one again.
     m.mav.mission_clear_all_send(1, 1, MT)
@@ -142,7 +156,11 @@ def main(url):
     ack, _, _ = upload(m, items)
     check(ack.type == mavlink.MAV_MISSION_ACCEPTED, f"re-upload: {ack.type}")
 
-    # Fly it.
+    # Fly it. Armed idle on the ground the vehicle disarms itself after COM_DISARM_PRFLT (10 s
+    # simulated: 2.5 s of wall time at --speedup 4), which a loaded machine can spend between
+    # the arm and MISSION_START; idle disarm is not what this tests (tests/serve_flows.rs does),
+    # so turn it off (0: never).
+    set_param(m, "COM_DISARM_PRFLT", 0.0)
     command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1])
     t0 = time.time()
     command(m, mavlink.MAV_CMD_MISSION_START, [0, 0])
@@ -166,8 +184,18 @@ def main(url):
     recv(m, ["HEARTBEAT"], 20, cond=lambda h: not armed(h))
     lp = recv(m, ["LOCAL_POSITION_NED"], 3)
     fig["landed_at_ned"] = [round(lp.x, 3), round(lp.y, 3), round(lp.z, 3)]
-    check(math.hypot(lp.x - 7.0, lp.y - 9.0) < 0.15, f"landed at {lp.x:.2f}, {lp.y:.2f}")
-    check(abs(lp.z) < 0.05, f"not on the floor: z {lp.z}")
+    check(math.hypot(lp.x - 7.0, lp.y - 9.0) < 0.05, f"landed at {lp.x:.3f}, {lp.y:.3f}")
+    check(abs(lp.z) < 0.02, f"not on the floor: z {lp.z}")
+    # Standing still on the floor, GLOBAL_POSITION_INT is the same point as LOCAL_POSITION_NED
+    # through PX4's projection, 11 m from the origin (the WGS84 tangent plane this script used
+    # to convert with puts that point 2.5 cm elsewhere).
+    gp = recv(m, ["GLOBAL_POSITION_INT"], 3)
+    lp = recv(m, ["LOCAL_POSITION_NED"], 3)
+    e, n = global_to_enu(origin, gp.lat * 1e-7, gp.lon * 1e-7)
+    off = math.dist((e, n), (lp.y, lp.x))
+    fig["global_vs_local_m"] = round(off, 4)
+    check(off < E7_ERROR_M + 0.001,
+          f"GLOBAL_POSITION_INT at ENU {e:.4f}, {n:.4f}; LOCAL_POSITION_NED {lp.y:.4f}, {lp.x:.4f}")
     done(fig)
 
 
