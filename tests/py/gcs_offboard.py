@@ -10,7 +10,13 @@ import sys
 import time
 
 from gcs_common import (SEND_LOCK, armed, check, command, connect, done, drain, mavlink, mode_of,
-                        recv, send_heartbeat, stream_period_ms)
+                        recv, send_heartbeat, set_param, stream_period_ms)
+
+# While offboard is flown, setpoints lost for COM_OF_LOSS_T (wall time) are a failsafe; a
+# loaded machine can starve this script's streaming thread for a second, so the timeout is
+# long until the loss itself is what is tested, then PX4's default again.
+PATIENT_LOSS_S = 10.0
+LOSS_S = 1.0
 
 POS = 0x0DF8   # MAVSDK's position-only type_mask (velocity, acceleration, yaw rate ignored)
 VEL = 0x0DC7   # velocity only
@@ -19,8 +25,8 @@ VEL = 0x0DC7   # velocity only
 class Streamer(threading.Thread):
     """The setpoint stream at `rate` Hz on `m`, and the other GCSs' 1 Hz HEARTBEATs (as real
     ones keep saying it), from a thread: the vehicle leaves OFFBOARD when no setpoint came for
-    COM_OF_LOSS_T (1 s of wall time), and the main thread's waits for a mode, an ACK or the
-    other GCS's 1 Hz HEARTBEAT must not open such a gap."""
+    COM_OF_LOSS_T (wall time), and the main thread's waits for a mode, an ACK or the other
+    GCS's 1 Hz HEARTBEAT must not open such a gap."""
 
     def __init__(self, m, others, rate=20.0):
         super().__init__(daemon=True)
@@ -96,6 +102,11 @@ def main(url1, url2):
     iv = recv(g2, ["MESSAGE_INTERVAL"], 3, cond=lambda v: v.message_id == 30)
     check(iv.interval_us == 50000, f"the other link's ATTITUDE interval: {iv.interval_us} us")
     command(m, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, [30, 0])   # back to the default
+    # Neither idle disarm (COM_DISARM_PRFLT, 10 s simulated = 2.5 s of wall time between the
+    # arm and the takeoff) nor setpoint loss is what the flight below tests (tests/serve_flows.rs
+    # does both): off, and patient, until the loss at the end.
+    set_param(m, "COM_DISARM_PRFLT", 0.0)
+    set_param(m, "COM_OF_LOSS_T", PATIENT_LOSS_S)
     streamer = Streamer(m, [g2])
     streamer.start()
     try:
@@ -123,11 +134,15 @@ def main(url1, url2):
         last = position_after(m, 1.5)
         fig["offboard_vel_moved_m"] = round(last.x - x, 3)
         check(last.x - x > 0.1, f"velocity setpoint did not move the vehicle ({last.x - x:.3f} m)")
-        # Stop streaming: hold, then land and disarm.
+        # Stop streaming: hold, then land and disarm. Now the loss is the test: PX4's 1 s.
+        set_param(m, "COM_OF_LOSS_T", LOSS_S)
         streamer.pause()
         t0 = time.time()
         recv(m, ["HEARTBEAT"], 5, cond=lambda h: mode_of(h) == (4, 3))
         fig["loss_to_hold_s"] = round(time.time() - t0, 2)
+        # Not before COM_OF_LOSS_T (less the last setpoint's age at the pause, ≤ one period).
+        check(fig["loss_to_hold_s"] >= LOSS_S - 0.06, f"held {fig['loss_to_hold_s']} s after "
+              f"the last setpoint, before COM_OF_LOSS_T = {LOSS_S} s")
         recv(m, ["HEARTBEAT"], 20, cond=lambda h: mode_of(h) == (4, 6))
         recv(m, ["HEARTBEAT"], 40, cond=lambda h: not armed(h))
         fig["loss_to_disarmed_s"] = round(time.time() - t0, 2)
