@@ -7,8 +7,8 @@ import math
 import sys
 import time
 
-from mavsdk_common import (check, connect, enu_to_global, expect, finish, first,
-                           global_to_enu, log, run, wait_health, within)
+from mavsdk_common import (E7_ERROR_M, check, connect, enu_to_global, expect, finish, first,
+                           global_to_enu, log, run, set_params, wait_health, within)
 
 from mavsdk.mission import MissionItem, MissionPlan  # noqa: E402 (after mavsdk_common)
 from mavsdk.telemetry import FlightMode  # noqa: E402
@@ -39,13 +39,16 @@ async def main(url):
     pos = await first(tel.position(), lambda p: True, 10, "telemetry.position")
     e, n = global_to_enu(origin, pos.latitude_deg, pos.longitude_deg)
     fig["start_enu"] = [round(e, 3), round(n, 3), round(pos.relative_altitude_m, 3)]
-    check(math.dist((e, n), HOME_ENU) < 0.1, f"telemetry position at ENU {e:.3f}, {n:.3f}")
+    # At rest at home, exactly: only degE7 (and float32) lie between the two (the WGS84 tangent
+    # plane this used to convert with put home 7.7 mm off, 2.5 cm at the goal).
+    check(math.dist((e, n), HOME_ENU) < E7_ERROR_M + 0.001,
+          f"telemetry position at ENU {e:.4f}, {n:.4f}, home is {HOME_ENU}")
     expect(abs(pos.relative_altitude_m) < 0.1, f"relative altitude {pos.relative_altitude_m}")
     expect(abs(pos.absolute_altitude_m - origin[2]) < 0.1,
            f"AMSL {pos.absolute_altitude_m}, origin alt {origin[2]}")
     home = await first(tel.home(), lambda p: True, 10, "telemetry.home (HOME_POSITION)")
     he, hn = global_to_enu(origin, home.latitude_deg, home.longitude_deg)
-    check(math.dist((he, hn), HOME_ENU) < 0.1, f"home at ENU {he:.3f}, {hn:.3f}")
+    check(math.dist((he, hn), HOME_ENU) < E7_ERROR_M + 0.001, f"home at ENU {he:.4f}, {hn:.4f}")
     mode = await first(tel.flight_mode(), lambda m: True, 5, "telemetry.flight_mode")
     fig["landed_mode"] = str(mode)
     expect(mode not in (FlightMode.UNKNOWN,), f"flight mode {mode} on the ground")
@@ -75,9 +78,12 @@ async def main(url):
     for a, b in zip(items, back.mission_items):
         d = math.dist(global_to_enu(origin, a.latitude_deg, a.longitude_deg),
                       global_to_enu(origin, b.latitude_deg, b.longitude_deg))
-        check(d < 0.05, f"item moved {d:.3f} m in the round trip: {b}")
+        check(d < E7_ERROR_M, f"item moved {d:.4f} m in the round trip: {b}")
 
-    # Fly it.
+    # Fly it. Armed idle on the ground the vehicle disarms itself after COM_DISARM_PRFLT (10 s
+    # simulated: 2.5 s of wall time at --speedup 4), which a loaded machine can spend between
+    # the arm and start_mission; not what this tests (tests/serve_flows.rs does): off (0).
+    await set_params(drone, fig, COM_DISARM_PRFLT=0.0)
     await within(drone.action.arm(), 10, "action.arm")
     await first(tel.armed(), lambda a: a, 5, "telemetry.armed after arm")
     t0 = time.time()
@@ -108,7 +114,7 @@ async def main(url):
     pos = await first(tel.position(), lambda p: True, 5, "telemetry.position after landing")
     e, n = global_to_enu(origin, pos.latitude_deg, pos.longitude_deg)
     fig["landed_enu"] = [round(e, 3), round(n, 3), round(pos.relative_altitude_m, 3)]
-    check(math.dist((e, n), GOAL_ENU) < 0.2, f"landed at ENU {e:.2f}, {n:.2f}, not the goal")
+    check(math.dist((e, n), GOAL_ENU) < 0.05, f"landed at ENU {e:.3f}, {n:.3f}, not the goal")
     check(abs(pos.relative_altitude_m) < 0.1, f"not on the floor: {pos.relative_altitude_m}")
     ls = await first(tel.landed_state(), lambda s: True, 5, "telemetry.landed_state")
     expect(str(ls) == "ON_GROUND", f"landed state {ls} after landing (EXTENDED_SYS_STATE)")

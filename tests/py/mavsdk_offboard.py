@@ -8,7 +8,8 @@ import math
 import sys
 import time
 
-from mavsdk_common import Fail, check, connect, expect, finish, first, log, run, wait_health, within
+from mavsdk_common import (Fail, check, connect, expect, finish, first, log, run, set_params,
+                           wait_health, within)
 
 from mavsdk.offboard import OffboardError, PositionNedYaw  # noqa: E402 (after mavsdk_common)
 from mavsdk.telemetry import FlightMode  # noqa: E402
@@ -59,6 +60,11 @@ async def main(url):
     except OffboardError as e:
         fig["start_without_setpoint"] = str(e._result.result)
 
+    # Not what this tests (tests/serve_flows.rs does): idle disarm between the arm and the
+    # takeoff (COM_DISARM_PRFLT, 10 s simulated = 2.5 s of wall time: off), and a setpoint gap
+    # of COM_OF_LOSS_T (1 s of wall time) while offboard, which a loaded machine can open in
+    # mavsdk_server's 20 Hz stream (10 s).
+    await set_params(drone, fig, COM_DISARM_PRFLT=0.0, COM_OF_LOSS_T=10.0)
     await within(drone.action.arm(), 10, "action.arm")
     await within(drone.action.takeoff(), 10, "action.takeoff")
     await first(tel.in_air(), lambda a: a, 15, "in air after takeoff")
@@ -99,7 +105,7 @@ async def main(url):
     p = pv.position
     held = math.dist((p.north_m, p.east_m, p.down_m), (sp2.north_m, sp2.east_m, sp2.down_m))
     fig["hold_offset_m"] = round(held, 3)
-    expect(held < 0.15, f"HOLD after offboard.stop is {held:.3f} m from the last setpoint")
+    expect(held < 0.03, f"HOLD after offboard.stop is {held:.3f} m from the last setpoint")
 
     # Land; PX4 disarms on its own after touchdown.
     await within(drone.action.land(), 10, "action.land")
