@@ -32,7 +32,7 @@ fn mavproxy_wp_load_wpl_arm_mode_mission_flies_to_the_goal_and_lands() {
     let mut server = Server::start("missions/maze.json", gcs, api, &["--speedup", "2"]);
     // Local NED of the goal: north = ENU y, east = ENU x.
     let (goal_n, goal_e) = (mission.goal.y, mission.goal.x);
-    run_script(
+    let figures = run_script(
         &py,
         "mavproxy_fly.py",
         &[
@@ -45,4 +45,19 @@ fn mavproxy_wp_load_wpl_arm_mode_mission_flies_to_the_goal_and_lands() {
         &mut server,
     );
     let _ = std::fs::remove_file(&wpl);
+    // Say it when MAVProxy's own `mode MISSION` did not work and the script typed the
+    // DO_SET_MODE by hand (see mavproxy_fly.py: MAVProxy's PX4 mode table bug) — on stderr
+    // itself, not through eprintln!, so `cargo test` shows it although the test passes.
+    let v: serde_json::Value = serde_json::from_str(&figures).expect("the script's JSON figures");
+    let said = match v["mode_command"].as_str() {
+        Some("mode MISSION") => "MAVProxy's `mode MISSION` switched the vehicle".to_string(),
+        Some(other) => format!(
+            "FALLBACK: MAVProxy's `mode MISSION` sent nothing ({}); the mission was started \
+             with `{other}`",
+            v["mavproxy_mode_bug"].as_str().unwrap_or("?").trim()
+        ),
+        None => panic!("no mode_command in {v}"),
+    };
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "gcs_mavproxy: {said}");
 }

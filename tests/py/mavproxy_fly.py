@@ -236,12 +236,17 @@ def main(master_port, wpl, goal_n, goal_e):
         if ack is None:
             bad = [ln for ln in mp.lines[n:] if "ERROR in command" in ln]
             check(bad, "`mode MISSION` sent no DO_SET_MODE and printed no error")
-            # A MAVProxy/pymavlink bug, not the vehicle's: for PX4 `mode NAME` passes
-            # pymavlink's px4_map tuple (base, main, sub) to set_mode_px4(), which only
-            # unpacks mode *names*, so COMMAND_LONG packing fails ("required argument is not
-            # a float") and nothing is sent. The same DO_SET_MODE by hand:
+            # A MAVProxy/pymavlink bug, not the vehicle's (MAVProxy 1.8.75, pymavlink 2.4.50):
+            # for a PX4 vehicle mode_mapping() is pymavlink's px4_map, whose values are
+            # (base_mode, main_mode, sub_mode) tuples, and mavproxy_mode's cmd_mode passes the
+            # tuple to set_mode() → set_mode_px4(mode, 0, 0), which unpacks only a mode *name*
+            # (a str); the tuple goes out as COMMAND_LONG's param1, packing fails ("required
+            # argument is not a float") and nothing is sent. The same DO_SET_MODE by hand
+            # (base 29 = custom | auto | guided | stabilize, PX4 AUTO = 4, MISSION = 4):
             fig["mavproxy_mode_bug"] = bad[-1]
             fig["mode_command"] = "long DO_SET_MODE 29 4 4"
+            print(f"FALLBACK: MAVProxy's `mode MISSION` sent no DO_SET_MODE ({bad[-1].strip()}); "
+                  f"sending `long DO_SET_MODE 29 4 4` instead", file=sys.stderr, flush=True)
             mp.cmd("long DO_SET_MODE 29 4 4")
             ack = w.recv(["COMMAND_ACK"], 5, cond=lambda a: a.command == 176)
         else:
@@ -281,7 +286,7 @@ def main(master_port, wpl, goal_n, goal_e):
         lp = w.recv(["LOCAL_POSITION_NED"], 3)
         fig["landed_ned"] = [round(lp.x, 3), round(lp.y, 3), round(lp.z, 3)]
         d = math.hypot(lp.x - goal_n, lp.y - goal_e)
-        check(d < 0.2, f"landed {d:.2f} m from the goal")
+        check(d < 0.05, f"landed {d:.3f} m from the goal")
         check(abs(lp.z - lp0.z) < 0.05, f"not on the floor: z {lp.z}")
         check(path > 8.0, f"flew only {path:.2f} m")
     finally:
