@@ -10,6 +10,8 @@ use quadpilot::trajectory::Trajectory;
 use quadpilot::vehicle_link::InProcessVehicle;
 use std::path::Path;
 
+mod common;
+
 fn mission(name: &str) -> mission::Mission {
     mission::load(Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("missions/{name}.json")))
         .unwrap()
@@ -57,8 +59,9 @@ fn integral_action_removes_model_mismatch_in_hover() {
             e * 1e3,
             worst_after(&with, 0.0) * 1e3
         );
+        // README: ≤ 2 mm after 3 s (measured 1.80 mm and 1.67 mm).
         assert!(
-            e <= 0.01,
+            e <= 0.0025,
             "mass ×{mass} thrust ×{thrust}: z error {e} m after 3 s"
         );
 
@@ -69,9 +72,10 @@ fn integral_action_removes_model_mismatch_in_hover() {
         };
         let e0 = worst_after(&hover(&no_i, 6.0), 3.0);
         println!("   without integral: {:.1} mm", e0 * 1e3);
+        // Δa / K_p: measured 66.2 mm and 58.5 mm.
         assert!(
-            e0 > 0.04,
-            "without integral the error should be several cm, got {e0}"
+            (0.05..0.08).contains(&e0),
+            "without integral the error should be the seed's ~6 cm, got {e0}"
         );
     }
 }
@@ -109,7 +113,10 @@ fn maze_with_lab_latency_is_flown_safely_by_prediction() {
     println!("maze, 30 ms mocap + 10 ms radio + 1 mm noise, predicted: RMS {:.2} cm, max {:.2} cm, clearance {:.3} m",
         m.rms_error_m * 100.0, m.max_error_m * 100.0, m.min_clearance_m);
     assert!(m.reached_goal && !m.collided, "{m:?}");
-    assert!(m.rms_error_m <= 0.03, "{m:?}");
+    // The robustness batch's maze / latency run, the same flight: README 0.63 cm RMS.
+    if let Some(off) = off_measured("maze", &m, 0.63, 1.81, 20.87) {
+        panic!("maze with lab latency: {off}: {m:?}");
+    }
 }
 
 #[test]
@@ -126,12 +133,16 @@ fn the_seed_gain_lesson() {
         tuned.rms_error_m * 100.0,
         tuned.saturated_fraction * 100.0
     );
-    assert!(tuned.reached_goal && !tuned.collided);
-    assert!(aggressive.saturated_fraction > 0.2);
+    assert!(tuned.reached_goal && !tuned.collided, "{tuned:?}");
+    // README: the tuned gains fly it at 1.9 cm RMS (measured 1.89 cm, max 2.66 cm).
+    if let Some(off) = off_measured("maze", &tuned, 1.89, 2.66, 20.87) {
+        panic!("tuned gains, lab latency, no prediction: {off}: {tuned:?}");
+    }
+    // The aggressive gains saturate most ticks (measured 71 %), hit a wall and never settle.
+    assert!(aggressive.saturated_fraction > 0.6, "{aggressive:?}");
     assert!(
-        !aggressive.reached_goal
-            || aggressive.collided
-            || aggressive.rms_error_m > 5.0 * tuned.rms_error_m
+        !aggressive.reached_goal && aggressive.collided,
+        "{aggressive:?}"
     );
     // And without delay the aggressive gains were fine: it is the delay that breaks them.
     let no_delay = fly_maze(Gains::aggressive(), SimArgs::default(), false);
@@ -139,6 +150,10 @@ fn the_seed_gain_lesson() {
         no_delay.reached_goal && !no_delay.collided && no_delay.saturated_fraction < 0.05,
         "{no_delay:?}"
     );
+    // Measured: 0.38 cm RMS, 0.54 cm max.
+    if let Some(off) = off_measured("maze", &no_delay, 0.38, 0.54, 20.87) {
+        panic!("aggressive gains without delay: {off}: {no_delay:?}");
+    }
 }
 
 #[test]
@@ -158,10 +173,94 @@ fn link_faults_do_not_stop_the_maze() {
         m.min_clearance_m
     );
     assert!(m.reached_goal && !m.collided, "{m:?}");
+    // Measured: 0.52 cm RMS, 1.46 cm max.
+    if let Some(off) = off_measured("maze", &m, 0.52, 1.46, 20.87) {
+        panic!("maze with link faults: {off}: {m:?}");
+    }
+}
+
+/// What each run of [`robustness_batch`] measures (README's robustness table, from these
+/// lockstep in-process flights, which are a pure function of their inputs): mission, condition,
+/// RMS and max tracking error (cm), flight time (s).
+const MEASURED: &[(&str, &str, f64, f64, f64)] = &[
+    ("maze", "nominal", 0.43, 1.21, 20.87),
+    ("maze", "latency 30+10 ms, 1 mm noise", 0.63, 1.81, 20.87),
+    ("maze", "+20 % mass", 1.10, 5.15, 20.87),
+    ("maze", "battery sag (60 s pack)", 0.45, 1.24, 20.87),
+    ("maze", "wind 1.1 m/s + 0.3 m/s gusts", 0.89, 1.93, 20.87),
+    ("maze", "5 % setpoint loss", 0.43, 1.20, 20.87),
+    ("window", "nominal", 0.20, 0.46, 39.89),
+    ("window", "latency 30+10 ms, 1 mm noise", 0.30, 0.69, 39.89),
+    ("window", "+20 % mass", 0.74, 5.17, 39.89),
+    ("window", "battery sag (60 s pack)", 0.23, 0.54, 39.89),
+    ("window", "wind 1.1 m/s + 0.3 m/s gusts", 0.69, 1.51, 39.89),
+    ("window", "5 % setpoint loss", 0.20, 0.46, 39.89),
+    ("over_under", "nominal", 0.65, 1.06, 35.03),
+    (
+        "over_under",
+        "latency 30+10 ms, 1 mm noise",
+        0.95,
+        1.55,
+        35.03,
+    ),
+    ("over_under", "+20 % mass", 0.99, 4.93, 35.03),
+    ("over_under", "battery sag (60 s pack)", 0.69, 1.15, 35.03),
+    (
+        "over_under",
+        "wind 1.1 m/s + 0.3 m/s gusts",
+        0.90,
+        1.88,
+        35.08,
+    ),
+    ("over_under", "5 % setpoint loss", 0.65, 1.06, 35.03),
+];
+
+/// A flight within reach of what it measured (`rms_cm`, `max_cm`, `flight_s`): tracking errors
+/// at most 15 % (and 0.02 cm) worse, flight time within 2 %, and the planned path the mission's
+/// golden one (planning does not depend on the condition) within 0.1 %, the flown one within 3 %.
+/// `None` if so, else what is off.
+fn off_measured(
+    name: &str,
+    r: &Metrics,
+    rms_cm: f64,
+    max_cm: f64,
+    flight_s: f64,
+) -> Option<String> {
+    let g = common::golden(name);
+    let worse = |got: f64, cm: f64| got * 100.0 > cm * 1.15 + 0.02;
+    let mut off = Vec::new();
+    if worse(r.rms_error_m, rms_cm) {
+        off.push(format!(
+            "RMS {:.3} cm (measured {rms_cm})",
+            r.rms_error_m * 100.0
+        ));
+    }
+    if worse(r.max_error_m, max_cm) {
+        off.push(format!(
+            "max {:.3} cm (measured {max_cm})",
+            r.max_error_m * 100.0
+        ));
+    }
+    if (r.flight_time_s - flight_s).abs() > 0.02 * flight_s {
+        off.push(format!(
+            "flight {} s (measured {flight_s})",
+            r.flight_time_s
+        ));
+    }
+    let path = common::num(&g, "path_length_m");
+    if (r.path_length_m - path).abs() > 1e-3 * path {
+        off.push(format!("path {} m (golden {path})", r.path_length_m));
+    }
+    let flown = common::num(&g, "flown_path_m");
+    if (r.flown_path_m - flown).abs() > 0.03 * flown {
+        off.push(format!("flown {} m (golden {flown})", r.flown_path_m));
+    }
+    (!off.is_empty()).then(|| off.join(", "))
 }
 
 /// The robustness batch of issue #6: maze, window and over_under × six conditions. Every run
-/// must reach the goal without collision. Prints the Markdown table that README shows.
+/// must reach the goal without collision, and track, take and fly about what it measured
+/// ([`MEASURED`]). Prints the Markdown table that README shows.
 #[test]
 fn robustness_batch() {
     let scenarios: Vec<(&str, CommonArgs, SimArgs)> = vec![
@@ -233,6 +332,13 @@ fn robustness_batch() {
             if !r.reached_goal || r.collided {
                 failures.push(format!("{name} / {label}: {r:?}"));
             }
+            let &(_, _, rms, max, flight) = MEASURED
+                .iter()
+                .find(|m| m.0 == name && m.1 == *label)
+                .unwrap_or_else(|| panic!("no measured figures for {name} / {label}"));
+            if let Some(off) = off_measured(name, &r, rms, max, flight) {
+                failures.push(format!("{name} / {label}: {off}"));
+            }
         }
     }
     println!("| mission | condition | reached | collided | clearance m | RMS cm | max cm | flight s | saturated % |");
@@ -261,8 +367,7 @@ fn a_lab_is_one_vehicle_file_and_flags_override_it() {
 
     // And `fly` honours it: the lab's latency and noise change the flight, which still succeeds.
     let fly = |extra: &[&str]| {
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_quadpilot"))
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
+        let out = common::bin()
             .args(["fly", "missions/grid_forest.json", "--in-process", "--json"])
             .args(extra)
             .output()
