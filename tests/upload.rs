@@ -334,8 +334,15 @@ fn lossy_link_in_both_directions_still_uploads() {
 
 #[test]
 fn a_rejecting_vehicle_fails_with_its_reason_and_exit_code_1() {
+    // The vehicle takes the first mission (the maze's) and refuses every one after it: the
+    // refused upload must leave the maze's mission in place, not an empty one or the refused.
+    let validated = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let seen = validated.clone();
     let v = Vehicle::start(
-        MissionService::new(Box::new(|_: &[MissionItem]| {
+        MissionService::new(Box::new(move |_: &[MissionItem]| {
+            if seen.fetch_add(1, Ordering::SeqCst) == 0 {
+                return Ok(());
+            }
             Err(MissionRejection::new(
                 MavMissionResult::MAV_MISSION_INVALID_PARAM5_X,
                 "item 2 is inside block 3 of the map",
@@ -343,6 +350,13 @@ fn a_rejecting_vehicle_fails_with_its_reason_and_exit_code_1() {
         })),
         no_faults(),
         no_faults(),
+    );
+    let maze = mission_path("maze.json");
+    let out = run(&["upload", maze.to_str().unwrap(), "--to", &v.to()]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "the first (old) mission is taken"
     );
     let out = run(&[
         "upload",
@@ -356,7 +370,14 @@ fn a_rejecting_vehicle_fails_with_its_reason_and_exit_code_1() {
     assert!(stderr.contains("MAV_MISSION_INVALID_PARAM5_X"), "{stderr}");
     assert!(stderr.contains("item 2 is inside block 3"), "{stderr}");
     let svc = v.finish();
-    assert!(svc.mission().is_empty(), "old (empty) mission kept");
+    assert_eq!(
+        validated.load(Ordering::SeqCst),
+        2,
+        "both uploads were validated"
+    );
+    assert_eq!(svc.counters().uploads_accepted, 1);
+    // The old mission kept: the maze's route, point by point (not the window's, not empty).
+    assert_route(&svc, &maze, false);
 }
 
 #[test]
