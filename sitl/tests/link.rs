@@ -436,9 +436,12 @@ fn still_flies_after_hostile_input() {
     let _ = c.state();
     let r = sitl.stop().unwrap();
     assert!(r.ticks >= 100);
-    // Whatever the garbage armed/disarmed, the vehicle is where a vehicle can be.
+    // The garbage (this seed's) holds no valid disarm: refused frames must have left the vehicle
+    // armed, as its HEARTBEAT says, and it held the 1 m it was flown at (measured 0.6 mm off;
+    // a vehicle that fell, or stopped obeying the setpoints, is far outside 1 cm).
+    assert_eq!(c.armed, Some(true), "texts {:?}", c.texts);
     let z = r.truth.unwrap().position.z;
-    assert!((0.0..1.5).contains(&z), "z {z}");
+    assert!((z - 1.0).abs() < 0.01, "z {z} after hovering at 1 m");
 }
 
 // ----------------------------------------------------------------------------------------------
