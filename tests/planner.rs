@@ -594,6 +594,7 @@ fn forest_file_resolution_leaves_no_free_cell() {
 /// we report our figures at our inflation and at theirs, at 0.1 m and at the file's resolution.
 #[test]
 fn compare_with_expected_path_lengths() {
+    let mut compared = 0;
     for name in ["test_forest.json", "test_saw.json"] {
         let m = load_map(name);
         let expected = m.expected_path_length.unwrap();
@@ -607,10 +608,34 @@ fn compare_with_expected_path_lengths() {
                 resolution: res,
                 inflation: infl,
             };
+            // Like for like (the graders' margin, the file's x/y resolution in all three axes,
+            // their start and goal): the forest's dense A* length must agree closely — so it
+            // must plan at all. At the file's own resolution (z 5 m: one layer of voxels, each
+            // touching the floor and the ceiling of the 5 m map) no cell is 0.1 m clear
+            // (`forest_file_resolution_leaves_no_free_cell`): that one must fail, and say so.
+            let forest = name == "test_forest.json";
+            let like_for_like = forest && infl == 0.1 && res == Vector3::repeat(0.1);
+            let at_file_resolution = forest && res == m.resolution.unwrap();
             let p = match plan(&m.world, s, g, &opts) {
-                Ok(p) => p,
+                Ok(p) => {
+                    assert!(
+                        !at_file_resolution,
+                        "{name} planned at the file's resolution {:?}, where no cell is free",
+                        res.as_slice()
+                    );
+                    p
+                }
                 Err(e) => {
                     println!("{name} res {:?} inflation {infl:.2}: {e}", res.as_slice());
+                    assert!(
+                        !like_for_like,
+                        "{name} res {:?} inflation {infl:.2}: {e}: the like-for-like case must \
+                         plan (its length is compared with the graders')",
+                        res.as_slice()
+                    );
+                    if at_file_resolution {
+                        assert!(matches!(e, PlanError::StartIsolated { .. }), "{e:?}");
+                    }
                     continue;
                 }
             };
@@ -623,15 +648,15 @@ fn compare_with_expected_path_lengths() {
                 p.path_length,
                 p.path_length - expected
             );
-            // Like for like (the graders' margin, the file's x/y resolution, their start and
-            // goal): the forest's dense A* length must agree closely. The saw's start had to
-            // be moved (see `endpoints`), so it is only reported.
-            if name == "test_forest.json" && infl == 0.1 && res.x == 0.1 {
+            // The saw's start had to be moved (see `endpoints`), so it is only reported.
+            if like_for_like {
                 assert!(
                     (dense - expected).abs() / expected < 0.02,
                     "forest dense length {dense} vs graders' {expected}"
                 );
+                compared += 1;
             }
         }
     }
+    assert!(compared >= 1, "no like-for-like forest comparison was made");
 }
