@@ -209,7 +209,7 @@ fn serve_rejects_a_malformed_signing_key() {
         ])
         .output()
         .unwrap();
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(2), "bad input exits 2");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("64 hexadecimal"), "{err}");
 }
@@ -538,7 +538,7 @@ fn serve_rejects_a_corrupt_signing_state_and_conflicting_key_options() {
         (out.status, String::from_utf8_lossy(&out.stderr).to_string())
     };
     let (status, err) = run(&["--signing-state", state.to_str().unwrap()], None);
-    assert!(!status.success());
+    assert_eq!(status.code(), Some(2), "bad input exits 2: {err}");
     assert!(
         err.contains("signing state") && err.contains("10 bytes, expected 40"),
         "{err}"
@@ -558,10 +558,10 @@ fn serve_rejects_a_corrupt_signing_state_and_conflicting_key_options() {
         ],
         None,
     );
-    assert!(!status.success());
+    assert_eq!(status.code(), Some(2), "bad input exits 2: {err}");
     assert!(err.contains("cannot be used with"), "{err}");
     let (status, err) = run(&[], Some(""));
-    assert!(!status.success());
+    assert_eq!(status.code(), Some(2), "bad input exits 2: {err}");
     assert!(
         err.contains("QUADPILOT_SIGNING_PASSPHRASE") && err.contains("empty"),
         "{err}"
