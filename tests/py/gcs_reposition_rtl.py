@@ -35,7 +35,8 @@ def fly_until(m, cond, timeout, what):
         samples.append(p)
         if cond(p):
             return p, samples
-    raise gcs_common.Fail(f"{what}: not within {timeout} s; last {samples[-1:]}")
+    last = [(round(q.x, 3), round(q.y, 3), round(q.z, 3)) for q in samples[-1:]]
+    raise gcs_common.Fail(f"{what}: not within {timeout} s; last NED position {last}")
 
 
 def main(url):
