@@ -19,7 +19,7 @@
 //! - this file: the [`Trajectory`] type, its pieces and sampling ([`FlatOutput`]);
 //! - [`solve`]: the O(m) block-tridiagonal minimum-jerk solve;
 //! - [`timing`]: time allocation (the seed's rule and a limit-respecting default) and retiming;
-//! - [`fit`]: the pipeline the planner calls, with clearance repair against the exact [`World`];
+//! - [`fit`](mod@fit): the pipeline the planner calls, with clearance repair against the exact [`World`];
 //!   [`fit_zoned`] is the same with a speed limit per waypoint interval (a mission's
 //!   DO_CHANGE_SPEED), fused into one trajectory that passes through each speed change.
 //!
@@ -353,10 +353,7 @@ impl Trajectory {
 
     /// Length of the straight polyline through the waypoints (m).
     pub fn polyline_length(&self) -> f64 {
-        self.waypoints
-            .windows(2)
-            .map(|w| (w[1] - w[0]).norm())
-            .sum()
+        crate::world::polyline_length(&self.waypoints)
     }
 }
 
