@@ -15,8 +15,8 @@
 
 use crate::trajectory::FlatOutput;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
-use qp_sitl::params::GRAVITY;
-use qp_sitl::{AttitudeTarget, Newtons, NormThrust, VehicleState};
+use qp_wire::units::GRAVITY;
+use qp_wire::{AttitudeTarget, Newtons, NormThrust, VehicleState};
 use serde::{Deserialize, Serialize};
 
 /// Position-loop gains, per axis (x, y, z in ENU).

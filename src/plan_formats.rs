@@ -3,7 +3,7 @@
 //! through the mission's [`GeoOrigin`] (DESIGN §2, §4). Lat/lon go through [`crate::geo`], the
 //! one geodesy (PX4's projection), so a file and the same positions uploaded as
 //! `MISSION_ITEM_INT` decode to the same local points; `MAV_FRAME_LOCAL_NED` through
-//! `qp_sitl::frames`.
+//! `qp_wire::frames`.
 //!
 //! # Export
 //! A mission becomes `NAV_TAKEOFF` to the start (at the start's altitude), `NAV_WAYPOINT` for
@@ -30,7 +30,7 @@ use crate::mission::Mission;
 use mavlink::dialects::common::{MavCmd, MavFrame, MISSION_ITEM_INT_DATA};
 use mavlink::{MavlinkVersion, MessageData};
 use nalgebra::Vector3;
-use qp_sitl::frames::{ned_to_enu, Ned};
+use qp_wire::frames::{ned_to_enu, Ned};
 use serde_json::{json, Value};
 use std::path::Path;
 

@@ -55,7 +55,7 @@ fn sitl_and_serve_sitl_fly_a_reposition_and_rtl_for_a_gcs() {
 /// stability of the vehicle it believes in, and the vehicle checks it again on itself. Here the
 /// two differ: `serve` believes the CrazyFlie's 60 ms motor lag, the external SITL's motors
 /// take 200 ms. MC_ROLL_P 10 → 40 keeps the linearised attitude loop stable at 60 ms (spectral
-/// radius 0.982) but not at 200 ms (1.006; `qp_sitl::params::AttitudeGains::loop_radius`, the
+/// radius 0.982) but not at 200 ms (1.006; `qp_wire::gains::AttitudeGains::loop_radius`, the
 /// rule both ends apply): `serve` passes it on, the vehicle refuses it, and the GCS must be told
 /// — the old value in a PARAM_VALUE, a "vehicle refused" STATUSTEXT, the old value read back.
 ///

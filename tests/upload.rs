@@ -4,7 +4,8 @@
 #![allow(deprecated)]
 
 use mavlink::dialects::common::{MavCmd, MavMessage, MavMissionResult};
-use qp_sitl::wire::{parse_datagram, Counters, Encoder};
+use qp_wire::framing::{parse_datagram, Encoder};
+use qp_wire::Counters;
 use quadpilot::app::upload::{upload_items, UploadConfig, UploadError};
 use quadpilot::gcs::mission_service::{
     MissionItem, MissionRejection, MissionService, ITEM_TIMEOUT,

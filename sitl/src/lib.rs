@@ -12,10 +12,3 @@ pub mod harness;
 pub mod link;
 pub mod params;
 pub mod sim;
-pub mod wire;
-
-// transitional: removed after the house merge (moved to qp_wire; other streams' branches still
-// name them here)
-pub use qp_wire::{frames, state, units};
-// transitional: removed after the house merge
-pub use qp_wire::{AttitudeTarget, Newtons, NormThrust, SimTime, VehicleState};

@@ -11,13 +11,10 @@ use qp_wire::units::{Newtons, NormThrust};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-// The gain table moved to qp_wire::gains and gravity to qp_wire::units.
-// transitional: `pub` removed after the house merge (other streams' branches name these here)
-pub use qp_wire::gains::{AttitudeGains, GainsError, ATTITUDE_PARAMS};
-// transitional: removed after the house merge
-pub use qp_wire::gains::{same_value, GainKind, GainParam};
-// transitional: `pub` removed after the house merge (stream F uses this path until then)
-pub use qp_wire::units::GRAVITY;
+// The onboard gain table lives in qp_wire::gains (the autopilot's parameter service shares it)
+// and gravity in qp_wire::units.
+use qp_wire::gains::AttitudeGains;
+use qp_wire::units::GRAVITY;
 
 /// Where the four rotors sit and which way they spin. Body frame FLU (x forward, y left, z up),
 /// viewed from above. "CW" rotors push a reaction torque of `+k_drag ω²` about body +z onto the
@@ -540,6 +537,7 @@ fn set_path(root: &mut serde_json::Value, path: &[String], value: serde_json::Va
 #[cfg(test)]
 mod tests {
     use super::*;
+    use qp_wire::gains::{GainsError, ATTITUDE_PARAMS};
 
     fn vehicles_dir() -> std::path::PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("vehicles")

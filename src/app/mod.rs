@@ -8,7 +8,6 @@ pub mod batch;
 pub mod error;
 pub mod fly;
 pub mod orchestrate;
-pub mod paced;
 pub mod plan;
 pub mod serve;
 pub mod signal;

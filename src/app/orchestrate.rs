@@ -3,11 +3,11 @@
 //! prepared mission, and attach the spawned SITL's ground truth to the flight. The flight
 //! itself is [`crate::flight::fly`]; this is the part of `fly` that owns processes and sockets.
 
-use super::paced::Paced;
 use super::{parse_udp_addr, CliError, FlyArgs};
 use crate::flight::{self, FlyConfig};
 use crate::mission::Mission;
 use crate::vehicle::in_process::InProcessVehicle;
+use crate::vehicle::paced::Paced;
 use crate::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
 
 /// The SITL configuration `fly` starts for a mission: at rest at the start point, in the air.
@@ -20,7 +20,7 @@ pub fn sitl_config_for(
     use qp_sitl::link::{Pacing, SitlConfig};
     let mut sc = SitlConfig::new(
         cfg.vehicle.clone(),
-        qp_sitl::VehicleState::at_rest(mission.start),
+        qp_wire::VehicleState::at_rest(mission.start),
     );
     // An ephemeral port: several `fly` runs (e.g. `batch`, tests) can run side by side.
     sc.bind = "127.0.0.1:0".parse().expect("literal address");

@@ -294,7 +294,7 @@ fn start_sitl(
         return Ok((parse_udp_addr(s)?, None));
     }
     let mut sc =
-        qp_sitl::link::SitlConfig::new(vehicle.clone(), qp_sitl::VehicleState::at_rest(home));
+        qp_sitl::link::SitlConfig::new(vehicle.clone(), qp_wire::VehicleState::at_rest(home));
     sc.bind = "127.0.0.1:0".parse().expect("literal address");
     sc.start_in_air = false;
     sc.ground_height = Some(floor);

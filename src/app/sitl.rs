@@ -62,7 +62,7 @@ pub fn sitl(a: &SitlArgs) -> CliResult {
     if !(a.control_rate.is_finite() && a.control_rate > 0.0) {
         return Err(CliError::bad("--control-rate must be positive"));
     }
-    let mut sc = SitlConfig::new(params, qp_sitl::VehicleState::at_rest(start));
+    let mut sc = SitlConfig::new(params, qp_wire::VehicleState::at_rest(start));
     sc.bind = parse_udp_addr(&a.bind)?;
     sc.start_in_air = a.in_air;
     sc.ground_height = ground.or(Some(start.z.min(0.0)));

@@ -14,7 +14,7 @@ use crate::vehicle::udp::{UdpVehicle, UdpVehicleConfig};
 use clap::Args;
 use nalgebra::Vector3;
 use qp_sitl::params::VehicleParams;
-use qp_sitl::VehicleState;
+use qp_wire::VehicleState;
 use std::path::PathBuf;
 use std::process::ExitCode;
 

@@ -52,8 +52,9 @@ use crate::mission::Mission;
 use crate::trajectory::FlatOutput;
 use nalgebra::Vector3;
 use navigator::{Job, MapContext, NavContext, Stage, StageEnd, Start};
-use qp_sitl::params::{AttitudeGains, VehicleParams};
-use qp_sitl::{AttitudeTarget, NormThrust, VehicleState};
+use qp_sitl::params::VehicleParams;
+use qp_wire::gains::AttitudeGains;
+use qp_wire::{AttitudeTarget, NormThrust, VehicleState};
 use std::sync::Arc;
 use std::time::Duration;
 

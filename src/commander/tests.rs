@@ -319,7 +319,7 @@ fn gains_back_from_the_wire_are_the_same_gains_and_a_real_change_is_adopted() {
     let (mut c, _) = setup();
     let mine = c.tuning().attitude;
     let mut wire = mine;
-    for p in qp_sitl::params::ATTITUDE_PARAMS {
+    for p in qp_wire::gains::ATTITUDE_PARAMS {
         // What the parameter protocol gives back: the value in wire units (deg/s for rate
         // limits) through float32, stored again in the vehicle's units.
         p.put(&mut wire, p.get(&mine) as f32 as f64);

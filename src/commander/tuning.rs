@@ -7,7 +7,7 @@ use crate::control::Gains;
 use crate::mission::Mission;
 use crate::vehicle::{GainOutcome, GainReport};
 use nalgebra::Vector3;
-use qp_sitl::params::AttitudeGains;
+use qp_wire::gains::AttitudeGains;
 
 /// Everything a GCS may tune live (the parameter protocol's table maps onto this).
 #[derive(Debug, Clone, Copy, PartialEq)]

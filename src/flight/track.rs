@@ -12,8 +12,9 @@ use crate::control::{Gains, PositionController, StatePredictor, VehicleBelief};
 use crate::trajectory::{FlatOutput, TimeAllocation, Trajectory};
 use crate::vehicle::VehicleLink;
 use nalgebra::Vector3;
-use qp_sitl::params::{VehicleParams, GRAVITY};
-use qp_sitl::VehicleState;
+use qp_sitl::params::VehicleParams;
+use qp_wire::units::GRAVITY;
+use qp_wire::VehicleState;
 use serde::Serialize;
 use std::time::Instant;
 

@@ -9,13 +9,13 @@
 //!
 //! Altitudes: COMMAND_LONG takeoff/reposition altitudes are AMSL (as PX4 reads them); with
 //! COMMAND_INT the frame says (GLOBAL*: AMSL, *RELATIVE_ALT*: above home, LOCAL_NED: metres ×1e4
-//! in x/y and z down). Lat/lon go through [`crate::geo`], NED through `qp_sitl::frames`.
+//! in x/y and z down). Lat/lon go through [`crate::geo`], NED through `qp_wire::frames`.
 
 use crate::commander::{Rejection, Request};
 use crate::geo::{self, GeoOrigin, LatLonAlt};
 use mavlink::dialects::common as mav;
 use nalgebra::Vector3;
-use qp_sitl::frames::{ned_to_enu, Ned};
+use qp_wire::frames::{ned_to_enu, Ned};
 
 /// MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (PX4/ArduPilot).
 pub const FORCE_MAGIC: f32 = 21196.0;
@@ -263,9 +263,9 @@ pub fn result_of(r: &Result<(), Rejection>) -> mav::MavResult {
     }
 }
 
-/// COMMAND_ACK to the sender: the vehicle link's ([`qp_sitl::wire::command_ack`]), the same
+/// COMMAND_ACK to the sender: the vehicle link's ([`qp_wire::codec::command_ack`]), the same
 /// message on both links.
-pub use qp_sitl::wire::command_ack as ack;
+pub use qp_wire::codec::command_ack as ack;
 
 #[cfg(test)]
 mod tests {

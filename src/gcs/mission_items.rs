@@ -5,7 +5,7 @@
 //! AMSL and relative-altitude, MISSION for DO_ items), supported commands (NAV_TAKEOFF,
 //! NAV_WAYPOINT, NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED), every position inside the
 //! bounds and clear of the blocks by the planning inflation. Local NED goes through
-//! `qp_sitl::frames` (the one place frames convert); global positions through the mission's
+//! `qp_wire::frames` (the one place frames convert); global positions through the mission's
 //! origin ([`crate::geo`], the one geodesy). Each problem names the item and maps onto the
 //! MISSION_ACK result the spec has for it. [`MissionItem`] is the one mission-item type: decoded
 //! from and encoded to `MISSION_ITEM_INT`/`MISSION_ITEM` here, stored by the mission service,
@@ -22,7 +22,7 @@ use mavlink::dialects::common::{
     MavCmd, MavFrame, MavMissionType, MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA,
 };
 use nalgebra::Vector3;
-use qp_sitl::frames::{ned_to_enu, Ned};
+use qp_wire::frames::{ned_to_enu, Ned};
 
 /// Whether `frame` carries latitude/longitude (degrees × 1e7 in `MISSION_ITEM_INT`).
 pub fn is_global(frame: MavFrame) -> bool {
@@ -430,7 +430,7 @@ pub fn to_steps(items: &[MissionItem], ctx: &ItemContext) -> Result<Vec<MissionS
 /// as a GCS downloads it). `land_xy` is where a LAND without a position lands (the goal).
 pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<MissionItem> {
     use mav::MavCmd as C;
-    use qp_sitl::frames::enu_to_ned;
+    use qp_wire::frames::enu_to_ned;
     let ned = mav::MavFrame::MAV_FRAME_LOCAL_NED;
     steps
         .iter()

@@ -34,7 +34,7 @@ use mavlink::dialects::common as mav;
 use mavlink::{MavHeader, Message as _};
 use mission_items::ItemContext;
 use mission_service::{MissionItem, MissionRejection, MissionService};
-use qp_sitl::wire::{self, MavMessage};
+use qp_wire::codec::{self as wire, MavMessage};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

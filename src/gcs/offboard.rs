@@ -11,7 +11,7 @@
 use crate::commander::OffboardSetpoint;
 use mavlink::dialects::common as mav;
 use nalgebra::Vector3;
-use qp_sitl::frames::{ned_to_enu, yaw_ned_to_enu, Ned};
+use qp_wire::frames::{ned_to_enu, yaw_ned_to_enu, Ned};
 
 /// Why a setpoint was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -17,8 +17,8 @@
 use crate::commander::Tuning;
 use mavlink::dialects::common as mav;
 use mavlink::types::CharArray;
-use qp_sitl::params::ATTITUDE_PARAMS;
-use qp_sitl::wire::MavMessage;
+use qp_wire::codec::MavMessage;
+use qp_wire::gains::ATTITUDE_PARAMS;
 
 /// The wire type of a parameter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -50,7 +50,7 @@ macro_rules! p {
     };
 }
 
-/// One onboard attitude gain (`qp_sitl::params::ATTITUDE_PARAMS[$i]`, PX4's name, range and
+/// One onboard attitude gain (`qp_wire::gains::ATTITUDE_PARAMS[$i]`, PX4's name, range and
 /// wire unit): the commander forwards a change to the vehicle.
 macro_rules! att {
     ($i:literal) => {
@@ -270,7 +270,7 @@ mod tests {
             disarm_land_s: 0.5,
             acceptance_radius: 0.2,
             takeoff_height: 1.0,
-            attitude: qp_sitl::params::AttitudeGains::default(),
+            attitude: qp_wire::gains::AttitudeGains::default(),
         }
     }
 

@@ -7,13 +7,13 @@
 //! MESSAGE_INTERVAL). `MAV_CMD_REQUEST_MESSAGE` asks for one message now (AUTOPILOT_VERSION,
 //! HOME_POSITION, GPS_GLOBAL_ORIGIN, or any streamed one). [`Streams`] is the schedule, a pure
 //! state machine fed the wall time; [`build`] translates the snapshot into wire messages (frames
-//! through `qp_sitl::frames`, the only place frames convert).
+//! through `qp_wire::frames`, the only place frames convert).
 
 use crate::commander::{FlightMode, LandedState, Snapshot};
 use crate::geo;
 use mavlink::dialects::common as mav;
-use qp_sitl::frames::{enu_flu_to_ned_frd, enu_to_ned, flu_to_frd, yaw_enu_to_ned};
-use qp_sitl::wire::{self, MavMessage};
+use qp_wire::codec::{self as wire, MavMessage};
+use qp_wire::frames::{enu_flu_to_ned_frd, enu_to_ned, flu_to_frd, yaw_enu_to_ned};
 use std::time::{Duration, Instant};
 
 pub const ID_HEARTBEAT: u32 = 0;

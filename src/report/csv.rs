@@ -231,13 +231,13 @@ mod tests {
         let mut w = csv::Writer::from_writer(Vec::new());
         let tick = Tick {
             t: 0.0,
-            state: qp_sitl::VehicleState::at_rest(nalgebra::Vector3::zeros()),
+            state: qp_wire::VehicleState::at_rest(nalgebra::Vector3::zeros()),
             truth: None,
             reference: crate::trajectory::FlatOutput::hold(nalgebra::Vector3::zeros(), 0.0),
             output: crate::control::ControlOutput {
-                target: qp_sitl::AttitudeTarget::level(0.0, qp_sitl::NormThrust(0.5)),
+                target: qp_wire::AttitudeTarget::level(0.0, qp_wire::NormThrust(0.5)),
                 force: nalgebra::Vector3::zeros(),
-                thrust: qp_sitl::Newtons(0.3),
+                thrust: qp_wire::Newtons(0.3),
                 saturated: false,
                 integral_accel: nalgebra::Vector3::zeros(),
             },

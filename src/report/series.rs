@@ -175,7 +175,7 @@ impl Actuators {
             rotor_max: vehicle.rotor_speed_max,
             rotor_hover: vehicle.hover_rotor_speed(),
             max_thrust: vehicle.max_thrust().0,
-            weight: vehicle.mass * qp_sitl::params::GRAVITY,
+            weight: vehicle.mass * qp_wire::units::GRAVITY,
             saturated_fraction: m.saturated_fraction,
         }
     }
@@ -338,7 +338,7 @@ mod tests {
             rotor_max: v.rotor_speed_max,
             rotor_hover: v.hover_rotor_speed(),
             max_thrust: v.max_thrust().0,
-            weight: v.mass * qp_sitl::params::GRAVITY,
+            weight: v.mass * qp_wire::units::GRAVITY,
             saturated_fraction: 0.1,
         };
         let dir = std::env::var_os("QUADPILOT_KEEP_PLOTS")

@@ -8,8 +8,8 @@ use crate::report::progress;
 use crate::trajectory::FlatOutput;
 use crate::vehicle::VehicleLink;
 use nalgebra::Vector3;
-use qp_sitl::params::GRAVITY;
-use qp_sitl::VehicleState;
+use qp_wire::units::GRAVITY;
+use qp_wire::VehicleState;
 use serde::Serialize;
 use std::path::Path;
 

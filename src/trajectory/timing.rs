@@ -24,7 +24,7 @@
 use nalgebra::Vector3;
 
 use super::{BoundaryConditions, Trajectory, TrajectoryError};
-use qp_sitl::params::GRAVITY;
+use qp_wire::units::GRAVITY;
 
 /// Default cruise speed limit for a CrazyFlie 2.0 (m/s); see the module docs.
 pub const CRAZYFLIE_MAX_SPEED: f64 = 1.0;

@@ -4,7 +4,8 @@
 //! same code. Two implementations: [`udp::UdpVehicle`] (MAVLink over UDP to the SITL, the
 //! default path of `quadpilot fly`) and [`in_process::InProcessVehicle`] (the SITL harness in
 //! this process: fast batch runs, unit tests); [`param_client`] is their shared, pure client of
-//! the parameter protocol for the onboard gains.
+//! the parameter protocol for the onboard gains, and [`paced::Paced`] keeps an in-process flight
+//! no faster than the wall clock.
 //!
 //! Tick protocol, both: `next_state` returns the state of the vehicle's current tick;
 //! `send_target(t, state.time)` answers it. If `next_state` is called again without an answer,
@@ -12,6 +13,7 @@
 //! counting) — over UDP this is an all-ignore `SET_ATTITUDE_TARGET`.
 
 pub mod in_process;
+pub mod paced;
 pub mod param_client;
 pub mod udp;
 

@@ -29,7 +29,7 @@ use crate::trajectory::{FlatOutput, TimeAllocation, Trajectory};
 use crate::world::World;
 use nalgebra::Vector3;
 use qp_sitl::params::VehicleParams;
-use qp_sitl::VehicleState;
+use qp_wire::VehicleState;
 
 /// Touchdown: within this height of the surface below…
 pub(super) const TOUCHDOWN_HEIGHT: f64 = 0.03;

@@ -4,8 +4,8 @@
 //! straight through.
 
 use crate::vehicle::{Battery, GainReport, VehicleLink};
-use qp_sitl::params::AttitudeGains;
-use qp_sitl::{AttitudeTarget, SimTime, VehicleState};
+use qp_wire::gains::AttitudeGains;
+use qp_wire::{AttitudeTarget, SimTime, VehicleState};
 use std::time::{Duration, Instant};
 
 /// A [`VehicleLink`] that keeps simulated time no faster than the wall clock.
