@@ -193,11 +193,9 @@ fn a_batch_with_a_failed_run_exits_1_and_its_row_says_failed() {
 /// `fly` and friends. `batch` with the lab vehicle must fly the lab (its latency and noise), as
 /// `fly` does: the same run, the same figures.
 ///
-/// Fails today: `batch` flies the nominal vehicle (RMS 0.582 cm on grid_forest, the same as
-/// without the lab) while `fly` flies the lab (0.778 cm): `cli::fly` applies
-/// `SimArgs::with_vehicle_realism`, `batch::run_one` does not.
+/// Found by this test: `batch` used to fly the nominal vehicle (RMS 0.582 cm on grid_forest, the
+/// same as without the lab) while `fly` flew the lab (0.778 cm).
 #[test]
-#[ignore = "bug: batch ignores a vehicle file's realism section (fly applies it, batch::run_one does not)"]
 fn batch_flies_a_vehicle_files_realism_like_fly() {
     let lab = "sitl/vehicles/crazyflie_lab.json";
     let (code, fly) = fly_json(&[

@@ -121,7 +121,7 @@ fn mission_name(path: &Path) -> String {
 /// Fly one mission with one seed; every failure becomes a row.
 pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
     let wall = Instant::now();
-    let fly = FlyArgs {
+    let mut fly = FlyArgs {
         mission: path.to_path_buf(),
         json: false,
         out: None,
@@ -139,6 +139,8 @@ pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
     let mut row = BatchRow::error(path, seed);
     let result = (|| -> Result<Metrics, CliError> {
         let (mission, mut cfg) = fly.common.load(&fly.mission)?;
+        // The vehicle file's lab realism, as `fly` applies it (one rule, SimArgs's).
+        fly.sim = fly.sim.with_vehicle_realism(&cfg.vehicle);
         cfg.latency = fly.sim.known_latency();
         let prep = flight::prepare(&mission, &cfg)?;
         let flight = fly_prepared(&prep, &cfg, &fly)?;
