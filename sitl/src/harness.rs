@@ -44,6 +44,11 @@ pub struct HarnessConfig {
     /// Wind and gusts.
     #[serde(default)]
     pub wind: WindConfig,
+    /// A motor failure: at this simulated time, s, the vehicle cuts its motors and disarms
+    /// (reported as [`HarnessEvent::MotorCut`], a STATUSTEXT over MAVLink). A fault for testing
+    /// that the autopilot watches its vehicle; `None`: never.
+    #[serde(default)]
+    pub motor_cut_at: Option<f64>,
 }
 
 impl Default for HarnessConfig {
@@ -54,6 +59,7 @@ impl Default for HarnessConfig {
             mocap: MocapConfig::default(),
             seed: 0,
             wind: WindConfig::default(),
+            motor_cut_at: None,
         }
     }
 }
@@ -75,6 +81,13 @@ impl HarnessConfig {
         self.faults.validate().map_err(HarnessError::Config)?;
         self.mocap.validate().map_err(HarnessError::Config)?;
         self.wind.validate().map_err(HarnessError::Config)?;
+        if let Some(t) = self.motor_cut_at {
+            if !(t.is_finite() && t >= 0.0) {
+                return Err(HarnessError::Config(format!(
+                    "motor_cut_at must be a time ≥ 0 s, got {t}"
+                )));
+            }
+        }
         Ok(())
     }
 }
@@ -90,6 +103,8 @@ pub enum HarnessError {
 pub enum HarnessEvent {
     /// The commander watchdog changed state.
     Watchdog { from: Watchdog, to: Watchdog },
+    /// The motors failed ([`HarnessConfig::motor_cut_at`]): cut, and the vehicle disarmed.
+    MotorCut,
 }
 
 /// What the parameter service has done.
@@ -120,6 +135,8 @@ pub struct Harness {
     mocap: Mocap,
     wind: Wind,
     last_watchdog: Watchdog,
+    /// The configured motor failure has happened.
+    motors_failed: bool,
     events: Vec<HarnessEvent>,
 }
 
@@ -154,6 +171,7 @@ impl Harness {
             mocap,
             wind: Wind::new(cfg.wind, derive_seed(cfg.seed, 3)),
             last_watchdog: sim.watchdog(),
+            motors_failed: false,
             events: Vec::new(),
             sim,
             cfg,
@@ -216,6 +234,14 @@ impl Harness {
             self.mocap.record(&self.sim.state(), self.now_ms);
         }
         self.service_params();
+        if let Some(at) = self.cfg.motor_cut_at {
+            let due = self.now_ms as f64 * PHYSICS_DT >= at;
+            if due && !self.motors_failed && self.sim.is_armed() {
+                self.motors_failed = true;
+                self.sim.disarm();
+                self.events.push(HarnessEvent::MotorCut);
+            }
+        }
         let wd = self.sim.watchdog();
         if wd != self.last_watchdog {
             self.events.push(HarnessEvent::Watchdog {
@@ -362,6 +388,7 @@ pub fn describe_event(e: &HarnessEvent, params: &VehicleParams) -> String {
             ),
             Watchdog::Cut => "watchdog: landed, motors cut".to_string(),
         },
+        HarnessEvent::MotorCut => "motor failure: motors cut, disarmed".to_string(),
     }
 }
 
@@ -430,6 +457,7 @@ mod tests {
             .iter()
             .map(|e| match e {
                 HarnessEvent::Watchdog { to, .. } => *to,
+                HarnessEvent::MotorCut => unreachable!("no motor failure configured"),
             })
             .collect();
         assert_eq!(
@@ -480,5 +508,29 @@ mod tests {
             }
         }
         assert_eq!(at, Some(40));
+    }
+
+    #[test]
+    fn a_motor_failure_disarms_the_vehicle_at_its_time_and_says_so() {
+        let mut h = hover_harness(HarnessConfig {
+            motor_cut_at: Some(0.3),
+            ..HarnessConfig::default()
+        });
+        let mut cut_at = None;
+        for _ in 0..100 {
+            h.advance_tick();
+            let ev = h.take_events();
+            if ev.contains(&HarnessEvent::MotorCut) {
+                assert!(cut_at.is_none(), "one failure, reported once");
+                cut_at = Some(h.sim().time());
+                assert!(!h.sim().is_armed());
+            }
+        }
+        let t = cut_at.expect("the failure happened");
+        assert!((0.3..0.3 + 0.011).contains(&t.secs()), "at {t:?}");
+        assert_eq!(
+            describe_event(&HarnessEvent::MotorCut, h.sim().params()),
+            "motor failure: motors cut, disarmed"
+        );
     }
 }

@@ -210,6 +210,10 @@ pub struct SimArgs {
     /// Random gusts: standard deviation of the gust speed per axis, m/s (1 s correlation).
     #[arg(long, default_value_t = 0.0)]
     pub gust_std: f64,
+    /// A motor failure at this simulated time, s: the vehicle cuts its motors and disarms (a
+    /// fault for testing that the autopilot notices; the SITL says so in a STATUSTEXT).
+    #[arg(long, value_name = "SECONDS")]
+    pub motor_cut_at: Option<f64>,
 }
 
 impl SimArgs {
@@ -283,6 +287,7 @@ impl SimArgs {
                 gust_std: self.gust_std,
                 ..Default::default()
             },
+            motor_cut_at: self.motor_cut_at,
         };
         cfg.validate().map_err(|e| CliError::BadInput(e.into()))?;
         Ok(cfg)

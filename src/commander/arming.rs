@@ -42,7 +42,7 @@ impl Commander {
             return Err(Rejection::Denied("not landed".into()));
         }
         self.actions.push(Action::Arm);
-        self.armed_idle_since = Some(self.sim_now());
+        self.armed_idle_since = Some(now);
         Ok(())
     }
 
@@ -53,6 +53,7 @@ impl Commander {
         if !force && !self.landed() {
             return Err(Rejection::Denied("in the air: land first".into()));
         }
+        self.cancel_planning("disarm");
         self.actions.push(Action::Disarm);
         Ok(())
     }
@@ -80,7 +81,7 @@ impl Commander {
 
     /// Disarm `disarm_land_s` after touchdown, and when armed idle on the ground for
     /// `disarm_preflight_s` (0: never; not while offboard waits for its first setpoints).
-    pub(super) fn auto_disarm(&mut self, t: f64) {
+    pub(super) fn auto_disarm(&mut self, t: f64, now: WallTime) {
         if let Job::TouchedDown { since } = self.job {
             if self.armed && t - since >= self.tuning.disarm_land_s {
                 self.actions.push(Action::Disarm);
@@ -90,9 +91,13 @@ impl Commander {
                 }
             }
         }
-        if self.armed && matches!(self.job, Job::Ground) && self.mode != FlightMode::Offboard {
-            let since = *self.armed_idle_since.get_or_insert(t);
-            if self.tuning.disarm_preflight_s > 0.0 && t - since >= self.tuning.disarm_preflight_s {
+        let idle = matches!(self.job, Job::Ground) && self.planning.is_none();
+        if self.armed && idle && self.mode != FlightMode::Offboard {
+            // Wall time: this timer waits for a person (or a GCS script) between arming and
+            // the takeoff or mission start, who lives in wall time whatever `--speedup` is.
+            let since = *self.armed_idle_since.get_or_insert(now);
+            let idle_s = now.since(since).as_secs_f64();
+            if self.tuning.disarm_preflight_s > 0.0 && idle_s >= self.tuning.disarm_preflight_s {
                 self.say(Severity::Notice, "disarming: idle on the ground");
                 self.actions.push(Action::Disarm);
                 self.armed_idle_since = None;

@@ -30,19 +30,39 @@
 //! climbs and descents (next to the floor, where the planner's inflation forbids points) are
 //! checked against the blocks with the robot radius.
 //!
+//! Honest about the vehicle (issue 16): planning runs off the control loop (`planning.rs`;
+//! the vehicle holds on its setpoints meanwhile), an item is reached, a stage ends and a landing
+//! is detected only from the measured state (never by a timer: `navigator::follow`), and the
+//! vehicle's own reports (its armed state, its watchdog's texts) are watched: a vehicle that
+//! disarmed itself is not flown on.
+//!
 //! Failsafes: offboard setpoint loss (no setpoint for `offboard_loss_s` → hold, then land after
-//! `offboard_hold_s`), vehicle link loss (no state → no arming; in flight the SITL's own
-//! watchdog levels and lands), auto-disarm after landing and when armed idle on the ground.
+//! `offboard_hold_s`), tracking (the vehicle more than `track_error_max` off its reference for
+//! `track_error_s` → mission paused, hold or land per `track_loss_action`), an item missed
+//! (the vehicle at a stage's end never came within the acceptance radius of it → paused,
+//! holding), the vehicle disarming itself, vehicle link loss (no state → no arming; in flight
+//! the SITL's own watchdog levels and lands), auto-disarm after landing and when armed idle on
+//! the ground.
+//!
+//! Timers: those that wait for a person — the preflight idle disarm (`COM_DISARM_PRFLT`) and
+//! offboard setpoint loss (`COM_OF_LOSS_T`) — run on the wall clock, because a GCS and its user
+//! live in wall time whatever `--speedup` is (PX4 keeps them in simulated time: in lockstep SITL
+//! at 50× a 10 s idle disarm would fire 0.2 s after arming, before any GCS sends its
+//! MISSION_START). Those of the vehicle's physics — the disarm after touchdown, holds at
+//! waypoints, the tracking failsafe — run on simulated time, as they measure what the vehicle
+//! does.
 
 mod arming;
 mod failsafe;
 mod navigator;
+mod planning;
 #[cfg(test)]
 mod tests;
 mod thread;
 mod tuning;
 
 pub use failsafe::LINK_TIMEOUT;
+pub use planning::{PlanJob, PlanOutcome};
 pub use thread::{spawn, CommanderHandle, CommanderThread, Envelope, LoopConfig};
 pub use tuning::Tuning;
 
@@ -51,7 +71,8 @@ use crate::geo::GeoOrigin;
 use crate::mission::Mission;
 use crate::trajectory::FlatOutput;
 use nalgebra::Vector3;
-use navigator::{Job, MapContext, NavContext, Stage, StageEnd, Start};
+use navigator::{Job, MapContext, NavContext, StageEnd, Start};
+use planning::Planning;
 use qp_sitl::params::VehicleParams;
 use qp_wire::gains::AttitudeGains;
 use qp_wire::{AttitudeTarget, NormThrust, VehicleState};
@@ -171,6 +192,9 @@ pub struct OffboardSetpoint {
 
 /// Requests from the ground. Everything except `Offboard` is answered with `Result`.
 #[derive(Debug, Clone, PartialEq)]
+// `Tune` carries the whole tuning (~0.5 kB); requests are a few per second at most, so a
+// box would buy nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum Request {
     Arm {
         force: bool,
@@ -212,6 +236,10 @@ pub enum Rejection {
     /// Accepted but could not be carried out (MAV_RESULT_FAILED).
     #[error("failed: {0}")]
     Failed(String),
+    /// Accepted, then called off before it was done — a plan cancelled by a mode change, a
+    /// landing, a disarm or a newer request (MAV_RESULT_CANCELLED).
+    #[error("cancelled: {0}")]
+    Cancelled(String),
 }
 
 /// What the commander tells the loop to do this tick.
@@ -276,7 +304,8 @@ pub struct Commander {
     last_state: Option<VehicleState>,
     last_state_wall: Option<WallTime>,
     last_tick_sim: Option<f64>,
-    armed_idle_since: Option<f64>,
+    /// Armed and idle on the ground since (wall time: this timer waits for a person).
+    armed_idle_since: Option<WallTime>,
     /// When the last offboard setpoint arrived, and the setpoint.
     last_offboard: Option<WallTime>,
     offboard_sp: Option<OffboardSetpoint>,
@@ -288,6 +317,15 @@ pub struct Commander {
     reference: Option<FlatOutput>,
     /// The vehicle's attitude gains as it last confirmed them.
     attitude_confirmed: Option<AttitudeGains>,
+    /// The plan being made off the loop (see `planning.rs`), the jobs to hand out, the id of
+    /// the plan the last request started, and answers to requests whose plan is decided.
+    planning: Option<Planning>,
+    next_plan_id: u64,
+    plan_jobs: Vec<PlanJob>,
+    started_plan: Option<u64>,
+    answers: Vec<(u64, Result<(), Rejection>)>,
+    /// The tracking error has been above `track_error_max` since (sim time).
+    track_bad_since: Option<f64>,
 }
 
 impl Commander {
@@ -332,6 +370,12 @@ impl Commander {
             actions: Vec::new(),
             reference: None,
             attitude_confirmed: None,
+            planning: None,
+            next_plan_id: 0,
+            plan_jobs: Vec::new(),
+            started_plan: None,
+            answers: Vec::new(),
+            track_bad_since: None,
         }
     }
 
@@ -414,10 +458,6 @@ impl Commander {
             .unwrap_or_else(|| self.position())
     }
 
-    fn sim_now(&self) -> f64 {
-        self.last_state.map(|s| s.time.secs()).unwrap_or(0.0)
-    }
-
     /// What stage building needs of the commander, borrowed.
     fn nav(&self) -> NavContext<'_> {
         NavContext {
@@ -442,7 +482,25 @@ impl Commander {
     // ---------------------------------------------------------------------------------------
 
     /// Handle one request from the ground, received at wall time `now`.
+    ///
+    /// A request that needs a plan (mission start, reposition, RTL) answers `Ok` once its
+    /// planning has started ([`Commander::take_started_plan`] names it); its final answer comes
+    /// through [`Commander::take_answers`]. A request that changes what the vehicle does
+    /// cancels a plan being made.
     pub fn handle(&mut self, req: Request, now: WallTime) -> Result<(), Rejection> {
+        self.started_plan = None;
+        match &req {
+            Request::Land => self.cancel_planning("landing"),
+            Request::Takeoff { .. } => self.cancel_planning("takeoff"),
+            Request::SetMode(m) => {
+                // QGC selects AUTO.MISSION before its MISSION_START: that keeps the plan.
+                let keeps = *m == FlightMode::Mission && self.planning_mode() == Some(*m);
+                if !keeps {
+                    self.cancel_planning(&format!("mode changed to {m:?}"));
+                }
+            }
+            _ => {}
+        }
         match req {
             Request::Arm { force } => self.arm(force, now),
             Request::Disarm { force } => self.disarm(force),
@@ -499,13 +557,17 @@ impl Commander {
         if self.landed() {
             return Err(Rejection::Denied("landed".into()));
         }
-        let stages = self
-            .nav()
-            .rtl(self.reference_position())
-            .map_err(Rejection::Denied)?;
-        self.job = Job::Stages(stages);
-        self.set_mode(FlightMode::Rtl);
+        self.start_planning(planning::Purpose::Rtl);
         Ok(())
+    }
+
+    /// The mode the plan being made will fly in.
+    fn planning_mode(&self) -> Option<FlightMode> {
+        self.planning.as_ref().map(|p| match p.purpose {
+            planning::Purpose::Mission(_) => FlightMode::Mission,
+            planning::Purpose::Reposition(_) => FlightMode::Loiter,
+            planning::Purpose::Rtl => FlightMode::Rtl,
+        })
     }
 
     fn mission_start(&mut self, first: Option<u16>) -> Result<(), Rejection> {
@@ -531,25 +593,16 @@ impl Commander {
             target[1].unwrap_or(p.y),
             target[2].unwrap_or(p.z),
         );
-        let nav = self.nav();
-        let stage = nav.fly(p, &nav.leg(goal)).map_err(Rejection::Denied)?;
-        self.say(
-            Severity::Info,
-            format!(
-                "reposition to [{:.2}, {:.2}, {:.2}]: {:.1} s",
-                goal.x,
-                goal.y,
-                goal.z,
-                stage.traj.duration()
-            ),
-        );
-        self.job = Job::Stages(vec![stage]);
-        self.set_mode(FlightMode::Loiter);
+        self.start_planning(planning::Purpose::Reposition(goal));
         Ok(())
     }
 
     fn set_mission(&mut self, steps: Vec<MissionStep>) -> Result<(), Rejection> {
         self.check_mission(&steps).map_err(Rejection::Denied)?;
+        if self.planning_mode() == Some(FlightMode::Mission) {
+            self.cancel_planning("mission replaced");
+            self.set_mode(FlightMode::Loiter);
+        }
         if self.mode == FlightMode::Mission && !self.landed() {
             // PX4: a new mission while flying one: hold, the GCS restarts it.
             self.hold_here();
@@ -611,17 +664,6 @@ impl Commander {
         }
     }
 
-    fn hold_here(&mut self) {
-        let p = self.reference_position();
-        let yaw = self.reference.map(|r| r.yaw).unwrap_or(0.0);
-        self.job = Job::Hold(FlatOutput::hold(p, yaw));
-    }
-
-    /// Stages for `steps` from where the vehicle is now.
-    fn mission_stages(&self, steps: &[MissionStep]) -> Result<Vec<Stage>, String> {
-        self.nav().mission(&self.start(), steps)
-    }
-
     fn start_mission(&mut self) -> Result<(), Rejection> {
         if self.mission.is_empty() {
             return Err(Rejection::Denied("no mission".into()));
@@ -629,20 +671,15 @@ impl Commander {
         if !self.armed {
             return Err(Rejection::Temporarily("arm first".into()));
         }
+        if self.planning_mode() == Some(FlightMode::Mission) {
+            return Err(Rejection::Temporarily(
+                "the mission is being planned".into(),
+            ));
+        }
         let from = self.mission_current as usize;
         let steps: Vec<MissionStep> = self.mission[from.min(self.mission.len())..].to_vec();
-        let stages = self.mission_stages(&steps).map_err(|e| {
-            self.say(Severity::Critical, format!("mission plan failed: {e}"));
-            Rejection::Denied(e)
-        })?;
-        let total: f64 = stages.iter().map(|s| s.traj.duration() + s.hold_s).sum();
-        self.say(
-            Severity::Info,
-            format!("mission planned: {} stages, {:.1} s", stages.len(), total),
-        );
         self.mission_finished = false;
-        self.job = Job::Stages(stages);
-        self.set_mode(FlightMode::Mission);
+        self.start_planning(planning::Purpose::Mission(steps));
         Ok(())
     }
 
@@ -670,7 +707,8 @@ impl Commander {
             .job
             .reference(t, dt, self.offboard_sp.as_ref(), self.tuning.max_speed);
         self.advance_stages(state, t);
-        self.auto_disarm(t);
+        self.tracking_failsafe(state, reference.as_ref(), t);
+        self.auto_disarm(t, now);
         // Offboard from the ground: start tracking once armed.
         if self.mode == FlightMode::Offboard && self.armed && matches!(self.job, Job::Ground) {
             let p = self.position();
@@ -707,6 +745,19 @@ impl Commander {
                 self.job = Job::TouchedDown { since: t };
                 self.ctrl.reset();
                 self.say(Severity::Info, "landed");
+            }
+            Some(StageEnd::Missed { seq, miss }) => {
+                self.hold_here();
+                self.say(
+                    Severity::Warning,
+                    format!(
+                        "item {seq} not reached ({miss:.2} m from it, acceptance {:.2} m): \
+                         mission paused, holding",
+                        self.tuning.acceptance_radius
+                    ),
+                );
+                self.set_mode(FlightMode::Loiter);
+                self.failsafe = true;
             }
             Some(StageEnd::Finished(r)) => {
                 self.job = Job::Hold(FlatOutput::hold(r.pos, r.yaw));

@@ -34,6 +34,7 @@ fn run(c: &mut Commander, v: &mut InProcessVehicle, t0: WallTime, ticks: usize) 
     for _ in 0..ticks {
         let s = v.next_state().unwrap();
         let now = t0 + Duration::from_secs_f64(s.time.secs());
+        c.vehicle_report(v.take_report());
         let out = c.tick(&s, now);
         run_actions(c, v);
         if let Some(t) = out.target {
@@ -54,7 +55,20 @@ fn request(
     let now = t0 + Duration::from_secs_f64(s.time.secs());
     let res = c.handle(r, now);
     run_actions(c, v);
-    res
+    // Plans run inline here (the loop runs them on its planner thread); a request answered by
+    // its plan answers with the plan's result.
+    let started = c.take_started_plan();
+    for job in c.take_plan_jobs() {
+        c.plan_finished(job.run());
+    }
+    let answers = c.take_answers();
+    match started {
+        Some(id) if res.is_ok() => answers
+            .into_iter()
+            .find(|(i, _)| *i == id)
+            .map_or(res, |(_, r)| r),
+        _ => res,
+    }
 }
 
 #[test]
@@ -218,7 +232,8 @@ fn a_speed_change_does_not_stop_the_vehicle() {
     run(&mut c, &mut v, t0, 5);
     request(&mut c, &mut v, t0, Request::SetMission(steps.clone())).unwrap();
     let kinds: Vec<StageKind> = c
-        .mission_stages(&steps)
+        .nav()
+        .mission(&c.start(), &steps)
         .unwrap()
         .iter()
         .map(|s| s.kind)
@@ -443,4 +458,206 @@ fn block_top_round_trip(seed: u64) {
         "landed at {p}, home {home}"
     );
     assert!((p.z - 1.0).abs() < 1e-9, "on the table top again: {p}");
+}
+
+/// A commander and an in-process vehicle below the maze's start, the vehicle built by `edit`.
+fn setup_with(edit: impl FnOnce(&mut SitlConfig)) -> (Commander, InProcessVehicle) {
+    let (c, _) = setup();
+    let m = maze();
+    let ground = m.world.bounds.min.z;
+    let home = Vector3::new(m.start.x, m.start.y, ground);
+    let params = VehicleParams::preset("crazyflie").unwrap();
+    let mut sc = SitlConfig::new(params, VehicleState::at_rest(home));
+    sc.ground_height = Some(ground);
+    edit(&mut sc);
+    (c, InProcessVehicle::from_config(&sc).unwrap())
+}
+
+fn texts(events: &[Event]) -> Vec<String> {
+    events
+        .iter()
+        .filter_map(|e| match e {
+            Event::Text(_, t) => Some(t.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+fn reached(events: &[Event]) -> Vec<u16> {
+    events
+        .iter()
+        .filter_map(|e| match e {
+            Event::ItemReached(s) => Some(*s),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Item 1 of issue 16: while a plan is being made the loop keeps sending setpoints (the
+/// vehicle holds, its watchdog never acts), nothing is reached, and the plan, once back, is
+/// flown and answers the request.
+#[test]
+fn the_vehicle_holds_on_its_setpoints_while_the_mission_is_planned() {
+    let (mut c, mut v) = setup();
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 5);
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    request(&mut c, &mut v, t0, Request::Takeoff { z: Some(1.2) }).unwrap();
+    run(&mut c, &mut v, t0, 800);
+    assert_eq!(c.mode(), FlightMode::Loiter);
+    let hold = c.last_state.unwrap().position;
+    let now = t0 + Duration::from_secs_f64(c.last_state.unwrap().time.secs());
+    c.handle(Request::MissionStart { first: Some(1) }, now)
+        .unwrap();
+    let id = c.take_started_plan().expect("a plan was started");
+    let mut jobs = c.take_plan_jobs();
+    assert_eq!(jobs.len(), 1);
+    assert_eq!(
+        c.mode(),
+        FlightMode::Mission,
+        "the mode switches at once, as PX4's"
+    );
+    // A repeated MISSION_START while planning is turned away, not planned twice.
+    assert!(matches!(
+        c.handle(Request::MissionStart { first: None }, now),
+        Err(Rejection::Temporarily(_))
+    ));
+    // Five seconds of planning: a setpoint every tick, the vehicle where it was.
+    let mut events = Vec::new();
+    for _ in 0..500 {
+        let s = v.next_state().unwrap();
+        let out = c.tick(&s, t0 + Duration::from_secs_f64(s.time.secs()));
+        c.vehicle_report(v.take_report());
+        let target = out.target.expect("a setpoint every tick while planning");
+        v.send_target(&target, s.time).unwrap();
+        assert!(
+            (s.position - hold).norm() < 0.05,
+            "{} vs {hold}",
+            s.position
+        );
+        events.extend(c.take_events());
+    }
+    assert!(reached(&events).is_empty(), "{events:?}");
+    assert!(
+        !texts(&events).iter().any(|t| t.starts_with("vehicle:")),
+        "the vehicle's watchdog never acted: {events:?}"
+    );
+    assert!(c.take_answers().is_empty(), "the answer waits for the plan");
+    c.plan_finished(jobs.remove(0).run());
+    assert_eq!(c.take_answers(), vec![(id, Ok(()))]);
+    let events = run(&mut c, &mut v, t0, 6000);
+    let n = c.mission.len() as u16;
+    assert_eq!(
+        reached(&events),
+        (1..n).collect::<Vec<_>>(),
+        "{:?}",
+        texts(&events)
+    );
+}
+
+#[test]
+fn a_mode_change_cancels_planning_and_a_late_plan_is_not_flown() {
+    let (mut c, mut v) = setup();
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 5);
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    request(&mut c, &mut v, t0, Request::Takeoff { z: Some(1.2) }).unwrap();
+    run(&mut c, &mut v, t0, 800);
+    let home = c.home();
+    c.handle(
+        Request::Reposition {
+            target: [Some(home.x + 1.0), None, None],
+        },
+        t0,
+    )
+    .unwrap();
+    let id = c.take_started_plan().unwrap();
+    let job = c.take_plan_jobs().remove(0);
+    c.handle(Request::SetMode(FlightMode::Loiter), t0).unwrap();
+    let answers = c.take_answers();
+    assert!(
+        matches!(&answers[..], [(i, Err(Rejection::Cancelled(_)))] if *i == id),
+        "{answers:?}"
+    );
+    assert!(texts(&c.take_events())
+        .iter()
+        .any(|t| t.contains("planning cancelled")));
+    c.plan_finished(job.run());
+    assert!(c.take_answers().is_empty());
+    let before = c.last_state.unwrap().position;
+    run(&mut c, &mut v, t0, 300);
+    let after = c.last_state.unwrap().position;
+    assert!((after - before).norm() < 0.05, "held: {before} → {after}");
+}
+
+/// Items 2 and 3 of issue 16: the vehicle's motors fail mid-mission. The autopilot sees the
+/// vehicle disarm (its own report), says so, stops tracking, and reports nothing more reached.
+#[test]
+fn motors_cut_mid_mission_disarm_the_commander_and_nothing_more_is_reached() {
+    let (mut c, mut v) = setup_with(|sc| sc.harness.motor_cut_at = Some(6.0));
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 5);
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    request(&mut c, &mut v, t0, Request::MissionStart { first: None }).unwrap();
+    let mut events = Vec::new();
+    let mut cut_at = None;
+    for _ in 0..2000 {
+        let e = run(&mut c, &mut v, t0, 1);
+        if cut_at.is_none()
+            && texts(&e)
+                .iter()
+                .any(|t| t.starts_with("Disarmed by the vehicle"))
+        {
+            cut_at = Some(events.len());
+        }
+        events.extend(e);
+    }
+    let cut = cut_at.expect("the commander noticed the vehicle disarm");
+    let t = texts(&events);
+    assert!(
+        t.iter()
+            .any(|t| t == "vehicle: motor failure: motors cut, disarmed"),
+        "{t:?}"
+    );
+    assert!(
+        t.iter()
+            .any(|t| t.contains("Disarmed by the vehicle (motor failure")
+                && t.contains("mission paused")),
+        "{t:?}"
+    );
+    assert!(reached(&events[cut..]).is_empty(), "{events:?}");
+    assert!(reached(&events).len() < c.mission.len());
+    assert!(!c.is_armed());
+    let snap = c.snapshot(t0 + Duration::from_secs(20));
+    assert!(!snap.armed && !snap.mission_active && !snap.mission_finished);
+    assert!(snap.failsafe);
+    // Nothing is tracked with the motors off: no setpoint goes out.
+    let s = v.next_state().unwrap();
+    assert_eq!(c.tick(&s, t0 + Duration::from_secs(20)).target, None);
+    assert!(s.position.z < 0.05, "fell to the floor: {}", s.position);
+}
+
+/// Item 2 of issue 16: a vehicle too weak to climb (40 % of its thrust, the controller not
+/// knowing) never reaches the takeoff altitude: nothing is reported reached, the tracking
+/// failsafe says why and puts it down.
+#[test]
+fn a_vehicle_too_weak_to_climb_reaches_nothing_and_the_failsafe_says_why() {
+    let (mut c, mut v) = setup_with(|sc| sc.params.k_thrust *= 0.4);
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 5);
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    request(&mut c, &mut v, t0, Request::MissionStart { first: None }).unwrap();
+    let events = run(&mut c, &mut v, t0, 3000);
+    assert!(reached(&events).is_empty(), "{events:?}");
+    let t = texts(&events);
+    assert!(
+        t.iter().any(
+            |t| t.starts_with("Failsafe: the vehicle cannot follow its trajectory")
+                && t.contains("mission paused at item 0")
+                && t.ends_with("landing")
+        ),
+        "{t:?}"
+    );
+    assert!(!t.iter().any(|t| t.contains("mission finished")), "{t:?}");
+    assert!(!c.is_armed(), "put down and disarmed");
 }

@@ -12,18 +12,82 @@
 //! and events go out on a `tokio::sync::mpsc` unbounded channel. Sending on either needs no
 //! runtime, so the loop runs the same with or without one. Requests come in on a `std` channel,
 //! handled in arrival order.
+//!
+//! Planning never runs on this thread: the commander's [`PlanJob`]s go to one planner thread
+//! (`qp-planner`, jobs in order), and their outcomes come back on a channel polled every tick,
+//! so the vehicle gets its setpoint every tick however long A* takes. A request whose answer
+//! waits for a plan keeps its reply channel here until the commander decides it.
 
-use super::{Action, Commander, Event, Rejection, Request, Severity, Snapshot, WallTime};
+use super::{
+    Action, Commander, Event, PlanJob, PlanOutcome, Rejection, Request, Severity, Snapshot,
+    WallTime,
+};
 use crate::vehicle::VehicleLink;
+use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+/// The channel a request's answer goes back on.
+type Reply = tokio::sync::oneshot::Sender<Result<(), Rejection>>;
+
 /// A request with the channel its answer goes back on.
 pub struct Envelope {
     pub request: Request,
-    pub reply: Option<tokio::sync::oneshot::Sender<Result<(), Rejection>>>,
+    pub reply: Option<Reply>,
+}
+
+/// The planner thread the loop hands [`PlanJob`]s to, and the replies waiting for a plan.
+struct Planner {
+    jobs: mpsc::Sender<PlanJob>,
+    outcomes: mpsc::Receiver<PlanOutcome>,
+    waiting: HashMap<u64, Reply>,
+}
+
+impl Planner {
+    fn spawn() -> std::io::Result<Planner> {
+        let (jobs, job_rx) = mpsc::channel::<PlanJob>();
+        let (out_tx, outcomes) = mpsc::channel();
+        std::thread::Builder::new()
+            .name("qp-planner".into())
+            .spawn(move || {
+                for job in job_rx {
+                    if out_tx.send(job.run()).is_err() {
+                        break;
+                    }
+                }
+            })?;
+        Ok(Planner {
+            jobs,
+            outcomes,
+            waiting: HashMap::new(),
+        })
+    }
+
+    /// Hand the commander's new jobs to the planner thread.
+    fn submit(&mut self, commander: &mut Commander) {
+        for job in commander.take_plan_jobs() {
+            let id = job.id();
+            if self.jobs.send(job).is_err() {
+                self.waiting
+                    .remove(&id)
+                    .map(|r| r.send(Err(Rejection::Failed("the planner thread stopped".into()))));
+            }
+        }
+    }
+
+    /// Feed finished plans to the commander, and send every decided answer.
+    fn collect(&mut self, commander: &mut Commander) {
+        while let Ok(outcome) = self.outcomes.try_recv() {
+            commander.plan_finished(outcome);
+        }
+        for (id, result) in commander.take_answers() {
+            if let Some(reply) = self.waiting.remove(&id) {
+                let _ = reply.send(result);
+            }
+        }
+    }
 }
 
 /// The GCS side's handle on a running commander.
@@ -135,6 +199,7 @@ pub fn spawn(
         started,
     };
     let flag = stop.clone();
+    let mut planner = Planner::spawn()?;
     let thread = std::thread::Builder::new()
         .name("qp-commander".into())
         .spawn(move || -> anyhow::Result<()> {
@@ -154,7 +219,15 @@ pub fn spawn(
                             let _ = etx
                                 .send(Event::Text(Severity::Critical, "vehicle link lost".into()));
                         }
-                        serve_requests(&mut commander, &rx, &mut *vehicle, &etx, clock);
+                        serve_requests(
+                            &mut commander,
+                            &rx,
+                            &mut *vehicle,
+                            &etx,
+                            &mut planner,
+                            clock,
+                        );
+                        planner.collect(&mut commander);
                         *snapshot.lock().expect("snapshot lock") = commander.snapshot(clock());
                         std::thread::sleep(Duration::from_millis(20));
                         continue;
@@ -169,9 +242,20 @@ pub fn spawn(
                         pace = None; // fell behind (planning, a stall): restart the schedule
                     }
                 }
-                serve_requests(&mut commander, &rx, &mut *vehicle, &etx, clock);
+                commander.vehicle_report(vehicle.take_report());
+                serve_requests(
+                    &mut commander,
+                    &rx,
+                    &mut *vehicle,
+                    &etx,
+                    &mut planner,
+                    clock,
+                );
+                planner.collect(&mut commander);
                 let out = commander.tick(&state, clock());
                 run_actions(&mut commander, &mut *vehicle);
+                planner.submit(&mut commander);
+                planner.collect(&mut commander);
                 if let Some(t) = out.target {
                     vehicle.send_target(&t, state.time)?;
                 }
@@ -200,10 +284,13 @@ fn serve_requests(
     rx: &mpsc::Receiver<Envelope>,
     vehicle: &mut dyn VehicleLink,
     etx: &tokio::sync::mpsc::UnboundedSender<Event>,
+    planner: &mut Planner,
     clock: impl Fn() -> WallTime,
 ) {
     while let Ok(env) = rx.try_recv() {
         let mut result = commander.handle(env.request, clock());
+        // A request whose plan is being made is answered when the commander decides it.
+        let deferred = commander.take_started_plan().filter(|_| result.is_ok());
         // Arming/disarming is only done once the vehicle says so.
         let actions = commander.take_actions();
         for a in actions {
@@ -216,9 +303,18 @@ fn serve_requests(
         for e in commander.take_events() {
             let _ = etx.send(e);
         }
-        if let Some(reply) = env.reply {
-            let _ = reply.send(result);
+        match (env.reply, deferred) {
+            (Some(reply), Some(id)) => {
+                planner.waiting.insert(id, reply);
+            }
+            (Some(reply), None) => {
+                let _ = reply.send(result);
+            }
+            (None, _) => {}
         }
+        planner.submit(commander);
+        // Answers a request decided at once (a plan it cancelled).
+        planner.collect(commander);
     }
 }
 

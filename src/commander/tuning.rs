@@ -36,8 +36,14 @@ pub struct Tuning {
     pub disarm_preflight_s: f64,
     /// Disarm this long after touchdown, s.
     pub disarm_land_s: f64,
-    /// Mission item acceptance radius, m.
+    /// Mission item acceptance radius, m (PX4 NAV_ACC_RAD).
     pub acceptance_radius: f64,
+    /// Tracking failsafe: the vehicle this far from its reference, m (`QP_TRK_ERR`)…
+    pub track_error_max: f64,
+    /// … for this long (sim time), s (`QP_TRK_T`) cannot follow its trajectory.
+    pub track_error_s: f64,
+    /// Tracking failsafe action: 0 = hold where the vehicle is, 1 = land there (`QP_TRK_ACT`).
+    pub track_loss_action: i32,
     /// Default takeoff height above home, m.
     pub takeoff_height: f64,
     /// The onboard attitude/rate gains (they live on the vehicle: a change is sent over the
@@ -64,6 +70,9 @@ impl Tuning {
             disarm_preflight_s: 10.0,
             disarm_land_s: 0.5,
             acceptance_radius: 0.2,
+            track_error_max: 0.5,
+            track_error_s: 1.5,
+            track_loss_action: 0,
             takeoff_height: (mission.start.z - home.z).max(0.5),
             attitude: AttitudeGains::default(),
         }
@@ -86,6 +95,8 @@ impl Tuning {
             ("offboard_loss_s", self.offboard_loss_s),
             ("acceptance_radius", self.acceptance_radius),
             ("takeoff_height", self.takeoff_height),
+            ("track_error_max", self.track_error_max),
+            ("track_error_s", self.track_error_s),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("{name} must be positive, got {v}"));
@@ -106,6 +117,9 @@ impl Tuning {
         }
         if !(0..=1).contains(&self.offboard_loss_action) {
             return Err("offboard_loss_action must be 0 or 1".into());
+        }
+        if !(0..=1).contains(&self.track_loss_action) {
+            return Err("track_loss_action must be 0 or 1".into());
         }
         Ok(())
     }

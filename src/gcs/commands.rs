@@ -260,7 +260,23 @@ pub fn result_of(r: &Result<(), Rejection>) -> mav::MavResult {
         Err(Rejection::Temporarily(_)) => mav::MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
         Err(Rejection::Denied(_)) => mav::MavResult::MAV_RESULT_DENIED,
         Err(Rejection::Failed(_)) => mav::MavResult::MAV_RESULT_FAILED,
+        Err(Rejection::Cancelled(_)) => mav::MavResult::MAV_RESULT_CANCELLED,
     }
+}
+
+/// A command still being carried out (a plan being made) is acknowledged IN_PROGRESS this long
+/// after it arrived (a fast plan is answered before: no IN_PROGRESS at all)…
+pub const IN_PROGRESS_FIRST: std::time::Duration = std::time::Duration::from_millis(250);
+/// … and again this often until its final result, well inside a GCS's command timeout
+/// (QGroundControl resends after 3 s without an answer; MAVSDK after 1.5 s).
+pub const IN_PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_millis(1000);
+
+/// COMMAND_ACK MAV_RESULT_IN_PROGRESS, progress unknown (255), as the command protocol has a
+/// long-running command answer until its final result.
+pub fn in_progress(command: mav::MavCmd, to: &mavlink::MavHeader) -> mav::COMMAND_ACK_DATA {
+    let mut a = ack(command, mav::MavResult::MAV_RESULT_IN_PROGRESS, to);
+    a.progress = u8::MAX;
+    a
 }
 
 /// COMMAND_ACK to the sender: the vehicle link's ([`qp_wire::codec::command_ack`]), the same

@@ -493,7 +493,18 @@ impl Gcs {
                 let link = self.link.clone();
                 let cmd = c.command;
                 tokio::spawn(async move {
-                    let r = answer.await;
+                    let mut answer = std::pin::pin!(answer);
+                    let mut wait = commands::IN_PROGRESS_FIRST;
+                    let r = loop {
+                        match tokio::time::timeout(wait, &mut answer).await {
+                            Ok(r) => break r,
+                            Err(_) => {
+                                let a = commands::in_progress(cmd, &header);
+                                link.send_to(from, &MavMessage::COMMAND_ACK(a));
+                                wait = commands::IN_PROGRESS_EVERY;
+                            }
+                        }
+                    };
                     let result = commands::result_of(&r);
                     link.send_to(
                         from,

@@ -90,7 +90,7 @@ pub static PARAMS: &[ParamDef] = &[
     p!("MPC_TILTMAX_AIR", Real32, 5.0, 70.0, |t| t.max_tilt),
     p!("MPC_TKO_SPEED", Real32, 0.05, 3.0, |t| t.climb_speed),
     p!("MPC_XY_VEL_MAX", Real32, 0.05, 5.0, |t| t.max_speed),
-    p!("NAV_ACC_RAD", Real32, 0.02, 2.0, |t| t.acceptance_radius),
+    p!("NAV_ACC_RAD", Real32, 0.02, 200.0, |t| t.acceptance_radius),
     p!("QP_KD_X", Real32, 0.0, 100.0, |t| t.gains.kd.x),
     p!("QP_KD_Y", Real32, 0.0, 100.0, |t| t.gains.kd.y),
     p!("QP_KD_Z", Real32, 0.0, 100.0, |t| t.gains.kd.z),
@@ -111,6 +111,9 @@ pub static PARAMS: &[ParamDef] = &[
     p!("QP_OF_HOLD_T", Real32, 0.0, 60.0, |t| t.offboard_hold_s),
     p!("QP_PLAN_MARGIN", Real32, 0.0, 1.0, |t| t.plan_margin),
     p!("QP_PLAN_RES", Real32, 0.02, 1.0, |t| t.plan_resolution),
+    p!("QP_TRK_ACT", Int32, 0.0, 1.0, |t| t.track_loss_action),
+    p!("QP_TRK_ERR", Real32, 0.05, 100.0, |t| t.track_error_max),
+    p!("QP_TRK_T", Real32, 0.1, 60.0, |t| t.track_error_s),
 ];
 
 /// MPC_TILTMAX_AIR is in degrees on the wire, radians in [`Tuning`].
@@ -269,6 +272,9 @@ mod tests {
             disarm_preflight_s: 10.0,
             disarm_land_s: 0.5,
             acceptance_radius: 0.2,
+            track_error_max: 0.5,
+            track_error_s: 1.5,
+            track_loss_action: 0,
             takeoff_height: 1.0,
             attitude: qp_wire::gains::AttitudeGains::default(),
         }

@@ -9,7 +9,7 @@
 //! gains at the same tick.
 
 use super::param_client::{self, ParamClient};
-use super::{Battery, GainReport, VehicleLink};
+use super::{Battery, GainReport, VehicleLink, VehicleReport};
 use qp_sitl::harness::{describe_event, Harness};
 use qp_sitl::link::SitlConfig;
 use qp_wire::codec::{self, MavMessage};
@@ -124,6 +124,13 @@ impl InProcessVehicle {
 }
 
 impl VehicleLink for InProcessVehicle {
+    fn take_report(&mut self) -> VehicleReport {
+        VehicleReport {
+            armed: Some(self.harness.sim().is_armed()),
+            texts: self.take_status_texts(),
+        }
+    }
+
     fn battery(&self) -> Option<Battery> {
         let sim = self.harness.sim();
         Some(Battery {

@@ -74,6 +74,23 @@ pub trait VehicleLink {
     fn take_gain_reports(&mut self) -> Vec<GainReport> {
         Vec::new()
     }
+
+    /// What the vehicle has said of itself since the last call: its armed state (over MAVLink,
+    /// its HEARTBEAT's; confirmed arm/disarm commands count too) and its status texts (the
+    /// watchdog's levelling, landing and motor cut). The autopilot watches these as PX4
+    /// watches its own motor and estimator state: a vehicle that disarmed itself is not flown.
+    fn take_report(&mut self) -> VehicleReport {
+        VehicleReport::default()
+    }
+}
+
+/// See [`VehicleLink::take_report`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct VehicleReport {
+    /// The vehicle's armed state now (`None`: this link cannot tell).
+    pub armed: Option<bool>,
+    /// Status texts since the last report, oldest first.
+    pub texts: Vec<String>,
 }
 
 /// What became of one parameter set of [`VehicleLink::set_attitude_gains`].

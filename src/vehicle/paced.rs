@@ -3,7 +3,7 @@
 //! the SITL paces itself; in process nothing else would. Everything but `next_state` passes
 //! straight through.
 
-use crate::vehicle::{Battery, GainReport, VehicleLink};
+use crate::vehicle::{Battery, GainReport, VehicleLink, VehicleReport};
 use qp_wire::gains::AttitudeGains;
 use qp_wire::{AttitudeTarget, SimTime, VehicleState};
 use std::time::{Duration, Instant};
@@ -55,6 +55,10 @@ impl<V: VehicleLink> VehicleLink for Paced<V> {
     fn gains_pending(&self) -> usize {
         self.inner.gains_pending()
     }
+    fn take_report(&mut self) -> VehicleReport {
+        self.inner.take_report()
+    }
+
     fn take_gain_reports(&mut self) -> Vec<GainReport> {
         self.inner.take_gain_reports()
     }

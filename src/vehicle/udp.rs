@@ -26,7 +26,7 @@
 //! link cold, so no spinning; every other wait (connect, ACKs, parameters at connect) blocks.
 
 use super::param_client::{self, ParamClient};
-use super::{Battery, GainReport, VehicleLink};
+use super::{Battery, GainReport, VehicleLink, VehicleReport};
 use crate::tlog::TlogWriter;
 use anyhow::{anyhow, bail, Context};
 use mavlink::dialects::common as mav;
@@ -501,7 +501,11 @@ impl UdpVehicle {
                 }) {
                     let ack = self.acks.remove(i);
                     match ack.result {
-                        mav::MavResult::MAV_RESULT_ACCEPTED => return Ok(()),
+                        mav::MavResult::MAV_RESULT_ACCEPTED => {
+                            // The ACK is the vehicle's word until its next HEARTBEAT.
+                            self.armed = arm;
+                            return Ok(());
+                        }
                         mav::MavResult::MAV_RESULT_TEMPORARILY_REJECTED
                         | mav::MavResult::MAV_RESULT_IN_PROGRESS => break,
                         r => bail!("the SITL at {} refused to {what}: {r:?}", self.sitl),
@@ -546,6 +550,13 @@ fn send(socket: &UdpSocket, buf: &[u8]) -> anyhow::Result<()> {
 impl VehicleLink for UdpVehicle {
     fn battery(&self) -> Option<Battery> {
         self.battery
+    }
+
+    fn take_report(&mut self) -> VehicleReport {
+        VehicleReport {
+            armed: Some(self.armed),
+            texts: self.take_status_texts(),
+        }
     }
 
     fn arm(&mut self) -> anyhow::Result<()> {

@@ -98,9 +98,9 @@ def main(url):
         m.mav.param_set_send(1, 1, name.encode(), params[name], mavlink.MAV_PARAM_TYPE_REAL32)
         recv(m, ["PARAM_VALUE"], 3, cond=lambda p, n=name: p.param_id == n)
 
-    # Armed idle on the ground the vehicle disarms itself after COM_DISARM_PRFLT s of simulated
-    # time (10 s: 2.5 s of wall time at --speedup 4), which a loaded machine can spend between
-    # the arm and the takeoff below; that is not what this tests, so turn it off (0: never).
+    # Armed idle on the ground the vehicle disarms itself after COM_DISARM_PRFLT s of wall time
+    # (10 s), which a loaded machine can spend between the arm and the takeoff below; that is not
+    # what this tests, so turn it off (0: never).
     m.mav.param_set_send(1, 1, b"COM_DISARM_PRFLT", 0.0, mavlink.MAV_PARAM_TYPE_REAL32)
     v = recv(m, ["PARAM_VALUE"], 3, cond=lambda p: p.param_id == "COM_DISARM_PRFLT")
     check(v.param_value == 0.0, f"COM_DISARM_PRFLT = {v.param_value} after set 0")

@@ -1,7 +1,8 @@
 """pymavlink against `quadpilot serve missions/maze.json`: the two failsafes the other scripts
 turn off, each seen happen.
 1. Idle auto-disarm: with COM_DISARM_PRFLT = 3 s, arm and do nothing; the vehicle disarms by
-   itself ("disarming: idle on the ground"), not before those 3 s of simulated time.
+   itself ("disarming: idle on the ground"), not before those 3 s of wall time (a timer that
+   waits for a person runs on the wall clock whatever --speedup is).
 2. Land at once on offboard loss: with COM_OBL_ACT = 0, fly offboard to a point, stop the
    setpoints; after COM_OF_LOSS_T the vehicle goes straight from OFFBOARD to AUTO.LAND (no
    AUTO.LOITER between, as COM_OBL_ACT = 1 does, gcs_offboard.py), lands below the point on the
@@ -16,7 +17,7 @@ from gcs_common import (armed, check, command, connect, done, mavlink, mode_of, 
                         set_param)
 from gcs_offboard import Streamer, position_after
 
-IDLE_DISARM_S = 3.0        # simulated
+IDLE_DISARM_S = 3.0        # wall
 PATIENT_LOSS_S = 10.0      # wall: while the offboard flight itself is flown
 LOSS_S = 1.0               # wall: PX4's default, once the loss is the test
 LOITER, LAND, OFFBOARD = (4, 3), (4, 6), (6, 0)
@@ -28,17 +29,16 @@ def idle_disarm(m, fig, speedup):
     _, dt = command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1])
     t_armed = time.time() - dt   # the ACK answers the arm: it was armed no later than sent
     # Nothing else is sent; bounded waits for the vehicle to say it disarms, and to be disarmed
-    # (HEARTBEAT is 1 Hz, slower than the 3 s / speedup here: the text is the first evidence).
+    # (HEARTBEAT is 1 Hz of simulated time: the text is the first evidence).
     said = recv(m, ["STATUSTEXT"], 30, cond=lambda t: "idle" in t.text)
     waited = time.time() - t_armed
     fig["idle_disarm_wall_s"] = round(waited, 2)
     fig["idle_disarm_text"] = said.text
     recv(m, ["HEARTBEAT"], 5, cond=lambda h: not armed(h))
-    # The commander never runs ahead of SPEEDUP × wall time, so COM_DISARM_PRFLT simulated
-    # seconds are at least this much wall time.
-    check(waited >= IDLE_DISARM_S / speedup - 0.05,
+    # COM_DISARM_PRFLT waits for a person: wall-clock seconds, at any SPEEDUP.
+    check(waited >= IDLE_DISARM_S - 0.05,
           f"disarmed {waited:.2f} s after the arm, before COM_DISARM_PRFLT = {IDLE_DISARM_S} s "
-          f"(at speedup {speedup})")
+          f"of wall time (at speedup {speedup})")
     es = recv(m, ["EXTENDED_SYS_STATE"], 3)
     check(es.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND, f"landed_state {es.landed_state}")
 

@@ -207,6 +207,7 @@ impl Server {
                     Watchdog::Levelling => mav::MavSeverity::MAV_SEVERITY_WARNING,
                     Watchdog::Landing | Watchdog::Cut => mav::MavSeverity::MAV_SEVERITY_CRITICAL,
                 },
+                HarnessEvent::MotorCut => mav::MavSeverity::MAV_SEVERITY_EMERGENCY,
             };
             let text = describe_event(&e, self.harness.sim().params());
             self.say(sev, text);

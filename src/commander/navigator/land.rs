@@ -19,6 +19,7 @@ impl NavContext<'_> {
             t0: None,
             marks: seq.map(|s| vec![(s, end, to)]).unwrap_or_default(),
             hold_s: 0.0,
+            arrived: None,
         })
     }
 }

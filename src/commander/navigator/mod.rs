@@ -152,8 +152,10 @@ pub(super) struct Stage {
     pub t0: Option<f64>,
     /// (seq, time along traj, position) of mission items reached in this stage.
     pub marks: Vec<(u16, f64, Vector3<f64>)>,
-    /// Hold at the end this long, s.
+    /// Hold at the end this long, s, from the vehicle's first arrival there.
     pub hold_s: f64,
+    /// Sim time the vehicle first arrived at the end (after the reference ended).
+    pub arrived: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -256,6 +258,7 @@ impl NavContext<'_> {
             t0: None,
             marks,
             hold_s: 0.0,
+            arrived: None,
         })
     }
 
@@ -354,13 +357,23 @@ pub(super) enum StageEnd {
     TouchedDown,
     /// The last stage ended here: hold this.
     Finished(FlatOutput),
+    /// The vehicle is at the stage's end but never came within the acceptance radius of item
+    /// `seq` (closest now: `miss` m): it was not reached, and the mission cannot go on as if it
+    /// were.
+    Missed { seq: u16, miss: f64 },
 }
 
 /// Follow the first of `stages` (started, see [`Job::reference`]) at sim time `t` with the
-/// vehicle at `state`: an item is reached once its time has come and the vehicle is within
-/// `acceptance` of it (or 3 s later regardless); a stage ends at its end plus hold with the
-/// vehicle there (or 5 s later regardless), a descent at touchdown on the surface below. An
-/// ended stage is removed.
+/// vehicle at `state`, deciding everything from the measured state (PX4's mission_block): an
+/// item is reached when the vehicle is within `acceptance` of it once the reference has
+/// passed it (so a path that comes back past an item, or a speed zone that starts there, is
+/// not entered early); a stage ends once the reference has ended and the vehicle has
+/// been at its end for the stage's hold time, counted from its first arrival (PX4 counts a
+/// waypoint's hold from the first reach); a descent ends at touchdown on the surface below.
+/// No timer ever reaches an item or ends a stage: a vehicle that does not get there stays in
+/// the stage (the commander's tracking failsafe decides what then). An item still unreached
+/// when the vehicle is at the stage's end was missed: [`StageEnd::Missed`]. An ended stage
+/// is removed.
 pub(super) fn follow(
     stages: &mut Vec<Stage>,
     map: &MapContext,
@@ -374,10 +387,10 @@ pub(super) fn follow(
     };
     let tau = t - t0;
     let mut reached = Vec::new();
+    let descend = st.kind == StageKind::Descend;
     while let Some(&(seq, tm, p)) = st.marks.first() {
         let close = (state.position - p).norm() <= acceptance;
-        let descend = st.kind == StageKind::Descend;
-        if tau >= tm && (close || tau >= tm + 3.0) && !descend {
+        if !descend && close && tau >= tm {
             reached.push(seq);
             st.marks.remove(0);
         } else {
@@ -387,21 +400,35 @@ pub(super) fn follow(
     let end = st.traj.duration();
     let done = match st.kind {
         StageKind::Descend => {
+            // The land detector: low over the surface below and slow (a descent starts in
+            // the air, so the first half of its reference cannot be a touchdown).
             let below = map.surface_below(&state.position);
             let low = state.position.z <= below + TOUCHDOWN_HEIGHT;
             let slow = state.velocity.norm() <= TOUCHDOWN_SPEED;
-            (low && slow && tau >= 0.5 * end) || tau >= end + 5.0
+            low && slow && tau >= 0.5 * end
         }
         _ => {
-            tau >= end + st.hold_s
-                && st.marks.is_empty()
-                && (state.position - st.traj.sample(1e9).pos).norm() <= acceptance.max(0.1)
-                || tau >= end + st.hold_s + 5.0
+            let at_end = (state.position - st.traj.sample(1e9).pos).norm() <= acceptance.max(0.1);
+            if tau >= end && at_end {
+                let since = *st.arrived.get_or_insert(t);
+                if !st.marks.is_empty() {
+                    let (seq, _, p) = st.marks[0];
+                    let miss = (state.position - p).norm();
+                    return Progress {
+                        reached,
+                        end: Some(StageEnd::Missed { seq, miss }),
+                    };
+                }
+                t - since >= st.hold_s
+            } else {
+                false
+            }
         }
     };
     if !done {
         return Progress { reached, end: None };
     }
+    // A descent's mark is its LAND item, reached at touchdown.
     reached.extend(st.marks.iter().map(|m| m.0));
     let last = stages.remove(0);
     let end = if last.kind == StageKind::Descend {

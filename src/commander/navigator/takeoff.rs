@@ -25,6 +25,7 @@ impl NavContext<'_> {
             t0: None,
             marks: Vec::new(),
             hold_s: 0.0,
+            arrived: None,
         })
     }
 }

@@ -1,0 +1,218 @@
+//! Planning off the control loop.
+//!
+//! Why it exists: planning a mission, a reposition or a return to launch runs A* over the map
+//! and fits trajectories — milliseconds on a course map, seconds on a large outdoor field at a
+//! fine resolution. The control loop must never wait for it: a vehicle without setpoints for
+//! 0.5 s levels, and one on the ground has its motors cut by its watchdog. So a request that
+//! needs a plan does not plan: the commander hands out a [`PlanJob`] (everything planning reads,
+//! owned, so it can run on any thread), holds the vehicle where it is meanwhile (hover in the
+//! air, armed idle on the ground), and takes the [`PlanOutcome`] when it comes back
+//! ([`Commander::plan_finished`]). The request's answer waits for the outcome (the GCS link
+//! sends COMMAND_ACK IN_PROGRESS meanwhile); a mode change, a landing or a disarm while planning
+//! cancels it (its answer: cancelled), and a late outcome of a cancelled plan is dropped.
+//!
+//! The commander itself stays a pure state machine: who runs the job (a worker thread in
+//! `thread.rs`, inline in the tests) is the caller's business.
+
+use super::navigator::{MapContext, NavContext, Stage, Start};
+use super::{Commander, FlightMode, MissionStep, Rejection, Severity, Tuning};
+use crate::trajectory::FlatOutput;
+use nalgebra::Vector3;
+use qp_sitl::params::VehicleParams;
+use std::sync::Arc;
+
+/// What a plan is for.
+#[derive(Debug, Clone)]
+pub(super) enum Purpose {
+    /// The mission from `steps` (the mission from its current item), flown in AUTO.MISSION.
+    Mission(Vec<MissionStep>),
+    /// Fly to `goal` and hold there (DO_REPOSITION), in AUTO.LOITER.
+    Reposition(Vector3<f64>),
+    /// Return to launch and land (AUTO.RTL).
+    Rtl,
+}
+
+impl Purpose {
+    fn name(&self) -> &'static str {
+        match self {
+            Purpose::Mission(_) => "mission",
+            Purpose::Reposition(_) => "reposition",
+            Purpose::Rtl => "return to launch",
+        }
+    }
+
+    /// The mode the vehicle flies the plan in.
+    fn mode(&self) -> FlightMode {
+        match self {
+            Purpose::Mission(_) => FlightMode::Mission,
+            Purpose::Reposition(_) => FlightMode::Loiter,
+            Purpose::Rtl => FlightMode::Rtl,
+        }
+    }
+}
+
+/// One planning job: everything stage building reads, owned, so it runs on any thread.
+pub struct PlanJob {
+    id: u64,
+    map: Arc<MapContext>,
+    tuning: Tuning,
+    vehicle: VehicleParams,
+    home: Vector3<f64>,
+    start: Start,
+    purpose: Purpose,
+}
+
+/// The stages a [`PlanJob`] built, or why it could not.
+pub struct PlanOutcome {
+    id: u64,
+    stages: Result<Vec<Stage>, String>,
+}
+
+impl PlanJob {
+    /// The plan this job answers (the id [`Commander::plan_finished`] matches).
+    pub fn id(&self) -> u64 {
+        self.id
+    }
+
+    /// Plan. Pure: the same job gives the same stages on any thread.
+    pub fn run(self) -> PlanOutcome {
+        let nav = NavContext {
+            map: &self.map,
+            tuning: &self.tuning,
+            vehicle: &self.vehicle,
+            home: self.home,
+        };
+        let stages = match &self.purpose {
+            Purpose::Mission(steps) => nav.mission(&self.start, steps),
+            Purpose::Reposition(goal) => nav
+                .fly(self.start.reference, &nav.leg(*goal))
+                .map(|s| vec![s]),
+            Purpose::Rtl => nav.rtl(self.start.reference),
+        };
+        PlanOutcome {
+            id: self.id,
+            stages,
+        }
+    }
+}
+
+/// The plan being made now.
+#[derive(Debug, Clone)]
+pub(super) struct Planning {
+    pub id: u64,
+    pub purpose: Purpose,
+}
+
+impl Commander {
+    /// Start planning `purpose` from where the vehicle is now: the job goes out through
+    /// [`Commander::take_plan_jobs`]; meanwhile the vehicle holds (in the air) or idles (on the
+    /// ground), and the mode is already the plan's, as PX4 switches mode at once. A plan still
+    /// being made is cancelled.
+    pub(super) fn start_planning(&mut self, purpose: Purpose) -> u64 {
+        self.cancel_planning("replaced by a new request");
+        self.next_plan_id += 1;
+        let id = self.next_plan_id;
+        if !self.landed() {
+            self.hold_here();
+        }
+        let job = PlanJob {
+            id,
+            map: self.map.clone(),
+            tuning: self.tuning,
+            vehicle: self.vehicle.clone(),
+            home: self.home,
+            start: self.start(),
+            purpose: purpose.clone(),
+        };
+        self.set_mode(purpose.mode());
+        self.planning = Some(Planning { id, purpose });
+        self.plan_jobs.push(job);
+        self.started_plan = Some(id);
+        id
+    }
+
+    /// Planning jobs to run (off the control loop) since the last call.
+    pub fn take_plan_jobs(&mut self) -> Vec<PlanJob> {
+        std::mem::take(&mut self.plan_jobs)
+    }
+
+    /// The plan the request just handled started, if it did: its answer comes later, through
+    /// [`Commander::take_answers`] under this id.
+    pub fn take_started_plan(&mut self) -> Option<u64> {
+        self.started_plan.take()
+    }
+
+    /// Final answers to requests whose plan has finished or was cancelled, by plan id.
+    pub fn take_answers(&mut self) -> Vec<(u64, Result<(), Rejection>)> {
+        std::mem::take(&mut self.answers)
+    }
+
+    /// Whether a plan is being made.
+    pub fn is_planning(&self) -> bool {
+        self.planning.is_some()
+    }
+
+    /// Drop the plan being made (its answer: cancelled, and a STATUSTEXT says why).
+    pub(super) fn cancel_planning(&mut self, why: &str) {
+        if let Some(p) = self.planning.take() {
+            self.say(
+                Severity::Notice,
+                format!("{} planning cancelled: {why}", p.purpose.name()),
+            );
+            self.answers
+                .push((p.id, Err(Rejection::Cancelled(why.to_string()))));
+        }
+    }
+
+    /// A planning job came back: fly it (if it is still wanted) and answer its request.
+    pub fn plan_finished(&mut self, outcome: PlanOutcome) {
+        let Some(p) = self.planning.take_if(|p| p.id == outcome.id) else {
+            return; // cancelled or replaced meanwhile
+        };
+        let stages = match outcome.stages {
+            Ok(s) => s,
+            Err(e) => {
+                let text = format!("{} plan failed: {e}", p.purpose.name());
+                self.say(Severity::Critical, text);
+                if !self.landed() {
+                    self.hold_here();
+                }
+                self.set_mode(FlightMode::Loiter);
+                self.answers.push((p.id, Err(Rejection::Denied(e))));
+                return;
+            }
+        };
+        let total: f64 = stages.iter().map(|s| s.traj.duration() + s.hold_s).sum();
+        match &p.purpose {
+            Purpose::Mission(_) => {
+                self.say(
+                    Severity::Info,
+                    format!("mission planned: {} stages, {:.1} s", stages.len(), total),
+                );
+                self.mission_finished = false;
+            }
+            Purpose::Reposition(goal) => self.say(
+                Severity::Info,
+                format!(
+                    "reposition to [{:.2}, {:.2}, {:.2}]: {:.1} s",
+                    goal.x, goal.y, goal.z, total
+                ),
+            ),
+            Purpose::Rtl => self.say(
+                Severity::Info,
+                format!("return to launch planned: {total:.1} s"),
+            ),
+        }
+        self.job = super::navigator::Job::Stages(stages);
+        self.track_bad_since = None;
+        self.set_mode(p.purpose.mode());
+        self.answers.push((p.id, Ok(())));
+    }
+
+    /// Hold the reference where it is now (zero velocity).
+    pub(super) fn hold_here(&mut self) {
+        let p = self.reference_position();
+        let yaw = self.reference.map(|r| r.yaw).unwrap_or(0.0);
+        self.job = super::navigator::Job::Hold(FlatOutput::hold(p, yaw));
+    }
+}
