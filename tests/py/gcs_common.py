@@ -82,7 +82,10 @@ def command(m, cmd, params=(0, 0, 0, 0, 0, 0, 0), timeout=5.0, expect=mavlink.MA
     t0 = time.time()
     with SEND_LOCK:
         m.mav.command_long_send(1, 1, cmd, 0, *p)
-    ack = recv(m, ["COMMAND_ACK"], timeout, cond=lambda a: a.command == cmd)
+    # A command still being carried out (a plan being made) is acknowledged IN_PROGRESS until
+    # its final result, as the command protocol has it: wait for the final one.
+    ack = recv(m, ["COMMAND_ACK"], timeout,
+               cond=lambda a: a.command == cmd and a.result != mavlink.MAV_RESULT_IN_PROGRESS)
     dt = time.time() - t0
     if expect is not None:
         check(ack.result == expect, f"command {cmd}: result {ack.result}, expected {expect}")

@@ -64,7 +64,8 @@ def main(url):
                            mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, nan,
                            int(round(lat * 1e7)), int(round(lon * 1e7)),
                            TARGET_ENU[2] - home[2])
-    ack = recv(m, ["COMMAND_ACK"], 5, cond=lambda a: a.command == mavlink.MAV_CMD_DO_REPOSITION)
+    ack = recv(m, ["COMMAND_ACK"], 5, cond=lambda a: a.command == mavlink.MAV_CMD_DO_REPOSITION
+               and a.result != mavlink.MAV_RESULT_IN_PROGRESS)
     check(ack.result == mavlink.MAV_RESULT_ACCEPTED, f"DO_REPOSITION: result {ack.result}")
     target_ned = (TARGET_ENU[1], TARGET_ENU[0], -TARGET_ENU[2])
 
