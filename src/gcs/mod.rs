@@ -8,6 +8,8 @@
 //! - [`heartbeat`]: HEARTBEAT and PX4 custom modes.
 //! - [`streams`]: telemetry schedule (SET_MESSAGE_INTERVAL) and message builders.
 //! - [`commands`]: COMMAND_LONG / COMMAND_INT → commander requests, COMMAND_ACK.
+//! - [`connect`]: what a GCS asks on connect (PROTOCOL_VERSION, AVAILABLE_MODES, component
+//!   metadata, SYSTEM_TIME), answered as PX4 SITL answers it.
 //! - [`params`]: the parameter protocol over the commander's tuning.
 //! - [`offboard`]: SET_POSITION_TARGET_LOCAL_NED → offboard setpoints.
 //! - [`mission_service`]: the mission protocol state machine; [`mission_items`] holds the one
@@ -18,6 +20,7 @@
 //! commander; it holds no flight state of its own. tokio lives here and in `link` only.
 
 pub mod commands;
+pub mod connect;
 pub mod heartbeat;
 pub mod link;
 pub mod mission_client;
@@ -64,6 +67,8 @@ pub struct Gcs {
     /// tick). PARAM_SETs in quick succession must build on it, and a refused set must answer
     /// the value just set, not the one before. Cleared when the commander refuses it.
     tuning_in_flight: std::sync::Arc<std::sync::Mutex<Option<crate::commander::Tuning>>>,
+    /// The clocks GCSs tell us with SYSTEM_TIME.
+    clocks: connect::GcsClocks,
 }
 
 /// At most one STATUSTEXT about refused (unsigned, wrong-key, replayed) traffic per this.
@@ -149,6 +154,7 @@ impl Gcs {
             items,
             last_refusal_text: None,
             tuning_in_flight: Default::default(),
+            clocks: Default::default(),
         }
     }
 
@@ -375,6 +381,12 @@ impl Gcs {
             MavMessage::PARAM_SET(p) if for_us(p.target_system, p.target_component) => {
                 self.on_param_set(&p);
             }
+            MavMessage::SYSTEM_TIME(t) => {
+                let from = (header.system_id, header.component_id);
+                if let Some(line) = self.clocks.take(from, &t, link::unix_us()) {
+                    tracing::info!(target: "gcs", "{line}");
+                }
+            }
             MavMessage::MISSION_COUNT(_)
             | MavMessage::MISSION_ITEM_INT(_)
             | MavMessage::MISSION_ITEM(_)
@@ -487,7 +499,19 @@ impl Gcs {
             home: snap.home,
         };
         use mav::MavResult as R;
-        match commands::decode(&c, &reference) {
+        let decoded = match connect::answer(&c) {
+            None => commands::decode(&c, &reference),
+            Some(connect::Answer::Stream(id)) => commands::Decoded::RequestMessage(id),
+            Some(connect::Answer::Refuse(r)) => commands::Decoded::Ack(r),
+            Some(connect::Answer::Send(msgs)) => {
+                self.ack(from, &header, c.command, R::MAV_RESULT_ACCEPTED);
+                for m in &msgs {
+                    self.link.send_to(from, m);
+                }
+                return;
+            }
+        };
+        match decoded {
             commands::Decoded::Commander(req) => {
                 let answer = self.handle.send(req);
                 let link = self.link.clone();

@@ -45,10 +45,11 @@ pub const DEFAULT_RATES: &[(u32, f64)] = &[
     (ID_EXTENDED_SYS_STATE, 1.0),
 ];
 
-/// Messages that [`build`] can make (streamed or on request).
+/// Messages that [`build`] can make (streamed or on request), in id order.
 pub const BUILDABLE: &[u32] = &[
     ID_HEARTBEAT,
     ID_SYS_STATUS,
+    super::connect::ID_SYSTEM_TIME,
     ID_ATTITUDE,
     ID_ATTITUDE_QUATERNION,
     ID_LOCAL_POSITION_NED,
@@ -60,6 +61,7 @@ pub const BUILDABLE: &[u32] = &[
     ID_AUTOPILOT_VERSION,
     ID_HOME_POSITION,
     ID_EXTENDED_SYS_STATE,
+    super::connect::ID_CURRENT_MODE,
 ];
 
 #[derive(Debug, Clone)]
@@ -181,6 +183,7 @@ pub struct Context {
 pub fn capabilities() -> mav::MavProtocolCapability {
     use mav::MavProtocolCapability as C;
     C::MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        | C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
         | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
         | C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
         | C::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
@@ -289,6 +292,14 @@ pub fn build(id: u32, s: &Snapshot, ctx: &Context) -> Option<MavMessage> {
                     LandedState::Landing => L::MAV_LANDED_STATE_LANDING,
                 },
             })
+        }
+        // The connect sequence's (see `connect`).
+        super::connect::ID_SYSTEM_TIME => MavMessage::SYSTEM_TIME(super::connect::system_time(
+            super::link::unix_us(),
+            ctx.uptime,
+        )),
+        super::connect::ID_CURRENT_MODE => {
+            MavMessage::CURRENT_MODE(super::connect::current_mode(s.mode))
         }
         _ => return None,
     })
