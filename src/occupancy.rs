@@ -28,6 +28,15 @@ use nalgebra::Vector3;
 /// coordinates can only make the grid more conservative, never less.
 const FREE_EPS: f64 = 1e-9;
 
+/// The largest grid [`OccupancyGrid::auto_resolution`] chooses: 2^22 = 4.2M cells (0.5 MB of
+/// bits), 2.8× the largest course map (`test_window` at 0.1 m, 1.5M cells). Measured (release,
+/// 2-core machine shared with other builds; `benches/planner.rs`, group `field`): the 300 m
+/// field's north leg around its block plans at 0.96 m in ~21k expanded cells, 15–30 ms and
+/// 4 MB; at 2^24 cells (0.60 m) it took 77k cells and 60–86 ms — too close to a 100 ms budget
+/// on a loaded machine. A search that floods every free cell (a goal with no path) stays
+/// bounded too: at most 4.2M expansions.
+pub const AUTO_MAX_CELLS: u64 = 1 << 22;
+
 /// A bit-packed, padded, conservative occupancy grid. See the module doc for the invariant.
 #[derive(Debug, Clone)]
 pub struct OccupancyGrid {
@@ -174,6 +183,61 @@ impl OccupancyGrid {
             total *= (d[a] + 2) as u128;
         }
         (total < u32::MAX as u128).then_some(d)
+    }
+
+    /// The resolution the planning pipeline uses for a map whose caller asked for `requested`
+    /// (the mission's `resolution`): `requested` itself when the grid has at most
+    /// [`AUTO_MAX_CELLS`] cells — every course map, by two orders of magnitude — else `requested`
+    /// scaled on every axis by the smallest factor `n / 100` (`n` a whole number) that brings the
+    /// grid within [`AUTO_MAX_CELLS`], each axis rounded up to the centimetre.
+    ///
+    /// Why a cell budget: an A* leg around one obstacle expands a region whose size in cells
+    /// grows with the cube of (map size / resolution), so a resolution fixed in metres that is
+    /// right for a 10 m room (0.1 m: 0.3M cells) is hopeless for a 300 m field (3.6G cells; one
+    /// 150 m leg around a block expanded 15.4M cells in 6 s and held 1.6 GB). Keeping the cell
+    /// count bounded keeps a leg's cost in cells roughly the same at every map size: the 300 m ×
+    /// 300 m × 40 m field plans at 0.96 m (313 × 313 × 42), a 6.2 km × 6.2 km × 200 m field at
+    /// 12.5 m (496 × 496 × 16). The guarantee does not change with the resolution: a cell is free
+    /// only if its whole box clears the inflated blocks. What a coarser grid loses is gaps
+    /// narrower than about two cells plus twice the inflation; the planner then answers
+    /// "no path", and a finer resolution has to be asked for explicitly.
+    ///
+    /// Deterministic (integer search over `n`, no transcendental functions) and monotone: the
+    /// answer is never finer than `requested` on any axis.
+    pub fn auto_resolution(bounds: &Aabb, requested: &Vector3<f64>) -> Vector3<f64> {
+        let fits = |r: &Vector3<f64>| Self::cell_count_for(bounds, r) <= AUTO_MAX_CELLS as f64;
+        if fits(requested) {
+            return *requested;
+        }
+        // `requested` × n/100 in whole centimetres (≥ 1 cm). `x · n` is that in centimetres;
+        // the 1e-6 keeps a product such as 0.1 × 600 = 60.000000000000004 at 60 cm.
+        let at = |n: u64| requested.map(|x| (x * n as f64 - 1e-6).ceil().max(1.0) / 100.0);
+        // The cell count never grows with `n`; far enough out every axis is one cell.
+        if fits(&at(100)) {
+            return at(100);
+        }
+        let (mut lo, mut hi) = (100u64, 200u64);
+        while !fits(&at(hi)) {
+            (lo, hi) = (hi, hi.saturating_mul(2));
+        }
+        // Invariant: `at(lo)` has too many cells, `at(hi)` fits.
+        while hi - lo > 1 {
+            let mid = lo + (hi - lo) / 2;
+            if fits(&at(mid)) {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        at(hi)
+    }
+
+    /// Cells of a grid over `bounds` at `resolution` (unpadded, as [`Self::dims_for`] counts
+    /// them per axis, without its `u32` limit), as a float so it never overflows.
+    pub fn cell_count_for(bounds: &Aabb, resolution: &Vector3<f64>) -> f64 {
+        (0..3)
+            .map(|a| (bounds.size()[a] / resolution[a] - 1e-9).ceil().max(1.0))
+            .product()
     }
 
     /// Cells per axis (unpadded).
@@ -462,6 +526,48 @@ mod tests {
                 "[{a}, {b}) {value}"
             );
         }
+    }
+
+    #[test]
+    fn auto_resolution_keeps_small_maps_and_bounds_large_ones() {
+        let b = |e: [f64; 6]| Aabb::from_extents(e);
+        let fits = |bb: &Aabb, r: &Vector3<f64>| {
+            OccupancyGrid::cell_count_for(bb, r) <= AUTO_MAX_CELLS as f64
+        };
+        // The largest course map (test_window, 10 x 25 x 6 m) at 0.1 m (1.5M cells) and an
+        // anisotropic request: unchanged, bit for bit. At 0.05 m (12M cells) it is over budget
+        // and coarsened to the centimetre (0.07 m: 143 x 358 x 86 = 4.4M cells does not fit).
+        let window = b([0.0, 10.0, -5.0, 20.0, 0.0, 6.0]);
+        for r in [Vector3::repeat(0.1), Vector3::new(0.1, 0.1, 5.0)] {
+            assert_eq!(OccupancyGrid::auto_resolution(&window, &r), r);
+        }
+        assert_eq!(
+            OccupancyGrid::auto_resolution(&window, &Vector3::repeat(0.05)),
+            Vector3::repeat(0.08)
+        );
+        // Issue 16's field and a 6.2 km field, asking for 0.1 m.
+        let field = b([0.0, 300.0, 0.0, 300.0, 0.0, 40.0]);
+        let big = b([-3100.0, 3100.0, -3100.0, 3100.0, 0.0, 200.0]);
+        for (bb, want, dims) in [(field, 0.96, [313, 313, 42]), (big, 12.5, [496, 496, 16])] {
+            let r = OccupancyGrid::auto_resolution(&bb, &Vector3::repeat(0.1));
+            assert_eq!(r, Vector3::repeat(want), "{bb:?}");
+            assert!(fits(&bb, &r));
+            assert_eq!(OccupancyGrid::dims_for(&bb, &r), Some(dims));
+            // Minimal: one centimetre finer does not fit.
+            assert!(!fits(&bb, &Vector3::repeat(want - 0.01)));
+        }
+        // Anisotropic: every axis scaled alike (then whole centimetres), never finer.
+        let req = Vector3::new(0.1, 0.2, 0.5);
+        let r = OccupancyGrid::auto_resolution(&field, &req);
+        assert!(fits(&field, &r) && (0..3).all(|a| r[a] >= req[a]), "{r:?}");
+        let s = r.x / req.x;
+        assert!(
+            (r.y / req.y - s).abs() < 0.1 && (r.z / req.z - s).abs() < 0.05,
+            "{r:?}"
+        );
+        // Far too fine for u32 ids: still an answer within the budget.
+        let r = OccupancyGrid::auto_resolution(&big, &Vector3::repeat(1e-4));
+        assert!(fits(&big, &r) && r.x >= 0.01);
     }
 
     #[test]

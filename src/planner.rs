@@ -59,7 +59,8 @@ impl Default for PlanOptions {
     }
 }
 
-/// A planned path.
+/// A planned path. A [`straight_plan`] (no search: the segment is clear) has `expanded == 0`,
+/// the segment as both `dense_path` and `waypoints`, and its length as `grid_cost`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
     /// Start, the centres of the A* cells in order, goal (consecutive duplicates removed).
@@ -71,7 +72,7 @@ pub struct Plan {
     /// A* cost between the first and last grid cell (sum of centre-to-centre distances); the
     /// quantity A* minimises.
     pub grid_cost: f64,
-    /// Cells expanded (closed) by A*.
+    /// Cells expanded (closed) by A*; 0 for a [`straight_plan`].
     pub expanded: usize,
     /// Cells per axis of the grid used.
     pub grid_dims: [usize; 3],
@@ -185,6 +186,40 @@ pub fn plan(
     check_endpoints(world, &start, &goal, opts.inflation)?;
     let grid = OccupancyGrid::build(world, opts.resolution, opts.inflation);
     plan_on_grid(&grid, world, start, goal, opts)
+}
+
+/// The plan `[start, goal]` when the straight segment between them passes the exact clearance
+/// check ([`segment_is_clear`] at `opts.inflation`), else `None` — without a search.
+///
+/// Why it exists: a leg with line of sight needs no A*, and on a large map even a search that
+/// dives straight to the goal pays for the grid-sized parts of its working memory. The waypoints
+/// are what [`plan_on_grid`] returns for such a leg anyway: [`prune`]'s second pass joins the
+/// first and last point whenever that segment is clear (the differences: if the goal lies
+/// within 1e-12 m of its cell centre, A*'s path ends at the centre, this one at the goal; and
+/// where the grid cannot connect an endpoint — a coarse grid near a wall — A* fails and this
+/// does not). The safety argument is the exact check itself. `grid_dims` and `memory_bytes` are those of the
+/// grid the leg would have been searched on (it is held while planning).
+pub fn straight_plan(
+    grid: &OccupancyGrid,
+    world: &World,
+    start: Vector3<f64>,
+    goal: Vector3<f64>,
+    opts: &PlanOptions,
+) -> Option<Plan> {
+    if !segment_is_clear(world, &start, &goal, opts.inflation) {
+        return None;
+    }
+    let waypoints = vec![start, goal];
+    let length = polyline_length(&waypoints);
+    Some(Plan {
+        dense_path: waypoints.clone(),
+        waypoints,
+        path_length: length,
+        grid_cost: length,
+        expanded: 0,
+        grid_dims: grid.dims(),
+        memory_bytes: grid.memory_bytes(),
+    })
 }
 
 /// Plan `start → goal` on a grid built earlier (with the same `world`, resolution and

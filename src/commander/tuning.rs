@@ -9,6 +9,9 @@ use crate::vehicle::{GainOutcome, GainReport};
 use nalgebra::Vector3;
 use qp_wire::gains::AttitudeGains;
 
+/// The finest planning resolution a GCS may fix, m (`QP_PLAN_RES`; 0 = auto).
+pub const MIN_PLAN_RESOLUTION: f64 = 0.02;
+
 /// Everything a GCS may tune live (the parameter protocol's table maps onto this).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Tuning {
@@ -22,7 +25,9 @@ pub struct Tuning {
     /// Vertical speed of takeoff and landing, m/s.
     pub climb_speed: f64,
     pub land_speed: f64,
-    /// Planner voxel size, m (all axes).
+    /// Planner voxel size, m (all axes); 0 (the default) = auto: the mission's resolution, or
+    /// the rule for the map's size when that grid would be too large — what `quadpilot fly`
+    /// plans at ([`crate::flight::prepare::grid_resolution`]). GCS parameter `QP_PLAN_RES`.
     pub plan_resolution: f64,
     /// Planner margin beyond the robot radius, m.
     pub plan_margin: f64,
@@ -56,7 +61,7 @@ impl Tuning {
             max_accel,
             climb_speed: 0.5,
             land_speed: 0.4,
-            plan_resolution: mission.resolution.min(),
+            plan_resolution: 0.0,
             plan_margin: mission.margin,
             offboard_loss_s: 1.0,
             offboard_hold_s: 3.0,
@@ -67,6 +72,12 @@ impl Tuning {
             takeoff_height: (mission.start.z - home.z).max(0.5),
             attitude: AttitudeGains::default(),
         }
+    }
+
+    /// `plan_resolution` as the planning pipeline takes it: `None` for 0 (auto), else the fixed
+    /// resolution.
+    pub fn fixed_plan_resolution(&self) -> Option<f64> {
+        (self.plan_resolution > 0.0).then_some(self.plan_resolution)
     }
 
     /// Check every value is usable; the parameter service also range-checks per parameter.
@@ -82,7 +93,6 @@ impl Tuning {
             ("max_accel", self.max_accel),
             ("climb_speed", self.climb_speed),
             ("land_speed", self.land_speed),
-            ("plan_resolution", self.plan_resolution),
             ("offboard_loss_s", self.offboard_loss_s),
             ("acceptance_radius", self.acceptance_radius),
             ("takeoff_height", self.takeoff_height),
@@ -101,6 +111,12 @@ impl Tuning {
                 return Err(format!("{name} must be non-negative, got {v}"));
             }
         }
+        if !(self.plan_resolution == 0.0 || self.plan_resolution >= MIN_PLAN_RESOLUTION) {
+            return Err(format!(
+                "plan_resolution must be 0 (auto) or at least {MIN_PLAN_RESOLUTION} m, got {}",
+                self.plan_resolution
+            ));
+        }
         if self.max_tilt >= std::f64::consts::FRAC_PI_2 {
             return Err("max_tilt must be below 90°".into());
         }
@@ -117,6 +133,12 @@ impl Commander {
     /// at once).
     pub(super) fn tune(&mut self, t: Tuning) -> Result<(), Rejection> {
         t.validate().map_err(Rejection::Denied)?;
+        if let Some(r) = t.fixed_plan_resolution() {
+            // A fixed resolution overrides the rule for the map's size, up to a grid of
+            // `FIXED_MAX_CELLS` cells.
+            crate::flight::prepare::check_fixed_resolution(self.map.world(), r)
+                .map_err(Rejection::Denied)?;
+        }
         if t.attitude != self.tuning.attitude {
             t.attitude
                 .validate_for(&self.vehicle, qp_sitl::sim::ATTITUDE_DT)

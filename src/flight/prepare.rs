@@ -3,9 +3,13 @@
 //!
 //! Why it exists: this is the part of the flight pipeline `quadpilot fly` ([`prepare`]) and the
 //! commander's navigator (its fly stages) share, so it is written once. The steps are:
-//! 1. [`PlanningGrid::build`] — rasterise the map once, at the planner's resolution and inflation;
-//! 2. [`plan_route`] — A* per [`Leg`] on that grid, the legs joined into one path, each waypoint
-//!    interval carrying its leg's speed limit;
+//! 1. [`PlanningGrid::for_mission`] — rasterise the map once, at the resolution chosen for the
+//!    map's size ([`grid_resolution`]: the mission's, unless that grid would exceed
+//!    [`AUTO_MAX_CELLS`] cells) or at one the caller fixes (the GCS parameter `QP_PLAN_RES`),
+//!    with the planner's inflation;
+//! 2. [`plan_route`] — per [`Leg`], the straight segment when it passes the exact clearance
+//!    check, else A* on that grid ([`PlanningGrid::plan`]); the legs joined into one path, each
+//!    waypoint interval carrying its leg's speed limit;
 //! 3. [`fit_route`] — one minimum-jerk trajectory through the whole route with clearance repair
 //!    ([`trajectory::fit()`]); where legs have their own speeds (a mission's DO_CHANGE_SPEED) they
 //!    are speed zones of the same trajectory ([`trajectory::fit_zoned`]), never a stop;
@@ -16,7 +20,7 @@
 
 use super::track::FlyConfig;
 use crate::mission::Mission;
-use crate::occupancy::OccupancyGrid;
+use crate::occupancy::{OccupancyGrid, AUTO_MAX_CELLS};
 use crate::planner::{self, Plan, PlanError, PlanOptions};
 use crate::trajectory::{
     self, timing, FitReport, Fitted, ThrustLimit, TimeAllocation, Trajectory, TrajectoryError,
@@ -27,6 +31,65 @@ use nalgebra::Vector3;
 use qp_sitl::params::VehicleParams;
 use std::time::Instant;
 
+/// The finest grid a caller may fix ([`check_fixed_resolution`]): 2^27 = 134M cells (17 MB of
+/// bits), 32× the cell budget of the rule for the map's size ([`AUTO_MAX_CELLS`]). A GCS that
+/// wants a finer grid than the rule picks gets it up to here (the 300 m field down to 0.30 m:
+/// ~0.6M cells expanded and ~0.5 s for its north leg, `benches/planner.rs`); beyond, one A* leg
+/// can take seconds and gigabytes (the field at 0.1 m: 3.6G cells, 15.4M expanded, 1.7 GB).
+pub const FIXED_MAX_CELLS: u64 = 1 << 27;
+
+/// The resolution the pipeline plans `world` at — the one rule `quadpilot fly` and the
+/// commander's navigator share ([`PlanningGrid::for_mission`]):
+///
+/// 1. `fixed` on every axis, when the caller fixes one (the GCS parameter `QP_PLAN_RES` > 0)
+///    and [`check_fixed_resolution`] accepts it;
+/// 2. else `requested` (the mission's `resolution`, 0.1 m when its file gives none) when its grid
+///    has at most [`AUTO_MAX_CELLS`] cells — every course map does, so each plans (and flies)
+///    exactly at its own resolution;
+/// 3. else `requested` coarsened uniformly, in whole centimetres, to the finest grid within
+///    [`AUTO_MAX_CELLS`] ([`OccupancyGrid::auto_resolution`]): the 300 m × 300 m × 40 m field
+///    plans at 0.96 m, a 6.2 km × 6.2 km × 200 m field at 12.5 m.
+///
+/// Why a cell budget and not metres: A*'s work on a leg around an obstacle grows with the cube of
+/// (leg length / resolution), so a fixed 0.1 m is right for a 10 m room and hopeless for a 300 m
+/// field. The clearance guarantee is the same at every resolution (a cell is free only if its
+/// whole box clears the inflated blocks; the trajectory fit repairs against the exact map); what
+/// a coarse grid gives up is gaps narrower than about two cells plus twice the inflation, which
+/// it answers with "no path" — fix a finer resolution for such a map.
+pub fn grid_resolution(
+    world: &World,
+    requested: &Vector3<f64>,
+    fixed: Option<f64>,
+) -> Vector3<f64> {
+    if let Some(r) = fixed {
+        match check_fixed_resolution(world, r) {
+            Ok(()) => return Vector3::repeat(r),
+            // The commander refuses such a value before it gets here (see `Commander::tune`).
+            Err(e) => tracing::warn!("{e}; planning at the resolution chosen for the map"),
+        }
+    }
+    OccupancyGrid::auto_resolution(&world.bounds, requested)
+}
+
+/// Whether a caller may fix `resolution` m (every axis) for `world`: positive and finite, with
+/// at most [`FIXED_MAX_CELLS`] cells. Says why not, with the cell count.
+pub fn check_fixed_resolution(world: &World, resolution: f64) -> Result<(), String> {
+    if !(resolution.is_finite() && resolution > 0.0) {
+        return Err(format!(
+            "planning resolution {resolution} m is not positive"
+        ));
+    }
+    let cells = OccupancyGrid::cell_count_for(&world.bounds, &Vector3::repeat(resolution));
+    if cells > FIXED_MAX_CELLS as f64 {
+        return Err(format!(
+            "planning resolution {resolution} m gives {cells:.3e} grid cells for this map, more \
+             than the {FIXED_MAX_CELLS} a fixed resolution may have (0 = the resolution chosen \
+             for the map)"
+        ));
+    }
+    Ok(())
+}
+
 /// The conservative voxel grid of a map with the planner options it was built with: build it
 /// once, plan every leg on it.
 #[derive(Debug, Clone)]
@@ -36,6 +99,7 @@ pub struct PlanningGrid {
 }
 
 impl PlanningGrid {
+    /// The grid at exactly `opts` (resolution and inflation).
     pub fn build(world: &World, opts: PlanOptions) -> Self {
         PlanningGrid {
             grid: OccupancyGrid::build(world, opts.resolution, opts.inflation),
@@ -43,14 +107,46 @@ impl PlanningGrid {
         }
     }
 
-    /// Plan `from → to` on this grid (`world` must be the map it was built from).
+    /// The grid of `mission`'s map as the pipeline plans it — `quadpilot fly` and the
+    /// commander's navigator alike: at [`grid_resolution`] (the mission's resolution, or the
+    /// rule for the map's size, or `fixed`) with `inflation` (robot radius + margin).
+    pub fn for_mission(mission: &Mission, fixed: Option<f64>, inflation: f64) -> Self {
+        let resolution = grid_resolution(&mission.world, &mission.resolution, fixed);
+        if resolution != mission.resolution && fixed.is_none() {
+            tracing::info!(
+                "{}: planning at [{}, {}, {}] m instead of the mission's [{}, {}, {}] m: at most \
+                 {AUTO_MAX_CELLS} grid cells for a map of this size",
+                mission.name,
+                resolution.x,
+                resolution.y,
+                resolution.z,
+                mission.resolution.x,
+                mission.resolution.y,
+                mission.resolution.z
+            );
+        }
+        Self::build(
+            &mission.world,
+            PlanOptions {
+                resolution,
+                inflation,
+            },
+        )
+    }
+
+    /// Plan `from → to` (`world` must be the map the grid was built from): the straight
+    /// segment when it passes the exact clearance check ([`planner::straight_plan`]: what A*
+    /// and pruning would return, without the search), else A* on this grid.
     pub fn plan(
         &self,
         world: &World,
         from: Vector3<f64>,
         to: Vector3<f64>,
     ) -> Result<Plan, PlanError> {
-        planner::plan_on_grid(&self.grid, world, from, to, &self.opts)
+        match planner::straight_plan(&self.grid, world, from, to, &self.opts) {
+            Some(p) => Ok(p),
+            None => planner::plan_on_grid(&self.grid, world, from, to, &self.opts),
+        }
     }
 }
 
@@ -229,18 +325,13 @@ impl Prepared {
 }
 
 /// Plan every leg of the mission's route (start → waypoints… → goal) on one grid at the
-/// mission's resolution and inflation, and fit one trajectory through all of them at the
-/// config's allocation (default: the mission's limits).
+/// resolution chosen for the mission's map ([`grid_resolution`]) and the mission's inflation, and
+/// fit one trajectory through all of them at the config's allocation (default: the mission's
+/// limits).
 pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareError> {
     let file = mission.source.display().to_string();
     let t0 = Instant::now();
-    let grid = PlanningGrid::build(
-        &mission.world,
-        PlanOptions {
-            resolution: mission.resolution,
-            inflation: mission.inflation(),
-        },
-    );
+    let grid = PlanningGrid::for_mission(mission, None, mission.inflation());
     let points = mission.route();
     let legs: Vec<Leg> = points[1..]
         .iter()

@@ -110,7 +110,9 @@ pub static PARAMS: &[ParamDef] = &[
     p!("QP_KP_Z", Real32, 0.0, 500.0, |t| t.gains.kp.z),
     p!("QP_OF_HOLD_T", Real32, 0.0, 60.0, |t| t.offboard_hold_s),
     p!("QP_PLAN_MARGIN", Real32, 0.0, 1.0, |t| t.plan_margin),
-    p!("QP_PLAN_RES", Real32, 0.02, 1.0, |t| t.plan_resolution),
+    // 0 = auto (the resolution chosen for the map, as `fly`); the commander also refuses a
+    // fixed value whose grid would exceed `flight::prepare::FIXED_MAX_CELLS` cells.
+    p!("QP_PLAN_RES", Real32, 0.0, 50.0, |t| t.plan_resolution),
 ];
 
 /// MPC_TILTMAX_AIR is in degrees on the wire, radians in [`Tuning`].

@@ -24,7 +24,6 @@ pub(super) use mission::check_mission;
 use super::{LandedState, OffboardSetpoint, Tuning};
 use crate::flight::prepare::{self, PlanningGrid};
 use crate::mission::Mission;
-use crate::planner::PlanOptions;
 use crate::trajectory::{FlatOutput, TimeAllocation, Trajectory};
 use crate::world::World;
 use nalgebra::Vector3;
@@ -50,13 +49,11 @@ pub(super) struct MapContext {
 
 impl MapContext {
     pub fn new(mission: &Mission, tuning: &Tuning, floor: f64) -> Self {
-        let opts = PlanOptions {
-            resolution: Vector3::repeat(tuning.plan_resolution),
-            inflation: mission.robot_radius + tuning.plan_margin,
-        };
+        // The same grid rule as `quadpilot fly`, unless the GCS fixed a resolution.
+        let inflation = mission.robot_radius + tuning.plan_margin;
         MapContext {
             mission: mission.clone(),
-            grid: PlanningGrid::build(&mission.world, opts),
+            grid: PlanningGrid::for_mission(mission, tuning.fixed_plan_resolution(), inflation),
             floor,
         }
     }
