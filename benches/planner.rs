@@ -1,14 +1,22 @@
 //! Planner benchmarks: A* on the course maze at 0.1 m (grid + search, search alone, grid alone),
 //! the no-path answer for a walled-off goal at 0.1 m right after it (so its cost reads as a
 //! multiple of a maze plan from the same run), and a large map (test_window.json at 0.05 m, 12M
-//! voxels) with its peak planning memory.
+//! voxels) with its peak planning memory; and the outdoor fields (group `field`, issue 16 item 4):
+//! the 300 m field of `tests/fixtures/field/field.json` and the 6.2 km one of `field_6km.json`,
+//! planned through the pipeline's own rule (`PlanningGrid::for_mission`: the resolution chosen
+//! for the map's size, the straight segment where it is clear, else A*), with a sweep of the
+//! north leg over resolutions (the measurement behind the rule's cell budget).
 //!
-//! Run with `cargo bench --bench planner`.
+//! Run with `cargo bench --bench planner` (`-- field` for the fields alone).
 
 use criterion::{criterion_group, criterion_main, Criterion, SamplingMode};
 use nalgebra::Vector3;
+use quadpilot::flight::prepare::{plan_route, Leg, PlanningGrid};
+use quadpilot::mission::{self, Mission};
 use quadpilot::occupancy::OccupancyGrid;
-use quadpilot::planner::{plan, plan_on_grid, prune, Plan, PlanError, PlanOptions};
+use quadpilot::planner::{
+    plan, plan_on_grid, plan_on_grid_with, prune, Plan, PlanError, PlanOptions, SearchScratch,
+};
 use quadpilot::world::{Aabb, World};
 use std::hint::black_box;
 use std::path::PathBuf;
@@ -233,10 +241,152 @@ fn large(c: &mut Criterion) {
     group.finish();
 }
 
+fn field_mission(name: &str) -> Mission {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/field")
+        .join(format!("{name}.json"));
+    mission::load(&path).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn route_legs(m: &Mission) -> Vec<Leg> {
+    m.route()[1..]
+        .iter()
+        .map(|&to| Leg { to, speed: None })
+        .collect()
+}
+
+/// One line per leg of a field through the pipeline (`PlanningGrid::plan`): the leg planned on
+/// a fresh thread (cold: its search memory is allocated and faulted in, as a planning thread's
+/// first leg is) and again warm (the thread's scratch reused), with what it expanded and held.
+fn field_report(m: &Mission) {
+    let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+    let t0 = Instant::now();
+    let grid = PlanningGrid::for_mission(m, None, m.inflation());
+    let grid_ms = ms(t0);
+    let d = grid.grid.dims();
+    let r = grid.opts.resolution;
+    println!(
+        "{}: grid at {} m, {}x{}x{} = {} cells, {:.2} MB, built in {grid_ms:.2} ms",
+        m.name,
+        r.x,
+        d[0],
+        d[1],
+        d[2],
+        d[0] * d[1] * d[2],
+        grid.grid.memory_bytes() as f64 / 1e6
+    );
+    let route = m.route();
+    for (i, w) in route.windows(2).enumerate() {
+        let (from, to) = (w[0], w[1]);
+        let (cold_ms, plan) = std::thread::scope(|s| {
+            s.spawn(|| {
+                let t = Instant::now();
+                let p = grid.plan(&m.world, from, to).expect("plan");
+                (ms(t), p)
+            })
+            .join()
+            .unwrap()
+        });
+        let warm_ms = (0..5)
+            .map(|_| {
+                let t = Instant::now();
+                black_box(grid.plan(&m.world, from, to).expect("plan"));
+                ms(t)
+            })
+            .fold(f64::INFINITY, f64::min);
+        println!(
+            "  leg {i}: {:.1} m straight, planned {:.2} m ({} waypoints), expanded {}, \
+             {:.2} ms cold / {:.2} ms warm (best of 5), planning memory {:.1} MB, process \
+             VmHWM {:.1} MB",
+            (to - from).norm(),
+            plan.path_length,
+            plan.waypoints.len(),
+            plan.expanded,
+            cold_ms,
+            warm_ms,
+            plan.memory_bytes as f64 / 1e6,
+            vm_hwm_kb().unwrap_or(0) as f64 / 1e3
+        );
+    }
+}
+
+/// The 300 m field's north leg (around its block) at several resolutions, each with a fresh
+/// search scratch: grid size, cells expanded, time, memory and path length. Only with `--bench`.
+fn field_resolution_sweep(m: &Mission) {
+    if !std::env::args().any(|a| a == "--bench") {
+        return;
+    }
+    let route = m.route();
+    let (from, to) = (route[1], route[2]);
+    for res in [2.0, 0.96, 0.76, 0.6, 0.3] {
+        let opts = PlanOptions::uniform(res, m.inflation());
+        let t0 = Instant::now();
+        let grid = OccupancyGrid::build(&m.world, opts.resolution, opts.inflation);
+        let grid_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let mut best = f64::INFINITY;
+        let mut plan = None;
+        for _ in 0..3 {
+            let mut scratch = SearchScratch::new();
+            let t = Instant::now();
+            let p = plan_on_grid_with(&mut scratch, &grid, &m.world, from, to, &opts).unwrap();
+            best = best.min(t.elapsed().as_secs_f64() * 1e3);
+            plan = Some(p);
+        }
+        let p = plan.unwrap();
+        println!(
+            "  north leg at {res} m: {:.1}M cells (grid {grid_ms:.1} ms), expanded {}, A* + prune \
+             {best:.1} ms (best of 3, cold scratch), planning memory {:.1} MB, path {:.2} m",
+            grid.cell_count() as f64 / 1e6,
+            p.expanded,
+            p.memory_bytes as f64 / 1e6,
+            p.path_length
+        );
+    }
+}
+
+fn field(c: &mut Criterion) {
+    let square = field_mission("field");
+    let big = field_mission("field_6km");
+    field_report(&square);
+    field_resolution_sweep(&square);
+    field_report(&big);
+    let mut group = c.benchmark_group("field");
+    group.sample_size(20);
+    for m in [&square, &big] {
+        let grid = PlanningGrid::for_mission(m, None, m.inflation());
+        let route = m.route();
+        let legs = route_legs(m);
+        group.bench_function(format!("{}/grid_build", m.name), |b| {
+            b.iter(|| PlanningGrid::for_mission(black_box(m), None, m.inflation()))
+        });
+        // The slowest leg of each field (the A* one with the most expansions).
+        let slowest = (0..legs.len())
+            .max_by_key(|&i| {
+                grid.plan(&m.world, route[i], route[i + 1])
+                    .unwrap()
+                    .expanded
+            })
+            .unwrap();
+        group.bench_function(format!("{}/leg_{slowest}", m.name), |b| {
+            b.iter(|| {
+                grid.plan(&m.world, route[slowest], route[slowest + 1])
+                    .unwrap()
+            })
+        });
+        group.bench_function(format!("{}/grid+all_legs", m.name), |b| {
+            b.iter(|| {
+                let g = PlanningGrid::for_mission(black_box(m), None, m.inflation());
+                plan_route(&m.world, &g, route[0], &legs).unwrap()
+            })
+        });
+    }
+    group.finish();
+}
+
 criterion_group! {
     name = benches;
     // No plots: the plotters backend needs system fonts this machine may not have.
     config = Criterion::default().without_plots();
-    targets = maze, walled_off_goal, large
+    targets = maze, walled_off_goal, large, field
 }
 criterion_main!(benches);
