@@ -24,7 +24,11 @@ if [ "$#" -eq 0 ]; then
   echo "== the map-reading tests and benches, from a copy of the checkout with no siblings"
   repo="$PWD"
   alone="$(mktemp -d)"
-  trap 'rm -rf "$alone"' EXIT
+  # The copy's builds of the workspace crates land in the shared target directory with the
+  # copy's path compiled in (env!("CARGO_MANIFEST_DIR")) and newer than the checkout's sources,
+  # so cargo would take them as fresh here and the next run's tests would look in the deleted
+  # copy. On the way out (pass or fail), make the checkout's crates newer again.
+  trap 'rm -rf "$alone"; touch "$repo/src/lib.rs" "$repo/sitl/src/lib.rs" "$repo/wire/src/lib.rs"' EXIT
   mkdir "$alone/quadpilot"
   if git rev-parse --is-inside-work-tree >/dev/null 2>&1; then
     git ls-files -z --cached --others --exclude-standard |
