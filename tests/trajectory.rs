@@ -482,7 +482,7 @@ fn clearance_repair_fixes_a_bulge_at_a_tight_turn() {
             None => Trajectory::min_jerk(&w, &trajectory::allocate(&w, &allocation)).unwrap(),
         };
         let mut per = Vec::new();
-        trajectory::fit::sampled_clearance(&world, &plain, 0.01, &mut per);
+        trajectory::fit::sampled_clearance(&world, &plain, 0.01, 0.3, &mut per);
         let plain_min = per.iter().map(|x| x.0).fold(f64::INFINITY, f64::min);
         assert!(
             plain_min < 0.3,

@@ -408,11 +408,43 @@ fn insert_cuts(
 }
 
 /// Minimum clearance of each segment, sampled by arc length ≤ `step` apart; returns the
-/// per-segment minima (value, time) and the number of samples. O(samples · blocks).
+/// per-segment minima (value, time) and the number of clearance evaluations.
+///
+/// The samples are the dense grid (≤ `step` of arc apart), but a sample whose value cannot
+/// matter is not evaluated: clearance is 1-Lipschitz in position, so from a sample of
+/// clearance `c` the next `⌊(c − floor)/Δs⌋` grid samples (Δs: the arc bound between two) are
+/// all ≥ `floor`. A first pass with `floor` = `threshold` finds every segment's minimum below
+/// `threshold` exactly (bit for bit the dense grid's); if none is, a second pass with `floor`
+/// = the lowest value the first found (an upper bound of the dense minimum, so nothing that
+/// could be the minimum is skipped) finds the trajectory's minimum exactly too. A segment
+/// whose minimum is neither reports the lowest value evaluated, ≥ its dense minimum and ≥
+/// `threshold`. A long leg far from everything costs a handful of evaluations instead of one
+/// per centimetre; a segment stops at its first sample of zero clearance (in a block or out of
+/// the bounds: nothing can be lower). O(evaluations · blocks).
 pub fn sampled_clearance(
     world: &World,
     traj: &Trajectory,
     step: f64,
+    threshold: f64,
+    per_segment: &mut Vec<(f64, f64)>,
+) -> usize {
+    let mut samples = scan_clearance(world, traj, step, threshold, per_segment);
+    let found = per_segment
+        .iter()
+        .map(|m| m.0)
+        .fold(f64::INFINITY, f64::min);
+    if found > threshold && found.is_finite() {
+        samples += scan_clearance(world, traj, step, found, per_segment);
+    }
+    samples
+}
+
+/// One pass of [`sampled_clearance`]: grid samples provably ≥ `floor` are skipped.
+fn scan_clearance(
+    world: &World,
+    traj: &Trajectory,
+    step: f64,
+    floor: f64,
     per_segment: &mut Vec<(f64, f64)>,
 ) -> usize {
     per_segment.clear();
@@ -427,15 +459,28 @@ pub fn sampled_clearance(
         }
         let bound = 1.25 * vmax * seg.duration();
         let n = ((bound / step).ceil() as usize).max(1);
+        // Arc length between two grid samples, at most.
+        let ds = bound / n as f64;
         let mut best = (f64::INFINITY, seg.start_time());
-        for k in 0..=n {
+        let mut k = 0;
+        while k <= n {
             let tau = seg.duration() * (k as f64 / n as f64);
             let c = world.clearance(&seg.position(tau));
+            samples += 1;
             if c < best.0 {
                 best = (c, seg.start_time() + tau);
+                if c <= 0.0 {
+                    // Clearance is never negative: nothing later can be lower.
+                    break;
+                }
             }
+            let skip = if ds > 0.0 && c > floor {
+                ((c - floor) / ds).floor().min(n as f64) as usize
+            } else {
+                0
+            };
+            k += skip.max(1);
         }
-        samples += n + 1;
         per_segment.push(best);
     }
     samples
@@ -504,7 +549,13 @@ fn fit_impl(
     for iteration in 1..=rounds {
         let speeds_now = zoned.then_some(&speeds[..]);
         let (traj, retime) = timed(&pts, speeds_now, opts)?;
-        let samples = sampled_clearance(world, &traj, opts.sample_step, &mut per_segment);
+        let samples = sampled_clearance(
+            world,
+            &traj,
+            opts.sample_step,
+            opts.min_clearance,
+            &mut per_segment,
+        );
         worst = Worst::of(&per_segment, &traj);
         if worst.clearance >= opts.min_clearance {
             return Ok(Fitted {
@@ -698,6 +749,81 @@ fn split_offending(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The skipping sampler finds what the dense grid finds: every segment's minimum below
+    /// the threshold and the trajectory's minimum, bit for bit, in far fewer evaluations.
+    #[test]
+    fn skipping_sampler_agrees_with_the_dense_grid() {
+        use crate::world::Aabb;
+        let world = World {
+            bounds: Aabb::from_extents([-5.0, 205.0, -5.0, 25.0, 0.0, 30.0]),
+            blocks: vec![
+                Aabb::from_extents([50.0, 52.0, 0.0, 9.7, 0.0, 30.0]),
+                Aabb::from_extents([120.0, 125.0, 10.3, 25.0, 0.0, 12.0]),
+            ],
+        };
+        let w = [
+            Vector3::new(0.0, 0.0, 2.0),
+            Vector3::new(51.0, 10.0, 3.0),
+            Vector3::new(100.0, 5.0, 20.0),
+            Vector3::new(122.0, 10.0, 12.6),
+            // Through a block: zero clearance, where a segment's scan stops.
+            Vector3::new(122.0, 15.0, 6.0),
+            Vector3::new(200.0, 20.0, 5.0),
+        ];
+        let t = crate::trajectory::allocate(&w, &TimeAllocation::default());
+        let traj = Trajectory::min_jerk(&w, &t).unwrap();
+        let step = 0.01;
+        // The dense grid, as the sampler defines it.
+        let dense: Vec<(f64, f64)> = traj
+            .segments()
+            .iter()
+            .map(|seg| {
+                let vmax = (0..=16)
+                    .map(|k| seg.eval(seg.duration() * k as f64 / 16.0)[1].norm())
+                    .fold(0.0, f64::max);
+                let n = ((1.25 * vmax * seg.duration() / step).ceil() as usize).max(1);
+                let mut best = (f64::INFINITY, seg.start_time());
+                for k in 0..=n {
+                    let tau = seg.duration() * (k as f64 / n as f64);
+                    let c = world.clearance(&seg.position(tau));
+                    if c < best.0 {
+                        best = (c, seg.start_time() + tau);
+                    }
+                }
+                best
+            })
+            .collect();
+        for threshold in [0.0, 0.35, 1.0, 5.0] {
+            let mut sparse = Vec::new();
+            let evaluated = sampled_clearance(&world, &traj, step, threshold, &mut sparse);
+            assert_eq!(sparse.len(), dense.len());
+            let min = |v: &[(f64, f64)]| v.iter().map(|x| x.0).fold(f64::INFINITY, f64::min);
+            assert_eq!(min(&sparse), min(&dense), "threshold {threshold}");
+            for (s, d) in sparse.iter().zip(&dense) {
+                assert!(s.0 >= d.0, "never below the dense minimum");
+                if d.0 < threshold {
+                    assert_eq!(s, d, "a minimum below the threshold is exact");
+                } else {
+                    assert!(s.0 >= threshold, "above the threshold stays above it");
+                }
+            }
+            let dense_evaluations: usize = traj
+                .segments()
+                .iter()
+                .map(|seg| {
+                    let vmax = (0..=16)
+                        .map(|k| seg.eval(seg.duration() * k as f64 / 16.0)[1].norm())
+                        .fold(0.0, f64::max);
+                    ((1.25 * vmax * seg.duration() / step).ceil() as usize).max(1) + 1
+                })
+                .sum();
+            assert!(
+                threshold > 1.0 || evaluated * 4 < dense_evaluations,
+                "{evaluated} of {dense_evaluations} evaluated"
+            );
+        }
+    }
 
     #[test]
     fn merge_keeps_endpoints() {
