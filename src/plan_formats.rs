@@ -49,6 +49,24 @@ pub struct PlanError {
 pub struct PlanFile {
     pub home: Option<LatLonAlt>,
     pub items: Vec<MissionItem>,
+    /// Items of a `.plan` in QGroundControl's "calculated above terrain" altitude mode that
+    /// QGC saved without terrain data (no AMSL altitude: `z` is NaN): (index, the altitude
+    /// above the terrain the user asked for). [`PlanFile::resolve_terrain`] fills them in.
+    pub above_terrain: Vec<(usize, f64)>,
+}
+
+impl PlanFile {
+    /// Give the items left without an altitude by QGroundControl's terrain mode the AMSL
+    /// altitude QGC would have computed over flat terrain at `terrain_amsl` m: terrain + the
+    /// altitude asked for (QGC's AltitudeModeCalcAboveTerrain, sent in MAV_FRAME_GLOBAL).
+    pub fn resolve_terrain(&mut self, terrain_amsl: f64) {
+        for &(i, above) in &self.above_terrain {
+            let it = &mut self.items[i];
+            it.frame = MavFrame::MAV_FRAME_GLOBAL;
+            it.z = (terrain_amsl + above) as f32;
+        }
+        self.above_terrain.clear();
+    }
 }
 
 /// Export options.
@@ -281,12 +299,46 @@ pub fn parse_plan(text: &str, file: &str) -> Result<PlanFile, PlanError> {
         .and_then(Value::as_array)
         .ok_or_else(|| err("mission.items", "missing or not an array".into()))?;
     let mut items = Vec::with_capacity(raw.len());
+    let mut above_terrain = Vec::new();
+    // QGC's DO_JUMP names its target by `doJumpId`; on the wire it is the target's seq.
+    let mut jump_ids = std::collections::HashMap::new();
     for (i, v) in raw.iter().enumerate() {
         let loc = format!("mission.items[{i}]");
         let seq = items.len() as u16;
-        items.push(plan_item(v, seq).map_err(|p| err(&loc, p))?);
+        let it = plan_item(v, seq).map_err(|p| err(&loc, p))?;
+        if let Some(id) = v.get("doJumpId").and_then(Value::as_u64) {
+            jump_ids.insert(id, seq);
+        }
+        // AltitudeMode 3 (calculated above terrain) with no AMSL altitude: QGC had no
+        // terrain data.
+        let calc_above_terrain = v.get("AltitudeMode").and_then(Value::as_u64) == Some(3);
+        if calc_above_terrain && it.z.is_nan() {
+            if let Some(a) = v.get("Altitude").and_then(Value::as_f64) {
+                above_terrain.push((items.len(), a));
+            }
+        }
+        items.push(it);
     }
-    Ok(PlanFile { home, items })
+    for (i, it) in items.iter_mut().enumerate() {
+        if it.command == MavCmd::MAV_CMD_DO_JUMP {
+            let id = it.params[0];
+            let target = (id.is_finite() && id >= 0.0)
+                .then(|| jump_ids.get(&(id as u64)))
+                .flatten()
+                .ok_or_else(|| {
+                    err(
+                        &format!("mission.items[{i}]"),
+                        format!("DO_JUMP to doJumpId {id}, which no item has"),
+                    )
+                })?;
+            it.params[0] = *target as f32;
+        }
+    }
+    Ok(PlanFile {
+        home,
+        items,
+        above_terrain,
+    })
 }
 
 fn plan_item(v: &Value, seq: u16) -> Result<MissionItem, String> {
@@ -490,7 +542,11 @@ pub fn parse_wpl(text: &str, file: &str) -> Result<PlanFile, PlanError> {
             z: p[6] as f32,
         });
     }
-    Ok(PlanFile { home, items })
+    Ok(PlanFile {
+        home,
+        items,
+        above_terrain: Vec::new(),
+    })
 }
 
 // ----------------------------------------------------------------------------------------------
@@ -541,6 +597,7 @@ pub fn load_items(path: &Path, opts: &ExportOptions) -> Result<(FileKind, PlanFi
             PlanFile {
                 home: Some(home_of(&m)),
                 items: mission_to_items(&m, opts),
+                above_terrain: Vec::new(),
             }
         }
     };

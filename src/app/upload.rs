@@ -47,6 +47,12 @@ pub struct UploadArgs {
     /// Target component id of the vehicle.
     #[arg(long, default_value_t = 1)]
     pub target_component: u8,
+    /// For a `.plan`: the terrain's AMSL height, m (flat terrain, as under a mission's map: its
+    /// origin's altitude). Items in QGroundControl's "calculated above terrain" mode that QGC
+    /// saved without terrain data get terrain + their altitude, as QGC would have sent them;
+    /// without this they have no altitude and are refused.
+    #[arg(long, value_name = "METRES")]
+    pub terrain_amsl: Option<f64>,
 }
 
 /// `quadpilot export MISSION.json --plan OUT.plan --wpl OUT.waypoints`.
@@ -212,8 +218,14 @@ pub fn upload(a: &UploadArgs) -> CliResult {
         ));
     }
     let opts = ExportOptions { land: a.land };
-    let (kind, plan) =
+    let (kind, mut plan) =
         plan_formats::load_items(&a.file, &opts).map_err(|e| CliError::BadInput(e.into()))?;
+    if let Some(t) = a.terrain_amsl {
+        if !t.is_finite() {
+            return Err(CliError::bad("--terrain-amsl must be a number of metres"));
+        }
+        plan.resolve_terrain(t);
+    }
     // The vehicle would refuse these anyway; say so before sending anything.
     for it in &plan.items {
         crate::gcs::mission_service::check_item(it)

@@ -160,8 +160,37 @@ pub enum Event {
 pub enum NavItem {
     /// Climb vertically to this height (ENU z); `None`: the default takeoff altitude.
     Takeoff { z: Option<f64> },
-    /// Fly (planned) to this point and hold it `hold_s` seconds.
-    Waypoint { pos: Vector3<f64>, hold_s: f64 },
+    /// Fly (planned) to this point and hold it `hold_s` seconds (NAV_WAYPOINT); reached
+    /// within `acceptance` m (`None`: NAV_ACC_RAD); `yaw`: the heading to fly it with (ENU,
+    /// rad; `None`: unchanged).
+    Waypoint {
+        pos: Vector3<f64>,
+        hold_s: f64,
+        acceptance: Option<f64>,
+        yaw: Option<f64>,
+    },
+    /// Fly to `pos` (`None`: where the legs before end) and hold there `time_s` seconds
+    /// (NAV_LOITER_TIME), or until the GCS moves the vehicle on (`None`: NAV_LOITER_UNLIM);
+    /// `yaw` as for a waypoint.
+    Loiter {
+        pos: Option<Vector3<f64>>,
+        time_s: Option<f64>,
+        yaw: Option<f64>,
+    },
+    /// Stop where the legs before end and wait `s` seconds (NAV_DELAY).
+    Delay { s: f64 },
+    /// Go on at the item `target` (a seq), `repeat` times before going past (DO_JUMP).
+    Jump { target: u16, repeat: u16 },
+    /// Face this point from here on (DO_SET_ROI_LOCATION); `None`: stop facing one
+    /// (DO_SET_ROI_NONE).
+    Roi { at: Option<Vector3<f64>> },
+    /// Stop and turn to `yaw` (ENU, rad), or by `yaw` when `relative` (counter-clockwise
+    /// positive), at `rate` rad/s (`None`: the default) — CONDITION_YAW.
+    Yaw {
+        yaw: f64,
+        relative: bool,
+        rate: Option<f64>,
+    },
     /// Land at this x, y (`None`: where the vehicle is).
     Land { xy: Option<[f64; 2]> },
     /// Return to launch and land.
@@ -171,6 +200,18 @@ pub enum NavItem {
     /// The home slot: a seq-0 waypoint on the surface at home, as ArduPilot-style GCSs
     /// (MAVProxy, Mission Planner, WPL files) upload it. Reached at once, never flown.
     Home { pos: Vector3<f64> },
+}
+
+impl NavItem {
+    /// A plain waypoint: no hold, the default acceptance radius, the heading kept.
+    pub fn waypoint(pos: Vector3<f64>) -> Self {
+        NavItem::Waypoint {
+            pos,
+            hold_s: 0.0,
+            acceptance: None,
+            yaw: None,
+        }
+    }
 }
 
 /// A mission item with its sequence number on the wire.
@@ -386,15 +427,9 @@ impl Commander {
             z: Some(mission.start.z),
         }];
         for w in &mission.waypoints {
-            items.push(NavItem::Waypoint {
-                pos: *w,
-                hold_s: 0.0,
-            });
+            items.push(NavItem::waypoint(*w));
         }
-        items.push(NavItem::Waypoint {
-            pos: mission.goal,
-            hold_s: 0.0,
-        });
+        items.push(NavItem::waypoint(mission.goal));
         items.push(NavItem::Land { xy: None });
         items
             .into_iter()
@@ -677,7 +712,7 @@ impl Commander {
             ));
         }
         let from = self.mission_current as usize;
-        let steps: Vec<MissionStep> = self.mission[from.min(self.mission.len())..].to_vec();
+        let steps = navigator::unroll(&self.mission, from).map_err(Rejection::Denied)?;
         self.mission_finished = false;
         self.start_planning(planning::Purpose::Mission(steps));
         Ok(())
@@ -703,9 +738,11 @@ impl Commander {
         self.last_state_wall = Some(now);
 
         self.offboard_failsafe(now, t);
-        let reference = self
-            .job
-            .reference(t, dt, self.offboard_sp.as_ref(), self.tuning.max_speed);
+        let reference =
+            self.job
+                .reference(t, dt, self.offboard_sp.as_ref(), self.tuning.max_speed, {
+                    self.reference.map_or(0.0, |r| r.yaw)
+                });
         self.advance_stages(state, t);
         self.tracking_failsafe(state, reference.as_ref(), t);
         self.auto_disarm(t, now);
@@ -746,14 +783,13 @@ impl Commander {
                 self.ctrl.reset();
                 self.say(Severity::Info, "landed");
             }
-            Some(StageEnd::Missed { seq, miss }) => {
+            Some(StageEnd::Missed { seq, miss, radius }) => {
                 self.hold_here();
                 self.say(
                     Severity::Warning,
                     format!(
-                        "item {seq} not reached ({miss:.2} m from it, acceptance {:.2} m): \
-                         mission paused, holding",
-                        self.tuning.acceptance_radius
+                        "item {seq} not reached ({miss:.2} m from it, acceptance {radius:.2} m): \
+                         mission paused, holding"
                     ),
                 );
                 self.set_mode(FlightMode::Loiter);

@@ -190,10 +190,7 @@ fn a_waypoint_in_a_block_is_refused_and_the_old_mission_kept() {
     let inside = (b.min + b.max) / 2.0;
     let bad = vec![MissionStep {
         seq: 0,
-        item: NavItem::Waypoint {
-            pos: inside,
-            hold_s: 0.0,
-        },
+        item: NavItem::waypoint(inside),
     }];
     assert!(c.handle(Request::SetMission(bad), WallTime::ZERO).is_err());
     assert_eq!(c.mission, old);
@@ -210,15 +207,9 @@ fn a_speed_change_does_not_stop_the_vehicle() {
     let slow = 0.3;
     let steps: Vec<MissionStep> = [
         NavItem::Takeoff { z: Some(m.start.z) },
-        NavItem::Waypoint {
-            pos: a,
-            hold_s: 0.0,
-        },
+        NavItem::waypoint(a),
         NavItem::ChangeSpeed { speed: slow },
-        NavItem::Waypoint {
-            pos: m.goal,
-            hold_s: 0.0,
-        },
+        NavItem::waypoint(m.goal),
         NavItem::Land { xy: None },
     ]
     .into_iter()
@@ -417,10 +408,7 @@ fn block_top_round_trip(seed: u64) {
         },
         MissionStep {
             seq: 1,
-            item: NavItem::Waypoint {
-                pos: m.goal,
-                hold_s: 0.0,
-            },
+            item: NavItem::waypoint(m.goal),
         },
         MissionStep {
             seq: 2,
@@ -660,4 +648,252 @@ fn a_vehicle_too_weak_to_climb_reaches_nothing_and_the_failsafe_says_why() {
     );
     assert!(!t.iter().any(|t| t.contains("mission finished")), "{t:?}");
     assert!(!c.is_armed(), "put down and disarmed");
+}
+
+// ---------------------------------------------------------------------------------------------
+// The commands of an ordinary GroundControl plan (issue 16 item 7)
+// ---------------------------------------------------------------------------------------------
+
+fn numbered(items: Vec<NavItem>) -> Vec<MissionStep> {
+    items
+        .into_iter()
+        .enumerate()
+        .map(|(i, item)| MissionStep {
+            seq: i as u16,
+            item,
+        })
+        .collect()
+}
+
+/// One tick of a flight: the vehicle's true state and what was reached in that tick.
+struct Tick {
+    state: VehicleState,
+    reached: Vec<u16>,
+}
+
+/// Upload `steps`, arm, start, and fly until disarmed (at most `max_s` simulated seconds).
+fn fly_steps(
+    c: &mut Commander,
+    v: &mut InProcessVehicle,
+    steps: Vec<MissionStep>,
+    max_s: f64,
+) -> Vec<Tick> {
+    let t0 = WallTime::ZERO;
+    run(c, v, t0, 5);
+    request(c, v, t0, Request::SetMission(steps)).unwrap();
+    request(c, v, t0, Request::Arm { force: false }).unwrap();
+    request(c, v, t0, Request::MissionStart { first: None }).unwrap();
+    let mut log = Vec::new();
+    for _ in 0..(max_s * 100.0) as usize {
+        let events = run(c, v, t0, 1);
+        log.push(Tick {
+            state: v.truth().unwrap(),
+            reached: reached(&events),
+        });
+        if !c.is_armed() {
+            break;
+        }
+    }
+    log
+}
+
+fn all_reached(log: &[Tick]) -> Vec<u16> {
+    log.iter().flat_map(|t| t.reached.iter().copied()).collect()
+}
+
+/// Time of the `n`-th (0-based) reached event of item `seq`.
+fn reached_at(log: &[Tick], seq: u16, n: usize) -> f64 {
+    log.iter()
+        .filter(|t| t.reached.contains(&seq))
+        .nth(n)
+        .map(|t| t.state.time.secs())
+        .unwrap_or_else(|| panic!("item {seq} reached fewer than {} times", n + 1))
+}
+
+fn yaw_of(s: &VehicleState) -> f64 {
+    s.attitude.euler_angles().2
+}
+
+/// NAV_LOITER_TIME: the vehicle flies there, is reached there, holds there for the time, and
+/// only then goes on.
+#[test]
+fn a_timed_loiter_holds_its_time_there_then_goes_on() {
+    let (mut c, mut v) = setup();
+    let m = maze();
+    let plan = c.map.grid.plan(&m.world, m.start, m.goal).unwrap();
+    let a = plan.waypoints[plan.waypoints.len() / 2];
+    let steps = numbered(vec![
+        NavItem::Takeoff { z: Some(m.start.z) },
+        NavItem::Loiter {
+            pos: Some(a),
+            time_s: Some(3.0),
+            yaw: None,
+        },
+        NavItem::waypoint(m.goal),
+        NavItem::Land { xy: None },
+    ]);
+    let log = fly_steps(&mut c, &mut v, steps, 90.0);
+    assert_eq!(all_reached(&log), [0, 1, 2, 3]);
+    let near = |t: &Tick| (t.state.position - a).norm() <= c.tuning().acceptance_radius;
+    let arrived = log.iter().find(|t| near(t)).unwrap().state.time.secs();
+    let done = reached_at(&log, 1, 0);
+    let left = log
+        .iter()
+        .find(|t| t.state.time.secs() > arrived && !near(t))
+        .map(|t| t.state.time.secs())
+        .unwrap();
+    eprintln!("loiter: arrived {arrived:.2} s, reached {done:.2} s, left {left:.2} s");
+    // PX4's rule: a timed loiter is reached when its time is over, counted from arrival.
+    // (Counted from the arrival at the end of the reference: the vehicle is inside the radius
+    // a little before, while it still slows down.)
+    assert!(
+        done - arrived >= 3.0 && done - arrived < 4.5,
+        "held {:.2} s",
+        done - arrived
+    );
+    assert!(left >= done, "there until reached");
+    assert!(left - done < 1.0, "then went on");
+}
+
+/// NAV_DELAY waits where the vehicle is; CONDITION_YAW turns it on the spot to an absolute
+/// heading, then by a relative one; DO_JUMP repeats the relative turn; each is reached only
+/// when done (a turn: when the vehicle's heading is there).
+#[test]
+fn delay_turns_and_a_jump_are_flown_in_order() {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    let (mut c, mut v) = setup();
+    let m = maze();
+    let steps = numbered(vec![
+        NavItem::Takeoff { z: Some(m.start.z) },
+        NavItem::Delay { s: 2.0 },
+        NavItem::Yaw {
+            yaw: FRAC_PI_2,
+            relative: false,
+            rate: None,
+        },
+        NavItem::Yaw {
+            yaw: -FRAC_PI_2,
+            relative: true,
+            rate: None,
+        },
+        NavItem::Jump {
+            target: 3,
+            repeat: 1,
+        },
+        NavItem::Land { xy: None },
+    ]);
+    let log = fly_steps(&mut c, &mut v, steps, 60.0);
+    assert_eq!(
+        all_reached(&log),
+        [0, 1, 3 - 1, 3, 3, 5],
+        "the jump repeats item 3 once"
+    );
+    let (t0, t1) = (reached_at(&log, 0, 0), reached_at(&log, 1, 0));
+    assert!(
+        t1 - t0 >= 2.0 && t1 - t0 < 2.5,
+        "the delay: {:.2} s",
+        t1 - t0
+    );
+    let at = |t: f64| log.iter().find(|k| k.state.time.secs() >= t).unwrap();
+    let tol = super::navigator::YAW_ACCEPTANCE;
+    let err = |t: f64, want: f64| qp_wire::frames::wrap_pi(yaw_of(&at(t).state) - want).abs();
+    let t2 = reached_at(&log, 2, 0);
+    assert!(err(t2, FRAC_PI_2) <= tol, "facing north at item 2");
+    let (t3a, t3b) = (reached_at(&log, 3, 0), reached_at(&log, 3, 1));
+    assert!(err(t3a, 0.0) <= tol, "then east");
+    assert!(err(t3b, -FRAC_PI_2) <= tol, "then south");
+    // 90° at 45°/s: about two seconds per turn.
+    assert!(t3a - t2 >= 1.9 && t3b - t3a >= 1.9, "{t2} {t3a} {t3b}");
+    // All on the spot.
+    let p = at(t0).state.position;
+    let drift = log
+        .iter()
+        .filter(|k| (t0..=t3b).contains(&k.state.time.secs()))
+        .map(|k| (k.state.position - p).norm())
+        .fold(0.0, f64::max);
+    assert!(drift < 0.05, "stayed put: {drift:.3} m");
+    assert!(!c.is_armed(), "landed");
+    let _ = PI;
+}
+
+/// DO_SET_ROI_LOCATION: from the item on the vehicle faces the point wherever it flies (after
+/// the turn to it, at the yaw-rate limit), until DO_SET_ROI_NONE.
+#[test]
+fn the_heading_follows_the_region_of_interest_while_it_is_set() {
+    let (mut c, mut v) = setup();
+    let m = maze();
+    let b = m.world.bounds;
+    let roi = Vector3::new(b.max.x + 3.0, b.min.y - 2.0, 0.0);
+    let steps = numbered(vec![
+        NavItem::Takeoff { z: Some(m.start.z) },
+        NavItem::Roi { at: Some(roi) },
+        NavItem::waypoint(m.goal),
+        NavItem::Roi { at: None },
+        NavItem::Land { xy: None },
+    ]);
+    let log = fly_steps(&mut c, &mut v, steps, 90.0);
+    assert_eq!(all_reached(&log), [0, 1, 2, 3, 4]);
+    let (t_on, t_off) = (reached_at(&log, 1, 0), reached_at(&log, 3, 0));
+    let mut worst: f64 = 0.0;
+    let mut n = 0;
+    for k in &log {
+        let t = k.state.time.secs();
+        // The turn to it: at most 180° at 45°/s.
+        if t < t_on + 4.5 || t > t_off {
+            continue;
+        }
+        let d = roi - k.state.position;
+        let e = qp_wire::frames::wrap_pi(yaw_of(&k.state) - d.y.atan2(d.x)).abs();
+        worst = worst.max(e);
+        n += 1;
+    }
+    eprintln!("ROI: {n} ticks, worst {:.2}°", worst.to_degrees());
+    assert!(n > 500, "{n} ticks with the ROI set");
+    assert!(
+        worst.to_degrees() < 5.0,
+        "heading off the ROI by {:.2}°",
+        worst.to_degrees()
+    );
+}
+
+#[test]
+fn jumps_unroll_with_their_repeat_counts_and_bad_ones_are_refused() {
+    use super::navigator::unroll;
+    let wp = NavItem::waypoint(Vector3::new(1.0, 1.0, 1.0));
+    let steps = numbered(vec![
+        NavItem::Takeoff { z: None },
+        wp,
+        wp,
+        NavItem::Jump {
+            target: 1,
+            repeat: 2,
+        },
+        wp,
+    ]);
+    let seqs = |s: Vec<MissionStep>| s.iter().map(|m| m.seq).collect::<Vec<_>>();
+    assert_eq!(seqs(unroll(&steps, 0).unwrap()), [0, 1, 2, 1, 2, 1, 2, 4]);
+    // Started past the loop's top, the jump still goes back to it.
+    assert_eq!(seqs(unroll(&steps, 2).unwrap()), [2, 1, 2, 1, 2, 4]);
+    let mut bad = steps.clone();
+    bad[3].item = NavItem::Jump {
+        target: 9,
+        repeat: 1,
+    };
+    assert!(unroll(&bad, 0).unwrap_err().contains("item 9"));
+    // Nested loops that unroll past the cap are refused, not flown for ever.
+    let mut big = steps.clone();
+    big[3].item = NavItem::Jump {
+        target: 1,
+        repeat: u16::MAX,
+    };
+    big.push(MissionStep {
+        seq: 5,
+        item: NavItem::Jump {
+            target: 1,
+            repeat: u16::MAX,
+        },
+    });
+    assert!(unroll(&big, 0).unwrap_err().contains("more than"));
+    let (c, _v) = setup();
+    assert!(c.check_mission(&big).is_err());
 }

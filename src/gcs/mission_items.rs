@@ -2,9 +2,11 @@
 //!
 //! Why it exists: the mission protocol service stores whatever a GCS uploads; whether a
 //! mission can be flown is decided against the map: supported frames (local NED/ENU, global
-//! AMSL and relative-altitude, MISSION for DO_ items), supported commands (NAV_TAKEOFF,
-//! NAV_WAYPOINT, NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED), every position inside the
-//! bounds and clear of the blocks by the planning inflation. Local NED goes through
+//! AMSL, relative-altitude and terrain-relative — the map's floor is the terrain —, MISSION for
+//! DO_ items), supported commands (NAV_TAKEOFF, NAV_WAYPOINT with hold, acceptance radius and
+//! yaw, NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_DELAY, NAV_LAND, NAV_RETURN_TO_LAUNCH,
+//! DO_CHANGE_SPEED, DO_JUMP, DO_SET_ROI_LOCATION, DO_SET_ROI_NONE, DO_SET_ROI, CONDITION_YAW),
+//! every position inside the bounds and clear of the blocks by the planning inflation. Local NED goes through
 //! `qp_wire::frames` (the one place frames convert); global positions through the mission's
 //! origin ([`crate::geo`], the one geodesy). Each problem names the item and maps onto the
 //! MISSION_ACK result the spec has for it. [`MissionItem`] is the one mission-item type: decoded
@@ -233,6 +235,8 @@ enum Alt {
     LocalEnu,
     Amsl,
     RelativeHome,
+    /// Above the terrain: the map's floor (blocks are buildings, not terrain).
+    Terrain,
 }
 
 fn frame_kind(frame: mav::MavFrame) -> Option<Alt> {
@@ -244,6 +248,7 @@ fn frame_kind(frame: mav::MavFrame) -> Option<Alt> {
         F::MAV_FRAME_GLOBAL_RELATIVE_ALT | F::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT => {
             Some(Alt::RelativeHome)
         }
+        F::MAV_FRAME_GLOBAL_TERRAIN_ALT | F::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT => Some(Alt::Terrain),
         _ => None,
     }
 }
@@ -267,7 +272,8 @@ fn position(it: &MissionItem, ctx: &ItemContext) -> Result<[Option<f64>; 3], Ite
     if !z.is_finite() {
         return Err(invalid(
             it.seq,
-            "altitude is not finite",
+            "no altitude (QGroundControl leaves terrain-following items without one when it \
+             has no terrain data): give it an altitude above home or AMSL",
             R::MAV_MISSION_INVALID_PARAM7,
         ));
     }
@@ -282,11 +288,11 @@ fn position(it: &MissionItem, ctx: &ItemContext) -> Result<[Option<f64>; 3], Ite
             [xy_set.then_some(p.x), xy_set.then_some(p.y), Some(p.z)]
         }
         Alt::LocalEnu => [xy_set.then_some(it.x), xy_set.then_some(it.y), Some(z)],
-        Alt::Amsl | Alt::RelativeHome => {
-            let zz = if kind == Alt::Amsl {
-                z - ctx.origin.alt
-            } else {
-                ctx.home.z + z
+        Alt::Amsl | Alt::RelativeHome | Alt::Terrain => {
+            let zz = match kind {
+                Alt::Amsl => z - ctx.origin.alt,
+                Alt::Terrain => ctx.world.bounds.min.z + z,
+                _ => ctx.home.z + z,
             };
             // Global frames: (0, 0) means "not given" for TAKEOFF/LAND (QGC sends that).
             let given = xy_set && !(it.x == 0.0 && it.y == 0.0);
@@ -329,6 +335,33 @@ fn check_point(seq: u16, p: &Vector3<f64>, ctx: &ItemContext) -> Result<(), Item
     Ok(())
 }
 
+/// A hold time in seconds (param 1): NaN or ≤ 0 is none.
+fn seconds(p: f32) -> f64 {
+    if p.is_finite() && p > 0.0 {
+        p as f64
+    } else {
+        0.0
+    }
+}
+
+/// A heading in degrees clockwise from north (a yaw param) → ENU yaw; NaN is "unchanged".
+fn heading(deg: f32) -> Option<f64> {
+    deg.is_finite()
+        .then(|| qp_wire::frames::yaw_ned_to_enu((deg as f64).to_radians()))
+}
+
+/// Where a region of interest is: anywhere (it is looked at, not flown to), but a place.
+fn roi_position(it: &MissionItem, ctx: &ItemContext) -> Result<Vector3<f64>, ItemError> {
+    match position(it, ctx)? {
+        [Some(x), Some(y), Some(z)] => Ok(Vector3::new(x, y, z)),
+        _ => Err(invalid(
+            it.seq,
+            "region of interest without a position",
+            mav::MavMissionResult::MAV_MISSION_INVALID_PARAM5_X,
+        )),
+    }
+}
+
 /// Check and convert a whole mission.
 pub fn to_steps(items: &[MissionItem], ctx: &ItemContext) -> Result<Vec<MissionStep>, ItemError> {
     use mav::MavCmd as C;
@@ -357,13 +390,121 @@ pub fn to_steps(items: &[MissionItem], ctx: &ItemContext) -> Result<Vec<MissionS
                     continue;
                 }
                 check_point(it.seq, &p, ctx)?;
-                let hold = it.params[0];
-                let hold_s = if hold.is_finite() && hold > 0.0 {
-                    hold as f64
-                } else {
-                    0.0
+                let radius = it.params[1];
+                NavItem::Waypoint {
+                    pos: p,
+                    hold_s: seconds(it.params[0]),
+                    acceptance: (radius.is_finite() && radius > 0.0).then_some(radius as f64),
+                    yaw: heading(it.params[3]),
+                }
+            }
+            C::MAV_CMD_NAV_LOITER_TIME | C::MAV_CMD_NAV_LOITER_UNLIM => {
+                let [x, y, z] = position(it, ctx)?;
+                let pos = match (x, y, z) {
+                    (Some(x), Some(y), Some(z)) => {
+                        let p = Vector3::new(x, y, z);
+                        check_point(it.seq, &p, ctx)?;
+                        Some(p)
+                    }
+                    // No position: loiter where the vehicle is (PX4 does the same).
+                    _ => None,
                 };
-                NavItem::Waypoint { pos: p, hold_s }
+                let (time_s, yaw) = if it.command == C::MAV_CMD_NAV_LOITER_TIME {
+                    let t = it.params[0];
+                    if !(t.is_finite() && t >= 0.0) {
+                        return Err(invalid(
+                            it.seq,
+                            format!("loiter time {t} s"),
+                            R::MAV_MISSION_INVALID_PARAM1,
+                        ));
+                    }
+                    (Some(t as f64), None)
+                } else {
+                    (None, heading(it.params[3]))
+                };
+                NavItem::Loiter { pos, time_s, yaw }
+            }
+            C::MAV_CMD_NAV_DELAY => {
+                let t = it.params[0];
+                if !(t.is_finite() && t >= 0.0) {
+                    return Err(invalid(
+                        it.seq,
+                        format!(
+                            "delay {t} s: only a delay in seconds is supported, not one until \
+                             a time of day"
+                        ),
+                        R::MAV_MISSION_INVALID_PARAM1,
+                    ));
+                }
+                NavItem::Delay { s: t as f64 }
+            }
+            C::MAV_CMD_DO_JUMP => {
+                let (target, repeat) = (it.params[0], it.params[1]);
+                let whole =
+                    |v: f32, max: f32| v.is_finite() && v >= 0.0 && v.fract() == 0.0 && v <= max;
+                if !whole(target, (items.len().max(1) - 1) as f32) {
+                    return Err(invalid(
+                        it.seq,
+                        format!("DO_JUMP to item {target}, which is not in the mission"),
+                        R::MAV_MISSION_INVALID_PARAM1,
+                    ));
+                }
+                if !whole(repeat, u16::MAX as f32) {
+                    return Err(invalid(
+                        it.seq,
+                        format!(
+                            "DO_JUMP repeat count {repeat}: a whole number ≥ 0 (an endless loop \
+                             cannot be planned)"
+                        ),
+                        R::MAV_MISSION_INVALID_PARAM2,
+                    ));
+                }
+                NavItem::Jump {
+                    target: target as u16,
+                    repeat: repeat as u16,
+                }
+            }
+            C::MAV_CMD_DO_SET_ROI_LOCATION => NavItem::Roi {
+                at: Some(roi_position(it, ctx)?),
+            },
+            C::MAV_CMD_DO_SET_ROI_NONE => NavItem::Roi { at: None },
+            // The deprecated DO_SET_ROI: mode 0 (none) and 3 (a location) are the ones a
+            // multicopter without a gimbal can follow.
+            C::MAV_CMD_DO_SET_ROI => match it.params[0] {
+                0.0 => NavItem::Roi { at: None },
+                3.0 => NavItem::Roi {
+                    at: Some(roi_position(it, ctx)?),
+                },
+                m => {
+                    return Err(invalid(
+                        it.seq,
+                        format!("DO_SET_ROI mode {m}: only 0 (none) and 3 (location)"),
+                        R::MAV_MISSION_INVALID_PARAM1,
+                    ))
+                }
+            },
+            C::MAV_CMD_CONDITION_YAW => {
+                let [angle, rate, dir, rel] = it.params;
+                if !angle.is_finite() {
+                    return Err(invalid(
+                        it.seq,
+                        "heading is not finite",
+                        R::MAV_MISSION_INVALID_PARAM1,
+                    ));
+                }
+                let relative = rel == 1.0;
+                let yaw = if relative {
+                    // Clockwise (direction 1, or 0: PX4's default) is negative in ENU.
+                    let ccw = if dir == -1.0 { 1.0 } else { -1.0 };
+                    ccw * (angle as f64).to_radians()
+                } else {
+                    qp_wire::frames::yaw_ned_to_enu((angle as f64).to_radians())
+                };
+                NavItem::Yaw {
+                    yaw,
+                    relative,
+                    rate: (rate.is_finite() && rate > 0.0).then_some((rate as f64).to_radians()),
+                }
             }
             C::MAV_CMD_NAV_TAKEOFF => {
                 let [_, _, z] = position(it, ctx)?;
@@ -432,6 +573,15 @@ pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<MissionIt
     use mav::MavCmd as C;
     use qp_wire::frames::enu_to_ned;
     let ned = mav::MavFrame::MAV_FRAME_LOCAL_NED;
+    let mission = mav::MavFrame::MAV_FRAME_MISSION;
+    // An ENU yaw → degrees clockwise from north; none → NaN ("unchanged").
+    let compass = |yaw: Option<f64>| {
+        yaw.map_or(f32::NAN, |y| {
+            qp_wire::frames::yaw_enu_to_ned(y)
+                .to_degrees()
+                .rem_euclid(360.0) as f32
+        })
+    };
     steps
         .iter()
         .map(|s| {
@@ -442,12 +592,79 @@ pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<MissionIt
                     [0.0; 4],
                     Vector3::new(f64::NAN, f64::NAN, z.unwrap_or(1.0)),
                 ),
-                NavItem::Waypoint { pos, hold_s } => (
+                NavItem::Waypoint {
+                    pos,
+                    hold_s,
+                    acceptance,
+                    yaw,
+                } => (
                     ned,
                     C::MAV_CMD_NAV_WAYPOINT,
-                    [hold_s as f32, 0.0, 0.0, f32::NAN],
+                    [
+                        hold_s as f32,
+                        acceptance.unwrap_or(0.0) as f32,
+                        0.0,
+                        compass(yaw),
+                    ],
                     pos,
                 ),
+                NavItem::Loiter { pos, time_s, yaw } => {
+                    let p = pos.unwrap_or(Vector3::new(f64::NAN, f64::NAN, f64::NAN));
+                    match time_s {
+                        Some(t) => (
+                            ned,
+                            C::MAV_CMD_NAV_LOITER_TIME,
+                            [t as f32, 0.0, 0.0, 0.0],
+                            p,
+                        ),
+                        None => (
+                            ned,
+                            C::MAV_CMD_NAV_LOITER_UNLIM,
+                            [0.0, 0.0, 0.0, compass(yaw)],
+                            p,
+                        ),
+                    }
+                }
+                NavItem::Delay { s } => (
+                    mission,
+                    C::MAV_CMD_NAV_DELAY,
+                    [s as f32, -1.0, -1.0, -1.0],
+                    Vector3::zeros(),
+                ),
+                NavItem::Jump { target, repeat } => (
+                    mission,
+                    C::MAV_CMD_DO_JUMP,
+                    [target as f32, repeat as f32, 0.0, 0.0],
+                    Vector3::zeros(),
+                ),
+                NavItem::Roi { at: Some(p) } => (ned, C::MAV_CMD_DO_SET_ROI_LOCATION, [0.0; 4], p),
+                NavItem::Roi { at: None } => (
+                    mission,
+                    C::MAV_CMD_DO_SET_ROI_NONE,
+                    [0.0; 4],
+                    Vector3::zeros(),
+                ),
+                NavItem::Yaw {
+                    yaw,
+                    relative,
+                    rate,
+                } => {
+                    let rate = rate.map_or(0.0, f64::to_degrees) as f32;
+                    let p = if relative {
+                        [
+                            yaw.abs().to_degrees() as f32,
+                            rate,
+                            if yaw > 0.0 { -1.0 } else { 1.0 },
+                            1.0,
+                        ]
+                    } else {
+                        let deg = qp_wire::frames::yaw_enu_to_ned(yaw)
+                            .to_degrees()
+                            .rem_euclid(360.0);
+                        [deg as f32, rate, 0.0, 0.0]
+                    };
+                    (mission, C::MAV_CMD_CONDITION_YAW, p, Vector3::zeros())
+                }
                 NavItem::Home { pos } => {
                     (ned, C::MAV_CMD_NAV_WAYPOINT, [0.0, 0.0, 0.0, f32::NAN], pos)
                 }
@@ -481,7 +698,7 @@ pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<MissionIt
                 } else {
                     (0.0, 0.0)
                 };
-                (x, y, n.z as f32)
+                (x, y, if n.z.is_finite() { n.z as f32 } else { 0.0 })
             } else {
                 (0.0, 0.0, 0.0)
             };

@@ -104,7 +104,15 @@ pub const SUPPORTED_COMMANDS: &[MavCmd] = &[
     MavCmd::MAV_CMD_NAV_TAKEOFF,
     MavCmd::MAV_CMD_NAV_LAND,
     MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    MavCmd::MAV_CMD_NAV_LOITER_TIME,
+    MavCmd::MAV_CMD_NAV_LOITER_UNLIM,
+    MavCmd::MAV_CMD_NAV_DELAY,
     MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+    MavCmd::MAV_CMD_DO_JUMP,
+    MavCmd::MAV_CMD_DO_SET_ROI_LOCATION,
+    MavCmd::MAV_CMD_DO_SET_ROI_NONE,
+    MavCmd::MAV_CMD_DO_SET_ROI,
+    MavCmd::MAV_CMD_CONDITION_YAW,
 ];
 
 /// The frames a mission item may use. Global frames are mapped through the mission's geodetic
@@ -115,7 +123,10 @@ pub const SUPPORTED_FRAMES: &[MavFrame] = &[
     MavFrame::MAV_FRAME_GLOBAL_INT,
     MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
     MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
     MavFrame::MAV_FRAME_LOCAL_NED,
+    MavFrame::MAV_FRAME_LOCAL_ENU,
 ];
 
 /// Our identity on the GCS link (DESIGN §3: system 1, component 1).
@@ -975,7 +986,12 @@ pub fn check_item(item: &MissionItem) -> Result<(), MissionRejection> {
     }
     let positional = matches!(
         item.command,
-        MavCmd::MAV_CMD_NAV_WAYPOINT | MavCmd::MAV_CMD_NAV_TAKEOFF | MavCmd::MAV_CMD_NAV_LAND
+        MavCmd::MAV_CMD_NAV_WAYPOINT
+            | MavCmd::MAV_CMD_NAV_TAKEOFF
+            | MavCmd::MAV_CMD_NAV_LAND
+            | MavCmd::MAV_CMD_NAV_LOITER_TIME
+            | MavCmd::MAV_CMD_NAV_LOITER_UNLIM
+            | MavCmd::MAV_CMD_DO_SET_ROI_LOCATION
     );
     if !positional {
         return Ok(());
@@ -988,7 +1004,10 @@ pub fn check_item(item: &MissionItem) -> Result<(), MissionRejection> {
     }
     // Takeoff and land may leave x/y unset (NaN in MISSION_ITEM, 0 in MISSION_ITEM_INT):
     // "here". A waypoint must be a place.
-    let need_xy = item.command == MavCmd::MAV_CMD_NAV_WAYPOINT;
+    let need_xy = matches!(
+        item.command,
+        MavCmd::MAV_CMD_NAV_WAYPOINT | MavCmd::MAV_CMD_DO_SET_ROI_LOCATION
+    );
     let out_of_range = |v: f64, limit: f64| {
         if v.is_nan() {
             need_xy
@@ -1026,7 +1045,11 @@ pub fn check_item(item: &MissionItem) -> Result<(), MissionRejection> {
     if item.command != MavCmd::MAV_CMD_NAV_LAND && !item.z.is_finite() {
         return Err(MissionRejection::new(
             MAV_MISSION_INVALID_PARAM7,
-            format!("item {seq}: altitude/z is not finite"),
+            format!(
+                "item {seq}: no altitude (QGroundControl leaves terrain-following items without \
+                 one when it has no terrain data: give it an altitude above home or AMSL, or \
+                 `quadpilot upload --terrain-amsl`)"
+            ),
         ));
     }
     Ok(())

@@ -2,7 +2,7 @@
 //! vertical descent to the surface below — a block top or the floor — ending a little under it
 //! so the vehicle really sits down; touchdown is detected by stage following.
 
-use super::{vertical, NavContext, Stage, StageKind, LAND_UNDERSHOOT};
+use super::{vertical, Mark, NavContext, Stage, StageKind, LAND_UNDERSHOOT};
 use nalgebra::Vector3;
 
 impl NavContext<'_> {
@@ -13,13 +13,8 @@ impl NavContext<'_> {
         self.check_vertical(&Vector3::new(p.x, p.y, ground), &p)?;
         let traj = vertical(p, to, self.tuning.land_speed, self.tuning.max_accel)?;
         let end = traj.duration();
-        Ok(Stage {
-            kind: StageKind::Descend,
-            traj,
-            t0: None,
-            marks: seq.map(|s| vec![(s, end, to)]).unwrap_or_default(),
-            hold_s: 0.0,
-            arrived: None,
-        })
+        let mut st = Stage::new(StageKind::Descend, traj);
+        st.marks.extend(seq.map(|s| Mark::at(s, end, to)));
+        Ok(st)
     }
 }

@@ -19,7 +19,7 @@ mod offboard;
 mod rtl;
 mod takeoff;
 
-pub(super) use mission::check_mission;
+pub(super) use mission::{check_mission, unroll};
 
 use super::{LandedState, OffboardSetpoint, Tuning};
 use crate::flight::prepare::{self, PlanningGrid};
@@ -28,6 +28,7 @@ use crate::trajectory::{FlatOutput, TimeAllocation, Trajectory};
 use crate::world::World;
 use nalgebra::Vector3;
 use qp_sitl::params::VehicleParams;
+use qp_wire::frames::wrap_pi;
 use qp_wire::VehicleState;
 
 /// Touchdown: within this height of the surface below…
@@ -113,7 +114,8 @@ impl Job {
     }
 
     /// The reference at sim time `t`, `dt` after the previous tick: a stage's clock starts at its
-    /// first tick; the offboard reference moves toward the latest setpoint at most at
+    /// first tick and its heading follows the stage's schedule from `yaw` (the previous
+    /// reference's); the offboard reference moves toward the latest setpoint at most at
     /// `max_speed`.
     pub fn reference(
         &mut self,
@@ -121,6 +123,7 @@ impl Job {
         dt: f64,
         offboard: Option<&OffboardSetpoint>,
         max_speed: f64,
+        yaw: f64,
     ) -> Option<FlatOutput> {
         match self {
             Job::Ground | Job::TouchedDown { .. } => None,
@@ -134,25 +137,163 @@ impl Job {
             Job::Stages(stages) => {
                 let st = &mut stages[0];
                 let t0 = *st.t0.get_or_insert(t);
-                Some(st.traj.sample(t - t0))
+                let mut r = st.traj.sample(t - t0);
+                let (y, rate) = st.heading(t - t0, &r.pos, yaw, dt);
+                r.yaw = y;
+                r.yaw_rate = rate;
+                Some(r)
             }
         }
     }
 }
 
-/// A trajectory being flown, with the mission items it reaches.
+/// A trajectory being flown, with the mission items it reaches and the heading it keeps.
 #[derive(Debug, Clone)]
 pub(super) struct Stage {
     pub kind: StageKind,
     pub traj: Trajectory,
     /// Sim time the stage started (set when it becomes active).
     pub t0: Option<f64>,
-    /// (seq, time along traj, position) of mission items reached in this stage.
-    pub marks: Vec<(u16, f64, Vector3<f64>)>,
-    /// Hold at the end this long, s, from the vehicle's first arrival there.
+    /// The mission items reached in this stage, in order.
+    pub marks: Vec<Mark>,
+    /// Hold at the end this long, s, from the vehicle's first arrival there (∞: until the
+    /// GCS moves the vehicle on, NAV_LOITER_UNLIM).
     pub hold_s: f64,
     /// Sim time the vehicle first arrived at the end (after the reference ended).
     pub arrived: Option<f64>,
+    /// The heading from each time along `traj` on (ascending; before the first: keep).
+    pub headings: Vec<(f64, Heading)>,
+    /// Fastest heading change, rad/s.
+    pub yaw_rate: f64,
+    /// The heading the reference has now (slewed toward the schedule's), rad ENU.
+    pub yaw: Option<f64>,
+    /// The heading a [`Heading::Turn`] turns from: the reference's when the turn begins.
+    pub turn_from: Option<f64>,
+}
+
+/// The default fastest heading change of a mission, rad/s (PX4's MPC_YAWRAUTO_MAX: 45°/s).
+pub(super) const MAX_YAW_RATE: f64 = std::f64::consts::FRAC_PI_4;
+/// A heading counts as reached within this, rad (PX4's MIS_YAW_ERR: 12°).
+pub(super) const YAW_ACCEPTANCE: f64 = 12.0 * std::f64::consts::PI / 180.0;
+/// Closer than this horizontally to a region of interest, its bearing is undefined: keep.
+const ROI_MIN_DISTANCE: f64 = 0.5;
+
+/// What the vehicle's heading does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Heading {
+    /// Keep the heading it has.
+    Keep,
+    /// Turn to this heading (ENU yaw, rad).
+    Fixed(f64),
+    /// Turn by this much (rad, counter-clockwise positive) from the heading it has when the
+    /// turn begins (a relative CONDITION_YAW).
+    Turn(f64),
+    /// Face this point (DO_SET_ROI_LOCATION).
+    Roi(Vector3<f64>),
+}
+
+/// A mission item a stage reaches: at time `t` along its trajectory, at `pos`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Mark {
+    pub seq: u16,
+    pub t: f64,
+    pub pos: Vector3<f64>,
+    /// Its own acceptance radius (a waypoint's param 2), m; `None`: the commander's.
+    pub acceptance: Option<f64>,
+    /// A heading it also needs (CONDITION_YAW): reached when the vehicle's is within
+    /// [`YAW_ACCEPTANCE`] of the reference's and the reference's has arrived at it.
+    pub heading: bool,
+    /// Reached only once the stage's hold is over (a waypoint's hold time, a timed loiter, a
+    /// delay: PX4 reports them reached when they are done).
+    pub after_hold: bool,
+}
+
+impl Mark {
+    pub fn at(seq: u16, t: f64, pos: Vector3<f64>) -> Self {
+        Mark {
+            seq,
+            t,
+            pos,
+            acceptance: None,
+            heading: false,
+            after_hold: false,
+        }
+    }
+}
+
+impl Stage {
+    pub fn new(kind: StageKind, traj: Trajectory) -> Self {
+        Stage {
+            kind,
+            traj,
+            t0: None,
+            marks: Vec::new(),
+            hold_s: 0.0,
+            arrived: None,
+            headings: Vec::new(),
+            yaw_rate: MAX_YAW_RATE,
+            yaw: None,
+            turn_from: None,
+        }
+    }
+
+    /// A stage that stays at `p` (a NAV_DELAY, a CONDITION_YAW).
+    pub fn stay(p: Vector3<f64>) -> Self {
+        Stage::new(StageKind::Fly, Trajectory::hold(p))
+    }
+
+    /// The schedule's heading at `tau`.
+    fn scheduled(&self, tau: f64) -> Heading {
+        self.headings
+            .iter()
+            .rev()
+            .find(|(from, _)| tau >= *from)
+            .map_or(Heading::Keep, |h| h.1)
+    }
+
+    /// How far the reference's heading `now` still has to turn at `tau` for the reference at
+    /// `pos`, rad (a relative turn the way it was asked, anything else the shorter way).
+    fn heading_error(&self, tau: f64, pos: &Vector3<f64>, now: f64) -> f64 {
+        match self.scheduled(tau) {
+            Heading::Keep => 0.0,
+            Heading::Fixed(y) => wrap_pi(y - now),
+            Heading::Turn(d) => self.turn_from.unwrap_or(now) + d - now,
+            Heading::Roi(p) => {
+                let d = p - pos;
+                if d.xy().norm() < ROI_MIN_DISTANCE {
+                    0.0
+                } else {
+                    wrap_pi(d.y.atan2(d.x) - now)
+                }
+            }
+        }
+    }
+
+    /// The reference's heading and heading rate at `tau`, `dt` after the last tick: it turns
+    /// toward the schedule's at most at `yaw_rate`, starting from `prev` at the stage's first
+    /// tick.
+    fn heading(&mut self, tau: f64, pos: &Vector3<f64>, prev: f64, dt: f64) -> (f64, f64) {
+        let now = *self.yaw.get_or_insert(prev);
+        if matches!(self.scheduled(tau), Heading::Turn(_)) {
+            self.turn_from.get_or_insert(now);
+        }
+        let step = self.yaw_rate * dt;
+        let d = self.heading_error(tau, pos, now).clamp(-step, step);
+        let y = now + d;
+        self.yaw = Some(y);
+        (wrap_pi(y), if dt > 0.0 { d / dt } else { 0.0 })
+    }
+
+    /// Whether the reference's heading has arrived at the schedule's at `tau`.
+    fn heading_settled(&self, tau: f64, pos: &Vector3<f64>) -> bool {
+        self.yaw
+            .is_some_and(|now| self.heading_error(tau, pos, now).abs() < 1e-6)
+    }
+}
+
+/// The vehicle's measured heading (ENU yaw), rad.
+pub(super) fn measured_yaw(state: &VehicleState) -> f64 {
+    state.attitude.euler_angles().2
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -172,13 +313,16 @@ pub(super) struct Start {
     pub airborne: bool,
 }
 
-/// One leg of a flight stage: fly to `to` at cruise speed `speed`; `seq` is the mission item
-/// reached there (None: a leg of the navigator's own).
+/// One leg of a flight stage: fly to `to` at cruise speed `speed` with `heading`; `seq` is the
+/// mission item reached there (None: a leg of the navigator's own), within `acceptance` (None:
+/// the commander's radius).
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Leg {
     pub seq: Option<u16>,
     pub to: Vector3<f64>,
     pub speed: f64,
+    pub heading: Heading,
+    pub acceptance: Option<f64>,
 }
 
 /// Everything stage building reads, borrowed: the map, the tuning, the vehicle (its thrust
@@ -202,6 +346,8 @@ impl NavContext<'_> {
             seq: None,
             to,
             speed: self.tuning.max_speed,
+            heading: Heading::Keep,
+            acceptance: None,
         }]
     }
 
@@ -248,15 +394,23 @@ impl NavContext<'_> {
                 .map_err(|e| format!("trajectory: {e}"))?
                 .trajectory
         };
-        let marks = item_times(&traj, legs);
-        Ok(Stage {
-            kind: StageKind::Fly,
-            traj,
-            t0: None,
-            marks,
-            hold_s: 0.0,
-            arrived: None,
-        })
+        let times = leg_times(&traj, legs);
+        let mut st = Stage::new(StageKind::Fly, traj);
+        let mut begin = 0.0;
+        for (leg, &t) in legs.iter().zip(&times) {
+            if let Some(seq) = leg.seq {
+                st.marks.push(Mark {
+                    acceptance: leg.acceptance,
+                    ..Mark::at(seq, t, leg.to)
+                });
+            }
+            // A leg's heading applies from where the leg before it ends.
+            if st.headings.last().map(|h| h.1) != Some(leg.heading) {
+                st.headings.push((begin, leg.heading));
+            }
+            begin = t;
+        }
+        Ok(st)
     }
 
     /// The vertical segment a → b must keep the robot radius from every block but the one it
@@ -280,14 +434,13 @@ impl NavContext<'_> {
     }
 }
 
-/// Times along `traj` at which it passes the end of each leg that reaches an item (`seq`), in
-/// order, with the leg's end.
-fn item_times(traj: &Trajectory, legs: &[Leg]) -> Vec<(u16, f64, Vector3<f64>)> {
+/// Times along `traj` at which it passes the end of each leg, in order.
+fn leg_times(traj: &Trajectory, legs: &[Leg]) -> Vec<f64> {
     let knots = traj.knot_times();
     let wps = traj.waypoints();
     let mut out = Vec::new();
     let mut k = 0usize;
-    for Leg { seq, to: p, .. } in legs {
+    for Leg { to: p, .. } in legs {
         // The trajectory passes exactly through every planned leg end at a knot.
         let found = (k..wps.len()).find(|&i| (wps[i] - p).norm() < 1e-6);
         let t = match found {
@@ -301,9 +454,7 @@ fn item_times(traj: &Trajectory, legs: &[Leg]) -> Vec<(u16, f64, Vector3<f64>)> 
                 closest_time(traj, p, t_prev)
             }
         };
-        if let Some(s) = seq {
-            out.push((*s, t, *p));
-        }
+        out.push(t);
     }
     out
 }
@@ -354,10 +505,10 @@ pub(super) enum StageEnd {
     TouchedDown,
     /// The last stage ended here: hold this.
     Finished(FlatOutput),
-    /// The vehicle is at the stage's end but never came within the acceptance radius of item
-    /// `seq` (closest now: `miss` m): it was not reached, and the mission cannot go on as if it
-    /// were.
-    Missed { seq: u16, miss: f64 },
+    /// The vehicle is at the stage's end but never came within the acceptance `radius` of
+    /// item `seq` (closest now: `miss` m): it was not reached, and the mission cannot go on as
+    /// if it were.
+    Missed { seq: u16, miss: f64, radius: f64 },
 }
 
 /// Follow the first of `stages` (started, see [`Job::reference`]) at sim time `t` with the
@@ -385,12 +536,28 @@ pub(super) fn follow(
     let tau = t - t0;
     let mut reached = Vec::new();
     let descend = st.kind == StageKind::Descend;
-    while let Some(&(seq, tm, p)) = st.marks.first() {
-        let close = (state.position - p).norm() <= acceptance;
-        if !descend && close && tau >= tm {
-            reached.push(seq);
+    let reference = st.traj.sample(tau).pos;
+    let yaw = measured_yaw(state);
+    let heading_there = |st: &Stage| {
+        st.heading_settled(tau, &reference)
+            && st
+                .yaw
+                .is_some_and(|y| wrap_pi(y - yaw).abs() <= YAW_ACCEPTANCE)
+    };
+    // The first mark still waiting only for the vehicle's heading.
+    let mut turning = false;
+    while let Some(&m) = st.marks.first() {
+        if m.after_hold {
+            // Reached when the stage is done, below.
+            break;
+        }
+        let close = (state.position - m.pos).norm() <= m.acceptance.unwrap_or(acceptance);
+        let heading = !m.heading || heading_there(st);
+        if !descend && close && tau >= m.t && heading {
+            reached.push(m.seq);
             st.marks.remove(0);
         } else {
+            turning = close && tau >= m.t && !heading;
             break;
         }
     }
@@ -408,12 +575,20 @@ pub(super) fn follow(
             let at_end = (state.position - st.traj.sample(1e9).pos).norm() <= acceptance.max(0.1);
             if tau >= end && at_end {
                 let since = *st.arrived.get_or_insert(t);
-                if !st.marks.is_empty() {
-                    let (seq, _, p) = st.marks[0];
-                    let miss = (state.position - p).norm();
+                if turning {
+                    // There, still turning to the item's heading: wait (the tracking
+                    // failsafe watches a vehicle that never gets there).
+                    return Progress { reached, end: None };
+                }
+                if let Some(m) = st.marks.first().filter(|m| !m.after_hold) {
+                    let miss = (state.position - m.pos).norm();
                     return Progress {
                         reached,
-                        end: Some(StageEnd::Missed { seq, miss }),
+                        end: Some(StageEnd::Missed {
+                            seq: m.seq,
+                            miss,
+                            radius: m.acceptance.unwrap_or(acceptance),
+                        }),
                     };
                 }
                 t - since >= st.hold_s
@@ -425,13 +600,17 @@ pub(super) fn follow(
     if !done {
         return Progress { reached, end: None };
     }
-    // A descent's mark is its LAND item, reached at touchdown.
-    reached.extend(st.marks.iter().map(|m| m.0));
+    // A descent's mark is its LAND item, reached at touchdown; held items at the hold's end.
+    reached.extend(st.marks.iter().map(|m| m.seq));
     let last = stages.remove(0);
     let end = if last.kind == StageKind::Descend {
         StageEnd::TouchedDown
     } else if stages.is_empty() {
-        StageEnd::Finished(last.traj.sample(1e9))
+        let mut r = last.traj.sample(1e9);
+        if let Some(y) = last.yaw {
+            r.yaw = wrap_pi(y);
+        }
+        StageEnd::Finished(r)
     } else {
         StageEnd::Next
     };

@@ -19,13 +19,6 @@ impl NavContext<'_> {
         }
         self.check_vertical(&from, &to)?;
         let traj = vertical(from, to, self.tuning.climb_speed, self.tuning.max_accel)?;
-        Ok(Stage {
-            kind: StageKind::Climb,
-            traj,
-            t0: None,
-            marks: Vec::new(),
-            hold_s: 0.0,
-            arrived: None,
-        })
+        Ok(Stage::new(StageKind::Climb, traj))
     }
 }
