@@ -1020,4 +1020,32 @@ mod tests {
         assert_eq!(on_surface_below(&m, &m.start).z, 1.0);
         assert_eq!(on_surface_below(&m, &m.goal).z, 0.0);
     }
+
+    /// QGC names a DO_JUMP's target by its `doJumpId`; on the wire it is the target's seq. A
+    /// "calculated above terrain" item QGC saved without terrain data has no altitude until
+    /// the terrain is given.
+    #[test]
+    fn jump_ids_become_seqs_and_terrain_items_are_resolved() {
+        let item = |id: u32, cmd: u32, mode: u32, alt: serde_json::Value, p1: f64| {
+            json!({"type": "SimpleItem", "doJumpId": id, "command": cmd, "frame": if cmd == 177 { 2 } else { 0 },
+                   "AltitudeMode": mode, "Altitude": 40, "autoContinue": true,
+                   "params": [p1, 3, 0, null, 47.0, 8.0, alt]})
+        };
+        let doc = json!({"fileType": "Plan", "version": 1, "mission": {"items": [
+            item(10, 16, 1, json!(30), 0.0),
+            item(11, 16, 3, serde_json::Value::Null, 0.0),
+            item(12, 177, 1, json!(0), 11.0),
+        ]}});
+        let mut plan = parse_plan(&doc.to_string(), "j.plan").unwrap();
+        assert_eq!(plan.items[2].params[0], 1.0, "doJumpId 11 is seq 1");
+        assert!(plan.items[1].z.is_nan());
+        assert_eq!(plan.above_terrain, vec![(1, 40.0)]);
+        plan.resolve_terrain(500.0);
+        assert_eq!(plan.items[1].z, 540.0);
+        assert_eq!(plan.items[1].frame, MavFrame::MAV_FRAME_GLOBAL);
+        let bad = json!({"fileType": "Plan", "version": 1, "mission": {"items": [
+            item(1, 177, 1, json!(0), 7.0)]}});
+        let e = parse_plan(&bad.to_string(), "b.plan").unwrap_err();
+        assert!(e.to_string().contains("doJumpId 7"), "{e}");
+    }
 }

@@ -43,3 +43,55 @@ fn qgcs_simple_square_over_an_outdoor_field_is_flown_and_reached_honestly() {
     println!("{out}");
     serve.stop_clean("TERM");
 }
+
+/// Issue 16 item 7: QGroundControl's PX4 multicopter test plan `PX4SITL-PX4-MultiRotor.plan`
+/// (takeoff, waypoints 2–3 km out in relative, AMSL and terrain-mode altitudes,
+/// DO_CHANGE_SPEED, DO_SET_ROI_LOCATION, a 30 s NAV_LOITER_TIME, land) over the 6.2 km field
+/// made for it (`tests/fixtures/field/field_6km.json`). As QGC saved it without terrain data,
+/// two items have no altitude: `quadpilot upload` refuses it naming item 5; with
+/// `--terrain-amsl` (the field is flat at its origin's altitude) it uploads, and pymavlink
+/// (tests/py/gcs_field_multirotor.py) flies it to the landing: every item reached in order and
+/// there, the loiter held, the heading on the ROI, the buildings avoided. The 30 s of the
+/// loiter and the heading at every tick are checked in simulated time by the commander's
+/// lockstep test of the same plan (`qgcs_multirotor_plan_flies_end_to_end_over_its_field`).
+#[test]
+fn qgcs_multirotor_plan_uploads_and_flies_end_to_end_over_a_6km_field() {
+    let field = "tests/fixtures/field/field_6km.json";
+    let plan = root().join("tests/fixtures/qgc/PX4SITL-PX4-MultiRotor.plan");
+    let listen = format!("127.0.0.1:{}", free_udp_port());
+    let mut serve = Proc::serve(
+        field,
+        free_udp_port(),
+        &["--no-udpout", "--udpin", &listen, "--speedup", "100"],
+    );
+    let to = format!("udp:{listen}");
+    let refused = run(&["upload", plan.to_str().unwrap(), "--to", &to]);
+    assert_eq!(refused.code, Some(2), "{refused:?}");
+    assert!(
+        refused.stderr.contains("item 5: no altitude"),
+        "the refusal names the item and why: {refused:?}"
+    );
+    // The field's terrain: flat at its origin's altitude (488.056 m; its floor is z = 0).
+    let ran = run(&[
+        "upload",
+        plan.to_str().unwrap(),
+        "--to",
+        &to,
+        "--terrain-amsl",
+        "488.056",
+    ]);
+    assert_eq!(ran.code, Some(0), "{ran:?}\n{}", serve.log());
+    let out = run_script(
+        &pymavlink(),
+        "gcs_field_multirotor.py",
+        &[
+            format!("udpout:{listen}"),
+            plan.display().to_string(),
+            root().join(field).display().to_string(),
+        ],
+        Duration::from_secs(600),
+        &mut [&mut serve],
+    );
+    println!("{out}");
+    serve.stop_clean("TERM");
+}

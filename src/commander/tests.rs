@@ -897,3 +897,132 @@ fn jumps_unroll_with_their_repeat_counts_and_bad_ones_are_refused() {
     let (c, _v) = setup();
     assert!(c.check_mission(&big).is_err());
 }
+
+/// QGroundControl's own PX4 multicopter test plan (tests/fixtures/qgc/, provenance in
+/// PROVENANCE.md) over the 6.2 km field made for it, read and checked as `quadpilot upload
+/// --terrain-amsl` and the vehicle's mission service read and check it, flown in lockstep: every
+/// item reached in order and only there, the 30 s loiter held, the heading on the region of
+/// interest from its item on (after each turn to it), the buildings never touched.
+#[test]
+fn qgcs_multirotor_plan_flies_end_to_end_over_its_field() {
+    use crate::gcs::mission_items::{to_steps, ItemContext};
+    use crate::plan_formats::{load_items, ExportOptions};
+    let root = env!("CARGO_MANIFEST_DIR");
+    let m = crate::mission::load(format!("{root}/tests/fixtures/field/field_6km.json")).unwrap();
+    let (_, mut plan) = load_items(
+        std::path::Path::new(&format!(
+            "{root}/tests/fixtures/qgc/PX4SITL-PX4-MultiRotor.plan"
+        )),
+        &ExportOptions::default(),
+    )
+    .unwrap();
+    let ground = m.world.bounds.min.z;
+    let home = Vector3::new(0.0, 0.0, ground);
+    let params = VehicleParams::preset("crazyflie").unwrap();
+    let mut t = Tuning::for_mission(&m, Gains::tuned(), &home);
+    // An outdoor flight: the GCS raises MPC_XY_VEL_MAX to its maximum (the plan's 10 m/s
+    // speed change is capped there).
+    t.max_speed = 5.0;
+    let ctx = ItemContext {
+        world: m.world.clone(),
+        origin: m.origin,
+        home,
+        inflation: m.robot_radius + t.plan_margin,
+        default_speed: t.max_speed,
+    };
+    // As QGC leaves them, two items have no altitude: refused, naming the first.
+    let e = to_steps(&plan.items, &ctx).unwrap_err();
+    assert_eq!(e.seq(), 5, "{e}");
+    assert!(e.to_string().contains("no altitude"), "{e}");
+    plan.resolve_terrain(m.origin.alt + ground);
+    let steps = to_steps(&plan.items, &ctx).unwrap();
+    let roi_seq = 4u16;
+    let NavItem::Roi { at: Some(roi) } = steps[roi_seq as usize].item else {
+        panic!("item 4 is the ROI: {:?}", steps[4])
+    };
+    let NavItem::Loiter {
+        pos: Some(loiter),
+        time_s: Some(loiter_s),
+        ..
+    } = steps[6].item
+    else {
+        panic!("item 6 is the loiter: {:?}", steps[6])
+    };
+    assert_eq!(loiter_s, 30.0);
+
+    let mut sc = SitlConfig::new(params.clone(), VehicleState::at_rest(home));
+    sc.ground_height = Some(ground);
+    let mut v = InProcessVehicle::from_config(&sc).unwrap();
+    let mut c = Commander::new(&m, params, t, home, ground, Vec::new());
+    let log = fly_steps(&mut c, &mut v, steps.clone(), 20_000.0);
+    let n = steps.len() as u16;
+    assert_eq!(all_reached(&log), (0..n).collect::<Vec<_>>());
+    assert!(!c.is_armed(), "landed and disarmed");
+    let radius = c.tuning().acceptance_radius;
+    // Every position item reached there (the state the commander decided on is the tick's).
+    for s in &steps {
+        let at = log.iter().find(|k| k.reached.contains(&s.seq)).unwrap();
+        let p = at.state.position;
+        let want = match s.item {
+            NavItem::Waypoint { pos, .. } => Some(pos),
+            NavItem::Loiter { pos, .. } => pos,
+            _ => None,
+        };
+        if let Some(w) = want {
+            assert!(
+                (p - w).norm() <= radius + 0.01,
+                "item {} reached {:.2} m from it",
+                s.seq,
+                (p - w).norm()
+            );
+        }
+    }
+    // The loiter: there for its 30 s before it is reached.
+    let done = reached_at(&log, 6, 0);
+    let held = log
+        .iter()
+        .rev()
+        .filter(|k| k.state.time.secs() <= done)
+        .take_while(|k| (k.state.position - loiter).norm() <= radius)
+        .count() as f64
+        * 0.01;
+    assert!(held >= 30.0, "held the loiter {held:.2} s");
+    // The heading on the ROI from item 4 on, away from it; a turn (at 45°/s, ≤ 180°) may take
+    // 4.5 s.
+    let t_roi = reached_at(&log, roi_seq, 0);
+    let (mut worst, mut off_since, mut ticks): (f64, Option<f64>, usize) = (0.0, None, 0);
+    for k in log.iter().filter(|k| k.state.time.secs() >= t_roi) {
+        let t = k.state.time.secs();
+        let d = roi - k.state.position;
+        if d.xy().norm() < 20.0 || k.state.position.z < ground + 1.0 {
+            off_since = None;
+            continue;
+        }
+        let e = qp_wire::frames::wrap_pi(yaw_of(&k.state) - d.y.atan2(d.x))
+            .abs()
+            .to_degrees();
+        if e > 5.0 {
+            let since = *off_since.get_or_insert(t);
+            assert!(
+                t - since <= 4.5,
+                "heading {e:.1}° off the ROI for {:.1} s at t = {t:.1} s",
+                t - since
+            );
+        } else {
+            off_since = None;
+            worst = worst.max(e);
+        }
+        ticks += 1;
+    }
+    assert!(ticks > 10_000, "{ticks} ticks with the ROI set");
+    let clear = log
+        .iter()
+        .map(|k| m.world.block_clearance(&k.state.position))
+        .fold(f64::INFINITY, f64::min);
+    let flight_s = log.last().unwrap().state.time.secs();
+    eprintln!(
+        "MultiRotor plan: {flight_s:.0} s flown, loiter held {held:.1} s, ROI worst {worst:.2}° \
+         over {ticks} ticks, building clearance {clear:.2} m"
+    );
+    assert!(clear >= m.robot_radius, "{clear:.2} m from a building");
+}

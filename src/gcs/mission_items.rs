@@ -925,4 +925,170 @@ mod tests {
         );
         assert!(to_steps(&[floor], &ctx()).is_err());
     }
+
+    /// Every mission command a multicopter plan holds decodes to what the navigator flies, and
+    /// a mission of them written back as items (a download) reads back the same.
+    #[test]
+    fn plan_commands_decode_and_round_trip() {
+        use mav::MavCmd as C;
+        use mav::MavFrame as F;
+        let ctx = ctx();
+        let rel = F::MAV_FRAME_GLOBAL_RELATIVE_ALT;
+        let g = geo::enu_to_global(&ctx.origin, &Vector3::new(2.0, 3.0, 0.0));
+        let with = |seq, frame, cmd, params: [f32; 4], z: f32| MissionItem {
+            params,
+            ..item(seq, frame, cmd, g.lat, g.lon, z)
+        };
+        let items = [
+            with(0, rel, C::MAV_CMD_NAV_TAKEOFF, [0.0; 4], 1.5),
+            // Hold 2 s, acceptance 0.4 m, yaw 90° (east: ENU 0).
+            with(1, rel, C::MAV_CMD_NAV_WAYPOINT, [2.0, 0.4, 0.0, 90.0], 1.5),
+            with(
+                2,
+                rel,
+                C::MAV_CMD_NAV_LOITER_TIME,
+                [5.0, 0.0, 50.0, 0.0],
+                1.2,
+            ),
+            with(
+                3,
+                F::MAV_FRAME_MISSION,
+                C::MAV_CMD_NAV_DELAY,
+                [3.0, -1.0, -1.0, -1.0],
+                0.0,
+            ),
+            with(
+                4,
+                F::MAV_FRAME_MISSION,
+                C::MAV_CMD_DO_JUMP,
+                [1.0, 2.0, 0.0, 0.0],
+                0.0,
+            ),
+            with(5, rel, C::MAV_CMD_DO_SET_ROI_LOCATION, [0.0; 4], 0.0),
+            with(
+                6,
+                F::MAV_FRAME_MISSION,
+                C::MAV_CMD_DO_SET_ROI_NONE,
+                [0.0; 4],
+                0.0,
+            ),
+            // Turn 30° clockwise at 20°/s, relative.
+            with(
+                7,
+                F::MAV_FRAME_MISSION,
+                C::MAV_CMD_CONDITION_YAW,
+                [30.0, 20.0, 1.0, 1.0],
+                0.0,
+            ),
+            // Terrain-relative: above the map's floor (z = 0 here).
+            with(
+                8,
+                F::MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                C::MAV_CMD_NAV_LOITER_UNLIM,
+                [0.0, 0.0, 0.0, f32::NAN],
+                2.0,
+            ),
+        ];
+        let steps = to_steps(&items, &ctx).unwrap();
+        let p = |z: f64| Vector3::new(2.0, 3.0, z);
+        let close = |a: &Vector3<f64>, b: &Vector3<f64>| (a - b).norm() < 1e-3;
+        match steps[1].item {
+            NavItem::Waypoint {
+                pos,
+                hold_s,
+                acceptance,
+                yaw,
+            } => {
+                assert!(close(&pos, &p(1.5)));
+                assert_eq!((hold_s, acceptance), (2.0, Some(0.4f32 as f64)));
+                assert!(
+                    yaw.unwrap().abs() < 1e-9,
+                    "90° from north is ENU 0: {yaw:?}"
+                );
+            }
+            ref other => panic!("{other:?}"),
+        }
+        assert!(
+            matches!(steps[2].item, NavItem::Loiter { pos: Some(q), time_s: Some(t), yaw: None } if close(&q, &p(1.2)) && t == 5.0)
+        );
+        assert_eq!(steps[3].item, NavItem::Delay { s: 3.0 });
+        assert_eq!(
+            steps[4].item,
+            NavItem::Jump {
+                target: 1,
+                repeat: 2
+            }
+        );
+        assert!(matches!(steps[5].item, NavItem::Roi { at: Some(q) } if close(&q, &p(0.0))));
+        assert_eq!(steps[6].item, NavItem::Roi { at: None });
+        match steps[7].item {
+            NavItem::Yaw {
+                yaw,
+                relative: true,
+                rate: Some(r),
+            } => {
+                assert!(
+                    (yaw + 30f64.to_radians()).abs() < 1e-9,
+                    "clockwise is negative: {yaw}"
+                );
+                assert!((r - 20f64.to_radians()).abs() < 1e-9);
+            }
+            ref other => panic!("{other:?}"),
+        }
+        assert!(
+            matches!(steps[8].item, NavItem::Loiter { pos: Some(q), time_s: None, yaw: None } if close(&q, &p(2.0)))
+        );
+        // Written back (as the onboard mission of a file is) and read again: the same.
+        let again = to_steps(&steps_to_items(&steps, [0.0, 0.0]), &ctx).unwrap();
+        for (a, b) in steps.iter().zip(&again) {
+            let same = match (a.item, b.item) {
+                (
+                    NavItem::Waypoint {
+                        pos: p1, yaw: y1, ..
+                    },
+                    NavItem::Waypoint {
+                        pos: p2, yaw: y2, ..
+                    },
+                ) => close(&p1, &p2) && (y1.unwrap() - y2.unwrap()).abs() < 1e-6,
+                (NavItem::Loiter { pos: Some(p1), .. }, NavItem::Loiter { pos: Some(p2), .. }) => {
+                    close(&p1, &p2)
+                }
+                (NavItem::Roi { at: Some(p1) }, NavItem::Roi { at: Some(p2) }) => close(&p1, &p2),
+                (NavItem::Yaw { yaw: y1, .. }, NavItem::Yaw { yaw: y2, .. }) => {
+                    (y1 - y2).abs() < 1e-6
+                }
+                (x, y) => x == y,
+            };
+            assert!(same, "{a:?} → {b:?}");
+        }
+        // What no multicopter plan can fly is refused, naming the item.
+        let endless = with(
+            0,
+            F::MAV_FRAME_MISSION,
+            C::MAV_CMD_DO_JUMP,
+            [0.0, -1.0, 0.0, 0.0],
+            0.0,
+        );
+        assert!(matches!(
+            to_steps(&[endless], &ctx),
+            Err(ItemError::InvalidParam { seq: 0, .. })
+        ));
+        let clock = with(
+            3,
+            F::MAV_FRAME_MISSION,
+            C::MAV_CMD_NAV_DELAY,
+            [-1.0, 12.0, 0.0, 0.0],
+            0.0,
+        );
+        let e = to_steps(&[clock], &ctx).unwrap_err();
+        assert!(e.to_string().contains("time of day"), "{e}");
+        let mut no_alt = items[1];
+        no_alt.z = f32::NAN;
+        let e = to_steps(&[no_alt], &ctx).unwrap_err();
+        assert_eq!(
+            (e.seq(), e.result()),
+            (1, mav::MavMissionResult::MAV_MISSION_INVALID_PARAM7)
+        );
+        assert!(e.to_string().contains("no altitude"), "{e}");
+    }
 }
