@@ -615,6 +615,10 @@ async fn a_jump_ahead_is_written_at_once_not_at_the_next_period() {
     .unwrap();
     link.persist_signing(path.clone(), None, signing::FarAhead::Keep)
         .unwrap();
+    // The writer's period starts at its first poll, after this; a machine that stalled this
+    // thread for a whole period may see a periodic write, which proves nothing either way.
+    let started = std::time::Instant::now();
+    let within_period = || started.elapsed() < signing::STATE_WRITE_PERIOD;
     let stored = || SigningState::load(&path).unwrap().unwrap().timestamp;
     let peer: SocketAddr = "127.0.0.1:9".parse().unwrap();
     // A small step (within half the margin) is left to the periodic writer.
@@ -624,7 +628,7 @@ async fn a_jump_ahead_is_written_at_once_not_at_the_next_period() {
     for _ in 0..50 {
         tokio::task::yield_now().await;
     }
-    assert!(stored() < small);
+    assert!(stored() < small || !within_period());
     assert_eq!(link.counters().state_writes_early, 0);
     // A GCS an hour ahead pulls the local stamp up: the writer (woken, not the receive
     // path) stores it before the period is out. This test runs on one thread and the
@@ -638,7 +642,9 @@ async fn a_jump_ahead_is_written_at_once_not_at_the_next_period() {
         tokio::task::yield_now().await;
     }
     let c = link.counters();
-    assert_eq!(c.state_writes_early, 1, "{c:?}");
+    if within_period() {
+        assert_eq!(c.state_writes_early, 1, "{c:?}");
+    }
     assert_eq!(c.state_write_errors, 0);
     // A restart after a SIGKILL now never stamps behind what was sent after the jump.
     assert!(signing::start_stamp(stored(), now, signing::FarAhead::Ignore) > ahead + 1000);
