@@ -98,6 +98,10 @@ pub struct VehicleBelief {
     pub mass: f64,
     /// Collective thrust at normalised thrust 1.
     pub max_thrust: Newtons,
+    /// Linear drag on the body-frame velocity, N/(m/s) (the vehicle file's): the controller
+    /// feeds forward the drag of the reference's velocity.
+    #[serde(default)]
+    pub linear_drag: [f64; 3],
 }
 
 impl VehicleBelief {
@@ -105,6 +109,7 @@ impl VehicleBelief {
         VehicleBelief {
             mass: p.mass,
             max_thrust: p.max_thrust(),
+            linear_drag: p.linear_drag,
         }
     }
 }
@@ -190,8 +195,16 @@ impl PositionController {
         let e_v = state.velocity - reference.vel;
 
         let integral_accel = g.ki.component_mul(&self.integral);
-        let mut a_des =
-            reference.acc - g.kd.component_mul(&e_v) - g.kp.component_mul(&e_p) - integral_accel;
+        // Feed-forward of what the reference gives and the vehicle file says: the drag of the
+        // reference's velocity (in the body frame of the measured attitude). At race speed it
+        // is most of the error otherwise (0.01 N/(m/s) on 30 g: 1.3 m/s² at 4 m/s). (Leading the
+        // acceleration by the motor time constant was tried and made tracking worse: the
+        // onboard attitude loop already answers the lag.)
+        let r = state.attitude;
+        let drag = Vector3::from(self.belief.linear_drag);
+        let drag_acc = r * drag.component_mul(&(r.inverse() * reference.vel)) / m;
+        let a_ff = reference.acc + drag_acc;
+        let mut a_des = a_ff - g.kd.component_mul(&e_v) - g.kp.component_mul(&e_p) - integral_accel;
 
         // Eq. 2 with the tilt and minimum-lift limits: keep the vertical component (altitude
         // first), shrink the horizontal one.
@@ -282,6 +295,7 @@ mod tests {
         VehicleBelief {
             mass: 0.03,
             max_thrust: Newtons(0.575),
+            linear_drag: [0.0; 3],
         }
     }
 
@@ -479,6 +493,7 @@ mod integral_zone_tests {
         let belief = VehicleBelief {
             mass: 0.03,
             max_thrust: Newtons(0.575),
+            linear_drag: [0.0; 3],
         };
         let mut c = PositionController::new(Gains::tuned(), belief);
         let s = VehicleState::at_rest(Vector3::zeros());

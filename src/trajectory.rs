@@ -18,7 +18,8 @@
 //! The module is split by responsibility:
 //! - this file: the [`Trajectory`] type, its pieces and sampling ([`FlatOutput`]);
 //! - [`solve`]: the O(m) block-tridiagonal minimum-jerk solve;
-//! - [`timing`]: time allocation (the seed's rule and a limit-respecting default) and retiming;
+//! - [`timing`]: time allocation (the seed's rule, the limits heuristic and the time-optimal
+//!   default, [`timing::optimize`]) and retiming;
 //! - [`fit`](mod@fit): the pipeline the planner calls, with clearance repair against the exact [`World`];
 //!   [`fit_zoned`] is the same with a speed limit per waypoint interval (a mission's
 //!   DO_CHANGE_SPEED), fused into one trajectory that passes through each speed change.
@@ -33,7 +34,8 @@ pub mod timing;
 
 pub use fit::{fit, fit_zoned, FitReport, Fitted, TrajectoryOptions};
 pub use timing::{
-    allocate, seed_durations, trapezoid_durations, trapezoid_durations_zoned, KinematicLimits,
+    allocate, optimize, reference_peaks, seed_durations, trapezoid_durations,
+    trapezoid_durations_zoned, AttitudeLimits, KinematicLimits, OptimizeReport, ReferencePeaks,
     RetimeReport, ThrustLimit, TimeAllocation,
 };
 

@@ -52,7 +52,9 @@ fn fly(name: &str) -> Metrics {
         met.rms_error_m
     );
     // The trajectory and the flight must both be real: a flight that did not move is no flight.
-    assert!(met.flown_path_m >= (m.goal - m.start).norm());
+    // (Less the goal tolerance, 5 cm: a straight flight that stops 0.6 mm short of its goal —
+    // double_pillar, tracked to 0.1 cm — flies less than the start–goal distance.)
+    assert!(met.flown_path_m >= (m.goal - m.start).norm() - 0.05);
     golden::check(name, &met);
     met
 }

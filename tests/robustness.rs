@@ -114,8 +114,8 @@ fn maze_with_lab_latency_is_flown_safely_by_prediction() {
     println!("maze, 30 ms mocap + 10 ms radio + 1 mm noise, predicted: RMS {:.2} cm, max {:.2} cm, clearance {:.3} m",
         m.rms_error_m * 100.0, m.max_error_m * 100.0, m.min_clearance_m);
     assert!(m.reached_goal && !m.collided, "{m:?}");
-    // The robustness batch's maze / latency run, the same flight: README 0.63 cm RMS.
-    if let Some(off) = off_measured("maze", &m, 0.63, 1.81, 20.87) {
+    // The robustness batch's maze / latency run, the same flight: README 0.56 cm RMS.
+    if let Some(off) = off_measured("maze", &m, 0.56, 1.16, 8.18) {
         panic!("maze with lab latency: {off}: {m:?}");
     }
 }
@@ -135,14 +135,17 @@ fn the_seed_gain_lesson() {
         tuned.saturated_fraction * 100.0
     );
     assert!(tuned.reached_goal && !tuned.collided, "{tuned:?}");
-    // README: the tuned gains fly it at 1.9 cm RMS (measured 1.89 cm, max 2.66 cm).
-    if let Some(off) = off_measured("maze", &tuned, 1.89, 2.66, 20.87) {
+    // The tuned gains fly it, at 5.1 cm RMS (measured 5.08 cm, max 7.10 cm) at the lab
+    // profile's speed (1.9 m/s peak; it was 1.9 cm at the old 1 m/s): prediction matters
+    // more the faster the flight.
+    if let Some(off) = off_measured("maze", &tuned, 5.08, 7.10, 8.19) {
         panic!("tuned gains, lab latency, no prediction: {off}: {tuned:?}");
     }
-    // The aggressive gains saturate most ticks (measured 71 %), hit a wall and never settle.
+    // The aggressive gains saturate most ticks (measured 69 %), wander (twice the path, 26 cm
+    // off the reference; at the old 1 m/s they hit a wall) and never settle: a timeout.
     assert!(aggressive.saturated_fraction > 0.6, "{aggressive:?}");
     assert!(
-        !aggressive.reached_goal && aggressive.collided,
+        !aggressive.reached_goal && aggressive.ending == Ending::Timeout,
         "{aggressive:?}"
     );
     // And without delay the aggressive gains were fine: it is the delay that breaks them.
@@ -151,8 +154,8 @@ fn the_seed_gain_lesson() {
         no_delay.reached_goal && !no_delay.collided && no_delay.saturated_fraction < 0.05,
         "{no_delay:?}"
     );
-    // Measured: 0.38 cm RMS, 0.54 cm max.
-    if let Some(off) = off_measured("maze", &no_delay, 0.38, 0.54, 20.87) {
+    // Measured: 0.12 cm RMS, 0.29 cm max.
+    if let Some(off) = off_measured("maze", &no_delay, 0.12, 0.29, 8.18) {
         panic!("aggressive gains without delay: {off}: {no_delay:?}");
     }
 }
@@ -174,8 +177,8 @@ fn link_faults_do_not_stop_the_maze() {
         m.min_clearance_m
     );
     assert!(m.reached_goal && !m.collided, "{m:?}");
-    // Measured: 0.52 cm RMS, 1.46 cm max.
-    if let Some(off) = off_measured("maze", &m, 0.52, 1.46, 20.87) {
+    // Measured: 0.33 cm RMS, 0.69 cm max.
+    if let Some(off) = off_measured("maze", &m, 0.33, 0.69, 8.18) {
         panic!("maze with link faults: {off}: {m:?}");
     }
 }
@@ -184,36 +187,36 @@ fn link_faults_do_not_stop_the_maze() {
 /// lockstep in-process flights, which are a pure function of their inputs): mission, condition,
 /// RMS and max tracking error (cm), flight time (s).
 const MEASURED: &[(&str, &str, f64, f64, f64)] = &[
-    ("maze", "nominal", 0.43, 1.21, 20.87),
-    ("maze", "latency 30+10 ms, 1 mm noise", 0.63, 1.81, 20.87),
-    ("maze", "+20 % mass", 1.10, 5.15, 20.87),
-    ("maze", "battery sag (60 s pack)", 0.45, 1.24, 20.87),
-    ("maze", "wind 1.1 m/s + 0.3 m/s gusts", 0.89, 1.93, 20.87),
-    ("maze", "5 % setpoint loss", 0.43, 1.20, 20.87),
-    ("window", "nominal", 0.20, 0.46, 39.89),
-    ("window", "latency 30+10 ms, 1 mm noise", 0.30, 0.69, 39.89),
-    ("window", "+20 % mass", 0.74, 5.17, 39.89),
-    ("window", "battery sag (60 s pack)", 0.23, 0.54, 39.89),
-    ("window", "wind 1.1 m/s + 0.3 m/s gusts", 0.69, 1.51, 39.89),
-    ("window", "5 % setpoint loss", 0.20, 0.46, 39.89),
-    ("over_under", "nominal", 0.65, 1.06, 35.03),
+    ("maze", "nominal", 0.22, 0.52, 8.18),
+    ("maze", "latency 30+10 ms, 1 mm noise", 0.56, 1.16, 8.18),
+    ("maze", "+20 % mass", 2.14, 5.44, 8.31),
+    ("maze", "battery sag (60 s pack)", 0.25, 0.50, 8.18),
+    ("maze", "wind 1.1 m/s + 0.3 m/s gusts", 0.79, 1.33, 8.18),
+    ("maze", "5 % setpoint loss", 0.22, 0.54, 8.18),
+    ("window", "nominal", 0.07, 0.25, 16.19),
+    ("window", "latency 30+10 ms, 1 mm noise", 0.31, 0.58, 16.19),
+    ("window", "+20 % mass", 1.19, 5.30, 16.19),
+    ("window", "battery sag (60 s pack)", 0.12, 0.34, 16.19),
+    ("window", "wind 1.1 m/s + 0.3 m/s gusts", 0.82, 1.48, 16.19),
+    ("window", "5 % setpoint loss", 0.07, 0.25, 16.19),
+    ("over_under", "nominal", 0.45, 0.79, 17.18),
     (
         "over_under",
         "latency 30+10 ms, 1 mm noise",
-        0.95,
-        1.55,
-        35.03,
+        0.70,
+        1.21,
+        17.22,
     ),
-    ("over_under", "+20 % mass", 0.99, 4.93, 35.03),
-    ("over_under", "battery sag (60 s pack)", 0.69, 1.15, 35.03),
+    ("over_under", "+20 % mass", 1.78, 4.24, 17.34),
+    ("over_under", "battery sag (60 s pack)", 0.49, 0.89, 17.22),
     (
         "over_under",
         "wind 1.1 m/s + 0.3 m/s gusts",
         0.90,
-        1.88,
-        35.08,
+        1.91,
+        17.21,
     ),
-    ("over_under", "5 % setpoint loss", 0.65, 1.06, 35.03),
+    ("over_under", "5 % setpoint loss", 0.45, 0.79, 17.18),
 ];
 
 /// A flight within reach of what it measured (`rms_cm`, `max_cm`, `flight_s`): tracking errors

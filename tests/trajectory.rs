@@ -409,6 +409,7 @@ fn limits_allocation_respects_speed_and_acceleration() {
                 thrust_to_mass: 19.17,
                 fraction: 0.6,
             }),
+            attitude: None,
         },
     ] {
         let t0 = trajectory::trapezoid_durations(&w, limits.max_speed, limits.max_accel);
@@ -813,7 +814,7 @@ fn with_speed(opts: &TrajectoryOptions, v: f64) -> TrajectoryOptions {
             },
             ..*opts
         },
-        TimeAllocation::Seed => panic!("zones need limits"),
+        TimeAllocation::Seed | TimeAllocation::Optimal(_) => panic!("zones need limits"),
     }
 }
 

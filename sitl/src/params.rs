@@ -131,6 +131,82 @@ pub struct VehicleParams {
     /// The lab this vehicle flies in: mocap, radio and air (all off unless a vehicle file says
     /// so; the `fly`/`sitl` flags override each value they set).
     pub realism: Realism,
+    /// Named limit sets the planner times trajectories with (`--profile lab|race`). What the
+    /// autopilot believes of its vehicle: the model-mismatch flags never change them.
+    pub profiles: Profiles,
+}
+
+/// The flight profiles of a vehicle file: `lab` (the default: accurate, safe for a lab) and
+/// `race` (fast, near the vehicle's limits).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Profiles {
+    pub lab: FlightProfile,
+    pub race: FlightProfile,
+}
+
+impl Default for Profiles {
+    fn default() -> Self {
+        Profiles {
+            lab: FlightProfile::LAB,
+            race: FlightProfile::RACE,
+        }
+    }
+}
+
+impl Profiles {
+    /// Profile names, as `--profile` takes them.
+    pub const NAMES: [&'static str; 2] = ["lab", "race"];
+
+    pub fn get(&self, name: &str) -> Option<&FlightProfile> {
+        match name {
+            "lab" => Some(&self.lab),
+            "race" => Some(&self.race),
+            _ => None,
+        }
+    }
+}
+
+/// One limit set for the time-optimal allocation, checked on the reference every millisecond.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FlightProfile {
+    /// m/s.
+    pub max_speed: f64,
+    /// Largest thrust, as a fraction of the vehicle's maximum (the rest is feedback's).
+    pub thrust_fraction: f64,
+    /// Smallest thrust, as a fraction of the maximum (attitude authority).
+    pub min_thrust_fraction: f64,
+    /// Largest tilt of the thrust from vertical, degrees.
+    pub max_tilt_deg: f64,
+    /// Largest body rate the reference asks of the attitude loop, rad/s.
+    pub max_body_rate: f64,
+}
+
+impl FlightProfile {
+    /// CrazyFlie lab flying: ≤ 10 s on the course maze at ≤ 1 cm RMS, with room for +20 %
+    /// mass, battery sag, wind and latency.
+    pub const LAB: FlightProfile = FlightProfile {
+        max_speed: 2.0,
+        thrust_fraction: 0.7,
+        min_thrust_fraction: 0.2,
+        max_tilt_deg: 20.0,
+        max_body_rate: 1.5,
+    };
+    /// CrazyFlie racing: the maze in ≤ 5 s, peak thrust ≤ 85 %, tilt ≤ 45°.
+    pub const RACE: FlightProfile = FlightProfile {
+        max_speed: 5.0,
+        thrust_fraction: 0.85,
+        min_thrust_fraction: 0.15,
+        max_tilt_deg: 40.0,
+        max_body_rate: 5.0,
+    };
+}
+
+impl Default for FlightProfile {
+    fn default() -> Self {
+        FlightProfile::LAB
+    }
 }
 
 /// Motion-capture, radio and wind conditions a vehicle file can carry, so a "lab" is one file.
@@ -257,6 +333,7 @@ impl VehicleParams {
                 voltage_empty: 3.5,
             },
             realism: Realism::default(),
+            profiles: Profiles::default(),
         }
     }
 
@@ -424,6 +501,23 @@ impl VehicleParams {
         }
         if r.wind.iter().any(|w| !w.is_finite()) {
             return Err(field_err("realism.wind", "must be finite"));
+        }
+        for (name, p) in [("lab", &self.profiles.lab), ("race", &self.profiles.race)] {
+            let f = |k: &str| format!("profiles.{name}.{k}");
+            positive(&f("max_speed"), p.max_speed)?;
+            positive(&f("max_body_rate"), p.max_body_rate)?;
+            if !(p.thrust_fraction > 0.0 && p.thrust_fraction <= 1.0) {
+                return Err(field_err(&f("thrust_fraction"), "must be within (0, 1]"));
+            }
+            if !(p.min_thrust_fraction >= 0.0 && p.min_thrust_fraction < p.thrust_fraction) {
+                return Err(field_err(
+                    &f("min_thrust_fraction"),
+                    "must be within [0, thrust_fraction)",
+                ));
+            }
+            if !(p.max_tilt_deg > 0.0 && p.max_tilt_deg < 90.0) {
+                return Err(field_err(&f("max_tilt_deg"), "must be within (0, 90)"));
+            }
         }
         let weight = self.mass * GRAVITY;
         if self.max_thrust().0 <= weight {

@@ -25,7 +25,7 @@ use crate::mission::{self, Mission};
 use crate::trajectory::TimeAllocation;
 use clap::Args;
 use nalgebra::Vector3;
-use qp_sitl::params::VehicleParams;
+use qp_sitl::params::{FlightProfile, VehicleParams};
 use std::net::SocketAddr;
 use std::path::Path;
 
@@ -48,10 +48,23 @@ pub struct CommonArgs {
     /// Override K_i as x,y,z (1/s³); 0,0,0 disables the integrator.
     #[arg(long, value_parser = parse_vec3)]
     pub ki: Option<Vector3<f64>>,
-    /// Time allocation: `limits` (default: respect speed/acceleration limits) or `seed` (the lab
-    /// report's per-segment average speeds).
-    #[arg(long, value_parser = ["limits", "seed"])]
+    /// Time allocation: `optimal` (default: minimum time under the profile's thrust, tilt, body
+    /// rate and speed limits), `limits` (the heuristic: respect speed/acceleration limits) or
+    /// `seed` (the lab report's per-segment average speeds).
+    #[arg(long, value_parser = ["optimal", "limits", "seed"])]
     pub time_alloc: Option<String>,
+    /// Flight profile: `lab` (default) or `race`, named limit sets of the vehicle file.
+    #[arg(long, value_parser = ["lab", "race"])]
+    pub profile: Option<String>,
+    /// Largest thrust as a fraction of the maximum (overrides the profile's).
+    #[arg(long)]
+    pub thrust_fraction: Option<f64>,
+    /// Largest tilt of the reference's thrust from vertical, degrees (overrides the profile's).
+    #[arg(long)]
+    pub max_tilt: Option<f64>,
+    /// Largest body rate of the reference, rad/s (overrides the profile's).
+    #[arg(long)]
+    pub max_body_rate: Option<f64>,
     /// Speed limit for time allocation, m/s (overrides the mission's `max_speed`).
     #[arg(long)]
     pub max_speed: Option<f64>,
@@ -84,6 +97,10 @@ impl Default for CommonArgs {
             kd: None,
             ki: None,
             time_alloc: None,
+            profile: None,
+            thrust_fraction: None,
+            max_tilt: None,
+            max_body_rate: None,
             max_speed: None,
             max_accel: None,
             mass_scale: 1.0,
@@ -113,16 +130,70 @@ impl CommonArgs {
             .then(|| VehicleBelief::from_params(&nominal));
         let allocation = match self.time_alloc.as_deref() {
             Some("seed") => Some(TimeAllocation::Seed),
+            Some("limits") => Some(flight::prepare::limits_allocation(&mission)),
             _ => None,
         };
+        let profile = self.profile.clone().unwrap_or_else(|| "lab".into());
+        let profile_limits = self.profile_overrides(&nominal, &profile)?;
         let cfg = FlyConfig {
             vehicle,
             belief,
             gains,
             allocation,
+            profile,
+            profile_limits,
             ..FlyConfig::default()
         };
+        if cfg.allocation.is_none() {
+            // Infeasible limits are bad input before anything is planned, let alone flown.
+            if let TimeAllocation::Optimal(l) = flight::default_allocation(&mission, &cfg) {
+                l.check_feasible()
+                    .map_err(|e| CliError::bad(format!("profile {}: {e}", cfg.profile)))?;
+            }
+        }
         Ok((mission, cfg))
+    }
+
+    /// The profile's limits with `--thrust-fraction`, `--max-tilt`, `--max-body-rate` over them
+    /// (`None` when none is given: the vehicle file's profile as it is).
+    fn profile_overrides(
+        &self,
+        nominal: &VehicleParams,
+        profile: &str,
+    ) -> Result<Option<FlightProfile>, CliError> {
+        if self.thrust_fraction.is_none() && self.max_tilt.is_none() && self.max_body_rate.is_none()
+        {
+            return Ok(None);
+        }
+        let mut p = *nominal
+            .profiles
+            .get(profile)
+            .expect("clap checks the profile name");
+        if let Some(f) = self.thrust_fraction {
+            if !(f > 0.0 && f <= 1.0) {
+                return Err(CliError::bad(format!(
+                    "--thrust-fraction must be within (0, 1], got {f}"
+                )));
+            }
+            p.thrust_fraction = f;
+        }
+        if let Some(t) = self.max_tilt {
+            if !(t > 0.0 && t < 90.0) {
+                return Err(CliError::bad(format!(
+                    "--max-tilt must be within (0, 90) degrees, got {t}"
+                )));
+            }
+            p.max_tilt_deg = t;
+        }
+        if let Some(w) = self.max_body_rate {
+            if !(w.is_finite() && w > 0.0) {
+                return Err(CliError::bad(format!(
+                    "--max-body-rate must be a positive number, got {w}"
+                )));
+            }
+            p.max_body_rate = w;
+        }
+        Ok(Some(p))
     }
 
     /// `--max-speed` / `--max-accel` over the mission's own limits.

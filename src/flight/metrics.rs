@@ -30,6 +30,20 @@ pub struct Metrics {
     /// Fraction of control ticks whose command saturated (thrust clamp or tilt limit).
     pub saturated_fraction: f64,
     pub ending: Ending,
+    /// The profile the trajectory was timed with (`lab`, `race`, or `limits`/`seed`).
+    pub profile: String,
+    /// Peaks of the reference, sampled every millisecond: thrust |a + g e3| over the believed
+    /// maximum, tilt of it from vertical, body rate |j_⊥| / |a + g e3|, speed.
+    pub peak_thrust_fraction: f64,
+    pub peak_tilt_deg: f64,
+    pub peak_body_rate_rad_s: f64,
+    pub peak_speed_m_s: f64,
+    /// Peaks of the flight (ground truth where known): the commanded normalised thrust, the
+    /// vehicle's tilt, |body rate| (roll and pitch), speed.
+    pub flown_peak_thrust_fraction: f64,
+    pub flown_peak_tilt_deg: f64,
+    pub flown_peak_body_rate_rad_s: f64,
+    pub flown_peak_speed_m_s: f64,
 }
 
 /// Score a flight. Tracking error is sampled every control tick over the trajectory's duration;
@@ -51,6 +65,7 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
     let saturated = flight.ticks.iter().filter(|k| k.output.saturated).count();
     let sim_time = flight.sim_time_s();
     let reached = flight.ending == Ending::ReachedGoal;
+    let flown = flown_peaks(flight);
     Metrics {
         mission: prep.mission.name.clone(),
         reached_goal: reached,
@@ -76,7 +91,30 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
             saturated as f64 / flight.ticks.len() as f64
         },
         ending: flight.ending,
+        profile: prep.profile.clone(),
+        peak_thrust_fraction: prep.peaks.thrust_fraction,
+        peak_tilt_deg: prep.peaks.tilt_deg,
+        peak_body_rate_rad_s: prep.peaks.body_rate_rad_s,
+        peak_speed_m_s: prep.peaks.speed_m_s,
+        flown_peak_thrust_fraction: flown.thrust_fraction,
+        flown_peak_tilt_deg: flown.tilt_deg,
+        flown_peak_body_rate_rad_s: flown.body_rate_rad_s,
+        flown_peak_speed_m_s: flown.speed_m_s,
     }
+}
+
+/// The peaks of a flight over its ticks (ground truth where known).
+pub fn flown_peaks(flight: &Flight) -> crate::trajectory::ReferencePeaks {
+    let mut p = crate::trajectory::ReferencePeaks::default();
+    for tick in &flight.ticks {
+        let s = tick.truth.as_ref().unwrap_or(&tick.state);
+        let b3 = s.attitude * Vector3::z();
+        p.thrust_fraction = p.thrust_fraction.max(tick.output.target.thrust.0);
+        p.tilt_deg = p.tilt_deg.max(b3.z.clamp(-1.0, 1.0).acos().to_degrees());
+        p.body_rate_rad_s = p.body_rate_rad_s.max(s.body_rates.xy().norm());
+        p.speed_m_s = p.speed_m_s.max(s.velocity.norm());
+    }
+    p
 }
 
 /// Minimum clearance along a polyline, sampled at most `step` apart.

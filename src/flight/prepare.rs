@@ -23,12 +23,12 @@ use crate::mission::Mission;
 use crate::occupancy::{OccupancyGrid, AUTO_MAX_CELLS};
 use crate::planner::{self, Plan, PlanError, PlanOptions};
 use crate::trajectory::{
-    self, timing, FitReport, Fitted, ThrustLimit, TimeAllocation, Trajectory, TrajectoryError,
-    TrajectoryOptions,
+    self, timing, AttitudeLimits, FitReport, Fitted, KinematicLimits, ThrustLimit, TimeAllocation,
+    Trajectory, TrajectoryError, TrajectoryOptions,
 };
 use crate::world::{polyline_length, World};
 use nalgebra::Vector3;
-use qp_sitl::params::VehicleParams;
+use qp_sitl::params::{FlightProfile, VehicleParams};
 use std::time::Instant;
 
 /// The finest grid a caller may fix ([`check_fixed_resolution`]): 2^27 = 134M cells (17 MB of
@@ -231,15 +231,60 @@ pub fn trajectory_options(
     robot_radius: f64,
     margin: f64,
 ) -> TrajectoryOptions {
+    trajectory_options_for(
+        allocation,
+        vehicle.max_thrust().0 / vehicle.mass,
+        robot_radius,
+        margin,
+    )
+}
+
+/// [`trajectory_options`] for a vehicle believed to have maximum thrust over mass
+/// `thrust_to_mass` (m/s²): what the autopilot knows, never the simulator's truth.
+pub fn trajectory_options_for(
+    allocation: TimeAllocation,
+    thrust_to_mass: f64,
+    robot_radius: f64,
+    margin: f64,
+) -> TrajectoryOptions {
     TrajectoryOptions {
         allocation,
         thrust: Some(ThrustLimit {
-            thrust_to_mass: vehicle.max_thrust().0 / vehicle.mass,
+            thrust_to_mass,
             fraction: timing::CRAZYFLIE_THRUST_FRACTION,
         }),
         min_clearance: robot_radius + 0.5 * margin,
         ..TrajectoryOptions::default()
     }
+}
+
+/// The limits of the time-optimal allocation for `profile` on a vehicle believed to have
+/// maximum thrust over mass `thrust_to_mass` (m/s²), with the mission's (or the command line's)
+/// `max_speed` and `max_accel` over the profile's: thrust window, tilt and body rate from the
+/// profile; the acceleration limit, unless given, the largest level acceleration the thrust and
+/// tilt allow (so it never binds before them).
+pub fn profile_limits(
+    profile: &FlightProfile,
+    thrust_to_mass: f64,
+    max_speed: Option<f64>,
+    max_accel: Option<f64>,
+) -> KinematicLimits {
+    let mut l = KinematicLimits {
+        max_speed: max_speed.unwrap_or(profile.max_speed),
+        max_accel: f64::INFINITY,
+        max_jerk: None,
+        thrust: Some(ThrustLimit {
+            thrust_to_mass,
+            fraction: profile.thrust_fraction,
+        }),
+        attitude: Some(AttitudeLimits {
+            min_specific_thrust: profile.min_thrust_fraction * thrust_to_mass,
+            max_tilt: profile.max_tilt_deg.to_radians(),
+            max_body_rate: profile.max_body_rate,
+        }),
+    };
+    l.max_accel = max_accel.unwrap_or_else(|| l.level_accel());
+    l
 }
 
 /// Fit ONE trajectory through the whole route, with clearance repair against `world`. Legs
@@ -272,13 +317,28 @@ pub fn mission_limits(mission: &Mission) -> (f64, f64) {
     )
 }
 
-/// The time allocation used when the config does not set one: the mission's limits.
-pub fn default_allocation(mission: &Mission) -> TimeAllocation {
+/// `--time-alloc limits`: the heuristic allocation at the mission's limits (else the CrazyFlie
+/// defaults).
+pub fn limits_allocation(mission: &Mission) -> TimeAllocation {
     let (max_speed, max_accel) = mission_limits(mission);
     TimeAllocation::Limits {
         max_speed,
         max_accel,
     }
+}
+
+/// The time allocation used when the config does not set one: the time-optimal one under the
+/// config's profile ([`FlyConfig::profile`], default the vehicle's `lab`) with the mission's
+/// `max_speed`/`max_accel` over it, for the vehicle the autopilot believes it flies
+/// ([`FlyConfig::belief`]).
+pub fn default_allocation(mission: &Mission, cfg: &FlyConfig) -> TimeAllocation {
+    let b = cfg.belief();
+    TimeAllocation::Optimal(profile_limits(
+        &cfg.flight_profile(),
+        b.max_thrust.0 / b.mass,
+        mission.max_speed,
+        mission.max_accel,
+    ))
 }
 
 /// Why a mission could not be prepared: all of these are "bad input" (exit code 2).
@@ -315,6 +375,13 @@ pub struct Prepared {
     pub fit: FitReport,
     pub planning_ms: f64,
     pub trajectory_ms: f64,
+    /// The profile the trajectory was timed with (`lab`, `race`; `limits`/`seed` when another
+    /// allocation was chosen).
+    pub profile: String,
+    /// The reference's peaks, sampled every millisecond.
+    pub peaks: timing::ReferencePeaks,
+    /// Believed maximum thrust over mass (m/s²) the peaks are relative to.
+    pub thrust_to_mass: f64,
 }
 
 impl Prepared {
@@ -350,16 +417,21 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
     let t1 = Instant::now();
     let allocation = cfg
         .allocation
-        .unwrap_or_else(|| default_allocation(mission));
-    let opts = trajectory_options(
+        .unwrap_or_else(|| default_allocation(mission, cfg));
+    // Limits, allocation and feasibility come from the belief (the nominal vehicle file), never
+    // from the simulated truth: a mismatched vehicle flies and finds out, as in a lab.
+    let belief = cfg.belief();
+    let thrust_to_mass = belief.max_thrust.0 / belief.mass;
+    let opts = trajectory_options_for(
         allocation,
-        &cfg.vehicle,
+        thrust_to_mass,
         mission.robot_radius,
         mission.margin,
     );
     let fitted = fit_route(&mission.world, &route, &opts)
         .map_err(|source| PrepareError::Trajectory { file, source })?;
     let trajectory_ms = t1.elapsed().as_secs_f64() * 1e3;
+    let peaks = timing::reference_peaks(&fitted.trajectory, thrust_to_mass);
 
     Ok(Prepared {
         mission: mission.clone(),
@@ -370,5 +442,8 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
         fit: fitted.report,
         planning_ms,
         trajectory_ms,
+        profile: cfg.profile_name(),
+        peaks,
+        thrust_to_mass,
     })
 }

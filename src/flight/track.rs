@@ -12,7 +12,7 @@ use crate::control::{Gains, PositionController, StatePredictor, VehicleBelief};
 use crate::trajectory::{FlatOutput, TimeAllocation, Trajectory};
 use crate::vehicle::VehicleLink;
 use nalgebra::Vector3;
-use qp_sitl::params::VehicleParams;
+use qp_sitl::params::{FlightProfile, VehicleParams};
 use qp_wire::units::GRAVITY;
 use qp_wire::VehicleState;
 use serde::Serialize;
@@ -39,6 +39,10 @@ pub struct FlyConfig {
     pub settle_timeout_s: f64,
     /// Known delays the position loop compensates by prediction (zero: off).
     pub latency: LatencyCompensation,
+    /// The flight profile the default allocation times with (`lab`, `race`).
+    pub profile: String,
+    /// Its limits, when the command line changed them; `None`: the vehicle file's profile.
+    pub profile_limits: Option<FlightProfile>,
 }
 
 /// The delays the controller knows about and predicts over, seconds.
@@ -60,6 +64,8 @@ impl Default for FlyConfig {
             allocation: None,
             settle_timeout_s: 10.0,
             latency: LatencyCompensation::default(),
+            profile: "lab".into(),
+            profile_limits: None,
         }
     }
 }
@@ -68,6 +74,27 @@ impl FlyConfig {
     pub fn belief(&self) -> VehicleBelief {
         self.belief
             .unwrap_or_else(|| VehicleBelief::from_params(&self.vehicle))
+    }
+
+    /// The limits of [`FlyConfig::profile`]: the command line's, else the vehicle file's (the
+    /// model-mismatch flags never change a profile), else `lab`.
+    pub fn flight_profile(&self) -> FlightProfile {
+        self.profile_limits.unwrap_or_else(|| {
+            self.vehicle
+                .profiles
+                .get(&self.profile)
+                .copied()
+                .unwrap_or(self.vehicle.profiles.lab)
+        })
+    }
+
+    /// What `--json` reports as `profile`: the profile, or the allocation that replaced it.
+    pub fn profile_name(&self) -> String {
+        match self.allocation {
+            Some(TimeAllocation::Seed) => "seed".into(),
+            Some(TimeAllocation::Limits { .. }) => "limits".into(),
+            _ => self.profile.clone(),
+        }
     }
 
     pub fn control_period(&self) -> f64 {

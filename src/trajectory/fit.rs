@@ -11,8 +11,8 @@
 use nalgebra::Vector3;
 
 use super::timing::{
-    allocate, retime_zoned, trapezoid_durations_zoned, validate_speeds, KinematicLimits,
-    RetimeReport, TimeAllocation,
+    allocate, enforce_dense, optimize_sampled, retime_zoned, trapezoid_durations_zoned,
+    validate_speeds, KinematicLimits, RetimeReport, TimeAllocation,
 };
 use super::{BoundaryConditions, Trajectory, TrajectoryError};
 use crate::world::World;
@@ -77,7 +77,9 @@ impl TrajectoryOptions {
                 max_accel,
                 max_jerk: self.max_jerk,
                 thrust: self.thrust,
+                attitude: None,
             }),
+            TimeAllocation::Optimal(l) => Some(l),
         }
     }
 
@@ -548,7 +550,7 @@ fn fit_impl(
     let mut worst = Worst::none(pts[0]);
     for iteration in 1..=rounds {
         let speeds_now = zoned.then_some(&speeds[..]);
-        let (traj, retime) = timed(&pts, speeds_now, opts)?;
+        let (mut traj, retime) = timed(&pts, speeds_now, opts)?;
         let samples = sampled_clearance(
             world,
             &traj,
@@ -558,6 +560,25 @@ fn fit_impl(
         );
         worst = Worst::of(&per_segment, &traj);
         if worst.clearance >= opts.min_clearance {
+            if let TimeAllocation::Optimal(l) = opts.allocation {
+                // The millisecond check, once: a uniform stretch keeps a rest-to-rest curve's
+                // shape; other boundaries are checked again.
+                let before = traj.duration();
+                traj = enforce_dense(&pts, traj, &opts.boundary, &l, speeds_now)?.0;
+                if traj.duration() != before && !opts.boundary.is_rest() {
+                    sampled_clearance(
+                        world,
+                        &traj,
+                        opts.sample_step,
+                        opts.min_clearance,
+                        &mut per_segment,
+                    );
+                    worst = Worst::of(&per_segment, &traj);
+                    if worst.clearance < opts.min_clearance {
+                        break;
+                    }
+                }
+            }
             return Ok(Fitted {
                 trajectory: traj.with_yaw(opts.yaw),
                 report: FitReport {
@@ -643,10 +664,21 @@ fn timed(
 ) -> Result<(Trajectory, Option<RetimeReport>), TrajectoryError> {
     let limits = opts.limits();
     let durations = match (zoned, limits) {
-        (Some(s), Some(l)) => trapezoid_durations_zoned(pts, s, l.max_accel),
+        (Some(s), Some(l)) => {
+            let level = if l.attitude.is_some() {
+                l.level_accel()
+            } else {
+                f64::INFINITY
+            };
+            trapezoid_durations_zoned(pts, s, l.max_accel.min(level))
+        }
         _ => allocate(pts, &opts.allocation),
     };
     match limits {
+        Some(l) if matches!(opts.allocation, TimeAllocation::Optimal(_)) => {
+            let (t, r) = optimize_sampled(pts, &durations, &opts.boundary, &l, zoned)?;
+            Ok((t, Some(r.retime)))
+        }
         Some(l) => {
             let (t, r) = retime_zoned(
                 pts,

@@ -46,6 +46,11 @@ pub enum TimeAllocation {
     /// Respect the vehicle's limits (m/s, m/s²); optional jerk and thrust limits come from
     /// [`KinematicLimits`] (see [`super::TrajectoryOptions`]).
     Limits { max_speed: f64, max_accel: f64 },
+    /// Minimise the total time under every limit in the [`KinematicLimits`] (thrust window,
+    /// tilt, body rate, speed, and acceleration or jerk when set), checked on the reference
+    /// every millisecond: see [`optimize`]. The options' own `max_jerk` and `thrust` are not
+    /// used; these limits are the whole set.
+    Optimal(KinematicLimits),
 }
 
 impl Default for TimeAllocation {
@@ -87,6 +92,22 @@ pub struct KinematicLimits {
     pub max_accel: f64,
     pub max_jerk: Option<f64>,
     pub thrust: Option<ThrustLimit>,
+    /// The attitude limits of [`TimeAllocation::Optimal`] (`None`: off).
+    pub attitude: Option<AttitudeLimits>,
+}
+
+/// Limits on what the reference asks of the attitude loop, from its flat outputs: the thrust
+/// direction (tilt), its rate of turn (body rate) and a floor under the thrust (authority).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeLimits {
+    /// Smallest specific thrust |a + g e3| (m/s²): below it the attitude loop loses authority
+    /// (and a mismatched vehicle its margin to recover), so the reference never dives at g.
+    pub min_specific_thrust: f64,
+    /// Largest tilt of the thrust vector a + g e3 from vertical (rad), in (0, π/2).
+    pub max_tilt: f64,
+    /// Largest body rate the thrust direction needs, |ω_xy| = |j_⊥| / |a + g e3| (rad/s), the
+    /// rate the controller feeds forward.
+    pub max_body_rate: f64,
 }
 
 impl KinematicLimits {
@@ -97,6 +118,7 @@ impl KinematicLimits {
             max_accel: CRAZYFLIE_MAX_ACCEL,
             max_jerk: Some(CRAZYFLIE_MAX_JERK),
             thrust: Some(ThrustLimit::crazyflie()),
+            attitude: None,
         }
     }
 
@@ -107,6 +129,7 @@ impl KinematicLimits {
             max_accel,
             max_jerk: None,
             thrust: None,
+            attitude: None,
         }
     }
 
@@ -125,6 +148,9 @@ impl KinematicLimits {
         pos("max_accel", self.max_accel)?;
         if let Some(j) = self.max_jerk {
             pos("max_jerk", j)?;
+        }
+        if let Some(att) = self.attitude {
+            att.validate()?;
         }
         if let Some(th) = self.thrust {
             pos("thrust_to_mass", th.thrust_to_mass)?;
@@ -165,8 +191,196 @@ impl KinematicLimits {
                 r = r.max(1.0 / u.sqrt());
             }
         }
+        if let Some(att) = self.attitude {
+            r = r.max(att.required_scale(acc, jerk));
+        }
         r
     }
+
+    /// Whether these limits can be met at all by a vehicle at rest and moving level: the
+    /// thrust window contains hover, and `max_accel` is reachable level within the tilt and
+    /// thrust limits. Says which limit is the problem (the CLI's exit 2 before flight).
+    pub fn check_feasible(&self) -> Result<(), TrajectoryError> {
+        self.validate()?;
+        let bad = |name, reason: String| Err(TrajectoryError::InvalidOption { name, reason });
+        let level = self.level_accel();
+        if let Some(att) = self.attitude {
+            if att.min_specific_thrust >= GRAVITY {
+                return bad(
+                    "min thrust",
+                    format!(
+                        "{:.2} m/s² of specific thrust is not below g: the vehicle could not hover",
+                        att.min_specific_thrust
+                    ),
+                );
+            }
+        }
+        if self.max_accel > level * (1.0 + 1e-9) {
+            return bad(
+                "max_accel",
+                format!(
+                    "{} m/s² is beyond what the thrust and tilt limits allow level ({level:.2} m/s²)",
+                    self.max_accel
+                ),
+            );
+        }
+        Ok(())
+    }
+
+    /// The largest level acceleration the thrust and tilt limits allow (m/s²; infinite when
+    /// neither is set).
+    pub fn level_accel(&self) -> f64 {
+        let mut a = f64::INFINITY;
+        if let Some(th) = self.thrust {
+            let l = th.max_specific_thrust();
+            a = a.min((l * l - GRAVITY * GRAVITY).max(0.0).sqrt());
+        }
+        if let Some(att) = self.attitude {
+            a = a.min(GRAVITY * att.max_tilt.tan());
+        }
+        a
+    }
+}
+
+impl AttitudeLimits {
+    fn validate(&self) -> Result<(), TrajectoryError> {
+        let bad = |name, reason: String| Err(TrajectoryError::InvalidOption { name, reason });
+        if !(self.min_specific_thrust.is_finite() && self.min_specific_thrust >= 0.0) {
+            return bad(
+                "min thrust",
+                format!("must be finite and ≥ 0, got {}", self.min_specific_thrust),
+            );
+        }
+        if !(self.max_tilt > 0.0 && self.max_tilt < std::f64::consts::FRAC_PI_2) {
+            return bad(
+                "max_tilt_deg",
+                format!(
+                    "must be within (0, 90)°, got {}°",
+                    self.max_tilt.to_degrees()
+                ),
+            );
+        }
+        if !(self.max_body_rate.is_finite() && self.max_body_rate > 0.0) {
+            return bad(
+                "max_body_rate",
+                format!("must be finite and > 0, got {}", self.max_body_rate),
+            );
+        }
+        Ok(())
+    }
+
+    /// Time-scale factor λ (t → λt: a/λ², j/λ³) these limits need at a flat state with
+    /// acceleration `acc` and jerk `jerk`; ≤ 1 when already within them.
+    #[inline]
+    pub fn required_scale(&self, acc: &Vector3<f64>, jerk: &Vector3<f64>) -> f64 {
+        let g = GRAVITY;
+        let mut r: f64 = 0.0;
+        // Tilt: |u a_h| ≤ tan θ (g + u a_z) ⇔ u (|a_h| − tan θ a_z) ≤ g tan θ, u = 1/λ².
+        let tan = self.max_tilt.tan();
+        let ah = (acc.x * acc.x + acc.y * acc.y).sqrt();
+        let den = ah - tan * acc.z;
+        if den > 0.0 {
+            r = r.max((den / (g * tan)).sqrt());
+        }
+        // Minimum thrust: u²|a|² + 2u a_z g + g² ≥ L², violated first at the smaller root.
+        let a2 = acc.norm_squared();
+        let lmin = self.min_specific_thrust;
+        if a2 > 0.0 && acc.z < 0.0 {
+            let b = acc.z * g;
+            let disc = b * b - a2 * (g * g - lmin * lmin);
+            if disc >= 0.0 {
+                let u1 = (-b - disc.sqrt()) / a2;
+                if u1 > 0.0 {
+                    r = r.max(1.0 / u1.sqrt());
+                }
+            }
+        }
+        // Body rate ω = |j_⊥| / |a + g e3| scales as λ⁻³ at constant thrust: λ = (ω/ω_max)^⅓,
+        // exactly 1 where ω = ω_max (the verdict is exact; the step ignores the thrust's own
+        // change, which the iterations absorb).
+        let f = acc + Vector3::new(0.0, 0.0, g);
+        let c2 = f.norm_squared();
+        if c2 > 1e-18 {
+            let jf = jerk.dot(&f);
+            let perp2 = (jerk.norm_squared() - jf * jf / c2).max(0.0);
+            let w = (perp2 / c2).sqrt();
+            r = r.max((w / self.max_body_rate).cbrt());
+        } else {
+            r = f64::INFINITY;
+        }
+        r
+    }
+}
+
+/// Peaks of a reference, sampled every [`PEAK_SAMPLE_S`] over its whole duration: what
+/// `plan --json` and `fly --json` report (`peak_*`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ReferencePeaks {
+    /// max |a + g e3| / (T_max / m).
+    pub thrust_fraction: f64,
+    /// min |a + g e3| / (T_max / m).
+    pub min_thrust_fraction: f64,
+    /// Largest tilt of a + g e3 from vertical (degrees).
+    pub tilt_deg: f64,
+    /// Largest |j_⊥| / |a + g e3| (rad/s).
+    pub body_rate_rad_s: f64,
+    pub speed_m_s: f64,
+    pub accel_m_s2: f64,
+}
+
+/// The sampling step of [`reference_peaks`] and of the final check of
+/// [`TimeAllocation::Optimal`] (s).
+pub const PEAK_SAMPLE_S: f64 = 0.001;
+
+/// The peaks of `traj` sampled every millisecond (and at its end), for a vehicle with
+/// `thrust_to_mass` = T_max / m.
+pub fn reference_peaks(traj: &Trajectory, thrust_to_mass: f64) -> ReferencePeaks {
+    let mut p = ReferencePeaks {
+        min_thrust_fraction: f64::INFINITY,
+        ..Default::default()
+    };
+    let n = (traj.duration() / PEAK_SAMPLE_S).ceil() as usize;
+    for k in 0..=n {
+        let t = (k as f64 * PEAK_SAMPLE_S).min(traj.duration());
+        let f = traj.sample(t);
+        let thrust = f.acc + Vector3::new(0.0, 0.0, GRAVITY);
+        let c = thrust.norm();
+        p.thrust_fraction = p.thrust_fraction.max(c / thrust_to_mass);
+        p.min_thrust_fraction = p.min_thrust_fraction.min(c / thrust_to_mass);
+        if c > 1e-9 {
+            let b3 = thrust / c;
+            p.tilt_deg = p.tilt_deg.max(b3.z.clamp(-1.0, 1.0).acos().to_degrees());
+            p.body_rate_rad_s = p
+                .body_rate_rad_s
+                .max((f.jerk - b3 * b3.dot(&f.jerk)).norm() / c);
+        }
+        p.speed_m_s = p.speed_m_s.max(f.vel.norm());
+        p.accel_m_s2 = p.accel_m_s2.max(f.acc.norm());
+    }
+    p
+}
+
+/// The largest [`KinematicLimits::required_scale`] of `traj` sampled every millisecond (per
+/// segment `speeds` when zoned): ≤ 1 when the reference is within the limits at every sample.
+pub fn peak_ratio_dense(
+    traj: &Trajectory,
+    limits: &KinematicLimits,
+    speeds: Option<&[f64]>,
+) -> f64 {
+    let mut r: f64 = 0.0;
+    for (i, seg) in traj.segments().iter().enumerate() {
+        let mut lim = *limits;
+        if let Some(s) = speeds {
+            lim.max_speed = s[i];
+        }
+        let n = (seg.duration() / PEAK_SAMPLE_S).ceil().max(1.0) as usize;
+        for k in 0..=n {
+            let tau = seg.duration() * (k as f64 / n as f64);
+            let [_, v, a, j, _] = seg.eval(tau);
+            r = r.max(lim.required_scale(&v, &a, &j));
+        }
+    }
+    r
 }
 
 impl Default for KinematicLimits {
@@ -288,6 +502,9 @@ pub fn allocate(waypoints: &[Vector3<f64>], allocation: &TimeAllocation) -> Vec<
             max_speed,
             max_accel,
         } => trapezoid_durations(waypoints, max_speed, max_accel),
+        TimeAllocation::Optimal(l) => {
+            trapezoid_durations(waypoints, l.max_speed, l.max_accel.min(l.level_accel()))
+        }
     }
 }
 
@@ -457,6 +674,201 @@ pub fn retime_zoned(
             peak_ratio: peak * RETIME_MARGIN,
         },
     ))
+}
+
+/// Local passes [`optimize`] gives [`retime_zoned`] before its descent.
+pub const OPTIMAL_LOCAL_PASSES: usize = 12;
+/// The descent's trial factors on one segment's duration, coarse to fine.
+pub const DESCENT_FACTORS: [f64; 3] = [0.8, 0.9, 0.96];
+/// Sweeps over all segments per descent factor (each stops early when nothing was accepted).
+pub const DESCENT_SWEEPS: usize = 2;
+
+/// What [`optimize`] did, beyond its retiming.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OptimizeReport {
+    pub retime: RetimeReport,
+    /// Duration after the balancing retiming, and after the descent (s).
+    pub balanced_s: f64,
+    pub descended_s: f64,
+    /// Trial solves the descent made, and how many it kept.
+    pub trials: usize,
+    pub accepted: usize,
+    /// Peak ratio sampled every millisecond after the final check (≤ 1).
+    pub dense_peak_ratio: f64,
+}
+
+/// The time-optimal allocation ([`TimeAllocation::Optimal`]): minimise Σ T_i subject to every
+/// limit at every sample of the reference.
+///
+/// 1. **Balance**: [`retime_zoned`] scales each segment by its sampled constraint ratio (the
+///    time scale its worst sample needs, from the flat outputs: thrust |a + g e3|, tilt of it
+///    from vertical, body rate |j_⊥|/|a + g e3|, speed) until every segment has an active
+///    constraint, then one global scaling makes the tightest one exactly active. A
+///    rest-to-rest trajectory scales exactly (v/λ, a/λ², j/λ³), so the global step is a
+///    bisection-free exact solve.
+/// 2. **Descent**: coordinate descent on the durations — shorten one segment by a factor
+///    (coarse to fine, [`DESCENT_FACTORS`]) and keep it if the whole trajectory still samples
+///    within the limits. Balancing makes every segment tight on its *own* worst sample, which
+///    is not optimal where a segment's neighbours carry the curve; the descent takes the rest.
+/// 3. **Check**: sample the reference every millisecond ([`PEAK_SAMPLE_S`]); if anything
+///    exceeds a limit between the coarse samples, scale globally until nothing does.
+///
+/// Compare TOPP-RA (exact on a fixed path) and MINCO/GCOPTER (joint waypoints and durations
+/// with penalties): here the path shape changes with the durations (the minimum-jerk spline
+/// is re-solved, O(m), at every trial), so each step is checked on the real spline.
+pub fn optimize(
+    waypoints: &[Vector3<f64>],
+    durations: &[f64],
+    bc: &BoundaryConditions,
+    limits: &KinematicLimits,
+    speeds: Option<&[f64]>,
+) -> Result<(Trajectory, OptimizeReport), TrajectoryError> {
+    let (traj, mut report) = optimize_sampled(waypoints, durations, bc, limits, speeds)?;
+    let (traj, dense) = enforce_dense(waypoints, traj, bc, limits, speeds)?;
+    report.dense_peak_ratio = dense;
+    Ok((traj, report))
+}
+
+/// Steps 1 and 2 of [`optimize`] (balance, descent) without the millisecond check, which
+/// [`super::fit()`] runs once on its final trajectory (`dense_peak_ratio` is NaN here).
+pub fn optimize_sampled(
+    waypoints: &[Vector3<f64>],
+    durations: &[f64],
+    bc: &BoundaryConditions,
+    limits: &KinematicLimits,
+    speeds: Option<&[f64]>,
+) -> Result<(Trajectory, OptimizeReport), TrajectoryError> {
+    let (mut traj, retime) = retime_zoned(
+        waypoints,
+        durations,
+        bc,
+        limits,
+        speeds,
+        OPTIMAL_LOCAL_PASSES,
+    )?;
+    // One speed everywhere is no zoning (as in retime_zoned).
+    let mut limits = *limits;
+    let speeds = match speeds {
+        Some(s) if s.windows(2).all(|w| w[0] == w[1]) => {
+            if let Some(&v) = s.first() {
+                limits.max_speed = v;
+            }
+            None
+        }
+        other => other,
+    };
+    let limits = &limits;
+    let balanced_s = traj.duration();
+    let mut t = traj.durations();
+    let mut ratios = Vec::with_capacity(t.len());
+    let (mut trials, mut accepted) = (0, 0);
+    if retime.peak_ratio <= 1.0 {
+        for &f in &DESCENT_FACTORS {
+            for _ in 0..DESCENT_SWEEPS {
+                let mut any = false;
+                for i in 0..t.len() {
+                    let keep = t[i];
+                    t[i] = keep * f;
+                    trials += 1;
+                    let trial = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+                    // A minimum-jerk spline answers a change of one duration mostly nearby
+                    // (the influence decays by a factor of several per knot): check the
+                    // neighbourhood here, the whole trajectory after the descent.
+                    let lo = i.saturating_sub(DESCENT_WINDOW);
+                    let hi = (i + DESCENT_WINDOW + 1).min(t.len());
+                    if window_ratio(&trial, limits, speeds, lo..hi) <= 1.0 {
+                        traj = trial;
+                        accepted += 1;
+                        any = true;
+                    } else {
+                        t[i] = keep;
+                    }
+                }
+                if !any {
+                    break;
+                }
+            }
+        }
+    }
+    // The whole trajectory at the coarse samples (the window may have missed a far effect).
+    segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
+    let worst = ratios.iter().cloned().fold(0.0, f64::max);
+    if worst > 1.0 {
+        for ti in t.iter_mut() {
+            *ti *= worst;
+        }
+        traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+    }
+    let descended_s = traj.duration();
+    Ok((
+        traj,
+        OptimizeReport {
+            retime,
+            balanced_s,
+            descended_s,
+            trials,
+            accepted,
+            dense_peak_ratio: f64::NAN,
+        },
+    ))
+}
+
+/// The millisecond check of [`optimize`]: sample `traj` (through `waypoints`) every
+/// [`PEAK_SAMPLE_S`] and, while anything exceeds a limit between the coarse samples, scale all
+/// durations by the excess. Returns the trajectory and its dense peak ratio (≤ 1). For
+/// rest-to-rest boundaries a uniform scaling keeps the curve's shape (so its clearance).
+pub fn enforce_dense(
+    waypoints: &[Vector3<f64>],
+    traj: Trajectory,
+    bc: &BoundaryConditions,
+    limits: &KinematicLimits,
+    speeds: Option<&[f64]>,
+) -> Result<(Trajectory, f64), TrajectoryError> {
+    let mut traj = traj;
+    let mut dense = peak_ratio_dense(&traj, limits, speeds);
+    for _ in 0..6 {
+        if dense <= 1.0 {
+            break;
+        }
+        let t: Vec<f64> = traj
+            .durations()
+            .iter()
+            .map(|ti| ti * dense * 1.0005)
+            .collect();
+        traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+        dense = peak_ratio_dense(&traj, limits, speeds);
+    }
+    Ok((traj, dense))
+}
+
+/// Segments on each side of a shortened one that the descent checks.
+pub const DESCENT_WINDOW: usize = 3;
+
+/// The largest sampled ratio (with [`RETIME_MARGIN`]) over the segments in `range`.
+fn window_ratio(
+    traj: &Trajectory,
+    limits: &KinematicLimits,
+    speeds: Option<&[f64]>,
+    range: std::ops::Range<usize>,
+) -> f64 {
+    let n = RETIME_SAMPLES_PER_SEGMENT;
+    let mut r: f64 = 0.0;
+    for i in range {
+        let seg = &traj.segments()[i];
+        let mut lim = *limits;
+        if let Some(s) = speeds {
+            lim.max_speed = s[i];
+        }
+        for k in 0..=n {
+            let tau = seg.duration() * (k as f64 / n as f64);
+            let [_, v, a, j, _] = seg.eval(tau);
+            r = r.max(lim.required_scale(&v, &a, &j));
+            if r > RETIME_MARGIN {
+                return r / RETIME_MARGIN;
+            }
+        }
+    }
+    r / RETIME_MARGIN
 }
 
 /// Neighbours a stretch spreads to (each one [`STRETCH_SPREAD`] of the previous in log scale).
