@@ -39,6 +39,11 @@ pub fn plan(a: &PlanArgs) -> CliResult {
             "trajectory_duration_s": prep.trajectory.duration(),
             "trajectory_segments": prep.trajectory.segments().len(),
             "min_trajectory_clearance_m": prep.fit.min_clearance,
+            "profile": prep.profile,
+            "peak_thrust_fraction": prep.peaks.thrust_fraction,
+            "peak_tilt_deg": prep.peaks.tilt_deg,
+            "peak_body_rate_rad_s": prep.peaks.body_rate_rad_s,
+            "peak_speed_m_s": prep.peaks.speed_m_s,
         });
         println!("{v}");
         return Ok(ExitCode::SUCCESS);
@@ -60,6 +65,14 @@ pub fn plan(a: &PlanArgs) -> CliResult {
         prep.trajectory.segments().len(),
         prep.trajectory.duration(),
         prep.fit.min_clearance
+    );
+    println!(
+        "  profile {}: peak thrust {:.0} % of maximum, tilt {:.1}°, body rate {:.2} rad/s, speed {:.2} m/s",
+        prep.profile,
+        prep.peaks.thrust_fraction * 100.0,
+        prep.peaks.tilt_deg,
+        prep.peaks.body_rate_rad_s,
+        prep.peaks.speed_m_s
     );
     println!(
         "  planning {:.2} ms, trajectory {:.3} ms",

@@ -201,8 +201,20 @@ impl KinematicLimits {
     /// thrust window contains hover, and `max_accel` is reachable level within the tilt and
     /// thrust limits. Says which limit is the problem (the CLI's exit 2 before flight).
     pub fn check_feasible(&self) -> Result<(), TrajectoryError> {
-        self.validate()?;
         let bad = |name, reason: String| Err(TrajectoryError::InvalidOption { name, reason });
+        // The thrust window first: without hover nothing else means anything.
+        if let Some(th) = self.thrust {
+            if th.max_specific_thrust().is_nan() || th.max_specific_thrust() <= GRAVITY {
+                return bad(
+                    "thrust fraction",
+                    format!(
+                        "{} · {:.2} m/s² must exceed g: the vehicle could not hover",
+                        th.fraction, th.thrust_to_mass
+                    ),
+                );
+            }
+        }
+        self.validate()?;
         let level = self.level_accel();
         if let Some(att) = self.attitude {
             if att.min_specific_thrust >= GRAVITY {

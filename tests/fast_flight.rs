@@ -1,0 +1,230 @@
+//! Issue 11, fast flight: the time-optimal allocation under the profiles' limits, checked on
+//! the reference every millisecond on every course map, the maze's flight-time targets
+//! (simulated time is deterministic, so these are exact figures, never wall time), the flown
+//! peaks, infeasible limits refused before flight, and a mismatched vehicle that flies.
+
+use qp_wire::units::GRAVITY;
+use quadpilot::app::orchestrate::sitl_config_for;
+use quadpilot::app::{CommonArgs, SimArgs};
+use quadpilot::flight::{self, Metrics};
+use quadpilot::trajectory::{reference_peaks, Trajectory};
+use quadpilot::vehicle::in_process::InProcessVehicle;
+use std::path::{Path, PathBuf};
+
+mod common;
+use common::{fly_json, num, run};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn args(profile: &str) -> CommonArgs {
+    CommonArgs {
+        profile: Some(profile.into()),
+        ..CommonArgs::default()
+    }
+}
+
+/// Plan `path` under `profile` the way `fly` does.
+fn prepare(path: &Path, profile: &str) -> (flight::Prepared, flight::FlyConfig) {
+    let (mission, cfg) = args(profile).load(path).unwrap();
+    let prep = flight::prepare(&mission, &cfg).unwrap_or_else(|e| panic!("{e:#}"));
+    (prep, cfg)
+}
+
+/// Fly `path` under `profile`, in process, lockstep.
+fn fly(path: &Path, profile: &str) -> Metrics {
+    let (prep, cfg) = prepare(path, profile);
+    let h = SimArgs::default().harness(cfg.control_period()).unwrap();
+    let sc = sitl_config_for(&prep.mission, &cfg, h, false);
+    let mut v = InProcessVehicle::from_config(&sc).unwrap();
+    let f = flight::fly(&prep, &mut v, &cfg).unwrap();
+    flight::metrics(&prep, &f)
+}
+
+/// Every limit of the profile, by sampling the reference every millisecond independently of
+/// the allocator's own check: speed, thrust window, tilt of a + g e3, body rate |j_⊥|/|a + g|.
+fn assert_within(traj: &Trajectory, p: &qp_sitl::params::FlightProfile, ttm: f64, what: &str) {
+    let n = (traj.duration() / 0.001).ceil() as usize;
+    for k in 0..=n {
+        let t = (k as f64 * 0.001).min(traj.duration());
+        let f = traj.sample(t);
+        let thrust = f.acc + nalgebra::Vector3::new(0.0, 0.0, GRAVITY);
+        let c = thrust.norm();
+        let b3 = thrust / c;
+        let tilt = b3.z.acos().to_degrees();
+        let rate = (f.jerk - b3 * b3.dot(&f.jerk)).norm() / c;
+        let tol = 1e-6;
+        assert!(f.vel.norm() <= p.max_speed + tol, "{what} t={t}: speed");
+        assert!(
+            c <= p.thrust_fraction * ttm + tol,
+            "{what} t={t}: thrust {c}"
+        );
+        assert!(
+            c >= p.min_thrust_fraction * ttm - tol,
+            "{what} t={t}: thrust {c} below the minimum"
+        );
+        assert!(tilt <= p.max_tilt_deg + tol, "{what} t={t}: tilt {tilt}°");
+        assert!(
+            rate <= p.max_body_rate + tol,
+            "{what} t={t}: body rate {rate}"
+        );
+    }
+}
+
+/// Fails if any course map's reference, under either profile, exceeds a limit at any
+/// millisecond, or if the reported peaks disagree with the samples.
+#[test]
+fn every_limit_holds_on_every_course_map_at_every_millisecond() {
+    // The course's maps (the three without start and goal are in missions/ with them) and
+    // every mission.
+    let mut maps: Vec<PathBuf> = ["missions/course", "missions"]
+        .iter()
+        .flat_map(|d| std::fs::read_dir(root().join(d)).unwrap())
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .filter(|p| quadpilot::mission::load(p).is_ok())
+        .collect();
+    maps.sort();
+    assert_eq!(maps.len(), 13, "{maps:?}");
+    let mut checked = 0;
+    for map in &maps {
+        for profile in ["lab", "race"] {
+            let (mission, cfg) = args(profile).load(map).unwrap();
+            let prep = match flight::prepare(&mission, &cfg) {
+                Ok(p) => p,
+                // The course's test_forest and test_saw have no path at the default margin
+                // (missions/forest and missions/saw are them with their own): nothing to time.
+                Err(flight::PrepareError::Plan { .. }) => continue,
+                Err(e) => panic!("{e:#}"),
+            };
+            checked += 1;
+            let p = cfg.flight_profile();
+            let what = format!("{} / {profile}", map.display());
+            assert_within(&prep.trajectory, &p, prep.thrust_to_mass, &what);
+            assert_eq!(prep.profile, profile);
+            let peaks = reference_peaks(&prep.trajectory, prep.thrust_to_mass);
+            assert_eq!(peaks, prep.peaks);
+            // Something is active: the allocation is tight, not merely safe.
+            let ratio = [
+                peaks.speed_m_s / p.max_speed,
+                peaks.thrust_fraction / p.thrust_fraction,
+                peaks.tilt_deg / p.max_tilt_deg,
+                peaks.body_rate_rad_s / p.max_body_rate,
+                p.min_thrust_fraction / peaks.min_thrust_fraction,
+                peaks.accel_m_s2 / p.max_tilt_deg.to_radians().tan() / GRAVITY,
+            ]
+            .into_iter()
+            .fold(0.0, f64::max);
+            assert!(ratio > 0.9, "{what}: no limit active ({ratio})");
+        }
+    }
+    assert!(checked >= 22, "{checked} of {} checked", 2 * maps.len());
+}
+
+/// The maze's targets (exact lockstep figures; README "Fast flight"): lab ≤ 10 s at ≤ 1 cm RMS
+/// (measured 8.18 s, 0.22 cm), race ≤ 5.0 s with no collision, clearance ≥ 0.25 m, max error
+/// ≤ 5 cm, peak thrust ≤ 85 %, tilt ≤ 45° (measured 4.75 s, 3.2 cm max, 0.34 m clearance).
+///
+/// Fails if either profile misses a target, or if the flown peaks leave the limits.
+#[test]
+fn the_maze_flies_lab_under_10_s_and_race_under_5_s() {
+    let maze = root().join("missions/maze.json");
+    let lab = fly(&maze, "lab");
+    assert!(lab.reached_goal && !lab.collided, "{lab:?}");
+    assert_eq!(lab.flight_time_s, 8.18, "{lab:?}");
+    assert!(lab.rms_error_m <= 0.01, "{lab:?}");
+    assert_eq!(lab.profile, "lab");
+
+    let race = fly(&maze, "race");
+    assert!(race.reached_goal && !race.collided, "{race:?}");
+    assert_eq!(race.flight_time_s, 4.75, "{race:?}");
+    assert!(race.min_clearance_m >= 0.25, "{race:?}");
+    assert!(race.max_error_m <= 0.05, "{race:?}");
+    assert!(race.peak_thrust_fraction <= 0.85, "{race:?}");
+    assert!(race.peak_tilt_deg <= 45.0, "{race:?}");
+    // The flight itself: commanded thrust within the limit, the vehicle's tilt within 45°.
+    assert!(race.flown_peak_thrust_fraction <= 0.85, "{race:?}");
+    assert!(race.flown_peak_tilt_deg <= 45.0, "{race:?}");
+    assert!(race.flown_peak_speed_m_s <= 5.0 * 1.05, "{race:?}");
+    assert!(race.path_length_m / race.flight_time_s >= 2.0, "{race:?}");
+}
+
+/// Every mission in `missions/` flies clean under both profiles; race is at least 2 m/s
+/// average except on grid_forest (4.9 m with a 1 m climb: measured 1.80 m/s, the open part of
+/// issue 11).
+///
+/// Fails on a collision, a missed goal, a lab RMS over 1 cm, or a slow race.
+#[test]
+fn every_mission_flies_clean_under_both_profiles() {
+    let mut missions: Vec<PathBuf> = std::fs::read_dir(root().join("missions"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .collect();
+    missions.sort();
+    for m in &missions {
+        for profile in ["lab", "race"] {
+            let r = fly(m, profile);
+            let what = format!("{} / {profile}: {r:?}", m.display());
+            assert!(r.reached_goal && !r.collided, "{what}");
+            if profile == "lab" {
+                assert!(r.rms_error_m <= 0.01, "{what}");
+            } else {
+                assert!(r.max_error_m <= 0.05, "{what}");
+                let avg = r.path_length_m / r.flight_time_s;
+                let floor = if r.mission == "grid_forest" {
+                    1.75
+                } else {
+                    2.0
+                };
+                assert!(avg >= floor, "{what}: {avg} m/s");
+            }
+        }
+    }
+}
+
+/// Infeasible limits are a clear error before flight, exit 2: an acceleration the lab
+/// profile's tilt (20°: 3.57 m/s² level) cannot give, and a thrust fraction below hover.
+#[test]
+fn infeasible_limits_are_refused_with_exit_2() {
+    let ran = run(&[
+        "fly",
+        "missions/maze.json",
+        "--in-process",
+        "--max-accel",
+        "5",
+    ]);
+    assert_eq!(ran.code, Some(2), "{ran:?}");
+    assert!(ran.stderr.contains("max_accel"), "{}", ran.stderr);
+    assert!(ran.stderr.contains("3.57"), "{}", ran.stderr);
+    let ran = run(&["plan", "missions/maze.json", "--thrust-fraction", "0.4"]);
+    assert_eq!(ran.code, Some(2), "{ran:?}");
+    assert!(ran.stderr.contains("must exceed g"), "{}", ran.stderr);
+    // Within the limits the same flag flies.
+    let (code, v) = fly_json(&["missions/maze.json", "--in-process", "--max-accel", "3"]);
+    assert_eq!(code, 0, "{v}");
+}
+
+/// The planner knows only what the autopilot believes: 30 % weaker motors or 50 % more mass
+/// than the vehicle file says are flown, not refused (they were exit 2, "thrust fraction …
+/// must exceed g", when the planner read the SITL's truth); the plan is the nominal one, and
+/// the flight ends honestly — here on its timeout, exit 1 (the integrator's zone, 5 cm, is
+/// narrower than the error such a mismatch makes at once).
+///
+/// Fails if a mismatched vehicle is refused, planned differently from the nominal one, or
+/// scored as reached.
+#[test]
+fn a_mismatched_vehicle_flies_on_the_believed_plan_and_ends_honestly() {
+    let (_, nominal) = fly_json(&["missions/maze.json", "--in-process"]);
+    for flag in [["--thrust-scale", "0.7"], ["--mass-scale", "1.5"]] {
+        let (code, v) = fly_json(&["missions/maze.json", "--in-process", flag[0], flag[1]]);
+        assert_eq!(code, 1, "{flag:?}: {v}");
+        assert_eq!(v["reached_goal"], false, "{flag:?}: {v}");
+        assert_eq!(v["ending"], "timeout", "{flag:?}: {v}");
+        for f in ["peak_thrust_fraction", "path_length_m"] {
+            assert_eq!(num(&v, f), num(&nominal, f), "{flag:?}: {f}");
+        }
+        assert!(num(&v, "flown_path_m") > 10.0, "{flag:?}: it flew: {v}");
+    }
+}
