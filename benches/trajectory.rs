@@ -1,6 +1,7 @@
 //! Minimum-jerk solve cost: the O(m) block-tridiagonal solve (three axes) at 10/100/1000
 //! segments against the seed's dense 6m×6m nalgebra LU at 100 segments, in the same run; and the
-//! cost of sampling.
+//! cost of sampling; and allocation + fit of the maze, time-optimal against the `limits`
+//! heuristic (issue 11).
 //!
 //! `cargo bench --bench trajectory`
 
@@ -177,5 +178,54 @@ fn fit(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, solve, sample, fit);
+/// Issue 11: allocation + fit of the maze's planned route (the same waypoints `fly` fits),
+/// under the time-optimal allocation (lab and race profiles) against today's `limits`
+/// heuristic as the same-run baseline.
+fn allocation(c: &mut Criterion) {
+    use quadpilot::app::CommonArgs;
+    use quadpilot::flight::{self, prepare};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/maze.json");
+    let mut g = c.benchmark_group("allocation_fit/maze");
+    for (name, alloc) in [
+        ("optimal_lab", None),
+        ("optimal_race", None),
+        ("limits", Some("limits")),
+    ] {
+        let args = CommonArgs {
+            profile: Some(
+                if name == "optimal_race" {
+                    "race"
+                } else {
+                    "lab"
+                }
+                .into(),
+            ),
+            time_alloc: alloc.map(str::to_string),
+            ..CommonArgs::default()
+        };
+        let (mission, cfg) = args.load(&path).unwrap();
+        let prep = flight::prepare(&mission, &cfg).unwrap();
+        let route = prepare::Route {
+            legs: prep.legs.clone(),
+            dense_path: prep.dense_path.clone(),
+            waypoints: prep.waypoints.clone(),
+            zone_speed: vec![None; prep.waypoints.len() - 1],
+        };
+        let allocation = cfg
+            .allocation
+            .unwrap_or_else(|| flight::default_allocation(&mission, &cfg));
+        let opts = prepare::trajectory_options_for(
+            allocation,
+            prep.thrust_to_mass,
+            mission.robot_radius,
+            mission.margin,
+        );
+        g.bench_function(name, |b| {
+            b.iter(|| prepare::fit_route(black_box(&mission.world), &route, &opts).unwrap())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, solve, sample, fit, allocation);
 criterion_main!(benches);

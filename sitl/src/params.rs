@@ -710,6 +710,24 @@ mod tests {
     }
 
     #[test]
+    fn profiles_are_checked_and_overridable_by_name() {
+        let p = VehicleParams::from_json_str(r#"{"profiles": {"race": {"max_tilt_deg": 30}}}"#)
+            .unwrap();
+        assert_eq!(p.profiles.race.max_tilt_deg, 30.0);
+        assert_eq!(p.profiles.race.max_speed, FlightProfile::RACE.max_speed);
+        assert_eq!(p.profiles.lab, FlightProfile::LAB);
+        let e = VehicleParams::from_json_str(r#"{"profiles": {"lab": {"max_tilt_deg": 95}}}"#)
+            .unwrap_err();
+        assert_eq!(e.field(), Some("profiles.lab.max_tilt_deg"), "{e}");
+        let e = VehicleParams::from_json_str(
+            r#"{"profiles": {"race": {"min_thrust_fraction": 0.9, "thrust_fraction": 0.8}}}"#,
+        )
+        .unwrap_err();
+        assert_eq!(e.field(), Some("profiles.race.min_thrust_fraction"), "{e}");
+        assert!(VehicleParams::from_json_str(r#"{"profiles": {"sprint": {}}}"#).is_err());
+    }
+
+    #[test]
     fn presets_load_from_shipped_files() {
         for name in VehicleParams::PRESETS {
             let path = vehicles_dir().join(format!("{name}.json"));

@@ -344,17 +344,43 @@ pub struct ReferencePeaks {
 /// [`TimeAllocation::Optimal`] (s).
 pub const PEAK_SAMPLE_S: f64 = 0.001;
 
-/// The peaks of `traj` sampled every millisecond (and at its end), for a vehicle with
-/// `thrust_to_mass` = T_max / m.
+/// At most this many dense samples per piece: a piece longer than this many milliseconds (a
+/// long cruise leg) is sampled this many times evenly instead. Its derivatives are polynomials
+/// of degree ≤ 4 (a handful of extrema), so 4096 samples resolve them as finely as the
+/// millisecond does on a 4 s piece, and a 3-hour route is checked in milliseconds.
+pub const DENSE_MAX_PER_SEGMENT: usize = 4096;
+
+/// Dense samples of a piece of `duration` s: one per [`PEAK_SAMPLE_S`], at most
+/// [`DENSE_MAX_PER_SEGMENT`].
+fn dense_count(duration: f64) -> usize {
+    ((duration / PEAK_SAMPLE_S).ceil() as usize).clamp(1, DENSE_MAX_PER_SEGMENT)
+}
+
+/// The peaks of `traj` sampled every millisecond on every piece (both ends included; at most
+/// [`DENSE_MAX_PER_SEGMENT`] per piece), for a vehicle with `thrust_to_mass` = T_max / m.
 pub fn reference_peaks(traj: &Trajectory, thrust_to_mass: f64) -> ReferencePeaks {
     let mut p = ReferencePeaks {
         min_thrust_fraction: f64::INFINITY,
         ..Default::default()
     };
-    let n = (traj.duration() / PEAK_SAMPLE_S).ceil() as usize;
-    for k in 0..=n {
-        let t = (k as f64 * PEAK_SAMPLE_S).min(traj.duration());
-        let f = traj.sample(t);
+    if traj.segments().is_empty() {
+        p.min_thrust_fraction = GRAVITY / thrust_to_mass;
+        return p;
+    }
+    let samples = traj.segments().iter().flat_map(|seg| {
+        let n = dense_count(seg.duration());
+        (0..=n).map(move |k| seg.eval(seg.duration() * (k as f64 / n as f64)))
+    });
+    for [_, vel, acc, jerk, _] in samples {
+        let f = crate::trajectory::FlatOutput {
+            pos: Vector3::zeros(),
+            vel,
+            acc,
+            jerk,
+            snap: Vector3::zeros(),
+            yaw: 0.0,
+            yaw_rate: 0.0,
+        };
         let thrust = f.acc + Vector3::new(0.0, 0.0, GRAVITY);
         let c = thrust.norm();
         p.thrust_fraction = p.thrust_fraction.max(c / thrust_to_mass);
@@ -385,7 +411,7 @@ pub fn peak_ratio_dense(
         if let Some(s) = speeds {
             lim.max_speed = s[i];
         }
-        let n = (seg.duration() / PEAK_SAMPLE_S).ceil().max(1.0) as usize;
+        let n = dense_count(seg.duration());
         for k in 0..=n {
             let tau = seg.duration() * (k as f64 / n as f64);
             let [_, v, a, j, _] = seg.eval(tau);
