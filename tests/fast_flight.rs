@@ -228,3 +228,48 @@ fn a_mismatched_vehicle_flies_on_the_believed_plan_and_ends_honestly() {
         assert!(num(&v, "flown_path_m") > 10.0, "{flag:?}: it flew: {v}");
     }
 }
+
+/// Speed zones (a mission's DO_CHANGE_SPEED, the navigator's legs) under the time-optimal
+/// allocation: one fused trajectory whose every segment keeps its zone's speed, and every
+/// other limit, at every millisecond — what the commander's navigator gets when it times its
+/// fly stages with a profile.
+///
+/// Fails if a zone's speed or a profile limit is exceeded, or if the slow zone is not slower.
+#[test]
+fn speed_zones_hold_under_the_optimal_allocation() {
+    use quadpilot::flight::prepare;
+    use quadpilot::trajectory::{fit_zoned, TimeAllocation};
+    use quadpilot::world::{Aabb, World};
+    let world = World {
+        bounds: Aabb::from_extents([-20.0, 40.0, -20.0, 40.0, 0.0, 10.0]),
+        blocks: vec![],
+    };
+    let x = |a: f64, y: f64| nalgebra::Vector3::new(a, y, 1.0);
+    let w = [
+        x(0.0, 0.0),
+        x(4.0, 0.0),
+        x(7.0, 0.0),
+        x(7.0, 4.0),
+        x(12.0, 4.0),
+    ];
+    let zones = [2.0, 0.5, 0.5, 1.5];
+    let p = qp_sitl::params::FlightProfile::LAB;
+    let ttm = 0.575 / 0.030;
+    let limits = prepare::profile_limits(&p, ttm, None, None);
+    let opts = prepare::trajectory_options_for(TimeAllocation::Optimal(limits), ttm, 0.25, 0.05);
+    let f = fit_zoned(&world, &w, &zones, &opts).unwrap();
+    assert_within(&f.trajectory, &p, ttm, "zoned");
+    let speeds = f.report.segment_speeds.as_ref().unwrap();
+    let mut slow_peak: f64 = 0.0;
+    for (seg, &v) in f.trajectory.segments().iter().zip(speeds) {
+        let n = (seg.duration() / 0.001).ceil() as usize;
+        for k in 0..=n {
+            let s = seg.eval(seg.duration() * k as f64 / n as f64)[1].norm();
+            assert!(s <= v + 1e-6, "segment at {v} m/s flies {s} m/s");
+            if v == 0.5 {
+                slow_peak = slow_peak.max(s);
+            }
+        }
+    }
+    assert!(slow_peak > 0.45 && slow_peak <= 0.5, "{slow_peak}");
+}
