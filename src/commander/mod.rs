@@ -221,6 +221,20 @@ pub struct MissionStep {
     pub item: NavItem,
 }
 
+impl MissionStep {
+    /// `items` as a mission: seq 0, 1, 2, … in order.
+    pub fn numbered(items: Vec<NavItem>) -> Vec<MissionStep> {
+        items
+            .into_iter()
+            .enumerate()
+            .map(|(i, item)| MissionStep {
+                seq: i as u16,
+                item,
+            })
+            .collect()
+    }
+}
+
 /// An offboard setpoint in the map frame. Fields that are `None` were ignored by the type_mask.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OffboardSetpoint {
@@ -431,14 +445,7 @@ impl Commander {
         }
         items.push(NavItem::waypoint(mission.goal));
         items.push(NavItem::Land { xy: None });
-        items
-            .into_iter()
-            .enumerate()
-            .map(|(i, item)| MissionStep {
-                seq: i as u16,
-                item,
-            })
-            .collect()
+        MissionStep::numbered(items)
     }
 
     pub fn mode(&self) -> FlightMode {

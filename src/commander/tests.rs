@@ -205,20 +205,13 @@ fn a_speed_change_does_not_stop_the_vehicle() {
     let plan = c.map.grid.plan(&m.world, m.start, m.goal).unwrap();
     let a = plan.waypoints[plan.waypoints.len() / 2];
     let slow = 0.3;
-    let steps: Vec<MissionStep> = [
+    let steps = MissionStep::numbered(vec![
         NavItem::Takeoff { z: Some(m.start.z) },
         NavItem::waypoint(a),
         NavItem::ChangeSpeed { speed: slow },
         NavItem::waypoint(m.goal),
         NavItem::Land { xy: None },
-    ]
-    .into_iter()
-    .enumerate()
-    .map(|(i, item)| MissionStep {
-        seq: i as u16,
-        item,
-    })
-    .collect();
+    ]);
     let t0 = WallTime::ZERO;
     run(&mut c, &mut v, t0, 5);
     request(&mut c, &mut v, t0, Request::SetMission(steps.clone())).unwrap();
@@ -654,17 +647,6 @@ fn a_vehicle_too_weak_to_climb_reaches_nothing_and_the_failsafe_says_why() {
 // The commands of an ordinary GroundControl plan (issue 16 item 7)
 // ---------------------------------------------------------------------------------------------
 
-fn numbered(items: Vec<NavItem>) -> Vec<MissionStep> {
-    items
-        .into_iter()
-        .enumerate()
-        .map(|(i, item)| MissionStep {
-            seq: i as u16,
-            item,
-        })
-        .collect()
-}
-
 /// One tick of a flight: the vehicle's true state and what was reached in that tick.
 struct Tick {
     state: VehicleState,
@@ -722,7 +704,7 @@ fn a_timed_loiter_holds_its_time_there_then_goes_on() {
     let m = maze();
     let plan = c.map.grid.plan(&m.world, m.start, m.goal).unwrap();
     let a = plan.waypoints[plan.waypoints.len() / 2];
-    let steps = numbered(vec![
+    let steps = MissionStep::numbered(vec![
         NavItem::Takeoff { z: Some(m.start.z) },
         NavItem::Loiter {
             pos: Some(a),
@@ -763,7 +745,7 @@ fn delay_turns_and_a_jump_are_flown_in_order() {
     use std::f64::consts::{FRAC_PI_2, PI};
     let (mut c, mut v) = setup();
     let m = maze();
-    let steps = numbered(vec![
+    let steps = MissionStep::numbered(vec![
         NavItem::Takeoff { z: Some(m.start.z) },
         NavItem::Delay { s: 2.0 },
         NavItem::Yaw {
@@ -824,7 +806,7 @@ fn the_heading_follows_the_region_of_interest_while_it_is_set() {
     let m = maze();
     let b = m.world.bounds;
     let roi = Vector3::new(b.max.x + 3.0, b.min.y - 2.0, 0.0);
-    let steps = numbered(vec![
+    let steps = MissionStep::numbered(vec![
         NavItem::Takeoff { z: Some(m.start.z) },
         NavItem::Roi { at: Some(roi) },
         NavItem::waypoint(m.goal),
@@ -860,7 +842,7 @@ fn the_heading_follows_the_region_of_interest_while_it_is_set() {
 fn jumps_unroll_with_their_repeat_counts_and_bad_ones_are_refused() {
     use super::navigator::unroll;
     let wp = NavItem::waypoint(Vector3::new(1.0, 1.0, 1.0));
-    let steps = numbered(vec![
+    let steps = MissionStep::numbered(vec![
         NavItem::Takeoff { z: None },
         wp,
         wp,

@@ -380,13 +380,19 @@ impl NavContext<'_> {
         let traj = if route.waypoints.len() < 2 {
             Trajectory::hold(from)
         } else {
-            let allocation = TimeAllocation::Limits {
-                max_speed: self.tuning.max_speed,
-                max_accel: self.tuning.max_accel,
-            };
-            let opts = prepare::trajectory_options(
-                allocation,
-                self.vehicle,
+            // The time-optimal allocation of `quadpilot fly`, under the vehicle file's lab
+            // profile and the GCS's speed and acceleration limits (MPC_XY_VEL_MAX,
+            // MPC_ACC_HOR_MAX); `self.vehicle` is the believed vehicle.
+            let thrust_to_mass = self.vehicle.max_thrust().0 / self.vehicle.mass;
+            let limits = prepare::profile_limits(
+                &self.vehicle.profiles.lab,
+                thrust_to_mass,
+                Some(self.tuning.max_speed),
+                Some(self.tuning.max_accel),
+            );
+            let opts = prepare::trajectory_options_for(
+                TimeAllocation::Optimal(limits),
+                thrust_to_mass,
                 self.map.mission.robot_radius,
                 self.tuning.plan_margin,
             );
