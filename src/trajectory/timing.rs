@@ -629,6 +629,24 @@ pub fn retime(
     retime_zoned(waypoints, durations, bc, limits, None, local_passes)
 }
 
+/// Speed zones that are all the same speed are no zones: `limits` at that speed, no zones.
+fn unzoned<'a>(
+    limits: &KinematicLimits,
+    speeds: Option<&'a [f64]>,
+) -> (KinematicLimits, Option<&'a [f64]>) {
+    let mut limits = *limits;
+    let speeds = match speeds {
+        Some(s) if s.windows(2).all(|w| w[0] == w[1]) => {
+            if let Some(&v) = s.first() {
+                limits.max_speed = v;
+            }
+            None
+        }
+        other => other,
+    };
+    (limits, speeds)
+}
+
 /// [`retime`] with a speed limit per segment: segment i must keep its sampled speed ≤
 /// `speeds[i]` (replacing `limits.max_speed`); acceleration, jerk and thrust limits stay global.
 /// `None` is exactly [`retime`].
@@ -645,16 +663,7 @@ pub fn retime_zoned(
         validate_speeds(s, durations.len())?;
     }
     // One speed everywhere is no zoning: the plain retiming at that speed, bit for bit.
-    let mut limits = *limits;
-    let speeds = match speeds {
-        Some(s) if s.windows(2).all(|w| w[0] == w[1]) => {
-            if let Some(&v) = s.first() {
-                limits.max_speed = v;
-            }
-            None
-        }
-        other => other,
-    };
+    let (limits, speeds) = unzoned(limits, speeds);
     let limits = &limits;
     let mut t = durations.to_vec();
     let mut ratios = Vec::with_capacity(t.len());
@@ -785,16 +794,7 @@ pub fn optimize_sampled(
         OPTIMAL_LOCAL_PASSES,
     )?;
     // One speed everywhere is no zoning (as in retime_zoned).
-    let mut limits = *limits;
-    let speeds = match speeds {
-        Some(s) if s.windows(2).all(|w| w[0] == w[1]) => {
-            if let Some(&v) = s.first() {
-                limits.max_speed = v;
-            }
-            None
-        }
-        other => other,
-    };
+    let (limits, speeds) = unzoned(limits, speeds);
     let limits = &limits;
     let balanced_s = traj.duration();
     let mut t = traj.durations();
