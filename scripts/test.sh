@@ -18,13 +18,13 @@ cargo build --release --workspace --all-targets
 cargo test --release --workspace --all-targets --no-fail-fast "$@"
 
 # A clone stands on its own: the tests and benches that read maps, run again from a copy of the
-# checkout that has nothing beside it (a user's clone has no ../shared). Skipped when the caller
+# checkout that has nothing beside it (a user's clone has only itself). Skipped when the caller
 # picked tests by name (`./scripts/test.sh some_test`).
 if [ "$#" -eq 0 ]; then
   echo "== the map-reading tests and benches, from a copy of the checkout with no siblings"
   repo="$PWD"
   alone="$(mktemp -d)"
-  # The copy's builds of the workspace crates land in the shared target directory with the
+  # The copy's builds of the workspace crates land in the checkout's target directory with the
   # copy's path compiled in (env!("CARGO_MANIFEST_DIR")) and newer than the checkout's sources,
   # so cargo would take them as fresh here and the next run's tests would look in the deleted
   # copy. On the way out (pass or fail), make the checkout's crates newer again.
@@ -36,7 +36,7 @@ if [ "$#" -eq 0 ]; then
   else
     tar -C "$repo" --exclude=./target --exclude=./.venv -cf - . | tar -C "$alone/quadpilot" -xf -
   fi
-  # The copy shares the build directory, so only the workspace crates build again.
+  # The copy builds into the checkout's target directory, so only the workspace crates build again.
   (cd "$alone/quadpilot" &&
     CARGO_TARGET_DIR="$repo/target" cargo test --release -p quadpilot --no-fail-fast \
       --lib --test cli --test planner --test self_contained &&

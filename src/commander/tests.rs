@@ -28,6 +28,15 @@ fn setup() -> (Commander, InProcessVehicle) {
     (c, v)
 }
 
+/// Arm, take off to `z` and fly `ticks` ticks (wall time zero at the start).
+fn take_off(c: &mut Commander, v: &mut InProcessVehicle, z: f64, ticks: usize) {
+    let t0 = WallTime::ZERO;
+    run(c, v, t0, 5);
+    request(c, v, t0, Request::Arm { force: false }).unwrap();
+    request(c, v, t0, Request::Takeoff { z: Some(z) }).unwrap();
+    run(c, v, t0, ticks);
+}
+
 /// Run `ticks` control ticks; `now` advances with simulated time.
 fn run(c: &mut Commander, v: &mut InProcessVehicle, t0: WallTime, ticks: usize) -> Vec<Event> {
     let mut events = Vec::new();
@@ -139,10 +148,7 @@ fn file_mission_flies_the_maze_and_reaches_every_item() {
 fn offboard_needs_a_stream_and_loss_holds_then_lands() {
     let (mut c, mut v) = setup();
     let t0 = WallTime::ZERO;
-    run(&mut c, &mut v, t0, 5);
-    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
-    request(&mut c, &mut v, t0, Request::Takeoff { z: Some(1.0) }).unwrap();
-    run(&mut c, &mut v, t0, 600);
+    take_off(&mut c, &mut v, 1.0, 600);
     assert!(request(&mut c, &mut v, t0, Request::SetMode(FlightMode::Offboard)).is_err());
     let home = c.home();
     let sp = OffboardSetpoint {
@@ -481,10 +487,7 @@ fn reached(events: &[Event]) -> Vec<u16> {
 fn the_vehicle_holds_on_its_setpoints_while_the_mission_is_planned() {
     let (mut c, mut v) = setup();
     let t0 = WallTime::ZERO;
-    run(&mut c, &mut v, t0, 5);
-    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
-    request(&mut c, &mut v, t0, Request::Takeoff { z: Some(1.2) }).unwrap();
-    run(&mut c, &mut v, t0, 800);
+    take_off(&mut c, &mut v, 1.2, 800);
     assert_eq!(c.mode(), FlightMode::Loiter);
     let hold = c.last_state.unwrap().position;
     let now = t0 + Duration::from_secs_f64(c.last_state.unwrap().time.secs());
@@ -540,10 +543,7 @@ fn the_vehicle_holds_on_its_setpoints_while_the_mission_is_planned() {
 fn a_mode_change_cancels_planning_and_a_late_plan_is_not_flown() {
     let (mut c, mut v) = setup();
     let t0 = WallTime::ZERO;
-    run(&mut c, &mut v, t0, 5);
-    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
-    request(&mut c, &mut v, t0, Request::Takeoff { z: Some(1.2) }).unwrap();
-    run(&mut c, &mut v, t0, 800);
+    take_off(&mut c, &mut v, 1.2, 800);
     let home = c.home();
     c.handle(
         Request::Reposition {

@@ -227,7 +227,6 @@ pub fn spawn(
                             &mut planner,
                             clock,
                         );
-                        planner.collect(&mut commander);
                         *snapshot.lock().expect("snapshot lock") = commander.snapshot(clock());
                         std::thread::sleep(Duration::from_millis(20));
                         continue;
@@ -251,7 +250,6 @@ pub fn spawn(
                     &mut planner,
                     clock,
                 );
-                planner.collect(&mut commander);
                 let out = commander.tick(&state, clock());
                 run_actions(&mut commander, &mut *vehicle);
                 planner.submit(&mut commander);
@@ -278,7 +276,8 @@ pub fn spawn(
 }
 
 /// Handle every queued request in arrival order, each at the wall time it is handled, and carry
-/// out its actions at once: its answer waits for the vehicle's.
+/// out its actions at once: its answer waits for the vehicle's. Then take in the plans the
+/// planner thread has finished.
 fn serve_requests(
     commander: &mut Commander,
     rx: &mpsc::Receiver<Envelope>,
@@ -316,6 +315,8 @@ fn serve_requests(
         // Answers a request decided at once (a plan it cancelled).
         planner.collect(commander);
     }
+    // Plans the planner thread finished meanwhile.
+    planner.collect(commander);
 }
 
 /// Carry out one action on the vehicle.
