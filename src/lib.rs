@@ -5,6 +5,7 @@
 pub mod app;
 pub mod commander;
 pub mod control;
+pub mod dstar;
 pub mod flight;
 pub mod gcs;
 pub mod geo;

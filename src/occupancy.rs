@@ -49,6 +49,10 @@ pub struct OccupancyGrid {
     /// Bit set: 1 = free. Indexed by the padded linear id.
     bits: Vec<u64>,
     free_count: usize,
+    /// Per axis, the index range `[free_lo, free_hi)` whose cells clear both bound faces: only
+    /// there can a cell be free (empty when nothing is).
+    free_lo: [usize; 3],
+    free_hi: [usize; 3],
 }
 
 impl OccupancyGrid {
@@ -80,6 +84,8 @@ impl OccupancyGrid {
             pdims,
             bits: vec![0u64; ncells.div_ceil(64)],
             free_count: 0,
+            free_lo: [0; 3],
+            free_hi: [0; 3],
         };
         let need = inflation + FREE_EPS;
 
@@ -104,6 +110,7 @@ impl OccupancyGrid {
                 }
             }
         }
+        let mut rows = Vec::new();
         for k in lo[2]..hi[2] {
             for j in lo[1]..hi[1] {
                 let row = grid.plin([lo[0], j, k]);
@@ -111,62 +118,85 @@ impl OccupancyGrid {
             }
         }
 
-        // 2. Blocks: visit only the index range of the box-inflated block, and clear the cells
-        //    whose exact box-to-box distance to the block is below `need`.
-        let mut gap = [Vec::new(), Vec::new(), Vec::new()];
+        // 2. Blocks: clear the cells whose exact box-to-box distance to a block is below `need`.
+        grid.free_lo = lo;
+        grid.free_hi = hi;
         for block in &world.blocks {
-            let inflated = block.inflated(need);
-            let mut r = [(0usize, 0usize); 3];
-            let mut empty = false;
-            for a in 0..3 {
-                // Cells whose closed box overlaps the closed inflated interval.
-                let l = ((inflated.min[a] - grid.origin[a]) / resolution[a]).floor() - 1.0;
-                let h = ((inflated.max[a] - grid.origin[a]) / resolution[a]).floor() + 1.0;
-                let l = l.max(lo[a] as f64) as usize;
-                let h = (h.min(hi[a] as f64 - 1.0)).max(-1.0);
-                if h < l as f64 {
-                    empty = true;
-                    break;
-                }
-                r[a] = (l, h as usize + 1);
-                // Squared per-axis gaps between each cell and the block (separable).
-                gap[a].clear();
-                gap[a].extend((r[a].0..r[a].1).map(|i| {
-                    let g = (block.min[a] - grid.cell_max(a, i))
-                        .max(grid.cell_min(a, i) - block.max[a])
-                        .max(0.0);
-                    g * g
-                }));
-            }
-            if empty {
-                continue;
-            }
-            let need2 = need * need;
-            for (kk, gz) in gap[2].iter().enumerate() {
-                if *gz >= need2 {
-                    continue;
-                }
-                for (jj, gy) in gap[1].iter().enumerate() {
-                    let gyz = gz + gy;
-                    if gyz >= need2 {
-                        continue;
-                    }
-                    // `gyz + gx` is quasi-convex in the x index (the gap shrinks towards the
-                    // block, is 0 across it, then grows; adding `gyz` and rounding are
-                    // monotone), so the occupied cells of the row are one interval: find its
-                    // ends from both sides and clear it a word at a time.
-                    let inside = |gx: &f64| gyz + gx < need2;
-                    let Some(first) = gap[0].iter().position(inside) else {
-                        continue;
-                    };
-                    let last = gap[0].iter().rposition(inside).expect("first exists");
-                    let base = grid.plin([r[0].0, r[1].0 + jj, r[2].0 + kk]);
-                    grid.fill_range(base + first, base + last + 1, false);
-                }
+            grid.block_rows(block, |from, to| rows.push((from, to)));
+            for (from, to) in rows.drain(..) {
+                grid.fill_range(from, to, false);
             }
         }
         grid.free_count = grid.bits.iter().map(|w| w.count_ones() as usize).sum();
         grid
+    }
+
+    /// Mark everything within the inflation of `block` occupied, as [`Self::build`] would have
+    /// had `block` been one of the world's blocks; returns the padded ids of the cells that were
+    /// free and are not any more (what an incremental planner must hear about). This is how the
+    /// autopilot's map learns an obstacle it did not know.
+    pub fn mark_block(&mut self, block: &Aabb) -> Vec<usize> {
+        let mut rows = Vec::new();
+        self.block_rows(block, |from, to| rows.push((from, to)));
+        let mut changed = Vec::new();
+        for (from, to) in rows {
+            changed.extend((from..to).filter(|&id| self.is_free_padded(id)));
+            self.fill_range(from, to, false);
+        }
+        self.free_count -= changed.len();
+        changed
+    }
+
+    /// The padded-id row intervals `[from, to)` of the cells inside the bound-free ranges whose
+    /// exact box-to-box distance to `block` is below the inflation: the cells `block` occupies.
+    /// Only the index range of the box-inflated block is visited.
+    fn block_rows(&self, block: &Aabb, mut row: impl FnMut(usize, usize)) {
+        let need = self.inflation + FREE_EPS;
+        let (lo, hi) = (self.free_lo, self.free_hi);
+        let inflated = block.inflated(need);
+        let mut r = [(0usize, 0usize); 3];
+        let mut gap: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+        for a in 0..3 {
+            // Cells whose closed box overlaps the closed inflated interval.
+            let l = ((inflated.min[a] - self.origin[a]) / self.resolution[a]).floor() - 1.0;
+            let h = ((inflated.max[a] - self.origin[a]) / self.resolution[a]).floor() + 1.0;
+            let l = l.max(lo[a] as f64) as usize;
+            let h = (h.min(hi[a] as f64 - 1.0)).max(-1.0);
+            if h < l as f64 {
+                return;
+            }
+            r[a] = (l, h as usize + 1);
+            // Squared per-axis gaps between each cell and the block (separable).
+            gap[a].extend((r[a].0..r[a].1).map(|i| {
+                let g = (block.min[a] - self.cell_max(a, i))
+                    .max(self.cell_min(a, i) - block.max[a])
+                    .max(0.0);
+                g * g
+            }));
+        }
+        let need2 = need * need;
+        for (kk, gz) in gap[2].iter().enumerate() {
+            if *gz >= need2 {
+                continue;
+            }
+            for (jj, gy) in gap[1].iter().enumerate() {
+                let gyz = gz + gy;
+                if gyz >= need2 {
+                    continue;
+                }
+                // `gyz + gx` is quasi-convex in the x index (the gap shrinks towards the
+                // block, is 0 across it, then grows; adding `gyz` and rounding are monotone),
+                // so the occupied cells of the row are one interval: find its ends from both
+                // sides.
+                let inside = |gx: &f64| gyz + gx < need2;
+                let Some(first) = gap[0].iter().position(inside) else {
+                    continue;
+                };
+                let last = gap[0].iter().rposition(inside).expect("first exists");
+                let base = self.plin([r[0].0, r[1].0 + jj, r[2].0 + kk]);
+                row(base + first, base + last + 1);
+            }
+        }
     }
 
     /// Cells per axis for `bounds` at `resolution`: `ceil(size / res)` (at least 1), or `None`

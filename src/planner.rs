@@ -457,11 +457,11 @@ fn connect(grid: &OccupancyGrid, world: &World, p: &Vector3<f64>, r: f64) -> Opt
 /// not the tie-break — would decide the order and A* would flood the whole region. With the
 /// quantum, A* can only close a cell with a `g` at most `F_QUANTUM` per step above optimal, so
 /// the returned cost is optimal to well under a micrometre.
-const F_QUANTUM: f64 = 1e-10;
+pub(crate) const F_QUANTUM: f64 = 1e-10;
 
 /// `f` in units of [`F_QUANTUM`], rounded to nearest (`f ≥ 0`).
 #[inline]
-fn quantize(f: f64) -> u64 {
+pub(crate) fn quantize(f: f64) -> u64 {
     (f * (1.0 / F_QUANTUM) + 0.5) as u64
 }
 
@@ -642,10 +642,10 @@ impl CellStore {
 
 /// One of the 26 moves: padded-id offset, cell delta, edge cost (metres).
 #[derive(Clone, Copy)]
-struct Move {
-    off: isize,
-    d: [i64; 3],
-    cost: f64,
+pub(crate) struct Move {
+    pub(crate) off: isize,
+    pub(crate) d: [i64; 3],
+    pub(crate) cost: f64,
 }
 
 /// The 26 moves of a grid and, for each way a cell can have been entered, the moves worth
@@ -662,15 +662,15 @@ struct Move {
 /// `g(n) ≤ g(c) + |cn|` — still holds, and the closed `g` values are unchanged. What remains
 /// is the moves with `‖d + e‖∞ = 2`: 9 after a face move, 15 after an edge move, 19 after a
 /// corner move (26 from the start), about 15 on average instead of 26.
-struct Moves {
-    all: [Move; 26],
+pub(crate) struct Moves {
+    pub(crate) all: [Move; 26],
     /// `succ[via − 1][..succ_len[via − 1]]`: indices into `all`.
     succ: [[u8; 26]; 27],
     succ_len: [u8; 27],
 }
 
 impl Moves {
-    fn new(grid: &OccupancyGrid) -> Self {
+    pub(crate) fn new(grid: &OccupancyGrid) -> Self {
         let pd = grid.padded_dims();
         let res = grid.resolution();
         let mut all = [Move {
@@ -761,14 +761,14 @@ impl fmt::Debug for SearchScratch {
 /// move-cost function, hence the cheapest move decomposition and a norm — so it is admissible
 /// and consistent.
 #[derive(Clone, Copy)]
-struct Octile {
+pub(crate) struct Octile {
     r: [f64; 3],
     d2: [[f64; 3]; 3],
     d3: f64,
 }
 
 impl Octile {
-    fn new(res: &Vector3<f64>) -> Self {
+    pub(crate) fn new(res: &Vector3<f64>) -> Self {
         let r = [res.x, res.y, res.z];
         let mut d2 = [[0.0; 3]; 3];
         for (i, row) in d2.iter_mut().enumerate() {
@@ -784,7 +784,7 @@ impl Octile {
     }
 
     #[inline]
-    fn dist(&self, n: [i64; 3]) -> f64 {
+    pub(crate) fn dist(&self, n: [i64; 3]) -> f64 {
         let n = [
             n[0].unsigned_abs(),
             n[1].unsigned_abs(),
@@ -817,6 +817,11 @@ impl SearchScratch {
         }
     }
 
+    /// Cells the last search expanded (closed).
+    pub fn expanded(&self) -> usize {
+        self.expanded
+    }
+
     /// Bytes the last search used: open-able bits, touched pages, page table, open list.
     fn search_bytes(&self) -> usize {
         self.openable.len() * 8 + self.cells.memory_bytes() + self.open.memory_bytes()
@@ -824,7 +829,12 @@ impl SearchScratch {
 
     /// Search `grid` from padded id `s` to `t`; returns the cell ids `s..=t` and the cost, or
     /// `None` once the component of `s` is exhausted. Ties on `f` go to the newest entry.
-    fn run(&mut self, grid: &OccupancyGrid, s: usize, t: usize) -> Option<(Vec<usize>, f64)> {
+    pub(crate) fn run(
+        &mut self,
+        grid: &OccupancyGrid,
+        s: usize,
+        t: usize,
+    ) -> Option<(Vec<usize>, f64)> {
         let pd = grid.padded_dims();
         let coords = |id: usize| -> [i64; 3] {
             let x = id % pd[0];
