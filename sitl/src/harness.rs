@@ -24,11 +24,13 @@
 use crate::environment::{Wind, WindConfig};
 use crate::faults::{secs_to_ms, FaultStats, FaultyChannel, LinkFaults, Mocap, MocapConfig};
 use crate::params::VehicleParams;
+use crate::sensor::{RangeReading, RangeSensor, TrueObstacle};
 use crate::sim::{ImuSample, Sim, Watchdog, PHYSICS_DT};
 use qp_wire::gains::{GainsError, ParamReply, ParamRequest, ATTITUDE_PARAMS};
 use qp_wire::state::{AttitudeTarget, VehicleState};
 use qp_wire::units::SimTime;
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
 /// How the harness runs.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -96,6 +98,8 @@ impl HarnessConfig {
 pub enum HarnessError {
     #[error("invalid harness configuration: {0}")]
     Config(String),
+    #[error("invalid vehicle: {0}")]
+    Sensor(String),
 }
 
 /// Something worth reporting that happened during a tick.
@@ -138,7 +142,16 @@ pub struct Harness {
     /// The configured motor failure has happened.
     motors_failed: bool,
     events: Vec<HarnessEvent>,
+    /// The range sensor, and the true world it sees (empty: nothing to see).
+    sensor: RangeSensor,
+    obstacles: Vec<TrueObstacle>,
+    /// Readings not yet taken by the link, oldest first (bounded by [`MAX_PENDING_RANGES`]).
+    ranges: VecDeque<RangeReading>,
+    ranges_dropped: u64,
 }
+
+/// Readings the harness keeps for a link that does not take them (a few scans' worth).
+pub const MAX_PENDING_RANGES: usize = 1024;
 
 /// Distinct, fixed generator seeds derived from one user seed.
 fn derive_seed(seed: u64, stream: u64) -> u64 {
@@ -158,7 +171,11 @@ impl Harness {
         cfg: HarnessConfig,
     ) -> Result<Harness, HarnessError> {
         cfg.validate()?;
-        let sim = Sim::new(params, initial);
+        params
+            .range_sensor
+            .validate()
+            .map_err(HarnessError::Sensor)?;
+        let sim = Sim::new(params.clone(), initial);
         let mocap = Mocap::new(cfg.mocap, derive_seed(cfg.seed, 2), &sim.state(), 0);
         Ok(Harness {
             period_ms: secs_to_ms(cfg.control_period).max(1),
@@ -173,6 +190,10 @@ impl Harness {
             last_watchdog: sim.watchdog(),
             motors_failed: false,
             events: Vec::new(),
+            sensor: RangeSensor::new(params.range_sensor.clone(), derive_seed(cfg.seed, 6)),
+            obstacles: Vec::new(),
+            ranges: VecDeque::new(),
+            ranges_dropped: 0,
             sim,
             cfg,
         })
@@ -234,6 +255,19 @@ impl Harness {
             self.mocap.record(&self.sim.state(), self.now_ms);
         }
         self.service_params();
+        if self.sensor.params().enabled {
+            let s = self.sim.state();
+            let readings =
+                self.sensor
+                    .sample(self.now_ms, &s.position, &s.attitude, &self.obstacles);
+            for r in readings {
+                if self.ranges.len() == MAX_PENDING_RANGES {
+                    self.ranges.pop_front();
+                    self.ranges_dropped += 1;
+                }
+                self.ranges.push_back(r);
+            }
+        }
         if let Some(at) = self.cfg.motor_cut_at {
             let due = self.now_ms as f64 * PHYSICS_DT >= at;
             if due && !self.motors_failed && self.sim.is_armed() {
@@ -370,6 +404,26 @@ impl Harness {
     /// Events since the last call.
     pub fn take_events(&mut self) -> Vec<HarnessEvent> {
         std::mem::take(&mut self.events)
+    }
+
+    /// The true world the range sensor sees (blocks, with the times they exist).
+    pub fn set_obstacles(&mut self, obstacles: Vec<TrueObstacle>) {
+        self.obstacles = obstacles;
+    }
+
+    /// The true world the range sensor sees.
+    pub fn obstacles(&self) -> &[TrueObstacle] {
+        &self.obstacles
+    }
+
+    /// The range readings measured since the last call, oldest first.
+    pub fn take_ranges(&mut self) -> Vec<RangeReading> {
+        self.ranges.drain(..).collect()
+    }
+
+    /// Readings dropped because nobody took them in time.
+    pub fn ranges_dropped(&self) -> u64 {
+        self.ranges_dropped
     }
 }
 

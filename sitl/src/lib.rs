@@ -11,4 +11,5 @@ pub mod faults;
 pub mod harness;
 pub mod link;
 pub mod params;
+pub mod sensor;
 pub mod sim;

@@ -134,6 +134,8 @@ pub struct VehicleParams {
     /// Named limit sets the planner times trajectories with (`--profile lab|race`). What the
     /// autopilot believes of its vehicle: the model-mismatch flags never change them.
     pub profiles: Profiles,
+    /// The range sensor the vehicle carries (simulated only when enabled).
+    pub range_sensor: crate::sensor::RangeSensorParams,
 }
 
 /// The flight profiles of a vehicle file: `lab` (the default: accurate, safe for a lab) and
@@ -334,6 +336,7 @@ impl VehicleParams {
             },
             realism: Realism::default(),
             profiles: Profiles::default(),
+            range_sensor: crate::sensor::RangeSensorParams::default(),
         }
     }
 

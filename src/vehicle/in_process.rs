@@ -131,6 +131,15 @@ impl VehicleLink for InProcessVehicle {
         }
     }
 
+    /// The harness's readings; with [`Self::wire_exact`] as their `DISTANCE_SENSOR` images.
+    fn take_ranges(&mut self) -> Vec<qp_wire::state::RangeReading> {
+        let mut r = self.harness.take_ranges();
+        if self.wire_exact {
+            r.iter_mut().for_each(|x| *x = codec::quantise_range(x));
+        }
+        r
+    }
+
     fn battery(&self) -> Option<Battery> {
         let sim = self.harness.sim();
         Some(Battery {

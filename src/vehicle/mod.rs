@@ -82,6 +82,13 @@ pub trait VehicleLink {
     fn take_report(&mut self) -> VehicleReport {
         VehicleReport::default()
     }
+
+    /// The range readings (`DISTANCE_SENSOR`) that arrived since the last call, oldest first;
+    /// empty on links without a range sensor. What the autopilot learns its map from: it never
+    /// sees the simulator's world.
+    fn take_ranges(&mut self) -> Vec<qp_wire::state::RangeReading> {
+        Vec::new()
+    }
 }
 
 /// See [`VehicleLink::take_report`].

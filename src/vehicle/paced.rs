@@ -59,6 +59,10 @@ impl<V: VehicleLink> VehicleLink for Paced<V> {
         self.inner.take_report()
     }
 
+    fn take_ranges(&mut self) -> Vec<qp_wire::state::RangeReading> {
+        self.inner.take_ranges()
+    }
+
     fn take_gain_reports(&mut self) -> Vec<GainReport> {
         self.inner.take_gain_reports()
     }

@@ -135,7 +135,12 @@ pub struct UdpVehicle {
     param_tx: Vec<MavMessage>,
     /// `PARAM_REQUEST_LIST`s and `PARAM_REQUEST_READ`s sent during connect.
     param_list_requests: u32,
+    /// Range readings decoded and not yet taken (bounded: the oldest go first).
+    ranges: std::collections::VecDeque<qp_wire::state::RangeReading>,
 }
+
+/// Range readings a [`UdpVehicle`] keeps for a caller that does not take them.
+const MAX_PENDING_RANGES: usize = 4096;
 
 /// Minimum wall time between two re-sends of the same setpoint.
 const RESEND_MIN: Duration = Duration::from_millis(50);
@@ -191,6 +196,7 @@ impl UdpVehicle {
             )
             .with_model(cfg.stability),
             param_list_requests: 0,
+            ranges: std::collections::VecDeque::new(),
             param_tx: Vec::new(),
         };
         let deadline = Instant::now() + cfg.connect_timeout;
@@ -416,6 +422,14 @@ impl UdpVehicle {
                     }
                     continue;
                 }
+                MavMessage::DISTANCE_SENSOR(d) => {
+                    if let Some(r) = codec::range_from_wire(&d, &mut self.counters) {
+                        if self.ranges.len() == MAX_PENDING_RANGES {
+                            self.ranges.pop_front();
+                        }
+                        self.ranges.push_back(r);
+                    }
+                }
                 MavMessage::STATUSTEXT(s) => {
                     let text = codec::statustext_str(&s);
                     tracing::warn!(target: "vehicle", "SITL: {text}");
@@ -557,6 +571,10 @@ impl VehicleLink for UdpVehicle {
             armed: Some(self.armed),
             texts: self.take_status_texts(),
         }
+    }
+
+    fn take_ranges(&mut self) -> Vec<qp_wire::state::RangeReading> {
+        self.ranges.drain(..).collect()
     }
 
     fn arm(&mut self) -> anyhow::Result<()> {

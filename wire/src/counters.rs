@@ -53,6 +53,10 @@ pub struct Counters {
     pub commands_rejected: u64,
     /// State messages (autopilot side) rejected for non-finite values.
     pub state_rejected: u64,
+    /// Range readings (`DISTANCE_SENSOR`, autopilot side) accepted.
+    pub ranges: u64,
+    /// ... rejected: unusable quaternion, absurd limits, a distance below the minimum.
+    pub ranges_rejected: u64,
     /// Parameter requests (PARAM_REQUEST_LIST / _READ, PARAM_SET) decoded.
     pub params: u64,
     /// ... naming no parameter we have (unknown or garbled name, index out of range).

@@ -91,6 +91,14 @@ pub fn wrap_pi(a: f64) -> f64 {
     x
 }
 
+/// A rotation into the FLU body frame (e.g. a sensor's mounting) as the same rotation into the
+/// FRD body frame, and back (the map is its own inverse): conjugation by the half turn about x
+/// that takes FLU to FRD. The sensor's own x axis (its ray) maps to the same physical direction.
+pub fn body_rotation_flu_frd(q: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+    let half_turn = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    half_turn * q * half_turn.inverse()
+}
+
 /// MAVLink `[w, x, y, z]` float array → wire quaternion. Returns `None` for non-finite or
 /// (near-)zero input; a non-unit but finite quaternion is normalised.
 pub fn ned_quat_from_wire(q: [f32; 4]) -> Option<NedQuat> {

@@ -57,3 +57,25 @@ impl AttitudeTarget {
         }
     }
 }
+
+/// One ray's measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RangeReading {
+    /// Simulated time of the measurement.
+    pub time: SimTime,
+    /// The ray's index in the scan (its MAVLink sensor id).
+    pub id: u8,
+    /// Rotation from the ray frame (ray along +x) to the FLU body frame.
+    pub direction: UnitQuaternion<f64>,
+    /// Measured distance, m; `None`: no return within `max_range`.
+    pub distance: Option<f64>,
+    pub min_range: f64,
+    pub max_range: f64,
+}
+
+impl RangeReading {
+    /// The ray's unit direction in the FLU body frame.
+    pub fn body_direction(&self) -> Vector3<f64> {
+        self.direction * Vector3::x()
+    }
+}

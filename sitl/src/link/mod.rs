@@ -145,6 +145,9 @@ pub struct SitlConfig {
     pub ground_height: Option<f64>,
     /// Raised floors (block tops) the vehicle can rest on; empty: a flat floor.
     pub platforms: Vec<crate::dynamics::Platform>,
+    /// The true world the range sensor sees (the map's blocks, blocks the autopilot's map
+    /// lacks, blocks that come and go); empty: the sensor sees nothing.
+    pub obstacles: Vec<crate::sensor::TrueObstacle>,
     pub harness: HarnessConfig,
     pub pacing: Pacing,
     pub rates: StreamRates,
@@ -179,6 +182,7 @@ impl SitlConfig {
             start_in_air: false,
             ground_height: None,
             platforms: Vec::new(),
+            obstacles: Vec::new(),
             harness: HarnessConfig::default(),
             pacing: Pacing::default(),
             rates: StreamRates::default(),
@@ -197,6 +201,7 @@ impl SitlConfig {
             h.sim_mut().set_ground_height(z);
         }
         h.sim_mut().set_platforms(self.platforms.clone());
+        h.set_obstacles(self.obstacles.clone());
         if self.start_in_air {
             h.sim_mut().arm_in_air();
         }

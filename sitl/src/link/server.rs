@@ -101,6 +101,8 @@ pub(super) struct Server {
     refusal_window_ms: u64,
     refusals_said: u32,
     refusals_held: u64,
+    /// Range readings waiting for room in a datagram.
+    ranges: std::collections::VecDeque<crate::sensor::RangeReading>,
 }
 
 /// What happened to one received datagram, as far as the tick loop cares.
@@ -151,6 +153,7 @@ impl Server {
             refusal_window_ms: 0,
             refusals_said: 0,
             refusals_held: 0,
+            ranges: std::collections::VecDeque::new(),
         }
     }
 
@@ -487,6 +490,27 @@ impl Server {
         if self.odom.due(now) {
             enc.push(out, &MavMessage::ODOMETRY(codec::odometry(&obs)));
         }
+        // Range readings: as many as fit, oldest first; the rest go with the next datagrams
+        // (a bounded backlog: the harness drops the oldest beyond it).
+        self.ranges.extend(self.harness.take_ranges());
+        let mut frame = Vec::with_capacity(64);
+        while let Some(r) = self.ranges.front() {
+            frame.clear();
+            self.enc.push(
+                &mut frame,
+                &MavMessage::DISTANCE_SENSOR(codec::distance_sensor(r)),
+            );
+            if self.out.len() + frame.len() > MAX_DATAGRAM - 200 {
+                break;
+            }
+            self.out.extend_from_slice(&frame);
+            self.ranges.pop_front();
+        }
+        while self.ranges.len() > crate::harness::MAX_PENDING_RANGES {
+            self.ranges.pop_front();
+        }
+        let enc = &mut self.enc;
+        let out = &mut self.out;
         if self.peer.is_some() {
             // As many as fit in one datagram; the rest go with the next ones.
             let mut sent = 0;

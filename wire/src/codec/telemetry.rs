@@ -3,10 +3,10 @@
 
 use super::{f32s, Counters};
 use crate::frames::{
-    enu_flu_to_ned_frd, enu_to_ned, flu_to_frd, frd_to_flu, ned_frd_to_enu_flu, ned_quat_from_wire,
-    ned_quat_to_wire, ned_to_enu, Frd, Ned,
+    body_rotation_flu_frd, enu_flu_to_ned_frd, enu_to_ned, flu_to_frd, frd_to_flu,
+    ned_frd_to_enu_flu, ned_quat_from_wire, ned_quat_to_wire, ned_to_enu, Frd, Ned, NedQuat,
 };
-use crate::state::VehicleState;
+use crate::state::{RangeReading, VehicleState};
 use crate::units::SimTime;
 use mavlink::dialects::common as mav;
 use nalgebra::Vector3;
@@ -306,6 +306,66 @@ pub fn state_from_wire(
         body_rates: frd_to_flu(&Frd(w)),
         rotor_speeds,
     })
+}
+
+/// Beam width of one range ray, rad (both axes; a ToF zone of a few degrees).
+pub const RANGE_BEAM_RAD: f32 = 0.035;
+
+/// One range ray as `DISTANCE_SENSOR`: its direction as a body-frame (FRD) quaternion with
+/// `MAV_SENSOR_ROTATION_CUSTOM`, distances in centimetres, "no return" as `max_distance + 1`
+/// (the convention of MAVLink's obstacle messages).
+pub fn distance_sensor(r: &RangeReading) -> mav::DISTANCE_SENSOR_DATA {
+    let cm = |m: f64| (m * 100.0).round().clamp(0.0, u16::MAX as f64 - 1.0) as u16;
+    let max = cm(r.max_range);
+    let q = body_rotation_flu_frd(&r.direction);
+    mav::DISTANCE_SENSOR_DATA {
+        time_boot_ms: (r.time.micros() / 1000) as u32,
+        min_distance: cm(r.min_range),
+        max_distance: max,
+        current_distance: r.distance.map_or(max.saturating_add(1), cm),
+        mavtype: mav::MavDistanceSensor::MAV_DISTANCE_SENSOR_LASER,
+        id: r.id,
+        orientation: mav::MavSensorOrientation::MAV_SENSOR_ROTATION_CUSTOM,
+        covariance: u8::MAX,
+        horizontal_fov: RANGE_BEAM_RAD,
+        vertical_fov: RANGE_BEAM_RAD,
+        quaternion: ned_quat_to_wire(&NedQuat(q)),
+        signal_quality: if r.distance.is_some() { 100 } else { 0 },
+    }
+}
+
+/// A `DISTANCE_SENSOR` back into a reading (autopilot side). `None` (and counted) for what
+/// cannot be a measurement: an orientation other than custom or an unusable quaternion,
+/// `max_distance` 0 or not above `min_distance`, a distance below the minimum. A distance above
+/// the maximum is a ray with no return.
+pub fn range_from_wire(
+    m: &mav::DISTANCE_SENSOR_DATA,
+    counters: &mut Counters,
+) -> Option<RangeReading> {
+    let q = (m.orientation == mav::MavSensorOrientation::MAV_SENSOR_ROTATION_CUSTOM)
+        .then(|| ned_quat_from_wire(m.quaternion))
+        .flatten();
+    let valid = m.max_distance > 0 && m.min_distance < m.max_distance;
+    let (Some(q), true, false) = (q, valid, m.current_distance < m.min_distance) else {
+        counters.ranges_rejected += 1;
+        return None;
+    };
+    counters.ranges += 1;
+    let m_of = |cm: u16| cm as f64 / 100.0;
+    Some(RangeReading {
+        time: time_from_millis(m.time_boot_ms),
+        id: m.id,
+        direction: body_rotation_flu_frd(&q.0),
+        distance: (m.current_distance <= m.max_distance).then(|| m_of(m.current_distance)),
+        min_range: m_of(m.min_distance),
+        max_range: m_of(m.max_distance),
+    })
+}
+
+/// The wire image of a reading (what the autopilot decodes from [`distance_sensor`]); the
+/// reading itself if the wire could not carry it.
+pub fn quantise_range(r: &RangeReading) -> RangeReading {
+    range_from_wire(&distance_sensor(r), &mut Counters::default()).unwrap_or(*r)
 }
 
 /// `time_boot_ms` → simulated time, exactly as the harness stamps its ticks.

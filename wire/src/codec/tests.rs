@@ -271,3 +271,72 @@ fn param_value_round_trip_through_frames() {
     );
     assert!(param_error(&r, &to).is_none());
 }
+
+#[test]
+fn range_readings_cross_the_wire_as_distance_sensor_and_garbage_is_refused() {
+    use crate::state::RangeReading;
+    use nalgebra::UnitQuaternion;
+    let r = RangeReading {
+        time: SimTime(12.34),
+        id: 17,
+        direction: UnitQuaternion::from_euler_angles(0.0, -0.3, 2.0),
+        distance: Some(3.216),
+        min_range: 0.05,
+        max_range: 5.0,
+    };
+    let m = distance_sensor(&r);
+    assert_eq!(
+        m.orientation,
+        mav::MavSensorOrientation::MAV_SENSOR_ROTATION_CUSTOM
+    );
+    assert_eq!(
+        (m.current_distance, m.max_distance, m.time_boot_ms),
+        (322, 500, 12340)
+    );
+    // The ray's direction on the wire is in FRD: y and z flip.
+    let d_flu = r.body_direction();
+    let q = crate::frames::ned_quat_from_wire(m.quaternion).unwrap().0;
+    let d_frd = q * nalgebra::Vector3::x();
+    assert!((d_frd - nalgebra::Vector3::new(d_flu.x, -d_flu.y, -d_flu.z)).norm() < 1e-6);
+    let mut c = Counters::default();
+    let back = range_from_wire(&m, &mut c).unwrap();
+    assert!((back.body_direction() - d_flu).norm() < 1e-6);
+    assert_eq!(back.distance, Some(3.22));
+    assert_eq!(
+        (back.id, back.time, back.min_range, back.max_range),
+        (17, SimTime(12.34), 0.05, 5.0)
+    );
+    // No return: above max on the wire, None back.
+    let none = RangeReading {
+        distance: None,
+        ..r
+    };
+    let m2 = distance_sensor(&none);
+    assert_eq!(m2.current_distance, 501);
+    assert_eq!(range_from_wire(&m2, &mut c).unwrap().distance, None);
+    assert_eq!(c.ranges, 2);
+    // Hostile: NaN or zero quaternion, a fixed orientation, max 0, min ≥ max, below min.
+    let mut bad = Vec::new();
+    let mut x = m.clone();
+    x.quaternion = [f32::NAN, 0.0, 0.0, 0.0];
+    bad.push(x);
+    let mut x = m.clone();
+    x.quaternion = [0.0; 4];
+    bad.push(x);
+    let mut x = m.clone();
+    x.orientation = mav::MavSensorOrientation::MAV_SENSOR_ROTATION_NONE;
+    bad.push(x);
+    let mut x = m.clone();
+    x.max_distance = 0;
+    bad.push(x);
+    let mut x = m.clone();
+    x.min_distance = 600;
+    bad.push(x);
+    let mut x = m.clone();
+    x.current_distance = 2;
+    bad.push(x);
+    for b in &bad {
+        assert!(range_from_wire(b, &mut c).is_none(), "{b:?}");
+    }
+    assert_eq!(c.ranges_rejected, bad.len() as u64);
+}
