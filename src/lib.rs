@@ -9,6 +9,7 @@ pub mod dstar;
 pub mod flight;
 pub mod gcs;
 pub mod geo;
+pub mod mapping;
 pub mod mission;
 pub mod occupancy;
 pub mod plan_formats;

@@ -30,6 +30,9 @@ pub const KNOWN_KEYS: &[&str] = &[
     "expected_path_length",
     "timeout",
     "algorithms",
+    "map_known",
+    "unknown_blocks",
+    "dynamic_blocks",
 ];
 
 /// Default voxel size when the file gives none (the course's maze resolution).
@@ -66,12 +69,77 @@ pub struct Mission {
     pub expected_path_length: Option<f64>,
     /// Flight timeout in simulated seconds, if the file sets one.
     pub timeout: Option<f64>,
+    /// Whether the autopilot starts knowing `world`'s blocks (`"map_known"`, default true;
+    /// false: it knows only the bounds and must discover the rest with its range sensor).
+    pub map_known: bool,
+    /// Blocks of the truth the autopilot's map lacks (an out-of-date map).
+    pub unknown_blocks: Vec<Aabb>,
+    /// Blocks of the truth that appear and disappear in flight.
+    pub dynamic_blocks: Vec<DynamicBlock>,
+}
+
+/// A block that exists only between two simulated times after take-off (either may be open).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DynamicBlock {
+    pub block: Aabb,
+    pub appear_s: Option<f64>,
+    pub disappear_s: Option<f64>,
+}
+
+impl DynamicBlock {
+    /// Whether it exists at simulated time `t`.
+    pub fn present(&self, t: f64) -> bool {
+        self.appear_s.is_none_or(|a| t >= a) && self.disappear_s.is_none_or(|d| t < d)
+    }
 }
 
 impl Mission {
     /// Planning inflation: robot radius plus margin.
     pub fn inflation(&self) -> f64 {
         self.robot_radius + self.margin
+    }
+
+    /// Whether the autopilot must discover (part of) its map in flight: it does not know the
+    /// blocks, or the truth has blocks its map lacks or that change.
+    pub fn discovers(&self) -> bool {
+        !self.map_known || !self.unknown_blocks.is_empty() || !self.dynamic_blocks.is_empty()
+    }
+
+    /// What the autopilot knows before take-off: the map's blocks, or only its bounds.
+    pub fn known_world(&self) -> World {
+        World {
+            bounds: self.world.bounds,
+            blocks: if self.map_known {
+                self.world.blocks.clone()
+            } else {
+                Vec::new()
+            },
+        }
+    }
+
+    /// The truth's fixed blocks: the map's and those the map lacks (collisions are judged
+    /// against these, and against the dynamic blocks present at each instant).
+    pub fn truth_world(&self) -> World {
+        let mut w = self.world.clone();
+        w.blocks.extend(self.unknown_blocks.iter().copied());
+        w
+    }
+
+    /// The truth as the simulator's range sensor sees it.
+    pub fn true_obstacles(&self) -> Vec<qp_sitl::sensor::TrueObstacle> {
+        use qp_sitl::sensor::TrueObstacle;
+        let mut v: Vec<TrueObstacle> = self
+            .truth_world()
+            .blocks
+            .iter()
+            .map(|b| TrueObstacle::fixed(b.extents()))
+            .collect();
+        v.extend(self.dynamic_blocks.iter().map(|d| TrueObstacle {
+            extents: d.block.extents(),
+            appear_s: d.appear_s,
+            disappear_s: d.disappear_s,
+        }));
+        v
     }
 
     /// Start, waypoints and goal in order.
@@ -131,7 +199,27 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
     let bounds = parse_bounds(obj, &err)?;
     let (blocks, colors) = parse_blocks(obj, &bounds, &err)?;
     let world = World { bounds, blocks };
-    let (start, goal, waypoints) = parse_route(obj, &world, &err)?;
+    let map_known = match obj.get("map_known") {
+        None => true,
+        Some(Value::Bool(b)) => *b,
+        Some(_) => return Err(err("map_known", "expected true or false".into())),
+    };
+    let unknown_blocks = parse_block_list(obj, "unknown_blocks", &bounds, &err)?
+        .into_iter()
+        .map(|(b, _)| b)
+        .collect::<Vec<_>>();
+    let dynamic_blocks = parse_dynamic_blocks(obj, &bounds, &err)?;
+    // Start, goal and waypoints must be legal in the truth too (its fixed blocks).
+    let truth = World {
+        bounds,
+        blocks: world
+            .blocks
+            .iter()
+            .chain(unknown_blocks.iter())
+            .copied()
+            .collect(),
+    };
+    let (start, goal, waypoints) = parse_route(obj, &truth, &err)?;
 
     let resolution = parse_resolution(obj, &err)?;
     let size = world.bounds.size();
@@ -188,7 +276,69 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
         vehicle,
         expected_path_length,
         timeout,
+        map_known,
+        unknown_blocks,
+        dynamic_blocks,
     })
+}
+
+/// An optional list of blocks under `key` (same syntax as `blocks`).
+fn parse_block_list(
+    obj: &Object,
+    key: &str,
+    bounds: &Aabb,
+    err: &ErrFn,
+) -> Result<Vec<(Aabb, [f64; 3])>, MissionError> {
+    match obj.get(key) {
+        None => Ok(Vec::new()),
+        Some(Value::Array(items)) => items
+            .iter()
+            .enumerate()
+            .map(|(i, b)| parse_block(b, &format!("{key}[{i}]"), bounds, err))
+            .collect(),
+        Some(_) => Err(err(key, "expected an array of blocks".into())),
+    }
+}
+
+/// `dynamic_blocks`: blocks with optional `appear_s` / `disappear_s` (simulated seconds after
+/// take-off, appear before disappear).
+fn parse_dynamic_blocks(
+    obj: &Object,
+    bounds: &Aabb,
+    err: &ErrFn,
+) -> Result<Vec<DynamicBlock>, MissionError> {
+    let Some(v) = obj.get("dynamic_blocks") else {
+        return Ok(Vec::new());
+    };
+    let items = v
+        .as_array()
+        .ok_or_else(|| err("dynamic_blocks", "expected an array of blocks".into()))?;
+    let mut out = Vec::new();
+    for (i, b) in items.iter().enumerate() {
+        let field = format!("dynamic_blocks[{i}]");
+        let mut plain = b.clone();
+        let times = plain
+            .as_object_mut()
+            .map(|o| (o.remove("appear_s"), o.remove("disappear_s")));
+        let (block, _) = parse_block(&plain, &field, bounds, err)?;
+        let (a, d) = times.unwrap_or((None, None));
+        let appear_s = non_negative(a.as_ref(), &format!("{field}.appear_s"), err)?;
+        let disappear_s = non_negative(d.as_ref(), &format!("{field}.disappear_s"), err)?;
+        if let (Some(a), Some(d)) = (appear_s, disappear_s) {
+            if d <= a {
+                return Err(err(
+                    &format!("{field}.disappear_s"),
+                    format!("{d} is not after appear_s {a}"),
+                ));
+            }
+        }
+        out.push(DynamicBlock {
+            block,
+            appear_s,
+            disappear_s,
+        });
+    }
+    Ok(out)
 }
 
 type Object = serde_json::Map<String, Value>;

@@ -86,6 +86,10 @@ pub struct CommonArgs {
     /// as the charge drains, lowering the maximum thrust over the flight).
     #[arg(long)]
     pub battery_endurance: Option<f64>,
+    /// The autopilot starts knowing only the map's bounds (the mission's `"map_known": false`):
+    /// it discovers the blocks with the vehicle's range sensor and replans in flight.
+    #[arg(long)]
+    pub unknown_map: bool,
 }
 
 impl Default for CommonArgs {
@@ -107,6 +111,7 @@ impl Default for CommonArgs {
             thrust_scale: 1.0,
             motor_lag: None,
             battery_endurance: None,
+            unknown_map: false,
         }
     }
 }
@@ -117,6 +122,9 @@ impl CommonArgs {
     /// reported is always the same one.
     pub fn load(&self, path: &Path) -> Result<(Mission, FlyConfig), CliError> {
         let mut mission = mission::load(path)?;
+        if self.unknown_map {
+            mission.map_known = false;
+        }
         let spec = self
             .vehicle
             .clone()

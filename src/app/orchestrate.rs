@@ -26,7 +26,13 @@ pub fn sitl_config_for(
     sc.bind = "127.0.0.1:0".parse().expect("literal address");
     sc.start_in_air = true;
     sc.ground_height = Some(mission.world.bounds.min.z);
-    sc.platforms = mission.world.platforms();
+    sc.platforms = mission.truth_world().platforms();
+    if mission.discovers() {
+        // The autopilot learns its map from the range sensor: the SITL simulates it against
+        // the truth (the map's blocks, those the map lacks, those that come and go).
+        sc.params.range_sensor.enabled = true;
+        sc.obstacles = mission.true_obstacles();
+    }
     sc.harness = harness;
     if realtime {
         sc.pacing = Pacing::RealTime;

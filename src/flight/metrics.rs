@@ -44,13 +44,18 @@ pub struct Metrics {
     pub flown_peak_tilt_deg: f64,
     pub flown_peak_body_rate_rad_s: f64,
     pub flown_peak_speed_m_s: f64,
+    /// Repairs of the plan in flight (unknown or changing maps; 0 otherwise), and the wall time
+    /// they took, median and 95th percentile, ms (0 without repairs).
+    pub replans: usize,
+    pub replan_ms_p50: f64,
+    pub replan_ms_p95: f64,
 }
 
 /// Score a flight. Tracking error is sampled every control tick over the trajectory's duration;
 /// clearance along the flown path sampled ≤ 1 cm apart; collided = clearance < robot radius.
 /// Both use ground truth where the flight has it (the observed state otherwise).
 pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
-    let t_end = prep.trajectory.duration();
+    let t_end = flight.reference_end(prep);
     let mut sq = 0.0;
     let mut n = 0usize;
     let mut max_err: f64 = 0.0;
@@ -61,11 +66,16 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
         max_err = max_err.max(e);
     }
     let positions: Vec<Vector3<f64>> = flight.ticks.iter().map(Tick::position).collect();
-    let min_clearance = path_clearance(&prep.mission.world, &positions, 0.01);
+    let min_clearance = truth_clearance(&prep.mission, flight);
     let saturated = flight.ticks.iter().filter(|k| k.output.saturated).count();
     let sim_time = flight.sim_time_s();
     let reached = flight.ending == Ending::ReachedGoal;
     let flown = flown_peaks(flight);
+    let replan_ms: Vec<f64> = flight
+        .discovery
+        .iter()
+        .flat_map(|d| d.replans.iter().map(|r| r.ms))
+        .collect();
     Metrics {
         mission: prep.mission.name.clone(),
         reached_goal: reached,
@@ -100,7 +110,42 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
         flown_peak_tilt_deg: flown.tilt_deg,
         flown_peak_body_rate_rad_s: flown.body_rate_rad_s,
         flown_peak_speed_m_s: flown.speed_m_s,
+        replans: replan_ms.len(),
+        replan_ms_p50: percentile(&replan_ms, 0.5),
+        replan_ms_p95: percentile(&replan_ms, 0.95),
     }
+}
+
+/// The `q` quantile of `v` (nearest rank; 0 when empty).
+fn percentile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let k = ((q * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1;
+    s[k]
+}
+
+/// Clearance of the flown path from the truth: the map's blocks and those the autopilot's map
+/// lacked (sampled ≤ 1 cm apart), and each dynamic block while it exists (judged at each tick's
+/// time, between consecutive positions).
+pub fn truth_clearance(mission: &crate::mission::Mission, flight: &Flight) -> f64 {
+    let positions: Vec<Vector3<f64>> = flight.ticks.iter().map(Tick::position).collect();
+    let mut c = path_clearance(&mission.truth_world(), &positions, 0.01);
+    for d in &mission.dynamic_blocks {
+        let present = World {
+            bounds: mission.world.bounds,
+            blocks: vec![d.block],
+        };
+        for w in flight.ticks.windows(2) {
+            if d.present(w[0].t) || d.present(w[1].t) {
+                let s = present.segment_clearance(&w[0].position(), &w[1].position(), 0.01);
+                c = c.min(s);
+            }
+        }
+    }
+    c
 }
 
 /// The peaks of a flight over its ticks (ground truth where known).

@@ -126,7 +126,7 @@ impl PlanningGrid {
             );
         }
         Self::build(
-            &mission.world,
+            &mission.known_world(),
             PlanOptions {
                 resolution,
                 inflation,
@@ -382,6 +382,8 @@ pub struct Prepared {
     pub peaks: timing::ReferencePeaks,
     /// Believed maximum thrust over mass (m/s²) the peaks are relative to.
     pub thrust_to_mass: f64,
+    /// The options the trajectory was fitted with (a replan in flight fits with the same).
+    pub fit_options: TrajectoryOptions,
 }
 
 impl Prepared {
@@ -398,20 +400,21 @@ impl Prepared {
 pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareError> {
     let file = mission.source.display().to_string();
     let t0 = Instant::now();
+    // What the autopilot knows before take-off (all of the map, or only its bounds).
+    let known = mission.known_world();
     let grid = PlanningGrid::for_mission(mission, None, mission.inflation());
     let points = mission.route();
     let legs: Vec<Leg> = points[1..]
         .iter()
         .map(|&to| Leg { to, speed: None })
         .collect();
-    let route =
-        plan_route(&mission.world, &grid, points[0], &legs).map_err(|e| PrepareError::Plan {
-            file: file.clone(),
-            leg: e.leg,
-            from: e.from.into(),
-            to: e.to.into(),
-            source: e.source,
-        })?;
+    let route = plan_route(&known, &grid, points[0], &legs).map_err(|e| PrepareError::Plan {
+        file: file.clone(),
+        leg: e.leg,
+        from: e.from.into(),
+        to: e.to.into(),
+        source: e.source,
+    })?;
     let planning_ms = t0.elapsed().as_secs_f64() * 1e3;
 
     let t1 = Instant::now();
@@ -428,7 +431,7 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
         mission.robot_radius,
         mission.margin,
     );
-    let fitted = fit_route(&mission.world, &route, &opts)
+    let fitted = fit_route(&known, &route, &opts)
         .map_err(|source| PrepareError::Trajectory { file, source })?;
     let trajectory_ms = t1.elapsed().as_secs_f64() * 1e3;
     let peaks = timing::reference_peaks(&fitted.trajectory, thrust_to_mass);
@@ -445,5 +448,6 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
         profile: cfg.profile_name(),
         peaks,
         thrust_to_mass,
+        fit_options: opts,
     })
 }

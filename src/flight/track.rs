@@ -13,6 +13,7 @@ use crate::trajectory::{FlatOutput, TimeAllocation, Trajectory};
 use crate::vehicle::VehicleLink;
 use nalgebra::Vector3;
 use qp_sitl::params::{FlightProfile, VehicleParams};
+use qp_wire::state::RangeReading;
 use qp_wire::units::GRAVITY;
 use qp_wire::VehicleState;
 use serde::Serialize;
@@ -127,6 +128,8 @@ pub enum Ending {
     Timeout,
     /// Tracking error grew beyond any recovery (or the state went non-finite).
     Diverged,
+    /// The map learned in flight leaves no way to the goal; the vehicle held where it was.
+    NoPath,
 }
 
 /// A flown mission: the log and how it ended.
@@ -137,9 +140,19 @@ pub struct Flight {
     /// Time at which the vehicle first stood still within tolerance of the goal.
     pub reached_at: Option<f64>,
     pub wall_time_s: f64,
+    /// What a flight over an unknown or changing map learned and replanned (`None`: the map
+    /// was known and the prepared trajectory was flown).
+    pub discovery: Option<super::replan::Discovery>,
 }
 
 impl Flight {
+    /// Flight time at which the (last) reference trajectory ends.
+    pub fn reference_end(&self, prep: &Prepared) -> f64 {
+        self.discovery
+            .as_ref()
+            .map_or(prep.trajectory.duration(), |d| d.reference_end)
+    }
+
     pub fn sim_time_s(&self) -> f64 {
         self.ticks.last().map(|t| t.t).unwrap_or(0.0)
     }
@@ -173,16 +186,15 @@ pub fn fly(
     vehicle: &mut dyn VehicleLink,
     cfg: &FlyConfig,
 ) -> anyhow::Result<Flight> {
-    let traj = &prep.trajectory;
     let goal = prep.mission.goal;
-    let t_end = traj.duration();
-    let timeout = prep
-        .mission
-        .timeout
-        .map(|t| t.max(t_end))
-        .unwrap_or(t_end + cfg.settle_timeout_s);
+    let settle = |t_end: f64| {
+        prep.mission
+            .timeout
+            .map(|t| t.max(t_end))
+            .unwrap_or(t_end + cfg.settle_timeout_s)
+    };
     let mut reached_at = None;
-    let mut flight = track(traj, vehicle, cfg, |tick| {
+    let mut stop = |tick: &Tick, t_end: f64, no_path: bool| {
         let real = tick.truth.as_ref().unwrap_or(&tick.state);
         if tick.t >= t_end
             && (real.position - goal).norm() <= GOAL_TOLERANCE
@@ -190,14 +202,55 @@ pub fn fly(
         {
             reached_at = Some(tick.t);
             Some(Ending::ReachedGoal)
-        } else if tick.t > timeout {
+        } else if no_path && real.velocity.norm() <= STOPPED_SPEED {
+            Some(Ending::NoPath)
+        } else if tick.t > settle(t_end) {
             Some(Ending::Timeout)
         } else {
             None
         }
-    })?;
+    };
+    let mut flight = if prep.mission.discovers() {
+        let mut r = super::replan::Replanner::new(prep);
+        let mut flight = track_with(&mut r, vehicle, cfg, |tick, r| {
+            stop(tick, r.end(), r.no_path())
+        })?;
+        flight.discovery = Some(r.into_discovery());
+        flight
+    } else {
+        let t_end = prep.trajectory.duration();
+        track(&prep.trajectory, vehicle, cfg, |tick| {
+            stop(tick, t_end, false)
+        })?
+    };
     flight.reached_at = reached_at;
     Ok(flight)
+}
+
+/// What the position loop tracks: a fixed trajectory, or one that changes in flight.
+pub trait Reference {
+    /// The reference at flight time `t`.
+    fn sample(&self, t: f64) -> FlatOutput;
+    /// Learn from the tick's believed state and the range readings that arrived with it
+    /// (before the tick's reference is sampled). A fixed trajectory ignores them.
+    fn observe(&mut self, t: f64, state: &VehicleState, ranges: &[RangeReading]) {
+        let _ = (t, state, ranges);
+    }
+}
+
+impl Reference for Trajectory {
+    fn sample(&self, t: f64) -> FlatOutput {
+        Trajectory::sample(self, t)
+    }
+}
+
+impl Reference for super::replan::Replanner {
+    fn sample(&self, t: f64) -> FlatOutput {
+        super::replan::Replanner::sample(self, t)
+    }
+    fn observe(&mut self, t: f64, state: &VehicleState, ranges: &[RangeReading]) {
+        super::replan::Replanner::observe(self, t, state, ranges)
+    }
 }
 
 /// The position loop: track `traj` one control tick at a time until `stop` returns an ending
@@ -208,6 +261,18 @@ pub fn track(
     cfg: &FlyConfig,
     mut stop: impl FnMut(&Tick) -> Option<Ending>,
 ) -> anyhow::Result<Flight> {
+    let mut traj = traj.clone();
+    track_with(&mut traj, vehicle, cfg, |tick, _| stop(tick))
+}
+
+/// [`track`] with any [`Reference`]: each tick, the reference first observes the believed state
+/// and the range readings, then is sampled; `stop` sees the tick and the reference.
+pub fn track_with<R: Reference>(
+    traj: &mut R,
+    vehicle: &mut dyn VehicleLink,
+    cfg: &FlyConfig,
+    mut stop: impl FnMut(&Tick, &R) -> Option<Ending>,
+) -> anyhow::Result<Flight> {
     let wall = Instant::now();
     let dt = cfg.control_period();
     let mut ctrl = PositionController::new(cfg.gains, cfg.belief());
@@ -215,7 +280,7 @@ pub fn track(
     let mass = ctrl.belief.mass;
 
     vehicle.arm()?;
-    let mut ticks = Vec::with_capacity(((traj.duration() / dt) as usize + 1024).min(1 << 22));
+    let mut ticks = Vec::with_capacity(4096);
     let mut t0 = None;
     let mut last_t = None;
     let ending = loop {
@@ -225,6 +290,8 @@ pub fn track(
         let step = last_t.map(|lt| t - lt).unwrap_or(0.0);
         last_t = Some(t);
         let truth = vehicle.truth();
+        let ranges = vehicle.take_ranges();
+        traj.observe(t, &state, &ranges);
         let reference = traj.sample(t);
         // Act on where the vehicle will be when the command takes effect.
         let predicted = predictor.predict(&state);
@@ -252,7 +319,7 @@ pub fn track(
         if !finite || (state.position - reference.pos).norm() > 5.0 {
             break Ending::Diverged;
         }
-        if let Some(e) = stop(&tick) {
+        if let Some(e) = stop(&tick, traj) {
             break e;
         }
     };
@@ -261,5 +328,6 @@ pub fn track(
         ending,
         reached_at: None,
         wall_time_s: wall.elapsed().as_secs_f64(),
+        discovery: None,
     })
 }

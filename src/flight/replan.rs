@@ -1,0 +1,355 @@
+//! Replanning in flight: the reference of a mission whose map is unknown or out of date.
+//!
+//! Why it exists: with `fly --unknown-map` (or a mission's `"map_known": false`,
+//! `"unknown_blocks"`, `"dynamic_blocks"`) the trajectory [`super::prepare`] fitted through the
+//! map as the autopilot knew it before take-off may run into what it did not know. Every control
+//! tick the [`Replanner`] takes the range readings that arrived ([`crate::mapping::LearnedMap`]
+//! learns from them, from the believed pose), and when a learned obstacle comes within the
+//! trajectory's required clearance of what is still to be flown, it repairs the plan with D* Lite
+//! ([`crate::dstar`]) from the cell of the current reference, prunes it against the learned
+//! world, and fits a new trajectory that starts at the current reference's position, velocity and
+//! acceleration (no stop, no jump) under the same time allocation and limits. When the goal is
+//! sealed off by what it has learned, it says so and holds: the flight ends as `no_path`.
+//!
+//! What it never does: read the simulator's world. Its inputs are the readings and the believed
+//! state the position loop receives.
+
+use super::prepare::{grid_resolution, Prepared};
+use crate::dstar::DStarLite;
+use crate::mapping::LearnedMap;
+use crate::planner::{prune, segment_box_distance, segment_is_clear};
+use crate::trajectory::{self, BoundaryConditions, FlatOutput, Trajectory, TrajectoryOptions};
+use crate::world::Aabb;
+use crate::world::World;
+use nalgebra::Vector3;
+use qp_wire::state::RangeReading;
+use qp_wire::VehicleState;
+use serde::Serialize;
+use std::time::Instant;
+
+/// Changed cells beyond which a repair is expected to cost more than a search from scratch
+/// (the D* Lite queue would hold most of the grid): the search is started afresh instead.
+const FULL_REPLAN_CELLS: usize = 200_000;
+
+/// What a late repair keeps beyond the robot radius when the full clearance cannot be had, m.
+const LATE_CLEARANCE_SLACK: f64 = 0.01;
+
+/// Learned boxes farther than this from a repaired path are left out of its prune and fit, m.
+const LOCAL_RADIUS: f64 = 1.5;
+
+/// Time step at which the rest of the trajectory is checked against newly learned boxes, s.
+const CHECK_STEP: f64 = 0.01;
+
+/// One repair of the plan in flight.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Replan {
+    /// Flight time, s.
+    pub t: f64,
+    /// Where the new trajectory starts (the reference then), m.
+    pub at: [f64; 3],
+    /// Wall time of the repair: search, prune and fit, ms.
+    pub ms: f64,
+    /// Cells the search expanded.
+    pub expanded: usize,
+    /// Whether the search was started afresh rather than repaired.
+    pub full: bool,
+}
+
+/// What a discovering flight learned and did, for metrics and plots.
+#[derive(Debug, Clone, Default)]
+pub struct Discovery {
+    pub replans: Vec<Replan>,
+    /// Obstacle boxes learned in flight.
+    pub learned_boxes: Vec<Aabb>,
+    /// Cells rays found empty (centres).
+    pub seen_free: Vec<Vector3<f64>>,
+    /// Flight time at which the last trajectory ends.
+    pub reference_end: f64,
+    /// The goal turned out to be unreachable on what was learned.
+    pub no_path: bool,
+    pub rays: u64,
+    pub returns: u64,
+}
+
+/// The reference of a discovering flight. See the module doc.
+pub struct Replanner {
+    map: LearnedMap,
+    dstar: DStarLite,
+    goal: Vector3<f64>,
+    /// The trajectory flown now, and the flight time it started at.
+    traj: Trajectory,
+    t0: f64,
+    opts: TrajectoryOptions,
+    inflation: f64,
+    robot_radius: f64,
+    discovery: Discovery,
+    /// After `no_path`: hold here.
+    hold: Option<FlatOutput>,
+}
+
+impl Replanner {
+    /// Start from the prepared mission: its trajectory (planned on what was known), and the
+    /// map and grid of that knowledge.
+    pub fn new(prep: &Prepared) -> Self {
+        let m = &prep.mission;
+        let known = m.known_world();
+        let resolution = grid_resolution(&known, &m.resolution, None);
+        let inflation = m.inflation();
+        let map = LearnedMap::new(known, resolution, inflation);
+        let grid = map.grid();
+        let cell = |p: &Vector3<f64>| grid.index_of(p).map(|i| grid.plin(i));
+        let start = cell(&m.start).unwrap_or(0);
+        let goal_cell = cell(&m.goal).unwrap_or(0);
+        let mut dstar = DStarLite::new(grid, start, goal_cell);
+        // The first search now, before take-off, so every repair in flight is incremental.
+        dstar.compute(grid);
+        let mut opts = prep.fit_options.clone();
+        opts.boundary = BoundaryConditions::rest();
+        Replanner {
+            dstar,
+            map,
+            goal: m.goal,
+            traj: prep.trajectory.clone(),
+            t0: 0.0,
+            opts,
+            inflation,
+            robot_radius: m.robot_radius,
+            discovery: Discovery {
+                reference_end: prep.trajectory.duration(),
+                ..Discovery::default()
+            },
+            hold: None,
+        }
+    }
+
+    /// The reference at flight time `t`.
+    pub fn sample(&self, t: f64) -> FlatOutput {
+        match &self.hold {
+            Some(h) => *h,
+            None => self.traj.sample(t - self.t0),
+        }
+    }
+
+    /// Flight time at which the current reference ends.
+    pub fn end(&self) -> f64 {
+        self.discovery.reference_end
+    }
+
+    /// Whether the goal was found unreachable.
+    pub fn no_path(&self) -> bool {
+        self.discovery.no_path
+    }
+
+    /// Learn from this tick's readings (placed from the believed `state`) and repair the plan
+    /// if what was learned is in the way of what is still to be flown.
+    pub fn observe(&mut self, t: f64, state: &VehicleState, readings: &[RangeReading]) {
+        if readings.is_empty() || self.hold.is_some() {
+            return;
+        }
+        let learned = self.map.integrate(state, readings);
+        if learned.boxes.is_empty() {
+            return;
+        }
+        if learned.changed.len() > FULL_REPLAN_CELLS {
+            self.restart_search(t);
+        } else {
+            self.dstar.update(self.map.grid(), &learned.changed);
+        }
+        if self.blocked_ahead(t, &learned.boxes) {
+            self.replan(t);
+        }
+    }
+
+    /// What the flight learned and did.
+    pub fn into_discovery(mut self) -> Discovery {
+        self.discovery.learned_boxes = self.map.learned_boxes().to_vec();
+        self.discovery.seen_free = self.map.seen_free_cells();
+        self.discovery.rays = self.map.rays;
+        self.discovery.returns = self.map.returns;
+        self.discovery
+    }
+
+    // ---- private ---------------------------------------------------------------------------
+
+    /// Whether a box of `boxes` comes within the required clearance of the reference still to
+    /// be flown (from `t` on).
+    fn blocked_ahead(&self, t: f64, boxes: &[Aabb]) -> bool {
+        let need = self.opts.min_clearance;
+        let (from, to) = (t - self.t0, self.traj.duration());
+        let n = ((to - from) / CHECK_STEP).ceil().max(0.0) as usize;
+        (0..=n).any(|k| {
+            let p = self.traj.sample((from + k as f64 * CHECK_STEP).min(to)).pos;
+            boxes.iter().any(|b| b.distance(&p) < need)
+        })
+    }
+
+    fn restart_search(&mut self, t: f64) {
+        let grid = self.map.grid();
+        let start = self.dstar.start();
+        self.dstar = DStarLite::new(grid, start, self.dstar.goal());
+        let _ = t;
+    }
+
+    /// Repair the plan from the current reference and fly the new trajectory from now on.
+    fn replan(&mut self, t: f64) {
+        let wall = Instant::now();
+        let now = self.sample(t);
+        let grid = self.map.grid();
+        let Some(start) = nearest_free_cell(grid, &now.pos) else {
+            return self.give_up(t, now);
+        };
+        let before = self.dstar.expanded();
+        self.dstar.move_start(start);
+        let cost = self.dstar.compute(grid);
+        let expanded = self.dstar.expanded() - before;
+        let Some(cells) = cost.and_then(|_| self.dstar.path(grid)) else {
+            return self.give_up(t, now);
+        };
+        let mut dense = Vec::with_capacity(cells.len() + 2);
+        dense.push(now.pos);
+        dense.extend(cells.iter().map(|&id| grid.center(grid.unplin(id))));
+        dense.push(self.goal);
+        dense.dedup_by(|a, b| (*a - *b).norm() < 1e-9);
+        // Prune and fit against the learned world near the path: the boxes within
+        // LOCAL_RADIUS of the dense path (a learned map holds thousands of cell boxes, and the
+        // exact checks are linear in them). Exact where it matters: the pruned segments are
+        // checked against the whole world, and the fitted trajectory is kept only if it stays
+        // close enough to its polyline that no box left out can be within its clearance.
+        let full = self.map.world();
+        let world = &local_world(full, &dense, LOCAL_RADIUS);
+        let mut waypoints = prune(world, &dense, self.inflation);
+        if !waypoints
+            .windows(2)
+            .all(|w| segment_is_clear(full, &w[0], &w[1], self.inflation))
+        {
+            waypoints = prune(full, &dense, self.inflation);
+        }
+        let mut opts = self.opts.clone();
+        opts.boundary = BoundaryConditions {
+            start_vel: now.vel,
+            start_acc: now.acc,
+            ..BoundaryConditions::rest()
+        };
+        tracing::debug!(
+            "replan at t = {t:.2}: {} waypoints {:?}, {} of {} blocks near, v0 = {:?}, a0 = {:?}",
+            waypoints.len(),
+            waypoints,
+            world.blocks.len(),
+            full.blocks.len(),
+            now.vel,
+            now.acc
+        );
+        let fitted = trajectory::fit(world, &waypoints, &opts).or_else(|_| {
+            // Met late, the vehicle may already be nearer than the fit's clearance: ask for the
+            // robot radius alone rather than not fly away from it.
+            opts.min_clearance = self.robot_radius + LATE_CLEARANCE_SLACK;
+            trajectory::fit(world, &waypoints, &opts)
+        });
+        let Ok(fitted) = fitted else {
+            return self.give_up(t, now);
+        };
+        tracing::debug!(
+            "fit took {:.1} ms: durations {:?}, report {:?}",
+            wall.elapsed().as_secs_f64() * 1e3,
+            fitted.trajectory.durations(),
+            fitted.report
+        );
+        let room = LOCAL_RADIUS - self.opts.min_clearance;
+        let fitted = if deviation(&fitted.trajectory, &waypoints) < room {
+            fitted
+        } else {
+            match trajectory::fit(full, &waypoints, &opts) {
+                Ok(f) => f,
+                Err(_) => return self.give_up(t, now),
+            }
+        };
+        self.traj = fitted.trajectory;
+        self.t0 = t;
+        self.discovery.reference_end = t + self.traj.duration();
+        self.discovery.replans.push(Replan {
+            t,
+            at: now.pos.into(),
+            ms: wall.elapsed().as_secs_f64() * 1e3,
+            expanded,
+            full: false,
+        });
+        tracing::info!(
+            "t = {t:.2} s: replanned around what the sensor saw ({expanded} cells expanded)"
+        );
+    }
+
+    /// No way to the goal on what was learned: hold where the reference is (the position loop
+    /// brakes the vehicle onto it) and end the flight as `no_path`.
+    fn give_up(&mut self, t: f64, now: FlatOutput) {
+        tracing::warn!("t = {t:.2} s: no path to the goal on what the sensor has seen; holding");
+        self.hold = Some(FlatOutput::hold(now.pos, now.yaw));
+        self.discovery.no_path = true;
+        self.discovery.reference_end = t;
+    }
+}
+
+/// The free cell of `grid` nearest to `p` within 4 cells per axis (its own if free).
+fn nearest_free_cell(grid: &crate::occupancy::OccupancyGrid, p: &Vector3<f64>) -> Option<usize> {
+    let idx = grid.index_of(p)?;
+    if grid.is_free(idx) {
+        return Some(grid.plin(idx));
+    }
+    const K: usize = 4;
+    let d = grid.dims();
+    let mut best: Option<(f64, [usize; 3])> = None;
+    for k in idx[2].saturating_sub(K)..(idx[2] + K + 1).min(d[2]) {
+        for j in idx[1].saturating_sub(K)..(idx[1] + K + 1).min(d[1]) {
+            for i in idx[0].saturating_sub(K)..(idx[0] + K + 1).min(d[0]) {
+                if grid.is_free([i, j, k]) {
+                    let dist = (grid.center([i, j, k]) - p).norm();
+                    if best.is_none_or(|(b, _)| dist < b) {
+                        best = Some((dist, [i, j, k]));
+                    }
+                }
+            }
+        }
+    }
+    best.map(|(_, c)| grid.plin(c))
+}
+
+/// `full` with only the blocks within `radius` of the polyline `path`.
+fn local_world(full: &World, path: &[Vector3<f64>], radius: f64) -> World {
+    World {
+        bounds: full.bounds,
+        blocks: full
+            .blocks
+            .iter()
+            .filter(|b| {
+                path.windows(2)
+                    .any(|w| segment_box_distance(&w[0], &w[1], b) < radius)
+            })
+            .copied()
+            .collect(),
+    }
+}
+
+/// The largest distance of `traj`, sampled every 10 ms, from the polyline `path`.
+fn deviation(traj: &Trajectory, path: &[Vector3<f64>]) -> f64 {
+    let n = (traj.duration() / 0.01).ceil().min(1e6) as usize;
+    (0..=n)
+        .map(|k| {
+            let p = traj
+                .sample(traj.duration() * k as f64 / n.max(1) as f64)
+                .pos;
+            path.windows(2)
+                .map(|w| point_segment_distance(&p, &w[0], &w[1]))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .fold(0.0, f64::max)
+}
+
+fn point_segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let ab = b - a;
+    let l2 = ab.norm_squared();
+    let s = if l2 > 0.0 {
+        ((p - a).dot(&ab) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p - (a + ab * s)).norm()
+}

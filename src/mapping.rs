@@ -1,0 +1,269 @@
+//! The autopilot's map that learns: what it knew before take-off plus what its range sensor has
+//! seen since, as an exact [`World`] (for the trajectory's clearance and pruning) and the planning
+//! [`OccupancyGrid`] over it (for D* Lite), kept in step.
+//!
+//! Why it exists: with an unknown or out-of-date map the autopilot plans through unknown space
+//! optimistically (as D* Lite navigation does) and must learn obstacles as it meets them, from
+//! measurements alone — the simulator's world is never read. Each range return is placed in the
+//! world from the vehicle's *believed* pose (the mocap/estimator state the controller flies on),
+//! and the planning cell containing it becomes a learned obstacle box: added to the exact world,
+//! and rasterised into the grid with the robot's inflation ([`OccupancyGrid::mark_block`]), so
+//! the grid stays exactly the grid a from-scratch build of the learned world would give (a
+//! test checks it). The changed cells are what the incremental planner hears about.
+//!
+//! Rays also tell where there is *nothing*: the cells a ray crossed before its return are
+//! counted as seen free (for the plots of what the autopilot knew). A learned obstacle is never
+//! forgotten: a block that disappears leaves its cells occupied in the autopilot's map, which is
+//! safe (it plans around a ghost) and stays that way.
+
+use crate::occupancy::OccupancyGrid;
+use crate::world::{Aabb, World};
+use nalgebra::Vector3;
+use qp_wire::state::RangeReading;
+use qp_wire::VehicleState;
+use std::collections::HashSet;
+
+/// Returns closer than this to a block the autopilot already knows add nothing (the sensor's
+/// noise around a known face), m.
+const KNOWN_FACE_TOLERANCE: f64 = 0.05;
+
+/// What one batch of readings taught the map.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Learned {
+    /// Obstacle boxes added to the exact world.
+    pub boxes: Vec<Aabb>,
+    /// Padded ids of planning cells that were free and are now occupied.
+    pub changed: Vec<usize>,
+}
+
+/// The autopilot's learned map. See the module doc.
+#[derive(Debug, Clone)]
+pub struct LearnedMap {
+    world: World,
+    grid: OccupancyGrid,
+    /// How many of `world.blocks` were known before take-off.
+    known_blocks: usize,
+    /// Cells (unpadded linear index) that hold a learned obstacle box.
+    occupied: HashSet<usize>,
+    /// Cells rays have crossed with nothing in them.
+    seen_free: HashSet<usize>,
+    pub rays: u64,
+    pub returns: u64,
+}
+
+impl LearnedMap {
+    /// A map that knows `known` (bounds and blocks), planned at `resolution` with `inflation`.
+    pub fn new(known: World, resolution: Vector3<f64>, inflation: f64) -> Self {
+        let grid = OccupancyGrid::build(&known, resolution, inflation);
+        LearnedMap {
+            known_blocks: known.blocks.len(),
+            world: known,
+            grid,
+            occupied: HashSet::new(),
+            seen_free: HashSet::new(),
+            rays: 0,
+            returns: 0,
+        }
+    }
+
+    /// The exact world as the autopilot knows it now (its known blocks, then learned boxes).
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// The planning grid over [`Self::world`].
+    pub fn grid(&self) -> &OccupancyGrid {
+        &self.grid
+    }
+
+    /// The obstacle boxes learned in flight.
+    pub fn learned_boxes(&self) -> &[Aabb] {
+        &self.world.blocks[self.known_blocks..]
+    }
+
+    /// Centres of the cells rays crossed and found empty.
+    pub fn seen_free_cells(&self) -> Vec<Vector3<f64>> {
+        let d = self.grid.dims();
+        let mut v: Vec<usize> = self.seen_free.iter().copied().collect();
+        v.sort_unstable();
+        v.into_iter()
+            .map(|i| {
+                self.grid
+                    .center([i % d[0], (i / d[0]) % d[1], i / (d[0] * d[1])])
+            })
+            .collect()
+    }
+
+    /// Place `readings` in the world from the believed `state` and learn from them.
+    pub fn integrate(&mut self, state: &VehicleState, readings: &[RangeReading]) -> Learned {
+        let mut out = Learned::default();
+        for r in readings {
+            let dir = state.attitude * r.body_direction();
+            if !dir.iter().all(|c| c.is_finite()) || !state.position.iter().all(|c| c.is_finite()) {
+                continue;
+            }
+            self.rays += 1;
+            let reach = r.distance.unwrap_or(r.max_range).min(r.max_range);
+            self.mark_free_along(&state.position, &dir, reach);
+            let Some(d) = r.distance else { continue };
+            if !(d.is_finite() && d >= r.min_range && d <= r.max_range) {
+                continue;
+            }
+            self.returns += 1;
+            let hit = state.position + dir * d;
+            if let Some(b) = self.learn_point(&hit) {
+                out.changed.extend(self.grid.mark_block(&b));
+                out.boxes.push(b);
+            }
+        }
+        out
+    }
+
+    /// The obstacle box a return at `p` adds, if it is news: inside the bounds, not in a cell
+    /// already learned, not on (within the noise of) a block the map already has.
+    fn learn_point(&mut self, p: &Vector3<f64>) -> Option<Aabb> {
+        if !self.world.bounds.contains(p) {
+            return None;
+        }
+        let idx = self.grid.index_of(p)?;
+        let lin = self.lin(idx);
+        if self.occupied.contains(&lin) {
+            return None;
+        }
+        let near_known = self.world.blocks[..self.known_blocks]
+            .iter()
+            .any(|b| b.distance(p) <= KNOWN_FACE_TOLERANCE);
+        if near_known {
+            return None;
+        }
+        self.occupied.insert(lin);
+        self.seen_free.remove(&lin);
+        let b = self.grid.cell_box(idx);
+        self.world.blocks.push(b);
+        Some(b)
+    }
+
+    /// Count the cells from `o` along `dir` up to `reach` (exclusive of the last cell) as seen
+    /// free, sampling at half a cell.
+    fn mark_free_along(&mut self, o: &Vector3<f64>, dir: &Vector3<f64>, reach: f64) {
+        let step = 0.5 * self.grid.resolution().min();
+        let n = ((reach - step) / step).floor().max(0.0) as usize;
+        for k in 0..n {
+            let p = o + dir * (k as f64 * step);
+            if let Some(idx) = self.grid.index_of(&p) {
+                let lin = self.lin(idx);
+                if !self.occupied.contains(&lin) {
+                    self.seen_free.insert(lin);
+                }
+            }
+        }
+    }
+
+    fn lin(&self, idx: [usize; 3]) -> usize {
+        let d = self.grid.dims();
+        idx[0] + d[0] * (idx[1] + d[1] * idx[2])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::UnitQuaternion;
+    use qp_sitl::sensor::{RangeSensor, RangeSensorParams, TrueObstacle};
+
+    /// Scans of a true wall from a few poses: the learned map marks boxes only where the wall
+    /// is, its grid equals a fresh build of its world, and every changed cell was free before.
+    #[test]
+    fn a_wall_seen_by_the_sensor_is_learned_where_it_is_and_the_grid_stays_exact() {
+        let bounds = Aabb::from_extents([0.0, 10.0, 0.0, 10.0, 0.0, 3.0]);
+        let wall = Aabb::from_extents([5.0, 5.2, 2.0, 8.0, 0.0, 3.0]);
+        let truth = [TrueObstacle::fixed(wall.extents())];
+        let mut map = LearnedMap::new(
+            World {
+                bounds,
+                blocks: Vec::new(),
+            },
+            Vector3::repeat(0.1),
+            0.35,
+        );
+        let mut sensor = RangeSensor::new(
+            RangeSensorParams {
+                enabled: true,
+                ..RangeSensorParams::default()
+            },
+            3,
+        );
+        let free_before = map.grid().free_count();
+        let mut changed = 0;
+        for (k, y) in [3.0, 5.0, 7.0].iter().enumerate() {
+            let state = VehicleState::at_rest(Vector3::new(2.5, *y, 1.5));
+            let readings = sensor.sample(
+                (k as u64 + 1) * 200,
+                &state.position,
+                &UnitQuaternion::identity(),
+                &truth,
+            );
+            let before: Vec<bool> = (0..map.grid().padded_len())
+                .map(|id| map.grid().is_free_padded(id))
+                .collect();
+            let l = map.integrate(&state, &readings);
+            assert!(l.changed.iter().all(|&id| before[id]));
+            changed += l.changed.len();
+        }
+        assert!(!map.learned_boxes().is_empty());
+        for b in map.learned_boxes() {
+            // Every learned box touches the wall (within a cell of noise).
+            let gap = (0..3)
+                .map(|a| {
+                    (wall.min[a] - b.max[a])
+                        .max(b.min[a] - wall.max[a])
+                        .max(0.0)
+                })
+                .fold(0.0f64, |m, g| m.max(g));
+            assert!(gap <= 0.1 + 1e-9, "{b:?}");
+        }
+        let rebuilt = OccupancyGrid::build(map.world(), Vector3::repeat(0.1), 0.35);
+        assert_eq!(rebuilt.free_bits(), map.grid().free_bits());
+        assert_eq!(free_before - map.grid().free_count(), changed);
+        assert!(!map.seen_free_cells().is_empty());
+        // Nothing the sensor saw free is inside the wall.
+        assert!(map.seen_free_cells().iter().all(|c| wall.distance(c) > 0.0));
+    }
+
+    #[test]
+    fn returns_on_known_blocks_and_garbage_teach_nothing() {
+        let bounds = Aabb::from_extents([0.0, 10.0, 0.0, 10.0, 0.0, 3.0]);
+        let wall = Aabb::from_extents([5.0, 5.2, 0.0, 10.0, 0.0, 3.0]);
+        let mut map = LearnedMap::new(
+            World {
+                bounds,
+                blocks: vec![wall],
+            },
+            Vector3::repeat(0.1),
+            0.35,
+        );
+        let mut sensor = RangeSensor::new(
+            RangeSensorParams {
+                enabled: true,
+                ..RangeSensorParams::default()
+            },
+            3,
+        );
+        let state = VehicleState::at_rest(Vector3::new(3.0, 5.0, 1.5));
+        let mut readings = sensor.sample(
+            200,
+            &state.position,
+            &UnitQuaternion::identity(),
+            &[TrueObstacle::fixed(wall.extents())],
+        );
+        // Hostile values the codec would not pass, in case another source does.
+        let mut nan = readings[0];
+        nan.distance = Some(f64::NAN);
+        let mut huge = readings[0];
+        huge.distance = Some(1e9);
+        readings.extend([nan, huge]);
+        let l = map.integrate(&state, &readings);
+        assert!(l.boxes.is_empty() && l.changed.is_empty(), "{:?}", l.boxes);
+        assert!(map.returns > 0);
+    }
+}
