@@ -15,9 +15,14 @@
 //! s = t/T_i ∈ [0, 1], and each knot's unknowns are scaled by a local time scale, so the system
 //! is as well conditioned for T_i = 0.01 s as for 100 s.
 //!
+//! Minimum snap (`--objective snap`, [`Objective::Snap`]) is the same construction one order up:
+//! septic Hermite pieces of (p, v, a, j), the unknowns (v, a, j) at interior knots, continuity
+//! of derivatives 4–6 as a 3×3 block-tridiagonal system; its optimum is the C⁶ septic spline.
+//! A [`Segment`] is either degree (quintics skip the two zero coefficients when evaluated).
+//!
 //! The module is split by responsibility:
 //! - this file: the [`Trajectory`] type, its pieces and sampling ([`FlatOutput`]);
-//! - [`solve`]: the O(m) block-tridiagonal minimum-jerk solve;
+//! - [`solve`]: the O(m) block-tridiagonal minimum-jerk and minimum-snap solves;
 //! - [`timing`]: time allocation (the seed's rule, the limits heuristic and the time-optimal
 //!   default, [`timing::optimize`]) and retiming;
 //! - [`fit`](mod@fit): the pipeline the planner calls, with clearance repair against the exact [`World`];
@@ -128,14 +133,51 @@ impl Default for BoundaryConditions {
     }
 }
 
-/// One quintic piece, stored in its normalised local time s = (t − start) / duration ∈ [0, 1]:
-/// p(s) = Σ c_k s^k.
+/// What the spline through the waypoints minimises: the [`Objective::Jerk`] integral ∫|p⁽³⁾|² dt
+/// (piecewise quintic, C⁴; the default) or the [`Objective::Snap`] integral ∫|p⁽⁴⁾|² dt
+/// (piecewise septic, C⁶; Mellinger and Kumar's minimum snap). Both are solved by the same O(m)
+/// block-tridiagonal elimination ([`solve`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
+pub enum Objective {
+    #[default]
+    Jerk,
+    Snap,
+}
+
+impl Objective {
+    /// Both, in the order the command line lists them.
+    pub const ALL: [Objective; 2] = [Objective::Jerk, Objective::Snap];
+
+    /// The command-line and JSON name: `jerk` or `snap`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Objective::Jerk => "jerk",
+            Objective::Snap => "snap",
+        }
+    }
+
+    /// The inverse of [`Objective::name`].
+    pub fn parse(name: &str) -> Option<Objective> {
+        Objective::ALL.into_iter().find(|o| o.name() == name)
+    }
+}
+
+impl std::fmt::Display for Objective {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// One quintic or septic piece, stored in its normalised local time
+/// s = (t − start) / duration ∈ [0, 1]: p(s) = Σ c_k s^k (c_6 = c_7 = 0 for a quintic, whose
+/// evaluation skips them).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Segment {
     start: f64,
     duration: f64,
     inv_duration: f64,
-    c: [Vector3<f64>; 6],
+    c: [Vector3<f64>; 8],
+    septic: bool,
 }
 
 impl Segment {
@@ -156,11 +198,50 @@ impl Segment {
         let c3 = d * 10.0 - vv0 * 6.0 - vv1 * 4.0 - aa0 * 1.5 + aa1 * 0.5;
         let c4 = d * -15.0 + vv0 * 8.0 + vv1 * 7.0 + aa0 * 1.5 - aa1;
         let c5 = d * 6.0 - vv0 * 3.0 - vv1 * 3.0 - aa0 * 0.5 + aa1 * 0.5;
+        let z = Vector3::zeros();
         Segment {
             start,
             duration,
             inv_duration: 1.0 / duration,
-            c: [p0, vv0, aa0 * 0.5, c3, c4, c5],
+            c: [p0, vv0, aa0 * 0.5, c3, c4, c5, z, z],
+            septic: false,
+        }
+    }
+
+    /// A septic Hermite piece from (position, velocity, acceleration, jerk) at both ends, in
+    /// physical units: the piece of a minimum-snap spline. With D = p1 − p0, V = vT, A = aT²,
+    /// J = jT³ (the derivatives in s), the coefficients are the septic Hermite basis (solved
+    /// symbolically from the 8 end conditions; checked against a dense solve in `solve`'s tests).
+    pub fn hermite7(
+        start: f64,
+        duration: f64,
+        from: [Vector3<f64>; 4],
+        to: [Vector3<f64>; 4],
+    ) -> Self {
+        let [p0, v0, a0, j0] = from;
+        let [p1, v1, a1, j1] = to;
+        let t = duration;
+        let t2 = t * t;
+        let (vv0, vv1) = (v0 * t, v1 * t);
+        let (aa0, aa1) = (a0 * t2, a1 * t2);
+        let (jj0, jj1) = (j0 * (t2 * t), j1 * (t2 * t));
+        let d = p1 - p0;
+        let c4 = d * 35.0 - vv0 * 20.0 - vv1 * 15.0 - aa0 * 5.0 + aa1 * 2.5
+            - jj0 * (2.0 / 3.0)
+            - jj1 * (1.0 / 6.0);
+        let c5 = d * -84.0 + vv0 * 45.0 + vv1 * 39.0 + aa0 * 10.0 - aa1 * 7.0 + jj0 + jj1 * 0.5;
+        let c6 = d * 70.0 - vv0 * 36.0 - vv1 * 34.0 - aa0 * 7.5 + aa1 * 6.5
+            - jj0 * (2.0 / 3.0)
+            - jj1 * 0.5;
+        let c7 = d * -20.0 + vv0 * 10.0 + vv1 * 10.0 + aa0 * 2.0 - aa1 * 2.0
+            + jj0 * (1.0 / 6.0)
+            + jj1 * (1.0 / 6.0);
+        Segment {
+            start,
+            duration,
+            inv_duration: 1.0 / duration,
+            c: [p0, vv0, aa0 * 0.5, jj0 * (1.0 / 6.0), c4, c5, c6, c7],
+            septic: true,
         }
     }
 
@@ -177,15 +258,25 @@ impl Segment {
         self.start + self.duration
     }
 
-    /// Coefficients in normalised time: p(s) = Σ c_k s^k with s = τ / T, τ the local time.
-    pub fn normalized_coefficients(&self) -> &[Vector3<f64>; 6] {
-        &self.c
+    /// Polynomial degree: 5 (minimum jerk) or 7 (minimum snap).
+    pub fn degree(&self) -> usize {
+        if self.septic {
+            7
+        } else {
+            5
+        }
     }
 
-    /// Coefficients in local time τ ∈ [0, T] (seconds): p(τ) = Σ a_k τ^k. Poorly scaled for
-    /// long pieces; prefer [`Segment::eval`].
-    pub fn coefficients(&self) -> [Vector3<f64>; 6] {
-        let mut out = self.c;
+    /// Coefficients in normalised time: p(s) = Σ c_k s^k with s = τ / T, τ the local time
+    /// (degree + 1 of them).
+    pub fn normalized_coefficients(&self) -> &[Vector3<f64>] {
+        &self.c[..=self.degree()]
+    }
+
+    /// Coefficients in local time τ ∈ [0, T] (seconds): p(τ) = Σ a_k τ^k (degree + 1 of them).
+    /// Poorly scaled for long pieces; prefer [`Segment::eval`].
+    pub fn coefficients(&self) -> Vec<Vector3<f64>> {
+        let mut out = self.normalized_coefficients().to_vec();
         let mut f = 1.0;
         for c in out.iter_mut() {
             *c *= f;
@@ -200,14 +291,56 @@ impl Segment {
     pub fn eval(&self, tau: f64) -> [Vector3<f64>; 5] {
         let s = tau * self.inv_duration;
         let c = &self.c;
-        let p = ((((c[5] * s + c[4]) * s + c[3]) * s + c[2]) * s + c[1]) * s + c[0];
-        let d1 = (((c[5] * (5.0 * s) + c[4] * 4.0) * s + c[3] * 3.0) * s + c[2] * 2.0) * s + c[1];
-        let d2 = ((c[5] * (20.0 * s) + c[4] * 12.0) * s + c[3] * 6.0) * s + c[2] * 2.0;
-        let d3 = (c[5] * (60.0 * s) + c[4] * 24.0) * s + c[3] * 6.0;
-        let d4 = c[5] * (120.0 * s) + c[4] * 24.0;
+        let (p, d1, d2, d3, d4) = if self.septic {
+            let p = ((((((c[7] * s + c[6]) * s + c[5]) * s + c[4]) * s + c[3]) * s + c[2]) * s
+                + c[1])
+                * s
+                + c[0];
+            let d1 = (((((c[7] * (7.0 * s) + c[6] * 6.0) * s + c[5] * 5.0) * s + c[4] * 4.0) * s
+                + c[3] * 3.0)
+                * s
+                + c[2] * 2.0)
+                * s
+                + c[1];
+            let d2 = ((((c[7] * (42.0 * s) + c[6] * 30.0) * s + c[5] * 20.0) * s + c[4] * 12.0)
+                * s
+                + c[3] * 6.0)
+                * s
+                + c[2] * 2.0;
+            let d3 = (((c[7] * (210.0 * s) + c[6] * 120.0) * s + c[5] * 60.0) * s + c[4] * 24.0)
+                * s
+                + c[3] * 6.0;
+            let d4 = ((c[7] * (840.0 * s) + c[6] * 360.0) * s + c[5] * 120.0) * s + c[4] * 24.0;
+            (p, d1, d2, d3, d4)
+        } else {
+            let p = ((((c[5] * s + c[4]) * s + c[3]) * s + c[2]) * s + c[1]) * s + c[0];
+            let d1 =
+                (((c[5] * (5.0 * s) + c[4] * 4.0) * s + c[3] * 3.0) * s + c[2] * 2.0) * s + c[1];
+            let d2 = ((c[5] * (20.0 * s) + c[4] * 12.0) * s + c[3] * 6.0) * s + c[2] * 2.0;
+            let d3 = (c[5] * (60.0 * s) + c[4] * 24.0) * s + c[3] * 6.0;
+            let d4 = c[5] * (120.0 * s) + c[4] * 24.0;
+            (p, d1, d2, d3, d4)
+        };
         let k = self.inv_duration;
         let k2 = k * k;
         [p, d1 * k, d2 * k2, d3 * (k2 * k), d4 * (k2 * k2)]
+    }
+
+    /// The `order`-th time derivative at local time `tau`, any order: a plain power sum, for
+    /// checks beyond [`Segment::eval`]'s four (the snap spline's derivatives 5 and 6).
+    pub fn derivative(&self, tau: f64, order: usize) -> Vector3<f64> {
+        let s = tau * self.inv_duration;
+        let mut out = Vector3::zeros();
+        for (k, c) in self
+            .normalized_coefficients()
+            .iter()
+            .enumerate()
+            .skip(order)
+        {
+            let falling: f64 = (k - order + 1..=k).map(|x| x as f64).product();
+            out += c * (falling * s.powi((k - order) as i32));
+        }
+        out * self.inv_duration.powi(order as i32)
     }
 
     /// Position only, at local time `tau`.
@@ -215,17 +348,24 @@ impl Segment {
     pub fn position(&self, tau: f64) -> Vector3<f64> {
         let s = tau * self.inv_duration;
         let c = &self.c;
-        ((((c[5] * s + c[4]) * s + c[3]) * s + c[2]) * s + c[1]) * s + c[0]
+        if self.septic {
+            ((((((c[7] * s + c[6]) * s + c[5]) * s + c[4]) * s + c[3]) * s + c[2]) * s + c[1]) * s
+                + c[0]
+        } else {
+            ((((c[5] * s + c[4]) * s + c[3]) * s + c[2]) * s + c[1]) * s + c[0]
+        }
     }
 }
 
-/// A piecewise-quintic trajectory over [0, duration()].
+/// A piecewise-quintic (minimum-jerk) or piecewise-septic (minimum-snap) trajectory over
+/// [0, duration()].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trajectory {
     waypoints: Vec<Vector3<f64>>,
     knots: Vec<f64>,
     segments: Vec<Segment>,
     yaw: f64,
+    objective: Objective,
 }
 
 impl Trajectory {
@@ -244,7 +384,35 @@ impl Trajectory {
         durations: &[f64],
         bc: &BoundaryConditions,
     ) -> Result<Trajectory, TrajectoryError> {
-        let segments = solve::min_jerk_segments(waypoints, durations, bc)?;
+        Self::solve(waypoints, durations, bc, Objective::Jerk)
+    }
+
+    /// Rest-to-rest minimum-snap trajectory (velocity, acceleration and jerk zero at both ends).
+    pub fn min_snap(
+        waypoints: &[Vector3<f64>],
+        durations: &[f64],
+    ) -> Result<Trajectory, TrajectoryError> {
+        Self::solve(
+            waypoints,
+            durations,
+            &BoundaryConditions::rest(),
+            Objective::Snap,
+        )
+    }
+
+    /// The trajectory through `waypoints` with `durations` that minimises `objective`, with the
+    /// boundary velocity and acceleration of `bc` (and, for minimum snap, zero jerk at both
+    /// ends).
+    pub fn solve(
+        waypoints: &[Vector3<f64>],
+        durations: &[f64],
+        bc: &BoundaryConditions,
+        objective: Objective,
+    ) -> Result<Trajectory, TrajectoryError> {
+        let segments = match objective {
+            Objective::Jerk => solve::min_jerk_segments(waypoints, durations, bc)?,
+            Objective::Snap => solve::min_snap_segments(waypoints, durations, bc)?,
+        };
         let mut knots = Vec::with_capacity(segments.len() + 1);
         knots.push(0.0);
         knots.extend(segments.iter().map(Segment::end_time));
@@ -253,7 +421,13 @@ impl Trajectory {
             knots,
             segments,
             yaw: 0.0,
+            objective,
         })
+    }
+
+    /// What the spline minimises.
+    pub fn objective(&self) -> Objective {
+        self.objective
     }
 
     /// A zero-length trajectory that holds `p` (start = goal).
@@ -263,6 +437,7 @@ impl Trajectory {
             knots: vec![0.0],
             segments: Vec::new(),
             yaw: 0.0,
+            objective: Objective::Jerk,
         }
     }
 

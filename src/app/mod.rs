@@ -22,7 +22,7 @@ pub use sitl::SitlArgs;
 use crate::control::{Gains, VehicleBelief};
 use crate::flight::{self, FlyConfig};
 use crate::mission::{self, Mission};
-use crate::trajectory::TimeAllocation;
+use crate::trajectory::{Objective, TimeAllocation};
 use clap::Args;
 use nalgebra::Vector3;
 use qp_sitl::params::{FlightProfile, VehicleParams};
@@ -56,6 +56,10 @@ pub struct CommonArgs {
     /// Flight profile: `lab` (default) or `race`, named limit sets of the vehicle file.
     #[arg(long, value_parser = ["lab", "race"])]
     pub profile: Option<String>,
+    /// What the trajectory minimises: `jerk` (default; piecewise quintic) or `snap` (piecewise
+    /// septic, minimum snap), under any time allocation.
+    #[arg(long, value_parser = ["jerk", "snap"])]
+    pub objective: Option<String>,
     /// Largest thrust as a fraction of the maximum (overrides the profile's).
     #[arg(long)]
     pub thrust_fraction: Option<f64>,
@@ -98,6 +102,7 @@ impl Default for CommonArgs {
             ki: None,
             time_alloc: None,
             profile: None,
+            objective: None,
             thrust_fraction: None,
             max_tilt: None,
             max_body_rate: None,
@@ -142,6 +147,9 @@ impl CommonArgs {
             allocation,
             profile,
             profile_limits,
+            objective: self.objective.as_deref().map_or(Objective::Jerk, |o| {
+                Objective::parse(o).expect("clap checks the objective name")
+            }),
             ..FlyConfig::default()
         };
         if cfg.allocation.is_none() {

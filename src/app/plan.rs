@@ -40,6 +40,7 @@ pub fn plan(a: &PlanArgs) -> CliResult {
             "trajectory_segments": prep.trajectory.segments().len(),
             "min_trajectory_clearance_m": prep.fit.min_clearance,
             "profile": prep.profile,
+            "objective": prep.objective.name(),
             "peak_thrust_fraction": prep.peaks.thrust_fraction,
             "peak_tilt_deg": prep.peaks.tilt_deg,
             "peak_body_rate_rad_s": prep.peaks.body_rate_rad_s,
@@ -67,8 +68,9 @@ pub fn plan(a: &PlanArgs) -> CliResult {
         prep.fit.min_clearance
     );
     println!(
-        "  profile {}: peak thrust {:.0} % of maximum, tilt {:.1}°, body rate {:.2} rad/s, speed {:.2} m/s",
+        "  profile {}, minimum {}: peak thrust {:.0} % of maximum, tilt {:.1}°, body rate {:.2} rad/s, speed {:.2} m/s",
         prep.profile,
+        prep.objective,
         prep.peaks.thrust_fraction * 100.0,
         prep.peaks.tilt_deg,
         prep.peaks.body_rate_rad_s,

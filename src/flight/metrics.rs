@@ -32,6 +32,8 @@ pub struct Metrics {
     pub ending: Ending,
     /// The profile the trajectory was timed with (`lab`, `race`, or `limits`/`seed`).
     pub profile: String,
+    /// What the trajectory minimised (`jerk`, `snap`).
+    pub objective: String,
     /// Peaks of the reference, sampled every millisecond: thrust |a + g e3| over the believed
     /// maximum, tilt of it from vertical, body rate |j_⊥| / |a + g e3|, speed.
     pub peak_thrust_fraction: f64,
@@ -92,6 +94,7 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
         },
         ending: flight.ending,
         profile: prep.profile.clone(),
+        objective: prep.objective.name().into(),
         peak_thrust_fraction: prep.peaks.thrust_fraction,
         peak_tilt_deg: prep.peaks.tilt_deg,
         peak_body_rate_rad_s: prep.peaks.body_rate_rad_s,

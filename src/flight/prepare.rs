@@ -23,8 +23,8 @@ use crate::mission::Mission;
 use crate::occupancy::{OccupancyGrid, AUTO_MAX_CELLS};
 use crate::planner::{self, Plan, PlanError, PlanOptions};
 use crate::trajectory::{
-    self, timing, AttitudeLimits, FitReport, Fitted, KinematicLimits, ThrustLimit, TimeAllocation,
-    Trajectory, TrajectoryError, TrajectoryOptions,
+    self, timing, AttitudeLimits, FitReport, Fitted, KinematicLimits, Objective, ThrustLimit,
+    TimeAllocation, Trajectory, TrajectoryError, TrajectoryOptions,
 };
 use crate::world::{polyline_length, World};
 use nalgebra::Vector3;
@@ -378,6 +378,8 @@ pub struct Prepared {
     /// The profile the trajectory was timed with (`lab`, `race`; `limits`/`seed` when another
     /// allocation was chosen).
     pub profile: String,
+    /// What the trajectory minimises (`jerk`, `snap`).
+    pub objective: Objective,
     /// The reference's peaks, sampled every millisecond.
     pub peaks: timing::ReferencePeaks,
     /// Believed maximum thrust over mass (m/s²) the peaks are relative to.
@@ -422,12 +424,15 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
     // from the simulated truth: a mismatched vehicle flies and finds out, as in a lab.
     let belief = cfg.belief();
     let thrust_to_mass = belief.max_thrust.0 / belief.mass;
-    let opts = trajectory_options_for(
-        allocation,
-        thrust_to_mass,
-        mission.robot_radius,
-        mission.margin,
-    );
+    let opts = TrajectoryOptions {
+        objective: cfg.objective,
+        ..trajectory_options_for(
+            allocation,
+            thrust_to_mass,
+            mission.robot_radius,
+            mission.margin,
+        )
+    };
     let fitted = fit_route(&mission.world, &route, &opts)
         .map_err(|source| PrepareError::Trajectory { file, source })?;
     let trajectory_ms = t1.elapsed().as_secs_f64() * 1e3;
@@ -443,6 +448,7 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
         planning_ms,
         trajectory_ms,
         profile: cfg.profile_name(),
+        objective: cfg.objective,
         peaks,
         thrust_to_mass,
     })

@@ -9,7 +9,7 @@
 
 use super::prepare::Prepared;
 use crate::control::{Gains, PositionController, StatePredictor, VehicleBelief};
-use crate::trajectory::{FlatOutput, TimeAllocation, Trajectory};
+use crate::trajectory::{FlatOutput, Objective, TimeAllocation, Trajectory};
 use crate::vehicle::VehicleLink;
 use nalgebra::Vector3;
 use qp_sitl::params::{FlightProfile, VehicleParams};
@@ -43,6 +43,8 @@ pub struct FlyConfig {
     pub profile: String,
     /// Its limits, when the command line changed them; `None`: the vehicle file's profile.
     pub profile_limits: Option<FlightProfile>,
+    /// What the trajectory minimises (jerk by default, or snap), under any allocation.
+    pub objective: Objective,
 }
 
 /// The delays the controller knows about and predicts over, seconds.
@@ -66,6 +68,7 @@ impl Default for FlyConfig {
             latency: LatencyCompensation::default(),
             profile: "lab".into(),
             profile_limits: None,
+            objective: Objective::Jerk,
         }
     }
 }

@@ -14,7 +14,7 @@ use super::timing::{
     allocate, enforce_dense, optimize_sampled, retime_zoned, trapezoid_durations_zoned,
     validate_speeds, KinematicLimits, RetimeReport, TimeAllocation,
 };
-use super::{BoundaryConditions, Trajectory, TrajectoryError};
+use super::{BoundaryConditions, Objective, Trajectory, TrajectoryError};
 use crate::world::World;
 
 /// Default minimum clearance (m): the course grader's robot radius 0.25 m plus a 2 cm tracking
@@ -45,6 +45,8 @@ pub struct TrajectoryOptions {
     pub boundary: BoundaryConditions,
     /// Constant yaw of the trajectory (rad).
     pub yaw: f64,
+    /// What the spline minimises: jerk (default) or snap.
+    pub objective: Objective,
 }
 
 impl Default for TrajectoryOptions {
@@ -60,6 +62,7 @@ impl Default for TrajectoryOptions {
             min_segment_length: 0.01,
             boundary: BoundaryConditions::rest(),
             yaw: 0.0,
+            objective: Objective::Jerk,
         }
     }
 }
@@ -676,7 +679,8 @@ fn timed(
     };
     match limits {
         Some(l) if matches!(opts.allocation, TimeAllocation::Optimal(_)) => {
-            let (t, r) = optimize_sampled(pts, &durations, &opts.boundary, &l, zoned)?;
+            let (t, r) =
+                optimize_sampled(pts, &durations, &opts.boundary, &l, zoned, opts.objective)?;
             Ok((t, Some(r.retime)))
         }
         Some(l) => {
@@ -687,11 +691,12 @@ fn timed(
                 &l,
                 zoned,
                 opts.retime_passes,
+                opts.objective,
             )?;
             Ok((t, Some(r)))
         }
         None => Ok((
-            Trajectory::min_jerk_with_boundary(pts, &durations, &opts.boundary)?,
+            Trajectory::solve(pts, &durations, &opts.boundary, opts.objective)?,
             None,
         )),
     }

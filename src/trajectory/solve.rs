@@ -1,5 +1,6 @@
 //! The O(m) minimum-jerk solve: a block-tridiagonal system in the interior knots' velocity and
-//! acceleration, factored once and solved for x, y and z together.
+//! acceleration, factored once and solved for x, y and z together; and the minimum-snap solve
+//! ([`min_snap_segments`]), the same with 3×3 blocks in velocity, acceleration and jerk.
 //!
 //! Each piece i is the quintic Hermite interpolant of (p, v, a) at its two knots, so the seed's
 //! boundary, waypoint and derivative 1–2 continuity constraints hold by construction. What is
@@ -18,7 +19,7 @@
 //! by τ_k³ / τ_k⁴. Every entry is then a power of a duration *ratio*, so the system is invariant
 //! to the absolute time scale (T = 0.01 s or 100 s give the same numbers).
 
-use nalgebra::{Matrix2, Matrix2x3, Vector3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, Vector3};
 
 use super::{BoundaryConditions, Segment, TrajectoryError};
 
@@ -138,17 +139,7 @@ pub fn min_jerk_segments(
     bc: &BoundaryConditions,
 ) -> Result<Vec<Segment>, TrajectoryError> {
     let m = validate(waypoints, durations)?;
-    for (i, v) in [bc.start_vel, bc.start_acc, bc.end_vel, bc.end_acc]
-        .iter()
-        .enumerate()
-    {
-        if !v.iter().all(|x| x.is_finite()) {
-            return Err(TrajectoryError::NonFinite {
-                what: "boundary condition",
-                index: i,
-            });
-        }
-    }
+    check_boundary(bc)?;
     let t = durations;
     let p = waypoints;
     let tau = |k: usize| knot_scale(t, k);
@@ -208,6 +199,22 @@ pub fn min_jerk_segments(
     Ok(segments)
 }
 
+/// Finite boundary velocities and accelerations.
+fn check_boundary(bc: &BoundaryConditions) -> Result<(), TrajectoryError> {
+    for (i, v) in [bc.start_vel, bc.start_acc, bc.end_vel, bc.end_acc]
+        .iter()
+        .enumerate()
+    {
+        if !v.iter().all(|x| x.is_finite()) {
+            return Err(TrajectoryError::NonFinite {
+                what: "boundary condition",
+                index: i,
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Block Thomas elimination in place: on return `rows[k].r` holds x_k. The factorisation
 /// (D'_k⁻¹ and the multipliers) is computed once and applied to all three columns at once.
 fn factor_and_solve(rows: &mut [Row]) -> Result<(), TrajectoryError> {
@@ -258,6 +265,179 @@ fn invert2(m: &Matrix2<f64>) -> Option<Matrix2<f64>> {
     ))
 }
 
+// ---------------------------------------------------------------------------------------------
+// Minimum snap: the same structure one order up.
+//
+// Each piece is the septic Hermite interpolant of (p, v, a, j) at its two knots
+// ([`Segment::hermite7`]), so waypoints and continuity of derivatives 1–3 hold by construction;
+// the unknowns are (ṽ_k, ã_k, j̃_k) = (v τ, a τ², j τ³) at the interior knots and the equations
+// continuity of derivatives 6, 5 and 4 (in that order: the stationarity conditions of the snap
+// integral with respect to v, a and j — integrating ∫ p⁗ δp⁗ by parts leaves the jump of p⁽⁶⁾
+// against δv, of p⁽⁵⁾ against δa, of p⁽⁴⁾ against δj), each scaled by τ_k^order. So the matrix is
+// again a row-scaled symmetric positive-definite one, with 3×3 blocks, eliminated without
+// pivoting; the scaling makes every entry a power of a duration ratio, as for jerk. The ends
+// have zero jerk besides the boundary velocity and acceleration (rest-to-rest: v = a = j = 0).
+
+/// Derivative 4, 5 and 6 of a septic Hermite piece at its start and end in terms of its data:
+/// Q · T^j = α Δ + β0 V0 + β1 V1 + γ0 A0 + γ1 A1 + δ0 J0 + δ1 J1 with Δ = p1 − p0, V = v T,
+/// A = a T², J = j T³ (from the septic Hermite basis; checked against a dense solve in tests).
+const D4_START: [f64; 7] = [840.0, -480.0, -360.0, -120.0, 60.0, -16.0, -4.0];
+const D4_END: [f64; 7] = [-840.0, 360.0, 480.0, 60.0, -120.0, 4.0, 16.0];
+const D5_START: [f64; 7] = [-10080.0, 5400.0, 4680.0, 1200.0, -840.0, 120.0, 60.0];
+const D5_END: [f64; 7] = [-10080.0, 4680.0, 5400.0, 840.0, -1200.0, 60.0, 120.0];
+const D6_START: [f64; 7] = [50400.0, -25920.0, -24480.0, -5400.0, 4680.0, -480.0, -360.0];
+const D6_END: [f64; 7] = [-50400.0, 24480.0, 25920.0, 4680.0, -5400.0, 360.0, 480.0];
+
+/// One block row of the snap system (unknown rows ṽ, ã, j̃; columns x, y, z).
+#[derive(Clone, Copy)]
+struct Row3 {
+    b: Matrix3<f64>,
+    d: Matrix3<f64>,
+    c: Matrix3<f64>,
+    r: Matrix3<f64>,
+}
+
+/// The block row of interior knot `k` for minimum snap: continuity of derivatives 6, 5, 4.
+fn snap_continuity_row(p: &[Vector3<f64>], t: &[f64], k: usize) -> Row3 {
+    let tk = knot_scale(t, k);
+    let (ta, tb) = (t[k - 1], t[k]);
+    let (ra, rb) = (tk / ta, tk / tb);
+    let (sl, sr) = (tk / knot_scale(t, k - 1), tk / knot_scale(t, k + 1));
+    let da = p[k] - p[k - 1];
+    let db = p[k + 1] - p[k];
+    let mut row = Row3 {
+        b: Matrix3::zeros(),
+        d: Matrix3::zeros(),
+        c: Matrix3::zeros(),
+        r: Matrix3::zeros(),
+    };
+    for (e, (end, start, j)) in [
+        (D6_END, D6_START, 6),
+        (D5_END, D5_START, 5),
+        (D4_END, D4_START, 4),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        // The order-n datum of a knot enters piece i as x̃ (T_i/τ_knot)^n; times τ_k^j / T_i^j.
+        for n in 1..=3 {
+            let col = n - 1;
+            let pa = ra.powi(j - n as i32);
+            let pb = rb.powi(j - n as i32);
+            let ni = n as i32;
+            // Segment a: start knot k−1 (B), end knot k (D).
+            row.b[(e, col)] += end[2 * n - 1] * pa * sl.powi(ni);
+            row.d[(e, col)] += end[2 * n] * pa;
+            // Segment b (subtracted): start knot k (D), end knot k+1 (C).
+            row.d[(e, col)] -= start[2 * n - 1] * pb;
+            row.c[(e, col)] -= start[2 * n] * pb * sr.powi(ni);
+        }
+        let rhs = -(da * (end[0] * ra.powi(j)) - db * (start[0] * rb.powi(j)));
+        row.r.set_row(e, &row3(&rhs));
+    }
+    row
+}
+
+/// The minimum-snap pieces: solve for the knot velocities, accelerations and jerks (zero jerk
+/// at both ends) and build septic Hermite pieces. O(m) time, as [`min_jerk_segments`].
+pub fn min_snap_segments(
+    waypoints: &[Vector3<f64>],
+    durations: &[f64],
+    bc: &BoundaryConditions,
+) -> Result<Vec<Segment>, TrajectoryError> {
+    let m = validate(waypoints, durations)?;
+    check_boundary(bc)?;
+    let t = durations;
+    let p = waypoints;
+    let tau = |k: usize| knot_scale(t, k);
+    let scaled = |v: &Vector3<f64>, a: &Vector3<f64>, s: f64| -> Matrix3<f64> {
+        let mut x = Matrix3::zeros();
+        x.set_row(0, &row3(&(v * s)));
+        x.set_row(1, &row3(&(a * (s * s))));
+        x
+    };
+    let x0 = scaled(&bc.start_vel, &bc.start_acc, tau(0));
+    let xm = scaled(&bc.end_vel, &bc.end_acc, tau(m));
+
+    let mut rows: Vec<Row3> = Vec::with_capacity(m - 1);
+    for k in 1..m {
+        let mut row = snap_continuity_row(p, t, k);
+        if k == 1 {
+            row.r -= row.b * x0;
+            row.b = Matrix3::zeros();
+        }
+        if k == m - 1 {
+            row.r -= row.c * xm;
+            row.c = Matrix3::zeros();
+        }
+        rows.push(row);
+    }
+
+    // Block Thomas elimination, as `factor_and_solve` with 3×3 blocks.
+    let n = rows.len();
+    for k in 0..n {
+        if k > 0 {
+            let (prev, cur) = rows.split_at_mut(k);
+            let prev = &prev[k - 1];
+            let cur = &mut cur[0];
+            cur.d -= cur.b * prev.c;
+            cur.r -= cur.b * prev.r;
+        }
+        let row = &mut rows[k];
+        let inv = invert3(&row.d).ok_or(TrajectoryError::Singular { knot: k + 1 })?;
+        row.d = inv;
+        row.c = inv * row.c;
+        row.r = inv * row.r;
+    }
+    for k in (0..n.saturating_sub(1)).rev() {
+        let next = rows[k + 1].r;
+        let row = &mut rows[k];
+        row.r -= row.c * next;
+    }
+
+    let state = |k: usize| -> [Vector3<f64>; 3] {
+        let x = if k == 0 {
+            x0
+        } else if k == m {
+            xm
+        } else {
+            rows[k - 1].r
+        };
+        let s = tau(k);
+        [
+            x.row(0).transpose() / s,
+            x.row(1).transpose() / (s * s),
+            x.row(2).transpose() / (s * s * s),
+        ]
+    };
+    let mut segments = Vec::with_capacity(m);
+    let mut start = 0.0;
+    let mut from = state(0);
+    for i in 0..m {
+        let to = state(i + 1);
+        segments.push(Segment::hermite7(
+            start,
+            t[i],
+            [p[i], from[0], from[1], from[2]],
+            [p[i + 1], to[0], to[1], to[2]],
+        ));
+        start += t[i];
+        from = to;
+    }
+    Ok(segments)
+}
+
+/// 3×3 inverse with a relative singularity test (as [`invert2`]).
+#[inline]
+fn invert3(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let det = m.determinant();
+    let scale = m.abs().max();
+    if !(det.is_finite() && det.abs() > 1e-300 && det.abs() > 1e-14 * scale * scale * scale) {
+        return None;
+    }
+    m.try_inverse()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -286,5 +466,215 @@ mod tests {
                 }
             }
         }
+    }
+
+    fn snap_example() -> (Vec<Vector3<f64>>, Vec<f64>) {
+        let w = vec![
+            Vector3::new(0.0, 0.0, 1.0),
+            Vector3::new(1.0, 0.5, 1.2),
+            Vector3::new(1.5, 1.5, 1.0),
+            Vector3::new(2.5, 1.0, 0.6),
+            Vector3::new(3.0, 2.0, 1.0),
+        ];
+        (w, vec![1.0, 0.6, 1.5, 0.8])
+    }
+
+    /// ∫|p⁗|² dt over all pieces, exactly (5-point Gauss–Legendre; the integrand has degree 6).
+    fn snap_integral(segs: &[Segment]) -> f64 {
+        let x = [
+            0.0,
+            -0.538_469_310_105_683_1,
+            0.538_469_310_105_683_1,
+            -0.906_179_845_938_664,
+            0.906_179_845_938_664,
+        ];
+        let wt = [
+            0.568_888_888_888_888_9,
+            0.478_628_670_499_366_5,
+            0.478_628_670_499_366_5,
+            0.236_926_885_056_189_1,
+            0.236_926_885_056_189_1,
+        ];
+        segs.iter()
+            .map(|s| {
+                let h = s.duration() / 2.0;
+                x.iter()
+                    .zip(wt)
+                    .map(|(xi, wi)| wi * h * s.eval(h * (1.0 + xi))[4].norm_squared())
+                    .sum::<f64>()
+            })
+            .sum()
+    }
+
+    /// The septic Hermite pieces' coefficients and the banded solve agree with the seed's
+    /// formulation: a dense 8m × 8m system in monomial coefficients (waypoints, rest ends with
+    /// zero jerk, derivatives 1–6 continuous), solved by LU.
+    #[test]
+    fn min_snap_matches_a_dense_solve() {
+        let (w, t) = snap_example();
+        let m = t.len();
+        let n = 8 * m;
+        // Row of the k-th derivative of τ^0..τ^7 at τ.
+        let basis = |tau: f64, k: usize| -> [f64; 8] {
+            let mut r = [0.0; 8];
+            for (i, ri) in r.iter_mut().enumerate().skip(k) {
+                let f: f64 = (i - k + 1..=i).map(|x| x as f64).product();
+                *ri = f * tau.powi((i - k) as i32);
+            }
+            r
+        };
+        let mut a = nalgebra::DMatrix::<f64>::zeros(n, n);
+        let mut rhs = nalgebra::DMatrix::<f64>::zeros(n, 3);
+        let mut row = 0;
+        let put =
+            |a: &mut nalgebra::DMatrix<f64>, row: usize, piece: usize, b: [f64; 8], sign: f64| {
+                for (i, bi) in b.iter().enumerate() {
+                    a[(row, 8 * piece + i)] += sign * bi;
+                }
+            };
+        for i in 0..m {
+            put(&mut a, row, i, basis(0.0, 0), 1.0);
+            rhs.set_row(row, &w[i].transpose());
+            row += 1;
+            put(&mut a, row, i, basis(t[i], 0), 1.0);
+            rhs.set_row(row, &w[i + 1].transpose());
+            row += 1;
+        }
+        for k in 1..=3 {
+            put(&mut a, row, 0, basis(0.0, k), 1.0);
+            row += 1;
+            put(&mut a, row, m - 1, basis(t[m - 1], k), 1.0);
+            row += 1;
+        }
+        for (i, &ti) in t.iter().enumerate().take(m - 1) {
+            for k in 1..=6 {
+                put(&mut a, row, i, basis(ti, k), 1.0);
+                put(&mut a, row, i + 1, basis(0.0, k), -1.0);
+                row += 1;
+            }
+        }
+        assert_eq!(row, n);
+        let coef = a.lu().solve(&rhs).expect("dense system solvable");
+        let segs = min_snap_segments(&w, &t, &BoundaryConditions::rest()).unwrap();
+        for (i, seg) in segs.iter().enumerate() {
+            assert_eq!(seg.degree(), 7);
+            for (k, c) in seg.coefficients().iter().enumerate() {
+                let r = coef.row(8 * i + k);
+                let dense = Vector3::new(r[0], r[1], r[2]);
+                assert!(
+                    (c - dense).norm() < 1e-9 * (1.0 + dense.norm()),
+                    "piece {i} coefficient {k}: {c:?} vs {dense:?}"
+                );
+            }
+        }
+    }
+
+    /// Derivatives 0–6 continuous at every interior knot, jerk zero at the rest ends, for very
+    /// short and very long durations (the scaling).
+    #[test]
+    fn min_snap_is_c6_and_scale_invariant() {
+        let (w, t) = snap_example();
+        for scale in [0.01, 1.0, 100.0] {
+            let d: Vec<f64> = t.iter().map(|x| x * scale).collect();
+            let segs = min_snap_segments(&w, &d, &BoundaryConditions::rest()).unwrap();
+            for i in 0..segs.len() - 1 {
+                for order in 0..=6 {
+                    let l = segs[i].derivative(segs[i].duration(), order);
+                    let r = segs[i + 1].derivative(0.0, order);
+                    let tol = 1e-9 * (1.0 + l.norm().max(r.norm()));
+                    assert!(
+                        (l - r).norm() < tol,
+                        "scale {scale} knot {} derivative {order}: {l:?} vs {r:?}",
+                        i + 1
+                    );
+                }
+                // eval agrees with the power sum.
+                let e = segs[i].eval(0.3 * segs[i].duration());
+                for (order, v) in e.iter().enumerate() {
+                    let p = segs[i].derivative(0.3 * segs[i].duration(), order);
+                    assert!((v - p).norm() <= 1e-9 * (1.0 + p.norm()));
+                }
+            }
+            let last = segs.last().unwrap();
+            for order in 1..=3 {
+                let big = segs[0].derivative(0.5 * segs[0].duration(), order).norm();
+                assert!(segs[0].derivative(0.0, order).norm() < 1e-9 * big);
+                let big = last.derivative(0.5 * last.duration(), order).norm();
+                assert!(last.derivative(last.duration(), order).norm() < 1e-9 * big);
+            }
+        }
+    }
+
+    /// The solve minimises the snap integral: moving any interior knot's velocity,
+    /// acceleration or jerk (keeping the pieces septic Hermite) raises it.
+    #[test]
+    fn min_snap_minimises_the_snap_integral() {
+        let (w, t) = snap_example();
+        let segs = min_snap_segments(&w, &t, &BoundaryConditions::rest()).unwrap();
+        let best = snap_integral(&segs);
+        // Knot data (v, a, j) of the solution.
+        let m = t.len();
+        let knot = |k: usize| -> [Vector3<f64>; 3] {
+            if k == m {
+                let s = &segs[m - 1];
+                let e = s.eval(s.duration());
+                [e[1], e[2], e[3]]
+            } else {
+                let e = segs[k].eval(0.0);
+                [e[1], e[2], e[3]]
+            }
+        };
+        let data: Vec<[Vector3<f64>; 3]> = (0..=m).map(knot).collect();
+        let rebuild = |data: &[[Vector3<f64>; 3]]| -> Vec<Segment> {
+            let mut start = 0.0;
+            (0..m)
+                .map(|i| {
+                    let [v0, a0, j0] = data[i];
+                    let [v1, a1, j1] = data[i + 1];
+                    let s =
+                        Segment::hermite7(start, t[i], [w[i], v0, a0, j0], [w[i + 1], v1, a1, j1]);
+                    start += t[i];
+                    s
+                })
+                .collect()
+        };
+        assert!((snap_integral(&rebuild(&data)) - best).abs() <= 1e-9 * best);
+        for k in 1..m {
+            for order in 0..3 {
+                for axis in 0..3 {
+                    for eps in [1e-3, -1e-3] {
+                        let mut d = data.clone();
+                        d[k][order][axis] += eps;
+                        let worse = snap_integral(&rebuild(&d));
+                        assert!(
+                            worse > best,
+                            "knot {k} derivative {} axis {axis} by {eps}: {worse} ≤ {best}",
+                            order + 1
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// Non-rest boundary velocity and acceleration are met (jerk zero at both ends).
+    #[test]
+    fn min_snap_meets_boundary_conditions() {
+        let (w, t) = snap_example();
+        let bc = BoundaryConditions {
+            start_vel: Vector3::new(0.5, 0.0, 0.1),
+            start_acc: Vector3::new(0.0, 1.0, 0.0),
+            end_vel: Vector3::new(-0.2, 0.3, 0.0),
+            end_acc: Vector3::new(0.4, 0.0, -0.3),
+        };
+        let segs = min_snap_segments(&w, &t, &bc).unwrap();
+        let first = segs[0].eval(0.0);
+        let last = segs[3].eval(segs[3].duration());
+        assert!((first[1] - bc.start_vel).norm() < 1e-12);
+        assert!((first[2] - bc.start_acc).norm() < 1e-12);
+        assert!((last[1] - bc.end_vel).norm() < 1e-12);
+        assert!((last[2] - bc.end_acc).norm() < 1e-12);
+        assert!(first[3].norm() < 1e-9 && last[3].norm() < 1e-9);
+        assert!((last[0] - w[4]).norm() < 1e-12);
     }
 }

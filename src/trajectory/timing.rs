@@ -23,7 +23,7 @@
 
 use nalgebra::Vector3;
 
-use super::{BoundaryConditions, Trajectory, TrajectoryError};
+use super::{BoundaryConditions, Objective, Trajectory, TrajectoryError};
 use qp_wire::units::GRAVITY;
 
 /// Default cruise speed limit for a CrazyFlie 2.0 (m/s); see the module docs.
@@ -346,8 +346,8 @@ pub const PEAK_SAMPLE_S: f64 = 0.001;
 
 /// At most this many dense samples per piece: a piece longer than this many milliseconds (a
 /// long cruise leg) is sampled this many times evenly instead. Its derivatives are polynomials
-/// of degree ≤ 4 (a handful of extrema), so 4096 samples resolve them as finely as the
-/// millisecond does on a 4 s piece, and a 3-hour route is checked in milliseconds.
+/// of degree ≤ 4 (≤ 6 for minimum snap: a handful of extrema), so 4096 samples resolve them as
+/// finely as the millisecond does on a 4 s piece, and a 3-hour route is checked in milliseconds.
 pub const DENSE_MAX_PER_SEGMENT: usize = 4096;
 
 /// Dense samples of a piece of `duration` s: one per [`PEAK_SAMPLE_S`], at most
@@ -626,7 +626,15 @@ pub fn retime(
     limits: &KinematicLimits,
     local_passes: usize,
 ) -> Result<(Trajectory, RetimeReport), TrajectoryError> {
-    retime_zoned(waypoints, durations, bc, limits, None, local_passes)
+    retime_zoned(
+        waypoints,
+        durations,
+        bc,
+        limits,
+        None,
+        local_passes,
+        Objective::Jerk,
+    )
 }
 
 /// Speed zones that are all the same speed are no zones: `limits` at that speed, no zones.
@@ -657,6 +665,7 @@ pub fn retime_zoned(
     limits: &KinematicLimits,
     speeds: Option<&[f64]>,
     local_passes: usize,
+    objective: Objective,
 ) -> Result<(Trajectory, RetimeReport), TrajectoryError> {
     limits.validate()?;
     if let Some(s) = speeds {
@@ -667,8 +676,9 @@ pub fn retime_zoned(
     let limits = &limits;
     let mut t = durations.to_vec();
     let mut ratios = Vec::with_capacity(t.len());
-    let mut traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+    let mut traj = Trajectory::solve(waypoints, &t, bc, objective)?;
     let mut passes = 0;
+    let mut before: Option<(f64, Vec<f64>, Trajectory)> = None;
     for _ in 0..local_passes {
         segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
         let worst = ratios.iter().cloned().fold(0.0, f64::max);
@@ -676,6 +686,20 @@ pub fn retime_zoned(
         if worst <= 1.0 && best >= 0.9 {
             break;
         }
+        // A long piece between short ones overshoots more the longer it gets (its knot
+        // velocities are set by the short neighbours), so stretching it can feed on itself —
+        // linearly in its duration for minimum jerk, quadratically for minimum snap. When a pass
+        // made the worst ratio grow by LOCAL_DIVERGENCE, undo it and leave the rest to the
+        // global scaling, which is exact.
+        if let Some((w0, t0, tr0)) = before.take() {
+            if worst > w0 * LOCAL_DIVERGENCE {
+                t = t0;
+                traj = tr0;
+                passes -= 1;
+                break;
+            }
+        }
+        before = Some((worst, t.clone(), traj.clone()));
         // Stretch violators, shrink the ones well inside (bounded steps: a segment's peak also
         // depends on its neighbours).
         if speeds.is_some() {
@@ -684,7 +708,7 @@ pub fn retime_zoned(
         for (ti, r) in t.iter_mut().zip(&ratios) {
             *ti *= r.clamp(0.8, 2.0);
         }
-        traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+        traj = Trajectory::solve(waypoints, &t, bc, objective)?;
         passes += 1;
     }
     // Global scaling; exact for rest-to-rest, repeated for other boundary conditions.
@@ -706,7 +730,7 @@ pub fn retime_zoned(
             *ti *= lambda;
         }
         global *= lambda;
-        traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+        traj = Trajectory::solve(waypoints, &t, bc, objective)?;
         segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
         peak = ratios.iter().cloned().fold(0.0, f64::max);
         if peak <= 1.0 {
@@ -722,6 +746,10 @@ pub fn retime_zoned(
         },
     ))
 }
+
+/// Growth of the worst sampled ratio over one local pass of [`retime_zoned`] that counts as
+/// diverging (the pass is undone and the local passes stop).
+pub const LOCAL_DIVERGENCE: f64 = 1.5;
 
 /// Local passes [`optimize`] gives [`retime_zoned`] before its descent.
 pub const OPTIMAL_LOCAL_PASSES: usize = 12;
@@ -769,8 +797,9 @@ pub fn optimize(
     bc: &BoundaryConditions,
     limits: &KinematicLimits,
     speeds: Option<&[f64]>,
+    objective: Objective,
 ) -> Result<(Trajectory, OptimizeReport), TrajectoryError> {
-    let (traj, mut report) = optimize_sampled(waypoints, durations, bc, limits, speeds)?;
+    let (traj, mut report) = optimize_sampled(waypoints, durations, bc, limits, speeds, objective)?;
     let (traj, dense) = enforce_dense(waypoints, traj, bc, limits, speeds)?;
     report.dense_peak_ratio = dense;
     Ok((traj, report))
@@ -784,6 +813,7 @@ pub fn optimize_sampled(
     bc: &BoundaryConditions,
     limits: &KinematicLimits,
     speeds: Option<&[f64]>,
+    objective: Objective,
 ) -> Result<(Trajectory, OptimizeReport), TrajectoryError> {
     let (mut traj, retime) = retime_zoned(
         waypoints,
@@ -792,6 +822,7 @@ pub fn optimize_sampled(
         limits,
         speeds,
         OPTIMAL_LOCAL_PASSES,
+        objective,
     )?;
     // One speed everywhere is no zoning (as in retime_zoned).
     let (limits, speeds) = unzoned(limits, speeds);
@@ -808,7 +839,7 @@ pub fn optimize_sampled(
                     let keep = t[i];
                     t[i] = keep * f;
                     trials += 1;
-                    let trial = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+                    let trial = Trajectory::solve(waypoints, &t, bc, objective)?;
                     // A minimum-jerk spline answers a change of one duration mostly nearby
                     // (the influence decays by a factor of several per knot): check the
                     // neighbourhood here, the whole trajectory after the descent.
@@ -835,7 +866,7 @@ pub fn optimize_sampled(
         for ti in t.iter_mut() {
             *ti *= worst;
         }
-        traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+        traj = Trajectory::solve(waypoints, &t, bc, objective)?;
     }
     let descended_s = traj.duration();
     Ok((
@@ -863,6 +894,7 @@ pub fn enforce_dense(
     speeds: Option<&[f64]>,
 ) -> Result<(Trajectory, f64), TrajectoryError> {
     let mut traj = traj;
+    let objective = traj.objective();
     let mut dense = peak_ratio_dense(&traj, limits, speeds);
     for _ in 0..6 {
         if dense <= 1.0 {
@@ -873,7 +905,7 @@ pub fn enforce_dense(
             .iter()
             .map(|ti| ti * dense * 1.0005)
             .collect();
-        traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+        traj = Trajectory::solve(waypoints, &t, bc, objective)?;
         dense = peak_ratio_dense(&traj, limits, speeds);
     }
     Ok((traj, dense))
