@@ -7,6 +7,7 @@
 pub mod batch;
 pub mod error;
 pub mod fly;
+pub mod frontier;
 pub mod orchestrate;
 pub mod plan;
 pub mod serve;
