@@ -255,6 +255,22 @@ pub fn plan_on_grid_with(
     goal: Vector3<f64>,
     opts: &PlanOptions,
 ) -> Result<Plan, PlanError> {
+    plan_on_grid_using(scratch, grid, world, start, goal, opts, Search::default())
+}
+
+/// [`plan_on_grid_with`] with the grid search chosen explicitly: [`Search::Jps`] (what every
+/// other entry point uses) or the plain [`Search::AStar`]. Both return the optimal
+/// `grid_cost`; endpoint handling and pruning are the same. `expanded` counts the cells A*
+/// closed, or the jump points the JPS expanded.
+pub fn plan_on_grid_using(
+    scratch: &mut SearchScratch,
+    grid: &OccupancyGrid,
+    world: &World,
+    start: Vector3<f64>,
+    goal: Vector3<f64>,
+    opts: &PlanOptions,
+    search: Search,
+) -> Result<Plan, PlanError> {
     validate_options(world, opts)?;
     if grid.resolution() != opts.resolution
         || grid.inflation() != opts.inflation
@@ -272,7 +288,11 @@ pub fn plan_on_grid_with(
         connect(grid, world, &start, r).ok_or(PlanError::StartIsolated { point: arr(&start) })?;
     let g_idx =
         connect(grid, world, &goal, r).ok_or(PlanError::GoalIsolated { point: arr(&goal) })?;
-    let result = scratch.run(grid, grid.plin(s_idx), grid.plin(g_idx));
+    let (s_id, g_id) = (grid.plin(s_idx), grid.plin(g_idx));
+    let result = match search {
+        Search::Jps => scratch.run_jps(grid, s_id, g_id),
+        Search::AStar => scratch.run(grid, s_id, g_id),
+    };
     let memory_bytes = grid.memory_bytes() + scratch.search_bytes();
     let expanded = scratch.expanded;
     let (cells, grid_cost) = match result {
@@ -579,6 +599,10 @@ struct CellStore {
     g: Vec<f64>,
     /// 0 = not reached; `k + 1` = entered by move `k` (of [`Moves::all`]); [`VIA_ROOT`] = start.
     via: Vec<u8>,
+    /// Parent padded id by slot (the JPS only: its parents are jump points, not neighbours);
+    /// kept as long as `g` while `parents` is set, else empty.
+    parent: Vec<u32>,
+    parents: bool,
     /// Pages handed out in the current search.
     used: usize,
 }
@@ -596,6 +620,8 @@ impl CellStore {
             table: Vec::new(),
             g: Vec::new(),
             via: Vec::new(),
+            parent: Vec::new(),
+            parents: false,
             used: 0,
         }
     }
@@ -605,6 +631,14 @@ impl CellStore {
         self.table.clear();
         self.table.resize(cells.div_ceil(PAGE), NO_PAGE);
         self.used = 0;
+        self.parents = false;
+    }
+
+    /// [`Self::reset`], and keep a parent id per cell from now on.
+    fn reset_with_parents(&mut self, cells: usize) {
+        self.reset(cells);
+        self.parents = true;
+        self.parent.resize(self.g.len(), 0);
     }
 
     /// Slot of a cell whose page exists.
@@ -629,6 +663,9 @@ impl CellStore {
             } else {
                 self.via[end - PAGE..end].fill(0);
             }
+            if self.parents && self.parent.len() < end {
+                self.parent.resize(end, 0);
+            }
             self.table[t] = p;
         }
         ((p as usize) << PAGE_SHIFT) | (id & (PAGE - 1))
@@ -636,7 +673,8 @@ impl CellStore {
 
     /// Bytes of the current search's working set (pages handed out plus the page table).
     fn memory_bytes(&self) -> usize {
-        self.used * PAGE * (std::mem::size_of::<f64>() + 1) + self.table.len() * 4
+        let per_cell = std::mem::size_of::<f64>() + 1 + if self.parents { 4 } else { 0 };
+        self.used * PAGE * per_cell + self.table.len() * 4
     }
 }
 
@@ -734,6 +772,8 @@ impl Moves {
 pub struct SearchScratch {
     /// 1 = free and not yet closed: one bit test rejects both obstacles and closed cells.
     openable: Vec<u64>,
+    /// The JPS's per-face-direction stop bits (see [`FaceStops`]); empty after an A* search.
+    stops: FaceStops,
     cells: CellStore,
     open: RadixHeap,
     /// Cells expanded (closed) by the last search.
@@ -811,6 +851,7 @@ impl SearchScratch {
     pub fn new() -> Self {
         SearchScratch {
             openable: Vec::new(),
+            stops: FaceStops::new(),
             cells: CellStore::new(),
             open: RadixHeap::new(),
             expanded: 0,
@@ -819,7 +860,10 @@ impl SearchScratch {
 
     /// Bytes the last search used: open-able bits, touched pages, page table, open list.
     fn search_bytes(&self) -> usize {
-        self.openable.len() * 8 + self.cells.memory_bytes() + self.open.memory_bytes()
+        self.openable.len() * 8
+            + self.stops.memory_bytes()
+            + self.cells.memory_bytes()
+            + self.open.memory_bytes()
     }
 
     /// Search `grid` from padded id `s` to `t`; returns the cell ids `s..=t` and the cost, or
@@ -842,10 +886,12 @@ impl SearchScratch {
 
         let SearchScratch {
             openable,
+            stops,
             cells,
             open,
             expanded,
         } = self;
+        stops.clear();
         openable.clear();
         openable.extend_from_slice(grid.free_bits());
         cells.reset(grid.padded_len());
@@ -899,6 +945,442 @@ impl SearchScratch {
                 cells.via[ns] = k + 1;
                 let f = ng + oct.dist([dc[0] + m.d[0], dc[1] + m.d[1], dc[2] + m.d[2]]);
                 open.push(quantize(f), n as u32);
+            }
+        }
+        None
+    }
+}
+
+// ---- JPS-3D ------------------------------------------------------------------------------------
+
+/// Which grid search [`plan_on_grid_using`] runs. Both return a path of the same (optimal)
+/// `grid_cost`; they may return different paths among equal-cost ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Search {
+    /// Jump point search over the 26-connected grid (the default; see [`Jumps`]).
+    #[default]
+    Jps,
+    /// The plain A* (kept as the reference the JPS is tested against, and as a fallback).
+    AStar,
+}
+
+/// Per-direction tables of the jump point search: the natural successors of a cell entered by
+/// each direction, and the conditions under which a non-natural successor is *forced*.
+///
+/// Why it is optimal (the argument the tables implement; costs are the Euclidean per-axis
+/// lengths of the moves, any move into a free cell is allowed). Call a search that expands a
+/// cell `c` entered by the move `d` from `p = c − d` (with `g(c) = g(p) + |d|`) only into some
+/// successors `e` *canonical*. It still finds every optimal `g` if, for every `e` it skips, `n =
+/// c + e` has an optimal predecessor with a larger optimal `g` than `c`, or `c` is no optimal
+/// predecessor of `n` at all (induction on the optimal `g` of `n`: take its optimal predecessor
+/// with the smallest optimal `g`; it was expanded with its optimal `g`, and would otherwise have
+/// skipped `n`). With `v = d + e`:
+/// - `‖v‖∞ ≤ 1`: `n = p + v` directly, `|v| < |d| + |e|` (no collinear pair): skip always.
+/// - else `v` splits into exactly two moves `m1 = sign(v)·[|v_i| ≥ 1]`, `m2 = sign(v)·[|v_i| =
+///   2]` with nested supports; the move cost is strictly submodular (a square root of a sum), so
+///   `|m1| + |m2| ≤ |d| + |e|` with equality only for `{d, e} = {m1, m2}`. If an intermediate
+///   cell `p + m1` or `p + m2` (a neighbour of `c`, or `c` itself) other than `c` is free, the
+///   path `p → m → n` is strictly shorter (then `c` is no optimal predecessor of `n`), or — the
+///   equal case, `e = m1` with `d = m2` inside it — it reaches `n` at the same cost through
+///   `m = p + e`, whose optimal `g` is larger than `c`'s (`|e| > |d|`). So the induction is on
+///   `g(n)` with the optimal predecessor of `n` of **largest** optimal `g` (the one entering `n`
+///   by its cheapest move), which therefore has `n` as a natural or forced successor.
+///
+///   The natural successors are the `e = m1 ⊆ d` (same signs, support inside `d`'s): never
+///   skippable. Every other `e` with `‖v‖∞ = 2` is *forced* exactly when `n` is free and every
+///   intermediate cell other than `c` is blocked; otherwise it is skipped.
+///
+/// Jumping (Harabor & Grastien's JPS, in 3-D as in Liu et al.'s jps3d): a cell with only
+/// natural successors needs no open-list entry — a face move continues, an edge or corner move
+/// continues after scanning its natural sub-directions. A cell becomes a jump point when it is
+/// the goal, has a forced successor, or (edge/corner moves) one of its sub-direction scans
+/// finds a jump point. Every canonical path is followed exactly as the canonical search would,
+/// with each intermediate `g` the sum of its move costs, so the search returns the same
+/// optimal `grid_cost` as A* (tested against A* and an independent Dijkstra on random maps).
+pub(crate) struct Jumps {
+    moves: [Move; 26],
+    /// Natural sub-directions of each direction (excluding itself): 0, 2 or 6 entries.
+    sub: [[u8; 6]; 26],
+    sub_len: [u8; 26],
+    /// Forced-successor checks: `(e, [m offsets], m count)` per direction.
+    forced: [Vec<Forced>; 26],
+    /// For face moves, the [`FaceStops`] index (`2·axis + (0 for −, 1 for +)`).
+    face: [Option<u8>; 26],
+}
+
+#[derive(Clone, Copy)]
+struct Forced {
+    /// Move index of the successor `e`.
+    e: u8,
+    /// Padded-id offsets (from `c`) of the intermediate cells that must all be blocked.
+    m: [isize; 2],
+    nm: u8,
+}
+
+impl Jumps {
+    pub(crate) fn new(grid: &OccupancyGrid) -> Self {
+        let base = Moves::new(grid);
+        let moves = base.all;
+        let pd = grid.padded_dims();
+        let off = |v: [i64; 3]| (v[0] + pd[0] as i64 * (v[1] + pd[1] as i64 * v[2])) as isize;
+        let index = |v: [i64; 3]| moves.iter().position(|m| m.d == v);
+        let mut sub = [[0u8; 6]; 26];
+        let mut sub_len = [0u8; 26];
+        let mut forced: [Vec<Forced>; 26] = std::array::from_fn(|_| Vec::new());
+        for (k, mk) in moves.iter().enumerate() {
+            let d = mk.d;
+            // Natural sub-directions: faces first, then edges (the order jps3d scans them).
+            let mut subs: Vec<(usize, u8)> = moves
+                .iter()
+                .enumerate()
+                .filter(|(j, e)| *j != k && (0..3).all(|a| e.d[a] == 0 || e.d[a] == d[a]))
+                .map(|(j, e)| (e.d.iter().filter(|x| **x != 0).count(), j as u8))
+                .collect();
+            subs.sort();
+            for (i, (_, j)) in subs.iter().enumerate() {
+                sub[k][i] = *j;
+            }
+            sub_len[k] = subs.len() as u8;
+            for (j, e) in moves.iter().enumerate() {
+                let natural = j == k || subs.iter().any(|s| s.1 as usize == j);
+                let v = [d[0] + e.d[0], d[1] + e.d[1], d[2] + e.d[2]];
+                if natural || v.iter().all(|x| x.abs() <= 1) {
+                    continue;
+                }
+                let m1 = v.map(|x| x.signum());
+                let m2 = v.map(|x| if x.abs() == 2 { x.signum() } else { 0 });
+                let mut f = Forced {
+                    e: j as u8,
+                    m: [0; 2],
+                    nm: 0,
+                };
+                for mv in [m1, m2] {
+                    let rel = [mv[0] - d[0], mv[1] - d[1], mv[2] - d[2]];
+                    if rel != [0, 0, 0] {
+                        debug_assert!(index(rel).is_some());
+                        f.m[f.nm as usize] = off(rel);
+                        f.nm += 1;
+                    }
+                }
+                forced[k].push(f);
+            }
+        }
+        let face = std::array::from_fn(|k| {
+            let d = moves[k].d;
+            let nz: Vec<usize> = (0..3).filter(|&a| d[a] != 0).collect();
+            (nz.len() == 1).then(|| (2 * nz[0] + usize::from(d[nz[0]] > 0)) as u8)
+        });
+        Jumps {
+            moves,
+            sub,
+            sub_len,
+            forced,
+            face,
+        }
+    }
+
+    #[inline]
+    fn subs(&self, k: usize) -> &[u8] {
+        &self.sub[k][..self.sub_len[k] as usize]
+    }
+
+    /// True when `c`, entered by move `k`, has a forced successor.
+    #[inline]
+    fn has_forced(&self, bits: &[u64], c: usize, k: usize) -> bool {
+        self.forced[k].iter().any(|f| {
+            f.m[..f.nm as usize]
+                .iter()
+                .all(|&o| !free_at(bits, (c as isize + o) as usize))
+                && free_at(bits, (c as isize + self.moves[f.e as usize].off) as usize)
+        })
+    }
+
+    /// Scan from `c0` along move `k`: the first jump point and the number of steps to it.
+    fn jump(&self, ctx: &Ctx, c0: usize, k: usize) -> Option<(usize, u32)> {
+        if let Some(f) = self.face[k] {
+            return ctx.face_jump(c0, f as usize);
+        }
+        let off = self.moves[k].off;
+        let subs = self.subs(k);
+        let mut c = c0;
+        let mut steps = 0u32;
+        loop {
+            c = (c as isize + off) as usize;
+            steps += 1;
+            if !free_at(ctx.bits, c) {
+                return None;
+            }
+            if c == ctx.t || self.has_forced(ctx.bits, c, k) {
+                return Some((c, steps));
+            }
+            if subs
+                .iter()
+                .any(|&s| self.jump(ctx, c, s as usize).is_some())
+            {
+                return Some((c, steps));
+            }
+        }
+    }
+}
+
+/// What a scan needs: the free bits, the face stop bits, the goal.
+struct Ctx<'a> {
+    bits: &'a [u64],
+    stops: &'a FaceStops,
+    t: usize,
+    /// Padded dims x, y.
+    pd: [i64; 2],
+}
+
+impl Ctx<'_> {
+    /// A face scan (direction `f` = 2·axis + (0 for −, 1 for +)) from `c0`: the first cell that is
+    /// blocked (`None`) or has a forced successor, or the goal if that comes first.
+    #[inline]
+    fn face_jump(&self, c0: usize, f: usize) -> Option<(usize, u32)> {
+        let stop = &self.stops.masks[f];
+        let (axis, plus) = (f / 2, f % 2 == 1);
+        let stride: usize = match axis {
+            0 => 1,
+            1 => self.pd[0] as usize,
+            _ => (self.pd[0] * self.pd[1]) as usize,
+        };
+        // The stop cell (the padding is blocked, so every ray has one).
+        let end = if axis == 0 {
+            if plus {
+                let from = c0 + 1;
+                let mut w = from >> 6;
+                let mut word = stop[w] & (u64::MAX << (from & 63));
+                while word == 0 {
+                    w += 1;
+                    word = stop[w];
+                }
+                (w << 6) | word.trailing_zeros() as usize
+            } else {
+                let from = c0 - 1;
+                let mut w = from >> 6;
+                let mut word = stop[w] & (u64::MAX >> (63 - (from & 63)));
+                while word == 0 {
+                    w -= 1;
+                    word = stop[w];
+                }
+                (w << 6) | (63 - word.leading_zeros() as usize)
+            }
+        } else {
+            let mut c = c0;
+            loop {
+                c = if plus { c + stride } else { c - stride };
+                if free_at(stop, c) || c == self.t {
+                    // (`free_at` reads a bit: here the stop bit)
+                    break c;
+                }
+            }
+        };
+        let steps = |c: usize| (c.abs_diff(c0) / stride) as u32;
+        // The goal on the ray before the stop (x rays skip it in the word scan).
+        if axis == 0 {
+            let t = self.t;
+            let same_row = t / self.pd[0] as usize == c0 / self.pd[0] as usize;
+            let ahead = if plus {
+                t > c0 && t <= end
+            } else {
+                t < c0 && t >= end
+            };
+            if same_row && ahead {
+                return Some((t, steps(t)));
+            }
+        }
+        if free_at(self.bits, end) {
+            Some((end, steps(end)))
+        } else {
+            None
+        }
+    }
+}
+
+/// Per face direction, the cells where a face scan stops: blocked cells, and free cells with a
+/// forced successor for that direction (a blocked side neighbour `c + o` whose cell ahead `c + o
+/// + a` is free, `o` one of the 8 offsets across the axis). Computed a word (64 cells along x) at
+/// a time: `Q = ¬F ∧ F(· + a)` dilated by one cell along both cross axes, or'ed with `¬F`.
+struct FaceStops {
+    /// Index `2·axis + (0 for −, 1 for +)`, one bit per padded id (1 = stop).
+    masks: [Vec<u64>; 6],
+    tmp: [Vec<u64>; 2],
+}
+
+impl FaceStops {
+    fn new() -> Self {
+        FaceStops {
+            masks: std::array::from_fn(|_| Vec::new()),
+            tmp: [Vec::new(), Vec::new()],
+        }
+    }
+
+    fn clear(&mut self) {
+        for m in &mut self.masks {
+            m.clear();
+        }
+    }
+
+    fn memory_bytes(&self) -> usize {
+        self.masks.iter().map(|m| m.len() * 8).sum::<usize>()
+            + self.tmp.iter().map(|m| m.len() * 8).sum::<usize>()
+    }
+
+    fn compute(&mut self, grid: &OccupancyGrid, _jumps: &Jumps) {
+        let bits = grid.free_bits();
+        let pd = grid.padded_dims();
+        let n = bits.len();
+        let strides = [1isize, pd[0] as isize, (pd[0] * pd[1]) as isize];
+        let FaceStops { masks, tmp } = self;
+        let [q, d] = tmp;
+        for f in 0..6 {
+            let (axis, sign) = (f / 2, if f % 2 == 1 { 1 } else { -1 });
+            let a = strides[axis] * sign;
+            let (u, v) = (strides[(axis + 1) % 3], strides[(axis + 2) % 3]);
+            q.clear();
+            q.extend((0..n).map(|w| !bits[w] & shifted(bits, w, a)));
+            d.clear();
+            d.extend((0..n).map(|w| shifted(q, w, -u) | q[w] | shifted(q, w, u)));
+            let m = &mut masks[f];
+            m.clear();
+            m.extend((0..n).map(|w| !bits[w] | shifted(d, w, -v) | d[w] | shifted(d, w, v)));
+        }
+    }
+}
+
+/// The 64 bits starting at bit `64·w + off` of `bits` (bits outside the slice read as 0).
+#[inline]
+fn shifted(bits: &[u64], w: usize, off: isize) -> u64 {
+    let start = (w as isize) * 64 + off;
+    let get = |i: isize| -> u64 {
+        if i < 0 || i as usize >= bits.len() {
+            0
+        } else {
+            bits[i as usize]
+        }
+    };
+    let (wi, s) = (start.div_euclid(64), start.rem_euclid(64) as u32);
+    if s == 0 {
+        get(wi)
+    } else {
+        (get(wi) >> s) | (get(wi + 1) << (64 - s))
+    }
+}
+
+#[inline]
+fn free_at(bits: &[u64], id: usize) -> bool {
+    (bits[id >> 6] >> (id & 63)) & 1 == 1
+}
+
+/// `via` flag of a closed cell in the JPS (the low bits keep the entering move + 1).
+const CLOSED: u8 = 0x80;
+
+impl SearchScratch {
+    /// Jump point search on `grid` from padded id `s` to `t`; the same contract as
+    /// [`SearchScratch::run`] (every cell of the path, `s..=t`, and its cost). `expanded`
+    /// counts the jump points expanded.
+    fn run_jps(&mut self, grid: &OccupancyGrid, s: usize, t: usize) -> Option<(Vec<usize>, f64)> {
+        let pd = grid.padded_dims();
+        let coords = |id: usize| -> [i64; 3] {
+            let x = id % pd[0];
+            let yz = id / pd[0];
+            [x as i64, (yz % pd[1]) as i64, (yz / pd[1]) as i64]
+        };
+        let jumps = Jumps::new(grid);
+        let oct = Octile::new(&grid.resolution());
+        let tc = coords(t);
+        let h = |id: usize| {
+            let c = coords(id);
+            oct.dist([c[0] - tc[0], c[1] - tc[1], c[2] - tc[2]])
+        };
+        let bits = grid.free_bits();
+        let SearchScratch {
+            openable,
+            stops,
+            cells,
+            open,
+            expanded,
+        } = self;
+        openable.clear(); // unused by the JPS (closed cells are flagged in `via`)
+        stops.compute(grid, &jumps);
+        let ctx = Ctx {
+            bits,
+            stops,
+            t,
+            pd: [pd[0] as i64, pd[1] as i64],
+        };
+        cells.reset_with_parents(grid.padded_len());
+        open.reset();
+        *expanded = 0;
+
+        let slot = cells.slot_or_alloc(s);
+        cells.g[slot] = 0.0;
+        cells.via[slot] = VIA_ROOT;
+        cells.parent[slot] = s as u32;
+        open.push(quantize(h(s)), s as u32);
+        let all: Vec<u8> = (0..26).collect();
+        let mut succ: Vec<u8> = Vec::with_capacity(26);
+        while let Some((_, id)) = open.pop() {
+            let id = id as usize;
+            let slot = cells.slot(id).expect("an open cell has been reached");
+            let via = cells.via[slot];
+            if via & CLOSED != 0 {
+                continue; // stale entry
+            }
+            cells.via[slot] = via | CLOSED;
+            *expanded += 1;
+            let g = cells.g[slot];
+            if id == t {
+                let mut jp = vec![t];
+                let mut c = t;
+                while c != s {
+                    c = cells.parent[cells.slot(c).expect("path cells are reached")] as usize;
+                    jp.push(c);
+                }
+                jp.reverse();
+                let mut path = vec![s];
+                for w in jp.windows(2) {
+                    let (a, b) = (w[0], w[1]);
+                    let k = (cells.via[cells.slot(b).expect("reached")] & !CLOSED) as usize - 1;
+                    let off = jumps.moves[k].off;
+                    let mut c = a;
+                    while c != b {
+                        c = (c as isize + off) as usize;
+                        path.push(c);
+                    }
+                }
+                return Some((path, g));
+            }
+            succ.clear();
+            if via == VIA_ROOT {
+                succ.extend_from_slice(&all);
+            } else {
+                let k = via as usize - 1;
+                succ.extend_from_slice(jumps.subs(k));
+                succ.push(k as u8);
+                for f in &jumps.forced[k] {
+                    let blocked = f.m[..f.nm as usize]
+                        .iter()
+                        .all(|&o| !free_at(bits, (id as isize + o) as usize));
+                    if blocked {
+                        succ.push(f.e);
+                    }
+                }
+            }
+            for &e in &succ {
+                let Some((n, steps)) = jumps.jump(&ctx, id, e as usize) else {
+                    continue;
+                };
+                let ng = g + steps as f64 * jumps.moves[e as usize].cost;
+                let ns = cells.slot_or_alloc(n);
+                let v = cells.via[ns];
+                if v != 0 && (v & CLOSED != 0 || ng >= cells.g[ns]) {
+                    continue;
+                }
+                cells.g[ns] = ng;
+                cells.via[ns] = e + 1;
+                cells.parent[ns] = id as u32;
+                open.push(quantize(ng + h(n)), n as u32);
             }
         }
         None

@@ -4,7 +4,8 @@
 use nalgebra::Vector3;
 use quadpilot::occupancy::OccupancyGrid;
 use quadpilot::planner::{
-    plan, plan_on_grid, plan_on_grid_with, prune, Obstacle, PlanError, PlanOptions, SearchScratch,
+    plan, plan_on_grid, plan_on_grid_using, plan_on_grid_with, prune, Obstacle, PlanError,
+    PlanOptions, Search, SearchScratch,
 };
 use quadpilot::world::{polyline_length, Aabb, World};
 use std::cmp::Reverse;
@@ -228,6 +229,126 @@ fn astar_cost_equals_dijkstra_on_random_maps() {
     assert!(no_path > 0, "no disconnected cases exercised");
 }
 
+/// A cluttered random world: many small blocks (pillars, slabs, specks) so that jump point
+/// search meets forced neighbours of every kind, in a box of a few metres.
+fn cluttered_world(rng: &mut Rng) -> World {
+    let size = Vector3::new(
+        rng.uniform(1.0, 3.0),
+        rng.uniform(1.0, 3.0),
+        rng.uniform(0.6, 2.0),
+    );
+    let bounds = Aabb {
+        min: Vector3::zeros(),
+        max: size,
+    };
+    let nb = 4 + (rng.next() % 30) as usize;
+    let blocks = (0..nb)
+        .map(|_| {
+            let c = Vector3::new(
+                rng.uniform(0.0, size.x),
+                rng.uniform(0.0, size.y),
+                rng.uniform(0.0, size.z),
+            );
+            // Mostly thin in one or two axes: walls, posts and beams.
+            let mut h = Vector3::new(
+                rng.uniform(0.02, 0.5),
+                rng.uniform(0.02, 0.5),
+                rng.uniform(0.02, 0.6),
+            );
+            h[(rng.next() % 3) as usize] = rng.uniform(0.01, 0.08);
+            Aabb {
+                min: c - h,
+                max: c + h,
+            }
+        })
+        .collect();
+    World { bounds, blocks }
+}
+
+/// Jump point search against the reference A* on the same grids: ≥ 200 seeded random worlds,
+/// anisotropic resolutions, random free cell pairs. Equal optimal `grid_cost`, equal no-path
+/// answers, a dense path of 26-neighbour free cells whose length is that cost, and the same
+/// endpoint handling and pruning contract (`assert_valid`).
+#[test]
+fn jps_cost_equals_astar_on_random_worlds() {
+    let mut rng = Rng(0x5DEE_CE66_D1CE_4E5B);
+    let (mut worlds, mut compared, mut no_path, mut fewer) = (0, 0, 0, 0);
+    let mut scratch = SearchScratch::new();
+    for map in 0..240 {
+        let world = if map % 2 == 0 {
+            cluttered_world(&mut rng)
+        } else {
+            random_world(&mut rng)
+        };
+        let res = if map % 3 == 0 {
+            Vector3::repeat(rng.uniform(0.04, 0.15))
+        } else {
+            Vector3::new(
+                rng.uniform(0.04, 0.2),
+                rng.uniform(0.04, 0.2),
+                rng.uniform(0.04, 0.3),
+            )
+        };
+        let infl = rng.uniform(0.0, 0.2);
+        let opts = PlanOptions {
+            resolution: res,
+            inflation: infl,
+        };
+        let grid = OccupancyGrid::build(&world, res, infl);
+        worlds += 1;
+        for _ in 0..3 {
+            let (Some(sc), Some(gc)) = (
+                random_free_cell(&mut rng, &grid),
+                random_free_cell(&mut rng, &grid),
+            ) else {
+                continue;
+            };
+            let (s, g) = (grid.center(sc), grid.center(gc));
+            let run = |scratch: &mut SearchScratch, search| {
+                plan_on_grid_using(scratch, &grid, &world, s, g, &opts, search)
+            };
+            let astar = run(&mut scratch, Search::AStar);
+            let jps = run(&mut scratch, Search::Jps);
+            match (jps, astar) {
+                (Ok(j), Ok(a)) => {
+                    assert!(
+                        (j.grid_cost - a.grid_cost).abs() <= 1e-9 * (1.0 + a.grid_cost),
+                        "map {map}: JPS {} vs A* {} (res {res:?}, {s:?} -> {g:?})",
+                        j.grid_cost,
+                        a.grid_cost
+                    );
+                    let cost = polyline_length(&j.dense_path);
+                    assert!((cost - a.grid_cost).abs() <= 1e-9 * (1.0 + cost));
+                    for w in j.dense_path.windows(2) {
+                        let (ca, cb) =
+                            (grid.index_of(&w[0]).unwrap(), grid.index_of(&w[1]).unwrap());
+                        assert!(grid.is_free(ca) && grid.is_free(cb));
+                        assert!(
+                            (0..3).all(|k| ca[k].abs_diff(cb[k]) <= 1),
+                            "map {map}: jump in the dense path"
+                        );
+                    }
+                    assert_valid(&world, &j, s, g, infl);
+                    if j.expanded < a.expanded {
+                        fewer += 1;
+                    }
+                    compared += 1;
+                }
+                (Err(PlanError::NoPath { .. }), Err(PlanError::NoPath { .. })) => no_path += 1,
+                (j, a) => panic!("map {map}: JPS {j:?} vs A* {a:?}"),
+            }
+        }
+    }
+    println!("{worlds} worlds: {compared} equal costs ({fewer} with fewer expansions), {no_path} agreed no-path cases");
+    assert!(worlds >= 200);
+    assert!(compared >= 400, "too few comparisons: {compared}");
+    assert!(no_path > 0, "no disconnected cases exercised");
+    assert!(
+        fewer > compared / 2,
+        "JPS expanded fewer nodes in only {fewer} of {compared}"
+    );
+}
+
 #[test]
 fn arbitrary_legal_endpoints_give_safe_paths() {
     let mut rng = Rng(42);
@@ -400,9 +521,24 @@ fn walled_off_goal_is_no_path() {
     let dt = t.elapsed();
     let grid = OccupancyGrid::build(&w, opts.resolution, opts.inflation);
     match e {
-        PlanError::NoPath { expanded } => {
+        // The JPS expands jump points only: far fewer than the free cells.
+        PlanError::NoPath { expanded } => assert!(expanded <= grid.free_count()),
+        other => panic!("{other:?}"),
+    }
+    // A* closes every cell it can reach: it exhausted the outside component, most of the
+    // free space.
+    let astar = plan_on_grid_using(
+        &mut SearchScratch::new(),
+        &grid,
+        &w,
+        Vector3::new(1.0, 1.0, 1.5),
+        Vector3::new(16.0, 16.0, 1.5),
+        &opts,
+        Search::AStar,
+    );
+    match astar {
+        Err(PlanError::NoPath { expanded }) => {
             assert!(expanded <= grid.free_count());
-            // It exhausted the outside component: most of the free space.
             assert!(expanded > grid.free_count() / 2);
         }
         other => panic!("{other:?}"),
