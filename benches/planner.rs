@@ -7,7 +7,13 @@
 //! for the map's size, the straight segment where it is clear, else A*), with a sweep of the
 //! north leg over resolutions (the measurement behind the rule's cell budget).
 //!
-//! Run with `cargo bench --bench planner` (`-- field` for the fields alone).
+//! Group `jps_vs_astar` (issue 12 item 8) times the jump point search (the default) against the
+//! plain A* it replaced on the same prebuilt grids in the same run: the maze at 0.1 m, the window
+//! at 0.05 m (12M voxels) and every other course map at its own resolution, each printed once
+//! with both searches' expansions and costs (which must agree).
+//!
+//! Run with `cargo bench --bench planner` (`-- field` for the fields alone, `-- jps_vs_astar`
+//! for the comparison).
 
 use criterion::{criterion_group, criterion_main, Criterion, SamplingMode};
 use nalgebra::Vector3;
@@ -15,7 +21,8 @@ use quadpilot::flight::prepare::{plan_route, Leg, PlanningGrid};
 use quadpilot::mission::{self, Mission};
 use quadpilot::occupancy::OccupancyGrid;
 use quadpilot::planner::{
-    plan, plan_on_grid, plan_on_grid_with, prune, Plan, PlanError, PlanOptions, SearchScratch,
+    plan, plan_on_grid, plan_on_grid_using, plan_on_grid_with, prune, Plan, PlanError, PlanOptions,
+    Search, SearchScratch,
 };
 use quadpilot::world::{Aabb, World};
 use std::hint::black_box;
@@ -383,10 +390,102 @@ fn field(c: &mut Criterion) {
     group.finish();
 }
 
+/// One line per map: both searches on the same grid (fresh scratch each, best of `n`), their
+/// expansions and the equal optimal cost.
+fn compare_line(
+    label: &str,
+    world: &World,
+    s: Vector3<f64>,
+    g: Vector3<f64>,
+    opts: &PlanOptions,
+    n: usize,
+) {
+    let grid = OccupancyGrid::build(world, opts.resolution, opts.inflation);
+    let mut scratch = SearchScratch::new();
+    let mut run = |search| {
+        let mut best = f64::INFINITY;
+        let mut plan = None;
+        for _ in 0..n {
+            let t = Instant::now();
+            let p = plan_on_grid_using(&mut scratch, &grid, world, s, g, opts, search);
+            best = best.min(t.elapsed().as_secs_f64() * 1e3);
+            plan = Some(p);
+        }
+        (best, plan.unwrap())
+    };
+    let (ta, a) = run(Search::AStar);
+    let (tj, j) = run(Search::Jps);
+    match (a, j) {
+        (Ok(a), Ok(j)) => {
+            assert!((a.grid_cost - j.grid_cost).abs() <= 1e-9 * (1.0 + a.grid_cost));
+            println!(
+                "{label}: A* {ta:.2} ms ({} expanded) vs JPS {tj:.2} ms ({} jump points) = \
+                 {:.1}x; grid cost {:.4} m both; pruned path {:.3} m (A*) / {:.3} m (JPS)",
+                a.expanded,
+                j.expanded,
+                ta / tj,
+                a.grid_cost,
+                a.path_length,
+                j.path_length
+            );
+        }
+        (a, j) => println!("{label}: A* {a:?} / JPS {j:?}"),
+    }
+}
+
+/// The JPS against the A* it replaced, same grids, same run: the course maze at 0.1 m and
+/// window at 0.05 m (the issue's two targets), then every mission of `missions/` as `fly` plans
+/// it (its own resolution and inflation, start to goal).
+fn jps_vs_astar(c: &mut Criterion) {
+    let mut cases: Vec<(String, World, Vector3<f64>, Vector3<f64>, PlanOptions)> = vec![];
+    for (name, res) in [("test_maze.json", 0.1), ("test_window.json", 0.05)] {
+        let (world, s, g) = load(name);
+        let label = format!("{} {res} m", name.trim_end_matches(".json"));
+        cases.push((label, world, s, g, PlanOptions::uniform(res, 0.35)));
+    }
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("missions");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    files.sort();
+    for path in files {
+        let m = mission::load(&path).unwrap_or_else(|e| panic!("{e}"));
+        let opts = PlanOptions {
+            resolution: m.resolution,
+            inflation: m.inflation(),
+        };
+        let label = format!("mission {} {} m", m.name, m.resolution.x);
+        cases.push((label, m.world.clone(), m.start, m.goal, opts));
+    }
+    let mut group = c.benchmark_group("jps_vs_astar");
+    group.sample_size(10);
+    for (label, world, s, g, opts) in &cases {
+        let (world, s, g, opts) = (world, *s, *g, *opts);
+        let n = if opts.resolution.x < 0.1 { 3 } else { 10 };
+        compare_line(label, world, s, g, &opts, n);
+        let grid = OccupancyGrid::build(world, opts.resolution, opts.inflation);
+        if plan_on_grid(&grid, world, s, g, &opts).is_err() {
+            continue; // the line above says why
+        }
+        for (search, tag) in [(Search::AStar, "astar"), (Search::Jps, "jps")] {
+            let mut scratch = SearchScratch::new();
+            group.bench_function(format!("{label}/{tag}+prune_on_prebuilt_grid"), |b| {
+                b.iter(|| {
+                    plan_on_grid_using(&mut scratch, black_box(&grid), world, s, g, &opts, search)
+                        .unwrap()
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
 criterion_group! {
     name = benches;
     // No plots: the plotters backend needs system fonts this machine may not have.
     config = Criterion::default().without_plots();
-    targets = maze, walled_off_goal, large, field
+    targets = maze, walled_off_goal, large, field, jps_vs_astar
 }
 criterion_main!(benches);

@@ -957,7 +957,8 @@ impl SearchScratch {
 /// `grid_cost`; they may return different paths among equal-cost ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Search {
-    /// Jump point search over the 26-connected grid (the default; see [`Jumps`]).
+    /// Jump point search over the 26-connected grid (the default; its optimality argument is
+    /// on the private `Jumps` tables in this file).
     #[default]
     Jps,
     /// The plain A* (kept as the reference the JPS is tested against, and as a fallback).
