@@ -190,7 +190,7 @@ fn no_path_vs_maze() {
         v[v.len() / 2]
     };
     println!(
-        "walled-off no-path vs maze plan (grid + A*), median of 9 interleaved rounds: maze \
+        "walled-off no-path vs maze plan (grid + search), median of 9 interleaved rounds: maze \
          {:.2} ms, no-path {:.1} ms, no-path / maze = {:.0}x",
         median(maze_s) * 1e3,
         median(walled_s) * 1e3,
@@ -433,11 +433,14 @@ fn compare_line(
     }
 }
 
+/// A labelled planning problem: world, start, goal, options.
+type Case = (String, World, Vector3<f64>, Vector3<f64>, PlanOptions);
+
 /// The JPS against the A* it replaced, same grids, same run: the course maze at 0.1 m and
 /// window at 0.05 m (the issue's two targets), then every mission of `missions/` as `fly` plans
 /// it (its own resolution and inflation, start to goal).
 fn jps_vs_astar(c: &mut Criterion) {
-    let mut cases: Vec<(String, World, Vector3<f64>, Vector3<f64>, PlanOptions)> = vec![];
+    let mut cases: Vec<Case> = vec![];
     for (name, res) in [("test_maze.json", 0.1), ("test_window.json", 0.05)] {
         let (world, s, g) = load(name);
         let label = format!("{} {res} m", name.trim_end_matches(".json"));

@@ -1227,14 +1227,14 @@ impl FaceStops {
             + self.tmp.iter().map(|m| m.len() * 8).sum::<usize>()
     }
 
-    fn compute(&mut self, grid: &OccupancyGrid, _jumps: &Jumps) {
+    fn compute(&mut self, grid: &OccupancyGrid) {
         let bits = grid.free_bits();
         let pd = grid.padded_dims();
         let n = bits.len();
         let strides = [1isize, pd[0] as isize, (pd[0] * pd[1]) as isize];
         let FaceStops { masks, tmp } = self;
         let [q, d] = tmp;
-        for f in 0..6 {
+        for (f, m) in masks.iter_mut().enumerate() {
             let (axis, sign) = (f / 2, if f % 2 == 1 { 1 } else { -1 });
             let a = strides[axis] * sign;
             let (u, v) = (strides[(axis + 1) % 3], strides[(axis + 2) % 3]);
@@ -1242,7 +1242,6 @@ impl FaceStops {
             q.extend((0..n).map(|w| !bits[w] & shifted(bits, w, a)));
             d.clear();
             d.extend((0..n).map(|w| shifted(q, w, -u) | q[w] | shifted(q, w, u)));
-            let m = &mut masks[f];
             m.clear();
             m.extend((0..n).map(|w| !bits[w] | shifted(d, w, -v) | d[w] | shifted(d, w, v)));
         }
@@ -1303,7 +1302,7 @@ impl SearchScratch {
             expanded,
         } = self;
         openable.clear(); // unused by the JPS (closed cells are flagged in `via`)
-        stops.compute(grid, &jumps);
+        stops.compute(grid);
         let ctx = Ctx {
             bits,
             stops,
