@@ -258,8 +258,8 @@ pub fn plan_on_grid_with(
     plan_on_grid_using(scratch, grid, world, start, goal, opts, Search::default())
 }
 
-/// [`plan_on_grid_with`] with the grid search chosen explicitly: [`Search::Jps`] (what every
-/// other entry point uses) or the plain [`Search::AStar`]. Both return the optimal
+/// [`plan_on_grid_with`] with the grid search chosen explicitly: the plain [`Search::AStar`]
+/// (what every other entry point uses) or the jump point search [`Search::Jps`]. Both return the optimal
 /// `grid_cost`; endpoint handling and pruning are the same. `expanded` counts the cells A*
 /// closed, or the jump points the JPS expanded.
 pub fn plan_on_grid_using(
@@ -957,11 +957,14 @@ impl SearchScratch {
 /// `grid_cost`; they may return different paths among equal-cost ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Search {
-    /// Jump point search over the 26-connected grid (the default; its optimality argument is
-    /// on the private `Jumps` tables in this file).
-    #[default]
+    /// Jump point search over the 26-connected grid (its optimality argument is on the private
+    /// `Jumps` tables in this file). 2–5× faster than A* on the course maps, same cost; not yet
+    /// the default: among the equal-cost paths it returns ones the time allocation flies
+    /// slower (window: 17.08 s against A*'s path's 16.19 s under jerk, 30.9 s against 16.7 s
+    /// under snap), which is the allocation's weakness to fix before switching.
     Jps,
-    /// The plain A* (kept as the reference the JPS is tested against, and as a fallback).
+    /// The plain A* (the default, and the reference the JPS is tested against).
+    #[default]
     AStar,
 }
 
