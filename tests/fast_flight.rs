@@ -123,8 +123,8 @@ fn every_limit_holds_on_every_course_map_at_every_millisecond() {
 }
 
 /// The maze's targets (exact lockstep figures; README "Fast flight"): lab ≤ 10 s at ≤ 1 cm RMS
-/// (measured 8.18 s, 0.22 cm), race ≤ 5.0 s with no collision, clearance ≥ 0.25 m, max error
-/// ≤ 5 cm, peak thrust ≤ 85 %, tilt ≤ 45° (measured 4.75 s, 3.2 cm max, 0.34 m clearance).
+/// (measured 8.08 s, 0.22 cm), race ≤ 5.0 s with no collision, clearance ≥ 0.25 m, max error
+/// ≤ 5 cm, peak thrust ≤ 85 %, tilt ≤ 45° (measured 4.56 s, 2.8 cm max, 0.37 m clearance).
 ///
 /// Fails if either profile misses a target, or if the flown peaks leave the limits.
 #[test]
@@ -132,13 +132,13 @@ fn the_maze_flies_lab_under_10_s_and_race_under_5_s() {
     let maze = root().join("missions/maze.json");
     let lab = fly(&maze, "lab");
     assert!(lab.reached_goal && !lab.collided, "{lab:?}");
-    assert_eq!(lab.flight_time_s, 8.18, "{lab:?}");
+    assert_eq!(lab.flight_time_s, 8.08, "{lab:?}");
     assert!(lab.rms_error_m <= 0.01, "{lab:?}");
     assert_eq!(lab.profile, "lab");
 
     let race = fly(&maze, "race");
     assert!(race.reached_goal && !race.collided, "{race:?}");
-    assert_eq!(race.flight_time_s, 4.75, "{race:?}");
+    assert_eq!(race.flight_time_s, 4.56, "{race:?}");
     assert!(race.min_clearance_m >= 0.25, "{race:?}");
     assert!(race.max_error_m <= 0.05, "{race:?}");
     assert!(race.peak_thrust_fraction <= 0.85, "{race:?}");

@@ -544,6 +544,9 @@ fn fit_impl(
     if pts.len() == 1 {
         return Ok(hold_fit(world, pts[0], merged, zoned, opts));
     }
+    if let Some(l) = opts.limits() {
+        (pts, speeds) = split_long_legs(&pts, &speeds, zoned, &l);
+    }
     let rounds = opts.max_iterations.max(1);
     let mut inserted = Vec::new();
     let mut per_segment = Vec::new();
@@ -695,6 +698,45 @@ fn timed(
             None,
         )),
     }
+}
+
+/// A leg longer than this many ramp lengths (v²/a at the leg's speed limit and the level
+/// acceleration) is cut into equal pieces before timing.
+pub const LONG_LEG_RAMPS: f64 = 4.0;
+/// At most this many pieces per leg.
+pub const LONG_LEG_PIECES: usize = 4;
+
+/// Cut long straight legs into up to [`LONG_LEG_PIECES`] equal pieces on the leg (so the
+/// polyline, and its clearance, is unchanged); each piece keeps the leg's zone speed.
+///
+/// Why: one quintic cannot cruise — a lone rest-to-rest one peaks at 15/8 of its mean speed —
+/// so a long leg as one segment is flown far below the speed limit, and it is the segment whose
+/// knots its short neighbours pin (see [`super::timing::stretch_caps`]). On field_6km's 2–3 km
+/// legs this took the optimal allocation from 13 000 s to 12 180 s and `limits` from 34 200 s
+/// to 24 600 s, with fewer repair rounds.
+fn split_long_legs(
+    pts: &[Vector3<f64>],
+    speeds: &[f64],
+    zoned: bool,
+    l: &KinematicLimits,
+) -> (Vec<Vector3<f64>>, Vec<f64>) {
+    let accel = l.max_accel.min(l.level_accel());
+    let mut out = Vec::with_capacity(pts.len());
+    let mut out_speed = Vec::with_capacity(speeds.len());
+    for (i, w) in pts.windows(2).enumerate() {
+        let v = if zoned { speeds[i] } else { l.max_speed };
+        let leg = LONG_LEG_RAMPS * v * v / accel;
+        let d = (w[1] - w[0]).norm();
+        let n = ((d / leg).ceil() as usize).clamp(1, LONG_LEG_PIECES);
+        for k in 0..n {
+            out.push(w[0] + (w[1] - w[0]) * (k as f64 / n as f64));
+            if zoned {
+                out_speed.push(speeds[i]);
+            }
+        }
+    }
+    out.push(*pts.last().unwrap());
+    (out, out_speed)
 }
 
 /// The lowest sampled clearance of a trajectory: where, when, on which segment.

@@ -666,32 +666,59 @@ pub fn retime_zoned(
     let (limits, speeds) = unzoned(limits, speeds);
     let limits = &limits;
     let mut t = durations.to_vec();
+    let cap = stretch_caps(waypoints, limits, speeds);
     let mut ratios = Vec::with_capacity(t.len());
     let mut traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
     let mut passes = 0;
+    // The best durations seen, by their total after the global scaling (λ_max · Σ t).
+    let mut best_t: Option<(f64, Vec<f64>)> = None;
+    let mut ratios_of_traj = false;
     for _ in 0..local_passes {
         segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
         let worst = ratios.iter().cloned().fold(0.0, f64::max);
         let best = ratios.iter().cloned().fold(f64::INFINITY, f64::min);
+        let scaled = worst * t.iter().sum::<f64>();
+        if best_t.as_ref().is_none_or(|(c, _)| scaled < *c) {
+            best_t = Some((scaled, t.clone()));
+        }
         if worst <= 1.0 && best >= 0.9 {
+            ratios_of_traj = true;
             break;
         }
         // Stretch violators, shrink the ones well inside (bounded steps: a segment's peak also
-        // depends on its neighbours).
+        // depends on its neighbours), never past a segment's cap (see [`stretch_caps`]).
         if speeds.is_some() {
             smooth_stretch(&mut ratios);
         }
-        for (ti, r) in t.iter_mut().zip(&ratios) {
-            *ti *= r.clamp(0.8, 2.0);
+        for ((ti, r), c) in t.iter_mut().zip(&ratios).zip(&cap) {
+            let stretched = *ti * r.clamp(0.8, 2.0);
+            *ti = if stretched > *ti {
+                stretched.min(c.max(*ti))
+            } else {
+                stretched
+            };
         }
         traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
         passes += 1;
     }
+    if !ratios_of_traj {
+        segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
+    }
+    // A pass that made things worse (a stretched segment whose knots its short neighbours pin
+    // loops further out the longer it gets) is undone: keep the best durations seen.
+    if let Some((c, tb)) = best_t {
+        let worst = ratios.iter().cloned().fold(0.0, f64::max);
+        if c < worst * t.iter().sum::<f64>() {
+            t = tb;
+            traj = Trajectory::min_jerk_with_boundary(waypoints, &t, bc)?;
+            segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
+        }
+    }
     // Global scaling; exact for rest-to-rest, repeated for other boundary conditions.
     let mut global = 1.0;
     let mut peak = 0.0;
+    // `ratios` are always those of `traj` here.
     for _ in 0..4 {
-        segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
         let lambda = ratios.iter().cloned().fold(0.0, f64::max);
         peak = lambda;
         if (0.999..=1.0).contains(&lambda) || lambda == 0.0 {
@@ -721,6 +748,43 @@ pub fn retime_zoned(
             peak_ratio: peak * RETIME_MARGIN,
         },
     ))
+}
+
+/// Peak speed of a rest-to-rest minimum-jerk (quintic) segment over its mean speed, 15/8.
+const QUINTIC_PEAK_SPEED: f64 = 1.875;
+/// Peak acceleration of a rest-to-rest quintic of length d and duration T, over d/T²: 10/√3.
+const QUINTIC_PEAK_ACCEL: f64 = 5.773_502_691_896_258;
+/// How far past its rest-to-rest time [`retime_zoned`] may stretch one segment.
+pub const STRETCH_CAP: f64 = 2.0;
+
+/// The longest duration the local passes of [`retime_zoned`] give each segment:
+/// [`STRETCH_CAP`] × the time a lone rest-to-rest quintic over its length needs at the speed
+/// and level-acceleration limits (peak speed 15/8 d/T, peak acceleration 10/√3 d/T²).
+///
+/// Why: a segment's ratio is the time scale its worst sample needs if *everything* were
+/// scaled; stretching one segment alone does not scale the velocity and acceleration at its
+/// knots, which its neighbours share. A long leg beside short segments that violates at its
+/// ends (the knots' state, pinned by the short ones) gets *worse* when stretched: with the
+/// knot's velocity and acceleration fixed, a longer quintic swings further out and back
+/// (faster), so its ratio grows with its duration, and the passes doubled it every time — a
+/// 20 m hall leg reached 21 000 s in 12 passes and the global scaling then made the whole
+/// trajectory 55 million s long, looping kilometres outside the map (field_6km: 8·10⁹ s). A
+/// segment already given more than its own length needs is not the one to stretch; its
+/// neighbours (which the passes stretch too) are.
+pub fn stretch_caps(
+    waypoints: &[Vector3<f64>],
+    limits: &KinematicLimits,
+    speeds: Option<&[f64]>,
+) -> Vec<f64> {
+    let accel = limits.max_accel.min(limits.level_accel());
+    lengths(waypoints)
+        .enumerate()
+        .map(|(i, d)| {
+            let v = speeds.map_or(limits.max_speed, |s| s[i]);
+            let rest = (QUINTIC_PEAK_SPEED * d / v).max((QUINTIC_PEAK_ACCEL * d / accel).sqrt());
+            STRETCH_CAP * rest
+        })
+        .collect()
 }
 
 /// Local passes [`optimize`] gives [`retime_zoned`] before its descent.
@@ -1005,6 +1069,61 @@ mod tests {
         assert!(r[1] > 1.0 && r[7] > 1.0); // three neighbours away: 1.6^(1/8)
         assert!((r[0] - 0.9).abs() < 1e-12); // four away: untouched
         assert!((r[9] - 0.9).abs() < 1e-12); // shrinks only as much as its neighbours allow
+    }
+
+    /// Issue 11: long legs beside short ones (the hall's and field_6km's routes) made the
+    /// balancing passes double the long segments every pass (their knots pinned by the short
+    /// neighbours, they loop further out the longer they get) and the global scaling then made
+    /// the whole trajectory millions of seconds long. No segment may take longer than a few
+    /// times what a rest-to-rest quintic over its length needs at the limits.
+    ///
+    /// Fails if any segment of the retimed (`limits`) or optimised (lab profile) trajectory
+    /// exceeds 4 × (1.875 d / v + √(5.77 d / a)).
+    #[test]
+    fn no_segment_blows_up_beside_short_neighbours() {
+        let lab = crate::flight::prepare::profile_limits(
+            &qp_sitl::params::FlightProfile::LAB,
+            CRAZYFLIE_THRUST_TO_MASS,
+            None,
+            None,
+        );
+        let heuristic = KinematicLimits::crazyflie();
+        // A tour of 20 m legs joined by 1–1.5 m jogs, turning at every knot.
+        let mut w = vec![Vector3::new(0.0, 0.0, 1.0)];
+        for k in 0..6 {
+            let l = *w.last().unwrap();
+            let (long, jog) = if k % 2 == 0 {
+                (Vector3::new(20.0, 0.0, 0.0), Vector3::new(0.3, 1.3, 0.2))
+            } else {
+                (Vector3::new(-20.0, 0.0, 0.0), Vector3::new(-0.4, 1.0, -0.2))
+            };
+            w.push(l + long);
+            w.push(l + long + jog);
+        }
+        let bc = BoundaryConditions::rest();
+        for (name, limits) in [("limits", heuristic), ("lab", lab)] {
+            let t0 = trapezoid_durations(
+                &w,
+                limits.max_speed,
+                limits.max_accel.min(limits.level_accel()),
+            );
+            let retimed = retime(&w, &t0, &bc, &limits, OPTIMAL_LOCAL_PASSES)
+                .unwrap()
+                .0;
+            let optimal = optimize(&w, &t0, &bc, &limits, None).unwrap().0;
+            let accel = limits.max_accel.min(limits.level_accel());
+            for (what, traj) in [("retime", &retimed), ("optimize", &optimal)] {
+                for (i, (t, d)) in traj.durations().iter().zip(lengths(&w)).enumerate() {
+                    let bound = 4.0
+                        * (QUINTIC_PEAK_SPEED * d / limits.max_speed)
+                            .max((QUINTIC_PEAK_ACCEL * d / accel).sqrt());
+                    assert!(
+                        *t <= bound,
+                        "{name} {what}: segment {i} ({d:.1} m) {t:.1} s > {bound:.1} s"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
