@@ -176,25 +176,15 @@ impl KinematicLimits {
         acc: &Vector3<f64>,
         jerk: &Vector3<f64>,
     ) -> f64 {
-        let mut r = (vel.norm() / self.max_speed).max((acc.norm() / self.max_accel).sqrt());
-        if let Some(j) = self.max_jerk {
-            r = r.max((jerk.norm() / j).cbrt());
-        }
-        if let Some(th) = self.thrust {
-            // Largest u = 1/λ² with |u a + g e3| ≤ L: u²|a|² + 2u a_z g + g² − L² ≤ 0.
-            let l = th.max_specific_thrust();
-            let a2 = acc.norm_squared();
-            if a2 > 0.0 {
-                let b = acc.z * GRAVITY;
-                let disc = b * b - a2 * (GRAVITY * GRAVITY - l * l);
-                let u = (-b + disc.sqrt()) / a2;
-                r = r.max(1.0 / u.sqrt());
-            }
-        }
-        if let Some(att) = self.attitude {
-            r = r.max(att.required_scale(acc, jerk));
-        }
-        r
+        let tan = self.tilt_tan();
+        let mut e = Extremes::EMPTY;
+        e.add(self, tan, vel, acc, jerk);
+        e.scale(self, tan)
+    }
+
+    /// tan of the tilt limit (0 without attitude limits), computed once per run of samples.
+    fn tilt_tan(&self) -> f64 {
+        self.attitude.map_or(0.0, |a| a.max_tilt.tan())
     }
 
     /// Whether these limits can be met at all by a vehicle at rest and moving level: the
@@ -251,6 +241,121 @@ impl KinematicLimits {
             a = a.min(GRAVITY * att.max_tilt.tan());
         }
         a
+    }
+}
+
+/// The raw extremes, per limit, of a run of flat samples: [`KinematicLimits::required_scale`]
+/// is a monotone function (a root) of one raw quantity per limit, so its maximum over a run is
+/// the function of the extreme — one root per limit and run instead of a `sqrt`, two `cbrt` and
+/// a `tan` per sample (the allocation's descent evaluates millions of samples).
+#[derive(Debug, Clone, Copy)]
+struct Extremes {
+    speed2: f64,
+    accel2: f64,
+    jerk2: f64,
+    /// Smallest u = 1/λ² the thrust ceiling allows.
+    thrust_u: f64,
+    /// Largest |a_h| − tan θ a_z.
+    tilt: f64,
+    /// Smallest u at which the thrust floor is first violated.
+    floor_u: f64,
+    /// Largest (|j_⊥| / |a + g e3|)².
+    rate2: f64,
+    /// A sample with no thrust at all (the body rate is unbounded).
+    singular: bool,
+}
+
+impl Extremes {
+    const EMPTY: Extremes = Extremes {
+        speed2: 0.0,
+        accel2: 0.0,
+        jerk2: 0.0,
+        thrust_u: f64::INFINITY,
+        tilt: 0.0,
+        floor_u: f64::INFINITY,
+        rate2: 0.0,
+        singular: false,
+    };
+
+    #[inline]
+    fn add(
+        &mut self,
+        lim: &KinematicLimits,
+        tan: f64,
+        vel: &Vector3<f64>,
+        acc: &Vector3<f64>,
+        jerk: &Vector3<f64>,
+    ) {
+        let g = GRAVITY;
+        self.speed2 = self.speed2.max(vel.norm_squared());
+        let a2 = acc.norm_squared();
+        self.accel2 = self.accel2.max(a2);
+        if lim.max_jerk.is_some() {
+            self.jerk2 = self.jerk2.max(jerk.norm_squared());
+        }
+        if let Some(th) = lim.thrust {
+            // Largest u = 1/λ² with |u a + g e3| ≤ L: u²|a|² + 2u a_z g + g² − L² ≤ 0.
+            let l = th.max_specific_thrust();
+            if a2 > 0.0 {
+                let b = acc.z * g;
+                let disc = b * b - a2 * (g * g - l * l);
+                self.thrust_u = self.thrust_u.min((-b + disc.sqrt()) / a2);
+            }
+        }
+        if let Some(att) = lim.attitude {
+            // Tilt: |u a_h| ≤ tan θ (g + u a_z) ⇔ u (|a_h| − tan θ a_z) ≤ g tan θ, u = 1/λ².
+            let ah = (acc.x * acc.x + acc.y * acc.y).sqrt();
+            self.tilt = self.tilt.max(ah - tan * acc.z);
+            // Minimum thrust: u²|a|² + 2u a_z g + g² ≥ L², violated first at the smaller root.
+            let lmin = att.min_specific_thrust;
+            if a2 > 0.0 && acc.z < 0.0 {
+                let b = acc.z * g;
+                let disc = b * b - a2 * (g * g - lmin * lmin);
+                if disc >= 0.0 {
+                    let u1 = (-b - disc.sqrt()) / a2;
+                    if u1 > 0.0 {
+                        self.floor_u = self.floor_u.min(u1);
+                    }
+                }
+            }
+            // Body rate ω = |j_⊥| / |a + g e3|.
+            let f = acc + Vector3::new(0.0, 0.0, g);
+            let c2 = f.norm_squared();
+            if c2 > 1e-18 {
+                let jf = jerk.dot(&f);
+                let perp2 = (jerk.norm_squared() - jf * jf / c2).max(0.0);
+                self.rate2 = self.rate2.max(perp2 / c2);
+            } else {
+                self.singular = true;
+            }
+        }
+    }
+
+    /// The largest [`KinematicLimits::required_scale`] of the samples added.
+    fn scale(&self, lim: &KinematicLimits, tan: f64) -> f64 {
+        let mut r =
+            (self.speed2.sqrt() / lim.max_speed).max((self.accel2.sqrt() / lim.max_accel).sqrt());
+        if let Some(j) = lim.max_jerk {
+            r = r.max((self.jerk2.sqrt() / j).cbrt());
+        }
+        if lim.thrust.is_some() && self.thrust_u.is_finite() {
+            r = r.max(1.0 / self.thrust_u.sqrt());
+        }
+        if let Some(att) = lim.attitude {
+            if self.tilt > 0.0 {
+                r = r.max((self.tilt / (GRAVITY * tan)).sqrt());
+            }
+            if self.floor_u.is_finite() {
+                r = r.max(1.0 / self.floor_u.sqrt());
+            }
+            // Body rate scales as λ⁻³ at constant thrust: λ = (ω/ω_max)^⅓ (see
+            // [`AttitudeLimits::required_scale`]).
+            r = r.max((self.rate2.sqrt() / att.max_body_rate).cbrt());
+            if self.singular {
+                r = f64::INFINITY;
+            }
+        }
+        r
     }
 }
 
@@ -406,17 +511,20 @@ pub fn peak_ratio_dense(
     speeds: Option<&[f64]>,
 ) -> f64 {
     let mut r: f64 = 0.0;
+    let tan = limits.tilt_tan();
     for (i, seg) in traj.segments().iter().enumerate() {
         let mut lim = *limits;
         if let Some(s) = speeds {
             lim.max_speed = s[i];
         }
         let n = dense_count(seg.duration());
+        let mut e = Extremes::EMPTY;
         for k in 0..=n {
             let tau = seg.duration() * (k as f64 / n as f64);
             let [_, v, a, j, _] = seg.eval(tau);
-            r = r.max(lim.required_scale(&v, &a, &j));
+            e.add(&lim, tan, &v, &a, &j);
         }
+        r = r.max(e.scale(&lim, tan));
     }
     r
 }
@@ -581,21 +689,23 @@ pub fn segment_ratios_zoned(
     let n = RETIME_SAMPLES_PER_SEGMENT;
     // Ratios at each segment's two ends (zoned only).
     let mut ends: Vec<(f64, f64)> = Vec::new();
+    let tan = limits.tilt_tan();
     for (i, seg) in traj.segments().iter().enumerate() {
         let mut lim = *limits;
         if let Some(s) = speeds {
             lim.max_speed = s[i];
         }
-        let mut r: f64 = 0.0;
+        let mut e = Extremes::EMPTY;
         let mut first = 0.0;
         for k in 0..=n {
             let tau = seg.duration() * (k as f64 / n as f64);
             let [_, v, a, j, _] = seg.eval(tau);
-            r = r.max(lim.required_scale(&v, &a, &j));
-            if k == 0 {
-                first = r;
+            e.add(&lim, tan, &v, &a, &j);
+            if k == 0 && speeds.is_some() {
+                first = e.scale(&lim, tan);
             }
         }
+        let r = e.scale(&lim, tan);
         if speeds.is_some() {
             let [_, v, a, j, _] = seg.eval(seg.duration());
             ends.push((first, lim.required_scale(&v, &a, &j)));
@@ -954,6 +1064,7 @@ fn window_ratio(
     range: std::ops::Range<usize>,
 ) -> f64 {
     let n = RETIME_SAMPLES_PER_SEGMENT;
+    let tan = limits.tilt_tan();
     let mut r: f64 = 0.0;
     for i in range {
         let seg = &traj.segments()[i];
@@ -961,13 +1072,16 @@ fn window_ratio(
         if let Some(s) = speeds {
             lim.max_speed = s[i];
         }
+        let mut e = Extremes::EMPTY;
         for k in 0..=n {
             let tau = seg.duration() * (k as f64 / n as f64);
             let [_, v, a, j, _] = seg.eval(tau);
-            r = r.max(lim.required_scale(&v, &a, &j));
-            if r > RETIME_MARGIN {
-                return r / RETIME_MARGIN;
-            }
+            e.add(&lim, tan, &v, &a, &j);
+        }
+        r = r.max(e.scale(&lim, tan));
+        if r > RETIME_MARGIN {
+            // Over on this segment: the trial fails whatever the others say.
+            return r / RETIME_MARGIN;
         }
     }
     r / RETIME_MARGIN
