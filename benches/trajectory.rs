@@ -1,7 +1,7 @@
 //! Minimum-jerk solve cost: the O(m) block-tridiagonal solve (three axes) at 10/100/1000
 //! segments against the seed's dense 6m×6m nalgebra LU at 100 segments, in the same run; and the
-//! cost of sampling; and allocation + fit of the maze, time-optimal against the `limits`
-//! heuristic (issue 11).
+//! cost of sampling; and allocation + fit of the maze, the 30 m hall and the 6 km field,
+//! time-optimal against the `limits` heuristic (issue 11).
 //!
 //! `cargo bench --bench trajectory`
 
@@ -178,53 +178,64 @@ fn fit(c: &mut Criterion) {
     });
 }
 
-/// Issue 11: allocation + fit of the maze's planned route (the same waypoints `fly` fits),
+/// Issue 11: allocation + fit of a mission's planned route (the same waypoints `fly` fits),
 /// under the time-optimal allocation (lab and race profiles) against today's `limits`
-/// heuristic as the same-run baseline.
+/// heuristic as the same-run baseline: the maze, the 30 m hall with 160 blocks
+/// (tests/fixtures/hall/hall.json) and the 6 km field (tests/fixtures/field/field_6km.json).
 fn allocation(c: &mut Criterion) {
     use quadpilot::app::CommonArgs;
     use quadpilot::flight::{self, prepare};
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/maze.json");
-    let mut g = c.benchmark_group("allocation_fit/maze");
-    for (name, alloc) in [
-        ("optimal_lab", None),
-        ("optimal_race", None),
-        ("limits", Some("limits")),
+    for (group, file) in [
+        ("allocation_fit/maze", "missions/maze.json"),
+        ("allocation_fit/hall", "tests/fixtures/hall/hall.json"),
+        (
+            "allocation_fit/field_6km",
+            "tests/fixtures/field/field_6km.json",
+        ),
     ] {
-        let args = CommonArgs {
-            profile: Some(
-                if name == "optimal_race" {
-                    "race"
-                } else {
-                    "lab"
-                }
-                .into(),
-            ),
-            time_alloc: alloc.map(str::to_string),
-            ..CommonArgs::default()
-        };
-        let (mission, cfg) = args.load(&path).unwrap();
-        let prep = flight::prepare(&mission, &cfg).unwrap();
-        let route = prepare::Route {
-            legs: prep.legs.clone(),
-            dense_path: prep.dense_path.clone(),
-            waypoints: prep.waypoints.clone(),
-            zone_speed: vec![None; prep.waypoints.len() - 1],
-        };
-        let allocation = cfg
-            .allocation
-            .unwrap_or_else(|| flight::default_allocation(&mission, &cfg));
-        let opts = prepare::trajectory_options_for(
-            allocation,
-            prep.thrust_to_mass,
-            mission.robot_radius,
-            mission.margin,
-        );
-        g.bench_function(name, |b| {
-            b.iter(|| prepare::fit_route(black_box(&mission.world), &route, &opts).unwrap())
-        });
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
+        let mut g = c.benchmark_group(group);
+        g.sample_size(20);
+        for (name, alloc) in [
+            ("optimal_lab", None),
+            ("optimal_race", None),
+            ("limits", Some("limits")),
+        ] {
+            let args = CommonArgs {
+                profile: Some(
+                    if name == "optimal_race" {
+                        "race"
+                    } else {
+                        "lab"
+                    }
+                    .into(),
+                ),
+                time_alloc: alloc.map(str::to_string),
+                ..CommonArgs::default()
+            };
+            let (mission, cfg) = args.load(&path).unwrap();
+            let prep = flight::prepare(&mission, &cfg).unwrap();
+            let route = prepare::Route {
+                legs: prep.legs.clone(),
+                dense_path: prep.dense_path.clone(),
+                waypoints: prep.waypoints.clone(),
+                zone_speed: vec![None; prep.waypoints.len() - 1],
+            };
+            let allocation = cfg
+                .allocation
+                .unwrap_or_else(|| flight::default_allocation(&mission, &cfg));
+            let opts = prepare::trajectory_options_for(
+                allocation,
+                prep.thrust_to_mass,
+                mission.robot_radius,
+                mission.margin,
+            );
+            g.bench_function(name, |b| {
+                b.iter(|| prepare::fit_route(black_box(&mission.world), &route, &opts).unwrap())
+            });
+        }
+        g.finish();
     }
-    g.finish();
 }
 
 criterion_group!(benches, solve, sample, fit, allocation);
