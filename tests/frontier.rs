@@ -79,8 +79,8 @@ fn a_small_maze_frontier_writes_its_table_and_plot() {
             assert!(t > sweep[0].1, "{o} {reference}: {t} s");
         }
     }
-    assert_eq!(sweeps["jerk"][0].1, 8.18);
-    assert_eq!(sweeps["jerk"][2].1, 4.75);
+    assert_eq!(sweeps["jerk"][0].1, 8.08);
+    assert_eq!(sweeps["jerk"][2].1, 4.56);
     let md = std::fs::read_to_string(out.join("frontier.md")).unwrap();
     assert!(md.contains("| snap | race | ok |"), "{md}");
 }

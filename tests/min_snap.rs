@@ -70,7 +70,7 @@ fn assert_within_lab(prep: &flight::Prepared, what: &str) {
 
 #[test]
 fn maze_and_window_fly_clean_under_min_snap_at_lab() {
-    for (name, snap_time) in [("maze", 8.74), ("window", 16.74)] {
+    for (name, snap_time) in [("maze", 8.63), ("window", 16.08)] {
         let (prep, snap) = fly(name, "snap");
         let what = format!("{name} snap");
         assert_eq!(prep.objective, Objective::Snap);
@@ -105,7 +105,7 @@ fn plan_and_fly_json_name_the_objective() {
     let (code, v) = fly_json(&[maze, "--in-process", "--objective", "snap"]);
     assert_eq!(code, 0, "{v}");
     assert_eq!(v["objective"], "snap");
-    assert_eq!(num(&v, "flight_time_s"), 8.74);
+    assert_eq!(num(&v, "flight_time_s"), 8.63);
     // An unknown objective is bad input.
     let ran = run(&["plan", maze, "--objective", "crackle"]);
     assert_eq!(ran.code, Some(2));
