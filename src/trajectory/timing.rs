@@ -176,25 +176,15 @@ impl KinematicLimits {
         acc: &Vector3<f64>,
         jerk: &Vector3<f64>,
     ) -> f64 {
-        let mut r = (vel.norm() / self.max_speed).max((acc.norm() / self.max_accel).sqrt());
-        if let Some(j) = self.max_jerk {
-            r = r.max((jerk.norm() / j).cbrt());
-        }
-        if let Some(th) = self.thrust {
-            // Largest u = 1/λ² with |u a + g e3| ≤ L: u²|a|² + 2u a_z g + g² − L² ≤ 0.
-            let l = th.max_specific_thrust();
-            let a2 = acc.norm_squared();
-            if a2 > 0.0 {
-                let b = acc.z * GRAVITY;
-                let disc = b * b - a2 * (GRAVITY * GRAVITY - l * l);
-                let u = (-b + disc.sqrt()) / a2;
-                r = r.max(1.0 / u.sqrt());
-            }
-        }
-        if let Some(att) = self.attitude {
-            r = r.max(att.required_scale(acc, jerk));
-        }
-        r
+        let tan = self.tilt_tan();
+        let mut e = Extremes::EMPTY;
+        e.add(self, tan, vel, acc, jerk);
+        e.scale(self, tan)
+    }
+
+    /// tan of the tilt limit (0 without attitude limits), computed once per run of samples.
+    fn tilt_tan(&self) -> f64 {
+        self.attitude.map_or(0.0, |a| a.max_tilt.tan())
     }
 
     /// Whether these limits can be met at all by a vehicle at rest and moving level: the
@@ -251,6 +241,121 @@ impl KinematicLimits {
             a = a.min(GRAVITY * att.max_tilt.tan());
         }
         a
+    }
+}
+
+/// The raw extremes, per limit, of a run of flat samples: [`KinematicLimits::required_scale`]
+/// is a monotone function (a root) of one raw quantity per limit, so its maximum over a run is
+/// the function of the extreme — one root per limit and run instead of a `sqrt`, two `cbrt` and
+/// a `tan` per sample (the allocation's descent evaluates millions of samples).
+#[derive(Debug, Clone, Copy)]
+struct Extremes {
+    speed2: f64,
+    accel2: f64,
+    jerk2: f64,
+    /// Smallest u = 1/λ² the thrust ceiling allows.
+    thrust_u: f64,
+    /// Largest |a_h| − tan θ a_z.
+    tilt: f64,
+    /// Smallest u at which the thrust floor is first violated.
+    floor_u: f64,
+    /// Largest (|j_⊥| / |a + g e3|)².
+    rate2: f64,
+    /// A sample with no thrust at all (the body rate is unbounded).
+    singular: bool,
+}
+
+impl Extremes {
+    const EMPTY: Extremes = Extremes {
+        speed2: 0.0,
+        accel2: 0.0,
+        jerk2: 0.0,
+        thrust_u: f64::INFINITY,
+        tilt: 0.0,
+        floor_u: f64::INFINITY,
+        rate2: 0.0,
+        singular: false,
+    };
+
+    #[inline]
+    fn add(
+        &mut self,
+        lim: &KinematicLimits,
+        tan: f64,
+        vel: &Vector3<f64>,
+        acc: &Vector3<f64>,
+        jerk: &Vector3<f64>,
+    ) {
+        let g = GRAVITY;
+        self.speed2 = self.speed2.max(vel.norm_squared());
+        let a2 = acc.norm_squared();
+        self.accel2 = self.accel2.max(a2);
+        if lim.max_jerk.is_some() {
+            self.jerk2 = self.jerk2.max(jerk.norm_squared());
+        }
+        if let Some(th) = lim.thrust {
+            // Largest u = 1/λ² with |u a + g e3| ≤ L: u²|a|² + 2u a_z g + g² − L² ≤ 0.
+            let l = th.max_specific_thrust();
+            if a2 > 0.0 {
+                let b = acc.z * g;
+                let disc = b * b - a2 * (g * g - l * l);
+                self.thrust_u = self.thrust_u.min((-b + disc.sqrt()) / a2);
+            }
+        }
+        if let Some(att) = lim.attitude {
+            // Tilt: |u a_h| ≤ tan θ (g + u a_z) ⇔ u (|a_h| − tan θ a_z) ≤ g tan θ, u = 1/λ².
+            let ah = (acc.x * acc.x + acc.y * acc.y).sqrt();
+            self.tilt = self.tilt.max(ah - tan * acc.z);
+            // Minimum thrust: u²|a|² + 2u a_z g + g² ≥ L², violated first at the smaller root.
+            let lmin = att.min_specific_thrust;
+            if a2 > 0.0 && acc.z < 0.0 {
+                let b = acc.z * g;
+                let disc = b * b - a2 * (g * g - lmin * lmin);
+                if disc >= 0.0 {
+                    let u1 = (-b - disc.sqrt()) / a2;
+                    if u1 > 0.0 {
+                        self.floor_u = self.floor_u.min(u1);
+                    }
+                }
+            }
+            // Body rate ω = |j_⊥| / |a + g e3|.
+            let f = acc + Vector3::new(0.0, 0.0, g);
+            let c2 = f.norm_squared();
+            if c2 > 1e-18 {
+                let jf = jerk.dot(&f);
+                let perp2 = (jerk.norm_squared() - jf * jf / c2).max(0.0);
+                self.rate2 = self.rate2.max(perp2 / c2);
+            } else {
+                self.singular = true;
+            }
+        }
+    }
+
+    /// The largest [`KinematicLimits::required_scale`] of the samples added.
+    fn scale(&self, lim: &KinematicLimits, tan: f64) -> f64 {
+        let mut r =
+            (self.speed2.sqrt() / lim.max_speed).max((self.accel2.sqrt() / lim.max_accel).sqrt());
+        if let Some(j) = lim.max_jerk {
+            r = r.max((self.jerk2.sqrt() / j).cbrt());
+        }
+        if lim.thrust.is_some() && self.thrust_u.is_finite() {
+            r = r.max(1.0 / self.thrust_u.sqrt());
+        }
+        if let Some(att) = lim.attitude {
+            if self.tilt > 0.0 {
+                r = r.max((self.tilt / (GRAVITY * tan)).sqrt());
+            }
+            if self.floor_u.is_finite() {
+                r = r.max(1.0 / self.floor_u.sqrt());
+            }
+            // Body rate scales as λ⁻³ at constant thrust: λ = (ω/ω_max)^⅓ (see
+            // [`AttitudeLimits::required_scale`]).
+            r = r.max((self.rate2.sqrt() / att.max_body_rate).cbrt());
+            if self.singular {
+                r = f64::INFINITY;
+            }
+        }
+        r
     }
 }
 
@@ -406,17 +511,20 @@ pub fn peak_ratio_dense(
     speeds: Option<&[f64]>,
 ) -> f64 {
     let mut r: f64 = 0.0;
+    let tan = limits.tilt_tan();
     for (i, seg) in traj.segments().iter().enumerate() {
         let mut lim = *limits;
         if let Some(s) = speeds {
             lim.max_speed = s[i];
         }
         let n = dense_count(seg.duration());
+        let mut e = Extremes::EMPTY;
         for k in 0..=n {
             let tau = seg.duration() * (k as f64 / n as f64);
             let [_, v, a, j, _] = seg.eval(tau);
-            r = r.max(lim.required_scale(&v, &a, &j));
+            e.add(&lim, tan, &v, &a, &j);
         }
+        r = r.max(e.scale(&lim, tan));
     }
     r
 }
@@ -581,21 +689,23 @@ pub fn segment_ratios_zoned(
     let n = RETIME_SAMPLES_PER_SEGMENT;
     // Ratios at each segment's two ends (zoned only).
     let mut ends: Vec<(f64, f64)> = Vec::new();
+    let tan = limits.tilt_tan();
     for (i, seg) in traj.segments().iter().enumerate() {
         let mut lim = *limits;
         if let Some(s) = speeds {
             lim.max_speed = s[i];
         }
-        let mut r: f64 = 0.0;
+        let mut e = Extremes::EMPTY;
         let mut first = 0.0;
         for k in 0..=n {
             let tau = seg.duration() * (k as f64 / n as f64);
             let [_, v, a, j, _] = seg.eval(tau);
-            r = r.max(lim.required_scale(&v, &a, &j));
-            if k == 0 {
-                first = r;
+            e.add(&lim, tan, &v, &a, &j);
+            if k == 0 && speeds.is_some() {
+                first = e.scale(&lim, tan);
             }
         }
+        let r = e.scale(&lim, tan);
         if speeds.is_some() {
             let [_, v, a, j, _] = seg.eval(seg.duration());
             ends.push((first, lim.required_scale(&v, &a, &j)));
@@ -675,47 +785,59 @@ pub fn retime_zoned(
     let (limits, speeds) = unzoned(limits, speeds);
     let limits = &limits;
     let mut t = durations.to_vec();
+    let cap = stretch_caps(waypoints, limits, speeds);
     let mut ratios = Vec::with_capacity(t.len());
     let mut traj = Trajectory::solve(waypoints, &t, bc, objective)?;
     let mut passes = 0;
-    let mut before: Option<(f64, Vec<f64>, Trajectory)> = None;
+    // The best durations seen, by their total after the global scaling (λ_max · Σ t).
+    let mut best_t: Option<(f64, Vec<f64>)> = None;
+    let mut ratios_of_traj = false;
     for _ in 0..local_passes {
         segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
         let worst = ratios.iter().cloned().fold(0.0, f64::max);
         let best = ratios.iter().cloned().fold(f64::INFINITY, f64::min);
+        let scaled = worst * t.iter().sum::<f64>();
+        if best_t.as_ref().is_none_or(|(c, _)| scaled < *c) {
+            best_t = Some((scaled, t.clone()));
+        }
         if worst <= 1.0 && best >= 0.9 {
+            ratios_of_traj = true;
             break;
         }
-        // A long piece between short ones overshoots more the longer it gets (its knot
-        // velocities are set by the short neighbours), so stretching it can feed on itself —
-        // linearly in its duration for minimum jerk, quadratically for minimum snap. When a pass
-        // made the worst ratio grow by LOCAL_DIVERGENCE, undo it and leave the rest to the
-        // global scaling, which is exact.
-        if let Some((w0, t0, tr0)) = before.take() {
-            if worst > w0 * LOCAL_DIVERGENCE {
-                t = t0;
-                traj = tr0;
-                passes -= 1;
-                break;
-            }
-        }
-        before = Some((worst, t.clone(), traj.clone()));
         // Stretch violators, shrink the ones well inside (bounded steps: a segment's peak also
-        // depends on its neighbours).
+        // depends on its neighbours), never past a segment's cap (see [`stretch_caps`]).
         if speeds.is_some() {
             smooth_stretch(&mut ratios);
         }
-        for (ti, r) in t.iter_mut().zip(&ratios) {
-            *ti *= r.clamp(0.8, 2.0);
+        for ((ti, r), c) in t.iter_mut().zip(&ratios).zip(&cap) {
+            let stretched = *ti * r.clamp(0.8, 2.0);
+            *ti = if stretched > *ti {
+                stretched.min(c.max(*ti))
+            } else {
+                stretched
+            };
         }
         traj = Trajectory::solve(waypoints, &t, bc, objective)?;
         passes += 1;
     }
+    if !ratios_of_traj {
+        segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
+    }
+    // A pass that made things worse (a stretched segment whose knots its short neighbours pin
+    // loops further out the longer it gets) is undone: keep the best durations seen.
+    if let Some((c, tb)) = best_t {
+        let worst = ratios.iter().cloned().fold(0.0, f64::max);
+        if c < worst * t.iter().sum::<f64>() {
+            t = tb;
+            traj = Trajectory::solve(waypoints, &t, bc, objective)?;
+            segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
+        }
+    }
     // Global scaling; exact for rest-to-rest, repeated for other boundary conditions.
     let mut global = 1.0;
     let mut peak = 0.0;
+    // `ratios` are always those of `traj` here.
     for _ in 0..4 {
-        segment_ratios_zoned(&traj, limits, speeds, &mut ratios);
         let lambda = ratios.iter().cloned().fold(0.0, f64::max);
         peak = lambda;
         if (0.999..=1.0).contains(&lambda) || lambda == 0.0 {
@@ -747,9 +869,42 @@ pub fn retime_zoned(
     ))
 }
 
-/// Growth of the worst sampled ratio over one local pass of [`retime_zoned`] that counts as
-/// diverging (the pass is undone and the local passes stop).
-pub const LOCAL_DIVERGENCE: f64 = 1.5;
+/// Peak speed of a rest-to-rest minimum-jerk (quintic) segment over its mean speed, 15/8.
+const QUINTIC_PEAK_SPEED: f64 = 1.875;
+/// Peak acceleration of a rest-to-rest quintic of length d and duration T, over d/T²: 10/√3.
+const QUINTIC_PEAK_ACCEL: f64 = 5.773_502_691_896_258;
+/// How far past its rest-to-rest time [`retime_zoned`] may stretch one segment.
+pub const STRETCH_CAP: f64 = 2.0;
+
+/// The longest duration the local passes of [`retime_zoned`] give each segment:
+/// [`STRETCH_CAP`] × the time a lone rest-to-rest quintic over its length needs at the speed
+/// and level-acceleration limits (peak speed 15/8 d/T, peak acceleration 10/√3 d/T²).
+///
+/// Why: a segment's ratio is the time scale its worst sample needs if *everything* were
+/// scaled; stretching one segment alone does not scale the velocity and acceleration at its
+/// knots, which its neighbours share. A long leg beside short segments that violates at its
+/// ends (the knots' state, pinned by the short ones) gets *worse* when stretched: with the
+/// knot's velocity and acceleration fixed, a longer quintic swings further out and back
+/// (faster), so its ratio grows with its duration, and the passes doubled it every time — a
+/// 20 m hall leg reached 21 000 s in 12 passes and the global scaling then made the whole
+/// trajectory 55 million s long, looping kilometres outside the map (field_6km: 8·10⁹ s). A
+/// segment already given more than its own length needs is not the one to stretch; its
+/// neighbours (which the passes stretch too) are.
+pub fn stretch_caps(
+    waypoints: &[Vector3<f64>],
+    limits: &KinematicLimits,
+    speeds: Option<&[f64]>,
+) -> Vec<f64> {
+    let accel = limits.max_accel.min(limits.level_accel());
+    lengths(waypoints)
+        .enumerate()
+        .map(|(i, d)| {
+            let v = speeds.map_or(limits.max_speed, |s| s[i]);
+            let rest = (QUINTIC_PEAK_SPEED * d / v).max((QUINTIC_PEAK_ACCEL * d / accel).sqrt());
+            STRETCH_CAP * rest
+        })
+        .collect()
+}
 
 /// Local passes [`optimize`] gives [`retime_zoned`] before its descent.
 pub const OPTIMAL_LOCAL_PASSES: usize = 12;
@@ -922,6 +1077,7 @@ fn window_ratio(
     range: std::ops::Range<usize>,
 ) -> f64 {
     let n = RETIME_SAMPLES_PER_SEGMENT;
+    let tan = limits.tilt_tan();
     let mut r: f64 = 0.0;
     for i in range {
         let seg = &traj.segments()[i];
@@ -929,13 +1085,16 @@ fn window_ratio(
         if let Some(s) = speeds {
             lim.max_speed = s[i];
         }
+        let mut e = Extremes::EMPTY;
         for k in 0..=n {
             let tau = seg.duration() * (k as f64 / n as f64);
             let [_, v, a, j, _] = seg.eval(tau);
-            r = r.max(lim.required_scale(&v, &a, &j));
-            if r > RETIME_MARGIN {
-                return r / RETIME_MARGIN;
-            }
+            e.add(&lim, tan, &v, &a, &j);
+        }
+        r = r.max(e.scale(&lim, tan));
+        if r > RETIME_MARGIN {
+            // Over on this segment: the trial fails whatever the others say.
+            return r / RETIME_MARGIN;
         }
     }
     r / RETIME_MARGIN
@@ -1037,6 +1196,63 @@ mod tests {
         assert!(r[1] > 1.0 && r[7] > 1.0); // three neighbours away: 1.6^(1/8)
         assert!((r[0] - 0.9).abs() < 1e-12); // four away: untouched
         assert!((r[9] - 0.9).abs() < 1e-12); // shrinks only as much as its neighbours allow
+    }
+
+    /// Issue 11: long legs beside short ones (the hall's and field_6km's routes) made the
+    /// balancing passes double the long segments every pass (their knots pinned by the short
+    /// neighbours, they loop further out the longer they get) and the global scaling then made
+    /// the whole trajectory millions of seconds long. No segment may take longer than a few
+    /// times what a rest-to-rest quintic over its length needs at the limits.
+    ///
+    /// Fails if any segment of the retimed (`limits`) or optimised (lab profile) trajectory
+    /// exceeds 4 × (1.875 d / v + √(5.77 d / a)).
+    #[test]
+    fn no_segment_blows_up_beside_short_neighbours() {
+        let lab = crate::flight::prepare::profile_limits(
+            &qp_sitl::params::FlightProfile::LAB,
+            CRAZYFLIE_THRUST_TO_MASS,
+            None,
+            None,
+        );
+        let heuristic = KinematicLimits::crazyflie();
+        // A tour of 20 m legs joined by 1–1.5 m jogs, turning at every knot.
+        let mut w = vec![Vector3::new(0.0, 0.0, 1.0)];
+        for k in 0..6 {
+            let l = *w.last().unwrap();
+            let (long, jog) = if k % 2 == 0 {
+                (Vector3::new(20.0, 0.0, 0.0), Vector3::new(0.3, 1.3, 0.2))
+            } else {
+                (Vector3::new(-20.0, 0.0, 0.0), Vector3::new(-0.4, 1.0, -0.2))
+            };
+            w.push(l + long);
+            w.push(l + long + jog);
+        }
+        let bc = BoundaryConditions::rest();
+        for (name, limits) in [("limits", heuristic), ("lab", lab)] {
+            let t0 = trapezoid_durations(
+                &w,
+                limits.max_speed,
+                limits.max_accel.min(limits.level_accel()),
+            );
+            let retimed = retime(&w, &t0, &bc, &limits, OPTIMAL_LOCAL_PASSES)
+                .unwrap()
+                .0;
+            let optimal = optimize(&w, &t0, &bc, &limits, None, Objective::Jerk)
+                .unwrap()
+                .0;
+            let accel = limits.max_accel.min(limits.level_accel());
+            for (what, traj) in [("retime", &retimed), ("optimize", &optimal)] {
+                for (i, (t, d)) in traj.durations().iter().zip(lengths(&w)).enumerate() {
+                    let bound = 4.0
+                        * (QUINTIC_PEAK_SPEED * d / limits.max_speed)
+                            .max((QUINTIC_PEAK_ACCEL * d / accel).sqrt());
+                    assert!(
+                        *t <= bound,
+                        "{name} {what}: segment {i} ({d:.1} m) {t:.1} s > {bound:.1} s"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
