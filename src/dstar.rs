@@ -135,8 +135,7 @@ impl DStarLite {
     /// Bring the cost-to-goal of the start (and everything it depends on) up to date; returns
     /// the start's cost to the goal, or `None` when no path exists on the grid.
     pub fn compute(&mut self, grid: &OccupancyGrid) -> Option<f64> {
-        loop {
-            let Some((k_old, u)) = self.top() else { break };
+        while let Some((k_old, u)) = self.top() {
             let k_start = self.key(self.start);
             if !(k_old < k_start || self.rhs[self.start] > self.g[self.start]) {
                 break;

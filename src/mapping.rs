@@ -6,7 +6,7 @@
 //! optimistically (as D* Lite navigation does) and must learn obstacles as it meets them, from
 //! measurements alone — the simulator's world is never read. Each range return is placed in the
 //! world from the vehicle's *believed* pose (the mocap/estimator state the controller flies on),
-//! and the planning cell containing it becomes a learned obstacle box: added to the exact world,
+//! and a cell-sized box centred on it becomes a learned obstacle: added to the exact world,
 //! and rasterised into the grid with the robot's inflation ([`OccupancyGrid::mark_block`]), so
 //! the grid stays exactly the grid a from-scratch build of the learned world would give (a
 //! test checks it). The changed cells are what the incremental planner hears about.
@@ -138,7 +138,14 @@ impl LearnedMap {
         }
         self.occupied.insert(lin);
         self.seen_free.remove(&lin);
-        let b = self.grid.cell_box(idx);
+        // A cube of one cell's size centred on the return: the surface it lies on is thickened
+        // by half a cell (a whole cell box would thicken it by up to a cell, closing gaps the
+        // known map can fly through).
+        let h = 0.5 * self.grid.resolution().min();
+        let b = Aabb {
+            min: p - Vector3::repeat(h),
+            max: p + Vector3::repeat(h),
+        };
         self.world.blocks.push(b);
         Some(b)
     }

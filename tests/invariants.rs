@@ -60,6 +60,13 @@ const EXCEPTIONS: &[(&str, &str, usize, &str)] = &[
         "`track` reports a flight's wall_time_s (the real-time factor); the loop itself runs \
          on vehicle time only",
     ),
+    (
+        "src/flight/replan.rs",
+        "Instant",
+        2,
+        "a repair in flight reports its wall time (replan_ms_p50/p95); what it decides reads \
+         no clock",
+    ),
 ];
 
 /// Names that mean a socket, a clock, tokio or clap wherever they appear.

@@ -52,7 +52,7 @@ impl Default for RangeSensorParams {
             rate_hz: 10.0,
             max_range_m: 5.0,
             min_range_m: 0.05,
-            elevations_deg: vec![-30.0, -10.0, 10.0, 30.0],
+            elevations_deg: vec![-60.0, -30.0, -10.0, 10.0, 30.0, 60.0],
             azimuths: 24,
             noise_sd_m: 0.01,
         }
@@ -77,7 +77,7 @@ impl RangeSensorParams {
                 self.rate_hz
             ));
         }
-        if !ok(self.max_range_m) || !(self.min_range_m.is_finite() && self.min_range_m >= 0.0) {
+        if !(ok(self.max_range_m) && self.min_range_m.is_finite() && self.min_range_m >= 0.0) {
             return Err("range_sensor: ranges must be finite, max > 0, min ≥ 0".into());
         }
         if self.min_range_m >= self.max_range_m || self.max_range_m > 600.0 {
@@ -282,9 +282,9 @@ mod tests {
     fn a_wall_ahead_is_seen_at_its_distance_and_nothing_behind() {
         let wall = [TrueObstacle::fixed([3.0, 3.2, -10.0, 10.0, -10.0, 10.0])];
         let mut s = sensor(0.0);
-        // One full scan: 96 rays over 100 ms.
+        // One full scan: 144 rays over 100 ms.
         let r = s.sample(100, &Vector3::zeros(), &UnitQuaternion::identity(), &wall);
-        assert_eq!(r.len(), 96);
+        assert_eq!(r.len(), 144);
         for x in &r {
             let d = x.body_direction();
             match x.distance {
@@ -323,7 +323,7 @@ mod tests {
         assert!(r
             .iter()
             .filter(|r| r.distance.is_some())
-            .all(|r| r.body_direction().x > 0.5));
+            .all(|r| r.body_direction().x > 0.3));
         let _ = hits(&mut s, 2000);
         assert_eq!(hits(&mut s, 2200), 0, "gone after 2 s");
     }
@@ -346,7 +346,7 @@ mod tests {
         };
         let (a, b) = (run(), run());
         assert_eq!(a, b);
-        assert_eq!(a.len(), 192, "two scans in 200 ms");
+        assert_eq!(a.len(), 288, "two scans in 200 ms");
         let mut s = sensor(0.0);
         let per_tick: Vec<usize> = (1..=10)
             .map(|k| {
@@ -359,7 +359,7 @@ mod tests {
                 .len()
             })
             .collect();
-        assert!(per_tick.iter().all(|&n| n == 9 || n == 10), "{per_tick:?}");
+        assert!(per_tick.iter().all(|&n| n == 14 || n == 15), "{per_tick:?}");
     }
 
     #[test]

@@ -341,6 +341,11 @@ pub fn default_allocation(mission: &Mission, cfg: &FlyConfig) -> TimeAllocation 
     ))
 }
 
+/// Speed limit of a flight over an unknown or changing map, m/s: at the lab profile's
+/// accelerations the vehicle stops in ~0.1 m and turns away from a wall first seen at a couple
+/// of metres, well inside the range sensor's 5 m.
+pub const DISCOVERY_MAX_SPEED: f64 = 1.0;
+
 /// Why a mission could not be prepared: all of these are "bad input" (exit code 2).
 #[derive(Debug, thiserror::Error)]
 pub enum PrepareError {
@@ -420,9 +425,16 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
     let planning_ms = t0.elapsed().as_secs_f64() * 1e3;
 
     let t1 = Instant::now();
-    let allocation = cfg
+    let mut allocation = cfg
         .allocation
         .unwrap_or_else(|| default_allocation(mission, cfg));
+    if mission.discovers() {
+        // Into space it has not seen, the vehicle flies no faster than it can turn away from
+        // what its sensor may show it next (see [`DISCOVERY_MAX_SPEED`]).
+        if let TimeAllocation::Optimal(l) = &mut allocation {
+            l.max_speed = l.max_speed.min(DISCOVERY_MAX_SPEED);
+        }
+    }
     // Limits, allocation and feasibility come from the belief (the nominal vehicle file), never
     // from the simulated truth: a mismatched vehicle flies and finds out, as in a lab.
     let belief = cfg.belief();

@@ -37,6 +37,10 @@ const LATE_CLEARANCE_SLACK: f64 = 0.01;
 /// Learned boxes farther than this from a repaired path are left out of its prune and fit, m.
 const LOCAL_RADIUS: f64 = 1.5;
 
+/// Cells between the knots of a trajectory fitted along the grid path itself (the last
+/// fallback of a repair).
+const DENSE_KNOT_STRIDE: usize = 4;
+
 /// Time step at which the rest of the trajectory is checked against newly learned boxes, s.
 const CHECK_STEP: f64 = 0.01;
 
@@ -103,7 +107,7 @@ impl Replanner {
         let mut dstar = DStarLite::new(grid, start, goal_cell);
         // The first search now, before take-off, so every repair in flight is incremental.
         dstar.compute(grid);
-        let mut opts = prep.fit_options.clone();
+        let mut opts = prep.fit_options;
         opts.boundary = BoundaryConditions::rest();
         Replanner {
             dstar,
@@ -174,7 +178,9 @@ impl Replanner {
     /// Whether a box of `boxes` comes within the required clearance of the reference still to
     /// be flown (from `t` on).
     fn blocked_ahead(&self, t: f64, boxes: &[Aabb]) -> bool {
-        let need = self.opts.min_clearance;
+        // The planner's whole inflation (not only the fit's clearance): replan while there is
+        // still room to turn.
+        let need = self.inflation;
         let (from, to) = (t - self.t0, self.traj.duration());
         let n = ((to - from) / CHECK_STEP).ceil().max(0.0) as usize;
         (0..=n).any(|k| {
@@ -196,14 +202,14 @@ impl Replanner {
         let now = self.sample(t);
         let grid = self.map.grid();
         let Some(start) = nearest_free_cell(grid, &now.pos) else {
-            return self.give_up(t, now);
+            return self.give_up(t, now, "no free cell near the vehicle");
         };
         let before = self.dstar.expanded();
         self.dstar.move_start(start);
         let cost = self.dstar.compute(grid);
         let expanded = self.dstar.expanded() - before;
         let Some(cells) = cost.and_then(|_| self.dstar.path(grid)) else {
-            return self.give_up(t, now);
+            return self.give_up(t, now, "the learned map seals the goal off");
         };
         let mut dense = Vec::with_capacity(cells.len() + 2);
         dense.push(now.pos);
@@ -224,7 +230,7 @@ impl Replanner {
         {
             waypoints = prune(full, &dense, self.inflation);
         }
-        let mut opts = self.opts.clone();
+        let mut opts = self.opts;
         opts.boundary = BoundaryConditions {
             start_vel: now.vel,
             start_acc: now.acc,
@@ -239,14 +245,27 @@ impl Replanner {
             now.vel,
             now.acc
         );
-        let fitted = trajectory::fit(world, &waypoints, &opts).or_else(|_| {
-            // Met late, the vehicle may already be nearer than the fit's clearance: ask for the
-            // robot radius alone rather than not fly away from it.
-            opts.min_clearance = self.robot_radius + LATE_CLEARANCE_SLACK;
-            trajectory::fit(world, &waypoints, &opts)
-        });
-        let Ok(fitted) = fitted else {
-            return self.give_up(t, now);
+        let fitted = trajectory::fit(world, &waypoints, &opts)
+            .or_else(|_| {
+                // Met late, the vehicle may already be nearer than the fit's clearance: ask for
+                // the robot radius alone — and if the learned map (thickened by half a cell)
+                // already puts it inside that, for what it has now, less a little: the way out
+                // starts there.
+                let here = world.clearance(&now.pos) - LATE_CLEARANCE_SLACK;
+                opts.min_clearance = (self.robot_radius + LATE_CLEARANCE_SLACK)
+                    .min(here)
+                    .max(0.0);
+                trajectory::fit(world, &waypoints, &opts)
+            })
+            .or_else(|_| {
+                // The repair did not converge among many learned boxes: fly the grid path
+                // itself (every cell free with the whole inflation), one knot every few cells.
+                waypoints = thin(&dense, DENSE_KNOT_STRIDE);
+                trajectory::fit(world, &waypoints, &opts)
+            });
+        let fitted = match fitted {
+            Ok(f) => f,
+            Err(e) => return self.give_up(t, now, &format!("no trajectory: {e}")),
         };
         tracing::debug!(
             "fit took {:.1} ms: durations {:?}, report {:?}",
@@ -260,7 +279,7 @@ impl Replanner {
         } else {
             match trajectory::fit(full, &waypoints, &opts) {
                 Ok(f) => f,
-                Err(_) => return self.give_up(t, now),
+                Err(e) => return self.give_up(t, now, &format!("no trajectory: {e}")),
             }
         };
         self.traj = fitted.trajectory;
@@ -280,8 +299,8 @@ impl Replanner {
 
     /// No way to the goal on what was learned: hold where the reference is (the position loop
     /// brakes the vehicle onto it) and end the flight as `no_path`.
-    fn give_up(&mut self, t: f64, now: FlatOutput) {
-        tracing::warn!("t = {t:.2} s: no path to the goal on what the sensor has seen; holding");
+    fn give_up(&mut self, t: f64, now: FlatOutput, why: &str) {
+        tracing::warn!("t = {t:.2} s: no way to the goal ({why}); holding");
         self.hold = Some(FlatOutput::hold(now.pos, now.yaw));
         self.discovery.no_path = true;
         self.discovery.reference_end = t;
@@ -310,6 +329,17 @@ fn nearest_free_cell(grid: &crate::occupancy::OccupancyGrid, p: &Vector3<f64>) -
         }
     }
     best.map(|(_, c)| grid.plin(c))
+}
+
+/// Every `stride`-th point of `path`, and its last.
+fn thin(path: &[Vector3<f64>], stride: usize) -> Vec<Vector3<f64>> {
+    let mut v: Vec<Vector3<f64>> = path.iter().step_by(stride.max(1)).copied().collect();
+    if let Some(last) = path.last() {
+        if v.last() != Some(last) {
+            v.push(*last);
+        }
+    }
+    v
 }
 
 /// `full` with only the blocks within `radius` of the polyline `path`.

@@ -1,0 +1,97 @@
+//! Issue 12: flights over unknown and changing maps, end to end through `quadpilot fly` — the
+//! range sensor in the SITL, its readings over MAVLink (`DISTANCE_SENSOR`), the learned map, D*
+//! Lite repairs in flight, and the honest ending when the goal is sealed off. Lockstep flights:
+//! simulated figures are deterministic.
+
+mod common;
+
+use common::{fly_json, num};
+use qp_wire::codec::MavMessage;
+use quadpilot::tlog::TlogReader;
+
+fn fixture(name: &str) -> String {
+    format!("tests/fixtures/unknown/{name}.json")
+}
+
+/// What every flight over an unknown map must be: no collision (judged on the truth), and an
+/// ending that says what happened.
+fn assert_clean(what: &str, code: i32, v: &serde_json::Value) {
+    assert!(!v["collided"].as_bool().unwrap(), "{what}: {v}");
+    assert!(num(v, "min_clearance_m") >= 0.25, "{what}: {v}");
+    assert_eq!(
+        v["reached_goal"].as_bool().unwrap(),
+        code == 0,
+        "{what}: {v}"
+    );
+}
+
+#[test]
+fn the_course_maze_flies_with_no_map_at_all() {
+    let (code, v) = fly_json(&["missions/maze.json", "--in-process", "--unknown-map"]);
+    assert_clean("maze, unknown", code, &v);
+    assert_eq!(code, 0, "{v}");
+    assert_eq!(v["ending"], "reached_goal");
+    // It learned the maze as it went: many repairs, a longer way than the known-map plan.
+    assert!(num(&v, "replans") >= 10.0, "{v}");
+    assert!(num(&v, "replan_ms_p95") >= num(&v, "replan_ms_p50"), "{v}");
+    assert!(num(&v, "flown_path_m") > 11.6, "{v}");
+    assert!(num(&v, "rms_error_m") <= 0.01, "{v}");
+}
+
+#[test]
+fn an_out_of_date_map_is_repaired_in_flight_over_mavlink() {
+    // Over the UDP SITL (lockstep): the readings cross the vehicle link as DISTANCE_SENSOR and
+    // are in its tlog.
+    let out = std::env::temp_dir().join(format!("qp-unknown-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let (code, v) = fly_json(&[
+        &fixture("double_pillar_outdated"),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_clean("outdated double pillar", code, &v);
+    assert_eq!(code, 0, "{v}");
+    assert!(num(&v, "replans") >= 1.0, "{v}");
+    // The straight route through the gap is 6.0 m; the wall sends it around a pillar.
+    assert!(num(&v, "flown_path_m") > 7.0, "{v}");
+    let records = TlogReader::open(out.join("vehicle_wire.tlog"))
+        .unwrap()
+        .read_all()
+        .unwrap();
+    let ranges: Vec<_> = records
+        .iter()
+        .filter_map(|r| match &r.message {
+            MavMessage::DISTANCE_SENSOR(d) => Some(d),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        ranges.len() > 1000,
+        "{} DISTANCE_SENSOR in the tlog",
+        ranges.len()
+    );
+    let returns = ranges
+        .iter()
+        .filter(|d| d.current_distance <= d.max_distance)
+        .count();
+    assert!(returns > 100, "{returns} returns");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_sealed_goal_ends_as_no_path_without_a_collision() {
+    let (code, v) = fly_json(&[&fixture("sealed_goal"), "--in-process"]);
+    assert_clean("sealed goal", code, &v);
+    assert_eq!(code, 1, "{v}");
+    assert_eq!(v["ending"], "no_path");
+}
+
+#[test]
+fn a_wall_that_pops_up_in_flight_is_flown_around() {
+    let (code, v) = fly_json(&[&fixture("popup"), "--in-process"]);
+    assert_clean("pop-up wall", code, &v);
+    assert_eq!(code, 0, "{v}");
+    assert!(num(&v, "replans") >= 1.0, "{v}");
+    // Around the wall's end at y = 4.5, not straight along y = 2 (8 m).
+    assert!(num(&v, "flown_path_m") > 9.0, "{v}");
+}
