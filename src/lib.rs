@@ -5,9 +5,11 @@
 pub mod app;
 pub mod commander;
 pub mod control;
+pub mod dstar;
 pub mod flight;
 pub mod gcs;
 pub mod geo;
+pub mod mapping;
 pub mod mission;
 pub mod occupancy;
 pub mod plan_formats;

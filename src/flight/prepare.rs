@@ -126,7 +126,7 @@ impl PlanningGrid {
             );
         }
         Self::build(
-            &mission.world,
+            &mission.known_world(),
             PlanOptions {
                 resolution,
                 inflation,
@@ -341,6 +341,11 @@ pub fn default_allocation(mission: &Mission, cfg: &FlyConfig) -> TimeAllocation 
     ))
 }
 
+/// Speed limit of a flight over an unknown or changing map, m/s: at the lab profile's
+/// accelerations the vehicle stops in ~0.1 m and turns away from a wall first seen at a couple
+/// of metres, well inside the range sensor's 5 m.
+pub const DISCOVERY_MAX_SPEED: f64 = 1.0;
+
 /// Why a mission could not be prepared: all of these are "bad input" (exit code 2).
 #[derive(Debug, thiserror::Error)]
 pub enum PrepareError {
@@ -384,6 +389,8 @@ pub struct Prepared {
     pub peaks: timing::ReferencePeaks,
     /// Believed maximum thrust over mass (m/s²) the peaks are relative to.
     pub thrust_to_mass: f64,
+    /// The options the trajectory was fitted with (a replan in flight fits with the same).
+    pub fit_options: TrajectoryOptions,
 }
 
 impl Prepared {
@@ -400,26 +407,34 @@ impl Prepared {
 pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareError> {
     let file = mission.source.display().to_string();
     let t0 = Instant::now();
+    // What the autopilot knows before take-off (all of the map, or only its bounds).
+    let known = mission.known_world();
     let grid = PlanningGrid::for_mission(mission, None, mission.inflation());
     let points = mission.route();
     let legs: Vec<Leg> = points[1..]
         .iter()
         .map(|&to| Leg { to, speed: None })
         .collect();
-    let route =
-        plan_route(&mission.world, &grid, points[0], &legs).map_err(|e| PrepareError::Plan {
-            file: file.clone(),
-            leg: e.leg,
-            from: e.from.into(),
-            to: e.to.into(),
-            source: e.source,
-        })?;
+    let route = plan_route(&known, &grid, points[0], &legs).map_err(|e| PrepareError::Plan {
+        file: file.clone(),
+        leg: e.leg,
+        from: e.from.into(),
+        to: e.to.into(),
+        source: e.source,
+    })?;
     let planning_ms = t0.elapsed().as_secs_f64() * 1e3;
 
     let t1 = Instant::now();
-    let allocation = cfg
+    let mut allocation = cfg
         .allocation
         .unwrap_or_else(|| default_allocation(mission, cfg));
+    if mission.discovers() {
+        // Into space it has not seen, the vehicle flies no faster than it can turn away from
+        // what its sensor may show it next (see [`DISCOVERY_MAX_SPEED`]).
+        if let TimeAllocation::Optimal(l) = &mut allocation {
+            l.max_speed = l.max_speed.min(DISCOVERY_MAX_SPEED);
+        }
+    }
     // Limits, allocation and feasibility come from the belief (the nominal vehicle file), never
     // from the simulated truth: a mismatched vehicle flies and finds out, as in a lab.
     let belief = cfg.belief();
@@ -433,7 +448,7 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
             mission.margin,
         )
     };
-    let fitted = fit_route(&mission.world, &route, &opts)
+    let fitted = fit_route(&known, &route, &opts)
         .map_err(|source| PrepareError::Trajectory { file, source })?;
     let trajectory_ms = t1.elapsed().as_secs_f64() * 1e3;
     let peaks = timing::reference_peaks(&fitted.trajectory, thrust_to_mass);
@@ -451,5 +466,6 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
         objective: cfg.objective,
         peaks,
         thrust_to_mass,
+        fit_options: opts,
     })
 }
