@@ -9,15 +9,12 @@
 //! All of it is command: a run is `fly` with these options, and the rows are this command's
 //! output format, so it lives with the commands rather than as a library module.
 
-use super::orchestrate::fly_prepared;
-use super::{ensure_dir, CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
-use crate::flight::{self, Metrics};
-use crate::report::progress;
+use super::runs::{self, number, RunRow};
+use super::{CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
+use crate::flight::Metrics;
 use clap::Args;
-use rayon::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 use std::time::Instant;
 
 /// `quadpilot batch` options.
@@ -94,11 +91,8 @@ impl BatchRow {
     /// Fill in a flown run's figures.
     fn flown(&mut self, m: &Metrics) {
         self.mission = m.mission.clone();
-        self.status = if m.reached_goal && !m.collided {
-            "ok".into()
-        } else {
-            "failed".into()
-        };
+        let (status, note) = runs::verdict(m);
+        self.status = status;
         self.reached_goal = Some(m.reached_goal);
         self.collided = Some(m.collided);
         self.min_clearance_m = Some(m.min_clearance_m);
@@ -106,9 +100,15 @@ impl BatchRow {
         self.max_error_m = Some(m.max_error_m);
         self.flight_time_s = Some(m.flight_time_s);
         self.planning_ms = Some(m.planning_ms);
-        if !m.reached_goal {
-            self.error = Some(format!("{:?}", m.ending).to_lowercase());
+        if note.is_some() {
+            self.error = note;
         }
+    }
+}
+
+impl RunRow for BatchRow {
+    fn ok(&self) -> bool {
+        BatchRow::ok(self)
     }
 }
 
@@ -137,18 +137,9 @@ pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
         },
     };
     let mut row = BatchRow::error(path, seed);
-    let result = (|| -> Result<Metrics, CliError> {
-        let (mission, mut cfg) = fly.common.load(&fly.mission)?;
-        // The vehicle file's lab realism, as `fly` applies it (one rule, SimArgs's).
-        fly.sim = fly.sim.with_vehicle_realism(&cfg.vehicle);
-        cfg.latency = fly.sim.known_latency();
-        let prep = flight::prepare(&mission, &cfg)?;
-        let flight = fly_prepared(&prep, &cfg, &fly)?;
-        Ok(flight::metrics(&prep, &flight))
-    })();
-    match result {
+    match runs::fly_scored(&mut fly, |_, _| Ok(())) {
         Ok(m) => row.flown(&m),
-        Err(e) => row.error = Some(format!("{e:#}").replace('\n', " ")),
+        Err(e) => row.error = Some(runs::error_note(&e)),
     }
     row.wall_time_s = wall.elapsed().as_secs_f64();
     row
@@ -156,38 +147,19 @@ pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
 
 /// Fly every (mission, seed) pair of `a` on `jobs` threads, in input order.
 pub fn run_all(a: &BatchArgs, quiet: bool) -> anyhow::Result<Vec<BatchRow>> {
-    let jobs = a
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
-    let runs: Vec<(PathBuf, u64)> = a
+    let pairs: Vec<(PathBuf, u64)> = a
         .missions
         .iter()
         .flat_map(|m| (0..a.seeds.max(1)).map(move |s| (m.clone(), a.sim.seed + s)))
         .collect();
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs)
-        .build()
-        .map_err(|e| anyhow::anyhow!("cannot start {jobs} worker threads: {e}"))?;
-    let bar = progress::bar(runs.len() as u64, "runs", quiet);
-    let rows = pool.install(|| {
-        runs.par_iter()
-            .map(|(path, seed)| {
-                let row = run_one(path, *seed, a);
-                bar.set_message(format!("{} seed {}: {}", row.mission, row.seed, row.status));
-                bar.inc(1);
-                row
-            })
-            .collect::<Vec<_>>()
-    });
-    bar.finish_and_clear();
-    Ok(rows)
-}
-
-/// A figure scaled and rounded for the tables, or `–` for a run that did not fly.
-fn number(v: Option<f64>, scale: f64, digits: usize) -> String {
-    v.map(|x| format!("{:.*}", digits, x * scale))
-        .unwrap_or_else(|| "–".into())
+    runs::fly_all(
+        a.jobs,
+        &pairs,
+        "runs",
+        quiet,
+        |(path, seed)| run_one(path, *seed, a),
+        |row| format!("{} seed {}: {}", row.mission, row.seed, row.status),
+    )
 }
 
 fn yes_no(v: Option<bool>) -> &'static str {
@@ -273,11 +245,7 @@ pub fn markdown_table(rows: &[BatchRow]) -> String {
 
 /// The table as CSV (SI units; empty cells where a run did not fly), one [`BatchRow`] a line.
 pub fn csv_table(rows: &[BatchRow]) -> anyhow::Result<String> {
-    let mut w = csv::Writer::from_writer(Vec::new());
-    for r in rows {
-        w.serialize(r)?;
-    }
-    Ok(String::from_utf8(w.into_inner()?)?)
+    runs::csv(rows)
 }
 
 /// `quadpilot batch`.
@@ -290,31 +258,12 @@ pub fn run(a: &BatchArgs, quiet: bool) -> CliResult {
     }
     let wall = Instant::now();
     let rows = run_all(a, quiet).map_err(CliError::Failed)?;
-    ensure_dir(&a.out)?;
-    let write = |name: &str, text: String| {
-        let p = a.out.join(name);
-        std::fs::write(&p, text)
-            .map_err(|e| CliError::failed(format!("cannot write {}: {e}", p.display())))
-    };
-    write("batch.csv", csv_table(&rows).map_err(CliError::Failed)?)?;
-    write("batch.md", markdown_table(&rows))?;
-    if a.json {
-        for r in &rows {
-            println!("{}", serde_json::to_string(r).expect("rows serialise"));
-        }
-    } else {
-        print!("{}", text_table(&rows));
-        let ok = rows.iter().filter(|r| r.ok()).count();
-        println!(
-            "{ok}/{} runs ok in {:.1} s wall; tables in {}",
-            rows.len(),
+    runs::write_tables(&a.out, "batch", &rows, markdown_table(&rows))?;
+    runs::print_and_score(&rows, a.json, text_table, |ok, total| {
+        format!(
+            "{ok}/{total} runs ok in {:.1} s wall; tables in {}",
             wall.elapsed().as_secs_f64(),
             a.out.display()
-        );
-    }
-    Ok(if rows.iter().all(BatchRow::ok) {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
+        )
     })
 }

@@ -9,23 +9,21 @@
 //! plot `frontier.png`/`frontier.svg` (flight time against RMS and max error, one series per
 //! objective, reference points marked) to `--out`.
 //!
-//! Saturated fraction is the flight's [`Metrics::saturated_fraction`]: the fraction of control
-//! ticks whose command hit the thrust clamp or the tilt limit.
+//! Saturated fraction is the flight's
+//! [`Metrics::saturated_fraction`](crate::flight::Metrics::saturated_fraction): the fraction of
+//! control ticks whose command hit the thrust clamp or the tilt limit.
 
-use super::orchestrate::fly_prepared;
-use super::{ensure_dir, CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
-use crate::flight::{self, Metrics};
+use super::runs::{self, number, RunRow};
+use super::{CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
+use crate::flight;
 use crate::report::plot::{self, DrawResult, Figure};
-use crate::report::progress;
 use crate::trajectory::{Objective, TimeAllocation};
 use clap::Args;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use qp_sitl::params::FlightProfile;
-use rayon::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 use std::time::Instant;
 
 /// `quadpilot frontier` options.
@@ -98,6 +96,12 @@ pub struct FrontierRow {
 impl FrontierRow {
     pub fn ok(&self) -> bool {
         self.status == "ok"
+    }
+}
+
+impl RunRow for FrontierRow {
+    fn ok(&self) -> bool {
+        FrontierRow::ok(self)
     }
 }
 
@@ -175,33 +179,21 @@ pub fn run_one(a: &FrontierArgs, objective: Objective, point: Point) -> Frontier
         common,
         sim: SimArgs::default(),
     };
-    let result = (|| -> Result<Metrics, CliError> {
-        let (mission, mut cfg) = fly.common.load(&fly.mission)?;
+    let result = runs::fly_scored(&mut fly, |mission, cfg| {
         if let Point::Sweep(s) = point {
             let p = &cfg.vehicle.profiles;
             cfg.profile_limits = Some(interpolate(&p.lab, &p.race, s));
             cfg.profile = point.label();
-            if let TimeAllocation::Optimal(l) = flight::default_allocation(&mission, &cfg) {
+            if let TimeAllocation::Optimal(l) = flight::default_allocation(mission, cfg) {
                 l.check_feasible()
                     .map_err(|e| CliError::bad(format!("scale {s}: {e}")))?;
             }
         }
-        fly.sim = fly.sim.with_vehicle_realism(&cfg.vehicle);
-        cfg.latency = fly.sim.known_latency();
-        let prep = flight::prepare(&mission, &cfg)?;
-        let flight = fly_prepared(&prep, &cfg, &fly)?;
-        Ok(flight::metrics(&prep, &flight))
-    })();
+        Ok(())
+    });
     match result {
         Ok(m) => {
-            row.status = if m.reached_goal && !m.collided {
-                "ok".into()
-            } else {
-                "failed".into()
-            };
-            if !m.reached_goal {
-                row.error = Some(format!("{:?}", m.ending).to_lowercase());
-            }
+            (row.status, row.error) = runs::verdict(&m);
             row.flight_time_s = Some(m.flight_time_s);
             row.rms_error_m = Some(m.rms_error_m);
             row.max_error_m = Some(m.max_error_m);
@@ -212,40 +204,21 @@ pub fn run_one(a: &FrontierArgs, objective: Objective, point: Point) -> Frontier
             row.peak_speed_m_s = Some(m.peak_speed_m_s);
             row.trajectory_ms = Some(m.trajectory_ms);
         }
-        Err(e) => row.error = Some(format!("{e:#}").replace('\n', " ")),
+        Err(e) => row.error = Some(runs::error_note(&e)),
     }
     row
 }
 
 /// Fly every point on `--jobs` threads, in table order.
 pub fn run_all(a: &FrontierArgs, quiet: bool) -> anyhow::Result<Vec<FrontierRow>> {
-    let jobs = a
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
-    let runs = points(a.steps);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs)
-        .build()
-        .map_err(|e| anyhow::anyhow!("cannot start {jobs} worker threads: {e}"))?;
-    let bar = progress::bar(runs.len() as u64, "flights", quiet);
-    let rows = pool.install(|| {
-        runs.par_iter()
-            .map(|&(o, p)| {
-                let row = run_one(a, o, p);
-                bar.set_message(format!("{} {}: {}", row.objective, row.point, row.status));
-                bar.inc(1);
-                row
-            })
-            .collect::<Vec<_>>()
-    });
-    bar.finish_and_clear();
-    Ok(rows)
-}
-
-fn number(v: Option<f64>, scale: f64, digits: usize) -> String {
-    v.map(|x| format!("{:.*}", digits, x * scale))
-        .unwrap_or_else(|| "–".into())
+    runs::fly_all(
+        a.jobs,
+        &points(a.steps),
+        "flights",
+        quiet,
+        |&(o, p)| run_one(a, o, p),
+        |row| format!("{} {}: {}", row.objective, row.point, row.status),
+    )
 }
 
 const TITLES: [&str; 11] = [
@@ -328,11 +301,7 @@ pub fn text_table(rows: &[FrontierRow]) -> String {
 
 /// The table as CSV, one [`FrontierRow`] a line.
 pub fn csv_table(rows: &[FrontierRow]) -> anyhow::Result<String> {
-    let mut w = csv::Writer::from_writer(Vec::new());
-    for r in rows {
-        w.serialize(r)?;
-    }
-    Ok(String::from_utf8(w.into_inner()?)?)
+    runs::csv(rows)
 }
 
 /// The frontier plot: flight time (x) against RMS and max tracking error (y, cm, two panels),
@@ -433,14 +402,7 @@ impl Figure for FrontierPlot<'_> {
 
 /// Write the CSV, the Markdown table and the plot to `dir`.
 pub fn write_outputs(dir: &Path, mission: &str, rows: &[FrontierRow]) -> Result<(), CliError> {
-    ensure_dir(dir)?;
-    let write = |name: &str, text: String| {
-        let p = dir.join(name);
-        std::fs::write(&p, text)
-            .map_err(|e| CliError::failed(format!("cannot write {}: {e}", p.display())))
-    };
-    write("frontier.csv", csv_table(rows).map_err(CliError::Failed)?)?;
-    write("frontier.md", markdown_table(rows))?;
+    runs::write_tables(dir, "frontier", rows, markdown_table(rows))?;
     let fig = FrontierPlot {
         mission: mission.into(),
         rows,
@@ -471,23 +433,11 @@ pub fn run(a: &FrontierArgs, quiet: bool) -> CliResult {
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default();
     write_outputs(&a.out, &name, &rows)?;
-    if a.json {
-        for r in &rows {
-            println!("{}", serde_json::to_string(r).expect("rows serialise"));
-        }
-    } else {
-        print!("{}", text_table(&rows));
-        let ok = rows.iter().filter(|r| r.ok()).count();
-        println!(
-            "{ok}/{} flights ok in {:.1} s wall; frontier.csv, frontier.md, frontier.png/svg in {}",
-            rows.len(),
+    runs::print_and_score(&rows, a.json, text_table, |ok, total| {
+        format!(
+            "{ok}/{total} flights ok in {:.1} s wall; frontier.csv, frontier.md, frontier.png/svg in {}",
             wall.elapsed().as_secs_f64(),
             a.out.display()
-        );
-    }
-    Ok(if rows.iter().all(FrontierRow::ok) {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
+        )
     })
 }

@@ -10,6 +10,7 @@ pub mod fly;
 pub mod frontier;
 pub mod orchestrate;
 pub mod plan;
+mod runs;
 pub mod serve;
 pub mod signal;
 pub mod sitl;
