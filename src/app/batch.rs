@@ -9,7 +9,7 @@
 //! All of it is command: a run is `fly` with these options, and the rows are this command's
 //! output format, so it lives with the commands rather than as a library module.
 
-use super::runs::{self, number, RunRow};
+use super::runs::{self, number, Align, RunRow};
 use super::{CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
 use crate::flight::Metrics;
 use clap::Args;
@@ -204,43 +204,20 @@ fn cells(r: &BatchRow) -> [String; 11] {
 /// The table as aligned text.
 pub fn text_table(rows: &[BatchRow]) -> String {
     let body: Vec<[String; 11]> = rows.iter().map(cells).collect();
-    let mut w: Vec<usize> = TITLES.iter().map(|t| t.chars().count()).collect();
-    for r in &body {
-        for (i, c) in r.iter().enumerate().take(10) {
-            w[i] = w[i].max(c.chars().count());
-        }
-    }
-    let line = |r: &[String]| {
-        let mut s = String::new();
-        for (i, c) in r.iter().enumerate() {
-            if i == 10 {
-                s.push_str(c);
-            } else if i == 0 || i == 2 {
-                s.push_str(&format!("{c:<width$}  ", width = w[i]));
-            } else {
-                s.push_str(&format!("{c:>width$}  ", width = w[i]));
-            }
-        }
-        s.trim_end().to_string()
-    };
-    let mut out = line(&TITLES.map(String::from));
-    out.push('\n');
-    for r in &body {
-        out.push_str(&line(r));
-        out.push('\n');
-    }
-    out
+    runs::aligned(TITLES, &body, |i| match i {
+        0 | 2 => Align::Left,
+        10 => Align::Free,
+        _ => Align::Right,
+    })
 }
 
 /// The table as GitHub Markdown.
 pub fn markdown_table(rows: &[BatchRow]) -> String {
-    let mut out = format!("| {} |\n", TITLES.join(" | "));
-    out.push_str("|---|---:|---|---|---|---:|---:|---:|---:|---:|---|\n");
-    for r in rows {
-        let c = cells(r).map(|c| c.replace('|', "\\|"));
-        out.push_str(&format!("| {} |\n", c.join(" | ")));
-    }
-    out
+    runs::markdown(
+        TITLES,
+        "|---|---:|---|---|---|---:|---:|---:|---:|---:|---|",
+        rows.iter().map(cells),
+    )
 }
 
 /// The table as CSV (SI units; empty cells where a run did not fly), one [`BatchRow`] a line.

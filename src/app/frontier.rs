@@ -13,7 +13,7 @@
 //! [`Metrics::saturated_fraction`](crate::flight::Metrics::saturated_fraction): the fraction of
 //! control ticks whose command hit the thrust clamp or the tilt limit.
 
-use super::runs::{self, number, RunRow};
+use super::runs::{self, number, Align, RunRow};
 use super::{CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
 use crate::flight;
 use crate::report::plot::{self, DrawResult, Figure};
@@ -253,12 +253,11 @@ fn cells(r: &FrontierRow) -> [String; 11] {
 
 /// The table as GitHub Markdown (with a note per run that did not fly clean).
 pub fn markdown_table(rows: &[FrontierRow]) -> String {
-    let mut out = format!("| {} |\n", TITLES.join(" | "));
-    out.push_str("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
-    for r in rows {
-        let c = cells(r).map(|c| c.replace('|', "\\|"));
-        out.push_str(&format!("| {} |\n", c.join(" | ")));
-    }
+    let mut out = runs::markdown(
+        TITLES,
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        rows.iter().map(cells),
+    );
     for r in rows.iter().filter(|r| !r.ok()) {
         out.push_str(&format!(
             "\n{} {}: {}",
@@ -273,30 +272,13 @@ pub fn markdown_table(rows: &[FrontierRow]) -> String {
 /// The table as aligned text.
 pub fn text_table(rows: &[FrontierRow]) -> String {
     let body: Vec<[String; 11]> = rows.iter().map(cells).collect();
-    let mut w: Vec<usize> = TITLES.iter().map(|t| t.chars().count()).collect();
-    for r in &body {
-        for (i, c) in r.iter().enumerate() {
-            w[i] = w[i].max(c.chars().count());
+    runs::aligned(TITLES, &body, |i| {
+        if i < 3 {
+            Align::Left
+        } else {
+            Align::Right
         }
-    }
-    let line = |r: &[String]| {
-        let mut s = String::new();
-        for (i, c) in r.iter().enumerate() {
-            if i < 3 {
-                s.push_str(&format!("{c:<width$}  ", width = w[i]));
-            } else {
-                s.push_str(&format!("{c:>width$}  ", width = w[i]));
-            }
-        }
-        s.trim_end().to_string()
-    };
-    let mut out = line(&TITLES.map(String::from));
-    out.push('\n');
-    for r in &body {
-        out.push_str(&line(r));
-        out.push('\n');
-    }
-    out
+    })
 }
 
 /// The table as CSV, one [`FrontierRow`] a line.

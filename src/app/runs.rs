@@ -1,9 +1,9 @@
 //! The machinery shared by the commands that fly many runs and tabulate them (`batch`,
-//! `frontier`): one in-process `fly` a run, a rayon pool with a progress bar, the table files,
+//! `frontier`): one ordinary `fly` a run, a rayon pool with a progress bar, the table files,
 //! and the printed table with its ok count and exit code.
 //!
 //! It exists so that a run is flown, counted and scored the same way in every such command; what
-//! differs between them (which runs, the row's columns, the tables' layout) stays with each.
+//! differs between them (which runs, the row's columns and how they line up) stays with each.
 
 use super::orchestrate::fly_prepared;
 use super::{ensure_dir, CliError, CliResult, FlyArgs};
@@ -139,4 +139,63 @@ pub(super) fn print_and_score<R: RunRow>(
     } else {
         ExitCode::from(1)
     })
+}
+
+/// How a column of an [`aligned`] table lines up: padded to the left or to the right, or
+/// unpadded and left out of the widths (a free-text note at the end of a line).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Align {
+    Left,
+    Right,
+    Free,
+}
+
+/// The table as aligned text: `titles` over `body`, columns two spaces apart, each lined up as
+/// `align` says for its index.
+pub(super) fn aligned<const N: usize>(
+    titles: [&str; N],
+    body: &[[String; N]],
+    align: impl Fn(usize) -> Align,
+) -> String {
+    let mut w: Vec<usize> = titles.iter().map(|t| t.chars().count()).collect();
+    for r in body {
+        for (i, c) in r.iter().enumerate() {
+            if align(i) != Align::Free {
+                w[i] = w[i].max(c.chars().count());
+            }
+        }
+    }
+    let line = |r: &[String]| {
+        let mut s = String::new();
+        for (i, c) in r.iter().enumerate() {
+            match align(i) {
+                Align::Free => s.push_str(c),
+                Align::Left => s.push_str(&format!("{c:<width$}  ", width = w[i])),
+                Align::Right => s.push_str(&format!("{c:>width$}  ", width = w[i])),
+            }
+        }
+        s.trim_end().to_string()
+    };
+    let mut out = line(&titles.map(String::from));
+    out.push('\n');
+    for r in body {
+        out.push_str(&line(r));
+        out.push('\n');
+    }
+    out
+}
+
+/// The table as GitHub Markdown: `titles`, the alignment row `rule`, then `body` with its `|`
+/// escaped.
+pub(super) fn markdown<const N: usize>(
+    titles: [&str; N],
+    rule: &str,
+    body: impl Iterator<Item = [String; N]>,
+) -> String {
+    let mut out = format!("| {} |\n{rule}\n", titles.join(" | "));
+    for r in body {
+        let c = r.map(|c| c.replace('|', "\\|"));
+        out.push_str(&format!("| {} |\n", c.join(" | ")));
+    }
+    out
 }
