@@ -970,8 +970,9 @@ pub enum Search {
     /// Jump point search over the 26-connected grid (its optimality argument is on the private
     /// `Jumps` tables in this file). 2–5× faster than A* on the course maps, same cost; not yet
     /// the default: among the equal-cost paths it returns ones the time allocation flies
-    /// slower (window: 17.08 s against A*'s path's 16.19 s under jerk, 30.9 s against 16.7 s
-    /// under snap), which is the allocation's weakness to fix before switching.
+    /// slower (measured before the allocation's blow-up fix: window 17.08 s against A*'s
+    /// path's 16.19 s under jerk, 30.9 s against 16.7 s under snap) — the allocation's weakness
+    /// to fix, and re-measure, before switching.
     Jps,
     /// The plain A* (the default, and the reference the JPS is tested against).
     #[default]
