@@ -29,7 +29,7 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
-use crate::occupancy::OccupancyGrid;
+use crate::occupancy::{padded_coords, OccupancyGrid};
 use crate::planner::{quantize, Moves, Octile};
 
 /// A queue key, quantised: `(k1, k2)` compared lexicographically.
@@ -196,13 +196,7 @@ impl DStarLite {
     // ---- private ---------------------------------------------------------------------------
 
     fn coords(&self, id: usize) -> [i64; 3] {
-        let x = id % self.pdims[0];
-        let yz = id / self.pdims[0];
-        [
-            x as i64,
-            (yz % self.pdims[1]) as i64,
-            (yz / self.pdims[1]) as i64,
-        ]
+        padded_coords(self.pdims, id)
     }
 
     fn h(&self, a: usize, b: usize) -> f64 {

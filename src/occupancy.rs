@@ -374,6 +374,12 @@ impl OccupancyGrid {
         (idx[0] + 1) + self.pdims[0] * ((idx[1] + 1) + self.pdims[1] * (idx[2] + 1))
     }
 
+    /// Padded-grid coordinates of padded id `id` (the searches' integer cell positions).
+    #[inline]
+    pub(crate) fn padded_coords(&self, id: usize) -> [i64; 3] {
+        padded_coords(self.pdims, id)
+    }
+
     /// Unpadded index of an interior padded id.
     #[inline]
     pub(crate) fn unplin(&self, id: usize) -> [usize; 3] {
@@ -429,6 +435,14 @@ impl OccupancyGrid {
             apply(lw, tail);
         }
     }
+}
+
+/// Coordinates in a padded grid of dimensions `pdims` of padded id `id`.
+#[inline]
+pub(crate) fn padded_coords(pdims: [usize; 3], id: usize) -> [i64; 3] {
+    let x = id % pdims[0];
+    let yz = id / pdims[0];
+    [x as i64, (yz % pdims[1]) as i64, (yz / pdims[1]) as i64]
 }
 
 #[cfg(test)]

@@ -879,12 +879,7 @@ impl SearchScratch {
         s: usize,
         t: usize,
     ) -> Option<(Vec<usize>, f64)> {
-        let pd = grid.padded_dims();
-        let coords = |id: usize| -> [i64; 3] {
-            let x = id % pd[0];
-            let yz = id / pd[0];
-            [x as i64, (yz % pd[1]) as i64, (yz / pd[1]) as i64]
-        };
+        let coords = |id: usize| grid.padded_coords(id);
         let moves = Moves::new(grid);
         let res = grid.resolution();
         let oct = Octile::new(&res);
@@ -1295,11 +1290,7 @@ impl SearchScratch {
     /// counts the jump points expanded.
     fn run_jps(&mut self, grid: &OccupancyGrid, s: usize, t: usize) -> Option<(Vec<usize>, f64)> {
         let pd = grid.padded_dims();
-        let coords = |id: usize| -> [i64; 3] {
-            let x = id % pd[0];
-            let yz = id / pd[0];
-            [x as i64, (yz % pd[1]) as i64, (yz / pd[1]) as i64]
-        };
+        let coords = |id: usize| grid.padded_coords(id);
         let jumps = Jumps::new(grid);
         let oct = Octile::new(&grid.resolution());
         let tc = coords(t);

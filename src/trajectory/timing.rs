@@ -307,16 +307,8 @@ impl Extremes {
             let ah = (acc.x * acc.x + acc.y * acc.y).sqrt();
             self.tilt = self.tilt.max(ah - tan * acc.z);
             // Minimum thrust: u²|a|² + 2u a_z g + g² ≥ L², violated first at the smaller root.
-            let lmin = att.min_specific_thrust;
-            if a2 > 0.0 && acc.z < 0.0 {
-                let b = acc.z * g;
-                let disc = b * b - a2 * (g * g - lmin * lmin);
-                if disc >= 0.0 {
-                    let u1 = (-b - disc.sqrt()) / a2;
-                    if u1 > 0.0 {
-                        self.floor_u = self.floor_u.min(u1);
-                    }
-                }
+            if let Some(u1) = min_thrust_root(acc, a2, g, att.min_specific_thrust) {
+                self.floor_u = self.floor_u.min(u1);
             }
             // Body rate ω = |j_⊥| / |a + g e3|.
             let f = acc + Vector3::new(0.0, 0.0, g);
@@ -401,16 +393,8 @@ impl AttitudeLimits {
         }
         // Minimum thrust: u²|a|² + 2u a_z g + g² ≥ L², violated first at the smaller root.
         let a2 = acc.norm_squared();
-        let lmin = self.min_specific_thrust;
-        if a2 > 0.0 && acc.z < 0.0 {
-            let b = acc.z * g;
-            let disc = b * b - a2 * (g * g - lmin * lmin);
-            if disc >= 0.0 {
-                let u1 = (-b - disc.sqrt()) / a2;
-                if u1 > 0.0 {
-                    r = r.max(1.0 / u1.sqrt());
-                }
-            }
+        if let Some(u1) = min_thrust_root(acc, a2, g, self.min_specific_thrust) {
+            r = r.max(1.0 / u1.sqrt());
         }
         // Body rate ω = |j_⊥| / |a + g e3| scales as λ⁻³ at constant thrust: λ = (ω/ω_max)^⅓,
         // exactly 1 where ω = ω_max (the verdict is exact; the step ignores the thrust's own
@@ -904,6 +888,24 @@ pub fn stretch_caps(
             STRETCH_CAP * rest
         })
         .collect()
+}
+
+/// The minimum-thrust constraint under time scaling: with u = 1/λ² the specific thrust of a
+/// sample of acceleration `acc` (|acc|² = `a2`) is √(u²|a|² + 2u a_z g + g²), and it first falls
+/// to `lmin` at the smaller root u₁ of u²|a|² + 2u a_z g + g² = lmin²; `None` when it never does
+/// (no descent, or it stays above).
+#[inline]
+fn min_thrust_root(acc: &Vector3<f64>, a2: f64, g: f64, lmin: f64) -> Option<f64> {
+    if !(a2 > 0.0 && acc.z < 0.0) {
+        return None;
+    }
+    let b = acc.z * g;
+    let disc = b * b - a2 * (g * g - lmin * lmin);
+    if disc < 0.0 {
+        return None;
+    }
+    let u1 = (-b - disc.sqrt()) / a2;
+    (u1 > 0.0).then_some(u1)
 }
 
 /// Local passes [`optimize`] gives [`retime_zoned`] before its descent.
