@@ -445,6 +445,16 @@ pub fn sampled_clearance(
 }
 
 /// One pass of [`sampled_clearance`]: grid samples provably ≥ `floor` are skipped.
+///
+/// Each piece is checked against the blocks near it only: a certified box around the piece
+/// (its position polynomial's Taylor bound over the whole piece) selects the blocks within
+/// [`NEAR_BLOCKS_M`] of it; every other block is at least `far` (the nearest of them to the
+/// box) from every point of the piece, so min(clearance among the near ones and the bounds,
+/// `far`) is the exact clearance wherever it is below `far` (the same minimum over the same
+/// distances, bit for bit) and a lower bound elsewhere (which only skips fewer samples). A
+/// piece whose minimum is not below `far` is scanned again against the whole world, so its
+/// figure is exactly the all-blocks one. On the 30 m hall (160 blocks) a piece has a handful
+/// of near blocks.
 fn scan_clearance(
     world: &World,
     traj: &Trajectory,
@@ -454,41 +464,132 @@ fn scan_clearance(
 ) -> usize {
     per_segment.clear();
     let mut samples = 0;
+    let mut near: Vec<&crate::world::Aabb> = Vec::with_capacity(world.blocks.len());
     for seg in traj.segments() {
-        // Bound the arc length by peak speed × duration from a coarse pass (speed is smooth;
-        // 1.25 covers the peak falling between coarse samples).
-        let coarse = 16;
-        let mut vmax: f64 = 0.0;
-        for k in 0..=coarse {
-            vmax = vmax.max(seg.eval(seg.duration() * k as f64 / coarse as f64)[1].norm());
+        let (lo, hi) = position_box(seg);
+        near.clear();
+        let mut far = f64::INFINITY;
+        for b in &world.blocks {
+            let d = box_gap(&lo, &hi, b);
+            if d <= NEAR_BLOCKS_M {
+                near.push(b);
+            } else {
+                far = far.min(d);
+            }
         }
-        let bound = 1.25 * vmax * seg.duration();
-        let n = ((bound / step).ceil() as usize).max(1);
-        // Arc length between two grid samples, at most.
-        let ds = bound / n as f64;
-        let mut best = (f64::INFINITY, seg.start_time());
-        let mut k = 0;
-        while k <= n {
-            let tau = seg.duration() * (k as f64 / n as f64);
-            let c = world.clearance(&seg.position(tau));
-            samples += 1;
-            if c < best.0 {
-                best = (c, seg.start_time() + tau);
-                if c <= 0.0 {
-                    // Clearance is never negative: nothing later can be lower.
+        let local = |p: &Vector3<f64>| {
+            if !world.bounds.contains(p) {
+                return 0.0;
+            }
+            let mut c = world.bounds.depth(p);
+            for b in &near {
+                c = c.min(b.distance(p));
+                if c == 0.0 {
                     break;
                 }
             }
-            let skip = if ds > 0.0 && c > floor {
-                ((c - floor) / ds).floor().min(n as f64) as usize
-            } else {
-                0
-            };
-            k += skip.max(1);
+            c.min(far)
+        };
+        let (mut best, n) = scan_segment(seg, step, floor, local);
+        samples += n;
+        if best.0 >= far {
+            let (b, n) = scan_segment(seg, step, floor, |p| world.clearance(p));
+            best = b;
+            samples += n;
         }
         per_segment.push(best);
     }
     samples
+}
+
+/// Blocks within this distance of a piece's bounding box are the ones its clearance samples
+/// are measured against (m); see [`scan_clearance`].
+pub const NEAR_BLOCKS_M: f64 = 1.0;
+
+/// The clearance scan of one piece with `clearance`: (minimum, its time) and the evaluations.
+fn scan_segment(
+    seg: &super::Segment,
+    step: f64,
+    floor: f64,
+    clearance: impl Fn(&Vector3<f64>) -> f64,
+) -> ((f64, f64), usize) {
+    // Bound the arc length by peak speed × duration from a coarse pass (speed is smooth;
+    // 1.25 covers the peak falling between coarse samples).
+    let coarse = 16;
+    let mut vmax: f64 = 0.0;
+    for k in 0..=coarse {
+        vmax = vmax.max(seg.eval(seg.duration() * k as f64 / coarse as f64)[1].norm());
+    }
+    let bound = 1.25 * vmax * seg.duration();
+    let n = ((bound / step).ceil() as usize).max(1);
+    // Arc length between two grid samples, at most.
+    let ds = bound / n as f64;
+    let mut best = (f64::INFINITY, seg.start_time());
+    let mut samples = 0;
+    let mut k = 0;
+    while k <= n {
+        let tau = seg.duration() * (k as f64 / n as f64);
+        let c = clearance(&seg.position(tau));
+        samples += 1;
+        if c < best.0 {
+            best = (c, seg.start_time() + tau);
+            if c <= 0.0 {
+                // Clearance is never negative: nothing later can be lower.
+                break;
+            }
+        }
+        let skip = if ds > 0.0 && c > floor {
+            ((c - floor) / ds).floor().min(n as f64) as usize
+        } else {
+            0
+        };
+        k += skip.max(1);
+    }
+    (best, samples)
+}
+
+/// A box containing every position of `seg` (s ∈ [0, 1], widened by 1 nm for rounding): the
+/// Taylor expansion of its polynomial at s = ½, |p(½ + δ) − q₀| ≤ Σ |q_m| (½)^m componentwise.
+fn position_box(seg: &super::Segment) -> (Vector3<f64>, Vector3<f64>) {
+    let c = seg.normalized_coefficients();
+    let deg = c.len() - 1;
+    let mut centre = Vector3::zeros();
+    let mut rad = Vector3::repeat(1e-9);
+    let mut binom = [1.0f64; 8]; // C(k, m) for the current m, k = m..=deg
+    let mut hp = 1.0;
+    for m in 0..=deg {
+        // q_m = Σ_{k ≥ m} C(k, m) c_k (½)^(k − m).
+        let mut q = Vector3::zeros();
+        for k in (m..=deg).rev() {
+            q = q * 0.5 + c[k] * binom[k];
+        }
+        if m == 0 {
+            centre = q;
+        } else {
+            rad += q.abs() * hp;
+        }
+        hp *= 0.5;
+        // C(k, m + 1) = C(k, m) (k − m) / (m + 1).
+        for (k, b) in binom.iter_mut().enumerate() {
+            *b = if k > m {
+                *b * (k - m) as f64 / (m + 1) as f64
+            } else {
+                0.0
+            };
+        }
+    }
+    (centre - rad, centre + rad)
+}
+
+/// Distance between the box [`lo`, `hi`] and the block `b` (0 if they overlap): no point of
+/// the box is nearer to `b`.
+fn box_gap(lo: &Vector3<f64>, hi: &Vector3<f64>, b: &crate::world::Aabb) -> f64 {
+    let mut s = 0.0;
+    for i in 0..3 {
+        let d = (b.min[i] - hi[i]).max(lo[i] - b.max[i]).max(0.0);
+        s += d * d;
+    }
+    s.sqrt()
 }
 
 /// Fit a timed minimum-jerk trajectory through `waypoints` that keeps `opts.min_clearance` from
@@ -828,6 +929,74 @@ fn split_offending(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The clearance scan against the blocks near each piece finds what the scan against
+    /// every block finds: the same per-piece minimum wherever it is below the threshold, and
+    /// the same trajectory minimum, on a tour through a field of 120 blocks.
+    ///
+    /// Fails if any of those minima differs from the all-blocks scan's.
+    #[test]
+    fn near_block_clearance_equals_the_all_blocks_scan() {
+        let mut blocks = Vec::new();
+        for i in 0..12 {
+            for j in 0..10 {
+                let (x, y) = (1.5 * i as f64 + 0.3 * (j as f64).sin(), 1.7 * j as f64);
+                blocks.push(crate::world::Aabb::from_extents([
+                    x,
+                    x + 0.4,
+                    y,
+                    y + 0.5,
+                    0.0,
+                    2.0,
+                ]));
+            }
+        }
+        let world = World {
+            bounds: crate::world::Aabb::from_extents([-2.0, 20.0, -2.0, 18.0, 0.0, 3.0]),
+            blocks,
+        };
+        let w: Vec<Vector3<f64>> = (0..14)
+            .map(|k| {
+                let f = k as f64;
+                Vector3::new(
+                    1.2 * f - 0.5,
+                    8.0 + 6.0 * (0.6 * f).sin(),
+                    1.0 + 0.4 * (f * 1.7).cos(),
+                )
+            })
+            .collect();
+        let t: Vec<f64> = (0..13)
+            .map(|k| 0.8 + 0.3 * (k as f64).cos().abs())
+            .collect();
+        let traj = Trajectory::min_jerk(&w, &t).unwrap();
+        for threshold in [0.0, 0.25, 0.6] {
+            let mut fast = Vec::new();
+            sampled_clearance(&world, &traj, 0.01, threshold, &mut fast);
+            let reference = |floor: f64| -> Vec<(f64, f64)> {
+                traj.segments()
+                    .iter()
+                    .map(|seg| scan_segment(seg, 0.01, floor, |p| world.clearance(p)).0)
+                    .collect()
+            };
+            let first = reference(threshold);
+            let found = first.iter().map(|m| m.0).fold(f64::INFINITY, f64::min);
+            for (i, (a, b)) in fast.iter().zip(&first).enumerate() {
+                if b.0 < threshold {
+                    assert_eq!(a.0, b.0, "threshold {threshold}, piece {i}");
+                }
+            }
+            let min_fast = fast.iter().map(|m| m.0).fold(f64::INFINITY, f64::min);
+            let exact = if found > threshold {
+                reference(found)
+                    .iter()
+                    .map(|m| m.0)
+                    .fold(f64::INFINITY, f64::min)
+            } else {
+                found
+            };
+            assert_eq!(min_fast, exact, "threshold {threshold}");
+        }
+    }
 
     /// The skipping sampler finds what the dense grid finds: every segment's minimum below
     /// the threshold and the trajectory's minimum, bit for bit, in far fewer evaluations.

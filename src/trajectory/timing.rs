@@ -957,8 +957,8 @@ pub fn optimize(
     objective: Objective,
 ) -> Result<(Trajectory, OptimizeReport), TrajectoryError> {
     let (traj, mut report) = optimize_sampled(waypoints, durations, bc, limits, speeds, objective)?;
-    let (traj, dense) = enforce_dense(waypoints, traj, bc, limits, speeds)?;
-    report.dense_peak_ratio = dense;
+    let traj = enforce_dense(waypoints, traj, bc, limits, speeds)?.0;
+    report.dense_peak_ratio = peak_ratio_dense(&traj, limits, speeds);
     Ok((traj, report))
 }
 
@@ -1041,7 +1041,8 @@ pub fn optimize_sampled(
 
 /// The millisecond check of [`optimize`]: sample `traj` (through `waypoints`) every
 /// [`PEAK_SAMPLE_S`] and, while anything exceeds a limit between the coarse samples, scale all
-/// durations by the excess. Returns the trajectory and its dense peak ratio (≤ 1). For
+/// durations by the excess. Returns the trajectory and its [`dense_excess`] (≤ 1 when it is
+/// within the limits at every millisecond; the exact dense peak ratio when not). For
 /// rest-to-rest boundaries a uniform scaling keeps the curve's shape (so its clearance).
 pub fn enforce_dense(
     waypoints: &[Vector3<f64>],
@@ -1052,7 +1053,7 @@ pub fn enforce_dense(
 ) -> Result<(Trajectory, f64), TrajectoryError> {
     let mut traj = traj;
     let objective = traj.objective();
-    let mut dense = peak_ratio_dense(&traj, limits, speeds);
+    let mut dense = dense_excess(&traj, limits, speeds);
     for _ in 0..6 {
         if dense <= 1.0 {
             break;
@@ -1063,15 +1064,218 @@ pub fn enforce_dense(
             .map(|ti| ti * dense * 1.0005)
             .collect();
         traj = Trajectory::solve(waypoints, &t, bc, objective)?;
-        dense = peak_ratio_dense(&traj, limits, speeds);
+        dense = dense_excess(&traj, limits, speeds);
     }
     Ok((traj, dense))
 }
 
+/// [`peak_ratio_dense`] where it matters, at a fraction of the samples: the same millisecond
+/// grid, but a run of grid samples is evaluated only when a certified bound over the whole
+/// time interval it spans cannot show it within the limits. Returns exactly
+/// [`peak_ratio_dense`]'s value when that is > 1 (every grid sample over a limit lies in an
+/// interval the bound cannot clear, so it is evaluated, and the largest of them is the dense
+/// peak); otherwise some value ≤ 1 (the largest ratio among the samples it evaluated, 0 if
+/// none). So the millisecond check's verdict and its rescaling are bit for bit those of
+/// sampling every millisecond.
+///
+/// The bound ([`interval_within`]): on an interval of half-width h around s_c, each
+/// component of v, a, j is within its Taylor polynomial's value at s_c ± Σ |q_m| m!/(m−d)! h^(m−d)
+/// (exact for a polynomial); speed, acceleration, jerk and thrust are bounded by the norms of
+/// the componentwise maxima, the tilt by the largest horizontal over the smallest vertical
+/// component, the body rate by |j|max / |a + g e3|min, the thrust floor by g + min(0, a_z) —
+/// every limit is then checked at u = 1 exactly as [`Extremes::scale`] ≤ 1 means it. Where no
+/// limit is near (cruise, hover, gentle legs) a whole piece clears in a few bounds; near an
+/// active limit the intervals halve down to a few samples.
+pub fn dense_excess(traj: &Trajectory, limits: &KinematicLimits, speeds: Option<&[f64]>) -> f64 {
+    let mut r: f64 = 0.0;
+    let tan = limits.tilt_tan();
+    for (i, seg) in traj.segments().iter().enumerate() {
+        let mut lim = *limits;
+        if let Some(s) = speeds {
+            lim.max_speed = s[i];
+        }
+        let n = dense_count(seg.duration());
+        let mut e = Extremes::EMPTY;
+        let mut any = false;
+        let mut stack = vec![(0usize, n)];
+        while let Some((k0, k1)) = stack.pop() {
+            if interval_within(
+                seg,
+                &lim,
+                tan,
+                k0 as f64 / n as f64,
+                k1 as f64 / n as f64,
+                1.0,
+            ) {
+                continue;
+            }
+            if k1 - k0 <= DENSE_LEAF {
+                for k in k0..=k1 {
+                    let tau = seg.duration() * (k as f64 / n as f64);
+                    let [_, v, a, j, _] = seg.eval(tau);
+                    e.add(&lim, tan, &v, &a, &j);
+                }
+                any = true;
+            } else {
+                let mid = (k0 + k1) / 2;
+                stack.push((mid, k1));
+                stack.push((k0, mid));
+            }
+        }
+        if any {
+            r = r.max(e.scale(&lim, tan));
+        }
+    }
+    r
+}
+
+/// Grid intervals at most this many samples wide are evaluated sample by sample when their
+/// bound fails (a bound costs about what a few samples do).
+const DENSE_LEAF: usize = 4;
+/// Relative slack a bound keeps below each limit, so rounding in the bound (and the last ulp
+/// between a grid sample's time and the interval's end) cannot clear a sample at the limit.
+const BOUND_SLACK: f64 = 1.0 - 1e-9;
+
+/// Whether every point of `seg` at normalised times s ∈ [s0, s1] has a
+/// [`KinematicLimits::required_scale`] ≤ `lam` (1: within `lim`; the certified bound of
+/// [`dense_excess`]); `false` means "not shown", not "violated". Each limit's scale is a root
+/// of one raw quantity, so "scale ≤ λ" is that quantity against the limit times λ, λ², λ³
+/// (speed; acceleration and tilt; jerk and body rate), and the thrust ceiling and floor at
+/// the acceleration a/λ².
+fn interval_within(
+    seg: &super::Segment,
+    lim: &KinematicLimits,
+    tan: f64,
+    s0: f64,
+    s1: f64,
+    lam: f64,
+) -> bool {
+    let c = seg.normalized_coefficients();
+    let deg = c.len() - 1;
+    let sc = 0.5 * (s0 + s1);
+    let h = 0.5 * (s1 - s0);
+    // Taylor coefficients at s_c: q_m = Σ_{k ≥ m} C(k, m) c_k s_c^(k − m).
+    let mut q = [Vector3::zeros(); 8];
+    for (m, qm) in q.iter_mut().enumerate().take(deg + 1) {
+        let mut acc = Vector3::zeros();
+        for k in (m..=deg).rev() {
+            acc = acc * sc + c[k] * BINOM[k][m];
+        }
+        *qm = acc;
+    }
+    // Derivative d at s_c (centre) and its deviation bound over |δ| ≤ h, in s units.
+    let deriv = |d: usize| -> (Vector3<f64>, Vector3<f64>) {
+        let centre = q[d] * FALLING[d][d];
+        let mut rad = Vector3::zeros();
+        let mut hp = h;
+        for m in d + 1..=deg {
+            rad += q[m].abs() * (FALLING[m][d] * hp);
+            hp *= h;
+        }
+        (centre, rad)
+    };
+    let k = seg.inv_duration;
+    let g = GRAVITY;
+    let (l2, l3) = (lam * lam, lam * lam * lam);
+    let (vc, vr) = deriv(1);
+    let vmax = (vc.abs() + vr) * k;
+    if vmax.norm() > lim.max_speed * lam * BOUND_SLACK {
+        return false;
+    }
+    let (ac, ar) = deriv(2);
+    let (ac, ar) = (ac * (k * k), ar * (k * k));
+    let amax = ac.abs() + ar;
+    if amax.norm() > lim.max_accel * l2 * BOUND_SLACK {
+        return false;
+    }
+    let (jc, jr) = deriv(3);
+    let jmax = ((jc.abs() + jr) * (k * k * k)).norm();
+    if let Some(jl) = lim.max_jerk {
+        if jmax > jl * l3 * BOUND_SLACK {
+            return false;
+        }
+    }
+    let up = Vector3::new(0.0, 0.0, g);
+    if let Some(th) = lim.thrust {
+        // |a/λ² + g e3| ≤ L over the box.
+        let (lo, hi) = ((ac - ar) / l2 + up, (ac + ar) / l2 + up);
+        if lo.abs().sup(&hi.abs()).norm() > th.max_specific_thrust() * BOUND_SLACK {
+            return false;
+        }
+    }
+    if let Some(att) = lim.attitude {
+        // The specific thrust f = a + g e3 over the interval: within [lo, hi] componentwise.
+        let (lo, hi) = (ac - ar + up, ac + ar + up);
+        let fmax = lo.abs().sup(&hi.abs());
+        // Tilt: |a_h| − tan θ a_z ≤ λ² g tan θ.
+        let ah = (fmax.x * fmax.x + fmax.y * fmax.y).sqrt();
+        let az_lo = lo.z - g;
+        if ah - tan * az_lo > l2 * g * tan * BOUND_SLACK {
+            return false;
+        }
+        // Thrust floor at every u ∈ (0, 1/λ²]: |u a + g e3| ≥ g + u a_z ≥ g + min(0, a_z)/λ².
+        if g + az_lo.min(0.0) / l2 < att.min_specific_thrust / BOUND_SLACK {
+            return false;
+        }
+        // Body rate |j_⊥| / |f| ≤ |j| / |f|min, |f|min the box's distance from the origin.
+        let gap = |l: f64, u: f64| {
+            if l > 0.0 {
+                l
+            } else if u < 0.0 {
+                -u
+            } else {
+                0.0
+            }
+        };
+        let fmin = Vector3::new(gap(lo.x, hi.x), gap(lo.y, hi.y), gap(lo.z, hi.z)).norm();
+        if fmin <= 0.0 || fmin.is_nan() || jmax > att.max_body_rate * l3 * fmin * BOUND_SLACK {
+            return false;
+        }
+    }
+    true
+}
+
+/// Binomial coefficients C(k, m), k, m ≤ 7.
+const BINOM: [[f64; 8]; 8] = {
+    let mut b = [[0.0; 8]; 8];
+    let mut k = 0;
+    while k < 8 {
+        b[k][0] = 1.0;
+        let mut m = 1;
+        while m <= k {
+            b[k][m] = b[k - 1][m - 1] + if m < k { b[k - 1][m] } else { 0.0 };
+            m += 1;
+        }
+        k += 1;
+    }
+    b
+};
+
+/// Falling factorials m!/(m − d)!, m, d ≤ 7 (0 for d > m).
+const FALLING: [[f64; 8]; 8] = {
+    let mut f = [[0.0; 8]; 8];
+    let mut m = 0;
+    while m < 8 {
+        f[m][0] = 1.0;
+        let mut d = 1;
+        while d <= m {
+            f[m][d] = f[m][d - 1] * (m + 1 - d) as f64;
+            d += 1;
+        }
+        m += 1;
+    }
+    f
+};
+
 /// Segments on each side of a shortened one that the descent checks.
 pub const DESCENT_WINDOW: usize = 3;
 
-/// The largest sampled ratio (with [`RETIME_MARGIN`]) over the segments in `range`.
+/// Coarse sample runs at most this wide are evaluated when their bound fails.
+const WINDOW_LEAF: usize = 4;
+
+/// Whether the segments in `range` are within the limits at their coarse samples (the
+/// descent's test, `≤ 1`): the largest sampled ratio (with [`RETIME_MARGIN`]) when it is over,
+/// else some value ≤ 1 (the largest among the samples a certified bound did not clear).
 fn window_ratio(
     traj: &Trajectory,
     limits: &KinematicLimits,
@@ -1087,13 +1291,32 @@ fn window_ratio(
         if let Some(s) = speeds {
             lim.max_speed = s[i];
         }
+        // Only the verdict (within the margin or not) matters: runs of samples whose whole
+        // interval is certified within the margin are skipped (see [`dense_excess`]).
         let mut e = Extremes::EMPTY;
-        for k in 0..=n {
-            let tau = seg.duration() * (k as f64 / n as f64);
-            let [_, v, a, j, _] = seg.eval(tau);
-            e.add(&lim, tan, &v, &a, &j);
+        let mut any = false;
+        let mut stack = vec![(0usize, n)];
+        while let Some((k0, k1)) = stack.pop() {
+            let (s0, s1) = (k0 as f64 / n as f64, k1 as f64 / n as f64);
+            if interval_within(seg, &lim, tan, s0, s1, RETIME_MARGIN) {
+                continue;
+            }
+            if k1 - k0 <= WINDOW_LEAF {
+                for k in k0..=k1 {
+                    let tau = seg.duration() * (k as f64 / n as f64);
+                    let [_, v, a, j, _] = seg.eval(tau);
+                    e.add(&lim, tan, &v, &a, &j);
+                }
+                any = true;
+            } else {
+                let mid = (k0 + k1) / 2;
+                stack.push((mid, k1));
+                stack.push((k0, mid));
+            }
         }
-        r = r.max(e.scale(&lim, tan));
+        if any {
+            r = r.max(e.scale(&lim, tan));
+        }
         if r > RETIME_MARGIN {
             // Over on this segment: the trial fails whatever the others say.
             return r / RETIME_MARGIN;
@@ -1255,6 +1478,78 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The millisecond check with certified bounds between samples gives the same verdict as
+    /// sampling every millisecond, and the same ratio whenever a limit is exceeded: on the
+    /// tour below, both objectives, the lab and race profiles, time-scaled from well inside
+    /// the limits to past them.
+    ///
+    /// Fails if [`dense_excess`] clears a trajectory that [`peak_ratio_dense`] finds over a
+    /// limit, or reports a different excess.
+    #[test]
+    fn certified_dense_check_agrees_with_sampling_every_millisecond() {
+        let mut w = vec![Vector3::new(0.0, 0.0, 1.0)];
+        for k in 0..8 {
+            let l = *w.last().unwrap();
+            let f = k as f64;
+            w.push(
+                l + Vector3::new(
+                    1.0 + 0.7 * (f * 1.3).sin().abs(),
+                    0.8 * (f * 0.9).cos(),
+                    0.3 * (f * 2.1).sin(),
+                ),
+            );
+        }
+        let bc = BoundaryConditions::rest();
+        let (mut over, mut coarse_mixed) = (0, 0);
+        for profile in [
+            qp_sitl::params::FlightProfile::LAB,
+            qp_sitl::params::FlightProfile::RACE,
+        ] {
+            let limits = crate::flight::prepare::profile_limits(
+                &profile,
+                CRAZYFLIE_THRUST_TO_MASS,
+                None,
+                None,
+            );
+            for objective in [Objective::Jerk, Objective::Snap] {
+                let t0 = trapezoid_durations(
+                    &w,
+                    limits.max_speed,
+                    limits.max_accel.min(limits.level_accel()),
+                );
+                let base = optimize(&w, &t0, &bc, &limits, None, objective).unwrap().0;
+                for scale in [1.5, 1.0, 0.999, 0.99, 0.97, 0.9, 0.7] {
+                    let t: Vec<f64> = base.durations().iter().map(|x| x * scale).collect();
+                    let traj = Trajectory::solve(&w, &t, &bc, objective).unwrap();
+                    let exact = peak_ratio_dense(&traj, &limits, None);
+                    let fast = dense_excess(&traj, &limits, None);
+                    // The descent's coarse verdict, certified, against every coarse sample.
+                    let mut coarse = Vec::new();
+                    segment_ratios(&traj, &limits, &mut coarse);
+                    for (i, r) in coarse.iter().enumerate() {
+                        let brute = *r <= 1.0;
+                        let fast = window_ratio(&traj, &limits, None, i..i + 1) <= 1.0;
+                        assert_eq!(fast, brute, "scale {scale} {objective:?} segment {i}");
+                        if brute != (scale >= 1.0) {
+                            coarse_mixed += 1;
+                        }
+                    }
+                    if exact > 1.0 {
+                        over += 1;
+                        assert_eq!(fast, exact, "scale {scale} {objective:?}");
+                    } else {
+                        assert!(
+                            fast <= 1.0,
+                            "scale {scale} {objective:?}: {fast} vs {exact}"
+                        );
+                    }
+                }
+            }
+        }
+        assert!(over >= 8, "{over}");
+        assert!(coarse_mixed > 0);
     }
 
     #[test]
