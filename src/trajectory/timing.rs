@@ -1089,6 +1089,7 @@ pub fn enforce_dense(
 pub fn dense_excess(traj: &Trajectory, limits: &KinematicLimits, speeds: Option<&[f64]>) -> f64 {
     let mut r: f64 = 0.0;
     let tan = limits.tilt_tan();
+    let mut stack = Vec::with_capacity(64);
     for (i, seg) in traj.segments().iter().enumerate() {
         let mut lim = *limits;
         if let Some(s) = speeds {
@@ -1097,7 +1098,8 @@ pub fn dense_excess(traj: &Trajectory, limits: &KinematicLimits, speeds: Option<
         let n = dense_count(seg.duration());
         let mut e = Extremes::EMPTY;
         let mut any = false;
-        let mut stack = vec![(0usize, n)];
+        stack.clear();
+        stack.push((0usize, n));
         while let Some((k0, k1)) = stack.pop() {
             if interval_within(
                 seg,
@@ -1156,7 +1158,8 @@ fn interval_within(
     let h = 0.5 * (s1 - s0);
     // Taylor coefficients at s_c: q_m = Σ_{k ≥ m} C(k, m) c_k s_c^(k − m).
     let mut q = [Vector3::zeros(); 8];
-    for (m, qm) in q.iter_mut().enumerate().take(deg + 1) {
+    // (q_0, the position, is not needed.)
+    for (m, qm) in q.iter_mut().enumerate().take(deg + 1).skip(1) {
         let mut acc = Vector3::zeros();
         for k in (m..=deg).rev() {
             acc = acc * sc + c[k] * BINOM[k][m];
@@ -1272,6 +1275,8 @@ pub const DESCENT_WINDOW: usize = 3;
 
 /// Coarse sample runs at most this wide are evaluated when their bound fails.
 const WINDOW_LEAF: usize = 4;
+/// The runs [`window_ratio`] starts from.
+const WINDOW_CHUNK: usize = RETIME_SAMPLES_PER_SEGMENT / 4;
 
 /// Whether the segments in `range` are within the limits at their coarse samples (the
 /// descent's test, `≤ 1`): the largest sampled ratio (with [`RETIME_MARGIN`]) when it is over,
@@ -1285,7 +1290,18 @@ fn window_ratio(
     let n = RETIME_SAMPLES_PER_SEGMENT;
     let tan = limits.tilt_tan();
     let mut r: f64 = 0.0;
-    for i in range {
+    let mut stack = Vec::with_capacity(16);
+    // The shortened segment (the middle of the window) first, then outwards: a trial that
+    // fails mostly fails there, and the verdict is the same in any order.
+    let mid = (range.start + range.end) / 2;
+    let order = (0..range.len()).map(|d| {
+        if d % 2 == 0 {
+            mid + d / 2
+        } else {
+            mid - d.div_ceil(2)
+        }
+    });
+    for i in order.filter(|i| range.contains(i)) {
         let seg = &traj.segments()[i];
         let mut lim = *limits;
         if let Some(s) = speeds {
@@ -1295,7 +1311,14 @@ fn window_ratio(
         // interval is certified within the margin are skipped (see [`dense_excess`]).
         let mut e = Extremes::EMPTY;
         let mut any = false;
-        let mut stack = vec![(0usize, n)];
+        // A whole piece is rarely clear of its own active limit: start from quarters.
+        stack.clear();
+        stack.extend(
+            (0..n)
+                .step_by(WINDOW_CHUNK)
+                .rev()
+                .map(|k| (k, (k + WINDOW_CHUNK).min(n))),
+        );
         while let Some((k0, k1)) = stack.pop() {
             let (s0, s1) = (k0 as f64 / n as f64, k1 as f64 / n as f64);
             if interval_within(seg, &lim, tan, s0, s1, RETIME_MARGIN) {
