@@ -152,7 +152,16 @@ fn the_maze_flies_lab_under_10_s_and_race_under_5_s() {
 
 /// Every mission in `missions/` flies clean under both profiles; race is at least 2 m/s
 /// average except on grid_forest (4.9 m with a 1 m climb: measured 1.80 m/s, the open part of
-/// issue 11).
+/// issue 11). Its reference averages 2.05 m/s (2.40 s); the other 0.34 s are the settle at the
+/// goal, which is the altitude loop's damping, not the reference's end: the last leg descends
+/// 5 cm and its deceleration ends with the thrust falling fast, the motors' lag leaves the
+/// vehicle rising at 0.07 m/s and a ~10 rad/s swing of ~0.1 m/s follows, which must decay
+/// below the 0.03 m/s of "stopped". Measured (race, lockstep): a lower body-rate limit
+/// (3–6 rad/s) or minimum snap leave the settle at 0.25–0.35 s; `--kd 10,10,24` (z damping
+/// 11 → 24, the tuned gains otherwise) makes it 0.06 s (2.46 s, 2.003 m/s, RMS 1.34 → 0.95 cm)
+/// and lowers the race RMS on every mission (saw flies 4.67 s instead of 4.65, the others as
+/// fast or faster; lab flights as fast or faster) — a retune of the shared gains, whose
+/// robustness goldens would change, so it is left to the controller's owner.
 ///
 /// Fails on a collision, a missed goal, a lab RMS over 1 cm, or a slow race.
 #[test]
