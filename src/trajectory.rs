@@ -326,6 +326,40 @@ impl Segment {
         [p, d1 * k, d2 * k2, d3 * (k2 * k), d4 * (k2 * k2)]
     }
 
+    /// Velocity, acceleration and jerk at local time `tau`: [`Segment::eval`]'s, bit for bit
+    /// (the same expressions), without the position and snap the limit checks do not need.
+    #[inline]
+    pub fn eval_vaj(&self, tau: f64) -> [Vector3<f64>; 3] {
+        let s = tau * self.inv_duration;
+        let c = &self.c;
+        let (d1, d2, d3) = if self.septic {
+            let d1 = (((((c[7] * (7.0 * s) + c[6] * 6.0) * s + c[5] * 5.0) * s + c[4] * 4.0) * s
+                + c[3] * 3.0)
+                * s
+                + c[2] * 2.0)
+                * s
+                + c[1];
+            let d2 = ((((c[7] * (42.0 * s) + c[6] * 30.0) * s + c[5] * 20.0) * s + c[4] * 12.0)
+                * s
+                + c[3] * 6.0)
+                * s
+                + c[2] * 2.0;
+            let d3 = (((c[7] * (210.0 * s) + c[6] * 120.0) * s + c[5] * 60.0) * s + c[4] * 24.0)
+                * s
+                + c[3] * 6.0;
+            (d1, d2, d3)
+        } else {
+            let d1 =
+                (((c[5] * (5.0 * s) + c[4] * 4.0) * s + c[3] * 3.0) * s + c[2] * 2.0) * s + c[1];
+            let d2 = ((c[5] * (20.0 * s) + c[4] * 12.0) * s + c[3] * 6.0) * s + c[2] * 2.0;
+            let d3 = (c[5] * (60.0 * s) + c[4] * 24.0) * s + c[3] * 6.0;
+            (d1, d2, d3)
+        };
+        let k = self.inv_duration;
+        let k2 = k * k;
+        [d1 * k, d2 * k2, d3 * (k2 * k)]
+    }
+
     /// The `order`-th time derivative at local time `tau`, any order: a plain power sum, for
     /// checks beyond [`Segment::eval`]'s four (the snap spline's derivatives 5 and 6).
     pub fn derivative(&self, tau: f64, order: usize) -> Vector3<f64> {
@@ -537,6 +571,37 @@ impl Trajectory {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The limit checks' evaluation is [`Segment::eval`]'s, bit for bit, for both degrees.
+    #[test]
+    fn eval_vaj_is_eval_bit_for_bit() {
+        let from = [
+            Vector3::new(0.1, -0.4, 1.0),
+            Vector3::new(0.7, 0.2, -0.1),
+            Vector3::new(-1.0, 2.0, 0.3),
+        ];
+        let to = [
+            Vector3::new(2.0, 1.0, 1.5),
+            Vector3::new(-0.3, 0.9, 0.0),
+            Vector3::new(0.5, -0.2, 0.1),
+        ];
+        let j0 = Vector3::new(3.0, -1.0, 0.5);
+        let j1 = Vector3::new(-2.0, 0.4, 1.0);
+        let five = Segment::hermite(0.3, 1.7, from, to);
+        let seven = Segment::hermite7(
+            0.3,
+            1.7,
+            [from[0], from[1], from[2], j0],
+            [to[0], to[1], to[2], j1],
+        );
+        for seg in [five, seven] {
+            for k in 0..=100 {
+                let tau = seg.duration() * (k as f64 / 100.0);
+                let [_, v, a, j, _] = seg.eval(tau);
+                assert_eq!(seg.eval_vaj(tau), [v, a, j]);
+            }
+        }
+    }
 
     #[test]
     fn rest_to_rest_single_segment_is_the_closed_form() {

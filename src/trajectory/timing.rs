@@ -505,7 +505,7 @@ pub fn peak_ratio_dense(
         let mut e = Extremes::EMPTY;
         for k in 0..=n {
             let tau = seg.duration() * (k as f64 / n as f64);
-            let [_, v, a, j, _] = seg.eval(tau);
+            let [v, a, j] = seg.eval_vaj(tau);
             e.add(&lim, tan, &v, &a, &j);
         }
         r = r.max(e.scale(&lim, tan));
@@ -683,7 +683,7 @@ pub fn segment_ratios_zoned(
         let mut first = 0.0;
         for k in 0..=n {
             let tau = seg.duration() * (k as f64 / n as f64);
-            let [_, v, a, j, _] = seg.eval(tau);
+            let [v, a, j] = seg.eval_vaj(tau);
             e.add(&lim, tan, &v, &a, &j);
             if k == 0 && speeds.is_some() {
                 first = e.scale(&lim, tan);
@@ -691,7 +691,7 @@ pub fn segment_ratios_zoned(
         }
         let r = e.scale(&lim, tan);
         if speeds.is_some() {
-            let [_, v, a, j, _] = seg.eval(seg.duration());
+            let [v, a, j] = seg.eval_vaj(seg.duration());
             ends.push((first, lim.required_scale(&v, &a, &j)));
         }
         out.push(r / RETIME_MARGIN);
@@ -1114,7 +1114,7 @@ pub fn dense_excess(traj: &Trajectory, limits: &KinematicLimits, speeds: Option<
             if k1 - k0 <= DENSE_LEAF {
                 for k in k0..=k1 {
                     let tau = seg.duration() * (k as f64 / n as f64);
-                    let [_, v, a, j, _] = seg.eval(tau);
+                    let [v, a, j] = seg.eval_vaj(tau);
                     e.add(&lim, tan, &v, &a, &j);
                 }
                 any = true;
@@ -1327,7 +1327,7 @@ fn window_ratio(
             if k1 - k0 <= WINDOW_LEAF {
                 for k in k0..=k1 {
                     let tau = seg.duration() * (k as f64 / n as f64);
-                    let [_, v, a, j, _] = seg.eval(tau);
+                    let [v, a, j] = seg.eval_vaj(tau);
                     e.add(&lim, tan, &v, &a, &j);
                 }
                 any = true;
