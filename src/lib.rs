@@ -6,6 +6,7 @@ pub mod app;
 pub mod commander;
 pub mod control;
 pub mod dstar;
+pub mod fence;
 pub mod flight;
 pub mod gcs;
 pub mod geo;
