@@ -67,6 +67,7 @@ pub use thread::{spawn, CommanderHandle, CommanderThread, Envelope, LoopConfig};
 pub use tuning::Tuning;
 
 use crate::control::{PositionController, VehicleBelief};
+use crate::fence::Fence;
 use crate::geo::GeoOrigin;
 use crate::mission::Mission;
 use crate::trajectory::FlatOutput;
@@ -277,6 +278,8 @@ pub enum Request {
     SetMission(Vec<MissionStep>),
     SetCurrent(u16),
     Tune(Tuning),
+    /// Replace the geofence (already validated; empty: no fence).
+    SetFence(Fence),
 }
 
 /// Why a request was refused, in terms the GCS link maps to MAV_RESULT.
@@ -343,8 +346,17 @@ pub struct Snapshot {
 pub struct Commander {
     /// The vehicle's latest battery report (telemetry only).
     pub battery: Option<crate::vehicle::Battery>,
-    /// The map the navigator plans in (shared, so a planning thread can hold it too).
+    /// The map the navigator plans in (shared, so a planning thread can hold it too): the
+    /// mission's map with the fence of generation `map_fence_gen` in it.
     map: Arc<MapContext>,
+    /// The mission's map without any fence (fenced maps are built from it).
+    base_map: Arc<MapContext>,
+    /// The geofence (GCS-uploaded) and its generation (bumped at every change).
+    fence: Arc<Fence>,
+    fence_gen: u64,
+    map_fence_gen: u64,
+    /// What the stages being flown were planned for (to plan them again around a new fence).
+    flying: Option<planning::Purpose>,
     vehicle: VehicleParams,
     tuning: Tuning,
     ctrl: PositionController,
@@ -402,7 +414,12 @@ impl Commander {
         ctrl.limits.max_tilt = tuning.max_tilt;
         Commander {
             battery: None,
+            base_map: map.clone(),
             map,
+            fence: Arc::new(Fence::default()),
+            fence_gen: 0,
+            map_fence_gen: 0,
+            flying: None,
             vehicle,
             tuning,
             ctrl,
@@ -559,7 +576,80 @@ impl Commander {
             Request::SetMission(steps) => self.set_mission(steps),
             Request::SetCurrent(seq) => self.set_current(seq),
             Request::Tune(t) => self.tune(t),
+            Request::SetFence(f) => {
+                self.set_fence(f);
+                Ok(())
+            }
         }
+    }
+
+    /// A new geofence. Plans from now on are made with it (the planning job puts it into the
+    /// map, off the loop); a plan being made is made again with it. In flight, what is still
+    /// to be flown is checked against it at once: if it keeps the planner's clearance, the
+    /// vehicle flies on untouched (no stop, no jump); if not, the vehicle holds where its
+    /// reference is and the flight is planned again around the fence from there. A fence that
+    /// leaves no path: the plan fails, a STATUSTEXT says so, and the vehicle holds.
+    fn set_fence(&mut self, fence: Fence) {
+        self.fence_gen += 1;
+        self.fence = Arc::new(fence);
+        let zones = self.fence.zones.len();
+        if zones == 0 {
+            self.say(Severity::Info, "fence cleared");
+        } else {
+            self.say(Severity::Info, format!("fence: {zones} zones"));
+        }
+        if self.planning.is_some() {
+            self.replan_for_fence();
+            return;
+        }
+        if self.landed() {
+            return;
+        }
+        let t = self.last_tick_sim.unwrap_or(0.0);
+        let clearance = self.map.inflation();
+        let p = self.reference_position();
+        if self.fence.clearance([p.x, p.y]) < clearance {
+            self.say(
+                Severity::Warning,
+                format!(
+                    "fence: the vehicle is in or next to its forbidden space at [{:.2}, {:.2}]",
+                    p.x, p.y
+                ),
+            );
+        }
+        let Job::Stages(stages) = &self.job else {
+            return;
+        };
+        if navigator::clear_of(stages, t, &self.fence, clearance) {
+            if !self.fence.is_empty() {
+                self.say(Severity::Info, "fence: the planned path stays clear of it");
+            }
+            return;
+        }
+        let purpose = match (self.mode, self.flying.clone()) {
+            (FlightMode::Mission, _) => {
+                match navigator::unroll(&self.mission, self.mission_current as usize) {
+                    Ok(steps) => planning::Purpose::Mission(steps),
+                    Err(e) => {
+                        self.hold_here();
+                        self.say(Severity::Warning, format!("fence: holding ({e})"));
+                        return;
+                    }
+                }
+            }
+            (FlightMode::Rtl, _) => planning::Purpose::Rtl,
+            (FlightMode::Loiter, Some(p @ planning::Purpose::Reposition(_))) => p,
+            _ => {
+                self.hold_here();
+                self.say(Severity::Warning, "fence: the path enters it; holding");
+                return;
+            }
+        };
+        self.say(
+            Severity::Warning,
+            "fence: the planned path enters it; holding and replanning",
+        );
+        self.start_planning(purpose);
     }
 
     fn takeoff(&mut self, z: Option<f64>) -> Result<(), Rejection> {

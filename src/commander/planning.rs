@@ -16,6 +16,7 @@
 
 use super::navigator::{MapContext, NavContext, Stage, Start};
 use super::{Commander, FlightMode, MissionStep, Rejection, Severity, Tuning};
+use crate::fence::Fence;
 use crate::trajectory::FlatOutput;
 use nalgebra::Vector3;
 use qp_sitl::params::VehicleParams;
@@ -55,6 +56,10 @@ impl Purpose {
 pub struct PlanJob {
     id: u64,
     map: Arc<MapContext>,
+    /// The fence generation the plan is made with, and — when `map` does not have it yet —
+    /// the fence to put into `map` first (off the loop: it copies the grid).
+    fence_gen: u64,
+    fence: Option<Arc<Fence>>,
     tuning: Tuning,
     vehicle: VehicleParams,
     home: Vector3<f64>,
@@ -66,6 +71,9 @@ pub struct PlanJob {
 pub struct PlanOutcome {
     id: u64,
     stages: Result<Vec<Stage>, String>,
+    fence_gen: u64,
+    /// The map with the fence, when the job built it.
+    map: Option<Arc<MapContext>>,
 }
 
 impl PlanJob {
@@ -76,8 +84,10 @@ impl PlanJob {
 
     /// Plan. Pure: the same job gives the same stages on any thread.
     pub fn run(self) -> PlanOutcome {
+        let built = self.fence.as_ref().map(|f| Arc::new(self.map.fenced(f)));
+        let map = built.as_ref().unwrap_or(&self.map);
         let nav = NavContext {
-            map: &self.map,
+            map,
             tuning: &self.tuning,
             vehicle: &self.vehicle,
             home: self.home,
@@ -92,6 +102,8 @@ impl PlanJob {
         PlanOutcome {
             id: self.id,
             stages,
+            fence_gen: self.fence_gen,
+            map: built,
         }
     }
 }
@@ -115,20 +127,43 @@ impl Commander {
         if !self.landed() {
             self.hold_here();
         }
-        let job = PlanJob {
-            id,
-            map: self.map.clone(),
-            tuning: self.tuning,
-            vehicle: self.vehicle.clone(),
-            home: self.home,
-            start: self.start(),
-            purpose: purpose.clone(),
-        };
+        let job = self.plan_job(id, purpose.clone());
         self.set_mode(purpose.mode());
         self.planning = Some(Planning { id, purpose });
         self.plan_jobs.push(job);
         self.started_plan = Some(id);
         id
+    }
+
+    /// The job that plans `purpose` from where the vehicle is now, on the map with the current
+    /// fence (built by the job when the commander's map does not have it yet).
+    fn plan_job(&self, id: u64, purpose: Purpose) -> PlanJob {
+        let stale = self.map_fence_gen != self.fence_gen;
+        PlanJob {
+            id,
+            map: if stale {
+                self.base_map.clone()
+            } else {
+                self.map.clone()
+            },
+            fence_gen: self.fence_gen,
+            fence: stale.then(|| self.fence.clone()),
+            tuning: self.tuning,
+            vehicle: self.vehicle.clone(),
+            home: self.home,
+            start: self.start(),
+            purpose,
+        }
+    }
+
+    /// The fence changed while `planning` was being made: plan it again (same id, so its
+    /// request's answer waits for this one) with the new fence; the outcome of the old job
+    /// is dropped ([`Commander::plan_finished`] checks the fence generation).
+    pub(super) fn replan_for_fence(&mut self) {
+        if let Some(p) = &self.planning {
+            let job = self.plan_job(p.id, p.purpose.clone());
+            self.plan_jobs.push(job);
+        }
     }
 
     /// Planning jobs to run (off the control loop) since the last call.
@@ -166,13 +201,28 @@ impl Commander {
 
     /// A planning job came back: fly it (if it is still wanted) and answer its request.
     pub fn plan_finished(&mut self, outcome: PlanOutcome) {
+        if outcome.fence_gen != self.fence_gen {
+            return; // made with an older fence: its replacement is on its way
+        }
+        if let Some(m) = outcome.map {
+            self.map = m;
+            self.map_fence_gen = outcome.fence_gen;
+        }
         let Some(p) = self.planning.take_if(|p| p.id == outcome.id) else {
             return; // cancelled or replaced meanwhile
         };
         let stages = match outcome.stages {
             Ok(s) => s,
             Err(e) => {
-                let text = format!("{} plan failed: {e}", p.purpose.name());
+                let text = if self.fence.is_empty() {
+                    format!("{} plan failed: {e}", p.purpose.name())
+                } else {
+                    format!(
+                        "no path with the fence ({} zones): {} plan failed: {e}; holding",
+                        self.fence.zones.len(),
+                        p.purpose.name()
+                    )
+                };
                 self.say(Severity::Critical, text);
                 if !self.landed() {
                     self.hold_here();
@@ -206,6 +256,7 @@ impl Commander {
         self.job = super::navigator::Job::Stages(stages);
         self.track_bad_since = None;
         self.set_mode(p.purpose.mode());
+        self.flying = Some(p.purpose.clone());
         self.answers.push((p.id, Ok(())));
     }
 

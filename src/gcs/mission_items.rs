@@ -17,6 +17,7 @@
 #![allow(deprecated)]
 
 use crate::commander::{MissionStep, NavItem};
+use crate::fence::{Fence, Shape, Zone, ZoneError, ZoneKind};
 use crate::geo::{self, GeoOrigin, LatLonAlt};
 use crate::world::World;
 use mavlink::dialects::common as mav;
@@ -715,6 +716,107 @@ pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<MissionIt
             }
         })
         .collect()
+}
+
+/// A fence upload (`MAV_MISSION_TYPE_FENCE` items) as zones in the map frame, checked: each
+/// polygon is `param1` consecutive vertex items of one kind with the same count, forming a
+/// simple polygon ([`crate::fence::Zone::new`]); each circle has a positive radius. Positions
+/// convert as a mission item's do (local NED through `qp_wire::frames`, global through the
+/// mission's origin, [`crate::geo`]); the altitude is not used (zones are floor to ceiling).
+pub fn fence_from_items(items: &[MissionItem], ctx: &ItemContext) -> Result<Fence, ItemError> {
+    use mav::MavCmd as C;
+    use mav::MavMissionResult as R;
+    let xy = |it: &MissionItem| -> Result<[f64; 2], ItemError> {
+        let flat = MissionItem { z: 0.0, ..*it };
+        match position(&flat, ctx)? {
+            [Some(x), Some(y), _] if x.is_finite() && y.is_finite() => Ok([x, y]),
+            _ => Err(invalid(
+                it.seq,
+                "fence item without a position",
+                R::MAV_MISSION_INVALID_PARAM5_X,
+            )),
+        }
+    };
+    let zone_error = |seq: u16, e: ZoneError| {
+        let result = match e {
+            ZoneError::TooFewVertices(_) | ZoneError::BadRadius(_) => R::MAV_MISSION_INVALID_PARAM1,
+            ZoneError::NotFinite(_) | ZoneError::CentreNotFinite => R::MAV_MISSION_INVALID_PARAM5_X,
+            _ => R::MAV_MISSION_INVALID,
+        };
+        invalid(seq, format!("fence zone starting here: {e}"), result)
+    };
+    let mut zones = Vec::new();
+    let mut i = 0;
+    while i < items.len() {
+        let it = &items[i];
+        let kind = match it.command {
+            C::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+            | C::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION => ZoneKind::Inclusion,
+            C::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+            | C::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION => ZoneKind::Exclusion,
+            command => {
+                return Err(ItemError::UnsupportedCommand {
+                    seq: it.seq,
+                    command,
+                })
+            }
+        };
+        let circle = matches!(
+            it.command,
+            C::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION | C::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
+        );
+        if circle {
+            let zone = Zone::new(
+                kind,
+                Shape::Circle {
+                    center: xy(it)?,
+                    radius: it.params[0] as f64,
+                },
+            )
+            .map_err(|e| zone_error(it.seq, e))?;
+            zones.push(zone);
+            i += 1;
+            continue;
+        }
+        let count = it.params[0];
+        if !(count.is_finite() && count >= 1.0 && count.fract() == 0.0) {
+            return Err(invalid(
+                it.seq,
+                format!("polygon vertex count {count} is not a whole number"),
+                R::MAV_MISSION_INVALID_PARAM1,
+            ));
+        }
+        let n = count as usize;
+        let mut vertices = Vec::with_capacity(n.min(items.len()));
+        for k in 0..n {
+            let Some(v) = items.get(i + k) else {
+                return Err(invalid(
+                    it.seq,
+                    format!(
+                        "the polygon of {n} vertices starting here ends after {k}: vertices \
+                         must be consecutive"
+                    ),
+                    R::MAV_MISSION_INVALID_PARAM1,
+                ));
+            };
+            if v.command != it.command || v.params[0] != count {
+                return Err(invalid(
+                    v.seq,
+                    format!(
+                        "polygon at item {}: vertex {k} differs in kind or count; its {n} \
+                         vertices must be consecutive with one count",
+                        it.seq
+                    ),
+                    R::MAV_MISSION_INVALID_PARAM1,
+                ));
+            }
+            vertices.push(xy(v)?);
+        }
+        let zone = Zone::new(kind, Shape::Polygon(vertices)).map_err(|e| zone_error(it.seq, e))?;
+        zones.push(zone);
+        i += n;
+    }
+    Ok(Fence { zones })
 }
 
 #[cfg(test)]

@@ -48,13 +48,21 @@
 //!   synonym of `MAV_FRAME_GLOBAL_INT`, so every global frame is degE7 there. `MISSION_ITEM`
 //!   (float) carries every value as-is. [`MissionItem`]
 //!   holds decoded values: degrees, or metres as on the wire (NED for `MAV_FRAME_LOCAL_NED`).
-//! * **Mission types**: only `MAV_MISSION_TYPE_MISSION` is stored. Fence and rally behave as
-//!   PX4 does for a plan type it does not store: a download is an empty list (`MISSION_COUNT` 0),
-//!   a clear or an upload of zero items is accepted, an upload of one or more items is refused
-//!   with `MAV_MISSION_UNSUPPORTED`. `MISSION_CLEAR_ALL` with `MAV_MISSION_TYPE_ALL` clears the
-//!   mission.
+//! * **Mission types**: "The mission types must be stored and handled separately/independently"
+//!   with "the same sequence of operations": `MAV_MISSION_TYPE_MISSION` always, and
+//!   `MAV_MISSION_TYPE_FENCE` when the owner supplies a fence validator
+//!   ([`MissionService::with_fence`]) — one [`Plan`] slot each, served by the same upload,
+//!   download, retry and timeout machinery (one upload at a time, whatever its type). Fence
+//!   items are checked on arrival by [`check_fence_item`] (`NAV_FENCE_POLYGON_VERTEX_*` with the
+//!   vertex count in param 1, `NAV_FENCE_CIRCLE_*` with the radius in param 1; global and local
+//!   frames) and as a whole by the validator (polygons ≥ 3 consecutive vertices with one
+//!   count, not self-intersecting: [`crate::fence`]). A plan type not stored (rally points)
+//!   behaves as PX4 does for one: a download is an empty list (`MISSION_COUNT` 0), a clear or
+//!   an upload of zero items is accepted, an upload of one or more items is refused with
+//!   `MAV_MISSION_UNSUPPORTED`. `MISSION_CLEAR_ALL` with `MAV_MISSION_TYPE_ALL` clears every
+//!   stored plan. `MISSION_CURRENT.fence_id` is the stored fence's plan id.
 //! * **Plan ids**: `MISSION_ACK.opaque_id`, `MISSION_COUNT.opaque_id` and
-//!   `MISSION_CURRENT.mission_id` carry a 32-bit FNV-1a hash of the stored items (never 0 for a
+//!   `MISSION_CURRENT.mission_id`/`fence_id` carry a 32-bit FNV-1a hash of the stored items (never 0 for a
 //!   non-empty mission; 0 when there is none, as common.xml asks).
 //! * **One upload at a time**: while one GCS uploads, another GCS's `MISSION_COUNT`, items or
 //!   `MISSION_CLEAR_ALL` get `MAV_MISSION_DENIED`. The same GCS sending `MISSION_COUNT` again
@@ -232,6 +240,8 @@ impl Peer {
 #[derive(Debug)]
 struct Upload {
     peer: Peer,
+    /// Which plan is uploaded (mission, fence).
+    kind: Kind,
     count: u16,
     items: Vec<MissionItem>,
     /// Ask with `MISSION_REQUEST` instead of `MISSION_REQUEST_INT`.
@@ -249,6 +259,7 @@ impl Upload {
 
 #[derive(Debug)]
 struct Download {
+    kind: Kind,
     snapshot: Arc<[MissionItem]>,
     last_activity: Instant,
 }
@@ -263,23 +274,83 @@ struct Finished {
     opaque_id: u32,
 }
 
+/// The plan types the service can store, as indices of [`MissionService::plans`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Mission = 0,
+    Fence = 1,
+    Rally = 2,
+}
+
+impl Kind {
+    fn of(t: MavMissionType) -> Option<Kind> {
+        match t {
+            MavMissionType::MAV_MISSION_TYPE_MISSION => Some(Kind::Mission),
+            MavMissionType::MAV_MISSION_TYPE_FENCE => Some(Kind::Fence),
+            MavMissionType::MAV_MISSION_TYPE_RALLY => Some(Kind::Rally),
+            _ => None,
+        }
+    }
+
+    fn wire(self) -> MavMissionType {
+        match self {
+            Kind::Mission => MavMissionType::MAV_MISSION_TYPE_MISSION,
+            Kind::Fence => MavMissionType::MAV_MISSION_TYPE_FENCE,
+            Kind::Rally => MavMissionType::MAV_MISSION_TYPE_RALLY,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Kind::Mission => "mission",
+            Kind::Fence => "fence",
+            Kind::Rally => "rally points",
+        }
+    }
+}
+
+/// One stored plan (the mission, the fence): the same transaction machinery serves them all.
+struct Plan {
+    /// `None`: this plan type is not stored (PX4's behaviour for it, module doc).
+    validate: Option<Validator>,
+    /// The per-item check on arrival.
+    check: fn(&MissionItem) -> Result<(), MissionRejection>,
+    items: Arc<[MissionItem]>,
+    opaque_id: u32,
+    /// Stored since the executor last took it.
+    new: Option<Vec<MissionItem>>,
+}
+
+impl Plan {
+    fn new(
+        validate: Option<Validator>,
+        check: fn(&MissionItem) -> Result<(), MissionRejection>,
+    ) -> Plan {
+        Plan {
+            validate,
+            check,
+            items: Arc::from(Vec::new()),
+            opaque_id: 0,
+            new: None,
+        }
+    }
+}
+
 /// At most this many peers are remembered (download sessions, legacy peers).
 const MAX_PEERS: usize = 32;
 
 /// The mission microservice. See the module documentation.
 pub struct MissionService {
-    validate: Validator,
+    /// The mission, the fence and the rally points, by [`Kind`].
+    plans: [Plan; 3],
     system: u8,
     component: u8,
     max_items: u16,
     item_timeout: Duration,
     max_retries: u32,
     download_timeout: Duration,
-    mission: Arc<[MissionItem]>,
-    opaque_id: u32,
     current: u16,
     state: Option<(MissionState, u8)>,
-    new_mission: Option<Vec<MissionItem>>,
     upload: Option<Upload>,
     downloads: HashMap<Peer, Download>,
     legacy_peers: HashSet<Peer>,
@@ -292,7 +363,8 @@ pub struct MissionService {
 impl std::fmt::Debug for MissionService {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("MissionService")
-            .field("items", &self.mission.len())
+            .field("items", &self.plans[0].items.len())
+            .field("fence", &self.plans[1].items.len())
             .field("current", &self.current)
             .field("upload", &self.upload)
             .field("counters", &self.counters)
@@ -305,18 +377,19 @@ impl MissionService {
     /// `validate` as the last check before a complete upload replaces the mission.
     pub fn new(validate: Validator) -> Self {
         MissionService {
-            validate,
+            plans: [
+                Plan::new(Some(validate), check_item),
+                Plan::new(None, check_fence_item),
+                Plan::new(None, check_rally_item),
+            ],
             system: VEHICLE_SYSTEM,
             component: VEHICLE_COMPONENT,
             max_items: DEFAULT_MAX_ITEMS,
             item_timeout: ITEM_TIMEOUT,
             max_retries: MAX_RETRIES,
             download_timeout: DEFAULT_TIMEOUT * (MAX_RETRIES + 1),
-            mission: Arc::from(Vec::new()),
-            opaque_id: 0,
             current: 0,
             state: None,
-            new_mission: None,
             upload: None,
             downloads: HashMap::new(),
             legacy_peers: HashSet::new(),
@@ -349,26 +422,48 @@ impl MissionService {
 
     /// Start with this mission (e.g. from the mission file), without validation.
     pub fn with_mission(mut self, items: Vec<MissionItem>) -> Self {
-        self.install(items);
-        self.new_mission = None;
+        self.install(Kind::Mission, items);
+        self.plans[0].new = None;
+        self
+    }
+
+    /// Store geofences (`MAV_MISSION_TYPE_FENCE`) too, each complete upload checked by
+    /// `validate` (after [`check_fence_item`] on every item) before it replaces the fence.
+    pub fn with_fence(mut self, validate: Validator) -> Self {
+        self.plans[Kind::Fence as usize].validate = Some(validate);
         self
     }
 
     /// The stored mission.
     pub fn mission(&self) -> &[MissionItem] {
-        &self.mission
+        &self.plans[0].items
+    }
+
+    /// The stored fence (empty when there is none or fences are not stored).
+    pub fn fence(&self) -> &[MissionItem] {
+        &self.plans[Kind::Fence as usize].items
     }
 
     /// The mission stored since the last call, once: after a validated upload, or an empty
     /// list after a clear.
     pub fn take_new_mission(&mut self) -> Option<Vec<MissionItem>> {
-        self.new_mission.take()
+        self.plans[0].new.take()
+    }
+
+    /// The fence stored since the last call, once (as [`Self::take_new_mission`]).
+    pub fn take_new_fence(&mut self) -> Option<Vec<MissionItem>> {
+        self.plans[Kind::Fence as usize].new.take()
+    }
+
+    /// The plan id of the stored fence (0: none).
+    pub fn fence_id(&self) -> u32 {
+        self.plans[Kind::Fence as usize].opaque_id
     }
 
     /// The executor reports the item it is on (`seq == len` marks the end of the mission).
     /// Larger values are ignored.
     pub fn set_current(&mut self, seq: u16) {
-        if (seq as usize) <= self.mission.len() {
+        if (seq as usize) <= self.mission().len() {
             self.current = seq;
         }
     }
@@ -383,7 +478,7 @@ impl MissionService {
 
     /// The plan id of the stored mission (0: none).
     pub fn opaque_id(&self) -> u32 {
-        self.opaque_id
+        self.plans[0].opaque_id
     }
 
     /// The last rejection of an upload (for STATUSTEXT and logs).
@@ -404,22 +499,23 @@ impl MissionService {
 
     /// `MISSION_CURRENT` for the telemetry stream (and the answer to `MISSION_SET_CURRENT`).
     pub fn mission_current(&self) -> MISSION_CURRENT_DATA {
-        let (state, mode) = match (self.state, self.mission.is_empty()) {
+        let mission = self.mission();
+        let (state, mode) = match (self.state, mission.is_empty()) {
             (_, true) => (MissionState::MISSION_STATE_NO_MISSION, 0),
             (Some(s), false) => s,
             (None, false) => (MissionState::MISSION_STATE_NOT_STARTED, 0),
         };
         MISSION_CURRENT_DATA {
             seq: self.current,
-            total: if self.mission.is_empty() {
+            total: if mission.is_empty() {
                 u16::MAX
             } else {
-                self.mission.len() as u16
+                mission.len() as u16
             },
             mission_state: state,
             mission_mode: mode,
-            mission_id: self.opaque_id,
-            fence_id: 0,
+            mission_id: self.plans[0].opaque_id,
+            fence_id: self.fence_id(),
             rally_points_id: 0,
         }
     }
@@ -486,8 +582,8 @@ impl MissionService {
                     }
                     up.last_request = now;
                     self.counters.retries += 1;
-                    let (peer, seq, legacy) = (up.peer, up.expected(), up.legacy);
-                    out.push((peer.header(), self.request(peer, seq, legacy)));
+                    let (peer, seq, legacy, kind) = (up.peer, up.expected(), up.legacy, up.kind);
+                    out.push((peer.header(), self.request(peer, seq, legacy, kind)));
                     false
                 }
             }
@@ -497,15 +593,17 @@ impl MissionService {
             if let Some(up) = self.upload.take() {
                 self.counters.timeouts += 1;
                 let reason = format!(
-                    "mission upload timed out waiting for item {} of {}; old mission kept",
+                    "{} upload timed out waiting for item {} of {}; old {} kept",
+                    up.kind.name(),
                     up.expected(),
-                    up.count
+                    up.count,
+                    up.kind.name()
                 );
                 tracing::warn!("{reason}");
                 let ack = self.ack(
                     up.peer,
                     MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
-                    MavMissionType::MAV_MISSION_TYPE_MISSION,
+                    up.kind.wire(),
                     0,
                 );
                 out.push((up.peer.header(), ack));
@@ -535,20 +633,23 @@ impl MissionService {
         mission_type: MavMissionType,
     ) -> Vec<MavMessage> {
         use MavMissionResult::*;
-        if mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
-            if count == 0 {
-                return vec![self.ack(peer, MAV_MISSION_ACCEPTED, mission_type, 0)];
+        let kind = match Kind::of(mission_type) {
+            Some(k) if self.plans[k as usize].validate.is_some() => k,
+            _ => {
+                if count == 0 {
+                    return vec![self.ack(peer, MAV_MISSION_ACCEPTED, mission_type, 0)];
+                }
+                self.counters.rejected += 1;
+                return self.reject(
+                    peer,
+                    mission_type,
+                    MissionRejection::new(
+                        MAV_MISSION_UNSUPPORTED,
+                        format!("{mission_type:?} is not supported"),
+                    ),
+                );
             }
-            self.counters.rejected += 1;
-            return self.reject(
-                peer,
-                mission_type,
-                MissionRejection::new(
-                    MAV_MISSION_UNSUPPORTED,
-                    format!("{mission_type:?} is not supported: only flight-plan missions"),
-                ),
-            );
-        }
+        };
         if let Some(up) = &self.upload {
             if up.peer != peer {
                 self.counters.denied += 1;
@@ -567,13 +668,16 @@ impl MissionService {
                 mission_type,
                 MissionRejection::new(
                     MAV_MISSION_NO_SPACE,
-                    format!("mission of {count} items exceeds the capacity of {max}"),
+                    format!(
+                        "{} of {count} items exceeds the capacity of {max}",
+                        kind.name()
+                    ),
                 ),
             );
         }
         if count == 0 {
             // "Uploading an empty mission ... has the same effect as clearing the mission."
-            self.clear();
+            self.clear(kind);
             self.finished = None;
             return vec![self.ack(peer, MAV_MISSION_ACCEPTED, mission_type, 0)];
         }
@@ -581,6 +685,7 @@ impl MissionService {
         let legacy = self.legacy_peers.contains(&peer);
         self.upload = Some(Upload {
             peer,
+            kind,
             count,
             items: Vec::with_capacity(count as usize),
             legacy,
@@ -588,7 +693,7 @@ impl MissionService {
             last_request: now,
             retries: 0,
         });
-        vec![self.request(peer, 0, legacy)]
+        vec![self.request(peer, 0, legacy, kind)]
     }
 
     fn on_item(
@@ -607,11 +712,12 @@ impl MissionService {
             self.counters.denied += 1;
             return vec![self.ack(peer, MAV_MISSION_DENIED, mission_type, 0)];
         }
-        if mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
-            // Not part of the transfer in progress (which is a flight plan).
+        if Kind::of(mission_type) != Some(up.kind) {
+            // Not part of the transfer in progress (another plan type).
             self.counters.ignored += 1;
             return Vec::new();
         }
+        let kind = up.kind;
         up.legacy = legacy;
         up.got_item = true;
         if legacy {
@@ -631,8 +737,10 @@ impl MissionService {
                 MissionRejection::new(
                     MAV_MISSION_INVALID_SEQUENCE,
                     format!(
-                        "mission item {} does not exist in a mission of {count}",
-                        item.seq
+                        "{} item {} does not exist in a {} of {count}",
+                        kind.name(),
+                        item.seq,
+                        kind.name()
                     ),
                 ),
             );
@@ -644,32 +752,36 @@ impl MissionService {
         if item.seq > expected {
             self.counters.out_of_sequence += 1;
             up.last_request = now;
-            return vec![self.request(peer, expected, legacy)];
+            return vec![self.request(peer, expected, legacy, kind)];
         }
-        if let Err(rej) = check_item(&item) {
+        if let Err(rej) = (self.plans[kind as usize].check)(&item) {
             self.upload = None;
             self.counters.rejected += 1;
-            return self.finish_rejected(peer, item.seq, rej);
+            return self.finish_rejected(peer, item.seq, kind, rej);
         }
         up.items.push(item);
         up.retries = 0;
         up.last_request = now;
         if up.items.len() < up.count as usize {
-            return vec![self.request(peer, expected + 1, legacy)];
+            return vec![self.request(peer, expected + 1, legacy, kind)];
         }
         // Complete: validate, then replace the mission.
         let Some(up) = self.upload.take() else {
             return Vec::new();
         };
         let last_seq = item.seq;
-        if let Err(rej) = (self.validate)(&up.items) {
+        let verdict = match &self.plans[kind as usize].validate {
+            Some(validate) => validate(&up.items),
+            None => Ok(()),
+        };
+        if let Err(rej) = verdict {
             self.counters.rejected += 1;
             self.counters.validator_rejections += 1;
-            return self.finish_rejected(peer, last_seq, rej);
+            return self.finish_rejected(peer, last_seq, kind, rej);
         }
-        self.install(up.items);
+        self.install(kind, up.items);
         self.counters.uploads_accepted += 1;
-        let id = self.opaque_id;
+        let id = self.plans[kind as usize].opaque_id;
         self.finished = Some(Finished {
             peer,
             last_seq,
@@ -699,6 +811,7 @@ impl MissionService {
         &mut self,
         peer: Peer,
         last_seq: u16,
+        kind: Kind,
         rej: MissionRejection,
     ) -> Vec<MavMessage> {
         self.finished = Some(Finished {
@@ -707,7 +820,7 @@ impl MissionService {
             result: rej.result,
             opaque_id: 0,
         });
-        self.reject(peer, MavMissionType::MAV_MISSION_TYPE_MISSION, rej)
+        self.reject(peer, kind.wire(), rej)
     }
 
     fn reject(
@@ -719,29 +832,37 @@ impl MissionService {
         tracing::warn!("mission upload rejected: {rej}");
         self.text_id = self.text_id.wrapping_add(1).max(1);
         let mut out = vec![self.ack(peer, rej.result, mission_type, 0)];
+        let what = if mission_type == MavMissionType::MAV_MISSION_TYPE_FENCE {
+            "Fence"
+        } else {
+            "Mission"
+        };
         out.extend(statustext_chunks(
             MavSeverity::MAV_SEVERITY_WARNING,
-            &format!("Mission rejected: {}", rej.reason),
+            &format!("{what} rejected: {}", rej.reason),
             self.text_id,
         ));
         self.last_rejection = Some(rej);
         out
     }
 
-    fn install(&mut self, mut items: Vec<MissionItem>) {
+    fn install(&mut self, kind: Kind, mut items: Vec<MissionItem>) {
         for it in &mut items {
             it.current = false;
         }
-        self.opaque_id = plan_id(&items);
-        self.mission = Arc::from(items.clone());
-        self.new_mission = Some(items);
-        self.current = 0;
-        self.state = None;
+        let plan = &mut self.plans[kind as usize];
+        plan.opaque_id = plan_id(&items);
+        plan.items = Arc::from(items.clone());
+        plan.new = Some(items);
+        if kind == Kind::Mission {
+            self.current = 0;
+            self.state = None;
+        }
     }
 
-    fn clear(&mut self) {
+    fn clear(&mut self, kind: Kind) {
         self.counters.clears += 1;
-        self.install(Vec::new());
+        self.install(kind, Vec::new());
     }
 
     // ------------------------------------------------------------------------------------------
@@ -754,8 +875,10 @@ impl MissionService {
         peer: Peer,
         mission_type: MavMissionType,
     ) -> Vec<MavMessage> {
-        let (count, opaque_id) = match mission_type {
-            MavMissionType::MAV_MISSION_TYPE_MISSION => {
+        let (count, opaque_id) = match Kind::of(mission_type) {
+            Some(kind) if self.plans[kind as usize].validate.is_some() => {
+                let plan = &self.plans[kind as usize];
+                let (snapshot, id) = (plan.items.clone(), plan.opaque_id);
                 self.counters.downloads_started += 1;
                 if !self.downloads.contains_key(&peer) && self.downloads.len() >= MAX_PEERS {
                     // Forget the least recently active session.
@@ -768,21 +891,23 @@ impl MissionService {
                         self.downloads.remove(&oldest);
                     }
                 }
+                let count = snapshot.len() as u16;
                 self.downloads.insert(
                     peer,
                     Download {
-                        snapshot: self.mission.clone(),
+                        kind,
+                        snapshot,
                         last_activity: now,
                     },
                 );
-                (self.mission.len() as u16, self.opaque_id)
+                (count, id)
             }
-            MavMissionType::MAV_MISSION_TYPE_ALL => {
+            // A plan type not stored: an empty list.
+            Some(_) => (0, 0),
+            None => {
                 self.counters.ignored += 1;
                 return vec![self.ack(peer, MavMissionResult::MAV_MISSION_ERROR, mission_type, 0)];
             }
-            // Fence and rally are not stored: an empty list.
-            _ => (0, 0),
         };
         vec![MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
             count,
@@ -801,17 +926,15 @@ impl MissionService {
         mission_type: MavMissionType,
         legacy: bool,
     ) -> Vec<MavMessage> {
-        // Only flight plans are stored (fence and rally lists are empty). A GCS that asks
-        // without MISSION_REQUEST_LIST reads the stored mission.
-        let items = (mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION).then(|| match self
-            .downloads
-            .get_mut(&peer)
-        {
-            Some(d) => {
+        // Plan types not stored have empty lists. A GCS that asks without
+        // MISSION_REQUEST_LIST reads the stored plan.
+        let kind = Kind::of(mission_type).filter(|k| self.plans[*k as usize].validate.is_some());
+        let items = kind.map(|kind| match self.downloads.get_mut(&peer) {
+            Some(d) if d.kind == kind => {
                 d.last_activity = now;
                 d.snapshot.clone()
             }
-            None => self.mission.clone(),
+            _ => self.plans[kind as usize].items.clone(),
         });
         let Some(mut item) = items.and_then(|items| items.get(seq as usize).copied()) else {
             self.counters.ignored += 1;
@@ -823,17 +946,17 @@ impl MissionService {
             )];
         };
         item.seq = seq;
-        item.current = seq == self.current;
+        item.current = kind == Some(Kind::Mission) && seq == self.current;
         if legacy {
             self.legacy_peers.insert(peer);
             trim(&mut self.legacy_peers);
-            vec![MavMessage::MISSION_ITEM(
-                item.to_item(peer.sys(), peer.component),
-            )]
+            let mut d = item.to_item(peer.sys(), peer.component);
+            d.mission_type = mission_type;
+            vec![MavMessage::MISSION_ITEM(d)]
         } else {
-            vec![MavMessage::MISSION_ITEM_INT(
-                item.to_item_int(peer.sys(), peer.component),
-            )]
+            let mut d = item.to_item_int(peer.sys(), peer.component);
+            d.mission_type = mission_type;
+            vec![MavMessage::MISSION_ITEM_INT(d)]
         }
     }
 
@@ -843,18 +966,25 @@ impl MissionService {
         result: MavMissionResult,
         mission_type: MavMissionType,
     ) -> Vec<MavMessage> {
-        if mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
+        let Some(kind) = Kind::of(mission_type) else {
             return Vec::new();
-        }
+        };
         if let Some(up) = &self.upload {
-            if up.peer == peer && result != MavMissionResult::MAV_MISSION_ACCEPTED {
+            if up.peer == peer
+                && up.kind == kind
+                && result != MavMissionResult::MAV_MISSION_ACCEPTED
+            {
                 tracing::info!(
-                    "mission upload cancelled by the GCS ({result:?}); old mission kept"
+                    "{} upload cancelled by the GCS ({result:?}); old one kept",
+                    kind.name()
                 );
                 self.upload = None;
                 self.counters.cancelled += 1;
                 return Vec::new();
             }
+        }
+        if !self.downloads.get(&peer).is_some_and(|d| d.kind == kind) {
+            return Vec::new();
         }
         match self.downloads.remove(&peer) {
             Some(_) if result == MavMissionResult::MAV_MISSION_ACCEPTED => {
@@ -872,38 +1002,47 @@ impl MissionService {
 
     fn on_clear(&mut self, peer: Peer, mission_type: MavMissionType) -> Vec<MavMessage> {
         use MavMissionResult::*;
-        match mission_type {
-            MavMissionType::MAV_MISSION_TYPE_MISSION | MavMissionType::MAV_MISSION_TYPE_ALL => {}
-            // Nothing stored for fence and rally: cleared already.
-            _ => return vec![self.ack(peer, MAV_MISSION_ACCEPTED, mission_type, 0)],
+        // The stored plans this clears (a type not stored is cleared already).
+        let kinds: Vec<Kind> = match mission_type {
+            MavMissionType::MAV_MISSION_TYPE_ALL => vec![Kind::Mission, Kind::Fence, Kind::Rally],
+            t => Kind::of(t).into_iter().collect(),
+        };
+        let kinds: Vec<Kind> = kinds
+            .into_iter()
+            .filter(|k| self.plans[*k as usize].validate.is_some())
+            .collect();
+        if kinds.is_empty() {
+            return vec![self.ack(peer, MAV_MISSION_ACCEPTED, mission_type, 0)];
         }
         if let Some(up) = &self.upload {
             if up.peer != peer {
                 self.counters.denied += 1;
                 return vec![self.ack(peer, MAV_MISSION_DENIED, mission_type, 0)];
             }
-            self.upload = None;
-            self.counters.cancelled += 1;
+            if kinds.contains(&up.kind) {
+                self.upload = None;
+                self.counters.cancelled += 1;
+            }
         }
-        self.clear();
+        for k in kinds {
+            self.clear(k);
+        }
         self.finished = None;
         vec![self.ack(peer, MAV_MISSION_ACCEPTED, mission_type, 0)]
     }
 
     fn on_set_current(&mut self, seq: u16) -> Vec<MavMessage> {
-        if (seq as usize) < self.mission.len() {
+        let n = self.mission().len();
+        if (seq as usize) < n {
             self.current = seq;
             self.counters.set_current += 1;
             vec![MavMessage::MISSION_CURRENT(self.mission_current())]
         } else {
             self.counters.ignored += 1;
-            let text = if self.mission.is_empty() {
+            let text = if n == 0 {
                 format!("Cannot set current item {seq}: no mission")
             } else {
-                format!(
-                    "Cannot set current item {seq}: mission has {} items",
-                    self.mission.len()
-                )
+                format!("Cannot set current item {seq}: mission has {n} items")
             };
             vec![statustext(MavSeverity::MAV_SEVERITY_WARNING, &text)]
         }
@@ -929,8 +1068,8 @@ impl MissionService {
         })
     }
 
-    fn request(&self, peer: Peer, seq: u16, legacy: bool) -> MavMessage {
-        let mission_type = MavMissionType::MAV_MISSION_TYPE_MISSION;
+    fn request(&self, peer: Peer, seq: u16, legacy: bool, kind: Kind) -> MavMessage {
+        let mission_type = kind.wire();
         if legacy {
             MavMessage::MISSION_REQUEST(MISSION_REQUEST_DATA {
                 seq,
@@ -1053,6 +1192,87 @@ pub fn check_item(item: &MissionItem) -> Result<(), MissionRejection> {
         ));
     }
     Ok(())
+}
+
+/// The geofence items quadpilot stores (`MAV_MISSION_TYPE_FENCE`).
+pub const FENCE_COMMANDS: &[MavCmd] = &[
+    MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+    MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+    MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+    MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+];
+
+/// The frames a fence item may use: global (lat/lon through the mission's origin; the
+/// altitude is not used, zones are floor to ceiling) and the local frames missions use.
+pub const FENCE_FRAMES: &[MavFrame] = &[
+    MavFrame::MAV_FRAME_GLOBAL,
+    MavFrame::MAV_FRAME_GLOBAL_INT,
+    MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    MavFrame::MAV_FRAME_LOCAL_NED,
+    MavFrame::MAV_FRAME_LOCAL_ENU,
+];
+
+/// The checks every fence item passes on arrival (the polygons as a whole are checked by the
+/// fence validator once the upload is complete): a fence command in a fence frame, a finite
+/// position (latitude/longitude in range), a polygon vertex's count (param 1) a whole number
+/// ≥ 3, a circle's radius (param 1) positive.
+pub fn check_fence_item(item: &MissionItem) -> Result<(), MissionRejection> {
+    use MavMissionResult::*;
+    let seq = item.seq;
+    if !FENCE_COMMANDS.contains(&item.command) {
+        return Err(MissionRejection::new(
+            MAV_MISSION_UNSUPPORTED,
+            format!("fence item {seq}: {:?} is not a fence item", item.command),
+        ));
+    }
+    if !FENCE_FRAMES.contains(&item.frame) {
+        return Err(MissionRejection::new(
+            MAV_MISSION_UNSUPPORTED_FRAME,
+            format!("fence item {seq}: frame {:?} is not supported", item.frame),
+        ));
+    }
+    let global = is_global(item.frame);
+    if !item.x.is_finite() || (global && item.x.abs() > 90.0) {
+        return Err(MissionRejection::new(
+            MAV_MISSION_INVALID_PARAM5_X,
+            format!("fence item {seq}: x/latitude {} is not valid", item.x),
+        ));
+    }
+    if !item.y.is_finite() || (global && item.y.abs() > 180.0) {
+        return Err(MissionRejection::new(
+            MAV_MISSION_INVALID_PARAM6_Y,
+            format!("fence item {seq}: y/longitude {} is not valid", item.y),
+        ));
+    }
+    let p1 = item.params[0];
+    let polygon = matches!(
+        item.command,
+        MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+            | MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+    );
+    if polygon && !(p1.is_finite() && p1 >= 3.0 && p1.fract() == 0.0) {
+        return Err(MissionRejection::new(
+            MAV_MISSION_INVALID_PARAM1,
+            format!("fence item {seq}: a polygon needs a vertex count >= 3, not {p1}"),
+        ));
+    }
+    let radius_ok = p1.is_finite() && p1 > 0.0;
+    if !polygon && !radius_ok {
+        return Err(MissionRejection::new(
+            MAV_MISSION_INVALID_PARAM1,
+            format!("fence item {seq}: circle radius {p1} m must be positive"),
+        ));
+    }
+    Ok(())
+}
+
+/// Rally points are not stored (module docs); an item check for when they are.
+fn check_rally_item(item: &MissionItem) -> Result<(), MissionRejection> {
+    Err(MissionRejection::new(
+        MavMissionResult::MAV_MISSION_UNSUPPORTED,
+        format!("rally item {}: rally points are not supported", item.seq),
+    ))
 }
 
 /// A plan id: FNV-1a over the items' content; 0 only for an empty mission.

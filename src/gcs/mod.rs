@@ -83,6 +83,15 @@ fn validator(ctx: ItemContext) -> mission_service::Validator {
     })
 }
 
+/// The fence validator: every zone well formed (see [`mission_items::fence_from_items`]).
+fn fence_validator(ctx: ItemContext) -> mission_service::Validator {
+    Box::new(move |items: &[MissionItem]| {
+        mission_items::fence_from_items(items, &ctx)
+            .map(|_| ())
+            .map_err(|e| MissionRejection::new(e.result(), e.to_string()))
+    })
+}
+
 fn severity(s: Severity) -> mav::MavSeverity {
     match s {
         Severity::Info => mav::MavSeverity::MAV_SEVERITY_INFO,
@@ -142,7 +151,8 @@ impl Gcs {
         let onboard = mission_items::steps_to_items(&handle.snapshot().mission, land_xy);
         let mission = MissionService::new(validator(items.clone()))
             .with_ids(SYSTEM_ID, COMPONENT_ID)
-            .with_mission(onboard);
+            .with_mission(onboard)
+            .with_fence(fence_validator(items.clone()));
         Gcs {
             link,
             handle,
@@ -275,6 +285,23 @@ impl Gcs {
     /// A complete, validated upload (or a clear) goes to the navigator, queued before any
     /// command that arrives after it.
     fn take_new_mission(&mut self) {
+        if let Some(items) = self.mission.take_new_fence() {
+            match mission_items::fence_from_items(&items, &self.items) {
+                Ok(fence) => {
+                    let answer = self.handle.send(Request::SetFence(fence));
+                    let link = self.link.clone();
+                    tokio::spawn(async move {
+                        if let Err(e) = answer.await {
+                            link.broadcast(&MavMessage::STATUSTEXT(wire::statustext(
+                                mav::MavSeverity::MAV_SEVERITY_WARNING,
+                                &format!("fence not taken: {e}"),
+                            )));
+                        }
+                    });
+                }
+                Err(e) => self.say(Severity::Warning, &format!("fence: {e}")),
+            }
+        }
         if let Some(items) = self.mission.take_new_mission() {
             match mission_items::to_steps(&items, &self.items) {
                 Ok(steps) => {

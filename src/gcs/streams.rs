@@ -184,6 +184,8 @@ pub fn capabilities() -> mav::MavProtocolCapability {
     use mav::MavProtocolCapability as C;
     C::MAV_PROTOCOL_CAPABILITY_MISSION_INT
         | C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+        // Geofences over the mission protocol (QGC uploads its fence only to vehicles with it).
+        | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
         | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
         | C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
         | C::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
@@ -471,6 +473,7 @@ mod tests {
         let c = capabilities();
         for bit in [
             C::MAV_PROTOCOL_CAPABILITY_MISSION_INT,
+            C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
             C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
             C::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET,
             C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,

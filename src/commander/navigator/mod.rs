@@ -22,6 +22,7 @@ mod takeoff;
 pub(super) use mission::{check_mission, unroll};
 
 use super::{LandedState, OffboardSetpoint, Tuning};
+use crate::fence::Fence;
 use crate::flight::prepare::{self, PlanningGrid};
 use crate::mission::Mission;
 use crate::trajectory::{FlatOutput, TimeAllocation, Trajectory};
@@ -72,6 +73,19 @@ impl MapContext {
     /// with that block's index: [`World::support_under`].
     pub fn support_under(&self, p: &Vector3<f64>) -> (f64, Option<usize>) {
         self.world().support_under(p, self.floor, TOUCHDOWN_HEIGHT)
+    }
+
+    /// This map with `fence` in it: the space it forbids covered by floor-to-ceiling blocks
+    /// ([`Fence::forbidden_boxes`] on the grid's xy raster) added to the world, and marked on
+    /// the grid as any learned block is ([`crate::occupancy::OccupancyGrid::mark_block`]:
+    /// exactly the grid a rebuild would give). Costs a copy of the grid: run it off the loop.
+    pub fn fenced(&self, fence: &Fence) -> MapContext {
+        let mut m = self.clone();
+        let res = self.grid.grid.resolution();
+        for b in fence.apply(&mut m.mission.world, [res.x, res.y]) {
+            m.grid.grid.mark_block(&b);
+        }
+        m
     }
 
     /// The height of [`MapContext::support_under`].
@@ -289,6 +303,28 @@ impl Stage {
         self.yaw
             .is_some_and(|now| self.heading_error(tau, pos, now).abs() < 1e-6)
     }
+}
+
+/// Whether what is still to be flown of `stages` (the first one from its time `t`, the rest
+/// whole) keeps `clearance` horizontally from what `fence` forbids, sampled every 20 ms.
+/// Vertical stages (climbs, descents) are not checked: they stay where they are.
+pub(super) fn clear_of(stages: &[Stage], t: f64, fence: &Fence, clearance: f64) -> bool {
+    stages.iter().enumerate().all(|(i, st)| {
+        if st.kind != StageKind::Fly {
+            return true;
+        }
+        let from = if i == 0 {
+            st.t0.map_or(0.0, |t0| (t - t0).max(0.0))
+        } else {
+            0.0
+        };
+        let end = st.traj.duration();
+        let n = ((end - from) / 0.02).ceil().clamp(0.0, 1e6) as usize;
+        (0..=n).all(|k| {
+            let p = st.traj.sample((from + k as f64 * 0.02).min(end)).pos;
+            fence.clearance([p.x, p.y]) >= clearance
+        })
+    })
 }
 
 /// The vehicle's measured heading (ENU yaw), rad.

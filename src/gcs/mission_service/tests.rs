@@ -1076,3 +1076,411 @@ mod prop {
         }
     }
 }
+
+// ---- geofences (MAV_MISSION_TYPE_FENCE) --------------------------------------------------------
+
+const FENCE: MavMissionType = MavMissionType::MAV_MISSION_TYPE_FENCE;
+const POLY_EXCL: MavCmd = MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION;
+const POLY_INCL: MavCmd = MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION;
+const CIRCLE_EXCL: MavCmd = MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION;
+
+fn context() -> super::super::mission_items::ItemContext {
+    super::super::mission_items::ItemContext {
+        world: crate::world::World {
+            bounds: crate::world::Aabb::from_extents([0.0, 10.0, 0.0, 10.0, 0.0, 3.0]),
+            blocks: Vec::new(),
+        },
+        origin: crate::geo::GeoOrigin {
+            lat: 47.0,
+            lon: 8.0,
+            alt: 400.0,
+        },
+        home: nalgebra::Vector3::new(1.0, 1.0, 0.0),
+        inflation: 0.3,
+        default_speed: 1.0,
+    }
+}
+
+/// The vehicle's service: missions as in [`service`], fences checked as `serve` checks them.
+fn fence_service() -> MissionService {
+    let ctx = context();
+    service().with_fence(Box::new(move |items: &[MissionItem]| {
+        super::super::mission_items::fence_from_items(items, &ctx)
+            .map(|_| ())
+            .map_err(|e| MissionRejection::new(e.result(), e.to_string()))
+    }))
+}
+
+fn fence_item(seq: u16, command: MavCmd, frame: MavFrame, p1: f32, x: f64, y: f64) -> MissionItem {
+    MissionItem {
+        seq,
+        frame,
+        command,
+        current: false,
+        autocontinue: false,
+        params: [p1, 0.0, 0.0, 0.0],
+        x,
+        y,
+        z: 0.0,
+    }
+}
+
+/// A global exclusion square (lat/lon about the origin) and a local NED circle.
+fn fence_a() -> Vec<MissionItem> {
+    let ll = |e: f64, n: f64| {
+        let g = crate::geo::enu_to_global(&context().origin, &nalgebra::Vector3::new(e, n, 0.0));
+        // As MISSION_ITEM_INT carries them (degE7).
+        let e7 = |d: f64| crate::geo::from_e7(crate::geo::to_e7(d));
+        (e7(g.lat), e7(g.lon))
+    };
+    let g = MavFrame::MAV_FRAME_GLOBAL_INT;
+    let mut v: Vec<MissionItem> = [(4.0, 4.0), (6.0, 4.0), (6.0, 6.0), (4.0, 6.0)]
+        .iter()
+        .enumerate()
+        .map(|(i, &(e, n))| {
+            let (lat, lon) = ll(e, n);
+            fence_item(i as u16, POLY_EXCL, g, 4.0, lat, lon)
+        })
+        .collect();
+    // NED: x north 8, y east 2 → ENU (2, 8).
+    v.push(fence_item(
+        4,
+        CIRCLE_EXCL,
+        MavFrame::MAV_FRAME_LOCAL_NED,
+        0.5,
+        8.0,
+        2.0,
+    ));
+    v
+}
+
+fn typed(mut m: MavMessage, ty: MavMissionType) -> MavMessage {
+    match &mut m {
+        MavMessage::MISSION_ITEM_INT(d) => d.mission_type = ty,
+        MavMessage::MISSION_ITEM(d) => d.mission_type = ty,
+        MavMessage::MISSION_REQUEST_INT(d) => d.mission_type = ty,
+        MavMessage::MISSION_ACK(d) => d.mission_type = ty,
+        _ => {}
+    }
+    m
+}
+
+/// Upload `items` as a fence from `GCS`; every request must be for the fence. The final
+/// replies.
+fn upload_fence(s: &mut MissionService, t: Instant, items: &[MissionItem]) -> Vec<MavMessage> {
+    let mut r = s.handle(t, GCS, &count_typed(items.len() as u16, FENCE));
+    for it in items {
+        match r.first() {
+            Some(MavMessage::MISSION_REQUEST_INT(q)) => {
+                assert_eq!((q.seq, q.mission_type), (it.seq, FENCE));
+            }
+            _ => return r,
+        }
+        r = s.handle(t, GCS, &typed(item_int(it), FENCE));
+    }
+    r
+}
+
+fn with_fence_a(t: Instant) -> MissionService {
+    let mut s = fence_service();
+    let r = upload(&mut s, t, &mission_a());
+    assert_eq!(acked(&r).mavtype, MAV_MISSION_ACCEPTED);
+    s.take_new_mission().unwrap();
+    let r = upload_fence(&mut s, t, &fence_a());
+    let ack = acked(&r);
+    assert_eq!(
+        (ack.mavtype, ack.mission_type),
+        (MAV_MISSION_ACCEPTED, FENCE)
+    );
+    assert_eq!(ack.opaque_id, s.fence_id());
+    s
+}
+
+#[test]
+fn fence_upload_is_stored_apart_from_the_mission_and_downloads_back() {
+    let t = Instant::now();
+    let mut s = with_fence_a(t);
+    assert_ne!(s.fence_id(), 0);
+    assert!(same_positions(s.fence(), &fence_a()));
+    assert!(
+        same_positions(s.mission(), &mission_a()),
+        "the mission is untouched"
+    );
+    assert!(s.take_new_mission().is_none());
+    let new = s.take_new_fence().unwrap();
+    assert!(same_positions(&new, &fence_a()));
+    assert!(s.take_new_fence().is_none());
+    let mc = s.mission_current();
+    assert_eq!((mc.fence_id, mc.mission_id), (s.fence_id(), s.opaque_id()));
+    // The zones as `serve` turns them into the map frame (lat/lon through the origin).
+    let fence = super::super::mission_items::fence_from_items(&new, &context()).unwrap();
+    assert_eq!(fence.zones.len(), 2);
+    assert!(!fence.allows([5.0, 5.0]) && fence.allows([3.0, 5.0]));
+    assert!(
+        !fence.allows([2.0, 8.2]) && fence.allows([2.0, 8.6]),
+        "NED circle at E2 N8"
+    );
+    // Download: the fence's count and id, its items tagged as fence items.
+    let r = s.handle(t, GCS, &request_list(FENCE));
+    let MavMessage::MISSION_COUNT(c) = &r[0] else {
+        panic!("{r:?}")
+    };
+    assert_eq!(
+        (c.count, c.mission_type, c.opaque_id),
+        (5, FENCE, s.fence_id())
+    );
+    let mut back = Vec::new();
+    for seq in 0..5 {
+        let r = s.handle(t, GCS, &typed(request_int(seq), FENCE));
+        let MavMessage::MISSION_ITEM_INT(d) = &r[0] else {
+            panic!("{r:?}")
+        };
+        assert_eq!(d.mission_type, FENCE);
+        assert_eq!(d.current, 0);
+        back.push(MissionItem::from_item_int(d));
+    }
+    assert!(same_positions(&back, &fence_a()));
+    assert!(s
+        .handle(t, GCS, &typed(gcs_ack(MAV_MISSION_ACCEPTED), FENCE))
+        .is_empty());
+    assert_eq!(s.counters().downloads_completed, 1);
+    // The mission still downloads as the mission.
+    let r = s.handle(t, GCS, &request_list(MISSION));
+    let MavMessage::MISSION_COUNT(c) = &r[0] else {
+        panic!("{r:?}")
+    };
+    assert_eq!((c.count, c.mission_type), (3, MISSION));
+}
+
+#[test]
+fn fence_clear_and_clear_all() {
+    let t = Instant::now();
+    let mut s = with_fence_a(t);
+    s.take_new_fence();
+    let ack = acked(&s.handle(t, GCS, &clear_all(FENCE)));
+    assert_eq!(
+        (ack.mavtype, ack.mission_type),
+        (MAV_MISSION_ACCEPTED, FENCE)
+    );
+    assert!(s.fence().is_empty());
+    assert_eq!(s.fence_id(), 0);
+    assert_eq!(s.take_new_fence(), Some(Vec::new()));
+    assert!(
+        same_positions(s.mission(), &mission_a()),
+        "a fence clear keeps the mission"
+    );
+    assert!(s.take_new_mission().is_none());
+    // MAV_MISSION_TYPE_ALL clears both.
+    upload_fence(&mut s, t, &fence_a());
+    s.take_new_fence();
+    let ack = acked(&s.handle(t, GCS, &clear_all(MavMissionType::MAV_MISSION_TYPE_ALL)));
+    assert_eq!(ack.mavtype, MAV_MISSION_ACCEPTED);
+    assert!(s.fence().is_empty() && s.mission().is_empty());
+    assert_eq!(s.take_new_fence(), Some(Vec::new()));
+    assert_eq!(s.take_new_mission(), Some(Vec::new()));
+    // An upload of zero fence items is a clear too.
+    upload_fence(&mut s, t, &fence_a());
+    let ack = acked(&s.handle(t, GCS, &count_typed(0, FENCE)));
+    assert_eq!(ack.mavtype, MAV_MISSION_ACCEPTED);
+    assert!(s.fence().is_empty());
+}
+
+#[test]
+fn malformed_fences_are_refused_with_a_reason_and_the_old_fence_kept() {
+    let t = Instant::now();
+    let g = MavFrame::MAV_FRAME_LOCAL_ENU;
+    let square = |cmd: MavCmd, n: f32| -> Vec<MissionItem> {
+        [(1.0, 1.0), (3.0, 1.0), (3.0, 3.0), (1.0, 3.0)]
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y))| fence_item(i as u16, cmd, g, n, x, y))
+            .collect()
+    };
+    let renumber = |mut v: Vec<MissionItem>| {
+        for (i, it) in v.iter_mut().enumerate() {
+            it.seq = i as u16;
+        }
+        v
+    };
+    let mut two = square(POLY_EXCL, 2.0);
+    two.truncate(2);
+    let mut short = square(POLY_EXCL, 4.0);
+    short.truncate(3);
+    short.push(fence_item(3, CIRCLE_EXCL, g, 1.0, 5.0, 5.0));
+    let mut mixed_count = square(POLY_EXCL, 4.0);
+    mixed_count[2].params[0] = 3.0;
+    let mut mixed_kind = square(POLY_EXCL, 4.0);
+    mixed_kind[3].command = POLY_INCL;
+    let mut bow_tie = square(POLY_INCL, 4.0);
+    bow_tie.swap(1, 2);
+    let bow_tie = renumber(bow_tie);
+    let mut body = square(POLY_EXCL, 4.0);
+    body[1].frame = MavFrame::MAV_FRAME_BODY_FRD;
+    let mut mission_frame = square(POLY_EXCL, 4.0);
+    mission_frame[0].frame = MavFrame::MAV_FRAME_MISSION;
+    let mut nan = square(POLY_EXCL, 4.0);
+    nan[2].y = f64::NAN;
+    let zero_radius = vec![fence_item(0, CIRCLE_EXCL, g, 0.0, 5.0, 5.0)];
+    let negative_radius = vec![fence_item(0, CIRCLE_EXCL, g, -2.0, 5.0, 5.0)];
+    let waypoint = vec![wp(0, 1.0, 1.0, -1.0)];
+    let cases: Vec<(&str, Vec<MissionItem>, MavMissionResult, &str)> = vec![
+        (
+            "2 vertices",
+            two,
+            MAV_MISSION_INVALID_PARAM1,
+            "vertex count >= 3",
+        ),
+        (
+            "cut short",
+            short,
+            MAV_MISSION_INVALID_PARAM1,
+            "consecutive",
+        ),
+        (
+            "counts differ",
+            mixed_count,
+            MAV_MISSION_INVALID_PARAM1,
+            "one count",
+        ),
+        (
+            "kinds differ",
+            mixed_kind,
+            MAV_MISSION_INVALID_PARAM1,
+            "consecutive",
+        ),
+        (
+            "out of order",
+            bow_tie,
+            MAV_MISSION_INVALID,
+            "intersects itself",
+        ),
+        (
+            "body frame",
+            body,
+            MAV_MISSION_UNSUPPORTED_FRAME,
+            "not supported",
+        ),
+        (
+            "mission frame",
+            mission_frame,
+            MAV_MISSION_UNSUPPORTED_FRAME,
+            "not supported",
+        ),
+        ("NaN", nan, MAV_MISSION_INVALID_PARAM6_Y, "not valid"),
+        (
+            "zero radius",
+            zero_radius,
+            MAV_MISSION_INVALID_PARAM1,
+            "radius",
+        ),
+        (
+            "negative radius",
+            negative_radius,
+            MAV_MISSION_INVALID_PARAM1,
+            "radius",
+        ),
+        (
+            "a waypoint",
+            waypoint,
+            MAV_MISSION_UNSUPPORTED,
+            "not a fence item",
+        ),
+    ];
+    let mut s = with_fence_a(t);
+    s.take_new_fence();
+    let id = s.fence_id();
+    for (name, items, result, why) in cases {
+        // NaN survives only the float message; the others go as MISSION_ITEM_INT.
+        let legacy = items
+            .iter()
+            .any(|it| !it.x.is_finite() || !it.y.is_finite());
+        let mut r = s.handle(t, GCS, &count_typed(items.len() as u16, FENCE));
+        for it in &items {
+            if !matches!(
+                r.first(),
+                Some(MavMessage::MISSION_REQUEST_INT(_) | MavMessage::MISSION_REQUEST(_))
+            ) {
+                break;
+            }
+            let m = if legacy {
+                item_legacy(it)
+            } else {
+                item_int(it)
+            };
+            r = s.handle(t, GCS, &typed(m, FENCE));
+        }
+        let ack = acked(&r);
+        assert_eq!(
+            (ack.mavtype, ack.mission_type),
+            (result, FENCE),
+            "{name}: {r:?}"
+        );
+        let said = text(&r);
+        assert!(said.starts_with("Fence rejected"), "{name}: {said}");
+        assert!(said.contains(why), "{name}: {said:?} does not say {why:?}");
+        assert!(
+            same_positions(s.fence(), &fence_a()),
+            "{name}: the old fence is kept"
+        );
+        assert_eq!(s.fence_id(), id);
+        assert!(s.take_new_fence().is_none(), "{name}");
+        assert!(!s.upload_in_progress(), "{name}");
+    }
+    assert!(same_positions(s.mission(), &mission_a()));
+}
+
+#[test]
+fn fence_uploads_share_the_retries_timeouts_and_one_upload_rule() {
+    let t = Instant::now();
+    let mut s = with_fence_a(t);
+    s.take_new_fence();
+    let mut items = fence_a();
+    items[4].params[0] = 0.7; // a different fence
+    assert_eq!(
+        requested(&s.handle(t, GCS, &count_typed(5, FENCE))),
+        (0, false)
+    );
+    s.handle(t, GCS, &typed(item_int(&items[0]), FENCE));
+    // Another GCS is denied meanwhile, whatever the plan type.
+    let ack = acked(&s.handle(t, OTHER_GCS, &count(2)));
+    assert_eq!(ack.mavtype, MAV_MISSION_DENIED);
+    // A mission item in the middle of a fence upload is not part of it.
+    assert!(s.handle(t, GCS, &item_int(&mission_a()[1])).is_empty());
+    // Silent: re-requested as fence items, then given up with a fence ACK.
+    for k in 1..=MAX_RETRIES {
+        let out = s.poll(t + ITEM_TIMEOUT * k);
+        assert_eq!(out.len(), 1, "{out:?}");
+        let MavMessage::MISSION_REQUEST_INT(q) = &out[0].1 else {
+            panic!("{out:?}")
+        };
+        assert_eq!((q.seq, q.mission_type), (1, FENCE));
+    }
+    let out = s.poll(t + ITEM_TIMEOUT * (MAX_RETRIES + 1));
+    let MavMessage::MISSION_ACK(a) = &out[0].1 else {
+        panic!("{out:?}")
+    };
+    assert_eq!(
+        (a.mavtype, a.mission_type),
+        (MAV_MISSION_OPERATION_CANCELLED, FENCE)
+    );
+    assert!(text(&out.iter().map(|o| o.1.clone()).collect::<Vec<_>>()).contains("fence upload"));
+    assert!(
+        same_positions(s.fence(), &fence_a()),
+        "partial upload: nothing lost"
+    );
+    assert!(s.take_new_fence().is_none());
+    // A complete upload after that replaces it.
+    let r = upload_fence(&mut s, t, &items);
+    assert_eq!(acked(&r).mavtype, MAV_MISSION_ACCEPTED);
+    assert_ne!(s.fence_id(), 0);
+    assert!(same_positions(s.fence(), &items));
+    // A GCS cancel mid-fence-upload keeps it too.
+    s.handle(t, GCS, &count_typed(5, FENCE));
+    s.handle(
+        t,
+        GCS,
+        &typed(gcs_ack(MAV_MISSION_OPERATION_CANCELLED), FENCE),
+    );
+    assert!(!s.upload_in_progress());
+    assert!(same_positions(s.fence(), &items));
+}
