@@ -622,7 +622,7 @@ impl Commander {
         };
         if navigator::clear_of(stages, t, &self.fence, clearance) {
             if !self.fence.is_empty() {
-                self.say(Severity::Info, "fence: the planned path stays clear of it");
+                self.say(Severity::Info, "fence clear of the path: flying on");
             }
             return;
         }
@@ -641,14 +641,11 @@ impl Commander {
             (FlightMode::Loiter, Some(p @ planning::Purpose::Reposition(_))) => p,
             _ => {
                 self.hold_here();
-                self.say(Severity::Warning, "fence: the path enters it; holding");
+                self.say(Severity::Warning, "fence in the way: holding");
                 return;
             }
         };
-        self.say(
-            Severity::Warning,
-            "fence: the planned path enters it; holding and replanning",
-        );
+        self.say(Severity::Warning, "fence in the way: holding, replanning");
         self.start_planning(purpose);
     }
 

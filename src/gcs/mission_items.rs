@@ -754,6 +754,11 @@ pub fn fence_from_items(items: &[MissionItem], ctx: &ItemContext) -> Result<Fenc
             | C::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION => ZoneKind::Inclusion,
             C::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
             | C::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION => ZoneKind::Exclusion,
+            C::MAV_CMD_NAV_FENCE_RETURN_POINT => {
+                // Where ArduPilot returns to after a breach: not a zone.
+                i += 1;
+                continue;
+            }
             command => {
                 return Err(ItemError::UnsupportedCommand {
                     seq: it.seq,

@@ -829,14 +829,14 @@ impl MissionService {
         mission_type: MavMissionType,
         rej: MissionRejection,
     ) -> Vec<MavMessage> {
-        tracing::warn!("mission upload rejected: {rej}");
-        self.text_id = self.text_id.wrapping_add(1).max(1);
-        let mut out = vec![self.ack(peer, rej.result, mission_type, 0)];
         let what = if mission_type == MavMissionType::MAV_MISSION_TYPE_FENCE {
             "Fence"
         } else {
             "Mission"
         };
+        tracing::warn!("{what} upload rejected: {rej}");
+        self.text_id = self.text_id.wrapping_add(1).max(1);
+        let mut out = vec![self.ack(peer, rej.result, mission_type, 0)];
         out.extend(statustext_chunks(
             MavSeverity::MAV_SEVERITY_WARNING,
             &format!("{what} rejected: {}", rej.reason),
@@ -1200,6 +1200,10 @@ pub const FENCE_COMMANDS: &[MavCmd] = &[
     MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
     MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
     MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+    // ArduPilot's breach return point (MAVProxy's `fence load` of a plain lat/lon list sends
+    // one first): stored and given back, not used (a breach never happens: the planner keeps
+    // the vehicle out).
+    MavCmd::MAV_CMD_NAV_FENCE_RETURN_POINT,
 ];
 
 /// The frames a fence item may use: global (lat/lon through the mission's origin; the
@@ -1244,6 +1248,9 @@ pub fn check_fence_item(item: &MissionItem) -> Result<(), MissionRejection> {
             MAV_MISSION_INVALID_PARAM6_Y,
             format!("fence item {seq}: y/longitude {} is not valid", item.y),
         ));
+    }
+    if item.command == MavCmd::MAV_CMD_NAV_FENCE_RETURN_POINT {
+        return Ok(());
     }
     let p1 = item.params[0];
     let polygon = matches!(
