@@ -16,6 +16,7 @@ const PURE: &[&str] = &[
     "src/planner.rs",
     "src/occupancy.rs",
     "src/world.rs",
+    "src/fence.rs",
     "src/trajectory.rs",
     "src/trajectory",
     "src/control.rs",

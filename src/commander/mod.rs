@@ -578,6 +578,9 @@ impl Commander {
             Request::Tune(t) => self.tune(t),
             Request::SetFence(f) => {
                 self.set_fence(f);
+                // Taken now: a replan it starts answers nobody (its outcome speaks for
+                // itself in a STATUSTEXT), not the fence upload.
+                self.started_plan = None;
                 Ok(())
             }
         }

@@ -1008,3 +1008,209 @@ fn qgcs_multirotor_plan_flies_end_to_end_over_its_field() {
     );
     assert!(clear >= m.robot_radius, "{clear:.2} m from a building");
 }
+
+// ---- geofences ---------------------------------------------------------------------------------
+
+/// A commander and an in-process vehicle landed below the double pillar's start (0, −3), with
+/// the file mission: take off, fly through the gap between the pillars to (0, 3), land.
+fn setup_pillars() -> (Commander, InProcessVehicle) {
+    let m = crate::mission::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/missions/double_pillar.json"
+    ))
+    .unwrap();
+    let params = VehicleParams::preset("crazyflie").unwrap();
+    let ground = m.world.bounds.min.z;
+    let home = Vector3::new(m.start.x, m.start.y, ground);
+    let mut sc = SitlConfig::new(params.clone(), VehicleState::at_rest(home));
+    sc.ground_height = Some(ground);
+    let v = InProcessVehicle::from_config(&sc).unwrap();
+    let t = Tuning::for_mission(&m, Gains::tuned(), &home);
+    let c = Commander::new(&m, params, t, home, ground, Commander::file_mission(&m));
+    (c, v)
+}
+
+/// An exclusion hexagon across the gap between the pillars.
+fn hexagon_fence() -> Fence {
+    use crate::fence::{Shape, Zone, ZoneKind};
+    let v = vec![
+        [-1.1, 0.0],
+        [-0.6, -0.6],
+        [0.6, -0.6],
+        [1.1, 0.0],
+        [0.6, 0.6],
+        [-0.6, 0.6],
+    ];
+    Fence {
+        zones: vec![Zone::new(ZoneKind::Exclusion, Shape::Polygon(v)).unwrap()],
+    }
+}
+
+/// The smallest horizontal distance from what the stages still fly to what `fence` forbids.
+fn planned_clearance(c: &Commander, fence: &Fence) -> f64 {
+    let Job::Stages(stages) = &c.job else {
+        panic!("not flying stages")
+    };
+    let mut d = f64::INFINITY;
+    for st in stages {
+        let n = (st.traj.duration() / 0.01).ceil() as usize;
+        for k in 0..=n {
+            let p = st.traj.sample(k as f64 * 0.01).pos;
+            d = d.min(fence.clearance([p.x, p.y]));
+        }
+    }
+    d
+}
+
+/// Arm and start the file mission, fly until its takeoff is reached; the events.
+fn start_and_climb(c: &mut Commander, v: &mut InProcessVehicle) -> Vec<Event> {
+    let t0 = WallTime::ZERO;
+    run(c, v, t0, 5);
+    request(c, v, t0, Request::Arm { force: false }).unwrap();
+    request(c, v, t0, Request::MissionStart { first: None }).unwrap();
+    let mut events = Vec::new();
+    for _ in 0..300 {
+        events.extend(run(c, v, t0, 10));
+        if reached(&events).contains(&0) {
+            return events;
+        }
+    }
+    panic!("takeoff never reached: {:?}", texts(&events));
+}
+
+#[test]
+fn a_fence_uploaded_on_the_ground_is_planned_around() {
+    let (mut c, mut v) = setup_pillars();
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 5);
+    let fence = hexagon_fence();
+    request(&mut c, &mut v, t0, Request::SetFence(fence.clone())).unwrap();
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    request(&mut c, &mut v, t0, Request::MissionStart { first: None }).unwrap();
+    // The plan keeps the trajectory's clearance (robot radius + half the margin) from it;
+    // without the fence it goes straight through the gap.
+    let r = c.map.mission.robot_radius;
+    assert!(
+        planned_clearance(&c, &fence) >= r,
+        "{}",
+        planned_clearance(&c, &fence)
+    );
+    let (mut bare, mut v2) = setup_pillars();
+    run(&mut bare, &mut v2, t0, 5);
+    request(&mut bare, &mut v2, t0, Request::Arm { force: false }).unwrap();
+    request(
+        &mut bare,
+        &mut v2,
+        t0,
+        Request::MissionStart { first: None },
+    )
+    .unwrap();
+    assert_eq!(planned_clearance(&bare, &fence), 0.0);
+}
+
+#[test]
+fn a_fence_clear_of_the_path_changes_nothing_in_flight() {
+    use crate::fence::{Shape, Zone, ZoneKind};
+    let (mut c, mut v) = setup_pillars();
+    let t0 = WallTime::ZERO;
+    start_and_climb(&mut c, &mut v);
+    run(&mut c, &mut v, t0, 50);
+    let Job::Stages(before) = &c.job else {
+        panic!("not flying")
+    };
+    let before: Vec<f64> = before.iter().map(|s| s.traj.duration()).collect();
+    let corner = Fence {
+        zones: vec![Zone::new(
+            ZoneKind::Exclusion,
+            Shape::Circle {
+                center: [3.0, 4.5],
+                radius: 0.3,
+            },
+        )
+        .unwrap()],
+    };
+    request(&mut c, &mut v, t0, Request::SetFence(corner)).unwrap();
+    let said = texts(&c.take_events());
+    assert!(said.iter().any(|t| t.contains("flying on")), "{said:?}");
+    assert!(!c.is_planning() && c.mode() == FlightMode::Mission);
+    let Job::Stages(after) = &c.job else {
+        panic!("not flying")
+    };
+    let after: Vec<f64> = after.iter().map(|s| s.traj.duration()).collect();
+    assert_eq!(before, after, "the same stages fly on");
+}
+
+#[test]
+fn a_fence_across_the_path_in_flight_is_flown_around_to_the_goal() {
+    let (mut c, mut v) = setup_pillars();
+    let t0 = WallTime::ZERO;
+    let mut events = start_and_climb(&mut c, &mut v);
+    let y = c.last_state.unwrap().position.y;
+    assert!(y < -2.5, "still before the gap: {y}");
+    let fence = hexagon_fence();
+    request(&mut c, &mut v, t0, Request::SetFence(fence.clone())).unwrap();
+    events.extend(c.take_events());
+    assert!(
+        texts(&events)
+            .iter()
+            .any(|t| t.contains("fence in the way")),
+        "{:?}",
+        texts(&events)
+    );
+    assert_eq!(
+        c.mode(),
+        FlightMode::Mission,
+        "replanned: {:?}",
+        texts(&events)
+    );
+    let r = c.map.mission.robot_radius;
+    let mut min_d = f64::INFINITY;
+    for _ in 0..600 {
+        events.extend(run(&mut c, &mut v, t0, 10));
+        let p = c.last_state.unwrap().position;
+        min_d = min_d.min(fence.clearance([p.x, p.y]));
+        if !c.is_armed() {
+            break;
+        }
+    }
+    assert!(min_d >= r, "came within {min_d:.3} m of the fence");
+    assert_eq!(reached(&events), vec![0, 1, 2], "{:?}", texts(&events));
+    assert!(!c.is_armed());
+    let p = c.last_state.unwrap().position;
+    assert!(
+        (p.xy() - nalgebra::Vector2::new(0.0, 3.0)).norm() < 0.1,
+        "{p}"
+    );
+}
+
+#[test]
+fn a_fence_that_leaves_no_path_in_flight_says_so_and_holds() {
+    use crate::fence::{Shape, Zone, ZoneKind};
+    let (mut c, mut v) = setup_pillars();
+    let t0 = WallTime::ZERO;
+    start_and_climb(&mut c, &mut v);
+    // An inclusion circle around the vehicle only: the goal is outside it.
+    let p = c.last_state.unwrap().position;
+    let fence = Fence {
+        zones: vec![Zone::new(
+            ZoneKind::Inclusion,
+            Shape::Circle {
+                center: [p.x, p.y],
+                radius: 1.5,
+            },
+        )
+        .unwrap()],
+    };
+    // The fence is taken; the mission's new plan it starts is what fails.
+    request(&mut c, &mut v, t0, Request::SetFence(fence)).unwrap();
+    let said = texts(&c.take_events());
+    assert!(
+        said.iter().any(|t| t.starts_with("no path with the fence")),
+        "{said:?}"
+    );
+    assert_eq!(c.mode(), FlightMode::Loiter);
+    run(&mut c, &mut v, t0, 300);
+    let q = c.last_state.unwrap().position;
+    assert!(c.is_armed());
+    assert!((q - p).norm() < 0.3, "held near {p}, now {q}");
+}
