@@ -239,13 +239,14 @@ def autopilot_version(v, fig):
                       [mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION], want="AUTOPILOT_VERSION")
     caps = av.capabilities
     # MAVLINK2: QGC keeps MAVLink 2; MISSION_INT: it plans in MISSION_ITEM_INT.
-    for bit in ["MAVLINK2", "MISSION_INT", "MISSION_FLOAT", "COMMAND_INT",
+    # MISSION_FENCE: the vehicle stores geofences (QGC shows its fence editor and uploads them).
+    for bit in ["MAVLINK2", "MISSION_INT", "MISSION_FLOAT", "COMMAND_INT", "MISSION_FENCE",
                 "PARAM_ENCODE_BYTEWISE", "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"]:
         check(caps & getattr(mavlink, "MAV_PROTOCOL_CAPABILITY_" + bit),
               f"capability {bit} missing ({caps:#x})")
-    # No MAVLink FTP (QGC would fetch component metadata over it); no stored fence or rally
-    # points (QGC then skips those downloads and hides their editors; PX4 has both).
-    for bit in ["FTP", "FLIGHT_TERMINATION", "MISSION_FENCE", "MISSION_RALLY"]:
+    # No MAVLink FTP (QGC would fetch component metadata over it); no stored rally points
+    # (QGC then skips that download and hides its editor; PX4 has them).
+    for bit in ["FTP", "FLIGHT_TERMINATION", "MISSION_RALLY"]:
         check(not caps & getattr(mavlink, "MAV_PROTOCOL_CAPABILITY_" + bit),
               f"capability {bit} advertised ({caps:#x})")
     # QGC reads the version as major.minor.patch.type, one byte each.
