@@ -1214,3 +1214,27 @@ fn a_fence_that_leaves_no_path_in_flight_says_so_and_holds() {
     assert!(c.is_armed());
     assert!((q - p).norm() < 0.3, "held near {p}, now {q}");
 }
+
+#[test]
+fn a_fence_that_arrives_while_the_mission_is_planned_is_planned_with() {
+    let (mut c, mut v) = setup_pillars();
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 5);
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    // The mission's plan is out (not run yet) when the fence comes.
+    c.handle(Request::MissionStart { first: None }, t0).unwrap();
+    let id = c.take_started_plan().unwrap();
+    let old = c.take_plan_jobs();
+    assert_eq!(old.len(), 1);
+    let fence = hexagon_fence();
+    c.handle(Request::SetFence(fence.clone()), t0).unwrap();
+    let new = c.take_plan_jobs();
+    assert_eq!(new.len(), 1, "planned again with the fence");
+    assert_eq!(new[0].id(), id, "for the same request");
+    // The old plan comes back first: dropped; the new one is flown and answers the request.
+    for job in old.into_iter().chain(new) {
+        c.plan_finished(job.run());
+    }
+    assert_eq!(c.take_answers(), vec![(id, Ok(()))]);
+    assert!(planned_clearance(&c, &fence) >= c.map.mission.robot_radius);
+}
