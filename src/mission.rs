@@ -33,6 +33,7 @@ pub const KNOWN_KEYS: &[&str] = &[
     "map_known",
     "unknown_blocks",
     "dynamic_blocks",
+    "sensor",
 ];
 
 /// Default voxel size when the file gives none (the course's maze resolution).
@@ -76,6 +77,8 @@ pub struct Mission {
     pub unknown_blocks: Vec<Aabb>,
     /// Blocks of the truth that appear and disappear in flight.
     pub dynamic_blocks: Vec<DynamicBlock>,
+    /// The SITL's range sensor for this mission (`"sensor"`), over the vehicle file's.
+    pub sensor: qp_sitl::sensor::SensorOverrides,
 }
 
 /// A block that exists only between two simulated times after take-off (either may be open).
@@ -209,6 +212,7 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
         .map(|(b, _)| b)
         .collect::<Vec<_>>();
     let dynamic_blocks = parse_dynamic_blocks(obj, &bounds, &err)?;
+    let sensor = parse_sensor(obj, &err)?;
     // Start, goal and waypoints must be legal in the truth too (its fixed blocks).
     let truth = World {
         bounds,
@@ -279,7 +283,35 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
         map_known,
         unknown_blocks,
         dynamic_blocks,
+        sensor,
     })
+}
+
+/// `sensor`: overrides of the vehicle file's range sensor, checked as they would apply to the
+/// default sensor (a vehicle file can still make a combination invalid; `fly` checks again).
+fn parse_sensor(
+    obj: &Object,
+    err: &ErrFn,
+) -> Result<qp_sitl::sensor::SensorOverrides, MissionError> {
+    use qp_sitl::sensor::{RangeSensorParams, SensorOverrides};
+    let Some(v) = obj.get("sensor") else {
+        return Ok(SensorOverrides::default());
+    };
+    let o: SensorOverrides = serde_json::from_value(v.clone()).map_err(|e| {
+        err(
+            "sensor",
+            format!(
+                "{e} (fields: range_m, min_range_m, rate_hz, elevations_deg, azimuths, noise_sd_m)"
+            ),
+        )
+    })?;
+    let mut p = RangeSensorParams {
+        enabled: true,
+        ..RangeSensorParams::default()
+    };
+    o.apply(&mut p);
+    p.validate().map_err(|e| err("sensor", e))?;
+    Ok(o)
 }
 
 /// An optional list of blocks under `key` (same syntax as `blocks`).

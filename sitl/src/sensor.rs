@@ -106,6 +106,67 @@ impl RangeSensorParams {
     }
 }
 
+/// Changes to a vehicle file's sensor for one run: a mission's `"sensor"` object
+/// (`{"range_m": 5.0, ...}`, every field optional) and the `--sensor-*` flags. Applied in that
+/// order over the vehicle file, so a flag beats the mission, which beats the vehicle file.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorOverrides {
+    /// Farthest return, m (`max_range_m`).
+    pub range_m: Option<f64>,
+    /// Nearest return, m.
+    pub min_range_m: Option<f64>,
+    /// Complete scans per second.
+    pub rate_hz: Option<f64>,
+    /// Ring elevations, degrees.
+    pub elevations_deg: Option<Vec<f64>>,
+    /// Rays per ring.
+    pub azimuths: Option<usize>,
+    /// Standard deviation of the distance noise, m.
+    pub noise_sd_m: Option<f64>,
+}
+
+impl SensorOverrides {
+    /// Whether it changes nothing.
+    pub fn is_empty(&self) -> bool {
+        *self == SensorOverrides::default()
+    }
+
+    /// `params` with every field given here replaced.
+    pub fn apply(&self, params: &mut RangeSensorParams) {
+        let set = |dst: &mut f64, v: Option<f64>| {
+            if let Some(v) = v {
+                *dst = v;
+            }
+        };
+        set(&mut params.max_range_m, self.range_m);
+        set(&mut params.min_range_m, self.min_range_m);
+        set(&mut params.rate_hz, self.rate_hz);
+        set(&mut params.noise_sd_m, self.noise_sd_m);
+        if let Some(e) = &self.elevations_deg {
+            params.elevations_deg = e.clone();
+        }
+        if let Some(n) = self.azimuths {
+            params.azimuths = n;
+        }
+    }
+
+    /// `other`'s fields over these (`other` wins where both are given).
+    pub fn then(&self, other: &SensorOverrides) -> SensorOverrides {
+        SensorOverrides {
+            range_m: other.range_m.or(self.range_m),
+            min_range_m: other.min_range_m.or(self.min_range_m),
+            rate_hz: other.rate_hz.or(self.rate_hz),
+            elevations_deg: other
+                .elevations_deg
+                .clone()
+                .or_else(|| self.elevations_deg.clone()),
+            azimuths: other.azimuths.or(self.azimuths),
+            noise_sd_m: other.noise_sd_m.or(self.noise_sd_m),
+        }
+    }
+}
+
 /// An obstacle of the true world, with the simulated times it exists between (after the
 /// flight starts; `None`: always).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

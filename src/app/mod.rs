@@ -303,6 +303,26 @@ pub struct SimArgs {
     /// fault for testing that the autopilot notices; the SITL says so in a STATUSTEXT).
     #[arg(long, value_name = "SECONDS")]
     pub motor_cut_at: Option<f64>,
+    /// Range sensor: farthest return, m (over the mission's `"sensor"` and the vehicle file).
+    #[arg(long, value_name = "M")]
+    pub sensor_range: Option<f64>,
+    /// Range sensor: complete scans per second.
+    #[arg(long, value_name = "HZ")]
+    pub sensor_rate: Option<f64>,
+    /// Range sensor: standard deviation of the distance noise, m.
+    #[arg(long, value_name = "M")]
+    pub sensor_noise: Option<f64>,
+    /// Range sensor: rays per ring (evenly spaced around the body z axis).
+    #[arg(long, value_name = "N")]
+    pub sensor_azimuths: Option<usize>,
+    /// Range sensor: ring elevations, degrees, comma-separated (e.g. -30,0,30).
+    #[arg(
+        long,
+        value_name = "DEG,...",
+        value_delimiter = ',',
+        allow_hyphen_values = true
+    )]
+    pub sensor_elevations: Option<Vec<f64>>,
 }
 
 impl SimArgs {
@@ -331,6 +351,33 @@ impl SimArgs {
             gust_std: or(self.gust_std, r.gust_std),
             ..self.clone()
         }
+    }
+
+    /// The `--sensor-*` flags as overrides of the range sensor.
+    pub fn sensor_overrides(&self) -> qp_sitl::sensor::SensorOverrides {
+        qp_sitl::sensor::SensorOverrides {
+            range_m: self.sensor_range,
+            rate_hz: self.sensor_rate,
+            noise_sd_m: self.sensor_noise,
+            azimuths: self.sensor_azimuths,
+            elevations_deg: self.sensor_elevations.clone(),
+            ..Default::default()
+        }
+    }
+
+    /// The range sensor a run simulates: the vehicle file's, then the mission's `"sensor"`,
+    /// then these flags; switched on when `enabled`. A combination that cannot work is bad
+    /// input (exit 2), said before anything flies.
+    pub fn range_sensor(
+        &self,
+        params: &mut VehicleParams,
+        mission: &qp_sitl::sensor::SensorOverrides,
+        enabled: bool,
+    ) -> Result<(), CliError> {
+        let s = &mut params.range_sensor;
+        mission.then(&self.sensor_overrides()).apply(s);
+        s.enabled |= enabled;
+        s.validate().map_err(CliError::bad)
     }
 
     /// Whether a different seed can change a flight (noise or faults are on).

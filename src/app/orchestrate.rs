@@ -33,6 +33,8 @@ pub fn sitl_config_for(
         sc.params.range_sensor.enabled = true;
         sc.obstacles = mission.true_obstacles();
     }
+    // The mission's `"sensor"` over the vehicle file's (the flags are applied by the caller).
+    mission.sensor.apply(&mut sc.params.range_sensor);
     sc.harness = harness;
     if realtime {
         sc.pacing = Pacing::RealTime;
@@ -62,7 +64,9 @@ pub(super) fn fly_prepared_with(
     pin: bool,
 ) -> Result<flight::Flight, CliError> {
     let harness = a.sim.harness(cfg.control_period())?;
-    let sc = sitl_config_for(&prep.mission, cfg, harness, a.realtime);
+    let mut sc = sitl_config_for(&prep.mission, cfg, harness, a.realtime);
+    a.sim
+        .range_sensor(&mut sc.params, &Default::default(), false)?;
     let failed = |e: anyhow::Error| CliError::Failed(e);
     if a.in_process {
         let mut v = InProcessVehicle::from_config(&sc).map_err(CliError::BadInput)?;

@@ -37,6 +37,11 @@ pub struct SitlArgs {
     /// Control period the lockstep tick follows, Hz.
     #[arg(long, default_value_t = 100.0)]
     pub control_rate: f64,
+    /// Simulate the range sensor (against the mission's truth, with `--mission`), for a
+    /// `fly --unknown-map --sitl ADDR` in another process; on by itself for a mission that
+    /// discovers its map (`"map_known": false`, unknown or dynamic blocks).
+    #[arg(long)]
+    pub sensor: bool,
     #[command(flatten)]
     pub sim: SimArgs,
 }
@@ -45,9 +50,14 @@ pub struct SitlArgs {
 pub fn sitl(a: &SitlArgs) -> CliResult {
     use qp_sitl::link::{run_sitl, Pacing, SitlConfig};
     let params = load_vehicle(&a.vehicle)?;
+    let mut params = params;
+    let mut obstacles = Vec::new();
     let (start, ground, platforms) = match &a.mission {
         Some(p) => {
             let m = mission::load(p)?;
+            a.sim
+                .range_sensor(&mut params, &m.sensor, a.sensor || m.discovers())?;
+            obstacles = m.true_obstacles();
             // Landed on the surface below the start (as `serve` expects), or at the start in
             // the air (as `fly` expects); the map's floor and block tops are the ground.
             let start = if a.in_air {
@@ -57,7 +67,11 @@ pub fn sitl(a: &SitlArgs) -> CliResult {
             };
             (start, Some(m.world.bounds.min.z), m.world.platforms())
         }
-        None => (a.start, None, Vec::new()),
+        None => {
+            a.sim
+                .range_sensor(&mut params, &Default::default(), a.sensor)?;
+            (a.start, None, Vec::new())
+        }
     };
     if !(a.control_rate.is_finite() && a.control_rate > 0.0) {
         return Err(CliError::bad("--control-rate must be positive"));
@@ -67,6 +81,7 @@ pub fn sitl(a: &SitlArgs) -> CliResult {
     sc.start_in_air = a.in_air;
     sc.ground_height = ground.or(Some(start.z.min(0.0)));
     sc.platforms = platforms;
+    sc.obstacles = obstacles;
     sc.harness = a
         .sim
         .with_vehicle_realism(&sc.params)
