@@ -257,6 +257,42 @@ fn fly_out_in_process_maze_report() {
     check_csv_and_tlog(&r);
 }
 
+/// Issue 12 item 9: the map pictures of a flight over an out-of-date map show what the
+/// autopilot learned against the truth it did not know, and where it replanned.
+///
+/// Fails if the pictures show the plan instead of what was discovered: the replan markers
+/// (teal) must be exactly one per replan in `summary.json` plus the legend's, the learned
+/// cells (orange) and the outline of the unknown wall (purple) must be drawn.
+#[test]
+fn the_map_of_a_discovering_flight_shows_what_was_learned_and_the_replans() {
+    let r = fly_with_report(&[
+        "tests/fixtures/unknown/double_pillar_outdated.json",
+        "--in-process",
+    ]);
+    check_report_files(&r);
+    let replans = r.summary["replans"]
+        .as_u64()
+        .expect("replans in summary.json");
+    assert!(replans >= 1, "{}", r.summary);
+    // The side views have two panels (x–z and y–z).
+    for (stem, panels) in [("map_top", 1), ("map_side", 2), ("map_3d", 1)] {
+        let svg = std::fs::read_to_string(r.dir.path().join(format!("{stem}.svg"))).unwrap();
+        assert!(svg.contains("discovered in flight"), "{stem}: title");
+        assert!(svg.contains("learned in flight"), "{stem}: legend");
+        let count = |colour: &str| svg.matches(&format!("fill=\"{colour}\"")).count();
+        assert_eq!(
+            count("#009696") as u64,
+            panels * replans + 1,
+            "{stem}: replan markers"
+        );
+        assert!(count("#EC9628") > 10, "{stem}: learned cells");
+        assert!(
+            svg.contains("#781E78"),
+            "{stem}: the unknown wall's outline"
+        );
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Step metrics against analytic responses
 // ---------------------------------------------------------------------------------------------

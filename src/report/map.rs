@@ -28,27 +28,78 @@ pub struct MapScene {
     pub flown: Vec<Vector3<f64>>,
     pub start: Vector3<f64>,
     pub goal: Vector3<f64>,
+    /// What a discovering flight knew at the end against the truth (`None`: a known map).
+    pub discovery: Option<DiscoveryLayer>,
+}
+
+/// The layers of a flight over an unknown or changing map: `world` is then only what the
+/// autopilot knew at take-off.
+#[derive(Debug, Clone, Default)]
+pub struct DiscoveryLayer {
+    /// Blocks of the truth the autopilot did not know at take-off (drawn as outlines).
+    pub unknown: Vec<Aabb>,
+    /// What it learned in flight: the obstacle cells of its range returns.
+    pub learned: Vec<Aabb>,
+    /// Where each repair of the plan started (the reference then).
+    pub replans: Vec<Vector3<f64>>,
 }
 
 impl MapScene {
-    /// The scene of a flown mission (trajectory sampled every 20 ms).
+    /// The scene of a flown mission (trajectory sampled every 20 ms). Over an unknown or
+    /// changing map the trajectory is the reference the flight followed (every repair
+    /// included), the A* path is the first plan, and the discovery layer shows what was
+    /// learned against the truth.
     pub fn from_flight(prep: &Prepared, flight: &Flight) -> Self {
+        let m = &prep.mission;
         let traj = &prep.trajectory;
         let n = ((traj.duration() / 0.02).ceil() as usize).clamp(2, 20_000);
-        let trajectory = (0..=n)
+        let mut trajectory: Vec<Vector3<f64>> = (0..=n)
             .map(|i| traj.sample(traj.duration() * i as f64 / n as f64).pos)
             .collect();
         let flown: Vec<Vector3<f64>> = flight.ticks.iter().map(|k| k.position()).collect();
+        let (mut title, mut world, mut colors) =
+            (m.name.clone(), m.world.clone(), m.colors.clone());
+        let discovery = flight.discovery.as_ref().map(|d| {
+            // Every other tick's reference: the 100 Hz loop, at the 20 ms of the known case.
+            let followed: Vec<Vector3<f64>> = flight
+                .ticks
+                .iter()
+                .step_by(2)
+                .map(|k| k.reference.pos)
+                .collect();
+            if followed.len() >= 2 {
+                trajectory = followed;
+            }
+            let known = m.known_world();
+            let unknown: Vec<Aabb> = m
+                .truth_world()
+                .blocks
+                .into_iter()
+                .filter(|b| !known.blocks.contains(b))
+                .chain(m.dynamic_blocks.iter().map(|b| b.block))
+                .collect();
+            if !m.map_known {
+                colors.clear();
+            }
+            world = known;
+            title = format!("{title} (discovered in flight)");
+            DiscoveryLayer {
+                unknown,
+                learned: d.learned_boxes.clone(),
+                replans: d.replans.iter().map(|r| Vector3::from(r.at)).collect(),
+            }
+        });
         MapScene {
-            title: prep.mission.name.clone(),
-            world: prep.mission.world.clone(),
-            colors: prep.mission.colors.clone(),
+            title,
+            world,
+            colors,
             dense: prep.dense_path.clone(),
             waypoints: prep.waypoints.clone(),
             trajectory,
             flown: plot::decimate(&flown, 5000),
-            start: prep.mission.start,
-            goal: prep.mission.goal,
+            start: m.start,
+            goal: m.goal,
+            discovery,
         }
     }
 
@@ -66,10 +117,19 @@ enum Key {
     Dot(RGBColor, u32, &'static str),
     Cross(RGBColor, &'static str),
     Block(RGBColor, &'static str),
+    Outline(RGBColor, &'static str),
+    Triangle(RGBColor, &'static str),
 }
 
-fn scene_keys() -> Vec<Key> {
-    vec![
+/// Learned obstacle cells.
+const LEARNED: RGBColor = RGBColor(236, 150, 40);
+/// Outlines of the truth the autopilot did not know.
+const UNKNOWN: RGBColor = RGBColor(120, 30, 120);
+/// Replan markers.
+const REPLAN: RGBColor = RGBColor(0, 150, 150);
+
+fn scene_keys(scene: &MapScene) -> Vec<Key> {
+    let mut keys = vec![
         Key::Block(RGBColor(158, 168, 194), "blocks"),
         Key::Dashed(plot::ASTAR, "A* path (dense)"),
         Key::Dot(plot::DARK, 4, "pruned waypoints"),
@@ -77,7 +137,17 @@ fn scene_keys() -> Vec<Key> {
         Key::Line(plot::FLOWN.stroke_width(2), "flown path"),
         Key::Dot(plot::GREEN, 7, "start"),
         Key::Cross(plot::PURPLE, "goal"),
-    ]
+    ];
+    if scene.discovery.is_some() {
+        keys[0] = Key::Block(RGBColor(158, 168, 194), "known at take-off");
+        keys[1] = Key::Dashed(plot::ASTAR, "first A* path");
+        keys[2] = Key::Dot(plot::DARK, 4, "first waypoints");
+        keys[3] = Key::Line(plot::REFERENCE.stroke_width(4), "reference, repairs incl.");
+        keys.insert(1, Key::Block(LEARNED, "learned in flight"));
+        keys.insert(2, Key::Outline(UNKNOWN, "truth, unknown before"));
+        keys.insert(3, Key::Triangle(REPLAN, "replan"));
+    }
+    keys
 }
 
 fn draw_keys<DB: DrawingBackend>(
@@ -119,10 +189,19 @@ fn draw_keys<DB: DrawingBackend>(
                     plot::DARK.stroke_width(1),
                 ))?;
             }
+            Key::Outline(c, _) => {
+                area.draw(&Rectangle::new(
+                    [(x0 + 2, y - 7), (x1 - 2, y + 7)],
+                    c.stroke_width(2),
+                ))?;
+            }
+            Key::Triangle(c, _) => {
+                area.draw(&TriangleMarker::new((xm, y), 7, c.filled()))?;
+            }
         }
         let label = match k {
             Key::Line(_, l) | Key::Dashed(_, l) | Key::Dot(_, _, l) | Key::Cross(_, l) => l,
-            Key::Block(_, l) => l,
+            Key::Block(_, l) | Key::Outline(_, l) | Key::Triangle(_, l) => l,
         };
         area.draw(&Text::new(label.to_string(), (x1 + 8, y - 8), font.clone()))?;
     }
@@ -218,7 +297,71 @@ impl Projection {
         }
 
         let pr = |p: &Vector3<f64>| (p[a], p[b]);
+        if let Some(layer) = &scene.discovery {
+            self.draw_discovery(&mut chart, layer)?;
+        }
         draw_route(&mut chart, scene, &scene.trajectory, pr)?;
+        if let Some(layer) = &scene.discovery {
+            chart.draw_series(
+                layer
+                    .replans
+                    .iter()
+                    .map(|p| TriangleMarker::new(pr(p), 7, REPLAN.filled())),
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The learned cells, one rectangle per column of the view (the one nearest the viewer),
+    /// and the outlines of the truth the autopilot did not know.
+    fn draw_discovery<'a, DB: DrawingBackend + 'a>(
+        &self,
+        chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+        layer: &DiscoveryLayer,
+    ) -> DrawResult<DB> {
+        let (a, b, d) = (self.a, self.b, self.depth_axis());
+        let mut columns: std::collections::BTreeMap<(i64, i64), &Aabb> = Default::default();
+        // Cells are centred on returns, not on a lattice: snap each to a lattice of its own
+        // size for the picture, so a wall seen a hundred times is drawn once.
+        let key = |c: &Aabb, axis: usize| {
+            let size = (c.max[axis] - c.min[axis]).max(1e-3);
+            (0.5 * (c.min[axis] + c.max[axis]) / size).floor() as i64
+        };
+        for c in &layer.learned {
+            let nearer = |o: &Aabb| {
+                if d == 2 {
+                    c.max.z > o.max.z
+                } else {
+                    c.min[d] < o.min[d]
+                }
+            };
+            columns
+                .entry((key(c, a), key(c, b)))
+                .and_modify(|o| {
+                    if nearer(o) {
+                        *o = c;
+                    }
+                })
+                .or_insert(c);
+        }
+        // Opaque from above; translucent from the side, where walls seen face-on would
+        // otherwise cover the picture.
+        let alpha = if d == 2 { 0.85 } else { 0.3 };
+        chart.draw_series(columns.values().map(|c| {
+            Rectangle::new(
+                [(c.min[a], c.min[b]), (c.max[a], c.max[b])],
+                LEARNED.mix(alpha).filled(),
+            )
+        }))?;
+        for blk in &layer.unknown {
+            let (lo, hi) = ((blk.min[a], blk.min[b]), (blk.max[a], blk.max[b]));
+            chart.draw_series(DashedLineSeries::new(
+                [lo, (hi.0, lo.1), hi, (lo.0, hi.1), lo],
+                6,
+                3,
+                UNKNOWN.stroke_width(2),
+            ))?;
+        }
         Ok(())
     }
 }
@@ -305,7 +448,7 @@ impl Figure for TopView<'_> {
         let (left, right) = root.split_horizontally(w - LEGEND_W);
         self.projection()
             .draw(&left, self.0, "looking down; blocks darker = taller")?;
-        draw_keys(&right, &scene_keys(), 60)
+        draw_keys(&right, &scene_keys(self.0), 60)
     }
 }
 
@@ -344,7 +487,7 @@ impl Figure for SideView<'_> {
         let (upper, lower) = left.split_vertically(h1 + PANEL_PAD_Y);
         p.draw(&upper, self.0, "x–z (from −y; translucent blocks)")?;
         q.draw(&lower, self.0, "y–z (from +x; translucent blocks)")?;
-        draw_keys(&right, &scene_keys(), 60)
+        draw_keys(&right, &scene_keys(self.0), 60)
     }
 }
 
@@ -442,8 +585,11 @@ impl Figure for View3d<'_> {
         });
         draw_axes_3d(&mut chart, bounds)?;
         draw_blocks_3d(&mut chart, scene, 0.05 * longest)?;
+        if let Some(layer) = &scene.discovery {
+            draw_discovery_3d(&mut chart, layer)?;
+        }
         draw_paths_3d(&mut chart, scene)?;
-        let mut keys = scene_keys();
+        let mut keys = scene_keys(scene);
         keys.insert(
             5,
             Key::Line(
@@ -523,6 +669,41 @@ fn draw_blocks_3d<DB: DrawingBackend>(
             plot::DARK.mix(0.35).stroke_width(1),
         )))?;
     }
+    Ok(())
+}
+
+/// The learned cells as dots at their centres (boxes by the thousand would hide the route),
+/// the truth the autopilot did not know as wire frames, and the replan points.
+fn draw_discovery_3d<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart3d<'a, DB>,
+    layer: &DiscoveryLayer,
+) -> DrawResult<DB> {
+    let centres: Vec<Vector3<f64>> = layer
+        .learned
+        .iter()
+        .map(|c| (c.min + c.max) / 2.0)
+        .collect();
+    chart.draw_series(
+        plot::decimate(&centres, 4000)
+            .iter()
+            .map(|p| Circle::new(to_guest(p), 2, LEARNED.mix(0.8).filled())),
+    )?;
+    for blk in &layer.unknown {
+        for (corners, _) in faces(blk) {
+            let mut edge: Vec<_> = corners.iter().map(to_guest).collect();
+            edge.push(edge[0]);
+            chart.draw_series(std::iter::once(PathElement::new(
+                edge,
+                UNKNOWN.mix(0.7).stroke_width(1),
+            )))?;
+        }
+    }
+    chart.draw_series(
+        layer
+            .replans
+            .iter()
+            .map(|p| TriangleMarker::new(to_guest(p), 6, REPLAN.filled())),
+    )?;
     Ok(())
 }
 
