@@ -26,7 +26,7 @@
 //! Pure: no clock, no I/O — a [`Plan`] is a function of its inputs alone. Callers that want
 //! timings measure around the calls (`flight::prepare` does, for `planning_ms`).
 
-use crate::occupancy::OccupancyGrid;
+use crate::occupancy::{padded_coords, OccupancyGrid};
 use crate::world::{polyline_length, Aabb, World};
 use nalgebra::Vector3;
 use std::cell::RefCell;
@@ -1120,7 +1120,7 @@ impl Jumps {
             if !free_at(ctx.bits, c) {
                 return None;
             }
-            if c == ctx.t || self.has_forced(ctx.bits, c, k) {
+            if c == ctx.t || self.has_forced(ctx.bits, c, k) || steps >= DIAGONAL_JUMP_LIMIT {
                 return Some((c, steps));
             }
             if subs
@@ -1133,6 +1133,20 @@ impl Jumps {
     }
 }
 
+/// Edge and corner scans stop after this many steps, making the cell a jump point.
+///
+/// Why: a diagonal scan runs its natural sub-direction scans at every step (a corner move three
+/// face and three edge scans, each edge scan two face scans per step), so an unbounded corner
+/// jump costs the cube of its length. Stopping early keeps the search optimal: a jump point is
+/// expanded with exactly the natural and forced successors the canonical search would give the
+/// cell for its entering move, so any cell may be made one (it costs an open-list entry, not a
+/// path). Measured on the window map at 0.05 m (12 M voxels; instructions per plan,
+/// cachegrind, face scans already word scans): unbounded 0.89 G (6 701 jump points); 8 steps
+/// 0.43 G; 4 steps 0.42 G (60 246); 2 steps 0.44 G — 4 is the knee. (With y and z face scans
+/// cell by cell, as before [`FaceStops`] kept transposed layouts, unbounded was 3.5 G.) Face
+/// scans are not bounded: they are word scans and cost a few words per jump.
+const DIAGONAL_JUMP_LIMIT: u32 = 4;
+
 /// What a scan needs: the free bits, the face stop bits, the goal.
 struct Ctx<'a> {
     bits: &'a [u64],
@@ -1140,88 +1154,98 @@ struct Ctx<'a> {
     t: usize,
     /// Padded dims x, y.
     pd: [i64; 2],
+    /// The goal's padded coordinates.
+    tc: [i64; 3],
 }
 
 impl Ctx<'_> {
     /// A face scan (direction `f` = 2·axis + (0 for −, 1 for +)) from `c0`: the first cell that is
-    /// blocked (`None`) or has a forced successor, or the goal if that comes first.
+    /// blocked (`None`) or has a forced successor, or the goal if that comes first. Every axis is
+    /// a word scan: the stop bits of the y and z directions are kept in layouts where that axis
+    /// is the fastest ([`FaceStops`]), so a ray is 64 cells per step on any axis.
     #[inline]
     fn face_jump(&self, c0: usize, f: usize) -> Option<(usize, u32)> {
         let stop = &self.stops.masks[f];
         let (axis, plus) = (f / 2, f % 2 == 1);
-        let stride: usize = match axis {
-            0 => 1,
-            1 => self.pd[0] as usize,
-            _ => (self.pd[0] * self.pd[1]) as usize,
-        };
-        // The stop cell (the padding is blocked, so every ray has one).
-        let end = if axis == 0 {
-            if plus {
-                let from = c0 + 1;
-                let mut w = from >> 6;
-                let mut word = stop[w] & (u64::MAX << (from & 63));
-                while word == 0 {
-                    w += 1;
-                    word = stop[w];
-                }
-                (w << 6) | word.trailing_zeros() as usize
-            } else {
-                let from = c0 - 1;
-                let mut w = from >> 6;
-                let mut word = stop[w] & (u64::MAX >> (63 - (from & 63)));
-                while word == 0 {
-                    w -= 1;
-                    word = stop[w];
-                }
-                (w << 6) | (63 - word.leading_zeros() as usize)
+        let layout = &self.stops.layouts[axis];
+        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+        let c = padded_coords(self.stops.pdims, c0);
+        // The ray's row in the axis's layout: `c[axis]` along it, `(c[u], c[v])` across.
+        let from = c[axis] as usize + layout.n[0] * (c[u] as usize + layout.n[1] * c[v] as usize);
+        // The stop cell (the padding is blocked, so every ray has one in its row).
+        let end = if plus {
+            let from = from + 1;
+            let mut w = from >> 6;
+            let mut word = stop[w] & (u64::MAX << (from & 63));
+            while word == 0 {
+                w += 1;
+                word = stop[w];
             }
+            (w << 6) | word.trailing_zeros() as usize
         } else {
-            let mut c = c0;
-            loop {
-                c = if plus { c + stride } else { c - stride };
-                if free_at(stop, c) || c == self.t {
-                    // (`free_at` reads a bit: here the stop bit)
-                    break c;
-                }
+            let from = from - 1;
+            let mut w = from >> 6;
+            let mut word = stop[w] & (u64::MAX >> (63 - (from & 63)));
+            while word == 0 {
+                w -= 1;
+                word = stop[w];
             }
+            (w << 6) | (63 - word.leading_zeros() as usize)
         };
-        let steps = |c: usize| (c.abs_diff(c0) / stride) as u32;
-        // The goal on the ray before the stop (x rays skip it in the word scan).
-        if axis == 0 {
-            let t = self.t;
-            let same_row = t / self.pd[0] as usize == c0 / self.pd[0] as usize;
-            let ahead = if plus {
-                t > c0 && t <= end
-            } else {
-                t < c0 && t >= end
-            };
-            if same_row && ahead {
-                return Some((t, steps(t)));
+        let steps = end.abs_diff(from);
+        // The goal on the ray before the stop (the word scan skips it).
+        let tc = self.tc;
+        if tc[u] == c[u] && tc[v] == c[v] {
+            let along = tc[axis] - c[axis];
+            if along != 0 && (along > 0) == plus && along.unsigned_abs() as usize <= steps {
+                return Some((self.t, along.unsigned_abs() as u32));
             }
         }
+        let stride = [1, self.pd[0] as usize, (self.pd[0] * self.pd[1]) as usize][axis];
+        let end = if plus {
+            c0 + steps * stride
+        } else {
+            c0 - steps * stride
+        };
         if free_at(self.bits, end) {
-            Some((end, steps(end)))
+            Some((end, steps as u32))
         } else {
             None
         }
     }
 }
 
+/// A layout of the padded grid with one axis fastest: `n` are the padded sizes in the order
+/// (that axis, the first other, the second other).
+#[derive(Debug, Clone, Copy, Default)]
+struct Layout {
+    n: [usize; 3],
+}
+
 /// Per face direction, the cells where a face scan stops: blocked cells, and free cells with a
-/// forced successor for that direction (a blocked side neighbour `c + o` whose cell ahead `c + o
-/// + a` is free, `o` one of the 8 offsets across the axis). Computed a word (64 cells along x) at
-/// a time: `Q = ¬F ∧ F(· + a)` dilated by one cell along both cross axes, or'ed with `¬F`.
+/// forced successor for that direction (a blocked side neighbour `c + o` whose cell ahead
+/// `c + o + a` is free, `o` one of the 8 offsets across the axis). Computed a word (64 cells
+/// along the layout's fast axis) at a time: `Q = ¬F ∧ F(· + a)` dilated by one cell along both
+/// cross axes, or'ed with `¬F`. The masks of axis `a` are kept in the layout where `a` is the
+/// fastest axis (x: the grid's own; y and z: the free bits transposed), so every face scan is
+/// a word scan.
 struct FaceStops {
-    /// Index `2·axis + (0 for −, 1 for +)`, one bit per padded id (1 = stop).
+    /// Index `2·axis + (0 for −, 1 for +)`, one bit per cell of `layouts[axis]` (1 = stop).
     masks: [Vec<u64>; 6],
-    tmp: [Vec<u64>; 2],
+    /// Per axis, the layout its masks use.
+    layouts: [Layout; 3],
+    /// The grid's padded dims.
+    pdims: [usize; 3],
+    tmp: [Vec<u64>; 3],
 }
 
 impl FaceStops {
     fn new() -> Self {
         FaceStops {
             masks: std::array::from_fn(|_| Vec::new()),
-            tmp: [Vec::new(), Vec::new()],
+            layouts: [Layout::default(); 3],
+            pdims: [0; 3],
+            tmp: [Vec::new(), Vec::new(), Vec::new()],
         }
     }
 
@@ -1237,30 +1261,146 @@ impl FaceStops {
     }
 
     fn compute(&mut self, grid: &OccupancyGrid) {
-        let bits = grid.free_bits();
         let pd = grid.padded_dims();
-        let n = bits.len();
-        let strides = [1isize, pd[0] as isize, (pd[0] * pd[1]) as isize];
-        let FaceStops { masks, tmp } = self;
-        let [q, d] = tmp;
-        for (f, m) in masks.iter_mut().enumerate() {
-            let (axis, sign) = (f / 2, if f % 2 == 1 { 1 } else { -1 });
-            let a = strides[axis] * sign;
-            let (u, v) = (strides[(axis + 1) % 3], strides[(axis + 2) % 3]);
-            q.clear();
-            q.extend((0..n).map(|w| !bits[w] & shifted(bits, w, a)));
-            d.clear();
-            d.extend((0..n).map(|w| shifted(q, w, -u) | q[w] | shifted(q, w, u)));
-            m.clear();
-            m.extend((0..n).map(|w| !bits[w] | shifted(d, w, -v) | d[w] | shifted(d, w, v)));
+        self.pdims = pd;
+        let FaceStops {
+            masks,
+            layouts,
+            tmp,
+            ..
+        } = self;
+        let [t, q, d] = tmp;
+        for axis in 0..3 {
+            let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+            let layout = Layout {
+                n: [pd[axis], pd[u], pd[v]],
+            };
+            layouts[axis] = layout;
+            let bits: &[u64] = if axis == 0 {
+                grid.free_bits()
+            } else {
+                transpose_into(grid.free_bits(), pd, axis, t);
+                t
+            };
+            let n = bits.len();
+            let strides = [
+                1isize,
+                layout.n[0] as isize,
+                (layout.n[0] * layout.n[1]) as isize,
+            ];
+            for (sign, m) in [(-1isize, 0usize), (1, 1)] {
+                let a = sign;
+                let (su, sv) = (strides[1], strides[2]);
+                q.clear();
+                q.extend((0..n).map(|w| !bits[w] & shifted(bits, w, a)));
+                d.clear();
+                d.extend((0..n).map(|w| shifted(q, w, -su) | q[w] | shifted(q, w, su)));
+                let mask = &mut masks[2 * axis + m];
+                mask.clear();
+                mask.extend(
+                    (0..n).map(|w| !bits[w] | shifted(d, w, -sv) | d[w] | shifted(d, w, sv)),
+                );
+            }
         }
     }
+}
+
+/// The free bits of a grid with padded dims `pd` (x fastest) in the layout where `axis` (1: y,
+/// 2: z) is fastest, the others following in cyclic order (y: y, z, x; z: z, x, y), into
+/// `out`. In blocks of 64 × 64 cells of an (x, `axis`) plane: 64 source rows read as words,
+/// transposed in registers, written as 64 destination words.
+fn transpose_into(src: &[u64], pd: [usize; 3], axis: usize, out: &mut Vec<u64>) {
+    let len = pd[0] * pd[1] * pd[2];
+    out.clear();
+    out.resize(len.div_ceil(64), 0);
+    let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+    let n = [pd[axis], pd[u], pd[v]];
+    // The coordinate that is neither x nor `axis` (z for y, y for z) is fixed in a plane.
+    let other = 3 - axis;
+    let dst_id = |c: [usize; 3]| c[axis] + n[0] * (c[u] + n[1] * c[v]);
+    let mut block = [0u64; 64];
+    for o in 0..pd[other] {
+        for a0 in (0..pd[axis]).step_by(64) {
+            let na = (pd[axis] - a0).min(64);
+            for x0 in (0..pd[0]).step_by(64) {
+                let nx = (pd[0] - x0).min(64);
+                for (r, w) in block.iter_mut().enumerate() {
+                    *w = if r < na {
+                        let mut c = [x0, 0, 0];
+                        c[axis] = a0 + r;
+                        c[other] = o;
+                        read_bits(src, c[0] + pd[0] * (c[1] + pd[1] * c[2]), nx)
+                    } else {
+                        0
+                    };
+                }
+                transpose64(&mut block);
+                for (xi, w) in block.iter().enumerate().take(nx) {
+                    let mut c = [x0 + xi, 0, 0];
+                    c[axis] = a0;
+                    c[other] = o;
+                    write_bits(out, dst_id(c), na, *w);
+                }
+            }
+        }
+    }
+}
+
+/// Transpose a 64 × 64 bit matrix in place (row `r` = word `r`, column `c` = bit `c`): after it
+/// bit `c` of word `r` is the old bit `r` of word `c`.
+fn transpose64(a: &mut [u64; 64]) {
+    let mut j = 32;
+    let mut m: u64 = 0x0000_0000_FFFF_FFFF;
+    while j != 0 {
+        let mut k = 0;
+        while k < 64 {
+            let t = ((a[k] >> j) ^ a[k + j]) & m;
+            a[k] ^= t << j;
+            a[k + j] ^= t;
+            k = (k + j + 1) & !j;
+        }
+        j >>= 1;
+        m ^= m << j;
+    }
+}
+
+/// Or the low `len` (≤ 64) bits of `v` into `bits` from bit `at` (the target bits are 0).
+#[inline]
+fn write_bits(bits: &mut [u64], at: usize, len: usize, v: u64) {
+    let v = if len < 64 { v & ((1u64 << len) - 1) } else { v };
+    let (w, s) = (at >> 6, at & 63);
+    bits[w] |= v << s;
+    if s != 0 && s + len > 64 {
+        bits[w + 1] |= v >> (64 - s);
+    }
+}
+
+/// `len` (≤ 64) bits of `bits` starting at bit `at`, in the low bits.
+#[inline]
+fn read_bits(bits: &[u64], at: usize, len: usize) -> u64 {
+    let (w, s) = (at >> 6, at & 63);
+    let mut v = bits[w] >> s;
+    if s != 0 && w + 1 < bits.len() {
+        v |= bits[w + 1] << (64 - s);
+    }
+    if len < 64 {
+        v &= (1u64 << len) - 1;
+    }
+    v
 }
 
 /// The 64 bits starting at bit `64·w + off` of `bits` (bits outside the slice read as 0).
 #[inline]
 fn shifted(bits: &[u64], w: usize, off: isize) -> u64 {
     let start = (w as isize) * 64 + off;
+    if start >= 0 && (start as usize >> 6) + 1 < bits.len() {
+        let (wi, s) = (start as usize >> 6, (start & 63) as u32);
+        return if s == 0 {
+            bits[wi]
+        } else {
+            (bits[wi] >> s) | (bits[wi + 1] << (64 - s))
+        };
+    }
     let get = |i: isize| -> u64 {
         if i < 0 || i as usize >= bits.len() {
             0
@@ -1313,6 +1453,7 @@ impl SearchScratch {
             stops,
             t,
             pd: [pd[0] as i64, pd[1] as i64],
+            tc: grid.padded_coords(t),
         };
         cells.reset_with_parents(grid.padded_len());
         open.reset();
@@ -1532,6 +1673,80 @@ mod tests {
     use super::*;
     use std::cmp::Reverse;
     use std::collections::BinaryHeap;
+
+    fn xorshift(seed: u64) -> impl FnMut() -> u64 {
+        let mut s = seed;
+        move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        }
+    }
+
+    #[test]
+    fn transpose64_swaps_rows_and_columns() {
+        let mut rnd = xorshift(7);
+        let a: [u64; 64] = std::array::from_fn(|_| rnd());
+        let mut t = a;
+        transpose64(&mut t);
+        for (r, row) in t.iter().enumerate() {
+            for (c, col) in a.iter().enumerate() {
+                assert_eq!((row >> c) & 1, (col >> r) & 1, "({r}, {c})");
+            }
+        }
+    }
+
+    /// The y- and z-fastest layouts of the JPS's face stops hold exactly the grid's bits, on
+    /// sizes that are not multiples of 64 (rows straddle words, blocks are partial).
+    #[test]
+    fn transposed_layouts_hold_every_bit_where_they_should() {
+        let cases: [([usize; 3], u64); 4] = [
+            ([3, 5, 7], 1),
+            ([70, 3, 130], 2),
+            ([129, 65, 2], 3),
+            ([64, 64, 64], 4),
+        ];
+        for (pd, seed) in cases {
+            let len = pd[0] * pd[1] * pd[2];
+            let mut rnd = xorshift(seed);
+            let src: Vec<u64> = (0..len.div_ceil(64))
+                .map(|w| {
+                    let v = rnd();
+                    let valid = len - 64 * w;
+                    if valid >= 64 {
+                        v
+                    } else {
+                        v & ((1u64 << valid) - 1)
+                    }
+                })
+                .collect();
+            for axis in [1, 2] {
+                let mut out = Vec::new();
+                transpose_into(&src, pd, axis, &mut out);
+                let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+                let n = [pd[axis], pd[u], pd[v]];
+                let mut ones = 0;
+                for z in 0..pd[2] {
+                    for y in 0..pd[1] {
+                        for x in 0..pd[0] {
+                            let c = [x, y, z];
+                            let a = x + pd[0] * (y + pd[1] * z);
+                            let b = c[axis] + n[0] * (c[u] + n[1] * c[v]);
+                            assert_eq!(
+                                free_at(&src, a),
+                                free_at(&out, b),
+                                "{pd:?} axis {axis} {c:?}"
+                            );
+                            ones += usize::from(free_at(&src, a));
+                        }
+                    }
+                }
+                let out_ones: u32 = out.iter().map(|w| w.count_ones()).sum();
+                assert_eq!(out_ones as usize, ones, "{pd:?} axis {axis}: no stray bits");
+            }
+        }
+    }
 
     fn sampled_box_distance(a: &Vector3<f64>, b: &Vector3<f64>, bx: &Aabb) -> f64 {
         (0..=20000)
