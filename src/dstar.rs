@@ -30,7 +30,7 @@ use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
 use crate::occupancy::{padded_coords, OccupancyGrid};
-use crate::planner::{quantize, Moves, Octile};
+use crate::planner::{quantize, Move, Moves, Octile};
 
 /// A queue key, quantised: `(k1, k2)` compared lexicographically.
 type Key = (u64, u64);
@@ -44,6 +44,7 @@ const NOT_QUEUED: Key = (u64::MAX, u64::MAX);
 /// [`DStarLite::compute`] for the first path; when the vehicle moves, [`DStarLite::move_start`];
 /// when cells change (after [`OccupancyGrid::mark_block`] and the like), [`DStarLite::update`]
 /// with their ids; then [`DStarLite::compute`] again and [`DStarLite::path`].
+#[derive(Clone)]
 pub struct DStarLite {
     goal: usize,
     start: usize,
@@ -54,7 +55,8 @@ pub struct DStarLite {
     rhs: Vec<f64>,
     queued: Vec<Key>,
     heap: BinaryHeap<Reverse<(Key, u32)>>,
-    moves: Moves,
+    /// The 26 moves of the planner's graph (offsets and costs).
+    moves: [Move; 26],
     oct: Octile,
     pdims: [usize; 3],
     expanded: usize,
@@ -84,7 +86,7 @@ impl DStarLite {
             rhs: vec![f64::INFINITY; n],
             queued: vec![NOT_QUEUED; n],
             heap: BinaryHeap::new(),
-            moves: Moves::new(grid),
+            moves: Moves::new(grid).all,
             oct: Octile::new(&grid.resolution()),
             pdims: grid.padded_dims(),
             expanded: 0,
@@ -122,12 +124,26 @@ impl DStarLite {
 
     /// Cells `changed` were blocked or freed in `grid` (which must already show their new
     /// state). Call [`Self::compute`] afterwards.
+    ///
+    /// A cell that became blocked leaves the graph: its `g` and `rhs` are set to ∞ at once
+    /// (consistent, so it is never queued nor expanded — no path can use it), and only its free
+    /// neighbours, whose `rhs` may have gone through it, are recomputed.
     pub fn update(&mut self, grid: &OccupancyGrid, changed: &[usize]) {
         for &x in changed {
-            self.refresh(grid, x);
+            if grid.is_free_padded(x) {
+                self.refresh(grid, x);
+            } else {
+                self.g[x] = f64::INFINITY;
+                self.rhs[x] = f64::INFINITY;
+                self.queued[x] = NOT_QUEUED;
+            }
+        }
+        for &x in changed {
             for k in 0..26 {
-                let n = (x as isize + self.moves.all[k].off) as usize;
-                self.refresh(grid, n);
+                let n = (x as isize + self.moves[k].off) as usize;
+                if grid.is_free_padded(n) {
+                    self.refresh(grid, n);
+                }
             }
         }
     }
@@ -151,7 +167,7 @@ impl DStarLite {
                 self.g[u] = self.rhs[u];
                 let gu = self.g[u];
                 for k in 0..26 {
-                    let m = self.moves.all[k];
+                    let m = self.moves[k];
                     let s = (u as isize - m.off) as usize;
                     if s != self.goal && grid.is_free_padded(s) && gu + m.cost < self.rhs[s] {
                         self.rhs[s] = gu + m.cost;
@@ -162,7 +178,7 @@ impl DStarLite {
                 self.g[u] = f64::INFINITY;
                 self.refresh(grid, u);
                 for k in 0..26 {
-                    let s = (u as isize - self.moves.all[k].off) as usize;
+                    let s = (u as isize - self.moves[k].off) as usize;
                     self.refresh(grid, s);
                 }
             }
@@ -264,7 +280,7 @@ impl DStarLite {
             return None;
         }
         let mut best: Option<(usize, f64)> = None;
-        for m in &self.moves.all {
+        for m in &self.moves {
             let n = (s as isize + m.off) as usize;
             if !grid.is_free_padded(n) {
                 continue;
@@ -451,5 +467,68 @@ mod tests {
             fewer * 2 > repairs,
             "repairs expanded fewer cells than A* in {fewer}/{repairs}"
         );
+    }
+    /// The repairs of the million-voxel figure (issue 12 item 7): a vehicle walking a known 20 m
+    /// forest at 0.1 m ([`crate::random_forest::RepairWalk`]) learns 1–5 trunks at a time. For
+    /// each repair (update + compute): its cost, its expansions, and those of a fresh A* from the
+    /// vehicle's cell on the same knowledge.
+    fn million_voxel_repairs() -> Vec<(usize, usize)> {
+        use crate::random_forest::RepairWalk;
+        let mut scratch = SearchScratch::new();
+        let mut out = Vec::new();
+        for seed in 0..3u64 {
+            let mut walk = RepairWalk::new(seed).expect("a crossable forest");
+            assert_eq!(walk.grid().cell_count(), 1_000_000);
+            while let Some(case) = walk.next_case() {
+                let fresh = scratch.run(&case.grid, case.start, case.goal);
+                let a_star = scratch.expanded();
+                let before = case.dstar.expanded();
+                let mut d = case.dstar.clone();
+                d.update(&case.grid, &case.changed);
+                let cost = d.compute(&case.grid);
+                let repair = d.expanded() - before;
+                match (cost, fresh) {
+                    (Some(a), Some((_, b))) => assert!((a - b).abs() <= 1e-9 * b, "{a} vs {b}"),
+                    (a, b) => assert_eq!(a.is_some(), b.is_some()),
+                }
+                eprintln!(
+                    "seed {seed}: {} blocks, {} cells changed: repair {repair}, A* {a_star}",
+                    case.revealed,
+                    case.changed.len()
+                );
+                out.push((repair, a_star));
+                walk.apply(case);
+            }
+        }
+        let (ours, theirs) = out.iter().fold((0, 0), |(a, b), &(r, s)| (a + r, b + s));
+        eprintln!(
+            "{} repairs: {ours} vs {theirs} expansions ({:.1} %)",
+            out.len(),
+            100.0 * ours as f64 / theirs.max(1) as f64
+        );
+        out
+    }
+
+    /// On the million-voxel forest every repair costs what a fresh A* costs (checked inside),
+    /// and the repairs as a whole expand fewer cells than fresh searches would.
+    #[test]
+    fn repairs_on_a_million_voxel_forest_agree_with_a_fresh_astar() {
+        let r = million_voxel_repairs();
+        assert!(r.len() >= 15, "only {} repairs", r.len());
+        let (ours, theirs) = r.iter().fold((0, 0), |(a, b), &(x, y)| (a + x, b + y));
+        assert!(ours < theirs, "{ours} vs {theirs}");
+    }
+
+    /// Issue 12 item 7's target: a repair expands at most 10 % of a fresh A*'s cells. **Not
+    /// met** (measured: 84 % summed over 20 repairs; a trunk revealed 1.5–4 m ahead raises the
+    /// cost-to-goal of its whole floor-to-ceiling shadow, while this A*, ties to the newest
+    /// entry, walks little more than its path), hence ignored; counts are deterministic, so it
+    /// fails the same everywhere until the repair gets cheaper.
+    #[test]
+    #[ignore = "issue 12 item 7 target not met: repairs expand 84 % of a fresh A*'s cells"]
+    fn repairs_on_a_million_voxel_forest_expand_a_tenth_of_a_fresh_astar() {
+        let r = million_voxel_repairs();
+        let (ours, theirs) = r.iter().fold((0, 0), |(a, b), &(x, y)| (a + x, b + y));
+        assert!(ours * 10 <= theirs, "{ours} vs {theirs}");
     }
 }

@@ -14,6 +14,7 @@ pub mod mission;
 pub mod occupancy;
 pub mod plan_formats;
 pub mod planner;
+pub mod random_forest;
 pub mod report;
 pub mod step_response;
 pub mod tlog;

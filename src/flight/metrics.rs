@@ -51,6 +51,9 @@ pub struct Metrics {
     pub replans: usize,
     pub replan_ms_p50: f64,
     pub replan_ms_p95: f64,
+    /// Of `replans`, those whose search started afresh (D* Lite restarted because too many
+    /// cells changed at once) rather than repaired.
+    pub full_replans: usize,
 }
 
 /// Score a flight. Tracking error is sampled every control tick over the trajectory's duration;
@@ -116,6 +119,11 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
         replans: replan_ms.len(),
         replan_ms_p50: percentile(&replan_ms, 0.5),
         replan_ms_p95: percentile(&replan_ms, 0.95),
+        full_replans: flight
+            .discovery
+            .iter()
+            .flat_map(|d| d.replans.iter().filter(|r| r.full))
+            .count(),
     }
 }
 

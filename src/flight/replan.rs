@@ -89,6 +89,9 @@ pub struct Replanner {
     discovery: Discovery,
     /// After `no_path`: hold here.
     hold: Option<FlatOutput>,
+    /// The search was started afresh since the last replan (too many cells changed): the next
+    /// replan's search is a full one, and is counted as such.
+    restarted: bool,
 }
 
 impl Replanner {
@@ -123,6 +126,7 @@ impl Replanner {
                 ..Discovery::default()
             },
             hold: None,
+            restarted: false,
         }
     }
 
@@ -193,7 +197,8 @@ impl Replanner {
         let grid = self.map.grid();
         let start = self.dstar.start();
         self.dstar = DStarLite::new(grid, start, self.dstar.goal());
-        let _ = t;
+        self.restarted = true;
+        tracing::debug!("t = {t:.2} s: too many cells changed; the next search starts afresh");
     }
 
     /// Repair the plan from the current reference and fly the new trajectory from now on.
@@ -290,7 +295,7 @@ impl Replanner {
             at: now.pos.into(),
             ms: wall.elapsed().as_secs_f64() * 1e3,
             expanded,
-            full: false,
+            full: std::mem::take(&mut self.restarted),
         });
         tracing::info!(
             "t = {t:.2} s: replanned around what the sensor saw ({expanded} cells expanded)"

@@ -1,0 +1,155 @@
+//! D* Lite repair figures (issue 12 item 7): on a million-voxel forest (20 m × 20 m × 2.5 m at
+//! 0.1 m, [`quadpilot::random_forest::million_voxel_spec`]) a vehicle walking its known map
+//! learns 1–5 trunks at a time ([`RepairWalk`]); each repair (D* Lite `update` + `compute`) is
+//! timed against a fresh A* from the vehicle's cell on the same knowledge (`plan_on_grid_using`
+//! with `Search::AStar`: connect, search and prune), the same-run baseline.
+//!
+//! Printed once before the criterion groups: every repair's wall time (best of 5) and
+//! expansions beside the fresh A*'s, and the p50/p95 of both. The criterion groups time the
+//! whole walk of seed 0: all its repairs in sequence, and all its fresh searches.
+//!
+//! Run with `cargo bench --bench replan`.
+
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use quadpilot::dstar::DStarLite;
+use quadpilot::occupancy::OccupancyGrid;
+use quadpilot::planner::{plan_on_grid_using, PlanOptions, Search, SearchScratch};
+use quadpilot::random_forest::{RepairCase, RepairWalk};
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+const SEEDS: u64 = 3;
+
+fn cases(seed: u64) -> Vec<RepairCase> {
+    let mut walk = RepairWalk::new(seed).expect("a crossable forest");
+    let mut out = Vec::new();
+    while let Some(case) = walk.next_case() {
+        // Keep the search before the change and move the walk on with a copy.
+        let copy = RepairCase {
+            dstar: case.dstar.clone(),
+            grid: case.grid.clone(),
+            world: case.world.clone(),
+            changed: case.changed.clone(),
+            ..case
+        };
+        walk.apply(copy);
+        out.push(case);
+    }
+    out
+}
+
+fn repair(d: &mut DStarLite, grid: &OccupancyGrid, changed: &[usize]) -> Option<f64> {
+    d.update(grid, changed);
+    d.compute(grid)
+}
+
+fn fresh(scratch: &mut SearchScratch, case: &RepairCase) -> usize {
+    let grid = &case.grid;
+    let opts = PlanOptions {
+        resolution: grid.resolution(),
+        inflation: grid.inflation(),
+    };
+    plan_on_grid_using(
+        scratch,
+        grid,
+        &case.world,
+        case.start_pos,
+        case.goal_pos,
+        &opts,
+        Search::AStar,
+    )
+    .map(|p| p.expanded)
+    .unwrap_or(0)
+}
+
+fn best_of<T>(n: usize, mut f: impl FnMut() -> T) -> (Duration, T) {
+    let mut best = Duration::MAX;
+    let mut out = None;
+    for _ in 0..n {
+        let t = Instant::now();
+        let r = f();
+        best = best.min(t.elapsed());
+        out = Some(r);
+    }
+    (best, out.expect("n > 0"))
+}
+
+fn pct(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
+}
+
+fn print_figures() {
+    let mut scratch = SearchScratch::new();
+    let (mut rep_ms, mut ast_ms) = (Vec::new(), Vec::new());
+    let (mut rep_x, mut ast_x) = (0usize, 0usize);
+    println!("seed blocks changed | repair ms expanded | fresh A* ms expanded | ratio");
+    for seed in 0..SEEDS {
+        for case in cases(seed) {
+            // The clone is not the repair: time update + compute alone, best of 5.
+            let (mut dtr, mut xr) = (Duration::MAX, 0);
+            for _ in 0..5 {
+                let mut d = case.dstar.clone();
+                let before = d.expanded();
+                let t = Instant::now();
+                black_box(repair(&mut d, &case.grid, &case.changed));
+                dtr = dtr.min(t.elapsed());
+                xr = d.expanded() - before;
+            }
+            let (ta, xa) = best_of(5, || fresh(&mut scratch, &case));
+            println!(
+                "{seed:4} {:6} {:7} | {:9.3} {:8} | {:11.3} {:8} | {:5.1} %",
+                case.revealed,
+                case.changed.len(),
+                dtr.as_secs_f64() * 1e3,
+                xr,
+                ta.as_secs_f64() * 1e3,
+                xa,
+                100.0 * xr as f64 / xa.max(1) as f64
+            );
+            rep_ms.push(dtr.as_secs_f64() * 1e3);
+            ast_ms.push(ta.as_secs_f64() * 1e3);
+            rep_x += xr;
+            ast_x += xa;
+        }
+    }
+    println!(
+        "{} repairs: repair p50 {:.2} ms p95 {:.2} ms; fresh A* p50 {:.2} ms p95 {:.2} ms; expansions {rep_x} vs {ast_x} ({:.1} %)",
+        rep_ms.len(),
+        pct(&mut rep_ms.clone(), 0.5),
+        pct(&mut rep_ms, 0.95),
+        pct(&mut ast_ms.clone(), 0.5),
+        pct(&mut ast_ms, 0.95),
+        100.0 * rep_x as f64 / ast_x.max(1) as f64
+    );
+}
+
+fn bench(c: &mut Criterion) {
+    print_figures();
+    let walk = cases(0);
+    let mut g = c.benchmark_group("replan_1e6");
+    g.sample_size(10);
+    g.bench_function("dstar_repairs_seed0", |b| {
+        b.iter_batched(
+            || walk.iter().map(|k| k.dstar.clone()).collect::<Vec<_>>(),
+            |mut ds| {
+                for (d, k) in ds.iter_mut().zip(&walk) {
+                    black_box(repair(d, &k.grid, &k.changed));
+                }
+            },
+            BatchSize::PerIteration,
+        )
+    });
+    let mut scratch = SearchScratch::new();
+    g.bench_function("fresh_astar_seed0", |b| {
+        b.iter(|| {
+            for k in &walk {
+                black_box(fresh(&mut scratch, k));
+            }
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
