@@ -95,3 +95,50 @@ fn a_wall_that_pops_up_in_flight_is_flown_around() {
     // Around the wall's end at y = 4.5, not straight along y = 2 (8 m).
     assert!(num(&v, "flown_path_m") > 9.0, "{v}");
 }
+
+/// Issue 12 item 7 on a deterministic sample: 20 seeded random forests (`batch
+/// --random-forests`), each flown with no map at all through the real pipeline (in-process
+/// lockstep, the batch runner): ≥ 19 reach the goal (the 99 % target, on 20), none collides, and
+/// the flown path is at most 1.3× the known-map plan length (the generator's
+/// `expected_path_length`: the planner's pruned path on the known map) on the median forest
+/// and on average (not on every forest: the full 200-forest run in the README has a tail).
+#[test]
+fn random_forests_fly_with_no_map_within_the_targets() {
+    let out = std::env::temp_dir().join(format!("qp-forests-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let ran = common::run(&[
+        "batch",
+        "--random-forests",
+        "20",
+        "--seed",
+        "1000",
+        "--unknown-map",
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let rows: Vec<serde_json::Value> = ran
+        .stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    assert_eq!(rows.len(), 20, "{}", ran.stderr);
+    // The mission files are there for a user to fly again.
+    assert!(out.join("forests/forest_1000.json").is_file());
+    let reached = rows.iter().filter(|r| r["reached_goal"] == true).count();
+    let collided = rows.iter().filter(|r| r["collided"] == true).count();
+    let mut ratios: Vec<f64> = rows
+        .iter()
+        .filter(|r| r["reached_goal"] == true)
+        .map(|r| num(r, "path_ratio"))
+        .collect();
+    ratios.sort_by(f64::total_cmp);
+    eprintln!("reached {reached}/20, collided {collided}, ratios {ratios:?}");
+    assert_eq!(collided, 0);
+    assert!(reached >= 19, "{reached}/20 reached");
+    assert!(ratios.iter().all(|&r| r >= 0.95), "{ratios:?}");
+    assert!(ratios[ratios.len() / 2] <= 1.3, "{ratios:?}");
+    let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
+    assert!(mean <= 1.3, "mean {mean}: {ratios:?}");
+    let _ = std::fs::remove_dir_all(&out);
+}

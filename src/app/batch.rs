@@ -21,8 +21,13 @@ use std::time::Instant;
 #[derive(Args, Debug, Clone)]
 pub struct BatchArgs {
     /// Mission files.
-    #[arg(required = true)]
+    #[arg(required_unless_present = "random_forests")]
     pub missions: Vec<PathBuf>,
+    /// Also fly N seeded random forests (seeds --seed … --seed + N − 1; issue 12's unknown-map
+    /// batch, with --unknown-map): their mission files are written to OUT/forests/ first, each
+    /// with its known-map plan length as `expected_path_length`.
+    #[arg(long, value_name = "N")]
+    pub random_forests: Option<u64>,
     /// Fly each mission with this many seeds (seed, seed+1, …). Seeds change a flight only with
     /// noise or faults (e.g. --mocap-noise-mm 1).
     #[arg(long, default_value_t = 1)]
@@ -60,6 +65,10 @@ pub struct BatchRow {
     pub max_error_m: Option<f64>,
     pub flight_time_s: Option<f64>,
     pub planning_ms: Option<f64>,
+    pub flown_path_m: Option<f64>,
+    /// Flown path over the mission's `expected_path_length` (for a random forest: its
+    /// known-map plan length), when the file gives one.
+    pub path_ratio: Option<f64>,
     pub wall_time_s: f64,
     pub error: Option<String>,
 }
@@ -83,6 +92,8 @@ impl BatchRow {
             max_error_m: None,
             flight_time_s: None,
             planning_ms: None,
+            flown_path_m: None,
+            path_ratio: None,
             wall_time_s: 0.0,
             error: None,
         }
@@ -100,6 +111,7 @@ impl BatchRow {
         self.max_error_m = Some(m.max_error_m);
         self.flight_time_s = Some(m.flight_time_s);
         self.planning_ms = Some(m.planning_ms);
+        self.flown_path_m = Some(m.flown_path_m);
         if note.is_some() {
             self.error = note;
         }
@@ -137,8 +149,15 @@ pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
         },
     };
     let mut row = BatchRow::error(path, seed);
-    match runs::fly_scored(&mut fly, |_, _| Ok(())) {
-        Ok(m) => row.flown(&m),
+    let mut expected = None;
+    match runs::fly_scored(&mut fly, |m, _| {
+        expected = m.expected_path_length;
+        Ok(())
+    }) {
+        Ok(m) => {
+            row.flown(&m);
+            row.path_ratio = expected.map(|e| m.flown_path_m / e);
+        }
         Err(e) => row.error = Some(runs::error_note(&e)),
     }
     row.wall_time_s = wall.elapsed().as_secs_f64();
@@ -147,8 +166,11 @@ pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
 
 /// Fly every (mission, seed) pair of `a` on `jobs` threads, in input order.
 pub fn run_all(a: &BatchArgs, quiet: bool) -> anyhow::Result<Vec<BatchRow>> {
-    let pairs: Vec<(PathBuf, u64)> = a
-        .missions
+    let mut missions = a.missions.clone();
+    if let Some(n) = a.random_forests {
+        missions.extend(write_forests(&a.out.join("forests"), a.sim.seed, n)?);
+    }
+    let pairs: Vec<(PathBuf, u64)> = missions
         .iter()
         .flat_map(|m| (0..a.seeds.max(1)).map(move |s| (m.clone(), a.sim.seed + s)))
         .collect();
@@ -162,6 +184,54 @@ pub fn run_all(a: &BatchArgs, quiet: bool) -> anyhow::Result<Vec<BatchRow>> {
     )
 }
 
+/// Write the mission files of random forests `seed .. seed + n` into `dir`; their paths.
+fn write_forests(dir: &Path, seed: u64, n: u64) -> anyhow::Result<Vec<PathBuf>> {
+    use crate::random_forest::{forest, ForestSpec};
+    std::fs::create_dir_all(dir)
+        .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", dir.display()))?;
+    let spec = ForestSpec::default();
+    (seed..seed + n)
+        .map(|s| {
+            let f = forest(s, &spec)
+                .ok_or_else(|| anyhow::anyhow!("random forest {s}: no crossable draw"))?;
+            let path = dir.join(format!("forest_{s}.json"));
+            let text = serde_json::to_string_pretty(&f.mission_json())?;
+            std::fs::write(&path, text + "\n")
+                .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+            Ok(path)
+        })
+        .collect()
+}
+
+/// The unknown-map figures of rows that have a path ratio: reached, collided, and the ratio's
+/// median, 95th percentile and maximum over the rows that reached the goal.
+fn forest_summary(rows: &[BatchRow]) -> Option<String> {
+    let with: Vec<&BatchRow> = rows.iter().filter(|r| r.path_ratio.is_some()).collect();
+    if with.is_empty() {
+        return None;
+    }
+    let reached = with.iter().filter(|r| r.reached_goal == Some(true)).count();
+    let collided = with.iter().filter(|r| r.collided == Some(true)).count();
+    let mut q: Vec<f64> = with
+        .iter()
+        .filter(|r| r.reached_goal == Some(true))
+        .filter_map(|r| r.path_ratio)
+        .collect();
+    q.sort_by(f64::total_cmp);
+    let at = |f: f64| {
+        q.get(((f * q.len() as f64).ceil() as usize).clamp(1, q.len().max(1)) - 1)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    Some(format!(
+        "; {reached}/{} reached, {collided} collided, flown/expected path p50 {:.3} p95 {:.3} max {:.3}",
+        with.len(),
+        at(0.5),
+        at(0.95),
+        at(1.0)
+    ))
+}
+
 fn yes_no(v: Option<bool>) -> &'static str {
     match v {
         Some(true) => "yes",
@@ -171,7 +241,7 @@ fn yes_no(v: Option<bool>) -> &'static str {
 }
 
 /// Column titles of the human and Markdown tables.
-const TITLES: [&str; 11] = [
+const TITLES: [&str; 13] = [
     "mission",
     "seed",
     "status",
@@ -182,10 +252,12 @@ const TITLES: [&str; 11] = [
     "max (cm)",
     "flight (s)",
     "planning (ms)",
+    "flown (m)",
+    "× expected",
     "note",
 ];
 
-fn cells(r: &BatchRow) -> [String; 11] {
+fn cells(r: &BatchRow) -> [String; 13] {
     [
         r.mission.clone(),
         r.seed.to_string(),
@@ -197,16 +269,18 @@ fn cells(r: &BatchRow) -> [String; 11] {
         number(r.max_error_m, 100.0, 2),
         number(r.flight_time_s, 1.0, 2),
         number(r.planning_ms, 1.0, 1),
+        number(r.flown_path_m, 1.0, 2),
+        number(r.path_ratio, 1.0, 3),
         r.error.clone().unwrap_or_default(),
     ]
 }
 
 /// The table as aligned text.
 pub fn text_table(rows: &[BatchRow]) -> String {
-    let body: Vec<[String; 11]> = rows.iter().map(cells).collect();
+    let body: Vec<[String; 13]> = rows.iter().map(cells).collect();
     runs::aligned(TITLES, &body, |i| match i {
         0 | 2 => Align::Left,
-        10 => Align::Free,
+        12 => Align::Free,
         _ => Align::Right,
     })
 }
@@ -215,7 +289,7 @@ pub fn text_table(rows: &[BatchRow]) -> String {
 pub fn markdown_table(rows: &[BatchRow]) -> String {
     runs::markdown(
         TITLES,
-        "|---|---:|---|---|---|---:|---:|---:|---:|---:|---|",
+        "|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
         rows.iter().map(cells),
     )
 }
@@ -238,9 +312,10 @@ pub fn run(a: &BatchArgs, quiet: bool) -> CliResult {
     runs::write_tables(&a.out, "batch", &rows, markdown_table(&rows))?;
     runs::print_and_score(&rows, a.json, text_table, |ok, total| {
         format!(
-            "{ok}/{total} runs ok in {:.1} s wall; tables in {}",
+            "{ok}/{total} runs ok in {:.1} s wall; tables in {}{}",
             wall.elapsed().as_secs_f64(),
-            a.out.display()
+            a.out.display(),
+            forest_summary(&rows).unwrap_or_default()
         )
     })
 }
