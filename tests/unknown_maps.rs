@@ -142,3 +142,27 @@ fn random_forests_fly_with_no_map_within_the_targets() {
     assert!(mean <= 1.3, "mean {mean}: {ratios:?}");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// Issue 12 item 10: the range sensor stops 3 s into a flight over an unknown maze (a fault in
+/// the vehicle file: `range_sensor.stops_after_s`). The vehicle does not fly on blind into what
+/// it has not seen: it holds, then lands after `sensor_lost_hold_s` (2 s), and the flight ends
+/// honestly as `failsafe`, exit 1, without a collision.
+#[test]
+fn a_sensor_that_stops_makes_the_vehicle_hold_then_land() {
+    let (code, v) = fly_json(&[
+        "missions/maze.json",
+        "--in-process",
+        "--unknown-map",
+        "--vehicle",
+        &fixture("sensor_stops_vehicle"),
+    ]);
+    assert_eq!(code, 1, "{v}");
+    assert_eq!(v["ending"], "failsafe", "{v}");
+    assert!(!v["collided"].as_bool().unwrap(), "{v}");
+    assert!(!v["reached_goal"].as_bool().unwrap(), "{v}");
+    // Three seconds at ≤ 1 m/s, a brake, a descent of ≤ 1.5 m: far short of the 18 m the maze
+    // takes with no map.
+    assert!(num(&v, "flown_path_m") < 6.0, "{v}");
+    // It held and landed after the stop (3 s + 0.5 s silence + 2 s hold), not at once.
+    assert!(num(&v, "sim_time_s") > 5.5, "{v}");
+}

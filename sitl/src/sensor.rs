@@ -43,6 +43,8 @@ pub struct RangeSensorParams {
     pub azimuths: usize,
     /// Standard deviation of the distance noise, m.
     pub noise_sd_m: f64,
+    /// A fault: the sensor sends nothing from this simulated time on, s (`None`: never).
+    pub stops_after_s: Option<f64>,
 }
 
 impl Default for RangeSensorParams {
@@ -55,6 +57,7 @@ impl Default for RangeSensorParams {
             elevations_deg: vec![-60.0, -30.0, -10.0, 10.0, 30.0, 60.0],
             azimuths: 24,
             noise_sd_m: 0.01,
+            stops_after_s: None,
         }
     }
 }
@@ -85,6 +88,12 @@ impl RangeSensorParams {
                 "range_sensor: min {} must be below max {} (≤ 600 m, the wire's centimetres)",
                 self.min_range_m, self.max_range_m
             ));
+        }
+        if self
+            .stops_after_s
+            .is_some_and(|s| !(s.is_finite() && s >= 0.0))
+        {
+            return Err("range_sensor.stops_after_s must be a finite time ≥ 0".into());
         }
         if self.azimuths == 0 || self.elevations_deg.is_empty() || self.rays() > 256 {
             return Err(format!(
@@ -193,6 +202,9 @@ impl RangeSensor {
         // Rays due by now: floor(now · rays · rate / 1000).
         let due = (now_ms as f64 * per_scan as f64 * self.params.rate_hz / 1000.0).floor() as u64;
         let t = now_ms as f64 / 1000.0;
+        if self.params.stops_after_s.is_some_and(|s| t >= s) {
+            return Vec::new();
+        }
         let mut out = Vec::new();
         while self.fired < due {
             let id = self.next;

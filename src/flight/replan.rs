@@ -44,6 +44,13 @@ const DENSE_KNOT_STRIDE: usize = 4;
 /// Time step at which the rest of the trajectory is checked against newly learned boxes, s.
 const CHECK_STEP: f64 = 0.01;
 
+/// No range reading for this long while the plan still flies on: the sensor has stopped, s
+/// (the sensor's rays arrive every tick or two at its 10 scans/s; half a second is five scans).
+pub const SENSOR_SILENCE_S: f64 = 0.5;
+
+/// Speed of the descent after a lost sensor's hold, m/s.
+const LAND_SPEED: f64 = 0.3;
+
 /// One repair of the plan in flight.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Replan {
@@ -71,6 +78,8 @@ pub struct Discovery {
     pub reference_end: f64,
     /// The goal turned out to be unreachable on what was learned.
     pub no_path: bool,
+    /// Flight time at which the range readings stopped (the vehicle held, then landed).
+    pub sensor_lost_at: Option<f64>,
     pub rays: u64,
     pub returns: u64,
 }
@@ -92,12 +101,21 @@ pub struct Replanner {
     /// The search was started afresh since the last replan (too many cells changed): the next
     /// replan's search is a full one, and is counted as such.
     restarted: bool,
+    /// Flight time of the last tick that brought range readings.
+    last_reading: f64,
+    /// After the sensor stopped: the hold (where the reference was) and when it began.
+    lost: Option<(FlatOutput, f64)>,
+    /// How long to hold after the sensor stopped before landing, s.
+    lost_hold_s: f64,
+    /// The height the landing descends to: the floor plus the planner's inflation, m.
+    land_z: f64,
 }
 
 impl Replanner {
     /// Start from the prepared mission: its trajectory (planned on what was known), and the
-    /// map and grid of that knowledge.
-    pub fn new(prep: &Prepared) -> Self {
+    /// map and grid of that knowledge; if the range sensor stops in flight, hold
+    /// `sensor_lost_hold_s` before landing.
+    pub fn new(prep: &Prepared, sensor_lost_hold_s: f64) -> Self {
         let m = &prep.mission;
         let known = m.known_world();
         let resolution = grid_resolution(&known, &m.resolution, None);
@@ -127,15 +145,34 @@ impl Replanner {
             },
             hold: None,
             restarted: false,
+            last_reading: 0.0,
+            lost: None,
+            lost_hold_s: sensor_lost_hold_s,
+            land_z: m.world.bounds.min.z + inflation,
         }
     }
 
     /// The reference at flight time `t`.
     pub fn sample(&self, t: f64) -> FlatOutput {
+        if let Some((h, at)) = self.lost {
+            // Hold, then descend straight down at LAND_SPEED to the landing height.
+            let down = (t - at - self.lost_hold_s).max(0.0) * LAND_SPEED;
+            let z = (h.pos.z - down).max(self.land_z.min(h.pos.z));
+            let mut out = FlatOutput::hold(Vector3::new(h.pos.x, h.pos.y, z), h.yaw);
+            if down > 0.0 && z > self.land_z {
+                out.vel.z = -LAND_SPEED;
+            }
+            return out;
+        }
         match &self.hold {
             Some(h) => *h,
             None => self.traj.sample(t - self.t0),
         }
+    }
+
+    /// Whether the range sensor stopped in flight (the flight ends as `failsafe`).
+    pub fn sensor_lost(&self) -> bool {
+        self.lost.is_some()
     }
 
     /// Flight time at which the current reference ends.
@@ -151,9 +188,16 @@ impl Replanner {
     /// Learn from this tick's readings (placed from the believed `state`) and repair the plan
     /// if what was learned is in the way of what is still to be flown.
     pub fn observe(&mut self, t: f64, state: &VehicleState, readings: &[RangeReading]) {
-        if readings.is_empty() || self.hold.is_some() {
+        if self.hold.is_some() || self.lost.is_some() {
             return;
         }
+        if readings.is_empty() {
+            if t - self.last_reading > SENSOR_SILENCE_S && t < self.discovery.reference_end {
+                self.lose_sensor(t);
+            }
+            return;
+        }
+        self.last_reading = t;
         let learned = self.map.integrate(state, readings);
         if learned.boxes.is_empty() {
             return;
@@ -300,6 +344,23 @@ impl Replanner {
         tracing::info!(
             "t = {t:.2} s: replanned around what the sensor saw ({expanded} cells expanded)"
         );
+    }
+
+    /// The range readings stopped while the plan still flies into what was not seen: hold where
+    /// the reference is (never on blind), then land after the hold; the flight ends as
+    /// `failsafe`.
+    fn lose_sensor(&mut self, t: f64) {
+        let now = self.sample(t);
+        tracing::warn!(
+            "t = {t:.2} s: no range reading for {:.1} s: the sensor has stopped; holding, landing in {:.1} s",
+            t - self.last_reading,
+            self.lost_hold_s
+        );
+        let h = FlatOutput::hold(now.pos, now.yaw);
+        self.lost = Some((h, t));
+        self.discovery.sensor_lost_at = Some(t);
+        self.discovery.reference_end =
+            t + self.lost_hold_s + (h.pos.z - self.land_z).max(0.0) / LAND_SPEED;
     }
 
     /// No way to the goal on what was learned: hold where the reference is (the position loop

@@ -38,6 +38,9 @@ pub struct FlyConfig {
     pub allocation: Option<TimeAllocation>,
     /// How long to wait after the trajectory ends for the vehicle to settle at the goal, s.
     pub settle_timeout_s: f64,
+    /// In a flight that discovers its map: how long to hold after the range sensor stops
+    /// before landing, s.
+    pub sensor_lost_hold_s: f64,
     /// Known delays the position loop compensates by prediction (zero: off).
     pub latency: LatencyCompensation,
     /// The flight profile the default allocation times with (`lab`, `race`).
@@ -66,6 +69,7 @@ impl Default for FlyConfig {
             control_rate_hz: 100.0,
             allocation: None,
             settle_timeout_s: 10.0,
+            sensor_lost_hold_s: 2.0,
             latency: LatencyCompensation::default(),
             profile: "lab".into(),
             profile_limits: None,
@@ -133,6 +137,9 @@ pub enum Ending {
     Diverged,
     /// The map learned in flight leaves no way to the goal; the vehicle held where it was.
     NoPath,
+    /// A failsafe ended the flight short of the goal: the range sensor of a discovering flight
+    /// stopped, and the vehicle held, then landed.
+    Failsafe,
 }
 
 /// A flown mission: the log and how it ended.
@@ -197,7 +204,7 @@ pub fn fly(
             .unwrap_or(t_end + cfg.settle_timeout_s)
     };
     let mut reached_at = None;
-    let mut stop = |tick: &Tick, t_end: f64, no_path: bool| {
+    let mut stop = |tick: &Tick, t_end: f64, no_path: bool, failsafe: bool| {
         let real = tick.truth.as_ref().unwrap_or(&tick.state);
         if tick.t >= t_end
             && (real.position - goal).norm() <= GOAL_TOLERANCE
@@ -207,6 +214,8 @@ pub fn fly(
             Some(Ending::ReachedGoal)
         } else if no_path && real.velocity.norm() <= STOPPED_SPEED {
             Some(Ending::NoPath)
+        } else if failsafe && tick.t >= t_end && real.velocity.norm() <= STOPPED_SPEED {
+            Some(Ending::Failsafe)
         } else if tick.t > settle(t_end) {
             Some(Ending::Timeout)
         } else {
@@ -214,16 +223,16 @@ pub fn fly(
         }
     };
     let mut flight = if prep.mission.discovers() {
-        let mut r = super::replan::Replanner::new(prep);
+        let mut r = super::replan::Replanner::new(prep, cfg.sensor_lost_hold_s);
         let mut flight = track_with(&mut r, vehicle, cfg, |tick, r| {
-            stop(tick, r.end(), r.no_path())
+            stop(tick, r.end(), r.no_path(), r.sensor_lost())
         })?;
         flight.discovery = Some(r.into_discovery());
         flight
     } else {
         let t_end = prep.trajectory.duration();
         track(&prep.trajectory, vehicle, cfg, |tick| {
-            stop(tick, t_end, false)
+            stop(tick, t_end, false, false)
         })?
     };
     flight.reached_at = reached_at;
