@@ -290,6 +290,32 @@ mod tests {
         )
     }
 
+    /// The fault `stops_after_s`: scans until then, nothing after (the autopilot's lost-sensor
+    /// failsafe is tested on it); a time that is not one is refused.
+    #[test]
+    fn a_sensor_with_a_stop_fault_goes_silent_at_its_time() {
+        let wall = [TrueObstacle::fixed([3.0, 3.2, -10.0, 10.0, -10.0, 10.0])];
+        let params = RangeSensorParams {
+            enabled: true,
+            stops_after_s: Some(0.2),
+            ..RangeSensorParams::default()
+        };
+        assert_eq!(params.validate(), Ok(()));
+        let mut s = RangeSensor::new(params.clone(), 7);
+        let (p, q) = (Vector3::zeros(), UnitQuaternion::identity());
+        assert_eq!(s.sample(100, &p, &q, &wall).len(), 144);
+        assert!(!s.sample(190, &p, &q, &wall).is_empty());
+        assert!(s.sample(200, &p, &q, &wall).is_empty());
+        assert!(s.sample(5000, &p, &q, &wall).is_empty());
+        for bad in [f64::NAN, -1.0, f64::INFINITY] {
+            let p = RangeSensorParams {
+                stops_after_s: Some(bad),
+                ..params.clone()
+            };
+            assert!(p.validate().is_err(), "{bad}");
+        }
+    }
+
     #[test]
     fn a_wall_ahead_is_seen_at_its_distance_and_nothing_behind() {
         let wall = [TrueObstacle::fixed([3.0, 3.2, -10.0, 10.0, -10.0, 10.0])];
