@@ -301,7 +301,7 @@ fn parse_sensor(
         err(
             "sensor",
             format!(
-                "{e} (fields: range_m, min_range_m, rate_hz, elevations_deg, azimuths, noise_sd_m)"
+                "{e} (fields: range_m, min_range_m, rate_hz, elevations_deg, azimuths, noise_sd_m, stops_after_s)"
             ),
         )
     })?;

@@ -165,4 +165,15 @@ fn a_sensor_that_stops_makes_the_vehicle_hold_then_land() {
     assert!(num(&v, "flown_path_m") < 6.0, "{v}");
     // It held and landed after the stop (3 s + 0.5 s silence + 2 s hold), not at once.
     assert!(num(&v, "sim_time_s") > 5.5, "{v}");
+    // The same fault from the command line (`--sensor-stops-at`) ends the same way.
+    let (code, w) = fly_json(&[
+        "missions/maze.json",
+        "--in-process",
+        "--unknown-map",
+        "--sensor-stops-at",
+        "3",
+    ]);
+    assert_eq!(code, 1, "{w}");
+    assert_eq!(w["ending"], "failsafe", "{w}");
+    assert_eq!(w["sim_time_s"], v["sim_time_s"], "{w} against {v}");
 }

@@ -133,6 +133,8 @@ pub struct SensorOverrides {
     pub azimuths: Option<usize>,
     /// Standard deviation of the distance noise, m.
     pub noise_sd_m: Option<f64>,
+    /// A fault: the sensor goes silent from this simulated time on, s.
+    pub stops_after_s: Option<f64>,
 }
 
 impl SensorOverrides {
@@ -158,6 +160,9 @@ impl SensorOverrides {
         if let Some(n) = self.azimuths {
             params.azimuths = n;
         }
+        if self.stops_after_s.is_some() {
+            params.stops_after_s = self.stops_after_s;
+        }
     }
 
     /// `other`'s fields over these (`other` wins where both are given).
@@ -172,6 +177,7 @@ impl SensorOverrides {
                 .or_else(|| self.elevations_deg.clone()),
             azimuths: other.azimuths.or(self.azimuths),
             noise_sd_m: other.noise_sd_m.or(self.noise_sd_m),
+            stops_after_s: other.stops_after_s.or(self.stops_after_s),
         }
     }
 }

@@ -323,6 +323,10 @@ pub struct SimArgs {
         allow_hyphen_values = true
     )]
     pub sensor_elevations: Option<Vec<f64>>,
+    /// A fault: the range sensor goes silent at this simulated time, s (the autopilot holds,
+    /// then lands and ends the flight as a failsafe).
+    #[arg(long, value_name = "SECONDS")]
+    pub sensor_stops_at: Option<f64>,
 }
 
 impl SimArgs {
@@ -361,7 +365,7 @@ impl SimArgs {
             noise_sd_m: self.sensor_noise,
             azimuths: self.sensor_azimuths,
             elevations_deg: self.sensor_elevations.clone(),
-            ..Default::default()
+            stops_after_s: self.sensor_stops_at,
         }
     }
 
