@@ -366,6 +366,7 @@ impl SimArgs {
             azimuths: self.sensor_azimuths,
             elevations_deg: self.sensor_elevations.clone(),
             stops_after_s: self.sensor_stops_at,
+            min_range_m: None,
         }
     }
 
