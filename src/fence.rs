@@ -372,6 +372,38 @@ impl Fence {
         deepest.map_or(c, |d| c.min(d))
     }
 
+    /// Whether `p` keeps `need` horizontally from what the fence forbids (`clearance(p) ≥
+    /// need`), a zone's bounding rectangle ruling it in or out before its edges are visited —
+    /// the check the control loop runs on every sample of what is still to be flown.
+    pub fn keeps(&self, p: P2, need: f64) -> bool {
+        let gap = |lo: P2, hi: P2| {
+            let dx = (lo[0] - p[0]).max(p[0] - hi[0]).max(0.0);
+            let dy = (lo[1] - p[1]).max(p[1] - hi[1]).max(0.0);
+            dx.hypot(dy)
+        };
+        for z in self.zones.iter().filter(|z| z.kind == ZoneKind::Exclusion) {
+            let (lo, hi) = z.bbox();
+            if gap(lo, hi) < need && z.distance(p) < need {
+                return false;
+            }
+        }
+        if !self.has_inclusion() {
+            return true;
+        }
+        // Deep enough in an inclusion means at least as deep in its bounding rectangle.
+        self.zones
+            .iter()
+            .filter(|z| z.kind == ZoneKind::Inclusion)
+            .any(|z| {
+                let (lo, hi) = z.bbox();
+                let inner = (p[0] - lo[0])
+                    .min(hi[0] - p[0])
+                    .min(p[1] - lo[1])
+                    .min(hi[1] - p[1]);
+                inner >= need && z.depth(p) >= need
+            })
+    }
+
     /// Whether the closed rectangle `[lo, hi]` meets the space the fence forbids.
     fn forbids_rect(&self, lo: P2, hi: P2) -> bool {
         let (lo, hi) = ([lo[0] - EPS, lo[1] - EPS], [hi[0] + EPS, hi[1] + EPS]);
@@ -572,6 +604,59 @@ mod tests {
         assert_eq!(f.clearance([8.0, 4.0]), 0.0);
         assert_eq!(Fence::default().clearance([0.0, 0.0]), f64::INFINITY);
         assert!(Fence::default().allows([0.0, 0.0]));
+    }
+
+    /// [`Fence::keeps`] (the loop's pruned check) agrees with [`Fence::clearance`] everywhere.
+    #[test]
+    fn keeps_agrees_with_clearance() {
+        let tri = Zone::new(
+            ZoneKind::Exclusion,
+            Shape::Polygon(vec![[2.0, 6.0], [7.0, 7.5], [3.5, 9.0]]),
+        )
+        .unwrap();
+        let ring = Zone::new(
+            ZoneKind::Exclusion,
+            Shape::Circle {
+                center: [7.0, 3.0],
+                radius: 1.2,
+            },
+        )
+        .unwrap();
+        let keep_in = Zone::new(
+            ZoneKind::Inclusion,
+            Shape::Circle {
+                center: [5.0, 5.0],
+                radius: 4.5,
+            },
+        )
+        .unwrap();
+        let fences = [
+            Fence {
+                zones: vec![tri.clone(), ring.clone()],
+            },
+            Fence {
+                zones: vec![
+                    tri,
+                    ring,
+                    keep_in,
+                    square(ZoneKind::Inclusion, [0.0, 0.0], [3.0, 3.0]),
+                ],
+            },
+        ];
+        let mut s = 99u64;
+        let mut rnd = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s % 100_000) as f64 / 100_000.0 * 12.0 - 1.0
+        };
+        for f in &fences {
+            for _ in 0..20_000 {
+                let p = [rnd(), rnd()];
+                let need = (rnd() + 1.0) / 6.0;
+                assert_eq!(f.keeps(p, need), f.clearance(p) >= need, "{p:?} {need}");
+            }
+        }
     }
 
     /// Every point closer than the inflation to the forbidden space lies in a cell the grid

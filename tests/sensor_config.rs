@@ -81,6 +81,21 @@ fn an_impossible_sensor_is_refused_before_flight_with_exit_2() {
     ]);
     assert_eq!(ran.code, Some(2), "{ran:?}");
     assert!(ran.stderr.contains("range_sensor"), "{}", ran.stderr);
+    // One ray a second: legal for the SITL, but the autopilot would take its silences for a
+    // stopped sensor.
+    let ran = run(&[
+        "fly",
+        "tests/fixtures/unknown/double_pillar_outdated.json",
+        "--in-process",
+        "--sensor-azimuths",
+        "1",
+        "--sensor-elevations",
+        "0",
+        "--sensor-rate",
+        "1",
+    ]);
+    assert_eq!(ran.code, Some(2), "{ran:?}");
+    assert!(ran.stderr.contains("too sparse"), "{}", ran.stderr);
     // From the mission: a misspelt field, and a ring outside ±90°.
     for (tag, sensor, says) in [
         ("typo", serde_json::json!({"rnage_m": 3.0}), "rnage_m"),

@@ -145,7 +145,7 @@ fn random_forests_fly_with_no_map_within_the_targets() {
 
 /// Issue 12 item 10: the range sensor stops 3 s into a flight over an unknown maze (a fault in
 /// the vehicle file: `range_sensor.stops_after_s`). The vehicle does not fly on blind into what
-/// it has not seen: it holds, then lands after `sensor_lost_hold_s` (2 s), and the flight ends
+/// it has not seen: it holds, then descends after `sensor_lost_hold_s` (2 s) to one inflation above the floor, and the flight ends
 /// honestly as `failsafe`, exit 1, without a collision.
 #[test]
 fn a_sensor_that_stops_makes_the_vehicle_hold_then_land() {

@@ -190,7 +190,10 @@ fn write_forests(dir: &Path, seed: u64, n: u64) -> anyhow::Result<Vec<PathBuf>> 
     std::fs::create_dir_all(dir)
         .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", dir.display()))?;
     let spec = ForestSpec::default();
-    (seed..seed + n)
+    let end = seed
+        .checked_add(n)
+        .ok_or_else(|| anyhow::anyhow!("--seed {seed} + --random-forests {n} overflows"))?;
+    (seed..end)
         .map(|s| {
             let f = forest(s, &spec)
                 .ok_or_else(|| anyhow::anyhow!("random forest {s}: no crossable draw"))?;

@@ -324,7 +324,7 @@ pub struct SimArgs {
     )]
     pub sensor_elevations: Option<Vec<f64>>,
     /// A fault: the range sensor goes silent at this simulated time, s (the autopilot holds,
-    /// then lands and ends the flight as a failsafe).
+    /// then descends and ends the flight as a failsafe).
     #[arg(long, value_name = "SECONDS")]
     pub sensor_stops_at: Option<f64>,
 }
@@ -382,7 +382,19 @@ impl SimArgs {
         let s = &mut params.range_sensor;
         mission.then(&self.sensor_overrides()).apply(s);
         s.enabled |= enabled;
-        s.validate().map_err(CliError::bad)
+        s.validate().map_err(CliError::bad)?;
+        // The autopilot takes half a second without a reading for a stopped sensor: a sensor
+        // that legitimately reads more sparsely would end every flight as a failsafe.
+        let per_s = s.rays() as f64 * s.rate_hz;
+        let silence = crate::flight::replan::SENSOR_SILENCE_S;
+        if s.enabled && per_s * silence < 4.0 {
+            return Err(CliError::bad(format!(
+                "range_sensor: {per_s} readings/s is too sparse: the autopilot holds after \
+                 {silence} s without one, so it needs at least {} readings/s",
+                4.0 / silence
+            )));
+        }
+        Ok(())
     }
 
     /// Whether a different seed can change a flight (noise or faults are on).

@@ -52,9 +52,21 @@ impl Planner {
         std::thread::Builder::new()
             .name("qp-planner".into())
             .spawn(move || {
-                for job in job_rx {
-                    if out_tx.send(job.run()).is_err() {
-                        break;
+                while let Ok(first) = job_rx.recv() {
+                    // Everything queued meanwhile; a job with a later one of the same id
+                    // behind it (the fence changed while it waited) is not run — its outcome
+                    // would be dropped — so fence uploads arriving faster than plans finish
+                    // cannot pile up work.
+                    let batch: Vec<PlanJob> =
+                        std::iter::once(first).chain(job_rx.try_iter()).collect();
+                    let ids: Vec<u64> = batch.iter().map(|j| j.id()).collect();
+                    for (i, job) in batch.into_iter().enumerate() {
+                        if ids[i + 1..].contains(&ids[i]) {
+                            continue;
+                        }
+                        if out_tx.send(job.run()).is_err() {
+                            return;
+                        }
                     }
                 }
             })?;

@@ -105,16 +105,18 @@ pub struct Replanner {
     last_reading: f64,
     /// After the sensor stopped: the hold (where the reference was) and when it began.
     lost: Option<(FlatOutput, f64)>,
-    /// How long to hold after the sensor stopped before landing, s.
+    /// How long to hold after the sensor stopped before descending, s.
     lost_hold_s: f64,
-    /// The height the landing descends to: the floor plus the planner's inflation, m.
+    /// The height the descent ends at: one planning inflation above what is below the hold
+    /// point (the highest known or learned block top under it, else the floor), m — as low as
+    /// the vehicle goes without being judged in collision (touching down is left to a GCS).
     land_z: f64,
 }
 
 impl Replanner {
     /// Start from the prepared mission: its trajectory (planned on what was known), and the
     /// map and grid of that knowledge; if the range sensor stops in flight, hold
-    /// `sensor_lost_hold_s` before landing.
+    /// `sensor_lost_hold_s` before descending.
     pub fn new(prep: &Prepared, sensor_lost_hold_s: f64) -> Self {
         let m = &prep.mission;
         let known = m.known_world();
@@ -347,16 +349,32 @@ impl Replanner {
     }
 
     /// The range readings stopped while the plan still flies into what was not seen: hold where
-    /// the reference is (never on blind), then land after the hold; the flight ends as
+    /// the reference is (never on blind), then descend after the hold; the flight ends as
     /// `failsafe`.
     fn lose_sensor(&mut self, t: f64) {
         let now = self.sample(t);
         tracing::warn!(
-            "t = {t:.2} s: no range reading for {:.1} s: the sensor has stopped; holding, landing in {:.1} s",
+            "t = {t:.2} s: no range reading for {:.1} s: the sensor has stopped; holding, descending in {:.1} s",
             t - self.last_reading,
             self.lost_hold_s
         );
         let h = FlatOutput::hold(now.pos, now.yaw);
+        // Descend onto what is below (known and learned), not through it: the highest top
+        // within the inflation of the column under the hold point, else the floor; stop one
+        // inflation above it (closer would be judged a collision).
+        let w = self.map.world();
+        let r = self.inflation;
+        let ground = w
+            .blocks
+            .iter()
+            .filter(|b| {
+                let dx = (b.min.x - h.pos.x).max(h.pos.x - b.max.x).max(0.0);
+                let dy = (b.min.y - h.pos.y).max(h.pos.y - b.max.y).max(0.0);
+                b.max.z <= h.pos.z && dx.hypot(dy) < r
+            })
+            .map(|b| b.max.z)
+            .fold(w.bounds.min.z, f64::max);
+        self.land_z = ground + r;
         self.lost = Some((h, t));
         self.discovery.sensor_lost_at = Some(t);
         self.discovery.reference_end =

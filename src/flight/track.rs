@@ -39,7 +39,7 @@ pub struct FlyConfig {
     /// How long to wait after the trajectory ends for the vehicle to settle at the goal, s.
     pub settle_timeout_s: f64,
     /// In a flight that discovers its map: how long to hold after the range sensor stops
-    /// before landing, s.
+    /// before descending onto what is below, s.
     pub sensor_lost_hold_s: f64,
     /// Known delays the position loop compensates by prediction (zero: off).
     pub latency: LatencyCompensation,

@@ -269,6 +269,8 @@ struct Download {
 #[derive(Debug, Clone, Copy)]
 struct Finished {
     peer: Peer,
+    /// The plan type it uploaded (a repeated item of another type is no repeat).
+    kind: Kind,
     last_seq: u16,
     result: MavMissionResult,
     opaque_id: u32,
@@ -784,6 +786,7 @@ impl MissionService {
         let id = self.plans[kind as usize].opaque_id;
         self.finished = Some(Finished {
             peer,
+            kind,
             last_seq,
             result: MAV_MISSION_ACCEPTED,
             opaque_id: id,
@@ -799,7 +802,7 @@ impl MissionService {
     ) -> Vec<MavMessage> {
         self.counters.unexpected_items += 1;
         if let Some(f) = self.finished {
-            if f.peer == peer && f.last_seq == item.seq {
+            if f.peer == peer && f.last_seq == item.seq && f.kind.wire() == mission_type {
                 // Our final ACK was lost and the GCS repeats its last item: ACK again.
                 return vec![self.ack(peer, f.result, mission_type, f.opaque_id)];
             }
@@ -816,6 +819,7 @@ impl MissionService {
     ) -> Vec<MavMessage> {
         self.finished = Some(Finished {
             peer,
+            kind,
             last_seq,
             result: rej.result,
             opaque_id: 0,

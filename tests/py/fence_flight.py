@@ -234,6 +234,8 @@ def main(url):
     while time.time() < deadline and not any("no path with the fence" in t for t in TEXTS[n:]):
         recv(m, ["STATUSTEXT"], 5)
     fig["no_path_text"] = " | ".join(TEXTS[n:])
+    check(any("no path with the fence" in t for t in TEXTS[n:]),
+          f"no STATUSTEXT says the fence leaves no path: {fig['no_path_text']!r}")
     lp = recv(m, ["LOCAL_POSITION_NED"], 3)
     check(math.hypot(lp.y, lp.x - 3.0) < 0.1 and abs(lp.z - ground_z) < 0.05,
           f"the vehicle moved: {lp.y:.2f}, {lp.x:.2f}, {lp.z:.2f}")

@@ -322,7 +322,7 @@ pub(super) fn clear_of(stages: &[Stage], t: f64, fence: &Fence, clearance: f64) 
         let n = ((end - from) / 0.02).ceil().clamp(0.0, 1e6) as usize;
         (0..=n).all(|k| {
             let p = st.traj.sample((from + k as f64 * 0.02).min(end)).pos;
-            fence.clearance([p.x, p.y]) >= clearance
+            fence.keeps([p.x, p.y], clearance)
         })
     })
 }
