@@ -1096,36 +1096,8 @@ pub fn dense_excess(traj: &Trajectory, limits: &KinematicLimits, speeds: Option<
             lim.max_speed = s[i];
         }
         let n = dense_count(seg.duration());
-        let mut e = Extremes::EMPTY;
-        let mut any = false;
-        stack.clear();
-        stack.push((0usize, n));
-        while let Some((k0, k1)) = stack.pop() {
-            if interval_within(
-                seg,
-                &lim,
-                tan,
-                k0 as f64 / n as f64,
-                k1 as f64 / n as f64,
-                1.0,
-            ) {
-                continue;
-            }
-            if k1 - k0 <= DENSE_LEAF {
-                for k in k0..=k1 {
-                    let tau = seg.duration() * (k as f64 / n as f64);
-                    let [v, a, j] = seg.eval_vaj(tau);
-                    e.add(&lim, tan, &v, &a, &j);
-                }
-                any = true;
-            } else {
-                let mid = (k0 + k1) / 2;
-                stack.push((mid, k1));
-                stack.push((k0, mid));
-            }
-        }
-        if any {
-            r = r.max(e.scale(&lim, tan));
+        if let Some(peak) = uncleared_peak(seg, &lim, tan, n, n, 1.0, &mut stack) {
+            r = r.max(peak);
         }
     }
     r
@@ -1133,7 +1105,52 @@ pub fn dense_excess(traj: &Trajectory, limits: &KinematicLimits, speeds: Option<
 
 /// Grid intervals at most this many samples wide are evaluated sample by sample when their
 /// bound fails (a bound costs about what a few samples do).
-const DENSE_LEAF: usize = 4;
+const SAMPLE_LEAF: usize = 4;
+
+/// The peak limit ratio ([`Extremes::scale`]) of the samples `k / n` (k = 0..=n) of `seg` that
+/// a certified bound at `margin` ([`interval_within`]) cannot clear, or `None` when it clears
+/// them all. Intervals start `chunk` samples wide, in order, and halve down to
+/// [`SAMPLE_LEAF`]. The one refinement of the millisecond check ([`dense_excess`]) and the
+/// descent's coarse test ([`window_ratio`]).
+fn uncleared_peak(
+    seg: &super::Segment,
+    lim: &KinematicLimits,
+    tan: f64,
+    n: usize,
+    chunk: usize,
+    margin: f64,
+    stack: &mut Vec<(usize, usize)>,
+) -> Option<f64> {
+    let mut e = Extremes::EMPTY;
+    let mut any = false;
+    let chunk = chunk.max(1);
+    stack.clear();
+    stack.extend(
+        (0..n.max(1))
+            .step_by(chunk)
+            .rev()
+            .map(|k| (k, (k + chunk).min(n))),
+    );
+    while let Some((k0, k1)) = stack.pop() {
+        let (s0, s1) = (k0 as f64 / n as f64, k1 as f64 / n as f64);
+        if interval_within(seg, lim, tan, s0, s1, margin) {
+            continue;
+        }
+        if k1 - k0 <= SAMPLE_LEAF {
+            for k in k0..=k1 {
+                let tau = seg.duration() * (k as f64 / n as f64);
+                let [v, a, j] = seg.eval_vaj(tau);
+                e.add(lim, tan, &v, &a, &j);
+            }
+            any = true;
+        } else {
+            let mid = (k0 + k1) / 2;
+            stack.push((mid, k1));
+            stack.push((k0, mid));
+        }
+    }
+    any.then(|| e.scale(lim, tan))
+}
 /// Relative slack a bound keeps below each limit, so rounding in the bound (and the last ulp
 /// between a grid sample's time and the interval's end) cannot clear a sample at the limit.
 const BOUND_SLACK: f64 = 1.0 - 1e-9;
@@ -1273,8 +1290,6 @@ const FALLING: [[f64; 8]; 8] = {
 /// Segments on each side of a shortened one that the descent checks.
 pub const DESCENT_WINDOW: usize = 3;
 
-/// Coarse sample runs at most this wide are evaluated when their bound fails.
-const WINDOW_LEAF: usize = 4;
 /// The runs [`window_ratio`] starts from.
 const WINDOW_CHUNK: usize = RETIME_SAMPLES_PER_SEGMENT / 4;
 
@@ -1308,37 +1323,12 @@ fn window_ratio(
             lim.max_speed = s[i];
         }
         // Only the verdict (within the margin or not) matters: runs of samples whose whole
-        // interval is certified within the margin are skipped (see [`dense_excess`]).
-        let mut e = Extremes::EMPTY;
-        let mut any = false;
-        // A whole piece is rarely clear of its own active limit: start from quarters.
-        stack.clear();
-        stack.extend(
-            (0..n)
-                .step_by(WINDOW_CHUNK)
-                .rev()
-                .map(|k| (k, (k + WINDOW_CHUNK).min(n))),
-        );
-        while let Some((k0, k1)) = stack.pop() {
-            let (s0, s1) = (k0 as f64 / n as f64, k1 as f64 / n as f64);
-            if interval_within(seg, &lim, tan, s0, s1, RETIME_MARGIN) {
-                continue;
-            }
-            if k1 - k0 <= WINDOW_LEAF {
-                for k in k0..=k1 {
-                    let tau = seg.duration() * (k as f64 / n as f64);
-                    let [v, a, j] = seg.eval_vaj(tau);
-                    e.add(&lim, tan, &v, &a, &j);
-                }
-                any = true;
-            } else {
-                let mid = (k0 + k1) / 2;
-                stack.push((mid, k1));
-                stack.push((k0, mid));
-            }
-        }
-        if any {
-            r = r.max(e.scale(&lim, tan));
+        // interval is certified within the margin are skipped (see [`dense_excess`]). A whole
+        // piece is rarely clear of its own active limit: start from quarters.
+        if let Some(peak) =
+            uncleared_peak(seg, &lim, tan, n, WINDOW_CHUNK, RETIME_MARGIN, &mut stack)
+        {
+            r = r.max(peak);
         }
         if r > RETIME_MARGIN {
             // Over on this segment: the trial fails whatever the others say.
