@@ -178,6 +178,19 @@ mod tests {
     use nalgebra::UnitQuaternion;
     use qp_sitl::sensor::{RangeSensor, RangeSensorParams, TrueObstacle};
 
+    /// A map knowing `blocks` at 0.1 m with 0.35 m inflation, and the default sensor (seed 3).
+    fn map_and_sensor(bounds: Aabb, blocks: Vec<Aabb>) -> (LearnedMap, RangeSensor) {
+        let map = LearnedMap::new(World { bounds, blocks }, Vector3::repeat(0.1), 0.35);
+        let sensor = RangeSensor::new(
+            RangeSensorParams {
+                enabled: true,
+                ..RangeSensorParams::default()
+            },
+            3,
+        );
+        (map, sensor)
+    }
+
     /// Scans of a true wall from a few poses: the learned map marks boxes only where the wall
     /// is, its grid equals a fresh build of its world, and every changed cell was free before.
     #[test]
@@ -185,21 +198,7 @@ mod tests {
         let bounds = Aabb::from_extents([0.0, 10.0, 0.0, 10.0, 0.0, 3.0]);
         let wall = Aabb::from_extents([5.0, 5.2, 2.0, 8.0, 0.0, 3.0]);
         let truth = [TrueObstacle::fixed(wall.extents())];
-        let mut map = LearnedMap::new(
-            World {
-                bounds,
-                blocks: Vec::new(),
-            },
-            Vector3::repeat(0.1),
-            0.35,
-        );
-        let mut sensor = RangeSensor::new(
-            RangeSensorParams {
-                enabled: true,
-                ..RangeSensorParams::default()
-            },
-            3,
-        );
+        let (mut map, mut sensor) = map_and_sensor(bounds, Vec::new());
         let free_before = map.grid().free_count();
         let mut changed = 0;
         for (k, y) in [3.0, 5.0, 7.0].iter().enumerate() {
@@ -241,21 +240,7 @@ mod tests {
     fn returns_on_known_blocks_and_garbage_teach_nothing() {
         let bounds = Aabb::from_extents([0.0, 10.0, 0.0, 10.0, 0.0, 3.0]);
         let wall = Aabb::from_extents([5.0, 5.2, 0.0, 10.0, 0.0, 3.0]);
-        let mut map = LearnedMap::new(
-            World {
-                bounds,
-                blocks: vec![wall],
-            },
-            Vector3::repeat(0.1),
-            0.35,
-        );
-        let mut sensor = RangeSensor::new(
-            RangeSensorParams {
-                enabled: true,
-                ..RangeSensorParams::default()
-            },
-            3,
-        );
+        let (mut map, mut sensor) = map_and_sensor(bounds, vec![wall]);
         let state = VehicleState::at_rest(Vector3::new(3.0, 5.0, 1.5));
         let mut readings = sensor.sample(
             200,

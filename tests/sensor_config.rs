@@ -6,9 +6,7 @@
 
 mod common;
 
-use common::{fly_json, num, run, Proc};
-use qp_wire::codec::MavMessage;
-use quadpilot::tlog::TlogReader;
+use common::{distance_sensors, fly_json, num, run, Proc};
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 
@@ -47,17 +45,7 @@ fn the_flags_beat_the_mission_which_beats_the_vehicle_file_on_the_wire() {
     assert_eq!(code, 0, "{v}");
     assert!(!v["collided"].as_bool().unwrap(), "{v}");
     assert!(num(&v, "replans") >= 1.0, "{v}");
-    let records = TlogReader::open(out.join("vehicle_wire.tlog"))
-        .unwrap()
-        .read_all()
-        .unwrap();
-    let ranges: Vec<_> = records
-        .iter()
-        .filter_map(|r| match &r.message {
-            MavMessage::DISTANCE_SENSOR(d) => Some(d),
-            _ => None,
-        })
-        .collect();
+    let ranges = distance_sensors(&out.join("vehicle_wire.tlog"));
     assert!(ranges.len() > 100, "{} DISTANCE_SENSOR", ranges.len());
     let max: BTreeSet<u16> = ranges.iter().map(|d| d.max_distance).collect();
     assert_eq!(max, BTreeSet::from([250]), "max_distance (cm) on the wire");

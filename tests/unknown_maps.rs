@@ -5,9 +5,7 @@
 
 mod common;
 
-use common::{fly_json, num};
-use qp_wire::codec::MavMessage;
-use quadpilot::tlog::TlogReader;
+use common::{distance_sensors, fly_json, num};
 
 fn fixture(name: &str) -> String {
     format!("tests/fixtures/unknown/{name}.json")
@@ -54,17 +52,7 @@ fn an_out_of_date_map_is_repaired_in_flight_over_mavlink() {
     assert!(num(&v, "replans") >= 1.0, "{v}");
     // The straight route through the gap is 6.0 m; the wall sends it around a pillar.
     assert!(num(&v, "flown_path_m") > 7.0, "{v}");
-    let records = TlogReader::open(out.join("vehicle_wire.tlog"))
-        .unwrap()
-        .read_all()
-        .unwrap();
-    let ranges: Vec<_> = records
-        .iter()
-        .filter_map(|r| match &r.message {
-            MavMessage::DISTANCE_SENSOR(d) => Some(d),
-            _ => None,
-        })
-        .collect();
+    let ranges = distance_sensors(&out.join("vehicle_wire.tlog"));
     assert!(
         ranges.len() > 1000,
         "{} DISTANCE_SENSOR in the tlog",

@@ -69,6 +69,21 @@ pub fn fly_json(args: &[&str]) -> (i32, Value) {
     (ran.code.expect("fly exited by a signal"), v)
 }
 
+/// The `DISTANCE_SENSOR` messages of the tlog at `path` (a flight's `vehicle_wire.tlog`), in
+/// the order they crossed the link.
+pub fn distance_sensors(path: &Path) -> Vec<mavlink::dialects::common::DISTANCE_SENSOR_DATA> {
+    quadpilot::tlog::TlogReader::open(path)
+        .unwrap()
+        .read_all()
+        .unwrap()
+        .into_iter()
+        .filter_map(|r| match r.message {
+            qp_wire::codec::MavMessage::DISTANCE_SENSOR(d) => Some(d),
+            _ => None,
+        })
+        .collect()
+}
+
 /// The golden figures of mission `name` (`tests/golden/missions/NAME.json`, kept exact by
 /// `tests/missions.rs`).
 pub fn golden(name: &str) -> Value {
