@@ -34,17 +34,25 @@ pub struct Gains {
 
 impl Gains {
     /// Tuned for the SITL CrazyFlie (motor lag 60 ms, 500 Hz attitude loop, 100 Hz position
-    /// loop): PD critically damped (ζ ≈ 1) at 5 rad/s horizontally and 5.5 rad/s in z, plus an
-    /// integrator whose slowest closed-loop poles sit near 1.5 rad/s (s³ + K_d s² + K_p s + K_i),
-    /// fast enough to remove a 20 % mass error within 3 s. Measured on the maze (in-process,
+    /// loop). Horizontally PD critically damped (ζ ≈ 1) at 5 rad/s plus an integrator (poles of
+    /// s³ + K_d s² + K_p s + K_i at −6.7, −1.6 ± 0.5j). Measured on the maze (in-process,
     /// `crazyflie` preset): K_p 12 / K_d 6 / K_i 4 gave 1.20 cm RMS, 2.83 cm max; K_p 25 / K_d 10
-    /// with K_i 4 gave 0.66 / 1.22 cm; with these K_i 0.43 / 1.21 cm, and with +20 % mass
-    /// 1.10 / 5.15 cm (K_i 4: 2.15 / 5.84 cm).
+    /// with K_i 4 gave 0.66 / 1.22 cm; with K_i 20 0.43 / 1.21 cm.
+    ///
+    /// Vertically stiffer (poles at −10.2, −1.9 ± 1.5j), with the collective thrust led by the
+    /// motors' lag (see [`PositionController::update`]). Measured (lockstep, `crazyflie`) against
+    /// K_p 30 / K_d 11 / K_i 40 without the lead: race grid_forest 2.74 → 2.45 s (the end of its
+    /// descent left a ~10 rad/s altitude swing that took 0.3 s to fall below "stopped"), race RMS
+    /// 1.34 → 0.75 cm there and 2.10 → 0.62 cm on over_under, +20 % mass on the maze 2.17 → 1.82
+    /// cm, lab RMS as low or lower on every mission; 30 + 10 ms latency with 1 mm noise on
+    /// over_under 0.70 → 0.91 cm (the one figure that got worse). K_d 24 alone settled the race
+    /// too but lost the delay margin: without latency prediction it no longer flew the maze with
+    /// 40 ms of delay (48 % of ticks saturated), which these gains still do (5.1 cm RMS).
     pub fn tuned() -> Self {
         Gains {
-            kp: Vector3::new(25.0, 25.0, 30.0),
-            kd: Vector3::new(10.0, 10.0, 11.0),
-            ki: Vector3::new(20.0, 20.0, 40.0),
+            kp: Vector3::new(25.0, 25.0, 45.0),
+            kd: Vector3::new(10.0, 10.0, 14.0),
+            ki: Vector3::new(20.0, 20.0, 60.0),
             integral_limit: Vector3::new(2.0, 2.0, 4.0),
         }
     }
@@ -102,6 +110,10 @@ pub struct VehicleBelief {
     /// feeds forward the drag of the reference's velocity.
     #[serde(default)]
     pub linear_drag: [f64; 3],
+    /// The motors' first-order time constant, s (the vehicle file's): the controller leads the
+    /// collective thrust's feed-forward by it. Zero: no lead.
+    #[serde(default)]
+    pub motor_time_constant: f64,
 }
 
 impl VehicleBelief {
@@ -110,6 +122,7 @@ impl VehicleBelief {
             mass: p.mass,
             max_thrust: p.max_thrust(),
             linear_drag: p.linear_drag,
+            motor_time_constant: p.motor_time_constant,
         }
     }
 }
@@ -198,8 +211,9 @@ impl PositionController {
         // Feed-forward of what the reference gives and the vehicle file says: the drag of the
         // reference's velocity (in the body frame of the measured attitude). At race speed it
         // is most of the error otherwise (0.01 N/(m/s) on 30 g: 1.3 m/s² at 4 m/s). (Leading the
-        // acceleration by the motor time constant was tried and made tracking worse: the
-        // onboard attitude loop already answers the lag.)
+        // whole acceleration by the motor time constant was tried and made tracking worse: the
+        // onboard attitude loop already answers the lag of the tilt; only the collective is led,
+        // below.)
         let r = state.attitude;
         let drag = Vector3::from(self.belief.linear_drag);
         let drag_acc = r * drag.component_mul(&(r.inverse() * reference.vel)) / m;
@@ -238,7 +252,13 @@ impl PositionController {
 
         // Eqs. 3–4: project onto the current body z axis.
         let b3 = state.attitude * Vector3::z();
-        let u1 = force.dot(&b3).max(0.0);
+        // The motors reach a thrust command only after their lag τ (first order: thrust
+        // ≈ command delayed by τ), which the onboard loop answers for the attitude but not for
+        // the collective. Lead the reference's part of it by τ: the rate of change of the
+        // feed-forward thrust, m b3_desᵀ j. Without it the end of a fast descent left the
+        // vehicle rising at 0.07 m/s and a 0.3 s altitude swing (race grid_forest).
+        let lead = self.belief.motor_time_constant * m * b3_des.dot(&reference.jerk);
+        let u1 = (force.dot(&b3) + lead).max(0.0);
         let u_raw = u1 / self.belief.max_thrust.0;
         let thrust = NormThrust(u_raw).clamped();
         if u_raw > 1.0 || u_raw <= 0.0 {
@@ -296,6 +316,7 @@ mod tests {
             mass: 0.03,
             max_thrust: Newtons(0.575),
             linear_drag: [0.0; 3],
+            motor_time_constant: 0.0,
         }
     }
 
@@ -320,6 +341,29 @@ mod tests {
         assert!((out.target.thrust.0 - 0.03 * GRAVITY / 0.575).abs() < 1e-12);
         assert!(out.target.attitude.unwrap().angle() < 1e-12);
         assert!(!out.saturated);
+    }
+
+    /// The collective thrust leads the reference's jerk by the motors' time constant (and only
+    /// the collective: the attitude and the force the predictor records are the unled ones).
+    #[test]
+    fn collective_thrust_leads_the_motor_lag() {
+        let lagged = VehicleBelief {
+            motor_time_constant: 0.06,
+            ..belief()
+        };
+        let s = VehicleState::at_rest(Vector3::new(0.0, 0.0, 1.0));
+        let mut r = hold(s.position);
+        r.jerk = Vector3::new(0.0, 0.0, 2.0);
+        let plain = PositionController::new(Gains::tuned(), belief()).update(&s, &r, 0.01);
+        let led = PositionController::new(Gains::tuned(), lagged).update(&s, &r, 0.01);
+        assert!((led.thrust.0 - plain.thrust.0 - 0.06 * 0.03 * 2.0).abs() < 1e-12);
+        assert_eq!(led.force, plain.force);
+        assert_eq!(led.target.attitude, plain.target.attitude);
+        // Sideways jerk at hover is a change of direction, not of magnitude: no lead.
+        r.jerk = Vector3::new(2.0, 0.0, 0.0);
+        let plain = PositionController::new(Gains::tuned(), belief()).update(&s, &r, 0.01);
+        let led = PositionController::new(Gains::tuned(), lagged).update(&s, &r, 0.01);
+        assert!((led.thrust.0 - plain.thrust.0).abs() < 1e-12);
     }
 
     #[test]
@@ -494,6 +538,7 @@ mod integral_zone_tests {
             mass: 0.03,
             max_thrust: Newtons(0.575),
             linear_drag: [0.0; 3],
+            motor_time_constant: 0.0,
         };
         let mut c = PositionController::new(Gains::tuned(), belief);
         let s = VehicleState::at_rest(Vector3::zeros());

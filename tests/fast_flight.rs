@@ -123,8 +123,8 @@ fn every_limit_holds_on_every_course_map_at_every_millisecond() {
 }
 
 /// The maze's targets (exact lockstep figures; README "Fast flight"): lab ≤ 10 s at ≤ 1 cm RMS
-/// (measured 8.08 s, 0.22 cm), race ≤ 5.0 s with no collision, clearance ≥ 0.25 m, max error
-/// ≤ 5 cm, peak thrust ≤ 85 %, tilt ≤ 45° (measured 4.56 s, 2.8 cm max, 0.37 m clearance).
+/// (measured 8.08 s, 0.18 cm), race ≤ 5.0 s with no collision, clearance ≥ 0.25 m, max error
+/// ≤ 5 cm, peak thrust ≤ 85 %, tilt ≤ 45° (measured 4.55 s, 2.03 cm max, 0.37 m clearance).
 ///
 /// Fails if either profile misses a target, or if the flown peaks leave the limits.
 #[test]
@@ -138,7 +138,7 @@ fn the_maze_flies_lab_under_10_s_and_race_under_5_s() {
 
     let race = fly(&maze, "race");
     assert!(race.reached_goal && !race.collided, "{race:?}");
-    assert_eq!(race.flight_time_s, 4.56, "{race:?}");
+    assert_eq!(race.flight_time_s, 4.55, "{race:?}");
     assert!(race.min_clearance_m >= 0.25, "{race:?}");
     assert!(race.max_error_m <= 0.05, "{race:?}");
     assert!(race.peak_thrust_fraction <= 0.85, "{race:?}");
@@ -151,17 +151,13 @@ fn the_maze_flies_lab_under_10_s_and_race_under_5_s() {
 }
 
 /// Every mission in `missions/` flies clean under both profiles; race is at least 2 m/s
-/// average except on grid_forest (4.9 m with a 1 m climb: measured 1.80 m/s, the open part of
-/// issue 11). Its reference averages 2.05 m/s (2.40 s); the other 0.34 s are the settle at the
-/// goal, which is the altitude loop's damping, not the reference's end: the last leg descends
-/// 5 cm and its deceleration ends with the thrust falling fast, the motors' lag leaves the
-/// vehicle rising at 0.07 m/s and a ~10 rad/s swing of ~0.1 m/s follows, which must decay
-/// below the 0.03 m/s of "stopped". Measured (race, lockstep): a lower body-rate limit
-/// (3–6 rad/s) or minimum snap leave the settle at 0.25–0.35 s; `--kd 10,10,24` (z damping
-/// 11 → 24, the tuned gains otherwise) makes it 0.06 s (2.46 s, 2.003 m/s, RMS 1.34 → 0.95 cm)
-/// and lowers the race RMS on every mission (saw flies 4.67 s instead of 4.65, the others as
-/// fast or faster; lab flights as fast or faster) — a retune of the shared gains, whose
-/// robustness goldens would change, so it is left to the controller's owner.
+/// average on every one. The tightest is grid_forest (4.9 m with a 1 m climb): its reference
+/// averages 2.05 m/s (2.40 s) and the flight 2.011 m/s (2.45 s). Until the collective thrust
+/// was led by the motors' lag and the altitude loop stiffened (`Gains::tuned()`, K_p,z 30 → 45)
+/// it flew 2.74 s (1.80 m/s): the last leg's deceleration ends with the thrust falling fast,
+/// the motors' lag left the vehicle rising at 0.07 m/s and a ~10 rad/s swing followed that had
+/// to decay below the 0.03 m/s of "stopped" (a lower body-rate limit or minimum snap left that
+/// settle at 0.25–0.35 s).
 ///
 /// Fails on a collision, a missed goal, a lab RMS over 1 cm, or a slow race.
 #[test]
@@ -182,12 +178,7 @@ fn every_mission_flies_clean_under_both_profiles() {
             } else {
                 assert!(r.max_error_m <= 0.05, "{what}");
                 let avg = r.path_length_m / r.flight_time_s;
-                let floor = if r.mission == "grid_forest" {
-                    1.75
-                } else {
-                    2.0
-                };
-                assert!(avg >= floor, "{what}: {avg} m/s");
+                assert!(avg >= 2.0, "{what}: {avg} m/s");
             }
         }
     }
@@ -218,23 +209,31 @@ fn infeasible_limits_are_refused_with_exit_2() {
 /// The planner knows only what the autopilot believes: 30 % weaker motors or 50 % more mass
 /// than the vehicle file says are flown, not refused (they were exit 2, "thrust fraction …
 /// must exceed g", when the planner read the SITL's truth); the plan is the nominal one, and
-/// the flight ends honestly — here on its timeout, exit 1 (the integrator's zone, 5 cm, is
-/// narrower than the error such a mismatch makes at once).
+/// the flight ends on what the vehicle did. With the vertical gains of `Gains::tuned()` (K_p,z
+/// 45, the collective led by the motor lag) the mismatch's z error stays inside the
+/// integrator's 10 cm zone (measured: 8.2 and 9.7 cm max), so the integrator takes the weight
+/// and both reach the goal, far less precisely than the nominal flight; with K_p,z 30 / K_d,z
+/// 11 the error left the zone and both ended on their timeout.
 ///
-/// Fails if a mismatched vehicle is refused, planned differently from the nominal one, or
-/// scored as reached.
+/// Fails if a mismatched vehicle is refused, planned differently from the nominal one, ends
+/// with an exit code that disagrees with its ending, or tracks as if nothing were wrong.
 #[test]
 fn a_mismatched_vehicle_flies_on_the_believed_plan_and_ends_honestly() {
     let (_, nominal) = fly_json(&["missions/maze.json", "--in-process"]);
     for flag in [["--thrust-scale", "0.7"], ["--mass-scale", "1.5"]] {
         let (code, v) = fly_json(&["missions/maze.json", "--in-process", flag[0], flag[1]]);
-        assert_eq!(code, 1, "{flag:?}: {v}");
-        assert_eq!(v["reached_goal"], false, "{flag:?}: {v}");
-        assert_eq!(v["ending"], "timeout", "{flag:?}: {v}");
+        assert_eq!(code, 0, "{flag:?}: {v}");
+        assert_eq!(v["reached_goal"], true, "{flag:?}: {v}");
+        assert_eq!(v["ending"], "reached_goal", "{flag:?}: {v}");
         for f in ["peak_thrust_fraction", "path_length_m"] {
             assert_eq!(num(&v, f), num(&nominal, f), "{flag:?}: {f}");
         }
-        assert!(num(&v, "flown_path_m") > 10.0, "{flag:?}: it flew: {v}");
+        // The mismatch shows in the tracking: ten times the nominal RMS and over 5 cm at worst.
+        assert!(
+            num(&v, "rms_error_m") > 10.0 * num(&nominal, "rms_error_m"),
+            "{flag:?}: {v} vs {nominal}"
+        );
+        assert!(num(&v, "max_error_m") > 0.05, "{flag:?}: {v}");
     }
 }
 

@@ -70,8 +70,8 @@ fn a_flight_from_inside_a_blocks_margin_is_scored_collided_and_exits_1() {
     );
 }
 
-/// 15 % weaker motors than the controller believes and no integral action: the seed's
-/// steady-state error (Δa / K_p ≈ 6 cm) keeps the vehicle more than the 5 cm goal tolerance
+/// 25 % weaker motors than the controller believes and no integral action: the seed's
+/// steady-state error (Δa / K_p = g (1/0.75 − 1) / 45 ≈ 7 cm) keeps the vehicle more than the 5 cm goal tolerance
 /// below the goal, so the flight ends on its timeout (the trajectory's end + 10 s) without
 /// reaching it, and `fly` exits 1. With motors too weak to lift the vehicle at all
 /// (`--thrust-scale 0.4`) there is nothing to fly: bad input, exit 2, saying why.
@@ -84,7 +84,7 @@ fn weak_motors_without_integral_action_miss_the_goal_and_exit_1() {
         "missions/maze.json",
         "--in-process",
         "--thrust-scale",
-        "0.85",
+        "0.75",
         "--ki",
         "0,0,0",
     ]);
@@ -97,7 +97,7 @@ fn weak_motors_without_integral_action_miss_the_goal_and_exit_1() {
         (num(&v, "sim_time_s") - (t_end + 10.0)).abs() < 0.05,
         "flown until the timeout: {v}"
     );
-    // What kept it away: several centimetres of error all along (measured 6.0 cm RMS).
+    // What kept it away: several centimetres of error all along (measured 7.5 cm RMS).
     assert!(num(&v, "rms_error_m") > 0.05, "{v}");
 
     let ran = run(&["fly", "missions/maze.json", "--thrust-scale", "0.4"]);

@@ -2,6 +2,7 @@
 //! stack: model mismatch (integral action), latency (prediction), and the seed's gain lesson.
 
 use nalgebra::Vector3;
+use qp_wire::units::GRAVITY;
 use quadpilot::app::orchestrate::sitl_config_for;
 use quadpilot::app::{CommonArgs, SimArgs};
 use quadpilot::control::Gains;
@@ -60,23 +61,25 @@ fn integral_action_removes_model_mismatch_in_hover() {
             e * 1e3,
             worst_after(&with, 0.0) * 1e3
         );
-        // README: ≤ 2 mm after 3 s (measured 1.80 mm and 1.67 mm).
+        // README: ≤ 2 mm after 3 s (measured 0.47 mm and 0.44 mm).
         assert!(
             e <= 0.0025,
             "mass ×{mass} thrust ×{thrust}: z error {e} m after 3 s"
         );
 
-        // Without the integrator the seed's steady-state error is back (Δa / K_p).
+        // Without the integrator the seed's steady-state error is back: the weight the thrust
+        // lacks, Δa = g (1.2 − 1) or g (1/0.85 − 1), over K_p (43.6 and 38.5 mm at K_p,z 45;
+        // measured 44.2 mm for the mass).
         let no_i = CommonArgs {
             ki: Some(Vector3::zeros()),
             ..common.clone()
         };
         let e0 = worst_after(&hover(&no_i, 6.0), 3.0);
         println!("   without integral: {:.1} mm", e0 * 1e3);
-        // Δa / K_p: measured 66.2 mm and 58.5 mm.
+        let expected = GRAVITY * (mass / thrust - 1.0) / Gains::tuned().kp.z;
         assert!(
-            (0.05..0.08).contains(&e0),
-            "without integral the error should be the seed's ~6 cm, got {e0}"
+            (e0 - expected).abs() <= 0.1 * expected,
+            "without integral the error should be Δa / K_p = {expected} m, got {e0}"
         );
     }
 }
@@ -187,36 +190,36 @@ fn link_faults_do_not_stop_the_maze() {
 /// lockstep in-process flights, which are a pure function of their inputs): mission, condition,
 /// RMS and max tracking error (cm), flight time (s).
 const MEASURED: &[(&str, &str, f64, f64, f64)] = &[
-    ("maze", "nominal", 0.22, 0.51, 8.08),
-    ("maze", "latency 30+10 ms, 1 mm noise", 0.57, 1.05, 8.08),
-    ("maze", "+20 % mass", 2.17, 5.46, 8.19),
-    ("maze", "battery sag (60 s pack)", 0.25, 0.49, 8.08),
-    ("maze", "wind 1.1 m/s + 0.3 m/s gusts", 0.79, 1.31, 8.08),
-    ("maze", "5 % setpoint loss", 0.22, 0.53, 8.08),
-    ("window", "nominal", 0.14, 0.40, 14.81),
-    ("window", "latency 30+10 ms, 1 mm noise", 0.33, 0.68, 14.81),
-    ("window", "+20 % mass", 1.36, 5.50, 14.93),
-    ("window", "battery sag (60 s pack)", 0.19, 0.56, 14.81),
-    ("window", "wind 1.1 m/s + 0.3 m/s gusts", 0.87, 1.71, 14.81),
-    ("window", "5 % setpoint loss", 0.14, 0.40, 14.81),
-    ("over_under", "nominal", 0.45, 0.79, 17.18),
+    ("maze", "nominal", 0.18, 0.47, 8.08),
+    ("maze", "latency 30+10 ms, 1 mm noise", 0.56, 1.02, 8.08),
+    ("maze", "+20 % mass", 1.82, 3.73, 8.19),
+    ("maze", "battery sag (60 s pack)", 0.21, 0.46, 8.08),
+    ("maze", "wind 1.1 m/s + 0.3 m/s gusts", 0.68, 1.28, 8.08),
+    ("maze", "5 % setpoint loss", 0.19, 0.49, 8.08),
+    ("window", "nominal", 0.08, 0.20, 14.81),
+    ("window", "latency 30+10 ms, 1 mm noise", 0.36, 0.78, 14.81),
+    ("window", "+20 % mass", 0.96, 3.68, 14.92),
+    ("window", "battery sag (60 s pack)", 0.14, 0.42, 14.81),
+    ("window", "wind 1.1 m/s + 0.3 m/s gusts", 0.68, 1.25, 14.81),
+    ("window", "5 % setpoint loss", 0.08, 0.20, 14.81),
+    ("over_under", "nominal", 0.17, 0.32, 17.15),
     (
         "over_under",
         "latency 30+10 ms, 1 mm noise",
-        0.70,
-        1.21,
-        17.22,
+        0.91,
+        1.68,
+        17.15,
     ),
-    ("over_under", "+20 % mass", 1.78, 4.24, 17.34),
-    ("over_under", "battery sag (60 s pack)", 0.49, 0.89, 17.22),
+    ("over_under", "+20 % mass", 1.37, 3.17, 17.32),
+    ("over_under", "battery sag (60 s pack)", 0.27, 0.54, 17.15),
     (
         "over_under",
         "wind 1.1 m/s + 0.3 m/s gusts",
-        0.90,
-        1.91,
-        17.21,
+        0.69,
+        1.30,
+        17.15,
     ),
-    ("over_under", "5 % setpoint loss", 0.45, 0.79, 17.18),
+    ("over_under", "5 % setpoint loss", 0.17, 0.33, 17.15),
 ];
 
 /// A flight within reach of what it measured (`rms_cm`, `max_cm`, `flight_s`): tracking errors

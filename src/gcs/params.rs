@@ -102,9 +102,9 @@ pub static PARAMS: &[ParamDef] = &[
         .gains
         .integral_limit
         .z),
-    p!("QP_KI_X", Real32, 0.0, 100.0, |t| t.gains.ki.x),
-    p!("QP_KI_Y", Real32, 0.0, 100.0, |t| t.gains.ki.y),
-    p!("QP_KI_Z", Real32, 0.0, 100.0, |t| t.gains.ki.z),
+    p!("QP_KI_X", Real32, 0.0, 1000.0, |t| t.gains.ki.x),
+    p!("QP_KI_Y", Real32, 0.0, 1000.0, |t| t.gains.ki.y),
+    p!("QP_KI_Z", Real32, 0.0, 1000.0, |t| t.gains.ki.z),
     p!("QP_KP_X", Real32, 0.0, 500.0, |t| t.gains.kp.x),
     p!("QP_KP_Y", Real32, 0.0, 500.0, |t| t.gains.kp.y),
     p!("QP_KP_Z", Real32, 0.0, 500.0, |t| t.gains.kp.z),
@@ -309,7 +309,7 @@ mod tests {
         let MavMessage::PARAM_VALUE(v) = &all[index_of("QP_KP_Z").unwrap()] else {
             panic!()
         };
-        assert_eq!(v.param_value, 30.0);
+        assert_eq!(v.param_value as f64, Gains::tuned().kp.z);
         let r = read(
             &t,
             &mav::PARAM_REQUEST_READ_DATA {
@@ -339,7 +339,10 @@ mod tests {
         let int = mav::MavParamType::MAV_PARAM_TYPE_INT32;
         match prepare_set(&t, &set("QP_KP_X", 12.0, real)) {
             SetOutcome::Apply { tuning, index } => {
-                assert_eq!(tuning.gains.kp, Vector3::new(12.0, 25.0, 30.0));
+                assert_eq!(
+                    tuning.gains.kp,
+                    Vector3::new(12.0, 25.0, Gains::tuned().kp.z)
+                );
                 assert_eq!(PARAMS[index].name, "QP_KP_X");
             }
             o => panic!("{o:?}"),
