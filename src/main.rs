@@ -34,6 +34,8 @@ enum Command {
     Step(app::step::StepArgs),
     /// Fly many missions (× seeds) in parallel and tabulate the results.
     Batch(app::batch::BatchArgs),
+    /// Combine the shards of a `batch --shard I/N` campaign into the tables an unsharded run writes.
+    Merge(app::shard::MergeArgs),
     /// Speed–accuracy frontier: fly a mission from the lab to the race profile, both objectives.
     Frontier(app::frontier::FrontierArgs),
     /// Serve a mission to ground control stations (the vehicle waits landed for a GCS).
@@ -53,6 +55,7 @@ fn main() -> ExitCode {
         Command::Sitl(a) => app::sitl::sitl(&a),
         Command::Step(a) => app::step::run(&a, args.quiet),
         Command::Batch(a) => app::batch::run(&a, args.quiet),
+        Command::Merge(a) => app::shard::merge(&a),
         Command::Frontier(a) => app::frontier::run(&a, args.quiet),
         Command::Serve(a) => app::serve::serve(&a),
         Command::Upload(a) => app::upload::upload(&a),

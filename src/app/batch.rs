@@ -3,19 +3,28 @@
 //! Each run is an ordinary `fly` (in-process by default; `--udp` flies each over MAVLink on its
 //! own loopback SITL) on a rayon pool of `--jobs` threads (default: every core). A mission that
 //! does not load or plan is a row with its error, never the end of the batch. The table goes to
-//! stdout and to `batch.csv` and `batch.md` in `--out` (default `out/batch`). Exit 1 if any run
-//! failed (error, collision, or goal not reached).
+//! stdout and to `batch.csv` and `batch.md` (with success rates and their 95 % Wilson intervals)
+//! in `--out` (default `out/batch`), and every run to `runs.jsonl` for `quadpilot merge`. Exit 1
+//! if any run failed (error, collision, or goal not reached).
+//!
+//! The runs are mission × case (`--cases FILE`, named conditions) × seed, in that order; their
+//! index in that order is what `--shard I/N` splits on (see [`super::shard`]).
 //!
 //! All of it is command: a run is `fly` with these options, and the rows are this command's
 //! output format, so it lives with the commands rather than as a library module.
 
 use super::runs::{self, number, Align, RunRow};
+use super::shard::{self, Campaign, Merged, Record, Shard, ShardArgs};
 use super::{CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
 use crate::flight::Metrics;
 use clap::Args;
-use serde::Serialize;
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// The kind of campaign `batch` writes (what `merge` hands back to [`write_merged`]).
+pub const KIND: &str = "batch";
 
 /// `quadpilot batch` options.
 #[derive(Args, Debug, Clone)]
@@ -32,6 +41,13 @@ pub struct BatchArgs {
     /// noise or faults (e.g. --mocap-noise-mm 1).
     #[arg(long, default_value_t = 1)]
     pub seeds: u64,
+    /// Fly every mission under each named case of this JSON file: a list of objects with a
+    /// `name` and any of `mass_scale`, `thrust_scale`, `motor_lag`, `battery_endurance`,
+    /// `latency_ms`, `jitter_ms`, `loss`, `duplicate`, `reorder`, `mocap_latency_ms`,
+    /// `mocap_noise_mm`, `wind` ([x, y, z]), `gust_std`, `motor_cut_at` (the flags of the same
+    /// names, over the command line's).
+    #[arg(long, value_name = "FILE")]
+    pub cases: Option<PathBuf>,
     /// Parallel runs (default: the number of cores).
     #[arg(long, short = 'j')]
     pub jobs: Option<usize>,
@@ -45,17 +61,168 @@ pub struct BatchArgs {
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
+    pub shard: ShardArgs,
+    #[command(flatten)]
     pub common: CommonArgs,
     #[command(flatten)]
     pub sim: SimArgs,
 }
 
+/// One named condition of `--cases FILE`: the options it sets over the command line's.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Case {
+    pub name: String,
+    pub mass_scale: Option<f64>,
+    pub thrust_scale: Option<f64>,
+    pub motor_lag: Option<f64>,
+    pub battery_endurance: Option<f64>,
+    pub latency_ms: Option<f64>,
+    pub jitter_ms: Option<f64>,
+    pub loss: Option<f64>,
+    pub duplicate: Option<f64>,
+    pub reorder: Option<f64>,
+    pub mocap_latency_ms: Option<f64>,
+    pub mocap_noise_mm: Option<f64>,
+    pub wind: Option<[f64; 3]>,
+    pub gust_std: Option<f64>,
+    pub motor_cut_at: Option<f64>,
+}
+
+impl Case {
+    /// These options over `common` and `sim`.
+    pub fn apply(&self, common: &mut CommonArgs, sim: &mut SimArgs) {
+        let set = |to: &mut f64, v: Option<f64>| {
+            if let Some(v) = v {
+                *to = v;
+            }
+        };
+        set(&mut common.mass_scale, self.mass_scale);
+        set(&mut common.thrust_scale, self.thrust_scale);
+        common.motor_lag = self.motor_lag.or(common.motor_lag);
+        common.battery_endurance = self.battery_endurance.or(common.battery_endurance);
+        set(&mut sim.latency_ms, self.latency_ms);
+        set(&mut sim.jitter_ms, self.jitter_ms);
+        set(&mut sim.loss, self.loss);
+        set(&mut sim.duplicate, self.duplicate);
+        set(&mut sim.reorder, self.reorder);
+        set(&mut sim.mocap_latency_ms, self.mocap_latency_ms);
+        set(&mut sim.mocap_noise_mm, self.mocap_noise_mm);
+        sim.wind = self.wind.map(Vector3::from).or(sim.wind);
+        set(&mut sim.gust_std, self.gust_std);
+        sim.motor_cut_at = self.motor_cut_at.or(sim.motor_cut_at);
+    }
+}
+
+/// The cases of a `--cases` file: at least one, each with its own non-empty name.
+pub fn load_cases(path: &Path) -> Result<Vec<Case>, CliError> {
+    let at = |e: String| CliError::bad(format!("--cases {}: {e}", path.display()));
+    let text = std::fs::read_to_string(path).map_err(|e| at(e.to_string()))?;
+    let cases: Vec<Case> = serde_json::from_str(&text).map_err(|e| at(e.to_string()))?;
+    if cases.is_empty() {
+        return Err(at("no cases".into()));
+    }
+    for (i, c) in cases.iter().enumerate() {
+        if c.name.trim().is_empty() {
+            return Err(at(format!("case {i} has no name")));
+        }
+        if cases[..i].iter().any(|d| d.name == c.name) {
+            return Err(at(format!("two cases are named {:?}", c.name)));
+        }
+    }
+    Ok(cases)
+}
+
+/// One run of a batch: a mission file, a case (index into the cases) and a seed.
+#[derive(Debug, Clone)]
+pub struct Run {
+    pub path: PathBuf,
+    pub case: Option<usize>,
+    pub seed: u64,
+}
+
+/// A batch's campaign: its runs in their fixed order (mission × case × seed), their cases and
+/// the campaign's identity (over the runs, the missions' contents and the options that change a
+/// result — not `--jobs`, `--out`, `--json` or `--shard`).
+pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> {
+    let cases = a.cases.as_deref().map(load_cases).transpose()?;
+    // Each mission with its label in the run keys: the path as given, or for a random forest
+    // (written under --out, which differs between shards) its file name.
+    let mut missions: Vec<(PathBuf, String)> = a
+        .missions
+        .iter()
+        .map(|m| (m.clone(), m.display().to_string()))
+        .collect();
+    if let Some(n) = a.random_forests {
+        for p in write_forests(&a.out.join("forests"), a.sim.seed, n).map_err(CliError::Failed)? {
+            let label = p
+                .file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned();
+            missions.push((p, label));
+        }
+    }
+    let case_list: Vec<Option<usize>> = match &cases {
+        Some(c) => (0..c.len()).map(Some).collect(),
+        None => vec![None],
+    };
+    let seeds: Vec<u64> = (0..a.seeds.max(1))
+        .map(|s| {
+            a.sim.seed.checked_add(s).ok_or_else(|| {
+                CliError::bad(format!(
+                    "--seed {} + --seeds {} overflows",
+                    a.sim.seed, a.seeds
+                ))
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    let cases = cases.unwrap_or_default();
+    let mut runs = Vec::new();
+    let mut keys = Vec::new();
+    for (path, label) in &missions {
+        let content = content_hash(path);
+        for &case in &case_list {
+            for &seed in &seeds {
+                let case_name = case.map_or("-", |c| cases[c].name.as_str());
+                keys.push(format!("{label} [{content}] case {case_name} seed {seed}"));
+                runs.push(Run {
+                    path: path.clone(),
+                    case,
+                    seed,
+                });
+            }
+        }
+    }
+    let options = format!(
+        "{:?}\n{:?}\nudp={}\ncases={:?}",
+        a.common, a.sim, a.udp, cases
+    );
+    Ok((Campaign::new(KIND, &options, keys), runs, cases))
+}
+
+/// The first 12 hex digits of the SHA-256 of a file (`unreadable` if it cannot be read: that run
+/// will be an error row).
+fn content_hash(path: &Path) -> String {
+    use sha2::Digest;
+    match std::fs::read(path) {
+        Ok(bytes) => sha2::Sha256::digest(&bytes)
+            .iter()
+            .take(6)
+            .map(|b| format!("{b:02x}"))
+            .collect(),
+        Err(_) => "unreadable".into(),
+    }
+}
+
 /// One row of the batch table (also a row of `batch.csv`: the field names are its columns).
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct BatchRow {
     pub mission: String,
     pub file: String,
     pub seed: u64,
+    /// The `--cases` case's name (empty without `--cases`).
+    pub case: String,
     /// `ok`, `failed` (flew but collided or missed the goal) or `error` (did not fly).
     pub status: String,
     pub reached_goal: Option<bool>,
@@ -79,11 +246,12 @@ impl BatchRow {
     }
 
     /// The row of a run that did not fly (yet): every figure empty.
-    fn error(path: &Path, seed: u64) -> Self {
+    fn error(path: &Path, seed: u64, case: &str) -> Self {
         BatchRow {
             mission: mission_name(path),
             file: path.display().to_string(),
             seed,
+            case: case.into(),
             status: "error".into(),
             reached_goal: None,
             collided: None,
@@ -130,11 +298,19 @@ fn mission_name(path: &Path) -> String {
         .unwrap_or_else(|| path.display().to_string())
 }
 
-/// Fly one mission with one seed; every failure becomes a row.
-pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
+/// Fly one run (its case over `a`'s options); every failure becomes a row.
+pub fn run_one(run: &Run, case: Option<&Case>, a: &BatchArgs) -> BatchRow {
     let wall = Instant::now();
+    let mut common = a.common.clone();
+    let mut sim = SimArgs {
+        seed: run.seed,
+        ..a.sim.clone()
+    };
+    if let Some(c) = case {
+        c.apply(&mut common, &mut sim);
+    }
     let mut fly = FlyArgs {
-        mission: path.to_path_buf(),
+        mission: run.path.clone(),
         json: false,
         out: None,
         realtime: false,
@@ -142,13 +318,10 @@ pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
         sitl: None,
         no_latency_compensation: false,
         pin_cpus: false,
-        common: a.common.clone(),
-        sim: SimArgs {
-            seed,
-            ..a.sim.clone()
-        },
+        common,
+        sim,
     };
-    let mut row = BatchRow::error(path, seed);
+    let mut row = BatchRow::error(&run.path, run.seed, case.map_or("", |c| &c.name));
     let mut expected = None;
     match runs::fly_scored(&mut fly, |m, _| {
         expected = m.expected_path_length;
@@ -164,24 +337,41 @@ pub fn run_one(path: &Path, seed: u64, a: &BatchArgs) -> BatchRow {
     row
 }
 
-/// Fly every (mission, seed) pair of `a` on `jobs` threads, in input order.
-pub fn run_all(a: &BatchArgs, quiet: bool) -> anyhow::Result<Vec<BatchRow>> {
-    let mut missions = a.missions.clone();
-    if let Some(n) = a.random_forests {
-        missions.extend(write_forests(&a.out.join("forests"), a.sim.seed, n)?);
+/// Fly `shard`'s share of `a`'s campaign on `--jobs` threads: its runs, in index order.
+pub fn run_shard(
+    a: &BatchArgs,
+    shard: Shard,
+    quiet: bool,
+) -> Result<(Campaign, Vec<Record<BatchRow>>), CliError> {
+    let (campaign, plan, cases) = plan(a)?;
+    let mine = campaign.indices(shard);
+    if shard != Shard::WHOLE {
+        tracing::info!(
+            "shard {shard}: {} of campaign {}'s {} runs",
+            mine.len(),
+            campaign.short_id(),
+            plan.len()
+        );
     }
-    let pairs: Vec<(PathBuf, u64)> = missions
-        .iter()
-        .flat_map(|m| (0..a.seeds.max(1)).map(move |s| (m.clone(), a.sim.seed + s)))
-        .collect();
-    runs::fly_all(
+    let rows = runs::fly_all(
         a.jobs,
-        &pairs,
+        &mine,
         "runs",
         quiet,
-        |(path, seed)| run_one(path, *seed, a),
+        |&i| run_one(&plan[i], plan[i].case.map(|c| &cases[c]), a),
         |row| format!("{} seed {}: {}", row.mission, row.seed, row.status),
     )
+    .map_err(CliError::Failed)?;
+    let records = mine
+        .into_iter()
+        .zip(rows)
+        .map(|(index, row)| Record {
+            index,
+            key: campaign.keys[index].clone(),
+            row,
+        })
+        .collect();
+    Ok((campaign, records))
 }
 
 /// Write the mission files of random forests `seed .. seed + n` into `dir`; their paths.
@@ -243,9 +433,10 @@ fn yes_no(v: Option<bool>) -> &'static str {
     }
 }
 
-/// Column titles of the human and Markdown tables.
-const TITLES: [&str; 13] = [
+/// Column titles of the human and Markdown tables (`case` only when the batch has cases).
+const TITLES: [&str; 14] = [
     "mission",
+    "case",
     "seed",
     "status",
     "reached",
@@ -260,9 +451,10 @@ const TITLES: [&str; 13] = [
     "note",
 ];
 
-fn cells(r: &BatchRow) -> [String; 13] {
+fn cells(r: &BatchRow) -> [String; 14] {
     [
         r.mission.clone(),
+        r.case.clone(),
         r.seed.to_string(),
         r.status.clone(),
         yes_no(r.reached_goal).into(),
@@ -278,28 +470,142 @@ fn cells(r: &BatchRow) -> [String; 13] {
     ]
 }
 
+fn has_cases(rows: &[BatchRow]) -> bool {
+    rows.iter().any(|r| !r.case.is_empty())
+}
+
+/// A line of the table without its `case` column.
+fn without_case<T>(line: [T; 14]) -> [T; 13] {
+    let v: Vec<T> = line
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| *i != 1)
+        .map(|(_, c)| c)
+        .collect();
+    v.try_into().ok().expect("13 of 14 columns")
+}
+
 /// The table as aligned text.
 pub fn text_table(rows: &[BatchRow]) -> String {
-    let body: Vec<[String; 13]> = rows.iter().map(cells).collect();
-    runs::aligned(TITLES, &body, |i| match i {
-        0 | 2 => Align::Left,
-        12 => Align::Free,
-        _ => Align::Right,
-    })
+    let body: Vec<[String; 14]> = rows.iter().map(cells).collect();
+    if has_cases(rows) {
+        runs::aligned(TITLES, &body, |i| match i {
+            0 | 1 | 3 => Align::Left,
+            13 => Align::Free,
+            _ => Align::Right,
+        })
+    } else {
+        let body: Vec<[String; 13]> = body.into_iter().map(without_case).collect();
+        runs::aligned(without_case(TITLES), &body, |i| match i {
+            0 | 2 => Align::Left,
+            12 => Align::Free,
+            _ => Align::Right,
+        })
+    }
 }
 
 /// The table as GitHub Markdown.
 pub fn markdown_table(rows: &[BatchRow]) -> String {
-    runs::markdown(
-        TITLES,
-        "|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
-        rows.iter().map(cells),
-    )
+    if has_cases(rows) {
+        runs::markdown(
+            TITLES,
+            "|---|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
+            rows.iter().map(cells),
+        )
+    } else {
+        runs::markdown(
+            without_case(TITLES),
+            "|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
+            rows.iter().map(|r| without_case(cells(r))),
+        )
+    }
 }
 
 /// The table as CSV (SI units; empty cells where a run did not fly), one [`BatchRow`] a line.
 pub fn csv_table(rows: &[BatchRow]) -> anyhow::Result<String> {
     runs::csv(rows)
+}
+
+/// The campaign and its success rates with 95 % Wilson score intervals, per mission and case
+/// (in the order they first appear) and over all runs, as Markdown.
+pub fn summary_markdown(rows: &[BatchRow], campaign: &Campaign, shard: Shard) -> String {
+    let mut out = if shard == Shard::WHOLE {
+        format!(
+            "Campaign `{}` ({} runs).\n\n",
+            campaign.short_id(),
+            campaign.keys.len()
+        )
+    } else {
+        format!(
+            "Shard {shard} of campaign `{}` ({} of its {} runs; `quadpilot merge` puts the \
+             shards together).\n\n",
+            campaign.short_id(),
+            rows.len(),
+            campaign.keys.len()
+        )
+    };
+    let mut groups: Vec<((&str, &str), usize, usize)> = Vec::new();
+    for r in rows {
+        let key = (r.mission.as_str(), r.case.as_str());
+        let at = match groups.iter().position(|g| g.0 == key) {
+            Some(i) => i,
+            None => {
+                groups.push((key, 0, 0));
+                groups.len() - 1
+            }
+        };
+        groups[at].1 += usize::from(r.ok());
+        groups[at].2 += 1;
+    }
+    let ok = rows.iter().filter(|r| r.ok()).count();
+    out.push_str("Success rates (ok: reached the goal without collision), with 95 % Wilson score intervals:\n\n");
+    out.push_str(
+        "| mission | case | runs | ok | success (95 % interval) |\n|---|---|---:|---:|---|\n",
+    );
+    for ((mission, case), k, n) in &groups {
+        let case = if case.is_empty() { "–" } else { case };
+        out.push_str(&format!(
+            "| {} | {} | {n} | {k} | {} |\n",
+            mission.replace('|', "\\|"),
+            case.replace('|', "\\|"),
+            shard::rate(*k, *n)
+        ));
+    }
+    out.push_str(&format!(
+        "| all | | {} | {ok} | {} |\n",
+        rows.len(),
+        shard::rate(ok, rows.len())
+    ));
+    out
+}
+
+/// Write a campaign's (or a shard's) files into `out` — `runs.jsonl` and `shard.json`, then
+/// `batch.csv` and `batch.md` of `records`, which are in index order — print the table and
+/// score it. The one ending of `batch` and of `merge`, so that both write the same files.
+fn finish(
+    out: &Path,
+    campaign: &Campaign,
+    shard: Shard,
+    records: &[Record<BatchRow>],
+    json: bool,
+    how: String,
+) -> CliResult {
+    shard::write_shard(out, campaign, shard, records)?;
+    let rows: Vec<BatchRow> = records.iter().map(|r| r.row.clone()).collect();
+    let md = format!(
+        "{}\n{}",
+        markdown_table(&rows),
+        summary_markdown(&rows, campaign, shard)
+    );
+    runs::write_tables(out, "batch", &rows, md)?;
+    runs::print_and_score(&rows, json, text_table, |ok, total| {
+        format!(
+            "{ok}/{total} runs ok, {}{how}; tables in {}{}",
+            shard::rate(ok, total),
+            out.display(),
+            forest_summary(&rows).unwrap_or_default()
+        )
+    })
 }
 
 /// `quadpilot batch`.
@@ -310,15 +616,34 @@ pub fn run(a: &BatchArgs, quiet: bool) -> CliResult {
             a.seeds
         );
     }
+    let shard = a.shard.resolve()?;
     let wall = Instant::now();
-    let rows = run_all(a, quiet).map_err(CliError::Failed)?;
-    runs::write_tables(&a.out, "batch", &rows, markdown_table(&rows))?;
-    runs::print_and_score(&rows, a.json, text_table, |ok, total| {
-        format!(
-            "{ok}/{total} runs ok in {:.1} s wall; tables in {}{}",
-            wall.elapsed().as_secs_f64(),
-            a.out.display(),
-            forest_summary(&rows).unwrap_or_default()
-        )
-    })
+    let (campaign, records) = run_shard(a, shard, quiet)?;
+    let how = if shard == Shard::WHOLE {
+        String::new()
+    } else {
+        format!(" in shard {shard}")
+    };
+    let how = format!("{how} in {:.1} s wall", wall.elapsed().as_secs_f64());
+    finish(&a.out, &campaign, shard, &records, a.json, how)
+}
+
+/// The end of `quadpilot merge` for batch shards: the tables an unsharded batch writes.
+pub fn write_merged(m: Merged, out: &Path, json: bool) -> CliResult {
+    let records = m
+        .records
+        .into_iter()
+        .map(|r| {
+            let row = serde_json::from_value::<BatchRow>(r.row).map_err(|e| {
+                CliError::bad(format!("run {} ({}): not a batch row: {e}", r.index, r.key))
+            })?;
+            Ok(Record {
+                index: r.index,
+                key: r.key,
+                row,
+            })
+        })
+        .collect::<Result<Vec<_>, CliError>>()?;
+    let how = format!(", merged from {} directories", m.dirs);
+    finish(out, &m.campaign, Shard::WHOLE, &records, json, how)
 }

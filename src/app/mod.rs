@@ -12,6 +12,7 @@ pub mod orchestrate;
 pub mod plan;
 mod runs;
 pub mod serve;
+pub mod shard;
 pub mod signal;
 pub mod sitl;
 pub mod step;
