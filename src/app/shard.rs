@@ -454,7 +454,18 @@ pub fn wilson(ok: usize, n: usize) -> Option<(f64, f64)> {
     let z2n = Z * Z / n;
     let centre = (p + z2n / 2.0) / (1.0 + z2n);
     let half = Z / (1.0 + z2n) * (p * (1.0 - p) / n + z2n / (4.0 * n)).sqrt();
-    Some(((centre - half).max(0.0), (centre + half).min(1.0)))
+    // At 0 and n successes the closed form's bound is 0 or 1 exactly, up to rounding.
+    let lo = if ok == 0 {
+        0.0
+    } else {
+        (centre - half).max(0.0)
+    };
+    let hi = if ok as f64 == n {
+        1.0
+    } else {
+        (centre + half).min(1.0)
+    };
+    Some((lo, hi))
 }
 
 /// A success rate with its interval, for the tables: `94.4 % (74.2–99.0 %)`.
@@ -492,6 +503,8 @@ mod tests {
         near(wilson(5, 10).unwrap(), (0.2366, 0.7634));
         assert_eq!(wilson(0, 0), None);
         assert_eq!(wilson(18, 18).unwrap().1, 1.0);
+        assert_eq!(wilson(10, 10).unwrap().1, 1.0);
+        assert_eq!(wilson(0, 7).unwrap().0, 0.0);
         assert_eq!(rate(9, 10), "90.0 % (59.6–98.2 %)");
     }
 
