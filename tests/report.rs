@@ -498,7 +498,10 @@ fn batch_flies_in_parallel_and_reports_bad_missions_in_their_row() {
     // The table (title, rule, a row per run), then a blank line and the success rates.
     let table = md.lines().take_while(|l| !l.is_empty()).count();
     assert_eq!(table, 2 + 6, "{md}");
-    assert!(md.contains("| all | | 6 | 4 | 66.7 % (30.0–90.3 %) |"), "{md}");
+    assert!(
+        md.contains("| all | | 6 | 4 | 66.7 % (30.0–90.3 %) |"),
+        "{md}"
+    );
     assert!(md.starts_with("| mission |"));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("4/6 runs ok"), "{stdout}");
