@@ -411,3 +411,103 @@ fn the_slurm_script_flies_the_robustness_campaign_as_an_array() {
         "{md}"
     );
 }
+
+/// `docs/cluster/k8s_robustness.yaml`'s shard pod runs the campaign of the Slurm script: its
+/// container command (the folded shell line), run with the variables the Job gives pod 0 —
+/// JOB_COMPLETION_INDEX, and QUADPILOT_SHARD_COUNT equal to `completions` — writes the shard the
+/// Slurm script's task 0 of as many tasks writes (same campaign id, same runs), into the
+/// directory the merge Job reads. (No YAML parser is a dependency: the lines are found as text.)
+///
+/// Fails if the manifest's count and completions disagree, if its command does not parse or
+/// flies another campaign than the Slurm script, or if the merge Job reads other directories.
+#[test]
+fn the_kubernetes_job_flies_the_campaign_of_the_slurm_script() {
+    let yaml =
+        std::fs::read_to_string(common::root().join("docs/cluster/k8s_robustness.yaml")).unwrap();
+    let lines: Vec<&str> = yaml.lines().collect();
+    let value_after = |key: &str| -> String {
+        let i = lines
+            .iter()
+            .position(|l| l.trim() == key)
+            .unwrap_or_else(|| panic!("no {key:?}"));
+        let v = lines[i + 1].trim();
+        v.strip_prefix("value: ")
+            .unwrap_or_else(|| panic!("{key:?}: {v:?}"))
+            .trim_matches('"')
+            .to_string()
+    };
+    let completions: usize = lines
+        .iter()
+        .find_map(|l| l.trim().strip_prefix("completions: "))
+        .expect("completions")
+        .parse()
+        .unwrap();
+    let count = value_after("- name: QUADPILOT_SHARD_COUNT");
+    assert_eq!(
+        count,
+        completions.to_string(),
+        "QUADPILOT_SHARD_COUNT ≠ completions"
+    );
+    assert!(yaml.contains("completionMode: Indexed"));
+    // The shard container's folded command: the lines under `- >-`, joined by spaces.
+    let start = lines
+        .iter()
+        .position(|l| l.trim() == "- >-")
+        .expect("a folded command")
+        + 1;
+    let indent = |l: &str| l.len() - l.trim_start().len();
+    let body: Vec<&str> = lines[start..]
+        .iter()
+        .take_while(|l| indent(l) >= indent(lines[start]) && !l.trim().is_empty())
+        .map(|l| l.trim())
+        .collect();
+    let command = body.join(" ");
+    assert!(
+        command.contains("--out /results/robustness/shard-$JOB_COMPLETION_INDEX"),
+        "{command}"
+    );
+    assert!(yaml.contains("quadpilot merge /results/robustness/shard-* --out /results/robustness"));
+
+    let dir = tempfile::tempdir().unwrap();
+    let command = command
+        .replacen(
+            "quadpilot ",
+            &format!("{} ", env!("CARGO_BIN_EXE_quadpilot")),
+            1,
+        )
+        .replace("/results/", &format!("{}/", path(dir.path())));
+    let mut c = std::process::Command::new("sh");
+    c.current_dir(common::root()).args(["-c", &command]);
+    for v in SCHEDULER_VARS {
+        c.env_remove(v);
+    }
+    c.env("JOB_COMPLETION_INDEX", "0")
+        .env("QUADPILOT_SHARD_COUNT", &count);
+    let pod = ran(c, "k8s shard pod 0");
+    assert_eq!(pod.code, Some(0), "{pod:?}");
+
+    let mut c = std::process::Command::new("bash");
+    c.current_dir(common::root())
+        .arg(common::root().join("docs/cluster/slurm_robustness.sbatch"));
+    for v in SCHEDULER_VARS {
+        c.env_remove(v);
+    }
+    let slurm_out = dir.path().join("slurm");
+    c.env("QUADPILOT", env!("CARGO_BIN_EXE_quadpilot"))
+        .env("OUT", &slurm_out)
+        .env_remove("SEEDS")
+        .env("SLURM_ARRAY_TASK_ID", "0")
+        .env("SLURM_ARRAY_TASK_COUNT", &count)
+        .env("SLURM_CPUS_PER_TASK", "2");
+    let task = ran(c, "slurm task 0");
+    assert_eq!(task.code, Some(0), "{task:?}");
+
+    let pod_dir = dir.path().join("robustness/shard-0");
+    let task_dir = slurm_out.join("shard-0");
+    assert_eq!(manifest(&pod_dir), manifest(&task_dir));
+    assert_eq!(manifest(&pod_dir)["shard"], format!("0/{count}"));
+    assert_eq!(
+        runs_without_wall_clock(&pod_dir).len(),
+        runs_without_wall_clock(&task_dir).len()
+    );
+}
