@@ -51,7 +51,7 @@ pub struct BatchArgs {
     /// Parallel runs (default: the number of cores).
     #[arg(long, short = 'j')]
     pub jobs: Option<usize>,
-    /// Directory for batch.csv and batch.md.
+    /// Directory for batch.csv, batch.md and (for `quadpilot merge`) runs.jsonl and shard.json.
     #[arg(long, default_value = "out/batch")]
     pub out: PathBuf,
     /// Fly each run over MAVLink UDP on its own loopback SITL instead of in-process.
