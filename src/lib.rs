@@ -10,6 +10,7 @@ pub mod fence;
 pub mod flight;
 pub mod gcs;
 pub mod geo;
+pub mod identify;
 pub mod mapping;
 pub mod mission;
 pub mod occupancy;

@@ -36,6 +36,8 @@ enum Command {
     Batch(app::batch::BatchArgs),
     /// Speed–accuracy frontier: fly a mission from the lab to the race profile, both objectives.
     Frontier(app::frontier::FrontierArgs),
+    /// Fit the vehicle (mass, motor lag, latency, drag) to a flight log; write a vehicle file.
+    Identify(app::identify::IdentifyArgs),
     /// Serve a mission to ground control stations (the vehicle waits landed for a GCS).
     Serve(app::serve::ServeArgs),
     /// Upload a mission file (mission JSON, QGC .plan or WPL) to a vehicle over MAVLink.
@@ -54,6 +56,7 @@ fn main() -> ExitCode {
         Command::Step(a) => app::step::run(&a, args.quiet),
         Command::Batch(a) => app::batch::run(&a, args.quiet),
         Command::Frontier(a) => app::frontier::run(&a, args.quiet),
+        Command::Identify(a) => app::identify::run(&a),
         Command::Serve(a) => app::serve::serve(&a),
         Command::Upload(a) => app::upload::upload(&a),
         Command::Export(a) => app::upload::export(&a),

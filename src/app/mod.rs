@@ -8,6 +8,7 @@ pub mod batch;
 pub mod error;
 pub mod fly;
 pub mod frontier;
+pub mod identify;
 pub mod orchestrate;
 pub mod plan;
 mod runs;
