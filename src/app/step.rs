@@ -93,6 +93,10 @@ impl StepArgs {
 pub fn run(a: &StepArgs, quiet: bool) -> CliResult {
     a.check()?;
     let vehicle = load_vehicle(&a.vehicle)?;
+    // As `fly` does: the vehicle file's lab (latencies, noise, wind) where no flag says.
+    let mut a = a.clone();
+    a.sim = a.sim.with_vehicle_realism(&vehicle);
+    let a = &a;
     let gains = gains_from(Some(&a.gains), a.kp, a.kd, a.ki)?;
     let control_period = 0.01;
     let latency = if a.no_latency_compensation {
