@@ -24,6 +24,7 @@
 //! No I/O here: [`Samples`] in, [`Fit`] or an [`IdentifyError`] out.
 
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
+use rayon::prelude::*;
 
 /// Unknowns of the linear solve: `k`, the three drags, the trend of `k` over the log, the
 /// initial thrust offset.
@@ -475,17 +476,25 @@ pub fn fit(samples: &Samples, opts: &FitOptions) -> Result<Fit, IdentifyError> {
     }
 
     // Coarse grid, then a finer one around its best cell.
+    // Every cell is independent: spread them over the cores. The best is the smallest
+    // residual, ties to the earlier cell, so the answer does not depend on the thread count.
     let grid = |lat: &[f64], taus: &[f64]| -> (f64, f64, f64) {
-        let mut best = (f64::INFINITY, 0.0, 0.0);
-        for &l in lat {
-            for &tau in taus {
-                let (_, sse) = p.solve(l, tau);
-                if sse < best.0 {
-                    best = (sse, l, tau);
+        let cells: Vec<(f64, f64)> = lat
+            .iter()
+            .flat_map(|&l| taus.iter().map(move |&t| (l, t)))
+            .collect();
+        cells
+            .par_iter()
+            .map(|&(l, tau)| (p.solve(l, tau).1, l, tau))
+            .collect::<Vec<_>>()
+            .into_iter()
+            .fold((f64::INFINITY, 0.0, 0.0), |best, c| {
+                if c.0 < best.0 {
+                    c
+                } else {
+                    best
                 }
-            }
-        }
-        best
+            })
     };
     let steps = |lo: f64, hi: f64, step: f64| -> Vec<f64> {
         let k = ((hi - lo) / step).round() as usize;
@@ -516,9 +525,7 @@ pub fn fit(samples: &Samples, opts: &FitOptions) -> Result<Fit, IdentifyError> {
     // Contrast: how sharply the optimum is defined, each parameter profiled over the other.
     let profile_tau = |l: f64| -> f64 {
         let taus = steps(0.0, opts.max_tau_s, 0.005);
-        taus.iter()
-            .map(|&t| p.solve(l, t).1)
-            .fold(f64::INFINITY, f64::min)
+        grid(&[l], &taus).0
     };
     let lat_off: Vec<f64> = [latency - 0.010, latency + 0.010]
         .into_iter()
@@ -541,12 +548,7 @@ pub fn fit(samples: &Samples, opts: &FitOptions) -> Result<Fit, IdentifyError> {
         .collect();
     let tau_chi2 = (tau_off
         .iter()
-        .map(|&t| {
-            steps(0.0, opts.max_latency_s, 0.002)
-                .iter()
-                .map(|&l| p.solve(l, t).1)
-                .fold(f64::INFINITY, f64::min)
-        })
+        .map(|&t| grid(&steps(0.0, opts.max_latency_s, 0.002), &[t]).0)
         .fold(f64::INFINITY, f64::min)
         - sse)
         / sigma2;

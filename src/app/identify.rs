@@ -350,3 +350,45 @@ fn print_summary(a: &IdentifyArgs, f: &Fit, base: &VehicleParams, mass_scale: f6
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_sent_thrust_is_the_normalised_command_at_the_believed_scale() {
+        // Our log: the demand in newtons is unclamped, the normalised command is what was sent.
+        let newtons = [0.30, 0.40, 0.70, 0.0];
+        let norm = [0.30 / 0.575, 0.40 / 0.575, 1.0, 0.0];
+        let sent = sent_thrust(&newtons, &norm, 99.0);
+        for (s, want) in sent.iter().zip([0.30, 0.40, 0.575, 0.0]) {
+            assert!((s - want).abs() < 1e-12, "{sent:?}");
+        }
+        // One column alone: newtons as they are, or the normalised command × the vehicle's.
+        assert_eq!(sent_thrust(&newtons, &[], 1.0), newtons.to_vec());
+        assert_eq!(sent_thrust(&[], &[0.5], 0.6), vec![0.3]);
+    }
+
+    #[test]
+    fn layouts_are_told_apart_by_the_time_column() {
+        let lab = "time_s, x_m, y_m, z_m, roll_rad, pitch_rad, yaw_rad, cmd_thrust_N\n\
+                   0.0, 1, 2, 3, 0.1, 0, 0, 0.3\n";
+        let (s, layout) = parse_log(lab, 0.575).unwrap();
+        assert_eq!(layout, Layout::Lab);
+        assert_eq!(s.position[0], Vector3::new(1.0, 2.0, 3.0));
+        assert!((s.attitude[0].euler_angles().0 - 0.1).abs() < 1e-12);
+        assert_eq!(s.thrust_n, vec![0.3]);
+        let ours = "t_s,x_m,y_m,z_m,qw_1,qx_1,qy_1,qz_1,thrust_norm_1\n0,0,0,1,1,0,0,0,0.5\n";
+        let (s, layout) = parse_log(ours, 0.6).unwrap();
+        assert_eq!(layout, Layout::Quadpilot);
+        assert_eq!(s.thrust_n, vec![0.3]);
+        let e = parse_log("t_s,x_m,y_m,z_m,qw_1,qx_1,qy_1,qz_1\n", 0.6).unwrap_err();
+        assert!(e.contains("thrust_cmd_N"), "{e}");
+        let e = parse_log(
+            "t_s,x_m,y_m,z_m,qw_1,qx_1,qy_1,qz_1,thrust_norm_1\n0,0,0,1,2,0,0,0,0.5\n",
+            0.6,
+        )
+        .unwrap_err();
+        assert!(e.contains("norm 2.000"), "{e}");
+    }
+}
