@@ -111,6 +111,21 @@ fn secret_vehicles_are_recovered_and_fly_the_same_step() {
         let v = identify_json(&log, &["--out", fitted.to_str().unwrap()]);
         assert_recovered(&v, s);
         assert_eq!(v["layout"], "quadpilot");
+        let mut keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+        keys.sort_unstable();
+        assert_eq!(
+            keys,
+            [
+                "drag",
+                "latency_s",
+                "layout",
+                "mass_kg",
+                "mass_scale",
+                "motor_tau_s",
+                "residuals",
+                "samples"
+            ]
+        );
 
         // The fitted vehicle file flies, and its step is the secret vehicle's. The seed's gains
         // make the step slow enough for the latency and lag to show (the tuned gains' step
@@ -232,6 +247,11 @@ fn the_lab_layout_gives_the_same_figures() {
         &["--vehicle", secret.to_str().unwrap(), "--latency-ms", "20"],
     );
     let ours = identify_json(&log, &[]);
+    let human = run(&["identify", log.to_str().unwrap()]);
+    assert_eq!(human.code, Some(0));
+    for needle in ["mass", "motor time const", "latency", "linear drag", "R²"] {
+        assert!(human.stdout.contains(needle), "{needle}: {}", human.stdout);
+    }
     for euler in [false, true] {
         let lab = tmp.path().join(format!("lab_{euler}.csv"));
         to_lab_layout(&log, &lab, euler);
