@@ -281,6 +281,18 @@ fn merge_refuses_what_is_not_one_campaign_and_bad_shards_are_refused() {
         "cannot merge shards of different campaigns",
     );
     refused(merge(&[a(0), path(dir.path()).into()]), "shard.json");
+    // A crafted manifest claiming 10¹² runs is an error, not an allocation abort.
+    let crafted = shard_dir("c", 0);
+    std::fs::create_dir_all(&crafted).unwrap();
+    let mut m = manifest(&shard_dir("a", 0));
+    m["runs"] = serde_json::json!(1_000_000_000_000u64);
+    std::fs::write(crafted.join("shard.json"), m.to_string()).unwrap();
+    std::fs::copy(
+        shard_dir("a", 0).join("runs.jsonl"),
+        crafted.join("runs.jsonl"),
+    )
+    .unwrap();
+    refused(merge(&[path(&crafted).into()]), "another campaign");
     let whole = merge(&[a(2), a(0), a(1)]);
     assert_eq!(whole.code, Some(0), "{whole:?}");
     assert!(whole.stdout.contains("3/3 runs ok"), "{}", whole.stdout);

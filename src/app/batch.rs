@@ -181,7 +181,14 @@ pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> 
     let mut runs = Vec::new();
     let mut keys = Vec::new();
     for (path, label) in &missions {
-        let content = content_hash(path);
+        // The mission file's bytes and the vehicle it flies (a vehicle file's mass, lag, drag and
+        // lab realism change results as much as the mission does).
+        let vehicle = a
+            .common
+            .load(path)
+            .map(|(_, cfg)| format!("{:?}", cfg.vehicle))
+            .unwrap_or_else(|_| "unloadable".into());
+        let content = format!("{} {}", content_hash(path), short_hash(vehicle.as_bytes()));
         for &case in &case_list {
             for &seed in &seeds {
                 let case_name = case.map_or("-", |c| cases[c].name.as_str());
@@ -204,15 +211,20 @@ pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> 
 /// The first 12 hex digits of the SHA-256 of a file (`unreadable` if it cannot be read: that run
 /// will be an error row).
 fn content_hash(path: &Path) -> String {
-    use sha2::Digest;
     match std::fs::read(path) {
-        Ok(bytes) => sha2::Sha256::digest(&bytes)
-            .iter()
-            .take(6)
-            .map(|b| format!("{b:02x}"))
-            .collect(),
+        Ok(bytes) => short_hash(&bytes),
         Err(_) => "unreadable".into(),
     }
+}
+
+/// The first 12 hex digits of the SHA-256 of `bytes`.
+fn short_hash(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .take(6)
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// One row of the batch table (also a row of `batch.csv`: the field names are its columns).

@@ -186,10 +186,31 @@ impl ShardArgs {
 pub struct Campaign {
     /// The command whose rows these are (`batch`): what `merge` hands them back to.
     pub kind: String,
-    /// Hex of the SHA-256 of the kind, the version, the options and every run's key.
+    /// Hex of the SHA-256 of the kind, the build ([`build_identity`]), the options and every
+    /// run's key.
     pub id: String,
     /// One key per run, in index order: what the run is, said for people and hashed.
     pub keys: Vec<String>,
+}
+
+/// What identifies the code that flies a campaign: the SHA-256 of this executable (read once),
+/// else the package version. The version alone is 0.1.0 across every change of behaviour, so
+/// shards flown by two builds (say before and after a retune) would merge silently; two builds of
+/// the same source may differ too and are then refused — the safe side.
+pub fn build_identity() -> &'static str {
+    static ID: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    ID.get_or_init(|| {
+        use sha2::Digest;
+        std::env::current_exe()
+            .and_then(std::fs::read)
+            .map(|bytes| {
+                sha2::Sha256::digest(&bytes)
+                    .iter()
+                    .map(|b| format!("{b:02x}"))
+                    .collect()
+            })
+            .unwrap_or_else(|_| env!("CARGO_PKG_VERSION").to_string())
+    })
 }
 
 impl Campaign {
@@ -198,7 +219,7 @@ impl Campaign {
     pub fn new(kind: &str, options: &str, keys: Vec<String>) -> Campaign {
         use sha2::Digest;
         let mut h = sha2::Sha256::new();
-        for part in [kind, env!("CARGO_PKG_VERSION"), options] {
+        for part in [kind, build_identity(), options] {
             h.update(part.as_bytes());
             h.update([0u8]);
         }
@@ -310,7 +331,9 @@ pub fn read_shards(dirs: &[PathBuf]) -> Result<Merged, CliError> {
         return Err(CliError::bad("merge: no shard directories given"));
     }
     let mut first: Option<(Manifest, &Path)> = None;
-    let mut slots: Vec<Option<(Record<Value>, &Path)>> = Vec::new();
+    // By index; a map, not a vector of `runs` slots: `runs` is read from a file and may be
+    // anything (a crafted 10¹² must be an error, not an allocation abort).
+    let mut slots: std::collections::BTreeMap<usize, (Record<Value>, &Path)> = Default::default();
     for dir in dirs {
         let manifest_path = dir.join("shard.json");
         let text = std::fs::read_to_string(&manifest_path).map_err(|e| {
@@ -322,10 +345,7 @@ pub fn read_shards(dirs: &[PathBuf]) -> Result<Merged, CliError> {
         let m: Manifest = serde_json::from_str(&text)
             .map_err(|e| CliError::bad(format!("{}: {e}", manifest_path.display())))?;
         match &first {
-            None => {
-                slots = (0..m.runs).map(|_| None).collect();
-                first = Some((m.clone(), dir));
-            }
+            None => first = Some((m.clone(), dir)),
             Some((f, fdir)) if f.kind != m.kind || f.campaign != m.campaign || f.runs != m.runs => {
                 return Err(CliError::bad(format!(
                     "cannot merge shards of different campaigns: {} is {} campaign {} ({} runs), \
@@ -362,15 +382,15 @@ pub fn read_shards(dirs: &[PathBuf]) -> Result<Merged, CliError> {
                     m.campaign
                 )));
             }
-            let slot = slots.get_mut(line.index).ok_or_else(|| {
-                CliError::bad(format!(
+            if line.index >= m.runs {
+                return Err(CliError::bad(format!(
                     "{}: run index {} is outside the campaign's {} runs",
                     at(),
                     line.index,
                     m.runs
-                ))
-            })?;
-            if let Some((_, other)) = slot {
+                )));
+            }
+            if let Some((_, other)) = slots.get(&line.index) {
                 return Err(CliError::bad(format!(
                     "run {} ({}) is in both {} and {}: a shard was merged twice or overlaps another",
                     line.index,
@@ -379,32 +399,36 @@ pub fn read_shards(dirs: &[PathBuf]) -> Result<Merged, CliError> {
                     dir.display()
                 )));
             }
-            *slot = Some((
-                Record {
-                    index: line.index,
-                    key: line.run,
-                    row: line.row,
-                },
-                dir,
-            ));
+            slots.insert(
+                line.index,
+                (
+                    Record {
+                        index: line.index,
+                        key: line.run,
+                        row: line.row,
+                    },
+                    dir,
+                ),
+            );
         }
     }
     let (manifest, _) = first.expect("at least one directory");
-    let missing: Vec<usize> = (0..slots.len()).filter(|&i| slots[i].is_none()).collect();
-    if !missing.is_empty() {
-        let shown: Vec<String> = missing.iter().take(10).map(|i| i.to_string()).collect();
+    let missing = manifest.runs - slots.len();
+    if missing > 0 {
+        let shown: Vec<String> = (0..manifest.runs)
+            .filter(|i| !slots.contains_key(i))
+            .take(10)
+            .map(|i| i.to_string())
+            .collect();
         return Err(CliError::bad(format!(
             "missing {} of the campaign's {} runs (indices {}{}): is a shard missing or unfinished?",
-            missing.len(),
+            missing,
             manifest.runs,
             shown.join(", "),
-            if missing.len() > shown.len() { ", …" } else { "" }
+            if missing > shown.len() { ", …" } else { "" }
         )));
     }
-    let records: Vec<Record<Value>> = slots
-        .into_iter()
-        .map(|s| s.expect("none missing").0)
-        .collect();
+    let records: Vec<Record<Value>> = slots.into_values().map(|(r, _)| r).collect();
     Ok(Merged {
         campaign: Campaign {
             kind: manifest.kind,
