@@ -5,6 +5,7 @@
 //! (framing, frames, units, state, the message codec, the gain table) is in `qp_wire`.
 
 pub mod attitude;
+pub mod controller_gains;
 pub mod dynamics;
 pub mod environment;
 pub mod faults;

@@ -136,6 +136,9 @@ pub struct VehicleParams {
     pub profiles: Profiles,
     /// The range sensor the vehicle carries (simulated only when enabled).
     pub range_sensor: crate::sensor::RangeSensorParams,
+    /// The gains of the autopilot's alternative position controllers on this vehicle (the
+    /// simulator does not read them; [`crate::controller_gains`]).
+    pub controllers: crate::controller_gains::ControllerGains,
 }
 
 /// The flight profiles of a vehicle file: `lab` (the default: accurate, safe for a lab) and
@@ -337,6 +340,7 @@ impl VehicleParams {
             realism: Realism::default(),
             profiles: Profiles::default(),
             range_sensor: crate::sensor::RangeSensorParams::default(),
+            controllers: crate::controller_gains::ControllerGains::default(),
         }
     }
 
@@ -505,6 +509,9 @@ impl VehicleParams {
         if r.wind.iter().any(|w| !w.is_finite()) {
             return Err(field_err("realism.wind", "must be finite"));
         }
+        self.controllers
+            .check()
+            .map_err(|(field, rule)| field_err(&field, &rule))?;
         for (name, p) in [("lab", &self.profiles.lab), ("race", &self.profiles.race)] {
             let f = |k: &str| format!("profiles.{name}.{k}");
             positive(&f("max_speed"), p.max_speed)?;

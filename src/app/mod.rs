@@ -21,7 +21,7 @@ pub use error::{CliError, CliResult};
 pub use fly::FlyArgs;
 pub use sitl::SitlArgs;
 
-use crate::control::{Gains, VehicleBelief};
+use crate::control::{ControllerKind, Gains, VehicleBelief};
 use crate::flight::{self, FlyConfig};
 use crate::mission::{self, Mission};
 use crate::trajectory::{Objective, TimeAllocation};
@@ -38,6 +38,11 @@ pub struct CommonArgs {
     /// `vehicle`, else `crazyflie`.
     #[arg(long)]
     pub vehicle: Option<String>,
+    /// Position controller: se3 (default; geometric SE(3)), pid (cascaded, PX4/CrazyFlie),
+    /// mellinger (Mellinger & Kumar), indi (incremental dynamic inversion on the IMU). Gains:
+    /// `--gains` for se3, the vehicle file's `controllers` for the others.
+    #[arg(long, value_enum, default_value_t = ControllerKind::Se3)]
+    pub controller: ControllerKind,
     /// Controller gain preset: tuned (default), seed (the lab report's hardware gains), aggressive.
     #[arg(long)]
     pub gains: Option<String>,
@@ -102,6 +107,7 @@ impl Default for CommonArgs {
     fn default() -> Self {
         CommonArgs {
             vehicle: None,
+            controller: ControllerKind::Se3,
             gains: None,
             kp: None,
             kd: None,
@@ -153,6 +159,7 @@ impl CommonArgs {
         let cfg = FlyConfig {
             vehicle,
             belief,
+            controller: self.controller,
             gains,
             allocation,
             profile,

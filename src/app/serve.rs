@@ -266,7 +266,8 @@ impl Vehicle {
             mission.start.y,
             mission.world.surface_below(&mission.start),
         );
-        let tuning = Tuning::for_mission(mission, cfg.gains, &home);
+        let mut tuning = Tuning::for_mission(mission, cfg.gains, &home);
+        tuning.controller = cfg.controller;
         let steps = Commander::file_mission(mission);
         let commander = Commander::new(mission, cfg.vehicle.clone(), tuning, home, floor, steps);
         if let Err(e) = commander.check_mission(&Commander::file_mission(mission)) {

@@ -3,7 +3,7 @@
 //! seed's Table I (or as JSON), with `--out` the picture and the CSV.
 
 use super::{ensure_dir, gains_from, load_vehicle, parse_vec3, CliError, CliResult, SimArgs};
-use crate::control::VehicleBelief;
+use crate::control::{ControllerKind, VehicleBelief};
 use crate::report::plot;
 use crate::step_response::{
     fly_step, format_time, seed_table, write_csv, Axis, SeedRow, StepConfig, StepFigure,
@@ -48,7 +48,10 @@ pub struct StepArgs {
     /// Vehicle preset (`crazyflie`, `flightsim`) or a vehicle JSON file.
     #[arg(long, default_value = "crazyflie")]
     pub vehicle: String,
-    /// Controller gain preset: tuned (default), seed, aggressive.
+    /// Position controller: se3 (default), pid, mellinger, indi.
+    #[arg(long, value_enum, default_value_t = ControllerKind::Se3)]
+    pub controller: ControllerKind,
+    /// Controller gain preset (SE(3)): tuned (default), seed, aggressive.
     #[arg(long, default_value = "tuned")]
     pub gains: String,
     /// Override K_p as x,y,z (1/s²).
@@ -107,7 +110,9 @@ pub fn run(a: &StepArgs, quiet: bool) -> CliResult {
         at: a.at,
         settle: a.settle,
         duration: a.duration,
+        controller: a.controller,
         gains,
+        controller_gains: vehicle.controllers,
         belief: VehicleBelief::from_params(&vehicle),
         control_period,
         latency,
@@ -143,6 +148,7 @@ pub fn run(a: &StepArgs, quiet: bool) -> CliResult {
             "axis": a.axis,
             "size_m": a.size,
             "vehicle": vehicle.name,
+            "controller": a.controller,
             "gains": gains,
             "metrics": m,
             "seed_table_i": seed,

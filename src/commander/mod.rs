@@ -66,7 +66,7 @@ pub use planning::{PlanJob, PlanOutcome};
 pub use thread::{spawn, CommanderHandle, CommanderThread, Envelope, LoopConfig};
 pub use tuning::Tuning;
 
-use crate::control::{PositionController, VehicleBelief};
+use crate::control::{Controller, VehicleBelief};
 use crate::fence::Fence;
 use crate::geo::GeoOrigin;
 use crate::mission::Mission;
@@ -359,7 +359,7 @@ pub struct Commander {
     flying: Option<planning::Purpose>,
     vehicle: VehicleParams,
     tuning: Tuning,
-    ctrl: PositionController,
+    ctrl: Controller,
     home: Vector3<f64>,
     armed: bool,
     mode: FlightMode,
@@ -410,8 +410,13 @@ impl Commander {
         // The onboard gains start as the vehicle's own (its file), until it reports them.
         tuning.attitude = vehicle.attitude;
         let map = Arc::new(MapContext::new(mission, &tuning, ground_z));
-        let mut ctrl = PositionController::new(tuning.gains, VehicleBelief::from_params(&vehicle));
-        ctrl.limits.max_tilt = tuning.max_tilt;
+        let mut ctrl = Controller::new(
+            tuning.controller,
+            tuning.gains,
+            &vehicle.controllers,
+            VehicleBelief::from_params(&vehicle),
+        );
+        ctrl.limits_mut().max_tilt = tuning.max_tilt;
         Commander {
             battery: None,
             base_map: map.clone(),
@@ -824,6 +829,12 @@ impl Commander {
     // ---------------------------------------------------------------------------------------
     // The control tick
     // ---------------------------------------------------------------------------------------
+
+    /// The vehicle's latest IMU report, before this tick's [`Self::tick`] (the INDI
+    /// controller measures the achieved acceleration with it).
+    pub fn observe_imu(&mut self, imu: &qp_wire::state::ImuReading) {
+        self.ctrl.observe_imu(imu);
+    }
 
     /// One control tick: the vehicle's state arrived at wall time `now`. Returns the setpoint
     /// to send for this tick.

@@ -181,7 +181,7 @@ fn tuning_is_validated_and_live() {
     let mut t = *c.tuning();
     t.gains.kp.x = 12.0;
     c.handle(Request::Tune(t), WallTime::ZERO).unwrap();
-    assert_eq!(c.ctrl.gains.kp.x, 12.0);
+    assert_eq!(c.ctrl.se3_gains().unwrap().kp.x, 12.0);
     t.max_speed = -1.0;
     assert!(c.handle(Request::Tune(t), WallTime::ZERO).is_err());
     assert_eq!(c.tuning().gains.kp.x, 12.0);

@@ -262,6 +262,9 @@ pub fn spawn(
                     &mut planner,
                     clock,
                 );
+                if let Some(imu) = vehicle.imu() {
+                    commander.observe_imu(&imu);
+                }
                 let out = commander.tick(&state, clock());
                 run_actions(&mut commander, &mut *vehicle);
                 planner.submit(&mut commander);

@@ -3,7 +3,7 @@
 //! vehicle link's parameter service, and the values the vehicle confirms win.
 
 use super::{Action, Commander, Event, Rejection, Severity};
-use crate::control::Gains;
+use crate::control::{ControllerKind, Gains};
 use crate::mission::Mission;
 use crate::vehicle::{GainOutcome, GainReport};
 use nalgebra::Vector3;
@@ -15,6 +15,8 @@ pub const MIN_PLAN_RESOLUTION: f64 = 0.02;
 /// Everything a GCS may tune live (the parameter protocol's table maps onto this).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Tuning {
+    /// The position controller (`QP_CTRL`); switched only while landed and disarmed.
+    pub controller: ControllerKind,
     pub gains: Gains,
     /// Largest commanded tilt, rad.
     pub max_tilt: f64,
@@ -61,6 +63,7 @@ impl Tuning {
     pub fn for_mission(mission: &Mission, gains: Gains, home: &Vector3<f64>) -> Self {
         let (max_speed, max_accel) = crate::flight::prepare::mission_limits(mission);
         Tuning {
+            controller: ControllerKind::Se3,
             gains,
             max_tilt: crate::control::ControlLimits::default().max_tilt,
             max_speed,
@@ -153,6 +156,12 @@ impl Commander {
             crate::flight::prepare::check_fixed_resolution(self.map.world(), r)
                 .map_err(Rejection::Denied)?;
         }
+        if t.controller != self.tuning.controller && self.armed {
+            return Err(Rejection::Temporarily(format!(
+                "controller stays {} while armed: land and disarm to switch to {}",
+                self.tuning.controller, t.controller
+            )));
+        }
         if t.attitude != self.tuning.attitude {
             t.attitude
                 .validate_for(&self.vehicle, qp_sitl::sim::ATTITUDE_DT)
@@ -168,9 +177,18 @@ impl Commander {
         if t.attitude != self.tuning.attitude {
             self.actions.push(Action::SetAttitudeGains(t.attitude));
         }
+        if t.controller != self.ctrl.kind() {
+            self.ctrl = crate::control::Controller::new(
+                t.controller,
+                t.gains,
+                &self.vehicle.controllers,
+                *self.ctrl.belief(),
+            );
+            self.say(Severity::Info, format!("controller {}", t.controller));
+        }
         self.tuning = t;
-        self.ctrl.gains = t.gains;
-        self.ctrl.limits.max_tilt = t.max_tilt;
+        self.ctrl.set_se3_gains(t.gains);
+        self.ctrl.limits_mut().max_tilt = t.max_tilt;
         if replan {
             self.map = std::sync::Arc::new(super::navigator::MapContext::new(
                 &self.map.mission,

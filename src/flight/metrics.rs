@@ -30,6 +30,8 @@ pub struct Metrics {
     /// Fraction of control ticks whose command saturated (thrust clamp or tilt limit).
     pub saturated_fraction: f64,
     pub ending: Ending,
+    /// The position controller (`se3`, `pid`, `mellinger`, `indi`).
+    pub controller: crate::control::ControllerKind,
     /// The profile the trajectory was timed with (`lab`, `race`, or `limits`/`seed`).
     pub profile: String,
     /// What the trajectory minimised (`jerk`, `snap`).
@@ -106,6 +108,7 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
             saturated as f64 / flight.ticks.len() as f64
         },
         ending: flight.ending,
+        controller: flight.controller,
         profile: prep.profile.clone(),
         objective: prep.objective.name().into(),
         peak_thrust_fraction: prep.peaks.thrust_fraction,

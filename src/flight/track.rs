@@ -4,11 +4,11 @@
 //! Why it exists: the same loop flies a prepared mission ([`fly`]: hold the goal until the
 //! vehicle has stopped there), the step and hover tests, over the in-process harness and the
 //! MAVLink UDP vehicle alike. It owns the order of things per tick — state in, prediction over
-//! known latency, SE(3) control, setpoint out — and decides nothing about transport. It reads
+//! known latency, the position controller, setpoint out — and decides nothing about transport. It reads
 //! the wall clock only for the flight's `wall_time_s`.
 
 use super::prepare::Prepared;
-use crate::control::{Gains, PositionController, StatePredictor, VehicleBelief};
+use crate::control::{Controller, ControllerKind, Gains, StatePredictor, VehicleBelief};
 use crate::trajectory::{FlatOutput, Objective, TimeAllocation, Trajectory};
 use crate::vehicle::VehicleLink;
 use nalgebra::Vector3;
@@ -31,6 +31,9 @@ pub struct FlyConfig {
     pub vehicle: VehicleParams,
     /// What the controller believes; `None` = the truth (no model mismatch).
     pub belief: Option<VehicleBelief>,
+    /// The position controller (`--controller`); its gains: `gains` for SE(3), the vehicle
+    /// file's `controllers` for the others.
+    pub controller: ControllerKind,
     pub gains: Gains,
     /// Position-loop rate, Hz.
     pub control_rate_hz: f64,
@@ -65,6 +68,7 @@ impl Default for FlyConfig {
         FlyConfig {
             vehicle: VehicleParams::preset("crazyflie").expect("built-in preset"),
             belief: None,
+            controller: ControllerKind::Se3,
             gains: Gains::tuned(),
             control_rate_hz: 100.0,
             allocation: None,
@@ -153,6 +157,8 @@ pub struct Flight {
     /// What a flight over an unknown or changing map learned and replanned (`None`: the map
     /// was known and the prepared trajectory was flown).
     pub discovery: Option<super::replan::Discovery>,
+    /// The position controller that flew it.
+    pub controller: ControllerKind,
 }
 
 impl Flight {
@@ -287,9 +293,14 @@ pub fn track_with<R: Reference>(
 ) -> anyhow::Result<Flight> {
     let wall = Instant::now();
     let dt = cfg.control_period();
-    let mut ctrl = PositionController::new(cfg.gains, cfg.belief());
+    let mut ctrl = Controller::new(
+        cfg.controller,
+        cfg.gains,
+        &cfg.vehicle.controllers,
+        cfg.belief(),
+    );
     let mut predictor = StatePredictor::new(cfg.latency.mocap + cfg.latency.radio, dt);
-    let mass = ctrl.belief.mass;
+    let mass = ctrl.belief().mass;
 
     vehicle.arm()?;
     let mut ticks = Vec::with_capacity(4096);
@@ -312,6 +323,9 @@ pub fn track_with<R: Reference>(
         } else {
             reference
         };
+        if let Some(imu) = vehicle.imu() {
+            ctrl.observe_imu(&imu);
+        }
         let output = ctrl.update(&predicted, &command_ref, step);
         predictor.record(output.force / mass - Vector3::z() * GRAVITY);
         vehicle.send_target(&output.target, state.time)?;
@@ -341,5 +355,6 @@ pub fn track_with<R: Reference>(
         reached_at: None,
         wall_time_s: wall.elapsed().as_secs_f64(),
         discovery: None,
+        controller: ctrl.kind(),
     })
 }

@@ -15,6 +15,7 @@
 //! BYTEWISE): a REAL32 travels as itself, an INT32's four bytes are copied into the float field.
 
 use crate::commander::Tuning;
+use crate::control::ControllerKind;
 use mavlink::dialects::common as mav;
 use mavlink::types::CharArray;
 use qp_wire::codec::MavMessage;
@@ -91,6 +92,20 @@ pub static PARAMS: &[ParamDef] = &[
     p!("MPC_TKO_SPEED", Real32, 0.05, 3.0, |t| t.climb_speed),
     p!("MPC_XY_VEL_MAX", Real32, 0.05, 5.0, |t| t.max_speed),
     p!("NAV_ACC_RAD", Real32, 0.02, 200.0, |t| t.acceptance_radius),
+    // The position controller (CrazyFlie `stabilizer.controller`): 0 se3, 1 pid, 2 mellinger,
+    // 3 indi (`ControllerKind::ALL`); the commander refuses a switch while armed.
+    ParamDef {
+        name: "QP_CTRL",
+        kind: Kind::Int32,
+        min: 0.0,
+        max: (ControllerKind::ALL.len() - 1) as f64,
+        get: |t: &Tuning| t.controller.index() as f64,
+        set: |t: &mut Tuning, v: f64| {
+            if let Some(k) = ControllerKind::from_index(v.round() as usize) {
+                t.controller = k;
+            }
+        },
+    },
     p!("QP_KD_X", Real32, 0.0, 100.0, |t| t.gains.kd.x),
     p!("QP_KD_Y", Real32, 0.0, 100.0, |t| t.gains.kd.y),
     p!("QP_KD_Z", Real32, 0.0, 100.0, |t| t.gains.kd.z),
@@ -260,6 +275,7 @@ mod tests {
 
     fn tuning() -> Tuning {
         Tuning {
+            controller: ControllerKind::Se3,
             gains: Gains::tuned(),
             max_tilt: 0.7,
             max_speed: 1.0,

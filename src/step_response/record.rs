@@ -3,7 +3,7 @@
 //! (`step_<axis>.csv`, one row per control tick).
 
 use super::{step_metrics, Axis, StepMetrics};
-use crate::control::{Gains, PositionController, StatePredictor, VehicleBelief};
+use crate::control::{Controller, ControllerKind, Gains, StatePredictor, VehicleBelief};
 use crate::report::progress;
 use crate::trajectory::FlatOutput;
 use crate::vehicle::VehicleLink;
@@ -38,7 +38,10 @@ pub struct StepConfig {
     pub at: Vector3<f64>,
     pub settle: f64,
     pub duration: f64,
+    pub controller: ControllerKind,
     pub gains: Gains,
+    /// The other controllers' gains (the vehicle file's `controllers`).
+    pub controller_gains: qp_sitl::controller_gains::ControllerGains,
     pub belief: VehicleBelief,
     pub control_period: f64,
     /// Total latency the controller predicts over (mocap + radio), and the radio part.
@@ -52,7 +55,7 @@ pub fn fly_step(
     quiet: bool,
 ) -> anyhow::Result<StepRecord> {
     let dt = cfg.control_period;
-    let mut ctrl = PositionController::new(cfg.gains, cfg.belief);
+    let mut ctrl = Controller::new(cfg.controller, cfg.gains, &cfg.controller_gains, cfg.belief);
     let mut predictor = StatePredictor::new(cfg.latency.0, dt);
     let mut offset = Vector3::zeros();
     offset[cfg.axis.index()] = cfg.size;
@@ -73,6 +76,9 @@ pub fn fly_step(
         let reference = FlatOutput::hold(reference_at(t_rel), 0.0);
         let command_ref = FlatOutput::hold(reference_at(t_rel + cfg.latency.1), 0.0);
         let predicted = predictor.predict(&state);
+        if let Some(imu) = vehicle.imu() {
+            ctrl.observe_imu(&imu);
+        }
         let out = ctrl.update(&predicted, &command_ref, dt_tick);
         predictor.record(out.force / cfg.belief.mass - Vector3::z() * GRAVITY);
         vehicle.send_target(&out.target, state.time)?;

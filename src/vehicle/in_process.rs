@@ -140,6 +140,22 @@ impl VehicleLink for InProcessVehicle {
         r
     }
 
+    /// The harness's IMU now (what the UDP SITL sends as `HIGHRES_IMU` with this tick's
+    /// state); with [`Self::wire_exact`] its wire image.
+    fn imu(&self) -> Option<qp_wire::state::ImuReading> {
+        let s = self.harness.imu();
+        let r = qp_wire::state::ImuReading {
+            time: self.harness.time(),
+            accel_body: s.accel_body,
+            gyro_body: s.gyro_body,
+        };
+        Some(if self.wire_exact {
+            codec::quantise_imu(&r)
+        } else {
+            r
+        })
+    }
+
     fn battery(&self) -> Option<Battery> {
         let sim = self.harness.sim();
         Some(Battery {

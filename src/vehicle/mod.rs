@@ -83,6 +83,13 @@ pub trait VehicleLink {
         VehicleReport::default()
     }
 
+    /// The vehicle's latest IMU report (`HIGHRES_IMU`: specific force and gyro, body frame);
+    /// `None` on links without one or before the first. What the INDI controller measures
+    /// the achieved acceleration with.
+    fn imu(&self) -> Option<qp_wire::state::ImuReading> {
+        None
+    }
+
     /// The range readings (`DISTANCE_SENSOR`) that arrived since the last call, oldest first;
     /// empty on links without a range sensor. What the autopilot learns its map from: it never
     /// sees the simulator's world.

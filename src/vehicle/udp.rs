@@ -137,6 +137,8 @@ pub struct UdpVehicle {
     param_list_requests: u32,
     /// Range readings decoded and not yet taken (bounded: the oldest go first).
     ranges: std::collections::VecDeque<qp_wire::state::RangeReading>,
+    /// The latest `HIGHRES_IMU`.
+    imu: Option<qp_wire::state::ImuReading>,
 }
 
 /// Range readings a [`UdpVehicle`] keeps for a caller that does not take them.
@@ -197,6 +199,7 @@ impl UdpVehicle {
             .with_model(cfg.stability),
             param_list_requests: 0,
             ranges: std::collections::VecDeque::new(),
+            imu: None,
             param_tx: Vec::new(),
         };
         let deadline = Instant::now() + cfg.connect_timeout;
@@ -422,6 +425,11 @@ impl UdpVehicle {
                     }
                     continue;
                 }
+                MavMessage::HIGHRES_IMU(m) => {
+                    if let Some(r) = codec::imu_from_wire(&m, &mut self.counters) {
+                        self.imu = Some(r);
+                    }
+                }
                 MavMessage::DISTANCE_SENSOR(d) => {
                     if let Some(r) = codec::range_from_wire(&d, &mut self.counters) {
                         if self.ranges.len() == MAX_PENDING_RANGES {
@@ -571,6 +579,10 @@ impl VehicleLink for UdpVehicle {
             armed: Some(self.armed),
             texts: self.take_status_texts(),
         }
+    }
+
+    fn imu(&self) -> Option<qp_wire::state::ImuReading> {
+        self.imu
     }
 
     fn take_ranges(&mut self) -> Vec<qp_wire::state::RangeReading> {

@@ -79,3 +79,15 @@ impl RangeReading {
         self.direction * Vector3::x()
     }
 }
+
+/// What the vehicle's IMU reported (`HIGHRES_IMU`): what an accelerometer and a gyro measure,
+/// in the FLU body frame. The autopilot's INDI controller works from the specific force.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuReading {
+    /// The vehicle's time stamp of the message.
+    pub time: SimTime,
+    /// Specific force (non-gravitational acceleration), body FLU, m/s²: +9.81 on z at hover.
+    pub accel_body: Vector3<f64>,
+    /// Angular velocity, body FLU, rad/s.
+    pub gyro_body: Vector3<f64>,
+}

@@ -3,8 +3,9 @@
 //! Up, per control tick, one datagram: `LOCAL_POSITION_NED` + `ATTITUDE_QUATERNION` +
 //! `ACTUATOR_OUTPUT_STATUS` (rotor speeds, rad/s) of the same tick (the 100 Hz mocap stream,
 //! `time_boot_ms` = the tick), plus whatever is due on the simulated-time schedule: `HEARTBEAT`
-//! 1 Hz, `HIGHRES_IMU` 50 Hz, `SYS_STATUS` 2 Hz, `BATTERY_STATUS` and `EXTENDED_SYS_STATE` 1 Hz,
-//! and `STATUSTEXT` for watchdog and lockstep events. Down: `SET_ATTITUDE_TARGET` and
+//! 1 Hz, `HIGHRES_IMU` 100 Hz (every tick at the default rate: the autopilot's INDI controller
+//! flies on it), `SYS_STATUS` 2 Hz, `BATTERY_STATUS` and `EXTENDED_SYS_STATE` 1 Hz, and
+//! `STATUSTEXT` for watchdog and lockstep events. Down: `SET_ATTITUDE_TARGET` and
 //! `COMMAND_LONG` arm/disarm (`MAV_CMD_COMPONENT_ARM_DISARM`), answered by `COMMAND_ACK`. Replies
 //! go to the last peer that sent a valid frame; nothing is sent before a peer has talked.
 //!
@@ -122,7 +123,7 @@ impl Default for StreamRates {
     fn default() -> Self {
         StreamRates {
             heartbeat: 1.0,
-            highres_imu: 50.0,
+            highres_imu: 100.0,
             sys_status: 2.0,
             battery_status: 1.0,
             extended_sys_state: 1.0,

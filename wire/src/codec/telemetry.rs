@@ -6,7 +6,7 @@ use crate::frames::{
     body_rotation_flu_frd, enu_flu_to_ned_frd, enu_to_ned, flu_to_frd, frd_to_flu,
     ned_frd_to_enu_flu, ned_quat_from_wire, ned_quat_to_wire, ned_to_enu, Frd, Ned, NedQuat,
 };
-use crate::state::{RangeReading, VehicleState};
+use crate::state::{ImuReading, RangeReading, VehicleState};
 use crate::units::SimTime;
 use mavlink::dialects::common as mav;
 use nalgebra::Vector3;
@@ -118,6 +118,38 @@ pub fn highres_imu(
             | F::HIGHRES_IMU_UPDATED_TEMPERATURE,
         id: 0,
     }
+}
+
+/// The autopilot's reading of a `HIGHRES_IMU` (FRD in, FLU out). `None` (and counted as a
+/// rejected state) if the accelerometer or gyro fields are not all updated and finite.
+pub fn imu_from_wire(m: &mav::HIGHRES_IMU_DATA, counters: &mut Counters) -> Option<ImuReading> {
+    use mav::HighresImuUpdatedFlags as F;
+    let needed = F::HIGHRES_IMU_UPDATED_XACC
+        | F::HIGHRES_IMU_UPDATED_YACC
+        | F::HIGHRES_IMU_UPDATED_ZACC
+        | F::HIGHRES_IMU_UPDATED_XGYRO
+        | F::HIGHRES_IMU_UPDATED_YGYRO
+        | F::HIGHRES_IMU_UPDATED_ZGYRO;
+    let v = |a: f32, b: f32, c: f32| Vector3::new(a as f64, b as f64, c as f64);
+    let acc = v(m.xacc, m.yacc, m.zacc);
+    let gyro = v(m.xgyro, m.ygyro, m.zgyro);
+    if !m.fields_updated.contains(needed) || !acc.iter().chain(gyro.iter()).all(|x| x.is_finite()) {
+        counters.state_rejected += 1;
+        return None;
+    }
+    Some(ImuReading {
+        time: SimTime(m.time_usec as f64 / 1e6),
+        accel_body: frd_to_flu(&Frd(acc)),
+        gyro_body: frd_to_flu(&Frd(gyro)),
+    })
+}
+
+/// The f32 wire image of an IMU reading (what the autopilot decodes from [`highres_imu`]).
+pub fn quantise_imu(r: &ImuReading) -> ImuReading {
+    let m = highres_imu(r.time, &r.accel_body, &r.gyro_body);
+    let mut out = imu_from_wire(&m, &mut Counters::default()).unwrap_or(*r);
+    out.time = r.time;
+    out
 }
 
 /// A 1-cell LiPo: `voltage` in volts, `remaining` in `[0, 1]`.

@@ -13,144 +13,11 @@
 //!
 //! Pure: no I/O, no clock. The caller passes `dt`.
 
+use super::{ControlLimits, ControlOutput, Gains, VehicleBelief};
 use crate::trajectory::FlatOutput;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use qp_wire::units::GRAVITY;
 use qp_wire::{AttitudeTarget, Newtons, NormThrust, VehicleState};
-use serde::{Deserialize, Serialize};
-
-/// Position-loop gains, per axis (x, y, z in ENU).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Gains {
-    /// Proportional, 1/s².
-    pub kp: Vector3<f64>,
-    /// Derivative, 1/s.
-    pub kd: Vector3<f64>,
-    /// Integral, 1/s³. Zero disables the integrator.
-    pub ki: Vector3<f64>,
-    /// Anti-windup: the largest acceleration the integrator may contribute per axis, m/s².
-    pub integral_limit: Vector3<f64>,
-}
-
-impl Gains {
-    /// Tuned for the SITL CrazyFlie (motor lag 60 ms, 500 Hz attitude loop, 100 Hz position
-    /// loop): PD critically damped (ζ ≈ 1) at 5 rad/s horizontally and 5.5 rad/s in z, plus an
-    /// integrator whose slowest closed-loop poles sit near 1.5 rad/s (s³ + K_d s² + K_p s + K_i),
-    /// fast enough to remove a 20 % mass error within 3 s. Measured on the maze (in-process,
-    /// `crazyflie` preset): K_p 12 / K_d 6 / K_i 4 gave 1.20 cm RMS, 2.83 cm max; K_p 25 / K_d 10
-    /// with K_i 4 gave 0.66 / 1.22 cm; with these K_i 0.43 / 1.21 cm, and with +20 % mass
-    /// 1.10 / 5.15 cm (K_i 4: 2.15 / 5.84 cm).
-    pub fn tuned() -> Self {
-        Gains {
-            kp: Vector3::new(25.0, 25.0, 30.0),
-            kd: Vector3::new(10.0, 10.0, 11.0),
-            ki: Vector3::new(20.0, 20.0, 40.0),
-            integral_limit: Vector3::new(2.0, 2.0, 4.0),
-        }
-    }
-
-    /// The seed report's final hardware gains: K_p = [1.8, 1.8, 2.5], K_d = [4, 4, 3], no
-    /// integral (they used a hand-made z offset instead).
-    pub fn seed_hardware() -> Self {
-        Gains {
-            kp: Vector3::new(1.8, 1.8, 2.5),
-            kd: Vector3::new(4.0, 4.0, 3.0),
-            ki: Vector3::zeros(),
-            integral_limit: Vector3::zeros(),
-        }
-    }
-
-    /// Aggressive gains of the kind the seed team started with in simulation (the ones that
-    /// saturated and went unstable in the lab with delay).
-    pub fn aggressive() -> Self {
-        Gains {
-            kp: Vector3::new(60.0, 60.0, 60.0),
-            kd: Vector3::new(14.0, 14.0, 14.0),
-            ki: Vector3::zeros(),
-            integral_limit: Vector3::zeros(),
-        }
-    }
-
-    /// Look a preset up by name: `tuned` (default), `seed`, `aggressive`.
-    pub fn preset(name: &str) -> Option<Self> {
-        match name {
-            "tuned" | "default" | "sim" => Some(Self::tuned()),
-            "seed" | "seed_hardware" | "hardware" => Some(Self::seed_hardware()),
-            "aggressive" => Some(Self::aggressive()),
-            _ => None,
-        }
-    }
-
-    pub const PRESETS: &'static [&'static str] = &["tuned", "seed", "aggressive"];
-}
-
-impl Default for Gains {
-    fn default() -> Self {
-        Self::tuned()
-    }
-}
-
-/// What the controller believes about the vehicle. May differ from the simulated truth; that
-/// difference is the seed's "model mismatch".
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct VehicleBelief {
-    /// kg.
-    pub mass: f64,
-    /// Collective thrust at normalised thrust 1.
-    pub max_thrust: Newtons,
-    /// Linear drag on the body-frame velocity, N/(m/s) (the vehicle file's): the controller
-    /// feeds forward the drag of the reference's velocity.
-    #[serde(default)]
-    pub linear_drag: [f64; 3],
-}
-
-impl VehicleBelief {
-    pub fn from_params(p: &qp_sitl::params::VehicleParams) -> Self {
-        VehicleBelief {
-            mass: p.mass,
-            max_thrust: p.max_thrust(),
-            linear_drag: p.linear_drag,
-        }
-    }
-}
-
-/// Limits the controller enforces on its own commands.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ControlLimits {
-    /// Largest commanded tilt of b3 from vertical, radians.
-    pub max_tilt: f64,
-    /// Smallest commanded vertical force as a fraction of weight (never command free fall).
-    pub min_lift_fraction: f64,
-    /// Conditional integration: an axis integrates only while its position error is within this
-    /// band, m. Large transients (a step, a reposition) are the PD loop's job; integrating them
-    /// only winds the integrator up and overshoots. Model mismatch produces errors of a few cm,
-    /// well inside the band.
-    pub integral_zone: f64,
-}
-
-impl Default for ControlLimits {
-    fn default() -> Self {
-        ControlLimits {
-            max_tilt: 40f64.to_radians(),
-            min_lift_fraction: 0.2,
-            integral_zone: 0.1,
-        }
-    }
-}
-
-/// One controller output, with the intermediate quantities worth logging.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ControlOutput {
-    pub target: AttitudeTarget,
-    /// Desired force, ENU, newtons (after tilt limiting).
-    pub force: Vector3<f64>,
-    /// Commanded collective thrust before normalisation and clamping.
-    pub thrust: Newtons,
-    /// True when the normalised thrust had to be clamped or the tilt limited.
-    pub saturated: bool,
-    /// The integrator's current contribution to the commanded acceleration, m/s².
-    pub integral_accel: Vector3<f64>,
-}
 
 /// The SE(3) position controller with integral action.
 #[derive(Debug, Clone)]
@@ -296,6 +163,7 @@ mod tests {
             mass: 0.03,
             max_thrust: Newtons(0.575),
             linear_drag: [0.0; 3],
+            motor_time_constant: 0.0,
         }
     }
 
@@ -381,109 +249,6 @@ mod tests {
     }
 }
 
-/// Latency compensation: predict the vehicle state over a known delay from the measured (old)
-/// state and the accelerations the controller commanded since it was measured.
-///
-/// With motion-capture latency `d_m` the state is `d_m` old when it arrives; with radio latency
-/// `d_r` a command acts `d_r` after it is sent. The controller should act on the state at
-/// `t + d_r` from a measurement of `t − d_m`: the commands that shape that interval are the last
-/// `(d_m + d_r) / dt` ones. Position and velocity are integrated through those commanded
-/// accelerations (exact for piecewise-constant acceleration); attitude is rotated by the measured
-/// body rates. With zero delay it is the identity.
-#[derive(Debug, Clone)]
-pub struct StatePredictor {
-    /// Total delay to predict over, s.
-    pub horizon: f64,
-    dt: f64,
-    history: std::collections::VecDeque<Vector3<f64>>,
-}
-
-impl StatePredictor {
-    pub fn new(horizon: f64, dt: f64) -> Self {
-        StatePredictor {
-            horizon: horizon.max(0.0),
-            dt,
-            history: std::collections::VecDeque::new(),
-        }
-    }
-
-    fn steps(&self) -> usize {
-        if self.dt > 0.0 {
-            (self.horizon / self.dt).round() as usize
-        } else {
-            0
-        }
-    }
-
-    /// Remember the acceleration just commanded (F_des/m − g e3).
-    pub fn record(&mut self, commanded_accel: Vector3<f64>) {
-        let n = self.steps();
-        if n == 0 {
-            return;
-        }
-        self.history.push_back(commanded_accel);
-        while self.history.len() > n {
-            self.history.pop_front();
-        }
-    }
-
-    /// The predicted state `horizon` seconds after `measured`.
-    pub fn predict(&self, measured: &VehicleState) -> VehicleState {
-        let n = self.steps();
-        if n == 0 {
-            return *measured;
-        }
-        let mut p = measured.position;
-        let mut v = measured.velocity;
-        // Before the history fills (start of flight) assume the missing commands were hover.
-        let missing = n.saturating_sub(self.history.len());
-        let zeros = std::iter::repeat_n(Vector3::zeros(), missing);
-        for a in zeros.chain(self.history.iter().copied()) {
-            p += v * self.dt + a * (0.5 * self.dt * self.dt);
-            v += a * self.dt;
-        }
-        let h = n as f64 * self.dt;
-        let attitude =
-            measured.attitude * UnitQuaternion::from_scaled_axis(measured.body_rates * h);
-        VehicleState {
-            position: p,
-            velocity: v,
-            attitude,
-            ..*measured
-        }
-    }
-}
-
-#[cfg(test)]
-mod predictor_tests {
-    use super::*;
-
-    #[test]
-    fn zero_horizon_is_identity() {
-        let p = StatePredictor::new(0.0, 0.01);
-        let mut s = VehicleState::at_rest(Vector3::new(1.0, 2.0, 3.0));
-        s.velocity = Vector3::new(1.0, 0.0, 0.0);
-        assert_eq!(p.predict(&s), s);
-    }
-
-    #[test]
-    fn constant_acceleration_is_exact() {
-        let dt = 0.01;
-        let mut p = StatePredictor::new(0.04, dt);
-        let a = Vector3::new(0.5, -1.0, 2.0);
-        for _ in 0..10 {
-            p.record(a);
-        }
-        let mut s = VehicleState::at_rest(Vector3::zeros());
-        s.velocity = Vector3::new(1.0, 0.0, 0.0);
-        let out = p.predict(&s);
-        let h = 0.04;
-        let want = s.velocity * h + a * (0.5 * h * h);
-        assert!((out.position - want).norm() < 1e-12, "{}", out.position);
-        assert!((out.velocity - (s.velocity + a * h)).norm() < 1e-12);
-    }
-}
-
 #[cfg(test)]
 mod integral_zone_tests {
     use super::*;
@@ -494,6 +259,7 @@ mod integral_zone_tests {
             mass: 0.03,
             max_thrust: Newtons(0.575),
             linear_drag: [0.0; 3],
+            motor_time_constant: 0.0,
         };
         let mut c = PositionController::new(Gains::tuned(), belief);
         let s = VehicleState::at_rest(Vector3::zeros());
