@@ -17,10 +17,8 @@
 //! first) and the controller is a PD with feed-forward. Attitude, thrust projection and
 //! jerk feed-forward are the SE(3) controller's.
 
-use super::{
-    attitude_for, jerk_rates, limit_acceleration, normalise_thrust, target, ControlLimits,
-    ControlOutput, VehicleBelief,
-};
+use super::common::{attitude_for, jerk_rates, limit_acceleration, normalise_thrust, target};
+use super::{ControlLimits, ControlOutput, VehicleBelief};
 use crate::trajectory::FlatOutput;
 use nalgebra::Vector3;
 use qp_sitl::controller_gains::IndiGains;

@@ -13,10 +13,10 @@
 //! (e_r = r_T − r, e_v = ṙ_T − ṙ, as the firmware.) The setpoint carries R_des, ω_cmd and u1.
 //! The drag of the reference velocity is fed forward as in the SE(3) controller.
 
-use super::{
+use super::common::{
     attitude_for, drag_feed_forward, jerk_rates, limit_acceleration, normalise_thrust, target,
-    ControlLimits, ControlOutput, VehicleBelief,
 };
+use super::{ControlLimits, ControlOutput, VehicleBelief};
 use crate::trajectory::FlatOutput;
 use nalgebra::{Rotation3, Vector3};
 use qp_sitl::controller_gains::MellingerGains;

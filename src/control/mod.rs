@@ -14,19 +14,18 @@
 //! [`Gains`] are the SE(3) controller's (`--gains`, `QP_KP_*`); the others' gains come from the
 //! vehicle file's `"controllers"` key ([`qp_sitl::controller_gains`]). Pure: no I/O, no clock.
 
+mod common;
 pub mod indi;
 pub mod mellinger;
 pub mod pid;
 pub mod se3;
+mod select;
 
 pub use se3::PositionController;
+pub use select::{Controller, ControllerKind};
 
-use crate::trajectory::FlatOutput;
-use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
-use qp_sitl::controller_gains::ControllerGains;
-use qp_wire::state::ImuReading;
-use qp_wire::units::GRAVITY;
-use qp_wire::{AttitudeTarget, Newtons, NormThrust, VehicleState};
+use nalgebra::{UnitQuaternion, Vector3};
+use qp_wire::{AttitudeTarget, Newtons, VehicleState};
 use serde::{Deserialize, Serialize};
 
 /// Position-loop gains, per axis (x, y, z in ENU).
@@ -167,6 +166,104 @@ pub struct ControlOutput {
     pub integral_accel: Vector3<f64>,
 }
 
+// The SE(3) controller's tests stay here, where they were before the split into files.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trajectory::FlatOutput;
+    use qp_wire::units::GRAVITY;
+
+    fn belief() -> VehicleBelief {
+        VehicleBelief {
+            mass: 0.03,
+            max_thrust: Newtons(0.575),
+            linear_drag: [0.0; 3],
+            motor_time_constant: 0.0,
+        }
+    }
+
+    fn hold(p: Vector3<f64>) -> FlatOutput {
+        FlatOutput {
+            pos: p,
+            vel: Vector3::zeros(),
+            acc: Vector3::zeros(),
+            jerk: Vector3::zeros(),
+            snap: Vector3::zeros(),
+            yaw: 0.0,
+            yaw_rate: 0.0,
+        }
+    }
+
+    #[test]
+    fn hover_command_is_weight_and_level() {
+        let mut c = PositionController::new(Gains::tuned(), belief());
+        let s = VehicleState::at_rest(Vector3::new(1.0, 2.0, 1.0));
+        let out = c.update(&s, &hold(s.position), 0.01);
+        assert!((out.thrust.0 - 0.03 * GRAVITY).abs() < 1e-12);
+        assert!((out.target.thrust.0 - 0.03 * GRAVITY / 0.575).abs() < 1e-12);
+        assert!(out.target.attitude.unwrap().angle() < 1e-12);
+        assert!(!out.saturated);
+    }
+
+    #[test]
+    fn position_error_tilts_toward_the_target() {
+        let mut c = PositionController::new(Gains::tuned(), belief());
+        let s = VehicleState::at_rest(Vector3::zeros());
+        let out = c.update(&s, &hold(Vector3::new(0.1, 0.0, 0.0)), 0.01);
+        let b3 = out.target.attitude.unwrap() * Vector3::z();
+        assert!(b3.x > 0.0 && b3.y.abs() < 1e-12);
+    }
+
+    #[test]
+    fn tilt_is_limited_and_flagged() {
+        let mut c = PositionController::new(Gains::tuned(), belief());
+        let s = VehicleState::at_rest(Vector3::zeros());
+        let out = c.update(&s, &hold(Vector3::new(100.0, 0.0, 0.0)), 0.01);
+        let b3 = out.target.attitude.unwrap() * Vector3::z();
+        let tilt = b3.z.acos();
+        assert!((tilt - c.limits.max_tilt).abs() < 1e-9, "{tilt}");
+        assert!(out.saturated);
+    }
+
+    #[test]
+    fn integrator_winds_and_is_clamped() {
+        let g = Gains::tuned();
+        let mut c = PositionController::new(g, belief());
+        let s = VehicleState::at_rest(Vector3::new(0.0, 0.0, 0.9));
+        for _ in 0..100_000 {
+            c.update(&s, &hold(Vector3::new(0.0, 0.0, 1.0)), 0.01);
+        }
+        let ia = g.ki.component_mul(&c.integral());
+        assert!((ia.z + g.integral_limit.z).abs() < 1e-9, "{ia}");
+        c.reset();
+        assert_eq!(c.integral(), Vector3::zeros());
+    }
+
+    #[test]
+    fn yaw_reference_is_followed() {
+        let mut c = PositionController::new(Gains::tuned(), belief());
+        let s = VehicleState::at_rest(Vector3::zeros());
+        let mut r = hold(Vector3::zeros());
+        r.yaw = 0.7;
+        let out = c.update(&s, &r, 0.01);
+        let (_, _, yaw) = out.target.attitude.unwrap().euler_angles();
+        assert!((yaw - 0.7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn jerk_feed_forward_has_the_right_sign() {
+        // Jerk +x at hover: b3 must start tipping toward +x, i.e. a positive pitch rate about
+        // body y (FLU: +y rotation tips z toward +x).
+        let mut c = PositionController::new(Gains::tuned(), belief());
+        let s = VehicleState::at_rest(Vector3::zeros());
+        let mut r = hold(Vector3::zeros());
+        r.jerk = Vector3::new(1.0, 0.0, 0.0);
+        let w = c.update(&s, &r, 0.01).target.body_rates.unwrap();
+        assert!(w.y > 0.0 && w.x.abs() < 1e-12, "{w}");
+        assert!((w.y - 1.0 / GRAVITY).abs() < 1e-9);
+    }
+}
+
 /// Latency compensation: predict the vehicle state over a known delay from the measured (old)
 /// state and the accelerations the controller commanded since it was measured.
 ///
@@ -270,257 +367,10 @@ mod predictor_tests {
     }
 }
 
-/// Which position controller flies (`--controller`, GCS `QP_CTRL` = its index in [`Self::ALL`]).
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum ControllerKind {
-    /// Geometric SE(3) with integral (Lee et al.): the default.
-    #[default]
-    Se3,
-    /// Cascaded PID (PX4 mc_pos_control, CrazyFlie position_controller_pid).
-    Pid,
-    /// Mellinger & Kumar 2011 (CrazyFlie controller_mellinger).
-    Mellinger,
-    /// Incremental nonlinear dynamic inversion on acceleration, from the IMU.
-    Indi,
-}
-
-impl ControllerKind {
-    /// Every controller, in `QP_CTRL` order.
-    pub const ALL: [ControllerKind; 4] = [
-        ControllerKind::Se3,
-        ControllerKind::Pid,
-        ControllerKind::Mellinger,
-        ControllerKind::Indi,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            ControllerKind::Se3 => "se3",
-            ControllerKind::Pid => "pid",
-            ControllerKind::Mellinger => "mellinger",
-            ControllerKind::Indi => "indi",
-        }
-    }
-
-    /// The `QP_CTRL` value.
-    pub fn index(self) -> usize {
-        Self::ALL.iter().position(|k| *k == self).expect("in ALL")
-    }
-
-    pub fn from_index(i: usize) -> Option<Self> {
-        Self::ALL.get(i).copied()
-    }
-}
-
-impl std::fmt::Display for ControllerKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for ControllerKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| {
-                let known: Vec<_> = Self::ALL.iter().map(|k| k.name()).collect();
-                format!("unknown controller {s:?} (known: {})", known.join(", "))
-            })
-    }
-}
-
-/// One position controller of any kind: the flight loop, the commander and the step test
-/// drive it through the same calls.
-#[derive(Debug, Clone)]
-pub enum Controller {
-    Se3(PositionController),
-    Pid(pid::PidController),
-    Mellinger(mellinger::MellingerController),
-    Indi(indi::IndiController),
-}
-
-impl Controller {
-    /// A `kind` controller: SE(3) with `se3` gains, the others with the vehicle file's.
-    pub fn new(
-        kind: ControllerKind,
-        se3: Gains,
-        file: &ControllerGains,
-        belief: VehicleBelief,
-    ) -> Self {
-        match kind {
-            ControllerKind::Se3 => Controller::Se3(PositionController::new(se3, belief)),
-            ControllerKind::Pid => Controller::Pid(pid::PidController::new(file.pid, belief)),
-            ControllerKind::Mellinger => {
-                Controller::Mellinger(mellinger::MellingerController::new(file.mellinger, belief))
-            }
-            ControllerKind::Indi => Controller::Indi(indi::IndiController::new(file.indi, belief)),
-        }
-    }
-
-    pub fn kind(&self) -> ControllerKind {
-        match self {
-            Controller::Se3(_) => ControllerKind::Se3,
-            Controller::Pid(_) => ControllerKind::Pid,
-            Controller::Mellinger(_) => ControllerKind::Mellinger,
-            Controller::Indi(_) => ControllerKind::Indi,
-        }
-    }
-
-    /// The attitude/thrust setpoint for `state` tracking `reference`; `dt` is the time since
-    /// the previous call.
-    pub fn update(
-        &mut self,
-        state: &VehicleState,
-        reference: &FlatOutput,
-        dt: f64,
-    ) -> ControlOutput {
-        match self {
-            Controller::Se3(c) => c.update(state, reference, dt),
-            Controller::Pid(c) => c.update(state, reference, dt),
-            Controller::Mellinger(c) => c.update(state, reference, dt),
-            Controller::Indi(c) => c.update(state, reference, dt),
-        }
-    }
-
-    /// The vehicle's latest IMU report, before [`Self::update`] (only INDI uses it).
-    pub fn observe_imu(&mut self, imu: &ImuReading) {
-        if let Controller::Indi(c) = self {
-            c.observe_imu(imu);
-        }
-    }
-
-    /// Forget integrators and filters (e.g. on a mode change).
-    pub fn reset(&mut self) {
-        match self {
-            Controller::Se3(c) => c.reset(),
-            Controller::Pid(c) => c.reset(),
-            Controller::Mellinger(c) => c.reset(),
-            Controller::Indi(c) => c.reset(),
-        }
-    }
-
-    pub fn belief(&self) -> &VehicleBelief {
-        match self {
-            Controller::Se3(c) => &c.belief,
-            Controller::Pid(c) => &c.belief,
-            Controller::Mellinger(c) => &c.belief,
-            Controller::Indi(c) => &c.belief,
-        }
-    }
-
-    pub fn limits_mut(&mut self) -> &mut ControlLimits {
-        match self {
-            Controller::Se3(c) => &mut c.limits,
-            Controller::Pid(c) => &mut c.limits,
-            Controller::Mellinger(c) => &mut c.limits,
-            Controller::Indi(c) => &mut c.limits,
-        }
-    }
-
-    /// The SE(3) gains, when this is the SE(3) controller.
-    pub fn se3_gains(&self) -> Option<&Gains> {
-        match self {
-            Controller::Se3(c) => Some(&c.gains),
-            _ => None,
-        }
-    }
-
-    /// New SE(3) gains (ignored by the other controllers, whose gains are the vehicle file's).
-    pub fn set_se3_gains(&mut self, gains: Gains) {
-        if let Controller::Se3(c) = self {
-            c.gains = gains;
-        }
-    }
-}
-
-/// The drag of the reference's velocity as an acceleration, in the body frame of the measured
-/// attitude (what the vehicle file says of its drag): the feed-forward every controller but
-/// INDI (which measures it) adds.
-pub(crate) fn drag_feed_forward(
-    belief: &VehicleBelief,
-    attitude: &UnitQuaternion<f64>,
-    vel_ref: &Vector3<f64>,
-) -> Vector3<f64> {
-    let drag = Vector3::from(belief.linear_drag);
-    attitude * drag.component_mul(&(attitude.inverse() * vel_ref)) / belief.mass
-}
-
-/// The tilt and minimum-lift limits on a desired acceleration (ENU, without gravity): keep the
-/// vertical component (altitude first), shrink the horizontal one. Returns the limited
-/// acceleration and whether a limit acted.
-pub(crate) fn limit_acceleration(a: Vector3<f64>, limits: &ControlLimits) -> (Vector3<f64>, bool) {
-    let mut saturated = false;
-    let min_fz = limits.min_lift_fraction * GRAVITY;
-    let mut fz = a.z + GRAVITY;
-    if fz < min_fz {
-        fz = min_fz;
-        saturated = true;
-    }
-    let horiz = Vector3::new(a.x, a.y, 0.0);
-    let max_h = fz * limits.max_tilt.tan();
-    let h = horiz.norm();
-    let horiz = if h > max_h {
-        saturated = true;
-        horiz * (max_h / h)
-    } else {
-        horiz
-    };
-    (Vector3::new(horiz.x, horiz.y, fz - GRAVITY), saturated)
-}
-
-/// The desired rotation with b3 along `force` and b1 toward the heading `yaw` (Lee et al.,
-/// Mellinger & Kumar: b2 = b3 × x_C normalised, b1 = b2 × b3).
-pub(crate) fn attitude_for(force: &Vector3<f64>, yaw: f64) -> Rotation3<f64> {
-    let b3 = force.normalize();
-    let b1_c = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
-    let b2 = b3.cross(&b1_c).normalize();
-    let b1 = b2.cross(&b3);
-    Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[b1, b2, b3]))
-}
-
-/// Feed-forward body rates from the reference jerk (differential flatness, Mellinger & Kumar
-/// 2011): h_ω = (j − (b3·j) b3)/c, ω = (−h_ω·b2, h_ω·b1, ψ̇ b3·e3).
-pub(crate) fn jerk_rates(
-    r_des: &Rotation3<f64>,
-    force: &Vector3<f64>,
-    mass: f64,
-    reference: &FlatOutput,
-) -> Vector3<f64> {
-    let m = r_des.matrix();
-    let (b1, b2, b3) = (m.column(0), m.column(1), m.column(2));
-    let c = force.norm() / mass;
-    let j = reference.jerk;
-    let h_w = (j - b3 * b3.dot(&j)) / c;
-    Vector3::new(-h_w.dot(&b2), h_w.dot(&b1), reference.yaw_rate * b3.z)
-}
-
-/// Normalised thrust for a collective force of `newtons`, clamped; `true` when it clamped.
-pub(crate) fn normalise_thrust(newtons: f64, belief: &VehicleBelief) -> (NormThrust, bool) {
-    let u = newtons / belief.max_thrust.0;
-    (NormThrust(u).clamped(), u > 1.0 || u <= 0.0)
-}
-
-/// The target of an attitude, feed-forward rates and normalised thrust.
-pub(crate) fn target(
-    r_des: &Rotation3<f64>,
-    body_rates: Vector3<f64>,
-    thrust: NormThrust,
-) -> AttitudeTarget {
-    AttitudeTarget {
-        attitude: Some(UnitQuaternion::from_rotation_matrix(r_des)),
-        body_rates: Some(body_rates),
-        thrust,
-    }
-}
-
 #[cfg(test)]
 pub(crate) mod test_support {
     use super::*;
+    use crate::trajectory::FlatOutput;
 
     pub fn belief() -> VehicleBelief {
         VehicleBelief {
@@ -537,35 +387,27 @@ pub(crate) mod test_support {
 }
 
 #[cfg(test)]
-mod kind_tests {
+mod integral_zone_tests {
     use super::*;
+    use crate::trajectory::FlatOutput;
 
     #[test]
-    fn names_round_trip_and_unknown_is_an_error() {
-        for (i, k) in ControllerKind::ALL.into_iter().enumerate() {
-            assert_eq!(k.to_string().parse::<ControllerKind>(), Ok(k));
-            assert_eq!(k.index(), i);
-            assert_eq!(ControllerKind::from_index(i), Some(k));
+    fn large_errors_are_not_integrated() {
+        let belief = VehicleBelief {
+            mass: 0.03,
+            max_thrust: Newtons(0.575),
+            linear_drag: [0.0; 3],
+            motor_time_constant: 0.0,
+        };
+        let mut c = PositionController::new(Gains::tuned(), belief);
+        let s = VehicleState::at_rest(Vector3::zeros());
+        let far = FlatOutput::hold(Vector3::new(0.0, 0.0, 0.5), 0.0);
+        for _ in 0..100 {
+            c.update(&s, &far, 0.01);
         }
-        let e = "lqr".parse::<ControllerKind>().unwrap_err();
-        assert!(e.contains("se3, pid, mellinger, indi"), "{e}");
-        assert_eq!(ControllerKind::from_index(4), None);
-    }
-
-    #[test]
-    fn every_kind_builds_and_hovers_level() {
-        let file = ControllerGains::default();
-        for k in ControllerKind::ALL {
-            let mut c = Controller::new(k, Gains::tuned(), &file, test_support::belief());
-            assert_eq!(c.kind(), k);
-            let s = VehicleState::at_rest(Vector3::new(0.0, 0.0, 1.0));
-            let out = c.update(&s, &test_support::hold(s.position), 0.01);
-            assert!(
-                (out.thrust.0 - 0.03 * GRAVITY).abs() < 1e-12,
-                "{k}: {}",
-                out.thrust.0
-            );
-            assert!(out.target.attitude.unwrap().angle() < 1e-12, "{k}");
-        }
+        assert_eq!(c.integral(), Vector3::zeros());
+        let near = FlatOutput::hold(Vector3::new(0.0, 0.0, 0.05), 0.0);
+        c.update(&s, &near, 0.01);
+        assert!((c.integral().z + 0.05 * 0.01).abs() < 1e-15);
     }
 }

@@ -16,7 +16,8 @@
 //! Units: the loop runs in specific force (m/s²) and converts with the believed mass; the
 //! drag of the reference velocity is fed forward like every controller here but INDI.
 
-use super::{drag_feed_forward, normalise_thrust, ControlLimits, ControlOutput, VehicleBelief};
+use super::common::{drag_feed_forward, normalise_thrust};
+use super::{ControlLimits, ControlOutput, VehicleBelief};
 use crate::trajectory::FlatOutput;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
 use qp_sitl::controller_gains::PidGains;
