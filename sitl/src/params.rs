@@ -738,6 +738,31 @@ mod tests {
     }
 
     #[test]
+    fn controller_gains_are_optional_overridable_and_checked() {
+        use crate::controller_gains::{ControllerGains, PidGains};
+        let p = VehicleParams::from_json_str(
+            r#"{"controllers": {"pid": {"kp_pos": [3, 3, 4]}, "indi": {"filter_hz": 12}}}"#,
+        )
+        .unwrap();
+        assert_eq!(p.controllers.pid.kp_pos, [3.0, 3.0, 4.0]);
+        assert_eq!(p.controllers.pid.kp_vel, PidGains::default().kp_vel);
+        assert_eq!(p.controllers.indi.filter_hz, 12.0);
+        assert_eq!(
+            p.controllers.mellinger,
+            ControllerGains::default().mellinger
+        );
+        let e = VehicleParams::from_json_str(r#"{"controllers": {"lqr": {}}}"#).unwrap_err();
+        assert!(e.to_string().contains("lqr"), "{e}");
+        let e = VehicleParams::from_json_str(r#"{"controllers": {"pid": {"kp": [1, 1, 1]}}}"#)
+            .unwrap_err();
+        assert!(e.to_string().contains("kp"), "{e}");
+        let e =
+            VehicleParams::from_json_str(r#"{"controllers": {"mellinger": {"kd": [0.2, -1, 0]}}}"#)
+                .unwrap_err();
+        assert_eq!(e.field(), Some("controllers.mellinger.kd[1]"), "{e}");
+    }
+
+    #[test]
     fn presets_load_from_shipped_files() {
         for name in VehicleParams::PRESETS {
             let path = vehicles_dir().join(format!("{name}.json"));

@@ -176,6 +176,46 @@ fn offboard_needs_a_stream_and_loss_holds_then_lands() {
 }
 
 #[test]
+fn controller_switches_only_while_disarmed() {
+    use crate::control::ControllerKind;
+    let (mut c, mut v) = setup();
+    let t0 = WallTime::ZERO;
+    run(&mut c, &mut v, t0, 5);
+    let mut t = *c.tuning();
+    t.controller = ControllerKind::Indi;
+    request(&mut c, &mut v, t0, Request::Tune(t)).unwrap();
+    assert_eq!(c.ctrl.kind(), ControllerKind::Indi);
+    assert_eq!(c.tuning().controller, ControllerKind::Indi);
+    request(&mut c, &mut v, t0, Request::Arm { force: false }).unwrap();
+    t.controller = ControllerKind::Pid;
+    let r = request(&mut c, &mut v, t0, Request::Tune(t));
+    assert!(
+        matches!(r, Err(Rejection::Temporarily(ref m)) if m.contains("armed")),
+        "{r:?}"
+    );
+    assert_eq!(c.ctrl.kind(), ControllerKind::Indi);
+    assert_eq!(c.tuning().controller, ControllerKind::Indi);
+    // The chosen controller flies: take off with INDI (on the harness's IMU) and hold.
+    request(&mut c, &mut v, t0, Request::Takeoff { z: Some(1.0) }).unwrap();
+    for _ in 0..800 {
+        let s = v.next_state().unwrap();
+        let now = t0 + Duration::from_secs_f64(s.time.secs());
+        c.vehicle_report(v.take_report());
+        if let Some(imu) = v.imu() {
+            c.observe_imu(&imu);
+        }
+        let out = c.tick(&s, now);
+        run_actions(&mut c, &mut v);
+        if let Some(t) = out.target {
+            v.send_target(&t, s.time).unwrap();
+        }
+    }
+    assert_eq!(c.mode(), FlightMode::Loiter);
+    let s = c.last_state.unwrap();
+    assert!((s.position.z - 1.0).abs() < 0.05, "{}", s.position);
+}
+
+#[test]
 fn tuning_is_validated_and_live() {
     let (mut c, _v) = setup();
     let mut t = *c.tuning();

@@ -430,4 +430,36 @@ mod tests {
             SetOutcome::Rejected { .. }
         ));
     }
+
+    #[test]
+    fn controller_is_an_int_enum_in_all_order() {
+        let t = tuning();
+        let int = mav::MavParamType::MAV_PARAM_TYPE_INT32;
+        let i = index_of("QP_CTRL").expect("listed");
+        let MavMessage::PARAM_VALUE(v) = value(&t, i) else {
+            panic!()
+        };
+        assert_eq!(decode(Kind::Int32, v.param_value), Some(0.0));
+        assert_eq!(v.param_type, int);
+        for (n, k) in ControllerKind::ALL.into_iter().enumerate() {
+            match prepare_set(&t, &set("QP_CTRL", encode(Kind::Int32, n as f64), int)) {
+                SetOutcome::Apply { tuning, .. } => assert_eq!(tuning.controller, k),
+                o => panic!("{o:?}"),
+            }
+        }
+        for bad in [4.0, -1.0] {
+            assert!(matches!(
+                prepare_set(&t, &set("QP_CTRL", encode(Kind::Int32, bad), int)),
+                SetOutcome::Rejected { .. }
+            ));
+        }
+        // Sent as a float it would be misread: refused.
+        assert!(matches!(
+            prepare_set(
+                &t,
+                &set("QP_CTRL", 1.0, mav::MavParamType::MAV_PARAM_TYPE_REAL32)
+            ),
+            SetOutcome::Rejected { .. }
+        ));
+    }
 }
