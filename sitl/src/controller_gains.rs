@@ -65,7 +65,9 @@ pub struct MellingerGains {
     pub kd: [f64; 3],
     /// Integral gain, N/(m·s).
     pub ki: [f64; 3],
-    /// The integrated position error's clamp, m·s (the firmware's `i_range_xy`, `i_range_z`).
+    /// The integrated position error's clamp, m·s (the firmware's `i_range_xy`, `i_range_z`;
+    /// its 2.0/0.4 are for its far smaller `ki`: here K_i·i_range/m bounds the integral's
+    /// acceleration at 2 m/s² sideways and 4 m/s² up, as the SE(3) controller's).
     pub i_range: [f64; 3],
     /// Attitude error to body-rate gain, 1/s (roll, pitch, yaw).
     pub kr: [f64; 3],
@@ -78,7 +80,7 @@ impl Default for MellingerGains {
             kp: [0.6, 0.6, 0.9],
             kd: [0.27, 0.27, 0.33],
             ki: [0.3, 0.3, 0.6],
-            i_range: [2.0, 2.0, 0.4],
+            i_range: [0.2, 0.2, 0.2],
             kr: [2.0, 2.0, 1.0],
         }
     }

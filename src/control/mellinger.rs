@@ -4,7 +4,8 @@
 //! `SET_ATTITUDE_TARGET`:
 //!
 //! ```text
-//! F_des = m r̈_T + m g e3 + K_p e_r + K_d e_v + K_i ∫e_r      (gains on force, N/m; ∫ clamped)
+//! F_des = m r̈_T + m g e3 + K_p e_r + K_d e_v + K_i ∫e_r      (gains on force, N/m; ∫ clamped,
+//!                                                              and only near the reference)
 //! u1    = F_des · R e3
 //! R_des : z_B = F_des/|F_des|, y_B = z_B × x_C(ψ_T)/|…|, x_B = y_B × z_B
 //! e_R   = ½ (R_desᵀ R − Rᵀ R_des)^∨
@@ -74,10 +75,14 @@ impl MellingerController {
         );
         let e_r = reference.pos - state.position;
         let e_v = reference.vel - state.velocity;
-        // The firmware integrates first, then clamps to ±i_range.
+        // The firmware integrates, then clamps to ±i_range; here, like the SE(3) controller,
+        // only while the axis is within the shared `integral_zone` (a step is feedback's job:
+        // integrating it overshot a 0.5 m z step by 18 %).
         if dt > 0.0 && dt.is_finite() {
-            self.i_error += e_r * dt;
             for i in 0..3 {
+                if e_r[i].abs() <= self.limits.integral_zone {
+                    self.i_error[i] += e_r[i] * dt;
+                }
                 self.i_error[i] = self.i_error[i].clamp(-g.i_range[i], g.i_range[i]);
             }
         }
