@@ -65,8 +65,9 @@ impl PositionController {
         // Feed-forward of what the reference gives and the vehicle file says: the drag of the
         // reference's velocity (in the body frame of the measured attitude). At race speed it
         // is most of the error otherwise (0.01 N/(m/s) on 30 g: 1.3 m/s² at 4 m/s). (Leading the
-        // acceleration by the motor time constant was tried and made tracking worse: the
-        // onboard attitude loop already answers the lag.)
+        // whole acceleration by the motor time constant was tried and made tracking worse: the
+        // onboard attitude loop already answers the lag of the tilt; only the collective is led,
+        // below.)
         let r = state.attitude;
         let drag = Vector3::from(self.belief.linear_drag);
         let drag_acc = r * drag.component_mul(&(r.inverse() * reference.vel)) / m;
@@ -105,7 +106,13 @@ impl PositionController {
 
         // Eqs. 3–4: project onto the current body z axis.
         let b3 = state.attitude * Vector3::z();
-        let u1 = force.dot(&b3).max(0.0);
+        // The motors reach a thrust command only after their lag τ (first order: thrust
+        // ≈ command delayed by τ), which the onboard loop answers for the attitude but not for
+        // the collective. Lead the reference's part of it by τ: the rate of change of the
+        // feed-forward thrust, m b3_desᵀ j. Without it the end of a fast descent left the
+        // vehicle rising at 0.07 m/s and a 0.3 s altitude swing (race grid_forest).
+        let lead = self.belief.motor_time_constant * m * b3_des.dot(&reference.jerk);
+        let u1 = (force.dot(&b3) + lead).max(0.0);
         let u_raw = u1 / self.belief.max_thrust.0;
         let thrust = NormThrust(u_raw).clamped();
         if u_raw > 1.0 || u_raw <= 0.0 {
