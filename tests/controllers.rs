@@ -12,7 +12,7 @@ use common::{fly_json, num, run};
 
 /// (controller, RMS m, max m) on `missions/maze.json`, measured over UDP.
 const MAZE: [(&str, f64, f64); 4] = [
-    ("se3", 0.00215, 0.00513),
+    ("se3", 0.00181, 0.00465),
     ("pid", 0.01172, 0.03678),
     ("mellinger", 0.00206, 0.00425),
     ("indi", 0.00213, 0.00459),
@@ -57,7 +57,7 @@ fn indi_measures_a_mass_error_away() {
         num(&v, "rms_error_m")
     };
     let (indi, se3) = (fly("indi"), fly("se3"));
-    // Measured: INDI 0.55 cm, SE(3) 2.17 cm.
+    // Measured: INDI 0.55 cm, SE(3) 1.82 cm.
     assert!(indi < 0.5 * se3, "INDI {indi} m vs SE(3) {se3} m");
     assert!(near(indi, 0.00545), "INDI {indi} m");
 }

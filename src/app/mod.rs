@@ -149,8 +149,9 @@ impl CommonArgs {
         let gains = gains_from(self.gains.as_deref(), self.kp, self.kd, self.ki)?;
         self.apply_limits(&mut mission)?;
         let vehicle = self.simulated(&nominal)?;
-        let belief = (self.mass_scale != 1.0 || self.thrust_scale != 1.0)
-            .then(|| VehicleBelief::from_params(&nominal));
+        // The autopilot believes the vehicle file, whatever the flags make the simulated
+        // vehicle (mass, thrust, motor lag): the controller leads the motors' lag it believes.
+        let belief = Some(VehicleBelief::from_params(&nominal));
         let allocation = match self.time_alloc.as_deref() {
             Some("seed") => Some(TimeAllocation::Seed),
             Some("limits") => Some(flight::prepare::limits_allocation(&mission)),
