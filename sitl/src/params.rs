@@ -136,6 +136,9 @@ pub struct VehicleParams {
     pub profiles: Profiles,
     /// The range sensor the vehicle carries (simulated only when enabled).
     pub range_sensor: crate::sensor::RangeSensorParams,
+    /// The gains of the autopilot's alternative position controllers on this vehicle (the
+    /// simulator does not read them; [`crate::controller_gains`]).
+    pub controllers: crate::controller_gains::ControllerGains,
 }
 
 /// The flight profiles of a vehicle file: `lab` (the default: accurate, safe for a lab) and
@@ -337,6 +340,7 @@ impl VehicleParams {
             realism: Realism::default(),
             profiles: Profiles::default(),
             range_sensor: crate::sensor::RangeSensorParams::default(),
+            controllers: crate::controller_gains::ControllerGains::default(),
         }
     }
 
@@ -505,6 +509,9 @@ impl VehicleParams {
         if r.wind.iter().any(|w| !w.is_finite()) {
             return Err(field_err("realism.wind", "must be finite"));
         }
+        self.controllers
+            .check()
+            .map_err(|(field, rule)| field_err(&field, &rule))?;
         for (name, p) in [("lab", &self.profiles.lab), ("race", &self.profiles.race)] {
             let f = |k: &str| format!("profiles.{name}.{k}");
             positive(&f("max_speed"), p.max_speed)?;
@@ -728,6 +735,31 @@ mod tests {
         .unwrap_err();
         assert_eq!(e.field(), Some("profiles.race.min_thrust_fraction"), "{e}");
         assert!(VehicleParams::from_json_str(r#"{"profiles": {"sprint": {}}}"#).is_err());
+    }
+
+    #[test]
+    fn controller_gains_are_optional_overridable_and_checked() {
+        use crate::controller_gains::{ControllerGains, PidGains};
+        let p = VehicleParams::from_json_str(
+            r#"{"controllers": {"pid": {"kp_pos": [3, 3, 4]}, "indi": {"filter_hz": 12}}}"#,
+        )
+        .unwrap();
+        assert_eq!(p.controllers.pid.kp_pos, [3.0, 3.0, 4.0]);
+        assert_eq!(p.controllers.pid.kp_vel, PidGains::default().kp_vel);
+        assert_eq!(p.controllers.indi.filter_hz, 12.0);
+        assert_eq!(
+            p.controllers.mellinger,
+            ControllerGains::default().mellinger
+        );
+        let e = VehicleParams::from_json_str(r#"{"controllers": {"lqr": {}}}"#).unwrap_err();
+        assert!(e.to_string().contains("lqr"), "{e}");
+        let e = VehicleParams::from_json_str(r#"{"controllers": {"pid": {"kp": [1, 1, 1]}}}"#)
+            .unwrap_err();
+        assert!(e.to_string().contains("kp"), "{e}");
+        let e =
+            VehicleParams::from_json_str(r#"{"controllers": {"mellinger": {"kd": [0.2, -1, 0]}}}"#)
+                .unwrap_err();
+        assert_eq!(e.field(), Some("controllers.mellinger.kd[1]"), "{e}");
     }
 
     #[test]

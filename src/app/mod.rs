@@ -23,7 +23,7 @@ pub use error::{CliError, CliResult};
 pub use fly::FlyArgs;
 pub use sitl::SitlArgs;
 
-use crate::control::{Gains, VehicleBelief};
+use crate::control::{ControllerKind, Gains, VehicleBelief};
 use crate::flight::{self, FlyConfig};
 use crate::mission::{self, Mission};
 use crate::trajectory::{Objective, TimeAllocation};
@@ -40,6 +40,11 @@ pub struct CommonArgs {
     /// `vehicle`, else `crazyflie`.
     #[arg(long)]
     pub vehicle: Option<String>,
+    /// Position controller: se3 (default; geometric SE(3)), pid (cascaded, PX4/CrazyFlie),
+    /// mellinger (Mellinger & Kumar), indi (incremental dynamic inversion on the IMU). Gains:
+    /// `--gains` for se3, the vehicle file's `controllers` for the others.
+    #[arg(long, value_enum, default_value_t = ControllerKind::Se3)]
+    pub controller: ControllerKind,
     /// Controller gain preset: tuned (default), seed (the lab report's hardware gains), aggressive.
     #[arg(long)]
     pub gains: Option<String>,
@@ -104,6 +109,7 @@ impl Default for CommonArgs {
     fn default() -> Self {
         CommonArgs {
             vehicle: None,
+            controller: ControllerKind::Se3,
             gains: None,
             kp: None,
             kd: None,
@@ -143,8 +149,9 @@ impl CommonArgs {
         let gains = gains_from(self.gains.as_deref(), self.kp, self.kd, self.ki)?;
         self.apply_limits(&mut mission)?;
         let vehicle = self.simulated(&nominal)?;
-        let belief = (self.mass_scale != 1.0 || self.thrust_scale != 1.0)
-            .then(|| VehicleBelief::from_params(&nominal));
+        // The autopilot believes the vehicle file, whatever the flags make the simulated
+        // vehicle (mass, thrust, motor lag): the controller leads the motors' lag it believes.
+        let belief = Some(VehicleBelief::from_params(&nominal));
         let allocation = match self.time_alloc.as_deref() {
             Some("seed") => Some(TimeAllocation::Seed),
             Some("limits") => Some(flight::prepare::limits_allocation(&mission)),
@@ -155,6 +162,7 @@ impl CommonArgs {
         let cfg = FlyConfig {
             vehicle,
             belief,
+            controller: self.controller,
             gains,
             allocation,
             profile,
