@@ -165,3 +165,43 @@ fn a_sensor_that_stops_makes_the_vehicle_hold_then_land() {
     assert_eq!(w["ending"], "failsafe", "{w}");
     assert_eq!(w["sim_time_s"], v["sim_time_s"], "{w} against {v}");
 }
+
+/// A ghost is forgotten: a wall the map lacks stands across the straight route, the vehicle
+/// learns it and detours towards its end, and at 4 s the wall is taken away. The rays now pass
+/// through what was learned, the learned boxes are forgotten, and the vehicle replans onto the
+/// shorter way — against the same flight with the wall left standing, which detours all the way
+/// round its end.
+#[test]
+fn a_wall_that_disappears_is_forgotten_and_the_shorter_way_taken() {
+    let ghost = fixture("ghost");
+    let mut stays: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&ghost).unwrap()).unwrap();
+    stays["dynamic_blocks"][0]
+        .as_object_mut()
+        .unwrap()
+        .remove("disappear_s")
+        .expect("the fixture's wall disappears");
+    let stays_path =
+        std::env::temp_dir().join(format!("qp-ghost-stays-{}.json", std::process::id()));
+    std::fs::write(&stays_path, stays.to_string()).unwrap();
+    let (code_s, v_s) = fly_json(&[stays_path.to_str().unwrap(), "--in-process"]);
+    let _ = std::fs::remove_file(&stays_path);
+    assert_clean("wall stays", code_s, &v_s);
+    assert_eq!(code_s, 0, "{v_s}");
+    // Around the wall's end at y = 4.5: the straight route is 8 m.
+    assert!(num(&v_s, "flown_path_m") > 10.0, "{v_s}");
+
+    let (code, v) = fly_json(&[&ghost, "--in-process"]);
+    assert_clean("wall disappears", code, &v);
+    assert_eq!(code, 0, "{v}");
+    // It did detour (replanned around the wall while it stood) ...
+    assert!(num(&v, "replans") >= 2.0, "{v}");
+    // ... and then took the shorter way through where the wall was.
+    assert!(
+        num(&v, "flown_path_m") < num(&v_s, "flown_path_m") - 1.5,
+        "forgotten {} m, standing {} m",
+        num(&v, "flown_path_m"),
+        num(&v_s, "flown_path_m")
+    );
+    assert!(num(&v, "flown_path_m") > 8.2, "{v}");
+}
