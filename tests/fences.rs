@@ -5,6 +5,8 @@
 //!   in flight across the planned path: the vehicle replans around it, never comes within its
 //!   radius of it (LOCAL_POSITION_NED), reaches the goal and lands; an inclusion zone that
 //!   leaves no path: a clear STATUSTEXT and the vehicle stays.
+//! - `rally_points.py` (pymavlink): rally points (MAV_MISSION_TYPE_RALLY) stored and served
+//!   like fences — upload in global and local frames, download as sent, refusals, clear.
 //! - `fence_mavproxy.py`: MAVProxy's own `fence` module — `fence load` of a file, `fence save`
 //!   of the vehicle's fence back, `fence clear`.
 
@@ -54,4 +56,19 @@ fn mavproxy_fence_module_loads_saves_and_clears_the_fence() {
     );
     let _ = std::fs::remove_dir_all(&dir);
     eprintln!("fence_mavproxy.py: {figures}");
+}
+
+#[test]
+fn pymavlink_rally_points_upload_download_refusals_and_clear() {
+    let py = python_with("pymavlink", "pymavlink");
+    let gcs = free_udp_port();
+    let mut server = Server::start("missions/double_pillar.json", gcs, free_udp_port(), &[]);
+    let figures = run_script(
+        &py,
+        "rally_points.py",
+        &[format!("udpin:127.0.0.1:{gcs}")],
+        Duration::from_secs(120),
+        &mut server,
+    );
+    eprintln!("rally_points.py: {figures}");
 }

@@ -17,7 +17,7 @@
 //! | 3 | REQUEST_MESSAGE(AVAILABLE_MODES 435, index 1, 2, … until `mode_index == number_modes`) | one AVAILABLE_MODES per index; DENIED past the last | the same over the six modes we fly ([`available_modes`]) |
 //! | 4 | REQUEST_MESSAGE(COMPONENT_METADATA 397), then COMPONENT_INFORMATION (395) | an `mftp://` URI (PX4 has MAVLink FTP) | DENIED at once: no FTP here, so QGC moves on to its bundled PX4 metadata |
 //! | 5 | PARAM_REQUEST_LIST | every PARAM_VALUE | the same (`params`) |
-//! | 6–8 | MISSION_REQUEST_LIST mission, fence, rally | the lists | the mission and the fence; rally is an empty list, MISSION_COUNT 0 (`mission_service`) |
+//! | 6–8 | MISSION_REQUEST_LIST mission, fence, rally | the lists | the mission, the fence and the rally points (none: MISSION_COUNT 0) (`mission_service`) |
 //! | – | SYSTEM_TIME (host UTC) after the parameters | sets its clock if it has none | taken and logged, never sets the host clock ([`GcsClocks`]) |
 //!
 //! Also answered as PX4 answers them: MAV_CMD_GET_HOME_POSITION (410: HOME_POSITION), and two
@@ -26,11 +26,9 @@
 //! [`current_mode`]).
 //!
 //! Where we differ from PX4, and why:
-//! - **The rally capability** is not advertised (PX4 sets MISSION_RALLY): quadpilot does not
-//!   store rally points, so QGC then hides that editor and skips its download instead of
-//!   offering points the vehicle would refuse. A GCS that asks anyway gets an empty list, as
-//!   PX4 gives for a plan type it has nothing of. MISSION_FENCE is advertised: fences are
-//!   stored (`mission_service`).
+//! - **Rally points** are stored and served like fences (MISSION_RALLY advertised, as PX4
+//!   does), but RTL does not use them yet: it returns home. MISSION_FENCE is advertised: fences
+//!   are stored (`mission_service`).
 //! - **SYSTEM_TIME is not streamed by default** on any link. PX4 streams it at 1 Hz only on
 //!   links in `onboard`/`config`/`osd` mode: SITL's API link (14580 → 14540) is `onboard`, its
 //!   GCS link (18570 → 14550) is `normal`, which does not stream it. quadpilot's links share one

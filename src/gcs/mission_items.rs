@@ -718,6 +718,37 @@ pub fn steps_to_items(steps: &[MissionStep], land_xy: [f64; 2]) -> Vec<MissionIt
         .collect()
 }
 
+/// A rally-point upload (`MAV_MISSION_TYPE_RALLY`: `MAV_CMD_NAV_RALLY_POINT` items) as points
+/// in the map frame, checked as a waypoint is: a position in a supported frame (converted as a
+/// mission item's), inside the map bounds and clear of every known block by the inflation.
+pub fn rally_from_items(
+    items: &[MissionItem],
+    ctx: &ItemContext,
+) -> Result<Vec<Vector3<f64>>, ItemError> {
+    use mav::MavMissionResult as R;
+    items
+        .iter()
+        .map(|it| {
+            if it.command != mav::MavCmd::MAV_CMD_NAV_RALLY_POINT {
+                return Err(ItemError::UnsupportedCommand {
+                    seq: it.seq,
+                    command: it.command,
+                });
+            }
+            let [Some(x), Some(y), Some(z)] = position(it, ctx)? else {
+                return Err(invalid(
+                    it.seq,
+                    "rally point without a position",
+                    R::MAV_MISSION_INVALID_PARAM5_X,
+                ));
+            };
+            let p = Vector3::new(x, y, z);
+            check_point(it.seq, &p, ctx)?;
+            Ok(p)
+        })
+        .collect()
+}
+
 /// A fence upload (`MAV_MISSION_TYPE_FENCE` items) as zones in the map frame, checked: each
 /// polygon is `param1` consecutive vertex items of one kind with the same count, forming a
 /// simple polygon ([`crate::fence::Zone::new`]); each circle has a positive radius. Positions

@@ -56,8 +56,12 @@
 //!   items are checked on arrival by [`check_fence_item`] (`NAV_FENCE_POLYGON_VERTEX_*` with the
 //!   vertex count in param 1, `NAV_FENCE_CIRCLE_*` with the radius in param 1; global and local
 //!   frames) and as a whole by the validator (polygons ≥ 3 consecutive vertices with one
-//!   count, not self-intersecting: [`crate::fence`]). A plan type not stored (rally points)
-//!   behaves as PX4 does for one: a download is an empty list (`MISSION_COUNT` 0), a clear or
+//!   count, not self-intersecting: [`crate::fence`]); `MAV_MISSION_TYPE_RALLY` likewise when
+//!   the owner supplies a rally validator ([`MissionService::with_rally`]): items checked on
+//!   arrival by [`check_rally_item`] (`MAV_CMD_NAV_RALLY_POINT`, global and local frames) and
+//!   as a whole by the validator (each point inside the bounds, clear of the blocks). They are
+//!   stored and served only: RTL still returns home. A plan type not stored behaves as PX4 does
+//!   for one: a download is an empty list (`MISSION_COUNT` 0), a clear or
 //!   an upload of zero items is accepted, an upload of one or more items is refused with
 //!   `MAV_MISSION_UNSUPPORTED`. `MISSION_CLEAR_ALL` with `MAV_MISSION_TYPE_ALL` clears every
 //!   stored plan. `MISSION_CURRENT.fence_id` is the stored fence's plan id.
@@ -434,6 +438,18 @@ impl MissionService {
     pub fn with_fence(mut self, validate: Validator) -> Self {
         self.plans[Kind::Fence as usize].validate = Some(validate);
         self
+    }
+
+    /// Store rally points (`MAV_MISSION_TYPE_RALLY`) too, each complete upload checked by
+    /// `validate` (after [`check_rally_item`] on every item) before it replaces them.
+    pub fn with_rally(mut self, validate: Validator) -> Self {
+        self.plans[Kind::Rally as usize].validate = Some(validate);
+        self
+    }
+
+    /// The stored rally points (empty when there are none or they are not stored).
+    pub fn rally(&self) -> &[MissionItem] {
+        &self.plans[Kind::Rally as usize].items
     }
 
     /// The stored mission.
@@ -833,10 +849,10 @@ impl MissionService {
         mission_type: MavMissionType,
         rej: MissionRejection,
     ) -> Vec<MavMessage> {
-        let what = if mission_type == MavMissionType::MAV_MISSION_TYPE_FENCE {
-            "Fence"
-        } else {
-            "Mission"
+        let what = match Kind::of(mission_type) {
+            Some(Kind::Fence) => "Fence",
+            Some(Kind::Rally) => "Rally points",
+            _ => "Mission",
         };
         tracing::warn!("{what} upload rejected: {rej}");
         self.text_id = self.text_id.wrapping_add(1).max(1);
@@ -1278,12 +1294,44 @@ pub fn check_fence_item(item: &MissionItem) -> Result<(), MissionRejection> {
     Ok(())
 }
 
-/// Rally points are not stored (module docs); an item check for when they are.
-fn check_rally_item(item: &MissionItem) -> Result<(), MissionRejection> {
-    Err(MissionRejection::new(
-        MavMissionResult::MAV_MISSION_UNSUPPORTED,
-        format!("rally item {}: rally points are not supported", item.seq),
-    ))
+/// The checks every rally item passes on arrival (where each point is, in the map, is checked
+/// by the rally validator once the upload is complete): `MAV_CMD_NAV_RALLY_POINT` in a fence
+/// frame (global or local), a finite position (latitude/longitude in range) and altitude.
+pub fn check_rally_item(item: &MissionItem) -> Result<(), MissionRejection> {
+    use MavMissionResult::*;
+    let seq = item.seq;
+    if item.command != MavCmd::MAV_CMD_NAV_RALLY_POINT {
+        return Err(MissionRejection::new(
+            MAV_MISSION_UNSUPPORTED,
+            format!("rally item {seq}: {:?} is not a rally point", item.command),
+        ));
+    }
+    if !FENCE_FRAMES.contains(&item.frame) {
+        return Err(MissionRejection::new(
+            MAV_MISSION_UNSUPPORTED_FRAME,
+            format!("rally item {seq}: frame {:?} is not supported", item.frame),
+        ));
+    }
+    let global = is_global(item.frame);
+    if !item.x.is_finite() || (global && item.x.abs() > 90.0) {
+        return Err(MissionRejection::new(
+            MAV_MISSION_INVALID_PARAM5_X,
+            format!("rally item {seq}: x/latitude {} is not valid", item.x),
+        ));
+    }
+    if !item.y.is_finite() || (global && item.y.abs() > 180.0) {
+        return Err(MissionRejection::new(
+            MAV_MISSION_INVALID_PARAM6_Y,
+            format!("rally item {seq}: y/longitude {} is not valid", item.y),
+        ));
+    }
+    if !item.z.is_finite() {
+        return Err(MissionRejection::new(
+            MAV_MISSION_INVALID_PARAM7,
+            format!("rally item {seq}: altitude {} is not valid", item.z),
+        ));
+    }
+    Ok(())
 }
 
 /// A plan id: FNV-1a over the items' content; 0 only for an empty mission.

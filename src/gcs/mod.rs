@@ -92,6 +92,16 @@ fn fence_validator(ctx: ItemContext) -> mission_service::Validator {
     })
 }
 
+/// Rally points are stored when each is a point the vehicle could fly to: inside the bounds,
+/// clear of the known blocks ([`mission_items::rally_from_items`]).
+fn rally_validator(ctx: ItemContext) -> mission_service::Validator {
+    Box::new(move |items: &[MissionItem]| {
+        mission_items::rally_from_items(items, &ctx)
+            .map(|_| ())
+            .map_err(|e| MissionRejection::new(e.result(), e.to_string()))
+    })
+}
+
 fn severity(s: Severity) -> mav::MavSeverity {
     match s {
         Severity::Info => mav::MavSeverity::MAV_SEVERITY_INFO,
@@ -152,7 +162,8 @@ impl Gcs {
         let mission = MissionService::new(validator(items.clone()))
             .with_ids(SYSTEM_ID, COMPONENT_ID)
             .with_mission(onboard)
-            .with_fence(fence_validator(items.clone()));
+            .with_fence(fence_validator(items.clone()))
+            .with_rally(rally_validator(items.clone()));
         Gcs {
             link,
             handle,

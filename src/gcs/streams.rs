@@ -186,6 +186,8 @@ pub fn capabilities() -> mav::MavProtocolCapability {
         | C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
         // Geofences over the mission protocol (QGC uploads its fence only to vehicles with it).
         | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+        // Rally points are stored and served (not yet used by RTL).
+        | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
         | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
         | C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
         | C::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
@@ -474,6 +476,7 @@ mod tests {
         for bit in [
             C::MAV_PROTOCOL_CAPABILITY_MISSION_INT,
             C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
+            C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
             C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
             C::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET,
             C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,

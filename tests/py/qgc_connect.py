@@ -240,13 +240,13 @@ def autopilot_version(v, fig):
     caps = av.capabilities
     # MAVLINK2: QGC keeps MAVLink 2; MISSION_INT: it plans in MISSION_ITEM_INT.
     # MISSION_FENCE: the vehicle stores geofences (QGC shows its fence editor and uploads them).
+    # MISSION_RALLY: it stores rally points (QGC shows its rally editor).
     for bit in ["MAVLINK2", "MISSION_INT", "MISSION_FLOAT", "COMMAND_INT", "MISSION_FENCE",
-                "PARAM_ENCODE_BYTEWISE", "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"]:
+                "MISSION_RALLY", "PARAM_ENCODE_BYTEWISE", "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"]:
         check(caps & getattr(mavlink, "MAV_PROTOCOL_CAPABILITY_" + bit),
               f"capability {bit} missing ({caps:#x})")
-    # No MAVLink FTP (QGC would fetch component metadata over it); no stored rally points
-    # (QGC then skips that download and hides its editor; PX4 has them).
-    for bit in ["FTP", "FLIGHT_TERMINATION", "MISSION_RALLY"]:
+    # No MAVLink FTP (QGC would fetch component metadata over it).
+    for bit in ["FTP", "FLIGHT_TERMINATION"]:
         check(not caps & getattr(mavlink, "MAV_PROTOCOL_CAPABILITY_" + bit),
               f"capability {bit} advertised ({caps:#x})")
     # QGC reads the version as major.minor.patch.type, one byte each.
