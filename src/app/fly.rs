@@ -70,7 +70,7 @@ pub fn fly(a: &FlyArgs) -> CliResult {
             .map_err(CliError::Failed)?;
     }
     if a.json {
-        println!("{}", serde_json::to_string(&m).expect("metrics serialise"));
+        outln!("{}", serde_json::to_string(&m).expect("metrics serialise"));
     } else {
         print_summary(&m, mission.robot_radius);
     }
@@ -92,18 +92,20 @@ pub fn print_summary(m: &Metrics, robot_radius: f64) {
             if c { ", COLLIDED" } else { "" }
         ),
     };
-    println!("{}: {verdict}", m.mission);
-    println!(
+    outln!("{}: {verdict}", m.mission);
+    outln!(
         "  path {:.2} m planned, {:.2} m flown, flight time {:.2} s",
-        m.path_length_m, m.flown_path_m, m.flight_time_s
+        m.path_length_m,
+        m.flown_path_m,
+        m.flight_time_s
     );
-    println!(
+    outln!(
         "  tracking error RMS {:.2} cm, max {:.2} cm; min clearance {:.3} m (robot radius {robot_radius} m)",
         m.rms_error_m * 100.0,
         m.max_error_m * 100.0,
         m.min_clearance_m
     );
-    println!(
+    outln!(
         "  planning {:.2} ms, trajectory {:.3} ms; {:.2} s simulated in {:.3} s wall ({:.0}× real time); saturated {:.1} % of ticks",
         m.planning_ms,
         m.trajectory_ms,

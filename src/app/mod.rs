@@ -4,6 +4,21 @@
 //! parsers of vehicles, vectors and UDP addresses. Flight logic lives in [`crate::flight`]; this
 //! module only wires it to the terminal, and nothing outside `app/` imports it.
 
+/// `println!` to stdout, but a reader that went away (`quadpilot fly … | head`) ends the process
+/// quietly instead of panicking ([`write_stdout`]).
+macro_rules! outln {
+    ($($t:tt)*) => {
+        $crate::app::write_stdout(format_args!("{}\n", format_args!($($t)*)))
+    };
+}
+
+/// `print!` to stdout, as [`outln!`].
+macro_rules! out {
+    ($($t:tt)*) => {
+        $crate::app::write_stdout(format_args!($($t)*))
+    };
+}
+
 pub mod batch;
 pub mod error;
 pub mod fly;
@@ -30,6 +45,22 @@ use nalgebra::Vector3;
 use qp_sitl::params::{FlightProfile, VehicleParams};
 use std::net::SocketAddr;
 use std::path::Path;
+
+/// Write `args` to stdout and flush. `println!` panics when stdout's reader has gone (the Rust
+/// runtime ignores SIGPIPE, so the write fails with `BrokenPipe`): here that ends the process
+/// quietly with status 0, as a closed pipe means nobody wants the rest; any other write error
+/// is said on stderr and ends it with status 1.
+pub fn write_stdout(args: std::fmt::Arguments) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    if let Err(e) = out.write_fmt(args).and_then(|()| out.flush()) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(0);
+        }
+        eprintln!("error: writing to stdout: {e}");
+        std::process::exit(1);
+    }
+}
 
 /// Options shared by every command that plans or flies.
 #[derive(Args, Debug, Clone)]

@@ -46,10 +46,10 @@ pub fn plan(a: &PlanArgs) -> CliResult {
             "peak_body_rate_rad_s": prep.peaks.body_rate_rad_s,
             "peak_speed_m_s": prep.peaks.speed_m_s,
         });
-        println!("{v}");
+        outln!("{v}");
         return Ok(ExitCode::SUCCESS);
     }
-    println!(
+    outln!(
         "{}: path {:.2} m through {} waypoints ({} A* cells, {} expanded){}",
         mission.name,
         prep.path_length(),
@@ -61,13 +61,13 @@ pub fn plan(a: &PlanArgs) -> CliResult {
             .map(|e| format!("; the course expects {e:.2} m"))
             .unwrap_or_default()
     );
-    println!(
+    outln!(
         "  trajectory: {} segments, {:.2} s, min clearance {:.3} m",
         prep.trajectory.segments().len(),
         prep.trajectory.duration(),
         prep.fit.min_clearance
     );
-    println!(
+    outln!(
         "  profile {}, minimum {}: peak thrust {:.0} % of maximum, tilt {:.1}°, body rate {:.2} rad/s, speed {:.2} m/s",
         prep.profile,
         prep.objective,
@@ -76,12 +76,13 @@ pub fn plan(a: &PlanArgs) -> CliResult {
         prep.peaks.body_rate_rad_s,
         prep.peaks.speed_m_s
     );
-    println!(
+    outln!(
         "  planning {:.2} ms, trajectory {:.3} ms",
-        prep.planning_ms, prep.trajectory_ms
+        prep.planning_ms,
+        prep.trajectory_ms
     );
     for p in &prep.waypoints {
-        println!("  [{:.3}, {:.3}, {:.3}]", p.x, p.y, p.z);
+        outln!("  [{:.3}, {:.3}, {:.3}]", p.x, p.y, p.z);
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -127,12 +127,12 @@ pub(super) fn print_and_score<R: RunRow>(
 ) -> CliResult {
     if json {
         for r in rows {
-            println!("{}", serde_json::to_string(r).expect("rows serialise"));
+            outln!("{}", serde_json::to_string(r).expect("rows serialise"));
         }
     } else {
-        print!("{}", table(rows));
+        out!("{}", table(rows));
         let ok = rows.iter().filter(|r| r.ok()).count();
-        println!("{}", summary(ok, rows.len()));
+        outln!("{}", summary(ok, rows.len()));
     }
     Ok(if rows.iter().all(R::ok) {
         ExitCode::SUCCESS

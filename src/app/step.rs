@@ -148,7 +148,7 @@ pub fn run(a: &StepArgs, quiet: bool) -> CliResult {
             "seed_table_i": seed,
             "saturated_fraction": rec.saturated_fraction(),
         });
-        println!("{v}");
+        outln!("{v}");
     } else {
         print_table(&cfg, &vehicle, &m, &seed, &rec);
     }
@@ -197,7 +197,7 @@ fn print_table(
 ) {
     let g = &cfg.gains;
     let i = cfg.axis.index();
-    println!(
+    outln!(
         "step {} {:+.2} m from [{:.2}, {:.2}, {:.2}] on the SITL ({}), gains K_p {:.1} K_d {:.1} K_i {:.1} ({} axis)",
         cfg.axis.name(),
         cfg.size,
@@ -215,7 +215,7 @@ fn print_table(
     } else {
         cfg.axis.name()
     };
-    println!(
+    outln!(
         "  {:<30} {:>18}   {:>14}",
         "",
         "this stack",
@@ -253,9 +253,9 @@ fn print_table(
         ),
     ];
     for (name, ours, theirs) in rows {
-        println!("  {name:<30} {ours:>18}   {theirs:>14}");
+        outln!("  {name:<30} {ours:>18}   {theirs:>14}");
     }
-    println!(
+    outln!(
         "  peak at {:.2} s; command saturated on {:.1} % of {} ticks; seed gains were K_p [1.8, 1.8, 2.5], K_d [4, 4, 3] on hardware",
         m.peak_time_s,
         100.0 * rec.saturated as f64 / rec.t.len().max(1) as f64,

@@ -245,7 +245,7 @@ pub fn upload(a: &UploadArgs) -> CliResult {
     let out = upload_items(to, &plan.items, &cfg).map_err(|e| {
         CliError::failed(format!("uploading {} to {}: {e}", a.file.display(), a.to))
     })?;
-    println!(
+    outln!(
         "uploaded {} items from {} ({kind}) to {} in {:.2} s; plan id {:#010x}; {} resend{}",
         out.items,
         a.file.display(),
@@ -270,7 +270,7 @@ pub fn export(a: &ExportArgs) -> CliResult {
     let write = |path: &PathBuf, text: String| -> Result<(), CliError> {
         std::fs::write(path, text)
             .map_err(|e| CliError::failed(format!("cannot write {}: {e}", path.display())))?;
-        println!("wrote {}", path.display());
+        outln!("wrote {}", path.display());
         Ok(())
     };
     if let Some(p) = &a.plan {
