@@ -136,7 +136,7 @@ pub fn run(a: &IdentifyArgs) -> CliResult {
             samples: fit.samples,
             layout,
         };
-        println!("{}", serde_json::to_string(&r).expect("report serialises"));
+        outln!("{}", serde_json::to_string(&r).expect("report serialises"));
     } else {
         print_summary(a, &fit, &base, mass_scale, layout);
     }
@@ -312,38 +312,42 @@ fn write_vehicle(path: &Path, base: &VehicleParams, spec: &str, fit: &Fit) -> Re
 
 fn print_summary(a: &IdentifyArgs, f: &Fit, base: &VehicleParams, mass_scale: f64, layout: Layout) {
     let r = &f.residuals;
-    println!(
+    outln!(
         "{}: {} samples ({layout:?} layout), against the {} vehicle",
         a.log.display(),
         f.samples,
         base.name
     );
-    println!(
+    outln!(
         "  mass              {:.4} kg ({:.3} × the believed {:.4} kg)",
-        f.mass_kg, mass_scale, base.mass
+        f.mass_kg,
+        mass_scale,
+        base.mass
     );
-    println!("  motor time const  {:.3} s", f.motor_tau_s);
-    println!(
+    outln!("  motor time const  {:.3} s", f.motor_tau_s);
+    outln!(
         "  latency           {:.1} ms (command to motion, end to end)",
         f.latency_s * 1e3
     );
-    println!(
+    outln!(
         "  linear drag       [{:.4}, {:.4}, {:.4}] N/(m/s), body x, y, z",
-        f.drag[0], f.drag[1], f.drag[2]
+        f.drag[0],
+        f.drag[1],
+        f.drag[2]
     );
-    println!(
+    outln!(
         "  fit: acceleration residual {:.3} m/s² RMS of {:.3} m/s² signal, R² {:.4} (x {:.3}, y {:.3}, z {:.3})",
         r.rms_accel_m_s2, r.rms_signal_m_s2, r.r2, r.r2_axes[0], r.r2_axes[1], r.r2_axes[2]
     );
-    println!(
+    outln!(
         "  sharpness: Δχ² {:.1} with the latency 10 ms off, {:.1} with τ 25 % off (≥ 4: determined)",
         r.latency_chi2, r.tau_chi2
     );
     if r.latency_chi2 < 4.0 || r.tau_chi2 < 4.0 {
-        println!("  warning: the latency or the motor lag is poorly determined by this log (fly steps or a faster trajectory)");
+        outln!("  warning: the latency or the motor lag is poorly determined by this log (fly steps or a faster trajectory)");
     }
     if let Some(out) = &a.out {
-        println!(
+        outln!(
             "  wrote {} (fly it with: quadpilot fly MISSION --vehicle {})",
             out.display(),
             out.display()

@@ -601,6 +601,23 @@ pub fn ensure_dir(dir: &Path) -> Result<(), CliError> {
 mod tests {
     use super::*;
 
+    /// The autopilot believes the vehicle file whatever the flags do to the simulated vehicle:
+    /// `--motor-lag` alone (no mass or thrust flag) once handed the controller the simulated lag
+    /// to lead its thrust by.
+    #[test]
+    fn the_belief_is_the_vehicle_file_not_the_simulated_vehicle() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/maze.json");
+        let a = CommonArgs {
+            motor_lag: Some(0.09),
+            ..CommonArgs::default()
+        };
+        let (_, cfg) = a.load(&path).unwrap();
+        assert_eq!(cfg.vehicle.motor_time_constant, 0.09);
+        assert_eq!(cfg.belief().motor_time_constant, 0.06);
+        let (_, plain) = CommonArgs::default().load(&path).unwrap();
+        assert_eq!(cfg.belief(), plain.belief());
+    }
+
     #[test]
     fn udp_addresses_in_every_spelling_the_commands_took() {
         let a: SocketAddr = "127.0.0.1:18570".parse().unwrap();
