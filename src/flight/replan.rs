@@ -215,12 +215,8 @@ impl Replanner {
             self.dstar.update(self.map.grid(), &learned.changed);
             self.dstar.update(self.map.grid(), &learned.freed);
         }
-        if self.blocked_ahead(t, &learned.boxes) {
-            self.replan(t, false);
-        } else if self.shortcut_opened(t, &learned) {
-            // Optional: the trajectory flown now is still clear, so a shortcut that cannot be
-            // had (no fit among what is left) keeps it rather than ending the flight.
-            self.replan(t, true);
+        if self.blocked_ahead(t, &learned.boxes) || self.shortcut_opened(t, &learned) {
+            self.replan(t);
         }
     }
 
@@ -299,19 +295,19 @@ impl Replanner {
     }
 
     /// Repair the plan from the current reference and fly the new trajectory from now on.
-    fn replan(&mut self, t: f64, optional: bool) {
+    fn replan(&mut self, t: f64) {
         let wall = Instant::now();
         let now = self.sample(t);
         let grid = self.map.grid();
         let Some(start) = nearest_free_cell(grid, &now.pos) else {
-            return self.give_up_unless(optional, t, now, "no free cell near the vehicle");
+            return self.give_up(t, now, "no free cell near the vehicle");
         };
         let before = self.dstar.expanded();
         self.dstar.move_start(start);
         let cost = self.dstar.compute(grid);
         let expanded = self.dstar.expanded() - before;
         let Some(cells) = cost.and_then(|_| self.dstar.path(grid)) else {
-            return self.give_up_unless(optional, t, now, "the learned map seals the goal off");
+            return self.give_up(t, now, "the learned map seals the goal off");
         };
         let mut dense = Vec::with_capacity(cells.len() + 2);
         dense.push(now.pos);
@@ -367,7 +363,7 @@ impl Replanner {
             });
         let fitted = match fitted {
             Ok(f) => f,
-            Err(e) => return self.give_up_unless(optional, t, now, &format!("no trajectory: {e}")),
+            Err(e) => return self.give_up(t, now, &format!("no trajectory: {e}")),
         };
         tracing::debug!(
             "fit took {:.1} ms: durations {:?}, report {:?}",
@@ -381,9 +377,7 @@ impl Replanner {
         } else {
             match trajectory::fit(full, &waypoints, &opts) {
                 Ok(f) => f,
-                Err(e) => {
-                    return self.give_up_unless(optional, t, now, &format!("no trajectory: {e}"))
-                }
+                Err(e) => return self.give_up(t, now, &format!("no trajectory: {e}")),
             }
         };
         self.traj = fitted.trajectory;
@@ -432,16 +426,6 @@ impl Replanner {
         self.discovery.sensor_lost_at = Some(t);
         self.discovery.reference_end =
             t + self.lost_hold_s + (h.pos.z - self.land_z).max(0.0) / LAND_SPEED;
-    }
-
-    /// [`Self::give_up`], unless the replan was `optional` (a shortcut): then keep flying the
-    /// current trajectory, which is still clear.
-    fn give_up_unless(&mut self, optional: bool, t: f64, now: FlatOutput, why: &str) {
-        if optional {
-            tracing::debug!("t = {t:.2} s: no shortcut ({why}); flying on");
-        } else {
-            self.give_up(t, now, why);
-        }
     }
 
     /// No way to the goal on what was learned: hold where the reference is (the position loop
