@@ -147,46 +147,6 @@ impl OccupancyGrid {
         changed
     }
 
-    /// Undo [`Self::mark_block`] for `removed` boxes that `world` (the world after their removal)
-    /// no longer holds: every cell they occupied is freed unless a block of `world` still
-    /// occupies it, so the grid is again what [`Self::build`] of `world` gives. Returns the
-    /// padded ids of the cells that were occupied and are free now (what an incremental planner
-    /// must hear about: D* Lite handles cost decreases like increases). This is how the
-    /// autopilot's map forgets an obstacle its sensor now sees through.
-    pub fn unmark_blocks(&mut self, removed: &[Aabb], world: &World) -> Vec<usize> {
-        let mut rows = Vec::new();
-        for b in removed {
-            self.block_rows(b, |from, to| rows.push((from, to)));
-        }
-        let mut candidates: Vec<usize> = rows
-            .iter()
-            .flat_map(|&(from, to)| from..to)
-            .filter(|&id| !self.is_free_padded(id))
-            .collect();
-        candidates.sort_unstable();
-        candidates.dedup();
-        if candidates.is_empty() {
-            return candidates;
-        }
-        for (from, to) in rows.drain(..) {
-            self.fill_range(from, to, true);
-        }
-        // Re-mark what the remaining blocks near the removed ones occupy (a block farther than
-        // two inflations from every removed box shares no cell with them).
-        let reach = 2.0 * (self.inflation + FREE_EPS) + self.resolution.max();
-        for b in &world.blocks {
-            if removed.iter().any(|r| r.inflated(reach).intersects(b)) {
-                self.block_rows(b, |from, to| rows.push((from, to)));
-            }
-        }
-        for (from, to) in rows.drain(..) {
-            self.fill_range(from, to, false);
-        }
-        candidates.retain(|&id| self.is_free_padded(id));
-        self.free_count += candidates.len();
-        candidates
-    }
-
     /// The padded-id row intervals `[from, to)` of the cells inside the bound-free ranges whose
     /// exact box-to-box distance to `block` is below the inflation: the cells `block` occupies.
     /// Only the index range of the box-inflated block is visited.

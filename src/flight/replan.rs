@@ -41,10 +41,6 @@ const LOCAL_RADIUS: f64 = 1.5;
 /// fallback of a repair).
 const DENSE_KNOT_STRIDE: usize = 4;
 
-/// How much shorter than the rest of the trajectory a way opened by forgotten boxes must be to
-/// replan onto it (a fraction of the rest).
-const SHORTCUT_GAIN: f64 = 0.15;
-
 /// Time step at which the rest of the trajectory is checked against newly learned boxes, s.
 const CHECK_STEP: f64 = 0.01;
 
@@ -205,60 +201,17 @@ impl Replanner {
         }
         self.last_reading = t;
         let learned = self.map.integrate(state, readings);
-        if learned.boxes.is_empty() && learned.freed.is_empty() {
+        if learned.boxes.is_empty() {
             return;
         }
-        if learned.changed.len() + learned.freed.len() > FULL_REPLAN_CELLS {
+        if learned.changed.len() > FULL_REPLAN_CELLS {
             self.restart_search(t);
         } else {
-            // D* Lite repairs cost decreases (freed cells) like increases.
             self.dstar.update(self.map.grid(), &learned.changed);
-            self.dstar.update(self.map.grid(), &learned.freed);
         }
-        if self.blocked_ahead(t, &learned.boxes) || self.shortcut_opened(t, &learned) {
+        if self.blocked_ahead(t, &learned.boxes) {
             self.replan(t);
         }
-    }
-
-    /// Whether forgetting what the rays now pass through opened a way clearly shorter than the
-    /// rest of the trajectory: the repaired grid path from the current reference's cell is
-    /// shorter by [`SHORTCUT_GAIN`] of it (the grid path's own detour over a straight line is
-    /// at most 8 %, so a smaller gain would replan onto what the fit already flies).
-    fn shortcut_opened(&mut self, t: f64, learned: &crate::mapping::Learned) -> bool {
-        if learned.forgotten.is_empty() || self.restarted {
-            return false;
-        }
-        let now = self.sample(t);
-        let Some(start) = nearest_free_cell(self.map.grid(), &now.pos) else {
-            return false;
-        };
-        let from = t - self.t0;
-        let to = self.traj.duration();
-        let n = ((to - from) / CHECK_STEP).ceil().max(0.0) as usize;
-        let rest: f64 = (0..n)
-            .map(|k| {
-                let a = self.traj.sample((from + k as f64 * CHECK_STEP).min(to)).pos;
-                let b = self
-                    .traj
-                    .sample((from + (k + 1) as f64 * CHECK_STEP).min(to))
-                    .pos;
-                (b - a).norm()
-            })
-            .sum::<f64>()
-            + (self.traj.sample(to).pos - self.goal).norm();
-        self.dstar.move_start(start);
-        let Some(cost) = self.dstar.compute(self.map.grid()) else {
-            return false;
-        };
-        let cost = cost + (now.pos - self.map.grid().center(self.map.grid().unplin(start))).norm();
-        let opened = cost < (1.0 - SHORTCUT_GAIN) * rest;
-        if opened {
-            tracing::info!(
-                "t = {t:.2} s: {} learned boxes forgotten; a way of {cost:.2} m against {rest:.2} m",
-                learned.forgotten.len()
-            );
-        }
-        opened
     }
 
     /// What the flight learned and did.
