@@ -19,7 +19,7 @@ const PURE: &[&str] = &[
     "src/fence.rs",
     "src/trajectory.rs",
     "src/trajectory",
-    "src/control.rs",
+    "src/control",
     "src/flight",
     "src/commander",
     "sitl/src/dynamics.rs",

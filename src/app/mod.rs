@@ -74,7 +74,7 @@ pub struct CommonArgs {
     /// Position controller: se3 (default; geometric SE(3)), pid (cascaded, PX4/CrazyFlie),
     /// mellinger (Mellinger & Kumar), indi (incremental dynamic inversion on the IMU). Gains:
     /// `--gains` for se3, the vehicle file's `controllers` for the others.
-    #[arg(long, value_enum, default_value_t = ControllerKind::Se3)]
+    #[arg(long, default_value_t = ControllerKind::Se3)]
     pub controller: ControllerKind,
     /// Controller gain preset: tuned (default), seed (the lab report's hardware gains), aggressive.
     #[arg(long)]

@@ -49,7 +49,7 @@ pub struct StepArgs {
     #[arg(long, default_value = "crazyflie")]
     pub vehicle: String,
     /// Position controller: se3 (default), pid, mellinger, indi.
-    #[arg(long, value_enum, default_value_t = ControllerKind::Se3)]
+    #[arg(long, default_value_t = ControllerKind::Se3)]
     pub controller: ControllerKind,
     /// Controller gain preset (SE(3)): tuned (default), seed, aggressive.
     #[arg(long, default_value = "tuned")]

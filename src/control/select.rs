@@ -12,9 +12,8 @@ use qp_wire::VehicleState;
 use serde::{Deserialize, Serialize};
 
 /// Which position controller flies (`--controller`, GCS `QP_CTRL` = its index in [`Self::ALL`]).
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum,
-)]
+/// (No clap here: this is a pure layer; the command line parses it with [`std::str::FromStr`].)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ControllerKind {
     /// Geometric SE(3) with integral (Lee et al.): the default.
