@@ -293,6 +293,32 @@ fn merge_refuses_what_is_not_one_campaign_and_bad_shards_are_refused() {
     )
     .unwrap();
     refused(merge(&[path(&crafted).into()]), "another campaign");
+    // A case whose values `fly` would refuse is refused before anything flies, exit 2.
+    for (bad, says) in [
+        (
+            r#"[{"name": "heavy", "mass_scale": 9}]"#,
+            "--mass-scale must be between",
+        ),
+        (r#"[{"name": "lossy", "loss": 5}]"#, "lossy"),
+    ] {
+        let f = dir.path().join("bad_cases.json");
+        std::fs::write(&f, bad).unwrap();
+        let r = quadpilot(
+            &[
+                "batch",
+                "missions/saw.json",
+                "--cases",
+                path(&f),
+                "-q",
+                "--out",
+                path(&dir.path().join("bad")),
+            ],
+            &[],
+        );
+        assert_eq!(r.code, Some(2), "{bad}: {r:?}");
+        assert!(r.stderr.contains(says), "{bad}: {}", r.stderr);
+        assert!(!dir.path().join("bad/batch.csv").exists(), "{bad}: it flew");
+    }
     let whole = merge(&[a(2), a(0), a(1)]);
     assert_eq!(whole.code, Some(0), "{whole:?}");
     assert!(whole.stdout.contains("3/3 runs ok"), "{}", whole.stdout);

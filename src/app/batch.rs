@@ -146,6 +146,25 @@ pub struct Run {
 /// result — not `--jobs`, `--out`, `--json` or `--shard`).
 pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> {
     let cases = a.cases.as_deref().map(load_cases).transpose()?;
+    // A case's values are checked as `fly` checks its flags, before anything flies: a loss of 5
+    // or a negative mass is bad input (exit 2), not a campaign of error rows.
+    if let (Some(cs), Some(file)) = (&cases, &a.cases) {
+        let nominal = super::load_vehicle("crazyflie")?;
+        for c in cs {
+            let (mut common, mut sim) = (a.common.clone(), a.sim.clone());
+            c.apply(&mut common, &mut sim);
+            common
+                .simulated(&nominal)
+                .and_then(|_| sim.harness(0.01))
+                .map_err(|e| {
+                    CliError::bad(format!(
+                        "--cases {}: case {:?}: {e}",
+                        file.display(),
+                        c.name
+                    ))
+                })?;
+        }
+    }
     // Each mission with its label in the run keys: the path as given, or for a random forest
     // (written under --out, which differs between shards) its file name.
     let mut missions: Vec<(PathBuf, String)> = a

@@ -279,7 +279,7 @@ impl CommonArgs {
     }
 
     /// The vehicle the simulator flies: the nominal one with the model-mismatch options.
-    fn simulated(&self, nominal: &VehicleParams) -> Result<VehicleParams, CliError> {
+    pub(crate) fn simulated(&self, nominal: &VehicleParams) -> Result<VehicleParams, CliError> {
         for (name, v) in [
             ("--mass-scale", self.mass_scale),
             ("--thrust-scale", self.thrust_scale),
