@@ -281,3 +281,32 @@ fn speed_zones_hold_under_the_optimal_allocation() {
     }
     assert!(slow_peak > 0.45 && slow_peak <= 0.5, "{slow_peak}");
 }
+
+/// The lab's vehicle file (`sitl/vehicles/crazyflie_lab.json`: mocap latency and noise, radio
+/// latency, jitter and loss) flies every mission in `missions/` clean at the default profile
+/// (measured: RMS 0.27–0.68 cm).
+///
+/// Fails on a collision, a missed goal or a lab-vehicle RMS over 1 cm.
+#[test]
+fn the_lab_vehicle_file_flies_every_mission_clean() {
+    let mut missions: Vec<PathBuf> = std::fs::read_dir(root().join("missions"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .collect();
+    missions.sort();
+    assert!(missions.len() >= 8, "{missions:?}");
+    for m in &missions {
+        let (code, v) = fly_json(&[
+            m.to_str().unwrap(),
+            "--in-process",
+            "--vehicle",
+            "sitl/vehicles/crazyflie_lab.json",
+        ]);
+        let what = format!("{}: {v}", m.display());
+        assert_eq!(code, 0, "{what}");
+        assert_eq!(v["reached_goal"], true, "{what}");
+        assert_eq!(v["collided"], false, "{what}");
+        assert!(num(&v, "rms_error_m") <= 0.01, "{what}");
+    }
+}
