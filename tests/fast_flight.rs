@@ -33,6 +33,17 @@ fn prepare(path: &Path, profile: &str) -> (flight::Prepared, flight::FlyConfig) 
 }
 
 /// Fly `path` under `profile`, in process, lockstep.
+/// Every mission file in `missions/`, sorted.
+fn missions() -> Vec<PathBuf> {
+    let mut missions: Vec<PathBuf> = std::fs::read_dir(root().join("missions"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .collect();
+    missions.sort();
+    missions
+}
+
 fn fly(path: &Path, profile: &str) -> Metrics {
     let (prep, cfg) = prepare(path, profile);
     let h = SimArgs::default().harness(cfg.control_period()).unwrap();
@@ -162,12 +173,7 @@ fn the_maze_flies_lab_under_10_s_and_race_under_5_s() {
 /// Fails on a collision, a missed goal, a lab RMS over 1 cm, or a slow race.
 #[test]
 fn every_mission_flies_clean_under_both_profiles() {
-    let mut missions: Vec<PathBuf> = std::fs::read_dir(root().join("missions"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "json"))
-        .collect();
-    missions.sort();
+    let missions = missions();
     for m in &missions {
         for profile in ["lab", "race"] {
             let r = fly(m, profile);
@@ -289,12 +295,7 @@ fn speed_zones_hold_under_the_optimal_allocation() {
 /// Fails on a collision, a missed goal or a lab-vehicle RMS over 1 cm.
 #[test]
 fn the_lab_vehicle_file_flies_every_mission_clean() {
-    let mut missions: Vec<PathBuf> = std::fs::read_dir(root().join("missions"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "json"))
-        .collect();
-    missions.sort();
+    let missions = missions();
     assert!(missions.len() >= 8, "{missions:?}");
     for m in &missions {
         let (code, v) = fly_json(&[

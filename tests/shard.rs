@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::Ran;
+use common::{run_command, Ran};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -22,20 +22,6 @@ const SCHEDULER_VARS: [&str; 7] = [
     "QUADPILOT_SHARD_COUNT",
 ];
 
-fn ran(mut c: std::process::Command, what: &str) -> Ran {
-    let out = c.output().expect("run");
-    let ran = Ran {
-        code: out.status.code(),
-        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    };
-    eprintln!(
-        "{what} → {:?}\n--- stdout\n{}--- stderr\n{}",
-        ran.code, ran.stdout, ran.stderr
-    );
-    ran
-}
-
 /// `quadpilot ARGS` with only the scheduler variables `env`.
 fn quadpilot(args: &[&str], env: &[(&str, &str)]) -> Ran {
     let mut c = common::bin();
@@ -43,7 +29,7 @@ fn quadpilot(args: &[&str], env: &[(&str, &str)]) -> Ran {
         c.env_remove(v);
     }
     c.args(args).envs(env.iter().copied());
-    ran(c, &format!("quadpilot {args:?} {env:?}"))
+    run_command(c, &format!("quadpilot {args:?} {env:?}"))
 }
 
 fn path(p: &Path) -> &str {
@@ -404,7 +390,7 @@ fn the_slurm_script_flies_the_robustness_campaign_as_an_array() {
             .env("OUT", out)
             .env("SEEDS", "1")
             .envs(env.iter().copied());
-        ran(c, &format!("slurm_robustness.sbatch {arg:?} {env:?}"))
+        run_command(c, &format!("slurm_robustness.sbatch {arg:?} {env:?}"))
     };
     let array = dir.path().join("array");
     for id in ["1", "2", "3"] {
@@ -521,7 +507,7 @@ fn the_kubernetes_job_flies_the_campaign_of_the_slurm_script() {
     }
     c.env("JOB_COMPLETION_INDEX", "0")
         .env("QUADPILOT_SHARD_COUNT", &count);
-    let pod = ran(c, "k8s shard pod 0");
+    let pod = run_command(c, "k8s shard pod 0");
     assert_eq!(pod.code, Some(0), "{pod:?}");
 
     let mut c = std::process::Command::new("bash");
@@ -537,7 +523,7 @@ fn the_kubernetes_job_flies_the_campaign_of_the_slurm_script() {
         .env("SLURM_ARRAY_TASK_ID", "0")
         .env("SLURM_ARRAY_TASK_COUNT", &count)
         .env("SLURM_CPUS_PER_TASK", "2");
-    let task = ran(c, "slurm task 0");
+    let task = run_command(c, "slurm task 0");
     assert_eq!(task.code, Some(0), "{task:?}");
 
     let pod_dir = dir.path().join("robustness/shard-0");

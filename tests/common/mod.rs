@@ -43,14 +43,21 @@ pub struct Ran {
 
 /// Run `quadpilot ARGS` to its end; its output also goes to the test's log.
 pub fn run(args: &[&str]) -> Ran {
-    let out = bin().args(args).output().expect("run quadpilot");
+    let mut c = bin();
+    c.args(args);
+    run_command(c, &format!("quadpilot {args:?}"))
+}
+
+/// Run the prepared command `c` (said as `what` in the log) to its end.
+pub fn run_command(mut c: std::process::Command, what: &str) -> Ran {
+    let out = c.output().expect("run quadpilot");
     let ran = Ran {
         code: out.status.code(),
         stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
         stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
     };
     eprintln!(
-        "quadpilot {args:?} → {:?}\n--- stdout\n{}--- stderr\n{}",
+        "{what} → {:?}\n--- stdout\n{}--- stderr\n{}",
         ran.code, ran.stdout, ran.stderr
     );
     ran
