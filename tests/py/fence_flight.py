@@ -12,6 +12,7 @@ import time
 
 from gcs_common import (TEXTS, armed, check, command, connect, done, enu_to_global, gps_origin,
                         mavlink, recv, set_param)
+from mission_items import download, item, refused, same, upload
 
 FENCE = mavlink.MAV_MISSION_TYPE_FENCE
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
@@ -28,51 +29,12 @@ ROBOT_RADIUS = 0.25  # the mission file's default
 HEXAGON = [(-1.1, 0.0), (-0.6, -0.6), (0.6, -0.6), (1.1, 0.0), (0.6, 0.6), (-0.6, 0.6)]
 
 
-def item(seq, frame, cmd, x, y, z=0.0, p1=0.0):
-    """A MISSION_ITEM_INT's fields: x, y as on the wire (degE7 global, 1e-4 m local)."""
-    scale = 1e7 if frame == GLOBAL else 1e4
-    return dict(seq=seq, frame=frame, cmd=cmd, x=int(round(x * scale)), y=int(round(y * scale)),
-                z=z, p1=p1)
-
-
 def polygon(origin, cmd, pts, first=0):
     out = []
     for i, (e, n) in enumerate(pts):
         lat, lon = enu_to_global(origin, e, n)
         out.append(item(first + i, GLOBAL, cmd, lat, lon, p1=len(pts)))
     return out
-
-
-def upload(m, items, mission_type, timeout=10):
-    """Answer the vehicle's requests until its MISSION_ACK; the requests must be of this type."""
-    m.mav.mission_count_send(1, 1, len(items), mission_type)
-    while True:
-        msg = recv(m, ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], timeout)
-        if msg.get_type() == "MISSION_ACK":
-            check(msg.mission_type == mission_type, f"ACK for type {msg.mission_type}")
-            return msg
-        check(msg.mission_type == mission_type, f"request for type {msg.mission_type}")
-        it = items[msg.seq]
-        m.mav.mission_item_int_send(1, 1, it["seq"], it["frame"], it["cmd"], 0, 0, it["p1"], 0, 0,
-                                    0, it["x"], it["y"], it["z"], mission_type)
-
-
-def download(m, mission_type):
-    m.mav.mission_request_list_send(1, 1, mission_type)
-    cnt = recv(m, ["MISSION_COUNT"], 5, cond=lambda c: c.mission_type == mission_type)
-    out = []
-    for s in range(cnt.count):
-        m.mav.mission_request_int_send(1, 1, s, mission_type)
-        out.append(recv(m, ["MISSION_ITEM_INT"], 5,
-                        cond=lambda i: i.seq == s and i.mission_type == mission_type))
-    m.mav.mission_ack_send(1, 1, mavlink.MAV_MISSION_ACCEPTED, mission_type)
-    return out
-
-
-def same(items, back):
-    return len(items) == len(back) and all(
-        a["cmd"] == b.command and a["frame"] == b.frame and a["x"] == b.x and a["y"] == b.y
-        and abs(a["p1"] - b.param1) < 1e-6 for a, b in zip(items, back))
 
 
 def inside(p, pts):
@@ -100,22 +62,6 @@ def distance(p, pts):
     return best
 
 
-def refused(m, items, result, why, good):
-    """Upload `items` as a fence: refused with `result` and a STATUSTEXT saying `why`; the
-    fence downloaded afterwards is still `good`."""
-    n = len(TEXTS)
-    ack = upload(m, items, FENCE)
-    check(ack.type == result, f"{why}: MISSION_ACK {ack.type}, expected {result}")
-    deadline = time.time() + 3
-    # A long text comes in chunks: wait for the one that says it.
-    while time.time() < deadline and why not in "".join(TEXTS[n:]):
-        recv(m, ["STATUSTEXT"], 3)
-    said = "".join(TEXTS[n:])
-    check(why in said, f"STATUSTEXT {said!r} does not say {why!r}")
-    check(same(good, download(m, FENCE)), f"{why}: the old fence was not kept")
-    return ack.type
-
-
 def main(url):
     fig = {}
     m, _ = connect(url)
@@ -138,17 +84,17 @@ def main(url):
     body[1]["frame"] = mavlink.MAV_FRAME_BODY_FRD
     radius = [item(0, ENU, CIRCLE_EXCL, 1.0, 1.0, p1=0.0)]
     fig["refusals"] = {
-        "2 vertices": refused(m, two, mavlink.MAV_MISSION_INVALID_PARAM1, "vertex count >= 3",
+        "2 vertices": refused(m, FENCE, two, mavlink.MAV_MISSION_INVALID_PARAM1, "vertex count >= 3",
                               good),
-        "vertices out of order": refused(m, bow_tie, mavlink.MAV_MISSION_INVALID,
+        "vertices out of order": refused(m, FENCE, bow_tie, mavlink.MAV_MISSION_INVALID,
                                          "intersects itself", good),
-        "polygon cut short": refused(m, short, mavlink.MAV_MISSION_INVALID_PARAM1, "consecutive",
+        "polygon cut short": refused(m, FENCE, short, mavlink.MAV_MISSION_INVALID_PARAM1, "consecutive",
                                      good),
-        "counts differ": refused(m, counts, mavlink.MAV_MISSION_INVALID_PARAM1, "one count",
+        "counts differ": refused(m, FENCE, counts, mavlink.MAV_MISSION_INVALID_PARAM1, "one count",
                                  good),
-        "unsupported frame": refused(m, body, mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
+        "unsupported frame": refused(m, FENCE, body, mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
                                      "not supported", good),
-        "zero radius": refused(m, radius, mavlink.MAV_MISSION_INVALID_PARAM1, "radius", good),
+        "zero radius": refused(m, FENCE, radius, mavlink.MAV_MISSION_INVALID_PARAM1, "radius", good),
     }
 
     # Clear: the fence is empty, the mission untouched.

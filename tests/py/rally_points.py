@@ -5,10 +5,9 @@ and a non-rally command are refused with their MISSION_ACK and a STATUSTEXT, the
 kept; a clear empties them and leaves the mission and the fence alone.
 Usage: rally_points.py URL"""
 import sys
-import time
 
-from fence_flight import download, upload
-from gcs_common import TEXTS, check, connect, done, enu_to_global, gps_origin, mavlink, recv
+from gcs_common import check, connect, done, enu_to_global, gps_origin, mavlink, recv
+from mission_items import download, item, refused, same, upload
 
 RALLY = mavlink.MAV_MISSION_TYPE_RALLY
 FENCE = mavlink.MAV_MISSION_TYPE_FENCE
@@ -17,32 +16,6 @@ GLOBAL_REL = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 ENU = mavlink.MAV_FRAME_LOCAL_ENU
 NED = mavlink.MAV_FRAME_LOCAL_NED
 POINT = mavlink.MAV_CMD_NAV_RALLY_POINT
-
-
-def item(seq, frame, cmd, x, y, z=0.0, p1=0.0):
-    """A MISSION_ITEM_INT's fields: x, y as on the wire (degE7 global, 1e-4 m local)."""
-    scale = 1e4 if frame in (ENU, NED) else 1e7
-    return dict(seq=seq, frame=frame, cmd=cmd, x=int(round(x * scale)), y=int(round(y * scale)),
-                z=z, p1=p1)
-
-
-def same(items, back):
-    return len(items) == len(back) and all(
-        a["cmd"] == b.command and a["frame"] == b.frame and a["x"] == b.x and a["y"] == b.y
-        and abs(a["z"] - b.z) < 1e-4 for a, b in zip(items, back))
-
-
-def refused(m, items, result, why, good):
-    n = len(TEXTS)
-    ack = upload(m, items, RALLY)
-    check(ack.type == result, f"{why}: MISSION_ACK {ack.type}, expected {result}")
-    deadline = time.time() + 3
-    while time.time() < deadline and why not in "".join(TEXTS[n:]):
-        recv(m, ["STATUSTEXT"], 3)
-    said = "".join(TEXTS[n:])
-    check(why in said, f"STATUSTEXT {said!r} does not say {why!r}")
-    check(same(good, download(m, RALLY)), f"{why}: the stored rally points were not kept")
-    return ack.type
 
 
 def main(url):
@@ -71,11 +44,11 @@ def main(url):
     outside = [item(0, ENU, POINT, 10.0, 0.0, z=1.0)]
     not_rally = [item(0, ENU, mavlink.MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, z=1.0)]
     fig["refusals"] = {
-        "in a pillar": refused(m, in_pillar, mavlink.MAV_MISSION_DENIED, "too close to a block",
+        "in a pillar": refused(m, RALLY, in_pillar, mavlink.MAV_MISSION_DENIED, "too close to a block",
                                good),
-        "outside the bounds": refused(m, outside, mavlink.MAV_MISSION_INVALID_PARAM5_X,
+        "outside the bounds": refused(m, RALLY, outside, mavlink.MAV_MISSION_INVALID_PARAM5_X,
                                       "outside the map bounds", good),
-        "not a rally point": refused(m, not_rally, mavlink.MAV_MISSION_UNSUPPORTED,
+        "not a rally point": refused(m, RALLY, not_rally, mavlink.MAV_MISSION_UNSUPPORTED,
                                      "not a rally point", good),
     }
 
