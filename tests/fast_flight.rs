@@ -7,12 +7,12 @@ use qp_wire::units::GRAVITY;
 use quadpilot::app::orchestrate::sitl_config_for;
 use quadpilot::app::{CommonArgs, SimArgs};
 use quadpilot::flight::{self, Metrics};
-use quadpilot::trajectory::{reference_peaks, Trajectory};
+use quadpilot::trajectory::reference_peaks;
 use quadpilot::vehicle::in_process::InProcessVehicle;
 use std::path::{Path, PathBuf};
 
 mod common;
-use common::{fly_json, num, run};
+use common::{assert_within, fly_json, num, run};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -51,36 +51,6 @@ fn fly(path: &Path, profile: &str) -> Metrics {
     let mut v = InProcessVehicle::from_config(&sc).unwrap();
     let f = flight::fly(&prep, &mut v, &cfg).unwrap();
     flight::metrics(&prep, &f)
-}
-
-/// Every limit of the profile, by sampling the reference every millisecond independently of
-/// the allocator's own check: speed, thrust window, tilt of a + g e3, body rate |j_⊥|/|a + g|.
-fn assert_within(traj: &Trajectory, p: &qp_sitl::params::FlightProfile, ttm: f64, what: &str) {
-    let n = (traj.duration() / 0.001).ceil() as usize;
-    for k in 0..=n {
-        let t = (k as f64 * 0.001).min(traj.duration());
-        let f = traj.sample(t);
-        let thrust = f.acc + nalgebra::Vector3::new(0.0, 0.0, GRAVITY);
-        let c = thrust.norm();
-        let b3 = thrust / c;
-        let tilt = b3.z.acos().to_degrees();
-        let rate = (f.jerk - b3 * b3.dot(&f.jerk)).norm() / c;
-        let tol = 1e-6;
-        assert!(f.vel.norm() <= p.max_speed + tol, "{what} t={t}: speed");
-        assert!(
-            c <= p.thrust_fraction * ttm + tol,
-            "{what} t={t}: thrust {c}"
-        );
-        assert!(
-            c >= p.min_thrust_fraction * ttm - tol,
-            "{what} t={t}: thrust {c} below the minimum"
-        );
-        assert!(tilt <= p.max_tilt_deg + tol, "{what} t={t}: tilt {tilt}°");
-        assert!(
-            rate <= p.max_body_rate + tol,
-            "{what} t={t}: body rate {rate}"
-        );
-    }
 }
 
 /// Fails if any course map's reference, under either profile, exceeds a limit at any

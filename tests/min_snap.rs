@@ -4,7 +4,6 @@
 //! and within the profile's limits at every millisecond, and `plan`/`fly --json` say which
 //! objective they flew.
 
-use qp_wire::units::GRAVITY;
 use quadpilot::app::orchestrate::sitl_config_for;
 use quadpilot::app::{CommonArgs, SimArgs};
 use quadpilot::flight::{self, Metrics};
@@ -13,7 +12,7 @@ use quadpilot::vehicle::in_process::InProcessVehicle;
 use std::path::PathBuf;
 
 mod common;
-use common::{fly_json, num, run};
+use common::{assert_within, fly_json, num, run};
 
 fn mission(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(format!("missions/{name}.json"))
@@ -35,39 +34,6 @@ fn fly(name: &str, objective: &str) -> (flight::Prepared, Metrics) {
     (prep, metrics)
 }
 
-/// Speed, thrust window, tilt and body rate of the reference, sampled every millisecond
-/// independently of the allocator, against the vehicle file's lab profile.
-fn assert_within_lab(prep: &flight::Prepared, what: &str) {
-    let p = qp_sitl::params::VehicleParams::preset("crazyflie")
-        .unwrap()
-        .profiles
-        .lab;
-    let ttm = prep.thrust_to_mass;
-    let traj = &prep.trajectory;
-    let tol = 1e-6;
-    let n = (traj.duration() / 0.001).ceil() as usize;
-    for k in 0..=n {
-        let t = (k as f64 * 0.001).min(traj.duration());
-        let f = traj.sample(t);
-        let thrust = f.acc + nalgebra::Vector3::new(0.0, 0.0, GRAVITY);
-        let c = thrust.norm();
-        assert!(f.vel.norm() <= p.max_speed + tol, "{what} t={t}: speed");
-        assert!(c <= p.thrust_fraction * ttm * (1.0 + tol), "{what} t={t}");
-        assert!(
-            c >= p.min_thrust_fraction * ttm * (1.0 - tol),
-            "{what} t={t}"
-        );
-        let tilt = (thrust.z / c).acos().to_degrees();
-        assert!(tilt <= p.max_tilt_deg + tol, "{what} t={t}: tilt {tilt}°");
-        let b3 = thrust / c;
-        let rate = (f.jerk - b3 * b3.dot(&f.jerk)).norm() / c;
-        assert!(
-            rate <= p.max_body_rate * (1.0 + tol),
-            "{what} t={t}: {rate}"
-        );
-    }
-}
-
 #[test]
 fn maze_and_window_fly_clean_under_min_snap_at_lab() {
     for (name, snap_time) in [("maze", 8.63), ("window", 16.08)] {
@@ -76,7 +42,12 @@ fn maze_and_window_fly_clean_under_min_snap_at_lab() {
         assert_eq!(prep.objective, Objective::Snap);
         assert_eq!(prep.trajectory.objective(), Objective::Snap);
         assert!(prep.trajectory.segments().iter().all(|s| s.degree() == 7));
-        assert_within_lab(&prep, &what);
+        // Against the vehicle file's lab profile.
+        let lab = qp_sitl::params::VehicleParams::preset("crazyflie")
+            .unwrap()
+            .profiles
+            .lab;
+        assert_within(&prep.trajectory, &lab, prep.thrust_to_mass, &what);
         assert!(snap.reached_goal && !snap.collided, "{what}: {snap:?}");
         assert!(snap.min_clearance_m >= 0.25, "{what}: {snap:?}");
         assert!(snap.rms_error_m <= 0.01, "{what}: {snap:?}");

@@ -8,7 +8,8 @@
 //!   a clean SIGTERM stop that returns what it printed: [`Proc`];
 //! - real-client scripts (`tests/py/`) against those processes: [`run_script`], on the python
 //!   and free-port harness of `tests/interop/` (re-exported);
-//! - signing keys on disk: [`write_key`], [`hex`].
+//! - signing keys on disk: [`write_key`], [`hex`];
+//! - a reference against a flight profile's limits at every millisecond: [`assert_within`].
 //!
 //! Each test binary uses its own subset: `mod common;` at its top.
 
@@ -311,4 +312,40 @@ pub fn write_key(dir: &Path, key: &[u8; 32]) -> PathBuf {
 /// Lower-case hex of `b`.
 pub fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+/// Every limit of the profile, by sampling the reference every millisecond independently of
+/// the allocator's own check: speed, thrust window (`ttm` is the believed thrust-to-mass),
+/// tilt of a + g e3, body rate |j_⊥|/|a + g|.
+pub fn assert_within(
+    traj: &quadpilot::trajectory::Trajectory,
+    p: &qp_sitl::params::FlightProfile,
+    ttm: f64,
+    what: &str,
+) {
+    let n = (traj.duration() / 0.001).ceil() as usize;
+    for k in 0..=n {
+        let t = (k as f64 * 0.001).min(traj.duration());
+        let f = traj.sample(t);
+        let thrust = f.acc + nalgebra::Vector3::new(0.0, 0.0, qp_wire::units::GRAVITY);
+        let c = thrust.norm();
+        let b3 = thrust / c;
+        let tilt = b3.z.acos().to_degrees();
+        let rate = (f.jerk - b3 * b3.dot(&f.jerk)).norm() / c;
+        let tol = 1e-6;
+        assert!(f.vel.norm() <= p.max_speed + tol, "{what} t={t}: speed");
+        assert!(
+            c <= p.thrust_fraction * ttm + tol,
+            "{what} t={t}: thrust {c}"
+        );
+        assert!(
+            c >= p.min_thrust_fraction * ttm - tol,
+            "{what} t={t}: thrust {c} below the minimum"
+        );
+        assert!(tilt <= p.max_tilt_deg + tol, "{what} t={t}: tilt {tilt}°");
+        assert!(
+            rate <= p.max_body_rate + tol,
+            "{what} t={t}: body rate {rate}"
+        );
+    }
 }
