@@ -19,7 +19,7 @@
 //! by τ_k³ / τ_k⁴. Every entry is then a power of a duration *ratio*, so the system is invariant
 //! to the absolute time scale (T = 0.01 s or 100 s give the same numbers).
 
-use nalgebra::{Matrix2, Matrix2x3, Matrix3, Vector3};
+use nalgebra::{Matrix2, Matrix3, SMatrix, Vector3};
 
 use super::{BoundaryConditions, Segment, TrajectoryError};
 
@@ -31,13 +31,63 @@ const JERK_END: [f64; 5] = [60.0, -24.0, -36.0, -3.0, 9.0];
 const SNAP_START: [f64; 5] = [-360.0, 192.0, 168.0, 36.0, -24.0];
 const SNAP_END: [f64; 5] = [360.0, -168.0, -192.0, -24.0, 36.0];
 
-/// One block row of the system.
+/// One block row of the system, `N` unknowns per knot (2 for jerk: ṽ, ã; 3 for snap: ṽ, ã, j̃),
+/// columns x, y, z.
 #[derive(Clone, Copy)]
-struct Row {
-    b: Matrix2<f64>,
-    d: Matrix2<f64>,
-    c: Matrix2<f64>,
-    r: Matrix2x3<f64>,
+struct Row<const N: usize> {
+    b: SMatrix<f64, N, N>,
+    d: SMatrix<f64, N, N>,
+    c: SMatrix<f64, N, N>,
+    r: SMatrix<f64, N, 3>,
+}
+
+impl<const N: usize> Row<N> {
+    fn zeros() -> Self {
+        Row {
+            b: SMatrix::zeros(),
+            d: SMatrix::zeros(),
+            c: SMatrix::zeros(),
+            r: SMatrix::zeros(),
+        }
+    }
+}
+
+/// The scaled unknowns x_0 … x_m of every knot: the interior ones from the block rows of knots
+/// 1 … m − 1 (`row_at`), the two ends known (`x0`, `xm`, folded into the right-hand sides).
+fn solve_knots<const N: usize>(
+    m: usize,
+    row_at: impl Fn(usize) -> Row<N>,
+    x0: SMatrix<f64, N, 3>,
+    xm: SMatrix<f64, N, 3>,
+    invert: fn(&SMatrix<f64, N, N>) -> Option<SMatrix<f64, N, N>>,
+) -> Result<Vec<SMatrix<f64, N, 3>>, TrajectoryError> {
+    let mut rows: Vec<Row<N>> = Vec::with_capacity(m - 1);
+    for k in 1..m {
+        let mut row = row_at(k);
+        if k == 1 {
+            row.r -= row.b * x0;
+            row.b = SMatrix::zeros();
+        }
+        if k == m - 1 {
+            row.r -= row.c * xm;
+            row.c = SMatrix::zeros();
+        }
+        rows.push(row);
+    }
+    factor_and_solve(&mut rows, invert)?;
+    let mut x = Vec::with_capacity(m + 1);
+    x.push(x0);
+    x.extend(rows.iter().map(|r| r.r));
+    x.push(xm);
+    Ok(x)
+}
+
+/// Scaled knot unknowns whose first rows are ṽ = v s and ã = a s² (the rest zero).
+fn scaled<const N: usize>(v: &Vector3<f64>, a: &Vector3<f64>, s: f64) -> SMatrix<f64, N, 3> {
+    let mut x = SMatrix::<f64, N, 3>::zeros();
+    x.set_row(0, &row3(&(v * s)));
+    x.set_row(1, &row3(&(a * (s * s))));
+    x
 }
 
 /// Check inputs; returns m.
@@ -94,19 +144,14 @@ fn knot_scale(t: &[f64], k: usize) -> f64 {
 
 /// The block row of interior knot `k`: snap (row 0) and jerk (row 1) continuity between the
 /// pieces before and after it, in the scaled unknowns of knots k − 1, k, k + 1.
-fn continuity_row(p: &[Vector3<f64>], t: &[f64], k: usize) -> Row {
+fn continuity_row(p: &[Vector3<f64>], t: &[f64], k: usize) -> Row<2> {
     let tk = knot_scale(t, k);
     let (ta, tb) = (t[k - 1], t[k]);
     let (ra, rb) = (tk / ta, tk / tb);
     let (sl, sr) = (tk / knot_scale(t, k - 1), tk / knot_scale(t, k + 1));
     let da = p[k] - p[k - 1];
     let db = p[k + 1] - p[k];
-    let mut row = Row {
-        b: Matrix2::zeros(),
-        d: Matrix2::zeros(),
-        c: Matrix2::zeros(),
-        r: Matrix2x3::zeros(),
-    };
+    let mut row = Row::<2>::zeros();
     // Equation e (0: snap, order 4; 1: jerk, order 3): Q_end(a) − Q_start(b) = 0.
     for (e, (end, start, j)) in [(SNAP_END, SNAP_START, 4), (JERK_END, JERK_START, 3)]
         .into_iter()
@@ -143,43 +188,20 @@ pub fn min_jerk_segments(
     let t = durations;
     let p = waypoints;
     let tau = |k: usize| knot_scale(t, k);
-    // Scaled known boundary unknowns x_0, x_m (rows: ṽ, ã; columns: x, y, z).
-    let scaled = |v: &Vector3<f64>, a: &Vector3<f64>, s: f64| -> Matrix2x3<f64> {
-        let mut x = Matrix2x3::zeros();
-        x.set_row(0, &row3(&(v * s)));
-        x.set_row(1, &row3(&(a * (s * s))));
-        x
-    };
-    let x0 = scaled(&bc.start_vel, &bc.start_acc, tau(0));
-    let xm = scaled(&bc.end_vel, &bc.end_acc, tau(m));
-
-    let mut rows: Vec<Row> = Vec::with_capacity(m - 1);
-    for k in 1..m {
-        let mut row = continuity_row(p, t, k);
-        if k == 1 {
-            row.r -= row.b * x0;
-            row.b = Matrix2::zeros();
-        }
-        if k == m - 1 {
-            row.r -= row.c * xm;
-            row.c = Matrix2::zeros();
-        }
-        rows.push(row);
-    }
-
-    factor_and_solve(&mut rows)?;
-
+    let x = solve_knots(
+        m,
+        |k| continuity_row(p, t, k),
+        scaled(&bc.start_vel, &bc.start_acc, tau(0)),
+        scaled(&bc.end_vel, &bc.end_acc, tau(m)),
+        invert2,
+    )?;
     // Physical knot states and pieces.
     let state = |k: usize| -> (Vector3<f64>, Vector3<f64>) {
-        let x = if k == 0 {
-            x0
-        } else if k == m {
-            xm
-        } else {
-            rows[k - 1].r
-        };
         let s = tau(k);
-        (x.row(0).transpose() / s, x.row(1).transpose() / (s * s))
+        (
+            x[k].row(0).transpose() / s,
+            x[k].row(1).transpose() / (s * s),
+        )
     };
     let mut segments = Vec::with_capacity(m);
     let mut start = 0.0;
@@ -217,7 +239,10 @@ fn check_boundary(bc: &BoundaryConditions) -> Result<(), TrajectoryError> {
 
 /// Block Thomas elimination in place: on return `rows[k].r` holds x_k. The factorisation
 /// (D'_k⁻¹ and the multipliers) is computed once and applied to all three columns at once.
-fn factor_and_solve(rows: &mut [Row]) -> Result<(), TrajectoryError> {
+fn factor_and_solve<const N: usize>(
+    rows: &mut [Row<N>],
+    invert: fn(&SMatrix<f64, N, N>) -> Option<SMatrix<f64, N, N>>,
+) -> Result<(), TrajectoryError> {
     let n = rows.len();
     if n == 0 {
         return Ok(());
@@ -234,7 +259,7 @@ fn factor_and_solve(rows: &mut [Row]) -> Result<(), TrajectoryError> {
             cur.r -= cur.b * prev.r;
         }
         let row = &mut rows[k];
-        let inv = invert2(&row.d).ok_or(TrajectoryError::Singular { knot: k + 1 })?;
+        let inv = invert(&row.d).ok_or(TrajectoryError::Singular { knot: k + 1 })?;
         row.d = inv;
         row.c = inv * row.c;
         row.r = inv * row.r;
@@ -288,29 +313,15 @@ const D5_END: [f64; 7] = [-10080.0, 4680.0, 5400.0, 840.0, -1200.0, 60.0, 120.0]
 const D6_START: [f64; 7] = [50400.0, -25920.0, -24480.0, -5400.0, 4680.0, -480.0, -360.0];
 const D6_END: [f64; 7] = [-50400.0, 24480.0, 25920.0, 4680.0, -5400.0, 360.0, 480.0];
 
-/// One block row of the snap system (unknown rows ṽ, ã, j̃; columns x, y, z).
-#[derive(Clone, Copy)]
-struct Row3 {
-    b: Matrix3<f64>,
-    d: Matrix3<f64>,
-    c: Matrix3<f64>,
-    r: Matrix3<f64>,
-}
-
 /// The block row of interior knot `k` for minimum snap: continuity of derivatives 6, 5, 4.
-fn snap_continuity_row(p: &[Vector3<f64>], t: &[f64], k: usize) -> Row3 {
+fn snap_continuity_row(p: &[Vector3<f64>], t: &[f64], k: usize) -> Row<3> {
     let tk = knot_scale(t, k);
     let (ta, tb) = (t[k - 1], t[k]);
     let (ra, rb) = (tk / ta, tk / tb);
     let (sl, sr) = (tk / knot_scale(t, k - 1), tk / knot_scale(t, k + 1));
     let da = p[k] - p[k - 1];
     let db = p[k + 1] - p[k];
-    let mut row = Row3 {
-        b: Matrix3::zeros(),
-        d: Matrix3::zeros(),
-        c: Matrix3::zeros(),
-        r: Matrix3::zeros(),
-    };
+    let mut row = Row::<3>::zeros();
     for (e, (end, start, j)) in [
         (D6_END, D6_START, 6),
         (D5_END, D5_START, 5),
@@ -350,64 +361,20 @@ pub fn min_snap_segments(
     let t = durations;
     let p = waypoints;
     let tau = |k: usize| knot_scale(t, k);
-    let scaled = |v: &Vector3<f64>, a: &Vector3<f64>, s: f64| -> Matrix3<f64> {
-        let mut x = Matrix3::zeros();
-        x.set_row(0, &row3(&(v * s)));
-        x.set_row(1, &row3(&(a * (s * s))));
-        x
-    };
-    let x0 = scaled(&bc.start_vel, &bc.start_acc, tau(0));
-    let xm = scaled(&bc.end_vel, &bc.end_acc, tau(m));
-
-    let mut rows: Vec<Row3> = Vec::with_capacity(m - 1);
-    for k in 1..m {
-        let mut row = snap_continuity_row(p, t, k);
-        if k == 1 {
-            row.r -= row.b * x0;
-            row.b = Matrix3::zeros();
-        }
-        if k == m - 1 {
-            row.r -= row.c * xm;
-            row.c = Matrix3::zeros();
-        }
-        rows.push(row);
-    }
-
-    // Block Thomas elimination, as `factor_and_solve` with 3×3 blocks.
-    let n = rows.len();
-    for k in 0..n {
-        if k > 0 {
-            let (prev, cur) = rows.split_at_mut(k);
-            let prev = &prev[k - 1];
-            let cur = &mut cur[0];
-            cur.d -= cur.b * prev.c;
-            cur.r -= cur.b * prev.r;
-        }
-        let row = &mut rows[k];
-        let inv = invert3(&row.d).ok_or(TrajectoryError::Singular { knot: k + 1 })?;
-        row.d = inv;
-        row.c = inv * row.c;
-        row.r = inv * row.r;
-    }
-    for k in (0..n.saturating_sub(1)).rev() {
-        let next = rows[k + 1].r;
-        let row = &mut rows[k];
-        row.r -= row.c * next;
-    }
-
+    // Zero jerk at both ends besides the boundary velocity and acceleration.
+    let x = solve_knots(
+        m,
+        |k| snap_continuity_row(p, t, k),
+        scaled(&bc.start_vel, &bc.start_acc, tau(0)),
+        scaled(&bc.end_vel, &bc.end_acc, tau(m)),
+        invert3,
+    )?;
     let state = |k: usize| -> [Vector3<f64>; 3] {
-        let x = if k == 0 {
-            x0
-        } else if k == m {
-            xm
-        } else {
-            rows[k - 1].r
-        };
         let s = tau(k);
         [
-            x.row(0).transpose() / s,
-            x.row(1).transpose() / (s * s),
-            x.row(2).transpose() / (s * s * s),
+            x[k].row(0).transpose() / s,
+            x[k].row(1).transpose() / (s * s),
+            x[k].row(2).transpose() / (s * s * s),
         ]
     };
     let mut segments = Vec::with_capacity(m);
