@@ -33,6 +33,7 @@
 
 use nalgebra::Vector3;
 
+pub mod figure8;
 pub mod fit;
 pub mod solve;
 pub mod timing;
