@@ -16,6 +16,7 @@
 use super::runs::{self, number, Align, RunRow};
 use super::shard::{self, Campaign, Merged, Record, Shard, ShardArgs};
 use super::{CliError, CliResult, CommonArgs, FlyArgs, SimArgs};
+use crate::control::ControllerKind;
 use crate::flight::Metrics;
 use clap::Args;
 use nalgebra::Vector3;
@@ -229,7 +230,7 @@ pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> 
 
 /// The first 12 hex digits of the SHA-256 of a file (`unreadable` if it cannot be read: that run
 /// will be an error row).
-fn content_hash(path: &Path) -> String {
+pub(super) fn content_hash(path: &Path) -> String {
     match std::fs::read(path) {
         Ok(bytes) => short_hash(&bytes),
         Err(_) => "unreadable".into(),
@@ -237,7 +238,7 @@ fn content_hash(path: &Path) -> String {
 }
 
 /// The first 12 hex digits of the SHA-256 of `bytes`.
-fn short_hash(bytes: &[u8]) -> String {
+pub(super) fn short_hash(bytes: &[u8]) -> String {
     use sha2::Digest;
     sha2::Sha256::digest(bytes)
         .iter()
@@ -254,6 +255,8 @@ pub struct BatchRow {
     pub seed: u64,
     /// The `--cases` case's name (empty without `--cases`).
     pub case: String,
+    /// The position controller that flew it (`--controller`).
+    pub controller: String,
     /// `ok`, `failed` (flew but collided or missed the goal) or `error` (did not fly).
     pub status: String,
     pub reached_goal: Option<bool>,
@@ -277,12 +280,13 @@ impl BatchRow {
     }
 
     /// The row of a run that did not fly (yet): every figure empty.
-    fn error(path: &Path, seed: u64, case: &str) -> Self {
+    fn error(path: &Path, seed: u64, case: &str, controller: ControllerKind) -> Self {
         BatchRow {
             mission: mission_name(path),
             file: path.display().to_string(),
             seed,
             case: case.into(),
+            controller: controller.name().into(),
             status: "error".into(),
             reached_goal: None,
             collided: None,
@@ -329,30 +333,48 @@ fn mission_name(path: &Path) -> String {
         .unwrap_or_else(|| path.display().to_string())
 }
 
-/// Fly one run (its case over `a`'s options); every failure becomes a row.
-pub fn run_one(run: &Run, case: Option<&Case>, a: &BatchArgs) -> BatchRow {
-    let wall = Instant::now();
-    let mut common = a.common.clone();
+/// The `fly` of one run of a campaign: `mission` with `seed`, `case` over `common` and `sim`,
+/// in process unless `udp` (batch's runs, and compare's).
+pub fn fly_args(
+    mission: &Path,
+    seed: u64,
+    case: Option<&Case>,
+    common: &CommonArgs,
+    sim: &SimArgs,
+    udp: bool,
+) -> FlyArgs {
+    let mut common = common.clone();
     let mut sim = SimArgs {
-        seed: run.seed,
-        ..a.sim.clone()
+        seed,
+        ..sim.clone()
     };
     if let Some(c) = case {
         c.apply(&mut common, &mut sim);
     }
-    let mut fly = FlyArgs {
-        mission: run.path.clone(),
+    FlyArgs {
+        mission: mission.to_path_buf(),
         json: false,
         out: None,
         realtime: false,
-        in_process: !a.udp,
+        in_process: !udp,
         sitl: None,
         no_latency_compensation: false,
         pin_cpus: false,
         common,
         sim,
-    };
-    let mut row = BatchRow::error(&run.path, run.seed, case.map_or("", |c| &c.name));
+    }
+}
+
+/// Fly one run (its case over `a`'s options); every failure becomes a row.
+pub fn run_one(run: &Run, case: Option<&Case>, a: &BatchArgs) -> BatchRow {
+    let wall = Instant::now();
+    let mut fly = fly_args(&run.path, run.seed, case, &a.common, &a.sim, a.udp);
+    let mut row = BatchRow::error(
+        &run.path,
+        run.seed,
+        case.map_or("", |c| &c.name),
+        fly.common.controller,
+    );
     let mut expected = None;
     match runs::fly_scored(&mut fly, |m, _| {
         expected = m.expected_path_length;
@@ -465,9 +487,10 @@ fn yes_no(v: Option<bool>) -> &'static str {
 }
 
 /// Column titles of the human and Markdown tables (`case` only when the batch has cases).
-const TITLES: [&str; 14] = [
+const TITLES: [&str; 15] = [
     "mission",
     "case",
+    "controller",
     "seed",
     "status",
     "reached",
@@ -482,10 +505,11 @@ const TITLES: [&str; 14] = [
     "note",
 ];
 
-fn cells(r: &BatchRow) -> [String; 14] {
+fn cells(r: &BatchRow) -> [String; 15] {
     [
         r.mission.clone(),
         r.case.clone(),
+        r.controller.clone(),
         r.seed.to_string(),
         r.status.clone(),
         yes_no(r.reached_goal).into(),
@@ -506,30 +530,30 @@ fn has_cases(rows: &[BatchRow]) -> bool {
 }
 
 /// A line of the table without its `case` column.
-fn without_case<T>(line: [T; 14]) -> [T; 13] {
+fn without_case<T>(line: [T; 15]) -> [T; 14] {
     let v: Vec<T> = line
         .into_iter()
         .enumerate()
         .filter(|(i, _)| *i != 1)
         .map(|(_, c)| c)
         .collect();
-    v.try_into().ok().expect("13 of 14 columns")
+    v.try_into().ok().expect("14 of 15 columns")
 }
 
 /// The table as aligned text.
 pub fn text_table(rows: &[BatchRow]) -> String {
-    let body: Vec<[String; 14]> = rows.iter().map(cells).collect();
+    let body: Vec<[String; 15]> = rows.iter().map(cells).collect();
     if has_cases(rows) {
         runs::aligned(TITLES, &body, |i| match i {
-            0 | 1 | 3 => Align::Left,
-            13 => Align::Free,
+            0 | 1 | 2 | 4 => Align::Left,
+            14 => Align::Free,
             _ => Align::Right,
         })
     } else {
-        let body: Vec<[String; 13]> = body.into_iter().map(without_case).collect();
+        let body: Vec<[String; 14]> = body.into_iter().map(without_case).collect();
         runs::aligned(without_case(TITLES), &body, |i| match i {
-            0 | 2 => Align::Left,
-            12 => Align::Free,
+            0 | 1 | 3 => Align::Left,
+            13 => Align::Free,
             _ => Align::Right,
         })
     }
@@ -540,13 +564,13 @@ pub fn markdown_table(rows: &[BatchRow]) -> String {
     if has_cases(rows) {
         runs::markdown(
             TITLES,
-            "|---|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
+            "|---|---|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
             rows.iter().map(cells),
         )
     } else {
         runs::markdown(
             without_case(TITLES),
-            "|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
+            "|---|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
             rows.iter().map(|r| without_case(cells(r))),
         )
     }

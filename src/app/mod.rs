@@ -167,7 +167,12 @@ impl CommonArgs {
     /// in a fixed order (mission, vehicle, gains, limits, model mismatch), so the first problem
     /// reported is always the same one.
     pub fn load(&self, path: &Path) -> Result<(Mission, FlyConfig), CliError> {
-        let mut mission = mission::load(path)?;
+        self.configure(mission::load(path)?)
+    }
+
+    /// [`CommonArgs::load`] for a mission already in hand (one made in code, such as
+    /// `compare`'s figure-8 room): the same checks, in the same order, after loading.
+    pub fn configure(&self, mut mission: Mission) -> Result<(Mission, FlyConfig), CliError> {
         if self.unknown_map {
             mission.map_known = false;
         }

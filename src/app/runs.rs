@@ -28,10 +28,22 @@ pub(super) fn fly_scored(
 ) -> Result<Metrics, CliError> {
     let (mission, mut cfg) = fly.common.load(&fly.mission)?;
     tune(&mission, &mut cfg)?;
+    fly_reference(fly, &mission, cfg, |m, cfg| Ok(flight::prepare(m, cfg)?))
+}
+
+/// Fly `mission` under `cfg` as `fly` does (the vehicle file's lab realism, the known latency)
+/// on the reference `prepare` makes of it, and score it: [`fly_scored`]'s flight for a mission
+/// already loaded and configured, whose reference need not be planned (`compare`'s figure-8).
+pub(super) fn fly_reference(
+    fly: &mut FlyArgs,
+    mission: &Mission,
+    mut cfg: FlyConfig,
+    prepare: impl FnOnce(&Mission, &FlyConfig) -> Result<flight::Prepared, CliError>,
+) -> Result<Metrics, CliError> {
     // The vehicle file's lab realism, as `fly` applies it (one rule, SimArgs's).
     fly.sim = fly.sim.with_vehicle_realism(&cfg.vehicle);
     cfg.latency = fly.sim.known_latency();
-    let prep = flight::prepare(&mission, &cfg)?;
+    let prep = prepare(mission, &cfg)?;
     let flight = fly_prepared(&prep, &cfg, fly)?;
     Ok(flight::metrics(&prep, &flight))
 }

@@ -92,8 +92,18 @@ impl StepArgs {
     }
 }
 
-/// `quadpilot step`.
-pub fn run(a: &StepArgs, quiet: bool) -> CliResult {
+/// A step flown: what it flew, on which vehicle, the recording and its figures.
+#[derive(Debug, Clone)]
+pub struct Measured {
+    pub cfg: StepConfig,
+    pub vehicle: VehicleParams,
+    pub rec: StepRecord,
+    pub metrics: StepMetrics,
+}
+
+/// Fly the step these options describe (in process, or over UDP with `--udp`) and measure it:
+/// `step`'s flight, also `compare`'s step cases.
+pub fn measure(a: &StepArgs, quiet: bool) -> Result<Measured, CliError> {
     a.check()?;
     let vehicle = load_vehicle(&a.vehicle)?;
     // As `fly` does: the vehicle file's lab (latencies, noise, wind) where no flag says.
@@ -133,7 +143,23 @@ pub fn run(a: &StepArgs, quiet: bool) -> CliResult {
         let mut v = InProcessVehicle::from_config(&sc).map_err(CliError::BadInput)?;
         fly_step(&mut v, &cfg, quiet).map_err(CliError::Failed)?
     };
-    let m = rec.metrics(&cfg);
+    let metrics = rec.metrics(&cfg);
+    Ok(Measured {
+        cfg,
+        vehicle,
+        rec,
+        metrics,
+    })
+}
+
+/// `quadpilot step`.
+pub fn run(a: &StepArgs, quiet: bool) -> CliResult {
+    let Measured {
+        cfg,
+        vehicle,
+        rec,
+        metrics: m,
+    } = measure(a, quiet)?;
     let seed = seed_table(a.axis);
     if let Some(dir) = &a.out {
         ensure_dir(dir)?;
@@ -153,7 +179,7 @@ pub fn run(a: &StepArgs, quiet: bool) -> CliResult {
             "size_m": a.size,
             "vehicle": vehicle.name,
             "controller": a.controller,
-            "gains": gains,
+            "gains": cfg.gains,
             "metrics": m,
             "seed_table_i": seed,
             "saturated_fraction": rec.saturated_fraction(),

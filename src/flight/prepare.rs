@@ -400,6 +400,50 @@ impl Prepared {
     }
 }
 
+/// A mission flown on a reference given rather than planned (e.g. a figure-8 in an empty
+/// room): the trajectory as it is, no legs, its peaks against the believed thrust, and the
+/// options a planned flight would have fitted with (nothing replans a known map).
+pub fn prepared_reference(mission: &Mission, cfg: &FlyConfig, trajectory: Trajectory) -> Prepared {
+    let belief = cfg.belief();
+    let thrust_to_mass = belief.max_thrust.0 / belief.mass;
+    let peaks = timing::reference_peaks(&trajectory, thrust_to_mass);
+    let allocation = cfg
+        .allocation
+        .unwrap_or_else(|| default_allocation(mission, cfg));
+    Prepared {
+        mission: mission.clone(),
+        legs: Vec::new(),
+        dense_path: trajectory.waypoints().to_vec(),
+        waypoints: trajectory.waypoints().to_vec(),
+        fit: FitReport {
+            iterations: 0,
+            inserted: Vec::new(),
+            merged: 0,
+            min_clearance: f64::INFINITY,
+            min_clearance_time: 0.0,
+            samples: 0,
+            retime: None,
+            segment_speeds: None,
+        },
+        planning_ms: 0.0,
+        trajectory_ms: 0.0,
+        profile: cfg.profile_name(),
+        objective: trajectory.objective(),
+        peaks,
+        thrust_to_mass,
+        fit_options: TrajectoryOptions {
+            objective: trajectory.objective(),
+            ..trajectory_options_for(
+                allocation,
+                thrust_to_mass,
+                mission.robot_radius,
+                mission.margin,
+            )
+        },
+        trajectory,
+    }
+}
+
 /// Plan every leg of the mission's route (start → waypoints… → goal) on one grid at the
 /// resolution chosen for the mission's map ([`grid_resolution`]) and the mission's inflation, and
 /// fit one trajectory through all of them at the config's allocation (default: the mission's
