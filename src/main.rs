@@ -34,7 +34,9 @@ enum Command {
     Step(app::step::StepArgs),
     /// Fly many missions (× seeds) in parallel and tabulate the results.
     Batch(app::batch::BatchArgs),
-    /// Combine the shards of a `batch --shard I/N` campaign into the tables an unsharded run writes.
+    /// Fly every controller over the same cases (steps, figure-8, profiles, mismatch sweeps).
+    Compare(app::compare::CompareArgs),
+    /// Combine the shards of a `batch` or `compare --shard I/N` campaign into the tables an unsharded run writes.
     Merge(app::shard::MergeArgs),
     /// Speed–accuracy frontier: fly a mission from the lab to the race profile, both objectives.
     Frontier(app::frontier::FrontierArgs),
@@ -57,6 +59,7 @@ fn main() -> ExitCode {
         Command::Sitl(a) => app::sitl::sitl(&a),
         Command::Step(a) => app::step::run(&a, args.quiet),
         Command::Batch(a) => app::batch::run(&a, args.quiet),
+        Command::Compare(a) => app::compare::run(&a, args.quiet),
         Command::Merge(a) => app::shard::merge(&a),
         Command::Frontier(a) => app::frontier::run(&a, args.quiet),
         Command::Identify(a) => app::identify::run(&a),

@@ -20,6 +20,7 @@ macro_rules! out {
 }
 
 pub mod batch;
+pub mod compare;
 pub mod error;
 pub mod fly;
 pub mod frontier;

@@ -443,7 +443,7 @@ pub fn read_shards(dirs: &[PathBuf]) -> Result<Merged, CliError> {
 /// `quadpilot merge` options.
 #[derive(Args, Debug, Clone)]
 pub struct MergeArgs {
-    /// Shard directories (each the --out of one `batch --shard I/N`).
+    /// Shard directories (each the --out of one `batch --shard I/N` or `compare --shard I/N`).
     #[arg(required = true)]
     pub dirs: Vec<PathBuf>,
     /// Directory for the merged tables (and a runs.jsonl of every run).
@@ -459,9 +459,11 @@ pub fn merge(a: &MergeArgs) -> CliResult {
     let merged = read_shards(&a.dirs)?;
     match merged.campaign.kind.as_str() {
         super::batch::KIND => super::batch::write_merged(merged, &a.out, a.json),
+        super::compare::KIND => super::compare::write_merged(merged, &a.out, a.json),
         other => Err(CliError::bad(format!(
-            "cannot merge runs of {other:?}: this quadpilot merges {}",
-            super::batch::KIND
+            "cannot merge runs of {other:?}: this quadpilot merges {} and {}",
+            super::batch::KIND,
+            super::compare::KIND
         ))),
     }
 }
