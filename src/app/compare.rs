@@ -1086,23 +1086,36 @@ impl Figure for ErrorVsSpeed<'_> {
             .filter(|r| r.family == "figure8" && r.rms_error_m.is_some())
             .collect();
         let x = plot::padded_range(pts.iter().filter_map(|r| r.parameter), 0.05, 0.5);
-        let y1 = plot::padded_range(
+        // Log scale: the controllers differ by orders of magnitude at the fast end.
+        let errors = || {
             pts.iter()
-                .filter_map(|r| r.max_error_m.or(r.rms_error_m))
-                .map(|e| e * 100.0),
-            0.1,
-            0.5,
-        );
+                .flat_map(|r| [r.rms_error_m, r.max_error_m])
+                .flatten()
+                .map(|e| e * 100.0)
+                .filter(|e| *e > 0.0)
+        };
+        let lo = errors().fold(f64::INFINITY, f64::min).min(1.0) / 1.5;
+        let hi = errors().fold(0.0, f64::max).max(lo * 10.0) * 1.5;
         let mut chart = ChartBuilder::on(&root)
             .margin(14)
             .x_label_area_size(44)
             .y_label_area_size(60)
-            .build_cartesian_2d(x, 0.0..y1.end)?;
-        plot::mesh(
-            &mut chart,
-            "average speed (m/s)",
-            "tracking error (cm): RMS solid, max dashed",
-        )?;
+            .build_cartesian_2d(x, (lo..hi).log_scale())?;
+        chart
+            .configure_mesh()
+            .x_desc("average speed (m/s)")
+            .y_desc("tracking error (cm, log scale): RMS solid, max dashed")
+            .y_label_formatter(&|v: &f64| {
+                if *v >= 1.0 {
+                    format!("{v:.0}")
+                } else {
+                    format!("{v:.2}")
+                }
+            })
+            .label_style(plot::label_font())
+            .axis_desc_style(plot::label_font())
+            .light_line_style(plot::GREY.mix(0.08))
+            .draw()?;
         for (i, n) in controller_names(self.rows).iter().enumerate() {
             let color = COLORS[i % COLORS.len()];
             let mut mine: Vec<&&CompareRow> = pts.iter().filter(|r| &r.controller == n).collect();
@@ -1115,13 +1128,10 @@ impl Figure for ErrorVsSpeed<'_> {
                 .iter()
                 .filter_map(|r| Some((r.parameter?, r.max_error_m? * 100.0)))
                 .collect();
-            plot::labelled_line(
-                &mut chart,
-                rms.iter().copied(),
-                color.stroke_width(2),
-                n.clone(),
-                color.stroke_width(3),
-            )?;
+            chart
+                .draw_series(LineSeries::new(rms.iter().copied(), color.stroke_width(2)))?
+                .label(n.clone())
+                .legend(plot::legend_line(color.stroke_width(3)));
             chart.draw_series(rms.iter().map(|p| Circle::new(*p, 4, color.filled())))?;
             chart.draw_series(DashedLineSeries::new(max, 6, 4, color.stroke_width(1)))?;
         }
