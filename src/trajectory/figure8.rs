@@ -1,9 +1,11 @@
 //! A figure-8 reference at an exact average speed: the curve Crazyswarm's demo flies (there at
 //! 0.76 m/s on average), as an ordinary [`Trajectory`] the position loop tracks.
 //!
-//! The curve is a lemniscate of Gerono in the horizontal plane, `x = a sin θ`,
-//! `y = (b / 2) sin 2θ` about a centre, flown `laps` times from the crossing point and back to
-//! it. It is traversed by arc length under a time law that starts and ends at rest (a quintic
+//! The curve is a lemniscate of Bernoulli in the horizontal plane, `x = a sin θ / (1 + cos² θ)`,
+//! `y = a sin θ cos θ / (1 + cos² θ)` about a centre, flown `laps` times from the crossing point
+//! and back to it. Of the figure-8 curves its curvature is the gentlest for its length: `3r/a²`
+//! at distance `r` from the centre, so at most `3/a` at the lobes' tips and none at the
+//! crossing (a lemniscate of Gerono as long turns twice as tightly where it is widest). It is traversed by arc length under a time law that starts and ends at rest (a quintic
 //! "smootherstep" ramp of speed over the first and last `ramp` fraction of the time, constant
 //! speed between), sampled at equal times and interpolated by the rest-to-rest minimum-jerk
 //! spline. A rest-to-rest minimum-jerk spline keeps its shape when every duration is scaled by
@@ -21,10 +23,9 @@ use nalgebra::Vector3;
 pub struct Figure8 {
     /// The crossing point (start and end), ENU m.
     pub centre: Vector3<f64>,
-    /// Half the extent along x, m (the lobes' tips are at centre ± a x̂).
+    /// Half the extent along x, m (the lobes' tips are at centre ± a x̂; the curve spans
+    /// ±a/(2√2) along y).
     pub a: f64,
-    /// Width along y: the curve spans ±b/2, m.
-    pub b: f64,
     /// Times round the curve.
     pub laps: usize,
     /// Fraction of the duration spent speeding up at the start (and as much slowing down at
@@ -35,13 +36,14 @@ pub struct Figure8 {
 }
 
 impl Default for Figure8 {
-    /// A 2 m × 1 m figure-8 at 1 m height, flown twice (the lobes' tips have a 1 m radius of
-    /// curvature: at 1.5 m/s cruise the lateral acceleration is 2.3 m/s², 13° of tilt).
+    /// A 3.6 m × 1.27 m figure-8 (9.5 m a lap) at 1 m height, flown twice. Its tightest turn
+    /// (the lobes' tips) has a 0.6 m radius: at the cruise of 0.76 m/s on average (0.84 m/s)
+    /// the reference tilts 7°, at 1 m/s 12°, at 1.5 m/s 25° and at 2 m/s 40° — the lab
+    /// profile's 20° holds up to about 1.2 m/s, the race profile's 40° up to 2 m/s.
     fn default() -> Self {
         Figure8 {
             centre: Vector3::new(0.0, 0.0, 1.0),
-            a: 1.0,
-            b: 1.0,
+            a: 1.8,
             laps: 2,
             ramp: 0.1,
             pieces_per_lap: 48,
@@ -55,12 +57,9 @@ const TABLE_PER_LAP: usize = 4000;
 impl Figure8 {
     /// The ideal curve at parameter `theta` (one lap is 2π).
     pub fn point(&self, theta: f64) -> Vector3<f64> {
-        self.centre
-            + Vector3::new(
-                self.a * theta.sin(),
-                0.5 * self.b * (2.0 * theta).sin(),
-                0.0,
-            )
+        let (s, c) = theta.sin_cos();
+        let d = 1.0 + c * c;
+        self.centre + Vector3::new(self.a * s / d, self.a * s * c / d, 0.0)
     }
 
     /// The ideal curve's length over all laps, m.
@@ -90,11 +89,8 @@ impl Figure8 {
         if !(avg_speed.is_finite() && avg_speed > 0.0) {
             return bad("speed", format!("must be positive, got {avg_speed}"));
         }
-        if !(self.a.is_finite() && self.a > 0.0 && self.b.is_finite() && self.b > 0.0) {
-            return bad(
-                "size",
-                format!("a and b must be positive, got {} and {}", self.a, self.b),
-            );
+        if !(self.a.is_finite() && self.a > 0.0) {
+            return bad("size", format!("a must be positive, got {}", self.a));
         }
         if self.laps == 0 || self.pieces_per_lap < 8 {
             return bad(
@@ -215,10 +211,10 @@ mod tests {
     fn it_follows_the_ideal_curve_smoothly() {
         let f = Figure8::default();
         let t = f.trajectory(0.76).unwrap();
-        // The ideal length over 2 laps (the 2 m × 1 m lemniscate is ~6.1 m a lap) and the
-        // fitted path within a millimetre of it.
+        // The ideal length over 2 laps (the lemniscate of half-length a is 5.2441 a a lap) and
+        // the fitted path within a millimetre of it.
         let ideal = f.length();
-        assert!(ideal > 12.0 && ideal < 12.4, "{ideal}");
+        assert!((ideal - 2.0 * 5.244_115 * f.a).abs() < 1e-3, "{ideal}");
         assert!((sampled_length(&t, 100_000) - ideal).abs() < 1e-3 * ideal);
         // Every sample within 2 mm of the ideal curve (nearest point of a dense table).
         let (theta, _) = f.arc_table();
@@ -244,8 +240,8 @@ mod tests {
         let xs: Vec<f64> = (0..=1000)
             .map(|k| t.position(t.duration() * k as f64 / 1000.0).x)
             .collect();
-        assert!(xs.iter().cloned().fold(f64::MIN, f64::max) > 0.99);
-        assert!(xs.iter().cloned().fold(f64::MAX, f64::min) < -0.99);
+        assert!(xs.iter().cloned().fold(f64::MIN, f64::max) > 0.99 * f.a);
+        assert!(xs.iter().cloned().fold(f64::MAX, f64::min) < -0.99 * f.a);
         assert!((0..=100).all(|k| (t.position(k as f64 * 0.1).z - 1.0).abs() < 1e-12));
     }
 
