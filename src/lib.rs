@@ -19,6 +19,7 @@ pub mod planner;
 pub mod random_forest;
 pub mod report;
 pub mod step_response;
+pub mod swarm;
 pub mod tlog;
 pub mod trajectory;
 pub mod vehicle;

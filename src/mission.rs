@@ -34,6 +34,8 @@ pub const KNOWN_KEYS: &[&str] = &[
     "unknown_blocks",
     "dynamic_blocks",
     "sensor",
+    "vehicles",
+    "separation_m",
 ];
 
 /// Default voxel size when the file gives none (the course's maze resolution).
@@ -79,6 +81,19 @@ pub struct Mission {
     pub dynamic_blocks: Vec<DynamicBlock>,
     /// The SITL's range sensor for this mission (`"sensor"`), over the vehicle file's.
     pub sensor: qp_sitl::sensor::SensorOverrides,
+    /// A swarm's vehicles (`"vehicles"`; empty for one vehicle). A swarm mission has no
+    /// top-level start/goal/waypoints: `start`, `goal` and `waypoints` are its first vehicle's.
+    pub vehicles: Vec<SwarmVehicle>,
+    /// A swarm's minimum separation, m, downwash-aware ([`crate::swarm::separation`]).
+    pub separation_m: f64,
+}
+
+/// One vehicle of a swarm mission.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SwarmVehicle {
+    pub start: Vector3<f64>,
+    pub goal: Vector3<f64>,
+    pub waypoints: Vec<Vector3<f64>>,
 }
 
 /// A block that exists only between two simulated times after take-off (either may be open).
@@ -143,6 +158,11 @@ impl Mission {
             disappear_s: d.disappear_s,
         }));
         v
+    }
+
+    /// Whether this is a swarm mission (`"vehicles"`).
+    pub fn is_swarm(&self) -> bool {
+        !self.vehicles.is_empty()
     }
 
     /// Start, waypoints and goal in order.
@@ -223,7 +243,13 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
             .copied()
             .collect(),
     };
-    let (start, goal, waypoints) = parse_route(obj, &truth, &err)?;
+    let separation_m = positive(obj.get("separation_m"), "separation_m", &err)?
+        .unwrap_or(crate::swarm::DEFAULT_SEPARATION);
+    let vehicles = parse_vehicles(obj, &truth, separation_m, &err)?;
+    let (start, goal, waypoints) = match vehicles.first() {
+        Some(v) => (v.start, v.goal, v.waypoints.clone()),
+        None => parse_route(obj, &truth, &err)?,
+    };
 
     let resolution = parse_resolution(obj, &err)?;
     let size = world.bounds.size();
@@ -284,7 +310,100 @@ pub fn parse(text: &str, source: &Path) -> Result<Mission, MissionError> {
         unknown_blocks,
         dynamic_blocks,
         sensor,
+        vehicles,
+        separation_m,
     })
+}
+
+/// `vehicles`: a swarm instead of a top-level start/goal. Each start, goal and waypoint must be
+/// legal (as a single vehicle's), there may be at most [`crate::swarm::MAX_VEHICLES`] (one
+/// MAVLink system id each), and no two starts — nor two goals — may be closer than
+/// `separation` (downwash-aware): the vehicles could not even stand there.
+fn parse_vehicles(
+    obj: &Object,
+    world: &World,
+    separation: f64,
+    err: &ErrFn,
+) -> Result<Vec<SwarmVehicle>, MissionError> {
+    use crate::swarm::{separation::separation as sep, MAX_VEHICLES};
+    let Some(v) = obj.get("vehicles") else {
+        if obj.contains_key("separation_m") {
+            return Err(err(
+                "separation_m",
+                "only a swarm mission (\"vehicles\") has a separation".into(),
+            ));
+        }
+        return Ok(Vec::new());
+    };
+    for key in ["start", "goal", "waypoints"] {
+        if obj.contains_key(key) {
+            return Err(err(
+                key,
+                "a swarm mission gives each vehicle its own (\"vehicles\": [{\"start\", \"goal\", \"waypoints\"}]), not a top-level one".into(),
+            ));
+        }
+    }
+    let items = v.as_array().ok_or_else(|| {
+        err(
+            "vehicles",
+            "expected an array of {\"start\": [x, y, z], \"goal\": [x, y, z], \"waypoints\"?}"
+                .into(),
+        )
+    })?;
+    if items.is_empty() {
+        return Err(err("vehicles", "a swarm needs at least one vehicle".into()));
+    }
+    if items.len() > MAX_VEHICLES {
+        return Err(err(
+            "vehicles",
+            format!(
+                "{} vehicles, more than the {MAX_VEHICLES} MAVLink system ids (1–{MAX_VEHICLES}; 255 is the GCS's) a swarm can give them",
+                items.len()
+            ),
+        ));
+    }
+    let mut out: Vec<SwarmVehicle> = Vec::with_capacity(items.len());
+    for (i, item) in items.iter().enumerate() {
+        let field = format!("vehicles[{i}]");
+        let o = item.as_object().ok_or_else(|| {
+            err(
+                &field,
+                "expected {\"start\", \"goal\", \"waypoints\"?}".into(),
+            )
+        })?;
+        for k in o.keys() {
+            if !["start", "goal", "waypoints"].contains(&k.as_str()) {
+                return Err(err(
+                    &format!("{field}.{k}"),
+                    "unknown field (a vehicle has \"start\", \"goal\" and optional \"waypoints\")"
+                        .into(),
+                ));
+            }
+        }
+        let (start, goal, waypoints) = parse_route_fields(o, world, &field, err)?;
+        for (j, other) in out.iter().enumerate() {
+            for (what, a, b) in [
+                ("start", &start, &other.start),
+                ("goal", &goal, &other.goal),
+            ] {
+                let d = sep(a, b);
+                if d < separation {
+                    return Err(err(
+                        &format!("{field}.{what}"),
+                        format!(
+                            "{d:.3} m from vehicles[{j}].{what} (downwash-aware: vertical differences count divided by 2.5), closer than the separation {separation} m"
+                        ),
+                    ));
+                }
+            }
+        }
+        out.push(SwarmVehicle {
+            start,
+            goal,
+            waypoints,
+        });
+    }
+    Ok(out)
 }
 
 /// `sensor`: overrides of the vehicle file's range sensor, checked as they would apply to the
@@ -489,6 +608,25 @@ fn parse_route(
     world: &World,
     err: &ErrFn,
 ) -> Result<(Vector3<f64>, Vector3<f64>, Vec<Vector3<f64>>), MissionError> {
+    parse_route_fields(obj, world, "", err)
+}
+
+/// [`parse_route`] of an object whose fields are named `{prefix}.start` etc. in messages (no
+/// prefix: the top level).
+#[allow(clippy::type_complexity)]
+fn parse_route_fields(
+    obj: &Object,
+    world: &World,
+    prefix: &str,
+    err: &ErrFn,
+) -> Result<(Vector3<f64>, Vector3<f64>, Vec<Vector3<f64>>), MissionError> {
+    let name = |key: &str| {
+        if prefix.is_empty() {
+            key.to_string()
+        } else {
+            format!("{prefix}.{key}")
+        }
+    };
     let point = |v: &Value, field: &str| -> Result<Vector3<f64>, MissionError> {
         let n = numbers(v, field, 3, err)?;
         let p = Vector3::new(n[0], n[1], n[2]);
@@ -497,8 +635,8 @@ fn parse_route(
     };
     let required = |key: &str| -> Result<Vector3<f64>, MissionError> {
         match obj.get(key) {
-            None => Err(err(key, "missing (required: [x, y, z])".into())),
-            Some(v) => point(v, key),
+            None => Err(err(&name(key), "missing (required: [x, y, z])".into())),
+            Some(v) => point(v, &name(key)),
         }
     };
     let start = required("start")?;
@@ -507,9 +645,9 @@ fn parse_route(
     if let Some(w) = obj.get("waypoints") {
         let arr = w
             .as_array()
-            .ok_or_else(|| err("waypoints", "expected an array of [x, y, z]".into()))?;
+            .ok_or_else(|| err(&name("waypoints"), "expected an array of [x, y, z]".into()))?;
         for (i, v) in arr.iter().enumerate() {
-            waypoints.push(point(v, &format!("waypoints[{i}]"))?);
+            waypoints.push(point(v, &name(&format!("waypoints[{i}]")))?);
         }
     }
     Ok((start, goal, waypoints))

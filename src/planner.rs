@@ -446,7 +446,12 @@ fn check_endpoints(
 /// The grid cell a legal point `p` joins the search at: its own cell if free (the segment to the
 /// centre then lies in the free cell), else the nearest free cell within 4 cells per axis whose
 /// straight connection to `p` passes the exact clearance check.
-fn connect(grid: &OccupancyGrid, world: &World, p: &Vector3<f64>, r: f64) -> Option<[usize; 3]> {
+pub(crate) fn connect(
+    grid: &OccupancyGrid,
+    world: &World,
+    p: &Vector3<f64>,
+    r: f64,
+) -> Option<[usize; 3]> {
     let idx = grid.index_of(p)?;
     if grid.is_free(idx) {
         return Some(idx);

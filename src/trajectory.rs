@@ -459,6 +459,48 @@ impl Trajectory {
         })
     }
 
+    /// Rest-to-rest `pieces`, each starting at its time (non-decreasing, none before the end of
+    /// the one before, each starting where the one before ends), joined into one trajectory
+    /// that holds at rest at `start` until the first piece and between pieces: a vehicle that
+    /// waits (a swarm's deconfliction, `crate::swarm`) is one trajectory, still at rest at
+    /// both ends. The holds are constant quintic pieces; the objective is the first piece's.
+    pub fn chain(start: Vector3<f64>, pieces: &[(f64, Trajectory)]) -> Trajectory {
+        let mut waypoints = vec![start];
+        let mut knots = vec![0.0];
+        let mut segments = Vec::new();
+        let mut now = 0.0;
+        let mut at = start;
+        let rest = |p: Vector3<f64>| [p, Vector3::zeros(), Vector3::zeros()];
+        for (t0, piece) in pieces {
+            if piece.segments.is_empty() {
+                continue;
+            }
+            debug_assert!((piece.waypoints[0] - at).norm() < 1e-9, "pieces must join");
+            if *t0 > now {
+                segments.push(Segment::hermite(now, t0 - now, rest(at), rest(at)));
+                knots.push(*t0);
+                waypoints.push(at);
+                now = *t0;
+            }
+            for seg in &piece.segments {
+                let mut s = *seg;
+                s.start += now;
+                segments.push(s);
+                knots.push(s.end_time());
+            }
+            waypoints.extend(piece.waypoints.iter().skip(1).copied());
+            now = *knots.last().unwrap();
+            at = *piece.waypoints.last().unwrap();
+        }
+        Trajectory {
+            waypoints,
+            knots,
+            segments,
+            yaw: 0.0,
+            objective: pieces.first().map_or(Objective::Jerk, |p| p.1.objective),
+        }
+    }
+
     /// What the spline minimises.
     pub fn objective(&self) -> Objective {
         self.objective

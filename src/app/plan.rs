@@ -1,6 +1,7 @@
 //! `quadpilot plan MISSION.json`: plan only — the path A* finds, the waypoints left after
 //! pruning, the trajectory fitted through them and how long each took — as text or one JSON
-//! object. Nothing flies.
+//! object. Nothing flies. A swarm mission prints each vehicle's deconflicted plan and the
+//! planned trajectories' minimum separation ([`crate::swarm`]).
 
 use super::{CliResult, CommonArgs};
 use crate::flight;
@@ -22,6 +23,9 @@ pub struct PlanArgs {
 /// `quadpilot plan`.
 pub fn plan(a: &PlanArgs) -> CliResult {
     let (mission, cfg) = a.common.load(&a.mission)?;
+    if mission.is_swarm() {
+        return plan_swarm(&mission, a.json);
+    }
     let prep = flight::prepare(&mission, &cfg)?;
     let dense: usize = prep.legs.iter().map(|l| l.dense_path.len()).sum();
     let expanded: usize = prep.legs.iter().map(|l| l.expanded).sum();
@@ -83,6 +87,113 @@ pub fn plan(a: &PlanArgs) -> CliResult {
     );
     for p in &prep.waypoints {
         outln!("  [{:.3}, {:.3}, {:.3}]", p.x, p.y, p.z);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The options a swarm mission is planned with: its separation, robot radius and margin, and a
+/// one-cell move at 1 m/s (or the mission's `max_speed`, if lower).
+pub fn swarm_options(mission: &crate::mission::Mission) -> crate::swarm::SwarmOptions {
+    crate::swarm::SwarmOptions {
+        separation: mission.separation_m,
+        robot_radius: mission.robot_radius,
+        inflation: mission.inflation(),
+        speed: mission.max_speed.map_or(1.0, |v| v.min(1.0)),
+        ..crate::swarm::SwarmOptions::default()
+    }
+}
+
+/// `quadpilot plan SWARM.json`.
+fn plan_swarm(mission: &crate::mission::Mission, json: bool) -> CliResult {
+    let t0 = std::time::Instant::now();
+    let opts = swarm_options(mission);
+    let plan = crate::swarm::plan(
+        &mission.known_world(),
+        &mission.resolution,
+        &mission.vehicles,
+        &opts,
+    )
+    .map_err(|e| super::CliError::bad(format!("{}: {e}", mission.source.display())))?;
+    let planning_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let sep = |x: f64| if x.is_finite() { Some(x) } else { None };
+    if json {
+        let vehicles: Vec<serde_json::Value> = plan
+            .vehicles
+            .iter()
+            .zip(&mission.vehicles)
+            .map(|(p, v)| {
+                serde_json::json!({
+                    "start": [v.start.x, v.start.y, v.start.z],
+                    "goal": [v.goal.x, v.goal.y, v.goal.z],
+                    "steps": p.steps.len(),
+                    "path_length_m": crate::world::polyline_length(&p.steps),
+                    "trajectory_duration_s": p.trajectory.duration(),
+                    "trajectory_segments": p.trajectory.segments().len(),
+                    "delay_s": p.delay_s,
+                    "min_trajectory_clearance_m": p.min_clearance,
+                    "waypoints": p.trajectory.waypoints().iter().map(|q| [q.x, q.y, q.z]).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
+        let v = serde_json::json!({
+            "mission": mission.name,
+            "vehicles": vehicles,
+            "separation_m": mission.separation_m,
+            "min_separation_m": sep(plan.min_separation),
+            "planned_separation_m": plan.planned_separation,
+            "method": plan.method.name(),
+            "reorders": match plan.method { crate::swarm::Method::Prioritized { reorders } => Some(reorders), _ => None },
+            "cbs_nodes": match plan.method { crate::swarm::Method::Cbs { nodes } => Some(nodes), _ => None },
+            "cell_m": plan.cell,
+            "step_s": plan.step_s,
+            "expanded": plan.expanded,
+            "delayed_vehicles": plan.delayed,
+            "planning_ms": planning_ms,
+        });
+        outln!("{v}");
+        return Ok(ExitCode::SUCCESS);
+    }
+    outln!(
+        "{}: {} vehicles, {} ({} m cells, {:.2} s steps, {} states expanded), planning {:.1} ms",
+        mission.name,
+        plan.vehicles.len(),
+        match plan.method {
+            crate::swarm::Method::Prioritized { reorders } =>
+                format!("prioritised space-time A* after {reorders} reorderings"),
+            crate::swarm::Method::Cbs { nodes } => format!("CBS fallback, {nodes} nodes"),
+        },
+        plan.cell,
+        plan.step_s,
+        plan.expanded,
+        planning_ms
+    );
+    for (i, (p, v)) in plan.vehicles.iter().zip(&mission.vehicles).enumerate() {
+        outln!(
+            "  vehicle {i}: [{:.2}, {:.2}, {:.2}] -> [{:.2}, {:.2}, {:.2}]: {} steps, {:.2} m, trajectory {:.2} s{}, min clearance {:.3} m",
+            v.start.x,
+            v.start.y,
+            v.start.z,
+            v.goal.x,
+            v.goal.y,
+            v.goal.z,
+            p.steps.len(),
+            crate::world::polyline_length(&p.steps),
+            p.trajectory.duration(),
+            if p.delay_s > 0.0 {
+                format!(" (start delayed {:.2} s)", p.delay_s)
+            } else {
+                String::new()
+            },
+            p.min_clearance
+        );
+    }
+    match sep(plan.min_separation) {
+        Some(s) => outln!(
+            "  minimum separation {:.3} m (required {} m, downwash-aware, every 10 ms)",
+            s,
+            mission.separation_m
+        ),
+        None => outln!("  minimum separation: one vehicle"),
     }
     Ok(ExitCode::SUCCESS)
 }

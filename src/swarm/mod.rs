@@ -1,0 +1,534 @@
+//! Swarm planning: every vehicle's path through the map and against the others in space and
+//! time, then smoothed into minimum-jerk trajectories that are checked — every 10 ms sample,
+//! every pair — to keep the downwash-aware separation ([`separation`]).
+//!
+//! Why it exists: a team flying one map must never meet. The pipeline ([`plan`]) is:
+//! 1. one coarse voxel grid of the map ([`SwarmGrid`] over the project's conservative
+//!    [`OccupancyGrid`], at [`swarm_cell`]) with the mission's inflation;
+//! 2. prioritised space-time A* ([`spacetime`], [`reservation`]): vehicles in order of their
+//!    static distance, longest first, each against the reservation table of those before it,
+//!    with vertex and edge conflicts under the separation ellipsoid inflated by twice the
+//!    smoothing margin; when a vehicle finds no path it moves to the front and the order is
+//!    tried again, [`SwarmOptions::reorder_attempts`] times; then
+//! 3. the complete fallback, CBS ([`cbs`]) over the same searches;
+//! 4. each path smoothed into rest-to-rest minimum-jerk pieces ([`Trajectory::min_jerk`],
+//!    the project's one fitter) through its step positions at the step's timing, resting where
+//!    the plan waits, joined into one [`Trajectory`] ([`Trajectory::chain`]);
+//! 5. the trajectories sampled every [`separation::SAMPLE_S`]; a pair closer than the
+//!    separation is repaired by delaying one vehicle's start (whole steps, the later-planned
+//!    one first), and the repair is kept only if that vehicle is then clear of every other;
+//!    failing that the plan is made again with twice the smoothing margin; failing that, an
+//!    error — never a violating plan. Each trajectory's clearance against the exact map is
+//!    checked too ([`crate::trajectory::fit::sampled_clearance`], ≥ the robot radius).
+//!
+//! Pure: no clock, no I/O.
+
+pub mod cbs;
+pub mod reservation;
+pub mod separation;
+pub mod spacetime;
+
+use crate::mission::SwarmVehicle;
+use crate::occupancy::OccupancyGrid;
+use crate::trajectory::Trajectory;
+use crate::world::World;
+use nalgebra::Vector3;
+use reservation::Reservations;
+use spacetime::{StPath, SwarmGrid, Task};
+
+/// The most vehicles a swarm may have: MAVLink system ids 1–254 (255 is the GCSs' by
+/// convention), vehicle i being system id i + 1.
+pub const MAX_VEHICLES: usize = 254;
+
+/// Default separation, m (downwash-aware).
+pub const DEFAULT_SEPARATION: f64 = 0.3;
+
+/// The swarm grid's cell budget: the cell grows (in whole centimetres) until the map has at
+/// most about this many (the 30 m × 30 m × 4 m hall: 0.34 m; the course maze: 0.15 m). Every
+/// vehicle's heuristic is a breadth-first field over the grid and the space-time search's work
+/// grows with the steps a path takes, so the budget is what keeps 50 vehicles within seconds.
+pub const MAX_CELLS: f64 = 100_000.0;
+
+/// The largest grid the swarm falls back to when its coarse one has no path (at the mission's
+/// resolution; the course maps at 0.1 m have up to 1.5M cells).
+pub const FINE_MAX_CELLS: f64 = 2_000_000.0;
+
+/// The cell size the swarm plans `world` at: the mission's (largest) resolution, coarsened to
+/// at most [`MAX_CELLS`] cells.
+pub fn swarm_cell(world: &World, resolution: &Vector3<f64>) -> f64 {
+    let s = world.bounds.size();
+    let volume = s.x * s.y * s.z;
+    let budget = (volume / MAX_CELLS).cbrt();
+    let c = resolution.max().max(budget);
+    (c * 100.0 - 1e-6).ceil() / 100.0
+}
+
+/// How a swarm is planned.
+#[derive(Debug, Clone)]
+pub struct SwarmOptions {
+    /// Minimum downwash-aware separation of any two vehicles at any instant, m.
+    pub separation: f64,
+    /// The collision radius against the map, m (each trajectory's clearance must reach it).
+    pub robot_radius: f64,
+    /// The grid's inflation (robot radius + margin), m.
+    pub inflation: f64,
+    /// Grid cell, m (`None`: [`swarm_cell`] of the mission's resolution).
+    pub cell: Option<f64>,
+    /// Speed of a one-cell move, m/s (diagonal moves are up to √3 faster).
+    pub speed: f64,
+    /// How far a smoothed trajectory may stray from its piecewise-linear plan before the check
+    /// catches it: the planner keeps separation + 2 × this, m.
+    pub smoothing_margin: f64,
+    /// Prioritised orders tried before CBS.
+    pub reorder_attempts: usize,
+    /// CBS's constraint-tree budget.
+    pub cbs_max_nodes: usize,
+    /// The largest start delay the repair gives one vehicle, steps.
+    pub max_delay_steps: u32,
+    /// The space-time searches' heuristic weight (1: each path optimal given the others).
+    pub search_weight: f64,
+}
+
+impl Default for SwarmOptions {
+    fn default() -> Self {
+        SwarmOptions {
+            separation: DEFAULT_SEPARATION,
+            robot_radius: crate::mission::DEFAULT_ROBOT_RADIUS,
+            inflation: crate::mission::DEFAULT_ROBOT_RADIUS + crate::mission::DEFAULT_MARGIN,
+            cell: None,
+            speed: 1.0,
+            smoothing_margin: 0.1,
+            reorder_attempts: 3,
+            cbs_max_nodes: 2_000,
+            max_delay_steps: 40,
+            search_weight: 1.5,
+        }
+    }
+}
+
+/// Which planner produced the paths.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// Prioritised space-time A*, after this many reorderings.
+    Prioritized { reorders: usize },
+    /// CBS, with this many constraint-tree nodes.
+    Cbs { nodes: usize },
+}
+
+impl Method {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::Prioritized { .. } => "prioritized",
+            Method::Cbs { .. } => "cbs",
+        }
+    }
+}
+
+/// One vehicle's plan.
+#[derive(Debug, Clone)]
+pub struct VehiclePlan {
+    /// Its position at every step of the space-time plan (then it stays at the goal).
+    pub steps: Vec<Vector3<f64>>,
+    /// The smoothed trajectory (with its start delay), at rest at the start and at the goal.
+    pub trajectory: Trajectory,
+    /// The repair's start delay, s.
+    pub delay_s: f64,
+    /// The trajectory's clearance against the exact map, m.
+    pub min_clearance: f64,
+}
+
+/// A deconflicted swarm.
+#[derive(Debug, Clone)]
+pub struct SwarmPlan {
+    pub vehicles: Vec<VehiclePlan>,
+    pub method: Method,
+    /// The planned trajectories' closest approach (every 10 ms sample, every pair; infinite for
+    /// one vehicle).
+    pub min_separation: f64,
+    /// The pair and time of that approach.
+    pub closest: Option<separation::Closest>,
+    pub cell: f64,
+    /// The space-time step, s.
+    pub step_s: f64,
+    /// The separation the grid search kept (separation + 2 × smoothing margin), m.
+    pub planned_separation: f64,
+    /// Space-time states expanded, in total.
+    pub expanded: usize,
+    /// Vehicles whose start the repair delayed.
+    pub delayed: usize,
+}
+
+/// Why a swarm could not be planned (all bad input: exit 2).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SwarmError {
+    #[error("vehicles[{vehicle}]: {what} [{:.3}, {:.3}, {:.3}] has no free grid cell nearby ({cell} m grid, {inflation} m inflation)", point[0], point[1], point[2])]
+    Isolated {
+        vehicle: usize,
+        what: &'static str,
+        point: [f64; 3],
+        cell: f64,
+        inflation: f64,
+    },
+    #[error("vehicles[{vehicle}]: no path to its {what} through the map")]
+    NoPath { vehicle: usize, what: String },
+    #[error("no deconflicted plan: {0}")]
+    NoSolution(String),
+    #[error("vehicles[{vehicle}]: the smoothed trajectory comes {clearance:.3} m from the map, less than the robot radius {robot_radius} m")]
+    Clearance {
+        vehicle: usize,
+        clearance: f64,
+        robot_radius: f64,
+    },
+    #[error("vehicles[{a}] and vehicles[{b}] come {separation:.3} m apart at t = {time:.2} s (separation {required} m) and no retiming repaired it")]
+    Separation {
+        a: usize,
+        b: usize,
+        separation: f64,
+        time: f64,
+        required: f64,
+    },
+    #[error("trajectory: {0}")]
+    Trajectory(String),
+}
+
+/// Plan `vehicles` through `world` (the autopilot's map) with `resolution` the mission's.
+pub fn plan(
+    world: &World,
+    resolution: &Vector3<f64>,
+    vehicles: &[SwarmVehicle],
+    opts: &SwarmOptions,
+) -> Result<SwarmPlan, SwarmError> {
+    let coarse = opts.cell.unwrap_or_else(|| swarm_cell(world, resolution));
+    let build = |cell: f64| {
+        let grid = SwarmGrid::new(OccupancyGrid::build(
+            world,
+            Vector3::repeat(cell),
+            opts.inflation,
+        ));
+        let tasks = tasks(world, &grid, vehicles, cell, opts.inflation);
+        (grid, tasks)
+    };
+    let (mut grid, mut tasks_or) = build(coarse);
+    let mut cell = coarse;
+    // A gap the coarse grid closes (narrower than about two of its cells plus the inflation):
+    // plan at the mission's own resolution instead, as the single-vehicle planner does.
+    let fine = resolution.max();
+    if tasks_or.is_err()
+        && opts.cell.is_none()
+        && fine < coarse
+        && OccupancyGrid::cell_count_for(&world.bounds, &Vector3::repeat(fine)) <= FINE_MAX_CELLS
+    {
+        (grid, tasks_or) = build(fine);
+        cell = fine;
+    }
+    let tasks = tasks_or?;
+    let step_s = cell / opts.speed;
+    let mut margin = opts.smoothing_margin;
+    let mut last_err = None;
+    for _ in 0..2 {
+        let required = opts.separation + 2.0 * margin;
+        let (paths, order, method, expanded) = deconflict(&grid, &tasks, required, opts)?;
+        match smooth_and_check(world, &paths, &order, step_s, opts) {
+            Ok((vehicles, closest, delayed)) => {
+                return Ok(SwarmPlan {
+                    vehicles,
+                    method,
+                    min_separation: closest.map_or(f64::INFINITY, |c| c.separation),
+                    closest,
+                    cell,
+                    step_s,
+                    planned_separation: required,
+                    expanded,
+                    delayed,
+                })
+            }
+            Err(e @ SwarmError::Separation { .. }) => last_err = Some(e),
+            Err(e) => return Err(e),
+        }
+        margin *= 2.0;
+    }
+    Err(last_err.expect("the loop ran"))
+}
+
+/// Each vehicle's task on the grid.
+pub fn tasks(
+    world: &World,
+    grid: &SwarmGrid,
+    vehicles: &[SwarmVehicle],
+    cell: f64,
+    inflation: f64,
+) -> Result<Vec<Task>, SwarmError> {
+    let mut out = Vec::with_capacity(vehicles.len());
+    for (i, v) in vehicles.iter().enumerate() {
+        let join = |p: &Vector3<f64>, what: &'static str| {
+            grid.connect(world, p).ok_or(SwarmError::Isolated {
+                vehicle: i,
+                what,
+                point: [p.x, p.y, p.z],
+                cell,
+                inflation,
+            })
+        };
+        let start_cell = join(&v.start, "start")?;
+        let mut targets = Vec::new();
+        for w in &v.waypoints {
+            targets.push((*w, join(w, "waypoint")?));
+        }
+        targets.push((v.goal, join(&v.goal, "goal")?));
+        let n = targets.len();
+        let task =
+            Task::new(grid, v.start, start_cell, targets).map_err(|k| SwarmError::NoPath {
+                vehicle: i,
+                what: if k + 1 == n {
+                    "goal".into()
+                } else {
+                    format!("waypoints[{k}]")
+                },
+            })?;
+        out.push(task);
+    }
+    Ok(out)
+}
+
+/// The paths of every vehicle, deconflicted at `required`: prioritised (with reorderings),
+/// then CBS. Also the priority order (for the repair) and the states expanded.
+#[allow(clippy::type_complexity)]
+pub fn deconflict(
+    grid: &SwarmGrid,
+    tasks: &[Task],
+    required: f64,
+    opts: &SwarmOptions,
+) -> Result<(Vec<StPath>, Vec<usize>, Method, usize), SwarmError> {
+    let mut order: Vec<usize> = (0..tasks.len()).collect();
+    let h = |i: usize| tasks[i].heuristic(tasks[i].start_sid());
+    order.sort_by_key(|&i| std::cmp::Reverse(h(i)));
+    let slack = slack(tasks);
+    let max_step = max_step(grid, tasks);
+    let mut expanded = 0;
+    for reorders in 0..=opts.reorder_attempts {
+        match prioritized(
+            grid,
+            tasks,
+            &order,
+            required,
+            max_step,
+            slack,
+            opts.search_weight,
+        ) {
+            Ok((paths, e)) => {
+                expanded += e;
+                return Ok((paths, order, Method::Prioritized { reorders }, expanded));
+            }
+            Err((failed, e)) => {
+                expanded += e;
+                let k = order.iter().position(|&i| i == failed).unwrap();
+                let v = order.remove(k);
+                order.insert(0, v);
+            }
+        }
+    }
+    match cbs::solve(grid, tasks, required, slack, opts.cbs_max_nodes, opts.search_weight) {
+        Ok(out) => Ok((
+            out.paths,
+            (0..tasks.len()).collect(),
+            Method::Cbs { nodes: out.nodes },
+            expanded + out.expanded,
+        )),
+        Err((why, _)) => Err(SwarmError::NoSolution(match why {
+            cbs::CbsFailure::NoSolution => format!(
+                "prioritised planning failed in {} orders and CBS proved no plan keeps {required:.2} m",
+                opts.reorder_attempts + 1
+            ),
+            cbs::CbsFailure::Budget => format!(
+                "prioritised planning failed in {} orders and CBS ran out of its {} nodes",
+                opts.reorder_attempts + 1,
+                opts.cbs_max_nodes
+            ),
+        })),
+    }
+}
+
+/// The look-ahead of a search beyond its static distance, steps: room to wait for a whole
+/// team's worth of crossings.
+fn slack(tasks: &[Task]) -> u32 {
+    let longest = tasks
+        .iter()
+        .map(|t| t.heuristic(t.start_sid()))
+        .max()
+        .unwrap_or(0);
+    longest + 32
+}
+
+/// The longest single move any vehicle can make, m (a diagonal, or joining its start/targets).
+fn max_step(grid: &SwarmGrid, tasks: &[Task]) -> f64 {
+    let r = grid.grid.resolution();
+    let mut m = r.norm();
+    for t in tasks {
+        m = m.max((t.start - grid.center(t.start_cell)).norm() + r.norm());
+        for (p, c) in &t.targets {
+            m = m.max((p - grid.center(*c)).norm() + r.norm());
+        }
+    }
+    m
+}
+
+/// Prioritised planning in `order`; on failure, the vehicle that found no path.
+pub fn prioritized(
+    grid: &SwarmGrid,
+    tasks: &[Task],
+    order: &[usize],
+    required: f64,
+    max_step: f64,
+    slack: u32,
+    weight: f64,
+) -> Result<(Vec<StPath>, usize), (usize, usize)> {
+    let mut table = Reservations::new(required, max_step);
+    let mut paths: Vec<Option<StPath>> = vec![None; tasks.len()];
+    let mut expanded = 0;
+    for &i in order {
+        let mut rules = table.rules(tasks[i].goal(), slack);
+        match spacetime::search(grid, &tasks[i], &mut rules, weight) {
+            Ok((p, e)) => {
+                expanded += e;
+                table.add(p.clone(), tasks[i].goal());
+                paths[i] = Some(p);
+            }
+            Err((_, e)) => return Err((i, expanded + e)),
+        }
+    }
+    Ok((paths.into_iter().map(Option::unwrap).collect(), expanded))
+}
+
+/// Rest-to-rest minimum-jerk pieces through a path's step positions, resting where it waits,
+/// delayed by `delay` steps.
+pub fn smooth(path: &StPath, step_s: f64, delay: u32) -> Result<Trajectory, SwarmError> {
+    let p = &path.positions;
+    let mut pieces = Vec::new();
+    let mut k = 0;
+    while k + 1 < p.len() {
+        if p[k] == p[k + 1] {
+            k += 1;
+            continue;
+        }
+        let k0 = k;
+        while k + 1 < p.len() && p[k] != p[k + 1] {
+            k += 1;
+        }
+        let durations = vec![step_s; k - k0];
+        let t = Trajectory::min_jerk(&p[k0..=k], &durations)
+            .map_err(|e| SwarmError::Trajectory(e.to_string()))?;
+        pieces.push(((k0 as u32 + delay) as f64 * step_s, t));
+    }
+    Ok(Trajectory::chain(p[0], &pieces))
+}
+
+#[allow(clippy::type_complexity)]
+fn smooth_and_check(
+    world: &World,
+    paths: &[StPath],
+    order: &[usize],
+    step_s: f64,
+    opts: &SwarmOptions,
+) -> Result<(Vec<VehiclePlan>, Option<separation::Closest>, usize), SwarmError> {
+    let n = paths.len();
+    let mut delays = vec![0u32; n];
+    let mut trajs: Vec<Trajectory> = paths
+        .iter()
+        .map(|p| smooth(p, step_s, 0))
+        .collect::<Result<_, _>>()?;
+    // Clearance against the exact map (delays only shift a trajectory in time).
+    let mut clearances = Vec::with_capacity(n);
+    let mut per = Vec::new();
+    for (i, t) in trajs.iter().enumerate() {
+        crate::trajectory::fit::sampled_clearance(world, t, 0.01, opts.robot_radius, &mut per);
+        let c = per.iter().map(|m| m.0).fold(f64::INFINITY, f64::min);
+        let c = if t.segments().is_empty() {
+            world.clearance(&t.position(0.0))
+        } else {
+            c
+        };
+        if c < opts.robot_radius {
+            return Err(SwarmError::Clearance {
+                vehicle: i,
+                clearance: c,
+                robot_radius: opts.robot_radius,
+            });
+        }
+        clearances.push(c);
+    }
+    let longest = trajs.iter().map(|t| t.duration()).fold(0.0, f64::max);
+    let count = ((longest + opts.max_delay_steps as f64 * step_s) / separation::SAMPLE_S).ceil()
+        as usize
+        + 1;
+    let mut samples: Vec<Vec<Vector3<f64>>> = trajs
+        .iter()
+        .map(|t| separation::sample_positions(t, count))
+        .collect();
+    let rank: Vec<usize> = {
+        let mut r = vec![0; n];
+        for (k, &i) in order.iter().enumerate() {
+            r[i] = k;
+        }
+        r
+    };
+    let mut closest = separation::closest(&samples);
+    let mut repairs = 0;
+    while let Some(c) = closest.filter(|c| c.separation < opts.separation) {
+        repairs += 1;
+        if repairs > 4 * n {
+            break;
+        }
+        let (i, j) = c.pair;
+        let (later, earlier) = if rank[i] > rank[j] { (i, j) } else { (j, i) };
+        let mut fixed = false;
+        for victim in [later, earlier] {
+            for d in delays[victim] + 1..=opts.max_delay_steps {
+                let t = smooth(&paths[victim], step_s, d)?;
+                let s = separation::sample_positions(&t, count);
+                let old = std::mem::replace(&mut samples[victim], s);
+                if separation::closest_to(&samples, victim)
+                    .is_none_or(|c| c.separation >= opts.separation)
+                {
+                    delays[victim] = d;
+                    trajs[victim] = t;
+                    fixed = true;
+                    break;
+                }
+                samples[victim] = old;
+            }
+            if fixed {
+                break;
+            }
+        }
+        if !fixed {
+            break;
+        }
+        closest = separation::closest(&samples);
+    }
+    if let Some(c) = closest.filter(|c| c.separation < opts.separation) {
+        return Err(SwarmError::Separation {
+            a: c.pair.0,
+            b: c.pair.1,
+            separation: c.separation,
+            time: c.time,
+            required: opts.separation,
+        });
+    }
+    let delayed = delays.iter().filter(|&&d| d > 0).count();
+    let vehicles = paths
+        .iter()
+        .zip(trajs)
+        .zip(delays.iter().zip(clearances))
+        .map(|((p, t), (&d, c))| {
+            let mut steps = vec![p.positions[0]; d as usize];
+            steps.extend(p.positions.iter().copied());
+            VehiclePlan {
+                steps,
+                trajectory: t,
+                delay_s: d as f64 * step_s,
+                min_clearance: c,
+            }
+        })
+        .collect();
+    Ok((vehicles, closest, delayed))
+}
