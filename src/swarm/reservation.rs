@@ -18,10 +18,10 @@ pub struct Reservations {
     required: f64,
     bucket: f64,
     paths: Vec<(StPath, Vector3<f64>)>,
-    /// (step, bucket) → vehicles whose move from that step starts in the bucket.
-    moving: IntMap<(u32, [i64; 3]), Vec<u32>>,
-    /// bucket → vehicles parked there for good (from their arrival on).
-    parked: IntMap<[i64; 3], Vec<u32>>,
+    /// (step, bucket) ([`pack`]) → vehicles whose move from that step starts in the bucket.
+    moving: IntMap<u64, Vec<u32>>,
+    /// bucket ([`pack`]) → vehicles parked there for good (from their arrival on).
+    parked: IntMap<u64, Vec<u32>>,
     /// The longest reserved path's arrival.
     longest: u32,
 }
@@ -33,6 +33,13 @@ pub struct ReservationRules<'a> {
     pub slack: u32,
     candidates: Vec<u32>,
     t: u32,
+}
+
+/// A step and a bucket as one hash key (16 bits each; buckets are metres, steps are < 65536
+/// for any search within [`super::spacetime::MAX_EXPANSIONS`]).
+fn pack(t: u32, k: [i64; 3]) -> u64 {
+    let b = |v: i64| (v + (1 << 15)) as u64 & 0xffff;
+    ((t as u64 & 0xffff) << 48) | (b(k[0]) << 32) | (b(k[1]) << 16) | b(k[2])
 }
 
 impl Reservations {
@@ -49,6 +56,11 @@ impl Reservations {
         }
     }
 
+    /// How near (downwash-aware) two vehicles must start a step to possibly conflict in it.
+    fn reach(&self) -> f64 {
+        self.bucket
+    }
+
     fn key(&self, p: &Vector3<f64>) -> [i64; 3] {
         [
             (p.x / self.bucket).floor() as i64,
@@ -63,10 +75,10 @@ impl Reservations {
         let arrival = path.arrival();
         for t in 0..arrival {
             let k = self.key(&path.positions[t as usize]);
-            self.moving.entry((t, k)).or_default().push(id);
+            self.moving.entry(pack(t, k)).or_default().push(id);
         }
         let k = self.key(&path.at(arrival));
-        self.parked.entry(k).or_default().push(id);
+        self.parked.entry(pack(0, k)).or_default().push(id);
         self.longest = self.longest.max(arrival);
         self.paths.push((path, goal));
     }
@@ -104,10 +116,10 @@ impl Rules for ReservationRules<'_> {
             for dy in -1..=1 {
                 for dx in -1..=1 {
                     let b = [k[0] + dx, k[1] + dy, k[2] + dz];
-                    if let Some(v) = self.table.moving.get(&(t, b)) {
+                    if let Some(v) = self.table.moving.get(&pack(t, b)) {
                         self.candidates.extend_from_slice(v);
                     }
-                    if let Some(v) = self.table.parked.get(&b) {
+                    if let Some(v) = self.table.parked.get(&pack(0, b)) {
                         self.candidates.extend(
                             v.iter()
                                 .filter(|&&j| self.table.paths[j as usize].0.arrival() <= t),
@@ -120,9 +132,14 @@ impl Rules for ReservationRules<'_> {
 
     fn allowed(&self, t: u32, _from: Sid, a0: &Vector3<f64>, _to: Sid, a1: &Vector3<f64>) -> bool {
         debug_assert_eq!(t, self.t);
+        let reach = self.table.reach();
         self.candidates.iter().all(|&j| {
             let (path, goal) = &self.table.paths[j as usize];
-            let (b0, b1) = (path.at(t), path.at(t + 1));
+            let b0 = path.at(t);
+            if separation::separation(a0, &b0) >= reach {
+                return true;
+            }
+            let b1 = path.at(t + 1);
             !separation::moves_conflict(
                 (a0, a1),
                 (&b0, &b1),

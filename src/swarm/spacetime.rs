@@ -56,6 +56,8 @@ pub struct SwarmGrid {
     pub grid: OccupancyGrid,
     dims: [usize; 3],
     free: Vec<bool>,
+    /// The 26 neighbour offsets in linear index.
+    offsets: [i64; 26],
 }
 
 /// A grid cell, as a linear index `i + nx (j + ny k)`.
@@ -72,7 +74,24 @@ impl SwarmGrid {
                 }
             }
         }
-        SwarmGrid { grid, dims, free }
+        let mut offsets = [0i64; 26];
+        let mut n = 0;
+        for dk in -1i64..=1 {
+            for dj in -1i64..=1 {
+                for di in -1i64..=1 {
+                    if (di, dj, dk) != (0, 0, 0) {
+                        offsets[n] = di + dims[0] as i64 * (dj + dims[1] as i64 * dk);
+                        n += 1;
+                    }
+                }
+            }
+        }
+        SwarmGrid {
+            grid,
+            dims,
+            free,
+            offsets,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -111,6 +130,17 @@ impl SwarmGrid {
         out.clear();
         let [i, j, k] = self.idx(c);
         let d = self.dims;
+        if (1..d[0] - 1).contains(&i) && (1..d[1] - 1).contains(&j) && (1..d[2] - 1).contains(&k) {
+            // Interior: every neighbour exists; only freeness decides.
+            for &o in &self.offsets {
+                let n = (c as i64 + o) as Cell;
+                if self.free[n as usize] {
+                    out.push(n);
+                }
+            }
+            out.push(c);
+            return;
+        }
         for dk in -1i64..=1 {
             for dj in -1i64..=1 {
                 for di in -1i64..=1 {
