@@ -170,12 +170,23 @@ fn seeded_random_swarms_in_the_course_maps_keep_separation() {
                     *methods.entry(plan.method.name()).or_insert(0) += 1;
                     planned += 1;
                 }
-                // A random point can sit where the coarse swarm grid has no cell or no path
-                // (a gap narrower than two cells); such a swarm is refused, never mis-planned.
+                // A random point can sit where the swarm grid has no cell or no path (a gap
+                // narrower than about two cells plus the inflation): refused, never mis-planned.
+                // The single-vehicle pipeline must then find no path for it either.
                 Err(
-                    e @ (swarm::SwarmError::Isolated { .. } | swarm::SwarmError::NoPath { .. }),
+                    e @ (swarm::SwarmError::Isolated { vehicle, .. }
+                    | swarm::SwarmError::NoPath { vehicle, .. }),
                 ) => {
+                    let mut one = mission.clone();
+                    one.start = vehicles[vehicle].start;
+                    one.goal = vehicles[vehicle].goal;
+                    let alone =
+                        quadpilot::flight::prepare(&one, &quadpilot::flight::FlyConfig::default());
                     println!("{name} seed {seed}: refused: {e}");
+                    assert!(
+                        alone.is_err(),
+                        "{name} seed {seed}: the swarm refused vehicle {vehicle}, which plans alone"
+                    );
                 }
                 Err(e) => panic!("{name} seed {seed} ({n} vehicles): {e}"),
             }
@@ -284,6 +295,12 @@ fn the_hall_swarm_plans_on_the_command_line() {
         text.stdout
     );
     assert!(text.stdout.contains("vehicle 19:"), "{}", text.stdout);
+    // Commands that fly one vehicle refuse it rather than fly its first vehicle.
+    for cmd in ["fly", "serve"] {
+        let r = common::run(&[cmd, "tests/fixtures/hall/hall_swarm20.json"]);
+        assert_eq!(r.code, Some(2), "{cmd}: {}", r.stderr);
+        assert!(r.stderr.contains("not yet flown"), "{cmd}: {}", r.stderr);
+    }
 }
 
 #[test]

@@ -197,3 +197,16 @@ fn plan_swarm(mission: &crate::mission::Mission, json: bool) -> CliResult {
     }
     Ok(ExitCode::SUCCESS)
 }
+
+/// Commands that fly one vehicle refuse a swarm mission (rather than fly its first vehicle):
+/// flying a swarm is issue 14 item 3; `quadpilot plan` plans one.
+pub fn refuse_swarm(mission: &crate::mission::Mission) -> Result<(), super::CliError> {
+    if mission.is_swarm() {
+        return Err(super::CliError::bad(format!(
+            "{}: vehicles: a swarm mission ({} vehicles) can be planned (`quadpilot plan`) but not yet flown",
+            mission.source.display(),
+            mission.vehicles.len()
+        )));
+    }
+    Ok(())
+}
