@@ -614,6 +614,36 @@ impl Trajectory {
 mod tests {
     use super::*;
 
+    /// `chain`: holds at rest before and between the pieces, each piece shifted to its start
+    /// time unchanged, continuous through every join, at rest at both ends.
+    #[test]
+    fn chain_holds_between_rest_to_rest_pieces() {
+        let a = Vector3::new(0.0, 0.0, 1.0);
+        let b = Vector3::new(1.0, 0.5, 1.0);
+        let c = Vector3::new(1.0, 2.0, 1.5);
+        let p1 = Trajectory::min_jerk(&[a, Vector3::new(0.5, 0.0, 1.0), b], &[0.5, 0.5]).unwrap();
+        let p2 = Trajectory::min_jerk(&[b, c], &[1.0]).unwrap();
+        let t = Trajectory::chain(a, &[(0.4, p1.clone()), (2.0, p2.clone())]);
+        assert!((t.duration() - 3.0).abs() < 1e-12);
+        assert_eq!(t.position(0.2), a);
+        assert_eq!(t.sample(0.2).vel, Vector3::zeros());
+        assert!(
+            (t.position(1.7) - b).norm() < 1e-12,
+            "holds at b between the pieces"
+        );
+        for k in 0..=100 {
+            let s = k as f64 * 0.01;
+            assert!((t.position(0.4 + s) - p1.position(s)).norm() < 1e-12);
+            assert!((t.position(2.0 + s) - p2.position(s)).norm() < 1e-12);
+        }
+        for knot in [0.4, 1.4, 2.0] {
+            let (l, r) = (t.sample(knot - 1e-9), t.sample(knot + 1e-9));
+            assert!((l.pos - r.pos).norm() < 1e-6 && (l.vel - r.vel).norm() < 1e-6);
+        }
+        let end = t.sample(t.duration());
+        assert!((end.pos - c).norm() < 1e-12 && end.vel.norm() < 1e-9);
+    }
+
     /// The limit checks' evaluation is [`Segment::eval`]'s, bit for bit, for both degrees.
     #[test]
     fn eval_vaj_is_eval_bit_for_bit() {

@@ -361,3 +361,23 @@ fn invalid_swarms_are_refused_with_exit_2() {
         );
     }
 }
+
+#[test]
+fn swarm_vehicles_visit_their_waypoints() {
+    // Four random vehicles in the forest, each through a random waypoint of its own.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/forest.json");
+    let mission = mission::load(&path).unwrap();
+    let world = mission.known_world();
+    let opts = SwarmOptions {
+        robot_radius: mission.robot_radius,
+        inflation: mission.inflation(),
+        ..SwarmOptions::default()
+    };
+    let mut vehicles = random_swarm(&world, 4, 77, opts.inflation);
+    let extra = random_swarm(&world, 4, 78, opts.inflation);
+    for (v, e) in vehicles.iter_mut().zip(&extra) {
+        v.waypoints.push(e.start);
+    }
+    let plan = swarm::plan(&world, &mission.resolution, &vehicles, &opts).unwrap();
+    check_plan(&world, &vehicles, &plan, &opts);
+}
