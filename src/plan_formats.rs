@@ -594,6 +594,17 @@ pub fn load_items(path: &Path, opts: &ExportOptions) -> Result<(FileKind, PlanFi
                 location: e.field,
                 problem: e.problem,
             })?;
+            if m.is_swarm() {
+                // One vehicle's items: a swarm's are per vehicle (issue 14 item 4).
+                return Err(PlanError {
+                    file: file.clone(),
+                    location: "vehicles".into(),
+                    problem: format!(
+                        "a swarm mission ({} vehicles) has no single mission to upload or export",
+                        m.vehicles.len()
+                    ),
+                });
+            }
             PlanFile {
                 home: Some(home_of(&m)),
                 items: mission_to_items(&m, opts),

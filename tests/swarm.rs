@@ -296,11 +296,27 @@ fn the_hall_swarm_plans_on_the_command_line() {
     );
     assert!(text.stdout.contains("vehicle 19:"), "{}", text.stdout);
     // Commands that fly one vehicle refuse it rather than fly its first vehicle.
-    for cmd in ["fly", "serve"] {
-        let r = common::run(&[cmd, "tests/fixtures/hall/hall_swarm20.json"]);
-        assert_eq!(r.code, Some(2), "{cmd}: {}", r.stderr);
-        assert!(r.stderr.contains("not yet flown"), "{cmd}: {}", r.stderr);
+    let swarm = "tests/fixtures/hall/hall_swarm20.json";
+    for args in [
+        vec!["fly", swarm],
+        vec!["serve", swarm],
+        vec!["compare", swarm, "--out", "target/swarm_refused_compare"],
+        vec!["sitl", "--mission", swarm],
+    ] {
+        let r = common::run(&args);
+        assert_eq!(r.code, Some(2), "{args:?}: {}", r.stderr);
+        assert!(r.stderr.contains("not yet flown"), "{args:?}: {}", r.stderr);
     }
+    let r = common::run(&["upload", swarm, "--to", "udp:127.0.0.1:9"]);
+    assert_eq!(r.code, Some(2), "upload: {}", r.stderr);
+    assert!(
+        r.stderr.contains("no single mission to upload"),
+        "upload: {}",
+        r.stderr
+    );
+    let r = common::run(&["export", swarm, "--plan", "target/swarm_refused.plan"]);
+    assert_eq!(r.code, Some(2), "export: {}", r.stderr);
+    assert!(r.stderr.contains("a swarm mission"), "export: {}", r.stderr);
 }
 
 #[test]

@@ -47,7 +47,6 @@ pub struct FlyArgs {
 /// `quadpilot fly`.
 pub fn fly(a: &FlyArgs) -> CliResult {
     let (mission, mut cfg) = a.common.load(&a.mission)?;
-    crate::app::plan::refuse_swarm(&mission)?;
     let mut a = a.clone();
     a.sim = a.sim.with_vehicle_realism(&cfg.vehicle);
     let a = &a;

@@ -166,8 +166,16 @@ impl Default for CommonArgs {
 impl CommonArgs {
     /// Load the mission and build the flight configuration these options describe. Checks run
     /// in a fixed order (mission, vehicle, gains, limits, model mismatch), so the first problem
-    /// reported is always the same one.
+    /// reported is always the same one. A swarm mission is refused ([`refuse_swarm`]): every
+    /// command that loads through here flies or serves one vehicle.
     pub fn load(&self, path: &Path) -> Result<(Mission, FlyConfig), CliError> {
+        let mission = mission::load(path)?;
+        refuse_swarm(&mission)?;
+        self.configure(mission)
+    }
+
+    /// [`CommonArgs::load`] that also takes a swarm mission (`quadpilot plan` plans one).
+    pub fn load_any(&self, path: &Path) -> Result<(Mission, FlyConfig), CliError> {
         self.configure(mission::load(path)?)
     }
 
@@ -492,6 +500,19 @@ impl SimArgs {
         cfg.validate().map_err(|e| CliError::BadInput(e.into()))?;
         Ok(cfg)
     }
+}
+
+/// Commands that fly one vehicle refuse a swarm mission (rather than fly its first vehicle):
+/// flying a swarm is issue 14 item 3; `quadpilot plan` plans one.
+pub fn refuse_swarm(mission: &crate::mission::Mission) -> Result<(), CliError> {
+    if mission.is_swarm() {
+        return Err(CliError::bad(format!(
+            "{}: vehicles: a swarm mission ({} vehicles) can be planned (`quadpilot plan`) but not yet flown",
+            mission.source.display(),
+            mission.vehicles.len()
+        )));
+    }
+    Ok(())
 }
 
 /// Load a vehicle preset name or file (what `--vehicle` and a mission's `vehicle` name).

@@ -22,7 +22,7 @@ pub struct PlanArgs {
 
 /// `quadpilot plan`.
 pub fn plan(a: &PlanArgs) -> CliResult {
-    let (mission, cfg) = a.common.load(&a.mission)?;
+    let (mission, cfg) = a.common.load_any(&a.mission)?;
     if mission.is_swarm() {
         return plan_swarm(&mission, a.json);
     }
@@ -196,17 +196,4 @@ fn plan_swarm(mission: &crate::mission::Mission, json: bool) -> CliResult {
         None => outln!("  minimum separation: one vehicle"),
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// Commands that fly one vehicle refuse a swarm mission (rather than fly its first vehicle):
-/// flying a swarm is issue 14 item 3; `quadpilot plan` plans one.
-pub fn refuse_swarm(mission: &crate::mission::Mission) -> Result<(), super::CliError> {
-    if mission.is_swarm() {
-        return Err(super::CliError::bad(format!(
-            "{}: vehicles: a swarm mission ({} vehicles) can be planned (`quadpilot plan`) but not yet flown",
-            mission.source.display(),
-            mission.vehicles.len()
-        )));
-    }
-    Ok(())
 }

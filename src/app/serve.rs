@@ -307,7 +307,6 @@ fn start_sitl(
 /// `quadpilot serve`.
 pub fn serve(a: &ServeArgs) -> CliResult {
     let (mission, cfg) = a.common.load(&a.mission)?;
-    crate::app::plan::refuse_swarm(&mission)?;
     if !(a.speedup.is_finite() && a.speedup >= 0.0) {
         return Err(CliError::bad(format!(
             "--speedup must be ≥ 0, got {}",

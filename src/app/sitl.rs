@@ -55,6 +55,7 @@ pub fn sitl(a: &SitlArgs) -> CliResult {
     let (start, ground, platforms) = match &a.mission {
         Some(p) => {
             let m = mission::load(p)?;
+            super::refuse_swarm(&m)?;
             a.sim
                 .range_sensor(&mut params, &m.sensor, a.sensor || m.discovers())?;
             obstacles = m.true_obstacles();

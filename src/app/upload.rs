@@ -266,6 +266,7 @@ pub fn export(a: &ExportArgs) -> CliResult {
         ));
     }
     let m = crate::mission::load(&a.mission)?;
+    super::refuse_swarm(&m)?;
     let opts = ExportOptions { land: a.land };
     let write = |path: &PathBuf, text: String| -> Result<(), CliError> {
         std::fs::write(path, text)
