@@ -6,10 +6,14 @@
 //! optimistically (as D* Lite navigation does) and must learn obstacles as it meets them, from
 //! measurements alone — the simulator's world is never read. Each range return is placed in the
 //! world from the vehicle's *believed* pose (the mocap/estimator state the controller flies on),
-//! and a cell-sized box centred on it becomes a learned obstacle: added to the exact world,
-//! and rasterised into the grid with the robot's inflation ([`OccupancyGrid::mark_block`]), so
-//! the grid stays exactly the grid a from-scratch build of the learned world would give (a
-//! test checks it). The changed cells are what the incremental planner hears about.
+//! and it becomes a learned obstacle as what it measured: the point itself, then per planning
+//! cell the smallest box around the returns that fell in it (never a whole cell: a cell-sized
+//! box thickened every surface by up to half a cell, and two of them closed gaps the known map
+//! flies through). The box is added to (or grown in) the exact world and rasterised into the
+//! grid with the robot's inflation ([`OccupancyGrid::mark_block`]) exactly as a known block
+//! is, so the grid stays exactly the grid a from-scratch build of the learned world would give
+//! (tests check it, and that a noiseless scan of a gap leaves every cell the true map frees
+//! free). The changed cells are what the incremental planner hears about.
 //!
 //! Rays also tell where there is *nothing*: the cells a ray crossed before its return are
 //! counted as seen free (for the plots of what the autopilot knew). A learned obstacle is never
@@ -21,7 +25,7 @@ use crate::world::{Aabb, World};
 use nalgebra::Vector3;
 use qp_wire::state::RangeReading;
 use qp_wire::VehicleState;
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 
 /// Returns closer than this to a block the autopilot already knows add nothing (the sensor's
 /// noise around a known face), m.
@@ -43,8 +47,9 @@ pub struct LearnedMap {
     grid: OccupancyGrid,
     /// How many of `world.blocks` were known before take-off.
     known_blocks: usize,
-    /// Cells (unpadded linear index) that hold a learned obstacle box.
-    occupied: HashSet<usize>,
+    /// Cells (unpadded linear index) that hold a learned obstacle box, and that box's index in
+    /// `world.blocks`.
+    occupied: HashMap<usize, usize>,
     /// Cells rays have crossed with nothing in them.
     seen_free: HashSet<usize>,
     pub rays: u64,
@@ -59,7 +64,7 @@ impl LearnedMap {
             known_blocks: known.blocks.len(),
             world: known,
             grid,
-            occupied: HashSet::new(),
+            occupied: HashMap::new(),
             seen_free: HashSet::new(),
             rays: 0,
             returns: 0,
@@ -79,6 +84,20 @@ impl LearnedMap {
     /// The obstacle boxes learned in flight.
     pub fn learned_boxes(&self) -> &[Aabb] {
         &self.world.blocks[self.known_blocks..]
+    }
+
+    /// The planning cells that hold a learned obstacle, as their boxes, in no particular
+    /// order (for the plots: one box per cell, on the grid's lattice).
+    pub fn learned_cells(&self) -> Vec<Aabb> {
+        let d = self.grid.dims();
+        let mut v: Vec<usize> = self.occupied.keys().copied().collect();
+        v.sort_unstable();
+        v.into_iter()
+            .map(|i| {
+                self.grid
+                    .cell_box([i % d[0], (i / d[0]) % d[1], i / (d[0] * d[1])])
+            })
+            .collect()
     }
 
     /// Centres of the cells rays crossed and found empty.
@@ -119,16 +138,31 @@ impl LearnedMap {
         out
     }
 
-    /// The obstacle box a return at `p` adds, if it is news: inside the bounds, not in a cell
-    /// already learned, not on (within the noise of) a block the map already has.
+    /// The obstacle box a return at `p` adds or grows, if it is news: inside the bounds, not on
+    /// (within the noise of) a block the map already has, not inside the box already learned
+    /// in its cell.
+    ///
+    /// A cell's learned obstacle is the bounding box of the returns measured in it — what was
+    /// measured, nothing more: a point on a surface, then the smallest box around the points
+    /// of that cell. The planning grid inflates it by the robot's inflation exactly as it
+    /// inflates a known block, so a learned surface closes no gap the known map flies through
+    /// (the points lie on the true surface, up to the sensor's noise; the box of points on one
+    /// face or edge of a block lies inside that block). A box only ever grows, so the cells it
+    /// occupied stay occupied and the grid stays a rebuild of the learned world.
     fn learn_point(&mut self, p: &Vector3<f64>) -> Option<Aabb> {
         if !self.world.bounds.contains(p) {
             return None;
         }
         let idx = self.grid.index_of(p)?;
         let lin = self.lin(idx);
-        if self.occupied.contains(&lin) {
-            return None;
+        if let Some(&i) = self.occupied.get(&lin) {
+            let b = &mut self.world.blocks[i];
+            if b.contains(p) {
+                return None;
+            }
+            b.min = b.min.inf(p);
+            b.max = b.max.sup(p);
+            return Some(*b);
         }
         let near_known = self.world.blocks[..self.known_blocks]
             .iter()
@@ -136,16 +170,9 @@ impl LearnedMap {
         if near_known {
             return None;
         }
-        self.occupied.insert(lin);
+        self.occupied.insert(lin, self.world.blocks.len());
         self.seen_free.remove(&lin);
-        // A cube of one cell's size centred on the return: the surface it lies on is thickened
-        // by half a cell (a whole cell box would thicken it by up to a cell, closing gaps the
-        // known map can fly through).
-        let h = 0.5 * self.grid.resolution().min();
-        let b = Aabb {
-            min: p - Vector3::repeat(h),
-            max: p + Vector3::repeat(h),
-        };
+        let b = Aabb { min: *p, max: *p };
         self.world.blocks.push(b);
         Some(b)
     }
@@ -159,7 +186,7 @@ impl LearnedMap {
             let p = o + dir * (k as f64 * step);
             if let Some(idx) = self.grid.index_of(&p) {
                 let lin = self.lin(idx);
-                if !self.occupied.contains(&lin) {
+                if !self.occupied.contains_key(&lin) {
                     self.seen_free.insert(lin);
                 }
             }
@@ -234,6 +261,76 @@ mod tests {
         assert!(!map.seen_free_cells().is_empty());
         // Nothing the sensor saw free is inside the wall.
         assert!(map.seen_free_cells().iter().all(|c| wall.distance(c) > 0.0));
+    }
+
+    /// Two trunks with a gap the known map just flies through (0.62 m: one free cell row
+    /// between the 0.25 m inflations at 0.1 m, with 1 cm to spare), scanned from both sides and from inside the
+    /// gap by a noiseless sensor: what the returns teach occupies no cell that a grid of the
+    /// true trunks leaves free, so the gap stays open — and the learned grid is still exactly a
+    /// rebuild of the learned world. (A return learned as a cell-sized box thickened each face
+    /// by half a cell and closed it.)
+    #[test]
+    fn learned_returns_close_no_gap_the_known_map_flies_through() {
+        let bounds = Aabb::from_extents([0.0, 10.0, 0.0, 10.0, 0.0, 3.0]);
+        let trunks = [
+            Aabb::from_extents([4.0, 4.5, 2.0, 4.64, 0.0, 3.0]),
+            Aabb::from_extents([4.0, 4.5, 5.26, 8.0, 0.0, 3.0]),
+        ];
+        let truth: Vec<TrueObstacle> = trunks
+            .iter()
+            .map(|t| TrueObstacle::fixed(t.extents()))
+            .collect();
+        let res = Vector3::repeat(0.1);
+        let known = OccupancyGrid::build(
+            &World {
+                bounds,
+                blocks: trunks.to_vec(),
+            },
+            res,
+            0.25,
+        );
+        let gap = known.plin(known.index_of(&Vector3::new(4.25, 4.95, 1.5)).unwrap());
+        assert!(known.is_free_padded(gap), "the known map flies the gap");
+        let empty = World {
+            bounds,
+            blocks: Vec::new(),
+        };
+        let mut map = LearnedMap::new(empty, res, 0.25);
+        let mut sensor = RangeSensor::new(
+            RangeSensorParams {
+                enabled: true,
+                noise_sd_m: 0.0,
+                ..RangeSensorParams::default()
+            },
+            5,
+        );
+        let mut n = 0;
+        for x in [2.0, 3.0, 3.6, 4.25, 4.9, 5.5, 7.0] {
+            for yaw in [0.0f64, 1.0, 2.0, 3.0, 4.0, 5.0] {
+                n += 1;
+                let state = VehicleState::at_rest(Vector3::new(x, 4.95, 1.5));
+                let q = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+                let readings = sensor.sample(n * 200, &state.position, &q, &truth);
+                let mut s = state;
+                s.attitude = q;
+                map.integrate(&s, &readings);
+            }
+        }
+        assert!(
+            map.learned_boxes().len() > 50,
+            "{}",
+            map.learned_boxes().len()
+        );
+        let learned = map.grid();
+        for id in 0..known.padded_len() {
+            assert!(
+                !known.is_free_padded(id) || learned.is_free_padded(id),
+                "cell {:?} is free on the true map but not on the learned one",
+                known.unplin(id)
+            );
+        }
+        let rebuilt = OccupancyGrid::build(map.world(), res, 0.25);
+        assert_eq!(rebuilt.free_bits(), learned.free_bits());
     }
 
     #[test]

@@ -36,6 +36,24 @@ fn the_course_maze_flies_with_no_map_at_all() {
     assert!(num(&v, "rms_error_m") <= 0.01, "{v}");
 }
 
+/// The course forest with no map: its narrowest gaps clear the 0.25 m inflation by centimetres,
+/// so a learned return must occupy what it measured and no more (a return learned as a
+/// cell-sized box closed a gap the known map flies through, and the flight ended `no_path`).
+/// It reaches the goal without a collision, judged on the truth against its 0.15 m robot radius.
+#[test]
+fn the_course_forest_flies_with_no_map_at_all() {
+    let (code, v) = fly_json(&["missions/forest.json", "--in-process", "--unknown-map"]);
+    assert_eq!(code, 0, "{v}");
+    assert_eq!(v["ending"], "reached_goal", "{v}");
+    assert!(v["reached_goal"].as_bool().unwrap(), "{v}");
+    assert!(!v["collided"].as_bool().unwrap(), "{v}");
+    assert!(num(&v, "min_clearance_m") >= 0.15, "{v}");
+    assert!(num(&v, "replans") >= 10.0, "{v}");
+    // Longer than the known-map plan (23.4 m), and no tour of the whole forest.
+    assert!(num(&v, "flown_path_m") > 23.0, "{v}");
+    assert!(num(&v, "flown_path_m") < 60.0, "{v}");
+}
+
 #[test]
 fn an_out_of_date_map_is_repaired_in_flight_over_mavlink() {
     // Over the UDP SITL (lockstep): the readings cross the vehicle link as DISTANCE_SENSOR and

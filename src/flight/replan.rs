@@ -70,7 +70,7 @@ pub struct Replan {
 #[derive(Debug, Clone, Default)]
 pub struct Discovery {
     pub replans: Vec<Replan>,
-    /// Obstacle boxes learned in flight.
+    /// The planning cells that hold what the range returns taught (one box per cell).
     pub learned_boxes: Vec<Aabb>,
     /// Cells rays found empty (centres).
     pub seen_free: Vec<Vector3<f64>>,
@@ -216,7 +216,7 @@ impl Replanner {
 
     /// What the flight learned and did.
     pub fn into_discovery(mut self) -> Discovery {
-        self.discovery.learned_boxes = self.map.learned_boxes().to_vec();
+        self.discovery.learned_boxes = self.map.learned_cells();
         self.discovery.seen_free = self.map.seen_free_cells();
         self.discovery.rays = self.map.rays;
         self.discovery.returns = self.map.returns;
@@ -268,7 +268,7 @@ impl Replanner {
         dense.push(self.goal);
         dense.dedup_by(|a, b| (*a - *b).norm() < 1e-9);
         // Prune and fit against the learned world near the path: the boxes within
-        // LOCAL_RADIUS of the dense path (a learned map holds thousands of cell boxes, and the
+        // LOCAL_RADIUS of the dense path (a learned map holds thousands of boxes, and the
         // exact checks are linear in them). Exact where it matters: the pruned segments are
         // checked against the whole world, and the fitted trajectory is kept only if it stays
         // close enough to its polyline that no box left out can be within its clearance.
@@ -299,8 +299,7 @@ impl Replanner {
         let fitted = trajectory::fit(world, &waypoints, &opts)
             .or_else(|_| {
                 // Met late, the vehicle may already be nearer than the fit's clearance: ask for
-                // the robot radius alone — and if the learned map (thickened by half a cell)
-                // already puts it inside that, for what it has now, less a little: the way out
+                // the robot radius alone — and if the learned map already puts it inside that, for what it has now, less a little: the way out
                 // starts there.
                 let here = world.clearance(&now.pos) - LATE_CLEARANCE_SLACK;
                 opts.min_clearance = (self.robot_radius + LATE_CLEARANCE_SLACK)

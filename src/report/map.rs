@@ -321,8 +321,8 @@ impl Projection {
     ) -> DrawResult<DB> {
         let (a, b, d) = (self.a, self.b, self.depth_axis());
         let mut columns: std::collections::BTreeMap<(i64, i64), &Aabb> = Default::default();
-        // Cells are centred on returns, not on a lattice: snap each to a lattice of its own
-        // size for the picture, so a wall seen a hundred times is drawn once.
+        // Snap each cell to a lattice of its own size (the planning grid's, for learned
+        // cells), so a wall seen a hundred times is drawn once.
         let key = |c: &Aabb, axis: usize| {
             let size = (c.max[axis] - c.min[axis]).max(1e-3);
             (0.5 * (c.min[axis] + c.max[axis]) / size).floor() as i64
