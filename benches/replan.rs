@@ -1,17 +1,19 @@
-//! D* Lite repair figures (issue 12 item 7): on a million-voxel forest (20 m × 20 m × 2.5 m at
-//! 0.1 m, [`quadpilot::random_forest::million_voxel_spec`]) a vehicle walking its known map
-//! learns 1–5 trunks at a time ([`RepairWalk`]); each repair (D* Lite `update` + `compute`) is
-//! timed against a fresh A* from the vehicle's cell on the same knowledge (`plan_on_grid_using`
-//! with `Search::AStar`: connect, search and prune), the same-run baseline.
+//! Repair figures (issue 12 item 7): on a million-voxel forest (20 m × 20 m × 2.5 m at 0.1 m,
+//! [`quadpilot::random_forest::million_voxel_spec`]) a vehicle walking its known map learns 1–5
+//! trunks at a time ([`RepairWalk`]); each repair (`update` + `compute`) of MPGAA* (what the
+//! autopilot flies with) and of D* Lite is timed against a fresh A* from the vehicle's cell on
+//! the same knowledge (`plan_on_grid_using` with `Search::AStar`: connect, search and prune),
+//! the same-run baseline.
 //!
 //! Printed once before the criterion groups: every repair's wall time (best of 5) and
-//! expansions beside the fresh A*'s, and the p50/p95 of both. The criterion groups time the
-//! whole walk of seed 0: all its repairs in sequence, and all its fresh searches.
+//! expansions beside the fresh A*'s, and the p50/p95 of all three. The criterion groups time the
+//! whole walk of seed 0: all its repairs in sequence (each search), and all its fresh searches.
 //!
 //! Run with `cargo bench --bench replan`.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use quadpilot::dstar::DStarLite;
+use quadpilot::mpgaa::Mpgaa;
 use quadpilot::occupancy::OccupancyGrid;
 use quadpilot::planner::{plan_on_grid_using, PlanOptions, Search, SearchScratch};
 use quadpilot::random_forest::{RepairCase, RepairWalk};
@@ -27,6 +29,7 @@ fn cases(seed: u64) -> Vec<RepairCase> {
         // Keep the search before the change and move the walk on with a copy.
         let copy = RepairCase {
             dstar: case.dstar.clone(),
+            mpgaa: case.mpgaa.clone(),
             grid: case.grid.clone(),
             world: case.world.clone(),
             changed: case.changed.clone(),
@@ -41,6 +44,11 @@ fn cases(seed: u64) -> Vec<RepairCase> {
 fn repair(d: &mut DStarLite, grid: &OccupancyGrid, changed: &[usize]) -> Option<f64> {
     d.update(grid, changed);
     d.compute(grid)
+}
+
+fn repair_mpgaa(m: &mut Mpgaa, grid: &OccupancyGrid, changed: &[usize]) -> Option<f64> {
+    m.update(grid, changed);
+    m.compute(grid)
 }
 
 fn fresh(scratch: &mut SearchScratch, case: &RepairCase) -> usize {
@@ -81,9 +89,11 @@ fn pct(v: &mut [f64], q: f64) -> f64 {
 
 fn print_figures() {
     let mut scratch = SearchScratch::new();
-    let (mut rep_ms, mut ast_ms) = (Vec::new(), Vec::new());
-    let (mut rep_x, mut ast_x) = (0usize, 0usize);
-    println!("seed blocks changed | repair ms expanded | fresh A* ms expanded | ratio");
+    let (mut mp_ms, mut rep_ms, mut ast_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut mp_x, mut rep_x, mut ast_x) = (0usize, 0usize, 0usize);
+    println!(
+        "seed blocks changed | MPGAA* ms expanded | D* Lite ms expanded | fresh A* ms expanded | MPGAA*/A* D*/A*"
+    );
     for seed in 0..SEEDS {
         for case in cases(seed) {
             // The clone is not the repair: time update + compute alone, best of 5.
@@ -96,31 +106,48 @@ fn print_figures() {
                 dtr = dtr.min(t.elapsed());
                 xr = d.expanded() - before;
             }
+            let (mut dtm, mut xm) = (Duration::MAX, 0);
+            for _ in 0..5 {
+                let mut m = case.mpgaa.clone();
+                let before = m.expanded();
+                let t = Instant::now();
+                black_box(repair_mpgaa(&mut m, &case.grid, &case.changed));
+                dtm = dtm.min(t.elapsed());
+                xm = m.expanded() - before;
+            }
             let (ta, xa) = best_of(5, || fresh(&mut scratch, &case));
             println!(
-                "{seed:4} {:6} {:7} | {:9.3} {:8} | {:11.3} {:8} | {:5.1} %",
+                "{seed:4} {:6} {:7} | {:9.3} {:8} | {:10.3} {:8} | {:11.3} {:8} | {:5.1} % {:5.1} %",
                 case.revealed,
                 case.changed.len(),
+                dtm.as_secs_f64() * 1e3,
+                xm,
                 dtr.as_secs_f64() * 1e3,
                 xr,
                 ta.as_secs_f64() * 1e3,
                 xa,
+                100.0 * xm as f64 / xa.max(1) as f64,
                 100.0 * xr as f64 / xa.max(1) as f64
             );
+            mp_ms.push(dtm.as_secs_f64() * 1e3);
             rep_ms.push(dtr.as_secs_f64() * 1e3);
             ast_ms.push(ta.as_secs_f64() * 1e3);
+            mp_x += xm;
             rep_x += xr;
             ast_x += xa;
         }
     }
     println!(
-        "{} repairs: repair p50 {:.2} ms p95 {:.2} ms; fresh A* p50 {:.2} ms p95 {:.2} ms; expansions {rep_x} vs {ast_x} ({:.1} %)",
-        rep_ms.len(),
+        "{} repairs: MPGAA* p50 {:.2} ms p95 {:.2} ms, expansions {mp_x} ({:.1} % of A*); D* Lite p50 {:.2} ms p95 {:.2} ms, expansions {rep_x} ({:.1} %); fresh A* p50 {:.2} ms p95 {:.2} ms, expansions {ast_x}",
+        mp_ms.len(),
+        pct(&mut mp_ms.clone(), 0.5),
+        pct(&mut mp_ms, 0.95),
+        100.0 * mp_x as f64 / ast_x.max(1) as f64,
         pct(&mut rep_ms.clone(), 0.5),
         pct(&mut rep_ms, 0.95),
+        100.0 * rep_x as f64 / ast_x.max(1) as f64,
         pct(&mut ast_ms.clone(), 0.5),
         pct(&mut ast_ms, 0.95),
-        100.0 * rep_x as f64 / ast_x.max(1) as f64
     );
 }
 
@@ -136,6 +163,19 @@ fn bench(c: &mut Criterion) {
                 for (d, k) in ds.iter_mut().zip(&walk) {
                     black_box(repair(d, &k.grid, &k.changed));
                 }
+                ds // dropped (hundreds of MB) outside the timing
+            },
+            BatchSize::PerIteration,
+        )
+    });
+    g.bench_function("mpgaa_repairs_seed0", |b| {
+        b.iter_batched(
+            || walk.iter().map(|k| k.mpgaa.clone()).collect::<Vec<_>>(),
+            |mut ms| {
+                for (m, k) in ms.iter_mut().zip(&walk) {
+                    black_box(repair_mpgaa(m, &k.grid, &k.changed));
+                }
+                ms // dropped outside the timing
             },
             BatchSize::PerIteration,
         )

@@ -13,6 +13,7 @@ pub mod geo;
 pub mod identify;
 pub mod mapping;
 pub mod mission;
+pub mod mpgaa;
 pub mod occupancy;
 pub mod plan_formats;
 pub mod planner;

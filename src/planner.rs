@@ -514,7 +514,8 @@ pub(crate) fn quantize(f: f64) -> u64 {
 /// `last`) has no correct bucket — popped later, it would lower `last` under entries filed
 /// against the old one and break the order. The `radix-heap` crate panics on such a key.
 /// Changing either changes which of the equal-cost paths is returned — and every flight.
-struct RadixHeap {
+#[derive(Clone)]
+pub(crate) struct RadixHeap {
     buckets: [Vec<(u64, u32)>; 65],
     last: u64,
     len: usize,
@@ -523,7 +524,7 @@ struct RadixHeap {
 }
 
 impl RadixHeap {
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         RadixHeap {
             buckets: std::array::from_fn(|_| Vec::new()),
             last: 0,
@@ -533,7 +534,7 @@ impl RadixHeap {
     }
 
     /// Empty the heap, keeping its allocations.
-    fn reset(&mut self) {
+    pub(crate) fn reset(&mut self) {
         for b in &mut self.buckets {
             b.clear();
         }
@@ -548,7 +549,7 @@ impl RadixHeap {
     }
 
     #[inline]
-    fn push(&mut self, key: u64, id: u32) {
+    pub(crate) fn push(&mut self, key: u64, id: u32) {
         let key = key.max(self.last);
         self.buckets[Self::bucket(self.last, key)].push((key, id));
         self.len += 1;
@@ -556,7 +557,7 @@ impl RadixHeap {
     }
 
     #[inline]
-    fn pop(&mut self) -> Option<(u64, u32)> {
+    pub(crate) fn pop(&mut self) -> Option<(u64, u32)> {
         if self.buckets[0].is_empty() {
             let i = (1..65).find(|&i| !self.buckets[i].is_empty())?;
             let mut from = std::mem::take(&mut self.buckets[i]);
@@ -612,7 +613,7 @@ const PAGE_SHIFT: usize = 12;
 const PAGE: usize = 1 << PAGE_SHIFT;
 const NO_PAGE: u32 = u32::MAX;
 /// `via` of the start cell.
-const VIA_ROOT: u8 = 27;
+pub(crate) const VIA_ROOT: u8 = 27;
 
 impl CellStore {
     fn new() -> Self {
@@ -700,6 +701,7 @@ pub(crate) struct Move {
 /// `g(n) ≤ g(c) + |cn|` — still holds, and the closed `g` values are unchanged. What remains
 /// is the moves with `‖d + e‖∞ = 2`: 9 after a face move, 15 after an edge move, 19 after a
 /// corner move (26 from the start), about 15 on average instead of 26.
+#[derive(Clone)]
 pub(crate) struct Moves {
     pub(crate) all: [Move; 26],
     /// `succ[via − 1][..succ_len[via − 1]]`: indices into `all`.
@@ -759,7 +761,7 @@ impl Moves {
 
     /// Moves to try out of a cell entered with `via` (see [`CellStore::via`]).
     #[inline]
-    fn after(&self, via: u8) -> &[u8] {
+    pub(crate) fn after(&self, via: u8) -> &[u8] {
         let v = via as usize - 1;
         &self.succ[v][..self.succ_len[v] as usize]
     }

@@ -12,6 +12,7 @@
 
 use crate::dstar::DStarLite;
 use crate::mission::{DEFAULT_MARGIN, DEFAULT_RESOLUTION, DEFAULT_ROBOT_RADIUS};
+use crate::mpgaa::Mpgaa;
 use crate::occupancy::OccupancyGrid;
 use crate::planner::{plan, PlanOptions};
 use crate::world::{Aabb, World};
@@ -161,6 +162,8 @@ pub fn million_voxel_spec() -> ForestSpec {
 pub struct RepairCase {
     /// The search before the change (the start already moved to the vehicle's cell).
     pub dstar: DStarLite,
+    /// MPGAA* through the same walk, before the change (start moved likewise).
+    pub mpgaa: Mpgaa,
     /// The learned grid after the change (what [`DStarLite::update`] and a fresh A* see).
     pub grid: OccupancyGrid,
     /// The known world after the change (the grid's world).
@@ -186,6 +189,7 @@ pub struct RepairWalk {
     world: World,
     grid: OccupancyGrid,
     dstar: DStarLite,
+    mpgaa: Mpgaa,
     start_cell: usize,
     goal_cell: usize,
 }
@@ -205,11 +209,14 @@ impl RepairWalk {
         let (s, t) = (cell(&f.start)?, cell(&f.goal)?);
         let mut dstar = DStarLite::new(&grid, s, t);
         dstar.compute(&grid)?;
+        let mut mpgaa = Mpgaa::new(&grid, s, t);
+        mpgaa.compute(&grid)?;
         Some(RepairWalk {
             rng: SplitMix64::new(seed ^ 0x5EED_F0E5),
             world: f.world,
             grid,
             dstar,
+            mpgaa,
             start_cell: s,
             goal_cell: t,
         })
@@ -231,6 +238,7 @@ impl RepairWalk {
         }
         let here = path[step];
         self.dstar.move_start(here);
+        self.mpgaa.move_start(here);
         let at = self.grid.center(self.grid.unplin(here));
         let mut grid = self.grid.clone();
         let mut world = self.world.clone();
@@ -258,6 +266,7 @@ impl RepairWalk {
         }
         Some(RepairCase {
             dstar: self.dstar.clone(),
+            mpgaa: self.mpgaa.clone(),
             grid,
             world,
             changed,
@@ -269,10 +278,12 @@ impl RepairWalk {
         })
     }
 
-    /// Carry `case` out (update and compute on its grid) and make its grid the known one.
+    /// Carry `case` out (update and compute on its grid, for both searches) and make its grid
+    /// the known one. The walk follows D* Lite's path.
     pub fn apply(&mut self, case: RepairCase) -> Option<f64> {
         let RepairCase {
             mut dstar,
+            mut mpgaa,
             grid,
             world,
             changed,
@@ -280,7 +291,10 @@ impl RepairWalk {
         } = case;
         dstar.update(&grid, &changed);
         let c = dstar.compute(&grid);
+        mpgaa.update(&grid, &changed);
+        mpgaa.compute(&grid);
         self.dstar = dstar;
+        self.mpgaa = mpgaa;
         self.grid = grid;
         self.world = world;
         c

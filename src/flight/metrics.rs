@@ -53,8 +53,8 @@ pub struct Metrics {
     pub replans: usize,
     pub replan_ms_p50: f64,
     pub replan_ms_p95: f64,
-    /// Of `replans`, those whose search started afresh (D* Lite restarted because too many
-    /// cells changed at once) rather than repaired.
+    /// Of `replans`, those whose search started afresh (MPGAA* re-seeded its heuristic over the
+    /// whole grid because cells were freed) rather than from what earlier searches learned.
     pub full_replans: usize,
 }
 

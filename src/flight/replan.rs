@@ -5,8 +5,10 @@
 //! map as the autopilot knew it before take-off may run into what it did not know. Every control
 //! tick the [`Replanner`] takes the range readings that arrived ([`crate::mapping::LearnedMap`]
 //! learns from them, from the believed pose), and when a learned obstacle comes within the
-//! trajectory's required clearance of what is still to be flown, it repairs the plan with D* Lite
-//! ([`crate::dstar`]) from the cell of the current reference, prunes it against the learned
+//! trajectory's required clearance of what is still to be flown, it repairs the plan with MPGAA*
+//! ([`crate::mpgaa`]: an A* from the cell of the current reference, on a heuristic seeded with
+//! the exact cost-to-goal of the map known at take-off and raised by every search since, that
+//! stops on the first intact piece of an earlier path), prunes it against the learned
 //! world, and fits a new trajectory that starts at the current reference's position, velocity and
 //! acceleration (no stop, no jump) under the same time allocation and limits. When the goal is
 //! sealed off by what it has learned, it says so and holds: the flight ends as `no_path`.
@@ -15,8 +17,8 @@
 //! state the position loop receives.
 
 use super::prepare::{grid_resolution, Prepared};
-use crate::dstar::DStarLite;
 use crate::mapping::LearnedMap;
+use crate::mpgaa::Mpgaa;
 use crate::planner::{prune, segment_box_distance, segment_is_clear};
 use crate::trajectory::{self, BoundaryConditions, FlatOutput, Trajectory, TrajectoryOptions};
 use crate::world::Aabb;
@@ -26,10 +28,6 @@ use qp_wire::state::RangeReading;
 use qp_wire::VehicleState;
 use serde::Serialize;
 use std::time::Instant;
-
-/// Changed cells beyond which a repair is expected to cost more than a search from scratch
-/// (the D* Lite queue would hold most of the grid): the search is started afresh instead.
-const FULL_REPLAN_CELLS: usize = 200_000;
 
 /// What a late repair keeps beyond the robot radius when the full clearance cannot be had, m.
 const LATE_CLEARANCE_SLACK: f64 = 0.01;
@@ -62,7 +60,8 @@ pub struct Replan {
     pub ms: f64,
     /// Cells the search expanded.
     pub expanded: usize,
-    /// Whether the search was started afresh rather than repaired.
+    /// Whether the search started afresh (its heuristic re-seeded over the whole grid, after
+    /// cells were freed) rather than from what the searches before it learned.
     pub full: bool,
 }
 
@@ -87,7 +86,7 @@ pub struct Discovery {
 /// The reference of a discovering flight. See the module doc.
 pub struct Replanner {
     map: LearnedMap,
-    dstar: DStarLite,
+    search: Mpgaa,
     goal: Vector3<f64>,
     /// The trajectory flown now, and the flight time it started at.
     traj: Trajectory,
@@ -98,9 +97,8 @@ pub struct Replanner {
     discovery: Discovery,
     /// After `no_path`: hold here.
     hold: Option<FlatOutput>,
-    /// The search was started afresh since the last replan (too many cells changed): the next
-    /// replan's search is a full one, and is counted as such.
-    restarted: bool,
+    /// The search's resets at the last replan: one since then makes the next replan full.
+    replan_resets: usize,
     /// Flight time of the last tick that brought range readings.
     last_reading: f64,
     /// After the sensor stopped: the hold (where the reference was) and when it began.
@@ -127,13 +125,14 @@ impl Replanner {
         let cell = |p: &Vector3<f64>| grid.index_of(p).map(|i| grid.plin(i));
         let start = cell(&m.start).unwrap_or(0);
         let goal_cell = cell(&m.goal).unwrap_or(0);
-        let mut dstar = DStarLite::new(grid, start, goal_cell);
-        // The first search now, before take-off, so every repair in flight is incremental.
-        dstar.compute(grid);
+        let mut search = Mpgaa::new(grid, start, goal_cell);
+        // The first search now, before take-off (it seeds the heuristic over the whole grid),
+        // so every repair in flight is incremental.
+        search.compute(grid);
         let mut opts = prep.fit_options;
         opts.boundary = BoundaryConditions::rest();
         Replanner {
-            dstar,
+            search,
             map,
             goal: m.goal,
             traj: prep.trajectory.clone(),
@@ -146,7 +145,7 @@ impl Replanner {
                 ..Discovery::default()
             },
             hold: None,
-            restarted: false,
+            replan_resets: 0,
             last_reading: 0.0,
             lost: None,
             lost_hold_s: sensor_lost_hold_s,
@@ -204,11 +203,7 @@ impl Replanner {
         if learned.boxes.is_empty() {
             return;
         }
-        if learned.changed.len() > FULL_REPLAN_CELLS {
-            self.restart_search(t);
-        } else {
-            self.dstar.update(self.map.grid(), &learned.changed);
-        }
+        self.search.update(self.map.grid(), &learned.changed);
         if self.blocked_ahead(t, &learned.boxes) {
             self.replan(t);
         }
@@ -239,14 +234,6 @@ impl Replanner {
         })
     }
 
-    fn restart_search(&mut self, t: f64) {
-        let grid = self.map.grid();
-        let start = self.dstar.start();
-        self.dstar = DStarLite::new(grid, start, self.dstar.goal());
-        self.restarted = true;
-        tracing::debug!("t = {t:.2} s: too many cells changed; the next search starts afresh");
-    }
-
     /// Repair the plan from the current reference and fly the new trajectory from now on.
     fn replan(&mut self, t: f64) {
         let wall = Instant::now();
@@ -255,11 +242,13 @@ impl Replanner {
         let Some(start) = nearest_free_cell(grid, &now.pos) else {
             return self.give_up(t, now, "no free cell near the vehicle");
         };
-        let before = self.dstar.expanded();
-        self.dstar.move_start(start);
-        let cost = self.dstar.compute(grid);
-        let expanded = self.dstar.expanded() - before;
-        let Some(cells) = cost.and_then(|_| self.dstar.path(grid)) else {
+        let before = self.search.expanded();
+        self.search.move_start(start);
+        let cost = self.search.compute(grid);
+        let expanded = self.search.expanded() - before;
+        let afresh = self.search.resets() > self.replan_resets;
+        self.replan_resets = self.search.resets();
+        let Some(cells) = cost.and_then(|_| self.search.path(grid)) else {
             return self.give_up(t, now, "the learned map seals the goal off");
         };
         let mut dense = Vec::with_capacity(cells.len() + 2);
@@ -340,7 +329,7 @@ impl Replanner {
             at: now.pos.into(),
             ms: wall.elapsed().as_secs_f64() * 1e3,
             expanded,
-            full: std::mem::take(&mut self.restarted),
+            full: afresh,
         });
         tracing::info!(
             "t = {t:.2} s: replanned around what the sensor saw ({expanded} cells expanded)"
