@@ -1,6 +1,6 @@
 //! The autopilot's map that learns: what it knew before take-off plus what its range sensor has
 //! seen since, as an exact [`World`] (for the trajectory's clearance and pruning) and the planning
-//! [`OccupancyGrid`] over it (for D* Lite), kept in step.
+//! [`OccupancyGrid`] over it (for the incremental search, [`crate::mpgaa`]), kept in step.
 //!
 //! Why it exists: with an unknown or out-of-date map the autopilot plans through unknown space
 //! optimistically (as D* Lite navigation does) and must learn obstacles as it meets them, from

@@ -1,5 +1,5 @@
 //! Seeded random forests: missions for the unknown-map batch of issue 12 item 7, and the
-//! million-voxel map of its D* Lite repair figures.
+//! million-voxel map of its repair figures (MPGAA* and D* Lite).
 //!
 //! Why it exists: a handful of course maps cannot say how often discovery flight reaches its
 //! goal; hundreds of random ones can, if every one of them is a fair mission. Each forest here
@@ -146,7 +146,7 @@ fn draw(seed: u64, attempt: u64, spec: &ForestSpec) -> Option<Forest> {
     })
 }
 
-/// The million-voxel forest of the D* Lite repair figures (issue 12 item 7): 20 m × 20 m × 2.5 m
+/// The million-voxel forest of the repair figures (issue 12 item 7): 20 m × 20 m × 2.5 m
 /// at 0.1 m (200 × 200 × 25 = 1 000 000 voxels), 70 trunks 0.2–0.5 m wide, corner to corner.
 pub fn million_voxel_spec() -> ForestSpec {
     ForestSpec {
