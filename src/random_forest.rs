@@ -1,5 +1,5 @@
 //! Seeded random forests: missions for the unknown-map batch of issue 12 item 7, and the
-//! million-voxel map of its D* Lite repair figures.
+//! million-voxel map of its repair figures (MPGAA* and D* Lite).
 //!
 //! Why it exists: a handful of course maps cannot say how often discovery flight reaches its
 //! goal; hundreds of random ones can, if every one of them is a fair mission. Each forest here
@@ -12,6 +12,7 @@
 
 use crate::dstar::DStarLite;
 use crate::mission::{DEFAULT_MARGIN, DEFAULT_RESOLUTION, DEFAULT_ROBOT_RADIUS};
+use crate::mpgaa::Mpgaa;
 use crate::occupancy::OccupancyGrid;
 use crate::planner::{plan, PlanOptions};
 use crate::world::{Aabb, World};
@@ -145,7 +146,7 @@ fn draw(seed: u64, attempt: u64, spec: &ForestSpec) -> Option<Forest> {
     })
 }
 
-/// The million-voxel forest of the D* Lite repair figures (issue 12 item 7): 20 m × 20 m × 2.5 m
+/// The million-voxel forest of the repair figures (issue 12 item 7): 20 m × 20 m × 2.5 m
 /// at 0.1 m (200 × 200 × 25 = 1 000 000 voxels), 70 trunks 0.2–0.5 m wide, corner to corner.
 pub fn million_voxel_spec() -> ForestSpec {
     ForestSpec {
@@ -161,6 +162,8 @@ pub fn million_voxel_spec() -> ForestSpec {
 pub struct RepairCase {
     /// The search before the change (the start already moved to the vehicle's cell).
     pub dstar: DStarLite,
+    /// MPGAA* through the same walk, before the change (start moved likewise).
+    pub mpgaa: Mpgaa,
     /// The learned grid after the change (what [`DStarLite::update`] and a fresh A* see).
     pub grid: OccupancyGrid,
     /// The known world after the change (the grid's world).
@@ -186,6 +189,7 @@ pub struct RepairWalk {
     world: World,
     grid: OccupancyGrid,
     dstar: DStarLite,
+    mpgaa: Mpgaa,
     start_cell: usize,
     goal_cell: usize,
 }
@@ -205,11 +209,14 @@ impl RepairWalk {
         let (s, t) = (cell(&f.start)?, cell(&f.goal)?);
         let mut dstar = DStarLite::new(&grid, s, t);
         dstar.compute(&grid)?;
+        let mut mpgaa = Mpgaa::new(&grid, s, t);
+        mpgaa.compute(&grid)?;
         Some(RepairWalk {
             rng: SplitMix64::new(seed ^ 0x5EED_F0E5),
             world: f.world,
             grid,
             dstar,
+            mpgaa,
             start_cell: s,
             goal_cell: t,
         })
@@ -231,6 +238,7 @@ impl RepairWalk {
         }
         let here = path[step];
         self.dstar.move_start(here);
+        self.mpgaa.move_start(here);
         let at = self.grid.center(self.grid.unplin(here));
         let mut grid = self.grid.clone();
         let mut world = self.world.clone();
@@ -258,6 +266,7 @@ impl RepairWalk {
         }
         Some(RepairCase {
             dstar: self.dstar.clone(),
+            mpgaa: self.mpgaa.clone(),
             grid,
             world,
             changed,
@@ -269,10 +278,12 @@ impl RepairWalk {
         })
     }
 
-    /// Carry `case` out (update and compute on its grid) and make its grid the known one.
+    /// Carry `case` out (update and compute on its grid, for both searches) and make its grid
+    /// the known one. The walk follows D* Lite's path.
     pub fn apply(&mut self, case: RepairCase) -> Option<f64> {
         let RepairCase {
             mut dstar,
+            mut mpgaa,
             grid,
             world,
             changed,
@@ -280,7 +291,10 @@ impl RepairWalk {
         } = case;
         dstar.update(&grid, &changed);
         let c = dstar.compute(&grid);
+        mpgaa.update(&grid, &changed);
+        mpgaa.compute(&grid);
         self.dstar = dstar;
+        self.mpgaa = mpgaa;
         self.grid = grid;
         self.world = world;
         c
