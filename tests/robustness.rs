@@ -270,49 +270,21 @@ fn off_measured(
 /// ([`MEASURED`]). Prints the Markdown table that README shows.
 #[test]
 fn robustness_batch() {
-    let scenarios: Vec<(&str, CommonArgs, SimArgs)> = vec![
-        ("nominal", CommonArgs::default(), SimArgs::default()),
-        (
-            "latency 30+10 ms, 1 mm noise",
-            CommonArgs::default(),
-            lab_latency(),
-        ),
-        (
-            "+20 % mass",
-            CommonArgs {
-                mass_scale: 1.2,
-                ..CommonArgs::default()
-            },
-            SimArgs::default(),
-        ),
-        (
-            "battery sag (60 s pack)",
-            CommonArgs {
-                battery_endurance: Some(60.0),
-                ..CommonArgs::default()
-            },
-            SimArgs::default(),
-        ),
-        (
-            "wind 1.1 m/s + 0.3 m/s gusts",
-            CommonArgs::default(),
-            SimArgs {
-                wind: Some(Vector3::new(1.0, 0.5, 0.0)),
-                gust_std: 0.3,
-                seed: 11,
-                ..SimArgs::default()
-            },
-        ),
-        (
-            "5 % setpoint loss",
-            CommonArgs::default(),
-            SimArgs {
-                loss: 0.05,
-                seed: 5,
-                ..SimArgs::default()
-            },
-        ),
-    ];
+    // The conditions are the cluster campaign's (docs/cluster/robustness_cases.json), each
+    // flown as `batch --cases` flies it with --seed 0: one definition for both.
+    let cases = quadpilot::app::batch::load_cases(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/cluster/robustness_cases.json"),
+    )
+    .unwrap();
+    let scenarios: Vec<(&str, CommonArgs, SimArgs)> = cases
+        .iter()
+        .map(|c| {
+            let (mut common, mut sim) = (CommonArgs::default(), SimArgs::default());
+            c.apply(&mut common, &mut sim);
+            (c.name.as_str(), common, sim)
+        })
+        .collect();
+    assert_eq!(scenarios.len(), 6, "the README's six conditions");
     let mut rows = Vec::new();
     let mut failures = Vec::new();
     for name in ["maze", "window", "over_under"] {

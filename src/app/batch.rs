@@ -46,7 +46,8 @@ pub struct BatchArgs {
     /// `name` and any of `mass_scale`, `thrust_scale`, `motor_lag`, `battery_endurance`,
     /// `latency_ms`, `jitter_ms`, `loss`, `duplicate`, `reorder`, `mocap_latency_ms`,
     /// `mocap_noise_mm`, `wind` ([x, y, z]), `gust_std`, `motor_cut_at` (the flags of the same
-    /// names, over the command line's).
+    /// names, over the command line's), `seed_offset` (added to each run's seed, so a case can
+    /// keep its own noise draw: `--seed 0` flies it with seed `seed_offset`).
     #[arg(long, value_name = "FILE")]
     pub cases: Option<PathBuf>,
     /// Parallel runs (default: the number of cores).
@@ -88,6 +89,7 @@ pub struct Case {
     pub wind: Option<[f64; 3]>,
     pub gust_std: Option<f64>,
     pub motor_cut_at: Option<f64>,
+    pub seed_offset: Option<u64>,
 }
 
 impl Case {
@@ -112,6 +114,9 @@ impl Case {
         sim.wind = self.wind.map(Vector3::from).or(sim.wind);
         set(&mut sim.gust_std, self.gust_std);
         sim.motor_cut_at = self.motor_cut_at.or(sim.motor_cut_at);
+        if let Some(off) = self.seed_offset {
+            sim.seed = sim.seed.wrapping_add(off);
+        }
     }
 }
 
