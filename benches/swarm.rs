@@ -21,17 +21,14 @@ fn load(n: usize) -> Mission {
     mission::load(&p).unwrap_or_else(|e| panic!("{e}"))
 }
 
-fn options(m: &Mission) -> SwarmOptions {
-    SwarmOptions {
-        separation: m.separation_m,
-        robot_radius: m.robot_radius,
-        inflation: m.inflation(),
-        ..SwarmOptions::default()
-    }
-}
-
 fn deconflicted(m: &Mission) -> swarm::SwarmPlan {
-    swarm::plan(&m.known_world(), &m.resolution, &m.vehicles, &options(m)).unwrap()
+    swarm::plan(
+        &m.known_world(),
+        &m.resolution,
+        &m.vehicles,
+        &SwarmOptions::for_mission(m),
+    )
+    .unwrap()
 }
 
 /// Every vehicle planned alone through the single-vehicle pipeline.

@@ -155,11 +155,7 @@ fn seeded_random_swarms_in_the_course_maps_keep_separation() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("missions/{name}.json"));
         let mission = mission::load(&path).unwrap();
         let world = mission.known_world();
-        let opts = SwarmOptions {
-            robot_radius: mission.robot_radius,
-            inflation: mission.inflation(),
-            ..SwarmOptions::default()
-        };
+        let opts = SwarmOptions::for_mission(&mission);
         for seed in 0..8u64 {
             let n = 3 + (seed as usize % 4);
             let vehicles = random_swarm(&world, n, 1000 * m as u64 + seed, opts.inflation);
@@ -384,11 +380,7 @@ fn swarm_vehicles_visit_their_waypoints() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/forest.json");
     let mission = mission::load(&path).unwrap();
     let world = mission.known_world();
-    let opts = SwarmOptions {
-        robot_radius: mission.robot_radius,
-        inflation: mission.inflation(),
-        ..SwarmOptions::default()
-    };
+    let opts = SwarmOptions::for_mission(&mission);
     let mut vehicles = random_swarm(&world, 4, 77, opts.inflation);
     let extra = random_swarm(&world, 4, 78, opts.inflation);
     for (v, e) in vehicles.iter_mut().zip(&extra) {
@@ -396,4 +388,15 @@ fn swarm_vehicles_visit_their_waypoints() {
     }
     let plan = swarm::plan(&world, &mission.resolution, &vehicles, &opts).unwrap();
     check_plan(&world, &vehicles, &plan, &opts);
+
+    // Waypoints closer than a swarm cell: 2 cm from the start, 2 cm further, and 3 cm from the
+    // goal (the random points keep 5 cm more than the inflation from every block) — each is
+    // flown through, none counted as reached because its cell was.
+    let mut close = random_swarm(&world, 2, 79, opts.inflation);
+    for v in close.iter_mut() {
+        let nudge = Vector3::new(0.02, 0.0, 0.0);
+        v.waypoints = vec![v.start + nudge, v.start + 2.0 * nudge, v.goal - 1.5 * nudge];
+    }
+    let plan = swarm::plan(&world, &mission.resolution, &close, &opts).unwrap();
+    check_plan(&world, &close, &plan, &opts);
 }

@@ -91,22 +91,10 @@ pub fn plan(a: &PlanArgs) -> CliResult {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The options a swarm mission is planned with: its separation, robot radius and margin, and a
-/// one-cell move at 1 m/s (or the mission's `max_speed`, if lower).
-pub fn swarm_options(mission: &crate::mission::Mission) -> crate::swarm::SwarmOptions {
-    crate::swarm::SwarmOptions {
-        separation: mission.separation_m,
-        robot_radius: mission.robot_radius,
-        inflation: mission.inflation(),
-        speed: mission.max_speed.map_or(1.0, |v| v.min(1.0)),
-        ..crate::swarm::SwarmOptions::default()
-    }
-}
-
 /// `quadpilot plan SWARM.json`.
 fn plan_swarm(mission: &crate::mission::Mission, json: bool) -> CliResult {
     let t0 = std::time::Instant::now();
-    let opts = swarm_options(mission);
+    let opts = crate::swarm::SwarmOptions::for_mission(mission);
     let plan = crate::swarm::plan(
         &mission.known_world(),
         &mission.resolution,

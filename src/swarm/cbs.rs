@@ -1,4 +1,6 @@
-//! Conflict-Based Search: the complete fallback when prioritised planning fails.
+//! Conflict-Based Search: the fallback when prioritised planning fails (complete in principle;
+//! here bounded by its node budget and by each low-level search's horizon and expansions, so a
+//! failure is "none found within them", not a proof that none exists).
 //!
 //! Why it exists: a fixed priority order can leave a vehicle with no path although the team has
 //! one (a corridor swap where the first-planned vehicle runs straight through the only place the

@@ -10,7 +10,8 @@
 //!    with vertex and edge conflicts under the separation ellipsoid inflated by twice the
 //!    smoothing margin; when a vehicle finds no path it moves to the front and the order is
 //!    tried again, [`SwarmOptions::reorder_attempts`] times; then
-//! 3. the complete fallback, CBS ([`cbs`]) over the same searches;
+//! 3. the fallback, CBS ([`cbs`]) over the same searches (complete in principle; here bounded by
+//!    its node budget and each search's horizon and expansion budget);
 //! 4. each path smoothed into rest-to-rest minimum-jerk pieces ([`Trajectory::min_jerk`],
 //!    the project's one fitter) through its step positions at the step's timing, resting where
 //!    the plan waits, joined into one [`Trajectory`] ([`Trajectory::chain`]);
@@ -102,6 +103,21 @@ impl Default for SwarmOptions {
             cbs_max_nodes: 2_000,
             max_delay_steps: 40,
             search_weight: 1.5,
+        }
+    }
+}
+
+impl SwarmOptions {
+    /// The options a swarm mission asks for: its separation, robot radius, inflation and speed
+    /// limit (at most 1 m/s a step), the rest the defaults. `quadpilot plan`, the bench and the
+    /// tests plan through this one mapping.
+    pub fn for_mission(mission: &crate::mission::Mission) -> Self {
+        SwarmOptions {
+            separation: mission.separation_m,
+            robot_radius: mission.robot_radius,
+            inflation: mission.inflation(),
+            speed: mission.max_speed.map_or(1.0, |v| v.min(1.0)),
+            ..SwarmOptions::default()
         }
     }
 }
@@ -227,7 +243,11 @@ pub fn plan(
     let mut last_err = None;
     for _ in 0..2 {
         let required = opts.separation + 2.0 * margin;
-        let (paths, order, method, expanded) = deconflict(&grid, &tasks, required, opts)?;
+        // A wider margin that finds no plan does not hide why the first plan failed.
+        let (paths, order, method, expanded) = match deconflict(&grid, &tasks, required, opts) {
+            Ok(found) => found,
+            Err(e) => return Err(last_err.unwrap_or(e)),
+        };
         match smooth_and_check(world, &paths, &order, step_s, opts) {
             Ok((vehicles, closest, delayed)) => {
                 return Ok(SwarmPlan {
@@ -250,6 +270,9 @@ pub fn plan(
     Err(last_err.expect("the loop ran"))
 }
 
+/// The most memory the targets' distance fields may take.
+pub const MAX_FIELD_BYTES: f64 = 2e9;
+
 /// Each vehicle's task on the grid.
 pub fn tasks(
     world: &World,
@@ -258,6 +281,18 @@ pub fn tasks(
     cell: f64,
     inflation: f64,
 ) -> Result<Vec<Task>, SwarmError> {
+    // Each target has a distance field over the whole grid (4 bytes a cell): refuse a swarm
+    // whose fields would not fit rather than abort on allocation.
+    let targets: usize = vehicles.iter().map(|v| v.waypoints.len() + 1).sum();
+    let bytes = targets as f64 * grid.len() as f64 * 4.0;
+    if bytes > MAX_FIELD_BYTES {
+        return Err(SwarmError::NoSolution(format!(
+            "{targets} targets (goals and waypoints) on a {}-cell grid need {:.1} GB of distance fields, more than {:.1} GB",
+            grid.len(),
+            bytes / 1e9,
+            MAX_FIELD_BYTES / 1e9
+        )));
+    }
     let mut out = Vec::with_capacity(vehicles.len());
     for (i, v) in vehicles.iter().enumerate() {
         let join = |p: &Vector3<f64>, what: &'static str| {
@@ -336,7 +371,7 @@ pub fn deconflict(
         )),
         Err((why, _)) => Err(SwarmError::NoSolution(match why {
             cbs::CbsFailure::NoSolution => format!(
-                "prioritised planning failed in {} orders and CBS proved no plan keeps {required:.2} m",
+                "prioritised planning failed in {} orders and CBS found no plan keeping {required:.2} m within its search horizon",
                 opts.reorder_attempts + 1
             ),
             cbs::CbsFailure::Budget => format!(

@@ -224,16 +224,21 @@ impl Task {
         (s >> 32) as usize
     }
 
-    /// Targets reached after entering `cell` with `reached` reached before.
-    fn advance(&self, cell: Cell, mut reached: usize) -> usize {
-        while reached < self.targets.len() && self.targets[reached].1 == cell {
-            reached += 1;
+    /// Targets reached after a step into `cell` with `reached` reached before: at most one per
+    /// step, so two targets in one cell (or a first target in the start cell) are each flown
+    /// to — a step that stays in the cell moves the vehicle from one exact position to the next
+    /// ([`Task::position`]) — rather than counted as reached on entering it.
+    fn advance(&self, cell: Cell, reached: usize) -> usize {
+        if reached < self.targets.len() && self.targets[reached].1 == cell {
+            reached + 1
+        } else {
+            reached
         }
-        reached
     }
 
+    /// At the start, no target reached yet (even one in the start cell: see [`Task::advance`]).
     pub fn start_sid(&self) -> Sid {
-        Self::sid(self.start_cell, self.advance(self.start_cell, 0))
+        Self::sid(self.start_cell, 0)
     }
 
     pub fn goal_sid(&self) -> Sid {
