@@ -22,6 +22,7 @@ pub mod step_response;
 pub mod tlog;
 pub mod trajectory;
 pub mod vehicle;
+pub mod view;
 pub mod world;
 
 pub use qp_sitl as sitl;

@@ -25,7 +25,7 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Plan and fly a mission on the SITL (over MAVLink UDP on loopback by default).
-    Fly(app::FlyArgs),
+    Fly(app::fly::FlyCommand),
     /// Plan only: path length, waypoints and timings.
     Plan(app::plan::PlanArgs),
     /// Run the CrazyFlie SITL alone as a MAVLink vehicle.
@@ -52,7 +52,7 @@ fn main() -> ExitCode {
     let args = Cli::parse();
     app::init_logging(args.verbose, args.quiet);
     let result = match args.command {
-        Command::Fly(a) => app::fly::fly(&a),
+        Command::Fly(a) => app::fly::fly_command(&a),
         Command::Plan(a) => app::plan::plan(&a),
         Command::Sitl(a) => app::sitl::sitl(&a),
         Command::Step(a) => app::step::run(&a, args.quiet),

@@ -44,8 +44,40 @@ pub struct FlyArgs {
     pub sim: SimArgs,
 }
 
+/// `quadpilot fly` as the command line has it: [`FlyArgs`] and the live view.
+#[derive(Args, Debug, Clone)]
+pub struct FlyCommand {
+    #[command(flatten)]
+    pub fly: FlyArgs,
+    /// Serve a live 3D view to Foxglove (Open connection → Foxglove WebSocket) at ADDR
+    /// (`--view` alone: 127.0.0.1:8765; port 0: any free port), and pace the flight to the wall
+    /// clock as `--realtime` does.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, require_equals = true,
+          default_missing_value = crate::view::live::DEFAULT_ADDR)]
+    pub view: Option<String>,
+}
+
+/// `quadpilot fly [--view]`.
+pub fn fly_command(c: &FlyCommand) -> CliResult {
+    let Some(addr) = &c.view else {
+        return fly(&c.fly);
+    };
+    let live = crate::view::live::LiveView::start(addr, "quadpilot fly").map_err(CliError::bad)?;
+    live.announce();
+    let mut a = c.fly.clone();
+    a.realtime = true;
+    let r = fly_viewed(&a, Some(&live));
+    live.stop();
+    r
+}
+
 /// `quadpilot fly`.
 pub fn fly(a: &FlyArgs) -> CliResult {
+    fly_viewed(a, None)
+}
+
+/// `quadpilot fly`, shown live on `live` if given.
+fn fly_viewed(a: &FlyArgs, live: Option<&crate::view::live::LiveView>) -> CliResult {
     let (mission, mut cfg) = a.common.load(&a.mission)?;
     let mut a = a.clone();
     a.sim = a.sim.with_vehicle_realism(&cfg.vehicle);
@@ -54,8 +86,17 @@ pub fn fly(a: &FlyArgs) -> CliResult {
         cfg.latency = a.sim.known_latency();
     }
     let prep = flight::prepare(&mission, &cfg)?;
+    let feed = live.map(|v| crate::view::live::FlightFeed::start(v, &prep, &cfg.vehicle));
+    cfg.observer = feed.as_ref().map(|f| f.observer());
     // A single lockstep flight: its two threads on two CPUs (see `fly_prepared_with`).
-    let flight = fly_prepared_with(&prep, &cfg, a, a.pin_cpus)?;
+    let flight = fly_prepared_with(&prep, &cfg, a, a.pin_cpus);
+    if let Some(f) = feed {
+        let dropped = f.finish();
+        if dropped > 0 {
+            tracing::warn!("live view: {dropped} ticks dropped (the view thread fell behind)");
+        }
+    }
+    let flight = flight?;
     let m = flight::metrics(&prep, &flight);
     if let Some(dir) = &a.out {
         ensure_dir(dir)?;

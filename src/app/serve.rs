@@ -95,6 +95,11 @@ pub struct ServeArgs {
     /// (wall-clock µs since 1970, as QGroundControl and MAVProxy write).
     #[arg(long, value_name = "FILE")]
     pub tlog: Option<PathBuf>,
+    /// Serve a live 3D view to Foxglove (Open connection → Foxglove WebSocket) at ADDR
+    /// (`--view` alone: 127.0.0.1:8765; port 0: any free port).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, require_equals = true,
+          default_missing_value = crate::view::live::DEFAULT_ADDR)]
+    pub view: Option<String>,
     #[command(flatten)]
     pub common: CommonArgs,
 }
@@ -325,6 +330,20 @@ pub fn serve(a: &ServeArgs) -> CliResult {
     let mut thread = commander::spawn(v.commander, Box::new(vehicle), LoopConfig { speedup })
         .map_err(|e| failed(e.into()))?;
 
+    // The live view reads the commander's snapshot from a thread of its own (never the loop).
+    let live = match &a.view {
+        Some(addr) => {
+            let l = crate::view::live::LiveView::start(addr, "quadpilot serve")
+                .map_err(CliError::bad)?;
+            l.announce();
+            Some(l)
+        }
+        None => None,
+    };
+    let feed = live.as_ref().map(|l| {
+        crate::view::live::SnapshotFeed::start(l, &mission, &cfg.vehicle, thread.handle.clone())
+    });
+
     let stop = Arc::new(AtomicBool::new(false));
     // Ctrl-C and SIGTERM (kill, systemd) are a clean stop: the signing state gets written.
     signal::stop_on_signal(&stop);
@@ -346,6 +365,8 @@ pub fn serve(a: &ServeArgs) -> CliResult {
     let events = std::mem::replace(&mut thread.events, tokio::sync::mpsc::unbounded_channel().1);
     let result = rt.block_on(run.run(handle, events, stop));
     let stopped = thread.stop();
+    feed.into_iter().for_each(|f| f.stop());
+    live.into_iter().for_each(|l| l.stop());
     if let Some(h) = sitl_handle {
         let _ = h.stop();
     }

@@ -18,6 +18,6 @@ pub mod track;
 pub use metrics::{metrics, path_clearance, Metrics};
 pub use prepare::{default_allocation, prepare, PrepareError, Prepared};
 pub use track::{
-    fly, track, track_with, Ending, Flight, FlyConfig, LatencyCompensation, Tick, GOAL_TOLERANCE,
-    STOPPED_SPEED,
+    fly, track, track_with, Ending, Flight, FlyConfig, LatencyCompensation, Tick, TickObserver,
+    GOAL_TOLERANCE, STOPPED_SPEED,
 };

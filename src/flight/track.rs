@@ -52,6 +52,25 @@ pub struct FlyConfig {
     pub profile_limits: Option<FlightProfile>,
     /// What the trajectory minimises (jerk by default, or snap), under any allocation.
     pub objective: Objective,
+    /// Watches each tick as it is flown (`fly --view`); `None`: nobody does.
+    pub observer: Option<TickObserver>,
+}
+
+/// Something that watches each tick as it is flown (the live view, [`crate::view::live`]). It is
+/// called in the loop, once per tick, so it must only hand the tick on: no I/O, no blocking.
+#[derive(Clone)]
+pub struct TickObserver(std::sync::Arc<dyn Fn(&Tick) + Send + Sync>);
+
+impl TickObserver {
+    pub fn new(f: impl Fn(&Tick) + Send + Sync + 'static) -> Self {
+        TickObserver(std::sync::Arc::new(f))
+    }
+}
+
+impl std::fmt::Debug for TickObserver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("TickObserver")
+    }
 }
 
 /// The delays the controller knows about and predicts over, seconds.
@@ -78,6 +97,7 @@ impl Default for FlyConfig {
             profile: "lab".into(),
             profile_limits: None,
             objective: Objective::Jerk,
+            observer: None,
         }
     }
 }
@@ -337,6 +357,9 @@ pub fn track_with<R: Reference>(
             output,
         };
         ticks.push(tick);
+        if let Some(o) = &cfg.observer {
+            (o.0)(&tick);
+        }
         let finite = state
             .position
             .iter()

@@ -104,8 +104,21 @@ impl MapScene {
     }
 
     fn color(&self, i: usize) -> [f64; 3] {
-        self.colors.get(i).copied().unwrap_or([0.62, 0.66, 0.76])
+        block_rgb(&self.colors, i)
     }
+}
+
+/// Block `i`'s colour from a mission's `colors` (grey when missing).
+fn block_rgb(colors: &[[f64; 3]], i: usize) -> [f64; 3] {
+    colors.get(i).copied().unwrap_or([0.62, 0.66, 0.76])
+}
+
+/// The top view's fill of block `i`: its colour, darker the higher its top within `bounds`
+/// (also the 3D view's cube colour in [`crate::view`]).
+pub fn top_view_color(colors: &[[f64; 3]], i: usize, blk: &Aabb, bounds: &Aabb) -> RGBColor {
+    let zspan = bounds.size().z.max(1e-9);
+    let h = ((blk.max.z - bounds.min.z) / zspan).clamp(0.0, 1.0);
+    plot::shaded(block_rgb(colors, i), 1.05 - 0.45 * h)
 }
 
 const AXES: [&str; 3] = ["x", "y", "z"];
@@ -276,13 +289,11 @@ impl Projection {
                 scene.world.blocks[j].min[d].total_cmp(&scene.world.blocks[i].min[d])
             });
         }
-        let zspan = bounds.size().z.max(1e-9);
         for i in order {
             let blk: &Aabb = &scene.world.blocks[i];
             let rect = [(blk.min[a], blk.min[b]), (blk.max[a], blk.max[b])];
             let (fill, alpha) = if top_view {
-                let h = ((blk.max.z - bounds.min.z) / zspan).clamp(0.0, 1.0);
-                (plot::shaded(scene.color(i), 1.05 - 0.45 * h), 0.9)
+                (top_view_color(&scene.colors, i, blk, bounds), 0.9)
             } else {
                 (plot::shaded(scene.color(i), 0.85), 0.3)
             };

@@ -9,6 +9,7 @@
 //! | `actuators.{png,svg}` | rotor speeds and collective thrust vs time with the limits |
 //! | `flight.csv` | state, reference and command, one row per control tick ([`csv::COLUMNS`]) |
 //! | `vehicle.tlog` | the vehicle link as MAVLink (see [`crate::tlog`]) |
+//! | `flight.mcap` | the flight in 3D and as time series for Foxglove (see [`crate::view`]) |
 //!
 //! `summary.json` gains `final_position_m` (where the vehicle ended, ENU) and `report_files`.
 //!
@@ -47,7 +48,7 @@ pub fn write_flight_report(
     opts: &ReportOptions,
 ) -> anyhow::Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let bar = progress::steps(7, "report", opts.quiet);
+    let bar = progress::steps(8, "report", opts.quiet);
     let mut files = Vec::new();
 
     bar.set_message("flight.csv");
@@ -60,6 +61,12 @@ pub fn write_flight_report(
     let tlog_path = dir.join("vehicle.tlog");
     flight_tlog::write_flight_tlog(&tlog_path, flight)?;
     files.push(tlog_path);
+    bar.inc(1);
+
+    bar.set_message("flight.mcap");
+    let mcap_path = dir.join("flight.mcap");
+    crate::view::record::write_flight_mcap(&mcap_path, prep, flight, &opts.vehicle)?;
+    files.push(mcap_path);
     bar.inc(1);
 
     let scene = map::MapScene::from_flight(prep, flight);

@@ -1,0 +1,345 @@
+//! The live view: a Foxglove WebSocket server (`fly --view`, `serve --view`; Foxglove's "Open
+//! connection → Foxglove WebSocket" at `ws://127.0.0.1:8765`) with the topics of
+//! [`super`], fed from outside the control loop.
+//!
+//! Never in the way: the flight loop hands each tick to [`FlightFeed`] with a `try_send` into a
+//! bounded queue ([`FEED_QUEUE`] ticks; full: the tick is dropped and counted), and a thread of
+//! its own builds and logs the messages. `serve` is read from the commander's telemetry
+//! snapshot by a thread of its own, as the GCS streams read it. The SDK queues each client's
+//! messages in a bounded queue of its own and drops the oldest when a client is slow; a
+//! client that never reads is disconnected. With no client connected, no pose, setpoint or
+//! telemetry message is even built (the scene and track are kept for a client that comes).
+//! [`Latch`] replays the latest map, plan, model and track to each client as it subscribes, so
+//! a late client sees the whole scene.
+
+use super::{arm_length, nanos, Latch, MapView, Plan, Sample, Topics, VehicleView};
+use crate::flight::{Prepared, Tick, TickObserver};
+use crate::mission::Mission;
+use anyhow::Context as _;
+use foxglove::websocket::{ChannelView, Client, ServerListener};
+use foxglove::{Context, WebSocketServer, WebSocketServerHandle};
+use nalgebra::Vector3;
+use qp_sitl::params::VehicleParams;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Where `--view` serves when no address is given.
+pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
+/// Ticks the flight loop may queue for the view thread before it drops them.
+pub const FEED_QUEUE: usize = 256;
+/// Messages the SDK queues per client before it drops the oldest (4 s of a 100 Hz flight's
+/// pose, setpoint and telemetry).
+pub const CLIENT_BACKLOG: usize = 1200;
+/// How often `serve --view` reads the commander's snapshot (100 Hz: every state at `--speedup
+/// 1`, and far above the 30 Hz a smooth view needs).
+pub const SNAPSHOT_PERIOD: Duration = Duration::from_millis(10);
+
+/// Split `HOST:PORT` (port 0: any free port).
+pub fn parse_addr(addr: &str) -> anyhow::Result<(String, u16)> {
+    let a: std::net::SocketAddr = addr
+        .parse()
+        .with_context(|| format!("--view {addr:?}: not an IP:PORT address"))?;
+    Ok((a.ip().to_string(), a.port()))
+}
+
+/// Replays the latched scene to each client as it subscribes.
+struct Replay(Arc<Latch>);
+
+impl ServerListener for Replay {
+    fn on_subscribe(&self, client: Client, channel: ChannelView) {
+        self.0.replay(channel.id(), client.sink_id());
+    }
+}
+
+/// A running Foxglove WebSocket server and the context its channels live in.
+pub struct LiveView {
+    ctx: Arc<Context>,
+    latch: Arc<Latch>,
+    server: WebSocketServerHandle,
+    host: String,
+}
+
+impl LiveView {
+    /// Serve at `addr` (`HOST:PORT`) as `name`.
+    pub fn start(addr: &str, name: &str) -> anyhow::Result<LiveView> {
+        let (host, port) = parse_addr(addr)?;
+        let ctx = Context::new();
+        let latch = Arc::new(Latch::default());
+        let server = WebSocketServer::new()
+            .name(name)
+            .bind(host.clone(), port)
+            .context(&ctx)
+            .message_backlog_size(CLIENT_BACKLOG)
+            .listener(Arc::new(Replay(latch.clone())))
+            .start_blocking()
+            .with_context(|| format!("--view: cannot serve on {addr}"))?;
+        Ok(LiveView {
+            ctx,
+            latch,
+            server,
+            host,
+        })
+    }
+
+    /// The bound port.
+    pub fn port(&self) -> u16 {
+        self.server.port()
+    }
+
+    /// The address Foxglove connects to.
+    pub fn url(&self) -> String {
+        let host = if self.host.contains(':') {
+            format!("[{}]", self.host)
+        } else {
+            self.host.clone()
+        };
+        format!("ws://{host}:{}", self.port())
+    }
+
+    /// Clients connected now.
+    pub fn clients(&self) -> usize {
+        self.server.client_count()
+    }
+
+    /// Say where to connect (stderr: the line tests wait for).
+    pub fn announce(&self) {
+        eprintln!(
+            "Foxglove view on {} (Open connection → Foxglove WebSocket)",
+            self.url()
+        );
+    }
+
+    /// The map's channel in this server's context.
+    pub fn map(&self) -> MapView {
+        MapView::new(&self.ctx, self.latch.clone())
+    }
+
+    /// A vehicle's channels under `topics`.
+    pub fn vehicle(&self, topics: Topics, vehicle: &VehicleParams) -> VehicleView {
+        VehicleView::new(&self.ctx, topics, vehicle, self.latch.clone())
+    }
+
+    /// Stop serving (clients are disconnected).
+    pub fn stop(self) {
+        self.server.stop().wait_blocking();
+    }
+}
+
+/// The map a flight starts with, as the autopilot knows it (an unknown map: its bounds only).
+fn known_map(m: &Mission) -> (crate::world::World, Vec<[f64; 3]>) {
+    if m.discovers() {
+        let colors = if m.map_known {
+            m.colors.clone()
+        } else {
+            Vec::new()
+        };
+        (m.known_world(), colors)
+    } else {
+        (m.world.clone(), m.colors.clone())
+    }
+}
+
+/// The plan of a prepared mission, before it is flown (the reference sampled every 20 ms).
+pub fn plan_of_prepared(prep: &Prepared) -> Plan {
+    let traj = &prep.trajectory;
+    let n = ((traj.duration() / 0.02).ceil() as usize).clamp(2, 20_000);
+    let m = &prep.mission;
+    let mut items = vec![("start".to_string(), m.start)];
+    items.extend(
+        m.waypoints
+            .iter()
+            .enumerate()
+            .map(|(i, w)| (format!("waypoint {}", i + 1), *w)),
+    );
+    items.push(("goal".to_string(), m.goal));
+    Plan {
+        dense: prep.dense_path.clone(),
+        waypoints: prep.waypoints.clone(),
+        trajectory: (0..=n)
+            .map(|i| traj.sample(traj.duration() * i as f64 / n as f64).pos)
+            .collect(),
+        items,
+        home: None,
+    }
+}
+
+/// The live view of a flight flown in this process (`fly --view`): the observer the flight
+/// loop calls each tick, and the thread that turns ticks into messages.
+pub struct FlightFeed {
+    tx: mpsc::SyncSender<Option<Tick>>,
+    dropped: Arc<AtomicU64>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl FlightFeed {
+    /// Log the map, the plan and the model of `prep` on `view` now, and start the thread that
+    /// logs each tick the observer hands it.
+    pub fn start(view: &LiveView, prep: &Prepared, vehicle: &VehicleParams) -> FlightFeed {
+        FlightFeed::start_as(view, Topics::default(), prep, vehicle)
+    }
+
+    /// [`FlightFeed::start`] under `topics` (each vehicle of a swarm its own prefix; the map is
+    /// shared, and logging it again for each vehicle only replaces it).
+    pub fn start_as(
+        view: &LiveView,
+        topics: Topics,
+        prep: &Prepared,
+        vehicle: &VehicleParams,
+    ) -> FlightFeed {
+        let (world, colors) = known_map(&prep.mission);
+        let ns0 = 0;
+        view.map().log(&world, &colors, ns0);
+        let mut v = view.vehicle(topics, vehicle);
+        v.log_model(arm_length(vehicle), prep.mission.robot_radius, ns0);
+        v.log_plan(&plan_of_prepared(prep), ns0);
+        let (tx, rx) = mpsc::sync_channel::<Option<Tick>>(FEED_QUEUE);
+        let thread = std::thread::Builder::new()
+            .name("qp-view".into())
+            .spawn(move || {
+                let mut last = None;
+                while let Ok(Some(tick)) = rx.recv() {
+                    v.log_sample(&Sample::of_tick(&tick));
+                    last = Some(tick);
+                }
+                if let Some(t) = last {
+                    v.log_track(t.position(), nanos(t.state.time.secs()));
+                }
+            })
+            .expect("spawn the view thread");
+        FlightFeed {
+            tx,
+            dropped: Arc::new(AtomicU64::new(0)),
+            thread: Some(thread),
+        }
+    }
+
+    /// What the flight loop calls each tick: queue a copy, or drop it if the queue is full.
+    pub fn observer(&self) -> TickObserver {
+        let tx = self.tx.clone();
+        let dropped = self.dropped.clone();
+        TickObserver::new(move |tick: &Tick| {
+            if tx.try_send(Some(*tick)).is_err() {
+                dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+    }
+
+    /// Ticks dropped because the view thread fell behind.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// Log what is queued and the final track, then end the thread.
+    pub fn finish(mut self) -> u64 {
+        let _ = self.tx.send(None);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        self.dropped()
+    }
+}
+
+/// The live view of `serve` (`serve --view`): a thread that reads the commander's telemetry
+/// snapshot every [`SNAPSHOT_PERIOD`] and logs each new state, the plan when the mission, home
+/// or reference changes hands, and the map once.
+pub struct SnapshotFeed {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl SnapshotFeed {
+    pub fn start(
+        view: &LiveView,
+        mission: &Mission,
+        vehicle: &VehicleParams,
+        handle: crate::commander::CommanderHandle,
+    ) -> SnapshotFeed {
+        let (world, colors) = known_map(mission);
+        view.map().log(&world, &colors, 0);
+        let mut v = view.vehicle(Topics::default(), vehicle);
+        v.log_model(arm_length(vehicle), mission.robot_radius, 0);
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::Builder::new()
+            .name("qp-view".into())
+            .spawn(move || {
+                let mut last_time = None;
+                while !flag.load(Ordering::Relaxed) {
+                    let snap = handle.snapshot();
+                    if let Some(state) = snap.state {
+                        let t = state.time.secs();
+                        v.log_plan(&plan_of_snapshot(&snap), nanos(t));
+                        if last_time != Some(state.time.micros()) {
+                            last_time = Some(state.time.micros());
+                            v.log_sample(&Sample {
+                                time: t,
+                                state,
+                                reference: snap.reference,
+                                thrust: None,
+                                saturated: false,
+                                battery: snap.battery,
+                                armed: snap.armed,
+                                mode: mode_name(snap.mode),
+                            });
+                        }
+                    }
+                    std::thread::sleep(SNAPSHOT_PERIOD);
+                }
+            })
+            .expect("spawn the view thread");
+        SnapshotFeed {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    pub fn stop(mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for SnapshotFeed {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+fn mode_name(m: crate::commander::FlightMode) -> &'static str {
+    use crate::commander::FlightMode as M;
+    match m {
+        M::Takeoff => "takeoff",
+        M::Mission => "mission",
+        M::Loiter => "loiter",
+        M::Land => "land",
+        M::Rtl => "rtl",
+        M::Offboard => "offboard",
+    }
+}
+
+/// The plan `serve` shows: home and the onboard mission's positioned items.
+fn plan_of_snapshot(s: &crate::commander::Snapshot) -> Plan {
+    use crate::commander::NavItem;
+    let items = s
+        .mission
+        .iter()
+        .filter_map(|st| {
+            let p: Option<Vector3<f64>> = match &st.item {
+                NavItem::Waypoint { pos, .. } => Some(*pos),
+                NavItem::Loiter { pos, .. } => *pos,
+                _ => None,
+            };
+            p.map(|p| (format!("item {}", st.seq), p))
+        })
+        .collect();
+    Plan {
+        items,
+        home: Some(s.home),
+        ..Plan::default()
+    }
+}

@@ -1,0 +1,794 @@
+//! Watch it fly: the flight as Foxglove sees it, live over the Foxglove WebSocket protocol
+//! ([`live`]: `fly --view`, `serve --view`) and as `flight.mcap` beside every `fly --out` report
+//! ([`record`]). Both go through this one module, on the Foxglove SDK's built-in schemas, so a
+//! log opens exactly as the run looked live.
+//!
+//! Why it exists: the robotics tools people watch runs in speak these two formats; the 2D plots
+//! of [`crate::report`] come after the fact and know nothing of 3D. Nothing here is in the
+//! control loop: a live view is fed copies of the ticks through a bounded queue (a slow or
+//! absent viewer drops them, never stalls the loop), a log is written from the finished flight.
+//!
+//! Topics (`{p}` is the vehicle's prefix, `/vehicle` for a single vehicle; a swarm gives each
+//! vehicle its own, e.g. `/vehicle/2`, and the same names follow it):
+//!
+//! | topic | schema | what |
+//! |---|---|---|
+//! | `/map` | `foxglove.SceneUpdate` | the map's blocks (cubes shaded by height as in the top-view plot) and its bounds (lines), once |
+//! | `{p}/plan` | `foxglove.SceneUpdate` | raw A* path, pruned waypoints, reference trajectory, start, goal, mission items and home; on change |
+//! | `{p}/pose` | `foxglove.FrameTransform` | `world` → the vehicle's frame (ENU position, FLU attitude), every tick |
+//! | `{p}/model` | `foxglove.SceneUpdate` | a small vehicle in its own frame: body, rotors, a heading arrow, the robot radius; once |
+//! | `{p}/track` | `foxglove.SceneUpdate` | the flown track so far (a line), 5 Hz |
+//! | `{p}/setpoint` | `foxglove.SceneUpdate` | the current reference position and velocity, every tick |
+//! | `{p}/state` | JSON (`quadpilot.VehicleTelemetry`) | time series for plots: position vs reference, tracking error, thrust vs limit, rotor speeds, battery, mode |
+//!
+//! Frames: `world` is the map's ENU frame (z up, as Foxglove's 3D panel expects), the vehicle's
+//! frame is its prefix without the leading slash (`vehicle`). Log times are the flight's
+//! simulated time (the vehicle's clock, nanoseconds), never the wall clock.
+
+pub mod live;
+pub mod record;
+
+use crate::flight::{Flight, Prepared, Tick};
+use crate::report::map::MapScene;
+use crate::trajectory::FlatOutput;
+use crate::world::{Aabb, World};
+use foxglove::messages::{
+    line_primitive, ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive, FrameTransform,
+    LinePrimitive, Point3, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive,
+    TextPrimitive, Timestamp, Vector3 as FVec3,
+};
+use foxglove::{Channel, Context, Encode, RawChannel, Schema};
+use nalgebra::{UnitQuaternion, Vector3};
+use qp_sitl::params::VehicleParams;
+use qp_wire::VehicleState;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+/// The frame the map and every vehicle's pose are in (ENU).
+pub const WORLD_FRAME: &str = "world";
+/// The shared map topic (one map for every vehicle of a run).
+pub const MAP_TOPIC: &str = "/map";
+/// The prefix of a single vehicle's topics.
+pub const DEFAULT_PREFIX: &str = "/vehicle";
+/// How often the flown track is published, in ticks of the 100 Hz loop (5 Hz).
+pub const TRACK_EVERY: usize = 20;
+/// At most this many points in the published track (older points are thinned past it).
+pub const TRACK_MAX_POINTS: usize = 4000;
+
+/// The topic names of one vehicle, under its prefix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Topics {
+    prefix: String,
+}
+
+impl Default for Topics {
+    fn default() -> Self {
+        Topics::new(DEFAULT_PREFIX)
+    }
+}
+
+impl Topics {
+    /// The topics under `prefix` (`/vehicle`, `/vehicle/2`, …; a leading `/` is added, a trailing
+    /// one dropped).
+    pub fn new(prefix: &str) -> Self {
+        let p = prefix.trim_matches('/');
+        let p = if p.is_empty() { "vehicle" } else { p };
+        Topics {
+            prefix: format!("/{p}"),
+        }
+    }
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+    /// The vehicle's frame id: its prefix without the leading slash.
+    pub fn frame(&self) -> &str {
+        &self.prefix[1..]
+    }
+    fn topic(&self, name: &str) -> String {
+        format!("{}/{name}", self.prefix)
+    }
+    pub fn pose(&self) -> String {
+        self.topic("pose")
+    }
+    pub fn model(&self) -> String {
+        self.topic("model")
+    }
+    pub fn plan(&self) -> String {
+        self.topic("plan")
+    }
+    pub fn track(&self) -> String {
+        self.topic("track")
+    }
+    pub fn setpoint(&self) -> String {
+        self.topic("setpoint")
+    }
+    pub fn state(&self) -> String {
+        self.topic("state")
+    }
+    /// Every topic of this vehicle, and the shared map's.
+    pub fn all(&self) -> Vec<String> {
+        vec![
+            MAP_TOPIC.to_string(),
+            self.plan(),
+            self.pose(),
+            self.model(),
+            self.track(),
+            self.setpoint(),
+            self.state(),
+        ]
+    }
+}
+
+/// Nanoseconds of simulated time `t` (seconds), as a log time.
+pub fn nanos(t: f64) -> u64 {
+    (t.max(0.0) * 1e9).round() as u64
+}
+
+fn stamp(ns: u64) -> Option<Timestamp> {
+    Some(Timestamp::new(
+        (ns / 1_000_000_000) as u32,
+        (ns % 1_000_000_000) as u32,
+    ))
+}
+
+fn v3(v: &Vector3<f64>) -> Option<FVec3> {
+    Some(FVec3 {
+        x: v.x,
+        y: v.y,
+        z: v.z,
+    })
+}
+
+fn p3(v: &Vector3<f64>) -> Point3 {
+    Point3 {
+        x: v.x,
+        y: v.y,
+        z: v.z,
+    }
+}
+
+fn quat(q: &UnitQuaternion<f64>) -> Option<Quaternion> {
+    let q = q.quaternion();
+    Some(Quaternion {
+        x: q.i,
+        y: q.j,
+        z: q.k,
+        w: q.w,
+    })
+}
+
+fn pose_at(p: &Vector3<f64>, q: &UnitQuaternion<f64>) -> Option<Pose> {
+    Some(Pose {
+        position: v3(p),
+        orientation: quat(q),
+    })
+}
+
+fn at(p: &Vector3<f64>) -> Option<Pose> {
+    pose_at(p, &UnitQuaternion::identity())
+}
+
+fn rgba(rgb: [f64; 3], a: f64) -> Option<Color> {
+    Some(Color {
+        r: rgb[0],
+        g: rgb[1],
+        b: rgb[2],
+        a,
+    })
+}
+
+fn plot_rgb(c: plotters::style::RGBColor) -> [f64; 3] {
+    [c.0 as f64 / 255.0, c.1 as f64 / 255.0, c.2 as f64 / 255.0]
+}
+
+fn entity(frame: &str, id: &str, ns: u64) -> SceneEntity {
+    SceneEntity {
+        timestamp: stamp(ns),
+        frame_id: frame.to_string(),
+        id: id.to_string(),
+        ..Default::default()
+    }
+}
+
+fn line(points: &[Vector3<f64>], rgb: [f64; 3], a: f64, thickness: f64) -> LinePrimitive {
+    LinePrimitive {
+        r#type: line_primitive::Type::LineStrip as i32,
+        pose: at(&Vector3::zeros()),
+        thickness,
+        scale_invariant: true,
+        points: points.iter().map(p3).collect(),
+        color: rgba(rgb, a),
+        ..Default::default()
+    }
+}
+
+fn sphere(p: &Vector3<f64>, d: f64, rgb: [f64; 3], a: f64) -> SpherePrimitive {
+    SpherePrimitive {
+        pose: at(p),
+        size: v3(&Vector3::repeat(d)),
+        color: rgba(rgb, a),
+    }
+}
+
+fn label(p: &Vector3<f64>, text: &str) -> TextPrimitive {
+    TextPrimitive {
+        pose: at(&(p + Vector3::new(0.0, 0.0, 0.15))),
+        billboard: true,
+        font_size: 12.0,
+        scale_invariant: true,
+        color: rgba([0.1, 0.1, 0.1], 1.0),
+        text: text.to_string(),
+    }
+}
+
+/// The map: every block a cube shaded by its height as the top-view plot shades it (the
+/// mission's colour, darker the higher its top), and the bounds as a wire box.
+pub fn map_update(world: &World, colors: &[[f64; 3]], ns: u64) -> SceneUpdate {
+    let mut blocks = entity(WORLD_FRAME, "blocks", ns);
+    blocks.cubes = world
+        .blocks
+        .iter()
+        .enumerate()
+        .map(|(i, b)| {
+            let c = crate::report::map::top_view_color(colors, i, b, &world.bounds);
+            CubePrimitive {
+                pose: at(&((b.min + b.max) / 2.0)),
+                size: v3(&(b.max - b.min)),
+                color: rgba(plot_rgb(c), 0.9),
+            }
+        })
+        .collect();
+    let mut bounds = entity(WORLD_FRAME, "bounds", ns);
+    bounds
+        .lines
+        .push(box_edges(&world.bounds, [0.3, 0.3, 0.3], 0.8));
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![blocks, bounds],
+    }
+}
+
+/// The twelve edges of `b` as one line list.
+fn box_edges(b: &Aabb, rgb: [f64; 3], a: f64) -> LinePrimitive {
+    let c = |i: usize| {
+        Vector3::new(
+            if i & 1 == 0 { b.min.x } else { b.max.x },
+            if i & 2 == 0 { b.min.y } else { b.max.y },
+            if i & 4 == 0 { b.min.z } else { b.max.z },
+        )
+    };
+    let mut points = Vec::new();
+    for i in 0..8usize {
+        for bit in [1, 2, 4] {
+            if i & bit == 0 {
+                points.push(p3(&c(i)));
+                points.push(p3(&c(i | bit)));
+            }
+        }
+    }
+    LinePrimitive {
+        r#type: line_primitive::Type::LineList as i32,
+        pose: at(&Vector3::zeros()),
+        thickness: 2.0,
+        scale_invariant: true,
+        points,
+        color: rgba(rgb, a),
+        ..Default::default()
+    }
+}
+
+/// What a vehicle set out to fly: the layers of `{p}/plan`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Plan {
+    /// The raw A* path (dense, grid cells).
+    pub dense: Vec<Vector3<f64>>,
+    /// The pruned waypoints.
+    pub waypoints: Vec<Vector3<f64>>,
+    /// The reference trajectory, sampled.
+    pub trajectory: Vec<Vector3<f64>>,
+    /// Mission items, labelled (start, goal, intermediate waypoints, a GCS's items).
+    pub items: Vec<(String, Vector3<f64>)>,
+    pub home: Option<Vector3<f64>>,
+}
+
+impl Plan {
+    /// The plan of a flown mission, as the map plots draw it.
+    pub fn of_flight(prep: &Prepared, flight: &Flight) -> Plan {
+        Plan::of_scene(&MapScene::from_flight(prep, flight), &prep.mission)
+    }
+
+    /// The plan of a map scene (what the report's map plots draw) and its mission's items.
+    pub fn of_scene(scene: &MapScene, m: &crate::mission::Mission) -> Plan {
+        let scene = scene.clone();
+        let mut items = vec![("start".to_string(), m.start)];
+        items.extend(
+            m.waypoints
+                .iter()
+                .enumerate()
+                .map(|(i, w)| (format!("waypoint {}", i + 1), *w)),
+        );
+        items.push(("goal".to_string(), m.goal));
+        Plan {
+            dense: scene.dense,
+            waypoints: scene.waypoints,
+            trajectory: scene.trajectory,
+            items,
+            home: None,
+        }
+    }
+
+    /// The scene: colours as in the map plots (A* grey, waypoints dark, reference blue).
+    pub fn update(&self, frame_world: &str, ns: u64) -> SceneUpdate {
+        use crate::report::plot;
+        let mut e = entity(frame_world, "plan", ns);
+        if self.dense.len() >= 2 {
+            e.lines
+                .push(line(&self.dense, plot_rgb(plot::ASTAR), 0.8, 2.0));
+        }
+        if self.trajectory.len() >= 2 {
+            e.lines
+                .push(line(&self.trajectory, plot_rgb(plot::REFERENCE), 0.9, 3.0));
+        }
+        for w in &self.waypoints {
+            e.spheres.push(sphere(w, 0.06, plot_rgb(plot::DARK), 1.0));
+        }
+        for (name, p) in &self.items {
+            let rgb = match name.as_str() {
+                "start" => plot_rgb(plot::GREEN),
+                "goal" => plot_rgb(plot::PURPLE),
+                _ => plot_rgb(plot::ORANGE),
+            };
+            e.spheres.push(sphere(p, 0.12, rgb, 0.9));
+            e.texts.push(label(p, name));
+        }
+        if let Some(h) = &self.home {
+            e.cylinders.push(CylinderPrimitive {
+                pose: at(&(h + Vector3::new(0.0, 0.0, 0.005))),
+                size: v3(&Vector3::new(0.3, 0.3, 0.01)),
+                bottom_scale: 1.0,
+                top_scale: 1.0,
+                color: rgba(plot_rgb(plot::GREEN), 0.7),
+            });
+            e.texts.push(label(h, "home"));
+        }
+        SceneUpdate {
+            deletions: Vec::new(),
+            entities: vec![e],
+        }
+    }
+}
+
+/// One moment of a vehicle, as the view shows it: what [`VehicleView::log_sample`] takes, from a
+/// flown tick or from the commander's telemetry snapshot.
+#[derive(Debug, Clone, Copy)]
+pub struct Sample {
+    /// Simulated time, s (the vehicle's clock): the log time.
+    pub time: f64,
+    /// The state shown (the truth where known, else what the autopilot observed).
+    pub state: VehicleState,
+    /// The reference being tracked, if any.
+    pub reference: Option<FlatOutput>,
+    /// Commanded collective thrust, N, if known.
+    pub thrust: Option<f64>,
+    /// Whether the controller saturated this tick.
+    pub saturated: bool,
+    pub battery: Option<crate::vehicle::Battery>,
+    pub armed: bool,
+    pub mode: &'static str,
+}
+
+impl Sample {
+    /// A tick of a flight by `fly` (mode `fly`, always armed; no battery in the tick log).
+    pub fn of_tick(tick: &Tick) -> Sample {
+        let state = tick.truth.unwrap_or(tick.state);
+        Sample {
+            time: tick.state.time.secs(),
+            state,
+            reference: Some(tick.reference),
+            thrust: Some(tick.output.thrust.0),
+            saturated: tick.output.saturated,
+            battery: None,
+            armed: true,
+            mode: "fly",
+        }
+    }
+}
+
+/// A point in the JSON telemetry.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Xyz {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+impl From<Vector3<f64>> for Xyz {
+    fn from(v: Vector3<f64>) -> Self {
+        Xyz {
+            x: v.x,
+            y: v.y,
+            z: v.z,
+        }
+    }
+}
+
+/// `{p}/state`: one JSON object per tick, the time series a plot panel reads
+/// (`/vehicle/state.error_m`, `/vehicle/state.position.x`, …).
+#[derive(Debug, Clone, Serialize)]
+pub struct Telemetry {
+    /// Simulated time, s.
+    pub t: f64,
+    /// ENU, m.
+    pub position: Xyz,
+    pub velocity: Xyz,
+    /// The reference position (absent when nothing is tracked).
+    pub reference: Option<Xyz>,
+    /// Position minus reference, m, and its norm.
+    pub error: Option<Xyz>,
+    pub error_m: Option<f64>,
+    /// Yaw, ENU, degrees.
+    pub yaw_deg: f64,
+    /// Commanded collective thrust and the vehicle's maximum, N.
+    pub thrust_n: Option<f64>,
+    pub thrust_limit_n: f64,
+    pub saturated: bool,
+    /// Rotor speeds, rad/s (zeros when the link does not carry them).
+    pub rotor_speeds: [f64; 4],
+    pub battery_v: Option<f64>,
+    pub battery_remaining: Option<f64>,
+    pub armed: bool,
+    pub mode: &'static str,
+}
+
+impl Telemetry {
+    fn of(s: &Sample, thrust_limit_n: f64) -> Self {
+        let p = s.state.position;
+        let error = s.reference.map(|r| p - r.pos);
+        Telemetry {
+            t: s.time,
+            position: p.into(),
+            velocity: s.state.velocity.into(),
+            reference: s.reference.map(|r| r.pos.into()),
+            error: error.map(Xyz::from),
+            error_m: error.map(|e| e.norm()),
+            yaw_deg: s.state.attitude.euler_angles().2.to_degrees(),
+            thrust_n: s.thrust,
+            thrust_limit_n,
+            saturated: s.saturated,
+            rotor_speeds: s.state.rotor_speeds,
+            battery_v: s.battery.map(|b| b.voltage),
+            battery_remaining: s.battery.map(|b| b.remaining),
+            armed: s.armed,
+            mode: s.mode,
+        }
+    }
+}
+
+fn json_schema() -> serde_json::Value {
+    let num = serde_json::json!({"type": "number"});
+    let opt_num = serde_json::json!({"type": ["number", "null"]});
+    let xyz = serde_json::json!({"type": "object", "properties": {"x": num, "y": num, "z": num}});
+    let opt_xyz = serde_json::json!({"type": ["object", "null"], "properties": {"x": num, "y": num, "z": num}});
+    serde_json::json!({
+        "title": "quadpilot.VehicleTelemetry",
+        "type": "object",
+        "properties": {
+            "t": num, "position": xyz, "velocity": xyz, "reference": opt_xyz, "error": opt_xyz,
+            "error_m": opt_num, "yaw_deg": num, "thrust_n": opt_num, "thrust_limit_n": num,
+            "saturated": {"type": "boolean"},
+            "rotor_speeds": {"type": "array", "items": num, "minItems": 4, "maxItems": 4},
+            "battery_v": opt_num, "battery_remaining": opt_num,
+            "armed": {"type": "boolean"}, "mode": {"type": "string"}
+        }
+    })
+}
+
+impl Encode for Telemetry {
+    type Error = serde_json::Error;
+    fn get_schema() -> Option<Schema> {
+        Some(Schema::new(
+            "quadpilot.VehicleTelemetry",
+            "jsonschema",
+            serde_json::to_vec(&json_schema()).expect("schema serialises"),
+        ))
+    }
+    fn get_message_encoding() -> String {
+        "json".into()
+    }
+    fn encode(&self, buf: &mut impl foxglove::bytes::BufMut) -> Result<(), Self::Error> {
+        serde_json::to_writer(foxglove::bytes::BufMut::writer(&mut *buf), self)
+    }
+}
+
+/// The last message of each "on change" topic, encoded, for a client that subscribes later
+/// (the live view sends it to that client alone; a log needs none).
+#[derive(Default)]
+pub struct Latch {
+    last: Mutex<BTreeMap<u64, Latched>>,
+}
+
+/// A latched message: its channel, its bytes and its log time.
+type Latched = (Arc<RawChannel>, Vec<u8>, u64);
+
+impl Latch {
+    /// Log `msg` on `ch` at `ns` and keep it as the channel's latest.
+    fn log<T: Encode>(&self, raw: &Arc<RawChannel>, msg: &T, ns: u64) {
+        let mut buf = Vec::new();
+        if msg.encode(&mut buf).is_err() {
+            return;
+        }
+        raw.log_with_meta(&buf, foxglove::PartialMetadata::with_log_time(ns));
+        self.last
+            .lock()
+            .expect("latch lock")
+            .insert(u64::from(raw.id()), (raw.clone(), buf, ns));
+    }
+
+    /// Send the latest message of `channel` (if it is latched) to `sink` alone.
+    pub fn replay(&self, channel: foxglove::ChannelId, sink: Option<foxglove::SinkId>) {
+        let last = self.last.lock().expect("latch lock");
+        if let Some((raw, buf, ns)) = last.get(&u64::from(channel)) {
+            raw.log_with_meta_to_sink(buf, foxglove::PartialMetadata::with_log_time(*ns), sink);
+        }
+    }
+}
+
+/// A typed channel and its raw handle (the latch logs raw bytes).
+struct Chan<T: Encode> {
+    typed: Channel<T>,
+    raw: Arc<RawChannel>,
+}
+
+impl<T: Encode> Chan<T> {
+    fn new(ctx: &Arc<Context>, topic: String) -> Self {
+        // An identical channel already in the context (the map of a second vehicle) is reused.
+        let raw = ctx
+            .channel_builder(topic)
+            .message_encoding(T::get_message_encoding())
+            .schema(T::get_schema())
+            .build_raw()
+            .expect("the message encoding is set");
+        let typed = Channel::from_raw_channel(raw.clone());
+        Chan { typed, raw }
+    }
+    fn log(&self, msg: &T, ns: u64) {
+        self.typed.log_with_time(msg, ns);
+    }
+    fn latched(&self, latch: &Latch, msg: &T, ns: u64) {
+        latch.log(&self.raw, msg, ns);
+    }
+    fn has_sinks(&self) -> bool {
+        self.typed.has_sinks()
+    }
+}
+
+/// The map's channel: one per run, whatever the number of vehicles.
+pub struct MapView {
+    map: Chan<SceneUpdate>,
+    latch: Arc<Latch>,
+}
+
+impl MapView {
+    pub fn new(ctx: &Arc<Context>, latch: Arc<Latch>) -> Self {
+        MapView {
+            map: Chan::new(ctx, MAP_TOPIC.to_string()),
+            latch,
+        }
+    }
+    /// Log the map (blocks, bounds) at `ns`.
+    pub fn log(&self, world: &World, colors: &[[f64; 3]], ns: u64) {
+        self.map
+            .latched(&self.latch, &map_update(world, colors, ns), ns);
+    }
+}
+
+/// One vehicle's channels in a [`Context`] (a log file's or a live server's), under its
+/// [`Topics`] prefix, and the state the view keeps between samples (the flown track).
+pub struct VehicleView {
+    topics: Topics,
+    pose: Chan<FrameTransform>,
+    model: Chan<SceneUpdate>,
+    plan: Chan<SceneUpdate>,
+    track: Chan<SceneUpdate>,
+    setpoint: Chan<SceneUpdate>,
+    state: Chan<Telemetry>,
+    latch: Arc<Latch>,
+    thrust_limit_n: f64,
+    /// The flown track (thinned: every `stride`-th sample past [`TRACK_MAX_POINTS`]).
+    track_points: Vec<Vector3<f64>>,
+    stride: usize,
+    samples: usize,
+    last_plan: Option<Plan>,
+}
+
+impl VehicleView {
+    /// The channels of the vehicle `vehicle` under `topics` in `ctx`.
+    pub fn new(
+        ctx: &Arc<Context>,
+        topics: Topics,
+        vehicle: &VehicleParams,
+        latch: Arc<Latch>,
+    ) -> Self {
+        VehicleView {
+            pose: Chan::new(ctx, topics.pose()),
+            model: Chan::new(ctx, topics.model()),
+            plan: Chan::new(ctx, topics.plan()),
+            track: Chan::new(ctx, topics.track()),
+            setpoint: Chan::new(ctx, topics.setpoint()),
+            state: Chan::new(ctx, topics.state()),
+            topics,
+            latch,
+            thrust_limit_n: vehicle.max_thrust().0,
+            track_points: Vec::new(),
+            stride: 1,
+            samples: 0,
+            last_plan: None,
+        }
+    }
+
+    pub fn topics(&self) -> &Topics {
+        &self.topics
+    }
+
+    /// The vehicle model, in the vehicle's own frame: a body, four rotors on `arm` m arms (X
+    /// configuration), an arrow along +x (the heading) and a translucent sphere of the robot
+    /// radius (what the collision check uses).
+    pub fn log_model(&self, arm: f64, robot_radius: f64, ns: u64) {
+        let f = self.topics.frame();
+        let mut e = entity(f, "model", ns);
+        e.frame_locked = true;
+        let body = [0.2, 0.2, 0.25];
+        e.cubes.push(CubePrimitive {
+            pose: at(&Vector3::zeros()),
+            size: v3(&Vector3::new(arm, arm, 0.02)),
+            color: rgba(body, 1.0),
+        });
+        for k in 0..4 {
+            let a = std::f64::consts::FRAC_PI_4 + k as f64 * std::f64::consts::FRAC_PI_2;
+            let c = Vector3::new(a.cos(), a.sin(), 0.0) * arm;
+            e.cylinders.push(CylinderPrimitive {
+                pose: at(&(c + Vector3::new(0.0, 0.0, 0.012))),
+                size: v3(&Vector3::new(arm * 0.9, arm * 0.9, 0.004)),
+                bottom_scale: 1.0,
+                top_scale: 1.0,
+                color: rgba(if k < 2 { [0.85, 0.2, 0.2] } else { body }, 0.8),
+            });
+        }
+        e.arrows.push(ArrowPrimitive {
+            pose: at(&Vector3::zeros()),
+            shaft_length: 2.0 * arm,
+            shaft_diameter: 0.012,
+            head_length: arm,
+            head_diameter: 0.035,
+            color: rgba([1.0, 0.55, 0.0], 1.0),
+        });
+        if robot_radius > 0.0 {
+            e.spheres.push(sphere(
+                &Vector3::zeros(),
+                2.0 * robot_radius,
+                [0.3, 0.5, 0.9],
+                0.15,
+            ));
+        }
+        let u = SceneUpdate {
+            deletions: Vec::new(),
+            entities: vec![e],
+        };
+        self.model.latched(&self.latch, &u, ns);
+    }
+
+    /// Log the plan, if it differs from the one last logged.
+    pub fn log_plan(&mut self, plan: &Plan, ns: u64) {
+        if self.last_plan.as_ref() == Some(plan) {
+            return;
+        }
+        self.plan
+            .latched(&self.latch, &plan.update(WORLD_FRAME, ns), ns);
+        self.last_plan = Some(plan.clone());
+    }
+
+    /// Log one sample: the pose, the setpoint and the telemetry, and every [`TRACK_EVERY`]
+    /// samples the track. With nobody listening (no sink on a channel), that channel's message
+    /// is not even built; the track is kept regardless, for a client that comes later.
+    pub fn log_sample(&mut self, s: &Sample) {
+        let ns = nanos(s.time);
+        self.samples += 1;
+        if self.samples.is_multiple_of(self.stride) {
+            self.track_points.push(s.state.position);
+            if self.track_points.len() > TRACK_MAX_POINTS {
+                self.track_points = self.track_points.iter().step_by(2).copied().collect();
+                self.stride *= 2;
+            }
+        }
+        if self.pose.has_sinks() {
+            self.pose.log(
+                &FrameTransform {
+                    timestamp: stamp(ns),
+                    parent_frame_id: WORLD_FRAME.into(),
+                    child_frame_id: self.topics.frame().into(),
+                    translation: v3(&s.state.position),
+                    rotation: quat(&s.state.attitude),
+                },
+                ns,
+            );
+        }
+        if self.setpoint.has_sinks() {
+            let mut e = entity(WORLD_FRAME, "setpoint", ns);
+            if let Some(r) = &s.reference {
+                use crate::report::plot;
+                e.spheres
+                    .push(sphere(&r.pos, 0.05, plot_rgb(plot::REFERENCE), 0.9));
+                if r.vel.norm() > 1e-3 {
+                    let dir = UnitQuaternion::rotation_between(&Vector3::x(), &r.vel)
+                        .unwrap_or_else(|| {
+                            UnitQuaternion::from_axis_angle(
+                                &Vector3::z_axis(),
+                                std::f64::consts::PI,
+                            )
+                        });
+                    e.arrows.push(ArrowPrimitive {
+                        pose: pose_at(&r.pos, &dir),
+                        shaft_length: 0.3 * r.vel.norm(),
+                        shaft_diameter: 0.01,
+                        head_length: 0.05,
+                        head_diameter: 0.03,
+                        color: rgba(plot_rgb(plot::REFERENCE), 0.9),
+                    });
+                }
+                e.lines.push(line(
+                    &[s.state.position, r.pos],
+                    plot_rgb(plot::FLOWN),
+                    0.6,
+                    1.0,
+                ));
+            }
+            self.setpoint.log(
+                &SceneUpdate {
+                    deletions: Vec::new(),
+                    entities: vec![e],
+                },
+                ns,
+            );
+        }
+        if self.state.has_sinks() {
+            self.state.log(&Telemetry::of(s, self.thrust_limit_n), ns);
+        }
+        if (self.samples - 1).is_multiple_of(TRACK_EVERY) {
+            self.log_track(s.state.position, ns);
+        }
+    }
+
+    /// Log the track so far (and `now`, the latest position) at `ns`; latched, so a client that
+    /// comes later sees the whole track at once.
+    pub fn log_track(&self, now: Vector3<f64>, ns: u64) {
+        let mut pts = self.track_points.clone();
+        if pts.last() != Some(&now) {
+            pts.push(now);
+        }
+        if pts.len() < 2 {
+            return;
+        }
+        let mut e = entity(WORLD_FRAME, "track", ns);
+        e.lines
+            .push(line(&pts, plot_rgb(crate::report::plot::FLOWN), 0.9, 2.0));
+        self.track.latched(
+            &self.latch,
+            &SceneUpdate {
+                deletions: Vec::new(),
+                entities: vec![e],
+            },
+            ns,
+        );
+    }
+}
+
+/// The arm length the model is drawn with: the vehicle's, else a Crazyflie's.
+pub fn arm_length(vehicle: &VehicleParams) -> f64 {
+    let a = vehicle.arm_length;
+    if a.is_finite() && a > 0.0 {
+        a
+    } else {
+        0.046
+    }
+}
