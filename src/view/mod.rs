@@ -792,3 +792,55 @@ pub fn arm_length(vehicle: &VehicleParams) -> f64 {
         0.046
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn topics_live_under_their_prefix_and_the_frame_is_the_prefix() {
+        let t = Topics::new("vehicle/2/");
+        assert_eq!(t.prefix(), "/vehicle/2");
+        assert_eq!(t.frame(), "vehicle/2");
+        assert_eq!(t.pose(), "/vehicle/2/pose");
+        assert_eq!(Topics::new("").prefix(), DEFAULT_PREFIX);
+        assert_eq!(Topics::default().all()[0], MAP_TOPIC);
+        assert!(Topics::default().all()[1..]
+            .iter()
+            .all(|x| x.starts_with("/vehicle/")));
+    }
+
+    #[test]
+    fn the_bounds_are_twelve_edges_and_the_track_is_thinned_not_unbounded() {
+        let b = Aabb {
+            min: Vector3::zeros(),
+            max: Vector3::new(1.0, 2.0, 3.0),
+        };
+        assert_eq!(box_edges(&b, [0.0; 3], 1.0).points.len(), 24);
+        let ctx = Context::new();
+        let mut v = VehicleView::new(
+            &ctx,
+            Topics::default(),
+            &VehicleParams::preset("crazyflie").unwrap(),
+            Arc::new(Latch::default()),
+        );
+        let mut s = Sample {
+            time: 0.0,
+            state: VehicleState::at_rest(Vector3::zeros()),
+            reference: None,
+            thrust: None,
+            saturated: false,
+            battery: None,
+            armed: true,
+            mode: "fly",
+        };
+        for k in 0..3 * TRACK_MAX_POINTS {
+            s.time = k as f64 * 0.01;
+            s.state.position.x = k as f64;
+            v.log_sample(&s);
+        }
+        assert!(v.track_points.len() <= TRACK_MAX_POINTS);
+        assert!(v.track_points.len() >= TRACK_MAX_POINTS / 2);
+        assert_eq!(v.track_points[0].x, 0.0);
+    }
+}
