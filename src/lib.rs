@@ -24,6 +24,7 @@ pub mod swarm;
 pub mod tlog;
 pub mod trajectory;
 pub mod vehicle;
+pub mod view;
 pub mod world;
 
 pub use qp_sitl as sitl;
