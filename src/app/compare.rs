@@ -432,22 +432,15 @@ impl CompareRow {
         self.steady_state_error_m = Some(m.steady_state_error);
         self.saturated_fraction = Some(s.rec.saturated_fraction());
         // Tracking error of the step against its (stepped) reference, for the CSV.
-        let n = s.rec.t.len().max(1) as f64;
-        let sq: f64 = s
-            .rec
-            .position
-            .iter()
-            .zip(&s.rec.reference)
-            .map(|(p, r)| (p - r).norm_squared())
-            .sum();
-        self.rms_error_m = Some((sq / n).sqrt());
-        self.max_error_m = s
-            .rec
-            .position
-            .iter()
-            .zip(&s.rec.reference)
-            .map(|(p, r)| (p - r).norm())
-            .fold(None, |a: Option<f64>, e| Some(a.map_or(e, |a| a.max(e))));
+        let (rms, max, n) = crate::flight::metrics::rms_and_max(
+            s.rec
+                .position
+                .iter()
+                .zip(&s.rec.reference)
+                .map(|(p, r)| (p - r).norm()),
+        );
+        self.rms_error_m = Some(rms);
+        self.max_error_m = (n > 0).then_some(max);
         self.flown_peak_tilt_deg = s.rec.tilt_deg.iter().copied().reduce(f64::max);
     }
 }
@@ -1119,7 +1112,10 @@ impl Figure for ErrorVsSpeed<'_> {
         for (i, n) in controller_names(self.rows).iter().enumerate() {
             let color = COLORS[i % COLORS.len()];
             let mut mine: Vec<&&CompareRow> = pts.iter().filter(|r| &r.controller == n).collect();
-            mine.sort_by(|a, b| a.parameter.partial_cmp(&b.parameter).expect("finite"));
+            mine.sort_by(|a, b| {
+                let key = |r: &CompareRow| r.parameter.unwrap_or(f64::NEG_INFINITY);
+                key(a).total_cmp(&key(b))
+            });
             let rms: Vec<(f64, f64)> = mine
                 .iter()
                 .filter_map(|r| Some((r.parameter?, r.rms_error_m? * 100.0)))

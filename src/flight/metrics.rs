@@ -58,20 +58,30 @@ pub struct Metrics {
     pub full_replans: usize,
 }
 
+/// RMS and maximum of tracking errors, and how many (both 0 for none): the one definition
+/// of the tracking figures, for flights and for `compare`'s steps.
+pub fn rms_and_max(errors: impl IntoIterator<Item = f64>) -> (f64, f64, usize) {
+    let (mut sq, mut max, mut n) = (0.0, 0.0f64, 0usize);
+    for e in errors {
+        sq += e * e;
+        max = max.max(e);
+        n += 1;
+    }
+    (if n > 0 { (sq / n as f64).sqrt() } else { 0.0 }, max, n)
+}
+
 /// Score a flight. Tracking error is sampled every control tick over the trajectory's duration;
 /// clearance along the flown path sampled ≤ 1 cm apart; collided = clearance < robot radius.
 /// Both use ground truth where the flight has it (the observed state otherwise).
 pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
     let t_end = flight.reference_end(prep);
-    let mut sq = 0.0;
-    let mut n = 0usize;
-    let mut max_err: f64 = 0.0;
-    for tick in flight.ticks.iter().filter(|k| k.t <= t_end + 1e-9) {
-        let e = (tick.position() - tick.reference.pos).norm();
-        sq += e * e;
-        n += 1;
-        max_err = max_err.max(e);
-    }
+    let (rms, max_err, _) = rms_and_max(
+        flight
+            .ticks
+            .iter()
+            .filter(|k| k.t <= t_end + 1e-9)
+            .map(|tick| (tick.position() - tick.reference.pos).norm()),
+    );
     let positions: Vec<Vector3<f64>> = flight.ticks.iter().map(Tick::position).collect();
     let min_clearance = truth_clearance(&prep.mission, flight);
     let saturated = flight.ticks.iter().filter(|k| k.output.saturated).count();
@@ -88,7 +98,7 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
         reached_goal: reached,
         collided: min_clearance < prep.mission.robot_radius,
         min_clearance_m: min_clearance,
-        rms_error_m: if n > 0 { (sq / n as f64).sqrt() } else { 0.0 },
+        rms_error_m: rms,
         max_error_m: max_err,
         flight_time_s: flight.reached_at.unwrap_or(sim_time),
         path_length_m: prep.path_length(),

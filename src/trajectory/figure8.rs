@@ -160,14 +160,10 @@ impl Figure8 {
 /// The length of `traj`'s path, sampled at `samples` equal times.
 pub fn sampled_length(traj: &Trajectory, samples: usize) -> f64 {
     let d = traj.duration();
-    let mut prev = traj.position(0.0);
-    let mut len = 0.0;
-    for k in 1..=samples {
-        let p = traj.position(d * k as f64 / samples as f64);
-        len += (p - prev).norm();
-        prev = p;
-    }
-    len
+    let points: Vec<_> = (0..=samples)
+        .map(|k| traj.position(d * k as f64 / samples as f64))
+        .collect();
+    crate::world::polyline_length(&points)
 }
 
 #[cfg(test)]
