@@ -191,6 +191,41 @@ fn merged_shards_write_the_tables_of_an_unsharded_run() {
     }
 }
 
+/// Random forests are written under each shard's own `--out`; the merged tables still name
+/// them as the unsharded run does (`forests/forest_N.json`), so they are equal apart from the
+/// wall-clock columns (review S4: the `file` column showed each shard's path).
+#[test]
+fn merged_random_forest_shards_name_their_forests_as_an_unsharded_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let campaign = ["batch", "--random-forests", "3", "--seed", "40", "-q"];
+    let whole = dir.path().join("whole");
+    let unsharded = quadpilot(&[&campaign[..], &["--out", path(&whole)]].concat(), &[]);
+    assert!(matches!(unsharded.code, Some(0 | 1)), "{unsharded:?}");
+    let rows = csv_without_wall_clock(&whole);
+    assert_eq!(rows.len(), 4, "{rows:?}");
+    let file = rows[0].iter().position(|h| h == "file").unwrap();
+    assert_eq!(rows[1][file], "forests/forest_40.json");
+    let mut dirs = Vec::new();
+    for i in 0..2 {
+        let d = dir.path().join(format!("shard-{i}"));
+        let shard = format!("{i}/2");
+        let r = quadpilot(
+            &[&campaign[..], &["--shard", &shard, "--out", path(&d)]].concat(),
+            &[],
+        );
+        assert!(matches!(r.code, Some(0 | 1)), "{r:?}");
+        dirs.push(d);
+    }
+    let out = dir.path().join("merged");
+    let merged = quadpilot(
+        &["merge", path(&dirs[0]), path(&dirs[1]), "--out", path(&out)],
+        &[],
+    );
+    assert_eq!(merged.code, unsharded.code, "{merged:?}");
+    assert_eq!(csv_without_wall_clock(&out), rows);
+    assert_eq!(md_without_wall_clock(&out), md_without_wall_clock(&whole));
+}
+
 /// Shards that are not one whole campaign, and shard indices that are not a shard, are bad
 /// input (exit 2) with a message that says what is wrong; the scheduler's variables choose the
 /// shard when no flag does, and the flag wins over them.

@@ -143,6 +143,9 @@ pub fn load_cases(path: &Path) -> Result<Vec<Case>, CliError> {
 #[derive(Debug, Clone)]
 pub struct Run {
     pub path: PathBuf,
+    /// The mission as its rows name it (`file`): the path as given, or for a random forest
+    /// `forests/NAME.json` under `--out`, so that shards with other `--out`s name it alike.
+    pub file: String,
     pub case: Option<usize>,
     pub seed: u64,
 }
@@ -171,8 +174,9 @@ pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> 
                 })?;
         }
     }
-    // Each mission with its label in the run keys: the path as given, or for a random forest
-    // (written under --out, which differs between shards) its file name.
+    // Each mission with its label in the run keys and the rows' `file`: the path as given, or
+    // for a random forest (written under --out, which differs between shards) its path under
+    // --out.
     let mut missions: Vec<(PathBuf, String)> = a
         .missions
         .iter()
@@ -180,11 +184,10 @@ pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> 
         .collect();
     if let Some(n) = a.random_forests {
         for p in write_forests(&a.out.join("forests"), a.sim.seed, n).map_err(CliError::Failed)? {
-            let label = p
-                .file_name()
-                .unwrap_or_default()
-                .to_string_lossy()
-                .into_owned();
+            let label = format!(
+                "forests/{}",
+                p.file_name().unwrap_or_default().to_string_lossy()
+            );
             missions.push((p, label));
         }
     }
@@ -220,6 +223,7 @@ pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> 
                 keys.push(format!("{label} [{content}] case {case_name} seed {seed}"));
                 runs.push(Run {
                     path: path.clone(),
+                    file: label.clone(),
                     case,
                     seed,
                 });
@@ -380,6 +384,7 @@ pub fn run_one(run: &Run, case: Option<&Case>, a: &BatchArgs) -> BatchRow {
         case.map_or("", |c| &c.name),
         fly.common.controller,
     );
+    row.file = run.file.clone();
     let mut expected = None;
     match runs::fly_scored(&mut fly, |m, _| {
         expected = m.expected_path_length;
