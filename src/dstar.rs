@@ -298,69 +298,10 @@ impl DStarLite {
 mod tests {
     use super::*;
     use crate::planner::SearchScratch;
+    use crate::random_forest::test_worlds::{free_cell, grid_cost, random_block};
+    use crate::random_forest::SplitMix64;
     use crate::world::{Aabb, World};
     use nalgebra::Vector3;
-
-    /// A small deterministic generator (SplitMix64), so the property test needs no dependency.
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        fn unit(&mut self) -> f64 {
-            (self.next() >> 11) as f64 / (1u64 << 53) as f64
-        }
-        fn range(&mut self, lo: f64, hi: f64) -> f64 {
-            lo + (hi - lo) * self.unit()
-        }
-    }
-
-    fn random_block(rng: &mut Rng, size: [f64; 3]) -> Aabb {
-        let c = [
-            rng.range(0.0, size[0]),
-            rng.range(0.0, size[1]),
-            rng.range(0.0, size[2]),
-        ];
-        let h = [
-            rng.range(0.2, 1.5),
-            rng.range(0.2, 1.5),
-            rng.range(0.3, size[2]),
-        ];
-        Aabb::from_extents([
-            c[0] - h[0],
-            c[0] + h[0],
-            c[1] - h[1],
-            c[1] + h[1],
-            (c[2] - h[2]).max(0.0),
-            c[2] + h[2],
-        ])
-    }
-
-    fn grid_cost(path: &[usize], grid: &OccupancyGrid) -> f64 {
-        path.windows(2)
-            .map(|w| (grid.center(grid.unplin(w[0])) - grid.center(grid.unplin(w[1]))).norm())
-            .sum()
-    }
-
-    /// A random free cell of `grid`.
-    fn free_cell(rng: &mut Rng, grid: &OccupancyGrid) -> Option<usize> {
-        let d = grid.dims();
-        for _ in 0..200 {
-            let idx = [
-                (rng.next() % d[0] as u64) as usize,
-                (rng.next() % d[1] as u64) as usize,
-                (rng.next() % d[2] as u64) as usize,
-            ];
-            if grid.is_free(idx) {
-                return Some(grid.plin(idx));
-            }
-        }
-        None
-    }
 
     /// The property of issue 12 item 3: after every repair, D* Lite's cost equals a fresh A* on
     /// the same knowledge, and its path is a real grid path of that cost. 1000 seeded worlds,
@@ -371,7 +312,7 @@ mod tests {
         let mut scratch = SearchScratch::new();
         let (mut repairs, mut no_path, mut fewer) = (0usize, 0usize, 0usize);
         for seed in 0..1000u64 {
-            let mut rng = Rng(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0x5EED);
+            let mut rng = SplitMix64::new(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0x5EED);
             let size = [
                 rng.range(4.0, 10.0),
                 rng.range(4.0, 10.0),
@@ -381,7 +322,7 @@ mod tests {
                 bounds: Aabb::from_extents([0.0, size[0], 0.0, size[1], 0.0, size[2]]),
                 blocks: Vec::new(),
             };
-            for _ in 0..(rng.next() % 4) {
+            for _ in 0..(rng.next_u64() % 4) {
                 world.blocks.push(random_block(&mut rng, size));
             }
             let res = Vector3::new(
@@ -428,15 +369,15 @@ mod tests {
                 }
                 // The vehicle walks a few cells along its path…
                 let path = d.path(&grid).expect("checked above");
-                let step = (rng.next() % 4) as usize;
+                let step = (rng.next_u64() % 4) as usize;
                 let here = path[step.min(path.len() - 1)];
                 d.move_start(here);
                 // …and learns of a block: on its path ahead, or anywhere.
                 let on_path = rng.unit() < 0.7 && path.len() > step + 2;
                 let block = if on_path {
-                    let c = grid.center(
-                        grid.unplin(path[step + 1 + rng.next() as usize % (path.len() - step - 1)]),
-                    );
+                    let c = grid.center(grid.unplin(
+                        path[step + 1 + rng.next_u64() as usize % (path.len() - step - 1)],
+                    ));
                     let h = rng.range(0.1, 0.8);
                     Aabb::from_extents([c.x - h, c.x + h, c.y - h, c.y + h, c.z - h, c.z + h])
                 } else {

@@ -401,51 +401,10 @@ impl Mpgaa {
 mod tests {
     use super::*;
     use crate::planner::SearchScratch;
+    use crate::random_forest::test_worlds::{free_cell, grid_cost, random_block};
     use crate::random_forest::SplitMix64;
     use crate::world::{Aabb, World};
     use nalgebra::Vector3;
-
-    fn random_block(rng: &mut SplitMix64, size: [f64; 3]) -> Aabb {
-        let c = [
-            rng.range(0.0, size[0]),
-            rng.range(0.0, size[1]),
-            rng.range(0.0, size[2]),
-        ];
-        let h = [
-            rng.range(0.2, 1.5),
-            rng.range(0.2, 1.5),
-            rng.range(0.3, size[2]),
-        ];
-        Aabb::from_extents([
-            c[0] - h[0],
-            c[0] + h[0],
-            c[1] - h[1],
-            c[1] + h[1],
-            (c[2] - h[2]).max(0.0),
-            c[2] + h[2],
-        ])
-    }
-
-    fn grid_cost(path: &[usize], grid: &OccupancyGrid) -> f64 {
-        path.windows(2)
-            .map(|w| (grid.center(grid.unplin(w[0])) - grid.center(grid.unplin(w[1]))).norm())
-            .sum()
-    }
-
-    fn free_cell(rng: &mut SplitMix64, grid: &OccupancyGrid) -> Option<usize> {
-        let d = grid.dims();
-        for _ in 0..200 {
-            let idx = [
-                (rng.next_u64() % d[0] as u64) as usize,
-                (rng.next_u64() % d[1] as u64) as usize,
-                (rng.next_u64() % d[2] as u64) as usize,
-            ];
-            if grid.is_free(idx) {
-                return Some(grid.plin(idx));
-            }
-        }
-        None
-    }
 
     /// Issue 12 item 3's property for MPGAA*: after every repair its cost equals a fresh A* on
     /// the same knowledge, and its path is a real free grid path of that cost from the

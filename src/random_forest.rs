@@ -365,3 +365,58 @@ mod tests {
         );
     }
 }
+
+/// The random worlds of the incremental searches' property tests (`dstar.rs`, `mpgaa.rs`): one
+/// block shape, one path cost, one free-cell draw for both, on [`SplitMix64`].
+#[cfg(test)]
+pub(crate) mod test_worlds {
+    use super::SplitMix64;
+    use crate::occupancy::OccupancyGrid;
+    use crate::world::Aabb;
+
+    /// A random block inside a `size` world (half-extents 0.2–1.5 m across, 0.3 m up to the
+    /// world's height), cut at the floor.
+    pub(crate) fn random_block(rng: &mut SplitMix64, size: [f64; 3]) -> Aabb {
+        let c = [
+            rng.range(0.0, size[0]),
+            rng.range(0.0, size[1]),
+            rng.range(0.0, size[2]),
+        ];
+        let h = [
+            rng.range(0.2, 1.5),
+            rng.range(0.2, 1.5),
+            rng.range(0.3, size[2]),
+        ];
+        Aabb::from_extents([
+            c[0] - h[0],
+            c[0] + h[0],
+            c[1] - h[1],
+            c[1] + h[1],
+            (c[2] - h[2]).max(0.0),
+            c[2] + h[2],
+        ])
+    }
+
+    /// The length of a grid path through its cells' centres.
+    pub(crate) fn grid_cost(path: &[usize], grid: &OccupancyGrid) -> f64 {
+        path.windows(2)
+            .map(|w| (grid.center(grid.unplin(w[0])) - grid.center(grid.unplin(w[1]))).norm())
+            .sum()
+    }
+
+    /// A random free cell of `grid` (None after 200 tries).
+    pub(crate) fn free_cell(rng: &mut SplitMix64, grid: &OccupancyGrid) -> Option<usize> {
+        let d = grid.dims();
+        for _ in 0..200 {
+            let idx = [
+                (rng.next_u64() % d[0] as u64) as usize,
+                (rng.next_u64() % d[1] as u64) as usize,
+                (rng.next_u64() % d[2] as u64) as usize,
+            ];
+            if grid.is_free(idx) {
+                return Some(grid.plin(idx));
+            }
+        }
+        None
+    }
+}
