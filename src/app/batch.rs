@@ -684,31 +684,12 @@ pub fn run(a: &BatchArgs, quiet: bool) -> CliResult {
     let shard = a.shard.resolve()?;
     let wall = Instant::now();
     let (campaign, records) = run_shard(a, shard, quiet)?;
-    let how = if shard == Shard::WHOLE {
-        String::new()
-    } else {
-        format!(" in shard {shard}")
-    };
-    let how = format!("{how} in {:.1} s wall", wall.elapsed().as_secs_f64());
+    let how = shard::how_flown(shard, wall);
     finish(&a.out, &campaign, shard, &records, a.json, how)
 }
 
 /// The end of `quadpilot merge` for batch shards: the tables an unsharded batch writes.
 pub fn write_merged(m: Merged, out: &Path, json: bool) -> CliResult {
-    let records = m
-        .records
-        .into_iter()
-        .map(|r| {
-            let row = serde_json::from_value::<BatchRow>(r.row).map_err(|e| {
-                CliError::bad(format!("run {} ({}): not a batch row: {e}", r.index, r.key))
-            })?;
-            Ok(Record {
-                index: r.index,
-                key: r.key,
-                row,
-            })
-        })
-        .collect::<Result<Vec<_>, CliError>>()?;
-    let how = format!(", merged from {} directories", m.dirs);
-    finish(out, &m.campaign, Shard::WHOLE, &records, json, how)
+    let (campaign, records, how) = m.typed::<BatchRow>("batch")?;
+    finish(out, &campaign, Shard::WHOLE, &records, json, how)
 }

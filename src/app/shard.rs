@@ -323,6 +323,46 @@ pub struct Merged {
     pub dirs: usize,
 }
 
+impl Merged {
+    /// The merged runs as the rows of the command that made them (`what` names it in errors:
+    /// a row that is not one is bad input), and the note for the tables' summary line.
+    pub fn typed<R: serde::de::DeserializeOwned>(
+        self,
+        what: &str,
+    ) -> Result<(Campaign, Vec<Record<R>>, String), CliError> {
+        let records = self
+            .records
+            .into_iter()
+            .map(|r| {
+                let row = serde_json::from_value::<R>(r.row).map_err(|e| {
+                    CliError::bad(format!(
+                        "run {} ({}): not a {what} row: {e}",
+                        r.index, r.key
+                    ))
+                })?;
+                Ok(Record {
+                    index: r.index,
+                    key: r.key,
+                    row,
+                })
+            })
+            .collect::<Result<Vec<_>, CliError>>()?;
+        let how = format!(", merged from {} directories", self.dirs);
+        Ok((self.campaign, records, how))
+    }
+}
+
+/// How a campaign's tables came to be, for their summary line: the shard (if not the whole
+/// campaign) and the wall time since `wall`.
+pub fn how_flown(shard: Shard, wall: std::time::Instant) -> String {
+    let how = if shard == Shard::WHOLE {
+        String::new()
+    } else {
+        format!(" in shard {shard}")
+    };
+    format!("{how} in {:.1} s wall", wall.elapsed().as_secs_f64())
+}
+
 /// Read the shard directories `dirs` and check that together they are one whole campaign:
 /// every directory of the same campaign, no run twice, none missing. Every refusal is bad input
 /// (exit 2) and says which directories and runs.

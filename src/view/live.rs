@@ -146,15 +146,7 @@ fn known_map(m: &Mission) -> (crate::world::World, Vec<[f64; 3]>) {
 pub fn plan_of_prepared(prep: &Prepared) -> Plan {
     let traj = &prep.trajectory;
     let n = ((traj.duration() / 0.02).ceil() as usize).clamp(2, 20_000);
-    let m = &prep.mission;
-    let mut items = vec![("start".to_string(), m.start)];
-    items.extend(
-        m.waypoints
-            .iter()
-            .enumerate()
-            .map(|(i, w)| (format!("waypoint {}", i + 1), *w)),
-    );
-    items.push(("goal".to_string(), m.goal));
+    let items = Plan::items_of(&prep.mission);
     Plan {
         dense: prep.dense_path.clone(),
         waypoints: prep.waypoints.clone(),

@@ -298,9 +298,8 @@ impl Plan {
         Plan::of_scene(&MapScene::from_flight(prep, flight), &prep.mission)
     }
 
-    /// The plan of a map scene (what the report's map plots draw) and its mission's items.
-    pub fn of_scene(scene: &MapScene, m: &crate::mission::Mission) -> Plan {
-        let scene = scene.clone();
+    /// A mission's items as the view labels them: start, each waypoint, goal.
+    pub fn items_of(m: &crate::mission::Mission) -> Vec<(String, nalgebra::Vector3<f64>)> {
         let mut items = vec![("start".to_string(), m.start)];
         items.extend(
             m.waypoints
@@ -309,6 +308,13 @@ impl Plan {
                 .map(|(i, w)| (format!("waypoint {}", i + 1), *w)),
         );
         items.push(("goal".to_string(), m.goal));
+        items
+    }
+
+    /// The plan of a map scene (what the report's map plots draw) and its mission's items.
+    pub fn of_scene(scene: &MapScene, m: &crate::mission::Mission) -> Plan {
+        let scene = scene.clone();
+        let items = Plan::items_of(m);
         Plan {
             dense: scene.dense,
             waypoints: scene.waypoints,
