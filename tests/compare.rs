@@ -6,34 +6,10 @@
 
 mod common;
 
-use common::{run_command, Ran};
+use common::{arg as path, runs_without, Ran};
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
-
-/// Every variable a scheduler sets that `compare` reads, cleared for each command.
-const SCHEDULER_VARS: [&str; 7] = [
-    "SLURM_ARRAY_TASK_ID",
-    "SLURM_ARRAY_TASK_MIN",
-    "SLURM_ARRAY_TASK_MAX",
-    "SLURM_ARRAY_TASK_STEP",
-    "SLURM_ARRAY_TASK_COUNT",
-    "JOB_COMPLETION_INDEX",
-    "QUADPILOT_SHARD_COUNT",
-];
-
-fn quadpilot(args: &[&str]) -> Ran {
-    let mut c = common::bin();
-    for v in SCHEDULER_VARS {
-        c.env_remove(v);
-    }
-    c.args(args);
-    run_command(c, &format!("quadpilot {args:?}"))
-}
-
-fn path(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 /// compare.csv as one map (column → cell) per row, in file order.
 fn rows(dir: &Path) -> Vec<BTreeMap<String, String>> {
@@ -58,17 +34,13 @@ fn without_wall_clock(mut rows: Vec<BTreeMap<String, String>>) -> Vec<BTreeMap<S
     rows
 }
 
-/// runs.jsonl, each line without its row's wall-clock field.
+fn quadpilot(args: &[&str]) -> Ran {
+    common::run_unscheduled(args, &[])
+}
+
+/// runs.jsonl without the rows' wall-clock field.
 fn runs_without_wall_clock(dir: &Path) -> Vec<Value> {
-    std::fs::read_to_string(dir.join("runs.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut v: Value = serde_json::from_str(l).unwrap();
-            v["row"].as_object_mut().unwrap().remove("wall_time_s");
-            v
-        })
-        .collect()
+    runs_without(dir, &["wall_time_s"])
 }
 
 fn num(r: &BTreeMap<String, String>, col: &str) -> f64 {

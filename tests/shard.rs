@@ -6,34 +6,13 @@
 
 mod common;
 
-use common::{run_command, Ran};
+use common::{arg as path, run_command, runs_without, Ran, SCHEDULER_VARS};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
-/// Every variable a scheduler sets that `batch` reads: cleared for each command, so that a test
-/// run inside a Slurm array or a Kubernetes Job still says only what the test gives it.
-const SCHEDULER_VARS: [&str; 7] = [
-    "SLURM_ARRAY_TASK_ID",
-    "SLURM_ARRAY_TASK_MIN",
-    "SLURM_ARRAY_TASK_MAX",
-    "SLURM_ARRAY_TASK_STEP",
-    "SLURM_ARRAY_TASK_COUNT",
-    "JOB_COMPLETION_INDEX",
-    "QUADPILOT_SHARD_COUNT",
-];
-
 /// `quadpilot ARGS` with only the scheduler variables `env`.
 fn quadpilot(args: &[&str], env: &[(&str, &str)]) -> Ran {
-    let mut c = common::bin();
-    for v in SCHEDULER_VARS {
-        c.env_remove(v);
-    }
-    c.args(args).envs(env.iter().copied());
-    run_command(c, &format!("quadpilot {args:?} {env:?}"))
-}
-
-fn path(p: &Path) -> &str {
-    p.to_str().unwrap()
+    common::run_unscheduled(args, env)
 }
 
 /// Two cases, so that the runs are mission × case × seed.
@@ -94,17 +73,7 @@ fn md_without_wall_clock(dir: &Path) -> String {
 
 /// The runs.jsonl of `dir`, each line without its row's wall-clock fields.
 fn runs_without_wall_clock(dir: &Path) -> Vec<Value> {
-    std::fs::read_to_string(dir.join("runs.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut v: Value = serde_json::from_str(l).unwrap();
-            let row = v["row"].as_object_mut().unwrap();
-            row.remove("planning_ms");
-            row.remove("wall_time_s");
-            v
-        })
-        .collect()
+    runs_without(dir, &["planning_ms", "wall_time_s"])
 }
 
 fn manifest(dir: &Path) -> Value {

@@ -1,5 +1,7 @@
 //! What the integration tests share, so that each says only what it checks:
-//! - the binary and the repository: [`bin`], [`run`], [`root`];
+//! - the binary and the repository: [`bin`], [`run`], [`root`]; campaign commands with no
+//!   scheduler variable but the test's ([`run_unscheduled`]) and their `runs.jsonl`
+//!   ([`runs_without`]);
 //! - flights through the command line and their figures: [`fly_json`], [`golden`] (the eight
 //!   missions' exact figures, `tests/golden/missions/`), [`assert_near_golden`] (bounds near what
 //!   the stack measurably does, not far above it);
@@ -62,6 +64,51 @@ pub fn run_command(mut c: std::process::Command, what: &str) -> Ran {
         ran.code, ran.stdout, ran.stderr
     );
     ran
+}
+
+/// Every variable a scheduler sets that `batch`, `compare` and `merge` read. [`run_unscheduled`]
+/// clears them, so that a test run inside a Slurm array or a Kubernetes Job still says only what
+/// the test gives it.
+pub const SCHEDULER_VARS: [&str; 7] = [
+    "SLURM_ARRAY_TASK_ID",
+    "SLURM_ARRAY_TASK_MIN",
+    "SLURM_ARRAY_TASK_MAX",
+    "SLURM_ARRAY_TASK_STEP",
+    "SLURM_ARRAY_TASK_COUNT",
+    "JOB_COMPLETION_INDEX",
+    "QUADPILOT_SHARD_COUNT",
+];
+
+/// `quadpilot ARGS` to its end, with no scheduler variable but those of `env`.
+pub fn run_unscheduled(args: &[&str], env: &[(&str, &str)]) -> Ran {
+    let mut c = bin();
+    for v in SCHEDULER_VARS {
+        c.env_remove(v);
+    }
+    c.args(args).envs(env.iter().copied());
+    run_command(c, &format!("quadpilot {args:?} {env:?}"))
+}
+
+/// A path as a command-line argument.
+pub fn arg(p: &Path) -> &str {
+    p.to_str().expect("a UTF-8 path")
+}
+
+/// The `runs.jsonl` of a campaign directory, each line without the wall-clock `fields` of its
+/// row (they differ between any two runs).
+pub fn runs_without(dir: &Path, fields: &[&str]) -> Vec<Value> {
+    std::fs::read_to_string(dir.join("runs.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: Value = serde_json::from_str(l).unwrap();
+            let row = v["row"].as_object_mut().expect("a row object");
+            for f in fields {
+                row.remove(*f);
+            }
+            v
+        })
+        .collect()
 }
 
 /// `quadpilot fly ARGS --json`: the exit code and the figures (its last stdout line).
