@@ -24,7 +24,7 @@ pub struct PlanArgs {
 pub fn plan(a: &PlanArgs) -> CliResult {
     let (mission, cfg) = a.common.load_any(&a.mission)?;
     if mission.is_swarm() {
-        return plan_swarm(&mission, a.json);
+        return plan_swarm(&mission, &cfg, a.json);
     }
     let prep = flight::prepare(&mission, &cfg)?;
     let dense: usize = prep.legs.iter().map(|l| l.dense_path.len()).sum();
@@ -92,16 +92,14 @@ pub fn plan(a: &PlanArgs) -> CliResult {
 }
 
 /// `quadpilot plan SWARM.json`.
-fn plan_swarm(mission: &crate::mission::Mission, json: bool) -> CliResult {
+fn plan_swarm(
+    mission: &crate::mission::Mission,
+    cfg: &crate::flight::FlyConfig,
+    json: bool,
+) -> CliResult {
     let t0 = std::time::Instant::now();
-    let opts = crate::swarm::SwarmOptions::for_mission(mission);
-    let plan = crate::swarm::plan(
-        &mission.known_world(),
-        &mission.resolution,
-        &mission.vehicles,
-        &opts,
-    )
-    .map_err(|e| super::CliError::bad(format!("{}: {e}", mission.source.display())))?;
+    let plan = crate::swarm::plan_for_flight(mission, cfg)
+        .map_err(|e| super::CliError::bad(format!("{}: {e}", mission.source.display())))?;
     let planning_ms = t0.elapsed().as_secs_f64() * 1e3;
     let sep = |x: f64| if x.is_finite() { Some(x) } else { None };
     if json {
@@ -134,6 +132,9 @@ fn plan_swarm(mission: &crate::mission::Mission, json: bool) -> CliResult {
             "cbs_nodes": match plan.method { crate::swarm::Method::Cbs { nodes } => Some(nodes), _ => None },
             "cell_m": plan.cell,
             "step_s": plan.step_s,
+            "profile": cfg.profile_name(),
+            "time_scale": plan.time_scale,
+            "peak_limit_ratio": plan.peak_ratio,
             "expanded": plan.expanded,
             "delayed_vehicles": plan.delayed,
             "planning_ms": planning_ms,
@@ -142,7 +143,7 @@ fn plan_swarm(mission: &crate::mission::Mission, json: bool) -> CliResult {
         return Ok(ExitCode::SUCCESS);
     }
     outln!(
-        "{}: {} vehicles, {} ({} m cells, {:.2} s steps, {} states expanded), planning {:.1} ms",
+        "{}: {} vehicles, {} ({} m cells, {:.2} s steps: {:.2}× the grid's timing for the {} profile, {} states expanded), planning {:.1} ms",
         mission.name,
         plan.vehicles.len(),
         match plan.method {
@@ -152,6 +153,8 @@ fn plan_swarm(mission: &crate::mission::Mission, json: bool) -> CliResult {
         },
         plan.cell,
         plan.step_s,
+        plan.time_scale,
+        cfg.profile_name(),
         plan.expanded,
         planning_ms
     );

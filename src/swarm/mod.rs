@@ -25,13 +25,14 @@
 //! Pure: no clock, no I/O.
 
 pub mod cbs;
+pub mod random;
 pub mod reservation;
 pub mod separation;
 pub mod spacetime;
 
 use crate::mission::SwarmVehicle;
 use crate::occupancy::OccupancyGrid;
-use crate::trajectory::Trajectory;
+use crate::trajectory::{timing, KinematicLimits, Trajectory};
 use crate::world::World;
 use nalgebra::Vector3;
 use reservation::Reservations;
@@ -88,6 +89,15 @@ pub struct SwarmOptions {
     pub max_delay_steps: u32,
     /// The space-time searches' heuristic weight (1: each path optimal given the others).
     pub search_weight: f64,
+    /// The limits of the profile the autopilot believes ([`SwarmOptions::for_flight`]): every
+    /// trajectory is retimed by one common factor so that each is within them at every
+    /// millisecond (`None`: the grid's timing, unchecked — the planning benches).
+    pub limits: Option<KinematicLimits>,
+    /// The largest common slow-down the retiming may apply (beyond it the plan is refused).
+    pub max_time_scale: f64,
+    /// How far a smoothed run may leave the plan's constant-velocity steps before a step is
+    /// kept as a knot ([`keep_steps`]), m (0: every step is a knot).
+    pub simplify_tolerance: f64,
 }
 
 impl Default for SwarmOptions {
@@ -103,6 +113,9 @@ impl Default for SwarmOptions {
             cbs_max_nodes: 2_000,
             max_delay_steps: 40,
             search_weight: 1.5,
+            limits: None,
+            max_time_scale: MAX_TIME_SCALE,
+            simplify_tolerance: 0.0,
         }
     }
 }
@@ -120,7 +133,39 @@ impl SwarmOptions {
             ..SwarmOptions::default()
         }
     }
+
+    /// [`SwarmOptions::for_mission`] for flying: with the limits of the profile `cfg` believes
+    /// (the same allocation a single-vehicle flight is timed with,
+    /// [`crate::flight::default_allocation`]: the vehicle file's profile, `lab` by default,
+    /// the mission's `max_speed`/`max_accel` over it). `fly`, `plan` and `batch` plan through it.
+    pub fn for_flight(
+        mission: &crate::mission::Mission,
+        cfg: &crate::flight::FlyConfig,
+    ) -> Result<Self, SwarmError> {
+        let limits = match cfg
+            .allocation
+            .unwrap_or_else(|| crate::flight::default_allocation(mission, cfg))
+        {
+            crate::trajectory::TimeAllocation::Optimal(l) => l,
+            other => {
+                return Err(SwarmError::Trajectory(format!(
+                    "a swarm is timed under a profile's limits, not the {other:?} allocation"
+                )))
+            }
+        };
+        limits
+            .check_feasible()
+            .map_err(|e| SwarmError::Trajectory(e.to_string()))?;
+        Ok(SwarmOptions {
+            limits: Some(limits),
+            ..Self::for_mission(mission)
+        })
+    }
 }
+
+/// The default [`SwarmOptions::max_time_scale`]: a swarm that must fly more than 20× slower than
+/// its grid's 1 m/s a step is refused rather than flown for minutes.
+pub const MAX_TIME_SCALE: f64 = 20.0;
 
 /// Which planner produced the paths.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -164,8 +209,14 @@ pub struct SwarmPlan {
     /// The pair and time of that approach.
     pub closest: Option<separation::Closest>,
     pub cell: f64,
-    /// The space-time step, s.
+    /// The space-time step as flown, s: the grid's `cell / speed` times [`SwarmPlan::time_scale`].
     pub step_s: f64,
+    /// The common factor every vehicle's time axis was scaled by to meet the limits (1 without
+    /// limits; below 1 when the grid's timing was slower than the limits need).
+    pub time_scale: f64,
+    /// The largest limit ratio of any vehicle's trajectory, sampled every millisecond (≤ 1;
+    /// NaN without limits).
+    pub peak_ratio: f64,
     /// The separation the grid search kept (separation + 2 × smoothing margin), m.
     pub planned_separation: f64,
     /// Space-time states expanded, in total.
@@ -205,6 +256,8 @@ pub enum SwarmError {
     },
     #[error("trajectory: {0}")]
     Trajectory(String),
+    #[error("not flyable: meeting the profile's limits needs the swarm {scale:.1}× slower than its grid timing, more than the {max}× allowed")]
+    TooSlow { scale: f64, max: f64 },
 }
 
 /// Plan `vehicles` through `world` (the autopilot's map) with `resolution` the mission's.
@@ -249,14 +302,16 @@ pub fn plan(
             Err(e) => return Err(last_err.unwrap_or(e)),
         };
         match smooth_and_check(world, &paths, &order, step_s, opts) {
-            Ok((vehicles, closest, delayed)) => {
+            Ok((vehicles, closest, delayed, (time_scale, peak_ratio))) => {
                 return Ok(SwarmPlan {
                     vehicles,
                     method,
                     min_separation: closest.map_or(f64::INFINITY, |c| c.separation),
                     closest,
                     cell,
-                    step_s,
+                    step_s: step_s * time_scale,
+                    time_scale,
+                    peak_ratio,
                     planned_separation: required,
                     expanded,
                     delayed,
@@ -268,6 +323,21 @@ pub fn plan(
         margin *= 2.0;
     }
     Err(last_err.expect("the loop ran"))
+}
+
+/// Plan `mission`'s swarm to be flown under `cfg`'s profile ([`SwarmOptions::for_flight`]) on
+/// the map the autopilot knows: what `quadpilot plan`, `fly` and `batch` fly.
+pub fn plan_for_flight(
+    mission: &crate::mission::Mission,
+    cfg: &crate::flight::FlyConfig,
+) -> Result<SwarmPlan, SwarmError> {
+    let opts = SwarmOptions::for_flight(mission, cfg)?;
+    plan(
+        &mission.known_world(),
+        &mission.resolution,
+        &mission.vehicles,
+        &opts,
+    )
 }
 
 /// The most memory the targets' distance fields may take.
@@ -435,8 +505,17 @@ pub fn prioritized(
 }
 
 /// Rest-to-rest minimum-jerk pieces through a path's step positions, resting where it waits,
-/// delayed by `delay` steps.
-pub fn smooth(path: &StPath, step_s: f64, delay: u32) -> Result<Trajectory, SwarmError> {
+/// delayed by `delay` steps: one piece per run of moves between waits, with continuous velocity
+/// through the run. With `tolerance` > 0 a run keeps only the steps a space-time
+/// Douglas–Peucker needs ([`keep_steps`]: every dropped step within `tolerance` of the
+/// constant-velocity motion between the kept ones, each kept at its own step time), so the
+/// grid's staircases become straight lines instead of knots the spline must turn through.
+pub fn smooth(
+    path: &StPath,
+    step_s: f64,
+    delay: u32,
+    tolerance: f64,
+) -> Result<Trajectory, SwarmError> {
     let p = &path.positions;
     let mut pieces = Vec::new();
     let mut k = 0;
@@ -449,13 +528,99 @@ pub fn smooth(path: &StPath, step_s: f64, delay: u32) -> Result<Trajectory, Swar
         while k + 1 < p.len() && p[k] != p[k + 1] {
             k += 1;
         }
-        let durations = vec![step_s; k - k0];
-        let t = Trajectory::min_jerk(&p[k0..=k], &durations)
+        let kept = keep_steps(&p[k0..=k], tolerance);
+        let points: Vec<Vector3<f64>> = kept.iter().map(|&i| p[k0 + i]).collect();
+        let durations: Vec<f64> = kept
+            .windows(2)
+            .map(|w| (w[1] - w[0]) as f64 * step_s)
+            .collect();
+        let t = Trajectory::min_jerk(&points, &durations)
             .map_err(|e| SwarmError::Trajectory(e.to_string()))?;
         pieces.push(((k0 as u32 + delay) as f64 * step_s, t));
     }
     Ok(Trajectory::chain(p[0], &pieces))
 }
+
+/// The steps of a run of uniformly timed positions a space-time Douglas–Peucker keeps: both
+/// ends, and recursively the step farthest from the constant-velocity motion between two kept
+/// ones while that is more than `tolerance` (m); `tolerance` ≤ 0 keeps every step.
+pub fn keep_steps(p: &[Vector3<f64>], tolerance: f64) -> Vec<usize> {
+    let n = p.len();
+    if tolerance <= 0.0 || n <= 2 {
+        return (0..n).collect();
+    }
+    let mut keep = vec![false; n];
+    keep[0] = true;
+    keep[n - 1] = true;
+    let mut stack = vec![(0, n - 1)];
+    while let Some((a, b)) = stack.pop() {
+        let (mut worst, mut at) = (0.0, None);
+        for (i, q) in p.iter().enumerate().take(b).skip(a + 1) {
+            let u = (i - a) as f64 / (b - a) as f64;
+            let d = (q - (p[a] + (p[b] - p[a]) * u)).norm();
+            if d > worst {
+                (worst, at) = (d, Some(i));
+            }
+        }
+        if let Some(i) = at.filter(|_| worst > tolerance) {
+            keep[i] = true;
+            stack.push((a, i));
+            stack.push((i, b));
+        }
+    }
+    (0..n).filter(|&i| keep[i]).collect()
+}
+
+/// The worst limit ratio of `trajs`, every millisecond ([`timing::peak_ratio_dense`]).
+pub fn peak_ratio(trajs: &[Trajectory], limits: &KinematicLimits) -> f64 {
+    trajs
+        .iter()
+        .map(|t| timing::peak_ratio_dense(t, limits, None))
+        .fold(0.0, f64::max)
+}
+
+/// The common time scale that brings every trajectory within `limits` at every millisecond
+/// (the tightest vehicle's, times a hair), the factor, the peak ratio it leaves and the
+/// retimed trajectories; an error when it exceeds [`SwarmOptions::max_time_scale`] or the
+/// check still fails after a few rounds (never a plan that fails it).
+fn retime_common(
+    paths: &[StPath],
+    trajs: &[Trajectory],
+    step_s: f64,
+    limits: &KinematicLimits,
+    tolerance: f64,
+    opts: &SwarmOptions,
+) -> Result<(f64, f64, Vec<Trajectory>), SwarmError> {
+    let ratio = peak_ratio(trajs, limits);
+    if ratio == 0.0 {
+        // Nobody moves.
+        return Ok((1.0, 0.0, trajs.to_vec()));
+    }
+    let mut k = ratio * RETIME_HEADROOM;
+    for _ in 0..4 {
+        if k.is_nan() || k > opts.max_time_scale {
+            return Err(SwarmError::TooSlow {
+                scale: k,
+                max: opts.max_time_scale,
+            });
+        }
+        let retimed: Vec<Trajectory> = paths
+            .iter()
+            .map(|p| smooth(p, step_s * k, 0, tolerance))
+            .collect::<Result<_, _>>()?;
+        let peak = peak_ratio(&retimed, limits);
+        if peak <= 1.0 {
+            return Ok((k, peak, retimed));
+        }
+        k *= peak * RETIME_HEADROOM;
+    }
+    Err(SwarmError::Trajectory(format!(
+        "retimed by {k:.3} the trajectories still exceed the profile's limits"
+    )))
+}
+
+/// The factor over the exact ratio the common retiming uses (float rounding of the re-solve).
+const RETIME_HEADROOM: f64 = 1.001;
 
 #[allow(clippy::type_complexity)]
 fn smooth_and_check(
@@ -464,12 +629,20 @@ fn smooth_and_check(
     order: &[usize],
     step_s: f64,
     opts: &SwarmOptions,
-) -> Result<(Vec<VehiclePlan>, Option<separation::Closest>, usize), SwarmError> {
+) -> Result<
+    (
+        Vec<VehiclePlan>,
+        Option<separation::Closest>,
+        usize,
+        (f64, f64),
+    ),
+    SwarmError,
+> {
     let n = paths.len();
     let mut delays = vec![0u32; n];
     let mut trajs: Vec<Trajectory> = paths
         .iter()
-        .map(|p| smooth(p, step_s, 0))
+        .map(|p| smooth(p, step_s, 0, opts.simplify_tolerance))
         .collect::<Result<_, _>>()?;
     // Clearance against the exact map (delays only shift a trajectory in time).
     let mut clearances = Vec::with_capacity(n);
@@ -491,6 +664,20 @@ fn smooth_and_check(
         }
         clearances.push(c);
     }
+    // Flyable timing: one common factor k on every vehicle's time axis (delays, holds and
+    // pieces alike) keeps every configuration of the plan, only later (k > 1) or sooner, so
+    // what was deconflicted stays deconflicted, while speed scales by 1/k, acceleration by
+    // 1/k² and jerk by 1/k³ (the thrust, tilt and body-rate limits by their exact roots,
+    // `KinematicLimits::required_scale`). The curves (so their clearance) do not change.
+    let (step_s, timing) = match &opts.limits {
+        None => (step_s, (1.0, f64::NAN)),
+        Some(limits) => {
+            let (k, peak, retimed) =
+                retime_common(paths, &trajs, step_s, limits, opts.simplify_tolerance, opts)?;
+            trajs = retimed;
+            (step_s * k, (k, peak))
+        }
+    };
     let longest = trajs.iter().map(|t| t.duration()).fold(0.0, f64::max);
     let count = ((longest + opts.max_delay_steps as f64 * step_s) / separation::SAMPLE_S).ceil()
         as usize
@@ -518,7 +705,7 @@ fn smooth_and_check(
         let mut fixed = false;
         for victim in [later, earlier] {
             for d in delays[victim] + 1..=opts.max_delay_steps {
-                let t = smooth(&paths[victim], step_s, d)?;
+                let t = smooth(&paths[victim], step_s, d, opts.simplify_tolerance)?;
                 let s = separation::sample_positions(&t, count);
                 let old = std::mem::replace(&mut samples[victim], s);
                 if separation::closest_to(&samples, victim)
@@ -565,5 +752,5 @@ fn smooth_and_check(
             }
         })
         .collect();
-    Ok((vehicles, closest, delayed))
+    Ok((vehicles, closest, delayed, timing))
 }
