@@ -13,11 +13,12 @@
 pub mod metrics;
 pub mod prepare;
 pub mod replan;
+pub mod swarm;
 pub mod track;
 
 pub use metrics::{metrics, path_clearance, Metrics};
 pub use prepare::{default_allocation, prepare, PrepareError, Prepared};
 pub use track::{
-    fly, track, track_with, Ending, Flight, FlyConfig, LatencyCompensation, Tick, TickObserver,
-    GOAL_TOLERANCE, STOPPED_SPEED,
+    fly, goal_ending, track, track_with, Ending, Flight, FlyConfig, LatencyCompensation, Tick,
+    TickObserver, Tracker, GOAL_TOLERANCE, STOPPED_SPEED,
 };

@@ -222,31 +222,13 @@ pub fn fly(
     vehicle: &mut dyn VehicleLink,
     cfg: &FlyConfig,
 ) -> anyhow::Result<Flight> {
-    let goal = prep.mission.goal;
-    let settle = |t_end: f64| {
-        prep.mission
-            .timeout
-            .map(|t| t.max(t_end))
-            .unwrap_or(t_end + cfg.settle_timeout_s)
-    };
     let mut reached_at = None;
     let mut stop = |tick: &Tick, t_end: f64, no_path: bool, failsafe: bool| {
-        let real = tick.truth.as_ref().unwrap_or(&tick.state);
-        if tick.t >= t_end
-            && (real.position - goal).norm() <= GOAL_TOLERANCE
-            && real.velocity.norm() <= STOPPED_SPEED
-        {
+        let e = goal_ending(&prep.mission, cfg, tick, t_end, no_path, failsafe);
+        if e == Some(Ending::ReachedGoal) {
             reached_at = Some(tick.t);
-            Some(Ending::ReachedGoal)
-        } else if no_path && real.velocity.norm() <= STOPPED_SPEED {
-            Some(Ending::NoPath)
-        } else if failsafe && tick.t >= t_end && real.velocity.norm() <= STOPPED_SPEED {
-            Some(Ending::Failsafe)
-        } else if tick.t > settle(t_end) {
-            Some(Ending::Timeout)
-        } else {
-            None
         }
+        e
     };
     let mut flight = if prep.mission.discovers() {
         let mut r = super::replan::Replanner::new(prep, cfg.sensor_lost_hold_s);
@@ -263,6 +245,40 @@ pub fn fly(
     };
     flight.reached_at = reached_at;
     Ok(flight)
+}
+
+/// The stop rule of a mission flight at `tick` (DESIGN §5, on the truth where the link has
+/// it): the goal is reached once the reference has ended (`t_end`) and the vehicle stands
+/// still within tolerance of it; a flight with no path ends when it has stopped; a failsafe
+/// once it has stopped after `t_end`; a timeout past the mission's `timeout` (or `t_end` plus
+/// the config's settle time). `None`: fly on. [`fly`] and each vehicle of a swarm use it.
+pub fn goal_ending(
+    mission: &crate::mission::Mission,
+    cfg: &FlyConfig,
+    tick: &Tick,
+    t_end: f64,
+    no_path: bool,
+    failsafe: bool,
+) -> Option<Ending> {
+    let settle = mission
+        .timeout
+        .map(|t| t.max(t_end))
+        .unwrap_or(t_end + cfg.settle_timeout_s);
+    let real = tick.truth.as_ref().unwrap_or(&tick.state);
+    if tick.t >= t_end
+        && (real.position - mission.goal).norm() <= GOAL_TOLERANCE
+        && real.velocity.norm() <= STOPPED_SPEED
+    {
+        Some(Ending::ReachedGoal)
+    } else if no_path && real.velocity.norm() <= STOPPED_SPEED {
+        Some(Ending::NoPath)
+    } else if failsafe && tick.t >= t_end && real.velocity.norm() <= STOPPED_SPEED {
+        Some(Ending::Failsafe)
+    } else if tick.t > settle {
+        Some(Ending::Timeout)
+    } else {
+        None
+    }
 }
 
 /// What the position loop tracks: a fixed trajectory, or one that changes in flight.
@@ -311,43 +327,90 @@ pub fn track_with<R: Reference>(
     cfg: &FlyConfig,
     mut stop: impl FnMut(&Tick, &R) -> Option<Ending>,
 ) -> anyhow::Result<Flight> {
-    let wall = Instant::now();
-    let dt = cfg.control_period();
-    let mut ctrl = Controller::new(
-        cfg.controller,
-        cfg.gains,
-        &cfg.vehicle.controllers,
-        cfg.belief(),
-    );
-    let mut predictor = StatePredictor::new(cfg.latency.mocap + cfg.latency.radio, dt);
-    let mass = ctrl.belief().mass;
-
-    vehicle.arm()?;
-    let mut ticks = Vec::with_capacity(4096);
-    let mut t0 = None;
-    let mut last_t = None;
+    let mut tracker = Tracker::start(vehicle, cfg)?;
     let ending = loop {
+        let (tick, diverged) = tracker.step(traj, vehicle)?;
+        if diverged {
+            break Ending::Diverged;
+        }
+        if let Some(e) = stop(&tick, traj) {
+            break e;
+        }
+    };
+    Ok(tracker.finish(ending))
+}
+
+/// The position loop of one vehicle, one control tick per [`Tracker::step`]: what
+/// [`track_with`] loops over, and what a swarm flight ([`super::swarm`]) steps for every
+/// vehicle at the same ticks, each with its own controller on its own link's state.
+pub struct Tracker<'c> {
+    cfg: &'c FlyConfig,
+    ctrl: Controller,
+    predictor: StatePredictor,
+    mass: f64,
+    ticks: Vec<Tick>,
+    t0: Option<f64>,
+    last_t: Option<f64>,
+    wall: Instant,
+}
+
+impl<'c> Tracker<'c> {
+    /// Arm `vehicle` and set up the controller `cfg` describes, on the vehicle it believes.
+    pub fn start(vehicle: &mut dyn VehicleLink, cfg: &'c FlyConfig) -> anyhow::Result<Self> {
+        let wall = Instant::now();
+        let dt = cfg.control_period();
+        let ctrl = Controller::new(
+            cfg.controller,
+            cfg.gains,
+            &cfg.vehicle.controllers,
+            cfg.belief(),
+        );
+        let predictor = StatePredictor::new(cfg.latency.mocap + cfg.latency.radio, dt);
+        let mass = ctrl.belief().mass;
+        vehicle.arm()?;
+        Ok(Tracker {
+            cfg,
+            ctrl,
+            predictor,
+            mass,
+            ticks: Vec::with_capacity(4096),
+            t0: None,
+            last_t: None,
+            wall,
+        })
+    }
+
+    /// One control tick: state in, the reference observes and is sampled, prediction over the
+    /// known latency, the controller, setpoint out; the tick is logged. Also whether the
+    /// vehicle diverged (a non-finite state or 5 m from the reference).
+    pub fn step<R: Reference>(
+        &mut self,
+        traj: &mut R,
+        vehicle: &mut dyn VehicleLink,
+    ) -> anyhow::Result<(Tick, bool)> {
+        let cfg = self.cfg;
         let state = vehicle.next_state()?;
         let t_abs = state.time.secs();
-        let t = t_abs - *t0.get_or_insert(t_abs);
-        let step = last_t.map(|lt| t - lt).unwrap_or(0.0);
-        last_t = Some(t);
+        let t = t_abs - *self.t0.get_or_insert(t_abs);
+        let step = self.last_t.map(|lt| t - lt).unwrap_or(0.0);
+        self.last_t = Some(t);
         let truth = vehicle.truth();
         let ranges = vehicle.take_ranges();
         traj.observe(t, &state, &ranges);
         let reference = traj.sample(t);
         // Act on where the vehicle will be when the command takes effect.
-        let predicted = predictor.predict(&state);
+        let predicted = self.predictor.predict(&state);
         let command_ref = if cfg.latency.radio > 0.0 {
             traj.sample(t + cfg.latency.radio)
         } else {
             reference
         };
         if let Some(imu) = vehicle.imu() {
-            ctrl.observe_imu(&imu);
+            self.ctrl.observe_imu(&imu);
         }
-        let output = ctrl.update(&predicted, &command_ref, step);
-        predictor.record(output.force / mass - Vector3::z() * GRAVITY);
+        let output = self.ctrl.update(&predicted, &command_ref, step);
+        self.predictor
+            .record(output.force / self.mass - Vector3::z() * GRAVITY);
         vehicle.send_target(&output.target, state.time)?;
         let tick = Tick {
             t,
@@ -356,7 +419,7 @@ pub fn track_with<R: Reference>(
             reference,
             output,
         };
-        ticks.push(tick);
+        self.ticks.push(tick);
         if let Some(o) = &cfg.observer {
             (o.0)(&tick);
         }
@@ -365,19 +428,19 @@ pub fn track_with<R: Reference>(
             .iter()
             .chain(state.velocity.iter())
             .all(|c| c.is_finite());
-        if !finite || (state.position - reference.pos).norm() > 5.0 {
-            break Ending::Diverged;
+        let diverged = !finite || (state.position - reference.pos).norm() > 5.0;
+        Ok((tick, diverged))
+    }
+
+    /// The flight so far, ended by `ending`.
+    pub fn finish(self, ending: Ending) -> Flight {
+        Flight {
+            ticks: self.ticks,
+            ending,
+            reached_at: None,
+            wall_time_s: self.wall.elapsed().as_secs_f64(),
+            discovery: None,
+            controller: self.ctrl.kind(),
         }
-        if let Some(e) = stop(&tick, traj) {
-            break e;
-        }
-    };
-    Ok(Flight {
-        ticks,
-        ending,
-        reached_at: None,
-        wall_time_s: wall.elapsed().as_secs_f64(),
-        discovery: None,
-        controller: ctrl.kind(),
-    })
+    }
 }
