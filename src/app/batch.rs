@@ -38,6 +38,11 @@ pub struct BatchArgs {
     /// with its known-map plan length as `expected_path_length`.
     #[arg(long, value_name = "N")]
     pub random_forests: Option<u64>,
+    /// Fly N seeded random swarms instead of the missions (seeds --seed … --seed + N − 1; issue
+    /// 14): swarm s draws 2 + s mod 7 vehicles with random starts and goals in the map of
+    /// mission s mod (the number of missions); their files are written to OUT/swarms/ first.
+    #[arg(long, value_name = "N", requires = "missions")]
+    pub random_swarms: Option<u64>,
     /// Fly each mission with this many seeds (seed, seed+1, …). Seeds change a flight only with
     /// noise or faults (e.g. --mocap-noise-mm 1).
     #[arg(long, default_value_t = 1)]
@@ -182,6 +187,16 @@ pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> 
         .iter()
         .map(|m| (m.clone(), m.display().to_string()))
         .collect();
+    if let Some(n) = a.random_swarms {
+        let maps: Vec<PathBuf> = missions.drain(..).map(|m| m.0).collect();
+        for p in write_swarms(&a.out.join("swarms"), &maps, a.sim.seed, n)? {
+            let label = format!(
+                "swarms/{}",
+                p.file_name().unwrap_or_default().to_string_lossy()
+            );
+            missions.push((p, label));
+        }
+    }
     if let Some(n) = a.random_forests {
         for p in write_forests(&a.out.join("forests"), a.sim.seed, n).map_err(CliError::Failed)? {
             let label = format!(
@@ -213,7 +228,7 @@ pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> 
         // lab realism change results as much as the mission does).
         let vehicle = a
             .common
-            .load(path)
+            .load_any(path)
             .map(|(_, cfg)| format!("{:?}", cfg.vehicle))
             .unwrap_or_else(|_| "unloadable".into());
         let content = format!("{} {}", content_hash(path), short_hash(vehicle.as_bytes()));
@@ -281,6 +296,12 @@ pub struct BatchRow {
     pub path_ratio: Option<f64>,
     pub wall_time_s: f64,
     pub error: Option<String>,
+    /// A swarm's vehicle count and the closest two of them came (truth, every tick); empty
+    /// for one vehicle.
+    #[serde(default)]
+    pub vehicles: Option<usize>,
+    #[serde(default)]
+    pub min_separation_m: Option<f64>,
 }
 
 impl BatchRow {
@@ -308,6 +329,29 @@ impl BatchRow {
             path_ratio: None,
             wall_time_s: 0.0,
             error: None,
+            vehicles: None,
+            min_separation_m: None,
+        }
+    }
+
+    /// Fill in a flown swarm's figures (the aggregate; `ok` also needs the separation kept).
+    fn flown_swarm(&mut self, m: &super::swarm::SwarmMetrics) {
+        self.mission = m.mission.clone();
+        self.status = if m.ok() { "ok" } else { "failed" }.into();
+        self.reached_goal = Some(m.reached_goal);
+        self.collided = Some(m.collided);
+        self.min_clearance_m = Some(m.min_clearance_m);
+        self.rms_error_m = Some(m.rms_error_m);
+        self.max_error_m = Some(m.max_error_m);
+        self.flight_time_s = Some(m.flight_time_s);
+        self.planning_ms = Some(m.planning_ms);
+        self.flown_path_m = Some(m.vehicles.iter().map(|v| v.metrics.flown_path_m).sum());
+        self.vehicles = Some(m.vehicles.len());
+        self.min_separation_m = m.min_separation_m.is_finite().then_some(m.min_separation_m);
+        if !m.reached_goal {
+            self.error = Some(format!("{:?}", m.ending).to_lowercase());
+        } else if m.separation_violated {
+            self.error = Some("separation violated".into());
         }
     }
 
@@ -385,6 +429,14 @@ pub fn run_one(run: &Run, case: Option<&Case>, a: &BatchArgs) -> BatchRow {
         fly.common.controller,
     );
     row.file = run.file.clone();
+    if crate::mission::load(&run.path).is_ok_and(|m| m.is_swarm()) {
+        match super::swarm::fly_scored(&fly) {
+            Ok(m) => row.flown_swarm(&m),
+            Err(e) => row.error = Some(runs::error_note(&e)),
+        }
+        row.wall_time_s = wall.elapsed().as_secs_f64();
+        return row;
+    }
     let mut expected = None;
     match runs::fly_scored(&mut fly, |m, _| {
         expected = m.expected_path_length;
@@ -457,6 +509,100 @@ fn write_forests(dir: &Path, seed: u64, n: u64) -> anyhow::Result<Vec<PathBuf>> 
             Ok(path)
         })
         .collect()
+}
+
+/// Write the mission files of random swarms `seed .. seed + n` into `dir`: swarm s in the map
+/// of `maps[s mod len]` (its blocks, bounds, resolution and margins; its start, goal,
+/// waypoints and expected length dropped) with 2 + s mod 7 vehicles
+/// ([`crate::swarm::random::random_swarm`]: 5 cm beyond the inflation from the map, 0.6 m
+/// apart). Their paths.
+fn write_swarms(dir: &Path, maps: &[PathBuf], seed: u64, n: u64) -> Result<Vec<PathBuf>, CliError> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| CliError::failed(format!("cannot create {}: {e}", dir.display())))?;
+    let end = seed
+        .checked_add(n)
+        .ok_or_else(|| CliError::bad(format!("--seed {seed} + --random-swarms {n} overflows")))?;
+    let mut bases = Vec::with_capacity(maps.len());
+    for m in maps {
+        let mission = crate::mission::load(m)?;
+        let text = std::fs::read_to_string(m)
+            .map_err(|e| CliError::bad(format!("{}: {e}", m.display())))?;
+        let mut json: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| CliError::bad(format!("{}: {e}", m.display())))?;
+        let obj = json
+            .as_object_mut()
+            .ok_or_else(|| CliError::bad(format!("{}: not a JSON object", m.display())))?;
+        for k in [
+            "start",
+            "goal",
+            "waypoints",
+            "expected_path_length",
+            "vehicles",
+        ] {
+            obj.remove(k);
+        }
+        bases.push((mission, json));
+    }
+    let mut out = Vec::new();
+    for s in seed..end {
+        let (mission, base) = &bases[(s % bases.len() as u64) as usize];
+        let count = 2 + (s % 7) as usize;
+        let world = mission.known_world();
+        let round = |p: Vector3<f64>| [p.x, p.y, p.z].map(|c| (c * 1000.0).round() / 1000.0);
+        let vehicles =
+            crate::swarm::random::random_swarm(&world, count, s, mission.inflation() + 0.05, 0.6)
+                .ok_or_else(|| {
+                CliError::bad(format!(
+                    "random swarm {s}: no room for {count} vehicles in {}",
+                    mission.source.display()
+                ))
+            })?;
+        let mut json = base.clone();
+        json["vehicles"] = serde_json::json!(vehicles
+            .iter()
+            .map(|v| serde_json::json!({"start": round(v.start), "goal": round(v.goal)}))
+            .collect::<Vec<_>>());
+        let path = dir.join(format!("swarm_{s}.json"));
+        let text = serde_json::to_string_pretty(&json).expect("JSON values serialise");
+        std::fs::write(&path, text + "\n")
+            .map_err(|e| CliError::failed(format!("cannot write {}: {e}", path.display())))?;
+        out.push(path);
+    }
+    Ok(out)
+}
+
+/// The swarm figures of rows that flew a swarm: runs, all reached, collisions, separation
+/// violations, the smallest separation, the worst RMS.
+fn swarm_summary(rows: &[BatchRow]) -> Option<String> {
+    let with: Vec<&BatchRow> = rows.iter().filter(|r| r.vehicles.is_some()).collect();
+    let tried = rows
+        .iter()
+        .filter(|r| r.file.starts_with("swarms/"))
+        .count();
+    if tried == 0 {
+        return None;
+    }
+    let reached = with.iter().filter(|r| r.reached_goal == Some(true)).count();
+    let collided = with.iter().filter(|r| r.collided == Some(true)).count();
+    let violated = with
+        .iter()
+        .filter(|r| r.error.as_deref() == Some("separation violated"))
+        .count();
+    let min_sep = with
+        .iter()
+        .filter_map(|r| r.min_separation_m)
+        .fold(f64::INFINITY, f64::min);
+    let worst_rms = with
+        .iter()
+        .filter_map(|r| r.rms_error_m)
+        .fold(0.0, f64::max);
+    let vehicles: usize = with.iter().filter_map(|r| r.vehicles).sum();
+    Some(format!(
+        "\nSwarms: {} of {tried} flown ({vehicles} vehicles; the rest refused before flight), {reached} all reached, {collided} collided, {violated} separation violations; min separation {:.3} m, worst RMS {:.2} cm.\n",
+        with.len(),
+        min_sep,
+        worst_rms * 100.0
+    ))
 }
 
 /// The unknown-map figures of rows that have a path ratio: reached, collided, and the ratio's
@@ -658,17 +804,19 @@ fn finish(
     shard::write_shard(out, campaign, shard, records)?;
     let rows: Vec<BatchRow> = records.iter().map(|r| r.row.clone()).collect();
     let md = format!(
-        "{}\n{}",
+        "{}\n{}{}",
         markdown_table(&rows),
-        summary_markdown(&rows, campaign, shard)
+        summary_markdown(&rows, campaign, shard),
+        swarm_summary(&rows).unwrap_or_default()
     );
     runs::write_tables(out, "batch", &rows, md)?;
     runs::print_and_score(&rows, json, text_table, |ok, total| {
         format!(
-            "{ok}/{total} runs ok, {}{how}; tables in {}{}",
+            "{ok}/{total} runs ok, {}{how}; tables in {}{}{}",
             shard::rate(ok, total),
             out.display(),
-            forest_summary(&rows).unwrap_or_default()
+            forest_summary(&rows).unwrap_or_default(),
+            swarm_summary(&rows).unwrap_or_default().trim_end()
         )
     })
 }

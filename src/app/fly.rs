@@ -78,7 +78,15 @@ pub fn fly(a: &FlyArgs) -> CliResult {
 
 /// `quadpilot fly`, shown live on `live` if given.
 fn fly_viewed(a: &FlyArgs, live: Option<&crate::view::live::LiveView>) -> CliResult {
-    let (mission, mut cfg) = a.common.load(&a.mission)?;
+    let (mission, mut cfg) = a.common.load_any(&a.mission)?;
+    if mission.is_swarm() {
+        if live.is_some() {
+            return Err(CliError::bad(
+                "--view shows one vehicle; fly a swarm without it",
+            ));
+        }
+        return super::swarm::fly(a, mission, cfg);
+    }
     let mut a = a.clone();
     a.sim = a.sim.with_vehicle_realism(&cfg.vehicle);
     let a = &a;

@@ -33,6 +33,7 @@ pub mod shard;
 pub mod signal;
 pub mod sitl;
 pub mod step;
+pub mod swarm;
 pub mod upload;
 
 pub use error::{CliError, CliResult};
@@ -503,11 +504,11 @@ impl SimArgs {
 }
 
 /// Commands that fly one vehicle refuse a swarm mission (rather than fly its first vehicle):
-/// flying a swarm is issue 14 item 3; `quadpilot plan` plans one.
+/// `quadpilot plan` plans one and `quadpilot fly` flies one ([`swarm`]).
 pub fn refuse_swarm(mission: &crate::mission::Mission) -> Result<(), CliError> {
     if mission.is_swarm() {
         return Err(CliError::bad(format!(
-            "{}: vehicles: a swarm mission ({} vehicles) can be planned (`quadpilot plan`) but not yet flown",
+            "{}: vehicles: a swarm mission ({} vehicles) is planned by `quadpilot plan` and flown by `quadpilot fly`, not by this command",
             mission.source.display(),
             mission.vehicles.len()
         )));

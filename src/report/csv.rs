@@ -222,6 +222,37 @@ pub fn write_ticks(path: &Path, flight: &Flight) -> anyhow::Result<usize> {
     Ok(flight.ticks.len())
 }
 
+/// Write a swarm's flights to `path`: the columns of [`write_ticks`] after a first column
+/// `vehicle` (system id: `flights[i]` is vehicle i + 1), vehicle by vehicle, tick by tick.
+/// Returns the row count.
+pub fn write_swarm_ticks(path: &Path, flights: &[Flight]) -> anyhow::Result<usize> {
+    let mut w = csv::WriterBuilder::new()
+        .has_headers(false)
+        .from_path(path)
+        .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", path.display()))?;
+    let mut header = vec!["vehicle"];
+    header.extend(COLUMNS.iter().copied());
+    w.write_record(&header)?;
+    // Each row as the single-vehicle writer has it, then prefixed (the columns are numbers).
+    let mut rows = 0;
+    for (i, f) in flights.iter().enumerate() {
+        for k in &f.ticks {
+            let mut one = csv::WriterBuilder::new()
+                .has_headers(false)
+                .from_writer(Vec::new());
+            one.serialize(TickRow::of(k))?;
+            let bytes = one.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
+            let line = String::from_utf8(bytes)?;
+            let mut record = vec![(i + 1).to_string()];
+            record.extend(line.trim_end().split(',').map(str::to_string));
+            w.write_record(&record)?;
+            rows += 1;
+        }
+    }
+    w.flush()?;
+    Ok(rows)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

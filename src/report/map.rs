@@ -30,7 +30,43 @@ pub struct MapScene {
     pub goal: Vector3<f64>,
     /// What a discovering flight knew at the end against the truth (`None`: a known map).
     pub discovery: Option<DiscoveryLayer>,
+    /// A swarm's vehicles, each in its own colour (empty for one vehicle, whose route is the
+    /// fields above).
+    pub fleet: Vec<FleetTrack>,
 }
+
+/// One vehicle of a swarm in the map pictures: its reference, its flown path, start and goal.
+#[derive(Debug, Clone)]
+pub struct FleetTrack {
+    pub trajectory: Vec<Vector3<f64>>,
+    pub flown: Vec<Vector3<f64>>,
+    pub start: Vector3<f64>,
+    pub goal: Vector3<f64>,
+}
+
+/// The colours of a swarm's vehicles, in order (cycling beyond eight).
+pub const FLEET_COLORS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(23, 190, 207),
+];
+
+/// The legend names of the first eight vehicles (system ids 1–8).
+const FLEET_NAMES: [&str; 8] = [
+    "vehicle 1",
+    "vehicle 2",
+    "vehicle 3",
+    "vehicle 4",
+    "vehicle 5",
+    "vehicle 6",
+    "vehicle 7",
+    "vehicle 8",
+];
 
 /// The layers of a flight over an unknown or changing map: `world` is then only what the
 /// autopilot knew at take-off.
@@ -100,6 +136,43 @@ impl MapScene {
             start: m.start,
             goal: m.goal,
             discovery,
+            fleet: Vec::new(),
+        }
+    }
+
+    /// The scene of a flown swarm (`preps[i]` and `flights[i]` are vehicle i's): every
+    /// vehicle's reference (every 20 ms) and flown path in its own colour ([`FLEET_COLORS`]).
+    pub fn from_swarm(title: &str, preps: &[Prepared], flights: &[Flight]) -> Self {
+        let fleet = preps
+            .iter()
+            .zip(flights)
+            .map(|(p, f)| {
+                let traj = &p.trajectory;
+                let n = ((traj.duration() / 0.02).ceil() as usize).clamp(2, 20_000);
+                let flown: Vec<Vector3<f64>> = f.ticks.iter().map(|k| k.position()).collect();
+                FleetTrack {
+                    trajectory: (0..=n)
+                        .map(|i| traj.position(traj.duration() * i as f64 / n as f64))
+                        .collect(),
+                    flown: plot::decimate(&flown, 5000),
+                    start: p.mission.start,
+                    goal: p.mission.goal,
+                }
+            })
+            .collect();
+        let m = &preps[0].mission;
+        MapScene {
+            title: title.to_string(),
+            world: m.world.clone(),
+            colors: m.colors.clone(),
+            dense: Vec::new(),
+            waypoints: Vec::new(),
+            trajectory: Vec::new(),
+            flown: Vec::new(),
+            start: m.start,
+            goal: m.goal,
+            discovery: None,
+            fleet,
         }
     }
 
@@ -142,6 +215,19 @@ const UNKNOWN: RGBColor = RGBColor(120, 30, 120);
 const REPLAN: RGBColor = RGBColor(0, 150, 150);
 
 fn scene_keys(scene: &MapScene) -> Vec<Key> {
+    if !scene.fleet.is_empty() {
+        let mut keys = vec![Key::Block(RGBColor(158, 168, 194), "blocks")];
+        for (i, name) in FLEET_NAMES.iter().enumerate().take(scene.fleet.len()) {
+            keys.push(Key::Line(FLEET_COLORS[i].stroke_width(2), name));
+        }
+        keys.push(Key::Line(
+            plot::GREY.mix(0.6).stroke_width(3),
+            "reference (light)",
+        ));
+        keys.push(Key::Dot(plot::GREEN, 7, "start"));
+        keys.push(Key::Cross(plot::PURPLE, "goal"));
+        return keys;
+    }
     let mut keys = vec![
         Key::Block(RGBColor(158, 168, 194), "blocks"),
         Key::Dashed(plot::ASTAR, "A* path (dense)"),
@@ -410,16 +496,41 @@ where
             .iter()
             .map(|p| Circle::new(at(p), 4, plot::DARK.filled())),
     )?;
-    chart.draw_series(std::iter::once(Circle::new(
-        at(&scene.start),
-        7,
-        plot::GREEN.filled(),
-    )))?;
-    chart.draw_series(std::iter::once(Cross::new(
-        at(&scene.goal),
-        7,
-        plot::PURPLE.stroke_width(3),
-    )))?;
+    if scene.fleet.is_empty() {
+        chart.draw_series(std::iter::once(Circle::new(
+            at(&scene.start),
+            7,
+            plot::GREEN.filled(),
+        )))?;
+        chart.draw_series(std::iter::once(Cross::new(
+            at(&scene.goal),
+            7,
+            plot::PURPLE.stroke_width(3),
+        )))?;
+        return Ok(());
+    }
+    // A swarm: every vehicle's reference (light, wide), flown path, start and goal, in its
+    // colour.
+    for (i, v) in scene.fleet.iter().enumerate() {
+        let c = FLEET_COLORS[i % FLEET_COLORS.len()];
+        let reference = plot::decimate(&v.trajectory, 400);
+        chart.draw_series(LineSeries::new(
+            reference.iter().map(&at),
+            c.mix(0.3).stroke_width(4),
+        ))?;
+        chart.draw_series(LineSeries::new(v.flown.iter().map(&at), c.stroke_width(2)))?;
+        chart.draw_series(std::iter::once(Circle::new(at(&v.start), 6, c.filled())))?;
+        chart.draw_series(std::iter::once(Circle::new(
+            at(&v.start),
+            7,
+            plot::GREEN.stroke_width(2),
+        )))?;
+        chart.draw_series(std::iter::once(Cross::new(
+            at(&v.goal),
+            7,
+            c.stroke_width(3),
+        )))?;
+    }
     Ok(())
 }
 
@@ -724,13 +835,14 @@ fn draw_paths_3d<'a, DB: DrawingBackend + 'a>(
     scene: &MapScene,
 ) -> DrawResult<DB> {
     let floor = scene.world.bounds.min.z;
-    chart.draw_series(LineSeries::new(
-        scene
-            .flown
-            .iter()
-            .map(|p| to_guest(&Vector3::new(p.x, p.y, floor))),
-        plot::GREY.mix(0.5).stroke_width(1),
-    ))?;
+    for flown in std::iter::once(&scene.flown).chain(scene.fleet.iter().map(|v| &v.flown)) {
+        chart.draw_series(LineSeries::new(
+            flown
+                .iter()
+                .map(|p| to_guest(&Vector3::new(p.x, p.y, floor))),
+            plot::GREY.mix(0.5).stroke_width(1),
+        ))?;
+    }
     // Thick 3D lines of many tiny segments render ragged: fewer, longer segments.
     let trajectory = plot::decimate(&scene.trajectory, 400);
     draw_route(chart, scene, &trajectory, to_guest)

@@ -96,6 +96,47 @@ pub fn write_flight_report(
     Ok(files)
 }
 
+/// Everything a person wants to look at after a swarm flight, into `dir` (`preps[i]`,
+/// `flights[i]` are vehicle i + 1's): one `flight.csv` with a `vehicle` column, one
+/// `vehicle_N.tlog` per vehicle, and the map pictures with every vehicle's track. Returns the
+/// files written. (The per-vehicle time series and `flight.mcap` are one vehicle's reports.)
+pub fn write_swarm_report(
+    dir: &Path,
+    title: &str,
+    preps: &[Prepared],
+    flights: &[Flight],
+    opts: &ReportOptions,
+) -> anyhow::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let bar = progress::steps(3 + flights.len() as u64, "report", opts.quiet);
+    let mut files = Vec::new();
+    bar.set_message("flight.csv");
+    let csv_path = dir.join("flight.csv");
+    csv::write_swarm_ticks(&csv_path, flights)?;
+    files.push(csv_path);
+    bar.inc(1);
+    for (i, f) in flights.iter().enumerate() {
+        let name = format!("vehicle_{}.tlog", i + 1);
+        bar.set_message(name.clone());
+        let path = dir.join(name);
+        flight_tlog::write_flight_tlog(&path, f)?;
+        files.push(path);
+        bar.inc(1);
+    }
+    let scene = map::MapScene::from_swarm(title, preps, flights);
+    bar.set_message("map_top");
+    files.extend(plot::render(dir, "map_top", &map::TopView(&scene))?);
+    bar.inc(1);
+    bar.set_message("map_side");
+    files.extend(plot::render(dir, "map_side", &map::SideView(&scene))?);
+    bar.inc(1);
+    bar.finish_and_clear();
+    for f in &files {
+        tracing::info!("wrote {}", f.display());
+    }
+    Ok(files)
+}
+
 /// Add `final_position_m` and `report_files` to `dir/summary.json` (if it exists), keeping
 /// every field already there, in its order.
 fn augment_summary(dir: &Path, flight: &Flight, files: &[PathBuf]) -> anyhow::Result<()> {
