@@ -294,14 +294,17 @@ fn the_hall_swarm_plans_on_the_command_line() {
     // Commands that fly one vehicle refuse it rather than fly its first vehicle.
     let swarm = "tests/fixtures/hall/hall_swarm20.json";
     for args in [
-        vec!["fly", swarm],
         vec!["serve", swarm],
         vec!["compare", swarm, "--out", "target/swarm_refused_compare"],
         vec!["sitl", "--mission", swarm],
     ] {
         let r = common::run(&args);
         assert_eq!(r.code, Some(2), "{args:?}: {}", r.stderr);
-        assert!(r.stderr.contains("not yet flown"), "{args:?}: {}", r.stderr);
+        assert!(
+            r.stderr.contains("not by this command"),
+            "{args:?}: {}",
+            r.stderr
+        );
     }
     let r = common::run(&["upload", swarm, "--to", "udp:127.0.0.1:9"]);
     assert_eq!(r.code, Some(2), "upload: {}", r.stderr);

@@ -15,7 +15,10 @@
 //! 4. each path smoothed into rest-to-rest minimum-jerk pieces ([`Trajectory::min_jerk`],
 //!    the project's one fitter) through its step positions at the step's timing, resting where
 //!    the plan waits, joined into one [`Trajectory`] ([`Trajectory::chain`]);
-//! 5. the trajectories sampled every [`separation::SAMPLE_S`]; a pair closer than the
+//! 5. with the believed profile's limits ([`SwarmOptions::for_flight`]), every vehicle's time
+//!    axis scaled by one common factor, the smallest that puts each trajectory within them at
+//!    every millisecond (the same configurations, only later: the deconfliction holds);
+//! 6. the trajectories sampled every [`separation::SAMPLE_S`]; a pair closer than the
 //!    separation is repaired by delaying one vehicle's start (whole steps, the later-planned
 //!    one first), and the repair is kept only if that vehicle is then clear of every other;
 //!    failing that the plan is made again with twice the smoothing margin; failing that, an
