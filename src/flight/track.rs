@@ -17,7 +17,6 @@ use qp_wire::state::RangeReading;
 use qp_wire::units::GRAVITY;
 use qp_wire::VehicleState;
 use serde::Serialize;
-use std::time::Instant;
 
 /// Speed at which a vehicle counts as stopped at the goal, m/s (DESIGN §5).
 pub const STOPPED_SPEED: f64 = 0.03;
@@ -351,13 +350,13 @@ pub struct Tracker<'c> {
     ticks: Vec<Tick>,
     t0: Option<f64>,
     last_t: Option<f64>,
-    wall: Instant,
+    wall: std::time::Instant,
 }
 
 impl<'c> Tracker<'c> {
     /// Arm `vehicle` and set up the controller `cfg` describes, on the vehicle it believes.
     pub fn start(vehicle: &mut dyn VehicleLink, cfg: &'c FlyConfig) -> anyhow::Result<Self> {
-        let wall = Instant::now();
+        let wall = std::time::Instant::now();
         let dt = cfg.control_period();
         let ctrl = Controller::new(
             cfg.controller,
