@@ -183,3 +183,28 @@ fn a_sensor_that_stops_makes_the_vehicle_hold_then_land() {
     assert_eq!(w["ending"], "failsafe", "{w}");
     assert_eq!(w["sim_time_s"], v["sim_time_s"], "{w} against {v}");
 }
+
+/// Two random forests (`forest_177` at noise seed 0 and `forest_1010` at seed 1000, as the
+/// 200-forest batch and the 20-forest test fly them) on which MPGAA* found a repaired path in
+/// flight but no trajectory from the moving reference along it kept the clearance: the flight
+/// used to hold and end `no_path`, a label that claimed no path where one existed. Now the
+/// vehicle brakes to a hold, fits the path it found again from rest and flies it to the goal.
+#[test]
+fn a_path_found_whose_fit_fails_in_motion_is_flown_from_rest_not_called_no_path() {
+    for (name, seed) in [("forest_177", "0"), ("forest_1010", "1000")] {
+        let (code, v) = fly_json(&[
+            &fixture(name),
+            "--in-process",
+            "--unknown-map",
+            "--seed",
+            seed,
+        ]);
+        assert_clean(name, code, &v);
+        assert_eq!(v["ending"], "reached_goal", "{name}: {v}");
+        assert!(num(&v, "refits_from_rest") >= 1.0, "{name}: {v}");
+        assert!(
+            num(&v, "refits_from_rest") <= num(&v, "replans"),
+            "{name}: {v}"
+        );
+    }
+}

@@ -56,6 +56,10 @@ pub struct Metrics {
     /// Of `replans`, those whose search started afresh (MPGAA* re-seeded its heuristic over the
     /// whole grid because cells were freed) rather than from what earlier searches learned.
     pub full_replans: usize,
+    /// Of `replans`, those whose trajectory could be fitted only from rest: no trajectory from
+    /// the moving reference along the path found kept the clearance, so the vehicle braked to
+    /// a hold first.
+    pub refits_from_rest: usize,
 }
 
 /// RMS and maximum of tracking errors, and how many (both 0 for none): the one definition
@@ -137,6 +141,7 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
             .iter()
             .flat_map(|d| d.replans.iter().filter(|r| r.full))
             .count(),
+        refits_from_rest: flight.discovery.as_ref().map_or(0, |d| d.refits_from_rest),
     }
 }
 

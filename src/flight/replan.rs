@@ -10,8 +10,13 @@
 //! the exact cost-to-goal of the map known at take-off and raised by every search since, that
 //! stops on the first intact piece of an earlier path), prunes it against the learned
 //! world, and fits a new trajectory that starts at the current reference's position, velocity and
-//! acceleration (no stop, no jump) under the same time allocation and limits. When the goal is
-//! sealed off by what it has learned, it says so and holds: the flight ends as `no_path`.
+//! acceleration (no stop, no jump) under the same time allocation and limits. When no
+//! trajectory from the moving reference along the repaired path keeps the clearance, it brakes
+//! to a hold and fits the same path again from rest (the vehicle still flies the path it found).
+//! Each ending says what happened: when the goal is sealed off by what it has learned, it says
+//! so and holds, and the flight ends as `no_path`; when a path exists but no trajectory along it
+//! can be fitted even from rest (or the vehicle has no free cell to search from), it holds and
+//! the flight ends as `failsafe` — never `no_path`, since a path may well exist.
 //!
 //! What it never does: read the simulator's world. Its inputs are the readings and the believed
 //! state the position loop receives.
@@ -49,6 +54,13 @@ pub const SENSOR_SILENCE_S: f64 = 0.5;
 /// Speed of the descent after a lost sensor's hold, m/s.
 const LAND_SPEED: f64 = 0.3;
 
+/// Braking for a refit from rest: the vehicle counts as stopped (believed speed) below this, m/s.
+const BRAKED_SPEED: f64 = 0.05;
+
+/// … or once it has braked this long (a believed speed that never settles under
+/// [`BRAKED_SPEED`] must not keep the vehicle holding), s.
+const BRAKE_TIMEOUT_S: f64 = 3.0;
+
 /// One repair of the plan in flight.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Replan {
@@ -77,6 +89,12 @@ pub struct Discovery {
     pub reference_end: f64,
     /// The goal turned out to be unreachable on what was learned.
     pub no_path: bool,
+    /// The plan could not go on although the goal was not found unreachable (no trajectory
+    /// along the path found, even from rest; no free cell to search from): why. The vehicle
+    /// held; the flight ends as `failsafe`.
+    pub stuck: Option<String>,
+    /// Repairs whose trajectory could be fitted only from rest, after braking to a hold.
+    pub refits_from_rest: usize,
     /// Flight time at which the range readings stopped (the vehicle held, then landed).
     pub sensor_lost_at: Option<f64>,
     pub rays: u64,
@@ -95,8 +113,13 @@ pub struct Replanner {
     inflation: f64,
     robot_radius: f64,
     discovery: Discovery,
-    /// After `no_path`: hold here.
+    /// After `no_path` or a failsafe, or while braking for a refit from rest: hold here.
     hold: Option<FlatOutput>,
+    /// Braking to the hold to fit the path found again from rest (no trajectory from the moving
+    /// reference kept the clearance).
+    braking: bool,
+    /// Flight time the braking began.
+    braking_since: f64,
     /// The search's resets at the last replan: one since then makes the next replan full.
     replan_resets: usize,
     /// Flight time of the last tick that brought range readings.
@@ -145,6 +168,8 @@ impl Replanner {
                 ..Discovery::default()
             },
             hold: None,
+            braking: false,
+            braking_since: 0.0,
             replan_resets: 0,
             last_reading: 0.0,
             lost: None,
@@ -176,6 +201,12 @@ impl Replanner {
         self.lost.is_some()
     }
 
+    /// Whether a failsafe ended the plan: the sensor stopped, or the plan could not go on
+    /// although a path may exist ([`Discovery::stuck`]). The flight ends as `failsafe`.
+    pub fn failsafe(&self) -> bool {
+        self.lost.is_some() || self.discovery.stuck.is_some()
+    }
+
     /// Flight time at which the current reference ends.
     pub fn end(&self) -> f64 {
         self.discovery.reference_end
@@ -189,22 +220,34 @@ impl Replanner {
     /// Learn from this tick's readings (placed from the believed `state`) and repair the plan
     /// if what was learned is in the way of what is still to be flown.
     pub fn observe(&mut self, t: f64, state: &VehicleState, readings: &[RangeReading]) {
-        if self.hold.is_some() || self.lost.is_some() {
+        if (self.hold.is_some() && !self.braking) || self.lost.is_some() {
             return;
         }
+        let mut learned_any = false;
         if readings.is_empty() {
-            if t - self.last_reading > SENSOR_SILENCE_S && t < self.discovery.reference_end {
+            if t - self.last_reading > SENSOR_SILENCE_S
+                && (t < self.discovery.reference_end || self.braking)
+            {
+                // Held from where the reference is now (the braking hold, if braking).
                 self.lose_sensor(t);
+                self.braking = false;
+                self.hold = None;
+                return;
             }
-            return;
+        } else {
+            self.last_reading = t;
+            let learned = self.map.integrate(state, readings);
+            if !learned.boxes.is_empty() {
+                self.search.update(self.map.grid(), &learned.changed);
+                learned_any = !self.braking && self.blocked_ahead(t, &learned.boxes);
+            }
         }
-        self.last_reading = t;
-        let learned = self.map.integrate(state, readings);
-        if learned.boxes.is_empty() {
-            return;
-        }
-        self.search.update(self.map.grid(), &learned.changed);
-        if self.blocked_ahead(t, &learned.boxes) {
+        if self.braking {
+            // Fit again once the vehicle (as it believes) has stopped at the hold.
+            if state.velocity.norm() <= BRAKED_SPEED || t - self.braking_since > BRAKE_TIMEOUT_S {
+                self.replan(t);
+            }
+        } else if learned_any {
             self.replan(t);
         }
     }
@@ -240,7 +283,12 @@ impl Replanner {
         let now = self.sample(t);
         let grid = self.map.grid();
         let Some(start) = nearest_free_cell(grid, &now.pos) else {
-            return self.give_up(t, now, "no free cell near the vehicle");
+            // Not a verdict on the goal: the search cannot even start.
+            return self.stuck(
+                t,
+                now,
+                "no free planning cell near the vehicle to search from",
+            );
         };
         let before = self.search.expanded();
         self.search.move_start(start);
@@ -304,7 +352,7 @@ impl Replanner {
             });
         let fitted = match fitted {
             Ok(f) => f,
-            Err(e) => return self.give_up(t, now, &format!("no trajectory: {e}")),
+            Err(e) => return self.no_trajectory(t, now, &e.to_string()),
         };
         tracing::debug!(
             "fit took {:.1} ms: durations {:?}, report {:?}",
@@ -318,9 +366,15 @@ impl Replanner {
         } else {
             match trajectory::fit(full, &waypoints, &opts) {
                 Ok(f) => f,
-                Err(e) => return self.give_up(t, now, &format!("no trajectory: {e}")),
+                Err(e) => return self.no_trajectory(t, now, &e.to_string()),
             }
         };
+        if self.braking {
+            self.braking = false;
+            self.hold = None;
+            self.discovery.refits_from_rest += 1;
+            tracing::info!("t = {t:.2} s: the path found is fitted from rest: flying on");
+        }
         self.traj = fitted.trajectory;
         self.t0 = t;
         self.discovery.reference_end = t + self.traj.duration();
@@ -373,8 +427,43 @@ impl Replanner {
     /// brakes the vehicle onto it) and end the flight as `no_path`.
     fn give_up(&mut self, t: f64, now: FlatOutput, why: &str) {
         tracing::warn!("t = {t:.2} s: no way to the goal ({why}); holding");
+        self.braking = false;
         self.hold = Some(FlatOutput::hold(now.pos, now.yaw));
         self.discovery.no_path = true;
+        self.discovery.reference_end = t;
+    }
+
+    /// A path to the goal was found but no trajectory along it keeps the clearance. Moving:
+    /// brake to a hold where the reference is and fit the path again from rest once stopped
+    /// (a trajectory that need not first bend the current velocity away). Already from rest:
+    /// a failsafe ([`Replanner::stuck`]).
+    fn no_trajectory(&mut self, t: f64, now: FlatOutput, why: &str) {
+        let moving = now.vel.norm() > 1e-9 || now.acc.norm() > 1e-9;
+        if moving && !self.braking {
+            tracing::info!(
+                "t = {t:.2} s: a path was found but no trajectory along it from {:.2} m/s ({why}); braking to fit it from rest",
+                now.vel.norm()
+            );
+            self.braking = true;
+            self.braking_since = t;
+            self.hold = Some(FlatOutput::hold(now.pos, now.yaw));
+            self.discovery.reference_end = t;
+        } else {
+            self.stuck(
+                t,
+                now,
+                &format!("a path was found but no trajectory along it keeps the clearance, even from rest ({why})"),
+            );
+        }
+    }
+
+    /// The plan cannot go on, though the goal was not found unreachable: hold where the
+    /// reference is and end the flight as `failsafe`, saying why.
+    fn stuck(&mut self, t: f64, now: FlatOutput, why: &str) {
+        tracing::warn!("t = {t:.2} s: failsafe: {why}; holding");
+        self.braking = false;
+        self.hold = Some(FlatOutput::hold(now.pos, now.yaw));
+        self.discovery.stuck = Some(why.to_string());
         self.discovery.reference_end = t;
     }
 }

@@ -162,7 +162,8 @@ pub enum Ending {
     /// The map learned in flight leaves no way to the goal; the vehicle held where it was.
     NoPath,
     /// A failsafe ended the flight short of the goal: the range sensor of a discovering flight
-    /// stopped, and the vehicle held, then landed.
+    /// stopped, and the vehicle held, then landed; or a path was found but no trajectory along
+    /// it could be flown, even from rest, and the vehicle held.
     Failsafe,
 }
 
@@ -251,7 +252,7 @@ pub fn fly(
     let mut flight = if prep.mission.discovers() {
         let mut r = super::replan::Replanner::new(prep, cfg.sensor_lost_hold_s);
         let mut flight = track_with(&mut r, vehicle, cfg, |tick, r| {
-            stop(tick, r.end(), r.no_path(), r.sensor_lost())
+            stop(tick, r.end(), r.no_path(), r.failsafe())
         })?;
         flight.discovery = Some(r.into_discovery());
         flight
