@@ -7,6 +7,8 @@
 //!   leaves no path: a clear STATUSTEXT and the vehicle stays.
 //! - `rally_points.py` (pymavlink): rally points (MAV_MISSION_TYPE_RALLY) stored and served
 //!   like fences — upload in global and local frames, download as sent, refusals, clear.
+//! - `rally_rtl.py` (pymavlink): RTL flies to the nearest of home and the rally points and lands
+//!   there (PX4's multicopter default, RTL_TYPE 0).
 //! - `fence_mavproxy.py`: MAVProxy's own `fence` module — `fence load` of a file, `fence save`
 //!   of the vehicle's fence back, `fence clear`.
 
@@ -71,4 +73,24 @@ fn pymavlink_rally_points_upload_download_refusals_and_clear() {
         &mut server,
     );
     eprintln!("rally_points.py: {figures}");
+}
+
+#[test]
+fn pymavlink_rtl_returns_to_the_nearest_rally_point() {
+    let py = python_with("pymavlink", "pymavlink");
+    let gcs = free_udp_port();
+    let mut server = Server::start(
+        "missions/double_pillar.json",
+        gcs,
+        free_udp_port(),
+        &["--speedup", "2"],
+    );
+    let figures = run_script(
+        &py,
+        "rally_rtl.py",
+        &[format!("udpin:127.0.0.1:{gcs}")],
+        Duration::from_secs(240),
+        &mut server,
+    );
+    eprintln!("rally_rtl.py: {figures}");
 }

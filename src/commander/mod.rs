@@ -280,6 +280,9 @@ pub enum Request {
     Tune(Tuning),
     /// Replace the geofence (already validated; empty: no fence).
     SetFence(Fence),
+    /// Replace the rally points (already validated, map frame ENU; empty: none). RTL returns to
+    /// the nearest of home and these.
+    SetRally(Vec<Vector3<f64>>),
 }
 
 /// Why a request was refused, in terms the GCS link maps to MAV_RESULT.
@@ -355,6 +358,9 @@ pub struct Commander {
     fence: Arc<Fence>,
     fence_gen: u64,
     map_fence_gen: u64,
+    /// The rally points (GCS-uploaded, map frame): safe places RTL may return to instead of
+    /// home.
+    rally: Vec<Vector3<f64>>,
     /// What the stages being flown were planned for (to plan them again around a new fence).
     flying: Option<planning::Purpose>,
     vehicle: VehicleParams,
@@ -424,6 +430,7 @@ impl Commander {
             fence: Arc::new(Fence::default()),
             fence_gen: 0,
             map_fence_gen: 0,
+            rally: Vec::new(),
             flying: None,
             vehicle,
             tuning,
@@ -529,6 +536,7 @@ impl Commander {
             tuning: &self.tuning,
             vehicle: &self.vehicle,
             home: self.home,
+            rally: &self.rally,
         }
     }
 
@@ -588,7 +596,25 @@ impl Commander {
                 self.started_plan = None;
                 Ok(())
             }
+            Request::SetRally(points) => {
+                self.say(
+                    Severity::Info,
+                    match points.len() {
+                        0 => "rally points cleared".to_string(),
+                        n => format!("rally points: {n}"),
+                    },
+                );
+                self.rally = points;
+                Ok(())
+            }
         }
+    }
+
+    /// The return to the nearest safe destination from where the vehicle is
+    /// ([`NavContext::rtl_destination`]).
+    fn rtl_purpose(&self) -> planning::Purpose {
+        let (to, rally) = self.nav().rtl_destination(&self.position());
+        planning::Purpose::Rtl { to, rally }
     }
 
     /// A new geofence. Plans from now on are made with it (the planning job puts it into the
@@ -645,7 +671,8 @@ impl Commander {
                     }
                 }
             }
-            (FlightMode::Rtl, _) => planning::Purpose::Rtl,
+            (FlightMode::Rtl, Some(p @ planning::Purpose::Rtl { .. })) => p,
+            (FlightMode::Rtl, _) => self.rtl_purpose(),
             (FlightMode::Loiter, Some(p @ planning::Purpose::Reposition(_))) => p,
             _ => {
                 self.hold_here();
@@ -694,7 +721,8 @@ impl Commander {
         if self.landed() {
             return Err(Rejection::Denied("landed".into()));
         }
-        self.start_planning(planning::Purpose::Rtl);
+        let purpose = self.rtl_purpose();
+        self.start_planning(purpose);
         Ok(())
     }
 
@@ -703,7 +731,7 @@ impl Commander {
         self.planning.as_ref().map(|p| match p.purpose {
             planning::Purpose::Mission(_) => FlightMode::Mission,
             planning::Purpose::Reposition(_) => FlightMode::Loiter,
-            planning::Purpose::Rtl => FlightMode::Rtl,
+            planning::Purpose::Rtl { .. } => FlightMode::Rtl,
         })
     }
 

@@ -29,8 +29,12 @@ pub(super) enum Purpose {
     Mission(Vec<MissionStep>),
     /// Fly to `goal` and hold there (DO_REPOSITION), in AUTO.LOITER.
     Reposition(Vector3<f64>),
-    /// Return to launch and land (AUTO.RTL).
-    Rtl,
+    /// Return to launch and land (AUTO.RTL): to `to`, home or the rally point of index
+    /// `rally` (the nearest when RTL began).
+    Rtl {
+        to: Vector3<f64>,
+        rally: Option<usize>,
+    },
 }
 
 impl Purpose {
@@ -38,7 +42,7 @@ impl Purpose {
         match self {
             Purpose::Mission(_) => "mission",
             Purpose::Reposition(_) => "reposition",
-            Purpose::Rtl => "return to launch",
+            Purpose::Rtl { .. } => "return to launch",
         }
     }
 
@@ -47,7 +51,7 @@ impl Purpose {
         match self {
             Purpose::Mission(_) => FlightMode::Mission,
             Purpose::Reposition(_) => FlightMode::Loiter,
-            Purpose::Rtl => FlightMode::Rtl,
+            Purpose::Rtl { .. } => FlightMode::Rtl,
         }
     }
 }
@@ -63,6 +67,7 @@ pub struct PlanJob {
     tuning: Tuning,
     vehicle: VehicleParams,
     home: Vector3<f64>,
+    rally: Vec<Vector3<f64>>,
     start: Start,
     purpose: Purpose,
 }
@@ -91,13 +96,14 @@ impl PlanJob {
             tuning: &self.tuning,
             vehicle: &self.vehicle,
             home: self.home,
+            rally: &self.rally,
         };
         let stages = match &self.purpose {
             Purpose::Mission(steps) => nav.mission(&self.start, steps),
             Purpose::Reposition(goal) => nav
                 .fly(self.start.reference, &nav.leg(*goal))
                 .map(|s| vec![s]),
-            Purpose::Rtl => nav.rtl(self.start.reference),
+            Purpose::Rtl { to, .. } => nav.rtl(self.start.reference, *to),
         };
         PlanOutcome {
             id: self.id,
@@ -151,6 +157,7 @@ impl Commander {
             tuning: self.tuning,
             vehicle: self.vehicle.clone(),
             home: self.home,
+            rally: self.rally.clone(),
             start: self.start(),
             purpose,
         }
@@ -248,9 +255,13 @@ impl Commander {
                     goal.x, goal.y, goal.z, total
                 ),
             ),
-            Purpose::Rtl => self.say(
+            Purpose::Rtl { rally, .. } => self.say(
                 Severity::Info,
-                format!("return to launch planned: {total:.1} s"),
+                // Short enough for one STATUSTEXT (50 characters).
+                match rally {
+                    None => format!("return to launch planned: {total:.1} s"),
+                    Some(i) => format!("return to rally point {i} planned: {total:.1} s"),
+                },
             ),
         }
         self.job = super::navigator::Job::Stages(stages);

@@ -1278,3 +1278,30 @@ fn a_fence_that_arrives_while_the_mission_is_planned_is_planned_with() {
     assert_eq!(c.take_answers(), vec![(id, Ok(()))]);
     assert!(planned_clearance(&c, &fence) >= c.map.mission.robot_radius);
 }
+
+/// RTL's destination (PX4's multicopter RTL_TYPE 0): the nearest of home and the rally points,
+/// horizontally; home on a tie and with no rally points; an upload replaces them and a clear
+/// empties them.
+#[test]
+fn rtl_goes_to_the_nearest_of_home_and_the_rally_points() {
+    let (mut c, _) = setup();
+    let home = c.home();
+    let near = home + Vector3::new(3.0, 0.0, 1.0);
+    let far = home + Vector3::new(8.0, 4.0, 0.5);
+    let at = |c: &Commander, p: Vector3<f64>| c.nav().rtl_destination(&p);
+    assert_eq!(at(&c, far), (home, None), "no rally points: home");
+    c.handle(Request::SetRally(vec![far, near]), WallTime::ZERO)
+        .unwrap();
+    assert_eq!(at(&c, near + Vector3::new(0.2, 0.1, 0.0)), (near, Some(1)));
+    assert_eq!(at(&c, far - Vector3::new(0.5, 0.0, 2.0)), (far, Some(0)));
+    // Height does not count; home wins a tie.
+    assert_eq!(at(&c, home + Vector3::new(0.0, 0.0, 5.0)), (home, None));
+    assert_eq!(at(&c, home + Vector3::new(1.5, 0.0, 0.0)), (home, None));
+    assert!(matches!(
+        c.rtl_purpose(),
+        planning::Purpose::Rtl { to, rally: None } if to == home
+    ));
+    c.handle(Request::SetRally(Vec::new()), WallTime::ZERO)
+        .unwrap();
+    assert_eq!(at(&c, near), (home, None), "cleared: home again");
+}

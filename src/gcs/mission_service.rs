@@ -473,6 +473,11 @@ impl MissionService {
         self.plans[Kind::Fence as usize].new.take()
     }
 
+    /// The rally points stored since the last call, once (as [`Self::take_new_mission`]).
+    pub fn take_new_rally(&mut self) -> Option<Vec<MissionItem>> {
+        self.plans[Kind::Rally as usize].new.take()
+    }
+
     /// The plan id of the stored fence (0: none).
     pub fn fence_id(&self) -> u32 {
         self.plans[Kind::Fence as usize].opaque_id

@@ -313,6 +313,13 @@ impl Gcs {
                 Err(e) => self.say(Severity::Warning, &format!("fence: {e}")),
             }
         }
+        if let Some(items) = self.mission.take_new_rally() {
+            match mission_items::rally_from_items(&items, &self.items) {
+                // Validated on upload (the same check): taken at once.
+                Ok(points) => drop(self.handle.send(Request::SetRally(points))),
+                Err(e) => self.say(Severity::Warning, &format!("rally points: {e}")),
+            }
+        }
         if let Some(items) = self.mission.take_new_mission() {
             match mission_items::to_steps(&items, &self.items) {
                 Ok(steps) => {

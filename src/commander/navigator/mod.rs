@@ -362,16 +362,32 @@ pub(super) struct Leg {
 }
 
 /// Everything stage building reads, borrowed: the map, the tuning, the vehicle (its thrust
-/// limit) and home. Stage building is a method of this, never of the commander.
+/// limit), home and the rally points. Stage building is a method of this, never of the
+/// commander.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct NavContext<'a> {
     pub map: &'a MapContext,
     pub tuning: &'a Tuning,
     pub vehicle: &'a VehicleParams,
     pub home: Vector3<f64>,
+    pub rally: &'a [Vector3<f64>],
 }
 
 impl NavContext<'_> {
+    /// Where a return to launch from `p` goes (PX4's multicopter default, RTL_TYPE 0): the
+    /// closest safe destination of home and the rally points, by horizontal distance, home on
+    /// a tie; with the rally point's index (`None`: home).
+    pub fn rtl_destination(&self, p: &Vector3<f64>) -> (Vector3<f64>, Option<usize>) {
+        let d = |q: &Vector3<f64>| (q.x - p.x).hypot(q.y - p.y);
+        let mut best = (self.home, None, d(&self.home));
+        for (i, r) in self.rally.iter().enumerate() {
+            if d(r) < best.2 {
+                best = (*r, Some(i), d(r));
+            }
+        }
+        (best.0, best.1)
+    }
+
     fn default_takeoff_z(&self) -> f64 {
         self.home.z + self.tuning.takeoff_height
     }
