@@ -27,8 +27,8 @@
 //!
 //! Where we differ from PX4, and why:
 //! - **Rally points** are stored and served like fences (MISSION_RALLY advertised, as PX4
-//!   does), but RTL does not use them yet: it returns home. MISSION_FENCE is advertised: fences
-//!   are stored (`mission_service`).
+//!   does), and RTL returns to the nearest of home and them (PX4's multicopter RTL_TYPE 0);
+//!   MISSION_FENCE is advertised: fences are stored (`mission_service`).
 //! - **SYSTEM_TIME is not streamed by default** on any link. PX4 streams it at 1 Hz only on
 //!   links in `onboard`/`config`/`osd` mode: SITL's API link (14580 → 14540) is `onboard`, its
 //!   GCS link (18570 → 14550) is `normal`, which does not stream it. quadpilot's links share one

@@ -186,7 +186,7 @@ pub fn capabilities() -> mav::MavProtocolCapability {
         | C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
         // Geofences over the mission protocol (QGC uploads its fence only to vehicles with it).
         | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-        // Rally points are stored and served (not yet used by RTL).
+        // Rally points are stored, served, and RTL returns to the nearest of them and home.
         | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
         | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
         | C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
