@@ -24,6 +24,13 @@ const TOPICS: [(&str, &str); 7] = [
     ("/vehicle/state", "quadpilot.VehicleTelemetry"),
 ];
 
+/// The topics a flight that discovers its map adds.
+const DISCOVERY_TOPICS: [(&str, &str); 3] = [
+    ("/truth", "foxglove.SceneUpdate"),
+    ("/vehicle/known_map", "foxglove.SceneUpdate"),
+    ("/vehicle/replans", "foxglove.SceneUpdate"),
+];
+
 /// Rows of `flight.csv` (one per control tick).
 fn ticks(dir: &Path) -> usize {
     let text = std::fs::read_to_string(dir.join("flight.csv")).unwrap();
@@ -184,6 +191,150 @@ fn fly_out_writes_a_zstd_mcap_with_every_topic_one_pose_per_tick_in_simulated_ti
     assert!(st["thrust_limit_n"].as_f64().unwrap() > 0.0, "{st}");
 }
 
+/// Fly `args` with `--out` into a fresh directory; the summary and the directory.
+fn fly_out(args: &[&str]) -> (Value, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let mut a: Vec<&str> = vec!["fly"];
+    a.extend_from_slice(args);
+    a.extend_from_slice(&["--in-process", "--json", "--out", out.to_str().unwrap()]);
+    let ran = run(&a);
+    assert!(ran.code.is_some(), "{}", ran.stderr);
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    (summary, dir)
+}
+
+fn scene(r: &Read) -> foxglove::messages::SceneUpdate {
+    foxglove::messages::SceneUpdate::decode(&r.last[..]).unwrap()
+}
+
+/// Every message of `topic`, decoded as scene updates, in file order.
+fn scenes(path: &Path, topic: &str) -> Vec<(u64, foxglove::messages::SceneUpdate)> {
+    let buf = std::fs::read(path).unwrap();
+    mcap::MessageStream::new(&buf)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == topic)
+        .map(|m| {
+            (
+                m.log_time,
+                foxglove::messages::SceneUpdate::decode(&m.data[..]).unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_replanning_flight_logs_its_learned_map_every_repair_and_the_truth_it_did_not_know() {
+    // The course maze with no map at all: it learns the maze and repairs its plan many times.
+    let (summary, dir) = fly_out(&["missions/maze.json", "--unknown-map"]);
+    let replans = summary["replans"].as_u64().unwrap() as usize;
+    assert!(replans >= 5, "{summary}");
+    let path = dir.path().join("run/flight.mcap");
+    let (topics, _) = read_mcap(&path);
+    for (topic, schema) in TOPICS.iter().chain(&DISCOVERY_TOPICS) {
+        let r = topics.get(*topic).unwrap_or_else(|| panic!("no {topic}"));
+        assert_eq!(&r.schema, schema, "{topic}");
+        assert!(r.times.windows(2).all(|w| w[0] <= w[1]), "{topic}");
+    }
+    // The map before take-off is its bounds alone; the truth it did not know is every block.
+    let mission = quadpilot::mission::load(common::root().join("missions/maze.json")).unwrap();
+    let map = scene(&topics["/map"]);
+    assert_eq!(map.entities.iter().map(|e| e.cubes.len()).sum::<usize>(), 0);
+    let truth = scene(&topics["/truth"]);
+    assert_eq!(topics["/truth"].times.len(), 1, "no dynamic block: once");
+    assert_eq!(truth.entities[0].cubes.len(), mission.world.blocks.len());
+    // One plan before take-off and one per repair; one replan-points update per repair, the
+    // last with every replan point.
+    assert_eq!(topics["/vehicle/plan"].times.len(), replans + 1);
+    assert_eq!(topics["/vehicle/replans"].times.len(), replans);
+    let points = scene(&topics["/vehicle/replans"]);
+    assert_eq!(points.entities[0].spheres.len(), replans);
+    // Each repair's plan starts where that repair's replan point is (the reference then),
+    // and every one is a different reference.
+    let plans = scenes(&path, "/vehicle/plan");
+    let marks = scenes(&path, "/vehicle/replans");
+    for (k, ((_, plan), (t_mark, mark))) in plans[1..].iter().zip(&marks).enumerate() {
+        let at = mark.entities[0].spheres[k].pose.as_ref().unwrap();
+        let at = at.position.as_ref().unwrap();
+        let reference = plan.entities[0]
+            .lines
+            .iter()
+            .find(|l| l.points.len() > 2 && l.thickness == 3.0)
+            .expect("a reference line");
+        let p0 = &reference.points[0];
+        let d = ((p0.x - at.x).powi(2) + (p0.y - at.y).powi(2) + (p0.z - at.z).powi(2)).sqrt();
+        assert!(
+            d < 1e-6,
+            "repair {k} at {t_mark}: starts {d} m from its replan point"
+        );
+    }
+    let firsts: std::collections::BTreeSet<String> = plans
+        .iter()
+        .map(|(_, p)| format!("{:?}", p.entities[0].lines.last().unwrap().points[1]))
+        .collect();
+    assert_eq!(firsts.len(), replans + 1, "every plan a new reference");
+    // The learned map: on change, never every tick (at most 5 Hz of flight time besides the
+    // repairs), growing to what it learned; every learned box touches a block of the truth.
+    let known = &topics["/vehicle/known_map"];
+    let sim = summary["sim_time_s"].as_f64().unwrap();
+    assert!(
+        known.times.len() >= replans,
+        "{} updates",
+        known.times.len()
+    );
+    assert!(
+        known.times.len() <= (sim / 0.2).ceil() as usize + replans + 1,
+        "{} learned-map updates over {sim} s",
+        known.times.len()
+    );
+    assert!(known.times.len() * 10 < ticks(&dir.path().join("run")));
+    let learned = &scene(known).entities[0].cubes;
+    assert!(learned.len() > 50, "{} learned boxes", learned.len());
+    let truth = mission.truth_world();
+    for c in learned {
+        let p = c.pose.as_ref().unwrap().position.as_ref().unwrap();
+        let s = c.size.as_ref().unwrap();
+        let b = quadpilot::world::Aabb {
+            min: nalgebra::Vector3::new(p.x - s.x / 2.0, p.y - s.y / 2.0, p.z - s.z / 2.0),
+            max: nalgebra::Vector3::new(p.x + s.x / 2.0, p.y + s.y / 2.0, p.z + s.z / 2.0),
+        };
+        let near = truth
+            .blocks
+            .iter()
+            .any(|t| t.distance(&((b.min + b.max) / 2.0)) <= (b.max - b.min).norm() / 2.0 + 0.05);
+        assert!(near, "a learned box {b:?} is nowhere near the truth");
+    }
+}
+
+#[test]
+fn a_dynamic_block_shows_on_the_truth_topic_when_it_appears() {
+    // A wall pops up across the route 1 s after take-off; the map is known otherwise.
+    let (summary, dir) = fly_out(&["tests/fixtures/unknown/popup.json"]);
+    assert!(summary["replans"].as_u64().unwrap() >= 1, "{summary}");
+    let path = dir.path().join("run/flight.mcap");
+    let truth = scenes(&path, "/truth");
+    assert_eq!(truth.len(), 2, "before the wall and when it appears");
+    let dynamic = |u: &foxglove::messages::SceneUpdate| {
+        u.entities
+            .iter()
+            .find(|e| e.id == "dynamic")
+            .map_or(0, |e| e.cubes.len())
+    };
+    assert_eq!(dynamic(&truth[0].1), 0);
+    assert_eq!(dynamic(&truth[1].1), 1);
+    let appeared = (truth[1].0 - truth[0].0) as f64 * 1e-9;
+    assert!(
+        (appeared - 1.0).abs() <= 0.011,
+        "appeared after {appeared} s"
+    );
+    // What the autopilot learned of it comes after it appeared.
+    let known = scenes(&path, "/vehicle/known_map");
+    assert!(!known.is_empty());
+    assert!(known[0].0 >= truth[1].0);
+}
+
 #[test]
 fn serve_view_speaks_foxglove_websocket_with_poses_at_30_hz_that_agree_with_the_gcs_link() {
     let py = python_with("websockets", "websockets");
@@ -224,7 +375,9 @@ fn serve_view_speaks_foxglove_websocket_with_poses_at_30_hz_that_agree_with_the_
 fn the_foxglove_layout_shows_only_topics_the_view_publishes() {
     let text = std::fs::read_to_string(common::root().join("docs/foxglove-layout.json")).unwrap();
     let v: Value = serde_json::from_str(&text).unwrap();
-    let known: Vec<&str> = TOPICS.iter().map(|t| t.0).collect();
+    let mut known: Vec<&str> = TOPICS.iter().map(|t| t.0).collect();
+    known.extend(DISCOVERY_TOPICS.iter().map(|t| t.0));
+    known.push(quadpilot::view::FENCE_TOPIC);
     let mut seen = 0;
     for (id, panel) in v["configById"].as_object().unwrap() {
         let mut topics: Vec<String> = panel["topics"]
@@ -252,8 +405,438 @@ fn the_foxglove_layout_shows_only_topics_the_view_publishes() {
     }
     assert!(seen >= 10, "{seen} topic references");
     let mut all = quadpilot::view::Topics::default().all();
+    all.extend(quadpilot::view::Topics::default().discovery());
+    all.push(quadpilot::view::FENCE_TOPIC.to_string());
     all.sort();
     let mut want: Vec<String> = known.iter().map(|s| s.to_string()).collect();
     want.sort();
     assert_eq!(all, want);
+}
+
+/// A minimal Foxglove WebSocket client over a plain TCP stream (RFC 6455, subprotocol
+/// `foxglove.sdk.v1`): enough to read serverInfo and the advertised channels, subscribe, and
+/// read binary message frames — or, as a hostile client, to subscribe and never read again.
+struct FoxgloveClient {
+    tcp: std::net::TcpStream,
+    buf: Vec<u8>,
+    /// topic → (channel id, schema name)
+    channels: BTreeMap<String, (u64, String)>,
+    server: Option<Value>,
+}
+
+/// A frame from the server: text (JSON) or binary.
+enum Frame {
+    Text(String),
+    Binary(Vec<u8>),
+    Closed,
+}
+
+impl FoxgloveClient {
+    /// Connect to `ws://HOST:PORT` and read until serverInfo and an advertise of every topic of
+    /// `want` (each within `timeout`).
+    fn connect(url: &str, want: &[&str], timeout: Duration) -> FoxgloveClient {
+        FoxgloveClient::connect_with(url, want, timeout, None)
+    }
+
+    /// [`FoxgloveClient::connect`] with the socket's receive buffer set to `rcvbuf` bytes (a
+    /// small one fills in moments when the client stops reading).
+    fn connect_with(
+        url: &str,
+        want: &[&str],
+        timeout: Duration,
+        rcvbuf: Option<usize>,
+    ) -> FoxgloveClient {
+        use std::io::Write;
+        let addr = url.trim_start_matches("ws://").trim_end_matches('/');
+        let sock =
+            socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None).unwrap();
+        if let Some(n) = rcvbuf {
+            sock.set_recv_buffer_size(n).unwrap();
+        }
+        let sa: std::net::SocketAddr = addr.parse().unwrap();
+        sock.connect(&sa.into()).unwrap();
+        let mut tcp: std::net::TcpStream = sock.into();
+        tcp.set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        write!(
+            tcp,
+            "GET / HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+             Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
+             Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
+        )
+        .unwrap();
+        let mut c = FoxgloveClient {
+            tcp,
+            buf: Vec::new(),
+            channels: BTreeMap::new(),
+            server: None,
+        };
+        let t0 = std::time::Instant::now();
+        let end = loop {
+            if let Some(i) = c.buf.windows(4).position(|w| w == b"\r\n\r\n") {
+                break i + 4;
+            }
+            assert!(t0.elapsed() < timeout, "no handshake answer");
+            c.fill();
+        };
+        let head = String::from_utf8_lossy(&c.buf[..end]).to_string();
+        assert!(head.starts_with("HTTP/1.1 101"), "{head}");
+        assert!(head.contains("foxglove.sdk.v1"), "{head}");
+        c.buf.drain(..end);
+        while c.server.is_none() || !want.iter().all(|t| c.channels.contains_key(*t)) {
+            assert!(
+                t0.elapsed() < timeout,
+                "serverInfo {:?}, advertised {:?}",
+                c.server.is_some(),
+                c.channels.keys()
+            );
+            if let Some(Frame::Text(t)) = c.frame() {
+                c.on_text(&t);
+            }
+        }
+        c
+    }
+
+    /// Read what the socket has (up to the read timeout).
+    fn fill(&mut self) -> bool {
+        use std::io::Read;
+        let mut chunk = [0u8; 65536];
+        match self.tcp.read(&mut chunk) {
+            Ok(0) => false,
+            Ok(n) => {
+                self.buf.extend_from_slice(&chunk[..n]);
+                true
+            }
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                true
+            }
+            Err(_) => false,
+        }
+    }
+
+    /// The next whole frame, `None` if none came within the read timeout.
+    fn frame(&mut self) -> Option<Frame> {
+        loop {
+            if let Some((op, payload, used)) = parse_frame(&self.buf) {
+                self.buf.drain(..used);
+                return Some(match op {
+                    1 => Frame::Text(String::from_utf8(payload).unwrap()),
+                    2 => Frame::Binary(payload),
+                    8 => Frame::Closed,
+                    _ => continue, // ping, pong
+                });
+            }
+            let before = self.buf.len();
+            if !self.fill() {
+                return Some(Frame::Closed);
+            }
+            if self.buf.len() == before {
+                return None;
+            }
+        }
+    }
+
+    fn on_text(&mut self, t: &str) {
+        let v: Value = serde_json::from_str(t).unwrap();
+        match v["op"].as_str() {
+            Some("serverInfo") => self.server = Some(v),
+            Some("advertise") => {
+                for ch in v["channels"].as_array().unwrap() {
+                    self.channels.insert(
+                        ch["topic"].as_str().unwrap().to_string(),
+                        (
+                            ch["id"].as_u64().unwrap(),
+                            ch["schemaName"].as_str().unwrap().to_string(),
+                        ),
+                    );
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Subscribe to `topics`, subscription ids 1, 2, … in order.
+    fn subscribe(&mut self, topics: &[&str]) {
+        let subs: Vec<Value> = topics
+            .iter()
+            .enumerate()
+            .map(|(i, t)| serde_json::json!({"id": i + 1, "channelId": self.channels[*t].0}))
+            .collect();
+        let msg = serde_json::json!({"op": "subscribe", "subscriptions": subs}).to_string();
+        self.send_text(&msg);
+    }
+
+    /// One masked text frame.
+    fn send_text(&mut self, text: &str) {
+        use std::io::Write;
+        let p = text.as_bytes();
+        let mut f = vec![0x81u8];
+        if p.len() < 126 {
+            f.push(0x80 | p.len() as u8);
+        } else {
+            f.push(0x80 | 126);
+            f.extend_from_slice(&(p.len() as u16).to_be_bytes());
+        }
+        let mask = [0x12u8, 0x34, 0x56, 0x78];
+        f.extend_from_slice(&mask);
+        f.extend(p.iter().enumerate().map(|(i, b)| b ^ mask[i % 4]));
+        self.tcp.write_all(&f).unwrap();
+    }
+}
+
+/// A whole unmasked server frame at the start of `b`: opcode, payload, bytes used.
+fn parse_frame(b: &[u8]) -> Option<(u8, Vec<u8>, usize)> {
+    if b.len() < 2 {
+        return None;
+    }
+    let op = b[0] & 0x0f;
+    let (len, head) = match b[1] & 0x7f {
+        126 if b.len() >= 4 => (u16::from_be_bytes([b[2], b[3]]) as usize, 4),
+        127 if b.len() >= 10 => (
+            u64::from_be_bytes(b[2..10].try_into().unwrap()) as usize,
+            10,
+        ),
+        126 | 127 => return None,
+        n => (n as usize, 2),
+    };
+    (b.len() >= head + len).then(|| (op, b[head..head + len].to_vec(), head + len))
+}
+
+/// A binary message frame (opcode 1): subscription id, log time, payload.
+fn message(frame: &[u8]) -> Option<(u32, u64, &[u8])> {
+    if frame.len() < 13 || frame[0] != 1 {
+        return None;
+    }
+    let sub = u32::from_le_bytes(frame[1..5].try_into().unwrap());
+    let ns = u64::from_le_bytes(frame[5..13].try_into().unwrap());
+    Some((sub, ns, &frame[13..]))
+}
+
+/// `fly MISSION --in-process --view=127.0.0.1:0 --json --out DIR` running, with the SDK's
+/// own log on (it says when a client's outbox is full), and its stderr.
+struct FlyView {
+    child: std::process::Child,
+    log: tempfile::NamedTempFile,
+}
+
+impl FlyView {
+    /// Start it (with `extra` options); it and the ws:// address it announced.
+    fn start(mission: &str, extra: &[&str], out: &Path) -> (FlyView, String) {
+        let log = tempfile::NamedTempFile::new().unwrap();
+        let child = common::bin()
+            .args([
+                "fly",
+                mission,
+                "--in-process",
+                "--view=127.0.0.1:0",
+                "--json",
+                "--out",
+            ])
+            .arg(out)
+            .args(extra)
+            .env("RUST_LOG", "warn,foxglove=info")
+            .stdout(std::process::Stdio::null())
+            .stderr(log.reopen().unwrap())
+            .spawn()
+            .unwrap();
+        let mut f = FlyView { child, log };
+        let t0 = std::time::Instant::now();
+        let url = loop {
+            let log = f.log();
+            if let Some(l) = log.lines().find(|l| l.contains("Foxglove view on ")) {
+                break l
+                    .split_whitespace()
+                    .find(|w| w.starts_with("ws://"))
+                    .unwrap_or_else(|| panic!("no ws:// address in {l:?}"))
+                    .to_string();
+            }
+            assert!(f.child.try_wait().unwrap().is_none(), "fly exited:\n{log}");
+            assert!(t0.elapsed() < Duration::from_secs(30), "no view:\n{log}");
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        (f, url)
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(self.log.path()).unwrap_or_default()
+    }
+
+    /// Wait for the exit (at most `timeout`); the exit code.
+    fn exit_code(&mut self, timeout: Duration) -> i32 {
+        let t0 = std::time::Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s.code().unwrap_or(-1);
+            }
+            assert!(t0.elapsed() < timeout, "fly did not end:\n{}", self.log());
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for FlyView {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The poses of `flight.mcap`: log time → ENU translation.
+fn mcap_poses(path: &Path) -> BTreeMap<u64, [f64; 3]> {
+    let buf = std::fs::read(path).unwrap();
+    mcap::MessageStream::new(&buf)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/vehicle/pose")
+        .map(|m| {
+            let tf = foxglove::messages::FrameTransform::decode(&m.data[..]).unwrap();
+            let t = tf.translation.unwrap();
+            (m.log_time, [t.x, t.y, t.z])
+        })
+        .collect()
+}
+
+#[test]
+fn fly_view_streams_poses_at_100_hz_of_simulated_time_that_are_the_logged_flight() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("maze");
+    let (mut p, url) = FlyView::start("missions/maze.json", &[], &out);
+    let mut c = FoxgloveClient::connect(&url, &[TOPICS[2].0, TOPICS[6].0], Duration::from_secs(10));
+    assert_eq!(c.server.as_ref().unwrap()["name"], "quadpilot fly");
+    assert_eq!(c.channels["/vehicle/pose"].1, "foxglove.FrameTransform");
+    c.subscribe(&["/vehicle/pose", "/vehicle/state"]);
+    // Every pose until the flight ends and the server closes the connection.
+    let (mut poses, mut states) = (Vec::new(), 0usize);
+    let t0 = std::time::Instant::now();
+    loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the view never closed"
+        );
+        match c.frame() {
+            Some(Frame::Binary(b)) => match message(&b) {
+                Some((1, ns, payload)) => {
+                    let tf = foxglove::messages::FrameTransform::decode(payload).unwrap();
+                    let t = tf.translation.unwrap();
+                    poses.push((ns, [t.x, t.y, t.z]));
+                }
+                Some((2, _, payload)) => {
+                    let v: Value = serde_json::from_slice(payload).unwrap();
+                    assert!(v["thrust_n"].as_f64().unwrap() > 0.0, "{v}");
+                    states += 1;
+                }
+                _ => {}
+            },
+            Some(Frame::Closed) => break,
+            _ => {}
+        }
+    }
+    assert_eq!(p.exit_code(Duration::from_secs(30)), 0, "{}", p.log());
+    assert!(poses.len() >= 300, "{} poses", poses.len());
+    assert!(states >= 300, "{states} telemetry messages");
+    // At the loop's rate in simulated time (one pose per 10 ms tick, none lost).
+    let span = (poses.last().unwrap().0 - poses[0].0) as f64 * 1e-9;
+    let hz = (poses.len() - 1) as f64 / span;
+    assert!(hz >= 30.0, "{hz:.1} Hz");
+    assert!((hz - 100.0).abs() <= 1.0, "{hz:.1} Hz: poses were dropped");
+    // Each is the pose `flight.mcap` logged at the same simulated time, exactly.
+    let logged = mcap_poses(&out.join("flight.mcap"));
+    for (ns, xyz) in &poses {
+        let want = logged
+            .get(ns)
+            .unwrap_or_else(|| panic!("no logged pose at {ns}"));
+        assert_eq!(xyz, want, "at {ns}");
+    }
+    // …and its last pose is where the flight ended.
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let end = summary["final_position_m"].as_array().unwrap();
+    let last = poses.last().unwrap().1;
+    for (got, want) in last.iter().zip(end) {
+        assert!(
+            (got - want.as_f64().unwrap()).abs() < 1e-9,
+            "{last:?} vs {end:?}"
+        );
+    }
+}
+
+#[test]
+fn a_client_that_never_reads_does_not_stall_the_flight() {
+    // The maze with no map (18 s, its learned map redrawn at 5 Hz: a heavy stream), first
+    // lockstep with no view: the reference figures.
+    let (code, lockstep) =
+        common::fly_json(&["missions/maze.json", "--in-process", "--unknown-map"]);
+    assert_eq!(code, 0, "{lockstep}");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("maze");
+    let (mut p, url) = FlyView::start("missions/maze.json", &["--unknown-map"], &out);
+    // Hostile: subscribes to every topic, then never reads again (its socket buffers fill, the
+    // server's queue for it fills).
+    let all: Vec<&str> = TOPICS.iter().map(|t| t.0).collect();
+    let mut hostile = FoxgloveClient::connect_with(&url, &all, Duration::from_secs(10), Some(4096));
+    hostile.subscribe(&all);
+    // A well-behaved client beside it still gets the poses.
+    let mut good = FoxgloveClient::connect(&url, &all[2..3], Duration::from_secs(10));
+    good.subscribe(&["/vehicle/pose"]);
+    let mut poses = Vec::new();
+    let t0 = std::time::Instant::now();
+    loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the view never closed"
+        );
+        match good.frame() {
+            Some(Frame::Binary(b)) => {
+                if let Some((1, ns, _)) = message(&b) {
+                    poses.push(ns);
+                }
+            }
+            Some(Frame::Closed) => break,
+            _ => {}
+        }
+    }
+    assert_eq!(p.exit_code(Duration::from_secs(30)), 0, "{}", p.log());
+    let log = p.log();
+    assert!(!log.contains("ticks dropped"), "{log}");
+    // The hostile client was attached and stalled its stream: the server said its outbox was
+    // full (and dropped its oldest messages) while the flight went on.
+    assert!(
+        log.contains("outbox for client"),
+        "the hostile client's outbox never filled:\n{log}"
+    );
+    let viewed: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    // The flight is the lockstep one, tick for tick: nothing stalled the loop or its time.
+    for k in [
+        "sim_time_s",
+        "rms_error_m",
+        "max_error_m",
+        "flown_path_m",
+        "min_clearance_m",
+        "ending",
+    ] {
+        assert_eq!(viewed[k], lockstep[k], "{k}");
+    }
+    // Paced, it kept to the wall clock.
+    let (wall, sim) = (
+        viewed["wall_time_s"].as_f64().unwrap(),
+        viewed["sim_time_s"].as_f64().unwrap(),
+    );
+    assert!(
+        wall <= sim * 1.05 + 0.5,
+        "{wall} s of wall time for {sim} s"
+    );
+    let span = (poses.last().unwrap() - poses[0]) as f64 * 1e-9;
+    let hz = (poses.len() - 1) as f64 / span;
+    assert!(
+        poses.len() >= 300 && hz >= 30.0,
+        "{} poses at {hz:.1} Hz",
+        poses.len()
+    );
+    drop(hostile);
 }

@@ -88,6 +88,8 @@ fn fly_viewed(a: &FlyArgs, live: Option<&crate::view::live::LiveView>) -> CliRes
     let prep = flight::prepare(&mission, &cfg)?;
     let feed = live.map(|v| crate::view::live::FlightFeed::start(v, &prep, &cfg.vehicle));
     cfg.observer = feed.as_ref().map(|f| f.observer());
+    // flight.mcap shows a replanning flight's learned map and repairs as they happened.
+    cfg.record_scene = a.out.is_some();
     // A single lockstep flight: its two threads on two CPUs (see `fly_prepared_with`).
     let flight = fly_prepared_with(&prep, &cfg, a, a.pin_cpus);
     if let Some(f) = feed {

@@ -62,6 +62,7 @@ mod thread;
 mod tuning;
 
 pub use failsafe::LINK_TIMEOUT;
+pub use navigator::StagePlan;
 pub use planning::{PlanJob, PlanOutcome};
 pub use thread::{spawn, CommanderHandle, CommanderThread, Envelope, LoopConfig};
 pub use tuning::Tuning;
@@ -340,6 +341,12 @@ pub struct Snapshot {
     pub mission: Vec<MissionStep>,
     /// The vehicle's latest battery report.
     pub battery: Option<crate::vehicle::Battery>,
+    /// For the live view: the last commanded collective thrust (N) and whether the controller
+    /// saturated, the plan of the stage flown now, and the geofence.
+    pub thrust_n: Option<f64>,
+    pub saturated: bool,
+    pub plan: Option<Arc<StagePlan>>,
+    pub fence: Arc<Fence>,
 }
 
 /// The commander state machine. See the module doc.
@@ -382,6 +389,8 @@ pub struct Commander {
     events: Vec<Event>,
     actions: Vec<Action>,
     reference: Option<FlatOutput>,
+    /// The last controller output's thrust (N) and saturation (telemetry only).
+    thrust: Option<(f64, bool)>,
     /// The vehicle's attitude gains as it last confirmed them.
     attitude_confirmed: Option<AttitudeGains>,
     /// The plan being made off the loop (see `planning.rs`), the jobs to hand out, the id of
@@ -446,6 +455,7 @@ impl Commander {
             events: Vec::new(),
             actions: Vec::new(),
             reference: None,
+            thrust: None,
             attitude_confirmed: None,
             planning: None,
             next_plan_id: 0,
@@ -862,8 +872,13 @@ impl Commander {
         }
 
         self.reference = reference;
+        self.thrust = None;
         let target = match (self.armed, reference) {
-            (true, Some(r)) => Some(self.ctrl.update(state, &r, dt).target),
+            (true, Some(r)) => {
+                let o = self.ctrl.update(state, &r, dt);
+                self.thrust = Some((o.thrust.0, o.saturated));
+                Some(o.target)
+            }
             (true, None) => {
                 self.ctrl.reset();
                 Some(AttitudeTarget::level(0.0, NormThrust(0.0)))
@@ -950,6 +965,13 @@ impl Commander {
             tuning: self.tuning,
             mission: self.mission.clone(),
             battery: self.battery,
+            thrust_n: self.thrust.map(|t| t.0),
+            saturated: self.thrust.is_some_and(|t| t.1),
+            plan: match &self.job {
+                Job::Stages(s) => s.first().map(|s| s.plan.clone()),
+                _ => None,
+            },
+            fence: self.fence.clone(),
         }
     }
 }

@@ -13,6 +13,7 @@
 pub mod metrics;
 pub mod prepare;
 pub mod replan;
+pub mod scene;
 pub mod track;
 
 pub use metrics::{metrics, path_clearance, Metrics};

@@ -109,6 +109,10 @@ pub struct Replanner {
     /// point (the highest known or learned block top under it, else the floor), m — as low as
     /// the vehicle goes without being judged in collision (touching down is left to a GCS).
     land_z: f64,
+    /// For the live view (`src/view/`, through `flight::scene`): bumped at every change of the
+    /// learned map or the plan, and the A* path and pruned waypoints of the plan flown now.
+    revision: u64,
+    route: (Vec<Vector3<f64>>, Vec<Vector3<f64>>),
 }
 
 impl Replanner {
@@ -150,6 +154,8 @@ impl Replanner {
             lost: None,
             lost_hold_s: sensor_lost_hold_s,
             land_z: m.world.bounds.min.z + inflation,
+            revision: 0,
+            route: (prep.dense_path.clone(), prep.waypoints.clone()),
         }
     }
 
@@ -203,6 +209,7 @@ impl Replanner {
         if learned.boxes.is_empty() {
             return;
         }
+        self.revision += 1;
         self.search.update(self.map.grid(), &learned.changed);
         if self.blocked_ahead(t, &learned.boxes) {
             self.replan(t);
@@ -216,6 +223,29 @@ impl Replanner {
         self.discovery.rays = self.map.rays;
         self.discovery.returns = self.map.returns;
         self.discovery
+    }
+
+    // ---- read by the live view (src/view/, through flight::scene) ----------------------------
+
+    /// Changes with every change of the learned map or the plan.
+    pub fn revision(&self) -> u64 {
+        self.revision
+    }
+
+    /// The obstacle boxes learned so far.
+    pub fn learned_boxes(&self) -> &[Aabb] {
+        self.map.learned_boxes()
+    }
+
+    /// The repairs so far.
+    pub fn replans(&self) -> &[Replan] {
+        &self.discovery.replans
+    }
+
+    /// The plan flown now: its A* path, pruned waypoints, trajectory and the flight time the
+    /// trajectory starts at.
+    pub fn current_plan(&self) -> (&[Vector3<f64>], &[Vector3<f64>], &Trajectory, f64) {
+        (&self.route.0, &self.route.1, &self.traj, self.t0)
     }
 
     // ---- private ---------------------------------------------------------------------------
@@ -323,6 +353,7 @@ impl Replanner {
         };
         self.traj = fitted.trajectory;
         self.t0 = t;
+        self.route = (dense, waypoints);
         self.discovery.reference_end = t + self.traj.duration();
         self.discovery.replans.push(Replan {
             t,

@@ -54,16 +54,38 @@ pub struct FlyConfig {
     pub objective: Objective,
     /// Watches each tick as it is flown (`fly --view`); `None`: nobody does.
     pub observer: Option<TickObserver>,
+    /// Keep a replanning flight's scene changes in [`Flight::scene`] (for `flight.mcap`).
+    pub record_scene: bool,
 }
 
-/// Something that watches each tick as it is flown (the live view, [`crate::view::live`]). It is
-/// called in the loop, once per tick, so it must only hand the tick on: no I/O, no blocking.
+/// Something that watches each tick as it is flown (the live view, [`crate::view::live`]), and
+/// if it asks, each change of what a replanning reference knows and flies
+/// ([`super::scene::SceneChange`]). It is called in the loop, so it must only hand things on:
+/// no I/O, no blocking.
 #[derive(Clone)]
-pub struct TickObserver(std::sync::Arc<dyn Fn(&Tick) + Send + Sync>);
+pub struct TickObserver {
+    tick: std::sync::Arc<dyn Fn(&Tick) + Send + Sync>,
+    scene: Option<SceneFn>,
+}
+
+/// What watches the scene changes.
+type SceneFn = std::sync::Arc<dyn Fn(&super::scene::SceneChange) + Send + Sync>;
 
 impl TickObserver {
     pub fn new(f: impl Fn(&Tick) + Send + Sync + 'static) -> Self {
-        TickObserver(std::sync::Arc::new(f))
+        TickObserver {
+            tick: std::sync::Arc::new(f),
+            scene: None,
+        }
+    }
+
+    /// Also watch the scene changes of a replanning flight.
+    pub fn with_scene(
+        mut self,
+        f: impl Fn(&super::scene::SceneChange) + Send + Sync + 'static,
+    ) -> Self {
+        self.scene = Some(std::sync::Arc::new(f));
+        self
     }
 }
 
@@ -98,6 +120,7 @@ impl Default for FlyConfig {
             profile_limits: None,
             objective: Objective::Jerk,
             observer: None,
+            record_scene: false,
         }
     }
 }
@@ -179,6 +202,9 @@ pub struct Flight {
     pub discovery: Option<super::replan::Discovery>,
     /// The position controller that flew it.
     pub controller: ControllerKind,
+    /// A replanning flight's scene changes (learned map, repairs), when
+    /// [`FlyConfig::record_scene`] asked for them.
+    pub scene: Vec<super::scene::SceneChange>,
 }
 
 impl Flight {
@@ -274,6 +300,11 @@ pub trait Reference {
     fn observe(&mut self, t: f64, state: &VehicleState, ranges: &[RangeReading]) {
         let _ = (t, state, ranges);
     }
+    /// What a reference that changes in flight knows and flies now, for the view; `None`: a
+    /// fixed trajectory.
+    fn picture(&self) -> Option<super::scene::Picture<'_>> {
+        None
+    }
 }
 
 impl Reference for Trajectory {
@@ -288,6 +319,18 @@ impl Reference for super::replan::Replanner {
     }
     fn observe(&mut self, t: f64, state: &VehicleState, ranges: &[RangeReading]) {
         super::replan::Replanner::observe(self, t, state, ranges)
+    }
+    fn picture(&self) -> Option<super::scene::Picture<'_>> {
+        let (dense, waypoints, trajectory, t0) = self.current_plan();
+        Some(super::scene::Picture {
+            revision: self.revision(),
+            learned: self.learned_boxes(),
+            replans: self.replans(),
+            dense,
+            waypoints,
+            trajectory,
+            t0,
+        })
     }
 }
 
@@ -324,6 +367,8 @@ pub fn track_with<R: Reference>(
 
     vehicle.arm()?;
     let mut ticks = Vec::with_capacity(4096);
+    let scene_observer = cfg.observer.as_ref().and_then(|o| o.scene.clone());
+    let mut scene = super::scene::SceneTracker::new(scene_observer.is_some(), cfg.record_scene);
     let mut t0 = None;
     let mut last_t = None;
     let ending = loop {
@@ -358,7 +403,7 @@ pub fn track_with<R: Reference>(
         };
         ticks.push(tick);
         if let Some(o) = &cfg.observer {
-            (o.0)(&tick);
+            (o.tick)(&tick);
         }
         let finite = state
             .position
@@ -368,7 +413,13 @@ pub fn track_with<R: Reference>(
         if !finite || (state.position - reference.pos).norm() > 5.0 {
             break Ending::Diverged;
         }
-        if let Some(e) = stop(&tick, traj) {
+        let ending = stop(&tick, traj);
+        if let Some(c) = scene.poll(traj.picture(), &tick, ending.is_some()) {
+            if let Some(f) = &scene_observer {
+                f(c);
+            }
+        }
+        if let Some(e) = ending {
             break e;
         }
     };
@@ -379,5 +430,6 @@ pub fn track_with<R: Reference>(
         wall_time_s: wall.elapsed().as_secs_f64(),
         discovery: None,
         controller: ctrl.kind(),
+        scene: scene.into_log(),
     })
 }

@@ -135,11 +135,11 @@ enum Key {
 }
 
 /// Learned obstacle cells.
-const LEARNED: RGBColor = RGBColor(236, 150, 40);
+pub(crate) const LEARNED: RGBColor = RGBColor(236, 150, 40);
 /// Outlines of the truth the autopilot did not know.
-const UNKNOWN: RGBColor = RGBColor(120, 30, 120);
+pub(crate) const UNKNOWN: RGBColor = RGBColor(120, 30, 120);
 /// Replan markers.
-const REPLAN: RGBColor = RGBColor(0, 150, 150);
+pub(crate) const REPLAN: RGBColor = RGBColor(0, 150, 150);
 
 fn scene_keys(scene: &MapScene) -> Vec<Key> {
     let mut keys = vec![

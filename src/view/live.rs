@@ -12,7 +12,10 @@
 //! [`Latch`] replays the latest map, plan, model and track to each client as it subscribes, so
 //! a late client sees the whole scene.
 
-use super::{arm_length, nanos, Latch, MapView, Plan, Sample, Topics, VehicleView};
+use super::{
+    arm_length, nanos, FenceView, Latch, MapView, Plan, Sample, Topics, TruthView, VehicleView,
+};
+use crate::flight::scene::SceneChange;
 use crate::flight::{Prepared, Tick, TickObserver};
 use crate::mission::Mission;
 use anyhow::Context as _;
@@ -33,6 +36,8 @@ pub const FEED_QUEUE: usize = 256;
 /// Messages the SDK queues per client before it drops the oldest (4 s of a 100 Hz flight's
 /// pose, setpoint and telemetry).
 pub const CLIENT_BACKLOG: usize = 1200;
+/// How long [`LiveView::stop`] waits for the clients' connections to close.
+pub const STOP_WAIT: Duration = Duration::from_secs(1);
 /// How often `serve --view` reads the commander's snapshot (100 Hz: every state at `--speedup
 /// 1`, and far above the 30 Hz a smooth view needs).
 pub const SNAPSHOT_PERIOD: Duration = Duration::from_millis(10);
@@ -99,6 +104,11 @@ impl LiveView {
         format!("ws://{host}:{}", self.port())
     }
 
+    /// The context the view's channels live in (another sink can be added to it).
+    pub fn context(&self) -> &Arc<Context> {
+        &self.ctx
+    }
+
     /// Clients connected now.
     pub fn clients(&self) -> usize {
         self.server.client_count()
@@ -122,9 +132,23 @@ impl LiveView {
         VehicleView::new(&self.ctx, topics, vehicle, self.latch.clone())
     }
 
-    /// Stop serving (clients are disconnected).
+    /// Stop serving (clients are disconnected), waiting at most [`STOP_WAIT`] for them: a
+    /// client that never reads keeps its connection's task blocked on a full socket, and must
+    /// not keep the command from ending.
     pub fn stop(self) {
-        self.server.stop().wait_blocking();
+        let shutdown = self.server.stop();
+        let (tx, rx) = mpsc::channel();
+        let waiter = std::thread::Builder::new()
+            .name("qp-view-stop".into())
+            .spawn(move || {
+                shutdown.wait_blocking();
+                let _ = tx.send(());
+            });
+        if waiter.is_ok() && rx.recv_timeout(STOP_WAIT).is_err() {
+            tracing::warn!(
+                "live view: a client did not disconnect within {STOP_WAIT:?} (not reading?); left behind"
+            );
+        }
     }
 }
 
@@ -144,24 +168,29 @@ fn known_map(m: &Mission) -> (crate::world::World, Vec<[f64; 3]>) {
 
 /// The plan of a prepared mission, before it is flown (the reference sampled every 20 ms).
 pub fn plan_of_prepared(prep: &Prepared) -> Plan {
-    let traj = &prep.trajectory;
-    let n = ((traj.duration() / 0.02).ceil() as usize).clamp(2, 20_000);
-    let items = Plan::items_of(&prep.mission);
     Plan {
         dense: prep.dense_path.clone(),
         waypoints: prep.waypoints.clone(),
-        trajectory: (0..=n)
-            .map(|i| traj.sample(traj.duration() * i as f64 / n as f64).pos)
-            .collect(),
-        items,
+        trajectory: super::sample_trajectory(&prep.trajectory),
+        items: Plan::items_of(&prep.mission),
         home: None,
     }
+}
+
+/// What the flight loop hands the view thread. A tick travels inline (the queue's slots are
+/// allocated once; boxing it would allocate in the loop every tick).
+#[allow(clippy::large_enum_variant)]
+enum Feed {
+    Tick(Tick),
+    /// A replanning flight's learned map or repair.
+    Scene(Box<SceneChange>),
+    End,
 }
 
 /// The live view of a flight flown in this process (`fly --view`): the observer the flight
 /// loop calls each tick, and the thread that turns ticks into messages.
 pub struct FlightFeed {
-    tx: mpsc::SyncSender<Option<Tick>>,
+    tx: mpsc::SyncSender<Feed>,
     dropped: Arc<AtomicU64>,
     thread: Option<JoinHandle<()>>,
 }
@@ -184,17 +213,33 @@ impl FlightFeed {
         let (world, colors) = known_map(&prep.mission);
         let ns0 = 0;
         view.map().log(&world, &colors, ns0);
+        let mut truth = TruthView::of_mission(&view.ctx, view.latch.clone(), &prep.mission);
+        if let Some(tv) = &mut truth {
+            tv.log_at(0.0, ns0);
+        }
         let mut v = view.vehicle(topics, vehicle);
+        if prep.mission.discovers() {
+            v.discovering();
+        }
         v.log_model(arm_length(vehicle), prep.mission.robot_radius, ns0);
         v.log_plan(&plan_of_prepared(prep), ns0);
-        let (tx, rx) = mpsc::sync_channel::<Option<Tick>>(FEED_QUEUE);
+        let (tx, rx) = mpsc::sync_channel::<Feed>(FEED_QUEUE);
         let thread = std::thread::Builder::new()
             .name("qp-view".into())
             .spawn(move || {
-                let mut last = None;
-                while let Ok(Some(tick)) = rx.recv() {
-                    v.log_sample(&Sample::of_tick(&tick));
-                    last = Some(tick);
+                let mut last: Option<Tick> = None;
+                loop {
+                    match rx.recv() {
+                        Ok(Feed::Tick(tick)) => {
+                            if let Some(tv) = &mut truth {
+                                tv.log_at(tick.t, nanos(tick.state.time.secs()));
+                            }
+                            v.log_sample(&Sample::of_tick(&tick));
+                            last = Some(tick);
+                        }
+                        Ok(Feed::Scene(c)) => v.log_scene(&c),
+                        Ok(Feed::End) | Err(_) => break,
+                    }
                 }
                 if let Some(t) = last {
                     v.log_track(t.position(), nanos(t.state.time.secs()));
@@ -208,13 +253,19 @@ impl FlightFeed {
         }
     }
 
-    /// What the flight loop calls each tick: queue a copy, or drop it if the queue is full.
+    /// What the flight loop calls each tick (and at each scene change of a replanning flight):
+    /// queue a copy, or drop it if the queue is full.
     pub fn observer(&self) -> TickObserver {
-        let tx = self.tx.clone();
-        let dropped = self.dropped.clone();
+        let (tx, scene_tx) = (self.tx.clone(), self.tx.clone());
+        let (dropped, scene_dropped) = (self.dropped.clone(), self.dropped.clone());
         TickObserver::new(move |tick: &Tick| {
-            if tx.try_send(Some(*tick)).is_err() {
+            if tx.try_send(Feed::Tick(*tick)).is_err() {
                 dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .with_scene(move |c: &SceneChange| {
+            if scene_tx.try_send(Feed::Scene(Box::new(c.clone()))).is_err() {
+                scene_dropped.fetch_add(1, Ordering::Relaxed);
             }
         })
     }
@@ -226,7 +277,7 @@ impl FlightFeed {
 
     /// Log what is queued and the final track, then end the thread.
     pub fn finish(mut self) -> u64 {
-        let _ = self.tx.send(None);
+        let _ = self.tx.send(Feed::End);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
@@ -251,27 +302,40 @@ impl SnapshotFeed {
     ) -> SnapshotFeed {
         let (world, colors) = known_map(mission);
         view.map().log(&world, &colors, 0);
+        let bounds = world.bounds;
         let mut v = view.vehicle(Topics::default(), vehicle);
         v.log_model(arm_length(vehicle), mission.robot_radius, 0);
+        let fence = FenceView::new(&view.ctx, view.latch.clone());
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let thread = std::thread::Builder::new()
             .name("qp-view".into())
             .spawn(move || {
                 let mut last_time = None;
+                let mut shown = ShownPlan::default();
+                let mut last_fence: Option<Arc<crate::fence::Fence>> = None;
                 while !flag.load(Ordering::Relaxed) {
                     let snap = handle.snapshot();
                     if let Some(state) = snap.state {
                         let t = state.time.secs();
-                        v.log_plan(&plan_of_snapshot(&snap), nanos(t));
+                        if let Some(plan) = shown.changed(&snap) {
+                            v.log_plan(&plan, nanos(t));
+                        }
+                        if last_fence
+                            .as_ref()
+                            .is_none_or(|f| !Arc::ptr_eq(f, &snap.fence))
+                        {
+                            fence.log(&snap.fence, &bounds, nanos(t));
+                            last_fence = Some(snap.fence.clone());
+                        }
                         if last_time != Some(state.time.micros()) {
                             last_time = Some(state.time.micros());
                             v.log_sample(&Sample {
                                 time: t,
                                 state,
                                 reference: snap.reference,
-                                thrust: None,
-                                saturated: false,
+                                thrust: snap.thrust_n,
+                                saturated: snap.saturated,
                                 battery: snap.battery,
                                 armed: snap.armed,
                                 mode: mode_name(snap.mode),
@@ -314,11 +378,54 @@ fn mode_name(m: crate::commander::FlightMode) -> &'static str {
     }
 }
 
-/// The plan `serve` shows: home and the onboard mission's positioned items.
-fn plan_of_snapshot(s: &crate::commander::Snapshot) -> Plan {
+/// The plan `serve` shows: home, the onboard mission's positioned items, and the stage flown
+/// now (its A* path, pruned waypoints and trajectory), rebuilt only when one of them changes.
+#[derive(Default)]
+struct ShownPlan {
+    stage: Option<Arc<crate::commander::StagePlan>>,
+    items: Vec<(String, Vector3<f64>)>,
+    home: Option<Vector3<f64>>,
+    shown: bool,
+}
+
+impl ShownPlan {
+    /// The plan to log, if the snapshot's differs from the one shown.
+    fn changed(&mut self, s: &crate::commander::Snapshot) -> Option<Plan> {
+        let items = mission_items(s);
+        let same_stage = match (&self.stage, &s.plan) {
+            (Some(a), Some(b)) => Arc::ptr_eq(a, b),
+            (None, None) => true,
+            _ => false,
+        };
+        if self.shown && same_stage && self.items == items && self.home == Some(s.home) {
+            return None;
+        }
+        self.shown = true;
+        self.stage = s.plan.clone();
+        self.items = items.clone();
+        self.home = Some(s.home);
+        let (dense, waypoints, trajectory) = match &s.plan {
+            Some(p) => (
+                p.dense.clone(),
+                p.waypoints.clone(),
+                super::sample_trajectory(&p.trajectory),
+            ),
+            None => Default::default(),
+        };
+        Some(Plan {
+            dense,
+            waypoints,
+            trajectory,
+            items,
+            home: Some(s.home),
+        })
+    }
+}
+
+/// The onboard mission's positioned items, labelled by sequence number.
+fn mission_items(s: &crate::commander::Snapshot) -> Vec<(String, Vector3<f64>)> {
     use crate::commander::NavItem;
-    let items = s
-        .mission
+    s.mission
         .iter()
         .filter_map(|st| {
             let p: Option<Vector3<f64>> = match &st.item {
@@ -328,10 +435,5 @@ fn plan_of_snapshot(s: &crate::commander::Snapshot) -> Plan {
             };
             p.map(|p| (format!("item {}", st.seq), p))
         })
-        .collect();
-    Plan {
-        items,
-        home: Some(s.home),
-        ..Plan::default()
-    }
+        .collect()
 }

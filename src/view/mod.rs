@@ -21,6 +21,17 @@
 //! | `{p}/setpoint` | `foxglove.SceneUpdate` | the current reference position and velocity, every tick |
 //! | `{p}/state` | JSON (`quadpilot.VehicleTelemetry`) | time series for plots: position vs reference, tracking error, thrust vs limit, rotor speeds, battery, mode |
 //!
+//! Under `serve`, `{p}/plan` is the stage the navigator flies now (its A* path, pruned waypoints
+//! and reference; a climb or a descent has only a reference) with home and the mission items,
+//! and `/fence` (shared) draws the geofence a GCS uploaded, on change.
+//!
+//! A flight that discovers its map (`fly --unknown-map`, `unknown_blocks`, `dynamic_blocks`)
+//! also has, on change: `{p}/known_map` (what the autopilot learned in flight, one cube per
+//! learned box, at most 5 Hz and at every repair: [`crate::flight::scene`]), `{p}/replans`
+//! (where each repair started) and a new `{p}/plan` at every repair (its A* path, waypoints and
+//! the new reference); and `/truth` (shared): the truth's blocks the autopilot did not know at
+//! take-off, fixed and dynamic (those present now), which only the view and the plots see.
+//!
 //! Frames: `world` is the map's ENU frame (z up, as Foxglove's 3D panel expects), the vehicle's
 //! frame is its prefix without the leading slash (`vehicle`). Log times are the flight's
 //! simulated time (the vehicle's clock, nanoseconds), never the wall clock.
@@ -49,6 +60,10 @@ use std::sync::{Arc, Mutex};
 pub const WORLD_FRAME: &str = "world";
 /// The shared map topic (one map for every vehicle of a run).
 pub const MAP_TOPIC: &str = "/map";
+/// The shared topic of the truth the autopilot did not know (a discovering flight's).
+pub const TRUTH_TOPIC: &str = "/truth";
+/// The shared topic of the geofence (`serve`: the zones a GCS uploaded).
+pub const FENCE_TOPIC: &str = "/fence";
 /// The prefix of a single vehicle's topics.
 pub const DEFAULT_PREFIX: &str = "/vehicle";
 /// How often the flown track is published, in ticks of the 100 Hz loop (5 Hz).
@@ -105,6 +120,16 @@ impl Topics {
     }
     pub fn state(&self) -> String {
         self.topic("state")
+    }
+    pub fn known_map(&self) -> String {
+        self.topic("known_map")
+    }
+    pub fn replans(&self) -> String {
+        self.topic("replans")
+    }
+    /// The topics a flight that discovers its map adds to [`Topics::all`].
+    pub fn discovery(&self) -> Vec<String> {
+        vec![TRUTH_TOPIC.to_string(), self.known_map(), self.replans()]
     }
     /// Every topic of this vehicle, and the shared map's.
     pub fn all(&self) -> Vec<String> {
@@ -278,6 +303,192 @@ fn box_edges(b: &Aabb, rgb: [f64; 3], a: f64) -> LinePrimitive {
     }
 }
 
+/// `/truth`: the blocks of the truth the autopilot did not know at take-off (fixed: `unknown`)
+/// and the dynamic blocks present now, translucent, in the colour of the plots' outlines.
+pub fn truth_update(unknown: &[Aabb], dynamic: &[Aabb], ns: u64) -> SceneUpdate {
+    let rgb = plot_rgb(crate::report::map::UNKNOWN);
+    let cubes = |bs: &[Aabb], a: f64| -> Vec<CubePrimitive> {
+        bs.iter()
+            .map(|b| CubePrimitive {
+                pose: at(&((b.min + b.max) / 2.0)),
+                size: v3(&(b.max - b.min)),
+                color: rgba(rgb, a),
+            })
+            .collect()
+    };
+    let mut fixed = entity(WORLD_FRAME, "unknown", ns);
+    fixed.cubes = cubes(unknown, 0.25);
+    fixed.lines = unknown.iter().map(|b| box_edges(b, rgb, 0.9)).collect();
+    let mut dynamic_e = entity(WORLD_FRAME, "dynamic", ns);
+    dynamic_e.cubes = cubes(dynamic, 0.35);
+    dynamic_e.lines = dynamic.iter().map(|b| box_edges(b, rgb, 0.9)).collect();
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![fixed, dynamic_e],
+    }
+}
+
+/// `{p}/known_map`: every box the autopilot learned in flight, one cube each, in the plots'
+/// colour for learned cells.
+pub fn known_map_update(learned: &[Aabb], ns: u64) -> SceneUpdate {
+    let rgb = plot_rgb(crate::report::map::LEARNED);
+    let mut e = entity(WORLD_FRAME, "known_map", ns);
+    e.cubes = learned
+        .iter()
+        .map(|b| CubePrimitive {
+            pose: at(&((b.min + b.max) / 2.0)),
+            size: v3(&(b.max - b.min)),
+            color: rgba(rgb, 0.6),
+        })
+        .collect();
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![e],
+    }
+}
+
+/// `{p}/replans`: where each repair of the plan started, numbered.
+pub fn replans_update(points: &[Vector3<f64>], ns: u64) -> SceneUpdate {
+    let rgb = plot_rgb(crate::report::map::REPLAN);
+    let mut e = entity(WORLD_FRAME, "replans", ns);
+    for (k, p) in points.iter().enumerate() {
+        e.spheres.push(sphere(p, 0.1, rgb, 0.9));
+        e.texts.push(label(p, &format!("replan {}", k + 1)));
+    }
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![e],
+    }
+}
+
+/// The truth a discovering flight did not know at take-off: its fixed blocks and its dynamic
+/// blocks, logged on `/truth` at the start and whenever a dynamic block appears or goes.
+pub struct TruthView {
+    chan: Chan<SceneUpdate>,
+    latch: Arc<Latch>,
+    unknown: Vec<Aabb>,
+    dynamic: Vec<crate::mission::DynamicBlock>,
+    /// Which dynamic blocks were present at the last log (`None`: nothing logged yet).
+    present: Option<Vec<bool>>,
+}
+
+impl TruthView {
+    /// The truth of `m` (`None`: the mission does not discover its map).
+    pub fn of_mission(
+        ctx: &Arc<Context>,
+        latch: Arc<Latch>,
+        m: &crate::mission::Mission,
+    ) -> Option<Self> {
+        if !m.discovers() {
+            return None;
+        }
+        let known = m.known_world();
+        let unknown = m
+            .truth_world()
+            .blocks
+            .into_iter()
+            .filter(|b| !known.blocks.contains(b))
+            .collect();
+        Some(TruthView {
+            chan: Chan::new(ctx, TRUTH_TOPIC.to_string()),
+            latch,
+            unknown,
+            dynamic: m.dynamic_blocks.clone(),
+            present: None,
+        })
+    }
+
+    /// At flight time `t` (log time `ns`): log the truth if it changed since the last log.
+    pub fn log_at(&mut self, t: f64, ns: u64) {
+        let now: Vec<bool> = self.dynamic.iter().map(|d| d.present(t)).collect();
+        if self.present.as_ref() == Some(&now) {
+            return;
+        }
+        let dynamic: Vec<Aabb> = self
+            .dynamic
+            .iter()
+            .zip(&now)
+            .filter(|(_, &p)| p)
+            .map(|(d, _)| d.block)
+            .collect();
+        self.chan
+            .latched(&self.latch, &truth_update(&self.unknown, &dynamic, ns), ns);
+        self.present = Some(now);
+    }
+}
+
+/// `/fence`: each zone from the floor to the ceiling of `bounds` (fences do not limit
+/// altitude), inclusion zones green, exclusion zones red: a polygon as its outline at floor and
+/// ceiling with its vertical edges, a circle as a translucent cylinder. An empty fence is an
+/// update with no zones (it clears the last one).
+pub fn fence_update(fence: &crate::fence::Fence, bounds: &Aabb, ns: u64) -> SceneUpdate {
+    use crate::fence::{Shape, ZoneKind};
+    use crate::report::plot;
+    let (z0, z1) = (bounds.min.z, bounds.max.z);
+    let mut e = entity(WORLD_FRAME, "fence", ns);
+    for zone in &fence.zones {
+        let rgb = plot_rgb(match zone.kind {
+            ZoneKind::Inclusion => plot::GREEN,
+            ZoneKind::Exclusion => plot::RED,
+        });
+        match &zone.shape {
+            Shape::Polygon(vs) => {
+                let mut points = Vec::new();
+                for (i, a) in vs.iter().enumerate() {
+                    let b = vs[(i + 1) % vs.len()];
+                    for z in [z0, z1] {
+                        points.push(p3(&Vector3::new(a[0], a[1], z)));
+                        points.push(p3(&Vector3::new(b[0], b[1], z)));
+                    }
+                    points.push(p3(&Vector3::new(a[0], a[1], z0)));
+                    points.push(p3(&Vector3::new(a[0], a[1], z1)));
+                }
+                e.lines.push(LinePrimitive {
+                    r#type: line_primitive::Type::LineList as i32,
+                    pose: at(&Vector3::zeros()),
+                    thickness: 2.0,
+                    scale_invariant: true,
+                    points,
+                    color: rgba(rgb, 0.9),
+                    ..Default::default()
+                });
+            }
+            Shape::Circle { center, radius } => {
+                e.cylinders.push(CylinderPrimitive {
+                    pose: at(&Vector3::new(center[0], center[1], (z0 + z1) / 2.0)),
+                    size: v3(&Vector3::new(2.0 * radius, 2.0 * radius, z1 - z0)),
+                    bottom_scale: 1.0,
+                    top_scale: 1.0,
+                    color: rgba(rgb, 0.2),
+                });
+            }
+        }
+    }
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![e],
+    }
+}
+
+/// The geofence's channel (`/fence`), latched.
+pub struct FenceView {
+    chan: Chan<SceneUpdate>,
+    latch: Arc<Latch>,
+}
+
+impl FenceView {
+    pub fn new(ctx: &Arc<Context>, latch: Arc<Latch>) -> Self {
+        FenceView {
+            chan: Chan::new(ctx, FENCE_TOPIC.to_string()),
+            latch,
+        }
+    }
+    pub fn log(&self, fence: &crate::fence::Fence, bounds: &Aabb, ns: u64) {
+        self.chan
+            .latched(&self.latch, &fence_update(fence, bounds, ns), ns);
+    }
+}
+
 /// What a vehicle set out to fly: the layers of `{p}/plan`.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Plan {
@@ -321,6 +532,22 @@ impl Plan {
             trajectory: scene.trajectory,
             items,
             home: None,
+        }
+    }
+
+    /// The plan after a repair: its A* path, waypoints and new trajectory (sampled every 20 ms),
+    /// with `items` and `home` as before.
+    pub fn of_repair(
+        r: &crate::flight::scene::Repair,
+        items: Vec<(String, Vector3<f64>)>,
+        home: Option<Vector3<f64>>,
+    ) -> Plan {
+        Plan {
+            dense: r.dense.clone(),
+            waypoints: r.waypoints.clone(),
+            trajectory: sample_trajectory(&r.trajectory),
+            items,
+            home,
         }
     }
 
@@ -606,6 +833,9 @@ pub struct VehicleView {
     stride: usize,
     samples: usize,
     last_plan: Option<Plan>,
+    /// A discovering flight's `known_map` and `replans` (see [`VehicleView::discovering`]).
+    discovery: Option<(Chan<SceneUpdate>, Chan<SceneUpdate>)>,
+    ctx: Arc<Context>,
 }
 
 impl VehicleView {
@@ -630,6 +860,38 @@ impl VehicleView {
             stride: 1,
             samples: 0,
             last_plan: None,
+            discovery: None,
+            ctx: ctx.clone(),
+        }
+    }
+
+    /// Add the topics of a flight that discovers its map (`known_map`, `replans`).
+    pub fn discovering(&mut self) {
+        if self.discovery.is_none() {
+            self.discovery = Some((
+                Chan::new(&self.ctx, self.topics.known_map()),
+                Chan::new(&self.ctx, self.topics.replans()),
+            ));
+        }
+    }
+
+    /// Log a change of what a replanning flight knows and flies: the learned map, and after a
+    /// repair the new plan and the replan points (all latched).
+    pub fn log_scene(&mut self, c: &crate::flight::scene::SceneChange) {
+        self.discovering();
+        let ns = nanos(c.time);
+        let Some((known, replans)) = &self.discovery else {
+            return;
+        };
+        known.latched(&self.latch, &known_map_update(&c.learned, ns), ns);
+        if let Some(r) = &c.repair {
+            replans.latched(&self.latch, &replans_update(&c.replans, ns), ns);
+            let (items, home) = self
+                .last_plan
+                .as_ref()
+                .map_or((Vec::new(), None), |p| (p.items.clone(), p.home));
+            let plan = Plan::of_repair(r, items, home);
+            self.log_plan(&plan, ns);
         }
     }
 
@@ -787,6 +1049,14 @@ impl VehicleView {
             ns,
         );
     }
+}
+
+/// `traj` sampled every 20 ms (at most 20 000 samples), as the plots sample it.
+pub fn sample_trajectory(traj: &crate::trajectory::Trajectory) -> Vec<Vector3<f64>> {
+    let n = ((traj.duration() / 0.02).ceil() as usize).clamp(2, 20_000);
+    (0..=n)
+        .map(|i| traj.sample(traj.duration() * i as f64 / n as f64).pos)
+        .collect()
 }
 
 /// The arm length the model is drawn with: the vehicle's, else a Crazyflie's.

@@ -6,6 +6,9 @@ subscribe with BLOCKS cubes; while the vehicle takes off (armed and commanded ov
 vehicle poses come at >= 30 Hz (wall clock) with non-decreasing log times, and every
 LOCAL_POSITION_NED the GCS receives lies within 1 cm of the pose track (the poses are ENU, as
 wire/src/frames.rs defines the conversion: east = NED y, north = NED x, up = -NED z).
+A fence uploaded over MAVLink shows on /fence; the telemetry carries the commanded thrust
+(within the vehicle's limit), rotor speeds and the mode; and once MISSION_START has the
+navigator fly, /vehicle/plan carries the stage's A* path, its pruned waypoints and reference.
 
 Usage: foxglove_live.py WS_URL GCS_URL BLOCKS"""
 import base64
@@ -19,6 +22,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from websockets.sync.client import connect as ws_connect
 
 from gcs_common import armed, check, command, connect, done, mavlink, recv, set_param
+from mission_items import item, upload
 
 # The SDK (0.30) speaks foxglove.sdk.v1 (inline schemas, the wire format of the older
 # foxglove.websocket.v1) and foxglove.sdk.v1.1; it refuses foxglove.websocket.v1 with HTTP 400.
@@ -31,6 +35,7 @@ TOPICS = {
     "/vehicle/track": "foxglove.SceneUpdate",
     "/vehicle/setpoint": "foxglove.SceneUpdate",
     "/vehicle/state": "quadpilot.VehicleTelemetry",
+    "/fence": "foxglove.SceneUpdate",
 }
 
 
@@ -88,10 +93,10 @@ def watch(ws, gcs_url, blocks):
     FrameTransform = message_class(channels["/vehicle/pose"])
     SceneUpdate = message_class(channels["/map"])
 
-    subs = {1: "/vehicle/pose", 2: "/map", 3: "/vehicle/state"}
+    subs = {1: "/vehicle/pose", 2: "/map", 3: "/vehicle/state", 4: "/vehicle/plan", 5: "/fence"}
     ws.send(json.dumps({"op": "subscribe", "subscriptions": [
         {"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()]}))
-    poses, maps, states = [], [], []
+    poses, maps, states, plans, fences = [], [], [], [], []
     stop = threading.Event()
 
     def reader():
@@ -113,6 +118,10 @@ def watch(ws, gcs_url, blocks):
                 maps.append(SceneUpdate.FromString(payload))
             elif subs.get(sub) == "/vehicle/state":
                 states.append(json.loads(payload))
+            elif subs.get(sub) == "/vehicle/plan":
+                plans.append(SceneUpdate.FromString(payload))
+            elif subs.get(sub) == "/fence":
+                fences.append(SceneUpdate.FromString(payload))
 
     th = threading.Thread(target=reader, daemon=True)
     th.start()
@@ -124,6 +133,20 @@ def watch(ws, gcs_url, blocks):
     check(poses[0][3] == "world" and poses[0][4] == "vehicle", f"frames {poses[0][3:]}")
 
     m, _ = connect(gcs_url)
+    # A fence: an exclusion circle in a corner of the map, out of the way; it shows on /fence.
+    wait_until(lambda: fences, 10, "fence on subscribe")
+    fenced = item(0, mavlink.MAV_FRAME_LOCAL_ENU, mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+                  9.5, 0.5, p1=0.3)
+    ack = upload(m, [fenced], mavlink.MAV_MISSION_TYPE_FENCE)
+    check(ack.type == mavlink.MAV_MISSION_ACCEPTED, f"fence upload: {ack.type}")
+
+    def circles():
+        return [c for e in fences[-1].entities for c in e.cylinders]
+    wait_until(lambda: len(circles()) == 1, 10, "the uploaded fence on /fence")
+    c = circles()[0]
+    check(abs(c.size.x - 0.6) < 1e-6, f"fence circle {c.size.x} m across, uploaded 0.6")
+    fig["fence_updates"] = len(fences)
+
     set_param(m, "COM_DISARM_PRFLT", 0.0)
     command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1])
     recv(m, ["HEARTBEAT"], 5, cond=armed)
@@ -137,6 +160,34 @@ def watch(ws, gcs_url, blocks):
         p = recv(m, ["LOCAL_POSITION_NED"], 5)
         lps.append((time.time(), (p.x, p.y, p.z)))
     time.sleep(0.3)  # the poses that bracket the last LOCAL_POSITION_NED are on their way
+    climbing = [s for s in states if s["armed"] and s["thrust_n"] is not None]
+    check(climbing, "no telemetry with a commanded thrust")
+    check(all(0 < s["thrust_n"] <= s["thrust_limit_n"] * (1 + 1e-9) for s in climbing),
+          "a thrust outside (0, limit]")
+    check(all(r > 0 for r in climbing[-1]["rotor_speeds"]),
+          f"rotor speeds {climbing[-1]['rotor_speeds']} while flying")
+    fig["thrust_n"] = round(climbing[-1]["thrust_n"], 4)
+    fig["thrust_limit_n"] = climbing[-1]["thrust_limit_n"]
+    fig["rotor_speeds"] = [round(r, 1) for r in climbing[-1]["rotor_speeds"]]
+    # The climb's plan: a reference (no A* for a vertical climb).
+    check(any(len(e.lines) >= 1 for p in plans for e in p.entities), "no climb reference")
+
+    after_climb = states[-1]
+    # The onboard mission: its fly stage's A* path, pruned waypoints and reference on the plan.
+    command(m, mavlink.MAV_CMD_MISSION_START, [0, 0], timeout=30)
+
+    def planned():
+        for p in plans:
+            for e in p.entities:
+                dense = [ln for ln in e.lines if ln.thickness == 2.0 and len(ln.points) >= 2]
+                ref = [ln for ln in e.lines if ln.thickness == 3.0 and len(ln.points) >= 2]
+                wps = [s for s in e.spheres if abs(s.size.x - 0.06) < 1e-9]
+                if dense and ref and len(wps) >= 2:
+                    return len(dense[0].points), len(wps), len(ref[0].points)
+        return None
+    wait_until(lambda: planned() is not None, 30, "an A* path on /vehicle/plan after MISSION_START")
+    fig["mission_plan"] = dict(zip(["astar_points", "waypoints", "reference_points"], planned()))
+    wait_until(lambda: states[-1]["mode"] == "mission", 10, "mode mission in the telemetry")
     stop.set()
     th.join()
 
@@ -159,8 +210,8 @@ def watch(ws, gcs_url, blocks):
     check(worst <= 0.01, f"a LOCAL_POSITION_NED is {worst * 100:.2f} cm off the pose track")
     climbed = poses[-1][2][2] - poses[0][2][2]
     check(climbed >= 0.9, f"the poses climbed {climbed:.2f} m")
-    check(states[-1]["armed"] and states[-1]["mode"] in ("takeoff", "loiter"),
-          f"telemetry says {states[-1]['mode']}, armed {states[-1]['armed']}")
+    check(after_climb["armed"] and after_climb["mode"] in ("takeoff", "loiter"),
+          f"telemetry says {after_climb['mode']}, armed {after_climb['armed']}")
     done(fig)
 
 

@@ -161,11 +161,24 @@ impl Job {
     }
 }
 
+/// What the live view draws of a stage (`serve --view`, `src/view/live.rs`): its A* path and
+/// pruned waypoints (empty for a stage not planned by A*: a climb, a descent) and its
+/// trajectory; built once with the stage and shared with the telemetry snapshot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StagePlan {
+    pub kind: &'static str,
+    pub dense: Vec<Vector3<f64>>,
+    pub waypoints: Vec<Vector3<f64>>,
+    pub trajectory: Trajectory,
+}
+
 /// A trajectory being flown, with the mission items it reaches and the heading it keeps.
 #[derive(Debug, Clone)]
 pub(super) struct Stage {
     pub kind: StageKind,
     pub traj: Trajectory,
+    /// For the live view (see [`StagePlan`]).
+    pub plan: std::sync::Arc<StagePlan>,
     /// Sim time the stage started (set when it becomes active).
     pub t0: Option<f64>,
     /// The mission items reached in this stage, in order.
@@ -237,9 +250,20 @@ impl Mark {
 
 impl Stage {
     pub fn new(kind: StageKind, traj: Trajectory) -> Self {
+        let plan = std::sync::Arc::new(StagePlan {
+            kind: match kind {
+                StageKind::Climb => "climb",
+                StageKind::Fly => "fly",
+                StageKind::Descend => "descend",
+            },
+            dense: Vec::new(),
+            waypoints: Vec::new(),
+            trajectory: traj.clone(),
+        });
         Stage {
             kind,
             traj,
+            plan,
             t0: None,
             marks: Vec::new(),
             hold_s: 0.0,
@@ -438,6 +462,8 @@ impl NavContext<'_> {
         };
         let times = leg_times(&traj, legs);
         let mut st = Stage::new(StageKind::Fly, traj);
+        let view = std::sync::Arc::make_mut(&mut st.plan);
+        (view.dense, view.waypoints) = (route.dense_path.clone(), route.waypoints.clone());
         let mut begin = 0.0;
         for (leg, &t) in legs.iter().zip(&times) {
             if let Some(seq) = leg.seq {
