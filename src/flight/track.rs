@@ -79,6 +79,11 @@ impl TickObserver {
         }
     }
 
+    /// Hand it a tick (what the loop does each tick).
+    pub fn observe(&self, tick: &Tick) {
+        (self.tick)(tick)
+    }
+
     /// Also watch the scene changes of a replanning flight.
     pub fn with_scene(
         mut self,
@@ -403,7 +408,7 @@ pub fn track_with<R: Reference>(
         };
         ticks.push(tick);
         if let Some(o) = &cfg.observer {
-            (o.tick)(&tick);
+            o.observe(&tick);
         }
         let finite = state
             .position

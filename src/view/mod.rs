@@ -958,7 +958,7 @@ impl VehicleView {
 
     /// Log one sample: the pose, the setpoint and the telemetry, and every [`TRACK_EVERY`]
     /// samples the track. With nobody listening (no sink on a channel), that channel's message
-    /// is not even built; the track is kept regardless, for a client that comes later.
+    /// is not even built; the track's points are kept regardless, for a client that comes later.
     pub fn log_sample(&mut self, s: &Sample) {
         let ns = nanos(s.time);
         self.samples += 1;
@@ -1022,7 +1022,9 @@ impl VehicleView {
         if self.state.has_sinks() {
             self.state.log(&Telemetry::of(s, self.thrust_limit_n), ns);
         }
-        if (self.samples - 1).is_multiple_of(TRACK_EVERY) {
+        // Nobody listening: the track is kept but not drawn (a client that subscribes gets the
+        // whole of it within a TRACK_EVERY).
+        if (self.samples - 1).is_multiple_of(TRACK_EVERY) && self.track.has_sinks() {
             self.log_track(s.state.position, ns);
         }
     }
