@@ -6,8 +6,9 @@
 //! bounded queue ([`FEED_QUEUE`] ticks; full: the tick is dropped and counted), and a thread of
 //! its own builds and logs the messages. `serve` is read from the commander's telemetry
 //! snapshot by a thread of its own, as the GCS streams read it. The SDK queues each client's
-//! messages in a bounded queue of its own and drops the oldest when a client is slow; a
-//! client that never reads is disconnected. With no client connected, no pose, setpoint or
+//! messages in a bounded queue of its own and drops the oldest when a client is slow (a
+//! client that never reads stays connected, dropping; at the end it is waited for at most
+//! [`STOP_WAIT`]). With no client connected, no pose, setpoint or
 //! telemetry message is even built (the scene and track are kept for a client that comes).
 //! [`Latch`] replays the latest map, plan, model and track to each client as it subscribes, so
 //! a late client sees the whole scene.
