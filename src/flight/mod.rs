@@ -13,6 +13,7 @@
 pub mod metrics;
 pub mod prepare;
 pub mod replan;
+pub mod scene;
 pub mod swarm;
 pub mod track;
 

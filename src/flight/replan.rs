@@ -132,6 +132,10 @@ pub struct Replanner {
     /// point (the highest known or learned block top under it, else the floor), m — as low as
     /// the vehicle goes without being judged in collision (touching down is left to a GCS).
     land_z: f64,
+    /// For the live view (`src/view/`, through `flight::scene`): bumped at every change of the
+    /// learned map or the plan, and the A* path and pruned waypoints of the plan flown now.
+    revision: u64,
+    route: (Vec<Vector3<f64>>, Vec<Vector3<f64>>),
 }
 
 impl Replanner {
@@ -175,6 +179,8 @@ impl Replanner {
             lost: None,
             lost_hold_s: sensor_lost_hold_s,
             land_z: m.world.bounds.min.z + inflation,
+            revision: 0,
+            route: (prep.dense_path.clone(), prep.waypoints.clone()),
         }
     }
 
@@ -238,6 +244,7 @@ impl Replanner {
             self.last_reading = t;
             let learned = self.map.integrate(state, readings);
             if !learned.boxes.is_empty() {
+                self.revision += 1;
                 self.search.update(self.map.grid(), &learned.changed);
                 learned_any = !self.braking && self.blocked_ahead(t, &learned.boxes);
             }
@@ -259,6 +266,29 @@ impl Replanner {
         self.discovery.rays = self.map.rays;
         self.discovery.returns = self.map.returns;
         self.discovery
+    }
+
+    // ---- read by the live view (src/view/, through flight::scene) ----------------------------
+
+    /// Changes with every change of the learned map or the plan.
+    pub fn revision(&self) -> u64 {
+        self.revision
+    }
+
+    /// The obstacle boxes learned so far.
+    pub fn learned_boxes(&self) -> &[Aabb] {
+        self.map.learned_boxes()
+    }
+
+    /// The repairs so far.
+    pub fn replans(&self) -> &[Replan] {
+        &self.discovery.replans
+    }
+
+    /// The plan flown now: its A* path, pruned waypoints, trajectory and the flight time the
+    /// trajectory starts at.
+    pub fn current_plan(&self) -> (&[Vector3<f64>], &[Vector3<f64>], &Trajectory, f64) {
+        (&self.route.0, &self.route.1, &self.traj, self.t0)
     }
 
     // ---- private ---------------------------------------------------------------------------
@@ -377,6 +407,7 @@ impl Replanner {
         }
         self.traj = fitted.trajectory;
         self.t0 = t;
+        self.route = (dense, waypoints);
         self.discovery.reference_end = t + self.traj.duration();
         self.discovery.replans.push(Replan {
             t,

@@ -53,16 +53,43 @@ pub struct FlyConfig {
     pub objective: Objective,
     /// Watches each tick as it is flown (`fly --view`); `None`: nobody does.
     pub observer: Option<TickObserver>,
+    /// Keep a replanning flight's scene changes in [`Flight::scene`] (for `flight.mcap`).
+    pub record_scene: bool,
 }
 
-/// Something that watches each tick as it is flown (the live view, [`crate::view::live`]). It is
-/// called in the loop, once per tick, so it must only hand the tick on: no I/O, no blocking.
+/// Something that watches each tick as it is flown (the live view, [`crate::view::live`]), and
+/// if it asks, each change of what a replanning reference knows and flies
+/// ([`super::scene::SceneChange`]). It is called in the loop, so it must only hand things on:
+/// no I/O, no blocking.
 #[derive(Clone)]
-pub struct TickObserver(std::sync::Arc<dyn Fn(&Tick) + Send + Sync>);
+pub struct TickObserver {
+    tick: std::sync::Arc<dyn Fn(&Tick) + Send + Sync>,
+    scene: Option<SceneFn>,
+}
+
+/// What watches the scene changes.
+type SceneFn = std::sync::Arc<dyn Fn(&super::scene::SceneChange) + Send + Sync>;
 
 impl TickObserver {
     pub fn new(f: impl Fn(&Tick) + Send + Sync + 'static) -> Self {
-        TickObserver(std::sync::Arc::new(f))
+        TickObserver {
+            tick: std::sync::Arc::new(f),
+            scene: None,
+        }
+    }
+
+    /// Hand it a tick (what the loop does each tick).
+    pub fn observe(&self, tick: &Tick) {
+        (self.tick)(tick)
+    }
+
+    /// Also watch the scene changes of a replanning flight.
+    pub fn with_scene(
+        mut self,
+        f: impl Fn(&super::scene::SceneChange) + Send + Sync + 'static,
+    ) -> Self {
+        self.scene = Some(std::sync::Arc::new(f));
+        self
     }
 }
 
@@ -97,6 +124,7 @@ impl Default for FlyConfig {
             profile_limits: None,
             objective: Objective::Jerk,
             observer: None,
+            record_scene: false,
         }
     }
 }
@@ -179,6 +207,9 @@ pub struct Flight {
     pub discovery: Option<super::replan::Discovery>,
     /// The position controller that flew it.
     pub controller: ControllerKind,
+    /// A replanning flight's scene changes (learned map, repairs), when
+    /// [`FlyConfig::record_scene`] asked for them.
+    pub scene: Vec<super::scene::SceneChange>,
 }
 
 impl Flight {
@@ -290,6 +321,11 @@ pub trait Reference {
     fn observe(&mut self, t: f64, state: &VehicleState, ranges: &[RangeReading]) {
         let _ = (t, state, ranges);
     }
+    /// What a reference that changes in flight knows and flies now, for the view; `None`: a
+    /// fixed trajectory.
+    fn picture(&self) -> Option<super::scene::Picture<'_>> {
+        None
+    }
 }
 
 impl Reference for Trajectory {
@@ -304,6 +340,18 @@ impl Reference for super::replan::Replanner {
     }
     fn observe(&mut self, t: f64, state: &VehicleState, ranges: &[RangeReading]) {
         super::replan::Replanner::observe(self, t, state, ranges)
+    }
+    fn picture(&self) -> Option<super::scene::Picture<'_>> {
+        let (dense, waypoints, trajectory, t0) = self.current_plan();
+        Some(super::scene::Picture {
+            revision: self.revision(),
+            learned: self.learned_boxes(),
+            replans: self.replans(),
+            dense,
+            waypoints,
+            trajectory,
+            t0,
+        })
     }
 }
 
@@ -333,7 +381,9 @@ pub fn track_with<R: Reference>(
         if diverged {
             break Ending::Diverged;
         }
-        if let Some(e) = stop(&tick, traj) {
+        let ending = stop(&tick, traj);
+        tracker.scene(traj, &tick, ending.is_some());
+        if let Some(e) = ending {
             break e;
         }
     };
@@ -352,6 +402,8 @@ pub struct Tracker<'c> {
     t0: Option<f64>,
     last_t: Option<f64>,
     wall: std::time::Instant,
+    scene_observer: Option<SceneFn>,
+    scene: super::scene::SceneTracker,
 }
 
 impl<'c> Tracker<'c> {
@@ -368,6 +420,8 @@ impl<'c> Tracker<'c> {
         let predictor = StatePredictor::new(cfg.latency.mocap + cfg.latency.radio, dt);
         let mass = ctrl.belief().mass;
         vehicle.arm()?;
+        let scene_observer = cfg.observer.as_ref().and_then(|o| o.scene.clone());
+        let scene = super::scene::SceneTracker::new(scene_observer.is_some(), cfg.record_scene);
         Ok(Tracker {
             cfg,
             ctrl,
@@ -377,6 +431,8 @@ impl<'c> Tracker<'c> {
             t0: None,
             last_t: None,
             wall,
+            scene_observer,
+            scene,
         })
     }
 
@@ -421,7 +477,7 @@ impl<'c> Tracker<'c> {
         };
         self.ticks.push(tick);
         if let Some(o) = &cfg.observer {
-            (o.0)(&tick);
+            o.observe(&tick);
         }
         let finite = state
             .position
@@ -441,6 +497,18 @@ impl<'c> Tracker<'c> {
             wall_time_s: self.wall.elapsed().as_secs_f64(),
             discovery: None,
             controller: self.ctrl.kind(),
+            scene: self.scene.into_log(),
+        }
+    }
+
+    /// After `tick`, what the flight hands the observer and keeps for its log when the
+    /// reference's picture changed (a replanning flight's learned map and repairs); `last`:
+    /// the flight's final tick.
+    pub fn scene<R: Reference>(&mut self, traj: &R, tick: &Tick, last: bool) {
+        if let Some(c) = self.scene.poll(traj.picture(), tick, last) {
+            if let Some(f) = &self.scene_observer {
+                f(c);
+            }
         }
     }
 }
