@@ -145,10 +145,11 @@ fn the_seed_gain_lesson() {
         panic!("tuned gains, lab latency, no prediction: {off}: {tuned:?}");
     }
     // The aggressive gains saturate most ticks (measured 69 %), wander (twice the path, 26 cm
-    // off the reference; at the old 1 m/s they hit a wall) and never settle: a timeout.
+    // off the reference), come within the robot radius of a wall and never settle: the loop
+    // times out, and the ending reported is the collision.
     assert!(aggressive.saturated_fraction > 0.6, "{aggressive:?}");
     assert!(
-        !aggressive.reached_goal && aggressive.ending == Ending::Timeout,
+        !aggressive.reached_goal && aggressive.collided && aggressive.ending == Ending::Collision,
         "{aggressive:?}"
     );
     // And without delay the aggressive gains were fine: it is the delay that breaks them.

@@ -203,11 +203,13 @@ fn seeded_random_swarms_fly_without_separation_violations_or_collisions() {
         );
         if row["status"] == "error" {
             // Refused before flight (no deconflicted or flyable plan): never flown.
-            assert!(row["vehicles"].is_null(), "{row}");
+            assert!(row["vehicle_count"].is_null(), "{row}");
             continue;
         }
         flown += 1;
         assert_eq!(row["collided"], false, "{row}");
+        assert_eq!(row["separation_violated"], false, "{row}");
+        assert!(common::num(row, "vehicle_count") >= 2.0, "{row}");
         assert!(common::num(row, "min_separation_m") >= 0.3, "{row}");
         assert_eq!(row["reached_goal"], true, "{row}");
         assert_eq!(row["status"], "ok", "{row}");

@@ -299,9 +299,12 @@ pub struct BatchRow {
     /// A swarm's vehicle count and the closest two of them came (truth, every tick); empty
     /// for one vehicle.
     #[serde(default)]
-    pub vehicles: Option<usize>,
+    pub vehicle_count: Option<usize>,
     #[serde(default)]
     pub min_separation_m: Option<f64>,
+    /// Whether two vehicles came closer than the mission's separation (truth, every tick).
+    #[serde(default)]
+    pub separation_violated: Option<bool>,
 }
 
 impl BatchRow {
@@ -329,8 +332,9 @@ impl BatchRow {
             path_ratio: None,
             wall_time_s: 0.0,
             error: None,
-            vehicles: None,
+            vehicle_count: None,
             min_separation_m: None,
+            separation_violated: None,
         }
     }
 
@@ -346,9 +350,10 @@ impl BatchRow {
         self.flight_time_s = Some(m.flight_time_s);
         self.planning_ms = Some(m.planning_ms);
         self.flown_path_m = Some(m.vehicles.iter().map(|v| v.metrics.flown_path_m).sum());
-        self.vehicles = Some(m.vehicles.len());
+        self.vehicle_count = Some(m.vehicles.len());
         self.min_separation_m = m.min_separation_m.is_finite().then_some(m.min_separation_m);
-        if !m.reached_goal {
+        self.separation_violated = Some(m.separation_violated);
+        if !m.reached_goal || m.ending == crate::flight::Ending::Collision {
             self.error = Some(format!("{:?}", m.ending).to_lowercase());
         } else if m.separation_violated {
             self.error = Some("separation violated".into());
@@ -574,7 +579,7 @@ fn write_swarms(dir: &Path, maps: &[PathBuf], seed: u64, n: u64) -> Result<Vec<P
 /// The swarm figures of rows that flew a swarm: runs, all reached, collisions, separation
 /// violations, the smallest separation, the worst RMS.
 fn swarm_summary(rows: &[BatchRow]) -> Option<String> {
-    let with: Vec<&BatchRow> = rows.iter().filter(|r| r.vehicles.is_some()).collect();
+    let with: Vec<&BatchRow> = rows.iter().filter(|r| r.vehicle_count.is_some()).collect();
     let tried = rows
         .iter()
         .filter(|r| r.file.starts_with("swarms/"))
@@ -586,7 +591,7 @@ fn swarm_summary(rows: &[BatchRow]) -> Option<String> {
     let collided = with.iter().filter(|r| r.collided == Some(true)).count();
     let violated = with
         .iter()
-        .filter(|r| r.error.as_deref() == Some("separation violated"))
+        .filter(|r| r.separation_violated == Some(true))
         .count();
     let min_sep = with
         .iter()
@@ -596,7 +601,7 @@ fn swarm_summary(rows: &[BatchRow]) -> Option<String> {
         .iter()
         .filter_map(|r| r.rms_error_m)
         .fold(0.0, f64::max);
-    let vehicles: usize = with.iter().filter_map(|r| r.vehicles).sum();
+    let vehicles: usize = with.iter().filter_map(|r| r.vehicle_count).sum();
     Some(format!(
         "\nSwarms: {} of {tried} flown ({vehicles} vehicles; the rest refused before flight), {reached} all reached, {collided} collided, {violated} separation violations; min separation {:.3} m, worst RMS {:.2} cm.\n",
         with.len(),

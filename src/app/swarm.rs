@@ -58,11 +58,13 @@ pub struct SwarmMetrics {
     pub path_length_m: f64,
     /// The swarm's planning (grid, deconfliction, smoothing, retiming and checks).
     pub planning_ms: f64,
-    pub trajectory_ms: f64,
+    /// Always `null`: a swarm's trajectories are fitted inside its planning (`planning_ms`).
+    pub trajectory_ms: Option<f64>,
     pub sim_time_s: f64,
     pub wall_time_s: f64,
     pub real_time_factor: f64,
-    /// `reached_goal`, or the first vehicle's ending that is not.
+    /// `collision` when two vehicles touched, else the first vehicle's ending that is not
+    /// `reached_goal` (a vehicle's own block contact is its `collision`), else `reached_goal`.
     pub ending: Ending,
     pub profile: String,
     /// The common factor the plan's time axis was scaled by to meet the profile's limits.
@@ -187,15 +189,19 @@ pub fn swarm_metrics(
         flight_time_s: fold(|m| m.flight_time_s, 0.0, f64::max),
         path_length_m: fold(|m| m.path_length_m, 0.0, |a, b| a + b),
         planning_ms,
-        trajectory_ms: 0.0,
+        trajectory_ms: None,
         sim_time_s: sim_time,
         wall_time_s,
         real_time_factor: rtf(sim_time, wall_time_s),
-        ending: vehicles
-            .iter()
-            .map(|v| v.metrics.ending)
-            .find(|e| *e != Ending::ReachedGoal)
-            .unwrap_or(Ending::ReachedGoal),
+        ending: if contact {
+            Ending::Collision
+        } else {
+            vehicles
+                .iter()
+                .map(|v| v.metrics.ending)
+                .find(|e| *e != Ending::ReachedGoal)
+                .unwrap_or(Ending::ReachedGoal)
+        },
         profile: cfg.profile_name(),
         time_scale: plan.time_scale,
         method: plan.method.name().into(),

@@ -91,6 +91,7 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
     let saturated = flight.ticks.iter().filter(|k| k.output.saturated).count();
     let sim_time = flight.sim_time_s();
     let reached = flight.ending == Ending::ReachedGoal;
+    let collided = min_clearance < prep.mission.robot_radius;
     let flown = flown_peaks(flight);
     let replan_ms: Vec<f64> = flight
         .discovery
@@ -100,7 +101,7 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
     Metrics {
         mission: prep.mission.name.clone(),
         reached_goal: reached,
-        collided: min_clearance < prep.mission.robot_radius,
+        collided,
         min_clearance_m: min_clearance,
         rms_error_m: rms,
         max_error_m: max_err,
@@ -121,7 +122,12 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
         } else {
             saturated as f64 / flight.ticks.len() as f64
         },
-        ending: flight.ending,
+        // A collision is the verdict that matters most, whatever ended the loop.
+        ending: if collided {
+            Ending::Collision
+        } else {
+            flight.ending
+        },
         controller: flight.controller,
         profile: prep.profile.clone(),
         objective: prep.objective.name().into(),

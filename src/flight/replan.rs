@@ -270,7 +270,10 @@ impl Replanner {
 
     // ---- read by the live view (src/view/, through flight::scene) ----------------------------
 
-    /// Changes with every change of the learned map or the plan.
+    /// Changes with every change of the learned map and with every replan or hold (a repair, a
+    /// refit from rest, braking, no path, a failsafe, a lost sensor). The plan
+    /// ([`Self::current_plan`]) is the last trajectory fitted: after a hold it is no longer
+    /// flown.
     pub fn revision(&self) -> u64 {
         self.revision
     }
@@ -309,6 +312,9 @@ impl Replanner {
 
     /// Repair the plan from the current reference and fly the new trajectory from now on.
     fn replan(&mut self, t: f64) {
+        // Whatever comes of it (a repair, a refit from rest, a braking or final hold) changes
+        // what the view shows.
+        self.revision += 1;
         let wall = Instant::now();
         let now = self.sample(t);
         let grid = self.map.grid();
@@ -425,6 +431,7 @@ impl Replanner {
     /// the reference is (never on blind), then descend after the hold; the flight ends as
     /// `failsafe`.
     fn lose_sensor(&mut self, t: f64) {
+        self.revision += 1;
         let now = self.sample(t);
         tracing::warn!(
             "t = {t:.2} s: no range reading for {:.1} s: the sensor has stopped; holding, descending in {:.1} s",

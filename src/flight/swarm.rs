@@ -90,7 +90,13 @@ pub fn fly_swarm(
         for i in 0..n {
             let (tick, diverged) = trackers[i].step(&mut refs[i], links[i].as_mut())?;
             t = tick.t;
-            at.push(tick.position());
+            // Separation and contact are verdicts on the truth, never on what a vehicle
+            // believes: a link that cannot give it cannot fly a judged swarm.
+            let truth = tick
+                .truth
+                .as_ref()
+                .ok_or_else(|| anyhow::anyhow!("vehicle {} has no truth to judge by", i + 1))?;
+            at.push(truth.position);
             if endings[i].is_none() {
                 let e = if diverged {
                     Some(Ending::Diverged)

@@ -192,6 +192,10 @@ pub enum Ending {
     /// stopped, and the vehicle held, then landed; or a path was found but no trajectory along
     /// it could be flown, even from rest, and the vehicle held.
     Failsafe,
+    /// The vehicle came within the robot radius of a block or a bound (or, in a swarm, in
+    /// contact with another vehicle) at some instant: judged on the truth after the flight
+    /// ([`super::metrics`]), never what ended the loop.
+    Collision,
 }
 
 /// A flown mission: the log and how it ended.
