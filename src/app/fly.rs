@@ -137,13 +137,13 @@ pub fn print_summary(m: &Metrics, robot_radius: f64) {
     let verdict = match (m.reached_goal, m.collided) {
         (true, false) => "reached the goal, no collision".to_string(),
         (true, true) => "reached the goal but COLLIDED".to_string(),
-        (false, c) => format!(
-            "did NOT reach the goal ({:?}){}",
-            m.ending,
-            if c { ", COLLIDED" } else { "" }
-        ),
+        (false, true) => "did NOT reach the goal, COLLIDED".to_string(),
+        (false, false) => format!("did NOT reach the goal ({:?})", m.ending),
     };
     outln!("{}: {verdict}", m.mission);
+    if let Some(why) = &m.failsafe_reason {
+        outln!("  failsafe: {why}");
+    }
     outln!(
         "  path {:.2} m planned, {:.2} m flown, flight time {:.2} s",
         m.path_length_m,

@@ -60,6 +60,9 @@ pub struct Metrics {
     /// the moving reference along the path found kept the clearance, so the vehicle braked to
     /// a hold first.
     pub refits_from_rest: usize,
+    /// Why a failsafe ended a replanning flight (the range sensor stopped; a path found that no
+    /// trajectory could fly, even from rest; no free cell to search from); `null` otherwise.
+    pub failsafe_reason: Option<String>,
 }
 
 /// RMS and maximum of tracking errors, and how many (both 0 for none): the one definition
@@ -148,6 +151,11 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
             .flat_map(|d| d.replans.iter().filter(|r| r.full))
             .count(),
         refits_from_rest: flight.discovery.as_ref().map_or(0, |d| d.refits_from_rest),
+        failsafe_reason: flight.discovery.as_ref().and_then(|d| {
+            d.sensor_lost_at
+                .map(|t| format!("the range sensor stopped at t = {t:.2} s"))
+                .or_else(|| d.stuck.clone())
+        }),
     }
 }
 

@@ -98,9 +98,6 @@ pub struct SwarmOptions {
     pub limits: Option<KinematicLimits>,
     /// The largest common slow-down the retiming may apply (beyond it the plan is refused).
     pub max_time_scale: f64,
-    /// How far a smoothed run may leave the plan's constant-velocity steps before a step is
-    /// kept as a knot ([`keep_steps`]), m (0: every step is a knot).
-    pub simplify_tolerance: f64,
 }
 
 impl Default for SwarmOptions {
@@ -118,7 +115,6 @@ impl Default for SwarmOptions {
             search_weight: 1.5,
             limits: None,
             max_time_scale: MAX_TIME_SCALE,
-            simplify_tolerance: 0.0,
         }
     }
 }
@@ -509,16 +505,10 @@ pub fn prioritized(
 
 /// Rest-to-rest minimum-jerk pieces through a path's step positions, resting where it waits,
 /// delayed by `delay` steps: one piece per run of moves between waits, with continuous velocity
-/// through the run. With `tolerance` > 0 a run keeps only the steps a space-time
-/// Douglas–Peucker needs ([`keep_steps`]: every dropped step within `tolerance` of the
-/// constant-velocity motion between the kept ones, each kept at its own step time), so the
-/// grid's staircases become straight lines instead of knots the spline must turn through.
-pub fn smooth(
-    path: &StPath,
-    step_s: f64,
-    delay: u32,
-    tolerance: f64,
-) -> Result<Trajectory, SwarmError> {
+/// through the run, every step a knot at its own step time. (Measured and not kept: a run
+/// through only the steps a space-time Douglas–Peucker keeps, so staircases become lines; with
+/// uneven knot spacing the spline overshot into the window frame even at 3 cm tolerance.)
+pub fn smooth(path: &StPath, step_s: f64, delay: u32) -> Result<Trajectory, SwarmError> {
     let p = &path.positions;
     let mut pieces = Vec::new();
     let mut k = 0;
@@ -531,47 +521,13 @@ pub fn smooth(
         while k + 1 < p.len() && p[k] != p[k + 1] {
             k += 1;
         }
-        let kept = keep_steps(&p[k0..=k], tolerance);
-        let points: Vec<Vector3<f64>> = kept.iter().map(|&i| p[k0 + i]).collect();
-        let durations: Vec<f64> = kept
-            .windows(2)
-            .map(|w| (w[1] - w[0]) as f64 * step_s)
-            .collect();
-        let t = Trajectory::min_jerk(&points, &durations)
+        let points = &p[k0..=k];
+        let durations = vec![step_s; points.len() - 1];
+        let t = Trajectory::min_jerk(points, &durations)
             .map_err(|e| SwarmError::Trajectory(e.to_string()))?;
         pieces.push(((k0 as u32 + delay) as f64 * step_s, t));
     }
     Ok(Trajectory::chain(p[0], &pieces))
-}
-
-/// The steps of a run of uniformly timed positions a space-time Douglas–Peucker keeps: both
-/// ends, and recursively the step farthest from the constant-velocity motion between two kept
-/// ones while that is more than `tolerance` (m); `tolerance` ≤ 0 keeps every step.
-pub fn keep_steps(p: &[Vector3<f64>], tolerance: f64) -> Vec<usize> {
-    let n = p.len();
-    if tolerance <= 0.0 || n <= 2 {
-        return (0..n).collect();
-    }
-    let mut keep = vec![false; n];
-    keep[0] = true;
-    keep[n - 1] = true;
-    let mut stack = vec![(0, n - 1)];
-    while let Some((a, b)) = stack.pop() {
-        let (mut worst, mut at) = (0.0, None);
-        for (i, q) in p.iter().enumerate().take(b).skip(a + 1) {
-            let u = (i - a) as f64 / (b - a) as f64;
-            let d = (q - (p[a] + (p[b] - p[a]) * u)).norm();
-            if d > worst {
-                (worst, at) = (d, Some(i));
-            }
-        }
-        if let Some(i) = at.filter(|_| worst > tolerance) {
-            keep[i] = true;
-            stack.push((a, i));
-            stack.push((i, b));
-        }
-    }
-    (0..n).filter(|&i| keep[i]).collect()
 }
 
 /// The worst limit ratio of `trajs`, every millisecond ([`timing::peak_ratio_dense`]).
@@ -591,7 +547,6 @@ fn retime_common(
     trajs: &[Trajectory],
     step_s: f64,
     limits: &KinematicLimits,
-    tolerance: f64,
     opts: &SwarmOptions,
 ) -> Result<(f64, f64, Vec<Trajectory>), SwarmError> {
     let ratio = peak_ratio(trajs, limits);
@@ -609,7 +564,7 @@ fn retime_common(
         }
         let retimed: Vec<Trajectory> = paths
             .iter()
-            .map(|p| smooth(p, step_s * k, 0, tolerance))
+            .map(|p| smooth(p, step_s * k, 0))
             .collect::<Result<_, _>>()?;
         let peak = peak_ratio(&retimed, limits);
         if peak <= 1.0 {
@@ -645,7 +600,7 @@ fn smooth_and_check(
     let mut delays = vec![0u32; n];
     let mut trajs: Vec<Trajectory> = paths
         .iter()
-        .map(|p| smooth(p, step_s, 0, opts.simplify_tolerance))
+        .map(|p| smooth(p, step_s, 0))
         .collect::<Result<_, _>>()?;
     // Clearance against the exact map (delays only shift a trajectory in time).
     let mut clearances = Vec::with_capacity(n);
@@ -675,8 +630,7 @@ fn smooth_and_check(
     let (step_s, timing) = match &opts.limits {
         None => (step_s, (1.0, f64::NAN)),
         Some(limits) => {
-            let (k, peak, retimed) =
-                retime_common(paths, &trajs, step_s, limits, opts.simplify_tolerance, opts)?;
+            let (k, peak, retimed) = retime_common(paths, &trajs, step_s, limits, opts)?;
             trajs = retimed;
             (step_s * k, (k, peak))
         }
@@ -708,7 +662,7 @@ fn smooth_and_check(
         let mut fixed = false;
         for victim in [later, earlier] {
             for d in delays[victim] + 1..=opts.max_delay_steps {
-                let t = smooth(&paths[victim], step_s, d, opts.simplify_tolerance)?;
+                let t = smooth(&paths[victim], step_s, d)?;
                 let s = separation::sample_positions(&t, count);
                 let old = std::mem::replace(&mut samples[victim], s);
                 if separation::closest_to(&samples, victim)

@@ -186,13 +186,7 @@ impl NavContext<'_> {
                 NavItem::ReturnToLaunch => {
                     // Home or the nearest rally point, as the RTL mode ([`NavContext::rtl`]).
                     let (to, _) = self.rtl_destination(&b.end());
-                    let z = b.end().z.max(self.home.z + self.map.inflation() + 0.05);
-                    let mut above_home = Vector3::new(to.x, to.y, z);
-                    if to != self.home
-                        && self.map.world().clearance(&above_home) < self.map.inflation()
-                    {
-                        above_home = to;
-                    }
+                    let above_home = self.above_destination(&b.end(), to);
                     b.leg(None, above_home, speed, None, None);
                     b.flush(0.0)?;
                     let st = self.descend(above_home, Some(s.seq))?;
