@@ -605,6 +605,11 @@ fn a_poisoned_stored_stamp_is_ignored_when_the_key_is_given_at_start() {
 
 #[tokio::test]
 async fn a_jump_ahead_is_written_at_once_not_at_the_next_period() {
+    // The writer's period starts at its first poll, after this; a machine that stalled this
+    // thread for a whole period may see a periodic write (or the wall clock alone rise by the
+    // early-write margin), which proves nothing either way.
+    let started = std::time::Instant::now();
+    let within_period = || started.elapsed() < signing::STATE_WRITE_PERIOD;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("signing.bin");
     let key = [0x77u8; 32];
@@ -615,15 +620,12 @@ async fn a_jump_ahead_is_written_at_once_not_at_the_next_period() {
     .unwrap();
     link.persist_signing(path.clone(), None, signing::FarAhead::Keep)
         .unwrap();
-    // The writer's period starts at its first poll, after this; a machine that stalled this
-    // thread for a whole period may see a periodic write, which proves nothing either way.
-    let started = std::time::Instant::now();
-    let within_period = || started.elapsed() < signing::STATE_WRITE_PERIOD;
     let stored = || SigningState::load(&path).unwrap().unwrap().timestamp;
     let peer: SocketAddr = "127.0.0.1:9".parse().unwrap();
-    // A small step (within half the margin) is left to the periodic writer.
+    // A small step (half the early-write rise above what was stored, however long the set-up
+    // took) is left to the periodic writer.
     let now = signing::now_timestamp();
-    let small = now + signing::EARLY_WRITE_RISE / 2;
+    let small = stored() + signing::EARLY_WRITE_RISE / 2;
     link.ingest(0, peer, &signed_frame(key, 0, small, &hb()));
     for _ in 0..50 {
         tokio::task::yield_now().await;
