@@ -17,24 +17,30 @@ mod interop;
 use interop::{free_udp_port, python_with, run_script, Server};
 use std::time::Duration;
 
-#[test]
-fn pymavlink_fence_refusals_round_trip_clear_and_in_flight_avoidance() {
+/// `script` (pymavlink) against `quadpilot serve` of the double-pillar mission at `speedup`,
+/// connected as `udpin` on the serve's GCS port; its figures, logged.
+fn pymavlink_against_serve(script: &str, speedup: &str, timeout: Duration) {
     let py = python_with("pymavlink", "pymavlink");
     let gcs = free_udp_port();
     let mut server = Server::start(
         "missions/double_pillar.json",
         gcs,
         free_udp_port(),
-        &["--speedup", "2"],
+        &["--speedup", speedup],
     );
     let figures = run_script(
         &py,
-        "fence_flight.py",
+        script,
         &[format!("udpin:127.0.0.1:{gcs}")],
-        Duration::from_secs(240),
+        timeout,
         &mut server,
     );
-    eprintln!("fence_flight.py: {figures}");
+    eprintln!("{script}: {figures}");
+}
+
+#[test]
+fn pymavlink_fence_refusals_round_trip_clear_and_in_flight_avoidance() {
+    pymavlink_against_serve("fence_flight.py", "2", Duration::from_secs(240));
 }
 
 #[test]
@@ -62,35 +68,10 @@ fn mavproxy_fence_module_loads_saves_and_clears_the_fence() {
 
 #[test]
 fn pymavlink_rally_points_upload_download_refusals_and_clear() {
-    let py = python_with("pymavlink", "pymavlink");
-    let gcs = free_udp_port();
-    let mut server = Server::start("missions/double_pillar.json", gcs, free_udp_port(), &[]);
-    let figures = run_script(
-        &py,
-        "rally_points.py",
-        &[format!("udpin:127.0.0.1:{gcs}")],
-        Duration::from_secs(120),
-        &mut server,
-    );
-    eprintln!("rally_points.py: {figures}");
+    pymavlink_against_serve("rally_points.py", "1", Duration::from_secs(120));
 }
 
 #[test]
 fn pymavlink_rtl_returns_to_the_nearest_rally_point() {
-    let py = python_with("pymavlink", "pymavlink");
-    let gcs = free_udp_port();
-    let mut server = Server::start(
-        "missions/double_pillar.json",
-        gcs,
-        free_udp_port(),
-        &["--speedup", "2"],
-    );
-    let figures = run_script(
-        &py,
-        "rally_rtl.py",
-        &[format!("udpin:127.0.0.1:{gcs}")],
-        Duration::from_secs(240),
-        &mut server,
-    );
-    eprintln!("rally_rtl.py: {figures}");
+    pymavlink_against_serve("rally_rtl.py", "2", Duration::from_secs(240));
 }
