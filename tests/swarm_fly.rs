@@ -164,6 +164,19 @@ fn a_swarm_that_cannot_be_made_flyable_is_refused() {
 }
 
 #[test]
+fn a_swarm_with_view_is_refused_before_the_view_binds() {
+    // The live view shows one vehicle: refused with exit 2, and no server was started.
+    let r = common::run(&["fly", SWARM3, "--view=127.0.0.1:0"]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("--view shows one vehicle"),
+        "{}",
+        r.stderr
+    );
+    assert!(!r.stderr.contains("Foxglove view on"), "{}", r.stderr);
+}
+
+#[test]
 fn seeded_random_swarms_fly_without_separation_violations_or_collisions() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("batch");

@@ -62,6 +62,13 @@ pub fn fly_command(c: &FlyCommand) -> CliResult {
     let Some(addr) = &c.view else {
         return fly(&c.fly);
     };
+    // Bad input and a swarm are refused before the view binds its port.
+    let (mission, _) = c.fly.common.load_any(&c.fly.mission)?;
+    if mission.is_swarm() {
+        return Err(CliError::bad(
+            "--view shows one vehicle; fly a swarm without it",
+        ));
+    }
     let live = crate::view::live::LiveView::start(addr, "quadpilot fly").map_err(CliError::bad)?;
     live.announce();
     let mut a = c.fly.clone();
@@ -80,11 +87,7 @@ pub fn fly(a: &FlyArgs) -> CliResult {
 fn fly_viewed(a: &FlyArgs, live: Option<&crate::view::live::LiveView>) -> CliResult {
     let (mission, mut cfg) = a.common.load_any(&a.mission)?;
     if mission.is_swarm() {
-        if live.is_some() {
-            return Err(CliError::bad(
-                "--view shows one vehicle; fly a swarm without it",
-            ));
-        }
+        // (`fly_command` refused `--view` for a swarm before binding.)
         return super::swarm::fly(a, mission, cfg);
     }
     let mut a = a.clone();
