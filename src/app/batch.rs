@@ -153,6 +153,9 @@ pub struct Run {
     pub file: String,
     pub case: Option<usize>,
     pub seed: u64,
+    /// Whether the mission is a swarm (flown by `fly SWARM.json`'s path), as loaded when the
+    /// campaign was enumerated: a run does not load its mission a second time to find out.
+    pub swarm: bool,
 }
 
 /// A batch's campaign: its runs in their fixed order (mission × case × seed), their cases and
@@ -226,11 +229,12 @@ pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> 
     for (path, label) in &missions {
         // The mission file's bytes and the vehicle it flies (a vehicle file's mass, lag, drag and
         // lab realism change results as much as the mission does).
-        let vehicle = a
-            .common
-            .load_any(path)
-            .map(|(_, cfg)| format!("{:?}", cfg.vehicle))
-            .unwrap_or_else(|_| "unloadable".into());
+        let loaded = a.common.load_any(path).ok();
+        let swarm = loaded.as_ref().is_some_and(|(m, _)| m.is_swarm());
+        let vehicle = loaded.map_or_else(
+            || "unloadable".into(),
+            |(_, cfg)| format!("{:?}", cfg.vehicle),
+        );
         let content = format!("{} {}", content_hash(path), short_hash(vehicle.as_bytes()));
         for &case in &case_list {
             for &seed in &seeds {
@@ -241,6 +245,7 @@ pub fn plan(a: &BatchArgs) -> Result<(Campaign, Vec<Run>, Vec<Case>), CliError> 
                     file: label.clone(),
                     case,
                     seed,
+                    swarm,
                 });
             }
         }
@@ -434,7 +439,7 @@ pub fn run_one(run: &Run, case: Option<&Case>, a: &BatchArgs) -> BatchRow {
         fly.common.controller,
     );
     row.file = run.file.clone();
-    if crate::mission::load(&run.path).is_ok_and(|m| m.is_swarm()) {
+    if run.swarm {
         match super::swarm::fly_scored(&fly) {
             Ok(m) => row.flown_swarm(&m),
             Err(e) => row.error = Some(runs::error_note(&e)),

@@ -233,19 +233,11 @@ pub fn write_swarm_ticks(path: &Path, flights: &[Flight]) -> anyhow::Result<usiz
     let mut header = vec!["vehicle"];
     header.extend(COLUMNS.iter().copied());
     w.write_record(&header)?;
-    // Each row as the single-vehicle writer has it, then prefixed (the columns are numbers).
+    // Each row is the vehicle's id and the single-vehicle row, serialized as one record.
     let mut rows = 0;
     for (i, f) in flights.iter().enumerate() {
         for k in &f.ticks {
-            let mut one = csv::WriterBuilder::new()
-                .has_headers(false)
-                .from_writer(Vec::new());
-            one.serialize(TickRow::of(k))?;
-            let bytes = one.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
-            let line = String::from_utf8(bytes)?;
-            let mut record = vec![(i + 1).to_string()];
-            record.extend(line.trim_end().split(',').map(str::to_string));
-            w.write_record(&record)?;
+            w.serialize((i + 1, TickRow::of(k)))?;
             rows += 1;
         }
     }
