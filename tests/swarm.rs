@@ -294,7 +294,6 @@ fn the_hall_swarm_plans_on_the_command_line() {
     // Commands that fly one vehicle refuse it rather than fly its first vehicle.
     let swarm = "tests/fixtures/hall/hall_swarm20.json";
     for args in [
-        vec!["serve", swarm],
         vec!["compare", swarm, "--out", "target/swarm_refused_compare"],
         vec!["sitl", "--mission", swarm],
     ] {
@@ -306,6 +305,14 @@ fn the_hall_swarm_plans_on_the_command_line() {
             r.stderr
         );
     }
+    // `serve` serves a swarm (tests/serve_swarm.rs), on SITLs of its own only.
+    let r = common::run(&["serve", swarm, "--sitl", "127.0.0.1:9"]);
+    assert_eq!(r.code, Some(2), "serve --sitl: {}", r.stderr);
+    assert!(
+        r.stderr.contains("--sitl ADDR names one vehicle"),
+        "serve --sitl: {}",
+        r.stderr
+    );
     let r = common::run(&["upload", swarm, "--to", "udp:127.0.0.1:9"]);
     assert_eq!(r.code, Some(2), "upload: {}", r.stderr);
     assert!(

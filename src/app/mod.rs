@@ -29,6 +29,7 @@ pub mod orchestrate;
 pub mod plan;
 mod runs;
 pub mod serve;
+pub mod serve_swarm;
 pub mod shard;
 pub mod signal;
 pub mod sitl;
@@ -508,7 +509,7 @@ impl SimArgs {
 pub fn refuse_swarm(mission: &crate::mission::Mission) -> Result<(), CliError> {
     if mission.is_swarm() {
         return Err(CliError::bad(format!(
-            "{}: vehicles: a swarm mission ({} vehicles) is planned by `quadpilot plan` and flown by `quadpilot fly`, not by this command",
+            "{}: vehicles: a swarm mission ({} vehicles) is planned by `quadpilot plan`, flown by `quadpilot fly` and served by `quadpilot serve`, not by this command",
             mission.source.display(),
             mission.vehicles.len()
         )));

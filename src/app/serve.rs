@@ -149,41 +149,10 @@ impl ServeArgs {
         }
     }
 
-    /// The GCS link endpoints these options describe.
+    /// The GCS link endpoints these options describe for one vehicle (GCS, API, `--udpin`
+    /// listeners; [`super::serve_swarm::layout`] with one vehicle).
     pub fn endpoints(&self) -> Result<Vec<Endpoint>, CliError> {
-        let bad = |e: String| CliError::BadInput(anyhow::anyhow!(e));
-        let mut eps = Vec::new();
-        if !self.no_udpout {
-            let host: std::net::IpAddr = self
-                .gcs_host
-                .parse()
-                .map_err(|e| bad(format!("--gcs-host {:?}: {e}", self.gcs_host)))?;
-            let any: std::net::IpAddr = if host.is_loopback() {
-                host
-            } else if host.is_ipv4() {
-                "0.0.0.0".parse().unwrap()
-            } else {
-                "::".parse().unwrap()
-            };
-            eps.push(Endpoint::UdpOut {
-                local: SocketAddr::new(any, self.gcs_local_port),
-                remote: SocketAddr::new(host, self.gcs_port),
-            });
-            eps.push(Endpoint::UdpOut {
-                local: SocketAddr::new(any, self.api_local_port),
-                remote: SocketAddr::new(host, self.api_port),
-            });
-        }
-        for u in &self.udpin {
-            let s = u.strip_prefix("udpin:").unwrap_or(u);
-            eps.push(Endpoint::parse(&format!("udpin:{s}")).map_err(bad)?);
-        }
-        if eps.is_empty() {
-            return Err(bad(
-                "no GCS link: --no-udpout needs at least one --udpin".into()
-            ));
-        }
-        Ok(eps)
+        Ok(super::serve_swarm::layout(self, 1)?.0)
     }
 }
 
@@ -250,8 +219,8 @@ fn warn_far_ahead(st: &SigningState, far_ahead: FarAhead) {
 }
 
 /// The vehicle as `serve` flies it: its commander, and where home is.
-struct Vehicle {
-    commander: Commander,
+pub(super) struct Vehicle {
+    pub(super) commander: Commander,
     tuning: Tuning,
     home: Vector3<f64>,
     floor: f64,
@@ -260,7 +229,7 @@ struct Vehicle {
 impl Vehicle {
     /// Home is the surface below the start (a block top or the floor); the floor where no
     /// block is stays the map's. The file's own mission must pass the commander's checks.
-    fn for_mission(
+    pub(super) fn for_mission(
         a: &ServeArgs,
         mission: &Mission,
         cfg: &crate::flight::FlyConfig,
@@ -309,26 +278,49 @@ fn start_sitl(
     Ok((h.local_addr(), Some(h)))
 }
 
-/// `quadpilot serve`.
+/// `quadpilot serve`: one vehicle, or every vehicle of a swarm mission
+/// ([`super::serve_swarm`]), on one GCS link.
 pub fn serve(a: &ServeArgs) -> CliResult {
-    let (mission, cfg) = a.common.load(&a.mission)?;
+    let (mission, cfg) = a.common.load_any(&a.mission)?;
     if !(a.speedup.is_finite() && a.speedup >= 0.0) {
         return Err(CliError::bad(format!(
             "--speedup must be ≥ 0, got {}",
             a.speedup
         )));
     }
-    let endpoints = a.endpoints()?;
+    let fleet = super::serve_swarm::fleet(a, &mission, &cfg)?;
+    let (endpoints, owned) = super::serve_swarm::layout(a, fleet.len())?;
     let signing = Signing::from_args(a)?;
-    let v = Vehicle::for_mission(a, &mission, &cfg)?;
     let failed = |e: anyhow::Error| CliError::Failed(e);
 
-    let (sitl_addr, sitl_handle) = start_sitl(a, &mission, &cfg.vehicle, v.home, v.floor)?;
-    let vehicle = UdpVehicle::connect(sitl_addr, UdpVehicleConfig::for_vehicle(&cfg.vehicle))
-        .map_err(failed)?;
+    let mut sitls = Vec::new();
+    let mut seats: Vec<(Commander, Box<dyn crate::vehicle::VehicleLink + Send>)> = Vec::new();
+    let mut gcs_side = Vec::new();
+    let separation = mission.is_swarm().then_some(mission.separation_m);
+    let airspace = separation.map(|_| commander::Airspace::new(fleet.len()));
+    for (i, f) in fleet.into_iter().enumerate() {
+        let v = f.vehicle;
+        let (sitl_addr, sitl_handle) = start_sitl(a, &f.mission, &cfg.vehicle, v.home, v.floor)?;
+        sitls.extend(sitl_handle);
+        let vehicle = UdpVehicle::connect(sitl_addr, UdpVehicleConfig::for_vehicle(&cfg.vehicle))
+            .map_err(failed)?;
+        let mut c = v.commander;
+        if let (Some(air), Some(sep)) = (&airspace, separation) {
+            c.join_airspace(air.clone(), i, sep);
+        }
+        seats.push((c, Box::new(vehicle)));
+        gcs_side.push(GcsVehicle {
+            system_id: (i + 1) as u8,
+            mission: f.mission,
+            home: v.home,
+            tuning: v.tuning,
+            owned: owned[i].clone(),
+            sitl_addr,
+        });
+    }
     let speedup = (a.speedup > 0.0).then_some(a.speedup);
-    let mut thread = commander::spawn(v.commander, Box::new(vehicle), LoopConfig { speedup })
-        .map_err(|e| failed(e.into()))?;
+    let (io, thread) =
+        commander::spawn_seats(seats, LoopConfig { speedup }).map_err(|e| failed(e.into()))?;
 
     // The live view reads the commander's snapshot from a thread of its own (never the loop).
     let live = match &a.view {
@@ -341,7 +333,7 @@ pub fn serve(a: &ServeArgs) -> CliResult {
         None => None,
     };
     let feed = live.as_ref().map(|l| {
-        crate::view::live::SnapshotFeed::start(l, &mission, &cfg.vehicle, thread.handle.clone())
+        crate::view::live::SnapshotFeed::start(l, &mission, &cfg.vehicle, io[0].handle.clone())
     });
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -354,20 +346,16 @@ pub fn serve(a: &ServeArgs) -> CliResult {
         .map_err(|e| failed(e.into()))?;
     let run = GcsRun {
         a,
-        mission: &mission,
-        home: v.home,
-        tuning: &v.tuning,
+        name: &mission.name,
+        vehicles: gcs_side,
         endpoints: &endpoints,
         signing,
-        sitl_addr,
     };
-    let handle = thread.handle.clone();
-    let events = std::mem::replace(&mut thread.events, tokio::sync::mpsc::unbounded_channel().1);
-    let result = rt.block_on(run.run(handle, events, stop));
+    let result = rt.block_on(run.run(io, stop));
     let stopped = thread.stop();
     feed.into_iter().for_each(|f| f.stop());
     live.into_iter().for_each(|l| l.stop());
-    if let Some(h) = sitl_handle {
+    for h in sitls {
         let _ = h.stop();
     }
     result.map_err(failed)?;
@@ -375,51 +363,49 @@ pub fn serve(a: &ServeArgs) -> CliResult {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The GCS side of a `serve` run, inside the tokio runtime.
-struct GcsRun<'a> {
-    a: &'a ServeArgs,
-    mission: &'a Mission,
+/// What the GCS side knows of one vehicle: its system id, its own mission (the map context
+/// its uploads are checked in, where its file mission lands), its home and tuning, the sockets
+/// it owns, and its SITL.
+struct GcsVehicle {
+    system_id: u8,
+    mission: Mission,
     home: Vector3<f64>,
-    tuning: &'a Tuning,
-    endpoints: &'a [Endpoint],
-    signing: Signing,
+    tuning: Tuning,
+    owned: Vec<usize>,
     sitl_addr: SocketAddr,
 }
 
+/// The GCS side of a `serve` run, inside the tokio runtime.
+struct GcsRun<'a> {
+    a: &'a ServeArgs,
+    name: &'a str,
+    vehicles: Vec<GcsVehicle>,
+    endpoints: &'a [Endpoint],
+    signing: Signing,
+}
+
 impl GcsRun<'_> {
-    /// Bind the GCS link, announce it, and route messages until `stop` (a signal, or
-    /// `--duration`); then write the signing state and report the signing counters.
-    async fn run(
-        self,
-        handle: commander::CommanderHandle,
-        events: tokio::sync::mpsc::UnboundedReceiver<commander::Event>,
-        stop: Arc<AtomicBool>,
-    ) -> anyhow::Result<()> {
-        let (a, mission) = (self.a, self.mission);
-        let items = crate::gcs::mission_items::ItemContext {
-            world: mission.world.clone(),
-            origin: mission.origin,
-            home: self.home,
-            inflation: mission.robot_radius + self.tuning.plan_margin,
-            default_speed: self.tuning.max_speed,
-        };
+    /// Bind the GCS link, announce it, and route messages between it and every vehicle until
+    /// `stop` (a signal, or `--duration`); then write the signing state and report the signing
+    /// counters.
+    async fn run(self, io: Vec<commander::SeatIo>, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
+        let a = self.a;
         let link_opts = LinkOptions {
             signing_key: self.signing.key.clone(),
             tlog: a.tlog.clone(),
             setup_signing: a.setup_signing,
         };
-        let land_xy = [mission.goal.x, mission.goal.y];
-        let (gcs, rx) = Gcs::bind_with(self.endpoints, link_opts, handle, items, land_xy).await?;
+        let (link, rx) = GcsLink::bind_with(self.endpoints, link_opts).await?;
+        link.set_system_ids(self.vehicles.iter().map(|v| v.system_id).collect());
         if let Some(p) = &a.signing_state {
-            gcs.link()
-                .persist_signing(
-                    p.clone(),
-                    self.signing.stored.as_ref(),
-                    self.signing.far_ahead,
-                )
-                .map_err(|e| anyhow::anyhow!("signing state: {e}"))?;
+            link.persist_signing(
+                p.clone(),
+                self.signing.stored.as_ref(),
+                self.signing.far_ahead,
+            )
+            .map_err(|e| anyhow::anyhow!("signing state: {e}"))?;
         }
-        self.announce(gcs.link());
+        self.announce(&link);
         if let Some(d) = a.duration {
             let flag = stop.clone();
             tokio::spawn(async move {
@@ -427,8 +413,28 @@ impl GcsRun<'_> {
                 flag.store(true, Ordering::Relaxed);
             });
         }
-        let link = gcs.link().clone();
-        gcs.run(rx, events, stop).await;
+        let mut routes = Vec::new();
+        let mut tasks = Vec::new();
+        for (v, seat) in self.vehicles.iter().zip(io) {
+            let m = &v.mission;
+            let items = crate::gcs::mission_items::ItemContext {
+                world: m.world.clone(),
+                origin: m.origin,
+                home: v.home,
+                inflation: m.robot_radius + v.tuning.plan_margin,
+                default_speed: v.tuning.max_speed,
+            };
+            let view = link.for_system(v.system_id, Some(v.owned.clone()));
+            let gcs = Gcs::with_link(view, seat.handle, items, [m.goal.x, m.goal.y]);
+            let (tx, rx) = tokio::sync::mpsc::channel(1024);
+            routes.push((v.system_id, v.owned.clone(), tx));
+            tasks.push(tokio::spawn(gcs.run(rx, seat.events, stop.clone())));
+        }
+        let router = tokio::spawn(super::serve_swarm::route_inbound(rx, routes));
+        for t in tasks {
+            t.await?;
+        }
+        router.abort();
         if a.signing_state.is_some() {
             link.save_signing_state()
                 .map_err(|e| anyhow::anyhow!("signing state at shutdown: {e}"))?;
@@ -470,10 +476,37 @@ impl GcsRun<'_> {
                 Endpoint::UdpIn { .. } => eprintln!("GCS link: listening on {}", fmt_addr(local)),
             }
         }
-        let home = self.home;
+        if let [v] = &self.vehicles[..] {
+            let home = v.home;
+            eprintln!(
+                "quadpilot serving {} (home [{:.2}, {:.2}, {:.2}], SITL at {}); Ctrl-C to stop",
+                self.name, home.x, home.y, home.z, v.sitl_addr
+            );
+            return;
+        }
+        for v in &self.vehicles {
+            let home = v.home;
+            eprintln!(
+                "vehicle {} (system id {}): home [{:.2}, {:.2}, {:.2}], SITL at {}, API link \
+                 socket {}",
+                v.system_id - 1,
+                v.system_id,
+                home.x,
+                home.y,
+                home.z,
+                v.sitl_addr,
+                v.owned
+                    .get(1)
+                    .filter(|_| !a.no_udpout)
+                    .and_then(|&s| link.local_addr(s))
+                    .map_or("-".into(), |l| l.to_string())
+            );
+        }
         eprintln!(
-            "quadpilot serving {} (home [{:.2}, {:.2}, {:.2}], SITL at {}); Ctrl-C to stop",
-            self.mission.name, home.x, home.y, home.z, self.sitl_addr
+            "quadpilot serving {} ({} vehicles, system ids 1–{}); Ctrl-C to stop",
+            self.name,
+            self.vehicles.len(),
+            self.vehicles.len()
         );
     }
 }

@@ -52,6 +52,7 @@
 //! waypoints, the tracking failsafe — run on simulated time, as they measure what the vehicle
 //! does.
 
+mod airspace;
 mod arming;
 mod failsafe;
 mod navigator;
@@ -61,10 +62,13 @@ mod tests;
 mod thread;
 mod tuning;
 
+pub use airspace::{Airspace, Conflict, Motion};
 pub use failsafe::LINK_TIMEOUT;
 pub use navigator::StagePlan;
 pub use planning::{PlanJob, PlanOutcome};
-pub use thread::{spawn, CommanderHandle, CommanderThread, Envelope, LoopConfig};
+pub use thread::{
+    spawn, spawn_seats, CommanderHandle, CommanderThread, Envelope, LoopConfig, LoopThread, SeatIo,
+};
 pub use tuning::Tuning;
 
 use crate::control::{Controller, VehicleBelief};
@@ -408,6 +412,9 @@ pub struct Commander {
     answers: Vec<(u64, Result<(), Rejection>)>,
     /// The tracking error has been above `track_error_max` since (sim time).
     track_bad_since: Option<f64>,
+    /// A swarm's shared airspace, this vehicle's index in it and the required separation, m
+    /// (`airspace.rs`): plans are checked against the others' committed motion.
+    airspace: Option<(Airspace, usize, f64)>,
 }
 
 impl Commander {
@@ -470,7 +477,34 @@ impl Commander {
             started_plan: None,
             answers: Vec::new(),
             track_bad_since: None,
+            airspace: None,
         }
+    }
+
+    /// Fly as vehicle `index` of a swarm in `airspace`, keeping `separation` (m,
+    /// downwash-aware) from the others: every plan is checked against their committed motion
+    /// (delayed or refused), and what this vehicle does is committed for theirs.
+    pub fn join_airspace(&mut self, airspace: Airspace, index: usize, separation: f64) {
+        self.airspace = Some((airspace, index, separation));
+        self.commit_job();
+    }
+
+    /// Publish what the vehicle is doing now to the airspace (if it is in one): the stages it
+    /// flies (from the first one's start), else where it stands or holds.
+    fn commit_job(&self) {
+        let Some((air, me, _)) = &self.airspace else {
+            return;
+        };
+        let now = self.last_tick_sim.unwrap_or(0.0);
+        let m = match &self.job {
+            Job::Stages(st) => {
+                let start = st.first().and_then(|s| s.t0).unwrap_or(now);
+                Motion::of_stages(start, self.reference_position(), st)
+            }
+            Job::Hold(r) | Job::Offboard(r) => Motion::at(r.pos),
+            Job::Ground | Job::TouchedDown { .. } => Motion::at(self.position()),
+        };
+        air.commit(*me, m);
     }
 
     /// The default onboard mission of a mission file: take off to the start height, fly the
@@ -583,6 +617,12 @@ impl Commander {
             }
             _ => {}
         }
+        let r = self.handle_one(req, now);
+        self.commit_job();
+        r
+    }
+
+    fn handle_one(&mut self, req: Request, now: WallTime) -> Result<(), Rejection> {
         match req {
             Request::Arm { force } => self.arm(force, now),
             Request::Disarm { force } => self.disarm(force),

@@ -239,6 +239,19 @@ impl Commander {
                 return;
             }
         };
+        let stages = match self.deconflict(stages) {
+            Ok(s) => s,
+            Err(text) => {
+                self.say(Severity::Critical, text.clone());
+                if !self.landed() {
+                    self.hold_here();
+                }
+                self.set_mode(FlightMode::Loiter);
+                self.commit_job();
+                self.answers.push((p.id, Err(Rejection::Denied(text))));
+                return;
+            }
+        };
         let total: f64 = stages.iter().map(|s| s.traj.duration() + s.hold_s).sum();
         match &p.purpose {
             Purpose::Mission(_) => {
@@ -268,7 +281,48 @@ impl Commander {
         self.track_bad_since = None;
         self.set_mode(p.purpose.mode());
         self.flying = Some(p.purpose.clone());
+        self.commit_job();
         self.answers.push((p.id, Ok(())));
+    }
+
+    /// In a swarm's airspace: check `stages`, flown from now, against every other vehicle's
+    /// committed motion ([`super::airspace::find_delay`]); a conflict is repaired by holding at
+    /// the start (after the climb, when taking off) first, or the plan is refused naming the
+    /// vehicle it meets (system id = index + 1). Outside an airspace: `stages` as they are.
+    fn deconflict(&mut self, mut stages: Vec<Stage>) -> Result<Vec<Stage>, String> {
+        let Some((air, me, sep)) = self.airspace.clone() else {
+            return Ok(stages);
+        };
+        let now = self.last_tick_sim.unwrap_or(0.0);
+        let rest = self.reference_position();
+        let pieces: Vec<_> = stages.iter().map(|s| (s.traj.clone(), s.hold_s)).collect();
+        let after = super::airspace::delay_index(&stages);
+        match super::airspace::find_delay(now, rest, &pieces, after, &air.others(me), sep) {
+            Ok(d) if d > 0.0 => {
+                let at = if after > 0 {
+                    stages[after - 1]
+                        .traj
+                        .position(stages[after - 1].traj.duration())
+                } else {
+                    rest
+                };
+                let mut stay = Stage::stay(at);
+                stay.hold_s = d;
+                stages.insert(after, stay);
+                self.say(
+                    Severity::Info,
+                    format!("start delayed {d:.1} s for traffic"),
+                );
+                Ok(stages)
+            }
+            Ok(_) => Ok(stages),
+            Err(c) => Err(format!(
+                "plan refused: meets sysid {} ({:.2} m at +{:.1} s)",
+                c.other + 1,
+                c.separation,
+                c.time
+            )),
+        }
     }
 
     /// Hold the reference where it is now (zero velocity).

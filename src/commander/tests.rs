@@ -38,7 +38,12 @@ fn take_off(c: &mut Commander, v: &mut InProcessVehicle, z: f64, ticks: usize) {
 }
 
 /// Run `ticks` control ticks; `now` advances with simulated time.
-fn run(c: &mut Commander, v: &mut InProcessVehicle, t0: WallTime, ticks: usize) -> Vec<Event> {
+pub(super) fn run(
+    c: &mut Commander,
+    v: &mut InProcessVehicle,
+    t0: WallTime,
+    ticks: usize,
+) -> Vec<Event> {
     let mut events = Vec::new();
     for _ in 0..ticks {
         let s = v.next_state().unwrap();
@@ -54,7 +59,7 @@ fn run(c: &mut Commander, v: &mut InProcessVehicle, t0: WallTime, ticks: usize) 
     events
 }
 
-fn request(
+pub(super) fn request(
     c: &mut Commander,
     v: &mut InProcessVehicle,
     t0: WallTime,
@@ -500,7 +505,7 @@ fn setup_with(edit: impl FnOnce(&mut SitlConfig)) -> (Commander, InProcessVehicl
     (c, InProcessVehicle::from_config(&sc).unwrap())
 }
 
-fn texts(events: &[Event]) -> Vec<String> {
+pub(super) fn texts(events: &[Event]) -> Vec<String> {
     events
         .iter()
         .filter_map(|e| match e {
@@ -510,7 +515,7 @@ fn texts(events: &[Event]) -> Vec<String> {
         .collect()
 }
 
-fn reached(events: &[Event]) -> Vec<u16> {
+pub(super) fn reached(events: &[Event]) -> Vec<u16> {
     events
         .iter()
         .filter_map(|e| match e {

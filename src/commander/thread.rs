@@ -38,33 +38,34 @@ pub struct Envelope {
     pub reply: Option<Reply>,
 }
 
-/// The planner thread the loop hands [`PlanJob`]s to, and the replies waiting for a plan.
+/// The planner thread the loop hands [`PlanJob`]s to (one for every seat of the loop, jobs in
+/// order, each tagged with its seat), and the replies waiting for a plan.
 struct Planner {
-    jobs: mpsc::Sender<PlanJob>,
-    outcomes: mpsc::Receiver<PlanOutcome>,
-    waiting: HashMap<u64, Reply>,
+    jobs: mpsc::Sender<(usize, PlanJob)>,
+    outcomes: mpsc::Receiver<(usize, PlanOutcome)>,
+    waiting: HashMap<(usize, u64), Reply>,
 }
 
 impl Planner {
     fn spawn() -> std::io::Result<Planner> {
-        let (jobs, job_rx) = mpsc::channel::<PlanJob>();
+        let (jobs, job_rx) = mpsc::channel::<(usize, PlanJob)>();
         let (out_tx, outcomes) = mpsc::channel();
         std::thread::Builder::new()
             .name("qp-planner".into())
             .spawn(move || {
                 while let Ok(first) = job_rx.recv() {
-                    // Everything queued meanwhile; a job with a later one of the same id
-                    // behind it (the fence changed while it waited) is not run — its outcome
-                    // would be dropped — so fence uploads arriving faster than plans finish
-                    // cannot pile up work.
-                    let batch: Vec<PlanJob> =
+                    // Everything queued meanwhile; a job with a later one of the same id (of the
+                    // same seat) behind it (the fence changed while it waited) is not run — its
+                    // outcome would be dropped — so fence uploads arriving faster than plans
+                    // finish cannot pile up work.
+                    let batch: Vec<(usize, PlanJob)> =
                         std::iter::once(first).chain(job_rx.try_iter()).collect();
-                    let ids: Vec<u64> = batch.iter().map(|j| j.id()).collect();
-                    for (i, job) in batch.into_iter().enumerate() {
+                    let ids: Vec<(usize, u64)> = batch.iter().map(|(s, j)| (*s, j.id())).collect();
+                    for (i, (seat, job)) in batch.into_iter().enumerate() {
                         if ids[i + 1..].contains(&ids[i]) {
                             continue;
                         }
-                        if out_tx.send(job.run()).is_err() {
+                        if out_tx.send((seat, job.run())).is_err() {
                             return;
                         }
                     }
@@ -77,26 +78,30 @@ impl Planner {
         })
     }
 
-    /// Hand the commander's new jobs to the planner thread.
-    fn submit(&mut self, commander: &mut Commander) {
+    /// Hand the new jobs of seat `seat`'s commander to the planner thread.
+    fn submit(&mut self, seat: usize, commander: &mut Commander) {
         for job in commander.take_plan_jobs() {
             let id = job.id();
-            if self.jobs.send(job).is_err() {
+            if self.jobs.send((seat, job)).is_err() {
                 self.waiting
-                    .remove(&id)
+                    .remove(&(seat, id))
                     .map(|r| r.send(Err(Rejection::Failed("the planner thread stopped".into()))));
             }
         }
     }
 
-    /// Feed finished plans to the commander, and send every decided answer.
-    fn collect(&mut self, commander: &mut Commander) {
-        while let Ok(outcome) = self.outcomes.try_recv() {
-            commander.plan_finished(outcome);
+    /// Feed finished plans to their commanders, and send every decided answer.
+    fn collect(&mut self, seats: &mut [SeatState]) {
+        while let Ok((seat, outcome)) = self.outcomes.try_recv() {
+            if let Some(s) = seats.get_mut(seat) {
+                s.commander.plan_finished(outcome);
+            }
         }
-        for (id, result) in commander.take_answers() {
-            if let Some(reply) = self.waiting.remove(&id) {
-                let _ = reply.send(result);
+        for (i, s) in seats.iter_mut().enumerate() {
+            for (id, result) in s.commander.take_answers() {
+                if let Some(reply) = self.waiting.remove(&(i, id)) {
+                    let _ = reply.send(result);
+                }
             }
         }
     }
@@ -159,15 +164,13 @@ pub struct LoopConfig {
     pub speedup: Option<f64>,
 }
 
-/// A running commander thread.
-pub struct CommanderThread {
-    pub handle: CommanderHandle,
-    pub events: tokio::sync::mpsc::UnboundedReceiver<Event>,
+/// The loop's thread: stopped (and joined) on [`LoopThread::stop`] or drop.
+pub struct LoopThread {
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<anyhow::Result<()>>>,
 }
 
-impl CommanderThread {
+impl LoopThread {
     pub fn stop(mut self) -> anyhow::Result<()> {
         self.stop.store(true, Ordering::Relaxed);
         match self.thread.take() {
@@ -183,7 +186,7 @@ impl CommanderThread {
     }
 }
 
-impl Drop for CommanderThread {
+impl Drop for LoopThread {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
@@ -192,146 +195,224 @@ impl Drop for CommanderThread {
     }
 }
 
+/// A running commander thread (one seat).
+pub struct CommanderThread {
+    pub handle: CommanderHandle,
+    pub events: tokio::sync::mpsc::UnboundedReceiver<Event>,
+    thread: LoopThread,
+}
+
+impl CommanderThread {
+    pub fn stop(self) -> anyhow::Result<()> {
+        self.thread.stop()
+    }
+
+    pub fn is_finished(&self) -> bool {
+        self.thread.is_finished()
+    }
+}
+
+/// What the GCS side holds of one seat of the loop: its handle and its events.
+pub struct SeatIo {
+    pub handle: CommanderHandle,
+    pub events: tokio::sync::mpsc::UnboundedReceiver<Event>,
+}
+
+/// One seat of the loop: a commander, its vehicle link, its request channel, its events and
+/// its snapshot.
+struct SeatState {
+    commander: Commander,
+    vehicle: Box<dyn VehicleLink + Send>,
+    rx: mpsc::Receiver<Envelope>,
+    etx: tokio::sync::mpsc::UnboundedSender<Event>,
+    snapshot: Arc<Mutex<Snapshot>>,
+    link_errors: u32,
+}
+
 /// Run `commander` against `vehicle` on a new thread, one control tick per vehicle state, until
 /// [`CommanderThread::stop`] (or drop); a vehicle still armed then is disarmed.
 pub fn spawn(
-    mut commander: Commander,
-    mut vehicle: Box<dyn VehicleLink + Send>,
+    commander: Commander,
+    vehicle: Box<dyn VehicleLink + Send>,
     cfg: LoopConfig,
 ) -> std::io::Result<CommanderThread> {
+    let (mut seats, thread) = spawn_seats(vec![(commander, vehicle)], cfg)?;
+    let SeatIo { handle, events } = seats.remove(0);
+    Ok(CommanderThread {
+        handle,
+        events,
+        thread,
+    })
+}
+
+/// Run every (commander, vehicle link) seat in one loop on a new thread: each loop step takes
+/// one state from every vehicle, in seat order, and ticks its commander, so lockstep vehicles
+/// advance together and their sim times agree (a swarm's committed trajectories mean the same
+/// instant to all). One planner thread serves every seat. Pacing follows the first seat's sim
+/// time. Until [`LoopThread::stop`] (or drop); vehicles still armed then are disarmed.
+pub fn spawn_seats(
+    seats: Vec<(Commander, Box<dyn VehicleLink + Send>)>,
+    cfg: LoopConfig,
+) -> std::io::Result<(Vec<SeatIo>, LoopThread)> {
     let started = Instant::now();
     let clock = move || WallTime::from_start(started.elapsed());
-    let snapshot = Arc::new(Mutex::new(commander.snapshot(WallTime::ZERO)));
-    let (tx, rx) = mpsc::channel::<Envelope>();
-    let (etx, erx) = tokio::sync::mpsc::unbounded_channel();
+    let mut io = Vec::with_capacity(seats.len());
+    let mut states = Vec::with_capacity(seats.len());
+    for (commander, vehicle) in seats {
+        let snapshot = Arc::new(Mutex::new(commander.snapshot(WallTime::ZERO)));
+        let (tx, rx) = mpsc::channel::<Envelope>();
+        let (etx, erx) = tokio::sync::mpsc::unbounded_channel();
+        io.push(SeatIo {
+            handle: CommanderHandle {
+                tx,
+                snapshot: snapshot.clone(),
+                started,
+            },
+            events: erx,
+        });
+        states.push(SeatState {
+            commander,
+            vehicle,
+            rx,
+            etx,
+            snapshot,
+            link_errors: 0,
+        });
+    }
     let stop = Arc::new(AtomicBool::new(false));
-    let handle = CommanderHandle {
-        tx,
-        snapshot: snapshot.clone(),
-        started,
-    };
     let flag = stop.clone();
     let mut planner = Planner::spawn()?;
     let thread = std::thread::Builder::new()
         .name("qp-commander".into())
         .spawn(move || -> anyhow::Result<()> {
+            let mut seats = states;
             let mut pace: Option<(Instant, f64)> = None;
-            let mut link_errors = 0u32;
             while !flag.load(Ordering::Relaxed) {
-                let state = match vehicle.next_state() {
-                    Ok(s) => {
-                        link_errors = 0;
-                        commander.battery = vehicle.battery();
-                        s
-                    }
-                    Err(e) => {
-                        link_errors += 1;
-                        if link_errors == 1 {
-                            tracing::error!(target: "commander", "vehicle link: {e:#}");
-                            let _ = etx
-                                .send(Event::Text(Severity::Critical, "vehicle link lost".into()));
+                let mut lost = false;
+                for i in 0..seats.len() {
+                    let state = match seats[i].vehicle.next_state() {
+                        Ok(s) => {
+                            let seat = &mut seats[i];
+                            seat.link_errors = 0;
+                            seat.commander.battery = seat.vehicle.battery();
+                            s
                         }
-                        serve_requests(
-                            &mut commander,
-                            &rx,
-                            &mut *vehicle,
-                            &etx,
-                            &mut planner,
-                            clock,
-                        );
-                        *snapshot.lock().expect("snapshot lock") = commander.snapshot(clock());
-                        std::thread::sleep(Duration::from_millis(20));
-                        continue;
+                        Err(e) => {
+                            let seat = &mut seats[i];
+                            seat.link_errors += 1;
+                            if seat.link_errors == 1 {
+                                tracing::error!(target: "commander", "vehicle link: {e:#}");
+                                let _ = seat.etx.send(Event::Text(
+                                    Severity::Critical,
+                                    "vehicle link lost".into(),
+                                ));
+                            }
+                            serve_requests(i, &mut seats, &mut planner, clock);
+                            let seat = &mut seats[i];
+                            *seat.snapshot.lock().expect("snapshot lock") =
+                                seat.commander.snapshot(clock());
+                            lost = true;
+                            continue;
+                        }
+                    };
+                    if i == 0 {
+                        if let Some(speedup) = cfg.speedup {
+                            let (w0, s0) = *pace.get_or_insert((Instant::now(), state.time.secs()));
+                            let ahead =
+                                (state.time.secs() - s0) / speedup - w0.elapsed().as_secs_f64();
+                            if ahead > 0.0 {
+                                std::thread::sleep(Duration::from_secs_f64(ahead.min(0.5)));
+                            } else if ahead < -1.0 {
+                                pace = None; // fell behind (planning, a stall): restart
+                            }
+                        }
                     }
-                };
-                if let Some(speedup) = cfg.speedup {
-                    let (w0, s0) = *pace.get_or_insert((Instant::now(), state.time.secs()));
-                    let ahead = (state.time.secs() - s0) / speedup - w0.elapsed().as_secs_f64();
-                    if ahead > 0.0 {
-                        std::thread::sleep(Duration::from_secs_f64(ahead.min(0.5)));
-                    } else if ahead < -1.0 {
-                        pace = None; // fell behind (planning, a stall): restart the schedule
+                    {
+                        let seat = &mut seats[i];
+                        let report = seat.vehicle.take_report();
+                        seat.commander.vehicle_report(report);
                     }
+                    serve_requests(i, &mut seats, &mut planner, clock);
+                    let seat = &mut seats[i];
+                    if let Some(imu) = seat.vehicle.imu() {
+                        seat.commander.observe_imu(&imu);
+                    }
+                    let out = seat.commander.tick(&state, clock());
+                    run_actions(&mut seat.commander, &mut *seat.vehicle);
+                    planner.submit(i, &mut seat.commander);
+                    planner.collect(&mut seats);
+                    let seat = &mut seats[i];
+                    if let Some(t) = out.target {
+                        seat.vehicle.send_target(&t, state.time)?;
+                    }
+                    for e in seat.commander.take_events() {
+                        let _ = seat.etx.send(e);
+                    }
+                    *seat.snapshot.lock().expect("snapshot lock") =
+                        seat.commander.snapshot(clock());
                 }
-                commander.vehicle_report(vehicle.take_report());
-                serve_requests(
-                    &mut commander,
-                    &rx,
-                    &mut *vehicle,
-                    &etx,
-                    &mut planner,
-                    clock,
-                );
-                if let Some(imu) = vehicle.imu() {
-                    commander.observe_imu(&imu);
+                if lost {
+                    std::thread::sleep(Duration::from_millis(20));
                 }
-                let out = commander.tick(&state, clock());
-                run_actions(&mut commander, &mut *vehicle);
-                planner.submit(&mut commander);
-                planner.collect(&mut commander);
-                if let Some(t) = out.target {
-                    vehicle.send_target(&t, state.time)?;
-                }
-                for e in commander.take_events() {
-                    let _ = etx.send(e);
-                }
-                *snapshot.lock().expect("snapshot lock") = commander.snapshot(clock());
             }
-            if commander.is_armed() {
-                let _ = vehicle.disarm();
+            for seat in &mut seats {
+                if seat.commander.is_armed() {
+                    let _ = seat.vehicle.disarm();
+                }
             }
             Ok(())
         })?;
-    Ok(CommanderThread {
-        handle,
-        events: erx,
-        stop,
-        thread: Some(thread),
-    })
+    Ok((
+        io,
+        LoopThread {
+            stop,
+            thread: Some(thread),
+        },
+    ))
 }
 
-/// Handle every queued request in arrival order, each at the wall time it is handled, and carry
-/// out its actions at once: its answer waits for the vehicle's. Then take in the plans the
-/// planner thread has finished.
+/// Handle every queued request of seat `i` in arrival order, each at the wall time it is
+/// handled, and carry out its actions at once: its answer waits for the vehicle's. Then take
+/// in the plans the planner thread has finished.
 fn serve_requests(
-    commander: &mut Commander,
-    rx: &mpsc::Receiver<Envelope>,
-    vehicle: &mut dyn VehicleLink,
-    etx: &tokio::sync::mpsc::UnboundedSender<Event>,
+    i: usize,
+    seats: &mut [SeatState],
     planner: &mut Planner,
     clock: impl Fn() -> WallTime,
 ) {
-    while let Ok(env) = rx.try_recv() {
+    while let Ok(env) = seats[i].rx.try_recv() {
+        let seat = &mut seats[i];
+        let commander = &mut seat.commander;
         let mut result = commander.handle(env.request, clock());
         // A request whose plan is being made is answered when the commander decides it.
         let deferred = commander.take_started_plan().filter(|_| result.is_ok());
         // Arming/disarming is only done once the vehicle says so.
         let actions = commander.take_actions();
         for a in actions {
-            let ok = perform(vehicle, a);
+            let ok = perform(&mut *seat.vehicle, a);
             if let Err(e) = &ok {
                 result = Err(Rejection::Failed(format!("vehicle: {e:#}")));
             }
             commander.action_done(a, ok.is_ok());
         }
         for e in commander.take_events() {
-            let _ = etx.send(e);
+            let _ = seat.etx.send(e);
         }
         match (env.reply, deferred) {
             (Some(reply), Some(id)) => {
-                planner.waiting.insert(id, reply);
+                planner.waiting.insert((i, id), reply);
             }
             (Some(reply), None) => {
                 let _ = reply.send(result);
             }
             (None, _) => {}
         }
-        planner.submit(commander);
+        planner.submit(i, commander);
         // Answers a request decided at once (a plan it cancelled).
-        planner.collect(commander);
+        planner.collect(seats);
     }
     // Plans the planner thread finished meanwhile.
-    planner.collect(commander);
+    planner.collect(seats);
 }
 
 /// Carry out one action on the vehicle.

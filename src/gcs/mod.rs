@@ -32,7 +32,7 @@ pub mod signing;
 pub mod streams;
 
 use crate::commander::{CommanderHandle, Event, Request, Severity, Snapshot};
-use link::{Endpoint, GcsLink, Inbound, LinkOptions, PeerId, COMPONENT_ID, SYSTEM_ID};
+use link::{Endpoint, GcsLink, Inbound, LinkOptions, PeerId, COMPONENT_ID};
 use mavlink::dialects::common as mav;
 use mavlink::{MavHeader, Message as _};
 use mission_items::ItemContext;
@@ -152,7 +152,10 @@ impl Gcs {
         ))
     }
 
-    fn with_link(
+    /// A GCS task for one vehicle on a shared link: `link` speaks as that vehicle
+    /// ([`GcsLink::for_system`]); messages reach it through [`Gcs::run`]'s channel, which a
+    /// router ([`route`]) fills.
+    pub fn with_link(
         link: GcsLink,
         handle: CommanderHandle,
         items: ItemContext,
@@ -160,7 +163,7 @@ impl Gcs {
     ) -> Gcs {
         let onboard = mission_items::steps_to_items(&handle.snapshot().mission, land_xy);
         let mission = MissionService::new(validator(items.clone()))
-            .with_ids(SYSTEM_ID, COMPONENT_ID)
+            .with_ids(link.system_id(), COMPONENT_ID)
             .with_mission(onboard)
             .with_fence(fence_validator(items.clone()))
             .with_rally(rally_validator(items.clone()));
@@ -411,19 +414,23 @@ impl Gcs {
             MavMessage::COMMAND_INT(c) => {
                 self.on_command(from, header, commands::CommandIn::from_int(&c))
             }
-            MavMessage::PARAM_REQUEST_LIST(p) if for_us(p.target_system, p.target_component) => {
+            MavMessage::PARAM_REQUEST_LIST(p)
+                if self.for_us(p.target_system, p.target_component) =>
+            {
                 let t = self.handle.snapshot().tuning;
                 for v in params::list(&t) {
                     self.link.send_to(from, &v);
                 }
             }
-            MavMessage::PARAM_REQUEST_READ(p) if for_us(p.target_system, p.target_component) => {
+            MavMessage::PARAM_REQUEST_READ(p)
+                if self.for_us(p.target_system, p.target_component) =>
+            {
                 let t = self.handle.snapshot().tuning;
                 if let Some(v) = params::read(&t, &p) {
                     self.link.send_to(from, &v);
                 }
             }
-            MavMessage::PARAM_SET(p) if for_us(p.target_system, p.target_component) => {
+            MavMessage::PARAM_SET(p) if self.for_us(p.target_system, p.target_component) => {
                 self.on_param_set(&p);
             }
             MavMessage::SYSTEM_TIME(t) => {
@@ -462,14 +469,16 @@ impl Gcs {
                 self.take_new_mission();
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
-                match offboard::decode(&sp, SYSTEM_ID, COMPONENT_ID) {
+                match offboard::decode(&sp, self.link.system_id(), COMPONENT_ID) {
                     Ok(sp) => self.handle.tell(Request::Offboard(sp)),
                     Err(offboard::Refused::NotForUs) => {}
                     Err(e) => tracing::debug!(target: "gcs", "offboard setpoint refused: {e:?}"),
                 }
             }
             #[allow(deprecated)]
-            MavMessage::SET_MODE(m) if m.target_system == SYSTEM_ID || m.target_system == 0 => {
+            MavMessage::SET_MODE(m)
+                if m.target_system == self.link.system_id() || m.target_system == 0 =>
+            {
                 if let Some(mode) = heartbeat::mode_from_custom(m.custom_mode) {
                     let answer = self.handle.send(Request::SetMode(mode));
                     tokio::spawn(async move {
@@ -535,7 +544,7 @@ impl Gcs {
     }
 
     fn on_command(&mut self, from: PeerId, header: MavHeader, c: commands::CommandIn) {
-        if !c.for_us(SYSTEM_ID, COMPONENT_ID) {
+        if !c.for_us(self.link.system_id(), COMPONENT_ID) {
             return;
         }
         let snap = self.handle.snapshot();
@@ -636,6 +645,19 @@ impl Gcs {
     }
 }
 
-fn for_us(system: u8, component: u8) -> bool {
-    (system == SYSTEM_ID || system == 0) && (component == COMPONENT_ID || component == 0)
+impl Gcs {
+    fn for_us(&self, system: u8, component: u8) -> bool {
+        (system == self.link.system_id() || system == 0)
+            && (component == COMPONENT_ID || component == 0)
+    }
+}
+
+/// Which of `systems` (in order, their indices) a message addressed to `target_system` is
+/// for, as a MAVLink router in front of several vehicles forwards it: 0, or no target at all
+/// (a GCS HEARTBEAT, SYSTEM_TIME), is every vehicle; another id is that vehicle, or none.
+pub fn route(msg: &MavMessage, systems: &[u8]) -> Vec<usize> {
+    match msg.target_system_id() {
+        None | Some(0) => (0..systems.len()).collect(),
+        Some(t) => systems.iter().position(|&s| s == t).into_iter().collect(),
+    }
 }

@@ -108,9 +108,10 @@ pub struct LinkOptions {
     pub setup_signing: signing::SetupPolicy,
 }
 
-/// The send side: sequence numbers (signatures use the receive path's [`Signer`]).
+/// The send side: a sequence number per system id sent as (signatures use the receive path's
+/// [`Signer`]).
 struct TxPath {
-    sequence: u8,
+    sequence: [u8; 256],
 }
 
 /// What every clone of a [`GcsLink`] shares: the sockets and their peer tables, both paths, the
@@ -150,9 +151,17 @@ pub fn unix_us() -> u64 {
 }
 
 /// The GCS link. Cheap to clone; sends never block.
+///
+/// A clone speaks as one system: its frames carry [`GcsLink::system_id`] and its broadcasts
+/// go only to the sockets that system owns ([`GcsLink::for_system`]; all of them, system
+/// [`SYSTEM_ID`], for the link as bound). `serve SWARM.json` runs one such view per vehicle
+/// over one set of sockets, one signer and one set of counters.
 #[derive(Clone)]
 pub struct GcsLink {
     inner: Arc<SharedLink>,
+    system_id: u8,
+    /// The sockets this view broadcasts on (`None`: every socket).
+    owned: Option<Arc<[usize]>>,
 }
 
 impl GcsLink {
@@ -187,7 +196,7 @@ impl GcsLink {
         Ok(GcsLink {
             inner: Arc::new(SharedLink {
                 sockets,
-                tx: Mutex::new(TxPath { sequence: 0 }),
+                tx: Mutex::new(TxPath { sequence: [0; 256] }),
                 rx: Mutex::new(RxPath::with_policy(opts.signing_key, opts.setup_signing)),
                 counters: Mutex::new(LinkCounters::default()),
                 tlog,
@@ -197,7 +206,35 @@ impl GcsLink {
                 last_setup_text: Mutex::new(None),
                 outbox: None,
             }),
+            system_id: SYSTEM_ID,
+            owned: None,
         })
+    }
+
+    /// The same link speaking as system `system_id`, broadcasting only on `sockets` (`None`:
+    /// every socket). Replies to a peer ([`GcsLink::send_to`]) go wherever the peer is.
+    pub fn for_system(&self, system_id: u8, sockets: Option<Vec<usize>>) -> GcsLink {
+        GcsLink {
+            inner: self.inner.clone(),
+            system_id,
+            owned: sockets.map(Into::into),
+        }
+    }
+
+    /// The system id this view's frames carry.
+    pub fn system_id(&self) -> u8 {
+        self.system_id
+    }
+
+    /// Whether this view broadcasts on socket `socket`.
+    pub fn owns(&self, socket: usize) -> bool {
+        self.owned.as_ref().is_none_or(|o| o.contains(&socket))
+    }
+
+    /// The system ids whose SETUP_SIGNING the link takes (one key for the whole link; by
+    /// default [`SYSTEM_ID`] only).
+    pub fn set_system_ids(&self, ids: Vec<u8>) {
+        self.inner.rx.lock().expect("rx lock").system_ids = ids;
     }
 
     /// Signing is on.
@@ -228,12 +265,13 @@ impl GcsLink {
     /// only by link id, which is the socket index).
     fn encode_for(&self, msg: &MavMessage, sockets: &[usize]) -> Vec<(usize, Vec<u8>)> {
         let mut tx = self.inner.tx.lock().expect("tx lock");
+        let seq = &mut tx.sequence[self.system_id as usize];
         let header = MavHeader {
-            system_id: SYSTEM_ID as u32,
+            system_id: self.system_id as u32,
             component_id: COMPONENT_ID,
-            sequence: tx.sequence,
+            sequence: *seq,
         };
-        tx.sequence = tx.sequence.wrapping_add(1);
+        *seq = seq.wrapping_add(1);
         let mut rx = self.inner.rx.lock().expect("rx lock");
         match rx.signer.as_mut() {
             None => {
@@ -277,13 +315,22 @@ impl GcsLink {
 
     /// The sockets that have peers now, in order.
     pub fn active_sockets(&self) -> Vec<usize> {
-        let mut sockets: Vec<usize> = self.peers().iter().map(|p| p.socket).collect();
+        let mut sockets: Vec<usize> = self
+            .peers()
+            .iter()
+            .map(|p| p.socket)
+            .filter(|&s| self.owns(s))
+            .collect();
         sockets.dedup();
         sockets
     }
 
     fn broadcast_where(&self, msg: &MavMessage, on: impl Fn(usize) -> bool) {
-        let peers: Vec<PeerId> = self.peers().into_iter().filter(|p| on(p.socket)).collect();
+        let peers: Vec<PeerId> = self
+            .peers()
+            .into_iter()
+            .filter(|p| self.owns(p.socket) && on(p.socket))
+            .collect();
         if peers.is_empty() {
             return;
         }

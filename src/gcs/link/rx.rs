@@ -83,6 +83,8 @@ pub struct RxPath {
     policy: signing::SetupPolicy,
     pub counters: LinkCounters,
     events: Vec<KeyEvent>,
+    /// The system ids a SETUP_SIGNING may target (empty: [`SYSTEM_ID`]).
+    pub(super) system_ids: Vec<u8>,
 }
 
 impl RxPath {
@@ -116,6 +118,7 @@ impl RxPath {
             policy,
             counters,
             events,
+            system_ids,
         } = self;
         let LinkCounters {
             rx,
@@ -131,7 +134,10 @@ impl RxPath {
             auth.count(verdict);
             if let MavMessage::SETUP_SIGNING(d) = &m {
                 let (sys, comp) = (h.system_id as u8, h.component_id);
-                match signing::setup_verdict(d, verdict, SYSTEM_ID, COMPONENT_ID, now, *policy) {
+                // One key for the whole link: a SETUP_SIGNING to any of its systems sets it.
+                let ours = system_ids.contains(&d.target_system);
+                let system = if ours { d.target_system } else { SYSTEM_ID };
+                match signing::setup_verdict(d, verdict, system, COMPONENT_ID, now, *policy) {
                     Setup::NotForUs => {}
                     Setup::Install { key, initial } => {
                         let mut s = match (signer.take(), parked.take()) {

@@ -1,0 +1,394 @@
+//! The airspace a swarm's commanders share: every vehicle's committed motion.
+//!
+//! Why it exists: `serve SWARM.json` flies several vehicles, each planning its own missions as
+//! a GCS uploads them. A plan for one vehicle must not meet the others — so each commander
+//! publishes what it will do ([`Motion`]: the stages it flies from an absolute sim time, or
+//! where it stands or holds), and a finished plan is checked against everyone else's before it
+//! is flown ([`find_delay`]): at every 10 ms sample ([`separation::SAMPLE_S`]) of the whole
+//! horizon, with the downwash-aware measure ([`separation::separation`]) and the mission's
+//! `separation_m`. A conflict is repaired by a start delay (the vehicle holds at its start —
+//! after its climb when it takes off — before flying) or the plan is refused with the vehicle
+//! it meets named; never flown on hope. An accepted plan is committed at once, so the next
+//! plan of any vehicle sees it.
+//!
+//! Stages end on measured arrival, so a vehicle runs a little behind its nominal times; the
+//! check allows each other vehicle to be anywhere it will be within [`TIME_TOLERANCE_S`] of
+//! the instant (a tube around its motion), so drift of that size cannot bring two vehicles
+//! closer than the separation. Pure: time is sim time passed in; the lock is the only shared
+//! state.
+
+use super::navigator::{Stage, StageKind};
+use crate::swarm::separation;
+use crate::trajectory::Trajectory;
+use nalgebra::Vector3;
+use std::sync::{Arc, Mutex};
+
+/// How far (s) a vehicle may be off its committed times either way when checked.
+pub const TIME_TOLERANCE_S: f64 = 1.0;
+/// The longest start delay the repair gives a plan, s.
+pub const MAX_DELAY_S: f64 = 30.0;
+/// The delay search's step, s.
+pub const DELAY_STEP_S: f64 = 0.1;
+/// The check never looks further ahead than this, s (a loiter without end stays put).
+const HORIZON_S: f64 = 600.0;
+
+/// What a vehicle has committed to: at `rest` until sim time `start`, then `pieces` in order
+/// (each a trajectory and a hold at its end, s; ∞: for good), then at the last end.
+#[derive(Debug, Clone)]
+pub struct Motion {
+    pub start: f64,
+    pub rest: Vector3<f64>,
+    pub pieces: Vec<(Trajectory, f64)>,
+}
+
+impl Motion {
+    /// Standing (landed, holding) at `p`.
+    pub fn at(p: Vector3<f64>) -> Motion {
+        Motion {
+            start: 0.0,
+            rest: p,
+            pieces: Vec::new(),
+        }
+    }
+
+    /// The stages flown from `start` on, from `rest`.
+    pub(super) fn of_stages(start: f64, rest: Vector3<f64>, stages: &[Stage]) -> Motion {
+        Motion {
+            start,
+            rest,
+            pieces: stages.iter().map(|s| (s.traj.clone(), s.hold_s)).collect(),
+        }
+    }
+
+    /// Where it is at sim time `t`.
+    pub fn position(&self, t: f64) -> Vector3<f64> {
+        let mut tau = t - self.start;
+        if tau < 0.0 {
+            return self.rest;
+        }
+        let mut last = self.rest;
+        for (traj, hold) in &self.pieces {
+            let d = traj.duration();
+            if tau <= d {
+                return traj.position(tau);
+            }
+            last = traj.position(d);
+            tau -= d;
+            if tau <= *hold {
+                return last;
+            }
+            tau -= hold;
+        }
+        last
+    }
+
+    /// When it stops moving for good (sim time; the start for a standing one).
+    pub fn end(&self) -> f64 {
+        let mut t = self.start;
+        for (traj, hold) in &self.pieces {
+            t += traj.duration();
+            if !hold.is_finite() {
+                return t;
+            }
+            t += hold;
+        }
+        t
+    }
+}
+
+/// Every vehicle's committed motion, shared by their commanders (cheap to clone).
+#[derive(Debug, Clone)]
+pub struct Airspace {
+    slots: Arc<Mutex<Vec<Motion>>>,
+}
+
+impl Airspace {
+    /// An airspace for `n` vehicles (each commander commits its own on joining).
+    pub fn new(n: usize) -> Airspace {
+        Airspace {
+            slots: Arc::new(Mutex::new(vec![Motion::at(Vector3::zeros()); n])),
+        }
+    }
+
+    /// Commit vehicle `i`'s motion.
+    pub fn commit(&self, i: usize, m: Motion) {
+        let mut s = self.slots.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(slot) = s.get_mut(i) {
+            *slot = m;
+        }
+    }
+
+    /// Every vehicle's motion but `i`'s, with its index.
+    pub fn others(&self, i: usize) -> Vec<(usize, Motion)> {
+        let s = self.slots.lock().unwrap_or_else(|e| e.into_inner());
+        s.iter()
+            .enumerate()
+            .filter(|(k, _)| *k != i)
+            .map(|(k, m)| (k, m.clone()))
+            .collect()
+    }
+
+    /// Vehicle `i`'s committed motion.
+    pub fn motion(&self, i: usize) -> Option<Motion> {
+        let s = self.slots.lock().unwrap_or_else(|e| e.into_inner());
+        s.get(i).cloned()
+    }
+}
+
+/// Where a plan meets another vehicle: which (index), how close (m, downwash-aware) and when
+/// (s after the plan's start).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Conflict {
+    pub other: usize,
+    pub separation: f64,
+    pub time: f64,
+}
+
+/// A ball in downwash-scaled space: centre and radius.
+type Ball = (Vector3<f64>, f64);
+
+/// How many of `stages` a start delay comes after: a climb (the vehicle takes off, then
+/// waits in the air), else none.
+pub(super) fn delay_index(stages: &[Stage]) -> usize {
+    usize::from(stages.first().is_some_and(|s| s.kind == StageKind::Climb))
+}
+
+/// The smallest start delay (a multiple of [`DELAY_STEP_S`], at most [`MAX_DELAY_S`]) after
+/// which flying `mine` (the pieces of a [`Motion`] starting now, at `now`) keeps
+/// `required` from every one of `others` at every 10 ms sample — each other anywhere within
+/// [`TIME_TOLERANCE_S`] of its committed times — until everyone has stopped. The delay goes
+/// after the first `after` pieces (a climb). Err: the closest conflict without a delay.
+pub fn find_delay(
+    now: f64,
+    rest: Vector3<f64>,
+    mine: &[(Trajectory, f64)],
+    after: usize,
+    others: &[(usize, Motion)],
+    required: f64,
+) -> Result<f64, Conflict> {
+    let dt = separation::SAMPLE_S;
+    let steps = |s: f64| (s / dt).round().max(0.0) as usize;
+    let sample_pieces = |pieces: &[(Trajectory, f64)], from: Vector3<f64>| {
+        let m = Motion {
+            start: 0.0,
+            rest: from,
+            pieces: pieces.to_vec(),
+        };
+        let n = steps(m.end().min(HORIZON_S)) + 1;
+        (0..=n)
+            .map(|k| m.position(k as f64 * dt))
+            .collect::<Vec<_>>()
+    };
+    let after = after.min(mine.len());
+    let prefix = sample_pieces(&mine[..after], rest);
+    let wait_at = *prefix.last().unwrap_or(&rest);
+    let suffix = sample_pieces(&mine[after..], wait_at);
+    let max_d = steps(MAX_DELAY_S);
+    let d_step = steps(DELAY_STEP_S).max(1);
+    let w = steps(TIME_TOLERANCE_S);
+    let others_end = others
+        .iter()
+        .map(|(_, m)| m.end() - now)
+        .fold(0.0, f64::max)
+        .min(HORIZON_S);
+    let horizon = (prefix.len() + max_d + suffix.len()).max(steps(others_end) + 1) + 1;
+    // Each other vehicle as a tube: per sample, the box of its positions within the tolerance
+    // (downwash-scaled), as centre and half-diagonal.
+    let scale = |p: Vector3<f64>| Vector3::new(p.x, p.y, p.z / separation::VERTICAL_SCALE);
+    let tubes: Vec<(usize, Vec<Ball>)> = others
+        .iter()
+        .map(|(i, m)| {
+            let pos: Vec<Vector3<f64>> = (0..horizon + 2 * w)
+                .map(|k| scale(m.position(now + (k as f64 - w as f64) * dt)))
+                .collect();
+            let tube = (0..horizon)
+                .map(|k| {
+                    let win = &pos[k..=k + 2 * w];
+                    let lo = win.iter().fold(win[0], |a, p| a.inf(p));
+                    let hi = win.iter().fold(win[0], |a, p| a.sup(p));
+                    ((lo + hi) / 2.0, (hi - lo).norm() / 2.0)
+                })
+                .collect();
+            (*i, tube)
+        })
+        .collect();
+    let mine_at = |k: usize, d: usize| -> Vector3<f64> {
+        if k < prefix.len() {
+            return prefix[k];
+        }
+        let k = k - prefix.len();
+        if k < d {
+            return wait_at;
+        }
+        suffix[(k - d).min(suffix.len() - 1)]
+    };
+    let worst = |d: usize| -> Option<Conflict> {
+        let mut best: Option<Conflict> = None;
+        for (i, tube) in &tubes {
+            for (k, (c, r)) in tube.iter().enumerate() {
+                let s = (scale(mine_at(k, d)) - c).norm() - r;
+                if s < required && best.is_none_or(|b| s < b.separation) {
+                    best = Some(Conflict {
+                        other: *i,
+                        separation: s.max(0.0),
+                        time: k as f64 * dt,
+                    });
+                    break;
+                }
+            }
+        }
+        best
+    };
+    let first = match worst(0) {
+        None => return Ok(0.0),
+        Some(c) => c,
+    };
+    (d_step..=max_d)
+        .step_by(d_step)
+        .find(|&d| worst(d).is_none())
+        .map(|d| d as f64 * dt)
+        .ok_or(first)
+}
+
+#[cfg(test)]
+mod tests {
+    //! Two commanders of one swarm file in one airspace, each on its own in-process vehicle,
+    //! stepped tick for tick (as the loop's seats), planning inline.
+    use super::super::tests::{reached, request, run, texts};
+    use super::super::*;
+    use super::Airspace;
+    use crate::control::Gains;
+    use crate::swarm::separation::separation;
+    use crate::vehicle::in_process::InProcessVehicle;
+    use crate::vehicle::VehicleLink;
+    use qp_sitl::link::SitlConfig;
+
+    /// Vehicles 1 and 2 of the crossing fixture cross at the map's centre.
+    fn cross() -> Mission {
+        crate::mission::load(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/fixtures/serve_swarm/cross3.json"
+        ))
+        .unwrap()
+    }
+
+    struct Seat {
+        c: Commander,
+        v: InProcessVehicle,
+        events: Vec<Event>,
+    }
+
+    /// Vehicles 0 and 1 of the fixture, landed at their homes, in one airspace.
+    fn two() -> (Vec<Seat>, f64) {
+        let m = cross();
+        let air = Airspace::new(2);
+        let seats = (0..2)
+            .map(|i| {
+                let m = crate::flight::swarm::vehicle_mission(&m, i);
+                let params = VehicleParams::preset("crazyflie").unwrap();
+                let ground = m.world.bounds.min.z;
+                let home = Vector3::new(m.start.x, m.start.y, ground);
+                let mut sc = SitlConfig::new(params.clone(), VehicleState::at_rest(home));
+                sc.ground_height = Some(ground);
+                let t = Tuning::for_mission(&m, Gains::tuned(), &home);
+                let steps = Commander::file_mission(&m);
+                let mut c = Commander::new(&m, params, t, home, ground, steps);
+                c.join_airspace(air.clone(), i, m.separation_m);
+                Seat {
+                    c,
+                    v: InProcessVehicle::from_config(&sc).unwrap(),
+                    events: Vec::new(),
+                }
+            })
+            .collect();
+        (seats, m.separation_m)
+    }
+
+    /// Step every seat `ticks` ticks, tick for tick; the closest the two came (truth).
+    fn step(seats: &mut [Seat], ticks: usize) -> f64 {
+        let mut closest = f64::INFINITY;
+        for _ in 0..ticks {
+            for s in seats.iter_mut() {
+                let e = run(&mut s.c, &mut s.v, WallTime::ZERO, 1);
+                s.events.extend(e);
+            }
+            let p: Vec<_> = seats
+                .iter()
+                .map(|s| s.v.truth().unwrap().position)
+                .collect();
+            closest = closest.min(separation(&p[0], &p[1]));
+        }
+        closest
+    }
+
+    fn ask(s: &mut Seat, r: Request) -> Result<(), Rejection> {
+        let r = request(&mut s.c, &mut s.v, WallTime::ZERO, r);
+        s.events.extend(s.c.take_events());
+        r
+    }
+
+    #[test]
+    fn a_crossing_mission_is_delayed_behind_the_committed_one_and_both_keep_apart() {
+        let (mut seats, sep) = two();
+        step(&mut seats, 5);
+        for s in seats.iter_mut() {
+            ask(s, Request::Arm { force: false }).unwrap();
+        }
+        ask(&mut seats[0], Request::MissionStart { first: None }).unwrap();
+        let first = texts(&seats[0].events);
+        assert!(
+            !first.iter().any(|t| t.contains("delayed")),
+            "vehicle 1 had nobody in its way: {first:?}"
+        );
+        let mut closest = step(&mut seats, 20);
+        // Vehicle 2's straight path crosses vehicle 1's at the centre at the same time.
+        ask(&mut seats[1], Request::MissionStart { first: None }).unwrap();
+        let second = texts(&seats[1].events);
+        assert!(
+            second.iter().any(|t| t.starts_with("start delayed")),
+            "{second:?}"
+        );
+        for _ in 0..60 {
+            closest = closest.min(step(&mut seats, 100));
+            if seats.iter().all(|s| !s.c.is_armed()) {
+                break;
+            }
+        }
+        for s in &seats {
+            let n = s.c.mission.len() as u16;
+            assert_eq!(reached(&s.events), (0..n).collect::<Vec<_>>());
+            assert!(!s.c.is_armed(), "landed and disarmed");
+        }
+        eprintln!("closest {closest:.3} m (required {sep} m); vehicle 2: {second:?}");
+        assert!(closest >= sep, "closest {closest:.3} m < {sep} m");
+    }
+
+    #[test]
+    fn a_mission_through_a_vehicle_holding_for_good_is_refused_naming_it() {
+        let (mut seats, _) = two();
+        step(&mut seats, 5);
+        ask(&mut seats[0], Request::Arm { force: false }).unwrap();
+        ask(&mut seats[0], Request::Takeoff { z: Some(1.0) }).unwrap();
+        step(&mut seats, 400);
+        // Vehicle 1 parks on vehicle 2's path and stays.
+        let r = ask(
+            &mut seats[0],
+            Request::Reposition {
+                target: [Some(3.0), Some(3.0), Some(1.0)],
+            },
+        );
+        r.unwrap();
+        step(&mut seats, 800);
+        ask(&mut seats[1], Request::Arm { force: false }).unwrap();
+        let r = ask(&mut seats[1], Request::MissionStart { first: None });
+        assert!(matches!(r, Err(Rejection::Denied(_))), "{r:?}");
+        let t = texts(&seats[1].events);
+        assert!(
+            t.iter().any(|t| t.contains("meets sysid 1")),
+            "the refusal names the vehicle: {t:?}"
+        );
+        step(&mut seats, 100);
+        assert!(seats[1].c.landed(), "never flown on hope");
+        assert!(seats[1].v.truth().unwrap().position.z < 0.05);
+    }
+}
