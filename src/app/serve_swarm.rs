@@ -170,3 +170,105 @@ pub(super) async fn route_inbound(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gcs::link::{GcsLink, LinkOptions};
+    use clap::Parser;
+    use mavlink::dialects::common as mav;
+    use qp_wire::codec::MavMessage;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        a: ServeArgs,
+    }
+
+    fn args(extra: &[&str]) -> ServeArgs {
+        let mut v = vec!["serve", "m.json"];
+        v.extend(extra);
+        Cli::parse_from(v).a
+    }
+
+    fn out(e: &Endpoint) -> (u16, u16) {
+        match e {
+            Endpoint::UdpOut { local, remote } => (local.port(), remote.port()),
+            Endpoint::UdpIn { .. } => panic!("{e:?}"),
+        }
+    }
+
+    #[test]
+    fn the_api_links_follow_px4_multi_instance_ports_and_the_gcs_link_is_everyones() {
+        let a = args(&["--udpin", "127.0.0.1:14555"]);
+        let (eps, owned) = layout(&a, 12).unwrap();
+        assert_eq!(eps.len(), 1 + 12 + 1);
+        assert_eq!(out(&eps[0]), (18570, 14550));
+        assert_eq!(out(&eps[1]), (14580, 14540));
+        assert_eq!(out(&eps[2]), (14581, 14541));
+        assert_eq!(out(&eps[10]), (14589, 14549));
+        // Past the tenth, PX4 sends every instance's API link to 14549.
+        assert_eq!(out(&eps[11]), (14590, 14549));
+        assert_eq!(out(&eps[12]), (14591, 14549));
+        assert_eq!(owned[0], vec![0, 1, 13]);
+        assert_eq!(owned[11], vec![0, 12, 13]);
+        // One vehicle: GCS, API, listener, all its own — the single-vehicle layout.
+        let (one, owned) = layout(&a, 1).unwrap();
+        assert_eq!(one, a.endpoints().unwrap());
+        assert_eq!(owned, vec![vec![0, 1, 2]]);
+        assert_eq!(out(&one[1]), (14580, 14540));
+        // Ephemeral local ports stay ephemeral.
+        let e = args(&["--api-local-port", "0"]);
+        assert!(layout(&e, 3).unwrap().0[1..4].iter().all(|x| out(x).0 == 0));
+        assert!(layout(&args(&["--no-udpout"]), 2).is_err());
+    }
+
+    #[test]
+    fn messages_go_by_target_system_and_zero_or_none_is_everyone() {
+        let systems = [1, 2, 3];
+        let read = |t: u8| {
+            MavMessage::PARAM_REQUEST_READ(mav::PARAM_REQUEST_READ_DATA {
+                target_system: t,
+                target_component: 1,
+                ..Default::default()
+            })
+        };
+        assert_eq!(crate::gcs::route(&read(2), &systems), vec![1]);
+        assert_eq!(crate::gcs::route(&read(0), &systems), vec![0, 1, 2]);
+        assert!(crate::gcs::route(&read(7), &systems).is_empty());
+        let hb = MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA::default());
+        assert_eq!(crate::gcs::route(&hb, &systems), vec![0, 1, 2]);
+    }
+
+    fn setup_signing(target: u8) -> Vec<u8> {
+        let m = MavMessage::SETUP_SIGNING(mav::SETUP_SIGNING_DATA {
+            initial_timestamp: crate::gcs::signing::now_timestamp(),
+            target_system: target,
+            target_component: 1,
+            secret_key: [7; 32],
+        });
+        qp_wire::framing::Encoder::new(255, 190).frame(&m)
+    }
+
+    #[test]
+    fn one_key_for_the_whole_link_set_through_any_served_system() {
+        let from: SocketAddr = "127.0.0.1:9".parse().unwrap();
+        let link = GcsLink::detached(LinkOptions::default()).unwrap();
+        link.set_system_ids(vec![1, 2, 3]);
+        link.ingest(0, from, &setup_signing(4));
+        assert!(!link.signing(), "system 4 is not served here");
+        link.ingest(0, from, &setup_signing(2));
+        assert!(
+            link.signing(),
+            "a SETUP_SIGNING to system 2 sets the link's key"
+        );
+        // Every view signs with it and speaks as its own system.
+        let v2 = link.for_system(2, Some(vec![0]));
+        assert_eq!(v2.system_id(), 2);
+        assert!(v2.signing() && v2.owns(0) && !v2.owns(1));
+        // A single-vehicle link (system 1 only) ignores one for system 2.
+        let single = GcsLink::detached(LinkOptions::default()).unwrap();
+        single.ingest(0, from, &setup_signing(2));
+        assert!(!single.signing());
+    }
+}
