@@ -287,8 +287,11 @@ pub fn spawn_seats(
         .spawn(move || -> anyhow::Result<()> {
             let mut seats = states;
             let mut pace: Option<(Instant, f64)> = None;
+            // Seats whose sim time left the first seat's (said once each).
+            let mut drifted = vec![false; seats.len()];
             while !flag.load(Ordering::Relaxed) {
                 let mut lost = false;
+                let mut step_time = None;
                 for i in 0..seats.len() {
                     let state = match seats[i].vehicle.next_state() {
                         Ok(s) => {
@@ -315,6 +318,19 @@ pub fn spawn_seats(
                             continue;
                         }
                     };
+                    // Lockstep: every seat's vehicle is at the first seat's sim time.
+                    let t0 = *step_time.get_or_insert(state.time);
+                    if state.time != t0 && !drifted[i] {
+                        drifted[i] = true;
+                        let text = format!(
+                            "vehicle {} out of lockstep: sim time {:.3} s, vehicle 1 at {:.3} s",
+                            i + 1,
+                            state.time.secs(),
+                            t0.secs()
+                        );
+                        tracing::warn!(target: "commander", "{text}");
+                        let _ = seats[i].etx.send(Event::Text(Severity::Warning, text));
+                    }
                     if i == 0 {
                         if let Some(speedup) = cfg.speedup {
                             let (w0, s0) = *pace.get_or_insert((Instant::now(), state.time.secs()));

@@ -197,6 +197,8 @@ def main(url, n, separation):
            and all(not armed(L.heartbeats[s]) for s in (1, 2)),
            180, "both vehicles reaching their last item, landed and disarmed")
     fig["flight_wall_s"] = round(time.time() - t_fly, 2)
+    drift = [(s, t) for s, ts in L.texts.items() for t in ts if "lockstep" in t]
+    check(not drift, f"vehicles left lockstep: {drift}")
     for s in (1, 2):
         check(L.reached[s] == list(range(last[s] + 1)),
               f"system {s} reached {L.reached[s]}, expected 0..{last[s]}")
