@@ -4,7 +4,7 @@
 //! a GCS uploads them. A plan for one vehicle must not meet the others — so each commander
 //! publishes what it will do ([`Motion`]: the stages it flies from an absolute sim time, or
 //! where it stands or holds), and a finished plan is checked against everyone else's before it
-//! is flown ([`find_delay`]): at every 10 ms sample ([`separation::SAMPLE_S`]) of the whole
+//! is flown ([`Check`], searched off the loop by the plan job, confirmed on it): at every 10 ms sample ([`separation::SAMPLE_S`]) of the whole
 //! horizon, with the downwash-aware measure ([`separation::separation`]) and the mission's
 //! `separation_m`. A conflict is repaired by a start delay (the vehicle holds at its start —
 //! after its climb when it takes off — before flying) or the plan is refused with the vehicle
@@ -153,11 +153,153 @@ pub(super) fn delay_index(stages: &[Stage]) -> usize {
     usize::from(stages.first().is_some_and(|s| s.kind == StageKind::Climb))
 }
 
-/// The smallest start delay (a multiple of [`DELAY_STEP_S`], at most [`MAX_DELAY_S`]) after
-/// which flying `mine` (the pieces of a [`Motion`] starting now, at `now`) keeps
-/// `required` from every one of `others` at every 10 ms sample — each other anywhere within
-/// [`TIME_TOLERANCE_S`] of its committed times — until everyone has stopped. The delay goes
-/// after the first `after` pieces (a climb). Err: the closest conflict without a delay.
+/// Samples of the tube around another vehicle's motion are built from boxes of this many
+/// samples (the tube is then up to this many samples wider: conservative).
+const TUBE_BLOCK: usize = 10;
+
+/// A plan (`mine`: the pieces of a [`Motion`] starting at `now`) against every other vehicle's
+/// committed motion, ready to be asked about any start delay: the plan's 10 ms samples, and
+/// each other vehicle as a tube — per sample, the box of where it is within
+/// [`TIME_TOLERANCE_S`] of that instant (downwash-scaled), as centre and half-diagonal. The
+/// delay goes after the first `after` pieces (a climb). The horizon reaches past the end of
+/// everyone's motion (a plan that parks where another will later pass meets it).
+pub struct Check {
+    prefix: Vec<Vector3<f64>>,
+    wait_at: Vector3<f64>,
+    suffix: Vec<Vector3<f64>>,
+    tubes: Vec<(usize, Vec<Ball>)>,
+    required: f64,
+}
+
+fn steps(s: f64) -> usize {
+    (s / separation::SAMPLE_S).round().max(0.0) as usize
+}
+
+fn scaled(p: Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(p.x, p.y, p.z / separation::VERTICAL_SCALE)
+}
+
+impl Check {
+    pub fn new(
+        now: f64,
+        rest: Vector3<f64>,
+        mine: &[(Trajectory, f64)],
+        after: usize,
+        others: &[(usize, Motion)],
+        required: f64,
+    ) -> Check {
+        let dt = separation::SAMPLE_S;
+        let sample_pieces = |pieces: &[(Trajectory, f64)], from: Vector3<f64>| {
+            let m = Motion {
+                start: 0.0,
+                rest: from,
+                pieces: pieces.to_vec(),
+            };
+            let n = steps(m.end().min(HORIZON_S)) + 1;
+            (0..=n)
+                .map(|k| m.position(k as f64 * dt))
+                .collect::<Vec<_>>()
+        };
+        let after = after.min(mine.len());
+        let prefix = sample_pieces(&mine[..after], rest);
+        let wait_at = *prefix.last().unwrap_or(&rest);
+        let suffix = sample_pieces(&mine[after..], wait_at);
+        let others_end = others
+            .iter()
+            .map(|(_, m)| m.end() - now)
+            .fold(0.0, f64::max)
+            .min(HORIZON_S);
+        let horizon =
+            (prefix.len() + steps(MAX_DELAY_S) + suffix.len()).max(steps(others_end) + 1) + 1;
+        let w = steps(TIME_TOLERANCE_S);
+        let tubes = others
+            .iter()
+            .map(|(i, m)| {
+                let pos: Vec<Vector3<f64>> = (0..horizon + 2 * w)
+                    .map(|k| scaled(m.position(now + (k as f64 - w as f64) * dt)))
+                    .collect();
+                let blocks: Vec<(Vector3<f64>, Vector3<f64>)> = pos
+                    .chunks(TUBE_BLOCK)
+                    .map(|c| {
+                        let lo = c.iter().fold(c[0], |a, p| a.inf(p));
+                        let hi = c.iter().fold(c[0], |a, p| a.sup(p));
+                        (lo, hi)
+                    })
+                    .collect();
+                let tube = (0..horizon)
+                    .map(|k| {
+                        let win = &blocks[k / TUBE_BLOCK..=((k + 2 * w) / TUBE_BLOCK)];
+                        let lo = win.iter().fold(win[0].0, |a, b| a.inf(&b.0));
+                        let hi = win.iter().fold(win[0].1, |a, b| a.sup(&b.1));
+                        ((lo + hi) / 2.0, (hi - lo).norm() / 2.0)
+                    })
+                    .collect();
+                (*i, tube)
+            })
+            .collect();
+        Check {
+            prefix,
+            wait_at,
+            suffix,
+            tubes,
+            required,
+        }
+    }
+
+    fn mine_at(&self, k: usize, d: usize) -> Vector3<f64> {
+        if k < self.prefix.len() {
+            return self.prefix[k];
+        }
+        let k = k - self.prefix.len();
+        if k < d {
+            return self.wait_at;
+        }
+        self.suffix[(k - d).min(self.suffix.len() - 1)]
+    }
+
+    /// The conflict of the plan delayed `delay_s` (whole samples), if it has one: the other
+    /// vehicle whose tube it comes within the separation of — with `closest`, the closest
+    /// approach to the first such vehicle; else the first sample found (a yes/no answer).
+    pub fn conflict(&self, delay_s: f64, closest: bool) -> Option<Conflict> {
+        let d = steps(delay_s);
+        let dt = separation::SAMPLE_S;
+        let mut found: Option<Conflict> = None;
+        for (i, tube) in &self.tubes {
+            for (k, (c, r)) in tube.iter().enumerate() {
+                let s = (scaled(self.mine_at(k, d)) - c).norm() - r;
+                if s < self.required && found.is_none_or(|f| f.other == *i && s < f.separation) {
+                    found = Some(Conflict {
+                        other: *i,
+                        separation: s.max(0.0),
+                        time: k as f64 * dt,
+                    });
+                    if !closest {
+                        return found;
+                    }
+                }
+            }
+            if found.is_some() {
+                return found;
+            }
+        }
+        found
+    }
+
+    /// The smallest start delay (a multiple of [`DELAY_STEP_S`], at most [`MAX_DELAY_S`]) with
+    /// no conflict; Err: the closest conflict without a delay.
+    pub fn search(&self) -> Result<f64, Conflict> {
+        if self.conflict(0.0, false).is_none() {
+            return Ok(0.0);
+        }
+        let n = (MAX_DELAY_S / DELAY_STEP_S).round() as usize;
+        (1..=n)
+            .map(|j| j as f64 * DELAY_STEP_S)
+            .find(|&d| self.conflict(d, false).is_none())
+            .ok_or_else(|| self.conflict(0.0, true).expect("a conflict without delay"))
+    }
+}
+
+/// [`Check::search`] of a plan starting at `now` from `rest`.
 pub fn find_delay(
     now: f64,
     rest: Vector3<f64>,
@@ -166,88 +308,16 @@ pub fn find_delay(
     others: &[(usize, Motion)],
     required: f64,
 ) -> Result<f64, Conflict> {
-    let dt = separation::SAMPLE_S;
-    let steps = |s: f64| (s / dt).round().max(0.0) as usize;
-    let sample_pieces = |pieces: &[(Trajectory, f64)], from: Vector3<f64>| {
-        let m = Motion {
-            start: 0.0,
-            rest: from,
-            pieces: pieces.to_vec(),
-        };
-        let n = steps(m.end().min(HORIZON_S)) + 1;
-        (0..=n)
-            .map(|k| m.position(k as f64 * dt))
-            .collect::<Vec<_>>()
-    };
-    let after = after.min(mine.len());
-    let prefix = sample_pieces(&mine[..after], rest);
-    let wait_at = *prefix.last().unwrap_or(&rest);
-    let suffix = sample_pieces(&mine[after..], wait_at);
-    let max_d = steps(MAX_DELAY_S);
-    let d_step = steps(DELAY_STEP_S).max(1);
-    let w = steps(TIME_TOLERANCE_S);
-    let others_end = others
-        .iter()
-        .map(|(_, m)| m.end() - now)
-        .fold(0.0, f64::max)
-        .min(HORIZON_S);
-    let horizon = (prefix.len() + max_d + suffix.len()).max(steps(others_end) + 1) + 1;
-    // Each other vehicle as a tube: per sample, the box of its positions within the tolerance
-    // (downwash-scaled), as centre and half-diagonal.
-    let scale = |p: Vector3<f64>| Vector3::new(p.x, p.y, p.z / separation::VERTICAL_SCALE);
-    let tubes: Vec<(usize, Vec<Ball>)> = others
-        .iter()
-        .map(|(i, m)| {
-            let pos: Vec<Vector3<f64>> = (0..horizon + 2 * w)
-                .map(|k| scale(m.position(now + (k as f64 - w as f64) * dt)))
-                .collect();
-            let tube = (0..horizon)
-                .map(|k| {
-                    let win = &pos[k..=k + 2 * w];
-                    let lo = win.iter().fold(win[0], |a, p| a.inf(p));
-                    let hi = win.iter().fold(win[0], |a, p| a.sup(p));
-                    ((lo + hi) / 2.0, (hi - lo).norm() / 2.0)
-                })
-                .collect();
-            (*i, tube)
-        })
-        .collect();
-    let mine_at = |k: usize, d: usize| -> Vector3<f64> {
-        if k < prefix.len() {
-            return prefix[k];
-        }
-        let k = k - prefix.len();
-        if k < d {
-            return wait_at;
-        }
-        suffix[(k - d).min(suffix.len() - 1)]
-    };
-    let worst = |d: usize| -> Option<Conflict> {
-        let mut best: Option<Conflict> = None;
-        for (i, tube) in &tubes {
-            for (k, (c, r)) in tube.iter().enumerate() {
-                let s = (scale(mine_at(k, d)) - c).norm() - r;
-                if s < required && best.is_none_or(|b| s < b.separation) {
-                    best = Some(Conflict {
-                        other: *i,
-                        separation: s.max(0.0),
-                        time: k as f64 * dt,
-                    });
-                    break;
-                }
-            }
-        }
-        best
-    };
-    let first = match worst(0) {
-        None => return Ok(0.0),
-        Some(c) => c,
-    };
-    (d_step..=max_d)
-        .step_by(d_step)
-        .find(|&d| worst(d).is_none())
-        .map(|d| d as f64 * dt)
-        .ok_or(first)
+    Check::new(now, rest, mine, after, others, required).search()
+}
+
+/// What a plan job needs to check its plan against the others: when it was made (sim time),
+/// their committed motion then, and the separation.
+#[derive(Debug, Clone)]
+pub struct Traffic {
+    pub now: f64,
+    pub others: Vec<(usize, Motion)>,
+    pub required: f64,
 }
 
 #[cfg(test)]
@@ -383,10 +453,21 @@ mod tests {
         let r = ask(&mut seats[1], Request::MissionStart { first: None });
         assert!(matches!(r, Err(Rejection::Denied(_))), "{r:?}");
         let t = texts(&seats[1].events);
-        assert!(
-            t.iter().any(|t| t.contains("meets sysid 1")),
-            "the refusal names the vehicle: {t:?}"
-        );
+        let refusal = t
+            .iter()
+            .find(|t| t.contains("meets sysid 1 ("))
+            .unwrap_or_else(|| panic!("the refusal names the vehicle: {t:?}"));
+        // The closest approach, through the point vehicle 1 holds.
+        let m: f64 = refusal
+            .split('(')
+            .nth(1)
+            .unwrap()
+            .split(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(m < 0.2, "{refusal}");
         step(&mut seats, 100);
         assert!(seats[1].c.landed(), "never flown on hope");
         assert!(seats[1].v.truth().unwrap().position.z < 0.05);

@@ -70,6 +70,8 @@ pub struct PlanJob {
     rally: Vec<Vector3<f64>>,
     start: Start,
     purpose: Purpose,
+    /// In a swarm's airspace: the others' committed motion when the job was made.
+    traffic: Option<super::airspace::Traffic>,
 }
 
 /// The stages a [`PlanJob`] built, or why it could not.
@@ -79,6 +81,9 @@ pub struct PlanOutcome {
     fence_gen: u64,
     /// The map with the fence, when the job built it.
     map: Option<Arc<MapContext>>,
+    /// In a swarm's airspace: when the job was made (sim time) and the start delay it found
+    /// against the others (or the conflict no delay repairs).
+    delay: Option<(f64, Result<f64, super::airspace::Conflict>)>,
 }
 
 impl PlanJob {
@@ -105,11 +110,30 @@ impl PlanJob {
                 .map(|s| vec![s]),
             Purpose::Rtl { to, .. } => nav.rtl(self.start.reference, *to),
         };
+        // The delay search runs here, off the loop; the loop only confirms it.
+        let delay = match (&stages, &self.traffic) {
+            (Ok(st), Some(tr)) => {
+                let pieces: Vec<_> = st.iter().map(|s| (s.traj.clone(), s.hold_s)).collect();
+                let after = super::airspace::delay_index(st);
+                let rest = self.start.reference;
+                let found = super::airspace::find_delay(
+                    tr.now,
+                    rest,
+                    &pieces,
+                    after,
+                    &tr.others,
+                    tr.required,
+                );
+                Some((tr.now, found))
+            }
+            _ => None,
+        };
         PlanOutcome {
             id: self.id,
             stages,
             fence_gen: self.fence_gen,
             map: built,
+            delay,
         }
     }
 }
@@ -160,6 +184,14 @@ impl Commander {
             rally: self.rally.clone(),
             start: self.start(),
             purpose,
+            traffic: self
+                .airspace
+                .as_ref()
+                .map(|(air, me, sep)| super::airspace::Traffic {
+                    now: self.last_tick_sim.unwrap_or(0.0),
+                    others: air.others(*me),
+                    required: *sep,
+                }),
         }
     }
 
@@ -239,7 +271,7 @@ impl Commander {
                 return;
             }
         };
-        let stages = match self.deconflict(stages) {
+        let stages = match self.deconflict(stages, outcome.delay) {
             Ok(s) => s,
             Err(text) => {
                 self.say(Severity::Critical, text.clone());
@@ -285,11 +317,18 @@ impl Commander {
         self.answers.push((p.id, Ok(())));
     }
 
-    /// In a swarm's airspace: check `stages`, flown from now, against every other vehicle's
-    /// committed motion ([`super::airspace::find_delay`]); a conflict is repaired by holding at
-    /// the start (after the climb, when taking off) first, or the plan is refused naming the
-    /// vehicle it meets (system id = index + 1). Outside an airspace: `stages` as they are.
-    fn deconflict(&mut self, mut stages: Vec<Stage>) -> Result<Vec<Stage>, String> {
+    /// In a swarm's airspace: `stages`, flown from now, checked against every other
+    /// vehicle's committed motion as it is now ([`super::airspace::Check`]). The job's delay
+    /// (found off the loop against the others as they were) is kept to the same absolute
+    /// schedule when it still holds — one check here; else the search runs again here. A
+    /// conflict is repaired by holding at the start (after the climb, when taking off) first,
+    /// or the plan is refused naming the vehicle it meets (system id = index + 1). Outside an
+    /// airspace: `stages` as they are.
+    fn deconflict(
+        &mut self,
+        mut stages: Vec<Stage>,
+        job: Option<(f64, Result<f64, super::airspace::Conflict>)>,
+    ) -> Result<Vec<Stage>, String> {
         let Some((air, me, sep)) = self.airspace.clone() else {
             return Ok(stages);
         };
@@ -297,7 +336,15 @@ impl Commander {
         let rest = self.reference_position();
         let pieces: Vec<_> = stages.iter().map(|s| (s.traj.clone(), s.hold_s)).collect();
         let after = super::airspace::delay_index(&stages);
-        match super::airspace::find_delay(now, rest, &pieces, after, &air.others(me), sep) {
+        let check = super::airspace::Check::new(now, rest, &pieces, after, &air.others(me), sep);
+        let kept = match job {
+            Some((made, Ok(d))) => {
+                let d = d - (now - made);
+                (d >= 0.0 && check.conflict(d, false).is_none()).then_some(d)
+            }
+            _ => None,
+        };
+        match kept.map_or_else(|| check.search(), Ok) {
             Ok(d) if d > 0.0 => {
                 let at = if after > 0 {
                     stages[after - 1]
