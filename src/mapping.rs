@@ -113,6 +113,13 @@ impl LearnedMap {
             .collect()
     }
 
+    /// Put `block` into the map as if it had been known (a geofence's box): added to the exact
+    /// world and marked on the grid; returns the padded ids of the cells it newly occupies.
+    pub fn insert_block(&mut self, block: &Aabb) -> Vec<usize> {
+        self.world.blocks.push(*block);
+        self.grid.mark_block(block)
+    }
+
     /// Place `readings` in the world from the believed `state` and learn from them.
     pub fn integrate(&mut self, state: &VehicleState, readings: &[RangeReading]) -> Learned {
         let mut out = Learned::default();

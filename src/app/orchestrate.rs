@@ -17,14 +17,33 @@ pub fn sitl_config_for(
     harness: qp_sitl::harness::HarnessConfig,
     realtime: bool,
 ) -> qp_sitl::link::SitlConfig {
-    use qp_sitl::link::{Pacing, SitlConfig};
-    let mut sc = SitlConfig::new(
-        cfg.vehicle.clone(),
+    use qp_sitl::link::Pacing;
+    let mut sc = truth_sitl_config(
+        mission,
+        &cfg.vehicle,
         qp_wire::VehicleState::at_rest(mission.start),
     );
+    sc.start_in_air = true;
+    sc.harness = harness;
+    if realtime {
+        sc.pacing = Pacing::RealTime;
+    }
+    sc
+}
+
+/// The SITL of a mission as the truth, for `fly` and `serve` alike: the vehicle at `state` on
+/// loopback (an ephemeral port), the floor at the map's, the truth's blocks to stand on, and —
+/// when the mission discovers its map — the range sensor on against the true obstacles (the
+/// map's blocks, those the map lacks, those that come and go at their simulated times, counted
+/// from the SITL's start), with the mission's `"sensor"` over the vehicle file's.
+pub fn truth_sitl_config(
+    mission: &Mission,
+    vehicle: &qp_sitl::params::VehicleParams,
+    state: qp_wire::VehicleState,
+) -> qp_sitl::link::SitlConfig {
+    let mut sc = qp_sitl::link::SitlConfig::new(vehicle.clone(), state);
     // An ephemeral port: several `fly` runs (e.g. `batch`, tests) can run side by side.
     sc.bind = "127.0.0.1:0".parse().expect("literal address");
-    sc.start_in_air = true;
     sc.ground_height = Some(mission.world.bounds.min.z);
     sc.platforms = mission.truth_world().platforms();
     if mission.discovers() {
@@ -35,10 +54,6 @@ pub fn sitl_config_for(
     }
     // The mission's `"sensor"` over the vehicle file's (the flags are applied by the caller).
     mission.sensor.apply(&mut sc.params.range_sensor);
-    sc.harness = harness;
-    if realtime {
-        sc.pacing = Pacing::RealTime;
-    }
     sc
 }
 

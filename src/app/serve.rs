@@ -269,7 +269,8 @@ impl Vehicle {
         let home = Vector3::new(
             mission.start.x,
             mission.start.y,
-            mission.world.surface_below(&mission.start),
+            // Where the vehicle really stands (it measures that before take-off).
+            mission.truth_world().surface_below(&mission.start),
         );
         let mut tuning = Tuning::for_mission(mission, cfg.gains, &home);
         tuning.controller = cfg.controller;
@@ -299,12 +300,15 @@ fn start_sitl(
     if let Some(s) = &a.sitl {
         return Ok((parse_udp_addr(s)?, None));
     }
-    let mut sc =
-        qp_sitl::link::SitlConfig::new(vehicle.clone(), qp_wire::VehicleState::at_rest(home));
-    sc.bind = "127.0.0.1:0".parse().expect("literal address");
+    // The truth: its blocks, and the range sensor when the mission discovers its map (the
+    // commander plans only on what it knows and learns).
+    let mut sc = super::orchestrate::truth_sitl_config(
+        mission,
+        vehicle,
+        qp_wire::VehicleState::at_rest(home),
+    );
     sc.start_in_air = false;
     sc.ground_height = Some(floor);
-    sc.platforms = mission.world.platforms();
     let h = qp_sitl::link::spawn_sitl(sc).map_err(|e| CliError::Failed(e.into()))?;
     Ok((h.local_addr(), Some(h)))
 }
@@ -397,7 +401,8 @@ impl GcsRun<'_> {
     ) -> anyhow::Result<()> {
         let (a, mission) = (self.a, self.mission);
         let items = crate::gcs::mission_items::ItemContext {
-            world: mission.world.clone(),
+            // Items are checked against what the autopilot knows, never the truth.
+            world: mission.known_world(),
             origin: mission.origin,
             home: self.home,
             inflation: mission.robot_radius + self.tuning.plan_margin,

@@ -53,6 +53,7 @@
 //! does.
 
 mod arming;
+mod discover;
 mod failsafe;
 mod navigator;
 mod planning;
@@ -408,6 +409,8 @@ pub struct Commander {
     answers: Vec<(u64, Result<(), Rejection>)>,
     /// The tracking error has been above `track_error_max` since (sim time).
     track_bad_since: Option<f64>,
+    /// A discovering map: the learned map and its readings (`discover.rs`).
+    discover: Option<discover::Discovering>,
 }
 
 impl Commander {
@@ -425,6 +428,7 @@ impl Commander {
         // The onboard gains start as the vehicle's own (its file), until it reports them.
         tuning.attitude = vehicle.attitude;
         let map = Arc::new(MapContext::new(mission, &tuning, ground_z));
+        let discover = discover::Discovering::new(mission, &map);
         let mut ctrl = Controller::new(
             tuning.controller,
             tuning.gains,
@@ -470,6 +474,7 @@ impl Commander {
             started_plan: None,
             answers: Vec::new(),
             track_bad_since: None,
+            discover,
         }
     }
 
@@ -884,6 +889,7 @@ impl Commander {
         self.last_state_wall = Some(now);
 
         self.offboard_failsafe(now, t);
+        self.discover_tick(state, t);
         let reference =
             self.job
                 .reference(t, dt, self.offboard_sp.as_ref(), self.tuning.max_speed, {

@@ -133,6 +133,7 @@ impl Commander {
         if !self.landed() {
             self.hold_here();
         }
+        self.refresh_learned_map();
         let job = self.plan_job(id, purpose.clone());
         self.set_mode(purpose.mode());
         self.planning = Some(Planning { id, purpose });
@@ -167,6 +168,7 @@ impl Commander {
     /// request's answer waits for this one) with the new fence; the outcome of the old job
     /// is dropped ([`Commander::plan_finished`] checks the fence generation).
     pub(super) fn replan_for_fence(&mut self) {
+        self.refresh_learned_map();
         if let Some(p) = &self.planning {
             let job = self.plan_job(p.id, p.purpose.clone());
             self.plan_jobs.push(job);

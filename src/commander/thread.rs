@@ -265,6 +265,7 @@ pub fn spawn(
                 if let Some(imu) = vehicle.imu() {
                     commander.observe_imu(&imu);
                 }
+                commander.give_ranges(vehicle.take_ranges());
                 let out = commander.tick(&state, clock());
                 run_actions(&mut commander, &mut *vehicle);
                 planner.submit(&mut commander);

@@ -102,6 +102,7 @@ pub struct Discovery {
 }
 
 /// The reference of a discovering flight. See the module doc.
+#[derive(Debug, Clone)]
 pub struct Replanner {
     map: LearnedMap,
     search: Mpgaa,
@@ -136,6 +137,28 @@ pub struct Replanner {
     /// learned map or the plan, and the A* path and pruned waypoints of the plan flown now.
     revision: u64,
     route: (Vec<Vector3<f64>>, Vec<Vector3<f64>>),
+    /// Blocks of the map this reference was made on that a map handed in later
+    /// ([`Replanner::adopt`]) may lack (a geofence's boxes): put into it too.
+    extra: Vec<Aabb>,
+    /// Boxes an adopted map brought that the plan was not yet checked against.
+    unchecked: Vec<Aabb>,
+}
+
+/// What a [`Replanner`] over a route is made of ([`Replanner::for_route`]): the map it knows,
+/// where the route starts and ends, its trajectory (planned on that map) and fit options, the
+/// A* path and pruned waypoints, and the floor a landing after a lost sensor stops above.
+pub struct RouteParts {
+    pub map: LearnedMap,
+    pub extra: Vec<Aabb>,
+    pub start: Vector3<f64>,
+    pub goal: Vector3<f64>,
+    pub trajectory: Trajectory,
+    pub fit_options: TrajectoryOptions,
+    pub dense_path: Vec<Vector3<f64>>,
+    pub waypoints: Vec<Vector3<f64>>,
+    pub robot_radius: f64,
+    pub floor: f64,
+    pub sensor_lost_hold_s: f64,
 }
 
 impl Replanner {
@@ -146,42 +169,103 @@ impl Replanner {
         let m = &prep.mission;
         let known = m.known_world();
         let resolution = grid_resolution(&known, &m.resolution, None);
-        let inflation = m.inflation();
-        let map = LearnedMap::new(known, resolution, inflation);
+        let map = LearnedMap::new(known, resolution, m.inflation());
+        Self::for_route(RouteParts {
+            map,
+            extra: Vec::new(),
+            start: m.start,
+            goal: m.goal,
+            trajectory: prep.trajectory.clone(),
+            fit_options: prep.fit_options,
+            dense_path: prep.dense_path.clone(),
+            waypoints: prep.waypoints.clone(),
+            robot_radius: m.robot_radius,
+            floor: m.world.bounds.min.z,
+            sensor_lost_hold_s,
+        })
+    }
+
+    /// A reference over any route on a map it is given (a commander's fly stage: the map it
+    /// knows and has learned; its grid's inflation is the planner's). Runs the first search
+    /// (it seeds the heuristic over the whole grid): make it off the control loop.
+    pub fn for_route(p: RouteParts) -> Self {
+        let map = p.map;
+        let inflation = map.grid().inflation();
         let grid = map.grid();
-        let cell = |p: &Vector3<f64>| grid.index_of(p).map(|i| grid.plin(i));
-        let start = cell(&m.start).unwrap_or(0);
-        let goal_cell = cell(&m.goal).unwrap_or(0);
+        let cell = |q: &Vector3<f64>| grid.index_of(q).map(|i| grid.plin(i));
+        let start = cell(&p.start).unwrap_or(0);
+        let goal_cell = cell(&p.goal).unwrap_or(0);
         let mut search = Mpgaa::new(grid, start, goal_cell);
         // The first search now, before take-off (it seeds the heuristic over the whole grid),
         // so every repair in flight is incremental.
         search.compute(grid);
-        let mut opts = prep.fit_options;
+        let mut opts = p.fit_options;
         opts.boundary = BoundaryConditions::rest();
         Replanner {
             search,
             map,
-            goal: m.goal,
-            traj: prep.trajectory.clone(),
+            goal: p.goal,
+            discovery: Discovery {
+                reference_end: p.trajectory.duration(),
+                ..Discovery::default()
+            },
+            traj: p.trajectory,
             t0: 0.0,
             opts,
             inflation,
-            robot_radius: m.robot_radius,
-            discovery: Discovery {
-                reference_end: prep.trajectory.duration(),
-                ..Discovery::default()
-            },
+            robot_radius: p.robot_radius,
             hold: None,
             braking: false,
             braking_since: 0.0,
             replan_resets: 0,
             last_reading: 0.0,
             lost: None,
-            lost_hold_s: sensor_lost_hold_s,
-            land_z: m.world.bounds.min.z + inflation,
+            lost_hold_s: p.sensor_lost_hold_s,
+            land_z: p.floor + inflation,
             revision: 0,
-            route: (prep.dense_path.clone(), prep.waypoints.clone()),
+            route: (p.dense_path, p.waypoints),
+            extra: p.extra,
+            unchecked: Vec::new(),
         }
+    }
+
+    /// Fly on `map` from now on: a newer copy of the map this reference was made on (what was
+    /// learned since it was planned, off the loop), with this reference's [`RouteParts::extra`]
+    /// put into it. The search hears of every cell that changed; the boxes `map` brought are
+    /// checked against the plan at the next [`Self::observe`]. A map of another grid (the
+    /// planning resolution changed) makes the search start afresh.
+    pub fn adopt(&mut self, mut map: LearnedMap) {
+        for b in &self.extra {
+            map.insert_block(b);
+        }
+        let old: std::collections::HashSet<[u64; 6]> =
+            self.map.world().blocks.iter().map(box_key).collect();
+        self.unchecked.extend(
+            map.world()
+                .blocks
+                .iter()
+                .filter(|b| !old.contains(&box_key(b)))
+                .copied(),
+        );
+        let (a, b) = (self.map.grid(), map.grid());
+        if a.dims() == b.dims() && a.resolution() == b.resolution() {
+            let mut changed = Vec::new();
+            for (w, (&x, &y)) in a.free_bits().iter().zip(b.free_bits()).enumerate() {
+                let mut d = x ^ y;
+                while d != 0 {
+                    changed.push(w * 64 + d.trailing_zeros() as usize);
+                    d &= d - 1;
+                }
+            }
+            self.search.update(b, &changed);
+        } else {
+            let cell = |q: &Vector3<f64>| b.index_of(q).map(|i| b.plin(i)).unwrap_or(0);
+            self.search = Mpgaa::new(b, self.search.start(), cell(&self.goal));
+        }
+        if !self.unchecked.is_empty() {
+            self.revision += 1;
+        }
+        self.map = map;
     }
 
     /// The reference at flight time `t`.
@@ -223,6 +307,21 @@ impl Replanner {
         self.discovery.no_path
     }
 
+    /// Braking to a hold to fit the path found again from rest.
+    pub fn braking(&self) -> bool {
+        self.braking
+    }
+
+    /// Repairs fitted only from rest so far.
+    pub fn refits_from_rest(&self) -> usize {
+        self.discovery.refits_from_rest
+    }
+
+    /// Why the plan could not go on although a path may exist (a failsafe), if it could not.
+    pub fn stuck_reason(&self) -> Option<&str> {
+        self.discovery.stuck.as_deref()
+    }
+
     /// Learn from this tick's readings (placed from the believed `state`) and repair the plan
     /// if what was learned is in the way of what is still to be flown.
     pub fn observe(&mut self, t: f64, state: &VehicleState, readings: &[RangeReading]) {
@@ -248,6 +347,10 @@ impl Replanner {
                 self.search.update(self.map.grid(), &learned.changed);
                 learned_any = !self.braking && self.blocked_ahead(t, &learned.boxes);
             }
+        }
+        if !self.unchecked.is_empty() {
+            let boxes = std::mem::take(&mut self.unchecked);
+            learned_any |= !self.braking && self.blocked_ahead(t, &boxes);
         }
         if self.braking {
             // Fit again once the vehicle (as it believes) has stopped at the hold.
@@ -504,6 +607,18 @@ impl Replanner {
         self.discovery.stuck = Some(why.to_string());
         self.discovery.reference_end = t;
     }
+}
+
+/// A box's exact bits, to find it again.
+fn box_key(b: &Aabb) -> [u64; 6] {
+    [
+        b.min.x.to_bits(),
+        b.min.y.to_bits(),
+        b.min.z.to_bits(),
+        b.max.x.to_bits(),
+        b.max.y.to_bits(),
+        b.max.z.to_bits(),
+    ]
 }
 
 /// The free cell of `grid` nearest to `p` within 4 cells per axis (its own if free).

@@ -100,7 +100,9 @@ impl NavContext<'_> {
                 } => {
                     b.climb_first(&mut airborne, start, p.z)?;
                     b.leg(Some(s.seq), p, speed, yaw, acceptance);
-                    if hold_s > 0.0 {
+                    // Over a discovering map each waypoint is a stage of its own: the path to
+                    // it is repaired in flight toward it (and it is reached where it is).
+                    if hold_s > 0.0 || self.map.discovers {
                         b.flush(hold_s)?;
                     }
                 }

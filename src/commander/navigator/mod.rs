@@ -39,24 +39,59 @@ const TOUCHDOWN_SPEED: f64 = 0.15;
 /// A landing reference ends this far below the surface, so the vehicle really sits down.
 const LAND_UNDERSHOOT: f64 = 0.05;
 
-/// The map the navigator plans in: the mission's world, its planning grid at the tuning's
-/// resolution and inflation, and the floor where no block is.
+/// The map the navigator plans in: what the autopilot knows of the mission's world (all of it,
+/// or — when the mission discovers its map — what it knew before take-off and has learned
+/// since, never the truth), its planning grid at the tuning's resolution and inflation, and the
+/// floor where no block is.
 #[derive(Debug, Clone)]
 pub(super) struct MapContext {
+    /// The mission, its `world` what the autopilot knows.
     pub mission: Mission,
     pub grid: PlanningGrid,
     /// The floor where no block is (block tops under the vehicle are floors too).
     pub floor: f64,
+    /// The map is being discovered: fly stages repair their path in flight
+    /// ([`crate::flight::replan::Replanner`]).
+    pub discovers: bool,
+    /// The geofence's boxes in `mission.world` (a repair in flight keeps them).
+    pub fence_boxes: Vec<crate::world::Aabb>,
 }
 
 impl MapContext {
     pub fn new(mission: &Mission, tuning: &Tuning, floor: f64) -> Self {
         // The same grid rule as `quadpilot fly`, unless the GCS fixed a resolution.
         let inflation = mission.robot_radius + tuning.plan_margin;
+        let mut known = mission.clone();
+        known.world = mission.known_world();
         MapContext {
-            mission: mission.clone(),
+            mission: known,
             grid: PlanningGrid::for_mission(mission, tuning.fixed_plan_resolution(), inflation),
             floor,
+            discovers: mission.discovers(),
+            fence_boxes: Vec::new(),
+        }
+    }
+
+    /// The map of a discovering `mission` as `learned` knows it (its known and learned blocks,
+    /// its grid).
+    pub fn from_learned(
+        mission: &Mission,
+        learned: &crate::mapping::LearnedMap,
+        floor: f64,
+    ) -> Self {
+        let mut m = mission.clone();
+        m.world = learned.world().clone();
+        let grid = learned.grid().clone();
+        let opts = crate::planner::PlanOptions {
+            resolution: grid.resolution(),
+            inflation: grid.inflation(),
+        };
+        MapContext {
+            mission: m,
+            grid: PlanningGrid { grid, opts },
+            floor,
+            discovers: true,
+            fence_boxes: Vec::new(),
         }
     }
 
@@ -84,6 +119,7 @@ impl MapContext {
         let res = self.grid.grid.resolution();
         for b in fence.apply(&mut m.mission.world, [res.x, res.y]) {
             m.grid.grid.mark_block(&b);
+            m.fence_boxes.push(b);
         }
         m
     }
@@ -151,7 +187,7 @@ impl Job {
             Job::Stages(stages) => {
                 let st = &mut stages[0];
                 let t0 = *st.t0.get_or_insert(t);
-                let mut r = st.traj.sample(t - t0);
+                let mut r = st.sample(t - t0);
                 let (y, rate) = st.heading(t - t0, &r.pos, yaw, dt);
                 r.yaw = y;
                 r.yaw_rate = rate;
@@ -196,6 +232,9 @@ pub(super) struct Stage {
     pub yaw: Option<f64>,
     /// The heading a [`Heading::Turn`] turns from: the reference's when the turn begins.
     pub turn_from: Option<f64>,
+    /// Over a discovering map: the reference that repairs the path in flight (`traj` is then
+    /// only the plan it started with).
+    pub replan: Option<Box<crate::commander::discover::StageReplan>>,
 }
 
 /// The default fastest heading change of a mission, rad/s (PX4's MPC_YAWRAUTO_MAX: 45°/s).
@@ -272,6 +311,32 @@ impl Stage {
             yaw_rate: MAX_YAW_RATE,
             yaw: None,
             turn_from: None,
+            replan: None,
+        }
+    }
+
+    /// The reference at `tau` along the stage.
+    pub fn sample(&self, tau: f64) -> FlatOutput {
+        match &self.replan {
+            Some(r) => r.replanner.sample(tau),
+            None => self.traj.sample(tau),
+        }
+    }
+
+    /// When the reference ends (a repaired one's current end).
+    pub fn duration(&self) -> f64 {
+        match &self.replan {
+            Some(r) => r.replanner.end(),
+            None => self.traj.duration(),
+        }
+    }
+
+    /// Whether the reference has come to mark `m` at `tau`: a repaired stage's items at its
+    /// end come when its current reference ends.
+    fn mark_due(&self, m: &Mark, tau: f64) -> bool {
+        match &self.replan {
+            Some(_) if m.t > 0.0 => tau >= self.duration(),
+            _ => tau >= m.t,
         }
     }
 
@@ -446,6 +511,7 @@ impl NavContext<'_> {
             });
             prev = leg.to;
         }
+        let mut fit_opts = None;
         let route = prepare::plan_route(world, &self.map.grid, from, &planned).map_err(|e| {
             let p = e.to;
             format!(
@@ -460,10 +526,16 @@ impl NavContext<'_> {
             // profile and the GCS's speed and acceleration limits (MPC_XY_VEL_MAX,
             // MPC_ACC_HOR_MAX); `self.vehicle` is the believed vehicle.
             let thrust_to_mass = self.vehicle.max_thrust().0 / self.vehicle.mass;
+            // Into space it has not seen, no faster than `quadpilot fly` flies it.
+            let speed = if self.map.discovers {
+                self.tuning.max_speed.min(prepare::DISCOVERY_MAX_SPEED)
+            } else {
+                self.tuning.max_speed
+            };
             let limits = prepare::profile_limits(
                 &self.vehicle.profiles.lab,
                 thrust_to_mass,
-                Some(self.tuning.max_speed),
+                Some(speed),
                 Some(self.tuning.max_accel),
             );
             let opts = prepare::trajectory_options_for(
@@ -472,12 +544,21 @@ impl NavContext<'_> {
                 self.map.mission.robot_radius,
                 self.tuning.plan_margin,
             );
-            prepare::fit_route(world, &route, &opts)
+            let traj = prepare::fit_route(world, &route, &opts)
                 .map_err(|e| format!("trajectory: {e}"))?
-                .trajectory
+                .trajectory;
+            fit_opts = Some(opts);
+            traj
         };
         let times = leg_times(&traj, legs);
+        let replan = match (self.map.discovers, fit_opts) {
+            (true, Some(opts)) => Some(Box::new(crate::commander::discover::StageReplan::new(
+                self.map, from, prev, &traj, opts, &route,
+            ))),
+            _ => None,
+        };
         let mut st = Stage::new(StageKind::Fly, traj);
+        st.replan = replan;
         let view = std::sync::Arc::make_mut(&mut st.plan);
         (view.dense, view.waypoints) = (route.dense_path.clone(), route.waypoints.clone());
         let mut begin = 0.0;
@@ -620,7 +701,7 @@ pub(super) fn follow(
     let tau = t - t0;
     let mut reached = Vec::new();
     let descend = st.kind == StageKind::Descend;
-    let reference = st.traj.sample(tau).pos;
+    let reference = st.sample(tau).pos;
     let yaw = measured_yaw(state);
     let heading_there = |st: &Stage| {
         st.heading_settled(tau, &reference)
@@ -637,15 +718,16 @@ pub(super) fn follow(
         }
         let close = (state.position - m.pos).norm() <= m.acceptance.unwrap_or(acceptance);
         let heading = !m.heading || heading_there(st);
-        if !descend && close && tau >= m.t && heading {
+        let due = st.mark_due(&m, tau);
+        if !descend && close && due && heading {
             reached.push(m.seq);
             st.marks.remove(0);
         } else {
-            turning = close && tau >= m.t && !heading;
+            turning = close && due && !heading;
             break;
         }
     }
-    let end = st.traj.duration();
+    let end = st.duration();
     let done = match st.kind {
         StageKind::Descend => {
             // The land detector: low over the surface below and slow (a descent starts in
@@ -656,7 +738,7 @@ pub(super) fn follow(
             low && slow && tau >= 0.5 * end
         }
         _ => {
-            let at_end = (state.position - st.traj.sample(1e9).pos).norm() <= acceptance.max(0.1);
+            let at_end = (state.position - st.sample(1e9).pos).norm() <= acceptance.max(0.1);
             if tau >= end && at_end {
                 let since = *st.arrived.get_or_insert(t);
                 if turning {
@@ -690,7 +772,7 @@ pub(super) fn follow(
     let end = if last.kind == StageKind::Descend {
         StageEnd::TouchedDown
     } else if stages.is_empty() {
-        let mut r = last.traj.sample(1e9);
+        let mut r = last.sample(1e9);
         if let Some(y) = last.yaw {
             r.yaw = wrap_pi(y);
         }

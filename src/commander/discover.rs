@@ -1,0 +1,287 @@
+//! Discovering the map in `serve`: the commander's one learned map, and its fly stages that
+//! repair their path in flight.
+//!
+//! Why it exists: a mission with `"map_known": false`, `"unknown_blocks"` or `"dynamic_blocks"`
+//! must be flown on what the autopilot knows, as `quadpilot fly` flies it
+//! ([`crate::flight::replan`]). The commander keeps ONE [`LearnedMap`] for the whole session —
+//! take-off, mission legs, RTL, repositions, a new upload — fed with every tick's range readings
+//! (placed from the believed state). Every plan is made on it ([`MapContext::from_learned`],
+//! refreshed when a plan job starts, the fence put in off the loop as for any map), and every
+//! fly stage over it carries a [`Replanner`] (made in the planning job: its first search seeds
+//! the heuristic over the whole grid). When the stage becomes the one flown, the replanner
+//! adopts a copy of the commander's map as it is then (what was learned while the plan was
+//! made, and while the stages before it flew), and from then on learns the same readings and
+//! repairs the path inline, in the tick, as in `fly` (a repair on the course maze takes well
+//! under a control period: see the README). What it does is told to the ground (rate-limited):
+//! a repair, braking for a refit from rest, a refit, a failsafe, a lost sensor, and no path —
+//! then the vehicle holds where it is.
+
+use super::navigator::{Job, MapContext, Stage, StageKind};
+use super::{Commander, FlightMode, Severity};
+use crate::flight::prepare::Route;
+use crate::flight::replan::{Replanner, RouteParts};
+use crate::mapping::LearnedMap;
+use crate::mission::Mission;
+use crate::trajectory::{Trajectory, TrajectoryOptions};
+use nalgebra::Vector3;
+use qp_wire::state::RangeReading;
+use qp_wire::VehicleState;
+
+/// After the range sensor stops in a repaired stage: hold this long, then descend, s (`fly`'s
+/// default).
+pub const SENSOR_LOST_HOLD_S: f64 = 2.0;
+
+/// Repairs are told at most once in this much simulated time (the rest are counted into the
+/// next text), s.
+pub const REPAIR_TEXT_EVERY_S: f64 = 2.0;
+
+/// The commander's knowledge of a discovering map.
+#[derive(Debug, Clone)]
+pub(super) struct Discovering {
+    /// The mission (its `world` is the truth's map: never planned on).
+    mission: Mission,
+    /// The one learned map: what was known before take-off and what the sensor has shown since.
+    learned: LearnedMap,
+    /// Bumped whenever `learned` learns something; `planned` is the revision the commander's
+    /// base map was built at.
+    revision: u64,
+    planned: u64,
+    /// The readings the loop handed in for the next tick.
+    ranges: Vec<RangeReading>,
+    /// Repairs not told yet, and when the last was told (sim time).
+    untold: usize,
+    told_at: Option<f64>,
+}
+
+impl Discovering {
+    /// For a discovering `mission` planned on `map` (its known map).
+    pub fn new(mission: &Mission, map: &MapContext) -> Option<Self> {
+        if !mission.discovers() {
+            return None;
+        }
+        let g = &map.grid.opts;
+        Some(Discovering {
+            mission: mission.clone(),
+            learned: LearnedMap::new(mission.known_world(), g.resolution, g.inflation),
+            revision: 0,
+            planned: 0,
+            ranges: Vec::new(),
+            untold: 0,
+            told_at: None,
+        })
+    }
+
+    /// The learned map.
+    pub fn learned(&self) -> &LearnedMap {
+        &self.learned
+    }
+}
+
+/// A fly stage's repairing reference, and what of it was told to the ground.
+#[derive(Debug, Clone)]
+pub struct StageReplan {
+    pub(super) replanner: Replanner,
+    /// Whether it has adopted the commander's map (at the stage's first tick).
+    adopted: bool,
+    told: Told,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Told {
+    replans: usize,
+    refits: usize,
+    braking: bool,
+    ended: bool,
+}
+
+impl StageReplan {
+    /// The repairing reference of a fly stage from `from` to `goal` planned on `map`: its
+    /// trajectory `traj`, fitted with `opts` along `route`. Runs the first search: off the loop.
+    pub(super) fn new(
+        map: &MapContext,
+        from: Vector3<f64>,
+        goal: Vector3<f64>,
+        traj: &Trajectory,
+        opts: TrajectoryOptions,
+        route: &Route,
+    ) -> Self {
+        let g = &map.grid.opts;
+        let replanner = Replanner::for_route(RouteParts {
+            map: LearnedMap::new(map.world().clone(), g.resolution, g.inflation),
+            extra: map.fence_boxes.clone(),
+            start: from,
+            goal,
+            trajectory: traj.clone(),
+            fit_options: opts,
+            dense_path: route.dense_path.clone(),
+            waypoints: route.waypoints.clone(),
+            robot_radius: map.mission.robot_radius,
+            floor: map.floor,
+            sensor_lost_hold_s: SENSOR_LOST_HOLD_S,
+        });
+        StageReplan {
+            replanner,
+            adopted: false,
+            told: Told::default(),
+        }
+    }
+}
+
+impl Commander {
+    /// The range readings that arrived with the next vehicle state (the loop hands them in
+    /// before [`Commander::tick`]). Ignored unless the mission discovers its map.
+    pub fn give_ranges(&mut self, readings: Vec<RangeReading>) {
+        if let Some(d) = &mut self.discover {
+            d.ranges.extend(readings);
+        }
+    }
+
+    /// The learned map (`None`: the mission's map is known).
+    pub fn learned_map(&self) -> Option<&LearnedMap> {
+        self.discover.as_ref().map(|d| d.learned())
+    }
+
+    /// The tick's learning, before the reference is sampled: the readings go into the learned
+    /// map and into the repairing reference of the stage flown now (which adopts the learned
+    /// map first, at its first tick); what it did is told, and a stage that found no path, or
+    /// cannot go on, ends in a hold.
+    pub(super) fn discover_tick(&mut self, state: &VehicleState, t: f64) {
+        let Some(d) = &mut self.discover else {
+            return;
+        };
+        let ranges = std::mem::take(&mut d.ranges);
+        let stage = match &mut self.job {
+            Job::Stages(s) => s.first_mut().filter(|s| s.replan.is_some()),
+            _ => None,
+        };
+        if let Some(st) = stage {
+            let r = st.replan.as_mut().expect("filtered");
+            if !r.adopted {
+                r.adopted = true;
+                r.replanner.adopt(d.learned.clone());
+            }
+        }
+        if !ranges.is_empty() && !self.job.is_landed() {
+            let learned = d.learned.integrate(state, &ranges);
+            if !learned.boxes.is_empty() {
+                d.revision += 1;
+            }
+        }
+        let Job::Stages(stages) = &mut self.job else {
+            return;
+        };
+        let Some(st) = stages.first_mut().filter(|s| s.replan.is_some()) else {
+            return;
+        };
+        let t0 = *st.t0.get_or_insert(t);
+        let r = st.replan.as_mut().expect("filtered");
+        r.replanner.observe(t - t0, state, &ranges);
+        self.tell_replans(t);
+    }
+
+    /// Say what the stage's repairing reference did since the last tick, and end the stage in
+    /// a hold when it found no path or cannot go on.
+    fn tell_replans(&mut self, t: f64) {
+        let Job::Stages(stages) = &mut self.job else {
+            return;
+        };
+        let Some(Stage {
+            replan: Some(r),
+            kind: StageKind::Fly,
+            ..
+        }) = stages.first_mut()
+        else {
+            return;
+        };
+        let rp = &r.replanner;
+        let mut texts: Vec<(Severity, String)> = Vec::new();
+        let repairs = rp.replans().len();
+        let d = self.discover.as_mut().expect("discovering");
+        if repairs > r.told.replans {
+            d.untold += repairs - r.told.replans;
+            r.told.replans = repairs;
+        }
+        if d.untold > 0 && d.told_at.is_none_or(|at| t - at >= REPAIR_TEXT_EVERY_S) {
+            let last = rp.replans().last().map_or(0.0, |x| x.ms);
+            texts.push((
+                Severity::Info,
+                match d.untold {
+                    1 => format!("replanned around an obstacle ({last:.1} ms)"),
+                    n => format!("replanned around obstacles: {n} repairs"),
+                },
+            ));
+            d.untold = 0;
+            d.told_at = Some(t);
+        }
+        if rp.braking() && !r.told.braking {
+            texts.push((
+                Severity::Notice,
+                "obstacle: braking to refit from rest".into(),
+            ));
+        }
+        r.told.braking = rp.braking();
+        if rp.refits_from_rest() > r.told.refits {
+            r.told.refits = rp.refits_from_rest();
+            texts.push((Severity::Info, "path refitted from rest: flying on".into()));
+        }
+        // An ending: hold where the reference is.
+        let ending = if r.told.ended {
+            None
+        } else if rp.no_path() {
+            Some("no path to the goal: holding".to_string())
+        } else if let Some(why) = rp.stuck_reason() {
+            Some(format!("replan failsafe: holding ({why})"))
+        } else if rp.sensor_lost() {
+            r.told.ended = true;
+            texts.push((
+                Severity::Critical,
+                format!("range sensor lost: holding {SENSOR_LOST_HOLD_S:.0} s, then descending"),
+            ));
+            None
+        } else {
+            None
+        };
+        for (sev, text) in texts {
+            self.say(sev, text);
+        }
+        if let Some(text) = ending {
+            self.say(Severity::Critical, text);
+            self.hold_here();
+            self.set_mode(FlightMode::Loiter);
+            self.failsafe = true;
+        }
+    }
+
+    /// Before a plan job is made: the commander's maps are what the learned map knows now
+    /// (rebuilt when it learned something, or when the tuning's planning grid changed); the
+    /// fence goes in with the job, off the loop.
+    pub(super) fn refresh_learned_map(&mut self) {
+        let Some(d) = &mut self.discover else {
+            return;
+        };
+        let m = &d.mission;
+        let resolution = crate::flight::prepare::grid_resolution(
+            &m.world,
+            &m.resolution,
+            self.tuning.fixed_plan_resolution(),
+        );
+        let inflation = m.robot_radius + self.tuning.plan_margin;
+        let g = d.learned.grid();
+        let regrid = resolution != g.resolution() || inflation != g.inflation();
+        if regrid {
+            // What was learned is known to the new grid.
+            d.learned = LearnedMap::new(d.learned.world().clone(), resolution, inflation);
+        }
+        if !regrid && d.planned == d.revision && self.base_map.discovers {
+            return;
+        }
+        d.planned = d.revision;
+        self.base_map = std::sync::Arc::new(MapContext::from_learned(
+            &d.mission,
+            &d.learned,
+            self.base_map.floor,
+        ));
+        // Not the commander's map until a job has put the fence into it.
+        self.map_fence_gen = self.fence_gen.wrapping_add(1);
+    }
+}
