@@ -19,7 +19,7 @@
 use super::navigator::{Job, MapContext, Stage, StageKind};
 use super::{Commander, FlightMode, Severity};
 use crate::flight::prepare::Route;
-use crate::flight::replan::{Replanner, RouteParts};
+use crate::flight::replan::{RepairJob, RepairOutcome, Replanner, RouteParts};
 use crate::mapping::LearnedMap;
 use crate::mission::Mission;
 use crate::trajectory::{Trajectory, TrajectoryOptions};
@@ -51,6 +51,35 @@ pub(super) struct Discovering {
     /// Repairs not told yet, and when the last was told (sim time).
     untold: usize,
     told_at: Option<f64>,
+    /// Repairs to run off the loop, and the id the next activated stage gets (a repair's
+    /// outcome goes back only to the stage that made it).
+    repairs: Vec<Repair>,
+    next_stage: u64,
+}
+
+/// A repair of the stage flown now, to run off the control loop (as [`super::PlanJob`]s
+/// are): the vehicle flies the old trajectory meanwhile.
+#[derive(Debug, Clone)]
+pub struct Repair {
+    stage: u64,
+    job: RepairJob,
+}
+
+/// A finished [`Repair`], for [`Commander::repair_finished`].
+#[derive(Debug, Clone)]
+pub struct RepairDone {
+    stage: u64,
+    outcome: RepairOutcome,
+}
+
+impl Repair {
+    /// Search, prune and fit. Pure: runs on any thread.
+    pub fn run(self) -> RepairDone {
+        RepairDone {
+            stage: self.stage,
+            outcome: self.job.run(),
+        }
+    }
 }
 
 impl Discovering {
@@ -68,6 +97,8 @@ impl Discovering {
             ranges: Vec::new(),
             untold: 0,
             told_at: None,
+            repairs: Vec::new(),
+            next_stage: 0,
         })
     }
 
@@ -81,8 +112,10 @@ impl Discovering {
 #[derive(Debug, Clone)]
 pub struct StageReplan {
     pub(super) replanner: Replanner,
-    /// Whether it has adopted the commander's map (at the stage's first tick).
+    /// Whether it has adopted the commander's map (at the stage's first tick), and the id it
+    /// got then.
     adopted: bool,
+    id: u64,
     told: Told,
 }
 
@@ -122,6 +155,7 @@ impl StageReplan {
         StageReplan {
             replanner,
             adopted: false,
+            id: 0,
             told: Told::default(),
         }
     }
@@ -158,7 +192,10 @@ impl Commander {
             let r = st.replan.as_mut().expect("filtered");
             if !r.adopted {
                 r.adopted = true;
+                d.next_stage += 1;
+                r.id = d.next_stage;
                 r.replanner.adopt(d.learned.clone());
+                r.replanner.set_offload(true);
             }
         }
         if !ranges.is_empty() && !self.job.is_landed() {
@@ -176,6 +213,37 @@ impl Commander {
         let t0 = *st.t0.get_or_insert(t);
         let r = st.replan.as_mut().expect("filtered");
         r.replanner.observe(t - t0, state, &ranges);
+        if let Some(job) = r.replanner.take_repair_job() {
+            let stage = r.id;
+            if let Some(d) = &mut self.discover {
+                d.repairs.push(Repair { stage, job });
+            }
+        }
+        self.tell_replans(t);
+    }
+
+    /// Repairs to run off the loop since the last call.
+    pub fn take_repair_jobs(&mut self) -> Vec<Repair> {
+        self.discover
+            .as_mut()
+            .map(|d| std::mem::take(&mut d.repairs))
+            .unwrap_or_default()
+    }
+
+    /// A repair came back: the stage that made it flies what it found (a stage no longer
+    /// flown drops it).
+    pub fn repair_finished(&mut self, done: RepairDone) {
+        let Job::Stages(stages) = &mut self.job else {
+            return;
+        };
+        let Some(r) = stages.first_mut().and_then(|s| s.replan.as_mut()) else {
+            return;
+        };
+        if r.id != done.stage {
+            return;
+        }
+        r.replanner.repair_finished(done.outcome);
+        let t = self.last_tick_sim.unwrap_or(0.0);
         self.tell_replans(t);
     }
 
@@ -283,5 +351,152 @@ impl Commander {
         ));
         // Not the commander's map until a job has put the fence into it.
         self.map_fence_gen = self.fence_gen.wrapping_add(1);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::tests::{request, run};
+    use super::super::{Commander, Event, MissionStep, NavItem, Request, Tuning, WallTime};
+    use crate::control::Gains;
+    use crate::mission::Mission;
+    use crate::vehicle::in_process::InProcessVehicle;
+    use crate::world::Aabb;
+    use nalgebra::Vector3;
+    use qp_sitl::params::VehicleParams;
+
+    /// The double-pillar mission whose map lacks the wall across the gap.
+    fn outdated() -> Mission {
+        crate::mission::load(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/fixtures/unknown/double_pillar_outdated.json"
+        ))
+        .unwrap()
+    }
+
+    /// A commander and an in-process vehicle on the truth of `m` (serve's SITL set-up: the
+    /// range sensor on), landed below the start.
+    fn setup(m: &Mission) -> (Commander, InProcessVehicle) {
+        let params = VehicleParams::preset("crazyflie").unwrap();
+        let ground = m.world.bounds.min.z;
+        let home = Vector3::new(m.start.x, m.start.y, ground);
+        let mut sc = crate::app::orchestrate::truth_sitl_config(
+            m,
+            &params,
+            qp_wire::VehicleState::at_rest(home),
+        );
+        sc.start_in_air = false;
+        let v = InProcessVehicle::from_config(&sc).unwrap();
+        let t = Tuning::for_mission(m, Gains::tuned(), &home);
+        let c = Commander::new(m, params, t, home, ground, Commander::file_mission(m));
+        (c, v)
+    }
+
+    /// Fly until `seq` is reached and the vehicle has disarmed (at most `ticks`); the items
+    /// reached and the texts said.
+    fn fly_mission(
+        c: &mut Commander,
+        v: &mut InProcessVehicle,
+        last: u16,
+        ticks: usize,
+    ) -> (Vec<u16>, Vec<String>) {
+        let (mut reached, mut texts) = (Vec::new(), Vec::new());
+        for _ in 0..ticks / 100 {
+            for e in run(c, v, WallTime::ZERO, 100) {
+                match e {
+                    Event::ItemReached(s) => reached.push(s),
+                    Event::Text(_, t) => texts.push(t),
+                    _ => {}
+                }
+            }
+            if reached.contains(&last) && !c.is_armed() {
+                break;
+            }
+        }
+        (reached, texts)
+    }
+
+    /// The wall the map lacks, as the learned boxes should find it (its faces within 5 cm).
+    fn in_wall(b: &Aabb, m: &Mission) -> bool {
+        m.unknown_blocks[0].inflated(0.05).intersects(b)
+    }
+
+    #[test]
+    fn one_learned_map_across_stages_and_a_new_upload() {
+        let m = outdated();
+        let (mut c, mut v) = setup(&m);
+        // Planned on what it knows: the two pillars, not the wall.
+        assert_eq!(c.base_map.world().blocks.len(), 2);
+        run(&mut c, &mut v, WallTime::ZERO, 5);
+        request(
+            &mut c,
+            &mut v,
+            WallTime::ZERO,
+            Request::Arm { force: false },
+        )
+        .unwrap();
+        request(
+            &mut c,
+            &mut v,
+            WallTime::ZERO,
+            Request::MissionStart { first: None },
+        )
+        .unwrap();
+        let (reached, texts) = fly_mission(&mut c, &mut v, 2, 6000);
+        assert_eq!(reached, vec![0, 1, 2], "{texts:?}");
+        assert!(
+            texts.iter().any(|t| t.starts_with("replanned")),
+            "{texts:?}"
+        );
+        let learned: Vec<Aabb> = c.learned_map().unwrap().learned_boxes().to_vec();
+        assert!(
+            learned.iter().any(|b| in_wall(b, &m)),
+            "the wall was not learned"
+        );
+
+        // Landed at the goal: a new mission back to the start. Its plan job carries the map
+        // learned on the way here (every box of it), owned.
+        let back = MissionStep::numbered(vec![
+            NavItem::Takeoff { z: Some(1.0) },
+            NavItem::waypoint(m.start),
+            NavItem::Land { xy: None },
+        ]);
+        request(&mut c, &mut v, WallTime::ZERO, Request::SetMission(back)).unwrap();
+        request(
+            &mut c,
+            &mut v,
+            WallTime::ZERO,
+            Request::Arm { force: false },
+        )
+        .unwrap();
+        c.handle(Request::MissionStart { first: None }, WallTime::ZERO)
+            .unwrap();
+        let jobs = c.take_plan_jobs();
+        assert_eq!(jobs.len(), 1);
+        // The job's map: the base map (the fence goes in off the loop).
+        let planned_on = &c.base_map.mission.world.blocks;
+        assert!(
+            learned.iter().all(|b| planned_on.contains(b)),
+            "the new plan is not made on what was learned"
+        );
+        assert!(planned_on.iter().all(|b| !m.unknown_blocks.contains(b)));
+        for job in jobs {
+            c.plan_finished(job.run());
+        }
+        let (reached, texts) = fly_mission(&mut c, &mut v, 2, 6000);
+        assert_eq!(reached, vec![0, 1, 2], "{texts:?}");
+        // The map only grew: everything learned before is still in it (a box may have grown).
+        let now = c.learned_map().unwrap().world();
+        let within =
+            |b: &Aabb, n: &Aabb| (0..3).all(|i| n.min[i] <= b.min[i] && b.max[i] <= n.max[i]);
+        assert!(learned
+            .iter()
+            .all(|b| now.blocks.iter().any(|n| within(b, n))));
+        let s = c.last_state.unwrap();
+        assert!(
+            (s.position.xy() - m.start.xy()).norm() < 0.2,
+            "{}",
+            s.position
+        );
     }
 }

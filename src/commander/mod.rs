@@ -62,6 +62,7 @@ mod tests;
 mod thread;
 mod tuning;
 
+pub use discover::{Repair, RepairDone};
 pub use failsafe::LINK_TIMEOUT;
 pub use navigator::StagePlan;
 pub use planning::{PlanJob, PlanOutcome};

@@ -38,13 +38,23 @@ fn take_off(c: &mut Commander, v: &mut InProcessVehicle, z: f64, ticks: usize) {
 }
 
 /// Run `ticks` control ticks; `now` advances with simulated time.
-fn run(c: &mut Commander, v: &mut InProcessVehicle, t0: WallTime, ticks: usize) -> Vec<Event> {
+pub(super) fn run(
+    c: &mut Commander,
+    v: &mut InProcessVehicle,
+    t0: WallTime,
+    ticks: usize,
+) -> Vec<Event> {
     let mut events = Vec::new();
     for _ in 0..ticks {
         let s = v.next_state().unwrap();
         let now = t0 + Duration::from_secs_f64(s.time.secs());
         c.vehicle_report(v.take_report());
+        c.give_ranges(v.take_ranges());
         let out = c.tick(&s, now);
+        // Repairs in flight run inline here (the loop runs them on its repair thread).
+        for r in c.take_repair_jobs() {
+            c.repair_finished(r.run());
+        }
         run_actions(c, v);
         if let Some(t) = out.target {
             v.send_target(&t, s.time).unwrap();
@@ -54,7 +64,7 @@ fn run(c: &mut Commander, v: &mut InProcessVehicle, t0: WallTime, ticks: usize) 
     events
 }
 
-fn request(
+pub(super) fn request(
     c: &mut Commander,
     v: &mut InProcessVehicle,
     t0: WallTime,

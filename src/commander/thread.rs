@@ -102,6 +102,44 @@ impl Planner {
     }
 }
 
+/// The repair thread (`qp-repair`) the loop hands a discovering stage's in-flight repairs to
+/// ([`super::Repair`]: search, prune, fit — tens of milliseconds on the course maze, more than a
+/// control period); the stage flies its old trajectory until the outcome is back.
+struct Repairer {
+    jobs: mpsc::Sender<super::Repair>,
+    done: mpsc::Receiver<super::RepairDone>,
+}
+
+impl Repairer {
+    fn spawn() -> std::io::Result<Repairer> {
+        let (jobs, job_rx) = mpsc::channel::<super::Repair>();
+        let (tx, done) = mpsc::channel();
+        std::thread::Builder::new()
+            .name("qp-repair".into())
+            .spawn(move || {
+                while let Ok(job) = job_rx.recv() {
+                    if tx.send(job.run()).is_err() {
+                        return;
+                    }
+                }
+            })?;
+        Ok(Repairer { jobs, done })
+    }
+
+    /// Hand out the commander's new repairs and feed it those finished.
+    fn exchange(&mut self, commander: &mut Commander) {
+        for job in commander.take_repair_jobs() {
+            if let Err(mpsc::SendError(job)) = self.jobs.send(job) {
+                // The thread is gone: repair here rather than never.
+                commander.repair_finished(job.run());
+            }
+        }
+        while let Ok(done) = self.done.try_recv() {
+            commander.repair_finished(done);
+        }
+    }
+}
+
 /// The GCS side's handle on a running commander.
 #[derive(Clone)]
 pub struct CommanderHandle {
@@ -212,6 +250,7 @@ pub fn spawn(
     };
     let flag = stop.clone();
     let mut planner = Planner::spawn()?;
+    let mut repairer = Repairer::spawn()?;
     let thread = std::thread::Builder::new()
         .name("qp-commander".into())
         .spawn(move || -> anyhow::Result<()> {
@@ -270,6 +309,7 @@ pub fn spawn(
                 run_actions(&mut commander, &mut *vehicle);
                 planner.submit(&mut commander);
                 planner.collect(&mut commander);
+                repairer.exchange(&mut commander);
                 if let Some(t) = out.target {
                     vehicle.send_target(&t, state.time)?;
                 }

@@ -104,8 +104,16 @@ pub struct Discovery {
 /// The reference of a discovering flight. See the module doc.
 #[derive(Debug, Clone)]
 pub struct Replanner {
-    map: LearnedMap,
-    search: Mpgaa,
+    /// The learned map and the search over it; `None` while a repair has them
+    /// ([`RepairJob`]).
+    know: Option<Box<Knowledge>>,
+    /// Hand repairs out as jobs ([`Self::take_repair_job`]) instead of running them inline.
+    offload: bool,
+    /// A repair made, waiting to be taken.
+    job: Option<RepairJob>,
+    /// Readings (with the believed state) that arrived while a repair was out: learned when
+    /// it comes back.
+    buffered: Vec<(VehicleState, Vec<RangeReading>)>,
     goal: Vector3<f64>,
     /// The trajectory flown now, and the flight time it started at.
     traj: Trajectory,
@@ -142,6 +150,56 @@ pub struct Replanner {
     extra: Vec<Aabb>,
     /// Boxes an adopted map brought that the plan was not yet checked against.
     unchecked: Vec<Aabb>,
+}
+
+/// The learned map and the incremental search over its grid: what a repair works on.
+#[derive(Debug, Clone)]
+struct Knowledge {
+    map: LearnedMap,
+    search: Mpgaa,
+}
+
+/// One repair of the plan, owned, so it runs on any thread: from the reference `now` at flight
+/// time `t`, search the learned map for a path to the goal, prune it and fit a trajectory that
+/// starts in `now`'s state. Pure: the same job gives the same outcome on any thread.
+#[derive(Debug, Clone)]
+pub struct RepairJob {
+    know: Box<Knowledge>,
+    t: f64,
+    now: FlatOutput,
+    goal: Vector3<f64>,
+    inflation: f64,
+    robot_radius: f64,
+    opts: TrajectoryOptions,
+    resets_before: usize,
+}
+
+/// What a [`RepairJob`] found; hand it back with [`Replanner::repair_finished`].
+#[derive(Debug, Clone)]
+pub struct RepairOutcome {
+    know: Box<Knowledge>,
+    t: f64,
+    now: FlatOutput,
+    ms: f64,
+    expanded: usize,
+    afresh: bool,
+    result: Repaired,
+}
+
+#[derive(Debug, Clone)]
+enum Repaired {
+    /// A trajectory along the path found, its A* path and waypoints.
+    Fitted {
+        traj: Trajectory,
+        dense: Vec<Vector3<f64>>,
+        waypoints: Vec<Vector3<f64>>,
+    },
+    /// The search could not start (no free cell near the vehicle).
+    NoStart(&'static str),
+    /// No path to the goal on the learned map.
+    NoPath(&'static str),
+    /// A path, but no trajectory along it keeps the clearance.
+    NoTrajectory(String),
 }
 
 /// What a [`Replanner`] over a route is made of ([`Replanner::for_route`]): the map it knows,
@@ -202,8 +260,10 @@ impl Replanner {
         let mut opts = p.fit_options;
         opts.boundary = BoundaryConditions::rest();
         Replanner {
-            search,
-            map,
+            know: Some(Box::new(Knowledge { map, search })),
+            offload: false,
+            job: None,
+            buffered: Vec::new(),
             goal: p.goal,
             discovery: Discovery {
                 reference_end: p.trajectory.duration(),
@@ -235,11 +295,14 @@ impl Replanner {
     /// checked against the plan at the next [`Self::observe`]. A map of another grid (the
     /// planning resolution changed) makes the search start afresh.
     pub fn adopt(&mut self, mut map: LearnedMap) {
+        let Some(know) = self.know.as_mut() else {
+            return; // a repair is out: it keeps the map it has
+        };
         for b in &self.extra {
             map.insert_block(b);
         }
         let old: std::collections::HashSet<[u64; 6]> =
-            self.map.world().blocks.iter().map(box_key).collect();
+            know.map.world().blocks.iter().map(box_key).collect();
         self.unchecked.extend(
             map.world()
                 .blocks
@@ -247,7 +310,7 @@ impl Replanner {
                 .filter(|b| !old.contains(&box_key(b)))
                 .copied(),
         );
-        let (a, b) = (self.map.grid(), map.grid());
+        let (a, b) = (know.map.grid(), map.grid());
         if a.dims() == b.dims() && a.resolution() == b.resolution() {
             let mut changed = Vec::new();
             for (w, (&x, &y)) in a.free_bits().iter().zip(b.free_bits()).enumerate() {
@@ -257,15 +320,15 @@ impl Replanner {
                     d &= d - 1;
                 }
             }
-            self.search.update(b, &changed);
+            know.search.update(b, &changed);
         } else {
             let cell = |q: &Vector3<f64>| b.index_of(q).map(|i| b.plin(i)).unwrap_or(0);
-            self.search = Mpgaa::new(b, self.search.start(), cell(&self.goal));
+            know.search = Mpgaa::new(b, know.search.start(), cell(&self.goal));
         }
         if !self.unchecked.is_empty() {
             self.revision += 1;
         }
-        self.map = map;
+        know.map = map;
     }
 
     /// The reference at flight time `t`.
@@ -341,12 +404,20 @@ impl Replanner {
             }
         } else {
             self.last_reading = t;
-            let learned = self.map.integrate(state, readings);
+            let Some(know) = self.know.as_mut() else {
+                // A repair is out with the map: learn these when it comes back.
+                self.buffered.push((*state, readings.to_vec()));
+                return;
+            };
+            let learned = know.map.integrate(state, readings);
             if !learned.boxes.is_empty() {
                 self.revision += 1;
-                self.search.update(self.map.grid(), &learned.changed);
+                know.search.update(know.map.grid(), &learned.changed);
                 learned_any = !self.braking && self.blocked_ahead(t, &learned.boxes);
             }
+        }
+        if self.know.is_none() {
+            return; // a repair is out
         }
         if !self.unchecked.is_empty() {
             let boxes = std::mem::take(&mut self.unchecked);
@@ -364,10 +435,12 @@ impl Replanner {
 
     /// What the flight learned and did.
     pub fn into_discovery(mut self) -> Discovery {
-        self.discovery.learned_boxes = self.map.learned_cells();
-        self.discovery.seen_free = self.map.seen_free_cells();
-        self.discovery.rays = self.map.rays;
-        self.discovery.returns = self.map.returns;
+        if let Some(k) = &self.know {
+            self.discovery.learned_boxes = k.map.learned_cells();
+            self.discovery.seen_free = k.map.seen_free_cells();
+            self.discovery.rays = k.map.rays;
+            self.discovery.returns = k.map.returns;
+        }
         self.discovery
     }
 
@@ -383,7 +456,7 @@ impl Replanner {
 
     /// The obstacle boxes learned so far.
     pub fn learned_boxes(&self) -> &[Aabb] {
-        self.map.learned_boxes()
+        self.know.as_ref().map_or(&[], |k| k.map.learned_boxes())
     }
 
     /// The repairs so far.
@@ -413,100 +486,79 @@ impl Replanner {
         })
     }
 
-    /// Repair the plan from the current reference and fly the new trajectory from now on.
+    /// Repair the plan from the current reference and fly the new trajectory from then on:
+    /// inline (`fly`), or — with [`Self::set_offload`] — as a [`RepairJob`] the caller takes
+    /// ([`Self::take_repair_job`]), runs where it likes and hands back
+    /// ([`Self::repair_finished`]); the trajectory flown so far flies on meanwhile.
     fn replan(&mut self, t: f64) {
+        let Some(know) = self.know.take() else {
+            return; // one repair at a time
+        };
+        let job = RepairJob {
+            know,
+            t,
+            now: self.sample(t),
+            goal: self.goal,
+            inflation: self.inflation,
+            robot_radius: self.robot_radius,
+            opts: self.opts,
+            resets_before: self.replan_resets,
+        };
+        if self.offload {
+            self.job = Some(job);
+        } else {
+            self.repair_finished(job.run());
+        }
+    }
+
+    /// Hand repairs out as jobs ([`Self::take_repair_job`]) rather than run them inline.
+    pub fn set_offload(&mut self, on: bool) {
+        self.offload = on;
+    }
+
+    /// The repair to run now, if one is waiting (with [`Self::set_offload`]).
+    pub fn take_repair_job(&mut self) -> Option<RepairJob> {
+        self.job.take()
+    }
+
+    /// Whether a repair is out (made and not yet finished).
+    pub fn repairing(&self) -> bool {
+        self.know.is_none()
+    }
+
+    /// A repair came back: take back the map and the search, learn the readings that came
+    /// meanwhile, and fly what it found (from the flight time it was made at: the reference
+    /// it started from was that time's), or hold as it says.
+    pub fn repair_finished(&mut self, out: RepairOutcome) {
+        let mut know = out.know;
+        let mut learned = Vec::new();
+        for (state, readings) in std::mem::take(&mut self.buffered) {
+            let l = know.map.integrate(&state, &readings);
+            if !l.boxes.is_empty() {
+                know.search.update(know.map.grid(), &l.changed);
+                learned.extend(l.boxes);
+            }
+        }
+        self.replan_resets = know.search.resets();
+        self.know = Some(know);
+        // Checked against what it now flies at the next tick.
+        self.unchecked.extend(learned);
         // Whatever comes of it (a repair, a refit from rest, a braking or final hold) changes
         // what the view shows.
         self.revision += 1;
-        let wall = Instant::now();
-        let now = self.sample(t);
-        let grid = self.map.grid();
-        let Some(start) = nearest_free_cell(grid, &now.pos) else {
-            // Not a verdict on the goal: the search cannot even start.
-            return self.stuck(
-                t,
-                now,
-                "no free planning cell near the vehicle to search from",
-            );
-        };
-        let before = self.search.expanded();
-        self.search.move_start(start);
-        let cost = self.search.compute(grid);
-        let expanded = self.search.expanded() - before;
-        let afresh = self.search.resets() > self.replan_resets;
-        self.replan_resets = self.search.resets();
-        let Some(cells) = cost.and_then(|_| self.search.path(grid)) else {
-            return self.give_up(t, now, "the learned map seals the goal off");
-        };
-        let mut dense = Vec::with_capacity(cells.len() + 2);
-        dense.push(now.pos);
-        dense.extend(cells.iter().map(|&id| grid.center(grid.unplin(id))));
-        dense.push(self.goal);
-        dense.dedup_by(|a, b| (*a - *b).norm() < 1e-9);
-        // Prune and fit against the learned world near the path: the boxes within
-        // LOCAL_RADIUS of the dense path (a learned map holds thousands of boxes, and the
-        // exact checks are linear in them). Exact where it matters: the pruned segments are
-        // checked against the whole world, and the fitted trajectory is kept only if it stays
-        // close enough to its polyline that no box left out can be within its clearance.
-        let full = self.map.world();
-        let world = &local_world(full, &dense, LOCAL_RADIUS);
-        let mut waypoints = prune(world, &dense, self.inflation);
-        if !waypoints
-            .windows(2)
-            .all(|w| segment_is_clear(full, &w[0], &w[1], self.inflation))
-        {
-            waypoints = prune(full, &dense, self.inflation);
+        if self.lost.is_some() {
+            return; // the sensor stopped meanwhile: the vehicle holds, then descends
         }
-        let mut opts = self.opts;
-        opts.boundary = BoundaryConditions {
-            start_vel: now.vel,
-            start_acc: now.acc,
-            ..BoundaryConditions::rest()
-        };
-        tracing::debug!(
-            "replan at t = {t:.2}: {} waypoints {:?}, {} of {} blocks near, v0 = {:?}, a0 = {:?}",
-            waypoints.len(),
-            waypoints,
-            world.blocks.len(),
-            full.blocks.len(),
-            now.vel,
-            now.acc
-        );
-        let fitted = trajectory::fit(world, &waypoints, &opts)
-            .or_else(|_| {
-                // Met late, the vehicle may already be nearer than the fit's clearance: ask for
-                // the robot radius alone — and if the learned map already puts it inside that, for what it has now, less a little: the way out
-                // starts there.
-                let here = world.clearance(&now.pos) - LATE_CLEARANCE_SLACK;
-                opts.min_clearance = (self.robot_radius + LATE_CLEARANCE_SLACK)
-                    .min(here)
-                    .max(0.0);
-                trajectory::fit(world, &waypoints, &opts)
-            })
-            .or_else(|_| {
-                // The repair did not converge among many learned boxes: fly the grid path
-                // itself (every cell free with the whole inflation), one knot every few cells.
-                waypoints = thin(&dense, DENSE_KNOT_STRIDE);
-                trajectory::fit(world, &waypoints, &opts)
-            });
-        let fitted = match fitted {
-            Ok(f) => f,
-            Err(e) => return self.no_trajectory(t, now, &e.to_string()),
-        };
-        tracing::debug!(
-            "fit took {:.1} ms: durations {:?}, report {:?}",
-            wall.elapsed().as_secs_f64() * 1e3,
-            fitted.trajectory.durations(),
-            fitted.report
-        );
-        let room = LOCAL_RADIUS - self.opts.min_clearance;
-        let fitted = if deviation(&fitted.trajectory, &waypoints) < room {
-            fitted
-        } else {
-            match trajectory::fit(full, &waypoints, &opts) {
-                Ok(f) => f,
-                Err(e) => return self.no_trajectory(t, now, &e.to_string()),
-            }
+        let (t, now) = (out.t, out.now);
+        let (dense, waypoints, traj) = match out.result {
+            Repaired::NoStart(why) => return self.stuck(t, now, why),
+            Repaired::NoPath(why) => return self.give_up(t, now, why),
+            Repaired::NoTrajectory(why) => return self.no_trajectory(t, now, &why),
+            Repaired::Fitted {
+                traj,
+                dense,
+                waypoints,
+            } => (dense, waypoints, traj),
         };
         if self.braking {
             self.braking = false;
@@ -514,19 +566,21 @@ impl Replanner {
             self.discovery.refits_from_rest += 1;
             tracing::info!("t = {t:.2} s: the path found is fitted from rest: flying on");
         }
-        self.traj = fitted.trajectory;
+        self.traj = traj;
         self.t0 = t;
         self.route = (dense, waypoints);
         self.discovery.reference_end = t + self.traj.duration();
         self.discovery.replans.push(Replan {
             t,
             at: now.pos.into(),
-            ms: wall.elapsed().as_secs_f64() * 1e3,
-            expanded,
-            full: afresh,
+            ms: out.ms,
+            expanded: out.expanded,
+            full: out.afresh,
         });
         tracing::info!(
-            "t = {t:.2} s: replanned around what the sensor saw ({expanded} cells expanded)"
+            "t = {t:.2} s: replanned around what the sensor saw ({} cells expanded, {:.1} ms)",
+            out.expanded,
+            out.ms
         );
     }
 
@@ -545,10 +599,13 @@ impl Replanner {
         // Descend onto what is below (known and learned), not through it: the highest top
         // within the inflation of the column under the hold point, else the floor; stop one
         // inflation above it (closer would be judged a collision).
-        let w = self.map.world();
         let r = self.inflation;
-        let ground = w
-            .blocks
+        let floor = self.land_z - r;
+        let blocks = self
+            .know
+            .as_ref()
+            .map_or(&[][..], |k| &k.map.world().blocks);
+        let ground = blocks
             .iter()
             .filter(|b| {
                 let dx = (b.min.x - h.pos.x).max(h.pos.x - b.max.x).max(0.0);
@@ -556,7 +613,7 @@ impl Replanner {
                 b.max.z <= h.pos.z && dx.hypot(dy) < r
             })
             .map(|b| b.max.z)
-            .fold(w.bounds.min.z, f64::max);
+            .fold(floor, f64::max);
         self.land_z = ground + r;
         self.lost = Some((h, t));
         self.discovery.sensor_lost_at = Some(t);
@@ -607,6 +664,160 @@ impl Replanner {
         self.discovery.stuck = Some(why.to_string());
         self.discovery.reference_end = t;
     }
+}
+
+impl RepairJob {
+    /// Search, prune and fit. Pure but for the wall clock it reports.
+    pub fn run(self) -> RepairOutcome {
+        let wall = Instant::now();
+        let RepairJob {
+            mut know,
+            t,
+            now,
+            goal,
+            inflation,
+            robot_radius,
+            opts: base,
+            resets_before,
+        } = self;
+        let (result, expanded, afresh) = {
+            let Knowledge { map, search } = &mut *know;
+            repair(
+                map,
+                search,
+                &now,
+                t,
+                goal,
+                inflation,
+                robot_radius,
+                &base,
+                resets_before,
+            )
+        };
+        RepairOutcome {
+            know,
+            t,
+            now,
+            ms: wall.elapsed().as_secs_f64() * 1e3,
+            expanded,
+            afresh,
+            result,
+        }
+    }
+}
+
+/// The body of a [`RepairJob`]: what it found, the cells expanded, and whether the search
+/// started afresh.
+#[allow(clippy::too_many_arguments)]
+fn repair(
+    map: &LearnedMap,
+    search: &mut Mpgaa,
+    now: &FlatOutput,
+    t: f64,
+    goal: Vector3<f64>,
+    inflation: f64,
+    robot_radius: f64,
+    base: &TrajectoryOptions,
+    resets_before: usize,
+) -> (Repaired, usize, bool) {
+    let grid = map.grid();
+    let Some(start) = nearest_free_cell(grid, &now.pos) else {
+        // Not a verdict on the goal: the search cannot even start.
+        return (
+            Repaired::NoStart("no free planning cell near the vehicle to search from"),
+            0,
+            false,
+        );
+    };
+    let before = search.expanded();
+    search.move_start(start);
+    let cost = search.compute(grid);
+    let expanded = search.expanded() - before;
+    let afresh = search.resets() > resets_before;
+    let Some(cells) = cost.and_then(|_| search.path(grid)) else {
+        return (
+            Repaired::NoPath("the learned map seals the goal off"),
+            expanded,
+            afresh,
+        );
+    };
+    let no_trajectory = |e: String| (Repaired::NoTrajectory(e), expanded, afresh);
+    let mut dense = Vec::with_capacity(cells.len() + 2);
+    dense.push(now.pos);
+    dense.extend(cells.iter().map(|&id| grid.center(grid.unplin(id))));
+    dense.push(goal);
+    dense.dedup_by(|a, b| (*a - *b).norm() < 1e-9);
+    // Prune and fit against the learned world near the path: the boxes within
+    // LOCAL_RADIUS of the dense path (a learned map holds thousands of boxes, and the
+    // exact checks are linear in them). Exact where it matters: the pruned segments are
+    // checked against the whole world, and the fitted trajectory is kept only if it stays
+    // close enough to its polyline that no box left out can be within its clearance.
+    let full = map.world();
+    let world = &local_world(full, &dense, LOCAL_RADIUS);
+    let mut waypoints = prune(world, &dense, inflation);
+    if !waypoints
+        .windows(2)
+        .all(|w| segment_is_clear(full, &w[0], &w[1], inflation))
+    {
+        waypoints = prune(full, &dense, inflation);
+    }
+    let mut opts = *base;
+    opts.boundary = BoundaryConditions {
+        start_vel: now.vel,
+        start_acc: now.acc,
+        ..BoundaryConditions::rest()
+    };
+    tracing::debug!(
+        "replan at t = {t:.2}: {} waypoints {:?}, {} of {} blocks near, v0 = {:?}, a0 = {:?}",
+        waypoints.len(),
+        waypoints,
+        world.blocks.len(),
+        full.blocks.len(),
+        now.vel,
+        now.acc
+    );
+    let fitted = trajectory::fit(world, &waypoints, &opts)
+        .or_else(|_| {
+            // Met late, the vehicle may already be nearer than the fit's clearance: ask for
+            // the robot radius alone — and if the learned map already puts it inside that, for
+            // what it has now, less a little: the way out starts there.
+            let here = world.clearance(&now.pos) - LATE_CLEARANCE_SLACK;
+            opts.min_clearance = (robot_radius + LATE_CLEARANCE_SLACK).min(here).max(0.0);
+            trajectory::fit(world, &waypoints, &opts)
+        })
+        .or_else(|_| {
+            // The repair did not converge among many learned boxes: fly the grid path
+            // itself (every cell free with the whole inflation), one knot every few cells.
+            waypoints = thin(&dense, DENSE_KNOT_STRIDE);
+            trajectory::fit(world, &waypoints, &opts)
+        });
+    let fitted = match fitted {
+        Ok(f) => f,
+        Err(e) => return no_trajectory(e.to_string()),
+    };
+    tracing::debug!(
+        "fit: durations {:?}, report {:?}",
+        fitted.trajectory.durations(),
+        fitted.report
+    );
+    let room = LOCAL_RADIUS - base.min_clearance;
+    let fitted = if deviation(&fitted.trajectory, &waypoints) < room {
+        fitted
+    } else {
+        match trajectory::fit(full, &waypoints, &opts) {
+            Ok(f) => f,
+            Err(e) => return no_trajectory(e.to_string()),
+        }
+    };
+    (
+        Repaired::Fitted {
+            traj: fitted.trajectory,
+            dense,
+            waypoints,
+        },
+        expanded,
+        afresh,
+    )
 }
 
 /// A box's exact bits, to find it again.
