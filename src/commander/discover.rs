@@ -421,6 +421,77 @@ mod tests {
         m.unknown_blocks[0].inflated(0.05).intersects(b)
     }
 
+    /// As the loop runs it, but every repair comes back `delay` ticks after it went out (a
+    /// slow repair thread): the setpoints never stop meanwhile, and the reference never jumps.
+    #[test]
+    fn repairs_out_of_the_loop_leave_the_setpoints_flowing() {
+        use super::super::thread::run_actions;
+        use crate::vehicle::VehicleLink;
+        let m = outdated();
+        let (mut c, mut v) = setup(&m);
+        run(&mut c, &mut v, WallTime::ZERO, 5);
+        request(
+            &mut c,
+            &mut v,
+            WallTime::ZERO,
+            Request::Arm { force: false },
+        )
+        .unwrap();
+        request(
+            &mut c,
+            &mut v,
+            WallTime::ZERO,
+            Request::MissionStart { first: None },
+        )
+        .unwrap();
+        let delay = 3;
+        let mut out: Vec<(usize, super::Repair)> = Vec::new();
+        let (mut repairs, mut ticks_out, mut max_step) = (0, 0, 0.0f64);
+        let mut reached = Vec::new();
+        let mut last_ref: Option<Vector3<f64>> = None;
+        for k in 0..8000 {
+            let s = v.next_state().unwrap();
+            let now = WallTime::from_start(std::time::Duration::from_secs_f64(s.time.secs()));
+            c.vehicle_report(v.take_report());
+            c.give_ranges(v.take_ranges());
+            let o = c.tick(&s, now);
+            if !out.is_empty() {
+                ticks_out += 1;
+                assert!(o.target.is_some(), "no setpoint while a repair is out");
+            }
+            if let (Some(r), Some(p)) = (o.reference, last_ref) {
+                max_step = max_step.max((r.pos - p).norm());
+            }
+            last_ref = o.reference.map(|r| r.pos);
+            out.extend(c.take_repair_jobs().into_iter().map(|r| (k, r)));
+            while out.first().is_some_and(|(at, _)| k >= at + delay) {
+                let (_, r) = out.remove(0);
+                c.repair_finished(r.run());
+                repairs += 1;
+            }
+            run_actions(&mut c, &mut v);
+            if let Some(t) = o.target {
+                v.send_target(&t, s.time).unwrap();
+            }
+            for e in c.take_events() {
+                if let Event::ItemReached(seq) = e {
+                    reached.push(seq);
+                }
+            }
+            if reached.contains(&2) && !c.is_armed() {
+                break;
+            }
+        }
+        assert!(
+            repairs >= 1 && ticks_out >= delay,
+            "{repairs} repairs, {ticks_out} ticks"
+        );
+        assert_eq!(reached, vec![0, 1, 2]);
+        // 1 m/s at 100 Hz is 1 cm a tick; a late repair starts where the reference was when
+        // it went out, a few ticks of travel behind at most.
+        assert!(max_step < 0.05, "the reference jumped {max_step:.3} m");
+    }
+
     #[test]
     fn one_learned_map_across_stages_and_a_new_upload() {
         let m = outdated();
