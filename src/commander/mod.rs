@@ -54,6 +54,7 @@
 
 mod airspace;
 mod arming;
+mod discover;
 mod failsafe;
 mod navigator;
 mod planning;
@@ -63,6 +64,7 @@ mod thread;
 mod tuning;
 
 pub use airspace::{Airspace, Conflict, Motion};
+pub use discover::{Repair, RepairDone};
 pub use failsafe::LINK_TIMEOUT;
 pub use navigator::StagePlan;
 pub use planning::{PlanJob, PlanOutcome};
@@ -415,6 +417,8 @@ pub struct Commander {
     /// A swarm's shared airspace, this vehicle's index in it and the required separation, m
     /// (`airspace.rs`): plans are checked against the others' committed motion.
     airspace: Option<(Airspace, usize, f64)>,
+    /// A discovering map: the learned map and its readings (`discover.rs`).
+    discover: Option<discover::Discovering>,
 }
 
 impl Commander {
@@ -432,6 +436,7 @@ impl Commander {
         // The onboard gains start as the vehicle's own (its file), until it reports them.
         tuning.attitude = vehicle.attitude;
         let map = Arc::new(MapContext::new(mission, &tuning, ground_z));
+        let discover = discover::Discovering::new(mission, &map);
         let mut ctrl = Controller::new(
             tuning.controller,
             tuning.gains,
@@ -478,6 +483,7 @@ impl Commander {
             answers: Vec::new(),
             track_bad_since: None,
             airspace: None,
+            discover,
         }
     }
 
@@ -924,6 +930,7 @@ impl Commander {
         self.last_state_wall = Some(now);
 
         self.offboard_failsafe(now, t);
+        self.discover_tick(state, t);
         let reference =
             self.job
                 .reference(t, dt, self.offboard_sp.as_ref(), self.tuning.max_speed, {

@@ -49,7 +49,12 @@ pub(super) fn run(
         let s = v.next_state().unwrap();
         let now = t0 + Duration::from_secs_f64(s.time.secs());
         c.vehicle_report(v.take_report());
+        c.give_ranges(v.take_ranges());
         let out = c.tick(&s, now);
+        // Repairs in flight run inline here (the loop runs them on its repair thread).
+        for r in c.take_repair_jobs() {
+            c.repair_finished(r.run());
+        }
         run_actions(c, v);
         if let Some(t) = out.target {
             v.send_target(&t, s.time).unwrap();

@@ -107,6 +107,51 @@ impl Planner {
     }
 }
 
+/// The repair thread (`qp-repair`) the loop hands a discovering stage's in-flight repairs to
+/// ([`super::Repair`]: search, prune, fit — tens of milliseconds on the course maze, more than a
+/// control period), for every seat of the loop, each job tagged with its seat; the stage flies
+/// its old trajectory until the outcome is back.
+struct Repairer {
+    jobs: mpsc::Sender<(usize, super::Repair)>,
+    done: mpsc::Receiver<(usize, super::RepairDone)>,
+}
+
+impl Repairer {
+    fn spawn() -> std::io::Result<Repairer> {
+        let (jobs, job_rx) = mpsc::channel::<(usize, super::Repair)>();
+        let (tx, done) = mpsc::channel();
+        std::thread::Builder::new()
+            .name("qp-repair".into())
+            .spawn(move || {
+                while let Ok((seat, job)) = job_rx.recv() {
+                    if tx.send((seat, job.run())).is_err() {
+                        return;
+                    }
+                }
+            })?;
+        Ok(Repairer { jobs, done })
+    }
+
+    /// Hand out the new repairs of seat `seat`'s commander.
+    fn submit(&mut self, seat: usize, commander: &mut Commander) {
+        for job in commander.take_repair_jobs() {
+            if let Err(mpsc::SendError((_, job))) = self.jobs.send((seat, job)) {
+                // The thread is gone: repair here rather than never.
+                commander.repair_finished(job.run());
+            }
+        }
+    }
+
+    /// Feed finished repairs to their commanders.
+    fn collect(&mut self, seats: &mut [SeatState]) {
+        while let Ok((seat, done)) = self.done.try_recv() {
+            if let Some(s) = seats.get_mut(seat) {
+                s.commander.repair_finished(done);
+            }
+        }
+    }
+}
+
 /// The GCS side's handle on a running commander.
 #[derive(Clone)]
 pub struct CommanderHandle {
@@ -282,6 +327,7 @@ pub fn spawn_seats(
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     let mut planner = Planner::spawn()?;
+    let mut repairer = Repairer::spawn()?;
     let thread = std::thread::Builder::new()
         .name("qp-commander".into())
         .spawn(move || -> anyhow::Result<()> {
@@ -353,10 +399,14 @@ pub fn spawn_seats(
                     if let Some(imu) = seat.vehicle.imu() {
                         seat.commander.observe_imu(&imu);
                     }
+                    let ranges = seat.vehicle.take_ranges();
+                    seat.commander.give_ranges(ranges);
                     let out = seat.commander.tick(&state, clock());
                     run_actions(&mut seat.commander, &mut *seat.vehicle);
                     planner.submit(i, &mut seat.commander);
+                    repairer.submit(i, &mut seat.commander);
                     planner.collect(&mut seats);
+                    repairer.collect(&mut seats);
                     let seat = &mut seats[i];
                     if let Some(t) = out.target {
                         seat.vehicle.send_target(&t, state.time)?;
