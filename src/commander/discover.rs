@@ -256,6 +256,7 @@ impl Commander {
         let Some(Stage {
             replan: Some(r),
             kind: StageKind::Fly,
+            plan,
             ..
         }) = stages.first_mut()
         else {
@@ -268,6 +269,14 @@ impl Commander {
         if repairs > r.told.replans {
             d.untold += repairs - r.told.replans;
             r.told.replans = repairs;
+            // The live view draws the plan flown now: the repaired one.
+            let (dense, waypoints, trajectory, _) = rp.current_plan();
+            *plan = std::sync::Arc::new(super::StagePlan {
+                kind: plan.kind,
+                dense: dense.to_vec(),
+                waypoints: waypoints.to_vec(),
+                trajectory: trajectory.clone(),
+            });
         }
         if d.untold > 0 && d.told_at.is_none_or(|at| t - at >= REPAIR_TEXT_EVERY_S) {
             let last = rp.replans().last().map_or(0.0, |x| x.ms);
