@@ -151,7 +151,10 @@ def main(url, n, separation):
     v3 = L.recv(["PARAM_VALUE"], 5, cond=lambda p: p.param_id == "MIS_TAKEOFF_ALT")
     check(v3.get_srcSystem() == 3 and abs(v3.param_value - 1.7) < 1e-5, f"set on 3: {v3}")
     L.m.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
-    v1 = L.recv(["PARAM_VALUE"], 5, cond=lambda p: p.param_id == "MIS_TAKEOFF_ALT")
+    # System 3 may still be echoing its change (the answer, then the broadcast of a changed
+    # parameter): the answer wanted is system 1's.
+    v1 = L.recv(["PARAM_VALUE"], 5,
+                cond=lambda p: p.param_id == "MIS_TAKEOFF_ALT" and p.get_srcSystem() == 1)
     check(v1.get_srcSystem() == 1 and abs(v1.param_value - 1.7) > 1e-3,
           f"system 1's MIS_TAKEOFF_ALT changed with system 3's: {v1}")
 
