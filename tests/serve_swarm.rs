@@ -10,7 +10,13 @@ mod interop;
 use interop::{free_udp_port, python_with, run_script, Server};
 
 use std::net::UdpSocket;
+use std::sync::Mutex;
 use std::time::Duration;
+
+/// The two tests one after the other: each server sends to three API ports picked free but not
+/// held, and one test's vehicle 2 sending to the other's vehicle 1 port would be a false
+/// failure (seen once in parallel).
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// Three vehicles; 1 and 2 cross at the map's centre, 3 waits in a corner.
 const CROSS3: &str = "tests/fixtures/serve_swarm/cross3.json";
@@ -32,6 +38,7 @@ fn free_run(n: u16) -> u16 {
 
 #[test]
 fn pymavlink_sees_every_vehicle_on_one_link_and_two_crossing_missions_keep_apart() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let py = python_with("pymavlink", "pymavlink");
     let api = free_run(4);
     let gcs = api + 3;
@@ -48,6 +55,7 @@ fn pymavlink_sees_every_vehicle_on_one_link_and_two_crossing_missions_keep_apart
 
 #[test]
 fn mavsdk_two_systems_through_two_servers_each_see_their_own() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let py = python_with("mavsdk", "mavsdk==3.17.*");
     let api = free_run(4);
     let mut server = Server::start(CROSS3, api + 3, api, &["--speedup", "2"]);

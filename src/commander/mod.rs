@@ -489,6 +489,16 @@ impl Commander {
         self.commit_job();
     }
 
+    /// What kind of job the navigator has, and how many stages are left (a change is news
+    /// for the airspace).
+    fn job_key(&self) -> (std::mem::Discriminant<Job>, usize) {
+        let stages = match &self.job {
+            Job::Stages(s) => s.len(),
+            _ => 0,
+        };
+        (std::mem::discriminant(&self.job), stages)
+    }
+
     /// Publish what the vehicle is doing now to the airspace (if it is in one): the stages it
     /// flies (from the first one's start), else where it stands or holds.
     fn commit_job(&self) {
@@ -923,6 +933,7 @@ impl Commander {
         self.last_state = Some(*state);
         self.last_state_wall = Some(now);
 
+        let job_was = self.job_key();
         self.offboard_failsafe(now, t);
         let reference =
             self.job
@@ -940,6 +951,11 @@ impl Commander {
         }
 
         self.reference = reference;
+        // In a swarm: what the vehicle does changed on its own (a stage ended, a failsafe
+        // hold, a touchdown): the others plan against that from now on, re-anchored in time.
+        if self.airspace.is_some() && self.job_key() != job_was {
+            self.commit_job();
+        }
         self.thrust = None;
         let target = match (self.armed, reference) {
             (true, Some(r)) => {
