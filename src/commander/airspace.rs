@@ -14,17 +14,25 @@
 //! Stages end on measured arrival, so a vehicle runs a little behind its nominal times; the
 //! check allows each other vehicle to be anywhere it will be within [`TIME_TOLERANCE_S`] of
 //! the instant (a tube around its motion), so drift of that size cannot bring two vehicles
-//! closer than the separation. Pure: time is sim time passed in; the lock is the only shared
-//! state.
+//! closer than the separation. A vehicle off by more re-publishes (its stage ends late, a
+//! failsafe hold, a touchdown): every commit bumps a generation, and on a change each flying
+//! commander checks its own committed motion against the others' ([`guard`], one atomic load
+//! per tick otherwise); one that would meet another holds and plans again with a delay. Pure:
+//! time is sim time passed in; the lock is the only shared state.
 
 use super::navigator::{Stage, StageKind};
 use crate::swarm::separation;
 use crate::trajectory::Trajectory;
 use nalgebra::Vector3;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// How far (s) a vehicle may be off its committed times either way when checked.
 pub const TIME_TOLERANCE_S: f64 = 1.0;
+/// The tolerance (s) of the guard ([`guard`]): a re-published motion is checked with half the
+/// plan check's, so a vehicle up to this late on a plan checked with [`TIME_TOLERANCE_S`] is
+/// still inside what that check allowed (no churn from ordinary lateness); more is news.
+pub const GUARD_TOLERANCE_S: f64 = 0.5;
 /// The longest start delay the repair gives a plan, s.
 pub const MAX_DELAY_S: f64 = 30.0;
 /// The delay search's step, s.
@@ -100,6 +108,8 @@ impl Motion {
 #[derive(Debug, Clone)]
 pub struct Airspace {
     slots: Arc<Mutex<Vec<Motion>>>,
+    /// Bumped on every commit: a commander re-checks its own motion when it changed.
+    generation: Arc<AtomicU64>,
 }
 
 impl Airspace {
@@ -107,6 +117,7 @@ impl Airspace {
     pub fn new(n: usize) -> Airspace {
         Airspace {
             slots: Arc::new(Mutex::new(vec![Motion::at(Vector3::zeros()); n])),
+            generation: Arc::new(AtomicU64::new(0)),
         }
     }
 
@@ -116,6 +127,12 @@ impl Airspace {
         if let Some(slot) = s.get_mut(i) {
             *slot = m;
         }
+        self.generation.fetch_add(1, Ordering::Release);
+    }
+
+    /// How many commits there have been (one atomic load: cheap on every tick).
+    pub fn generation(&self) -> u64 {
+        self.generation.load(Ordering::Acquire)
     }
 
     /// Every vehicle's motion but `i`'s, with its index.
@@ -188,6 +205,30 @@ impl Check {
         others: &[(usize, Motion)],
         required: f64,
     ) -> Check {
+        Check::build(
+            now,
+            rest,
+            mine,
+            after,
+            others,
+            required,
+            TIME_TOLERANCE_S,
+            MAX_DELAY_S,
+        )
+    }
+
+    /// [`Check::new`] with the time tolerance and the longest delay asked about.
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        now: f64,
+        rest: Vector3<f64>,
+        mine: &[(Trajectory, f64)],
+        after: usize,
+        others: &[(usize, Motion)],
+        required: f64,
+        tolerance: f64,
+        max_delay: f64,
+    ) -> Check {
         let dt = separation::SAMPLE_S;
         let sample_pieces = |pieces: &[(Trajectory, f64)], from: Vector3<f64>| {
             let m = Motion {
@@ -210,8 +251,8 @@ impl Check {
             .fold(0.0, f64::max)
             .min(HORIZON_S);
         let horizon =
-            (prefix.len() + steps(MAX_DELAY_S) + suffix.len()).max(steps(others_end) + 1) + 1;
-        let w = steps(TIME_TOLERANCE_S);
+            (prefix.len() + steps(max_delay) + suffix.len()).max(steps(others_end) + 1) + 1;
+        let w = steps(tolerance);
         let tubes = others
             .iter()
             .map(|(i, m)| {
@@ -261,11 +302,16 @@ impl Check {
     /// vehicle whose tube it comes within the separation of — with `closest`, the closest
     /// approach to the first such vehicle; else the first sample found (a yes/no answer).
     pub fn conflict(&self, delay_s: f64, closest: bool) -> Option<Conflict> {
+        self.conflict_from(delay_s, closest, 0)
+    }
+
+    /// [`Check::conflict`] from sample `from` on (what comes before is flown already).
+    fn conflict_from(&self, delay_s: f64, closest: bool, from: usize) -> Option<Conflict> {
         let d = steps(delay_s);
         let dt = separation::SAMPLE_S;
         let mut found: Option<Conflict> = None;
         for (i, tube) in &self.tubes {
-            for (k, (c, r)) in tube.iter().enumerate() {
+            for (k, (c, r)) in tube.iter().enumerate().skip(from) {
                 let s = (scaled(self.mine_at(k, d)) - c).norm() - r;
                 if s < self.required && found.is_none_or(|f| f.other == *i && s < f.separation) {
                     found = Some(Conflict {
@@ -309,6 +355,33 @@ pub fn find_delay(
     required: f64,
 ) -> Result<f64, Conflict> {
     Check::new(now, rest, mine, after, others, required).search()
+}
+
+/// The guard: a vehicle's committed motion `mine` (flown since `mine.start`), from sim time
+/// `now` on, against every other vehicle's — as the plan check does, with
+/// [`GUARD_TOLERANCE_S`]. The closest approach to the first vehicle it meets (time: s from
+/// `now`), if it meets one.
+pub fn guard(
+    mine: &Motion,
+    now: f64,
+    others: &[(usize, Motion)],
+    required: f64,
+) -> Option<Conflict> {
+    let check = Check::build(
+        mine.start,
+        mine.rest,
+        &mine.pieces,
+        0,
+        others,
+        required,
+        GUARD_TOLERANCE_S,
+        0.0,
+    );
+    let from = steps(now - mine.start);
+    check.conflict_from(0.0, true, from).map(|c| Conflict {
+        time: c.time - from as f64 * separation::SAMPLE_S,
+        ..c
+    })
 }
 
 /// What a plan job needs to check its plan against the others: when it was made (sim time),
@@ -381,6 +454,11 @@ mod tests {
             for s in seats.iter_mut() {
                 let e = run(&mut s.c, &mut s.v, WallTime::ZERO, 1);
                 s.events.extend(e);
+                // Plans a tick started (the guard's) run inline, as requests' do.
+                for job in s.c.take_plan_jobs() {
+                    s.c.plan_finished(job.run());
+                }
+                s.events.extend(s.c.take_events());
             }
             let p: Vec<_> = seats
                 .iter()
@@ -430,6 +508,57 @@ mod tests {
             assert!(!s.c.is_armed(), "landed and disarmed");
         }
         eprintln!("closest {closest:.3} m (required {sep} m); vehicle 2: {second:?}");
+        assert!(closest >= sep, "closest {closest:.3} m < {sep} m");
+    }
+
+    #[test]
+    fn a_vehicle_running_late_into_a_committed_one_holds_and_both_keep_apart() {
+        use super::super::navigator::{Job, StageKind};
+        let (mut seats, sep) = two();
+        step(&mut seats, 5);
+        for s in seats.iter_mut() {
+            ask(s, Request::Arm { force: false }).unwrap();
+        }
+        ask(&mut seats[0], Request::MissionStart { first: None }).unwrap();
+        let mut closest = step(&mut seats, 20);
+        ask(&mut seats[1], Request::MissionStart { first: None }).unwrap();
+        let second = texts(&seats[1].events);
+        let delayed: f64 = second
+            .iter()
+            .find_map(|t| t.strip_prefix("start delayed "))
+            .and_then(|t| t.split(' ').next())
+            .and_then(|d| d.parse().ok())
+            .unwrap_or_else(|| panic!("vehicle 2 waits behind vehicle 1: {second:?}"));
+        // Vehicle 1 runs late by vehicle 2's delay: it hovers that much longer at the top of
+        // its climb (as after a hold), which the others learn only when the climb ends —
+        // vehicle 2's delay, checked against the old times, then puts both at the crossing.
+        let Job::Stages(st) = &mut seats[0].c.job else {
+            panic!("vehicle 1 flies its mission")
+        };
+        assert_eq!(st[0].kind, StageKind::Climb);
+        st[0].hold_s += delayed;
+        for _ in 0..80 {
+            closest = closest.min(step(&mut seats, 100));
+            if seats.iter().all(|s| !s.c.is_armed()) {
+                break;
+            }
+        }
+        let first = texts(&seats[0].events);
+        eprintln!(
+            "closest {closest:.3} m (required {sep} m); vehicle 1: {first:?}; vehicle 2: {:?}",
+            texts(&seats[1].events)
+        );
+        assert!(
+            first
+                .iter()
+                .any(|t| t.starts_with("holding: would meet sysid 2 (")),
+            "vehicle 1, late, holds: {first:?}"
+        );
+        for s in &seats {
+            let n = s.c.mission.len() as u16;
+            assert_eq!(reached(&s.events), (0..n).collect::<Vec<_>>());
+            assert!(!s.c.is_armed(), "landed and disarmed");
+        }
         assert!(closest >= sep, "closest {closest:.3} m < {sep} m");
     }
 

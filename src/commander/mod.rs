@@ -415,6 +415,8 @@ pub struct Commander {
     /// A swarm's shared airspace, this vehicle's index in it and the required separation, m
     /// (`airspace.rs`): plans are checked against the others' committed motion.
     airspace: Option<(Airspace, usize, f64)>,
+    /// The airspace's generation this commander last guarded its motion at.
+    airspace_seen: u64,
 }
 
 impl Commander {
@@ -478,6 +480,7 @@ impl Commander {
             answers: Vec::new(),
             track_bad_since: None,
             airspace: None,
+            airspace_seen: 0,
         }
     }
 
@@ -955,6 +958,13 @@ impl Commander {
         // hold, a touchdown): the others plan against that from now on, re-anchored in time.
         if self.airspace.is_some() && self.job_key() != job_was {
             self.commit_job();
+        }
+        // Someone's motion changed (this vehicle's first): check this one's against it.
+        if let Some(g) = self.airspace.as_ref().map(|a| a.0.generation()) {
+            if g != self.airspace_seen {
+                self.airspace_seen = g;
+                self.guard_airspace();
+            }
         }
         self.thrust = None;
         let target = match (self.armed, reference) {

@@ -372,6 +372,58 @@ impl Commander {
         }
     }
 
+    /// In a swarm's airspace, after any vehicle re-published its motion (a stage ended late,
+    /// a failsafe hold, a touchdown, a new plan): this vehicle's committed stages, from now,
+    /// against the others' ([`super::airspace::guard`]). When they would meet another, this
+    /// vehicle — it is moving, so holding repairs it; a standing one cannot move aside —
+    /// holds where it is and plans what it was flying again from there, the plan's delay
+    /// searched against the airspace as it is ([`Self::deconflict`]): it resumes when one is
+    /// found, else the plan is refused and it keeps holding. The vehicle whose change caused
+    /// the conflict checks first (its own commit), so it is the one that holds when it can.
+    pub(super) fn guard_airspace(&mut self) {
+        let Some((air, me, sep)) = self.airspace.clone() else {
+            return;
+        };
+        if self.planning.is_some() || !matches!(self.job, super::navigator::Job::Stages(_)) {
+            return;
+        }
+        let Some(mine) = air.motion(me) else {
+            return;
+        };
+        let now = self.last_tick_sim.unwrap_or(0.0);
+        let Some(c) = super::airspace::guard(&mine, now, &air.others(me), sep) else {
+            return;
+        };
+        // Short enough for one STATUSTEXT (50 characters).
+        self.say(
+            Severity::Warning,
+            format!(
+                "holding: would meet sysid {} ({:.2} m, +{:.1} s)",
+                c.other + 1,
+                c.separation,
+                c.time
+            ),
+        );
+        let again = match (self.mode, self.flying.clone()) {
+            (FlightMode::Mission, _) => {
+                super::navigator::unroll(&self.mission, self.mission_current as usize)
+                    .ok()
+                    .map(Purpose::Mission)
+            }
+            (FlightMode::Rtl, Some(p @ Purpose::Rtl { .. })) => Some(p),
+            (FlightMode::Loiter, Some(p @ Purpose::Reposition(_))) => Some(p),
+            _ => None,
+        };
+        match again {
+            Some(p) => {
+                self.start_planning(p);
+            }
+            None => self.hold_here(),
+        }
+        self.commit_job();
+        self.airspace_seen = air.generation();
+    }
+
     /// Hold the reference where it is now (zero velocity).
     pub(super) fn hold_here(&mut self) {
         let p = self.reference_position();
