@@ -419,6 +419,8 @@ pub struct Commander {
     airspace: Option<(Airspace, usize, f64)>,
     /// A discovering map: the learned map and its readings (`discover.rs`).
     discover: Option<discover::Discovering>,
+    /// The airspace's generation this commander last guarded its motion at.
+    airspace_seen: u64,
 }
 
 impl Commander {
@@ -484,6 +486,7 @@ impl Commander {
             track_bad_since: None,
             airspace: None,
             discover,
+            airspace_seen: 0,
         }
     }
 
@@ -493,6 +496,16 @@ impl Commander {
     pub fn join_airspace(&mut self, airspace: Airspace, index: usize, separation: f64) {
         self.airspace = Some((airspace, index, separation));
         self.commit_job();
+    }
+
+    /// What kind of job the navigator has, and how many stages are left (a change is news
+    /// for the airspace).
+    fn job_key(&self) -> (std::mem::Discriminant<Job>, usize) {
+        let stages = match &self.job {
+            Job::Stages(s) => s.len(),
+            _ => 0,
+        };
+        (std::mem::discriminant(&self.job), stages)
     }
 
     /// Publish what the vehicle is doing now to the airspace (if it is in one): the stages it
@@ -929,6 +942,7 @@ impl Commander {
         self.last_state = Some(*state);
         self.last_state_wall = Some(now);
 
+        let job_was = self.job_key();
         self.offboard_failsafe(now, t);
         self.discover_tick(state, t);
         let reference =
@@ -947,6 +961,18 @@ impl Commander {
         }
 
         self.reference = reference;
+        // In a swarm: what the vehicle does changed on its own (a stage ended, a failsafe
+        // hold, a touchdown): the others plan against that from now on, re-anchored in time.
+        if self.airspace.is_some() && self.job_key() != job_was {
+            self.commit_job();
+        }
+        // Someone's motion changed (this vehicle's first): check this one's against it.
+        if let Some(g) = self.airspace.as_ref().map(|a| a.0.generation()) {
+            if g != self.airspace_seen {
+                self.airspace_seen = g;
+                self.guard_airspace();
+            }
+        }
         self.thrust = None;
         let target = match (self.armed, reference) {
             (true, Some(r)) => {
