@@ -164,15 +164,11 @@ fn a_swarm_that_cannot_be_made_flyable_is_refused() {
 }
 
 #[test]
-fn a_swarm_with_view_is_refused_before_the_view_binds() {
-    // The live view shows one vehicle: refused with exit 2, and no server was started.
-    let r = common::run(&["fly", SWARM3, "--view=127.0.0.1:0"]);
+fn a_swarm_with_sitl_is_refused_before_a_view_binds() {
+    // A swarm flies in process: --sitl is refused with exit 2, and no server was started.
+    let r = common::run(&["fly", SWARM3, "--view=127.0.0.1:0", "--sitl", "127.0.0.1:9"]);
     assert_eq!(r.code, Some(2), "{}", r.stderr);
-    assert!(
-        r.stderr.contains("--view shows one vehicle"),
-        "{}",
-        r.stderr
-    );
+    assert!(r.stderr.contains("no --sitl"), "{}", r.stderr);
     assert!(!r.stderr.contains("Foxglove view on"), "{}", r.stderr);
 }
 

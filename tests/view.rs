@@ -840,3 +840,240 @@ fn a_client_that_never_reads_does_not_stall_the_flight() {
     );
     drop(hostile);
 }
+
+/// The small two-vehicle swarm of the swarm view tests (a few seconds of flight).
+const PAIR: &str = "tests/fixtures/swarm/pair.json";
+
+/// The topics of swarm vehicle `id` (system id), with their schemas: a single vehicle's
+/// under `/vehicle/{id}` instead of `/vehicle`.
+fn swarm_topics(id: usize) -> Vec<(String, &'static str)> {
+    TOPICS[1..]
+        .iter()
+        .map(|(t, s)| (t.replacen("/vehicle", &format!("/vehicle/{id}"), 1), *s))
+        .collect()
+}
+
+/// Per vehicle of a swarm's `flight.csv` (its `vehicle` column): the rows, i.e. its ticks,
+/// and its last position (ENU).
+fn swarm_ticks(dir: &Path) -> BTreeMap<String, (usize, [f64; 3])> {
+    let text = std::fs::read_to_string(dir.join("flight.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let (x, y, z) = (col("x_m"), col("y_m"), col("z_m"));
+    let mut out: BTreeMap<String, (usize, [f64; 3])> = BTreeMap::new();
+    for l in lines {
+        let c: Vec<&str> = l.split(',').collect();
+        let e = out.entry(c[0].to_string()).or_insert((0, [0.0; 3]));
+        e.0 += 1;
+        e.1 = [x, y, z].map(|i| c[i].parse().unwrap());
+    }
+    out
+}
+
+#[test]
+fn a_swarm_out_writes_flight_mcap_with_every_vehicle_under_its_own_prefix() {
+    let (summary, dir) = fly_out(&[PAIR]);
+    assert_eq!(summary["reached_goal"], true, "{summary}");
+    let out = dir.path().join("run");
+    let per = swarm_ticks(&out);
+    assert_eq!(per.keys().collect::<Vec<_>>(), ["1", "2"]);
+    let path = out.join("flight.mcap");
+    let (topics, sum) = read_mcap(&path);
+    // The shared map once, every vehicle's own topics, nothing under the single prefix.
+    let mut want: Vec<String> = vec!["/map".into()];
+    for id in 1..=2 {
+        want.extend(swarm_topics(id).into_iter().map(|t| t.0));
+    }
+    want.sort();
+    assert_eq!(topics.keys().cloned().collect::<Vec<_>>(), want);
+    assert!(sum.chunk_indexes.iter().all(|c| c.compression == "zstd"));
+    assert_eq!(topics["/map"].times.len(), 1);
+    let mission = quadpilot::mission::load(common::root().join(PAIR)).unwrap();
+    let mut colours = Vec::new();
+    for id in 1..=2 {
+        let (n, end) = per[&id.to_string()];
+        assert!(n > 300, "vehicle {id}: {n} ticks");
+        for (topic, schema) in swarm_topics(id) {
+            let r = &topics[&topic];
+            assert_eq!(r.schema, schema, "{topic}");
+            assert!(r.times.windows(2).all(|w| w[0] <= w[1]), "{topic}");
+        }
+        let p = format!("/vehicle/{id}");
+        // One pose, setpoint and telemetry message per tick of the vehicle (within 1 %).
+        for t in ["pose", "setpoint", "state"] {
+            let c = topics[&format!("{p}/{t}")].times.len();
+            assert!(
+                (c as f64 - n as f64).abs() <= 0.01 * n as f64,
+                "{p}/{t}: {c} messages for {n} ticks"
+            );
+        }
+        for t in ["plan", "model"] {
+            assert_eq!(topics[&format!("{p}/{t}")].times.len(), 1, "{p}/{t}");
+        }
+        // Its own frame, and its last pose is where its flight ended.
+        let tf = foxglove::messages::FrameTransform::decode(&topics[&format!("{p}/pose")].last[..])
+            .unwrap();
+        assert_eq!(tf.child_frame_id, format!("vehicle/{id}"));
+        let t = tf.translation.unwrap();
+        for (got, want) in [t.x, t.y, t.z].iter().zip(end) {
+            assert!((got - want).abs() < 1e-6, "vehicle {id}: {t:?} vs {end:?}");
+        }
+        // Its plan: its own start and goal, its reference in a colour of its own.
+        let plan = scene(&topics[&format!("{p}/plan")]);
+        let v = &mission.vehicles[id - 1];
+        let labelled = |name: &str| {
+            let e = &plan.entities[0];
+            let k = e.texts.iter().position(|x| x.text == name).unwrap();
+            let q = e.texts[k].pose.as_ref().unwrap().position.as_ref().unwrap();
+            nalgebra::Vector3::new(q.x, q.y, q.z - 0.15)
+        };
+        assert!((labelled("start") - v.start).norm() < 1e-9);
+        assert!((labelled("goal") - v.goal).norm() < 1e-9);
+        let reference = plan.entities[0]
+            .lines
+            .iter()
+            .find(|l| l.thickness == 3.0)
+            .expect("a reference line");
+        colours.push(format!("{:?}", reference.color));
+        assert!(reference.points.len() > 100, "{}", reference.points.len());
+    }
+    assert_ne!(colours[0], colours[1], "each vehicle in its own colour");
+    // The whole file is in simulated-time order (tick by tick, every vehicle in turn).
+    let buf = std::fs::read(&path).unwrap();
+    let all: Vec<u64> = mcap::MessageStream::new(&buf)
+        .unwrap()
+        .map(|m| m.unwrap().log_time)
+        .collect();
+    assert!(all.windows(2).all(|w| w[0] <= w[1]), "log times go back");
+
+    // The Python reader sees the same.
+    let py = python_with("mcap", "mcap");
+    let ran = std::process::Command::new(&py)
+        .arg(common::root().join("tests/py/mcap_read.py"))
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        ran.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ran.stderr)
+    );
+    let v: Value = serde_json::from_slice(&ran.stdout).unwrap();
+    for (topic, r) in &topics {
+        let t = &v["topics"][topic];
+        assert_eq!(t["schema"], r.schema.as_str(), "{topic}: {v}");
+        assert_eq!(t["count"], r.times.len(), "{topic}");
+        assert_eq!(t["monotonic"], true, "{topic}");
+    }
+    assert_eq!(v["metadata"]["quadpilot.swarm"]["vehicles"], "2");
+}
+
+#[test]
+fn a_swarm_view_streams_every_vehicle_and_a_client_that_never_reads_stalls_nothing() {
+    let (code, lockstep) = common::fly_json(&[PAIR]);
+    assert_eq!(code, 0, "{lockstep}");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("pair");
+    let (mut p, url) = FlyView::start(PAIR, &[], &out);
+    let poses = ["/vehicle/1/pose", "/vehicle/2/pose"];
+    // Hostile: every topic of both vehicles, then never reads again. (This short flight's
+    // stream fits in the kernel's socket buffers, so the SDK's outbox for it need not fill:
+    // the single vehicle's test above shows that case on the same queues.)
+    let all: Vec<String> = (1..=2)
+        .flat_map(|id| swarm_topics(id).into_iter().map(|t| t.0))
+        .collect();
+    let all: Vec<&str> = all.iter().map(|s| s.as_str()).collect();
+    let mut hostile = FoxgloveClient::connect_with(&url, &all, Duration::from_secs(10), Some(4096));
+    hostile.subscribe(&all);
+    let mut c = FoxgloveClient::connect(&url, &poses, Duration::from_secs(10));
+    assert_eq!(c.server.as_ref().unwrap()["name"], "quadpilot fly");
+    assert!(
+        !c.channels.contains_key("/vehicle/pose"),
+        "{:?}",
+        c.channels.keys()
+    );
+    for t in poses {
+        assert_eq!(c.channels[t].1, "foxglove.FrameTransform", "{t}");
+    }
+    c.subscribe(&poses);
+    let mut got: [Vec<(u64, [f64; 3], String)>; 2] = [Vec::new(), Vec::new()];
+    let t0 = std::time::Instant::now();
+    loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the view never closed"
+        );
+        match c.frame() {
+            Some(Frame::Binary(b)) => {
+                if let Some((sub @ 1..=2, ns, payload)) = message(&b) {
+                    let tf = foxglove::messages::FrameTransform::decode(payload).unwrap();
+                    let t = tf.translation.unwrap();
+                    got[sub as usize - 1].push((ns, [t.x, t.y, t.z], tf.child_frame_id));
+                }
+            }
+            Some(Frame::Closed) => break,
+            _ => {}
+        }
+    }
+    assert_eq!(p.exit_code(Duration::from_secs(30)), 0, "{}", p.log());
+    let log = p.log();
+    assert!(!log.contains("ticks dropped"), "{log}");
+    let viewed: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    // The flight is the lockstep one: nothing stalled the loop or its time.
+    for k in [
+        "sim_time_s",
+        "rms_error_m",
+        "max_error_m",
+        "min_separation_m",
+        "ending",
+    ] {
+        assert_eq!(viewed[k], lockstep[k], "{k}");
+    }
+    for (a, b) in viewed["vehicles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(lockstep["vehicles"].as_array().unwrap())
+    {
+        assert_eq!(a["rms_error_m"], b["rms_error_m"]);
+    }
+    // Paced to the wall clock, and kept up with it.
+    let (wall, sim) = (
+        viewed["wall_time_s"].as_f64().unwrap(),
+        viewed["sim_time_s"].as_f64().unwrap(),
+    );
+    assert!(
+        wall >= sim * 0.95 && wall <= sim * 1.05 + 0.5,
+        "{wall} s of wall time for {sim} s"
+    );
+    // Each vehicle's poses at the loop's rate, in its own frame, each the pose flight.mcap
+    // logged for that vehicle at the same simulated time.
+    let buf = std::fs::read(out.join("flight.mcap")).unwrap();
+    for (i, g) in got.iter().enumerate() {
+        let id = i + 1;
+        assert!(g.len() >= 300, "vehicle {id}: {} poses", g.len());
+        assert!(g.iter().all(|x| x.2 == format!("vehicle/{id}")));
+        let span = (g.last().unwrap().0 - g[0].0) as f64 * 1e-9;
+        let hz = (g.len() - 1) as f64 / span;
+        assert!((hz - 100.0).abs() <= 1.0, "vehicle {id}: {hz:.1} Hz");
+        let topic = format!("/vehicle/{id}/pose");
+        let logged: BTreeMap<u64, [f64; 3]> = mcap::MessageStream::new(&buf)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .filter(|m| m.channel.topic == topic)
+            .map(|m| {
+                let t = foxglove::messages::FrameTransform::decode(&m.data[..])
+                    .unwrap()
+                    .translation
+                    .unwrap();
+                (m.log_time, [t.x, t.y, t.z])
+            })
+            .collect();
+        for (ns, xyz, _) in g {
+            assert_eq!(logged.get(ns), Some(xyz), "vehicle {id} at {ns}");
+        }
+    }
+    drop(hostile);
+}

@@ -62,12 +62,13 @@ pub fn fly_command(c: &FlyCommand) -> CliResult {
     let Some(addr) = &c.view else {
         return fly(&c.fly);
     };
-    // Bad input and a swarm are refused before the view binds its port.
+    // Bad input is refused before the view binds its port.
     let (mission, _) = c.fly.common.load_any(&c.fly.mission)?;
-    if mission.is_swarm() {
-        return Err(CliError::bad(
-            "--view shows one vehicle; fly a swarm without it",
-        ));
+    if mission.is_swarm() && c.fly.sitl.is_some() {
+        return Err(CliError::bad(format!(
+            "{}: a swarm flies in process (no --sitl)",
+            mission.source.display()
+        )));
     }
     let live = crate::view::live::LiveView::start(addr, "quadpilot fly").map_err(CliError::bad)?;
     live.announce();
@@ -87,8 +88,8 @@ pub fn fly(a: &FlyArgs) -> CliResult {
 fn fly_viewed(a: &FlyArgs, live: Option<&crate::view::live::LiveView>) -> CliResult {
     let (mission, mut cfg) = a.common.load_any(&a.mission)?;
     if mission.is_swarm() {
-        // (`fly_command` refused `--view` for a swarm before binding.)
-        return super::swarm::fly(a, mission, cfg);
+        // One server, every vehicle under its own prefix (`/vehicle/N`).
+        return super::swarm::fly(a, mission, cfg, live);
     }
     let mut a = a.clone();
     a.sim = a.sim.with_vehicle_realism(&cfg.vehicle);

@@ -2,8 +2,10 @@
 //! fly every vehicle in one lockstep world ([`crate::flight::swarm`]), each on its own
 //! in-process SITL harness, and print/JSON the aggregate with a per-vehicle summary; `--out`
 //! writes `summary.json`, one `flight.csv` with a `vehicle` column, a `vehicle_N.tlog` per
-//! vehicle and the map pictures with every track. `batch --random-swarms` flies through
-//! [`fly_swarm_mission`] too.
+//! vehicle, the map pictures with every track and `flight.mcap` (every vehicle under
+//! `/vehicle/N`). `--realtime` paces the lockstep world to the wall clock; `--view` serves it
+//! live to Foxglove (one server, every vehicle; paced as `--realtime`). `batch
+//! --random-swarms` flies through [`fly_swarm_mission`] too.
 
 use super::orchestrate::sitl_config_for;
 use super::{ensure_dir, CliError, CliResult, FlyArgs};
@@ -90,6 +92,18 @@ pub fn fly_swarm_mission(
     cfg: &FlyConfig,
     a: &FlyArgs,
 ) -> Result<FlownSwarm, CliError> {
+    fly_swarm_viewed(mission, cfg, a, None)
+}
+
+/// [`fly_swarm_mission`], shown live on `live` if given (every vehicle's ticks handed to the
+/// view thread through one bounded queue, never waited for), and paced to the wall clock
+/// with `a.realtime` (each vehicle's link, so the lockstep world keeps to real time).
+pub fn fly_swarm_viewed(
+    mission: &Mission,
+    cfg: &FlyConfig,
+    a: &FlyArgs,
+    live: Option<&crate::view::live::LiveView>,
+) -> Result<FlownSwarm, CliError> {
     if mission.discovers() {
         return Err(CliError::bad(format!(
             "{}: a swarm flies a known map (no \"map_known\": false, unknown or dynamic blocks)",
@@ -106,13 +120,25 @@ pub fn fly_swarm_mission(
         let mut harness = a.sim.harness(cfg.control_period())?;
         harness.seed = harness.seed.wrapping_add(i as u64);
         let sc = sitl_config_for(&p.mission, cfg, harness, false);
-        links.push(Box::new(
-            InProcessVehicle::from_config(&sc).map_err(CliError::BadInput)?,
-        ));
+        let v = InProcessVehicle::from_config(&sc).map_err(CliError::BadInput)?;
+        links.push(if a.realtime {
+            Box::new(crate::vehicle::paced::Paced::new(v))
+        } else {
+            Box::new(v)
+        });
     }
+    let feed = live.map(|v| crate::view::live::FlightFeed::start_swarm(v, &preps, &cfg.vehicle));
+    let observers = feed.as_ref().map(|f| f.observers()).unwrap_or_default();
     let wall = std::time::Instant::now();
-    let flight = fswarm::fly_swarm(&preps, &mut links, cfg).map_err(CliError::Failed)?;
+    let flight = fswarm::fly_swarm_observed(&preps, &mut links, cfg, &observers);
     let wall_time_s = wall.elapsed().as_secs_f64();
+    if let Some(f) = feed {
+        let dropped = f.finish();
+        if dropped > 0 {
+            tracing::warn!("live view: {dropped} ticks dropped (the view thread fell behind)");
+        }
+    }
+    let flight = flight.map_err(CliError::Failed)?;
     let metrics = swarm_metrics(
         mission,
         cfg,
@@ -224,16 +250,22 @@ impl SwarmMetrics {
     }
 }
 
-/// `quadpilot fly SWARM.json` (always in process, in lockstep).
-pub fn fly(a: &FlyArgs, mission: Mission, mut cfg: FlyConfig) -> CliResult {
-    if a.realtime || a.sitl.is_some() {
+/// `quadpilot fly SWARM.json` (always in process, in lockstep; `--realtime` paces it), shown
+/// live on `live` (`--view`) if given.
+pub fn fly(
+    a: &FlyArgs,
+    mission: Mission,
+    mut cfg: FlyConfig,
+    live: Option<&crate::view::live::LiveView>,
+) -> CliResult {
+    if a.sitl.is_some() {
         return Err(CliError::bad(format!(
-            "{}: a swarm flies in process, in lockstep (no --realtime, --view or --sitl)",
+            "{}: a swarm flies in process (no --sitl)",
             mission.source.display()
         )));
     }
     let a = &as_flown(a, &mut cfg);
-    let flown = fly_swarm_mission(&mission, &cfg, a)?;
+    let flown = fly_swarm_viewed(&mission, &cfg, a, live)?;
     let m = &flown.metrics;
     if let Some(dir) = &a.out {
         ensure_dir(dir)?;

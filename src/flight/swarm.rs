@@ -69,16 +69,44 @@ pub fn fly_swarm(
     links: &mut [Box<dyn VehicleLink + '_>],
     cfg: &FlyConfig,
 ) -> anyhow::Result<SwarmFlight> {
+    fly_swarm_observed(preps, links, cfg, &[])
+}
+
+/// [`fly_swarm`] with vehicle i's ticks (and scene changes) handed to `observers[i]` (the
+/// live view, [`crate::view::live::FlightFeed::observers`]) in the loop, as `cfg.observer`
+/// watches a single flight; no observers: `cfg.observer`, if any, watches every vehicle.
+pub fn fly_swarm_observed(
+    preps: &[Prepared],
+    links: &mut [Box<dyn VehicleLink + '_>],
+    cfg: &FlyConfig,
+    observers: &[super::TickObserver],
+) -> anyhow::Result<SwarmFlight> {
     anyhow::ensure!(
         preps.len() == links.len(),
         "{} plans for {} vehicles",
         preps.len(),
         links.len()
     );
+    anyhow::ensure!(
+        observers.is_empty() || observers.len() == links.len(),
+        "{} observers for {} vehicles",
+        observers.len(),
+        links.len()
+    );
     let n = preps.len();
+    // Each vehicle's configuration: `cfg` with its own observer.
+    let cfgs: Vec<FlyConfig> = (0..n)
+        .map(|i| {
+            let mut c = cfg.clone();
+            if let Some(o) = observers.get(i) {
+                c.observer = Some(o.clone());
+            }
+            c
+        })
+        .collect();
     let mut trackers = Vec::with_capacity(n);
-    for link in links.iter_mut() {
-        trackers.push(Tracker::start(link.as_mut(), cfg)?);
+    for (link, c) in links.iter_mut().zip(&cfgs) {
+        trackers.push(Tracker::start(link.as_mut(), c)?);
     }
     let mut refs: Vec<_> = preps.iter().map(|p| p.trajectory.clone()).collect();
     let mut endings: Vec<Option<(Ending, f64)>> = vec![None; n];

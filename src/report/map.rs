@@ -44,7 +44,7 @@ pub struct FleetTrack {
     pub goal: Vector3<f64>,
 }
 
-/// The colours of a swarm's vehicles, in order (cycling beyond eight).
+/// The colours of a swarm's first eight vehicles, in order (then [`fleet_color`]).
 pub const FLEET_COLORS: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
@@ -56,18 +56,33 @@ pub const FLEET_COLORS: [RGBColor; 8] = [
     RGBColor(23, 190, 207),
 ];
 
-/// The legend names of the first eight vehicles (system ids 1–8).
-const FLEET_NAMES: [&str; 8] = [
-    "vehicle 1",
-    "vehicle 2",
-    "vehicle 3",
-    "vehicle 4",
-    "vehicle 5",
-    "vehicle 6",
-    "vehicle 7",
-    "vehicle 8",
-];
+/// The colour of a swarm's vehicle `i` (0-based): [`FLEET_COLORS`] for the first eight, then
+/// hues a golden angle apart (no two vehicles alike, however many; medium
+/// saturation and lightness, so they read on white and against the blocks' blue-greys).
+pub fn fleet_color(i: usize) -> RGBColor {
+    if let Some(c) = FLEET_COLORS.get(i) {
+        return *c;
+    }
+    let h = ((i - FLEET_COLORS.len()) as f64 * 137.507_764 + 15.0) % 360.0;
+    let (s, l) = (0.7, if i.is_multiple_of(2) { 0.42 } else { 0.55 });
+    let c = (1.0 - (2.0 * l - 1.0f64).abs()) * s;
+    let x = c * (1.0 - ((h / 60.0) % 2.0 - 1.0).abs());
+    let (r, g, b) = match (h / 60.0) as u32 {
+        0 => (c, x, 0.0),
+        1 => (x, c, 0.0),
+        2 => (0.0, c, x),
+        3 => (0.0, x, c),
+        4 => (x, 0.0, c),
+        _ => (c, 0.0, x),
+    };
+    let m = l - c / 2.0;
+    let to = |v: f64| ((v + m) * 255.0).round().clamp(0.0, 255.0) as u8;
+    RGBColor(to(r), to(g), to(b))
+}
 
+/// At most this many vehicles are named in a swarm's legend (one line each); the rest are
+/// summed up in one line ("… N more").
+pub const FLEET_LEGEND_MAX: usize = 16;
 /// The layers of a flight over an unknown or changing map: `world` is then only what the
 /// autopilot knew at take-off.
 #[derive(Debug, Clone, Default)]
@@ -141,7 +156,7 @@ impl MapScene {
     }
 
     /// The scene of a flown swarm (`preps[i]` and `flights[i]` are vehicle i's): every
-    /// vehicle's reference (every 20 ms) and flown path in its own colour ([`FLEET_COLORS`]).
+    /// vehicle's reference (every 20 ms) and flown path in its own colour ([`fleet_color`]).
     pub fn from_swarm(title: &str, preps: &[Prepared], flights: &[Flight]) -> Self {
         let fleet = preps
             .iter()
@@ -205,6 +220,10 @@ enum Key {
     Block(RGBColor, &'static str),
     Outline(RGBColor, &'static str),
     Triangle(RGBColor, &'static str),
+    /// Swarm vehicle `i` (0-based) in its colour, "vehicle i+1".
+    Fleet(usize),
+    /// "… N more" vehicles than the legend names.
+    More(usize),
 }
 
 /// Learned obstacle cells.
@@ -217,8 +236,10 @@ pub(crate) const REPLAN: RGBColor = RGBColor(0, 150, 150);
 fn scene_keys(scene: &MapScene) -> Vec<Key> {
     if !scene.fleet.is_empty() {
         let mut keys = vec![Key::Block(RGBColor(158, 168, 194), "blocks")];
-        for (i, name) in FLEET_NAMES.iter().enumerate().take(scene.fleet.len()) {
-            keys.push(Key::Line(FLEET_COLORS[i].stroke_width(2), name));
+        let n = scene.fleet.len();
+        keys.extend((0..n.min(FLEET_LEGEND_MAX)).map(Key::Fleet));
+        if n > FLEET_LEGEND_MAX {
+            keys.push(Key::More(n - FLEET_LEGEND_MAX));
         }
         keys.push(Key::Line(
             plot::GREY.mix(0.6).stroke_width(3),
@@ -297,12 +318,21 @@ fn draw_keys<DB: DrawingBackend>(
             Key::Triangle(c, _) => {
                 area.draw(&TriangleMarker::new((xm, y), 7, c.filled()))?;
             }
+            Key::Fleet(i) => {
+                let style = fleet_color(*i).stroke_width(2);
+                area.draw(&PathElement::new(vec![(x0, y), (x1, y)], style))?;
+            }
+            Key::More(_) => {}
         }
         let label = match k {
-            Key::Line(_, l) | Key::Dashed(_, l) | Key::Dot(_, _, l) | Key::Cross(_, l) => l,
-            Key::Block(_, l) | Key::Outline(_, l) | Key::Triangle(_, l) => l,
+            Key::Line(_, l) | Key::Dashed(_, l) | Key::Dot(_, _, l) | Key::Cross(_, l) => {
+                l.to_string()
+            }
+            Key::Block(_, l) | Key::Outline(_, l) | Key::Triangle(_, l) => l.to_string(),
+            Key::Fleet(i) => format!("vehicle {}", i + 1),
+            Key::More(n) => format!("… {n} more"),
         };
-        area.draw(&Text::new(label.to_string(), (x1 + 8, y - 8), font.clone()))?;
+        area.draw(&Text::new(label, (x1 + 8, y - 8), font.clone()))?;
     }
     Ok(())
 }
@@ -512,7 +542,7 @@ where
     // A swarm: every vehicle's reference (light, wide), flown path, start and goal, in its
     // colour.
     for (i, v) in scene.fleet.iter().enumerate() {
-        let c = FLEET_COLORS[i % FLEET_COLORS.len()];
+        let c = fleet_color(i);
         let reference = plot::decimate(&v.trajectory, 400);
         chart.draw_series(LineSeries::new(
             reference.iter().map(&at),
@@ -846,4 +876,53 @@ fn draw_paths_3d<'a, DB: DrawingBackend + 'a>(
     // Thick 3D lines of many tiny segments render ragged: fewer, longer segments.
     let trajectory = plot::decimate(&scene.trajectory, 400);
     draw_route(chart, scene, &trajectory, to_guest)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_large_swarm_has_a_colour_of_its_own_for_every_vehicle_and_a_bounded_legend() {
+        let colours: Vec<RGBColor> = (0..64).map(fleet_color).collect();
+        assert_eq!(&colours[..8], &FLEET_COLORS[..]);
+        for (i, a) in colours.iter().enumerate() {
+            for b in &colours[..i] {
+                let d = (a.0 as i32 - b.0 as i32).abs()
+                    + (a.1 as i32 - b.1 as i32).abs()
+                    + (a.2 as i32 - b.2 as i32).abs();
+                assert!(d > 0, "vehicle {} repeats a colour: {a:?}", i + 1);
+            }
+        }
+        let track = FleetTrack {
+            trajectory: Vec::new(),
+            flown: Vec::new(),
+            start: Vector3::zeros(),
+            goal: Vector3::zeros(),
+        };
+        let b = crate::world::Aabb {
+            min: Vector3::zeros(),
+            max: Vector3::repeat(1.0),
+        };
+        let scene = MapScene {
+            title: String::new(),
+            world: World {
+                bounds: b,
+                blocks: Vec::new(),
+            },
+            colors: Vec::new(),
+            dense: Vec::new(),
+            waypoints: Vec::new(),
+            trajectory: Vec::new(),
+            flown: Vec::new(),
+            start: Vector3::zeros(),
+            goal: Vector3::zeros(),
+            discovery: None,
+            fleet: vec![track; 20],
+        };
+        let keys = scene_keys(&scene);
+        let named = keys.iter().filter(|k| matches!(k, Key::Fleet(_))).count();
+        assert_eq!(named, FLEET_LEGEND_MAX);
+        assert!(keys.iter().any(|k| matches!(k, Key::More(4))));
+    }
 }

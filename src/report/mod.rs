@@ -98,8 +98,9 @@ pub fn write_flight_report(
 
 /// Everything a person wants to look at after a swarm flight, into `dir` (`preps[i]`,
 /// `flights[i]` are vehicle i + 1's): one `flight.csv` with a `vehicle` column, one
-/// `vehicle_N.tlog` per vehicle, and the map pictures with every vehicle's track. Returns the
-/// files written. (The per-vehicle time series and `flight.mcap` are one vehicle's reports.)
+/// `vehicle_N.tlog` per vehicle, the map pictures with every vehicle's track, and
+/// `flight.mcap` with every vehicle under `/vehicle/N` ([`crate::view::record::write_swarm_mcap`]).
+/// Returns the files written. (The per-vehicle time-series plots are one vehicle's reports.)
 pub fn write_swarm_report(
     dir: &Path,
     title: &str,
@@ -108,7 +109,7 @@ pub fn write_swarm_report(
     opts: &ReportOptions,
 ) -> anyhow::Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let bar = progress::steps(3 + flights.len() as u64, "report", opts.quiet);
+    let bar = progress::steps(4 + flights.len() as u64, "report", opts.quiet);
     let mut files = Vec::new();
     bar.set_message("flight.csv");
     let csv_path = dir.join("flight.csv");
@@ -123,6 +124,11 @@ pub fn write_swarm_report(
         files.push(path);
         bar.inc(1);
     }
+    bar.set_message("flight.mcap");
+    let mcap_path = dir.join("flight.mcap");
+    crate::view::record::write_swarm_mcap(&mcap_path, title, preps, flights, &opts.vehicle)?;
+    files.push(mcap_path);
+    bar.inc(1);
     let scene = map::MapScene::from_swarm(title, preps, flights);
     bar.set_message("map_top");
     files.extend(plot::render(dir, "map_top", &map::TopView(&scene))?);

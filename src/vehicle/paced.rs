@@ -46,6 +46,9 @@ impl<V: VehicleLink> VehicleLink for Paced<V> {
     fn battery(&self) -> Option<Battery> {
         self.inner.battery()
     }
+    fn imu(&self) -> Option<qp_wire::state::ImuReading> {
+        self.inner.imu()
+    }
     fn set_attitude_gains(&mut self, gains: AttitudeGains) -> anyhow::Result<()> {
         self.inner.set_attitude_gains(gains)
     }

@@ -188,11 +188,14 @@ enum Feed {
     End,
 }
 
-/// The live view of a flight flown in this process (`fly --view`): the observer the flight
-/// loop calls each tick, and the thread that turns ticks into messages.
+/// The live view of a flight flown in this process (`fly --view`, and `fly SWARM.json --view`:
+/// every vehicle under its own prefix, one server): the observers the flight loop calls each
+/// tick, and the one thread that turns every vehicle's ticks into messages.
 pub struct FlightFeed {
-    tx: mpsc::SyncSender<Feed>,
+    /// (vehicle index, what it handed on); one queue for the whole fleet.
+    tx: mpsc::SyncSender<(usize, Feed)>,
     dropped: Arc<AtomicU64>,
+    vehicles: usize,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -203,69 +206,120 @@ impl FlightFeed {
         FlightFeed::start_as(view, Topics::default(), prep, vehicle)
     }
 
-    /// [`FlightFeed::start`] under `topics` (each vehicle of a swarm its own prefix; the map is
-    /// shared, and logging it again for each vehicle only replaces it).
+    /// [`FlightFeed::start`] under `topics`.
     pub fn start_as(
         view: &LiveView,
         topics: Topics,
         prep: &Prepared,
         vehicle: &VehicleParams,
     ) -> FlightFeed {
-        let (world, colors) = known_map(&prep.mission);
+        FlightFeed::start_fleet(view, vec![(topics, prep, None)], vehicle)
+    }
+
+    /// A swarm's feed: vehicle i (`preps[i]`, system id i + 1) under
+    /// [`Topics::of_vehicle`]`(i + 1)` in its own colour ([`super::fleet_rgb`]); the map once.
+    /// [`FlightFeed::observers`] gives each vehicle's observer.
+    pub fn start_swarm(view: &LiveView, preps: &[Prepared], vehicle: &VehicleParams) -> FlightFeed {
+        let fleet = preps
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (Topics::of_vehicle(i + 1), p, Some(super::fleet_rgb(i))))
+            .collect();
+        FlightFeed::start_fleet(view, fleet, vehicle)
+    }
+
+    fn start_fleet(
+        view: &LiveView,
+        fleet: Vec<(Topics, &Prepared, Option<[f64; 3]>)>,
+        vehicle: &VehicleParams,
+    ) -> FlightFeed {
         let ns0 = 0;
-        view.map().log(&world, &colors, ns0);
-        let mut truth = TruthView::of_mission(&view.ctx, view.latch.clone(), &prep.mission);
-        if let Some(tv) = &mut truth {
-            tv.log_at(0.0, ns0);
+        let mut truth = None;
+        if let Some((_, prep, _)) = fleet.first() {
+            // One map and one truth for the run (a swarm's vehicles share its world).
+            let (world, colors) = known_map(&prep.mission);
+            view.map().log(&world, &colors, ns0);
+            truth = TruthView::of_mission(&view.ctx, view.latch.clone(), &prep.mission);
+            if let Some(tv) = &mut truth {
+                tv.log_at(0.0, ns0);
+            }
         }
-        let mut v = view.vehicle(topics, vehicle);
-        if prep.mission.discovers() {
-            v.discovering();
-        }
-        v.log_model(arm_length(vehicle), prep.mission.robot_radius, ns0);
-        v.log_plan(&plan_of_prepared(prep), ns0);
-        let (tx, rx) = mpsc::sync_channel::<Feed>(FEED_QUEUE);
+        let mut views: Vec<VehicleView> = fleet
+            .iter()
+            .map(|(topics, prep, color)| {
+                let mut v = view.vehicle(topics.clone(), vehicle);
+                if let Some(c) = color {
+                    v = v.with_color(*c);
+                }
+                if prep.mission.discovers() {
+                    v.discovering();
+                }
+                v.log_model(arm_length(vehicle), prep.mission.robot_radius, ns0);
+                v.log_plan(&plan_of_prepared(prep), ns0);
+                v
+            })
+            .collect();
+        let n = views.len();
+        let (tx, rx) = mpsc::sync_channel::<(usize, Feed)>(FEED_QUEUE * n.max(1));
         let thread = std::thread::Builder::new()
             .name("qp-view".into())
             .spawn(move || {
-                let mut last: Option<Tick> = None;
+                let mut last: Vec<Option<Tick>> = vec![None; n];
                 loop {
                     match rx.recv() {
-                        Ok(Feed::Tick(tick)) => {
-                            if let Some(tv) = &mut truth {
-                                tv.log_at(tick.t, nanos(tick.state.time.secs()));
+                        Ok((i, Feed::Tick(tick))) if i < n => {
+                            if i == 0 {
+                                if let Some(tv) = &mut truth {
+                                    tv.log_at(tick.t, nanos(tick.state.time.secs()));
+                                }
                             }
-                            v.log_sample(&Sample::of_tick(&tick));
-                            last = Some(tick);
+                            views[i].log_sample(&Sample::of_tick(&tick));
+                            last[i] = Some(tick);
                         }
-                        Ok(Feed::Scene(c)) => v.log_scene(&c),
-                        Ok(Feed::End) | Err(_) => break,
+                        Ok((i, Feed::Scene(c))) if i < n => views[i].log_scene(&c),
+                        Ok((_, Feed::End)) | Err(_) => break,
+                        Ok(_) => {}
                     }
                 }
-                if let Some(t) = last {
-                    v.log_track(t.position(), nanos(t.state.time.secs()));
+                for (v, t) in views.iter().zip(last) {
+                    if let Some(t) = t {
+                        v.log_track(t.position(), nanos(t.state.time.secs()));
+                    }
                 }
             })
             .expect("spawn the view thread");
         FlightFeed {
             tx,
             dropped: Arc::new(AtomicU64::new(0)),
+            vehicles: n,
             thread: Some(thread),
         }
     }
 
     /// What the flight loop calls each tick (and at each scene change of a replanning flight):
-    /// queue a copy, or drop it if the queue is full.
+    /// queue a copy, or drop it if the queue is full. (A swarm's: vehicle 1's.)
     pub fn observer(&self) -> TickObserver {
+        self.observer_of(0)
+    }
+
+    /// Every vehicle's observer, in order (what a swarm's `FlyConfig`s carry).
+    pub fn observers(&self) -> Vec<TickObserver> {
+        (0..self.vehicles).map(|i| self.observer_of(i)).collect()
+    }
+
+    fn observer_of(&self, i: usize) -> TickObserver {
         let (tx, scene_tx) = (self.tx.clone(), self.tx.clone());
         let (dropped, scene_dropped) = (self.dropped.clone(), self.dropped.clone());
         TickObserver::new(move |tick: &Tick| {
-            if tx.try_send(Feed::Tick(*tick)).is_err() {
+            if tx.try_send((i, Feed::Tick(*tick))).is_err() {
                 dropped.fetch_add(1, Ordering::Relaxed);
             }
         })
         .with_scene(move |c: &SceneChange| {
-            if scene_tx.try_send(Feed::Scene(Box::new(c.clone()))).is_err() {
+            if scene_tx
+                .try_send((i, Feed::Scene(Box::new(c.clone()))))
+                .is_err()
+            {
                 scene_dropped.fetch_add(1, Ordering::Relaxed);
             }
         })
@@ -276,9 +330,9 @@ impl FlightFeed {
         self.dropped.load(Ordering::Relaxed)
     }
 
-    /// Log what is queued and the final track, then end the thread.
+    /// Log what is queued and the final tracks, then end the thread.
     pub fn finish(mut self) -> u64 {
-        let _ = self.tx.send(Feed::End);
+        let _ = self.tx.send((0, Feed::End));
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }

@@ -9,7 +9,8 @@
 //! absent viewer drops them, never stalls the loop), a log is written from the finished flight.
 //!
 //! Topics (`{p}` is the vehicle's prefix, `/vehicle` for a single vehicle; a swarm gives each
-//! vehicle its own, e.g. `/vehicle/2`, and the same names follow it):
+//! vehicle its own, `/vehicle/N` for its system id N ([`Topics::of_vehicle`]: `/vehicle/1`,
+//! `/vehicle/2`, …), and the same names follow it; the shared topics are logged once):
 //!
 //! | topic | schema | what |
 //! |---|---|---|
@@ -92,6 +93,10 @@ impl Topics {
         Topics {
             prefix: format!("/{p}"),
         }
+    }
+    /// The topics of vehicle `id` of a swarm (its MAVLink system id, 1-based): `/vehicle/{id}`.
+    pub fn of_vehicle(id: usize) -> Self {
+        Topics::new(&format!("{DEFAULT_PREFIX}/{id}"))
     }
     pub fn prefix(&self) -> &str {
         &self.prefix
@@ -205,6 +210,12 @@ fn rgba(rgb: [f64; 3], a: f64) -> Option<Color> {
 
 fn plot_rgb(c: plotters::style::RGBColor) -> [f64; 3] {
     [c.0 as f64 / 255.0, c.1 as f64 / 255.0, c.2 as f64 / 255.0]
+}
+
+/// The colour of a swarm's vehicle `i` (0-based), as the report's map pictures draw it
+/// ([`crate::report::map::fleet_color`]).
+pub fn fleet_rgb(i: usize) -> [f64; 3] {
+    plot_rgb(crate::report::map::fleet_color(i))
 }
 
 fn entity(frame: &str, id: &str, ns: u64) -> SceneEntity {
@@ -553,6 +564,11 @@ impl Plan {
 
     /// The scene: colours as in the map plots (A* grey, waypoints dark, reference blue).
     pub fn update(&self, frame_world: &str, ns: u64) -> SceneUpdate {
+        self.update_in(frame_world, ns, None)
+    }
+
+    /// [`Plan::update`] with the reference in `color` (a swarm vehicle's), if given.
+    pub fn update_in(&self, frame_world: &str, ns: u64, color: Option<[f64; 3]>) -> SceneUpdate {
         use crate::report::plot;
         let mut e = entity(frame_world, "plan", ns);
         if self.dense.len() >= 2 {
@@ -560,8 +576,8 @@ impl Plan {
                 .push(line(&self.dense, plot_rgb(plot::ASTAR), 0.8, 2.0));
         }
         if self.trajectory.len() >= 2 {
-            e.lines
-                .push(line(&self.trajectory, plot_rgb(plot::REFERENCE), 0.9, 3.0));
+            let rgb = color.unwrap_or_else(|| plot_rgb(plot::REFERENCE));
+            e.lines.push(line(&self.trajectory, rgb, 0.9, 3.0));
         }
         for w in &self.waypoints {
             e.spheres.push(sphere(w, 0.06, plot_rgb(plot::DARK), 1.0));
@@ -835,6 +851,9 @@ pub struct VehicleView {
     last_plan: Option<Plan>,
     /// A discovering flight's `known_map` and `replans` (see [`VehicleView::discovering`]).
     discovery: Option<(Chan<SceneUpdate>, Chan<SceneUpdate>)>,
+    /// A swarm vehicle's own colour for its reference, track and body (`None`: the plots'
+    /// reference and flown colours).
+    color: Option<[f64; 3]>,
     ctx: Arc<Context>,
 }
 
@@ -861,8 +880,15 @@ impl VehicleView {
             samples: 0,
             last_plan: None,
             discovery: None,
+            color: None,
             ctx: ctx.clone(),
         }
+    }
+
+    /// Draw this vehicle's reference, track and body in `rgb` (a swarm: [`fleet_rgb`]).
+    pub fn with_color(mut self, rgb: [f64; 3]) -> Self {
+        self.color = Some(rgb);
+        self
     }
 
     /// Add the topics of a flight that discovers its map (`known_map`, `replans`).
@@ -906,7 +932,7 @@ impl VehicleView {
         let f = self.topics.frame();
         let mut e = entity(f, "model", ns);
         e.frame_locked = true;
-        let body = [0.2, 0.2, 0.25];
+        let body = self.color.unwrap_or([0.2, 0.2, 0.25]);
         e.cubes.push(CubePrimitive {
             pose: at(&Vector3::zeros()),
             size: v3(&Vector3::new(arm, arm, 0.02)),
@@ -951,8 +977,11 @@ impl VehicleView {
         if self.last_plan.as_ref() == Some(plan) {
             return;
         }
-        self.plan
-            .latched(&self.latch, &plan.update(WORLD_FRAME, ns), ns);
+        self.plan.latched(
+            &self.latch,
+            &plan.update_in(WORLD_FRAME, ns, self.color),
+            ns,
+        );
         self.last_plan = Some(plan.clone());
     }
 
@@ -1040,8 +1069,10 @@ impl VehicleView {
             return;
         }
         let mut e = entity(WORLD_FRAME, "track", ns);
-        e.lines
-            .push(line(&pts, plot_rgb(crate::report::plot::FLOWN), 0.9, 2.0));
+        let rgb = self
+            .color
+            .unwrap_or_else(|| plot_rgb(crate::report::plot::FLOWN));
+        e.lines.push(line(&pts, rgb, 0.9, 2.0));
         self.track.latched(
             &self.latch,
             &SceneUpdate {
