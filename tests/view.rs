@@ -205,6 +205,16 @@ fn fly_out(args: &[&str]) -> (Value, tempfile::TempDir) {
     (summary, dir)
 }
 
+/// A cube primitive as the box it draws.
+fn cube_box(c: &foxglove::messages::CubePrimitive) -> quadpilot::world::Aabb {
+    let p = c.pose.as_ref().unwrap().position.as_ref().unwrap();
+    let s = c.size.as_ref().unwrap();
+    quadpilot::world::Aabb {
+        min: nalgebra::Vector3::new(p.x - s.x / 2.0, p.y - s.y / 2.0, p.z - s.z / 2.0),
+        max: nalgebra::Vector3::new(p.x + s.x / 2.0, p.y + s.y / 2.0, p.z + s.z / 2.0),
+    }
+}
+
 fn scene(r: &Read) -> foxglove::messages::SceneUpdate {
     foxglove::messages::SceneUpdate::decode(&r.last[..]).unwrap()
 }
@@ -290,16 +300,58 @@ fn a_replanning_flight_logs_its_learned_map_every_repair_and_the_truth_it_did_no
         known.times.len()
     );
     assert!(known.times.len() * 10 < ticks(&dir.path().join("run")));
-    let learned = &scene(known).entities[0].cubes;
+    // Sent incrementally (issue 15's open end: every change re-sent every box, quadratic):
+    // what a client draws after every update is each learned box at most twice (a grown box
+    // again, around its earlier drawing), and all updates together carry a few times the
+    // boxes of the final map, not one map per update.
+    let updates = scenes(&path, "/vehicle/known_map");
+    let mut drawn: BTreeMap<String, Vec<quadpilot::world::Aabb>> = BTreeMap::new();
+    let mut sent = 0usize;
+    let mut fulls = 0usize;
+    for (_, u) in &updates {
+        if u.deletions.iter().any(|d| d.r#type == 1) {
+            drawn.clear();
+            fulls += 1;
+        }
+        for e in &u.entities {
+            sent += e.cubes.len();
+            drawn.insert(e.id.clone(), e.cubes.iter().map(cube_box).collect());
+        }
+    }
+    assert!(
+        fulls >= 1 && fulls < updates.len() / 2,
+        "{fulls} full updates"
+    );
+    let all: Vec<quadpilot::world::Aabb> = drawn.into_values().flatten().collect();
+    // The learned boxes: those drawn that lie inside no other.
+    let learned: Vec<&quadpilot::world::Aabb> = all
+        .iter()
+        .enumerate()
+        .filter(|(i, b)| {
+            let inside = |o: &quadpilot::world::Aabb| {
+                (b.min - o.min).min() >= -1e-12 && (o.max - b.max).min() >= -1e-12
+            };
+            // (Of equal drawings, the first counts.)
+            !all.iter()
+                .enumerate()
+                .any(|(j, o)| j != *i && inside(o) && (o != *b || j < *i))
+        })
+        .map(|(_, b)| b)
+        .collect();
     assert!(learned.len() > 50, "{} learned boxes", learned.len());
+    assert!(
+        all.len() <= 2 * learned.len(),
+        "{} drawn for {}",
+        all.len(),
+        learned.len()
+    );
+    assert!(
+        sent <= 4 * learned.len(),
+        "{sent} boxes sent for a map of {}",
+        learned.len()
+    );
     let truth = mission.truth_world();
-    for c in learned {
-        let p = c.pose.as_ref().unwrap().position.as_ref().unwrap();
-        let s = c.size.as_ref().unwrap();
-        let b = quadpilot::world::Aabb {
-            min: nalgebra::Vector3::new(p.x - s.x / 2.0, p.y - s.y / 2.0, p.z - s.z / 2.0),
-            max: nalgebra::Vector3::new(p.x + s.x / 2.0, p.y + s.y / 2.0, p.z + s.z / 2.0),
-        };
+    for b in learned {
         let near = truth
             .blocks
             .iter()
@@ -1076,4 +1128,41 @@ fn a_swarm_view_streams_every_vehicle_and_a_client_that_never_reads_stalls_nothi
         }
     }
     drop(hostile);
+}
+
+#[test]
+fn after_a_final_hold_the_plan_shows_the_hold_not_the_last_trajectory() {
+    // The goal is sealed off: the flight learns it, holds where its reference is and ends
+    // as no_path. The view's last plan is that hold, not the trajectory no longer flown.
+    let (summary, dir) = fly_out(&["tests/fixtures/unknown/sealed_goal.json"]);
+    assert_eq!(summary["ending"], "no_path", "{summary}");
+    let plans = scenes(&dir.path().join("run/flight.mcap"), "/vehicle/plan");
+    assert!(plans.len() >= 2, "{} plans", plans.len());
+    let has_reference = |u: &foxglove::messages::SceneUpdate| {
+        u.entities[0]
+            .lines
+            .iter()
+            .any(|l| l.thickness == 3.0 && l.points.len() >= 2)
+    };
+    assert!(
+        has_reference(&plans[0].1),
+        "the first plan flies a trajectory"
+    );
+    let (_, last) = plans.last().unwrap();
+    assert!(!has_reference(last), "the hold still draws a trajectory");
+    let e = &last.entities[0];
+    let k = e
+        .texts
+        .iter()
+        .position(|t| t.text == "hold")
+        .expect("a hold label");
+    let at = e.texts[k].pose.as_ref().unwrap().position.as_ref().unwrap();
+    // The mission's items stay; the hold is where the vehicle ended (it brakes onto it).
+    assert!(e.texts.iter().any(|t| t.text == "goal"));
+    let end = summary["final_position_m"].as_array().unwrap();
+    let d = ((at.x - end[0].as_f64().unwrap()).powi(2)
+        + (at.y - end[1].as_f64().unwrap()).powi(2)
+        + (at.z - 0.15 - end[2].as_f64().unwrap()).powi(2))
+    .sqrt();
+    assert!(d < 0.2, "hold {d} m from where the flight ended");
 }

@@ -288,6 +288,12 @@ impl Replanner {
         &self.discovery.replans
     }
 
+    /// Where the reference holds instead of flying [`Self::current_plan`] (braking, no path, a
+    /// failsafe; after a lost sensor, the hold it descends from), if it does.
+    pub fn held(&self) -> Option<Vector3<f64>> {
+        self.lost.map(|(h, _)| h.pos).or(self.hold.map(|h| h.pos))
+    }
+
     /// The plan flown now: its A* path, pruned waypoints, trajectory and the flight time the
     /// trajectory starts at.
     pub fn current_plan(&self) -> (&[Vector3<f64>], &[Vector3<f64>], &Trajectory, f64) {

@@ -33,6 +33,9 @@ pub struct Picture<'a> {
     pub waypoints: &'a [Vector3<f64>],
     pub trajectory: &'a Trajectory,
     pub t0: f64,
+    /// Where the reference holds instead of flying `trajectory` (braking, no path, a
+    /// failsafe, a lost sensor), if it does.
+    pub hold: Option<Vector3<f64>>,
 }
 
 /// A repair of the plan, as the view draws it.
@@ -60,6 +63,8 @@ pub struct SceneChange {
     pub replans: Vec<Vector3<f64>>,
     /// A repair made since the last change (`None`: the learned map alone changed).
     pub repair: Option<Arc<Repair>>,
+    /// Where the reference holds now instead of flying the last plan, if it does.
+    pub hold: Option<Vector3<f64>>,
 }
 
 /// Takes a [`SceneChange`] when the reference's picture changed. See the module doc.
@@ -117,6 +122,7 @@ impl SceneTracker {
             learned: Arc::new(p.learned.to_vec()),
             replans: p.replans.iter().map(|r| Vector3::from(r.at)).collect(),
             repair,
+            hold: p.hold,
         };
         // Kept for the log, or only the latest (what the observer is handed).
         if !self.keep {

@@ -355,6 +355,7 @@ impl Reference for super::replan::Replanner {
             waypoints,
             trajectory,
             t0,
+            hold: self.held(),
         })
     }
 }

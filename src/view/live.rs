@@ -175,6 +175,7 @@ pub fn plan_of_prepared(prep: &Prepared) -> Plan {
         trajectory: super::sample_trajectory(&prep.trajectory),
         items: Plan::items_of(&prep.mission),
         home: None,
+        hold: None,
     }
 }
 
@@ -473,6 +474,7 @@ impl ShownPlan {
             trajectory,
             items,
             home: Some(s.home),
+            hold: None,
         })
     }
 }

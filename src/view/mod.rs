@@ -28,9 +28,11 @@
 //!
 //! A flight that discovers its map (`fly --unknown-map`, `unknown_blocks`, `dynamic_blocks`)
 //! also has, on change: `{p}/known_map` (what the autopilot learned in flight, one cube per
-//! learned box, at most 5 Hz and at every repair: [`crate::flight::scene`]), `{p}/replans`
-//! (where each repair started) and a new `{p}/plan` at every repair (its A* path, waypoints and
-//! the new reference); and `/truth` (shared): the truth's blocks the autopilot did not know at
+//! learned box, at most 5 Hz and at every repair: [`crate::flight::scene`]; only the boxes that
+//! changed, with a full update now and then:
+//! [`KnownMapSent`]), `{p}/replans` (where each repair started) and a new `{p}/plan` at every
+//! repair (its A* path, waypoints and the new reference), or when the reference holds instead
+//! (braking, no path, a failsafe) the hold in place of the plan; and `/truth` (shared): the truth's blocks the autopilot did not know at
 //! take-off, fixed and dynamic (those present now), which only the view and the plots see.
 //!
 //! Frames: `world` is the map's ENU frame (z up, as Foxglove's 3D panel expects), the vehicle's
@@ -340,21 +342,91 @@ pub fn truth_update(unknown: &[Aabb], dynamic: &[Aabb], ns: u64) -> SceneUpdate 
 }
 
 /// `{p}/known_map`: every box the autopilot learned in flight, one cube each, in the plots'
-/// colour for learned cells.
+/// colour for learned cells, as one update (all of them at once).
 pub fn known_map_update(learned: &[Aabb], ns: u64) -> SceneUpdate {
-    let rgb = plot_rgb(crate::report::map::LEARNED);
-    let mut e = entity(WORLD_FRAME, "known_map", ns);
-    e.cubes = learned
-        .iter()
-        .map(|b| CubePrimitive {
+    let mut sent = KnownMapSent::default();
+    sent.update(learned, ns)
+        .expect("a first update of a map is never empty")
+}
+
+/// What `{p}/known_map` has sent, so each change sends only what changed. The learned map is
+/// a list of boxes that only grows: a box grows within its planning cell, new ones are
+/// appended ([`crate::mapping`]). An update is one new entity (`known_map/N`, the N-th update)
+/// holding the boxes added or grown since the last one — the vehicle learns a hundred or so a
+/// change, of thousands. Foxglove keeps an entity until it is deleted, so a client that saw
+/// every update draws every box; a grown box is drawn again in the later entity, and the
+/// earlier drawing lies inside it (a box only grows), so what is drawn is exactly the learned
+/// boxes' union. Whenever the boxes sent since the last full update would outnumber that
+/// update's, the update is a full one instead (delete all, then one entity `known_map` with
+/// every box once), which keeps the entities few and what is drawn at most twice the map,
+/// and lets a client that joins late (the live view replays the last full update and what
+/// followed) or a player that seeks into a log start from at most twice the map. The total
+/// sent is linear in what was learned (each full update is at most the boxes sent since the
+/// one before, plus those), where sending every box at every change was quadratic.
+#[derive(Debug, Default, Clone)]
+pub struct KnownMapSent {
+    /// The boxes as last sent.
+    boxes: Vec<Aabb>,
+    /// Boxes in the last full update, and sent since.
+    full: usize,
+    since_full: usize,
+    /// Updates sent.
+    updates: u64,
+}
+
+impl KnownMapSent {
+    /// Whether `u` is a full update (it deletes everything first).
+    pub fn is_full(u: &SceneUpdate) -> bool {
+        use foxglove::messages::scene_entity_deletion::Type;
+        u.deletions.iter().any(|d| d.r#type == Type::All as i32)
+    }
+
+    /// The update that brings a client from what was sent to `learned` (`None`: nothing
+    /// changed; [`KnownMapSent::is_full`]: a full one).
+    pub fn update(&mut self, learned: &[Aabb], ns: u64) -> Option<SceneUpdate> {
+        use foxglove::messages::{scene_entity_deletion, SceneEntityDeletion};
+        if learned.len() < self.boxes.len() {
+            // Boxes were forgotten (the learned map never does today): start again, in full.
+            *self = KnownMapSent::default();
+        }
+        let changed: Vec<usize> = (0..learned.len())
+            .filter(|&k| self.boxes.get(k) != Some(&learned[k]))
+            .collect();
+        if self.updates > 0 && changed.is_empty() {
+            return None;
+        }
+        let full = self.updates == 0 || self.since_full + changed.len() > self.full;
+        self.boxes.clear();
+        self.boxes.extend_from_slice(learned);
+        let rgb = plot_rgb(crate::report::map::LEARNED);
+        let cube = |b: &Aabb| CubePrimitive {
             pose: at(&((b.min + b.max) / 2.0)),
             size: v3(&(b.max - b.min)),
             color: rgba(rgb, 0.6),
+        };
+        let mut deletions = Vec::new();
+        let e = if full {
+            self.full = learned.len();
+            self.since_full = 0;
+            deletions.push(SceneEntityDeletion {
+                timestamp: stamp(ns),
+                r#type: scene_entity_deletion::Type::All as i32,
+                id: String::new(),
+            });
+            let mut e = entity(WORLD_FRAME, "known_map", ns);
+            e.cubes = learned.iter().map(cube).collect();
+            e
+        } else {
+            self.since_full += changed.len();
+            let mut e = entity(WORLD_FRAME, &format!("known_map/{}", self.updates), ns);
+            e.cubes = changed.iter().map(|&k| cube(&learned[k])).collect();
+            e
+        };
+        self.updates += 1;
+        Some(SceneUpdate {
+            deletions,
+            entities: vec![e],
         })
-        .collect();
-    SceneUpdate {
-        deletions: Vec::new(),
-        entities: vec![e],
     }
 }
 
@@ -512,6 +584,10 @@ pub struct Plan {
     /// Mission items, labelled (start, goal, intermediate waypoints, a GCS's items).
     pub items: Vec<(String, Vector3<f64>)>,
     pub home: Option<Vector3<f64>>,
+    /// Where the vehicle holds instead of flying a plan (a replanning flight's braking, no
+    /// path, failsafe or lost sensor): drawn in place of the path and reference, which are
+    /// then empty.
+    pub hold: Option<Vector3<f64>>,
 }
 
 impl Plan {
@@ -543,6 +619,7 @@ impl Plan {
             trajectory: scene.trajectory,
             items,
             home: None,
+            hold: None,
         }
     }
 
@@ -559,6 +636,7 @@ impl Plan {
             trajectory: sample_trajectory(&r.trajectory),
             items,
             home,
+            hold: None,
         }
     }
 
@@ -600,6 +678,18 @@ impl Plan {
                 color: rgba(plot_rgb(plot::GREEN), 0.7),
             });
             e.texts.push(label(h, "home"));
+        }
+        if let Some(h) = &self.hold {
+            // A ring around the held point, and its label: where the reference stays.
+            e.spheres.push(sphere(h, 0.08, plot_rgb(plot::RED), 0.9));
+            e.cylinders.push(CylinderPrimitive {
+                pose: at(h),
+                size: v3(&Vector3::new(0.5, 0.5, 0.01)),
+                bottom_scale: 1.0,
+                top_scale: 1.0,
+                color: rgba(plot_rgb(plot::RED), 0.35),
+            });
+            e.texts.push(label(h, "hold"));
         }
         SceneUpdate {
             deletions: Vec::new(),
@@ -757,28 +847,41 @@ pub struct Latch {
     last: Mutex<BTreeMap<u64, Latched>>,
 }
 
-/// A latched message: its channel, its bytes and its log time.
-type Latched = (Arc<RawChannel>, Vec<u8>, u64);
+/// A latched channel: its channel and the messages a late client needs, in order (their
+/// bytes and log times): the latest alone, or for an incremental topic (`known_map`) the last
+/// full update and every update since.
+type Latched = (Arc<RawChannel>, Vec<(Vec<u8>, u64)>);
 
 impl Latch {
     /// Log `msg` on `ch` at `ns` and keep it as the channel's latest.
     fn log<T: Encode>(&self, raw: &Arc<RawChannel>, msg: &T, ns: u64) {
+        self.log_kept(raw, msg, ns, false);
+    }
+
+    /// Log `msg` on `ch` at `ns`; keep it after those kept (`append`) or instead of them.
+    fn log_kept<T: Encode>(&self, raw: &Arc<RawChannel>, msg: &T, ns: u64, append: bool) {
         let mut buf = Vec::new();
         if msg.encode(&mut buf).is_err() {
             return;
         }
         raw.log_with_meta(&buf, foxglove::PartialMetadata::with_log_time(ns));
-        self.last
-            .lock()
-            .expect("latch lock")
-            .insert(u64::from(raw.id()), (raw.clone(), buf, ns));
+        let mut last = self.last.lock().expect("latch lock");
+        let kept = last
+            .entry(u64::from(raw.id()))
+            .or_insert_with(|| (raw.clone(), Vec::new()));
+        if !append {
+            kept.1.clear();
+        }
+        kept.1.push((buf, ns));
     }
 
-    /// Send the latest message of `channel` (if it is latched) to `sink` alone.
+    /// Send the latched messages of `channel` (if any) to `sink` alone.
     pub fn replay(&self, channel: foxglove::ChannelId, sink: Option<foxglove::SinkId>) {
         let last = self.last.lock().expect("latch lock");
-        if let Some((raw, buf, ns)) = last.get(&u64::from(channel)) {
-            raw.log_with_meta_to_sink(buf, foxglove::PartialMetadata::with_log_time(*ns), sink);
+        if let Some((raw, kept)) = last.get(&u64::from(channel)) {
+            for (buf, ns) in kept {
+                raw.log_with_meta_to_sink(buf, foxglove::PartialMetadata::with_log_time(*ns), sink);
+            }
         }
     }
 }
@@ -806,6 +909,10 @@ impl<T: Encode> Chan<T> {
     }
     fn latched(&self, latch: &Latch, msg: &T, ns: u64) {
         latch.log(&self.raw, msg, ns);
+    }
+    /// Latched after the messages latched before it (a late client gets them all, in order).
+    fn latched_after(&self, latch: &Latch, msg: &T, ns: u64) {
+        latch.log_kept(&self.raw, msg, ns, true);
     }
     fn has_sinks(&self) -> bool {
         self.typed.has_sinks()
@@ -851,6 +958,10 @@ pub struct VehicleView {
     last_plan: Option<Plan>,
     /// A discovering flight's `known_map` and `replans` (see [`VehicleView::discovering`]).
     discovery: Option<(Chan<SceneUpdate>, Chan<SceneUpdate>)>,
+    /// What `known_map` has sent (it sends only what changed).
+    known_sent: KnownMapSent,
+    /// The hold `plan` shows, if the reference holds.
+    hold_shown: Option<Vector3<f64>>,
     /// A swarm vehicle's own colour for its reference, track and body (`None`: the plots'
     /// reference and flown colours).
     color: Option<[f64; 3]>,
@@ -880,6 +991,8 @@ impl VehicleView {
             samples: 0,
             last_plan: None,
             discovery: None,
+            known_sent: KnownMapSent::default(),
+            hold_shown: None,
             color: None,
             ctx: ctx.clone(),
         }
@@ -909,7 +1022,13 @@ impl VehicleView {
         let Some((known, replans)) = &self.discovery else {
             return;
         };
-        known.latched(&self.latch, &known_map_update(&c.learned, ns), ns);
+        if let Some(u) = self.known_sent.update(&c.learned, ns) {
+            if KnownMapSent::is_full(&u) {
+                known.latched(&self.latch, &u, ns);
+            } else {
+                known.latched_after(&self.latch, &u, ns);
+            }
+        }
         if let Some(r) = &c.repair {
             replans.latched(&self.latch, &replans_update(&c.replans, ns), ns);
             let (items, home) = self
@@ -917,7 +1036,26 @@ impl VehicleView {
                 .as_ref()
                 .map_or((Vec::new(), None), |p| (p.items.clone(), p.home));
             let plan = Plan::of_repair(r, items, home);
-            self.log_plan(&plan, ns);
+            if c.hold.is_none() {
+                self.log_plan(&plan, ns);
+            }
+        }
+        // After a hold, the plan is no longer flown: show the hold instead.
+        if c.hold != self.hold_shown {
+            if let Some(h) = c.hold {
+                let (items, home) = self
+                    .last_plan
+                    .as_ref()
+                    .map_or((Vec::new(), None), |p| (p.items.clone(), p.home));
+                let plan = Plan {
+                    items,
+                    home,
+                    hold: Some(h),
+                    ..Plan::default()
+                };
+                self.log_plan(&plan, ns);
+            }
+            self.hold_shown = c.hold;
         }
     }
 
@@ -1151,5 +1289,92 @@ mod tests {
         assert!(v.track_points.len() <= TRACK_MAX_POINTS);
         assert!(v.track_points.len() >= TRACK_MAX_POINTS / 2);
         assert_eq!(v.track_points[0].x, 0.0);
+    }
+
+    #[test]
+    fn the_learned_map_is_sent_as_what_changed_and_a_client_draws_exactly_the_learned_boxes() {
+        // A map that grows as a flight's does: new boxes appended, earlier ones grown in place.
+        let mut learned: Vec<Aabb> = Vec::new();
+        let mut sent = KnownMapSent::default();
+        // What a client draws: entity id -> boxes (a full update deletes everything first).
+        let mut drawn: BTreeMap<String, Vec<Aabb>> = BTreeMap::new();
+        let (mut total, mut changes) = (0usize, 0usize);
+        let mut seed = 7u64;
+        let mut rnd = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) as usize
+        };
+        for step in 0..200u64 {
+            for _ in 0..rnd() % 40 {
+                let p = Vector3::new((rnd() % 100) as f64, (rnd() % 100) as f64, 0.0) * 0.1;
+                learned.push(Aabb { min: p, max: p });
+                changes += 1;
+            }
+            for _ in 0..rnd() % 20 {
+                if !learned.is_empty() {
+                    let k = rnd() % learned.len();
+                    learned[k].max += Vector3::new(0.01, 0.0, 0.02);
+                    changes += 1;
+                }
+            }
+            let Some(u) = sent.update(&learned, step) else {
+                continue;
+            };
+            if KnownMapSent::is_full(&u) {
+                drawn.clear();
+            }
+            for e in u.entities {
+                total += e.cubes.len();
+                let boxes = e
+                    .cubes
+                    .iter()
+                    .map(|c| {
+                        let p = c.pose.as_ref().unwrap().position.as_ref().unwrap();
+                        let s = c.size.as_ref().unwrap();
+                        let (p, s) = (Vector3::new(p.x, p.y, p.z), Vector3::new(s.x, s.y, s.z));
+                        Aabb {
+                            min: p - s / 2.0,
+                            max: p + s / 2.0,
+                        }
+                    })
+                    .collect();
+                drawn.insert(e.id, boxes);
+            }
+            // Every learned box is drawn, and everything drawn lies inside a learned box.
+            let all: Vec<&Aabb> = drawn.values().flatten().collect();
+            let inside = |b: &Aabb, o: &Aabb| {
+                (b.min - o.min).min() >= -1e-9 && (o.max - b.max).min() >= -1e-9
+            };
+            for b in &learned {
+                assert!(
+                    all.iter().any(|d| inside(d, b) && inside(b, d)),
+                    "{b:?} not drawn"
+                );
+            }
+            for d in &all {
+                assert!(
+                    learned.iter().any(|b| inside(d, b)),
+                    "{d:?} drawn, not learned"
+                );
+            }
+            assert!(
+                all.len() <= 2 * learned.len(),
+                "{} drawn for {}",
+                all.len(),
+                learned.len()
+            );
+            assert!(drawn.len() <= 200, "{} entities", drawn.len());
+        }
+        // Linear in what changed (one map per update would be ~100x the boxes).
+        assert!(
+            total <= 3 * changes,
+            "{total} boxes sent for {changes} changes"
+        );
+        assert!(
+            sent.update(&learned, 1000).is_none(),
+            "nothing changed, nothing sent"
+        );
     }
 }
