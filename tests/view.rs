@@ -205,6 +205,16 @@ fn fly_out(args: &[&str]) -> (Value, tempfile::TempDir) {
     (summary, dir)
 }
 
+/// A cube primitive as the box it draws.
+fn cube_box(c: &foxglove::messages::CubePrimitive) -> quadpilot::world::Aabb {
+    let p = c.pose.as_ref().unwrap().position.as_ref().unwrap();
+    let s = c.size.as_ref().unwrap();
+    quadpilot::world::Aabb {
+        min: nalgebra::Vector3::new(p.x - s.x / 2.0, p.y - s.y / 2.0, p.z - s.z / 2.0),
+        max: nalgebra::Vector3::new(p.x + s.x / 2.0, p.y + s.y / 2.0, p.z + s.z / 2.0),
+    }
+}
+
 fn scene(r: &Read) -> foxglove::messages::SceneUpdate {
     foxglove::messages::SceneUpdate::decode(&r.last[..]).unwrap()
 }
@@ -290,16 +300,58 @@ fn a_replanning_flight_logs_its_learned_map_every_repair_and_the_truth_it_did_no
         known.times.len()
     );
     assert!(known.times.len() * 10 < ticks(&dir.path().join("run")));
-    let learned = &scene(known).entities[0].cubes;
+    // Sent incrementally (issue 15's open end: every change re-sent every box, quadratic):
+    // what a client draws after every update is each learned box at most twice (a grown box
+    // again, around its earlier drawing), and all updates together carry a few times the
+    // boxes of the final map, not one map per update.
+    let updates = scenes(&path, "/vehicle/known_map");
+    let mut drawn: BTreeMap<String, Vec<quadpilot::world::Aabb>> = BTreeMap::new();
+    let mut sent = 0usize;
+    let mut fulls = 0usize;
+    for (_, u) in &updates {
+        if u.deletions.iter().any(|d| d.r#type == 1) {
+            drawn.clear();
+            fulls += 1;
+        }
+        for e in &u.entities {
+            sent += e.cubes.len();
+            drawn.insert(e.id.clone(), e.cubes.iter().map(cube_box).collect());
+        }
+    }
+    assert!(
+        fulls >= 1 && fulls < updates.len() / 2,
+        "{fulls} full updates"
+    );
+    let all: Vec<quadpilot::world::Aabb> = drawn.into_values().flatten().collect();
+    // The learned boxes: those drawn that lie inside no other.
+    let learned: Vec<&quadpilot::world::Aabb> = all
+        .iter()
+        .enumerate()
+        .filter(|(i, b)| {
+            let inside = |o: &quadpilot::world::Aabb| {
+                (b.min - o.min).min() >= -1e-12 && (o.max - b.max).min() >= -1e-12
+            };
+            // (Of equal drawings, the first counts.)
+            !all.iter()
+                .enumerate()
+                .any(|(j, o)| j != *i && inside(o) && (o != *b || j < *i))
+        })
+        .map(|(_, b)| b)
+        .collect();
     assert!(learned.len() > 50, "{} learned boxes", learned.len());
+    assert!(
+        all.len() <= 2 * learned.len(),
+        "{} drawn for {}",
+        all.len(),
+        learned.len()
+    );
+    assert!(
+        sent <= 4 * learned.len(),
+        "{sent} boxes sent for a map of {}",
+        learned.len()
+    );
     let truth = mission.truth_world();
-    for c in learned {
-        let p = c.pose.as_ref().unwrap().position.as_ref().unwrap();
-        let s = c.size.as_ref().unwrap();
-        let b = quadpilot::world::Aabb {
-            min: nalgebra::Vector3::new(p.x - s.x / 2.0, p.y - s.y / 2.0, p.z - s.z / 2.0),
-            max: nalgebra::Vector3::new(p.x + s.x / 2.0, p.y + s.y / 2.0, p.z + s.z / 2.0),
-        };
+    for b in learned {
         let near = truth
             .blocks
             .iter()
@@ -839,4 +891,278 @@ fn a_client_that_never_reads_does_not_stall_the_flight() {
         poses.len()
     );
     drop(hostile);
+}
+
+/// The small two-vehicle swarm of the swarm view tests (a few seconds of flight).
+const PAIR: &str = "tests/fixtures/swarm/pair.json";
+
+/// The topics of swarm vehicle `id` (system id), with their schemas: a single vehicle's
+/// under `/vehicle/{id}` instead of `/vehicle`.
+fn swarm_topics(id: usize) -> Vec<(String, &'static str)> {
+    TOPICS[1..]
+        .iter()
+        .map(|(t, s)| (t.replacen("/vehicle", &format!("/vehicle/{id}"), 1), *s))
+        .collect()
+}
+
+/// Per vehicle of a swarm's `flight.csv` (its `vehicle` column): the rows, i.e. its ticks,
+/// and its last position (ENU).
+fn swarm_ticks(dir: &Path) -> BTreeMap<String, (usize, [f64; 3])> {
+    let text = std::fs::read_to_string(dir.join("flight.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let (x, y, z) = (col("x_m"), col("y_m"), col("z_m"));
+    let mut out: BTreeMap<String, (usize, [f64; 3])> = BTreeMap::new();
+    for l in lines {
+        let c: Vec<&str> = l.split(',').collect();
+        let e = out.entry(c[0].to_string()).or_insert((0, [0.0; 3]));
+        e.0 += 1;
+        e.1 = [x, y, z].map(|i| c[i].parse().unwrap());
+    }
+    out
+}
+
+#[test]
+fn a_swarm_out_writes_flight_mcap_with_every_vehicle_under_its_own_prefix() {
+    let (summary, dir) = fly_out(&[PAIR]);
+    assert_eq!(summary["reached_goal"], true, "{summary}");
+    let out = dir.path().join("run");
+    let per = swarm_ticks(&out);
+    assert_eq!(per.keys().collect::<Vec<_>>(), ["1", "2"]);
+    let path = out.join("flight.mcap");
+    let (topics, sum) = read_mcap(&path);
+    // The shared map once, every vehicle's own topics, nothing under the single prefix.
+    let mut want: Vec<String> = vec!["/map".into()];
+    for id in 1..=2 {
+        want.extend(swarm_topics(id).into_iter().map(|t| t.0));
+    }
+    want.sort();
+    assert_eq!(topics.keys().cloned().collect::<Vec<_>>(), want);
+    assert!(sum.chunk_indexes.iter().all(|c| c.compression == "zstd"));
+    assert_eq!(topics["/map"].times.len(), 1);
+    let mission = quadpilot::mission::load(common::root().join(PAIR)).unwrap();
+    let mut colours = Vec::new();
+    for id in 1..=2 {
+        let (n, end) = per[&id.to_string()];
+        assert!(n > 300, "vehicle {id}: {n} ticks");
+        for (topic, schema) in swarm_topics(id) {
+            let r = &topics[&topic];
+            assert_eq!(r.schema, schema, "{topic}");
+            assert!(r.times.windows(2).all(|w| w[0] <= w[1]), "{topic}");
+        }
+        let p = format!("/vehicle/{id}");
+        // One pose, setpoint and telemetry message per tick of the vehicle (within 1 %).
+        for t in ["pose", "setpoint", "state"] {
+            let c = topics[&format!("{p}/{t}")].times.len();
+            assert!(
+                (c as f64 - n as f64).abs() <= 0.01 * n as f64,
+                "{p}/{t}: {c} messages for {n} ticks"
+            );
+        }
+        for t in ["plan", "model"] {
+            assert_eq!(topics[&format!("{p}/{t}")].times.len(), 1, "{p}/{t}");
+        }
+        // Its own frame, and its last pose is where its flight ended.
+        let tf = foxglove::messages::FrameTransform::decode(&topics[&format!("{p}/pose")].last[..])
+            .unwrap();
+        assert_eq!(tf.child_frame_id, format!("vehicle/{id}"));
+        let t = tf.translation.unwrap();
+        for (got, want) in [t.x, t.y, t.z].iter().zip(end) {
+            assert!((got - want).abs() < 1e-6, "vehicle {id}: {t:?} vs {end:?}");
+        }
+        // Its plan: its own start and goal, its reference in a colour of its own.
+        let plan = scene(&topics[&format!("{p}/plan")]);
+        let v = &mission.vehicles[id - 1];
+        let labelled = |name: &str| {
+            let e = &plan.entities[0];
+            let k = e.texts.iter().position(|x| x.text == name).unwrap();
+            let q = e.texts[k].pose.as_ref().unwrap().position.as_ref().unwrap();
+            nalgebra::Vector3::new(q.x, q.y, q.z - 0.15)
+        };
+        assert!((labelled("start") - v.start).norm() < 1e-9);
+        assert!((labelled("goal") - v.goal).norm() < 1e-9);
+        let reference = plan.entities[0]
+            .lines
+            .iter()
+            .find(|l| l.thickness == 3.0)
+            .expect("a reference line");
+        colours.push(format!("{:?}", reference.color));
+        assert!(reference.points.len() > 100, "{}", reference.points.len());
+    }
+    assert_ne!(colours[0], colours[1], "each vehicle in its own colour");
+    // The whole file is in simulated-time order (tick by tick, every vehicle in turn).
+    let buf = std::fs::read(&path).unwrap();
+    let all: Vec<u64> = mcap::MessageStream::new(&buf)
+        .unwrap()
+        .map(|m| m.unwrap().log_time)
+        .collect();
+    assert!(all.windows(2).all(|w| w[0] <= w[1]), "log times go back");
+
+    // The Python reader sees the same.
+    let py = python_with("mcap", "mcap");
+    let ran = std::process::Command::new(&py)
+        .arg(common::root().join("tests/py/mcap_read.py"))
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        ran.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ran.stderr)
+    );
+    let v: Value = serde_json::from_slice(&ran.stdout).unwrap();
+    for (topic, r) in &topics {
+        let t = &v["topics"][topic];
+        assert_eq!(t["schema"], r.schema.as_str(), "{topic}: {v}");
+        assert_eq!(t["count"], r.times.len(), "{topic}");
+        assert_eq!(t["monotonic"], true, "{topic}");
+    }
+    assert_eq!(v["metadata"]["quadpilot.swarm"]["vehicles"], "2");
+}
+
+#[test]
+fn a_swarm_view_streams_every_vehicle_and_a_client_that_never_reads_stalls_nothing() {
+    let (code, lockstep) = common::fly_json(&[PAIR]);
+    assert_eq!(code, 0, "{lockstep}");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("pair");
+    let (mut p, url) = FlyView::start(PAIR, &[], &out);
+    let poses = ["/vehicle/1/pose", "/vehicle/2/pose"];
+    // Hostile: every topic of both vehicles, then never reads again. (This short flight's
+    // stream fits in the kernel's socket buffers, so the SDK's outbox for it need not fill:
+    // the single vehicle's test above shows that case on the same queues.)
+    let all: Vec<String> = (1..=2)
+        .flat_map(|id| swarm_topics(id).into_iter().map(|t| t.0))
+        .collect();
+    let all: Vec<&str> = all.iter().map(|s| s.as_str()).collect();
+    let mut hostile = FoxgloveClient::connect_with(&url, &all, Duration::from_secs(10), Some(4096));
+    hostile.subscribe(&all);
+    let mut c = FoxgloveClient::connect(&url, &poses, Duration::from_secs(10));
+    assert_eq!(c.server.as_ref().unwrap()["name"], "quadpilot fly");
+    assert!(
+        !c.channels.contains_key("/vehicle/pose"),
+        "{:?}",
+        c.channels.keys()
+    );
+    for t in poses {
+        assert_eq!(c.channels[t].1, "foxglove.FrameTransform", "{t}");
+    }
+    c.subscribe(&poses);
+    let mut got: [Vec<(u64, [f64; 3], String)>; 2] = [Vec::new(), Vec::new()];
+    let t0 = std::time::Instant::now();
+    loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the view never closed"
+        );
+        match c.frame() {
+            Some(Frame::Binary(b)) => {
+                if let Some((sub @ 1..=2, ns, payload)) = message(&b) {
+                    let tf = foxglove::messages::FrameTransform::decode(payload).unwrap();
+                    let t = tf.translation.unwrap();
+                    got[sub as usize - 1].push((ns, [t.x, t.y, t.z], tf.child_frame_id));
+                }
+            }
+            Some(Frame::Closed) => break,
+            _ => {}
+        }
+    }
+    assert_eq!(p.exit_code(Duration::from_secs(30)), 0, "{}", p.log());
+    let log = p.log();
+    assert!(!log.contains("ticks dropped"), "{log}");
+    let viewed: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    // The flight is the lockstep one: nothing stalled the loop or its time.
+    for k in [
+        "sim_time_s",
+        "rms_error_m",
+        "max_error_m",
+        "min_separation_m",
+        "ending",
+    ] {
+        assert_eq!(viewed[k], lockstep[k], "{k}");
+    }
+    for (a, b) in viewed["vehicles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(lockstep["vehicles"].as_array().unwrap())
+    {
+        assert_eq!(a["rms_error_m"], b["rms_error_m"]);
+    }
+    // Paced to the wall clock, and kept up with it.
+    let (wall, sim) = (
+        viewed["wall_time_s"].as_f64().unwrap(),
+        viewed["sim_time_s"].as_f64().unwrap(),
+    );
+    assert!(
+        wall >= sim * 0.95 && wall <= sim * 1.05 + 0.5,
+        "{wall} s of wall time for {sim} s"
+    );
+    // Each vehicle's poses at the loop's rate, in its own frame, each the pose flight.mcap
+    // logged for that vehicle at the same simulated time.
+    let buf = std::fs::read(out.join("flight.mcap")).unwrap();
+    for (i, g) in got.iter().enumerate() {
+        let id = i + 1;
+        assert!(g.len() >= 300, "vehicle {id}: {} poses", g.len());
+        assert!(g.iter().all(|x| x.2 == format!("vehicle/{id}")));
+        let span = (g.last().unwrap().0 - g[0].0) as f64 * 1e-9;
+        let hz = (g.len() - 1) as f64 / span;
+        assert!((hz - 100.0).abs() <= 1.0, "vehicle {id}: {hz:.1} Hz");
+        let topic = format!("/vehicle/{id}/pose");
+        let logged: BTreeMap<u64, [f64; 3]> = mcap::MessageStream::new(&buf)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .filter(|m| m.channel.topic == topic)
+            .map(|m| {
+                let t = foxglove::messages::FrameTransform::decode(&m.data[..])
+                    .unwrap()
+                    .translation
+                    .unwrap();
+                (m.log_time, [t.x, t.y, t.z])
+            })
+            .collect();
+        for (ns, xyz, _) in g {
+            assert_eq!(logged.get(ns), Some(xyz), "vehicle {id} at {ns}");
+        }
+    }
+    drop(hostile);
+}
+
+#[test]
+fn after_a_final_hold_the_plan_shows_the_hold_not_the_last_trajectory() {
+    // The goal is sealed off: the flight learns it, holds where its reference is and ends
+    // as no_path. The view's last plan is that hold, not the trajectory no longer flown.
+    let (summary, dir) = fly_out(&["tests/fixtures/unknown/sealed_goal.json"]);
+    assert_eq!(summary["ending"], "no_path", "{summary}");
+    let plans = scenes(&dir.path().join("run/flight.mcap"), "/vehicle/plan");
+    assert!(plans.len() >= 2, "{} plans", plans.len());
+    let has_reference = |u: &foxglove::messages::SceneUpdate| {
+        u.entities[0]
+            .lines
+            .iter()
+            .any(|l| l.thickness == 3.0 && l.points.len() >= 2)
+    };
+    assert!(
+        has_reference(&plans[0].1),
+        "the first plan flies a trajectory"
+    );
+    let (_, last) = plans.last().unwrap();
+    assert!(!has_reference(last), "the hold still draws a trajectory");
+    let e = &last.entities[0];
+    let k = e
+        .texts
+        .iter()
+        .position(|t| t.text == "hold")
+        .expect("a hold label");
+    let at = e.texts[k].pose.as_ref().unwrap().position.as_ref().unwrap();
+    // The mission's items stay; the hold is where the vehicle ended (it brakes onto it).
+    assert!(e.texts.iter().any(|t| t.text == "goal"));
+    let end = summary["final_position_m"].as_array().unwrap();
+    let d = ((at.x - end[0].as_f64().unwrap()).powi(2)
+        + (at.y - end[1].as_f64().unwrap()).powi(2)
+        + (at.z - 0.15 - end[2].as_f64().unwrap()).powi(2))
+    .sqrt();
+    assert!(d < 0.2, "hold {d} m from where the flight ended");
 }
