@@ -1178,7 +1178,8 @@ impl Ctx<'_> {
         let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
         let c = padded_coords(self.stops.pdims, c0);
         // The ray's row in the axis's layout: `c[axis]` along it, `(c[u], c[v])` across.
-        let from = c[axis] as usize + layout.n[0] * (c[u] as usize + layout.n[1] * c[v] as usize);
+        let from =
+            c[axis] as usize + layout.row_bits * (c[u] as usize + layout.n[1] * c[v] as usize);
         // The stop cell (the padding is blocked, so every ray has one in its row).
         let end = if plus {
             let from = from + 1;
@@ -1223,10 +1224,27 @@ impl Ctx<'_> {
 }
 
 /// A layout of the padded grid with one axis fastest: `n` are the padded sizes in the order
-/// (that axis, the first other, the second other).
+/// (that axis, the first other, the second other); each row along the fast axis starts on a
+/// word, `row_bits` (a multiple of 64, ≥ `n[0]`) apart, so the rows next to a row are whole
+/// words away and the stop bits are built by word-aligned passes.
 #[derive(Debug, Clone, Copy, Default)]
 struct Layout {
     n: [usize; 3],
+    row_bits: usize,
+}
+
+impl Layout {
+    fn new(pd: [usize; 3], axis: usize) -> Self {
+        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+        Layout {
+            n: [pd[axis], pd[u], pd[v]],
+            row_bits: pd[axis].div_ceil(64) * 64,
+        }
+    }
+
+    fn words(&self) -> usize {
+        self.row_bits / 64 * self.n[1] * self.n[2]
+    }
 }
 
 /// Per face direction, the cells where a face scan stops: blocked cells, and free cells with a
@@ -1234,8 +1252,9 @@ struct Layout {
 /// `c + o + a` is free, `o` one of the 8 offsets across the axis). Computed a word (64 cells
 /// along the layout's fast axis) at a time: `Q = ¬F ∧ F(· + a)` dilated by one cell along both
 /// cross axes, or'ed with `¬F`. The masks of axis `a` are kept in the layout where `a` is the
-/// fastest axis (x: the grid's own; y and z: the free bits transposed), so every face scan is
-/// a word scan.
+/// fastest axis (x: the grid's rows copied; y and z: the free bits transposed), rows starting
+/// on words, so every face scan is a word scan and the cross-axis dilations are whole-word
+/// offsets.
 struct FaceStops {
     /// Index `2·axis + (0 for −, 1 for +)`, one bit per cell of `layouts[axis]` (1 = stop).
     masks: [Vec<u64>; 6],
@@ -1278,53 +1297,74 @@ impl FaceStops {
         } = self;
         let [t, q, d] = tmp;
         for axis in 0..3 {
-            let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
-            let layout = Layout {
-                n: [pd[axis], pd[u], pd[v]],
-            };
+            let layout = Layout::new(pd, axis);
             layouts[axis] = layout;
-            let bits: &[u64] = if axis == 0 {
-                grid.free_bits()
-            } else {
-                transpose_into(grid.free_bits(), pd, axis, t);
-                t
-            };
+            layout_into(grid.free_bits(), pd, axis, t);
+            let bits: &[u64] = t;
             let n = bits.len();
-            let strides = [
-                1isize,
-                layout.n[0] as isize,
-                (layout.n[0] * layout.n[1]) as isize,
-            ];
-            for (sign, m) in [(-1isize, 0usize), (1, 1)] {
-                let a = sign;
-                let (su, sv) = (strides[1], strides[2]);
+            // Word offsets of the rows next to a row, across the first and second other axis.
+            let (su, sv) = (layout.row_bits / 64, layout.row_bits / 64 * layout.n[1]);
+            for m in 0..2 {
+                // Q = ¬F ∧ F(· + a): the next cell along the row (bits past a row's end, and
+                // the one word past the last, read as blocked: they are padding or unused).
                 q.clear();
-                q.extend((0..n).map(|w| !bits[w] & shifted(bits, w, a)));
-                d.clear();
-                d.extend((0..n).map(|w| shifted(q, w, -su) | q[w] | shifted(q, w, su)));
+                if m == 1 {
+                    q.extend((0..n).map(|w| {
+                        let next = bits.get(w + 1).map_or(0, |x| x << 63);
+                        !bits[w] & ((bits[w] >> 1) | next)
+                    }));
+                } else {
+                    q.extend((0..n).map(|w| {
+                        let prev = if w > 0 { bits[w - 1] >> 63 } else { 0 };
+                        !bits[w] & ((bits[w] << 1) | prev)
+                    }));
+                }
+                dilate(q, su, d);
                 let mask = &mut masks[2 * axis + m];
-                mask.clear();
-                mask.extend(
-                    (0..n).map(|w| !bits[w] | shifted(d, w, -sv) | d[w] | shifted(d, w, sv)),
-                );
+                dilate(d, sv, mask);
+                for (m, b) in mask.iter_mut().zip(bits) {
+                    *m |= !b;
+                }
             }
         }
     }
 }
 
-/// The free bits of a grid with padded dims `pd` (x fastest) in the layout where `axis` (1: y,
-/// 2: z) is fastest, the others following in cyclic order (y: y, z, x; z: z, x, y), into
-/// `out`. In blocks of 64 × 64 cells of an (x, `axis`) plane: 64 source rows read as words,
-/// transposed in registers, written as 64 destination words.
-fn transpose_into(src: &[u64], pd: [usize; 3], axis: usize, out: &mut Vec<u64>) {
-    let len = pd[0] * pd[1] * pd[2];
+/// `out[w] = src[w − step] | src[w] | src[w + step]` (missing words read as 0).
+fn dilate(src: &[u64], step: usize, out: &mut Vec<u64>) {
     out.clear();
-    out.resize(len.div_ceil(64), 0);
-    let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
-    let n = [pd[axis], pd[u], pd[v]];
+    out.extend_from_slice(src);
+    if step < src.len() {
+        for (o, s) in out[step..].iter_mut().zip(src) {
+            *o |= s;
+        }
+        for (o, s) in out.iter_mut().zip(&src[step..]) {
+            *o |= s;
+        }
+    }
+}
+
+/// The free bits of a grid with padded dims `pd` (x fastest) in the layout where `axis` is
+/// fastest, the others following in cyclic order (x: x, y, z; y: y, z, x; z: z, x, y), each
+/// row starting on a word ([`Layout`]; the bits past a row's end are 0), into `out`. The x
+/// layout copies rows; the y and z layouts go in blocks of 64 × 64 cells of an (x, `axis`)
+/// plane: 64 source rows read as words, transposed in registers, written as 64 words.
+fn layout_into(src: &[u64], pd: [usize; 3], axis: usize, out: &mut Vec<u64>) {
+    let layout = Layout::new(pd, axis);
+    let rw = layout.row_bits / 64;
+    out.clear();
+    out.resize(layout.words(), 0);
+    if axis == 0 {
+        for row in 0..pd[1] * pd[2] {
+            for i in 0..rw {
+                let len = (pd[0] - 64 * i).min(64);
+                out[row * rw + i] = read_bits(src, row * pd[0] + 64 * i, len);
+            }
+        }
+        return;
+    }
     // The coordinate that is neither x nor `axis` (z for y, y for z) is fixed in a plane.
     let other = 3 - axis;
-    let dst_id = |c: [usize; 3]| c[axis] + n[0] * (c[u] + n[1] * c[v]);
     let mut block = [0u64; 64];
     for o in 0..pd[other] {
         for a0 in (0..pd[axis]).step_by(64) {
@@ -1343,10 +1383,14 @@ fn transpose_into(src: &[u64], pd: [usize; 3], axis: usize, out: &mut Vec<u64>) 
                 }
                 transpose64(&mut block);
                 for (xi, w) in block.iter().enumerate().take(nx) {
-                    let mut c = [x0 + xi, 0, 0];
-                    c[axis] = a0;
-                    c[other] = o;
-                    write_bits(out, dst_id(c), na, *w);
+                    let x = x0 + xi;
+                    // The destination row of (x, o): y rows are indexed (z, x), z rows (x, y).
+                    let row = if axis == 1 {
+                        o + pd[2] * x
+                    } else {
+                        x + pd[0] * o
+                    };
+                    out[row * rw + a0 / 64] = *w;
                 }
             }
         }
@@ -1371,17 +1415,6 @@ fn transpose64(a: &mut [u64; 64]) {
     }
 }
 
-/// Or the low `len` (≤ 64) bits of `v` into `bits` from bit `at` (the target bits are 0).
-#[inline]
-fn write_bits(bits: &mut [u64], at: usize, len: usize, v: u64) {
-    let v = if len < 64 { v & ((1u64 << len) - 1) } else { v };
-    let (w, s) = (at >> 6, at & 63);
-    bits[w] |= v << s;
-    if s != 0 && s + len > 64 {
-        bits[w + 1] |= v >> (64 - s);
-    }
-}
-
 /// `len` (≤ 64) bits of `bits` starting at bit `at`, in the low bits.
 #[inline]
 fn read_bits(bits: &[u64], at: usize, len: usize) -> u64 {
@@ -1394,33 +1427,6 @@ fn read_bits(bits: &[u64], at: usize, len: usize) -> u64 {
         v &= (1u64 << len) - 1;
     }
     v
-}
-
-/// The 64 bits starting at bit `64·w + off` of `bits` (bits outside the slice read as 0).
-#[inline]
-fn shifted(bits: &[u64], w: usize, off: isize) -> u64 {
-    let start = (w as isize) * 64 + off;
-    if start >= 0 && (start as usize >> 6) + 1 < bits.len() {
-        let (wi, s) = (start as usize >> 6, (start & 63) as u32);
-        return if s == 0 {
-            bits[wi]
-        } else {
-            (bits[wi] >> s) | (bits[wi + 1] << (64 - s))
-        };
-    }
-    let get = |i: isize| -> u64 {
-        if i < 0 || i as usize >= bits.len() {
-            0
-        } else {
-            bits[i as usize]
-        }
-    };
-    let (wi, s) = (start.div_euclid(64), start.rem_euclid(64) as u32);
-    if s == 0 {
-        get(wi)
-    } else {
-        (get(wi) >> s) | (get(wi + 1) << (64 - s))
-    }
 }
 
 #[inline]
@@ -1704,8 +1710,8 @@ mod tests {
         }
     }
 
-    /// The y- and z-fastest layouts of the JPS's face stops hold exactly the grid's bits, on
-    /// sizes that are not multiples of 64 (rows straddle words, blocks are partial).
+    /// The x-, y- and z-fastest layouts of the JPS's face stops hold exactly the grid's bits,
+    /// on sizes that are not multiples of 64 (source rows straddle words, blocks are partial).
     #[test]
     fn transposed_layouts_hold_every_bit_where_they_should() {
         let cases: [([usize; 3], u64); 4] = [
@@ -1728,18 +1734,19 @@ mod tests {
                     }
                 })
                 .collect();
-            for axis in [1, 2] {
+            for axis in [0, 1, 2] {
                 let mut out = Vec::new();
-                transpose_into(&src, pd, axis, &mut out);
+                layout_into(&src, pd, axis, &mut out);
                 let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
-                let n = [pd[axis], pd[u], pd[v]];
+                let layout = Layout::new(pd, axis);
+                let n = layout.n;
                 let mut ones = 0;
                 for z in 0..pd[2] {
                     for y in 0..pd[1] {
                         for x in 0..pd[0] {
                             let c = [x, y, z];
                             let a = x + pd[0] * (y + pd[1] * z);
-                            let b = c[axis] + n[0] * (c[u] + n[1] * c[v]);
+                            let b = c[axis] + layout.row_bits * (c[u] + n[1] * c[v]);
                             assert_eq!(
                                 free_at(&src, a),
                                 free_at(&out, b),
