@@ -1262,7 +1262,7 @@ struct FaceStops {
     layouts: [Layout; 3],
     /// The grid's padded dims.
     pdims: [usize; 3],
-    tmp: [Vec<u64>; 3],
+    tmp: [Vec<u64>; 4],
 }
 
 impl FaceStops {
@@ -1271,7 +1271,7 @@ impl FaceStops {
             masks: std::array::from_fn(|_| Vec::new()),
             layouts: [Layout::default(); 3],
             pdims: [0; 3],
-            tmp: [Vec::new(), Vec::new(), Vec::new()],
+            tmp: std::array::from_fn(|_| Vec::new()),
         }
     }
 
@@ -1295,12 +1295,17 @@ impl FaceStops {
             tmp,
             ..
         } = self;
-        let [t, q, d] = tmp;
+        let [xs, t, q, d] = tmp;
+        layout_into(grid.free_bits(), pd, 0, xs);
         for axis in 0..3 {
             let layout = Layout::new(pd, axis);
             layouts[axis] = layout;
-            layout_into(grid.free_bits(), pd, axis, t);
-            let bits: &[u64] = t;
+            let bits: &[u64] = if axis == 0 {
+                xs
+            } else {
+                transpose_rows(xs, pd, axis, t);
+                t
+            };
             let n = bits.len();
             // Word offsets of the rows next to a row, across the first and second other axis.
             let (su, sv) = (layout.row_bits / 64, layout.row_bits / 64 * layout.n[1]);
@@ -1346,23 +1351,32 @@ fn dilate(src: &[u64], step: usize, out: &mut Vec<u64>) {
 
 /// The free bits of a grid with padded dims `pd` (x fastest) in the layout where `axis` is
 /// fastest, the others following in cyclic order (x: x, y, z; y: y, z, x; z: z, x, y), each
-/// row starting on a word ([`Layout`]; the bits past a row's end are 0), into `out`. The x
-/// layout copies rows; the y and z layouts go in blocks of 64 × 64 cells of an (x, `axis`)
-/// plane: 64 source rows read as words, transposed in registers, written as 64 words.
+/// row starting on a word ([`Layout`]; the bits past a row's end are 0), into `out`.
 fn layout_into(src: &[u64], pd: [usize; 3], axis: usize, out: &mut Vec<u64>) {
-    let layout = Layout::new(pd, axis);
-    let rw = layout.row_bits / 64;
-    out.clear();
-    out.resize(layout.words(), 0);
     if axis == 0 {
+        let rw = pd[0].div_ceil(64);
+        out.clear();
+        out.resize(Layout::new(pd, 0).words(), 0);
         for row in 0..pd[1] * pd[2] {
             for i in 0..rw {
                 let len = (pd[0] - 64 * i).min(64);
                 out[row * rw + i] = read_bits(src, row * pd[0] + 64 * i, len);
             }
         }
-        return;
+    } else {
+        let mut xs = Vec::new();
+        layout_into(src, pd, 0, &mut xs);
+        transpose_rows(&xs, pd, axis, out);
     }
+}
+
+/// The x layout `xs` (from [`layout_into`]) turned into the layout where `axis` (1: y, 2: z)
+/// is fastest, into `out`. In blocks of 64 × 64 cells of an (x, `axis`) plane: 64 source
+/// words, transposed in registers, written as 64 words.
+fn transpose_rows(xs: &[u64], pd: [usize; 3], axis: usize, out: &mut Vec<u64>) {
+    let (rwx, rw) = (pd[0].div_ceil(64), pd[axis].div_ceil(64));
+    out.clear();
+    out.resize(Layout::new(pd, axis).words(), 0);
     // The coordinate that is neither x nor `axis` (z for y, y for z) is fixed in a plane.
     let other = 3 - axis;
     let mut block = [0u64; 64];
@@ -1373,10 +1387,14 @@ fn layout_into(src: &[u64], pd: [usize; 3], axis: usize, out: &mut Vec<u64>) {
                 let nx = (pd[0] - x0).min(64);
                 for (r, w) in block.iter_mut().enumerate() {
                     *w = if r < na {
-                        let mut c = [x0, 0, 0];
-                        c[axis] = a0 + r;
-                        c[other] = o;
-                        read_bits(src, c[0] + pd[0] * (c[1] + pd[1] * c[2]), nx)
+                        let a = a0 + r;
+                        // The x row at (`axis` = a, `other` = o): rows are indexed (y, z).
+                        let row = if axis == 1 {
+                            a + pd[1] * o
+                        } else {
+                            o + pd[1] * a
+                        };
+                        xs[row * rwx + x0 / 64]
                     } else {
                         0
                     };
