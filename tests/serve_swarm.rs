@@ -2,7 +2,8 @@
 //! (system id i + 1), each with its own API link (PX4 multi-instance ports), against real
 //! clients: pymavlink on the GCS link (`tests/py/serve_swarm.py`: every system id, per-vehicle
 //! requests, two crossing missions flown apart) and MAVSDK through one mavsdk_server per API
-//! link (`tests/py/serve_swarm_mavsdk.py`: each sees its own system). The python comes from
+//! link (`tests/py/serve_swarm_mavsdk.py`: each sees its own system), and MAVProxy's console
+//! detecting systems 1–3 on its one master link. The python comes from
 //! `QUADPILOT_PYTHON` or `.venv/bin/python` (see `tests/interop/`).
 
 mod interop;
@@ -67,4 +68,58 @@ fn mavsdk_two_systems_through_two_servers_each_see_their_own() {
         &mut server,
     );
     eprintln!("{figures}");
+}
+
+#[test]
+fn mavproxy_detects_every_vehicle_on_the_one_link() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let py = python_with("MAVProxy", "MAVProxy");
+    let api = free_run(4);
+    let gcs = api + 3;
+    let mut server = Server::start(CROSS3, gcs, api, &["--speedup", "2"]);
+    let exe = py.parent().expect("the venv's bin").join("mavproxy.py");
+    // Its stdin held open (MAVProxy quits at its end); its console read line by line.
+    let mut mp = Command::new(&py)
+        .arg(exe)
+        .arg(format!("--master=udpin:127.0.0.1:{gcs}"))
+        .args(["--no-state", "--non-interactive"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start mavproxy.py");
+    let (tx, rx) = std::sync::mpsc::channel();
+    let out = mp.stdout.take().expect("its stdout");
+    std::thread::spawn(move || {
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let mut seen = Vec::new();
+    let mut console = Vec::new();
+    let wanted = |s: &[u8]| (1..=3).all(|i| s.contains(&i));
+    while !wanted(&seen) {
+        let Ok(line) = rx.recv_timeout(Duration::from_secs(60)) else {
+            break;
+        };
+        // "Detected vehicle 2:1 on link 0": system 2, component 1, the one master link.
+        if let Some(rest) = line.strip_prefix("Detected vehicle ") {
+            if let Some((sys, "1 on link 0")) = rest.split_once(':') {
+                seen.extend(sys.parse::<u8>());
+            }
+        }
+        console.push(line);
+    }
+    let _ = mp.kill();
+    let _ = mp.wait();
+    assert!(
+        wanted(&seen),
+        "MAVProxy saw systems {seen:?} on its link:\n{}\nserver:\n{}",
+        console.join("\n"),
+        server.stderr()
+    );
 }
