@@ -424,6 +424,54 @@ fn serve_view_speaks_foxglove_websocket_with_poses_at_30_hz_that_agree_with_the_
 }
 
 #[test]
+fn serve_view_of_a_swarm_streams_each_vehicle_under_its_own_prefix() {
+    let mut p = Proc::serve(PAIR, free_udp_port(), &["--view=127.0.0.1:0"]);
+    let line = p.wait_for("Foxglove view on ", Duration::from_secs(10));
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("ws://"))
+        .unwrap_or_else(|| panic!("no ws:// address in {line:?}"))
+        .to_string();
+    let poses = ["/vehicle/1/pose", "/vehicle/2/pose"];
+    let mut c = FoxgloveClient::connect(&url, &poses, Duration::from_secs(10));
+    assert_eq!(c.server.as_ref().unwrap()["name"], "quadpilot serve");
+    assert!(
+        !c.channels.contains_key("/vehicle/pose"),
+        "{:?}",
+        c.channels.keys()
+    );
+    for t in poses {
+        assert_eq!(c.channels[t].1, "foxglove.FrameTransform", "{t}");
+    }
+    c.subscribe(&poses);
+    // Each vehicle sits at its own start (pair.json: (1, 1) and (2, 2)), in its own frame.
+    let mut got = [0usize; 2];
+    let t0 = std::time::Instant::now();
+    while got.iter().any(|n| *n < 10) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "poses per vehicle {got:?}\n{}",
+            p.log()
+        );
+        if let Some(Frame::Binary(b)) = c.frame() {
+            if let Some((sub @ 1..=2, _, payload)) = message(&b) {
+                let i = sub as usize - 1;
+                let tf = foxglove::messages::FrameTransform::decode(payload).unwrap();
+                assert_eq!(tf.child_frame_id, format!("vehicle/{sub}"));
+                let t = tf.translation.unwrap();
+                let home = (i + 1) as f64;
+                assert!(
+                    (t.x - home).hypot(t.y - home) < 0.3,
+                    "vehicle {sub} at {t:?}"
+                );
+                got[i] += 1;
+            }
+        }
+    }
+    p.stop_clean("TERM");
+}
+
+#[test]
 fn the_foxglove_layout_shows_only_topics_the_view_publishes() {
     let text = std::fs::read_to_string(common::root().join("docs/foxglove-layout.json")).unwrap();
     let v: Value = serde_json::from_str(&text).unwrap();

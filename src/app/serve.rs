@@ -96,7 +96,8 @@ pub struct ServeArgs {
     #[arg(long, value_name = "FILE")]
     pub tlog: Option<PathBuf>,
     /// Serve a live 3D view to Foxglove (Open connection → Foxglove WebSocket) at ADDR
-    /// (`--view` alone: 127.0.0.1:8765; port 0: any free port).
+    /// (`--view` alone: 127.0.0.1:8765; port 0: any free port). A swarm: vehicle N (system
+    /// id N) under `/vehicle/N`.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, require_equals = true,
           default_missing_value = crate::view::live::DEFAULT_ADDR)]
     pub view: Option<String>,
@@ -336,8 +337,15 @@ pub fn serve(a: &ServeArgs) -> CliResult {
         }
         None => None,
     };
+    // A swarm's vehicles each under `/vehicle/N` (N its system id); one vehicle's as before.
     let feed = live.as_ref().map(|l| {
-        crate::view::live::SnapshotFeed::start(l, &mission, &cfg.vehicle, io[0].handle.clone())
+        use crate::view::live::SnapshotFeed;
+        if mission.is_swarm() {
+            let handles = io.iter().map(|s| s.handle.clone()).collect();
+            SnapshotFeed::start_swarm(l, &mission, &cfg.vehicle, handles)
+        } else {
+            SnapshotFeed::start(l, &mission, &cfg.vehicle, io[0].handle.clone())
+        }
     });
 
     let stop = Arc::new(AtomicBool::new(false));

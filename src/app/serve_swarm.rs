@@ -7,7 +7,7 @@
 //! [`super::serve`], which serves one vehicle as the N = 1 case of the same path:
 //! - [`fleet`]: one [`Vehicle`] per vehicle of the file (its own start, waypoints and goal:
 //!   [`crate::flight::swarm::vehicle_mission`]), refusing what a swarm cannot be served with
-//!   (`--sitl`, a map to discover, `--view`);
+//!   (`--sitl`, a map to discover); `--view` shows each vehicle under `/vehicle/N`;
 //! - [`layout`]: the sockets and who owns them — the GCS socket (18570 → 14550) and every
 //!   `--udpin` listener carry every vehicle; the API sockets follow PX4 multi-instance SITL
 //!   (`px4-rc.mavlink`: local 14580 + i → remote 14540 + i, instances past 9 all sending to
@@ -61,11 +61,6 @@ pub(super) fn fleet(
     if mission.discovers() {
         return Err(CliError::bad(format!(
             "{src}: a swarm flies a known map (no \"map_known\": false, unknown or dynamic blocks)"
-        )));
-    }
-    if a.view.is_some() {
-        return Err(CliError::bad(format!(
-            "{src}: --view shows one vehicle; serve a swarm without it"
         )));
     }
     (0..n)

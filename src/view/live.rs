@@ -356,37 +356,83 @@ impl SnapshotFeed {
         vehicle: &VehicleParams,
         handle: crate::commander::CommanderHandle,
     ) -> SnapshotFeed {
+        SnapshotFeed::start_fleet(
+            view,
+            mission,
+            vehicle,
+            vec![(Topics::default(), None, handle)],
+        )
+    }
+
+    /// A served swarm's feed: vehicle i (`handles[i]`, system id i + 1) under
+    /// [`Topics::of_vehicle`]`(i + 1)` in its own colour ([`super::fleet_rgb`]); the map and
+    /// the fence (vehicle 1's) once. One thread reads every vehicle's snapshot.
+    pub fn start_swarm(
+        view: &LiveView,
+        mission: &Mission,
+        vehicle: &VehicleParams,
+        handles: Vec<crate::commander::CommanderHandle>,
+    ) -> SnapshotFeed {
+        let fleet = handles
+            .into_iter()
+            .enumerate()
+            .map(|(i, h)| (Topics::of_vehicle(i + 1), Some(super::fleet_rgb(i)), h))
+            .collect();
+        SnapshotFeed::start_fleet(view, mission, vehicle, fleet)
+    }
+
+    fn start_fleet(
+        view: &LiveView,
+        mission: &Mission,
+        vehicle: &VehicleParams,
+        fleet: Vec<(Topics, Option<[f64; 3]>, crate::commander::CommanderHandle)>,
+    ) -> SnapshotFeed {
         let (world, colors) = known_map(mission);
         view.map().log(&world, &colors, 0);
         let bounds = world.bounds;
-        let mut v = view.vehicle(Topics::default(), vehicle);
-        v.log_model(arm_length(vehicle), mission.robot_radius, 0);
+        let mut seats: Vec<Seat> = fleet
+            .into_iter()
+            .map(|(topics, color, handle)| {
+                let mut v = view.vehicle(topics, vehicle);
+                if let Some(c) = color {
+                    v = v.with_color(c);
+                }
+                v.log_model(arm_length(vehicle), mission.robot_radius, 0);
+                Seat {
+                    view: v,
+                    handle,
+                    last_time: None,
+                    shown: ShownPlan::default(),
+                }
+            })
+            .collect();
         let fence = FenceView::new(&view.ctx, view.latch.clone());
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let thread = std::thread::Builder::new()
             .name("qp-view".into())
             .spawn(move || {
-                let mut last_time = None;
-                let mut shown = ShownPlan::default();
                 let mut last_fence: Option<Arc<crate::fence::Fence>> = None;
                 while !flag.load(Ordering::Relaxed) {
-                    let snap = handle.snapshot();
-                    if let Some(state) = snap.state {
+                    for (i, seat) in seats.iter_mut().enumerate() {
+                        let snap = seat.handle.snapshot();
+                        let Some(state) = snap.state else { continue };
                         let t = state.time.secs();
-                        if let Some(plan) = shown.changed(&snap) {
-                            v.log_plan(&plan, nanos(t));
+                        if let Some(plan) = seat.shown.changed(&snap) {
+                            seat.view.log_plan(&plan, nanos(t));
                         }
-                        if last_fence
-                            .as_ref()
-                            .is_none_or(|f| !Arc::ptr_eq(f, &snap.fence))
+                        // One fence topic: vehicle 1's (a swarm's vehicles share the mission's).
+                        if i == 0
+                            && last_fence
+                                .as_ref()
+                                .is_none_or(|f| !Arc::ptr_eq(f, &snap.fence))
                         {
                             fence.log(&snap.fence, &bounds, nanos(t));
                             last_fence = Some(snap.fence.clone());
                         }
-                        if last_time != Some(state.time.micros()) {
-                            last_time = Some(state.time.micros());
-                            v.log_sample(&Sample {
+                        if seat.last_time != Some(state.time.micros()) {
+                            seat.last_time = Some(state.time.micros());
+                            seat.view.log_sample(&Sample {
                                 time: t,
                                 state,
                                 reference: snap.reference,
@@ -420,6 +466,14 @@ impl Drop for SnapshotFeed {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
     }
+}
+
+/// One vehicle of a [`SnapshotFeed`]: its view, its commander, and what was shown of it.
+struct Seat {
+    view: VehicleView,
+    handle: crate::commander::CommanderHandle,
+    last_time: Option<u64>,
+    shown: ShownPlan,
 }
 
 fn mode_name(m: crate::commander::FlightMode) -> &'static str {
