@@ -72,6 +72,22 @@ fn read_mcap(path: &Path) -> (BTreeMap<String, Read>, mcap::Summary) {
     (topics, summary)
 }
 
+/// What the Python `mcap` reader (`tests/py/mcap_read.py`) makes of the file at `path`.
+fn mcap_read_py(path: &std::path::Path) -> Value {
+    let py = python_with("mcap", "mcap");
+    let out = std::process::Command::new(&py)
+        .arg(common::root().join("tests/py/mcap_read.py"))
+        .arg(path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 #[test]
 fn fly_out_writes_a_zstd_mcap_with_every_topic_one_pose_per_tick_in_simulated_time() {
     let dir = tempfile::tempdir().unwrap();
@@ -164,18 +180,7 @@ fn fly_out_writes_a_zstd_mcap_with_every_topic_one_pose_per_tick_in_simulated_ti
     assert!((last.x - t.x).abs() < 1e-9 && (last.z - t.z).abs() < 1e-9);
 
     // The Python reader sees the same file.
-    let py = python_with("mcap", "mcap");
-    let out = std::process::Command::new(&py)
-        .arg(common::root().join("tests/py/mcap_read.py"))
-        .arg(&mcap_path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = mcap_read_py(&mcap_path);
     for (topic, schema) in TOPICS {
         let t = &v["topics"][topic];
         assert_eq!(t["schema"], schema, "{topic}: {v}");
@@ -1048,18 +1053,7 @@ fn a_swarm_out_writes_flight_mcap_with_every_vehicle_under_its_own_prefix() {
     assert!(all.windows(2).all(|w| w[0] <= w[1]), "log times go back");
 
     // The Python reader sees the same.
-    let py = python_with("mcap", "mcap");
-    let ran = std::process::Command::new(&py)
-        .arg(common::root().join("tests/py/mcap_read.py"))
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(
-        ran.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ran.stderr)
-    );
-    let v: Value = serde_json::from_slice(&ran.stdout).unwrap();
+    let v = mcap_read_py(&path);
     for (topic, r) in &topics {
         let t = &v["topics"][topic];
         assert_eq!(t["schema"], r.schema.as_str(), "{topic}: {v}");

@@ -365,7 +365,7 @@ impl Commander {
 
 #[cfg(test)]
 mod tests {
-    use super::super::tests::{request, run};
+    use super::super::tests::{arm_and_start, request, run};
     use super::super::{Commander, Event, MissionStep, NavItem, Request, Tuning, WallTime};
     use crate::control::Gains;
     use crate::mission::Mission;
@@ -439,20 +439,7 @@ mod tests {
         let m = outdated();
         let (mut c, mut v) = setup(&m);
         run(&mut c, &mut v, WallTime::ZERO, 5);
-        request(
-            &mut c,
-            &mut v,
-            WallTime::ZERO,
-            Request::Arm { force: false },
-        )
-        .unwrap();
-        request(
-            &mut c,
-            &mut v,
-            WallTime::ZERO,
-            Request::MissionStart { first: None },
-        )
-        .unwrap();
+        arm_and_start(&mut c, &mut v);
         let delay = 3;
         let mut out: Vec<(usize, super::Repair)> = Vec::new();
         let (mut repairs, mut ticks_out, mut max_step) = (0, 0, 0.0f64);
@@ -508,20 +495,7 @@ mod tests {
         // Planned on what it knows: the two pillars, not the wall.
         assert_eq!(c.base_map.world().blocks.len(), 2);
         run(&mut c, &mut v, WallTime::ZERO, 5);
-        request(
-            &mut c,
-            &mut v,
-            WallTime::ZERO,
-            Request::Arm { force: false },
-        )
-        .unwrap();
-        request(
-            &mut c,
-            &mut v,
-            WallTime::ZERO,
-            Request::MissionStart { first: None },
-        )
-        .unwrap();
+        arm_and_start(&mut c, &mut v);
         let (reached, texts) = fly_mission(&mut c, &mut v, 2, 6000);
         assert_eq!(reached, vec![0, 1, 2], "{texts:?}");
         assert!(

@@ -510,6 +510,12 @@ fn setup_with(edit: impl FnOnce(&mut SitlConfig)) -> (Commander, InProcessVehicl
     (c, InProcessVehicle::from_config(&sc).unwrap())
 }
 
+/// Arm the landed vehicle and start its onboard mission (both accepted).
+pub(super) fn arm_and_start(c: &mut Commander, v: &mut InProcessVehicle) {
+    request(c, v, WallTime::ZERO, Request::Arm { force: false }).unwrap();
+    request(c, v, WallTime::ZERO, Request::MissionStart { first: None }).unwrap();
+}
+
 pub(super) fn texts(events: &[Event]) -> Vec<String> {
     events
         .iter()
