@@ -625,13 +625,19 @@ async fn a_jump_ahead_is_written_at_once_not_at_the_next_period() {
     // A small step (half the early-write rise above what was stored, however long the set-up
     // took) is left to the periodic writer.
     let now = signing::now_timestamp();
-    let small = stored() + signing::EARLY_WRITE_RISE / 2;
+    let stored0 = stored();
+    let small = stored0 + signing::EARLY_WRITE_RISE / 2;
     link.ingest(0, peer, &signed_frame(key, 0, small, &hb()));
     for _ in 0..50 {
         tokio::task::yield_now().await;
     }
-    assert!(stored() < small || !within_period());
-    assert_eq!(link.counters().state_writes_early, 0);
+    // Quiet: neither the period nor the wall clock alone (the local stamp follows it) can have
+    // written; a thread stalled that long by a loaded machine proves nothing either way.
+    let quiet = within_period() && signing::now_timestamp() < stored0 + signing::EARLY_WRITE_RISE;
+    assert!(stored() < small || !quiet);
+    if quiet {
+        assert_eq!(link.counters().state_writes_early, 0);
+    }
     // A GCS an hour ahead pulls the local stamp up: the writer (woken, not the receive
     // path) stores it before the period is out. This test runs on one thread and the
     // period's first tick is 10 s away, so only the wake-up can have written it.
