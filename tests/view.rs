@@ -428,6 +428,23 @@ fn serve_view_speaks_foxglove_websocket_with_poses_at_30_hz_that_agree_with_the_
     p.stop_clean("TERM");
 }
 
+/// A client of a two-vehicle swarm's view (server `name`): each vehicle's pose channel is
+/// advertised as a FrameTransform, the single vehicle's is not, and both are subscribed.
+fn swarm_pose_client(url: &str, name: &str, poses: &[&str]) -> FoxgloveClient {
+    let mut c = FoxgloveClient::connect(url, poses, Duration::from_secs(10));
+    assert_eq!(c.server.as_ref().unwrap()["name"], name);
+    assert!(
+        !c.channels.contains_key("/vehicle/pose"),
+        "{:?}",
+        c.channels.keys()
+    );
+    for t in poses {
+        assert_eq!(c.channels[*t].1, "foxglove.FrameTransform", "{t}");
+    }
+    c.subscribe(poses);
+    c
+}
+
 #[test]
 fn serve_view_of_a_swarm_streams_each_vehicle_under_its_own_prefix() {
     let mut p = Proc::serve(PAIR, free_udp_port(), &["--view=127.0.0.1:0"]);
@@ -438,17 +455,7 @@ fn serve_view_of_a_swarm_streams_each_vehicle_under_its_own_prefix() {
         .unwrap_or_else(|| panic!("no ws:// address in {line:?}"))
         .to_string();
     let poses = ["/vehicle/1/pose", "/vehicle/2/pose"];
-    let mut c = FoxgloveClient::connect(&url, &poses, Duration::from_secs(10));
-    assert_eq!(c.server.as_ref().unwrap()["name"], "quadpilot serve");
-    assert!(
-        !c.channels.contains_key("/vehicle/pose"),
-        "{:?}",
-        c.channels.keys()
-    );
-    for t in poses {
-        assert_eq!(c.channels[t].1, "foxglove.FrameTransform", "{t}");
-    }
-    c.subscribe(&poses);
+    let mut c = swarm_pose_client(&url, "quadpilot serve", &poses);
     // Each vehicle sits at its own start (pair.json: (1, 1) and (2, 2)), in its own frame.
     let mut got = [0usize; 2];
     let t0 = std::time::Instant::now();
@@ -1080,17 +1087,7 @@ fn a_swarm_view_streams_every_vehicle_and_a_client_that_never_reads_stalls_nothi
     let all: Vec<&str> = all.iter().map(|s| s.as_str()).collect();
     let mut hostile = FoxgloveClient::connect_with(&url, &all, Duration::from_secs(10), Some(4096));
     hostile.subscribe(&all);
-    let mut c = FoxgloveClient::connect(&url, &poses, Duration::from_secs(10));
-    assert_eq!(c.server.as_ref().unwrap()["name"], "quadpilot fly");
-    assert!(
-        !c.channels.contains_key("/vehicle/pose"),
-        "{:?}",
-        c.channels.keys()
-    );
-    for t in poses {
-        assert_eq!(c.channels[t].1, "foxglove.FrameTransform", "{t}");
-    }
-    c.subscribe(&poses);
+    let mut c = swarm_pose_client(&url, "quadpilot fly", &poses);
     let mut got: [Vec<(u64, [f64; 3], String)>; 2] = [Vec::new(), Vec::new()];
     let t0 = std::time::Instant::now();
     loop {
