@@ -333,7 +333,10 @@ fn sys_status(s: &Snapshot, ctx: &Context) -> mav::SYS_STATUS_DATA {
         | S::MAV_SYS_STATUS_SENSOR_GPS
         | S::MAV_SYS_STATUS_SENSOR_3D_MAG
         | S::MAV_SYS_STATUS_PREARM_CHECK;
+    let (fence_present, fence_healthy) = geofence_bits(&s.fence, s.state.map(|v| v.position));
     let mut health = present;
+    let present = present | fence_present;
+    health |= fence_healthy;
     if !s.prearm_ok {
         health &= !S::MAV_SYS_STATUS_PREARM_CHECK;
     }
@@ -359,6 +362,30 @@ fn sys_status(s: &Snapshot, ctx: &Context) -> mav::SYS_STATUS_DATA {
         onboard_control_sensors_enabled_extended: mav::MavSysStatusSensorExtended::empty(),
         onboard_control_sensors_health_extended: mav::MavSysStatusSensorExtended::empty(),
     }
+}
+
+/// SYS_STATUS's geofence bits (present = enabled, healthy) as ArduPilot sets them
+/// (`GCS_Common.cpp`): present and enabled while a fence is loaded (quadpilot always enforces
+/// it), healthy unless the vehicle, where it believes it is, stands where the fence forbids.
+/// The health bit is set with no fence too: MAVProxy's fence module starts healthy and says
+/// "fence breach" when a SYS_STATUS lacks the bit, present or not.
+fn geofence_bits(
+    fence: &crate::fence::Fence,
+    position: Option<nalgebra::Vector3<f64>>,
+) -> (mav::MavSysStatusSensor, mav::MavSysStatusSensor) {
+    use mav::MavSysStatusSensor as S;
+    let present = if fence.is_empty() {
+        S::empty()
+    } else {
+        S::MAV_SYS_STATUS_GEOFENCE
+    };
+    let breached = position.is_some_and(|p| !fence.allows([p.x, p.y]));
+    let healthy = if breached {
+        S::empty()
+    } else {
+        S::MAV_SYS_STATUS_GEOFENCE
+    };
+    (present, healthy)
 }
 
 /// MISSION_CURRENT with the mission state.
@@ -467,6 +494,33 @@ mod tests {
         assert!(s
             .due(t0 + Duration::from_secs(5))
             .contains(&ID_AUTOPILOT_VERSION));
+    }
+
+    #[test]
+    fn geofence_bits_are_present_with_a_fence_and_unhealthy_only_on_a_breach() {
+        use crate::fence::{Fence, Shape, Zone, ZoneKind};
+        use mav::MavSysStatusSensor as S;
+        use nalgebra::Vector3;
+        let none = Fence::default();
+        let at = Some(Vector3::new(1.0, 1.0, 1.0));
+        assert_eq!(
+            geofence_bits(&none, at),
+            (S::empty(), S::MAV_SYS_STATUS_GEOFENCE)
+        );
+        let zone = Zone::new(
+            ZoneKind::Exclusion,
+            Shape::Circle {
+                center: [5.0, 5.0],
+                radius: 1.0,
+            },
+        )
+        .unwrap();
+        let fence = Fence { zones: vec![zone] };
+        let g = S::MAV_SYS_STATUS_GEOFENCE;
+        assert_eq!(geofence_bits(&fence, at), (g, g));
+        assert_eq!(geofence_bits(&fence, None), (g, g));
+        let inside = Some(Vector3::new(5.2, 4.9, 1.0));
+        assert_eq!(geofence_bits(&fence, inside), (g, S::empty()));
     }
 
     #[test]

@@ -3,7 +3,8 @@
 items: an exclusion polygon and an exclusion circle in lat/lon), `fence save FILE` (MAVProxy
 downloads the vehicle's fence and writes it: the same items come back), a malformed file
 (a two-vertex polygon: refused, MISSION_ACK and STATUSTEXT forwarded, `fence save` gives the
-same fence), and `fence clear` (`fence list`: the vehicle counts 0 fence items). A pymavlink watcher on MAVProxy's `--out`
+same fence), and `fence clear` (`fence list`: the vehicle counts 0 fence items); MAVProxy's fence module sees the fence
+present in SYS_STATUS after the load, removed after the clear, and never a breach. A pymavlink watcher on MAVProxy's `--out`
 port checks what the vehicle answered.   Usage: fence_mavproxy.py MASTER_PORT DIR"""
 import json
 import os
@@ -36,6 +37,15 @@ def fence_ack(w, timeout=15):
     return w.recv(["MISSION_ACK"], timeout, cond=lambda a: a.mission_type == FENCE)
 
 
+def seen(mp, needle, timeout):
+    """Wait until MAVProxy's console has printed `needle`, whenever it did (its queue may have
+    been read past it by an earlier wait)."""
+    deadline = time.time() + timeout
+    while not any(needle in ln for ln in list(mp.lines)):
+        check(time.time() < deadline, f"MAVProxy never printed {needle!r} within {timeout} s")
+        time.sleep(0.05)
+
+
 def main(master_port, d):
     fig = {}
     w = Watcher()
@@ -62,6 +72,9 @@ def main(master_port, d):
         check(ack.type == mavlink.MAV_MISSION_ACCEPTED, f"fence load: MISSION_ACK {ack.type}")
         mp.wait_line("Sent all 5 fence", 10)
         fig["load_s"] = round(time.time() - t0, 2)
+        # SYS_STATUS now carries the geofence bit (present, enabled, healthy: ArduPilot's
+        # convention), which MAVProxy's fence module announces.
+        seen(mp, "fence present", 10)
 
         saved = os.path.join(d, "saved.txt")
         mp.cmd(f"fence save {saved}")
@@ -100,6 +113,11 @@ def main(master_port, d):
         mp.cmd("fence list")
         cnt = w.recv(["MISSION_COUNT"], 10, cond=lambda c: c.mission_type == FENCE)
         check(cnt.count == 0, f"{cnt.count} fence items after `fence clear`")
+        seen(mp, "fence removed", 10)
+        # The vehicle stood clear of every zone, so the module never saw an unhealthy fence
+        # (it starts healthy and says "fence breach" on any SYS_STATUS without the bit).
+        breach = [ln for ln in mp.lines if "fence breach" in ln]
+        check(not breach, f"MAVProxy reported a breach that never happened: {breach}")
     finally:
         mp.stop()
     print(json.dumps(fig))
