@@ -38,31 +38,59 @@ pub struct Envelope {
     pub reply: Option<Reply>,
 }
 
-/// The planner thread the loop hands [`PlanJob`]s to (one for every seat of the loop, jobs in
-/// order, each tagged with its seat), and the replies waiting for a plan.
-struct Planner {
-    jobs: mpsc::Sender<(usize, PlanJob)>,
-    outcomes: mpsc::Receiver<(usize, PlanOutcome)>,
-    waiting: HashMap<(usize, u64), Reply>,
+/// Work a seat's commander hands off the loop: run on a [`Worker`] thread, its outcome fed back
+/// to the seat it came from.
+trait SeatJob: Send + 'static {
+    type Outcome: Send + 'static;
+    fn run(self) -> Self::Outcome;
+    /// Jobs of one seat with the same key: one queued behind another supersedes it, which is
+    /// then not run (its outcome would be dropped). `None`: every job runs.
+    fn key(&self) -> Option<u64> {
+        None
+    }
 }
 
-impl Planner {
-    fn spawn() -> std::io::Result<Planner> {
-        let (jobs, job_rx) = mpsc::channel::<(usize, PlanJob)>();
+impl SeatJob for PlanJob {
+    type Outcome = PlanOutcome;
+    fn run(self) -> PlanOutcome {
+        PlanJob::run(self)
+    }
+    /// A plan with a later one of the same id behind it (the fence changed while it waited)
+    /// is skipped, so fence uploads arriving faster than plans finish cannot pile up work.
+    fn key(&self) -> Option<u64> {
+        Some(self.id())
+    }
+}
+
+impl SeatJob for super::Repair {
+    type Outcome = super::RepairDone;
+    fn run(self) -> super::RepairDone {
+        super::Repair::run(self)
+    }
+}
+
+/// One thread (named `name`) that runs every seat's jobs of one kind in order, each tagged with
+/// its seat, and the channel their outcomes come back on (polled by the loop every tick).
+struct Worker<J: SeatJob> {
+    jobs: mpsc::Sender<(usize, J)>,
+    outcomes: mpsc::Receiver<(usize, J::Outcome)>,
+}
+
+impl<J: SeatJob> Worker<J> {
+    fn spawn(name: &str) -> std::io::Result<Worker<J>> {
+        let (jobs, job_rx) = mpsc::channel::<(usize, J)>();
         let (out_tx, outcomes) = mpsc::channel();
         std::thread::Builder::new()
-            .name("qp-planner".into())
+            .name(name.into())
             .spawn(move || {
                 while let Ok(first) = job_rx.recv() {
-                    // Everything queued meanwhile; a job with a later one of the same id (of the
-                    // same seat) behind it (the fence changed while it waited) is not run — its
-                    // outcome would be dropped — so fence uploads arriving faster than plans
-                    // finish cannot pile up work.
-                    let batch: Vec<(usize, PlanJob)> =
+                    // Everything queued meanwhile, so a superseded job is seen as such.
+                    let batch: Vec<(usize, J)> =
                         std::iter::once(first).chain(job_rx.try_iter()).collect();
-                    let ids: Vec<(usize, u64)> = batch.iter().map(|(s, j)| (*s, j.id())).collect();
+                    let keys: Vec<(usize, Option<u64>)> =
+                        batch.iter().map(|(s, j)| (*s, j.key())).collect();
                     for (i, (seat, job)) in batch.into_iter().enumerate() {
-                        if ids[i + 1..].contains(&ids[i]) {
+                        if keys[i].1.is_some() && keys[i + 1..].contains(&keys[i]) {
                             continue;
                         }
                         if out_tx.send((seat, job.run())).is_err() {
@@ -71,9 +99,33 @@ impl Planner {
                     }
                 }
             })?;
+        Ok(Worker { jobs, outcomes })
+    }
+
+    /// Queue `job` of `seat`; the job back when the thread is gone.
+    fn send(&self, seat: usize, job: J) -> Result<(), J> {
+        self.jobs
+            .send((seat, job))
+            .map_err(|mpsc::SendError((_, job))| job)
+    }
+
+    /// The outcomes finished since the last call.
+    fn finished(&self) -> mpsc::TryIter<'_, (usize, J::Outcome)> {
+        self.outcomes.try_iter()
+    }
+}
+
+/// The planner thread (`qp-planner`) the loop hands [`PlanJob`]s to, for every seat of the
+/// loop, and the replies waiting for a plan.
+struct Planner {
+    worker: Worker<PlanJob>,
+    waiting: HashMap<(usize, u64), Reply>,
+}
+
+impl Planner {
+    fn spawn() -> std::io::Result<Planner> {
         Ok(Planner {
-            jobs,
-            outcomes,
+            worker: Worker::spawn("qp-planner")?,
             waiting: HashMap::new(),
         })
     }
@@ -82,7 +134,7 @@ impl Planner {
     fn submit(&mut self, seat: usize, commander: &mut Commander) {
         for job in commander.take_plan_jobs() {
             let id = job.id();
-            if self.jobs.send((seat, job)).is_err() {
+            if self.worker.send(seat, job).is_err() {
                 self.waiting
                     .remove(&(seat, id))
                     .map(|r| r.send(Err(Rejection::Failed("the planner thread stopped".into()))));
@@ -92,7 +144,7 @@ impl Planner {
 
     /// Feed finished plans to their commanders, and send every decided answer.
     fn collect(&mut self, seats: &mut [SeatState]) {
-        while let Ok((seat, outcome)) = self.outcomes.try_recv() {
+        for (seat, outcome) in self.worker.finished() {
             if let Some(s) = seats.get_mut(seat) {
                 s.commander.plan_finished(outcome);
             }
@@ -109,33 +161,19 @@ impl Planner {
 
 /// The repair thread (`qp-repair`) the loop hands a discovering stage's in-flight repairs to
 /// ([`super::Repair`]: search, prune, fit — tens of milliseconds on the course maze, more than a
-/// control period), for every seat of the loop, each job tagged with its seat; the stage flies
-/// its old trajectory until the outcome is back.
-struct Repairer {
-    jobs: mpsc::Sender<(usize, super::Repair)>,
-    done: mpsc::Receiver<(usize, super::RepairDone)>,
-}
+/// control period), for every seat of the loop; the stage flies its old trajectory until the
+/// outcome is back.
+struct Repairer(Worker<super::Repair>);
 
 impl Repairer {
     fn spawn() -> std::io::Result<Repairer> {
-        let (jobs, job_rx) = mpsc::channel::<(usize, super::Repair)>();
-        let (tx, done) = mpsc::channel();
-        std::thread::Builder::new()
-            .name("qp-repair".into())
-            .spawn(move || {
-                while let Ok((seat, job)) = job_rx.recv() {
-                    if tx.send((seat, job.run())).is_err() {
-                        return;
-                    }
-                }
-            })?;
-        Ok(Repairer { jobs, done })
+        Worker::spawn("qp-repair").map(Repairer)
     }
 
     /// Hand out the new repairs of seat `seat`'s commander.
     fn submit(&mut self, seat: usize, commander: &mut Commander) {
         for job in commander.take_repair_jobs() {
-            if let Err(mpsc::SendError((_, job))) = self.jobs.send((seat, job)) {
+            if let Err(job) = self.0.send(seat, job) {
                 // The thread is gone: repair here rather than never.
                 commander.repair_finished(job.run());
             }
@@ -144,7 +182,7 @@ impl Repairer {
 
     /// Feed finished repairs to their commanders.
     fn collect(&mut self, seats: &mut [SeatState]) {
-        while let Ok((seat, done)) = self.done.try_recv() {
+        for (seat, done) in self.0.finished() {
             if let Some(s) = seats.get_mut(seat) {
                 s.commander.repair_finished(done);
             }
