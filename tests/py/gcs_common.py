@@ -34,6 +34,29 @@ def check(cond, what):
         raise Fail(what)
 
 
+def seg_dist(p, a, b):
+    """Distance from point p to the segment a-b (points of any one dimension)."""
+    ab = [bi - ai for ai, bi in zip(a, b)]
+    ap = [pi - ai for ai, pi in zip(a, p)]
+    L2 = sum(x * x for x in ab)
+    t = 0.0 if L2 == 0 else max(0.0, min(1.0, sum(x * y for x, y in zip(ab, ap)) / L2))
+    return math.dist(p, [ai + t * x for ai, x in zip(a, ab)])
+
+
+def track_distance(target, track, k):
+    """How close the measured track came to `target` around an event that arrived when `k`
+    positions of `track` had (so between track[k - 1] and track[k]): the track is taken straight
+    between the samples around it, not as the samples alone — the telemetry runs at a wall-clock
+    rate, so at a high --speedup on a loaded machine two samples are far apart in flight, and the
+    vehicle can pass an item between them. An item "reached" by a timer is still far from all of
+    it."""
+    seg = track[max(k - 3, 0):k + 2]
+    check(seg, "an event before any position")
+    if len(seg) == 1:
+        return math.dist(seg[0], target)
+    return min(seg_dist(target, a, b) for a, b in zip(seg, seg[1:]))
+
+
 def connect(url, timeout=15):
     m = mavutil.mavlink_connection(url, source_system=255, source_component=190, dialect="common")
     t0 = time.time()

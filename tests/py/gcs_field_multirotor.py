@@ -26,7 +26,7 @@ import time
 
 import gcs_common
 from gcs_common import (check, command, connect, done, global_to_enu, mavlink, recv,
-                        send_heartbeat, set_param)
+                        send_heartbeat, set_param, track_distance)
 
 ROBOT_RADIUS = 0.25
 SLACK = 0.1
@@ -37,16 +37,6 @@ ROI_MIN_M = 20.0
 def box_distance(p, ext):
     d = [max(ext[2 * i] - p[i], 0.0, p[i] - ext[2 * i + 1]) for i in range(3)]
     return math.sqrt(sum(x * x for x in d))
-
-
-def seg_distance(p, a, b):
-    """Distance from point p to the segment a-b (2D)."""
-    ax, ay = a
-    bx, by = b
-    dx, dy = bx - ax, by - ay
-    L = dx * dx + dy * dy
-    u = 0.0 if L == 0 else max(0.0, min(1.0, ((p[0] - ax) * dx + (p[1] - ay) * dy) / L))
-    return math.hypot(ax + u * dx - p[0], ay + u * dy - p[1])
 
 
 def main(url, plan_path, field_path):
@@ -131,11 +121,7 @@ def main(url, plan_path, field_path):
                                                       mavlink.MAV_CMD_NAV_TAKEOFF,
                                                       mavlink.MAV_CMD_NAV_LAND):
             continue
-        # The track between the samples around the event (at 10 m/s two samples are up to
-        # 1 m apart; between them the track is a straight chord).
-        near = samples[max(k - 3, 0):k + 1]
-        check(len(near) >= 2, f"item {seq} reached before any position")
-        d = min(seg_distance(pos[seq], a[1:3], b[1:3]) for a, b in zip(near, near[1:]))
+        d = track_distance(pos[seq], [p[1:3] for p in samples], k)
         fig["reached_at_m"][seq] = round(d, 3)
         check(d <= acc + SLACK, f"item {seq} reached {d:.2f} m (horizontally) from it")
 

@@ -22,7 +22,7 @@ import time
 
 import gcs_common
 from gcs_common import (check, command, connect, done, global_to_enu, mavlink, recv,
-                        send_heartbeat)
+                        send_heartbeat, track_distance)
 
 ROBOT_RADIUS = 0.25
 ALT_RAD = 0.3              # vertical acceptance of the takeoff (PX4 NAV_MC_ALT_RAD is 0.8 m)
@@ -37,15 +37,6 @@ def box_distance(p, ext):
     d = [max(ext[2 * i] - p[i], 0.0, p[i] - ext[2 * i + 1]) for i in range(3)]
     return math.sqrt(sum(x * x for x in d))
 
-
-
-def seg_dist(p, a, b):
-    """Distance from point p to the segment a-b (3-D)."""
-    ab = [b[i] - a[i] for i in range(3)]
-    ap = [p[i] - a[i] for i in range(3)]
-    L2 = sum(x * x for x in ab)
-    t = 0.0 if L2 == 0 else max(0.0, min(1.0, sum(ab[i] * ap[i] for i in range(3)) / L2))
-    return math.dist(p, [a[i] + t * ab[i] for i in range(3)])
 
 def main(url, plan_path, field_path):
     plan = json.load(open(plan_path))["mission"]
@@ -124,13 +115,7 @@ def main(url, plan_path, field_path):
             d = min(abs(p[2] - target[2]) for p in near)
             check(d <= ALT_RAD + SLACK, f"takeoff reached {d:.2f} m from its altitude")
         else:
-            # The samples are the track at the telemetry's wall-clock rate, far apart in
-            # simulated time at --speedup 50 when the machine is loaded: judge the measured
-            # track between the samples around the event (straight between two of them), not
-            # the samples alone. An item "reached" by a timer is still far from all of it.
-            seg = samples[max(k - 3, 0):k + 2]
-            d = min(seg_dist(target, a, b) for a, b in zip(seg, seg[1:])) if len(seg) > 1 \
-                else math.dist(seg[0], target)
+            d = track_distance(target, samples, k)
             check(d <= acc + SLACK, f"item {seq} reached {d:.2f} m from it (radius {acc})")
         fig["reached_at_m"].append(round(d, 3))
     # Every corner passed within the radius (not only at the event).
