@@ -239,6 +239,7 @@ mod tests {
             let state = VehicleState::at_rest(Vector3::new(2.5, *y, 1.5));
             let readings = sensor.sample(
                 (k as u64 + 1) * 200,
+                (k as f64 + 1.0) * 0.2,
                 &state.position,
                 &UnitQuaternion::identity(),
                 &truth,
@@ -317,7 +318,7 @@ mod tests {
                 n += 1;
                 let state = VehicleState::at_rest(Vector3::new(x, 4.95, 1.5));
                 let q = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
-                let readings = sensor.sample(n * 200, &state.position, &q, &truth);
+                let readings = sensor.sample(n * 200, n as f64 * 0.2, &state.position, &q, &truth);
                 let mut s = state;
                 s.attitude = q;
                 map.integrate(&s, &readings);
@@ -348,6 +349,7 @@ mod tests {
         let state = VehicleState::at_rest(Vector3::new(3.0, 5.0, 1.5));
         let mut readings = sensor.sample(
             200,
+            0.2,
             &state.position,
             &UnitQuaternion::identity(),
             &[TrueObstacle::fixed(wall.extents())],

@@ -148,6 +148,9 @@ pub struct Harness {
     /// Readings not yet taken by the link, oldest first (bounded by [`MAX_PENDING_RANGES`]).
     ranges: VecDeque<RangeReading>,
     ranges_dropped: u64,
+    /// When the vehicle was first armed (its flight's start: `fly` arms before its first tick,
+    /// a GCS when it takes off), the clock of the true world's changes.
+    flight_start_ms: Option<u64>,
 }
 
 /// Readings the harness keeps for a link that does not take them (a few scans' worth).
@@ -194,6 +197,7 @@ impl Harness {
             obstacles: Vec::new(),
             ranges: VecDeque::new(),
             ranges_dropped: 0,
+            flight_start_ms: None,
             sim,
             cfg,
         })
@@ -238,6 +242,9 @@ impl Harness {
     /// Run the physics for one control period, applying setpoints as they fall due and sampling
     /// the mocap, then note watchdog changes.
     pub fn advance_tick(&mut self) {
+        if self.flight_start_ms.is_none() && self.sim.is_armed() {
+            self.flight_start_ms = Some(self.now_ms);
+        }
         if !self.cfg.wind.is_calm() {
             self.wind.step(self.period_ms as f64 * PHYSICS_DT);
             let f = self
@@ -257,9 +264,13 @@ impl Harness {
         self.service_params();
         if self.sensor.params().enabled {
             let s = self.sim.state();
-            let readings =
-                self.sensor
-                    .sample(self.now_ms, &s.position, &s.attitude, &self.obstacles);
+            let readings = self.sensor.sample(
+                self.now_ms,
+                self.flight_s(),
+                &s.position,
+                &s.attitude,
+                &self.obstacles,
+            );
             for r in readings {
                 if self.ranges.len() == MAX_PENDING_RANGES {
                     self.ranges.pop_front();
@@ -404,6 +415,14 @@ impl Harness {
     /// Events since the last call.
     pub fn take_events(&mut self) -> Vec<HarnessEvent> {
         std::mem::take(&mut self.events)
+    }
+
+    /// Simulated seconds since the vehicle was first armed (0 until then): the clock of the
+    /// obstacles' `appear_s` / `disappear_s` and the sensor's `stops_after_s`, "after take-off"
+    /// whenever the take-off comes (a `serve` vehicle waits on the ground for its GCS).
+    pub fn flight_s(&self) -> f64 {
+        self.flight_start_ms
+            .map_or(0.0, |t0| (self.now_ms - t0) as f64 * PHYSICS_DT)
     }
 
     /// The true world the range sensor sees (blocks, with the times they exist).
@@ -562,6 +581,72 @@ mod tests {
             }
         }
         assert_eq!(at, Some(40));
+    }
+
+    /// A vehicle that waits on the ground (a `serve` vehicle before its GCS arms it) has not
+    /// started its flight: an obstacle that appears 0.3 s after take-off is not there before
+    /// then, however long the SITL has run; nor is a sensor stop fault due before then.
+    #[test]
+    fn the_true_world_changes_on_the_flight_clock_from_the_first_arming() {
+        let mut p = VehicleParams::preset("crazyflie").unwrap();
+        p.range_sensor.enabled = true;
+        p.range_sensor.stops_after_s = Some(2.0);
+        let mut h = Harness::new(
+            p,
+            VehicleState::at_rest(Vector3::new(0.0, 0.0, 0.0)),
+            HarnessConfig::default(),
+        )
+        .unwrap();
+        // Walls 1 m ahead and behind, from 0.3 s after take-off.
+        h.set_obstacles(vec![
+            TrueObstacle {
+                extents: [1.0, 1.2, -5.0, 5.0, -5.0, 5.0],
+                appear_s: Some(0.3),
+                disappear_s: None,
+            },
+            TrueObstacle {
+                extents: [-1.2, -1.0, -5.0, 5.0, -5.0, 5.0],
+                appear_s: Some(0.3),
+                disappear_s: None,
+            },
+        ]);
+        let hits = |h: &mut Harness| {
+            h.take_ranges()
+                .iter()
+                .filter(|r| r.distance.is_some())
+                .count()
+        };
+        for _ in 0..300 {
+            h.advance_tick();
+        }
+        assert_eq!(h.flight_s(), 0.0);
+        assert!(
+            !h.take_ranges().is_empty(),
+            "the sensor scans on the ground"
+        );
+        assert_eq!(hits(&mut h), 0);
+        h.sim_mut().arm();
+        for _ in 0..25 {
+            h.advance_tick();
+        }
+        assert!((h.flight_s() - 0.25).abs() < 1e-9, "{}", h.flight_s());
+        assert_eq!(hits(&mut h), 0, "not yet there 0.25 s after arming");
+        for _ in 0..10 {
+            h.advance_tick();
+        }
+        assert!(hits(&mut h) > 0, "there 0.35 s after arming");
+        // The sensor's stop fault counts from take-off too: it still scans 1.9 s in, at 3 s of
+        // SITL time past its 2 s.
+        for _ in 0..155 {
+            h.advance_tick();
+        }
+        assert!(!h.take_ranges().is_empty());
+        for _ in 0..20 {
+            h.advance_tick();
+        }
+        h.take_ranges();
+        h.advance_tick();
+        assert!(h.take_ranges().is_empty(), "stopped 2 s after take-off");
     }
 
     #[test]

@@ -254,10 +254,13 @@ impl RangeSensor {
     }
 
     /// Fire the rays due by simulated time `now_ms` from the true pose (`position`, FLU→ENU
-    /// `attitude`) against the obstacles present at that time; returns their readings.
+    /// `attitude`) against the obstacles present `flight_s` after the flight's start (the
+    /// clock of `appear_s`, `disappear_s` and the `stops_after_s` fault); returns their
+    /// readings, stamped `now_ms`.
     pub fn sample(
         &mut self,
         now_ms: u64,
+        flight_s: f64,
         position: &Vector3<f64>,
         attitude: &UnitQuaternion<f64>,
         obstacles: &[TrueObstacle],
@@ -269,7 +272,7 @@ impl RangeSensor {
         // Rays due by now: floor(now · rays · rate / 1000).
         let due = (now_ms as f64 * per_scan as f64 * self.params.rate_hz / 1000.0).floor() as u64;
         let t = now_ms as f64 / 1000.0;
-        if self.params.stops_after_s.is_some_and(|s| t >= s) {
+        if self.params.stops_after_s.is_some_and(|s| flight_s >= s) {
             return Vec::new();
         }
         let mut out = Vec::new();
@@ -277,7 +280,13 @@ impl RangeSensor {
             let id = self.next;
             let dir = self.rays[(self.scan % 2) as usize][id];
             let world_dir = attitude * (dir * Vector3::x());
-            let hit = cast(position, &world_dir, obstacles, t, self.params.max_range_m);
+            let hit = cast(
+                position,
+                &world_dir,
+                obstacles,
+                flight_s,
+                self.params.max_range_m,
+            );
             let noise = self.noise.sample(&mut self.rng);
             let distance = hit
                 .map(|d| (d + noise).max(self.params.min_range_m))
@@ -370,10 +379,10 @@ mod tests {
         assert_eq!(params.validate(), Ok(()));
         let mut s = RangeSensor::new(params.clone(), 7);
         let (p, q) = (Vector3::zeros(), UnitQuaternion::identity());
-        assert_eq!(s.sample(100, &p, &q, &wall).len(), 144);
-        assert!(!s.sample(190, &p, &q, &wall).is_empty());
-        assert!(s.sample(200, &p, &q, &wall).is_empty());
-        assert!(s.sample(5000, &p, &q, &wall).is_empty());
+        assert_eq!(s.sample(100, 0.1, &p, &q, &wall).len(), 144);
+        assert!(!s.sample(190, 0.19, &p, &q, &wall).is_empty());
+        assert!(s.sample(200, 0.2, &p, &q, &wall).is_empty());
+        assert!(s.sample(5000, 5.0, &p, &q, &wall).is_empty());
         for bad in [f64::NAN, -1.0, f64::INFINITY] {
             let p = RangeSensorParams {
                 stops_after_s: Some(bad),
@@ -388,7 +397,13 @@ mod tests {
         let wall = [TrueObstacle::fixed([3.0, 3.2, -10.0, 10.0, -10.0, 10.0])];
         let mut s = sensor(0.0);
         // One full scan: 144 rays over 100 ms.
-        let r = s.sample(100, &Vector3::zeros(), &UnitQuaternion::identity(), &wall);
+        let r = s.sample(
+            100,
+            0.1,
+            &Vector3::zeros(),
+            &UnitQuaternion::identity(),
+            &wall,
+        );
         assert_eq!(r.len(), 144);
         for x in &r {
             let d = x.body_direction();
@@ -413,7 +428,7 @@ mod tests {
         let yaw90 = UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2);
         let p = Vector3::zeros();
         let hits = |s: &mut RangeSensor, until: u64| {
-            s.sample(until, &p, &yaw90, &ob)
+            s.sample(until, until as f64 / 1000.0, &p, &yaw90, &ob)
                 .iter()
                 .filter(|r| r.distance.is_some())
                 .count()
@@ -424,7 +439,7 @@ mod tests {
         assert!(seen > 0, "present between 1 s and 2 s");
         // With the body turned 90°, what is seen lies along body +x (world +y).
         let mut s2 = sensor(0.0);
-        let r = s2.sample(1100, &p, &yaw90, &ob);
+        let r = s2.sample(1100, 10.1, &p, &yaw90, &ob);
         assert!(r
             .iter()
             .filter(|r| r.distance.is_some())
@@ -442,6 +457,7 @@ mod tests {
                 .flat_map(|k| {
                     s.sample(
                         k * 10,
+                        k as f64 / 100.0,
                         &Vector3::zeros(),
                         &UnitQuaternion::identity(),
                         &wall,
@@ -457,6 +473,7 @@ mod tests {
             .map(|k| {
                 s.sample(
                     k * 10,
+                    k as f64 / 100.0,
                     &Vector3::zeros(),
                     &UnitQuaternion::identity(),
                     &wall,
