@@ -121,8 +121,9 @@ fn a_swarm_flies_end_to_end_on_the_command_line() {
         ids.insert(cells[0].to_string());
     }
     assert_eq!(ids.into_iter().collect::<Vec<_>>(), ["1", "2", "3"]);
-    // One tlog per vehicle, each a readable vehicle link.
-    for i in 1..=3 {
+    // One tlog per vehicle, each a readable vehicle link under the vehicle's own system id
+    // (vehicle i + 1 as `serve SWARM.json` numbers them), its setpoints addressed to it.
+    for i in 1..=3u8 {
         let p = out.join(format!("vehicle_{i}.tlog"));
         let records = quadpilot::tlog::TlogReader::open(&p)
             .unwrap()
@@ -134,6 +135,18 @@ fn a_swarm_flies_end_to_end_on_the_command_line() {
             p.display(),
             records.len()
         );
+        for r in &records {
+            assert_eq!(
+                r.header.system_id,
+                u32::from(i),
+                "{}: {:?}",
+                p.display(),
+                r.header
+            );
+            if let qp_wire::codec::MavMessage::SET_ATTITUDE_TARGET(sp) = &r.message {
+                assert_eq!(sp.target_system, i);
+            }
+        }
     }
     assert!(!out.join("vehicle.tlog").exists());
     for f in ["map_top.png", "map_side.png", "summary.json"] {

@@ -14,9 +14,16 @@ use std::path::Path;
 /// are known) up, and the autopilot's `SET_ATTITUDE_TARGET` down, plus the vehicle's HEARTBEAT
 /// once a second; stamped with the tick's simulated time. Returns the number of records.
 pub fn write_flight_tlog(path: &Path, flight: &Flight) -> anyhow::Result<u64> {
+    write_flight_tlog_as(path, flight, codec::SITL_SYSTEM)
+}
+
+/// [`write_flight_tlog`] for the vehicle with MAVLink system id `system` (a swarm's vehicle i
+/// is system i + 1, as `serve SWARM.json` presents it): its messages come from that system
+/// and its setpoints are addressed to it, so the tlogs of a team can be told apart and merged.
+pub fn write_flight_tlog_as(path: &Path, flight: &Flight, system: u8) -> anyhow::Result<u64> {
     let mut w = TlogWriter::create(path)?;
-    let mut up = Encoder::sitl();
-    let mut down = Encoder::autopilot();
+    let mut up = Encoder::new(system, codec::SITL_COMPONENT);
+    let mut down = Encoder::new(system, codec::AUTOPILOT_COMPONENT);
     let mut next_heartbeat = f64::NEG_INFINITY;
     for tick in &flight.ticks {
         let s = &tick.state;
@@ -46,7 +53,8 @@ pub fn write_flight_tlog(path: &Path, flight: &Flight) -> anyhow::Result<u64> {
                 &MavMessage::ACTUATOR_OUTPUT_STATUS(codec::actuator_output_status(s)),
             )?;
         }
-        let sp = codec::encode_attitude_target(&tick.output.target, s.time);
+        let mut sp = codec::encode_attitude_target(&tick.output.target, s.time);
+        sp.target_system = system;
         w.record_message(us, &mut down, &MavMessage::SET_ATTITUDE_TARGET(sp))?;
     }
     let n = w.records();

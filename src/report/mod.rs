@@ -120,7 +120,8 @@ pub fn write_swarm_report(
         let name = format!("vehicle_{}.tlog", i + 1);
         bar.set_message(name.clone());
         let path = dir.join(name);
-        flight_tlog::write_flight_tlog(&path, f)?;
+        let system = u8::try_from(i + 1).context("a swarm has at most 254 vehicles")?;
+        flight_tlog::write_flight_tlog_as(&path, f, system)?;
         files.push(path);
         bar.inc(1);
     }
