@@ -562,6 +562,78 @@ mod tests {
         assert!(closest >= sep, "closest {closest:.3} m < {sep} m");
     }
 
+    /// The guard's replan that finds no delay: vehicle 1, running a minute late (as after a
+    /// long hold nobody was told of), would fly through the centre where vehicle 2 has since
+    /// parked for good (its reposition checked against vehicle 1's on-time motion). The guard
+    /// holds vehicle 1, no delay within the search clears vehicle 2, so the replan is refused
+    /// with the reason — and vehicle 1 keeps holding where it was, armed, never nearer.
+    #[test]
+    fn a_late_vehicle_whose_way_is_parked_on_for_good_is_refused_and_keeps_holding() {
+        use super::super::navigator::{Job, StageKind};
+        let (mut seats, sep) = two();
+        step(&mut seats, 5);
+        for s in seats.iter_mut() {
+            ask(s, Request::Arm { force: false }).unwrap();
+        }
+        ask(&mut seats[0], Request::MissionStart { first: None }).unwrap();
+        let Job::Stages(st) = &mut seats[0].c.job else {
+            panic!("vehicle 1 flies its mission")
+        };
+        assert_eq!(st[0].kind, StageKind::Climb);
+        st[0].hold_s += 60.0;
+        ask(&mut seats[1], Request::Takeoff { z: Some(1.0) }).unwrap();
+        // By vehicle 1's committed (on-time) motion it has crossed and landed by 20 s.
+        let mut closest = step(&mut seats, 2000);
+        ask(
+            &mut seats[1],
+            Request::Reposition {
+                target: [Some(3.0), Some(3.0), Some(1.0)],
+            },
+        )
+        .unwrap();
+        closest = closest.min(step(&mut seats, 1000));
+        let parked = seats[1].v.truth().unwrap().position;
+        assert!(
+            (parked - Vector3::new(3.0, 3.0, 1.0)).norm() < 0.1,
+            "vehicle 2 parked at the centre: {parked:?}"
+        );
+        let refused = |s: &Seat| {
+            texts(&s.events)
+                .iter()
+                .any(|t| t.starts_with("plan refused: meets sysid 2 ("))
+        };
+        // Vehicle 1's climb ends at about 62 s.
+        for _ in 0..60 {
+            closest = closest.min(step(&mut seats, 100));
+            if refused(&seats[0]) {
+                break;
+            }
+        }
+        let first = texts(&seats[0].events);
+        assert!(
+            first
+                .iter()
+                .any(|t| t.starts_with("holding: would meet sysid 2 (")),
+            "vehicle 1, late, holds: {first:?}"
+        );
+        assert!(
+            refused(&seats[0]),
+            "no delay clears a vehicle parked for good: {first:?}"
+        );
+        let held = seats[0].v.truth().unwrap().position;
+        closest = closest.min(step(&mut seats, 1000));
+        let now = seats[0].v.truth().unwrap().position;
+        eprintln!(
+            "closest {closest:.3} m (required {sep} m); vehicle 1 held at {held:?}: {first:?}"
+        );
+        assert!(
+            (now - held).norm() < 0.05,
+            "kept holding: {held:?} -> {now:?}"
+        );
+        assert!(seats[0].c.is_armed() && !seats[0].c.landed());
+        assert!(closest >= sep, "closest {closest:.3} m < {sep} m");
+    }
+
     #[test]
     fn a_mission_through_a_vehicle_holding_for_good_is_refused_naming_it() {
         let (mut seats, _) = two();
