@@ -7,15 +7,20 @@
 //! for the map's size, the straight segment where it is clear, else A*), with a sweep of the
 //! north leg over resolutions (the measurement behind the rule's cell budget).
 //!
-//! Group `jps_vs_astar` (issue 12 item 8) times the jump point search (the default) against the
-//! plain A* it replaced on the same prebuilt grids in the same run: the maze at 0.1 m, the window
-//! at 0.05 m (12M voxels) and every other course map at its own resolution, each printed once
-//! with both searches' expansions and costs (which must agree).
+//! Group `jps_vs_astar` (issue 12 item 8) times the jump point search against the plain A* (the
+//! default, and the reference) on the same prebuilt grids in the same run: the maze at 0.1 m,
+//! the window at 0.05 m (12M voxels) and every other course map at its own resolution, each
+//! printed once with both searches' expansions and costs (which must agree). What it counts:
+//! the JPS's per-direction stop bits are built once per grid (`OccupancyGrid::prepare_jps`, or
+//! the first JPS search on the grid), so `jps+prune_on_prebuilt_grid` is the search and prune
+//! on a grid whose stop bits exist (every leg and replan of a flight after its first), and
+//! `jps_stop_bits_build` is that one-off build alone; the printed line gives the first search
+//! (build included) beside the later ones.
 //!
 //! Run with `cargo bench --bench planner` (`-- field` for the fields alone, `-- jps_vs_astar`
 //! for the comparison).
 
-use criterion::{criterion_group, criterion_main, Criterion, SamplingMode};
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion, SamplingMode};
 use nalgebra::Vector3;
 use quadpilot::flight::prepare::{plan_route, Leg, PlanningGrid};
 use quadpilot::mission::{self, Mission};
@@ -390,8 +395,9 @@ fn field(c: &mut Criterion) {
     group.finish();
 }
 
-/// One line per map: both searches on the same grid (fresh scratch each, best of `n`), their
-/// expansions and the equal optimal cost.
+/// One line per map: both searches on the same grid (one scratch, best of `n`), their
+/// expansions and the equal optimal cost; for the JPS also its first call, which builds the
+/// grid's stop bits, and that build alone on a fresh copy of the grid.
 fn compare_line(
     label: &str,
     world: &World,
@@ -401,26 +407,37 @@ fn compare_line(
     n: usize,
 ) {
     let grid = OccupancyGrid::build(world, opts.resolution, opts.inflation);
+    let build_ms = {
+        let fresh = grid.clone();
+        let t = Instant::now();
+        assert!(fresh.prepare_jps());
+        t.elapsed().as_secs_f64() * 1e3
+    };
     let mut scratch = SearchScratch::new();
     let mut run = |search| {
         let mut best = f64::INFINITY;
+        let mut first = None;
         let mut plan = None;
         for _ in 0..n {
             let t = Instant::now();
             let p = plan_on_grid_using(&mut scratch, &grid, world, s, g, opts, search);
-            best = best.min(t.elapsed().as_secs_f64() * 1e3);
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            first.get_or_insert(ms);
+            best = best.min(ms);
             plan = Some(p);
         }
-        (best, plan.unwrap())
+        (best, first.unwrap(), plan.unwrap())
     };
-    let (ta, a) = run(Search::AStar);
-    let (tj, j) = run(Search::Jps);
+    let (ta, _, a) = run(Search::AStar);
+    let (tj, tj_first, j) = run(Search::Jps);
     match (a, j) {
         (Ok(a), Ok(j)) => {
             assert!((a.grid_cost - j.grid_cost).abs() <= 1e-9 * (1.0 + a.grid_cost));
             println!(
                 "{label}: A* {ta:.2} ms ({} expanded) vs JPS {tj:.2} ms ({} jump points) = \
-                 {:.1}x; grid cost {:.4} m both; pruned path {:.3} m (A*) / {:.3} m (JPS)",
+                 {:.1}x (JPS first call, building the stop bits: {tj_first:.2} ms; the build \
+                 alone {build_ms:.2} ms); grid cost {:.4} m both; pruned path {:.3} m (A*) / \
+                 {:.3} m (JPS)",
                 a.expanded,
                 j.expanded,
                 ta / tj,
@@ -472,6 +489,17 @@ fn jps_vs_astar(c: &mut Criterion) {
         if plan_on_grid(&grid, world, s, g, &opts).is_err() {
             continue; // the line above says why
         }
+        grid.prepare_jps();
+        group.bench_function(format!("{label}/jps_stop_bits_build"), |b| {
+            b.iter_batched(
+                || OccupancyGrid::build(world, opts.resolution, opts.inflation),
+                |fresh| {
+                    fresh.prepare_jps();
+                    fresh
+                },
+                BatchSize::LargeInput,
+            )
+        });
         for (search, tag) in [(Search::AStar, "astar"), (Search::Jps, "jps")] {
             let mut scratch = SearchScratch::new();
             group.bench_function(format!("{label}/{tag}+prune_on_prebuilt_grid"), |b| {

@@ -21,8 +21,10 @@
 //! can step to any of the 26 neighbours of an interior cell by adding a constant offset, without
 //! bounds checks.
 
+use crate::planner::FaceStops;
 use crate::world::{Aabb, World};
 use nalgebra::Vector3;
+use std::sync::OnceLock;
 
 /// Slack added to `inflation` when marking cells free, so floating-point rounding in cell
 /// coordinates can only make the grid more conservative, never less.
@@ -53,6 +55,10 @@ pub struct OccupancyGrid {
     /// there can a cell be free (empty when nothing is).
     free_lo: [usize; 3],
     free_hi: [usize; 3],
+    /// The jump point search's per-direction stop bits of `bits`, built by the first JPS search
+    /// on this grid and shared by every later one; dropped by [`Self::mark_block`] (the only
+    /// change of `bits` after [`Self::build`]), so they are never stale.
+    jps_stops: OnceLock<FaceStops>,
 }
 
 impl OccupancyGrid {
@@ -86,6 +92,7 @@ impl OccupancyGrid {
             free_count: 0,
             free_lo: [0; 3],
             free_hi: [0; 3],
+            jps_stops: OnceLock::new(),
         };
         let need = inflation + FREE_EPS;
 
@@ -138,6 +145,8 @@ impl OccupancyGrid {
     pub fn mark_block(&mut self, block: &Aabb) -> Vec<usize> {
         let mut rows = Vec::new();
         self.block_rows(block, |from, to| rows.push((from, to)));
+        // The bits change: the JPS's stop bits are rebuilt by the next JPS search.
+        self.jps_stops.take();
         let mut changed = Vec::new();
         for (from, to) in rows {
             changed.extend((from..to).filter(|&id| self.is_free_padded(id)));
@@ -351,9 +360,30 @@ impl OccupancyGrid {
         self.free_count
     }
 
-    /// Heap and inline bytes held by the grid.
+    /// Heap and inline bytes held by the grid (with the JPS's stop bits once they are built:
+    /// six bit sets about the grid's size).
     pub fn memory_bytes(&self) -> usize {
-        std::mem::size_of::<Self>() + self.bits.capacity() * std::mem::size_of::<u64>()
+        std::mem::size_of::<Self>()
+            + self.bits.capacity() * std::mem::size_of::<u64>()
+            + self.jps_stops.get().map_or(0, FaceStops::memory_bytes)
+    }
+
+    /// Build the jump point search's per-direction stop bits now, if they are not built yet
+    /// (otherwise the first [`crate::planner::Search::Jps`] search on this grid builds them).
+    /// They depend on the free bits only, so every later JPS search on this grid reuses them
+    /// until [`Self::mark_block`] changes the grid. Returns whether this call built them.
+    pub fn prepare_jps(&self) -> bool {
+        let mut built = false;
+        self.jps_stops.get_or_init(|| {
+            built = true;
+            FaceStops::build(self)
+        });
+        built
+    }
+
+    /// The JPS's stop bits of the current free bits (built on first use).
+    pub(crate) fn jps_stops(&self) -> &FaceStops {
+        self.jps_stops.get_or_init(|| FaceStops::build(self))
     }
 
     // ---- padded-id interface for the planner's hot loop -------------------------------------

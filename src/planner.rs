@@ -779,8 +779,6 @@ impl Moves {
 pub struct SearchScratch {
     /// 1 = free and not yet closed: one bit test rejects both obstacles and closed cells.
     openable: Vec<u64>,
-    /// The JPS's per-face-direction stop bits (see [`FaceStops`]); empty after an A* search.
-    stops: FaceStops,
     cells: CellStore,
     open: RadixHeap,
     /// Cells expanded (closed) by the last search.
@@ -858,7 +856,6 @@ impl SearchScratch {
     pub fn new() -> Self {
         SearchScratch {
             openable: Vec::new(),
-            stops: FaceStops::new(),
             cells: CellStore::new(),
             open: RadixHeap::new(),
             expanded: 0,
@@ -873,7 +870,6 @@ impl SearchScratch {
     /// Bytes the last search used: open-able bits, touched pages, page table, open list.
     fn search_bytes(&self) -> usize {
         self.openable.len() * 8
-            + self.stops.memory_bytes()
             + self.cells.memory_bytes()
             + self.open.memory_bytes()
     }
@@ -898,12 +894,10 @@ impl SearchScratch {
 
         let SearchScratch {
             openable,
-            stops,
             cells,
             open,
             expanded,
         } = self;
-        stops.clear();
         openable.clear();
         openable.extend_from_slice(grid.free_bits());
         cells.reset(grid.padded_len());
@@ -1255,56 +1249,48 @@ impl Layout {
 /// fastest axis (x: the grid's rows copied; y and z: the free bits transposed), rows starting
 /// on words, so every face scan is a word scan and the cross-axis dilations are whole-word
 /// offsets.
-struct FaceStops {
+///
+/// A function of the grid's free bits alone, so it is built once per grid
+/// ([`OccupancyGrid::jps_stops`], on the first JPS search) and shared by every search on it;
+/// [`OccupancyGrid::mark_block`], the one way a grid changes, drops it.
+#[derive(Clone)]
+pub(crate) struct FaceStops {
     /// Index `2·axis + (0 for −, 1 for +)`, one bit per cell of `layouts[axis]` (1 = stop).
     masks: [Vec<u64>; 6],
     /// Per axis, the layout its masks use.
     layouts: [Layout; 3],
     /// The grid's padded dims.
     pdims: [usize; 3],
-    tmp: [Vec<u64>; 4],
+}
+
+impl fmt::Debug for FaceStops {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("FaceStops")
+            .field("bytes", &self.memory_bytes())
+            .finish_non_exhaustive()
+    }
 }
 
 impl FaceStops {
-    fn new() -> Self {
-        FaceStops {
-            masks: std::array::from_fn(|_| Vec::new()),
-            layouts: [Layout::default(); 3],
-            pdims: [0; 3],
-            tmp: std::array::from_fn(|_| Vec::new()),
-        }
+    pub(crate) fn memory_bytes(&self) -> usize {
+        self.masks.iter().map(|m| m.capacity() * 8).sum::<usize>()
     }
 
-    fn clear(&mut self) {
-        for m in &mut self.masks {
-            m.clear();
-        }
-    }
-
-    fn memory_bytes(&self) -> usize {
-        self.masks.iter().map(|m| m.len() * 8).sum::<usize>()
-            + self.tmp.iter().map(|m| m.len() * 8).sum::<usize>()
-    }
-
-    fn compute(&mut self, grid: &OccupancyGrid) {
+    /// The stop bits of `grid`'s current free bits.
+    pub(crate) fn build(grid: &OccupancyGrid) -> FaceStops {
         let pd = grid.padded_dims();
-        self.pdims = pd;
-        let FaceStops {
-            masks,
-            layouts,
-            tmp,
-            ..
-        } = self;
-        let [xs, t, q, d] = tmp;
-        layout_into(grid.free_bits(), pd, 0, xs);
+        let mut masks: [Vec<u64>; 6] = std::array::from_fn(|_| Vec::new());
+        let mut layouts = [Layout::default(); 3];
+        let [mut xs, mut t, mut q, mut d]: [Vec<u64>; 4] = std::array::from_fn(|_| Vec::new());
+        layout_into(grid.free_bits(), pd, 0, &mut xs);
         for axis in 0..3 {
             let layout = Layout::new(pd, axis);
             layouts[axis] = layout;
             let bits: &[u64] = if axis == 0 {
-                xs
+                &xs
             } else {
-                transpose_rows(xs, pd, axis, t);
-                t
+                transpose_rows(&xs, pd, axis, &mut t);
+                &t
             };
             let n = bits.len();
             // Word offsets of the rows next to a row, across the first and second other axis.
@@ -1324,13 +1310,19 @@ impl FaceStops {
                         !bits[w] & ((bits[w] << 1) | prev)
                     }));
                 }
-                dilate(q, su, d);
+                dilate(&q, su, &mut d);
                 let mask = &mut masks[2 * axis + m];
-                dilate(d, sv, mask);
+                dilate(&d, sv, mask);
                 for (m, b) in mask.iter_mut().zip(bits) {
                     *m |= !b;
                 }
+                mask.shrink_to_fit();
             }
+        }
+        FaceStops {
+            masks,
+            layouts,
+            pdims: pd,
         }
     }
 }
@@ -1472,13 +1464,13 @@ impl SearchScratch {
         let bits = grid.free_bits();
         let SearchScratch {
             openable,
-            stops,
             cells,
             open,
             expanded,
         } = self;
         openable.clear(); // unused by the JPS (closed cells are flagged in `via`)
-        stops.compute(grid);
+        // Built once per grid (and again after the grid is mutated), not per search.
+        let stops = grid.jps_stops();
         let ctx = Ctx {
             bits,
             stops,

@@ -349,6 +349,98 @@ fn jps_cost_equals_astar_on_random_worlds() {
     );
 }
 
+/// The JPS's per-direction stop bits are built once per grid (by its first JPS search) and
+/// reused by every later one; a grid changed afterwards (`mark_block`: in-flight learning,
+/// fences) must never be searched with stale ones. On seeded random worlds: a JPS plan (which
+/// builds the stop bits), then a block dropped on the middle of that path, then the JPS again on
+/// the changed grid: the same optimal cost as A* on it, a dense path of cells free in the
+/// changed grid, the exact-clearance contract against the changed world — and a clone taken
+/// before the change (its stop bits copied) still plans exactly as before.
+#[test]
+fn jps_on_a_grid_changed_after_its_stop_bits_were_built_equals_astar() {
+    let mut rng = Rng(0x0BAD_5EED_1234_5678);
+    let (mut compared, mut longer, mut no_path) = (0, 0, 0);
+    let mut scratch = SearchScratch::new();
+    for map in 0..160 {
+        let world = if map % 2 == 0 {
+            cluttered_world(&mut rng)
+        } else {
+            random_world(&mut rng)
+        };
+        let res = Vector3::repeat(rng.uniform(0.05, 0.15));
+        let infl = rng.uniform(0.0, 0.2);
+        let opts = PlanOptions {
+            resolution: res,
+            inflation: infl,
+        };
+        let mut grid = OccupancyGrid::build(&world, res, infl);
+        let (Some(sc), Some(gc)) = (
+            random_free_cell(&mut rng, &grid),
+            random_free_cell(&mut rng, &grid),
+        ) else {
+            continue;
+        };
+        let (s, g) = (grid.center(sc), grid.center(gc));
+        let Ok(before) = plan_on_grid_using(&mut scratch, &grid, &world, s, g, &opts, Search::Jps)
+        else {
+            continue;
+        };
+        assert!(!grid.prepare_jps(), "map {map}: the JPS search built the stop bits");
+        let kept = grid.clone();
+        let mid = before.dense_path[before.dense_path.len() / 2];
+        let h = Vector3::new(
+            rng.uniform(0.02, 0.4),
+            rng.uniform(0.02, 0.4),
+            rng.uniform(0.02, 0.4),
+        );
+        let block = Aabb {
+            min: mid - h,
+            max: mid + h,
+        };
+        let mut changed = world.clone();
+        changed.blocks.push(block);
+        grid.mark_block(&block);
+        if changed.clearance(&s) < infl
+            || changed.clearance(&g) < infl
+            || !grid.is_free(sc)
+            || !grid.is_free(gc)
+        {
+            continue; // the block swallowed an endpoint
+        }
+        let jps = plan_on_grid_using(&mut scratch, &grid, &changed, s, g, &opts, Search::Jps);
+        let astar = plan_on_grid_using(&mut scratch, &grid, &changed, s, g, &opts, Search::AStar);
+        match (jps, astar) {
+            (Ok(j), Ok(a)) => {
+                assert!(
+                    (j.grid_cost - a.grid_cost).abs() <= 1e-9 * (1.0 + a.grid_cost),
+                    "map {map}: JPS {} vs A* {} on the changed grid",
+                    j.grid_cost,
+                    a.grid_cost
+                );
+                for p in &j.dense_path[1..j.dense_path.len() - 1] {
+                    assert!(
+                        grid.is_free(grid.index_of(p).unwrap()),
+                        "map {map}: the JPS path crosses a cell the change occupied"
+                    );
+                }
+                assert_valid(&changed, &j, s, g, infl);
+                if j.grid_cost > before.grid_cost + 1e-9 {
+                    longer += 1;
+                }
+                compared += 1;
+            }
+            (Err(PlanError::NoPath { .. }), Err(PlanError::NoPath { .. })) => no_path += 1,
+            (j, a) => panic!("map {map}: JPS {j:?} vs A* {a:?} on the changed grid"),
+        }
+        let again = plan_on_grid_using(&mut scratch, &kept, &world, s, g, &opts, Search::Jps)
+            .expect("the clone kept the old grid");
+        assert_eq!(again.dense_path, before.dense_path, "map {map}: the clone changed");
+    }
+    println!("{compared} changed grids with equal costs ({longer} longer than before), {no_path} agreed no-path cases");
+    assert!(compared >= 60, "too few comparisons: {compared}");
+    assert!(longer >= 30, "too few changes that mattered: {longer}");
+}
+
 #[test]
 fn arbitrary_legal_endpoints_give_safe_paths() {
     let mut rng = Rng(42);
