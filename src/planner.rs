@@ -869,9 +869,7 @@ impl SearchScratch {
 
     /// Bytes the last search used: open-able bits, touched pages, page table, open list.
     fn search_bytes(&self) -> usize {
-        self.openable.len() * 8
-            + self.cells.memory_bytes()
-            + self.open.memory_bytes()
+        self.openable.len() * 8 + self.cells.memory_bytes() + self.open.memory_bytes()
     }
 
     /// Search `grid` from padded id `s` to `t`; returns the cell ids `s..=t` and the cost, or
@@ -964,11 +962,14 @@ impl SearchScratch {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Search {
     /// Jump point search over the 26-connected grid (its optimality argument is on the private
-    /// `Jumps` tables in this file). 2–5× faster than A* on the course maps, same cost; not yet
-    /// the default: among the equal-cost paths it returns ones the time allocation flies
-    /// slower (measured before the allocation's blow-up fix: window 17.08 s against A*'s
-    /// path's 16.19 s under jerk, 30.9 s against 16.7 s under snap) — the allocation's weakness
-    /// to fix, and re-measure, before switching.
+    /// `Jumps` tables in this file). 3–28× faster than A* on the course maps, same cost (its
+    /// stop bits are built once per grid, [`OccupancyGrid::prepare_jps`]); not the default:
+    /// re-measured after the allocation's blow-up fix (every mission, lab and race, jerk and
+    /// snap), its paths fly as A*'s on five maps but slower on window (lab +6.0 % jerk, +5.5 %
+    /// snap) and forest (race +3.0 % jerk, +6.6 % snap). The cause is the greedy prune, not the
+    /// search: which equal-cost grid path it shortcuts decides the corners the allocation flies,
+    /// and A*'s own path pruned from the goal end moves flights by as much (−13 … +12 %). A
+    /// prune whose waypoints do not hinge on that choice comes first; then switch.
     Jps,
     /// The plain A* (the default, and the reference the JPS is tested against).
     #[default]
@@ -1469,7 +1470,7 @@ impl SearchScratch {
             expanded,
         } = self;
         openable.clear(); // unused by the JPS (closed cells are flagged in `via`)
-        // Built once per grid (and again after the grid is mutated), not per search.
+                          // Built once per grid (and again after the grid is mutated), not per search.
         let stops = grid.jps_stops();
         let ctx = Ctx {
             bits,

@@ -385,7 +385,10 @@ fn jps_on_a_grid_changed_after_its_stop_bits_were_built_equals_astar() {
         else {
             continue;
         };
-        assert!(!grid.prepare_jps(), "map {map}: the JPS search built the stop bits");
+        assert!(
+            !grid.prepare_jps(),
+            "map {map}: the JPS search built the stop bits"
+        );
         let kept = grid.clone();
         let mid = before.dense_path[before.dense_path.len() / 2];
         let h = Vector3::new(
@@ -434,7 +437,10 @@ fn jps_on_a_grid_changed_after_its_stop_bits_were_built_equals_astar() {
         }
         let again = plan_on_grid_using(&mut scratch, &kept, &world, s, g, &opts, Search::Jps)
             .expect("the clone kept the old grid");
-        assert_eq!(again.dense_path, before.dense_path, "map {map}: the clone changed");
+        assert_eq!(
+            again.dense_path, before.dense_path,
+            "map {map}: the clone changed"
+        );
     }
     println!("{compared} changed grids with equal costs ({longer} longer than before), {no_path} agreed no-path cases");
     assert!(compared >= 60, "too few comparisons: {compared}");
