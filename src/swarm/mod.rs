@@ -38,6 +38,7 @@ use crate::occupancy::OccupancyGrid;
 use crate::trajectory::{timing, KinematicLimits, Trajectory};
 use crate::world::World;
 use nalgebra::Vector3;
+use rayon::prelude::*;
 use reservation::Reservations;
 use spacetime::{StPath, SwarmGrid, Task};
 
@@ -362,36 +363,41 @@ pub fn tasks(
             MAX_FIELD_BYTES / 1e9
         )));
     }
-    let mut out = Vec::with_capacity(vehicles.len());
-    for (i, v) in vehicles.iter().enumerate() {
-        let join = |p: &Vector3<f64>, what: &'static str| {
-            grid.connect(world, p).ok_or(SwarmError::Isolated {
-                vehicle: i,
-                what,
-                point: [p.x, p.y, p.z],
-                cell,
-                inflation,
-            })
-        };
-        let start_cell = join(&v.start, "start")?;
-        let mut targets = Vec::new();
-        for w in &v.waypoints {
-            targets.push((*w, join(w, "waypoint")?));
-        }
-        targets.push((v.goal, join(&v.goal, "goal")?));
-        let n = targets.len();
-        let task =
-            Task::new(grid, v.start, start_cell, targets).map_err(|k| SwarmError::NoPath {
-                vehicle: i,
-                what: if k + 1 == n {
-                    "goal".into()
-                } else {
-                    format!("waypoints[{k}]")
-                },
-            })?;
-        out.push(task);
-    }
-    Ok(out)
+    // Each vehicle's task (its distance fields, a breadth-first search per target) on its own
+    // rayon task; the first failing vehicle's error, as in order.
+    let out: Vec<Result<Task, SwarmError>> = vehicles
+        .par_iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let join = |p: &Vector3<f64>, what: &'static str| {
+                grid.connect(world, p).ok_or(SwarmError::Isolated {
+                    vehicle: i,
+                    what,
+                    point: [p.x, p.y, p.z],
+                    cell,
+                    inflation,
+                })
+            };
+            let start_cell = join(&v.start, "start")?;
+            let mut targets = Vec::new();
+            for w in &v.waypoints {
+                targets.push((*w, join(w, "waypoint")?));
+            }
+            targets.push((v.goal, join(&v.goal, "goal")?));
+            let n = targets.len();
+            let task =
+                Task::new(grid, v.start, start_cell, targets).map_err(|k| SwarmError::NoPath {
+                    vehicle: i,
+                    what: if k + 1 == n {
+                        "goal".into()
+                    } else {
+                        format!("waypoints[{k}]")
+                    },
+                })?;
+            Ok(task)
+        })
+        .collect();
+    out.into_iter().collect()
 }
 
 /// The paths of every vehicle, deconflicted at `required`: prioritised (with reorderings),
@@ -530,12 +536,27 @@ pub fn smooth(path: &StPath, step_s: f64, delay: u32) -> Result<Trajectory, Swar
     Ok(Trajectory::chain(p[0], &pieces))
 }
 
-/// The worst limit ratio of `trajs`, every millisecond ([`timing::peak_ratio_dense`]).
+/// The worst limit ratio of `trajs`, every millisecond: the largest
+/// [`timing::peak_ratio_dense`], bit for bit, computed as [`timing::peak_ratio_above`] of each
+/// trajectory (on both cores) over the team's [`timing::peak_ratio_seed`] (a sample of one of
+/// them, so never above the result): most pieces of most vehicles are shown below the team's
+/// peak by a certified bound and never sampled.
 pub fn peak_ratio(trajs: &[Trajectory], limits: &KinematicLimits) -> f64 {
+    let seed = trajs
+        .par_iter()
+        .map(|t| timing::peak_ratio_seed(t, limits))
+        .reduce(|| 0.0, f64::max);
     trajs
-        .iter()
-        .map(|t| timing::peak_ratio_dense(t, limits, None))
-        .fold(0.0, f64::max)
+        .par_iter()
+        .map(|t| timing::peak_ratio_above(t, limits, seed))
+        .reduce(|| 0.0, f64::max)
+}
+
+/// Every path smoothed at `step_s` ([`smooth`]), on both cores, the first error in order.
+fn smooth_all(paths: &[StPath], step_s: f64) -> Result<Vec<Trajectory>, SwarmError> {
+    let out: Vec<Result<Trajectory, SwarmError>> =
+        paths.par_iter().map(|p| smooth(p, step_s, 0)).collect();
+    out.into_iter().collect()
 }
 
 /// The common time scale that brings every trajectory within `limits` at every millisecond
@@ -562,10 +583,7 @@ fn retime_common(
                 max: opts.max_time_scale,
             });
         }
-        let retimed: Vec<Trajectory> = paths
-            .iter()
-            .map(|p| smooth(p, step_s * k, 0))
-            .collect::<Result<_, _>>()?;
+        let retimed = smooth_all(paths, step_s * k)?;
         let peak = peak_ratio(&retimed, limits);
         if peak <= 1.0 {
             return Ok((k, peak, retimed));
@@ -598,29 +616,30 @@ fn smooth_and_check(
 > {
     let n = paths.len();
     let mut delays = vec![0u32; n];
-    let mut trajs: Vec<Trajectory> = paths
+    let mut trajs = smooth_all(paths, step_s)?;
+    // Clearance against the exact map (delays only shift a trajectory in time), one vehicle
+    // per rayon task.
+    let clearances: Vec<f64> = trajs
+        .par_iter()
+        .map_init(Vec::new, |per, t| {
+            crate::trajectory::fit::sampled_clearance(world, t, 0.01, opts.robot_radius, per);
+            if t.segments().is_empty() {
+                world.clearance(&t.position(0.0))
+            } else {
+                per.iter().map(|m| m.0).fold(f64::INFINITY, f64::min)
+            }
+        })
+        .collect();
+    if let Some((i, &c)) = clearances
         .iter()
-        .map(|p| smooth(p, step_s, 0))
-        .collect::<Result<_, _>>()?;
-    // Clearance against the exact map (delays only shift a trajectory in time).
-    let mut clearances = Vec::with_capacity(n);
-    let mut per = Vec::new();
-    for (i, t) in trajs.iter().enumerate() {
-        crate::trajectory::fit::sampled_clearance(world, t, 0.01, opts.robot_radius, &mut per);
-        let c = per.iter().map(|m| m.0).fold(f64::INFINITY, f64::min);
-        let c = if t.segments().is_empty() {
-            world.clearance(&t.position(0.0))
-        } else {
-            c
-        };
-        if c < opts.robot_radius {
-            return Err(SwarmError::Clearance {
-                vehicle: i,
-                clearance: c,
-                robot_radius: opts.robot_radius,
-            });
-        }
-        clearances.push(c);
+        .enumerate()
+        .find(|(_, &c)| c < opts.robot_radius)
+    {
+        return Err(SwarmError::Clearance {
+            vehicle: i,
+            clearance: c,
+            robot_radius: opts.robot_radius,
+        });
     }
     // Flyable timing: one common factor k on every vehicle's time axis (delays, holds and
     // pieces alike) keeps every configuration of the plan, only later (k > 1) or sooner, so
@@ -639,9 +658,9 @@ fn smooth_and_check(
     let count = ((longest + opts.max_delay_steps as f64 * step_s) / separation::SAMPLE_S).ceil()
         as usize
         + 1;
-    let mut samples: Vec<Vec<Vector3<f64>>> = trajs
-        .iter()
-        .map(|t| separation::sample_positions(t, count))
+    let mut samples: Vec<separation::Track> = trajs
+        .par_iter()
+        .map(|t| separation::Track::of(t, count))
         .collect();
     let rank: Vec<usize> = {
         let mut r = vec![0; n];
@@ -663,11 +682,9 @@ fn smooth_and_check(
         for victim in [later, earlier] {
             for d in delays[victim] + 1..=opts.max_delay_steps {
                 let t = smooth(&paths[victim], step_s, d)?;
-                let s = separation::sample_positions(&t, count);
+                let s = separation::Track::of(&t, count);
                 let old = std::mem::replace(&mut samples[victim], s);
-                if separation::closest_to(&samples, victim)
-                    .is_none_or(|c| c.separation >= opts.separation)
-                {
+                if separation::clear_of(&samples, victim, opts.separation) {
                     delays[victim] = d;
                     trajs[victim] = t;
                     fixed = true;
@@ -710,4 +727,98 @@ fn smooth_and_check(
         })
         .collect();
     Ok((vehicles, closest, delayed, timing))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(rel: &str) -> crate::mission::Mission {
+        crate::mission::load(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)).unwrap()
+    }
+
+    /// The fast checks of the flyable plan give the dense ones' figures bit for bit: the team's
+    /// peak limit ratio ([`peak_ratio`] against [`timing::peak_ratio_dense`] on every vehicle,
+    /// before and after the retiming, under two profiles) and the closest approach
+    /// ([`separation::closest`] against every pair at every sample, same value, pair and time).
+    #[test]
+    fn fast_checks_agree_with_the_dense_ones() {
+        for file in [
+            "missions/swarm/window_swarm8.json",
+            "tests/fixtures/swarm/window_swarm3.json",
+            "tests/fixtures/hall/hall_swarm20.json",
+        ] {
+            let m = load(file);
+            for profile in ["lab", "race"] {
+                let cfg = crate::flight::FlyConfig {
+                    profile: profile.into(),
+                    ..crate::flight::FlyConfig::default()
+                };
+                let opts = SwarmOptions::for_flight(&m, &cfg).unwrap();
+                let limits = opts.limits.unwrap();
+                let plan = plan_for_flight(&m, &cfg).unwrap();
+                let world = m.known_world();
+                let grid = SwarmGrid::new(OccupancyGrid::build(
+                    &world,
+                    Vector3::repeat(plan.cell),
+                    opts.inflation,
+                ));
+                let tasks = tasks(&world, &grid, &m.vehicles, plan.cell, opts.inflation).unwrap();
+                let (paths, ..) =
+                    deconflict(&grid, &tasks, plan.planned_separation, &opts).unwrap();
+                let grid_step = plan.step_s / plan.time_scale;
+                for step in [grid_step, plan.step_s] {
+                    let trajs: Vec<Trajectory> =
+                        paths.iter().map(|p| smooth(p, step, 0).unwrap()).collect();
+                    let dense = trajs
+                        .iter()
+                        .map(|t| timing::peak_ratio_dense(t, &limits, None))
+                        .fold(0.0, f64::max);
+                    assert_eq!(
+                        peak_ratio(&trajs, &limits),
+                        dense,
+                        "{file} {profile} {step}"
+                    );
+                }
+                let flown: Vec<&Trajectory> = plan.vehicles.iter().map(|v| &v.trajectory).collect();
+                let dense = flown
+                    .iter()
+                    .map(|t| timing::peak_ratio_dense(t, &limits, None))
+                    .fold(0.0, f64::max);
+                assert_eq!(plan.peak_ratio, dense, "{file} {profile}");
+                // The closest approach, brute force, in the old order.
+                let count = separation::sample_count(&flown) + 300;
+                let tracks: Vec<separation::Track> = flown
+                    .iter()
+                    .map(|t| separation::Track::of(t, count))
+                    .collect();
+                let mut best: Option<separation::Closest> = None;
+                for i in 0..flown.len() {
+                    for j in i + 1..flown.len() {
+                        for k in 0..=count {
+                            let t = k as f64 * separation::SAMPLE_S;
+                            let (p, q) = (flown[i].position(t), flown[j].position(t));
+                            assert_eq!(tracks[i].samples[k], p);
+                            let d = separation::separation(&p, &q);
+                            if best.is_none_or(|b| d < b.separation) {
+                                best = Some(separation::Closest {
+                                    separation: d,
+                                    time: t,
+                                    pair: (i, j),
+                                });
+                            }
+                        }
+                    }
+                }
+                assert_eq!(separation::closest(&tracks), best, "{file} {profile}");
+                let b = best.unwrap();
+                for i in 0..flown.len() {
+                    assert!(separation::clear_of(&tracks, i, b.separation));
+                }
+                for i in [b.pair.0, b.pair.1] {
+                    assert!(!separation::clear_of(&tracks, i, b.separation + 1e-12));
+                }
+            }
+        }
+    }
 }

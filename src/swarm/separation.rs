@@ -81,10 +81,31 @@ pub struct Closest {
     pub pair: (usize, usize),
 }
 
-/// The positions of `traj` at every sample `k · SAMPLE_S`, k = 0..=samples.
+/// The positions of `traj` at every sample `k · SAMPLE_S`, k = 0..=samples: exactly
+/// [`Trajectory::position`] at each (the same piece and the same local time), found by walking
+/// the pieces in order instead of a search per sample.
 pub fn sample_positions(traj: &Trajectory, samples: usize) -> Vec<Vector3<f64>> {
+    let segs = traj.segments();
+    let knots = traj.knot_times();
+    let end = traj.duration();
+    let last = traj.waypoints().last().copied();
+    let mut i = 0;
     (0..=samples)
-        .map(|k| traj.position(k as f64 * SAMPLE_S))
+        .map(|k| {
+            let t = k as f64 * SAMPLE_S;
+            if segs.is_empty() || t <= 0.0 {
+                return traj.waypoints()[0];
+            }
+            if t > end {
+                return last.expect("a trajectory has a waypoint");
+            }
+            // `Trajectory::segment_index`: the first piece whose end knot is after t (the last
+            // piece at its end time); t only grows, so i only moves forward.
+            while i + 1 < segs.len() && knots[i + 1] <= t {
+                i += 1;
+            }
+            segs[i].position(t - segs[i].start_time())
+        })
         .collect()
 }
 
@@ -94,47 +115,117 @@ pub fn sample_count(trajs: &[&Trajectory]) -> usize {
     (t / SAMPLE_S).ceil() as usize + 1
 }
 
-/// The closest approach of vehicle `i` to every other over `samples` (from
-/// [`sample_positions`], all the same length). `None` with fewer than two vehicles.
-pub fn closest_to(samples: &[Vec<Vector3<f64>>], i: usize) -> Option<Closest> {
-    let mut best: Option<Closest> = None;
-    for j in 0..samples.len() {
-        if j == i {
-            continue;
-        }
-        let c = closest_pair(&samples[i], &samples[j], (i.min(j), i.max(j)));
-        if best.is_none_or(|b| c.separation < b.separation) {
-            best = Some(c);
-        }
-    }
-    best
+/// Samples per window of a [`Track`]'s bounding boxes (0.64 s).
+pub const WINDOW: usize = 64;
+
+/// One vehicle's 10 ms samples ([`sample_positions`]) and the bounding box of each run of
+/// [`WINDOW`] of them: the broad phase of the pair check. Two vehicles whose boxes over a
+/// window are at least `d` apart (downwash-aware) are at least `d` apart at each of its
+/// samples, so the pair check skips that window unless `d` could beat what it looks for.
+#[derive(Debug, Clone)]
+pub struct Track {
+    pub samples: Vec<Vector3<f64>>,
+    boxes: Vec<(Vector3<f64>, Vector3<f64>)>,
 }
 
-/// The closest approach over all pairs of `samples`.
-pub fn closest(samples: &[Vec<Vector3<f64>>]) -> Option<Closest> {
+impl Track {
+    pub fn new(samples: Vec<Vector3<f64>>) -> Self {
+        let boxes = samples
+            .chunks(WINDOW)
+            .map(|w| {
+                w.iter()
+                    .fold((w[0], w[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)))
+            })
+            .collect();
+        Track { samples, boxes }
+    }
+
+    /// [`sample_positions`] of `traj`, with its boxes.
+    pub fn of(traj: &Trajectory, samples: usize) -> Self {
+        Track::new(sample_positions(traj, samples))
+    }
+}
+
+/// A lower bound of [`separation`] between any point of box `a` and any point of box `b`, in
+/// floating point too: each axis gap g = max(0, a.lo − b.hi, b.lo − a.hi) is at most the
+/// rounded |p − q| on that axis for p in `a`, q in `b` (the rounded subtraction is monotone),
+/// and [`scaled_norm`] is built of monotone rounded operations (squares of non-negative
+/// numbers, a division by a constant, sums, a square root), so scaled_norm(g) ≤
+/// separation(p, q) as computed.
+#[inline]
+fn box_separation(a: &(Vector3<f64>, Vector3<f64>), b: &(Vector3<f64>, Vector3<f64>)) -> f64 {
+    let gap = |alo: f64, ahi: f64, blo: f64, bhi: f64| (alo - bhi).max(blo - ahi).max(0.0);
+    scaled_norm(&Vector3::new(
+        gap(a.0.x, a.1.x, b.0.x, b.1.x),
+        gap(a.0.y, a.1.y, b.0.y, b.1.y),
+        gap(a.0.z, a.1.z, b.0.z, b.1.z),
+    ))
+}
+
+/// Whether vehicle `i` keeps at least `required` from every other at every sample of `tracks`
+/// (all the same length): the repair's verdict, stopping at the first sample closer than
+/// `required` and skipping every window whose boxes are already `required` apart.
+pub fn clear_of(tracks: &[Track], i: usize, required: f64) -> bool {
+    let a = &tracks[i];
+    tracks.iter().enumerate().all(|(j, b)| {
+        j == i
+            || a.boxes
+                .iter()
+                .zip(&b.boxes)
+                .enumerate()
+                .all(|(w, (ba, bb))| {
+                    box_separation(ba, bb) >= required || {
+                        let k0 = w * WINDOW;
+                        a.samples[k0..]
+                            .iter()
+                            .zip(&b.samples[k0..])
+                            .take(WINDOW)
+                            .all(|(p, q)| separation(p, q) >= required)
+                    }
+                })
+    })
+}
+
+/// The closest approach over all pairs of `tracks` (all the same length): every pair, every
+/// sample, as a scan of the pairs in order (i < j) and of each pair's samples in time order
+/// keeping the first strictly smaller separation would find it — the same value, pair and
+/// time — except that a window whose boxes are at least the best found so far apart cannot
+/// hold a strictly smaller one and is skipped. `None` with fewer than two vehicles.
+pub fn closest(tracks: &[Track]) -> Option<Closest> {
     let mut best: Option<Closest> = None;
-    for i in 0..samples.len() {
-        for j in i + 1..samples.len() {
-            let c = closest_pair(&samples[i], &samples[j], (i, j));
-            if best.is_none_or(|b| c.separation < b.separation) {
-                best = Some(c);
+    let mut d_best = f64::INFINITY;
+    for i in 0..tracks.len() {
+        for j in i + 1..tracks.len() {
+            let (a, b) = (&tracks[i], &tracks[j]);
+            if best.is_none() {
+                best = Some(Closest {
+                    separation: f64::INFINITY,
+                    time: 0.0,
+                    pair: (i, j),
+                });
             }
-        }
-    }
-    best
-}
-
-fn closest_pair(a: &[Vector3<f64>], b: &[Vector3<f64>], pair: (usize, usize)) -> Closest {
-    let mut best = Closest {
-        separation: f64::INFINITY,
-        time: 0.0,
-        pair,
-    };
-    for (k, (p, q)) in a.iter().zip(b).enumerate() {
-        let d = separation(p, q);
-        if d < best.separation {
-            best.separation = d;
-            best.time = k as f64 * SAMPLE_S;
+            for (w, (ba, bb)) in a.boxes.iter().zip(&b.boxes).enumerate() {
+                if box_separation(ba, bb) >= d_best {
+                    continue;
+                }
+                let k0 = w * WINDOW;
+                for (k, (p, q)) in a.samples[k0..]
+                    .iter()
+                    .zip(&b.samples[k0..])
+                    .take(WINDOW)
+                    .enumerate()
+                {
+                    let d = separation(p, q);
+                    if d < d_best {
+                        d_best = d;
+                        best = Some(Closest {
+                            separation: d,
+                            time: (k0 + k) as f64 * SAMPLE_S,
+                            pair: (i, j),
+                        });
+                    }
+                }
+            }
         }
     }
     best

@@ -1103,6 +1103,65 @@ pub fn dense_excess(traj: &Trajectory, limits: &KinematicLimits, speeds: Option<
     r
 }
 
+/// A lower bound of [`peak_ratio_dense`] for `traj`: the largest limit ratio among the middle
+/// millisecond sample of each piece (each is one of [`peak_ratio_dense`]'s own samples, so
+/// this never exceeds it). The seed of [`peak_ratio_above`]; 0 for a trajectory at rest.
+pub fn peak_ratio_seed(traj: &Trajectory, limits: &KinematicLimits) -> f64 {
+    let tan = limits.tilt_tan();
+    let mut r: f64 = 0.0;
+    for seg in traj.segments() {
+        let n = dense_count(seg.duration());
+        let tau = seg.duration() * ((n / 2) as f64 / n as f64);
+        let [v, a, j] = seg.eval_vaj(tau);
+        let mut e = Extremes::EMPTY;
+        e.add(limits, tan, &v, &a, &j);
+        r = r.max(e.scale(limits, tan));
+    }
+    r
+}
+
+/// max([`peak_ratio_dense`]`(traj, limits, None)`, `known`), bit for bit, evaluating only the
+/// millisecond samples that could exceed the running maximum (`known` ≥ 0, typically
+/// [`peak_ratio_seed`] of a whole team, so that low vehicles are cleared in a few bounds).
+///
+/// Why it is exact: let R be the dense peak, reached by limit l* at sample s* of piece i*
+/// (the dense peak of a piece is [`Extremes::scale`] of its samples' extremes; every limit's
+/// term is a monotone function of one raw extreme, so it is the largest per-sample scale, and
+/// s* has scale exactly R). Pieces are scanned in order with the margin m = the largest ratio
+/// found so far (≥ `known`, > 0; never above R when `known` ≤ R). A run of samples is skipped
+/// only when the certified bound [`interval_within`] shows every point of its interval at scale
+/// ≤ m (with [`BOUND_SLACK`] below it, so rounding cannot clear a sample at m). If R > m when
+/// piece i* is scanned, s* is not skipped, so the extremes of the evaluated samples of i*
+/// contain s*'s, and their scale is R (no evaluated sample exceeds the piece's extremes, and
+/// the same operations on the same extreme give the same float); otherwise R = m was found
+/// earlier (or R ≤ `known`). Either way the result is max(R, `known`). A margin of 0 cannot
+/// use the bound (its thrust terms divide by m²): then every sample is evaluated.
+pub fn peak_ratio_above(traj: &Trajectory, limits: &KinematicLimits, known: f64) -> f64 {
+    let tan = limits.tilt_tan();
+    let mut r = known.max(peak_ratio_seed(traj, limits));
+    let mut stack = Vec::with_capacity(64);
+    for seg in traj.segments() {
+        let n = dense_count(seg.duration());
+        if r > 0.0 && r.is_finite() {
+            if let Some(peak) = uncleared_peak(seg, limits, tan, n, n, r, &mut stack) {
+                r = r.max(peak);
+            }
+        } else if r == 0.0 {
+            let mut e = Extremes::EMPTY;
+            for k in 0..=n {
+                let tau = seg.duration() * (k as f64 / n as f64);
+                let [v, a, j] = seg.eval_vaj(tau);
+                e.add(limits, tan, &v, &a, &j);
+            }
+            r = r.max(e.scale(limits, tan));
+        } else {
+            // Infinite (a sample with no thrust) or NaN: nothing exceeds it.
+            break;
+        }
+    }
+    r
+}
+
 /// Grid intervals at most this many samples wide are evaluated sample by sample when their
 /// bound fails (a bound costs about what a few samples do).
 const SAMPLE_LEAF: usize = 4;
@@ -1563,6 +1622,46 @@ mod tests {
         }
         assert!(over >= 8, "{over}");
         assert!(coarse_mixed > 0);
+    }
+
+    /// [`peak_ratio_above`] is max([`peak_ratio_dense`], known) bit for bit, whatever is
+    /// known: below the peak (the bound skips less), at it, above it, and nothing (0).
+    #[test]
+    fn certified_peak_is_the_dense_peak_bit_for_bit() {
+        let mut w = vec![Vector3::new(0.0, 0.0, 1.0)];
+        for k in 0..8 {
+            let l = *w.last().unwrap();
+            let f = k as f64;
+            w.push(l + Vector3::new(0.4 + 0.3 * (f * 1.3).sin(), 0.35 * (f * 0.9).cos(), 0.2));
+        }
+        let bc = BoundaryConditions::rest();
+        for profile in [
+            qp_sitl::params::FlightProfile::LAB,
+            qp_sitl::params::FlightProfile::RACE,
+        ] {
+            let limits = crate::flight::prepare::profile_limits(
+                &profile,
+                CRAZYFLIE_THRUST_TO_MASS,
+                None,
+                None,
+            );
+            for objective in [Objective::Jerk, Objective::Snap] {
+                for step in [0.05, 0.34, 1.0, 3.0] {
+                    let t = vec![step; w.len() - 1];
+                    let traj = Trajectory::solve(&w, &t, &bc, objective).unwrap();
+                    let dense = peak_ratio_dense(&traj, &limits, None);
+                    let seed = peak_ratio_seed(&traj, &limits);
+                    assert!(seed <= dense && seed > 0.0);
+                    for known in [0.0, seed, 0.5 * dense, dense, 2.0 * dense] {
+                        assert_eq!(
+                            peak_ratio_above(&traj, &limits, known),
+                            dense.max(known),
+                            "{objective:?} step {step} known {known}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]
