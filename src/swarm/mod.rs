@@ -559,10 +559,22 @@ fn smooth_all(paths: &[StPath], step_s: f64) -> Result<Vec<Trajectory>, SwarmErr
     out.into_iter().collect()
 }
 
-/// The common time scale that brings every trajectory within `limits` at every millisecond
-/// (the tightest vehicle's, times a hair), the factor, the peak ratio it leaves and the
-/// retimed trajectories; an error when it exceeds [`SwarmOptions::max_time_scale`] or the
-/// check still fails after a few rounds (never a plan that fails it).
+/// The common time scale that brings every trajectory within `limits` at every millisecond,
+/// the factor, the peak ratio it leaves and the retimed trajectories; an error when even
+/// [`SwarmOptions::max_time_scale`] does not (never a plan that fails the check).
+///
+/// Every k tried is judged the one way: the paths re-solved at `step_s · k` and their dense
+/// peak ([`peak_ratio`], every millisecond) ≤ 1; the smallest k that passed is kept. The first
+/// k is the unscaled peak ratio (times a hair), capped at the largest scale allowed: speed,
+/// acceleration, jerk, thrust and tilt ratios scale exactly as 1/k, but the body-rate ratio
+/// is taken at the unscaled thrust, which near free fall (a one-step diagonal drop, whose
+/// rest-to-rest piece asks about −g at its peak) is far above what the slower flight needs —
+/// that first k left the 20-vehicle hall at 0.76 of its limits and the 50-vehicle one at 0.18
+/// (21.6×, refused). So the scale then shrinks by the retimed peak (k ← k · peak · headroom:
+/// the retimed trajectory's own required scale) while that still passes, and bisects
+/// (geometrically) between the last failure and the best pass when it overshoots, for at most
+/// [`RETIME_ROUNDS`] re-solves, stopping once a step would gain less than
+/// [`RETIME_TOLERANCE`].
 fn retime_common(
     paths: &[StPath],
     trajs: &[Trajectory],
@@ -575,25 +587,62 @@ fn retime_common(
         // Nobody moves.
         return Ok((1.0, 0.0, trajs.to_vec()));
     }
-    let mut k = ratio * RETIME_HEADROOM;
-    for _ in 0..4 {
-        if k.is_nan() || k > opts.max_time_scale {
-            return Err(SwarmError::TooSlow {
-                scale: k,
-                max: opts.max_time_scale,
-            });
-        }
+    if ratio.is_nan() {
+        return Err(SwarmError::TooSlow {
+            scale: ratio,
+            max: opts.max_time_scale,
+        });
+    }
+    let mut k = (ratio * RETIME_HEADROOM).min(opts.max_time_scale);
+    // The smallest k that passed (with its peak and trajectories), the largest below it that
+    // failed.
+    let mut pass: Option<(f64, f64, Vec<Trajectory>)> = None;
+    let mut fail: Option<f64> = None;
+    for _ in 0..RETIME_ROUNDS {
         let retimed = smooth_all(paths, step_s * k)?;
         let peak = peak_ratio(&retimed, limits);
-        if peak <= 1.0 {
-            return Ok((k, peak, retimed));
+        let next = if peak <= 1.0 {
+            pass = Some((k, peak, retimed));
+            k * peak * RETIME_HEADROOM
+        } else {
+            fail = Some(k);
+            match &pass {
+                None if k >= opts.max_time_scale => {
+                    return Err(SwarmError::TooSlow {
+                        scale: k * peak,
+                        max: opts.max_time_scale,
+                    })
+                }
+                None => {
+                    k = (k * peak * RETIME_HEADROOM).min(opts.max_time_scale);
+                    continue;
+                }
+                Some(_) => 0.0,
+            }
+        };
+        let best = pass.as_ref().map_or(k, |p| p.0);
+        // Below the best pass, above the last failure below it (else between them).
+        k = match fail.filter(|&f| f < best) {
+            Some(f) if next <= f => (f * best).sqrt(),
+            _ => next,
+        };
+        if k >= best * (1.0 - RETIME_TOLERANCE) {
+            break;
         }
-        k *= peak * RETIME_HEADROOM;
     }
-    Err(SwarmError::Trajectory(format!(
-        "retimed by {k:.3} the trajectories still exceed the profile's limits"
-    )))
+    pass.ok_or_else(|| {
+        SwarmError::Trajectory(format!(
+            "retimed by {k:.3} the trajectories still exceed the profile's limits"
+        ))
+    })
 }
+
+/// The most re-solves [`retime_common`] tries.
+const RETIME_ROUNDS: usize = 8;
+
+/// The relative gain in time scale below which [`retime_common`] stops looking for a smaller
+/// one.
+const RETIME_TOLERANCE: f64 = 0.005;
 
 /// The factor over the exact ratio the common retiming uses (float rounding of the re-solve).
 const RETIME_HEADROOM: f64 = 1.001;
