@@ -1,11 +1,16 @@
 //! Swarm planning benchmarks (issue 14 item 2): the 30 m × 30 m hall (160 blocks) crossed by 20
 //! and by 50 vehicles (`tests/fixtures/hall/hall_swarm{20,50}.json`), planned deconflicted —
 //! grid, prioritised space-time A*, smoothing and the 10 ms separation check
-//! (`quadpilot::swarm::plan`) — against the same-run baseline of the same vehicles planned
-//! independently by the single-vehicle pipeline (`flight::prepare` per vehicle: grid, A*,
-//! min-jerk fit; no deconfliction). Each pair prints its ratio once before timing.
+//! (`quadpilot::swarm::plan`, `deconflicted_N`) — and planned to be flown
+//! (`swarm::plan_for_flight` under the default `lab` profile, `flyable_N`: the same, plus the
+//! common retiming checked every millisecond on every vehicle and the 10 ms check and delay
+//! repair of the retimed trajectories: what `quadpilot plan`, `fly` and `batch` run), against
+//! the same-run baseline of the same vehicles planned independently by the single-vehicle
+//! pipeline (`flight::prepare` per vehicle: grid, A*, min-jerk fit; no deconfliction). Each
+//! case prints its figures and ratios once before timing.
 //!
-//! Targets: 20 vehicles ≤ 1 s, 50 ≤ 10 s. Run with `nice -n 10 cargo bench --bench swarm`.
+//! Targets: 20 vehicles ≤ 1 s, 50 ≤ 10 s (the flyable plan is the one that counts). Run with
+//! `nice -n 10 cargo bench --bench swarm`.
 
 use criterion::{criterion_group, criterion_main, Criterion, SamplingMode};
 use quadpilot::flight::{self, FlyConfig};
@@ -19,6 +24,10 @@ fn load(n: usize) -> Mission {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join(format!("tests/fixtures/hall/hall_swarm{n}.json"));
     mission::load(&p).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn flyable(m: &Mission) -> swarm::SwarmPlan {
+    swarm::plan_for_flight(m, &FlyConfig::default()).unwrap()
 }
 
 fn deconflicted(m: &Mission) -> swarm::SwarmPlan {
@@ -59,6 +68,9 @@ fn hall(c: &mut Criterion) {
         let t1 = Instant::now();
         independent(&m);
         let is = t1.elapsed().as_secs_f64();
+        let t2 = Instant::now();
+        let fly = flyable(&m);
+        let fs = t2.elapsed().as_secs_f64();
         println!(
             "hall, {n} vehicles: deconflicted {:.0} ms ({}, {} states, {} delayed, min separation {:.3} m), independent {:.0} ms: ratio {:.2}",
             ds * 1e3,
@@ -69,11 +81,24 @@ fn hall(c: &mut Criterion) {
             is * 1e3,
             ds / is
         );
+        println!(
+            "hall, {n} vehicles: flyable {:.0} ms (time scale {:.2}, peak ratio {:.4}, {} delayed, min separation {:.3} m): {:.2}x deconflicted, {:.2}x independent",
+            fs * 1e3,
+            fly.time_scale,
+            fly.peak_ratio,
+            fly.delayed,
+            fly.min_separation,
+            fs / ds,
+            fs / is
+        );
         g.bench_function(format!("deconflicted_{n}"), |b| {
             b.iter(|| black_box(deconflicted(&m)))
         });
         g.bench_function(format!("independent_{n}"), |b| {
             b.iter(|| black_box(independent(&m)))
+        });
+        g.bench_function(format!("flyable_{n}"), |b| {
+            b.iter(|| black_box(flyable(&m)))
         });
     }
     g.finish();
