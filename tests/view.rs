@@ -6,6 +6,7 @@
 
 mod common;
 
+use common::foxglove::{message, ws_url, FoxgloveClient, Frame};
 use common::{free_udp_port, python_with, run, run_script, Proc};
 use foxglove::Decode;
 use serde_json::Value;
@@ -401,12 +402,7 @@ fn serve_view_speaks_foxglove_websocket_with_poses_at_30_hz_that_agree_with_the_
         gcs_port,
         &["--speedup", "2", "--view=127.0.0.1:0"],
     );
-    let line = p.wait_for("Foxglove view on ", Duration::from_secs(10));
-    let url = line
-        .split_whitespace()
-        .find(|w| w.starts_with("ws://"))
-        .unwrap_or_else(|| panic!("no ws:// address in {line:?}"))
-        .to_string();
+    let url = ws_url(&p.wait_for("Foxglove view on ", Duration::from_secs(10)));
     let mission = quadpilot::mission::load(common::root().join("missions/maze.json")).unwrap();
     let last = run_script(
         &py,
@@ -448,12 +444,7 @@ fn swarm_pose_client(url: &str, name: &str, poses: &[&str]) -> FoxgloveClient {
 #[test]
 fn serve_view_of_a_swarm_streams_each_vehicle_under_its_own_prefix() {
     let mut p = Proc::serve(PAIR, free_udp_port(), &["--view=127.0.0.1:0"]);
-    let line = p.wait_for("Foxglove view on ", Duration::from_secs(10));
-    let url = line
-        .split_whitespace()
-        .find(|w| w.starts_with("ws://"))
-        .unwrap_or_else(|| panic!("no ws:// address in {line:?}"))
-        .to_string();
+    let url = ws_url(&p.wait_for("Foxglove view on ", Duration::from_secs(10)));
     let poses = ["/vehicle/1/pose", "/vehicle/2/pose"];
     let mut c = swarm_pose_client(&url, "quadpilot serve", &poses);
     // Each vehicle sits at its own start (pair.json: (1, 1) and (2, 2)), in its own frame.
@@ -525,210 +516,6 @@ fn the_foxglove_layout_shows_only_topics_the_view_publishes() {
     assert_eq!(all, want);
 }
 
-/// A minimal Foxglove WebSocket client over a plain TCP stream (RFC 6455, subprotocol
-/// `foxglove.sdk.v1`): enough to read serverInfo and the advertised channels, subscribe, and
-/// read binary message frames — or, as a hostile client, to subscribe and never read again.
-struct FoxgloveClient {
-    tcp: std::net::TcpStream,
-    buf: Vec<u8>,
-    /// topic → (channel id, schema name)
-    channels: BTreeMap<String, (u64, String)>,
-    server: Option<Value>,
-}
-
-/// A frame from the server: text (JSON) or binary.
-enum Frame {
-    Text(String),
-    Binary(Vec<u8>),
-    Closed,
-}
-
-impl FoxgloveClient {
-    /// Connect to `ws://HOST:PORT` and read until serverInfo and an advertise of every topic of
-    /// `want` (each within `timeout`).
-    fn connect(url: &str, want: &[&str], timeout: Duration) -> FoxgloveClient {
-        FoxgloveClient::connect_with(url, want, timeout, None)
-    }
-
-    /// [`FoxgloveClient::connect`] with the socket's receive buffer set to `rcvbuf` bytes (a
-    /// small one fills in moments when the client stops reading).
-    fn connect_with(
-        url: &str,
-        want: &[&str],
-        timeout: Duration,
-        rcvbuf: Option<usize>,
-    ) -> FoxgloveClient {
-        use std::io::Write;
-        let addr = url.trim_start_matches("ws://").trim_end_matches('/');
-        let sock =
-            socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None).unwrap();
-        if let Some(n) = rcvbuf {
-            sock.set_recv_buffer_size(n).unwrap();
-        }
-        let sa: std::net::SocketAddr = addr.parse().unwrap();
-        sock.connect(&sa.into()).unwrap();
-        let mut tcp: std::net::TcpStream = sock.into();
-        tcp.set_read_timeout(Some(Duration::from_millis(200)))
-            .unwrap();
-        write!(
-            tcp,
-            "GET / HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
-             Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
-             Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
-        )
-        .unwrap();
-        let mut c = FoxgloveClient {
-            tcp,
-            buf: Vec::new(),
-            channels: BTreeMap::new(),
-            server: None,
-        };
-        let t0 = std::time::Instant::now();
-        let end = loop {
-            if let Some(i) = c.buf.windows(4).position(|w| w == b"\r\n\r\n") {
-                break i + 4;
-            }
-            assert!(t0.elapsed() < timeout, "no handshake answer");
-            c.fill();
-        };
-        let head = String::from_utf8_lossy(&c.buf[..end]).to_string();
-        assert!(head.starts_with("HTTP/1.1 101"), "{head}");
-        assert!(head.contains("foxglove.sdk.v1"), "{head}");
-        c.buf.drain(..end);
-        while c.server.is_none() || !want.iter().all(|t| c.channels.contains_key(*t)) {
-            assert!(
-                t0.elapsed() < timeout,
-                "serverInfo {:?}, advertised {:?}",
-                c.server.is_some(),
-                c.channels.keys()
-            );
-            if let Some(Frame::Text(t)) = c.frame() {
-                c.on_text(&t);
-            }
-        }
-        c
-    }
-
-    /// Read what the socket has (up to the read timeout).
-    fn fill(&mut self) -> bool {
-        use std::io::Read;
-        let mut chunk = [0u8; 65536];
-        match self.tcp.read(&mut chunk) {
-            Ok(0) => false,
-            Ok(n) => {
-                self.buf.extend_from_slice(&chunk[..n]);
-                true
-            }
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                true
-            }
-            Err(_) => false,
-        }
-    }
-
-    /// The next whole frame, `None` if none came within the read timeout.
-    fn frame(&mut self) -> Option<Frame> {
-        loop {
-            if let Some((op, payload, used)) = parse_frame(&self.buf) {
-                self.buf.drain(..used);
-                return Some(match op {
-                    1 => Frame::Text(String::from_utf8(payload).unwrap()),
-                    2 => Frame::Binary(payload),
-                    8 => Frame::Closed,
-                    _ => continue, // ping, pong
-                });
-            }
-            let before = self.buf.len();
-            if !self.fill() {
-                return Some(Frame::Closed);
-            }
-            if self.buf.len() == before {
-                return None;
-            }
-        }
-    }
-
-    fn on_text(&mut self, t: &str) {
-        let v: Value = serde_json::from_str(t).unwrap();
-        match v["op"].as_str() {
-            Some("serverInfo") => self.server = Some(v),
-            Some("advertise") => {
-                for ch in v["channels"].as_array().unwrap() {
-                    self.channels.insert(
-                        ch["topic"].as_str().unwrap().to_string(),
-                        (
-                            ch["id"].as_u64().unwrap(),
-                            ch["schemaName"].as_str().unwrap().to_string(),
-                        ),
-                    );
-                }
-            }
-            _ => {}
-        }
-    }
-
-    /// Subscribe to `topics`, subscription ids 1, 2, … in order.
-    fn subscribe(&mut self, topics: &[&str]) {
-        let subs: Vec<Value> = topics
-            .iter()
-            .enumerate()
-            .map(|(i, t)| serde_json::json!({"id": i + 1, "channelId": self.channels[*t].0}))
-            .collect();
-        let msg = serde_json::json!({"op": "subscribe", "subscriptions": subs}).to_string();
-        self.send_text(&msg);
-    }
-
-    /// One masked text frame.
-    fn send_text(&mut self, text: &str) {
-        use std::io::Write;
-        let p = text.as_bytes();
-        let mut f = vec![0x81u8];
-        if p.len() < 126 {
-            f.push(0x80 | p.len() as u8);
-        } else {
-            f.push(0x80 | 126);
-            f.extend_from_slice(&(p.len() as u16).to_be_bytes());
-        }
-        let mask = [0x12u8, 0x34, 0x56, 0x78];
-        f.extend_from_slice(&mask);
-        f.extend(p.iter().enumerate().map(|(i, b)| b ^ mask[i % 4]));
-        self.tcp.write_all(&f).unwrap();
-    }
-}
-
-/// A whole unmasked server frame at the start of `b`: opcode, payload, bytes used.
-fn parse_frame(b: &[u8]) -> Option<(u8, Vec<u8>, usize)> {
-    if b.len() < 2 {
-        return None;
-    }
-    let op = b[0] & 0x0f;
-    let (len, head) = match b[1] & 0x7f {
-        126 if b.len() >= 4 => (u16::from_be_bytes([b[2], b[3]]) as usize, 4),
-        127 if b.len() >= 10 => (
-            u64::from_be_bytes(b[2..10].try_into().unwrap()) as usize,
-            10,
-        ),
-        126 | 127 => return None,
-        n => (n as usize, 2),
-    };
-    (b.len() >= head + len).then(|| (op, b[head..head + len].to_vec(), head + len))
-}
-
-/// A binary message frame (opcode 1): subscription id, log time, payload.
-fn message(frame: &[u8]) -> Option<(u32, u64, &[u8])> {
-    if frame.len() < 13 || frame[0] != 1 {
-        return None;
-    }
-    let sub = u32::from_le_bytes(frame[1..5].try_into().unwrap());
-    let ns = u64::from_le_bytes(frame[5..13].try_into().unwrap());
-    Some((sub, ns, &frame[13..]))
-}
-
 /// `fly MISSION --in-process --view=127.0.0.1:0 --json --out DIR` running, with the SDK's
 /// own log on (it says when a client's outbox is full), and its stderr.
 struct FlyView {
@@ -761,11 +548,7 @@ impl FlyView {
         let url = loop {
             let log = f.log();
             if let Some(l) = log.lines().find(|l| l.contains("Foxglove view on ")) {
-                break l
-                    .split_whitespace()
-                    .find(|w| w.starts_with("ws://"))
-                    .unwrap_or_else(|| panic!("no ws:// address in {l:?}"))
-                    .to_string();
+                break ws_url(l);
             }
             assert!(f.child.try_wait().unwrap().is_none(), "fly exited:\n{log}");
             assert!(t0.elapsed() < Duration::from_secs(30), "no view:\n{log}");
@@ -877,6 +660,34 @@ fn fly_view_streams_poses_at_100_hz_of_simulated_time_that_are_the_logged_flight
     }
 }
 
+/// Fill the server's queue for `hostile` (subscribed to `topics`, never reading) while the
+/// flight `p` runs. Its 4 KiB receive buffer is the client's side; the server's send buffer on
+/// loopback starts at megabytes (the kernel sizes it from the 64 KiB loopback segment), which a
+/// short or light flight's stream need not fill. So it re-subscribes, each time making the
+/// server replay the latched scene to it, until the server says its outbox is full (it then
+/// drops the oldest messages for it: the SDK's log, `outbox for client ADDR full`).
+fn fill_outbox(hostile: &mut FoxgloveClient, topics: &[&str], p: &mut FlyView) {
+    let full = format!("outbox for client {} full", hostile.local_addr());
+    let t0 = std::time::Instant::now();
+    let mut resubscribed = 0;
+    while !p.log().contains(&full) {
+        assert!(
+            p.child.try_wait().unwrap().is_none() && t0.elapsed() < Duration::from_secs(60),
+            "no {full:?} after {resubscribed} re-subscriptions:\n{}",
+            p.log()
+        );
+        hostile
+            .resubscribe(topics)
+            .unwrap_or_else(|e| panic!("the server is gone ({e}):\n{}", p.log()));
+        resubscribed += 1;
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    eprintln!(
+        "{full} after {resubscribed} re-subscriptions, {:.2} s",
+        t0.elapsed().as_secs_f64()
+    );
+}
+
 #[test]
 fn a_client_that_never_reads_does_not_stall_the_flight() {
     // The maze with no map (18 s, its learned map redrawn at 5 Hz: a heavy stream), first
@@ -887,14 +698,19 @@ fn a_client_that_never_reads_does_not_stall_the_flight() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("maze");
     let (mut p, url) = FlyView::start("missions/maze.json", &["--unknown-map"], &out);
-    // Hostile: subscribes to every topic, then never reads again (its socket buffers fill, the
-    // server's queue for it fills).
-    let all: Vec<&str> = TOPICS.iter().map(|t| t.0).collect();
+    // Hostile: subscribes to every topic, then never reads again, and makes sure the server's
+    // queue for it fills (not only the kernel's buffers) whatever the flight streams.
+    let all: Vec<&str> = TOPICS
+        .iter()
+        .chain(&DISCOVERY_TOPICS)
+        .map(|t| t.0)
+        .collect();
     let mut hostile = FoxgloveClient::connect_with(&url, &all, Duration::from_secs(10), Some(4096));
     hostile.subscribe(&all);
     // A well-behaved client beside it still gets the poses.
     let mut good = FoxgloveClient::connect(&url, &all[2..3], Duration::from_secs(10));
     good.subscribe(&["/vehicle/pose"]);
+    fill_outbox(&mut hostile, &all, &mut p);
     let mut poses = Vec::new();
     let t0 = std::time::Instant::now();
     loop {
@@ -915,12 +731,6 @@ fn a_client_that_never_reads_does_not_stall_the_flight() {
     assert_eq!(p.exit_code(Duration::from_secs(30)), 0, "{}", p.log());
     let log = p.log();
     assert!(!log.contains("ticks dropped"), "{log}");
-    // The hostile client was attached and stalled its stream: the server said its outbox was
-    // full (and dropped its oldest messages) while the flight went on.
-    assert!(
-        log.contains("outbox for client"),
-        "the hostile client's outbox never filled:\n{log}"
-    );
     let viewed: Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     // The flight is the lockstep one, tick for tick: nothing stalled the loop or its time.
@@ -1078,16 +888,16 @@ fn a_swarm_view_streams_every_vehicle_and_a_client_that_never_reads_stalls_nothi
     let out = dir.path().join("pair");
     let (mut p, url) = FlyView::start(PAIR, &[], &out);
     let poses = ["/vehicle/1/pose", "/vehicle/2/pose"];
-    // Hostile: every topic of both vehicles, then never reads again. (This short flight's
-    // stream fits in the kernel's socket buffers, so the SDK's outbox for it need not fill:
-    // the single vehicle's test above shows that case on the same queues.)
-    let all: Vec<String> = (1..=2)
-        .flat_map(|id| swarm_topics(id).into_iter().map(|t| t.0))
+    // Hostile: the map and every topic of both vehicles, then never reads again; its outbox
+    // is made to fill (this short flight's own stream fits in the kernel's buffers).
+    let all: Vec<String> = std::iter::once("/map".to_string())
+        .chain((1..=2).flat_map(|id| swarm_topics(id).into_iter().map(|t| t.0)))
         .collect();
     let all: Vec<&str> = all.iter().map(|s| s.as_str()).collect();
     let mut hostile = FoxgloveClient::connect_with(&url, &all, Duration::from_secs(10), Some(4096));
     hostile.subscribe(&all);
     let mut c = swarm_pose_client(&url, "quadpilot fly", &poses);
+    fill_outbox(&mut hostile, &all, &mut p);
     let mut got: [Vec<(u64, [f64; 3], String)>; 2] = [Vec::new(), Vec::new()];
     let t0 = std::time::Instant::now();
     loop {

@@ -11,12 +11,15 @@
 //! - real-client scripts (`tests/py/`) against those processes: [`run_script`], on the python
 //!   and free-port harness of `tests/interop/` (re-exported);
 //! - signing keys on disk: [`write_key`], [`hex`];
-//! - a reference against a flight profile's limits at every millisecond: [`assert_within`].
+//! - a reference against a flight profile's limits at every millisecond: [`assert_within`];
+//! - a Foxglove WebSocket client, and the `ws://` address a view's start line announces:
+//!   [`foxglove`] ([`foxglove::ws_url`]).
 //!
 //! Each test binary uses its own subset: `mod common;` at its top.
 
 #![allow(dead_code)]
 
+pub mod foxglove;
 #[path = "../interop/mod.rs"]
 mod interop;
 
