@@ -32,8 +32,15 @@ use std::time::Duration;
 
 /// Where `--view` serves when no address is given.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
-/// Ticks the flight loop may queue for the view thread before it drops them.
+/// Ticks the flight loop may queue for the view thread before it drops them (per vehicle; the
+/// thread drains them every [`LIVE_PERIOD`], or [`IDLE_PERIOD`] with no client, well within).
 pub const FEED_QUEUE: usize = 256;
+/// How often the view thread sends what the loop queued while a client watches (40 Hz: above
+/// the 30 Hz a smooth view needs; every tick's pose and telemetry are sent, the setpoint, a
+/// scene of which only the latest drawing shows, once a batch).
+pub const LIVE_PERIOD: Duration = Duration::from_millis(25);
+/// How often it drains the queue while nobody watches (the track is kept for a client to come).
+pub const IDLE_PERIOD: Duration = Duration::from_millis(200);
 /// Messages the SDK queues per client before it drops the oldest (4 s of a 100 Hz flight's
 /// pose, setpoint and telemetry).
 pub const CLIENT_BACKLOG: usize = 1200;
@@ -66,27 +73,53 @@ pub struct LiveView {
     latch: Arc<Latch>,
     server: WebSocketServerHandle,
     host: String,
+    /// Ends the server's runtime thread.
+    runtime_stop: tokio::sync::oneshot::Sender<()>,
 }
 
 impl LiveView {
     /// Serve at `addr` (`HOST:PORT`) as `name`.
+    ///
+    /// The server runs on a single-threaded tokio runtime of its own (thread `qp-view-ws`),
+    /// not the SDK's default multi-threaded one: a client's messages are written by one task,
+    /// and a second worker only added wakeups (one thread waking another for each message
+    /// queued; measured with `cargo bench --bench view_cpu`).
     pub fn start(addr: &str, name: &str) -> anyhow::Result<LiveView> {
         let (host, port) = parse_addr(addr)?;
         let ctx = Context::new();
         let latch = Arc::new(Latch::default());
-        let server = WebSocketServer::new()
-            .name(name)
-            .bind(host.clone(), port)
-            .context(&ctx)
-            .message_backlog_size(CLIENT_BACKLOG)
-            .listener(Arc::new(Replay(latch.clone())))
-            .start_blocking()
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .context("--view: a runtime for the server")?;
+        let handle = rt.handle().clone();
+        let (runtime_stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        std::thread::Builder::new()
+            .name("qp-view-ws".into())
+            .spawn(move || {
+                rt.block_on(async {
+                    let _ = stopped.await;
+                })
+            })
+            .context("--view: a thread for the server")?;
+        // `start` serves on the runtime it runs in: this one.
+        let server = handle
+            .block_on(
+                WebSocketServer::new()
+                    .name(name)
+                    .bind(host.clone(), port)
+                    .context(&ctx)
+                    .message_backlog_size(CLIENT_BACKLOG)
+                    .listener(Arc::new(Replay(latch.clone())))
+                    .start(),
+            )
             .with_context(|| format!("--view: cannot serve on {addr}"))?;
         Ok(LiveView {
             ctx,
             latch,
             server,
             host,
+            runtime_stop,
         })
     }
 
@@ -149,7 +182,11 @@ impl LiveView {
             tracing::warn!(
                 "live view: a client did not disconnect within {STOP_WAIT:?} (not reading?); left behind"
             );
+            // The runtime is left running under the waiter (it ends with the process).
+            std::mem::forget(self.runtime_stop);
+            return;
         }
+        let _ = self.runtime_stop.send(());
     }
 }
 
@@ -266,20 +303,50 @@ impl FlightFeed {
             .name("qp-view".into())
             .spawn(move || {
                 let mut last: Vec<Option<Tick>> = vec![None; n];
-                loop {
-                    match rx.recv() {
-                        Ok((i, Feed::Tick(tick))) if i < n => {
-                            if i == 0 {
-                                if let Some(tv) = &mut truth {
-                                    tv.log_at(tick.t, nanos(tick.state.time.secs()));
-                                }
+                let mut batch: Vec<(usize, Feed)> = Vec::with_capacity(FEED_QUEUE * n.max(1));
+                // Each vehicle's last tick in the batch (its setpoint is the one drawn).
+                let mut latest: Vec<usize> = vec![0; n];
+                'run: loop {
+                    // At the view's own pace, never the loop's: a receiver blocked in `recv`
+                    // would be woken by every tick's send (a wakeup of this thread, and one of
+                    // the server's for each message, every 10 ms).
+                    let watched = views.iter().any(|v| v.watched());
+                    std::thread::park_timeout(if watched { LIVE_PERIOD } else { IDLE_PERIOD });
+                    batch.clear();
+                    let mut ended = false;
+                    loop {
+                        match rx.try_recv() {
+                            Ok((_, Feed::End)) | Err(mpsc::TryRecvError::Disconnected) => {
+                                ended = true;
+                                break;
                             }
-                            views[i].log_sample(&Sample::of_tick(&tick));
-                            last[i] = Some(tick);
+                            Ok((i, f)) if i < n => batch.push((i, f)),
+                            Ok(_) => {}
+                            Err(mpsc::TryRecvError::Empty) => break,
                         }
-                        Ok((i, Feed::Scene(c))) if i < n => views[i].log_scene(&c),
-                        Ok((_, Feed::End)) | Err(_) => break,
-                        Ok(_) => {}
+                    }
+                    for (k, (i, f)) in batch.iter().enumerate() {
+                        if matches!(f, Feed::Tick(_)) {
+                            latest[*i] = k;
+                        }
+                    }
+                    for (k, (i, f)) in batch.drain(..).enumerate() {
+                        match f {
+                            Feed::Tick(tick) => {
+                                if i == 0 {
+                                    if let Some(tv) = &mut truth {
+                                        tv.log_at(tick.t, nanos(tick.state.time.secs()));
+                                    }
+                                }
+                                views[i].log_sample_drawn(&Sample::of_tick(&tick), latest[i] == k);
+                                last[i] = Some(tick);
+                            }
+                            Feed::Scene(c) => views[i].log_scene(&c),
+                            Feed::End => {}
+                        }
+                    }
+                    if ended {
+                        break 'run;
                     }
                 }
                 for (v, t) in views.iter().zip(last) {
@@ -335,6 +402,7 @@ impl FlightFeed {
     pub fn finish(mut self) -> u64 {
         let _ = self.tx.send((0, Feed::End));
         if let Some(t) = self.thread.take() {
+            t.thread().unpark();
             let _ = t.join();
         }
         self.dropped()

@@ -1127,6 +1127,17 @@ impl VehicleView {
     /// samples the track. With nobody listening (no sink on a channel), that channel's message
     /// is not even built; the track's points are kept regardless, for a client that comes later.
     pub fn log_sample(&mut self, s: &Sample) {
+        self.log_sample_drawn(s, true);
+    }
+
+    /// Whether a client listens to any of the per-tick channels (pose, setpoint, telemetry).
+    pub fn watched(&self) -> bool {
+        self.pose.has_sinks() || self.setpoint.has_sinks() || self.state.has_sinks()
+    }
+
+    /// [`VehicleView::log_sample`], the setpoint drawn only if `setpoint` (the live view draws
+    /// the last of each batch it sends: a scene shows only its latest drawing).
+    pub fn log_sample_drawn(&mut self, s: &Sample, setpoint: bool) {
         let ns = nanos(s.time);
         self.samples += 1;
         if self.samples.is_multiple_of(self.stride) {
@@ -1148,7 +1159,7 @@ impl VehicleView {
                 ns,
             );
         }
-        if self.setpoint.has_sinks() {
+        if setpoint && self.setpoint.has_sinks() {
             let mut e = entity(WORLD_FRAME, "setpoint", ns);
             if let Some(r) = &s.reference {
                 use crate::report::plot;
