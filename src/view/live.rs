@@ -4,7 +4,8 @@
 //!
 //! Never in the way: the flight loop hands each tick to [`FlightFeed`] with a `try_send` into a
 //! bounded queue ([`FEED_QUEUE`] ticks; full: the tick is dropped and counted), and a thread of
-//! its own builds and logs the messages. `serve` is read from the commander's telemetry
+//! its own drains it at its own pace ([`LIVE_PERIOD`] while watched, [`IDLE_PERIOD`] not: the
+//! loop never wakes it) and builds and logs the messages. `serve` is read from the commander's telemetry
 //! snapshot by a thread of its own, as the GCS streams read it. The SDK queues each client's
 //! messages in a bounded queue of its own and drops the oldest when a client is slow (a
 //! client that never reads stays connected, dropping; at the end it is waited for at most

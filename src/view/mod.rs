@@ -19,7 +19,7 @@
 //! | `{p}/pose` | `foxglove.FrameTransform` | `world` → the vehicle's frame (ENU position, FLU attitude), every tick |
 //! | `{p}/model` | `foxglove.SceneUpdate` | a small vehicle in its own frame: body, rotors, a heading arrow, the robot radius; once |
 //! | `{p}/track` | `foxglove.SceneUpdate` | the flown track so far (a line), 5 Hz |
-//! | `{p}/setpoint` | `foxglove.SceneUpdate` | the current reference position and velocity, every tick |
+//! | `{p}/setpoint` | `foxglove.SceneUpdate` | the current reference position and velocity, every tick (live: the latest of each batch, [`live::LIVE_PERIOD`]) |
 //! | `{p}/state` | JSON (`quadpilot.VehicleTelemetry`) | time series for plots: position vs reference, tracking error, thrust vs limit, rotor speeds, battery, mode |
 //!
 //! Under `serve`, `{p}/plan` is the stage the navigator flies now (its A* path, pruned waypoints
