@@ -16,6 +16,7 @@
 //! `cargo bench --bench view_cpu [-- [--reps N] [MISSION.json] [FLY OPTIONS…]]` (default: 5
 //! repetitions of `missions/maze.json`; e.g. `-- --in-process` flies the SITL in the loop's
 //! thread, `-- --unknown-map` the maze with no map, whose learned map streams at 5 Hz).
+//! `QUADPILOT_BIN=PATH` flies another build's binary (a before/after comparison).
 
 #[path = "../tests/common/foxglove.rs"]
 #[allow(dead_code)]
@@ -65,8 +66,12 @@ fn tv(t: libc::timeval) -> f64 {
 }
 
 /// Fly once in `mode`; `topics` are the channels the client waits for and subscribes to.
+// The child is reaped by `wait4` (for its rusage), which clippy does not see.
+#[allow(clippy::zombie_processes)]
 fn fly(mission: &str, extra: &[String], mode: Mode, topics: &[String]) -> Run {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_quadpilot"));
+    let bin =
+        std::env::var("QUADPILOT_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_quadpilot").into());
+    let mut c = Command::new(bin);
     c.current_dir(env!("CARGO_MANIFEST_DIR"))
         .args(["fly", mission, "--json"])
         .args(extra)
