@@ -1575,48 +1575,37 @@ mod tests {
         }
         let bc = BoundaryConditions::rest();
         let (mut over, mut coarse_mixed) = (0, 0);
-        for profile in [
-            qp_sitl::params::FlightProfile::LAB,
-            qp_sitl::params::FlightProfile::RACE,
-        ] {
-            let limits = crate::flight::prepare::profile_limits(
-                &profile,
-                CRAZYFLIE_THRUST_TO_MASS,
-                None,
-                None,
+        for (limits, objective) in profiles_and_objectives() {
+            let t0 = trapezoid_durations(
+                &w,
+                limits.max_speed,
+                limits.max_accel.min(limits.level_accel()),
             );
-            for objective in [Objective::Jerk, Objective::Snap] {
-                let t0 = trapezoid_durations(
-                    &w,
-                    limits.max_speed,
-                    limits.max_accel.min(limits.level_accel()),
-                );
-                let base = optimize(&w, &t0, &bc, &limits, None, objective).unwrap().0;
-                for scale in [1.5, 1.0, 0.999, 0.99, 0.97, 0.9, 0.7] {
-                    let t: Vec<f64> = base.durations().iter().map(|x| x * scale).collect();
-                    let traj = Trajectory::solve(&w, &t, &bc, objective).unwrap();
-                    let exact = peak_ratio_dense(&traj, &limits, None);
-                    let fast = dense_excess(&traj, &limits, None);
-                    // The descent's coarse verdict, certified, against every coarse sample.
-                    let mut coarse = Vec::new();
-                    segment_ratios(&traj, &limits, &mut coarse);
-                    for (i, r) in coarse.iter().enumerate() {
-                        let brute = *r <= 1.0;
-                        let fast = window_ratio(&traj, &limits, None, i..i + 1) <= 1.0;
-                        assert_eq!(fast, brute, "scale {scale} {objective:?} segment {i}");
-                        if brute != (scale >= 1.0) {
-                            coarse_mixed += 1;
-                        }
+            let base = optimize(&w, &t0, &bc, &limits, None, objective).unwrap().0;
+            for scale in [1.5, 1.0, 0.999, 0.99, 0.97, 0.9, 0.7] {
+                let t: Vec<f64> = base.durations().iter().map(|x| x * scale).collect();
+                let traj = Trajectory::solve(&w, &t, &bc, objective).unwrap();
+                let exact = peak_ratio_dense(&traj, &limits, None);
+                let fast = dense_excess(&traj, &limits, None);
+                // The descent's coarse verdict, certified, against every coarse sample.
+                let mut coarse = Vec::new();
+                segment_ratios(&traj, &limits, &mut coarse);
+                for (i, r) in coarse.iter().enumerate() {
+                    let brute = *r <= 1.0;
+                    let fast = window_ratio(&traj, &limits, None, i..i + 1) <= 1.0;
+                    assert_eq!(fast, brute, "scale {scale} {objective:?} segment {i}");
+                    if brute != (scale >= 1.0) {
+                        coarse_mixed += 1;
                     }
-                    if exact > 1.0 {
-                        over += 1;
-                        assert_eq!(fast, exact, "scale {scale} {objective:?}");
-                    } else {
-                        assert!(
-                            fast <= 1.0,
-                            "scale {scale} {objective:?}: {fast} vs {exact}"
-                        );
-                    }
+                }
+                if exact > 1.0 {
+                    over += 1;
+                    assert_eq!(fast, exact, "scale {scale} {objective:?}");
+                } else {
+                    assert!(
+                        fast <= 1.0,
+                        "scale {scale} {objective:?}: {fast} vs {exact}"
+                    );
                 }
             }
         }
@@ -1635,6 +1624,27 @@ mod tests {
             w.push(l + Vector3::new(0.4 + 0.3 * (f * 1.3).sin(), 0.35 * (f * 0.9).cos(), 0.2));
         }
         let bc = BoundaryConditions::rest();
+        for (limits, objective) in profiles_and_objectives() {
+            for step in [0.05, 0.34, 1.0, 3.0] {
+                let t = vec![step; w.len() - 1];
+                let traj = Trajectory::solve(&w, &t, &bc, objective).unwrap();
+                let dense = peak_ratio_dense(&traj, &limits, None);
+                let seed = peak_ratio_seed(&traj, &limits);
+                assert!(seed <= dense && seed > 0.0);
+                for known in [0.0, seed, 0.5 * dense, dense, 2.0 * dense] {
+                    assert_eq!(
+                        peak_ratio_above(&traj, &limits, known),
+                        dense.max(known),
+                        "{objective:?} step {step} known {known}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// The CrazyFlie's lab and race limits, each under both objectives.
+    fn profiles_and_objectives() -> Vec<(KinematicLimits, Objective)> {
+        let mut out = Vec::new();
         for profile in [
             qp_sitl::params::FlightProfile::LAB,
             qp_sitl::params::FlightProfile::RACE,
@@ -1646,22 +1656,10 @@ mod tests {
                 None,
             );
             for objective in [Objective::Jerk, Objective::Snap] {
-                for step in [0.05, 0.34, 1.0, 3.0] {
-                    let t = vec![step; w.len() - 1];
-                    let traj = Trajectory::solve(&w, &t, &bc, objective).unwrap();
-                    let dense = peak_ratio_dense(&traj, &limits, None);
-                    let seed = peak_ratio_seed(&traj, &limits);
-                    assert!(seed <= dense && seed > 0.0);
-                    for known in [0.0, seed, 0.5 * dense, dense, 2.0 * dense] {
-                        assert_eq!(
-                            peak_ratio_above(&traj, &limits, known),
-                            dense.max(known),
-                            "{objective:?} step {step} known {known}"
-                        );
-                    }
-                }
+                out.push((limits.clone(), objective));
             }
         }
+        out
     }
 
     #[test]
