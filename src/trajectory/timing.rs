@@ -1656,7 +1656,7 @@ mod tests {
                 None,
             );
             for objective in [Objective::Jerk, Objective::Snap] {
-                out.push((limits.clone(), objective));
+                out.push((limits, objective));
             }
         }
         out
