@@ -76,17 +76,12 @@ fn read_mcap(path: &Path) -> (BTreeMap<String, Read>, mcap::Summary) {
 /// What the Python `mcap` reader (`tests/py/mcap_read.py`) makes of the file at `path`.
 fn mcap_read_py(path: &std::path::Path) -> Value {
     let py = python_with("mcap", "mcap");
-    let out = std::process::Command::new(&py)
-        .arg(common::root().join("tests/py/mcap_read.py"))
-        .arg(path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    let mut c = std::process::Command::new(&py);
+    c.arg(common::root().join("tests/py/mcap_read.py"))
+        .arg(path);
+    let ran = common::run_command(c, "mcap_read.py");
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    serde_json::from_str(&ran.stdout).unwrap()
 }
 
 #[test]
