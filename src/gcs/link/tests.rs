@@ -651,7 +651,12 @@ async fn a_jump_ahead_is_written_at_once_not_at_the_next_period() {
     }
     let c = link.counters();
     if within_period() {
-        assert_eq!(c.state_writes_early, 1, "{c:?}");
+        // The jump was written by the wake-up, not by the period. Until the wall clock alone
+        // has risen by the early-write margin, nothing else can have written early; after
+        // that (a thread stalled by a loaded machine), the small step may have been too.
+        let clock_risen = signing::now_timestamp() >= stored0 + signing::EARLY_WRITE_RISE;
+        let allowed = if clock_risen { 1..=2 } else { 1..=1 };
+        assert!(allowed.contains(&c.state_writes_early), "{c:?}");
     }
     assert_eq!(c.state_write_errors, 0);
     // A restart after a SIGKILL now never stamps behind what was sent after the jump.
