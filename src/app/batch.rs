@@ -469,33 +469,13 @@ pub fn run_shard(
     quiet: bool,
 ) -> Result<(Campaign, Vec<Record<BatchRow>>), CliError> {
     let (campaign, plan, cases) = plan(a)?;
-    let mine = campaign.indices(shard);
-    if shard != Shard::WHOLE {
-        tracing::info!(
-            "shard {shard}: {} of campaign {}'s {} runs",
-            mine.len(),
-            campaign.short_id(),
-            plan.len()
-        );
-    }
-    let rows = runs::fly_all(
+    let records = campaign.fly_shard(
+        shard,
         a.jobs,
-        &mine,
-        "runs",
         quiet,
-        |&i| run_one(&plan[i], plan[i].case.map(|c| &cases[c]), a),
+        |i| run_one(&plan[i], plan[i].case.map(|c| &cases[c]), a),
         |row| format!("{} seed {}: {}", row.mission, row.seed, row.status),
-    )
-    .map_err(CliError::Failed)?;
-    let records = mine
-        .into_iter()
-        .zip(rows)
-        .map(|(index, row)| Record {
-            index,
-            key: campaign.keys[index].clone(),
-            row,
-        })
-        .collect();
+    )?;
     Ok((campaign, records))
 }
 

@@ -541,33 +541,13 @@ pub fn run_shard(
     quiet: bool,
 ) -> Result<(Campaign, Vec<Record<CompareRow>>), CliError> {
     let (campaign, plan) = plan(a)?;
-    let mine = campaign.indices(shard);
-    if shard != Shard::WHOLE {
-        tracing::info!(
-            "shard {shard}: {} of campaign {}'s {} runs",
-            mine.len(),
-            campaign.short_id(),
-            plan.len()
-        );
-    }
-    let rows = runs::fly_all(
+    let records = campaign.fly_shard(
+        shard,
         a.jobs,
-        &mine,
-        "runs",
         quiet,
-        |&i| run_one(&plan[i], a),
+        |i| run_one(&plan[i], a),
         |r| format!("{} {} {}: {}", r.controller, r.family, r.case, r.status),
-    )
-    .map_err(CliError::Failed)?;
-    let records = mine
-        .into_iter()
-        .zip(rows)
-        .map(|(index, row)| Record {
-            index,
-            key: campaign.keys[index].clone(),
-            row,
-        })
-        .collect();
+    )?;
     Ok((campaign, records))
 }
 

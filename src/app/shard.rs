@@ -244,6 +244,38 @@ impl Campaign {
     pub fn short_id(&self) -> &str {
         &self.id[..12]
     }
+
+    /// Fly `shard`'s share of the campaign on `jobs` threads (`run` flies the run of an index,
+    /// `label` names a finished row on the progress bar): its records, in index order.
+    pub fn fly_shard<R: Send>(
+        &self,
+        shard: Shard,
+        jobs: Option<usize>,
+        quiet: bool,
+        run: impl Fn(usize) -> R + Sync,
+        label: impl Fn(&R) -> String + Sync,
+    ) -> Result<Vec<Record<R>>, CliError> {
+        let mine = self.indices(shard);
+        if shard != Shard::WHOLE {
+            tracing::info!(
+                "shard {shard}: {} of campaign {}'s {} runs",
+                mine.len(),
+                self.short_id(),
+                self.keys.len()
+            );
+        }
+        let rows = super::runs::fly_all(jobs, &mine, "runs", quiet, |&i| run(i), label)
+            .map_err(CliError::Failed)?;
+        Ok(mine
+            .into_iter()
+            .zip(rows)
+            .map(|(index, row)| Record {
+                index,
+                key: self.keys[index].clone(),
+                row,
+            })
+            .collect())
+    }
 }
 
 /// A shard directory's `shard.json`.
