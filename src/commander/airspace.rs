@@ -469,6 +469,45 @@ mod tests {
         closest
     }
 
+    /// [`two`], a few ticks on the ground, then both armed.
+    fn two_armed() -> (Vec<Seat>, f64) {
+        let (mut seats, sep) = two();
+        step(&mut seats, 5);
+        for s in seats.iter_mut() {
+            ask(s, Request::Arm { force: false }).unwrap();
+        }
+        (seats, sep)
+    }
+
+    /// Step a second at a time until `done`, at most `seconds`; the closest the two came
+    /// meanwhile (truth).
+    fn fly_until(seats: &mut [Seat], seconds: usize, done: impl Fn(&[Seat]) -> bool) -> f64 {
+        let mut closest = f64::INFINITY;
+        for _ in 0..seconds {
+            closest = closest.min(step(seats, 100));
+            if done(seats) {
+                break;
+            }
+        }
+        closest
+    }
+
+    /// [`fly_until`] every vehicle has disarmed.
+    fn fly_out(seats: &mut [Seat], seconds: usize) -> f64 {
+        fly_until(seats, seconds, |seats| {
+            seats.iter().all(|s| !s.c.is_armed())
+        })
+    }
+
+    /// Every vehicle reached each of its items in order, landed and disarmed.
+    fn assert_all_flown(seats: &[Seat]) {
+        for s in seats {
+            let n = s.c.mission.len() as u16;
+            assert_eq!(reached(&s.events), (0..n).collect::<Vec<_>>());
+            assert!(!s.c.is_armed(), "landed and disarmed");
+        }
+    }
+
     fn ask(s: &mut Seat, r: Request) -> Result<(), Rejection> {
         let r = request(&mut s.c, &mut s.v, WallTime::ZERO, r);
         s.events.extend(s.c.take_events());
@@ -477,11 +516,7 @@ mod tests {
 
     #[test]
     fn a_crossing_mission_is_delayed_behind_the_committed_one_and_both_keep_apart() {
-        let (mut seats, sep) = two();
-        step(&mut seats, 5);
-        for s in seats.iter_mut() {
-            ask(s, Request::Arm { force: false }).unwrap();
-        }
+        let (mut seats, sep) = two_armed();
         ask(&mut seats[0], Request::MissionStart { first: None }).unwrap();
         let first = texts(&seats[0].events);
         assert!(
@@ -496,17 +531,8 @@ mod tests {
             second.iter().any(|t| t.starts_with("start delayed")),
             "{second:?}"
         );
-        for _ in 0..60 {
-            closest = closest.min(step(&mut seats, 100));
-            if seats.iter().all(|s| !s.c.is_armed()) {
-                break;
-            }
-        }
-        for s in &seats {
-            let n = s.c.mission.len() as u16;
-            assert_eq!(reached(&s.events), (0..n).collect::<Vec<_>>());
-            assert!(!s.c.is_armed(), "landed and disarmed");
-        }
+        closest = closest.min(fly_out(&mut seats, 60));
+        assert_all_flown(&seats);
         eprintln!("closest {closest:.3} m (required {sep} m); vehicle 2: {second:?}");
         assert!(closest >= sep, "closest {closest:.3} m < {sep} m");
     }
@@ -514,11 +540,7 @@ mod tests {
     #[test]
     fn a_vehicle_running_late_into_a_committed_one_holds_and_both_keep_apart() {
         use super::super::navigator::{Job, StageKind};
-        let (mut seats, sep) = two();
-        step(&mut seats, 5);
-        for s in seats.iter_mut() {
-            ask(s, Request::Arm { force: false }).unwrap();
-        }
+        let (mut seats, sep) = two_armed();
         ask(&mut seats[0], Request::MissionStart { first: None }).unwrap();
         let mut closest = step(&mut seats, 20);
         ask(&mut seats[1], Request::MissionStart { first: None }).unwrap();
@@ -537,12 +559,7 @@ mod tests {
         };
         assert_eq!(st[0].kind, StageKind::Climb);
         st[0].hold_s += delayed;
-        for _ in 0..80 {
-            closest = closest.min(step(&mut seats, 100));
-            if seats.iter().all(|s| !s.c.is_armed()) {
-                break;
-            }
-        }
+        closest = closest.min(fly_out(&mut seats, 80));
         let first = texts(&seats[0].events);
         eprintln!(
             "closest {closest:.3} m (required {sep} m); vehicle 1: {first:?}; vehicle 2: {:?}",
@@ -554,11 +571,7 @@ mod tests {
                 .any(|t| t.starts_with("holding: would meet sysid 2 (")),
             "vehicle 1, late, holds: {first:?}"
         );
-        for s in &seats {
-            let n = s.c.mission.len() as u16;
-            assert_eq!(reached(&s.events), (0..n).collect::<Vec<_>>());
-            assert!(!s.c.is_armed(), "landed and disarmed");
-        }
+        assert_all_flown(&seats);
         assert!(closest >= sep, "closest {closest:.3} m < {sep} m");
     }
 
@@ -570,11 +583,7 @@ mod tests {
     #[test]
     fn a_late_vehicle_whose_way_is_parked_on_for_good_is_refused_and_keeps_holding() {
         use super::super::navigator::{Job, StageKind};
-        let (mut seats, sep) = two();
-        step(&mut seats, 5);
-        for s in seats.iter_mut() {
-            ask(s, Request::Arm { force: false }).unwrap();
-        }
+        let (mut seats, sep) = two_armed();
         ask(&mut seats[0], Request::MissionStart { first: None }).unwrap();
         let Job::Stages(st) = &mut seats[0].c.job else {
             panic!("vehicle 1 flies its mission")
@@ -603,12 +612,7 @@ mod tests {
                 .any(|t| t.starts_with("plan refused: meets sysid 2 ("))
         };
         // Vehicle 1's climb ends at about 62 s.
-        for _ in 0..60 {
-            closest = closest.min(step(&mut seats, 100));
-            if refused(&seats[0]) {
-                break;
-            }
-        }
+        closest = closest.min(fly_until(&mut seats, 60, |seats| refused(&seats[0])));
         let first = texts(&seats[0].events);
         assert!(
             first
