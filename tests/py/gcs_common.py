@@ -217,3 +217,48 @@ def param_value_float(msg):
 
 def int_as_float(v):
     return struct.unpack("<f", struct.pack("<i", int(v)))[0]
+
+
+def fly_until(m, cond, timeout, what):
+    """LOCAL_POSITION_NED samples until cond(sample); returns (sample, all samples)."""
+    samples = []
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        p = recv(m, ["LOCAL_POSITION_NED"], timeout)
+        samples.append(p)
+        if cond(p):
+            return p, samples
+    last = [(round(q.x, 3), round(q.y, 3), round(q.z, 3)) for q in samples[-1:]]
+    raise Fail(f"{what}: not within {timeout} s; last NED position {last}")
+
+
+def reposition(m, origin, home, target_enu, timeout=5.0):
+    """DO_REPOSITION (COMMAND_INT, lat/lon through PX4's projection of the GPS origin, altitude
+    above home) to the local ENU target, its final ACK checked accepted; the target in NED."""
+    lat, lon = enu_to_global(origin, target_enu[0], target_enu[1])
+    m.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                           mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, float("nan"),
+                           int(round(lat * 1e7)), int(round(lon * 1e7)),
+                           target_enu[2] - home[2])
+    ack = recv(m, ["COMMAND_ACK"], timeout,
+               cond=lambda a: a.command == mavlink.MAV_CMD_DO_REPOSITION
+               and a.result != mavlink.MAV_RESULT_IN_PROGRESS)
+    check(ack.result == mavlink.MAV_RESULT_ACCEPTED, f"DO_REPOSITION: result {ack.result}")
+    return (target_enu[1], target_enu[0], -target_enu[2])
+
+
+def rtl_until_disarmed(m, timeout=90):
+    """NAV_RETURN_TO_LAUNCH, AUTO.RTL seen, then LOCAL_POSITION_NED samples until a HEARTBEAT
+    says disarmed (within `timeout` s); the samples."""
+    command(m, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+    recv(m, ["HEARTBEAT"], 3, cond=lambda h: mode_of(h) == (4, 5))
+    samples = []
+    deadline = time.time() + timeout
+    while True:
+        check(time.time() < deadline, f"not disarmed {timeout} s after RTL")
+        msg = recv(m, ["LOCAL_POSITION_NED", "HEARTBEAT"], 10)
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            samples.append(msg)
+        elif not armed(msg):
+            return samples
+

@@ -10,8 +10,8 @@ import sys
 import time
 
 import gcs_common
-from gcs_common import (armed, check, command, connect, done, enu_to_global, gps_origin,
-                        mavlink, mode_of, recv, set_param)
+from gcs_common import (armed, check, command, connect, done, fly_until, gps_origin, mavlink,
+                        mode_of, recv, reposition, rtl_until_disarmed, set_param)
 
 LOITER, RTL = (4, 3), (4, 5)
 TARGET_ENU = (3.5, 1.5, 1.0)   # below the start room's opening, 1 m above the floor
@@ -24,19 +24,6 @@ HOLD_TOL = 0.03   # m: the position loop holds a point to a few mm; 3 cm is a br
 def in_wall(p):
     e, n = p.y, p.x
     return WALL[0] <= e <= WALL[1] and WALL[2] <= n <= WALL[3]
-
-
-def fly_until(m, cond, timeout, what):
-    """LOCAL_POSITION_NED samples until cond(sample); returns (sample, all samples)."""
-    samples = []
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        p = recv(m, ["LOCAL_POSITION_NED"], timeout)
-        samples.append(p)
-        if cond(p):
-            return p, samples
-    last = [(round(q.x, 3), round(q.y, 3), round(q.z, 3)) for q in samples[-1:]]
-    raise gcs_common.Fail(f"{what}: not within {timeout} s; last NED position {last}")
 
 
 def main(url):
@@ -57,17 +44,9 @@ def main(url):
     recv(m, ["HEARTBEAT"], 30, cond=lambda h: mode_of(h) == LOITER and armed(h))
 
     # DO_REPOSITION: lat/lon of the target, altitude relative to home.
-    lat, lon = enu_to_global(origin, TARGET_ENU[0], TARGET_ENU[1])
     del gcs_common.TEXTS[:]
     t0 = time.time()
-    m.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                           mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, nan,
-                           int(round(lat * 1e7)), int(round(lon * 1e7)),
-                           TARGET_ENU[2] - home[2])
-    ack = recv(m, ["COMMAND_ACK"], 5, cond=lambda a: a.command == mavlink.MAV_CMD_DO_REPOSITION
-               and a.result != mavlink.MAV_RESULT_IN_PROGRESS)
-    check(ack.result == mavlink.MAV_RESULT_ACCEPTED, f"DO_REPOSITION: result {ack.result}")
-    target_ned = (TARGET_ENU[1], TARGET_ENU[0], -TARGET_ENU[2])
+    target_ned = reposition(m, origin, home, TARGET_ENU)
 
     def at_target(p):
         return (math.dist((p.x, p.y, p.z), target_ned) < HOLD_TOL
@@ -89,17 +68,7 @@ def main(url):
 
     # RTL: back around the wall, down at home, disarmed.
     t0 = time.time()
-    command(m, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
-    recv(m, ["HEARTBEAT"], 3, cond=lambda h: mode_of(h) == RTL)
-    samples = []
-    deadline = time.time() + 90
-    while True:
-        check(time.time() < deadline, "not disarmed 90 s after RTL")
-        msg = recv(m, ["LOCAL_POSITION_NED", "HEARTBEAT"], 10)
-        if msg.get_type() == "LOCAL_POSITION_NED":
-            samples.append(msg)
-        elif not armed(msg):
-            break
+    samples = rtl_until_disarmed(m)
     fig["rtl_wall_s"] = round(time.time() - t0, 2)
     inside = [(round(q.x, 2), round(q.y, 2)) for q in samples if in_wall(q)]
     check(not inside, f"RTL flew through the wall: {inside[:5]}")

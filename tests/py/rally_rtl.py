@@ -10,8 +10,8 @@ import sys
 import time
 
 import gcs_common
-from gcs_common import (armed, check, command, connect, done, enu_to_global, gps_origin,
-                        mavlink, mode_of, recv, set_param)
+from gcs_common import (armed, check, command, connect, done, fly_until, gps_origin, mavlink,
+                        mode_of, recv, reposition, rtl_until_disarmed, set_param)
 from mission_items import item, upload
 
 LOITER, RTL = (4, 3), (4, 5)
@@ -51,37 +51,15 @@ def main(url):
     command(m, mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, nan, nan, nan, nan])
     recv(m, ["HEARTBEAT"], 30, cond=lambda h: mode_of(h) == LOITER and armed(h))
 
-    lat, lon = enu_to_global(origin, TARGET_ENU[0], TARGET_ENU[1])
-    m.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                           mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, nan,
-                           int(round(lat * 1e7)), int(round(lon * 1e7)),
-                           TARGET_ENU[2] - home[2])
-    ack = recv(m, ["COMMAND_ACK"], 10, cond=lambda a: a.command == mavlink.MAV_CMD_DO_REPOSITION
-               and a.result != mavlink.MAV_RESULT_IN_PROGRESS)
-    check(ack.result == mavlink.MAV_RESULT_ACCEPTED, f"DO_REPOSITION: result {ack.result}")
-    target_ned = (TARGET_ENU[1], TARGET_ENU[0], -TARGET_ENU[2])
-    samples = []
-    deadline = time.time() + 60
-    while True:
-        check(time.time() < deadline, "not at the reposition target within 60 s")
-        p = recv(m, ["LOCAL_POSITION_NED"], 5)
-        samples.append(p)
-        if (math.dist((p.x, p.y, p.z), target_ned) < 0.03
-                and math.dist((p.vx, p.vy, p.vz), (0, 0, 0)) < 0.05):
-            break
+    target_ned = reposition(m, origin, home, TARGET_ENU, timeout=10)
+    _, samples = fly_until(
+        m, lambda p: (math.dist((p.x, p.y, p.z), target_ned) < 0.03
+                      and math.dist((p.vx, p.vy, p.vz), (0, 0, 0)) < 0.05),
+        60, "at the reposition target")
 
     del gcs_common.TEXTS[:]
     t0 = time.time()
-    command(m, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
-    recv(m, ["HEARTBEAT"], 3, cond=lambda h: mode_of(h) == RTL)
-    deadline = time.time() + 90
-    while True:
-        check(time.time() < deadline, "not disarmed 90 s after RTL")
-        msg = recv(m, ["LOCAL_POSITION_NED", "HEARTBEAT"], 10)
-        if msg.get_type() == "LOCAL_POSITION_NED":
-            samples.append(msg)
-        elif not armed(msg):
-            break
+    samples += rtl_until_disarmed(m)
     fig["rtl_wall_s"] = round(time.time() - t0, 2)
     inside = [(round(q.x, 2), round(q.y, 2)) for q in samples if in_pillar(q)]
     check(not inside, f"flew through a pillar: {inside[:5]}")
