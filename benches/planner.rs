@@ -17,18 +17,26 @@
 //! `jps_stop_bits_build` is that one-off build alone; the printed line gives the first search
 //! (build included) beside the later ones.
 //!
+//! Group `whole_plan` times what a flight's planning costs on a prebuilt grid (stop bits built)
+//! — the pipeline's `plan_route` + `fit_route` (the JPS from each end, four pruned candidates,
+//! a fit of each, the fastest kept; the default lab profile, minimum jerk) — against what it
+//! was before (A*, the forward prune, one fit) and the JPS with one fit, same run, on the
+//! course maze at 0.1 m and window at 0.05 m.
+//!
 //! Run with `cargo bench --bench planner` (`-- field` for the fields alone, `-- jps_vs_astar`
-//! for the comparison).
+//! for the comparison, `-- whole_plan` for the whole plan).
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, SamplingMode};
 use nalgebra::Vector3;
-use quadpilot::flight::prepare::{plan_route, Leg, PlanningGrid};
+use quadpilot::flight::prepare::{self, fit_route, plan_route, Leg, PlanningGrid};
+use quadpilot::flight::FlyConfig;
 use quadpilot::mission::{self, Mission};
 use quadpilot::occupancy::OccupancyGrid;
 use quadpilot::planner::{
     plan, plan_on_grid, plan_on_grid_using, plan_on_grid_with, prune, Plan, PlanError, PlanOptions,
     Search, SearchScratch,
 };
+use quadpilot::trajectory::{self, TrajectoryOptions};
 use quadpilot::world::{Aabb, World};
 use std::hint::black_box;
 use std::path::PathBuf;
@@ -513,10 +521,82 @@ fn jps_vs_astar(c: &mut Criterion) {
     group.finish();
 }
 
+/// Search + prune + choice + fit on a prebuilt grid (see the module doc), same run: before the
+/// choice, the pipeline now, and the pipeline with the JPS. Prints each one's trajectory
+/// duration once.
+fn whole_plan(c: &mut Criterion) {
+    let mut group = c.benchmark_group("whole_plan");
+    group.sample_size(10);
+    for (name, res) in [("test_maze.json", 0.1), ("test_window.json", 0.05)] {
+        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("missions/course")
+            .join(name);
+        let m = mission::load(&path).unwrap_or_else(|e| panic!("{e}"));
+        let cfg = FlyConfig::default();
+        let belief = cfg.belief();
+        let opts: TrajectoryOptions = prepare::trajectory_options_for(
+            prepare::default_allocation(&m, &cfg),
+            belief.max_thrust.0 / belief.mass,
+            m.robot_radius,
+            m.margin,
+        );
+        let pgrid = PlanningGrid::build(&m.world, PlanOptions::uniform(res, m.inflation()));
+        pgrid.grid.prepare_jps();
+        let (world, s, g, popts) = (&m.world, m.start, m.goal, pgrid.opts);
+        let legs = [Leg { to: g, speed: None }];
+        let label = format!("{} {res} m", name.trim_end_matches(".json"));
+        let mut scratch = SearchScratch::new();
+        let mut before = || {
+            let p = plan_on_grid_using(
+                &mut scratch,
+                &pgrid.grid,
+                world,
+                s,
+                g,
+                &popts,
+                Search::AStar,
+            )
+            .unwrap();
+            trajectory::fit(world, &p.waypoints, &opts).unwrap()
+        };
+        let now = || {
+            let mut route = plan_route(world, &pgrid, s, &legs).unwrap();
+            fit_route(world, &mut route, &opts).unwrap()
+        };
+        let mut jps_scratch = SearchScratch::new();
+        let mut jps = || {
+            let p = plan_on_grid_using(
+                &mut jps_scratch,
+                &pgrid.grid,
+                world,
+                s,
+                g,
+                &popts,
+                Search::Jps,
+            )
+            .unwrap();
+            trajectory::fit(world, &p.waypoints, &opts).unwrap()
+        };
+        println!(
+            "{label}: trajectory {:.3} s (A*, forward prune: before) / {:.3} s (JPS, forward \
+             prune) / {:.3} s (the pipeline: JPS both ways, four candidates, the fastest)",
+            before().trajectory.duration(),
+            jps().trajectory.duration(),
+            now().trajectory.duration()
+        );
+        group.bench_function(format!("{label}/astar+prune+fit"), |b| b.iter(&mut before));
+        group.bench_function(format!("{label}/jps+prune+fit"), |b| b.iter(&mut jps));
+        group.bench_function(format!("{label}/pipeline_jps_both_ways+choice+fits"), |b| {
+            b.iter(now)
+        });
+    }
+    group.finish();
+}
+
 criterion_group! {
     name = benches;
     // No plots: the plotters backend needs system fonts this machine may not have.
     config = Criterion::default().without_plots();
-    targets = maze, walled_off_goal, large, field, jps_vs_astar
+    targets = maze, walled_off_goal, large, field, jps_vs_astar, whole_plan
 }
 criterion_main!(benches);

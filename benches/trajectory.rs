@@ -220,6 +220,7 @@ fn allocation(c: &mut Criterion) {
                 dense_path: prep.dense_path.clone(),
                 waypoints: prep.waypoints.clone(),
                 zone_speed: vec![None; prep.waypoints.len() - 1],
+                alternatives: vec![Vec::new(); prep.legs.len()],
             };
             let allocation = cfg
                 .allocation
@@ -231,7 +232,10 @@ fn allocation(c: &mut Criterion) {
                 mission.margin,
             );
             g.bench_function(name, |b| {
-                b.iter(|| prepare::fit_route(black_box(&mission.world), &route, &opts).unwrap())
+                b.iter(|| {
+                    prepare::fit_route(black_box(&mission.world), &mut route.clone(), &opts)
+                        .unwrap()
+                })
             });
         }
         g.finish();

@@ -1,4 +1,5 @@
-//! Voxel A* path planning through a block map, with exact-geometry line-of-sight pruning.
+//! Voxel path planning through a block map (a jump point search by default, A* beside it as
+//! the reference), with exact-geometry line-of-sight pruning.
 //!
 //! Why it exists: the trajectory generator needs a short, sparse, provably collision-free
 //! polyline from start to goal. The pipeline is
@@ -8,7 +9,9 @@
 //! 2. A* over the free cells, 26-connected, edge cost = Euclidean distance between cell centres
 //!    (per-axis resolution), heuristic = the exact 26-connected ("octile-3D") distance, which is a
 //!    norm on cell offsets and therefore admissible *and* consistent for any per-axis resolution.
-//!    The result is an optimal path on the grid. Ties on `f` go to the larger `g`.
+//!    The result is an optimal path on the grid. Ties on `f` go to the larger `g`. The default
+//!    search ([`Search::Jps`]) is a jump point search over the same graph with the same optimal
+//!    cost, expanding only jump points.
 //! 3. Pruning: greedy line-of-sight shortcutting of the dense path, then a farthest-visible pass
 //!    over the surviving waypoints. A shortcut is accepted only if its **exact** clearance against
 //!    the [`World`] (blocks and bounds) is ≥ `inflation` along its whole length
@@ -63,16 +66,18 @@ impl Default for PlanOptions {
 /// the segment as both `dense_path` and `waypoints`, and its length as `grid_cost`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
-    /// Start, the centres of the A* cells in order, goal (consecutive duplicates removed).
+    /// Start, the centres of the path's grid cells in order, goal (consecutive duplicates
+    /// removed).
     pub dense_path: Vec<Vector3<f64>>,
     /// The pruned polyline; first is exactly the start, last exactly the goal.
     pub waypoints: Vec<Vector3<f64>>,
     /// Length of the `waypoints` polyline, metres.
     pub path_length: f64,
-    /// A* cost between the first and last grid cell (sum of centre-to-centre distances); the
-    /// quantity A* minimises.
+    /// Grid cost between the first and last grid cell (sum of centre-to-centre distances); the
+    /// quantity both searches minimise.
     pub grid_cost: f64,
-    /// Cells expanded (closed) by A*; 0 for a [`straight_plan`].
+    /// Cells expanded (closed) by A*, or jump points expanded by the JPS; 0 for a
+    /// [`straight_plan`].
     pub expanded: usize,
     /// Cells per axis of the grid used.
     pub grid_dims: [usize; 3],
@@ -155,7 +160,7 @@ pub enum PlanError {
     GoalIsolated { point: [f64; 3] },
     #[error(
         "no collision-free path from start to goal at this resolution and clearance \
-         (searched all {expanded} reachable cells)"
+         (searched every reachable cell; {expanded} cells or jump points expanded)"
     )]
     NoPath { expanded: usize },
 }
@@ -258,8 +263,8 @@ pub fn plan_on_grid_with(
     plan_on_grid_using(scratch, grid, world, start, goal, opts, Search::default())
 }
 
-/// [`plan_on_grid_with`] with the grid search chosen explicitly: the plain [`Search::AStar`]
-/// (what every other entry point uses) or the jump point search [`Search::Jps`]. Both return the optimal
+/// [`plan_on_grid_with`] with the grid search chosen explicitly: the jump point search
+/// [`Search::Jps`] (what every other entry point uses) or the plain [`Search::AStar`]. Both return the optimal
 /// `grid_cost`; endpoint handling and pruning are the same. `expanded` counts the cells A*
 /// closed, or the jump points the JPS expanded.
 pub fn plan_on_grid_using(
@@ -962,17 +967,17 @@ impl SearchScratch {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Search {
     /// Jump point search over the 26-connected grid (its optimality argument is on the private
-    /// `Jumps` tables in this file). 3–28× faster than A* on the course maps, same cost (its
-    /// stop bits are built once per grid, [`OccupancyGrid::prepare_jps`]); not the default:
-    /// re-measured after the allocation's blow-up fix (every mission, lab and race, jerk and
-    /// snap), its paths fly as A*'s on five maps but slower on window (lab +6.0 % jerk, +5.5 %
-    /// snap) and forest (race +3.0 % jerk, +6.6 % snap). The cause is the greedy prune, not the
-    /// search: which equal-cost grid path it shortcuts decides the corners the allocation flies,
-    /// and A*'s own path pruned from the goal end moves flights by as much (−13 … +12 %). A
-    /// prune whose waypoints do not hinge on that choice comes first; then switch.
-    Jps,
-    /// The plain A* (the default, and the reference the JPS is tested against).
+    /// `Jumps` tables in this file): the default. 3–28× faster than A* on the course maps, same
+    /// cost (its stop bits are built once per grid, [`OccupancyGrid::prepare_jps`]). Its paths
+    /// alone flew up to 6.6 % slower than A*'s (window, forest): not the search but the greedy
+    /// prune, whose corners depend on which equal-cost grid path it is given. The flight
+    /// pipeline therefore searches each leg both ways and flies whichever of the pruned
+    /// candidates fits the shortest trajectory (`flight::prepare::fit_route`); so chosen, no
+    /// mission flies more than 0.13 % slower than with A*'s path, most faster (README
+    /// "Planning").
     #[default]
+    Jps,
+    /// The plain A* (the reference the JPS is tested against).
     AStar,
 }
 
@@ -1689,6 +1694,22 @@ pub fn prune(world: &World, dense: &[Vector3<f64>], r: f64) -> Vec<Vector3<f64>>
         out.push(wp[j]);
         i = j;
     }
+    out
+}
+
+/// [`prune`] run from the goal end: the dense path reversed, pruned, and the result reversed
+/// back (so it still starts exactly at `dense[0]` and ends at its last point). Same guarantee as
+/// [`prune`]: every segment has exact clearance ≥ `r` if every segment of `dense` has.
+///
+/// Why it exists: the greedy prune's corners depend on which end of the grid path it starts
+/// from (and on which of several equal-cost grid paths the search returned), and the time
+/// allocation flies those corners differently: the two ends of the same A* path differ by up to
+/// 13 % in flight time (saw, race). The flight pipeline fits both and keeps the faster
+/// (`flight::prepare::fit_route`).
+pub fn prune_backward(world: &World, dense: &[Vector3<f64>], r: f64) -> Vec<Vector3<f64>> {
+    let reversed: Vec<Vector3<f64>> = dense.iter().rev().copied().collect();
+    let mut out = prune(world, &reversed, r);
+    out.reverse();
     out
 }
 

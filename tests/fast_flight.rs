@@ -6,8 +6,10 @@
 use qp_wire::units::GRAVITY;
 use quadpilot::app::orchestrate::sitl_config_for;
 use quadpilot::app::{CommonArgs, SimArgs};
+use quadpilot::flight::prepare::PlanningGrid;
 use quadpilot::flight::{self, Metrics};
-use quadpilot::trajectory::reference_peaks;
+use quadpilot::planner::{plan_on_grid_using, segment_is_clear, Search, SearchScratch};
+use quadpilot::trajectory::{self, reference_peaks};
 use quadpilot::vehicle::in_process::InProcessVehicle;
 use std::path::{Path, PathBuf};
 
@@ -105,7 +107,8 @@ fn every_limit_holds_on_every_course_map_at_every_millisecond() {
 
 /// The maze's targets (exact lockstep figures; README "Fast flight"): lab ≤ 10 s at ≤ 1 cm RMS
 /// (measured 8.08 s, 0.18 cm), race ≤ 5.0 s with no collision, clearance ≥ 0.25 m, max error
-/// ≤ 5 cm, peak thrust ≤ 85 %, tilt ≤ 45° (measured 4.55 s, 2.03 cm max, 0.37 m clearance).
+/// ≤ 5 cm, peak thrust ≤ 85 %, tilt ≤ 45° (measured 4.52 s, 2.07 cm max, 0.35 m clearance; 4.55 s,
+/// 2.03 cm, 0.37 m before the waypoints were chosen by the fitted duration).
 ///
 /// Fails if either profile misses a target, or if the flown peaks leave the limits.
 #[test]
@@ -119,7 +122,7 @@ fn the_maze_flies_lab_under_10_s_and_race_under_5_s() {
 
     let race = fly(&maze, "race");
     assert!(race.reached_goal && !race.collided, "{race:?}");
-    assert_eq!(race.flight_time_s, 4.55, "{race:?}");
+    assert_eq!(race.flight_time_s, 4.52, "{race:?}");
     assert!(race.min_clearance_m >= 0.25, "{race:?}");
     assert!(race.max_error_m <= 0.05, "{race:?}");
     assert!(race.peak_thrust_fraction <= 0.85, "{race:?}");
@@ -132,8 +135,9 @@ fn the_maze_flies_lab_under_10_s_and_race_under_5_s() {
 }
 
 /// Every mission in `missions/` flies clean under both profiles; race is at least 2 m/s
-/// average on every one. The tightest is grid_forest (4.9 m with a 1 m climb): its reference
-/// averages 2.05 m/s (2.40 s) and the flight 2.011 m/s (2.45 s). Until the collective thrust
+/// average on every one. The tightest is grid_forest (4.8 m with a 1 m climb): its reference
+/// averages 2.13 m/s (2.26 s) and the flight 2.08 m/s (2.31 s; 2.01 m/s over 4.9 m in 2.45 s
+/// before the waypoints were chosen by the fitted duration). Until the collective thrust
 /// was led by the motors' lag and the altitude loop stiffened (`Gains::tuned()`, K_p,z 30 → 45)
 /// it flew 2.74 s (1.80 m/s): the last leg's deceleration ends with the thrust falling fast,
 /// the motors' lag left the vehicle rising at 0.07 m/s and a ~10 rad/s swing followed that had
@@ -279,5 +283,76 @@ fn the_lab_vehicle_file_flies_every_mission_clean() {
         assert_eq!(v["reached_goal"], true, "{what}");
         assert_eq!(v["collided"], false, "{what}");
         assert!(num(&v, "rms_error_m") <= 0.01, "{what}");
+    }
+}
+
+/// The waypoints a flight flies are chosen by the fitted trajectory's duration, not by length
+/// (issue 12 item 8): on every mission, lab and race, the pipeline's trajectory (the JPS both
+/// ways, each grid path pruned from either end, the fastest fit kept) is no longer than the
+/// one through the JPS's forward prune (one of its candidates) and at most 0.2 % longer than
+/// the one through A*'s forward prune (the pipeline before the choice; measured worst +0.13 %
+/// flown, forest lab snap), every segment of its waypoints is exactly clear by the inflation,
+/// and on window, where the JPS's own path flew 6 % slower than A*'s, it is shorter than A*'s
+/// under both profiles (measured −1.1 % lab, −0.8 % race flown, minimum jerk).
+///
+/// Fails if the choice keeps a slower candidate, flies an unchecked polyline, or loses what
+/// the JPS's switch was measured on.
+#[test]
+fn the_pruned_waypoints_are_chosen_by_the_fitted_duration() {
+    let mut window = Vec::new();
+    for path in missions() {
+        for profile in ["lab", "race"] {
+            let (prep, _) = prepare(&path, profile);
+            let m = &prep.mission;
+            let what = format!("{} {profile}", m.name);
+            let world = m.known_world();
+            let grid = PlanningGrid::for_mission(m, None, m.inflation());
+            let r = grid.opts.inflation;
+            for w in prep.waypoints.windows(2) {
+                assert!(segment_is_clear(&world, &w[0], &w[1], r), "{what}: {w:?}");
+            }
+            // Each leg searched by `search` and pruned forward, joined, then fitted.
+            let forward = |search| {
+                let mut wps = vec![prep.waypoints[0]];
+                let mut from = wps[0];
+                for leg in &prep.legs {
+                    let to = *leg.waypoints.last().unwrap();
+                    let p = plan_on_grid_using(
+                        &mut SearchScratch::new(),
+                        &grid.grid,
+                        &world,
+                        from,
+                        to,
+                        &grid.opts,
+                        search,
+                    );
+                    // A straight leg is not searched; its waypoints are the segment.
+                    let leg_wps = p.map_or_else(|_| leg.waypoints.clone(), |p| p.waypoints);
+                    wps.extend(leg_wps.into_iter().skip(1));
+                    from = to;
+                }
+                trajectory::fit(&world, &wps, &prep.fit_options)
+                    .unwrap_or_else(|e| panic!("{what}: {e}"))
+                    .trajectory
+                    .duration()
+            };
+            let now = prep.trajectory.duration();
+            let (jps, astar) = (forward(Search::Jps), forward(Search::AStar));
+            assert!(
+                now <= jps,
+                "{what}: {now} s chosen, {jps} s the JPS's forward prune"
+            );
+            assert!(
+                now <= astar * 1.002,
+                "{what}: {now} s chosen, {astar} s A*'s"
+            );
+            if m.name == "window" {
+                window.push((profile, now / astar));
+            }
+        }
+    }
+    assert_eq!(window.len(), 2, "missions/window.json");
+    for (profile, ratio) in window {
+        assert!(ratio < 0.995, "window {profile}: {ratio} of A*'s duration");
     }
 }

@@ -80,7 +80,7 @@ fn a_small_maze_frontier_writes_its_table_and_plot() {
         }
     }
     assert_eq!(sweeps["jerk"][0].1, 8.08);
-    assert_eq!(sweeps["jerk"][2].1, 4.55);
+    assert_eq!(sweeps["jerk"][2].1, 4.52);
     let md = std::fs::read_to_string(out.join("frontier.md")).unwrap();
     assert!(md.contains("| snap | race | ok |"), "{md}");
 }

@@ -8,10 +8,12 @@
 //!    [`AUTO_MAX_CELLS`] cells) or at one the caller fixes (the GCS parameter `QP_PLAN_RES`),
 //!    with the planner's inflation;
 //! 2. [`plan_route`] — per [`Leg`], the straight segment when it passes the exact clearance
-//!    check, else A* on that grid ([`PlanningGrid::plan`]); the legs joined into one path, each
-//!    waypoint interval carrying its leg's speed limit;
+//!    check, else the grid search (the jump point search, [`PlanningGrid::plan`]) both ways,
+//!    each grid path pruned from either end (the leg's candidates); the legs joined into one
+//!    path, each waypoint interval carrying its leg's speed limit;
 //! 3. [`fit_route`] — one minimum-jerk trajectory through the whole route with clearance repair
-//!    ([`trajectory::fit()`]); where legs have their own speeds (a mission's DO_CHANGE_SPEED) they
+//!    ([`trajectory::fit()`]), through whichever of each leg's candidates fits the shortest
+//!    trajectory that passes the checks; where legs have their own speeds (a mission's DO_CHANGE_SPEED) they
 //!    are speed zones of the same trajectory ([`trajectory::fit_zoned`]), never a stop;
 //!    [`trajectory_options`] are the options both callers fit with.
 //!
@@ -135,8 +137,9 @@ impl PlanningGrid {
     }
 
     /// Plan `from → to` (`world` must be the map the grid was built from): the straight
-    /// segment when it passes the exact clearance check ([`planner::straight_plan`]: what A*
-    /// and pruning would return, without the search), else A* on this grid.
+    /// segment when it passes the exact clearance check ([`planner::straight_plan`]: what the
+    /// search and pruning would return, without the search), else the default
+    /// [`planner::Search`] (the jump point search) on this grid.
     pub fn plan(
         &self,
         world: &World,
@@ -163,12 +166,84 @@ pub struct Leg {
 pub struct Route {
     /// One plan per leg, in order.
     pub legs: Vec<Plan>,
-    /// The legs' dense A* paths joined (each junction once), from the route's start.
+    /// The legs' dense grid paths joined (each junction once), from the route's start.
     pub dense_path: Vec<Vector3<f64>>,
-    /// The legs' pruned waypoints joined (each junction once), from the route's start.
+    /// The legs' pruned waypoints joined (each junction once), from the route's start; after
+    /// [`fit_route`], the candidate it chose.
     pub waypoints: Vec<Vector3<f64>>,
     /// The speed limit of each waypoint interval (`waypoints.len() − 1` of them): its leg's.
     pub zone_speed: Vec<Option<f64>>,
+    /// Per leg, its other candidates ([`plan_route`]; none for a straight leg): what
+    /// [`fit_route`] fits besides the legs' own waypoints.
+    pub alternatives: Vec<Vec<Candidate>>,
+}
+
+/// Another way to fly a leg: an equal-cost grid path and waypoints pruned from it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Candidate {
+    /// Start, grid cell centres, goal (as [`Plan::dense_path`]).
+    pub dense_path: Vec<Vector3<f64>>,
+    /// Its pruned polyline, exactly clear by the inflation (as [`Plan::waypoints`]).
+    pub waypoints: Vec<Vector3<f64>>,
+}
+
+impl Route {
+    /// The route through each leg's own waypoints, or its alternative `pick[leg]`: the joined
+    /// waypoints and each interval's leg speed.
+    fn joined(&self, pick: &[Option<usize>]) -> (Vec<Vector3<f64>>, Vec<Option<f64>>) {
+        let mut waypoints = vec![self.waypoints[0]];
+        let mut zone_speed = Vec::with_capacity(self.zone_speed.len());
+        let mut interval = 0;
+        for (leg, plan) in self.legs.iter().enumerate() {
+            // Every leg has at least two waypoints, so at least one interval of its speed.
+            let speed = self.zone_speed[interval];
+            interval += plan.waypoints.len() - 1;
+            let wps = match pick[leg] {
+                Some(k) => &self.alternatives[leg][k].waypoints,
+                None => &plan.waypoints,
+            };
+            waypoints.extend(wps.iter().skip(1).copied());
+            zone_speed.resize(waypoints.len() - 1, speed);
+        }
+        (waypoints, zone_speed)
+    }
+}
+
+/// The other candidates of a searched leg `plan` from `from` to `to`: its grid path pruned from
+/// the goal end ([`planner::prune_backward`]), and the grid path of a second search from `to`
+/// back to `from` (equal cost, but often another of the equal-cost paths) pruned from either
+/// end — each once, and none equal to the plan's own waypoints. A second search that fails
+/// (it cannot, on the same grid, but it is not relied on) adds nothing.
+fn candidates(
+    world: &World,
+    grid: &PlanningGrid,
+    plan: &Plan,
+    from: Vector3<f64>,
+    to: Vector3<f64>,
+) -> Vec<Candidate> {
+    let r = grid.opts.inflation;
+    let mut out = vec![Candidate {
+        dense_path: plan.dense_path.clone(),
+        waypoints: planner::prune_backward(world, &plan.dense_path, r),
+    }];
+    if let Ok(back) = grid.plan(world, to, from) {
+        let dense: Vec<Vector3<f64>> = back.dense_path.iter().rev().copied().collect();
+        // `back.waypoints` is that path pruned from `to`: reversed, from the flight's goal end.
+        let from_goal: Vec<Vector3<f64>> = back.waypoints.iter().rev().copied().collect();
+        for waypoints in [planner::prune(world, &dense, r), from_goal] {
+            out.push(Candidate {
+                dense_path: dense.clone(),
+                waypoints,
+            });
+        }
+    }
+    let mut kept: Vec<Candidate> = Vec::with_capacity(out.len());
+    for c in out {
+        if c.waypoints != plan.waypoints && kept.iter().all(|k| k.waypoints != c.waypoints) {
+            kept.push(c);
+        }
+    }
+    kept
 }
 
 /// A leg with no path.
@@ -183,8 +258,10 @@ pub struct LegError {
     pub source: Box<PlanError>,
 }
 
-/// Plan every leg of a route starting at `from` on `grid`, each from the end of the one before.
-/// No legs: the route is its start alone.
+/// Plan every leg of a route starting at `from` on `grid`, each from the end of the one before,
+/// with each searched leg's other candidates ([`Route::alternatives`]: a second search from the
+/// leg's end back to its start, and both grid paths pruned from either end). No legs: the route
+/// is its start alone.
 pub fn plan_route(
     world: &World,
     grid: &PlanningGrid,
@@ -196,6 +273,7 @@ pub fn plan_route(
         dense_path: vec![from],
         waypoints: vec![from],
         zone_speed: Vec::new(),
+        alternatives: Vec::with_capacity(legs.len()),
     };
     let mut prev = from;
     for (i, leg) in legs.iter().enumerate() {
@@ -215,6 +293,12 @@ pub fn plan_route(
             .extend(plan.waypoints.iter().skip(1).copied());
         let intervals = route.zone_speed.len() + route.waypoints.len() - before;
         route.zone_speed.resize(intervals, leg.speed);
+        let alternatives = if plan.expanded > 0 {
+            candidates(world, grid, &plan, prev, leg.to)
+        } else {
+            Vec::new()
+        };
+        route.alternatives.push(alternatives);
         route.legs.push(plan);
         prev = leg.to;
     }
@@ -287,26 +371,84 @@ pub fn profile_limits(
     l
 }
 
-/// Fit ONE trajectory through the whole route, with clearance repair against `world`. Legs
-/// without a speed of their own fly at the allocation's limit: a route with no leg speeds is
-/// [`trajectory::fit()`]; one with leg speeds is [`trajectory::fit_zoned`] with them as speed
-/// zones (which needs [`TimeAllocation::Limits`]).
+/// Fit ONE trajectory through the whole route, with clearance repair against `world`, through
+/// the waypoints that fly fastest: the legs' own pruned waypoints, then, leg by leg, each of its
+/// [`Route::alternatives`] in their place — kept when its fit succeeds (the same clearance and
+/// limit checks) and is shorter in time than the best so far (ties keep the earlier). The route's
+/// `waypoints`, `zone_speed` and `dense_path`, and the chosen legs' `waypoints`, `dense_path` and
+/// `path_length`, become the chosen ones (what they replace becomes the alternative). Legs without a speed of their own fly at the allocation's limit: a route with no
+/// leg speeds is [`trajectory::fit()`]; one with leg speeds is [`trajectory::fit_zoned`] with
+/// them as speed zones (which needs [`TimeAllocation::Limits`]). If no candidate fits, the error
+/// is the legs' own waypoints'.
+///
+/// Why by the fitted duration and not by length: the greedy prune's corners depend on which of
+/// several equal-cost grid paths it is given and from which end it runs, and the time allocation
+/// flies those corners differently (the JPS's window polyline is 0.35 m shorter than A*'s and
+/// flew 0.9 s longer; the two ends of A*'s saw path differ by 13 % under the race profile).
+/// Each alternative costs one more fit (0.3–1 ms on the course maps; README "Planning").
 pub fn fit_route(
     world: &World,
-    route: &Route,
+    route: &mut Route,
     opts: &TrajectoryOptions,
 ) -> Result<Fitted, TrajectoryError> {
-    if route.zone_speed.iter().all(Option::is_none) {
-        return trajectory::fit(world, &route.waypoints, opts);
+    let mut best = fit_waypoints(world, &route.waypoints, &route.zone_speed, opts);
+    // Per leg, which of its alternatives replaces its own waypoints (`None`: its own).
+    let mut pick: Vec<Option<usize>> = vec![None; route.legs.len()];
+    let mut chosen = None;
+    for leg in 0..route.legs.len() {
+        for k in 0..route.alternatives[leg].len() {
+            let mut trial = pick.clone();
+            trial[leg] = Some(k);
+            let (waypoints, zone_speed) = route.joined(&trial);
+            let Ok(fitted) = fit_waypoints(world, &waypoints, &zone_speed, opts) else {
+                continue;
+            };
+            let faster = match &best {
+                Ok(b) => fitted.trajectory.duration() < b.trajectory.duration(),
+                Err(_) => true,
+            };
+            if faster {
+                best = Ok(fitted);
+                pick = trial;
+                chosen = Some((waypoints, zone_speed));
+            }
+        }
+    }
+    if let Some((waypoints, zone_speed)) = chosen {
+        // The chosen waypoints become the leg's own; its own become an alternative.
+        for (leg, k) in pick.iter().enumerate() {
+            if let Some(k) = *k {
+                let (plan, c) = (&mut route.legs[leg], &mut route.alternatives[leg][k]);
+                std::mem::swap(&mut plan.waypoints, &mut c.waypoints);
+                std::mem::swap(&mut plan.dense_path, &mut c.dense_path);
+                plan.path_length = polyline_length(&plan.waypoints);
+            }
+        }
+        (route.waypoints, route.zone_speed) = (waypoints, zone_speed);
+        route.dense_path.truncate(1);
+        for plan in &route.legs {
+            route
+                .dense_path
+                .extend(plan.dense_path.iter().skip(1).copied());
+        }
+    }
+    best
+}
+
+/// One fit through `waypoints` with one speed limit per interval (`None`: the allocation's).
+fn fit_waypoints(
+    world: &World,
+    waypoints: &[Vector3<f64>],
+    zone_speed: &[Option<f64>],
+    opts: &TrajectoryOptions,
+) -> Result<Fitted, TrajectoryError> {
+    if zone_speed.iter().all(Option::is_none) {
+        return trajectory::fit(world, waypoints, opts);
     }
     // Under the seed rule there is no speed to fall back on; fit_zoned refuses it first.
     let fallback = opts.limits().map_or(f64::NAN, |l| l.max_speed);
-    let speeds: Vec<f64> = route
-        .zone_speed
-        .iter()
-        .map(|s| s.unwrap_or(fallback))
-        .collect();
-    trajectory::fit_zoned(world, &route.waypoints, &speeds, opts)
+    let speeds: Vec<f64> = zone_speed.iter().map(|s| s.unwrap_or(fallback)).collect();
+    trajectory::fit_zoned(world, waypoints, &speeds, opts)
 }
 
 /// A mission's speed and acceleration limits, (m/s, m/s²): its own, else the CrazyFlie defaults.
@@ -372,9 +514,9 @@ pub struct Prepared {
     pub mission: Mission,
     /// One plan per leg (start → waypoints… → goal).
     pub legs: Vec<Plan>,
-    /// Dense A* path of all legs, for plots.
+    /// Dense grid path of all legs (the chosen candidates'), for plots.
     pub dense_path: Vec<Vector3<f64>>,
-    /// Pruned waypoints of all legs.
+    /// Pruned waypoints of all legs, as [`fit_route`] chose them.
     pub waypoints: Vec<Vector3<f64>>,
     pub trajectory: Trajectory,
     pub fit: FitReport,
@@ -459,13 +601,14 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
         .iter()
         .map(|&to| Leg { to, speed: None })
         .collect();
-    let route = plan_route(&known, &grid, points[0], &legs).map_err(|e| PrepareError::Plan {
-        file: file.clone(),
-        leg: e.leg,
-        from: e.from.into(),
-        to: e.to.into(),
-        source: e.source,
-    })?;
+    let mut route =
+        plan_route(&known, &grid, points[0], &legs).map_err(|e| PrepareError::Plan {
+            file: file.clone(),
+            leg: e.leg,
+            from: e.from.into(),
+            to: e.to.into(),
+            source: e.source,
+        })?;
     let planning_ms = t0.elapsed().as_secs_f64() * 1e3;
 
     let t1 = Instant::now();
@@ -492,7 +635,7 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
             mission.margin,
         )
     };
-    let fitted = fit_route(&known, &route, &opts)
+    let fitted = fit_route(&known, &mut route, &opts)
         .map_err(|source| PrepareError::Trajectory { file, source })?;
     let trajectory_ms = t1.elapsed().as_secs_f64() * 1e3;
     let peaks = timing::reference_peaks(&fitted.trajectory, thrust_to_mass);

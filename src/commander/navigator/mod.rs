@@ -492,7 +492,7 @@ impl NavContext<'_> {
         }]
     }
 
-    /// A planned flight from `from` through `legs`, each planned by A* and flown at its own
+    /// A planned flight from `from` through `legs`, each planned on the grid and flown at its own
     /// cruise speed, all fused into one trajectory (no stop between legs, also where the speed
     /// changes) by the flight pipeline: [`prepare::plan_route`], [`prepare::fit_route`].
     pub fn fly(&self, from: Vector3<f64>, legs: &[Leg]) -> Result<Stage, String> {
@@ -512,13 +512,14 @@ impl NavContext<'_> {
             prev = leg.to;
         }
         let mut fit_opts = None;
-        let route = prepare::plan_route(world, &self.map.grid, from, &planned).map_err(|e| {
-            let p = e.to;
-            format!(
-                "no path to [{:.2}, {:.2}, {:.2}]: {}",
-                p.x, p.y, p.z, e.source
-            )
-        })?;
+        let mut route =
+            prepare::plan_route(world, &self.map.grid, from, &planned).map_err(|e| {
+                let p = e.to;
+                format!(
+                    "no path to [{:.2}, {:.2}, {:.2}]: {}",
+                    p.x, p.y, p.z, e.source
+                )
+            })?;
         let traj = if route.waypoints.len() < 2 {
             Trajectory::hold(from)
         } else {
@@ -544,7 +545,7 @@ impl NavContext<'_> {
                 self.map.mission.robot_radius,
                 self.tuning.plan_margin,
             );
-            let traj = prepare::fit_route(world, &route, &opts)
+            let traj = prepare::fit_route(world, &mut route, &opts)
                 .map_err(|e| format!("trajectory: {e}"))?
                 .trajectory;
             fit_opts = Some(opts);
