@@ -8,7 +8,7 @@
 //! north leg over resolutions (the measurement behind the rule's cell budget).
 //!
 //! Group `jps_vs_astar` (issue 12 item 8) times the jump point search against the plain A* (the
-//! default, and the reference) on the same prebuilt grids in the same run: the maze at 0.1 m,
+//! reference; the JPS is the default) on the same prebuilt grids in the same run: the maze at 0.1 m,
 //! the window at 0.05 m (12M voxels) and every other course map at its own resolution, each
 //! printed once with both searches' expansions and costs (which must agree). What it counts:
 //! the JPS's per-direction stop bits are built once per grid (`OccupancyGrid::prepare_jps`, or

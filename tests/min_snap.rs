@@ -36,7 +36,7 @@ fn fly(name: &str, objective: &str) -> (flight::Prepared, Metrics) {
 
 #[test]
 fn maze_and_window_fly_clean_under_min_snap_at_lab() {
-    for (name, snap_time) in [("maze", 8.63), ("window", 16.08)] {
+    for (name, snap_time) in [("maze", 8.63), ("window", 15.74)] {
         let (prep, snap) = fly(name, "snap");
         let what = format!("{name} snap");
         assert_eq!(prep.objective, Objective::Snap);
