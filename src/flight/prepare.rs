@@ -656,3 +656,70 @@ pub fn prepare(mission: &Mission, cfg: &FlyConfig) -> Result<Prepared, PrepareEr
         fit_options: opts,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::planner::segment_is_clear;
+
+    /// A two-leg route with its own leg speeds over saw (start → a point beside the teeth →
+    /// goal), fitted with the choice: the route stays one consistent path — its waypoints are
+    /// the legs' chosen waypoints joined, each interval carries its leg's speed, its dense path
+    /// is the legs' joined, every segment is exactly clear — and the trajectory is no longer
+    /// than the one through the legs' forward prunes (here it is shorter: another candidate is
+    /// chosen).
+    ///
+    /// Fails if choosing a candidate leaves the route's parts out of step with each other.
+    #[test]
+    fn a_chosen_route_stays_one_consistent_path() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/saw.json");
+        let m = crate::mission::load(&path).unwrap();
+        let world = m.known_world();
+        let grid = PlanningGrid::for_mission(&m, None, m.inflation());
+        let mid = Vector3::new(3.5, 4.0, 1.5);
+        let legs = [
+            Leg {
+                to: mid,
+                speed: Some(1.5),
+            },
+            Leg {
+                to: m.goal,
+                speed: Some(2.5),
+            },
+        ];
+        let mut route = plan_route(&world, &grid, m.start, &legs).unwrap();
+        assert!(
+            route.alternatives.iter().any(|a| !a.is_empty()),
+            "no candidates"
+        );
+        let forward = route.clone();
+        let opts = trajectory_options_for(limits_allocation(&m), 20.0, m.robot_radius, m.margin);
+        let before = fit_waypoints(&world, &forward.waypoints, &forward.zone_speed, &opts)
+            .unwrap()
+            .trajectory
+            .duration();
+        let fitted = fit_route(&world, &mut route, &opts).unwrap();
+        // Here an alternative flies faster (measured), so the choice is exercised.
+        assert_ne!(
+            route.waypoints, forward.waypoints,
+            "the forward prunes were kept"
+        );
+        assert!(fitted.trajectory.duration() <= before);
+
+        let mut waypoints = vec![m.start];
+        let mut dense = vec![m.start];
+        let mut speeds = Vec::new();
+        for (plan, leg) in route.legs.iter().zip(&legs) {
+            waypoints.extend(plan.waypoints.iter().skip(1));
+            dense.extend(plan.dense_path.iter().skip(1));
+            speeds.resize(waypoints.len() - 1, leg.speed);
+            assert!((plan.path_length - polyline_length(&plan.waypoints)).abs() < 1e-12);
+        }
+        assert_eq!(route.waypoints, waypoints);
+        assert_eq!(route.dense_path, dense);
+        assert_eq!(route.zone_speed, speeds);
+        for w in route.waypoints.windows(2) {
+            assert!(segment_is_clear(&world, &w[0], &w[1], grid.opts.inflation));
+        }
+    }
+}
