@@ -47,8 +47,10 @@ pub const IDLE_PERIOD: Duration = Duration::from_millis(200);
 pub const CLIENT_BACKLOG: usize = 1200;
 /// How long [`LiveView::stop`] waits for the clients' connections to close.
 pub const STOP_WAIT: Duration = Duration::from_secs(1);
-/// How often `serve --view` reads the commander's snapshot (100 Hz: every state at `--speedup
-/// 1`, and far above the 30 Hz a smooth view needs).
+/// How often `serve --view` reads the commander's snapshot while a client watches (100 Hz:
+/// every state at `--speedup 1`, and far above the 30 Hz a smooth view needs); with nobody
+/// watching it reads it every [`IDLE_PERIOD`] (the plan, fence and track are kept for a
+/// client that comes), as `fly`'s view thread drains its queue.
 pub const SNAPSHOT_PERIOD: Duration = Duration::from_millis(10);
 
 /// Split `HOST:PORT` (port 0: any free port).
@@ -411,7 +413,8 @@ impl FlightFeed {
 }
 
 /// The live view of `serve` (`serve --view`): a thread that reads the commander's telemetry
-/// snapshot every [`SNAPSHOT_PERIOD`] and logs each new state, the plan when the mission, home
+/// snapshot every [`SNAPSHOT_PERIOD`] while a client watches ([`IDLE_PERIOD`] while none
+/// does) and logs each new state, the plan when the mission, home
 /// or reference changes hands, and the map once.
 pub struct SnapshotFeed {
     stop: Arc<AtomicBool>,
@@ -513,7 +516,14 @@ impl SnapshotFeed {
                             });
                         }
                     }
-                    std::thread::sleep(SNAPSHOT_PERIOD);
+                    // Nobody watching: no pose, setpoint or telemetry is built, and the thread
+                    // wakes only to keep the plan, fence and track for a client that comes.
+                    let watched = seats.iter().any(|s| s.view.watched());
+                    std::thread::park_timeout(if watched {
+                        SNAPSHOT_PERIOD
+                    } else {
+                        IDLE_PERIOD
+                    });
                 }
             })
             .expect("spawn the view thread");
@@ -526,6 +536,7 @@ impl SnapshotFeed {
     pub fn stop(mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
+            t.thread().unpark();
             let _ = t.join();
         }
     }
@@ -534,6 +545,9 @@ impl SnapshotFeed {
 impl Drop for SnapshotFeed {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = &self.thread {
+            t.thread().unpark();
+        }
     }
 }
 
