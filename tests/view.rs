@@ -469,6 +469,64 @@ fn serve_view_of_a_swarm_streams_each_vehicle_under_its_own_prefix() {
     p.stop_clean("TERM");
 }
 
+/// `/fence` of a served swarm: each vehicle's fence is its own entity (`fence/vehicle/N`), so a
+/// fence a GCS uploads to vehicle 2 (by its system id, over the link both share) shows as
+/// vehicle 2's and leaves vehicle 1's empty.
+#[test]
+fn serve_view_of_a_swarm_shows_each_vehicles_fence_as_its_own() {
+    let py = python_with("pymavlink", "pymavlink");
+    let gcs_port = free_udp_port();
+    let mut p = Proc::serve(PAIR, gcs_port, &["--view=127.0.0.1:0"]);
+    let url = ws_url(&p.wait_for("Foxglove view on ", Duration::from_secs(10)));
+    let fence = quadpilot::view::FENCE_TOPIC;
+    let mut c = FoxgloveClient::connect(&url, &[fence], Duration::from_secs(10));
+    c.subscribe(&[fence]);
+    // Entity id → its circles, as the last update of that entity left them.
+    let mut shown: BTreeMap<String, usize> = BTreeMap::new();
+    let mut read_until =
+        |c: &mut FoxgloveClient, what: &str, done: &dyn Fn(&BTreeMap<String, usize>) -> bool| {
+            let t0 = std::time::Instant::now();
+            while !done(&shown) {
+                assert!(t0.elapsed() < Duration::from_secs(30), "{what}: {shown:?}");
+                if let Some(Frame::Binary(b)) = c.frame() {
+                    if let Some((1, _, payload)) = message(&b) {
+                        let u = foxglove::messages::SceneUpdate::decode(payload).unwrap();
+                        for e in u.entities {
+                            shown.insert(e.id, e.cylinders.len());
+                        }
+                    }
+                }
+            }
+            shown.clone()
+        };
+    let ids = ["fence/vehicle/1", "fence/vehicle/2"];
+    let first = read_until(&mut c, "both (empty) fences on subscribe", &|s| {
+        ids.iter().all(|id| s.contains_key(*id))
+    });
+    assert_eq!(first.values().sum::<usize>(), 0, "{first:?}");
+    // An exclusion circle in a corner of the room, out of both vehicles' way, to vehicle 2.
+    let last = run_script(
+        &py,
+        "swarm_fence.py",
+        &[
+            format!("udpin:127.0.0.1:{gcs_port}"),
+            "2".into(),
+            "2.8".into(),
+            "0.2".into(),
+            "0.15".into(),
+        ],
+        Duration::from_secs(60),
+        &mut [&mut p],
+    );
+    let fig: Value = serde_json::from_str(&last).unwrap();
+    assert_eq!(fig["sysid"], 2, "{fig}");
+    let after = read_until(&mut c, "vehicle 2's uploaded fence", &|s| {
+        s.get(ids[1]) == Some(&1)
+    });
+    assert_eq!(after[ids[0]], 0, "vehicle 1 has no fence: {after:?}");
+    p.stop_clean("TERM");
+}
+
 #[test]
 fn the_foxglove_layout_shows_only_topics_the_view_publishes() {
     let text = std::fs::read_to_string(common::root().join("docs/foxglove-layout.json")).unwrap();

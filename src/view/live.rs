@@ -438,7 +438,8 @@ impl SnapshotFeed {
 
     /// A served swarm's feed: vehicle i (`handles[i]`, system id i + 1) under
     /// [`Topics::of_vehicle`]`(i + 1)` in its own colour ([`super::fleet_rgb`]); the map and
-    /// the fence (vehicle 1's) once. One thread reads every vehicle's snapshot.
+    /// every vehicle's fence on the one fence topic, each its own entity
+    /// ([`super::fence_entity`]). One thread reads every vehicle's snapshot.
     pub fn start_swarm(
         view: &LiveView,
         mission: &Mission,
@@ -462,9 +463,15 @@ impl SnapshotFeed {
         let (world, colors) = known_map(mission);
         view.map().log(&world, &colors, 0);
         let bounds = world.bounds;
+        let single = fleet.len() == 1;
         let mut seats: Vec<Seat> = fleet
             .into_iter()
             .map(|(topics, color, handle)| {
+                let fence_id = if single {
+                    super::FENCE_ENTITY.to_string()
+                } else {
+                    super::fence_entity(&topics)
+                };
                 let mut v = view.vehicle(topics, vehicle);
                 if let Some(c) = color {
                     v = v.with_color(c);
@@ -475,6 +482,8 @@ impl SnapshotFeed {
                     handle,
                     last_time: None,
                     shown: ShownPlan::default(),
+                    fence_id,
+                    last_fence: None,
                 }
             })
             .collect();
@@ -484,23 +493,23 @@ impl SnapshotFeed {
         let thread = std::thread::Builder::new()
             .name("qp-view".into())
             .spawn(move || {
-                let mut last_fence: Option<Arc<crate::fence::Fence>> = None;
                 while !flag.load(Ordering::Relaxed) {
-                    for (i, seat) in seats.iter_mut().enumerate() {
+                    let mut fence_at = None;
+                    for seat in seats.iter_mut() {
                         let snap = seat.handle.snapshot();
                         let Some(state) = snap.state else { continue };
                         let t = state.time.secs();
                         if let Some(plan) = seat.shown.changed(&snap) {
                             seat.view.log_plan(&plan, nanos(t));
                         }
-                        // One fence topic: vehicle 1's (a swarm's vehicles share the mission's).
-                        if i == 0
-                            && last_fence
-                                .as_ref()
-                                .is_none_or(|f| !Arc::ptr_eq(f, &snap.fence))
+                        // Each vehicle's fence (uploaded to its own system id), on change.
+                        if seat
+                            .last_fence
+                            .as_ref()
+                            .is_none_or(|f| !Arc::ptr_eq(f, &snap.fence))
                         {
-                            fence.log(&snap.fence, &bounds, nanos(t));
-                            last_fence = Some(snap.fence.clone());
+                            seat.last_fence = Some(snap.fence.clone());
+                            fence_at = Some(nanos(t));
                         }
                         if seat.last_time != Some(state.time.micros()) {
                             seat.last_time = Some(state.time.micros());
@@ -515,6 +524,13 @@ impl SnapshotFeed {
                                 mode: mode_name(snap.mode),
                             });
                         }
+                    }
+                    if let Some(ns) = fence_at {
+                        let all: Vec<(String, &crate::fence::Fence)> = seats
+                            .iter()
+                            .filter_map(|s| Some((s.fence_id.clone(), s.last_fence.as_deref()?)))
+                            .collect();
+                        fence.log(&all, &bounds, ns);
                     }
                     // Nobody watching: no pose, setpoint or telemetry is built, and the thread
                     // wakes only to keep the plan, fence and track for a client that comes.
@@ -557,6 +573,9 @@ struct Seat {
     handle: crate::commander::CommanderHandle,
     last_time: Option<u64>,
     shown: ShownPlan,
+    /// Its entity on the fence topic, and the fence last shown there.
+    fence_id: String,
+    last_fence: Option<Arc<crate::fence::Fence>>,
 }
 
 fn mode_name(m: crate::commander::FlightMode) -> &'static str {

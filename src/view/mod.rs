@@ -24,7 +24,8 @@
 //!
 //! Under `serve`, `{p}/plan` is the stage the navigator flies now (its A* path, pruned waypoints
 //! and reference; a climb or a descent has only a reference) with home and the mission items,
-//! and `/fence` (shared) draws the geofence a GCS uploaded, on change.
+//! and `/fence` (shared) draws the geofence a GCS uploaded, on change (a swarm's vehicles each
+//! as an entity of its own, `fence/vehicle/N`: each has its own fence).
 //!
 //! A flight that discovers its map (`fly --unknown-map`, `unknown_blocks`, `dynamic_blocks`)
 //! also has, on change: `{p}/known_map` (what the autopilot learned in flight, one cube per
@@ -67,6 +68,14 @@ pub const MAP_TOPIC: &str = "/map";
 pub const TRUTH_TOPIC: &str = "/truth";
 /// The shared topic of the geofence (`serve`: the zones a GCS uploaded).
 pub const FENCE_TOPIC: &str = "/fence";
+/// The entity of a single vehicle's fence on [`FENCE_TOPIC`].
+pub const FENCE_ENTITY: &str = "fence";
+
+/// The entity of a swarm vehicle's fence on [`FENCE_TOPIC`]: `fence` and its topic prefix
+/// (`fence/vehicle/2`).
+pub fn fence_entity(topics: &Topics) -> String {
+    format!("{FENCE_ENTITY}{}", topics.prefix())
+}
 /// The prefix of a single vehicle's topics.
 pub const DEFAULT_PREFIX: &str = "/vehicle";
 /// How often the flown track is published, in ticks of the 100 Hz loop (5 Hz).
@@ -503,12 +512,35 @@ impl TruthView {
 /// `/fence`: each zone from the floor to the ceiling of `bounds` (fences do not limit
 /// altitude), inclusion zones green, exclusion zones red: a polygon as its outline at floor and
 /// ceiling with its vertical edges, a circle as a translucent cylinder. An empty fence is an
-/// update with no zones (it clears the last one).
-pub fn fence_update(fence: &crate::fence::Fence, bounds: &Aabb, ns: u64) -> SceneUpdate {
+/// update with no zones (it clears the last one). One entity per vehicle, `(id, fence)`:
+/// [`FENCE_ENTITY`] for a single vehicle, [`fence_entity`] for each vehicle of a swarm (each has
+/// its own fence, uploaded to its own system id). Every update carries them all, so the latest
+/// alone (what a late client is sent) shows every vehicle's.
+pub fn fence_update(
+    fences: &[(String, &crate::fence::Fence)],
+    bounds: &Aabb,
+    ns: u64,
+) -> SceneUpdate {
+    let entities = fences
+        .iter()
+        .map(|(id, f)| fence_entity_update(f, bounds, ns, id))
+        .collect();
+    SceneUpdate {
+        deletions: Vec::new(),
+        entities,
+    }
+}
+
+fn fence_entity_update(
+    fence: &crate::fence::Fence,
+    bounds: &Aabb,
+    ns: u64,
+    id: &str,
+) -> SceneEntity {
     use crate::fence::{Shape, ZoneKind};
     use crate::report::plot;
     let (z0, z1) = (bounds.min.z, bounds.max.z);
-    let mut e = entity(WORLD_FRAME, "fence", ns);
+    let mut e = entity(WORLD_FRAME, id, ns);
     for zone in &fence.zones {
         let rgb = plot_rgb(match zone.kind {
             ZoneKind::Inclusion => plot::GREEN,
@@ -547,10 +579,7 @@ pub fn fence_update(fence: &crate::fence::Fence, bounds: &Aabb, ns: u64) -> Scen
             }
         }
     }
-    SceneUpdate {
-        deletions: Vec::new(),
-        entities: vec![e],
-    }
+    e
 }
 
 /// The geofence's channel (`/fence`), latched.
@@ -566,9 +595,9 @@ impl FenceView {
             latch,
         }
     }
-    pub fn log(&self, fence: &crate::fence::Fence, bounds: &Aabb, ns: u64) {
+    pub fn log(&self, fences: &[(String, &crate::fence::Fence)], bounds: &Aabb, ns: u64) {
         self.chan
-            .latched(&self.latch, &fence_update(fence, bounds, ns), ns);
+            .latched(&self.latch, &fence_update(fences, bounds, ns), ns);
     }
 }
 

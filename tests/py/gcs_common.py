@@ -24,6 +24,10 @@ class Fail(Exception):
 # Every STATUSTEXT seen by recv(), in order.
 TEXTS = []
 
+# The vehicle's system id: what recv() listens to and the helpers address (a swarm's vehicle
+# i + 1 under `serve SWARM.json`; set it before connect()).
+SYSID = 1
+
 # Held around every send here, so a script that also sends from a thread (gcs_offboard.py's
 # setpoint stream) never interleaves two sends on one connection.
 SEND_LOCK = threading.RLock()
@@ -65,9 +69,11 @@ def connect(url, timeout=15):
     while hb is None and time.time() - t0 < timeout:
         hb = m.wait_heartbeat(timeout=1)
         send_heartbeat(m)
+        if hb is not None and SYSID != 1 and hb.get_srcSystem() != SYSID:
+            hb = None   # a swarm: another vehicle's heartbeat
     check(hb is not None, f"no HEARTBEAT on {url} within {timeout} s")
-    check(hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1,
-          f"heartbeat from {hb.get_srcSystem()}/{hb.get_srcComponent()}, expected 1/1")
+    check(hb.get_srcSystem() == SYSID and hb.get_srcComponent() == 1,
+          f"heartbeat from {hb.get_srcSystem()}/{hb.get_srcComponent()}, expected {SYSID}/1")
     check(hb.autopilot == mavlink.MAV_AUTOPILOT_PX4, f"autopilot {hb.autopilot}")
     check(hb.type == mavlink.MAV_TYPE_QUADROTOR, f"type {hb.type}")
     return m, time.time() - t0
@@ -89,7 +95,7 @@ def recv(m, types, timeout=5.0, cond=None):
         msg = m.recv_match(type=list(types) + ["STATUSTEXT"], blocking=True, timeout=0.1)
         if msg is None:
             continue
-        if msg.get_srcSystem() != 1:
+        if msg.get_srcSystem() != SYSID:
             continue
         if msg.get_type() == "STATUSTEXT":
             TEXTS.append(msg.text)
@@ -104,7 +110,7 @@ def command(m, cmd, params=(0, 0, 0, 0, 0, 0, 0), timeout=5.0, expect=mavlink.MA
     p = list(params) + [0] * (7 - len(params))
     t0 = time.time()
     with SEND_LOCK:
-        m.mav.command_long_send(1, 1, cmd, 0, *p)
+        m.mav.command_long_send(SYSID, 1, cmd, 0, *p)
     # A command still being carried out (a plan being made) is acknowledged IN_PROGRESS until
     # its final result, as the command protocol has it: wait for the final one.
     ack = recv(m, ["COMMAND_ACK"], timeout,
@@ -121,7 +127,7 @@ def drain(m):
         msg = m.recv_match(blocking=False)
         if msg is None:
             return
-        if msg.get_type() == "STATUSTEXT" and msg.get_srcSystem() == 1:
+        if msg.get_type() == "STATUSTEXT" and msg.get_srcSystem() == SYSID:
             TEXTS.append(msg.text)
 
 
@@ -158,7 +164,7 @@ def stream_period_ms(conns, msg_type="ATTITUDE", span_ms=2000, timeout=30.0, k=1
                 msg = m.recv_match(type=msg_type, blocking=False)
                 if msg is None:
                     break
-                if msg.get_srcSystem() == 1:
+                if msg.get_srcSystem() == SYSID:
                     stamps[name].append(msg.time_boot_ms)
                     got = True
         if not got:
@@ -194,7 +200,7 @@ def set_param(m, name, value, kind=mavlink.MAV_PARAM_TYPE_REAL32, timeout=5.0):
     vehicle's PARAM_VALUE with that value; raise if it answers another (a refusal) or none."""
     raw = int_as_float(value) if kind == mavlink.MAV_PARAM_TYPE_INT32 else float(value)
     with SEND_LOCK:
-        m.mav.param_set_send(1, 1, name.encode(), raw, kind)
+        m.mav.param_set_send(SYSID, 1, name.encode(), raw, kind)
     v = recv(m, ["PARAM_VALUE"], timeout, cond=lambda p: p.param_id == name)
     got = param_value_float(v)
     check(abs(got - value) <= 1e-6 * max(1.0, abs(value)),
@@ -236,7 +242,7 @@ def reposition(m, origin, home, target_enu, timeout=5.0):
     """DO_REPOSITION (COMMAND_INT, lat/lon through PX4's projection of the GPS origin, altitude
     above home) to the local ENU target, its final ACK checked accepted; the target in NED."""
     lat, lon = enu_to_global(origin, target_enu[0], target_enu[1])
-    m.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    m.mav.command_int_send(SYSID, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                            mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, float("nan"),
                            int(round(lat * 1e7)), int(round(lon * 1e7)),
                            target_enu[2] - home[2])

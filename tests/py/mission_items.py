@@ -3,6 +3,7 @@ MISSION_ITEM_INT fields, an upload answered request by request, a download, a co
 what came back, and an upload that must be refused with the stored items kept."""
 import time
 
+import gcs_common
 from gcs_common import TEXTS, check, mavlink, recv
 
 GLOBAL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
@@ -19,7 +20,7 @@ def item(seq, frame, cmd, x, y, z=0.0, p1=0.0):
 
 def upload(m, items, mission_type, timeout=10):
     """Answer the vehicle's requests until its MISSION_ACK; the requests must be of this type."""
-    m.mav.mission_count_send(1, 1, len(items), mission_type)
+    m.mav.mission_count_send(gcs_common.SYSID, 1, len(items), mission_type)
     while True:
         msg = recv(m, ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], timeout)
         if msg.get_type() == "MISSION_ACK":
@@ -27,19 +28,19 @@ def upload(m, items, mission_type, timeout=10):
             return msg
         check(msg.mission_type == mission_type, f"request for type {msg.mission_type}")
         it = items[msg.seq]
-        m.mav.mission_item_int_send(1, 1, it["seq"], it["frame"], it["cmd"], 0, 0, it["p1"], 0, 0,
+        m.mav.mission_item_int_send(gcs_common.SYSID, 1, it["seq"], it["frame"], it["cmd"], 0, 0, it["p1"], 0, 0,
                                     0, it["x"], it["y"], it["z"], mission_type)
 
 
 def download(m, mission_type):
-    m.mav.mission_request_list_send(1, 1, mission_type)
+    m.mav.mission_request_list_send(gcs_common.SYSID, 1, mission_type)
     cnt = recv(m, ["MISSION_COUNT"], 5, cond=lambda c: c.mission_type == mission_type)
     out = []
     for s in range(cnt.count):
-        m.mav.mission_request_int_send(1, 1, s, mission_type)
+        m.mav.mission_request_int_send(gcs_common.SYSID, 1, s, mission_type)
         out.append(recv(m, ["MISSION_ITEM_INT"], 5,
                         cond=lambda i: i.seq == s and i.mission_type == mission_type))
-    m.mav.mission_ack_send(1, 1, mavlink.MAV_MISSION_ACCEPTED, mission_type)
+    m.mav.mission_ack_send(gcs_common.SYSID, 1, mavlink.MAV_MISSION_ACCEPTED, mission_type)
     return out
 
 
