@@ -20,6 +20,19 @@
 //! position (the QGC / Mission Planner convention) and is not uploaded; relative-altitude items
 //! are relative to it, as they are to `plannedHomePosition` in a `.plan`. [`item_positions`]
 //! maps items back to ENU positions.
+//!
+//! A `.plan`'s `geoFence` (version 2: `polygons` of `{"inclusion", "polygon": [[lat, lon], …],
+//! "version": 1}`, `circles` of `{"inclusion", "circle": {"center": [lat, lon], "radius"},
+//! "version": 1}`, optional `breachReturn` [lat, lon, alt]) and `rallyPoints` (version 2:
+//! `points` of [lat, lon, alt]) become the `MAV_MISSION_TYPE_FENCE` and `_RALLY` items QGC
+//! sends for them (its GeoFenceManager / RallyPointManager): a polygon's vertices in order as
+//! `NAV_FENCE_POLYGON_VERTEX_INCLUSION`/`_EXCLUSION` with the vertex count in param 1, then each
+//! circle as `NAV_FENCE_CIRCLE_INCLUSION`/`_EXCLUSION` with the radius in param 1, all in
+//! `MAV_FRAME_GLOBAL` (altitude 0, unused), then the breach return point as
+//! `NAV_FENCE_RETURN_POINT` in `MAV_FRAME_GLOBAL_RELATIVE_ALT`; each rally point as
+//! `NAV_RALLY_POINT` in `MAV_FRAME_GLOBAL_RELATIVE_ALT`. A missing section is empty. Where QGC
+//! silently ignores a section of another version (its version 1 fences), quadpilot refuses the
+//! file instead, naming the section: nothing in the file is dropped unsaid.
 
 // MAV_FRAME_GLOBAL_INT and friends are superseded in common.xml but are what files carry.
 #![allow(deprecated)]
@@ -53,6 +66,10 @@ pub struct PlanFile {
     /// QGC saved without terrain data (no AMSL altitude: `z` is NaN): (index, the altitude
     /// above the terrain the user asked for). [`PlanFile::resolve_terrain`] fills them in.
     pub above_terrain: Vec<(usize, f64)>,
+    /// A `.plan`'s geofence as `MAV_MISSION_TYPE_FENCE` items (seq 0..; module docs).
+    pub fence: Vec<MissionItem>,
+    /// A `.plan`'s rally points as `MAV_MISSION_TYPE_RALLY` items (seq 0..).
+    pub rally: Vec<MissionItem>,
 }
 
 impl PlanFile {
@@ -334,11 +351,231 @@ pub fn parse_plan(text: &str, file: &str) -> Result<PlanFile, PlanError> {
             it.params[0] = *target as f32;
         }
     }
+    let fence = parse_geofence(doc.get("geoFence")).map_err(|(l, p)| err(&l, p))?;
+    let rally = parse_rally(doc.get("rallyPoints")).map_err(|(l, p)| err(&l, p))?;
     Ok(PlanFile {
         home,
         items,
         above_terrain,
+        fence,
+        rally,
     })
+}
+
+/// A fence or rally item as QGC's GeoFenceManager / RallyPointManager builds it.
+fn zone_item(
+    seq: usize,
+    command: MavCmd,
+    frame: MavFrame,
+    p1: f64,
+    (lat, lon): (f64, f64),
+    alt: f64,
+) -> MissionItem {
+    MissionItem {
+        seq: seq as u16,
+        frame,
+        command,
+        current: false,
+        autocontinue: false,
+        params: [p1 as f32, 0.0, 0.0, 0.0],
+        x: lat,
+        y: lon,
+        z: alt as f32,
+    }
+}
+
+type Located<T> = Result<T, (String, String)>;
+
+/// `v` as an object at `loc`, with its `version` checked against `want` (what QGC accepts).
+fn versioned<'a>(
+    v: &'a Value,
+    loc: &str,
+    want: i64,
+) -> Located<&'a serde_json::Map<String, Value>> {
+    let o = v
+        .as_object()
+        .ok_or_else(|| (loc.to_string(), format!("expected an object, got {v}")))?;
+    match o.get("version") {
+        Some(x) if x.as_i64() == Some(want) => Ok(o),
+        Some(x) => Err((
+            format!("{loc}.version"),
+            format!("version {x} is not supported (QGroundControl's {want} is)"),
+        )),
+        None => Err((
+            format!("{loc}.version"),
+            format!("missing (QGroundControl writes {want})"),
+        )),
+    }
+}
+
+/// `o[key]` as an array, required.
+fn array<'a>(o: &'a serde_json::Map<String, Value>, loc: &str, key: &str) -> Located<&'a [Value]> {
+    match o.get(key) {
+        Some(Value::Array(a)) => Ok(a),
+        Some(x) => Err((
+            format!("{loc}.{key}"),
+            format!("expected an array, got {x}"),
+        )),
+        None => Err((format!("{loc}.{key}"), "missing".into())),
+    }
+}
+
+/// `o["inclusion"]`, required (QGC's key; true keeps the vehicle inside).
+fn inclusion(o: &serde_json::Map<String, Value>, loc: &str) -> Located<bool> {
+    o.get("inclusion").and_then(Value::as_bool).ok_or_else(|| {
+        (
+            format!("{loc}.inclusion"),
+            "missing or not true/false".into(),
+        )
+    })
+}
+
+/// `[lat, lon]` (or `[lat, lon, alt]` with `alt`) of finite numbers in range.
+fn coordinate(v: &Value, loc: &str, with_alt: bool) -> Located<(f64, f64, f64)> {
+    let want = if with_alt {
+        "[lat, lon, alt]"
+    } else {
+        "[lat, lon]"
+    };
+    let a = v
+        .as_array()
+        .filter(|a| a.len() == 2 + usize::from(with_alt) || (!with_alt && a.len() == 3))
+        .ok_or_else(|| (loc.to_string(), format!("expected {want}, got {v}")))?;
+    let mut n = [0.0f64; 3];
+    for (k, x) in a.iter().enumerate() {
+        n[k] = x
+            .as_f64()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| (loc.to_string(), format!("{want}: {x} is not a number")))?;
+    }
+    if n[0].abs() > 90.0 || n[1].abs() > 180.0 {
+        return Err((
+            loc.to_string(),
+            format!("latitude {} / longitude {} out of range", n[0], n[1]),
+        ));
+    }
+    Ok((n[0], n[1], if with_alt { n[2] } else { 0.0 }))
+}
+
+/// A `.plan`'s `geoFence` as fence items (module docs); none without one.
+fn parse_geofence(section: Option<&Value>) -> Located<Vec<MissionItem>> {
+    use MavCmd::*;
+    let Some(v) = section.filter(|v| !v.is_null()) else {
+        return Ok(Vec::new());
+    };
+    let loc = "geoFence";
+    let o = versioned(v, loc, 2)?;
+    let mut items = Vec::new();
+    for (i, p) in array(o, loc, "polygons")?.iter().enumerate() {
+        let loc = format!("geoFence.polygons[{i}]");
+        let po = versioned(p, &loc, 1)?;
+        let command = if inclusion(po, &loc)? {
+            MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+        } else {
+            MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+        };
+        let vertices = array(po, &loc, "polygon")?;
+        if vertices.len() < 3 {
+            return Err((
+                format!("{loc}.polygon"),
+                format!(
+                    "a polygon needs at least 3 vertices, not {}",
+                    vertices.len()
+                ),
+            ));
+        }
+        let n = vertices.len() as f64;
+        for (k, vx) in vertices.iter().enumerate() {
+            let (lat, lon, _) = coordinate(vx, &format!("{loc}.polygon[{k}]"), false)?;
+            let seq = items.len();
+            items.push(zone_item(
+                seq,
+                command,
+                MavFrame::MAV_FRAME_GLOBAL,
+                n,
+                (lat, lon),
+                0.0,
+            ));
+        }
+    }
+    for (i, c) in array(o, loc, "circles")?.iter().enumerate() {
+        let loc = format!("geoFence.circles[{i}]");
+        let co = versioned(c, &loc, 1)?;
+        let command = if inclusion(co, &loc)? {
+            MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION
+        } else {
+            MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION
+        };
+        let circle = co.get("circle").and_then(Value::as_object).ok_or_else(|| {
+            (
+                format!("{loc}.circle"),
+                "missing or not an object {\"center\": [lat, lon], \"radius\": m}".into(),
+            )
+        })?;
+        let center = circle
+            .get("center")
+            .ok_or_else(|| (format!("{loc}.circle.center"), "missing".into()))?;
+        let (lat, lon, _) = coordinate(center, &format!("{loc}.circle.center"), false)?;
+        let radius = circle
+            .get("radius")
+            .and_then(Value::as_f64)
+            .filter(|r| r.is_finite() && *r > 0.0)
+            .ok_or_else(|| {
+                (
+                    format!("{loc}.circle.radius"),
+                    format!(
+                        "expected a positive number of metres, got {}",
+                        circle.get("radius").unwrap_or(&Value::Null)
+                    ),
+                )
+            })?;
+        let seq = items.len();
+        items.push(zone_item(
+            seq,
+            command,
+            MavFrame::MAV_FRAME_GLOBAL,
+            radius,
+            (lat, lon),
+            0.0,
+        ));
+    }
+    if let Some(r) = o.get("breachReturn").filter(|r| !r.is_null()) {
+        let (lat, lon, alt) = coordinate(r, "geoFence.breachReturn", true)?;
+        let seq = items.len();
+        items.push(zone_item(
+            seq,
+            MAV_CMD_NAV_FENCE_RETURN_POINT,
+            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            0.0,
+            (lat, lon),
+            alt,
+        ));
+    }
+    Ok(items)
+}
+
+/// A `.plan`'s `rallyPoints` as rally items (module docs); none without them.
+fn parse_rally(section: Option<&Value>) -> Located<Vec<MissionItem>> {
+    let Some(v) = section.filter(|v| !v.is_null()) else {
+        return Ok(Vec::new());
+    };
+    let loc = "rallyPoints";
+    let o = versioned(v, loc, 2)?;
+    array(o, loc, "points")?
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let (lat, lon, alt) = coordinate(p, &format!("rallyPoints.points[{i}]"), true)?;
+            Ok(zone_item(
+                i,
+                MavCmd::MAV_CMD_NAV_RALLY_POINT,
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                0.0,
+                (lat, lon),
+                alt,
+            ))
+        })
+        .collect()
 }
 
 fn plan_item(v: &Value, seq: u16) -> Result<MissionItem, String> {
@@ -546,6 +783,8 @@ pub fn parse_wpl(text: &str, file: &str) -> Result<PlanFile, PlanError> {
         home,
         items,
         above_terrain: Vec::new(),
+        fence: Vec::new(),
+        rally: Vec::new(),
     })
 }
 
@@ -609,6 +848,8 @@ pub fn load_items(path: &Path, opts: &ExportOptions) -> Result<(FileKind, PlanFi
                 home: Some(home_of(&m)),
                 items: mission_to_items(&m, opts),
                 above_terrain: Vec::new(),
+                fence: Vec::new(),
+                rally: Vec::new(),
             }
         }
     };
@@ -1058,5 +1299,191 @@ mod tests {
             item(1, 177, 1, json!(0), 7.0)]}});
         let e = parse_plan(&bad.to_string(), "b.plan").unwrap_err();
         assert!(e.to_string().contains("doJumpId 7"), "{e}");
+    }
+
+    /// A plan's geofence and rally points as QGroundControl 4.x saves them (GeoFenceController
+    /// version 2, QGCFencePolygon / QGCFenceCircle version 1, RallyPointController version 2).
+    fn fenced_plan() -> String {
+        QGC_PLAN
+            .replace(
+                r#""circles": [],
+        "polygons": [],"#,
+                r#""circles": [
+            {
+                "circle": {"center": [39.95230, -75.19000], "radius": 12.5},
+                "inclusion": false,
+                "version": 1
+            }
+        ],
+        "polygons": [
+            {
+                "inclusion": true,
+                "polygon": [[39.9510, -75.1920], [39.9530, -75.1920], [39.9530, -75.1880], [39.9510, -75.1880]],
+                "version": 1
+            },
+            {
+                "inclusion": false,
+                "polygon": [[39.9520, -75.1910], [39.9522, -75.1910], [39.9521, -75.1908]],
+                "version": 1
+            }
+        ],"#,
+            )
+            .replace(
+                r#""points": [],"#,
+                r#""points": [[39.95210, -75.19030, 15], [39.95190, -75.19050, 20.5]],"#,
+            )
+    }
+
+    #[test]
+    fn qgc_geofence_and_rally_points_become_the_items_qgc_sends() {
+        use MavCmd::*;
+        let plan = parse_plan(&fenced_plan(), "f.plan").unwrap();
+        assert_eq!(plan.items.len(), 4, "the mission as before");
+        let cmds: Vec<_> = plan
+            .fence
+            .iter()
+            .map(|i| (i.command, i.params[0]))
+            .collect();
+        let inc = MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION;
+        let exc = MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION;
+        assert_eq!(
+            cmds,
+            [
+                (inc, 4.0),
+                (inc, 4.0),
+                (inc, 4.0),
+                (inc, 4.0),
+                (exc, 3.0),
+                (exc, 3.0),
+                (exc, 3.0),
+                (MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, 12.5),
+            ]
+        );
+        for (i, it) in plan.fence.iter().enumerate() {
+            assert_eq!(it.seq as usize, i);
+            assert_eq!(it.frame, MavFrame::MAV_FRAME_GLOBAL);
+            assert!(!it.autocontinue && !it.current);
+            assert_eq!(it.z, 0.0);
+            crate::gcs::mission_service::check_fence_item(it).unwrap();
+        }
+        assert_eq!((plan.fence[2].x, plan.fence[2].y), (39.9530, -75.1880));
+        assert_eq!((plan.fence[6].x, plan.fence[6].y), (39.9521, -75.1908));
+        assert_eq!((plan.fence[7].x, plan.fence[7].y), (39.95230, -75.19000));
+        assert_eq!(plan.rally.len(), 2);
+        for (i, it) in plan.rally.iter().enumerate() {
+            assert_eq!(it.seq as usize, i);
+            assert_eq!(it.command, MAV_CMD_NAV_RALLY_POINT);
+            assert_eq!(it.frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT);
+            crate::gcs::mission_service::check_rally_item(it).unwrap();
+        }
+        assert_eq!(
+            (plan.rally[1].x, plan.rally[1].y, plan.rally[1].z),
+            (39.95190, -75.19050, 20.5)
+        );
+        // QGC's empty sections and a plan without them: no zones, no points.
+        let empty = parse_plan(QGC_PLAN, "e.plan").unwrap();
+        assert!(empty.fence.is_empty() && empty.rally.is_empty());
+        let mut v: Value = serde_json::from_str(QGC_PLAN).unwrap();
+        v.as_object_mut().unwrap().remove("geoFence");
+        v.as_object_mut().unwrap().remove("rallyPoints");
+        let bare = parse_plan(&v.to_string(), "b.plan").unwrap();
+        assert!(bare.fence.is_empty() && bare.rally.is_empty());
+        // A breach return point goes last, as QGC sends it.
+        let ret = fenced_plan().replace(
+            r#""polygons": ["#,
+            r#""breachReturn": [39.9521, -75.1903, 10], "polygons": ["#,
+        );
+        let with_return = parse_plan(&ret, "r.plan").unwrap();
+        let last = with_return.fence.last().unwrap();
+        assert_eq!(last.command, MAV_CMD_NAV_FENCE_RETURN_POINT);
+        assert_eq!(last.frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT);
+        assert_eq!((last.seq, last.z), (8, 10.0));
+    }
+
+    #[test]
+    fn malformed_geofence_and_rally_points_are_refused_where_they_are() {
+        let base = fenced_plan();
+        let cases = [
+            (
+                base.replace(", [39.9521, -75.1908]]", "]"),
+                "geoFence.polygons[1].polygon",
+                "at least 3 vertices, not 2",
+            ),
+            (
+                base.replace("[39.9522, -75.1910]", "[39.9522, \"east\"]"),
+                "geoFence.polygons[1].polygon[1]",
+                "not a number",
+            ),
+            (
+                base.replace("[39.9522, -75.1910]", "[39.9522]"),
+                "geoFence.polygons[1].polygon[1]",
+                "expected [lat, lon]",
+            ),
+            (
+                base.replace(
+                    "[39.9510, -75.1920], [39.9530",
+                    "[99.9510, -75.1920], [39.9530",
+                ),
+                "geoFence.polygons[0].polygon[0]",
+                "out of range",
+            ),
+            (
+                base.replacen("\"inclusion\": true", "\"inclusion\": \"yes\"", 1),
+                "geoFence.polygons[0].inclusion",
+                "true/false",
+            ),
+            (
+                base.replace("\"radius\": 12.5", "\"radius\": -3"),
+                "geoFence.circles[0].circle.radius",
+                "positive number",
+            ),
+            (
+                base.replace("\"center\": [39.95230, -75.19000], ", ""),
+                "geoFence.circles[0].circle.center",
+                "missing",
+            ),
+            (
+                base.replacen(
+                    "\"inclusion\": false,\n                \"version\": 1",
+                    "\"inclusion\": false,\n                \"version\": 3",
+                    1,
+                ),
+                "geoFence.circles[0].version",
+                "version 3 is not supported",
+            ),
+            (
+                base.replace(
+                    "\"version\": 2\n    },\n    \"groundStation\"",
+                    "\"version\": 1\n    },\n    \"groundStation\"",
+                ),
+                "geoFence.version",
+                "version 1 is not supported",
+            ),
+            (
+                base.replace("\"polygons\": [", "\"polygonz\": ["),
+                "geoFence.polygons",
+                "missing",
+            ),
+            (
+                base.replace("[39.95190, -75.19050, 20.5]", "[39.95190, -75.19050]"),
+                "rallyPoints.points[1]",
+                "expected [lat, lon, alt]",
+            ),
+            (
+                base.replace("\"points\": [[", "\"points\": {\"a\": [[")
+                    .replace("20.5]],", "20.5]]},"),
+                "rallyPoints.points",
+                "expected an array",
+            ),
+            (
+                base.replace(
+                    "\"version\": 2\n    },\n    \"version\": 1",
+                    "\"version\": 7\n    },\n    \"version\": 1",
+                ),
+                "rallyPoints.version",
+                "version 7 is not supported",
+            ),
+        ];
+        assert_each_names_its_place(&base, parse_plan, "bad.plan", &cases);
     }
 }
