@@ -3,7 +3,7 @@
 
 #![allow(deprecated)]
 
-use mavlink::dialects::common::{MavCmd, MavMessage, MavMissionResult};
+use mavlink::dialects::common::{MavCmd, MavMessage, MavMissionResult, MavMissionType};
 use qp_wire::framing::{parse_datagram, Encoder};
 use qp_wire::Counters;
 use quadpilot::app::upload::{upload_items, UploadConfig, UploadError};
@@ -19,6 +19,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+const MISSION: MavMissionType = MavMissionType::MAV_MISSION_TYPE_MISSION;
 
 type Fault = Box<dyn FnMut(usize, &MavMessage) -> bool + Send>;
 
@@ -217,7 +219,7 @@ fn client_resends_when_the_vehicle_loses_the_count() {
     let v = Vehicle::start(patient_service(), drop_first_count, no_faults());
     let (_, plan) =
         plan_formats::load_items(&mission_path("maze.json"), &ExportOptions::default()).unwrap();
-    let out = upload_items(v.addr, &plan.items, &patient()).unwrap();
+    let out = upload_items(v.addr, MISSION, &plan.items, &patient()).unwrap();
     assert_eq!(out.resends, 1);
     assert_eq!(out.items, plan.items.len());
     let svc = v.finish();
@@ -254,7 +256,7 @@ fn a_lost_request_is_re_requested_by_the_vehicle() {
     let (_, plan) =
         plan_formats::load_items(&mission_path("window.json"), &ExportOptions { land: true })
             .unwrap();
-    let out = upload_items(v.addr, &plan.items, &client).unwrap();
+    let out = upload_items(v.addr, MISSION, &plan.items, &client).unwrap();
     assert_eq!(out.resends, 0);
     let svc = v.finish();
     assert_eq!(svc.counters().retries, 1);
@@ -276,7 +278,7 @@ fn a_lost_final_ack_is_recovered_by_resending_the_last_item() {
     let v = Vehicle::start(patient_service(), no_faults(), drop_first_ack);
     let (_, plan) =
         plan_formats::load_items(&mission_path("maze.json"), &ExportOptions::default()).unwrap();
-    let out = upload_items(v.addr, &plan.items, &patient()).unwrap();
+    let out = upload_items(v.addr, MISSION, &plan.items, &patient()).unwrap();
     assert_eq!(out.resends, 1);
     let svc = v.finish();
     assert_eq!(svc.counters().uploads_accepted, 1);
@@ -308,6 +310,7 @@ fn lossy_link_in_both_directions_still_uploads() {
         .collect();
     let out = upload_items(
         v.addr,
+        MISSION,
         &items,
         &UploadConfig {
             retries: 20,
@@ -386,8 +389,12 @@ fn a_vehicle_that_refuses_the_size_fails_with_no_space() {
     let v = Vehicle::start(service().with_max_items(1), no_faults(), no_faults());
     let (_, plan) =
         plan_formats::load_items(&mission_path("window.json"), &ExportOptions::default()).unwrap();
-    match upload_items(v.addr, &plan.items, &fast()) {
-        Err(UploadError::Rejected { result, reason }) => {
+    match upload_items(v.addr, MISSION, &plan.items, &fast()) {
+        Err(UploadError::Rejected {
+            part: "mission",
+            result,
+            reason,
+        }) => {
             assert_eq!(result, MavMissionResult::MAV_MISSION_NO_SPACE);
             assert!(reason.unwrap_or_default().contains("capacity"));
         }
@@ -440,8 +447,222 @@ fn bad_files_exit_2_before_sending() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("mission.items[0]"), "{stderr}");
     assert!(stderr.contains("MAV_CMD_DO_SET_SERVO"), "{stderr}");
+    // A malformed fence is refused before anything is sent, naming where it is.
+    let mut doc = fenced_square();
+    doc["geoFence"]["polygons"][0]["polygon"]
+        .as_array_mut()
+        .unwrap()
+        .truncate(2);
+    std::fs::write(&bad, doc.to_string()).unwrap();
+    let out = run(&["upload", bad.to_str().unwrap(), "--to", "udp:127.0.0.1:9"]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("geoFence.polygons[0].polygon"), "{stderr}");
+    assert!(stderr.contains("at least 3 vertices"), "{stderr}");
     let out = run(&["upload", "/nonexistent.plan", "--to", "udp:127.0.0.1:9"]);
     assert_eq!(out.status.code(), Some(2));
     let out = run(&["export", mission_path("window.json").to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
+}
+
+fn qgc_fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/qgc")
+        .join(name)
+}
+
+/// QGC's simple square (tests/fixtures/qgc) with a geofence and rally points as QGroundControl
+/// saves them: an inclusion polygon around the square, an exclusion triangle and an exclusion
+/// circle inside it, two rally points.
+fn fenced_square() -> serde_json::Value {
+    let text = std::fs::read_to_string(qgc_fixture("simple_square.plan")).unwrap();
+    let mut doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    doc["geoFence"] = serde_json::json!({
+        "circles": [
+            {"circle": {"center": [47.3982, 8.5456], "radius": 15}, "inclusion": false, "version": 1}
+        ],
+        "polygons": [
+            {"inclusion": true, "version": 1, "polygon": [
+                [47.3960, 8.5440], [47.3995, 8.5440], [47.3995, 8.5472], [47.3960, 8.5472]]},
+            {"inclusion": false, "version": 1, "polygon": [
+                [47.3972, 8.5450], [47.3974, 8.5450], [47.3973, 8.5452]]}
+        ],
+        "version": 2
+    });
+    doc["rallyPoints"] = serde_json::json!({
+        "points": [[47.3976, 8.5455, 10], [47.3979, 8.5458, 12.5]],
+        "version": 2
+    });
+    doc
+}
+
+fn ok_validator() -> quadpilot::gcs::mission_service::Validator {
+    Box::new(|_: &[MissionItem]| Ok(()))
+}
+
+/// The vehicle's items equal the file's within MISSION_ITEM_INT's 1e-7°.
+fn assert_same_items(stored: &[MissionItem], sent: &[MissionItem]) {
+    assert_eq!(stored.len(), sent.len());
+    for (a, b) in stored.iter().zip(sent) {
+        assert_eq!((a.seq, a.command, a.frame), (b.seq, b.command, b.frame));
+        // Bitwise: an unset (NaN) param stays unset.
+        assert_eq!(
+            a.params.map(f32::to_bits),
+            b.params.map(f32::to_bits),
+            "{a:?}"
+        );
+        assert_eq!(a.z, b.z);
+        assert!(
+            (a.x - b.x).abs() < 1e-7 && (a.y - b.y).abs() < 1e-7,
+            "{a:?} vs {b:?}"
+        );
+    }
+}
+
+#[test]
+fn a_plans_geofence_and_rally_points_go_after_its_mission_and_arrive_as_sent() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("fenced.plan");
+    std::fs::write(&file, fenced_square().to_string()).unwrap();
+    let plan = plan_formats::parse_plan(&fenced_square().to_string(), "f").unwrap();
+    assert_eq!((plan.fence.len(), plan.rally.len()), (8, 2));
+    // The order the vehicle sees: each part's MISSION_COUNT, by type.
+    let order = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let seen = order.clone();
+    let record: Fault = Box::new(move |_, m| {
+        if let MavMessage::MISSION_COUNT(c) = m {
+            seen.lock().unwrap().push((c.mission_type, c.count));
+        }
+        false
+    });
+    let v = Vehicle::start(
+        service()
+            .with_fence(ok_validator())
+            .with_rally(ok_validator()),
+        record,
+        no_faults(),
+    );
+    let out = run(&["upload", file.to_str().unwrap(), "--to", &v.to()]);
+    assert_eq!(out.status.code(), Some(0));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("uploaded 5 items from"), "{stdout}");
+    assert!(
+        stdout.contains("geofence of 8 items (2 polygons and 1 circle)"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("2 rally points"), "{stdout}");
+    let mut svc = v.finish();
+    assert_eq!(
+        *order.lock().unwrap(),
+        [
+            (MISSION, 5),
+            (MavMissionType::MAV_MISSION_TYPE_FENCE, 8),
+            (MavMissionType::MAV_MISSION_TYPE_RALLY, 2)
+        ]
+    );
+    assert_same_items(svc.mission(), &plan.items);
+    assert_same_items(svc.fence(), &plan.fence);
+    assert_same_items(svc.rally(), &plan.rally);
+    assert!(svc.take_new_fence().is_some() && svc.take_new_rally().is_some());
+    assert_eq!(svc.counters().uploads_accepted, 3);
+}
+
+#[test]
+fn a_plan_without_a_fence_clears_the_vehicles_as_qgc_does_and_a_mission_file_leaves_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("fenced.plan");
+    std::fs::write(&file, fenced_square().to_string()).unwrap();
+    let v = Vehicle::start(
+        service()
+            .with_fence(ok_validator())
+            .with_rally(ok_validator()),
+        no_faults(),
+        no_faults(),
+    );
+    assert!(run(&["upload", file.to_str().unwrap(), "--to", &v.to()])
+        .status
+        .success());
+    // A mission JSON has no fence: the vehicle's stays.
+    let out = run(&[
+        "upload",
+        mission_path("window.json").to_str().unwrap(),
+        "--to",
+        &v.to(),
+    ]);
+    assert!(out.status.success());
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("geofence"));
+    // QGC's own plan with empty geoFence/rallyPoints: the vehicle's are cleared (count 0).
+    let out = run(&[
+        "upload",
+        qgc_fixture("simple_square.plan").to_str().unwrap(),
+        "--to",
+        &v.to(),
+    ]);
+    assert!(out.status.success());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("no geofence (the vehicle's cleared)"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("no rally points (the vehicle's cleared)"),
+        "{stdout}"
+    );
+    let svc = v.finish();
+    assert_eq!(svc.mission().len(), 5);
+    assert!(svc.fence().is_empty() && svc.rally().is_empty());
+}
+
+#[test]
+fn a_refused_fence_fails_with_exit_1_saying_the_mission_went_and_the_rally_did_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("fenced.plan");
+    std::fs::write(&file, fenced_square().to_string()).unwrap();
+    let v = Vehicle::start(
+        service()
+            .with_fence(Box::new(|_: &[MissionItem]| {
+                Err(MissionRejection::new(
+                    MavMissionResult::MAV_MISSION_INVALID_PARAM5_X,
+                    "fence: the vehicle's start is outside inclusion zone 0",
+                ))
+            }))
+            .with_rally(ok_validator()),
+        no_faults(),
+        no_faults(),
+    );
+    let out = run(&["upload", file.to_str().unwrap(), "--to", &v.to()]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("the vehicle rejected the geofence"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("MAV_MISSION_INVALID_PARAM5_X"), "{stderr}");
+    assert!(stderr.contains("outside inclusion zone 0"), "{stderr}");
+    assert!(
+        stderr.contains("already uploaded: mission of 5 items"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("not sent: rally points"), "{stderr}");
+    let svc = v.finish();
+    assert_eq!(svc.mission().len(), 5, "the mission went, as reported");
+    assert!(svc.fence().is_empty() && svc.rally().is_empty());
+}
+
+/// A vehicle that stores no fences (PX4 without one, or an old quadpilot) refuses a plan's
+/// zones with MAV_MISSION_UNSUPPORTED: the upload says so instead of dropping them.
+#[test]
+fn a_vehicle_without_fences_refuses_the_zones_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("fenced.plan");
+    std::fs::write(&file, fenced_square().to_string()).unwrap();
+    let v = Vehicle::accepting();
+    let out = run(&["upload", file.to_str().unwrap(), "--to", &v.to()]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("rejected the geofence: MAV_MISSION_UNSUPPORTED"),
+        "{stderr}"
+    );
+    v.finish();
 }

@@ -6,13 +6,22 @@
 //! the command's output: a vehicle that says nothing, or answers with an error `MISSION_ACK`,
 //! ends the upload with an error that names the result and the vehicle's `STATUSTEXT` reason,
 //! and exit code 1 (2 for a bad file).
+//!
+//! A QGroundControl `.plan` is a whole plan: its mission, then its geofence, then its rally
+//! points go, in the order of QGC's `PlanMasterController::sendToVehicle`, each its own upload
+//! of its own `MAV_MISSION_TYPE` with its own ACK. As QGC does, the fence and the rally points
+//! are sent also when the plan has none (`MISSION_COUNT` 0: the vehicle's are cleared), so the
+//! vehicle holds what the file says. Unlike QGC, which goes on to the next part after a failed
+//! one, the first refused part ends the upload: the error names it, what went before it and
+//! what was not sent. A mission JSON or WPL file has no fence or rally points: only its mission
+//! goes and the vehicle's fence and rally points are left as they are.
 
 use super::{parse_udp_addr, CliError, CliResult};
 use crate::gcs::mission_client::{Failure, MissionClient, Next};
 use crate::gcs::mission_service::{MissionItem, DEFAULT_TIMEOUT, MAX_RETRIES};
 use crate::plan_formats::{self, ExportOptions, FileKind};
 use clap::Args;
-use mavlink::dialects::common::{MavMessage, MavMissionResult};
+use mavlink::dialects::common::{MavMessage, MavMissionResult, MavMissionType};
 use mavlink::MavHeader;
 use qp_wire::framing::{parse_datagram, Encoder};
 use qp_wire::Counters;
@@ -71,42 +80,62 @@ pub struct ExportArgs {
     pub land: bool,
 }
 
-/// Why an upload failed.
+/// What a plan type is called in messages: "mission", "geofence", "rally points".
+pub fn part_name(t: MavMissionType) -> &'static str {
+    match t {
+        MavMissionType::MAV_MISSION_TYPE_FENCE => "geofence",
+        MavMissionType::MAV_MISSION_TYPE_RALLY => "rally points",
+        _ => "mission",
+    }
+}
+
+/// Why an upload failed; `part` is the plan type's [`part_name`].
 #[derive(Debug, thiserror::Error)]
 pub enum UploadError {
-    #[error("the vehicle rejected the mission: {result:?}{}", reason.as_ref().map(|r| format!(" — {r}")).unwrap_or_default())]
+    #[error("the vehicle rejected the {part}: {result:?}{}", reason.as_ref().map(|r| format!(" — {r}")).unwrap_or_default())]
     Rejected {
+        part: &'static str,
         result: MavMissionResult,
         reason: Option<String>,
     },
-    #[error("no answer from the vehicle at {to} while waiting for {waiting_for} ({tries} tries, {timeout:?} apart)")]
+    #[error("no answer from the vehicle at {to} while waiting for {waiting_for} of the {part} ({tries} tries, {timeout:?} apart)")]
     Timeout {
+        part: &'static str,
         to: SocketAddr,
         waiting_for: String,
         tries: u32,
         timeout: Duration,
     },
-    #[error("the vehicle asked for item {seq} of a mission of {count}")]
-    BadRequest { seq: u16, count: usize },
+    #[error("the vehicle asked for item {seq} of a {part} of {count}")]
+    BadRequest {
+        part: &'static str,
+        seq: u16,
+        count: usize,
+    },
     #[error("{0}")]
     Io(#[from] std::io::Error),
 }
 
 impl UploadError {
-    fn from_failure(f: Failure, to: SocketAddr) -> Self {
+    fn from_failure(f: Failure, part: &'static str, to: SocketAddr) -> Self {
         match f {
-            Failure::Rejected { result, reason } => UploadError::Rejected { result, reason },
+            Failure::Rejected { result, reason } => UploadError::Rejected {
+                part,
+                result,
+                reason,
+            },
             Failure::Timeout {
                 waiting_for,
                 tries,
                 timeout,
             } => UploadError::Timeout {
+                part,
                 to,
                 waiting_for,
                 tries,
                 timeout,
             },
-            Failure::BadRequest { seq, count } => UploadError::BadRequest { seq, count },
+            Failure::BadRequest { seq, count } => UploadError::BadRequest { part, seq, count },
         }
     }
 }
@@ -167,27 +196,33 @@ impl Link {
     }
 }
 
-/// Upload `items` (seq 0..) to the vehicle at `to` over UDP and wait for its ACK.
+/// Upload `items` (seq 0..) as plan type `mission_type` to the vehicle at `to` over UDP and
+/// wait for its ACK. No items: the vehicle's plan of that type is cleared.
 pub fn upload_items(
     to: SocketAddr,
+    mission_type: MavMissionType,
     items: &[MissionItem],
     cfg: &UploadConfig,
 ) -> Result<UploadOutcome, UploadError> {
     let mut link = Link::open(to)?;
-    let (mut client, count) = MissionClient::start(items, *cfg, Instant::now());
+    let part = part_name(mission_type);
+    let (mut client, count) = MissionClient::start(mission_type, items, *cfg, Instant::now());
     link.send(&count)?;
     loop {
         for (h, msg) in link.recv()? {
-            if let Some(end) = act(&mut link, client.handle(Instant::now(), &h, &msg))? {
+            if let Some(end) = act(&mut link, part, client.handle(Instant::now(), &h, &msg))? {
                 return end;
             }
         }
         let tries = client.tries();
         let next = client.poll(Instant::now());
         if matches!(next, Next::Send(_)) {
-            tracing::info!("no answer from {to}; resending ({tries}/{})", cfg.retries);
+            tracing::info!(
+                "no answer from {to} ({part}); resending ({tries}/{})",
+                cfg.retries
+            );
         }
-        if let Some(end) = act(&mut link, next)? {
+        if let Some(end) = act(&mut link, part, next)? {
             return end;
         }
     }
@@ -196,6 +231,7 @@ pub fn upload_items(
 /// Do what the client says; `Some` when the upload is over.
 fn act(
     link: &mut Link,
+    part: &'static str,
     next: Next,
 ) -> Result<Option<Result<UploadOutcome, UploadError>>, UploadError> {
     Ok(match next {
@@ -205,8 +241,55 @@ fn act(
         }
         Next::Wait => None,
         Next::Done(outcome) => Some(Ok(outcome)),
-        Next::Failed(f) => Some(Err(UploadError::from_failure(f, link.to))),
+        Next::Failed(f) => Some(Err(UploadError::from_failure(f, part, link.to))),
     })
+}
+
+/// A fence's zones as words: "2 polygons and 1 circle" (a return point, if any, too).
+fn zones(fence: &[MissionItem]) -> String {
+    use mavlink::dialects::common::MavCmd::*;
+    let (mut polygons, mut circles, mut returns, mut i) = (0, 0, 0, 0);
+    while let Some(it) = fence.get(i) {
+        match it.command {
+            MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+            | MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION => {
+                polygons += 1;
+                i += (it.params[0] as usize).max(1);
+                continue;
+            }
+            MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION | MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION => circles += 1,
+            _ => returns += 1,
+        }
+        i += 1;
+    }
+    let n = |k: usize, one: &str, many: &str| format!("{k} {}", if k == 1 { one } else { many });
+    let mut s = format!(
+        "{} and {}",
+        n(polygons, "polygon", "polygons"),
+        n(circles, "circle", "circles")
+    );
+    if returns > 0 {
+        s.push_str(" and a breach return point");
+    }
+    s
+}
+
+/// What an accepted part was, for the output: "mission of 5 items (plan id 0x…)".
+fn accepted(out: &UploadOutcome, items: &[MissionItem]) -> String {
+    let what = match out.mission_type {
+        MavMissionType::MAV_MISSION_TYPE_FENCE if items.is_empty() => {
+            return "no geofence (the vehicle's cleared)".into()
+        }
+        MavMissionType::MAV_MISSION_TYPE_RALLY if items.is_empty() => {
+            return "no rally points (the vehicle's cleared)".into()
+        }
+        MavMissionType::MAV_MISSION_TYPE_FENCE => {
+            format!("geofence of {} items ({})", out.items, zones(items))
+        }
+        MavMissionType::MAV_MISSION_TYPE_RALLY => format!("{} rally points", out.items),
+        _ => format!("mission of {} items", out.items),
+    };
+    format!("{what} (plan id {:#010x})", out.opaque_id)
 }
 
 /// `quadpilot upload`.
@@ -227,9 +310,18 @@ pub fn upload(a: &UploadArgs) -> CliResult {
         plan.resolve_terrain(t);
     }
     // The vehicle would refuse these anyway; say so before sending anything.
-    for it in &plan.items {
-        crate::gcs::mission_service::check_item(it)
-            .map_err(|e| CliError::bad(format!("{}: {}", a.file.display(), e.reason)))?;
+    use crate::gcs::mission_service::{check_fence_item, check_item, check_rally_item};
+    let checks = [
+        (&plan.items, check_item as fn(&MissionItem) -> _),
+        (&plan.fence, check_fence_item),
+        (&plan.rally, check_rally_item),
+    ];
+    for (items, check) in checks {
+        for it in items {
+            check(it).map_err(|e: crate::gcs::mission_service::MissionRejection| {
+                CliError::bad(format!("{}: {}", a.file.display(), e.reason))
+            })?;
+        }
     }
     let cfg = UploadConfig {
         timeout: Duration::from_secs_f64(a.timeout),
@@ -237,24 +329,52 @@ pub fn upload(a: &UploadArgs) -> CliResult {
         target_system: a.target_system,
         target_component: a.target_component,
     };
+    // A .plan is the whole plan: its fence and rally points go too, also when empty (module docs).
+    let mut parts = vec![(MavMissionType::MAV_MISSION_TYPE_MISSION, &plan.items)];
+    if kind == FileKind::Plan {
+        parts.push((MavMissionType::MAV_MISSION_TYPE_FENCE, &plan.fence));
+        parts.push((MavMissionType::MAV_MISSION_TYPE_RALLY, &plan.rally));
+    }
     let kind = match kind {
         FileKind::Mission => "mission file",
         FileKind::Plan => "QGroundControl plan",
         FileKind::Wpl => "WPL file",
     };
-    let out = upload_items(to, &plan.items, &cfg).map_err(|e| {
-        CliError::failed(format!("uploading {} to {}: {e}", a.file.display(), a.to))
-    })?;
-    outln!(
-        "uploaded {} items from {} ({kind}) to {} in {:.2} s; plan id {:#010x}; {} resend{}",
-        out.items,
-        a.file.display(),
-        a.to,
-        out.elapsed.as_secs_f64(),
-        out.opaque_id,
-        out.resends,
-        if out.resends == 1 { "" } else { "s" }
-    );
+    let mut done: Vec<String> = Vec::new();
+    for (k, (mission_type, items)) in parts.iter().enumerate() {
+        let out = upload_items(to, *mission_type, items, &cfg).map_err(|e| {
+            let mut msg = format!("uploading {} to {}: {e}", a.file.display(), a.to);
+            if !done.is_empty() {
+                msg.push_str(&format!("; already uploaded: {}", done.join(", ")));
+            }
+            let rest: Vec<&str> = parts[k + 1..].iter().map(|(t, _)| part_name(*t)).collect();
+            if !rest.is_empty() {
+                msg.push_str(&format!("; not sent: {}", rest.join(", ")));
+            }
+            CliError::failed(msg)
+        })?;
+        if k == 0 {
+            outln!(
+                "uploaded {} items from {} ({kind}) to {} in {:.2} s; plan id {:#010x}; {} resend{}",
+                out.items,
+                a.file.display(),
+                a.to,
+                out.elapsed.as_secs_f64(),
+                out.opaque_id,
+                out.resends,
+                if out.resends == 1 { "" } else { "s" }
+            );
+        } else {
+            outln!(
+                "uploaded {} in {:.2} s; {} resend{}",
+                accepted(&out, items),
+                out.elapsed.as_secs_f64(),
+                out.resends,
+                if out.resends == 1 { "" } else { "s" }
+            );
+        }
+        done.push(accepted(&out, items));
+    }
     Ok(ExitCode::SUCCESS)
 }
 

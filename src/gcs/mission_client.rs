@@ -3,6 +3,11 @@
 //! clock value in, what to send and when it is over out; no socket and no clock of its own.
 //! `quadpilot upload` (`app/upload.rs`) drives it over UDP; nothing here knows the command line.
 //!
+//! One client uploads one plan type (`MAV_MISSION_TYPE_MISSION`, `_FENCE` or `_RALLY`: the
+//! spec's "same sequence of operations" for each): its `MISSION_COUNT` and items carry that
+//! type, and only requests and ACKs of that type are its own. A `.plan`'s three parts are three
+//! uploads in turn, each with its own ACK.
+//!
 //! [`MissionClient::start`] gives the `MISSION_COUNT` to send; then every message the vehicle
 //! sends goes to [`MissionClient::handle`], and [`MissionClient::poll`] is called every few tens
 //! of milliseconds for the retry timer. Each returns a [`Next`]: send a message, wait, done, or
@@ -56,6 +61,8 @@ impl Default for UploadConfig {
 /// A completed upload.
 #[derive(Debug, Clone, PartialEq)]
 pub struct UploadOutcome {
+    /// The plan type uploaded.
+    pub mission_type: MavMissionType,
     pub items: usize,
     /// The vehicle's plan id (`MISSION_ACK.opaque_id`; 0 if it has none).
     pub opaque_id: u32,
@@ -106,6 +113,7 @@ enum Waiting {
 /// The uploader's protocol state.
 #[derive(Debug)]
 pub struct MissionClient {
+    mission_type: MavMissionType,
     items: Vec<MissionItem>,
     cfg: UploadConfig,
     started: Instant,
@@ -121,16 +129,23 @@ pub struct MissionClient {
 }
 
 impl MissionClient {
-    /// Begin uploading `items` (seq 0..); returns the client and the `MISSION_COUNT` to send.
-    pub fn start(items: &[MissionItem], cfg: UploadConfig, now: Instant) -> (Self, MavMessage) {
+    /// Begin uploading `items` (seq 0..) as plan type `mission_type`; returns the client and
+    /// the `MISSION_COUNT` to send. Zero items is a clear of that type on the vehicle.
+    pub fn start(
+        mission_type: MavMissionType,
+        items: &[MissionItem],
+        cfg: UploadConfig,
+        now: Instant,
+    ) -> (Self, MavMessage) {
         let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
             count: items.len() as u16,
             target_system: cfg.target_system,
             target_component: cfg.target_component,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            mission_type,
             opaque_id: 0,
         });
         let client = MissionClient {
+            mission_type,
             items: items.to_vec(),
             cfg,
             started: now,
@@ -168,7 +183,7 @@ impl MissionClient {
         }
         let for_us =
             |ts: u8, tc: u8| (ts == GCS_SYSTEM || ts == 0) && (tc == GCS_COMPONENT || tc == 0);
-        let mission = MavMissionType::MAV_MISSION_TYPE_MISSION;
+        let mission = self.mission_type;
         let (seq, legacy) = match msg {
             MavMessage::STATUSTEXT(s) => {
                 self.texts
@@ -234,9 +249,9 @@ impl MissionClient {
         if legacy {
             tracing::debug!("answering MISSION_REQUEST {seq} with MISSION_ITEM_INT");
         }
-        let reply = MavMessage::MISSION_ITEM_INT(
-            item.to_item_int(self.cfg.target_system, self.cfg.target_component),
-        );
+        let mut wire = item.to_item_int(self.cfg.target_system, self.cfg.target_component);
+        wire.mission_type = self.mission_type;
+        let reply = MavMessage::MISSION_ITEM_INT(wire);
         self.last_msg = reply.clone();
         self.waiting = Waiting::Next { last_sent: seq };
         self.deadline = now + self.cfg.timeout;
@@ -252,6 +267,7 @@ impl MissionClient {
                 return Next::Wait;
             }
             return Next::Done(UploadOutcome {
+                mission_type: self.mission_type,
                 items: self.items.len(),
                 opaque_id,
                 resends: self.resends,

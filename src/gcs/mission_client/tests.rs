@@ -77,7 +77,12 @@ fn sent_item(next: Next) -> u16 {
 #[test]
 fn answers_each_request_and_finishes_on_the_ack() {
     let t0 = Instant::now();
-    let (mut c, first) = MissionClient::start(&items(3), cfg(), t0);
+    let (mut c, first) = MissionClient::start(
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+        &items(3),
+        cfg(),
+        t0,
+    );
     match first {
         MavMessage::MISSION_COUNT(m) => assert_eq!((m.count, m.target_system), (3, 1)),
         m => panic!("{m:?}"),
@@ -102,7 +107,12 @@ fn answers_each_request_and_finishes_on_the_ack() {
 #[test]
 fn a_legacy_request_gets_an_item_int() {
     let t0 = Instant::now();
-    let (mut c, _) = MissionClient::start(&items(2), cfg(), t0);
+    let (mut c, _) = MissionClient::start(
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+        &items(2),
+        cfg(),
+        t0,
+    );
     let legacy = MavMessage::MISSION_REQUEST(MISSION_REQUEST_DATA {
         seq: 1,
         target_system: GCS_SYSTEM,
@@ -116,7 +126,12 @@ fn a_legacy_request_gets_an_item_int() {
 fn silence_resends_the_last_message_then_gives_up_saying_what_it_waited_for() {
     let t0 = Instant::now();
     let ms = |n| t0 + Duration::from_millis(n);
-    let (mut c, _) = MissionClient::start(&items(2), cfg(), t0);
+    let (mut c, _) = MissionClient::start(
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+        &items(2),
+        cfg(),
+        t0,
+    );
     assert!(matches!(c.poll(ms(99)), Next::Wait));
     assert!(matches!(
         c.poll(ms(100)),
@@ -140,14 +155,24 @@ fn silence_resends_the_last_message_then_gives_up_saying_what_it_waited_for() {
         n => panic!("{n:?}"),
     }
     // Waiting for the ACK after the last item, and for the first request.
-    let (mut c, _) = MissionClient::start(&items(1), cfg(), t0);
+    let (mut c, _) = MissionClient::start(
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+        &items(1),
+        cfg(),
+        t0,
+    );
     c.handle(t0, &VEHICLE, &request(0));
     let waited = (1..=3).map(|k| c.poll(ms(100 * k))).last().unwrap();
     assert!(
         matches!(waited, Next::Failed(Failure::Timeout { ref waiting_for, .. }) if waiting_for == "the MISSION_ACK"),
         "{waited:?}"
     );
-    let (mut c, _) = MissionClient::start(&items(1), cfg(), t0);
+    let (mut c, _) = MissionClient::start(
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+        &items(1),
+        cfg(),
+        t0,
+    );
     let waited = (1..=3).map(|k| c.poll(ms(100 * k))).last().unwrap();
     assert!(
         matches!(waited, Next::Failed(Failure::Timeout { ref waiting_for, tries: 3, .. }) if waiting_for == "the first item request"),
@@ -160,7 +185,12 @@ fn a_nack_fails_with_the_reason_sent_before_or_after_it() {
     let t0 = Instant::now();
     let nack = ack(MavMissionResult::MAV_MISSION_INVALID_PARAM5_X);
     // Reason first (one whole text), then the ACK: at once.
-    let (mut c, _) = MissionClient::start(&items(2), cfg(), t0);
+    let (mut c, _) = MissionClient::start(
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+        &items(2),
+        cfg(),
+        t0,
+    );
     c.handle(t0, &VEHICLE, &text(0, 0, "item 1 is inside block 3"));
     match c.handle(t0, &VEHICLE, &nack) {
         Next::Failed(Failure::Rejected { result, reason }) => {
@@ -170,7 +200,12 @@ fn a_nack_fails_with_the_reason_sent_before_or_after_it() {
         n => panic!("{n:?}"),
     }
     // ACK first: wait for the text, which may come in chunks (and from another component).
-    let (mut c, _) = MissionClient::start(&items(2), cfg(), t0);
+    let (mut c, _) = MissionClient::start(
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+        &items(2),
+        cfg(),
+        t0,
+    );
     assert!(matches!(c.handle(t0, &VEHICLE, &nack), Next::Wait));
     assert!(
         matches!(c.handle(t0, &VEHICLE, &request(0)), Next::Wait),
@@ -188,7 +223,12 @@ fn a_nack_fails_with_the_reason_sent_before_or_after_it() {
         n => panic!("{n:?}"),
     }
     // No text within REASON_WAIT: the result alone.
-    let (mut c, _) = MissionClient::start(&items(2), cfg(), t0);
+    let (mut c, _) = MissionClient::start(
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+        &items(2),
+        cfg(),
+        t0,
+    );
     c.handle(t0, &VEHICLE, &nack);
     assert!(matches!(c.poll(t0 + REASON_WAIT / 2), Next::Wait));
     match c.poll(t0 + REASON_WAIT) {
@@ -200,7 +240,12 @@ fn a_nack_fails_with_the_reason_sent_before_or_after_it() {
 #[test]
 fn ignores_what_is_not_for_this_upload() {
     let t0 = Instant::now();
-    let (mut c, _) = MissionClient::start(&items(2), cfg(), t0);
+    let (mut c, _) = MissionClient::start(
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+        &items(2),
+        cfg(),
+        t0,
+    );
     let other = MavHeader {
         system_id: 2,
         ..VEHICLE
@@ -228,7 +273,7 @@ fn ignores_what_is_not_for_this_upload() {
         n => panic!("{n:?}"),
     }
     // An empty mission is done at the first accepted ACK.
-    let (mut c, _) = MissionClient::start(&[], cfg(), t0);
+    let (mut c, _) = MissionClient::start(MavMissionType::MAV_MISSION_TYPE_MISSION, &[], cfg(), t0);
     assert!(matches!(
         c.handle(t0, &VEHICLE, &ack(MavMissionResult::MAV_MISSION_ACCEPTED)),
         Next::Done(_)
@@ -238,6 +283,7 @@ fn ignores_what_is_not_for_this_upload() {
 /// Client and vehicle talking to each other on a made-up clock, losing what `lose` says.
 fn converse(
     svc: &mut MissionService,
+    mission_type: MavMissionType,
     items: &[MissionItem],
     cfg: UploadConfig,
     mut lose: impl FnMut(usize, &MavMessage) -> bool,
@@ -248,7 +294,7 @@ fn converse(
         sequence: 0,
     };
     let t0 = Instant::now();
-    let (mut c, first) = MissionClient::start(items, cfg, t0);
+    let (mut c, first) = MissionClient::start(mission_type, items, cfg, t0);
     let mut to_vehicle = vec![first];
     let mut n = 0;
     for tick in 0..10_000u64 {
@@ -283,16 +329,18 @@ fn converse(
     panic!("no end after 100 s");
 }
 
+const MISSION: MavMissionType = MavMissionType::MAV_MISSION_TYPE_MISSION;
+
 #[test]
 fn uploads_to_a_mission_service_through_losses() {
     let mut svc = MissionService::new(Box::new(|_: &[MissionItem]| Ok(())));
-    let out = converse(&mut svc, &items(6), cfg(), |_, _| false).unwrap();
+    let out = converse(&mut svc, MISSION, &items(6), cfg(), |_, _| false).unwrap();
     assert_eq!((out.items, out.resends), (6, 0));
     assert_eq!(svc.mission().len(), 6);
     assert_eq!(svc.opaque_id(), out.opaque_id);
     // The count lost: the client resends it.
     let mut svc = MissionService::new(Box::new(|_: &[MissionItem]| Ok(())));
-    let out = converse(&mut svc, &items(4), cfg(), |n, _| n == 1).unwrap();
+    let out = converse(&mut svc, MISSION, &items(4), cfg(), |n, _| n == 1).unwrap();
     assert_eq!(out.resends, 1);
     assert_eq!(svc.mission().len(), 4);
     // Every third message lost, both ways.
@@ -302,7 +350,7 @@ fn uploads_to_a_mission_service_through_losses() {
         retries: 20,
         ..cfg()
     };
-    let out = converse(&mut svc, &items(5), lossy, |n, _| n % 3 == 0);
+    let out = converse(&mut svc, MISSION, &items(5), lossy, |n, _| n % 3 == 0);
     assert!(out.is_ok(), "{out:?}");
     assert_eq!(svc.mission().len(), 5);
     // A validator's refusal reaches the client with its reason.
@@ -312,7 +360,7 @@ fn uploads_to_a_mission_service_through_losses() {
             "item 2 is inside block 3 of the map",
         ))
     }));
-    match converse(&mut svc, &items(3), cfg(), |_, _| false) {
+    match converse(&mut svc, MISSION, &items(3), cfg(), |_, _| false) {
         Err(Failure::Rejected { result, reason }) => {
             assert_eq!(result, MavMissionResult::MAV_MISSION_INVALID_PARAM5_X);
             assert!(reason.unwrap().contains("inside block 3"));
@@ -320,4 +368,83 @@ fn uploads_to_a_mission_service_through_losses() {
         r => panic!("{r:?}"),
     }
     assert!(svc.mission().is_empty());
+}
+
+/// The same machinery uploads a fence and rally points: each in its own plan slot, with its own
+/// ACK, the items carrying their type; the mission is left alone.
+#[test]
+fn uploads_a_fence_and_rally_points_in_their_own_slots() {
+    let ok = || Box::new(|_: &[MissionItem]| Ok(())) as crate::gcs::mission_service::Validator;
+    let mut svc = MissionService::new(ok()).with_fence(ok()).with_rally(ok());
+    let fence: Vec<MissionItem> = (0..3)
+        .map(|i| MissionItem {
+            seq: i,
+            frame: MavFrame::MAV_FRAME_GLOBAL,
+            command: MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+            current: false,
+            autocontinue: false,
+            params: [3.0, 0.0, 0.0, 0.0],
+            x: 47.0 + 1e-4 * f64::from(i % 2),
+            y: 8.0 + 1e-4 * f64::from(i / 2),
+            z: 0.0,
+        })
+        .collect();
+    let rally = [MissionItem {
+        seq: 0,
+        frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        command: MavCmd::MAV_CMD_NAV_RALLY_POINT,
+        current: false,
+        autocontinue: false,
+        params: [0.0; 4],
+        x: 47.0,
+        y: 8.0,
+        z: 5.0,
+    }];
+    let out = converse(
+        &mut svc,
+        MavMissionType::MAV_MISSION_TYPE_FENCE,
+        &fence,
+        cfg(),
+        |_, m| {
+            if let MavMessage::MISSION_ITEM_INT(d) = m {
+                assert_eq!(d.mission_type, MavMissionType::MAV_MISSION_TYPE_FENCE);
+            }
+            false
+        },
+    )
+    .unwrap();
+    assert_eq!(out.mission_type, MavMissionType::MAV_MISSION_TYPE_FENCE);
+    assert_eq!(out.items, 3);
+    assert_eq!(svc.fence().len(), 3);
+    for (got, sent) in svc.fence().iter().zip(&fence) {
+        assert_eq!((got.command, got.params[0]), (sent.command, 3.0));
+        assert!((got.x - sent.x).abs() < 1e-7 && (got.y - sent.y).abs() < 1e-7);
+    }
+    let out = converse(
+        &mut svc,
+        MavMissionType::MAV_MISSION_TYPE_RALLY,
+        &rally,
+        cfg(),
+        |_, _| false,
+    )
+    .unwrap();
+    assert_eq!(out.mission_type, MavMissionType::MAV_MISSION_TYPE_RALLY);
+    assert_eq!(svc.rally(), &rally[..]);
+    assert!(svc.mission().is_empty());
+    assert_eq!(svc.fence().len(), 3);
+    // A fence upload ignores the ACK of another type (a mission's): it is not its own.
+    let (mut c, _) = MissionClient::start(
+        MavMissionType::MAV_MISSION_TYPE_FENCE,
+        &[],
+        cfg(),
+        Instant::now(),
+    );
+    assert!(matches!(
+        c.handle(
+            Instant::now(),
+            &VEHICLE,
+            &ack(MavMissionResult::MAV_MISSION_ACCEPTED)
+        ),
+        Next::Wait
+    ));
 }
