@@ -3,6 +3,8 @@
 
 #![allow(deprecated)]
 
+mod common;
+
 use mavlink::dialects::common::{MavCmd, MavMessage, MavMissionResult, MavMissionType};
 use qp_wire::framing::{parse_datagram, Encoder};
 use qp_wire::Counters;
@@ -547,10 +549,13 @@ fn a_plans_geofence_and_rally_points_go_after_its_mission_and_arrive_as_sent() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("uploaded 5 items from"), "{stdout}");
     assert!(
-        stdout.contains("geofence of 8 items (2 polygons and 1 circle)"),
+        stdout.contains("uploaded the geofence (8 items: 2 polygons and 1 circle;"),
         "{stdout}"
     );
-    assert!(stdout.contains("2 rally points"), "{stdout}");
+    assert!(
+        stdout.contains("uploaded 2 rally points (plan id"),
+        "{stdout}"
+    );
     let mut svc = v.finish();
     assert_eq!(
         *order.lock().unwrap(),
@@ -601,11 +606,11 @@ fn a_plan_without_a_fence_clears_the_vehicles_as_qgc_does_and_a_mission_file_lea
     assert!(out.status.success());
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
-        stdout.contains("no geofence (the vehicle's cleared)"),
+        stdout.contains("uploaded no geofence (the vehicle's cleared"),
         "{stdout}"
     );
     assert!(
-        stdout.contains("no rally points (the vehicle's cleared)"),
+        stdout.contains("uploaded no rally points (the vehicle's cleared"),
         "{stdout}"
     );
     let svc = v.finish();
@@ -640,7 +645,7 @@ fn a_refused_fence_fails_with_exit_1_saying_the_mission_went_and_the_rally_did_n
     assert!(stderr.contains("MAV_MISSION_INVALID_PARAM5_X"), "{stderr}");
     assert!(stderr.contains("outside inclusion zone 0"), "{stderr}");
     assert!(
-        stderr.contains("already uploaded: mission of 5 items"),
+        stderr.contains("already uploaded: the mission (5 items"),
         "{stderr}"
     );
     assert!(stderr.contains("not sent: rally points"), "{stderr}");
@@ -665,4 +670,47 @@ fn a_vehicle_without_fences_refuses_the_zones_clearly() {
         "{stderr}"
     );
     v.finish();
+}
+
+/// End to end through the real binaries: a `.plan` with an exclusion circle across the
+/// SW–SE leg of QGC's simple square, uploaded by `quadpilot upload` to `quadpilot serve` of
+/// the outdoor field, armed and started by pymavlink (tests/py/gcs_field_square.py): the fence
+/// arrives with the mission and the square is flown around the circle (and the block).
+#[test]
+fn a_plans_exclusion_circle_is_flown_around_by_serve() {
+    use common::{free_udp_port, pymavlink, root, run_script, Proc};
+    let field = "tests/fixtures/field/field.json";
+    let plan = qgc_fixture("square_exclusion_circle.plan");
+    let listen = format!("127.0.0.1:{}", free_udp_port());
+    let mut serve = Proc::serve(
+        field,
+        free_udp_port(),
+        &["--no-udpout", "--udpin", &listen, "--speedup", "50"],
+    );
+    let out = run(&[
+        "upload",
+        plan.to_str().unwrap(),
+        "--to",
+        &format!("udp:{listen}"),
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", serve.log());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("uploaded the geofence (1 item: 0 polygons and 1 circle;"),
+        "{stdout}"
+    );
+    let flown = run_script(
+        &pymavlink(),
+        "gcs_field_square.py",
+        &[
+            format!("udpout:{listen}"),
+            plan.display().to_string(),
+            root().join(field).display().to_string(),
+        ],
+        Duration::from_secs(300),
+        &mut [&mut serve],
+    );
+    println!("{flown}");
+    assert!(flown.contains("exclusion_circle_clearance_m"), "{flown}");
+    serve.stop_clean("TERM");
 }

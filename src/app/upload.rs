@@ -274,22 +274,32 @@ fn zones(fence: &[MissionItem]) -> String {
     s
 }
 
-/// What an accepted part was, for the output: "mission of 5 items (plan id 0x…)".
+/// What an accepted part was, for the output: "the mission (5 items, plan id 0x…)".
 fn accepted(out: &UploadOutcome, items: &[MissionItem]) -> String {
-    let what = match out.mission_type {
+    let items_word = |n: usize| format!("{n} item{}", if n == 1 { "" } else { "s" });
+    let id = out.opaque_id;
+    match out.mission_type {
         MavMissionType::MAV_MISSION_TYPE_FENCE if items.is_empty() => {
-            return "no geofence (the vehicle's cleared)".into()
+            "no geofence (the vehicle's cleared: the plan has none)".into()
         }
         MavMissionType::MAV_MISSION_TYPE_RALLY if items.is_empty() => {
-            return "no rally points (the vehicle's cleared)".into()
+            "no rally points (the vehicle's cleared: the plan has none)".into()
         }
-        MavMissionType::MAV_MISSION_TYPE_FENCE => {
-            format!("geofence of {} items ({})", out.items, zones(items))
-        }
-        MavMissionType::MAV_MISSION_TYPE_RALLY => format!("{} rally points", out.items),
-        _ => format!("mission of {} items", out.items),
-    };
-    format!("{what} (plan id {:#010x})", out.opaque_id)
+        MavMissionType::MAV_MISSION_TYPE_FENCE => format!(
+            "the geofence ({}: {}; plan id {id:#010x})",
+            items_word(out.items),
+            zones(items)
+        ),
+        MavMissionType::MAV_MISSION_TYPE_RALLY => format!(
+            "{} rally point{} (plan id {id:#010x})",
+            out.items,
+            if out.items == 1 { "" } else { "s" }
+        ),
+        _ => format!(
+            "the mission ({}, plan id {id:#010x})",
+            items_word(out.items)
+        ),
+    }
 }
 
 /// `quadpilot upload`.

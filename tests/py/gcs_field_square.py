@@ -11,7 +11,8 @@ What must hold (each a check below):
 - the vehicle takes off to the plan's 20 m and passes every corner within the acceptance radius;
 - MISSION_ITEM_REACHED comes for items 0..4 in order, each only when the vehicle is there (the
   position samples around the event are within the radius of the item), then "mission finished";
-- the block is avoided (never within the robot radius of it).
+- the block is avoided (never within the robot radius of it), and so is every exclusion circle
+  of the plan's geoFence (uploaded with the plan by `quadpilot upload`).
 Positions come from LOCAL_POSITION_NED, asked for at 500 Hz of wall time (0.1 s of simulated
 time at 50x) so the samples around an event are close to where the vehicle was.
 Usage: gcs_field_square.py URL PLAN FIELD_JSON"""
@@ -39,7 +40,8 @@ def box_distance(p, ext):
 
 
 def main(url, plan_path, field_path):
-    plan = json.load(open(plan_path))["mission"]
+    doc = json.load(open(plan_path))
+    plan = doc["mission"]
     field = json.load(open(field_path))
     o = field["origin"]
     origin = (o["lat"], o["lon"], o["alt"])
@@ -129,6 +131,13 @@ def main(url, plan_path, field_path):
     clear = min(box_distance(p, block) for p in samples)
     fig["block_clearance_m"] = round(clear, 3)
     check(clear >= ROBOT_RADIUS - 0.02, f"flew within {clear:.2f} m of the block")
+    for c in (doc.get("geoFence") or {}).get("circles", []):
+        if c["inclusion"]:
+            continue
+        ce, cn = global_to_enu(origin, *c["circle"]["center"])
+        d = min(math.hypot(p[0] - ce, p[1] - cn) for p in samples) - c["circle"]["radius"]
+        fig.setdefault("exclusion_circle_clearance_m", []).append(round(d, 3))
+        check(d >= ROBOT_RADIUS - 0.02, f"flew within {d:.2f} m of an exclusion circle")
     done(fig)
 
 
