@@ -399,7 +399,10 @@ fn versioned<'a>(
         Some(x) if x.as_i64() == Some(want) => Ok(o),
         Some(x) => Err((
             format!("{loc}.version"),
-            format!("version {x} is not supported (QGroundControl's {want} is)"),
+            format!(
+                "version {x} is not supported (QGroundControl's {want} is): re-save the plan \
+                 with QGroundControl, or remove the section"
+            ),
         )),
         None => Err((
             format!("{loc}.version"),
