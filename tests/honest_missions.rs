@@ -9,39 +9,14 @@
 
 mod common;
 
-use common::{free_udp_port, pymavlink, root, run, run_script, Proc};
+use common::{fly_plan_over_field, free_udp_port, pymavlink, root, run, run_script, Proc};
 use std::time::Duration;
 
 #[test]
 fn qgcs_simple_square_over_an_outdoor_field_is_flown_and_reached_honestly() {
     let field = "tests/fixtures/field/field.json";
     let plan = root().join("tests/fixtures/qgc/simple_square.plan");
-    let listen = format!("127.0.0.1:{}", free_udp_port());
-    let mut serve = Proc::serve(
-        field,
-        free_udp_port(),
-        &["--no-udpout", "--udpin", &listen, "--speedup", "50"],
-    );
-    let ran = run(&[
-        "upload",
-        plan.to_str().unwrap(),
-        "--to",
-        &format!("udp:{listen}"),
-    ]);
-    assert_eq!(ran.code, Some(0), "{ran:?}\n{}", serve.log());
-    let out = run_script(
-        &pymavlink(),
-        "gcs_field_square.py",
-        &[
-            format!("udpout:{listen}"),
-            plan.display().to_string(),
-            root().join(field).display().to_string(),
-        ],
-        Duration::from_secs(300),
-        &mut [&mut serve],
-    );
-    println!("{out}");
-    serve.stop_clean("TERM");
+    fly_plan_over_field(field, &plan);
 }
 
 /// Issue 16 item 7: QGroundControl's PX4 multicopter test plan `PX4SITL-PX4-MultiRotor.plan`

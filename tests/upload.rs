@@ -678,39 +678,11 @@ fn a_vehicle_without_fences_refuses_the_zones_clearly() {
 /// arrives with the mission and the square is flown around the circle (and the block).
 #[test]
 fn a_plans_exclusion_circle_is_flown_around_by_serve() {
-    use common::{free_udp_port, pymavlink, root, run_script, Proc};
-    let field = "tests/fixtures/field/field.json";
     let plan = qgc_fixture("square_exclusion_circle.plan");
-    let listen = format!("127.0.0.1:{}", free_udp_port());
-    let mut serve = Proc::serve(
-        field,
-        free_udp_port(),
-        &["--no-udpout", "--udpin", &listen, "--speedup", "50"],
-    );
-    let out = run(&[
-        "upload",
-        plan.to_str().unwrap(),
-        "--to",
-        &format!("udp:{listen}"),
-    ]);
-    assert_eq!(out.status.code(), Some(0), "{}", serve.log());
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let (stdout, flown) = common::fly_plan_over_field("tests/fixtures/field/field.json", &plan);
     assert!(
         stdout.contains("uploaded the geofence (1 item: 0 polygons and 1 circle;"),
         "{stdout}"
     );
-    let flown = run_script(
-        &pymavlink(),
-        "gcs_field_square.py",
-        &[
-            format!("udpout:{listen}"),
-            plan.display().to_string(),
-            root().join(field).display().to_string(),
-        ],
-        Duration::from_secs(300),
-        &mut [&mut serve],
-    );
-    println!("{flown}");
     assert!(flown.contains("exclusion_circle_clearance_m"), "{flown}");
-    serve.stop_clean("TERM");
 }

@@ -352,6 +352,40 @@ pub fn pymavlink() -> PathBuf {
     python_with("pymavlink", "pymavlink")
 }
 
+/// QGroundControl's way from outside, through the real binaries: `quadpilot serve FIELD
+/// --speedup 50` running, `quadpilot upload PLAN` to it (must exit 0), then pymavlink
+/// (tests/py/gcs_field_square.py) arms, starts and judges the flight of the plan over the
+/// field. The upload's stdout and the script's figures.
+pub fn fly_plan_over_field(field: &str, plan: &Path) -> (String, String) {
+    let listen = format!("127.0.0.1:{}", free_udp_port());
+    let mut serve = Proc::serve(
+        field,
+        free_udp_port(),
+        &["--no-udpout", "--udpin", &listen, "--speedup", "50"],
+    );
+    let ran = run(&[
+        "upload",
+        plan.to_str().unwrap(),
+        "--to",
+        &format!("udp:{listen}"),
+    ]);
+    assert_eq!(ran.code, Some(0), "{ran:?}\n{}", serve.log());
+    let flown = run_script(
+        &pymavlink(),
+        "gcs_field_square.py",
+        &[
+            format!("udpout:{listen}"),
+            plan.display().to_string(),
+            root().join(field).display().to_string(),
+        ],
+        Duration::from_secs(300),
+        &mut [&mut serve],
+    );
+    println!("{flown}");
+    serve.stop_clean("TERM");
+    (ran.stdout, flown)
+}
+
 /// `key` as 64 hex characters in `dir/gcs.key` (what `serve --signing-key` reads).
 pub fn write_key(dir: &Path, key: &[u8; 32]) -> PathBuf {
     let p = dir.join("gcs.key");
