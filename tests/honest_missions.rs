@@ -9,7 +9,7 @@
 
 mod common;
 
-use common::{fly_plan_over_field, free_udp_port, pymavlink, root, run, run_script, Proc};
+use common::{fly_plan_over_field, pymavlink, root, run, run_script, Proc};
 use std::time::Duration;
 
 #[test]
@@ -33,12 +33,7 @@ fn qgcs_simple_square_over_an_outdoor_field_is_flown_and_reached_honestly() {
 fn qgcs_multirotor_plan_uploads_and_flies_end_to_end_over_a_6km_field() {
     let field = "tests/fixtures/field/field_6km.json";
     let plan = root().join("tests/fixtures/qgc/PX4SITL-PX4-MultiRotor.plan");
-    let listen = format!("127.0.0.1:{}", free_udp_port());
-    let mut serve = Proc::serve(
-        field,
-        free_udp_port(),
-        &["--no-udpout", "--udpin", &listen, "--speedup", "100"],
-    );
+    let (mut serve, listen) = Proc::serve_listening(field, "100");
     let to = format!("udp:{listen}");
     let refused = run(&["upload", plan.to_str().unwrap(), "--to", &to]);
     assert_eq!(refused.code, Some(2), "{refused:?}");

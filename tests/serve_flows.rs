@@ -134,13 +134,7 @@ fn upload_to_a_running_serve_is_what_pymavlink_downloads() {
     let file = dir.path().join("maze_detour.json");
     std::fs::write(&file, mission.to_string()).unwrap();
 
-    let port = free_udp_port();
-    let listen = format!("127.0.0.1:{port}");
-    let mut serve = Proc::serve(
-        "missions/maze.json",
-        free_udp_port(),
-        &["--no-udpout", "--udpin", &listen, "--speedup", "4"],
-    );
+    let (mut serve, listen) = Proc::serve_listening("missions/maze.json", "4");
     let ran = run(&[
         "upload",
         file.to_str().unwrap(),

@@ -231,6 +231,19 @@ impl Proc {
         p
     }
 
+    /// [`Proc::serve`] of `mission` at `speedup` that sends nothing first and listens for its
+    /// GCS (`--no-udpout --udpin`) at a free 127.0.0.1 port: what `quadpilot upload --to
+    /// udp:ADDR` and a pymavlink `udpout:ADDR` then talk to. The process and ADDR.
+    pub fn serve_listening(mission: &str, speedup: &str) -> (Proc, String) {
+        let listen = format!("127.0.0.1:{}", free_udp_port());
+        let p = Proc::serve(
+            mission,
+            free_udp_port(),
+            &["--no-udpout", "--udpin", &listen, "--speedup", speedup],
+        );
+        (p, listen)
+    }
+
     /// `quadpilot sitl ARGS` on 127.0.0.1 at a free port; returned once that port is bound.
     /// The address, as `fly --sitl` and `serve --sitl` take it, is the second value.
     pub fn sitl(args: &[&str]) -> (Proc, String) {
@@ -357,12 +370,7 @@ pub fn pymavlink() -> PathBuf {
 /// (tests/py/gcs_field_square.py) arms, starts and judges the flight of the plan over the
 /// field. The upload's stdout and the script's figures.
 pub fn fly_plan_over_field(field: &str, plan: &Path) -> (String, String) {
-    let listen = format!("127.0.0.1:{}", free_udp_port());
-    let mut serve = Proc::serve(
-        field,
-        free_udp_port(),
-        &["--no-udpout", "--udpin", &listen, "--speedup", "50"],
-    );
+    let (mut serve, listen) = Proc::serve_listening(field, "50");
     let ran = run(&[
         "upload",
         plan.to_str().unwrap(),
