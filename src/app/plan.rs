@@ -54,7 +54,7 @@ pub fn plan(a: &PlanArgs) -> CliResult {
         return Ok(ExitCode::SUCCESS);
     }
     outln!(
-        "{}: path {:.2} m through {} waypoints ({} A* cells, {} expanded){}",
+        "{}: path {:.2} m through {} waypoints ({} grid cells, {} expanded){}",
         mission.name,
         prep.path_length(),
         prep.waypoints.len(),

@@ -164,7 +164,7 @@ pub struct Leg {
 /// Legs planned and joined into one path.
 #[derive(Debug, Clone)]
 pub struct Route {
-    /// One plan per leg, in order.
+    /// One plan per leg, in order; a searched leg's `expanded` counts both of its searches.
     pub legs: Vec<Plan>,
     /// The legs' dense grid paths joined (each junction once), from the route's start.
     pub dense_path: Vec<Vector3<f64>>,
@@ -213,20 +213,23 @@ impl Route {
 /// the goal end ([`planner::prune_backward`]), and the grid path of a second search from `to`
 /// back to `from` (equal cost, but often another of the equal-cost paths) pruned from either
 /// end — each once, and none equal to the plan's own waypoints. A second search that fails
-/// (it cannot, on the same grid, but it is not relied on) adds nothing.
+/// (it cannot, on the same grid, but it is not relied on) adds nothing. Also returned: the nodes
+/// the second search expanded (0 if it found nothing).
 fn candidates(
     world: &World,
     grid: &PlanningGrid,
     plan: &Plan,
     from: Vector3<f64>,
     to: Vector3<f64>,
-) -> Vec<Candidate> {
+) -> (Vec<Candidate>, usize) {
     let r = grid.opts.inflation;
     let mut out = vec![Candidate {
         dense_path: plan.dense_path.clone(),
         waypoints: planner::prune_backward(world, &plan.dense_path, r),
     }];
+    let mut expanded = 0;
     if let Ok(back) = grid.plan(world, to, from) {
+        expanded = back.expanded;
         let dense: Vec<Vector3<f64>> = back.dense_path.iter().rev().copied().collect();
         // `back.waypoints` is that path pruned from `to`: reversed, from the flight's goal end.
         let from_goal: Vec<Vector3<f64>> = back.waypoints.iter().rev().copied().collect();
@@ -243,7 +246,7 @@ fn candidates(
             kept.push(c);
         }
     }
-    kept
+    (kept, expanded)
 }
 
 /// A leg with no path.
@@ -293,8 +296,12 @@ pub fn plan_route(
             .extend(plan.waypoints.iter().skip(1).copied());
         let intervals = route.zone_speed.len() + route.waypoints.len() - before;
         route.zone_speed.resize(intervals, leg.speed);
+        let mut plan = plan;
         let alternatives = if plan.expanded > 0 {
-            candidates(world, grid, &plan, prev, leg.to)
+            let (alternatives, back) = candidates(world, grid, &plan, prev, leg.to);
+            // The leg's plan is made of both searches: its `expanded` counts both.
+            plan.expanded += back;
+            alternatives
         } else {
             Vec::new()
         };
