@@ -914,3 +914,70 @@ fn point_segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) 
     };
     (p - (a + ab * s)).norm()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A corridor 3 m wide (y ∈ [0, 3]) with a wall from the floor to the ceiling across most
+    /// of it (y < 1.7 for x ∈ [4, 6]): the gap keeps at most 0.65 m from everything, while the
+    /// vehicle starts 1 m from every face. A fit that asks for 0.9 m can never be met there.
+    fn narrow_gap() -> (World, Vector3<f64>, Vector3<f64>) {
+        let world = World {
+            bounds: Aabb::from_extents([0.0, 10.0, 0.0, 3.0, 0.0, 3.0]),
+            blocks: vec![Aabb::from_extents([4.0, 6.0, 0.0, 1.7, 0.0, 3.0])],
+        };
+        (
+            world,
+            Vector3::new(1.0, 2.0, 1.5),
+            Vector3::new(9.0, 2.0, 1.5),
+        )
+    }
+
+    /// A path found whose fit fails in motion brakes the vehicle to fit again from rest; when
+    /// the fit fails from rest too, the flight ends as a failsafe that says so — never as
+    /// `no_path` (a path exists: the search found it).
+    #[test]
+    fn a_fit_that_fails_even_from_rest_ends_in_a_failsafe_not_no_path() {
+        let (world, start, goal) = narrow_gap();
+        let map = LearnedMap::new(world, Vector3::repeat(0.1), 0.2);
+        let trajectory = Trajectory::min_jerk(&[start, goal], &[8.0]).unwrap();
+        let fit_options = TrajectoryOptions {
+            min_clearance: 0.9,
+            ..TrajectoryOptions::default()
+        };
+        let mut r = Replanner::for_route(RouteParts {
+            map,
+            extra: Vec::new(),
+            start,
+            goal,
+            trajectory,
+            fit_options,
+            dense_path: vec![start, goal],
+            waypoints: vec![start, goal],
+            robot_radius: 0.9,
+            floor: 0.0,
+            sensor_lost_hold_s: 2.0,
+        });
+        // A repair in motion (1 s into the flight): the path is found (it keeps the planning
+        // inflation through the gap), its fit is not.
+        r.replan(1.0);
+        assert!(r.braking(), "it brakes to fit from rest");
+        assert!(!r.failsafe() && !r.no_path());
+        let hold = r.sample(1.0);
+        assert!(hold.vel.norm() < 1e-12, "the braking reference is a hold");
+        // Stopped at the hold (as the vehicle believes), with the sensor still reading: the
+        // fit from rest fails too.
+        r.last_reading = 1.2;
+        r.observe(1.2, &VehicleState::at_rest(hold.pos), &[]);
+        assert!(!r.braking());
+        assert!(r.failsafe(), "a fit that fails from rest is a failsafe");
+        assert!(!r.no_path(), "the goal is not sealed off: a path was found");
+        let why = r.stuck_reason().expect("a reason");
+        assert!(why.contains("even from rest"), "{why}");
+        assert_eq!(r.refits_from_rest(), 0);
+        // It holds where it stopped.
+        let held = r.sample(5.0);
+        assert!((held.pos - hold.pos).norm() < 1e-12 && held.vel.norm() < 1e-12);
+    }
+}
