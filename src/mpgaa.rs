@@ -31,8 +31,10 @@
 //! What it cannot skip: an optimal A* must close every cell whose `g + h` is below the new
 //! cost. In front of a trunk revealed across the path, every cell whose old way to the goal
 //! went through the trunk still has its old (lower) `h`, so a repair closes that region: 27.5 %
-//! of a fresh A*'s expansions on the million-voxel bench, most of it in the few repairs where a
-//! trunk lands squarely on the path.
+//! of a fresh A*'s expansions on the million-voxel forest of the bench, most of it in the few
+//! repairs where a trunk lands squarely on the path; in front of a door closed on an office
+//! floor, the room: 10.3 %. Where the octile distance is far from the truth (the window course,
+//! behind its wall) the learned heuristic saves what a fresh A* spends: 0.4 %.
 //!
 //! Memory: dense per-cell arrays over the padded grid (34 bytes a cell: 37 MB for a million
 //! cells); a search touches them only where it works, and nothing is cleared between searches
@@ -402,7 +404,7 @@ mod tests {
     use super::*;
     use crate::planner::SearchScratch;
     use crate::random_forest::test_worlds::{free_cell, grid_cost, random_block};
-    use crate::random_forest::SplitMix64;
+    use crate::random_forest::{RepairWorld, SplitMix64};
     use crate::world::{Aabb, World};
     use nalgebra::Vector3;
 
@@ -529,18 +531,20 @@ mod tests {
         );
     }
 
-    /// Every MPGAA* repair on the million-voxel forest ([`crate::random_forest::RepairWalk`]: a
-    /// vehicle walking a known 20 m forest at 0.1 m learns 1–5 trunks at a time) costs what a
-    /// fresh A* from the vehicle's cell costs; returns each repair's expansions beside the A*'s.
-    /// Counts are deterministic.
-    fn million_voxel_repairs() -> Vec<(usize, usize)> {
+    /// Every MPGAA* repair of the walks of seeds 0–2 on `world`
+    /// ([`crate::random_forest::RepairWalk`]: a vehicle walking its known map at 0.1 m learns
+    /// 1–5 blocks at a time) costs what a fresh A* from the vehicle's cell costs; returns each
+    /// repair's expansions beside the A*'s. Counts are deterministic.
+    fn million_voxel_repairs(world: RepairWorld) -> Vec<(usize, usize)> {
         use crate::random_forest::RepairWalk;
         let mut scratch = SearchScratch::new();
         let mut out = Vec::new();
         for seed in 0..3u64 {
-            let mut walk = RepairWalk::new(seed).expect("a crossable forest");
-            assert_eq!(walk.grid().cell_count(), 1_000_000);
+            let mut walk = RepairWalk::on(world, seed).expect("a crossable map");
+            let voxels = walk.grid().cell_count();
+            assert!((1_000_000..=1_500_000).contains(&voxels), "{voxels}");
             while let Some(case) = walk.next_case() {
+                assert!((1..=5).contains(&case.revealed) && !case.changed.is_empty());
                 let fresh = scratch.run(&case.grid, case.start, case.goal);
                 let a_star = scratch.expanded();
                 let mut m = case.mpgaa.clone();
@@ -553,7 +557,8 @@ mod tests {
                     (a, b) => assert_eq!(a.is_some(), b.is_some()),
                 }
                 eprintln!(
-                    "seed {seed}: {} blocks, {} cells changed: repair {repair}, A* {a_star}",
+                    "{} seed {seed}: {} blocks, {} cells changed: repair {repair}, A* {a_star}",
+                    world.name(),
                     case.revealed,
                     case.changed.len()
                 );
@@ -561,22 +566,27 @@ mod tests {
                 walk.apply(case);
             }
         }
-        let (ours, theirs) = out.iter().fold((0, 0), |(a, b), &(r, s)| (a + r, b + s));
+        let (ours, theirs) = sums(&out);
         eprintln!(
-            "{} repairs: {ours} vs {theirs} expansions ({:.1} %)",
+            "{}: {} repairs: {ours} vs {theirs} expansions ({:.1} %)",
+            world.name(),
             out.len(),
             100.0 * ours as f64 / theirs.max(1) as f64
         );
         out
     }
 
+    fn sums(r: &[(usize, usize)]) -> (usize, usize) {
+        r.iter().fold((0, 0), |(a, b), &(x, y)| (a + x, b + y))
+    }
+
     /// On the million-voxel forest the MPGAA* repairs together expand at most 30 % of the cells
     /// fresh searches expand (measured 27.5 %; D* Lite's repairs: 84 %).
     #[test]
     fn repairs_on_a_million_voxel_forest_expand_under_a_third_of_a_fresh_astar() {
-        let r = million_voxel_repairs();
+        let r = million_voxel_repairs(RepairWorld::Forest);
         assert!(r.len() >= 15, "only {} repairs", r.len());
-        let (ours, theirs) = r.iter().fold((0, 0), |(a, b), &(x, y)| (a + x, b + y));
+        let (ours, theirs) = sums(&r);
         assert!(ours * 10 <= theirs * 3, "{ours} vs {theirs}");
     }
 
@@ -587,8 +597,45 @@ mod tests {
     #[test]
     #[ignore = "issue 12 item 7 target not met: MPGAA* repairs expand 27.5 % of a fresh A*'s cells"]
     fn repairs_on_a_million_voxel_forest_expand_a_tenth_of_a_fresh_astar() {
-        let r = million_voxel_repairs();
-        let (ours, theirs) = r.iter().fold((0, 0), |(a, b), &(x, y)| (a + x, b + y));
+        let r = million_voxel_repairs(RepairWorld::Forest);
+        let (ours, theirs) = sums(&r);
+        assert!(ours * 10 <= theirs, "{ours} vs {theirs}");
+    }
+
+    /// Issue 12 item 7's target on the out-of-date window course (1.5M voxels: pillars, boxes
+    /// and half the window closed, revealed as the vehicle walks): **met**, the repairs together
+    /// expand at most 10 % of a fresh A*'s cells (measured 0.4 %: the fresh A* fills the
+    /// octile heuristic's depression in front of the wall; the repair's learned heuristic
+    /// already knows the way through the window).
+    #[test]
+    fn repairs_on_the_window_course_expand_a_tenth_of_a_fresh_astar() {
+        let r = million_voxel_repairs(RepairWorld::Window);
+        assert!(r.len() >= 15, "only {} repairs", r.len());
+        let (ours, theirs) = sums(&r);
+        assert!(ours * 10 <= theirs, "{ours} vs {theirs}");
+    }
+
+    /// On the out-of-date office floor (1M voxels: doors closed, pillars and boxes, revealed as
+    /// the vehicle walks) every repair costs what a fresh A* costs, and the repairs together
+    /// expand at most a fifth of its cells (measured 10.3 %).
+    #[test]
+    fn repairs_on_an_office_floor_expand_under_a_fifth_of_a_fresh_astar() {
+        let r = million_voxel_repairs(RepairWorld::Office);
+        assert!(r.len() >= 30, "only {} repairs", r.len());
+        let (ours, theirs) = sums(&r);
+        assert!(ours * 5 <= theirs, "{ours} vs {theirs}");
+    }
+
+    /// Issue 12 item 7's target on the office floor: **not met**, narrowly (10.3 % summed over
+    /// 56 repairs): a door closed on the path turns the way to the goal into a detour through
+    /// other rooms, and every cell of the room in front of it whose old way led through the door
+    /// looks cheaper than the detour, so an optimal A* closes that room (up to 65 % of a fresh
+    /// A*'s cells in the worst repairs, one cell in the best); hence ignored; deterministic.
+    #[test]
+    #[ignore = "issue 12 item 7 target not met on the office floor: MPGAA* repairs expand 10.3 % of a fresh A*'s cells"]
+    fn repairs_on_an_office_floor_expand_a_tenth_of_a_fresh_astar() {
+        let r = million_voxel_repairs(RepairWorld::Office);
+        let (ours, theirs) = sums(&r);
         assert!(ours * 10 <= theirs, "{ours} vs {theirs}");
     }
 }
