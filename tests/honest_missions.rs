@@ -9,7 +9,7 @@
 
 mod common;
 
-use common::{fly_plan_over_field, pymavlink, root, run, run_script, Proc};
+use common::{fly_plan_over_field, root, run, upload_and_fly, Proc};
 use std::time::Duration;
 
 #[test]
@@ -33,7 +33,7 @@ fn qgcs_simple_square_over_an_outdoor_field_is_flown_and_reached_honestly() {
 fn qgcs_multirotor_plan_uploads_and_flies_end_to_end_over_a_6km_field() {
     let field = "tests/fixtures/field/field_6km.json";
     let plan = root().join("tests/fixtures/qgc/PX4SITL-PX4-MultiRotor.plan");
-    let (mut serve, listen) = Proc::serve_listening(field, "100");
+    let (serve, listen) = Proc::serve_listening(field, "100");
     let to = format!("udp:{listen}");
     let refused = run(&["upload", plan.to_str().unwrap(), "--to", &to]);
     assert_eq!(refused.code, Some(2), "{refused:?}");
@@ -42,26 +42,13 @@ fn qgcs_multirotor_plan_uploads_and_flies_end_to_end_over_a_6km_field() {
         "the refusal names the item and why: {refused:?}"
     );
     // The field's terrain: flat at its origin's altitude (488.056 m; its floor is z = 0).
-    let ran = run(&[
-        "upload",
-        plan.to_str().unwrap(),
-        "--to",
-        &to,
-        "--terrain-amsl",
-        "488.056",
-    ]);
-    assert_eq!(ran.code, Some(0), "{ran:?}\n{}", serve.log());
-    let out = run_script(
-        &pymavlink(),
+    upload_and_fly(
+        serve,
+        &listen,
+        field,
+        &plan,
+        &["--terrain-amsl", "488.056"],
         "gcs_field_multirotor.py",
-        &[
-            format!("udpout:{listen}"),
-            plan.display().to_string(),
-            root().join(field).display().to_string(),
-        ],
         Duration::from_secs(600),
-        &mut [&mut serve],
     );
-    println!("{out}");
-    serve.stop_clean("TERM");
 }

@@ -370,23 +370,44 @@ pub fn pymavlink() -> PathBuf {
 /// (tests/py/gcs_field_square.py) arms, starts and judges the flight of the plan over the
 /// field. The upload's stdout and the script's figures.
 pub fn fly_plan_over_field(field: &str, plan: &Path) -> (String, String) {
-    let (mut serve, listen) = Proc::serve_listening(field, "50");
-    let ran = run(&[
-        "upload",
-        plan.to_str().unwrap(),
-        "--to",
-        &format!("udp:{listen}"),
-    ]);
+    let (serve, listen) = Proc::serve_listening(field, "50");
+    upload_and_fly(
+        serve,
+        &listen,
+        field,
+        plan,
+        &[],
+        "gcs_field_square.py",
+        Duration::from_secs(300),
+    )
+}
+
+/// `quadpilot upload PLAN` (with `upload_args`) to `serve` listening at `listen`, then the
+/// pymavlink `script` (given the link, the plan and the field) flies it within `timeout`;
+/// `serve` is stopped cleanly after. The upload's stdout and the script's output.
+pub fn upload_and_fly(
+    mut serve: Proc,
+    listen: &str,
+    field: &str,
+    plan: &Path,
+    upload_args: &[&str],
+    script: &str,
+    timeout: Duration,
+) -> (String, String) {
+    let to = format!("udp:{listen}");
+    let mut args = vec!["upload", plan.to_str().unwrap(), "--to", &to];
+    args.extend_from_slice(upload_args);
+    let ran = run(&args);
     assert_eq!(ran.code, Some(0), "{ran:?}\n{}", serve.log());
     let flown = run_script(
         &pymavlink(),
-        "gcs_field_square.py",
+        script,
         &[
             format!("udpout:{listen}"),
             plan.display().to_string(),
             root().join(field).display().to_string(),
         ],
-        Duration::from_secs(300),
+        timeout,
         &mut [&mut serve],
     );
     println!("{flown}");
