@@ -546,6 +546,46 @@ impl Trajectory {
         &self.segments
     }
 
+    /// The times at which this trajectory passes `points`, in order: a point that is a waypoint
+    /// (within 1 µm) at or after the previous one's is passed at its knot; one that is not (a
+    /// fit merged it away) at the closest approach after the previous point, sampled every
+    /// 10 ms. A route's leg ends are waypoints of the trajectory fitted through them, so
+    /// their items are marked at their knots.
+    pub fn pass_times(&self, points: &[Vector3<f64>]) -> Vec<f64> {
+        let mut out = Vec::with_capacity(points.len());
+        let mut k = 0usize;
+        for p in points {
+            let found = (k..self.waypoints.len()).find(|&i| (self.waypoints[i] - p).norm() < 1e-6);
+            let t = match found {
+                Some(i) => {
+                    k = i;
+                    self.knots[i]
+                }
+                None => {
+                    let from = self.knots.get(k).copied().unwrap_or(0.0);
+                    self.closest_time(p, from)
+                }
+            };
+            out.push(t);
+        }
+        out
+    }
+
+    /// The time in `[from, duration]` (sampled every 10 ms) at which the trajectory comes
+    /// closest to `p`.
+    fn closest_time(&self, p: &Vector3<f64>, from: f64) -> f64 {
+        let end = self.duration();
+        let n = (((end - from) / 0.01).ceil().max(0.0) as usize).max(1);
+        (0..=n)
+            .map(|i| from + (end - from) * i as f64 / n as f64)
+            .min_by(|a, b| {
+                (self.sample(*a).pos - p)
+                    .norm()
+                    .total_cmp(&(self.sample(*b).pos - p).norm())
+            })
+            .unwrap_or(end)
+    }
+
     /// Segment durations T_i.
     pub fn durations(&self) -> Vec<f64> {
         self.segments.iter().map(Segment::duration).collect()

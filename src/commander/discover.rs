@@ -19,7 +19,7 @@
 use super::navigator::{Job, MapContext, Stage, StageKind};
 use super::{Commander, FlightMode, Severity};
 use crate::flight::prepare::Route;
-use crate::flight::replan::{RepairJob, RepairOutcome, Replanner, RouteParts};
+use crate::flight::replan::{RepairJob, RepairOutcome, Replanner, RouteLeg, RouteParts};
 use crate::mapping::LearnedMap;
 use crate::mission::Mission;
 use crate::trajectory::{Trajectory, TrajectoryOptions};
@@ -128,22 +128,32 @@ struct Told {
 }
 
 impl StageReplan {
-    /// The repairing reference of a fly stage from `from` to `goal` planned on `map`: its
-    /// trajectory `traj`, fitted with `opts` along `route`. Runs the first search: off the loop.
+    /// The repairing reference of a fly stage from `from` through the ends of `legs` planned
+    /// on `map` (`route`: its plan, leg by leg): its trajectory `traj`, fitted with `opts`
+    /// along `route`. Runs the first searches: off the loop.
     pub(super) fn new(
         map: &MapContext,
         from: Vector3<f64>,
-        goal: Vector3<f64>,
+        legs: &[crate::flight::prepare::Leg],
         traj: &Trajectory,
         opts: TrajectoryOptions,
         route: &Route,
     ) -> Self {
         let g = &map.grid.opts;
+        let legs = legs
+            .iter()
+            .zip(&route.legs)
+            .map(|(leg, plan)| RouteLeg {
+                to: leg.to,
+                speed: leg.speed,
+                dense_path: plan.dense_path.clone(),
+            })
+            .collect();
         let replanner = Replanner::for_route(RouteParts {
             map: LearnedMap::new(map.world().clone(), g.resolution, g.inflation),
             extra: map.fence_boxes.clone(),
             start: from,
-            goal,
+            legs,
             trajectory: traj.clone(),
             fit_options: opts,
             dense_path: route.dense_path.clone(),
@@ -423,6 +433,82 @@ mod tests {
             }
         }
         (reached, texts)
+    }
+
+    /// A discovering mission's waypoints are flown through, as over a known map: one fly
+    /// stage to the goal, and when the wall the map lacks is seen, the repair goes through
+    /// the waypoint still ahead (reached where it is, in motion) and then around the pillars.
+    #[test]
+    fn waypoints_of_a_discovering_mission_are_flown_through_and_repairs_keep_them() {
+        let m = outdated();
+        let params = VehicleParams::preset("crazyflie").unwrap();
+        let ground = m.world.bounds.min.z;
+        let home = Vector3::new(m.start.x, m.start.y, ground);
+        let mut sc = crate::app::orchestrate::truth_sitl_config(
+            &m,
+            &params,
+            qp_wire::VehicleState::at_rest(home),
+        );
+        sc.start_in_air = false;
+        let mut v = InProcessVehicle::from_config(&sc).unwrap();
+        let t = Tuning::for_mission(&m, Gains::tuned(), &home);
+        // A waypoint 1.2 m in front of the wall the map lacks, straight on the way to the goal.
+        let via = Vector3::new(0.0, -1.2, 1.2);
+        let steps = MissionStep::numbered(vec![
+            NavItem::Takeoff { z: Some(m.start.z) },
+            NavItem::waypoint(via),
+            NavItem::waypoint(m.goal),
+            NavItem::Land { xy: None },
+        ]);
+        let mut c = Commander::new(&m, params, t, home, ground, steps);
+        run(&mut c, &mut v, WallTime::ZERO, 5);
+        arm_and_start(&mut c, &mut v);
+        let (mut reached, mut texts) = (Vec::new(), Vec::new());
+        let mut speed_at_via = None;
+        for _ in 0..8000 {
+            for e in run(&mut c, &mut v, WallTime::ZERO, 1) {
+                match e {
+                    Event::ItemReached(s) => {
+                        if s == 1 {
+                            speed_at_via = c.last_state.map(|s| s.velocity.norm());
+                        }
+                        reached.push(s);
+                    }
+                    Event::Text(_, t) => texts.push(t),
+                    _ => {}
+                }
+            }
+            if reached.contains(&3) && !c.is_armed() {
+                break;
+            }
+        }
+        assert_eq!(reached, vec![0, 1, 2, 3], "{texts:?}");
+        assert!(
+            texts.iter().any(|t| t.starts_with("replanned")),
+            "{texts:?}"
+        );
+        // One fly stage through both waypoints (between the climb and the descent), and the
+        // waypoint reached in motion, from the measured state (it used to be a stage of its
+        // own, flown to rest: 0.017 m/s there, the flight 25.68 s against 24.27 s now).
+        assert!(
+            texts
+                .iter()
+                .any(|t| t.starts_with("mission planned: 3 stages")),
+            "{texts:?}"
+        );
+        let v_via = speed_at_via.expect("reached");
+        assert!(v_via > 0.3, "stopped at the waypoint: {v_via:.3} m/s");
+        let learned: Vec<Aabb> = c.learned_map().unwrap().learned_boxes().to_vec();
+        assert!(
+            learned.iter().any(|b| in_wall(b, &m)),
+            "the wall was not learned"
+        );
+        let s = c.last_state.unwrap();
+        assert!(
+            (s.position.xy() - m.goal.xy()).norm() < 0.2,
+            "{}",
+            s.position
+        );
     }
 
     /// The wall the map lacks, as the learned boxes should find it (its faces within 5 cm).

@@ -443,7 +443,7 @@ pub fn fit_route(
 }
 
 /// One fit through `waypoints` with one speed limit per interval (`None`: the allocation's).
-fn fit_waypoints(
+pub(crate) fn fit_waypoints(
     world: &World,
     waypoints: &[Vector3<f64>],
     zone_speed: &[Option<f64>],

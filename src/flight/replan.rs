@@ -18,14 +18,21 @@
 //! can be fitted even from rest (or the vehicle has no free cell to search from), it holds and
 //! the flight ends as `failsafe` — never `no_path`, since a path may well exist.
 //!
+//! A route may pass through waypoints on its way to the goal (a `serve` mission's fly stage):
+//! each leg end has its own search (the heuristic is a cost-to-goal), a repair searches the leg
+//! flown now from the reference and a later leg only when what was learned blocks its last
+//! path, and the new trajectory goes through every leg end still ahead, each leg pruned on its
+//! own and flown at its own speed. A leg end is behind once the trajectory flown has passed it
+//! ([`Replanner::due`] says when a mission item there may be marked).
+//!
 //! What it never does: read the simulator's world. Its inputs are the readings and the believed
 //! state the position loop receives.
 
-use super::prepare::{grid_resolution, Prepared};
+use super::prepare::{fit_waypoints, grid_resolution, Prepared};
 use crate::mapping::LearnedMap;
 use crate::mpgaa::Mpgaa;
 use crate::planner::{prune, segment_box_distance, segment_is_clear};
-use crate::trajectory::{self, BoundaryConditions, FlatOutput, Trajectory, TrajectoryOptions};
+use crate::trajectory::{BoundaryConditions, FlatOutput, Trajectory, TrajectoryOptions};
 use crate::world::Aabb;
 use crate::world::World;
 use nalgebra::Vector3;
@@ -115,6 +122,9 @@ pub struct Replanner {
     /// it comes back.
     buffered: Vec<(VehicleState, Vec<RangeReading>)>,
     goal: Vector3<f64>,
+    /// The ends of the legs before the last that the reference has not passed yet, and when
+    /// the trajectory flown now passes them (from its start; never while holding).
+    vias: Vec<(Vector3<f64>, f64)>,
     /// The trajectory flown now, and the flight time it started at.
     traj: Trajectory,
     t0: f64,
@@ -152,11 +162,50 @@ pub struct Replanner {
     unchecked: Vec<Aabb>,
 }
 
-/// The learned map and the incremental search over its grid: what a repair works on.
+/// The learned map and the incremental searches over its grid: what a repair works on.
 #[derive(Debug, Clone)]
 struct Knowledge {
     map: LearnedMap,
-    search: Mpgaa,
+    /// The legs still to be flown, in order (at least one; the last ends at the goal).
+    legs: Vec<LegKnowledge>,
+}
+
+/// One leg of the route still to be flown: where it ends, its speed, the grid path last found
+/// for it and its search (one MPGAA* per leg end: the heuristic is a cost-to-goal).
+#[derive(Debug, Clone)]
+struct LegKnowledge {
+    to: Vector3<f64>,
+    speed: Option<f64>,
+    /// From the leg's start (the end of the leg before, or where a repair started) through
+    /// grid cell centres to `to`.
+    dense: Vec<Vector3<f64>>,
+    /// Made when the leg is first searched in flight (the last leg's before take-off).
+    search: Option<Mpgaa>,
+    /// A cell was freed since `dense` was found: it may no longer be the cheapest.
+    stale: bool,
+}
+
+impl Knowledge {
+    /// Tell every leg's search of the cells that changed on the map's grid.
+    fn update(&mut self, changed: &[usize]) {
+        let grid = self.map.grid();
+        let freed = changed.iter().any(|&x| grid.is_free_padded(x));
+        for leg in &mut self.legs {
+            leg.stale |= freed;
+            if let Some(s) = &mut leg.search {
+                s.update(grid, changed);
+            }
+        }
+    }
+
+    /// The searches' re-seeds so far.
+    fn resets(&self) -> usize {
+        self.legs
+            .iter()
+            .filter_map(|l| l.search.as_ref())
+            .map(Mpgaa::resets)
+            .sum()
+    }
 }
 
 /// One repair of the plan, owned, so it runs on any thread: from the reference `now` at flight
@@ -167,7 +216,6 @@ pub struct RepairJob {
     know: Box<Knowledge>,
     t: f64,
     now: FlatOutput,
-    goal: Vector3<f64>,
     inflation: f64,
     robot_radius: f64,
     opts: TrajectoryOptions,
@@ -203,20 +251,31 @@ enum Repaired {
 }
 
 /// What a [`Replanner`] over a route is made of ([`Replanner::for_route`]): the map it knows,
-/// where the route starts and ends, its trajectory (planned on that map) and fit options, the
+/// where the route starts, its legs, its trajectory (planned on that map) and fit options, the
 /// A* path and pruned waypoints, and the floor a landing after a lost sensor stops above.
 pub struct RouteParts {
     pub map: LearnedMap,
     pub extra: Vec<Aabb>,
     pub start: Vector3<f64>,
-    pub goal: Vector3<f64>,
+    /// At least one; the last ends at the goal, the others' ends are flown through.
+    pub legs: Vec<RouteLeg>,
     pub trajectory: Trajectory,
     pub fit_options: TrajectoryOptions,
+    /// The legs' grid paths and pruned waypoints joined (what the view draws).
     pub dense_path: Vec<Vector3<f64>>,
     pub waypoints: Vec<Vector3<f64>>,
     pub robot_radius: f64,
     pub floor: f64,
     pub sensor_lost_hold_s: f64,
+}
+
+/// One leg of a [`RouteParts`]: fly to `to` (at most at `speed`, `None`: the allocation's
+/// limit) along the grid path `dense_path` (from the leg's start to `to`) it was planned on.
+#[derive(Debug, Clone)]
+pub struct RouteLeg {
+    pub to: Vector3<f64>,
+    pub speed: Option<f64>,
+    pub dense_path: Vec<Vector3<f64>>,
 }
 
 impl Replanner {
@@ -232,7 +291,11 @@ impl Replanner {
             map,
             extra: Vec::new(),
             start: m.start,
-            goal: m.goal,
+            legs: vec![RouteLeg {
+                to: m.goal,
+                speed: None,
+                dense_path: prep.dense_path.clone(),
+            }],
             trajectory: prep.trajectory.clone(),
             fit_options: prep.fit_options,
             dense_path: prep.dense_path.clone(),
@@ -244,27 +307,48 @@ impl Replanner {
     }
 
     /// A reference over any route on a map it is given (a commander's fly stage: the map it
-    /// knows and has learned; its grid's inflation is the planner's). Runs the first search
-    /// (it seeds the heuristic over the whole grid): make it off the control loop.
+    /// knows and has learned; its grid's inflation is the planner's), through the ends of its
+    /// legs (a mission's waypoints, flown through, never stopped at) to the last. Runs the
+    /// first searches of the first and the last leg (each seeds its heuristic over the whole
+    /// grid; a leg between them is seeded when a repair first searches it): make it off the
+    /// control loop.
     pub fn for_route(p: RouteParts) -> Self {
+        assert!(!p.legs.is_empty(), "a route has at least one leg");
         let map = p.map;
         let inflation = map.grid().inflation();
         let grid = map.grid();
-        let cell = |q: &Vector3<f64>| grid.index_of(q).map(|i| grid.plin(i));
-        let start = cell(&p.start).unwrap_or(0);
-        let goal_cell = cell(&p.goal).unwrap_or(0);
-        let mut search = Mpgaa::new(grid, start, goal_cell);
-        // The first search now, before take-off (it seeds the heuristic over the whole grid),
-        // so every repair in flight is incremental.
-        search.compute(grid);
+        let cell = |q: &Vector3<f64>| grid.index_of(q).map(|i| grid.plin(i)).unwrap_or(0);
+        let n = p.legs.len();
+        let mut from = p.start;
+        let mut legs = Vec::with_capacity(n);
+        for (i, leg) in p.legs.into_iter().enumerate() {
+            // The first searches now, before take-off, so the repairs of these legs in flight
+            // are incremental.
+            let search = (i == 0 || i + 1 == n).then(|| {
+                let mut s = Mpgaa::new(grid, cell(&from), cell(&leg.to));
+                s.compute(grid);
+                s
+            });
+            from = leg.to;
+            legs.push(LegKnowledge {
+                to: leg.to,
+                speed: leg.speed,
+                dense: leg.dense_path,
+                search,
+                stale: false,
+            });
+        }
+        let goal = from;
+        let vias = via_times(&p.trajectory, &legs);
         let mut opts = p.fit_options;
         opts.boundary = BoundaryConditions::rest();
         Replanner {
-            know: Some(Box::new(Knowledge { map, search })),
+            know: Some(Box::new(Knowledge { map, legs })),
             offload: false,
             job: None,
             buffered: Vec::new(),
-            goal: p.goal,
+            goal,
+            vias,
             discovery: Discovery {
                 reference_end: p.trajectory.duration(),
                 ..Discovery::default()
@@ -320,15 +404,21 @@ impl Replanner {
                     d &= d - 1;
                 }
             }
-            know.search.update(b, &changed);
+            know.map = map;
+            know.update(&changed);
         } else {
             let cell = |q: &Vector3<f64>| b.index_of(q).map(|i| b.plin(i)).unwrap_or(0);
-            know.search = Mpgaa::new(b, know.search.start(), cell(&self.goal));
+            for leg in &mut know.legs {
+                if let Some(s) = &mut leg.search {
+                    *s = Mpgaa::new(b, s.start(), cell(&leg.to));
+                }
+                leg.stale = true;
+            }
+            know.map = map;
         }
         if !self.unchecked.is_empty() {
             self.revision += 1;
         }
-        know.map = map;
     }
 
     /// The reference at flight time `t`.
@@ -391,6 +481,7 @@ impl Replanner {
         if (self.hold.is_some() && !self.braking) || self.lost.is_some() {
             return;
         }
+        self.pass_vias(t);
         let mut learned_any = false;
         if readings.is_empty() {
             if t - self.last_reading > SENSOR_SILENCE_S
@@ -412,7 +503,7 @@ impl Replanner {
             let learned = know.map.integrate(state, readings);
             if !learned.boxes.is_empty() {
                 self.revision += 1;
-                know.search.update(know.map.grid(), &learned.changed);
+                know.update(&learned.changed);
                 learned_any = !self.braking && self.blocked_ahead(t, &learned.boxes);
             }
         }
@@ -430,6 +521,35 @@ impl Replanner {
             }
         } else if learned_any {
             self.replan(t);
+        }
+    }
+
+    /// Whether the reference has come, at flight time `t`, to the leg end or goal at `pos` (a
+    /// mission item marked there): a leg end when the trajectory flown now passes it, the
+    /// goal when that trajectory ends; a point that is neither has been passed.
+    pub fn due(&self, pos: &Vector3<f64>, t: f64) -> bool {
+        let at = |p: &Vector3<f64>| (p - pos).norm() < 1e-6;
+        if let Some(&(_, tv)) = self.vias.iter().find(|(p, _)| at(p)) {
+            return self.hold.is_none() && t - self.t0 >= tv;
+        }
+        if at(&self.goal) {
+            return t >= self.end();
+        }
+        true
+    }
+
+    /// The leg ends the reference has passed by flight time `t` are behind it: their legs are
+    /// no longer searched (a repair out keeps its legs; the trajectory it brings back says
+    /// again when it passes them).
+    fn pass_vias(&mut self, t: f64) {
+        if self.hold.is_some() {
+            return;
+        }
+        while self.vias.first().is_some_and(|&(_, tv)| t - self.t0 >= tv) {
+            self.vias.remove(0);
+            if let Some(k) = self.know.as_mut() {
+                k.legs.remove(0);
+            }
         }
     }
 
@@ -504,7 +624,6 @@ impl Replanner {
             know,
             t,
             now: self.sample(t),
-            goal: self.goal,
             inflation: self.inflation,
             robot_radius: self.robot_radius,
             opts: self.opts,
@@ -541,11 +660,19 @@ impl Replanner {
         for (state, readings) in std::mem::take(&mut self.buffered) {
             let l = know.map.integrate(&state, &readings);
             if !l.boxes.is_empty() {
-                know.search.update(know.map.grid(), &l.changed);
+                know.update(&l.changed);
                 learned.extend(l.boxes);
             }
         }
-        self.replan_resets = know.search.resets();
+        self.replan_resets = know.resets();
+        // Until a trajectory is fitted below, the reference holds: it passes no leg end. The
+        // repair was made from a reference that had not passed any of the job's legs' ends.
+        self.vias = know
+            .legs
+            .iter()
+            .take(know.legs.len() - 1)
+            .map(|l| (l.to, f64::INFINITY))
+            .collect();
         self.know = Some(know);
         // Checked against what it now flies at the next tick.
         self.unchecked.extend(learned);
@@ -574,6 +701,9 @@ impl Replanner {
         }
         self.traj = traj;
         self.t0 = t;
+        if let Some(k) = &self.know {
+            self.vias = via_times(&self.traj, &k.legs);
+        }
         self.route = (dense, waypoints);
         self.discovery.reference_end = t + self.traj.duration();
         self.discovery.replans.push(Replan {
@@ -680,20 +810,18 @@ impl RepairJob {
             mut know,
             t,
             now,
-            goal,
             inflation,
             robot_radius,
             opts: base,
             resets_before,
         } = self;
         let (result, expanded, afresh) = {
-            let Knowledge { map, search } = &mut *know;
+            let Knowledge { map, legs } = &mut *know;
             repair(
                 map,
-                search,
+                legs,
                 &now,
                 t,
-                goal,
                 inflation,
                 robot_radius,
                 &base,
@@ -712,15 +840,19 @@ impl RepairJob {
     }
 }
 
-/// The body of a [`RepairJob`]: what it found, the cells expanded, and whether the search
+/// The body of a [`RepairJob`]: what it found, the cells expanded, and whether a search
 /// started afresh.
+///
+/// The first leg is searched from the cell of the reference `now` (MPGAA*: exact, and
+/// incremental); a later leg only if a cell of its last grid path is no longer free or a
+/// cell was freed since (its path is then still the cheapest: costs only rose, and its own
+/// did not). Each leg is pruned on its own, so the trajectory still passes every leg's end.
 #[allow(clippy::too_many_arguments)]
 fn repair(
     map: &LearnedMap,
-    search: &mut Mpgaa,
+    legs: &mut [LegKnowledge],
     now: &FlatOutput,
     t: f64,
-    goal: Vector3<f64>,
     inflation: f64,
     robot_radius: f64,
     base: &TrajectoryOptions,
@@ -735,24 +867,60 @@ fn repair(
             false,
         );
     };
-    let before = search.expanded();
-    search.move_start(start);
-    let cost = search.compute(grid);
-    let expanded = search.expanded() - before;
-    let afresh = search.resets() > resets_before;
-    let Some(cells) = cost.and_then(|_| search.path(grid)) else {
-        return (
-            Repaired::NoPath("the learned map seals the goal off"),
-            expanded,
-            afresh,
-        );
-    };
+    let cell = |q: &Vector3<f64>| grid.index_of(q).map(|i| grid.plin(i));
+    let (mut expanded, mut seeded) = (0, false);
+    let last = legs.len() - 1;
+    let (mut from, mut from_cell) = (now.pos, Some(start));
+    let mut sealed = None;
+    for (i, leg) in legs.iter_mut().enumerate() {
+        let intact = || path_cells_free(grid, &leg.dense);
+        if i == 0 || leg.stale || !intact() {
+            let why = if i == last {
+                "the learned map seals the goal off"
+            } else {
+                "the learned map seals a waypoint off"
+            };
+            let (Some(s), Some(g)) = (from_cell, cell(&leg.to)) else {
+                sealed = Some(why);
+                break;
+            };
+            let search = leg.search.get_or_insert_with(|| {
+                seeded = true;
+                Mpgaa::new(grid, s, g)
+            });
+            let before = search.expanded();
+            search.move_start(s);
+            let cost = search.compute(grid);
+            expanded += search.expanded() - before;
+            let Some(cells) = cost.and_then(|_| search.path(grid)) else {
+                sealed = Some(why);
+                break;
+            };
+            let mut dense = Vec::with_capacity(cells.len() + 2);
+            dense.push(from);
+            dense.extend(cells.iter().map(|&id| grid.center(grid.unplin(id))));
+            dense.push(leg.to);
+            dense.dedup_by(|a, b| (*a - *b).norm() < 1e-9);
+            leg.dense = dense;
+            leg.stale = false;
+        }
+        from = leg.to;
+        from_cell = cell(&from);
+    }
+    let resets: usize = legs
+        .iter()
+        .filter_map(|l| l.search.as_ref())
+        .map(Mpgaa::resets)
+        .sum();
+    let afresh = seeded || resets > resets_before;
+    if let Some(why) = sealed {
+        return (Repaired::NoPath(why), expanded, afresh);
+    }
     let no_trajectory = |e: String| (Repaired::NoTrajectory(e), expanded, afresh);
-    let mut dense = Vec::with_capacity(cells.len() + 2);
-    dense.push(now.pos);
-    dense.extend(cells.iter().map(|&id| grid.center(grid.unplin(id))));
-    dense.push(goal);
-    dense.dedup_by(|a, b| (*a - *b).norm() < 1e-9);
+    let mut dense = vec![now.pos];
+    for leg in legs.iter() {
+        dense.extend(leg.dense.iter().skip(1).copied());
+    }
     // Prune and fit against the learned world near the path: the boxes within
     // LOCAL_RADIUS of the dense path (a learned map holds thousands of boxes, and the
     // exact checks are linear in them). Exact where it matters: the pruned segments are
@@ -760,13 +928,20 @@ fn repair(
     // close enough to its polyline that no box left out can be within its clearance.
     let full = map.world();
     let world = &local_world(full, &dense, LOCAL_RADIUS);
-    let mut waypoints = prune(world, &dense, inflation);
-    if !waypoints
-        .windows(2)
+    // The first leg was searched from `now`: its path starts there.
+    let per_leg = |w: &World| -> Vec<Vec<Vector3<f64>>> {
+        legs.iter().map(|l| prune(w, &l.dense, inflation)).collect()
+    };
+    let mut pieces = per_leg(world);
+    if !pieces
+        .iter()
+        .flat_map(|p| p.windows(2))
         .all(|w| segment_is_clear(full, &w[0], &w[1], inflation))
     {
-        waypoints = prune(full, &dense, inflation);
+        pieces = per_leg(full);
     }
+    let speeds: Vec<Option<f64>> = legs.iter().map(|l| l.speed).collect();
+    let (mut waypoints, mut zones) = join_legs(&pieces, &speeds);
     let mut opts = *base;
     opts.boundary = BoundaryConditions {
         start_vel: now.vel,
@@ -782,20 +957,25 @@ fn repair(
         now.vel,
         now.acc
     );
-    let fitted = trajectory::fit(world, &waypoints, &opts)
+    let fitted = fit_waypoints(world, &waypoints, &zones, &opts)
         .or_else(|_| {
             // Met late, the vehicle may already be nearer than the fit's clearance: ask for
             // the robot radius alone — and if the learned map already puts it inside that, for
             // what it has now, less a little: the way out starts there.
             let here = world.clearance(&now.pos) - LATE_CLEARANCE_SLACK;
             opts.min_clearance = (robot_radius + LATE_CLEARANCE_SLACK).min(here).max(0.0);
-            trajectory::fit(world, &waypoints, &opts)
+            fit_waypoints(world, &waypoints, &zones, &opts)
         })
         .or_else(|_| {
             // The repair did not converge among many learned boxes: fly the grid path
-            // itself (every cell free with the whole inflation), one knot every few cells.
-            waypoints = thin(&dense, DENSE_KNOT_STRIDE);
-            trajectory::fit(world, &waypoints, &opts)
+            // itself (every cell free with the whole inflation), one knot every few cells
+            // (and every leg's end).
+            let thinned: Vec<Vec<Vector3<f64>>> = legs
+                .iter()
+                .map(|l| thin(&l.dense, DENSE_KNOT_STRIDE))
+                .collect();
+            (waypoints, zones) = join_legs(&thinned, &speeds);
+            fit_waypoints(world, &waypoints, &zones, &opts)
         });
     let fitted = match fitted {
         Ok(f) => f,
@@ -810,7 +990,7 @@ fn repair(
     let fitted = if deviation(&fitted.trajectory, &waypoints) < room {
         fitted
     } else {
-        match trajectory::fit(full, &waypoints, &opts) {
+        match fit_waypoints(full, &waypoints, &zones, &opts) {
             Ok(f) => f,
             Err(e) => return no_trajectory(e.to_string()),
         }
@@ -824,6 +1004,46 @@ fn repair(
         expanded,
         afresh,
     )
+}
+
+/// Whether every cell of the grid path `path` is free: the cells of each of its straight runs
+/// (a jump point search's path lists only where it turns), stepped cell by cell.
+fn path_cells_free(grid: &crate::occupancy::OccupancyGrid, path: &[Vector3<f64>]) -> bool {
+    let free = |p: &Vector3<f64>| grid.index_of(p).is_some_and(|c| grid.is_free(c));
+    if path.len() == 1 {
+        return free(&path[0]);
+    }
+    path.windows(2).all(|w| {
+        let (Some(a), Some(b)) = (grid.index_of(&w[0]), grid.index_of(&w[1])) else {
+            return false;
+        };
+        let n = (0..3)
+            .map(|k| a[k].abs_diff(b[k]))
+            .max()
+            .unwrap_or(0)
+            .max(1);
+        (0..=n).all(|k| free(&(w[0] + (w[1] - w[0]) * (k as f64 / n as f64))))
+    })
+}
+
+/// The legs' pruned waypoints joined (each junction once) and each interval's leg speed.
+fn join_legs(
+    pieces: &[Vec<Vector3<f64>>],
+    speeds: &[Option<f64>],
+) -> (Vec<Vector3<f64>>, Vec<Option<f64>>) {
+    let mut waypoints = vec![pieces[0][0]];
+    let mut zones = Vec::new();
+    for (p, &v) in pieces.iter().zip(speeds) {
+        waypoints.extend(p.iter().skip(1).copied());
+        zones.resize(waypoints.len() - 1, v);
+    }
+    (waypoints, zones)
+}
+
+/// When `traj` passes the ends of `legs` but the last (flown through, not stopped at).
+fn via_times(traj: &Trajectory, legs: &[LegKnowledge]) -> Vec<(Vector3<f64>, f64)> {
+    let ends: Vec<Vector3<f64>> = legs[..legs.len() - 1].iter().map(|l| l.to).collect();
+    ends.iter().copied().zip(traj.pass_times(&ends)).collect()
 }
 
 /// A box's exact bits, to find it again.
@@ -934,6 +1154,78 @@ mod tests {
         )
     }
 
+    /// A route through a waypoint: a block learned across the leg after it (not the leg
+    /// flown now) is repaired around, the new trajectory still passes the waypoint (at a
+    /// knot), the waypoint's item is due when the reference passes it and the goal's when it
+    /// ends, and once the waypoint is behind, its leg is no longer searched.
+    #[test]
+    fn a_repair_keeps_the_waypoints_ahead_and_goes_around_a_block_on_a_later_leg() {
+        let world = World {
+            bounds: Aabb::from_extents([0.0, 10.0, 0.0, 3.0, 0.0, 3.0]),
+            blocks: Vec::new(),
+        };
+        let (start, via, goal) = (
+            Vector3::new(1.0, 1.5, 1.5),
+            Vector3::new(5.0, 1.5, 1.5),
+            Vector3::new(9.0, 1.5, 1.5),
+        );
+        let map = LearnedMap::new(world, Vector3::repeat(0.1), 0.2);
+        let trajectory = Trajectory::min_jerk(&[start, via, goal], &[4.0, 4.0]).unwrap();
+        let fit_options = TrajectoryOptions {
+            min_clearance: 0.15,
+            ..TrajectoryOptions::default()
+        };
+        let leg = |to, dense_path| RouteLeg {
+            to,
+            speed: None,
+            dense_path,
+        };
+        let mut r = Replanner::for_route(RouteParts {
+            map,
+            extra: Vec::new(),
+            start,
+            legs: vec![leg(via, vec![start, via]), leg(goal, vec![via, goal])],
+            trajectory,
+            fit_options,
+            dense_path: vec![start, via, goal],
+            waypoints: vec![start, via, goal],
+            robot_radius: 0.1,
+            floor: 0.0,
+            sensor_lost_hold_s: 2.0,
+        });
+        assert!(!r.due(&via, 3.9) && r.due(&via, 4.0));
+        // Learned across the second leg, leaving a gap at y > 2.2.
+        let wall = Aabb::from_extents([6.5, 7.0, 0.0, 2.2, 0.0, 3.0]);
+        let know = r.know.as_mut().unwrap();
+        let changed = know.map.insert_block(&wall);
+        know.update(&changed);
+        r.last_reading = 1.0;
+        r.replan(1.0);
+        assert!(!r.failsafe() && !r.no_path() && !r.braking());
+        assert_eq!(r.replans().len(), 1);
+        let (_, _, traj, t0) = r.current_plan();
+        let traj = traj.clone();
+        assert_eq!(t0, 1.0);
+        let tv = traj.pass_times(&[via])[0];
+        assert!(
+            traj.knot_times().contains(&tv) && (traj.sample(tv).pos - via).norm() < 1e-9,
+            "the repaired trajectory does not pass the waypoint"
+        );
+        let n = (traj.duration() / 0.01) as usize;
+        let closest = (0..=n)
+            .map(|k| wall.distance(&traj.sample(k as f64 * 0.01).pos))
+            .fold(f64::INFINITY, f64::min);
+        assert!(closest >= 0.1, "{closest:.3} m from the wall");
+        assert!((traj.sample(1e9).pos - goal).norm() < 1e-9);
+        // Due as the new reference passes it; the goal's item when it ends.
+        assert!(!r.due(&via, 1.0 + tv - 0.01) && r.due(&via, 1.0 + tv));
+        assert!(!r.due(&goal, r.end() - 0.01) && r.due(&goal, r.end()));
+        // Past the waypoint: only the last leg is left to search.
+        r.observe(1.0 + tv + 0.01, &VehicleState::at_rest(via), &[]);
+        assert_eq!(r.know.as_ref().unwrap().legs.len(), 1);
+        assert!(r.due(&via, 1.0 + tv + 0.01), "a passed waypoint stays due");
+    }
+
     /// A path found whose fit fails in motion brakes the vehicle to fit again from rest; when
     /// the fit fails from rest too, the flight ends as a failsafe that says so — never as
     /// `no_path` (a path exists: the search found it).
@@ -950,7 +1242,11 @@ mod tests {
             map,
             extra: Vec::new(),
             start,
-            goal,
+            legs: vec![RouteLeg {
+                to: goal,
+                speed: None,
+                dense_path: vec![start, goal],
+            }],
             trajectory,
             fit_options,
             dense_path: vec![start, goal],

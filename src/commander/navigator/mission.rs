@@ -100,9 +100,9 @@ impl NavContext<'_> {
                 } => {
                     b.climb_first(&mut airborne, start, p.z)?;
                     b.leg(Some(s.seq), p, speed, yaw, acceptance);
-                    // Over a discovering map each waypoint is a stage of its own: the path to
-                    // it is repaired in flight toward it (and it is reached where it is).
-                    if hold_s > 0.0 || self.map.discovers {
+                    // Over a discovering map too the waypoints of a stage are flown through:
+                    // its repairs go through every leg's end still ahead.
+                    if hold_s > 0.0 {
                         b.flush(hold_s)?;
                     }
                 }

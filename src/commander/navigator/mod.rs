@@ -331,11 +331,11 @@ impl Stage {
         }
     }
 
-    /// Whether the reference has come to mark `m` at `tau`: a repaired stage's items at its
-    /// end come when its current reference ends.
+    /// Whether the reference has come to mark `m` at `tau`: a repaired stage's items when its
+    /// current reference passes them (those at its end when it ends).
     fn mark_due(&self, m: &Mark, tau: f64) -> bool {
         match &self.replan {
-            Some(_) if m.t > 0.0 => tau >= self.duration(),
+            Some(r) if m.t > 0.0 => r.replanner.due(&m.pos, tau),
             _ => tau >= m.t,
         }
     }
@@ -497,6 +497,13 @@ impl NavContext<'_> {
     /// changes) by the flight pipeline: [`prepare::plan_route`], [`prepare::fit_route`].
     pub fn fly(&self, from: Vector3<f64>, legs: &[Leg]) -> Result<Stage, String> {
         let world = self.map.world();
+        // Into space it has not seen, no faster than `quadpilot fly` flies it (a leg's own
+        // speed replaces the allocation's limit, so it is capped too).
+        let cap = if self.map.discovers {
+            self.tuning.max_speed.min(prepare::DISCOVERY_MAX_SPEED)
+        } else {
+            self.tuning.max_speed
+        };
         // A leg that ends where the route already is (a speed change where the legs before it
         // end) marks its item there but is not planned.
         let mut planned = Vec::with_capacity(legs.len());
@@ -507,7 +514,7 @@ impl NavContext<'_> {
             }
             planned.push(prepare::Leg {
                 to: leg.to,
-                speed: Some(leg.speed),
+                speed: Some(leg.speed.min(cap)),
             });
             prev = leg.to;
         }
@@ -527,16 +534,10 @@ impl NavContext<'_> {
             // profile and the GCS's speed and acceleration limits (MPC_XY_VEL_MAX,
             // MPC_ACC_HOR_MAX); `self.vehicle` is the believed vehicle.
             let thrust_to_mass = self.vehicle.max_thrust().0 / self.vehicle.mass;
-            // Into space it has not seen, no faster than `quadpilot fly` flies it.
-            let speed = if self.map.discovers {
-                self.tuning.max_speed.min(prepare::DISCOVERY_MAX_SPEED)
-            } else {
-                self.tuning.max_speed
-            };
             let limits = prepare::profile_limits(
                 &self.vehicle.profiles.lab,
                 thrust_to_mass,
-                Some(speed),
+                Some(cap),
                 Some(self.tuning.max_accel),
             );
             let opts = prepare::trajectory_options_for(
@@ -551,10 +552,11 @@ impl NavContext<'_> {
             fit_opts = Some(opts);
             traj
         };
-        let times = leg_times(&traj, legs);
+        let ends: Vec<Vector3<f64>> = legs.iter().map(|l| l.to).collect();
+        let times = traj.pass_times(&ends);
         let replan = match (self.map.discovers, fit_opts) {
             (true, Some(opts)) => Some(Box::new(crate::commander::discover::StageReplan::new(
-                self.map, from, prev, &traj, opts, &route,
+                self.map, from, &planned, &traj, opts, &route,
             ))),
             _ => None,
         };
@@ -598,44 +600,6 @@ impl NavContext<'_> {
         }
         Ok(())
     }
-}
-
-/// Times along `traj` at which it passes the end of each leg, in order.
-fn leg_times(traj: &Trajectory, legs: &[Leg]) -> Vec<f64> {
-    let knots = traj.knot_times();
-    let wps = traj.waypoints();
-    let mut out = Vec::new();
-    let mut k = 0usize;
-    for Leg { to: p, .. } in legs {
-        // The trajectory passes exactly through every planned leg end at a knot.
-        let found = (k..wps.len()).find(|&i| (wps[i] - p).norm() < 1e-6);
-        let t = match found {
-            Some(i) => {
-                k = i;
-                knots[i]
-            }
-            None => {
-                // Merged away: the closest approach after the previous item.
-                let t_prev = knots.get(k).copied().unwrap_or(0.0);
-                closest_time(traj, p, t_prev)
-            }
-        };
-        out.push(t);
-    }
-    out
-}
-
-fn closest_time(traj: &Trajectory, p: &Vector3<f64>, from: f64) -> f64 {
-    let end = traj.duration();
-    let n = (((end - from) / 0.01).ceil() as usize).max(1);
-    (0..=n)
-        .map(|i| from + (end - from) * i as f64 / n as f64)
-        .min_by(|a, b| {
-            (traj.sample(*a).pos - p)
-                .norm()
-                .total_cmp(&(traj.sample(*b).pos - p).norm())
-        })
-        .unwrap_or(end)
 }
 
 /// A rest-to-rest vertical (or any straight) min-jerk move within speed/accel limits.
