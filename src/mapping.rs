@@ -25,7 +25,7 @@ use crate::world::{Aabb, World};
 use nalgebra::Vector3;
 use qp_wire::state::RangeReading;
 use qp_wire::VehicleState;
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 
 /// Returns closer than this to a block the autopilot already knows add nothing (the sensor's
 /// noise around a known face), m.
@@ -48,10 +48,11 @@ pub struct LearnedMap {
     /// How many of `world.blocks` were known before take-off.
     known_blocks: usize,
     /// Cells (unpadded linear index) that hold a learned obstacle box, and that box's index in
-    /// `world.blocks`.
+    /// `world.blocks`; and the same cells as a bit set (what a ray's every step asks).
     occupied: HashMap<usize, usize>,
+    occupied_bits: CellBits,
     /// Cells rays have crossed with nothing in them.
-    seen_free: HashSet<usize>,
+    seen_free: CellBits,
     pub rays: u64,
     pub returns: u64,
 }
@@ -60,12 +61,14 @@ impl LearnedMap {
     /// A map that knows `known` (bounds and blocks), planned at `resolution` with `inflation`.
     pub fn new(known: World, resolution: Vector3<f64>, inflation: f64) -> Self {
         let grid = OccupancyGrid::build(&known, resolution, inflation);
+        let cells = grid.cell_count();
         LearnedMap {
             known_blocks: known.blocks.len(),
             world: known,
             grid,
             occupied: HashMap::new(),
-            seen_free: HashSet::new(),
+            occupied_bits: CellBits::new(cells),
+            seen_free: CellBits::new(cells),
             rays: 0,
             returns: 0,
         }
@@ -103,9 +106,8 @@ impl LearnedMap {
     /// Centres of the cells rays crossed and found empty.
     pub fn seen_free_cells(&self) -> Vec<Vector3<f64>> {
         let d = self.grid.dims();
-        let mut v: Vec<usize> = self.seen_free.iter().copied().collect();
-        v.sort_unstable();
-        v.into_iter()
+        self.seen_free
+            .ones()
             .map(|i| {
                 self.grid
                     .center([i % d[0], (i / d[0]) % d[1], i / (d[0] * d[1])])
@@ -178,24 +180,27 @@ impl LearnedMap {
             return None;
         }
         self.occupied.insert(lin, self.world.blocks.len());
-        self.seen_free.remove(&lin);
+        self.occupied_bits.set(lin, true);
+        self.seen_free.set(lin, false);
         let b = Aabb { min: *p, max: *p };
         self.world.blocks.push(b);
         Some(b)
     }
 
     /// Count the cells from `o` along `dir` up to `reach` (exclusive of the last cell) as seen
-    /// free, sampling at half a cell.
+    /// free, sampling at half a cell (a cell the sample before was in is not asked again).
     fn mark_free_along(&mut self, o: &Vector3<f64>, dir: &Vector3<f64>, reach: f64) {
         let step = 0.5 * self.grid.resolution().min();
         let n = ((reach - step) / step).floor().max(0.0) as usize;
+        let mut last = usize::MAX;
         for k in 0..n {
             let p = o + dir * (k as f64 * step);
             if let Some(idx) = self.grid.index_of(&p) {
                 let lin = self.lin(idx);
-                if !self.occupied.contains_key(&lin) {
-                    self.seen_free.insert(lin);
+                if lin != last && !self.occupied_bits.get(lin) {
+                    self.seen_free.set(lin, true);
                 }
+                last = lin;
             }
         }
     }
@@ -203,6 +208,43 @@ impl LearnedMap {
     fn lin(&self, idx: [usize; 3]) -> usize {
         let d = self.grid.dims();
         idx[0] + d[0] * (idx[1] + d[1] * idx[2])
+    }
+}
+
+/// One bit per grid cell (unpadded linear index).
+#[derive(Debug, Clone)]
+struct CellBits(Vec<u64>);
+
+impl CellBits {
+    fn new(cells: usize) -> Self {
+        CellBits(vec![0; cells.div_ceil(64)])
+    }
+
+    fn get(&self, i: usize) -> bool {
+        self.0[i / 64] >> (i % 64) & 1 == 1
+    }
+
+    fn set(&mut self, i: usize, on: bool) {
+        let (w, b) = (i / 64, 1u64 << (i % 64));
+        if on {
+            self.0[w] |= b;
+        } else {
+            self.0[w] &= !b;
+        }
+    }
+
+    /// The cells whose bit is set, in increasing order.
+    fn ones(&self) -> impl Iterator<Item = usize> + '_ {
+        self.0.iter().enumerate().flat_map(|(w, &x)| {
+            let mut x = x;
+            std::iter::from_fn(move || {
+                (x != 0).then(|| {
+                    let b = x.trailing_zeros() as usize;
+                    x &= x - 1;
+                    w * 64 + b
+                })
+            })
+        })
     }
 }
 
