@@ -5,7 +5,8 @@
 //!
 //! - an out-of-date map (a wall across the gap between the pillars that the map lacks) and the
 //!   course maze with `"map_known": false`: every item reached, landed at the goal, at least one
-//!   replan STATUSTEXT, never within the robot radius of a block of the truth;
+//!   replan STATUSTEXT, never within the robot radius of a block of the truth; and the
+//!   out-of-date map with a waypoint before the wall, flown through (moving when reached);
 //! - a sealed goal on an unknown map: the "no path to the goal" STATUSTEXT, then the vehicle
 //!   holds in the air, never within the robot radius of a block.
 
@@ -35,6 +36,16 @@ fn discover_against_serve(mission: &Path, mode: &str) {
 fn serve_repairs_around_a_wall_its_map_lacks_and_lands_at_the_goal() {
     discover_against_serve(
         &root().join("tests/fixtures/unknown/double_pillar_outdated.json"),
+        "goal",
+    );
+}
+
+/// The same with a waypoint in front of the wall: flown through (still moving when it is
+/// reported reached), the repair keeping it, then around the pillars to the goal.
+#[test]
+fn serve_flies_through_a_waypoint_of_a_map_it_discovers() {
+    discover_against_serve(
+        &root().join("tests/fixtures/unknown/double_pillar_outdated_via.json"),
         "goal",
     );
 }

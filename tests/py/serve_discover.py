@@ -3,7 +3,9 @@ tests/serve_discover.rs): the vehicle flies the file's own mission (take off, th
 on what it knows and learns from its range sensor, never on the truth.
 
   goal:   every MISSION_ITEM_REACHED arrives, the vehicle lands and disarms at the goal, at
-          least one STATUSTEXT says it replanned around what the sensor saw;
+          least one STATUSTEXT says it replanned around what the sensor saw; the file's
+          waypoints (before the goal) are flown through: when each is reported reached, the
+          vehicle is still moving (at least 0.3 m/s);
   sealed: a STATUSTEXT says there is no path to the goal, and the vehicle then holds (it comes
           to rest, still in the air, and stays there).
 
@@ -23,7 +25,7 @@ def truth_blocks(path):
     with open(path) as f:
         m = json.load(f)
     blocks = [b["extents"] for b in m.get("blocks", []) + m.get("unknown_blocks", [])]
-    return blocks, m.get("robot_radius", 0.25), m["goal"]
+    return blocks, m.get("robot_radius", 0.25), m["goal"], len(m.get("waypoints", []))
 
 
 def box_distance(p, b):
@@ -34,7 +36,10 @@ def box_distance(p, b):
 
 def main(url, mission_path, mode):
     fig = {}
-    blocks, radius, goal = truth_blocks(mission_path)
+    blocks, radius, goal, vias = truth_blocks(mission_path)
+    # Take-off, the waypoints, the goal, land.
+    items = list(range(vias + 3))
+    speed_at = {}
     m, _ = connect(url)
     set_param(m, "COM_DISARM_PRFLT", 0.0)
     command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1])
@@ -66,7 +71,9 @@ def main(url, mission_path, mode):
                     break
         elif t == "MISSION_ITEM_REACHED":
             reached.append(msg.seq)
-        elif t == "HEARTBEAT" and mode == "goal" and 2 in reached and not armed(msg):
+            if last is not None:
+                speed_at[msg.seq] = math.sqrt(last.vx ** 2 + last.vy ** 2 + last.vz ** 2)
+        elif t == "HEARTBEAT" and mode == "goal" and items[-1] in reached and not armed(msg):
             break
         if mode == "sealed" and no_path is None:
             no_path = next((x for x in TEXTS[n:] if "no path" in x), None)
@@ -75,7 +82,11 @@ def main(url, mission_path, mode):
     fig["min_distance_to_truth_m"] = round(min_d, 3)
     fig["reached"] = reached
     if mode == "goal":
-        check(reached == [0, 1, 2], f"MISSION_ITEM_REACHED: {reached} ({fig['texts']})")
+        check(reached == items, f"MISSION_ITEM_REACHED: {reached} ({fig['texts']})")
+        fig["speed_at_waypoints_mps"] = [round(speed_at.get(s, 0.0), 3) for s in items[1:-2]]
+        for s in items[1:-2]:
+            check(speed_at.get(s, 0.0) >= 0.3,
+                  f"stopped at waypoint {s}: {speed_at.get(s, 0.0):.3f} m/s")
         check(any("replanned" in x for x in said), f"no replan STATUSTEXT: {fig['texts']}")
         check(last is not None and math.hypot(last.y - goal[0], last.x - goal[1]) < 0.2,
               f"landed at {last.y:.2f}, {last.x:.2f}, not at the goal")
