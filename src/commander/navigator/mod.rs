@@ -226,6 +226,9 @@ pub(super) struct Stage {
     pub arrived: Option<f64>,
     /// The heading from each time along `traj` on (ascending; before the first: keep).
     pub headings: Vec<(f64, Heading)>,
+    /// Of a planned fly stage: where each of `headings` begins (the end of the leg before),
+    /// so that a repaired stage begins it when its current reference passes there.
+    pub heading_points: Vec<Vector3<f64>>,
     /// Fastest heading change, rad/s.
     pub yaw_rate: f64,
     /// The heading the reference has now (slewed toward the schedule's), rad ENU.
@@ -308,6 +311,7 @@ impl Stage {
             hold_s: 0.0,
             arrived: None,
             headings: Vec::new(),
+            heading_points: Vec::new(),
             yaw_rate: MAX_YAW_RATE,
             yaw: None,
             turn_from: None,
@@ -347,11 +351,16 @@ impl Stage {
 
     /// The schedule's heading at `tau`.
     fn scheduled(&self, tau: f64) -> Heading {
+        let begun = |i: usize, from: f64| match (&self.replan, self.heading_points.get(i)) {
+            (Some(r), Some(p)) if from > 0.0 => r.replanner.due(p, tau),
+            _ => tau >= from,
+        };
         self.headings
             .iter()
+            .enumerate()
             .rev()
-            .find(|(from, _)| tau >= *from)
-            .map_or(Heading::Keep, |h| h.1)
+            .find(|(i, (from, _))| begun(*i, *from))
+            .map_or(Heading::Keep, |(_, h)| h.1)
     }
 
     /// How far the reference's heading `now` still has to turn at `tau` for the reference at
@@ -564,7 +573,7 @@ impl NavContext<'_> {
         st.replan = replan;
         let view = std::sync::Arc::make_mut(&mut st.plan);
         (view.dense, view.waypoints) = (route.dense_path.clone(), route.waypoints.clone());
-        let mut begin = 0.0;
+        let (mut begin, mut begin_at) = (0.0, from);
         for (leg, &t) in legs.iter().zip(&times) {
             if let Some(seq) = leg.seq {
                 st.marks.push(Mark {
@@ -575,8 +584,9 @@ impl NavContext<'_> {
             // A leg's heading applies from where the leg before it ends.
             if st.headings.last().map(|h| h.1) != Some(leg.heading) {
                 st.headings.push((begin, leg.heading));
+                st.heading_points.push(begin_at);
             }
-            begin = t;
+            (begin, begin_at) = (t, leg.to);
         }
         Ok(st)
     }
