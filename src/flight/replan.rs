@@ -125,6 +125,10 @@ pub struct Replanner {
     /// The ends of the legs before the last that the reference has not passed yet, and when
     /// the trajectory flown now passes them (from its start; never while holding).
     vias: Vec<(Vector3<f64>, f64)>,
+    /// The leg ends the reference has passed, in order, and how many of them it had passed
+    /// when the last repair went out (those after are ahead again of what it brings back).
+    passed: Vec<Vector3<f64>>,
+    passed_at_repair: usize,
     /// The trajectory flown now, and the flight time it started at.
     traj: Trajectory,
     t0: f64,
@@ -349,6 +353,8 @@ impl Replanner {
             buffered: Vec::new(),
             goal,
             vias,
+            passed: Vec::new(),
+            passed_at_repair: 0,
             discovery: Discovery {
                 reference_end: p.trajectory.duration(),
                 ..Discovery::default()
@@ -532,10 +538,11 @@ impl Replanner {
         if let Some(&(_, tv)) = self.vias.iter().find(|(p, _)| at(p)) {
             return self.hold.is_none() && t - self.t0 >= tv;
         }
-        if at(&self.goal) {
-            return t >= self.end();
+        // A leg end already passed before the goal (a route back to a point it flew through).
+        if self.passed.iter().any(at) || !at(&self.goal) {
+            return true;
         }
-        true
+        t >= self.end()
     }
 
     /// The leg ends the reference has passed by flight time `t` are behind it: their legs are
@@ -546,8 +553,9 @@ impl Replanner {
             return;
         }
         while self.vias.first().is_some_and(|&(_, tv)| t - self.t0 >= tv) {
-            self.vias.remove(0);
-            if let Some(k) = self.know.as_mut() {
+            let (p, _) = self.vias.remove(0);
+            self.passed.push(p);
+            if let Some(k) = self.know.as_mut().filter(|k| k.legs.len() > 1) {
                 k.legs.remove(0);
             }
         }
@@ -620,6 +628,7 @@ impl Replanner {
         let Some(know) = self.know.take() else {
             return; // one repair at a time
         };
+        self.passed_at_repair = self.passed.len();
         let job = RepairJob {
             know,
             t,
@@ -667,6 +676,7 @@ impl Replanner {
         self.replan_resets = know.resets();
         // Until a trajectory is fitted below, the reference holds: it passes no leg end. The
         // repair was made from a reference that had not passed any of the job's legs' ends.
+        self.passed.truncate(self.passed_at_repair);
         self.vias = know
             .legs
             .iter()
