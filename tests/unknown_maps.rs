@@ -84,6 +84,46 @@ fn an_out_of_date_map_is_repaired_in_flight_over_mavlink() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// A mission's waypoints are kept by the repairs: the out-of-date double pillar with a waypoint
+/// 1.2 m in front of the wall the map lacks. The repair goes through the waypoint, then around a
+/// pillar (it used to search from the vehicle to the goal only, and the flight missed the
+/// waypoint by 0.55 m).
+#[test]
+fn repairs_in_flight_keep_the_missions_waypoints() {
+    let out = std::env::temp_dir().join(format!("qp-unknown-via-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let (code, v) = fly_json(&[
+        &fixture("double_pillar_outdated_via"),
+        "--in-process",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_clean("outdated double pillar via a waypoint", code, &v);
+    assert_eq!(code, 0, "{v}");
+    assert!(num(&v, "replans") >= 1.0, "{v}");
+    // The flown track (the truth, every tick) passes the waypoint.
+    let csv = std::fs::read_to_string(out.join("flight.csv")).unwrap();
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let (x, y, z) = (col("x_m"), col("y_m"), col("z_m"));
+    let via = [0.0, -1.2, 1.2];
+    let closest = lines
+        .map(|l| {
+            let f: Vec<f64> = l
+                .split(',')
+                .map(|c| c.parse().unwrap_or(f64::NAN))
+                .collect();
+            ((f[x] - via[0]).powi(2) + (f[y] - via[1]).powi(2) + (f[z] - via[2]).powi(2)).sqrt()
+        })
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        closest < 0.05,
+        "the flight passed the waypoint {closest:.3} m away"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 #[test]
 fn a_sealed_goal_ends_as_no_path_without_a_collision() {
     let (code, v) = fly_json(&[&fixture("sealed_goal"), "--in-process"]);

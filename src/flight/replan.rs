@@ -283,23 +283,38 @@ pub struct RouteLeg {
 }
 
 impl Replanner {
-    /// Start from the prepared mission: its trajectory (planned on what was known), and the
-    /// map and grid of that knowledge; if the range sensor stops in flight, hold
+    /// Start from the prepared mission: its trajectory (planned on what was known) through its
+    /// waypoints to its goal, and the map and grid of that knowledge; if the range sensor stops in flight, hold
     /// `sensor_lost_hold_s` before descending.
     pub fn new(prep: &Prepared, sensor_lost_hold_s: f64) -> Self {
         let m = &prep.mission;
         let known = m.known_world();
         let resolution = grid_resolution(&known, &m.resolution, None);
         let map = LearnedMap::new(known, resolution, m.inflation());
+        // Through the mission's waypoints to its goal, one leg each as planned (a reference
+        // given rather than planned has no legs: one leg to the goal along its path).
+        let ends: Vec<Vector3<f64>> = m.waypoints.iter().copied().chain([m.goal]).collect();
+        let legs = if prep.legs.len() == ends.len() {
+            ends.iter()
+                .zip(&prep.legs)
+                .map(|(&to, plan)| RouteLeg {
+                    to,
+                    speed: None,
+                    dense_path: plan.dense_path.clone(),
+                })
+                .collect()
+        } else {
+            vec![RouteLeg {
+                to: m.goal,
+                speed: None,
+                dense_path: prep.dense_path.clone(),
+            }]
+        };
         Self::for_route(RouteParts {
             map,
             extra: Vec::new(),
             start: m.start,
-            legs: vec![RouteLeg {
-                to: m.goal,
-                speed: None,
-                dense_path: prep.dense_path.clone(),
-            }],
+            legs,
             trajectory: prep.trajectory.clone(),
             fit_options: prep.fit_options,
             dense_path: prep.dense_path.clone(),
