@@ -101,6 +101,7 @@ fn repairs_in_flight_keep_the_missions_waypoints() {
     assert_clean("outdated double pillar via a waypoint", code, &v);
     assert_eq!(code, 0, "{v}");
     assert!(num(&v, "replans") >= 1.0, "{v}");
+    assert!(num(&v, "waypoint_miss_m") < 0.05, "{v}");
     // The flown track (the truth, every tick) passes the waypoint.
     let csv = std::fs::read_to_string(out.join("flight.csv")).unwrap();
     let mut lines = csv.lines();

@@ -63,6 +63,10 @@ pub struct Metrics {
     /// Why a failsafe ended a replanning flight (the range sensor stopped; a path found that no
     /// trajectory could fly, even from rest; no free cell to search from); `null` otherwise.
     pub failsafe_reason: Option<String>,
+    /// How far the flown path (ground truth where known) passed from the mission's waypoint it
+    /// came least close to, m: each waypoint's closest approach, the largest of them; `null`
+    /// for a mission without waypoints.
+    pub waypoint_miss_m: Option<f64>,
 }
 
 /// RMS and maximum of tracking errors, and how many (both 0 for none): the one definition
@@ -156,7 +160,31 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
                 .map(|t| format!("the range sensor stopped at t = {t:.2} s"))
                 .or_else(|| d.stuck.clone())
         }),
+        waypoint_miss_m: waypoint_miss(&prep.mission.waypoints, &positions),
     }
+}
+
+/// The largest over `waypoints` of the closest approach of the polyline `path` (`None`
+/// without waypoints).
+fn waypoint_miss(waypoints: &[Vector3<f64>], path: &[Vector3<f64>]) -> Option<f64> {
+    let closest = |w: &Vector3<f64>| match path {
+        [] => f64::INFINITY,
+        [p] => (p - w).norm(),
+        _ => path
+            .windows(2)
+            .map(|s| {
+                let ab = s[1] - s[0];
+                let l2 = ab.norm_squared();
+                let u = if l2 > 0.0 {
+                    ((w - s[0]).dot(&ab) / l2).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                (s[0] + ab * u - w).norm()
+            })
+            .fold(f64::INFINITY, f64::min),
+    };
+    waypoints.iter().map(closest).reduce(f64::max)
 }
 
 /// The `q` quantile of `v` (nearest rank; 0 when empty).
