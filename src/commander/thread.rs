@@ -449,11 +449,14 @@ pub fn spawn_seats(
                     if let Some(t) = out.target {
                         seat.vehicle.send_target(&t, state.time)?;
                     }
+                    // The snapshot first: a GCS that hears an event and asks at once (a gain
+                    // the vehicle refused, then a read of it) is answered from a snapshot at
+                    // least as new as the event.
+                    *seat.snapshot.lock().expect("snapshot lock") =
+                        seat.commander.snapshot(clock());
                     for e in seat.commander.take_events() {
                         let _ = seat.etx.send(e);
                     }
-                    *seat.snapshot.lock().expect("snapshot lock") =
-                        seat.commander.snapshot(clock());
                 }
                 if lost {
                     std::thread::sleep(Duration::from_millis(20));
@@ -499,6 +502,8 @@ fn serve_requests(
             }
             commander.action_done(a, ok.is_ok());
         }
+        // What the request changed is in the snapshot before its answer and events go out.
+        *seat.snapshot.lock().expect("snapshot lock") = commander.snapshot(clock());
         for e in commander.take_events() {
             let _ = seat.etx.send(e);
         }
