@@ -156,6 +156,55 @@ impl OccupancyGrid {
         changed
     }
 
+    /// The inverse of [`Self::mark_block`]: `removed` is no longer one of the world's blocks,
+    /// whose blocks are now `remaining`. Every cell `removed` occupied is decided again from
+    /// `remaining` alone (the cells it never occupied cannot change), so the grid is exactly
+    /// what [`Self::build`] of the remaining world gives. Returns the padded ids of the cells
+    /// that were occupied and are free now (what an incremental planner must hear about: a
+    /// cost decrease). Only the blocks whose inflation can reach `removed`'s footprint are
+    /// rasterised.
+    pub fn unmark_block(&mut self, removed: &Aabb, remaining: &[Aabb]) -> Vec<usize> {
+        // The occupied cells of the footprint, in increasing id order (rows come that way).
+        let mut cand = Vec::new();
+        self.block_rows(removed, |from, to| {
+            cand.extend(from..to);
+        });
+        if cand.is_empty() {
+            return cand;
+        }
+        cand.retain(|&id| !self.is_free_padded(id));
+        let mut keep = vec![false; cand.len()];
+        // A cell of the footprint a remaining block occupies is within the inflation of
+        // both: the two boxes, each grown by the inflation and a cell, then overlap.
+        let reach = self.inflation + FREE_EPS + self.resolution.max();
+        let near = removed.inflated(reach);
+        for b in remaining
+            .iter()
+            .filter(|b| b.inflated(reach).intersects(&near))
+        {
+            self.block_rows(b, |from, to| {
+                let lo = cand.partition_point(|&id| id < from);
+                let hi = cand.partition_point(|&id| id < to);
+                keep[lo..hi].fill(true);
+            });
+        }
+        let freed: Vec<usize> = cand
+            .iter()
+            .zip(&keep)
+            .filter(|(_, &k)| !k)
+            .map(|(&id, _)| id)
+            .collect();
+        if !freed.is_empty() {
+            // The bits change: the JPS's stop bits are rebuilt by the next JPS search.
+            self.jps_stops.take();
+        }
+        for &id in &freed {
+            self.bits[id >> 6] |= 1u64 << (id & 63);
+        }
+        self.free_count += freed.len();
+        freed
+    }
+
     /// The padded-id row intervals `[from, to)` of the cells inside the bound-free ranges whose
     /// exact box-to-box distance to `block` is below the inflation: the cells `block` occupies.
     /// Only the index range of the box-inflated block is visited.
@@ -642,6 +691,69 @@ mod tests {
         // Far too fine for u32 ids: still an answer within the budget.
         let r = OccupancyGrid::auto_resolution(&big, &Vector3::repeat(1e-4));
         assert!(fits(&big, &r) && r.x >= 0.01);
+    }
+
+    /// `unmark_block` is `mark_block`'s exact inverse: on seeded random worlds (overlapping
+    /// blocks, blocks out of the bounds, point boxes) at several resolutions and inflations,
+    /// removing blocks one by one in random order leaves the grid bit for bit a build of the
+    /// blocks that remain; the ids returned are exactly the cells freed; the free count
+    /// follows; and the JPS's stop bits built before are dropped (rebuilt by the next use).
+    #[test]
+    fn unmark_block_leaves_exactly_a_build_of_the_remaining_blocks() {
+        let mut s = 11u64;
+        let mut rnd = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut freed_total = 0;
+        for case in 0..40 {
+            let (res, infl) = [
+                (Vector3::new(0.1, 0.1, 0.1), 0.25),
+                (Vector3::new(0.13, 0.07, 0.3), 0.2),
+                (Vector3::new(0.3, 0.3, 0.5), 0.0),
+                (Vector3::new(0.25, 0.5, 0.11), 0.35),
+            ][case % 4];
+            let mut blocks: Vec<Aabb> = (0..8)
+                .map(|k| {
+                    let c = Vector3::new(rnd() * 4.4 - 0.2, rnd() * 3.4 - 0.2, rnd() * 2.4 - 0.2);
+                    // Every third a point (a single range return), the rest up to 0.6 m.
+                    let h = if k % 3 == 0 {
+                        Vector3::zeros()
+                    } else {
+                        Vector3::new(rnd(), rnd(), rnd()) * 0.3
+                    };
+                    Aabb {
+                        min: c - h,
+                        max: c + h,
+                    }
+                })
+                .collect();
+            let mut w = World {
+                bounds: Aabb::from_extents([0.0, 4.0, 0.0, 3.0, 0.0, 2.0]),
+                blocks: blocks.clone(),
+            };
+            let mut g = OccupancyGrid::build(&w, res, infl);
+            while !blocks.is_empty() {
+                let k = (rnd() * blocks.len() as f64) as usize % blocks.len();
+                let gone = blocks.swap_remove(k);
+                w.blocks = blocks.clone();
+                let before: Vec<bool> = (0..g.padded_len()).map(|i| g.is_free_padded(i)).collect();
+                g.prepare_jps();
+                let freed = g.unmark_block(&gone, &blocks);
+                let want = OccupancyGrid::build(&w, res, infl);
+                assert_eq!(g.free_bits(), want.free_bits(), "case {case}");
+                assert_eq!(g.free_count(), want.free_count(), "case {case}");
+                let really: Vec<usize> = (0..g.padded_len())
+                    .filter(|&i| !before[i] && g.is_free_padded(i))
+                    .collect();
+                assert_eq!(freed, really, "case {case}");
+                assert_eq!(g.prepare_jps(), !freed.is_empty(), "case {case}");
+                freed_total += freed.len();
+            }
+        }
+        assert!(freed_total > 10_000, "{freed_total} cells freed");
     }
 
     #[test]
