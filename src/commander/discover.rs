@@ -210,7 +210,7 @@ impl Commander {
         }
         if !ranges.is_empty() && !self.job.is_landed() {
             let learned = d.learned.integrate(state, &ranges);
-            if !learned.boxes.is_empty() {
+            if !learned.is_empty() {
                 d.revision += 1;
             }
         }
@@ -625,13 +625,21 @@ mod tests {
         }
         let (reached, texts) = fly_mission(&mut c, &mut v, 2, 6000);
         assert_eq!(reached, vec![0, 1, 2], "{texts:?}");
-        // The map only grew: everything learned before is still in it (a box may have grown).
+        // The one map kept what it learned (a box may have grown; a box that rays saw
+        // through may have been forgotten): the wall is still in it, and most of the rest.
         let now = c.learned_map().unwrap().world();
         let within =
             |b: &Aabb, n: &Aabb| (0..3).all(|i| n.min[i] <= b.min[i] && b.max[i] <= n.max[i]);
-        assert!(learned
+        let kept = learned
             .iter()
-            .all(|b| now.blocks.iter().any(|n| within(b, n))));
+            .filter(|b| now.blocks.iter().any(|n| within(b, n)))
+            .count();
+        assert!(
+            kept * 10 >= learned.len() * 9,
+            "{kept} of {}",
+            learned.len()
+        );
+        assert!(now.blocks.iter().any(|b| in_wall(b, &m)));
         let s = c.last_state.unwrap();
         assert!(
             (s.position.xy() - m.start.xy()).norm() < 0.2,
