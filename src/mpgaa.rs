@@ -25,8 +25,8 @@
 //! quantised `f` and its radix heap with ties to the newest entry. A cell that becomes **free**
 //! again (a cost decrease: a fence cleared, a block forgotten) can make a learned `h`
 //! overestimate, so then everything learned is dropped and the next search re-seeds the
-//! heuristic from scratch first ([`Mpgaa::resets`] counts those; a flight's learned map never
-//! frees a cell).
+//! heuristic from scratch first ([`Mpgaa::resets`] counts those; a flight's learned map frees
+//! cells only when it forgets an obstacle rays saw through: [`crate::mapping`]).
 //!
 //! What it cannot skip: an optimal A* must close every cell whose `g + h` is below the new
 //! cost. In front of a trunk revealed across the path, every cell whose old way to the goal

@@ -25,6 +25,16 @@
 //! own and flown at its own speed. A leg end is behind once the trajectory flown has passed it
 //! ([`Replanner::due`] says when a mission item there may be marked).
 //!
+//! When the learned map forgets an obstacle (rays saw through it: a door that opened), the
+//! cells it frees are a cost decrease: every leg's search hears of them at once through the one
+//! way a map change reaches the searches ([`Knowledge::update`]: MPGAA* re-seeds its heuristic,
+//! every leg is searched again at the next repair), but they alone trigger a replan only when
+//! a path through a freed cell could be shorter than what is left of the plan (straight lines
+//! through the leg ends still ahead and the cell, a lower bound; [`SHORTCUT_FRACTION`],
+//! [`SHORTCUT_MIN_M`], at most every [`SHORTCUT_EVERY_S`]); its trajectory is flown only if it
+//! is that much shorter, otherwise the plan flies on (it was made on a map with more
+//! obstacles, and stays clear of them).
+//!
 //! What it never does: read the simulator's world. Its inputs are the readings and the believed
 //! state the position loop receives.
 
@@ -60,6 +70,17 @@ pub const SENSOR_SILENCE_S: f64 = 0.5;
 
 /// Speed of the descent after a lost sensor's hold, m/s.
 const LAND_SPEED: f64 = 0.3;
+
+/// A forgotten obstacle (cells freed) is worth a replan only when a path through a freed cell
+/// could be shorter than what is left of the plan by this fraction and [`SHORTCUT_MIN_M`]
+/// (straight lines through the cell: a lower bound); and its trajectory is flown only when it
+/// is shorter by as much.
+const SHORTCUT_FRACTION: f64 = 0.05;
+const SHORTCUT_MIN_M: f64 = 0.2;
+
+/// At most one replan for freed cells this often (freed cells wait), s: a block is forgotten
+/// over a few scans, box by box.
+const SHORTCUT_EVERY_S: f64 = 0.5;
 
 /// Braking for a refit from rest: the vehicle counts as stopped (believed speed) below this, m/s.
 const BRAKED_SPEED: f64 = 0.05;
@@ -102,6 +123,13 @@ pub struct Discovery {
     pub stuck: Option<String>,
     /// Repairs whose trajectory could be fitted only from rest, after braking to a hold.
     pub refits_from_rest: usize,
+    /// Replans made because learned obstacles were forgotten (cells freed) and a path through
+    /// them might be shorter, and of those, the ones flown (shorter by enough; they are also
+    /// in `replans`).
+    pub shortcut_tries: usize,
+    pub shortcuts: usize,
+    /// Learned obstacle boxes forgotten (rays saw through them).
+    pub forgotten: u64,
     /// Flight time at which the range readings stopped (the vehicle held, then landed).
     pub sensor_lost_at: Option<f64>,
     pub rays: u64,
@@ -160,6 +188,10 @@ pub struct Replanner {
     extra: Vec<Aabb>,
     /// Boxes an adopted map brought that the plan was not yet checked against.
     unchecked: Vec<Aabb>,
+    /// Padded ids of planning cells freed (learned obstacles forgotten) not yet weighed as a
+    /// shortcut, and the flight time of the last replan for them.
+    freed: Vec<usize>,
+    shortcut_at: f64,
 }
 
 /// The learned map and the incremental searches over its grid: what a repair works on.
@@ -220,6 +252,8 @@ pub struct RepairJob {
     robot_radius: f64,
     opts: TrajectoryOptions,
     resets_before: usize,
+    /// A replan for freed cells: what is left of the plan flown, m (flown only if shorter).
+    shortcut: Option<f64>,
 }
 
 /// What a [`RepairJob`] found; hand it back with [`Replanner::repair_finished`].
@@ -231,6 +265,7 @@ pub struct RepairOutcome {
     ms: f64,
     expanded: usize,
     afresh: bool,
+    shortcut: Option<f64>,
     result: Repaired,
 }
 
@@ -370,6 +405,8 @@ impl Replanner {
             route: (p.dense_path, p.waypoints),
             extra: p.extra,
             unchecked: Vec::new(),
+            freed: Vec::new(),
+            shortcut_at: f64::NEG_INFINITY,
         }
     }
 
@@ -405,6 +442,10 @@ impl Replanner {
                 }
             }
             know.map = map;
+            // Cells free in the newer map only: obstacles it forgot, maybe a shortcut.
+            let grid = know.map.grid();
+            self.freed
+                .extend(changed.iter().filter(|&&id| grid.is_free_padded(id)));
             know.update(&changed);
         } else {
             let cell = |q: &Vector3<f64>| b.index_of(q).map(|i| b.plin(i)).unwrap_or(0);
@@ -501,9 +542,14 @@ impl Replanner {
                 return;
             };
             let learned = know.map.integrate(state, readings);
-            if !learned.boxes.is_empty() {
+            if !learned.is_empty() {
                 self.revision += 1;
                 know.update(&learned.changed);
+                know.update(&learned.freed);
+                // Freed cells wait for a shortcut's replan (Self::try_shortcut).
+                self.freed.extend(learned.freed);
+            }
+            if !learned.boxes.is_empty() {
                 learned_any = !self.braking && self.blocked_ahead(t, &learned.boxes);
             }
         }
@@ -521,6 +567,46 @@ impl Replanner {
             }
         } else if learned_any {
             self.replan(t);
+        } else if !self.freed.is_empty() && t - self.shortcut_at >= SHORTCUT_EVERY_S {
+            self.try_shortcut(t);
+        }
+    }
+
+    /// Cells were freed (learned obstacles forgotten): replan if a path through one of them
+    /// could be shorter than what is left of the plan — the straight lines from the reference
+    /// through the leg ends still ahead, with the cell put into one of the legs, less the
+    /// cell's diagonal: a lower bound of any route through the cell — and fly the new
+    /// trajectory only if it is shorter (see [`Replanner::repair_finished`]). Cells that cannot
+    /// shorten the plan now never will as the vehicle flies on along it (the bound falls no
+    /// faster than what is left).
+    fn try_shortcut(&mut self, t: f64) {
+        let freed = std::mem::take(&mut self.freed);
+        let here = self.sample(t).pos;
+        let left = arc_length(&self.traj, t - self.t0);
+        let Some(know) = self.know.as_ref() else {
+            return;
+        };
+        let grid = know.map.grid();
+        let diag = grid.resolution().norm();
+        let mut ends = vec![here];
+        ends.extend(know.legs.iter().map(|l| l.to));
+        let straight: f64 = ends.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+        let bound = freed
+            .iter()
+            .filter(|&&id| grid.is_free_padded(id))
+            .map(|&id| {
+                let c = grid.center(grid.unplin(id));
+                ends.windows(2)
+                    .map(|w| (c - w[0]).norm() + (w[1] - c).norm() - (w[1] - w[0]).norm())
+                    .fold(f64::INFINITY, f64::min)
+                    + straight
+                    - diag
+            })
+            .fold(f64::INFINITY, f64::min);
+        if bound < left * (1.0 - SHORTCUT_FRACTION) - SHORTCUT_MIN_M {
+            self.shortcut_at = t;
+            self.discovery.shortcut_tries += 1;
+            self.replan_for(t, Some(left));
         }
     }
 
@@ -560,6 +646,14 @@ impl Replanner {
             self.discovery.seen_free = k.map.seen_free_cells();
             self.discovery.rays = k.map.rays;
             self.discovery.returns = k.map.returns;
+            self.discovery.forgotten = k.map.forgotten;
+            tracing::info!(
+                "learned map: {} boxes kept, {} forgotten; {} replans for forgotten obstacles, {} flown",
+                k.map.learned_boxes().len(),
+                k.map.forgotten,
+                self.discovery.shortcut_tries,
+                self.discovery.shortcuts
+            );
         }
         self.discovery
     }
@@ -617,6 +711,12 @@ impl Replanner {
     /// ([`Self::take_repair_job`]), runs where it likes and hands back
     /// ([`Self::repair_finished`]); the trajectory flown so far flies on meanwhile.
     fn replan(&mut self, t: f64) {
+        self.replan_for(t, None);
+    }
+
+    /// [`Self::replan`]; with `shortcut`, a replan for freed cells whose trajectory is flown
+    /// only if it is shorter than `shortcut` (what is left of the plan), m.
+    fn replan_for(&mut self, t: f64, shortcut: Option<f64>) {
         let Some(know) = self.know.take() else {
             return; // one repair at a time
         };
@@ -628,6 +728,7 @@ impl Replanner {
             robot_radius: self.robot_radius,
             opts: self.opts,
             resets_before: self.replan_resets,
+            shortcut,
         };
         if self.offload {
             self.job = Some(job);
@@ -659,10 +760,10 @@ impl Replanner {
         let mut learned = Vec::new();
         for (state, readings) in std::mem::take(&mut self.buffered) {
             let l = know.map.integrate(&state, &readings);
-            if !l.boxes.is_empty() {
-                know.update(&l.changed);
-                learned.extend(l.boxes);
-            }
+            know.update(&l.changed);
+            know.update(&l.freed);
+            learned.extend(l.boxes);
+            self.freed.extend(l.freed);
         }
         self.replan_resets = know.resets();
         // Until a trajectory is fitted below, the reference holds: it passes no leg end. The
@@ -683,6 +784,29 @@ impl Replanner {
             return; // the sensor stopped meanwhile: the vehicle holds, then descends
         }
         let (t, now) = (out.t, out.now);
+        if let Some(left) = out.shortcut {
+            // A replan for freed cells: flown only if shorter by enough; else (or when it found
+            // nothing: what is flown was planned on a map with more obstacles) fly on.
+            let shorter = match &out.result {
+                Repaired::Fitted { traj, .. } => {
+                    let len = arc_length(traj, 0.0);
+                    (len < left * (1.0 - SHORTCUT_FRACTION) - SHORTCUT_MIN_M).then_some(len)
+                }
+                _ => None,
+            };
+            let Some(len) = shorter else {
+                tracing::debug!("t = {t:.2} s: forgotten obstacles give no shorter way");
+                // What the reference flies was timed from before the repair went out.
+                if let Some(k) = &self.know {
+                    self.vias = via_times(&self.traj, &k.legs);
+                }
+                return;
+            };
+            self.discovery.shortcuts += 1;
+            tracing::info!(
+                "t = {t:.2} s: an obstacle was forgotten: a shorter way ({len:.2} m, was {left:.2} m)"
+            );
+        }
         let (dense, waypoints, traj) = match out.result {
             Repaired::NoStart(why) => return self.stuck(t, now, why),
             Repaired::NoPath(why) => return self.give_up(t, now, why),
@@ -814,6 +938,7 @@ impl RepairJob {
             robot_radius,
             opts: base,
             resets_before,
+            shortcut,
         } = self;
         let (result, expanded, afresh) = {
             let Knowledge { map, legs } = &mut *know;
@@ -835,6 +960,7 @@ impl RepairJob {
             ms: wall.elapsed().as_secs_f64() * 1e3,
             expanded,
             afresh,
+            shortcut,
             result,
         }
     }
@@ -1107,6 +1233,20 @@ fn local_world(full: &World, path: &[Vector3<f64>], radius: f64) -> World {
             .copied()
             .collect(),
     }
+}
+
+/// The length of `traj` from its time `from` to its end, sampled every [`CHECK_STEP`], m.
+fn arc_length(traj: &Trajectory, from: f64) -> f64 {
+    let to = traj.duration();
+    let n = ((to - from) / CHECK_STEP).ceil().clamp(0.0, 1e7) as usize;
+    let mut last = traj.sample(from.min(to)).pos;
+    let mut len = 0.0;
+    for k in 1..=n {
+        let p = traj.sample((from + k as f64 * CHECK_STEP).min(to)).pos;
+        len += (p - last).norm();
+        last = p;
+    }
+    len
 }
 
 /// The largest distance of `traj`, sampled every 10 ms, from the polyline `path`.
