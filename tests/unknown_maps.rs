@@ -208,3 +208,70 @@ fn a_path_found_whose_fit_fails_in_motion_is_flown_from_rest_not_called_no_path(
         );
     }
 }
+
+/// A wall that pops up across the route and is gone again later, like a door that opens
+/// (`door_opens`: it appears at 1 s and disappears at 5 s, while the vehicle flies round its
+/// end), flown against the same wall staying (`popup`: what a map with a ghost flies). Both
+/// are clean on the truth at every instant and reach the goal. With the door open, rays see
+/// through where it was, the learned map forgets it where they crossed it (nothing of it is
+/// left there in what the vehicle knew at the end) and the vehicle takes the shorter way: a
+/// shorter flown path than the ghost's detour.
+#[test]
+fn a_wall_that_disappears_is_forgotten_and_the_vehicle_takes_the_shorter_way() {
+    let (code, ghost) = fly_json(&[&fixture("popup"), "--in-process"]);
+    assert_clean("the wall stays", code, &ghost);
+    assert_eq!(code, 0, "{ghost}");
+    let (code, open) = fly_json(&[&fixture("door_opens"), "--in-process"]);
+    assert_clean("the wall goes", code, &open);
+    assert_eq!(code, 0, "{open}");
+    assert!(num(&open, "replans") >= 1.0, "{open}");
+    let (a, b) = (num(&open, "flown_path_m"), num(&ghost, "flown_path_m"));
+    eprintln!("flown path: {a:.2} m with the wall gone, {b:.2} m with it staying");
+    assert!(a + 2.0 < b, "{a} m vs the ghost's {b} m");
+    // The straight route is 8 m: it did turn for the wall before it went.
+    assert!(a > 8.3, "{open}");
+
+    // What the vehicle knew at the end, through the library's flight: none of the wall.
+    use quadpilot::flight::{self, FlyConfig};
+    let m = quadpilot::mission::load(fixture("door_opens")).unwrap();
+    let cfg = FlyConfig::default();
+    let prep = flight::prepare(&m, &cfg).unwrap();
+    let h = quadpilot::app::SimArgs::default()
+        .harness(cfg.control_period())
+        .unwrap();
+    let sc = quadpilot::app::orchestrate::sitl_config_for(&prep.mission, &cfg, h, false);
+    let mut v = quadpilot::vehicle::in_process::InProcessVehicle::from_config(&sc).unwrap();
+    let f = flight::fly(&prep, &mut v, &cfg).unwrap();
+    assert_eq!(f.ending, flight::Ending::ReachedGoal);
+    let d = f.discovery.expect("a discovering flight");
+    let wall = m.dynamic_blocks[0].block;
+    let ghosts = d
+        .learned_boxes
+        .iter()
+        .filter(|c| c.intersects(&wall))
+        .count();
+    // Where rays from the detour crossed the wall's place — its end, 2 m of it, at the
+    // heights the vehicle flew — nothing is left. (Not yet all of it: rays that leave through
+    // the floor or the ceiling right after it, or meet it more than 3 m away, see through
+    // nothing, so its top and bottom bands and its far end stay ghosts; they do not block the
+    // way flown.)
+    let crossed = quadpilot::world::Aabb::from_extents([4.9, 5.3, 2.5, 4.6, 1.0, 2.0]);
+    let left = d
+        .learned_boxes
+        .iter()
+        .filter(|c| c.intersects(&wall) && c.intersects(&crossed))
+        .count();
+    eprintln!(
+        "{} cells learned, {} boxes forgotten, {} shortcut replans ({} flown); {ghosts} cells on the wall, {left} where the rays crossed",
+        d.learned_boxes.len(),
+        d.forgotten,
+        d.shortcut_tries,
+        d.shortcuts
+    );
+    assert!(d.forgotten > 50, "{} forgotten", d.forgotten);
+    assert!(d.shortcuts >= 1, "{} shortcuts", d.shortcuts);
+    assert_eq!(
+        left, 0,
+        "the learned map still holds {left} cells of the wall where rays crossed it"
+    );
+}
