@@ -60,6 +60,10 @@ pub struct Metrics {
     /// the moving reference along the path found kept the clearance, so the vehicle braked to
     /// a hold first.
     pub refits_from_rest: usize,
+    /// Learned obstacle boxes the map forgot (rays passed through them and measured far
+    /// beyond: a door that opened); 0 on a map that only learns. On a static world every one
+    /// would be a real obstacle forgotten.
+    pub forgotten_boxes: u64,
     /// Why a failsafe ended a replanning flight (the range sensor stopped; a path found that no
     /// trajectory could fly, even from rest; no free cell to search from); `null` otherwise.
     pub failsafe_reason: Option<String>,
@@ -151,6 +155,7 @@ pub fn metrics(prep: &Prepared, flight: &Flight) -> Metrics {
             .flat_map(|d| d.replans.iter().filter(|r| r.full))
             .count(),
         refits_from_rest: flight.discovery.as_ref().map_or(0, |d| d.refits_from_rest),
+        forgotten_boxes: flight.discovery.as_ref().map_or(0, |d| d.forgotten),
         failsafe_reason: flight.discovery.as_ref().and_then(|d| {
             d.sensor_lost_at
                 .map(|t| format!("the range sensor stopped at t = {t:.2} s"))
