@@ -138,8 +138,9 @@ pub struct LearnedMap {
     doubtful: BTreeSet<usize>,
     /// The returns of the last [`FRESH_RETURN_S`] (sensor time, point).
     recent: VecDeque<(f64, Vector3<f64>)>,
-    /// Learned boxes forgotten so far.
+    /// Learned boxes forgotten so far, and whether rays take evidence off learned boxes at all.
     pub forgotten: u64,
+    forgets: bool,
     /// Cells rays have crossed with nothing in them.
     seen_free: CellBits,
     pub rays: u64,
@@ -158,6 +159,7 @@ impl LearnedMap {
             buckets: HashMap::new(),
             doubtful: BTreeSet::new(),
             forgotten: 0,
+            forgets: true,
             world: known,
             grid,
             occupied: HashMap::new(),
@@ -166,6 +168,12 @@ impl LearnedMap {
             rays: 0,
             returns: 0,
         }
+    }
+
+    /// Forget learned obstacles that rays see through (`true`, the default), or never (every
+    /// ghost stays, as before forgetting: for comparisons).
+    pub fn set_forgetting(&mut self, on: bool) {
+        self.forgets = on;
     }
 
     /// The exact world as the autopilot knows it now (its known blocks, then learned boxes).
@@ -253,7 +261,9 @@ impl LearnedMap {
                 }
             };
             self.mark_free_along(&state.position, &dir, reach);
-            self.see_through(&state.position, &dir, reach, &mut doubted);
+            if self.forgets {
+                self.see_through(&state.position, &dir, reach, &mut doubted);
+            }
             let Some(d) = distance else { continue };
             self.returns += 1;
             let hit = state.position + dir * d;

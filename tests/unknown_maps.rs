@@ -184,14 +184,20 @@ fn a_sensor_that_stops_makes_the_vehicle_hold_then_land() {
     assert_eq!(w["sim_time_s"], v["sim_time_s"], "{w} against {v}");
 }
 
-/// Two random forests (`forest_177` at noise seed 0 and `forest_1010` at seed 1000, as the
-/// 200-forest batch and the 20-forest test fly them) on which MPGAA* found a repaired path in
-/// flight but no trajectory from the moving reference along it kept the clearance: the flight
-/// used to hold and end `no_path`, a label that claimed no path where one existed. Now the
-/// vehicle brakes to a hold, fits the path it found again from rest and flies it to the goal.
+/// Random forests on which MPGAA* finds a repaired path in flight but no trajectory from the
+/// moving reference along it keeps the clearance (`forest_177` at noise seed 0, as the
+/// 200-forest batch flies it, and `forest_175` since the learned map forgets what rays see
+/// through): the flight used to hold and end `no_path`, a label that claimed no path where one
+/// existed. Now the vehicle brakes to a hold, fits the path it found again from rest and flies
+/// it to the goal. (`forest_1010` at seed 1000, the 20-forest test's case before forgetting,
+/// flies another way since and no longer needs the refit: it must still reach the goal clean.)
 #[test]
 fn a_path_found_whose_fit_fails_in_motion_is_flown_from_rest_not_called_no_path() {
-    for (name, seed) in [("forest_177", "0"), ("forest_1010", "1000")] {
+    for (name, seed, refits) in [
+        ("forest_177", "0", true),
+        ("forest_175", "0", true),
+        ("forest_1010", "1000", false),
+    ] {
         let (code, v) = fly_json(&[
             &fixture(name),
             "--in-process",
@@ -201,7 +207,9 @@ fn a_path_found_whose_fit_fails_in_motion_is_flown_from_rest_not_called_no_path(
         ]);
         assert_clean(name, code, &v);
         assert_eq!(v["ending"], "reached_goal", "{name}: {v}");
-        assert!(num(&v, "refits_from_rest") >= 1.0, "{name}: {v}");
+        if refits {
+            assert!(num(&v, "refits_from_rest") >= 1.0, "{name}: {v}");
+        }
         assert!(
             num(&v, "refits_from_rest") <= num(&v, "replans"),
             "{name}: {v}"
@@ -211,11 +219,12 @@ fn a_path_found_whose_fit_fails_in_motion_is_flown_from_rest_not_called_no_path(
 
 /// A wall that pops up across the route and is gone again later, like a door that opens
 /// (`door_opens`: it appears at 1 s and disappears at 5 s, while the vehicle flies round its
-/// end), flown against the same wall staying (`popup`: what a map with a ghost flies). Both
-/// are clean on the truth at every instant and reach the goal. With the door open, rays see
-/// through where it was, the learned map forgets it where they crossed it (nothing of it is
-/// left there in what the vehicle knew at the end) and the vehicle takes the shorter way: a
-/// shorter flown path than the ghost's detour.
+/// end). With forgetting, rays see through where it was, the learned map forgets it where they
+/// crossed it (nothing of it is left there in what the vehicle knew at the end) and the vehicle
+/// takes the shorter way through the opened door; the same flight with a map that never
+/// forgets (`FlyConfig::forget_learned`, what flew before) goes round the wall's ghost. Both
+/// are clean on the truth at every instant and reach the goal. And the same wall staying
+/// (`popup`) is still flown round, as a ghost or not.
 #[test]
 fn a_wall_that_disappears_is_forgotten_and_the_vehicle_takes_the_shorter_way() {
     let (code, ghost) = fly_json(&[&fixture("popup"), "--in-process"]);
@@ -225,26 +234,66 @@ fn a_wall_that_disappears_is_forgotten_and_the_vehicle_takes_the_shorter_way() {
     assert_clean("the wall goes", code, &open);
     assert_eq!(code, 0, "{open}");
     assert!(num(&open, "replans") >= 1.0, "{open}");
-    let (a, b) = (num(&open, "flown_path_m"), num(&ghost, "flown_path_m"));
-    eprintln!("flown path: {a:.2} m with the wall gone, {b:.2} m with it staying");
-    assert!(a + 2.0 < b, "{a} m vs the ghost's {b} m");
+    assert!(num(&open, "forgotten_boxes") > 50.0, "{open}");
     // The straight route is 8 m: it did turn for the wall before it went.
-    assert!(a > 8.3, "{open}");
+    assert!(num(&open, "flown_path_m") > 8.3, "{open}");
 
-    // What the vehicle knew at the end, through the library's flight: none of the wall.
+    // Through the library's flight, with forgetting and without: what the vehicle knew at the
+    // end, and the way it flew.
     use quadpilot::flight::{self, FlyConfig};
     let m = quadpilot::mission::load(fixture("door_opens")).unwrap();
-    let cfg = FlyConfig::default();
-    let prep = flight::prepare(&m, &cfg).unwrap();
-    let h = quadpilot::app::SimArgs::default()
-        .harness(cfg.control_period())
-        .unwrap();
-    let sc = quadpilot::app::orchestrate::sitl_config_for(&prep.mission, &cfg, h, false);
-    let mut v = quadpilot::vehicle::in_process::InProcessVehicle::from_config(&sc).unwrap();
-    let f = flight::fly(&prep, &mut v, &cfg).unwrap();
-    assert_eq!(f.ending, flight::Ending::ReachedGoal);
-    let d = f.discovery.expect("a discovering flight");
+    let fly = |forget: bool| {
+        let cfg = FlyConfig {
+            forget_learned: forget,
+            ..FlyConfig::default()
+        };
+        let prep = flight::prepare(&m, &cfg).unwrap();
+        let h = quadpilot::app::SimArgs::default()
+            .harness(cfg.control_period())
+            .unwrap();
+        let sc = quadpilot::app::orchestrate::sitl_config_for(&prep.mission, &cfg, h, false);
+        let mut v = quadpilot::vehicle::in_process::InProcessVehicle::from_config(&sc).unwrap();
+        let f = flight::fly(&prep, &mut v, &cfg).unwrap();
+        let metrics = flight::metrics(&prep, &f);
+        assert_eq!(f.ending, flight::Ending::ReachedGoal, "forget = {forget}");
+        assert!(!metrics.collided, "forget = {forget}: {metrics:?}");
+        assert!(
+            metrics.min_clearance_m >= m.robot_radius,
+            "forget = {forget}: {metrics:?}"
+        );
+        // Where the flown path crosses the wall's plane (x = 5.1).
+        let at = |k: &flight::Tick| k.truth.unwrap_or(k.state).position;
+        let y_at_wall = f
+            .ticks
+            .windows(2)
+            .find(|w| at(&w[0]).x < 5.1 && at(&w[1]).x >= 5.1)
+            .map(|w| at(&w[1]).y)
+            .expect("it crosses the wall's plane");
+        (f, metrics, y_at_wall)
+    };
+    let (f, open, y_open) = fly(true);
+    let (_, kept, y_kept) = fly(false);
+    eprintln!(
+        "flown path: {:.2} m forgetting (through the wall's plane at y = {y_open:.2}), {:.2} m with the ghost kept (y = {y_kept:.2}); popup's {:.2} m",
+        open.flown_path_m,
+        kept.flown_path_m,
+        num(&ghost, "flown_path_m")
+    );
+    assert_eq!(kept.forgotten_boxes, 0);
+    // Forgetting flies through the opened door (the wall spanned y 0-4.5), the ghost round
+    // its end, and farther.
     let wall = m.dynamic_blocks[0].block;
+    assert!(y_open < wall.max.y - 0.5, "{y_open}");
+    assert!(y_kept > wall.max.y, "{y_kept}");
+    assert!(
+        open.flown_path_m + 0.5 < kept.flown_path_m,
+        "{} m against the ghost's {} m",
+        open.flown_path_m,
+        kept.flown_path_m
+    );
+    assert!(open.flight_time_s < kept.flight_time_s, "{open:?} {kept:?}");
+
+    let d = f.discovery.expect("a discovering flight");
     let ghosts = d
         .learned_boxes
         .iter()
@@ -268,7 +317,6 @@ fn a_wall_that_disappears_is_forgotten_and_the_vehicle_takes_the_shorter_way() {
         d.shortcut_tries,
         d.shortcuts
     );
-    assert!(d.forgotten > 50, "{} forgotten", d.forgotten);
     assert!(d.shortcuts >= 1, "{} shortcuts", d.shortcuts);
     assert_eq!(
         left, 0,

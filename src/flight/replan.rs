@@ -480,6 +480,14 @@ impl Replanner {
         }
     }
 
+    /// Whether the learned map forgets obstacles rays see through (on by default;
+    /// [`LearnedMap::set_forgetting`]).
+    pub fn set_forgetting(&mut self, on: bool) {
+        if let Some(k) = self.know.as_mut() {
+            k.map.set_forgetting(on);
+        }
+    }
+
     /// Whether the range sensor stopped in flight (the flight ends as `failsafe`).
     pub fn sensor_lost(&self) -> bool {
         self.lost.is_some()

@@ -55,6 +55,10 @@ pub struct FlyConfig {
     pub observer: Option<TickObserver>,
     /// Keep a replanning flight's scene changes in [`Flight::scene`] (for `flight.mcap`).
     pub record_scene: bool,
+    /// Whether a discovering flight's learned map forgets obstacles rays see through
+    /// ([`crate::mapping`]); `false` keeps every ghost (what a flight did before forgetting:
+    /// for comparisons).
+    pub forget_learned: bool,
 }
 
 /// Something that watches each tick as it is flown (the live view, [`crate::view::live`]), and
@@ -125,6 +129,7 @@ impl Default for FlyConfig {
             objective: Objective::Jerk,
             observer: None,
             record_scene: false,
+            forget_learned: true,
         }
     }
 }
@@ -267,6 +272,7 @@ pub fn fly(
     };
     let mut flight = if prep.mission.discovers() {
         let mut r = super::replan::Replanner::new(prep, cfg.sensor_lost_hold_s);
+        r.set_forgetting(cfg.forget_learned);
         let mut flight = track_with(&mut r, vehicle, cfg, |tick, r| {
             stop(tick, r.end(), r.no_path(), r.failsafe())
         })?;
