@@ -22,20 +22,35 @@
 //! log-odds (integers, so a flight stays a pure function of its inputs): a return in the cell
 //! adds [`HIT`] (up to [`MAX_EVIDENCE`]); a ray that *sees through* its box takes [`MISS`] off.
 //! Seeing through is judged against the box, not the cell (the box is what was measured): the
-//! ray passes through the box grown by half a cell (a box of one return is a point) and what it
-//! measured — its return, or its whole range when it had none — lies at least
-//! [`SEE_THROUGH_BEYOND`] plus a cell beyond the box, far outside the sensor's noise and the
-//! thickness of a box of noisy returns, so a ray that grazes a surface and meets it a little
-//! farther on does not count. A box whose evidence is gone is forgotten at the end of the
-//! batch unless its cell had a return in the last [`FRESH_RETURN_S`] (a fresh return is an
-//! obstacle there now): it leaves the exact world and the planning cells its inflation occupied
-//! are decided again from the blocks that remain ([`OccupancyGrid::unmark_block`]), so the grid
-//! is still exactly a from-scratch build of the learned world, and the freed cells are what the
-//! replanner hears about (a cost decrease: [`crate::flight::replan`] replans only when a path
-//! through them could be shorter). Blocks known before take-off — the mission's map — and the
-//! boxes put in as known ([`LearnedMap::insert_block`]: a geofence) are never forgotten: the
-//! map is the operator's word, and a return that disagrees with it by the sensor's noise
-//! teaches nothing ([`KNOWN_FACE_TOLERANCE`]); an out-of-date known block stays a ghost.
+//! box is within [`SEE_THROUGH_RANGE`] of the sensor, the ray passes through the box grown by
+//! [`SEE_THROUGH_WIDTH`] of a cell (a box of one return is a point), and what it measured — its
+//! return, or its whole range when it had none, cut where it leaves the bounds — lies at least
+//! [`SEE_THROUGH_BEYOND`] plus a cell beyond the box; a ray that would see through more than
+//! [`MAX_SEEN_THROUGH`] boxes runs along a surface and counts for none. A box whose evidence is
+//! gone is forgotten at the end of the batch unless a return landed within [`FRESH_RADIUS`] of
+//! it in the last [`FRESH_RETURN_S`] (a fresh return is an obstacle there now): it leaves the
+//! exact world and the planning cells its inflation occupied are decided again from the blocks
+//! that remain ([`OccupancyGrid::unmark_block`]), so the grid is still exactly a from-scratch
+//! build of the learned world, and the freed cells are what the replanner hears about (a cost
+//! decrease: [`crate::flight::replan`] replans for them only when a path through them could be
+//! shorter). Blocks known before take-off — the mission's map — and the boxes put in as known
+//! ([`LearnedMap::insert_block`]: a geofence) are never forgotten: the map is the operator's
+//! word, and a return that disagrees with it by the sensor's noise teaches nothing
+//! ([`KNOWN_FACE_TOLERANCE`]); an out-of-date known block stays a ghost.
+//!
+//! This also forgets real obstacles: rays that pass a box's edge at a slant (its box reaches
+//! past the surface by the noise, and the ray need only pass within a cell of it) see through
+//! it while no neighbour's return is near enough to keep it. On the 200 static random forests
+//! (`batch --random-forests 200 --seed 0 --unknown-map`) every forest forgot some (34 147
+//! boxes, 171 a forest), the course maps 31–725. What that changed, measured against the same
+//! flights with a map that never forgets ([`LearnedMap::set_forgetting`]): no collision and
+//! no miss (200 of 200 forests reached either way), the lowest forest clearance 0.303 m (0.285
+//! m without; robot radius 0.25 m), the mean flown / known-map path ratio 1.066 against 1.065;
+//! such a box is learned again when the vehicle comes back to it (a return adds evidence, or a
+//! box anew). What it costs: each freed cell makes MPGAA* re-seed its heuristic (995 full
+//! repairs over the forests, 0 without) and the flights took about twice the CPU. `door_opens`
+//! (popup's wall, gone at 5 s) flies 9.49 m through where the wall was, against 10.72 m round
+//! its ghost.
 
 use crate::occupancy::OccupancyGrid;
 use crate::world::{Aabb, World};
