@@ -23,10 +23,12 @@
 //! The graph is exactly the grid planner's ([`crate::planner`]): free cells of an
 //! [`OccupancyGrid`], 26 moves with Euclidean costs, the planner's exact move pruning, its
 //! quantised `f` and its radix heap with ties to the newest entry. A cell that becomes **free**
-//! again (a cost decrease: a fence cleared, a block forgotten) can make a learned `h`
-//! overestimate, so then everything learned is dropped and the next search re-seeds the
-//! heuristic from scratch first ([`Mpgaa::resets`] counts those; a flight's learned map frees
-//! cells only when it forgets an obstacle rays saw through: [`crate::mapping`]).
+//! again (a cost decrease: a fence cleared, a block forgotten, [`crate::mapping`]) can make a
+//! learned `h` overestimate; then the heuristic is lowered where the freed cells shorten the
+//! way, nearest first, until it is consistent again (GAA*'s consistency procedure; Sun, Koenig
+//! & Yeoh, AAMAS 2008) — the region behind an opened door, not the grid — so nothing learned
+//! elsewhere is lost ([`Mpgaa::lowered`] counts the cells). It used to forget everything and
+//! re-seed over the whole grid: a door opening on the window course cost a 205 ms repair.
 //!
 //! What it cannot skip: an optimal A* must close every cell whose `g + h` is below the new
 //! cost. In front of a trunk revealed across the path, every cell whose old way to the goal
@@ -84,6 +86,8 @@ pub struct Mpgaa {
     unseeded: bool,
     resets: usize,
     reused: usize,
+    /// Cells whose heuristic a freed cell lowered ([`Self::lower`]).
+    lowered: usize,
 }
 
 impl std::fmt::Debug for Mpgaa {
@@ -126,6 +130,7 @@ impl Mpgaa {
             unseeded: true,
             resets: 0,
             reused: 0,
+            lowered: 0,
         }
     }
 
@@ -157,6 +162,11 @@ impl Mpgaa {
         self.settled
     }
 
+    /// Cells whose heuristic freed cells have lowered so far (instead of forgetting it all).
+    pub fn lowered(&self) -> usize {
+        self.lowered
+    }
+
     /// Searches that stopped on a piece of an earlier path.
     pub fn reused(&self) -> usize {
         self.reused
@@ -172,17 +182,67 @@ impl Mpgaa {
     /// state). Call [`Self::compute`] afterwards. A blocked cell cuts the path pointers into
     /// and out of it; a freed one makes the search forget everything it learned.
     pub fn update(&mut self, grid: &OccupancyGrid, changed: &[usize]) {
-        if changed.iter().any(|&x| grid.is_free_padded(x)) {
-            self.unseeded = true;
-            self.resets += 1;
-            return;
-        }
-        for &x in changed {
+        let freed: Vec<usize> = changed
+            .iter()
+            .copied()
+            .filter(|&x| grid.is_free_padded(x))
+            .collect();
+        for &x in changed.iter().filter(|&&x| !grid.is_free_padded(x)) {
             self.next[x] = 0;
             for (k, m) in self.moves.all.iter().enumerate() {
                 let n = (x as isize - m.off) as usize;
                 if self.next[n] as usize == k + 1 {
                     self.next[n] = 0;
+                }
+            }
+        }
+        if !freed.is_empty() && !self.unseeded {
+            self.lower(grid, &freed);
+        }
+    }
+
+    /// Cells `freed` became free: restore the heuristic's consistency by lowering, never
+    /// forgetting (Generalized Adaptive A*'s consistency procedure for decreased costs). A
+    /// freed cell gets `min(c(x, n) + h(n))` over its free neighbours (a lower bound, and
+    /// consistent on its way out); then, nearest first, every free neighbour `p` of a lowered
+    /// cell `x` with `h(p) > c(p, x) + h(x)` is lowered to that and its neighbours looked at in
+    /// turn. Only the cells whose cost-to-goal the freed cells can shorten are touched: the
+    /// region behind an opened door, not the grid. What stays is consistent and admissible, so
+    /// the next search is exact ([`Self::resets`] stays as it is).
+    fn lower(&mut self, grid: &OccupancyGrid, freed: &[usize]) {
+        self.open.reset();
+        for &x in freed {
+            let mut best = if x == self.goal { 0.0 } else { f64::INFINITY };
+            for m in &self.moves.all {
+                let n = (x as isize + m.off) as usize;
+                if grid.is_free_padded(n) {
+                    best = best.min(m.cost + self.h_of(n));
+                }
+            }
+            // Its next pointer may lead anywhere now: the reuse test checks it, but a blocked
+            // cell's pointer is not a path.
+            self.next[x] = 0;
+            self.h[x] = best;
+            if best.is_finite() {
+                self.open.push(quantize(best), x as u32);
+            }
+        }
+        while let Some((key, id)) = self.open.pop() {
+            let id = id as usize;
+            let hx = self.h[id];
+            if quantize(hx) < key {
+                continue; // lowered again since it was queued
+            }
+            self.lowered += 1;
+            for m in &self.moves.all {
+                let p = (id as isize - m.off) as usize;
+                if !grid.is_free_padded(p) {
+                    continue;
+                }
+                let via = m.cost + hx;
+                if self.h_of(p) > via + REUSE_EPS * via.max(1.0) {
+                    self.h[p] = via;
+                    self.open.push(quantize(via), p as u32);
                 }
             }
         }
@@ -412,12 +472,12 @@ mod tests {
     /// the same knowledge, and its path is a real free grid path of that cost from the
     /// vehicle's cell to the goal. 1000 seeded worlds, each: a known map, a vehicle that walks
     /// along its path, blocks revealed on the way (mostly on the path ahead), and now and then
-    /// a learned block forgotten again (cells freed: the learned heuristic is reset).
+    /// a learned block forgotten again (cells freed: the heuristic is lowered where they shorten the way).
     #[test]
     fn repairs_cost_what_a_fresh_astar_costs_on_1000_worlds() {
         let mut scratch = SearchScratch::new();
         let (mut repairs, mut no_path, mut reused, mut fewer) = (0usize, 0usize, 0usize, 0usize);
-        let mut resets = 0usize;
+        let (mut resets, mut lowered) = (0usize, 0usize);
         for seed in 0..1000u64 {
             let mut rng = SplitMix64::new(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0x6AA);
             let size = [
@@ -517,14 +577,20 @@ mod tests {
             }
             reused += m.reused();
             resets += m.resets();
+            lowered += m.lowered();
         }
         eprintln!(
-            "{repairs} repairs, {no_path} no path, {reused} reused, {resets} resets, {fewer} fewer"
+            "{repairs} repairs, {no_path} no path, {reused} reused, {resets} resets, {lowered} cells lowered, {fewer} fewer"
         );
         assert!(repairs > 2000, "only {repairs} repairs exercised");
         assert!(no_path > 10, "only {no_path} no-path cases exercised");
         assert!(reused > 500, "only {reused} searches reused a path");
-        assert!(resets > 50, "only {resets} resets exercised");
+        // Freed cells lower the heuristic where they shorten the way; nothing is forgotten.
+        assert_eq!(
+            resets, 0,
+            "a freed cell made the search forget what it learned"
+        );
+        assert!(lowered > 500, "only {lowered} cells lowered by freed cells");
         assert!(
             fewer * 2 > repairs,
             "fewer expansions than A* in {fewer}/{repairs}"

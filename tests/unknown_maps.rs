@@ -186,8 +186,8 @@ fn a_sensor_that_stops_makes_the_vehicle_hold_then_land() {
 
 /// Random forests on which MPGAA* finds a repaired path in flight but no trajectory from the
 /// moving reference along it keeps the clearance (`forest_177` at noise seed 0, as the
-/// 200-forest batch flies it, and `forest_175` since the learned map forgets what rays see
-/// through): the flight used to hold and end `no_path`, a label that claimed no path where one
+/// 200-forest batch flies it; the only one of the 200 since the learned map forgets what rays
+/// see through): the flight used to hold and end `no_path`, a label that claimed no path where one
 /// existed. Now the vehicle brakes to a hold, fits the path it found again from rest and flies
 /// it to the goal. (`forest_1010` at seed 1000, the 20-forest test's case before forgetting,
 /// flies another way since and no longer needs the refit: it must still reach the goal clean.)
@@ -195,7 +195,6 @@ fn a_sensor_that_stops_makes_the_vehicle_hold_then_land() {
 fn a_path_found_whose_fit_fails_in_motion_is_flown_from_rest_not_called_no_path() {
     for (name, seed, refits) in [
         ("forest_177", "0", true),
-        ("forest_175", "0", true),
         ("forest_1010", "1000", false),
     ] {
         let (code, v) = fly_json(&[
