@@ -13,7 +13,10 @@
 //! expansions beside the fresh A*'s, and the p50/p95 of all three. The criterion groups time the
 //! first 8 repairs of each map's seed-0 walk in sequence (each search), and their fresh searches.
 //!
-//! Run with `nice -n 10 cargo bench --bench replan`.
+//! Run with `nice -n 10 cargo bench --bench replan`. To measure part of it: `REPLAN_MAPS=office`
+//! (comma-separated map names) keeps those maps' tables and groups only, `REPLAN_DSTAR=0` leaves
+//! D* Lite out of the tables (its columns print 0), and criterion's own filter argument picks
+//! groups (`cargo bench --bench replan -- mpgaa`). Unset, everything runs.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use quadpilot::dstar::DStarLite;
@@ -94,9 +97,22 @@ fn pct(v: &mut [f64], q: f64) -> f64 {
     v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
 }
 
+/// The maps `REPLAN_MAPS` names (all when unset).
+fn worlds() -> Vec<RepairWorld> {
+    let only = std::env::var("REPLAN_MAPS").ok();
+    RepairWorld::ALL
+        .into_iter()
+        .filter(|w| {
+            only.as_deref()
+                .is_none_or(|o| o.split(',').any(|n| n.trim() == w.name()))
+        })
+        .collect()
+}
+
 fn print_figures() {
     let mut scratch = SearchScratch::new();
-    for world in RepairWorld::ALL {
+    let dstar = std::env::var("REPLAN_DSTAR").map_or(true, |v| v != "0");
+    for world in worlds() {
         let (mut mp_ms, mut rep_ms, mut ast_ms) = (Vec::new(), Vec::new(), Vec::new());
         let (mut mp_x, mut rep_x, mut ast_x) = (0usize, 0usize, 0usize);
         let mut voxels = 0;
@@ -110,7 +126,10 @@ fn print_figures() {
             while let Some(case) = walk.next_case() {
                 // The clone is not the repair: time update + compute alone, best of 5.
                 let (mut dtr, mut xr, mut cr) = (Duration::MAX, 0, None);
-                for _ in 0..5 {
+                if !dstar {
+                    dtr = Duration::ZERO;
+                }
+                for _ in 0..if dstar { 5 } else { 0 } {
                     let mut d = case.dstar.clone();
                     let before = d.expanded();
                     let t = Instant::now();
@@ -130,7 +149,8 @@ fn print_figures() {
                 let (ta, (xa, ca)) = best_of(5, || fresh(&mut scratch, &case));
                 // The existing property, on every repair measured: the same cost as the A*
                 // (its grid cost, before the pruning).
-                for (name, c) in [("MPGAA*", cm), ("D* Lite", cr)] {
+                let checked = if dstar { 2 } else { 1 };
+                for (name, c) in [("MPGAA*", cm), ("D* Lite", cr)].into_iter().take(checked) {
                     match (c, ca) {
                         (Some(a), Some(b)) => assert!(
                             (a - b).abs() <= 1e-9 * b.max(1.0),
@@ -183,7 +203,7 @@ fn bench(c: &mut Criterion) {
     print_figures();
     let mut g = c.benchmark_group("replan_1e6");
     g.sample_size(10);
-    for world in RepairWorld::ALL {
+    for world in worlds() {
         // The forest's names are the ones its history has.
         let prefix = match world {
             RepairWorld::Forest => String::new(),
