@@ -568,13 +568,35 @@ impl RadixHeap {
 
     #[inline]
     pub(crate) fn pop(&mut self) -> Option<(u64, u32)> {
-        if self.buckets[0].is_empty() {
+        self.pop_live(|_| true)
+    }
+
+    /// [`Self::pop`], dropping on the way entries whose id is no longer `live` (a cell closed
+    /// since it was pushed: the caller would skip it). Entries are only dropped from a bucket
+    /// being redistributed, so a stale entry may still be returned; the order of the others
+    /// is exactly [`Self::pop`]'s (a dropped entry is no minimum, so `last` after each returned
+    /// entry is that entry's key, as without dropping). Why: about half the entries of an A*
+    /// over the grid are superseded duplicates, and each redistribution would move them again.
+    #[inline]
+    pub(crate) fn pop_live(&mut self, live: impl Fn(u32) -> bool) -> Option<(u64, u32)> {
+        while self.buckets[0].is_empty() {
             let i = (1..65).find(|&i| !self.buckets[i].is_empty())?;
             let mut from = std::mem::take(&mut self.buckets[i]);
-            let last = from.iter().map(|e| e.0).min().expect("non-empty bucket");
-            self.last = last;
-            for &e in &from {
-                self.buckets[Self::bucket(last, e.0)].push(e);
+            let before = from.len();
+            let mut last = u64::MAX;
+            from.retain(|e| {
+                let keep = live(e.1);
+                if keep {
+                    last = last.min(e.0);
+                }
+                keep
+            });
+            self.len -= before - from.len();
+            if !from.is_empty() {
+                self.last = last;
+                for &e in &from {
+                    self.buckets[Self::bucket(last, e.0)].push(e);
+                }
             }
             from.clear();
             self.buckets[i] = from; // keep the allocation
@@ -911,7 +933,9 @@ impl SearchScratch {
         cells.g[slot] = 0.0;
         cells.via[slot] = VIA_ROOT;
         open.push(quantize(h0), s as u32);
-        while let Some((_, id)) = open.pop() {
+        // Entries of cells closed since are dropped when their bucket is redistributed.
+        let live = |openable: &[u64], id: u32| openable[id as usize >> 6] & (1 << (id & 63)) != 0;
+        while let Some((_, id)) = open.pop_live(|id| live(openable, id)) {
             let id = id as usize;
             let (w, bit) = (id >> 6, 1u64 << (id & 63));
             if openable[w] & bit == 0 {
