@@ -36,12 +36,14 @@
 //! floor, the room: 10.3 %. Where the octile distance is far from the truth (the window course,
 //! behind its wall) the learned heuristic saves what a fresh A* spends: 0.4 %.
 //!
-//! Memory: dense per-cell arrays over the padded grid (34 bytes a cell: 37 MB for a million
-//! cells); a search touches them only where it works, and nothing is cleared between searches
-//! (search ids mark what is current) except by a re-seed.
+//! Memory: dense per-cell arrays over the padded grid (18 bytes a cell: `h`, `g`, two move
+//! bytes and two bits; 20 MB for a million cells); a search touches them only where it works,
+//! and resets what it touched from its lists of reached, closed and dead cells when it ends.
+//! Why so: an expansion of a large repair is bound by loads of those arrays (their touched
+//! part outgrows the L2 cache), so "closed" and "dead" are bits, and "reached" is `g < ∞`.
 
-use crate::occupancy::{padded_coords, OccupancyGrid};
-use crate::planner::{quantize, Moves, Octile, RadixHeap, VIA_ROOT};
+use crate::occupancy::OccupancyGrid;
+use crate::planner::{quantize, Moves, RadixHeap, VIA_ROOT};
 
 /// Slack of the path-reuse test `h(s) = c(s, next) + h(next)`, m: the learned values are
 /// differences of sums of the same move costs, equal up to rounding (~1e-14 m).
@@ -55,26 +57,27 @@ const REUSE_EPS: f64 = 1e-10;
 pub struct Mpgaa {
     goal: usize,
     start: usize,
-    /// Learned cost-to-goal lower bound; NaN: not learned (the octile distance).
+    /// Learned cost-to-goal lower bound (∞: not connected to the goal), seeded before the
+    /// first search ([`Self::seed`]).
     h: Vec<f64>,
-    /// `g` of the current search, valid where `seen == search`.
+    /// `g` of the current search; ∞ where it has not reached the cell (and everywhere between
+    /// searches: a search resets the cells of `reached`).
     g: Vec<f64>,
-    seen: Vec<u32>,
-    /// How the cell was entered in the current search (`k + 1` for move `k`, or VIA_ROOT).
+    /// How the cell was entered in the current search (`k + 1` for move `k`, or VIA_ROOT);
+    /// valid where `g` is finite.
     via: Vec<u8>,
-    /// Closed in search `closed[s]`.
-    closed: Vec<u32>,
-    /// Found not to lead to the goal in search `dead[s]` (the reuse test's memo).
-    dead: Vec<u32>,
+    /// Closed in the current search, one bit a cell (reset from `closed_list`).
+    closed: Vec<u64>,
+    /// Found not to lead to the goal in the current search (the reuse test's memo), one bit a
+    /// cell (reset from `dead_list`).
+    dead: Vec<u64>,
     /// Successor on the last path through the cell: move `k + 1`, 0 for none.
     next: Vec<u8>,
-    search: u32,
     closed_list: Vec<u32>,
+    reached: Vec<u32>,
+    dead_list: Vec<u32>,
     open: RadixHeap,
     moves: Moves,
-    oct: Octile,
-    pdims: [usize; 3],
-    goal_coords: [i64; 3],
     /// The cost and the first cell of the reused piece of the last successful search.
     found: Option<(f64, usize)>,
     expanded: usize,
@@ -102,24 +105,20 @@ impl Mpgaa {
     /// (the first [`Self::compute`] seeds the heuristic).
     pub fn new(grid: &OccupancyGrid, start: usize, goal: usize) -> Self {
         let n = grid.padded_len();
-        let pdims = grid.padded_dims();
         Mpgaa {
             goal,
             start,
-            h: vec![f64::NAN; n],
-            g: vec![0.0; n],
-            seen: vec![0; n],
+            h: vec![f64::INFINITY; n],
+            g: vec![f64::INFINITY; n],
             via: vec![0; n],
-            closed: vec![0; n],
-            dead: vec![0; n],
+            closed: vec![0; n.div_ceil(64)],
+            dead: vec![0; n.div_ceil(64)],
             next: vec![0; n],
-            search: 0,
             closed_list: Vec::new(),
+            reached: Vec::new(),
+            dead_list: Vec::new(),
             open: RadixHeap::new(),
             moves: Moves::new(grid),
-            oct: Octile::new(&grid.resolution()),
-            pdims,
-            goal_coords: padded_coords(pdims, goal),
             found: None,
             expanded: 0,
             settled: 0,
@@ -199,25 +198,45 @@ impl Mpgaa {
         if self.unseeded {
             self.seed(grid);
         }
-        let hs = self.h_of(s);
+        let hs = self.h[s];
         if !hs.is_finite() {
             return None; // not connected to the goal: blocking cells never connects it
         }
-        self.search += 1;
-        let search = self.search;
-        self.open.reset();
+        let cost = self.search(grid, s, hs);
+        // Back to "nothing reached, closed or dead" for the next search: only the cells this
+        // one touched (the per-cell arrays are large; a search touches little of them).
+        for &id in &self.reached {
+            self.g[id as usize] = f64::INFINITY;
+        }
+        for &id in self.closed_list.iter().chain(&self.dead_list) {
+            let id = id as usize;
+            self.closed[id >> 6] = 0;
+            self.dead[id >> 6] = 0;
+        }
+        self.reached.clear();
         self.closed_list.clear();
+        self.dead_list.clear();
+        cost
+    }
+
+    /// The A* of [`Self::compute`] from `s` (with `h(s) = hs`), on reset per-search state.
+    fn search(&mut self, grid: &OccupancyGrid, s: usize, hs: f64) -> Option<f64> {
+        let t = self.goal;
+        self.open.reset();
         self.g[s] = 0.0;
-        self.seen[s] = search;
+        self.reached.push(s as u32);
         self.via[s] = VIA_ROOT;
         self.open.push(quantize(hs), s as u32);
         let mut hit = None;
-        while let Some((_, id)) = self.open.pop() {
+        while let Some((_, id)) = {
+            let closed = &self.closed;
+            self.open.pop_live(|id| !bit(closed, id as usize))
+        } {
             let id = id as usize;
-            if self.closed[id] == search {
+            if bit(&self.closed, id) {
                 continue; // stale entry (lazy deletion)
             }
-            self.closed[id] = search;
+            set_bit(&mut self.closed, id);
             self.closed_list.push(id as u32);
             self.expanded += 1;
             if let Some(rest) = self.leads_to_goal(grid, id) {
@@ -228,17 +247,20 @@ impl Mpgaa {
             for &k in self.moves.after(via) {
                 let m = &self.moves.all[k as usize];
                 let n = (id as isize + m.off) as usize;
-                if !grid.is_free_padded(n) || self.closed[n] == search {
+                if !grid.is_free_padded(n) || bit(&self.closed, n) {
                     continue;
                 }
                 let ng = g + m.cost;
-                if self.seen[n] == search && ng >= self.g[n] {
+                let gn = self.g[n];
+                if ng >= gn {
                     continue;
                 }
+                if gn == f64::INFINITY {
+                    self.reached.push(n as u32);
+                }
                 self.g[n] = ng;
-                self.seen[n] = search;
                 self.via[n] = k + 1;
-                let hn = self.h_of(n);
+                let hn = self.h[n];
                 if hn.is_finite() {
                     self.open.push(quantize(ng + hn), n as u32);
                 }
@@ -246,7 +268,7 @@ impl Mpgaa {
         }
         let (x, rest) = hit?;
         // What this search learned: every closed cell's cost-to-goal is at least C − g.
-        let c = self.g[x] + self.h_of(x);
+        let c = self.g[x] + self.h[x];
         for &id in &self.closed_list {
             let id = id as usize;
             self.h[id] = (c - self.g[id]).max(0.0);
@@ -292,22 +314,19 @@ impl Mpgaa {
     /// A* of every later search expands little more than the cells a change made dearer, and
     /// stops on the first cell whose tree path the change left intact.
     fn seed(&mut self, grid: &OccupancyGrid) {
-        self.search += 1;
-        let search = self.search;
         self.h.fill(f64::INFINITY);
         self.next.fill(0);
         self.open.reset();
         let t = self.goal;
         self.g[t] = 0.0;
-        self.seen[t] = search;
         self.via[t] = VIA_ROOT;
         self.open.push(0, t as u32);
         while let Some((_, id)) = self.open.pop() {
             let id = id as usize;
-            if self.closed[id] == search {
+            if bit(&self.closed, id) {
                 continue;
             }
-            self.closed[id] = search;
+            set_bit(&mut self.closed, id);
             self.settled += 1;
             let (g, via) = (self.g[id], self.via[id]);
             self.h[id] = g;
@@ -319,32 +338,22 @@ impl Mpgaa {
             for &k in self.moves.after(via) {
                 let m = &self.moves.all[k as usize];
                 let n = (id as isize + m.off) as usize;
-                if !grid.is_free_padded(n) || self.closed[n] == search {
+                if !grid.is_free_padded(n) || bit(&self.closed, n) {
                     continue;
                 }
                 let ng = g + m.cost;
-                if self.seen[n] == search && ng >= self.g[n] {
+                if ng >= self.g[n] {
                     continue;
                 }
                 self.g[n] = ng;
-                self.seen[n] = search;
                 self.via[n] = k + 1;
                 self.open.push(quantize(ng), n as u32);
             }
         }
+        // It reached everything it closed: reset the whole search state.
+        self.g.fill(f64::INFINITY);
+        self.closed.fill(0);
         self.unseeded = false;
-    }
-
-    #[inline]
-    fn h_of(&self, s: usize) -> f64 {
-        let h = self.h[s];
-        if h.is_nan() {
-            let c = padded_coords(self.pdims, s);
-            let t = self.goal_coords;
-            self.oct.dist([c[0] - t[0], c[1] - t[1], c[2] - t[2]])
-        } else {
-            h
-        }
     }
 
     /// MPGAA*'s goal condition: whether the path pointers from `s` lead to the goal through
@@ -354,14 +363,13 @@ impl Mpgaa {
         if s == self.goal {
             return Some(0.0);
         }
-        let search = self.search;
         let mut c = s;
         let mut cost = 0.0;
         let ok = loop {
             if c == self.goal {
                 break true;
             }
-            if self.dead[c] == search {
+            if bit(&self.dead, c) {
                 break false;
             }
             let k = self.next[c];
@@ -373,7 +381,7 @@ impl Mpgaa {
             if !grid.is_free_padded(n) {
                 break false;
             }
-            let (hc, hn) = (self.h_of(c), self.h_of(n));
+            let (hc, hn) = (self.h[c], self.h[n]);
             if !(hc.is_finite() && (hc - (m.cost + hn)).abs() <= REUSE_EPS * hc.max(1.0)) {
                 break false;
             }
@@ -386,17 +394,34 @@ impl Mpgaa {
         // Mark the walked cells dead for this search (walk again: the piece is short or
         // already dead).
         let mut d = s;
-        while d != c && self.dead[d] != search {
-            self.dead[d] = search;
+        while d != c && !bit(&self.dead, d) {
+            self.mark_dead(d);
             let k = self.next[d];
             if k == 0 {
                 break;
             }
             d = (d as isize + self.moves.all[k as usize - 1].off) as usize;
         }
-        self.dead[c] = search;
+        if !bit(&self.dead, c) {
+            self.mark_dead(c);
+        }
         None
     }
+
+    fn mark_dead(&mut self, c: usize) {
+        set_bit(&mut self.dead, c);
+        self.dead_list.push(c as u32);
+    }
+}
+
+#[inline]
+fn bit(bits: &[u64], id: usize) -> bool {
+    bits[id >> 6] & (1 << (id & 63)) != 0
+}
+
+#[inline]
+fn set_bit(bits: &mut [u64], id: usize) {
+    bits[id >> 6] |= 1 << (id & 63);
 }
 
 #[cfg(test)]
