@@ -492,7 +492,9 @@ pub(crate) const F_QUANTUM: f64 = 1e-10;
 /// `f` in units of [`F_QUANTUM`], rounded to nearest (`f ≥ 0`).
 #[inline]
 pub(crate) fn quantize(f: f64) -> u64 {
-    (f * (1.0 / F_QUANTUM) + 0.5) as u64
+    // Through i64: one conversion instruction instead of the unsigned one's range fix-up; the
+    // same value for every `f` below 9e8 m (negative `f` would give 0 either way).
+    ((f * (1.0 / F_QUANTUM) + 0.5) as i64).max(0) as u64
 }
 
 /// The open list: a monotone radix heap on quantised `f`, popping equal keys last-in first-out.
@@ -529,7 +531,8 @@ pub(crate) struct RadixHeap {
     buckets: [Vec<(u64, u32)>; 65],
     last: u64,
     len: usize,
-    /// Largest simultaneous number of entries (for memory reporting).
+    /// Largest simultaneous number of entries (for memory reporting), as seen by the pops (a
+    /// search ends on a pop, so that is every push's too; one update a pop instead of a push).
     peak: usize,
 }
 
@@ -563,7 +566,6 @@ impl RadixHeap {
         let key = key.max(self.last);
         self.buckets[Self::bucket(self.last, key)].push((key, id));
         self.len += 1;
-        self.peak = self.peak.max(self.len);
     }
 
     #[inline]
@@ -579,6 +581,7 @@ impl RadixHeap {
     /// over the grid are superseded duplicates, and each redistribution would move them again.
     #[inline]
     pub(crate) fn pop_live(&mut self, live: impl Fn(u32) -> bool) -> Option<(u64, u32)> {
+        self.peak = self.peak.max(self.len);
         while self.buckets[0].is_empty() {
             let i = (1..65).find(|&i| !self.buckets[i].is_empty())?;
             let mut from = std::mem::take(&mut self.buckets[i]);
