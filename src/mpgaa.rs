@@ -378,7 +378,8 @@ impl Mpgaa {
             }
             let m = &self.moves.all[k as usize - 1];
             let n = (c as isize + m.off) as usize;
-            if !grid.is_free_padded(n) {
+            // A dead successor ends the test there (as one step later), before the h loads.
+            if bit(&self.dead, n) || !grid.is_free_padded(n) {
                 break false;
             }
             let (hc, hn) = (self.h[c], self.h[n]);
