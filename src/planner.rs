@@ -505,11 +505,16 @@ pub(crate) fn quantize(f: f64) -> u64 {
 /// parent's; [`RadixHeap::push`] clamps it up to the last popped key, which changes the order by
 /// at most that one quantum (within the tolerance [`F_QUANTUM`] already grants).
 ///
-/// How it works: bucket `b > 0` holds keys whose highest bit differing from `last` (the last
-/// popped key) is bit `b − 1`; bucket 0 holds keys equal to `last`. Popping from an empty bucket
-/// 0 takes the lowest non-empty bucket, makes its minimum the new `last` and redistributes it —
-/// each entry then lands strictly lower, so an entry moves at most 64 times and usually a few:
-/// push is O(1), pop amortised O(log of the key spread), with no comparisons of whole keys.
+/// How it works: keys are read as 16 hexadecimal digits (levels). Bucket `(l, d)` holds keys
+/// whose highest digit differing from `last` (the last popped key) is digit `l`, and is `d`
+/// there (above `last`'s); bucket 0 holds keys equal to `last`. Popping from an empty bucket 0
+/// takes the lowest non-empty bucket (lowest level, then digit: two bit masks say which are
+/// non-empty), makes its minimum the new `last` and redistributes it — each entry then lands on
+/// a lower level, so an entry moves at most 16 times and usually once or twice: push is O(1),
+/// pop amortised O(log of the key spread), with no comparisons of whole keys. Why digits and
+/// not bits (one bucket a bit, the textbook radix heap): with keys in 1e-10 m quanta a grid
+/// search's open list spans ~30 bits, and its entries moved 3–5 times each; a move is most of
+/// a pop's cost.
 ///
 /// Why LIFO among equal keys: on the plateaus of equal `f` (every cell of an equal-cost
 /// parallelepiped), popping the newest entry first continues from the cell just expanded — a
@@ -528,7 +533,12 @@ pub(crate) fn quantize(f: f64) -> u64 {
 /// Changing either changes which of the equal-cost paths is returned — and every flight.
 #[derive(Clone)]
 pub(crate) struct RadixHeap {
-    buckets: [Vec<(u64, u32)>; 65],
+    /// Bucket 0, then bucket `(l, d)` at `1 + 16 l + d`.
+    buckets: Box<[Vec<(u64, u32)>; 257]>,
+    /// Bit `l`: some bucket of level `l` is non-empty.
+    levels: u16,
+    /// Bit `d` of `digits[l]`: bucket `(l, d)` is non-empty.
+    digits: [u16; 16],
     last: u64,
     len: usize,
     /// Largest simultaneous number of entries (for memory reporting), as seen by the pops (a
@@ -539,7 +549,9 @@ pub(crate) struct RadixHeap {
 impl RadixHeap {
     pub(crate) fn new() -> Self {
         RadixHeap {
-            buckets: std::array::from_fn(|_| Vec::new()),
+            buckets: Box::new(std::array::from_fn(|_| Vec::new())),
+            levels: 0,
+            digits: [0; 16],
             last: 0,
             len: 0,
             peak: 0,
@@ -548,23 +560,33 @@ impl RadixHeap {
 
     /// Empty the heap, keeping its allocations.
     pub(crate) fn reset(&mut self) {
-        for b in &mut self.buckets {
+        for b in self.buckets.iter_mut() {
             b.clear();
         }
+        self.levels = 0;
+        self.digits = [0; 16];
         self.last = 0;
         self.len = 0;
         self.peak = 0;
     }
 
     #[inline]
-    fn bucket(last: u64, key: u64) -> usize {
-        (64 - (key ^ last).leading_zeros()) as usize
+    fn file(&mut self, e: (u64, u32)) {
+        let x = e.0 ^ self.last;
+        if x == 0 {
+            self.buckets[0].push(e);
+        } else {
+            let l = (63 - x.leading_zeros()) / 4;
+            let d = (e.0 >> (4 * l)) & 15;
+            self.levels |= 1 << l;
+            self.digits[l as usize] |= 1 << d;
+            self.buckets[1 + 16 * l as usize + d as usize].push(e);
+        }
     }
 
     #[inline]
     pub(crate) fn push(&mut self, key: u64, id: u32) {
-        let key = key.max(self.last);
-        self.buckets[Self::bucket(self.last, key)].push((key, id));
+        self.file((key.max(self.last), id));
         self.len += 1;
     }
 
@@ -583,7 +605,16 @@ impl RadixHeap {
     pub(crate) fn pop_live(&mut self, live: impl Fn(u32) -> bool) -> Option<(u64, u32)> {
         self.peak = self.peak.max(self.len);
         while self.buckets[0].is_empty() {
-            let i = (1..65).find(|&i| !self.buckets[i].is_empty())?;
+            if self.levels == 0 {
+                return None;
+            }
+            let l = self.levels.trailing_zeros() as usize;
+            let d = self.digits[l].trailing_zeros() as usize;
+            self.digits[l] &= !(1 << d);
+            if self.digits[l] == 0 {
+                self.levels &= !(1 << l);
+            }
+            let i = 1 + 16 * l + d;
             let mut from = std::mem::take(&mut self.buckets[i]);
             let before = from.len();
             let mut last = u64::MAX;
@@ -598,7 +629,7 @@ impl RadixHeap {
             if !from.is_empty() {
                 self.last = last;
                 for &e in &from {
-                    self.buckets[Self::bucket(last, e.0)].push(e);
+                    self.file(e);
                 }
             }
             from.clear();
@@ -612,7 +643,9 @@ impl RadixHeap {
     fn memory_bytes(&self) -> usize {
         // Entries move between buckets, so count the peak live set once; the buckets' spare
         // capacity is bounded by the same peak.
-        self.peak * std::mem::size_of::<(u64, u32)>() + std::mem::size_of::<Self>()
+        self.peak * std::mem::size_of::<(u64, u32)>()
+            + std::mem::size_of::<Self>()
+            + std::mem::size_of::<[Vec<(u64, u32)>; 257]>()
     }
 }
 
@@ -1754,6 +1787,67 @@ mod tests {
             s ^= s << 17;
             s
         }
+    }
+
+    /// The open list's order, exactly: smallest (clamped) key first, the newest among equal
+    /// keys, and entries `pop_live` drops are only dead ones — against a binary heap on (key,
+    /// push number), used the way the searches use it (pop until a live entry, push children
+    /// at or above its key, a rounding-low one now and then; kill some ids). Keys spread over
+    /// every digit level, with many ties.
+    #[test]
+    fn radix_heap_pops_in_key_then_newest_order_like_a_binary_heap() {
+        let mut rnd = xorshift(0x5EED);
+        let mut total = 0;
+        for round in 0..200 {
+            let mut heap = RadixHeap::new();
+            // (key clamped to the last popped one, push number, id): the max is the next pop.
+            let mut reference = BinaryHeap::new();
+            let mut dead = vec![false; 4000];
+            let mut ids = 0u32;
+            let first = rnd() % 1000;
+            heap.push(first, ids);
+            reference.push((Reverse(first), ids, ids));
+            ids += 1;
+            let mut popped = 0;
+            loop {
+                let ours = loop {
+                    match heap.pop_live(|id| !dead[id as usize]) {
+                        Some((_, id)) if dead[id as usize] => continue,
+                        e => break e,
+                    }
+                };
+                let theirs = loop {
+                    match reference.pop() {
+                        Some((_, _, id)) if dead[id as usize] => continue,
+                        Some((Reverse(k), _, id)) => break Some((k, id)),
+                        None => break None,
+                    }
+                };
+                assert_eq!(ours, theirs, "round {round}, pop {popped}");
+                let Some((last, _)) = ours else { break };
+                popped += 1;
+                if ids as usize + 8 > dead.len() {
+                    continue;
+                }
+                for _ in 0..rnd() % 4 + u64::from(popped < 100) {
+                    let r = rnd();
+                    let key = match r % 8 {
+                        0 => last.saturating_sub(1),            // rounding-low: clamped
+                        1 | 2 => last,                          // a tie
+                        3 => last + (r >> 8) % 16,              // the same high digits
+                        _ => last + (r >> 8) % (1 << (r % 44)), // any level
+                    };
+                    heap.push(key, ids);
+                    reference.push((Reverse(key.max(last)), ids, ids));
+                    ids += 1;
+                }
+                for _ in 0..rnd() % 3 {
+                    dead[(rnd() % u64::from(ids)) as usize] = true;
+                }
+            }
+            total += popped;
+        }
+        assert!(total > 100_000, "only {total} pops");
     }
 
     #[test]
