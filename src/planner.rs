@@ -510,7 +510,7 @@ pub(crate) fn quantize(f: f64) -> u64 {
 /// there (above `last`'s); bucket 0 holds keys equal to `last`. Popping from an empty bucket 0
 /// takes the lowest non-empty bucket (lowest level, then digit: two bit masks say which are
 /// non-empty), makes its minimum the new `last` and redistributes it — each entry then lands on
-/// a lower level, so an entry moves at most 16 times and usually once or twice: push is O(1),
+/// a lower level, so an entry moves at most 16 times (with bits: 64): push is O(1),
 /// pop amortised O(log of the key spread), with no comparisons of whole keys. Why digits and
 /// not bits (one bucket a bit, the textbook radix heap): with keys in 1e-10 m quanta a grid
 /// search's open list spans ~30 bits, and its entries moved 3–5 times each; a move is most of
