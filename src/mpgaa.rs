@@ -39,8 +39,9 @@
 //! Memory: dense per-cell arrays over the padded grid (18 bytes a cell: `h`, `g`, two move
 //! bytes and two bits; 20 MB for a million cells); a search touches them only where it works,
 //! and resets what it touched from its lists of reached, closed and dead cells when it ends.
-//! Why so: an expansion of a large repair is bound by loads of those arrays (their touched
-//! part outgrows the L2 cache), so "closed" and "dead" are bits, and "reached" is `g < ∞`.
+//! Why so: profiled, a large repair's expansion spent most of its time on loads of those arrays
+//! (`closed[n]` and `seen[n]` of `u32` search ids first; their touched part outgrows the L2
+//! cache), so "closed" and "dead" are bits, and "reached" is `g < ∞`.
 
 use crate::occupancy::OccupancyGrid;
 use crate::planner::{quantize, Moves, RadixHeap, VIA_ROOT};
