@@ -216,7 +216,7 @@ impl Mpgaa {
             for m in &self.moves.all {
                 let n = (x as isize + m.off) as usize;
                 if grid.is_free_padded(n) {
-                    best = best.min(m.cost + self.h_of(n));
+                    best = best.min(m.cost + self.h[n]);
                 }
             }
             // Its next pointer may lead anywhere now: the reuse test checks it, but a blocked
@@ -240,7 +240,7 @@ impl Mpgaa {
                     continue;
                 }
                 let via = m.cost + hx;
-                if self.h_of(p) > via + REUSE_EPS * via.max(1.0) {
+                if self.h[p] > via + REUSE_EPS * via.max(1.0) {
                     self.h[p] = via;
                     self.open.push(quantize(via), p as u32);
                 }

@@ -234,10 +234,7 @@ fn a_sensor_that_stops_makes_the_vehicle_hold_then_land() {
 /// flies another way since and no longer needs the refit: it must still reach the goal clean.)
 #[test]
 fn a_path_found_whose_fit_fails_in_motion_is_flown_from_rest_not_called_no_path() {
-    for (name, seed, refits) in [
-        ("forest_177", "0", true),
-        ("forest_1010", "1000", false),
-    ] {
+    for (name, seed, refits) in [("forest_177", "0", true), ("forest_1010", "1000", false)] {
         let (code, v) = fly_json(&[
             &fixture(name),
             "--in-process",
