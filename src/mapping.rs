@@ -41,16 +41,15 @@
 //! This also forgets real obstacles: rays that pass a box's edge at a slant (its box reaches
 //! past the surface by the noise, and the ray need only pass within a cell of it) see through
 //! it while no neighbour's return is near enough to keep it. On the 200 static random forests
-//! (`batch --random-forests 200 --seed 0 --unknown-map`) every forest forgot some (34 147
-//! boxes, 171 a forest), the course maps 31–725. What that changed, measured against the same
-//! flights with a map that never forgets ([`LearnedMap::set_forgetting`]): no collision and
-//! no miss (200 of 200 forests reached either way), the lowest forest clearance 0.303 m (0.285
-//! m without; robot radius 0.25 m), the mean flown / known-map path ratio 1.066 against 1.065;
-//! such a box is learned again when the vehicle comes back to it (a return adds evidence, or a
-//! box anew). What it costs: each freed cell makes MPGAA* re-seed its heuristic (995 full
-//! repairs over the forests, 0 without) and the flights took about twice the CPU. `door_opens`
-//! (popup's wall, gone at 5 s) flies 9.49 m through where the wall was, against 10.72 m round
-//! its ghost.
+//! (`batch --random-forests 200 --seed 0 --unknown-map`) every forest forgot some, the course
+//! maps 31–927. What that changed, measured against the same flights with a map that never
+//! forgets ([`LearnedMap::set_forgetting`]): no collision and no miss (200 of 200 forests
+//! reached either way), the lowest forest clearance 0.285 m either way (robot radius 0.25 m),
+//! the mean flown / known-map path ratio 1.062 against 1.065; such a box is learned again when
+//! the vehicle comes back to it (a return adds evidence, or a box anew). What it costs: little
+//! — a freed cell lowers MPGAA*'s heuristic only where it shortens the way
+//! ([`crate::mpgaa`]), so repairs stay incremental. `door_opens` (popup's wall, gone at 5 s)
+//! flies 9.46 m through where the wall was, against 10.72 m round its ghost.
 
 use crate::occupancy::OccupancyGrid;
 use crate::world::{Aabb, World};

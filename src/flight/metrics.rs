@@ -53,8 +53,9 @@ pub struct Metrics {
     pub replans: usize,
     pub replan_ms_p50: f64,
     pub replan_ms_p95: f64,
-    /// Of `replans`, those whose search started afresh (MPGAA* re-seeded its heuristic over the
-    /// whole grid because cells were freed) rather than from what earlier searches learned.
+    /// Of `replans`, those whose search started afresh (MPGAA* seeded its heuristic over the
+    /// whole grid: a leg searched for the first time in flight, a grid of another resolution)
+    /// rather than from what earlier searches learned. Freed cells do not: they lower it.
     pub full_replans: usize,
     /// Of `replans`, those whose trajectory could be fitted only from rest: no trajectory from
     /// the moving reference along the path found kept the clearance, so the vehicle braked to

@@ -27,8 +27,8 @@
 //!
 //! When the learned map forgets an obstacle (rays saw through it: a door that opened), the
 //! cells it frees are a cost decrease: every leg's search hears of them at once through the one
-//! way a map change reaches the searches ([`Knowledge::update`]: MPGAA* re-seeds its heuristic,
-//! every leg is searched again at the next repair), but they alone trigger a replan only when
+//! way a map change reaches the searches ([`Knowledge::update`]: MPGAA* lowers its heuristic
+//! behind them, every leg is searched again at the next repair), but they alone trigger a replan only when
 //! a path through a freed cell could be shorter than what is left of the plan (straight lines
 //! through the leg ends still ahead and the cell, a lower bound; [`SHORTCUT_FRACTION`],
 //! [`SHORTCUT_MIN_M`], at most every [`SHORTCUT_EVERY_S`]); its trajectory is flown only if it
@@ -100,8 +100,9 @@ pub struct Replan {
     pub ms: f64,
     /// Cells the search expanded.
     pub expanded: usize,
-    /// Whether the search started afresh (its heuristic re-seeded over the whole grid, after
-    /// cells were freed) rather than from what the searches before it learned.
+    /// Whether the search started afresh (its heuristic seeded over the whole grid: a leg's
+    /// first search, or a grid of another resolution) rather than from what the searches before
+    /// it learned.
     pub full: bool,
 }
 
