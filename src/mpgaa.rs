@@ -88,7 +88,6 @@ pub struct Mpgaa {
     settled: usize,
     /// The heuristic must be (re)seeded before the next search.
     unseeded: bool,
-    resets: usize,
     reused: usize,
     /// Cells whose heuristic a freed cell lowered ([`Self::lower`]).
     lowered: usize,
@@ -100,7 +99,6 @@ impl std::fmt::Debug for Mpgaa {
             .field("start", &self.start)
             .field("goal", &self.goal)
             .field("expanded", &self.expanded)
-            .field("resets", &self.resets)
             .finish_non_exhaustive()
     }
 }
@@ -128,7 +126,6 @@ impl Mpgaa {
             expanded: 0,
             settled: 0,
             unseeded: true,
-            resets: 0,
             reused: 0,
             lowered: 0,
         }
@@ -148,12 +145,6 @@ impl Mpgaa {
     /// A*'s [`crate::planner::SearchScratch::expanded`].
     pub fn expanded(&self) -> usize {
         self.expanded
-    }
-
-    /// How often a freed cell made it forget what it had learned (the next search re-seeds
-    /// the heuristic with a backward Dijkstra over the whole grid first).
-    pub fn resets(&self) -> usize {
-        self.resets
     }
 
     /// Cells settled by the backward Dijkstra searches that seed the heuristic (the first
@@ -180,7 +171,8 @@ impl Mpgaa {
 
     /// Cells `changed` were blocked or freed in `grid` (which must already show their new
     /// state). Call [`Self::compute`] afterwards. A blocked cell cuts the path pointers into
-    /// and out of it; a freed one makes the search forget everything it learned.
+    /// and out of it; a freed one lowers the heuristic where it shortens the way
+    /// ([`Self::lower`]).
     pub fn update(&mut self, grid: &OccupancyGrid, changed: &[usize]) {
         let freed: Vec<usize> = changed
             .iter()
@@ -208,7 +200,7 @@ impl Mpgaa {
     /// cell `x` with `h(p) > c(p, x) + h(x)` is lowered to that and its neighbours looked at in
     /// turn. Only the cells whose cost-to-goal the freed cells can shorten are touched: the
     /// region behind an opened door, not the grid. What stays is consistent and admissible, so
-    /// the next search is exact ([`Self::resets`] stays as it is).
+    /// the next search is exact, and nothing is seeded again.
     fn lower(&mut self, grid: &OccupancyGrid, freed: &[usize]) {
         self.open.reset();
         for &x in freed {
@@ -504,7 +496,7 @@ mod tests {
     fn repairs_cost_what_a_fresh_astar_costs_on_1000_worlds() {
         let mut scratch = SearchScratch::new();
         let (mut repairs, mut no_path, mut reused, mut fewer) = (0usize, 0usize, 0usize, 0usize);
-        let (mut resets, mut lowered) = (0usize, 0usize);
+        let mut lowered = 0usize;
         for seed in 0..1000u64 {
             let mut rng = SplitMix64::new(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ 0x6AA);
             let size = [
@@ -603,20 +595,15 @@ mod tests {
                 repair_expanded = m.expanded() - before;
             }
             reused += m.reused();
-            resets += m.resets();
             lowered += m.lowered();
         }
         eprintln!(
-            "{repairs} repairs, {no_path} no path, {reused} reused, {resets} resets, {lowered} cells lowered, {fewer} fewer"
+            "{repairs} repairs, {no_path} no path, {reused} reused, {lowered} cells lowered, {fewer} fewer"
         );
         assert!(repairs > 2000, "only {repairs} repairs exercised");
         assert!(no_path > 10, "only {no_path} no-path cases exercised");
         assert!(reused > 500, "only {reused} searches reused a path");
         // Freed cells lower the heuristic where they shorten the way; nothing is forgotten.
-        assert_eq!(
-            resets, 0,
-            "a freed cell made the search forget what it learned"
-        );
         assert!(lowered > 500, "only {lowered} cells lowered by freed cells");
         assert!(
             fewer * 2 > repairs,

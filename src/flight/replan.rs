@@ -172,8 +172,6 @@ pub struct Replanner {
     braking: bool,
     /// Flight time the braking began.
     braking_since: f64,
-    /// The search's resets at the last replan: one since then makes the next replan full.
-    replan_resets: usize,
     /// Flight time of the last tick that brought range readings.
     last_reading: f64,
     /// After the sensor stopped: the hold (where the reference was) and when it began.
@@ -234,15 +232,6 @@ impl Knowledge {
             }
         }
     }
-
-    /// The searches' re-seeds so far.
-    fn resets(&self) -> usize {
-        self.legs
-            .iter()
-            .filter_map(|l| l.search.as_ref())
-            .map(Mpgaa::resets)
-            .sum()
-    }
 }
 
 /// One repair of the plan, owned, so it runs on any thread: from the reference `now` at flight
@@ -256,7 +245,6 @@ pub struct RepairJob {
     inflation: f64,
     robot_radius: f64,
     opts: TrajectoryOptions,
-    resets_before: usize,
     /// A replan for freed cells: what is left of the plan flown, m (flown only if shorter).
     shortcut: Option<f64>,
 }
@@ -418,7 +406,6 @@ impl Replanner {
             hold: None,
             braking: false,
             braking_since: 0.0,
-            replan_resets: 0,
             last_reading: 0.0,
             lost: None,
             lost_hold_s: p.sensor_lost_hold_s,
@@ -760,7 +747,6 @@ impl Replanner {
             inflation: self.inflation,
             robot_radius: self.robot_radius,
             opts: self.opts,
-            resets_before: self.replan_resets,
             shortcut,
         };
         if self.offload {
@@ -798,7 +784,6 @@ impl Replanner {
             learned.extend(l.boxes);
             self.freed.extend(l.freed);
         }
-        self.replan_resets = know.resets();
         // Until a trajectory is fitted below, the reference holds: it passes no leg end. The
         // repair was made from a reference that had not passed any of the job's legs' ends.
         self.passed.truncate(self.passed_at_repair);
@@ -971,21 +956,11 @@ impl RepairJob {
             inflation,
             robot_radius,
             opts: base,
-            resets_before,
             shortcut,
         } = self;
         let (result, expanded, afresh) = {
             let Knowledge { map, legs } = &mut *know;
-            repair(
-                map,
-                legs,
-                &now,
-                t,
-                inflation,
-                robot_radius,
-                &base,
-                resets_before,
-            )
+            repair(map, legs, &now, t, inflation, robot_radius, &base)
         };
         RepairOutcome {
             know,
@@ -1016,7 +991,6 @@ fn repair(
     inflation: f64,
     robot_radius: f64,
     base: &TrajectoryOptions,
-    resets_before: usize,
 ) -> (Repaired, usize, bool) {
     let grid = map.grid();
     let Some(start) = nearest_free_cell(grid, &now.pos) else {
@@ -1067,12 +1041,8 @@ fn repair(
         from = leg.to;
         from_cell = cell(&from);
     }
-    let resets: usize = legs
-        .iter()
-        .filter_map(|l| l.search.as_ref())
-        .map(Mpgaa::resets)
-        .sum();
-    let afresh = seeded || resets > resets_before;
+    // Afresh: a leg's search seeded over the whole grid (its first in flight).
+    let afresh = seeded;
     if let Some(why) = sealed {
         return (Repaired::NoPath(why), expanded, afresh);
     }
