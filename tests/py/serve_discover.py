@@ -77,6 +77,11 @@ def main(url, mission_path, mode):
             break
         if mode == "sealed" and no_path is None:
             no_path = next((x for x in TEXTS[n:] if "no path" in x), None)
+            # Another ending of the stage (a failsafe hold) is not the verdict asked for: say
+            # so now rather than wait out the deadline.
+            other = next((x for x in TEXTS[n:] if "replan failsafe" in x), None)
+            check(no_path is not None or other is None,
+                  f"the stage ended without the no-path verdict: {other!r} ({' | '.join(TEXTS[n:])})")
     said = TEXTS[n:]
     fig["texts"] = " | ".join(said)
     fig["min_distance_to_truth_m"] = round(min_d, 3)
