@@ -179,6 +179,18 @@ impl World {
     }
 }
 
+/// Distance from `p` to the segment `a`–`b`, m (to `a` when the segment has no length).
+pub fn point_segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let ab = b - a;
+    let l2 = ab.norm_squared();
+    let s = if l2 > 0.0 {
+        ((p - a).dot(&ab) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p - (a + ab * s)).norm()
+}
+
 /// Length of the polyline through `points`, m (0 for fewer than two points).
 pub fn polyline_length(points: &[Vector3<f64>]) -> f64 {
     points.windows(2).map(|w| (w[1] - w[0]).norm()).sum()

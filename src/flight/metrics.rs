@@ -3,7 +3,7 @@
 
 use super::prepare::Prepared;
 use super::track::{Ending, Flight, Tick};
-use crate::world::{polyline_length, World};
+use crate::world::{point_segment_distance, polyline_length, World};
 use nalgebra::Vector3;
 use serde::Serialize;
 
@@ -178,16 +178,7 @@ fn waypoint_miss(waypoints: &[Vector3<f64>], path: &[Vector3<f64>]) -> Option<f6
         [p] => (p - w).norm(),
         _ => path
             .windows(2)
-            .map(|s| {
-                let ab = s[1] - s[0];
-                let l2 = ab.norm_squared();
-                let u = if l2 > 0.0 {
-                    ((w - s[0]).dot(&ab) / l2).clamp(0.0, 1.0)
-                } else {
-                    0.0
-                };
-                (s[0] + ab * u - w).norm()
-            })
+            .map(|s| point_segment_distance(w, &s[0], &s[1]))
             .fold(f64::INFINITY, f64::min),
     };
     waypoints.iter().map(closest).reduce(f64::max)

@@ -44,7 +44,7 @@ use crate::mpgaa::Mpgaa;
 use crate::planner::{prune, segment_box_distance, segment_is_clear};
 use crate::trajectory::{BoundaryConditions, FlatOutput, Trajectory, TrajectoryOptions};
 use crate::world::Aabb;
-use crate::world::World;
+use crate::world::{point_segment_distance, World};
 use nalgebra::Vector3;
 use qp_wire::state::RangeReading;
 use qp_wire::VehicleState;
@@ -1266,17 +1266,6 @@ fn deviation(traj: &Trajectory, path: &[Vector3<f64>]) -> f64 {
                 .fold(f64::INFINITY, f64::min)
         })
         .fold(0.0, f64::max)
-}
-
-fn point_segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
-    let ab = b - a;
-    let l2 = ab.norm_squared();
-    let s = if l2 > 0.0 {
-        ((p - a).dot(&ab) / l2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (p - (a + ab * s)).norm()
 }
 
 #[cfg(test)]
